@@ -1,0 +1,34 @@
+"""Shared output for benchmarks: a printed table and a JSON file under out/bench/."""
+
+from __future__ import annotations
+
+import json
+import platform
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+
+def machine() -> dict[str, Any]:
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "cores": os.cpu_count(), "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def report(name: str, rows: list[dict[str, Any]], extra: dict[str, Any] | None = None,
+           out_dir: str | Path = "out/bench") -> dict[str, Any]:
+    """Print ``rows`` as an aligned table and write ``{name}.json``; returns the JSON object."""
+    cols: list[str] = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    widths = {c: max(len(c), *(len(fmt(r.get(c, ""))) for r in rows)) for c in cols} if rows else {}
+    print(f"\n== {name} ==")
+    print("  ".join(c.ljust(widths[c]) for c in cols))
+    for r in rows:
+        print("  ".join(fmt(r.get(c, "")).ljust(widths[c]) for c in cols))
+    obj = {"name": name, "machine": machine(), "rows": rows, **(extra or {})}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(obj, indent=2, default=str))
+    return obj

@@ -1,0 +1,1 @@
+"""Synthetic audio-visual performers: source-filter voice, marker kinematics, actions."""

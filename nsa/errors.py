@@ -1,0 +1,31 @@
+"""Errors of the nsa core. Each also subclasses the standard exception a caller would expect."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class NsaError(Exception):
+    """Base of every error the core raises on purpose; the CLI prints it as one line."""
+
+
+class InputError(NsaError, ValueError):
+    """Bad input data: names the file (if any), the field and what was expected."""
+
+    def __init__(self, message: str, *, path: str | Path | None = None, field: str | None = None):
+        self.path = None if path is None else str(path)
+        self.field = field
+        prefix = ""
+        if self.path:
+            prefix += f"{self.path}: "
+        if field:
+            prefix += f"{field}: "
+        super().__init__(prefix + message)
+
+
+class ModelFileError(InputError):
+    """A model or retarget file that is missing, truncated, tampered with or of another version."""
+
+
+class DependencyError(NsaError, ImportError):
+    """An optional system library or package is missing; the message says what to install."""

@@ -1,0 +1,1 @@
+"""Readers and writers for audio, motion capture and model files."""

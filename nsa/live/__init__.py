@@ -1,0 +1,1 @@
+"""Live path: audio sources, ring buffer, the streaming pipeline and its timing."""

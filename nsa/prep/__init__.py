@@ -1,0 +1,1 @@
+"""Preprocessing: Umeyama alignment, identity normalisation, PCA."""

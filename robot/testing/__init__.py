@@ -1,0 +1,1 @@
+"""A simulated Protocol 2.0 servo chain behind a fake serial port or a pty, and mock backends."""
