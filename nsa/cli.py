@@ -39,11 +39,34 @@ def _json_default(o: Any) -> Any:
 
 # [corpus] ------------------------------------------------------------------------------------
 def cmd_corpus_make(args: argparse.Namespace) -> int:
-    raise NotImplementedError("corpus make")
+    import time
+
+    from nsa.corpus import make_corpus
+    from nsa.dataset import Dataset
+
+    t0 = time.perf_counter()
+    out = make_corpus(args.out, performers=args.performers, takes=args.takes, seed=args.seed,
+                      workers=args.workers)
+    ds = Dataset.load(out)
+    summary = {"out": str(out), "takes": len(ds), "performers": ds.performers, "actions": ds.actions,
+               "seconds": round(time.perf_counter() - t0, 2)}
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"wrote {len(ds)} takes ({len(ds.performers)} performers x {len(ds.actions)} actions) "
+              f"to {out} in {summary['seconds']} s")
+    return 0
 
 
 def cmd_corpus_show(args: argparse.Namespace) -> int:
-    raise NotImplementedError("corpus show")
+    from nsa.plots import corpus_show
+
+    summary = corpus_show(args.take, args.output, args.data)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"wrote {summary['output']}")
+    return 0
 
 
 # [hmm] ---------------------------------------------------------------------------------------
@@ -128,12 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--performers", type=int, default=8)
     p.add_argument("--takes", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, help="processes (default: up to 4 for 16+ takes)")
     p.add_argument("--json", action="store_true")
     p = _add(csub, "show", cmd_corpus_show, "plot a take: spectrogram, first PCA parameters, markers",
              "nsa corpus show out/corpus/P01_laugh_01 -o take.png")
     p.add_argument("take", help="take id in a data set folder, or a take's WAV/C3D path")
     p.add_argument("-o", "--output", required=True, help="PNG file")
     p.add_argument("--data", help="data set folder (default: the take's folder)")
+    p.add_argument("--json", action="store_true")
 
     # [hmm parser]
     p = _add(sub, "train", cmd_train, "train audio-visual HMMs from a data set",

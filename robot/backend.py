@@ -43,3 +43,24 @@ class Backend(Protocol):
     def __enter__(self) -> "Backend": ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+# Hardware Error Status bits of the Dynamixel X series (address 70), named as the fault-policy
+# keys of config/rig.toml. Every backend reports faults through ServoState.hardware_error with
+# these bits, so the safety gate has one vocabulary.
+HARDWARE_ERROR_BITS: dict[int, str] = {
+    0x01: "input_voltage",
+    0x04: "overheating",
+    0x08: "encoder",
+    0x10: "electrical_shock",
+    0x20: "overload",
+}
+HARDWARE_ERROR_FLAGS: dict[str, int] = {v: k for k, v in HARDWARE_ERROR_BITS.items()}
+
+
+def fault_kinds(hardware_error: int) -> list[str]:
+    """The fault-policy kinds set in a hardware-error bit field (unknown bits -> 'hardware')."""
+    kinds = [name for bit, name in HARDWARE_ERROR_BITS.items() if hardware_error & bit]
+    if hardware_error & ~sum(HARDWARE_ERROR_BITS) & 0xFF:
+        kinds.append("hardware")
+    return kinds

@@ -11,12 +11,38 @@ class RigConfigError(RobotError, ValueError):
     """config/rig.toml (or a calibration file) is malformed: names the file, the field, the value."""
 
 
-class CommError(RobotError, ConnectionError):
+class UnknownServoError(RobotError, KeyError):
+    """A target or a command named a servo that the rig does not have."""
+
+    def __str__(self) -> str:  # KeyError would repr() the message
+        return str(self.args[0]) if self.args else ""
+
+
+class _AtServo:
+    """Keyword attributes shared by the wire errors, so the gate can apply its fault policy."""
+
+    def __init__(self, message: str, *, servo: str | None = None, servo_id: int | None = None,
+                 register: str | None = None, kind: str | None = None):
+        super().__init__(message)
+        self.servo = servo
+        self.servo_id = servo_id
+        self.register = register
+        self.kind = kind
+
+
+class CommError(_AtServo, RobotError, ConnectionError):
     """No reply or a garbled reply on the bus. Names the servo id, the register and the tries."""
 
+    def __init__(self, message: str, **kw: object):
+        kw.setdefault("kind", "comm")
+        super().__init__(message, **kw)  # type: ignore[arg-type]
 
-class ServoFaultError(RobotError, RuntimeError):
-    """The servo answered and reported a fault (hardware error bits or an instruction error)."""
+
+class ServoFaultError(_AtServo, RobotError, RuntimeError):
+    """The servo answered and reported a fault (hardware error bits or an instruction error).
+
+    ``kind`` is one of the fault-policy keys of config/rig.toml (overheating, overload,
+    input_voltage, electrical_shock, encoder) or ``instruction`` for a refused instruction."""
 
 
 class SafetyError(RobotError, RuntimeError):

@@ -17,3 +17,7 @@ class DivergenceError(SimError, RuntimeError):
 
 class RenderError(SimError, RuntimeError):
     """No offscreen GL backend works; the message says what to install (EGL or OSMesa)."""
+
+
+class TargetError(SimError, ValueError):
+    """A servo target that is not a finite number; names the servo and the value."""

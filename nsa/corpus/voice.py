@@ -1,0 +1,100 @@
+"""Source-filter voice at audio rate, driven by the same script as the face.
+
+Source: a Rosenberg glottal pulse train on the script's f0 contour with cycle-to-cycle jitter
+and shimmer, aspiration noise (breathy voicing pulsed by the glottis, and 'h'), ingressive
+inhalation noise, and a broadband frication burst (sneeze). Filter: a cascade of four formant
+resonators whose F1/F2 follow jaw opening, lip spreading and rounding, scaled by the
+performer's vocal-tract length, updated every ``BLOCK`` samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, sosfilt
+
+from nsa.corpus.actions import CTRL_RATE, Script
+from nsa.corpus.performer import Performer
+
+BLOCK = 240  # samples per formant update (5 ms at 48 kHz)
+NOISE_FLOOR = 3e-4  # room + preamp noise, RMS of full scale (about -70 dBFS)
+
+
+def formants(jaw: np.ndarray, spread: np.ndarray, rnd: np.ndarray, depress: np.ndarray,
+             vtl_cm: float) -> np.ndarray:
+    """(n, 4) formant frequencies (Hz) of a vocal tract of length ``vtl_cm``."""
+    k = 17.0 / vtl_cm
+    f1 = 280 + 520 * jaw + 80 * spread - 60 * rnd - 40 * depress
+    f2 = 1150 + 650 * spread - 500 * rnd + 150 * jaw - 100 * depress
+    f3 = 2450 + 150 * spread - 250 * rnd
+    f4 = np.full_like(f1, 3400.0)
+    f = np.stack([f1, f2, f3, f4], axis=1) * k
+    f[:, 1] = np.maximum(f[:, 1], f[:, 0] + 250)
+    return f
+
+
+def _resonators(freqs: np.ndarray, bws: np.ndarray, sr: int) -> np.ndarray:
+    """(n, 4, 6) second-order sections with unit gain at DC (Klatt resonators)."""
+    r = np.exp(-np.pi * bws / sr)
+    c = 2 * r * np.cos(2 * np.pi * freqs / sr)
+    sos = np.zeros(freqs.shape + (6,))
+    sos[..., 0] = 1 - c + r * r
+    sos[..., 3] = 1.0
+    sos[..., 4] = -c
+    sos[..., 5] = r * r
+    return sos
+
+
+def _glottal(phase: np.ndarray, open_q: float = 0.45, close_q: float = 0.16) -> np.ndarray:
+    """Rosenberg flow pulse at phase fraction in [0, 1), differentiated for lip radiation."""
+    p = phase % 1.0
+    flow = np.where(p < open_q, 0.5 * (1 - np.cos(np.pi * p / open_q)),
+                    np.where(p < open_q + close_q, np.cos(0.5 * np.pi * (p - open_q) / close_q), 0.0))
+    return np.diff(flow, prepend=flow[0])
+
+
+def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
+               rng: np.random.Generator) -> np.ndarray:
+    """The take's audio (n_samples,) float32; the voice follows the script with no lag."""
+    t = np.arange(n_samples) / sr
+    tc = script.t
+    at = {k: np.interp(t, tc, script.tracks[k]) for k in
+          ("voicing", "f0_rel", "aspiration", "frication", "inhale")}
+    # Jitter: a random f0 factor per glottal cycle (approximated on a grid at the modal f0).
+    jit_n = int(n_samples / sr * perf.f0 * 2) + 2
+    jit = np.interp(t, np.linspace(0, n_samples / sr, jit_n), rng.normal(0, perf.jitter, jit_n))
+    f0 = perf.f0 * at["f0_rel"] * (1 + jit)
+    phase = np.cumsum(f0) / sr
+    cycle = phase.astype(np.int64)
+    shimmer = 1 + perf.shimmer * rng.standard_normal(cycle[-1] + 2)[cycle]
+    pulse = _glottal(phase) * shimmer * (sr / perf.f0 / 20.0)
+    voiced = at["voicing"] * pulse
+    p = phase % 1.0
+    breath = perf.breathiness * at["voicing"] * (0.3 + (p < 0.5)) * rng.standard_normal(n_samples) * 0.25
+    asp = at["aspiration"] * rng.standard_normal(n_samples) * 0.35
+    hp = butter(2, 600, "highpass", fs=sr, output="sos")
+    inh = at["inhale"] * sosfilt(hp, rng.standard_normal(n_samples)) * 0.25
+    excitation = voiced + breath + asp + inh
+
+    # Formants per block from the articulators at the block's centre.
+    nb = -(-n_samples // BLOCK)
+    tb = (np.arange(nb) * BLOCK + BLOCK / 2) / sr
+    tr = script.tracks
+    g = lambda k: np.interp(tb, tc, tr[k])  # noqa: E731
+    spread = np.clip(0.7 * g("lip_corner_pull") + 0.8 * g("lip_stretch"), 0, 1)
+    f = formants(g("jaw_open").clip(0, 1), spread, g("lip_round").clip(0, 1),
+                 g("lip_corner_depress").clip(0, 1), perf.vtl_cm)
+    bw = np.array([70.0, 90.0, 140.0, 220.0]) * (1 + perf.breathiness)
+    sos = _resonators(f, np.broadcast_to(bw, f.shape), sr)
+    out = np.empty(n_samples)
+    zi = np.zeros((4, 2))
+    for b in range(nb):
+        sl = slice(b * BLOCK, min(n_samples, (b + 1) * BLOCK))
+        out[sl], zi = sosfilt(sos[b], excitation[sl], zi=zi)
+    bp = butter(2, [1500, 9000], "bandpass", fs=sr, output="sos")
+    out += at["frication"] * sosfilt(bp, rng.standard_normal(n_samples)) * 0.9
+    out *= 0.25 * perf.loudness * rng.uniform(0.8, 1.25)
+    out += NOISE_FLOOR * rng.standard_normal(n_samples)
+    peak = np.abs(out).max()
+    if peak > 0.95:  # a performer too close to the mic: the engineer turns the gain down
+        out *= 0.95 / peak
+    return out.astype(np.float32)

@@ -1,0 +1,221 @@
+"""A data set on disk: a folder with ``manifest.csv`` listing takes (audio + motion files).
+
+The synthetic corpus and a user's own capture are read the same way::
+
+    take_id,performer,sex,action,take,audio,motion,fps,units,mapping
+    P01_laugh_01,P01,F,laugh,1,audio/P01_laugh_01.wav,motion/P01_laugh_01.c3d,60,,
+
+Required columns: performer, action, audio, motion. Paths are relative to the folder. ``units``
+and ``mapping`` (a config/mappings name or a path) are only needed for files that do not say.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import io
+import json
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nsa.errors import InputError
+from nsa.features import frame_count, samples_for_frames
+from nsa.io.atomic import write_text
+from nsa.io.audio import load_audio
+from nsa.io.mocap import load_markers
+from nsa.markers import MARKER_NAMES
+
+MANIFEST = "manifest.csv"
+COLUMNS = ("take_id", "performer", "sex", "action", "take", "audio", "motion", "fps", "units", "mapping")
+REQUIRED = ("performer", "action", "audio", "motion")
+
+
+@dataclass(frozen=True)
+class TakeRecord:
+    """One manifest row; paths are absolute."""
+
+    take_id: str
+    performer: str
+    sex: str
+    action: str
+    take: int
+    audio: Path
+    motion: Path
+    fps: float | None = None
+    units: str | None = None
+    mapping: str | None = None
+
+
+@dataclass(frozen=True)
+class TakeData:
+    """A loaded take: mono float32 ``audio`` at ``sr`` and ``markers`` (T, 30, 3) mm at ``fps``,
+    with the audio trimmed to exactly ``T`` motion frames (``samples_for_frames(T, sr, fps)``)."""
+
+    record: TakeRecord
+    audio: np.ndarray
+    sr: int
+    markers: np.ndarray
+    fps: float
+
+    @property
+    def performer(self) -> str:
+        return self.record.performer
+
+    @property
+    def action(self) -> str:
+        return self.record.action
+
+    @property
+    def take_id(self) -> str:
+        return self.record.take_id
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.markers.shape[0])
+
+
+def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,
+              max_gap_s: float = 0.25) -> TakeData:
+    """Load, import and trim a take so audio and motion cover the same ``T`` frames.
+
+    A length difference above ``tolerance_s`` is an InputError naming both lengths.
+    """
+    audio = load_audio(record.audio, sr)
+    motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
+                          max_gap_s=max_gap_s)
+    if motion.names != MARKER_NAMES:
+        missing = [n for n in MARKER_NAMES if n not in motion.names]
+        raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)
+    t_audio = frame_count(audio.samples.size, sr, fps)
+    t_motion = motion.n_frames
+    if abs(t_audio - t_motion) > tolerance_s * fps:
+        raise InputError(f"audio covers {t_audio} frames ({audio.duration:.3f} s) but motion has "
+                         f"{t_motion} frames at {fps:g} fps; they differ by more than {tolerance_s} s",
+                         path=record.motion, field=record.take_id)
+    n = min(t_audio, t_motion)
+    return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps))
+
+
+class Dataset:
+    """The takes of a data set folder. ``Dataset.load(folder)``; ``.takes``; ``.load_take(rec)``."""
+
+    def __init__(self, folder: Path, takes: Sequence[TakeRecord], meta: dict | None = None):
+        self.folder = folder
+        self.takes: tuple[TakeRecord, ...] = tuple(takes)
+        self.meta = meta or {}
+
+    @classmethod
+    def load(cls, folder: str | Path) -> Dataset:
+        folder = Path(folder)
+        manifest = folder if folder.name == MANIFEST else folder / MANIFEST
+        folder = manifest.parent
+        if not manifest.is_file():
+            raise InputError(f"no {MANIFEST}; a data set is a folder with a manifest (see docs/CORPUS.md)",
+                             path=folder)
+        rows = list(csv.DictReader(io.StringIO(manifest.read_text())))
+        if not rows:
+            raise InputError("manifest lists no takes", path=manifest)
+        absent = [c for c in REQUIRED if c not in rows[0]]
+        if absent:
+            raise InputError(f"missing column(s) {absent}; expected {', '.join(COLUMNS)}", path=manifest)
+        takes, seen = [], set()
+        for i, r in enumerate(rows, 2):
+            get = lambda k: (r.get(k) or "").strip()  # noqa: E731
+            for k in REQUIRED:
+                if not get(k):
+                    raise InputError(f"line {i}: empty {k}", path=manifest, field=k)
+            tid = get("take_id") or Path(get("motion")).stem
+            if tid in seen:
+                raise InputError(f"line {i}: duplicate take_id {tid!r}", path=manifest, field="take_id")
+            seen.add(tid)
+            try:
+                take = int(get("take") or 0)
+                fps = float(get("fps")) if get("fps") else None
+            except ValueError as e:
+                raise InputError(f"line {i}: {e}", path=manifest) from e
+            takes.append(TakeRecord(tid, get("performer"), get("sex").upper(), get("action"), take,
+                                    (folder / get("audio")).resolve(), (folder / get("motion")).resolve(),
+                                    fps, get("units") or None, get("mapping") or None))
+        meta_path = folder / "corpus.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        return cls(folder, takes, meta)
+
+    def __len__(self) -> int:
+        return len(self.takes)
+
+    def __iter__(self) -> Iterator[TakeRecord]:
+        return iter(self.takes)
+
+    @property
+    def performers(self) -> list[str]:
+        return sorted({t.performer for t in self.takes})
+
+    @property
+    def actions(self) -> list[str]:
+        return sorted({t.action for t in self.takes})
+
+    def sex_of(self, performer: str) -> str:
+        return next(t.sex for t in self.takes if t.performer == performer)
+
+    def select(self, performers: Iterable[str] | None = None, actions: Iterable[str] | None = None,
+               sex: str | None = None) -> list[TakeRecord]:
+        ps = None if performers is None else set(performers)
+        acts = None if actions is None else set(actions)
+        return [t for t in self.takes if (ps is None or t.performer in ps)
+                and (acts is None or t.action in acts) and (sex is None or t.sex == sex.upper())]
+
+    def get(self, take_id: str) -> TakeRecord:
+        for t in self.takes:
+            if t.take_id == take_id:
+                return t
+        close = difflib.get_close_matches(take_id, [t.take_id for t in self.takes], n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise InputError(f"no take {take_id!r} in the manifest{hint}", path=self.folder / MANIFEST)
+
+    def load_take(self, record: TakeRecord | str, **kw) -> TakeData:
+        return load_take(self.get(record) if isinstance(record, str) else record, **kw)
+
+    def load_takes(self, records: Iterable[TakeRecord] | None = None, **kw) -> list[TakeData]:
+        return [load_take(r, **kw) for r in (self.takes if records is None else records)]
+
+
+def write_manifest(folder: str | Path, records: Sequence[TakeRecord]) -> Path:
+    """Write ``manifest.csv`` (paths relative to ``folder``) atomically."""
+    folder = Path(folder).resolve()
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for r in records:
+        w.writerow([r.take_id, r.performer, r.sex, r.action, r.take,
+                    Path(r.audio).resolve().relative_to(folder).as_posix(),
+                    Path(r.motion).resolve().relative_to(folder).as_posix(),
+                    "" if r.fps is None else f"{r.fps:g}", r.units or "", r.mapping or ""])
+    path = folder / MANIFEST
+    write_text(path, buf.getvalue())
+    return path
+
+
+def resolve_take(spec: str | Path, data: str | Path | None = None) -> tuple[Dataset, TakeRecord]:
+    """A take named on the command line: an id with ``data``, ``FOLDER/TAKE_ID``, or the path of
+    a take's audio or motion file inside a data set folder."""
+    spec = Path(spec)
+    if data is not None:
+        ds = Dataset.load(data)
+        return ds, ds.get(spec.name if not spec.is_file() else spec.stem)
+    if (spec.parent / MANIFEST).is_file() and not spec.is_file():
+        ds = Dataset.load(spec.parent)
+        return ds, ds.get(spec.name)
+    if spec.is_file():
+        target = spec.resolve()
+        for folder in target.parents:
+            if (folder / MANIFEST).is_file():
+                ds = Dataset.load(folder)
+                for t in ds.takes:
+                    if target in (t.audio, t.motion):
+                        return ds, t
+                raise InputError(f"file is not listed in {folder / MANIFEST}", path=spec)
+    raise InputError("not a take: expected TAKE_ID with --data, FOLDER/TAKE_ID, or a take's "
+                     "WAV/C3D inside a data set folder", path=spec)

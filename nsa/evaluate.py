@@ -1,0 +1,353 @@
+"""The paper's three experiments (T1, T2, T3), a K sweep, and the baselines on the same splits.
+
+- **T1** person- and action-specific models (K = 10), the first half of each person's takes of an
+  action trained, the second half held out.
+- **T2** one model per action over all performers (K = 20), the same split.
+- **T3** unknown voices: each performer left out in turn; the preprocessor and the person × action
+  models are trained on the others; each held-out take is scored under the other performers'
+  models for its action and synthesised with the best- and the worst-likelihood model; the sex
+  analysis counts how often those are same-sex.
+- **K sweep** T1 with the paper's method for several K, in parallel (joblib).
+
+Errors are RMS in mm per take (root of the mean squared per-marker 3-D distance, on the aligned,
+identity-normalised markers), then min/max/mean per cell; the temporal metric is the RMS error of
+frame-to-frame velocity (mm/s) against a lightly smoothed ground truth (Gaussian, σ = 1 frame).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from nsa.baselines import KnnRegressor, MeanFace, RidgeRegressor
+from nsa.errors import InputError
+from nsa.hmm.bank import Bank, fit_models, fit_preprocessor, hmm_params
+from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
+from nsa.synth import PAPER, SynthOptions, Synthesizer, load_model_config, plus_options
+
+log = logging.getLogger(__name__)
+
+METHODS = ("avhmm", "avhmm+", "state_means", "mean_face", "knn", "ridge")
+SELECTING = ("avhmm", "avhmm+", "state_means")  # methods that pick a model from the bank in T3
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    k_t1: int = 10
+    k_t2: int = 20
+    k_t3: int = 10
+    sweep: tuple[int, ...] = (4, 6, 8, 10, 14, 20)
+    t3_folds: int | None = None  # held-out performers (None: all)
+    n_restarts: int = 3
+    n_iter: int = 30
+
+
+PROTOCOLS = {
+    "paper": Protocol("paper"),
+    "quick": Protocol("quick", k_t1=4, k_t2=6, k_t3=4, sweep=(3, 5), t3_folds=2, n_restarts=1,
+                      n_iter=10),
+}
+
+
+# -- metrics -------------------------------------------------------------------------------------
+def rms_mm(X_hat: np.ndarray, X: np.ndarray) -> float:
+    """Root of the mean (over frames and markers) squared 3-D marker distance, in mm."""
+    if X_hat.shape != X.shape:
+        raise InputError(f"synthesised {X_hat.shape} vs captured {X.shape}", field="markers")
+    return float(np.sqrt(((X_hat - X) ** 2).sum(-1).mean()))
+
+
+def velocity_error(X_hat: np.ndarray, X: np.ndarray, fps: float, sigma: float = 1.0) -> float:
+    """RMS error (mm/s) of per-marker velocity against the ground truth smoothed by σ frames."""
+    from scipy.ndimage import gaussian_filter1d
+
+    if len(X) < 2:
+        return 0.0
+    ref = gaussian_filter1d(X, sigma, axis=0, mode="nearest")
+    dv = (np.diff(X_hat, axis=0) - np.diff(ref, axis=0)) * fps
+    return float(np.sqrt((dv ** 2).sum(-1).mean()))
+
+
+def cell_stats(values: Sequence[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
+
+
+# -- splits --------------------------------------------------------------------------------------
+def half_split(takes: Sequence[Any], numbers: dict[str, int]) -> tuple[list[Any], list[Any]]:
+    """First half (rounded down, at least one) of each (person, action)'s takes trained, rest
+    held out; ``takes`` are anything with ``take_id``, ``performer`` and ``action``."""
+    groups: dict[tuple[str, str], list[Any]] = {}
+    for t in takes:
+        groups.setdefault((t.performer, t.action), []).append(t)
+    train, test = [], []
+    for key, g in sorted(groups.items()):
+        g = sorted(g, key=lambda t: (numbers.get(t.take_id, 0), t.take_id))
+        if len(g) < 2:
+            log.warning("%s %s has %d take: nothing to hold out", *key, len(g))
+            train += g
+            continue
+        n = max(1, len(g) // 2)
+        train += g[:n]
+        test += g[n:]
+    return train, test
+
+
+# -- methods -------------------------------------------------------------------------------------
+class _Methods:
+    """Synthesisers cached per model, and baselines fitted per training group."""
+
+    def __init__(self, prep: Any, plus: SynthOptions, fps: float):
+        self.prep, self.plus, self.fps = prep, plus, fps
+        self._syn: dict[tuple[int, str], Synthesizer] = {}
+
+    def synth(self, model, which: str) -> Synthesizer:
+        key = (id(model), which)
+        if key not in self._syn:
+            self._syn[key] = Synthesizer(model, self.prep, PAPER if which == "avhmm" else self.plus)
+        return self._syn[key]
+
+    def hmm_params(self, model, take: PreparedTake) -> dict[str, np.ndarray]:
+        return {"avhmm": self.synth(model, "avhmm").synthesize_params(take.A),
+                "avhmm+": self.synth(model, "avhmm+").synthesize_params(take.A),
+                "state_means": self.synth(model, "avhmm").state_means(take.A)}
+
+    @staticmethod
+    def baselines(train: Sequence[PreparedTake]) -> dict[str, Any]:
+        V, A = [t.V for t in train], [t.A for t in train]
+        return {"mean_face": MeanFace().fit(V, A), "knn": KnnRegressor().fit(V, A),
+                "ridge": RidgeRegressor().fit(V, A)}
+
+    def row(self, V: np.ndarray, take: PreparedTake) -> dict[str, float]:
+        X_hat = self.prep.inverse(V)
+        return {"rms_mm": rms_mm(X_hat, take.X), "vel_err_mm_s": velocity_error(X_hat, take.X, self.fps)}
+
+
+def _row(table: str, take: PreparedTake, method: str, metrics: dict[str, float], **extra) -> dict:
+    return {"table": table, "take_id": take.take_id, "person": take.performer, "sex": take.sex,
+            "action": take.action, "method": method, **metrics, **extra}
+
+
+def _group_baselines(train: Sequence[PreparedTake], key: Callable[[PreparedTake], Any]
+                     ) -> dict[Any, dict[str, Any]]:
+    groups: dict[Any, list[PreparedTake]] = {}
+    for t in train:
+        groups.setdefault(key(t), []).append(t)
+    return {k: _Methods.baselines(g) for k, g in groups.items()}
+
+
+# -- the protocol ----------------------------------------------------------------------------------
+def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, seed: int = 0,
+             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run T1, T2, T3 and the K sweep on a ``nsa.dataset.Dataset``; returns the results dict."""
+    proto = PROTOCOLS[protocol] if isinstance(protocol, str) else protocol
+    say = progress or (lambda msg: log.info("%s", msg))
+    timing: dict[str, float] = {}
+    t_start = time.perf_counter()
+    plus = plus_options()
+    cfg = features_config()
+    base_params = hmm_params({"random_state": seed, "n_restarts": proto.n_restarts,
+                              "n_iter": proto.n_iter})
+    top_n = int(load_model_config().get("bank", {}).get("plus_top_n", 1))
+
+    say(f"loading {len(dataset)} takes")
+    raw = dataset.load_takes()
+    if len({t.performer for t in raw}) < 2:
+        raise InputError("evaluation needs at least two performers (T3 leaves one out)",
+                         field="performers")
+    numbers = {t.take_id: t.record.take for t in raw}
+    fps = raw[0].fps
+    rows: list[dict[str, Any]] = []
+
+    # T1 / T2 share one split and one preprocessor fitted on the training halves.
+    t0 = time.perf_counter()
+    split_ids = {t.take_id for t in half_split(raw, numbers)[0]}
+    prep = fit_preprocessor([r for r in raw if r.take_id in split_ids])
+    prepared = prepare_takes(raw, prep, cfg)
+    train, test = ([t for t in prepared if t.take_id in split_ids],
+                   [t for t in prepared if t.take_id not in split_ids])
+    methods = _Methods(prep, plus, fps)
+    timing["prepare_s"] = time.perf_counter() - t0
+
+    say(f"T1: {len({(t.performer, t.action) for t in train})} person x action models, K={proto.k_t1}")
+    t0 = time.perf_counter()
+    t1_entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t1}, n_jobs)
+    timing["T1_train_s"] = time.perf_counter() - t0
+    t1 = {(e.person, e.action): e.model for e in t1_entries}
+    base_pa = _group_baselines(train, lambda t: (t.performer, t.action))
+    for take in test:
+        model = t1[(take.performer, take.action)]
+        for m, V in methods.hmm_params(model, take).items():
+            rows.append(_row("T1", take, m, methods.row(V, take)))
+        for m, b in base_pa[(take.performer, take.action)].items():
+            rows.append(_row("T1", take, m, methods.row(b.predict(take.A), take)))
+    bank = Bank(t1_entries, prep, cfg, fps=fps)
+    hits = [bank.classify_action(t.A)[0] == t.action for t in test]
+    action_accuracy = float(np.mean(hits)) if hits else float("nan")
+    timing["T1_total_s"] = time.perf_counter() - t0
+
+    say(f"T2: one model per action, K={proto.k_t2}")
+    t0 = time.perf_counter()
+    t2_entries = fit_models(train, "action", {**base_params, "n_states": proto.k_t2}, n_jobs)
+    timing["T2_train_s"] = time.perf_counter() - t0
+    t2 = {e.action: e.model for e in t2_entries}
+    base_a = _group_baselines(train, lambda t: t.action)
+    for take in test:
+        for m, V in methods.hmm_params(t2[take.action], take).items():
+            rows.append(_row("T2", take, m, methods.row(V, take)))
+        for m, b in base_a[take.action].items():
+            rows.append(_row("T2", take, m, methods.row(b.predict(take.A), take)))
+    timing["T2_total_s"] = time.perf_counter() - t0
+
+    t3 = _t3(raw, proto, base_params, cfg, plus, fps, top_n, n_jobs, say, rows)
+    timing.update(t3.pop("timing"))
+
+    say(f"K sweep over {proto.sweep}")
+    t0 = time.perf_counter()
+    sweep = _k_sweep(train, test, prep, proto, base_params, fps, n_jobs)
+    timing["sweep_s"] = time.perf_counter() - t0
+    timing["total_s"] = time.perf_counter() - t_start
+
+    results = {"protocol": asdict(proto), "seed": seed,
+               "dataset": {"folder": str(getattr(dataset, "folder", "")), "takes": len(raw),
+                           "performers": sorted({t.performer for t in raw}),
+                           "actions": sorted({t.action for t in raw}),
+                           "frames": int(sum(len(t.markers) for t in raw)), "fps": fps},
+               "pca_components": int(prep.n_components_),
+               "options": {"avhmm": PAPER.to_dict(), "avhmm+": {**plus.to_dict(), "top_n": top_n}},
+               "methods": list(METHODS), "takes": rows, "action_accuracy": action_accuracy,
+               "k_sweep": sweep, "timing": timing, **t3}
+    results["tables"] = tables(rows)
+    results["summary"] = summary(rows)
+    return results
+
+
+def _t3(raw, proto: Protocol, base_params, cfg, plus, fps, top_n, n_jobs, say, rows) -> dict:
+    performers = sorted({t.performer for t in raw})
+    held_out = performers if proto.t3_folds is None else performers[:proto.t3_folds]
+    sex = {t.performer: t.record.sex for t in raw}
+    cells, sex_rows, hits = [], [], []
+    timing = {"T3_train_s": 0.0}
+    t_all = time.perf_counter()
+    for p in held_out:
+        say(f"T3: performer {p} held out ({len(performers) - 1} others, K={proto.k_t3})")
+        others = [t for t in raw if t.performer != p]
+        mine = [t for t in raw if t.performer == p]
+        prep = fit_preprocessor(others)
+        train = prepare_takes(others, prep, cfg)
+        test = prepare_takes(mine, prep, cfg, offsets=unseen_offsets(mine, prep))
+        t0 = time.perf_counter()
+        entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t3}, n_jobs)
+        timing["T3_train_s"] += time.perf_counter() - t0
+        bank = Bank(entries, prep, cfg, fps=fps)
+        methods = _Methods(prep, plus, fps)
+        base_a = _group_baselines(train, lambda t: t.action)
+        for take in test:
+            hits.append(bank.classify_action(take.A)[0] == take.action)
+            names = [e.name for e in entries if e.action == take.action]
+            if not names:
+                continue
+            scores = bank.score(take.A, names)
+            ranked = sorted(names, key=lambda n: scores[n], reverse=True)
+            best, worst = ranked[0], ranked[-1]
+            sex_rows.append({"person": p, "sex": take.sex, "action": take.action,
+                             "best": best, "best_sex": bank.entries[best].sex,
+                             "worst": worst, "worst_sex": bank.entries[worst].sex})
+            for which, name in (("best", best), ("worst", worst)):
+                out = methods.hmm_params(bank.model(name), take)
+                if which == "best" and top_n > 1:
+                    # avhmm+ averages the parameter paths of the top-n models for this voice.
+                    out["avhmm+"] = np.mean([methods.synth(bank.model(n), "avhmm+")
+                                             .synthesize_params(take.A) for n in ranked[:top_n]], 0)
+                for m, V in out.items():
+                    rows.append(_row("T3", take, m, methods.row(V, take), pick=which, model=name))
+            for m, b in base_a[take.action].items():
+                metrics = methods.row(b.predict(take.A), take)
+                for which in ("best", "worst"):
+                    rows.append(_row("T3", take, m, metrics, pick=which, model=None))
+    timing["T3_total_s"] = time.perf_counter() - t_all
+    # A (person, action) cell counts for the paper's claim when its best-LL mean beats worst-LL.
+    for (p, a) in sorted({(r["person"], r["action"]) for r in rows if r["table"] == "T3"}):
+        sel = [r for r in rows if r["table"] == "T3" and r["method"] == "avhmm"
+               and r["person"] == p and r["action"] == a]
+        b = np.mean([r["rms_mm"] for r in sel if r["pick"] == "best"])
+        w = np.mean([r["rms_mm"] for r in sel if r["pick"] == "worst"])
+        cells.append({"person": p, "action": a, "best_rms_mm": float(b), "worst_rms_mm": float(w),
+                      "best_beats_worst": bool(b < w)})
+    frac = float(np.mean([c["best_beats_worst"] for c in cells])) if cells else float("nan")
+    return {"t3_cells": cells, "t3_best_beats_worst_fraction": frac,
+            "sex_analysis": sex_analysis(sex_rows, sex), "t3_selection": sex_rows,
+            "action_accuracy_unknown_voice": float(np.mean(hits)) if hits else float("nan"),
+            "timing": timing}
+
+
+def sex_analysis(sel: list[dict], sex: dict[str, str]) -> dict[str, Any]:
+    """How often the best / worst model for a voice was trained on a same-sex performer."""
+    out = {}
+    for s in sorted({r["sex"] for r in sel}):
+        mine = [r for r in sel if r["sex"] == s]
+        out[s] = {"n": len(mine),
+                  "best_same_sex": float(np.mean([r["best_sex"] == s for r in mine])),
+                  "worst_same_sex": float(np.mean([r["worst_sex"] == s for r in mine]))}
+    return out
+
+
+def _sweep_one(K: int, train, test, prep, params, fps) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    entries = fit_models(train, "person-action", {**params, "n_states": K}, n_jobs=1)
+    models = {(e.person, e.action): e.model for e in entries}
+    methods = _Methods(prep, PAPER, fps)
+    errs = [methods.row(methods.synth(models[(t.performer, t.action)], "avhmm")
+                        .synthesize_params(t.A), t)["rms_mm"] for t in test]
+    return {"K": K, "mean_rms_mm": float(np.mean(errs)), "seconds": time.perf_counter() - t0}
+
+
+def _k_sweep(train, test, prep, proto: Protocol, params, fps, n_jobs) -> list[dict[str, Any]]:
+    if n_jobs == 1:
+        return [_sweep_one(K, train, test, prep, params, fps) for K in proto.sweep]
+    from joblib import Parallel, delayed
+
+    return list(Parallel(n_jobs=n_jobs)(delayed(_sweep_one)(K, train, test, prep, params, fps)
+                                        for K in proto.sweep))
+
+
+# -- aggregation ---------------------------------------------------------------------------------
+def tables(rows: list[dict]) -> dict[str, Any]:
+    """Per table and method: cells by action (and person for T1/T3), min/max/mean of take RMS."""
+    out: dict[str, Any] = {}
+    for table in ("T1", "T2", "T3"):
+        for r in (r for r in rows if r["table"] == table):
+            key = r["method"] if table != "T3" else f"{r['method']}@{r['pick']}"
+            cell = out.setdefault(table, {}).setdefault(key, {}).setdefault(r["action"], {})
+            cell.setdefault(r["person"], []).append(r["rms_mm"])
+            cell.setdefault("all", []).append(r["rms_mm"])
+    for table in out.values():
+        for method in table.values():
+            for action, people in method.items():
+                method[action] = {p: cell_stats(v) for p, v in people.items()}
+    return out
+
+
+def summary(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """``summary.<method>.{T1_mean_rms_mm, T2_mean_rms_mm, T3_best_mean_rms_mm, ...}``."""
+    out: dict[str, dict[str, float]] = {}
+    for m in METHODS:
+        s: dict[str, float] = {}
+        for table in ("T1", "T2"):
+            sel = [r for r in rows if r["table"] == table and r["method"] == m]
+            if sel:
+                s[f"{table}_mean_rms_mm"] = float(np.mean([r["rms_mm"] for r in sel]))
+                s[f"{table}_mean_vel_err_mm_s"] = float(np.mean([r["vel_err_mm_s"] for r in sel]))
+        for pick in ("best", "worst"):
+            sel = [r for r in rows if r["table"] == "T3" and r["method"] == m and r["pick"] == pick]
+            if sel:
+                s[f"T3_{pick}_mean_rms_mm"] = float(np.mean([r["rms_mm"] for r in sel]))
+                s[f"T3_{pick}_mean_vel_err_mm_s"] = float(np.mean([r["vel_err_mm_s"] for r in sel]))
+        out[m] = s
+    return out

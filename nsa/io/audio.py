@@ -1,0 +1,120 @@
+"""Audio in and out: any soundfile format, mixed to mono, resampled to the model's rate."""
+
+from __future__ import annotations
+
+import logging
+import struct
+from dataclasses import dataclass
+from math import gcd
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+from scipy.signal import resample_poly
+
+from nsa.errors import InputError
+from nsa.io.atomic import atomic_path
+
+log = logging.getLogger(__name__)
+
+# A sample this close to full scale is counted as clipped (16-bit full scale is 32767/32768).
+CLIP_LEVEL = 0.999
+
+
+@dataclass(frozen=True)
+class Audio:
+    """Mono float32 samples at ``sr``; ``source_sr``/``source_channels`` describe the file."""
+
+    samples: np.ndarray
+    sr: int
+    clipped_fraction: float = 0.0
+    source_sr: int = 0
+    source_channels: int = 1
+    path: Path | None = None
+
+    @property
+    def duration(self) -> float:
+        return len(self.samples) / self.sr
+
+
+def to_mono(x: np.ndarray) -> np.ndarray:
+    """Mix ``(n,)`` or ``(n, channels)`` down to ``(n,)`` by averaging the channels."""
+    x = np.asarray(x)
+    return x if x.ndim == 1 else x.mean(axis=1)
+
+
+def resample(x: np.ndarray, sr_from: int, sr_to: int) -> np.ndarray:
+    """Polyphase resampling (scipy.signal.resample_poly) between integer rates, as float32."""
+    if sr_from == sr_to:
+        return np.asarray(x, dtype=np.float32)
+    g = gcd(int(sr_from), int(sr_to))
+    return resample_poly(np.asarray(x, dtype=np.float64), sr_to // g, sr_from // g).astype(np.float32)
+
+
+def clipped_fraction(x: np.ndarray, level: float = CLIP_LEVEL) -> float:
+    """Fraction of samples at or beyond ``level`` of full scale (computed before any resampling)."""
+    x = np.asarray(x)
+    return float(np.mean(np.abs(x) >= level)) if x.size else 0.0
+
+
+def _check_wav_length(path: Path) -> None:
+    """Reject a RIFF/WAVE file whose data chunk claims more bytes than the file holds.
+
+    libsndfile silently reads what is there, so a copy cut short would otherwise load as a
+    shorter clip and shift every audio/motion length check by an unknown amount.
+    """
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+            return
+        pos = 12
+        while pos + 8 <= size:
+            f.seek(pos)
+            cid, clen = struct.unpack("<4sI", f.read(8))
+            if cid == b"data":
+                if pos + 8 + clen > size:
+                    raise InputError(f"truncated WAV: data chunk declares {clen} bytes but only "
+                                     f"{size - pos - 8} are present", path=path)
+                return
+            pos += 8 + clen + (clen & 1)
+        raise InputError("WAV file has no data chunk", path=path)
+
+
+def load_audio(path: str | Path, sr: int | None = 48000) -> Audio:
+    """Read WAV/FLAC/OGG as mono float32, resampled to ``sr`` (``None`` keeps the file's rate).
+
+    Clipping is measured on the file's own samples, logged as a warning and returned in
+    ``clipped_fraction``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("audio file not found", path=path)
+    if path.suffix.lower() in (".wav", ".wave"):
+        _check_wav_length(path)
+    try:
+        data, file_sr = sf.read(str(path), dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError) as e:
+        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC or OGG", path=path) from e
+    if data.shape[0] == 0:
+        raise InputError("audio file holds no samples", path=path)
+    channels = data.shape[1]
+    mono = to_mono(data).astype(np.float32)
+    clip = max(clipped_fraction(data[:, c]) for c in range(channels))
+    if clip > 0:
+        log.warning("%s: %.2f%% of samples are clipped", path, 100 * clip)
+    out_sr = int(file_sr) if sr is None else int(sr)
+    samples = resample(mono, int(file_sr), out_sr)
+    return Audio(samples=samples, sr=out_sr, clipped_fraction=clip, source_sr=int(file_sr),
+                 source_channels=channels, path=path)
+
+
+def save_audio(path: str | Path, samples: np.ndarray, sr: int, subtype: str = "PCM_16") -> Path:
+    """Write mono samples atomically; the format follows the extension (.wav, .flac, .ogg)."""
+    path = Path(path)
+    x = np.asarray(samples, dtype=np.float32)
+    if x.ndim != 1:
+        raise InputError(f"expected mono samples (n,), got shape {x.shape}", path=path)
+    with atomic_path(path) as tmp:
+        sf.write(str(tmp), x, int(sr), subtype=subtype if path.suffix.lower() != ".ogg" else None)
+    return path

@@ -1,0 +1,452 @@
+"""Motion capture in and out: C3D (ezc3d), Qualisys TSV, marker CSV, generic CSV tracks.
+
+Every reader returns a :class:`Motion` in millimetres with NaN where a marker was not seen.
+:func:`load_markers` is the whole import chain a take goes through: read, map the file's marker
+layout onto the canonical 30 (config/mappings/*.toml), fill short gaps (long ones are an error),
+resample to the model's frame rate.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import resample_poly
+
+from nsa.errors import InputError
+from nsa.io.atomic import atomic_path, write_text
+from nsa.markers import MARKER_NAMES
+from nsa.paths import CONFIG_DIR
+
+log = logging.getLogger(__name__)
+
+UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+MAPPINGS_DIR = CONFIG_DIR / "mappings"
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Marker trajectories: ``points`` (T, M, 3) float64 in mm, NaN where a marker is missing."""
+
+    names: tuple[str, ...]
+    points: np.ndarray
+    fps: float
+    path: Path | None = None
+    source_units: str = "mm"
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.points.shape[0])
+
+    def marker(self, name: str) -> np.ndarray:
+        return self.points[:, self.names.index(name)]
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """Generic per-frame channels (blendshape weights, EMA coordinates...): ``values`` (T, D)."""
+
+    names: tuple[str, ...]
+    values: np.ndarray
+    fps: float
+    path: Path | None = None
+
+
+@dataclass(frozen=True)
+class MarkerMapping:
+    """Canonical marker name -> the name it has in another layout (a config/mappings/*.toml)."""
+
+    name: str
+    markers: dict[str, str]
+    units: str | None = None
+    partial: bool = False
+    path: Path | None = field(default=None, compare=False)
+
+
+def _units(units: str | None, path: Path | None, field_name: str = "units") -> float:
+    if units is None:
+        return 1.0
+    u = units.strip().lower()
+    if u not in UNIT_SCALE:
+        raise InputError(f"unknown unit {units!r}; expected one of mm, cm, m", path=path, field=field_name)
+    return UNIT_SCALE[u]
+
+
+def _fps_from_times(t: np.ndarray, path: Path) -> float:
+    if t.size < 2:
+        raise InputError(f"need at least 2 frames to know the frame rate, got {t.size}", path=path,
+                         field="time_s")
+    dt = np.diff(t)
+    if np.any(~np.isfinite(dt)) or np.any(dt <= 0):
+        raise InputError("time_s must be finite and strictly increasing", path=path, field="time_s")
+    step = float(np.median(dt))
+    if np.max(np.abs(dt - step)) > 0.25 * step:
+        raise InputError(f"time_s is not evenly sampled (steps {dt.min():.4g}..{dt.max():.4g} s)",
+                         path=path, field="time_s")
+    fps = 1.0 / step
+    return float(round(fps)) if abs(fps - round(fps)) < 1e-3 * fps else fps
+
+
+# --- CSV ---------------------------------------------------------------------------------------
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
+    """Header, float data (empty cells and 'nan' -> NaN) and ``# key: value`` comment lines."""
+    if not path.is_file():
+        raise InputError("file not found", path=path)
+    meta: dict[str, str] = {}
+    rows: list[list[str]] = []
+    header: list[str] | None = None
+    with path.open(newline="") as f:
+        for lineno, row in enumerate(csv.reader(f), 1):
+            if not row or not "".join(row).strip():
+                continue
+            if row[0].lstrip().startswith("#"):
+                m = re.match(r"#\s*([A-Za-z_]+)\s*[:=]\s*(.+)", ",".join(row).strip())
+                if m:
+                    meta[m.group(1).lower()] = m.group(2).strip()
+                continue
+            if header is None:
+                header = [h.strip() for h in row]
+                continue
+            if len(row) != len(header):
+                raise InputError(f"line {lineno} has {len(row)} fields, the header has {len(header)}",
+                                 path=path)
+            rows.append(row)
+    if header is None:
+        raise InputError("empty CSV: expected a header row 'time_s,...' and data rows", path=path)
+    if not rows:
+        raise InputError("CSV has a header but no data rows", path=path)
+    try:
+        data = np.array([[float(v) if v.strip() else np.nan for v in r] for r in rows], dtype=np.float64)
+    except ValueError as e:
+        raise InputError(f"non-numeric value ({e})", path=path) from e
+    return header, data, meta
+
+
+def _time_column(header: list[str], path: Path) -> int:
+    for i, h in enumerate(header):
+        if h.lower() in ("time_s", "time", "t"):
+            return i
+    raise InputError(f"no time column; expected 'time_s' first, got {header[:3]}", path=path, field="time_s")
+
+
+_AXIS = re.compile(r"^(.+?)[_ ]([XYZxyz])$")
+
+
+def read_marker_csv(path: str | Path, units: str | None = None, default_units: str | None = None) -> Motion:
+    """``time_s, NAME_X, NAME_Y, NAME_Z, ...`` (axis suffix in either case); other columns ignored.
+
+    Units: ``units`` if given, else a ``# units: cm`` line in the file, else ``default_units``;
+    with none of them the numbers are taken as mm and ``source_units`` is ``""`` (undeclared).
+    """
+    path = Path(path)
+    header, data, meta = _read_csv(path)
+    ti = _time_column(header, path)
+    cols: dict[str, dict[str, int]] = {}
+    for i, h in enumerate(header):
+        m = _AXIS.match(h)
+        if m and i != ti:
+            cols.setdefault(m.group(1), {})[m.group(2).upper()] = i
+    names = [n for n, c in cols.items() if set(c) == {"X", "Y", "Z"}]
+    if not names:
+        raise InputError("no marker columns; expected NAME_X, NAME_Y, NAME_Z triples", path=path)
+    idx = np.array([[cols[n][a] for a in "XYZ"] for n in names])
+    declared = units or meta.get("units") or default_units
+    fps = float(meta["fps"]) if "fps" in meta else _fps_from_times(data[:, ti], path)
+    return Motion(tuple(names), data[:, idx] * _units(declared or "mm", path), fps, path,
+                  (declared or "").lower())
+
+
+def write_marker_csv(path: str | Path, motion: Motion) -> Path:
+    path = Path(path)
+    t = np.arange(motion.n_frames) / motion.fps
+    flat = motion.points.reshape(motion.n_frames, -1)
+    header = ["time_s"] + [f"{n}_{a}" for n in motion.names for a in "XYZ"]
+    lines = ["# units: mm", f"# fps: {motion.fps:g}", ",".join(header)]
+    for i in range(motion.n_frames):
+        vals = ["" if np.isnan(v) else f"{v:.4f}" for v in flat[i]]
+        lines.append(f"{t[i]:.6f}," + ",".join(vals))
+    write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
+def read_tracks(path: str | Path, columns: list[str] | None = None) -> Tracks:
+    """Generic ``time_s, channel, ...`` CSV: every numeric column but time, or ``columns``."""
+    path = Path(path)
+    header, data, meta = _read_csv(path)
+    ti = _time_column(header, path)
+    names = [h for i, h in enumerate(header) if i != ti] if columns is None else list(columns)
+    missing = [c for c in names if c not in header]
+    if missing:
+        raise InputError(f"missing column(s) {missing}; the file has {header}", path=path)
+    idx = [header.index(c) for c in names]
+    fps = float(meta["fps"]) if "fps" in meta else _fps_from_times(data[:, ti], path)
+    values = data[:, idx]
+    dead = [n for n, col in zip(names, values.T) if np.all(np.isnan(col))]
+    if dead:
+        raise InputError(f"channel(s) {dead} have no valid samples", path=path)
+    return Tracks(tuple(names), values, fps, path)
+
+
+# --- C3D ---------------------------------------------------------------------------------------
+def read_c3d(path: str | Path, units: str | None = None) -> Motion:
+    """C3D via ezc3d; POINT:UNITS gives the units unless ``units`` overrides them."""
+    import ezc3d
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", path=path)
+    try:
+        c = ezc3d.c3d(str(path))
+    except (RuntimeError, OSError, ValueError) as e:
+        raise InputError(f"cannot read C3D ({e})", path=path) from e
+    point = c["parameters"]["POINT"]
+    names = tuple(str(n).strip() for n in point["LABELS"]["value"])
+    pts = np.asarray(c["data"]["points"], dtype=np.float64)
+    if pts.ndim != 3 or pts.shape[1] == 0 or pts.shape[2] == 0 or not names:
+        raise InputError("C3D holds no 3D points (POINT:USED is 0 or no frames)", path=path, field="POINT")
+    file_units = str(point["UNITS"]["value"][0]).strip() if "UNITS" in point and len(point["UNITS"]["value"]) else "mm"
+    scale = _units(units or file_units, path, "POINT:UNITS")
+    xyz = np.transpose(pts[:3], (2, 1, 0)) * scale
+    res = c["data"]["meta_points"]["residuals"]
+    if res.size:
+        xyz[np.transpose(res[0], (1, 0)) < 0] = np.nan
+    fps = float(np.asarray(point["RATE"]["value"]).reshape(-1)[0])
+    if fps <= 0:
+        raise InputError(f"POINT:RATE must be positive, got {fps}", path=path, field="POINT:RATE")
+    return Motion(names[: xyz.shape[1]], xyz, fps, path, (units or file_units).lower())
+
+
+def write_c3d(path: str | Path, motion: Motion) -> Path:
+    """C3D in mm; missing samples are NaN with residual -1 (the C3D convention for 'not seen')."""
+    import ezc3d
+
+    path = Path(path)
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([float(motion.fps)])
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(motion.names)
+    c.add_parameter("POINT", "UNITS", "mm")
+    t, m = motion.points.shape[:2]
+    pts = np.ones((4, m, t))
+    pts[:3] = np.transpose(motion.points, (2, 1, 0))
+    c["data"]["points"] = pts
+    missing = np.isnan(motion.points).any(axis=2).T  # (M, T)
+    c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0)[None],
+                                "camera_masks": np.zeros((7, m, t), dtype=bool)}
+    with atomic_path(path, suffix=".c3d") as tmp:
+        c.write(str(tmp))
+    return path
+
+
+# --- Qualisys TSV --------------------------------------------------------------------------------
+def read_qualisys_tsv(path: str | Path, units: str | None = None) -> Motion:
+    """A QTM 3D TSV export (header block, MARKER_NAMES, optional Frame/Time columns), in mm.
+
+    QTM writes an unseen marker as 0.000 0.000 0.000 or as empty cells; both become NaN.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", path=path)
+    meta: dict[str, list[str]] = {}
+    rows: list[list[str]] = []
+    for line in path.read_text(errors="replace").splitlines():
+        if not line.strip():
+            continue
+        parts = line.rstrip("\n").split("\t")
+        key = parts[0].strip()
+        if key and key.replace("_", "").isalpha() and key.isupper():
+            meta[key] = parts[1:]
+        elif key.lower() == "frame":
+            meta["_COLUMNS"] = parts
+        else:
+            rows.append(parts)
+    if "MARKER_NAMES" not in meta:
+        raise InputError("not a Qualisys TSV: no MARKER_NAMES line", path=path, field="MARKER_NAMES")
+    names = tuple(n.strip() for n in meta["MARKER_NAMES"] if n.strip())
+    if "FREQUENCY" not in meta:
+        raise InputError("no FREQUENCY line", path=path, field="FREQUENCY")
+    fps = float(meta["FREQUENCY"][0])
+    if not rows:
+        raise InputError("no data rows", path=path)
+    lead = 2 if "_COLUMNS" in meta else 0
+    m = len(names)
+    out = np.full((len(rows), m, 3), np.nan)
+    for i, r in enumerate(rows):
+        vals = r[lead: lead + 3 * m]
+        if len(vals) < 3 * m:
+            raise InputError(f"data row {i + 1} has {len(vals)} coordinates, expected {3 * m}", path=path)
+        out[i] = np.array([float(v) if v.strip() else np.nan for v in vals]).reshape(m, 3)
+    out[np.all(out == 0.0, axis=2)] = np.nan
+    declared = units or (meta.get("UNITS") or ["mm"])[0]
+    return Motion(names, out * _units(declared, path), fps, path, declared.lower())
+
+
+def write_qualisys_tsv(path: str | Path, motion: Motion) -> Path:
+    t, m = motion.points.shape[:2]
+    head = [f"NO_OF_FRAMES\t{t}", "NO_OF_CAMERAS\t0", f"NO_OF_MARKERS\t{m}", f"FREQUENCY\t{motion.fps:g}",
+            "NO_OF_ANALOG\t0", "ANALOG_FREQUENCY\t0", "DESCRIPTION\t--", "DATA_INCLUDED\t3D",
+            "MARKER_NAMES\t" + "\t".join(motion.names),
+            "Frame\tTime\t" + "\t".join(f"{n} {a}" for n in motion.names for a in "XYZ")]
+    body = []
+    for i in range(t):
+        vals = ["0.000" if np.isnan(v) else f"{v:.3f}" for v in motion.points[i].reshape(-1)]
+        body.append(f"{i + 1}\t{i / motion.fps:.5f}\t" + "\t".join(vals))
+    write_text(path, "\n".join(head + body) + "\n")
+    return Path(path)
+
+
+# --- dispatch ------------------------------------------------------------------------------------
+def read_motion(path: str | Path, units: str | None = None, default_units: str | None = None) -> Motion:
+    """Read a .c3d, .tsv (Qualisys) or .csv marker file; ``units`` overrides what the file says,
+    ``default_units`` applies to a CSV that says nothing."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext == ".c3d":
+        return read_c3d(path, units)
+    if ext == ".tsv":
+        return read_qualisys_tsv(path, units)
+    if ext == ".csv":
+        return read_marker_csv(path, units, default_units)
+    raise InputError(f"unknown motion format {ext!r}; expected .c3d, .tsv or .csv", path=path)
+
+
+def write_motion(path: str | Path, motion: Motion) -> Path:
+    """Write a .c3d, .tsv or .csv marker file (atomically), chosen by the extension."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    writer = {".c3d": write_c3d, ".tsv": write_qualisys_tsv, ".csv": write_marker_csv}.get(ext)
+    if writer is None:
+        raise InputError(f"unknown motion format {ext!r}; expected .c3d, .tsv or .csv", path=path)
+    return writer(path, motion)
+
+
+# --- layout mapping, gaps, resampling ------------------------------------------------------------
+def load_mapping(name_or_path: str | Path) -> MarkerMapping:
+    """A mapping file: ``[markers] CANONICAL = "source name"``, optional ``units``, ``partial``."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        p = MAPPINGS_DIR / f"{name_or_path}.toml"
+    if not p.is_file():
+        known = sorted(x.stem for x in MAPPINGS_DIR.glob("*.toml"))
+        raise InputError(f"mapping not found; known mappings: {known}", path=p)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"invalid TOML ({e})", path=p) from e
+    markers = doc.get("markers")
+    if not isinstance(markers, dict) or not markers:
+        raise InputError("expected a [markers] table of CANONICAL = \"source\"", path=p, field="markers")
+    unknown = sorted(set(markers) - set(MARKER_NAMES))
+    if unknown:
+        raise InputError(f"not canonical marker names: {unknown}", path=p, field="markers")
+    partial = bool(doc.get("partial", False))
+    if not partial and set(markers) != set(MARKER_NAMES):
+        missing = [n for n in MARKER_NAMES if n not in markers]
+        raise InputError(f"maps no source to {missing} (set partial = true if intended)", path=p,
+                         field="markers")
+    return MarkerMapping(str(doc.get("name", p.stem)), {k: str(v) for k, v in markers.items()},
+                         doc.get("units"), partial, p)
+
+
+def known_mappings() -> list[MarkerMapping]:
+    return [load_mapping(p) for p in sorted(MAPPINGS_DIR.glob("*.toml"))]
+
+
+def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> MarkerMapping:
+    """``mapping``, or for none: identity if the file has the canonical names, else the first
+    complete mapping in config/mappings whose source names are all present."""
+    have = set(motion.names)
+    if mapping is None:
+        if set(MARKER_NAMES) <= have:
+            mapping = MarkerMapping("canonical", {n: n for n in MARKER_NAMES})
+        else:
+            fits = [m for m in known_mappings() if not m.partial and set(m.markers.values()) <= have]
+            if not fits:
+                missing = [n for n in MARKER_NAMES if n not in have]
+                raise InputError(f"markers {missing[:6]}{'...' if len(missing) > 6 else ''} are missing "
+                                 f"and no mapping in {MAPPINGS_DIR} fits; pass a mapping file",
+                                 path=motion.path)
+            mapping = fits[0]
+            log.info("%s: using marker mapping %r", motion.path, mapping.name)
+    return mapping
+
+
+def apply_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Motion:
+    """Rename and reorder ``motion``'s markers into canonical order (see :func:`resolve_mapping`)."""
+    have = set(motion.names)
+    mapping = resolve_mapping(motion, mapping)
+    absent = sorted(v for v in mapping.markers.values() if v not in have)
+    if absent:
+        raise InputError(f"mapping {mapping.name!r} needs markers {absent} that the file lacks",
+                         path=motion.path)
+    order = [n for n in MARKER_NAMES if n in mapping.markers]
+    idx = [motion.names.index(mapping.markers[n]) for n in order]
+    return replace(motion, names=tuple(order), points=motion.points[:, idx])
+
+
+def fill_gaps(motion: Motion, max_gap_frames: int) -> Motion:
+    """Linearly interpolate runs of missing frames up to ``max_gap_frames``; longer runs, and a
+    marker never seen, are an InputError naming the marker and the frames."""
+    pts = motion.points.copy()
+    t = np.arange(pts.shape[0])
+    for j, name in enumerate(motion.names):
+        bad = np.isnan(pts[:, j]).any(axis=1)
+        if not bad.any():
+            continue
+        if bad.all():
+            raise InputError(f"marker {name} has no valid samples (all NaN)", path=motion.path, field=name)
+        edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        longest = int(np.argmax(ends - starts))
+        if ends[longest] - starts[longest] > max_gap_frames:
+            raise InputError(f"marker {name} is missing for {ends[longest] - starts[longest]} frames "
+                             f"({starts[longest]}..{ends[longest] - 1}); at most {max_gap_frames} "
+                             f"are interpolated", path=motion.path, field=name)
+        good = ~bad
+        for a in range(3):
+            pts[bad, j, a] = np.interp(t[bad], t[good], pts[good, j, a])
+    return replace(motion, points=pts)
+
+
+def resample_frames(x: np.ndarray, fps_from: float, fps_to: float) -> np.ndarray:
+    """Resample a (T, ...) array along time with scipy's polyphase filter.
+
+    Frame k of the output is at time k / fps_to; frames past the last input time are dropped.
+    The signal is padded by linear extrapolation so the ends do not ring towards zero.
+    """
+    if abs(fps_from - fps_to) < 1e-9:
+        return np.asarray(x, dtype=np.float64)
+    ratio = Fraction(fps_to / fps_from).limit_denominator(1000)
+    n_out = int(np.floor((x.shape[0] - 1) * fps_to / fps_from + 1e-9)) + 1
+    flat = np.asarray(x, dtype=np.float64).reshape(x.shape[0], -1)
+    y = resample_poly(flat, ratio.numerator, ratio.denominator, axis=0, padtype="line")
+    return y[:n_out].reshape((n_out,) + x.shape[1:])
+
+
+def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
+                 mapping: str | Path | MarkerMapping | None = None, max_gap_s: float = 0.25) -> Motion:
+    """The import chain: read -> canonical layout -> fill gaps (<= ``max_gap_s``) -> resample to ``fps``.
+
+    A partial mapping (EMA sensors, a reduced marker set) returns only the markers it maps.
+    """
+    m = mapping if isinstance(mapping, MarkerMapping) or mapping is None else load_mapping(mapping)
+    motion = read_motion(path, units)
+    m = resolve_mapping(motion, m)
+    if not motion.source_units:
+        # A CSV that does not say: the layout's mapping file knows its capture system's units.
+        declared = m.units or "mm"
+        motion = replace(motion, points=motion.points * _units(declared, motion.path),
+                         source_units=declared.lower())
+    motion = apply_mapping(motion, m)
+    motion = fill_gaps(motion, max(1, int(round(max_gap_s * motion.fps))))
+    pts = resample_frames(motion.points, motion.fps, fps)
+    span = np.nanmax(np.ptp(pts.reshape(-1, 3), axis=0)) if pts.size else 0.0
+    if not 20.0 <= span <= 1000.0:
+        log.warning("%s: markers span %.1f mm, implausible for a face; are the units right "
+                    "(declared %s)?", path, span, motion.source_units)
+    return replace(motion, points=pts, fps=float(fps))

@@ -1,0 +1,44 @@
+"""PCA of aligned, normalised marker frames: ``x = mean + V @ components``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nsa.errors import InputError
+
+
+class PCA:
+    """Keep the leading components that explain ``variance`` of the total (hmmlearn-style
+    estimator: hyper-parameters here, fitted attributes end in ``_``)."""
+
+    def __init__(self, variance: float = 0.95, max_components: int | None = None):
+        self.variance = variance
+        self.max_components = max_components
+
+    def _check(self) -> None:
+        if not 0.0 < self.variance <= 1.0:
+            raise InputError(f"variance must be in (0, 1], got {self.variance}", field="pca.variance")
+
+    def fit(self, X: np.ndarray) -> PCA:
+        """``X`` (N, D) float rows."""
+        self._check()
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[0] < 2:
+            raise InputError(f"PCA needs (N>=2, D) data, got {X.shape}", field="pca")
+        self.mean_ = X.mean(axis=0)
+        _, s, vt = np.linalg.svd(X - self.mean_, full_matrices=False)
+        var = s ** 2 / (X.shape[0] - 1)
+        ratio = var / var.sum() if var.sum() > 0 else np.zeros_like(var)
+        k = int(np.searchsorted(np.cumsum(ratio), self.variance - 1e-12) + 1)
+        k = min(k, len(s), self.max_components or len(s))
+        self.n_components_ = k
+        self.components_ = vt[:k]
+        self.explained_variance_ = var[:k]
+        self.explained_variance_ratio_ = ratio[:k]
+        return self
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        return (np.asarray(X, dtype=np.float64) - self.mean_) @ self.components_.T
+
+    def inverse(self, V: np.ndarray) -> np.ndarray:
+        return np.asarray(V, dtype=np.float64) @ self.components_ + self.mean_

@@ -1,0 +1,194 @@
+"""The preprocessing chain of PAPER_NOTES steps 1-3: align, normalise identity, PCA.
+
+``Preprocessor`` follows the estimator contract: hyper-parameters in ``__init__``, ``fit``
+returns ``self``, fitted attributes end in ``_``. It stores as plain arrays (``to_arrays`` /
+``from_arrays``) so a model file can keep it in an ``.npz`` without pickle.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from nsa.errors import InputError, ModelFileError
+from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
+from nsa.prep.align import Similarity, align_to_reference, procrustes_mean
+from nsa.prep.identity import identity_offsets, identity_residual
+from nsa.prep.pca import PCA
+
+log = logging.getLogger(__name__)
+
+
+class HasMarkers(Protocol):
+    """What ``fit`` needs of a take (``nsa.dataset.TakeData`` has it)."""
+
+    @property
+    def markers(self) -> np.ndarray: ...
+
+    @property
+    def performer(self) -> str: ...
+
+
+def _check_markers(markers: np.ndarray) -> np.ndarray:
+    x = np.asarray(markers, dtype=np.float64)
+    if x.ndim != 3 or x.shape[1:] != (N_MARKERS, 3):
+        raise InputError(f"expected markers (T, {N_MARKERS}, 3), got {x.shape}", field="markers")
+    if not np.isfinite(x).all():
+        raise InputError("markers contain NaN or inf; import through nsa.io.mocap.load_markers "
+                         "(it fills short gaps)", field="markers")
+    return x
+
+
+class Preprocessor:
+    """Align (Umeyama on ``rigid`` markers), normalise identity onto ``reference``, then PCA.
+
+    ``reference``: the performer whose identity and head frame everything is mapped to (default:
+    the first performer in sorted order). ``scale``: see :func:`nsa.prep.align.align_to_reference`.
+    """
+
+    def __init__(self, variance: float = 0.95, reference: str | None = None,
+                 rigid: Sequence[str] = RIGID_MARKERS, scale: str = "take", identity_tol: float = 1e-6,
+                 max_components: int | None = None):
+        self.variance = variance
+        self.reference = reference
+        self.rigid = tuple(rigid)
+        self.scale = scale
+        self.identity_tol = identity_tol
+        self.max_components = max_components
+
+    # --- fitting ----------------------------------------------------------------------------------
+    def fit(self, takes: Sequence[HasMarkers]) -> Preprocessor:
+        if not takes:
+            raise InputError("Preprocessor.fit needs at least one take", field="takes")
+        rig = indices(self.rigid)
+        by_perf: dict[str, list[np.ndarray]] = {}
+        for tk in takes:
+            by_perf.setdefault(tk.performer, []).append(_check_markers(tk.markers))
+        ref = self.reference or sorted(by_perf)[0]
+        if ref not in by_perf:
+            raise InputError(f"reference performer {ref!r} is not among {sorted(by_perf)}", field="reference")
+        ref_frames = np.concatenate(by_perf[ref])
+        self.reference_ = ref
+        self.rigid_idx_ = np.asarray(rig)
+        self.ref_shape_ = procrustes_mean(ref_frames[:, rig])
+        aligned: dict[str, np.ndarray] = {}
+        residuals = []
+        for p, xs in by_perf.items():
+            outs = [self.align(x) for x in xs]
+            aligned[p] = np.concatenate([a for a, _ in outs])
+            residuals += [s.residual_mm for _, s in outs]
+        self.align_residual_mm_ = float(np.sqrt(np.mean(np.concatenate(residuals) ** 2)))
+        offsets, self.identity_iterations_ = identity_offsets(aligned, ref, tol=self.identity_tol)
+        self.identity_residual_mm_ = identity_residual(aligned, offsets, ref)
+        self.performers_ = tuple(sorted(offsets))
+        self.offsets_ = np.stack([offsets[p] for p in self.performers_])
+        X = np.concatenate([(aligned[p] + offsets[p]).reshape(-1, 3 * N_MARKERS) for p in self.performers_])
+        self.pca_ = PCA(self.variance, self.max_components).fit(X)
+        self.n_components_ = self.pca_.n_components_
+        log.info("preprocessor: %d performers, %d frames, alignment residual %.3f mm, %d PCA "
+                 "components keep %.1f%%", len(by_perf), X.shape[0], self.align_residual_mm_,
+                 self.n_components_, 100 * self.pca_.explained_variance_ratio_.sum())
+        return self
+
+    def _require_fit(self) -> None:
+        if not hasattr(self, "pca_"):
+            raise RuntimeError("Preprocessor is not fitted; call fit(takes) or from_arrays(...) first")
+
+    # --- per-take operations ----------------------------------------------------------------------
+    def align(self, markers: np.ndarray) -> tuple[np.ndarray, Similarity]:
+        """Head pose out: frames in the reference head frame, and the fitted transforms."""
+        if not hasattr(self, "ref_shape_"):
+            self._require_fit()
+        return align_to_reference(_check_markers(markers), self.ref_shape_, list(self.rigid_idx_), self.scale)
+
+    def offset_for(self, performer: str, aligned: np.ndarray | None = None) -> np.ndarray:
+        """The identity shift of ``performer``; for one not seen in ``fit``, the shift that moves
+        the mean of ``aligned`` (the given frames) onto the reference mean face."""
+        self._require_fit()
+        if performer in self.performers_:
+            return self.offsets_[self.performers_.index(performer)]
+        if aligned is None:
+            raise InputError(f"performer {performer!r} was not in training; give their frames",
+                             field="performer")
+        ref_mean = self.pca_.mean_.reshape(N_MARKERS, 3)
+        return ref_mean - aligned.mean(axis=0)
+
+    def normalise_markers(self, markers: np.ndarray, performer: str) -> np.ndarray:
+        """Aligned + identity-normalised markers (T, 30, 3): what synthesis is compared against."""
+        aligned, _ = self.align(markers)
+        return aligned + self.offset_for(performer, aligned)[None]
+
+    def transform(self, markers: np.ndarray, performer: str) -> np.ndarray:
+        """Markers (T, 30, 3) -> PCA parameters V (T, d)."""
+        x = self.normalise_markers(markers, performer)
+        return self.pca_.transform(x.reshape(x.shape[0], -1))
+
+    def inverse(self, V: np.ndarray) -> np.ndarray:
+        """PCA parameters (T, d) -> markers (T, 30, 3) in the reference identity's head frame."""
+        self._require_fit()
+        V = np.asarray(V, dtype=np.float64)
+        if V.ndim != 2 or V.shape[1] != self.n_components_:
+            raise InputError(f"expected V (T, {self.n_components_}), got {V.shape}", field="V")
+        return self.pca_.inverse(V).reshape(V.shape[0], N_MARKERS, 3)
+
+    @property
+    def mean_face_(self) -> np.ndarray:
+        """The reference performer's mean aligned face (30, 3)."""
+        self._require_fit()
+        return self.pca_.mean_.reshape(N_MARKERS, 3)
+
+    # --- storage ----------------------------------------------------------------------------------
+    def to_arrays(self, prefix: str = "prep_") -> dict[str, np.ndarray]:
+        self._require_fit()
+        return {
+            f"{prefix}config": np.array([self.variance, self.identity_tol,
+                                         -1 if self.max_components is None else self.max_components]),
+            f"{prefix}scale_mode": np.array(self.scale),
+            f"{prefix}reference": np.array(self.reference_),
+            f"{prefix}rigid": np.array(self.rigid),
+            f"{prefix}ref_shape": self.ref_shape_,
+            f"{prefix}performers": np.array(self.performers_),
+            f"{prefix}offsets": self.offsets_,
+            f"{prefix}pca_mean": self.pca_.mean_,
+            f"{prefix}pca_components": self.pca_.components_,
+            f"{prefix}pca_explained_variance": self.pca_.explained_variance_,
+            f"{prefix}pca_explained_variance_ratio": self.pca_.explained_variance_ratio_,
+            f"{prefix}stats": np.array([self.align_residual_mm_, self.identity_residual_mm_,
+                                        self.identity_iterations_]),
+            f"{prefix}markers": np.array(MARKER_NAMES),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, Any], prefix: str = "prep_") -> Preprocessor:
+        try:
+            a = {k[len(prefix):]: np.asarray(arrays[k]) for k in arrays if k.startswith(prefix)}
+            if tuple(str(n) for n in a["markers"]) != MARKER_NAMES:
+                raise ModelFileError("stored preprocessor uses another marker set", field=f"{prefix}markers")
+            variance, tol, maxc = (float(v) for v in a["config"])
+            self = cls(variance, str(a["reference"]), tuple(str(r) for r in a["rigid"]), str(a["scale_mode"]),
+                       tol, None if maxc < 0 else int(maxc))
+            self.reference_ = str(a["reference"])
+            self.rigid_idx_ = np.asarray(indices(self.rigid))
+            self.ref_shape_ = a["ref_shape"].astype(np.float64)
+            self.performers_ = tuple(str(p) for p in a["performers"])
+            self.offsets_ = a["offsets"].astype(np.float64)
+            pca = PCA(variance, self.max_components)
+            pca.mean_ = a["pca_mean"].astype(np.float64)
+            pca.components_ = a["pca_components"].astype(np.float64)
+            pca.explained_variance_ = a["pca_explained_variance"].astype(np.float64)
+            pca.explained_variance_ratio_ = a["pca_explained_variance_ratio"].astype(np.float64)
+            pca.n_components_ = pca.components_.shape[0]
+            self.pca_ = pca
+            self.n_components_ = pca.n_components_
+            self.align_residual_mm_, self.identity_residual_mm_, it = (float(v) for v in a["stats"])
+            self.identity_iterations_ = int(it)
+        except KeyError as e:
+            raise ModelFileError(f"stored preprocessor lacks array {prefix}{e.args[0]}") from e
+        if self.offsets_.shape != (len(self.performers_), N_MARKERS, 3) or \
+                pca.components_.shape[1] != 3 * N_MARKERS:
+            raise ModelFileError(f"stored preprocessor arrays have inconsistent shapes "
+                                 f"(offsets {self.offsets_.shape}, components {pca.components_.shape})")
+        return self

@@ -1,0 +1,103 @@
+"""Markdown and JSON renderings of ``nsa.evaluate.evaluate`` results, shaped like the paper's tables."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from nsa.io.atomic import write_text
+
+
+def _f(x: float | None, nd: int = 2) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
+def _cell(c: dict[str, float] | None) -> str:
+    return "–" if not c else f"{c['mean']:.2f} ({c['min']:.2f}–{c['max']:.2f})"
+
+
+def _grid(cells: dict[str, dict[str, dict]], rows: list[str], cols: list[str], corner: str) -> list[str]:
+    out = [f"| {corner} | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for r in rows:
+        out.append(f"| {r} | " + " | ".join(_cell(cells.get(c, {}).get(r)) for c in cols) + " |")
+    return out
+
+
+def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
+    ds, proto, tabs = res["dataset"], res["protocol"], res["tables"]
+    actions, people = ds["actions"], ds["performers"]
+    L = [f"# Evaluation — `{proto['name']}` protocol", ""]
+    if command:
+        L += [f"Made by: `{command}`", ""]
+    L += [f"Data: `{ds['folder']}` — {ds['takes']} takes, {len(people)} performers, "
+          f"{ds['frames']} frames at {ds['fps']:g} fps; {res['pca_components']} PCA components. "
+          f"Seed {res['seed']}. Errors are RMS in mm per take (root of the mean squared 3-D marker "
+          "distance), shown as mean (min–max) over the takes of a cell; lower is better.", ""]
+    L += ["## Summary", "",
+          "| method | T1 mean | T2 mean | T3 best-LL | T3 worst-LL | T1 velocity err (mm/s) |",
+          "|---|---|---|---|---|---|"]
+    for m, s in res["summary"].items():
+        L.append(f"| {m} | {_f(s.get('T1_mean_rms_mm'))} | {_f(s.get('T2_mean_rms_mm'))} | "
+                 f"{_f(s.get('T3_best_mean_rms_mm'))} | {_f(s.get('T3_worst_mean_rms_mm'))} | "
+                 f"{_f(s.get('T1_mean_vel_err_mm_s'), 1)} |")
+    L += ["", "Baselines do not select a model, so their T3 best and worst are the same number. "
+          f"avhmm+ options: `{json.dumps(res['options']['avhmm+'], sort_keys=True)}`.", ""]
+    L += [f"- T3: best-LL model beats worst-LL in "
+          f"{_f(100 * res['t3_best_beats_worst_fraction'], 0)} % of (person, action) cells.",
+          f"- Action classification by the bank: {_f(100 * res['action_accuracy'], 1)} % on T1's "
+          f"held-out takes (known voices), {_f(100 * res['action_accuracy_unknown_voice'], 1)} % "
+          "on T3's (unknown voices).", ""]
+    for m in ("avhmm", "avhmm+"):
+        if m in tabs.get("T1", {}):
+            L += [f"## T1 — person- and action-specific models, K = {proto['k_t1']} ({m})", ""]
+            L += _grid(tabs["T1"][m], people, actions, "performer") + [""]
+    if "T2" in tabs:
+        L += [f"## T2 — one model per action over all performers, K = {proto['k_t2']}", ""]
+        L += ["| method | " + " | ".join(actions) + " |", "|---" * (len(actions) + 1) + "|"]
+        for m, cells in tabs["T2"].items():
+            L.append(f"| {m} | " + " | ".join(_cell(cells.get(a, {}).get("all")) for a in actions)
+                     + " |")
+        L.append("")
+    if "T3" in tabs:
+        L += [f"## T3 — unknown voices (leave one performer out, K = {proto['k_t3']})", "",
+              "Per action: best-LL / worst-LL mean RMS of the paper's method for each held-out "
+              "performer.", "",
+              "| performer | " + " | ".join(actions) + " |", "|---" * (len(actions) + 1) + "|"]
+        cells = {(c["person"], c["action"]): c for c in res["t3_cells"]}
+        for p in sorted({c["person"] for c in res["t3_cells"]}):
+            L.append(f"| {p} | " + " | ".join(
+                f"{_f(cells[(p, a)]['best_rms_mm'])} / {_f(cells[(p, a)]['worst_rms_mm'])}"
+                if (p, a) in cells else "–" for a in actions) + " |")
+        L += ["", "| method | " + " | ".join(actions) + " |", "|---" * (len(actions) + 1) + "|"]
+        for key, c in tabs["T3"].items():
+            if key.endswith("@best") or key.split("@")[0] in ("avhmm", "state_means"):
+                L.append(f"| {key} | " + " | ".join(_cell(c.get(a, {}).get("all"))
+                                                    for a in actions) + " |")
+        L += ["", "Sex analysis (how often the best / worst model was trained on a same-sex "
+              "performer):", "", "| input voice | n | best same-sex | worst same-sex |",
+              "|---|---|---|---|"]
+        for s, v in res["sex_analysis"].items():
+            L.append(f"| {s} | {v['n']} | {_f(100 * v['best_same_sex'], 0)} % | "
+                     f"{_f(100 * v['worst_same_sex'], 0)} % |")
+        L.append("")
+    if res.get("k_sweep"):
+        L += ["## K sweep (T1 split, paper's method)", "", "| K | mean RMS (mm) | seconds |",
+              "|---|---|---|"]
+        L += [f"| {r['K']} | {_f(r['mean_rms_mm'])} | {_f(r['seconds'], 1)} |" for r in res["k_sweep"]]
+        L.append("")
+    t = res.get("timing", {})
+    L += ["## Timing (shared 2-core machine: pessimistic)", "",
+          "| stage | seconds |", "|---|---|"] + [f"| {k} | {_f(v, 1)} |" for k, v in t.items()]
+    return "\n".join(L) + "\n"
+
+
+def write_results(res: dict[str, Any], json_path: str | Path | None = None,
+                  md_path: str | Path | None = None, command: str | None = None) -> None:
+    """Write the JSON (all per-take rows included) and/or the Markdown tables, atomically."""
+    if json_path:
+        write_text(json_path, json.dumps({**res, "command": command}, indent=1, sort_keys=True,
+                                         default=float))
+    if md_path:
+        write_text(md_path, to_markdown(res, command))

@@ -1,0 +1,410 @@
+"""Markers -> servo angles: a spatial RBF warp into the rig's marker space, then an RBF map.
+
+Two stages, both ``scipy.interpolate.RBFInterpolator``:
+
+1. **Warp** (Lorenzo et al. 2003): an interpolating thin-plate spline from the performer's
+   neutral markers to the rig's neutral marker sites, applied to every frame. Its affine part
+   absorbs a different axis convention and face size; the rest bends the performer's proportions
+   onto the rig's.
+2. **Map**: rig-space marker displacements (weighted per marker, projected on the principal
+   directions the rig can move in) -> joint angles of the servos that move the face, fitted on
+   sampled rig poses (forward kinematics); kernel, smoothing and neighbours chosen by validation
+   on held-out poses with marker noise added, because a performer's markers never lie exactly on
+   the rig's manifold.
+
+Markers the rig cannot move (on the skull, or a servo it lacks) get weight 0; with performer
+frames, markers whose motion the rig cannot reproduce are down-weighted and reported. The module
+is pure: forward kinematics comes in as arrays (samples) or a callable ``fk(q) -> (30, 3) mm``
+(see ``sim.rig``), never as a simulator. Neck servos do not move head-frame markers, so they stay
+at neutral here (head pose is removed by alignment upstream).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import RBFInterpolator
+from scipy.optimize import least_squares
+
+from nsa.errors import InputError, ModelFileError
+from nsa.io.atomic import atomic_path, write_text
+from nsa.markers import MARKER_NAMES, N_MARKERS
+
+FORMAT_VERSION = 1
+# Scale-free kernels only (no shape parameter to search), each with an affine polynomial part;
+# quintic is left out because it needs a quadratic part, too many terms in the PCA space.
+KERNELS = ("thin_plate_spline", "cubic", "linear")
+
+FK = Callable[[np.ndarray], np.ndarray]
+
+
+def fit_warp(source_neutral: np.ndarray, target_neutral: np.ndarray) -> RBFInterpolator:
+    """The Lorenzo warp: an interpolating thin-plate spline (with its affine part) source -> target."""
+    src = _check_markers(source_neutral, "source_neutral", single=True)
+    dst = _check_markers(target_neutral, "target_neutral", single=True)
+    return RBFInterpolator(src, dst, kernel="thin_plate_spline", degree=1)
+
+
+def _check_markers(x: Any, field: str, single: bool = False) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    ok = a.shape == (N_MARKERS, 3) if single else a.ndim == 3 and a.shape[1:] == (N_MARKERS, 3)
+    if not ok:
+        want = f"({N_MARKERS}, 3)" if single else f"(T, {N_MARKERS}, 3)"
+        raise InputError(f"expected markers of shape {want} in mm, got {a.shape}", field=field)
+    if not np.isfinite(a).all():
+        bad = sorted({MARKER_NAMES[j] for j in np.argwhere(~np.isfinite(a))[:, -2]})
+        raise InputError(f"non-finite values in markers {', '.join(bad)}", field=field)
+    return a
+
+
+class Retarget:
+    """Fitted map from a performer's aligned head-frame markers (mm) to servo angles (rad).
+
+    Hyper-parameters are in ``__init__``; ``fit`` returns ``self``; fitted attributes end in ``_``.
+    """
+
+    def __init__(self, kernels: Sequence[str] = KERNELS, smoothings: Sequence[float] = (0.0, 1.0, 100.0, 1e4),
+                 neighbors: Sequence[int | None] = (None, 128), variances: Sequence[float] = (0.999, 0.9999, 0.99999),
+                 val_fraction: float = 0.2, val_noise_mm: float = 0.3, min_mobility_mm: float = 0.5,
+                 follow_ratio: float = 0.5, seed: int = 0):
+        self.kernels = tuple(kernels)
+        self.smoothings = tuple(float(s) for s in smoothings)
+        self.neighbors = tuple(neighbors)
+        self.val_fraction = val_fraction
+        self.val_noise_mm = val_noise_mm
+        self.min_mobility_mm = min_mobility_mm
+        self.variances = tuple(float(v) for v in variances)
+        self.follow_ratio = follow_ratio
+        self.seed = seed
+
+    # --- fitting ------------------------------------------------------------------------------
+    def fit(self, servo_names: Sequence[str], limits: np.ndarray, neutral_q: np.ndarray,
+            rig_neutral: np.ndarray, q_samples: np.ndarray, site_samples: np.ndarray, *,
+            source_neutral: np.ndarray | None = None, source_frames: np.ndarray | None = None,
+            fk: FK | None = None) -> "Retarget":
+        """Fit on sampled rig poses ``q_samples (N, n)`` with their sites ``site_samples (N, 30, 3)`` mm.
+
+        ``source_neutral`` (30, 3): the performer's neutral face (default: already in rig space).
+        ``source_frames`` (T, 30, 3) with ``fk``: performer motion used to find and down-weight
+        the markers the rig cannot follow (reported in ``marker_report_``).
+        """
+        self._check_hyper()
+        names = tuple(servo_names)
+        n = len(names)
+        lim = np.asarray(limits, dtype=np.float64)
+        q0 = np.asarray(neutral_q, dtype=np.float64)
+        q = np.asarray(q_samples, dtype=np.float64)
+        if lim.shape != (n, 2) or not np.all(lim[:, 0] < lim[:, 1]):
+            raise InputError(f"expected ({n}, 2) limits with min < max, got {lim.shape}", field="limits")
+        if q0.shape != (n,):
+            raise InputError(f"expected ({n},) neutral angles, got {q0.shape}", field="neutral_q")
+        if q.ndim != 2 or q.shape[1] != n:
+            raise InputError(f"expected (N, {n}) joint samples, got {q.shape}", field="q_samples")
+        sites = _check_markers(site_samples, "site_samples")
+        if len(sites) != len(q):
+            raise InputError(f"{len(sites)} site samples for {len(q)} joint samples", field="site_samples")
+        if len(q) < 50:
+            raise InputError(f"need at least 50 sampled poses, got {len(q)}", field="q_samples")
+        self.servo_names_ = names
+        self.limits_ = lim
+        self.neutral_q_ = q0
+        self.rig_neutral_ = _check_markers(rig_neutral, "rig_neutral", single=True)
+        self.source_neutral_ = (self.rig_neutral_.copy() if source_neutral is None
+                                else _check_markers(source_neutral, "source_neutral", single=True))
+        self.warp_ = fit_warp(self.source_neutral_, self.rig_neutral_)
+
+        disp = sites - self.rig_neutral_
+        self.mobility_mm_ = np.sqrt((disp ** 2).sum(axis=2).mean(axis=0))
+        dq = q.std(axis=0)
+        self.active_ = dq > 1e-9
+        # A servo whose motion moves no marker (the neck, in the head frame) is not observable.
+        for j in np.flatnonzero(self.active_):
+            if self._moves_nothing(q, disp, j):
+                self.active_[j] = False
+        self.weights_ = (self.mobility_mm_ >= self.min_mobility_mm).astype(np.float64)
+        self._q_samples, self._disp_samples = q, disp
+        self._fit_map(select=True)
+
+        self.residual_mm_ = np.full(N_MARKERS, np.nan)
+        self.motion_mm_ = np.full(N_MARKERS, np.nan)
+        if source_frames is not None:
+            if fk is None:
+                raise InputError("source_frames need fk to measure what the rig follows", field="fk")
+            self._down_weight(_check_markers(source_frames, "source_frames"), fk)
+        del self._q_samples, self._disp_samples
+        return self
+
+    @staticmethod
+    def _moves_nothing(q: np.ndarray, disp: np.ndarray, j: int) -> bool:
+        # Least-squares slope of every site coordinate on servo j: under 1 um/rad is no motion.
+        qc = q[:, j] - q[:, j].mean()
+        slope = (qc @ disp.reshape(len(q), -1)) / (qc @ qc)
+        return float(np.abs(slope).max()) < 1e-3
+
+    def _check_hyper(self) -> None:
+        bad = [k for k in self.kernels if k not in KERNELS]
+        if bad or not self.kernels:
+            raise InputError(f"kernels must be among {KERNELS}, got {self.kernels}", field="kernels")
+        if not 0 < self.val_fraction < 0.5:
+            raise InputError(f"expected 0 < val_fraction < 0.5, got {self.val_fraction}", field="val_fraction")
+        if any(s < 0 for s in self.smoothings) or not self.smoothings:
+            raise InputError(f"smoothings must be >= 0, got {self.smoothings}", field="smoothings")
+
+    def _features_from_disp(self, disp: np.ndarray) -> np.ndarray:
+        flat = (disp * self.weights_[None, :, None]).reshape(len(disp), -1)
+        return (flat - self.pca_mean_) @ self.pca_basis_
+
+    def _fit_pca(self, disp: np.ndarray, variance: float, cache: dict[str, Any] | None = None) -> None:
+        # The rig moves its markers on a low-dimensional manifold: projecting on its principal
+        # directions drops the parts of a performer's motion the rig cannot make at all, and
+        # keeps the RBF's affine part well posed. ``cache`` reuses one eigendecomposition.
+        if cache is None or "vecs" not in cache:
+            flat = (disp * self.weights_[None, :, None]).reshape(len(disp), -1)
+            mean = flat.mean(axis=0)
+            evals, evecs = np.linalg.eigh(np.cov(flat - mean, rowvar=False))
+            order = np.argsort(evals)[::-1]
+            found = {"mean": mean, "vals": np.clip(evals[order], 0, None), "vecs": evecs[:, order]}
+            if cache is None:
+                cache = found
+            else:
+                cache.update(found)
+        k = int(np.searchsorted(np.cumsum(cache["vals"]) / cache["vals"].sum(), variance) + 1)
+        self.pca_mean_ = cache["mean"]
+        self.pca_basis_ = cache["vecs"][:, :k]
+        self.variance_kept_ = variance
+
+    def _fit_map(self, select: bool) -> None:
+        q, disp = self._q_samples, self._disp_samples
+        y = q[:, self.active_]
+        if select:
+            self._select(q, disp, y)
+        else:
+            self._fit_pca(disp, self.variance_kept_)
+        self._x_train = self._features_from_disp(disp)
+        self._y_train = y
+        self._build_rbf()
+
+    def _select(self, q: np.ndarray, disp: np.ndarray, y: np.ndarray) -> None:
+        """Grid over PCA variance x kernel x smoothing (all neighbours), then neighbours for the best."""
+        rng = np.random.default_rng(self.seed)
+        perm = rng.permutation(len(q))
+        n_val = max(10, int(round(self.val_fraction * len(q))))
+        val, tr = perm[:n_val], perm[n_val:]
+        noisy = disp[val] + rng.normal(scale=self.val_noise_mm, size=disp[val].shape)
+        lo, hi = self.limits_[self.active_, 0], self.limits_[self.active_, 1]
+
+        pca_cache: dict[str, Any] = {}
+
+        def trial(variance: float, kernel: str, smoothing: float, nb: int | None) -> dict[str, Any]:
+            self._fit_pca(disp[tr], variance, pca_cache)
+            rbf = RBFInterpolator(self._features_from_disp(disp[tr]), y[tr], kernel=kernel,
+                                  smoothing=smoothing, neighbors=nb, degree=1)
+            err_noisy = np.clip(rbf(self._features_from_disp(noisy)), lo, hi) - y[val]
+            err_clean = np.clip(rbf(self._features_from_disp(disp[val])), lo, hi) - y[val]
+            return {"variance_kept": variance, "pca_dims": int(self.pca_basis_.shape[1]), "kernel": kernel,
+                    "smoothing": smoothing, "neighbors": nb,
+                    "rms_noisy_rad": float(np.sqrt((err_noisy ** 2).mean())),
+                    "rms_clean_rad": float(np.sqrt((err_clean ** 2).mean())), "_abs": np.abs(err_clean)}
+
+        grid = [trial(v, k, sm, None) for v in self.variances for k in self.kernels for sm in self.smoothings]
+        best = min(grid, key=lambda g: g["rms_noisy_rad"])
+        grid += [trial(best["variance_kept"], best["kernel"], best["smoothing"], nb)
+                 for nb in self.neighbors if nb is not None and nb < len(tr)]
+        best = min(grid, key=lambda g: g["rms_noisy_rad"])
+        abs_err = best["_abs"]
+        self.selection_ = [{k: v for k, v in g.items() if k != "_abs"} for g in grid]
+        self.kernel_, self.smoothing_, self.neighbors_ = best["kernel"], best["smoothing"], best["neighbors"]
+        self._fit_pca(disp, best["variance_kept"])
+        active_names = [nm for nm, a in zip(self.servo_names_, self.active_) if a]
+        self.validation_ = {
+            "n_train": int(len(tr)), "n_val": int(len(val)), "noise_mm": self.val_noise_mm,
+            "rms_noisy_rad": best["rms_noisy_rad"],
+            "median_rad": float(np.median(abs_err)), "p95_rad": float(np.percentile(abs_err, 95)),
+            "per_servo": {nm: {"median_rad": float(np.median(abs_err[:, i])),
+                               "p95_rad": float(np.percentile(abs_err[:, i], 95))}
+                          for i, nm in enumerate(active_names)},
+        }
+
+    def _build_rbf(self) -> None:
+        self._rbf = RBFInterpolator(self._x_train, self._y_train, kernel=self.kernel_,
+                                    smoothing=self.smoothing_, neighbors=self.neighbors_, degree=1)
+
+    def _down_weight(self, frames: np.ndarray, fk: FK) -> None:
+        """Down-weight markers whose performer motion the rig cannot reproduce, then refit."""
+        rig = self.warp(frames)
+        motion = np.sqrt(((rig - self.rig_neutral_) ** 2).sum(axis=2).mean(axis=0))
+        achieved = np.stack([fk(qq) for qq in self.markers_to_servos(rig, space="rig")])
+        resid = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
+        ratio = resid / np.maximum(motion, 1e-6)
+        w = np.where(ratio > self.follow_ratio, self.follow_ratio / np.maximum(ratio, 1e-12), 1.0)
+        self.weights_ = self.weights_ * w
+        self.residual_mm_, self.motion_mm_ = resid, motion
+        self._fit_map(select=False)
+
+    # --- applying -----------------------------------------------------------------------------
+    def warp(self, markers: np.ndarray) -> np.ndarray:
+        """Performer-space markers (T, 30, 3) or (30, 3) mm -> rig marker space, same shape."""
+        a = np.asarray(markers, dtype=np.float64)
+        single = a.ndim == 2
+        a = _check_markers(a[None] if single else a, "markers")
+        out = self.warp_(a.reshape(-1, 3)).reshape(a.shape)
+        return out[0] if single else out
+
+    def markers_to_servos(self, markers: np.ndarray, *, space: str = "source") -> np.ndarray:
+        """Servo angles (T, n) rad (or (n,) for one frame), clipped to the limits, in ``servo_names`` order.
+
+        ``space="source"``: performer's aligned head-frame markers (warped first); ``"rig"``: rig space.
+        """
+        if space not in ("source", "rig"):
+            raise InputError(f"expected 'source' or 'rig', got {space!r}", field="space")
+        a = np.asarray(markers, dtype=np.float64)
+        single = a.ndim == 2
+        a = _check_markers(a[None] if single else a, "markers")
+        if space == "source":
+            a = self.warp_(a.reshape(-1, 3)).reshape(a.shape)
+        out = np.repeat(self.neutral_q_[None], len(a), axis=0)
+        out[:, self.active_] = self._rbf(self._features_from_disp(a - self.rig_neutral_))
+        np.clip(out, self.limits_[:, 0], self.limits_[:, 1], out=out)
+        return out[0] if single else out
+
+    def refine(self, markers: np.ndarray, fk: FK, *, steps: int = 3, space: str = "source") -> np.ndarray:
+        """The RBF answer polished by a few bounded least-squares steps through ``fk`` (offline use)."""
+        a = np.asarray(markers, dtype=np.float64)
+        single = a.ndim == 2
+        a = _check_markers(a[None] if single else a, "markers")
+        rig = self.warp(a) if space == "source" else a
+        q = self.markers_to_servos(rig, space="rig")
+        act = np.flatnonzero(self.active_)
+        lo, hi = self.limits_[act, 0], self.limits_[act, 1]
+        w = self.weights_[:, None]
+        for t in range(len(q)):
+            base = q[t].copy()
+
+            def resid(x: np.ndarray, t: int = t, base: np.ndarray = base) -> np.ndarray:
+                base[act] = x
+                return ((fk(base) - rig[t]) * w).ravel()
+
+            x0 = np.clip(q[t, act], lo + 1e-9, hi - 1e-9)
+            q[t, act] = least_squares(resid, x0, bounds=(lo, hi), max_nfev=steps * (len(act) + 1) + 1,
+                                      diff_step=1e-4).x
+        return q[0] if single else q
+
+    def with_source(self, source_neutral: np.ndarray) -> "Retarget":
+        """A copy whose warp starts from another performer's neutral face (the map is shared)."""
+        self._check_fitted()
+        other = object.__new__(Retarget)
+        other.__dict__.update(self.__dict__)
+        other.source_neutral_ = _check_markers(source_neutral, "source_neutral", single=True)
+        other.warp_ = fit_warp(other.source_neutral_, self.rig_neutral_)
+        return other
+
+    @property
+    def servo_names(self) -> tuple[str, ...]:
+        self._check_fitted()
+        return self.servo_names_
+
+    def marker_report(self) -> list[dict[str, Any]]:
+        """Per marker: weight, how far the rig moves it, and (with performer frames) how well it follows."""
+        self._check_fitted()
+        rows = []
+        for i, name in enumerate(MARKER_NAMES):
+            follows = None
+            if np.isfinite(self.residual_mm_[i]):
+                follows = bool(self.weights_[i] > 0 and self.residual_mm_[i]
+                               <= self.follow_ratio * max(self.motion_mm_[i], 1e-6))
+            rows.append({"marker": name, "weight": float(self.weights_[i]),
+                         "rig_mobility_mm": float(self.mobility_mm_[i]),
+                         "residual_mm": _opt(self.residual_mm_[i]), "motion_mm": _opt(self.motion_mm_[i]),
+                         "follows": follows})
+        return rows
+
+    def summary(self) -> dict[str, Any]:
+        self._check_fitted()
+        rows = self.marker_report()
+        return {"servo_names": list(self.servo_names_),
+                "active_servos": [n for n, a in zip(self.servo_names_, self.active_) if a],
+                "kernel": self.kernel_, "smoothing": self.smoothing_, "neighbors": self.neighbors_,
+                "variance_kept": self.variance_kept_, "pca_dims": int(self.pca_basis_.shape[1]), "n_samples": int(len(self._x_train)),
+                "validation": self.validation_, "selection": self.selection_,
+                "markers_rig_cannot_move": [r["marker"] for r in rows if r["weight"] == 0],
+                "markers_followed": [r["marker"] for r in rows if r["follows"]],
+                "markers_not_followed": [r["marker"] for r in rows if r["follows"] is False],
+                "markers": rows}
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "_rbf"):
+            raise InputError("this Retarget is not fitted; call fit() or Retarget.load()", field="retarget")
+
+    # --- files --------------------------------------------------------------------------------
+    _ARRAYS = ("limits_", "neutral_q_", "rig_neutral_", "source_neutral_", "mobility_mm_", "active_",
+               "weights_", "residual_mm_", "motion_mm_", "pca_mean_", "pca_basis_", "_x_train", "_y_train")
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``<path>.npz`` (numbers) and ``<path>.json`` (metadata + the npz's hash), atomically."""
+        self._check_fitted()
+        npz, meta_path = _paths(path)
+        arrays = {k.strip("_"): np.asarray(getattr(self, k)) for k in self._ARRAYS}
+        with atomic_path(npz, suffix=".npz") as tmp:
+            np.savez(tmp, **arrays)
+            digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
+        meta = {"format": "nsa.retarget", "format_version": FORMAT_VERSION, "npz_sha256": digest,
+                "hyper": {k: getattr(self, k) for k in ("kernels", "smoothings", "neighbors", "val_fraction",
+                                                         "val_noise_mm", "min_mobility_mm", "variances",
+                                                         "follow_ratio", "seed")},
+                **{k: v for k, v in self.summary().items() if k not in ("markers",)},
+                "markers": self.marker_report()}
+        write_text(meta_path, json.dumps(meta, indent=2))
+        return npz
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Retarget":
+        """Read a retarget written by ``save``; a missing, mismatched or tampered file is a ModelFileError."""
+        npz, meta_path = _paths(path)
+        try:
+            meta = json.loads(meta_path.read_text())
+            raw = npz.read_bytes()
+        except FileNotFoundError as e:
+            raise ModelFileError("retarget file not found (need both .npz and .json)", path=e.filename) from None
+        except json.JSONDecodeError as e:
+            raise ModelFileError(f"not valid JSON ({e})", path=meta_path) from e
+        if meta.get("format") != "nsa.retarget" or meta.get("format_version") != FORMAT_VERSION:
+            raise ModelFileError(f"expected nsa.retarget format_version {FORMAT_VERSION}, got "
+                                 f"{meta.get('format')!r} {meta.get('format_version')!r}", path=meta_path,
+                                 field="format_version")
+        if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
+            raise ModelFileError(f"does not match {meta_path.name} (truncated, modified or from another fit)",
+                                 path=npz, field="npz_sha256")
+        try:
+            with np.load(npz, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (ValueError, OSError) as e:
+            raise ModelFileError(f"not a readable npz ({e})", path=npz) from e
+        self = cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items()})
+        for k in cls._ARRAYS:
+            key = k.strip("_")
+            if key not in arrays:
+                raise ModelFileError("missing array", path=npz, field=key)
+            setattr(self, k, arrays[key])
+        self.active_ = self.active_.astype(bool)
+        self.servo_names_ = tuple(meta["servo_names"])
+        self.kernel_, self.smoothing_, self.neighbors_ = meta["kernel"], float(meta["smoothing"]), meta["neighbors"]
+        self.variance_kept_ = float(meta["variance_kept"])
+        self.validation_, self.selection_ = meta["validation"], meta["selection"]
+        self.warp_ = fit_warp(self.source_neutral_, self.rig_neutral_)
+        self._build_rbf()
+        return self
+
+
+def _opt(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+def _paths(path: str | Path) -> tuple[Path, Path]:
+    p = Path(path)
+    base = p.with_suffix("") if p.suffix in (".npz", ".json") else p
+    return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")

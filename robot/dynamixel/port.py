@@ -1,0 +1,54 @@
+"""dynamixel_sdk's PortHandler with three of its traps fixed, for real serial ports.
+
+The SDK (4.1.0) opens pyserial with ``timeout=0`` and waits for a status packet by calling
+``readPort`` in a loop until ``packet_timeout`` passes: a missing reply busy-polls a core for
+``tx time + 2*LATENCY_TIMER + 2`` ms, with LATENCY_TIMER fixed at 16 ms (~34 ms per missing
+reply). Its clock is ``time.time()``, so a wall-clock step (NTP) stretches or cuts a timeout.
+And an exception inside a transfer leaves ``is_using`` True, after which every call answers
+"port busy". Here: the timeout uses the port's real USB latency timer, waiting sleeps in
+``select`` instead of spinning, the clock is monotonic, and :meth:`recover` clears the flag.
+"""
+
+from __future__ import annotations
+
+import select
+import time
+
+from dynamixel_sdk import PortHandler
+
+DEFAULT_LATENCY_MS = 16.0  # the FTDI default, and what the SDK assumes
+
+
+class NsaPortHandler(PortHandler):
+    def __init__(self, port_name: str, latency_ms: float = DEFAULT_LATENCY_MS):
+        super().__init__(port_name)
+        self.latency_ms = float(latency_ms)
+
+    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
+
+    def getCurrentTime(self) -> float:  # noqa: N802 - SDK name
+        return time.monotonic() * 1000.0
+
+    def remaining_ms(self) -> float:
+        return self.packet_timeout - (self.getCurrentTime() - self.packet_start_time)
+
+    def readPort(self, length: int) -> bytes:  # noqa: N802 - SDK name
+        data = self.ser.read(length)
+        if data:
+            return data
+        wait = min(self.remaining_ms(), 5.0)
+        if wait > 0:
+            # sleep until bytes arrive (or a slice of the timeout passes) instead of spinning
+            select.select([self.ser.fileno()], [], [], wait / 1000.0)
+        return self.ser.read(length)
+
+    def recover(self) -> None:
+        """Clear the SDK's in-use flag and stale input after a failed transfer."""
+        self.is_using = False
+        if self.is_open and self.ser is not None:
+            try:
+                self.ser.reset_input_buffer()
+            except Exception:  # noqa: BLE001 - the port may be gone; the next call will say so
+                pass
