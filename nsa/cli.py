@@ -84,20 +84,107 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 # [sim] ---------------------------------------------------------------------------------------
 def cmd_retarget_fit(args: argparse.Namespace) -> int:
-    raise NotImplementedError("retarget fit")
+    from nsa.errors import InputError
+    from nsa.retarget import estimate_neutral
+    from sim.playback import load_motion
+    from sim.rig import FaceRig, fit_retarget
+
+    rig = FaceRig.from_xml_path(None, args.rig)
+    frames = neutral = None
+    if args.markers:
+        frames, _, kind = load_motion(args.markers, rig.config)
+        if kind != "markers":
+            raise InputError("expected a marker file, got a servo trajectory", path=args.markers, field="--markers")
+        neutral = estimate_neutral(frames)
+    ret = fit_retarget(rig, n_samples=args.samples, seed=args.seed, source_neutral=neutral, source_frames=frames)
+    path = ret.save(args.output)
+    summary = {k: v for k, v in ret.summary().items() if k != "selection"} | {"path": str(path)}
+    if args.json:
+        _print_json(summary)
+    else:
+        v = summary["validation"]
+        print(f"retarget: {path} ({summary['kernel']}, smoothing {summary['smoothing']:g}, "
+              f"{summary['pca_dims']} PCA dims, {summary['n_samples']} poses)")
+        print(f"held-out joint error: median {v['median_rad']:.4f} rad, p95 {v['p95_rad']:.4f} rad")
+        print(f"markers the rig cannot move: {', '.join(summary['markers_rig_cannot_move']) or 'none'}")
+        if frames is not None:
+            print(f"markers not followed: {', '.join(summary['markers_not_followed']) or 'none'}")
+    return 0
 
 
 def cmd_sim_play(args: argparse.Namespace) -> int:
-    raise NotImplementedError("sim play")
+    from pathlib import Path
+
+    from nsa.retarget import Retarget, estimate_neutral
+    from nsa.prep.headframe import CANONICAL_FACE
+    from sim.playback import load_motion, play
+    from sim.rig import FaceRig
+
+    rig = FaceRig.from_xml_path(None, args.rig)
+    motion, fps, kind = load_motion(args.motion, rig.config)
+    neutral = None
+    if kind == "markers":
+        neutral = CANONICAL_FACE if args.neutral == "canonical" else estimate_neutral(motion)
+    report = play(motion, fps, rig=rig.config, retarget=Retarget.load(args.retarget) if args.retarget else None,
+                  source_neutral=neutral)
+    summary = report.to_json() | {"motion": str(args.motion)}
+    if args.render:
+        from sim.render import plot_servos, render_video
+
+        out = Path(args.render)
+        summary["render"] = render_video(rig, report, out, sheet_path=out.with_name(out.stem + "_sheet.png"))
+        summary["render"]["servo_plot"] = str(plot_servos(report, out.with_name(out.stem + "_servos.png")))
+    if args.json:
+        _print_json(summary)
+    else:
+        tr, me = summary["tracking_mm"], summary["marker_error_mm"]
+        print(f"played {summary['frames']} frames at {summary['fps']:g} fps, "
+              f"{summary['real_time_factor']:.1f}x real time")
+        print(f"tracking (achieved vs target pose): rms {tr['rms']:.2f} mm, p95 {tr['p95']:.2f} mm")
+        if me:
+            print("marker error (achieved vs input, rig space) rms mm: "
+                  + ", ".join(f"{g} {v:.2f}" for g, v in me["rms_by_group"].items()))
+        print(f"limit violations: {summary['limit_violations'] or 'none'}; "
+              f"speed violations: {summary['speed_violations'] or 'none'}; "
+              f"gate clips: {summary['gate']['clips_by_kind']}")
+        if args.render:
+            print(f"video: {summary['render']['path']}")
+    return 0
 
 
 # [robot] -------------------------------------------------------------------------------------
 def cmd_devices(args: argparse.Namespace) -> int:
-    raise NotImplementedError("devices")
+    from robot.devices import format_devices, list_devices
+
+    info = list_devices()
+    if args.json:
+        _print_json(info)
+    else:
+        print(format_devices(info))
+    return 0
 
 
 def cmd_servo(args: argparse.Namespace) -> int:
-    raise NotImplementedError("servo")
+    from robot import servo_tools
+    from robot.config import load_rig
+
+    rig = load_rig(args.rig)
+    if args.action == "scan":
+        res = servo_tools.scan(rig, args.port, args.baud)
+    elif args.action == "ping":
+        res = servo_tools.ping(rig, args.port, args.baud, args.id, reboot=args.reboot)
+    elif args.action == "calibrate":
+        res = servo_tools.calibrate(rig, args.port, args.baud, non_interactive=args.non_interactive,
+                                    write_eeprom=args.write_eeprom, output=args.output)
+    else:
+        res = servo_tools.simulate(rig, args.baud, args.duration,
+                                   announce=lambda s: print(s, file=sys.stderr if args.json else sys.stdout,
+                                                            flush=True))
+    if args.json:
+        _print_json(res)
+    else:
+        print(servo_tools.format_result(args.action, res))
+    return 0 if res["ok"] else 1
 
 
 # [live] --------------------------------------------------------------------------------------
@@ -110,7 +197,33 @@ def cmd_live(args: argparse.Namespace) -> int:
 
 
 def cmd_detect_train(args: argparse.Namespace) -> int:
-    raise NotImplementedError("detect train")
+    from nsa import detect
+
+    clf, clips = detect.train_from_folder(args.dir)
+    path = clf.save(args.output)
+    summary: dict[str, Any] = {"classifier": str(path), "n_clips": len(clips),
+                               "classes": list(clf.classes_)}
+    if args.cv:
+        log.info("speaker-disjoint %d-fold cross-validation", args.cv)
+        bank = None
+        if args.bank:
+            from nsa.hmm.bank import Bank, default_bank
+
+            bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
+        cv = detect.cross_validate(args.dir, n_folds=args.cv, bank=bank)
+        summary["cv"] = cv
+        if args.md:
+            from nsa.io.atomic import write_text
+
+            write_text(args.md, detect.cv_markdown(cv, "nsa " + " ".join(sys.argv[1:])))
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"wrote {path} ({len(clips)} clips, classes {', '.join(clf.classes_)})")
+        if args.cv:
+            print(f"speaker-disjoint CV accuracy {summary['cv']['accuracy']:.3f} "
+                  + " ".join(f"{k}={v:.2f}" for k, v in summary["cv"]["per_class"].items()))
+    return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -188,7 +301,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(rsub, "fit", cmd_retarget_fit, "fit the marker -> servo map on sampled rig poses",
              "nsa retarget fit --rig config/rig.toml -o out/retarget.npz")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
-    p.add_argument("-o", "--output", required=True)
+    p.add_argument("-o", "--output", required=True, help="retarget file (.npz, with a .json beside it)")
+    p.add_argument("--samples", type=int, default=1500, help="sampled rig poses to fit on")
+    p.add_argument("--markers", help="a performer's marker file: aim the warp at their neutral face "
+                                     "and down-weight the markers the rig cannot follow")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     simp = sub.add_parser("sim", help="MuJoCo simulation: play")
@@ -198,21 +314,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("motion", help="motion file (.c3d, .csv marker file, or servo trajectory .csv)")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
     p.add_argument("--retarget", help="retarget file (default: fitted and cached)")
-    p.add_argument("--render", help="write an mp4 here")
+    p.add_argument("--neutral", choices=["median", "canonical"], default="median",
+                   help="the performer's neutral face for the warp: the take's per-marker median, "
+                        "or the canonical head-frame face")
+    p.add_argument("--render", help="write an mp4 here (plus _sheet.png and _servos.png beside it)")
     p.add_argument("--json", action="store_true")
 
     # [robot parser]
     p = _add(sub, "devices", cmd_devices, "list audio inputs and serial ports", "nsa devices")
     p.add_argument("--json", action="store_true")
-    p = _add(sub, "servo", cmd_servo, "scan, ping or calibrate the servo bus",
+    p = _add(sub, "servo", cmd_servo, "scan, ping or calibrate the servo bus (simulate: serve a simulated "
+             "chain of the rig's servos on a pty)",
              "nsa servo scan --port /dev/ttyUSB0")
-    p.add_argument("action", choices=["scan", "ping", "calibrate"])
+    p.add_argument("action", choices=["scan", "ping", "calibrate", "simulate"])
     p.add_argument("--port", help="serial port (default: from the rig file)")
     p.add_argument("--baud", type=int, help="baud rate (default: from the rig file)")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
     p.add_argument("--id", type=int, action="append", help="servo id (ping); may repeat")
+    p.add_argument("--reboot", action="store_true", help="ping: reboot the servos (clears hardware errors)")
     p.add_argument("--non-interactive", action="store_true",
-                   help="calibrate: record present positions without prompting")
+                   help="calibrate: record present positions as neutral without prompting")
+    p.add_argument("--write-eeprom", action="store_true",
+                   help="calibrate: also write position limits, Return Delay Time and Operating Mode to EEPROM")
+    p.add_argument("--output", help="calibrate: calibration file (default: <rig>.calibration.json beside it)")
+    p.add_argument("--duration", type=float, help="simulate: stop after this many seconds")
     p.add_argument("--json", action="store_true")
 
     # [live parser]
@@ -245,8 +370,11 @@ def build_parser() -> argparse.ArgumentParser:
     dsub = detect.add_subparsers(dest="detect_command", metavar="ACTION", required=True)
     p = _add(dsub, "train", cmd_detect_train, "train the action classifier on folder-per-label audio",
              "nsa detect train ../shared/data/nonverbal -o out/detector.npz")
-    p.add_argument("dir")
-    p.add_argument("-o", "--output", required=True)
+    p.add_argument("dir", help="folder with one sub-folder of clips per label")
+    p.add_argument("-o", "--output", required=True, help="classifier file (.npz + .json beside it)")
+    p.add_argument("--cv", type=int, default=5, help="speaker-disjoint CV folds (0: skip)")
+    p.add_argument("--md", help="write the CV table (per-class recall, confusion) here")
+    p.add_argument("--bank", help="also score this bank (or 'default') alone and fused, on the same folds")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "demo", cmd_demo, "the main job on embedded defaults (no mic or head needed)",
              "nsa demo --out out/demo")

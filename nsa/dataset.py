@@ -77,6 +77,17 @@ class TakeData:
         return int(self.markers.shape[0])
 
 
+def common_length(t_audio: int, t_motion: int, fps: float, tolerance_s: float = 0.1,
+                  path: str | Path | None = None, field: str | None = None) -> int:
+    """The frames audio and motion share; a difference above ``tolerance_s`` is an InputError
+    naming both lengths (a take cut short, or audio from another take)."""
+    if abs(t_audio - t_motion) > tolerance_s * fps:
+        raise InputError(f"audio covers {t_audio} frames ({t_audio / fps:.3f} s) but motion has "
+                         f"{t_motion} frames at {fps:g} fps; they differ by more than {tolerance_s} s",
+                         path=path, field=field)
+    return min(t_audio, t_motion)
+
+
 def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,
               max_gap_s: float = 0.25) -> TakeData:
     """Load, import and trim a take so audio and motion cover the same ``T`` frames.
@@ -89,13 +100,8 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     if motion.names != MARKER_NAMES:
         missing = [n for n in MARKER_NAMES if n not in motion.names]
         raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)
-    t_audio = frame_count(audio.samples.size, sr, fps)
-    t_motion = motion.n_frames
-    if abs(t_audio - t_motion) > tolerance_s * fps:
-        raise InputError(f"audio covers {t_audio} frames ({audio.duration:.3f} s) but motion has "
-                         f"{t_motion} frames at {fps:g} fps; they differ by more than {tolerance_s} s",
-                         path=record.motion, field=record.take_id)
-    n = min(t_audio, t_motion)
+    n = common_length(frame_count(audio.samples.size, sr, fps), motion.n_frames, fps, tolerance_s,
+                      path=record.motion, field=record.take_id)
     return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps))
 
 

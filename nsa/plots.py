@@ -49,11 +49,12 @@ def show_take(take: TakeData, prep: Preprocessor, out: str | Path, n_params: int
             a.set_xlabel("time (s)")
     for col, (ax_i, name) in enumerate(((0, "front (x, y)"), (2, "side (z, y)")), start=1):
         a = fig.add_subplot(grid[:, col])
-        for group, names in MARKER_GROUPS.items():
+        for g, (group, names) in enumerate(MARKER_GROUPS.items()):
             idx = [MARKER_INDEX[n] for n in names]
+            color = f"C{g}"
             for j in idx:
-                a.plot(X[:, j, ax_i], X[:, j, 1], lw=0.6, alpha=0.6)
-            a.scatter(prep.mean_face_[idx, ax_i], prep.mean_face_[idx, 1], s=12, label=group)
+                a.plot(X[:, j, ax_i], X[:, j, 1], lw=0.6, alpha=0.6, color=color)
+            a.scatter(prep.mean_face_[idx, ax_i], prep.mean_face_[idx, 1], s=12, label=group, color=color)
         a.set_aspect("equal")
         a.set_title(f"markers, {name}, mm")
         if col == 1:

@@ -50,6 +50,15 @@ def fit_warp(source_neutral: np.ndarray, target_neutral: np.ndarray) -> RBFInter
     return RBFInterpolator(src, dst, kernel="thin_plate_spline", degree=1)
 
 
+def estimate_neutral(frames: np.ndarray) -> np.ndarray:
+    """A performer's neutral face from aligned frames (T, 30, 3): the per-marker median.
+
+    Expressions are brief next to rest, so the median sits near rest; a take that never rests
+    (a whole-take yawn) biases it, and the performer's captured neutral is better when known.
+    """
+    return np.median(_check_markers(frames, "frames"), axis=0)
+
+
 def _check_markers(x: Any, field: str, single: bool = False) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     ok = a.shape == (N_MARKERS, 3) if single else a.ndim == 3 and a.shape[1:] == (N_MARKERS, 3)
@@ -71,7 +80,8 @@ class Retarget:
     def __init__(self, kernels: Sequence[str] = KERNELS, smoothings: Sequence[float] = (0.0, 1.0, 100.0, 1e4),
                  neighbors: Sequence[int | None] = (None, 128), variances: Sequence[float] = (0.999, 0.9999, 0.99999),
                  val_fraction: float = 0.2, val_noise_mm: float = 0.3, min_mobility_mm: float = 0.5,
-                 follow_ratio: float = 0.5, seed: int = 0):
+                 follow_ratio: float = 0.5, residual_scale_mm: float = 1.0, reweight_steps: int = 4,
+                 seed: int = 0):
         self.kernels = tuple(kernels)
         self.smoothings = tuple(float(s) for s in smoothings)
         self.neighbors = tuple(neighbors)
@@ -80,6 +90,8 @@ class Retarget:
         self.min_mobility_mm = min_mobility_mm
         self.variances = tuple(float(v) for v in variances)
         self.follow_ratio = follow_ratio
+        self.residual_scale_mm = residual_scale_mm
+        self.reweight_steps = reweight_steps
         self.seed = seed
 
     # --- fitting ------------------------------------------------------------------------------
@@ -235,20 +247,27 @@ class Retarget:
                                     smoothing=self.smoothing_, neighbors=self.neighbors_, degree=1)
 
     def _down_weight(self, frames: np.ndarray, fk: FK) -> None:
-        """Down-weight markers whose performer motion the rig cannot reproduce, then refit."""
+        """Down-weight markers whose performer motion the rig cannot reproduce (iteratively
+        reweighted: a miss first spreads over the markers a servo moves, and the reweighting
+        leaves it on the marker that caused it), refitting the map each time."""
         rig = self.warp(frames)
         motion = np.sqrt(((rig - self.rig_neutral_) ** 2).sum(axis=2).mean(axis=0))
+        base = self.weights_.copy()
+        for _ in range(self.reweight_steps):
+            achieved = np.stack([fk(qq) for qq in self.markers_to_servos(rig, space="rig")])
+            resid = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
+            # Cauchy weights: a marker the rig follows to a fraction of a mm keeps its weight,
+            # one it misses by several mm stops pulling the projection (and the servos) its way.
+            self.weights_ = base / (1.0 + (resid / self.residual_scale_mm) ** 2)
+            self._fit_map(select=False)
         achieved = np.stack([fk(qq) for qq in self.markers_to_servos(rig, space="rig")])
-        resid = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
-        ratio = resid / np.maximum(motion, 1e-6)
-        w = np.where(ratio > self.follow_ratio, self.follow_ratio / np.maximum(ratio, 1e-12), 1.0)
-        self.weights_ = self.weights_ * w
-        self.residual_mm_, self.motion_mm_ = resid, motion
-        self._fit_map(select=False)
+        self.residual_mm_ = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
+        self.motion_mm_ = motion
 
     # --- applying -----------------------------------------------------------------------------
     def warp(self, markers: np.ndarray) -> np.ndarray:
         """Performer-space markers (T, 30, 3) or (30, 3) mm -> rig marker space, same shape."""
+        self._check_fitted()
         a = np.asarray(markers, dtype=np.float64)
         single = a.ndim == 2
         a = _check_markers(a[None] if single else a, "markers")
@@ -260,6 +279,7 @@ class Retarget:
 
         ``space="source"``: performer's aligned head-frame markers (warped first); ``"rig"``: rig space.
         """
+        self._check_fitted()
         if space not in ("source", "rig"):
             raise InputError(f"expected 'source' or 'rig', got {space!r}", field="space")
         a = np.asarray(markers, dtype=np.float64)
@@ -355,7 +375,8 @@ class Retarget:
         meta = {"format": "nsa.retarget", "format_version": FORMAT_VERSION, "npz_sha256": digest,
                 "hyper": {k: getattr(self, k) for k in ("kernels", "smoothings", "neighbors", "val_fraction",
                                                          "val_noise_mm", "min_mobility_mm", "variances",
-                                                         "follow_ratio", "seed")},
+                                                         "follow_ratio", "residual_scale_mm", "reweight_steps",
+                                                         "seed")},
                 **{k: v for k, v in self.summary().items() if k not in ("markers",)},
                 "markers": self.marker_report()}
         write_text(meta_path, json.dumps(meta, indent=2))

@@ -7,12 +7,23 @@ under state sₜ's audio covariance; a transition between consecutive candidates
 times the squared Mahalanobis distance between their visual vectors, under the pooled covariance
 of all training visual vectors. Both are whitened once (``nsa.hmm.gauss``), so the search is a
 Euclidean one on arrays. The paper's "probabilities" are read as these costs (negative
-log-likelihoods up to scale), hence ``weight = 1`` for the paper's method.
+log-likelihoods up to scale), hence ``weight = 1`` for the paper's method (``PAPER``).
 
-``SynthOptions`` holds the variants: ``beam`` keeps only the best candidates by audio cost at each
-frame (exact when ``None``); ``context`` adds a causal audio delta ``aₜ − aₜ₋c`` to the costs;
-``smooth`` averages the output path over ±``smooth`` frames. ``PAPER`` is the paper's method
-(``avhmm``); ``plus_options()`` reads the measured improvement (``avhmm+``) from config/model.toml.
+``SynthOptions`` holds the variants, chosen by measurement for ``avhmm+`` (``plus_options()``,
+config/model.toml ``[synth.plus]``):
+
+- ``context`` w: the audio cost compares the ±w-frame audio neighbourhoods of the clip frame and
+  of the candidate (inside its own take), averaged over the 2w+1 offsets;
+- ``metric``: ``"state"`` whitens audio by the decoded state's covariance (the paper);
+  ``"zscore"`` standardises each MFCC by its training spread (full whitening amplifies the
+  low-variance, noisy cepstral directions);
+- ``scope``: ``"state"`` searches the decoded state's partition (the paper); ``"all"`` every
+  training frame of the model, ranked by audio cost;
+- ``beam``: keep only the best candidates by audio cost at each frame (exact when ``None``);
+- ``soft`` τ: instead of the single cheapest path, each frame outputs the average of its
+  candidates' visual vectors weighted by ``exp(−(M − min M)/τ)``, M being the cost of the cheapest
+  whole path through that candidate (min-marginals; τ → 0 is the Viterbi path);
+- ``smooth`` r: a Gaussian moving average of the output over ±r frames.
 """
 
 from __future__ import annotations
@@ -38,22 +49,34 @@ MODEL_CONFIG = CONFIG_DIR / "model.toml"
 
 @dataclass(frozen=True)
 class SynthOptions:
-    """How the low-level search weighs and prunes; the defaults are the paper's method."""
+    """How the low-level search weighs, prunes and renders; the defaults are the paper's method."""
 
     weight: float = 1.0
     beam: int | None = None
     context: int = 0
+    metric: str = "state"
+    scope: str = "state"
+    soft: float = 0.0
     smooth: int = 0
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.weight) and self.weight >= 0):
-            raise InputError(f"expected a finite weight >= 0, got {self.weight!r}", field="weight")
+        for name in ("weight", "soft"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise InputError(f"expected a finite number >= 0, got {v!r}", field=name)
         for name in ("context", "smooth"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise InputError(f"expected an integer >= 0, got {v!r}", field=name)
         if self.beam is not None and (not isinstance(self.beam, int) or self.beam < 1):
             raise InputError(f"expected a positive integer or none, got {self.beam!r}", field="beam")
+        if self.metric not in ("state", "zscore"):
+            raise InputError(f"expected 'state' or 'zscore', got {self.metric!r}", field="metric")
+        if self.scope not in ("state", "all"):
+            raise InputError(f"expected 'state' or 'all', got {self.scope!r}", field="scope")
+        if self.scope == "all" and self.metric == "state":
+            raise InputError("scope 'all' compares candidates of every state: use metric 'zscore'",
+                             field="metric")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -90,12 +113,21 @@ def plus_options(path: str | Path = MODEL_CONFIG) -> SynthOptions:
     return SynthOptions.from_dict(cfg, source="[synth.plus]")
 
 
-def context_features(A: np.ndarray, context: int) -> np.ndarray:
-    """``[aₜ, aₜ − aₜ₋c]`` per frame (causal, so online and offline agree); ``A`` itself if c = 0."""
-    if context == 0:
-        return A
-    past = np.concatenate([np.repeat(A[:1], min(context, len(A)), axis=0), A[:-context]])[:len(A)]
-    return np.hstack([A, A - past])
+def window_frames(A: np.ndarray, w: int) -> np.ndarray:
+    """``(T, 2w+1, D)``: frames t−w..t+w of each t, the clip's first/last frame repeated at its ends."""
+    if w == 0:
+        return A[:, None, :]
+    padded = np.concatenate([np.repeat(A[:1], w, 0), A, np.repeat(A[-1:], w, 0)])
+    return np.stack([padded[k:k + len(A)] for k in range(2 * w + 1)], axis=1)
+
+
+def take_neighbours(lengths: np.ndarray, w: int) -> np.ndarray:
+    """``(N, 2w+1)`` indices of each training frame's ±w neighbours, clamped inside its take."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    starts = np.repeat(np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+    ends = starts + np.repeat(lengths, lengths) - 1
+    i = np.arange(int(lengths.sum()))[:, None] + np.arange(-w, w + 1)[None, :]
+    return np.clip(i, starts[:, None], ends[:, None])
 
 
 def smoothing_weights(radius: int) -> np.ndarray:
@@ -120,6 +152,14 @@ def smooth_path(V: np.ndarray, radius: int) -> np.ndarray:
     return np.stack([_smooth_frame(V, j, w, radius) for j in range(len(V))])
 
 
+def soft_average(marginals: np.ndarray, visual: np.ndarray, tau: float) -> np.ndarray:
+    """Visual vectors averaged with weights ``exp(−(M − min M)/τ)`` (τ = 0: the cheapest one)."""
+    if tau == 0:
+        return visual[int(np.argmin(marginals))]
+    w = np.exp(-(marginals - marginals.min()) / tau)
+    return w @ visual / w.sum()
+
+
 class Synthesizer:
     """Audio features ``(T, D)`` → PCA parameters ``(T, d)`` → markers ``(T, 30, 3)`` mm.
 
@@ -132,74 +172,83 @@ class Synthesizer:
         self.model = model
         self.preprocessor = preprocessor
         self.options = options or PAPER
+        self._warned = False
         self._prepare()
 
     def _prepare(self) -> None:
         m, o = self.model, self.options
         V, A = m.train_visual_, m.train_audio_
-        starts = np.concatenate([[0], np.cumsum(m.lengths_)[:-1]])
-        F = np.concatenate([context_features(A[s:s + n], o.context)
-                            for s, n in zip(starts, m.lengths_)])
         v_cov = np.atleast_2d(np.cov(V, rowvar=False, bias=True))
         v_cov[np.diag_indices_from(v_cov)] += m.min_covar
         self._visual_white = gauss.whiten(V, gauss.cholesky(v_cov[None])[0])
+        self._mu, self._sd = A.mean(0), np.maximum(A.std(0), 1e-9)
+        # Each training frame's audio neighbourhood, (N, 2w+1, D), in the cost's own units.
+        win = (A if o.metric == "state" else (A - self._mu) / self._sd)[
+            take_neighbours(m.lengths_, o.context)]
+        groups = [np.arange(len(A))] if o.scope == "all" else \
+            [m.partition(k) for k in range(m.n_states)]
         self._idx, self._audio_white, self._chols = [], [], []
-        a_floor = m.audio_min_covar * np.maximum(F.var(0), 1e-12)
-        for k in range(m.n_states):
-            idx = m.partition(k)
-            if o.context == 0:
-                chol = m.audio_chols()[k]
-            else:
-                # The remap gives Gaussians over the raw features only; the delta part of the
-                # cost uses the covariance of the partition's own context features.
-                Fk = F[idx]
-                cov = np.atleast_2d(np.cov(Fk, rowvar=False, bias=True)) if len(idx) > 1 \
-                    else np.zeros((F.shape[1], F.shape[1]))
-                cov[np.diag_indices_from(cov)] += a_floor
-                chol = gauss.cholesky(cov[None])[0]
+        for k, idx in enumerate(groups):
+            chol = m.audio_chols()[k] if o.metric == "state" else None
             self._idx.append(idx)
             self._chols.append(chol)
-            self._audio_white.append(gauss.whiten(F[idx], chol))
+            self._audio_white.append(self._whiten(win[idx], chol))
         self._weights = smoothing_weights(o.smooth)
+
+    def _whiten(self, W: np.ndarray, chol: np.ndarray | None) -> np.ndarray:
+        """``(n, 2w+1, D)`` neighbourhoods → flat ``(n, (2w+1)·D)`` whitened, scaled by 1/√(2w+1)."""
+        n, k, D = W.shape
+        flat = W.reshape(n * k, D) if chol is None else gauss.whiten(W.reshape(n * k, D), chol)
+        return flat.reshape(n, k * D) / np.sqrt(k)
+
+    def clip_window(self, A: np.ndarray) -> np.ndarray:
+        """The clip's audio neighbourhoods ``(T, 2w+1, D)`` in the cost's units (before whitening)."""
+        if self.options.metric == "zscore":
+            A = (A - self._mu) / self._sd
+        return window_frames(A, self.options.context)
 
     # -- the two levels ------------------------------------------------------------------------
     def states(self, A: np.ndarray) -> np.ndarray:
         """High level: the audio HMM's Viterbi state path."""
         return self.model.decode(A)
 
-    def candidates(self, f_t: np.ndarray, state: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def candidates(self, win_t: np.ndarray, state: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Training frame indices, audio costs and whitened visual vectors of one frame's candidates."""
-        w = gauss.whiten(f_t[None], self._chols[state])[0]
-        cost = ((self._audio_white[state] - w) ** 2).sum(1)
-        idx = self._idx[state]
+        g = 0 if self.options.scope == "all" else state
+        w = self._whiten(win_t[None], self._chols[g])[0]
+        cost = ((self._audio_white[g] - w) ** 2).sum(1)
+        idx = self._idx[g]
         beam = self.options.beam
         if beam is not None and len(cost) > beam:
             keep = np.argpartition(cost, beam - 1)[:beam]
             idx, cost = idx[keep], cost[keep]
         return idx, cost, self._visual_white[idx]
 
-    def low_level(self, F: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """Low level: the training frame chosen at each frame, ``(T,)`` indices."""
-        cands = [self.candidates(F[t], int(s)) for t, s in enumerate(states)]
-        _, path = viterbi.candidate_viterbi([c[1] for c in cands], [c[2] for c in cands],
-                                            self.options.weight)
-        return np.array([c[0][i] for c, i in zip(cands, path)], dtype=np.intp)
+    def low_level(self, W: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Low level: the visual parameters chosen at each frame ``(T, d)`` (before smoothing)."""
+        cands = [self.candidates(W[t], int(s)) for t, s in enumerate(states)]
+        unary, vis = [c[1] for c in cands], [c[2] for c in cands]
+        Vtr = self.model.train_visual_
+        if self.options.soft == 0:
+            _, path = viterbi.candidate_viterbi(unary, vis, self.options.weight)
+            return Vtr[[c[0][i] for c, i in zip(cands, path)]]
+        M = viterbi.candidate_min_marginals(unary, vis, self.options.weight)
+        return np.stack([soft_average(m, Vtr[c[0]], self.options.soft) for m, c in zip(M, cands)])
 
-    def _warn_input(self, A: np.ndarray) -> None:
+    def warn_input(self, A: np.ndarray) -> None:
+        """Log (once per synthesiser) when most of a clip is far from every state's audio."""
         if len(A) == 0:
             log.warning("empty clip: synthesising 0 frames")
             return
-        lf = self.model.audio_log_frameprob(A)
-        # Frames farther than every state's audio Gaussian reaches (chi² 0.9999 quantile).
+        if self._warned:
+            return
         from scipy.stats import chi2
 
-        limit = chi2.ppf(0.9999, A.shape[1])
-        D = A.shape[1]
-        maha = -2.0 * lf.max(1) - D * np.log(2 * np.pi)
-        log_det_max = 2.0 * np.log(np.abs(np.diagonal(self.model.audio_chols(), axis1=1,
-                                                       axis2=2))).sum(1).max()
-        far = np.mean(maha - log_det_max > limit)
+        # A frame is "far" when no state's audio Gaussian would produce it once in a million.
+        d2 = gauss.mahalanobis_sq(A, self.model.audio_means_, self.model.audio_chols()).min(1)
+        far = float(np.mean(d2 > chi2.ppf(1.0 - 1e-6, A.shape[1])))
         if far > 0.5:
+            self._warned = True
             log.warning("%.0f%% of the clip's frames lie far outside the model's training audio; "
                         "the output is the nearest training motion, not a confident match",
                         100 * far)
@@ -207,11 +256,11 @@ class Synthesizer:
     def synthesize_params(self, A: np.ndarray) -> np.ndarray:
         """PCA parameters ``(T, d)`` synthesised from audio features ``(T, D)``."""
         A = self.model.check_audio(A)
-        self._warn_input(A)
+        self.warn_input(A)
         if len(A) == 0:
             return np.empty((0, self.model.n_visual_features_))
-        frames = self.low_level(context_features(A, self.options.context), self.states(A))
-        return smooth_path(self.model.train_visual_[frames], self.options.smooth)
+        V = self.low_level(self.clip_window(A), self.states(A))
+        return smooth_path(V, self.options.smooth)
 
     def state_means(self, A: np.ndarray) -> np.ndarray:
         """The paper's named inferior baseline: each frame rendered as its state's visual mean."""
@@ -234,9 +283,10 @@ class FixedLagSynthesizer:
     """Online two-level synthesis: ``push(aₜ)`` returns the markers of frame ``t − lag``.
 
     The lag is split between the high-level Viterbi (decides the state of frame t − L₁ from the
-    best partial path), the low-level one (decides the candidate L₂ frames after that) and the
-    output smoothing (radius r ≤ lag). Each level runs the offline kernels' own ``*_step``, so a
-    lag longer than the clip gives exactly the offline result once ``flush()`` is called.
+    best partial path; L₁ ≥ the audio context w, whose look-ahead it provides), the low-level
+    search (decides frame t − L₁ − L₂ from the candidates up to t − L₁) and the output smoothing
+    (radius r). Each level runs the offline kernels' own ``*_step``, so a lag longer than the clip
+    gives exactly the offline result once ``flush()`` is called.
     """
 
     def __init__(self, model: AVHMM, preprocessor: Any = None, lag: int = 12,
@@ -244,97 +294,116 @@ class FixedLagSynthesizer:
         if not isinstance(lag, (int, np.integer)) or lag < 0:
             raise InputError(f"expected an integer >= 0, got {lag!r}", field="lag")
         self.core = Synthesizer(model, preprocessor, options)
+        o = self.core.options
+        if lag < o.context + o.smooth:
+            raise InputError(f"lag {lag} is shorter than the options' look-ahead (context "
+                             f"{o.context} + smooth {o.smooth})", field="lag")
         self.lag = int(lag)
-        self.radius = min(self.core.options.smooth, self.lag)
-        self.lag_high = (self.lag - self.radius) // 2
+        self.radius = o.smooth
+        self.lag_high = max(o.context, (self.lag - self.radius) // 2)
         self.lag_low = self.lag - self.radius - self.lag_high
         self._log_start, self._log_trans = model.log_params()
         self.reset()
 
     def reset(self) -> None:
         """Forget the clip so far (a new utterance starts)."""
+        w = self.core.options.context
         self._n = 0
         self._delta: np.ndarray | None = None
         self._hbacks: collections.deque = collections.deque(maxlen=max(self.lag_high, 1))
-        self._hist: collections.deque = collections.deque(maxlen=max(self.core.options.context, 1))
-        self._pending: collections.deque = collections.deque()  # features awaiting a state
-        self._m = 0  # frames handed to the low level
+        self._audio: collections.deque = collections.deque(maxlen=2 * w + self.lag_high + 1)
+        self._first: np.ndarray | None = None
+        self._pending = 0  # frames waiting for their state (the newest lag_high ones)
         self._acc: np.ndarray | None = None
-        self._prev_vis: np.ndarray | None = None
-        self._lcands: collections.deque = collections.deque()  # (frame idx, backpointer)
+        self._low: collections.deque = collections.deque()  # (idx, back, unary, vis, acc)
         self._committed: list[np.ndarray] = []
         self._emitted = 0
+        self._low_count = 0
 
     # -- high level ----------------------------------------------------------------------------
-    def _features(self, a: np.ndarray) -> np.ndarray:
-        c = self.core.options.context
-        if c == 0:
-            return a
-        past = self._hist[0] if self._hist else a  # aₜ₋c, or a₀ before c frames have passed
-        self._hist.append(a)
-        return np.concatenate([a, a - past])
+    def _window(self, u: int, final: bool) -> np.ndarray:
+        """Audio neighbourhood of frame u from the buffer (first/last frame repeated at the ends)."""
+        w = self.core.options.context
+        newest = self._n - 1
+        oldest = newest - len(self._audio) + 1
+        rows = []
+        for j in range(u - w, u + w + 1):
+            j = min(max(j, 0), newest)
+            rows.append(self._audio[j - oldest] if j >= oldest else self._first)
+        return self.core.clip_window(np.asarray(rows))[w]
 
     def _push_high(self, a: np.ndarray) -> None:
         m = self.core.model
         lf = gauss.log_gaussian(a[None], m.audio_means_, m.audio_chols())[0]
         if self._delta is None:
             self._delta = self._log_start + lf
+            self._first = a
         else:
             self._delta, back = viterbi.viterbi_step(self._delta, self._log_trans, lf)
             self._hbacks.append(back)
-        self._pending.append(self._features(a))
+        self._audio.append(a)
         self._n += 1
-        if self.lag_high == 0 or self._n > self.lag_high:
+        self._pending += 1
+        if self._pending > self.lag_high:
             state = int(np.argmax(self._delta))
             for back in reversed(list(self._hbacks)[-self.lag_high:] if self.lag_high else []):
                 state = int(back[state])
-            self._push_low(self._pending.popleft(), state)
+            u = self._n - 1 - self.lag_high
+            self._pending -= 1
+            self._push_low(self._window(u, final=False), state)
 
     def _flush_high(self) -> None:
-        n = len(self._pending)
+        n = self._pending
         if n == 0:
             return
         backs = list(self._hbacks)[-(n - 1):] if n > 1 else []
         path = viterbi.backtrack(int(np.argmax(self._delta)), backs)
-        for s in path:
-            self._push_low(self._pending.popleft(), int(s))
+        for k, s in enumerate(path):
+            self._push_low(self._window(self._n - n + k, final=True), int(s))
+        self._pending = 0
 
     # -- low level -----------------------------------------------------------------------------
-    def _push_low(self, f: np.ndarray, state: int) -> None:
-        idx, cost, vis = self.core.candidates(f, state)
+    def _push_low(self, win: np.ndarray, state: int) -> None:
+        idx, cost, vis = self.core.candidates(win, state)
         if self._acc is None:
             self._acc, back = np.asarray(cost, dtype=float), None
         else:
-            self._acc, back = viterbi.candidate_step(self._acc, self._prev_vis, cost, vis,
+            self._acc, back = viterbi.candidate_step(self._acc, self._low[-1][3], cost, vis,
                                                      self.core.options.weight)
-        self._prev_vis = vis
-        self._lcands.append((idx, back))
-        self._m += 1
-        if len(self._lcands) > self.lag_low:
-            i = int(np.argmin(self._acc))
-            items = list(self._lcands)
-            for idx_k, back_k in reversed(items[1:]):
-                i = int(back_k[i])
-            self._commit(items[0][0][i])
-            self._lcands.popleft()
+        self._low.append((idx, back, cost, vis, self._acc))
+        if len(self._low) > self.lag_low:
+            self._commit_low(1)
+
+    def _decide(self, n: int) -> list[np.ndarray]:
+        """Visual vectors of the oldest ``n`` frames in the low-level window, given all of it."""
+        o, items = self.core.options, list(self._low)
+        Vtr = self.core.model.train_visual_
+        if o.soft == 0:
+            i = int(np.argmin(items[-1][4]))
+            chosen = [items[-1][0][i]]
+            for k in range(len(items) - 1, 0, -1):
+                i = int(items[k][1][i])
+                chosen.append(items[k - 1][0][i])
+            return [Vtr[f] for f in reversed(chosen)][:n]
+        beta = np.zeros(len(items[-1][2]))
+        out = [soft_average(items[-1][4], Vtr[items[-1][0]], o.soft)]
+        for k in range(len(items) - 2, -1, -1):
+            nxt = items[k + 1]
+            beta = viterbi.candidate_step(nxt[2] + beta, nxt[3], np.zeros(len(items[k][2])),
+                                          items[k][3], o.weight)[0]
+            out.append(soft_average(items[k][4] + beta, Vtr[items[k][0]], o.soft))
+        return list(reversed(out))[:n]
+
+    def _commit_low(self, n: int) -> None:
+        for v in self._decide(n):
+            self._committed.append(v)
+            self._low.popleft()
 
     def _flush_low(self) -> None:
-        if not self._lcands:
-            return
-        items = list(self._lcands)
-        i = int(np.argmin(self._acc))
-        chosen = [items[-1][0][i]]
-        for k in range(len(items) - 1, 0, -1):
-            i = int(items[k][1][i])
-            chosen.append(items[k - 1][0][i])
-        for frame in reversed(chosen):
-            self._commit(frame)
-        self._lcands.clear()
+        if self._low:
+            self._commit_low(len(self._low))
 
     # -- smoothing and output ------------------------------------------------------------------
-    def _commit(self, frame: int) -> None:
-        self._committed.append(self.core.model.train_visual_[frame])
-
     def _ready(self, final: bool) -> list[np.ndarray]:
         out, r, n = [], self.radius, len(self._committed)
         while self._emitted < n and (final or self._emitted + r < n):
@@ -344,8 +413,8 @@ class FixedLagSynthesizer:
             out.append(_smooth_frame(window, j - lo, self.core._weights, r) if r else window[j - lo])
             self._emitted += 1
         # Frames older than the smoothing window are no longer needed.
-        drop = max(0, self._emitted - r)
-        if drop > 0 and final is False and drop > 4 * (r + 1):
+        drop = self._emitted - r
+        if not final and drop > 4 * (r + 1):
             del self._committed[:drop]
             self._emitted -= drop
         return out
@@ -368,8 +437,7 @@ class FixedLagSynthesizer:
         self._flush_high()
         self._flush_low()
         ready = self._ready(final=True)
-        d = self.core.model.n_visual_features_
-        out = np.asarray(ready).reshape(len(ready), d)
+        out = np.asarray(ready).reshape(len(ready), self.core.model.n_visual_features_)
         self.reset()
         return out
 

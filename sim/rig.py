@@ -1,9 +1,11 @@
 """The face rig's model: loading and checking it against config/rig.toml, forward kinematics
 of the 30 marker sites, pose sampling, and the default fitted retarget.
 
-Units: MuJoCo works in metres; everything leaving this module is in millimetres of the head
-(skull body) frame -- x forward out of the face, y to the performer's left, z up -- the frame the
-aligned performer markers live in. ``MM_PER_M`` is the one conversion, applied in ``_head_sites``.
+Units and axes: the MJCF is in metres with the skull body's axes x forward (out of the face),
+y to the performer's left, z up (MuJoCo's z-up world). Everything leaving this module is in the
+project's head frame (docs/ARCHITECTURE.md): millimetres, x to the performer's left, y up, z out
+of the face. ``_head_sites`` is the one place that converts (``MM_PER_M`` and ``HEAD_FROM_MJ``);
+``mj_from_head`` is its inverse for drawing markers.
 Site names are ``site_<MARKER>`` for every name of ``nsa.markers.MARKER_NAMES``.
 """
 
@@ -25,6 +27,9 @@ from sim.errors import RigModelError
 log = logging.getLogger(__name__)
 
 MM_PER_M = 1000.0
+# Column order taking skull-body axes (forward, left, up) to head-frame axes (left, up, forward).
+HEAD_FROM_MJ = [1, 2, 0]
+MJ_FROM_HEAD = [2, 0, 1]
 ASSET_DIR = Path(__file__).resolve().parent / "assets" / "face_rig"
 SCENE_XML = ASSET_DIR / "scene.xml"
 RIG_XML = ASSET_DIR / "face_rig.xml"
@@ -157,13 +162,27 @@ class FaceRig:
 
 def _head_sites(data: mujoco.MjData, site_ids: np.ndarray, head_id: int) -> np.ndarray:
     rot = data.xmat[head_id].reshape(3, 3)
-    return (data.site_xpos[site_ids] - data.xpos[head_id]) @ rot * MM_PER_M
+    local = (data.site_xpos[site_ids] - data.xpos[head_id]) @ rot
+    return local[:, HEAD_FROM_MJ] * MM_PER_M
+
+
+def mj_from_head(points_mm: np.ndarray, data: mujoco.MjData, head_id: int) -> np.ndarray:
+    """Head-frame points (..., 3) mm -> world positions (..., 3) m for the pose in ``data``."""
+    local = np.asarray(points_mm)[..., MJ_FROM_HEAD] / MM_PER_M
+    return data.xpos[head_id] + local @ data.xmat[head_id].reshape(3, 3).T
 
 
 def fit_retarget(rig: FaceRig, *, n_samples: int = 1500, seed: int = 0,
                  source_neutral: np.ndarray | None = None, source_frames: np.ndarray | None = None,
                  **hyper: object) -> Retarget:
-    """Fit a ``Retarget`` on ``n_samples`` sampled poses of ``rig`` (FK passed in as arrays)."""
+    """Fit a ``Retarget`` on ``n_samples`` sampled poses of ``rig`` (FK passed in as arrays).
+
+    ``source_neutral`` defaults to the canonical head-frame face (``nsa.prep.headframe``).
+    """
+    from nsa.prep.headframe import CANONICAL_FACE
+
+    if source_neutral is None:
+        source_neutral = CANONICAL_FACE
     rng = np.random.default_rng(seed)
     q = rig.sample_poses(n_samples, rng)
     sites = rig.fk(q)

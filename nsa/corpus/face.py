@@ -1,8 +1,8 @@
 """Marker kinematics of a synthetic face: a neutral face per performer, action units that
 move it, rigid head motion, and what an optical capture system adds (noise, dropouts).
 
-Head frame (mm): x towards the performer's left, y up, z out of the face; origin near the
-centre of the head. The forehead and nose markers (nsa.markers.RIGID_MARKERS) never move with
+Coordinates are the canonical head frame of nsa.prep.headframe (mm; x to the performer's
+left, y up, z out of the face). The forehead and nose markers (nsa.markers.RIGID_MARKERS) never move with
 an action unit: they ride on the skull, which is what alignment relies on.
 """
 
@@ -13,36 +13,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nsa.markers import MARKER_INDEX, MARKER_NAMES, N_MARKERS
+from nsa.prep.headframe import CANONICAL_FACE
 
 if TYPE_CHECKING:
     from nsa.corpus.performer import Performer
-
-# An average adult neutral face (mm). Left markers at +x; the right side mirrors them.
-_HALF: dict[str, tuple[float, float, float]] = {
-    "FH_L": (34, 76, 86), "FH_C": (0, 82, 96),
-    "NB": (0, 36, 99), "NT": (0, 2, 120),
-    "BR_IN_L": (14, 49, 97), "BR_MID_L": (31, 53, 92), "BR_OUT_L": (47, 47, 78),
-    "LID_UP_L": (32, 37, 90), "LID_LO_L": (32, 25, 89),
-    "CHK_L": (45, 6, 84), "NL_L": (24, -14, 97),
-    "UL_C": (0, -24, 109), "UL_L": (11, -26, 105),
-    "LL_C": (0, -37, 106), "LL_L": (11, -35, 102),
-    "MC_L": (24, -31, 97),
-    "CHIN": (0, -70, 99), "JAW_L": (48, -49, 66),
-}
-
-
-def _template() -> np.ndarray:
-    out = np.zeros((N_MARKERS, 3))
-    for name in MARKER_NAMES:
-        if name in _HALF:
-            out[MARKER_INDEX[name]] = _HALF[name]
-        else:
-            x, y, z = _HALF[name[:-1] + "L"]
-            out[MARKER_INDEX[name]] = (-x, y, z)
-    return out
-
-
-TEMPLATE = _template()
 
 AU_NAMES: tuple[str, ...] = (
     "jaw_open", "lip_corner_pull", "lip_corner_depress", "lip_stretch", "upper_lip_raise",
@@ -104,7 +78,7 @@ class FaceModel:
         scale = perf.head_scale * np.asarray(perf.dims)
         shape = rng.normal(0.0, 1.5, (N_MARKERS, 3))
         shape[[MARKER_INDEX[n] for n in ("FH_C", "NB", "NT", "UL_C", "LL_C", "CHIN")], 0] = 0.0
-        self.neutral = TEMPLATE * scale + shape
+        self.neutral = CANONICAL_FACE * scale + shape
         gains = dict(zip(AU_NAMES, perf.au_gain))
         self.basis = {}
         for name, base in AU_BASE.items():

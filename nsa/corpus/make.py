@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -29,7 +30,7 @@ from nsa.paths import cache_dir
 log = logging.getLogger(__name__)
 
 # Bump whenever generated data would change: default_corpus() keys its cache on it.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -114,11 +115,18 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
                  for p in range(performers) for a in actions for k in range(1, takes + 1)]
         n_workers = workers if workers is not None else (min(os.cpu_count() or 1, 4) if len(specs) >= 16 else 1)
         jobs = [(s, str(tmp)) for s in specs]
-        if n_workers > 1:
-            with ProcessPoolExecutor(n_workers) as ex:
-                results = list(ex.map(_write_take, jobs, chunksize=4))
-        else:
-            results = [_write_take(j) for j in jobs]
+        step = max(1, len(jobs) // 10)
+        results = []
+        with contextlib.ExitStack() as stack:
+            if n_workers > 1:
+                ex = stack.enter_context(ProcessPoolExecutor(n_workers))
+                produced = ex.map(_write_take, jobs, chunksize=4)
+            else:
+                produced = map(_write_take, jobs)
+            for i, res in enumerate(produced, 1):
+                results.append(res)
+                if i % step == 0 and i < len(jobs):
+                    log.info("corpus: %d/%d takes (%.0f s)", i, len(jobs), time.perf_counter() - started)
         records = [r for r, _ in results]
         write_manifest(tmp, records)
         meta = {

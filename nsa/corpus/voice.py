@@ -2,7 +2,7 @@
 
 Source: a Rosenberg glottal pulse train on the script's f0 contour with cycle-to-cycle jitter
 and shimmer, aspiration noise (breathy voicing pulsed by the glottis, and 'h'), ingressive
-inhalation noise, and a broadband frication burst (sneeze). Filter: a cascade of four formant
+inhalation noise, and a broadband frication burst (sneeze). Filter: a cascade of five formant
 resonators whose F1/F2 follow jaw opening, lip spreading and rounding, scaled by the
 performer's vocal-tract length, updated every ``BLOCK`` samples.
 """
@@ -15,25 +15,26 @@ from scipy.signal import butter, sosfilt
 from nsa.corpus.actions import CTRL_RATE, Script
 from nsa.corpus.performer import Performer
 
-BLOCK = 240  # samples per formant update (5 ms at 48 kHz)
+BLOCK = 480  # samples per formant update (10 ms at 48 kHz)
 NOISE_FLOOR = 3e-4  # room + preamp noise, RMS of full scale (about -70 dBFS)
 
 
 def formants(jaw: np.ndarray, spread: np.ndarray, rnd: np.ndarray, depress: np.ndarray,
              vtl_cm: float) -> np.ndarray:
-    """(n, 4) formant frequencies (Hz) of a vocal tract of length ``vtl_cm``."""
+    """(n, 5) formant frequencies (Hz) of a vocal tract of length ``vtl_cm``."""
     k = 17.0 / vtl_cm
     f1 = 280 + 520 * jaw + 80 * spread - 60 * rnd - 40 * depress
     f2 = 1150 + 650 * spread - 500 * rnd + 150 * jaw - 100 * depress
     f3 = 2450 + 150 * spread - 250 * rnd
     f4 = np.full_like(f1, 3400.0)
-    f = np.stack([f1, f2, f3, f4], axis=1) * k
+    f5 = np.full_like(f1, 4400.0)
+    f = np.stack([f1, f2, f3, f4, f5], axis=1) * k
     f[:, 1] = np.maximum(f[:, 1], f[:, 0] + 250)
     return f
 
 
 def _resonators(freqs: np.ndarray, bws: np.ndarray, sr: int) -> np.ndarray:
-    """(n, 4, 6) second-order sections with unit gain at DC (Klatt resonators)."""
+    """(n, 5, 6) second-order sections with unit gain at DC (Klatt resonators)."""
     r = np.exp(-np.pi * bws / sr)
     c = 2 * r * np.cos(2 * np.pi * freqs / sr)
     sos = np.zeros(freqs.shape + (6,))
@@ -83,13 +84,19 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     spread = np.clip(0.7 * g("lip_corner_pull") + 0.8 * g("lip_stretch"), 0, 1)
     f = formants(g("jaw_open").clip(0, 1), spread, g("lip_round").clip(0, 1),
                  g("lip_corner_depress").clip(0, 1), perf.vtl_cm)
-    bw = np.array([70.0, 90.0, 140.0, 220.0]) * (1 + perf.breathiness)
+    bw = np.array([70.0, 90.0, 140.0, 220.0, 350.0]) * (1 + perf.breathiness)
     sos = _resonators(f, np.broadcast_to(bw, f.shape), sr)
     out = np.empty(n_samples)
-    zi = np.zeros((4, 2))
+    zi = np.zeros((f.shape[1], 2))
     for b in range(nb):
         sl = slice(b * BLOCK, min(n_samples, (b + 1) * BLOCK))
+        if not excitation[sl].any() and np.abs(zi).max() < 1e-9:
+            out[sl] = 0.0  # silence in, silence out: skip the filter call (most of the cost)
+            continue
         out[sl], zi = sosfilt(sos[b], excitation[sl], zi=zi)
+    # The poles above F5 that a five-formant cascade leaves out (Klatt's higher-pole correction),
+    # crudely: a little of the excitation above 4 kHz in parallel.
+    out += 0.08 * sosfilt(butter(2, 4000, "highpass", fs=sr, output="sos"), excitation)
     bp = butter(2, [1500, 9000], "bandpass", fs=sr, output="sos")
     out += at["frication"] * sosfilt(bp, rng.standard_normal(n_samples)) * 0.9
     out *= 0.25 * perf.loudness * rng.uniform(0.8, 1.25)

@@ -8,7 +8,6 @@ same arithmetic one frame at a time as the offline one does over a whole clip.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
 
 def viterbi_step(delta_prev: np.ndarray, log_transmat: np.ndarray,
@@ -46,14 +45,28 @@ def viterbi(log_startprob: np.ndarray, log_transmat: np.ndarray,
 
 def forward_logprob(log_startprob: np.ndarray, log_transmat: np.ndarray,
                     log_frameprob: np.ndarray) -> float:
-    """``log p(X)`` by the forward algorithm in log space (sum over all state paths)."""
+    """``log p(X)`` by the forward algorithm (sum over all state paths).
+
+    Scaled in the probability domain: each frame's likelihoods are divided by their maximum and
+    alpha is renormalised, the logs of both scales accumulating; one matrix product per frame.
+    """
     T = log_frameprob.shape[0]
     if T == 0:
         return 0.0
-    alpha = log_startprob + log_frameprob[0]
-    for t in range(1, T):
-        alpha = logsumexp(alpha[:, None] + log_transmat, axis=0) + log_frameprob[t]
-    return float(logsumexp(alpha))
+    trans = np.exp(log_transmat)
+    shift = log_frameprob.max(axis=1)
+    frame = np.exp(log_frameprob - shift[:, None])
+    alpha = np.exp(log_startprob) * frame[0]
+    total = float(shift.sum())
+    for t in range(T):
+        if t:
+            alpha = (alpha @ trans) * frame[t]
+        c = alpha.sum()
+        if c <= 0.0:  # every path is impossible
+            return float("-inf")
+        total += float(np.log(c))
+        alpha = alpha / c
+    return total
 
 
 def sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -67,11 +80,15 @@ def candidate_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarr
     """One min-sum step over candidates: ``(acc_t (P_t,), backpointer_t (P_t,))``.
 
     ``vis_*`` are whitened visual vectors, so ``weight * ||v_i - v_j||²`` is the (weighted,
-    squared) Mahalanobis transition cost; ``unary_t`` is each candidate's audio cost.
+    squared) Mahalanobis transition cost; ``unary_t`` is each candidate's audio cost. The term
+    ``||v_j||²`` of the current candidate does not change which predecessor is best, so the
+    search is one matrix product and a row-wise argmin; it is added back afterwards.
     """
-    scores = acc_prev[:, None] + weight * sq_dists(vis_prev, vis_t)
-    back = np.argmin(scores, axis=0)
-    return scores[back, np.arange(scores.shape[1])] + unary_t, back
+    S = (acc_prev + weight * np.einsum("ij,ij->i", vis_prev, vis_prev))[None, :] \
+        - (2.0 * weight) * (vis_t @ vis_prev.T)
+    back = np.argmin(S, axis=1)
+    best = S[np.arange(len(back)), back] + weight * np.einsum("ij,ij->i", vis_t, vis_t)
+    return best + unary_t, back
 
 
 def candidate_viterbi(unary: list[np.ndarray], visual: list[np.ndarray],
@@ -92,3 +109,26 @@ def candidate_viterbi(unary: list[np.ndarray], visual: list[np.ndarray],
         backs.append(back)
     last = int(np.argmin(acc))
     return float(acc[last]), backtrack(last, backs)
+
+
+def candidate_min_marginals(unary: list[np.ndarray], visual: list[np.ndarray],
+                            weight: float = 1.0) -> list[np.ndarray]:
+    """For every frame and candidate, the cost of the cheapest whole path through it.
+
+    A forward and a backward min-sum pass of ``candidate_step``; the minimum of every frame's
+    marginals is the Viterbi cost, attained at the Viterbi path's candidate.
+    """
+    T = len(unary)
+    if T == 0:
+        return []
+    fwd = [np.asarray(unary[0], dtype=float)]
+    for t in range(1, T):
+        fwd.append(candidate_step(fwd[-1], visual[t - 1], unary[t], visual[t], weight)[0])
+    out = [None] * T
+    beta = np.zeros(len(unary[-1]))
+    out[-1] = fwd[-1]
+    for t in range(T - 2, -1, -1):
+        beta = candidate_step(unary[t + 1] + beta, visual[t + 1], np.zeros(len(unary[t])),
+                              visual[t], weight)[0]
+        out[t] = fwd[t] + beta
+    return out

@@ -417,15 +417,25 @@ def resample_frames(x: np.ndarray, fps_from: float, fps_to: float) -> np.ndarray
     """Resample a (T, ...) array along time with scipy's polyphase filter.
 
     Frame k of the output is at time k / fps_to; frames past the last input time are dropped.
-    The signal is padded by linear extrapolation so the ends do not ring towards zero.
+    Each end is extended by its odd reflection (which continues the position and its slope), so
+    the filter does not ring towards zero or bend the trajectory at the ends.
     """
     if abs(fps_from - fps_to) < 1e-9:
         return np.asarray(x, dtype=np.float64)
     ratio = Fraction(fps_to / fps_from).limit_denominator(1000)
-    n_out = int(np.floor((x.shape[0] - 1) * fps_to / fps_from + 1e-9)) + 1
-    flat = np.asarray(x, dtype=np.float64).reshape(x.shape[0], -1)
-    y = resample_poly(flat, ratio.numerator, ratio.denominator, axis=0, padtype="line")
-    return y[:n_out].reshape((n_out,) + x.shape[1:])
+    up, down = ratio.numerator, ratio.denominator
+    n = x.shape[0]
+    if n < 2:
+        raise InputError(f"need at least 2 frames to resample, got {n}")
+    n_out = int(np.floor((n - 1) * fps_to / fps_from + 1e-9)) + 1
+    flat = np.asarray(x, dtype=np.float64).reshape(n, -1)
+    pad = min(n - 1, 10 * max(up, down))
+    pad = (pad // down) * down  # whole output frames, so the crop below lands on k / fps_to
+    if pad:
+        flat = np.concatenate([2 * flat[:1] - flat[pad:0:-1], flat, 2 * flat[-1:] - flat[-2:-pad - 2:-1]])
+    y = resample_poly(flat, up, down, axis=0, padtype="line")
+    skip = pad * up // down
+    return y[skip: skip + n_out].reshape((n_out,) + x.shape[1:])
 
 
 def load_markers(path: str | Path, fps: float = 60, units: str | None = None,

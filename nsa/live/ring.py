@@ -10,6 +10,9 @@ copy, the consumer publishes ``_read`` after its copy.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
 import numpy as np
 
 
@@ -20,11 +23,18 @@ class RingBuffer:
     ``dropped_samples``): a partial block would splice two unrelated moments of audio together.
     """
 
-    def __init__(self, capacity: int):
+    def __init__(self, capacity: int, *, clock: Callable[[], float] = time.perf_counter,
+                 n_stamps: int = 256):
         if capacity < 1:
             raise ValueError(f"ring capacity: expected >= 1 sample, got {capacity}")
         self.capacity = int(capacity)
         self._buf = np.zeros(self.capacity, dtype=np.float32)
+        # Arrival stamps of the last ``n_stamps`` blocks (end sample, clock time), for latency
+        # measured from a block's arrival; preallocated like the samples.
+        self._clock = clock
+        self._stamp_end = np.full(n_stamps, -1, dtype=np.int64)
+        self._stamp_time = np.zeros(n_stamps, dtype=np.float64)
+        self._n_blocks = 0
         self._write = 0   # total samples ever written (producer-owned)
         self._read = 0    # total samples ever read (consumer-owned)
         self.overflows = 0
@@ -48,6 +58,10 @@ class RingBuffer:
         if first < n:
             self._buf[:n - first] = block[first:]
         self._write = w + n
+        k = self._n_blocks % self._stamp_end.shape[0]
+        self._stamp_end[k] = w + n
+        self._stamp_time[k] = self._clock()
+        self._n_blocks += 1
         return True
 
     def note_status(self, status: object) -> None:
@@ -71,6 +85,18 @@ class RingBuffer:
             out[first:n] = self._buf[:n - first]
         self._read = r + n
         return n
+
+    def arrival_time(self, sample: int) -> float:
+        """Clock time at which sample number ``sample`` (counted from the start) was written;
+        NaN if its block is older than the stamps kept."""
+        after = self._stamp_end > sample
+        if not after.any():
+            return float("nan")
+        return float(self._stamp_time[after].min())
+
+    @property
+    def samples_read(self) -> int:
+        return self._read
 
     def stats(self) -> dict[str, int]:
         return {"capacity": self.capacity, "written": self._write, "read": self._read,

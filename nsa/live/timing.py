@@ -13,7 +13,6 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-_SPIN_S = 0.0005
 
 
 class CycleTimer:
@@ -21,16 +20,18 @@ class CycleTimer:
 
     After an overrun the schedule is re-anchored at now (no burst of catch-up cycles, which
     would send the servos a volley of stale targets). ``clock`` and ``sleep`` are injectable
-    for tests and for a simulated clock.
+    for tests and for a simulated clock (pass ``spin_s=0`` with a clock that only ``sleep``
+    advances).
     """
 
     def __init__(self, period_s: float, *, clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0005):
         if not period_s > 0:
             raise ValueError(f"cycle period: expected > 0 s, got {period_s}")
         self.period_s = float(period_s)
         self._clock = clock
         self._sleep = sleep
+        self._spin_s = spin_s
         self._next: float | None = None
         self.cycles = 0
         self.overruns = 0
@@ -55,9 +56,9 @@ class CycleTimer:
             self._next = now + self.period_s
             return False
         remaining = self._next - now
-        if remaining > _SPIN_S:
-            self._sleep(remaining - _SPIN_S)
-        while self._clock() < self._next:
+        if remaining > self._spin_s:
+            self._sleep(remaining - self._spin_s)
+        while self._spin_s and self._clock() < self._next:
             pass
         self._next += self.period_s
         return True

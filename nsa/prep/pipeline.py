@@ -15,7 +15,8 @@ import numpy as np
 
 from nsa.errors import InputError, ModelFileError
 from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
-from nsa.prep.align import Similarity, align_to_reference, procrustes_mean
+from nsa.prep.align import Similarity, align_to_reference, procrustes_mean, umeyama
+from nsa.prep.headframe import CANONICAL_FACE
 from nsa.prep.identity import identity_offsets, identity_residual
 from nsa.prep.pca import PCA
 
@@ -73,7 +74,11 @@ class Preprocessor:
         ref_frames = np.concatenate(by_perf[ref])
         self.reference_ = ref
         self.rigid_idx_ = np.asarray(rig)
-        self.ref_shape_ = procrustes_mean(ref_frames[:, rig])
+        # The reference's mean skull, placed rigidly on the canonical face so that aligned
+        # markers are in the head frame of nsa.prep.headframe whatever the capture's axes.
+        mean_skull = procrustes_mean(ref_frames[:, rig])
+        s, R, t = umeyama(mean_skull, CANONICAL_FACE[rig], with_scale=False)
+        self.ref_shape_ = mean_skull @ R.T + t
         aligned: dict[str, np.ndarray] = {}
         residuals = []
         for p, xs in by_perf.items():

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from nsa.errors import InputError
-from nsa.synth import FixedLagSynthesizer, SynthOptions, Synthesizer, context_features, smooth_path
+from nsa.synth import (FixedLagSynthesizer, SynthOptions, Synthesizer, smooth_path, take_neighbours,
+                       window_frames)
 
-PLUS = SynthOptions(context=2, smooth=2, beam=40)
+PLUS = SynthOptions(context=3, metric="zscore", scope="all", soft=2.0, smooth=2, beam=40)
+HARD_PLUS = SynthOptions(context=2, metric="state", scope="state", smooth=1, beam=30, weight=0.5)
 
 
 def rms(a, b):
@@ -37,7 +39,7 @@ def test_held_out_take_beats_mean_face_and_stays_in_training_frames(chain_data, 
     assert all(tuple(v) in train for v in out)
 
 
-@pytest.mark.parametrize("options", [SynthOptions(), PLUS], ids=["paper", "plus"])
+@pytest.mark.parametrize("options", [SynthOptions(), PLUS, HARD_PLUS], ids=["paper", "plus", "hard"])
 def test_fixed_lag_longer_than_the_clip_is_the_offline_result(chain_data, chain_model, options):
     A = chain_data[2][1][1][:120]
     offline = Synthesizer(chain_model, options=options).synthesize_params(A)
@@ -46,12 +48,13 @@ def test_fixed_lag_longer_than_the_clip_is_the_offline_result(chain_data, chain_
     np.testing.assert_allclose(online.flush_params(), offline, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("options", [SynthOptions(), PLUS], ids=["paper", "plus"])
+@pytest.mark.parametrize("options", [SynthOptions(), PLUS, HARD_PLUS], ids=["paper", "plus", "hard"])
 def test_fixed_lag_emits_frame_t_minus_lag_and_converges_with_lag(chain_data, chain_model, options):
     V, A, _ = chain_data[2][1]
     offline = Synthesizer(chain_model, options=options).synthesize_params(A)
     gaps = {}
-    for lag in (0, 4, 16, 64):
+    shortest = options.context + options.smooth
+    for lag in (shortest, shortest + 4, 16, 64):
         fl = FixedLagSynthesizer(chain_model, lag=lag, options=options)
         outs = [fl.push_params(a) for a in A]
         assert all(o is None for o in outs[:lag]) and all(o is not None for o in outs[lag:])
@@ -59,7 +62,7 @@ def test_fixed_lag_emits_frame_t_minus_lag_and_converges_with_lag(chain_data, ch
         assert got.shape == offline.shape
         gaps[lag] = rms(got, offline)
     print("fixed-lag RMS gap to offline by lag:", gaps)
-    assert gaps[64] <= gaps[0] and gaps[64] < 0.05 * rms(V, 0 * V)
+    assert gaps[64] <= gaps[shortest] and gaps[64] < 0.05 * rms(V, 0 * V)
 
 
 def test_unpruned_beam_is_exact_and_a_beam_costs_little(chain_data, chain_model):
@@ -78,13 +81,22 @@ def test_state_means_baseline_uses_the_state_path(chain_data, chain_model):
     np.testing.assert_array_equal(syn.state_means(A), chain_model.means_[chain_model.decode(A)])
 
 
-def test_context_features_are_causal_deltas(rng):
+def test_audio_neighbourhoods_stay_inside_clip_and_take(rng):
     A = rng.normal(size=(6, 2))
-    F = context_features(A, 2)
-    np.testing.assert_array_equal(F[:, :2], A)
-    np.testing.assert_array_equal(F[3, 2:], A[3] - A[1])
-    np.testing.assert_array_equal(F[1, 2:], A[1] - A[0])
-    np.testing.assert_array_equal(context_features(A[:1], 5)[:, 2:], 0 * A[:1])
+    W = window_frames(A, 2)
+    assert W.shape == (6, 5, 2)
+    np.testing.assert_array_equal(W[3], A[1:6])
+    np.testing.assert_array_equal(W[0], A[[0, 0, 0, 1, 2]])
+    nb = take_neighbours(np.array([3, 4]), 1)
+    np.testing.assert_array_equal(nb, [[0, 0, 1], [0, 1, 2], [1, 2, 2],
+                                       [3, 3, 4], [3, 4, 5], [4, 5, 6], [5, 6, 6]])
+
+
+def test_soft_output_tends_to_the_viterbi_path(chain_data, chain_model):
+    A = chain_data[2][0][1]
+    hard = Synthesizer(chain_model).synthesize_params(A)
+    soft = Synthesizer(chain_model, options=SynthOptions(soft=1e-9)).synthesize_params(A)
+    np.testing.assert_allclose(soft, hard, atol=1e-9)
 
 
 def test_smoothing_keeps_constants_and_shrinks_jitter(rng):
@@ -104,7 +116,7 @@ def test_awkward_clips_give_bounded_finite_output(chain_model, kind, caplog):
             out = Synthesizer(m, options=opts).synthesize_params(A)
             assert out.shape == (len(A), 5) and np.isfinite(out).all()
             assert ((out >= lo - 1e-9) & (out <= hi + 1e-9)).all()
-            fl = FixedLagSynthesizer(m, lag=3, options=opts)
+            fl = FixedLagSynthesizer(m, lag=8, options=opts)
             got = [o for a in A if (o := fl.push_params(a)) is not None]
             assert len(got) + len(fl.flush_params()) == len(A)
     if kind in ("empty", "far outside"):
@@ -118,6 +130,10 @@ def test_bad_options_and_audio_are_clear_errors(chain_model):
         SynthOptions(beam=0)
     with pytest.raises(InputError, match="lag"):
         FixedLagSynthesizer(chain_model, lag=-1)
+    with pytest.raises(InputError, match="look-ahead"):
+        FixedLagSynthesizer(chain_model, lag=4, options=PLUS)
+    with pytest.raises(InputError, match="metric"):
+        SynthOptions(scope="all")
     with pytest.raises(InputError, match="unknown keys"):
         SynthOptions.from_dict({"wieght": 1.0})
     with pytest.raises(InputError, match=r"\(frames, 6\)"):

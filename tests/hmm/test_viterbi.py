@@ -77,3 +77,23 @@ def test_sq_dists_matches_direct(rng):
     direct = ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
     np.testing.assert_allclose(viterbi.sq_dists(a, b), direct, rtol=1e-10, atol=1e-12)
     assert (viterbi.sq_dists(a, a) >= 0).all()
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(T=st.integers(1, 4), seed=st.integers(0, 10_000))
+def test_min_marginals_match_brute_force(T, seed):
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(1, 4, size=T)
+    unary = [rng.random(p) * 3 for p in sizes]
+    visual = [rng.normal(size=(p, 2)) for p in sizes]
+
+    def cost(path):
+        return sum(unary[t][i] for t, i in enumerate(path)) + 0.7 * sum(
+            ((visual[t][path[t]] - visual[t + 1][path[t + 1]]) ** 2).sum() for t in range(T - 1))
+
+    paths = list(itertools.product(*[range(p) for p in sizes]))
+    got = viterbi.candidate_min_marginals(unary, visual, 0.7)
+    for t in range(T):
+        for i in range(sizes[t]):
+            best = min(cost(p) for p in paths if p[t] == i)
+            np.testing.assert_allclose(got[t][i], best, rtol=1e-10, atol=1e-10)

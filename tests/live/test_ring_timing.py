@@ -113,7 +113,7 @@ class FakeClock:
 
 def test_cycle_timer_paces_and_counts_overruns() -> None:
     clk = FakeClock()
-    timer = CycleTimer(0.01, clock=clk, sleep=clk.sleep)
+    timer = CycleTimer(0.01, clock=clk, sleep=clk.sleep, spin_s=0.0)
     timer.start()
     for _ in range(10):
         clk.t += 0.002          # work well inside the period
@@ -138,3 +138,15 @@ def test_latency_histogram_percentiles_close_to_numpy(rng: np.random.Generator) 
         assert h.percentile(q) == pytest.approx(np.percentile(x, q), rel=0.03)
     s = h.summary_ms()
     assert s["count"] == 5000 and s["max_ms"] == pytest.approx(x.max() * 1e3, rel=1e-9)
+
+
+def test_arrival_stamps_name_the_block_that_carried_a_sample() -> None:
+    t = [0.0]
+    ring = RingBuffer(1000, clock=lambda: t[0])
+    for k in range(5):
+        t[0] = 10.0 + k
+        ring.write(np.zeros(100, np.float32))      # block k holds samples 100k .. 100k+99
+    assert ring.arrival_time(0) == 10.0
+    assert ring.arrival_time(250) == 12.0
+    assert ring.arrival_time(499) == 14.0
+    assert np.isnan(ring.arrival_time(500))

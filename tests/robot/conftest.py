@@ -32,3 +32,59 @@ def rig() -> RigConfig:
 @pytest.fixture
 def clock() -> ManualClock:
     return ManualClock()
+
+
+class SimRig:
+    """The real SDK on a simulated chain in this process, on the chain's virtual clock."""
+
+    def __init__(self, rig: RigConfig, **chain_kw):
+        from robot.testing.chain import SimChain
+        from robot.testing.fakeport import FakePortHandler
+
+        self.rig = rig
+        self.chain = SimChain.from_rig(rig, **chain_kw)
+        self.port = FakePortHandler(self.chain, latency_ms=1.0)
+        self.overruns = 0
+        self.bus_time: list[float] = []
+
+    def clock(self) -> float:
+        return self.chain.now
+
+    def sleep(self, dt: float) -> None:
+        self.chain.advance_to(self.chain.now + dt)
+
+    def backend(self, **kw):
+        from robot.dynamixel import DynamixelBackend
+
+        return DynamixelBackend(self.rig, port_handler=self.port, clock=self.clock, **kw)
+
+    def gate(self, backend=None):
+        from robot.safety import SafetyGate
+
+        return SafetyGate(backend or self.backend(), self.rig, clock=self.clock, sleep=self.sleep)
+
+    def frames(self, gate, n: int, targets=lambda k: {}) -> list[dict]:
+        """Send n frames at the rig's frame rate; the bus time of each frame is recorded and a
+        frame that outlasts its period counts as an overrun."""
+        period = 1.0 / self.rig.frame_rate
+        out = []
+        for k in range(n):
+            start = self.chain.now
+            out.append(gate.send(targets(k)))
+            used = self.chain.now - start
+            self.bus_time.append(used)
+            if used > period:
+                self.overruns += 1
+            else:
+                self.chain.advance_to(start + period)
+        return out
+
+
+@pytest.fixture
+def sim_rig(rig: RigConfig) -> SimRig:
+    return SimRig(rig)
+
+
+@pytest.fixture
+def make_sim_rig(rig: RigConfig):
+    return lambda **kw: SimRig(kw.pop("rig", rig), **kw)

@@ -69,10 +69,12 @@
 
             <body name="skull" pos="0 0 0.13" gravcomp="1">
               <inertial pos="0.01 0 0" mass="1.2" diaginertia="0.006 0.006 0.005"/>
-              <geom name="skull_shell" class="visual" type="ellipsoid" size="0.085 0.075 0.105" pos="0.01 0 0"
+              <geom name="skull_shell" class="visual" type="ellipsoid" size="0.078 0.075 0.105" material="skin"/>
+              <geom name="skull_collision" class="collision" type="ellipsoid" size="0.078 0.075 0.105"/>
+              <geom name="brow_ridge" class="visual" type="capsule" fromto="0.076 -0.05 0.02 0.076 0.05 0.02"
+                    size="0.008" material="skin"/>
+              <geom name="muzzle" class="visual" type="ellipsoid" size="0.040 0.036 0.030" pos="0.052 0 -0.056"
                     material="skin"/>
-              <geom name="skull_collision" class="collision" type="ellipsoid" size="0.085 0.075 0.105"
-                    pos="0.01 0 0"/>
               <geom name="nose" class="visual" type="capsule" fromto="0.088 0 0 0.110 0 -0.032" size="0.009"
                     material="skin"/>
               <geom name="eye_l" class="visual" type="sphere" size="0.012" pos="0.070 0.032 0" material="eye_white"/>

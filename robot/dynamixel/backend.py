@@ -1,0 +1,426 @@
+"""DynamixelBackend: the Backend protocol over a Dynamixel Protocol 2.0 bus (dynamixel_sdk).
+
+Per frame: one SYNC_WRITE of goal positions, then whatever state reads fall due at the rates of
+``[bus].state_rate_hz`` (position block: present current, velocity and position; temperature
+block: input voltage and temperature). ``read_state`` returns the latest values read (at most
+one read period old) and leaves out servos that have gone from the bus. Hardware errors show in
+``ServoState.hardware_error`` (seen through the alert bit of any status packet); the safety gate
+acts on them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+
+from robot.backend import ServoState
+from robot.config import RigConfig
+from robot.dynamixel.budget import bus_budget
+from robot.dynamixel.bus import ALERT_BIT, DynamixelBus, SyncReader, SyncWriter
+from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
+from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
+from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
+from robot.dynamixel.sdk import PortHandler
+from robot.dynamixel.tables import (BAUD_RATES, EEPROM_END, OPERATING_MODES, ModelSpec, Reg, model_name,
+                                    model_spec)
+from robot.dynamixel.units import ServoUnits, signed
+from robot.errors import CommError, RigConfigError, RobotError, ServoFaultError, UnknownServoError
+
+log = logging.getLogger(__name__)
+
+LIMIT_MARGIN_RAD = math.radians(2.0)  # EEPROM limits sit this far outside the rig's (a backstop)
+PROFILE_HEADROOM = 1.25               # Profile Velocity above the gate's cap: bounds a runaway only
+
+
+class DynamixelBackend:
+    """The rig's servos on one Dynamixel bus.
+
+    ``port``/``baudrate`` default to ``[bus]`` of the rig; ``calibration`` is a Calibration, a
+    path, or None for ``<rig>.calibration.json`` beside the rig file when it exists (else the
+    horns are taken as centred). ``port_handler`` replaces the serial port (the simulated
+    chain's); ``write_eeprom`` writes Return Delay Time, Operating Mode and position limits
+    (torque off) instead of only advising; ``check_budget`` refuses a frame rate the bus
+    cannot carry. ``advice`` lists what the start-up checks found.
+    """
+
+    def __init__(self, rig: RigConfig, port: str | None = None, baudrate: int | None = None,
+                 calibration: Calibration | str | Path | None = None, *, port_handler: PortHandler | None = None,
+                 clock: Callable[[], float] = time.monotonic, latency_ms: float | None = None, retries: int = 2,
+                 write_eeprom: bool = False, check_budget: bool = True, sysfs_root: str | Path = "/sys"):
+        self.rig = rig
+        self.port_name = port or (port_handler.port_name if port_handler is not None else rig.bus.port)
+        self.baudrate = int(baudrate or rig.bus.baudrate)
+        self.clock = clock
+        self.retries = retries
+        self.write_eeprom = write_eeprom
+        self.check_budget = check_budget
+        self.sysfs_root = sysfs_root
+        self._port_handler = port_handler
+        self._latency_ms = latency_ms
+        where = str(rig.path or "rig config")
+        self.specs: dict[str, ModelSpec] = {s.name: model_spec(s.model, f"{where}: servo {s.name!r}.model")
+                                            for s in rig.servos}
+        self.ids = {s.name: s.id for s in rig.servos}
+        self.names_by_id = {s.id: s.name for s in rig.servos}
+        self.calibration = self._load_calibration(calibration)
+        self.units = {s.name: ServoUnits.for_servo(s, self.specs[s.name],
+                                                   self.calibration.servos[s.name].neutral_tick
+                                                   if self.calibration and s.name in self.calibration.servos else None)
+                      for s in rig.servos}
+        self.tick_limits = {n: self._tick_range(n) for n in rig.servo_names}
+        self.advice: list[Advice] = []
+        self.absent: set[str] = set()
+        self.connected = False
+        self.bus: DynamixelBus | None = None
+        self._state: dict[str, ServoState] = {}
+        self._due = {"position": 0.0, "temperature": 0.0}
+        self._hw: dict[str, int] = {n: 0 for n in rig.servo_names}
+        self._temp: dict[str, tuple[float, float]] = {}
+
+    def _load_calibration(self, calibration: Calibration | str | Path | None) -> Calibration | None:
+        if isinstance(calibration, Calibration):
+            return calibration
+        if calibration is not None:
+            return load_calibration(calibration, self.rig)
+        if self.rig.path is not None and calibration_path(self.rig).is_file():
+            return load_calibration(calibration_path(self.rig), self.rig)
+        return None
+
+    def _tick_range(self, name: str) -> tuple[int, int]:
+        s, u = self.rig.servo(name), self.units[name]
+        a, b = u.to_ticks(s.min), u.to_ticks(s.max)
+        return min(a, b), max(a, b)
+
+    @property
+    def servo_names(self) -> tuple[str, ...]:
+        return self.rig.servo_names
+
+    def who(self, name: str) -> str:
+        return f"servo {name} (id {self.ids[name]})"
+
+    # -- connect and start-up checks --
+    def connect(self) -> None:
+        if self.connected:
+            return
+        port = self._open_port()
+        models = {self.ids[n]: self.specs[n] for n in self.servo_names}
+        self.bus = DynamixelBus(port, models, names=self.names_by_id, retries=self.retries)
+        try:
+            self._check_servos()
+            self._check_budget(port)
+            self._prepare()
+        except BaseException:
+            port.closePort()
+            self.bus = None
+            raise
+        self.connected = True
+        self._summarise_limit_advice()
+        for a in self.advice:
+            log.warning("%s", a.message)
+
+    def _summarise_limit_advice(self) -> None:
+        wide = [a.servo for a in self.advice if a.field == "position_limits"]
+        if not wide:
+            return
+        self.advice = [a for a in self.advice if a.field != "position_limits"]
+        self.advice.append(Advice(None, "position_limits",
+                                  f"EEPROM position limits of {len(wide)} servo(s) ({', '.join(map(str, wide))}) are "
+                                  f"wider than the rig's range: the servos are no backstop if software fails; "
+                                  f"write the rig's limits with: nsa servo calibrate --write-eeprom"))
+
+    def _open_port(self) -> PortHandler:
+        port = self._port_handler
+        if port is None:
+            latency = self._latency_ms
+            timer = usb_latency_timer_ms(self.port_name, self.sysfs_root)
+            advice = latency_advice(self.port_name, timer, self.sysfs_root)
+            if advice:
+                self.advice.append(advice)
+            port = NsaPortHandler(self.port_name, latency if latency is not None else
+                                  timer if timer is not None else DEFAULT_LATENCY_MS)
+        port.baudrate = self.baudrate
+        try:
+            ok = port.openPort()
+        except Exception as e:  # noqa: BLE001 - pyserial: missing device, permissions, busy
+            hint = " (add yourself to the dialout group, then log in again)" if "ermission" in str(e) else \
+                " (list the serial ports with: nsa devices)"
+            raise CommError(f"cannot open serial port {self.port_name}: {e}{hint}") from e
+        if not ok:
+            raise CommError(f"{self.port_name}: baud rate {self.baudrate} is not one dynamixel_sdk supports; "
+                            f"use one of {', '.join(str(b) for b in BAUD_RATES.values())}")
+        return port
+
+    def _check_servos(self) -> None:
+        bus = self.bus
+        assert bus is not None
+        missing = []
+        for s in self.rig.servos:
+            try:
+                number = bus.ping(s.id, retries=1)
+            except CommError:
+                missing.append(s)
+                continue
+            spec = self.specs[s.name]
+            if number != spec.model_number:
+                raise RigConfigError(f"{self.rig.path or 'rig config'}: servo {s.name!r}.model: the rig says "
+                                     f"{spec.name} (model number {spec.model_number}) but id {s.id} answers "
+                                     f"model number {number} ({model_name(number)})")
+        if missing:
+            names = ", ".join(f"{s.name} (id {s.id})" for s in missing)
+            hint = self._baud_hint() if len(missing) == len(self.rig.servos) else \
+                "check their power and cables, and their ids (nsa servo scan)"
+            raise CommError(f"{names} did not answer PING at {self.baudrate} baud on {self.port_name}; {hint}",
+                            servo=missing[0].name, servo_id=missing[0].id)
+        for s in self.rig.servos:
+            self._check_servo(s.name)
+
+    def _baud_hint(self) -> str:
+        """No servo answers: look for them at the other baud rates (one broadcast PING each)."""
+        assert self.bus is not None
+        port = self.bus.port
+        found = None
+        for baud in BAUD_RATES.values():
+            if baud == self.baudrate or not port.setBaudRate(baud):
+                continue
+            if self.bus.broadcast_ping():
+                found = baud
+                break
+        port.setBaudRate(self.baudrate)
+        if found:
+            return (f"servos answer at {found} baud: set [bus].baudrate = {found} in "
+                    f"{self.rig.path or 'the rig file'} (or pass --baud {found})")
+        return "none answered at any baud rate either: check the power supply, the cable and the adapter"
+
+    def _check_servo(self, name: str) -> None:
+        bus, spec, sid = self.bus, self.specs[name], self.ids[name]
+        assert bus is not None
+        want_rdt = int(round(self.rig.bus.return_delay_us / 2))
+        want_mode = OPERATING_MODES.get(self.rig.bus.operating_mode)
+        if want_mode is None:
+            raise RigConfigError(f"{self.rig.path or 'rig config'}: bus.operating_mode: expected one of "
+                                 f"{', '.join(OPERATING_MODES)}, got {self.rig.bus.operating_mode!r}")
+        lo, hi = self.tick_limits[name]
+        margin = int(round(LIMIT_MARGIN_RAD * spec.ticks_per_rad))
+        eeprom_lo, eeprom_hi = max(0, lo - margin), min(spec.resolution - 1, hi + margin)
+        rdt = bus.read(sid, Reg.RETURN_DELAY_TIME)
+        mode = bus.read(sid, Reg.OPERATING_MODE)
+        min_lim, max_lim = bus.read(sid, Reg.MIN_POSITION_LIMIT), bus.read(sid, Reg.MAX_POSITION_LIMIT)
+        fixes: list[tuple[Reg, int]] = []
+        if rdt != want_rdt:
+            fixes.append((Reg.RETURN_DELAY_TIME, want_rdt))
+            self.advice.append(Advice(name, "return_delay_time",
+                                      f"{self.who(name)}: Return Delay Time is {rdt * 2} us, the rig expects "
+                                      f"{want_rdt * 2} us ([bus].return_delay_us): each reply waits that long, "
+                                      f"{rdt * 2 * len(self.rig.servos) / 1000:.1f} ms per group read; fix with "
+                                      f"nsa servo calibrate --write-eeprom"))
+        if mode != want_mode:
+            if not self.write_eeprom:
+                raise ServoFaultError(f"{self.who(name)}: Operating Mode is {mode}, the rig needs {want_mode} "
+                                      f"({self.rig.bus.operating_mode}); goal positions would be ignored. "
+                                      f"Set it with: nsa servo calibrate --write-eeprom", servo=name, servo_id=sid,
+                                      register=Reg.OPERATING_MODE.value, kind="setup")
+            fixes.append((Reg.OPERATING_MODE, want_mode))
+        if min_lim > lo or max_lim < hi:
+            if not self.write_eeprom:
+                raise ServoFaultError(f"{self.who(name)}: position limits in EEPROM are {min_lim}..{max_lim} ticks "
+                                      f"but the rig's range needs {lo}..{hi}: the servo would silently ignore "
+                                      f"goals outside them. Write the rig's limits with: nsa servo calibrate "
+                                      f"--write-eeprom", servo=name, servo_id=sid,
+                                      register=Reg.MIN_POSITION_LIMIT.value, kind="setup")
+            fixes += [(Reg.MIN_POSITION_LIMIT, eeprom_lo), (Reg.MAX_POSITION_LIMIT, eeprom_hi)]
+        elif min_lim < eeprom_lo or max_lim > eeprom_hi:
+            if self.write_eeprom:
+                fixes += [(Reg.MIN_POSITION_LIMIT, eeprom_lo), (Reg.MAX_POSITION_LIMIT, eeprom_hi)]
+            else:
+                self.advice.append(Advice(name, "position_limits",
+                                          f"{self.who(name)}: EEPROM position limits {min_lim}..{max_lim} ticks are "
+                                          f"wider than the rig's {lo}..{hi}"))
+        if self.rig.servo(name).max_speed > spec.no_load_speed:
+            self.advice.append(Advice(name, "max_speed",
+                                      f"{self.who(name)}: max_speed {self.rig.servo(name).max_speed:g} rad/s is above "
+                                      f"the {spec.name}'s no-load speed {spec.no_load_speed:.1f} rad/s: it will lag"))
+        if fixes and self.write_eeprom:
+            if bus.read(sid, Reg.TORQUE_ENABLE):
+                bus.write(sid, Reg.TORQUE_ENABLE, 0)  # EEPROM is locked while torque is on
+            for reg, value in fixes:
+                assert spec.addr(reg)[0] < EEPROM_END
+                bus.write(sid, reg, value)
+                log.info("%s: wrote %s = %d to EEPROM", self.who(name), reg.value, value)
+            self.advice = [a for a in self.advice if not (a.servo == name and a.field in
+                                                          ("return_delay_time", "position_limits"))]
+
+    def _check_budget(self, port: PortHandler) -> None:
+        if not self.check_budget:
+            return
+        latency = float(getattr(port, "latency_ms", DEFAULT_LATENCY_MS))
+        bus_budget(self.rig, self.baudrate, latency_ms=latency).check()
+
+    def _prepare(self) -> None:
+        bus = self.bus
+        assert bus is not None
+        ids = [self.ids[n] for n in self.servo_names]
+        for n in self.servo_names:
+            s, spec = self.rig.servo(n), self.specs[n]
+            bus.write(self.ids[n], Reg.PROFILE_VELOCITY,
+                      max(1, int(math.ceil(s.max_speed * PROFILE_HEADROOM / spec.velocity_unit))))
+        self._writer = SyncWriter(bus, Reg.GOAL_POSITION, ids)
+        self._fast = SyncReader(bus, Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, ids)
+        self._slow = SyncReader(bus, Reg.PRESENT_INPUT_VOLTAGE, Reg.PRESENT_TEMPERATURE, ids)
+        now = self.clock()
+        self._read_slow(now)
+        self._read_fast(now)
+        # the group write starts from where the servos are, so a partial first frame moves nothing
+        self._writer.write({self.ids[n]: self.units[n].to_ticks(st.position) for n, st in self._state.items()})
+
+    # -- state reads --
+    def _poll(self) -> None:
+        now = self.clock()
+        if now >= self._due["temperature"]:
+            self._read_slow(now)
+        if now >= self._due["position"]:
+            self._read_fast(now)
+
+    def _rate(self, key: str) -> float:
+        return float(self.rig.bus.state_rate_hz.get(key, 0.0)) or self.rig.frame_rate
+
+    def _read_fast(self, now: float) -> None:
+        self._due["position"] = now + 1.0 / self._rate("position")
+        res = self._fast.read()
+        self._alerts(res.errors)
+        for sid, _ in res.raw.items():
+            n = self.names_by_id[sid]
+            u = self.units[n]
+            pos = u.to_rad(signed(self._fast.field(res, sid, Reg.PRESENT_POSITION), 4))
+            vel = u.velocity_to_rad_s(signed(self._fast.field(res, sid, Reg.PRESENT_VELOCITY), 4))
+            cur = u.current_to_a(signed(self._fast.field(res, sid, Reg.PRESENT_CURRENT), 2))
+            temp = self._temp.get(n, (math.nan, math.nan))[1]
+            self._state[n] = ServoState(pos, vel, cur, temp, self._hw[n])
+        self._missing(res.missing, Reg.PRESENT_POSITION)
+
+    def _read_slow(self, now: float) -> None:
+        self._due["temperature"] = now + 1.0 / self._rate("temperature")
+        res = self._slow.read()
+        self._alerts(res.errors)
+        for sid in res.raw:
+            n = self.names_by_id[sid]
+            volts = self._slow.field(res, sid, Reg.PRESENT_INPUT_VOLTAGE) / 10.0
+            temp = float(self._slow.field(res, sid, Reg.PRESENT_TEMPERATURE))
+            self._temp[n] = (volts, temp)
+            if n in self._state:
+                old = self._state[n]
+                self._state[n] = ServoState(old.position, old.velocity, old.current, temp, self._hw[n])
+        self._missing(res.missing, Reg.PRESENT_TEMPERATURE)
+
+    def _alerts(self, errors: Mapping[int, int]) -> None:
+        assert self.bus is not None
+        for sid, err in errors.items():
+            if err & ALERT_BIT:
+                n = self.names_by_id[sid]
+                self._hw[n] = self.bus.hardware_error(sid)
+                if n in self._state:
+                    old = self._state[n]
+                    self._state[n] = ServoState(old.position, old.velocity, old.current, old.temperature, self._hw[n])
+
+    def _missing(self, ids: list[int], reg: Reg) -> None:
+        """A reply did not come: one PING tells a dropped packet from a servo that has gone."""
+        assert self.bus is not None
+        for sid in ids:
+            n = self.names_by_id[sid]
+            try:
+                self.bus.ping(sid)  # with retries: one late reply must not condemn a servo
+                log.debug("%s: one status packet lost (it answers PING)", self.who(n))
+                continue
+            except CommError:
+                pass
+            self.absent.add(n)
+            self._fast.remove(sid)
+            self._slow.remove(sid)
+            self._state.pop(n, None)
+            raise CommError(f"{self.who(n)}: no status packet to SYNC_READ of {reg.value}, nor to PING: it has gone "
+                            f"from the bus (power, cable or id). It is left out of the reads from now on; fix it "
+                            f"and reconnect", servo=n, servo_id=sid, register=reg.value)
+
+    # -- Backend --
+    def _require(self) -> DynamixelBus:
+        if not self.connected or self.bus is None:
+            raise CommError(f"DynamixelBackend on {self.port_name}: not connected (call connect() first)")
+        return self.bus
+
+    def _names(self, names: Iterable[str] | None) -> list[str]:
+        out = list(self.servo_names if names is None else names)
+        for n in out:
+            if n not in self.ids:
+                raise UnknownServoError(f"no servo named {n!r} in {self.rig.path or 'the rig'}; servos are "
+                                        f"{', '.join(self.servo_names)}")
+        return out
+
+    def enable_torque(self, names: Iterable[str] | None = None) -> None:
+        """Torque on, each servo first told to stay where it is (no jump to a stale goal)."""
+        bus = self._require()
+        for n in self._names(names):
+            if n in self.absent:
+                raise CommError(f"{self.who(n)}: has gone from the bus; cannot enable its torque", servo=n,
+                                servo_id=self.ids[n])
+            sid = self.ids[n]
+            present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
+            bus.write(sid, Reg.GOAL_POSITION, min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1]))
+            self._writer.group.changeParam(sid, list(present.to_bytes(4, "little", signed=True)))
+            bus.write(sid, Reg.TORQUE_ENABLE, 1)
+
+    def disable_torque(self, names: Iterable[str] | None = None) -> None:
+        """Torque off; for all servos one broadcast write, which reaches even a servo that no
+        longer answers reads."""
+        bus = self._require()
+        if names is None:
+            any_spec = next(iter(self.specs.values()))
+            bus.broadcast_write(Reg.TORQUE_ENABLE, 0, any_spec)
+            return
+        for n in self._names(names):
+            bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)
+
+    def write_targets(self, targets: Mapping[str, float]) -> None:
+        self._require()
+        ticks = {}
+        for n in self._names(targets):
+            lo, hi = self.tick_limits[n]
+            # the last line of defence: never a tick outside the rig's range
+            ticks[self.ids[n]] = min(max(self.units[n].to_ticks(float(targets[n])), lo), hi)
+        self._writer.write(ticks)
+        self._poll()
+
+    def read_state(self, names: Iterable[str] | None = None) -> dict[str, ServoState]:
+        self._require()
+        return {n: self._state[n] for n in self._names(names) if n in self._state}
+
+    def read_fresh(self) -> dict[str, ServoState]:
+        """Read every block now, whatever the schedule."""
+        self._require()
+        now = self.clock()
+        self._read_slow(now)
+        self._read_fast(now)
+        return dict(self._state)
+
+    def close(self) -> None:
+        if self.bus is not None:
+            try:
+                self.bus.port.closePort()
+            except Exception as e:  # noqa: BLE001 - closing a vanished port
+                log.debug("closing %s: %s", self.port_name, e)
+        self.connected = False
+        self.bus = None
+
+    def __enter__(self) -> "DynamixelBackend":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            if self.connected and self.rig.safety.safe_state == "torque_off":
+                self.disable_torque()
+        except RobotError as e:
+            log.error("could not disable torque on exit: %s", e)
+        finally:
+            self.close()

@@ -1,0 +1,326 @@
+"""The Dynamixel bus over dynamixel_sdk (Protocol 2.0): ping, read, write, sync write, sync read.
+
+Two errors at the wire: no reply or a garbled one -> :class:`CommError`; the servo answered with
+an error -> :class:`ServoFaultError`. Both name the servo, the register and the tries, and say
+what to check. SDK traps handled here:
+
+- an exception inside a transfer (a pulled USB cable) leaves ``port.is_using`` True and every
+  later call "busy": each call recovers the port and chains the cause;
+- ``GroupSyncRead.rxPacket`` stops at the first missing reply (one absent servo fails the
+  whole group, and the servos after it are lost too, since ``readRx`` throws away packets of
+  other ids) and drops the status error byte with its hardware-alert bit: :class:`SyncReader`
+  sends with the SDK's GroupSyncRead but receives each status packet itself, by id.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from dynamixel_sdk import GroupSyncRead as SdkGroupSyncRead
+from dynamixel_sdk import GroupSyncWrite as SdkGroupSyncWrite
+from dynamixel_sdk import PacketHandler as sdk_packet_handler
+from dynamixel_sdk.robotis_def import BROADCAST_ID, COMM_PORT_BUSY, COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
+
+from robot.backend import fault_kinds
+from robot.dynamixel.sdk import PacketHandler, PortHandler
+from robot.dynamixel.tables import Reg, ModelSpec
+from robot.errors import CommError, ServoFaultError
+
+log = logging.getLogger(__name__)
+
+ALERT_BIT = 0x80
+_PKT_ID, _PKT_ERROR, _PKT_DATA = 4, 8, 9
+_EEPROM_HINT = {7: " (EEPROM registers are locked while torque is on: disable torque first)",
+                4: " (the value is outside the servo's range or position limits)"}
+T = TypeVar("T")
+
+
+def _param_length(rx: list[int]) -> int:
+    """Error byte + data bytes of a status packet, from its length field."""
+    return (rx[5] | (rx[6] << 8)) - 3
+
+
+def to_bytes(value: int, size: int) -> list[int]:
+    return [(value >> (8 * i)) & 0xFF for i in range(size)]
+
+
+def from_bytes(data: Iterable[int]) -> int:
+    return sum(b << (8 * i) for i, b in enumerate(data))
+
+
+@dataclass
+class BusStats:
+    transfers: int = 0
+    retries: int = 0
+    missing_replies: int = 0
+    corrupt_replies: int = 0
+    port_recoveries: int = 0
+
+
+class DynamixelBus:
+    """Register access by name over one port. ``models`` maps id -> ModelSpec (for addresses);
+    ``names`` maps id -> servo name (for messages)."""
+
+    def __init__(self, port: PortHandler, models: Mapping[int, ModelSpec], *, names: Mapping[int, str] | None = None,
+                 retries: int = 2, packet_handler: PacketHandler | None = None):
+        self.port = port
+        self.ph: Any = packet_handler or sdk_packet_handler(2.0)
+        self.models = dict(models)
+        self.names = dict(names or {})
+        self.retries = retries
+        self.stats = BusStats()
+
+    def who(self, dxl_id: int) -> str:
+        name = self.names.get(dxl_id)
+        return f"servo {name} (id {dxl_id})" if name else f"servo id {dxl_id}"
+
+    def _guard(self, what: str, dxl_id: int | None, fn: Callable[..., T], *args: Any) -> T:
+        """Call the SDK; an exception mid-transfer recovers the port and becomes a CommError."""
+        self.stats.transfers += 1
+        try:
+            return fn(*args)
+        except Exception as e:  # noqa: BLE001 - pyserial and OS errors alike end the transfer
+            self._recover()
+            raise CommError(f"{what}: the port failed ({type(e).__name__}: {e}); check the USB cable, "
+                            f"that the adapter is still at {self.port.port_name} and that no other program "
+                            f"uses it", servo_id=dxl_id, servo=self.names.get(dxl_id or -1)) from e
+
+    def _recover(self) -> None:
+        self.stats.port_recoveries += 1
+        recover = getattr(self.port, "recover", None)
+        if recover is not None:
+            recover()
+        else:
+            self.port.is_using = False
+
+    def _drain(self) -> None:
+        """After a failed transfer, let a late reply arrive and throw it away, so it cannot be
+        taken for the answer to the next request (the SDK matches replies by id only)."""
+        self.port.is_using = False
+        wait_ms = max(2.0, 2.0 * float(getattr(self.port, "latency_ms", 16.0)))
+        self.port.setPacketTimeoutMillis(wait_ms)
+        while not self.port.isPacketTimeout():
+            self.port.readPort(1024)
+        self.port.clearPort()
+
+    def _comm_error(self, what: str, dxl_id: int, result: int, tries: int, register: str | None) -> CommError:
+        return CommError(f"{self.who(dxl_id)}: {what} failed after {tries} tries "
+                         f"({self.ph.getTxRxResult(result).removeprefix('[TxRxResult] ')}); check its power "
+                         f"and cable, its id and the baud rate ({self.port.getBaudRate()})",
+                         servo=self.names.get(dxl_id), servo_id=dxl_id, register=register)
+
+    def check_status(self, dxl_id: int, error: int, what: str, register: str | None) -> None:
+        """Raise for a status packet's error byte: hardware alert or an instruction error."""
+        if error & ALERT_BIT:
+            bits = self.hardware_error(dxl_id)
+            kinds = fault_kinds(bits) or ["hardware"]
+            raise ServoFaultError(f"{self.who(dxl_id)}: hardware error {', '.join(kinds)} "
+                                  f"(Hardware Error Status 0x{bits:02X}) during {what}; the servo has "
+                                  f"shut down: find the cause, then reboot it (nsa servo ping --reboot)",
+                                  servo=self.names.get(dxl_id), servo_id=dxl_id, register=register,
+                                  kind=kinds[0])
+        err = error & ~ALERT_BIT
+        if err:
+            text = self.ph.getRxPacketError(err).removeprefix("[RxPacketError] ")
+            raise ServoFaultError(f"{self.who(dxl_id)}: {what} refused: {text}{_EEPROM_HINT.get(err, '')}",
+                                  servo=self.names.get(dxl_id), servo_id=dxl_id, register=register,
+                                  kind="instruction")
+
+    def hardware_error(self, dxl_id: int) -> int:
+        """Hardware Error Status, read without the alert check (which would recurse)."""
+        addr, size = self.models[dxl_id].addr(Reg.HARDWARE_ERROR_STATUS)
+        for _ in range(self.retries + 1):
+            data, result, _ = self._guard("read hardware_error_status", dxl_id, self.ph.readTxRx,
+                                          self.port, dxl_id, addr, size)
+            if result == COMM_SUCCESS:
+                return from_bytes(data)
+        return 0xFF
+
+    # -- single servo --
+    def ping(self, dxl_id: int, retries: int | None = None) -> int:
+        """The model number; CommError if the servo does not answer."""
+        tries = (self.retries if retries is None else retries) + 1
+        result = COMM_RX_TIMEOUT
+        for attempt in range(tries):
+            model, result, error = self._guard("PING", dxl_id, self.ph.ping, self.port, dxl_id)
+            if result == COMM_SUCCESS:
+                self.check_status(dxl_id, error & ~ALERT_BIT, "PING", None)
+                return model
+            if result == COMM_PORT_BUSY:
+                self._recover()
+            elif attempt < tries - 1:
+                self._drain()
+            self.stats.retries += attempt < tries - 1
+        raise self._comm_error("PING", dxl_id, result, tries, None)
+
+    def broadcast_ping(self) -> dict[int, tuple[int, int]]:
+        """{id: (model number, firmware)} of every servo that answers (waits ~0.8 s: the SDK's
+        fixed window for 253 ids)."""
+        data, result = self._guard("broadcast PING", None, self.ph.broadcastPing, self.port)
+        return {i: (v[0], v[1]) for i, v in data.items()}
+
+    def read(self, dxl_id: int, reg: Reg) -> int:
+        addr, size = self.models[dxl_id].addr(reg)
+        tries, result = self.retries + 1, COMM_RX_TIMEOUT
+        for attempt in range(tries):
+            data, result, error = self._guard(f"read {reg.value}", dxl_id, self._read_raw, dxl_id, addr, size)
+            if result == COMM_SUCCESS:
+                self.check_status(dxl_id, error, f"read {reg.value}", reg.value)
+                return from_bytes(data)
+            if result == COMM_PORT_BUSY:
+                self._recover()
+            else:
+                self._drain()
+            self.stats.retries += attempt < tries - 1
+        raise self._comm_error(f"read {reg.value}", dxl_id, result, tries, reg.value)
+
+    def _read_raw(self, dxl_id: int, addr: int, size: int) -> tuple[list[int], int, int]:
+        """READ with a status packet checked for its length, not only its id."""
+        result = self.ph.readTx(self.port, dxl_id, addr, size)
+        if result != COMM_SUCCESS:
+            self.port.is_using = False
+            return [], result, 0
+        while True:
+            rx, result = self.ph.rxPacket(self.port, False)
+            if result != COMM_SUCCESS:
+                return [], result, 0
+            if rx[_PKT_ID] == dxl_id:
+                break
+        if _param_length(rx) != size + 1 and not rx[_PKT_ERROR] & ~ALERT_BIT:
+            self.stats.corrupt_replies += 1
+            return [], COMM_RX_CORRUPT, 0
+        return list(rx[_PKT_DATA:_PKT_DATA + size]), COMM_SUCCESS, rx[_PKT_ERROR]
+
+    def write(self, dxl_id: int, reg: Reg, value: int) -> None:
+        addr, size = self.models[dxl_id].addr(reg)
+        tries, result = self.retries + 1, COMM_RX_TIMEOUT
+        for attempt in range(tries):
+            result, error = self._guard(f"write {reg.value}", dxl_id, self.ph.writeTxRx, self.port, dxl_id,
+                                        addr, size, to_bytes(value, size))
+            if result == COMM_SUCCESS:
+                self.check_status(dxl_id, error, f"write {reg.value}={value}", reg.value)
+                return
+            if result == COMM_PORT_BUSY:
+                self._recover()
+            else:
+                self._drain()
+            self.stats.retries += attempt < tries - 1
+        raise self._comm_error(f"write {reg.value}={value}", dxl_id, result, tries, reg.value)
+
+    def broadcast_write(self, reg: Reg, value: int, model: ModelSpec) -> None:
+        """Write one register on every servo at once (no status packets: nothing to wait for)."""
+        addr, size = model.addr(reg)
+        result = self._guard(f"broadcast write {reg.value}", None, self.ph.writeTxOnly, self.port,
+                             BROADCAST_ID, addr, size, to_bytes(value, size))
+        if result != COMM_SUCCESS:
+            raise CommError(f"broadcast write {reg.value}={value} could not be sent "
+                            f"({self.ph.getTxRxResult(result)}); check the USB cable", register=reg.value)
+
+    def reboot(self, dxl_id: int) -> None:
+        result, error = self._guard("REBOOT", dxl_id, self.ph.reboot, self.port, dxl_id)
+        if result != COMM_SUCCESS:
+            raise self._comm_error("REBOOT", dxl_id, result, 1, None)
+
+
+class SyncWriter:
+    """One GroupSyncWrite of a register for a fixed set of servos: one packet per frame."""
+
+    def __init__(self, bus: DynamixelBus, reg: Reg, ids: Iterable[int]):
+        self.bus, self.reg = bus, reg
+        self.ids = list(ids)
+        addr, self.size = bus.models[self.ids[0]].addr(reg)
+        self.group = SdkGroupSyncWrite(bus.port, bus.ph, addr, self.size)
+        for i in self.ids:
+            self.group.addParam(i, to_bytes(0, self.size))
+
+    def write(self, values: Mapping[int, int]) -> None:
+        for i, v in values.items():
+            self.group.changeParam(i, to_bytes(v, self.size))
+        result = self.bus._guard(f"sync write {self.reg.value}", None, self.group.txPacket)
+        if result == COMM_PORT_BUSY:
+            self.bus._recover()
+            result = self.bus._guard(f"sync write {self.reg.value}", None, self.group.txPacket)
+        if result != COMM_SUCCESS:
+            raise CommError(f"sync write of {self.reg.value} to ids {self.ids} could not be sent "
+                            f"({self.bus.ph.getTxRxResult(result)}); check the USB cable", register=self.reg.value)
+
+
+@dataclass
+class SyncResult:
+    data: dict[int, int] = field(default_factory=dict)    # id -> register block as an int
+    raw: dict[int, list[int]] = field(default_factory=dict)
+    errors: dict[int, int] = field(default_factory=dict)  # id -> status error byte (non-zero only)
+    missing: list[int] = field(default_factory=list)
+
+
+class SyncReader:
+    """SYNC_READ of a register block, sent with the SDK's GroupSyncRead and received per id."""
+
+    def __init__(self, bus: DynamixelBus, first: Reg, last: Reg, ids: Iterable[int]):
+        self.bus = bus
+        spec = bus.models[next(iter(ids))]
+        a0, _ = spec.addr(first)
+        a1, s1 = spec.addr(last)
+        self.start, self.length = a0, a1 + s1 - a0
+        self.group = SdkGroupSyncRead(bus.port, bus.ph, self.start, self.length)
+        self.ids: list[int] = []
+        for i in ids:
+            self.add(i)
+
+    def add(self, dxl_id: int) -> None:
+        if dxl_id not in self.ids:
+            self.ids.append(dxl_id)
+            self.group.addParam(dxl_id)
+
+    def remove(self, dxl_id: int) -> None:
+        if dxl_id in self.ids:
+            self.ids.remove(dxl_id)
+            self.group.removeParam(dxl_id)
+
+    def field(self, res: SyncResult, dxl_id: int, reg: Reg) -> int:
+        addr, size = self.bus.models[dxl_id].addr(reg)
+        raw = res.raw[dxl_id]
+        return from_bytes(raw[addr - self.start: addr - self.start + size])
+
+    def read(self) -> SyncResult:
+        res = SyncResult()
+        if not self.ids:
+            return res
+        bus = self.bus
+        result = bus._guard("sync read", None, self.group.txPacket)
+        if result != COMM_SUCCESS:
+            bus._recover()
+            res.missing = list(self.ids)
+            return res
+        pending = set(self.ids)
+        while pending:
+            # each status packet gets its own timeout, so a missing one costs one reply's wait
+            bus.port.setPacketTimeout(11 + self.length)
+            rx, result = bus._guard("sync read", None, bus.ph.rxPacket, bus.port, False)
+            if result != COMM_SUCCESS:
+                if result == COMM_RX_TIMEOUT:
+                    break
+                bus.stats.corrupt_replies += 1
+                continue
+            dxl_id = rx[_PKT_ID]
+            if dxl_id not in pending:
+                continue
+            pending.discard(dxl_id)
+            data = list(rx[_PKT_DATA:_PKT_DATA + self.length])
+            if _param_length(rx) != self.length + 1:  # a late reply to something else
+                bus.stats.corrupt_replies += 1
+                pending.add(dxl_id)
+                continue
+            res.raw[dxl_id] = data
+            res.data[dxl_id] = from_bytes(data)
+            if rx[_PKT_ERROR]:
+                res.errors[dxl_id] = rx[_PKT_ERROR]
+        bus.port.is_using = False
+        res.missing = [i for i in self.ids if i in pending]
+        if res.missing:
+            bus._drain()
+        bus.stats.missing_replies += len(res.missing)
+        return res

@@ -1,0 +1,194 @@
+"""``nsa servo scan|ping|calibrate|simulate``: the bus tools a head builder runs by hand."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Iterator
+
+from robot.config import RigConfig
+from robot.dynamixel.bus import DynamixelBus
+from robot.dynamixel.calibration import Calibration, ServoCalibration, calibration_path, save_calibration
+from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
+from robot.dynamixel.checks import usb_latency_timer_ms
+from robot.dynamixel.tables import BAUD_RATES, MODEL_BY_NUMBER, MODELS, Reg, model_name, model_spec
+from robot.dynamixel.units import ServoUnits, signed
+from robot.errors import CommError, RobotError
+
+log = logging.getLogger(__name__)
+
+
+@contextmanager
+def open_bus(rig: RigConfig, port: str | None = None, baud: int | None = None) -> Iterator[DynamixelBus]:
+    name = port or rig.bus.port
+    timer = usb_latency_timer_ms(name)
+    handler = NsaPortHandler(name, DEFAULT_LATENCY_MS if timer is None else timer)
+    handler.baudrate = int(baud or rig.bus.baudrate)
+    try:
+        handler.openPort()
+    except Exception as e:  # noqa: BLE001 - pyserial: missing device, permissions
+        raise CommError(f"cannot open serial port {name}: {e} (list the serial ports with: nsa devices)") from e
+    models = {s.id: model_spec(s.model) for s in rig.servos}
+    bus = DynamixelBus(handler, models, names={s.id: s.name for s in rig.servos})
+    try:
+        yield bus
+    finally:
+        handler.closePort()
+
+
+def scan(rig: RigConfig, port: str | None = None, baud: int | None = None) -> dict[str, Any]:
+    """Broadcast PING; compare what answers with the rig. None at the baud: try the others."""
+    with open_bus(rig, port, baud) as bus:
+        baudrate = bus.port.getBaudRate()
+        found = bus.broadcast_ping()
+        elsewhere = None
+        if not found:
+            for b in BAUD_RATES.values():
+                if b != baudrate and bus.port.setBaudRate(b) and bus.broadcast_ping():
+                    elsewhere = b
+                    break
+    by_id = {s.id: s for s in rig.servos}
+    rows = []
+    for i, (number, fw) in sorted(found.items()):
+        s = by_id.get(i)
+        want = MODELS[s.model].model_number if s else None
+        rows.append({"id": i, "model_number": number, "model": model_name(number), "firmware": fw,
+                     "servo": s.name if s else None, "expected_model": s.model if s else None,
+                     "ok": s is not None and number == want})
+    missing = [{"id": s.id, "servo": s.name, "model": s.model} for s in rig.servos if s.id not in found]
+    return {"port": port or rig.bus.port, "baudrate": baudrate, "found": rows, "missing": missing,
+            "found_at_other_baud": elsewhere, "ok": not missing and all(r["ok"] for r in rows)}
+
+
+def ping(rig: RigConfig, port: str | None = None, baud: int | None = None, ids: list[int] | None = None,
+         reboot: bool = False) -> dict[str, Any]:
+    """PING each id (default: the rig's) with its round trip, hardware error and temperature;
+    ``reboot`` clears hardware errors afterwards."""
+    rows = []
+    with open_bus(rig, port, baud) as bus:
+        for i in ids or [s.id for s in rig.servos]:
+            row: dict[str, Any] = {"id": i, "servo": bus.names.get(i)}
+            t0 = time.monotonic()
+            try:
+                number = bus.ping(i, retries=0)
+            except CommError as e:
+                row.update(ok=False, error=str(e))
+                rows.append(row)
+                continue
+            row.update(ok=True, round_trip_ms=round((time.monotonic() - t0) * 1000, 3), model_number=number,
+                       model=model_name(number))
+            if i not in bus.models and number in MODEL_BY_NUMBER:
+                bus.models[i] = MODEL_BY_NUMBER[number]
+            if i in bus.models:
+                try:
+                    row["hardware_error"] = bus.hardware_error(i)
+                    row["temperature_c"] = bus.read(i, Reg.PRESENT_TEMPERATURE)
+                except RobotError as e:
+                    row["error"] = str(e)
+            if reboot:
+                bus.reboot(i)
+                row["rebooted"] = True
+            rows.append(row)
+    return {"port": port or rig.bus.port, "servos": rows, "ok": all(r["ok"] for r in rows)}
+
+
+def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, *, non_interactive: bool = False,
+              write_eeprom: bool = False, output: str | Path | None = None,
+              prompt: Callable[[str], str] = input) -> dict[str, Any]:
+    """Torque off; record each servo's tick at neutral (and, interactively, at its two limits)
+    to a calibration file beside the rig file. Non-interactive: the present pose is neutral."""
+    path = Path(output) if output else calibration_path(rig)
+    servos: dict[str, ServoCalibration] = {}
+    advice: list[str] = []
+    with open_bus(rig, port, baud) as bus:
+        for s in rig.servos:
+            bus.ping(s.id)
+        bus.broadcast_write(Reg.TORQUE_ENABLE, 0, model_spec(rig.servos[0].model))  # the user moves the parts
+
+        def present(sid: int) -> int:
+            return signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
+
+        for s in rig.servos:
+            if non_interactive:
+                servos[s.name] = ServoCalibration(s.id, present(s.id))
+                continue
+            prompt(f"move {s.name} (id {s.id}) to its NEUTRAL pose, then press Enter ")
+            neutral = present(s.id)
+            prompt(f"move {s.name} to its MIN ({s.min:+.2f} rad in the rig), then press Enter ")
+            lo = present(s.id)
+            prompt(f"move {s.name} to its MAX ({s.max:+.2f} rad in the rig), then press Enter ")
+            hi = present(s.id)
+            servos[s.name] = ServoCalibration(s.id, neutral, lo, hi)
+            units = ServoUnits.for_servo(s, model_spec(s.model), neutral)
+            reach_lo, reach_hi = sorted((units.to_rad(lo), units.to_rad(hi)))
+            if s.min < reach_lo - 0.02 or s.max > reach_hi + 0.02:
+                advice.append(f"{s.name}: the rig allows {s.min:+.2f}..{s.max:+.2f} rad but the part only "
+                              f"reaches {reach_lo:+.2f}..{reach_hi:+.2f}: narrow min/max in {rig.path}")
+        baudrate = bus.port.getBaudRate()
+    cal = Calibration(servos, baudrate=baudrate)
+    save_calibration(cal, path)
+    written = False
+    if write_eeprom:
+        from robot.dynamixel.backend import DynamixelBackend
+
+        be = DynamixelBackend(rig, port=port or rig.bus.port, baudrate=baudrate, calibration=replace(cal, path=path),
+                              write_eeprom=True, check_budget=False)
+        be.connect()
+        be.close()
+        written = True
+    for a in advice:
+        log.warning("%s", a)
+    return {"calibration_file": str(path), "servos": {n: c.__dict__ for n, c in servos.items()},
+            "advice": advice, "eeprom_written": written, "ok": True}
+
+
+def simulate(rig: RigConfig, baud: int | None = None, duration: float | None = None,
+             announce: Callable[[str], None] = print) -> dict[str, Any]:
+    """Serve a simulated chain of the rig's servos on a pty until Ctrl-C (or ``duration`` s)."""
+    from robot.testing.chain import SimChain
+    from robot.testing.pty import PtyChain
+
+    chain = SimChain.from_rig(rig, baud)
+    with PtyChain(chain) as pty:
+        announce(f"simulated chain of {len(chain.servos)} servos at {pty.path} ({chain.baudrate} baud); "
+                 f"use --port {pty.path}; Ctrl-C to stop")
+        t_end = None if duration is None else time.monotonic() + duration
+        try:
+            while t_end is None or time.monotonic() < t_end:
+                time.sleep(0.1)
+                if pty.error:
+                    raise CommError(f"the simulated chain on {pty.path} stopped: {pty.error}")
+        except KeyboardInterrupt:
+            pass
+        return {"port": pty.path, "packets": dict(chain.stats.packets), "bytes_in": chain.stats.bytes_in,
+                "bytes_out": chain.stats.bytes_out, "ok": True}
+
+
+def format_result(action: str, res: dict[str, Any]) -> str:
+    if action == "scan":
+        lines = [f"{res['port']} at {res['baudrate']} baud: {len(res['found'])} servo(s)"]
+        for r in res["found"]:
+            tag = "ok" if r["ok"] else (f"rig expects {r['expected_model']}" if r["servo"] else "not in the rig")
+            lines.append(f"  id {r['id']:3d}  {r['model']:<12} fw {r['firmware']:<3}  {r['servo'] or '-':<16} {tag}")
+        for m in res["missing"]:
+            lines.append(f"  id {m['id']:3d}  MISSING {m['servo']} ({m['model']})")
+        if res["found_at_other_baud"]:
+            lines.append(f"  servos answer at {res['found_at_other_baud']} baud instead: use --baud "
+                         f"{res['found_at_other_baud']} or set [bus].baudrate")
+        return "\n".join(lines)
+    if action == "ping":
+        return "\n".join(f"  id {r['id']:3d}  {r.get('servo') or '-':<16} " +
+                         (f"{r['model']:<12} {r['round_trip_ms']:.2f} ms  hw error 0x{r.get('hardware_error', 0):02X}  "
+                          f"{r.get('temperature_c', '?')} degC" if r["ok"] else r["error"]) for r in res["servos"])
+    if action == "calibrate":
+        lines = [f"calibration written to {res['calibration_file']}"]
+        lines += [f"  {n:<16} neutral tick {c['neutral_tick']}" for n, c in res["servos"].items()]
+        lines += [f"  advice: {a}" for a in res["advice"]]
+        if res["eeprom_written"]:
+            lines.append("  EEPROM: limits, Return Delay Time and Operating Mode written")
+        return "\n".join(lines)
+    return f"served {res['port']}: {res['packets']}"

@@ -1,0 +1,221 @@
+"""A chain of simulated servos on one Protocol 2.0 bus: it parses instruction packets, answers
+with status packets, moves the servos as its clock advances, accounts wire time at the baud, and
+injects faults (dropped replies, corrupt CRC, hardware-error bits, a servo vanishing)."""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from robot.config import RigConfig
+from robot.dynamixel.tables import BAUD_RATES, model_spec
+from robot.dynamixel.units import ServoUnits
+from robot.testing.protocol import (BROADCAST_ID, ERR_CRC, ERR_DATA_LENGTH, ERR_INSTRUCTION, PING, READ, REBOOT,
+                                    SYNC_READ, SYNC_WRITE, WRITE, Packet, PacketParser, build_status)
+from robot.testing.servo import SimServo
+
+BAUD_REG = {v: k for k, v in BAUD_RATES.items()}
+PHYSICS_STEP_S = 0.001
+
+
+@dataclass
+class ChainStats:
+    bytes_in: int = 0
+    bytes_out: int = 0
+    wire_time_s: float = 0.0
+    packets: Counter = field(default_factory=Counter)
+    crc_errors: int = 0
+    dropped: int = 0
+    corrupted: int = 0
+    baud_mismatch_bytes: int = 0
+
+
+@dataclass
+class _Faults:
+    drop: Counter = field(default_factory=Counter)      # id -> replies to drop
+    corrupt: Counter = field(default_factory=Counter)   # id -> replies to send with a bad CRC
+    vanished: set[int] = field(default_factory=set)
+    vanish_at: dict[int, float] = field(default_factory=dict)
+
+
+class SimChain:
+    """Servos by id on a bus at ``baudrate``. Its clock ``now`` (s) is advanced by whoever drives
+    it: the in-process fake port in virtual time, the pty server in real time."""
+
+    def __init__(self, servos: Iterable[SimServo], baudrate: int = 1_000_000):
+        self.servos: dict[int, SimServo] = {}
+        for s in servos:
+            if s.id in self.servos:
+                raise ValueError(f"two simulated servos with id {s.id}")
+            self.servos[s.id] = s
+        self.baudrate = baudrate
+        self.now = 0.0
+        self._phys_time = 0.0
+        self.stats = ChainStats()
+        self.faults = _Faults()
+        self.lock = threading.RLock()
+        self._parser = PacketParser()
+
+    @classmethod
+    def from_rig(cls, rig: RigConfig, baudrate: int | None = None, *, return_delay_us: int | None = None,
+                 operating_mode: int = 3) -> "SimChain":
+        """A chain that matches the rig: its ids and models, horns centred, resting at neutral."""
+        baud = baudrate or rig.bus.baudrate
+        servos = []
+        for s in rig.servos:
+            spec = model_spec(s.model)
+            tick = ServoUnits.for_servo(s, spec).to_ticks(s.neutral)
+            servos.append(SimServo(s.id, spec, position_tick=tick, baud_reg=BAUD_REG.get(baud, 3),
+                                   return_delay_us=rig.bus.return_delay_us if return_delay_us is None
+                                   else return_delay_us, operating_mode=operating_mode))
+        return cls(servos, baud)
+
+    def servo(self, dxl_id: int) -> SimServo:
+        """A servo, brought up to the chain's clock."""
+        with self.lock:
+            self._catch_up()
+            return self.servos[dxl_id]
+
+    # -- faults --
+    def drop_replies(self, dxl_id: int, count: int = 1) -> None:
+        with self.lock:
+            self.faults.drop[dxl_id] += count
+
+    def corrupt_replies(self, dxl_id: int, count: int = 1) -> None:
+        with self.lock:
+            self.faults.corrupt[dxl_id] += count
+
+    def hardware_error(self, dxl_id: int, kind: str) -> None:
+        """Raise a hardware-error bit (overheating, overload, input_voltage, ...) as the servo would."""
+        with self.lock:
+            self.servos[dxl_id].raise_hardware_error(kind)
+
+    def vanish(self, dxl_id: int, at: float | None = None) -> None:
+        """The servo stops answering (now, or when the clock reaches ``at``)."""
+        with self.lock:
+            if at is None:
+                self.faults.vanished.add(dxl_id)
+            else:
+                self.faults.vanish_at[dxl_id] = at
+
+    def _present(self, dxl_id: int) -> bool:
+        return dxl_id in self.servos and dxl_id not in self.faults.vanished
+
+    # -- time --
+    def advance_to(self, t: float) -> None:
+        """Move the clock on; the servos catch up lazily, when next looked at."""
+        with self.lock:
+            self.now = max(self.now, t)
+
+    def _catch_up(self) -> None:
+        if self.now <= self._phys_time:
+            return
+        for s in self.servos.values():
+            s.advance(self.now - self._phys_time, PHYSICS_STEP_S)
+        self._phys_time = self.now
+        for i, when in list(self.faults.vanish_at.items()):
+            if self.now >= when:
+                self.faults.vanished.add(i)
+                del self.faults.vanish_at[i]
+
+    def wire_time(self, n_bytes: int) -> float:
+        return n_bytes * 10.0 / self.baudrate
+
+    # -- the bus --
+    def process(self, data: bytes, host_baud: int | None = None) -> list[tuple[float, bytes]]:
+        """Receive bytes from the host (starting at ``now``); returns the status packets as
+        (time the last byte arrives, bytes), in wire order."""
+        with self.lock:
+            self._catch_up()
+            self.stats.bytes_in += len(data)
+            t = self.now + self.wire_time(len(data))
+            self.stats.wire_time_s += self.wire_time(len(data))
+            if host_baud is not None and host_baud != self.baudrate:
+                self.stats.baud_mismatch_bytes += len(data)  # framing errors: nothing parses
+                return []
+            out = []
+            for pkt in self._parser.feed(data):
+                self.stats.packets[pkt.name] += 1
+                for servo, reply in self._handle(pkt):
+                    rdt = servo.return_delay_s
+                    t += rdt + self.wire_time(len(reply))
+                    self.stats.wire_time_s += rdt + self.wire_time(len(reply))
+                    self.stats.bytes_out += len(reply)
+                    out.append((t, reply))
+            return out
+
+    def _reply(self, servo: SimServo, err: int = 0, params: bytes = b"") -> list[tuple[SimServo, bytes]]:
+        i = servo.id
+        if self.faults.drop[i] > 0:
+            self.faults.drop[i] -= 1
+            self.stats.dropped += 1
+            return []
+        corrupt = self.faults.corrupt[i] > 0
+        if corrupt:
+            self.faults.corrupt[i] -= 1
+            self.stats.corrupted += 1
+        return [(servo, build_status(i, servo.error_byte(err), params, corrupt=corrupt))]
+
+    def _handle(self, pkt: Packet) -> list[tuple[SimServo, bytes]]:
+        broadcast = pkt.id == BROADCAST_ID
+        if not pkt.crc_ok:
+            self.stats.crc_errors += 1
+            if broadcast or not self._present(pkt.id):
+                return []
+            return self._reply(self.servos[pkt.id], ERR_CRC)
+        if not broadcast and not self._present(pkt.id):
+            return []
+        p = pkt.params
+        if pkt.instruction == PING:
+            targets = [self.servos[i] for i in sorted(self.servos) if self._present(i)] if broadcast \
+                else [self.servos[pkt.id]]
+            out = []
+            for s in targets:
+                out += self._reply(s, 0, bytes(s.mem[0:2]) + bytes([s.mem[6]]))
+            return out
+        if pkt.instruction == SYNC_WRITE:
+            if len(p) < 4:
+                return []
+            addr, size = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
+            body = p[4:]
+            for k in range(0, len(body) - size + 1, size + 1):
+                i = body[k]
+                if self._present(i):
+                    self.servos[i].write(addr, body[k + 1:k + 1 + size])
+            return []
+        if pkt.instruction == SYNC_READ:
+            if not broadcast or len(p) < 4:
+                return []
+            addr, size = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
+            out = []
+            for i in p[4:]:
+                if self._present(i):
+                    err, data = self.servos[i].read(addr, size)
+                    out += self._reply(self.servos[i], err, data)
+            return out
+        targets = [self.servos[i] for i in sorted(self.servos) if self._present(i)] if broadcast \
+            else [self.servos[pkt.id]]
+        if pkt.instruction == READ:
+            if broadcast or len(p) != 4:
+                return [] if broadcast else self._reply(targets[0], ERR_DATA_LENGTH)
+            s = targets[0]
+            err, data = s.read(int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little"))
+            return self._reply(s, err, data)
+        if pkt.instruction == WRITE:
+            if len(p) < 3:
+                return [] if broadcast else self._reply(targets[0], ERR_DATA_LENGTH)
+            addr = int.from_bytes(p[0:2], "little")
+            out = []
+            for s in targets:
+                err = s.write(addr, p[2:])
+                if not broadcast and s.status_return_level >= 2:
+                    out += self._reply(s, err)
+            return out
+        if pkt.instruction == REBOOT:
+            out = [] if broadcast else self._reply(targets[0])
+            for s in targets:
+                s.reboot()
+            return out
+        return [] if broadcast else self._reply(targets[0], ERR_INSTRUCTION)

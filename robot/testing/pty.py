@@ -1,0 +1,87 @@
+"""Serve a SimChain on a pseudo-terminal, so any program (``nsa servo scan --port /dev/pts/N``,
+the real SDK, a serial terminal) can talk to simulated servos as to a USB adapter.
+
+A thread reads the pty master, lets the chain answer, and writes each status packet back when
+its last byte would have arrived at the baud (real time). The baud the host set on the slave
+is read back with termios: a mismatch gets no answer, as on a real bus.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import termios
+import threading
+import time
+import tty
+
+from robot.testing.chain import SimChain
+
+_SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000,
+                                                  576000, 921600, 1000000, 1152000, 1500000, 2000000, 2500000,
+                                                  3000000, 3500000, 4000000) if hasattr(termios, f"B{b}")}
+
+
+class PtyChain:
+    """``with PtyChain(chain) as pty: ... pty.path ...`` (or start()/stop())."""
+
+    def __init__(self, chain: SimChain):
+        self.chain = chain
+        self.path = ""
+        self._master = self._slave = -1
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0 = 0.0
+        self.error: BaseException | None = None
+
+    def start(self) -> "PtyChain":
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no line discipline: bytes pass unchanged
+        self.path = os.ttyname(self._slave)
+        self._t0 = time.monotonic() - self.chain.now
+        self._thread = threading.Thread(target=self._serve, name=f"pty-chain {self.path}", daemon=True)
+        self._thread.start()
+        return self
+
+    def clock(self) -> float:
+        return time.monotonic() - self._t0
+
+    def _host_baud(self) -> int | None:
+        try:
+            return _SPEEDS.get(termios.tcgetattr(self._slave)[5])
+        except termios.error:
+            return None
+
+    def _serve(self) -> None:
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([self._master], [], [], 0.02)
+                self.chain.advance_to(self.clock())
+                if not ready:
+                    continue
+                data = os.read(self._master, 4096)
+                if not data:
+                    continue
+                for t_arrive, reply in self.chain.process(data, self._host_baud()):
+                    delay = t_arrive - self.clock()
+                    if delay > 0:
+                        time.sleep(delay)
+                    os.write(self._master, reply)
+        except OSError as e:  # the pty went away under us: report it, do not hang the host
+            if not self._stop.is_set():
+                self.error = e
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            if fd >= 0:
+                os.close(fd)
+        self._master = self._slave = -1
+
+    def __enter__(self) -> "PtyChain":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,217 @@
+"""Play a servo trajectory or marker motion on the simulated rig, through the hardware's gate.
+
+Every frame goes through ``robot.safety.SafetyGate`` (joint limits, cross-joint constraints,
+velocity and acceleration caps, watchdog) exactly as on the Dynamixel bus, with the gate's clock
+on simulated time. Motion at another frame rate is resampled (``nsa.io.mocap.resample_frames``)
+to the rig's frame rate, the rate the gate's caps are defined at.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsa.io.mocap import load_markers, resample_frames
+from nsa.markers import MARKER_GROUPS, N_MARKERS, RIGID_MARKERS, indices
+from nsa.retarget import Retarget
+from robot.config import RigConfig
+from robot.safety import SafetyGate
+from sim.backend import SimBackend
+from sim.errors import SimError, TargetError
+
+# Tolerances for counting violations of the achieved motion: the position loop may overshoot a
+# little past a goal at the limit, and a finite-difference speed is noisy by a step or two.
+LIMIT_TOL_RAD = 0.01
+SPEED_TOL = 0.10
+FACE_GROUPS = ("mouth", "brows", "lids", "cheeks", "jaw")
+
+
+@dataclass
+class PlaybackReport:
+    """What a playback did. Arrays are per rig frame; ``to_json()`` is the summary."""
+    servo_names: tuple[str, ...]
+    fps: float
+    target_q: np.ndarray          # (T, n) what was asked (rad)
+    sent_q: np.ndarray            # (T, n) what the gate sent
+    achieved_q: np.ndarray        # (T, n) joint angles after each frame
+    target_sites: np.ndarray      # (T, 30, 3) FK of target_q clipped to the limits, mm head frame
+    achieved_sites: np.ndarray    # (T, 30, 3) mm head frame
+    qpos: np.ndarray              # (T, nq) full state for rendering
+    wall_time_s: float
+    limits: np.ndarray            # (n, 2)
+    max_speed: np.ndarray         # (n,)
+    gate_stats: dict[str, Any]
+    input_sites: np.ndarray | None = None   # (T, 30, 3) rig-space input markers, when markers were played
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.target_q)
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.n_frames / self.fps
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second (> 1: faster than real time)."""
+        return self.sim_time_s / max(self.wall_time_s, 1e-9)
+
+    def tracking_mm(self) -> dict[str, Any]:
+        """Achieved vs target-pose marker sites (rig space, mm): servo dynamics and the gate's caps."""
+        return _site_errors(self.achieved_sites, self.target_sites)
+
+    def marker_error_mm(self) -> dict[str, Any] | None:
+        """Achieved vs input markers (rig space, mm): the whole chain, retarget included."""
+        return None if self.input_sites is None else _site_errors(self.achieved_sites, self.input_sites)
+
+    def limit_violations(self) -> dict[str, int]:
+        lo, hi = self.limits[:, 0] - LIMIT_TOL_RAD, self.limits[:, 1] + LIMIT_TOL_RAD
+        bad = (self.achieved_q < lo) | (self.achieved_q > hi)
+        return {n: int(c) for n, c in zip(self.servo_names, bad.sum(axis=0)) if c}
+
+    def speed_violations(self) -> dict[str, int]:
+        v = np.abs(np.diff(self.achieved_q, axis=0)) * self.fps
+        bad = v > self.max_speed * (1 + SPEED_TOL)
+        return {n: int(c) for n, c in zip(self.servo_names, bad.sum(axis=0)) if c}
+
+    def to_json(self) -> dict[str, Any]:
+        return {"frames": self.n_frames, "fps": self.fps, "sim_time_s": self.sim_time_s,
+                "wall_time_s": self.wall_time_s, "real_time_factor": self.real_time_factor,
+                "tracking_mm": self.tracking_mm(), "marker_error_mm": self.marker_error_mm(),
+                "limit_violations": self.limit_violations(), "speed_violations": self.speed_violations(),
+                "gate": self.gate_stats, **self.extra}
+
+
+def _site_errors(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+    e = np.linalg.norm(a - b, axis=2)  # (T, 30)
+    groups = {g: float(np.sqrt((e[:, indices(MARKER_GROUPS[g])] ** 2).mean())) for g in FACE_GROUPS}
+    return {"rms": float(np.sqrt((e ** 2).mean())), "p95": float(np.percentile(e, 95)), "max": float(e.max()),
+            "rms_by_group": groups}
+
+
+def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None = None,
+         retarget: Retarget | None = None, source_neutral: np.ndarray | None = None,
+         model_path: str | Path | None = None, settle_s: float = 0.0) -> PlaybackReport:
+    """Play ``motion`` on a fresh simulated rig and report what happened.
+
+    ``motion``: servo angles (T, n) rad in the rig file's servo order, or markers (T, 30, 3) mm
+    in the performer's aligned head frame (retargeted with ``retarget``, default: the cached
+    ``sim.rig.default_retarget``), its warp re-aimed at ``source_neutral`` (30, 3) if given.
+    ``settle_s`` holds the last frame a little longer.
+    """
+    backend = SimBackend(rig, model_path=model_path)
+    names = backend.servo_names
+    m = np.asarray(motion, dtype=np.float64)
+    input_sites = None
+    extra: dict[str, Any] = {"input": "servos"}
+    if m.ndim == 3 and m.shape[1:] == (N_MARKERS, 3):
+        if retarget is None:
+            from sim.rig import default_retarget
+            retarget = default_retarget(backend.config.path, model_path=model_path)
+        if source_neutral is not None:
+            retarget = retarget.with_source(source_neutral)
+        if tuple(retarget.servo_names) != names:
+            raise SimError(f"the retarget drives servos {retarget.servo_names}, the rig has {names}")
+        m = resample_frames(m, fps, backend.config.frame_rate)
+        input_sites = retarget.warp(m)
+        t0 = time.perf_counter()
+        m = retarget.markers_to_servos(input_sites, space="rig")
+        extra = {"input": "markers", "retarget_ms_per_frame": (time.perf_counter() - t0) * 1e3 / max(len(m), 1)}
+    elif m.ndim == 2 and m.shape[1] == len(names):
+        m = resample_frames(m, fps, backend.config.frame_rate)
+    else:
+        raise TargetError(f"motion: expected (T, {len(names)}) servo angles or (T, {N_MARKERS}, 3) markers, "
+                          f"got {m.shape}")
+    if len(m) == 0:
+        raise TargetError("motion: no frames")
+    if not np.isfinite(m).all():
+        raise TargetError("motion: non-finite servo angles")
+    n_hold = int(round(settle_s * backend.config.frame_rate))
+    if n_hold:
+        m = np.vstack([m, np.repeat(m[-1:], n_hold, axis=0)])
+        if input_sites is not None:
+            input_sites = np.concatenate([input_sites, np.repeat(input_sites[-1:], n_hold, axis=0)])
+    n_frames = len(m)
+    sent = np.empty_like(m)
+    achieved = np.empty_like(m)
+    sites = np.empty((n_frames, N_MARKERS, 3))
+    qpos = np.empty((n_frames, backend.model.nq))
+    gate = SafetyGate(backend, backend.config, clock=lambda: backend.time, sleep=backend.advance)
+    t0 = time.perf_counter()
+    with gate:
+        for t in range(n_frames):
+            out = gate.send(dict(zip(names, m[t])))
+            gate.tick()
+            sent[t] = [out.get(nm, np.nan) for nm in names]
+            achieved[t] = backend.positions()
+            sites[t] = backend.sites()
+            qpos[t] = backend.data.qpos
+    wall = time.perf_counter() - t0
+    return PlaybackReport(
+        servo_names=names, fps=backend.config.frame_rate, target_q=m, sent_q=sent, achieved_q=achieved,
+        target_sites=backend.rig.fk(np.clip(m, backend.rig.limits[:, 0], backend.rig.limits[:, 1])), achieved_sites=sites, qpos=qpos, wall_time_s=wall,
+        limits=backend.rig.limits, max_speed=np.array([s.max_speed for s in backend.config.servos]),
+        gate_stats=gate.stats.as_dict() | {"backend_clamped": backend.clamped},
+        input_sites=input_sites, extra=extra)
+
+
+def read_servo_csv(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float]:
+    """A servo trajectory CSV: ``time_s`` then one column per servo (rad), any order; returns
+    ((T, n) in the rig's servo order, fps). A missing servo column holds that servo at neutral."""
+    path = Path(path)
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or "time_s" not in rows[0]:
+        raise TargetError(f"{path}: expected a header with 'time_s' and servo names")
+    header = rows[0]
+    unknown = [h for h in header if h != "time_s" and h not in rig.servo_names]
+    if unknown:
+        raise TargetError(f"{path}: unknown servo column(s) {', '.join(unknown)}; "
+                          f"servos are {', '.join(rig.servo_names)}")
+    try:
+        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=np.float64)
+    except ValueError as e:
+        raise TargetError(f"{path}: non-numeric value ({e})") from None
+    if data.ndim != 2 or len(data) < 2 or data.shape[1] != len(header):
+        raise TargetError(f"{path}: expected at least 2 rows of {len(header)} numbers")
+    t = data[:, header.index("time_s")]
+    dt = np.diff(t)
+    if not (dt > 0).all() or np.ptp(dt) > 0.01 * dt.mean():
+        raise TargetError(f"{path}: time_s must increase at a constant step")
+    out = np.repeat(np.array([[s.neutral for s in rig.servos]]), len(data), axis=0)
+    for j, name in enumerate(header):
+        if name != "time_s":
+            out[:, rig.servo_names.index(name)] = data[:, j]
+    return out, float(1.0 / dt.mean())
+
+
+def load_motion(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float, str]:
+    """A file for ``nsa sim play``: ``(motion, fps, kind)``.
+
+    A CSV whose header names servos is a servo trajectory (kind ``"servos"``, rad). Anything else
+    is a marker file read through ``nsa.io.mocap.load_markers`` and rigidly aligned on the skull
+    markers to the canonical head frame (kind ``"markers"``, mm); alignment keeps the performer's
+    own size, which the retarget's warp maps onto the rig.
+    """
+    from nsa.prep.align import align_to_reference
+    from nsa.prep.headframe import CANONICAL_FACE
+
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        with path.open(newline="") as f:
+            header = next(csv.reader(f), [])
+        if any(h in rig.servo_names for h in header):
+            q, fps = read_servo_csv(path, rig)
+            return q, fps, "servos"
+    motion = load_markers(path, fps=rig.frame_rate)
+    if motion.points.shape[1:] != (N_MARKERS, 3):
+        raise TargetError(f"{path}: expected the {N_MARKERS} canonical markers, got {len(motion.names)}")
+    rigid = indices(RIGID_MARKERS)
+    aligned, _ = align_to_reference(motion.points, CANONICAL_FACE[rigid], rigid, scale="none")
+    return aligned, motion.fps, "markers"

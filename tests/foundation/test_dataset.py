@@ -1,0 +1,98 @@
+"""Data set folders: manifest parsing, take loading, audio/motion length checks."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from nsa.dataset import Dataset, common_length, load_take, resolve_take
+from nsa.errors import InputError
+from nsa.features import samples_for_frames
+from nsa.io.audio import save_audio
+from nsa.markers import MARKER_NAMES
+
+
+def test_corpus_manifest(small_dataset) -> None:
+    ds = small_dataset
+    assert len(ds) == 4 * 4 * 2
+    assert ds.performers == ["P01", "P02", "P03", "P04"]
+    assert ds.actions == ["cry", "laugh", "sneeze", "yawn"]
+    assert [ds.sex_of(p) for p in ds.performers] == ["F", "M", "F", "M"]
+    assert len(ds.select(performers=["P02"], actions=["laugh"])) == 2
+    assert len(ds.select(sex="f")) == 16
+    with pytest.raises(InputError, match="did you mean P01_laugh_01"):
+        ds.get("P01_laugh_1")
+
+
+def test_take_data_lengths(small_takes) -> None:
+    for tk in small_takes:
+        assert tk.markers.shape == (tk.n_frames, 30, 3) and tk.markers.dtype == np.float64
+        assert tk.audio.dtype == np.float32 and tk.sr == 48000 and tk.fps == 60
+        assert tk.audio.size == samples_for_frames(tk.n_frames, 48000, 60)
+        assert np.isfinite(tk.markers).all()  # dropouts were filled
+
+
+def _copy_take(src_ds, dst):
+    rec = src_ds.takes[0]
+    dst.mkdir()
+    shutil.copy(rec.audio, dst / "a.wav")
+    shutil.copy(rec.motion, dst / "m.c3d")
+    (dst / "manifest.csv").write_text("performer,action,audio,motion\nX,laugh,a.wav,m.c3d\n")
+    return Dataset.load(dst)
+
+
+def test_length_mismatch_names_both_lengths(tmp_path, small_dataset) -> None:
+    ds = _copy_take(small_dataset, tmp_path / "d")
+    rec = ds.takes[0]
+    assert rec.take_id == "m" and rec.sex == ""
+    good = load_take(rec)
+    save_audio(rec.audio, good.audio[: good.audio.size // 2], 48000)
+    with pytest.raises(InputError) as e:
+        load_take(rec)
+    msg = str(e.value)
+    assert f"{good.n_frames // 2} frames" in msg and f"{good.n_frames} frames" in msg and "m.c3d" in msg
+    # within tolerance: trimmed to the common length
+    save_audio(rec.audio, good.audio[:-2 * 800], 48000)
+    assert load_take(rec).n_frames == good.n_frames - 2
+
+
+def test_common_length() -> None:
+    assert common_length(100, 104, 60) == 100
+    with pytest.raises(InputError, match="100 frames.*120 frames"):
+        common_length(100, 120, 60)
+
+
+def test_bad_manifests(tmp_path) -> None:
+    with pytest.raises(InputError, match="no manifest.csv"):
+        Dataset.load(tmp_path)
+    (tmp_path / "manifest.csv").write_text("performer,audio\nP,a.wav\n")
+    with pytest.raises(InputError, match=r"missing column\(s\) \['action', 'motion'\]"):
+        Dataset.load(tmp_path)
+    (tmp_path / "manifest.csv").write_text("performer,action,audio,motion\nP,laugh,,m.c3d\n")
+    with pytest.raises(InputError, match="line 2: empty audio"):
+        Dataset.load(tmp_path)
+    (tmp_path / "manifest.csv").write_text("performer,action,audio,motion\n")
+    with pytest.raises(InputError, match="no takes"):
+        Dataset.load(tmp_path)
+
+
+def test_resolve_take(small_corpus, small_dataset) -> None:
+    rec = small_dataset.takes[5]
+    for spec, data in ((rec.take_id, small_corpus), (small_corpus / rec.take_id, None), (rec.motion, None),
+                       (rec.audio, None)):
+        _, got = resolve_take(spec, data)
+        assert got == rec
+    with pytest.raises(InputError, match="not a take"):
+        resolve_take("nowhere/at/all")
+
+
+def test_markers_must_be_complete(tmp_path, small_dataset) -> None:
+    from nsa.io.mocap import Motion, read_motion, write_motion
+
+    ds = _copy_take(small_dataset, tmp_path / "d")
+    m = read_motion(ds.takes[0].motion)
+    write_motion(tmp_path / "d" / "m.c3d", Motion(MARKER_NAMES[:29], m.points[:, :29], m.fps))
+    with pytest.raises(InputError, match="no mapping|missing"):
+        load_take(ds.takes[0])

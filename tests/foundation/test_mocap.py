@@ -1,0 +1,139 @@
+"""Motion import: C3D/TSV/CSV round trips, units, gaps, mappings, resampling, bad files."""
+
+from __future__ import annotations
+
+import ezc3d
+import numpy as np
+import pytest
+
+from nsa.errors import InputError
+from nsa.io.mocap import (Motion, fill_gaps, load_mapping, load_markers, read_motion, read_tracks,
+                          resample_frames, write_c3d, write_motion)
+from nsa.markers import MARKER_NAMES
+
+
+@pytest.fixture
+def motion(rng: np.random.Generator) -> Motion:
+    T = 90
+    t = np.arange(T) / 60
+    pts = rng.normal(0, 40, (1, 30, 3)) + 5 * np.sin(2 * np.pi * 1.5 * t)[:, None, None] * rng.normal(0, 1, (1, 30, 3))
+    pts[10:13, 4] = np.nan  # a 3-frame dropout
+    return Motion(MARKER_NAMES, pts, 60.0)
+
+
+@pytest.mark.parametrize("ext,tol", [(".c3d", 1e-4), (".tsv", 1e-3), (".csv", 1e-4)])
+def test_round_trip(tmp_path, motion: Motion, ext: str, tol: float) -> None:
+    path = write_motion(tmp_path / f"m{ext}", motion)
+    back = read_motion(path)
+    assert back.names == motion.names
+    assert back.fps == pytest.approx(60.0)
+    assert np.array_equal(np.isnan(back.points), np.isnan(motion.points))
+    ok = ~np.isnan(motion.points)
+    np.testing.assert_allclose(back.points[ok], motion.points[ok], atol=tol)
+
+
+@pytest.mark.parametrize("units,factor", [("mm", 1.0), ("cm", 10.0), ("m", 1000.0)])
+def test_units_declared_in_file(tmp_path, motion: Motion, units: str, factor: float) -> None:
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([60.0])
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(motion.names)
+    c.add_parameter("POINT", "UNITS", units)
+    pts = np.ones((4, 30, motion.n_frames))
+    pts[:3] = np.transpose(np.nan_to_num(motion.points) / factor, (2, 1, 0))
+    c["data"]["points"] = pts
+    c.write(str(tmp_path / "u.c3d"))
+    back = read_motion(tmp_path / "u.c3d")
+    np.testing.assert_allclose(back.points, np.nan_to_num(motion.points), atol=1e-3 * factor)
+    text = "# units: cm\ntime_s,A_X,A_Y,A_Z\n0,1,2,3\n0.01,1,2,3\n"
+    (tmp_path / "u.csv").write_text(text)
+    np.testing.assert_allclose(read_motion(tmp_path / "u.csv").points[0, 0], [10, 20, 30])
+    np.testing.assert_allclose(read_motion(tmp_path / "u.csv", units="m").points[0, 0], [1000, 2000, 3000])
+
+
+def test_gaps_short_filled_long_rejected(motion: Motion) -> None:
+    filled = fill_gaps(motion, 5)
+    assert np.isfinite(filled.points).all()
+    # linear interpolation between the neighbours of the gap
+    np.testing.assert_allclose(filled.points[11, 4], (motion.points[9, 4] * 2 + motion.points[13, 4] * 2) / 4,
+                               atol=1e-9)
+    with pytest.raises(InputError, match=r"NT is missing for 3 frames \(10\.\.12\)"):
+        fill_gaps(motion, 2)
+
+
+def test_all_nan_marker_is_one_line_error(tmp_path, motion: Motion) -> None:
+    pts = motion.points.copy()
+    pts[:, 7] = np.nan
+    path = write_c3d(tmp_path / "dead.c3d", Motion(MARKER_NAMES, pts, 60.0))
+    with pytest.raises(InputError) as e:
+        load_markers(path)
+    msg = str(e.value)
+    assert "dead.c3d" in msg and MARKER_NAMES[7] in msg and "all NaN" in msg and "\n" not in msg
+
+
+def test_empty_csv_is_one_line_error(tmp_path) -> None:
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(InputError) as e:
+        read_motion(tmp_path / "empty.csv")
+    assert "empty.csv" in str(e.value) and "empty CSV" in str(e.value) and "\n" not in str(e.value)
+    (tmp_path / "head.csv").write_text("time_s,A_X,A_Y,A_Z\n")
+    with pytest.raises(InputError, match="no data rows"):
+        read_motion(tmp_path / "head.csv")
+
+
+def test_c3d_without_points_is_one_line_error(tmp_path) -> None:
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([60.0])
+    del c["data"]["rotations"]  # ezc3d cannot write an empty rotations block
+    c.write(str(tmp_path / "none.c3d"))
+    with pytest.raises(InputError) as e:
+        read_motion(tmp_path / "none.c3d")
+    assert "none.c3d" in str(e.value) and "no 3D points" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_other_bad_files(tmp_path) -> None:
+    (tmp_path / "x.bvh").write_text("")
+    with pytest.raises(InputError, match="unknown motion format"):
+        read_motion(tmp_path / "x.bvh")
+    (tmp_path / "bad.c3d").write_bytes(b"\x00" * 100)
+    with pytest.raises(InputError, match="bad.c3d"):
+        read_motion(tmp_path / "bad.c3d")
+    (tmp_path / "jump.csv").write_text("time_s,A_X,A_Y,A_Z\n0,1,2,3\n0.1,1,2,3\n0.5,1,2,3\n")
+    with pytest.raises(InputError, match="evenly"):
+        read_motion(tmp_path / "jump.csv")
+    (tmp_path / "short.csv").write_text("time_s,A_X,A_Y,A_Z\n0,1,2,3\n0.1,1,2\n")
+    with pytest.raises(InputError, match="line 3"):
+        read_motion(tmp_path / "short.csv")
+
+
+def test_mapping_and_missing_markers(tmp_path, motion: Motion) -> None:
+    m = load_mapping("animface41")
+    assert len(m.markers) == 30 and m.units == "cm"
+    renamed = Motion(tuple(m.markers[n] for n in MARKER_NAMES), motion.points, 60.0)
+    path = write_motion(tmp_path / "af.c3d", renamed)
+    loaded = load_markers(path)  # mapping found automatically from the names
+    assert loaded.names == MARKER_NAMES
+    ok = ~np.isnan(motion.points)
+    np.testing.assert_allclose(loaded.points[ok], motion.points[ok], atol=1e-3)  # C3D says mm
+    partial = Motion(MARKER_NAMES[:20], motion.points[:, :20], 60.0)
+    with pytest.raises(InputError, match="no mapping"):
+        load_markers(write_motion(tmp_path / "p.c3d", partial))
+    with pytest.raises(InputError, match="known mappings"):
+        load_mapping("nonexistent")
+
+
+def test_resample_preserves_smooth_motion() -> None:
+    t100 = np.arange(300) / 100
+    x = np.sin(2 * np.pi * 1.3 * t100)[:, None]
+    y = resample_frames(x, 100, 60)
+    t60 = np.arange(y.shape[0]) / 60
+    assert t60[-1] <= t100[-1] + 1e-9 and y.shape[0] == 180
+    np.testing.assert_allclose(y[:, 0], np.sin(2 * np.pi * 1.3 * t60), atol=2e-3)
+
+
+def test_generic_tracks(tmp_path) -> None:
+    (tmp_path / "bs.csv").write_text("time_s,jawOpen,smile\n0,0.1,0.2\n0.02,0.3,0.4\n0.04,,0.5\n")
+    tr = read_tracks(tmp_path / "bs.csv")
+    assert tr.names == ("jawOpen", "smile") and tr.fps == pytest.approx(50)
+    assert np.isnan(tr.values[2, 0])
+    with pytest.raises(InputError, match="missing column"):
+        read_tracks(tmp_path / "bs.csv", columns=["blink"])

@@ -1,0 +1,117 @@
+"""The commands end to end: ``nsa servo scan|ping|calibrate --port /dev/pts/N`` run as real
+processes against the simulated chain served on a pseudo-terminal, and ``nsa devices``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from nsa.paths import DEFAULT_RIG
+from robot.config import load_rig
+from robot.dynamixel.calibration import load_calibration
+from robot.dynamixel.tables import Reg
+from robot.testing.chain import SimChain
+from robot.testing.pty import PtyChain
+
+
+def nsa(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "nsa.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture
+def pty_chain(rig):
+    chain = SimChain.from_rig(rig)
+    with PtyChain(chain) as pty:
+        yield chain, pty
+    assert pty.error is None
+
+
+def test_servo_scan_end_to_end_on_a_pty(pty_chain) -> None:
+    chain, pty = pty_chain
+    chain.vanish(12)
+    chain.servo(4).set(Reg.MODEL_NUMBER, 1200)
+    r = nsa("servo", "scan", "--port", pty.path, "--json")
+    assert r.returncode == 1, r.stderr  # not ok: one missing, one wrong model
+    res = json.loads(r.stdout)
+    assert res["baudrate"] == 1_000_000 and len(res["found"]) == 17
+    assert res["missing"] == [{"id": 12, "servo": "cheek_r", "model": "XL330-M288"}]
+    bad = [x for x in res["found"] if not x["ok"]]
+    assert bad == [{"id": 4, "model_number": 1200, "model": "XL330-M288", "firmware": 52, "servo": "jaw",
+                    "expected_model": "XM430-W350", "ok": False}]
+    text = nsa("servo", "scan", "--port", pty.path)
+    assert "MISSING cheek_r" in text.stdout and "rig expects XM430-W350" in text.stdout
+
+
+def test_servo_scan_finds_servos_at_another_baud(rig) -> None:
+    with PtyChain(SimChain.from_rig(rig, baudrate=57_600)) as pty:
+        r = nsa("servo", "scan", "--port", pty.path, "--json", timeout=120)
+    res = json.loads(r.stdout)
+    assert res["found"] == [] and res["found_at_other_baud"] == 57_600
+
+
+def test_servo_ping_names_what_does_not_answer(pty_chain) -> None:
+    chain, pty = pty_chain
+    chain.hardware_error(17, "overheating")
+    r = nsa("servo", "ping", "--port", pty.path, "--id", "17", "--id", "99", "--json")
+    assert r.returncode == 1
+    rows = {x["id"]: x for x in json.loads(r.stdout)["servos"]}
+    assert rows[17]["ok"] and rows[17]["hardware_error"] == 0x04 and rows[17]["servo"] == "lid_l"
+    assert not rows[99]["ok"] and "PING failed" in rows[99]["error"]
+    r = nsa("servo", "ping", "--port", pty.path, "--id", "17", "--reboot", "--json")
+    assert r.returncode == 0 and chain.servo(17).hardware_error == 0
+
+
+def test_servo_calibrate_non_interactive_writes_the_file_atomically(pty_chain, tmp_path) -> None:
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    rig = load_rig(rig_file)
+    chain.servo(4).pos = 2101.0  # the builder left the (limp) jaw a little open
+    chain.servo(1).write(64, b"\x01")  # and the neck with torque on
+    r = nsa("servo", "calibrate", "--port", pty.path, "--rig", str(rig_file), "--non-interactive",
+            "--write-eeprom", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    path = tmp_path / "rig.calibration.json"
+    assert res["calibration_file"] == str(path) and res["eeprom_written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.calibration.json", "rig.toml"]  # no temp left
+    cal = load_calibration(path, rig)
+    assert cal.servos["jaw"].neutral_tick == 2101 and cal.baudrate == 1_000_000
+    assert not any(s.torque for s in chain.servos.values())  # calibrated with torque off
+    # EEPROM limits now bracket the rig's range as seen through the calibration
+    from robot.dynamixel import DynamixelBackend
+
+    be = DynamixelBackend(rig, port=pty.path, calibration=path)
+    lo, hi = be.tick_limits["jaw"]
+    jaw = chain.servo(4)
+    assert jaw.get(Reg.MIN_POSITION_LIMIT) <= lo < hi <= jaw.get(Reg.MAX_POSITION_LIMIT)
+    with be:
+        assert be.read_state()["jaw"].position == pytest.approx(rig.servo("jaw").neutral, abs=1e-3)
+
+
+def test_bad_calibration_file_is_one_clear_line(pty_chain, tmp_path) -> None:
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    (tmp_path / "rig.calibration.json").write_text('{"format": 1, "servos": {"jaw": {"id": 4, "neutral_tick": "x"}}}')
+    code = "from robot.config import load_rig; from robot.dynamixel import DynamixelBackend; " \
+           f"DynamixelBackend(load_rig({str(rig_file)!r}))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "servos.jaw.neutral_tick: expected an integer, got 'x'" in r.stderr
+    r = nsa("servo", "scan", "--rig", str(tmp_path / "nope.toml"))
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "rig file not found" in r.stderr
+
+
+def test_devices_lists_ports_and_explains_missing_audio() -> None:
+    r = nsa("devices", "--json")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert isinstance(info["serial_ports"], list)
+    if not info["audio_inputs"]:
+        assert info["audio_note"] and "PortAudio" in info["audio_note"]
+    text = nsa("devices")
+    assert text.returncode == 0 and "serial ports:" in text.stdout

@@ -1,0 +1,116 @@
+"""The MJCF rig: compiles, steps without warnings, agrees with config/rig.toml, FK matches the
+simulation at rest, and its marker sites sit where a face's markers do."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from nsa.markers import MARKER_INDEX, MARKER_NAMES
+from nsa.paths import DEFAULT_RIG
+from robot.config import load_rig
+from sim.backend import SimBackend
+from sim.errors import RigModelError
+from sim.rig import SCENE_XML, FaceRig
+
+
+def _warnings(d: mujoco.MjData) -> dict[str, int]:
+    return {mujoco.mjtWarning(i).name: w.number for i, w in enumerate(d.warning) if w.number}
+
+
+def test_compile_and_step_random_controls_without_warnings(face_rig: FaceRig, rng: np.random.Generator) -> None:
+    m = face_rig.model
+    d = mujoco.MjData(m)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    for _ in range(20):  # a new in-range random control every 0.1 s, 2 s in all
+        d.ctrl[:] = rng.uniform(lo, hi)
+        for _ in range(50):
+            mujoco.mj_step(m, d)
+            assert d.ncon == 0, "parts touched that the design does not let touch"
+    assert not _warnings(d), f"MuJoCo warnings: {_warnings(d)}"
+    assert np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+    # Joints stay inside their ranges (position actuators inside ctrlrange, small overshoot only).
+    jr = m.jnt_range[face_rig.joint_ids]
+    q = d.qpos[face_rig.qpos_adr]
+    assert np.all(q >= jr[:, 0] - 0.01) and np.all(q <= jr[:, 1] + 0.01)
+
+
+def test_every_element_is_named(face_rig: FaceRig) -> None:
+    m = face_rig.model
+    kinds = {"body": (m.nbody, m.body), "joint": (m.njnt, m.joint), "geom": (m.ngeom, m.geom),
+             "site": (m.nsite, m.site), "actuator": (m.nu, m.actuator), "camera": (m.ncam, m.camera),
+             "light": (m.nlight, m.light), "material": (m.nmat, m.material)}
+    unnamed = [f"{k}[{i}]" for k, (n, get) in kinds.items() for i in range(n)
+               if not get(i).name and not (k == "body" and i == 0)]
+    assert not unnamed
+
+
+def test_every_servo_has_joint_and_actuator_with_matching_limits(face_rig: FaceRig) -> None:
+    m, cfg = face_rig.model, load_rig(DEFAULT_RIG)
+    assert m.nu == len(cfg.servos)
+    for s in cfg.servos:
+        jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, s.joint)
+        aid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, s.name)
+        assert jid >= 0 and aid >= 0, s.name
+        assert m.actuator_trnid[aid, 0] == jid
+        np.testing.assert_allclose(m.jnt_range[jid], (s.min, s.max), atol=1e-12)
+        np.testing.assert_allclose(m.actuator_ctrlrange[aid], (s.min, s.max), atol=1e-12)
+        assert m.actuator_forcerange[aid, 1] > 0  # a servo has a torque limit
+
+
+def test_config_mismatch_is_a_clear_error(tmp_path: Path) -> None:
+    text = DEFAULT_RIG.read_text().replace('joint = "jaw"\nmin = 0.0\nmax = 0.45', 'joint = "jaw"\nmin = 0.0\nmax = 0.60')
+    assert text != DEFAULT_RIG.read_text()
+    bad = tmp_path / "rig.toml"
+    bad.write_text(text)
+    with pytest.raises(RigModelError, match=r"servo 'jaw': joint range .* != rig file \(0.0, 0.6\)"):
+        FaceRig.from_xml_path(SCENE_XML, bad)
+    bad.write_text(DEFAULT_RIG.read_text().replace('joint = "neck_pitch"', 'joint = "neck_tilt"'))
+    with pytest.raises(RigModelError, match="no joint 'neck_tilt'"):
+        FaceRig.from_xml_path(SCENE_XML, bad)
+
+
+def test_marker_sites_sit_on_a_human_face(face_rig: FaceRig) -> None:
+    x = face_rig.neutral_sites()
+    assert [face_rig.model.site(i).name for i in face_rig.site_ids] == [f"site_{n}" for n in MARKER_NAMES]
+    at = lambda n: x[MARKER_INDEX[n]]  # noqa: E731
+    # Head frame: x to the performer's left, y up, z out of the face.
+    assert at("MC_L")[0] > 15 and at("MC_R")[0] < -15
+    assert at("FH_C")[1] > at("NB")[1] > at("UL_C")[1] > at("LL_C")[1] > at("CHIN")[1]
+    assert at("NT")[2] > at("NB")[2]
+    # Human proportions (mm): eyes ~64 apart, mouth ~50 wide, nasion to chin ~100-130.
+    assert 55 < at("LID_UP_L")[0] - at("LID_UP_R")[0] < 75
+    assert 40 < at("MC_L")[0] - at("MC_R")[0] < 60
+    assert 90 < at("NB")[1] - at("CHIN")[1] < 130
+    # Left-right symmetric at neutral: each _L marker mirrors its _R twin, mid-line markers at x = 0.
+    mirror = [MARKER_INDEX[n[:-1] + {"L": "R", "R": "L"}[n[-1]]] if n[-2:] in ("_L", "_R") else MARKER_INDEX[n]
+              for n in MARKER_NAMES]
+    np.testing.assert_allclose(x[:, 0], -x[mirror, 0], atol=1e-9)
+    np.testing.assert_allclose(x[:, 1:], x[mirror, 1:], atol=1e-9)
+
+
+def test_fk_agrees_with_stepped_simulation_at_rest(face_rig: FaceRig, rng: np.random.Generator) -> None:
+    with SimBackend() as b:
+        b.enable_torque()
+        b.advance(1.0)
+        np.testing.assert_allclose(b.sites(), face_rig.neutral_sites(), atol=0.05)
+        for q in face_rig.sample_poses(3, rng):
+            b.goal[:] = q
+            b.advance(1.5)  # the profile moves at <= max_speed, then the position loop settles
+            err = np.linalg.norm(b.sites() - face_rig.fk(q), axis=1)
+            assert err.max() < 0.1, f"max site error at rest {err.max():.3f} mm"
+
+
+def test_fk_batch_equals_single_and_moves_only_the_right_markers(face_rig: FaceRig) -> None:
+    q0 = face_rig.neutral.copy()
+    q = np.repeat(q0[None], 2, axis=0)
+    jaw = face_rig.servo_names.index("jaw")
+    q[1, jaw] = 0.4
+    batch = face_rig.fk(q)
+    np.testing.assert_allclose(batch[0], face_rig.fk(q0), atol=0)
+    moved = np.linalg.norm(batch[1] - batch[0], axis=1) > 1e-6
+    assert {MARKER_NAMES[i] for i in np.flatnonzero(moved)} == {"CHIN", "JAW_L", "JAW_R", "LL_C", "LL_L", "LL_R"}
+    assert batch[1][MARKER_INDEX["CHIN"], 1] < batch[0][MARKER_INDEX["CHIN"], 1] - 15  # chin drops > 15 mm

@@ -1,0 +1,90 @@
+"""Playback through the safety gate: limits and speed caps hold whatever is asked, the summary
+is JSON, the chain markers -> retarget -> sim beats holding neutral, and bad files are clear."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nsa.markers import MARKER_GROUPS, indices
+from robot.config import load_rig
+from sim.errors import TargetError
+from sim.playback import load_motion, play, read_servo_csv
+
+
+def test_limits_and_speed_caps_hold_for_wild_targets(face_rig, rng) -> None:
+    lo, hi = face_rig.limits[:, 0], face_rig.limits[:, 1]
+    wild = rng.uniform(lo - 0.5, hi + 0.5, size=(90, len(lo)))  # beyond the limits, jumping every frame
+    rep = play(wild, 60.0)
+    assert rep.limit_violations() == {} and rep.speed_violations() == {}
+    assert np.all(rep.sent_q >= lo - 1e-12) and np.all(rep.sent_q <= hi + 1e-12)
+    clips = rep.gate_stats["clips_by_kind"]
+    assert clips["limit"] > 0 and clips["velocity"] + clips["acceleration"] > 0
+    summary = json.loads(json.dumps(rep.to_json()))
+    assert summary["frames"] == 90 and summary["real_time_factor"] > 0
+    assert set(summary["tracking_mm"]["rms_by_group"]) >= {"mouth", "brows", "lids"}
+
+
+def test_smooth_servo_motion_is_tracked_closely(smooth_poses) -> None:
+    q = smooth_poses(120)
+    rep = play(q, 60.0, settle_s=0.5)
+    tr = rep.tracking_mm()
+    print(f"tracking rms {tr['rms']:.3f} mm p95 {tr['p95']:.3f} mm")
+    assert tr["rms"] < 1.5
+    np.testing.assert_allclose(rep.achieved_q[-1], q[-1], atol=0.01)  # settled on the last pose
+
+
+def test_rig_markers_through_retarget_and_sim(face_rig, small_retarget, smooth_poses) -> None:
+    q = smooth_poses(120)
+    markers = face_rig.fk(q)
+    rep = play(markers, 60.0, retarget=small_retarget, source_neutral=face_rig.neutral_sites())
+    me = rep.marker_error_mm()
+    print({g: round(v, 3) for g, v in me["rms_by_group"].items()})
+    assert me["rms_by_group"]["mouth"] < 2.0 and me["rms_by_group"]["brows"] < 1.0
+    assert rep.extra["input"] == "markers"
+
+
+def test_corpus_take_chain_beats_holding_neutral(tmp_path_factory, small_retarget, face_rig) -> None:
+    """Captured corpus markers (head motion, noise, dropouts) -> align -> retarget -> sim:
+    the achieved face is closer to the performer's (in rig space) than a rig left at neutral."""
+    from nsa.corpus import make_corpus
+    from nsa.dataset import Dataset
+    from nsa.retarget import estimate_neutral
+
+    out = make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=1, takes=1, seed=3,
+                      actions=("laugh",), workers=1)
+    rec = Dataset.load(out).takes[0]
+    markers, fps, kind = load_motion(Path(out) / rec.motion, load_rig())
+    assert kind == "markers"
+    rep = play(markers, fps, retarget=small_retarget, source_neutral=estimate_neutral(markers))
+    me = rep.marker_error_mm()["rms_by_group"]
+    neutral = np.broadcast_to(face_rig.neutral_sites(), rep.input_sites.shape)
+    for g in ("mouth", "jaw"):
+        idx = indices(MARKER_GROUPS[g])
+        hold = float(np.sqrt((np.linalg.norm(neutral[:, idx] - rep.input_sites[:, idx], axis=2) ** 2).mean()))
+        print(f"{g}: played {me[g]:.2f} mm, neutral hold {hold:.2f} mm")
+        assert me[g] < hold
+
+
+def test_servo_csv_reader(tmp_path: Path) -> None:
+    rig = load_rig()
+    p = tmp_path / "servo.csv"
+    p.write_text("time_s,jaw,lid_l\n" + "".join(f"{k / 30:.6f},0.1,0.5\n" for k in range(10)))
+    q, fps = read_servo_csv(p, rig)
+    assert fps == pytest.approx(30.0) and q.shape == (10, len(rig.servos))
+    assert np.all(q[:, rig.servo_names.index("jaw")] == 0.1)
+    assert np.all(q[:, rig.servo_names.index("brow_inner_l")] == rig.servo("brow_inner_l").neutral)
+    p.write_text("time_s,jaw,lip_up\n0,0,0\n0.1,0,0\n")
+    with pytest.raises(TargetError, match="unknown servo column.*lip_up"):
+        read_servo_csv(p, rig)
+    p.write_text("time_s,jaw\n0,0\n0.1,x\n")
+    with pytest.raises(TargetError, match="non-numeric"):
+        read_servo_csv(p, rig)
+
+
+def test_bad_motion_shape_is_a_clear_error() -> None:
+    with pytest.raises(TargetError, match=r"expected \(T, 18\) servo angles or \(T, 30, 3\) markers"):
+        play(np.zeros((10, 5)), 60.0)
