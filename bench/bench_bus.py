@@ -69,7 +69,9 @@ def _pty(rig: RigConfig, frames: int) -> dict[str, Any]:
     try:
         line = proc.stdout.readline()
         path = line.split(" at ")[1].split(" ")[0]
-        be = DynamixelBackend(rig, port=path, latency_ms=1.0)
+        # a pty has no USB latency timer; the default 16 ms reply margin absorbs the scheduling of
+        # the serving process on a busy machine (a real servo is never descheduled)
+        be = DynamixelBackend(rig, port=path)
         gate = SafetyGate(be, rig)
         period = 1.0 / rig.frame_rate
         wall, cpu = [], []
@@ -82,7 +84,7 @@ def _pty(rig: RigConfig, frames: int) -> dict[str, Any]:
                 cpu.append(time.process_time() - c)
                 t_next += period
                 time.sleep(max(0.0, t_next - time.monotonic()))
-        return {"wall": wall, "cpu": cpu}
+        return {"wall": wall, "cpu": cpu, "faults": len(gate.stats.faults)}
     finally:
         proc.terminate()
         proc.wait(timeout=10)
@@ -141,6 +143,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                "wall_p50_ms": p50, "wall_p99_ms": p99, "cpu_mean_ms": cmean, "cpu_share_of_period": cmean / period_ms}
         if "bus" in r:
             row["bus_virtual_mean_ms"] = _stats(r["bus"])[0]
+        if "faults" in r:
+            row["faults"] = r["faults"]
         cycle_rows.append(row)
     cycle = report("bus_cycle", cycle_rows, {"frame_rate": rig.frame_rate, "note": "machine shared; timings pessimistic"},
                    out_dir=args.out)

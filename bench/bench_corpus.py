@@ -26,6 +26,38 @@ def _size_mb(folder: Path) -> float:
     return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) / 1e6
 
 
+def _quality(takes: list, prep) -> dict:
+    """What preprocessing achieved on this corpus (not timings): head motion before/after
+    alignment, alignment residual, identity residual, PCA size and reconstruction error."""
+    from nsa.markers import RIGID_MARKERS, indices
+    from nsa.prep.align import head_motion_spread
+
+    rigid = indices(RIGID_MARKERS)
+    before, after, recon, motion = [], [], [], []
+    for tk in takes:
+        aligned, _ = prep.align(tk.markers)
+        before.append(head_motion_spread(tk.markers, rigid))
+        after.append(head_motion_spread(aligned, rigid))
+        X = aligned + prep.offset_for(tk.performer)[None]
+        Xr = prep.inverse(prep.pca_.transform(X.reshape(len(X), -1)))
+        recon.append(((X - Xr) ** 2).sum(axis=2).ravel())
+        motion.append(((X - prep.mean_face_) ** 2).sum(axis=2).ravel())
+    out = {
+        "skull_spread_before_mm_median": float(np.median(before)),
+        "skull_spread_after_mm_median": float(np.median(after)),
+        "skull_spread_after_mm_max": float(np.max(after)),
+        "alignment_residual_mm_rms": prep.align_residual_mm_,
+        "identity_residual_mm": prep.identity_residual_mm_,
+        "pca_components": prep.n_components_,
+        "pca_variance_kept": float(prep.pca_.explained_variance_ratio_.sum()),
+        "reconstruction_rms_mm": float(np.sqrt(np.concatenate(recon).mean())),
+        "motion_rms_about_mean_mm": float(np.sqrt(np.concatenate(motion).mean())),
+    }
+    for k, v in out.items():
+        print(f"  {k}: {v:.4g}" if isinstance(v, float) else f"  {k}: {v}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="2 performers x 2 takes")
@@ -71,6 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
         for tk in loaded:
             prep.transform(tk.markers, tk.performer)
         t_tr = time.perf_counter() - t0
+        quality = _quality(loaded, prep)
         rows.append({"step": "Preprocessor.transform", "takes": len(loaded), "seconds": t_tr,
                      "x_realtime": audio_s / t_tr})
         t0 = time.perf_counter()
@@ -96,6 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     extra = {"performers": performers, "takes_per_action": takes, "audio_seconds": audio_s,
+             "preprocessing": quality,
              "note": "wall-clock on a shared 2-core machine; compare rows within one run"}
     return report("bench_corpus", rows, extra, out_dir=args.out_dir)
 

@@ -71,15 +71,48 @@ def cmd_corpus_show(args: argparse.Namespace) -> int:
 
 # [hmm] ---------------------------------------------------------------------------------------
 def cmd_train(args: argparse.Namespace) -> int:
-    raise NotImplementedError("train")
+    from nsa.dataset import Dataset
+    from nsa.hmm.bank import train_bank
+
+    summary = train_bank(Dataset.load(args.data), args.mode, args.states, args.seed).save_as(
+        args.output)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"trained {summary['models']} model(s) ({summary['mode']}, K={args.states}) "
+              f"in {summary['train_seconds']:.1f} s -> {summary['output']}")
+    return 0
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    raise NotImplementedError("synth")
+    from nsa.synth import synthesize_file
+
+    summary = synthesize_file(args.model, args.audio, args.output, args.method, args.model_name)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"{summary['frames']} frames ({summary['duration_s']:.2f} s) with model "
+              f"{summary['model']} (action {summary['action']}) -> {summary['output']}")
+    return 0
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    raise NotImplementedError("eval")
+    from nsa.evaluate import run_eval
+
+    res = run_eval(args.data, args.protocol, args.json_file, args.md_file, args.jobs,
+                   command="nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None)
+    if args.json:
+        _print_json({"summary": res["summary"], "t3_best_beats_worst_fraction":
+                     res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"]})
+    else:
+        print(f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  (mean RMS, mm)")
+        for m, s in res["summary"].items():
+            print(f"{m:<12} " + " ".join(f"{s.get(k, float('nan')):>{w}.2f}" for k, w in (
+                ("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
+                ("T3_worst_mean_rms_mm", 9))))
+        print(f"T3 best beats worst in {100 * res['t3_best_beats_worst_fraction']:.0f}% of cells; "
+              f"action accuracy {100 * res['action_accuracy']:.1f}%")
+    return 0
 
 
 # [sim] ---------------------------------------------------------------------------------------
@@ -98,6 +131,12 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
         neutral = estimate_neutral(frames)
     ret = fit_retarget(rig, n_samples=args.samples, seed=args.seed, source_neutral=neutral, source_frames=frames)
     path = ret.save(args.output)
+    if args.md:
+        from nsa.io.atomic import write_text
+        from nsa.retarget import summary_markdown
+
+        write_text(args.md, f"# Retarget fit\n\nMade by `nsa retarget fit -o {args.output} --samples {args.samples} "
+                            f"--seed {args.seed}`.\n\n" + summary_markdown(ret.summary()))
     summary = {k: v for k, v in ret.summary().items() if k != "selection"} | {"path": str(path)}
     if args.json:
         _print_json(summary)
@@ -188,12 +227,117 @@ def cmd_servo(args: argparse.Namespace) -> int:
 
 
 # [live] --------------------------------------------------------------------------------------
+def _live_bank(model: str | None) -> Any:
+    from nsa.hmm.bank import Bank, default_bank
+
+    if model:
+        return Bank.load(model)
+    log.info("loading the default model bank (the first run trains it: about a minute and a half)")
+    return default_bank()
+
+
+def _live_backend(name: str, rig: Any, port: str | None, realtime: bool) -> tuple[Any, Any, Any]:
+    """(backend, safety gate, frame clock or None) for ``--backend``. Without ``realtime`` the
+    gate (and the sim or mock) run on a frame clock that the loop advances."""
+    import time
+
+    from nsa.live.pipeline import FrameClock
+    from robot.safety import SafetyGate
+
+    if name == "dynamixel":
+        if not realtime:
+            raise NsaError("--backend dynamixel runs in real time only (use --realtime or a microphone)")
+        from robot.dynamixel.backend import DynamixelBackend
+
+        backend = DynamixelBackend(rig, port=port)
+        return backend, SafetyGate(backend, rig, clock=time.monotonic), None
+    if name == "sim":
+        from sim.backend import SimBackend
+
+        if realtime:
+            backend = SimBackend(rig, realtime=True)
+            return backend, SafetyGate(backend, rig, clock=time.monotonic), None
+        backend = SimBackend(rig)
+        return backend, SafetyGate(backend, rig, clock=lambda: backend.time, sleep=backend.advance), None
+    from robot.testing import MockBackend
+
+    clock = FrameClock(rig.frame_rate)
+    backend = MockBackend(rig, clock=clock)
+    return backend, SafetyGate(backend, rig, clock=clock), clock
+
+
+def _live_retarget(bank: Any, rig: Any) -> Any:
+    from nsa.live.pipeline import bank_neutral_face
+    from sim.rig import default_retarget
+
+    return default_retarget(rig.path, source_neutral=bank_neutral_face(bank))
+
+
+def _audio_player() -> Callable[[Any, int], Any]:
+    from nsa.live.sources import import_sounddevice
+
+    sd = import_sounddevice()
+    return lambda samples, sr: sd.play(samples, sr)
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    raise NotImplementedError("replay")
+    from nsa.detect import ActionClassifier
+    from nsa.live.replay import replay
+    from robot.config import load_rig
+
+    if args.fast and (args.backend == "dynamixel" or args.play_audio):
+        raise NsaError("--fast cannot drive real servos or play audio; drop --fast")
+    rig = load_rig(args.rig)
+    player = _audio_player() if args.play_audio else None
+    bank = _live_bank(args.model)
+    classifier = ActionClassifier.load(args.detector) if args.detector else None
+    backend, gate, clock = _live_backend(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
+    summary = replay(args.audio, bank, _live_retarget(bank, rig), gate, args.out, classifier=classifier,
+                     paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"{summary['audio']}: {summary['action']} -> {summary['model']}, {summary['frames_played']} "
+              f"frames on {args.backend} ({summary['stop_reason']}); wrote {summary['files']['servos']} "
+              f"and {summary['files']['markers']}")
+    return 0 if summary["stop_reason"] == "end of clip" else 1
 
 
 def cmd_live(args: argparse.Namespace) -> int:
-    raise NotImplementedError("live")
+    from nsa.detect import ActionClassifier
+    from nsa.live.pipeline import LiveConfig, LivePipeline
+    from nsa.live.sources import MicSource, file_source
+    from robot.config import load_rig
+
+    rig = load_rig(args.rig)
+    cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
+    bank = _live_bank(args.model)
+    paced = args.input_file is None or args.realtime
+    if args.input_file:
+        source = file_source(args.input_file, bank.sr, realtime=args.realtime, blocksize=cfg.blocksize)
+    else:
+        source = MicSource(args.device, bank.sr, blocksize=cfg.blocksize, ring_seconds=cfg.ring_seconds)
+    classifier = ActionClassifier.load(args.detector) if args.detector else None
+    backend, gate, clock = _live_backend(args.backend, rig, args.port, realtime=paced)
+    pipe = LivePipeline(bank, _live_retarget(bank, rig), gate, classifier=classifier, config=cfg,
+                        frame_clock=clock)
+    pipe.warm_up()
+    log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
+             args.input_file or f"input device {args.device or 'default'}", args.backend, cfg.lag)
+    result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
+                      stats_path=args.stats, progress=log.info)
+    if args.json:
+        _print_json(result.to_json())
+    else:
+        lat = result.stats["latency"]["arrival_to_command"]
+        print(f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
+              f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
+              f"(+ lag {result.stats['lag_ms']:.0f} ms)")
+        for ev in result.events:
+            print(f"  {ev['onset_s']:7.2f} s  {ev['action'] or '-':7s} {ev['model'] or '(not animated)'}")
+    if result.stop_reason == "interrupted":
+        return 130
+    return 0 if result.stop_reason in ("end of input", "duration") else 1
 
 
 def cmd_detect_train(args: argparse.Namespace) -> int:
@@ -227,7 +371,51 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    raise NotImplementedError("demo")
+    import time
+    from pathlib import Path
+
+    from nsa.demo import run_demo
+    from robot.config import load_rig
+    from sim.errors import RenderError
+    from sim.playback import play
+    from sim.render import plot_servos, render_video
+    from sim.rig import FaceRig
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    rig = load_rig(args.rig)
+    t0 = time.perf_counter()
+    log.info("demo: loading the default model bank (first run: builds the synthetic corpus and "
+             "trains it, about two minutes on 2 cores)")
+    bank = _live_bank(None)
+    timings["bank_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    log.info("demo: loading the default retarget (first run: fits it)")
+    retarget = _live_retarget(bank, rig)
+    timings["retarget_s"] = time.perf_counter() - t0
+    _, gate, clock = _live_backend("mock", rig, None, realtime=False)
+    face = FaceRig.from_xml_path(None, rig.path)
+
+    def render(report: Any, path: Path) -> dict[str, Any] | None:
+        if args.no_video:
+            return None
+        try:
+            return render_video(face, report, path, sheet_path=path.with_name("contact_sheet.png"))
+        except RenderError as e:
+            log.warning("no video: %s", e)
+            return None
+
+    summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig),
+                       render=render, plot_servos=plot_servos, progress=log.info, timings=timings)
+    summary["timings_s"]["total_s"] = time.perf_counter() - t_start
+    if args.json:
+        _print_json(summary)
+    else:
+        for c in summary["clips"]:
+            print(f"{c['action']:7s} -> {c['classified'] or 'not detected':7s} {c['model'] or ''}")
+        print(f"demo: action accuracy {summary['accuracy']:.2f}; wrote {args.out}/summary.md "
+              f"({summary['timings_s']['total_s']:.0f} s)")
+    return 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -264,7 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--performers", type=int, default=8)
     p.add_argument("--takes", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, help="processes (default: up to 4 for 16+ takes)")
+    p.add_argument("--workers", type=int, help="processes (default: up to 4 for 64+ takes, else 1)")
     p.add_argument("--json", action="store_true")
     p = _add(csub, "show", cmd_corpus_show, "plot a take: spectrogram, first PCA parameters, markers",
              "nsa corpus show out/corpus/P01_laugh_01 -o take.png")
@@ -278,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
              "nsa train out/corpus -o out/bank --mode bank --states 10")
     p.add_argument("data", help="data set folder with manifest.csv")
     p.add_argument("-o", "--output", required=True, help="model file or bank folder")
-    p.add_argument("--mode", choices=["person-action", "action", "bank"], default="bank")
+    p.add_argument("--mode", choices=["person-action", "action", "person", "bank"], default="bank",
+                   help="models per person x action, per action, per person; bank = person-action")
     p.add_argument("--states", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
@@ -287,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="model file or bank folder")
     p.add_argument("audio", help="WAV/FLAC/OGG file")
     p.add_argument("-o", "--output", required=True, help="motion file (.c3d or .csv)")
+    p.add_argument("--method", choices=["avhmm", "avhmm+"], default="avhmm+",
+                   help="the paper's synthesis or the measured improvement")
+    p.add_argument("--model-name", help="use this bank model instead of the best-scoring one")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "eval", cmd_eval, "reproduce the paper's experiments with baselines",
              "nsa eval out/corpus --protocol paper --json out/eval.json --md out/eval.md")
@@ -294,6 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=["paper", "quick"], default="paper")
     p.add_argument("--json", dest="json_file", help="write results JSON here")
     p.add_argument("--md", dest="md_file", help="write Markdown tables here")
+    p.add_argument("--jobs", type=int, default=2, help="parallel processes for training")
+    p.add_argument("--print-json", dest="json", action="store_true",
+                   help="print a JSON summary on stdout")
 
     # [sim parser]
     retarget = sub.add_parser("retarget", help="marker -> servo retarget: fit")
@@ -305,6 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=1500, help="sampled rig poses to fit on")
     p.add_argument("--markers", help="a performer's marker file: aim the warp at their neutral face "
                                      "and down-weight the markers the rig cannot follow")
+    p.add_argument("--md", help="also write the fit report (held-out joint errors, search) as Markdown")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     simp = sub.add_parser("sim", help="MuJoCo simulation: play")
@@ -349,6 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="model file or bank folder (default: the cached default bank)")
     p.add_argument("--rig")
     p.add_argument("--play-audio", action="store_true")
+    p.add_argument("--detector", help="action classifier from `nsa detect train` (default: the bank decides)")
+    p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "live", cmd_live, "drive the head from a microphone (or a file in real time)",
@@ -365,6 +563,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--stats", help="write latency statistics JSON here")
     p.add_argument("--record", help="save the session (audio, servo CSV) into this folder")
+    p.add_argument("--detector", help="action classifier from `nsa detect train` (default: the bank decides)")
+    p.add_argument("--config", help="live settings (default: config/live.toml)")
     p.add_argument("--json", action="store_true")
     detect = sub.add_parser("detect", help="non-speech event classifier: train")
     dsub = detect.add_subparsers(dest="detect_command", metavar="ACTION", required=True)
@@ -379,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(sub, "demo", cmd_demo, "the main job on embedded defaults (no mic or head needed)",
              "nsa demo --out out/demo")
     p.add_argument("--out", default="out/demo")
+    p.add_argument("--rig", help="rig file (default: config/rig.toml)")
+    p.add_argument("--no-video", action="store_true", help="skip the mp4 (no offscreen GL needed)")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "bench", cmd_bench, "run the benchmarks under bench/ and print a table",
              "nsa bench --json out/bench.json")

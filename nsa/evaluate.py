@@ -351,3 +351,134 @@ def summary(rows: list[dict]) -> dict[str, dict[str, float]]:
                 s[f"T3_{pick}_mean_vel_err_mm_s"] = float(np.mean([r["vel_err_mm_s"] for r in sel]))
         out[m] = s
     return out
+
+
+def run_eval(data: str | None = None, protocol: str = "paper", json_path: str | None = None,
+             md_path: str | None = None, n_jobs: int = 2, command: str | None = None) -> dict:
+    """``nsa eval``: evaluate a data set folder (default: the default corpus) and write the tables."""
+    import sys
+
+    from nsa.dataset import Dataset
+    from nsa.report import write_results
+
+    if data is None:
+        from nsa.corpus import default_corpus
+
+        data = default_corpus()
+    if protocol not in PROTOCOLS:
+        raise InputError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}",
+                         field="protocol")
+    res = evaluate(Dataset.load(data), protocol, n_jobs=n_jobs,
+                   progress=lambda msg: print(f"[eval] {msg}", file=sys.stderr, flush=True))
+    write_results(res, json_path, md_path, command)
+    return res
+
+
+def evaluate_real_audio(bank: Bank, folder: str | Any, options: SynthOptions | None = None,
+                        limit: int | None = None) -> dict[str, Any]:
+    """Synthesise from every clip of a folder-per-label audio set (e.g. ../shared/data/nonverbal).
+
+    Reports, per clip and overall: the output is finite, its PCA parameters lie inside the range
+    of the bank's training frames, and the bank's action guess (accuracy over the clips whose
+    label is one of the bank's actions).
+    """
+    from pathlib import Path
+
+    from nsa.io.audio import load_audio
+
+    folder = Path(folder)
+    clips = sorted(p for p in folder.rglob("*") if p.suffix.lower() in (".wav", ".flac", ".ogg"))
+    if not clips:
+        raise InputError("no audio clips (.wav/.flac/.ogg) found", path=folder)
+    if limit and limit < len(clips):  # evenly spaced, so every label folder is visited
+        clips = [clips[i] for i in np.linspace(0, len(clips) - 1, limit).astype(int)]
+    options = options or plus_options()
+    V_all = np.concatenate([e.model.train_visual_ for e in bank.entries.values()])
+    lo, hi = V_all.min(0), V_all.max(0)
+    known = {e.action for e in bank.entries.values()}
+    rows = []
+    for path in clips:
+        label = path.parent.name
+        A = bank.audio_features(load_audio(path, bank.sr).samples)
+        name, margin = bank.select(A)
+        V = bank.synthesizer(name, options).synthesize_params(A)
+        X = bank.preprocessor.inverse(V) if len(V) else np.empty((0, 30, 3))
+        action = bank.classify_action(A)[0]
+        rows.append({"clip": str(path.relative_to(folder)), "label": label, "frames": len(A),
+                     "model": name, "margin": margin, "action": action,
+                     "finite": bool(np.isfinite(X).all()),
+                     "in_range": bool(((V >= lo - 1e-9) & (V <= hi + 1e-9)).all())})
+    scored = [r for r in rows if r["label"] in known]
+    confusion: dict[str, dict[str, int]] = {}
+    for r in rows:
+        confusion.setdefault(r["label"], {}).setdefault(r["action"], 0)
+        confusion[r["label"]][r["action"]] += 1
+    return {"folder": str(folder), "clips": len(rows),
+            "all_finite": all(r["finite"] for r in rows),
+            "all_in_range": all(r["in_range"] for r in rows),
+            "action_accuracy": float(np.mean([r["action"] == r["label"] for r in scored]))
+            if scored else float("nan"),
+            "scored_clips": len(scored), "chance": 1.0 / max(1, len(known)),
+            "confusion": confusion, "rows": rows}
+
+
+def select_plus(dataset: Any, variants: dict[str, SynthOptions], top_ns: Sequence[int] = (1, 3),
+                k: int = 10, n_jobs: int = 2, seed: int = 0, t3_folds: int | None = None,
+                progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """How ``avhmm+`` was chosen: T1 and T3 mean RMS of candidate options on a development set.
+
+    Run it on a corpus other than the evaluation one (config/model.toml names the seed used), so
+    the evaluation tables are not tuned on their own test takes.
+    """
+    say = progress or (lambda msg: log.info("%s", msg))
+    cfg = features_config()
+    params = hmm_params({"random_state": seed, "n_states": k})
+    raw = dataset.load_takes()
+    numbers = {t.take_id: t.record.take for t in raw}
+    fps = raw[0].fps
+    train_ids = {t.take_id for t in half_split(raw, numbers)[0]}
+    prep = fit_preprocessor([t for t in raw if t.take_id in train_ids])
+    takes = prepare_takes(raw, prep, cfg)
+    train = [t for t in takes if t.take_id in train_ids]
+    test = [t for t in takes if t.take_id not in train_ids]
+    say(f"select_plus: T1 models (K={k})")
+    t1 = {(e.person, e.action): e.model
+          for e in fit_models(train, "person-action", params, n_jobs)}
+    out: dict[str, dict[str, list[float]]] = {}
+
+    def add(name: str, table: str, value: float) -> None:
+        out.setdefault(name, {}).setdefault(table, []).append(value)
+
+    base = _group_baselines(train, lambda t: (t.performer, t.action))
+    for t in test:
+        for name, b in base[(t.performer, t.action)].items():
+            add(name, "T1", rms_mm(prep.inverse(b.predict(t.A)), t.X))
+        for name, opts in variants.items():
+            V = Synthesizer(t1[(t.performer, t.action)], None, opts).synthesize_params(t.A)
+            add(name, "T1", rms_mm(prep.inverse(V), t.X))
+    performers = sorted({t.performer for t in raw})
+    for p in performers[:t3_folds] if t3_folds else performers:
+        say(f"select_plus: T3 fold {p}")
+        others = [t for t in raw if t.performer != p]
+        mine = [t for t in raw if t.performer == p]
+        fprep = fit_preprocessor(others)
+        ftrain = prepare_takes(others, fprep, cfg)
+        ftest = prepare_takes(mine, fprep, cfg, offsets=unseen_offsets(mine, fprep))
+        entries = fit_models(ftrain, "person-action", params, n_jobs)
+        bank = Bank(entries, fprep, cfg, fps=fps)
+        fbase = _group_baselines(ftrain, lambda t: t.action)
+        for t in ftest:
+            names = [e.name for e in entries if e.action == t.action]
+            scores = bank.score(t.A, names)
+            ranked = sorted(names, key=lambda n: scores[n], reverse=True)
+            for name, b in fbase[t.action].items():
+                add(name, "T3", rms_mm(fprep.inverse(b.predict(t.A)), t.X))
+            for name, opts in variants.items():
+                Vs = [Synthesizer(bank.model(n), None, opts).synthesize_params(t.A)
+                      for n in ranked[:max(top_ns)]]
+                for n in top_ns:
+                    add(f"{name} top{n}" if n > 1 else name, "T3",
+                        rms_mm(fprep.inverse(np.mean(Vs[:n], 0)), t.X))
+    return [{"variant": name, **{f"{tab}_mean_rms_mm": float(np.mean(v)) for tab, v in d.items()},
+             "options": variants[name].to_dict() if name in variants else None}
+            for name, d in out.items()]

@@ -77,7 +77,7 @@ class Retarget:
     Hyper-parameters are in ``__init__``; ``fit`` returns ``self``; fitted attributes end in ``_``.
     """
 
-    def __init__(self, kernels: Sequence[str] = KERNELS, smoothings: Sequence[float] = (0.0, 1.0, 100.0, 1e4),
+    def __init__(self, kernels: Sequence[str] = KERNELS, smoothings: Sequence[float] = (0.0, 100.0),
                  neighbors: Sequence[int | None] = (None, 128), variances: Sequence[float] = (0.999, 0.9999, 0.99999),
                  val_fraction: float = 0.2, val_noise_mm: float = 0.3, min_mobility_mm: float = 0.5,
                  follow_ratio: float = 0.5, residual_scale_mm: float = 1.0, reweight_steps: int = 4,
@@ -256,9 +256,11 @@ class Retarget:
         for _ in range(self.reweight_steps):
             achieved = np.stack([fk(qq) for qq in self.markers_to_servos(rig, space="rig")])
             resid = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
-            # Cauchy weights: a marker the rig follows to a fraction of a mm keeps its weight,
-            # one it misses by several mm stops pulling the projection (and the servos) its way.
-            self.weights_ = base / (1.0 + (resid / self.residual_scale_mm) ** 2)
+            # Cauchy weights on a scale of twice the typical miss (at least residual_scale_mm):
+            # a marker missed like the others keeps most of its weight, one missed by several
+            # times more stops pulling the projection (and the servos) its way.
+            scale = max(self.residual_scale_mm, 2.0 * float(np.median(resid[base > 0])))
+            self.weights_ = base / (1.0 + (resid / scale) ** 2)
             self._fit_map(select=False)
         achieved = np.stack([fk(qq) for qq in self.markers_to_servos(rig, space="rig")])
         self.residual_mm_ = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
@@ -429,3 +431,29 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
     p = Path(path)
     base = p.with_suffix("") if p.suffix in (".npz", ".json") else p
     return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """``Retarget.summary()`` as Markdown: the chosen map, held-out joint errors, the search."""
+    v = summary["validation"]
+    lines = [f"Chosen by validation: kernel `{summary['kernel']}`, smoothing {summary['smoothing']:g}, "
+             f"neighbours {summary['neighbors'] or 'all'}, {summary['pca_dims']} PCA dimensions "
+             f"({summary['variance_kept']} of the variance), fitted on {summary['n_samples']} sampled poses.", "",
+             f"Held-out poses ({v['n_val']}; the map scored was fitted on the other {v['n_train']}): joint error median "
+             f"{v['median_rad']:.5f} rad ({np.degrees(v['median_rad']):.3f} deg), 95th percentile "
+             f"{v['p95_rad']:.5f} rad ({np.degrees(v['p95_rad']):.3f} deg); with {v['noise_mm']} mm marker "
+             f"noise added, RMS {v['rms_noisy_rad']:.4f} rad.", "",
+             "| servo | median (rad) | p95 (rad) |", "|---|---|---|"]
+    lines += [f"| {n} | {e['median_rad']:.5f} | {e['p95_rad']:.5f} |" for n, e in v["per_servo"].items()]
+    lines += ["", "Servos the markers cannot observe (held at neutral): "
+              + (", ".join(n for n in summary["servo_names"] if n not in summary["active_servos"]) or "none") + ".",
+              "", "Markers the rig cannot move (weight 0): " + (", ".join(summary["markers_rig_cannot_move"]) or "none")
+              + ".", ""]
+    if summary.get("selection"):
+        lines += ["Validation search (RMS joint error on held-out poses, rad):", "",
+                  "| variance | dims | kernel | smoothing | neighbours | with noise | clean |", "|---|---|---|---|---|---|---|"]
+        for g in sorted(summary["selection"], key=lambda g: g["rms_noisy_rad"]):
+            lines.append(f"| {g['variance_kept']} | {g['pca_dims']} | {g['kernel']} | {g['smoothing']:g} | "
+                         f"{g['neighbors'] or 'all'} | {g['rms_noisy_rad']:.5f} | {g['rms_clean_rad']:.5f} |")
+        lines.append("")
+    return "\n".join(lines)

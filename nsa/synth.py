@@ -315,13 +315,13 @@ class FixedLagSynthesizer:
         self._first: np.ndarray | None = None
         self._pending = 0  # frames waiting for their state (the newest lag_high ones)
         self._acc: np.ndarray | None = None
+        self._prev_vis: np.ndarray | None = None
         self._low: collections.deque = collections.deque()  # (idx, back, unary, vis, acc)
         self._committed: list[np.ndarray] = []
         self._emitted = 0
-        self._low_count = 0
 
     # -- high level ----------------------------------------------------------------------------
-    def _window(self, u: int, final: bool) -> np.ndarray:
+    def _window(self, u: int) -> np.ndarray:
         """Audio neighbourhood of frame u from the buffer (first/last frame repeated at the ends)."""
         w = self.core.options.context
         newest = self._n - 1
@@ -350,7 +350,7 @@ class FixedLagSynthesizer:
                 state = int(back[state])
             u = self._n - 1 - self.lag_high
             self._pending -= 1
-            self._push_low(self._window(u, final=False), state)
+            self._push_low(self._window(u), state)
 
     def _flush_high(self) -> None:
         n = self._pending
@@ -359,7 +359,7 @@ class FixedLagSynthesizer:
         backs = list(self._hbacks)[-(n - 1):] if n > 1 else []
         path = viterbi.backtrack(int(np.argmax(self._delta)), backs)
         for k, s in enumerate(path):
-            self._push_low(self._window(self._n - n + k, final=True), int(s))
+            self._push_low(self._window(self._n - n + k), int(s))
         self._pending = 0
 
     # -- low level -----------------------------------------------------------------------------
@@ -368,8 +368,9 @@ class FixedLagSynthesizer:
         if self._acc is None:
             self._acc, back = np.asarray(cost, dtype=float), None
         else:
-            self._acc, back = viterbi.candidate_step(self._acc, self._low[-1][3], cost, vis,
+            self._acc, back = viterbi.candidate_step(self._acc, self._prev_vis, cost, vis,
                                                      self.core.options.weight)
+        self._prev_vis = vis
         self._low.append((idx, back, cost, vis, self._acc))
         if len(self._low) > self.lag_low:
             self._commit_low(1)
@@ -444,3 +445,43 @@ class FixedLagSynthesizer:
     def flush(self) -> np.ndarray:
         """End of the utterance: the markers of every frame not yet returned ``(n, 30, 3)``."""
         return self.core.to_markers(self.flush_params())
+
+
+def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
+                    method: str = "avhmm+", model_name: str | None = None) -> dict[str, Any]:
+    """Audio file → motion file (.c3d/.csv/.tsv) with the best model of a bank (or one model file).
+
+    Returns a summary: frames, seconds, the model used, its selection margin, the bank's action
+    guess, and the synthesis real-time factor.
+    """
+    import time
+
+    from nsa.hmm.bank import Bank
+    from nsa.io.audio import load_audio
+    from nsa.io.mocap import Motion, write_motion
+    from nsa.markers import MARKER_NAMES
+
+    options = {"avhmm": PAPER, "avhmm+": None}
+    if method not in options:
+        raise InputError(f"unknown method {method!r}; expected avhmm or avhmm+", field="method")
+    bank = Bank.load(model_path)
+    audio = load_audio(audio_path, bank.sr)
+    t0 = time.perf_counter()
+    A = bank.audio_features(audio.samples)
+    if model_name is None:
+        name, margin = bank.select(A)
+    else:
+        name, margin = model_name, float("nan")
+    opts = options[method] or plus_options()
+    X = bank.synthesizer(name, opts).synthesize(A)
+    seconds = time.perf_counter() - t0
+    try:
+        action = bank.classify_action(A)[0] if len(bank) > 1 else bank.entries[name].action
+    except InputError:
+        action = None
+    write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
+    duration = len(A) / bank.fps
+    return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
+            "model": name, "margin": margin, "action": action, "method": method,
+            "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
+            "finite": bool(np.isfinite(X).all())}

@@ -109,14 +109,12 @@ def limit_rate(goal: ArrayLike, present: ArrayLike, prev_velocity: ArrayLike, dt
     v_des = np.sign(d) * stopping_speed(np.abs(d), amax, dt)
     v_lo_vel = np.maximum(-vmax, -stopping_speed(p - lo, amax, dt))
     v_hi_vel = np.minimum(vmax, stopping_speed(hi - p, amax, dt))
-    v_lo = np.maximum(v_lo_vel, pv - amax * dt)
-    v_hi = np.minimum(v_hi_vel, pv + amax * dt)
-    # An empty window only arises from a state the caps did not produce (a measured start-up
-    # velocity above the cap, a pose outside the limits): drop the acceleration bound there.
-    empty = v_lo > v_hi
-    v_lo = np.where(empty, v_lo_vel, v_lo)
-    v_hi = np.where(empty, np.maximum(v_hi_vel, v_lo_vel), v_hi)
-    v = np.clip(v_des, v_lo, v_hi)
+    a_lo, a_hi = pv - amax * dt, pv + amax * dt
+    # The velocity window (speed cap, able to stop inside the limits) wins over the acceleration
+    # window; they are disjoint only from a state the caps did not produce (a measured start-up
+    # velocity, a pose outside the limits) or by rounding, and then the nearest velocity is taken.
+    v = np.clip(np.clip(v_des, a_lo, a_hi), v_lo_vel, np.maximum(v_hi_vel, v_lo_vel))
+    empty = (np.maximum(v_lo_vel, a_lo) > np.minimum(v_hi_vel, a_hi) + 1e-9)
     bound = v != v_des
     vel = bound & (np.abs(v) >= vmax * (1 - 1e-12))
     safe = np.clip(p + v * dt, lo, hi)
@@ -304,7 +302,10 @@ class SafetyGate:
         self._seed_from_state()
         if self.fault is None:
             self.mode = "running"
-            self.enable_torque()
+            try:
+                self.enable_torque()
+            except RobotError as e:  # a servo that refuses torque (a hardware error) is a fault
+                self._fault_from(e)
         self._t_target = self.clock()
 
     def stop(self) -> None:
@@ -337,7 +338,7 @@ class SafetyGate:
     def _ease_to_neutral(self, timeout_s: float = 10.0) -> None:
         t_end = self.clock() + timeout_s
         while self._last is not None and np.max(np.abs(self._last - self.neutral)) > 1e-4:
-            if self.clock() > t_end or self.mode == "fault" and self.fault and self.fault.action == "torque_off":
+            if self.clock() > t_end or (self.fault is not None and self.fault.action == "torque_off"):
                 break
             self.sleep(self.dt)
             self._step(self.neutral, self.clock())

@@ -6,6 +6,7 @@ May use the ``robot.backend`` protocol and ``robot.config``; never imported by t
 from __future__ import annotations
 
 import ctypes.util
+import logging
 import os
 
 
@@ -22,3 +23,6 @@ def _choose_gl() -> None:
 
 
 _choose_gl()
+# PyOpenGL (loaded by MuJoCo's EGL/OSMesa context) announces at INFO that an optional
+# accelerator is absent: noise on every `nsa` command that touches the simulator.
+logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)

@@ -184,11 +184,14 @@ def read_servo_csv(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float]
     dt = np.diff(t)
     if not (dt > 0).all() or np.ptp(dt) > 0.01 * dt.mean():
         raise TargetError(f"{path}: time_s must increase at a constant step")
+    fps = float((len(t) - 1) / (t[-1] - t[0]))
+    if abs(fps - round(fps)) < 1e-3 * fps:  # time stamps written with few decimals
+        fps = float(round(fps))
     out = np.repeat(np.array([[s.neutral for s in rig.servos]]), len(data), axis=0)
     for j, name in enumerate(header):
         if name != "time_s":
             out[:, rig.servo_names.index(name)] = data[:, j]
-    return out, float(1.0 / dt.mean())
+    return out, fps
 
 
 def load_motion(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float, str]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import multiprocessing as mp
 import os
 import shutil
 import time
@@ -30,7 +31,7 @@ from nsa.paths import cache_dir
 log = logging.getLogger(__name__)
 
 # Bump whenever generated data would change: default_corpus() keys its cache on it.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -113,13 +114,16 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
     try:
         specs = [TakeSpec(p, a, k, seed, fps, sr, noise_mm, dropouts)
                  for p in range(performers) for a in actions for k in range(1, takes + 1)]
-        n_workers = workers if workers is not None else (min(os.cpu_count() or 1, 4) if len(specs) >= 16 else 1)
+        # Worker start-up costs about a second; below ~64 takes one process is as fast.
+        n_workers = workers if workers is not None else (min(os.cpu_count() or 1, 4) if len(specs) >= 64 else 1)
         jobs = [(s, str(tmp)) for s in specs]
         step = max(1, len(jobs) // 10)
         results = []
         with contextlib.ExitStack() as stack:
             if n_workers > 1:
-                ex = stack.enter_context(ProcessPoolExecutor(n_workers))
+                # forkserver, not fork: the caller may have threads (a live pipeline, BLAS) whose
+                # locks a forked child would inherit held.
+                ex = stack.enter_context(ProcessPoolExecutor(n_workers, mp_context=mp.get_context("forkserver")))
                 produced = ex.map(_write_take, jobs, chunksize=4)
             else:
                 produced = map(_write_take, jobs)

@@ -73,7 +73,7 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     breath = perf.breathiness * at["voicing"] * (0.3 + (p < 0.5)) * rng.standard_normal(n_samples) * 0.25
     asp = at["aspiration"] * rng.standard_normal(n_samples) * 0.35
     hp = butter(2, 600, "highpass", fs=sr, output="sos")
-    inh = at["inhale"] * sosfilt(hp, rng.standard_normal(n_samples)) * 0.25
+    inh = at["inhale"] * sosfilt(hp, rng.standard_normal(n_samples)) * 0.15
     excitation = voiced + breath + asp + inh
 
     # Formants per block from the articulators at the block's centre.

@@ -9,6 +9,7 @@ searches) and keeps its paired audio vector.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import warnings
 from collections.abc import Sequence
@@ -49,6 +50,19 @@ def audio_remap(gamma: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def nearest_state(V: np.ndarray, means: np.ndarray, chols: np.ndarray) -> np.ndarray:
     """Step 7: index of the state whose visual Gaussian is nearest (Mahalanobis) to each frame."""
     return np.argmin(gauss.mahalanobis_sq(V, means, chols), axis=1)
+
+
+@contextlib.contextmanager
+def _quiet(logger_name: str):
+    """Hold a library's log records below ERROR: its "not converging" lines (a likelihood drop
+    that min_covar causes) are judged from ``monitor_.history`` and logged here instead."""
+    lib = logging.getLogger(logger_name)
+    level = lib.level
+    lib.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        lib.setLevel(level)
 
 
 def _as_list(name: str, X: Sequence[np.ndarray]) -> list[np.ndarray]:
@@ -114,13 +128,15 @@ class AVHMM:
         best, best_ll, fails = None, -np.inf, []
         for r in range(self.n_restarts):
             seed = int(self.random_state) + r
+            # "scaling" runs twice as fast as "log" here; takes are a few hundred frames long.
             hmm = GaussianHMM(n_components=self.n_states, covariance_type="full",
                               min_covar=self.min_covar, n_iter=self.n_iter,
                               tol=self.tol * len(V), random_state=seed,
-                              init_params="stmc", params="stmc", implementation="log")
+                              init_params="stmc", params="stmc", implementation="scaling")
             # One BLAS/OpenMP thread: hmmlearn's k-means init oversubscribes a shared 2-core
             # machine by 50x otherwise, and the bank trains models in parallel processes anyway.
-            with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
+            with warnings.catch_warnings(record=True) as caught, threadpool_limits(1), \
+                    _quiet("hmmlearn"):
                 warnings.simplefilter("always")
                 try:
                     hmm.fit(V, lengths)
@@ -150,7 +166,8 @@ class AVHMM:
         gains = np.diff(hist)
         # hmmlearn calls a likelihood drop "converged"; judge from the history instead.
         if (gains < -1e-6 * np.abs(hist[1:])).any():
-            log.warning("EM log-likelihood decreased during training (min gain %.3g)", gains.min())
+            # Expected now and then: hmmlearn adds min_covar after each M-step.
+            log.info("EM log-likelihood decreased during training (min gain %.3g)", gains.min())
         self.converged_ = bool(len(gains) and 0.0 <= gains[-1] < self.tol * len(V))
         if not self.converged_:
             log.info("EM stopped after %d iterations without converging", len(hist))

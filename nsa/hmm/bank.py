@@ -194,6 +194,27 @@ class Bank:
         write_text(folder / "bank.json", json.dumps(record, indent=2, sort_keys=True))
         return folder
 
+    def save_as(self, output: str | Path) -> dict[str, Any]:
+        """``save`` to a folder, or to one model file when ``output`` ends in .npz (one model only)."""
+        from dataclasses import asdict
+
+        output = Path(output)
+        if output.suffix == ".npz":
+            if len(self) != 1:
+                raise InputError(f"{len(self)} models cannot go in one .npz file; give a folder "
+                                 "or train with --mode action on a one-action data set",
+                                 path=output)
+            (name, e), = self.entries.items()
+            save_model(output, e.model, self.preprocessor,
+                       {"name": name, "person": e.person, "action": e.action, "sex": e.sex,
+                        "features": asdict(self.features), "sr": self.sr, "fps": self.fps, **e.meta})
+        else:
+            self.save(output)
+        return {"output": str(output), "mode": self.mode, "models": len(self),
+                "names": self.names,
+                "train_seconds": float(sum(e.meta.get("train_seconds", 0.0)
+                                           for e in self.entries.values()))}
+
     @classmethod
     def load(cls, folder: str | Path) -> Bank:
         """A bank folder, or a single model file as a one-model bank."""

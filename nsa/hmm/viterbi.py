@@ -75,6 +75,9 @@ def sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.maximum(d, 0.0, out=d)
 
 
+_BLOCK = 1 << 22  # score entries per block: bounds memory at 32 MiB for any partition size
+
+
 def candidate_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarray,
                    vis_t: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
     """One min-sum step over candidates: ``(acc_t (P_t,), backpointer_t (P_t,))``.
@@ -82,13 +85,20 @@ def candidate_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarr
     ``vis_*`` are whitened visual vectors, so ``weight * ||v_i - v_j||²`` is the (weighted,
     squared) Mahalanobis transition cost; ``unary_t`` is each candidate's audio cost. The term
     ``||v_j||²`` of the current candidate does not change which predecessor is best, so the
-    search is one matrix product and a row-wise argmin; it is added back afterwards.
+    search is one matrix product and a row-wise argmin (in row blocks for large partitions);
+    it is added back afterwards.
     """
-    S = (acc_prev + weight * np.einsum("ij,ij->i", vis_prev, vis_prev))[None, :] \
-        - (2.0 * weight) * (vis_t @ vis_prev.T)
-    back = np.argmin(S, axis=1)
-    best = S[np.arange(len(back)), back] + weight * np.einsum("ij,ij->i", vis_t, vis_t)
-    return best + unary_t, back
+    base = acc_prev + weight * np.einsum("ij,ij->i", vis_prev, vis_prev)
+    n = len(vis_t)
+    back = np.empty(n, dtype=np.intp)
+    best = np.empty(n)
+    step = max(1, _BLOCK // max(1, len(vis_prev)))
+    for lo in range(0, n, step):
+        S = base[None, :] - (2.0 * weight) * (vis_t[lo:lo + step] @ vis_prev.T)
+        b = np.argmin(S, axis=1)
+        back[lo:lo + step] = b
+        best[lo:lo + step] = S[np.arange(len(b)), b]
+    return best + weight * np.einsum("ij,ij->i", vis_t, vis_t) + unary_t, back
 
 
 def candidate_viterbi(unary: list[np.ndarray], visual: list[np.ndarray],

@@ -2,8 +2,9 @@
 
 Every reader returns a :class:`Motion` in millimetres with NaN where a marker was not seen.
 :func:`load_markers` is the whole import chain a take goes through: read, map the file's marker
-layout onto the canonical 30 (config/mappings/*.toml), fill short gaps (long ones are an error),
-resample to the model's frame rate.
+layout onto the canonical 30 (config/mappings/*.toml), fill skull markers from the skull's other
+markers, fill other short gaps by interpolation (long ones are an error), resample to the
+model's frame rate.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from scipy.signal import resample_poly
 
 from nsa.errors import InputError
 from nsa.io.atomic import atomic_path, write_text
-from nsa.markers import MARKER_NAMES
+from nsa.markers import MARKER_NAMES, RIGID_MARKERS
 from nsa.paths import CONFIG_DIR
 
 log = logging.getLogger(__name__)
@@ -413,6 +414,34 @@ def fill_gaps(motion: Motion, max_gap_frames: int) -> Motion:
     return replace(motion, points=pts)
 
 
+def fill_rigid_gaps(motion: Motion, rigid: tuple[str, ...] = RIGID_MARKERS) -> Motion:
+    """Fill skull markers lost in a frame from the ones still seen (at least three): the rigid
+    transform of the visible ones from the nearest complete frame carries the lost ones along.
+
+    Linear interpolation of a skull marker during a fast head movement (a sneeze's jerk) puts it
+    millimetres off and tilts the whole alignment; the skull's own rigidity does not.
+    """
+    from nsa.prep.align import umeyama
+
+    idx = [motion.names.index(n) for n in rigid if n in motion.names]
+    if len(idx) < 4:
+        return motion
+    pts = motion.points.copy()
+    P = pts[:, idx]
+    seen = ~np.isnan(P).any(axis=2)
+    complete = np.flatnonzero(seen.all(axis=1))
+    todo = np.flatnonzero(~seen.all(axis=1) & (seen.sum(axis=1) >= 3))
+    if complete.size == 0 or todo.size == 0:
+        return motion
+    for t in todo:
+        c = complete[np.argmin(np.abs(complete - t))]
+        vis = seen[t]
+        _, R, tr = umeyama(P[c, vis], P[t, vis], with_scale=False)
+        P[t, ~vis] = P[c, ~vis] @ R.T + tr
+    pts[:, idx] = P
+    return replace(motion, points=pts)
+
+
 def resample_frames(x: np.ndarray, fps_from: float, fps_to: float) -> np.ndarray:
     """Resample a (T, ...) array along time with scipy's polyphase filter.
 
@@ -453,6 +482,7 @@ def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
         motion = replace(motion, points=motion.points * _units(declared, motion.path),
                          source_units=declared.lower())
     motion = apply_mapping(motion, m)
+    motion = fill_rigid_gaps(motion)
     motion = fill_gaps(motion, max(1, int(round(max_gap_s * motion.fps))))
     pts = resample_frames(motion.points, motion.fps, fps)
     span = np.nanmax(np.ptp(pts.reshape(-1, 3), axis=0)) if pts.size else 0.0

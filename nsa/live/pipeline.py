@@ -491,6 +491,11 @@ class LivePipeline:
         out["fault"] = None if fault is None else fault.__dict__
         return out
 
+    def recorded_servos(self) -> np.ndarray:
+        """The commands sent so far (T, n) rad in ``names`` order (needs ``run(record=...)``)."""
+        rows = (self._recording or {}).get("servos", [])
+        return np.asarray(rows, dtype=float).reshape(-1, len(self.names) + 1)[:, 1:]
+
     def save_recording(self, folder: str | Path, stats: Mapping[str, Any]) -> Path:
         """audio.wav, servos.csv (time_s + servo names, radians as sent) and session.json."""
         from nsa.io.audio import save_audio

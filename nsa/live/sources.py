@@ -117,7 +117,7 @@ class ArraySource(_RingSource):
 
     @property
     def finished(self) -> bool:
-        return self._pos >= self._limit and self.ring.available == 0
+        return not self._lost and self._pos >= self._limit and self.ring.available == 0
 
     @property
     def position_s(self) -> float:

@@ -26,11 +26,17 @@ class PCA:
         if X.ndim != 2 or X.shape[0] < 2:
             raise InputError(f"PCA needs (N>=2, D) data, got {X.shape}", field="pca")
         self.mean_ = X.mean(axis=0)
-        _, s, vt = np.linalg.svd(X - self.mean_, full_matrices=False)
-        var = s ** 2 / (X.shape[0] - 1)
+        Xc = X - self.mean_
+        # Eigen-decomposition of the D x D covariance: the same components as an SVD of the
+        # N x D data (N is tens of thousands of frames, D = 90) at a fraction of the cost.
+        var, vecs = np.linalg.eigh(Xc.T @ Xc / (X.shape[0] - 1))
+        order = np.argsort(var)[::-1]
+        var, vt = np.clip(var[order], 0.0, None), vecs[:, order].T
+        # A fixed sign per component (largest loading positive) so refits give the same V.
+        vt *= np.sign(vt[np.arange(len(vt)), np.abs(vt).argmax(axis=1)])[:, None]
         ratio = var / var.sum() if var.sum() > 0 else np.zeros_like(var)
         k = int(np.searchsorted(np.cumsum(ratio), self.variance - 1e-12) + 1)
-        k = min(k, len(s), self.max_components or len(s))
+        k = min(k, len(var), self.max_components or len(var))
         self.n_components_ = k
         self.components_ = vt[:k]
         self.explained_variance_ = var[:k]

@@ -19,7 +19,7 @@ from pathlib import Path
 from robot.backend import ServoState
 from robot.config import RigConfig
 from robot.dynamixel.budget import bus_budget
-from robot.dynamixel.bus import ALERT_BIT, DynamixelBus, SyncReader, SyncWriter
+from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
 from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
@@ -41,13 +41,16 @@ class DynamixelBackend:
     ``port``/``baudrate`` default to ``[bus]`` of the rig; ``calibration`` is a Calibration, a
     path, or None for ``<rig>.calibration.json`` beside the rig file when it exists (else the
     horns are taken as centred). ``port_handler`` replaces the serial port (the simulated
-    chain's); ``write_eeprom`` writes Return Delay Time, Operating Mode and position limits
-    (torque off) instead of only advising; ``check_budget`` refuses a frame rate the bus
-    cannot carry. ``advice`` lists what the start-up checks found.
+    chain's) and ``bus`` the whole bus (the bus-level fake). ``latency_ms`` overrides the USB
+    latency timer read from sysfs (reply timeouts use 16 ms where it is unknown). ``write_eeprom``
+    writes Return Delay Time, Operating Mode and position limits (torque off) instead of only
+    advising; ``check_budget`` refuses a frame rate the bus cannot carry. ``advice`` lists what
+    the start-up checks found.
     """
 
     def __init__(self, rig: RigConfig, port: str | None = None, baudrate: int | None = None,
                  calibration: Calibration | str | Path | None = None, *, port_handler: PortHandler | None = None,
+                 bus: Bus | None = None,
                  clock: Callable[[], float] = time.monotonic, latency_ms: float | None = None, retries: int = 2,
                  write_eeprom: bool = False, check_budget: bool = True, sysfs_root: str | Path = "/sys"):
         self.rig = rig
@@ -59,7 +62,9 @@ class DynamixelBackend:
         self.check_budget = check_budget
         self.sysfs_root = sysfs_root
         self._port_handler = port_handler
+        self._given_bus = bus
         self._latency_ms = latency_ms
+        self._budget_latency_ms = 0.0
         where = str(rig.path or "rig config")
         self.specs: dict[str, ModelSpec] = {s.name: model_spec(s.model, f"{where}: servo {s.name!r}.model")
                                             for s in rig.servos}
@@ -76,7 +81,7 @@ class DynamixelBackend:
         self.connected = False
         self.bus: DynamixelBus | None = None
         self._state: dict[str, ServoState] = {}
-        self._due = {"position": 0.0, "temperature": 0.0}
+        self._due = {"position": -math.inf, "temperature": -math.inf}
         self._hw: dict[str, int] = {n: 0 for n in rig.servo_names}
         self._temp: dict[str, tuple[float, float]] = {}
 
@@ -105,15 +110,19 @@ class DynamixelBackend:
     def connect(self) -> None:
         if self.connected:
             return
-        port = self._open_port()
-        models = {self.ids[n]: self.specs[n] for n in self.servo_names}
-        self.bus = DynamixelBus(port, models, names=self.names_by_id, retries=self.retries)
+        if self._given_bus is not None:
+            self.bus = self._given_bus
+            self._budget_latency_ms = 0.0
+        else:
+            port = self._open_port()
+            models = {self.ids[n]: self.specs[n] for n in self.servo_names}
+            self.bus = DynamixelBus(port, models, names=self.names_by_id, retries=self.retries)
         try:
             self._check_servos()
-            self._check_budget(port)
+            self._check_budget()
             self._prepare()
         except BaseException:
-            port.closePort()
+            self.bus.close()
             self.bus = None
             raise
         self.connected = True
@@ -134,13 +143,17 @@ class DynamixelBackend:
     def _open_port(self) -> PortHandler:
         port = self._port_handler
         if port is None:
-            latency = self._latency_ms
             timer = usb_latency_timer_ms(self.port_name, self.sysfs_root)
             advice = latency_advice(self.port_name, timer, self.sysfs_root)
             if advice:
                 self.advice.append(advice)
-            port = NsaPortHandler(self.port_name, latency if latency is not None else
+            # the budget counts the latency timer a USB adapter really has (a pty or a native
+            # UART has none); reply timeouts keep the SDK's 16 ms margin where it is unknown
+            self._budget_latency_ms = self._latency_ms if self._latency_ms is not None else timer or 0.0
+            port = NsaPortHandler(self.port_name, self._latency_ms if self._latency_ms is not None else
                                   timer if timer is not None else DEFAULT_LATENCY_MS)
+        else:
+            self._budget_latency_ms = float(getattr(port, "latency_ms", 0.0))
         port.baudrate = self.baudrate
         try:
             ok = port.openPort()
@@ -180,15 +193,14 @@ class DynamixelBackend:
     def _baud_hint(self) -> str:
         """No servo answers: look for them at the other baud rates (one broadcast PING each)."""
         assert self.bus is not None
-        port = self.bus.port
         found = None
         for baud in BAUD_RATES.values():
-            if baud == self.baudrate or not port.setBaudRate(baud):
+            if baud == self.baudrate or not self.bus.set_baudrate(baud):
                 continue
             if self.bus.broadcast_ping():
                 found = baud
                 break
-        port.setBaudRate(self.baudrate)
+        self.bus.set_baudrate(self.baudrate)
         if found:
             return (f"servos answer at {found} baud: set [bus].baudrate = {found} in "
                     f"{self.rig.path or 'the rig file'} (or pass --baud {found})")
@@ -252,11 +264,10 @@ class DynamixelBackend:
             self.advice = [a for a in self.advice if not (a.servo == name and a.field in
                                                           ("return_delay_time", "position_limits"))]
 
-    def _check_budget(self, port: PortHandler) -> None:
+    def _check_budget(self) -> None:
         if not self.check_budget:
             return
-        latency = float(getattr(port, "latency_ms", DEFAULT_LATENCY_MS))
-        bus_budget(self.rig, self.baudrate, latency_ms=latency).check()
+        bus_budget(self.rig, self.baudrate, latency_ms=self._budget_latency_ms).check()
 
     def _prepare(self) -> None:
         bus = self.bus
@@ -266,9 +277,9 @@ class DynamixelBackend:
             s, spec = self.rig.servo(n), self.specs[n]
             bus.write(self.ids[n], Reg.PROFILE_VELOCITY,
                       max(1, int(math.ceil(s.max_speed * PROFILE_HEADROOM / spec.velocity_unit))))
-        self._writer = SyncWriter(bus, Reg.GOAL_POSITION, ids)
-        self._fast = SyncReader(bus, Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, ids)
-        self._slow = SyncReader(bus, Reg.PRESENT_INPUT_VOLTAGE, Reg.PRESENT_TEMPERATURE, ids)
+        self._writer = bus.sync_writer(Reg.GOAL_POSITION, ids)
+        self._fast = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, ids)
+        self._slow = bus.sync_reader(Reg.PRESENT_INPUT_VOLTAGE, Reg.PRESENT_TEMPERATURE, ids)
         now = self.clock()
         self._read_slow(now)
         self._read_fast(now)
@@ -286,8 +297,15 @@ class DynamixelBackend:
     def _rate(self, key: str) -> float:
         return float(self.rig.bus.state_rate_hz.get(key, 0.0)) or self.rig.frame_rate
 
+    def _schedule(self, key: str, now: float) -> None:
+        # keep the phase, so the rate is the configured one and not stretched by each frame's
+        # bus time; after a stall start afresh rather than read every frame to catch up
+        period = 1.0 / self._rate(key)
+        due = self._due[key] + period
+        self._due[key] = due if now - due < period else now + period
+
     def _read_fast(self, now: float) -> None:
-        self._due["position"] = now + 1.0 / self._rate("position")
+        self._schedule("position", now)
         res = self._fast.read()
         self._alerts(res.errors)
         for sid, _ in res.raw.items():
@@ -301,7 +319,7 @@ class DynamixelBackend:
         self._missing(res.missing, Reg.PRESENT_POSITION)
 
     def _read_slow(self, now: float) -> None:
-        self._due["temperature"] = now + 1.0 / self._rate("temperature")
+        self._schedule("temperature", now)
         res = self._slow.read()
         self._alerts(res.errors)
         for sid in res.raw:
@@ -367,7 +385,7 @@ class DynamixelBackend:
             sid = self.ids[n]
             present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
             bus.write(sid, Reg.GOAL_POSITION, min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1]))
-            self._writer.group.changeParam(sid, list(present.to_bytes(4, "little", signed=True)))
+            self._writer.set(sid, present)
             bus.write(sid, Reg.TORQUE_ENABLE, 1)
 
     def disable_torque(self, names: Iterable[str] | None = None) -> None:
@@ -406,7 +424,7 @@ class DynamixelBackend:
     def close(self) -> None:
         if self.bus is not None:
             try:
-                self.bus.port.closePort()
+                self.bus.close()
             except Exception as e:  # noqa: BLE001 - closing a vanished port
                 log.debug("closing %s: %s", self.port_name, e)
         self.connected = False

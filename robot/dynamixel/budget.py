@@ -96,6 +96,8 @@ class BusBudget:
         fix = f"lower [rig].frame_rate to {math.floor(self.max_frame_rate)} Hz or less"
         if b:
             fix += f", or raise the baud rate to {b}"
+        if self.latency_ms > 1.0:
+            fix += f", or set the USB latency timer to 1 ms (it is {self.latency_ms:g} ms)"
         raise SafetyError(f"bus budget: {self.n_servos} servos at {self.frame_rate:g} Hz need "
                           f"{self.worst_cycle_ms:.2f} ms per cycle at {self.baudrate} baud ({parts}; "
                           f"Return Delay {self.return_delay_us:g} us, USB latency {self.latency_ms:g} ms) "

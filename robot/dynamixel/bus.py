@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from dynamixel_sdk import GroupSyncRead as SdkGroupSyncRead
 from dynamixel_sdk import GroupSyncWrite as SdkGroupSyncWrite
@@ -38,6 +38,11 @@ _EEPROM_HINT = {7: " (EEPROM registers are locked while torque is on: disable to
 T = TypeVar("T")
 
 
+def who(names: Mapping[int, str], dxl_id: int) -> str:
+    name = names.get(dxl_id)
+    return f"servo {name} (id {dxl_id})" if name else f"servo id {dxl_id}"
+
+
 def _param_length(rx: list[int]) -> int:
     """Error byte + data bytes of a status packet, from its length field."""
     return (rx[5] | (rx[6] << 8)) - 3
@@ -49,6 +54,28 @@ def to_bytes(value: int, size: int) -> list[int]:
 
 def from_bytes(data: Iterable[int]) -> int:
     return sum(b << (8 * i) for i, b in enumerate(data))
+
+
+@runtime_checkable
+class Bus(Protocol):
+    """What DynamixelBackend needs of a bus: DynamixelBus over the SDK, or the bus-level fake."""
+    models: dict[int, ModelSpec]
+    names: dict[int, str]
+    stats: "BusStats"
+
+    @property
+    def baudrate(self) -> int: ...
+    def set_baudrate(self, baudrate: int) -> bool: ...
+    def close(self) -> None: ...
+    def ping(self, dxl_id: int, retries: int | None = None) -> int: ...
+    def broadcast_ping(self) -> dict[int, tuple[int, int]]: ...
+    def read(self, dxl_id: int, reg: Reg) -> int: ...
+    def write(self, dxl_id: int, reg: Reg, value: int) -> None: ...
+    def broadcast_write(self, reg: Reg, value: int, model: ModelSpec) -> None: ...
+    def hardware_error(self, dxl_id: int) -> int: ...
+    def reboot(self, dxl_id: int) -> None: ...
+    def sync_writer(self, reg: Reg, ids: Iterable[int]) -> Any: ...
+    def sync_reader(self, first: Reg, last: Reg, ids: Iterable[int]) -> Any: ...
 
 
 @dataclass
@@ -74,8 +101,23 @@ class DynamixelBus:
         self.stats = BusStats()
 
     def who(self, dxl_id: int) -> str:
-        name = self.names.get(dxl_id)
-        return f"servo {name} (id {dxl_id})" if name else f"servo id {dxl_id}"
+        return who(self.names, dxl_id)
+
+    @property
+    def baudrate(self) -> int:
+        return int(self.port.getBaudRate())
+
+    def set_baudrate(self, baudrate: int) -> bool:
+        return bool(self.port.setBaudRate(baudrate))
+
+    def close(self) -> None:
+        self.port.closePort()
+
+    def sync_writer(self, reg: Reg, ids: Iterable[int]) -> "SyncWriter":
+        return SyncWriter(self, reg, ids)
+
+    def sync_reader(self, first: Reg, last: Reg, ids: Iterable[int]) -> "SyncReader":
+        return SyncReader(self, first, last, ids)
 
     def _guard(self, what: str, dxl_id: int | None, fn: Callable[..., T], *args: Any) -> T:
         """Call the SDK; an exception mid-transfer recovers the port and becomes a CommError."""
@@ -236,9 +278,13 @@ class SyncWriter:
         for i in self.ids:
             self.group.addParam(i, to_bytes(0, self.size))
 
+    def set(self, dxl_id: int, value: int) -> None:
+        """Change one servo's value for the next write without sending."""
+        self.group.changeParam(dxl_id, to_bytes(value, self.size))
+
     def write(self, values: Mapping[int, int]) -> None:
         for i, v in values.items():
-            self.group.changeParam(i, to_bytes(v, self.size))
+            self.set(i, v)
         result = self.bus._guard(f"sync write {self.reg.value}", None, self.group.txPacket)
         if result == COMM_PORT_BUSY:
             self.bus._recover()
@@ -256,16 +302,17 @@ class SyncResult:
     missing: list[int] = field(default_factory=list)
 
 
-class SyncReader:
-    """SYNC_READ of a register block, sent with the SDK's GroupSyncRead and received per id."""
+class RegisterBlock:
+    """A block of registers read together from a set of servos; ``field`` cuts one register
+    out of a servo's bytes. Shared by the SDK reader and the bus-level fake."""
 
-    def __init__(self, bus: DynamixelBus, first: Reg, last: Reg, ids: Iterable[int]):
-        self.bus = bus
-        spec = bus.models[next(iter(ids))]
+    def __init__(self, models: Mapping[int, ModelSpec], first: Reg, last: Reg, ids: Iterable[int]):
+        self.models = models
+        ids = list(ids)
+        spec = models[ids[0]]
         a0, _ = spec.addr(first)
         a1, s1 = spec.addr(last)
         self.start, self.length = a0, a1 + s1 - a0
-        self.group = SdkGroupSyncRead(bus.port, bus.ph, self.start, self.length)
         self.ids: list[int] = []
         for i in ids:
             self.add(i)
@@ -273,17 +320,36 @@ class SyncReader:
     def add(self, dxl_id: int) -> None:
         if dxl_id not in self.ids:
             self.ids.append(dxl_id)
-            self.group.addParam(dxl_id)
 
     def remove(self, dxl_id: int) -> None:
         if dxl_id in self.ids:
             self.ids.remove(dxl_id)
-            self.group.removeParam(dxl_id)
 
     def field(self, res: SyncResult, dxl_id: int, reg: Reg) -> int:
-        addr, size = self.bus.models[dxl_id].addr(reg)
-        raw = res.raw[dxl_id]
-        return from_bytes(raw[addr - self.start: addr - self.start + size])
+        addr, size = self.models[dxl_id].addr(reg)
+        return from_bytes(res.raw[dxl_id][addr - self.start: addr - self.start + size])
+
+
+class SyncReader(RegisterBlock):
+    """SYNC_READ of a register block, sent with the SDK's GroupSyncRead and received per id."""
+
+    def __init__(self, bus: DynamixelBus, first: Reg, last: Reg, ids: Iterable[int]):
+        self.bus = bus
+        ids = list(ids)
+        a0, _ = bus.models[ids[0]].addr(first)
+        a1, s1 = bus.models[ids[0]].addr(last)
+        self.group = SdkGroupSyncRead(bus.port, bus.ph, a0, a1 + s1 - a0)
+        super().__init__(bus.models, first, last, ids)
+
+    def add(self, dxl_id: int) -> None:
+        if dxl_id not in self.ids:
+            self.group.addParam(dxl_id)
+        super().add(dxl_id)
+
+    def remove(self, dxl_id: int) -> None:
+        if dxl_id in self.ids:
+            self.group.removeParam(dxl_id)
+        super().remove(dxl_id)
 
     def read(self) -> SyncResult:
         res = SyncResult()

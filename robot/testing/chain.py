@@ -100,7 +100,7 @@ class SimChain:
             else:
                 self.faults.vanish_at[dxl_id] = at
 
-    def _present(self, dxl_id: int) -> bool:
+    def is_present(self, dxl_id: int) -> bool:
         return dxl_id in self.servos and dxl_id not in self.faults.vanished
 
     # -- time --
@@ -162,14 +162,14 @@ class SimChain:
         broadcast = pkt.id == BROADCAST_ID
         if not pkt.crc_ok:
             self.stats.crc_errors += 1
-            if broadcast or not self._present(pkt.id):
+            if broadcast or not self.is_present(pkt.id):
                 return []
             return self._reply(self.servos[pkt.id], ERR_CRC)
-        if not broadcast and not self._present(pkt.id):
+        if not broadcast and not self.is_present(pkt.id):
             return []
         p = pkt.params
         if pkt.instruction == PING:
-            targets = [self.servos[i] for i in sorted(self.servos) if self._present(i)] if broadcast \
+            targets = [self.servos[i] for i in sorted(self.servos) if self.is_present(i)] if broadcast \
                 else [self.servos[pkt.id]]
             out = []
             for s in targets:
@@ -182,7 +182,7 @@ class SimChain:
             body = p[4:]
             for k in range(0, len(body) - size + 1, size + 1):
                 i = body[k]
-                if self._present(i):
+                if self.is_present(i):
                     self.servos[i].write(addr, body[k + 1:k + 1 + size])
             return []
         if pkt.instruction == SYNC_READ:
@@ -191,11 +191,11 @@ class SimChain:
             addr, size = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
             out = []
             for i in p[4:]:
-                if self._present(i):
+                if self.is_present(i):
                     err, data = self.servos[i].read(addr, size)
                     out += self._reply(self.servos[i], err, data)
             return out
-        targets = [self.servos[i] for i in sorted(self.servos) if self._present(i)] if broadcast \
+        targets = [self.servos[i] for i in sorted(self.servos) if self.is_present(i)] if broadcast \
             else [self.servos[pkt.id]]
         if pkt.instruction == READ:
             if broadcast or len(p) != 4:

@@ -18,7 +18,7 @@ def small_corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     print(f"[seed] small corpus: seed={CORPUS_SEED}, {CORPUS_PERFORMERS} performers x {CORPUS_TAKES} takes")
     return make_corpus(tmp_path_factory.mktemp("foundation") / "corpus", performers=CORPUS_PERFORMERS,
-                       takes=CORPUS_TAKES, seed=CORPUS_SEED, workers=2)
+                       takes=CORPUS_TAKES, seed=CORPUS_SEED)
 
 
 @pytest.fixture(scope="session")

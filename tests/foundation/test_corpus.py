@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from nsa.corpus import default_corpus, generate_take, make_corpus
+from nsa.corpus import GENERATOR_VERSION, default_corpus, generate_take, make_corpus
 from nsa.corpus.make import TakeSpec
 from nsa.corpus.performer import sample_performer
 from nsa.errors import InputError
@@ -150,7 +150,7 @@ def test_interrupted_build_leaves_nothing(tmp_path) -> None:
 
 def test_default_corpus_is_built_once(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("NSA_CACHE", str(tmp_path))
-    (tmp_path / ".corpus-v2-p1-t1-s0.building-1-1").mkdir()  # debris of a killed build
+    (tmp_path / f".corpus-v{GENERATOR_VERSION}-p1-t1-s0.building-1-1").mkdir()  # debris of a killed build
     p1 = default_corpus(performers=1, takes=1)
     stamp = os.stat(p1 / "manifest.csv").st_mtime_ns
     p2 = default_corpus(performers=1, takes=1)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import ezc3d
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nsa.errors import InputError
 from nsa.io.mocap import (Motion, fill_gaps, load_mapping, load_markers, read_motion, read_tracks,
@@ -137,3 +139,60 @@ def test_generic_tracks(tmp_path) -> None:
     assert np.isnan(tr.values[2, 0])
     with pytest.raises(InputError, match="missing column"):
         read_tracks(tmp_path / "bs.csv", columns=["blink"])
+
+
+def test_qualisys_tsv_without_frame_columns(tmp_path) -> None:
+    """Older QTM exports: header block, then bare X Y Z triples; 0 0 0 marks an unseen marker."""
+    text = ("NO_OF_FRAMES\t3\nNO_OF_CAMERAS\t6\nNO_OF_MARKERS\t2\nFREQUENCY\t120\nNO_OF_ANALOG\t0\n"
+            "ANALOG_FREQUENCY\t0\nDESCRIPTION\t--\nTIME_STAMP\t2009-03-01, 10:00\nDATA_INCLUDED\t3D\n"
+            "MARKER_NAMES\tA\tB\n"
+            "1.0\t2.0\t3.0\t4.0\t5.0\t6.0\n1.5\t2.5\t3.5\t0.000\t0.000\t0.000\n2.0\t3.0\t4.0\t4.0\t5.0\t6.0\n")
+    (tmp_path / "old.tsv").write_text(text)
+    m = read_motion(tmp_path / "old.tsv")
+    assert m.names == ("A", "B") and m.fps == 120 and m.points.shape == (3, 2, 3)
+    assert np.isnan(m.points[1, 1]).all() and np.isfinite(m.points[1, 0]).all()
+    np.testing.assert_allclose(m.points[2, 0], [2, 3, 4])
+    (tmp_path / "nofreq.tsv").write_text("MARKER_NAMES\tA\n1\t2\t3\n")
+    with pytest.raises(InputError, match="FREQUENCY"):
+        read_motion(tmp_path / "nofreq.tsv")
+
+
+@settings(derandomize=True, max_examples=40, deadline=None)
+@given(gaps=st.lists(st.tuples(st.integers(0, 29), st.integers(1, 199), st.integers(1, 6)), max_size=8))
+def test_fill_gaps_only_touches_missing_samples(gaps) -> None:
+    rng = np.random.default_rng(len(gaps))
+    truth = np.cumsum(rng.normal(0, 0.3, (200, 30, 3)), axis=0)
+    pts = truth.copy()
+    for j, s, n in gaps:
+        pts[s:s + n, j] = np.nan
+    missing = np.isnan(pts)
+    filled = fill_gaps(Motion(MARKER_NAMES, pts, 60.0), 48)  # 8 gaps x 6 frames may chain
+    assert np.isfinite(filled.points).all()
+    np.testing.assert_array_equal(filled.points[~missing], truth[~missing])
+    # interpolated values stay within the range of the samples around each gap
+    lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
+    assert (filled.points >= lo - 1e-9).all() and (filled.points <= hi + 1e-9).all()
+
+
+def test_skull_marker_lost_during_head_jerk_is_filled_rigidly(tmp_path) -> None:
+    from scipy.spatial.transform import Rotation
+
+    from nsa.io.mocap import fill_rigid_gaps
+    from nsa.prep.headframe import CANONICAL_FACE
+
+    T = 60
+    angles = np.deg2rad(20) * np.sin(np.linspace(0, np.pi, T)) ** 2  # a fast nod
+    R = Rotation.from_euler("x", angles[:, None]).as_matrix()
+    truth = np.einsum("tij,mj->tmi", R, CANONICAL_FACE) + np.array([0, 1600, 0])
+    pts = truth.copy()
+    nb = MARKER_NAMES.index("NB")
+    pts[20:28, nb] = np.nan
+    rigid = fill_rigid_gaps(Motion(MARKER_NAMES, pts, 60.0))
+    linear = fill_gaps(Motion(MARKER_NAMES, pts, 60.0), 15)
+    err_rigid = np.abs(rigid.points[20:28, nb] - truth[20:28, nb]).max()
+    err_linear = np.abs(linear.points[20:28, nb] - truth[20:28, nb]).max()
+    print(f"NB lost for 8 frames of a 20 deg nod: rigid fill {err_rigid:.2e} mm, linear {err_linear:.2f} mm")
+    assert err_rigid < 1e-6 and err_linear > 0.5
+    # load_markers uses the rigid fill for skull markers
+    path = write_c3d(tmp_path / "nod.c3d", Motion(MARKER_NAMES, pts, 60.0))
+    np.testing.assert_allclose(load_markers(path).points[20:28, nb], truth[20:28, nb], atol=1e-3)

@@ -58,3 +58,22 @@ def tiny_preprocessor():
     takes = [SimpleNamespace(performer=p, markers=base + off + rng.normal(size=(80, 30, 3)))
              for p, off in (("P01", 0.0), ("P02", 2.0))]
     return Preprocessor(variance=0.95).fit(takes)
+
+
+@pytest.fixture(scope="session")
+def small_corpus(tmp_path_factory):
+    """A real (synthetic-performer) corpus on disk: 2 performers x 2 actions x 3 takes."""
+    from nsa.corpus import make_corpus
+
+    print("[seed] small corpus: 0")
+    return make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=2, takes=3, seed=0,
+                       actions=("laugh", "sneeze"), workers=1)
+
+
+@pytest.fixture(scope="session")
+def small_bank(small_corpus):
+    from nsa.dataset import Dataset
+    from nsa.hmm.bank import train_bank
+
+    return train_bank(Dataset.load(small_corpus), "person-action", n_states=4, seed=0, n_jobs=1,
+                      params={"n_restarts": 1, "n_iter": 15})

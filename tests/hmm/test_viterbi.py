@@ -97,3 +97,13 @@ def test_min_marginals_match_brute_force(T, seed):
         for i in range(sizes[t]):
             best = min(cost(p) for p in paths if p[t] == i)
             np.testing.assert_allclose(got[t][i], best, rtol=1e-10, atol=1e-10)
+
+
+def test_candidate_step_in_blocks_equals_the_dense_step(rng):
+    # 3000 x 2000 scores exceed one block, so the blocked path is exercised.
+    prev, cur = rng.normal(size=(3000, 4)), rng.normal(size=(2000, 4))
+    acc, unary = rng.random(3000), rng.random(2000)
+    got, back = viterbi.candidate_step(acc, prev, unary, cur, 0.5)
+    dense = acc[None, :] + 0.5 * ((cur[:, None, :] - prev[None, :, :]) ** 2).sum(-1)
+    np.testing.assert_array_equal(back, dense.argmin(1))
+    np.testing.assert_allclose(got, dense.min(1) + unary, rtol=1e-10)

@@ -115,3 +115,33 @@ def test_devices_lists_ports_and_explains_missing_audio() -> None:
         assert info["audio_note"] and "PortAudio" in info["audio_note"]
     text = nsa("devices")
     assert text.returncode == 0 and "serial ports:" in text.stdout
+
+
+def test_interactive_calibration_records_neutral_and_limits(pty_chain, tmp_path, rig) -> None:
+    from robot import servo_tools
+    from robot.dynamixel.tables import MODELS
+    from robot.dynamixel.units import ServoUnits
+
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    rig = load_rig(rig_file)
+    jaw = rig.servo("jaw")
+    units = ServoUnits.for_servo(jaw, MODELS[jaw.model])
+    # what the builder's hands do at each prompt: the jaw only opens to 0.30 rad, not the rig's 0.45
+    poses = {"NEUTRAL": jaw.neutral, "MIN": jaw.min, "MAX": 0.30}
+    asked = []
+
+    def hands(question: str) -> str:
+        asked.append(question)
+        if question.startswith("move jaw "):
+            which = next(k for k in poses if k in question)
+            chain.servo(jaw.id).pos = float(units.to_ticks(poses[which]))
+        return ""
+
+    res = servo_tools.calibrate(rig, pty.path, prompt=hands)
+    assert len(asked) == 3 * len(rig.servos)
+    cal = load_calibration(res["calibration_file"], rig)
+    c = cal.servos["jaw"]
+    assert (c.neutral_tick, c.min_tick, c.max_tick) == tuple(units.to_ticks(poses[k]) for k in ("NEUTRAL", "MIN", "MAX"))
+    assert any(a.startswith("jaw: the rig allows +0.00..+0.45 rad but the part only reaches") for a in res["advice"])

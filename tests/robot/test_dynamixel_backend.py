@@ -10,12 +10,23 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from robot.dynamixel.budget import SYNC_WRITE_OVERHEAD, bus_budget
 from robot.dynamixel.checks import latency_advice, usb_latency_timer_ms
 from robot.dynamixel.tables import MODELS, OPERATING_MODES, Reg
 from robot.dynamixel.units import ServoUnits
+from robot.backend import Backend
+from robot.config import load_rig
 from robot.errors import CommError, RigConfigError, SafetyError, ServoFaultError
+
+RIG = load_rig()
+RIG_NAMES = RIG.servo_names
+
+
+def rig_id(name: str) -> int:
+    return RIG.servo(name).id
 
 
 def _wave(rig, k: int) -> dict[str, float]:
@@ -48,6 +59,10 @@ def test_real_sdk_drives_18_servos_at_60hz_at_1mbps(sim_rig, rig) -> None:
     for name in rig.servo_names:
         assert abs(_servo_rad(sim_rig, name) - sent[-1][name]) < 0.05, name
     assert not any(s.torque for s in sim_rig.chain.servos.values())  # safe state on exit
+
+
+def test_dynamixel_backend_is_a_backend(sim_rig) -> None:
+    assert isinstance(sim_rig.backend(), Backend)
 
 
 def test_bus_budget_report_and_refusal(rig) -> None:
@@ -263,3 +278,28 @@ def test_units_round_trip_with_direction_and_calibration(rig) -> None:
             for q in np.linspace(s.min, s.max, 7):
                 assert abs(u.to_rad(u.to_ticks(q)) - q) <= 0.5 / spec.ticks_per_rad + 1e-12
             assert (u.to_ticks(s.max) - u.to_ticks(s.min)) * s.direction > 0
+
+
+_any_target = st.dictionaries(st.sampled_from(RIG_NAMES), st.floats(-4, 4, allow_nan=False), max_size=6)
+
+
+@given(frames=st.lists(_any_target, min_size=1, max_size=30))
+@settings(derandomize=True, max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                                  HealthCheck.function_scoped_fixture])
+def test_property_no_goal_on_the_wire_leaves_the_rig_range(frames, make_sim_rig) -> None:
+    sim = make_sim_rig()
+    be = sim.backend()
+    gate = sim.gate(be)
+    seen = {i: [] for i in sim.chain.servos}
+    with gate:
+        for f in frames:
+            sim.frames(gate, 1, lambda k: f)
+            for i, s in sim.chain.servos.items():
+                seen[i].append(s.get(Reg.GOAL_POSITION))
+    for name, (lo, hi) in be.tick_limits.items():
+        sid = rig_id(name)
+        assert all(lo <= g <= hi for g in seen[sid]), name
+        steps = np.abs(np.diff(seen[sid]))
+        spec = MODELS[RIG.servo(name).model]
+        # one frame's velocity cap in ticks, plus rounding to whole ticks
+        assert np.all(steps <= RIG.servo(name).max_speed / RIG.frame_rate * spec.ticks_per_rad + 1.0), name

@@ -77,7 +77,8 @@ def test_context_manager_leaves_torque_off_on_exception() -> None:
     assert np.all(b.model.actuator_gainprm[b.rig.actuator_ids, 0] == 0)
 
 
-def test_divergence_is_detected() -> None:
+def test_divergence_is_detected(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the instability to ./MUJOCO_LOG.TXT
     with SimBackend() as b:
         b.data.qvel[0] = np.inf
         with pytest.raises(DivergenceError):

@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nsa.markers import MARKER_GROUPS, indices
 from robot.config import load_rig
 from sim.errors import TargetError
-from sim.playback import load_motion, play, read_servo_csv
+from sim.playback import play, read_servo_csv
 
 
 def test_limits_and_speed_caps_hold_for_wild_targets(face_rig, rng) -> None:
@@ -47,26 +46,23 @@ def test_rig_markers_through_retarget_and_sim(face_rig, small_retarget, smooth_p
     assert rep.extra["input"] == "markers"
 
 
-def test_corpus_take_chain_beats_holding_neutral(tmp_path_factory, small_retarget, face_rig) -> None:
-    """Captured corpus markers (head motion, noise, dropouts) -> align -> retarget -> sim:
-    the achieved face is closer to the performer's (in rig space) than a rig left at neutral."""
+def test_corpus_chain_beats_holding_neutral(tmp_path_factory, small_retarget, face_rig) -> None:
+    """Captured corpus markers (head motion, noise, dropouts) -> align -> retarget -> sim: the
+    achieved face is closer to the performer's (in rig space) than a rig left at neutral."""
     from nsa.corpus import make_corpus
-    from nsa.dataset import Dataset
-    from nsa.retarget import estimate_neutral
+    from sim.chain import run_chain, to_markdown
 
     out = make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=1, takes=1, seed=3,
-                      actions=("laugh",), workers=1)
-    rec = Dataset.load(out).takes[0]
-    markers, fps, kind = load_motion(Path(out) / rec.motion, load_rig())
-    assert kind == "markers"
-    rep = play(markers, fps, retarget=small_retarget, source_neutral=estimate_neutral(markers))
-    me = rep.marker_error_mm()["rms_by_group"]
-    neutral = np.broadcast_to(face_rig.neutral_sites(), rep.input_sites.shape)
-    for g in ("mouth", "jaw"):
-        idx = indices(MARKER_GROUPS[g])
-        hold = float(np.sqrt((np.linalg.norm(neutral[:, idx] - rep.input_sites[:, idx], axis=2) ** 2).mean()))
-        print(f"{g}: played {me[g]:.2f} mm, neutral hold {hold:.2f} mm")
-        assert me[g] < hold
+                      actions=("laugh", "yawn"), workers=1)
+    result = run_chain(out, retarget=small_retarget, rig=face_rig)
+    assert len(result["rows"]) == 2
+    for row in result["rows"]:
+        print(row["take"], {g: (round(row["played"][g], 2), round(row["neutral_hold"][g], 2)) for g in row["played"]})
+        for g in ("mouth", "jaw", "brows"):
+            assert row["played"][g] < row["neutral_hold"][g], (row["take"], g)
+        assert row["limit_violations"] == 0 and row["speed_violations"] == 0
+    md = to_markdown(result, "test")
+    assert "| laugh | 1 |" in md and "| yawn | 1 |" in md
 
 
 def test_servo_csv_reader(tmp_path: Path) -> None:

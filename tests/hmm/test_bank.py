@@ -1,0 +1,110 @@
+"""The bank on a real corpus on disk: selection, action classification, synthesis of markers,
+files, and the command line around them."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from nsa.dataset import Dataset
+from nsa.errors import InputError, ModelFileError
+from nsa.evaluate import rms_mm
+from nsa.hmm.bank import Bank
+from nsa.hmm.takes import prepare_takes
+from nsa.synth import PAPER, FixedLagSynthesizer, plus_options
+
+
+@pytest.fixture(scope="session")
+def prepared(small_corpus, small_bank):
+    ds = Dataset.load(small_corpus)
+    return prepare_takes(ds.load_takes(), small_bank.preprocessor, small_bank.features)
+
+
+def test_bank_has_one_model_per_person_and_action(small_bank):
+    assert sorted(small_bank.names) == ["P01_laugh", "P01_sneeze", "P02_laugh", "P02_sneeze"]
+    assert {e.sex for e in small_bank.entries.values()} == {"F", "M"}
+
+
+def test_selection_and_classification_on_training_audio(small_bank, prepared):
+    hits = 0
+    for t in prepared:
+        scores = small_bank.score(t.A)
+        name, margin = small_bank.select(t.A)
+        assert scores[name] == max(scores.values()) and margin >= 0
+        assert all(np.isfinite(v) for v in scores.values())
+        action, amargin = small_bank.classify_action(t.A)
+        hits += action == t.action
+    assert hits >= 0.75 * len(prepared), f"{hits}/{len(prepared)} actions right on training audio"
+
+
+def test_training_take_is_reproduced_far_better_than_the_mean_face(small_bank, prepared):
+    t = prepared[0]
+    model = small_bank.model(f"{t.performer}_{t.action}")
+    X = small_bank.synthesizer(f"{t.performer}_{t.action}", PAPER).synthesize(t.A)
+    mean_face = np.repeat(small_bank.preprocessor.inverse(model.train_visual_.mean(0)[None]),
+                          len(t.X), axis=0)
+    err, base = rms_mm(X, t.X), rms_mm(mean_face, t.X)
+    print(f"own-audio RMS {err:.3f} mm vs mean face {base:.3f} mm")
+    assert err < 0.5 * base
+
+
+def test_fixed_lag_on_real_features_stays_near_offline(small_bank, prepared):
+    t = prepared[1]
+    name = f"{t.performer}_{t.action}"
+    opts = plus_options()
+    offline = small_bank.synthesizer(name, opts).synthesize(t.A)
+    fl = FixedLagSynthesizer(small_bank.model(name), small_bank.preprocessor, lag=30, options=opts)
+    frames = [x for a in t.A if (x := fl.push(a)) is not None]
+    online = np.concatenate([np.asarray(frames), fl.flush()])
+    assert online.shape == offline.shape
+    assert rms_mm(online, offline) < 0.25 * rms_mm(offline, t.X) + 1e-6
+
+
+def test_bank_round_trip_and_damage(tmp_path, small_bank, prepared):
+    folder = small_bank.save(tmp_path / "bank")
+    loaded = Bank.load(folder)
+    A = prepared[2].A
+    assert loaded.score(A) == small_bank.score(A)
+    assert loaded.select(A) == small_bank.select(A)
+    target = folder / "P01_laugh.npz"
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    target.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="P01_laugh.npz"):
+        Bank.load(folder)
+    with pytest.raises(ModelFileError, match="bank.json"):
+        Bank.load(tmp_path)
+
+
+def test_unknown_model_name_suggests(small_bank):
+    with pytest.raises(InputError, match="did you mean P01_laugh"):
+        small_bank.model("P01_lugh")
+
+
+def test_cli_train_synth_round_trip(tmp_path, small_corpus, capsys):
+    from nsa.cli import main
+    from nsa.io.mocap import read_motion
+
+    bank_dir = tmp_path / "bank"
+    assert main(["train", str(small_corpus), "-o", str(bank_dir), "--mode", "action",
+                 "--states", "3", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["models"] == 2 and (bank_dir / "bank.json").is_file()
+    wav = next((small_corpus / "audio").glob("P02_sneeze_*.wav"))
+    out = tmp_path / "motion.c3d"
+    assert main(["synth", str(bank_dir), str(wav), "-o", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["finite"] and s["model"] in ("laugh", "sneeze")
+    motion = read_motion(out)
+    assert motion.points.shape == (s["frames"], 30, 3) and np.isfinite(motion.points).all()
+
+
+def test_cli_bad_input_is_one_line(tmp_path, capsys):
+    from nsa.cli import main
+
+    assert main(["synth", str(tmp_path / "nope"), str(tmp_path / "x.wav"), "-o",
+                 str(tmp_path / "o.c3d")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "bank.json" in err

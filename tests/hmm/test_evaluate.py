@@ -1,0 +1,74 @@
+"""The evaluation protocol end to end on a small corpus (through the CLI), its metrics, and
+synthesis from real recorded non-speech audio."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from nsa.evaluate import METHODS, cell_stats, evaluate_real_audio, rms_mm, velocity_error
+
+
+@pytest.fixture(scope="session")
+def quick_results(small_corpus, tmp_path_factory):
+    from nsa.cli import main
+
+    out = tmp_path_factory.mktemp("eval")
+    code = main(["eval", str(small_corpus), "--protocol", "quick", "--json", str(out / "e.json"),
+                 "--md", str(out / "e.md"), "--jobs", "1"])
+    assert code == 0
+    return json.loads((out / "e.json").read_text()), (out / "e.md").read_text()
+
+
+def test_results_carry_the_keys_others_rely_on(quick_results):
+    res, _ = quick_results
+    for m in METHODS:
+        for key in ("T1_mean_rms_mm", "T2_mean_rms_mm", "T3_best_mean_rms_mm", "T3_worst_mean_rms_mm"):
+            assert math.isfinite(res["summary"][m][key]), (m, key)
+    assert 0.0 <= res["t3_best_beats_worst_fraction"] <= 1.0
+    assert 0.0 <= res["action_accuracy"] <= 1.0
+    assert [r["K"] for r in res["k_sweep"]] == [3, 5]
+    n_test = len({r["take_id"] for r in res["takes"] if r["table"] == "T1"})
+    assert sum(r["table"] == "T1" for r in res["takes"]) == n_test * len(METHODS)
+
+
+def test_methods_that_listen_beat_the_mean_face(quick_results):
+    s = quick_results[0]["summary"]
+    for m in ("avhmm", "avhmm+", "knn", "ridge"):
+        assert s[m]["T1_mean_rms_mm"] < s["mean_face"]["T1_mean_rms_mm"], m
+
+
+def test_markdown_has_the_papers_tables(quick_results):
+    md = quick_results[1]
+    for heading in ("## Summary", "## T1", "## T2", "## T3", "Sex analysis", "## K sweep"):
+        assert heading in md
+    assert "nsa eval" in md or "Made by" not in md
+
+
+def test_rms_is_the_root_mean_squared_marker_distance(rng):
+    X = rng.normal(size=(5, 30, 3))
+    shift = np.zeros(3)
+    shift[0] = 2.0
+    assert rms_mm(X + shift, X) == pytest.approx(2.0, rel=1e-12)
+    with pytest.raises(ValueError, match="markers"):
+        rms_mm(X[:4], X)
+    assert cell_stats([1.0, 3.0]) == {"mean": 2.0, "min": 1.0, "max": 3.0, "n": 2}
+
+
+def test_velocity_error_sees_jitter_that_rms_hides(rng):
+    t = np.linspace(0, 2 * np.pi, 120)
+    X = np.zeros((120, 30, 3))
+    X[..., 1] = 5 * np.sin(t)[:, None]
+    jitter = X + 0.3 * rng.choice([-1.0, 1.0], size=X.shape)
+    lagged = np.roll(X, 3, axis=0)
+    # Comparable position error, far larger velocity error for the jittery one.
+    assert velocity_error(jitter, X, 60) > 5 * velocity_error(lagged, X, 60)
+
+
+def test_real_nonverbal_audio_gives_finite_in_range_motion(shared_data, small_bank):
+    res = evaluate_real_audio(small_bank, shared_data / "nonverbal", limit=12)
+    print({k: v for k, v in res.items() if k != "rows"})
+    assert res["clips"] == 12 and res["all_finite"] and res["all_in_range"]

@@ -1,0 +1,177 @@
+"""The live pipeline on a fake source with a mock backend: runs to the end within the limits,
+animates events and rests between them, and stops safely (torque off, partial recording
+saved) on a backend fault, Ctrl-C and a lost audio device."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from nsa.live.pipeline import Blend, FrameClock, IdleMotion, LiveConfig, LivePipeline
+from nsa.live.sources import ArraySource
+from nsa.live.streams import mixed_stream
+
+SR, FPS = 48000, 60
+
+
+@pytest.fixture
+def stream(rng, corpus_clips):
+    clips = [("laugh", corpus_clips["laugh"]), ("sneeze", corpus_clips["sneeze"])]
+    return mixed_stream(clips, SR, rng, total_s=14.0, speech_fraction=0.0, gap_s=(1.5, 2.5))
+
+
+def _session(tiny_bank, tiny_retarget, rig, **cfg):
+    from robot.safety import SafetyGate
+    from robot.testing import MockBackend
+
+    clock = FrameClock(FPS)
+    mock = MockBackend(rig, clock=clock)
+    gate = SafetyGate(mock, rig, clock=clock)
+    config = LiveConfig.load(**cfg)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=config, frame_clock=clock)
+    return pipe, mock, gate
+
+
+def _check_limits(mock, rig) -> np.ndarray:
+    names = rig.servo_names
+    q = np.array([[w.targets[n] for n in names] for w in mock.writes])
+    lo = np.array([s.min for s in rig.servos])
+    hi = np.array([s.max for s in rig.servos])
+    vmax = np.array([s.max_speed for s in rig.servos])
+    assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9), "a command left the joint limits"
+    speed = np.abs(np.diff(q, axis=0)) * FPS
+    assert np.all(speed <= vmax * (1 + 1e-6)), f"speed cap exceeded: {np.max(speed / vmax):.3f} x cap"
+    return q
+
+
+def test_runs_to_end_within_limits_and_animates_events(tiny_bank, tiny_retarget, rig, stream, tmp_path) -> None:
+    sig, placed = stream
+    pipe, mock, gate = _session(tiny_bank, tiny_retarget, rig)
+    pipe.warm_up()
+    res = pipe.run(ArraySource(sig, SR), stats_path=tmp_path / "stats.json")
+    assert res.stop_reason == "end of input"
+    assert res.frames == len(sig) * FPS // SR
+    q = _check_limits(mock, rig)
+    assert not any(mock.torque.values()), "torque left on after the session"
+    # every placed clip raised an event that was animated with a model of some action
+    assert len(res.events) == len(placed), (res.events, placed)
+    for ev, p in zip(res.events, placed):
+        # A sneeze's soft inhale (about 6 dB above this stream's noise) is below the 12 dB onset
+        # threshold, so its event starts at the explosive part, up to ~0.35 s later.
+        assert -0.05 < ev["onset_s"] - p.start_s < (0.1 if p.label == "laugh" else 0.45), (ev, p)
+        assert ev["model"] is not None
+    # the face moves during events and rests (near neutral, idle aside) between them
+    neutral = np.array([s.neutral for s in rig.servos])
+    jaw = rig.servo_names.index("jaw")
+    in_event = np.zeros(len(q), dtype=bool)
+    for ev in res.events:
+        in_event[int(ev["onset_s"] * FPS):int((ev["offset_s"] or res.frames / FPS) * FPS)] = True
+    dev = np.abs(q - neutral).max(axis=1)
+    assert dev[in_event].max() > 0.05
+    rest = ~in_event
+    rest[:30] = False
+    assert np.abs(q[rest, jaw] - neutral[jaw]).max() < 0.05 + 0.02   # breathing amplitude + blend tail
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    lat = stats["stats"]["latency"]["arrival_to_command"]
+    assert lat["count"] == res.frames and lat["p50_ms"] > 0
+    assert stats["stats"]["ring"]["overflows"] == 0
+
+
+def test_backend_fault_stops_safely_and_saves_partial_recording(tiny_bank, tiny_retarget, rig, stream, tmp_path) -> None:
+    sig, _ = stream
+    pipe, mock, gate = _session(tiny_bank, tiny_retarget, rig)
+
+    class Overheats(ArraySource):
+        def read_into(self, out):
+            if self.position_s > 3.0 and not mock._faults:
+                mock.inject("overheating", "jaw")
+            return super().read_into(out)
+
+    res = pipe.run(Overheats(sig, SR), record=tmp_path / "rec")
+    assert res.stop_reason.startswith("backend fault"), res.stop_reason
+    assert "jaw" in res.stop_reason or "overheat" in res.stop_reason.lower()
+    assert not any(mock.torque.values())
+    assert 2.9 < res.frames / FPS < 3.5
+    with open(tmp_path / "rec" / "servos.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["time_s", *rig.servo_names]
+    assert len(rows) - 1 == res.frames
+    import soundfile as sf
+
+    info = sf.info(str(tmp_path / "rec" / "audio.wav"))
+    assert info.samplerate == SR and abs(info.duration - res.frames / FPS) < 0.05
+    _check_limits(mock, rig)
+
+
+def test_ctrl_c_stops_safely(tiny_bank, tiny_retarget, rig, stream, tmp_path) -> None:
+    sig, _ = stream
+    pipe, mock, gate = _session(tiny_bank, tiny_retarget, rig)
+
+    class Interrupted(ArraySource):
+        def read_into(self, out):
+            if self.position_s > 2.0:
+                raise KeyboardInterrupt
+            return super().read_into(out)
+
+    res = pipe.run(Interrupted(sig, SR), record=tmp_path / "rec")
+    assert res.stop_reason == "interrupted"
+    assert not any(mock.torque.values())
+    assert (tmp_path / "rec" / "session.json").is_file()
+    assert abs(res.frames / FPS - 2.0) < 0.1
+
+
+def test_lost_device_stops_safely(tiny_bank, tiny_retarget, rig, stream) -> None:
+    sig, _ = stream
+    pipe, mock, gate = _session(tiny_bank, tiny_retarget, rig)
+    res = pipe.run(ArraySource(sig, SR, lose_after_s=1.5))
+    assert res.stop_reason.startswith("source lost")
+    assert not any(mock.torque.values())
+
+
+def test_duration_limit(tiny_bank, tiny_retarget, rig, stream) -> None:
+    sig, _ = stream
+    pipe, mock, gate = _session(tiny_bank, tiny_retarget, rig)
+    res = pipe.run(ArraySource(sig, SR), duration_s=1.0)
+    assert res.stop_reason == "duration" and res.frames == FPS
+
+
+def test_blend_is_continuous_and_arrives() -> None:
+    b = Blend(2)
+    b.start(np.array([0.0, 1.0]), 10)
+    target = np.array([1.0, 0.0])
+    outs = [b.apply(target).copy() for _ in range(12)]
+    assert np.abs(outs[0] - [0.0, 1.0]).max() < 0.05          # no jump at the start
+    assert np.max(np.abs(np.diff(outs, axis=0))) < 0.2          # spread over the frames
+    np.testing.assert_allclose(outs[9], target)
+    np.testing.assert_allclose(outs[-1], target)
+
+
+def test_idle_motion_blinks_and_breathes(rig) -> None:
+    cfg = LiveConfig.load()
+    neutral = np.array([s.neutral for s in rig.servos])
+    idle = IdleMotion(rig.servo_names, neutral, cfg, FPS)
+    poses = np.array([idle.pose(t).copy() for t in range(20 * FPS)])
+    lid = rig.servo_names.index("lid_l")
+    jaw = rig.servo_names.index("jaw")
+    blinks = np.sum(np.diff((poses[:, lid] > neutral[lid] + 0.3).astype(int)) == 1)
+    assert 20 / cfg.blink_every_s[1] - 1 <= blinks <= 20 / cfg.blink_every_s[0] + 1
+    assert poses[:, jaw].max() - poses[:, jaw].min() == pytest.approx(cfg.breath["jaw"], rel=0.05)
+    assert np.all(poses >= np.array([s.min for s in rig.servos]))
+    assert np.all(poses <= np.array([s.max for s in rig.servos]))
+    off = IdleMotion(rig.servo_names, neutral, LiveConfig.load(idle=False), FPS)
+    np.testing.assert_array_equal(off.pose(123), neutral)
+
+
+def test_bad_live_config(tmp_path) -> None:
+    from nsa.errors import InputError
+
+    p = tmp_path / "live.toml"
+    p.write_text("[detect]\nbogus = 1\n")
+    with pytest.raises(InputError, match="detect"):
+        LiveConfig.load(p)
+    p.write_text("[synth]\nlag = -2\n")
+    with pytest.raises(InputError, match="lag"):
+        LiveConfig.load(p)
