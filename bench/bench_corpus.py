@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--quick", action="store_true", help="2 performers x 2 takes")
     ap.add_argument("--performers", type=int)
     ap.add_argument("--takes", type=int)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2, help="processes for the full build (--quick: 1 and this)")
     ap.add_argument("--out-dir", default="out/bench")
     args = ap.parse_args(argv)
 
@@ -79,26 +79,30 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         timings = {}
         for workers in sorted({1, args.workers}) if args.quick else [args.workers]:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = make_corpus(work / f"corpus-w{workers}", performers=performers, takes=takes, seed=0,
                               workers=workers)
-            timings[workers] = time.perf_counter() - t0
+            # CPU time is only ours to see when the work ran in this process.
+            timings[workers] = (time.perf_counter() - t0, time.process_time() - c0 if workers == 1 else None)
         ds = Dataset.load(out)
         audio_s = sum(t["frames"] for t in ds.meta["takes"]) / 60.0
-        for workers, secs in timings.items():
-            rows.append({"step": f"make_corpus (workers={workers})", "takes": len(ds), "seconds": secs,
-                         "x_realtime": audio_s / secs, "size_mb": _size_mb(out)})
+        for workers, (secs, cpu) in timings.items():
+            row = {"step": f"make_corpus (workers={workers})", "takes": len(ds), "seconds": secs,
+                   "x_realtime": audio_s / secs, "size_mb": _size_mb(out)}
+            if cpu is not None:
+                row["cpu_seconds"] = cpu
+            rows.append(row)
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         loaded = ds.load_takes()
         t_load = time.perf_counter() - t0
         rows.append({"step": "import (WAV + C3D, gap fill)", "takes": len(loaded), "seconds": t_load,
-                     "x_realtime": audio_s / t_load})
-        t0 = time.perf_counter()
+                     "x_realtime": audio_s / t_load, "cpu_seconds": time.process_time() - c0})
+        t0, c0 = time.perf_counter(), time.process_time()
         prep = Preprocessor().fit(loaded)
         t_fit = time.perf_counter() - t0
         rows.append({"step": f"Preprocessor.fit ({prep.n_components_} PCs)", "takes": len(loaded),
-                     "seconds": t_fit, "x_realtime": audio_s / t_fit})
+                     "seconds": t_fit, "x_realtime": audio_s / t_fit, "cpu_seconds": time.process_time() - c0})
         t0 = time.perf_counter()
         for tk in loaded:
             prep.transform(tk.markers, tk.performer)

@@ -97,10 +97,29 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from nsa.evaluate import run_eval
+    from nsa.evaluate import run_eval, run_real_audio
 
-    res = run_eval(args.data, args.protocol, args.json_file, args.md_file, args.jobs,
-                   command="nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None)
+    command = "nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None
+    if args.real_audio:
+        res = run_real_audio(args.real_audio, args.model, args.json_file, args.md_file, command)
+        if args.json:
+            _print_json({k: v for k, v in res.items() if k != "rows"})
+        else:
+            print(f"{res['clips']} clips: all finite {res['all_finite']}, all in the training range "
+                  f"{res['all_in_range']}; action accuracy {100 * res['action_accuracy']:.1f}% "
+                  f"over {res['scored_clips']} clips (chance {100 * res['chance']:.0f}%)")
+        return 0
+    if args.select_plus:
+        from nsa.evaluate import run_select_plus
+
+        if not args.data:
+            raise NsaError("--select-plus needs DATA: a development corpus, not the evaluation one")
+        rows = run_select_plus(args.data, args.json_file, args.md_file, args.jobs, command)
+        for r in rows:
+            print(f"{r['variant']:<28} T1 {r.get('T1_mean_rms_mm', float('nan')):.3f}  "
+                  f"T3 {r.get('T3_mean_rms_mm', float('nan')):.3f}")
+        return 0
+    res = run_eval(args.data, args.protocol, args.json_file, args.md_file, args.jobs, command)
     if args.json:
         _print_json({"summary": res["summary"], "t3_best_beats_worst_fraction":
                      res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"]})
@@ -154,8 +173,8 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
 def cmd_sim_play(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from nsa.retarget import Retarget, estimate_neutral
     from nsa.prep.headframe import CANONICAL_FACE
+    from nsa.retarget import Retarget, estimate_neutral
     from sim.playback import load_motion, play
     from sim.rig import FaceRig
 
@@ -204,7 +223,7 @@ def cmd_devices(args: argparse.Namespace) -> int:
 
 
 def cmd_servo(args: argparse.Namespace) -> int:
-    from robot import servo_tools
+    from robot.dynamixel import tools as servo_tools
     from robot.config import load_rig
 
     rig = load_rig(args.rig)
@@ -216,9 +235,10 @@ def cmd_servo(args: argparse.Namespace) -> int:
         res = servo_tools.calibrate(rig, args.port, args.baud, non_interactive=args.non_interactive,
                                     write_eeprom=args.write_eeprom, output=args.output)
     else:
-        res = servo_tools.simulate(rig, args.baud, args.duration,
-                                   announce=lambda s: print(s, file=sys.stderr if args.json else sys.stdout,
-                                                            flush=True))
+        from robot.testing.pty import serve
+
+        res = serve(rig, args.baud, args.duration,
+                    announce=lambda s: print(s, file=sys.stderr if args.json else sys.stdout, flush=True))
     if args.json:
         _print_json(res)
     else:
@@ -385,9 +405,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     timings: dict[str, float] = {}
     rig = load_rig(args.rig)
     t0 = time.perf_counter()
-    log.info("demo: loading the default model bank (first run: builds the synthetic corpus and "
-             "trains it, about two minutes on 2 cores)")
-    bank = _live_bank(None)
+    if args.model:
+        bank = _live_bank(args.model)
+    else:
+        from nsa.demo import DEMO_CORPUS
+        from nsa.hmm.bank import default_bank
+
+        log.info("demo: loading the demo's default bank (first run: builds a %dx%d synthetic corpus "
+                 "and trains it, about 20 s)", *DEMO_CORPUS)
+        bank = default_bank(performers=DEMO_CORPUS[0], takes=DEMO_CORPUS[1])
     timings["bank_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     log.info("demo: loading the default retarget (first run: fits it)")
@@ -399,8 +425,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     def render(report: Any, path: Path) -> dict[str, Any] | None:
         if args.no_video:
             return None
+        import dataclasses
+
+        # Offscreen rendering is the slow part on a machine without a GPU: the demo's video is
+        # 20 fps, one view, 320x256, which keeps a fresh run within about two minutes.
+        k = 3
+        per_frame = ("target_q", "sent_q", "achieved_q", "target_sites", "achieved_sites", "qpos", "input_sites")
+        small = dataclasses.replace(report, fps=report.fps / k, **{
+            f: getattr(report, f)[::k] for f in per_frame if getattr(report, f) is not None})
         try:
-            return render_video(face, report, path, sheet_path=path.with_name("contact_sheet.png"))
+            return render_video(face, small, path, width=320, height=256, side_by_side=False,
+                                sheet_path=path.with_name("contact_sheet.png"))
         except RenderError as e:
             log.warning("no video: %s", e)
             return None
@@ -487,6 +522,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", dest="json_file", help="write results JSON here")
     p.add_argument("--md", dest="md_file", help="write Markdown tables here")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes for training")
+    p.add_argument("--real-audio", metavar="DIR",
+                   help="instead: synthesise every clip of a folder-per-label audio set with a bank")
+    p.add_argument("--model", help="with --real-audio: bank folder (default: the default bank)")
+    p.add_argument("--select-plus", action="store_true",
+                   help="instead: measure the avhmm+ candidates on DATA (a development corpus)")
     p.add_argument("--print-json", dest="json", action="store_true",
                    help="print a JSON summary on stdout")
 
@@ -579,6 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(sub, "demo", cmd_demo, "the main job on embedded defaults (no mic or head needed)",
              "nsa demo --out out/demo")
     p.add_argument("--out", default="out/demo")
+    p.add_argument("--model", help="bank folder (default: the cached default bank)")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
     p.add_argument("--no-video", action="store_true", help="skip the mp4 (no offscreen GL needed)")
     p.add_argument("--json", action="store_true")

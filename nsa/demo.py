@@ -31,7 +31,11 @@ from nsa.markers import ACTIONS
 
 log = logging.getLogger(__name__)
 
-DEMO_PERFORMER = 8      # P09: not among the default bank's 8 performers (P01..P08)
+# The demo's bank: the default corpus generator at 4 performers x 4 takes, so a first run on a
+# fresh 2-core machine (corpus + training + retarget fit + video) stays near two minutes; the
+# full 8 x 8 default bank takes about 95 s to train alone. `nsa demo --model BANK` uses another.
+DEMO_CORPUS = (4, 4)
+DEMO_PERFORMER = 8      # P09: in neither the demo bank (P01..P04) nor the default bank (P01..P08)
 DEMO_SEED = 0
 GAP_S = 1.5
 NOISE_RMS = 1e-3

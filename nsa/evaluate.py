@@ -42,7 +42,7 @@ class Protocol:
     k_t1: int = 10
     k_t2: int = 20
     k_t3: int = 10
-    sweep: tuple[int, ...] = (4, 6, 8, 10, 14, 20)
+    sweep: tuple[int, ...] = (5, 10, 15, 20)
     t3_folds: int | None = None  # held-out performers (None: all)
     n_restarts: int = 3
     n_iter: int = 30
@@ -422,6 +422,22 @@ def evaluate_real_audio(bank: Bank, folder: str | Any, options: SynthOptions | N
             "confusion": confusion, "rows": rows}
 
 
+# The candidates measured for avhmm+ (docs/results/eval_dev_sweep.md); the winner went into
+# config/model.toml [synth.plus].
+PLUS_CANDIDATES: dict[str, SynthOptions] = {
+    "paper": PAPER,
+    "paper+smooth3": SynthOptions(smooth=3),
+    "state z w5 soft2": SynthOptions(context=5, metric="zscore", soft=2.0, beam=64),
+    "state z w5 soft2 full": SynthOptions(context=5, metric="zscore", soft=2.0),
+    "all z w5 soft2": SynthOptions(context=5, metric="zscore", scope="all", soft=2.0, beam=64),
+    "all z w5 soft1": SynthOptions(context=5, metric="zscore", scope="all", soft=1.0, beam=64),
+    "all z w5 soft2 b128": SynthOptions(context=5, metric="zscore", scope="all", soft=2.0, beam=128),
+    "all z w8 soft2": SynthOptions(context=8, metric="zscore", scope="all", soft=2.0, beam=64),
+    "all z w5 soft2 wt0.5": SynthOptions(context=5, metric="zscore", scope="all", soft=2.0, beam=64,
+                                         weight=0.5),
+}
+
+
 def select_plus(dataset: Any, variants: dict[str, SynthOptions], top_ns: Sequence[int] = (1, 3),
                 k: int = 10, n_jobs: int = 2, seed: int = 0, t3_folds: int | None = None,
                 progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
@@ -482,3 +498,30 @@ def select_plus(dataset: Any, variants: dict[str, SynthOptions], top_ns: Sequenc
     return [{"variant": name, **{f"{tab}_mean_rms_mm": float(np.mean(v)) for tab, v in d.items()},
              "options": variants[name].to_dict() if name in variants else None}
             for name, d in out.items()]
+
+
+def run_real_audio(folder: str, model: str | None = None, json_path: str | None = None,
+                   md_path: str | None = None, command: str | None = None) -> dict[str, Any]:
+    """``nsa eval --real-audio DIR``: ``evaluate_real_audio`` with a bank (default: the default bank)."""
+    from nsa.hmm.bank import default_bank
+    from nsa.report import write_real_audio
+
+    bank = Bank.load(model) if model else default_bank()
+    res = evaluate_real_audio(bank, folder)
+    res["bank"] = model or "default_bank()"
+    write_real_audio(res, json_path, md_path, command)
+    return res
+
+
+def run_select_plus(data: str, json_path: str | None = None, md_path: str | None = None,
+                    n_jobs: int = 2, command: str | None = None) -> list[dict[str, Any]]:
+    """``nsa eval DATA --select-plus``: ``select_plus(PLUS_CANDIDATES)`` on a development set."""
+    import sys
+
+    from nsa.dataset import Dataset
+    from nsa.report import write_select_plus
+
+    rows = select_plus(Dataset.load(data), PLUS_CANDIDATES, n_jobs=n_jobs,
+                       progress=lambda msg: print(f"[eval] {msg}", file=sys.stderr, flush=True))
+    write_select_plus(rows, data, json_path, md_path, command)
+    return rows

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,13 @@ class MfccConfig:
     # Floor on frame and band energies before the log: -100 dB keeps digital silence from
     # producing cepstra tens of units away from every recorded frame.
     floor: float = 1e-10
+
+    @classmethod
+    def resolve(cls, config: MfccConfig | Mapping[str, Any] | None = None, **overrides: Any) -> MfccConfig:
+        """``config`` (a config, a ``[features]`` table or None for defaults) with ``overrides``."""
+        if isinstance(config, MfccConfig):
+            return cls.from_mapping(asdict(config), **overrides) if overrides else config
+        return cls.from_mapping(config, **overrides)
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any] | None = None, **overrides: Any) -> MfccConfig:
@@ -102,10 +109,10 @@ class _Kernel:
     def __init__(self, sr: int, fps: float, cfg: MfccConfig):
         self.sr, self.fps, self.cfg = int(sr), float(fps), cfg
         self.win, self.pad, self.nfft = _layout(self.sr, self.fps, cfg)
-        self.window = np.hamming(self.win) if cfg.window == "hamming" else np.ones(self.win)
         if cfg.window not in ("hamming", "rect"):
             raise InputError(f"unknown window {cfg.window!r}; expected 'hamming' or 'rect'",
                              field="features.window")
+        self.window = np.hamming(self.win) if cfg.window == "hamming" else np.ones(self.win)
         if cfg.numcep > cfg.nfilt:
             raise InputError(f"numcep {cfg.numcep} exceeds nfilt {cfg.nfilt}", field="features.numcep")
         self.fb = get_filterbanks(cfg.nfilt, self.nfft, self.sr, cfg.lowfreq, cfg.highfreq)
@@ -133,9 +140,7 @@ def mfcc(samples: np.ndarray, sr: int, fps: float = 60, n_frames: int | None = N
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim != 1:
         raise InputError(f"expected mono samples (n,), got shape {x.shape}", field="samples")
-    conf = config if isinstance(config, MfccConfig) else MfccConfig.from_mapping(config, **cfg)
-    if isinstance(config, MfccConfig) and cfg:
-        conf = replace(config, **cfg)
+    conf = MfccConfig.resolve(config, **cfg)
     k = _Kernel(sr, fps, conf)
     n = frame_count(x.size, sr, fps) if n_frames is None else int(n_frames)
     if n < 0:
@@ -159,7 +164,7 @@ class StreamingMfcc:
 
     def __init__(self, sr: int, fps: float = 60, config: MfccConfig | Mapping[str, Any] | None = None,
                  **cfg: Any):
-        conf = config if isinstance(config, MfccConfig) else MfccConfig.from_mapping(config, **cfg)
+        conf = MfccConfig.resolve(config, **cfg)
         self.config = conf
         self._k = _Kernel(sr, fps, conf)
         self.sr, self.fps = int(sr), float(fps)
@@ -173,10 +178,6 @@ class StreamingMfcc:
     def frames_out(self) -> int:
         """Frames emitted so far (the index of the next frame)."""
         return self._t
-
-    @property
-    def samples_in(self) -> int:
-        return self._n_in
 
     def reset(self) -> None:
         self._buf = np.zeros(self._k.pad)  # preemphasised samples from absolute index self._base

@@ -101,3 +101,54 @@ def write_results(res: dict[str, Any], json_path: str | Path | None = None,
                                          default=float))
     if md_path:
         write_text(md_path, to_markdown(res, command))
+
+
+def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
+                     md_path: str | Path | None = None, command: str | None = None) -> None:
+    """The real-audio check (``nsa.evaluate.evaluate_real_audio``) as JSON and Markdown."""
+    if json_path:
+        write_text(json_path, json.dumps({**res, "command": command}, indent=1, default=float))
+    if not md_path:
+        return
+    labels = sorted(res["confusion"])
+    guesses = sorted({g for row in res["confusion"].values() for g in row})
+    L = ["# Synthesis from real non-speech audio", ""]
+    if command:
+        L += [f"Made by: `{command}`", ""]
+    L += [f"Clips: {res['clips']} from `{res['folder']}`; bank: {res.get('bank', '?')}.", "",
+          f"- every output finite: **{res['all_finite']}**",
+          f"- every output inside the range of the bank's training PCA parameters: "
+          f"**{res['all_in_range']}**",
+          f"- action accuracy over the {res['scored_clips']} clips whose label the bank knows: "
+          f"**{_f(100 * res['action_accuracy'], 1)} %** (chance {_f(100 * res['chance'], 0)} %)", "",
+          "Confusion (rows: the clip's label; columns: the bank's guess):", "",
+          "| label | " + " | ".join(guesses) + " |", "|---" * (len(guesses) + 1) + "|"]
+    for lab in labels:
+        L.append(f"| {lab} | " + " | ".join(str(res["confusion"][lab].get(g, 0)) for g in guesses)
+                 + " |")
+    write_text(md_path, "\n".join(L) + "\n")
+
+
+def write_select_plus(rows: list[dict[str, Any]], data: str, json_path: str | Path | None = None,
+                      md_path: str | Path | None = None, command: str | None = None) -> None:
+    """The avhmm+ selection table (``nsa.evaluate.select_plus``) as JSON and Markdown."""
+    if json_path:
+        write_text(json_path, json.dumps({"data": str(data), "rows": rows, "command": command},
+                                         indent=1, default=float))
+    if not md_path:
+        return
+    L = ["# Choosing avhmm+ on a development corpus", ""]
+    if command:
+        L += [f"Made by: `{command}`", ""]
+    L += [f"Data: `{data}` (a corpus other than the evaluation one). T1: person x action models, "
+          "K = 10, half of the takes held out; T3: leave one performer out, the best-likelihood "
+          "model (or the mean of the top-3 models' outputs) of the other performers. Mean RMS in "
+          "mm per take; lower is better.", "", "| variant | T1 | T3 | options |", "|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r.get("T1_mean_rms_mm", float("inf")),
+                                         r.get("T3_mean_rms_mm", float("inf")))):
+        opts = "" if not r.get("options") else "`" + json.dumps(
+            {k: v for k, v in r["options"].items() if v not in (None, 0, 0.0, "state")} or
+            {"paper": True}, sort_keys=True) + "`"
+        L.append(f"| {r['variant']} | {_f(r.get('T1_mean_rms_mm'), 3)} | "
+                 f"{_f(r.get('T3_mean_rms_mm'), 3)} | {opts} |")
+    write_text(md_path, "\n".join(L) + "\n")

@@ -103,9 +103,11 @@ class Retarget:
 
         ``source_neutral`` (30, 3): the performer's neutral face (default: already in rig space).
         ``source_frames`` (T, 30, 3) with ``fk``: performer motion used to find and down-weight
-        the markers the rig cannot follow (reported in ``marker_report_``).
+        the markers the rig cannot follow (reported by ``marker_report()``).
         """
         self._check_hyper()
+        if source_frames is not None and fk is None:
+            raise InputError("source_frames need fk to measure what the rig follows", field="fk")
         names = tuple(servo_names)
         n = len(names)
         lim = np.asarray(limits, dtype=np.float64)
@@ -144,9 +146,8 @@ class Retarget:
 
         self.residual_mm_ = np.full(N_MARKERS, np.nan)
         self.motion_mm_ = np.full(N_MARKERS, np.nan)
+        self.follow_scale_mm_ = np.asarray(np.nan)
         if source_frames is not None:
-            if fk is None:
-                raise InputError("source_frames need fk to measure what the rig follows", field="fk")
             self._down_weight(_check_markers(source_frames, "source_frames"), fk)
         del self._q_samples, self._disp_samples
         return self
@@ -265,6 +266,8 @@ class Retarget:
         achieved = np.stack([fk(qq) for qq in self.markers_to_servos(rig, space="rig")])
         self.residual_mm_ = np.sqrt(((achieved - rig) ** 2).sum(axis=2).mean(axis=0))
         self.motion_mm_ = motion
+        self.follow_scale_mm_ = np.asarray(max(self.residual_scale_mm,
+                                               2.0 * float(np.median(self.residual_mm_[base > 0]))))
 
     # --- applying -----------------------------------------------------------------------------
     def warp(self, markers: np.ndarray) -> np.ndarray:
@@ -337,8 +340,11 @@ class Retarget:
         for i, name in enumerate(MARKER_NAMES):
             follows = None
             if np.isfinite(self.residual_mm_[i]):
-                follows = bool(self.weights_[i] > 0 and self.residual_mm_[i]
-                               <= self.follow_ratio * max(self.motion_mm_[i], 1e-6))
+                # Followed: missed by no more than the typical miss, and by under follow_ratio
+                # of how far the performer moves it.
+                r = self.residual_mm_[i]
+                follows = bool(self.weights_[i] > 0 and r <= float(self.follow_scale_mm_)
+                               and r <= self.follow_ratio * max(self.motion_mm_[i], 1e-6))
             rows.append({"marker": name, "weight": float(self.weights_[i]),
                          "rig_mobility_mm": float(self.mobility_mm_[i]),
                          "residual_mm": _opt(self.residual_mm_[i]), "motion_mm": _opt(self.motion_mm_[i]),
@@ -364,7 +370,7 @@ class Retarget:
 
     # --- files --------------------------------------------------------------------------------
     _ARRAYS = ("limits_", "neutral_q_", "rig_neutral_", "source_neutral_", "mobility_mm_", "active_",
-               "weights_", "residual_mm_", "motion_mm_", "pca_mean_", "pca_basis_", "_x_train", "_y_train")
+               "weights_", "residual_mm_", "motion_mm_", "follow_scale_mm_", "pca_mean_", "pca_basis_", "_x_train", "_y_train")
 
     def save(self, path: str | Path) -> Path:
         """Write ``<path>.npz`` (numbers) and ``<path>.json`` (metadata + the npz's hash), atomically."""

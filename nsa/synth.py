@@ -212,21 +212,39 @@ class Synthesizer:
         """High level: the audio HMM's Viterbi state path."""
         return self.model.decode(A)
 
-    def candidates(self, win_t: np.ndarray, state: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Training frame indices, audio costs and whitened visual vectors of one frame's candidates."""
-        g = 0 if self.options.scope == "all" else state
-        w = self._whiten(win_t[None], self._chols[g])[0]
-        cost = ((self._audio_white[g] - w) ** 2).sum(1)
-        idx = self._idx[g]
-        beam = self.options.beam
+    def _select(self, g: int, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        idx, beam = self._idx[g], self.options.beam
         if beam is not None and len(cost) > beam:
             keep = np.argpartition(cost, beam - 1)[:beam]
             idx, cost = idx[keep], cost[keep]
         return idx, cost, self._visual_white[idx]
 
+    def _group(self, state: int) -> int:
+        return 0 if self.options.scope == "all" else state
+
+    def candidates(self, win_t: np.ndarray, state: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Training frame indices, audio costs and whitened visual vectors of one frame's candidates."""
+        g = self._group(state)
+        w = self._whiten(win_t[None], self._chols[g])
+        return self._select(g, viterbi.sq_dists(w, self._audio_white[g])[0])
+
+    def all_candidates(self, W: np.ndarray, states: np.ndarray) -> list[tuple]:
+        """``candidates`` for every frame, the audio costs of a state's frames in one product."""
+        groups = np.array([self._group(int(s)) for s in states])
+        out: list[tuple] = [None] * len(states)
+        for g in np.unique(groups):
+            frames = np.flatnonzero(groups == g)
+            w = self._whiten(W[frames], self._chols[g])
+            rows = max(1, (1 << 22) // max(1, len(self._idx[g])))  # bound the cost matrix
+            for lo in range(0, len(frames), rows):
+                C = viterbi.sq_dists(w[lo:lo + rows], self._audio_white[g])
+                for t, c in zip(frames[lo:lo + rows], C):
+                    out[t] = self._select(g, c)
+        return out
+
     def low_level(self, W: np.ndarray, states: np.ndarray) -> np.ndarray:
         """Low level: the visual parameters chosen at each frame ``(T, d)`` (before smoothing)."""
-        cands = [self.candidates(W[t], int(s)) for t, s in enumerate(states)]
+        cands = self.all_candidates(W, states)
         unary, vis = [c[1] for c in cands], [c[2] for c in cands]
         Vtr = self.model.train_visual_
         if self.options.soft == 0:
@@ -259,7 +277,9 @@ class Synthesizer:
         self.warn_input(A)
         if len(A) == 0:
             return np.empty((0, self.model.n_visual_features_))
-        V = self.low_level(self.clip_window(A), self.states(A))
+        # With scope "all" the state path would not change the candidates: skip decoding.
+        states = self.states(A) if self.options.scope == "state" else np.zeros(len(A), dtype=int)
+        V = self.low_level(self.clip_window(A), states)
         return smooth_path(V, self.options.smooth)
 
     def state_means(self, A: np.ndarray) -> np.ndarray:

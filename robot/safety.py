@@ -425,6 +425,8 @@ class SafetyGate:
 
     def _step(self, goal: np.ndarray, now: float) -> dict[str, float]:
         assert self._last is not None
+        if self._t_send is not None and now - self._t_send > 1.5 * self.dt:
+            self._vel = np.zeros_like(self._vel)  # frames were missed: the servos have held the last goal
         dt = self.dt if self._t_send is None else min(max(now - self._t_send, 0.0), self.dt)
         g, c_lim = clip_limits(goal, self.lo, self.hi)
         g, c_con = project_constraints(g, self._a, self._b, self.lo, self.hi)
@@ -473,11 +475,12 @@ class SafetyGate:
                 continue
             for kind in fault_kinds(st.hardware_error):
                 self._fault(kind, name, f"{self._who(name)} reports hardware error '{kind}' "
-                                        f"(bits 0x{st.hardware_error:02X})")
+                                        f"(bits 0x{st.hardware_error:02X}): {_REMEDY.get(kind, _REMEDY['hardware'])}; "
+                                        f"then reboot it (nsa servo ping --reboot --id {self._ids[name]})")
                 return states
             if st.temperature > tmax:
                 self._fault("overheating", name, f"{self._who(name)} at {st.temperature:.1f} degC, above "
-                                                 f"safety.max_temperature_c {tmax:g}")
+                                                 f"safety.max_temperature_c {tmax:g}: {_REMEDY['overheating']}")
                 return states
         return states
 
@@ -506,3 +509,11 @@ class SafetyGate:
 
 
 _SEVERITY = {"hold": 0, "neutral": 1, "torque_off": 2}
+_REMEDY = {
+    "overheating": "let it cool, and look for a jammed part or a load too heavy for it",
+    "overload": "something blocks the part, or the load needs more torque than the servo has",
+    "input_voltage": "check the supply voltage at the servo against its rating",
+    "electrical_shock": "check the wiring and the power supply: the motor circuit failed",
+    "encoder": "its position sensor failed; the servo may need replacing",
+    "hardware": "read its Hardware Error Status in the e-Manual",
+}

@@ -8,6 +8,7 @@ import logging
 import multiprocessing as mp
 import os
 import shutil
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -121,9 +122,11 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
         results = []
         with contextlib.ExitStack() as stack:
             if n_workers > 1:
-                # forkserver, not fork: the caller may have threads (a live pipeline, BLAS) whose
-                # locks a forked child would inherit held.
-                ex = stack.enter_context(ProcessPoolExecutor(n_workers, mp_context=mp.get_context("forkserver")))
+                # fork is cheapest and needs no import guard in the caller's script, but a child
+                # forked while another Python thread holds a lock inherits it held: with threads
+                # running, start workers from a clean forkserver instead.
+                method = "fork" if threading.active_count() == 1 else "forkserver"
+                ex = stack.enter_context(ProcessPoolExecutor(n_workers, mp_context=mp.get_context(method)))
                 produced = ex.map(_write_take, jobs, chunksize=4)
             else:
                 produced = map(_write_take, jobs)
@@ -174,5 +177,18 @@ def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0) -> Path:
     path = cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}"
     if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
         return path
+    _remove_dead_builds(path)
     log.info("building the default corpus (%d performers x %d takes) into %s", performers, takes, path)
     return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False)
+
+
+def _remove_dead_builds(path: Path) -> None:
+    """Delete hidden build folders beside ``path`` left by processes that no longer exist."""
+    for debris in path.parent.glob(f".{path.name}.building-*"):
+        try:
+            pid = int(debris.name.rsplit(".building-", 1)[1].split("-")[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(debris, ignore_errors=True)
+        except (ValueError, IndexError, PermissionError):
+            continue

@@ -293,13 +293,15 @@ def train_bank(dataset: Any, mode: str = "person-action", n_states: int = 10, se
 DEFAULT_BANK_STATES = 10
 
 
-def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action") -> Bank:
-    """The bank trained on ``nsa.corpus.default_corpus()``, cached under ``nsa.paths.cache_dir()``."""
+def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
+                 performers: int = 8, takes: int = 8) -> Bank:
+    """The bank trained on ``nsa.corpus.default_corpus(performers, takes)``, cached under
+    ``nsa.paths.cache_dir()``."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
     from nsa.paths import cache_dir
 
-    corpus = Path(default_corpus())
+    corpus = Path(default_corpus(performers=performers, takes=takes))
     manifest = hashlib.sha256((corpus / "manifest.csv").read_bytes()).hexdigest()[:12]
     folder = cache_dir() / f"bank-{mode}-K{n_states}-{manifest}"
     if (folder / "bank.json").is_file():

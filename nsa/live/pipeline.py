@@ -21,6 +21,7 @@ import json
 import logging
 import time
 import tomllib
+from concurrent.futures import Future, ThreadPoolExecutor
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,7 +40,7 @@ from nsa.paths import CONFIG_DIR
 log = logging.getLogger(__name__)
 
 LIVE_CONFIG = CONFIG_DIR / "live.toml"
-STAGES = ("features", "detect", "select", "synth", "retarget", "gate", "frame", "arrival_to_command")
+STAGES = ("features", "detect", "select", "select_wait", "synth", "retarget", "gate", "frame", "arrival_to_command")
 MAX_EVENTS_KEPT = 10000
 
 
@@ -269,6 +270,7 @@ class LivePipeline:
         self._reset_event()
         self._last_out = self.neutral.copy()
         self._recording: dict[str, list] | None = None
+        self._executor: ThreadPoolExecutor | None = None
 
     # -- selection and synthesis --------------------------------------------------------------
     def synth_for(self, model: str) -> Any:
@@ -281,9 +283,11 @@ class LivePipeline:
         return self._synths[model]
 
     def warm_up(self) -> None:
-        """Build every model's synthesiser before the stream starts (no stall at the first onset)."""
+        """Build every model's synthesiser and run one selection before the stream starts, so
+        the first onset pays no set-up cost."""
         for name in self.bank.names:
             self.synth_for(name)
+        choose_model(self.bank, np.zeros((self._first, self.mfcc.dim)), self.classifier, self.cfg.bank_weight)
 
     def _reset_event(self) -> None:
         self._ev: EventRecord | None = None
@@ -291,36 +295,62 @@ class LivePipeline:
         self._synth: Any = None
         self._synth_target: np.ndarray | None = None
         self._last_choice_len = 0
+        self._pending: Future | None = None   # a selection running on the worker thread
 
-    def _choose(self) -> Choice:
-        return choose_model(self.bank, self._event_buf[:self._ev_len], self.classifier,
-                            self.cfg.bank_weight)
+    def _animates(self, choice: Choice) -> bool:
+        return choice.model is not None and choice.confidence >= self.cfg.min_confidence \
+            and choice.action != "other"
 
-    def _apply_choice(self, choice: Choice) -> None:
+    def _select_job(self, A: np.ndarray, current: str | None) -> tuple[Choice, Any, np.ndarray | None, float]:
+        """Worker side: choose, and if the model changes, run its synthesiser over the event so
+        far (the costly part: scoring every model and catching up). Touches only the synthesiser
+        of a model other than ``current``, which the frame loop is not using."""
+        t0 = time.perf_counter()
+        choice = choose_model(self.bank, A, self.classifier, self.cfg.bank_weight)
+        synth, out = None, None
+        if self._animates(choice) and choice.model != current:
+            synth = self.synth_for(choice.model)
+            synth.reset()
+            for a in A:
+                m = synth.push(a)
+                out = m if m is not None else out
+        return choice, synth, out, time.perf_counter() - t0
+
+    def _submit_choice(self) -> None:
+        assert self._ev is not None
+        self._last_choice_len = self._ev_len
+        A = self._event_buf[:self._ev_len].copy()
+        if self._executor is None:
+            fut: Future = Future()
+            fut.set_result(self._select_job(A, self._ev.model))
+        else:
+            fut = self._executor.submit(self._select_job, A, self._ev.model)
+        fut.n_frames = len(A)  # type: ignore[attr-defined]
+        self._pending = fut
+
+    def _apply_choice(self, fut: Future) -> None:
         ev = self._ev
         assert ev is not None
-        ev.choices.append({"at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict()})
-        animate = choice.model is not None and choice.confidence >= self.cfg.min_confidence \
-            and choice.action != "other"
-        new_model = choice.model if animate else None
+        choice, synth, out, seconds = fut.result()
+        self.times.record("select", seconds)
+        n_done = fut.n_frames  # type: ignore[attr-defined]
+        ev.choices.append({"at_s": (ev.onset_frame + n_done) / self.fps,
+                           "applied_at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict()})
+        new_model = choice.model if self._animates(choice) else None
         if ev.model is not None and new_model != ev.model:
             ev.revisions += 1
         ev.action, ev.confidence = choice.action, choice.confidence
-        if new_model == ev.model and self._synth is not None:
+        if new_model == ev.model:
             return
         prev = ev.model
         ev.model = new_model
-        self._synth = None
-        self._synth_target = None
-        if new_model is not None:
-            synth = self.synth_for(new_model)
-            synth.reset()
-            # Catch up on the event so far; only the newest output matters.
-            out = None
-            for a in self._event_buf[:self._ev_len]:
+        self._synth, self._synth_target = synth, None
+        if synth is not None:
+            # Frames that arrived while the worker ran (a few) are fed here; the current frame
+            # (the last one buffered) is pushed by the caller as usual.
+            for a in self._event_buf[n_done:self._ev_len - 1]:
                 m = synth.push(a)
                 out = m if m is not None else out
-            self._synth = synth
             if out is not None:
                 self._synth_target = self.retarget.markers_to_servos(out)
         n = self.cfg.blend_in_s if prev is None else self.cfg.blend_switch_s
@@ -349,16 +379,19 @@ class LivePipeline:
         self.times.record("detect", t1 - t0)
 
         if self._ev is not None and ev_change != "offset":
-            young = self._ev_len <= self._settle
-            due = self._ev.model is None and not self._ev.choices and self._ev_len >= self._first or \
-                young and self._ev.choices and self._ev_len - self._last_choice_len >= self._revise
-            if due:
-                self._last_choice_len = self._ev_len
-                self._apply_choice(self._choose())
-                t2 = c()
-                self.times.record("select", t2 - t1)
-                t1 = t2
-            elif self._synth is not None:
+            if self._pending is not None and self._pending.done():
+                fut, self._pending = self._pending, None
+                self._apply_choice(fut)
+            elif self._pending is None:
+                first = self._last_choice_len == 0
+                due = self._ev_len >= self._first if first else \
+                    self._ev_len <= self._settle and self._ev_len - self._last_choice_len >= self._revise
+                if due:
+                    self._submit_choice()
+            t2 = c()
+            self.times.record("select_wait", t2 - t1)
+            t1 = t2
+            if self._synth is not None:
                 m = self._synth.push(a)
                 t2 = c()
                 self.times.record("synth", t2 - t1)
@@ -369,6 +402,7 @@ class LivePipeline:
                     t2 = t3
                 t1 = t2
         if ev_change == "offset" and self._ev is not None:
+            # A selection still running for this event is dropped (its result is never applied).
             self._ev.offset_frame = det.offset_frame
             if len(self.events) < MAX_EVENTS_KEPT:
                 self.events.append(self._ev)
@@ -418,6 +452,11 @@ class LivePipeline:
         hop = int(round(self.bank.sr / self.fps))
         buf = np.zeros(max(4 * hop, source.ring.capacity // 2), dtype=np.float32)
         timer = CycleTimer(1.0 / self.fps) if paced else None
+        # Paced, selection runs on a worker thread so a frame never waits for it; unpaced (audio
+        # faster than real time) it runs in line, so results land at the same stream frame on
+        # every run.
+        if paced:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select")
         max_frames = None if duration_s is None else int(round(duration_s * self.fps))
         reason = "end of input"
         t_start = time.perf_counter()
@@ -462,6 +501,9 @@ class LivePipeline:
                 log.error("backend fault (%s): stopping safely", e)
             finally:
                 source.stop()
+                if self._executor is not None:
+                    self._executor.shutdown(wait=True, cancel_futures=True)
+                    self._executor = None
                 if self._ev is not None and len(self.events) < MAX_EVENTS_KEPT:
                     self.events.append(self._ev)
                     self._reset_event()

@@ -35,6 +35,3 @@ def identity_residual(frames: Mapping[str, np.ndarray], offsets: Mapping[str, np
     target = frames[reference].mean(axis=0)
     return max(float(np.abs(target - (x + offsets[p]).mean(axis=0)).max()) for p, x in frames.items())
 
-
-def normalise(markers: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    return markers + offset[None]

@@ -389,15 +389,27 @@ class DynamixelBackend:
             bus.write(sid, Reg.TORQUE_ENABLE, 1)
 
     def disable_torque(self, names: Iterable[str] | None = None) -> None:
-        """Torque off; for all servos one broadcast write, which reaches even a servo that no
-        longer answers reads."""
+        """Torque off. For all servos: one broadcast write (it reaches even a servo that no
+        longer answers reads), then each servo is asked to confirm; a CommError names those that
+        could not (they may still hold torque: power them off)."""
         bus = self._require()
-        if names is None:
-            any_spec = next(iter(self.specs.values()))
-            bus.broadcast_write(Reg.TORQUE_ENABLE, 0, any_spec)
+        if names is not None:
+            for n in self._names(names):
+                bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)
             return
-        for n in self._names(names):
-            bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)
+        bus.broadcast_write(Reg.TORQUE_ENABLE, 0, next(iter(self.specs.values())))
+        unconfirmed = []
+        for n in self.servo_names:
+            try:
+                if bus.read(self.ids[n], Reg.TORQUE_ENABLE):
+                    bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)
+            except RobotError:
+                unconfirmed.append(n)
+        if unconfirmed:
+            who = ", ".join(self.who(n) for n in unconfirmed)
+            raise CommError(f"torque off sent to all, but {who} did not confirm it: they may still hold "
+                            f"torque; power them off", servo=unconfirmed[0], servo_id=self.ids[unconfirmed[0]],
+                            register=Reg.TORQUE_ENABLE.value)
 
     def write_targets(self, targets: Mapping[str, float]) -> None:
         self._require()

@@ -161,7 +161,7 @@ class DynamixelBus:
             kinds = fault_kinds(bits) or ["hardware"]
             raise ServoFaultError(f"{self.who(dxl_id)}: hardware error {', '.join(kinds)} "
                                   f"(Hardware Error Status 0x{bits:02X}) during {what}; the servo has "
-                                  f"shut down: find the cause, then reboot it (nsa servo ping --reboot)",
+                                  f"shut down: find the cause, then reboot it (nsa servo ping --reboot --id {dxl_id})",
                                   servo=self.names.get(dxl_id), servo_id=dxl_id, register=register,
                                   kind=kinds[0])
         err = error & ~ALERT_BIT

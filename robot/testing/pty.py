@@ -1,5 +1,6 @@
-"""Serve a SimChain on a pseudo-terminal, so any program (``nsa servo scan --port /dev/pts/N``,
-the real SDK, a serial terminal) can talk to simulated servos as to a USB adapter.
+"""Serve a SimChain on a pseudo-terminal (``nsa servo simulate``), so any program (``nsa servo
+scan --port /dev/pts/N``, the real SDK, a serial terminal) can talk to simulated servos as to a
+USB adapter.
 
 A thread reads the pty master, lets the chain answer, and writes each status packet back when
 its last byte would have arrived at the baud (real time). The baud the host set on the slave
@@ -14,7 +15,11 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
+from typing import Any
 
+from robot.config import RigConfig
+from robot.errors import CommError
 from robot.testing.chain import SimChain
 
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000,
@@ -85,3 +90,22 @@ class PtyChain:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def serve(rig: RigConfig, baud: int | None = None, duration: float | None = None,
+          announce: Callable[[str], None] = print) -> dict[str, Any]:
+    """Serve a simulated chain of the rig's servos on a pty until Ctrl-C (or ``duration`` s)."""
+    chain = SimChain.from_rig(rig, baud)
+    with PtyChain(chain) as pty:
+        announce(f"simulated chain of {len(chain.servos)} servos at {pty.path} ({chain.baudrate} baud); "
+                 f"use --port {pty.path}; Ctrl-C to stop")
+        t_end = None if duration is None else time.monotonic() + duration
+        try:
+            while t_end is None or time.monotonic() < t_end:
+                time.sleep(0.1)
+                if pty.error:
+                    raise CommError(f"the simulated chain on {pty.path} stopped: {pty.error}")
+        except KeyboardInterrupt:
+            pass
+        return {"port": pty.path, "packets": dict(chain.stats.packets), "bytes_in": chain.stats.bytes_in,
+                "bytes_out": chain.stats.bytes_out, "ok": True}

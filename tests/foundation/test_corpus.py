@@ -8,6 +8,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nsa.corpus import GENERATOR_VERSION, default_corpus, generate_take, make_corpus
 from nsa.corpus.make import TakeSpec
@@ -150,9 +152,40 @@ def test_interrupted_build_leaves_nothing(tmp_path) -> None:
 
 def test_default_corpus_is_built_once(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("NSA_CACHE", str(tmp_path))
-    (tmp_path / f".corpus-v{GENERATOR_VERSION}-p1-t1-s0.building-1-1").mkdir()  # debris of a killed build
+    dead = tmp_path / f".corpus-v{GENERATOR_VERSION}-p1-t1-s0.building-999999999-1"  # a killed build
+    dead.mkdir()
+    alive = tmp_path / f".corpus-v{GENERATOR_VERSION}-p1-t1-s0.building-{os.getpid()}-1"  # still running
+    alive.mkdir()
     p1 = default_corpus(performers=1, takes=1)
     stamp = os.stat(p1 / "manifest.csv").st_mtime_ns
     p2 = default_corpus(performers=1, takes=1)
     assert p1 == p2 and os.stat(p2 / "manifest.csv").st_mtime_ns == stamp
     assert p1.parent == tmp_path and (p1 / "corpus.json").is_file()
+    assert not dead.exists() and alive.exists()
+
+
+@settings(derandomize=True, max_examples=12, deadline=None)
+@given(perf=st.integers(0, 15), action=st.sampled_from(["laugh", "cry", "sneeze", "yawn"]),
+       take=st.integers(1, 50), seed=st.integers(0, 10_000))
+def test_any_take_is_well_formed(perf: int, action: str, take: int, seed: int) -> None:
+    audio, x, info = generate_take(TakeSpec(perf, action, take, seed, 60, 48000, 0.3, 1.5))
+    T = info["frames"]
+    assert x.shape == (T, 30, 3) and audio.shape == (T * 800,)
+    assert np.isfinite(audio).all() and np.abs(audio).max() <= 0.95 + 1e-6
+    assert np.abs(audio).max() > 0.01  # audible
+    missing = np.isnan(x).any(axis=2)
+    assert missing.mean() < 0.02 and np.isfinite(x[~missing]).all()
+    run = max((np.diff(np.flatnonzero(np.diff(np.r_[0, m, 0]))))[::2].max(initial=0) for m in missing.T)
+    assert run <= 8  # dropouts stay short enough for the importer to fill
+
+
+def test_parallel_build_writes_the_same_corpus(tmp_path) -> None:
+    from nsa.dataset import Dataset
+
+    a = make_corpus(tmp_path / "serial", performers=1, takes=1, seed=5, workers=1)
+    b = make_corpus(tmp_path / "parallel", performers=1, takes=1, seed=5, workers=2)
+    ra, rb = Dataset.load(a).takes, Dataset.load(b).takes
+    assert [r.take_id for r in ra] == [r.take_id for r in rb]
+    for x, y in zip(ra, rb):
+        assert x.audio.read_bytes() == y.audio.read_bytes()
+        np.testing.assert_array_equal(read_motion(x.motion).points, read_motion(y.motion).points)

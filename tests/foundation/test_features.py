@@ -87,5 +87,10 @@ def test_bad_input() -> None:
         mfcc(np.zeros(4800), 48000, nfft=512)
     with pytest.raises(InputError, match="unknown MFCC option"):
         MfccConfig.from_mapping({"numceps": 13})
+    with pytest.raises(InputError, match="unknown MFCC option"):
+        mfcc(np.zeros(4800), 48000, config=MfccConfig(), numceps=3)
+    assert mfcc(np.zeros(4800), 48000, config=MfccConfig(), numcep=5).shape == (6, 5)
+    with pytest.raises(InputError, match="window"):
+        mfcc(np.zeros(4800), 48000, window="hann")
     with pytest.raises(InputError, match="mono"):
         StreamingMfcc(48000).push(np.zeros((10, 2)))

@@ -196,3 +196,17 @@ def test_skull_marker_lost_during_head_jerk_is_filled_rigidly(tmp_path) -> None:
     # load_markers uses the rigid fill for skull markers
     path = write_c3d(tmp_path / "nod.c3d", Motion(MARKER_NAMES, pts, 60.0))
     np.testing.assert_allclose(load_markers(path).points[20:28, nb], truth[20:28, nb], atol=1e-3)
+
+
+@settings(derandomize=True, max_examples=20, deadline=None)
+@given(fps_from=st.sampled_from([30.0, 50.0, 59.94, 100.0, 120.0, 200.0, 250.0]),
+       fps_to=st.sampled_from([30.0, 60.0, 100.0]), speed=st.floats(-50, 50))
+def test_resampling_keeps_steady_motion(fps_from: float, fps_to: float, speed: float) -> None:
+    """A marker moving at constant speed (mm/s) stays on its line, ends included, within 0.1 mm."""
+    t = np.arange(int(3 * fps_from)) / fps_from
+    x = np.stack([10 + speed * t, -speed * t, np.full_like(t, 3.0)], axis=1)[:, None]  # (T, 1, 3)
+    y = resample_frames(x, fps_from, fps_to)
+    t2 = np.arange(y.shape[0]) / fps_to
+    assert t2[-1] <= t[-1] + 1e-9 and t2[-1] > t[-1] - 1 / fps_to
+    expected = np.stack([10 + speed * t2, -speed * t2, np.full_like(t2, 3.0)], axis=1)[:, None]
+    np.testing.assert_allclose(y, expected, atol=0.1 * max(1.0, abs(speed) / 20))

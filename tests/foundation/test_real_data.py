@@ -83,3 +83,20 @@ def test_ema_imports_resamples_and_lines_up_with_audio(shared_data, speaker: str
     lips_range = np.ptp(pts[:, 1, 1])  # lower lip vertical travel, mm
     print(f"{speaker}: {n} frames, lower-lip travel {lips_range:.1f} mm")
     assert 2.0 < lips_range < 40.0
+
+
+def test_real_nonverbal_audio_imports(shared_data) -> None:
+    """Phone recordings at 16 kHz: resampled to 48 kHz, one finite MFCC row per 60 fps frame."""
+    import csv
+
+    rows = list(csv.DictReader((shared_data / "nonverbal" / "manifest.csv").open()))
+    picked = {}
+    for r in rows:
+        picked.setdefault(r["label"], r)
+    for label, r in sorted(picked.items()):
+        a = load_audio(shared_data / "nonverbal" / r["file"], 48000)
+        assert a.source_sr == int(r["sample_rate"]) and a.sr == 48000
+        assert a.duration == pytest.approx(float(r["duration_s"]), abs=0.05)
+        A = mfcc(a.samples, a.sr, 60)
+        assert A.shape == (frame_count(a.samples.size, 48000, 60), 13)
+        assert np.isfinite(A).all(), label

@@ -118,7 +118,7 @@ def test_devices_lists_ports_and_explains_missing_audio() -> None:
 
 
 def test_interactive_calibration_records_neutral_and_limits(pty_chain, tmp_path, rig) -> None:
-    from robot import servo_tools
+    from robot.dynamixel import tools as servo_tools
     from robot.dynamixel.tables import MODELS
     from robot.dynamixel.units import ServoUnits
 
@@ -145,3 +145,16 @@ def test_interactive_calibration_records_neutral_and_limits(pty_chain, tmp_path,
     c = cal.servos["jaw"]
     assert (c.neutral_tick, c.min_tick, c.max_tick) == tuple(units.to_ticks(poses[k]) for k in ("NEUTRAL", "MIN", "MAX"))
     assert any(a.startswith("jaw: the rig allows +0.00..+0.45 rad but the part only reaches") for a in res["advice"])
+
+
+def test_servo_simulate_serves_a_chain_for_other_commands() -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "nsa.cli", "servo", "simulate", "--duration", "20", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()  # with --json the announcement goes to stderr
+        path = line.split(" at ")[1].split(" ")[0]
+        r = nsa("servo", "ping", "--port", path, "--id", "4", "--json")
+        assert r.returncode == 0 and json.loads(r.stdout)["servos"][0]["model"] == "XM430-W350"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

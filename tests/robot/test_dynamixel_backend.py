@@ -303,3 +303,23 @@ def test_property_no_goal_on_the_wire_leaves_the_rig_range(frames, make_sim_rig)
         spec = MODELS[RIG.servo(name).model]
         # one frame's velocity cap in ticks, plus rounding to whole ticks
         assert np.all(steps <= RIG.servo(name).max_speed / RIG.frame_rate * spec.ticks_per_rad + 1.0), name
+
+
+def test_torque_off_is_confirmed_and_an_unreachable_servo_is_named(sim_rig, caplog) -> None:
+    gate = sim_rig.gate()
+    with caplog.at_level(logging.ERROR), gate:
+        sim_rig.frames(gate, 5, lambda k: {"jaw": 0.2})
+        sim_rig.chain.vanish(18, at=sim_rig.chain.now)  # gone between two reads
+    msgs = " ".join(r.getMessage() for r in caplog.records)
+    assert "lid_r (id 18) did not confirm" in msgs and "power them off" in msgs
+    assert not any(s.torque for i, s in sim_rig.chain.servos.items() if i != 18)
+
+
+def test_a_servo_in_hardware_error_at_start_refuses_the_start_and_never_gets_torque(sim_rig) -> None:
+    sim_rig.chain.hardware_error(4, "overload")
+    with pytest.raises(ServoFaultError, match=r"jaw \(id 4\): hardware error overload .*reboot --id 4") as e:
+        with sim_rig.gate():
+            pass
+    assert e.value.kind == "overload" and e.value.servo == "jaw"
+    assert not any(s.torque for s in sim_rig.chain.servos.values())
+    assert not sim_rig.port.is_open

@@ -270,3 +270,17 @@ def test_a_servo_reporting_a_fault_at_start_never_gets_torque() -> None:
     with gate:
         assert gate.mode == "fault" and gate.fault.servo == "lid_r"
         assert not any(mock.torque.values())
+
+
+def test_after_a_stall_motion_restarts_from_rest() -> None:
+    gate, mock, clock = _gate()
+    with gate:
+        for _ in range(4):  # the lid is opening fast
+            clock.t += 1 / 60
+            gate.send({"lid_l": 1.2})
+        clock.t += 0.2  # the synthesis stalled for 12 frames; the lid held its last goal
+        before = mock.writes[-1].targets["lid_l"]
+        gate.send({"lid_l": 1.2})
+        step = abs(mock.writes[-1].targets["lid_l"] - before)
+    lid = RIG.servo("lid_l")
+    assert step <= lid.max_accel * (1 / 60) ** 2 + 1e-12  # from rest: one frame of acceleration

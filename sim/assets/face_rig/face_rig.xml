@@ -145,21 +145,21 @@
                 <site name="site_MC_R" pos="0.035 -0.013 0"/>
               </body>
 
-              <body name="cheek_l" pos="0.050 0.045 -0.050" gravcomp="1">
-                <inertial pos="0.02 0 0.008" mass="0.01" diaginertia="2e-6 2e-6 2e-6"/>
-                <joint name="cheek_l" class="xl330" axis="0 -1 0" range="0 0.30"/>
-                <geom name="cheek_l_pad" class="visual" type="ellipsoid" size="0.010 0.014 0.012" pos="0.018 0 0.008"
+              <body name="cheek_l" pos="0.050 0.045 -0.025" gravcomp="1">
+                <inertial pos="0.02 0 -0.012" mass="0.01" diaginertia="2e-6 2e-6 2e-6"/>
+                <joint name="cheek_l" class="xl330" axis="0 -1 0" range="0 0.40"/>
+                <geom name="cheek_l_pad" class="visual" type="ellipsoid" size="0.010 0.014 0.012" pos="0.018 0 -0.017"
                       material="skin"/>
-                <site name="site_CHK_L" pos="0.025 0.003 0.015"/>
-                <site name="site_NL_L" pos="0.042 -0.020 0"/>
+                <site name="site_CHK_L" pos="0.025 0.003 -0.010"/>
+                <site name="site_NL_L" pos="0.042 -0.020 -0.025"/>
               </body>
-              <body name="cheek_r" pos="0.050 -0.045 -0.050" gravcomp="1">
-                <inertial pos="0.02 0 0.008" mass="0.01" diaginertia="2e-6 2e-6 2e-6"/>
-                <joint name="cheek_r" class="xl330" axis="0 -1 0" range="0 0.30"/>
-                <geom name="cheek_r_pad" class="visual" type="ellipsoid" size="0.010 0.014 0.012" pos="0.018 0 0.008"
+              <body name="cheek_r" pos="0.050 -0.045 -0.025" gravcomp="1">
+                <inertial pos="0.02 0 -0.012" mass="0.01" diaginertia="2e-6 2e-6 2e-6"/>
+                <joint name="cheek_r" class="xl330" axis="0 -1 0" range="0 0.40"/>
+                <geom name="cheek_r_pad" class="visual" type="ellipsoid" size="0.010 0.014 0.012" pos="0.018 0 -0.017"
                       material="skin"/>
-                <site name="site_CHK_R" pos="0.025 -0.003 0.015"/>
-                <site name="site_NL_R" pos="0.042 0.020 0"/>
+                <site name="site_CHK_R" pos="0.025 -0.003 -0.010"/>
+                <site name="site_NL_R" pos="0.042 0.020 -0.025"/>
               </body>
 
               <body name="brow_inner_l" pos="0.060 0.015 0.020" gravcomp="1">
@@ -235,8 +235,8 @@
     <position name="corner_l_raise" class="xl330" joint="corner_l_raise" ctrlrange="-0.40 0.40"/>
     <position name="corner_r_pull" class="xl330" joint="corner_r_pull" ctrlrange="-0.25 0.45"/>
     <position name="corner_r_raise" class="xl330" joint="corner_r_raise" ctrlrange="-0.40 0.40"/>
-    <position name="cheek_l" class="xl330" joint="cheek_l" ctrlrange="0 0.30"/>
-    <position name="cheek_r" class="xl330" joint="cheek_r" ctrlrange="0 0.30"/>
+    <position name="cheek_l" class="xl330" joint="cheek_l" ctrlrange="0 0.40"/>
+    <position name="cheek_r" class="xl330" joint="cheek_r" ctrlrange="0 0.40"/>
     <position name="brow_inner_l" class="xl330" joint="brow_inner_l" ctrlrange="-0.30 0.40"/>
     <position name="brow_outer_l" class="xl330" joint="brow_outer_l" ctrlrange="-0.30 0.40"/>
     <position name="brow_inner_r" class="xl330" joint="brow_inner_r" ctrlrange="-0.30 0.40"/>

@@ -1,4 +1,4 @@
-"""``nsa servo scan|ping|calibrate|simulate``: the bus tools a head builder runs by hand."""
+"""``nsa servo scan|ping|calibrate``: the bus tools a head builder runs by hand."""
 
 from __future__ import annotations
 
@@ -146,28 +146,6 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
             "advice": advice, "eeprom_written": written, "ok": True}
 
 
-def simulate(rig: RigConfig, baud: int | None = None, duration: float | None = None,
-             announce: Callable[[str], None] = print) -> dict[str, Any]:
-    """Serve a simulated chain of the rig's servos on a pty until Ctrl-C (or ``duration`` s)."""
-    from robot.testing.chain import SimChain
-    from robot.testing.pty import PtyChain
-
-    chain = SimChain.from_rig(rig, baud)
-    with PtyChain(chain) as pty:
-        announce(f"simulated chain of {len(chain.servos)} servos at {pty.path} ({chain.baudrate} baud); "
-                 f"use --port {pty.path}; Ctrl-C to stop")
-        t_end = None if duration is None else time.monotonic() + duration
-        try:
-            while t_end is None or time.monotonic() < t_end:
-                time.sleep(0.1)
-                if pty.error:
-                    raise CommError(f"the simulated chain on {pty.path} stopped: {pty.error}")
-        except KeyboardInterrupt:
-            pass
-        return {"port": pty.path, "packets": dict(chain.stats.packets), "bytes_in": chain.stats.bytes_in,
-                "bytes_out": chain.stats.bytes_out, "ok": True}
-
-
 def format_result(action: str, res: dict[str, Any]) -> str:
     if action == "scan":
         lines = [f"{res['port']} at {res['baudrate']} baud: {len(res['found'])} servo(s)"]
@@ -191,4 +169,4 @@ def format_result(action: str, res: dict[str, Any]) -> str:
         if res["eeprom_written"]:
             lines.append("  EEPROM: limits, Return Delay Time and Operating Mode written")
         return "\n".join(lines)
-    return f"served {res['port']}: {res['packets']}"
+    return f"served {res['port']}: {res['packets']}"  # simulate (robot.testing.pty.serve)
