@@ -173,6 +173,7 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
 def cmd_sim_play(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from nsa.errors import InputError
     from nsa.prep.headframe import CANONICAL_FACE
     from nsa.retarget import Retarget, estimate_neutral
     from sim.playback import load_motion, play
@@ -182,9 +183,17 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
     motion, fps, kind = load_motion(args.motion, rig.config)
     neutral = None
     if kind == "markers":
-        neutral = CANONICAL_FACE if args.neutral == "canonical" else estimate_neutral(motion)
+        if args.neutral == "canonical":
+            neutral = CANONICAL_FACE
+        elif args.neutral == "median":
+            neutral = estimate_neutral(motion)
+        else:  # a recording of the performer at rest (or any of their takes)
+            rest, _, rest_kind = load_motion(args.neutral, rig.config)
+            if rest_kind != "markers":
+                raise InputError("expected a marker file", path=args.neutral, field="--neutral")
+            neutral = estimate_neutral(rest)
     report = play(motion, fps, rig=rig.config, retarget=Retarget.load(args.retarget) if args.retarget else None,
-                  source_neutral=neutral)
+                  source_neutral=neutral, lead_frames=args.lead_frames)
     summary = report.to_json() | {"motion": str(args.motion)}
     if args.render:
         from sim.render import plot_servos, render_video
@@ -454,7 +463,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    raise NotImplementedError("bench")
+    import importlib.util
+
+    from nsa.paths import PROJECT_ROOT
+
+    path = PROJECT_ROOT / "bench" / "run_all.py"
+    if not path.is_file():
+        raise NsaError(f"{path}: benchmarks not found (they ship with the source checkout)")
+    spec = importlib.util.spec_from_file_location("nsa_bench_run_all", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    argv = (["--quick"] if args.quick else []) + (["--only", *args.only] if args.only else []) \
+        + (["--json", args.json_file] if args.json_file else [])
+    return int(module.main(argv))
 
 
 # --- parser ---------------------------------------------------------------------------------
@@ -550,9 +572,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("motion", help="motion file (.c3d, .csv marker file, or servo trajectory .csv)")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
     p.add_argument("--retarget", help="retarget file (default: fitted and cached)")
-    p.add_argument("--neutral", choices=["median", "canonical"], default="median",
-                   help="the performer's neutral face for the warp: the take's per-marker median, "
-                        "or the canonical head-frame face")
+    p.add_argument("--neutral", default="median",
+                   help="the performer's neutral face for the warp: 'median' (the take's per-marker "
+                        "median; poor for a take that seldom rests, such as a yawn), 'canonical' (the "
+                        "canonical head-frame face), or a marker file of the performer at rest")
+    p.add_argument("--lead-frames", type=int, default=2,
+                   help="command each frame this many frames early to make up for the servos' lag "
+                        "(0: as the live path would play it)")
     p.add_argument("--render", help="write an mp4 here (plus _sheet.png and _servos.png beside it)")
     p.add_argument("--json", action="store_true")
 
@@ -625,7 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p = _add(sub, "bench", cmd_bench, "run the benchmarks under bench/ and print a table",
              "nsa bench --json out/bench.json")
-    p.add_argument("--json", dest="json_file")
+    p.add_argument("--json", dest="json_file", help="write every benchmark's JSON, combined, here")
+    p.add_argument("--quick", action="store_true", help="each benchmark's short run")
+    p.add_argument("--only", nargs="+", metavar="NAME", help="only these benchmarks (e.g. live sim)")
     return parser
 
 

@@ -107,7 +107,9 @@ def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
                      md_path: str | Path | None = None, command: str | None = None) -> None:
     """The real-audio check (``nsa.evaluate.evaluate_real_audio``) as JSON and Markdown."""
     if json_path:
-        write_text(json_path, json.dumps({**res, "command": command}, indent=1, default=float))
+        # Per-clip rows stay out: they name the recordings, which must not travel with the project.
+        summary = {k: v for k, v in res.items() if k != "rows"}
+        write_text(json_path, json.dumps({**summary, "command": command}, indent=1, default=float))
     if not md_path:
         return
     labels = sorted(res["confusion"])

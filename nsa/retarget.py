@@ -413,17 +413,20 @@ class Retarget:
                 arrays = {k: z[k] for k in z.files}
         except (ValueError, OSError) as e:
             raise ModelFileError(f"not a readable npz ({e})", path=npz) from e
-        self = cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items()})
         for k in cls._ARRAYS:
-            key = k.strip("_")
-            if key not in arrays:
-                raise ModelFileError("missing array", path=npz, field=key)
-            setattr(self, k, arrays[key])
+            if k.strip("_") not in arrays:
+                raise ModelFileError("missing array", path=npz, field=k.strip("_"))
+        try:
+            self = cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items()})
+            self.servo_names_ = tuple(meta["servo_names"])
+            self.kernel_, self.smoothing_ = meta["kernel"], float(meta["smoothing"])
+            self.neighbors_, self.variance_kept_ = meta["neighbors"], float(meta["variance_kept"])
+            self.validation_, self.selection_ = meta["validation"], meta["selection"]
+        except (KeyError, TypeError) as e:
+            raise ModelFileError(f"missing or malformed metadata ({e})", path=meta_path) from e
+        for k in cls._ARRAYS:
+            setattr(self, k, arrays[k.strip("_")])
         self.active_ = self.active_.astype(bool)
-        self.servo_names_ = tuple(meta["servo_names"])
-        self.kernel_, self.smoothing_, self.neighbors_ = meta["kernel"], float(meta["smoothing"]), meta["neighbors"]
-        self.variance_kept_ = float(meta["variance_kept"])
-        self.validation_, self.selection_ = meta["validation"], meta["selection"]
         self.warp_ = fit_warp(self.source_neutral_, self.rig_neutral_)
         self._build_rbf()
         return self

@@ -7,6 +7,7 @@ at neutral (the baseline to beat). With ``--down-weight`` a second retarget per 
 fitted with that performer's *other* takes as ``source_frames`` (held out from the take played).
 
     python -m sim.chain --corpus out/corpus --md docs/results/sim_chain.md --json out/sim_chain.json
+    python -m sim.chain --files ../shared/data/mocap/*.csv --md docs/results/sim_realdata.md
 """
 
 from __future__ import annotations
@@ -89,6 +90,44 @@ def run_chain(corpus: str | Path, *, down_weight: bool = False, retarget: Retarg
     return {"corpus": str(corpus), "rows": rows, "marker_reports": reports}
 
 
+def run_files(paths: Sequence[str | Path], *, rig: FaceRig | None = None,
+              retarget: Retarget | None = None) -> list[dict[str, Any]]:
+    """The chain on marker files with no known neutral face (the per-marker median stands in)."""
+    from nsa.retarget import estimate_neutral
+
+    rig = rig or FaceRig.from_xml_path()
+    base = retarget or default_retarget(rig.config.path)
+    rows = []
+    for path in paths:
+        markers, fps, kind = load_motion(path, rig.config)
+        ret = base.with_source(estimate_neutral(markers))
+        rep = play(markers, fps, retarget=ret)
+        target = rep.input_sites
+        rows.append({"file": Path(path).name, "frames": rep.n_frames, "played": _group_rms(rep.achieved_sites, target),
+                     "static": _group_rms(rig.fk(ret.markers_to_servos(target, space="rig")), target),
+                     "neutral_hold": _group_rms(np.broadcast_to(rig.neutral_sites(), target.shape), target),
+                     "limit_violations": sum(rep.limit_violations().values()),
+                     "speed_violations": sum(rep.speed_violations().values()),
+                     "real_time_factor": rep.real_time_factor})
+    return rows
+
+
+def files_markdown(rows: list[dict[str, Any]], command: str) -> str:
+    lines = ["# The chain on real motion capture (AnimFace, 41 markers mapped to the canonical 30)", "",
+             f"Made by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+             "RMS distance (mm, rig space) between the warped performer markers and the rig, per group: "
+             "played (through the safety gate) / static (retarget only) / rig held at neutral. The "
+             "performer's neutral face is unknown here, so the take's per-marker median stands in; these "
+             "are single-region exercises (one file moves the jaw, another the brows, ...).", "",
+             "| file | frames | " + " | ".join(FACE_GROUPS) + " | limit / speed violations |",
+             "|---|---|" + "---|" * len(FACE_GROUPS) + "---|"]
+    for r in rows:
+        cells = [f"{r['played'][g]:.2f} / {r['static'][g]:.2f} / {r['neutral_hold'][g]:.2f}" for g in FACE_GROUPS]
+        lines.append(f"| {r['file']} | {r['frames']} | " + " | ".join(cells)
+                     + f" | {r['limit_violations']} / {r['speed_violations']} |")
+    return "\n".join(lines + [""])
+
+
 def to_markdown(result: dict[str, Any], command: str) -> str:
     rows = result["rows"]
     variants = sorted({r["retarget"] for r in rows}, key=["plain", "down_weighted"].index)
@@ -135,15 +174,23 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--takes", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--down-weight", action="store_true")
+    ap.add_argument("--files", nargs="+", help="marker files to play instead of a corpus (median neutral)")
     ap.add_argument("--md", help="write the Markdown table here")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
+    command = "python -m sim.chain " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    if args.files:
+        rows = run_files(args.files)
+        md = files_markdown(rows, command)
+        print(md)
+        if args.md:
+            write_text(args.md, md)
+        return {"rows": rows}
     corpus = args.corpus
     if corpus is None:
         from nsa.corpus import default_corpus
         corpus = default_corpus(performers=args.performers, takes=args.takes, seed=args.seed)
     result = run_chain(corpus, down_weight=args.down_weight)
-    command = "python -m sim.chain " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
     md = to_markdown(result, command)
     print(md)
     if args.md:

@@ -29,6 +29,9 @@ from sim.errors import SimError, TargetError
 LIMIT_TOL_RAD = 0.01
 SPEED_TOL = 0.10
 FACE_GROUPS = ("mouth", "brows", "lids", "cheeks", "jaw")
+# Measured on corpus takes (docs/results/sim_chain.md): commanding two frames early halves the
+# jaw's tracking error in laughs; three is as good, four overshoots.
+LEAD_FRAMES = 2
 
 
 @dataclass
@@ -97,13 +100,17 @@ def _site_errors(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
 
 def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None = None,
          retarget: Retarget | None = None, source_neutral: np.ndarray | None = None,
-         model_path: str | Path | None = None, settle_s: float = 0.0) -> PlaybackReport:
+         model_path: str | Path | None = None, settle_s: float = 0.0,
+         lead_frames: int = LEAD_FRAMES) -> PlaybackReport:
     """Play ``motion`` on a fresh simulated rig and report what happened.
 
     ``motion``: servo angles (T, n) rad in the rig file's servo order, or markers (T, 30, 3) mm
     in the performer's aligned head frame (retargeted with ``retarget``, default: the cached
     ``sim.rig.default_retarget``), its warp re-aimed at ``source_neutral`` (30, 3) if given.
-    ``settle_s`` holds the last frame a little longer.
+    ``settle_s`` holds the last frame a little longer. ``lead_frames``: each frame is commanded
+    that many frames early, so that the servos (position loop plus the gate's caps, about two
+    frames of lag) arrive on time; offline only, since it needs the future (0 behaves as live).
+    Errors are measured against the motion at its own times either way.
     """
     backend = SimBackend(rig, model_path=model_path)
     names = backend.servo_names
@@ -138,6 +145,11 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
         if input_sites is not None:
             input_sites = np.concatenate([input_sites, np.repeat(input_sites[-1:], n_hold, axis=0)])
     n_frames = len(m)
+    if lead_frames < 0:
+        raise TargetError(f"lead_frames: expected >= 0, got {lead_frames}")
+    lead = min(lead_frames, n_frames - 1)
+    command = np.vstack([m[lead:], np.repeat(m[-1:], lead, axis=0)])
+    extra["lead_frames"] = lead
     sent = np.empty_like(m)
     achieved = np.empty_like(m)
     sites = np.empty((n_frames, N_MARKERS, 3))
@@ -146,7 +158,7 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
     t0 = time.perf_counter()
     with gate:
         for t in range(n_frames):
-            out = gate.send(dict(zip(names, m[t])))
+            out = gate.send(dict(zip(names, command[t])))
             gate.tick()
             sent[t] = [out.get(nm, np.nan) for nm in names]
             achieved[t] = backend.positions()

@@ -15,6 +15,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+import sim
 from nsa.io.atomic import atomic_path
 from sim.errors import RenderError
 from sim.playback import PlaybackReport
@@ -35,14 +36,14 @@ class FaceRenderer:
             raise RenderError(f"no camera {camera!r} in {rig.model_path}; cameras are {', '.join(names)}")
         self.rig, self.camera = rig, camera
         self.data = mujoco.MjData(rig.model)
+        if sim.GL_PROBLEM:
+            raise RenderError(f"no offscreen OpenGL backend: {sim.GL_PROBLEM}; {sim.GL_INSTALL_HINT}")
         try:
             self._renderer = mujoco.Renderer(rig.model, height=height, width=width)
         except Exception as e:  # ImportError, mujoco.FatalError, ctypes/GL errors: all "no GL here"
             backend = os.environ.get("MUJOCO_GL", "")
-            raise RenderError(
-                f"no offscreen OpenGL backend works (MUJOCO_GL={backend!r}: {type(e).__name__}: {e}); "
-                f"install EGL (apt install libegl1) or OSMesa (apt install libosmesa6) and set "
-                f"MUJOCO_GL=egl or MUJOCO_GL=osmesa") from e
+            raise RenderError(f"no offscreen OpenGL backend works (MUJOCO_GL={backend!r}: "
+                              f"{type(e).__name__}: {e}); {sim.GL_INSTALL_HINT}") from e
         self._rig_opt = mujoco.MjvOption()
         self._rig_opt.sitegroup[:] = 0
         self._markers_opt = mujoco.MjvOption()

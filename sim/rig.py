@@ -22,7 +22,7 @@ from nsa.markers import MARKER_NAMES
 from nsa.paths import cache_dir
 from nsa.retarget import Retarget
 from robot.config import RigConfig, load_rig
-from sim.errors import RigModelError
+from sim.errors import RigModelError, TargetError
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +120,8 @@ class FaceRig:
         single = q.ndim == 1
         qs = q[None] if single else q
         if qs.shape[1] != len(self.servo_names):
-            raise ValueError(f"fk: expected {len(self.servo_names)} joint angles, got {qs.shape[1]}")
+            raise TargetError(f"fk: expected {len(self.servo_names)} joint angles (servo order of the rig "
+                              f"file), got {qs.shape[1]}")
         d, out = self._data, np.empty((len(qs), len(MARKER_NAMES), 3))
         for i, qq in enumerate(qs):
             d.qpos[self.qpos_adr] = qq

@@ -291,25 +291,30 @@ def train_bank(dataset: Any, mode: str = "person-action", n_states: int = 10, se
 
 
 DEFAULT_BANK_STATES = 10
+# One EM run per model: the protocol's three restarts would triple the demo's first-run training
+# time (the demo has about two minutes for corpus, bank and everything else).
+DEFAULT_BANK_PARAMS = {"n_restarts": 1}
 
 
 def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
-                 performers: int = 8, takes: int = 8) -> Bank:
-    """The bank trained on ``nsa.corpus.default_corpus(performers, takes)``, cached under
-    ``nsa.paths.cache_dir()``."""
+                 performers: int = 8, takes: int = 8, seed: int = 0) -> Bank:
+    """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed)``, cached under
+    ``nsa.paths.cache_dir()`` (keyed by the corpus manifest, mode, K and config/model.toml)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
     from nsa.paths import cache_dir
+    from nsa.synth import MODEL_CONFIG
 
-    corpus = Path(default_corpus(performers=performers, takes=takes))
-    manifest = hashlib.sha256((corpus / "manifest.csv").read_bytes()).hexdigest()[:12]
-    folder = cache_dir() / f"bank-{mode}-K{n_states}-{manifest}"
+    corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
+    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
+    h.update(MODEL_CONFIG.read_bytes())
+    folder = cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
     if (folder / "bank.json").is_file():
         try:
             return Bank.load(folder)
         except ModelFileError as e:
             log.warning("cached bank unusable (%s); retraining", e)
     log.info("training the default bank (%s, K=%d) on %s", mode, n_states, corpus)
-    bank = train_bank(Dataset.load(corpus), mode, n_states)
+    bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
     bank.save(folder)
     return bank

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +79,7 @@ def read_model_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndar
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib_error()) as e:
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error) as e:
         raise ModelFileError(f"not a readable model file (truncated or corrupt?): {e}",
                              path=path) from e
     if _META not in data:
@@ -106,12 +107,6 @@ def read_model_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndar
             raise ModelFileError("array contents do not match their recorded hash (tampered?)",
                                  path=path, field=k)
     return meta, data
-
-
-def zlib_error() -> type[Exception]:
-    import zlib
-
-    return zlib.error
 
 
 def load_model(path: str | Path) -> tuple[AVHMM, Any, dict[str, Any]]:

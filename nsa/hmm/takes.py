@@ -4,7 +4,7 @@ ground-truth markers, frame for frame, with the take's performer, sex and action
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -74,7 +74,3 @@ def unseen_offsets(takes: Sequence[Any], preprocessor: Any) -> dict[str, np.ndar
         if tk.performer not in preprocessor.performers_:
             frames.setdefault(tk.performer, []).append(preprocessor.align(tk.markers)[0])
     return {p: preprocessor.offset_for(p, np.concatenate(fs)) for p, fs in frames.items()}
-
-
-def features_dict(config: MfccConfig) -> dict[str, Any]:
-    return asdict(config)

@@ -207,7 +207,12 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     except (RuntimeError, OSError, ValueError) as e:
         raise InputError(f"cannot read C3D ({e})", path=path) from e
     point = c["parameters"]["POINT"]
-    names = tuple(str(n).strip() for n in point["LABELS"]["value"])
+    labels = list(point["LABELS"]["value"])
+    i = 2
+    while f"LABELS{i}" in point:  # C3D keeps labels past the 255th in LABELS2, LABELS3, ...
+        labels += list(point[f"LABELS{i}"]["value"])
+        i += 1
+    names = tuple(str(n).strip() for n in labels)
     pts = np.asarray(c["data"]["points"], dtype=np.float64)
     if pts.ndim != 3 or pts.shape[1] == 0 or pts.shape[2] == 0 or not names:
         raise InputError("C3D holds no 3D points (POINT:USED is 0 or no frames)", path=path, field="POINT")

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from nsa.detect import ActionClassifier, Choice, EventDetector, choose_model
 from nsa.errors import InputError
@@ -461,7 +462,9 @@ class LivePipeline:
         reason = "end of input"
         t_start = time.perf_counter()
         ring = source.ring
-        with self.gate:
+        # Per-frame linear algebra is on 13-D vectors: BLAS threads only add hand-off latency
+        # (measured 2.7x slower per clip with OpenBLAS's default threads on 2 shared cores).
+        with threadpool_limits(limits=1, user_api="blas"), self.gate:
             source.start()
             if timer:
                 timer.start()

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from nsa.detect import ActionClassifier, choose_model
 from nsa.io.audio import load_audio
@@ -49,6 +50,15 @@ def replay(audio_path: str | Path, bank: Any, retarget: Any, gate: Any, out_dir:
            frame_clock: FrameClock | None = None,
            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary."""
+    with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
+        return _replay(audio_path, bank, retarget, gate, out_dir, classifier, bank_weight, paced,
+                       play_audio, frame_clock, progress)
+
+
+def _replay(audio_path: str | Path, bank: Any, retarget: Any, gate: Any, out_dir: str | Path,
+            classifier: ActionClassifier | None, bank_weight: float, paced: bool,
+            play_audio: Callable[[np.ndarray, int], Any] | None, frame_clock: FrameClock | None,
+            progress: Callable[[str], None] | None) -> dict[str, Any]:
     say = progress or (lambda msg: None)
     audio = load_audio(audio_path, sr=bank.sr)
     say(f"synthesising {audio.duration:.2f} s of {Path(audio_path).name}")

@@ -210,3 +210,11 @@ def test_resampling_keeps_steady_motion(fps_from: float, fps_to: float, speed: f
     assert t2[-1] <= t[-1] + 1e-9 and t2[-1] > t[-1] - 1 / fps_to
     expected = np.stack([10 + speed * t2, -speed * t2, np.full_like(t2, 3.0)], axis=1)[:, None]
     np.testing.assert_allclose(y, expected, atol=0.1 * max(1.0, abs(speed) / 20))
+
+
+def test_c3d_with_more_than_255_labels(tmp_path, rng: np.random.Generator) -> None:
+    names = tuple(f"M{i:03d}" for i in range(300))  # C3D splits these over LABELS and LABELS2
+    m = Motion(names, rng.normal(0, 50, (4, 300, 3)), 100.0)
+    back = read_motion(write_c3d(tmp_path / "many.c3d", m))
+    assert back.names == names
+    np.testing.assert_allclose(back.points, m.points, atol=1e-4)

@@ -108,3 +108,23 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
                  str(tmp_path / "o.c3d")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "bank.json" in err
+
+
+@pytest.mark.parametrize("kind", ["silence", "clipped noise", "short"])
+def test_awkward_real_audio_gives_bounded_motion(small_bank, kind, rng, caplog):
+    import logging
+
+    sr = small_bank.sr
+    samples = {"silence": np.zeros(sr), "clipped noise": np.clip(rng.normal(size=sr) * 5, -1, 1),
+               "short": rng.normal(size=sr // 60 * 3) * 0.1}[kind].astype(np.float32)
+    A = small_bank.audio_features(samples)
+    assert np.isfinite(A).all()
+    V_all = np.concatenate([e.model.train_visual_ for e in small_bank.entries.values()])
+    with caplog.at_level(logging.WARNING):
+        for opts in (PAPER, plus_options()):
+            X, name, margin = small_bank.synthesize(A, opts)
+            assert X.shape == (len(A), 30, 3) and np.isfinite(X).all()
+            V = small_bank.preprocessor.pca_.transform(X.reshape(len(X), -1))
+            assert (V >= V_all.min(0) - 1e-6).all() and (V <= V_all.max(0) + 1e-6).all()
+    if kind == "clipped noise":
+        assert "far outside" in caplog.text

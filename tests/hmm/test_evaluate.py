@@ -45,7 +45,8 @@ def test_markdown_has_the_papers_tables(quick_results):
     md = quick_results[1]
     for heading in ("## Summary", "## T1", "## T2", "## T3", "Sex analysis", "## K sweep"):
         assert heading in md
-    assert "nsa eval" in md or "Made by" not in md
+    t1 = md.split("## T1")[1].split("##")[0]
+    assert "| P01 |" in t1 and "| P02 |" in t1 and "laugh" in t1 and "sneeze" in t1
 
 
 def test_rms_is_the_root_mean_squared_marker_distance(rng):

@@ -77,3 +77,18 @@ def burst_train(rng: np.random.Generator, n_bursts: int, on_s: float, off_s: flo
 @pytest.fixture(scope="session")
 def make_bursts():
     return burst_train
+
+
+@pytest.fixture(scope="session")
+def tiny_bank_dir(tiny_bank, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tiny_bank.save(tmp_path_factory.mktemp("bank") / "tiny")
+
+
+@pytest.fixture(scope="session")
+def small_action_bank(tiny_corpus: Path):
+    """Four action models with three states: cheap enough to replay all 138 real clips."""
+    from nsa.dataset import Dataset
+    from nsa.hmm.bank import train_bank
+
+    return train_bank(Dataset.load(tiny_corpus), mode="action", n_states=3, seed=0,
+                      params={"n_restarts": 1, "n_iter": 10})

@@ -44,3 +44,29 @@ def test_bad_input_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
     assert main(["sim", "play", str(m)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "markers.csv" in err
+
+
+def test_sim_play_markers_with_a_rest_recording_and_render(tmp_path: Path, capsys, face_rig, small_retarget,
+                                                          renderer_factory) -> None:
+    """Marker files in, the performer's rest recording as the neutral, a video and plots out."""
+    from nsa.io.mocap import Motion, write_marker_csv
+    from nsa.markers import MARKER_NAMES
+
+    q = np.repeat(face_rig.neutral[None], 30, axis=0)
+    q[:, face_rig.servo_names.index("jaw")] = np.linspace(0.02, 0.3, 30)
+    write_marker_csv(tmp_path / "take.csv", Motion(MARKER_NAMES, face_rig.fk(q), 60.0))
+    rest = np.repeat(face_rig.neutral[None], 3, axis=0)
+    write_marker_csv(tmp_path / "rest.csv", Motion(MARKER_NAMES, face_rig.fk(rest), 60.0))
+    small_retarget.save(tmp_path / "ret.npz")
+    args = ["sim", "play", str(tmp_path / "take.csv"), "--retarget", str(tmp_path / "ret.npz"),
+            "--neutral", str(tmp_path / "rest.csv"), "--render", str(tmp_path / "v.mp4"), "--json"]
+    assert main(args) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["input"] == "markers" and s["frames"] == 30
+    assert s["marker_error_mm"]["rms_by_group"]["jaw"] < 3.0
+    for f in ("v.mp4", "v_sheet.png", "v_servos.png"):
+        assert (tmp_path / f).stat().st_size > 1000
+    p = tmp_path / "servo.csv"
+    p.write_text("time_s,jaw\n0,0\n0.1,0\n")
+    assert main(args[:3] + ["--neutral", str(p)]) == 2
+    assert "expected a marker file" in capsys.readouterr().err

@@ -84,3 +84,14 @@ def test_servo_csv_reader(tmp_path: Path) -> None:
 def test_bad_motion_shape_is_a_clear_error() -> None:
     with pytest.raises(TargetError, match=r"expected \(T, 18\) servo angles or \(T, 30, 3\) markers"):
         play(np.zeros((10, 5)), 60.0)
+
+
+def test_real_motion_capture_through_the_chain(shared_data, small_retarget, face_rig) -> None:
+    """Real AnimFace capture (41 markers, cm, mapped to the canonical 30) -> retarget -> sim."""
+    from sim.chain import run_files
+
+    (row,) = run_files([shared_data / "mocap" / "EyebrowsMoCap.csv"], rig=face_rig, retarget=small_retarget)
+    print({g: (round(row["played"][g], 2), round(row["neutral_hold"][g], 2)) for g in row["played"]})
+    assert row["played"]["brows"] < 0.7 * row["neutral_hold"]["brows"]  # the exercise moves the brows
+    assert all(row["played"][g] <= row["neutral_hold"][g] + 0.05 for g in row["played"])
+    assert row["limit_violations"] == 0 and row["speed_violations"] == 0

@@ -55,3 +55,39 @@ def test_unknown_camera_and_bad_size(face_rig, renderer_factory, smooth_poses, t
     with pytest.raises(RenderError, match="multiple of 16"):
         render_video(face_rig, play(smooth_poses(4), 60.0), tmp_path / "x.mp4", width=100, height=100)
     assert not (tmp_path / "x.mp4").exists()
+
+
+def test_gl_backend_choice() -> None:
+    from sim import choose_gl
+
+    libs = lambda *have: (lambda backend: backend in have)  # noqa: E731
+    assert choose_gl({"MUJOCO_GL": "glfw"}, libs()) == ("glfw", None)  # not ours to judge
+    assert choose_gl({"MUJOCO_GL": "osmesa"}, libs("egl", "osmesa")) == ("osmesa", None)  # the user's wins
+    assert choose_gl({}, libs("egl", "osmesa")) == ("egl", None)
+    assert choose_gl({}, libs("osmesa")) == ("osmesa", None)
+    gl, why = choose_gl({"MUJOCO_GL": "osmesa"}, libs("egl"))
+    assert gl == "disable" and "libOSMesa" in why  # the simulation must still import
+    gl, why = choose_gl({}, libs())
+    assert gl == "disable" and "neither" in why
+
+
+def test_osmesa_renders_or_says_what_to_install() -> None:
+    """In a fresh process with MUJOCO_GL=osmesa: a frame if libOSMesa is installed, otherwise the
+    simulation still imports and rendering is a RenderError naming the packages to install."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sim\nfrom sim.rig import FaceRig\nfrom sim.render import FaceRenderer\n"
+            "from sim.errors import RenderError\nimport numpy as np\nrig = FaceRig.from_xml_path()\n"
+            "from sim.backend import SimBackend\nwith SimBackend() as b:\n    b.advance(0.1)\n"
+            "try:\n    fr = FaceRenderer(rig, 64, 48)\nexcept RenderError as e:\n    print('ERR', e)\n"
+            "else:\n    q = np.zeros(rig.model.nq)\n    print('STD', fr.render(q).std())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    line = out.stdout.strip().splitlines()[-1]
+    if line.startswith("ERR"):
+        assert "MUJOCO_GL=osmesa" in line and "libosmesa6" in line and "libegl1" in line
+    else:
+        assert float(line.split()[1]) > 5

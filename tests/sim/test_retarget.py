@@ -138,6 +138,9 @@ def test_save_load_round_trip_and_damaged_files(small_retarget, tmp_path: Path, 
     (tmp_path / "ret.json").write_text(json.dumps(meta | {"format_version": 99}))
     with pytest.raises(ModelFileError, match="format_version"):
         Retarget.load(path)
+    (tmp_path / "ret.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "kernel"}))
+    with pytest.raises(ModelFileError, match="malformed metadata"):
+        Retarget.load(path)
     (tmp_path / "ret.json").unlink()
     with pytest.raises(ModelFileError, match="not found"):
         Retarget.load(path)
