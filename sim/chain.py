@@ -24,7 +24,7 @@ import numpy as np
 from nsa.io.atomic import write_text
 from nsa.markers import MARKER_GROUPS, RIGID_MARKERS, indices
 from nsa.retarget import Retarget
-from sim.playback import FACE_GROUPS, load_motion, play
+from sim.playback import FACE_GROUPS, LEAD_FRAMES, load_motion, play
 from sim.rig import FaceRig, default_retarget, fit_retarget
 
 MAX_IRLS_FRAMES = 600
@@ -74,12 +74,14 @@ def run_chain(corpus: str | Path, *, down_weight: bool = False, retarget: Retarg
                 fit_s = time.perf_counter() - t0
             for name, ret in variants.items():
                 rep = play(markers, fps, retarget=ret)
+                live = play(markers, fps, retarget=ret, lead_frames=0)
                 target = rep.input_sites
                 static = rig.fk(ret.markers_to_servos(target, space="rig"))
                 hold = np.broadcast_to(rig.neutral_sites(), target.shape)
                 row = {"take": take_id, "performer": perf, "action": rec.action, "retarget": name,
                        "frames": rep.n_frames, "real_time_factor": rep.real_time_factor,
-                       "played": _group_rms(rep.achieved_sites, target), "static": _group_rms(static, target),
+                       "played": _group_rms(rep.achieved_sites, target),
+                       "played_no_lead": _group_rms(live.achieved_sites, target), "static": _group_rms(static, target),
                        "neutral_hold": _group_rms(hold, target), "gate_clips": rep.gate_stats["clips_by_kind"],
                        "limit_violations": sum(rep.limit_violations().values()),
                        "speed_violations": sum(rep.speed_violations().values())}
@@ -135,20 +137,23 @@ def to_markdown(result: dict[str, Any], command: str) -> str:
              f"Made by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "RMS distance (mm, rig space) between the performer's warped markers and the rig, per marker "
              "group, averaged over takes. *played*: achieved sites after playback through the safety gate "
-             "(servo dynamics, speed and acceleration caps); *static*: the retarget's answer without dynamics; "
+             f"(servo dynamics, speed and acceleration caps), each frame commanded {LEAD_FRAMES} frames early "
+             "to make up for the servos' lag (offline playback's default); *live*: the same commanded on "
+             "time, as the live path must; *static*: the retarget's answer without dynamics; "
              "*neutral hold*: the rig left at neutral (baseline). The performer's neutral face is the corpus "
              "generator's (ground truth), aligned like the takes. `LID_LO_*` cannot move on this rig (no "
              "lower-lid servos), so *lids* keeps a floor.", ""]
     for v in variants:
         lines += [f"## retarget: {v}", "", "| action | takes | " + " | ".join(
-            f"{g} played / static / hold" for g in FACE_GROUPS) + " | limit / speed violations |",
+            f"{g} played / live / static / hold" for g in FACE_GROUPS) + " | limit / speed violations |",
                   "|---|---|" + "---|" * len(FACE_GROUPS) + "---|"]
         for action in sorted({r["action"] for r in rows}):
             sel = [r for r in rows if r["retarget"] == v and r["action"] == action]
             cells = []
             for g in FACE_GROUPS:
-                p, s, h = (np.mean([r[k][g] for r in sel]) for k in ("played", "static", "neutral_hold"))
-                cells.append(f"{p:.2f} / {s:.2f} / {h:.2f}")
+                p, lv, s, h = (np.mean([r[k][g] for r in sel])
+                               for k in ("played", "played_no_lead", "static", "neutral_hold"))
+                cells.append(f"{p:.2f} / {lv:.2f} / {s:.2f} / {h:.2f}")
             viol = f"{sum(r['limit_violations'] for r in sel)} / {sum(r['speed_violations'] for r in sel)}"
             lines.append(f"| {action} | {len(sel)} | " + " | ".join(cells) + f" | {viol} |")
         rtf = np.median([r["real_time_factor"] for r in rows if r["retarget"] == v])

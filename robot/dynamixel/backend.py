@@ -197,6 +197,7 @@ class DynamixelBackend:
         for baud in BAUD_RATES.values():
             if baud == self.baudrate or not self.bus.set_baudrate(baud):
                 continue
+            log.info("no servo answers at %d baud; trying %d", self.baudrate, baud)
             if self.bus.broadcast_ping():
                 found = baud
                 break

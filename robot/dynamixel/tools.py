@@ -48,7 +48,10 @@ def scan(rig: RigConfig, port: str | None = None, baud: int | None = None) -> di
         elsewhere = None
         if not found:
             for b in BAUD_RATES.values():
-                if b != baudrate and bus.port.setBaudRate(b) and bus.broadcast_ping():
+                if b == baudrate:
+                    continue
+                log.info("no servo answers at %d baud; trying %d", baudrate, b)
+                if bus.set_baudrate(b) and bus.broadcast_ping():
                     elsewhere = b
                     break
     by_id = {s.id: s for s in rig.servos}

@@ -175,3 +175,28 @@ def test_bad_live_config(tmp_path) -> None:
     p.write_text("[synth]\nlag = -2\n")
     with pytest.raises(InputError, match="lag"):
         LiveConfig.load(p)
+
+
+def test_paced_run_selects_on_the_worker_without_stalling(tiny_bank, tiny_retarget, rig, corpus_clips) -> None:
+    """Real time (file source paced like a microphone, real clocks): the event is animated,
+    selection ran on the worker thread, the ring never overflowed."""
+    from robot.safety import SafetyGate
+    from robot.testing import MockBackend
+
+    rng = np.random.default_rng(3)
+    x = corpus_clips["laugh"][: int(2.0 * SR)]
+    sig = np.concatenate([rng.normal(0, 1e-3, SR // 2), x * (0.5 / np.abs(x).max()),
+                          rng.normal(0, 1e-3, int(1.5 * SR))]).astype(np.float32)
+    mock = MockBackend(rig)
+    gate = SafetyGate(mock, rig)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load())
+    pipe.warm_up()
+    res = pipe.run(ArraySource(sig, SR, realtime=True), paced=True)
+    assert res.stop_reason == "end of input"
+    assert res.events and res.events[0]["model"] is not None
+    choice = res.events[0]["choices"][0]
+    assert choice["applied_at_s"] > choice["at_s"]            # applied after the worker finished
+    assert res.stats["ring"]["overflows"] == 0
+    assert res.stats["timer"]["cycles"] > 0.9 * len(sig) * FPS / SR
+    _check_limits(mock, rig)
+    assert not any(mock.torque.values())

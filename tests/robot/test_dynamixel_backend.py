@@ -205,7 +205,6 @@ def test_every_injected_fault_reaches_the_safe_state_within_one_cycle(fault, mak
             sim.chain.vanish(4)
         else:
             sim.chain.hardware_error(4, fault)
-        goals_before = {i: s.get(Reg.GOAL_POSITION) for i, s in sim.chain.servos.items()}
         sim.frames(gate, 1, lambda k: {"jaw": 0.1, "lid_l": 0.6})  # the one cycle
         assert gate.mode == "fault", f"{fault}: not in the safe state after one cycle"
         assert gate.fault.kind == kind and gate.fault.servo == "jaw" and gate.fault.action == action
@@ -217,14 +216,11 @@ def test_every_injected_fault_reaches_the_safe_state_within_one_cycle(fault, mak
             assert not any(torque.values())
         elif action == "hold":
             sim.frames(gate, 5, lambda k: {"jaw": 0.1, "lid_l": 0.6})
-            assert all(v for i, v in torque.items() if i != 4)
+            assert all(v for i, v in torque.items() if i != 4)  # the others keep their pose
             goals = {i: s.get(Reg.GOAL_POSITION) for i, s in sim.chain.servos.items()}
-            # at most the one frame written before the fault was seen, then nothing new
-            assert goals[17] == sim.chain.servo(17).get(Reg.GOAL_POSITION)
-            moved = sum(goals[i] != goals_before[i] for i in goals)
             sim.frames(gate, 5, lambda k: {"jaw": 0.1, "lid_l": 0.9})
+            # nothing new goes out: every goal register stays as it was
             assert {i: s.get(Reg.GOAL_POSITION) for i, s in sim.chain.servos.items()} == goals
-            assert moved <= len(goals)
         else:  # neutral: the others ease toward neutral
             sim.frames(gate, 120, lambda k: {"jaw": 0.1, "lid_l": 0.6})
             lid = rig.servo("lid_l")

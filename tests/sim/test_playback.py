@@ -36,6 +36,16 @@ def test_smooth_servo_motion_is_tracked_closely(smooth_poses) -> None:
     np.testing.assert_allclose(rep.achieved_q[-1], q[-1], atol=0.01)  # settled on the last pose
 
 
+def test_commanding_early_makes_up_for_the_servo_lag(smooth_poses) -> None:
+    q = smooth_poses(120, n_keys=9)  # brisk: a new pose every quarter second
+    on_time = play(q, 60.0, lead_frames=0).tracking_mm()["rms"]
+    early = play(q, 60.0, lead_frames=2).tracking_mm()["rms"]
+    print(f"tracking rms: commanded on time {on_time:.3f} mm, two frames early {early:.3f} mm")
+    assert early < 0.8 * on_time
+    with pytest.raises(TargetError, match="lead_frames"):
+        play(q, 60.0, lead_frames=-1)
+
+
 def test_rig_markers_through_retarget_and_sim(face_rig, small_retarget, smooth_poses) -> None:
     q = smooth_poses(120)
     markers = face_rig.fk(q)

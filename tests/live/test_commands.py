@@ -1,0 +1,74 @@
+"""`nsa live`, `nsa detect train`, `nsa demo` and `nsa bench` as real processes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from nsa.io.audio import save_audio
+
+
+def nsa(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "nsa.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def stream_wav(corpus_clips, tmp_path_factory):
+    rng = np.random.default_rng(5)
+    x = corpus_clips["sneeze"]
+    sig = np.concatenate([rng.normal(0, 1e-3, 48000), x * (0.5 / np.abs(x).max()), rng.normal(0, 1e-3, 72000)])
+    return save_audio(tmp_path_factory.mktemp("live") / "stream.wav", sig.astype(np.float32), 48000)
+
+
+def test_live_from_a_file_with_stats_and_record(stream_wav, tiny_bank_dir, tmp_path) -> None:
+    r = nsa("live", "--input-file", str(stream_wav), "--backend", "mock", "--model", str(tiny_bank_dir),
+            "--lag", "3", "--stats", str(tmp_path / "stats.json"), "--record", str(tmp_path / "rec"), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert out["stop_reason"] == "end of input" and len(out["events"]) == 1
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert stats["stats"]["lag_frames"] == 3
+    assert {"p50_ms", "p95_ms", "p99_ms", "bins_ms"} <= set(stats["stats"]["latency"]["arrival_to_command"])
+    assert (tmp_path / "rec" / "audio.wav").is_file() and (tmp_path / "rec" / "servos.csv").is_file()
+
+
+def test_live_without_portaudio_or_device_says_what_to_do(tiny_bank_dir) -> None:
+    r = nsa("live", "--device", "0", "--backend", "mock", "--model", str(tiny_bank_dir), "--duration", "1")
+    try:
+        import sounddevice  # noqa: F401
+    except OSError:
+        assert r.returncode == 2 and "libportaudio2" in r.stderr and "Traceback" not in r.stderr
+        return
+    pytest.skip("PortAudio is installed here: the missing-library message cannot be shown")
+
+
+def test_detect_train_command(shared_data, tmp_path) -> None:
+    r = nsa("detect", "train", str(shared_data / "nonverbal"), "-o", str(tmp_path / "det.npz"),
+            "--md", str(tmp_path / "cv.md"), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert out["n_clips"] == 138 and out["cv"]["accuracy"] > 0.65
+    assert "| laugh |" in (tmp_path / "cv.md").read_text()
+    assert (tmp_path / "det.json").is_file()
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tiny_bank_dir, tmp_path) -> None:
+    r = nsa("demo", "--out", str(tmp_path / "demo"), "--model", str(tiny_bank_dir), "--no-video", "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert len(s["clips"]) == 4 and all(c["detected"] for c in s["clips"])
+    assert s["stop_reason"] == "end of input"
+    assert not any(s["playback"]["limit_violations"].values())
+    for f in ("summary.json", "summary.md", "events.png", "servos.png", "input.wav"):
+        assert (tmp_path / "demo" / f).is_file(), f
+
+
+def test_bench_rejects_an_unknown_name() -> None:
+    r = nsa("bench", "--only", "nosuch")
+    assert r.returncode != 0 and "no benchmark nosuch" in r.stderr
