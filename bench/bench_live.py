@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -104,7 +103,7 @@ def soak(bank: Any, retarget: Any, rig: Any, clips: list[tuple[str, np.ndarray]]
     src = ArraySource(sig, bank.sr)
     marks: list[tuple[float, float]] = []
     orig = pipe.process_frame
-    every = int(60 * bank.fps)
+    every = int(10 * bank.fps)
 
     def tracked(a: np.ndarray, arrival: float) -> dict[str, float]:
         if pipe.t % every == 0:
@@ -122,7 +121,7 @@ def soak(bank: Any, retarget: Any, rig: Any, clips: list[tuple[str, np.ndarray]]
     over_total = _count_over(frame_hist, period_ms)
     score = match_events(placed, [e["onset_s"] for e in res.events], [e["offset_s"] for e in res.events])
     # Memory after the first minute (caches warm) against the end.
-    growth = marks[-1][1] - marks[1][1] if len(marks) > 2 else float("nan")
+    growth = marks[-1][1] - marks[6][1] if len(marks) > 7 else float("nan")
     return {"seconds": seconds, "wall_s": wall, "speed_x_realtime": seconds / wall, "frames": res.frames,
             "over_budget_frames": over_total, "over_budget_fraction": over_total / max(res.frames, 1),
             "inline_selection_frames": _count_over(wait_hist, period_ms),
@@ -144,6 +143,32 @@ def _count_over(hist: Any, limit_ms: float) -> int:
     return int(counts[above].sum())
 
 
+def detector_sweep(folder: Path) -> list[dict[str, Any]]:
+    """Events per real clip (each embedded in 1 s of noise either side) for detector settings:
+    how often one vocalisation stays one event."""
+    from nsa.detect import EventDetector, detect_events, scan_folder
+    from nsa.features import mfcc
+    from nsa.io.audio import load_audio
+
+    rng = np.random.default_rng(SEED)
+    energies = []
+    for clip in scan_folder(folder):
+        x = load_audio(clip.path).samples
+        sig = rng.normal(0, 1e-3, len(x) + 96000).astype(np.float32)
+        sig[48000:48000 + len(x)] += x
+        energies.append((clip.source_label, mfcc(sig, 48000, 60)[:, 0]))
+    rows = []
+    for on, off, hang in ((12, 6, 0.35), (12, 6, 0.7), (12, 6, 1.0), (8, 4, 1.0)):
+        counts: dict[str, list[int]] = {}
+        for label, e in energies:
+            counts.setdefault(label, []).append(len(detect_events(e, EventDetector(on_db=on, off_db=off, hangover_s=hang))))
+        row: dict[str, Any] = {"what": "detector on real clips", "on_db": on, "off_db": off, "hangover_s": hang}
+        for label, c in counts.items():
+            row[f"{label}_one_event"] = float(np.mean(np.array(c) == 1))
+        rows.append(row)
+    return rows
+
+
 def demo_wall(fresh: bool) -> dict[str, Any]:
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -156,14 +181,68 @@ def demo_wall(fresh: bool) -> dict[str, Any]:
     return {"fresh_cache": fresh, "wall_s": wall, "exit": p.returncode, "stderr_tail": p.stderr[-300:]}
 
 
+def to_markdown(obj: dict[str, Any], command: str) -> str:
+    m = obj["machine"]
+    rows = obj["rows"]
+    lat = [r for r in rows if r["what"] == "block->command latency"]
+    out = ["# Live path benchmark", "", f"Command: `{command}`", "",
+           f"Machine: {m['cores']} cores, Python {m['python']}, {m['when']}; shared with four other "
+           f"engineers' jobs while it ran (1-min load average {obj.get('loadavg', '?')} at start/end), so "
+           "timings are pessimistic.", "",
+           "## Latency: audio block arrival -> servo command written (real time, mock backend behind the gate)", "",
+           "The lag itself is algorithmic (lag / 60 fps) and not included. `rms vs offline` is the RMS 3-D "
+           "marker distance between fixed-lag and offline synthesis with the same model on unseen voices "
+           "(P09, P10).", "",
+           "| lag (frames) | lag (ms) | p50 (ms) | p95 (ms) | p99 (ms) | frame compute p95 (ms) | selection p50 (ms, worker) | overruns | rms vs offline (mm) |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in lat:
+        out.append(f"| {r['lag_frames']} | {r['lag_ms']:.0f} | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
+                   f"{r['p99_ms']:.2f} | {r['frame_p95_ms']:.2f} | {r['select_p50_ms']:.1f} | "
+                   f"{r['overruns']:.4f} | {r['rms_vs_offline_mm']:.3f} |")
+    s = obj["soak"]
+    det = s["detection"]
+    out += ["", f"## Soak: {s['seconds'] / 60:.0f} min stream through the file source, faster than real time", "",
+            "Unseen-voice laughs and sneezes, speech-like babble and silence over a steady noise floor.", "",
+            f"- speed: {s['speed_x_realtime']:.1f}x real time ({s['frames']} frames in {s['wall_s']:.1f} s)",
+            f"- frames whose compute exceeded the 16.7 ms frame period: {s['over_budget_frames']} "
+            f"({100 * s['over_budget_fraction']:.3f} %), of which {s['inline_selection_frames']} carried an "
+            "inline model selection (on the worker thread when paced)",
+            f"- resident memory after the first minute -> end: growth {s['rss_growth_mb_after_1min']:.1f} MB "
+            f"(samples every 10 s: {', '.join(f'{v:.0f}' for _, v in s['rss_mb'])} MB)",
+            f"- ring overflows: {s['ring']['overflows']}; gate clips: {s['gate_clips']}; fault: {s['fault']}",
+            f"- false alarms (events overlapping no placed sound): {det['false_alarms']}", "",
+            "| sound | placed | detected | one event | onset error median (ms) | max (ms) |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for lab, d in det["per_label"].items():
+        med = d.get("onset_error_ms_median")
+        mx = d.get("onset_error_ms_max")
+        out.append(f"| {lab} | {d['placed']} | {d['detected']} | {d['single']} | "
+                   f"{'' if med is None else f'{med:.0f}'} | {'' if mx is None else f'{mx:.0f}'} |")
+    sweep = [r for r in rows if r["what"] == "detector on real clips"]
+    if sweep:
+        labels = [k for k in sweep[0] if k.endswith("_one_event")]
+        out += ["", "## Detector settings on the real nonverbal clips (fraction of clips that stay one event)", "",
+                "| on dB | off dB | hangover (s) | " + " | ".join(k.removesuffix("_one_event") for k in labels) + " |",
+                "| --- | --- | --- |" + " --- |" * len(labels)]
+        for r in sweep:
+            out.append(f"| {r['on_db']} | {r['off_db']} | {r['hangover_s']} | "
+                       + " | ".join(f"{r[k]:.2f}" for k in labels) + " |")
+    out += ["", "## `nsa demo` wall time", "", "| cache | wall (s) | exit |", "| --- | --- | --- |"]
+    for d in obj["demo"]:
+        out.append(f"| {'empty (first run)' if d['fresh_cache'] else 'warm'} | {d['wall_s']:.1f} | {d['exit']} |")
+    return "\n".join(out) + "\n"
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="short streams, a minute or so")
     ap.add_argument("--json", help="also write the JSON here (default: out/bench/bench_live.json)")
     ap.add_argument("--fresh-demo", action="store_true", help="also time `nsa demo` with an empty cache")
+    ap.add_argument("--md", help="write the tables as Markdown here (e.g. docs/results/live_bench.md)")
     args = ap.parse_args(argv)
     quick = args.quick
     print(f"[seed] bench_live: {SEED}")
+    load_start = os.getloadavg()[0]
     rig = load_rig()
     bank = default_bank(performers=DEMO_CORPUS[0], takes=DEMO_CORPUS[1])
     retarget = default_retarget(rig.path, source_neutral=bank_neutral_face(bank))
@@ -192,6 +271,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 "onset_err_median_ms": det["onset_error_ms"]["median"], "onset_err_p95_ms": det["onset_error_ms"]["p95"],
                 "false_alarms": det["false_alarms"]}
     rows.append(soak_row)
+    from nsa.paths import shared_data_dir
+
+    nonverbal = shared_data_dir() / "nonverbal"
+    if nonverbal.is_dir():
+        rows += detector_sweep(nonverbal)
     demos = [demo_wall(False)]
     if args.fresh_demo:
         demos.append(demo_wall(True))
@@ -199,8 +283,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         rows.append({"what": "nsa demo wall time", "fresh_cache": d["fresh_cache"], "wall_s": d["wall_s"],
                      "exit": d["exit"]})
     extra = {"soak": s, "demo": demos, "lag_accuracy_mm": acc, "quick": quick,
-             "note": "shared 2-core machine; timings are pessimistic"}
+             "note": "shared 2-core machine; timings are pessimistic",
+             "loadavg": f"{load_start:.1f}/{os.getloadavg()[0]:.1f}"}
     obj = report("bench_live", rows, extra)
+    if args.md:
+        from nsa.io.atomic import write_text
+
+        cmd = "python bench/bench_live.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+        write_text(args.md, to_markdown(obj, cmd))
     if args.json:
         from nsa.io.atomic import write_text
         import json

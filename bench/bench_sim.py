@@ -68,7 +68,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     batch = (time.perf_counter() - t0) * 1e3 / len(rig_frames)
     rows += [{"what": "retarget per frame", "variant": "one frame, with warp (live path)", "value": one_src,
               "unit": "ms", "target": 0.5},
-             {"what": "retarget per frame", "variant": "one frame, rig space (no warp)", "value": one_rig, "unit": "ms"},
+             {"what": "retarget per frame", "variant": "one frame, rig space (no warp)", "value": one_rig,
+              "unit": "ms"},
              {"what": "retarget per frame", "variant": "batch of frames, with warp", "value": batch, "unit": "ms"}]
 
     seconds = 2.0 if quick else 10.0

@@ -24,7 +24,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,8 +35,6 @@ from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, mfcc
 from nsa.io.atomic import atomic_path, write_text
 from nsa.markers import ACTIONS
-
-log = logging.getLogger(__name__)
 
 CLASSES: tuple[str, ...] = (*ACTIONS, "other")
 FORMAT = "nsa-action-classifier"
@@ -70,7 +67,7 @@ class EventDetector:
     not an event: it is closed and the floor restarts from the current level.
     """
 
-    def __init__(self, fps: float = 60.0, on_db: float = 12.0, off_db: float = 6.0,
+    def __init__(self, fps: float = 60.0, on_db: float = 8.0, off_db: float = 4.0,
                  attack_s: float = 0.03, hangover_s: float = 1.0, min_event_s: float = 0.12,
                  max_event_s: float = 12.0, floor_window_s: float = 2.0, floor_percentile: float = 20.0):
         if not on_db > off_db >= 0:
@@ -491,6 +488,11 @@ def cv_markdown(result: dict[str, Any], command: str) -> str:
         for name, r in rows:
             lines.append(f"| {name} | {r['accuracy']:.3f} | {r['balanced_accuracy']:.3f} | "
                          + " | ".join(f"{r['per_class'][a]:.2f}" for a in labels) + " |")
+        best_w, best = max(result["fused"].items(), key=lambda kv: kv[1]["accuracy"])
+        verdict = "helps" if best["accuracy"] > result["accuracy"] else "does not help"
+        lines += ["", f"Fusing the bank's likelihoods {verdict} on these clips (best fused accuracy "
+                  f"{best['accuracy']:.3f} at weight {best_w}, classifier alone {result['accuracy']:.3f}); "
+                  "`select.bank_weight` in config/live.toml follows this table."]
     lines += ["", "Confusion matrix (rows: true, columns: predicted):", "",
               "| true \\ pred | " + " | ".join(labels) + " |",
               "| --- |" + " --- |" * len(labels)]

@@ -357,7 +357,8 @@ class Retarget:
         return {"servo_names": list(self.servo_names_),
                 "active_servos": [n for n, a in zip(self.servo_names_, self.active_) if a],
                 "kernel": self.kernel_, "smoothing": self.smoothing_, "neighbors": self.neighbors_,
-                "variance_kept": self.variance_kept_, "pca_dims": int(self.pca_basis_.shape[1]), "n_samples": int(len(self._x_train)),
+                "variance_kept": self.variance_kept_, "pca_dims": int(self.pca_basis_.shape[1]),
+                "n_samples": int(len(self._x_train)),
                 "validation": self.validation_, "selection": self.selection_,
                 "markers_rig_cannot_move": [r["marker"] for r in rows if r["weight"] == 0],
                 "markers_followed": [r["marker"] for r in rows if r["follows"]],
@@ -370,7 +371,8 @@ class Retarget:
 
     # --- files --------------------------------------------------------------------------------
     _ARRAYS = ("limits_", "neutral_q_", "rig_neutral_", "source_neutral_", "mobility_mm_", "active_",
-               "weights_", "residual_mm_", "motion_mm_", "follow_scale_mm_", "pca_mean_", "pca_basis_", "_x_train", "_y_train")
+               "weights_", "residual_mm_", "motion_mm_", "follow_scale_mm_", "pca_mean_", "pca_basis_",
+               "_x_train", "_y_train")
 
     def save(self, path: str | Path) -> Path:
         """Write ``<path>.npz`` (numbers) and ``<path>.json`` (metadata + the npz's hash), atomically."""
@@ -448,7 +450,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     lines = [f"Chosen by validation: kernel `{summary['kernel']}`, smoothing {summary['smoothing']:g}, "
              f"neighbours {summary['neighbors'] or 'all'}, {summary['pca_dims']} PCA dimensions "
              f"({summary['variance_kept']} of the variance), fitted on {summary['n_samples']} sampled poses.", "",
-             f"Held-out poses ({v['n_val']}; the map scored was fitted on the other {v['n_train']}): joint error median "
+             f"Held-out poses ({v['n_val']}; the map scored was fitted on the other {v['n_train']}): "
+             f"joint error median "
              f"{v['median_rad']:.5f} rad ({np.degrees(v['median_rad']):.3f} deg), 95th percentile "
              f"{v['p95_rad']:.5f} rad ({np.degrees(v['p95_rad']):.3f} deg); with {v['noise_mm']} mm marker "
              f"noise added, RMS {v['rms_noisy_rad']:.4f} rad.", "",
@@ -460,7 +463,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
               + ".", ""]
     if summary.get("selection"):
         lines += ["Validation search (RMS joint error on held-out poses, rad):", "",
-                  "| variance | dims | kernel | smoothing | neighbours | with noise | clean |", "|---|---|---|---|---|---|---|"]
+                  "| variance | dims | kernel | smoothing | neighbours | with noise | clean |",
+                  "|---|---|---|---|---|---|---|"]
         for g in sorted(summary["selection"], key=lambda g: g["rms_noisy_rad"]):
             lines.append(f"| {g['variance_kept']} | {g['pca_dims']} | {g['kernel']} | {g['smoothing']:g} | "
                          f"{g['neighbors'] or 'all'} | {g['rms_noisy_rad']:.5f} | {g['rms_clean_rad']:.5f} |")

@@ -165,9 +165,10 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
             sites[t] = backend.sites()
             qpos[t] = backend.data.qpos
     wall = time.perf_counter() - t0
+    lo, hi = backend.rig.limits[:, 0], backend.rig.limits[:, 1]
     return PlaybackReport(
         servo_names=names, fps=backend.config.frame_rate, target_q=m, sent_q=sent, achieved_q=achieved,
-        target_sites=backend.rig.fk(np.clip(m, backend.rig.limits[:, 0], backend.rig.limits[:, 1])), achieved_sites=sites, qpos=qpos, wall_time_s=wall,
+        target_sites=backend.rig.fk(np.clip(m, lo, hi)), achieved_sites=sites, qpos=qpos, wall_time_s=wall,
         limits=backend.rig.limits, max_speed=np.array([s.max_speed for s in backend.config.servos]),
         gate_stats=gate.stats.as_dict() | {"backend_clamped": backend.clamped},
         input_sites=input_sites, extra=extra)

@@ -452,7 +452,11 @@ class LivePipeline:
             self._recording = {"audio": [], "servos": []}
         hop = int(round(self.bank.sr / self.fps))
         buf = np.zeros(max(4 * hop, source.ring.capacity // 2), dtype=np.float32)
-        timer = CycleTimer(1.0 / self.fps) if paced else None
+        # Paced, the loop polls the ring at half the audio block period, not once per motion
+        # frame: a frame is processed as soon as its last block has arrived, so waiting for the
+        # next tick adds at most ~2.7 ms (a frame-rate tick added up to 16.7 ms).
+        poll_s = min(1.0 / self.fps, source.blocksize / source.sample_rate) / 2
+        timer = CycleTimer(poll_s) if paced else None
         # Paced, selection runs on a worker thread so a frame never waits for it; unpaced (audio
         # faster than real time) it runs in line, so results land at the same stream frame on
         # every run.
@@ -464,52 +468,54 @@ class LivePipeline:
         ring = source.ring
         # Per-frame linear algebra is on 13-D vectors: BLAS threads only add hand-off latency
         # (measured 2.7x slower per clip with OpenBLAS's default threads on 2 shared cores).
-        with threadpool_limits(limits=1, user_api="blas"), self.gate:
-            source.start()
-            if timer:
-                timer.start()
-            try:
-                while True:
-                    if max_frames is not None and self.t >= max_frames:
-                        reason = "duration"
-                        break
-                    source.check()
-                    t0 = self.clock()
-                    # Unpaced, read one hop at a time so each frame's audio has just arrived.
-                    n = source.read_into(buf if paced else buf[:hop])
-                    frames = self.mfcc.push(buf[:n])
-                    if self._recording is not None and n:
-                        self._recording["audio"].append(buf[:n].copy())
-                    t1 = self.clock()
-                    if len(frames):
-                        self.times.record("features", (t1 - t0) / len(frames))
-                    done0 = self.mfcc.frames_out - len(frames)
-                    for k, a in enumerate(frames):
-                        last_sample = int(frame_start(done0 + k + 1, self.bank.sr, self.fps)) - 1
-                        self.process_frame(a, ring.arrival_time(last_sample))
+        source.start()  # a missing microphone fails here, before any servo is powered
+        try:
+            with threadpool_limits(limits=1, user_api="blas"), self.gate:
+                if timer:
+                    timer.start()
+                try:
+                    while True:
                         if max_frames is not None and self.t >= max_frames:
+                            reason = "duration"
                             break
-                    if source.finished:
-                        break
-                    if timer:
-                        timer.wait()
-            except KeyboardInterrupt:
-                reason = "interrupted"
-                log.warning("interrupted: stopping safely")
-            except SourceLostError as e:
-                reason = f"source lost: {e}"
-                log.error("%s: stopping safely", e)
-            except _BackendFault as e:
-                reason = f"backend fault: {e}"
-                log.error("backend fault (%s): stopping safely", e)
-            finally:
-                source.stop()
-                if self._executor is not None:
-                    self._executor.shutdown(wait=True, cancel_futures=True)
-                    self._executor = None
-                if self._ev is not None and len(self.events) < MAX_EVENTS_KEPT:
-                    self.events.append(self._ev)
-                    self._reset_event()
+                        source.check()
+                        t0 = self.clock()
+                        # Unpaced, read one hop at a time so each frame's audio has just arrived.
+                        n = source.read_into(buf if paced else buf[:hop])
+                        frames = self.mfcc.push(buf[:n])
+                        if self._recording is not None and n:
+                            self._recording["audio"].append(buf[:n].copy())
+                        t1 = self.clock()
+                        if len(frames):
+                            self.times.record("features", (t1 - t0) / len(frames))
+                        done0 = self.mfcc.frames_out - len(frames)
+                        for k, a in enumerate(frames):
+                            last_sample = int(frame_start(done0 + k + 1, self.bank.sr, self.fps)) - 1
+                            self.process_frame(a, ring.arrival_time(last_sample))
+                            if max_frames is not None and self.t >= max_frames:
+                                break
+                        if source.finished:
+                            break
+                        if timer:
+                            timer.wait()
+                except KeyboardInterrupt:
+                    reason = "interrupted"
+                    log.warning("interrupted: stopping safely")
+                except SourceLostError as e:
+                    reason = f"source lost: {e}"
+                    log.error("%s: stopping safely", e)
+                except _BackendFault as e:
+                    reason = f"backend fault: {e}"
+                    log.error("backend fault (%s): stopping safely", e)
+                finally:
+                    if self._ev is not None and len(self.events) < MAX_EVENTS_KEPT:
+                        self.events.append(self._ev)
+                        self._reset_event()
+        finally:
+            source.stop()
+            if self._executor is not None:
+                self._executor.shutdown(wait=True, cancel_futures=True)
+                self._executor = None
         seconds = time.perf_counter() - t_start
         stats = self.stats(source, timer)
         rec_path = None

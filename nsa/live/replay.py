@@ -10,7 +10,6 @@ retarget and the audio player are passed in.
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,8 +24,6 @@ from nsa.io.mocap import Motion, write_c3d
 from nsa.live.pipeline import FrameClock, write_servo_csv
 from nsa.live.timing import CycleTimer
 from nsa.markers import MARKER_NAMES
-
-log = logging.getLogger(__name__)
 
 
 def synthesize_clip(bank: Any, samples: np.ndarray, classifier: ActionClassifier | None = None,

@@ -28,6 +28,7 @@ class SourceLostError(NsaError, ConnectionError):
 
 class Source(Protocol):
     sample_rate: int
+    blocksize: int          # samples per producer block (a PortAudio callback)
     ring: RingBuffer
 
     def start(self) -> None: ...

@@ -59,8 +59,8 @@ def test_runs_to_end_within_limits_and_animates_events(tiny_bank, tiny_retarget,
     # every placed clip raised an event that was animated with a model of some action
     assert len(res.events) == len(placed), (res.events, placed)
     for ev, p in zip(res.events, placed):
-        # A sneeze's soft inhale (about 6 dB above this stream's noise) is below the 12 dB onset
-        # threshold, so its event starts at the explosive part, up to ~0.35 s later.
+        # A sneeze's soft inhale (about 6 dB above this stream's noise) is near the 8 dB onset
+        # threshold, so its event may start at the explosive part, up to ~0.35 s later.
         assert -0.05 < ev["onset_s"] - p.start_s < (0.1 if p.label == "laugh" else 0.45), (ev, p)
         assert ev["model"] is not None
     # the face moves during events and rests (near neutral, idle aside) between them
@@ -197,6 +197,6 @@ def test_paced_run_selects_on_the_worker_without_stalling(tiny_bank, tiny_retarg
     choice = res.events[0]["choices"][0]
     assert choice["applied_at_s"] > choice["at_s"]            # applied after the worker finished
     assert res.stats["ring"]["overflows"] == 0
-    assert res.stats["timer"]["cycles"] > 0.9 * len(sig) * FPS / SR
+    assert res.frames == len(sig) * FPS // SR and res.stats["timer"]["cycles"] >= res.frames
     _check_limits(mock, rig)
     assert not any(mock.torque.values())

@@ -62,7 +62,8 @@ def test_every_servo_has_joint_and_actuator_with_matching_limits(face_rig: FaceR
 
 
 def test_config_mismatch_is_a_clear_error(tmp_path: Path) -> None:
-    text = DEFAULT_RIG.read_text().replace('joint = "jaw"\nmin = 0.0\nmax = 0.45', 'joint = "jaw"\nmin = 0.0\nmax = 0.60')
+    text = DEFAULT_RIG.read_text().replace('joint = "jaw"\nmin = 0.0\nmax = 0.45',
+                                           'joint = "jaw"\nmin = 0.0\nmax = 0.60')
     assert text != DEFAULT_RIG.read_text()
     bad = tmp_path / "rig.toml"
     bad.write_text(text)
