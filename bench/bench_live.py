@@ -14,6 +14,7 @@ bounds and compare rows of one run as ratios.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -86,8 +87,11 @@ def latency_run(bank: Any, retarget: Any, rig: Any, sig: np.ndarray, lag: int) -
     pipe.warm_up()
     res = pipe.run(ArraySource(sig, bank.sr, realtime=True, blocksize=256), paced=True)
     lat = res.stats["latency"]
+    period_ms = 1e3 / bank.fps
+    late = _count_over(pipe.times.hist["arrival_to_command"], period_ms)
     return {"arrival": lat["arrival_to_command"], "frame": lat["frame"], "select": lat["select"],
-            "timer": res.stats["timer"], "ring": res.stats["ring"], "events": len(res.events)}
+            "timer": res.stats["timer"], "ring": res.stats["ring"], "events": len(res.events),
+            "late_fraction": late / max(res.frames, 1), "frames": res.frames}
 
 
 def soak(bank: Any, retarget: Any, rig: Any, clips: list[tuple[str, np.ndarray]], seconds: float) -> dict[str, Any]:
@@ -178,7 +182,10 @@ def demo_wall(fresh: bool) -> dict[str, Any]:
         p = subprocess.run([sys.executable, "-m", "nsa.cli", "-q", "demo", "--out", str(Path(tmp) / "demo")],
                            env=env, capture_output=True, text=True)
         wall = time.perf_counter() - t0
-    return {"fresh_cache": fresh, "wall_s": wall, "exit": p.returncode, "stderr_tail": p.stderr[-300:]}
+        summary = Path(tmp) / "demo" / "summary.json"
+        stages = json.loads(summary.read_text())["timings_s"] if summary.is_file() else {}
+    return {"fresh_cache": fresh, "wall_s": wall, "exit": p.returncode, "stages_s": stages,
+            "stderr_tail": p.stderr[-300:]}
 
 
 def to_markdown(obj: dict[str, Any], command: str) -> str:
@@ -193,12 +200,14 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
            "The lag itself is algorithmic (lag / 60 fps) and not included. `rms vs offline` is the RMS 3-D "
            "marker distance between fixed-lag and offline synthesis with the same model on unseen voices "
            "(P09, P10).", "",
-           "| lag (frames) | lag (ms) | p50 (ms) | p95 (ms) | p99 (ms) | frame compute p95 (ms) | selection p50 (ms, worker) | overruns | rms vs offline (mm) |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+           "`late` counts frames whose command came more than one frame period (16.7 ms) after their "
+           "audio; `poll overruns` counts loop ticks (every 2.7 ms) that were missed.", "",
+           "| lag (frames) | lag (ms) | p50 (ms) | p95 (ms) | p99 (ms) | frame compute p95 (ms) | selection p50 (ms, worker) | late frames | poll overruns | rms vs offline (mm) |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in lat:
         out.append(f"| {r['lag_frames']} | {r['lag_ms']:.0f} | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
                    f"{r['p99_ms']:.2f} | {r['frame_p95_ms']:.2f} | {r['select_p50_ms']:.1f} | "
-                   f"{r['overruns']:.4f} | {r['rms_vs_offline_mm']:.3f} |")
+                   f"{100 * r['late_frames']:.2f} % | {100 * r['poll_overruns']:.2f} % | {r['rms_vs_offline_mm']:.3f} |")
     s = obj["soak"]
     det = s["detection"]
     out += ["", f"## Soak: {s['seconds'] / 60:.0f} min stream through the file source, faster than real time", "",
@@ -208,7 +217,7 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
             f"({100 * s['over_budget_fraction']:.3f} %), of which {s['inline_selection_frames']} carried an "
             "inline model selection (on the worker thread when paced)",
             f"- resident memory after the first minute -> end: growth {s['rss_growth_mb_after_1min']:.1f} MB "
-            f"(samples every 10 s: {', '.join(f'{v:.0f}' for _, v in s['rss_mb'])} MB)",
+            f"(sampled every 10 s: min {min(v for _, v in s['rss_mb']):.0f} MB, max {max(v for _, v in s['rss_mb']):.0f} MB)",
             f"- ring overflows: {s['ring']['overflows']}; gate clips: {s['gate_clips']}; fault: {s['fault']}",
             f"- false alarms (events overlapping no placed sound): {det['false_alarms']}", "",
             "| sound | placed | detected | one event | onset error median (ms) | max (ms) |",
@@ -227,9 +236,10 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
         for r in sweep:
             out.append(f"| {r['on_db']} | {r['off_db']} | {r['hangover_s']} | "
                        + " | ".join(f"{r[k]:.2f}" for k in labels) + " |")
-    out += ["", "## `nsa demo` wall time", "", "| cache | wall (s) | exit |", "| --- | --- | --- |"]
+    out += ["", "## `nsa demo` wall time", "", "| cache | wall (s) | exit | stages (s) |", "| --- | --- | --- | --- |"]
     for d in obj["demo"]:
-        out.append(f"| {'empty (first run)' if d['fresh_cache'] else 'warm'} | {d['wall_s']:.1f} | {d['exit']} |")
+        stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f}" for k, v in d.get("stages_s", {}).items())
+        out.append(f"| {'empty (first run)' if d['fresh_cache'] else 'warm'} | {d['wall_s']:.1f} | {d['exit']} | {stages} |")
     return "\n".join(out) + "\n"
 
 
@@ -253,14 +263,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     stream_clips = _clips(bank.sr, int(bank.fps), ("laugh", "sneeze"), 1 if quick else 2)
     rng = np.random.default_rng(SEED)
     sig, _ = mixed_stream(stream_clips, bank.sr, rng, total_s=8.0 if quick else 20.0, speech_fraction=0.2)
+    latency_detail: dict[int, Any] = {}
     for lag in LAGS:
         r = latency_run(bank, retarget, rig, sig, lag)
         a = r["arrival"]
         rows.append({"what": "block->command latency", "lag_frames": lag, "lag_ms": lag * 1e3 / bank.fps,
                      "p50_ms": a["p50_ms"], "p95_ms": a["p95_ms"], "p99_ms": a["p99_ms"],
                      "frame_p95_ms": r["frame"]["p95_ms"], "select_p50_ms": r["select"]["p50_ms"],
-                     "overruns": r["timer"]["overrun_fraction"], "ring_overflows": r["ring"]["overflows"],
-                     "rms_vs_offline_mm": acc[lag]})
+                     "late_frames": r["late_fraction"], "poll_overruns": r["timer"]["overrun_fraction"],
+                     "ring_overflows": r["ring"]["overflows"], "rms_vs_offline_mm": acc[lag]})
+        latency_detail[lag] = r
 
     s = soak(bank, retarget, rig, stream_clips, 60.0 if quick else 600.0)
     det = s["detection"]
@@ -282,7 +294,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     for d in demos:
         rows.append({"what": "nsa demo wall time", "fresh_cache": d["fresh_cache"], "wall_s": d["wall_s"],
                      "exit": d["exit"]})
-    extra = {"soak": s, "demo": demos, "lag_accuracy_mm": acc, "quick": quick,
+    extra = {"soak": s, "demo": demos, "lag_accuracy_mm": acc, "latency": latency_detail, "quick": quick,
              "note": "shared 2-core machine; timings are pessimistic",
              "loadavg": f"{load_start:.1f}/{os.getloadavg()[0]:.1f}"}
     obj = report("bench_live", rows, extra)
@@ -293,7 +305,6 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         write_text(args.md, to_markdown(obj, cmd))
     if args.json:
         from nsa.io.atomic import write_text
-        import json
 
         write_text(args.json, json.dumps(obj, indent=2, default=str))
     return obj

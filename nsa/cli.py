@@ -340,6 +340,10 @@ def cmd_live(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
+    if args.input_file is None:  # say "install PortAudio / plug in a mic" before loading models
+        from nsa.live.sources import import_sounddevice, resolve_input_device
+
+        resolve_input_device(import_sounddevice(), args.device)
     bank = _live_bank(args.model)
     paced = args.input_file is None or args.realtime
     if args.input_file:
@@ -605,13 +609,14 @@ def build_parser() -> argparse.ArgumentParser:
     # [live parser]
     p = _add(sub, "replay", cmd_replay, "synthesise from a clip and play it on a backend in sync",
              "nsa replay laugh.wav --backend sim --play-audio")
-    p.add_argument("audio")
+    p.add_argument("audio", help="WAV/FLAC/OGG clip (any rate, any channels)")
     p.add_argument("--backend", choices=["sim", "dynamixel", "mock"], default="sim")
-    p.add_argument("--port")
-    p.add_argument("--model", help="model file or bank folder (default: the cached default bank)")
-    p.add_argument("--rig")
-    p.add_argument("--play-audio", action="store_true")
-    p.add_argument("--detector", help="action classifier from `nsa detect train` (default: the bank decides)")
+    p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
+    p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
+    p.add_argument("--rig", help="rig file; without it config/rig.toml")
+    p.add_argument("--play-audio", action="store_true", help="play the clip in sync (needs PortAudio)")
+    p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
+                                      "likelihoods choose the action")
     p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--json", action="store_true")
@@ -622,15 +627,16 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--input-file", help="feed this clip instead of a microphone")
     p.add_argument("--realtime", action="store_true", help="pace --input-file at real time")
     p.add_argument("--backend", choices=["sim", "dynamixel", "mock"], default="sim")
-    p.add_argument("--port")
-    p.add_argument("--model")
-    p.add_argument("--rig")
+    p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
+    p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
+    p.add_argument("--rig", help="rig file; without it config/rig.toml")
     p.add_argument("--lag", type=int, help="fixed-lag synthesis lag in frames")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--stats", help="write latency statistics JSON here")
     p.add_argument("--record", help="save the session (audio, servo CSV) into this folder")
-    p.add_argument("--detector", help="action classifier from `nsa detect train` (default: the bank decides)")
-    p.add_argument("--config", help="live settings (default: config/live.toml)")
+    p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
+                                      "likelihoods choose the action")
+    p.add_argument("--config", help="live settings file; without it config/live.toml")
     p.add_argument("--json", action="store_true")
     detect = sub.add_parser("detect", help="non-speech event classifier: train")
     dsub = detect.add_subparsers(dest="detect_command", metavar="ACTION", required=True)
@@ -644,9 +650,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p = _add(sub, "demo", cmd_demo, "the main job on embedded defaults (no mic or head needed)",
              "nsa demo --out out/demo")
-    p.add_argument("--out", default="out/demo")
-    p.add_argument("--model", help="bank folder (default: the cached default bank)")
-    p.add_argument("--rig", help="rig file (default: config/rig.toml)")
+    p.add_argument("--out", default="out/demo", help="folder for the video, plots and summary")
+    p.add_argument("--model", help="bank folder; without it the demo's cached default bank (4x4 corpus)")
+    p.add_argument("--rig", help="rig file; without it config/rig.toml")
     p.add_argument("--no-video", action="store_true", help="skip the mp4 (no offscreen GL needed)")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "bench", cmd_bench, "run the benchmarks under bench/ and print a table",

@@ -50,10 +50,6 @@ class Event:
     onset: int           # first frame of the event
     offset: int          # first frame after it
 
-    @property
-    def n_frames(self) -> int:
-        return self.offset - self.onset
-
 
 class EventDetector:
     """Streaming onset/offset detection on per-frame log energy (MFCC column 0, natural log).
@@ -130,10 +126,6 @@ class EventDetector:
             self.offset_frame = t + 1 - self._quiet
             return "offset"
         return None
-
-    @property
-    def current_length(self) -> int:
-        return self.t - self.onset_frame if self.active else 0
 
 
 def detect_events(log_energy: np.ndarray, detector: EventDetector | None = None) -> list[Event]:

@@ -28,7 +28,8 @@ from nsa.baselines import KnnRegressor, MeanFace, RidgeRegressor
 from nsa.errors import InputError
 from nsa.hmm.bank import Bank, fit_models, fit_preprocessor, hmm_params
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
-from nsa.synth import PAPER, SynthOptions, Synthesizer, load_model_config, plus_options
+from nsa.synth import (PAPER, SynthOptions, Synthesizer, far_fraction, load_model_config,
+                       plus_options)
 
 log = logging.getLogger(__name__)
 
@@ -406,6 +407,7 @@ def evaluate_real_audio(bank: Bank, folder: str | Any, options: SynthOptions | N
         action = bank.classify_action(A)[0]
         rows.append({"clip": str(path.relative_to(folder)), "label": label, "frames": len(A),
                      "model": name, "margin": margin, "action": action,
+                     "far_fraction": far_fraction(bank.model(name), A),
                      "finite": bool(np.isfinite(X).all()),
                      "in_range": bool(((V >= lo - 1e-9) & (V <= hi + 1e-9)).all())})
     scored = [r for r in rows if r["label"] in known]
@@ -419,6 +421,9 @@ def evaluate_real_audio(bank: Bank, folder: str | Any, options: SynthOptions | N
             "action_accuracy": float(np.mean([r["action"] == r["label"] for r in scored]))
             if scored else float("nan"),
             "scored_clips": len(scored), "chance": 1.0 / max(1, len(known)),
+            "majority_share": max((sum(r["label"] == a for r in scored) for a in known), default=0)
+            / max(1, len(scored)),
+            "mean_far_fraction": float(np.mean([r["far_fraction"] for r in rows])),
             "confusion": confusion, "rows": rows}
 
 

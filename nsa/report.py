@@ -122,7 +122,11 @@ def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
           f"- every output inside the range of the bank's training PCA parameters: "
           f"**{res['all_in_range']}**",
           f"- action accuracy over the {res['scored_clips']} clips whose label the bank knows: "
-          f"**{_f(100 * res['action_accuracy'], 1)} %** (chance {_f(100 * res['chance'], 0)} %)", "",
+          f"**{_f(100 * res['action_accuracy'], 1)} %** (chance {_f(100 * res['chance'], 0)} %; "
+          f"always answering the commonest label: {_f(100 * res['majority_share'], 1)} %)",
+          f"- frames far outside every selected model's training audio (no state's Gaussian would "
+          f"produce them once in a million): **{_f(100 * res['mean_far_fraction'], 1)} %** on "
+          "average", "",
           "Confusion (rows: the clip's label; columns: the bank's guess):", "",
           "| label | " + " | ".join(guesses) + " |", "|---" * (len(guesses) + 1) + "|"]
     for lab in labels:

@@ -160,6 +160,16 @@ def soft_average(marginals: np.ndarray, visual: np.ndarray, tau: float) -> np.nd
     return w @ visual / w.sum()
 
 
+def far_fraction(model: AVHMM, A: np.ndarray) -> float:
+    """Fraction of frames that no state's audio Gaussian would produce once in a million."""
+    from scipy.stats import chi2
+
+    if len(A) == 0:
+        return 0.0
+    d2 = gauss.mahalanobis_sq(A, model.audio_means_, model.audio_chols()).min(1)
+    return float(np.mean(d2 > chi2.ppf(1.0 - 1e-6, A.shape[1])))
+
+
 class Synthesizer:
     """Audio features ``(T, D)`` → PCA parameters ``(T, d)`` → markers ``(T, 30, 3)`` mm.
 
@@ -260,11 +270,7 @@ class Synthesizer:
             return
         if self._warned:
             return
-        from scipy.stats import chi2
-
-        # A frame is "far" when no state's audio Gaussian would produce it once in a million.
-        d2 = gauss.mahalanobis_sq(A, self.model.audio_means_, self.model.audio_chols()).min(1)
-        far = float(np.mean(d2 > chi2.ppf(1.0 - 1e-6, A.shape[1])))
+        far = far_fraction(self.model, A)
         if far > 0.5:
             self._warned = True
             log.warning("%.0f%% of the clip's frames lie far outside the model's training audio; "

@@ -19,6 +19,7 @@ log = logging.getLogger(__name__)
 
 # A sample this close to full scale is counted as clipped (16-bit full scale is 32767/32768).
 CLIP_LEVEL = 0.999
+CLIP_WARN_FRACTION = 1e-4
 
 
 @dataclass(frozen=True)
@@ -101,8 +102,13 @@ def load_audio(path: str | Path, sr: int | None = 48000) -> Audio:
     channels = data.shape[1]
     mono = to_mono(data).astype(np.float32)
     clip = max(clipped_fraction(data[:, c]) for c in range(channels))
-    if clip > 0:
-        log.warning("%s: %.2f%% of samples are clipped", path, 100 * clip)
+    # A handful of full-scale samples is normal in a loud recording; warn when clipping is
+    # frequent enough to distort the spectrum (and so the MFCCs).
+    if clip >= CLIP_WARN_FRACTION:
+        log.warning("%s: %.3g%% of samples are clipped (at full scale); features may be distorted",
+                    path, 100 * clip)
+    elif clip > 0:
+        log.debug("%s: %.3g%% of samples at full scale", path, 100 * clip)
     out_sr = int(file_sr) if sr is None else int(sr)
     samples = resample(mono, int(file_sr), out_sr)
     return Audio(samples=samples, sr=out_sr, clipped_fraction=clip, source_sr=int(file_sr),

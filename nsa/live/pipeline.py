@@ -176,10 +176,6 @@ class Blend:
         self._from[:] = from_pose
         self._k, self._n = 0, max(1, int(n_frames))
 
-    @property
-    def active(self) -> bool:
-        return self._k < self._n
-
     def apply(self, target: np.ndarray) -> np.ndarray:
         if self._k >= self._n:
             self._out[:] = target
@@ -296,7 +292,8 @@ class LivePipeline:
         self._synth: Any = None
         self._synth_target: np.ndarray | None = None
         self._last_choice_len = 0
-        self._pending: Future | None = None   # a selection running on the worker thread
+        # A selection running on the worker thread, and how many event frames it was given.
+        self._pending: tuple[Future, int] | None = None
 
     def _animates(self, choice: Choice) -> bool:
         return choice.model is not None and choice.confidence >= self.cfg.min_confidence \
@@ -326,15 +323,13 @@ class LivePipeline:
             fut.set_result(self._select_job(A, self._ev.model))
         else:
             fut = self._executor.submit(self._select_job, A, self._ev.model)
-        fut.n_frames = len(A)  # type: ignore[attr-defined]
-        self._pending = fut
+        self._pending = (fut, len(A))
 
-    def _apply_choice(self, fut: Future) -> None:
+    def _apply_choice(self, fut: Future, n_done: int) -> None:
         ev = self._ev
         assert ev is not None
         choice, synth, out, seconds = fut.result()
         self.times.record("select", seconds)
-        n_done = fut.n_frames  # type: ignore[attr-defined]
         ev.choices.append({"at_s": (ev.onset_frame + n_done) / self.fps,
                            "applied_at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict()})
         new_model = choice.model if self._animates(choice) else None
@@ -380,9 +375,9 @@ class LivePipeline:
         self.times.record("detect", t1 - t0)
 
         if self._ev is not None and ev_change != "offset":
-            if self._pending is not None and self._pending.done():
-                fut, self._pending = self._pending, None
-                self._apply_choice(fut)
+            if self._pending is not None and self._pending[0].done():
+                (fut, n_done), self._pending = self._pending, None
+                self._apply_choice(fut, n_done)
             elif self._pending is None:
                 first = self._last_choice_len == 0
                 due = self._ev_len >= self._first if first else \

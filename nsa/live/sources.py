@@ -57,9 +57,6 @@ class _RingSource:
     def read_into(self, out: np.ndarray) -> int:
         return self.ring.read_into(out)
 
-    def stats(self) -> dict[str, Any]:
-        return self.ring.stats()
-
 
 class ArraySource(_RingSource):
     """Feeds a mono signal through the ring, paced at real time or as fast as it is read.
