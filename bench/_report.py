@@ -8,6 +8,7 @@ import os
 import time
 from pathlib import Path
 from typing import Any
+from nsa.io.jsonable import json_default
 
 
 def machine() -> dict[str, Any]:
@@ -30,5 +31,5 @@ def report(name: str, rows: list[dict[str, Any]], extra: dict[str, Any] | None =
     obj = {"name": name, "machine": machine(), "rows": rows, **(extra or {})}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(obj, indent=2, default=str))
+    (out / f"{name}.json").write_text(json.dumps(obj, indent=2, default=json_default))
     return obj

@@ -41,6 +41,7 @@ from robot.config import load_rig  # noqa: E402
 from robot.safety import SafetyGate  # noqa: E402
 from robot.testing import MockBackend  # noqa: E402
 from sim.rig import default_retarget  # noqa: E402
+from nsa.io.jsonable import json_default
 
 SEED = 0
 LAGS = (0, 3, 6, 10)
@@ -306,7 +307,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.json:
         from nsa.io.atomic import write_text
 
-        write_text(args.json, json.dumps(obj, indent=2, default=str))
+        write_text(args.json, json.dumps(obj, indent=2, default=json_default))
     return obj
 
 

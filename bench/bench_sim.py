@@ -23,6 +23,7 @@ from _report import report  # noqa: E402
 import sim  # noqa: E402,F401 - picks the GL backend before mujoco loads
 from sim.backend import SimBackend  # noqa: E402
 from sim.playback import play  # noqa: E402
+from nsa.io.jsonable import json_default  # noqa: E402
 from sim.rig import FaceRig, fit_retarget  # noqa: E402
 
 SEED = 0
@@ -116,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
         from nsa.io.atomic import write_text
 
-        write_text(args.json, json.dumps(obj, indent=2, default=str))
+        write_text(args.json, json.dumps(obj, indent=2, default=json_default))
     return obj
 
 

@@ -15,23 +15,16 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from nsa.errors import NsaError
+from nsa.io.jsonable import json_default
 
 log = logging.getLogger("nsa")
 
 
 def _print_json(obj: Any) -> None:
-    json.dump(obj, sys.stdout, indent=2, sort_keys=True, default=_json_default)
+    json.dump(obj, sys.stdout, indent=2, sort_keys=True, default=json_default)
     sys.stdout.write("\n")
 
 
-def _json_default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 # --- commands -------------------------------------------------------------------------------

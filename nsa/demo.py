@@ -28,6 +28,7 @@ from nsa.live.pipeline import FrameClock, LiveConfig, LivePipeline
 from nsa.live.sources import ArraySource
 from nsa.live.streams import Placed, match_events, sound_onset
 from nsa.markers import ACTIONS
+from nsa.io.jsonable import json_default
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +130,7 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
                "lag_ms": result.stats["lag_ms"], "gate": result.stats.get("gate"),
                "playback": report.to_json() if hasattr(report, "to_json") else None,
                "bank": {"models": len(bank), "mode": bank.mode}, "files": files, "timings_s": times}
-    write_text(out / "summary.json", json.dumps(summary, indent=2, default=str))
+    write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default))
     write_text(out / "summary.md", summary_markdown(summary))
     return summary
 

@@ -34,6 +34,7 @@ from nsa.detect import ActionClassifier, Choice, EventDetector, choose_model
 from nsa.errors import InputError
 from nsa.features import StreamingMfcc, frame_start
 from nsa.io.atomic import write_text
+from nsa.io.jsonable import json_default
 from nsa.live.sources import Source, SourceLostError
 from nsa.live.timing import CycleTimer, StageTimes
 from nsa.paths import CONFIG_DIR
@@ -518,7 +519,7 @@ class LivePipeline:
             rec_path = str(self.save_recording(record, stats))
         result = LiveResult(reason, self.t, seconds, [e.to_dict(self.fps) for e in self.events], stats, rec_path)
         if stats_path is not None:
-            write_text(stats_path, json.dumps(result.to_json(), indent=2, default=_json_default))
+            write_text(stats_path, json.dumps(result.to_json(), indent=2, default=json_default))
         if progress:
             progress(f"stopped ({reason}) after {self.t} frames, {len(self.events)} events")
         return result
@@ -553,7 +554,7 @@ class LivePipeline:
         save_audio(folder / "audio.wav", audio, self.bank.sr)
         write_servo_csv(folder / "servos.csv", self.names, np.asarray(rec["servos"]).reshape(-1, len(self.names) + 1))
         write_text(folder / "session.json", json.dumps({"events": [e.to_dict(self.fps) for e in self.events],
-                                                        "stats": stats}, indent=2, default=_json_default))
+                                                        "stats": stats}, indent=2, default=json_default))
         return folder
 
 
@@ -574,9 +575,3 @@ def bank_neutral_face(bank: Any) -> np.ndarray:
     return estimate_neutral(bank.preprocessor.inverse(V))
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
