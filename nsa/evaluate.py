@@ -233,7 +233,7 @@ def _t3(raw, proto: Protocol, base_params, cfg, plus, fps, top_n, n_jobs, say, r
     performers = sorted({t.performer for t in raw})
     held_out = performers if proto.t3_folds is None else performers[:proto.t3_folds]
     sex = {t.performer: t.record.sex for t in raw}
-    cells, sex_rows, hits = [], [], []
+    sex_rows, hits = [], []
     timing = {"T3_train_s": 0.0}
     t_all = time.perf_counter()
     for p in held_out:
@@ -274,15 +274,16 @@ def _t3(raw, proto: Protocol, base_params, cfg, plus, fps, top_n, n_jobs, say, r
                     rows.append(_row("T3", take, m, metrics, pick=which, model=None))
     timing["T3_total_s"] = time.perf_counter() - t_all
     # A (person, action) cell counts for the paper's claim when its best-LL mean beats worst-LL.
-    for (p, a) in sorted({(r["person"], r["action"]) for r in rows if r["table"] == "T3"}):
-        sel = [r for r in rows if r["table"] == "T3" and r["method"] == "avhmm"
-               and r["person"] == p and r["action"] == a]
-        b = np.mean([r["rms_mm"] for r in sel if r["pick"] == "best"])
-        w = np.mean([r["rms_mm"] for r in sel if r["pick"] == "worst"])
-        cells.append({"person": p, "action": a, "best_rms_mm": float(b), "worst_rms_mm": float(w),
-                      "best_beats_worst": bool(b < w)})
-    frac = float(np.mean([c["best_beats_worst"] for c in cells])) if cells else float("nan")
-    return {"t3_cells": cells, "t3_best_beats_worst_fraction": frac,
+    # The headline key is the paper's method; the methods that select a model are reported too.
+    fractions = {}
+    for m in ("avhmm", "avhmm+", "state_means"):
+        m_cells = _best_worst_cells([r for r in rows if r["table"] == "T3" and r["method"] == m])
+        if m == "avhmm":
+            cells = m_cells
+        fractions[m] = (float(np.mean([c["best_beats_worst"] for c in m_cells]))
+                        if m_cells else float("nan"))
+    return {"t3_cells": cells, "t3_best_beats_worst_fraction": fractions["avhmm"],
+            "t3_best_beats_worst_fraction_by_method": fractions,
             "sex_analysis": sex_analysis(sex_rows, sex), "t3_selection": sex_rows,
             "action_accuracy_unknown_voice": float(np.mean(hits)) if hits else float("nan"),
             "timing": timing}
@@ -530,3 +531,15 @@ def run_select_plus(data: str, json_path: str | None = None, md_path: str | None
                        progress=lambda msg: print(f"[eval] {msg}", file=sys.stderr, flush=True))
     write_select_plus(rows, data, json_path, md_path, command)
     return rows
+
+
+def _best_worst_cells(rows: list[dict]) -> list[dict]:
+    """Per (person, action): mean RMS with the best- and the worst-LL model, and which is lower."""
+    cells = []
+    for (p, a) in sorted({(r["person"], r["action"]) for r in rows}):
+        sel = [r for r in rows if r["person"] == p and r["action"] == a]
+        b = np.mean([r["rms_mm"] for r in sel if r["pick"] == "best"])
+        w = np.mean([r["rms_mm"] for r in sel if r["pick"] == "worst"])
+        cells.append({"person": p, "action": a, "best_rms_mm": float(b), "worst_rms_mm": float(w),
+                      "best_beats_worst": bool(b < w)})
+    return cells

@@ -44,8 +44,11 @@ def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
                  f"{_f(s.get('T1_mean_vel_err_mm_s'), 1)} |")
     L += ["", "Baselines do not select a model, so their T3 best and worst are the same number. "
           f"avhmm+ options: `{json.dumps(res['options']['avhmm+'], sort_keys=True)}`.", ""]
-    L += [f"- T3: best-LL model beats worst-LL in "
-          f"{_f(100 * res['t3_best_beats_worst_fraction'], 0)} % of (person, action) cells.",
+    by_method = res.get("t3_best_beats_worst_fraction_by_method",
+                        {"avhmm": res["t3_best_beats_worst_fraction"]})
+    L += ["- T3: best-LL model beats worst-LL in "
+          + ", ".join(f"{_f(100 * f, 0)} % ({m})" for m, f in by_method.items())
+          + " of (person, action) cells.",
           f"- Action classification by the bank: {_f(100 * res['action_accuracy'], 1)} % on T1's "
           f"held-out takes (known voices), {_f(100 * res['action_accuracy_unknown_voice'], 1)} % "
           "on T3's (unknown voices).", ""]

@@ -299,14 +299,17 @@ DEFAULT_BANK_PARAMS = {"n_restarts": 1}
 def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
                  performers: int = 8, takes: int = 8, seed: int = 0) -> Bank:
     """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed)``, cached under
-    ``nsa.paths.cache_dir()`` (keyed by the corpus manifest, mode, K and config/model.toml)."""
+    ``nsa.paths.cache_dir()`` (keyed by the corpus manifest and generator record, mode, K and config/model.toml)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
     from nsa.paths import cache_dir
     from nsa.synth import MODEL_CONFIG
 
     corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
+    # corpus.json carries the generator version and parameters: the manifest alone is the same
+    # across generator versions, and a bank trained on an older corpus must not be reused.
     h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
+    h.update((corpus / "corpus.json").read_bytes())
     h.update(MODEL_CONFIG.read_bytes())
     folder = cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
     if (folder / "bank.json").is_file():

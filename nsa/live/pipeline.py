@@ -51,7 +51,8 @@ class LiveConfig:
     """config/live.toml; see the comments there."""
     blocksize: int = 256
     ring_seconds: float = 2.0
-    lag: int = 6
+    lag: int = 8
+    method: str = "avhmm+"
     detect: dict[str, float] = field(default_factory=dict)
     first_s: float = 0.15
     revise_s: float = 0.25
@@ -81,7 +82,8 @@ class LiveConfig:
         a, s, sel, b, i = (d.get(k, {}) for k in ("audio", "synth", "select", "blend", "idle"))
         try:
             cfg = cls(blocksize=int(a.get("blocksize", 256)), ring_seconds=float(a.get("ring_seconds", 2.0)),
-                      lag=int(s.get("lag", 6)), detect=dict(d.get("detect", {})),
+                      lag=int(s.get("lag", 8)), method=str(s.get("method", "avhmm+")),
+                      detect=dict(d.get("detect", {})),
                       first_s=float(sel.get("first_s", 0.15)), revise_s=float(sel.get("revise_s", 0.25)),
                       settle_s=float(sel.get("settle_s", 1.0)),
                       bank_weight=float(sel.get("bank_weight", 0.0)),
@@ -99,11 +101,27 @@ class LiveConfig:
         cfg = cls(**{**cfg.__dict__, **overrides})
         if cfg.lag < 0:
             raise InputError(f"expected lag >= 0 frames, got {cfg.lag}", path=path, field="synth.lag")
+        if cfg.method not in ("avhmm", "avhmm+"):
+            raise InputError(f"expected 'avhmm' or 'avhmm+', got {cfg.method!r}", path=path,
+                             field="synth.method")
         try:
             EventDetector(**cfg.detect)
         except TypeError as e:
             raise InputError(f"unknown detector option ({e})", path=path, field="detect") from e
         return cfg
+
+    def synth_options(self) -> Any:
+        """avhmm+ (the measured better method) when the lag covers its look-ahead, else the paper's."""
+        from nsa.synth import PAPER, plus_options
+
+        if self.method == "avhmm":
+            return PAPER
+        plus = plus_options()
+        if self.lag < plus.context + plus.smooth:
+            log.warning("lag %d frames is shorter than avhmm+'s look-ahead (%d frames): using the "
+                        "paper's avhmm", self.lag, plus.context + plus.smooth)
+            return PAPER
+        return plus
 
 
 class FrameClock:
@@ -242,6 +260,7 @@ class LivePipeline:
         self.gate = gate
         self.classifier = classifier
         self.cfg = config or LiveConfig.load()
+        self._options = self.cfg.synth_options()
         self.fps = float(bank.fps)
         self.names: tuple[str, ...] = tuple(retarget.servo_names)
         missing = sorted(set(self.names) - set(gate.servo_names))
@@ -277,7 +296,7 @@ class LivePipeline:
             from nsa.synth import FixedLagSynthesizer
 
             self._synths[model] = FixedLagSynthesizer(self.bank.model(model), self.bank.preprocessor,
-                                                      lag=self.cfg.lag)
+                                                      lag=self.cfg.lag, options=self._options)
         return self._synths[model]
 
     def warm_up(self) -> None:

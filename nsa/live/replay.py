@@ -35,7 +35,10 @@ def synthesize_clip(bank: Any, samples: np.ndarray, classifier: ActionClassifier
     if model is None:  # "other", or the bank has no model of the action: best model overall
         model = bank.select(A)[0]
     t0 = time.perf_counter()
-    markers = bank.synthesizer(model).synthesize(A)
+    # Offline there is no lag limit, so replay always uses the measured better method, avhmm+.
+    from nsa.synth import plus_options
+
+    markers = bank.synthesizer(model, plus_options()).synthesize(A)
     info = {**choice.to_dict(), "model": model, "frames": len(A),
             "synth_s": time.perf_counter() - t0}
     return markers, info

@@ -29,6 +29,9 @@ def test_results_carry_the_keys_others_rely_on(quick_results):
         for key in ("T1_mean_rms_mm", "T2_mean_rms_mm", "T3_best_mean_rms_mm", "T3_worst_mean_rms_mm"):
             assert math.isfinite(res["summary"][m][key]), (m, key)
     assert 0.0 <= res["t3_best_beats_worst_fraction"] <= 1.0
+    by_method = res["t3_best_beats_worst_fraction_by_method"]
+    assert by_method["avhmm"] == res["t3_best_beats_worst_fraction"]
+    assert all(0.0 <= by_method[m] <= 1.0 for m in ("avhmm", "avhmm+", "state_means"))
     assert 0.0 <= res["action_accuracy"] <= 1.0
     assert [r["K"] for r in res["k_sweep"]] == [3, 5]
     n_test = len({r["take_id"] for r in res["takes"] if r["table"] == "T1"})
