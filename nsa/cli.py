@@ -304,12 +304,14 @@ def _audio_player() -> Callable[[Any, int], Any]:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from nsa.detect import ActionClassifier
+    from nsa.io.audio import load_audio
     from nsa.live.replay import replay
     from robot.config import load_rig
 
     if args.fast and (args.backend == "dynamixel" or args.play_audio):
         raise NsaError("--fast cannot drive real servos or play audio; drop --fast")
     rig = load_rig(args.rig)
+    load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
     player = _audio_player() if args.play_audio else None
     bank = _live_bank(args.model)
     classifier = ActionClassifier.load(args.detector) if args.detector else None
@@ -337,6 +339,10 @@ def cmd_live(args: argparse.Namespace) -> int:
         from nsa.live.sources import import_sounddevice, resolve_input_device
 
         resolve_input_device(import_sounddevice(), args.device)
+    else:  # likewise a bad input file
+        from nsa.io.audio import load_audio
+
+        load_audio(args.input_file, sr=None)
     bank = _live_bank(args.model)
     paced = args.input_file is None or args.realtime
     if args.input_file:

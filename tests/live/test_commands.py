@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -72,3 +73,18 @@ def test_demo_end_to_end(tiny_bank_dir, tmp_path) -> None:
 def test_bench_rejects_an_unknown_name() -> None:
     r = nsa("bench", "--only", "nosuch")
     assert r.returncode != 0 and "no benchmark nosuch" in r.stderr
+
+
+@pytest.mark.parametrize("command", [["replay", "{clip}", "--backend", "mock"],
+                                     ["live", "--input-file", "{clip}", "--backend", "mock"]])
+def test_a_bad_clip_fails_in_one_line_before_any_model_is_trained(command, tmp_path) -> None:
+    clip = tmp_path / "broken.wav"
+    clip.write_bytes(b"RIFF\x10\x00\x00\x00WAVEjunk")
+    cache = tmp_path / "cache"
+    r = subprocess.run([sys.executable, "-m", "nsa.cli", *[c.format(clip=clip) for c in command]],
+                       capture_output=True, text=True, timeout=120, env={**os.environ,
+                                                                         "NSA_CACHE": str(cache)})
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert lines[-1].startswith("nsa: error: ") and str(clip) in lines[-1] and "Traceback" not in r.stderr
+    assert not any(cache.glob("bank-*")) and not any(cache.glob("corpus-*"))

@@ -34,7 +34,7 @@ def renderer_factory(face_rig: FaceRig):
     try:
         FaceRenderer(face_rig, 64, 48).close()
     except RenderError as e:
-        pytest.skip(f"no offscreen GL backend: {e}")
+        pytest.skip(f"no offscreen GL backend (EGL or OSMesa): {e}")
     return lambda **kw: FaceRenderer(face_rig, **kw)
 
 
