@@ -66,7 +66,7 @@ class LiveConfig:
     breath_period_s: float = 4.0
     breath: dict[str, float] = field(default_factory=dict)
     blink_every_s: tuple[float, float] = (2.5, 6.0)
-    blink_s: float = 0.15
+    blink_s: float = 0.5
     blink: dict[str, float] = field(default_factory=dict)
     seed: int = 0
 
@@ -93,7 +93,7 @@ class LiveConfig:
                       breath_period_s=float(i.get("breath_period_s", 4.0)),
                       breath={k: float(v) for k, v in i.get("breath", {}).items()},
                       blink_every_s=tuple(float(v) for v in i.get("blink_every_s", (2.5, 6.0))),  # type: ignore[arg-type]
-                      blink_s=float(i.get("blink_s", 0.15)),
+                      blink_s=float(i.get("blink_s", 0.5)),
                       blink={k: float(v) for k, v in i.get("blink", {}).items()},
                       seed=int(i.get("seed", 0)))
         except (TypeError, ValueError) as e:

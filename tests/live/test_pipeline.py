@@ -161,6 +161,10 @@ def test_idle_motion_blinks_and_breathes(rig) -> None:
     assert poses[:, jaw].max() - poses[:, jaw].min() == pytest.approx(cfg.breath["jaw"], rel=0.05)
     assert np.all(poses >= np.array([s.min for s in rig.servos]))
     assert np.all(poses <= np.array([s.max for s in rig.servos]))
+    # Idle motion is designed inside the servos' caps: the gate should never have to clip it.
+    speed = np.abs(np.diff(poses, axis=0)).max(axis=0) * FPS
+    caps = np.array([s.max_speed for s in rig.servos])
+    assert np.all(speed <= caps), dict(zip(rig.servo_names, speed.round(2)))
     off = IdleMotion(rig.servo_names, neutral, LiveConfig.load(idle=False), FPS)
     np.testing.assert_array_equal(off.pose(123), neutral)
 

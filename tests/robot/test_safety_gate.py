@@ -121,7 +121,10 @@ def test_lips_cannot_close_through_each_other() -> None:
         for _ in range(120):
             clock.t += 1 / 60
             sent = gate.send({"upper_lip": -0.2, "lower_lip": -0.2})
-    assert sent["upper_lip"] + sent["lower_lip"] >= -0.1 - 1e-9
+    q = np.array([sent[n] for n in NAMES])
+    assert np.all(A @ q >= B - 1e-9), "the lips closed through each other"
+    lips = RIG.constraints[0]
+    assert sum(c * sent[n] for n, c in lips.terms.items()) == pytest.approx(lips.min, abs=1e-6)
     assert gate.stats.clips["upper_lip"]["constraint"] > 0
 
 

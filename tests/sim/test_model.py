@@ -115,3 +115,22 @@ def test_fk_batch_equals_single_and_moves_only_the_right_markers(face_rig: FaceR
     moved = np.linalg.norm(batch[1] - batch[0], axis=1) > 1e-6
     assert {MARKER_NAMES[i] for i in np.flatnonzero(moved)} == {"CHIN", "JAW_L", "JAW_R", "LL_C", "LL_L", "LL_R"}
     assert batch[1][MARKER_INDEX["CHIN"], 1] < batch[0][MARKER_INDEX["CHIN"], 1] - 15  # chin drops > 15 mm
+
+
+def test_lip_constraint_matches_the_rigs_geometry(face_rig: FaceRig, rng: np.random.Generator) -> None:
+    """config/rig.toml's lips_no_crossing keeps the lip pads (6 mm capsules, touching at a 12 mm
+    gap) apart, and does not forbid open-mouth poses: checked on the kinematics, not assumed."""
+    cfg = face_rig.config
+    lips = next(c for c in cfg.constraints if c.name == "lips_no_crossing")
+    names = face_rig.servo_names
+    lim = np.array([[s.min, s.max] for s in cfg.servos])
+    q = rng.uniform(lim[:, 0], lim[:, 1], size=(1500, len(names)))
+    q[:750, names.index("jaw")] = rng.uniform(0.0, 0.05, 750)  # near-closed jaws, where lips meet
+    gap = np.array([s[MARKER_INDEX["UL_C"], 1] - s[MARKER_INDEX["LL_C"], 1] for s in map(face_rig.fk, q)])
+    margin = sum(c * q[:, names.index(n)] for n, c in lips.terms.items()) - lips.min
+    print(f"[lips] {np.mean(margin < 0):.1%} of uniform poses refused; gap range {gap.min():.1f}..{gap.max():.1f} mm")
+    # Allowed poses keep the pads apart (up to the linear fit's error) ...
+    assert gap[margin >= 0].min() >= 12.0 - 0.5
+    # ... and the refused ones are the closing ones, not open mouths wrongly clipped.
+    assert np.percentile(gap[margin < -0.02], 95) < 12.0
+    assert np.mean(gap[margin >= 0.05] > 12.0) == 1.0
