@@ -63,16 +63,18 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def lag_accuracy(bank: Any, clips: list[tuple[str, np.ndarray]], lags: Sequence[int]) -> dict[int, float]:
-    """RMS marker distance (mm) between fixed-lag and offline synthesis, same model, same clip."""
+def lag_accuracy(bank: Any, clips: list[tuple[str, np.ndarray]], lags: Sequence[int],
+                 options: Any = None) -> dict[int, float]:
+    """RMS marker distance (mm) between fixed-lag and offline synthesis, same model, same clip,
+    same synthesis options (default: the paper's)."""
     out = {}
     for lag in lags:
         se, n = 0.0, 0
         for action, x in clips:
             A = bank.audio_features(x)
             name = max((m for m in bank.names if bank.entries[m].action == action), key=lambda m: bank.model(m).score(A))
-            offline = bank.synthesizer(name).synthesize(A)
-            fl = FixedLagSynthesizer(bank.model(name), bank.preprocessor, lag=lag)
+            offline = bank.synthesizer(name, options).synthesize(A)
+            fl = FixedLagSynthesizer(bank.model(name), bank.preprocessor, lag=lag, options=options)
             got = [m for a in A if (m := fl.push(a)) is not None]
             online = np.concatenate([np.asarray(got).reshape(-1, 30, 3), fl.flush()])
             se += float(np.sum((online - offline) ** 2))
@@ -81,10 +83,10 @@ def lag_accuracy(bank: Any, clips: list[tuple[str, np.ndarray]], lags: Sequence[
     return out
 
 
-def latency_run(bank: Any, retarget: Any, rig: Any, sig: np.ndarray, lag: int) -> dict[str, Any]:
+def latency_run(bank: Any, retarget: Any, rig: Any, sig: np.ndarray, config: LiveConfig) -> dict[str, Any]:
     mock = MockBackend(rig)
     gate = SafetyGate(mock, rig)
-    pipe = LivePipeline(bank, retarget, gate, config=LiveConfig.load(lag=lag))
+    pipe = LivePipeline(bank, retarget, gate, config=config)
     pipe.warm_up()
     res = pipe.run(ArraySource(sig, bank.sr, realtime=True, blocksize=256), paced=True)
     lat = res.stats["latency"]
@@ -264,16 +266,22 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     stream_clips = _clips(bank.sr, int(bank.fps), ("laugh", "sneeze"), 1 if quick else 2)
     rng = np.random.default_rng(SEED)
     sig, _ = mixed_stream(stream_clips, bank.sr, rng, total_s=8.0 if quick else 20.0, speech_fraction=0.2)
-    latency_detail: dict[int, Any] = {}
-    for lag in LAGS:
-        r = latency_run(bank, retarget, rig, sig, lag)
+    latency_detail: dict[Any, Any] = {}
+    # The sweep runs the paper's avhmm at every lag; the shipped default (config/live.toml: avhmm+
+    # at its lag) is measured as a row of its own.
+    shipped = LiveConfig.load()
+    acc_shipped = lag_accuracy(bank, acc_clips, [shipped.lag], shipped.synth_options())[shipped.lag]
+    for method, lag in [("avhmm", lag) for lag in LAGS] + [(f"{shipped.method} (shipped)", shipped.lag)]:
+        shipped_row = method.endswith("(shipped)")
+        r = latency_run(bank, retarget, rig, sig, shipped if shipped_row else LiveConfig.load(lag=lag, method="avhmm"))
         a = r["arrival"]
-        rows.append({"what": "block->command latency", "lag_frames": lag, "lag_ms": lag * 1e3 / bank.fps,
+        rows.append({"what": "block->command latency", "method": method, "lag_frames": lag, "lag_ms": lag * 1e3 / bank.fps,
                      "p50_ms": a["p50_ms"], "p95_ms": a["p95_ms"], "p99_ms": a["p99_ms"],
                      "frame_p95_ms": r["frame"]["p95_ms"], "select_p50_ms": r["select"]["p50_ms"],
                      "late_frames": r["late_fraction"], "poll_overruns": r["timer"]["overrun_fraction"],
-                     "ring_overflows": r["ring"]["overflows"], "rms_vs_offline_mm": acc[lag]})
-        latency_detail[lag] = r
+                     "ring_overflows": r["ring"]["overflows"],
+                     "rms_vs_offline_mm": acc_shipped if shipped_row else acc[lag]})
+        latency_detail[f"{method}@{lag}"] = r
 
     s = soak(bank, retarget, rig, stream_clips, 60.0 if quick else 600.0)
     det = s["detection"]
