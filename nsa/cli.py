@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -662,6 +663,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -671,6 +676,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from robot.errors import RobotError
     from sim.errors import SimError
 
+    # `kill` and a closed terminal take the same safe-stop path as Ctrl-C: every backend's
+    # context manager and the safety gate's `finally` run, so torque ends in its safe state.
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, _interrupt)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -41,6 +41,10 @@ from nsa.paths import CONFIG_DIR
 
 log = logging.getLogger(__name__)
 
+# A paced source that delivers nothing for this long is treated as lost (a stalled driver, an
+# unplugged USB microphone that PortAudio still reports active).
+SOURCE_STALL_S = 1.0
+
 LIVE_CONFIG = CONFIG_DIR / "live.toml"
 STAGES = ("features", "detect", "select", "select_wait", "synth", "retarget", "gate", "frame", "arrival_to_command")
 MAX_EVENTS_KEPT = 10000
@@ -488,6 +492,7 @@ class LivePipeline:
             with threadpool_limits(limits=1, user_api="blas"), self.gate:
                 if timer:
                     timer.start()
+                last_audio = time.monotonic()
                 try:
                     while True:
                         if max_frames is not None and self.t >= max_frames:
@@ -509,6 +514,16 @@ class LivePipeline:
                             self.process_frame(a, ring.arrival_time(last_sample))
                             if max_frames is not None and self.t >= max_frames:
                                 break
+                        if n:
+                            last_audio = time.monotonic()
+                        elif paced:
+                            # No audio this pass: the gate's watchdog still runs, so a stream that
+                            # stalls without erroring eases the head to neutral, not a held pose;
+                            # a stall past SOURCE_STALL_S is a lost device (safe stop).
+                            self.gate.tick()
+                            if time.monotonic() - last_audio > SOURCE_STALL_S:
+                                raise SourceLostError(f"no audio for {SOURCE_STALL_S:g} s "
+                                                      "(the input stream stalled)")
                         if source.finished:
                             break
                         if timer:

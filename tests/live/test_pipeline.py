@@ -204,3 +204,29 @@ def test_paced_run_selects_on_the_worker_without_stalling(tiny_bank, tiny_retarg
     assert res.frames == len(sig) * FPS // SR and res.stats["timer"]["cycles"] >= res.frames
     _check_limits(mock, rig)
     assert not any(mock.torque.values())
+
+
+class _StalledSource(ArraySource):
+    """A device that stops delivering after 0.5 s yet never reports an error (as a USB microphone
+    can while PortAudio still calls its stream active)."""
+
+    def check(self) -> None:
+        pass
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+
+def test_a_stalled_stream_eases_to_neutral_then_stops_safely(tiny_bank, tiny_retarget, rig, stream) -> None:
+    from robot.safety import SafetyGate
+    from robot.testing import MockBackend
+
+    sig, _ = stream
+    mock = MockBackend(rig)
+    gate = SafetyGate(mock, rig)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load())
+    res = pipe.run(_StalledSource(sig, SR, realtime=True, lose_after_s=0.5), paced=True)
+    assert res.stop_reason.startswith("source lost") and "stalled" in res.stop_reason
+    assert gate.stats.watchdog_trips >= 1, "the watchdog never ran while no audio arrived"
+    assert not any(mock.torque.values())
