@@ -32,7 +32,8 @@ def test_selection_and_classification_on_training_audio(small_bank, prepared):
     for t in prepared:
         scores = small_bank.score(t.A)
         name, margin = small_bank.select(t.A)
-        assert scores[name] == max(scores.values()) and margin >= 0
+        top, second = sorted(scores.values(), reverse=True)[:2]
+        assert scores[name] == top and margin == pytest.approx(top - second, rel=1e-12)
         assert all(np.isfinite(v) for v in scores.values())
         action, amargin = small_bank.classify_action(t.A)
         hits += action == t.action

@@ -28,11 +28,19 @@ def test_results_carry_the_keys_others_rely_on(quick_results):
     for m in METHODS:
         for key in ("T1_mean_rms_mm", "T2_mean_rms_mm", "T3_best_mean_rms_mm", "T3_worst_mean_rms_mm"):
             assert math.isfinite(res["summary"][m][key]), (m, key)
-    assert 0.0 <= res["t3_best_beats_worst_fraction"] <= 1.0
+    # The headline fractions are recomputed from the per-take rows they summarise.
     by_method = res["t3_best_beats_worst_fraction_by_method"]
     assert by_method["avhmm"] == res["t3_best_beats_worst_fraction"]
-    assert all(0.0 <= by_method[m] <= 1.0 for m in ("avhmm", "avhmm+", "state_means"))
-    assert 0.0 <= res["action_accuracy"] <= 1.0
+    for m in ("avhmm", "avhmm+", "state_means"):
+        cells: dict = {}
+        for r in res["takes"]:
+            if r["table"] == "T3" and r["method"] == m:
+                cells.setdefault((r["person"], r["action"]), {"best": [], "worst": []})[r["pick"]].append(r["rms_mm"])
+        wins = [np.mean(c["best"]) < np.mean(c["worst"]) for c in cells.values()]
+        assert cells and by_method[m] == pytest.approx(np.mean(wins)), m
+    print(f"[eval quick] action accuracy {res['action_accuracy']:.3f}, unknown voice "
+          f"{res['action_accuracy_unknown_voice']:.3f}")
+    assert res["action_accuracy"] >= 0.75, "the bank should tell synthetic actions apart"
     assert [r["K"] for r in res["k_sweep"]] == [3, 5]
     n_test = len({r["take_id"] for r in res["takes"] if r["table"] == "T1"})
     assert sum(r["table"] == "T1" for r in res["takes"]) == n_test * len(METHODS)
