@@ -8,6 +8,7 @@ import os
 import time
 from pathlib import Path
 from typing import Any
+from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
 
 
@@ -31,5 +32,5 @@ def report(name: str, rows: list[dict[str, Any]], extra: dict[str, Any] | None =
     obj = {"name": name, "machine": machine(), "rows": rows, **(extra or {})}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(obj, indent=2, default=json_default))
+    write_text(out / f"{name}.json", json.dumps(obj, indent=2, default=json_default))
     return obj

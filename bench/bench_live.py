@@ -205,10 +205,10 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
            "(P09, P10).", "",
            "`late` counts frames whose command came more than one frame period (16.7 ms) after their "
            "audio; `poll overruns` counts loop ticks (every 2.7 ms) that were missed.", "",
-           "| lag (frames) | lag (ms) | p50 (ms) | p95 (ms) | p99 (ms) | frame compute p95 (ms) | selection p50 (ms, worker) | late frames | poll overruns | rms vs offline (mm) |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+           "| method | lag (frames) | lag (ms) | p50 (ms) | p95 (ms) | p99 (ms) | frame compute p95 (ms) | selection p50 (ms, worker) | late frames | poll overruns | rms vs offline (mm) |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in lat:
-        out.append(f"| {r['lag_frames']} | {r['lag_ms']:.0f} | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
+        out.append(f"| {r.get('method', 'avhmm')} | {r['lag_frames']} | {r['lag_ms']:.0f} | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
                    f"{r['p99_ms']:.2f} | {r['frame_p95_ms']:.2f} | {r['select_p50_ms']:.1f} | "
                    f"{100 * r['late_frames']:.2f} % | {100 * r['poll_overruns']:.2f} % | {r['rms_vs_offline_mm']:.3f} |")
     s = obj["soak"]

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
 
 BENCH_DIR = Path(__file__).resolve().parent
@@ -66,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = run(args.quick, args.only)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2, default=json_default))
+        write_text(args.json, json.dumps(out, indent=2, default=json_default))
     if out["failed"]:
         print("\nfailed: " + "; ".join(f"{k}: {v}" for k, v in out["failed"].items()), file=sys.stderr)
         return 1

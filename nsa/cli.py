@@ -485,7 +485,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 # --- parser ---------------------------------------------------------------------------------
 class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
+    """Shows an option's default once: not for flags and unset options, nor where the help
+    text already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
 
 
 def _add(sub: Any, name: str, func: Callable[[argparse.Namespace], int], help: str,
@@ -499,13 +506,16 @@ def _add(sub: Any, name: str, func: Callable[[argparse.Namespace], int], help: s
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nsa", formatter_class=_Formatter,
                                      description="Voice-driven animatronic face for laughs, cries, "
-                                                 "sneezes and yawns.")
+                                                 "sneezes and yawns.\n\nexamples:\n  nsa demo\n"
+                                                 "  nsa replay laugh.wav --backend sim\n"
+                                                 "  nsa live --device 0 --backend dynamixel --port /dev/ttyUSB0")
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     # [corpus parser]
-    corpus = sub.add_parser("corpus", help="synthetic performer corpus: make, show")
+    corpus = sub.add_parser("corpus", help="synthetic performer corpus: make, show", formatter_class=_Formatter,
+                            description="synthetic performer corpus\n\nexample:\n  nsa corpus make out/corpus")
     csub = corpus.add_subparsers(dest="corpus_command", metavar="ACTION", required=True)
     p = _add(csub, "make", cmd_corpus_make, "write the synthetic performer corpus (WAV + C3D + manifest)",
              "nsa corpus make out/corpus --performers 8 --takes 8 --seed 0")
@@ -557,7 +567,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print a JSON summary on stdout")
 
     # [sim parser]
-    retarget = sub.add_parser("retarget", help="marker -> servo retarget: fit")
+    retarget = sub.add_parser("retarget", help="marker -> servo retarget: fit", formatter_class=_Formatter,
+                              description="marker -> servo retarget\n\nexample:\n  nsa retarget fit -o out/retarget.npz")
     rsub = retarget.add_subparsers(dest="retarget_command", metavar="ACTION", required=True)
     p = _add(rsub, "fit", cmd_retarget_fit, "fit the marker -> servo map on sampled rig poses",
              "nsa retarget fit --rig config/rig.toml -o out/retarget.npz")
@@ -569,7 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--md", help="also write the fit report (held-out joint errors, search) as Markdown")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
-    simp = sub.add_parser("sim", help="MuJoCo simulation: play")
+    simp = sub.add_parser("sim", help="MuJoCo simulation: play", formatter_class=_Formatter,
+                          description="MuJoCo simulation\n\nexample:\n  nsa sim play motion.c3d --render out/play.mp4")
     ssub = simp.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
     p = _add(ssub, "play", cmd_sim_play, "play a motion file on the simulated rig",
              "nsa sim play motion.c3d --render out/play.mp4 --json")
@@ -638,7 +650,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       "likelihoods choose the action")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
     p.add_argument("--json", action="store_true")
-    detect = sub.add_parser("detect", help="non-speech event classifier: train")
+    detect = sub.add_parser("detect", help="non-speech event classifier: train", formatter_class=_Formatter,
+                            description="non-speech event classifier\n\nexample:\n"
+                                        "  nsa detect train ../shared/data/nonverbal -o out/detector.npz")
     dsub = detect.add_subparsers(dest="detect_command", metavar="ACTION", required=True)
     p = _add(dsub, "train", cmd_detect_train, "train the action classifier on folder-per-label audio",
              "nsa detect train ../shared/data/nonverbal -o out/detector.npz")

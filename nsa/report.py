@@ -48,7 +48,8 @@ def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
                         {"avhmm": res["t3_best_beats_worst_fraction"]})
     L += ["- T3: best-LL model beats worst-LL in "
           + ", ".join(f"{_f(100 * f, 0)} % ({m})" for m, f in by_method.items())
-          + " of (person, action) cells.",
+          + " of (person, action) cells (avhmm+'s best is its top-n combination, its worst the "
+          "single worst-LL model; avhmm's and state_means' are single models both ways).",
           f"- Action classification by the bank: {_f(100 * res['action_accuracy'], 1)} % on T1's "
           f"held-out takes (known voices), {_f(100 * res['action_accuracy_unknown_voice'], 1)} % "
           "on T3's (unknown voices).", ""]
@@ -135,6 +136,15 @@ def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
     for lab in labels:
         L.append(f"| {lab} | " + " | ".join(str(res["confusion"][lab].get(g, 0)) for g in guesses)
                  + " |")
+    L += ["", "Why the bank fails here, and what fixes it: the bank has heard only synthetic 48 kHz "
+          "voices, and these are 16 kHz phone recordings of real people, so nearly every frame lies "
+          "outside every model's training audio and the likelihoods rank models by how far off they "
+          "are, not by action. What fixes it: (1) decide the action with the audio-only classifier "
+          "`nsa detect train` fits on real labelled clips (speaker-disjoint CV 0.78 on this set, "
+          "`docs/results/detect_nonverbal_cv.md`; the live path and replay already do, with the bank's "
+          "weight 0); (2) band-limit the features to what both sources share (`[features] highfreq = "
+          "8000`) with per-clip cepstral mean normalisation; (3) above all, train the bank on audio + "
+          "motion captures of real voices, which is what the bank exists for."]
     write_text(md_path, "\n".join(L) + "\n")
 
 

@@ -94,10 +94,6 @@ class RingBuffer:
             return float("nan")
         return float(self._stamp_time[after].min())
 
-    @property
-    def samples_read(self) -> int:
-        return self._read
-
     def stats(self) -> dict[str, int]:
         return {"capacity": self.capacity, "written": self._write, "read": self._read,
                 "overflows": self.overflows, "dropped_samples": self.dropped_samples,

@@ -426,14 +426,6 @@ class DynamixelBackend:
         self._require()
         return {n: self._state[n] for n in self._names(names) if n in self._state}
 
-    def read_fresh(self) -> dict[str, ServoState]:
-        """Read every block now, whatever the schedule."""
-        self._require()
-        now = self.clock()
-        self._read_slow(now)
-        self._read_fast(now)
-        return dict(self._state)
-
     def close(self) -> None:
         if self.bus is not None:
             try:

@@ -7,7 +7,6 @@ neutral pose and moves the zero so that neutral maps onto it.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from robot.config import ServoConfig
@@ -28,11 +27,6 @@ class ServoUnits:
             neutral_tick - servo.direction * servo.neutral * spec.ticks_per_rad
         return cls(servo.direction, float(zero), spec.ticks_per_rad, spec.velocity_unit, spec.current_unit_a)
 
-    @property
-    def offset_ticks(self) -> float:
-        """How far calibration moved the zero from the centred horn."""
-        return self.zero_tick - self.ticks_per_rad * math.pi
-
     def to_ticks(self, angle: float) -> int:
         return int(round(self.zero_tick + self.direction * angle * self.ticks_per_rad))
 
@@ -51,6 +45,3 @@ def signed(value: int, size: int) -> int:
     bits = 8 * size
     return value - (1 << bits) if value & (1 << (bits - 1)) else value
 
-
-def unsigned(value: int, size: int) -> int:
-    return value & ((1 << (8 * size)) - 1)

@@ -63,6 +63,11 @@ def test_animface_aligns_and_pca(animface) -> None:
 
 @pytest.mark.parametrize("speaker", ["F01", "M01"])
 def test_ema_imports_resamples_and_lines_up_with_audio(shared_data, speaker: str) -> None:
+    """Haskins EMA comes head-corrected: the acquisition subtracts head motion with reference
+    sensors on the skull and ships positions in the head's occlusal-plane frame, and the file
+    carries no skull sensor. So there is nothing left to align (a similarity fitted on lip and jaw
+    sensors would fold articulation into "pose"); what is checked is import, resampling and
+    synchrony with the audio."""
     stem = shared_data / "ema" / f"{speaker}_B01_S01_R01_N"
     csv = stem.with_name(stem.name + "_ema_100Hz.csv")
     tracks = read_tracks(csv)
