@@ -187,7 +187,7 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
                 raise InputError("expected a marker file", path=args.neutral, field="--neutral")
             neutral = estimate_neutral(rest)
     report = play(motion, fps, rig=rig.config, retarget=Retarget.load(args.retarget) if args.retarget else None,
-                  source_neutral=neutral, lead_frames=args.lead_frames)
+                  source_neutral=neutral, lead_frames=args.lead_frames, refine_steps=args.refine)
     summary = report.to_json() | {"motion": str(args.motion)}
     if args.render:
         from sim.render import plot_servos, render_video
@@ -592,6 +592,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the performer's neutral face for the warp: 'median' (the take's per-marker "
                         "median; poor for a take that seldom rests, such as a yawn), 'canonical' (the "
                         "canonical head-frame face), or a marker file of the performer at rest")
+    p.add_argument("--refine", type=int, default=0, metavar="STEPS",
+                   help="polish the retarget with this many least-squares steps through the rig's "
+                        "kinematics per frame (offline; 5-25 ms a frame; helps wide-open yawns)")
     p.add_argument("--lead-frames", type=int, default=2,
                    help="command each frame this many frames early to make up for the servos' lag "
                         "(0: as the live path would play it)")

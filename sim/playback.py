@@ -101,7 +101,7 @@ def _site_errors(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
 def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None = None,
          retarget: Retarget | None = None, source_neutral: np.ndarray | None = None,
          model_path: str | Path | None = None, settle_s: float = 0.0,
-         lead_frames: int = LEAD_FRAMES) -> PlaybackReport:
+         lead_frames: int = LEAD_FRAMES, refine_steps: int = 0) -> PlaybackReport:
     """Play ``motion`` on a fresh simulated rig and report what happened.
 
     ``motion``: servo angles (T, n) rad in the rig file's servo order, or markers (T, 30, 3) mm
@@ -110,7 +110,10 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
     ``settle_s`` holds the last frame a little longer. ``lead_frames``: each frame is commanded
     that many frames early, so that the servos (position loop plus the gate's caps, about two
     frames of lag) arrive on time; offline only, since it needs the future (0 behaves as live).
-    Errors are measured against the motion at its own times either way.
+    Errors are measured against the motion at its own times either way. ``refine_steps`` > 0
+    polishes each frame's RBF answer with that many bounded least-squares steps through the rig's
+    FK (``Retarget.refine``): offline only, at 5-25 ms a frame; it pays on wide-open yawns
+    (docs/results/sim_chain.md).
     """
     backend = SimBackend(rig, model_path=model_path)
     names = backend.servo_names
@@ -128,8 +131,10 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
         m = resample_frames(m, fps, backend.config.frame_rate)
         input_sites = retarget.warp(m)
         t0 = time.perf_counter()
-        m = retarget.markers_to_servos(input_sites, space="rig")
-        extra = {"input": "markers", "retarget_ms_per_frame": (time.perf_counter() - t0) * 1e3 / max(len(m), 1)}
+        m = (retarget.refine(input_sites, backend.rig.fk, steps=refine_steps, space="rig") if refine_steps > 0
+             else retarget.markers_to_servos(input_sites, space="rig"))
+        extra = {"input": "markers", "refine_steps": refine_steps,
+                 "retarget_ms_per_frame": (time.perf_counter() - t0) * 1e3 / max(len(m), 1)}
     elif m.ndim == 2 and m.shape[1] == len(names):
         m = resample_frames(m, fps, backend.config.frame_rate)
     else:

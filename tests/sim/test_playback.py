@@ -105,3 +105,19 @@ def test_real_motion_capture_through_the_chain(shared_data, small_retarget, face
     assert row["played"]["brows"] < 0.7 * row["neutral_hold"]["brows"]  # the exercise moves the brows
     assert all(row["played"][g] <= row["neutral_hold"][g] + 0.05 for g in row["played"])
     assert row["limit_violations"] == 0 and row["speed_violations"] == 0
+
+
+def test_refine_brings_the_commanded_pose_closer_to_the_markers(face_rig, small_retarget, smooth_poses) -> None:
+    """`--refine`: least-squares steps through FK after the RBF lower the retarget's own residual
+    (commanded pose's sites vs the warped input markers)."""
+    markers = face_rig.fk(smooth_poses(120)[::4]) + 0.3   # off the rig's exact manifold a little
+    plain = play(markers, 15.0, retarget=small_retarget, source_neutral=face_rig.neutral_sites())
+    refined = play(markers, 15.0, retarget=small_retarget, source_neutral=face_rig.neutral_sites(),
+                   refine_steps=3)
+
+    def residual(rep) -> float:
+        return float(np.sqrt(np.mean(np.sum((rep.target_sites - rep.input_sites) ** 2, axis=-1))))
+
+    print(f"retarget residual: plain {residual(plain):.3f} mm, refined {residual(refined):.3f} mm")
+    assert refined.extra["refine_steps"] == 3
+    assert residual(refined) < residual(plain)
