@@ -437,8 +437,10 @@ class SafetyGate:
         if self._a.size and np.any(self._a @ s < self._b - 1e-12):
             box_lo = np.maximum(self.lo, self._last - self.vmax * dt)
             box_hi = np.minimum(self.hi, self._last + self.vmax * dt)
-            outside = box_lo > box_hi  # a start-up pose outside the limits
-            box_lo, box_hi = np.where(outside, self.lo, box_lo), np.where(outside, self.hi, box_hi)
+            # A servo that started outside its limits (sagged with torque off) was put on the
+            # nearest limit by this step; it stays there while the others repair the constraint.
+            outside = box_lo > box_hi
+            box_lo, box_hi = np.where(outside, s, box_lo), np.where(outside, s, box_hi)
             s2, c_rep = project_constraints(s, self._a, self._b, box_lo, box_hi)
             c_con = c_con | c_rep
             s = s2

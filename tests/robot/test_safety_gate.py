@@ -82,6 +82,29 @@ def test_property_nothing_sent_exceeds_a_limit_or_a_rate_cap(frames) -> None:
     _check_stream(mock, 1 / 60, check_accel=True)
 
 
+@given(start=st.lists(st.floats(-1.0, 1.0), min_size=len(NAMES), max_size=len(NAMES)),
+       frames=st.lists(_frame, min_size=1, max_size=30))
+@settings(derandomize=True, max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_property_a_start_pose_outside_the_limits_goes_to_the_nearest_limit_then_obeys_the_caps(start, frames) -> None:
+    # Servos that sagged past their limits with torque off: the limits are absolute, so the first
+    # command puts each on its nearest limit (no further: never through the range); from there on
+    # every step obeys the speed cap and nothing leaves the limits or the constraints.
+    gate, mock, clock = _gate()
+    q0 = np.where(np.abs(start) > 0.5, np.where(np.array(start) > 0, HI, LO) + np.array(start), NEUTRAL)
+    for n, v in zip(NAMES, q0):
+        mock.position[n] = float(v)
+    with gate:
+        for f in frames:
+            clock.t += 1 / 60
+            gate.send(f)
+    _, q = _writes(mock)
+    assert np.all(q >= LO - 1e-12) and np.all(q <= HI + 1e-12), "a joint limit was exceeded"
+    assert np.all(A @ q.T >= B[:, None] - 1e-9), "a cross-joint constraint was violated"
+    first = np.abs(q[0] - np.clip(q0, LO, HI))
+    assert np.all(first <= VMAX / 60 + 1e-9), "the first step went past the nearest limit"
+    assert np.all(np.abs(np.diff(q, axis=0)) <= VMAX / 60 + 1e-9), "a velocity cap was exceeded"
+
+
 @given(frames=st.lists(st.tuples(_frame, st.floats(0, 0.4), st.booleans()), min_size=1, max_size=40))
 @settings(derandomize=True, max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_property_jittered_timing_and_watchdog_keep_limits_and_speed(frames) -> None:
