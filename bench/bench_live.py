@@ -196,9 +196,8 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
     rows = obj["rows"]
     lat = [r for r in rows if r["what"] == "block->command latency"]
     out = ["# Live path benchmark", "", f"Command: `{command}`", "",
-           f"Machine: {m['cores']} cores, Python {m['python']}, {m['when']}; shared with four other "
-           f"engineers' jobs while it ran (1-min load average {obj.get('loadavg', '?')} at start/end), so "
-           "timings are pessimistic.", "",
+           f"Machine: {m['cores']} cores, Python {m['python']}, {m['when']}; 1-min load average "
+           f"{obj.get('loadavg', '?')} at start/end (a shared machine: read timings as upper bounds).", "",
            "## Latency: audio block arrival -> servo command written (real time, mock backend behind the gate)", "",
            "The lag itself is algorithmic (lag / 60 fps) and not included. `rms vs offline` is the RMS 3-D "
            "marker distance between fixed-lag and offline synthesis with the same model on unseen voices "
