@@ -82,11 +82,11 @@ def test_osmesa_renders_or_says_what_to_install() -> None:
             "from sim.errors import RenderError\nimport numpy as np\nrig = FaceRig.from_xml_path()\n"
             "from sim.backend import SimBackend\nwith SimBackend() as b:\n    b.advance(0.1)\n"
             "try:\n    fr = FaceRenderer(rig, 64, 48)\nexcept RenderError as e:\n    print('ERR', e)\n"
-            "else:\n    q = np.zeros(rig.model.nq)\n    print('STD', fr.render(q).std())\n")
+            "else:\n    with fr:\n        print('STD', fr.render(np.zeros(rig.model.nq)).std())\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"})
     assert out.returncode == 0, out.stderr[-2000:]
-    line = out.stdout.strip().splitlines()[-1]
+    line = next(ln for ln in out.stdout.splitlines() if ln.startswith(("STD", "ERR")))
     if line.startswith("ERR"):
         assert "MUJOCO_GL=osmesa" in line and "libosmesa6" in line and "libegl1" in line
     else:
