@@ -462,7 +462,7 @@ def cross_validate(folder: str | Path, n_folds: int = 5, seed: int = 0, sr: int 
 
 def cv_markdown(result: dict[str, Any], command: str) -> str:
     labels = result["labels"]
-    lines = [f"# Action classifier: speaker-disjoint cross-validation", "",
+    lines = ["# Action classifier: speaker-disjoint cross-validation", "",
              f"Command: `{command}`", "",
              f"{result['n_clips']} clips, {result['n_speakers']} speakers, {result['folds']} folds "
              f"(StratifiedGroupKFold by speaker, seed {result['seed']}).", "",

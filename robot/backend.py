@@ -6,9 +6,15 @@ Ticks never leave robot/dynamixel/.
 
 from __future__ import annotations
 
+import logging
+
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
+
+from robot.errors import RobotError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -64,3 +70,25 @@ def fault_kinds(hardware_error: int) -> list[str]:
     if hardware_error & ~sum(HARDWARE_ERROR_BITS) & 0xFF:
         kinds.append("hardware")
     return kinds
+
+
+class SafeExit:
+    """The context-manager half of a hardware-like Backend: connect on entry; on exit, normal or
+    by any exception, torque off when that is the rig's safe state, then close. A backend using it
+    has ``rig``, ``connected``, ``connect``, ``disable_torque`` and ``close``."""
+
+    rig: Any
+    connected: bool
+
+    def __enter__(self) -> Any:
+        self.connect()  # type: ignore[attr-defined]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            if self.connected and self.rig.safety.safe_state == "torque_off":
+                self.disable_torque()  # type: ignore[attr-defined]
+        except RobotError as e:
+            log.error("%s: could not disable torque on exit: %s", type(self).__name__, e)
+        finally:
+            self.close()  # type: ignore[attr-defined]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import butter, sosfilt
 
-from nsa.corpus.actions import CTRL_RATE, Script
+from nsa.corpus.actions import Script
 from nsa.corpus.performer import Performer
 
 BLOCK = 480  # samples per formant update (10 ms at 48 kHz)

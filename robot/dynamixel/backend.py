@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
-from robot.backend import ServoState
+from robot.backend import SafeExit, ServoState
 from robot.config import RigConfig
 from robot.dynamixel.budget import bus_budget
 from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus
@@ -35,7 +35,7 @@ LIMIT_MARGIN_RAD = math.radians(2.0)  # EEPROM limits sit this far outside the r
 PROFILE_HEADROOM = 1.25               # Profile Velocity above the gate's cap: bounds a runaway only
 
 
-class DynamixelBackend:
+class DynamixelBackend(SafeExit):
     """The rig's servos on one Dynamixel bus.
 
     ``port``/``baudrate`` default to ``[bus]`` of the rig; ``calibration`` is a Calibration, a
@@ -434,16 +434,3 @@ class DynamixelBackend:
                 log.debug("closing %s: %s", self.port_name, e)
         self.connected = False
         self.bus = None
-
-    def __enter__(self) -> "DynamixelBackend":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        try:
-            if self.connected and self.rig.safety.safe_state == "torque_off":
-                self.disable_torque()
-        except RobotError as e:
-            log.error("could not disable torque on exit: %s", e)
-        finally:
-            self.close()

@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
-from robot.backend import HARDWARE_ERROR_FLAGS, ServoState
+from robot.backend import HARDWARE_ERROR_FLAGS, SafeExit, ServoState
 from robot.config import RigConfig
 from robot.errors import CommError, RobotError, UnknownServoError
 
@@ -31,7 +31,7 @@ class _Injected:
     remaining: int | None
 
 
-class MockBackend:
+class MockBackend(SafeExit):
     """In-memory Backend over a rig.
 
     ``writes`` holds every write_targets call (clock time, targets); ``torque`` the torque state
@@ -154,14 +154,3 @@ class MockBackend:
     def close(self) -> None:
         self.connected = False
         self.closed = True
-
-    def __enter__(self) -> "MockBackend":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        try:
-            if self.connected and self.rig.safety.safe_state == "torque_off":
-                self.disable_torque()
-        finally:
-            self.close()
