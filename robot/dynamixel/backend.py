@@ -394,6 +394,9 @@ class DynamixelBackend(SafeExit):
         longer answers reads), then each servo is asked to confirm; a CommError names those that
         could not (they may still hold torque: power them off)."""
         bus = self._require()
+        # Torque off is the last word: whatever transfer an interrupt cut short, the port is
+        # freed first (reads and group reads outside the guarded calls can leave it "in use").
+        bus.free_port()
         if names is not None:
             for n in self._names(names):
                 bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)

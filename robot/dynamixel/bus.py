@@ -67,6 +67,7 @@ class Bus(Protocol):
     def baudrate(self) -> int: ...
     def set_baudrate(self, baudrate: int) -> bool: ...
     def close(self) -> None: ...
+    def free_port(self) -> None: ...
     def ping(self, dxl_id: int, retries: int | None = None) -> int: ...
     def broadcast_ping(self) -> dict[int, tuple[int, int]]: ...
     def read(self, dxl_id: int, reg: Reg) -> int: ...
@@ -113,6 +114,10 @@ class DynamixelBus:
     def close(self) -> None:
         self.port.closePort()
 
+    def free_port(self) -> None:
+        """Clear a transfer an interrupt cut short (the SDK's in-use flag, stale input)."""
+        self._recover()
+
     def sync_writer(self, reg: Reg, ids: Iterable[int]) -> "SyncWriter":
         return SyncWriter(self, reg, ids)
 
@@ -124,6 +129,11 @@ class DynamixelBus:
         self.stats.transfers += 1
         try:
             return fn(*args)
+        except (KeyboardInterrupt, SystemExit):
+            # Ctrl-C or a signal mid-transfer: free the port so the safe stop that follows can
+            # still reach the servos (the SDK would answer "port in use" to every later call).
+            self._recover()
+            raise
         except Exception as e:  # noqa: BLE001 - pyserial and OS errors alike end the transfer
             self._recover()
             raise CommError(f"{what}: the port failed ({type(e).__name__}: {e}); check the USB cable, "

@@ -41,6 +41,9 @@ class FakeBus:
     def close(self) -> None:
         self.closed = True
 
+    def free_port(self) -> None:
+        """No port to free: the fake has no transfer in flight between calls."""
+
     def _servo(self, dxl_id: int, what: str, register: str | None = None):
         self.stats.transfers += 1
         if self._baud != self.chain.baudrate or not self.chain.is_present(dxl_id):

@@ -104,7 +104,9 @@ def test_replay_on_dynamixel_through_the_real_sdk_on_a_pty(tiny_bank_dir, short_
 @pytest.mark.slow
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
 def test_a_killed_replay_leaves_the_servos_torque_off(signame, tiny_bank_dir, short_clip, rig, tmp_path) -> None:
-    """`kill` (or a closed terminal) mid-playback on the real SDK: torque off on every servo."""
+    """`kill` (or a closed terminal) mid-playback on the real SDK: torque off on every servo,
+    wherever the signal lands (between frames, or inside an SDK transfer, which leaves the port
+    "in use" unless the safe stop frees it)."""
     import signal
     import time
 
@@ -115,20 +117,22 @@ def test_a_killed_replay_leaves_the_servos_torque_off(signame, tiny_bank_dir, sh
 
     x, sr = sf.read(short_clip, dtype="float32")
     long_clip = save_audio(tmp_path / "long.wav", np.tile(x, 6), sr)
-    chain = SimChain.from_rig(rig)
     jaw = rig.servo("jaw").id
-    with PtyChain(chain) as pty:
-        proc = subprocess.Popen([sys.executable, "-m", "nsa.cli", "replay", str(long_clip), "--backend",
-                                 "dynamixel", "--port", pty.path, "--model", str(tiny_bank_dir),
-                                 "--out", str(tmp_path / "out")],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 120
-        while not chain.servo(jaw).torque and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert chain.servo(jaw).torque, "playback never started"
-        time.sleep(0.5)
-        proc.send_signal(getattr(signal, signame))
-        _, err = proc.communicate(timeout=30)
-    assert proc.returncode != 0, err[-2000:]
-    assert "Traceback" not in err
-    assert all(not chain.servo(sv.id).torque for sv in rig.servos), "torque left on after " + signame
+    for delay in (0.1, 0.23, 0.37, 0.5):
+        chain = SimChain.from_rig(rig)
+        with PtyChain(chain) as pty:
+            proc = subprocess.Popen([sys.executable, "-m", "nsa.cli", "replay", str(long_clip), "--backend",
+                                     "dynamixel", "--port", pty.path, "--model", str(tiny_bank_dir),
+                                     "--out", str(tmp_path / "out")],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + 120
+            while not chain.servo(jaw).torque and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert chain.servo(jaw).torque, "playback never started"
+            time.sleep(delay)
+            proc.send_signal(getattr(signal, signame))
+            _, err = proc.communicate(timeout=30)
+        assert proc.returncode != 0, err[-2000:]
+        assert "Traceback" not in err
+        left_on = [sv.name for sv in rig.servos if chain.servo(sv.id).torque]
+        assert not left_on, f"torque left on after {signame} at +{delay} s: {left_on}\n{err[-1500:]}"
