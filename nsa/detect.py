@@ -34,6 +34,7 @@ import numpy as np
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, mfcc
 from nsa.io.atomic import atomic_path, write_text
+from nsa.io.jsonable import read_record
 from nsa.markers import ACTIONS
 
 CLASSES: tuple[str, ...] = (*ACTIONS, "other")
@@ -251,14 +252,7 @@ class ActionClassifier:
             if not p.is_file():
                 raise ModelFileError("classifier file missing (train one with `nsa detect train`)",
                                      path=p)
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise ModelFileError(f"not valid JSON: {e}", path=meta_path) from e
-        if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-            raise ModelFileError(f"expected {FORMAT} version {FORMAT_VERSION}, got "
-                                 f"{meta.get('format')!r} version {meta.get('format_version')!r}",
-                                 path=meta_path, field="format_version")
+        meta = read_record(meta_path, FORMAT, FORMAT_VERSION)
         if hashlib.sha256(path.read_bytes()).hexdigest() != meta.get("npz_sha256"):
             raise ModelFileError("arrays do not match the hash in the JSON (modified or replaced?)",
                                  path=path, field="npz_sha256")

@@ -33,6 +33,7 @@ from scipy.optimize import least_squares
 
 from nsa.errors import InputError, ModelFileError
 from nsa.io.atomic import atomic_path, write_text
+from nsa.io.jsonable import read_record
 from nsa.markers import MARKER_NAMES, N_MARKERS
 
 FORMAT_VERSION = 1
@@ -397,16 +398,10 @@ class Retarget:
         """Read a retarget written by ``save``; a missing, mismatched or tampered file is a ModelFileError."""
         npz, meta_path = _paths(path)
         try:
-            meta = json.loads(meta_path.read_text())
+            meta = read_record(meta_path, "nsa.retarget", FORMAT_VERSION)
             raw = npz.read_bytes()
         except FileNotFoundError as e:
             raise ModelFileError("retarget file not found (need both .npz and .json)", path=e.filename) from None
-        except json.JSONDecodeError as e:
-            raise ModelFileError(f"not valid JSON ({e})", path=meta_path) from e
-        if meta.get("format") != "nsa.retarget" or meta.get("format_version") != FORMAT_VERSION:
-            raise ModelFileError(f"expected nsa.retarget format_version {FORMAT_VERSION}, got "
-                                 f"{meta.get('format')!r} {meta.get('format_version')!r}", path=meta_path,
-                                 field="format_version")
         if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
             raise ModelFileError(f"does not match {meta_path.name} (truncated, modified or from another fit)",
                                  path=npz, field="npz_sha256")

@@ -25,6 +25,7 @@ from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.modelfile import load_model, save_model
 from nsa.hmm.takes import PreparedTake, audio_features, features_config, prepare_takes
 from nsa.io.atomic import write_text
+from nsa.io.jsonable import read_record
 
 log = logging.getLogger(__name__)
 
@@ -229,14 +230,7 @@ class Bank:
         if not index_path.is_file():
             raise ModelFileError("no bank.json: not a bank folder (train one with `nsa train`)",
                                  path=folder)
-        try:
-            record = json.loads(index_path.read_text())
-        except json.JSONDecodeError as e:
-            raise ModelFileError(f"not valid JSON: {e}", path=index_path) from e
-        if record.get("format") != BANK_FORMAT or record.get("format_version") != BANK_VERSION:
-            raise ModelFileError(f"expected {BANK_FORMAT} version {BANK_VERSION}, got "
-                                 f"{record.get('format')!r} version {record.get('format_version')!r}",
-                                 path=index_path, field="format_version")
+        record = read_record(index_path, BANK_FORMAT, BANK_VERSION)
         entries, prep, prep_key = [], None, None
         for item in record.get("models", []):
             path = folder / item["file"]
