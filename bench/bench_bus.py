@@ -30,8 +30,8 @@ from robot.config import RigConfig, load_rig  # noqa: E402
 from robot.dynamixel import DynamixelBackend  # noqa: E402
 from robot.dynamixel.budget import bus_budget  # noqa: E402
 from robot.safety import SafetyGate  # noqa: E402
-from robot.testing.chain import SimChain  # noqa: E402
-from robot.testing.fakeport import FakePortHandler  # noqa: E402
+from robot.simulated.chain import SimChain  # noqa: E402
+from robot.simulated.fakeport import FakePortHandler  # noqa: E402
 
 
 def _targets(rig: RigConfig, k: int) -> dict[str, float]:
@@ -94,7 +94,7 @@ def _missing_reply_cost(rig: RigConfig, tries: int) -> list[dict[str, Any]]:
     from dynamixel_sdk import PacketHandler, PortHandler
 
     from robot.dynamixel.port import NsaPortHandler
-    from robot.testing.pty import PtyChain
+    from robot.simulated.pty import PtyChain
 
     rows = []
     with PtyChain(SimChain.from_rig(rig)) as pty:

@@ -30,16 +30,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import report  # noqa: E402
 
 from nsa.corpus.make import TakeSpec, generate_take  # noqa: E402
-from nsa.demo import DEMO_CORPUS  # noqa: E402
+from nsa.app.demo import DEMO_CORPUS  # noqa: E402
 from nsa.hmm.bank import default_bank  # noqa: E402
 from nsa.live.pipeline import FrameClock, LiveConfig, LivePipeline, bank_neutral_face  # noqa: E402
 from nsa.live.sources import ArraySource  # noqa: E402
 from nsa.live.streams import match_events, mixed_stream  # noqa: E402
 from nsa.markers import ACTIONS  # noqa: E402
-from nsa.synth import FixedLagSynthesizer  # noqa: E402
+from nsa.hmm.synth import FixedLagSynthesizer  # noqa: E402
 from robot.config import load_rig  # noqa: E402
 from robot.safety import SafetyGate  # noqa: E402
-from robot.testing import MockBackend  # noqa: E402
+from robot.simulated import MockBackend  # noqa: E402
 from sim.rig import default_retarget  # noqa: E402
 from nsa.io.jsonable import json_default
 

@@ -43,12 +43,12 @@ def main(argv: list[str] | None = None) -> dict:
 
     from nsa.corpus import default_corpus, make_corpus
     from nsa.dataset import Dataset
-    from nsa.evaluate import half_split, rms_mm
+    from nsa.research.evaluate import half_split, rms_mm
     from nsa.hmm import viterbi
     from nsa.hmm.bank import fit_models, fit_preprocessor, hmm_params
     from nsa.hmm.modelfile import save_model
     from nsa.hmm.takes import features_config, prepare_takes
-    from nsa.synth import PAPER, FixedLagSynthesizer, SynthOptions, Synthesizer, plus_options
+    from nsa.hmm.synth import PAPER, FixedLagSynthesizer, SynthOptions, Synthesizer, plus_options
 
     rng = np.random.default_rng(0)
     tmp = Path(tempfile.mkdtemp(prefix="nsa-bench-synth-"))

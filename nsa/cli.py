@@ -53,7 +53,7 @@ def cmd_corpus_make(args: argparse.Namespace) -> int:
 
 
 def cmd_corpus_show(args: argparse.Namespace) -> int:
-    from nsa.plots import corpus_show
+    from nsa.research.plots import corpus_show
 
     summary = corpus_show(args.take, args.output, args.data)
     if args.json:
@@ -79,7 +79,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    from nsa.synth import synthesize_file
+    from nsa.hmm.synth import synthesize_file
 
     summary = synthesize_file(args.model, args.audio, args.output, args.method, args.model_name)
     if args.json:
@@ -91,7 +91,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from nsa.evaluate import run_eval, run_real_audio
+    from nsa.research.evaluate import run_eval, run_real_audio
 
     command = "nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None
     if args.real_audio:
@@ -104,7 +104,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                   f"over {res['scored_clips']} clips (chance {100 * res['chance']:.0f}%)")
         return 0
     if args.select_plus:
-        from nsa.evaluate import run_select_plus
+        from nsa.research.evaluate import run_select_plus
 
         if not args.data:
             raise NsaError("--select-plus needs DATA: a development corpus, not the evaluation one")
@@ -238,7 +238,7 @@ def cmd_servo(args: argparse.Namespace) -> int:
         res = servo_tools.calibrate(rig, args.port, args.baud, non_interactive=args.non_interactive,
                                     write_eeprom=args.write_eeprom, output=args.output)
     else:
-        from robot.testing.pty import serve
+        from robot.simulated.pty import serve
 
         res = serve(rig, args.baud, args.duration,
                     announce=lambda s: print(s, file=sys.stderr if args.json else sys.stdout, flush=True))
@@ -282,7 +282,7 @@ def _live_backend(name: str, rig: Any, port: str | None, realtime: bool) -> tupl
             return backend, SafetyGate(backend, rig, clock=time.monotonic), None
         backend = SimBackend(rig)
         return backend, SafetyGate(backend, rig, clock=lambda: backend.time, sleep=backend.advance), None
-    from robot.testing import MockBackend
+    from robot.simulated import MockBackend
 
     clock = FrameClock(rig.frame_rate)
     backend = MockBackend(rig, clock=clock)
@@ -407,7 +407,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from nsa.demo import run_demo
+    from nsa.app.demo import run_demo
     from robot.config import load_rig
     from sim.errors import RenderError
     from sim.playback import play
@@ -421,7 +421,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.model:
         bank = _live_bank(args.model)
     else:
-        from nsa.demo import DEMO_CORPUS
+        from nsa.app.demo import DEMO_CORPUS
         from nsa.hmm.bank import default_bank
 
         log.info("demo: loading the demo's default bank (first run: builds a %dx%d synthetic corpus "

@@ -58,7 +58,7 @@ def group_key(take: PreparedTake, mode: str) -> tuple[str, str | None, str | Non
 
 def hmm_params(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """AVHMM hyper-parameters from ``[hmm]`` of config/model.toml, with ``overrides`` on top."""
-    from nsa.synth import load_model_config
+    from nsa.hmm.synth import load_model_config
 
     params = dict(load_model_config().get("hmm", {}))
     params.update(overrides or {})
@@ -164,7 +164,7 @@ class Bank:
         return self._best(per_action)
 
     def synthesizer(self, name: str, options: Any = None):
-        from nsa.synth import Synthesizer
+        from nsa.hmm.synth import Synthesizer
 
         return Synthesizer(self.model(name), self.preprocessor, options)
 
@@ -257,7 +257,7 @@ class Bank:
 def fit_preprocessor(takes: Sequence[Any], variance: float | None = None) -> Any:
     """The preprocessor of config/model.toml's ``[pca]`` section, fitted on ``takes``."""
     from nsa.prep.pipeline import Preprocessor
-    from nsa.synth import load_model_config
+    from nsa.hmm.synth import load_model_config
 
     cfg = dict(load_model_config().get("pca", {}))
     if variance is not None:
@@ -297,7 +297,7 @@ def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
     from nsa.paths import cache_dir
-    from nsa.synth import MODEL_CONFIG
+    from nsa.hmm.synth import MODEL_CONFIG
 
     corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
     # corpus.json carries the generator version and parameters: the manifest alone is the same

@@ -33,7 +33,7 @@ def features_config(config: MfccConfig | Mapping[str, Any] | None = None) -> Mfc
     if isinstance(config, MfccConfig):
         return config
     if config is None:
-        from nsa.synth import load_model_config
+        from nsa.hmm.synth import load_model_config
 
         config = load_model_config().get("features", {})
     return MfccConfig.from_mapping(config)

@@ -116,7 +116,7 @@ class LiveConfig:
 
     def synth_options(self) -> Any:
         """avhmm+ (the measured better method) when the lag covers its look-ahead, else the paper's."""
-        from nsa.synth import PAPER, plus_options
+        from nsa.hmm.synth import PAPER, plus_options
 
         if self.method == "avhmm":
             return PAPER
@@ -297,7 +297,7 @@ class LivePipeline:
     def synth_for(self, model: str) -> Any:
         """The model's fixed-lag synthesiser, built once per session (its set-up is the costly part)."""
         if model not in self._synths:
-            from nsa.synth import FixedLagSynthesizer
+            from nsa.hmm.synth import FixedLagSynthesizer
 
             self._synths[model] = FixedLagSynthesizer(self.bank.model(model), self.bank.preprocessor,
                                                       lag=self.cfg.lag, options=self._options)

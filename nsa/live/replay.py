@@ -36,7 +36,7 @@ def synthesize_clip(bank: Any, samples: np.ndarray, classifier: ActionClassifier
         model = bank.select(A)[0]
     t0 = time.perf_counter()
     # Offline there is no lag limit, so replay always uses the measured better method, avhmm+.
-    from nsa.synth import plus_options
+    from nsa.hmm.synth import plus_options
 
     markers = bank.synthesizer(model, plus_options()).synthesize(A)
     info = {**choice.to_dict(), "model": model, "frames": len(A),

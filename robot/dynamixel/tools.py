@@ -172,4 +172,4 @@ def format_result(action: str, res: dict[str, Any]) -> str:
         if res["eeprom_written"]:
             lines.append("  EEPROM: limits, Return Delay Time and Operating Mode written")
         return "\n".join(lines)
-    return f"served {res['port']}: {res['packets']}"  # simulate (robot.testing.pty.serve)
+    return f"served {res['port']}: {res['packets']}"  # simulate (robot.simulated.pty.serve)

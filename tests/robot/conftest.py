@@ -38,8 +38,8 @@ class SimRig:
     """The real SDK on a simulated chain in this process, on the chain's virtual clock."""
 
     def __init__(self, rig: RigConfig, **chain_kw):
-        from robot.testing.chain import SimChain
-        from robot.testing.fakeport import FakePortHandler
+        from robot.simulated.chain import SimChain
+        from robot.simulated.fakeport import FakePortHandler
 
         self.rig = rig
         self.chain = SimChain.from_rig(rig, **chain_kw)

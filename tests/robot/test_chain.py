@@ -9,11 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robot.dynamixel.tables import MODELS, Reg
-from robot.testing.chain import SimChain
-from robot.testing.fakeport import FakePortHandler
-from robot.testing.protocol import (PacketParser, build_packet, build_status, crc16, stuff, unstuff, WRITE,
+from robot.simulated.chain import SimChain
+from robot.simulated.fakeport import FakePortHandler
+from robot.simulated.protocol import (PacketParser, build_packet, build_status, crc16, stuff, unstuff, WRITE,
                                     ERR_ACCESS)
-from robot.testing.servo import SimServo
+from robot.simulated.servo import SimServo
 
 PH = PacketHandler(2.0)
 

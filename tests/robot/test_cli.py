@@ -14,8 +14,8 @@ from nsa.paths import DEFAULT_RIG
 from robot.config import load_rig
 from robot.dynamixel.calibration import load_calibration
 from robot.dynamixel.tables import Reg
-from robot.testing.chain import SimChain
-from robot.testing.pty import PtyChain
+from robot.simulated.chain import SimChain
+from robot.simulated.pty import PtyChain
 
 
 def nsa(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:

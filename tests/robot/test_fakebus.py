@@ -12,8 +12,8 @@ from robot.dynamixel.bus import Bus
 from robot.dynamixel.tables import Reg
 from robot.errors import CommError, ServoFaultError
 from robot.safety import SafetyGate
-from robot.testing.chain import SimChain
-from robot.testing.fakebus import FakeBus
+from robot.simulated.chain import SimChain
+from robot.simulated.fakebus import FakeBus
 
 
 def _frames(rig, k):

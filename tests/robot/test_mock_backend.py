@@ -6,7 +6,7 @@ import pytest
 
 from robot.backend import Backend, HARDWARE_ERROR_FLAGS
 from robot.errors import CommError, UnknownServoError
-from robot.testing import MockBackend
+from robot.simulated import MockBackend
 
 
 def test_mock_is_a_backend_and_records_every_write(rig, clock) -> None:

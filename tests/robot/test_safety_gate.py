@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from robot.config import load_rig
 from robot.errors import SafetyError, UnknownServoError
 from robot.safety import SafetyGate, constraint_matrix
-from robot.testing import MockBackend
+from robot.simulated import MockBackend
 
 RIG = load_rig()
 NAMES = RIG.servo_names

@@ -12,9 +12,9 @@ from dynamixel_sdk import COMM_PORT_BUSY, COMM_SUCCESS, GroupSyncRead, PacketHan
 from robot.dynamixel.bus import DynamixelBus
 from robot.dynamixel.tables import MODELS, Reg
 from robot.errors import CommError
-from robot.testing.chain import SimChain
-from robot.testing.fakeport import FakePortHandler
-from robot.testing.servo import SimServo
+from robot.simulated.chain import SimChain
+from robot.simulated.fakeport import FakePortHandler
+from robot.simulated.servo import SimServo
 
 PH = PacketHandler(2.0)
 

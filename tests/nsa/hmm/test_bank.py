@@ -10,10 +10,10 @@ import pytest
 
 from nsa.dataset import Dataset
 from nsa.errors import InputError, ModelFileError
-from nsa.evaluate import rms_mm
+from nsa.research.evaluate import rms_mm
 from nsa.hmm.bank import Bank
 from nsa.hmm.takes import prepare_takes
-from nsa.synth import PAPER, FixedLagSynthesizer, plus_options
+from nsa.hmm.synth import PAPER, FixedLagSynthesizer, plus_options
 
 
 @pytest.fixture(scope="session")

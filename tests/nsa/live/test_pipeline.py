@@ -25,7 +25,7 @@ def stream(rng, corpus_clips):
 
 def _session(tiny_bank, tiny_retarget, rig, **cfg):
     from robot.safety import SafetyGate
-    from robot.testing import MockBackend
+    from robot.simulated import MockBackend
 
     clock = FrameClock(FPS)
     mock = MockBackend(rig, clock=clock)
@@ -185,7 +185,7 @@ def test_paced_run_selects_on_the_worker_without_stalling(tiny_bank, tiny_retarg
     """Real time (file source paced like a microphone, real clocks): the event is animated,
     selection ran on the worker thread, the ring never overflowed."""
     from robot.safety import SafetyGate
-    from robot.testing import MockBackend
+    from robot.simulated import MockBackend
 
     rng = np.random.default_rng(3)
     x = corpus_clips["laugh"][: int(2.0 * SR)]
@@ -220,7 +220,7 @@ class _StalledSource(ArraySource):
 
 def test_a_stalled_stream_eases_to_neutral_then_stops_safely(tiny_bank, tiny_retarget, rig, stream) -> None:
     from robot.safety import SafetyGate
-    from robot.testing import MockBackend
+    from robot.simulated import MockBackend
 
     sig, _ = stream
     mock = MockBackend(rig)

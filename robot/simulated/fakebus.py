@@ -10,8 +10,8 @@ from collections.abc import Iterable, Mapping
 from robot.dynamixel.bus import BusStats, RegisterBlock, SyncResult, from_bytes, to_bytes, who
 from robot.dynamixel.tables import MODEL_BY_NUMBER, ModelSpec, Reg
 from robot.errors import CommError, ServoFaultError
-from robot.testing.chain import SimChain
-from robot.testing.protocol import ERR_ALERT
+from robot.simulated.chain import SimChain
+from robot.simulated.protocol import ERR_ALERT
 
 
 class FakeBus:

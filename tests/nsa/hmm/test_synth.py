@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from nsa.errors import InputError
-from nsa.synth import (FixedLagSynthesizer, SynthOptions, Synthesizer, smooth_path, take_neighbours,
+from nsa.hmm.synth import (FixedLagSynthesizer, SynthOptions, Synthesizer, smooth_path, take_neighbours,
                        window_frames)
 
 PLUS = SynthOptions(context=3, metric="zscore", scope="all", soft=2.0, smooth=2, beam=40)

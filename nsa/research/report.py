@@ -1,4 +1,4 @@
-"""Markdown and JSON renderings of ``nsa.evaluate.evaluate`` results, shaped like the paper's tables."""
+"""Markdown and JSON renderings of ``nsa.research.evaluate.evaluate`` results, shaped like the paper's tables."""
 
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def write_results(res: dict[str, Any], json_path: str | Path | None = None,
 
 def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
                      md_path: str | Path | None = None, command: str | None = None) -> None:
-    """The real-audio check (``nsa.evaluate.evaluate_real_audio``) as JSON and Markdown."""
+    """The real-audio check (``nsa.research.evaluate.evaluate_real_audio``) as JSON and Markdown."""
     if json_path:
         # Per-clip rows stay out: they name the recordings, which must not travel with the project.
         summary = {k: v for k, v in res.items() if k != "rows"}
@@ -150,7 +150,7 @@ def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
 
 def write_select_plus(rows: list[dict[str, Any]], data: str, json_path: str | Path | None = None,
                       md_path: str | Path | None = None, command: str | None = None) -> None:
-    """The avhmm+ selection table (``nsa.evaluate.select_plus``) as JSON and Markdown."""
+    """The avhmm+ selection table (``nsa.research.evaluate.select_plus``) as JSON and Markdown."""
     if json_path:
         write_text(json_path, json.dumps({"data": str(data), "rows": rows, "command": command},
                                          indent=1, default=float))

@@ -35,7 +35,7 @@ def _limits(rig):
 def test_every_nonverbal_clip_replays_to_the_end_within_limits(shared_data, small_action_bank, tiny_retarget,
                                                                rig, tmp_path) -> None:
     from robot.safety import SafetyGate
-    from robot.testing import MockBackend
+    from robot.simulated import MockBackend
 
     lo, hi, vmax = _limits(rig)
     clips = scan_folder(shared_data / "nonverbal")
@@ -83,8 +83,8 @@ def test_replay_bad_input_is_one_line(tmp_path, tiny_bank_dir) -> None:
 
 def test_replay_on_dynamixel_through_the_real_sdk_on_a_pty(tiny_bank_dir, short_clip, rig, tmp_path) -> None:
     from robot.dynamixel.tables import Reg
-    from robot.testing.chain import SimChain
-    from robot.testing.pty import PtyChain
+    from robot.simulated.chain import SimChain
+    from robot.simulated.pty import PtyChain
 
     chain = SimChain.from_rig(rig)
     jaw = rig.servo("jaw").id
@@ -112,8 +112,8 @@ def test_a_killed_replay_leaves_the_servos_torque_off(signame, tiny_bank_dir, sh
 
     import soundfile as sf
 
-    from robot.testing.chain import SimChain
-    from robot.testing.pty import PtyChain
+    from robot.simulated.chain import SimChain
+    from robot.simulated.pty import PtyChain
 
     x, sr = sf.read(short_clip, dtype="float32")
     long_clip = save_audio(tmp_path / "long.wav", np.tile(x, 6), sr)

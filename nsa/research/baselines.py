@@ -4,7 +4,7 @@ Each maps audio features ``A (T, D)`` to PCA parameters ``V (T, d)``: ``fit(V_li
 returns self, ``predict(A)`` gives V. The mean face ignores the audio; kNN (Gutierrez-Osuna style
 lookup) and ridge regression see an MFCC context window of ±``window`` frames, standardised with
 the training statistics. State means (the paper's named inferior) lives with the synthesiser:
-``nsa.synth.Synthesizer.state_means``.
+``nsa.hmm.synth.Synthesizer.state_means``.
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ from typing import Any
 
 from robot.config import RigConfig
 from robot.errors import CommError
-from robot.testing.chain import SimChain
+from robot.simulated.chain import SimChain
 
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000,
                                                   576000, 921600, 1000000, 1152000, 1500000, 2000000, 2500000,

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from nsa.evaluate import METHODS, cell_stats, evaluate_real_audio, rms_mm, velocity_error
+from nsa.research.evaluate import METHODS, cell_stats, evaluate_real_audio, rms_mm, velocity_error
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections import deque
 
 from robot.dynamixel.port import NsaPortHandler
-from robot.testing.chain import SimChain
+from robot.simulated.chain import SimChain
 
 
 class FakeSerial:

@@ -7,7 +7,7 @@ import math
 
 from robot.backend import HARDWARE_ERROR_FLAGS
 from robot.dynamixel.tables import EEPROM_END, READ_ONLY, ModelSpec, Reg
-from robot.testing.protocol import ERR_ACCESS, ERR_ALERT, ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_RESULT_FAIL
+from robot.simulated.protocol import ERR_ACCESS, ERR_ALERT, ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_RESULT_FAIL
 
 TABLE_SIZE = 147
 FIRMWARE = 52

@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from nsa.baselines import KnnRegressor, MeanFace, RidgeRegressor
+from nsa.research.baselines import KnnRegressor, MeanFace, RidgeRegressor
 from nsa.errors import InputError
 from nsa.hmm.bank import Bank, fit_models, fit_preprocessor, hmm_params
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
-from nsa.synth import (PAPER, SynthOptions, Synthesizer, far_fraction, load_model_config,
+from nsa.hmm.synth import (PAPER, SynthOptions, Synthesizer, far_fraction, load_model_config,
                        plus_options)
 
 log = logging.getLogger(__name__)
@@ -361,7 +361,7 @@ def run_eval(data: str | None = None, protocol: str = "paper", json_path: str | 
     import sys
 
     from nsa.dataset import Dataset
-    from nsa.report import write_results
+    from nsa.research.report import write_results
 
     if data is None:
         from nsa.corpus import default_corpus
@@ -510,7 +510,7 @@ def run_real_audio(folder: str, model: str | None = None, json_path: str | None 
                    md_path: str | None = None, command: str | None = None) -> dict[str, Any]:
     """``nsa eval --real-audio DIR``: ``evaluate_real_audio`` with a bank (default: the default bank)."""
     from nsa.hmm.bank import default_bank
-    from nsa.report import write_real_audio
+    from nsa.research.report import write_real_audio
 
     bank = Bank.load(model) if model else default_bank()
     res = evaluate_real_audio(bank, folder)
@@ -525,7 +525,7 @@ def run_select_plus(data: str, json_path: str | None = None, md_path: str | None
     import sys
 
     from nsa.dataset import Dataset
-    from nsa.report import write_select_plus
+    from nsa.research.report import write_select_plus
 
     rows = select_plus(Dataset.load(data), PLUS_CANDIDATES, n_jobs=n_jobs,
                        progress=lambda msg: print(f"[eval] {msg}", file=sys.stderr, flush=True))

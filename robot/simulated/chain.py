@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from robot.config import RigConfig
 from robot.dynamixel.tables import BAUD_RATES, model_spec
 from robot.dynamixel.units import ServoUnits
-from robot.testing.protocol import (BROADCAST_ID, ERR_CRC, ERR_DATA_LENGTH, ERR_INSTRUCTION, PING, READ, REBOOT,
+from robot.simulated.protocol import (BROADCAST_ID, ERR_CRC, ERR_DATA_LENGTH, ERR_INSTRUCTION, PING, READ, REBOOT,
                                     SYNC_READ, SYNC_WRITE, WRITE, Packet, PacketParser, build_status)
-from robot.testing.servo import SimServo
+from robot.simulated.servo import SimServo
 
 BAUD_REG = {v: k for k, v in BAUD_RATES.items()}
 PHYSICS_STEP_S = 0.001
