@@ -11,6 +11,7 @@ and ``mapping`` (a config/mappings name or a path) are only needed for files tha
 
 from __future__ import annotations
 
+import collections
 import csv
 import difflib
 import io
@@ -105,6 +106,20 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps))
 
 
+def derived_take_ids(rows: Sequence[dict[str, str | None]]) -> list[str]:
+    """The take id of each manifest row that gives none: the motion file's stem, or, where
+    stems repeat (``P01/laugh_1.c3d``, ``P02/laugh_1.c3d``), the motion path relative to the
+    folders all motion files share, without suffix, its parts joined by ``_`` (``P01_laugh_1``)."""
+    motions = [Path((r.get("motion") or "").strip()) for r in rows]
+    stems = [m.stem for m in motions]
+    counts = collections.Counter(s for s, r in zip(stems, rows) if not (r.get("take_id") or "").strip())
+    common = 0
+    parts = [m.with_suffix("").parts for m in motions]
+    while all(len(p) > common + 1 for p in parts) and len({p[common] for p in parts}) == 1:
+        common += 1
+    return [s if counts[s] == 1 else "_".join(p[common:]) for s, p in zip(stems, parts)]
+
+
 class Dataset:
     """The takes of a data set folder. ``Dataset.load(folder)``; ``.takes``; ``.load_take(rec)``."""
 
@@ -128,12 +143,13 @@ class Dataset:
         if absent:
             raise InputError(f"missing column(s) {absent}; expected {', '.join(COLUMNS)}", path=manifest)
         takes, seen = [], set()
+        derived = derived_take_ids(rows)
         for i, r in enumerate(rows, 2):
             get = lambda k: (r.get(k) or "").strip()  # noqa: E731
             for k in REQUIRED:
                 if not get(k):
                     raise InputError(f"line {i}: empty {k}", path=manifest, field=k)
-            tid = get("take_id") or Path(get("motion")).stem
+            tid = get("take_id") or derived[i - 2]
             if tid in seen:
                 raise InputError(f"line {i}: duplicate take_id {tid!r}", path=manifest, field="take_id")
             seen.add(tid)

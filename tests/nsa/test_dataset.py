@@ -96,3 +96,23 @@ def test_markers_must_be_complete(tmp_path, small_dataset) -> None:
     write_motion(tmp_path / "d" / "m.c3d", Motion(MARKER_NAMES[:29], m.points[:, :29], m.fps))
     with pytest.raises(InputError, match="no mapping|missing"):
         load_take(ds.takes[0])
+
+
+def test_take_ids_from_relative_paths(tmp_path) -> None:
+    """A layout of per-performer folders with repeated file names gets unique ids from the paths;
+    unique stems and explicit ids keep their old ids; a real clash is still an error."""
+    rows = ["performer,action,audio,motion",
+            "P01,laugh,P01/laugh_1.wav,mocap/P01/laugh_1.c3d",
+            "P02,laugh,P02/laugh_1.wav,mocap/P02/laugh_1.c3d",
+            "P02,cry,P02/cry_1.wav,mocap/P02/cry_1.c3d"]
+    (tmp_path / "manifest.csv").write_text("\n".join(rows) + "\n")
+    ds = Dataset.load(tmp_path)
+    assert [t.take_id for t in ds.takes] == ["P01_laugh_1", "P02_laugh_1", "cry_1"]
+    (tmp_path / "manifest.csv").write_text(
+        "take_id,performer,action,audio,motion\nA,P01,laugh,a.wav,x/t.c3d\n,P02,laugh,b.wav,y/t.c3d\n"
+        ",P02,cry,c.wav,y/u.c3d\n")
+    assert [t.take_id for t in Dataset.load(tmp_path).takes] == ["A", "t", "u"]
+    (tmp_path / "manifest.csv").write_text(
+        "take_id,performer,action,audio,motion\nt,P01,laugh,a.wav,x/q.c3d\n,P02,laugh,b.wav,y/t.c3d\n")
+    with pytest.raises(InputError, match="line 3: duplicate take_id 't'"):
+        Dataset.load(tmp_path)
