@@ -1,0 +1,1 @@
+"""Motion the head can perform: joint-space trajectory planning within the servos' caps."""
