@@ -29,3 +29,16 @@ class ModelFileError(InputError):
 
 class DependencyError(NsaError, ImportError):
     """An optional system library or package is missing; the message says what to install."""
+
+
+class OutputError(NsaError, FileExistsError):
+    """An output path nsa refuses to write: it would replace a file or folder without ``--force``,
+    or destroy a file nsa did not write, or it cannot be written at all. Names the path."""
+
+    def __init__(self, message: str, *, path: str | Path | None = None):
+        self.path = None if path is None else str(path)
+        super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+class UsageError(NsaError):
+    """Options that contradict each other or the command: the CLI exits 2, like argparse."""
