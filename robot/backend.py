@@ -72,6 +72,24 @@ def fault_kinds(hardware_error: int) -> list[str]:
     return kinds
 
 
+@dataclass(frozen=True)
+class TorqueReport:
+    """Which servos confirmed a torque-off (a backend that talks to servos fills it in)."""
+    total: int
+    confirmed: tuple[str, ...]
+    unconfirmed: tuple[str, ...] = ()
+    watchdog_ms: int | None = None  # the servos' bus watchdog, the backstop for the unconfirmed
+
+    def line(self) -> str:
+        """The final line of every safe stop: ``torque off: 18/18 servos confirmed``."""
+        text = f"torque off: {len(self.confirmed)}/{self.total} servos confirmed"
+        if self.unconfirmed:
+            text += f"; not confirmed: {', '.join(self.unconfirmed)}"
+            if self.watchdog_ms:
+                text += f" (their bus watchdog stops them within {self.watchdog_ms} ms; power them off)"
+        return text
+
+
 class SafeExit:
     """The context-manager half of a hardware-like Backend: connect on entry; on exit, normal or
     by any exception, torque off when that is the rig's safe state, then close. A backend using it

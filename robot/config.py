@@ -49,10 +49,12 @@ class BusConfig:
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    watchdog_ms: float = 250.0
+    watchdog_ms: float = 250.0       # the gate's: no new target for this long -> fault_policy.watchdog
     safe_state: str = "torque_off"
     fault_policy: dict[str, str] = field(default_factory=dict)
     max_temperature_c: float = 70.0
+    bus_watchdog_ms: float = 100.0   # the servos' own (Bus Watchdog): no packet for this long -> they stop
+    continue_without: tuple[str, ...] = ()  # servos whose loss the show survives (degraded)
 
 
 @dataclass(frozen=True)
@@ -134,7 +136,8 @@ def parse_rig(data: dict[str, Any], source: str = "rig config") -> RigConfig:
     bus_t = data.get("bus", {})
     bus = BusConfig(**{k: v for k, v in bus_t.items() if k in BusConfig.__dataclass_fields__})
     saf_t = data.get("safety", {})
-    safety = SafetyConfig(**{k: v for k, v in saf_t.items() if k in SafetyConfig.__dataclass_fields__})
+    safety = SafetyConfig(**{k: tuple(v) if k == "continue_without" else v for k, v in saf_t.items()
+                             if k in SafetyConfig.__dataclass_fields__})
     for kind, action in list(safety.fault_policy.items()) + [("safe_state", safety.safe_state)]:
         if action not in FAULT_ACTIONS:
             raise RigConfigError(f"{source}: safety.{kind}: expected one of {FAULT_ACTIONS}, got {action!r}")

@@ -19,23 +19,26 @@ class UnknownServoError(RobotError, KeyError):
 
 
 class _AtServo:
-    """Keyword attributes shared by the wire errors, so the gate can apply its fault policy."""
+    """Keyword attributes shared by the wire errors, so the gate can apply its fault policy.
+    ``servo`` None: the whole bus. ``cause`` (CommError): timeout (no reply), corrupt (replies
+    garbled: bad CRC or cut short), port (the serial port failed), bus (no servo answers)."""
 
     def __init__(self, message: str, *, servo: str | None = None, servo_id: int | None = None,
-                 register: str | None = None, kind: str | None = None):
+                 register: str | None = None, kind: str | None = None, cause: str | None = None):
         super().__init__(message)
         self.servo = servo
         self.servo_id = servo_id
         self.register = register
         self.kind = kind
+        self.cause = cause
 
 
 class CommError(_AtServo, RobotError, ConnectionError):
     """No reply or a garbled reply on the bus. Names the servo id, the register and the tries."""
 
-    def __init__(self, message: str, **kw: object):
-        kw.setdefault("kind", "comm")
-        super().__init__(message, **kw)  # type: ignore[arg-type]
+    def __init__(self, message: str, *, servo: str | None = None, servo_id: int | None = None,
+                 register: str | None = None, kind: str = "comm", cause: str | None = None):
+        super().__init__(message, servo=servo, servo_id=servo_id, register=register, kind=kind, cause=cause)
 
 
 class ServoFaultError(_AtServo, RobotError, RuntimeError):

@@ -247,6 +247,7 @@ class SafetyGate:
         self.stats = SafetyStats(self.names)
         self.mode = "idle"          # idle | running | watchdog | fault | closed
         self.fault: FaultEvent | None = None
+        self.degraded: set[str] = set()  # servos lost that safety.continue_without lets the show go on without
         self.torque_on = False
         self._goal = self.neutral.copy()
         self._last: np.ndarray | None = None
@@ -348,7 +349,7 @@ class SafetyGate:
             self.backend.disable_torque()
             self.torque_on = False
         except Exception as e:  # noqa: BLE001 - the bus may be gone; say so, keep closing
-            log.error("could not disable torque: %s (power the servos off by hand)", e)
+            log.error("could not disable torque: %s", e)
 
     def _seed_from_state(self) -> None:
         states = self._read_checked()
@@ -388,13 +389,27 @@ class SafetyGate:
             return self._step(self.neutral, now) if self.fault and self.fault.action == "neutral" else {}
         return self._step(self._goal, now)
 
+    def send_array(self, q: ArrayLike) -> np.ndarray:
+        """``send`` in servo order: ``q`` (n,) rad in ``servo_names`` order; returns what was
+        written in that order, NaN everywhere when a latched fault sends nothing."""
+        goal = np.asarray(q, dtype=float)
+        if goal.shape != (len(self.names),):
+            raise SafetyError(f"send_array: expected {len(self.names)} angles in servo order "
+                              f"({', '.join(self.names)}), got shape {goal.shape}")
+        sent = self.send(dict(zip(self.names, goal.tolist())))
+        return np.array([sent.get(n, np.nan) for n in self.names])
+
     def tick(self) -> dict[str, float]:
         """Run the watchdog: no new target for ``safety.watchdog_ms`` -> the watchdog's policy
-        (neutral: ease toward neutral one frame per tick under the same caps). Returns what was
-        sent this tick, ``{}`` if nothing."""
+        (neutral: ease toward neutral one frame per tick under the same caps). While targets
+        pause for two frames or more, the last goal is sent again, so the servos' bus watchdog
+        stays fed while the gate holds. Returns what was sent this tick, ``{}`` if nothing."""
         if self.mode not in ("running", "watchdog", "fault"):
             return {}
         now = self.clock()
+        if self.mode == "running" and self._t_send is not None and now - self._t_send >= 2 * self.dt and \
+                (self._t_target is None or (now - self._t_target) * 1000.0 <= self.rig.safety.watchdog_ms):
+            return self._step(self._goal, now)
         if self.mode == "running" and self._t_target is not None and \
                 (now - self._t_target) * 1000.0 > self.rig.safety.watchdog_ms:
             action = self.rig.safety.fault_policy.get("watchdog", "neutral")
@@ -470,6 +485,9 @@ class SafetyGate:
         except RobotError as e:
             self._fault_from(e)
             return None
+        for name in sorted(self.degraded & set(states)):
+            if self.mode == "running":
+                self._rejoin(name, states[name])
         tmax = self.rig.safety.max_temperature_c
         for name in self.names:
             st = states.get(name)
@@ -493,7 +511,29 @@ class SafetyGate:
         kind = getattr(e, "kind", None) or "comm"
         self._fault(kind, getattr(e, "servo", None), str(e), write_failed=write_failed)
 
+    def _rejoin(self, name: str, state: ServoState) -> None:
+        """A lost servo answers again: torque on where it is, and it follows the show again from
+        there under the same caps."""
+        i = self.names.index(name)
+        try:
+            self.backend.enable_torque([name])
+        except RobotError as e:
+            log.warning("%s answers again but cannot take torque: %s", self._who(name), e)
+            return
+        self.degraded.discard(name)
+        self._last[i] = min(max(state.position, self.lo[i]), self.hi[i])  # type: ignore[index]
+        self._vel[i] = 0.0
+        log.warning("%s answers again: torque on, it rejoins the show from where it is", self._who(name))
+
     def _fault(self, kind: str, servo: str | None, message: str, *, write_failed: bool = False) -> None:
+        if kind == "comm" and servo is not None and servo in self.rig.safety.continue_without:
+            if servo not in self.degraded:  # its loss leaves the others playing (degraded)
+                self.degraded.add(servo)
+                event = FaultEvent(self.clock(), kind, servo, "continue",
+                                   f"{message} -> the others go on without it (safety.continue_without)")
+                self.stats.faults.append(event)
+                log.warning("%s fault: %s", kind, event.message)
+            return
         action = self.rig.safety.fault_policy.get(kind, "torque_off")
         if self.mode == "fault" and self.fault is not None:
             # Latched already: only a stricter action changes anything, and a neutral ease that

@@ -6,6 +6,17 @@ block: input voltage and temperature). ``read_state`` returns the latest values 
 one read period old) and leaves out servos that have gone from the bus. Hardware errors show in
 ``ServoState.hardware_error`` (seen through the alert bit of any status packet); the safety gate
 acts on them.
+
+Faults at the wire never stall the frame: a servo whose reply does not come (or comes garbled) is
+taken out of the group reads at once and probed with one PING per frame, only when the frame has
+time left; after ``SUSPECT_PROBES`` failed probes it is declared gone (a CommError from the next
+``read_state``, saying timeout or garbled replies), and looked for again every ``REPROBE_S``. A
+group read that no servo answers is a bus-wide failure, reported as such.
+
+Bus Watchdog (X series, address 98): armed at connect on every servo (``safety.bus_watchdog_ms``),
+fed by the goal stream, cleared on a clean stop. If the host is silent longer (it stalled), the
+next frame finds the servos that stopped, clears their watchdog, sets their goal to where they
+stopped and re-arms it: the e-Manual's rule is that goals are refused until it is cleared.
 """
 
 from __future__ import annotations
@@ -16,16 +27,16 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
-from robot.backend import SafeExit, ServoState
+from robot.backend import SafeExit, ServoState, TorqueReport
 from robot.config import RigConfig
 from robot.dynamixel.budget import bus_budget
-from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus
+from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus, SyncResult
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
 from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
 from robot.dynamixel.sdk import PortHandler
-from robot.dynamixel.tables import (BAUD_RATES, EEPROM_END, OPERATING_MODES, ModelSpec, Reg, model_name,
-                                    model_spec)
+from robot.dynamixel.tables import (BAUD_RATES, BUS_WATCHDOG_FIRED, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS,
+                                    EEPROM_END, OPERATING_MODES, ModelSpec, Reg, model_name, model_spec)
 from robot.dynamixel.units import ServoUnits, signed
 from robot.errors import CommError, RigConfigError, RobotError, ServoFaultError, UnknownServoError
 
@@ -33,6 +44,15 @@ log = logging.getLogger(__name__)
 
 LIMIT_MARGIN_RAD = math.radians(2.0)  # EEPROM limits sit this far outside the rig's (a backstop)
 PROFILE_HEADROOM = 1.25               # Profile Velocity above the gate's cap: bounds a runaway only
+SUSPECT_PROBES = 2                    # failed single PINGs (one per frame) before a servo is declared gone
+REPROBE_S = 1.0                       # how often a servo that has gone is looked for again
+BUS_DOWN_READS = 2                    # consecutive group reads with no servo answering: the bus is down
+PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with time for its PING
+
+
+def bus_watchdog_units(ms: float) -> int:
+    """Bus Watchdog register value for ``ms`` (rounded up to its 20 ms unit, at least 1)."""
+    return min(BUS_WATCHDOG_MAX, max(1, math.ceil(ms / BUS_WATCHDOG_UNIT_MS - 1e-9)))
 
 
 class DynamixelBackend(SafeExit):
@@ -79,11 +99,20 @@ class DynamixelBackend(SafeExit):
         self.advice: list[Advice] = []
         self.absent: set[str] = set()
         self.connected = False
-        self.bus: DynamixelBus | None = None
+        self.bus: Bus | None = None
         self._state: dict[str, ServoState] = {}
         self._due = {"position": -math.inf, "temperature": -math.inf}
         self._hw: dict[str, int] = {n: 0 for n in rig.servo_names}
         self._temp: dict[str, tuple[float, float]] = {}
+        self.watchdog_units = bus_watchdog_units(rig.safety.bus_watchdog_ms)
+        self.watchdog_recoveries: list[dict[str, object]] = []
+        self.torque_report: TorqueReport | None = None
+        self._t_fed: float | None = None
+        self._suspects: dict[int, list[str]] = {}  # id -> causes of its failed probes so far
+        self._next_probe: dict[int, float] = {}    # absent id -> when to look for it again
+        self._bus_down = 0
+        self._probe_wait = 0
+        self._pending: list[CommError] = []        # faults found while writing, raised by read_state
 
     def _load_calibration(self, calibration: Calibration | str | Path | None) -> Calibration | None:
         if isinstance(calibration, Calibration):
@@ -275,17 +304,31 @@ class DynamixelBackend(SafeExit):
         assert bus is not None
         ids = [self.ids[n] for n in self.servo_names]
         for n in self.servo_names:
-            s, spec = self.rig.servo(n), self.specs[n]
-            bus.write(self.ids[n], Reg.PROFILE_VELOCITY,
-                      max(1, int(math.ceil(s.max_speed * PROFILE_HEADROOM / spec.velocity_unit))))
+            self._prepare_servo(self.ids[n])
         self._writer = bus.sync_writer(Reg.GOAL_POSITION, ids)
         self._fast = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, ids)
         self._slow = bus.sync_reader(Reg.PRESENT_INPUT_VOLTAGE, Reg.PRESENT_TEMPERATURE, ids)
+        self._wd = bus.sync_reader(Reg.BUS_WATCHDOG, Reg.BUS_WATCHDOG, ids)
         now = self.clock()
         self._read_slow(now)
         self._read_fast(now)
         # the group write starts from where the servos are, so a partial first frame moves nothing
         self._writer.write({self.ids[n]: self.units[n].to_ticks(st.position) for n, st in self._state.items()})
+        self._t_fed = self.clock()
+
+    def _prepare_servo(self, sid: int) -> None:
+        """Profile Velocity (a hardware speed backstop) and the Bus Watchdog: a watchdog that fired
+        in an earlier run (it ended without a clean stop) is cleared first, then armed."""
+        bus = self.bus
+        assert bus is not None
+        n = self.names_by_id[sid]
+        s, spec = self.rig.servo(n), self.specs[n]
+        bus.write(sid, Reg.PROFILE_VELOCITY, max(1, int(math.ceil(s.max_speed * PROFILE_HEADROOM / spec.velocity_unit))))
+        if bus.read(sid, Reg.BUS_WATCHDOG) == BUS_WATCHDOG_FIRED:
+            log.info("%s: its bus watchdog had fired (the last run did not end with a clean stop); cleared",
+                     self.who(n))
+        bus.write(sid, Reg.BUS_WATCHDOG, 0)
+        bus.write(sid, Reg.BUS_WATCHDOG, self.watchdog_units)
 
     # -- state reads --
     def _poll(self) -> None:
@@ -317,7 +360,7 @@ class DynamixelBackend(SafeExit):
             cur = u.current_to_a(signed(self._fast.field(res, sid, Reg.PRESENT_CURRENT), 2))
             temp = self._temp.get(n, (math.nan, math.nan))[1]
             self._state[n] = ServoState(pos, vel, cur, temp, self._hw[n])
-        self._missing(res.missing, Reg.PRESENT_POSITION)
+        self._missing(res, self._fast.ids, Reg.PRESENT_POSITION)
 
     def _read_slow(self, now: float) -> None:
         self._schedule("temperature", now)
@@ -331,36 +374,174 @@ class DynamixelBackend(SafeExit):
             if n in self._state:
                 old = self._state[n]
                 self._state[n] = ServoState(old.position, old.velocity, old.current, temp, self._hw[n])
-        self._missing(res.missing, Reg.PRESENT_TEMPERATURE)
+        self._missing(res, self._slow.ids, Reg.PRESENT_TEMPERATURE)
 
     def _alerts(self, errors: Mapping[int, int]) -> None:
         assert self.bus is not None
         for sid, err in errors.items():
             if err & ALERT_BIT:
                 n = self.names_by_id[sid]
+                self.bus.stats.alerts[sid] += 1
                 self._hw[n] = self.bus.hardware_error(sid)
                 if n in self._state:
                     old = self._state[n]
                     self._state[n] = ServoState(old.position, old.velocity, old.current, old.temperature, self._hw[n])
 
-    def _missing(self, ids: list[int], reg: Reg) -> None:
-        """A reply did not come: one PING tells a dropped packet from a servo that has gone."""
-        assert self.bus is not None
-        for sid in ids:
+    def _missing(self, res: SyncResult, asked: list[int], reg: Reg) -> None:
+        """Replies that did not come (or came garbled). None of the asked answered: the bus is
+        down (after ``BUS_DOWN_READS`` such reads). Else each is isolated at once (out of the group
+        reads) and probed later, off the hot path, by :meth:`_probe`."""
+        if not res.missing:
+            self._bus_down = 0
+            return
+        if len(res.missing) == len(asked) > 1:
+            self._bus_down += 1
+            if self._bus_down == BUS_DOWN_READS:
+                garbled = len(res.corrupt) == len(asked)
+                why = ("every reply came garbled (bad CRC): noise or a bad ground on the bus, a wrong baud rate "
+                       "or two devices answering" if garbled else
+                       "no servo answers: the adapter, the servos' power supply or the cable at the first "
+                       "servo; or the baud rate")
+                self._pending.append(CommError(f"bus-wide failure on {self.port_name}: SYNC_READ of {reg.value} "
+                                               f"got no usable reply from any of {len(asked)} servos "
+                                               f"{BUS_DOWN_READS} times running: {why}",
+                                               register=reg.value, cause="corrupt" if garbled else "bus"))
+            return
+        self._bus_down = 0
+        for sid in res.missing:
+            self._isolate(sid)
+            log.debug("%s: no usable reply to SYNC_READ of %s (%s); isolated, will probe it",
+                      self.who(self.names_by_id[sid]), reg.value,
+                      "garbled" if sid in res.corrupt else "timeout")
+            self._suspects.setdefault(sid, [])
+
+    def _isolate(self, sid: int) -> None:
+        for reader in (self._fast, self._slow, self._wd):
+            reader.remove(sid)
+        self._state.pop(self.names_by_id[sid], None)
+
+    def _rejoin(self, sid: int) -> None:
+        for reader in (self._fast, self._slow, self._wd):
+            reader.add(sid)
+
+    def _probe(self, frame_start: float) -> None:
+        """At most one single PING per frame, only if the frame has time left for its timeout:
+        a suspect (recently silent) first, else a servo that has gone, every ``REPROBE_S``."""
+        if not self._suspects and not self._next_probe:
+            return
+        bus = self.bus
+        assert bus is not None
+        now = self.clock()
+        left = 1.0 / self.rig.frame_rate - (now - frame_start)
+        self._probe_wait += 1
+        # a suspect is probed within PROBE_WAIT_MAX frames even on a bus too slow for the frame
+        # rate (a 16 ms USB latency timer); an absent servo only in a frame with time to spare
+        if left < self._reply_timeout_s() and not (self._suspects and self._probe_wait >= PROBE_WAIT_MAX):
+            return
+        self._probe_wait = 0
+        if self._suspects:
+            sid = next(iter(self._suspects))
+        else:
+            due = [i for i, t in self._next_probe.items() if now >= t]
+            if not due:
+                return
+            sid = due[0]
+        n = self.names_by_id[sid]
+        try:
+            number = bus.ping(sid, retries=0)
+        except CommError as e:
+            if sid in self._next_probe:
+                self._next_probe[sid] = now + REPROBE_S
+                return
+            causes = self._suspects[sid]
+            causes.append(e.cause or "timeout")
+            if len(causes) >= SUSPECT_PROBES:
+                self._declare_gone(sid, causes)
+            return
+        if number != self.specs[n].model_number:
+            log.error("%s answers as model %d (%s), not %s: left out", self.who(n), number, model_name(number),
+                      self.specs[n].name)
+            return
+        if sid in self._suspects:
+            del self._suspects[sid]
+            log.debug("%s: one status packet lost (it answers PING)", self.who(n))
+            self._rejoin(sid)
+            return
+        self._come_back(sid)
+
+    def _reply_timeout_s(self) -> float:
+        """What a reply that does not come costs: the SDK's wait (2 latency timers + 2 ms + the
+        packet's wire time) and the drain after it (robot.dynamixel.bus)."""
+        latency = float(getattr(getattr(self.bus, "port", None), "latency_ms", 0.0))
+        return (2.0 * latency + 2.5 + max(2.0, 2.0 * latency)) / 1000.0
+
+    def _declare_gone(self, sid: int, causes: list[str]) -> None:
+        n = self.names_by_id[sid]
+        del self._suspects[sid]
+        self.absent.add(n)
+        self._next_probe[sid] = self.clock() + REPROBE_S
+        if all(c == "corrupt" for c in causes):
+            why = (f"its replies come garbled (bad CRC, {len(causes) + 1} in a row): noise on its data line, a "
+                   f"loose connector or a device at another baud")
+            cause = "corrupt"
+        else:
+            why = "no status packet to SYNC_READ nor to PING: it has gone from the bus (power, cable or id)"
+            cause = "timeout"
+        self._pending.append(CommError(f"{self.who(n)}: {why}. It is left out of the reads and looked for "
+                                       f"again every {REPROBE_S:g} s", servo=n, servo_id=sid,
+                                       register=Reg.PRESENT_POSITION.value, cause=cause))
+
+    def _come_back(self, sid: int) -> None:
+        """A servo that had gone answers again: set it up as at connect, torque off (it may have
+        been power-cycled), back into the reads; the gate decides whether it rejoins the show."""
+        n = self.names_by_id[sid]
+        try:
+            self.bus.write(sid, Reg.TORQUE_ENABLE, 0, raise_alert=False)  # type: ignore[union-attr]
+            self._prepare_servo(sid)
+        except RobotError as e:
+            log.warning("%s answers again but could not be set up: %s", self.who(n), e)
+            self._next_probe[sid] = self.clock() + REPROBE_S
+            return
+        del self._next_probe[sid]
+        self.absent.discard(n)
+        self._rejoin(sid)
+        log.warning("%s answers again: set up (torque off) and read again", self.who(n))
+
+    # -- the Bus Watchdog --
+    def _check_watchdog(self) -> None:
+        """The host has been silent for most of the watchdog time (it stalled): find the servos
+        whose watchdog fired (they stopped), clear it, set their goal to where they stopped and
+        re-arm it; goals would be refused until then. A few transfers for the whole bus (one
+        group read, two broadcast writes, one position read, one group write), so that the first
+        servo cleared is not starved again while the last is seen to."""
+        if self._t_fed is None:
+            return
+        silent = self.clock() - self._t_fed
+        if silent < 0.8 * self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 1000.0:
+            return
+        bus = self.bus
+        assert bus is not None
+        res = self._wd.read()
+        fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
+        if not fired:
+            return
+        spec = next(iter(self.specs.values()))
+        bus.broadcast_write(Reg.BUS_WATCHDOG, 0, spec)
+        self._read_fast(self.clock())
+        ticks = {}
+        for sid in fired:
             n = self.names_by_id[sid]
-            try:
-                self.bus.ping(sid)  # with retries: one late reply must not condemn a servo
-                log.debug("%s: one status packet lost (it answers PING)", self.who(n))
-                continue
-            except CommError:
-                pass
-            self.absent.add(n)
-            self._fast.remove(sid)
-            self._slow.remove(sid)
-            self._state.pop(n, None)
-            raise CommError(f"{self.who(n)}: no status packet to SYNC_READ of {reg.value}, nor to PING: it has gone "
-                            f"from the bus (power, cable or id). It is left out of the reads from now on; fix it "
-                            f"and reconnect", servo=n, servo_id=sid, register=reg.value)
+            if n in self._state:
+                lo, hi = self.tick_limits[n]
+                ticks[sid] = min(max(self.units[n].to_ticks(self._state[n].position), lo), hi)
+        self._writer.write(ticks)
+        bus.broadcast_write(Reg.BUS_WATCHDOG, self.watchdog_units, spec)
+        names = [self.names_by_id[i] for i in fired]
+        self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": silent * 1000.0, "servos": names})
+        log.warning("bus watchdog: %d servo(s) (%s) stopped after %.0f ms without a packet from this host "
+                    "(safety.bus_watchdog_ms %g): cleared, goal set to where each stopped, re-armed; "
+                    "playback goes on from there", len(names), ", ".join(names), silent * 1000.0,
+                    self.rig.safety.bus_watchdog_ms)
 
     # -- Backend --
     def _require(self) -> DynamixelBus:
@@ -391,46 +572,78 @@ class DynamixelBackend(SafeExit):
 
     def disable_torque(self, names: Iterable[str] | None = None) -> None:
         """Torque off. For all servos: one broadcast write (it reaches even a servo that no
-        longer answers reads), then each servo is asked to confirm; a CommError names those that
-        could not (they may still hold torque: power them off)."""
+        longer answers reads), then each servo is asked to confirm (a status packet with the
+        hardware-alert bit confirms too: an overheated servo that switched off has switched off).
+        ``torque_report`` says which confirmed; a CommError names those that could not (they may
+        still hold torque; their bus watchdog stops them within ``safety.bus_watchdog_ms``)."""
         bus = self._require()
         # Torque off is the last word: whatever transfer an interrupt cut short, the port is
         # freed first (reads and group reads outside the guarded calls can leave it "in use").
         bus.free_port()
         if names is not None:
             for n in self._names(names):
-                bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)
+                bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0, raise_alert=False)
             return
-        bus.broadcast_write(Reg.TORQUE_ENABLE, 0, next(iter(self.specs.values())))
-        unconfirmed = []
+        unconfirmed: list[str] = []
+        first: RobotError | None = None
+        try:
+            bus.broadcast_write(Reg.TORQUE_ENABLE, 0, next(iter(self.specs.values())))
+        except CommError as e:
+            first = e
         for n in self.servo_names:
+            if first is not None and first.cause == "port":
+                unconfirmed.append(n)  # the port is gone: nothing can be confirmed
+                continue
             try:
-                if bus.read(self.ids[n], Reg.TORQUE_ENABLE):
-                    bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0)
-            except RobotError:
+                if bus.read(self.ids[n], Reg.TORQUE_ENABLE, raise_alert=False, retries=1):
+                    bus.write(self.ids[n], Reg.TORQUE_ENABLE, 0, raise_alert=False)
+            except RobotError as e:
                 unconfirmed.append(n)
+                first = first or e
+                if isinstance(e, CommError) and e.cause == "port":
+                    first = e
+        self.torque_report = TorqueReport(
+            total=len(self.servo_names), confirmed=tuple(n for n in self.servo_names if n not in unconfirmed),
+            unconfirmed=tuple(unconfirmed), watchdog_ms=self.watchdog_units * BUS_WATCHDOG_UNIT_MS)
         if unconfirmed:
             who = ", ".join(self.who(n) for n in unconfirmed)
-            raise CommError(f"torque off sent to all, but {who} did not confirm it: they may still hold "
-                            f"torque; power them off", servo=unconfirmed[0], servo_id=self.ids[unconfirmed[0]],
-                            register=Reg.TORQUE_ENABLE.value)
+            why = "the serial port failed" if isinstance(first, CommError) and first.cause == "port" else \
+                "they did not confirm it"
+            raise CommError(f"torque off sent, but {why} for {who}: they may still hold torque; their bus "
+                            f"watchdog stops them where they are within {self.torque_report.watchdog_ms} ms; "
+                            f"power them off to release them", servo=unconfirmed[0], servo_id=self.ids[unconfirmed[0]],
+                            register=Reg.TORQUE_ENABLE.value,
+                            cause=first.cause if isinstance(first, CommError) else None)
 
     def write_targets(self, targets: Mapping[str, float]) -> None:
         self._require()
+        frame_start = self.clock()
+        self._check_watchdog()
         ticks = {}
         for n in self._names(targets):
             lo, hi = self.tick_limits[n]
             # the last line of defence: never a tick outside the rig's range
             ticks[self.ids[n]] = min(max(self.units[n].to_ticks(float(targets[n])), lo), hi)
         self._writer.write(ticks)
+        self._t_fed = self.clock()
         self._poll()
+        self._probe(frame_start)
 
     def read_state(self, names: Iterable[str] | None = None) -> dict[str, ServoState]:
+        """The latest state of each servo that answers; a fault found while writing (a servo gone,
+        the bus down) is raised here, once."""
         self._require()
+        if self._pending:
+            raise self._pending.pop(0)
         return {n: self._state[n] for n in self._names(names) if n in self._state}
 
     def close(self) -> None:
         if self.bus is not None:
+            if self.connected:
+                try:  # a clean stop leaves no watchdog armed for the next program on this bus
+                    self.bus.broadcast_write(Reg.BUS_WATCHDOG, 0, next(iter(self.specs.values())))
+                except RobotError as e:
+                    log.debug("clearing the bus watchdog on %s: %s", self.port_name, e)
             try:
                 self.bus.close()
             except Exception as e:  # noqa: BLE001 - closing a vanished port

@@ -15,6 +15,7 @@ what to check. SDK traps handled here:
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar, runtime_checkable
@@ -70,8 +71,8 @@ class Bus(Protocol):
     def free_port(self) -> None: ...
     def ping(self, dxl_id: int, retries: int | None = None) -> int: ...
     def broadcast_ping(self) -> dict[int, tuple[int, int]]: ...
-    def read(self, dxl_id: int, reg: Reg) -> int: ...
-    def write(self, dxl_id: int, reg: Reg, value: int) -> None: ...
+    def read(self, dxl_id: int, reg: Reg, *, raise_alert: bool = True, retries: int | None = None) -> int: ...
+    def write(self, dxl_id: int, reg: Reg, value: int, *, raise_alert: bool = True) -> None: ...
     def broadcast_write(self, reg: Reg, value: int, model: ModelSpec) -> None: ...
     def hardware_error(self, dxl_id: int) -> int: ...
     def reboot(self, dxl_id: int) -> None: ...
@@ -81,11 +82,41 @@ class Bus(Protocol):
 
 @dataclass
 class BusStats:
+    """What the bus saw. Per servo id: replies that never came (``timeouts``), replies that came
+    garbled (``corrupt``: a bad CRC or cut short) and status packets with the hardware-alert bit
+    (``alerts``); ``port_failures``: transfers the serial port itself failed (an OS error)."""
     transfers: int = 0
     retries: int = 0
     missing_replies: int = 0
     corrupt_replies: int = 0
     port_recoveries: int = 0
+    port_failures: int = 0
+    timeouts: Counter[int] = field(default_factory=Counter)
+    corrupt: Counter[int] = field(default_factory=Counter)
+    alerts: Counter[int] = field(default_factory=Counter)
+
+    def failed(self, dxl_id: int | None, result: int) -> str:
+        """Count a failed transfer; returns its cause: timeout | corrupt | busy."""
+        if result == COMM_RX_CORRUPT:
+            self.corrupt_replies += 1
+            if dxl_id is not None:
+                self.corrupt[dxl_id] += 1
+            return "corrupt"
+        if result == COMM_PORT_BUSY:
+            return "busy"
+        if dxl_id is not None:
+            self.timeouts[dxl_id] += 1
+        return "timeout"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"transfers": self.transfers, "retries": self.retries, "missing_replies": self.missing_replies,
+                "corrupt_replies": self.corrupt_replies, "port_recoveries": self.port_recoveries,
+                "port_failures": self.port_failures, "timeouts": dict(self.timeouts),
+                "corrupt": dict(self.corrupt), "alerts": dict(self.alerts)}
+
+
+# Each SDK call normalised to (value, result, status error byte) for the one retry loop.
+Transfer = Callable[[], tuple[Any, int, int]]
 
 
 class DynamixelBus:
@@ -125,7 +156,8 @@ class DynamixelBus:
         return SyncReader(self, first, last, ids)
 
     def _guard(self, what: str, dxl_id: int | None, fn: Callable[..., T], *args: Any) -> T:
-        """Call the SDK; an exception mid-transfer recovers the port and becomes a CommError."""
+        """Call the SDK; an exception mid-transfer recovers the port and becomes a CommError
+        (cause ``port``: the whole bus, not the servo that was being addressed)."""
         self.stats.transfers += 1
         try:
             return fn(*args)
@@ -135,10 +167,12 @@ class DynamixelBus:
             self._recover()
             raise
         except Exception as e:  # noqa: BLE001 - pyserial and OS errors alike end the transfer
+            self.stats.port_failures += 1
             self._recover()
-            raise CommError(f"{what}: the port failed ({type(e).__name__}: {e}); check the USB cable, "
-                            f"that the adapter is still at {self.port.port_name} and that no other program "
-                            f"uses it", servo_id=dxl_id, servo=self.names.get(dxl_id or -1)) from e
+            at = f" (addressing {self.who(dxl_id)})" if dxl_id is not None else ""
+            raise CommError(f"{what}{at}: the serial port failed ({type(e).__name__}: {e}); the whole bus is "
+                            f"unreachable: check the USB cable, that the adapter is still at "
+                            f"{self.port.port_name} and that no other program uses it", cause="port") from e
 
     def _recover(self) -> None:
         self.stats.port_recoveries += 1
@@ -158,22 +192,54 @@ class DynamixelBus:
             self.port.readPort(1024)
         self.port.clearPort()
 
-    def _comm_error(self, what: str, dxl_id: int, result: int, tries: int, register: str | None) -> CommError:
-        return CommError(f"{self.who(dxl_id)}: {what} failed after {tries} tries "
-                         f"({self.ph.getTxRxResult(result).removeprefix('[TxRxResult] ')}); check its power "
-                         f"and cable, its id and the baud rate ({self.port.getBaudRate()})",
-                         servo=self.names.get(dxl_id), servo_id=dxl_id, register=register)
+    def _transfer(self, what: str, dxl_id: int, register: str | None, call: Transfer,
+                  tries: int | None = None) -> tuple[Any, int]:
+        """The one retry loop: run ``call`` up to ``tries`` times (default: 1 + ``retries``);
+        returns (value, status error byte) of the first that gets a status packet, else raises a
+        CommError saying whether the replies never came or came garbled."""
+        tries = self.retries + 1 if tries is None else max(1, tries)
+        causes: list[str] = []
+        result = COMM_RX_TIMEOUT
+        for attempt in range(tries):
+            if attempt:
+                self.stats.retries += 1
+            value, result, error = self._guard(what, dxl_id, call)
+            if result == COMM_SUCCESS:
+                return value, error
+            causes.append(self.stats.failed(dxl_id, result))
+            if result == COMM_PORT_BUSY:
+                self._recover()
+            else:
+                self._drain()
+        raise self._comm_error(what, dxl_id, result, causes, register)
 
-    def check_status(self, dxl_id: int, error: int, what: str, register: str | None) -> None:
-        """Raise for a status packet's error byte: hardware alert or an instruction error."""
+    def _comm_error(self, what: str, dxl_id: int, result: int, causes: list[str], register: str | None) -> CommError:
+        n = len(causes)
+        if causes and all(c == "corrupt" for c in causes):
+            cause, why = "corrupt", (f"{n} garbled repl{'y' if n == 1 else 'ies'} (bad CRC or cut short): noise "
+                                     f"on the data line, a loose connector or a device at another baud")
+        else:
+            cause, why = "timeout", (f"no status packet after {n} tr{'y' if n == 1 else 'ies'} "
+                                     f"({self.ph.getTxRxResult(result).removeprefix('[TxRxResult] ')}); check "
+                                     f"its power and cable, its id and the baud rate ({self.port.getBaudRate()})")
+        return CommError(f"{self.who(dxl_id)}: {what} failed: {why}", servo=self.names.get(dxl_id),
+                         servo_id=dxl_id, register=register, cause=cause)
+
+    def check_status(self, dxl_id: int, error: int, what: str, register: str | None, *,
+                     raise_alert: bool = True) -> None:
+        """Raise for a status packet's error byte: an instruction error always (the servo did
+        not do it), the hardware-alert bit only with ``raise_alert`` (the servo did what it was
+        told and reports a fault beside it: a torque-off it confirms is confirmed)."""
         if error & ALERT_BIT:
-            bits = self.hardware_error(dxl_id)
-            kinds = fault_kinds(bits) or ["hardware"]
-            raise ServoFaultError(f"{self.who(dxl_id)}: hardware error {', '.join(kinds)} "
-                                  f"(Hardware Error Status 0x{bits:02X}) during {what}; the servo has "
-                                  f"shut down: find the cause, then reboot it (nsa servo ping --reboot --id {dxl_id})",
-                                  servo=self.names.get(dxl_id), servo_id=dxl_id, register=register,
-                                  kind=kinds[0])
+            self.stats.alerts[dxl_id] += 1
+            if raise_alert:
+                bits = self.hardware_error(dxl_id)
+                kinds = fault_kinds(bits) or ["hardware"]
+                raise ServoFaultError(f"{self.who(dxl_id)}: hardware error {', '.join(kinds)} "
+                                      f"(Hardware Error Status 0x{bits:02X}) during {what}; the servo has "
+                                      f"shut down: find the cause, then reboot it (nsa servo reboot --id {dxl_id})",
+                                      servo=self.names.get(dxl_id), servo_id=dxl_id, register=register,
+                                      kind=kinds[0])
         err = error & ~ALERT_BIT
         if err:
             text = self.ph.getRxPacketError(err).removeprefix("[RxPacketError] ")
@@ -182,31 +248,23 @@ class DynamixelBus:
                                   kind="instruction")
 
     def hardware_error(self, dxl_id: int) -> int:
-        """Hardware Error Status, read without the alert check (which would recurse)."""
+        """Hardware Error Status, read without the alert check (which would recurse); 0xFF when
+        it cannot be read."""
         addr, size = self.models[dxl_id].addr(Reg.HARDWARE_ERROR_STATUS)
-        for _ in range(self.retries + 1):
-            data, result, _ = self._guard("read hardware_error_status", dxl_id, self.ph.readTxRx,
-                                          self.port, dxl_id, addr, size)
-            if result == COMM_SUCCESS:
-                return from_bytes(data)
-        return 0xFF
+        try:
+            data, _ = self._transfer("read hardware_error_status", dxl_id, Reg.HARDWARE_ERROR_STATUS.value,
+                                     lambda: self.ph.readTxRx(self.port, dxl_id, addr, size))
+        except CommError:
+            return 0xFF
+        return from_bytes(data)
 
     # -- single servo --
     def ping(self, dxl_id: int, retries: int | None = None) -> int:
         """The model number; CommError if the servo does not answer."""
-        tries = (self.retries if retries is None else retries) + 1
-        result = COMM_RX_TIMEOUT
-        for attempt in range(tries):
-            model, result, error = self._guard("PING", dxl_id, self.ph.ping, self.port, dxl_id)
-            if result == COMM_SUCCESS:
-                self.check_status(dxl_id, error & ~ALERT_BIT, "PING", None)
-                return model
-            if result == COMM_PORT_BUSY:
-                self._recover()
-            elif attempt < tries - 1:
-                self._drain()
-            self.stats.retries += attempt < tries - 1
-        raise self._comm_error("PING", dxl_id, result, tries, None)
+        model, error = self._transfer("PING", dxl_id, None, lambda: self.ph.ping(self.port, dxl_id),
+                                      None if retries is None else retries + 1)
+        self.check_status(dxl_id, error, "PING", None, raise_alert=False)
+        return int(model)
 
     def broadcast_ping(self) -> dict[int, tuple[int, int]]:
         """{id: (model number, firmware)} of every servo that answers (waits ~0.8 s: the SDK's
@@ -214,20 +272,13 @@ class DynamixelBus:
         data, result = self._guard("broadcast PING", None, self.ph.broadcastPing, self.port)
         return {i: (v[0], v[1]) for i, v in data.items()}
 
-    def read(self, dxl_id: int, reg: Reg) -> int:
+    def read(self, dxl_id: int, reg: Reg, *, raise_alert: bool = True, retries: int | None = None) -> int:
         addr, size = self.models[dxl_id].addr(reg)
-        tries, result = self.retries + 1, COMM_RX_TIMEOUT
-        for attempt in range(tries):
-            data, result, error = self._guard(f"read {reg.value}", dxl_id, self._read_raw, dxl_id, addr, size)
-            if result == COMM_SUCCESS:
-                self.check_status(dxl_id, error, f"read {reg.value}", reg.value)
-                return from_bytes(data)
-            if result == COMM_PORT_BUSY:
-                self._recover()
-            else:
-                self._drain()
-            self.stats.retries += attempt < tries - 1
-        raise self._comm_error(f"read {reg.value}", dxl_id, result, tries, reg.value)
+        data, error = self._transfer(f"read {reg.value}", dxl_id, reg.value,
+                                     lambda: self._read_raw(dxl_id, addr, size),
+                                     None if retries is None else retries + 1)
+        self.check_status(dxl_id, error, f"read {reg.value}", reg.value, raise_alert=raise_alert)
+        return from_bytes(data)
 
     def _read_raw(self, dxl_id: int, addr: int, size: int) -> tuple[list[int], int, int]:
         """READ with a status packet checked for its length, not only its id."""
@@ -242,25 +293,18 @@ class DynamixelBus:
             if rx[_PKT_ID] == dxl_id:
                 break
         if _param_length(rx) != size + 1 and not rx[_PKT_ERROR] & ~ALERT_BIT:
-            self.stats.corrupt_replies += 1
             return [], COMM_RX_CORRUPT, 0
         return list(rx[_PKT_DATA:_PKT_DATA + size]), COMM_SUCCESS, rx[_PKT_ERROR]
 
-    def write(self, dxl_id: int, reg: Reg, value: int) -> None:
+    def write(self, dxl_id: int, reg: Reg, value: int, *, raise_alert: bool = True) -> None:
         addr, size = self.models[dxl_id].addr(reg)
-        tries, result = self.retries + 1, COMM_RX_TIMEOUT
-        for attempt in range(tries):
-            result, error = self._guard(f"write {reg.value}", dxl_id, self.ph.writeTxRx, self.port, dxl_id,
-                                        addr, size, to_bytes(value, size))
-            if result == COMM_SUCCESS:
-                self.check_status(dxl_id, error, f"write {reg.value}={value}", reg.value)
-                return
-            if result == COMM_PORT_BUSY:
-                self._recover()
-            else:
-                self._drain()
-            self.stats.retries += attempt < tries - 1
-        raise self._comm_error(f"write {reg.value}={value}", dxl_id, result, tries, reg.value)
+        data = to_bytes(value, size)
+
+        def call() -> tuple[None, int, int]:
+            result, error = self.ph.writeTxRx(self.port, dxl_id, addr, size, data)
+            return None, result, error
+        _, error = self._transfer(f"write {reg.value}={value}", dxl_id, reg.value, call)
+        self.check_status(dxl_id, error, f"write {reg.value}={value}", reg.value, raise_alert=raise_alert)
 
     def broadcast_write(self, reg: Reg, value: int, model: ModelSpec) -> None:
         """Write one register on every servo at once (no status packets: nothing to wait for)."""
@@ -269,12 +313,15 @@ class DynamixelBus:
                              BROADCAST_ID, addr, size, to_bytes(value, size))
         if result != COMM_SUCCESS:
             raise CommError(f"broadcast write {reg.value}={value} could not be sent "
-                            f"({self.ph.getTxRxResult(result)}); check the USB cable", register=reg.value)
+                            f"({self.ph.getTxRxResult(result)}); check the USB cable", register=reg.value,
+                            cause="port")
 
     def reboot(self, dxl_id: int) -> None:
-        result, error = self._guard("REBOOT", dxl_id, self.ph.reboot, self.port, dxl_id)
-        if result != COMM_SUCCESS:
-            raise self._comm_error("REBOOT", dxl_id, result, 1, None)
+        """REBOOT (Protocol 2.0, 0x08): clears hardware errors; the servo comes back torque off."""
+        def call() -> tuple[None, int, int]:
+            result, error = self.ph.reboot(self.port, dxl_id)
+            return None, result, error
+        self._transfer("REBOOT", dxl_id, None, call, 1)
 
 
 class SyncWriter:
@@ -309,7 +356,8 @@ class SyncResult:
     data: dict[int, int] = field(default_factory=dict)    # id -> register block as an int
     raw: dict[int, list[int]] = field(default_factory=dict)
     errors: dict[int, int] = field(default_factory=dict)  # id -> status error byte (non-zero only)
-    missing: list[int] = field(default_factory=list)
+    missing: list[int] = field(default_factory=list)      # no usable reply (timeout or garbled)
+    corrupt: list[int] = field(default_factory=list)      # of those, the ones whose reply came garbled
 
 
 class RegisterBlock:
@@ -379,7 +427,11 @@ class SyncReader(RegisterBlock):
             if result != COMM_SUCCESS:
                 if result == COMM_RX_TIMEOUT:
                     break
-                bus.stats.corrupt_replies += 1
+                # garbled: the id byte still says (most likely) whose it was
+                sid = rx[_PKT_ID] if len(rx) > _PKT_ID and rx[_PKT_ID] in pending else None
+                bus.stats.failed(sid, result)
+                if sid is not None:
+                    res.corrupt.append(sid)
                 continue
             dxl_id = rx[_PKT_ID]
             if dxl_id not in pending:
@@ -387,7 +439,7 @@ class SyncReader(RegisterBlock):
             pending.discard(dxl_id)
             data = list(rx[_PKT_DATA:_PKT_DATA + self.length])
             if _param_length(rx) != self.length + 1:  # a late reply to something else
-                bus.stats.corrupt_replies += 1
+                bus.stats.failed(None, COMM_RX_CORRUPT)
                 pending.add(dxl_id)
                 continue
             res.raw[dxl_id] = data
@@ -398,5 +450,8 @@ class SyncReader(RegisterBlock):
         res.missing = [i for i in self.ids if i in pending]
         if res.missing:
             bus._drain()
+        for i in res.missing:
+            if i not in res.corrupt:
+                bus.stats.timeouts[i] += 1
         bus.stats.missing_replies += len(res.missing)
         return res

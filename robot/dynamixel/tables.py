@@ -36,7 +36,10 @@ class Reg(str, Enum):
     LED = "led"
     STATUS_RETURN_LEVEL = "status_return_level"
     HARDWARE_ERROR_STATUS = "hardware_error_status"
+    BUS_WATCHDOG = "bus_watchdog"
+    GOAL_PWM = "goal_pwm"
     GOAL_CURRENT = "goal_current"
+    GOAL_VELOCITY = "goal_velocity"
     PROFILE_ACCELERATION = "profile_acceleration"
     PROFILE_VELOCITY = "profile_velocity"
     GOAL_POSITION = "goal_position"
@@ -70,6 +73,9 @@ _X_SERIES: dict[Reg, tuple[int, int]] = {
     Reg.LED: (65, 1),
     Reg.STATUS_RETURN_LEVEL: (68, 1),
     Reg.HARDWARE_ERROR_STATUS: (70, 1),
+    Reg.BUS_WATCHDOG: (98, 1),
+    Reg.GOAL_PWM: (100, 2),
+    Reg.GOAL_VELOCITY: (104, 4),
     Reg.PROFILE_ACCELERATION: (108, 4),
     Reg.PROFILE_VELOCITY: (112, 4),
     Reg.GOAL_POSITION: (116, 4),
@@ -81,6 +87,14 @@ _X_SERIES: dict[Reg, tuple[int, int]] = {
     Reg.PRESENT_TEMPERATURE: (146, 1),
 }
 _WITH_CURRENT = {**_X_SERIES, Reg.CURRENT_LIMIT: (38, 2), Reg.GOAL_CURRENT: (102, 2)}
+
+# Bus Watchdog (address 98, RAM): 1..127 arms it in units of 20 ms, 0 disarms it (and clears a
+# fired watchdog), 0xFF (-1) is what it reads once it has fired. While it reads 0xFF the servo has
+# stopped and its goal registers are read-only (a WRITE of a goal gets an Access error).
+BUS_WATCHDOG_UNIT_MS = 20
+BUS_WATCHDOG_MAX = 127
+BUS_WATCHDOG_FIRED = 0xFF
+GOAL_REGS = frozenset({Reg.GOAL_PWM, Reg.GOAL_CURRENT, Reg.GOAL_VELOCITY, Reg.GOAL_POSITION})
 
 # Registers a host may not write (the servo answers an Access error).
 READ_ONLY = frozenset({Reg.MODEL_NUMBER, Reg.FIRMWARE_VERSION, Reg.HARDWARE_ERROR_STATUS, Reg.MOVING,

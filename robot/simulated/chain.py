@@ -10,7 +10,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from robot.config import RigConfig
-from robot.dynamixel.tables import BAUD_RATES, model_spec
+from robot.dynamixel.tables import BAUD_RATES, Reg, model_spec
 from robot.dynamixel.units import ServoUnits
 from robot.simulated.protocol import (BROADCAST_ID, ERR_CRC, ERR_DATA_LENGTH, ERR_INSTRUCTION, PING, READ, REBOOT,
                                     SYNC_READ, SYNC_WRITE, WRITE, Packet, PacketParser, build_status)
@@ -30,6 +30,19 @@ class ChainStats:
     dropped: int = 0
     corrupted: int = 0
     baud_mismatch_bytes: int = 0
+    # goal writes that reached each servo: when the last came, and the longest gap between two
+    last_goal: dict[int, float] = field(default_factory=dict)
+    max_goal_gap: dict[int, float] = field(default_factory=dict)
+
+    def goal_written(self, dxl_id: int, t: float) -> None:
+        last = self.last_goal.get(dxl_id)
+        if last is not None:
+            self.max_goal_gap[dxl_id] = max(self.max_goal_gap.get(dxl_id, 0.0), t - last)
+        self.last_goal[dxl_id] = t
+
+    def reset_goal_gaps(self) -> None:
+        self.last_goal.clear()
+        self.max_goal_gap.clear()
 
 
 @dataclass
@@ -158,6 +171,12 @@ class SimChain:
             self.stats.corrupted += 1
         return [(servo, build_status(i, servo.error_byte(err), params, corrupt=corrupt))]
 
+    def _write(self, servo: SimServo, addr: int, data: bytes) -> int:
+        err = servo.write(addr, data)
+        if not err and addr == servo.spec.addr(Reg.GOAL_POSITION)[0]:
+            self.stats.goal_written(servo.id, self.now)
+        return err
+
     def _handle(self, pkt: Packet) -> list[tuple[SimServo, bytes]]:
         broadcast = pkt.id == BROADCAST_ID
         if not pkt.crc_ok:
@@ -167,6 +186,9 @@ class SimChain:
             return self._reply(self.servos[pkt.id], ERR_CRC)
         if not broadcast and not self.is_present(pkt.id):
             return []
+        for i in (self.servos if broadcast else (pkt.id,)):
+            if self.is_present(i):
+                self.servos[i].feed()
         p = pkt.params
         if pkt.instruction == PING:
             targets = [self.servos[i] for i in sorted(self.servos) if self.is_present(i)] if broadcast \
@@ -183,7 +205,7 @@ class SimChain:
             for k in range(0, len(body) - size + 1, size + 1):
                 i = body[k]
                 if self.is_present(i):
-                    self.servos[i].write(addr, body[k + 1:k + 1 + size])
+                    self._write(self.servos[i], addr, body[k + 1:k + 1 + size])
             return []
         if pkt.instruction == SYNC_READ:
             if not broadcast or len(p) < 4:
@@ -209,7 +231,7 @@ class SimChain:
             addr = int.from_bytes(p[0:2], "little")
             out = []
             for s in targets:
-                err = s.write(addr, p[2:])
+                err = self._write(s, addr, p[2:])
                 if not broadcast and s.status_return_level >= 2:
                     out += self._reply(s, err)
             return out

@@ -48,13 +48,18 @@ class FakeBus:
         self.stats.transfers += 1
         if self._baud != self.chain.baudrate or not self.chain.is_present(dxl_id):
             self.stats.missing_replies += 1
+            self.stats.timeouts[dxl_id] += 1
             raise CommError(f"{self.who(dxl_id)}: {what}: no reply (bus-level fake)", servo=self.names.get(dxl_id),
-                            servo_id=dxl_id, register=register)
-        return self.chain.servo(dxl_id)
+                            servo_id=dxl_id, register=register, cause="timeout")
+        servo = self.chain.servo(dxl_id)
+        servo.feed()
+        return servo
 
-    def _status(self, dxl_id: int, err: int, what: str, register: str | None) -> None:
+    def _status(self, dxl_id: int, err: int, what: str, register: str | None, raise_alert: bool = True) -> None:
         servo = self.chain.servo(dxl_id)
         if servo.hardware_error:
+            self.stats.alerts[dxl_id] += 1
+        if servo.hardware_error and raise_alert:
             raise ServoFaultError(f"{self.who(dxl_id)}: hardware error during {what}", servo=self.names.get(dxl_id),
                                   servo_id=dxl_id, register=register, kind="hardware")
         if err:
@@ -70,22 +75,24 @@ class FakeBus:
         return {i: (s.get(Reg.MODEL_NUMBER), s.get(Reg.FIRMWARE_VERSION)) for i, s in self.chain.servos.items()
                 if self.chain.is_present(i)}
 
-    def read(self, dxl_id: int, reg: Reg) -> int:
+    def read(self, dxl_id: int, reg: Reg, *, raise_alert: bool = True, retries: int | None = None) -> int:
         servo = self._servo(dxl_id, f"read {reg.value}", reg.value)
         addr, size = self.models[dxl_id].addr(reg)
         err, data = servo.read(addr, size)
-        self._status(dxl_id, err, f"read {reg.value}", reg.value)
+        self._status(dxl_id, err, f"read {reg.value}", reg.value, raise_alert)
         return from_bytes(data)
 
-    def write(self, dxl_id: int, reg: Reg, value: int) -> None:
+    def write(self, dxl_id: int, reg: Reg, value: int, *, raise_alert: bool = True) -> None:
         servo = self._servo(dxl_id, f"write {reg.value}", reg.value)
         addr, size = self.models[dxl_id].addr(reg)
-        self._status(dxl_id, servo.write(addr, bytes(to_bytes(value, size))), f"write {reg.value}", reg.value)
+        self._status(dxl_id, servo.write(addr, bytes(to_bytes(value, size))), f"write {reg.value}", reg.value,
+                     raise_alert)
 
     def broadcast_write(self, reg: Reg, value: int, model: ModelSpec) -> None:
         addr, size = model.addr(reg)
         for i, s in self.chain.servos.items():
             if self.chain.is_present(i):
+                s.feed()
                 s.write(addr, bytes(to_bytes(value, size)))
 
     def hardware_error(self, dxl_id: int) -> int:
@@ -115,7 +122,9 @@ class FakeSyncWriter:
         for i, v in self.values.items():
             if self.bus.chain.is_present(i):
                 addr, size = self.bus.models[i].addr(self.reg)
-                self.bus.chain.servo(i).write(addr, bytes(to_bytes(v, size)))
+                servo = self.bus.chain.servo(i)
+                servo.feed()
+                servo.write(addr, bytes(to_bytes(v, size)))
 
 
 class FakeSyncReader(RegisterBlock):

@@ -1,13 +1,21 @@
 """A simulated Dynamixel X-series servo: its control table as bytes, the access rules the real
-one enforces, and a small model of motion, current and temperature."""
+one enforces, the Bus Watchdog, and a small model of motion, current and temperature.
+
+The Bus Watchdog follows the X-series e-Manual (address 98): with 1..127 written (units of
+20 ms) and torque on, a servo that receives no instruction packet for that long stops (it holds
+where it is), its Bus Watchdog reads 0xFF and its goal registers refuse writes (Access error)
+until the host writes 0 to the Bus Watchdog; a new value re-arms it. Torque stays as it was.
+"""
 
 from __future__ import annotations
 
 import math
 
 from robot.backend import HARDWARE_ERROR_FLAGS
-from robot.dynamixel.tables import EEPROM_END, READ_ONLY, ModelSpec, Reg
-from robot.simulated.protocol import ERR_ACCESS, ERR_ALERT, ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_RESULT_FAIL
+from robot.dynamixel.tables import (BUS_WATCHDOG_FIRED, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS, EEPROM_END,
+                                    GOAL_REGS, READ_ONLY, ModelSpec, Reg)
+from robot.simulated.protocol import (ERR_ACCESS, ERR_ALERT, ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_DATA_RANGE,
+                                      ERR_RESULT_FAIL)
 
 TABLE_SIZE = 147
 FIRMWARE = 52
@@ -36,6 +44,9 @@ class SimServo:
         self.vel = 0.0   # ticks/s
         self.current_a = 0.0
         self.temperature_c = temperature_c
+        self.t = 0.0                 # the servo's own clock (s), advanced with its physics
+        self.fed_at = 0.0            # when it last received an instruction packet
+        self.watchdog_fired_at: float | None = None
         self.set(Reg.MODEL_NUMBER, spec.model_number)
         self.set(Reg.FIRMWARE_VERSION, FIRMWARE)
         self.set(Reg.ID, dxl_id)
@@ -83,6 +94,25 @@ class SimServo:
     def hardware_error(self) -> int:
         return self.get(Reg.HARDWARE_ERROR_STATUS)
 
+    @property
+    def watchdog_fired(self) -> bool:
+        return self.get(Reg.BUS_WATCHDOG) == BUS_WATCHDOG_FIRED
+
+    def feed(self) -> None:
+        """An instruction packet reached this servo (any packet feeds the Bus Watchdog)."""
+        self.fed_at = self.t
+
+    def _watchdog_deadline(self) -> float | None:
+        n = self.get(Reg.BUS_WATCHDOG)
+        if not self.torque or not 1 <= n <= BUS_WATCHDOG_MAX:
+            return None
+        return self.fed_at + n * BUS_WATCHDOG_UNIT_MS / 1000.0
+
+    def _fire_watchdog(self) -> None:
+        self.set(Reg.BUS_WATCHDOG, BUS_WATCHDOG_FIRED)
+        self.set(Reg.GOAL_POSITION, int(round(self.pos)))  # it stops where it is
+        self.watchdog_fired_at = self.t
+
     def error_byte(self, err: int = 0) -> int:
         return err | (ERR_ALERT if self.hardware_error else 0)
 
@@ -107,6 +137,8 @@ class SimServo:
             return ERR_ACCESS
         if addr < EEPROM_END and self.torque:
             return ERR_ACCESS  # EEPROM is locked while torque is on
+        if self.watchdog_fired and any(r in GOAL_REGS for r in regs):
+            return ERR_ACCESS  # goals are read-only until the host clears the Bus Watchdog
         new = bytearray(self.mem)
         new[addr:addr + len(data)] = data
         if Reg.GOAL_POSITION in regs:
@@ -115,6 +147,12 @@ class SimServo:
             if self.get(Reg.OPERATING_MODE) == 3 and not self.get(Reg.MIN_POSITION_LIMIT) <= goal <= \
                     self.get(Reg.MAX_POSITION_LIMIT):
                 return ERR_DATA_LIMIT
+        if Reg.BUS_WATCHDOG in regs:
+            a, _ = self.spec.addr(Reg.BUS_WATCHDOG)
+            if new[a] > BUS_WATCHDOG_MAX:
+                return ERR_DATA_RANGE
+            if self.watchdog_fired and new[a]:
+                return ERR_ACCESS  # only 0 clears a fired watchdog
         if Reg.TORQUE_ENABLE in regs and new[64] and self.hardware_error:
             return ERR_RESULT_FAIL  # torque stays off until a reboot clears the error
         self.mem[:] = new
@@ -132,18 +170,29 @@ class SimServo:
     def reboot(self) -> None:
         self.set(Reg.HARDWARE_ERROR_STATUS, 0)
         self.mem[64] = 0
+        self.set(Reg.BUS_WATCHDOG, 0)  # RAM comes back at its defaults
         self.vel = 0.0
         self.set(Reg.GOAL_POSITION, int(round(self.pos)))
 
     # -- physics --
     def advance(self, dt: float, max_step: float = 0.001) -> None:
         """Let ``dt`` seconds pass: motion in steps of at most ``max_step`` while it moves, the
-        control table updated once at the end."""
+        control table updated once at the end; the Bus Watchdog fires at its deadline."""
         while dt > 1e-12:
             moving = self.vel != 0.0 or (self.torque and int.from_bytes(self.mem[116:120], "little", signed=True)
                                           != self.pos)
             h = min(dt, max_step) if moving else dt
+            deadline = self._watchdog_deadline()
+            if deadline is not None and deadline <= self.t + h:
+                h = max(deadline - self.t, 0.0)
+                if h > 0:
+                    self._step(h)
+                self.t += h
+                dt -= h
+                self._fire_watchdog()
+                continue
             self._step(h)
+            self.t += h
             dt -= h
         self._sync_present()
 

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from robot.dynamixel.backend import SUSPECT_PROBES
 from robot.dynamixel.budget import SYNC_WRITE_OVERHEAD, bus_budget
 from robot.dynamixel.checks import latency_advice, usb_latency_timer_ms
 from robot.dynamixel.tables import MODELS, OPERATING_MODES, Reg
@@ -165,9 +166,11 @@ def test_a_port_exception_mid_transfer_is_recovered(sim_rig, caplog) -> None:
     be = sim_rig.backend()
     be.connect()
     sim_rig.port.ser.fail_writes = 1
-    with pytest.raises(CommError, match="the port failed .*Input/output error") as e:
+    with pytest.raises(CommError, match="the serial port failed .*Input/output error.*whole bus") as e:
         be.write_targets({"jaw": 0.1})
     assert isinstance(e.value.__cause__, OSError)
+    assert e.value.cause == "port" and e.value.servo is None  # the port, not one servo
+    assert be.bus.stats.port_failures == 1
     assert sim_rig.port.is_using is False  # the SDK would have left it True: "port busy" forever
     be.write_targets({"jaw": 0.1})  # works again
     assert be.bus.stats.port_recoveries >= 1
@@ -193,7 +196,7 @@ def _every_frame(rig):
 
 @pytest.mark.parametrize("fault", ["overheating", "overload", "electrical_shock", "encoder", "input_voltage",
                                    "vanish"])
-def test_every_injected_fault_reaches_the_safe_state_within_one_cycle(fault, make_sim_rig, rig, caplog) -> None:
+def test_every_injected_fault_reaches_the_safe_state_within_its_cycles(fault, make_sim_rig, rig, caplog) -> None:
     fast = _every_frame(rig)
     sim = make_sim_rig(rig=fast)
     gate = sim.gate()
@@ -205,8 +208,11 @@ def test_every_injected_fault_reaches_the_safe_state_within_one_cycle(fault, mak
             sim.chain.vanish(4)
         else:
             sim.chain.hardware_error(4, fault)
-        sim.frames(gate, 1, lambda k: {"jaw": 0.1, "lid_l": 0.6})  # the one cycle
-        assert gate.mode == "fault", f"{fault}: not in the safe state after one cycle"
+        # a hardware error shows in the next status packet: one cycle; a silent servo is isolated
+        # at once and declared gone after SUSPECT_PROBES single PINGs, one per frame
+        cycles = 1 + SUSPECT_PROBES if fault == "vanish" else 1
+        sim.frames(gate, cycles, lambda k: {"jaw": 0.1, "lid_l": 0.6})
+        assert gate.mode == "fault", f"{fault}: not in the safe state after {cycles} cycle(s)"
         assert gate.fault.kind == kind and gate.fault.servo == "jaw" and gate.fault.action == action
         assert "jaw" in gate.fault.message and "id 4" in gate.fault.message
         msgs = [r.getMessage() for r in caplog.records]
@@ -230,24 +236,30 @@ def test_every_injected_fault_reaches_the_safe_state_within_one_cycle(fault, mak
     assert not any(s.torque for i, s in sim.chain.servos.items() if not (fault == "vanish" and i == 4))
 
 
-def test_an_absent_servo_is_diagnosed_once_and_not_waited_on_every_frame(make_sim_rig) -> None:
+def test_an_absent_servo_is_diagnosed_without_stalling_and_then_looked_for_once_a_second(make_sim_rig) -> None:
     sim = make_sim_rig()
-    sim.port.latency_ms = 16.0  # the FTDI default: a missing reply costs 34 ms
-    be = sim.backend(check_budget=False)
+    be = sim.backend()
     gate = sim.gate(be)
+    period = 1.0 / sim.rig.frame_rate
     with gate:
         sim.frames(gate, 6, lambda k: {})
         healthy = max(sim.bus_time)
         sim.bus_time.clear()
         sim.chain.vanish(9)
-        sim.frames(gate, 6, lambda k: {})
-        assert "corner_r_pull" in be.absent and gate.fault.servo == "corner_r_pull"
-        assert max(sim.bus_time) > healthy + 0.030  # the frame that found it waited ~34 ms, once
+        sim.frames(gate, 1 + SUSPECT_PROBES, lambda k: {})
+        assert "corner_r_pull" in be.absent
+        # corner_r_pull may go (safety.continue_without): the show goes on, degraded
+        assert gate.fault is None and gate.mode == "running" and "corner_r_pull" in gate.degraded
+        assert gate.stats.faults[-1].servo == "corner_r_pull" and gate.stats.faults[-1].action == "continue"
+        # each of those frames waited one reply timeout at most (the group read, then one PING)
+        assert max(sim.bus_time) <= healthy + be._reply_timeout_s() + 1e-3 and sim.overruns == 0
         before = be.bus.stats.missing_replies
         sim.bus_time.clear()
         sim.frames(gate, 30, lambda k: {})
-        assert be.bus.stats.missing_replies == before  # it is no longer asked
-        assert max(sim.bus_time) <= healthy + 1e-4  # no frame waits for it any more
+        assert be.bus.stats.missing_replies == before  # it is no longer in the group reads
+        slow = [t for t in sim.bus_time if t > healthy + 1e-4]
+        assert len(slow) <= 1  # looked for again once a second (30 frames = 0.5 s): one PING at most
+        assert sim.overruns == 0 and max(sim.bus_time) < period
         assert "corner_r_pull" not in be.read_state()
 
 
@@ -307,7 +319,10 @@ def test_torque_off_is_confirmed_and_an_unreachable_servo_is_named(sim_rig, capl
         sim_rig.frames(gate, 5, lambda k: {"jaw": 0.2})
         sim_rig.chain.vanish(18, at=sim_rig.chain.now)  # gone between two reads
     msgs = " ".join(r.getMessage() for r in caplog.records)
-    assert "lid_r (id 18) did not confirm" in msgs and "power them off" in msgs
+    assert "did not confirm it for servo lid_r (id 18)" in msgs and "power them off" in msgs
+    report = gate.backend.torque_report
+    assert report.unconfirmed == ("lid_r",) and len(report.confirmed) == 17
+    assert report.line().startswith("torque off: 17/18 servos confirmed; not confirmed: lid_r")
     assert not any(s.torque for i, s in sim_rig.chain.servos.items() if i != 18)
 
 

@@ -8,6 +8,7 @@ import math
 import pytest
 
 from robot.dynamixel import DynamixelBackend
+from robot.dynamixel.backend import SUSPECT_PROBES
 from robot.dynamixel.bus import Bus
 from robot.dynamixel.tables import Reg
 from robot.errors import CommError, ServoFaultError
@@ -66,8 +67,11 @@ def test_backend_on_the_fakebus_reports_hardware_errors_and_absent_servos(rig) -
     assert be.read_state()["lid_l"].hardware_error == 0x20
     chain.vanish(9)
     chain.advance_to(chain.now + 1.0)
-    with pytest.raises(CommError, match=r"corner_r_pull \(id 9\): no status packet"):
+    for _ in range(1 + SUSPECT_PROBES):  # isolated at once, then one PING a frame
         be.write_targets({"jaw": 0.1})
-    assert "corner_r_pull" not in be.read_state()
+    with pytest.raises(CommError, match=r"corner_r_pull \(id 9\): no status packet") as e:
+        be.read_state()
+    assert e.value.cause == "timeout" and e.value.servo == "corner_r_pull"
+    assert "corner_r_pull" not in be.read_state() and "corner_r_pull" in be.absent
     be.close()
     assert bus.closed

@@ -1,0 +1,144 @@
+"""The Bus Watchdog (X series, address 98): the simulated servo follows the e-Manual, the backend
+arms it at connect, feeds it with the goal stream, clears it on a clean stop and recovers after
+it fired; and a closed port mid-run leaves every servo stopped within the watchdog time."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from dynamixel_sdk import COMM_SUCCESS, PacketHandler
+
+from robot.dynamixel.backend import bus_watchdog_units
+from robot.dynamixel.tables import BUS_WATCHDOG_FIRED, MODELS, Reg
+from robot.simulated.chain import SimChain
+from robot.simulated.fakeport import FakePortHandler
+from robot.simulated.protocol import ERR_ACCESS, ERR_DATA_RANGE
+from robot.simulated.servo import SimServo
+
+PH = PacketHandler(2.0)
+WD, GOAL, TORQUE, PRESENT = 98, 116, 64, 132
+
+
+@pytest.fixture
+def one_servo():
+    chain = SimChain([SimServo(1, MODELS["XL330-M288"])])
+    port = FakePortHandler(chain)
+    assert port.openPort()
+    return chain, port
+
+
+def test_the_simulated_watchdog_follows_the_e_manual(one_servo) -> None:
+    chain, port = one_servo
+    servo = chain.servos[1]
+    assert PH.write1ByteTxRx(port, 1, WD, 128) == (COMM_SUCCESS, ERR_DATA_RANGE)  # 1..127 (x 20 ms)
+    assert PH.write1ByteTxRx(port, 1, WD, 5) == (COMM_SUCCESS, 0)                 # 100 ms
+    chain.advance_to(chain.now + 1.0)  # torque off: the watchdog does not count
+    assert PH.read1ByteTxRx(port, 1, WD)[0] == 5
+    assert PH.write1ByteTxRx(port, 1, TORQUE, 1) == (COMM_SUCCESS, 0)
+    t_last = chain.now  # the last packet reaches the servo now
+    assert PH.write4ByteTxRx(port, 1, GOAL, 3000) == (COMM_SUCCESS, 0)
+    chain.advance_to(t_last + 0.099)
+    assert not chain.servo(1).watchdog_fired  # fed 99 ms ago: still running, moving
+    chain.advance_to(t_last + 0.2)
+    s = chain.servo(1)
+    assert s.watchdog_fired and s.watchdog_fired_at == pytest.approx(t_last + 0.1, abs=1e-6)
+    stopped_at = s.get(Reg.PRESENT_POSITION)
+    assert 2048 < stopped_at < 3000 and s.get(Reg.GOAL_POSITION) != 3000  # it stopped on the way
+    assert s.torque  # torque stays as it was
+    chain.advance_to(chain.now + 0.5)
+    assert abs(chain.servo(1).get(Reg.PRESENT_POSITION) - stopped_at) <= 40  # it only braked
+    assert PH.read1ByteTxRx(port, 1, WD)[0] == BUS_WATCHDOG_FIRED
+    # goals are read-only until the host writes 0; a new value does not clear it
+    assert PH.write4ByteTxRx(port, 1, GOAL, 2048) == (COMM_SUCCESS, ERR_ACCESS)
+    assert PH.write1ByteTxRx(port, 1, WD, 5) == (COMM_SUCCESS, ERR_ACCESS)
+    assert PH.write1ByteTxRx(port, 1, WD, 0) == (COMM_SUCCESS, 0)
+    assert PH.write4ByteTxRx(port, 1, GOAL, 2048) == (COMM_SUCCESS, 0)
+    assert servo.get(Reg.GOAL_POSITION) == 2048
+    # any instruction packet feeds it: PINGs every 60 ms keep it from firing
+    assert PH.write1ByteTxRx(port, 1, WD, 5) == (COMM_SUCCESS, 0)
+    for _ in range(20):
+        chain.advance_to(chain.now + 0.06)
+        assert PH.ping(port, 1)[1] == COMM_SUCCESS
+    assert not chain.servo(1).watchdog_fired
+    # a REBOOT brings RAM back: watchdog off, torque off
+    PH.reboot(port, 1)
+    assert chain.servo(1).get(Reg.BUS_WATCHDOG) == 0 and not chain.servo(1).torque
+
+
+def test_armed_at_connect_fed_by_the_goal_stream_cleared_on_a_clean_stop(sim_rig, rig) -> None:
+    units = bus_watchdog_units(rig.safety.bus_watchdog_ms)
+    assert units * 20 == rig.safety.bus_watchdog_ms <= 100
+    gate = sim_rig.gate()
+    with gate:
+        assert all(s.get(Reg.BUS_WATCHDOG) == units for s in sim_rig.chain.servos.values())
+        sim_rig.frames(gate, 120, lambda k: {"jaw": 0.2 * math.sin(k / 10)})  # 2 s of goals
+        assert not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+        # the gate holds (no new target) for less than its own watchdog: tick() keeps the bus fed
+        for _ in range(12):
+            sim_rig.sleep(1 / rig.frame_rate)
+            gate.tick()
+        assert not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+    assert all(s.get(Reg.BUS_WATCHDOG) == 0 and not s.torque for s in sim_rig.chain.servos.values())
+    assert gate.backend.torque_report.line() == "torque off: 18/18 servos confirmed"
+
+
+def test_after_the_host_stalls_the_stopped_servos_are_cleared_and_rearmed(sim_rig, rig, caplog) -> None:
+    gate = sim_rig.gate()
+    jaw = rig.servo("jaw").id
+    with gate:
+        sim_rig.frames(gate, 30, lambda k: {"jaw": 0.3})
+        sim_rig.sleep(0.3)  # the host stalls (a swap storm, a debugger): no packet for 300 ms
+        assert all(sim_rig.chain.servo(i).watchdog_fired for i in sim_rig.chain.servos)
+        sim_rig.frames(gate, 1, lambda k: {"jaw": 0.3})
+        rec = gate.backend.watchdog_recoveries
+        assert len(rec) == 1 and len(rec[0]["servos"]) == 18 and rec[0]["silent_ms"] >= 300
+        assert "bus watchdog: 18 servo(s)" in caplog.text and "re-armed" in caplog.text
+        assert not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+        units = gate.backend.watchdog_units
+        assert all(s.get(Reg.BUS_WATCHDOG) == units for s in sim_rig.chain.servos.values())
+        before = sim_rig.chain.servo(jaw).get(Reg.GOAL_POSITION)
+        sim_rig.frames(gate, 30, lambda k: {"jaw": -0.1})
+        assert sim_rig.chain.servo(jaw).get(Reg.GOAL_POSITION) != before  # goals are taken again
+        assert gate.mode == "running" and gate.fault is None
+
+
+def test_a_watchdog_left_fired_by_a_killed_run_is_cleared_at_connect(sim_rig) -> None:
+    for s in sim_rig.chain.servos.values():
+        s.set(Reg.BUS_WATCHDOG, BUS_WATCHDOG_FIRED)
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 20, lambda k: {"jaw": 0.2})
+        assert sim_rig.chain.servo(4).get(Reg.GOAL_POSITION) != 0
+        assert gate.fault is None
+    assert not any(s.torque for s in sim_rig.chain.servos.values())
+
+
+def _stopped_within(chain, rig, t_last: float) -> dict[str, float]:
+    """Per servo: how long after the host's last packet it stopped (its watchdog fired)."""
+    out = {}
+    for sv in rig.servos:
+        s = chain.servo(sv.id)
+        out[sv.name] = math.inf if s.watchdog_fired_at is None else s.watchdog_fired_at - t_last
+    return out
+
+
+def test_a_closed_port_mid_run_leaves_every_servo_stopped_within_the_watchdog_time(sim_rig, rig, caplog) -> None:
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 60, lambda k: {s.name: (s.min + s.max) / 2 + 0.3 * (s.max - s.min) * math.sin(k / 7)
+                                            for s in rig.servos})
+        sim_rig.port.ser.close()  # a pulled cable: every write from now raises
+        t_last = sim_rig.chain.now
+        sim_rig.frames(gate, 3, lambda k: {"jaw": 0.1})
+        assert gate.mode == "fault" and gate.fault.servo is None and "serial port failed" in gate.fault.message
+        sim_rig.sleep(0.5)
+    stopped = _stopped_within(sim_rig.chain, rig, t_last)
+    limit = rig.safety.bus_watchdog_ms / 1000.0
+    assert all(t <= limit + 1e-6 for t in stopped.values()), stopped
+    held = {sv.name: sim_rig.chain.servo(sv.id).get(Reg.PRESENT_POSITION) for sv in rig.servos}
+    sim_rig.sleep(1.0)
+    assert {sv.name: sim_rig.chain.servo(sv.id).get(Reg.PRESENT_POSITION) for sv in rig.servos} == held
+    report = gate.backend.torque_report
+    assert report.confirmed == () and report.line().startswith("torque off: 0/18 servos confirmed")
+    assert "bus watchdog stops them within 100 ms" in report.line()
