@@ -5,11 +5,13 @@ The simulation and the Dynamixel backend read the same file through this module.
 
 from __future__ import annotations
 
-import tomllib
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nsa.config import Field, ListOf, MapOf, Table, check, did_you_mean, read_document
+from nsa.errors import InputError
 from robot.errors import RigConfigError
 
 FAULT_ACTIONS = ("hold", "neutral", "torque_off")
@@ -79,79 +81,89 @@ class RigConfig:
                        f"servos are {', '.join(self.servo_names)}")
 
 
-def _req(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    if key not in table:
-        raise RigConfigError(f"{where}: missing field {key!r}")
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, kind):
-        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-        raise RigConfigError(f"{where}.{key}: expected {names}, got {value!r}")
-    return value
+_NUM = (int, float)
+_KINDS = ("comm", "overheating", "overload", "input_voltage", "electrical_shock", "encoder", "hardware",
+          "watchdog", "instruction", "setup")
+
+
+def _servo_table() -> Table:
+    from robot.dynamixel.tables import MODELS
+
+    # a joint limit must stay inside one turn of the horn about its centre (position mode)
+    travel = dict(min=-math.pi, max=math.pi)
+    return Table({
+        "name": Field(str, required=True), "id": Field(int, required=True, min=0, max=252),
+        "model": Field(str, required=True, choices=tuple(MODELS)), "joint": Field(str, required=True),
+        "min": Field(float, required=True, **travel), "max": Field(float, required=True, **travel),
+        "neutral": Field(float, required=True, **travel), "direction": Field(int, required=True, choices=(1, -1)),
+        "max_speed": Field(float, required=True, gt=0.0, max=50.0),
+        "max_accel": Field(float, required=True, gt=0.0, max=10_000.0),
+    })
+
+
+def rig_schema() -> Table:
+    """config/rig.toml as the strict loader (nsa.config) checks it: every key, type and range."""
+    from robot.dynamixel.tables import BAUD_RATES, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS, OPERATING_MODES
+
+    return Table({
+        "rig": Table({"name": Field(str), "frame_rate": Field(float, gt=0.0, max=1000.0)}),
+        "bus": Table({
+            "port": Field(str), "baudrate": Field(int, choices=tuple(BAUD_RATES.values())),
+            "protocol": Field(float, choices=(2.0,)), "return_delay_us": Field(int, min=0, max=508),
+            "operating_mode": Field(str, choices=tuple(OPERATING_MODES)),
+            "state_rate_hz": MapOf(Field(float, gt=0.0, max=1000.0), keys=("position", "temperature")),
+        }),
+        "safety": Table({
+            "watchdog_ms": Field(float, gt=0.0, max=60_000.0),
+            "safe_state": Field(str, choices=FAULT_ACTIONS),
+            "fault_policy": MapOf(Field(str, choices=FAULT_ACTIONS), keys=_KINDS),
+            "max_temperature_c": Field(float, gt=0.0, max=100.0),
+            "bus_watchdog_ms": Field(float, min=BUS_WATCHDOG_UNIT_MS, max=BUS_WATCHDOG_MAX * BUS_WATCHDOG_UNIT_MS),
+            "continue_without": ListOf(Field(str)),
+        }),
+        "constraint": ListOf(Table({"name": Field(str, required=True),
+                                    "terms": MapOf(Field(float), required=True),
+                                    "min": Field(float, required=True)})),
+        "servo": ListOf(_servo_table(), min_len=1, required=True),
+    })
 
 
 def parse_rig(data: dict[str, Any], source: str = "rig config") -> RigConfig:
-    """Validate a parsed rig TOML; every error names the file, the servo and the field."""
-    rig = data.get("rig", {})
-    servos_raw = data.get("servo")
-    if not servos_raw:
-        raise RigConfigError(f"{source}: no [[servo]] tables")
+    """Validate a parsed rig TOML (unknown keys, types and ranges by the strict loader, then
+    what involves several keys); every error names the file, the servo and the field."""
+    try:
+        doc = check(data, rig_schema(), path=source)
+    except InputError as e:
+        raise RigConfigError(str(e)) from e
     servos = []
-    seen_names: set[str] = set()
     seen_ids: set[int] = set()
-    num = (int, float)
-    for i, t in enumerate(servos_raw):
-        where = f"{source}: servo[{i}]"
-        name = _req(t, "name", str, where)
-        where = f"{source}: servo {name!r}"
-        s = ServoConfig(
-            name=name,
-            id=_req(t, "id", int, where),
-            model=_req(t, "model", str, where),
-            joint=_req(t, "joint", str, where),
-            min=float(_req(t, "min", num, where)),
-            max=float(_req(t, "max", num, where)),
-            neutral=float(_req(t, "neutral", num, where)),
-            direction=_req(t, "direction", int, where),
-            max_speed=float(_req(t, "max_speed", num, where)),
-            max_accel=float(_req(t, "max_accel", num, where)),
-        )
-        if name in seen_names:
+    for i, t in enumerate(doc["servo"]):
+        s = ServoConfig(**t)
+        where = f"{source}: servo {s.name!r}"
+        if s.name in {x.name for x in servos}:
             raise RigConfigError(f"{where}: duplicate servo name")
         if s.id in seen_ids:
             raise RigConfigError(f"{where}.id: id {s.id} is used by another servo")
-        if not 0 <= s.id <= 252:
-            raise RigConfigError(f"{where}.id: expected 0..252, got {s.id}")
         if not s.min < s.max:
             raise RigConfigError(f"{where}: expected min < max, got min={s.min} max={s.max}")
         if not s.min <= s.neutral <= s.max:
             raise RigConfigError(f"{where}.neutral: {s.neutral} is outside [{s.min}, {s.max}]")
-        if s.direction not in (1, -1):
-            raise RigConfigError(f"{where}.direction: expected 1 or -1, got {s.direction}")
-        if s.max_speed <= 0 or s.max_accel <= 0:
-            raise RigConfigError(f"{where}: max_speed and max_accel must be > 0")
-        seen_names.add(name)
         seen_ids.add(s.id)
         servos.append(s)
-
-    bus_t = data.get("bus", {})
-    bus = BusConfig(**{k: v for k, v in bus_t.items() if k in BusConfig.__dataclass_fields__})
-    saf_t = data.get("safety", {})
-    safety = SafetyConfig(**{k: tuple(v) if k == "continue_without" else v for k, v in saf_t.items()
-                             if k in SafetyConfig.__dataclass_fields__})
-    for kind, action in list(safety.fault_policy.items()) + [("safe_state", safety.safe_state)]:
-        if action not in FAULT_ACTIONS:
-            raise RigConfigError(f"{source}: safety.{kind}: expected one of {FAULT_ACTIONS}, got {action!r}")
-
+    names = [s.name for s in servos]
+    bus = BusConfig(**doc["bus"])
+    saf = doc["safety"]
+    for n in saf.get("continue_without", []):
+        if n not in names:
+            raise RigConfigError(f"{source}: safety.continue_without: no servo named {n!r}{did_you_mean(n, names)}")
+    safety = SafetyConfig(**{**saf, "continue_without": tuple(saf.get("continue_without", ()))})
     constraints = []
-    for i, c in enumerate(data.get("constraint", [])):
-        where = f"{source}: constraint[{i}]"
-        terms = _req(c, "terms", dict, where)
-        for n in terms:
-            if n not in seen_names:
-                raise RigConfigError(f"{where}.terms: unknown servo {n!r}")
-        constraints.append(Constraint(name=_req(c, "name", str, where),
-                                      terms={k: float(v) for k, v in terms.items()},
-                                      min=float(_req(c, "min", num, where))))
+    for i, c in enumerate(doc.get("constraint", [])):
+        for n in c["terms"]:
+            if n not in names:
+                raise RigConfigError(f"{source}: constraint[{i}].terms: unknown servo {n!r}{did_you_mean(n, names)}")
+        constraints.append(Constraint(name=c["name"], terms=dict(c["terms"]), min=c["min"]))
+    rig = doc["rig"]
     return RigConfig(
         name=str(rig.get("name", "rig")),
         frame_rate=float(rig.get("frame_rate", 60.0)),
@@ -167,11 +179,11 @@ def load_rig(path: str | Path | None = None) -> RigConfig:
     if path is None:
         path = Path(__file__).resolve().parents[1] / "config" / "rig.toml"
     path = Path(path)
+    if not path.is_file():
+        raise RigConfigError(f"{path}: rig file not found")
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigConfigError(f"{path}: rig file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise RigConfigError(f"{path}: not valid TOML ({e})") from e
+        data = read_document(path)
+    except InputError as e:
+        raise RigConfigError(str(e)) from e
     cfg = parse_rig(data, source=str(path))
     return RigConfig(**{**cfg.__dict__, "path": path})

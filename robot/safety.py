@@ -496,7 +496,7 @@ class SafetyGate:
             for kind in fault_kinds(st.hardware_error):
                 self._fault(kind, name, f"{self._who(name)} reports hardware error '{kind}' "
                                         f"(bits 0x{st.hardware_error:02X}): {_REMEDY.get(kind, _REMEDY['hardware'])}; "
-                                        f"then reboot it (nsa servo ping --reboot --id {self._ids[name]})")
+                                        f"then reboot it (nsa servo reboot --id {self._ids[name]})")
                 return states
             if st.temperature > tmax:
                 self._fault("overheating", name, f"{self._who(name)} at {st.temperature:.1f} degC, above "

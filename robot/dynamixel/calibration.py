@@ -8,8 +8,11 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from nsa.config import Field, MapOf, Table, check, did_you_mean, read_document
+from nsa.errors import InputError
 from nsa.io.atomic import write_text
 from robot.config import RigConfig
+from robot.dynamixel.tables import BAUD_RATES, MODELS
 from robot.errors import RigConfigError
 
 FORMAT = 1
@@ -47,37 +50,35 @@ def save_calibration(cal: Calibration, path: str | Path) -> Path:
     return path
 
 
+def calibration_schema() -> Table:
+    """A calibration file as the strict loader (nsa.config) checks it."""
+    tick = dict(min=0, max=max(m.resolution for m in MODELS.values()) - 1)
+    return Table({
+        "format": Field(int, required=True, choices=(FORMAT,)),
+        "baudrate": Field(int, nullable=True, choices=tuple(BAUD_RATES.values())),
+        "recorded": Field(str, nullable=True),
+        "servos": MapOf(Table({"id": Field(int, required=True, min=0, max=252),
+                               "neutral_tick": Field(int, required=True, **tick),
+                               "min_tick": Field(int, nullable=True, **tick),
+                               "max_tick": Field(int, nullable=True, **tick)}), required=True),
+    })
+
+
 def load_calibration(path: str | Path, rig: RigConfig) -> Calibration:
     """Read and validate a calibration file against the rig; errors name the file and field."""
     path = Path(path)
     try:
-        obj = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigConfigError(f"{path}: calibration file not found (make one with: nsa servo calibrate)") from None
-    except json.JSONDecodeError as e:
-        raise RigConfigError(f"{path}: not valid JSON ({e})") from e
-    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
-        raise RigConfigError(f"{path}: format: expected {FORMAT}, got {obj.get('format') if isinstance(obj, dict) else obj!r}")
-    servos_raw = obj.get("servos")
-    if not isinstance(servos_raw, dict):
-        raise RigConfigError(f"{path}: servos: expected a table of servo name -> calibration")
+        obj = check(read_document(path), calibration_schema(), path=path)
+    except InputError as e:
+        hint = " (make one with: nsa servo calibrate)" if not path.exists() else ""
+        raise RigConfigError(f"{e}{hint}") from e
     servos: dict[str, ServoCalibration] = {}
-    for name, t in servos_raw.items():
+    for name, t in obj["servos"].items():
         where = f"{path}: servos.{name}"
         if name not in rig.servo_names:
-            raise RigConfigError(f"{where}: no such servo in {rig.path or 'the rig'}")
-        if not isinstance(t, dict):
-            raise RigConfigError(f"{where}: expected a table")
-        vals = {}
-        for key in ("id", "neutral_tick", "min_tick", "max_tick"):
-            v = t.get(key)
-            if v is None and key in ("min_tick", "max_tick"):
-                vals[key] = None
-                continue
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise RigConfigError(f"{where}.{key}: expected an integer, got {v!r}")
-            vals[key] = v
-        if vals["id"] != rig.servo(name).id:
-            raise RigConfigError(f"{where}.id: calibrated as id {vals['id']} but the rig has id {rig.servo(name).id}")
-        servos[name] = ServoCalibration(**vals)
+            raise RigConfigError(f"{where}: no such servo in {rig.path or 'the rig'}"
+                                 f"{did_you_mean(name, rig.servo_names)}")
+        if t["id"] != rig.servo(name).id:
+            raise RigConfigError(f"{where}.id: calibrated as id {t['id']} but the rig has id {rig.servo(name).id}")
+        servos[name] = ServoCalibration(**t)
     return Calibration(servos, baudrate=obj.get("baudrate"), recorded=obj.get("recorded"), path=path)

@@ -88,3 +88,26 @@ def sim_rig(rig: RigConfig) -> SimRig:
 @pytest.fixture
 def make_sim_rig(rig: RigConfig):
     return lambda **kw: SimRig(kw.pop("rig", rig), **kw)
+
+
+@pytest.fixture(scope="session")
+def replay_files(tmp_path_factory):
+    """What ``nsa replay --backend dynamixel`` needs, small: a laugh-only bank of one performer,
+    a retarget fitted on few rig poses (a file: the run never imports MuJoCo) and a 6 s clip."""
+    import numpy as np
+
+    from nsa.corpus import make_corpus
+    from nsa.dataset import Dataset
+    from nsa.hmm.train import train_bank
+    from nsa.io.audio import save_audio
+    from nsa.live.pipeline import bank_neutral_face
+    from sim.rig import FaceRig, fit_retarget
+
+    root = tmp_path_factory.mktemp("replay")
+    data = Dataset.load(make_corpus(root / "corpus", performers=1, takes=2, seed=1, actions=("laugh",)))
+    bank = train_bank(data, mode="action", n_states=3, seed=0, params={"n_restarts": 1, "n_iter": 5})
+    retarget = fit_retarget(FaceRig.from_xml_path(None, None), n_samples=200, seed=0,
+                            source_neutral=bank_neutral_face(bank))
+    take = data.load_take(data.takes[0])
+    clip = save_audio(root / "long.wav", np.tile(take.audio, 4), 48000)
+    return {"bank": bank.save(root / "bank"), "retarget": retarget.save(root / "retarget"), "clip": clip}
