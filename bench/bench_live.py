@@ -31,7 +31,7 @@ from _report import report  # noqa: E402
 
 from nsa.corpus.make import TakeSpec, generate_take  # noqa: E402
 from nsa.app.demo import DEMO_CORPUS  # noqa: E402
-from nsa.hmm.bank import default_bank  # noqa: E402
+from nsa.hmm.train import default_bank  # noqa: E402
 from nsa.live.pipeline import FrameClock, LiveConfig, LivePipeline, bank_neutral_face  # noqa: E402
 from nsa.live.sources import ArraySource  # noqa: E402
 from nsa.live.streams import match_events, mixed_stream  # noqa: E402

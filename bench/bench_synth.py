@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> dict:
     from nsa.dataset import Dataset
     from nsa.research.evaluate import half_split, rms_mm
     from nsa.hmm import viterbi
-    from nsa.hmm.bank import fit_models, fit_preprocessor, hmm_params
+    from nsa.hmm.train import fit_models, fit_preprocessor, hmm_params
     from nsa.hmm.modelfile import save_model
     from nsa.hmm.takes import features_config, prepare_takes
     from nsa.hmm.synth import PAPER, FixedLagSynthesizer, SynthOptions, Synthesizer, plus_options

@@ -15,6 +15,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from nsa.config import SYNTH_METHODS
 from nsa.errors import NsaError
 from nsa.io.jsonable import json_default
 
@@ -66,7 +67,7 @@ def cmd_corpus_show(args: argparse.Namespace) -> int:
 # [hmm] ---------------------------------------------------------------------------------------
 def cmd_train(args: argparse.Namespace) -> int:
     from nsa.dataset import Dataset
-    from nsa.hmm.bank import train_bank
+    from nsa.hmm.train import train_bank
 
     summary = train_bank(Dataset.load(args.data), args.mode, args.states, args.seed).save_as(
         args.output)
@@ -79,7 +80,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    from nsa.hmm.synth import synthesize_file
+    from nsa.app.synthesize import synthesize_file
 
     summary = synthesize_file(args.model, args.audio, args.output, args.method, args.model_name)
     if args.json:
@@ -251,7 +252,8 @@ def cmd_servo(args: argparse.Namespace) -> int:
 
 # [live] --------------------------------------------------------------------------------------
 def _live_bank(model: str | None) -> Any:
-    from nsa.hmm.bank import Bank, default_bank
+    from nsa.hmm.bank import Bank
+    from nsa.hmm.train import default_bank
 
     if model:
         return Bank.load(model)
@@ -384,7 +386,8 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
         log.info("speaker-disjoint %d-fold cross-validation", args.cv)
         bank = None
         if args.bank:
-            from nsa.hmm.bank import Bank, default_bank
+            from nsa.hmm.bank import Bank
+            from nsa.hmm.train import default_bank
 
             bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
         cv = detect.cross_validate(args.dir, n_folds=args.cv, bank=bank)
@@ -422,7 +425,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         bank = _live_bank(args.model)
     else:
         from nsa.app.demo import DEMO_CORPUS
-        from nsa.hmm.bank import default_bank
+        from nsa.hmm.train import default_bank
 
         log.info("demo: loading the demo's default bank (first run: builds a %dx%d synthetic corpus "
                  "and trains it, about 20 s)", *DEMO_CORPUS)
@@ -547,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="model file or bank folder")
     p.add_argument("audio", help="WAV/FLAC/OGG file")
     p.add_argument("-o", "--output", required=True, help="motion file (.c3d or .csv)")
-    p.add_argument("--method", choices=["avhmm", "avhmm+"], default="avhmm+",
+    p.add_argument("--method", choices=SYNTH_METHODS, default="avhmm+",
                    help="the paper's synthesis or the measured improvement")
     p.add_argument("--model-name", help="use this bank model instead of the best-scoring one")
     p.add_argument("--json", action="store_true")
@@ -573,7 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(rsub, "fit", cmd_retarget_fit, "fit the marker -> servo map on sampled rig poses",
              "nsa retarget fit --rig config/rig.toml -o out/retarget.npz")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
-    p.add_argument("-o", "--output", required=True, help="retarget file (.npz, with a .json beside it)")
+    p.add_argument("-o", "--output", required=True, help="retarget file (.npz)")
     p.add_argument("--samples", type=int, default=1500, help="sampled rig poses to fit on")
     p.add_argument("--markers", help="a performer's marker file: aim the warp at their neutral face "
                                      "and down-weight the markers the rig cannot follow")

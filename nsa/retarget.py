@@ -21,8 +21,6 @@ at neutral here (head pose is removed by alignment upstream).
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,11 +30,14 @@ from scipy.interpolate import RBFInterpolator
 from scipy.optimize import least_squares
 
 from nsa.errors import InputError, ModelFileError
-from nsa.io.atomic import atomic_path, write_text
-from nsa.io.jsonable import read_record
+from nsa.io.arrayfile import load_arrays, save_arrays
 from nsa.markers import MARKER_NAMES, N_MARKERS
+from nsa.prep.pca import PCA
 
-FORMAT_VERSION = 1
+FORMAT = "nsa-retarget"
+FORMAT_VERSION = 2  # 1 was an .npz + .json pair
+_HYPER = ("kernels", "smoothings", "neighbors", "val_fraction", "val_noise_mm", "min_mobility_mm",
+          "variances", "follow_ratio", "residual_scale_mm", "reweight_steps", "seed")
 # Scale-free kernels only (no shape parameter to search), each with an affine polynomial part;
 # quintic is left out because it needs a quadratic part, too many terms in the PCA space.
 KERNELS = ("thin_plate_spline", "cubic", "linear")
@@ -173,23 +174,19 @@ class Retarget:
         flat = (disp * self.weights_[None, :, None]).reshape(len(disp), -1)
         return (flat - self.pca_mean_) @ self.pca_basis_
 
-    def _fit_pca(self, disp: np.ndarray, variance: float, cache: dict[str, Any] | None = None) -> None:
+    def _fit_pca(self, disp: np.ndarray, variance: float, cache: dict[str, PCA] | None = None) -> None:
         # The rig moves its markers on a low-dimensional manifold: projecting on its principal
         # directions drops the parts of a performer's motion the rig cannot make at all, and
         # keeps the RBF's affine part well posed. ``cache`` reuses one eigendecomposition.
-        if cache is None or "vecs" not in cache:
-            flat = (disp * self.weights_[None, :, None]).reshape(len(disp), -1)
-            mean = flat.mean(axis=0)
-            evals, evecs = np.linalg.eigh(np.cov(flat - mean, rowvar=False))
-            order = np.argsort(evals)[::-1]
-            found = {"mean": mean, "vals": np.clip(evals[order], 0, None), "vecs": evecs[:, order]}
-            if cache is None:
-                cache = found
-            else:
-                cache.update(found)
-        k = int(np.searchsorted(np.cumsum(cache["vals"]) / cache["vals"].sum(), variance) + 1)
-        self.pca_mean_ = cache["mean"]
-        self.pca_basis_ = cache["vecs"][:, :k]
+        if cache is None or "pca" not in cache:
+            pca = PCA().fit((disp * self.weights_[None, :, None]).reshape(len(disp), -1))
+            if cache is not None:
+                cache["pca"] = pca
+        else:
+            pca = cache["pca"]
+        pca = pca.with_variance(variance)
+        self.pca_mean_ = pca.mean_
+        self.pca_basis_ = pca.components_.T
         self.variance_kept_ = variance
 
     def _fit_map(self, select: bool) -> None:
@@ -212,7 +209,7 @@ class Retarget:
         noisy = disp[val] + rng.normal(scale=self.val_noise_mm, size=disp[val].shape)
         lo, hi = self.limits_[self.active_, 0], self.limits_[self.active_, 1]
 
-        pca_cache: dict[str, Any] = {}
+        pca_cache: dict[str, PCA] = {}
 
         def trial(variance: float, kernel: str, smoothing: float, nb: int | None) -> dict[str, Any]:
             self._fit_pca(disp[tr], variance, pca_cache)
@@ -376,51 +373,31 @@ class Retarget:
                "_x_train", "_y_train")
 
     def save(self, path: str | Path) -> Path:
-        """Write ``<path>.npz`` (numbers) and ``<path>.json`` (metadata + the npz's hash), atomically."""
+        """Write one ``.npz`` arrayfile (``nsa.io.arrayfile``, kind ``nsa-retarget``) atomically:
+        ``path``, with ``.npz`` added when it has no such suffix. Returns the file written."""
         self._check_fitted()
-        npz, meta_path = _paths(path)
+        file = _file(path)
         arrays = {k.strip("_"): np.asarray(getattr(self, k)) for k in self._ARRAYS}
-        with atomic_path(npz, suffix=".npz") as tmp:
-            np.savez(tmp, **arrays)
-            digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
-        meta = {"format": "nsa.retarget", "format_version": FORMAT_VERSION, "npz_sha256": digest,
-                "hyper": {k: getattr(self, k) for k in ("kernels", "smoothings", "neighbors", "val_fraction",
-                                                         "val_noise_mm", "min_mobility_mm", "variances",
-                                                         "follow_ratio", "residual_scale_mm", "reweight_steps",
-                                                         "seed")},
-                **{k: v for k, v in self.summary().items() if k not in ("markers",)},
+        meta = {"hyper": {k: getattr(self, k) for k in _HYPER},
+                **{k: v for k, v in self.summary().items() if k != "markers"},
                 "markers": self.marker_report()}
-        write_text(meta_path, json.dumps(meta, indent=2))
-        return npz
+        return save_arrays(file, FORMAT, FORMAT_VERSION, arrays, meta, compress=False)
 
     @classmethod
     def load(cls, path: str | Path) -> "Retarget":
-        """Read a retarget written by ``save``; a missing, mismatched or tampered file is a ModelFileError."""
-        npz, meta_path = _paths(path)
-        try:
-            meta = read_record(meta_path, "nsa.retarget", FORMAT_VERSION)
-            raw = npz.read_bytes()
-        except FileNotFoundError as e:
-            raise ModelFileError("retarget file not found (need both .npz and .json)", path=e.filename) from None
-        if hashlib.sha256(raw).hexdigest() != meta.get("npz_sha256"):
-            raise ModelFileError(f"does not match {meta_path.name} (truncated, modified or from another fit)",
-                                 path=npz, field="npz_sha256")
-        try:
-            with np.load(npz, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except (ValueError, OSError) as e:
-            raise ModelFileError(f"not a readable npz ({e})", path=npz) from e
-        for k in cls._ARRAYS:
-            if k.strip("_") not in arrays:
-                raise ModelFileError("missing array", path=npz, field=k.strip("_"))
+        """Read a retarget written by ``save``; a missing, damaged or tampered file, or one of
+        another kind or version, is a ModelFileError naming it."""
+        file = _file(path)
+        meta, arrays = load_arrays(file, FORMAT, FORMAT_VERSION, what="retarget file",
+                                   required=[k.strip("_") for k in cls._ARRAYS])
         try:
             self = cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["hyper"].items()})
             self.servo_names_ = tuple(meta["servo_names"])
             self.kernel_, self.smoothing_ = meta["kernel"], float(meta["smoothing"])
             self.neighbors_, self.variance_kept_ = meta["neighbors"], float(meta["variance_kept"])
             self.validation_, self.selection_ = meta["validation"], meta["selection"]
-        except (KeyError, TypeError) as e:
-            raise ModelFileError(f"missing or malformed metadata ({e})", path=meta_path) from e
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelFileError(f"missing or malformed metadata ({e})", path=file) from e
         for k in cls._ARRAYS:
             setattr(self, k, arrays[k.strip("_")])
         self.active_ = self.active_.astype(bool)
@@ -433,10 +410,9 @@ def _opt(v: float) -> float | None:
     return float(v) if np.isfinite(v) else None
 
 
-def _paths(path: str | Path) -> tuple[Path, Path]:
+def _file(path: str | Path) -> Path:
     p = Path(path)
-    base = p.with_suffix("") if p.suffix in (".npz", ".json") else p
-    return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")
+    return p if p.suffix == ".npz" else p.with_name(p.name + ".npz")
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:

@@ -207,7 +207,7 @@ def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.n
     for p in (rig.config.path, RIG_XML, rig.model_path, Path(rt.__file__)):
         h.update(Path(p).read_bytes() if p is not None else b"")
     path = cache_dir() / f"retarget_{h.hexdigest()[:16]}.npz"
-    if path.exists() and path.with_suffix(".json").exists():
+    if path.exists():
         ret = Retarget.load(path)
     else:
         log.info("fitting the default retarget (cached at %s)", path)

@@ -2,18 +2,17 @@
 per person; new audio is scored under each audio HMM (forward log-likelihood), the best model
 synthesises, and the same scores classify the action.
 
-On disk a bank is a folder: ``bank.json`` (format version, mode, feature settings, and each
-model's name, labels, file and SHA-256) plus one self-contained model file per entry.
+On disk a bank is one ``nsa.io.arrayfile`` of kind ``nsa-bank`` (``bank.npz``, or any ``.npz``
+name): every model's arrays under ``m<i>.hmm.``, the shared preprocessor's once under ``prep.``,
+and a record of the mode, feature settings, rates and each model's name, labels,
+hyper-parameters and training-data hash. Training lives in ``nsa.hmm.train``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,15 +21,18 @@ import numpy as np
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig
 from nsa.hmm.avhmm import AVHMM
-from nsa.hmm.modelfile import load_model, save_model
-from nsa.hmm.takes import PreparedTake, audio_features, features_config, prepare_takes
-from nsa.io.atomic import write_text
-from nsa.io.jsonable import read_record
+from nsa.hmm.modelfile import FORMAT as MODEL_FORMAT
+from nsa.hmm.modelfile import (build_model, build_preprocessor, data_sha256, load_model,
+                               model_arrays, model_params, sub_arrays)
+from nsa.hmm.synth import SynthOptions, Synthesizer
+from nsa.hmm.takes import audio_features
+from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
 
 log = logging.getLogger(__name__)
 
 BANK_FORMAT = "nsa-bank"
-BANK_VERSION = 1
+BANK_VERSION = 2  # 1 was a folder of bank.json + one model file per entry
+BANK_FILE = "bank.npz"
 MODES = ("person-action", "action", "person")
 MODE_ALIASES = {"bank": "person-action"}
 
@@ -43,60 +45,6 @@ class BankEntry:
     action: str | None = None
     sex: str | None = None
     meta: dict[str, Any] = field(default_factory=dict)
-
-
-def group_key(take: PreparedTake, mode: str) -> tuple[str, str | None, str | None]:
-    """(model name, person, action) of the model a take trains under ``mode``."""
-    if mode == "person-action":
-        return f"{take.performer}_{take.action}", take.performer, take.action
-    if mode == "action":
-        return take.action, None, take.action
-    if mode == "person":
-        return take.performer, take.performer, None
-    raise InputError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}", field="mode")
-
-
-def hmm_params(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """AVHMM hyper-parameters from ``[hmm]`` of config/model.toml, with ``overrides`` on top."""
-    from nsa.hmm.synth import load_model_config
-
-    params = dict(load_model_config().get("hmm", {}))
-    params.update(overrides or {})
-    return params
-
-
-def _fit_one(name: str, V_list: list[np.ndarray], A_list: list[np.ndarray],
-             params: dict[str, Any]) -> tuple[str, AVHMM, float]:
-    t0 = time.perf_counter()
-    model = AVHMM(**params).fit(V_list, A_list)
-    return name, model, time.perf_counter() - t0
-
-
-def fit_models(takes: Sequence[PreparedTake], mode: str, params: dict[str, Any],
-               n_jobs: int = 1) -> list[BankEntry]:
-    """One AVHMM per group of ``takes`` under ``mode``, in parallel processes when n_jobs > 1."""
-    mode = MODE_ALIASES.get(mode, mode)
-    groups: dict[str, list[PreparedTake]] = {}
-    labels: dict[str, tuple[str | None, str | None]] = {}
-    for tk in takes:
-        name, person, action = group_key(tk, mode)
-        groups.setdefault(name, []).append(tk)
-        labels[name] = (person, action)
-    jobs = [(n, [t.V for t in g], [t.A for t in g], params) for n, g in sorted(groups.items())]
-    if n_jobs == 1 or len(jobs) == 1:
-        fitted = [_fit_one(*j) for j in jobs]
-    else:
-        from joblib import Parallel, delayed
-
-        fitted = Parallel(n_jobs=n_jobs)(delayed(_fit_one)(*j) for j in jobs)
-    entries = []
-    for name, model, seconds in fitted:
-        person, action = labels[name]
-        sexes = sorted({t.sex for t in groups[name]})
-        entries.append(BankEntry(name, model, person, action, sexes[0] if len(sexes) == 1 else None,
-                                 {"train_seconds": seconds,
-                                  "takes": [t.take_id for t in groups[name]]}))
-    return entries
 
 
 class Bank:
@@ -163,155 +111,74 @@ class Bank:
             per_action[act] = max(per_action.get(act, -np.inf), s)
         return self._best(per_action)
 
-    def synthesizer(self, name: str, options: Any = None):
-        from nsa.hmm.synth import Synthesizer
-
+    def synthesizer(self, name: str, options: SynthOptions | None = None) -> Synthesizer:
         return Synthesizer(self.model(name), self.preprocessor, options)
 
-    def synthesize(self, A: np.ndarray, options: Any = None) -> tuple[np.ndarray, str, float]:
+    def synthesize(self, A: np.ndarray, options: SynthOptions | None = None) -> tuple[np.ndarray, str, float]:
         """Markers ``(T, 30, 3)`` from the best model, with its name and selection margin."""
         name, margin = self.select(A)
         return self.synthesizer(name, options).synthesize(A), name, margin
 
     # -- files -------------------------------------------------------------------------------
-    def save(self, folder: str | Path) -> Path:
-        """Write every model file, then ``bank.json`` last (so a bank is complete or absent)."""
-        from dataclasses import asdict
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        index = []
-        for name, e in self.entries.items():
-            path = folder / f"{name}.npz"
-            meta = {"name": name, "person": e.person, "action": e.action, "sex": e.sex,
-                    "features": asdict(self.features), "sr": self.sr, "fps": self.fps,
-                    **e.meta}
-            save_model(path, e.model, self.preprocessor, meta)
-            index.append({"name": name, "file": path.name, "person": e.person, "action": e.action,
-                          "sex": e.sex, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
-        record = {"format": BANK_FORMAT, "format_version": BANK_VERSION, "mode": self.mode,
-                  "features": asdict(self.features), "sr": self.sr, "fps": self.fps,
-                  "models": index}
-        write_text(folder / "bank.json", json.dumps(record, indent=2, sort_keys=True))
-        return folder
+    def save(self, path: str | Path) -> Path:
+        """Write the bank as one file (an ``nsa.io.arrayfile``, atomically): ``path`` itself when
+        it ends in .npz, else ``path/bank.npz``. Returns the file written."""
+        path = Path(path)
+        file = path if path.suffix == ".npz" else path / BANK_FILE
+        arrays: dict[str, np.ndarray] = {}
+        models = []
+        for i, (name, e) in enumerate(self.entries.items()):
+            arrays.update({f"m{i}.{k}": v for k, v in model_arrays(e.model).items()})
+            models.append({"name": name, "person": e.person, "action": e.action, "sex": e.sex,
+                           "params": model_params(e.model), "data_sha256": data_sha256(e.model),
+                           "meta": e.meta})
+        if self.preprocessor is not None:
+            arrays.update({f"prep.{k}": np.asarray(v)
+                           for k, v in self.preprocessor.to_arrays().items()})
+        record = {"mode": self.mode, "features": asdict(self.features), "sr": self.sr,
+                  "fps": self.fps, "models": models}
+        return save_arrays(file, BANK_FORMAT, BANK_VERSION, arrays, record)
 
     def save_as(self, output: str | Path) -> dict[str, Any]:
-        """``save`` to a folder, or to one model file when ``output`` ends in .npz (one model only)."""
-        from dataclasses import asdict
-
-        output = Path(output)
-        if output.suffix == ".npz":
-            if len(self) != 1:
-                raise InputError(f"{len(self)} models cannot go in one .npz file; give a folder "
-                                 "or train with --mode action on a one-action data set",
-                                 path=output)
-            (name, e), = self.entries.items()
-            save_model(output, e.model, self.preprocessor,
-                       {"name": name, "person": e.person, "action": e.action, "sex": e.sex,
-                        "features": asdict(self.features), "sr": self.sr, "fps": self.fps, **e.meta})
-        else:
-            self.save(output)
-        return {"output": str(output), "mode": self.mode, "models": len(self),
+        """``save``, and the summary ``nsa train`` prints."""
+        file = self.save(output)
+        return {"output": str(output), "file": str(file), "mode": self.mode, "models": len(self),
                 "names": self.names,
                 "train_seconds": float(sum(e.meta.get("train_seconds", 0.0)
                                            for e in self.entries.values()))}
 
     @classmethod
-    def load(cls, folder: str | Path) -> Bank:
-        """A bank folder, or a single model file as a one-model bank."""
-        folder = Path(folder)
-        if folder.is_file():
-            model, prep, meta = load_model(folder)
-            entry = BankEntry(meta.get("name", folder.stem), model, meta.get("person"),
+    def load(cls, path: str | Path) -> Bank:
+        """A bank file, a folder holding ``bank.npz``, or a single model file as a one-model bank."""
+        path = Path(path)
+        if path.is_dir():
+            if not (path / BANK_FILE).is_file():
+                old = (path / "bank.json").is_file()
+                raise ModelFileError(
+                    "a bank folder of an older nsa version (bank.json): retrain it with `nsa train`"
+                    if old else f"no {BANK_FILE}: not a bank folder (train one with `nsa train`)",
+                    path=path)
+            path = path / BANK_FILE
+        if path.is_file() and read_kind(path) == MODEL_FORMAT:
+            model, prep, meta = load_model(path)
+            entry = BankEntry(meta.get("name", path.stem), model, meta.get("person"),
                               meta.get("action"), meta.get("sex"))
             return cls([entry], prep, MfccConfig.from_mapping(meta.get("features", {})),
                        meta.get("sr", 48000), meta.get("fps", 60.0), "single")
-        index_path = folder / "bank.json"
-        if not index_path.is_file():
-            raise ModelFileError("no bank.json: not a bank folder (train one with `nsa train`)",
-                                 path=folder)
-        record = read_record(index_path, BANK_FORMAT, BANK_VERSION)
-        entries, prep, prep_key = [], None, None
-        for item in record.get("models", []):
-            path = folder / item["file"]
-            if not path.is_file():
-                raise ModelFileError("model file listed in bank.json is missing", path=path)
-            if hashlib.sha256(path.read_bytes()).hexdigest() != item["sha256"]:
-                raise ModelFileError("file does not match the hash in bank.json (modified or "
-                                     "replaced?)", path=path, field="sha256")
-            model, p, meta = load_model(path)
-            key = None if p is None else hashlib.sha256(p.pca_.components_.tobytes()).hexdigest()
-            if prep is None:
-                prep, prep_key = p, key
-            elif key != prep_key:
-                raise ModelFileError("models of one bank must share a preprocessor", path=path)
-            entries.append(BankEntry(item["name"], model, item.get("person"), item.get("action"),
-                                     item.get("sex"), {k: v for k, v in meta.items()
-                                                       if k in ("train_seconds", "takes")}))
-        if not entries:
-            raise ModelFileError("bank.json lists no models", path=index_path, field="models")
-        return cls(entries, prep, MfccConfig.from_mapping(record.get("features", {})),
-                   record.get("sr", 48000), record.get("fps", 60.0), record.get("mode", "?"))
-
-
-def fit_preprocessor(takes: Sequence[Any], variance: float | None = None) -> Any:
-    """The preprocessor of config/model.toml's ``[pca]`` section, fitted on ``takes``."""
-    from nsa.prep.pipeline import Preprocessor
-    from nsa.hmm.synth import load_model_config
-
-    cfg = dict(load_model_config().get("pca", {}))
-    if variance is not None:
-        cfg["variance"] = variance
-    return Preprocessor(**cfg).fit(takes)
-
-
-def train_bank(dataset: Any, mode: str = "person-action", n_states: int = 10, seed: int = 0,
-               *, records: Sequence[Any] | None = None, n_jobs: int = 2,
-               params: dict[str, Any] | None = None) -> Bank:
-    """Train a bank on a ``nsa.dataset.Dataset`` (or the given subset of its ``records``)."""
-    mode = MODE_ALIASES.get(mode, mode)
-    if mode not in MODES:
-        raise InputError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)} or bank",
-                         field="mode")
-    takes = dataset.load_takes(records)
-    if not takes:
-        raise InputError("no takes to train on", field="records")
-    prep = fit_preprocessor(takes)
-    cfg = features_config()
-    prepared = prepare_takes(takes, prep, cfg)
-    p = hmm_params({"n_states": n_states, "random_state": seed, **(params or {})})
-    entries = fit_models(prepared, mode, p, n_jobs=n_jobs)
-    return Bank(entries, prep, cfg, sr=takes[0].sr, fps=takes[0].fps, mode=mode)
-
-
-DEFAULT_BANK_STATES = 10
-# One EM run per model: the protocol's three restarts would triple the demo's first-run training
-# time (the demo has about two minutes for corpus, bank and everything else).
-DEFAULT_BANK_PARAMS = {"n_restarts": 1}
-
-
-def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
-                 performers: int = 8, takes: int = 8, seed: int = 0) -> Bank:
-    """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed)``, cached under
-    ``nsa.paths.cache_dir()`` (keyed by the corpus manifest and generator record, mode, K and config/model.toml)."""
-    from nsa.corpus import default_corpus
-    from nsa.dataset import Dataset
-    from nsa.paths import cache_dir
-    from nsa.hmm.synth import MODEL_CONFIG
-
-    corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
-    # corpus.json carries the generator version and parameters: the manifest alone is the same
-    # across generator versions, and a bank trained on an older corpus must not be reused.
-    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
-    h.update((corpus / "corpus.json").read_bytes())
-    h.update(MODEL_CONFIG.read_bytes())
-    folder = cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
-    if (folder / "bank.json").is_file():
+        record, data = load_arrays(path, BANK_FORMAT, BANK_VERSION, what="bank file")
         try:
-            return Bank.load(folder)
-        except ModelFileError as e:
-            log.warning("cached bank unusable (%s); retraining", e)
-    log.info("training the default bank (%s, K=%d) on %s", mode, n_states, corpus)
-    bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
-    bank.save(folder)
-    return bank
+            entries = [BankEntry(item["name"], build_model(item["params"],
+                                                           sub_arrays(data, f"m{i}.hmm."), path),
+                                 item.get("person"), item.get("action"), item.get("sex"),
+                                 dict(item.get("meta") or {}))
+                       for i, item in enumerate(record["models"])]
+            features = MfccConfig.from_mapping(record.get("features", {}))
+        except (KeyError, TypeError, InputError) as e:
+            if isinstance(e, ModelFileError):
+                raise
+            raise ModelFileError(f"missing or malformed bank record: {e}", path=path,
+                                 field="models") from e
+        if not entries:
+            raise ModelFileError("the bank lists no models", path=path, field="models")
+        return cls(entries, build_preprocessor(sub_arrays(data, "prep."), path), features,
+                   record.get("sr", 48000), record.get("fps", 60.0), record.get("mode", "?"))

@@ -30,21 +30,18 @@ from __future__ import annotations
 
 import collections
 import logging
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from nsa.config import MODEL_CONFIG, SYNTH_METHODS, load_model_config
 from nsa.errors import InputError
 from nsa.hmm import gauss, viterbi
 from nsa.hmm.avhmm import AVHMM
-from nsa.paths import CONFIG_DIR
 
 log = logging.getLogger(__name__)
-
-MODEL_CONFIG = CONFIG_DIR / "model.toml"
 
 
 @dataclass(frozen=True)
@@ -96,21 +93,20 @@ class SynthOptions:
 PAPER = SynthOptions()
 
 
-def load_model_config(path: str | Path = MODEL_CONFIG) -> dict[str, Any]:
-    """config/model.toml as a dict (an InputError names the file if it does not parse)."""
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"not valid TOML: {e}", path=path) from e
-
-
 def plus_options(path: str | Path = MODEL_CONFIG) -> SynthOptions:
     """The ``avhmm+`` options from ``[synth.plus]`` of config/model.toml."""
-    cfg = load_model_config(path).get("synth", {}).get("plus")
-    if cfg is None:
-        raise InputError("missing section [synth.plus]", path=path)
-    return SynthOptions.from_dict(cfg, source="[synth.plus]")
+    return SynthOptions.from_dict(load_model_config(path)["synth"]["plus"], source="[synth.plus]")
+
+
+def options_for(method: str, path: str | Path = MODEL_CONFIG) -> SynthOptions:
+    """The one method → options mapping: ``avhmm`` is the paper's (``PAPER``), ``avhmm+`` the
+    measured variant of ``[synth.plus]``."""
+    if method == "avhmm":
+        return PAPER
+    if method == "avhmm+":
+        return plus_options(path)
+    raise InputError(f"unknown method {method!r}; expected one of {', '.join(SYNTH_METHODS)}",
+                     field="method")
 
 
 def window_frames(A: np.ndarray, w: int) -> np.ndarray:
@@ -471,43 +467,3 @@ class FixedLagSynthesizer:
     def flush(self) -> np.ndarray:
         """End of the utterance: the markers of every frame not yet returned ``(n, 30, 3)``."""
         return self.core.to_markers(self.flush_params())
-
-
-def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
-                    method: str = "avhmm+", model_name: str | None = None) -> dict[str, Any]:
-    """Audio file → motion file (.c3d/.csv/.tsv) with the best model of a bank (or one model file).
-
-    Returns a summary: frames, seconds, the model used, its selection margin, the bank's action
-    guess, and the synthesis real-time factor.
-    """
-    import time
-
-    from nsa.hmm.bank import Bank
-    from nsa.io.audio import load_audio
-    from nsa.io.mocap import Motion, write_motion
-    from nsa.markers import MARKER_NAMES
-
-    options = {"avhmm": PAPER, "avhmm+": None}
-    if method not in options:
-        raise InputError(f"unknown method {method!r}; expected avhmm or avhmm+", field="method")
-    bank = Bank.load(model_path)
-    audio = load_audio(audio_path, bank.sr)
-    t0 = time.perf_counter()
-    A = bank.audio_features(audio.samples)
-    if model_name is None:
-        name, margin = bank.select(A)
-    else:
-        name, margin = model_name, float("nan")
-    opts = options[method] or plus_options()
-    X = bank.synthesizer(name, opts).synthesize(A)
-    seconds = time.perf_counter() - t0
-    try:
-        action = bank.classify_action(A)[0] if len(bank) > 1 else bank.entries[name].action
-    except InputError:
-        action = None
-    write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
-    duration = len(A) / bank.fps
-    return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
-            "model": name, "margin": margin, "action": action, "method": method,
-            "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
-            "finite": bool(np.isfinite(X).all())}

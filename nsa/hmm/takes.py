@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from nsa.config import load_model_config
 from nsa.errors import InputError
 from nsa.features import MfccConfig, mfcc
 
@@ -33,9 +34,7 @@ def features_config(config: MfccConfig | Mapping[str, Any] | None = None) -> Mfc
     if isinstance(config, MfccConfig):
         return config
     if config is None:
-        from nsa.hmm.synth import load_model_config
-
-        config = load_model_config().get("features", {})
+        config = load_model_config()["features"]
     return MfccConfig.from_mapping(config)
 
 

@@ -34,6 +34,11 @@ class PCA:
         var, vt = np.clip(var[order], 0.0, None), vecs[:, order].T
         # A fixed sign per component (largest loading positive) so refits give the same V.
         vt *= np.sign(vt[np.arange(len(vt)), np.abs(vt).argmax(axis=1)])[:, None]
+        self._spectrum = (var, vt)
+        return self._keep()
+
+    def _keep(self) -> PCA:
+        var, vt = self._spectrum
         ratio = var / var.sum() if var.sum() > 0 else np.zeros_like(var)
         k = int(np.searchsorted(np.cumsum(ratio), self.variance - 1e-12) + 1)
         k = min(k, len(var), self.max_components or len(var))
@@ -42,6 +47,16 @@ class PCA:
         self.explained_variance_ = var[:k]
         self.explained_variance_ratio_ = ratio[:k]
         return self
+
+    def with_variance(self, variance: float) -> PCA:
+        """The same fitted decomposition kept at another ``variance`` (no second eigensolve)."""
+        if not hasattr(self, "_spectrum"):
+            raise InputError("with_variance needs a PCA fitted in this session (fit first)",
+                             field="pca")
+        out = PCA(variance, self.max_components)
+        out._check()
+        out.mean_, out._spectrum = self.mean_, self._spectrum
+        return out._keep()
 
     def transform(self, X: np.ndarray) -> np.ndarray:
         return (np.asarray(X, dtype=np.float64) - self.mean_) @ self.components_.T

@@ -26,10 +26,11 @@ import numpy as np
 
 from nsa.research.baselines import KnnRegressor, MeanFace, RidgeRegressor
 from nsa.errors import InputError
-from nsa.hmm.bank import Bank, fit_models, fit_preprocessor, hmm_params
+from nsa.config import SYNTH_METHODS, load_model_config
+from nsa.hmm.bank import Bank
+from nsa.hmm.synth import PAPER, SynthOptions, Synthesizer, far_fraction, options_for
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
-from nsa.hmm.synth import (PAPER, SynthOptions, Synthesizer, far_fraction, load_model_config,
-                       plus_options)
+from nsa.hmm.train import default_bank, fit_models, fit_preprocessor, hmm_params
 
 log = logging.getLogger(__name__)
 
@@ -104,14 +105,14 @@ def half_split(takes: Sequence[Any], numbers: dict[str, int]) -> tuple[list[Any]
 class _Methods:
     """Synthesisers cached per model, and baselines fitted per training group."""
 
-    def __init__(self, prep: Any, plus: SynthOptions, fps: float):
-        self.prep, self.plus, self.fps = prep, plus, fps
+    def __init__(self, prep: Any, options: dict[str, SynthOptions], fps: float):
+        self.prep, self.options, self.fps = prep, options, fps
         self._syn: dict[tuple[int, str], Synthesizer] = {}
 
     def synth(self, model, which: str) -> Synthesizer:
         key = (id(model), which)
         if key not in self._syn:
-            self._syn[key] = Synthesizer(model, self.prep, PAPER if which == "avhmm" else self.plus)
+            self._syn[key] = Synthesizer(model, self.prep, self.options[which])
         return self._syn[key]
 
     def hmm_params(self, model, take: PreparedTake) -> dict[str, np.ndarray]:
@@ -151,11 +152,11 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
     say = progress or (lambda msg: log.info("%s", msg))
     timing: dict[str, float] = {}
     t_start = time.perf_counter()
-    plus = plus_options()
+    options = {m: options_for(m) for m in SYNTH_METHODS}
     cfg = features_config()
     base_params = hmm_params({"random_state": seed, "n_restarts": proto.n_restarts,
                               "n_iter": proto.n_iter})
-    top_n = int(load_model_config().get("bank", {}).get("plus_top_n", 1))
+    top_n = load_model_config()["bank"]["plus_top_n"]
 
     say(f"loading {len(dataset)} takes")
     raw = dataset.load_takes()
@@ -173,7 +174,7 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
     prepared = prepare_takes(raw, prep, cfg)
     train, test = ([t for t in prepared if t.take_id in split_ids],
                    [t for t in prepared if t.take_id not in split_ids])
-    methods = _Methods(prep, plus, fps)
+    methods = _Methods(prep, options, fps)
     timing["prepare_s"] = time.perf_counter() - t0
 
     say(f"T1: {len({(t.performer, t.action) for t in train})} person x action models, K={proto.k_t1}")
@@ -206,7 +207,7 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
             rows.append(_row("T2", take, m, methods.row(b.predict(take.A), take)))
     timing["T2_total_s"] = time.perf_counter() - t0
 
-    t3 = _t3(raw, proto, base_params, cfg, plus, fps, top_n, n_jobs, say, rows)
+    t3 = _t3(raw, proto, base_params, cfg, options, fps, top_n, n_jobs, say, rows)
     timing.update(t3.pop("timing"))
 
     say(f"K sweep over {proto.sweep}")
@@ -221,7 +222,8 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
                            "actions": sorted({t.action for t in raw}),
                            "frames": int(sum(len(t.markers) for t in raw)), "fps": fps},
                "pca_components": int(prep.n_components_),
-               "options": {"avhmm": PAPER.to_dict(), "avhmm+": {**plus.to_dict(), "top_n": top_n}},
+               "options": {"avhmm": options["avhmm"].to_dict(),
+                           "avhmm+": {**options["avhmm+"].to_dict(), "top_n": top_n}},
                "methods": list(METHODS), "takes": rows, "action_accuracy": action_accuracy,
                "k_sweep": sweep, "timing": timing, **t3}
     results["tables"] = tables(rows)
@@ -229,7 +231,7 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
     return results
 
 
-def _t3(raw, proto: Protocol, base_params, cfg, plus, fps, top_n, n_jobs, say, rows) -> dict:
+def _t3(raw, proto: Protocol, base_params, cfg, options, fps, top_n, n_jobs, say, rows) -> dict:
     performers = sorted({t.performer for t in raw})
     held_out = performers if proto.t3_folds is None else performers[:proto.t3_folds]
     sex = {t.performer: t.record.sex for t in raw}
@@ -247,7 +249,7 @@ def _t3(raw, proto: Protocol, base_params, cfg, plus, fps, top_n, n_jobs, say, r
         entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t3}, n_jobs)
         timing["T3_train_s"] += time.perf_counter() - t0
         bank = Bank(entries, prep, cfg, fps=fps)
-        methods = _Methods(prep, plus, fps)
+        methods = _Methods(prep, options, fps)
         base_a = _group_baselines(train, lambda t: t.action)
         for take in test:
             hits.append(bank.classify_action(take.A)[0] == take.action)
@@ -304,7 +306,7 @@ def _sweep_one(K: int, train, test, prep, params, fps) -> dict[str, Any]:
     t0 = time.perf_counter()
     entries = fit_models(train, "person-action", {**params, "n_states": K}, n_jobs=1)
     models = {(e.person, e.action): e.model for e in entries}
-    methods = _Methods(prep, PAPER, fps)
+    methods = _Methods(prep, {"avhmm": options_for("avhmm")}, fps)
     errs = [methods.row(methods.synth(models[(t.performer, t.action)], "avhmm")
                         .synthesize_params(t.A), t)["rms_mm"] for t in test]
     return {"K": K, "mean_rms_mm": float(np.mean(errs)), "seconds": time.perf_counter() - t0}
@@ -394,7 +396,7 @@ def evaluate_real_audio(bank: Bank, folder: str | Any, options: SynthOptions | N
         raise InputError("no audio clips (.wav/.flac/.ogg) found", path=folder)
     if limit and limit < len(clips):  # evenly spaced, so every label folder is visited
         clips = [clips[i] for i in np.linspace(0, len(clips) - 1, limit).astype(int)]
-    options = options or plus_options()
+    options = options or options_for("avhmm+")
     V_all = np.concatenate([e.model.train_visual_ for e in bank.entries.values()])
     lo, hi = V_all.min(0), V_all.max(0)
     known = {e.action for e in bank.entries.values()}
@@ -509,7 +511,6 @@ def select_plus(dataset: Any, variants: dict[str, SynthOptions], top_ns: Sequenc
 def run_real_audio(folder: str, model: str | None = None, json_path: str | None = None,
                    md_path: str | None = None, command: str | None = None) -> dict[str, Any]:
     """``nsa eval --real-audio DIR``: ``evaluate_real_audio`` with a bank (default: the default bank)."""
-    from nsa.hmm.bank import default_bank
     from nsa.research.report import write_real_audio
 
     bank = Bank.load(model) if model else default_bank()

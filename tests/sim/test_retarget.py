@@ -119,30 +119,59 @@ def test_refine_reduces_the_marker_residual(face_rig, small_retarget, rng) -> No
 
 
 def test_save_load_round_trip_and_damaged_files(small_retarget, tmp_path: Path, face_rig, rng) -> None:
-    path = small_retarget.save(tmp_path / "ret.npz")
-    assert path.exists() and (tmp_path / "ret.json").exists()
+    path = small_retarget.save(tmp_path / "ret")
+    assert path == tmp_path / "ret.npz" and [p.name for p in tmp_path.iterdir()] == ["ret.npz"]
     loaded = Retarget.load(tmp_path / "ret.npz")
     x = face_rig.fk(face_rig.sample_poses(20, rng))
     np.testing.assert_allclose(loaded.markers_to_servos(x, space="rig"),
                                small_retarget.markers_to_servos(x, space="rig"), rtol=0, atol=1e-10)
     assert loaded.servo_names == small_retarget.servo_names
+    assert loaded.summary() == json.loads(json.dumps(small_retarget.summary()))
     with np.load(path, allow_pickle=False):
         pass  # no pickled objects inside
 
     raw = path.read_bytes()
     path.write_bytes(raw[:-100])
-    with pytest.raises(ModelFileError, match="npz_sha256"):
+    with pytest.raises(ModelFileError, match="ret.npz: not a readable retarget file"):
         Retarget.load(path)
     path.write_bytes(raw)
-    meta = json.loads((tmp_path / "ret.json").read_text())
-    (tmp_path / "ret.json").write_text(json.dumps(meta | {"format_version": 99}))
+
+    def rewrite(edit_meta=None, edit_arrays=None, redigest=True) -> None:
+        import hashlib
+
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(bytes(arrays.pop("__meta__")).decode())
+        if edit_meta:
+            edit_meta(meta)
+        if edit_arrays:
+            edit_arrays(arrays)
+        if redigest:
+            body = {k: v for k, v in meta.items() if k != "digest"}
+            meta["digest"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+        np.savez(path, **arrays, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+
+    rewrite(lambda m: m.update(format_version=1))
     with pytest.raises(ModelFileError, match="format_version"):
         Retarget.load(path)
-    (tmp_path / "ret.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "kernel"}))
+    path.write_bytes(raw)
+    rewrite(lambda m: m.update(format="nsa-bank"))
+    with pytest.raises(ModelFileError, match="expected a nsa-retarget file"):
+        Retarget.load(path)
+    path.write_bytes(raw)
+    rewrite(lambda m: m.pop("kernel"))
     with pytest.raises(ModelFileError, match="malformed metadata"):
         Retarget.load(path)
-    (tmp_path / "ret.json").unlink()
-    with pytest.raises(ModelFileError, match="not found"):
+    path.write_bytes(raw)
+    rewrite(lambda m: m.update(kernel=m["kernel"] + "x"), redigest=False)
+    with pytest.raises(ModelFileError, match="digest"):
+        Retarget.load(path)
+    path.write_bytes(raw)
+    rewrite(edit_arrays=lambda a: a.update(limits=a["limits"] * 2))
+    with pytest.raises(ModelFileError, match="limits: array contents do not match"):
+        Retarget.load(path)
+    path.unlink()
+    with pytest.raises(ModelFileError, match="no such retarget file"):
         Retarget.load(path)
 
 

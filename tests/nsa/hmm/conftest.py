@@ -73,7 +73,7 @@ def small_corpus(tmp_path_factory):
 @pytest.fixture(scope="session")
 def small_bank(small_corpus):
     from nsa.dataset import Dataset
-    from nsa.hmm.bank import train_bank
+    from nsa.hmm.train import train_bank
 
     return train_bank(Dataset.load(small_corpus), "person-action", n_states=4, seed=0, n_jobs=1,
                       params={"n_restarts": 1, "n_iter": 15})

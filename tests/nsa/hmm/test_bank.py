@@ -64,19 +64,51 @@ def test_fixed_lag_on_real_features_stays_near_offline(small_bank, prepared):
 
 
 def test_bank_round_trip_and_damage(tmp_path, small_bank, prepared):
-    folder = small_bank.save(tmp_path / "bank")
-    loaded = Bank.load(folder)
+    folder = tmp_path / "bank"
+    target = small_bank.save(folder)
+    assert target == folder / "bank.npz" and [p.name for p in folder.iterdir()] == ["bank.npz"]
     A = prepared[2].A
-    assert loaded.score(A) == small_bank.score(A)
-    assert loaded.select(A) == small_bank.select(A)
-    target = folder / "P01_laugh.npz"
+    for path in (folder, target):
+        loaded = Bank.load(path)
+        assert loaded.names == small_bank.names and loaded.mode == small_bank.mode
+        assert loaded.score(A) == small_bank.score(A)
+        assert loaded.select(A) == small_bank.select(A)
+        assert {n: e.meta for n, e in loaded.entries.items()} == \
+            {n: e.meta for n, e in small_bank.entries.items()}
+        np.testing.assert_array_equal(loaded.preprocessor.pca_.components_,
+                                      small_bank.preprocessor.pca_.components_)
     data = bytearray(target.read_bytes())
     data[len(data) // 2] ^= 0xFF
     target.write_bytes(bytes(data))
-    with pytest.raises(ModelFileError, match="P01_laugh.npz"):
+    with pytest.raises(ModelFileError, match="bank.npz"):
         Bank.load(folder)
-    with pytest.raises(ModelFileError, match="bank.json"):
+    with pytest.raises(ModelFileError, match="no bank.npz: not a bank folder"):
         Bank.load(tmp_path)
+    (tmp_path / "bank.json").write_text("{}")
+    with pytest.raises(ModelFileError, match="older nsa version"):
+        Bank.load(tmp_path)
+
+
+def test_many_models_go_in_one_npz_file(tmp_path, small_bank, prepared):
+    out = small_bank.save_as(tmp_path / "b.npz")
+    assert out["models"] == 4 and out["file"] == str(tmp_path / "b.npz")
+    assert Bank.load(tmp_path / "b.npz").select(prepared[0].A) == small_bank.select(prepared[0].A)
+
+
+def test_a_model_file_loads_as_a_one_model_bank(tmp_path, small_bank, prepared):
+    from nsa.hmm.modelfile import save_model
+
+    e = small_bank.entries["P01_laugh"]
+    save_model(tmp_path / "m.npz", e.model, small_bank.preprocessor,
+               {"name": "P01_laugh", "action": "laugh", "fps": small_bank.fps, "sr": small_bank.sr})
+    one = Bank.load(tmp_path / "m.npz")
+    assert one.names == ["P01_laugh"] and one.entries["P01_laugh"].action == "laugh"
+    assert one.score(prepared[0].A) == small_bank.score(prepared[0].A, ["P01_laugh"])
+    with pytest.raises(ModelFileError, match="expected a nsa-bank file"):
+        from nsa.io.arrayfile import save_arrays
+
+        save_arrays(tmp_path / "r.npz", "nsa-retarget", 2, {"x": np.zeros(2)})
+        Bank.load(tmp_path / "r.npz")
 
 
 def test_unknown_model_name_suggests(small_bank):
@@ -92,7 +124,7 @@ def test_cli_train_synth_round_trip(tmp_path, small_corpus, capsys):
     assert main(["train", str(small_corpus), "-o", str(bank_dir), "--mode", "action",
                  "--states", "3", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["models"] == 2 and (bank_dir / "bank.json").is_file()
+    assert summary["models"] == 2 and (bank_dir / "bank.npz").is_file()
     wav = next((small_corpus / "audio").glob("P02_sneeze_*.wav"))
     out = tmp_path / "motion.c3d"
     assert main(["synth", str(bank_dir), str(wav), "-o", str(out), "--json"]) == 0
@@ -108,7 +140,7 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "nope"), str(tmp_path / "x.wav"), "-o",
                  str(tmp_path / "o.c3d")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "bank.json" in err
+    assert err.count("\n") == 0 and "no such bank file" in err
 
 
 @pytest.mark.parametrize("kind", ["silence", "clipped noise", "short"])

@@ -114,7 +114,7 @@ def test_failed_save_leaves_the_old_file(saved, chain_model):
 def test_inconsistent_shapes_are_refused(saved):
     import hashlib
 
-    from nsa.hmm.modelfile import array_sha256
+    from nsa.io.arrayfile import array_sha256
 
     def edit(a):
         a["hmm.transmat_"] = a["hmm.transmat_"][:, :3]

@@ -23,7 +23,7 @@ def tiny_corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_bank(tiny_corpus: Path):
     from nsa.dataset import Dataset
-    from nsa.hmm.bank import train_bank
+    from nsa.hmm.train import train_bank
 
     logging.getLogger("nsa").setLevel(logging.WARNING)
     return train_bank(Dataset.load(tiny_corpus), mode="person-action", n_states=4, seed=0,
@@ -88,7 +88,7 @@ def tiny_bank_dir(tiny_bank, tmp_path_factory: pytest.TempPathFactory) -> Path:
 def small_action_bank(tiny_corpus: Path):
     """Four action models with three states: cheap enough to replay all 138 real clips."""
     from nsa.dataset import Dataset
-    from nsa.hmm.bank import train_bank
+    from nsa.hmm.train import train_bank
 
     return train_bank(Dataset.load(tiny_corpus), mode="action", n_states=3, seed=0,
                       params={"n_restarts": 1, "n_iter": 10})

@@ -1,0 +1,46 @@
+"""``nsa synth``: an audio file → a motion file with the best model of a bank (or one model file)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsa.errors import InputError
+from nsa.hmm.bank import Bank
+from nsa.hmm.synth import options_for
+from nsa.io.audio import load_audio
+from nsa.io.mocap import Motion, write_motion
+from nsa.markers import MARKER_NAMES
+
+
+def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
+                    method: str = "avhmm+", model_name: str | None = None) -> dict[str, Any]:
+    """Audio file → motion file (.c3d/.csv/.tsv).
+
+    Returns a summary: frames, seconds, the model used, its selection margin, the bank's action
+    guess, and the synthesis real-time factor.
+    """
+    opts = options_for(method)
+    bank = Bank.load(model_path)
+    audio = load_audio(audio_path, bank.sr)
+    t0 = time.perf_counter()
+    A = bank.audio_features(audio.samples)
+    if model_name is None:
+        name, margin = bank.select(A)
+    else:
+        name, margin = model_name, float("nan")
+    X = bank.synthesizer(name, opts).synthesize(A)
+    seconds = time.perf_counter() - t0
+    try:
+        action = bank.classify_action(A)[0] if len(bank) > 1 else bank.entries[name].action
+    except InputError:
+        action = None
+    write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
+    duration = len(A) / bank.fps
+    return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
+            "model": name, "margin": margin, "action": action, "method": method,
+            "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
+            "finite": bool(np.isfinite(X).all())}

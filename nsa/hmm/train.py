@@ -1,0 +1,134 @@
+"""Training a bank (PAPER_NOTES steps 4–7, 10): the preprocessor and one AVHMM per group of
+takes, with the hyper-parameters of config/model.toml; and the default bank, trained once on the
+default synthetic corpus and cached."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsa.config import MODEL_CONFIG, load_model_config
+from nsa.errors import InputError, ModelFileError
+from nsa.hmm.avhmm import AVHMM
+from nsa.hmm.bank import BANK_FILE, MODE_ALIASES, MODES, Bank, BankEntry
+from nsa.hmm.takes import PreparedTake, features_config, prepare_takes
+from nsa.prep.pipeline import Preprocessor
+
+log = logging.getLogger(__name__)
+
+
+def group_key(take: PreparedTake, mode: str) -> tuple[str, str | None, str | None]:
+    """(model name, person, action) of the model a take trains under ``mode``."""
+    if mode == "person-action":
+        return f"{take.performer}_{take.action}", take.performer, take.action
+    if mode == "action":
+        return take.action, None, take.action
+    if mode == "person":
+        return take.performer, take.performer, None
+    raise InputError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}", field="mode")
+
+
+def hmm_params(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """AVHMM hyper-parameters from ``[hmm]`` of config/model.toml, with ``overrides`` on top."""
+    params = dict(load_model_config()["hmm"])
+    params.update(overrides or {})
+    return params
+
+
+def _fit_one(name: str, V_list: list[np.ndarray], A_list: list[np.ndarray],
+             params: dict[str, Any]) -> tuple[str, AVHMM, float]:
+    t0 = time.perf_counter()
+    model = AVHMM(**params).fit(V_list, A_list)
+    return name, model, time.perf_counter() - t0
+
+
+def fit_models(takes: Sequence[PreparedTake], mode: str, params: dict[str, Any],
+               n_jobs: int = 1) -> list[BankEntry]:
+    """One AVHMM per group of ``takes`` under ``mode``, in parallel processes when n_jobs > 1."""
+    mode = MODE_ALIASES.get(mode, mode)
+    groups: dict[str, list[PreparedTake]] = {}
+    labels: dict[str, tuple[str | None, str | None]] = {}
+    for tk in takes:
+        name, person, action = group_key(tk, mode)
+        groups.setdefault(name, []).append(tk)
+        labels[name] = (person, action)
+    jobs = [(n, [t.V for t in g], [t.A for t in g], params) for n, g in sorted(groups.items())]
+    if n_jobs == 1 or len(jobs) == 1:
+        fitted = [_fit_one(*j) for j in jobs]
+    else:
+        from joblib import Parallel, delayed
+
+        fitted = Parallel(n_jobs=n_jobs)(delayed(_fit_one)(*j) for j in jobs)
+    entries = []
+    for name, model, seconds in fitted:
+        person, action = labels[name]
+        sexes = sorted({t.sex for t in groups[name]})
+        entries.append(BankEntry(name, model, person, action, sexes[0] if len(sexes) == 1 else None,
+                                 {"train_seconds": seconds,
+                                  "takes": [t.take_id for t in groups[name]]}))
+    return entries
+
+
+def fit_preprocessor(takes: Sequence[Any], variance: float | None = None) -> Preprocessor:
+    """The preprocessor of config/model.toml's ``[pca]`` section, fitted on ``takes``."""
+    cfg = dict(load_model_config()["pca"])
+    if variance is not None:
+        cfg["variance"] = variance
+    return Preprocessor(**cfg).fit(takes)
+
+
+def train_bank(dataset: Any, mode: str = "person-action", n_states: int = 10, seed: int = 0,
+               *, records: Sequence[Any] | None = None, n_jobs: int = 2,
+               params: dict[str, Any] | None = None) -> Bank:
+    """Train a bank on a ``nsa.dataset.Dataset`` (or the given subset of its ``records``)."""
+    mode = MODE_ALIASES.get(mode, mode)
+    if mode not in MODES:
+        raise InputError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)} or bank",
+                         field="mode")
+    takes = dataset.load_takes(records)
+    if not takes:
+        raise InputError("no takes to train on", field="records")
+    prep = fit_preprocessor(takes)
+    cfg = features_config()
+    prepared = prepare_takes(takes, prep, cfg)
+    p = hmm_params({"n_states": n_states, "random_state": seed, **(params or {})})
+    entries = fit_models(prepared, mode, p, n_jobs=n_jobs)
+    return Bank(entries, prep, cfg, sr=takes[0].sr, fps=takes[0].fps, mode=mode)
+
+
+DEFAULT_BANK_STATES = 10
+# One EM run per model: the protocol's three restarts would triple the demo's first-run training
+# time (the demo has about two minutes for corpus, bank and everything else).
+DEFAULT_BANK_PARAMS = {"n_restarts": 1}
+
+
+def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
+                 performers: int = 8, takes: int = 8, seed: int = 0) -> Bank:
+    """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed)``, cached under
+    ``nsa.paths.cache_dir()`` (keyed by the corpus manifest and generator record, mode, K and config/model.toml)."""
+    from nsa.corpus import default_corpus
+    from nsa.dataset import Dataset
+    from nsa.paths import cache_dir
+
+    corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
+    # corpus.json carries the generator version and parameters: the manifest alone is the same
+    # across generator versions, and a bank trained on an older corpus must not be reused.
+    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
+    h.update((corpus / "corpus.json").read_bytes())
+    h.update(MODEL_CONFIG.read_bytes())
+    folder = cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
+    if (folder / BANK_FILE).is_file():
+        try:
+            return Bank.load(folder)
+        except ModelFileError as e:
+            log.warning("cached bank unusable (%s); retraining", e)
+    log.info("training the default bank (%s, K=%d) on %s", mode, n_states, corpus)
+    bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
+    bank.save(folder)
+    return bank
