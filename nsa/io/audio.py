@@ -20,6 +20,11 @@ log = logging.getLogger(__name__)
 # A sample this close to full scale is counted as clipped (16-bit full scale is 32767/32768).
 CLIP_LEVEL = 0.999
 CLIP_WARN_FRACTION = 1e-4
+# Bounds of a believable file: anything outside is a damaged header, refused before resampling
+# (a 1 Hz header would ask resample_poly for 48000 output samples per input sample).
+MIN_RATE, MAX_RATE = 1000, 768_000
+MAX_CHANNELS = 64
+BLOCK_FRAMES = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,39 @@ def _check_wav_length(path: Path) -> None:
         raise InputError("WAV file has no data chunk", path=path)
 
 
+def _read(path: Path) -> tuple[np.ndarray, int]:
+    """All frames as float32 ``(n, channels)``, read block by block.
+
+    The header's frame count is not trusted for allocation (a damaged FLAC header declared 1.7e9
+    frames: reading it in one piece asked for 6.5 GiB); fewer frames than it declares is a
+    truncated file.
+    """
+    try:
+        with sf.SoundFile(str(path)) as f:
+            declared, file_sr, channels = f.frames, f.samplerate, f.channels
+            if not MIN_RATE <= file_sr <= MAX_RATE:
+                raise InputError(f"sample rate {file_sr} Hz is outside {MIN_RATE}..{MAX_RATE} Hz "
+                                 "(a damaged header?)", path=path, field="sample rate")
+            if not 1 <= channels <= MAX_CHANNELS:
+                raise InputError(f"{channels} channels; expected 1..{MAX_CHANNELS}", path=path,
+                                 field="channels")
+            blocks = []
+            while True:
+                block = f.read(BLOCK_FRAMES, dtype="float32", always_2d=True)
+                if not len(block):
+                    break
+                blocks.append(block)
+    except (sf.LibsndfileError, RuntimeError, TypeError, ValueError, OverflowError) as e:
+        if isinstance(e, InputError):
+            raise
+        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC or OGG", path=path) from e
+    data = np.concatenate(blocks) if blocks else np.zeros((0, channels), np.float32)
+    if 0 < len(data) < declared:
+        raise InputError(f"truncated or damaged audio: the header declares {declared} frames but "
+                         f"only {len(data)} could be decoded", path=path, field="frames")
+    return data, int(file_sr)
+
+
 def load_audio(path: str | Path, sr: int | None = 48000) -> Audio:
     """Read WAV/FLAC/OGG as mono float32, resampled to ``sr`` (``None`` keeps the file's rate).
 
@@ -93,10 +131,7 @@ def load_audio(path: str | Path, sr: int | None = 48000) -> Audio:
         raise InputError("audio file not found", path=path)
     if path.suffix.lower() in (".wav", ".wave"):
         _check_wav_length(path)
-    try:
-        data, file_sr = sf.read(str(path), dtype="float32", always_2d=True)
-    except (sf.LibsndfileError, RuntimeError, TypeError) as e:
-        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC or OGG", path=path) from e
+    data, file_sr = _read(path)
     if data.shape[0] == 0:
         raise InputError("audio file holds no samples", path=path)
     channels = data.shape[1]
