@@ -1,0 +1,442 @@
+"""Latency where the user meets it: audio onset -> first visible motion at the servo bus, and
+the bus cadence, for `nsa live --input-file ... --realtime --backend dynamixel` driving the
+simulated Protocol 2.0 chain on a pseudo-terminal; plus the offline start-up and speed numbers
+(`nsa --help`, `nsa synth` of a 30 s clip, the exact avhmm on a capture where one state holds
+half the frames).
+
+    python bench/bench_latency.py [--quick] [--seconds 60] [--only live offline] [--md FILE]
+
+Live: the benchmark serves the rig's chain on a pty in this process and time-stamps every
+instruction packet as it arrives (CLOCK_MONOTONIC); `nsa live` runs in a child process under
+bench/_live_probe.py, which time-stamps every audio block fed into the ring on the same clock.
+The stream is unseen-voice laughs, sneezes, cries and yawns with speech-like babble between,
+over a noise floor (nsa.live.streams.mixed_stream). Each run is repeated with two CPU-bound
+processes (started and stopped by this benchmark) competing for the 2 cores.
+
+- onset -> first motion: from the feed time of the block holding a sound's onset
+  (``Placed.start_s``) to the first goal SYNC_WRITE that moves any mouth or brow servo 0.02 rad
+  (or 0.05 rad) away from the pose written last before the onset; sounds that start while the
+  face is still moving from the previous one are left out (counted);
+- goal-write interval: between consecutive goal-position SYNC_WRITEs at the bus;
+- start-up: first bus packet and first goal write against the first audio block.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+from _report import report  # noqa: E402
+
+from robot.config import load_rig  # noqa: E402
+from robot.dynamixel.tables import model_spec  # noqa: E402
+from robot.dynamixel.units import ServoUnits  # noqa: E402
+from robot.simulated.chain import SimChain  # noqa: E402
+from robot.simulated.protocol import INSTRUCTION_NAMES, SYNC_WRITE, PacketParser  # noqa: E402
+
+SEED = 0
+UNSEEN = (8, 9)          # P09, P10: voices the default bank never heard
+GOAL_POSITION = 116      # X-series Goal Position (robot/dynamixel/tables.py)
+VISIBLE_RAD = (0.02, 0.05)
+FACE_PARTS = ("jaw", "lip", "corner", "brow")   # mouth and brow servos (config/rig.toml names)
+PY = sys.executable
+
+
+class LoggedChain(SimChain):
+    """The simulated chain with every instruction packet time-stamped on arrival (monotonic)."""
+
+    def __init__(self, *a: Any, **k: Any):
+        super().__init__(*a, **k)
+        self.log: list[tuple[float, int, bytes]] = []
+        self._log_parser = PacketParser()
+        self._prioritised = False
+        self.realtime = False
+
+    def process(self, data: bytes, host_baud: int | None = None) -> list[tuple[float, bytes]]:
+        t = time.monotonic()
+        if not self._prioritised:
+            # The pty server thread stands in for servo hardware, which the host's load never
+            # delays: real-time priority where the OS allows it (recorded in the JSON).
+            self._prioritised = True
+            self.realtime = _try_fifo()
+        for pkt in self._log_parser.feed(data):
+            self.log.append((t, pkt.instruction, bytes(pkt.params) if pkt.instruction == SYNC_WRITE else b""))
+        return super().process(data, host_baud)
+
+
+def _try_fifo() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
+def _goal_writes(chain: LoggedChain, rig: Any) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(times (n,), goal angles (n, servos) rad, servo names) of the goal-position SYNC_WRITEs."""
+    units = {s.id: (j, ServoUnits.for_servo(s, model_spec(s.model))) for j, s in enumerate(rig.servos)}
+    times, goals = [], []
+    last = np.array([s.neutral for s in rig.servos], dtype=float)
+    for t, ins, p in chain.log:
+        if ins != SYNC_WRITE or len(p) < 4 or int.from_bytes(p[0:2], "little") != GOAL_POSITION:
+            continue
+        size = int.from_bytes(p[2:4], "little")
+        q = last.copy()
+        for k in range(4, len(p) - size + 1, size + 1):
+            j, u = units[p[k]]
+            q[j] = u.to_rad(int.from_bytes(p[k + 1:k + 1 + size], "little", signed=True))
+        times.append(t)
+        goals.append(q)
+        last = q
+    return np.asarray(times), np.asarray(goals).reshape(-1, len(rig.servos)), [s.name for s in rig.servos]
+
+
+def _pct(x: Sequence[float], q: float) -> float:
+    return float(np.percentile(np.asarray(x, dtype=float), q)) if len(x) else float("nan")
+
+
+def _hog() -> subprocess.Popen:
+    return subprocess.Popen([PY, "-c", "while True: pass"])
+
+
+def make_stream(seconds: float, sr: int, fps: int) -> tuple[np.ndarray, list[Any]]:
+    from nsa.corpus.make import TakeSpec, generate_take
+    from nsa.live.streams import mixed_stream
+    from nsa.markers import ACTIONS
+
+    clips = [(a, generate_take(TakeSpec(p, a, k, SEED, fps, sr, 0.0, 0.0))[0])
+             for p in UNSEEN for a in ACTIONS for k in range(2)]
+    return mixed_stream(clips, sr, np.random.default_rng(SEED), total_s=seconds, speech_fraction=0.2)
+
+
+def audible_onsets(sig: np.ndarray, sr: int, fps: int, placed: list[Any]) -> list[tuple[str, float, float]]:
+    """(label, sound onset s, audible onset s) per non-speech sound: the audible onset is the
+    first frame of the run above the live detector's threshold (config/live.toml [detect]) that
+    starts an event, found offline on the stream; the earliest moment a level detector at that
+    threshold can know of the sound. Sounds no event starts within are left out."""
+    from nsa.features import mfcc
+    from nsa.live.pipeline import LiveConfig
+    try:
+        from nsa.live.events import EventDetector, detect_events
+    except ImportError:  # before the issue-13 layout
+        from nsa.detect import EventDetector, detect_events
+
+    events = detect_events(mfcc(sig, sr, fps)[:, 0], EventDetector(fps=fps, **LiveConfig.load().detect))
+    starts = np.array([ev.onset for ev in events], dtype=float) / fps
+    out = []
+    for pl in placed:
+        if pl.label == "speech":
+            continue
+        hit = starts[(starts > pl.start_s - 1.0) & (starts < pl.end_s)]
+        if len(hit):
+            out.append((pl.label, pl.start_s, float(hit[0])))
+    return out
+
+
+def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, hogs: int,
+             tmp: Path, extra_args: Sequence[str] = ()) -> dict[str, Any]:
+    """One `nsa live` session against the pty chain; every packet and audio block time-stamped."""
+    from robot.simulated.pty import PtyChain
+
+    chain = LoggedChain.from_rig(rig)
+    stamps_path, stats_path = tmp / f"stamps_{hogs}.json", tmp / f"stats_{hogs}.json"
+    procs = [_hog() for _ in range(hogs)]
+    try:
+        with PtyChain(chain) as pty:
+            t_launch = time.monotonic()
+            cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live",
+                   "--input-file", str(wav), "--realtime", "--backend", "dynamixel", "--port", pty.path,
+                   "--stats", str(stats_path), *extra_args]
+            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 300)
+            t_end = time.monotonic()
+    finally:
+        for h in procs:
+            h.kill()
+            h.wait()
+    if p.returncode != 0:
+        raise RuntimeError(f"nsa live exited {p.returncode}: {p.stderr[-800:]}")
+    stamps = json.loads(stamps_path.read_text())
+    stats = json.loads(stats_path.read_text())
+    return analyse(chain, rig, stamps, stats, placed, sr) | {"chain_realtime_priority": chain.realtime,
+        "hogs": hogs, "wall_s": t_end - t_launch, "process_start_after_launch_s": stamps["process_start"] - t_launch}
+
+
+def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[str, Any],
+            placed: list[Any], sr: int) -> dict[str, Any]:
+    blocks = np.array([b for b in stamps["blocks"] if b[1] >= 0], dtype=float).reshape(-1, 2)
+    t_goal, q, names = _goal_writes(chain, rig)
+    face = np.array([any(part in n for part in FACE_PARTS) for n in names])
+    iv = np.diff(t_goal) * 1e3
+    first_audio = float(blocks[0, 0]) if len(blocks) else float("nan")
+    first_packet = chain.log[0][0] if chain.log else float("nan")
+    out: dict[str, Any] = {
+        "goal_writes": int(len(t_goal)), "audio_blocks": int(len(blocks)),
+        "interval_ms": {"p50": _pct(iv, 50), "p95": _pct(iv, 95), "p99": _pct(iv, 99),
+                        "max": float(iv.max()) if len(iv) else float("nan"),
+                        "over_20ms": float(np.mean(iv > 20)) if len(iv) else float("nan"),
+                        "over_25ms": float(np.mean(iv > 25)) if len(iv) else float("nan"),
+                        "under_1p5ms": float(np.mean(iv < 1.5)) if len(iv) else float("nan")},
+        "startup": {"first_packet_after_first_audio_ms": 1e3 * (first_packet - first_audio),
+                    "first_goal_after_first_audio_ms": 1e3 * (t_goal[0] - first_audio) if len(t_goal) else None,
+                    "packets": {INSTRUCTION_NAMES.get(i, str(i)): sum(1 for _, j, _ in chain.log if j == i)
+                                for i in sorted({j for _, j, _ in chain.log})}},
+        "stats_json": {"arrival_to_command": stats["stats"]["latency"]["arrival_to_command"],
+                       "timer": stats["stats"].get("timer"), "events": len(stats["events"]),
+                       "stop_reason": stats["stop_reason"], "event_list": stats["events"]},
+    }
+    onsets: list[dict[str, Any]] = []
+    skipped = 0
+    for label, sound_s, audible_s in placed:
+        k = int(np.searchsorted(blocks[:, 1], int(audible_s * sr), side="right"))   # first block ending after it
+        if k >= len(blocks):
+            continue
+        t_on = blocks[k, 0]
+        before = np.flatnonzero(t_goal <= t_on)
+        if not len(before):
+            continue
+        ref = q[before[-1]]
+        # at rest: no mouth/brow servo moved 0.02 rad in the 0.3 s before the onset
+        win = (t_goal > t_on - 0.3) & (t_goal <= t_on)
+        if np.abs(q[win][:, face] - ref[face]).max(initial=0.0) >= VISIBLE_RAD[0]:
+            skipped += 1
+            continue
+        row: dict[str, Any] = {"label": label, "sound_onset_s": sound_s, "audible_onset_s": audible_s}
+        after = np.flatnonzero(t_goal > t_on)
+        dev = np.abs(q[after][:, face] - ref[face]).max(axis=1)
+        for thr in VISIBLE_RAD:
+            hit = np.flatnonzero(dev >= thr)
+            row[f"ms_{thr:g}"] = 1e3 * (t_goal[after[hit[0]]] - t_on) if len(hit) else None
+        jaw = names.index("jaw")
+        hit = np.flatnonzero(np.abs(q[after, jaw] - ref[jaw]) >= VISIBLE_RAD[0])
+        row["jaw_ms_0.02"] = 1e3 * (t_goal[after[hit[0]]] - t_on) if len(hit) else None
+        onsets.append(row)
+    lat = [r["ms_0.02"] for r in onsets if r["ms_0.02"] is not None]
+    out["onset_to_motion_ms"] = {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "max": max(lat, default=float("nan")),
+                                 "n": len(lat), "never_moved": sum(r["ms_0.02"] is None for r in onsets),
+                                 "skipped_not_at_rest": skipped}
+    lat5 = [r["ms_0.05"] for r in onsets if r["ms_0.05"] is not None]
+    out["onset_to_0.05rad_ms"] = {"p50": _pct(lat5, 50), "p95": _pct(lat5, 95), "n": len(lat5)}
+    out["onsets"] = onsets
+    return out
+
+
+# -- offline ---------------------------------------------------------------------------------
+def _wall(cmd: Sequence[str], repeat: int = 1, env: dict[str, str] | None = None) -> tuple[float, list[float], str]:
+    walls = []
+    err = ""
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+        walls.append(time.perf_counter() - t0)
+        if p.returncode != 0:
+            err = p.stderr[-400:]
+    return statistics.median(walls), walls, err
+
+
+def offline_rows(tmp: Path, quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    from nsa.hmm.train import default_bank
+    from nsa.io.audio import save_audio
+    from nsa.paths import cache_dir
+
+    rows: list[dict[str, Any]] = []
+    extra: dict[str, Any] = {}
+    med, walls, err = _wall([PY, "-m", "nsa.cli", "--help"], repeat=5)
+    rows.append({"what": "nsa --help", "value": med, "unit": "s wall (median of 5)", "target": "<= 0.3",
+                 "runs": [round(w, 3) for w in walls], **({"error": err} if err else {})})
+
+    bank = default_bank()
+    folder = max(cache_dir().glob("bank-person-action-K10-*"), key=lambda p: p.stat().st_mtime)
+    sig, _ = make_stream(30.0, bank.sr, int(bank.fps))
+    wav = tmp / "clip30.wav"
+    save_audio(wav, sig, bank.sr)
+    med, walls, err = _wall([PY, "-m", "nsa.cli", "-q", "synth", str(folder), str(wav), "-o", str(tmp / "m.csv")],
+                            repeat=1 if quick else 3)
+    rows.append({"what": "nsa synth, 30 s clip, default bank (avhmm+)", "value": med, "unit": "s wall",
+                 "target": "<= 1.5", "runs": [round(w, 2) for w in walls], **({"error": err} if err else {})})
+    extra["synth_clip_s"] = 30.0
+
+    # The pieces of `nsa synth` in this process, one BLAS thread against the default pool.
+    from threadpoolctl import threadpool_limits
+
+    from nsa.hmm.synth import Synthesizer, plus_options
+
+    A = bank.audio_features(sig)
+    for label, limit in (("default BLAS pool", None), ("1 BLAS thread", 1)):
+        with threadpool_limits(limits=limit):
+            t0 = time.perf_counter()
+            scores = bank.score(A)
+            t_score = time.perf_counter() - t0
+            name = max(scores, key=scores.get)
+            t0 = time.perf_counter()
+            Synthesizer(bank.model(name), bank.preprocessor, plus_options()).synthesize(A)
+            t_syn = time.perf_counter() - t0
+        rows.append({"what": f"score 32 models, 30 s ({label})", "value": t_score, "unit": "s"})
+        rows.append({"what": f"avhmm+ synthesis, 30 s, K=10 ({label})", "value": t_syn, "unit": "s",
+                     "rtf": t_syn / 30.0})
+    ex = exact_half_state(tmp, quick)
+    rows.append({"what": f"exact avhmm, state with {ex['largest_partition']} of {ex['train_frames']} frames",
+                 "value": ex["rtf"], "unit": "x real time", "target": "<= 1", "clip_s": ex["clip_s"],
+                 "seconds": ex["seconds"]})
+    extra["exact_half_state"] = ex
+    return rows, extra
+
+
+def half_state_takes(quick: bool) -> tuple[list[Any], Any]:
+    """Default-corpus takes with a pause either side (the face at rest, the noise floor): the
+    capture of a speaker who pauses as long as they vocalise, so one state holds about half the
+    frames (as on the issue's 60 fps speech capture, 16 237 of 33 539)."""
+    from nsa.corpus import default_corpus
+    from nsa.dataset import Dataset
+    from nsa.hmm.bank import fit_preprocessor
+    from nsa.hmm.takes import PreparedTake, audio_features, features_config, prepare_takes
+
+    ds = Dataset.load(default_corpus())
+    recs = ds.select(performers=ds.performers[:2 if quick else 4])
+    raw = ds.load_takes(recs)
+    prep = fit_preprocessor(raw)
+    cfg = features_config()
+    rng = np.random.default_rng(SEED)
+    out = []
+    for t in prepare_takes(raw, prep, cfg):
+        n = t.n_frames
+        hop = int(round(raw[0].sr / raw[0].fps))
+        A_rest = audio_features(rng.normal(0, 1e-3, 2 * n * hop).astype(np.float32), raw[0].sr, raw[0].fps,
+                                cfg, n_frames=2 * n)
+        V_rest = t.V[:1] + rng.normal(0, 0.02, (2 * n, t.V.shape[1])) * t.V.std(0)
+        V = np.concatenate([V_rest[:n // 2], t.V, V_rest[n:n + n - n // 2]])
+        A = np.concatenate([A_rest[:n // 2], t.A, A_rest[n:n + n - n // 2]])
+        out.append(PreparedTake(t.take_id, t.performer, t.sex, t.action, V, A, t.X))
+    return out, prep
+
+
+def exact_half_state(tmp: Path, quick: bool) -> dict[str, Any]:
+    from threadpoolctl import threadpool_limits
+
+    from nsa.hmm.avhmm import AVHMM
+    from nsa.hmm.synth import PAPER, Synthesizer
+
+    takes, prep = half_state_takes(quick)
+    train = [t for t in takes if not t.take_id.endswith("7")] or takes[:-1]
+    test = [t for t in takes if t not in train][0]
+    with threadpool_limits(1):
+        t0 = time.perf_counter()
+        model = AVHMM(n_states=10, n_restarts=1).fit([t.V for t in train], [t.A for t in train])
+        fit_s = time.perf_counter() - t0
+        sizes = [len(model.partition(k)) for k in range(model.n_states)]
+        A = test.A[: int(60 * (2 if quick else 4))]
+        syn = Synthesizer(model, prep, PAPER)
+        t0 = time.perf_counter()
+        syn.synthesize_params(A)
+        secs = time.perf_counter() - t0
+    states = model.decode(A)
+    big = int(np.argmax(sizes))
+    return {"train_frames": int(sum(sizes)), "largest_partition": int(max(sizes)), "partition_sizes": sizes,
+            "fit_s": fit_s, "clip_s": len(A) / 60.0, "clip_frames_in_largest": int(np.sum(states == big)),
+            "seconds": secs, "rtf": secs / (len(A) / 60.0), "test_take": test.take_id}
+
+
+def to_markdown(obj: dict[str, Any], command: str) -> str:
+    m = obj["machine"]
+    out = ["# Latency at the bus and offline speed", "", f"Command: `{command}`", "",
+           f"Machine: {m['cores']} cores, Python {m['python']}, {m['when']}; 1-min load average "
+           f"{obj.get('loadavg', '?')} at start/end, shared with other engineers' jobs.", ""]
+    live = obj.get("live", {})
+    if live:
+        out += ["## Live: `nsa live --input-file ... --realtime --backend dynamixel` on the pty chain", "",
+                f"Stream: {live['stream_s']:.0f} s, unseen voices, {live['sounds']} non-speech sounds. "
+                "`+2 hogs`: two CPU-bound processes started by the benchmark.", "",
+                "| run | onset->0.02 rad p50 (ms) | p95 (ms) | max (ms) | n | onset->0.05 rad p50 | "
+                "goal-write interval p50 (ms) | p95 | p99 | max | > 25 ms | first goal after first audio (ms) |",
+                "| --- |" + " --- |" * 11]
+        for name, r in live["runs"].items():
+            o, o5, iv, s = r["onset_to_motion_ms"], r["onset_to_0.05rad_ms"], r["interval_ms"], r["startup"]
+            out.append(f"| {name} | {o['p50']:.0f} | {o['p95']:.0f} | {o['max']:.0f} | {o['n']} | {o5['p50']:.0f} | "
+                       f"{iv['p50']:.1f} | {iv['p95']:.1f} | {iv['p99']:.1f} | {iv['max']:.1f} | "
+                       f"{100 * iv['over_25ms']:.1f} % | {s['first_goal_after_first_audio_ms']:.0f} |")
+        if len(live["runs"]) == 2:
+            a, b = live["runs"].values()
+            out += ["", f"Loaded / idle ratio: onset p95 {b['onset_to_motion_ms']['p95'] / a['onset_to_motion_ms']['p95']:.2f}, "
+                    f"interval p99 {b['interval_ms']['p99'] / a['interval_ms']['p99']:.2f}, "
+                    f"interval max {b['interval_ms']['max'] / a['interval_ms']['max']:.2f}."]
+    off = [r for r in obj["rows"] if r.get("section") == "offline"]
+    if off:
+        out += ["", "## Offline", "", "| what | value | unit | target |", "| --- | --- | --- | --- |"]
+        for r in off:
+            out.append(f"| {r['what']} | {r['value']:.3g} | {r['unit']} | {r.get('target', '')} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a 20 s stream, smaller offline cases")
+    ap.add_argument("--seconds", type=float, help="stream length (default 60, quick 20)")
+    ap.add_argument("--only", nargs="+", choices=["live", "offline"], default=["live", "offline"])
+    ap.add_argument("--hogs", type=int, nargs="+", default=[0, 2], help="competing processes per run")
+    ap.add_argument("--live-args", default="", help="extra arguments for `nsa live` (one string)")
+    ap.add_argument("--name", default="bench_latency", help="JSON name under out/bench/")
+    ap.add_argument("--md", help="write the tables as Markdown here")
+    ap.add_argument("--json", help="also write the JSON here")
+    args = ap.parse_args(argv)
+    print(f"[seed] bench_latency: {SEED}")
+    seconds = args.seconds or (20.0 if args.quick else 60.0)
+    load0 = os.getloadavg()[0]
+    rig = load_rig()
+    rows: list[dict[str, Any]] = []
+    extra: dict[str, Any] = {"quick": args.quick}
+    with tempfile.TemporaryDirectory(prefix="nsa-bench-latency-") as d:
+        tmp = Path(d)
+        if "live" in args.only:
+            from nsa.hmm.train import default_bank
+            from nsa.io.audio import save_audio
+
+            bank = default_bank()  # built before timing: `nsa live` loads the cached one
+            sig, placed = make_stream(seconds, bank.sr, int(bank.fps))
+            onsets = audible_onsets(sig, bank.sr, int(bank.fps), placed)
+            wav = tmp / "stream.wav"
+            save_audio(wav, sig, bank.sr)
+            runs = {}
+            for h in args.hogs:
+                name = "idle" if h == 0 else f"+{h} hogs"
+                r = live_run(rig, wav, onsets, bank.sr, seconds, h, tmp, args.live_args.split())
+                runs[name] = r
+                o, iv = r["onset_to_motion_ms"], r["interval_ms"]
+                rows.append({"section": "live", "run": name, "onset_p50_ms": o["p50"], "onset_p95_ms": o["p95"],
+                             "onset_n": o["n"], "interval_p50_ms": iv["p50"], "interval_p95_ms": iv["p95"],
+                             "interval_p99_ms": iv["p99"], "interval_max_ms": iv["max"],
+                             "first_goal_ms": r["startup"]["first_goal_after_first_audio_ms"]})
+            extra["live"] = {"stream_s": seconds, "sounds": len(onsets),
+                             "placed": [p.__dict__ for p in placed], "runs": runs,
+                             "live_args": args.live_args}
+        if "offline" in args.only:
+            off, ex = offline_rows(tmp, args.quick)
+            rows += [{"section": "offline", **r} for r in off]
+            extra.update(ex)
+    extra["loadavg"] = f"{load0:.1f}/{os.getloadavg()[0]:.1f}"
+    obj = report(args.name, rows, extra)
+    from nsa.io.atomic import write_text
+    from nsa.io.jsonable import json_default
+
+    if args.md:
+        cmd = "python bench/bench_latency.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+        write_text(args.md, to_markdown(obj, cmd))
+    if args.json:
+        write_text(args.json, json.dumps(obj, indent=2, default=json_default))
+    return obj
+
+
+if __name__ == "__main__":
+    main()
