@@ -43,6 +43,9 @@ from nsa.hmm.avhmm import AVHMM
 
 log = logging.getLogger(__name__)
 
+# One frame's candidates: training-frame indices, audio costs, whitened visual vectors.
+Candidates = tuple[np.ndarray, np.ndarray, np.ndarray]
+
 
 @dataclass(frozen=True)
 class SynthOptions:
@@ -218,7 +221,7 @@ class Synthesizer:
         """High level: the audio HMM's Viterbi state path."""
         return self.model.decode(A)
 
-    def _select(self, g: int, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _select(self, g: int, cost: np.ndarray) -> Candidates:
         idx, beam = self._idx[g], self.options.beam
         if beam is not None and len(cost) > beam:
             keep = np.argpartition(cost, beam - 1)[:beam]
@@ -228,16 +231,16 @@ class Synthesizer:
     def _group(self, state: int) -> int:
         return 0 if self.options.scope == "all" else state
 
-    def candidates(self, win_t: np.ndarray, state: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def candidates(self, win_t: np.ndarray, state: int) -> Candidates:
         """Training frame indices, audio costs and whitened visual vectors of one frame's candidates."""
         g = self._group(state)
         w = self._whiten(win_t[None], self._chols[g])
         return self._select(g, viterbi.sq_dists(w, self._audio_white[g])[0])
 
-    def all_candidates(self, W: np.ndarray, states: np.ndarray) -> list[tuple]:
+    def all_candidates(self, W: np.ndarray, states: np.ndarray) -> list[Candidates]:
         """``candidates`` for every frame, the audio costs of a state's frames in one product."""
         groups = np.array([self._group(int(s)) for s in states])
-        out: list[tuple] = [None] * len(states)
+        out: list[Candidates] = [(np.empty(0, int), np.empty(0), np.empty((0, 0)))] * len(states)
         for g in np.unique(groups):
             frames = np.flatnonzero(groups == g)
             w = self._whiten(W[frames], self._chols[g])
@@ -378,6 +381,7 @@ class FixedLagSynthesizer:
         n = self._pending
         if n == 0:
             return
+        assert self._delta is not None  # frames are pending, so one was pushed
         backs = list(self._hbacks)[-(n - 1):] if n > 1 else []
         path = viterbi.backtrack(int(np.argmax(self._delta)), backs)
         for k, s in enumerate(path):
@@ -387,7 +391,7 @@ class FixedLagSynthesizer:
     # -- low level -----------------------------------------------------------------------------
     def _push_low(self, win: np.ndarray, state: int) -> None:
         idx, cost, vis = self.core.candidates(win, state)
-        if self._acc is None:
+        if self._acc is None or self._prev_vis is None:
             self._acc, back = np.asarray(cost, dtype=float), None
         else:
             self._acc, back = viterbi.candidate_step(self._acc, self._prev_vis, cost, vis,

@@ -64,9 +64,10 @@ def save_arrays(path: str | Path, kind: str, version: int, arrays: Mapping[str, 
     record["digest"] = _digest(record)
     blob = np.frombuffer(json.dumps(record, sort_keys=True).encode(), dtype=np.uint8)
     save = np.savez_compressed if compress else np.savez
+    members: dict[str, Any] = {**arrays, META_KEY: blob}
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as fh:
-            save(fh, **arrays, **{META_KEY: blob})
+            save(fh, **members)
     return path
 
 
