@@ -120,6 +120,13 @@ def derived_take_ids(rows: Sequence[dict[str, str | None]]) -> list[str]:
     return [s if counts[s] == 1 else "_".join(p[common:]) for s, p in zip(stems, parts)]
 
 
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text (byte {e.start}: {e.reason})", path=path) from e
+
+
 class Dataset:
     """The takes of a data set folder. ``Dataset.load(folder)``; ``.takes``; ``.load_take(rec)``."""
 
@@ -136,19 +143,23 @@ class Dataset:
         if not manifest.is_file():
             raise InputError(f"no {MANIFEST}; a data set is a folder with a manifest (see docs/CORPUS.md)",
                              path=folder)
-        rows = list(csv.DictReader(io.StringIO(manifest.read_text())))
+        try:
+            rows = list(csv.DictReader(io.StringIO(_read_text(manifest))))
+        except csv.Error as e:
+            raise InputError(f"not a readable CSV ({e})", path=manifest) from e
         if not rows:
             raise InputError("manifest lists no takes", path=manifest)
         absent = [c for c in REQUIRED if c not in rows[0]]
         if absent:
             raise InputError(f"missing column(s) {absent}; expected {', '.join(COLUMNS)}", path=manifest)
+        for i, r in enumerate(rows, 2):
+            for k in REQUIRED:
+                if not (r.get(k) or "").strip():
+                    raise InputError(f"line {i}: empty {k}", path=manifest, field=k)
         takes, seen = [], set()
         derived = derived_take_ids(rows)
         for i, r in enumerate(rows, 2):
             get = lambda k: (r.get(k) or "").strip()  # noqa: E731
-            for k in REQUIRED:
-                if not get(k):
-                    raise InputError(f"line {i}: empty {k}", path=manifest, field=k)
             tid = get("take_id") or derived[i - 2]
             if tid in seen:
                 raise InputError(f"line {i}: duplicate take_id {tid!r}", path=manifest, field="take_id")
@@ -156,13 +167,23 @@ class Dataset:
             try:
                 take = int(get("take") or 0)
                 fps = float(get("fps")) if get("fps") else None
-            except ValueError as e:
+                audio, motion = (folder / get("audio")).resolve(), (folder / get("motion")).resolve()
+            except ValueError as e:  # also a NUL byte in a path
                 raise InputError(f"line {i}: {e}", path=manifest) from e
+            if fps is not None and not (np.isfinite(fps) and fps > 0):
+                raise InputError(f"line {i}: fps must be a positive number, got {get('fps')!r}",
+                                 path=manifest, field="fps")
             takes.append(TakeRecord(tid, get("performer"), get("sex").upper(), get("action"), take,
-                                    (folder / get("audio")).resolve(), (folder / get("motion")).resolve(),
-                                    fps, get("units") or None, get("mapping") or None))
+                                    audio, motion, fps, get("units") or None, get("mapping") or None))
         meta_path = folder / "corpus.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        meta = {}
+        if meta_path.is_file():
+            try:
+                meta = json.loads(_read_text(meta_path))
+            except json.JSONDecodeError as e:
+                raise InputError(f"not valid JSON ({e})", path=meta_path) from e
+            if not isinstance(meta, dict):
+                raise InputError("expected a JSON object", path=meta_path)
         return cls(folder, takes, meta)
 
     def __len__(self) -> int:
