@@ -1,5 +1,6 @@
 """The MJCF rig: compiles, steps without warnings, agrees with config/rig.toml, FK matches the
-simulation at rest, and its marker sites sit where a face's markers do."""
+simulation at rest, its marker sites sit where a face's markers do, and its skin is bound to the
+bodies so that the lips part, the lids close over the eyes and the brows and cheeks move."""
 
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ def test_every_element_is_named(face_rig: FaceRig) -> None:
     m = face_rig.model
     kinds = {"body": (m.nbody, m.body), "joint": (m.njnt, m.joint), "geom": (m.ngeom, m.geom),
              "site": (m.nsite, m.site), "actuator": (m.nu, m.actuator), "camera": (m.ncam, m.camera),
-             "light": (m.nlight, m.light), "material": (m.nmat, m.material)}
+             "light": (m.nlight, m.light), "material": (m.nmat, m.material), "mesh": (m.nmesh, m.mesh),
+             "skin": (m.nskin, m.skin), "texture": (m.ntex, m.texture)}
     unnamed = [f"{k}[{i}]" for k, (n, get) in kinds.items() for i in range(n)
                if not get(i).name and not (k == "body" and i == 0)]
     assert not unnamed
@@ -134,3 +136,93 @@ def test_lip_constraint_matches_the_rigs_geometry(face_rig: FaceRig, rng: np.ran
     # ... and the refused ones are the closing ones, not open mouths wrongly clipped.
     assert np.percentile(gap[margin < -0.02], 95) < 12.0
     assert np.mean(gap[margin >= 0.05] > 12.0) == 1.0
+
+
+# --- the skin ------------------------------------------------------------------------------------
+def _skin_vertices(m: mujoco.MjModel, q_by_name: dict[str, float], rig: FaceRig) -> np.ndarray:
+    """World positions (V, 3) m of the face skin's vertices in a pose (MuJoCo's own skinning)."""
+    d = mujoco.MjData(m)
+    q = rig.neutral.copy()
+    for name, v in q_by_name.items():
+        q[rig.servo_names.index(name)] = v
+    d.qpos[rig.qpos_adr] = q
+    mujoco.mj_kinematics(m, d)
+    scn = mujoco.MjvScene(m, maxgeom=1000)
+    mujoco.mjv_updateScene(m, d, mujoco.MjvOption(), None, mujoco.MjvCamera(), mujoco.mjtCatBit.mjCAT_ALL, scn)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, "face_skin")
+    a, n = scn.skinvertadr[sid], scn.skinvertnum[sid]
+    return scn.skinvert[3 * a:3 * (a + n)].reshape(-1, 3).astype(np.float64)
+
+
+def _bone_weights(m: mujoco.MjModel, sid: int) -> dict[str, np.ndarray]:
+    nv = m.skin_vertnum[sid]
+    out = {}
+    for b in range(m.skin_boneadr[sid], m.skin_boneadr[sid] + m.skin_bonenum[sid]):
+        w = np.zeros(nv)
+        a, n = m.skin_bonevertadr[b], m.skin_bonevertnum[b]
+        w[m.skin_bonevertid[a:a + n]] = m.skin_bonevertweight[a:a + n]
+        out[m.body(m.skin_bonebodyid[b]).name] = w
+    return out
+
+
+def test_skin_is_bound_at_the_rest_pose_with_weights_summing_to_one(face_rig: FaceRig) -> None:
+    m = face_rig.model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)  # qpos0: the pose the generator bound the skin in
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, "face_skin")
+    for b in range(m.skin_boneadr[sid], m.skin_boneadr[sid] + m.skin_bonenum[sid]):
+        body = m.skin_bonebodyid[b]
+        np.testing.assert_allclose(m.skin_bonebindpos[b], d.xpos[body], atol=1e-6, err_msg=m.body(body).name)
+        np.testing.assert_allclose(m.skin_bonebindquat[b], d.xquat[body], atol=1e-9)
+    w = _bone_weights(m, sid)
+    np.testing.assert_allclose(sum(w.values()), 1.0, atol=2e-3)  # weights printed with 4 decimals
+    servo_bodies = {"jaw", "upper_lip", "lower_lip", "corner_l", "corner_r", "cheek_l", "cheek_r",
+                    "brow_inner_l", "brow_outer_l", "brow_inner_r", "brow_outer_r"}
+    assert servo_bodies <= set(w), f"bodies without skin: {servo_bodies - set(w)}"
+    assert {"skull", "pedestal"} <= set(w)
+
+
+def test_lips_part_when_the_jaw_opens(face_rig: FaceRig) -> None:
+    """The mouth line is split: pairs of vertices at one rest position, one on each lip. They meet
+    at neutral and part by the jaw's travel when it opens."""
+    m = face_rig.model
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, "face_skin")
+    rest = m.skin_vert[m.skin_vertadr[sid]:m.skin_vertadr[sid] + m.skin_vertnum[sid]]
+    _, first, inverse, counts = np.unique(rest.round(7), axis=0, return_index=True, return_inverse=True,
+                                          return_counts=True)
+    pairs = [(first[g], np.flatnonzero(inverse.ravel() == g)[1]) for g in np.flatnonzero(counts == 2)]
+    pairs = [p for p in pairs if rest[p[0], 0] > 0.05]  # the face (the other seam runs down the back)
+    assert len(pairs) > 10, "the mouth line is not split"
+    centre = min(pairs, key=lambda p: abs(rest[p[0], 1]))
+    w = _bone_weights(m, sid)
+    upper, lower = sorted(centre, key=lambda v: w["lower_lip"][v])
+    assert w["upper_lip"][upper] > 0.9 and w["lower_lip"][lower] > 0.9
+    shut = _skin_vertices(m, {}, face_rig)
+    gap_shut = shut[upper, 2] - shut[lower, 2]
+    opened = _skin_vertices(m, {"jaw": 0.4}, face_rig)
+    gap_open = opened[upper, 2] - opened[lower, 2]
+    print(f"lip gap at the mouth's centre: {gap_shut * 1e3:.1f} mm shut, {gap_open * 1e3:.1f} mm with the jaw at 0.4")
+    assert abs(gap_shut) < 0.002 and gap_open > 0.020
+
+
+@pytest.mark.parametrize("servo, value, near, axis, at_least_mm", [
+    ("brow_inner_l", 0.4, "BR_IN_L", 2, 6.0),    # brows rise
+    ("brow_outer_r", 0.4, "BR_OUT_R", 2, 4.0),
+    ("cheek_l", 0.4, "CHK_L", 2, 4.0),           # cheeks rise ...
+    ("corner_r_raise", 0.4, "MC_R", 2, 5.0),     # the corners of the mouth go up
+    ("corner_l_pull", 0.45, "MC_L", 1, 3.0),     # ... and out
+])
+def test_skin_moves_with_its_servo(face_rig: FaceRig, servo: str, value: float, near: str, axis: int,
+                                   at_least_mm: float) -> None:
+    m = face_rig.model
+    site = m.site(f"site_{near}")
+    d = mujoco.MjData(m)
+    d.qpos[face_rig.qpos_adr] = face_rig.neutral
+    mujoco.mj_kinematics(m, d)
+    base = _skin_vertices(m, {}, face_rig)
+    nearest = np.argsort(np.linalg.norm(base - d.site_xpos[site.id], axis=1))[:10]
+    moved = _skin_vertices(m, {servo: value}, face_rig)[nearest] - base[nearest]
+    sign = -1.0 if axis == 1 and near.endswith("_R") else 1.0
+    got = sign * moved[:, axis].mean() * 1e3
+    print(f"{servo}={value}: skin near {near} moves {got:.1f} mm along axis {axis}")
+    assert got > at_least_mm

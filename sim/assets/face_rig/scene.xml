@@ -1,24 +1,31 @@
-<!-- The face rig in a scene: light, backdrop and a camera on the face (the one sim.render uses). -->
+<!-- The face rig in a scene: a three-point light, a backdrop and the cameras (`face` is the one
+     sim.render uses: head and shoulders, slightly from the performer's left and above). -->
 <mujoco model="nsa_face_rig_scene">
   <include file="face_rig.xml"/>
 
   <statistic center="0.07 0 0.34" extent="0.3"/>
 
   <visual>
-    <headlight diffuse="0.5 0.5 0.5" ambient="0.3 0.3 0.3" specular="0 0 0"/>
-    <global azimuth="180" elevation="-10" offwidth="1280" offheight="960"/>
-    <quality shadowsize="2048"/>
+    <headlight diffuse="0.25 0.25 0.25" ambient="0.22 0.22 0.24" specular="0 0 0"/>
+    <global azimuth="180" elevation="-10" offwidth="1280" offheight="1024"/>
+    <quality shadowsize="2048" offsamples="4"/>
   </visual>
 
   <asset>
-    <texture name="backdrop" type="skybox" builtin="gradient" rgb1="0.35 0.40 0.48" rgb2="0.08 0.09 0.12"
+    <texture name="backdrop" type="skybox" builtin="gradient" rgb1="0.34 0.38 0.45" rgb2="0.07 0.08 0.10"
              width="256" height="256"/>
   </asset>
 
   <worldbody>
-    <light name="key" pos="0.6 0.3 0.9" dir="-0.6 -0.3 -0.55" directional="true" diffuse="0.7 0.7 0.7"/>
+    <light name="key" pos="0.55 0.35 0.75" dir="-0.55 -0.35 -0.42" directional="true" diffuse="0.62 0.60 0.57"
+           specular="0.25 0.25 0.25" castshadow="true"/>
+    <light name="fill" pos="0.5 -0.5 0.4" dir="-0.5 0.5 -0.05" directional="true" diffuse="0.22 0.23 0.26"
+           specular="0 0 0" castshadow="false"/>
+    <light name="rim" pos="-0.5 0.0 0.7" dir="0.5 0 -0.35" directional="true" diffuse="0.28 0.28 0.30"
+           specular="0.1 0.1 0.1" castshadow="false"/>
     <!-- Looks back along -x at the face; image right is the performer's left (+y). -->
-    <camera name="face" pos="0.50 0 0.335" xyaxes="0 1 0 0 0 1" fovy="30"/>
+    <camera name="face" mode="fixed" pos="0.62 0.10 0.37" xyaxes="-0.16 0.987 0 -0.05 -0.008 0.999" fovy="30"/>
+    <camera name="front" pos="0.62 0 0.34" xyaxes="0 1 0 0 0 1" fovy="30"/>
     <camera name="three_quarter" pos="0.40 0.28 0.38" xyaxes="-0.57 0.82 0 -0.08 -0.06 0.99" fovy="35"/>
   </worldbody>
 </mujoco>
