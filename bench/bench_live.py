@@ -32,9 +32,11 @@ from _report import report  # noqa: E402
 from nsa.corpus.make import TakeSpec, generate_take  # noqa: E402
 from nsa.app.demo import DEMO_CORPUS  # noqa: E402
 from nsa.hmm.train import default_bank  # noqa: E402
-from nsa.live.pipeline import FrameClock, LiveConfig, LivePipeline, bank_neutral_face  # noqa: E402
+from nsa.live.config import LiveConfig  # noqa: E402
+from nsa.live.pipeline import LivePipeline, bank_neutral_face  # noqa: E402
 from nsa.live.sources import ArraySource  # noqa: E402
 from nsa.live.streams import match_events, mixed_stream  # noqa: E402
+from nsa.live.timing import FrameClock  # noqa: E402
 from nsa.markers import ACTIONS  # noqa: E402
 from nsa.hmm.synth import FixedLagSynthesizer  # noqa: E402
 from robot.config import load_rig  # noqa: E402
@@ -153,7 +155,8 @@ def _count_over(hist: Any, limit_ms: float) -> int:
 def detector_sweep(folder: Path) -> list[dict[str, Any]]:
     """Events per real clip (each embedded in 1 s of noise either side) for detector settings:
     how often one vocalisation stays one event."""
-    from nsa.detect import EventDetector, detect_events, scan_folder
+    from nsa.classify import scan_folder
+    from nsa.live.events import EventDetector, detect_events
     from nsa.features import mfcc
     from nsa.io.audio import load_audio
 

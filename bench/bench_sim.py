@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import report  # noqa: E402
 
-import sim  # noqa: E402,F401 - picks the GL backend before mujoco loads
+import sim.gl  # noqa: E402,F401 - picks the GL backend before mujoco loads
 from sim.backend import SimBackend  # noqa: E402
 from sim.playback import play  # noqa: E402
 from nsa.io.jsonable import json_default  # noqa: E402

@@ -168,6 +168,8 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
 def cmd_sim_play(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    if args.render:
+        import sim.gl  # noqa: F401 - the GL backend is chosen before mujoco loads
     from nsa.errors import InputError
     from nsa.prep.headframe import CANONICAL_FACE
     from nsa.retarget import Retarget, estimate_neutral
@@ -261,12 +263,13 @@ def _live_bank(model: str | None) -> Any:
     return default_bank()
 
 
-def _live_backend(name: str, rig: Any, port: str | None, realtime: bool) -> tuple[Any, Any, Any]:
-    """(backend, safety gate, frame clock or None) for ``--backend``. Without ``realtime`` the
-    gate (and the sim or mock) run on a frame clock that the loop advances."""
+def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:
+    """The safety gate over ``--backend`` NAME, and the frame clock the loop advances (None: the
+    gate runs on the wall clock, or on the simulation's own time). The one place a backend is
+    built with its clock: without ``realtime`` the sim runs on simulated time and the mock on a
+    frame clock, so rate caps act per frame however fast the audio is read."""
     import time
 
-    from nsa.live.pipeline import FrameClock
     from robot.safety import SafetyGate
 
     if name == "dynamixel":
@@ -274,28 +277,34 @@ def _live_backend(name: str, rig: Any, port: str | None, realtime: bool) -> tupl
             raise NsaError("--backend dynamixel runs in real time only (use --realtime or a microphone)")
         from robot.dynamixel.backend import DynamixelBackend
 
-        backend = DynamixelBackend(rig, port=port)
-        return backend, SafetyGate(backend, rig, clock=time.monotonic), None
+        return SafetyGate(DynamixelBackend(rig, port=port), rig, clock=time.monotonic), None
     if name == "sim":
         from sim.backend import SimBackend
+        from sim.playback import gate_on_sim_time
 
         if realtime:
-            backend = SimBackend(rig, realtime=True)
-            return backend, SafetyGate(backend, rig, clock=time.monotonic), None
-        backend = SimBackend(rig)
-        return backend, SafetyGate(backend, rig, clock=lambda: backend.time, sleep=backend.advance), None
+            return SafetyGate(SimBackend(rig, realtime=True), rig, clock=time.monotonic), None
+        return gate_on_sim_time(SimBackend(rig)), None
+    from nsa.live.timing import FrameClock
     from robot.simulated import MockBackend
 
     clock = FrameClock(rig.frame_rate)
-    backend = MockBackend(rig, clock=clock)
-    return backend, SafetyGate(backend, rig, clock=clock), clock
+    return SafetyGate(MockBackend(rig, clock=clock), rig, clock=clock), clock
 
 
-def _live_retarget(bank: Any, rig: Any) -> Any:
+def _live_retarget(bank: Any, rig: Any, path: str | None = None) -> Any:
+    """``--retarget FILE`` (loading it needs no MuJoCo, so a Dynamixel run never imports it), else
+    the rig's default fit (``sim.rig``, cached); its warp re-aimed at the bank's neutral face."""
     from nsa.live.pipeline import bank_neutral_face
+
+    neutral = bank_neutral_face(bank)
+    if path:
+        from nsa.retarget import Retarget
+
+        return Retarget.load(path).with_source(neutral)
     from sim.rig import default_retarget
 
-    return default_retarget(rig.path, source_neutral=bank_neutral_face(bank))
+    return default_retarget(rig.path, source_neutral=neutral)
 
 
 def _audio_player() -> Callable[[Any, int], Any]:
@@ -306,7 +315,7 @@ def _audio_player() -> Callable[[Any, int], Any]:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from nsa.detect import ActionClassifier
+    from nsa.classify import ActionClassifier
     from nsa.io.audio import load_audio
     from nsa.live.replay import replay
     from robot.config import load_rig
@@ -318,8 +327,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     player = _audio_player() if args.play_audio else None
     bank = _live_bank(args.model)
     classifier = ActionClassifier.load(args.detector) if args.detector else None
-    backend, gate, clock = _live_backend(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
-    summary = replay(args.audio, bank, _live_retarget(bank, rig), gate, args.out, classifier=classifier,
+    retarget = _live_retarget(bank, rig, args.retarget)
+    gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
+    summary = replay(args.audio, bank, retarget, gate, args.out, classifier=classifier,
                      paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
     if args.json:
         _print_json(summary)
@@ -331,8 +341,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_live(args: argparse.Namespace) -> int:
-    from nsa.detect import ActionClassifier
-    from nsa.live.pipeline import LiveConfig, LivePipeline
+    from nsa.classify import ActionClassifier
+    from nsa.live.config import LiveConfig
+    from nsa.live.pipeline import LivePipeline
     from nsa.live.sources import MicSource, file_source
     from robot.config import load_rig
 
@@ -353,8 +364,9 @@ def cmd_live(args: argparse.Namespace) -> int:
     else:
         source = MicSource(args.device, bank.sr, blocksize=cfg.blocksize, ring_seconds=cfg.ring_seconds)
     classifier = ActionClassifier.load(args.detector) if args.detector else None
-    backend, gate, clock = _live_backend(args.backend, rig, args.port, realtime=paced)
-    pipe = LivePipeline(bank, _live_retarget(bank, rig), gate, classifier=classifier, config=cfg,
+    retarget = _live_retarget(bank, rig, args.retarget)
+    gate, clock = build_gate(args.backend, rig, args.port, realtime=paced)
+    pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
                         frame_clock=clock)
     pipe.warm_up()
     log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
@@ -376,9 +388,10 @@ def cmd_live(args: argparse.Namespace) -> int:
 
 
 def cmd_detect_train(args: argparse.Namespace) -> int:
-    from nsa import detect
+    from nsa.classify import train_from_folder
+    from nsa.research.classifier_cv import cross_validate, cv_markdown
 
-    clf, clips = detect.train_from_folder(args.dir)
+    clf, clips = train_from_folder(args.dir)
     path = clf.save(args.output)
     summary: dict[str, Any] = {"classifier": str(path), "n_clips": len(clips),
                                "classes": list(clf.classes_)}
@@ -390,12 +403,12 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
             from nsa.hmm.train import default_bank
 
             bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
-        cv = detect.cross_validate(args.dir, n_folds=args.cv, bank=bank)
+        cv = cross_validate(args.dir, n_folds=args.cv, bank=bank)
         summary["cv"] = cv
         if args.md:
             from nsa.io.atomic import write_text
 
-            write_text(args.md, detect.cv_markdown(cv, "nsa " + " ".join(sys.argv[1:])))
+            write_text(args.md, cv_markdown(cv, "nsa " + " ".join(sys.argv[1:])))
     if args.json:
         _print_json(summary)
     else:
@@ -410,6 +423,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
+    import sim.gl  # noqa: F401 - the demo renders: the GL backend is chosen before mujoco loads
     from nsa.app.demo import run_demo
     from robot.config import load_rig
     from sim.errors import RenderError
@@ -435,7 +449,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     log.info("demo: loading the default retarget (first run: fits it)")
     retarget = _live_retarget(bank, rig)
     timings["retarget_s"] = time.perf_counter() - t0
-    _, gate, clock = _live_backend("mock", rig, None, realtime=False)
+    gate, clock = build_gate("mock", rig)
     face = FaceRig.from_xml_path(None, rig.path)
 
     def render(report: Any, path: Path) -> dict[str, Any] | None:
@@ -504,6 +518,10 @@ def _add(sub: Any, name: str, func: Callable[[argparse.Namespace], int], help: s
                        formatter_class=_Formatter)
     p.set_defaults(func=func)
     return p
+
+
+_RETARGET_HELP = ("retarget file from `nsa retarget fit` (needs no MuJoCo, so a Dynamixel run never "
+                  "loads the simulator); without it the rig's default fit (fitted once and cached)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -632,6 +650,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
     p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
     p.add_argument("--rig", help="rig file; without it config/rig.toml")
+    p.add_argument("--retarget", help=_RETARGET_HELP)
     p.add_argument("--play-audio", action="store_true", help="play the clip in sync (needs PortAudio)")
     p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
                                       "likelihoods choose the action")
@@ -648,6 +667,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
     p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
     p.add_argument("--rig", help="rig file; without it config/rig.toml")
+    p.add_argument("--retarget", help=_RETARGET_HELP)
     p.add_argument("--lag", type=int, help="fixed-lag synthesis lag in frames")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--stats", help="write latency statistics JSON here")
@@ -663,7 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(dsub, "train", cmd_detect_train, "train the action classifier on folder-per-label audio",
              "nsa detect train ../shared/data/nonverbal -o out/detector.npz")
     p.add_argument("dir", help="folder with one sub-folder of clips per label")
-    p.add_argument("-o", "--output", required=True, help="classifier file (.npz + .json beside it)")
+    p.add_argument("-o", "--output", required=True, help="classifier file (.npz: one artefact file)")
     p.add_argument("--cv", type=int, default=5, help="speaker-disjoint CV folds (0: skip)")
     p.add_argument("--md", help="write the CV table (per-class recall, confusion) here")
     p.add_argument("--bank", help="also score this bank (or 'default') alone and fused, on the same folds")
@@ -683,6 +703,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _expected_errors() -> tuple[type[Exception], ...]:
+    """The error bases of the packages loaded so far: a package never imported raised nothing,
+    and importing ``sim`` here would load it (and its dependencies) for every command."""
+    bases: list[type[Exception]] = [NsaError]
+    for module, name in (("robot.errors", "RobotError"), ("sim.errors", "SimError")):
+        if module in sys.modules:
+            bases.append(getattr(sys.modules[module], name))
+    return tuple(bases)
+
+
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
@@ -693,9 +723,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     logging.captureWarnings(True)
-    from robot.errors import RobotError
-    from sim.errors import SimError
-
     # `kill` and a closed terminal take the same safe-stop path as Ctrl-C: every backend's
     # context manager and the safety gate's `finally` run, so torque ends in its safe state.
     for signum in (signal.SIGTERM, signal.SIGHUP):
@@ -705,7 +732,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nsa: interrupted", file=sys.stderr)
         return 130
-    except (NsaError, RobotError, SimError) as e:
+    except _expected_errors() as e:
         if args.debug:
             raise
         print(f"nsa: error: {e}", file=sys.stderr)

@@ -2,13 +2,12 @@
 
 Every frame goes through ``robot.safety.SafetyGate`` (joint limits, cross-joint constraints,
 velocity and acceleration caps, watchdog) exactly as on the Dynamixel bus, with the gate's clock
-on simulated time. Motion at another frame rate is resampled (``nsa.io.mocap.resample_frames``)
+on simulated time. Motion at another frame rate is resampled (``nsa.prep.markers.resample_frames``)
 to the rig's frame rate, the rate the gate's caps are defined at.
 """
 
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from nsa.io.mocap import load_markers, resample_frames
+from nsa.prep.markers import load_markers, resample_frames
+from nsa.io.servocsv import is_servo_csv, read_servo_csv
+from nsa.live.drive import play_frames
 from nsa.markers import MARKER_GROUPS, N_MARKERS, RIGID_MARKERS, indices
 from nsa.retarget import Retarget
 from robot.config import RigConfig
@@ -98,6 +99,12 @@ def _site_errors(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
             "rms_by_group": groups}
 
 
+def gate_on_sim_time(backend: SimBackend) -> SafetyGate:
+    """The safety gate over a simulated rig that runs on its simulated time: the gate's clock is
+    the physics time and its waits advance the physics (one frame per ``write_targets``)."""
+    return SafetyGate(backend, backend.config, clock=lambda: backend.time, sleep=backend.advance)
+
+
 def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None = None,
          retarget: Retarget | None = None, source_neutral: np.ndarray | None = None,
          model_path: str | Path | None = None, settle_s: float = 0.0,
@@ -155,21 +162,28 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
     lead = min(lead_frames, n_frames - 1)
     command = np.vstack([m[lead:], np.repeat(m[-1:], lead, axis=0)])
     extra["lead_frames"] = lead
-    sent = np.empty_like(m)
     achieved = np.empty_like(m)
     sites = np.empty((n_frames, N_MARKERS, 3))
     qpos = np.empty((n_frames, backend.model.nq))
-    gate = SafetyGate(backend, backend.config, clock=lambda: backend.time, sleep=backend.advance)
+
+    def observe(t: int) -> None:  # after frame t was sent (the gate is entered: the rig has data)
+        assert backend.data is not None
+        achieved[t] = backend.positions()
+        sites[t] = backend.sites()
+        qpos[t] = backend.data.qpos
+
+    gate = gate_on_sim_time(backend)
     t0 = time.perf_counter()
-    with gate:
-        for t in range(n_frames):
-            out = gate.send(dict(zip(names, command[t])))
-            gate.tick()
-            sent[t] = [out.get(nm, np.nan) for nm in names]
-            achieved[t] = backend.positions()
-            sites[t] = backend.sites()
-            qpos[t] = backend.data.qpos
+    played = play_frames(gate, command, after_frame=observe)
     wall = time.perf_counter() - t0
+    if played.stop_reason == "interrupted":
+        raise KeyboardInterrupt  # the gate has left the safe state; the caller stops
+    if played.stop_reason is not None:  # a latched fault: report the frames that were played
+        extra["stop_reason"] = played.stop_reason
+        n = played.frames
+        m, achieved, sites, qpos = m[:n], achieved[:n], sites[:n], qpos[:n]
+        input_sites = None if input_sites is None else input_sites[:n]
+    sent = played.sent
     lo, hi = backend.rig.limits[:, 0], backend.rig.limits[:, 1]
     return PlaybackReport(
         servo_names=names, fps=backend.config.frame_rate, target_q=m, sent_q=sent, achieved_q=achieved,
@@ -179,44 +193,12 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
         input_sites=input_sites, extra=extra)
 
 
-def read_servo_csv(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float]:
-    """A servo trajectory CSV: ``time_s`` then one column per servo (rad), any order; returns
-    ((T, n) in the rig's servo order, fps). A missing servo column holds that servo at neutral."""
-    path = Path(path)
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows or "time_s" not in rows[0]:
-        raise TargetError(f"{path}: expected a header with 'time_s' and servo names")
-    header = rows[0]
-    unknown = [h for h in header if h != "time_s" and h not in rig.servo_names]
-    if unknown:
-        raise TargetError(f"{path}: unknown servo column(s) {', '.join(unknown)}; "
-                          f"servos are {', '.join(rig.servo_names)}")
-    try:
-        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=np.float64)
-    except ValueError as e:
-        raise TargetError(f"{path}: non-numeric value ({e})") from None
-    if data.ndim != 2 or len(data) < 2 or data.shape[1] != len(header):
-        raise TargetError(f"{path}: expected at least 2 rows of {len(header)} numbers")
-    t = data[:, header.index("time_s")]
-    dt = np.diff(t)
-    if not (dt > 0).all() or np.ptp(dt) > 0.01 * dt.mean():
-        raise TargetError(f"{path}: time_s must increase at a constant step")
-    fps = float((len(t) - 1) / (t[-1] - t[0]))
-    if abs(fps - round(fps)) < 1e-3 * fps:  # time stamps written with few decimals
-        fps = float(round(fps))
-    out = np.repeat(np.array([[s.neutral for s in rig.servos]]), len(data), axis=0)
-    for j, name in enumerate(header):
-        if name != "time_s":
-            out[:, rig.servo_names.index(name)] = data[:, j]
-    return out, fps
-
-
 def load_motion(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float, str]:
     """A file for ``nsa sim play``: ``(motion, fps, kind)``.
 
-    A CSV whose header names servos is a servo trajectory (kind ``"servos"``, rad). Anything else
-    is a marker file read through ``nsa.io.mocap.load_markers`` and rigidly aligned on the skull
+    A CSV whose header names servos is a servo trajectory (kind ``"servos"``, rad;
+    ``nsa.io.servocsv``: a servo without a column holds its neutral). Anything else
+    is a marker file read through ``nsa.prep.markers.load_markers`` and rigidly aligned on the skull
     markers to the canonical head frame (kind ``"markers"``, mm); alignment keeps the performer's
     own size, which the retarget's warp maps onto the rig.
     """
@@ -224,12 +206,9 @@ def load_motion(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float, st
     from nsa.prep.headframe import CANONICAL_FACE
 
     path = Path(path)
-    if path.suffix.lower() == ".csv":
-        with path.open(newline="") as f:
-            header = next(csv.reader(f), [])
-        if any(h in rig.servo_names for h in header):
-            q, fps = read_servo_csv(path, rig)
-            return q, fps, "servos"
+    if is_servo_csv(path, rig.servo_names):
+        q, fps = read_servo_csv(path, rig.servo_names, [s.neutral for s in rig.servos])
+        return q, fps, "servos"
     motion = load_markers(path, fps=rig.frame_rate)
     if motion.points.shape[1:] != (N_MARKERS, 3):
         raise TargetError(f"{path}: expected the {N_MARKERS} canonical markers, got {len(motion.names)}")

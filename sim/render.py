@@ -1,8 +1,9 @@
 """Offscreen pictures of the rig: frames, an mp4, a PNG contact sheet, target-vs-achieved plots.
 
-The GL backend is chosen by ``sim/__init__`` before MuJoCo loads (``MUJOCO_GL``: EGL, else
-OSMesa); when no backend can make a context, every entry point raises RenderError saying what to
-install. Markers arrive in mm of the head frame and are drawn as spheres moved with the skull.
+The GL backend is chosen by ``sim.gl`` (imported here first) before MuJoCo loads (``MUJOCO_GL``:
+EGL, else OSMesa); when no backend can make a context, every entry point raises RenderError
+saying what to install. Markers arrive in mm of the head frame and are drawn as spheres moved
+with the skull.
 """
 
 from __future__ import annotations
@@ -12,10 +13,11 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from sim import gl  # isort: skip - chooses the GL backend before mujoco loads
+
 import mujoco
 import numpy as np
 
-import sim
 from nsa.io.atomic import atomic_path
 from sim.errors import RenderError
 from sim.playback import PlaybackReport
@@ -36,14 +38,14 @@ class FaceRenderer:
             raise RenderError(f"no camera {camera!r} in {rig.model_path}; cameras are {', '.join(names)}")
         self.rig, self.camera = rig, camera
         self.data = mujoco.MjData(rig.model)
-        if sim.GL_PROBLEM:
-            raise RenderError(f"no offscreen OpenGL backend: {sim.GL_PROBLEM}; {sim.GL_INSTALL_HINT}")
+        if gl.GL_PROBLEM:
+            raise RenderError(f"no offscreen OpenGL backend: {gl.GL_PROBLEM}; {gl.GL_INSTALL_HINT}")
         try:
             self._renderer = mujoco.Renderer(rig.model, height=height, width=width)
         except Exception as e:  # ImportError, mujoco.FatalError, ctypes/GL errors: all "no GL here"
             backend = os.environ.get("MUJOCO_GL", "")
             raise RenderError(f"no offscreen OpenGL backend works (MUJOCO_GL={backend!r}: "
-                              f"{type(e).__name__}: {e}); {sim.GL_INSTALL_HINT}") from e
+                              f"{type(e).__name__}: {e}); {gl.GL_INSTALL_HINT}") from e
         self._rig_opt = mujoco.MjvOption()
         self._rig_opt.sitegroup[:] = 0
         self._markers_opt = mujoco.MjvOption()

@@ -24,9 +24,11 @@ from typing import Any
 import numpy as np
 
 from nsa.io.atomic import write_text
-from nsa.live.pipeline import FrameClock, LiveConfig, LivePipeline
+from nsa.live.config import LiveConfig
+from nsa.live.pipeline import LivePipeline
 from nsa.live.sources import ArraySource
 from nsa.live.streams import Placed, match_events, sound_onset
+from nsa.live.timing import FrameClock
 from nsa.markers import ACTIONS
 from nsa.io.jsonable import json_default
 

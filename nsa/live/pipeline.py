@@ -1,18 +1,18 @@
 """The live pipeline: audio source -> streaming MFCC -> event detection -> bank selection ->
 fixed-lag synthesis -> retarget -> safety gate -> backend, one command per motion frame.
 
-A core module: it never imports robot, sim or sounddevice. The caller (nsa/cli.py, tests,
-benchmarks) builds the backend, wraps it in a ``robot.safety.SafetyGate`` and passes the gate
-in; this module only calls ``gate.send``, ``gate.tick`` and reads ``gate.fault``/``gate.stats``,
-and enters the gate as a context manager so every exit (end of input, ``--duration``, Ctrl-C,
+It never imports robot, sim or sounddevice: the caller (nsa/cli.py, tests, benchmarks) builds the
+gate, the retarget and the bank and passes them in (``nsa.live.ports`` says what each must do).
+The gate is entered as a context manager, so every exit (end of input, ``--duration``, Ctrl-C,
 a lost audio device, a backend fault) leaves the head in the rig's safe state.
 
 Per frame: the detector decides onset/offset; at the onset the action and the bank model are
-chosen on the event's first frames (``nsa.detect.choose_model``), then revised while the event
-is young; a changed model restarts the synthesiser on the event so far and cross-fades to it.
-Between events the face holds neutral with optional idle motion (breathing, blinks). Every
-change of source (idle -> event, model switch, event -> idle) is a cross-fade from the pose last
-sent, so the motion has no jumps; the gate's velocity/acceleration caps are a second guard.
+chosen on the event's first frames (``nsa.live.choose.choose_model``), then revised while the
+event is young; a changed model restarts the synthesiser on the event so far and cross-fades
+to it. Between events the face holds neutral with optional idle motion (breathing, blinks).
+Every change of source (idle -> event, model switch, event -> idle) is a cross-fade from the
+pose last sent, so the motion has no jumps; the gate's velocity/acceleration caps are a second
+guard.
 """
 
 from __future__ import annotations
@@ -20,24 +20,30 @@ from __future__ import annotations
 import json
 import logging
 import time
-import tomllib
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from nsa.detect import ActionClassifier, Choice, EventDetector, choose_model
+from nsa.classify import ActionClassifier
 from nsa.errors import InputError
 from nsa.features import StreamingMfcc, frame_start
+from nsa.hmm.synth import FixedLagSynthesizer
 from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
+from nsa.live.choose import Choice, choose_model
+from nsa.live.config import LiveConfig
+from nsa.live.drive import send_frame
+from nsa.live.events import EventDetector
+from nsa.live.motion import Blend, IdleMotion
+from nsa.live.ports import Gate, ModelBank, Retargeter
+from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
-from nsa.live.timing import CycleTimer, StageTimes
-from nsa.paths import CONFIG_DIR
+from nsa.live.timing import CycleTimer, FrameClock, StageTimes
+from nsa.retarget import estimate_neutral
 
 log = logging.getLogger(__name__)
 
@@ -45,220 +51,40 @@ log = logging.getLogger(__name__)
 # unplugged USB microphone that PortAudio still reports active).
 SOURCE_STALL_S = 1.0
 
-LIVE_CONFIG = CONFIG_DIR / "live.toml"
 STAGES = ("features", "detect", "select", "select_wait", "synth", "retarget", "gate", "frame", "arrival_to_command")
 MAX_EVENTS_KEPT = 10000
 
-
-@dataclass(frozen=True)
-class LiveConfig:
-    """config/live.toml; see the comments there."""
-    blocksize: int = 256
-    ring_seconds: float = 2.0
-    lag: int = 8
-    method: str = "avhmm+"
-    detect: dict[str, float] = field(default_factory=dict)
-    first_s: float = 0.15
-    revise_s: float = 0.25
-    settle_s: float = 1.0
-    bank_weight: float = 0.0
-    min_confidence: float = 0.35
-    blend_in_s: float = 0.12
-    blend_out_s: float = 0.35
-    blend_switch_s: float = 0.2
-    idle: bool = True
-    breath_period_s: float = 4.0
-    breath: dict[str, float] = field(default_factory=dict)
-    blink_every_s: tuple[float, float] = (2.5, 6.0)
-    blink_s: float = 0.5
-    blink: dict[str, float] = field(default_factory=dict)
-    seed: int = 0
-
-    @classmethod
-    def load(cls, path: str | Path | None = None, **overrides: Any) -> LiveConfig:
-        path = Path(path or LIVE_CONFIG)
-        try:
-            d = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError("live config not found", path=path) from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(f"not valid TOML ({e})", path=path) from e
-        a, s, sel, b, i = (d.get(k, {}) for k in ("audio", "synth", "select", "blend", "idle"))
-        try:
-            cfg = cls(blocksize=int(a.get("blocksize", 256)), ring_seconds=float(a.get("ring_seconds", 2.0)),
-                      lag=int(s.get("lag", 8)), method=str(s.get("method", "avhmm+")),
-                      detect=dict(d.get("detect", {})),
-                      first_s=float(sel.get("first_s", 0.15)), revise_s=float(sel.get("revise_s", 0.25)),
-                      settle_s=float(sel.get("settle_s", 1.0)),
-                      bank_weight=float(sel.get("bank_weight", 0.0)),
-                      min_confidence=float(sel.get("min_confidence", 0.35)),
-                      blend_in_s=float(b.get("in_s", 0.12)), blend_out_s=float(b.get("out_s", 0.35)),
-                      blend_switch_s=float(b.get("switch_s", 0.2)), idle=bool(i.get("enabled", True)),
-                      breath_period_s=float(i.get("breath_period_s", 4.0)),
-                      breath={k: float(v) for k, v in i.get("breath", {}).items()},
-                      blink_every_s=tuple(float(v) for v in i.get("blink_every_s", (2.5, 6.0))),  # type: ignore[arg-type]
-                      blink_s=float(i.get("blink_s", 0.5)),
-                      blink={k: float(v) for k, v in i.get("blink", {}).items()},
-                      seed=int(i.get("seed", 0)))
-        except (TypeError, ValueError) as e:
-            raise InputError(f"bad value ({e})", path=path) from e
-        cfg = cls(**{**cfg.__dict__, **overrides})
-        if cfg.lag < 0:
-            raise InputError(f"expected lag >= 0 frames, got {cfg.lag}", path=path, field="synth.lag")
-        if cfg.method not in ("avhmm", "avhmm+"):
-            raise InputError(f"expected 'avhmm' or 'avhmm+', got {cfg.method!r}", path=path,
-                             field="synth.method")
-        try:
-            EventDetector(**cfg.detect)
-        except TypeError as e:
-            raise InputError(f"unknown detector option ({e})", path=path, field="detect") from e
-        return cfg
-
-    def synth_options(self) -> Any:
-        """avhmm+ (the measured better method) when the lag covers its look-ahead, else the paper's."""
-        from nsa.hmm.synth import PAPER, plus_options
-
-        if self.method == "avhmm":
-            return PAPER
-        plus = plus_options()
-        if self.lag < plus.context + plus.smooth:
-            log.warning("lag %d frames is shorter than avhmm+'s look-ahead (%d frames): using the "
-                        "paper's avhmm", self.lag, plus.context + plus.smooth)
-            return PAPER
-        return plus
-
-
-class FrameClock:
-    """Simulated time that advances one motion frame per ``advance()``: give it to the gate
-    (and the backend) when audio is fed faster than real time, so rate caps act per frame."""
-
-    def __init__(self, fps: float):
-        self.dt = 1.0 / fps
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, dt: float | None = None) -> None:
-        self.t += self.dt if dt is None else dt
-
-
-class IdleMotion:
-    """Neutral pose plus a slow breathing sway and random blinks, per frame (deterministic)."""
-
-    def __init__(self, names: tuple[str, ...], neutral: np.ndarray, cfg: LiveConfig, fps: float):
-        self.fps = fps
-        self.neutral = np.asarray(neutral, dtype=float)
-        self.enabled = cfg.idle
-        idx = {n: i for i, n in enumerate(names)}
-        self._breath = np.zeros(len(names))
-        for n, amp in cfg.breath.items():
-            if n in idx:
-                self._breath[idx[n]] = amp
-        self._blink = self.neutral.copy()
-        self._blink_mask = np.zeros(len(names), dtype=bool)
-        for n, v in cfg.blink.items():
-            if n in idx:
-                self._blink[idx[n]] = v
-                self._blink_mask[idx[n]] = True
-        self._period = cfg.breath_period_s
-        self._blink_len = max(1, int(round(cfg.blink_s * fps)))
-        self._every = cfg.blink_every_s
-        self._rng = np.random.default_rng(cfg.seed)
-        self._next_blink = self._draw(0)
-        self._out = self.neutral.copy()
-
-    def _draw(self, t: int) -> int:
-        return t + int(self._rng.uniform(*self._every) * self.fps)
-
-    def pose(self, t: int) -> np.ndarray:
-        if not self.enabled:
-            return self.neutral
-        phase = 2 * np.pi * t / (self._period * self.fps)
-        np.multiply(self._breath, 0.5 * (1 - np.cos(phase)), out=self._out)
-        self._out += self.neutral
-        k = t - self._next_blink
-        if 0 <= k < self._blink_len:
-            w = np.sin(np.pi * (k + 0.5) / self._blink_len)  # close and reopen
-            self._out[self._blink_mask] += w * (self._blink - self.neutral)[self._blink_mask]
-        elif k >= self._blink_len:
-            self._next_blink = self._draw(t)
-        return self._out
-
-
-class Blend:
-    """Cross-fade from a frozen pose to a moving target over n frames (smoothstep weights)."""
-
-    def __init__(self, n_servos: int):
-        self._from = np.zeros(n_servos)
-        self._k = 0
-        self._n = 0
-        self._out = np.zeros(n_servos)
-
-    def start(self, from_pose: np.ndarray, n_frames: int) -> None:
-        self._from[:] = from_pose
-        self._k, self._n = 0, max(1, int(n_frames))
-
-    def apply(self, target: np.ndarray) -> np.ndarray:
-        if self._k >= self._n:
-            self._out[:] = target
-            return self._out
-        self._k += 1
-        x = self._k / self._n
-        w = x * x * (3 - 2 * x)
-        np.multiply(self._from, 1 - w, out=self._out)
-        self._out += w * target
-        return self._out
-
-
-@dataclass
-class EventRecord:
-    onset_frame: int
-    offset_frame: int | None = None
-    action: str | None = None
-    model: str | None = None
-    confidence: float = 0.0
-    revisions: int = 0
-    choices: list[dict[str, Any]] = field(default_factory=list)
-
-    def to_dict(self, fps: float) -> dict[str, Any]:
-        return {"onset_s": self.onset_frame / fps,
-                "offset_s": None if self.offset_frame is None else self.offset_frame / fps,
-                "action": self.action, "model": self.model, "confidence": self.confidence,
-                "revisions": self.revisions, "choices": self.choices}
-
-
-@dataclass
-class LiveResult:
-    stop_reason: str
-    frames: int
-    seconds: float
-    events: list[dict[str, Any]]
-    stats: dict[str, Any]
-    recording: str | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        return {"stop_reason": self.stop_reason, "frames": self.frames, "seconds": self.seconds,
-                "events": self.events, "stats": self.stats, "recording": self.recording}
+# What the selection worker returns: the choice, the new model's synthesiser caught up on the
+# event (None: no change of model), its last output, and the seconds it took.
+_Selected = tuple[Choice, FixedLagSynthesizer | None, np.ndarray | None, float]
 
 
 class _BackendFault(Exception):
     pass
 
 
+def check_servos(retarget: Retargeter, gate: Gate) -> tuple[str, ...]:
+    """The servo order both sides share; a retarget for other servos (another rig) is an error."""
+    names, have = tuple(retarget.servo_names), tuple(gate.servo_names)
+    if names != have:
+        raise InputError(f"the retarget drives servos ({', '.join(names)}) other than the backend's "
+                         f"({', '.join(have)}): fit it for this rig (nsa retarget fit --rig ...)",
+                         field="retarget")
+    return names
+
+
 class LivePipeline:
     """One live session's state. ``run(source)`` drives the gate until the source ends, the
     duration elapses, Ctrl-C, a lost device or a backend fault; it returns a ``LiveResult``.
 
-    ``retarget`` maps one frame of markers ``(30, 3)`` to servo angles in ``retarget.servo_names``
-    order; ``gate`` is a SafetyGate-like object over the same servos. ``frame_clock`` (optional)
-    is advanced once per frame: pass the same ``FrameClock`` to the gate when the source is
-    read faster than real time.
+    ``retarget`` and ``gate`` drive the same servos in the same order. ``frame_clock`` (optional)
+    is advanced once per frame: pass the same ``FrameClock`` to the gate when the source is read
+    faster than real time.
     """
 
-    def __init__(self, bank: Any, retarget: Any, gate: Any, *, classifier: ActionClassifier | None = None,
-                 config: LiveConfig | None = None, frame_clock: FrameClock | None = None,
-                 clock: Callable[[], float] = time.perf_counter):
+    def __init__(self, bank: ModelBank, retarget: Retargeter, gate: Gate, *,
+                 classifier: ActionClassifier | None = None, config: LiveConfig | None = None,
+                 frame_clock: FrameClock | None = None, clock: Callable[[], float] = time.perf_counter):
         self.bank = bank
         self.retarget = retarget
         self.gate = gate
@@ -266,11 +92,7 @@ class LivePipeline:
         self.cfg = config or LiveConfig.load()
         self._options = self.cfg.synth_options()
         self.fps = float(bank.fps)
-        self.names: tuple[str, ...] = tuple(retarget.servo_names)
-        missing = sorted(set(self.names) - set(gate.servo_names))
-        if missing:
-            raise InputError(f"the retarget drives servos the backend lacks: {', '.join(missing)}",
-                             field="retarget")
+        self.names = check_servos(retarget, gate)
         self.frame_clock = frame_clock
         self.clock = clock
         self.neutral = np.asarray(retarget.neutral_q_, dtype=float)
@@ -279,7 +101,7 @@ class LivePipeline:
         self.detector = EventDetector(fps=self.fps, **self.cfg.detect)
         self.mfcc = StreamingMfcc(bank.sr, bank.fps, bank.features)
         self.times = StageTimes(STAGES)
-        self._synths: dict[str, Any] = {}
+        self._synths: dict[str, FixedLagSynthesizer] = {}
         d = self.mfcc.dim
         self._event_buf = np.zeros((self.detector.max_event + self.detector.attack + 1, d))
         self._preroll = np.zeros((self.detector.attack + 1, d))
@@ -290,15 +112,13 @@ class LivePipeline:
         self.t = 0
         self._reset_event()
         self._last_out = self.neutral.copy()
-        self._recording: dict[str, list] | None = None
+        self._recording: Recording | None = None
         self._executor: ThreadPoolExecutor | None = None
 
     # -- selection and synthesis --------------------------------------------------------------
-    def synth_for(self, model: str) -> Any:
+    def synth_for(self, model: str) -> FixedLagSynthesizer:
         """The model's fixed-lag synthesiser, built once per session (its set-up is the costly part)."""
         if model not in self._synths:
-            from nsa.hmm.synth import FixedLagSynthesizer
-
             self._synths[model] = FixedLagSynthesizer(self.bank.model(model), self.bank.preprocessor,
                                                       lag=self.cfg.lag, options=self._options)
         return self._synths[model]
@@ -313,17 +133,17 @@ class LivePipeline:
     def _reset_event(self) -> None:
         self._ev: EventRecord | None = None
         self._ev_len = 0
-        self._synth: Any = None
+        self._synth: FixedLagSynthesizer | None = None
         self._synth_target: np.ndarray | None = None
         self._last_choice_len = 0
         # A selection running on the worker thread, and how many event frames it was given.
-        self._pending: tuple[Future, int] | None = None
+        self._pending: tuple[Future[_Selected], int] | None = None
 
     def _animates(self, choice: Choice) -> bool:
         return choice.model is not None and choice.confidence >= self.cfg.min_confidence \
             and choice.action != "other"
 
-    def _select_job(self, A: np.ndarray, current: str | None) -> tuple[Choice, Any, np.ndarray | None, float]:
+    def _select_job(self, A: np.ndarray, current: str | None) -> _Selected:
         """Worker side: choose, and if the model changes, run its synthesiser over the event so
         far (the costly part: scoring every model and catching up). Touches only the synthesiser
         of a model other than ``current``, which the frame loop is not using."""
@@ -331,6 +151,7 @@ class LivePipeline:
         choice = choose_model(self.bank, A, self.classifier, self.cfg.bank_weight)
         synth, out = None, None
         if self._animates(choice) and choice.model != current:
+            assert choice.model is not None
             synth = self.synth_for(choice.model)
             synth.reset()
             for a in A:
@@ -343,13 +164,13 @@ class LivePipeline:
         self._last_choice_len = self._ev_len
         A = self._event_buf[:self._ev_len].copy()
         if self._executor is None:
-            fut: Future = Future()
+            fut: Future[_Selected] = Future()
             fut.set_result(self._select_job(A, self._ev.model))
         else:
             fut = self._executor.submit(self._select_job, A, self._ev.model)
         self._pending = (fut, len(A))
 
-    def _apply_choice(self, fut: Future, n_done: int) -> None:
+    def _apply_choice(self, fut: Future[_Selected], n_done: int) -> None:
         ev = self._ev
         assert ev is not None
         choice, synth, out, seconds = fut.result()
@@ -377,16 +198,42 @@ class LivePipeline:
         self.blend.start(self._last_out, int(round(n * self.fps)))
 
     # -- one motion frame ------------------------------------------------------------------------
-    def process_frame(self, a: np.ndarray, arrival: float) -> dict[str, float]:
-        """Advance the state by one frame of MFCCs ``a`` and send one command; returns it."""
-        c = self.clock
-        t0 = c()
+    def process_frame(self, a: np.ndarray, arrival: float) -> np.ndarray:
+        """Advance the state by one frame of MFCCs ``a`` and send one command; returns what the
+        gate wrote (rad, ``names`` order). ``arrival``: when the frame's last audio came (NaN:
+        unknown)."""
+        t0 = self.clock()
+        change = self._detect(a)
+        t = self._lap("detect", t0)
+        if self._ev is not None and change != "offset":
+            self._poll_selection()
+            t = self._lap("select_wait", t)
+            t = self._synthesise(a, t)
+        if change == "offset" and self._ev is not None:
+            self._end_event()
+        sent = self._emit()
+        t_sent = self._lap("gate", t)
+        self.times.record("frame", t_sent - t0)
+        if arrival == arrival:  # not NaN
+            self.times.record("arrival_to_command", t_sent - arrival)
+        self.t += 1
+        if self.gate.fault is not None:
+            raise _BackendFault(self.gate.fault.message)
+        return sent
+
+    def _lap(self, stage: str, since: float) -> float:
+        now = self.clock()
+        self.times.record(stage, now - since)
+        return now
+
+    def _detect(self, a: np.ndarray) -> str | None:
+        """Push the frame to the detector; an onset opens an event with the frames that led to it."""
         det = self.detector
-        ev_change = det.push(a[0])
+        change = det.push(a[0])
         pre = self._preroll
         pre[:-1] = pre[1:]
         pre[-1] = a
-        if ev_change == "onset":
+        if change == "onset":
             n = min(det.t - det.onset_frame, len(pre))
             self._reset_event()
             self._ev = EventRecord(det.onset_frame)
@@ -395,64 +242,55 @@ class LivePipeline:
         elif self._ev is not None and self._ev_len < len(self._event_buf):
             self._event_buf[self._ev_len] = a
             self._ev_len += 1
-        t1 = c()
-        self.times.record("detect", t1 - t0)
+        return change
 
-        if self._ev is not None and ev_change != "offset":
-            if self._pending is not None and self._pending[0].done():
+    def _poll_selection(self) -> None:
+        """Apply a finished selection, or start one when the event has grown enough."""
+        if self._pending is not None:
+            if self._pending[0].done():
                 (fut, n_done), self._pending = self._pending, None
                 self._apply_choice(fut, n_done)
-            elif self._pending is None:
-                first = self._last_choice_len == 0
-                due = self._ev_len >= self._first if first else \
-                    self._ev_len <= self._settle and self._ev_len - self._last_choice_len >= self._revise
-                if due:
-                    self._submit_choice()
-            t2 = c()
-            self.times.record("select_wait", t2 - t1)
-            t1 = t2
-            if self._synth is not None:
-                m = self._synth.push(a)
-                t2 = c()
-                self.times.record("synth", t2 - t1)
-                if m is not None:
-                    self._synth_target = self.retarget.markers_to_servos(m)
-                    t3 = c()
-                    self.times.record("retarget", t3 - t2)
-                    t2 = t3
-                t1 = t2
-        if ev_change == "offset" and self._ev is not None:
-            # A selection still running for this event is dropped (its result is never applied).
-            self._ev.offset_frame = det.offset_frame
-            if len(self.events) < MAX_EVENTS_KEPT:
-                self.events.append(self._ev)
-            was_animated = self._ev.model is not None
-            self._reset_event()
-            if was_animated:
-                self.blend.start(self._last_out, int(round(self.cfg.blend_out_s * self.fps)))
+            return
+        if self._last_choice_len == 0:
+            due = self._ev_len >= self._first
+        else:
+            due = self._ev_len <= self._settle and self._ev_len - self._last_choice_len >= self._revise
+        if due:
+            self._submit_choice()
 
-        if self._synth is not None and self._synth_target is not None:
-            target = self._synth_target
-        elif self._synth is not None:
-            target = self._last_out     # the synthesiser's lag has not produced a frame yet
+    def _synthesise(self, a: np.ndarray, t: float) -> float:
+        if self._synth is None:
+            return t
+        m = self._synth.push(a)
+        t = self._lap("synth", t)
+        if m is not None:
+            self._synth_target = self.retarget.markers_to_servos(m)
+            t = self._lap("retarget", t)
+        return t
+
+    def _end_event(self) -> None:
+        # A selection still running for this event is dropped (its result is never applied).
+        assert self._ev is not None
+        self._ev.offset_frame = self.detector.offset_frame
+        if len(self.events) < MAX_EVENTS_KEPT:
+            self.events.append(self._ev)
+        was_animated = self._ev.model is not None
+        self._reset_event()
+        if was_animated:
+            self.blend.start(self._last_out, int(round(self.cfg.blend_out_s * self.fps)))
+
+    def _emit(self) -> np.ndarray:
+        """Blend towards this frame's target and send it through the gate."""
+        if self._synth is not None:
+            # Until the synthesiser's lag has produced a frame, hold the pose last sent.
+            target = self._synth_target if self._synth_target is not None else self._last_out
         else:
             target = self.idle.pose(self.t)
         out = self.blend.apply(target)
         self._last_out[:] = out
-        sent = self.gate.send(dict(zip(self.names, out.tolist())))
-        self.gate.tick()
-        t4 = c()
-        self.times.record("gate", t4 - t1)
-        self.times.record("frame", t4 - t0)
-        if arrival == arrival:  # not NaN
-            self.times.record("arrival_to_command", t4 - arrival)
-        if self.frame_clock is not None:
-            self.frame_clock.advance()
+        sent = send_frame(self.gate, out, self.frame_clock)
         if self._recording is not None:
-            self._recording["servos"].append([self.t / self.fps] + [sent.get(n, np.nan) for n in self.names])
-        self.t += 1
-        if getattr(self.gate, "fault", None) is not None:
-            raise _BackendFault(self.gate.fault.message)
+            self._recording.add_frame(sent)
         return sent
 
     # -- the session ------------------------------------------------------------------------------
@@ -461,97 +299,109 @@ class LivePipeline:
             progress: Callable[[str], None] | None = None) -> LiveResult:
         """Run until the source ends (or ``duration_s`` of audio, Ctrl-C, a lost device, a fault).
 
-        ``paced=True`` runs the loop on a ``CycleTimer`` at the frame rate (a microphone or a
-        real-time file); otherwise frames are processed as fast as the source yields them.
+        ``paced=True`` polls the source on a ``CycleTimer`` (a microphone or a real-time file);
+        otherwise frames are processed as fast as the source yields them.
         """
         if source.sample_rate != self.bank.sr:
             raise InputError(f"source rate {source.sample_rate} Hz differs from the bank's {self.bank.sr} Hz",
                              field="sample_rate")
-        if record is not None:
-            self._recording = {"audio": [], "servos": []}
-        hop = int(round(self.bank.sr / self.fps))
-        buf = np.zeros(max(4 * hop, source.ring.capacity // 2), dtype=np.float32)
+        self._recording = Recording(self.names, self.bank.sr, self.fps) if record is not None else None
+        max_frames = None if duration_s is None else int(round(duration_s * self.fps))
         # Paced, the loop polls the ring at half the audio block period, not once per motion
         # frame: a frame is processed as soon as its last block has arrived, so waiting for the
         # next tick adds at most ~2.7 ms (a frame-rate tick added up to 16.7 ms).
-        poll_s = min(1.0 / self.fps, source.blocksize / source.sample_rate) / 2
-        timer = CycleTimer(poll_s) if paced else None
+        timer = CycleTimer(min(1.0 / self.fps, source.blocksize / source.sample_rate) / 2) if paced else None
         # Paced, selection runs on a worker thread so a frame never waits for it; unpaced (audio
         # faster than real time) it runs in line, so results land at the same stream frame on
         # every run.
         if paced:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select")
-        max_frames = None if duration_s is None else int(round(duration_s * self.fps))
-        reason = "end of input"
         t_start = time.perf_counter()
-        ring = source.ring
-        # Per-frame linear algebra is on 13-D vectors: BLAS threads only add hand-off latency
-        # (measured 2.7x slower per clip with OpenBLAS's default threads on 2 shared cores).
         source.start()  # a missing microphone fails here, before any servo is powered
         try:
+            # Per-frame linear algebra is on 13-D vectors: BLAS threads only add hand-off latency
+            # (measured 2.7x slower per clip with OpenBLAS's default threads on 2 shared cores).
             with threadpool_limits(limits=1, user_api="blas"), self.gate:
-                if timer:
-                    timer.start()
-                last_audio = time.monotonic()
-                try:
-                    while True:
-                        if max_frames is not None and self.t >= max_frames:
-                            reason = "duration"
-                            break
-                        source.check()
-                        t0 = self.clock()
-                        # Unpaced, read one hop at a time so each frame's audio has just arrived.
-                        n = source.read_into(buf if paced else buf[:hop])
-                        frames = self.mfcc.push(buf[:n])
-                        if self._recording is not None and n:
-                            self._recording["audio"].append(buf[:n].copy())
-                        t1 = self.clock()
-                        if len(frames):
-                            self.times.record("features", (t1 - t0) / len(frames))
-                        done0 = self.mfcc.frames_out - len(frames)
-                        for k, a in enumerate(frames):
-                            last_sample = int(frame_start(done0 + k + 1, self.bank.sr, self.fps)) - 1
-                            self.process_frame(a, ring.arrival_time(last_sample))
-                            if max_frames is not None and self.t >= max_frames:
-                                break
-                        if n:
-                            last_audio = time.monotonic()
-                        elif paced:
-                            # No audio this pass: the gate's watchdog still runs, so a stream that
-                            # stalls without erroring eases the head to neutral, not a held pose;
-                            # a stall past SOURCE_STALL_S is a lost device (safe stop).
-                            self.gate.tick()
-                            if time.monotonic() - last_audio > SOURCE_STALL_S:
-                                raise SourceLostError(f"no audio for {SOURCE_STALL_S:g} s "
-                                                      "(the input stream stalled)")
-                        if source.finished:
-                            break
-                        if timer:
-                            timer.wait()
-                except KeyboardInterrupt:
-                    reason = "interrupted"
-                    log.warning("interrupted: stopping safely")
-                except SourceLostError as e:
-                    reason = f"source lost: {e}"
-                    log.error("%s: stopping safely", e)
-                except _BackendFault as e:
-                    reason = f"backend fault: {e}"
-                    log.error("backend fault (%s): stopping safely", e)
-                finally:
-                    if self._ev is not None and len(self.events) < MAX_EVENTS_KEPT:
-                        self.events.append(self._ev)
-                        self._reset_event()
+                reason = self._stream(source, timer, max_frames)
         finally:
             source.stop()
             if self._executor is not None:
                 self._executor.shutdown(wait=True, cancel_futures=True)
                 self._executor = None
-        seconds = time.perf_counter() - t_start
+        return self._finish(reason, time.perf_counter() - t_start, source, timer, record, stats_path,
+                            progress)
+
+    def _stream(self, source: Source, timer: CycleTimer | None, max_frames: int | None) -> str:
+        """The loop; the ways it stops safely become the stop reason."""
+        try:
+            return self._loop(source, timer, max_frames)
+        except KeyboardInterrupt:
+            log.warning("interrupted: stopping safely")
+            return "interrupted"
+        except SourceLostError as e:
+            log.error("%s: stopping safely", e)
+            return f"source lost: {e}"
+        except _BackendFault as e:
+            log.error("backend fault (%s): stopping safely", e)
+            return f"backend fault: {e}"
+        finally:
+            if self._ev is not None and len(self.events) < MAX_EVENTS_KEPT:
+                self.events.append(self._ev)
+                self._reset_event()
+
+    def _loop(self, source: Source, timer: CycleTimer | None, max_frames: int | None) -> str:
+        hop = int(round(self.bank.sr / self.fps))
+        buf = np.zeros(max(4 * hop, source.ring.capacity // 2), dtype=np.float32)
+        if timer is None:
+            buf = buf[:hop]  # unpaced: one hop at a time, so each frame's audio has just arrived
+        else:
+            timer.start()
+        last_audio = time.monotonic()
+        while True:
+            if max_frames is not None and self.t >= max_frames:
+                return "duration"
+            source.check()
+            if self._read_pass(source, buf, max_frames):
+                last_audio = time.monotonic()
+            elif timer is not None:
+                # No audio this pass: the gate's watchdog still runs, so a stream that stalls
+                # without erroring eases the head to neutral, not a held pose; a stall past
+                # SOURCE_STALL_S is a lost device (safe stop).
+                self.gate.tick()
+                if time.monotonic() - last_audio > SOURCE_STALL_S:
+                    raise SourceLostError(f"no audio for {SOURCE_STALL_S:g} s (the input stream stalled)")
+            if source.finished:
+                return "end of input"
+            if timer is not None:
+                timer.wait()
+
+    def _read_pass(self, source: Source, buf: np.ndarray, max_frames: int | None) -> int:
+        """Read what audio there is, and process every motion frame it completes; returns the
+        number of samples read."""
+        t0 = self.clock()
+        n = source.read_into(buf)
+        frames = self.mfcc.push(buf[:n])
+        if self._recording is not None:
+            self._recording.add_audio(buf[:n])
+        if len(frames):
+            self.times.record("features", (self.clock() - t0) / len(frames))
+        done0 = self.mfcc.frames_out - len(frames)
+        for k, a in enumerate(frames):
+            last_sample = int(frame_start(done0 + k + 1, self.bank.sr, self.fps)) - 1
+            self.process_frame(a, source.ring.arrival_time(last_sample))
+            if max_frames is not None and self.t >= max_frames:
+                break
+        return n
+
+    def _finish(self, reason: str, seconds: float, source: Source, timer: CycleTimer | None,
+                record: str | Path | None, stats_path: str | Path | None,
+                progress: Callable[[str], None] | None) -> LiveResult:
         stats = self.stats(source, timer)
+        events = [e.to_dict(self.fps) for e in self.events]
         rec_path = None
-        if record is not None:
-            rec_path = str(self.save_recording(record, stats))
-        result = LiveResult(reason, self.t, seconds, [e.to_dict(self.fps) for e in self.events], stats, rec_path)
+        if record is not None and self._recording is not None:
+            rec_path = str(self._recording.save(record, events, stats))
+        result = LiveResult(reason, self.t, seconds, events, stats, rec_path)
         if stats_path is not None:
             write_text(stats_path, json.dumps(result.to_json(), indent=2, default=json_default))
         if progress:
@@ -565,47 +415,20 @@ class LivePipeline:
             out["timer"] = timer.stats()
         if source is not None:
             out["ring"] = source.ring.stats()
-        gstats = getattr(self.gate, "stats", None)
-        if gstats is not None:
-            out["gate"] = gstats.as_dict() if hasattr(gstats, "as_dict") else gstats
-        fault = getattr(self.gate, "fault", None)
-        out["fault"] = None if fault is None else fault.__dict__
+        out["gate"] = self.gate.stats.as_dict()
+        fault = self.gate.fault
+        out["fault"] = None if fault is None else vars(fault)
         return out
 
     def recorded_servos(self) -> np.ndarray:
         """The commands sent so far (T, n) rad in ``names`` order (needs ``run(record=...)``)."""
-        rows = (self._recording or {}).get("servos", [])
-        return np.asarray(rows, dtype=float).reshape(-1, len(self.names) + 1)[:, 1:]
-
-    def save_recording(self, folder: str | Path, stats: Mapping[str, Any]) -> Path:
-        """audio.wav, servos.csv (time_s + servo names, radians as sent) and session.json."""
-        from nsa.io.audio import save_audio
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        rec = self._recording or {"audio": [], "servos": []}
-        audio = np.concatenate(rec["audio"]) if rec["audio"] else np.zeros(0, np.float32)
-        save_audio(folder / "audio.wav", audio, self.bank.sr)
-        write_servo_csv(folder / "servos.csv", self.names, np.asarray(rec["servos"]).reshape(-1, len(self.names) + 1))
-        write_text(folder / "session.json", json.dumps({"events": [e.to_dict(self.fps) for e in self.events],
-                                                        "stats": stats}, indent=2, default=json_default))
-        return folder
+        if self._recording is None:
+            return np.zeros((0, len(self.names)))
+        return self._recording.servos()
 
 
-def write_servo_csv(path: str | Path, names: tuple[str, ...], rows: np.ndarray) -> Path:
-    """A servo trajectory CSV: ``time_s`` then one column per servo (radians), atomically."""
-    lines = [",".join(("time_s",) + tuple(names))]
-    lines += [",".join(f"{v:.6f}" for v in r) for r in np.asarray(rows, dtype=float)]
-    write_text(path, "\n".join(lines) + "\n")
-    return Path(path)
-
-
-def bank_neutral_face(bank: Any) -> np.ndarray:
+def bank_neutral_face(bank: ModelBank) -> np.ndarray:
     """The bank's neutral face (30, 3) mm: the per-marker median of its training frames, in the
     space its synthesised markers live in; re-aims a retarget at the bank's output."""
-    from nsa.retarget import estimate_neutral
-
     V = np.concatenate([bank.model(n).train_visual_ for n in bank.names])
     return estimate_neutral(bank.preprocessor.inverse(V))
-
-

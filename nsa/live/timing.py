@@ -1,9 +1,10 @@
-"""Pacing and latency accounting for the live loop.
+"""Pacing, clocks and latency accounting for the live loop.
 
-``CycleTimer`` paces a loop at a fixed period and counts overruns (LeRobot's ``precise_sleep``
-idea: sleep coarsely, then spin the last fraction of a millisecond, because ``time.sleep`` can
-oversleep by a scheduler tick). ``LatencyHistogram`` records durations into preallocated
-log-spaced bins, so a ten-minute session costs no memory growth.
+``FrameClock`` is simulated time that moves one motion frame per sent frame (for audio read
+faster than real time). ``CycleTimer`` paces a loop at a fixed period and counts overruns
+(LeRobot's ``precise_sleep`` idea: sleep coarsely, then spin the last fraction of a millisecond,
+because ``time.sleep`` can oversleep by a scheduler tick). ``LatencyHistogram`` records
+durations into preallocated log-spaced bins, so a ten-minute session costs no memory growth.
 """
 
 from __future__ import annotations
@@ -13,6 +14,20 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
+
+class FrameClock:
+    """Simulated time that advances one motion frame per ``advance()``: give it to the gate
+    (and the backend) when audio is fed faster than real time, so rate caps act per frame."""
+
+    def __init__(self, fps: float):
+        self.dt = 1.0 / fps
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, dt: float | None = None) -> None:
+        self.t += self.dt if dt is None else dt
 
 
 class CycleTimer:
@@ -109,7 +124,7 @@ class LatencyHistogram:
                 "max_ms": self.max_s * 1e3}
 
     def to_dict(self) -> dict[str, object]:
-        nz = np.nonzero(self._counts)[0]
+        nz = np.nonzero(self._counts)[0].tolist()
         return {**self.summary_ms(),
                 "bins_ms": {f"{self._bin_hi(i) * 1e3:.4g}": int(self._counts[i]) for i in nz}}
 

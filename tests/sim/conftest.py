@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import sim  # noqa: F401 - chooses the GL backend before mujoco is imported
+import sim.gl  # noqa: F401 - the render tests need the GL backend chosen before mujoco loads
 from sim.rig import FaceRig, fit_retarget
 
 RETARGET_SEED = 7

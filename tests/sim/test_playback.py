@@ -11,7 +11,8 @@ import pytest
 
 from robot.config import load_rig
 from sim.errors import TargetError
-from sim.playback import play, read_servo_csv
+from nsa.errors import InputError
+from sim.playback import load_motion, play
 
 
 def test_limits_and_speed_caps_hold_for_wild_targets(face_rig, rng) -> None:
@@ -75,20 +76,19 @@ def test_corpus_chain_beats_holding_neutral(tmp_path_factory, small_retarget, fa
     assert "| laugh | 1 |" in md and "| yawn | 1 |" in md
 
 
-def test_servo_csv_reader(tmp_path: Path) -> None:
+def test_servo_csv_motion(tmp_path: Path) -> None:
+    """A servo CSV (nsa.io.servocsv) is a servo trajectory for the rig: servos it leaves out hold
+    the rig's neutral; a column that names no servo of the rig is refused."""
     rig = load_rig()
     p = tmp_path / "servo.csv"
     p.write_text("time_s,jaw,lid_l\n" + "".join(f"{k / 30:.6f},0.1,0.5\n" for k in range(10)))
-    q, fps = read_servo_csv(p, rig)
-    assert fps == pytest.approx(30.0) and q.shape == (10, len(rig.servos))
+    q, fps, kind = load_motion(p, rig)
+    assert kind == "servos" and fps == pytest.approx(30.0) and q.shape == (10, len(rig.servos))
     assert np.all(q[:, rig.servo_names.index("jaw")] == 0.1)
     assert np.all(q[:, rig.servo_names.index("brow_inner_l")] == rig.servo("brow_inner_l").neutral)
     p.write_text("time_s,jaw,lip_up\n0,0,0\n0.1,0,0\n")
-    with pytest.raises(TargetError, match="unknown servo column.*lip_up"):
-        read_servo_csv(p, rig)
-    p.write_text("time_s,jaw\n0,0\n0.1,x\n")
-    with pytest.raises(TargetError, match="non-numeric"):
-        read_servo_csv(p, rig)
+    with pytest.raises(InputError, match="unknown servo column.*lip_up"):
+        load_motion(p, rig)
 
 
 def test_bad_motion_shape_is_a_clear_error() -> None:

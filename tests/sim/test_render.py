@@ -58,7 +58,7 @@ def test_unknown_camera_and_bad_size(face_rig, renderer_factory, smooth_poses, t
 
 
 def test_gl_backend_choice() -> None:
-    from sim import choose_gl
+    from sim.gl import choose_gl
 
     libs = lambda *have: (lambda backend: backend in have)  # noqa: E731
     assert choose_gl({"MUJOCO_GL": "glfw"}, libs()) == ("glfw", None)  # not ours to judge
@@ -78,7 +78,7 @@ def test_osmesa_renders_or_says_what_to_install() -> None:
     import subprocess
     import sys
 
-    code = ("import sim\nfrom sim.rig import FaceRig\nfrom sim.render import FaceRenderer\n"
+    code = ("import sim.gl\nfrom sim.rig import FaceRig\nfrom sim.render import FaceRenderer\n"
             "from sim.errors import RenderError\nimport numpy as np\nrig = FaceRig.from_xml_path()\n"
             "from sim.backend import SimBackend\nwith SimBackend() as b:\n    b.advance(0.1)\n"
             "try:\n    fr = FaceRenderer(rig, 64, 48)\nexcept RenderError as e:\n    print('ERR', e)\n"

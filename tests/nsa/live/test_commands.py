@@ -55,7 +55,10 @@ def test_detect_train_command(shared_data, tmp_path) -> None:
     out = json.loads(r.stdout)
     assert out["n_clips"] == 138 and out["cv"]["accuracy"] > 0.65
     assert "| laugh |" in (tmp_path / "cv.md").read_text()
-    assert (tmp_path / "det.json").is_file()
+    from nsa.classify import ActionClassifier
+
+    assert ActionClassifier.load(tmp_path / "det.npz").n_train_ == 138
+    assert not (tmp_path / "det.json").exists()      # one artefact file, no sidecar
 
 
 @pytest.mark.slow

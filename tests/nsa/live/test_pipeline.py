@@ -10,7 +10,9 @@ import json
 import numpy as np
 import pytest
 
-from nsa.live.pipeline import Blend, FrameClock, IdleMotion, LiveConfig, LivePipeline
+from nsa.live.config import LiveConfig
+from nsa.live.motion import Blend, IdleMotion
+from nsa.live.pipeline import LivePipeline
 from nsa.live.sources import ArraySource
 from nsa.live.streams import mixed_stream
 
@@ -24,15 +26,12 @@ def stream(rng, corpus_clips):
 
 
 def _session(tiny_bank, tiny_retarget, rig, **cfg):
-    from robot.safety import SafetyGate
-    from robot.simulated import MockBackend
+    """The pipeline on `--backend mock` as the CLI builds it: mock and gate on a frame clock."""
+    from nsa.cli import build_gate
 
-    clock = FrameClock(FPS)
-    mock = MockBackend(rig, clock=clock)
-    gate = SafetyGate(mock, rig, clock=clock)
-    config = LiveConfig.load(**cfg)
-    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=config, frame_clock=clock)
-    return pipe, mock, gate
+    gate, clock = build_gate("mock", rig)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load(**cfg), frame_clock=clock)
+    return pipe, gate.backend, gate
 
 
 def _check_limits(mock, rig) -> np.ndarray:

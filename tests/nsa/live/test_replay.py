@@ -12,10 +12,9 @@ import sys
 import numpy as np
 import pytest
 
-from nsa.detect import scan_folder
+from nsa.classify import scan_folder
 from nsa.io.audio import save_audio
 from nsa.io.mocap import read_c3d
-from nsa.live.pipeline import FrameClock
 from nsa.live.replay import replay
 
 FPS = 60
@@ -34,16 +33,14 @@ def _limits(rig):
 @pytest.mark.slow
 def test_every_nonverbal_clip_replays_to_the_end_within_limits(shared_data, small_action_bank, tiny_retarget,
                                                                rig, tmp_path) -> None:
-    from robot.safety import SafetyGate
-    from robot.simulated import MockBackend
+    from nsa.cli import build_gate
 
     lo, hi, vmax = _limits(rig)
     clips = scan_folder(shared_data / "nonverbal")
     assert len(clips) == 138
     for clip in clips:
-        clock = FrameClock(FPS)
-        mock = MockBackend(rig, clock=clock)
-        gate = SafetyGate(mock, rig, clock=clock)
+        gate, clock = build_gate("mock", rig)
+        mock = gate.backend
         s = replay(clip.path, small_action_bank, tiny_retarget, gate, tmp_path / "out", paced=False,
                    frame_clock=clock)
         assert s["stop_reason"] == "end of clip", (clip.path, s["stop_reason"])
