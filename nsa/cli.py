@@ -228,15 +228,41 @@ def cmd_devices(args: argparse.Namespace) -> int:
     return 0
 
 
+def _say_torque(gate: Any, rig: Any) -> None:
+    """The last line of every safe stop (stderr, so ``--json`` output stays one document)."""
+    from robot.backend import torque_line
+
+    print(torque_line(gate.backend, rig.safety.safe_state), file=sys.stderr)
+
+
 def cmd_servo(args: argparse.Namespace) -> int:
     from robot.dynamixel import tools as servo_tools
     from robot.config import load_rig
 
+    from robot.errors import RigConfigError, RobotError
+
     rig = load_rig(args.rig)
+    try:
+        res = _servo_action(servo_tools, rig, args)
+    except RobotError as e:  # the bus failed (a bad rig file is input: exit 2 from main)
+        if args.debug or isinstance(e, RigConfigError):
+            raise
+        print(f"nsa: error: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        _print_json(res)
+    else:
+        print(servo_tools.format_result(args.action, res))
+    return 0 if res["ok"] else 1
+
+
+def _servo_action(servo_tools: Any, rig: Any, args: argparse.Namespace) -> dict[str, Any]:
     if args.action == "scan":
         res = servo_tools.scan(rig, args.port, args.baud)
     elif args.action == "ping":
         res = servo_tools.ping(rig, args.port, args.baud, args.id, reboot=args.reboot)
+    elif args.action == "reboot":
+        res = servo_tools.reboot(rig, args.id, args.port, args.baud)
     elif args.action == "calibrate":
         res = servo_tools.calibrate(rig, args.port, args.baud, non_interactive=args.non_interactive,
                                     write_eeprom=args.write_eeprom, output=args.output)
@@ -245,11 +271,7 @@ def cmd_servo(args: argparse.Namespace) -> int:
 
         res = serve(rig, args.baud, args.duration,
                     announce=lambda s: print(s, file=sys.stderr if args.json else sys.stdout, flush=True))
-    if args.json:
-        _print_json(res)
-    else:
-        print(servo_tools.format_result(args.action, res))
-    return 0 if res["ok"] else 1
+    return dict(res)
 
 
 # [live] --------------------------------------------------------------------------------------
@@ -329,8 +351,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     classifier = ActionClassifier.load(args.detector) if args.detector else None
     retarget = _live_retarget(bank, rig, args.retarget)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
-    summary = replay(args.audio, bank, retarget, gate, args.out, classifier=classifier,
-                     paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
+    try:
+        summary = replay(args.audio, bank, retarget, gate, args.out, classifier=classifier,
+                         paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
+    finally:
+        _say_torque(gate, rig)
     if args.json:
         _print_json(summary)
     else:
@@ -371,8 +396,11 @@ def cmd_live(args: argparse.Namespace) -> int:
     pipe.warm_up()
     log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend, cfg.lag)
-    result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
-                      stats_path=args.stats, progress=log.info)
+    try:
+        result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
+                          stats_path=args.stats, progress=log.info)
+    finally:
+        _say_torque(gate, rig)
     if args.json:
         _print_json(result.to_json())
     else:
@@ -625,22 +653,43 @@ def build_parser() -> argparse.ArgumentParser:
     # [robot parser]
     p = _add(sub, "devices", cmd_devices, "list audio inputs and serial ports", "nsa devices")
     p.add_argument("--json", action="store_true")
-    p = _add(sub, "servo", cmd_servo, "scan, ping or calibrate the servo bus (simulate: serve a simulated "
-             "chain of the rig's servos on a pty)",
-             "nsa servo scan --port /dev/ttyUSB0")
-    p.add_argument("action", choices=["scan", "ping", "calibrate", "simulate"])
-    p.add_argument("--port", help="serial port (default: from the rig file)")
-    p.add_argument("--baud", type=int, help="baud rate (default: from the rig file)")
-    p.add_argument("--rig", help="rig file (default: config/rig.toml)")
-    p.add_argument("--id", type=int, action="append", help="servo id (ping); may repeat")
-    p.add_argument("--reboot", action="store_true", help="ping: reboot the servos (clears hardware errors)")
-    p.add_argument("--non-interactive", action="store_true",
-                   help="calibrate: record present positions as neutral without prompting")
-    p.add_argument("--write-eeprom", action="store_true",
-                   help="calibrate: also write position limits, Return Delay Time and Operating Mode to EEPROM")
-    p.add_argument("--output", help="calibrate: calibration file (default: <rig>.calibration.json beside it)")
-    p.add_argument("--duration", type=float, help="simulate: stop after this many seconds")
-    p.add_argument("--json", action="store_true")
+    servo = sub.add_parser("servo", help="the servo bus: scan, ping, calibrate, reboot, simulate",
+                           formatter_class=_Formatter,
+                           description="the servo bus\n\nexample:\n  nsa servo scan --port /dev/ttyUSB0")
+    vsub = servo.add_subparsers(dest="action", metavar="ACTION", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--rig", help="rig file (default: config/rig.toml)")
+    common.add_argument("--baud", type=int, help="baud rate (default: from the rig file)")
+    common.add_argument("--json", action="store_true")
+    bus_args = argparse.ArgumentParser(add_help=False, parents=[common])
+    bus_args.add_argument("--port", help="serial port (default: from the rig file)")
+
+    def _servo_cmd(name: str, help: str, example: str, parent: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        q = vsub.add_parser(name, help=help, description=f"{help}\n\nexample:\n  {example}",
+                            formatter_class=_Formatter, parents=[parent])
+        q.set_defaults(func=cmd_servo)
+        return q
+
+    _servo_cmd("scan", "broadcast PING: what answers, against the rig (other baud rates when none does)",
+               "nsa servo scan --port /dev/ttyUSB0", bus_args)
+    q = _servo_cmd("ping", "PING each servo: round trip, hardware error, temperature",
+                   "nsa servo ping --port /dev/ttyUSB0 --id 4", bus_args)
+    q.add_argument("--id", type=int, action="append", help="servo id (default: the rig's); may repeat")
+    q.add_argument("--reboot", action="store_true", help="also reboot them (same as nsa servo reboot)")
+    q = _servo_cmd("reboot", "REBOOT servos (Protocol 2.0): clears a hardware error once its cause is found; "
+                   "they come back torque off", "nsa servo reboot --port /dev/ttyUSB0 --id 4", bus_args)
+    q.add_argument("--id", type=int, action="append", required=True, help="servo id; may repeat")
+    q = _servo_cmd("calibrate", "torque off, then record each part's neutral pose and limits",
+                   "nsa servo calibrate --port /dev/ttyUSB0", bus_args)
+    q.add_argument("--non-interactive", action="store_true",
+                   help="record present positions as neutral without prompting")
+    q.add_argument("--write-eeprom", action="store_true",
+                   help="also write position limits, Return Delay Time and Operating Mode to EEPROM")
+    q.add_argument("--output", help="calibration file (default: <rig>.calibration.json beside your rig file; "
+                                    "for the shipped config/rig.toml, in ~/.config/nsa/)")
+    q = _servo_cmd("simulate", "serve a simulated chain of the rig's servos on a pty (no head needed)",
+                   "nsa servo simulate --duration 600", common)
+    q.add_argument("--duration", type=float, help="stop after this many seconds")
 
     # [live parser]
     p = _add(sub, "replay", cmd_replay, "synthesise from a clip and play it on a backend in sync",
@@ -729,9 +778,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signum, _interrupt)
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         print("nsa: interrupted", file=sys.stderr)
-        return 130
+        return 143 if "SIGTERM" in str(e) else 130  # 128 + the signal, as a shell reports it
     except _expected_errors() as e:
         if args.debug:
             raise

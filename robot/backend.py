@@ -90,6 +90,19 @@ class TorqueReport:
         return text
 
 
+def torque_line(backend: Any, safe_state: str) -> str:
+    """The last line of a run: what is true of the torque. A backend that confirmed a torque-off
+    says how many servos confirmed it; the MuJoCo rig has no servos to ask."""
+    report = getattr(backend, "torque_report", None)
+    if report is not None:
+        return str(report.line())
+    if hasattr(backend, "torque_report"):
+        return "torque off: it was never switched on"
+    if safe_state != "torque_off":
+        return f"torque left on: safety.safe_state is {safe_state!r}"
+    return f"torque off: {type(backend).__name__} is simulated (no servos to confirm it)"
+
+
 class SafeExit:
     """The context-manager half of a hardware-like Backend: connect on entry; on exit, normal or
     by any exception, torque off when that is the rig's safe state, then close. A backend using it

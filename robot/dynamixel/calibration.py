@@ -1,9 +1,11 @@
 """Calibration files: per servo, the tick read at the joint's neutral pose and, when measured,
-at its two limits. Written atomically next to the rig file as ``<rig>.calibration.json``."""
+at its two limits. Written atomically as ``<rig>.calibration.json`` beside the user's rig file,
+or in the user config folder for the shipped ``config/rig.toml`` (:func:`calibration_path`)."""
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -11,6 +13,7 @@ from pathlib import Path
 from nsa.config import Field, MapOf, Table, check, did_you_mean, read_document
 from nsa.errors import InputError
 from nsa.io.atomic import write_text
+from nsa.paths import CONFIG_DIR
 from robot.config import RigConfig
 from robot.dynamixel.tables import BAUD_RATES, MODELS
 from robot.errors import RigConfigError
@@ -34,11 +37,24 @@ class Calibration:
     path: Path | None = None
 
 
+def user_config_dir() -> Path:
+    """``$NSA_CONFIG`` or ``$XDG_CONFIG_HOME/nsa`` (default ``~/.config/nsa``)."""
+    root = os.environ.get("NSA_CONFIG")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config") / "nsa"
+
+
 def calibration_path(rig: RigConfig) -> Path:
-    """``config/rig.toml`` -> ``config/rig.calibration.json``."""
+    """Where a rig's calibration lives: beside the user's own rig file
+    (``my_head.toml`` -> ``my_head.calibration.json``), or in the user config folder for the
+    rig shipped in the project's ``config/`` (never written into the source tree)."""
     if rig.path is None:
         raise RigConfigError("the rig was not loaded from a file, so it has no calibration file beside it")
-    return rig.path.with_name(rig.path.stem + ".calibration.json")
+    name = rig.path.stem + ".calibration.json"
+    if rig.path.resolve().parent == CONFIG_DIR.resolve():
+        return user_config_dir() / name
+    return rig.path.with_name(name)
 
 
 def save_calibration(cal: Calibration, path: str | Path) -> Path:
@@ -46,6 +62,7 @@ def save_calibration(cal: Calibration, path: str | Path) -> Path:
     obj = {"format": FORMAT, "baudrate": cal.baudrate,
            "recorded": cal.recorded or time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "servos": {n: asdict(s) for n, s in cal.servos.items()}}
+    path.parent.mkdir(parents=True, exist_ok=True)
     write_text(path, json.dumps(obj, indent=2) + "\n")
     return path
 

@@ -1,4 +1,5 @@
-"""``nsa servo scan|ping|calibrate``: the bus tools a head builder runs by hand."""
+"""``nsa servo scan|ping|calibrate|reboot``: the bus tools a head builder runs by hand. Those
+that leave the servos limp (calibrate, reboot) end with the torque-off line of every safe stop."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterator
 
+from robot.backend import TorqueReport
 from robot.config import RigConfig
 from robot.dynamixel.bus import DynamixelBus
 from robot.dynamixel.calibration import Calibration, ServoCalibration, calibration_path, save_calibration
@@ -17,7 +19,7 @@ from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
 from robot.dynamixel.checks import usb_latency_timer_ms
 from robot.dynamixel.tables import BAUD_RATES, MODEL_BY_NUMBER, MODELS, Reg, model_name, model_spec
 from robot.dynamixel.units import ServoUnits, signed
-from robot.errors import CommError, RobotError
+from robot.errors import CommError, RobotError, SafetyError
 
 log = logging.getLogger(__name__)
 
@@ -93,10 +95,60 @@ def ping(rig: RigConfig, port: str | None = None, baud: int | None = None, ids: 
                 except RobotError as e:
                     row["error"] = str(e)
             if reboot:
-                bus.reboot(i)
-                row["rebooted"] = True
+                row.update(_reboot_one(bus, i))
             rows.append(row)
     return {"port": port or rig.bus.port, "servos": rows, "ok": all(r["ok"] for r in rows)}
+
+
+def _reboot_one(bus: DynamixelBus, dxl_id: int, wait_s: float = 2.0) -> dict[str, Any]:
+    """REBOOT, then wait for the servo to answer again; it comes back with torque off and its
+    hardware error cleared (unless the cause is still there)."""
+    bus.reboot(dxl_id)
+    t_end = time.monotonic() + wait_s
+    while True:
+        try:
+            bus.ping(dxl_id, retries=0)
+            break
+        except CommError:
+            if time.monotonic() > t_end:
+                raise CommError(f"{bus.who(dxl_id)}: no answer within {wait_s:g} s of REBOOT; check its power",
+                                servo=bus.names.get(dxl_id), servo_id=dxl_id, cause="timeout") from None
+            time.sleep(0.05)
+    out: dict[str, Any] = {"rebooted": True, "torque": bool(bus.read(dxl_id, Reg.TORQUE_ENABLE, raise_alert=False))}
+    if dxl_id in bus.models:
+        out["hardware_error"] = bus.hardware_error(dxl_id)
+    return out
+
+
+def reboot(rig: RigConfig, ids: list[int], port: str | None = None, baud: int | None = None) -> dict[str, Any]:
+    """``nsa servo reboot --id N``: Protocol 2.0 REBOOT of each id (after a hardware error whose
+    cause is found); says which came back clean and confirms their torque is off."""
+    rows = []
+    with open_bus(rig, port, baud) as bus:
+        for i in ids:
+            row: dict[str, Any] = {"id": i, "servo": bus.names.get(i)}
+            try:
+                row.update(_reboot_one(bus, i), ok=True)
+            except RobotError as e:
+                row.update(ok=False, error=str(e))
+            row["ok"] = row["ok"] and not row.get("hardware_error")
+            rows.append(row)
+    names = [r["servo"] or f"id {r['id']}" for r in rows]
+    off = [n for n, r in zip(names, rows) if r.get("torque") is False]
+    report = TorqueReport(len(rows), tuple(off), tuple(n for n in names if n not in off))
+    return {"port": port or rig.bus.port, "servos": rows, "torque_off": report.line(),
+            "ok": all(r["ok"] for r in rows)}
+
+
+def confirm_torque_off(bus: DynamixelBus, rig: RigConfig) -> TorqueReport:
+    """Ask each servo of the rig whether its torque is off (an alerting status confirms too)."""
+    off, left = [], []
+    for s in rig.servos:
+        try:
+            (off if not bus.read(s.id, Reg.TORQUE_ENABLE, raise_alert=False, retries=1) else left).append(s.name)
+        except RobotError:
+            left.append(s.name)
+    return TorqueReport(len(rig.servos), tuple(off), tuple(left))
 
 
 def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, *, non_interactive: bool = False,
@@ -115,15 +167,24 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
         def present(sid: int) -> int:
             return signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
 
+        def ask(question: str) -> None:
+            try:
+                prompt(question)
+            except EOFError:
+                report = confirm_torque_off(bus, rig)
+                raise SafetyError(f"calibration stopped at the end of input (no terminal to answer on?): "
+                                  f"nothing was written; {report.line()}; run it in a terminal, or with "
+                                  f"--non-interactive to record the present pose as neutral") from None
+
         for s in rig.servos:
             if non_interactive:
                 servos[s.name] = ServoCalibration(s.id, present(s.id))
                 continue
-            prompt(f"move {s.name} (id {s.id}) to its NEUTRAL pose, then press Enter ")
+            ask(f"move {s.name} (id {s.id}) to its NEUTRAL pose, then press Enter ")
             neutral = present(s.id)
-            prompt(f"move {s.name} to its MIN ({s.min:+.2f} rad in the rig), then press Enter ")
+            ask(f"move {s.name} to its MIN ({s.min:+.2f} rad in the rig), then press Enter ")
             lo = present(s.id)
-            prompt(f"move {s.name} to its MAX ({s.max:+.2f} rad in the rig), then press Enter ")
+            ask(f"move {s.name} to its MAX ({s.max:+.2f} rad in the rig), then press Enter ")
             hi = present(s.id)
             servos[s.name] = ServoCalibration(s.id, neutral, lo, hi)
             units = ServoUnits.for_servo(s, model_spec(s.model), neutral)
@@ -132,6 +193,7 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
                 advice.append(f"{s.name}: the rig allows {s.min:+.2f}..{s.max:+.2f} rad but the part only "
                               f"reaches {reach_lo:+.2f}..{reach_hi:+.2f}: narrow min/max in {rig.path}")
         baudrate = bus.port.getBaudRate()
+        torque = confirm_torque_off(bus, rig)
     cal = Calibration(servos, baudrate=baudrate)
     save_calibration(cal, path)
     written = False
@@ -146,7 +208,7 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
     for a in advice:
         log.warning("%s", a)
     return {"calibration_file": str(path), "servos": {n: c.__dict__ for n, c in servos.items()},
-            "advice": advice, "eeprom_written": written, "ok": True}
+            "advice": advice, "eeprom_written": written, "torque_off": torque.line(), "ok": True}
 
 
 def format_result(action: str, res: dict[str, Any]) -> str:
@@ -171,5 +233,9 @@ def format_result(action: str, res: dict[str, Any]) -> str:
         lines += [f"  advice: {a}" for a in res["advice"]]
         if res["eeprom_written"]:
             lines.append("  EEPROM: limits, Return Delay Time and Operating Mode written")
-        return "\n".join(lines)
+        return "\n".join(lines + [res["torque_off"]])
+    if action == "reboot":
+        return "\n".join([f"  id {r['id']:3d}  {r.get('servo') or '-':<16} " +
+                          (f"rebooted, hw error 0x{r.get('hardware_error', 0):02X}" if "rebooted" in r else r["error"])
+                          for r in res["servos"]] + [res["torque_off"]])
     return f"served {res['port']}: {res['packets']}"  # simulate (robot.simulated.pty.serve)

@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
-from robot.backend import HARDWARE_ERROR_FLAGS, SafeExit, ServoState
+from robot.backend import HARDWARE_ERROR_FLAGS, SafeExit, ServoState, TorqueReport
 from robot.config import RigConfig
 from robot.errors import CommError, RobotError, UnknownServoError
 
@@ -47,6 +47,7 @@ class MockBackend(SafeExit):
         self.clock = clock
         self.writes: list[WriteRecord] = []
         self.torque: dict[str, bool] = {n: False for n in rig.servo_names}
+        self.torque_report: TorqueReport | None = None
         self.torque_log: list[tuple[float, str, bool]] = []
         self.position: dict[str, float] = {s.name: s.neutral for s in rig.servos}
         self.velocity: dict[str, float] = {n: 0.0 for n in rig.servo_names}
@@ -130,6 +131,10 @@ class MockBackend(SafeExit):
 
     def disable_torque(self, names: Iterable[str] | None = None) -> None:
         self._set_torque(names, False)
+        if names is None:
+            off = tuple(n for n in self.servo_names if not self.torque[n])
+            self.torque_report = TorqueReport(len(self.servo_names), off,
+                                              tuple(n for n in self.servo_names if n not in off))
 
     def write_targets(self, targets: Mapping[str, float]) -> None:
         self._require_connected()

@@ -158,3 +158,60 @@ def test_servo_simulate_serves_a_chain_for_other_commands() -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_calibrate_at_end_of_input_is_one_line_with_the_servos_safe(pty_chain, tmp_path) -> None:
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    chain.servo(1).write(64, b"\x01")  # one servo with torque on: calibrate turns it off
+    r = subprocess.run([sys.executable, "-m", "nsa.cli", "servo", "calibrate", "--port", pty.path, "--rig",
+                        str(rig_file)], stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0, r.stderr
+    assert "end of input" in r.stderr and "torque off: 18/18 servos confirmed" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.toml"]  # nothing written
+    assert not any(s.torque for s in chain.servos.values())
+
+
+def test_calibration_of_the_shipped_rig_goes_to_the_user_config_folder(pty_chain, tmp_path) -> None:
+    import os
+
+    chain, pty = pty_chain
+    env = {**os.environ, "NSA_CONFIG": str(tmp_path / "conf")}
+    r = subprocess.run([sys.executable, "-m", "nsa.cli", "servo", "calibrate", "--port", pty.path,
+                        "--non-interactive", "--json"], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["calibration_file"] == str(tmp_path / "conf" / "rig.calibration.json")
+    assert res["torque_off"] == "torque off: 18/18 servos confirmed"
+    assert not (DEFAULT_RIG.parent / "rig.calibration.json").exists()  # never into the source tree
+
+
+def test_servo_subcommands_have_their_own_flags_and_exit_codes(pty_chain) -> None:
+    chain, pty = pty_chain
+    r = nsa("servo", "scan", "--port", pty.path, "--non-interactive")
+    assert r.returncode == 2 and "--non-interactive" in r.stderr  # a calibrate-only flag
+    r = nsa("servo", "reboot", "--port", pty.path)
+    assert r.returncode == 2 and "--id" in r.stderr
+    help_text = nsa("servo", "calibrate", "--help").stdout
+    assert "--write-eeprom" in help_text and "--reboot" not in help_text
+    r = nsa("servo", "ping", "--port", "/dev/nonexistent-nsa-port")
+    assert r.returncode == 1 and "cannot open serial port" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_servo_reboot_clears_a_hardware_error_and_confirms_torque_off(pty_chain) -> None:
+    chain, pty = pty_chain
+    chain.hardware_error(17, "overheating")
+    r = nsa("servo", "reboot", "--port", pty.path, "--id", "17")
+    assert r.returncode == 0, r.stderr
+    assert "rebooted, hw error 0x00" in r.stdout and r.stdout.strip().endswith("torque off: 1/1 servos confirmed")
+    assert chain.servo(17).hardware_error == 0 and chain.stats.packets["REBOOT"] == 1
+
+
+def test_replay_ends_with_the_torque_line(replay_files, tmp_path) -> None:
+    r = nsa("replay", str(replay_files["clip"]), "--backend", "mock", "--fast", "--model",
+            str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]), "--out", str(tmp_path / "o"),
+            timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines()[-1] == "torque off: 18/18 servos confirmed"
