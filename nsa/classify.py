@@ -20,7 +20,7 @@ from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, mfcc
 from nsa.hmm.takes import features_config
 from nsa.io.audio import load_audio
-from nsa.io.arrayfile import load_arrays, save_arrays
+from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
 from nsa.markers import ACTIONS
 
 CLASSES: tuple[str, ...] = (*ACTIONS, "other")
@@ -134,6 +134,9 @@ class ActionClassifier:
         path = Path(path).with_suffix(".npz")
         if not path.is_file():
             raise ModelFileError("no such classifier file (train one with `nsa detect train`)", path=path)
+        if read_kind(path) is None and path.with_suffix(".json").is_file():
+            raise ModelFileError("a classifier of format 1 (.npz + .json): retrain it with `nsa detect "
+                                 "train`", path=path, field="format_version")
         meta, arrays = load_arrays(path, FORMAT, FORMAT_VERSION, required=_ARRAYS, what="classifier file")
         clf = cls(fps=meta["fps"], sr=meta["sr"], active_db=meta["active_db"],
                   shrinkage=meta["shrinkage"], features=MfccConfig.from_mapping(meta["features"]))

@@ -74,6 +74,10 @@ def test_classifier_file_tampering_is_detected(tmp_path, rng) -> None:
         ActionClassifier.load(tmp_path / "shape.npz")
     with pytest.raises(ModelFileError, match="nsa detect train"):
         ActionClassifier.load(tmp_path / "nothing.npz")
+    np.savez(tmp_path / "old.npz", **arrays)              # format 1: arrays + a JSON sidecar
+    (tmp_path / "old.json").write_text('{"format": "nsa-action-classifier", "format_version": 1}')
+    with pytest.raises(ModelFileError, match="format 1.*retrain"):
+        ActionClassifier.load(tmp_path / "old.npz")
 
 
 def test_classifier_bad_input(rng) -> None:
