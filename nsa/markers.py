@@ -28,6 +28,11 @@ MARKER_GROUPS: dict[str, tuple[str, ...]] = {
     "jaw": ("CHIN", "JAW_L", "JAW_R"),
 }
 
+# The groups that move with expression: all but the skull's (after alignment those move only by
+# capture noise). Per-region PCA and GV compensation work on these.
+EXPRESSIVE_GROUPS: dict[str, tuple[str, ...]] = {
+    g: names for g, names in MARKER_GROUPS.items() if not set(names) <= set(RIGID_MARKERS)}
+
 ACTIONS: tuple[str, ...] = ("laugh", "cry", "sneeze", "yawn")
 
 

@@ -2,8 +2,8 @@
 
 A PCA of the whole face at 95 % keeps what moves most, and the jaw moves most: on the corpus 5
 components keep 96 % of the variance, the jaw carries ~85 % of it, and the brows and lids are
-largely in the 5 % thrown away. Here each region (``nsa.markers.MARKER_GROUPS``, skull markers
-left out: after alignment they move only by capture noise) gets its own PCA kept at
+largely in the 5 % thrown away. Here each region (``nsa.markers.EXPRESSIVE_GROUPS``: the skull
+markers left out, after alignment they move only by capture noise) gets its own PCA kept at
 ``variance`` of *its* variance, so the reconstruction error of every region is bounded by
 ``1 − variance`` of that region's variance, not only the total.
 
@@ -19,13 +19,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from nsa.errors import InputError
-from nsa.markers import MARKER_GROUPS, N_MARKERS, RIGID_MARKERS, indices
+from nsa.markers import EXPRESSIVE_GROUPS, MARKER_GROUPS, N_MARKERS, indices
 from nsa.prep.pca import PCA
-
-
-def expressive_regions(groups: Mapping[str, tuple[str, ...]] = MARKER_GROUPS) -> dict[str, tuple[str, ...]]:
-    """The marker groups that move with expression (those not made only of skull markers)."""
-    return {g: names for g, names in groups.items() if not set(names) <= set(RIGID_MARKERS)}
 
 
 def _columns(names: tuple[str, ...]) -> np.ndarray:
@@ -38,7 +33,7 @@ def regional_pca(X: np.ndarray, variance: float = 0.95,
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3 * N_MARKERS or X.shape[0] < 2:
         raise InputError(f"regional PCA needs (N>=2, {3 * N_MARKERS}) frames, got {X.shape}", field="pca")
-    regions = expressive_regions() if regions is None else regions
+    regions = EXPRESSIVE_GROUPS if regions is None else regions
     rows, var = [], []
     for names in regions.values():
         cols = _columns(names)
