@@ -22,9 +22,15 @@ from nsa.io.jsonable import json_default
 log = logging.getLogger("nsa")
 
 
-def _print_json(obj: Any) -> None:
-    json.dump(obj, sys.stdout, indent=2, sort_keys=True, default=json_default)
-    sys.stdout.write("\n")
+def _report(args: argparse.Namespace, obj: Any, *lines: str) -> None:
+    """The one way a command prints its result: ``obj`` as one JSON document with ``--json``,
+    else ``lines`` for a person."""
+    if getattr(args, "json", False):
+        json.dump(obj, sys.stdout, indent=2, sort_keys=True, default=json_default)
+        sys.stdout.write("\n")
+    else:
+        for line in lines:
+            print(line)
 
 
 
@@ -45,11 +51,8 @@ def cmd_corpus_make(args: argparse.Namespace) -> int:
     ds = Dataset.load(out)
     summary = {"out": str(out), "takes": len(ds), "performers": ds.performers, "actions": ds.actions,
                "seconds": round(time.perf_counter() - t0, 2)}
-    if args.json:
-        _print_json(summary)
-    else:
-        print(f"wrote {len(ds)} takes ({len(ds.performers)} performers x {len(ds.actions)} actions) "
-              f"to {out} in {summary['seconds']} s")
+    _report(args, summary, f"wrote {len(ds)} takes ({len(ds.performers)} performers x "
+                           f"{len(ds.actions)} actions) to {out} in {summary['seconds']} s")
     return 0
 
 
@@ -57,10 +60,7 @@ def cmd_corpus_show(args: argparse.Namespace) -> int:
     from nsa.research.plots import corpus_show
 
     summary = corpus_show(args.take, args.output, args.data)
-    if args.json:
-        _print_json(summary)
-    else:
-        print(f"wrote {summary['output']}")
+    _report(args, summary, f"wrote {summary['output']}")
     return 0
 
 
@@ -71,11 +71,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     summary = train_bank(Dataset.load(args.data), args.mode, args.states, args.seed).save_as(
         args.output)
-    if args.json:
-        _print_json(summary)
-    else:
-        print(f"trained {summary['models']} model(s) ({summary['mode']}, K={args.states}) "
-              f"in {summary['train_seconds']:.1f} s -> {summary['output']}")
+    _report(args, summary, f"trained {summary['models']} model(s) ({summary['mode']}, "
+                           f"K={args.states}) in {summary['train_seconds']:.1f} s -> {summary['output']}")
     return 0
 
 
@@ -83,11 +80,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from nsa.app.synthesize import synthesize_file
 
     summary = synthesize_file(args.model, args.audio, args.output, args.method, args.model_name)
-    if args.json:
-        _print_json(summary)
-    else:
-        print(f"{summary['frames']} frames ({summary['duration_s']:.2f} s) with model "
-              f"{summary['model']} (action {summary['action']}) -> {summary['output']}")
+    _report(args, summary, f"{summary['frames']} frames ({summary['duration_s']:.2f} s) with model "
+                           f"{summary['model']} (action {summary['action']}) -> {summary['output']}")
     return 0
 
 
@@ -97,12 +91,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     command = "nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None
     if args.real_audio:
         res = run_real_audio(args.real_audio, args.model, args.json_file, args.md_file, command)
-        if args.json:
-            _print_json({k: v for k, v in res.items() if k != "rows"})
-        else:
-            print(f"{res['clips']} clips: all finite {res['all_finite']}, all in the training range "
-                  f"{res['all_in_range']}; action accuracy {100 * res['action_accuracy']:.1f}% "
-                  f"over {res['scored_clips']} clips (chance {100 * res['chance']:.0f}%)")
+        _report(args, {k: v for k, v in res.items() if k != "rows"},
+                f"{res['clips']} clips: all finite {res['all_finite']}, all in the training range "
+                f"{res['all_in_range']}; action accuracy {100 * res['action_accuracy']:.1f}% "
+                f"over {res['scored_clips']} clips (chance {100 * res['chance']:.0f}%)")
         return 0
     if args.select_plus:
         from nsa.research.evaluate import run_select_plus
@@ -115,17 +107,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
                   f"T3 {r.get('T3_mean_rms_mm', float('nan')):.3f}")
         return 0
     res = run_eval(args.data, args.protocol, args.json_file, args.md_file, args.jobs, command)
-    if args.json:
-        _print_json({"summary": res["summary"], "t3_best_beats_worst_fraction":
-                     res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"]})
-    else:
-        print(f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  (mean RMS, mm)")
-        for m, s in res["summary"].items():
-            print(f"{m:<12} " + " ".join(f"{s.get(k, float('nan')):>{w}.2f}" for k, w in (
-                ("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
-                ("T3_worst_mean_rms_mm", 9))))
-        print(f"T3 best beats worst in {100 * res['t3_best_beats_worst_fraction']:.0f}% of cells; "
-              f"action accuracy {100 * res['action_accuracy']:.1f}%")
+    columns = (("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
+               ("T3_worst_mean_rms_mm", 9))
+    _report(args, {"summary": res["summary"], "t3_best_beats_worst_fraction":
+                   res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"]},
+            f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  (mean RMS, mm)",
+            *(f"{m:<12} " + " ".join(f"{s.get(k, float('nan')):>{w}.2f}" for k, w in columns)
+              for m, s in res["summary"].items()),
+            f"T3 best beats worst in {100 * res['t3_best_beats_worst_fraction']:.0f}% of cells; "
+            f"action accuracy {100 * res['action_accuracy']:.1f}%")
     return 0
 
 
@@ -152,16 +142,14 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
         write_text(args.md, f"# Retarget fit\n\nMade by `nsa retarget fit -o {args.output} --samples {args.samples} "
                             f"--seed {args.seed}`.\n\n" + summary_markdown(ret.summary()))
     summary = {k: v for k, v in ret.summary().items() if k != "selection"} | {"path": str(path)}
-    if args.json:
-        _print_json(summary)
-    else:
-        v = summary["validation"]
-        print(f"retarget: {path} ({summary['kernel']}, smoothing {summary['smoothing']:g}, "
-              f"{summary['pca_dims']} PCA dims, {summary['n_samples']} poses)")
-        print(f"held-out joint error: median {v['median_rad']:.4f} rad, p95 {v['p95_rad']:.4f} rad")
-        print(f"markers the rig cannot move: {', '.join(summary['markers_rig_cannot_move']) or 'none'}")
-        if frames is not None:
-            print(f"markers not followed: {', '.join(summary['markers_not_followed']) or 'none'}")
+    v = summary["validation"]
+    _report(args, summary,
+            f"retarget: {path} ({summary['kernel']}, smoothing {summary['smoothing']:g}, "
+            f"{summary['pca_dims']} PCA dims, {summary['n_samples']} poses)",
+            f"held-out joint error: median {v['median_rad']:.4f} rad, p95 {v['p95_rad']:.4f} rad",
+            f"markers the rig cannot move: {', '.join(summary['markers_rig_cannot_move']) or 'none'}",
+            *([f"markers not followed: {', '.join(summary['markers_not_followed']) or 'none'}"]
+              if frames is not None else []))
     return 0
 
 
@@ -198,21 +186,17 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
         out = Path(args.render)
         summary["render"] = render_video(rig, report, out, sheet_path=out.with_name(out.stem + "_sheet.png"))
         summary["render"]["servo_plot"] = str(plot_servos(report, out.with_name(out.stem + "_servos.png")))
-    if args.json:
-        _print_json(summary)
-    else:
-        tr, me = summary["tracking_mm"], summary["marker_error_mm"]
-        print(f"played {summary['frames']} frames at {summary['fps']:g} fps, "
-              f"{summary['real_time_factor']:.1f}x real time")
-        print(f"tracking (achieved vs target pose): rms {tr['rms']:.2f} mm, p95 {tr['p95']:.2f} mm")
-        if me:
-            print("marker error (achieved vs input, rig space) rms mm: "
-                  + ", ".join(f"{g} {v:.2f}" for g, v in me["rms_by_group"].items()))
-        print(f"limit violations: {summary['limit_violations'] or 'none'}; "
-              f"speed violations: {summary['speed_violations'] or 'none'}; "
-              f"gate clips: {summary['gate']['clips_by_kind']}")
-        if args.render:
-            print(f"video: {summary['render']['path']}")
+    tr, me = summary["tracking_mm"], summary["marker_error_mm"]
+    _report(args, summary,
+            f"played {summary['frames']} frames at {summary['fps']:g} fps, "
+            f"{summary['real_time_factor']:.1f}x real time",
+            f"tracking (achieved vs target pose): rms {tr['rms']:.2f} mm, p95 {tr['p95']:.2f} mm",
+            *(["marker error (achieved vs input, rig space) rms mm: "
+               + ", ".join(f"{g} {v:.2f}" for g, v in me["rms_by_group"].items())] if me else []),
+            f"limit violations: {summary['limit_violations'] or 'none'}; "
+            f"speed violations: {summary['speed_violations'] or 'none'}; "
+            f"gate clips: {summary['gate']['clips_by_kind']}",
+            *([f"video: {summary['render']['path']}"] if args.render else []))
     return 0
 
 
@@ -221,10 +205,7 @@ def cmd_devices(args: argparse.Namespace) -> int:
     from robot.devices import format_devices, list_devices
 
     info = list_devices()
-    if args.json:
-        _print_json(info)
-    else:
-        print(format_devices(info))
+    _report(args, info, format_devices(info))
     return 0
 
 
@@ -249,10 +230,7 @@ def cmd_servo(args: argparse.Namespace) -> int:
             raise
         print(f"nsa: error: {e}", file=sys.stderr)
         return 1
-    if args.json:
-        _print_json(res)
-    else:
-        print(servo_tools.format_result(args.action, res))
+    _report(args, res, servo_tools.format_result(args.action, res))
     return 0 if res["ok"] else 1
 
 
@@ -356,12 +334,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
                          paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
     finally:
         _say_torque(gate, rig)
-    if args.json:
-        _print_json(summary)
-    else:
-        print(f"{summary['audio']}: {summary['action']} -> {summary['model']}, {summary['frames_played']} "
-              f"frames on {args.backend} ({summary['stop_reason']}); wrote {summary['files']['servos']} "
-              f"and {summary['files']['markers']}")
+    _report(args, summary,
+            f"{summary['audio']}: {summary['action']} -> {summary['model']}, {summary['frames_played']} "
+            f"frames on {args.backend} ({summary['stop_reason']}); wrote {summary['files']['servos']} "
+            f"and {summary['files']['markers']}")
     return 0 if summary["stop_reason"] == "end of clip" else 1
 
 
@@ -401,15 +377,13 @@ def cmd_live(args: argparse.Namespace) -> int:
                           stats_path=args.stats, progress=log.info)
     finally:
         _say_torque(gate, rig)
-    if args.json:
-        _print_json(result.to_json())
-    else:
-        lat = result.stats["latency"]["arrival_to_command"]
-        print(f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
-              f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
-              f"(+ lag {result.stats['lag_ms']:.0f} ms)")
-        for ev in result.events:
-            print(f"  {ev['onset_s']:7.2f} s  {ev['action'] or '-':7s} {ev['model'] or '(not animated)'}")
+    lat = result.stats["latency"]["arrival_to_command"]
+    _report(args, result.to_json(),
+            f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
+            f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
+            f"(+ lag {result.stats['lag_ms']:.0f} ms)",
+            *(f"  {ev['onset_s']:7.2f} s  {ev['action'] or '-':7s} {ev['model'] or '(not animated)'}"
+              for ev in result.events))
     if result.stop_reason == "interrupted":
         return 130
     return 0 if result.stop_reason in ("end of input", "duration") else 1
@@ -437,13 +411,10 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
             from nsa.io.atomic import write_text
 
             write_text(args.md, cv_markdown(cv, "nsa " + " ".join(sys.argv[1:])))
-    if args.json:
-        _print_json(summary)
-    else:
-        print(f"wrote {path} ({len(clips)} clips, classes {', '.join(clf.classes_)})")
-        if args.cv:
-            print(f"speaker-disjoint CV accuracy {summary['cv']['accuracy']:.3f} "
-                  + " ".join(f"{k}={v:.2f}" for k, v in summary["cv"]["per_class"].items()))
+    _report(args, summary, f"wrote {path} ({len(clips)} clips, classes {', '.join(clf.classes_)})",
+            *([f"speaker-disjoint CV accuracy {summary['cv']['accuracy']:.3f} "
+               + " ".join(f"{k}={v:.2f}" for k, v in summary["cv"]["per_class"].items())]
+              if args.cv else []))
     return 0
 
 
@@ -501,13 +472,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig),
                        render=render, plot_servos=plot_servos, progress=log.info, timings=timings)
     summary["timings_s"]["total_s"] = time.perf_counter() - t_start
-    if args.json:
-        _print_json(summary)
-    else:
-        for c in summary["clips"]:
-            print(f"{c['action']:7s} -> {c['classified'] or 'not detected':7s} {c['model'] or ''}")
-        print(f"demo: action accuracy {summary['accuracy']:.2f}; wrote {args.out}/summary.md "
-              f"({summary['timings_s']['total_s']:.0f} s)")
+    _report(args, summary,
+            *(f"{c['action']:7s} -> {c['classified'] or 'not detected':7s} {c['model'] or ''}"
+              for c in summary["clips"]),
+            f"demo: action accuracy {summary['accuracy']:.2f}; wrote {args.out}/summary.md "
+            f"({summary['timings_s']['total_s']:.0f} s)")
     return 0
 
 

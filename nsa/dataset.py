@@ -26,8 +26,8 @@ from nsa.errors import InputError
 from nsa.features import frame_count, samples_for_frames
 from nsa.io.atomic import write_text
 from nsa.io.audio import load_audio
-from nsa.io.mocap import load_markers
 from nsa.markers import MARKER_NAMES
+from nsa.prep.markers import load_markers
 
 MANIFEST = "manifest.csv"
 COLUMNS = ("take_id", "performer", "sex", "action", "take", "audio", "motion", "fps", "units", "mapping")

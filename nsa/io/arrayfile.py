@@ -27,6 +27,11 @@ from nsa.io.atomic import atomic_path
 from nsa.io.jsonable import json_default
 
 META_KEY = "__meta__"
+# What a damaged zip or .npy header makes zipfile/numpy raise (found by fuzzing: a flipped flag
+# bit gives "encrypted" RuntimeErrors or NotImplementedError for a made-up compression method).
+_UNREADABLE = (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error,
+               NotImplementedError, RuntimeError, SyntaxError, TypeError, IndexError,
+               UnicodeDecodeError, AttributeError)
 _RESERVED = ("format", "format_version", "arrays", "digest")
 
 
@@ -78,8 +83,7 @@ def read_kind(path: str | Path) -> str | None:
             if META_KEY not in z.files:
                 return None
             kind = json.loads(bytes(z[META_KEY]).decode()).get("format")
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error,
-            UnicodeDecodeError, AttributeError):
+    except _UNREADABLE:
         return None
     return kind if isinstance(kind, str) else None
 
@@ -101,7 +105,7 @@ def load_arrays(path: str | Path, kind: str, versions: int | Collection[int],
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zlib.error) as e:
+    except _UNREADABLE as e:
         raise ModelFileError(f"not a readable {what} (truncated or corrupt?): {e}",
                              path=path) from e
     if META_KEY not in data:

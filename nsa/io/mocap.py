@@ -1,10 +1,9 @@
-"""Motion capture in and out: C3D (ezc3d), Qualisys TSV, marker CSV, generic CSV tracks.
+"""Motion capture file formats in and out: C3D (ezc3d), Qualisys TSV, marker CSV, generic CSV
+tracks.
 
-Every reader returns a :class:`Motion` in millimetres with NaN where a marker was not seen.
-:func:`load_markers` is the whole import chain a take goes through: read, map the file's marker
-layout onto the canonical 30 (config/mappings/*.toml), fill skull markers from the skull's other
-markers, fill other short gaps by interpolation (long ones are an error), resample to the
-model's frame rate.
+Every reader returns a :class:`Motion` in millimetres with NaN where a marker was not seen, in
+the file's own marker layout. Cleaning a take (mapping onto the canonical 30, gap filling,
+resampling) is ``nsa.prep.markers``; ``nsa.prep.markers.load_markers`` is the whole import chain.
 """
 
 from __future__ import annotations
@@ -12,23 +11,17 @@ from __future__ import annotations
 import csv
 import logging
 import re
-import tomllib
-from dataclasses import dataclass, field, replace
-from fractions import Fraction
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import resample_poly
 
 from nsa.errors import InputError
 from nsa.io.atomic import atomic_path, write_text
-from nsa.markers import MARKER_NAMES, RIGID_MARKERS
-from nsa.paths import CONFIG_DIR
 
 log = logging.getLogger(__name__)
 
 UNIT_SCALE: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-MAPPINGS_DIR = CONFIG_DIR / "mappings"
 
 
 @dataclass(frozen=True)
@@ -59,18 +52,8 @@ class Tracks:
     path: Path | None = None
 
 
-@dataclass(frozen=True)
-class MarkerMapping:
-    """Canonical marker name -> the name it has in another layout (a config/mappings/*.toml)."""
-
-    name: str
-    markers: dict[str, str]
-    units: str | None = None
-    partial: bool = False
-    path: Path | None = field(default=None, compare=False)
-
-
-def _units(units: str | None, path: Path | None, field_name: str = "units") -> float:
+def unit_scale(units: str | None, path: Path | None, field_name: str = "units") -> float:
+    """Millimetres per ``units`` (mm, cm or m; None: 1)."""
     if units is None:
         return 1.0
     u = units.strip().lower()
@@ -159,7 +142,7 @@ def read_marker_csv(path: str | Path, units: str | None = None, default_units: s
     idx = np.array([[cols[n][a] for a in "XYZ"] for n in names])
     declared = units or meta.get("units") or default_units
     fps = float(meta["fps"]) if "fps" in meta else _fps_from_times(data[:, ti], path)
-    return Motion(tuple(names), data[:, idx] * _units(declared or "mm", path), fps, path,
+    return Motion(tuple(names), data[:, idx] * unit_scale(declared or "mm", path), fps, path,
                   (declared or "").lower())
 
 
@@ -217,7 +200,7 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     if pts.ndim != 3 or pts.shape[1] == 0 or pts.shape[2] == 0 or not names:
         raise InputError("C3D holds no 3D points (POINT:USED is 0 or no frames)", path=path, field="POINT")
     file_units = str(point["UNITS"]["value"][0]).strip() if "UNITS" in point and len(point["UNITS"]["value"]) else "mm"
-    scale = _units(units or file_units, path, "POINT:UNITS")
+    scale = unit_scale(units or file_units, path, "POINT:UNITS")
     xyz = np.transpose(pts[:3], (2, 1, 0)) * scale
     res = c["data"]["meta_points"]["residuals"]
     if res.size:
@@ -289,7 +272,7 @@ def read_qualisys_tsv(path: str | Path, units: str | None = None) -> Motion:
         out[i] = np.array([float(v) if v.strip() else np.nan for v in vals]).reshape(m, 3)
     out[np.all(out == 0.0, axis=2)] = np.nan
     declared = units or (meta.get("UNITS") or ["mm"])[0]
-    return Motion(names, out * _units(declared, path), fps, path, declared.lower())
+    return Motion(names, out * unit_scale(declared, path), fps, path, declared.lower())
 
 
 def write_qualisys_tsv(path: str | Path, motion: Motion) -> Path:
@@ -329,169 +312,3 @@ def write_motion(path: str | Path, motion: Motion) -> Path:
     if writer is None:
         raise InputError(f"unknown motion format {ext!r}; expected .c3d, .tsv or .csv", path=path)
     return writer(path, motion)
-
-
-# --- layout mapping, gaps, resampling ------------------------------------------------------------
-def load_mapping(name_or_path: str | Path) -> MarkerMapping:
-    """A mapping file: ``[markers] CANONICAL = "source name"``, optional ``units``, ``partial``."""
-    p = Path(name_or_path)
-    if not p.suffix:
-        p = MAPPINGS_DIR / f"{name_or_path}.toml"
-    if not p.is_file():
-        known = sorted(x.stem for x in MAPPINGS_DIR.glob("*.toml"))
-        raise InputError(f"mapping not found; known mappings: {known}", path=p)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"invalid TOML ({e})", path=p) from e
-    markers = doc.get("markers")
-    if not isinstance(markers, dict) or not markers:
-        raise InputError("expected a [markers] table of CANONICAL = \"source\"", path=p, field="markers")
-    unknown = sorted(set(markers) - set(MARKER_NAMES))
-    if unknown:
-        raise InputError(f"not canonical marker names: {unknown}", path=p, field="markers")
-    partial = bool(doc.get("partial", False))
-    if not partial and set(markers) != set(MARKER_NAMES):
-        missing = [n for n in MARKER_NAMES if n not in markers]
-        raise InputError(f"maps no source to {missing} (set partial = true if intended)", path=p,
-                         field="markers")
-    return MarkerMapping(str(doc.get("name", p.stem)), {k: str(v) for k, v in markers.items()},
-                         doc.get("units"), partial, p)
-
-
-def known_mappings() -> list[MarkerMapping]:
-    return [load_mapping(p) for p in sorted(MAPPINGS_DIR.glob("*.toml"))]
-
-
-def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> MarkerMapping:
-    """``mapping``, or for none: identity if the file has the canonical names, else the first
-    complete mapping in config/mappings whose source names are all present."""
-    have = set(motion.names)
-    if mapping is None:
-        if set(MARKER_NAMES) <= have:
-            mapping = MarkerMapping("canonical", {n: n for n in MARKER_NAMES})
-        else:
-            fits = [m for m in known_mappings() if not m.partial and set(m.markers.values()) <= have]
-            if not fits:
-                missing = [n for n in MARKER_NAMES if n not in have]
-                raise InputError(f"markers {missing[:6]}{'...' if len(missing) > 6 else ''} are missing "
-                                 f"and no mapping in {MAPPINGS_DIR} fits; pass a mapping file",
-                                 path=motion.path)
-            mapping = fits[0]
-            log.info("%s: using marker mapping %r", motion.path, mapping.name)
-    return mapping
-
-
-def apply_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Motion:
-    """Rename and reorder ``motion``'s markers into canonical order (see :func:`resolve_mapping`)."""
-    have = set(motion.names)
-    mapping = resolve_mapping(motion, mapping)
-    absent = sorted(v for v in mapping.markers.values() if v not in have)
-    if absent:
-        raise InputError(f"mapping {mapping.name!r} needs markers {absent} that the file lacks",
-                         path=motion.path)
-    order = [n for n in MARKER_NAMES if n in mapping.markers]
-    idx = [motion.names.index(mapping.markers[n]) for n in order]
-    return replace(motion, names=tuple(order), points=motion.points[:, idx])
-
-
-def fill_gaps(motion: Motion, max_gap_frames: int) -> Motion:
-    """Linearly interpolate runs of missing frames up to ``max_gap_frames``; longer runs, and a
-    marker never seen, are an InputError naming the marker and the frames."""
-    pts = motion.points.copy()
-    t = np.arange(pts.shape[0])
-    for j, name in enumerate(motion.names):
-        bad = np.isnan(pts[:, j]).any(axis=1)
-        if not bad.any():
-            continue
-        if bad.all():
-            raise InputError(f"marker {name} has no valid samples (all NaN)", path=motion.path, field=name)
-        edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
-        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-        longest = int(np.argmax(ends - starts))
-        if ends[longest] - starts[longest] > max_gap_frames:
-            raise InputError(f"marker {name} is missing for {ends[longest] - starts[longest]} frames "
-                             f"({starts[longest]}..{ends[longest] - 1}); at most {max_gap_frames} "
-                             f"are interpolated", path=motion.path, field=name)
-        good = ~bad
-        for a in range(3):
-            pts[bad, j, a] = np.interp(t[bad], t[good], pts[good, j, a])
-    return replace(motion, points=pts)
-
-
-def fill_rigid_gaps(motion: Motion, rigid: tuple[str, ...] = RIGID_MARKERS) -> Motion:
-    """Fill skull markers lost in a frame from the ones still seen (at least three): the rigid
-    transform of the visible ones from the nearest complete frame carries the lost ones along.
-
-    Linear interpolation of a skull marker during a fast head movement (a sneeze's jerk) puts it
-    millimetres off and tilts the whole alignment; the skull's own rigidity does not.
-    """
-    from nsa.prep.align import umeyama
-
-    idx = [motion.names.index(n) for n in rigid if n in motion.names]
-    if len(idx) < 4:
-        return motion
-    pts = motion.points.copy()
-    P = pts[:, idx]
-    seen = ~np.isnan(P).any(axis=2)
-    complete = np.flatnonzero(seen.all(axis=1))
-    todo = np.flatnonzero(~seen.all(axis=1) & (seen.sum(axis=1) >= 3))
-    if complete.size == 0 or todo.size == 0:
-        return motion
-    for t in todo:
-        c = complete[np.argmin(np.abs(complete - t))]
-        vis = seen[t]
-        _, R, tr = umeyama(P[c, vis], P[t, vis], with_scale=False)
-        P[t, ~vis] = P[c, ~vis] @ R.T + tr
-    pts[:, idx] = P
-    return replace(motion, points=pts)
-
-
-def resample_frames(x: np.ndarray, fps_from: float, fps_to: float) -> np.ndarray:
-    """Resample a (T, ...) array along time with scipy's polyphase filter.
-
-    Frame k of the output is at time k / fps_to; frames past the last input time are dropped.
-    Each end is extended by its odd reflection (which continues the position and its slope), so
-    the filter does not ring towards zero or bend the trajectory at the ends.
-    """
-    if abs(fps_from - fps_to) < 1e-9:
-        return np.asarray(x, dtype=np.float64)
-    ratio = Fraction(fps_to / fps_from).limit_denominator(1000)
-    up, down = ratio.numerator, ratio.denominator
-    n = x.shape[0]
-    if n < 2:
-        raise InputError(f"need at least 2 frames to resample, got {n}")
-    n_out = int(np.floor((n - 1) * fps_to / fps_from + 1e-9)) + 1
-    flat = np.asarray(x, dtype=np.float64).reshape(n, -1)
-    pad = min(n - 1, 10 * max(up, down))
-    pad = (pad // down) * down  # whole output frames, so the crop below lands on k / fps_to
-    if pad:
-        flat = np.concatenate([2 * flat[:1] - flat[pad:0:-1], flat, 2 * flat[-1:] - flat[-2:-pad - 2:-1]])
-    y = resample_poly(flat, up, down, axis=0, padtype="line")
-    skip = pad * up // down
-    return y[skip: skip + n_out].reshape((n_out,) + x.shape[1:])
-
-
-def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
-                 mapping: str | Path | MarkerMapping | None = None, max_gap_s: float = 0.25) -> Motion:
-    """The import chain: read -> canonical layout -> fill gaps (<= ``max_gap_s``) -> resample to ``fps``.
-
-    A partial mapping (EMA sensors, a reduced marker set) returns only the markers it maps.
-    """
-    m = mapping if isinstance(mapping, MarkerMapping) or mapping is None else load_mapping(mapping)
-    motion = read_motion(path, units)
-    m = resolve_mapping(motion, m)
-    if not motion.source_units:
-        # A CSV that does not say: the layout's mapping file knows its capture system's units.
-        declared = m.units or "mm"
-        motion = replace(motion, points=motion.points * _units(declared, motion.path),
-                         source_units=declared.lower())
-    motion = apply_mapping(motion, m)
-    motion = fill_rigid_gaps(motion)
-    motion = fill_gaps(motion, max(1, int(round(max_gap_s * motion.fps))))
-    pts = resample_frames(motion.points, motion.fps, fps)
-    span = np.nanmax(np.ptp(pts.reshape(-1, 3), axis=0)) if pts.size else 0.0
-    if not 20.0 <= span <= 1000.0:
-        log.warning("%s: markers span %.1f mm, implausible for a face; are the units right "
-                    "(declared %s)?", path, span, motion.source_units)
-    return replace(motion, points=pts, fps=float(fps))

@@ -38,7 +38,7 @@ def _check_markers(markers: np.ndarray) -> np.ndarray:
     if x.ndim != 3 or x.shape[1:] != (N_MARKERS, 3):
         raise InputError(f"expected markers (T, {N_MARKERS}, 3), got {x.shape}", field="markers")
     if not np.isfinite(x).all():
-        raise InputError("markers contain NaN or inf; import through nsa.io.mocap.load_markers "
+        raise InputError("markers contain NaN or inf; import through nsa.prep.markers.load_markers "
                          "(it fills short gaps)", field="markers")
     return x
 

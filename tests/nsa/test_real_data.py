@@ -10,7 +10,8 @@ import pytest
 from nsa.dataset import common_length
 from nsa.features import frame_count, mfcc
 from nsa.io.audio import load_audio
-from nsa.io.mocap import load_markers, read_marker_csv, read_tracks
+from nsa.io.mocap import read_marker_csv, read_tracks
+from nsa.prep.markers import load_markers
 from nsa.markers import MARKER_NAMES, RIGID_MARKERS, indices
 from nsa.prep.align import head_motion_spread
 from nsa.prep.pipeline import Preprocessor

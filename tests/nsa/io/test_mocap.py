@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nsa.errors import InputError
-from nsa.io.mocap import (Motion, fill_gaps, load_mapping, load_markers, read_motion, read_tracks,
-                          resample_frames, write_c3d, write_motion)
+from nsa.io.mocap import Motion, read_motion, read_tracks, write_c3d, write_motion
+from nsa.prep.markers import fill_gaps, load_mapping, load_markers, resample_frames
 from nsa.markers import MARKER_NAMES
 
 
@@ -177,7 +177,7 @@ def test_fill_gaps_only_touches_missing_samples(gaps) -> None:
 def test_skull_marker_lost_during_head_jerk_is_filled_rigidly(tmp_path) -> None:
     from scipy.spatial.transform import Rotation
 
-    from nsa.io.mocap import fill_rigid_gaps
+    from nsa.prep.markers import fill_rigid_gaps
     from nsa.prep.headframe import CANONICAL_FACE
 
     T = 60
@@ -218,3 +218,20 @@ def test_c3d_with_more_than_255_labels(tmp_path, rng: np.random.Generator) -> No
     back = read_motion(write_c3d(tmp_path / "many.c3d", m))
     assert back.names == names
     np.testing.assert_allclose(back.points, m.points, atol=1e-4)
+
+
+def test_mapping_files_are_read_strictly(tmp_path) -> None:
+    """config/mappings files go through nsa.config: a misspelt marker or key names the closest."""
+    text = (tmp_path / "m.toml")
+    text.write_text('name = "x"\npartial = true\n[markers]\nFH_LL = "a"\n')
+    with pytest.raises(InputError, match=r"markers\.FH_LL: unknown key; did you mean 'FH_L'"):
+        load_mapping(text)
+    text.write_text('name = "x"\npartail = true\n[markers]\nFH_L = "a"\n')
+    with pytest.raises(InputError, match="did you mean 'partial'"):
+        load_mapping(text)
+    text.write_text('units = "inch"\npartial = true\n[markers]\nFH_L = "a"\n')
+    with pytest.raises(InputError, match=r"units: expected one of 'mm', 'cm', 'm'"):
+        load_mapping(text)
+    text.write_text('partial = true\n[markers]\nFH_L = "a"\n')
+    m = load_mapping(text)
+    assert m.name == "m" and m.markers == {"FH_L": "a"} and m.partial and m.units is None
