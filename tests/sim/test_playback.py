@@ -61,7 +61,7 @@ def test_corpus_chain_beats_holding_neutral(tmp_path_factory, small_retarget, fa
     """Captured corpus markers (head motion, noise, dropouts) -> align -> retarget -> sim: the
     achieved face is closer to the performer's (in rig space) than a rig left at neutral."""
     from nsa.corpus import make_corpus
-    from sim.chain import run_chain, to_markdown
+    from tools.sim_chain import run_chain, to_markdown
 
     out = make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=1, takes=1, seed=3,
                       actions=("laugh", "yawn"), workers=1)
@@ -98,7 +98,7 @@ def test_bad_motion_shape_is_a_clear_error() -> None:
 
 def test_real_motion_capture_through_the_chain(shared_data, small_retarget, face_rig) -> None:
     """Real AnimFace capture (41 markers, cm, mapped to the canonical 30) -> retarget -> sim."""
-    from sim.chain import run_files
+    from tools.sim_chain import run_files
 
     (row,) = run_files([shared_data / "mocap" / "EyebrowsMoCap.csv"], rig=face_rig, retarget=small_retarget)
     print({g: (round(row["played"][g], 2), round(row["neutral_hold"][g], 2)) for g in row["played"]})

@@ -6,8 +6,11 @@ gate, (b) the retarget's static answer (FK of its servo angles, no dynamics), an
 at neutral (the baseline to beat). With ``--down-weight`` a second retarget per performer is
 fitted with that performer's *other* takes as ``source_frames`` (held out from the take played).
 
-    python -m sim.chain --corpus out/corpus --md docs/results/sim_chain.md --json out/sim_chain.json
-    python -m sim.chain --files ../shared/data/mocap/*.csv --md docs/results/sim_realdata.md
+    python tools/sim_chain.py --corpus out/corpus --md docs/results/sim_chain.md --json out/sim_chain.json
+    python tools/sim_chain.py --files ../shared/data/mocap/*.csv --md docs/results/sim_realdata.md
+
+A docs generator, not part of the product: it lives in tools/ (not shipped, nothing imports it
+but its test), so ``sim`` holds only the simulator and ``nsa.research`` never imports ``sim``.
 """
 
 from __future__ import annotations
@@ -183,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--md", help="write the Markdown table here")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
-    command = "python -m sim.chain " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    command = "python tools/sim_chain.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
     if args.files:
         rows = run_files(args.files)
         md = files_markdown(rows, command)
