@@ -1,4 +1,4 @@
-<!-- The face rig in a scene: a three-point light, a backdrop and the cameras (`face` is the one
+<!-- The face rig in a scene: a three-point light (no shadows), a backdrop and the cameras (`face` is the one
      sim.render uses: head and shoulders, slightly from the performer's left and above). -->
 <mujoco model="nsa_face_rig_scene">
   <include file="face_rig.xml"/>
@@ -8,7 +8,9 @@
   <visual>
     <headlight diffuse="0.25 0.25 0.25" ambient="0.22 0.22 0.24" specular="0 0 0"/>
     <global azimuth="180" elevation="-10" offwidth="1280" offheight="1024"/>
-    <quality shadowsize="2048" offsamples="4"/>
+    <!-- No multisampling or shadow maps: on software GL they cost 2x and 2.4x per frame
+         (bench/bench_sim.py), and a shadowless key light reads the face as well. -->
+    <quality offsamples="0"/>
   </visual>
 
   <asset>
@@ -18,7 +20,7 @@
 
   <worldbody>
     <light name="key" pos="0.55 0.35 0.75" dir="-0.55 -0.35 -0.42" directional="true" diffuse="0.62 0.60 0.57"
-           specular="0.25 0.25 0.25" castshadow="true"/>
+           specular="0.25 0.25 0.25" castshadow="false"/>
     <light name="fill" pos="0.5 -0.5 0.4" dir="-0.5 0.5 -0.05" directional="true" diffuse="0.22 0.23 0.26"
            specular="0 0 0" castshadow="false"/>
     <light name="rim" pos="-0.5 0.0 0.7" dir="0.5 0 -0.35" directional="true" diffuse="0.28 0.28 0.30"
