@@ -137,29 +137,47 @@ def _d2t(r: np.ndarray, N: int) -> np.ndarray:
     return out
 
 
+def braking_step(room: np.ndarray, ab: np.ndarray) -> np.ndarray:
+    """The largest step (per frame) from which braking by ``ab`` per frame² still stops within
+    ``room``, exact for whole frames: d + (d − ab) + … + (d − n·ab) ≤ room (the discrete rule
+    the safety gate brakes by, ``robot.safety.stopping_speed``, which the core cannot import)."""
+    r = np.maximum(room, 0.0)
+    n = np.floor((np.sqrt(1.0 + 8.0 * r / ab) - 1.0) / 2.0)
+    return (r + ab * n * (n + 1) / 2.0) / (n + 1)
+
+
 def enforce(x: np.ndarray, caps: Caps, dt: float) -> np.ndarray:
-    """One forward pass that makes ``x`` (T, n) exactly feasible (clip acceleration, then speed,
-    then limits); a no-op on a trajectory that already is, up to rounding."""
+    """One forward pass that makes ``x`` (T, n) exactly feasible: each step is clipped to the
+    acceleration window, the speed cap and the step from which the servo can still stop inside
+    its limits (so the limits never have to stop it dead); a no-op on a trajectory that already
+    is feasible, up to rounding. The first step's velocity is free (the state before is unknown)."""
     x = np.array(x, dtype=np.float64)
     v = np.zeros(x.shape[1])
     vb, ab = caps.max_speed * dt, caps.max_accel * dt * dt
+    x[0] = np.clip(x[0], caps.lo, caps.hi)
     for t in range(1, len(x)):
         d = x[t] - x[t - 1]
         if t > 1:
             d = np.clip(d, v - ab, v + ab)
-        d = np.clip(d, -vb, vb)
+        up = np.minimum(vb, braking_step(caps.hi - x[t - 1], ab))
+        down = np.minimum(vb, braking_step(x[t - 1] - caps.lo, ab))
+        d = np.clip(d, -down, up)
         x[t] = np.clip(x[t - 1] + d, caps.lo, caps.hi)
         v = x[t] - x[t - 1]
     return x
 
 
-def plan_offline(targets: np.ndarray, caps: Caps, dt: float, *, margin: float = DEFAULT_MARGIN,
-                 iterations: int = 400) -> np.ndarray:
-    """The trajectory (T, n) closest to ``targets`` (least squares) within ``margin`` × the caps."""
+def plan_offline(targets: np.ndarray, caps: Caps, dt: float, *, start: np.ndarray | None = None,
+                 margin: float = DEFAULT_MARGIN, iterations: int = 400) -> np.ndarray:
+    """The trajectory (T, n) closest to ``targets`` (least squares) within ``margin`` × the caps.
+
+    ``start`` (n,): the pose the servos rest at before frame 0 (at zero velocity), e.g. the
+    rig's neutral; the plan then leaves it within the caps instead of jumping to frame 0."""
     q = _check(targets, caps)
-    if len(q) < 2:
+    if start is None and len(q) < 2:
         return np.clip(q, caps.lo, caps.hi)
-    return _project(q, caps.scaled(margin), dt, None, None, iterations)
+    x0 = None if start is None else np.clip(np.asarray(start, dtype=np.float64), caps.lo, caps.hi)
+    return _project(q, caps.scaled(margin), dt, x0, None if x0 is None else np.zeros_like(x0), iterations)
 
 
 class CausalPlanner:

@@ -25,7 +25,9 @@ def _feasible(x: np.ndarray, caps: Caps, tol: float = 1e-9) -> bool:
 @given(arrays(np.float64, (90, 3), elements=st.floats(-1.0, 1.0)), st.sampled_from([0.5, 1.0]))
 def test_offline_plan_is_always_within_the_caps(q, margin) -> None:
     x = plan_offline(q, CAPS, DT, margin=margin)
-    assert x.shape == q.shape and _feasible(x, CAPS.scaled(margin))
+    c = CAPS.scaled(margin)
+    assert x.shape == q.shape and _feasible(x, c), (np.abs(np.diff(x, axis=0) / DT).max(0) / c.max_speed,
+                                                    np.abs(np.diff(x, n=2, axis=0) / DT ** 2).max(0) / c.max_accel)
 
 
 def test_enforce_is_a_no_op_on_a_feasible_trajectory() -> None:
@@ -60,3 +62,13 @@ def test_causal_planner_is_feasible_and_close_to_offline(rng) -> None:
     assert x.shape == q.shape and _feasible(x, CAPS.scaled(0.5), tol=1e-6)
     off = plan_offline(q, CAPS, DT)
     assert np.sqrt(np.mean((x - q) ** 2)) < 1.5 * np.sqrt(np.mean((off - q) ** 2)) + 1e-3
+
+
+def test_plan_leaves_the_start_pose_within_the_caps() -> None:
+    """A clip whose first target is far from the rest pose: the plan starts at rest, at rest."""
+    q = np.tile([0.3, 0.4, 0.4], (60, 1))
+    start = np.zeros(3)
+    x = plan_offline(q, CAPS, DT, start=start)
+    full = np.vstack([start, start, x])  # at rest before frame 0
+    assert _feasible(full, CAPS.scaled(0.5), tol=1e-6)
+    assert np.abs(x[-1] - q[-1]).max() < 1e-3  # and gets there
