@@ -1,12 +1,13 @@
-"""Fuzz targets for the robot loaders (shared by tests/robot/test_fuzz.py and bench/bench_fuzz.py):
-each takes bytes and either returns or raises one of the documented errors; anything else is a
-bug. The status-packet target feeds the bytes, as the reply on the wire, to the real SDK and to
+"""Fuzz targets for the robot loaders (registered in bench/bench_fuzz.py, run by it and by
+tests/robot/test_fuzz.py): each takes bytes and either returns or raises one of ``DOCUMENTED``;
+anything else is a bug. The status-packet target feeds the bytes, as the reply on the wire, to the real SDK and to
 this package's reads (one READ, one SYNC_READ) through the in-process fake port."""
 
 from __future__ import annotations
 
 import json
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from robot.config import load_rig
@@ -45,43 +46,32 @@ def status_packet(reply: bytes) -> None:
     chain = SimChain([])
     port = FakePortHandler(chain)
     port.openPort()
-    for sync in (False, True):
-        port.ser = _ReplySerial(chain, port.baudrate, reply)
-        bus = DynamixelBus(port, {1: MODELS["XL330-M288"], 2: MODELS["XL330-M288"]}, retries=0)
-        if sync:
-            bus.sync_reader(Reg.PRESENT_POSITION, Reg.PRESENT_POSITION, [1, 2]).read()
-        else:
-            try:
-                bus.read(1, Reg.PRESENT_POSITION)
-            except DOCUMENTED:
-                pass
+    port.ser = _ReplySerial(chain, port.baudrate, reply)
+    bus = DynamixelBus(port, {1: MODELS["XL330-M288"], 2: MODELS["XL330-M288"]}, retries=0)
+    # a group read reports what did not come (it raises only for the port); a READ raises
+    bus.sync_reader(Reg.PRESENT_POSITION, Reg.PRESENT_POSITION, [1, 2]).read()
+    port.ser = _ReplySerial(chain, port.baudrate, reply)
+    bus.read(1, Reg.PRESENT_POSITION)
 
 
-def _load(text: bytes, name: str, loader) -> None:  # type: ignore[no-untyped-def]
+def _load(text: bytes, name: str, loader: Callable[[Path], object]) -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / name
         path.write_bytes(text)
-        try:
-            loader(path)
-        except DOCUMENTED:
-            pass
+        loader(path)
 
 
 def rig_toml(text: bytes) -> None:
     _load(text, "rig.toml", load_rig)
 
 
-_RIG = None
-
-
 def calibration_json(text: bytes) -> None:
-    global _RIG
-    _RIG = _RIG or load_rig()
-    _load(text, "rig.calibration.json", lambda p: load_calibration(p, _RIG))
+    rig = load_rig()
+    _load(text, "rig.calibration.json", lambda p: load_calibration(p, rig))
 
 
 def valid_calibration() -> bytes:
-    rig = _RIG or load_rig()
+    rig = load_rig()
     return json.dumps({"format": 1, "baudrate": 1000000, "recorded": "2026-01-01T00:00:00Z",
                        "servos": {s.name: {"id": s.id, "neutral_tick": 2048, "min_tick": 1500, "max_tick": 2600}
                                   for s in rig.servos}}).encode()
