@@ -38,3 +38,70 @@ def test_robot_never_imports_sim(module: str) -> None:
     loaded = _loaded_after_import(module)
     bad = sorted(loaded & set(FORBIDDEN_IN_ROBOT))
     assert not bad, f"{module} imports {bad}"
+
+
+# -- rules over every import the source can execute (function level too), from the AST ----------
+from tests.test_imports import import_graph  # noqa: E402
+
+APP_LAYERS = ("nsa.app", "nsa.research", "nsa.live", "nsa.cli")
+
+
+def _under(module: str, prefixes: tuple[str, ...]) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+def _violations(sources: tuple[str, ...], targets: tuple[str, ...], exempt: tuple[str, ...] = ()
+                ) -> list[str]:
+    graph = import_graph()
+    return sorted(f"{m} imports {t} (line {line})" for m, deps in graph.items()
+                  if _under(m, sources) and not _under(m, exempt)
+                  for t, line in deps.items() if _under(t, targets))
+
+
+def test_core_never_imports_the_application_layers() -> None:
+    """The core (nsa minus app, research, live, cli) is below all of them, even in a function."""
+    bad = _violations(("nsa",), APP_LAYERS, exempt=APP_LAYERS)
+    assert not bad, "\n".join(bad)
+
+
+def test_research_never_imports_sim_robot_or_the_app() -> None:
+    """Research evaluates the core (and live's choices) offline: no simulator, no hardware."""
+    bad = _violations(("nsa.research",), ("sim", "robot", "nsa.app", "nsa.cli"))
+    bad += [v for v in _third_party("nsa", ("mujoco", "dynamixel_sdk")) if v.startswith("nsa.research")]
+    assert not bad, "\n".join(bad)
+
+
+def test_nothing_but_the_cli_imports_it() -> None:
+    bad = _violations(("nsa", "robot", "sim"), ("nsa.cli",), exempt=("nsa.cli",))
+    assert not bad, "\n".join(bad)
+
+
+def _third_party(package: str, names: tuple[str, ...]) -> list[str]:
+    """Imports of the third-party ``names`` anywhere in ``package`` (AST, any level)."""
+    import ast
+
+    from tests.test_imports import ROOT, _imports, module_files
+
+    out = []
+    for mod, path in module_files().items():
+        if mod.split(".")[0] != package:
+            continue
+        for name, line in _imports(ast.parse(path.read_text()), mod, path.name == "__init__.py"):
+            if name.split(".")[0] in names:
+                out.append(f"{mod} imports {name} ({path.relative_to(ROOT)}:{line})")
+    return sorted(set(out))
+
+
+def test_robot_never_imports_sim_or_mujoco_even_in_a_function() -> None:
+    bad = _violations(("robot",), ("sim",)) + _third_party("robot", ("sim", "mujoco"))
+    assert not bad, "\n".join(bad)
+
+
+def test_the_core_never_imports_hardware_or_the_simulator() -> None:
+    """The core drives hardware only through what the CLI hands it: no module of the core
+    imports robot, sim or a device library at any level (module or function)."""
+    core = [m for m in import_graph() if m.startswith("nsa.") and not _under(m, APP_LAYERS)]
+    bad = _violations(tuple(core), ("robot", "sim"))
+    bad += [v for v in _third_party("nsa", ("mujoco", "dynamixel_sdk", "sounddevice", "serial"))
+            if not _under(v.split()[0], APP_LAYERS)]
+    assert not bad, "\n".join(bad)
