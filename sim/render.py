@@ -270,9 +270,11 @@ def contact_sheet(frames: Sequence[np.ndarray], path: str | Path, cols: int = 4,
 ACTION_COLOURS = {"laugh": "tab:orange", "cry": "tab:blue", "sneeze": "tab:green", "yawn": "tab:purple"}
 
 
-def plot_servos(report: PlaybackReport, path: str | Path, events: Sequence[EventLabel] = ()) -> Path:
+def plot_servos(report: PlaybackReport, path: str | Path,
+                events: Sequence[EventLabel | Mapping[str, Any]] = ()) -> Path:
     """Per servo: target, sent (after the gate) and achieved angle over time, with the limits and
-    the detected events shaded and named."""
+    the detected events (labels or live event records) shaded and named."""
+    events = [e if isinstance(e, EventLabel) else EventLabel.from_event(e, report.sim_time_s) for e in events]
     import matplotlib
 
     matplotlib.use("Agg")

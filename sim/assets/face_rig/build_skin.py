@@ -33,7 +33,7 @@ CENTER = np.array([0.0, 0.0, -0.055])
 R_MAX = 0.32
 MOUTH_Z = -0.065           # the lips meet here (between UL_C and LL_C, at the corners' height)
 CORNER = np.array([0.088, 0.025, -0.065])   # left mouth corner on the skin (MC_L is 2 mm proud)
-N_THETA, N_PHI = 200, 150
+N_THETA, N_PHI = 150, 112
 TEX = 1024
 
 
