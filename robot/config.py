@@ -90,12 +90,12 @@ def _servo_table() -> Table:
     from robot.dynamixel.tables import MODELS
 
     # a joint limit must stay inside one turn of the horn about its centre (position mode)
-    travel = dict(min=-math.pi, max=math.pi)
+    def angle() -> Field:
+        return Field(float, required=True, min=-math.pi, max=math.pi)
     return Table({
         "name": Field(str, required=True), "id": Field(int, required=True, min=0, max=252),
         "model": Field(str, required=True, choices=tuple(MODELS)), "joint": Field(str, required=True),
-        "min": Field(float, required=True, **travel), "max": Field(float, required=True, **travel),
-        "neutral": Field(float, required=True, **travel), "direction": Field(int, required=True, choices=(1, -1)),
+        "min": angle(), "max": angle(), "neutral": angle(), "direction": Field(int, required=True, choices=(1, -1)),
         "max_speed": Field(float, required=True, gt=0.0, max=50.0),
         "max_accel": Field(float, required=True, gt=0.0, max=10_000.0),
     })
@@ -135,7 +135,7 @@ def parse_rig(data: dict[str, Any], source: str = "rig config") -> RigConfig:
         doc = check(data, rig_schema(), path=source)
     except InputError as e:
         raise RigConfigError(str(e)) from e
-    servos = []
+    servos: list[ServoConfig] = []
     seen_ids: set[int] = set()
     for i, t in enumerate(doc["servo"]):
         s = ServoConfig(**t)

@@ -18,7 +18,7 @@ class UnknownServoError(RobotError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
-class _AtServo:
+class _AtServo(RobotError):
     """Keyword attributes shared by the wire errors, so the gate can apply its fault policy.
     ``servo`` None: the whole bus. ``cause`` (CommError): timeout (no reply), corrupt (replies
     garbled: bad CRC or cut short), port (the serial port failed), bus (no servo answers)."""
@@ -33,7 +33,7 @@ class _AtServo:
         self.cause = cause
 
 
-class CommError(_AtServo, RobotError, ConnectionError):
+class CommError(_AtServo, ConnectionError):
     """No reply or a garbled reply on the bus. Names the servo id, the register and the tries."""
 
     def __init__(self, message: str, *, servo: str | None = None, servo_id: int | None = None,
@@ -41,7 +41,7 @@ class CommError(_AtServo, RobotError, ConnectionError):
         super().__init__(message, servo=servo, servo_id=servo_id, register=register, kind=kind, cause=cause)
 
 
-class ServoFaultError(_AtServo, RobotError, RuntimeError):
+class ServoFaultError(_AtServo, RuntimeError):
     """The servo answered and reported a fault (hardware error bits or an instruction error).
 
     ``kind`` is one of the fault-policy keys of config/rig.toml (overheating, overload,

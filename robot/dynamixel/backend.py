@@ -544,7 +544,7 @@ class DynamixelBackend(SafeExit):
                     self.rig.safety.bus_watchdog_ms)
 
     # -- Backend --
-    def _require(self) -> DynamixelBus:
+    def _require(self) -> Bus:
         if not self.connected or self.bus is None:
             raise CommError(f"DynamixelBackend on {self.port_name}: not connected (call connect() first)")
         return self.bus
@@ -591,7 +591,7 @@ class DynamixelBackend(SafeExit):
         except CommError as e:
             first = e
         for n in self.servo_names:
-            if first is not None and first.cause == "port":
+            if isinstance(first, CommError) and first.cause == "port":
                 unconfirmed.append(n)  # the port is gone: nothing can be confirmed
                 continue
             try:

@@ -126,7 +126,7 @@ class DynamixelBus:
     def __init__(self, port: PortHandler, models: Mapping[int, ModelSpec], *, names: Mapping[int, str] | None = None,
                  retries: int = 2, packet_handler: PacketHandler | None = None):
         self.port = port
-        self.ph: Any = packet_handler or sdk_packet_handler(2.0)
+        self.ph: PacketHandler = packet_handler or sdk_packet_handler(2.0)
         self.models = dict(models)
         self.names = dict(names or {})
         self.retries = retries

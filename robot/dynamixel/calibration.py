@@ -5,7 +5,6 @@ or in the user config folder for the shipped ``config/rig.toml`` (:func:`calibra
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -13,7 +12,7 @@ from pathlib import Path
 from nsa.config import Field, MapOf, Table, check, did_you_mean, read_document
 from nsa.errors import InputError
 from nsa.io.atomic import write_text
-from nsa.paths import CONFIG_DIR
+from nsa.paths import CONFIG_DIR, user_config_dir
 from robot.config import RigConfig
 from robot.dynamixel.tables import BAUD_RATES, MODELS
 from robot.errors import RigConfigError
@@ -35,14 +34,6 @@ class Calibration:
     baudrate: int | None = None
     recorded: str | None = None
     path: Path | None = None
-
-
-def user_config_dir() -> Path:
-    """``$NSA_CONFIG`` or ``$XDG_CONFIG_HOME/nsa`` (default ``~/.config/nsa``)."""
-    root = os.environ.get("NSA_CONFIG")
-    if root:
-        return Path(root)
-    return Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config") / "nsa"
 
 
 def calibration_path(rig: RigConfig) -> Path:
@@ -69,15 +60,15 @@ def save_calibration(cal: Calibration, path: str | Path) -> Path:
 
 def calibration_schema() -> Table:
     """A calibration file as the strict loader (nsa.config) checks it."""
-    tick = dict(min=0, max=max(m.resolution for m in MODELS.values()) - 1)
+    top = max(m.resolution for m in MODELS.values()) - 1
     return Table({
         "format": Field(int, required=True, choices=(FORMAT,)),
         "baudrate": Field(int, nullable=True, choices=tuple(BAUD_RATES.values())),
         "recorded": Field(str, nullable=True),
         "servos": MapOf(Table({"id": Field(int, required=True, min=0, max=252),
-                               "neutral_tick": Field(int, required=True, **tick),
-                               "min_tick": Field(int, nullable=True, **tick),
-                               "max_tick": Field(int, nullable=True, **tick)}), required=True),
+                               "neutral_tick": Field(int, required=True, min=0, max=top),
+                               "min_tick": Field(int, nullable=True, min=0, max=top),
+                               "max_tick": Field(int, nullable=True, min=0, max=top)}), required=True),
     })
 
 

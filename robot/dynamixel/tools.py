@@ -142,7 +142,8 @@ def reboot(rig: RigConfig, ids: list[int], port: str | None = None, baud: int | 
 
 def confirm_torque_off(bus: DynamixelBus, rig: RigConfig) -> TorqueReport:
     """Ask each servo of the rig whether its torque is off (an alerting status confirms too)."""
-    off, left = [], []
+    off: list[str] = []
+    left: list[str] = []
     for s in rig.servos:
         try:
             (off if not bus.read(s.id, Reg.TORQUE_ENABLE, raise_alert=False, retries=1) else left).append(s.name)

@@ -71,6 +71,9 @@ class FakePortHandler(NsaPortHandler):
         super().__init__(port_name, latency_ms=latency_ms)
         self.chain = chain
 
+    is_open: bool
+    ser: FakeSerial
+
     def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 - SDK name
         if self.is_open:
             self.closePort()

@@ -101,7 +101,7 @@ class PacketParser:
 
     def feed(self, data: bytes) -> list[Packet]:
         self.buf += data
-        out = []
+        out: list[Packet] = []
         while True:
             start = self.buf.find(HEADER)
             if start < 0:
