@@ -5,7 +5,9 @@
 - wire: bytes per cycle and wire time at 57 600, 1 M and 4 M baud, the budget model against the
   chain's measured accounting;
 - missing reply: what one absent servo costs per read, the stock SDK PortHandler (busy-polls
-  for 2 x 16 ms + 2 ms) against NsaPortHandler (USB latency timer 1 ms, sleeps in select).
+  for 2 x 16 ms + 2 ms) against NsaPortHandler (USB latency timer 1 ms, sleeps in select);
+- silent servo: one servo stops answering mid-run; the longest gap in the other servos' goal
+  stream, measured at the simulated bus (in-process on virtual time, and on a pty in real time).
 
     python bench/bench_bus.py [--quick]
 """
@@ -119,6 +121,54 @@ def _missing_reply_cost(rig: RigConfig, tries: int) -> list[dict[str, Any]]:
     return rows
 
 
+def _silent_servo(rig: RigConfig, servo: str | None, realtime: bool, frames: int) -> dict[str, Any]:
+    """Play ``frames`` frames, silence ``servo`` after a third of them (None: the same run with no
+    fault, the baseline); the longest gap between two goal writes reaching any other servo, as the
+    chain saw them."""
+    from robot.simulated.pty import PtyChain
+
+    chain = SimChain.from_rig(rig)
+    sid = rig.servo(servo).id if servo else -1
+    period = 1.0 / rig.frame_rate
+    pty = PtyChain(chain).start() if realtime else None
+    try:
+        if pty is not None:
+            # real time; a pty has no USB latency timer, so reply timeouts keep the SDK's 16 ms
+            # margin (as for an FTDI adapter left at its default): a missing reply costs ~66 ms
+            be = DynamixelBackend(rig, port=pty.path)
+            clock, sleep = time.monotonic, time.sleep
+        else:
+            port = FakePortHandler(chain, latency_ms=1.0)
+            be = DynamixelBackend(rig, port_handler=port, clock=lambda: chain.now)
+            clock, sleep = (lambda: chain.now), (lambda s: chain.advance_to(chain.now + s))
+        gate = SafetyGate(be, rig, clock=clock, sleep=sleep)
+        overruns, detected = 0, None
+        with gate:
+            t_next = clock()
+            for k in range(frames):
+                if k == frames // 3:
+                    chain.stats.reset_goal_gaps()
+                    if servo:
+                        chain.vanish(sid)
+                t0 = clock()
+                gate.send(_targets(rig, k))
+                if k >= frames // 3 and detected is None and (gate.degraded or gate.mode == "fault"):
+                    detected = k - frames // 3 + 1
+                t_next += period
+                overruns += clock() - t0 > period
+                if clock() < t_next:
+                    sleep(t_next - clock())
+        gaps = [g for i, g in chain.stats.max_goal_gap.items() if i != sid]
+        return {"chain": "pty, real time" if realtime else "in-process, virtual time", "silent servo": servo or "none (baseline)",
+                "frames after": frames - frames // 3, "others_max_gap_ms": 1e3 * max(gaps),
+                "others_max_gap_frames": max(gaps) / period, "frames_to_detect": detected,
+                "action": "continue (degraded)" if gate.degraded else (gate.fault.action if gate.fault else "-"),
+                "overruns": overruns}
+    finally:
+        if pty is not None:
+            pty.stop()
+
+
 def _stats(xs: list[float]) -> tuple[float, float, float]:
     s = sorted(xs)
     return 1e3 * sum(s) / len(s), 1e3 * s[len(s) // 2], 1e3 * s[min(len(s) - 1, int(0.99 * len(s)))]
@@ -164,7 +214,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     missing = report("bus_missing_reply", _missing_reply_cost(rig, 5 if args.quick else 20),
                      {"note": "ping to an absent id on a pty chain; CPU of this process"}, out_dir=args.out)
-    return {"cycle": cycle, "wire": wire, "missing_reply": missing}
+    n = 120 if args.quick else 360
+    silent = report("bus_silent_servo", [_silent_servo(rig, servo, realtime, n) for realtime in (False, True)
+                                         for servo in (None, "cheek_l", "jaw")],
+                    {"note": "goal gaps measured at the simulated bus; machine shared (under load)"}, out_dir=args.out)
+    return {"cycle": cycle, "wire": wire, "missing_reply": missing, "silent_servo": silent}
 
 
 if __name__ == "__main__":
