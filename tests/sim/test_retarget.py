@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from nsa.errors import InputError, ModelFileError
+from tests.nsa.io.test_arrayfile import rewrite_arrayfile
 from nsa.markers import MARKER_INDEX, MARKER_NAMES, indices
 from nsa.retarget import Retarget, estimate_neutral
 from scipy.spatial.transform import Rotation
@@ -137,19 +138,7 @@ def test_save_load_round_trip_and_damaged_files(small_retarget, tmp_path: Path, 
     path.write_bytes(raw)
 
     def rewrite(edit_meta=None, edit_arrays=None, redigest=True) -> None:
-        import hashlib
-
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        meta = json.loads(bytes(arrays.pop("__meta__")).decode())
-        if edit_meta:
-            edit_meta(meta)
-        if edit_arrays:
-            edit_arrays(arrays)
-        if redigest:
-            body = {k: v for k, v in meta.items() if k != "digest"}
-            meta["digest"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-        np.savez(path, **arrays, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+        rewrite_arrayfile(path, edit_meta, edit_arrays, redigest)
 
     rewrite(lambda m: m.update(format_version=1))
     with pytest.raises(ModelFileError, match="format_version"):

@@ -9,6 +9,7 @@ import pytest
 
 from nsa.errors import ModelFileError
 from nsa.hmm.modelfile import load_model, read_model_file, save_model
+from tests.nsa.io.test_arrayfile import rewrite_arrayfile
 
 
 @pytest.fixture
@@ -74,15 +75,7 @@ def test_truncated_file_is_refused(saved, keep):
 
 
 def test_other_format_version_is_refused(saved):
-    import hashlib
-
-    def edit(a):
-        meta = json.loads(bytes(a["__meta__"]).decode())
-        meta["format_version"] = 99
-        body = {k: v for k, v in meta.items() if k != "digest"}
-        meta["digest"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-        a["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    _rewrite(saved, edit)
+    rewrite_arrayfile(saved, lambda m: m.update(format_version=99))
     with pytest.raises(ModelFileError, match="format_version"):
         read_model_file(saved)
 
@@ -112,17 +105,9 @@ def test_failed_save_leaves_the_old_file(saved, chain_model):
 
 
 def test_inconsistent_shapes_are_refused(saved):
-    import hashlib
-
-    from nsa.io.arrayfile import array_sha256
-
+    """A consistently re-hashed file whose arrays disagree is caught by the model's validate()."""
     def edit(a):
         a["hmm.transmat_"] = a["hmm.transmat_"][:, :3]
-        meta = json.loads(bytes(a["__meta__"]).decode())
-        meta["arrays"]["hmm.transmat_"]["sha256"] = array_sha256(a["hmm.transmat_"])
-        body = {k: v for k, v in meta.items() if k != "digest"}
-        meta["digest"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-        a["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    _rewrite(saved, edit)
+    rewrite_arrayfile(saved, arrays_edit=edit, rehash=True)
     with pytest.raises(ModelFileError, match="transmat_"):
         load_model(saved)

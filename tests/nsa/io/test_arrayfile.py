@@ -28,14 +28,23 @@ def saved(tmp_path: Path, rng: np.random.Generator) -> Path:
     return save_arrays(tmp_path / "x.npz", KIND, 3, _arrays(rng), {"name": "x", "n": np.int64(4)})
 
 
-def _rewrite(path: Path, meta_edit=None, arrays_edit=None, redigest: bool = True) -> None:
+def rewrite_arrayfile(path: Path, meta_edit=None, arrays_edit=None, redigest: bool = True,
+                      rehash: bool = False) -> None:
+    """Rewrite an arrayfile with ``arrays_edit(arrays)`` then ``meta_edit(record)`` applied in
+    place; ``rehash`` records the edited arrays' hashes and ``redigest`` the record's digest (a
+    forger who rewrites consistently)."""
+    from nsa.io.arrayfile import array_sha256
+
     with np.load(path, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
     meta = json.loads(bytes(data.pop("__meta__")).decode())
-    if meta_edit:
-        meta_edit(meta)
     if arrays_edit:
         arrays_edit(data)
+    if rehash:
+        meta["arrays"] = {k: {"shape": list(v.shape), "dtype": v.dtype.str, "sha256": array_sha256(v)}
+                          for k, v in data.items()}
+    if meta_edit:
+        meta_edit(meta)
     if redigest:
         body = {k: v for k, v in meta.items() if k != "digest"}
         meta["digest"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
@@ -65,7 +74,7 @@ def test_round_trip(saved: Path, rng: np.random.Generator) -> None:
     (dict(arrays_edit=lambda a: a.update(a=a["a"].reshape(3, 4))), "a", "recorded hash"),
 ])
 def test_damage_is_refused_naming_file_and_field(saved: Path, damage, field, message) -> None:
-    _rewrite(saved, **damage)
+    rewrite_arrayfile(saved, **damage)
     with pytest.raises(ModelFileError) as e:
         load_arrays(saved, KIND, 3)
     assert e.value.path == str(saved) and e.value.field == field and message in str(e.value)
