@@ -18,6 +18,15 @@ def cache_dir() -> Path:
     return path
 
 
+def user_config_dir() -> Path:
+    """The user's own settings (active profile, calibration of the shipped rig): ``$NSA_CONFIG``,
+    else ``$XDG_CONFIG_HOME/nsa`` (default ``~/.config/nsa``). Not created here."""
+    root = os.environ.get("NSA_CONFIG")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config") / "nsa"
+
+
 def shared_data_dir() -> Path:
     """``../shared/data`` beside the checkout (real recordings for tests; may be absent)."""
     return Path(os.environ.get("NSA_SHARED_DATA", PROJECT_ROOT.parent / "shared" / "data"))
