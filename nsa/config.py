@@ -244,6 +244,8 @@ _SYNTH_FIELDS: dict[str, Spec] = {
     "scope": Field(str, choices=("state", "all")),
     "soft": Field(float, min=0.0, help="min-marginal temperature; 0: Viterbi path"),
     "smooth": Field(int, min=0, help="Gaussian smoothing radius in frames"),
+    "detail": Field(bool, help="render the chosen training frames' own markers, not their PCA reconstruction"),
+    "gv": Field(bool, help="scale each marker group's motion to the training takes' global variance (offline)"),
 }
 
 _FEATURE_CHECKS: dict[str, Spec] = {

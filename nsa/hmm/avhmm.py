@@ -155,9 +155,27 @@ class AVHMM:
                              "or more data", field="n_states")
         return best, best_ll
 
-    def fit(self, V_list: Sequence[np.ndarray], A_list: Sequence[np.ndarray]) -> AVHMM:
+    def fit(self, V_list: Sequence[np.ndarray], A_list: Sequence[np.ndarray], *,
+            head: Sequence[np.ndarray] | None = None,
+            markers: Sequence[np.ndarray] | None = None) -> AVHMM:
+        """EM on ``V_list``, then the audio remap and partitions (PAPER_NOTES steps 5-7).
+
+        ``head`` ((T, 6) head pose per take, ``nsa.prep.headpose``) and ``markers`` ((T, 90)
+        normalised markers per take) are passenger streams: not modelled, kept frame for frame
+        beside the training frames (``train_head_``, ``train_markers_``) so that synthesis,
+        which picks or averages training frames, returns the head motion and the full-resolution
+        face of the frames it chose."""
         V_list, A_list = _as_list("V_list", V_list), _as_list("A_list", A_list)
         self._check(V_list, A_list)
+        streams = {}
+        for name, value, width in (("train_head_", head, 6), ("train_markers_", markers, 90)):
+            if value is None:
+                continue
+            lst = _as_list(name.strip("_").replace("train_", ""), value)
+            if len(lst) != len(V_list) or any(x.shape != (len(v), width) for x, v in zip(lst, V_list)):
+                raise InputError(f"expected one (frames, {width}) array per take, frame for frame "
+                                 "with the visual parameters", field=name.rstrip("_"))
+            streams[name] = np.concatenate(lst)
         lengths = [len(v) for v in V_list]
         V, A = np.concatenate(V_list), np.concatenate(A_list)
         hmm, ll = self._fit_visual(V, lengths)
@@ -188,6 +206,11 @@ class AVHMM:
         self.audio_means_, self.audio_covars_ = a_means, a_covars
 
         self.train_visual_, self.train_audio_ = V, A
+        for name in self._STREAMS:
+            if name in streams:
+                setattr(self, name, streams[name])
+            elif hasattr(self, name):
+                delattr(self, name)  # a refit without the stream must not keep an old one
         self.lengths_ = np.asarray(lengths, dtype=np.int64)
         self.labels_ = self._partition(V)
         return self
@@ -263,6 +286,8 @@ class AVHMM:
     # -- arrays for the model file ------------------------------------------------------------
     _ARRAYS = ("startprob_", "transmat_", "means_", "covars_", "audio_means_", "audio_covars_",
                "train_visual_", "train_audio_", "lengths_", "labels_", "history_")
+    # Optional passenger streams (see ``fit``): absent from models trained without them.
+    _STREAMS = ("train_head_", "train_markers_")
     _PARAMS = ("n_states", "n_iter", "tol", "min_covar", "audio_min_covar", "n_restarts",
                "random_state")
 
@@ -271,7 +296,7 @@ class AVHMM:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         self._fitted()
-        out = {k: np.asarray(getattr(self, k)) for k in self._ARRAYS}
+        out = {k: np.asarray(getattr(self, k)) for k in self._ARRAYS + self._STREAMS if hasattr(self, k)}
         out["log_likelihood_"] = np.asarray(self.log_likelihood_)
         out["converged_"] = np.asarray(self.converged_)
         return out
@@ -281,6 +306,9 @@ class AVHMM:
         model = cls(**params)
         for k in cls._ARRAYS:
             setattr(model, k, np.asarray(arrays[k]))
+        for k in cls._STREAMS:
+            if k in arrays:
+                setattr(model, k, np.asarray(arrays[k]))
         model.log_likelihood_ = float(arrays["log_likelihood_"])
         model.converged_ = bool(arrays["converged_"])
         return model
@@ -293,6 +321,7 @@ class AVHMM:
         expect = {"startprob_": (K,), "transmat_": (K, K), "means_": (K, Dv),
                   "covars_": (K, Dv, Dv), "audio_means_": (K, Da), "audio_covars_": (K, Da, Da),
                   "train_visual_": (N, Dv), "train_audio_": (N, Da), "labels_": (N,)}
+        expect.update({k: (N, w) for k, w in zip(self._STREAMS, (6, 90)) if hasattr(self, k)})
         for k, shape in expect.items():
             got = getattr(self, k).shape
             if got != shape:

@@ -38,7 +38,7 @@ import numpy as np
 
 from nsa.config import MODEL_CONFIG, SYNTH_METHODS, load_model_config
 from nsa.errors import InputError
-from nsa.hmm import gauss, viterbi
+from nsa.hmm import gauss, gv, viterbi
 from nsa.hmm.avhmm import AVHMM
 
 log = logging.getLogger(__name__)
@@ -58,8 +58,13 @@ class SynthOptions:
     scope: str = "state"
     soft: float = 0.0
     smooth: int = 0
+    detail: bool = False
+    gv: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("detail", "gv"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"expected true or false, got {getattr(self, name)!r}", field=name)
         for name in ("weight", "soft"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
@@ -169,11 +174,28 @@ def far_fraction(model: AVHMM, A: np.ndarray) -> float:
     return float(np.mean(d2 > chi2.ppf(1.0 - 1e-6, A.shape[1])))
 
 
+@dataclass(frozen=True)
+class Frames:
+    """What synthesis gives per frame: ``params`` (T, d), ``markers`` (T, 30, 3) mm and, when the
+    model carries the head stream, ``head`` (T, 6) head pose (``nsa.prep.headpose``), else None."""
+
+    params: np.ndarray
+    markers: np.ndarray
+    head: np.ndarray | None
+
+
 class Synthesizer:
     """Audio features ``(T, D)`` → PCA parameters ``(T, d)`` → markers ``(T, 30, 3)`` mm.
 
     ``preprocessor`` is the one the model's visual parameters came from (its ``inverse`` maps
-    parameters back to markers); it may be None when only ``synthesize_params`` is used.
+    parameters back to markers); it may be None when only ``synthesize_params`` is used, or when
+    ``options.detail`` renders from the model's stored markers.
+
+    The low level picks (or soft-averages) training frames; whatever the model keeps beside each
+    training frame comes along (``AVHMM.fit``'s passenger streams): its head pose (``Frames.head``)
+    and, with ``options.detail``, its full-resolution markers instead of their PCA
+    reconstruction. ``options.gv`` then scales each marker group's motion to the training takes'
+    global variance (``nsa.hmm.gv``; offline only: it needs the whole clip).
     """
 
     def __init__(self, model: AVHMM, preprocessor: Any = None, options: SynthOptions | None = None):
@@ -203,6 +225,47 @@ class Synthesizer:
             self._chols.append(chol)
             self._audio_white.append(self._whiten(win[idx], chol))
         self._weights = smoothing_weights(o.smooth)
+        # The rows the low level outputs: visual parameters, then the passenger streams.
+        d = m.n_visual_features_
+        parts, self._markers_cols, self._head_cols = [V], None, None
+        if o.detail and hasattr(m, "train_markers_"):
+            self._markers_cols = slice(d, d + 90)
+            parts.append(m.train_markers_)
+        if hasattr(m, "train_head_"):
+            start = d + (90 if self._markers_cols else 0)
+            self._head_cols = slice(start, start + 6)
+            parts.append(m.train_head_)
+        self._rows = np.hstack(parts) if len(parts) > 1 else V
+        self._gv_target: dict[str, float] | None = None
+        self._far = False
+
+    def gv_target(self) -> dict[str, float]:
+        """The per-group GV of the model's training takes (their stored markers, or the PCA
+        reconstruction of their parameters)."""
+        if self._gv_target is None:
+            m = self.model
+            X = m.train_markers_ if hasattr(m, "train_markers_") else \
+                self.to_markers(m.train_visual_).reshape(len(m.train_visual_), -1)
+            takes = np.split(np.asarray(X, dtype=np.float64).reshape(-1, 30, 3), np.cumsum(m.lengths_)[:-1])
+            self._gv_target = gv.group_target(takes)
+        return self._gv_target
+
+    def render(self, R: np.ndarray, *, whole_clip: bool = True) -> Frames:
+        """Rows of the low level (T, d + streams) → ``Frames``. GV needs the whole clip
+        (``whole_clip``); a fixed-lag caller renders frame by frame without it. Nor is GV applied
+        to a clip most of whose audio is far from the model's (``far_fraction`` > 0.5): the
+        output is then the nearest training motion, which must not be amplified."""
+        R = np.asarray(R, dtype=np.float64)
+        d = self.model.n_visual_features_
+        V = R[:, :d]
+        if self._markers_cols is not None:
+            X = R[:, self._markers_cols].reshape(len(R), 30, 3)
+        else:
+            X = self.to_markers(V)
+        if self.options.gv and whole_clip and not self._far:
+            X = gv.compensate(X, self.gv_target())
+        head = None if self._head_cols is None else R[:, self._head_cols]
+        return Frames(V, X, head)
 
     def _whiten(self, W: np.ndarray, chol: np.ndarray | None) -> np.ndarray:
         """``(n, 2w+1, D)`` neighbourhoods → flat ``(n, (2w+1)·D)`` whitened, scaled by 1/√(2w+1)."""
@@ -252,10 +315,10 @@ class Synthesizer:
         return out
 
     def low_level(self, W: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """Low level: the visual parameters chosen at each frame ``(T, d)`` (before smoothing)."""
+        """Low level: the rows chosen at each frame ``(T, d + streams)`` (before smoothing)."""
         cands = self.all_candidates(W, states)
         unary, vis = [c[1] for c in cands], [c[2] for c in cands]
-        Vtr = self.model.train_visual_
+        Vtr = self._rows
         if self.options.soft == 0:
             _, path = viterbi.candidate_viterbi(unary, vis, self.options.weight)
             return Vtr[[c[0][i] for c, i in zip(cands, path)]]
@@ -267,25 +330,32 @@ class Synthesizer:
         if len(A) == 0:
             log.warning("empty clip: synthesising 0 frames")
             return
-        if self._warned:
-            return
         far = far_fraction(self.model, A)
-        if far > 0.5:
+        self._far = far > 0.5
+        if self._far and not self._warned:
             self._warned = True
             log.warning("%.0f%% of the clip's frames lie far outside the model's training audio; "
                         "the output is the nearest training motion, not a confident match",
                         100 * far)
 
-    def synthesize_params(self, A: np.ndarray) -> np.ndarray:
-        """PCA parameters ``(T, d)`` synthesised from audio features ``(T, D)``."""
+    def synthesize_rows(self, A: np.ndarray) -> np.ndarray:
+        """The low level's rows ``(T, d + streams)`` for audio features ``(T, D)``, smoothed."""
         A = self.model.check_audio(A)
         self.warn_input(A)
         if len(A) == 0:
-            return np.empty((0, self.model.n_visual_features_))
+            return np.empty((0, self._rows.shape[1]))
         # With scope "all" the state path would not change the candidates: skip decoding.
         states = self.states(A) if self.options.scope == "state" else np.zeros(len(A), dtype=int)
-        V = self.low_level(self.clip_window(A), states)
-        return smooth_path(V, self.options.smooth)
+        R = self.low_level(self.clip_window(A), states)
+        return smooth_path(R, self.options.smooth)
+
+    def synthesize_params(self, A: np.ndarray) -> np.ndarray:
+        """PCA parameters ``(T, d)`` synthesised from audio features ``(T, D)``."""
+        return self.synthesize_rows(A)[:, :self.model.n_visual_features_]
+
+    def synthesize_frames(self, A: np.ndarray) -> Frames:
+        """Parameters, markers and head pose synthesised from audio features ``(T, D)``."""
+        return self.render(self.synthesize_rows(A))
 
     def state_means(self, A: np.ndarray) -> np.ndarray:
         """The paper's named inferior baseline: each frame rendered as its state's visual mean."""
@@ -301,7 +371,7 @@ class Synthesizer:
 
     def synthesize(self, A: np.ndarray) -> np.ndarray:
         """Markers ``(T, 30, 3)`` in mm (the preprocessor's reference identity, head frame)."""
-        return self.to_markers(self.synthesize_params(A))
+        return self.synthesize_frames(A).markers
 
 
 class FixedLagSynthesizer:
@@ -404,7 +474,7 @@ class FixedLagSynthesizer:
     def _decide(self, n: int) -> list[np.ndarray]:
         """Visual vectors of the oldest ``n`` frames in the low-level window, given all of it."""
         o, items = self.core.options, list(self._low)
-        Vtr = self.core.model.train_visual_
+        Vtr = self.core._rows
         if o.soft == 0:
             i = int(np.argmin(items[-1][4]))
             chosen = [items[-1][0][i]]
@@ -446,28 +516,45 @@ class FixedLagSynthesizer:
             self._emitted -= drop
         return out
 
-    def push_params(self, a_t: np.ndarray) -> np.ndarray | None:
-        """Feed one audio frame; return the PCA parameters of frame t − lag once there is one."""
+    def _push_row(self, a_t: np.ndarray) -> np.ndarray | None:
         a = np.asarray(a_t, dtype=float).reshape(-1)
         self.core.model.check_audio(a[None])
         self._push_high(a)
         ready = self._ready(final=False)
         return ready[0] if ready else None
 
-    def push(self, a_t: np.ndarray) -> np.ndarray | None:
-        """Feed one audio frame; return the markers ``(30, 3)`` of frame t − lag, or None."""
-        v = self.push_params(a_t)
-        return None if v is None else self.core.to_markers(v[None])[0]
-
-    def flush_params(self) -> np.ndarray:
-        """End of the utterance: the parameters of every frame not yet returned ``(n, d)``."""
+    def _flush_rows(self) -> np.ndarray:
         self._flush_high()
         self._flush_low()
         ready = self._ready(final=True)
-        out = np.asarray(ready).reshape(len(ready), self.core.model.n_visual_features_)
+        out = np.asarray(ready).reshape(len(ready), self.core._rows.shape[1])
         self.reset()
         return out
 
+    def push_params(self, a_t: np.ndarray) -> np.ndarray | None:
+        """Feed one audio frame; return the PCA parameters of frame t − lag once there is one."""
+        r = self._push_row(a_t)
+        return None if r is None else r[:self.core.model.n_visual_features_]
+
+    def push_frame(self, a_t: np.ndarray) -> Frames | None:
+        """Feed one audio frame; return frame t − lag (markers, head pose) once there is one.
+        No GV here: it needs the whole clip."""
+        r = self._push_row(a_t)
+        return None if r is None else self.core.render(r[None], whole_clip=False)
+
+    def push(self, a_t: np.ndarray) -> np.ndarray | None:
+        """Feed one audio frame; return the markers ``(30, 3)`` of frame t − lag, or None."""
+        f = self.push_frame(a_t)
+        return None if f is None else f.markers[0]
+
+    def flush_params(self) -> np.ndarray:
+        """End of the utterance: the parameters of every frame not yet returned ``(n, d)``."""
+        return self._flush_rows()[:, :self.core.model.n_visual_features_]
+
+    def flush_frames(self) -> Frames:
+        """End of the utterance: every frame not yet returned, then reset."""
+        return self.core.render(self._flush_rows(), whole_clip=False)
+
     def flush(self) -> np.ndarray:
         """End of the utterance: the markers of every frame not yet returned ``(n, 30, 3)``."""
-        return self.core.to_markers(self.flush_params())
+        return self.flush_frames().markers

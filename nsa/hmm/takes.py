@@ -1,5 +1,6 @@
-"""Training takes as the HMMs see them: PCA parameters ``V``, MFCCs ``A`` and the normalised
-ground-truth markers, frame for frame, with the take's performer, sex and action."""
+"""Training takes as the HMMs see them: PCA parameters ``V``, MFCCs ``A``, the normalised
+ground-truth markers and the head pose alignment removed, frame for frame, with the take's
+performer, sex and action."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np
 from nsa.config import load_model_config
 from nsa.errors import InputError
 from nsa.features import MfccConfig, mfcc
+from nsa.prep.headpose import head_pose
 
 
 @dataclass(frozen=True)
@@ -23,6 +25,7 @@ class PreparedTake:
     V: np.ndarray  # (T, d) PCA parameters
     A: np.ndarray  # (T, D) MFCCs
     X: np.ndarray  # (T, 30, 3) aligned, identity-normalised markers (mm): the ground truth
+    head: np.ndarray | None = None  # (T, 6) head pose relative to the take's neutral head
 
     @property
     def n_frames(self) -> int:
@@ -53,7 +56,7 @@ def prepare_takes(takes: Sequence[Any], preprocessor: Any, config: MfccConfig,
     """
     out = []
     for tk in takes:
-        aligned, _ = preprocessor.align(tk.markers)
+        aligned, pose = preprocessor.align(tk.markers)
         if offsets is not None and tk.performer in offsets:
             X = aligned + offsets[tk.performer][None]
         else:
@@ -62,7 +65,8 @@ def prepare_takes(takes: Sequence[Any], preprocessor: Any, config: MfccConfig,
         A = audio_features(tk.audio, tk.sr, tk.fps, config, n_frames=len(X))
         if len(A) != len(V):
             raise InputError(f"audio gives {len(A)} frames but motion {len(V)}", field=tk.take_id)
-        out.append(PreparedTake(tk.take_id, tk.performer, tk.record.sex, tk.action, V, A, X))
+        out.append(PreparedTake(tk.take_id, tk.performer, tk.record.sex, tk.action, V, A, X,
+                                head_pose(pose.R, pose.t, tk.fps)))
     return out
 
 

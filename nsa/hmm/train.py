@@ -41,10 +41,13 @@ def hmm_params(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     return params
 
 
-def _fit_one(name: str, V_list: list[np.ndarray], A_list: list[np.ndarray],
-             params: dict[str, Any]) -> tuple[str, AVHMM, float]:
+def _fit_one(name: str, takes: list[PreparedTake], params: dict[str, Any]) -> tuple[str, AVHMM, float]:
     t0 = time.perf_counter()
-    model = AVHMM(**params).fit(V_list, A_list)
+    heads = [t.head for t in takes]
+    model = AVHMM(**params).fit(
+        [t.V for t in takes], [t.A for t in takes],
+        head=None if any(h is None for h in heads) else heads,
+        markers=[t.X.reshape(len(t.X), -1) for t in takes])
     return name, model, time.perf_counter() - t0
 
 
@@ -58,7 +61,7 @@ def fit_models(takes: Sequence[PreparedTake], mode: str, params: dict[str, Any],
         name, person, action = group_key(tk, mode)
         groups.setdefault(name, []).append(tk)
         labels[name] = (person, action)
-    jobs = [(n, [t.V for t in g], [t.A for t in g], params) for n, g in sorted(groups.items())]
+    jobs = [(n, g, params) for n, g in sorted(groups.items())]
     if n_jobs == 1 or len(jobs) == 1:
         fitted = [_fit_one(*j) for j in jobs]
     else:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -55,7 +57,7 @@ def test_fixed_lag_on_real_features_stays_near_offline(small_bank, prepared):
     t = prepared[1]
     name = f"{t.performer}_{t.action}"
     opts = plus_options()
-    offline = small_bank.synthesizer(name, opts).synthesize(t.A)
+    offline = small_bank.synthesizer(name, dataclasses.replace(opts, gv=False)).synthesize(t.A)  # GV is offline-only
     fl = FixedLagSynthesizer(small_bank.model(name), small_bank.preprocessor, lag=30, options=opts)
     frames = [x for a in t.A if (x := fl.push(a)) is not None]
     online = np.concatenate([np.asarray(frames), fl.flush()])
