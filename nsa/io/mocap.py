@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nsa.errors import InputError
+from nsa.io.c3dcheck import check_c3d
 from nsa.io.atomic import atomic_path, write_text
 
 log = logging.getLogger(__name__)
@@ -85,22 +86,27 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
     meta: dict[str, str] = {}
     rows: list[list[str]] = []
     header: list[str] | None = None
-    with path.open(newline="") as f:
-        for lineno, row in enumerate(csv.reader(f), 1):
-            if not row or not "".join(row).strip():
-                continue
-            if row[0].lstrip().startswith("#"):
-                m = re.match(r"#\s*([A-Za-z_]+)\s*[:=]\s*(.+)", ",".join(row).strip())
-                if m:
-                    meta[m.group(1).lower()] = m.group(2).strip()
-                continue
-            if header is None:
-                header = [h.strip() for h in row]
-                continue
-            if len(row) != len(header):
-                raise InputError(f"line {lineno} has {len(row)} fields, the header has {len(header)}",
-                                 path=path)
-            rows.append(row)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            for lineno, row in enumerate(csv.reader(f), 1):
+                if not row or not "".join(row).strip():
+                    continue
+                if row[0].lstrip().startswith("#"):
+                    m = re.match(r"#\s*([A-Za-z_]+)\s*[:=]\s*(.+)", ",".join(row).strip())
+                    if m:
+                        meta[m.group(1).lower()] = m.group(2).strip()
+                    continue
+                if header is None:
+                    header = [h.strip() for h in row]
+                    continue
+                if len(row) != len(header):
+                    raise InputError(f"line {lineno} has {len(row)} fields, the header has "
+                                     f"{len(header)}", path=path)
+                rows.append(row)
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text (byte {e.start}: {e.reason})", path=path) from e
+    except csv.Error as e:
+        raise InputError(f"not a readable CSV ({e})", path=path) from e
     if header is None:
         raise InputError("empty CSV: expected a header row 'time_s,...' and data rows", path=path)
     if not rows:
@@ -109,7 +115,37 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
         data = np.array([[float(v) if v.strip() else np.nan for v in r] for r in rows], dtype=np.float64)
     except ValueError as e:
         raise InputError(f"non-numeric value ({e})", path=path) from e
+    if np.isinf(data).any():
+        row = int(np.flatnonzero(np.isinf(data).any(axis=1))[0])
+        raise InputError(f"data row {row + 1} holds an infinite value (missing samples are empty or nan)",
+                         path=path)
+    if "frames" in meta:  # written by write_marker_csv: a copy cut at a line end is still detected
+        promised = _count(meta["frames"], path, "frames")
+        if promised != len(rows):
+            raise InputError(f"{'truncated CSV: ' if len(rows) < promised else ''}'# frames: {promised}' "
+                             f"but the file holds {len(rows)} data rows", path=path, field="frames")
     return header, data, meta
+
+
+def _count(text: str, path: Path, field_name: str) -> int:
+    try:
+        n = int(text.strip())
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise InputError(f"expected a frame count, got {text.strip()!r}", path=path, field=field_name)
+    return n
+
+
+def _rate(text: str, path: Path, field_name: str) -> float:
+    """A frame rate written in a header: a positive finite number."""
+    try:
+        fps = float(text.strip())
+    except ValueError:
+        fps = float("nan")
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"expected a positive frame rate, got {text.strip()!r}", path=path, field=field_name)
+    return fps
 
 
 def _time_column(header: list[str], path: Path) -> int:
@@ -141,7 +177,7 @@ def read_marker_csv(path: str | Path, units: str | None = None, default_units: s
         raise InputError("no marker columns; expected NAME_X, NAME_Y, NAME_Z triples", path=path)
     idx = np.array([[cols[n][a] for a in "XYZ"] for n in names])
     declared = units or meta.get("units") or default_units
-    fps = float(meta["fps"]) if "fps" in meta else _fps_from_times(data[:, ti], path)
+    fps = _rate(meta["fps"], path, "fps") if "fps" in meta else _fps_from_times(data[:, ti], path)
     return Motion(tuple(names), data[:, idx] * unit_scale(declared or "mm", path), fps, path,
                   (declared or "").lower())
 
@@ -151,7 +187,7 @@ def write_marker_csv(path: str | Path, motion: Motion) -> Path:
     t = np.arange(motion.n_frames) / motion.fps
     flat = motion.points.reshape(motion.n_frames, -1)
     header = ["time_s"] + [f"{n}_{a}" for n in motion.names for a in "XYZ"]
-    lines = ["# units: mm", f"# fps: {motion.fps:g}", ",".join(header)]
+    lines = ["# units: mm", f"# fps: {motion.fps:g}", f"# frames: {motion.n_frames}", ",".join(header)]
     for i in range(motion.n_frames):
         vals = ["" if np.isnan(v) else f"{v:.4f}" for v in flat[i]]
         lines.append(f"{t[i]:.6f}," + ",".join(vals))
@@ -169,7 +205,7 @@ def read_tracks(path: str | Path, columns: list[str] | None = None) -> Tracks:
     if missing:
         raise InputError(f"missing column(s) {missing}; the file has {header}", path=path)
     idx = [header.index(c) for c in names]
-    fps = float(meta["fps"]) if "fps" in meta else _fps_from_times(data[:, ti], path)
+    fps = _rate(meta["fps"], path, "fps") if "fps" in meta else _fps_from_times(data[:, ti], path)
     values = data[:, idx]
     dead = [n for n, col in zip(names, values.T) if np.all(np.isnan(col))]
     if dead:
@@ -185,6 +221,7 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found", path=path)
+    layout = check_c3d(path)  # ezc3d crashes on a damaged file, and reads a cut one silently
     try:
         c = ezc3d.c3d(str(path))
     except (RuntimeError, OSError, ValueError) as e:
@@ -199,6 +236,9 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     pts = np.asarray(c["data"]["points"], dtype=np.float64)
     if pts.ndim != 3 or pts.shape[1] == 0 or pts.shape[2] == 0 or not names:
         raise InputError("C3D holds no 3D points (POINT:USED is 0 or no frames)", path=path, field="POINT")
+    if pts.shape[2] != layout.frames:
+        raise InputError(f"the header promises {layout.frames} frames but {pts.shape[2]} were read",
+                         path=path, field="frames")
     file_units = str(point["UNITS"]["value"][0]).strip() if "UNITS" in point and len(point["UNITS"]["value"]) else "mm"
     scale = unit_scale(units or file_units, path, "POINT:UNITS")
     xyz = np.transpose(pts[:3], (2, 1, 0)) * scale
@@ -206,7 +246,7 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     if res.size:
         xyz[np.transpose(res[0], (1, 0)) < 0] = np.nan
     fps = float(np.asarray(point["RATE"]["value"]).reshape(-1)[0])
-    if fps <= 0:
+    if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"POINT:RATE must be positive, got {fps}", path=path, field="POINT:RATE")
     return Motion(names[: xyz.shape[1]], xyz, fps, path, (units or file_units).lower())
 
@@ -257,11 +297,21 @@ def read_qualisys_tsv(path: str | Path, units: str | None = None) -> Motion:
     if "MARKER_NAMES" not in meta:
         raise InputError("not a Qualisys TSV: no MARKER_NAMES line", path=path, field="MARKER_NAMES")
     names = tuple(n.strip() for n in meta["MARKER_NAMES"] if n.strip())
+    if not names:
+        raise InputError("MARKER_NAMES lists no markers", path=path, field="MARKER_NAMES")
+    if len(set(names)) != len(names):
+        raise InputError("MARKER_NAMES repeats a name", path=path, field="MARKER_NAMES")
     if "FREQUENCY" not in meta:
         raise InputError("no FREQUENCY line", path=path, field="FREQUENCY")
-    fps = float(meta["FREQUENCY"][0])
+    fps = _rate((meta["FREQUENCY"] or [""])[0], path, "FREQUENCY")
     if not rows:
         raise InputError("no data rows", path=path)
+    if "NO_OF_FRAMES" in meta:  # QTM's count: a copy cut at a line end is still detected
+        promised = _count((meta["NO_OF_FRAMES"] or [""])[0], path, "NO_OF_FRAMES")
+        if promised != len(rows):
+            raise InputError(f"{'truncated Qualisys TSV: ' if len(rows) < promised else ''}NO_OF_FRAMES "
+                             f"is {promised} but the file holds {len(rows)} data rows", path=path,
+                             field="NO_OF_FRAMES")
     lead = 2 if "_COLUMNS" in meta else 0
     m = len(names)
     out = np.full((len(rows), m, 3), np.nan)
@@ -269,7 +319,12 @@ def read_qualisys_tsv(path: str | Path, units: str | None = None) -> Motion:
         vals = r[lead: lead + 3 * m]
         if len(vals) < 3 * m:
             raise InputError(f"data row {i + 1} has {len(vals)} coordinates, expected {3 * m}", path=path)
-        out[i] = np.array([float(v) if v.strip() else np.nan for v in vals]).reshape(m, 3)
+        try:
+            out[i] = np.array([float(v) if v.strip() else np.nan for v in vals]).reshape(m, 3)
+        except ValueError as e:
+            raise InputError(f"data row {i + 1}: non-numeric value ({e})", path=path) from e
+    if np.isinf(out).any():
+        raise InputError("data holds an infinite value", path=path)
     out[np.all(out == 0.0, axis=2)] = np.nan
     declared = units or (meta.get("UNITS") or ["mm"])[0]
     return Motion(names, out * unit_scale(declared, path), fps, path, declared.lower())

@@ -1,0 +1,24 @@
+"""Fuzzing the other loaders (mocap formats, the data set manifest, the artefact files): mutated
+valid files and random bytes give a documented error (nsa.errors) or a result, never a traceback,
+a hang or a crash. bench/bench_fuzz.py runs 2000 cases per loader; here 100."""
+
+from __future__ import annotations
+
+import pytest
+
+CASES = 100
+
+
+@pytest.mark.parametrize("name", ["c3d", "qualisys_tsv", "marker_csv", "tracks_csv"])
+def test_mocap_readers_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
+    assert_clean(fuzz.fuzz(name, CASES, seed=seed))
+
+
+def test_manifest_survives_fuzzing(fuzz, assert_clean, seed) -> None:
+    assert_clean(fuzz.fuzz("manifest", CASES, seed=seed))
+
+
+@pytest.mark.parametrize("name", ["model", "bank", "classifier", "retarget"])
+def test_artefact_files_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
+    # Every array and the record are hashed: a damaged artefact is refused, never half-loaded.
+    assert_clean(fuzz.fuzz(name, CASES, seed=seed), reaches_parser=False)
