@@ -88,6 +88,23 @@ class FaceRenderer:
         self.close()
 
 
+class PoseRenderer:
+    """Pictures of the rig at servo angles (rad, the rig file's servo order): the live view's
+    rig. Make it and call it on one thread (its GL context belongs to that thread)."""
+
+    def __init__(self, rig: FaceRig, width: int = 320, height: int = 256, camera: str = "face"):
+        self.rig = rig
+        self._fr = FaceRenderer(rig, width, height, camera)
+        self._qpos = rig.model.qpos0.copy()
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        self._qpos[self.rig.qpos_adr] = q
+        return self._fr.render(self._qpos)
+
+    def close(self) -> None:
+        self._fr.close()
+
+
 @dataclass(frozen=True)
 class EventLabel:
     """What the video and plots say about one detected event (times in s on the playback's clock)."""
