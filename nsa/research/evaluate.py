@@ -131,6 +131,17 @@ class _Methods:
         return {"rms_mm": rms_mm(X_hat, take.X), "vel_err_mm_s": velocity_error(X_hat, take.X, self.fps)}
 
 
+def held_out_fold(raw: Sequence[Any], performer: str, cfg: Any
+                  ) -> tuple[Any, list[PreparedTake], list[PreparedTake]]:
+    """One T3 fold: the preprocessor fitted on every other performer, their takes (train), and
+    the held-out performer's (test, identity-shifted from all of their own frames)."""
+    others = [t for t in raw if t.performer != performer]
+    mine = [t for t in raw if t.performer == performer]
+    prep = fit_preprocessor(others)
+    return (prep, prepare_takes(others, prep, cfg),
+            prepare_takes(mine, prep, cfg, offsets=unseen_offsets(mine, prep)))
+
+
 def _row(table: str, take: PreparedTake, method: str, metrics: dict[str, float], **extra) -> dict:
     return {"table": table, "take_id": take.take_id, "person": take.performer, "sex": take.sex,
             "action": take.action, "method": method, **metrics, **extra}
@@ -240,11 +251,7 @@ def _t3(raw, proto: Protocol, base_params, cfg, options, fps, top_n, n_jobs, say
     t_all = time.perf_counter()
     for p in held_out:
         say(f"T3: performer {p} held out ({len(performers) - 1} others, K={proto.k_t3})")
-        others = [t for t in raw if t.performer != p]
-        mine = [t for t in raw if t.performer == p]
-        prep = fit_preprocessor(others)
-        train = prepare_takes(others, prep, cfg)
-        test = prepare_takes(mine, prep, cfg, offsets=unseen_offsets(mine, prep))
+        prep, train, test = held_out_fold(raw, p, cfg)
         t0 = time.perf_counter()
         entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t3}, n_jobs)
         timing["T3_train_s"] += time.perf_counter() - t0
@@ -483,11 +490,7 @@ def select_plus(dataset: Any, variants: dict[str, SynthOptions], top_ns: Sequenc
     performers = sorted({t.performer for t in raw})
     for p in performers[:t3_folds] if t3_folds else performers:
         say(f"select_plus: T3 fold {p}")
-        others = [t for t in raw if t.performer != p]
-        mine = [t for t in raw if t.performer == p]
-        fprep = fit_preprocessor(others)
-        ftrain = prepare_takes(others, fprep, cfg)
-        ftest = prepare_takes(mine, fprep, cfg, offsets=unseen_offsets(mine, fprep))
+        fprep, ftrain, ftest = held_out_fold(raw, p, cfg)
         entries = fit_models(ftrain, "person-action", params, n_jobs)
         bank = Bank(entries, fprep, cfg, fps=fps)
         fbase = _group_baselines(ftrain, lambda t: t.action)
