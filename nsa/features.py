@@ -1,14 +1,31 @@
-"""MFCC audio features, exactly one vector per motion frame, batch and streaming.
+"""The audio front end: one feature vector per motion frame, batch and streaming.
 
 Frame ``t`` of a clip is the analysis window centred on the audio of motion frame ``t``: the hop
 is ``sr / fps`` samples (800 at 48 kHz and 60 fps) and the window defaults to one hop (the
 paper's 800-sample window). A longer window (``win_s``) is centred on the same hop block, with
-zeros beyond the ends of the clip. The filterbank, power spectrum, lifter and energy follow
-python_speech_features (``get_filterbanks``, ``sigproc.powspec``, ``lifter``); the framing is ours
-so that fractional hops (44.1 kHz / 60 fps) and streaming give the same frames.
+zeros beyond the ends of the clip. The filterbank, power spectrum and lifter follow
+python_speech_features (``get_filterbanks``, ``sigproc.powspec``, ``lifter``); the framing is
+ours so that fractional hops (44.1 kHz / 60 fps) and streaming give the same frames.
 
-``D`` = ``numcep`` (13 by default): column 0 is the log frame energy (python_speech_features'
-``appendEnergy``), columns 1..12 are cepstra c1..c12. Deltas are not included; add them on top.
+Front end 2 (``FRONT_END_VERSION``), what every model file records and every loader checks:
+
+* **Band-limited** to what every real channel carries: the mel filterbank and the frame energy
+  cover ``lowfreq``–``highfreq`` (100–3800 Hz by default), below the Nyquist rate of 8 kHz
+  audio and of every lossy codec's low-pass, so a 16 kHz phone clip is analysed exactly like a
+  48 kHz studio one and 8 kHz audio loses nothing the models rely on.
+* **Level-independent energy**: column 0 is the band energy (natural log) relative to a noise
+  floor tracked causally (the minimum over the last ``floor_window_s``, never below
+  ``min_floor_dbfs``), clamped at 0. A gain change moves signal and floor
+  together; digital silence and a quiet noise floor both give 0.
+* **Cepstral mean and variance normalisation** of columns 1.. (``cmvn = "event"``; off by
+  default until the live path resets it per event and carries a prior from the bank): offline over
+  the active frames of the clip (one event; frames at least ``active_db`` above the floor),
+  live a causal running estimate over the active frames since the last ``reset_cmvn()`` that
+  converges to the offline one (:class:`RunningCmvn`). A fixed channel (microphone, room
+  colouring) is a constant added to the cepstra: the mean removes it.
+
+``D`` = ``numcep`` (13 by default): column 0 energy, columns 1..12 cepstra c1..c12. No deltas.
+The un-normalised ("raw") features are what streaming and batch share exactly.
 """
 
 from __future__ import annotations
@@ -23,7 +40,11 @@ from python_speech_features.base import get_filterbanks, lifter
 from python_speech_features.sigproc import powspec
 from scipy.fft import dct
 
-from nsa.errors import InputError
+from nsa.errors import InputError, ModelFileError
+
+# Bump when the same config would give different features; model files carry it.
+FRONT_END_VERSION = 2
+_DB = 10.0 / np.log(10.0)  # natural log -> dB
 
 
 @dataclass(frozen=True)
@@ -31,17 +52,21 @@ class MfccConfig:
     """The ``[features]`` section of config/model.toml."""
 
     numcep: int = 13
-    nfilt: int = 26
+    nfilt: int = 20
     win_s: float | None = None  # None: one hop (1 / fps)
-    nfft: int | None = None  # None: the next power of two >= the window
-    lowfreq: float = 0.0
-    highfreq: float | None = None
+    nfft: int | None = 2048  # None: the next power of two >= the window
+    lowfreq: float = 100.0
+    highfreq: float | None = 3800.0  # None: Nyquist (not channel-robust)
     preemph: float = 0.97
     ceplifter: int = 22
     window: str = "hamming"  # "hamming" or "rect"
-    # Floor on frame and band energies before the log: -100 dB keeps digital silence from
-    # producing cepstra tens of units away from every recorded frame.
+    # Floor on band energies before the log: -100 dB keeps digital silence finite.
     floor: float = 1e-10
+    energy: str = "floor"  # "floor": band energy relative to the tracked floor; "absolute"
+    min_floor_dbfs: float = -70.0
+    floor_window_s: float = 4.0
+    cmvn: str = "none"  # "event": normalise cepstra per event (offline) / running (live); "none"
+    active_db: float = 10.0  # frames this far above the floor feed the CMVN statistics (+-5 dB ramp)
 
     @classmethod
     def resolve(cls, config: MfccConfig | Mapping[str, Any] | None = None, **overrides: Any) -> MfccConfig:
@@ -58,7 +83,34 @@ class MfccConfig:
         if unknown:
             raise InputError(f"unknown MFCC option(s) {unknown}; expected some of {sorted(known)}",
                              field="features")
-        return cls(**merged)
+        conf = cls(**merged)
+        if conf.energy not in ("floor", "absolute"):
+            raise InputError(f"unknown energy {conf.energy!r}; expected 'floor' or 'absolute'",
+                             field="features.energy")
+        if conf.cmvn not in ("event", "none"):
+            raise InputError(f"unknown cmvn {conf.cmvn!r}; expected 'event' or 'none'",
+                             field="features.cmvn")
+        return conf
+
+
+def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
+    """What a model file stores about its front end (``features`` metadata)."""
+    return {**asdict(cfg), "front_end": FRONT_END_VERSION}
+
+
+def check_front_end(meta: Mapping[str, Any] | None, path: Any = None) -> MfccConfig:
+    """The config recorded in a model file's ``features`` metadata, or a one-line refusal when
+    the file was made with another front end (its features cannot be reproduced here)."""
+    meta = dict(meta or {})
+    version = meta.pop("front_end", 1)
+    if version != FRONT_END_VERSION:
+        raise ModelFileError(f"trained with audio front end {version}, this nsa computes front end "
+                             f"{FRONT_END_VERSION}: retrain it (nsa train / nsa detect train)",
+                             path=path, field="features")
+    try:
+        return MfccConfig.from_mapping(meta)
+    except InputError as e:
+        raise ModelFileError(f"unreadable front-end settings ({e})", path=path, field="features") from e
 
 
 def _layout(sr: int, fps: float, cfg: MfccConfig) -> tuple[int, int, int]:
@@ -104,7 +156,7 @@ def _preemphasis(x: np.ndarray, coeff: float, prev: float) -> np.ndarray:
 
 
 class _Kernel:
-    """Frames -> MFCC rows; shared by the batch and streaming paths so they cannot drift apart."""
+    """Frames -> (band energy in dBFS, cepstra); shared by batch and streaming."""
 
     def __init__(self, sr: int, fps: float, cfg: MfccConfig):
         self.sr, self.fps, self.cfg = int(sr), float(fps), cfg
@@ -115,59 +167,223 @@ class _Kernel:
         self.window = np.hamming(self.win) if cfg.window == "hamming" else np.ones(self.win)
         if cfg.numcep > cfg.nfilt:
             raise InputError(f"numcep {cfg.numcep} exceeds nfilt {cfg.nfilt}", field="features.numcep")
-        self.fb = get_filterbanks(cfg.nfilt, self.nfft, self.sr, cfg.lowfreq, cfg.highfreq)
+        hi = cfg.highfreq if cfg.highfreq is not None else self.sr / 2
+        if not 0 <= cfg.lowfreq < hi <= self.sr / 2:
+            raise InputError(f"band {cfg.lowfreq:g}-{hi:g} Hz does not fit below the Nyquist "
+                             f"rate of {self.sr} Hz audio", field="features.highfreq")
+        self.fb = get_filterbanks(cfg.nfilt, self.nfft, self.sr, cfg.lowfreq, hi)
+        if (self.fb.sum(axis=1) == 0).any():
+            raise InputError(f"{cfg.nfilt} filters are too narrow for nfft {self.nfft} in "
+                             f"{cfg.lowfreq:g}-{hi:g} Hz; use fewer filters or a larger nfft",
+                             field="features.nfilt")
+        # Band energy as mean power per sample (Parseval: one-sided bins count twice), so that
+        # min_floor_dbfs means dB relative to a full-scale signal whatever the window and nfft.
+        # The frames arrive pre-emphasised; dividing by the pre-emphasis response gives the band
+        # power of the signal itself (-3 dBFS for a full-scale sine at any frequency in the band).
+        f = np.arange(self.nfft // 2 + 1) * self.sr / self.nfft
+        pre = np.abs(1.0 - cfg.preemph * np.exp(-2j * np.pi * f / self.sr)) ** 2
+        self.band = ((f >= cfg.lowfreq) & (f <= hi)) * 2.0 / (self.nfft * float(np.sum(self.window ** 2)) * pre)
 
-    def __call__(self, frames: np.ndarray) -> np.ndarray:
+    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c = self.cfg
         if frames.shape[0] == 0:
-            return np.zeros((0, c.numcep))
-        pspec = powspec(frames * self.window, self.nfft)
-        energy = np.maximum(pspec.sum(axis=1), c.floor)
-        bands = np.maximum(pspec @ self.fb.T, c.floor)
+            return np.zeros(0), np.zeros((0, c.numcep))
+        pspec = powspec(frames * self.window, self.nfft) * self.nfft  # |X|^2
+        energy = np.maximum(pspec @ self.band, c.floor)
+        bands = np.maximum(pspec @ self.fb.T / self.nfft, c.floor)
         feat = dct(np.log(bands), type=2, axis=1, norm="ortho")[:, : c.numcep]
         feat = lifter(feat, c.ceplifter)
-        feat[:, 0] = np.log(energy)
-        return feat
+        return np.log(energy), feat
 
 
-def mfcc(samples: np.ndarray, sr: int, fps: float = 60, n_frames: int | None = None,
-         config: MfccConfig | Mapping[str, Any] | None = None, **cfg: Any) -> np.ndarray:
-    """MFCCs of a mono clip, one row per motion frame: ``(n_frames, numcep)`` float64.
+class NoiseFloor:
+    """Causal noise-floor tracker on log band energy (natural log): the minimum over the last
+    ``window_s`` of frames (minimum statistics), never below ``min_dbfs``. An event shorter than
+    the window leaves the floor where the quiet before it put it; a background that really got
+    louder is the floor after one window. ``push`` returns the floor for each frame, the frame
+    itself included."""
 
-    ``n_frames`` defaults to :func:`frame_count`; more frames than the clip covers are computed
-    on zero padding, so audio and motion of a take can be given the same length.
-    """
+    def __init__(self, fps: float, min_dbfs: float = -70.0, window_s: float = 4.0):
+        self.min = float(min_dbfs) / _DB
+        self.n = max(1, int(round(window_s * fps)))
+        self.reset()
+
+    def reset(self) -> None:
+        self._hist = np.zeros(0)
+
+    def push(self, log_e: np.ndarray) -> np.ndarray:
+        log_e = np.asarray(log_e, dtype=float)
+        if log_e.size == 0:
+            return np.zeros(0)
+        h = np.concatenate([self._hist, log_e])
+        k = self._hist.size
+        # Sliding minimum over the window ending at each new frame: an (m, n) strided view.
+        padded = np.concatenate([np.full(max(0, self.n - 1 - k), np.inf), h])
+        view = np.lib.stride_tricks.sliding_window_view(padded, self.n)[-log_e.size:]
+        self._hist = h[-(self.n - 1):] if self.n > 1 else np.zeros(0)
+        return np.maximum(view.min(axis=1), self.min)
+
+
+def _energy_column(log_e: np.ndarray, floor: NoiseFloor, cfg: MfccConfig) -> np.ndarray:
+    if cfg.energy == "absolute":
+        return log_e
+    return np.maximum(log_e - floor.push(log_e), 0.0)
+
+
+def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: MfccConfig) -> np.ndarray:
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim != 1:
         raise InputError(f"expected mono samples (n,), got shape {x.shape}", field="samples")
-    conf = MfccConfig.resolve(config, **cfg)
-    k = _Kernel(sr, fps, conf)
+    k = _Kernel(sr, fps, cfg)
     n = frame_count(x.size, sr, fps) if n_frames is None else int(n_frames)
     if n < 0:
         raise InputError(f"n_frames must be >= 0, got {n}", field="n_frames")
     starts = frame_start(np.arange(n), sr, fps)
     need = int(starts[-1]) + k.win if n else 0
     y = np.zeros(max(need, k.pad + x.size))
-    y[k.pad: k.pad + x.size] = _preemphasis(x, conf.preemph, 0.0)
-    idx = starts[:, None] + np.arange(k.win)[None, :]
-    return k(y[idx])
+    y[k.pad: k.pad + x.size] = _preemphasis(x, cfg.preemph, 0.0)
+    log_e, feat = k(y[starts[:, None] + np.arange(k.win)[None, :]])
+    feat[:, 0] = _energy_column(log_e, NoiseFloor(fps, cfg.min_floor_dbfs, cfg.floor_window_s), cfg)
+    return feat
+
+
+# --- cepstral mean and variance normalisation ---------------------------------------------------
+_MIN_ACTIVE = 3
+_VAR_FLOOR = 1e-4
+
+
+def frame_weights(A: np.ndarray, cfg: MfccConfig) -> np.ndarray:
+    """How much each frame counts in the CMVN statistics: 0 up to ``active_db - 5`` dB above the
+    floor, 1 from ``active_db + 5`` dB, linear between (a soft threshold, so a frame hovering at
+    the threshold cannot swing the statistics); uniform if the clip has less than three frames'
+    worth of activity."""
+    w = np.clip((A[:, 0] * _DB - (cfg.active_db - 5.0)) / 10.0, 0.0, 1.0)
+    return w if w.sum() >= _MIN_ACTIVE else np.ones(len(A))
+
+
+def cmvn_stats(A_raw: np.ndarray, cfg: MfccConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) of the cepstra (columns 1..) over the clip's active frames: one event."""
+    if len(A_raw) == 0:
+        return np.zeros(A_raw.shape[1] - 1), np.ones(A_raw.shape[1] - 1)
+    w = frame_weights(A_raw, cfg)
+    C = A_raw[:, 1:]
+    m = w @ C / w.sum()
+    return m, np.sqrt(np.maximum(w @ (C * C) / w.sum() - m * m, _VAR_FLOOR))
+
+
+def apply_cmvn(A_raw: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    out = np.array(A_raw, dtype=np.float64, copy=True)
+    out[:, 1:] = (out[:, 1:] - mean) / std
+    return out
+
+
+def normalise(A_raw: np.ndarray, cfg: MfccConfig) -> np.ndarray:
+    """Raw front-end frames of one event -> the models' features (per-event CMVN if configured)."""
+    if cfg.cmvn == "none" or len(A_raw) == 0:
+        return np.asarray(A_raw, dtype=np.float64)
+    return apply_cmvn(A_raw, *cmvn_stats(A_raw, cfg))
+
+
+class RunningCmvn:
+    """Causal CMVN: statistics of the event's frames seen since ``reset()``, weighted as
+    :func:`cmvn_stats` weighs them (:func:`frame_weights`; uniform until three frames' worth of
+    activity has arrived), so with ``prior_frames=0`` the estimate after an event's last frame is exactly the
+    offline one.
+
+    The estimate leans on a prior (the previous event's statistics, or the given ``prior``) with
+    the weight of ``prior_frames`` frames, so the first frames of an event are not divided by a
+    variance of almost nothing; the prior's share shrinks as ``prior_frames / (prior_frames + n)``.
+    With no prior at all the first frames are clipped to +-``CLIP`` standard deviations.
+    """
+
+    CLIP = 8.0
+
+    def __init__(self, cfg: MfccConfig, prior: tuple[np.ndarray, np.ndarray] | None = None,
+                 prior_frames: float = 10.0):
+        self.cfg = cfg
+        self.prior_frames = float(prior_frames)
+        self._prior = None if prior is None else (np.asarray(prior[0], float),
+                                                  np.asarray(prior[1], float) ** 2)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new event: the statistics so far become its prior."""
+        own = self._own() if hasattr(self, "_acc") else None
+        if own is not None:
+            n, s, s2 = own
+            m = s / n
+            self._prior = (m, np.maximum(s2 / n - m * m, _VAR_FLOOR))
+        # [active frames, all frames]: (count, sum, sum of squares)
+        self._acc = [[0, 0.0, 0.0], [0, 0.0, 0.0]]
+
+    def _own(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        act, every = self._acc
+        pick = act if act[0] >= _MIN_ACTIVE else every
+        return tuple(pick) if pick[0] else None
+
+    def stats(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Current (mean, std) estimate, or None when nothing at all is known yet."""
+        own = self._own()
+        w = self.prior_frames if self._prior is not None else 0.0
+        if own is None and w == 0:
+            return None
+        n, s, s2 = own if own is not None else (0, 0.0, 0.0)
+        if w:
+            pm, pv = self._prior
+            n, s, s2 = n + w, s + w * pm, s2 + w * (pv + pm * pm)
+        m = s / n
+        return m, np.sqrt(np.maximum(s2 / n - m * m, _VAR_FLOOR))
+
+    def push(self, A_raw: np.ndarray) -> np.ndarray:
+        """Normalise raw frames ``(k, D)``, each with the estimate that includes it."""
+        out = np.array(A_raw, dtype=np.float64, copy=True)
+        w = np.clip((out[:, 0] * _DB - (self.cfg.active_db - 5.0)) / 10.0, 0.0, 1.0)
+        for i in range(len(out)):
+            c = out[i, 1:].copy()
+            for acc, wi in ((self._acc[0], w[i]), (self._acc[1], 1.0)):
+                if wi > 0:
+                    acc[0] += wi
+                    acc[1] = acc[1] + wi * c
+                    acc[2] = acc[2] + wi * c * c
+            m, sd = self.stats()
+            out[i, 1:] = np.clip((c - m) / sd, -self.CLIP, self.CLIP) if self._prior is None else (c - m) / sd
+        return out
+
+
+def mfcc(samples: np.ndarray, sr: int, fps: float = 60, n_frames: int | None = None,
+         config: MfccConfig | Mapping[str, Any] | None = None, *, raw: bool = False,
+         **cfg: Any) -> np.ndarray:
+    """Front-end features of a mono clip (one event), one row per motion frame: ``(n_frames,
+    numcep)`` float64. ``raw=True`` skips the per-event CMVN (what streaming reproduces exactly).
+
+    ``n_frames`` defaults to :func:`frame_count`; more frames than the clip covers are computed
+    on zero padding, so audio and motion of a take can be given the same length.
+    """
+    conf = MfccConfig.resolve(config, **cfg)
+    A = _raw(samples, sr, fps, n_frames, conf)
+    return A if raw else normalise(A, conf)
 
 
 class StreamingMfcc:
-    """Incremental MFCC: ``push`` blocks of any size, get the frames they complete.
+    """Incremental front end: ``push`` blocks of any size, get the frames they complete.
 
-    Concatenating every ``push`` result and then ``flush()`` gives, frame for frame, what
-    :func:`mfcc` gives on the whole clip. With the default one-hop window a frame is ready as
-    soon as its hop block has arrived; a longer window adds ``(win - hop) / 2`` samples of latency.
+    With ``normalise=False``, concatenating every ``push`` result and then ``flush()`` gives,
+    frame for frame, what ``mfcc(..., raw=True)`` gives on the whole clip. By default the
+    cepstra are normalised by :class:`RunningCmvn` (call ``reset_cmvn()`` at an event onset).
+    With the default one-hop window a frame is ready as soon as its hop block has arrived; a
+    longer window adds ``(win - hop) / 2`` samples of latency.
     Not thread-safe: call it from the DSP thread, never from an audio callback.
     """
 
     def __init__(self, sr: int, fps: float = 60, config: MfccConfig | Mapping[str, Any] | None = None,
+                 *, normalise: bool = True, cmvn_prior: tuple[np.ndarray, np.ndarray] | None = None,
                  **cfg: Any):
         conf = MfccConfig.resolve(config, **cfg)
         self.config = conf
         self._k = _Kernel(sr, fps, conf)
         self.sr, self.fps = int(sr), float(fps)
+        self._normalise = normalise and conf.cmvn == "event"
+        self._cmvn_prior = cmvn_prior
         self.reset()
 
     @property
@@ -185,6 +401,12 @@ class StreamingMfcc:
         self._t = 0
         self._n_in = 0
         self._prev = 0.0
+        self._floor = NoiseFloor(self.fps, self.config.min_floor_dbfs, self.config.floor_window_s)
+        self.cmvn = RunningCmvn(self.config, self._cmvn_prior)
+
+    def reset_cmvn(self) -> None:
+        """An event starts: its cepstra are normalised by its own statistics from here on."""
+        self.cmvn.reset()
 
     def _emit(self, limit: int | None) -> np.ndarray:
         end = self._base + self._buf.size
@@ -199,12 +421,13 @@ class StreamingMfcc:
         if not starts:
             return np.zeros((0, self.dim))
         idx = np.asarray(starts)[:, None] - self._base + np.arange(self._k.win)[None, :]
-        out = self._k(self._buf[idx])
+        log_e, out = self._k(self._buf[idx])
+        out[:, 0] = _energy_column(log_e, self._floor, self.config)
         self._t = t
         keep_from = int(frame_start(t, self.sr, self.fps)) - self._base
         self._buf = self._buf[keep_from:]
         self._base += keep_from
-        return out
+        return self.cmvn.push(out) if self._normalise else out
 
     def push(self, block: np.ndarray) -> np.ndarray:
         """Feed mono samples; returns the ``(k, D)`` frames completed by them (k may be 0)."""

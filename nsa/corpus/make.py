@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nsa.corpus.actions import ACTION_SCRIPTS, AU_NAMES
+from nsa.corpus.channel import CHANNELS, apply_channel, draw_channel
 from nsa.corpus.face import FaceModel, capture, pose_head
 from nsa.corpus.performer import Performer, sample_performer
 from nsa.corpus.voice import synthesize
@@ -32,7 +33,7 @@ from nsa.paths import cache_dir
 log = logging.getLogger(__name__)
 
 # Bump whenever generated data would change: default_corpus() keys its cache on it.
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class TakeSpec:
     sr: int
     noise_mm: float
     dropouts: float
+    channel: str = "world"  # "world": a random recording chain per take (nsa.corpus.channel); "none"
 
     @property
     def take_id(self) -> str:
@@ -62,6 +64,13 @@ def generate_take(spec: TakeSpec, perf: Performer | None = None) -> tuple[np.nda
     script = ACTION_SCRIPTS[spec.action](perf, rng)
     T = int(np.floor(script.duration * spec.fps))
     audio = synthesize(perf, script, spec.sr, samples_for_frames(T, spec.sr, spec.fps), rng)
+    channel = None
+    if spec.channel == "world":
+        # Its own generator: the voice and face of a take are the same with or without a channel.
+        ch_rng = np.random.default_rng([spec.seed, spec.perf_index, ACTIONS.index(spec.action),
+                                        spec.take, 0xC4A])
+        channel = draw_channel(ch_rng)
+        audio = apply_channel(audio, spec.sr, channel, ch_rng)
     lag = perf.lag_s * float(np.clip(rng.normal(1.0, 0.15), 0.6, 1.4))
     tf = np.arange(T) / spec.fps + lag  # the face is ahead of the voice by `lag`
     tr = script.tracks
@@ -76,7 +85,8 @@ def generate_take(spec: TakeSpec, perf: Performer | None = None) -> tuple[np.nda
                   one * rng.uniform(-0.05, 0.05),
                   np.tile([rng.uniform(-250, 250), rng.uniform(1450, 1750), rng.uniform(-250, 250)], (T, 1)))
     x = capture(x, rng, spec.noise_mm, spec.dropouts)
-    info = {"take_id": spec.take_id, "frames": T, "lag_s": lag, "events": script.events}
+    info = {"take_id": spec.take_id, "frames": T, "lag_s": lag, "events": script.events,
+            "channel": None if channel is None else channel.to_dict()}
     return audio, x, info
 
 
@@ -94,16 +104,20 @@ def _write_take(args: tuple[TakeSpec, str]) -> tuple[TakeRecord, dict]:
 def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int = 0,
                 actions: tuple[str, ...] = ACTIONS, fps: int = 60, sr: int = 48000,
                 noise_mm: float = 0.3, dropouts: float = 1.5, workers: int | None = None,
-                replace: bool = True) -> Path:
+                replace: bool = True, channel: str = "world") -> Path:
     """Write ``performers`` x ``actions`` x ``takes`` takes into ``out`` and return ``out``.
 
     Built in a hidden sibling folder and renamed into place, so an interrupted build never looks
     complete. An existing corpus at ``out`` is replaced (``replace=False`` keeps it and discards
-    the new build); any other non-empty folder is refused.
+    the new build); any other non-empty folder is refused. ``channel="world"`` passes every take
+    through a random recording chain (docs/CORPUS.md); ``"none"`` keeps the pristine audio.
     """
     out = Path(out).resolve()
     if performers < 1 or takes < 1:
         raise InputError(f"need at least 1 performer and 1 take, got {performers} and {takes}")
+    if channel not in CHANNELS:
+        raise InputError(f"unknown channel {channel!r}; expected one of {', '.join(CHANNELS)}",
+                         field="channel")
     unknown = [a for a in actions if a not in ACTION_SCRIPTS]
     if unknown:
         raise InputError(f"unknown action(s) {unknown}; expected some of {list(ACTION_SCRIPTS)}", field="actions")
@@ -113,7 +127,7 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
     tmp.mkdir(parents=True)
     started = time.perf_counter()
     try:
-        specs = [TakeSpec(p, a, k, seed, fps, sr, noise_mm, dropouts)
+        specs = [TakeSpec(p, a, k, seed, fps, sr, noise_mm, dropouts, channel)
                  for p in range(performers) for a in actions for k in range(1, takes + 1)]
         # Worker start-up costs about a second; below ~64 takes one process is as fast.
         n_workers = workers if workers is not None else (min(os.cpu_count() or 1, 4) if len(specs) >= 64 else 1)
@@ -139,7 +153,8 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
         meta = {
             "generator": "nsa.corpus", "generator_version": GENERATOR_VERSION,
             "params": {"performers": performers, "takes": takes, "seed": seed, "actions": list(actions),
-                       "fps": fps, "sr": sr, "noise_mm": noise_mm, "dropouts": dropouts},
+                       "fps": fps, "sr": sr, "noise_mm": noise_mm, "dropouts": dropouts,
+                       "channel": channel},
             "performers": [sample_performer(p, seed).to_dict() for p in range(performers)],
             "takes": [i for _, i in results],
             "build_seconds": round(time.perf_counter() - started, 3),
@@ -168,18 +183,20 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
     return out
 
 
-def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0) -> Path:
+def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: str = "world") -> Path:
     """The embedded default corpus, built once into nsa.paths.cache_dir() and reused.
 
     Keyed by GENERATOR_VERSION and the parameters; a folder without a manifest (an interrupted
     build cannot produce one, since builds are renamed into place whole) is rebuilt.
     """
-    path = cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}"
+    suffix = "" if channel == "world" else f"-{channel}"
+    path = cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}{suffix}"
     if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
         return path
     _remove_dead_builds(path)
     log.info("building the default corpus (%d performers x %d takes) into %s", performers, takes, path)
-    return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False)
+    return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False,
+                       channel=channel)
 
 
 def _remove_dead_builds(path: Path) -> None:

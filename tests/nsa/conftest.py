@@ -17,8 +17,10 @@ def small_corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from nsa.corpus import make_corpus
 
     print(f"[seed] small corpus: seed={CORPUS_SEED}, {CORPUS_PERFORMERS} performers x {CORPUS_TAKES} takes")
+    # The pristine voice: these tests check the generator's voice and face, not the channel
+    # (tests/nsa/corpus/test_channel.py does).
     return make_corpus(tmp_path_factory.mktemp("foundation") / "corpus", performers=CORPUS_PERFORMERS,
-                       takes=CORPUS_TAKES, seed=CORPUS_SEED)
+                       takes=CORPUS_TAKES, seed=CORPUS_SEED, channel="none")
 
 
 @pytest.fixture(scope="session")

@@ -21,12 +21,12 @@ from nsa.markers import MARKER_INDEX
 
 
 def test_generation_is_deterministic_and_seeded() -> None:
-    spec = TakeSpec(1, "sneeze", 3, 11, 60, 48000, 0.3, 1.5)
+    spec = TakeSpec(1, "sneeze", 3, 11, 60, 48000, 0.3, 1.5, "world")
     a1, x1, _ = generate_take(spec)
     a2, x2, _ = generate_take(spec)
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_array_equal(x1, x2)
-    a3, _, _ = generate_take(TakeSpec(1, "sneeze", 3, 12, 60, 48000, 0.3, 1.5))
+    a3, _, _ = generate_take(TakeSpec(1, "sneeze", 3, 12, 60, 48000, 0.3, 1.5, "world"))
     assert a3.shape != a1.shape or not np.array_equal(a3, a1)
 
 
@@ -79,7 +79,7 @@ def test_events_are_audible(small_corpus, small_takes) -> None:
     meta = {t["take_id"]: t for t in json.loads((small_corpus / "corpus.json").read_text())["takes"]}
     for tk in small_takes:
         events = meta[tk.take_id]["events"]
-        e = mfcc(tk.audio, tk.sr, tk.fps, preemph=0.0)[:, 0]  # log energy of the plain signal
+        e = mfcc(tk.audio, tk.sr, tk.fps, preemph=0.0, energy="absolute")[:, 0]  # band log energy
         t = np.arange(len(e)) / tk.fps
         voiced = np.zeros(len(e), bool)
         for kind, a, b in events:
@@ -126,7 +126,9 @@ def _first_canonical_correlation(V: np.ndarray, A: np.ndarray) -> float:
 
 def test_audio_and_face_are_two_views_of_one_state(small_prep, small_takes) -> None:
     V = np.concatenate([small_prep.transform(t.markers, t.performer) for t in small_takes])
-    A_list = [mfcc(t.audio, t.sr, t.fps) for t in small_takes]
+    # Raw features: per-take CMVN rescales each take's audio, which a pooled linear CCA reads
+    # as a change of relationship (the generator's coupling is what this test is about).
+    A_list = [mfcc(t.audio, t.sr, t.fps, raw=True) for t in small_takes]
     A = np.concatenate(A_list)
     paired = _first_canonical_correlation(V, A)
     # the same frames with the audio of a different take (rolled by one take): no shared state
@@ -168,7 +170,7 @@ def test_default_corpus_is_built_once(tmp_path, monkeypatch) -> None:
 @given(perf=st.integers(0, 15), action=st.sampled_from(["laugh", "cry", "sneeze", "yawn"]),
        take=st.integers(1, 50), seed=st.integers(0, 10_000))
 def test_any_take_is_well_formed(perf: int, action: str, take: int, seed: int) -> None:
-    audio, x, info = generate_take(TakeSpec(perf, action, take, seed, 60, 48000, 0.3, 1.5))
+    audio, x, info = generate_take(TakeSpec(perf, action, take, seed, 60, 48000, 0.3, 1.5, "none"))
     T = info["frames"]
     assert x.shape == (T, 30, 3) and audio.shape == (T * 800,)
     assert np.isfinite(audio).all() and np.abs(audio).max() <= 0.95 + 1e-6

@@ -17,7 +17,10 @@ FPS = 60
 def tiny_corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from nsa.corpus import make_corpus
 
-    return make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=2, takes=2, seed=0)
+    # Pristine takes: the streams below mix clips into their own noise at known places, and a
+    # channel take's own noise bed would start an event before the placed clip's voice does.
+    return make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=2, takes=2, seed=0,
+                       channel="none")
 
 
 @pytest.fixture(scope="session")
