@@ -517,6 +517,14 @@ def _add(sub: Any, name: str, func: Callable[[argparse.Namespace], int], help: s
     return p
 
 
+def _group(sub: Any, name: str, help: str, title: str, example: str,
+           dest: str | None = None) -> Any:
+    """A command with actions (``nsa corpus make``): its parser, returning its ACTION sub-parsers."""
+    g = sub.add_parser(name, help=help, formatter_class=_Formatter,
+                       description=f"{title}\n\nexample:\n  {example}")
+    return g.add_subparsers(dest=dest or f"{name}_command", metavar="ACTION", required=True)
+
+
 _RETARGET_HELP = ("retarget file from `nsa retarget fit` (needs no MuJoCo, so a Dynamixel run never "
                   "loads the simulator); without it the rig's default fit (fitted once and cached)")
 
@@ -532,9 +540,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     # [corpus parser]
-    corpus = sub.add_parser("corpus", help="synthetic performer corpus: make, show", formatter_class=_Formatter,
-                            description="synthetic performer corpus\n\nexample:\n  nsa corpus make out/corpus")
-    csub = corpus.add_subparsers(dest="corpus_command", metavar="ACTION", required=True)
+    csub = _group(sub, "corpus", "synthetic performer corpus: make, show", "synthetic performer corpus",
+                  "nsa corpus make out/corpus")
     p = _add(csub, "make", cmd_corpus_make, "write the synthetic performer corpus (WAV + C3D + manifest)",
              "nsa corpus make out/corpus --performers 8 --takes 8 --seed 0")
     p.add_argument("out", help="output folder")
@@ -585,9 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print a JSON summary on stdout")
 
     # [sim parser]
-    retarget = sub.add_parser("retarget", help="marker -> servo retarget: fit", formatter_class=_Formatter,
-                              description="marker -> servo retarget\n\nexample:\n  nsa retarget fit -o out/retarget.npz")
-    rsub = retarget.add_subparsers(dest="retarget_command", metavar="ACTION", required=True)
+    rsub = _group(sub, "retarget", "marker -> servo retarget: fit", "marker -> servo retarget",
+                  "nsa retarget fit -o out/retarget.npz")
     p = _add(rsub, "fit", cmd_retarget_fit, "fit the marker -> servo map on sampled rig poses",
              "nsa retarget fit --rig config/rig.toml -o out/retarget.npz")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
@@ -598,9 +604,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--md", help="also write the fit report (held-out joint errors, search) as Markdown")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
-    simp = sub.add_parser("sim", help="MuJoCo simulation: play", formatter_class=_Formatter,
-                          description="MuJoCo simulation\n\nexample:\n  nsa sim play motion.c3d --render out/play.mp4")
-    ssub = simp.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
+    ssub = _group(sub, "sim", "MuJoCo simulation: play", "MuJoCo simulation",
+                  "nsa sim play motion.c3d --render out/play.mp4")
     p = _add(ssub, "play", cmd_sim_play, "play a motion file on the simulated rig",
              "nsa sim play motion.c3d --render out/play.mp4 --json")
     p.add_argument("motion", help="motion file (.c3d, .csv marker file, or servo trajectory .csv)")
@@ -622,10 +627,8 @@ def build_parser() -> argparse.ArgumentParser:
     # [robot parser]
     p = _add(sub, "devices", cmd_devices, "list audio inputs and serial ports", "nsa devices")
     p.add_argument("--json", action="store_true")
-    servo = sub.add_parser("servo", help="the servo bus: scan, ping, calibrate, reboot, simulate",
-                           formatter_class=_Formatter,
-                           description="the servo bus\n\nexample:\n  nsa servo scan --port /dev/ttyUSB0")
-    vsub = servo.add_subparsers(dest="action", metavar="ACTION", required=True)
+    vsub = _group(sub, "servo", "the servo bus: scan, ping, calibrate, reboot, simulate", "the servo bus",
+                  "nsa servo scan --port /dev/ttyUSB0", dest="action")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--rig", help="rig file (default: config/rig.toml)")
     common.add_argument("--baud", type=int, help="baud rate (default: from the rig file)")
@@ -694,10 +697,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "likelihoods choose the action")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
     p.add_argument("--json", action="store_true")
-    detect = sub.add_parser("detect", help="non-speech event classifier: train", formatter_class=_Formatter,
-                            description="non-speech event classifier\n\nexample:\n"
-                                        "  nsa detect train ../shared/data/nonverbal -o out/detector.npz")
-    dsub = detect.add_subparsers(dest="detect_command", metavar="ACTION", required=True)
+    dsub = _group(sub, "detect", "non-speech event classifier: train", "non-speech event classifier",
+                  "nsa detect train ../shared/data/nonverbal -o out/detector.npz")
     p = _add(dsub, "train", cmd_detect_train, "train the action classifier on folder-per-label audio",
              "nsa detect train ../shared/data/nonverbal -o out/detector.npz")
     p.add_argument("dir", help="folder with one sub-folder of clips per label")
