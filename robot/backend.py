@@ -72,6 +72,14 @@ def fault_kinds(hardware_error: int) -> list[str]:
     return kinds
 
 
+@runtime_checkable
+class KeepsAlive(Protocol):
+    """A backend whose servos stop by themselves when the bus goes quiet (the Dynamixel Bus
+    Watchdog): ``keep_alive()`` feeds it while no new targets come (the gate's ``tick``)."""
+
+    def keep_alive(self) -> None: ...
+
+
 @dataclass(frozen=True)
 class TorqueReport:
     """Which servos confirmed a torque-off (a backend that talks to servos fills it in)."""

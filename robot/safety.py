@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from robot.backend import Backend, ServoState, fault_kinds
+from robot.backend import Backend, KeepsAlive, ServoState, fault_kinds
 from robot.config import RigConfig
 from robot.errors import RobotError, SafetyError, UnknownServoError
 
@@ -401,15 +401,18 @@ class SafetyGate:
 
     def tick(self) -> dict[str, float]:
         """Run the watchdog: no new target for ``safety.watchdog_ms`` -> the watchdog's policy
-        (neutral: ease toward neutral one frame per tick under the same caps). While targets
-        pause for two frames or more, the last goal is sent again, so the servos' bus watchdog
-        stays fed while the gate holds. Returns what was sent this tick, ``{}`` if nothing."""
+        (neutral: ease toward neutral one frame per tick under the same caps). While running, a
+        backend with a bus watchdog (``KeepsAlive``) is asked to keep it fed, so a pause in the
+        targets never stops the servos. Returns what was sent this tick, ``{}`` if nothing."""
         if self.mode not in ("running", "watchdog", "fault"):
             return {}
         now = self.clock()
-        if self.mode == "running" and self._t_send is not None and now - self._t_send >= 2 * self.dt and \
-                (self._t_target is None or (now - self._t_target) * 1000.0 <= self.rig.safety.watchdog_ms):
-            return self._step(self._goal, now)
+        if self.mode == "running" and isinstance(self.backend, KeepsAlive):
+            try:
+                self.backend.keep_alive()
+            except RobotError as e:
+                self._fault_from(e, write_failed=True)
+                return {}
         if self.mode == "running" and self._t_target is not None and \
                 (now - self._t_target) * 1000.0 > self.rig.safety.watchdog_ms:
             action = self.rig.safety.fault_policy.get("watchdog", "neutral")

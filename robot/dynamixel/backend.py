@@ -629,6 +629,15 @@ class DynamixelBackend(SafeExit):
         self._poll()
         self._probe(frame_start)
 
+    def keep_alive(self) -> None:
+        """Between frames (the gate's ``tick``): when no goal has gone out for two frames, send
+        the last goals again, which feeds every servo's Bus Watchdog without moving anything."""
+        self._require()
+        if self._t_fed is not None and self.clock() - self._t_fed >= 2.0 / self.rig.frame_rate:
+            self._check_watchdog()
+            self._writer.write({})
+            self._t_fed = self.clock()
+
     def read_state(self, names: Iterable[str] | None = None) -> dict[str, ServoState]:
         """The latest state of each servo that answers; a fault found while writing (a servo gone,
         the bus down) is raised here, once."""
