@@ -50,6 +50,7 @@ FAULTS: list[tuple[str, Callable[[SimChain, FakePortHandler], None]]] = [
     ("bad CRC, every servo", lambda c, p: _corrupt_all(c)),
     *[(f"hardware error {k} (jaw)", (lambda kind: lambda c, p: c.hardware_error(JAW, kind))(k))
       for k in ("input_voltage", "overheating", "encoder", "electrical_shock", "overload")],
+    ("host stalls 300 ms", lambda c, p: c.advance_to(c.now + 0.3)),
     ("port closed", lambda c, p: p.ser.close()),
     ("host killed", lambda c, p: None),
 ]
@@ -84,10 +85,13 @@ def run_fault(rig: RigConfig, name: str, inject: Callable[[SimChain, FakePortHan
     else:
         for i in range(AFTER):
             frame()
-            if safe_at is None and (gate.mode == "fault" or gate.degraded):
+            if safe_at is None and (gate.mode == "fault" or gate.degraded or backend.watchdog_recoveries):
                 safe_at = i + 1
     events = gate.stats.faults[n_faults:]
-    reported = "; ".join(f"{e.kind}/{e.servo or 'bus'} -> {e.action}: {e.message[:110]}" for e in events) or "nothing"
+    reported = "; ".join([f"{e.kind}/{e.servo or 'bus'} -> {e.action}: {e.message[:110]}" for e in events] +
+                         [f"bus watchdog fired on {len(r['servos'])} servos after {r['silent_ms']:.0f} ms of silence: "
+                          f"cleared, goals set where they stopped, re-armed" for r in backend.watchdog_recoveries])
+    reported = reported or "nothing"
     stats = backend.bus.stats.as_dict() if backend.bus is not None else {}
     silent = {i for i in chain.servos if not chain.is_present(i)}
     gaps = [g for i, g in chain.stats.max_goal_gap.items() if i not in silent]
@@ -98,7 +102,7 @@ def run_fault(rig: RigConfig, name: str, inject: Callable[[SimChain, FakePortHan
     stopped = [s.watchdog_fired_at - t_fault for s in servos if s.watchdog_fired_at is not None]
     on = [rig.servo_names[k] for k, s in enumerate(servos) if s.torque]
     return {"fault": name, "reported": reported, "frames_to_safe": safe_at if safe_at is not None else "-",
-            "others_max_goal_gap_frames": round(max(gaps) / period, 2) if gaps else "-",
+            "others_max_goal_gap_frames": round(max(gaps) / period, 2) if gaps and not name.startswith("host") else "-",
             "watchdog_stopped": f"{len(stopped)}/18 within {max(stopped) * 1000:.0f} ms" if stopped else "-",
             "torque_on_at_end": f"{len(on)}/18" + (f" ({', '.join(on)})" if 0 < len(on) < 18 else ""),
             "final_line": line,
@@ -115,7 +119,7 @@ def markdown(rows: list[dict[str, Any]], rig: RigConfig) -> str:
            f"{rig.safety.bus_watchdog_ms:g} ms; `safety.fault_policy` and `safety.continue_without` as shipped. "
            f"Machine: {m['machine']}, {m['cores']} cores, Python {m['python']}, {m['when']}.", "",
            "Frames to safe: frames after the injection until the gate acted (fault latched, or the servo "
-           "dropped from the show). Goal gap: the longest gap between two goal writes to any servo still "
+           "dropped from the show; for the stall, until the stopped servos were recovered). Goal gap: the longest gap between two goal writes to any servo still "
            "on the bus, in frames. Watchdog: servos whose own Bus Watchdog stopped them, and when (after the "
            "injection). Torque: servos still holding torque at the end (the watchdog stops a servo; it does "
            "not switch its torque off).", "",
