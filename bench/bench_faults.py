@@ -134,21 +134,24 @@ def markdown(rows: list[dict[str, Any]], rig: RigConfig) -> str:
     return "\n".join(out)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--md", help="write the table as Markdown here")
     ap.add_argument("--quick", action="store_true", help="(same run: it takes a few seconds)")
     ap.add_argument("--json", help="(unused; out/bench/faults.json is always written)")
     args = ap.parse_args(argv)
-    logging.disable(logging.CRITICAL)
-    rig = load_rig()
-    rows = [run_fault(rig, name, inject) for name, inject in FAULTS]
-    report("faults", [{k: v for k, v in r.items() if k not in ("reported", "counts")} for r in rows],
-           {"faults": rows})
+    logging.disable(logging.CRITICAL)  # the faults are the point: their log lines are in the table
+    try:
+        rig = load_rig()
+        rows = [run_fault(rig, name, inject) for name, inject in FAULTS]
+    finally:
+        logging.disable(logging.NOTSET)
+    out = report("faults", [{k: v for k, v in r.items() if k not in ("reported", "counts")} for r in rows],
+                 {"faults": rows})
     if args.md:
         write_text(args.md, markdown(rows, rig))
-    return 0
+    return out
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()
