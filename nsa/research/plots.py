@@ -34,17 +34,21 @@ def show_take(take: TakeData, prep: Preprocessor, out: str | Path, n_params: int
     fig = plt.figure(figsize=(12, 7.5), layout="constrained")
     grid = fig.add_gridspec(k + 2, 3, width_ratios=[2.2, 1, 1])
     ax = fig.add_subplot(grid[:2, 0])
-    ax.pcolormesh(ts, f / 1000, 10 * np.log10(S + 1e-12), shading="auto", cmap="magma",
-                  vmin=-110, vmax=-20)
+    mesh = ax.pcolormesh(ts, f / 1000, 10 * np.log10(S + 1e-12), shading="auto", cmap="magma",
+                         vmin=-110, vmax=-20)
+    fig.colorbar(mesh, ax=ax, label="power (dB re 1/Hz)", pad=0.01)
     ax.set_ylim(0, 10)
-    ax.set_ylabel("kHz")
-    ax.set_title(f"{take.take_id} ({take.performer}, {take.record.sex or '?'}, {take.action})")
+    ax.set_ylabel("frequency (kHz)")
+    ax.set_title("spectrogram of the audio")
+    fig.suptitle(f"Take {take.take_id}: {take.action} by {take.performer} ({take.record.sex or 'sex unknown'}), "
+                 f"{take.n_frames / take.fps:.2f} s at {take.fps:g} fps — audio, first {k} PCA parameters of "
+                 "the normalised markers, marker paths over the take (dots: the mean face)", fontsize=10)
     ax.set_xlim(0, t_motion[-1])
     for i in range(k):
         a = fig.add_subplot(grid[2 + i, 0], sharex=ax)
         a.plot(t_motion, V[:, i], lw=1.2)
         ratio = prep.pca_.explained_variance_ratio_[i]
-        a.set_ylabel(f"PC{i + 1}\n({100 * ratio:.0f}%)")
+        a.set_ylabel(f"PC{i + 1} (mm)\n{100 * ratio:.0f}% of var.")
         if i == k - 1:
             a.set_xlabel("time (s)")
     for col, (ax_i, name) in enumerate(((0, "front (x, y)"), (2, "side (z, y)")), start=1):
@@ -56,7 +60,9 @@ def show_take(take: TakeData, prep: Preprocessor, out: str | Path, n_params: int
                 a.plot(X[:, j, ax_i], X[:, j, 1], lw=0.6, alpha=0.6, color=color)
             a.scatter(prep.mean_face_[idx, ax_i], prep.mean_face_[idx, 1], s=12, label=group, color=color)
         a.set_aspect("equal")
-        a.set_title(f"markers, {name}, mm")
+        a.set_title(f"markers, {name}", fontsize=9)
+        a.set_xlabel("x, the performer's left (mm)" if ax_i == 0 else "z, out of the face (mm)")
+        a.set_ylabel("y, up (mm)")
         if col == 1:
             a.invert_xaxis()  # the performer's left on the viewer's right, as facing them
             a.legend(fontsize=7, loc="lower left")
