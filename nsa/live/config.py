@@ -30,17 +30,21 @@ LIVE_SCHEMA = Table({
                      "attack_s": _SECONDS, "hangover_s": _SECONDS, "min_event_s": _SECONDS,
                      "max_event_s": Field(float, gt=0.0), "floor_window_s": Field(float, gt=0.0),
                      "floor_percentile": Field(float, min=0.0, max=100.0)}),
-    "select": Table({"first_s": _SECONDS, "revise_s": _SECONDS, "settle_s": _SECONDS,
+    "select": Table({"provisional_s": _SECONDS, "first_s": _SECONDS, "revise_s": _SECONDS, "settle_s": _SECONDS,
                      "bank_weight": Field(float, min=0.0),
                      "min_confidence": Field(float, min=0.0, max=1.0)}),
-    "blend": Table({"in_s": _SECONDS, "out_s": _SECONDS, "switch_s": _SECONDS}),
+    "blend": Table({"in_s": _SECONDS, "out_s": _SECONDS, "switch_s": _SECONDS, "gesture_s": _SECONDS}),
+    "output": Table({"rate_hz": Field(float, min=0.0, max=1000.0), "delay_s": Field(float, min=0.0, max=0.1),
+                     "realtime_priority": Field(bool)}),
     "idle": Table({"enabled": Field(bool), "breath_period_s": Field(float, gt=0.0),
                    "breath": MapOf(Field(float)), "blink_every_s": ListOf(_SECONDS, min_len=2, max_len=2),
                    "blink_s": Field(float, gt=0.0), "blink": MapOf(Field(float)), "seed": Field(int, min=0)}),
 })
 # config/live.toml [section] key -> LiveConfig field, where the names differ.
 _FIELD_OF = {("blend", "in_s"): "blend_in_s", ("blend", "out_s"): "blend_out_s",
-             ("blend", "switch_s"): "blend_switch_s", ("idle", "enabled"): "idle"}
+             ("blend", "switch_s"): "blend_switch_s", ("blend", "gesture_s"): "blend_gesture_s",
+             ("idle", "enabled"): "idle", ("output", "rate_hz"): "output_hz",
+             ("output", "delay_s"): "output_delay_s", ("output", "realtime_priority"): "output_realtime"}
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,7 @@ class LiveConfig:
     lag: int = 8
     method: str = "avhmm+"
     detect: dict[str, float] = field(default_factory=dict)
+    provisional_s: float = 0.0
     first_s: float = 0.15
     revise_s: float = 0.25
     settle_s: float = 1.0
@@ -59,6 +64,7 @@ class LiveConfig:
     blend_in_s: float = 0.12
     blend_out_s: float = 0.35
     blend_switch_s: float = 0.2
+    blend_gesture_s: float = 0.06
     idle: bool = True
     breath_period_s: float = 4.0
     breath: dict[str, float] = field(default_factory=dict)
@@ -66,6 +72,9 @@ class LiveConfig:
     blink_s: float = 0.5
     blink: dict[str, float] = field(default_factory=dict)
     seed: int = 0
+    output_hz: float = 0.0
+    output_delay_s: float = 0.0
+    output_realtime: bool = True
 
     def __post_init__(self) -> None:  # overrides (``load(lag=...)``) are checked like the file
         if self.lag < 0:
@@ -80,7 +89,7 @@ class LiveConfig:
         path = Path(path or LIVE_CONFIG)
         doc = load(path, LIVE_SCHEMA)
         kwargs: dict[str, Any] = {"detect": doc["detect"]}
-        for section in ("audio", "synth", "select", "blend", "idle"):
+        for section in ("audio", "synth", "select", "blend", "idle", "output"):
             for key, value in doc[section].items():
                 kwargs[_FIELD_OF.get((section, key), key)] = value
         if "blink_every_s" in kwargs:

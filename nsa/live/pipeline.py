@@ -7,12 +7,19 @@ The gate is entered as a context manager, so every exit (end of input, ``--durat
 a lost audio device, a backend fault) leaves the head in the rig's safe state.
 
 Per frame: the detector decides onset/offset; at the onset the action and the bank model are
-chosen on the event's first frames (``nsa.live.choose.choose_model``), then revised while the
-event is young; a changed model restarts the synthesiser on the event so far and cross-fades
-to it. Between events the face holds neutral with optional idle motion (breathing, blinks).
-Every change of source (idle -> event, model switch, event -> idle) is a cross-fade from the
-pose last sent, so the motion has no jumps; the gate's velocity/acceleration caps are a second
-guard.
+chosen on the event's first frames (``nsa.live.choose.choose_model``): a provisional choice on
+the first ``provisional_s`` starts the onset gesture (``nsa.live.gesture``) until the fixed-lag
+synthesiser has produced its first frame, the choice at ``first_s`` is the one the synthesis
+was tuned on, and it is revised while the event is young; a changed model restarts the
+synthesiser on the event so far and cross-fades to it. Between events the face holds neutral with optional idle motion (breathing, blinks).
+Every change of source (idle -> gesture -> event, model switch, event -> idle) is a cross-fade
+from the pose last sent, so the motion has no jumps; the gate's velocity/acceleration caps are a
+second guard.
+
+In real time (``paced``) with ``[output] rate_hz`` > 0 the frames go to a ``MotionOutput``: a
+thread of its own sends them to the gate on a deadline clock, interpolated, so a slow frame or
+selection never delays a command; faster than real time the frame loop sends one command per
+frame itself (reproducible frame for frame).
 """
 
 from __future__ import annotations
@@ -38,7 +45,9 @@ from nsa.live.choose import Choice, choose_model
 from nsa.live.config import LiveConfig
 from nsa.live.drive import send_frame
 from nsa.live.events import EventDetector
+from nsa.live.gesture import OnsetGesture
 from nsa.live.motion import Blend, IdleMotion
+from nsa.live.output import MotionOutput, OutputStopped
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
@@ -84,7 +93,9 @@ class LivePipeline:
 
     def __init__(self, bank: ModelBank, retarget: Retargeter, gate: Gate, *,
                  classifier: ActionClassifier | None = None, config: LiveConfig | None = None,
-                 frame_clock: FrameClock | None = None, clock: Callable[[], float] = time.perf_counter):
+                 frame_clock: FrameClock | None = None, clock: Callable[[], float] = time.perf_counter,
+                 observer: Callable[[float, np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None], object]
+                 | None = None):
         self.bank = bank
         self.retarget = retarget
         self.gate = gate
@@ -95,6 +106,7 @@ class LivePipeline:
         self.names = check_servos(retarget, gate)
         self.frame_clock = frame_clock
         self.clock = clock
+        self.observer = observer
         self.neutral = np.asarray(retarget.neutral_q_, dtype=float)
         self.idle = IdleMotion(self.names, self.neutral, self.cfg, self.fps)
         self.blend = Blend(len(self.names))
@@ -106,6 +118,9 @@ class LivePipeline:
         self._event_buf = np.zeros((self.detector.max_event + self.detector.attack + 1, d))
         self._preroll = np.zeros((self.detector.attack + 1, d))
         self._first = max(3, int(round(self.cfg.first_s * self.fps)))
+        # 0: no provisional choice; else the frames it is made on (the onset's preroll at least)
+        self._provisional = 0 if self.cfg.provisional_s <= 0 else \
+            min(self._first, max(1, int(round(self.cfg.provisional_s * self.fps))))
         self._revise = max(1, int(round(self.cfg.revise_s * self.fps)))
         self._settle = int(round(self.cfg.settle_s * self.fps))
         self.events: list[EventRecord] = []
@@ -114,6 +129,9 @@ class LivePipeline:
         self._last_out = self.neutral.copy()
         self._recording: Recording | None = None
         self._executor: ThreadPoolExecutor | None = None
+        self._output: MotionOutput | None = None
+        self._output_stats: dict[str, Any] | None = None
+        self._gestures: dict[str, OnsetGesture] = {}
 
     # -- selection and synthesis --------------------------------------------------------------
     def synth_for(self, model: str) -> FixedLagSynthesizer:
@@ -123,11 +141,18 @@ class LivePipeline:
                                                       lag=self.cfg.lag, options=self._options)
         return self._synths[model]
 
+    def gesture_for(self, model: str) -> OnsetGesture:
+        if model not in self._gestures:
+            self._gestures[model] = OnsetGesture(self.bank.model(model), self.bank.preprocessor, self.retarget)
+        return self._gestures[model]
+
     def warm_up(self) -> None:
-        """Build every model's synthesiser and run one selection before the stream starts, so
-        the first onset pays no set-up cost."""
+        """Build every model's synthesiser (and onset gesture) and run one selection before the
+        stream starts, so the first onset pays no set-up cost."""
         for name in self.bank.names:
             self.synth_for(name)
+            if self._provisional:
+                self.gesture_for(name)
         choose_model(self.bank, np.zeros((self._first, self.mfcc.dim)), self.classifier, self.cfg.bank_weight)
 
     def _reset_event(self) -> None:
@@ -135,6 +160,8 @@ class LivePipeline:
         self._ev_len = 0
         self._synth: FixedLagSynthesizer | None = None
         self._synth_target: np.ndarray | None = None
+        self._gesture: OnsetGesture | None = None
+        self._gesture_pose: np.ndarray | None = None
         self._last_choice_len = 0
         # A selection running on the worker thread, and how many event frames it was given.
         self._pending: tuple[Future[_Selected], int] | None = None
@@ -159,11 +186,11 @@ class LivePipeline:
                 out = m if m is not None else out
         return choice, synth, out, time.perf_counter() - t0
 
-    def _submit_choice(self) -> None:
+    def _submit_choice(self, inline: bool = False) -> None:
         assert self._ev is not None
         self._last_choice_len = self._ev_len
         A = self._event_buf[:self._ev_len].copy()
-        if self._executor is None:
+        if self._executor is None or inline:
             fut: Future[_Selected] = Future()
             fut.set_result(self._select_job(A, self._ev.model))
         else:
@@ -186,6 +213,7 @@ class LivePipeline:
         prev = ev.model
         ev.model = new_model
         self._synth, self._synth_target = synth, None
+        self._gesture = self._gesture_pose = None
         if synth is not None:
             # Frames that arrived while the worker ran (a few) are fed here; the current frame
             # (the last one buffered) is pushed by the caller as usual.
@@ -194,7 +222,15 @@ class LivePipeline:
                 out = m if m is not None else out
             if out is not None:
                 self._synth_target = self.retarget.markers_to_servos(out)
-        n = self.cfg.blend_in_s if prev is None else self.cfg.blend_switch_s
+            elif self._provisional and new_model is not None:
+                # the lag has not produced a frame yet: the onset gesture fills it (the current
+                # frame is pushed by the caller)
+                self._gesture = self.gesture_for(new_model)
+                self._gesture.start(self._event_buf[:self._ev_len - 1])
+        if self._gesture is not None:
+            n = self.cfg.blend_gesture_s if prev is None else self.cfg.blend_switch_s
+        else:
+            n = self.cfg.blend_in_s if prev is None else self.cfg.blend_switch_s
         self.blend.start(self._last_out, int(round(n * self.fps)))
 
     # -- one motion frame ------------------------------------------------------------------------
@@ -216,6 +252,9 @@ class LivePipeline:
         self.times.record("frame", t_sent - t0)
         if arrival == arrival:  # not NaN
             self.times.record("arrival_to_command", t_sent - arrival)
+        if self.observer is not None:  # e.g. --view: (time s, MFCCs, target, sent, current event)
+            self.observer(self.t / self.fps, a, self._last_out, sent,
+                          None if self._ev is None else self._ev.to_dict(self.fps))
         self.t += 1
         if self.gate.fault is not None:
             raise _BackendFault(self.gate.fault.message)
@@ -251,7 +290,15 @@ class LivePipeline:
                 (fut, n_done), self._pending = self._pending, None
                 self._apply_choice(fut, n_done)
             return
-        if self._last_choice_len == 0:
+        if self._last_choice_len == 0 and self._provisional:
+            # the provisional choice, in line: a few frames score in a few ms, and a worker's
+            # hand-off would cost a frame
+            if self._ev_len >= self._provisional:
+                self._submit_choice(inline=True)
+                (fut, n_done), self._pending = self._pending, None  # type: ignore[misc]
+                self._apply_choice(fut, n_done)
+            return
+        if self._last_choice_len < self._first:
             due = self._ev_len >= self._first
         else:
             due = self._ev_len <= self._settle and self._ev_len - self._last_choice_len >= self._revise
@@ -265,7 +312,12 @@ class LivePipeline:
         t = self._lap("synth", t)
         if m is not None:
             self._synth_target = self.retarget.markers_to_servos(m)
+            if self._gesture is not None:  # the synthesised motion takes over from the gesture
+                self._gesture = self._gesture_pose = None
+                self.blend.start(self._last_out, int(round(self.cfg.blend_in_s * self.fps)))
             t = self._lap("retarget", t)
+        elif self._gesture is not None:
+            self._gesture_pose = self._gesture.push(a)
         return t
 
     def _end_event(self) -> None:
@@ -282,13 +334,20 @@ class LivePipeline:
     def _emit(self) -> np.ndarray:
         """Blend towards this frame's target and send it through the gate."""
         if self._synth is not None:
-            # Until the synthesiser's lag has produced a frame, hold the pose last sent.
-            target = self._synth_target if self._synth_target is not None else self._last_out
+            # Until the synthesiser's lag has produced a frame: the onset gesture, or else hold
+            # the pose last sent.
+            target = self._synth_target if self._synth_target is not None else \
+                self._gesture_pose if self._gesture_pose is not None else self._last_out
         else:
             target = self.idle.pose(self.t)
         out = self.blend.apply(target)
         self._last_out[:] = out
-        sent = send_frame(self.gate, out, self.frame_clock)
+        if self._output is not None:
+            self._output.check()
+            self._output.put(self.t, out)
+            sent = out.copy()   # what was asked for; the gate bounds it on the output thread
+        else:
+            sent = send_frame(self.gate, out, self.frame_clock)
         if self._recording is not None:
             self._recording.add_frame(sent)
         return sent
@@ -316,13 +375,28 @@ class LivePipeline:
         # every run.
         if paced:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select")
+            if self.cfg.output_hz > 0:
+                self._output = MotionOutput(self.gate, self.cfg.output_hz, 1.0 / self.fps,
+                                            delay_s=self.cfg.output_delay_s,
+                                            realtime_priority=self.cfg.output_realtime)
         t_start = time.perf_counter()
-        source.start()  # a missing microphone fails here, before any servo is powered
         try:
             # Per-frame linear algebra is on 13-D vectors: BLAS threads only add hand-off latency
             # (measured 2.7x slower per clip with OpenBLAS's default threads on 2 shared cores).
+            # The servos are connected and checked (the gate entered) before the audio starts,
+            # so the first frames do not wait for the bus and pile up (the CLI has already
+            # checked the microphone is there, before loading any model).
             with threadpool_limits(limits=1, user_api="blas"), self.gate:
-                reason = self._stream(source, timer, max_frames)
+                if self._output is not None:
+                    self._output.start()
+                try:
+                    source.start()
+                    reason = self._stream(source, timer, max_frames)
+                finally:
+                    if self._output is not None:
+                        self._output.stop()
+                        self._output_stats = self._output.stats()
+                        self._output = None
         finally:
             source.stop()
             if self._executor is not None:
@@ -344,6 +418,9 @@ class LivePipeline:
         except _BackendFault as e:
             log.error("backend fault (%s): stopping safely", e)
             return f"backend fault: {e}"
+        except OutputStopped as e:
+            log.error("%s: stopping safely", e)
+            return f"backend fault: {e}"
         finally:
             if self._ev is not None and len(self.events) < MAX_EVENTS_KEPT:
                 self.events.append(self._ev)
@@ -364,10 +441,13 @@ class LivePipeline:
             if self._read_pass(source, buf, max_frames):
                 last_audio = time.monotonic()
             elif timer is not None:
-                # No audio this pass: the gate's watchdog still runs, so a stream that stalls
-                # without erroring eases the head to neutral, not a held pose; a stall past
-                # SOURCE_STALL_S is a lost device (safe stop).
-                self.gate.tick()
+                # No audio this pass: the gate's watchdog still runs (on the output thread when
+                # there is one), so a stream that stalls without erroring eases the head to
+                # neutral, not a held pose; a stall past SOURCE_STALL_S is a lost device.
+                if self._output is None:
+                    self.gate.tick()
+                else:
+                    self._output.check()
                 if time.monotonic() - last_audio > SOURCE_STALL_S:
                     raise SourceLostError(f"no audio for {SOURCE_STALL_S:g} s (the input stream stalled)")
             if source.finished:
@@ -413,6 +493,8 @@ class LivePipeline:
                                "lag_ms": self.cfg.lag * 1e3 / self.fps, "fps": self.fps}
         if timer is not None:
             out["timer"] = timer.stats()
+        if self._output_stats is not None:
+            out["output"] = self._output_stats
         if source is not None:
             out["ring"] = source.ring.stats()
         out["gate"] = self.gate.stats.as_dict()

@@ -41,7 +41,11 @@ def _check_limits(mock, rig) -> np.ndarray:
     hi = np.array([s.max for s in rig.servos])
     vmax = np.array([s.max_speed for s in rig.servos])
     assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9), "a command left the joint limits"
-    speed = np.abs(np.diff(q, axis=0)) * FPS
+    # per the real time between writes (the output thread may send faster than the frame rate)
+    dt = np.diff([w.time for w in mock.writes])
+    moved = np.abs(np.diff(q, axis=0)).max(axis=1) > 0
+    assert np.all(dt[moved] > 0), "two different commands at one instant"
+    speed = np.abs(np.diff(q, axis=0))[moved] / dt[moved, None]
     assert np.all(speed <= vmax * (1 + 1e-6)), f"speed cap exceeded: {np.max(speed / vmax):.3f} x cap"
     return q
 
@@ -190,14 +194,14 @@ def test_paced_run_selects_on_the_worker_without_stalling(tiny_bank, tiny_retarg
     x = corpus_clips["laugh"][: int(2.0 * SR)]
     sig = np.concatenate([rng.normal(0, 1e-3, SR // 2), x * (0.5 / np.abs(x).max()),
                           rng.normal(0, 1e-3, int(1.5 * SR))]).astype(np.float32)
-    mock = MockBackend(rig)
-    gate = SafetyGate(mock, rig)
+    mock, gate = _real_time_gate(rig)
     pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load())
     pipe.warm_up()
     res = pipe.run(ArraySource(sig, SR, realtime=True), paced=True)
     assert res.stop_reason == "end of input"
     assert res.events and res.events[0]["model"] is not None
-    choice = res.events[0]["choices"][0]
+    provisional, choice = res.events[0]["choices"][:2]
+    assert provisional["applied_at_s"] == provisional["at_s"]  # in line, on the frame it was due
     assert choice["applied_at_s"] > choice["at_s"]            # applied after the worker finished
     assert res.stats["ring"]["overflows"] == 0
     assert res.frames == len(sig) * FPS // SR and res.stats["timer"]["cycles"] >= res.frames
@@ -228,4 +232,95 @@ def test_a_stalled_stream_eases_to_neutral_then_stops_safely(tiny_bank, tiny_ret
     res = pipe.run(_StalledSource(sig, SR, realtime=True, lose_after_s=0.5), paced=True)
     assert res.stop_reason.startswith("source lost") and "stalled" in res.stop_reason
     assert gate.stats.watchdog_trips >= 1, "the watchdog never ran while no audio arrived"
+    assert not any(mock.torque.values())
+
+
+class _SharedInstant:
+    """The gate's clock, also read by the mock when it records a write: each write is stamped
+    with the instant the gate computed its rate caps at, so speeds per write time are exact."""
+
+    def __init__(self) -> None:
+        import time
+
+        self._now = time.monotonic
+        self.last = self._now()
+
+    def gate_clock(self) -> float:
+        self.last = self._now()
+        return self.last
+
+    def mock_clock(self) -> float:
+        return self.last
+
+
+def _real_time_gate(rig):
+    from robot.safety import SafetyGate
+    from robot.simulated import MockBackend
+
+    t = _SharedInstant()
+    mock = MockBackend(rig, clock=t.mock_clock)
+    return mock, SafetyGate(mock, rig, clock=t.gate_clock)
+
+
+def _first_motion(q: np.ndarray, onset: int, face: np.ndarray, rad: float = 0.02) -> int:
+    """Frames from ``onset`` to the first command that moves a face servo ``rad`` from its pose then."""
+    dev = np.abs(q[onset:, face] - q[onset, face]).max(axis=1)
+    return int(np.flatnonzero(dev >= rad)[0])
+
+
+def test_onset_gesture_moves_the_face_sooner_and_hands_over_to_the_synthesis(
+        tiny_bank, tiny_retarget, rig, stream) -> None:
+    """With a provisional choice the face moves within a few frames of the detector's decision
+    (the gesture), instead of after first_s + the lag; once the lag has produced motion, the
+    synthesised frames drive the face as without the gesture."""
+    sig, _ = stream
+    face = np.array([any(p in n for p in ("jaw", "lip", "corner", "brow")) for n in rig.servo_names])
+    runs = {}
+    for prov in (0.0, 0.03):
+        pipe, mock, _ = _session(tiny_bank, tiny_retarget, rig, provisional_s=prov, idle=False)
+        pipe.warm_up()
+        res = pipe.run(ArraySource(sig, SR))
+        runs[prov] = (res, _check_limits(mock, rig))
+    (res0, q0), (res1, q1) = runs[0.0], runs[0.03]
+    assert [e["onset_s"] for e in res0.events] == [e["onset_s"] for e in res1.events]
+    attack = pipe.detector.attack
+    for e0, e1 in zip(res0.events, res1.events):
+        onset = int(round(e0["onset_s"] * FPS))
+        late, soon = _first_motion(q0, onset, face), _first_motion(q1, onset, face)
+        assert soon <= attack + 3 < late, (soon, late)
+        assert e1["choices"][0]["at_s"] == pytest.approx(e1["onset_s"] + 2 / FPS)
+        # the model chosen at first_s is the same either way: the gesture changes no decision
+        assert [c["model"] for c in e0["choices"]] == [c["model"] for c in e1["choices"][1:]]
+
+
+class _CheckedStart(ArraySource):
+    """Records whether the servos were connected (torque on) when the audio started."""
+
+    def __init__(self, *a, gate=None, **k):
+        super().__init__(*a, **k)
+        self.gate = gate
+        self.gate_mode_at_start = None
+
+    def start(self) -> None:
+        self.gate_mode_at_start = self.gate.mode
+        super().start()
+
+
+def test_paced_run_drives_the_gate_from_the_output_thread(tiny_bank, tiny_retarget, rig, corpus_clips) -> None:
+    """Real time: the servos are connected before the audio starts; the output thread sends every
+    command through the gate, faster than the frame rate, within the caps per real dt."""
+    x = corpus_clips["laugh"][: int(1.5 * SR)]
+    sig = np.concatenate([np.zeros(SR // 2), x * (0.5 / np.abs(x).max()), np.zeros(SR // 2)]).astype(np.float32)
+    sig += np.random.default_rng(5).normal(0, 1e-3, len(sig)).astype(np.float32)
+    mock, gate = _real_time_gate(rig)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load(output_hz=120.0))
+    pipe.warm_up()
+    src = _CheckedStart(sig, SR, realtime=True, gate=gate)
+    res = pipe.run(src, paced=True)
+    assert res.stop_reason == "end of input"
+    assert src.gate_mode_at_start == "running"
+    out = res.stats["output"]
+    assert out["sends"] == len(mock.writes) > 1.5 * res.frames
+    assert out["sends"] == out["send_interval"]["count"] + 1
+    _check_limits(mock, rig)
     assert not any(mock.torque.values())
