@@ -49,6 +49,9 @@ def forward_logprob(log_startprob: np.ndarray, log_transmat: np.ndarray,
 
     Scaled in the probability domain: each frame's likelihoods are divided by their maximum and
     alpha is renormalised, the logs of both scales accumulating; one matrix product per frame.
+    A frame where that underflows (the states alpha can reach are all > ~700 nats less likely
+    than the frame's best state, e.g. audio far from a model) is done in the log domain, so the
+    result is -inf only when no path is possible.
     """
     T = log_frameprob.shape[0]
     if T == 0:
@@ -56,17 +59,34 @@ def forward_logprob(log_startprob: np.ndarray, log_transmat: np.ndarray,
     trans = np.exp(log_transmat)
     shift = log_frameprob.max(axis=1)
     frame = np.exp(log_frameprob - shift[:, None])
-    alpha = np.exp(log_startprob) * frame[0]
     total = float(shift.sum())
-    for t in range(T):
-        if t:
-            alpha = (alpha @ trans) * frame[t]
-        c = alpha.sum()
-        if c <= 0.0:  # every path is impossible
-            return float("-inf")
-        total += float(np.log(c))
-        alpha = alpha / c
+    alpha = np.exp(log_startprob) * frame[0]
+    with np.errstate(divide="ignore"):
+        for t in range(T):
+            if t:
+                prev, alpha = alpha, (alpha @ trans) * frame[t]
+            c = alpha.sum()
+            if c <= 0.0:
+                rel = log_frameprob[t] - shift[t]
+                la = (log_startprob if t == 0 else
+                      _logsumexp0(np.log(prev)[:, None] + log_transmat)) + rel
+                m = la.max()
+                if not np.isfinite(m):  # every path is impossible
+                    return float("-inf")
+                alpha = np.exp(la - m)
+                c = alpha.sum()
+                total += float(m)
+            total += float(np.log(c))
+            alpha = alpha / c
     return total
+
+
+def _logsumexp0(x: np.ndarray) -> np.ndarray:
+    """``log(sum(exp(x), axis=0))`` with -inf columns left at -inf."""
+    m = x.max(axis=0)
+    safe = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.log(np.exp(x - safe).sum(axis=0)) + safe
 
 
 def sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -107,3 +107,24 @@ def test_candidate_step_in_blocks_equals_the_dense_step(rng):
     dense = acc[None, :] + 0.5 * ((cur[:, None, :] - prev[None, :, :]) ** 2).sum(-1)
     np.testing.assert_array_equal(back, dense.argmin(1))
     np.testing.assert_allclose(got, dense.min(1) + unary, rtol=1e-10)
+
+
+def test_forward_stays_finite_when_the_scaled_recursion_underflows():
+    """Audio far from a model: the state alpha sits in is 2000 nats below the frame's best state,
+    which only a forbidden transition reaches. The scaled product underflows to 0; the log-domain
+    step gives the exact answer (brute force over all paths)."""
+    from itertools import product
+
+    ls = np.array([0.0, -np.inf, -np.inf])
+    with np.errstate(divide="ignore"):
+        lt = np.log(np.array([[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.0, 0.0, 1.0]]))
+    lf = np.array([[0.0, -5.0, -5.0], [-2000.0, -2001.0, 0.0], [-3.0, -2.0, -1.0]])
+    with np.errstate(divide="ignore"):
+        logps = [ls[p[0]] + sum(lt[a, b] for a, b in zip(p, p[1:])) + sum(lf[t, s] for t, s in enumerate(p))
+                 for p in product(range(3), repeat=3)]
+    want = logsumexp(logps)
+    assert np.isfinite(want)
+    np.testing.assert_allclose(viterbi.forward_logprob(ls, lt, lf), want, rtol=1e-12)
+    never = lf.copy()
+    never[1] = [-np.inf, -np.inf, 0.0]  # only state 2 can emit frame 1, and nothing reaches it
+    assert viterbi.forward_logprob(ls, lt, never) == -np.inf
