@@ -322,6 +322,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if args.fast and (args.backend == "dynamixel" or args.play_audio):
         raise NsaError("--fast cannot drive real servos or play audio; drop --fast")
+    if args.render and args.backend == "dynamixel":
+        raise NsaError("--render plays the clip on the simulated rig: use --backend sim or mock")
+    if (args.render or args.view) and args.backend != "dynamixel":
+        import sim.gl  # noqa: F401 - renders: the GL backend is chosen before mujoco loads
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
     player = _audio_player() if args.play_audio else None
@@ -329,16 +333,96 @@ def cmd_replay(args: argparse.Namespace) -> int:
     classifier = ActionClassifier.load(args.detector) if args.detector else None
     retarget = _live_retarget(bank, rig, args.retarget)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
+    view = _session_view(args, rig, retarget.servo_names)
     try:
-        summary = replay(args.audio, bank, retarget, gate, args.out, classifier=classifier,
+        shown = gate
+        if view is not None:
+            from nsa.app.view import ViewedGate, measure_from
+
+            shown = ViewedGate(gate, view, float(bank.fps), measure_from(gate.backend, retarget.servo_names))
+        summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
+        if view is not None:  # the clip's level and the choice, on the same timeline
+            import numpy as np
+
+            energy = bank.audio_features(load_audio(args.audio, sr=bank.sr).samples)[:, 0]
+            view.audio_levels(np.arange(len(energy)) / bank.fps, energy)
+            view.rec.set_time("session_time", duration=0.0)
+            view.event_state({"onset_s": 0.0, "action": summary["action"], "confidence": summary["confidence"],
+                              "model": summary["model"]})
     finally:
         _say_torque(gate, rig)
+        if view is not None:
+            view.close()
+        out_dir.commit_new()
+    if view is not None and view.path is not None:
+        summary["files"]["view"] = str(view.path)
+    if args.render:
+        summary["render"] = _render_replay(args, rig, bank, summary)
     _report(args, summary,
             f"{summary['audio']}: {summary['action']} -> {summary['model']}, {summary['frames_played']} "
             f"frames on {args.backend} ({summary['stop_reason']}); wrote {summary['files']['servos']} "
             f"and {summary['files']['markers']}")
     return 0 if summary["stop_reason"] == "end of clip" else 1
+
+
+def _session_view(args: argparse.Namespace, rig: Any, names: Sequence[str]) -> Any:
+    """``--view``: the rerun view of the session (None without it); the rig is rendered in it
+    unless the head is a real one (a Dynamixel run never loads MuJoCo)."""
+    if not getattr(args, "view", None):
+        return None
+    from nsa.app.view import SessionView
+
+    renderer = None
+    if args.backend != "dynamixel":
+        def renderer() -> Any:
+            from sim.render import PoseRenderer
+            from sim.rig import FaceRig
+
+            return PoseRenderer(FaceRig.from_xml_path(None, rig.path))
+    return SessionView(args.view, names, renderer=renderer)
+
+
+def _render_replay(args: argparse.Namespace, rig: Any, bank: Any, summary: dict[str, Any]) -> dict[str, Any]:
+    """``nsa replay --render FILE``: what the gate sent, played on the simulated rig, as an mp4 with
+    the clip's sound, the chosen action/model overlaid, and target vs achieved markers beside it."""
+    from pathlib import Path
+
+    from nsa.io.audio import load_audio
+    from nsa.io.servocsv import read_servo_csv
+    from sim.playback import play
+    from sim.render import EventLabel, plot_servos, render_video
+    from sim.rig import FaceRig
+
+    q, fps = read_servo_csv(summary["files"]["servos_sent"], rig.servo_names, [s.neutral for s in rig.servos])
+    report = play(q, fps, rig=rig)
+    audio = load_audio(args.audio, sr=bank.sr)
+    label = [EventLabel(0.0, report.sim_time_s, summary["action"], summary["confidence"], summary["model"])]
+    out = Path(args.render)
+    rendered = render_video(FaceRig.from_xml_path(None, rig.path), report, out, audio=(audio.samples, audio.sr),
+                            events=label, title=Path(args.audio).name,
+                            sheet_path=out.with_name(out.stem + "_sheet.png"))
+    rendered["servo_plot"] = str(plot_servos(report, out.with_name(out.stem + "_servos.png"), events=label))
+    return rendered
+
+
+def _bus_output_rate(cfg: Any, rig: Any) -> Any:
+    """``cfg`` with ``[output] rate_hz`` lowered to what the Dynamixel bus budget carries (every
+    state read falling due in one cycle), never below the rig's frame rate."""
+    import dataclasses
+    import math
+
+    from robot.dynamixel.budget import bus_budget
+
+    if cfg.output_hz <= rig.frame_rate:
+        return cfg
+    budget = bus_budget(rig, frame_rate=cfg.output_hz)
+    if budget.worst_cycle_ms <= budget.period_ms:
+        return cfg
+    hz = max(float(rig.frame_rate), float(math.floor(budget.max_frame_rate)))
+    log.info("output rate %g Hz lowered to %g Hz: the bus needs %.2f ms per cycle at %d baud",
+             cfg.output_hz, hz, budget.worst_cycle_ms, budget.baudrate)
+    return dataclasses.replace(cfg, output_hz=hz)
 
 
 def cmd_live(args: argparse.Namespace) -> int:
@@ -348,6 +432,8 @@ def cmd_live(args: argparse.Namespace) -> int:
     from nsa.live.sources import MicSource, file_source
     from robot.config import load_rig
 
+    if args.view and args.backend != "dynamixel":
+        import sim.gl  # noqa: F401 - the view renders the rig: GL is chosen before mujoco loads
     rig = load_rig(args.rig)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
     if args.input_file is None:  # say "install PortAudio / plug in a mic" before loading models
@@ -367,9 +453,19 @@ def cmd_live(args: argparse.Namespace) -> int:
     classifier = ActionClassifier.load(args.detector) if args.detector else None
     retarget = _live_retarget(bank, rig, args.retarget)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=paced)
+    view = _session_view(args, rig, retarget.servo_names)
+    observer = None
+    if view is not None:
+        from nsa.app.view import measure_from
+
+        measure = measure_from(gate.backend, retarget.servo_names)
+
+        def observer(t: float, a: Any, target: Any, sent: Any, event: Any) -> None:
+            view.frame(t, target, sent, measure(), energy=float(a[0]), event=event)
     pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
-                        frame_clock=clock)
+                        frame_clock=clock, observer=observer)
     pipe.warm_up()
+
     log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend, cfg.lag)
     try:
@@ -377,6 +473,8 @@ def cmd_live(args: argparse.Namespace) -> int:
                           stats_path=args.stats, progress=log.info)
     finally:
         _say_torque(gate, rig)
+        if view is not None:
+            view.close()
     lat = result.stats["latency"]["arrival_to_command"]
     _report(args, result.to_json(),
             f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
@@ -427,7 +525,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from robot.config import load_rig
     from sim.errors import RenderError
     from sim.playback import play
-    from sim.render import plot_servos, render_video
+    from sim.render import EventLabel, plot_servos, render_video
     from sim.rig import FaceRig
 
     t_start = time.perf_counter()
@@ -451,20 +549,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     gate, clock = build_gate("mock", rig)
     face = FaceRig.from_xml_path(None, rig.path)
 
-    def render(report: Any, path: Path) -> dict[str, Any] | None:
+    def render(report: Any, path: Path, *, audio: tuple[Any, int],
+               events: list[dict[str, Any]]) -> dict[str, Any] | None:
         if args.no_video:
             return None
-        import dataclasses
-
-        # Offscreen rendering is the slow part on a machine without a GPU: the demo's video is
-        # 20 fps, one view, 320x256, which keeps a fresh run within about two minutes.
-        k = 3
-        per_frame = ("target_q", "sent_q", "achieved_q", "target_sites", "achieved_sites", "qpos", "input_sites")
-        small = dataclasses.replace(report, fps=report.fps / k, **{
-            f: getattr(report, f)[::k] for f in per_frame if getattr(report, f) is not None})
+        labels = [EventLabel.from_event(e, report.sim_time_s) for e in events]
+        # the contact sheet: three moments of each event (rising, peak, late)
+        times = [e.start_s + f * (e.end_s - e.start_s) for e in labels for f in (0.2, 0.45, 0.7)]
         try:
-            return render_video(face, small, path, width=320, height=256, side_by_side=False,
-                                sheet_path=path.with_name("contact_sheet.png"))
+            return render_video(face, report, path, side_by_side=False, audio=audio, events=labels,
+                                title="nsa demo: an unknown voice (P09)", sheet_path=path.with_name("contact_sheet.png"),
+                                sheet_times=times or None)
         except RenderError as e:
             log.warning("no video: %s", e)
             return None
@@ -677,6 +772,10 @@ def build_parser() -> argparse.ArgumentParser:
                                       "likelihoods choose the action")
     p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
+    p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
+                                                        "(plus _sheet.png and _servos.png beside it; sim/mock)")
+    p.add_argument("--view", nargs="?", const="viewer", metavar="FILE.rrd",
+                   help="watch in rerun (pip install 'nsa[view]'); with FILE.rrd, record to that file")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "live", cmd_live, "drive the head from a microphone (or a file in real time)",
              "nsa live --device 0 --backend sim --duration 30 --stats out/live.json")
@@ -696,6 +795,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
                                       "likelihoods choose the action")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
+    p.add_argument("--view", nargs="?", const="viewer", metavar="FILE.rrd",
+                   help="watch in rerun (pip install 'nsa[view]'); with FILE.rrd, record to that file")
     p.add_argument("--json", action="store_true")
     dsub = _group(sub, "detect", "non-speech event classifier: train", "non-speech event classifier",
                   "nsa detect train ../shared/data/nonverbal -o out/detector.npz")

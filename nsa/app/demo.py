@@ -5,8 +5,9 @@
 3. the clips, with silence between them, streamed through the live pipeline: detection,
    classification by the bank's likelihoods, selection, fixed-lag synthesis, retarget,
    safety gate;
-4. the servo trajectory the gate sent, played on the MuJoCo rig, rendered to an mp4 (where
-   offscreen GL works), plotted, and summarised in summary.json + summary.md.
+4. the servo trajectory the gate sent, played on the MuJoCo rig, rendered to an mp4 with the
+   input audio and the detected events (where offscreen GL works), plotted, and summarised in
+   summary.json + summary.md.
 
 A core module: the simulator pieces (``play``, ``render``, ``plot_servos``), the retarget and the
 gate are passed in by nsa/cli.py.
@@ -71,8 +72,8 @@ def demo_stream(clips: list[tuple[str, np.ndarray]], sr: int, seed: int = 0) -> 
 
 def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: FrameClock | None, *,
              play: Callable[[np.ndarray, float], Any],
-             render: Callable[[Any, Path], dict[str, Any] | None] | None = None,
-             plot_servos: Callable[[Any, Path], Any] | None = None,
+             render: Callable[..., dict[str, Any] | None] | None = None,
+             plot_servos: Callable[..., Any] | None = None,
              progress: Callable[[str], None] = log.info, timings: dict[str, float] | None = None) -> dict[str, Any]:
     """Run the demo into ``out``; returns the summary (also written as summary.json/.md)."""
     from nsa.io.audio import save_audio
@@ -104,13 +105,14 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
     t0 = time.perf_counter()
     if render is not None:
         progress("rendering the video")
-        rendered = render(report, out / "demo.mp4")
+        # the input audio (muxed in sync) and the events (overlaid) go with the pictures
+        rendered = render(report, out / "demo.mp4", audio=(sig, bank.sr), events=result.events)
         if rendered is not None:
             files["video"] = rendered.get("path")
             files["contact_sheet"] = rendered.get("sheet")
     times["render_s"] = time.perf_counter() - t0
     if plot_servos is not None:
-        files["servo_plot"] = str(plot_servos(report, out / "servos.png"))
+        files["servo_plot"] = str(plot_servos(report, out / "servos.png", events=result.events))
     files["events_plot"] = str(plot_events(sig, bank, placed, result.events, out / "events.png"))
 
     score = match_events(placed, [e["onset_s"] for e in result.events], [e["offset_s"] for e in result.events])
