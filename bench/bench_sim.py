@@ -1,5 +1,8 @@
 """Benchmark of the sim area: retarget fit time, per-frame retarget cost (target <= 0.5 ms),
-simulation real-time factor (bare backend and through the safety gate), render frames per second.
+simulation real-time factor (bare backend and through the safety gate), and the render cost per
+frame of the video users see (640x512: the rig alone, with the markers panel, and the whole
+mp4 path with overlay, encoding and sound) under each software GL backend (EGL and OSMesa; each
+in its own process, since MuJoCo fixes its GL backend when it loads).
 
     python bench/bench_sim.py [--quick] [--json FILE]
 
@@ -37,6 +40,62 @@ def _per_frame_ms(fn: Any, frames: np.ndarray, repeats: int) -> float:
         for x in frames:
             fn(x)
     return (time.perf_counter() - t0) * 1e3 / (repeats * len(frames))
+
+
+_RENDER_CODE = """
+import json, sys, time
+import numpy as np
+import sim.gl
+from sim.playback import play
+from sim.render import VIDEO_SIZE, FaceRenderer, render_video
+from sim.rig import FaceRig
+n = int(sys.argv[1]); out = sys.argv[2]
+rig = FaceRig.from_xml_path()
+rng = np.random.default_rng(0)
+keys = rig.sample_poses(4, rng, move_neck=True)
+traj = np.stack([np.interp(np.linspace(0, 3, 2 * n), np.arange(4), keys[:, j]) for j in range(keys.shape[1])], 1)
+rep = play(traj, 60.0)
+res = {}
+with FaceRenderer(rig, *VIDEO_SIZE) as fr:
+    fr.render(rep.qpos[0])
+    t0 = time.perf_counter()
+    for k in range(n):
+        fr.render(rep.qpos[k])
+    res["rig"] = (time.perf_counter() - t0) * 1e3 / n
+    t0 = time.perf_counter()
+    for k in range(n):
+        fr.render(rep.qpos[k]); fr.render(rep.qpos[k], markers_only=True, markers=[(rep.target_sites[k], np.ones(4, np.float32))])
+    res["side"] = (time.perf_counter() - t0) * 1e3 / n
+audio = np.zeros(int(rep.sim_time_s * 48000), np.float32)
+v = render_video(rig, rep, out, side_by_side=False, audio=(audio, 48000))
+res["video"] = 1e3 / v["render_fps"]
+print("RESULT", json.dumps(res))
+"""
+
+
+def _render_rows(backend: str, quick: bool) -> list[dict[str, Any]]:
+    """Render cost per frame at 640x512 under ``MUJOCO_GL=backend``, measured in a fresh process."""
+    import os
+    import subprocess
+    import tempfile
+
+    n = 15 if quick else 60
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
+        proc = subprocess.run([sys.executable, "-c", _RENDER_CODE, str(n), str(Path(tmp) / "v.mp4")], env=env,
+                              capture_output=True, text=True, timeout=1200)
+    line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    if line is None:
+        why = (proc.stderr.strip().splitlines() or ["no output"])[-1][:200]
+        return [{"what": f"render ({backend})", "variant": f"skipped: {why}", "value": float("nan"), "unit": ""}]
+    import json
+
+    res = json.loads(line[len("RESULT "):])
+    return [{"what": f"render ({backend})", "variant": "640x512 rig only", "value": res["rig"], "unit": "ms/frame"},
+            {"what": f"render ({backend})", "variant": "640x512 rig + markers panel (sim play --render)",
+             "value": res["side"], "unit": "ms/frame"},
+            {"what": f"render ({backend})", "variant": "640x512 mp4 at 30 fps: render + overlay + H.264/AAC (demo)",
+             "value": res["video"], "unit": "ms/frame"}]
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -89,26 +148,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
              {"what": "simulation real-time factor", "variant": "play() through SafetyGate", "value":
               rep.real_time_factor, "unit": "x"}]
 
-    try:
-        from sim.render import FaceRenderer
-
-        n_render = 20 if quick else 120
-        with FaceRenderer(rig, 480, 384) as fr:
-            fr.render(rep.qpos[0])
-            t0 = time.perf_counter()
-            for t in range(n_render):
-                fr.render(rep.qpos[t % rep.n_frames])
-            fps_rig = n_render / (time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            for t in range(n_render):
-                k = t % rep.n_frames
-                fr.render(rep.qpos[k])
-                fr.render(rep.qpos[k], markers_only=True, markers=[(rep.target_sites[k], np.ones(4, np.float32))])
-            fps_side = n_render / (time.perf_counter() - t0)
-        rows += [{"what": "render", "variant": "480x384 rig only", "value": fps_rig, "unit": "frames/s"},
-                 {"what": "render", "variant": "480x384 rig + markers panel", "value": fps_side, "unit": "frames/s"}]
-    except sim.errors.RenderError as e:
-        rows.append({"what": "render", "variant": f"skipped: {e}", "value": float("nan"), "unit": ""})
+    for backend in ("egl", "osmesa"):
+        rows += _render_rows(backend, quick)
 
     extra = {"quick": quick, "seed": SEED, "note": "wall-clock; machine shared with other work unless stated"}
     obj = report("bench_sim", rows, extra)
