@@ -158,6 +158,12 @@ class OutputFolder:
         _prune_empty_dirs(self.path, {Path(s).parent for s in self.owned - names})
         write_record(self.path, names)
 
+    def commit_new(self) -> None:
+        """For a work folder whose writer names its own files: record as nsa's every file now in
+        it that was not a foreign file when it was checked."""
+        if self.path.is_dir():
+            write_record(self.path, (set(_files(self.path)) - self.foreign) - {RECORD})
+
     def publish(self, built: str | Path) -> None:
         """Move the tree built in ``built`` (a hidden sibling folder) into ``path`` and record it.
 

@@ -20,7 +20,7 @@ def test_corpus_make_and_show(tmp_path, capsys) -> None:
 
 
 def test_bad_take_is_one_line_error(tmp_path, capsys) -> None:
-    assert main(["corpus", "show", str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")]) == 2
+    assert main(["corpus", "show", str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("nsa: error:") and "not a take" in err and "\n" not in err
     assert not (tmp_path / "x.png").exists()

@@ -103,7 +103,7 @@ def test_bad_calibration_file_is_one_clear_line(pty_chain, tmp_path) -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "servos.jaw.neutral_tick: expected an integer, got 'x'" in r.stderr
     r = nsa("servo", "scan", "--rig", str(tmp_path / "nope.toml"))
-    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "rig file not found" in r.stderr
+    assert r.returncode == 1 and r.stderr.strip().count("\n") == 0 and "rig file not found" in r.stderr
 
 
 def test_devices_lists_ports_and_explains_missing_audio() -> None:

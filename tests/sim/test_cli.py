@@ -34,14 +34,14 @@ def test_sim_play_servo_csv_json(tmp_path: Path, capsys) -> None:
 def test_bad_input_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
     p = tmp_path / "servo.csv"
     p.write_text("time_s,jaw,mouth\n0,0,0\n0.1,0,0\n")
-    assert main(["sim", "play", str(p)]) == 2
+    assert main(["sim", "play", str(p)]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("nsa: error:") and "mouth" in err and "\n" not in err
-    assert main(["sim", "play", str(tmp_path / "missing.c3d")]) == 2
+    assert main(["sim", "play", str(tmp_path / "missing.c3d")]) == 1
     assert "missing.c3d" in capsys.readouterr().err
     m = tmp_path / "markers.csv"  # a marker file that does not hold the canonical markers
     m.write_text("time_s,A_X,A_Y,A_Z\n0,0,0,0\n0.0166667,0,0,0\n0.0333333,0,0,0\n")
-    assert main(["sim", "play", str(m)]) == 2
+    assert main(["sim", "play", str(m)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "markers.csv" in err
 
@@ -68,5 +68,5 @@ def test_sim_play_markers_with_a_rest_recording_and_render(tmp_path: Path, capsy
         assert (tmp_path / f).stat().st_size > 1000
     p = tmp_path / "servo.csv"
     p.write_text("time_s,jaw\n0,0\n0.1,0\n")
-    assert main(args[:3] + ["--neutral", str(p)]) == 2
+    assert main(args[:3] + ["--neutral", str(p)]) == 1
     assert "expected a marker file" in capsys.readouterr().err

@@ -140,7 +140,7 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
     from nsa.cli import main
 
     assert main(["synth", str(tmp_path / "nope"), str(tmp_path / "x.wav"), "-o",
-                 str(tmp_path / "o.c3d")]) == 2
+                 str(tmp_path / "o.c3d")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "no such bank file" in err
 

@@ -121,3 +121,16 @@ def test_publish_moves_a_built_tree_in_and_keeps_foreign_files(tmp_path) -> None
         [RECORD, "audio", "audio/t1.wav", "manifest.csv", "mine.wav", "notes.txt"])
     assert (out / "audio" / "t1.wav").read_text() == "two" and (out / "notes.txt").read_text() == "mine"
     assert not list(tmp_path.glob(".c.building-*"))
+
+
+def test_a_work_folder_records_what_its_writer_wrote(tmp_path) -> None:
+    out = tmp_path / "replay"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    plan = output_folder(out, reuse=True, writes=("servos.csv", "markers.c3d"))
+    (out / "servos.csv").write_text("1")
+    (out / "markers.c3d").write_text("2")
+    plan.commit_new()
+    assert read_record(out) == {"servos.csv", "markers.c3d"}
+    # the next run replaces them without --force; the user's file is never taken for nsa's
+    assert output_folder(out, reuse=True, writes=("servos.csv", "markers.c3d")).foreign == {"notes.txt"}

@@ -43,7 +43,7 @@ def test_live_without_portaudio_or_device_says_what_to_do(tiny_bank_dir) -> None
     try:
         import sounddevice  # noqa: F401
     except OSError:
-        assert r.returncode == 2 and "libportaudio2" in r.stderr and "Traceback" not in r.stderr
+        assert r.returncode == 1 and "libportaudio2" in r.stderr and "Traceback" not in r.stderr
         return
     pytest.skip("PortAudio is installed here: the missing-library message cannot be shown")
 
@@ -87,7 +87,7 @@ def test_a_bad_clip_fails_in_one_line_before_any_model_is_trained(command, tmp_p
     r = subprocess.run([sys.executable, "-m", "nsa.cli", *[c.format(clip=clip) for c in command]],
                        capture_output=True, text=True, timeout=120, env={**os.environ,
                                                                          "NSA_CACHE": str(cache)})
-    assert r.returncode == 2
+    assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
     assert lines[-1].startswith("nsa: error: ") and str(clip) in lines[-1] and "Traceback" not in r.stderr
     assert not any(cache.glob("bank-*")) and not any(cache.glob("corpus-*"))

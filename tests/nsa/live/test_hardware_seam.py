@@ -43,7 +43,7 @@ def nsa_watched(*args: str, timeout: float = 180) -> tuple[subprocess.CompletedP
 def test_the_watch_sees_a_simulator_run() -> None:
     """The check can fail: a command that does use the simulator is seen importing it."""
     r, imports = nsa_watched("sim", "play", "no-such-motion.csv")
-    assert r.returncode == 2
+    assert r.returncode == 1
     assert "sim.playback" in imports["attempted"] and imports["mujoco_loaded"]
 
 

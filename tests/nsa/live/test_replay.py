@@ -72,7 +72,7 @@ def test_replay_command_writes_servo_csv_and_c3d(tiny_bank_dir, short_clip, rig,
 
 def test_replay_bad_input_is_one_line(tmp_path, tiny_bank_dir) -> None:
     r = nsa("replay", str(tmp_path / "missing.wav"), "--backend", "mock", "--fast", "--model", str(tiny_bank_dir))
-    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "Traceback" not in r.stderr
     assert "missing.wav" in r.stderr and len(r.stderr.strip().splitlines()) <= 3
     r = nsa("replay", str(tmp_path / "x.wav"), "--backend", "dynamixel", "--fast")
     assert r.returncode == 2 and "--fast" in r.stderr
