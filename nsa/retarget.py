@@ -15,8 +15,14 @@ Two stages, both ``scipy.interpolate.RBFInterpolator``:
 Markers the rig cannot move (on the skull, or a servo it lacks) get weight 0; with performer
 frames, markers whose motion the rig cannot reproduce are down-weighted and reported. The module
 is pure: forward kinematics comes in as arrays (samples) or a callable ``fk(q) -> (30, 3) mm``
-(see ``sim.rig``), never as a simulator. Neck servos do not move head-frame markers, so they stay
-at neutral here (head pose is removed by alignment upstream).
+(see ``sim.rig``), never as a simulator.
+
+Neck: neck servos do not move head-frame markers, so the map leaves them out. Source markers
+that carry head motion (synthesis with ``[synth.plus] head``, ``nsa.hmm.synth.Frames.posed``)
+have their skull markers (``RIGID_MARKERS``) fitted rigidly onto the source neutral's, frame by
+frame: the face is mapped from the de-posed markers and the fitted rotation drives the neck
+servos (``nsa.motion.neck``; its angles are the rig's neck joints, checked against the MuJoCo
+rig). Aligned markers (no head motion) fit the identity and leave the neck at neutral.
 """
 
 from __future__ import annotations
@@ -31,7 +37,10 @@ from scipy.optimize import least_squares
 
 from nsa.errors import InputError, ModelFileError
 from nsa.io.arrayfile import load_arrays, save_arrays
-from nsa.markers import MARKER_NAMES, N_MARKERS
+from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
+from nsa.motion.neck import with_neck
+from nsa.prep.align import apply_similarity, umeyama_batch
+from nsa.prep.headpose import euler_from_rotation
 from nsa.prep.pca import PCA
 
 FORMAT = "nsa-retarget"
@@ -288,12 +297,24 @@ class Retarget:
         a = np.asarray(markers, dtype=np.float64)
         single = a.ndim == 2
         a = _check_markers(a[None] if single else a, "markers")
+        head = None
         if space == "source":
+            a, head = self.head_pose(a)
             a = self.warp_(a.reshape(-1, 3)).reshape(a.shape)
         out = np.repeat(self.neutral_q_[None], len(a), axis=0)
         out[:, self.active_] = self._rbf(self._features_from_disp(a - self.rig_neutral_))
+        if head is not None:
+            out = with_neck(out, self.servo_names_, head, self.limits_, self.neutral_q_)
         np.clip(out, self.limits_[:, 0], self.limits_[:, 1], out=out)
         return out[0] if single else out
+
+    def head_pose(self, markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Source markers (T, 30, 3) -> (the markers with head motion taken out, head angles
+        (T, 3) pitch/yaw/roll rad relative to the source neutral), by a rigid fit of the skull
+        markers onto the source neutral's."""
+        skull = indices(RIGID_MARKERS)
+        s, R, t = umeyama_batch(markers[:, skull], self.source_neutral_[skull], with_scale=False)
+        return apply_similarity(markers, s, R, t), euler_from_rotation(np.transpose(R, (0, 2, 1)))
 
     def refine(self, markers: np.ndarray, fk: FK, *, steps: int = 3, space: str = "source") -> np.ndarray:
         """The RBF answer polished by a few bounded least-squares steps through ``fk`` (offline use)."""

@@ -40,6 +40,7 @@ from nsa.config import MODEL_CONFIG, SYNTH_METHODS, load_model_config
 from nsa.errors import InputError
 from nsa.hmm import gauss, gv, viterbi
 from nsa.hmm.avhmm import AVHMM
+from nsa.prep.headpose import apply_head_pose
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,12 @@ class SynthOptions:
 
     weight: float = 1.0
     beam: int | None = None
+    # The paper's search is exact, but a partition of P training frames costs P² per frame: on
+    # a capture where one state holds half the frames that is ~10¹¹ steps a clip. Above this many
+    # candidates only the best by audio cost are kept (docs/results/latency.md measures the gap
+    # to the exact search); every partition of the shipped corpora is smaller, so their results
+    # are the exact ones. None: always exact.
+    max_candidates: int | None = 2048
     context: int = 0
     metric: str = "state"
     scope: str = "state"
@@ -60,9 +67,10 @@ class SynthOptions:
     smooth: int = 0
     detail: bool = False
     gv: bool = False
+    head: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("detail", "gv"):
+        for name in ("detail", "gv", "head"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"expected true or false, got {getattr(self, name)!r}", field=name)
         for name in ("weight", "soft"):
@@ -73,8 +81,10 @@ class SynthOptions:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise InputError(f"expected an integer >= 0, got {v!r}", field=name)
-        if self.beam is not None and (not isinstance(self.beam, int) or self.beam < 1):
-            raise InputError(f"expected a positive integer or none, got {self.beam!r}", field="beam")
+        for name in ("beam", "max_candidates"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise InputError(f"expected a positive integer or none, got {v!r}", field=name)
         if self.metric not in ("state", "zscore"):
             raise InputError(f"expected 'state' or 'zscore', got {self.metric!r}", field="metric")
         if self.scope not in ("state", "all"):
@@ -95,6 +105,8 @@ class SynthOptions:
         d = dict(d)
         if d.get("beam") == 0:
             d["beam"] = None  # TOML has no null: 0 means "no beam" there
+        if d.get("max_candidates") == 0:
+            d["max_candidates"] = None
         return cls(**d)
 
 
@@ -183,6 +195,11 @@ class Frames:
     markers: np.ndarray
     head: np.ndarray | None
 
+    def posed(self) -> np.ndarray:
+        """The markers with the head motion put back (in the neutral head's frame); the
+        retarget reads it from the skull markers and drives the neck."""
+        return self.markers if self.head is None else apply_head_pose(self.markers, self.head)
+
 
 class Synthesizer:
     """Audio features ``(T, D)`` → PCA parameters ``(T, d)`` → markers ``(T, 30, 3)`` mm.
@@ -194,7 +211,8 @@ class Synthesizer:
     The low level picks (or soft-averages) training frames; whatever the model keeps beside each
     training frame comes along (``AVHMM.fit``'s passenger streams): its head pose (``Frames.head``)
     and, with ``options.detail``, its full-resolution markers instead of their PCA
-    reconstruction. ``options.gv`` then scales each marker group's motion to the training takes'
+    reconstruction. ``options.head``: ``synthesize`` and the fixed-lag ``push`` return the markers
+    posed by the synthesised head motion (``Frames.posed``). ``options.gv`` then scales each marker group's motion to the training takes'
     global variance (``nsa.hmm.gv``; offline only: it needs the whole clip).
     """
 
@@ -204,6 +222,7 @@ class Synthesizer:
         self.preprocessor = preprocessor
         self.options = options or PAPER
         self._warned = False
+        self.capped_frames = 0   # frames whose partition was cut to max_candidates
         self._prepare()
 
     def _prepare(self) -> None:
@@ -285,9 +304,12 @@ class Synthesizer:
         return self.model.decode(A)
 
     def _select(self, g: int, cost: np.ndarray) -> Candidates:
-        idx, beam = self._idx[g], self.options.beam
-        if beam is not None and len(cost) > beam:
-            keep = np.argpartition(cost, beam - 1)[:beam]
+        idx, o = self._idx[g], self.options
+        keep_n = min((n for n in (o.beam, o.max_candidates) if n is not None), default=None)
+        if keep_n is not None and len(cost) > keep_n:
+            if o.beam is None or o.beam > keep_n:   # the cap, not a beam asked for: report it
+                self.capped_frames += 1
+            keep = np.argpartition(cost, keep_n - 1)[:keep_n]
             idx, cost = idx[keep], cost[keep]
         return idx, cost, self._visual_white[idx]
 
@@ -369,9 +391,14 @@ class Synthesizer:
             return np.empty((0, 30, 3))
         return np.asarray(self.preprocessor.inverse(V))
 
+    def output(self, frames: Frames) -> np.ndarray:
+        """The markers a caller gets: posed by the head motion with ``options.head``."""
+        return frames.posed() if self.options.head else frames.markers
+
     def synthesize(self, A: np.ndarray) -> np.ndarray:
-        """Markers ``(T, 30, 3)`` in mm (the preprocessor's reference identity, head frame)."""
-        return self.synthesize_frames(A).markers
+        """Markers ``(T, 30, 3)`` in mm (the preprocessor's reference identity, head frame; with
+        ``options.head`` moved by the synthesised head motion)."""
+        return self.output(self.synthesize_frames(A))
 
 
 class FixedLagSynthesizer:
@@ -545,7 +572,7 @@ class FixedLagSynthesizer:
     def push(self, a_t: np.ndarray) -> np.ndarray | None:
         """Feed one audio frame; return the markers ``(30, 3)`` of frame t − lag, or None."""
         f = self.push_frame(a_t)
-        return None if f is None else f.markers[0]
+        return None if f is None else self.core.output(f)[0]
 
     def flush_params(self) -> np.ndarray:
         """End of the utterance: the parameters of every frame not yet returned ``(n, d)``."""
@@ -557,4 +584,4 @@ class FixedLagSynthesizer:
 
     def flush(self) -> np.ndarray:
         """End of the utterance: the markers of every frame not yet returned ``(n, 30, 3)``."""
-        return self.flush_frames().markers
+        return self.core.output(self.flush_frames())

@@ -44,3 +44,29 @@ def test_neck_joints_reproduce_the_head_pose(rng) -> None:
     for k, name in enumerate(NECK_SERVOS):
         j = rig.servo_names.index(name)
         assert lim[j, 0] <= q[j] <= lim[j, 1]
+
+
+def test_retarget_reads_head_motion_from_the_skull_and_drives_the_neck(small_retarget, face_rig) -> None:
+    """Markers posed by a head motion (synthesis with [synth.plus] head): the neck servos get
+    the motion's angles within the limits and the face servos what the unposed markers give;
+    aligned markers (no head motion) leave the neck at neutral."""
+    from nsa.prep.headpose import apply_head_pose
+
+    ret = small_retarget
+    q = face_rig.sample_poses(40, np.random.default_rng(3))
+    face = ret.source_neutral_ + (face_rig.fk(q) - face_rig.neutral_sites())  # moving faces
+    T = len(face)
+    pose = np.zeros((T, 6))
+    pose[:, 0] = -0.2 * np.sin(np.linspace(0, np.pi, T))  # a laugh's throw back
+    pose[:, 1] = 0.1 * np.sin(np.linspace(0, 2 * np.pi, T))
+    pose[:, 3:] = [1.0, -2.0, 3.0]
+    posed = apply_head_pose(face, pose)
+    still, moved = ret.markers_to_servos(face), ret.markers_to_servos(posed)
+    names = list(ret.servo_names)
+    neck = [names.index(n) for n in NECK_SERVOS]
+    others = [i for i in range(len(names)) if i not in neck]
+    assert np.abs(still[:, neck] - ret.neutral_q_[neck]).max() < 1e-6
+    np.testing.assert_allclose(moved[:, neck[:2]], pose[:, :2] + ret.neutral_q_[neck[:2]], atol=1e-6)
+    np.testing.assert_allclose(moved[:, others], still[:, others], atol=1e-6)
+    lim = ret.limits_
+    assert (moved >= lim[:, 0] - 1e-12).all() and (moved <= lim[:, 1] + 1e-12).all()
