@@ -17,7 +17,6 @@ from typing import Any
 
 from nsa.config import SYNTH_METHODS
 from nsa.errors import NsaError
-from nsa.io.jsonable import json_default
 
 log = logging.getLogger("nsa")
 
@@ -26,6 +25,8 @@ def _report(args: argparse.Namespace, obj: Any, *lines: str) -> None:
     """The one way a command prints its result: ``obj`` as one JSON document with ``--json``,
     else ``lines`` for a person."""
     if getattr(args, "json", False):
+        from nsa.io.jsonable import json_default  # numpy: not imported for `nsa --help`
+
         json.dump(obj, sys.stdout, indent=2, sort_keys=True, default=json_default)
         sys.stdout.write("\n")
     else:
@@ -425,6 +426,25 @@ def _bus_output_rate(cfg: Any, rig: Any) -> Any:
     return dataclasses.replace(cfg, output_hz=hz)
 
 
+def _bus_output_rate(cfg: Any, rig: Any) -> Any:
+    """``cfg`` with ``[output] rate_hz`` lowered to what the Dynamixel bus budget carries (every
+    state read falling due in one cycle), never below the rig's frame rate."""
+    import dataclasses
+    import math
+
+    from robot.dynamixel.budget import bus_budget
+
+    if cfg.output_hz <= rig.frame_rate:
+        return cfg
+    budget = bus_budget(rig, frame_rate=cfg.output_hz)
+    if budget.worst_cycle_ms <= budget.period_ms:
+        return cfg
+    hz = max(float(rig.frame_rate), float(math.floor(budget.max_frame_rate)))
+    log.info("output rate %g Hz lowered to %g Hz: the bus needs %.2f ms per cycle at %d baud",
+             cfg.output_hz, hz, budget.worst_cycle_ms, budget.baudrate)
+    return dataclasses.replace(cfg, output_hz=hz)
+
+
 def cmd_live(args: argparse.Namespace) -> int:
     from nsa.classify import ActionClassifier
     from nsa.live.config import LiveConfig
@@ -436,6 +456,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         import sim.gl  # noqa: F401 - the view renders the rig: GL is chosen before mujoco loads
     rig = load_rig(args.rig)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
+    if args.backend == "dynamixel":
+        cfg = _bus_output_rate(cfg, rig)
     if args.input_file is None:  # say "install PortAudio / plug in a mic" before loading models
         from nsa.live.sources import import_sounddevice, resolve_input_device
 
@@ -837,9 +859,27 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
 
+def _bound_thread_pools() -> Any:
+    """One BLAS/OpenMP thread per process for every command: the products here are small, and
+    on shared cores the default pool is the slow path (model selection for a 5 s clip: 4.9 s with
+    OpenBLAS's default threads, 0.14 s with one; docs/results/latency.md). The environment
+    covers libraries loaded later and worker processes; threadpoolctl the ones loaded now (for
+    the rest of the process). ``NSA_THREADS`` overrides the count."""
+    import os
+
+    n = os.environ.get("NSA_THREADS", "1")
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, n)
+    import numpy  # noqa: F401 - loads OpenBLAS, so that the limit below applies to it
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=int(n))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _bound_thread_pools()
     level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     logging.captureWarnings(True)

@@ -32,15 +32,22 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
         name, margin = bank.select(A)
     else:
         name, margin = model_name, float("nan")
-    X = bank.synthesizer(name, opts).synthesize(A)
+    syn = bank.synthesizer(name, opts)
+    X = syn.synthesize(A)
     seconds = time.perf_counter() - t0
-    try:
-        action = bank.classify_action(A)[0] if len(bank) > 1 else bank.entries[name].action
-    except InputError:
-        action = None
+    if model_name is None or len(bank) == 1:
+        # the bank's action guess is the action of its best model: no second scoring pass
+        action = bank.entries[name].action
+    else:
+        try:
+            action = bank.classify_action(A)[0]
+        except InputError:
+            action = None
     write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
     duration = len(A) / bank.fps
     return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
             "model": name, "margin": margin, "action": action, "method": method,
             "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
-            "finite": bool(np.isfinite(X).all())}
+            "finite": bool(np.isfinite(X).all()),
+            # frames whose candidates were cut to SynthOptions.max_candidates (0: exact search)
+            "capped_frames": syn.capped_frames}

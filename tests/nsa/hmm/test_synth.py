@@ -75,6 +75,24 @@ def test_unpruned_beam_is_exact_and_a_beam_costs_little(chain_data, chain_model)
     assert rms(pruned, V) < 1.2 * rms(exact, V)
 
 
+def test_the_candidate_cap_is_exact_below_it_reported_above_it(chain_data, chain_model):
+    """The paper's search stays exact while every partition fits max_candidates (the shipped
+    corpora); a partition larger than the cap keeps its best candidates by audio cost, and the
+    synthesiser counts the frames it cut."""
+    V, A, _ = chain_data[2][0]
+    largest = int(np.bincount(chain_model.labels_).max())
+    exact = Synthesizer(chain_model, options=SynthOptions(max_candidates=None))
+    fits = Synthesizer(chain_model, options=SynthOptions(max_candidates=largest))
+    np.testing.assert_array_equal(fits.synthesize_params(A), exact.synthesize_params(A))
+    assert fits.capped_frames == 0 and Synthesizer(chain_model).options.max_candidates >= largest
+    capped = Synthesizer(chain_model, options=SynthOptions(max_candidates=20))
+    got = capped.synthesize_params(A)
+    assert capped.capped_frames == len(A)
+    assert rms(got, V) < 1.2 * rms(exact.synthesize_params(A), V)
+    with pytest.raises(InputError, match="max_candidates"):
+        SynthOptions(max_candidates=-1)
+
+
 def test_state_means_baseline_uses_the_state_path(chain_data, chain_model):
     A = chain_data[2][0][1]
     syn = Synthesizer(chain_model)
