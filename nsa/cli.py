@@ -319,6 +319,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from nsa.classify import ActionClassifier
     from nsa.io.audio import load_audio
     from nsa.live.replay import replay
+    from nsa.motion.plan import Caps
     from robot.config import load_rig
 
     if args.fast and (args.backend == "dynamixel" or args.play_audio):
@@ -342,7 +343,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
             shown = ViewedGate(gate, view, float(bank.fps), measure_from(gate.backend, retarget.servo_names))
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
-                         paced=not args.fast, play_audio=player, frame_clock=clock, progress=log.info)
+                         paced=not args.fast, play_audio=player, frame_clock=clock,
+                         caps=Caps.from_servos(rig.servos), progress=log.info)
         if view is not None:  # the clip's level and the choice, on the same timeline
             import numpy as np
 

@@ -2,8 +2,10 @@
 
 Offline (the whole clip is known): the clip's MFCCs choose the action and the bank model
 (``nsa.live.choose.choose_model``), the synthesiser makes markers, the retarget maps them to
-servo angles. The trajectory is written (servo CSV in radians with a header of servo names,
-markers as C3D) before anything moves, then played through the safety gate at the frame rate
+servo angles. With ``caps`` the servo trajectory is first planned within the servos' speed and acceleration
+caps (``nsa.motion.plan.plan_offline``, from the rest pose), so the gate stays a backstop instead
+of shaping the motion. The trajectory is written (servo CSV in radians with a header of servo
+names, markers as C3D) before anything moves, then played through the safety gate at the frame rate
 (``nsa.live.drive.play_frames``), optionally with the audio (``play_audio`` is started at frame
 0). The gate, the retarget and the audio player are passed in.
 """
@@ -29,6 +31,7 @@ from nsa.live.pipeline import check_servos
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.timing import CycleTimer, FrameClock
 from nsa.markers import MARKER_NAMES
+from nsa.motion.plan import Caps, plan_offline
 
 
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
@@ -50,9 +53,10 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
 def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: Gate, out_dir: str | Path, *,
            classifier: ActionClassifier | None = None, bank_weight: float = 0.0, paced: bool = True,
            play_audio: Callable[[np.ndarray, int], Any] | None = None,
-           frame_clock: FrameClock | None = None,
+           frame_clock: FrameClock | None = None, caps: Caps | None = None,
            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary."""
+    """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary.
+    ``caps`` (``gate.servo_names`` order): plan the trajectory within them first."""
     names = check_servos(retarget, gate)
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
@@ -61,6 +65,8 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
         markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight)
         q = retarget.markers_to_servos(markers)
         fps = float(bank.fps)
+        if caps is not None:
+            q = plan_offline(q, caps, 1.0 / fps, start=retarget.neutral_q_)
         out = Path(out_dir)
         servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
         c3d = write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps))
@@ -77,7 +83,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
     violations = int(np.sum((done[ok] < lo - 1e-9) | (done[ok] > hi + 1e-9)))
     summary = {"audio": str(audio_path), "duration_s": audio.duration, **info,
                "frames_played": played.frames, "stop_reason": played.stop_reason or "end of clip",
-               "wall_s": wall, "limit_violations": violations,
+               "wall_s": wall, "limit_violations": violations, "planned": caps is not None,
                "max_abs_sent_minus_target_rad":
                    float(np.nanmax(np.abs(done - q[:played.frames]))) if played.frames else 0.0,
                "files": {"servos": str(servo_csv), "servos_sent": str(sent_csv), "markers": str(c3d)},

@@ -46,6 +46,12 @@ class Caps:
             raise InputError("caps need max_speed > 0, max_accel > 0 and lo <= hi", field="caps")
         return cls(*(a.copy() for a in arrs))
 
+    @classmethod
+    def from_servos(cls, servos) -> Caps:
+        """From a rig's servo configs (``robot.config.ServoConfig``: max_speed, max_accel, min, max)."""
+        return cls.of([s.max_speed for s in servos], [s.max_accel for s in servos],
+                      [s.min for s in servos], [s.max for s in servos])
+
     def scaled(self, margin: float) -> Caps:
         return Caps(self.max_speed * margin, self.max_accel * margin, self.lo, self.hi)
 
