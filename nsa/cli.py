@@ -69,8 +69,12 @@ def cmd_corpus_show(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from nsa.dataset import Dataset
     from nsa.hmm.train import train_bank
+    from nsa.parallel import cluster, jobs_for
 
-    summary = train_bank(Dataset.load(args.data), args.mode, args.states, args.seed).save_as(
+    with cluster(args.cluster):
+        bank = train_bank(Dataset.load(args.data), args.mode, args.states, args.seed,
+                          n_jobs=jobs_for(2, args.cluster))
+    summary = bank.save_as(
         args.output)
     _report(args, summary, f"trained {summary['models']} model(s) ({summary['mode']}, "
                            f"K={args.states}) in {summary['train_seconds']:.1f} s -> {summary['output']}")
@@ -87,6 +91,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    from nsa.parallel import cluster, jobs_for
     from nsa.research.evaluate import run_eval, run_real_audio
 
     command = "nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None
@@ -107,7 +112,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
             print(f"{r['variant']:<28} T1 {r.get('T1_mean_rms_mm', float('nan')):.3f}  "
                   f"T3 {r.get('T3_mean_rms_mm', float('nan')):.3f}")
         return 0
-    res = run_eval(args.data, args.protocol, args.json_file, args.md_file, args.jobs, command)
+    with cluster(args.cluster):
+        res = run_eval(args.data, args.protocol, args.json_file, args.md_file,
+                       jobs_for(args.jobs, args.cluster), command)
     columns = (("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
                ("T3_worst_mean_rms_mm", 9))
     _report(args, {"summary": res["summary"], "t3_best_beats_worst_fraction":
@@ -680,6 +687,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(sub, "train", cmd_train, "train audio-visual HMMs from a data set",
              "nsa train out/corpus -o out/bank --mode bank --states 10")
     p.add_argument("data", help="data set folder with manifest.csv")
+    p.add_argument("--cluster", metavar="ADDRESS", help="run the model fits on the Dask cluster at this scheduler address (tcp://host:8786); needs pip install 'nsa[cluster]'")
     p.add_argument("-o", "--output", required=True, help="model file or bank folder")
     p.add_argument("--mode", choices=["person-action", "action", "person", "bank"], default="bank",
                    help="models per person x action, per action, per person; bank = person-action")
@@ -702,6 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", dest="json_file", help="write results JSON here")
     p.add_argument("--md", dest="md_file", help="write Markdown tables here")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes for training")
+    p.add_argument("--cluster", metavar="ADDRESS", help="run the model fits on the Dask cluster at this scheduler address (tcp://host:8786); needs pip install 'nsa[cluster]'")
     p.add_argument("--real-audio", metavar="DIR",
                    help="instead: synthesise every clip of a folder-per-label audio set with a bank")
     p.add_argument("--model", help="with --real-audio: bank folder (default: the default bank)")
