@@ -128,14 +128,14 @@ def audible_onsets(sig: np.ndarray, sr: int, fps: int, placed: list[Any]) -> lis
     first frame of the run above the live detector's threshold (config/live.toml [detect]) that
     starts an event, found offline on the stream; the earliest moment a level detector at that
     threshold can know of the sound. Sounds no event starts within are left out."""
-    from nsa.features import mfcc
-    from nsa.live.pipeline import LiveConfig
-    try:
-        from nsa.live.events import EventDetector, detect_events
-    except ImportError:  # before the issue-13 layout
-        from nsa.detect import EventDetector, detect_events
+    from nsa.live.config import LiveConfig
+    from nsa.live.events import EventDetector, detect_events
 
-    events = detect_events(mfcc(sig, sr, fps)[:, 0], EventDetector(fps=fps, **LiveConfig.load().detect))
+    from nsa.hmm.train import default_bank
+
+    # the live path's own features (the bank's) and detector settings
+    energy = default_bank().audio_features(sig)[:, 0]
+    events = detect_events(energy, EventDetector(fps=fps, **LiveConfig.load().detect))
     starts = np.array([ev.onset for ev in events], dtype=float) / fps
     out = []
     for pl in placed:
@@ -167,12 +167,13 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
         for h in procs:
             h.kill()
             h.wait()
-    if p.returncode != 0:
-        raise RuntimeError(f"nsa live exited {p.returncode}: {p.stderr[-800:]}")
+    if not stats_path.is_file():
+        raise RuntimeError(f"nsa live exited {p.returncode} without a stats file: {p.stderr[-800:]}")
     stamps = json.loads(stamps_path.read_text())
     stats = json.loads(stats_path.read_text())
     return analyse(chain, rig, stamps, stats, placed, sr) | {"chain_realtime_priority": chain.realtime,
-        "hogs": hogs, "wall_s": t_end - t_launch, "process_start_after_launch_s": stamps["process_start"] - t_launch}
+        "hogs": hogs, "wall_s": t_end - t_launch, "exit": p.returncode,
+        "stderr_tail": p.stderr[-600:] if p.returncode else "", "process_start_after_launch_s": stamps["process_start"] - t_launch}
 
 
 def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[str, Any],
@@ -288,9 +289,11 @@ def offline_rows(tmp: Path, quick: bool) -> tuple[list[dict[str, Any]], dict[str
         rows.append({"what": f"avhmm+ synthesis, 30 s, K=10 ({label})", "value": t_syn, "unit": "s",
                      "rtf": t_syn / 30.0})
     ex = exact_half_state(tmp, quick)
-    rows.append({"what": f"exact avhmm, state with {ex['largest_partition']} of {ex['train_frames']} frames",
-                 "value": ex["rtf"], "unit": "x real time", "target": "<= 1", "clip_s": ex["clip_s"],
-                 "seconds": ex["seconds"]})
+    for label in ("default", "uncut"):
+        rows.append({"what": f"avhmm ({label} search), state with {ex['largest_partition']} of "
+                             f"{ex['train_frames']} frames", "value": ex[f"{label}_rtf"], "unit": "x real time",
+                     "target": "<= 1", "clip_s": ex["clip_s"], "capped_frames": ex[f"{label}_capped_frames"],
+                     "gap_to_uncut_rms_mm": ex["gap_rms_mm"] if label == "default" else 0.0})
     extra["exact_half_state"] = ex
     return rows, extra
 
@@ -301,52 +304,69 @@ def half_state_takes(quick: bool) -> tuple[list[Any], Any]:
     frames (as on the issue's 60 fps speech capture, 16 237 of 33 539)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
-    from nsa.hmm.bank import fit_preprocessor
+    from nsa.hmm.train import fit_preprocessor
     from nsa.hmm.takes import PreparedTake, audio_features, features_config, prepare_takes
 
     ds = Dataset.load(default_corpus())
-    recs = ds.select(performers=ds.performers[:2 if quick else 4])
+    recs = ds.select(performers=ds.performers[:2 if quick else 3])
     raw = ds.load_takes(recs)
     prep = fit_preprocessor(raw)
     cfg = features_config()
     rng = np.random.default_rng(SEED)
+    prepared = prepare_takes(raw, prep, cfg)
+    # one resting face for the whole capture (the median first frame), with a little sensor noise
+    rest = np.median([t.V[0] for t in prepared], axis=0)
+    spread = np.concatenate([t.V for t in prepared]).std(0)
+    hop = int(round(raw[0].sr / raw[0].fps))
     out = []
-    for t in prepare_takes(raw, prep, cfg):
+    for t in prepared:
         n = t.n_frames
-        hop = int(round(raw[0].sr / raw[0].fps))
-        A_rest = audio_features(rng.normal(0, 1e-3, 2 * n * hop).astype(np.float32), raw[0].sr, raw[0].fps,
-                                cfg, n_frames=2 * n)
-        V_rest = t.V[:1] + rng.normal(0, 0.02, (2 * n, t.V.shape[1])) * t.V.std(0)
-        V = np.concatenate([V_rest[:n // 2], t.V, V_rest[n:n + n - n // 2]])
-        A = np.concatenate([A_rest[:n // 2], t.A, A_rest[n:n + n - n // 2]])
+        A_rest = audio_features(rng.normal(0, 1e-3, n * hop).astype(np.float32), raw[0].sr, raw[0].fps,
+                                cfg, n_frames=n)
+        V_rest = rest + rng.normal(0, 0.01, (n, t.V.shape[1])) * spread
+        V = np.concatenate([V_rest[:n // 2], t.V, V_rest[n // 2:]])
+        A = np.concatenate([A_rest[:n // 2], t.A, A_rest[n // 2:]])
         out.append(PreparedTake(t.take_id, t.performer, t.sex, t.action, V, A, t.X))
     return out, prep
 
 
 def exact_half_state(tmp: Path, quick: bool) -> dict[str, Any]:
+    """The paper's search on a model where one state holds about half the training frames, on
+    the clip window that visits that state's partition most (the worst case): the default
+    options (partitions cut to ``max_candidates``) against the uncut search, with the gap."""
     from threadpoolctl import threadpool_limits
 
     from nsa.hmm.avhmm import AVHMM
-    from nsa.hmm.synth import PAPER, Synthesizer
+    from nsa.hmm.synth import PAPER, SynthOptions, Synthesizer
 
     takes, prep = half_state_takes(quick)
-    train = [t for t in takes if not t.take_id.endswith("7")] or takes[:-1]
-    test = [t for t in takes if t not in train][0]
     with threadpool_limits(1):
         t0 = time.perf_counter()
-        model = AVHMM(n_states=10, n_restarts=1).fit([t.V for t in train], [t.A for t in train])
+        model = AVHMM(n_states=10, n_restarts=1).fit([t.V for t in takes], [t.A for t in takes])
         fit_s = time.perf_counter() - t0
         sizes = [len(model.partition(k)) for k in range(model.n_states)]
-        A = test.A[: int(60 * (2 if quick else 4))]
-        syn = Synthesizer(model, prep, PAPER)
-        t0 = time.perf_counter()
-        syn.synthesize_params(A)
-        secs = time.perf_counter() - t0
-    states = model.decode(A)
-    big = int(np.argmax(sizes))
-    return {"train_frames": int(sum(sizes)), "largest_partition": int(max(sizes)), "partition_sizes": sizes,
-            "fit_s": fit_s, "clip_s": len(A) / 60.0, "clip_frames_in_largest": int(np.sum(states == big)),
-            "seconds": secs, "rtf": secs / (len(A) / 60.0), "test_take": test.take_id}
+        big = int(np.argmax(sizes))
+        A_all = np.concatenate([t.A for t in takes[:40]])
+        hits = (model.decode(A_all) == big).astype(float)
+        n = 60                                   # a 1 s clip: the uncut search is slow
+        start = int(np.argmax(np.convolve(hits, np.ones(n), "valid")))
+        A = A_all[start:start + n]
+        out: dict[str, Any] = {"train_frames": int(sum(sizes)), "largest_partition": int(max(sizes)),
+                               "partition_sizes": sizes, "fit_s": fit_s, "clip_s": n / 60.0,
+                               "clip_frames_in_largest": int(hits[start:start + n].sum())}
+        runs = {}
+        for label, opts in (("default", PAPER), ("uncut", SynthOptions(max_candidates=None))):
+            syn = Synthesizer(model, prep, opts)
+            t0 = time.perf_counter()
+            runs[label] = syn.synthesize(A)
+            out[f"{label}_seconds"] = time.perf_counter() - t0
+            out[f"{label}_rtf"] = out[f"{label}_seconds"] / out["clip_s"]
+            out[f"{label}_capped_frames"] = getattr(syn, "capped_frames", 0)
+    d = np.linalg.norm(runs["default"] - runs["uncut"], axis=-1)
+    out["gap_rms_mm"] = float(np.sqrt(np.mean(d ** 2)))
+    out["gap_max_mm"] = float(d.max())
+    out["max_candidates"] = getattr(PAPER, "max_candidates", None)
+    return out
 
 
 def to_markdown(obj: dict[str, Any], command: str) -> str:
@@ -360,13 +380,14 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
                 f"Stream: {live['stream_s']:.0f} s, unseen voices, {live['sounds']} non-speech sounds. "
                 "`+2 hogs`: two CPU-bound processes started by the benchmark.", "",
                 "| run | onset->0.02 rad p50 (ms) | p95 (ms) | max (ms) | n | onset->0.05 rad p50 | "
-                "goal-write interval p50 (ms) | p95 | p99 | max | > 25 ms | first goal after first audio (ms) |",
-                "| --- |" + " --- |" * 11]
+                "goal-write interval p50 (ms) | p95 | p99 | max | > 25 ms | first goal after first audio (ms) | stop |",
+                "| --- |" + " --- |" * 12]
         for name, r in live["runs"].items():
             o, o5, iv, s = r["onset_to_motion_ms"], r["onset_to_0.05rad_ms"], r["interval_ms"], r["startup"]
             out.append(f"| {name} | {o['p50']:.0f} | {o['p95']:.0f} | {o['max']:.0f} | {o['n']} | {o5['p50']:.0f} | "
                        f"{iv['p50']:.1f} | {iv['p95']:.1f} | {iv['p99']:.1f} | {iv['max']:.1f} | "
-                       f"{100 * iv['over_25ms']:.1f} % | {s['first_goal_after_first_audio_ms']:.0f} |")
+                       f"{100 * iv['over_25ms']:.1f} % | {s['first_goal_after_first_audio_ms']:.0f} | "
+                       f"{r['stats_json']['stop_reason']} |")
         if len(live["runs"]) == 2:
             a, b = live["runs"].values()
             out += ["", f"Loaded / idle ratio: onset p95 {b['onset_to_motion_ms']['p95'] / a['onset_to_motion_ms']['p95']:.2f}, "
@@ -417,7 +438,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 rows.append({"section": "live", "run": name, "onset_p50_ms": o["p50"], "onset_p95_ms": o["p95"],
                              "onset_n": o["n"], "interval_p50_ms": iv["p50"], "interval_p95_ms": iv["p95"],
                              "interval_p99_ms": iv["p99"], "interval_max_ms": iv["max"],
-                             "first_goal_ms": r["startup"]["first_goal_after_first_audio_ms"]})
+                             "first_goal_ms": r["startup"]["first_goal_after_first_audio_ms"],
+                             "stop": r["stats_json"]["stop_reason"]})
             extra["live"] = {"stream_s": seconds, "sounds": len(onsets),
                              "placed": [p.__dict__ for p in placed], "runs": runs,
                              "live_args": args.live_args}

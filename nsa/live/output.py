@@ -49,6 +49,25 @@ class OutputStopped(RuntimeError):
     """The output thread stopped on an error (it is the ``__cause__``)."""
 
 
+# The frame loop's niceness while the output thread runs (where allowed): the output thread
+# needs the GIL for each command, and a frame loop descheduled while holding it delays the
+# command by a scheduler slice of the competing processes.
+FRAME_LOOP_NICE = -10
+
+
+def try_set_thread_nice(nice: int) -> int | None:
+    """Set the calling thread's niceness (Linux: per thread) if the OS allows it; returns the
+    previous one (None, changing nothing, if not allowed). Threads it starts inherit it."""
+    if not hasattr(os, "setpriority"):
+        return None
+    try:
+        before = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return before
+    except (PermissionError, OSError):
+        return None
+
+
 def try_realtime_priority(priority: int = 10) -> bool:
     """Give the calling thread SCHED_FIFO ``priority`` if the OS allows it (Linux, with
     CAP_SYS_NICE or an ``rtprio`` limit); False, changing nothing, otherwise."""
@@ -94,12 +113,15 @@ class MotionOutput:
         self.idle_ticks = 0          # ticks with nothing to send (no frame yet, or the loop stalled)
         self.worst_late_s = 0.0
         self.granted_priority = False
+        self._nice_before: int | None = None
         self.intervals = LatencyHistogram()
         self._t_last_send: float | None = None
 
     # -- frame loop side ---------------------------------------------------------------------
     def start(self) -> None:
         """Start ticking (the watchdog only, until the first frame arrives)."""
+        if self.realtime_priority:
+            self._nice_before = try_set_thread_nice(FRAME_LOOP_NICE)
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="nsa-output", daemon=True)
@@ -126,6 +148,8 @@ class MotionOutput:
             self._thread.join(timeout=5.0)
             self._thread = None
             sys.setswitchinterval(self._switch)
+            if self._nice_before is not None:   # called from the frame loop, as start() was
+                try_set_thread_nice(self._nice_before)
 
     # -- output thread -------------------------------------------------------------------------
     def target(self, now: float) -> np.ndarray | None:
@@ -182,4 +206,5 @@ class MotionOutput:
         return {"rate_hz": 1.0 / self.period, "delay_ms": 1e3 * self.delay, "sends": self.sends,
                 "late_ticks": self.late_ticks, "held_sends": self.held_ticks, "idle_ticks": self.idle_ticks,
                 "worst_late_ms": 1e3 * self.worst_late_s, "realtime_priority": self.granted_priority,
+                "frame_loop_nice": None if self._nice_before is None else FRAME_LOOP_NICE,
                 "send_interval": self.intervals.to_dict()}

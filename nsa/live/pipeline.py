@@ -374,6 +374,8 @@ class LivePipeline:
         # faster than real time) it runs in line, so results land at the same stream frame on
         # every run.
         if paced:
+            # (the selection worker starts on first use, after the output has raised the frame
+            # loop's priority, and inherits it)
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select")
             if self.cfg.output_hz > 0:
                 self._output = MotionOutput(self.gate, self.cfg.output_hz, 1.0 / self.fps,
