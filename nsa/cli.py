@@ -569,8 +569,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         from nsa.app.demo import DEMO_CORPUS
         from nsa.hmm.train import default_bank
 
-        log.info("demo: loading the demo's default bank (first run: builds a %dx%d synthetic corpus "
-                 "and trains it, about 20 s)", *DEMO_CORPUS)
+        log.info("demo: loading the default bank (first run: builds a %dx%d synthetic corpus "
+                 "and trains it, 35 s to 2 min; replay and live reuse it)", *DEMO_CORPUS)
         bank = default_bank(performers=DEMO_CORPUS[0], takes=DEMO_CORPUS[1])
     timings["bank_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()

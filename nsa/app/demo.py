@@ -35,10 +35,10 @@ from nsa.io.jsonable import json_default
 
 log = logging.getLogger(__name__)
 
-# The demo's bank: the default corpus generator at 4 performers x 4 takes, so a first run on a
-# fresh 2-core machine (corpus + training + retarget fit + video) stays near two minutes; the
-# full 8 x 8 default bank takes about 95 s to train alone. `nsa demo --model BANK` uses another.
-DEMO_CORPUS = (4, 4)
+# The demo's bank is the one default bank that replay and live use too (8 performers x 8 takes):
+# one first-run build (corpus and 32 models, 35 s on this 2-core machine unloaded, about 110 s
+# under heavy load) instead of two different banks. `nsa demo --model BANK` uses another.
+DEMO_CORPUS = (8, 8)
 DEMO_PERFORMER = 8      # P09: in neither the demo bank (P01..P04) nor the default bank (P01..P08)
 DEMO_SEED = 0
 GAP_S = 1.5
