@@ -170,7 +170,7 @@ def frame_times(n_frames: int, fps: float, video_fps: float,
 
 
 def iter_frames(rig: FaceRig, report: PlaybackReport, *, width: int = VIDEO_SIZE[0], height: int = VIDEO_SIZE[1],
-                camera: str = "face", side_by_side: bool = True, index: Sequence[int] | None = None,
+                camera: str = "face", side_by_side: bool = True, index: Sequence[int] | np.ndarray | None = None,
                 ) -> Iterator[np.ndarray]:
     """Frames of a playback (every playback frame, or those in ``index``): the rig, and beside it
     (``side_by_side``) the achieved marker sites (green) against the input markers (orange; the
@@ -266,7 +266,7 @@ def contact_sheet(frames: Sequence[np.ndarray], path: str | Path, cols: int = 4,
     w, h = max(16, int(w0 * scale)), max(16, int(h0 * scale))
     tiles = []
     for i, f in enumerate(frames):
-        tile = np.asarray(Image.fromarray(f).resize((w, h), Image.LANCZOS)) if (w, h) != (w0, h0) else f
+        tile = np.asarray(Image.fromarray(f).resize((w, h), Image.Resampling.LANCZOS)) if (w, h) != (w0, h0) else f
         if labels is not None:
             tile = annotate(tile, [(labels[i], (6, 5), (255, 230, 150))], size=max(10, h // 18))
         tiles.append(tile)
@@ -291,7 +291,7 @@ def plot_servos(report: PlaybackReport, path: str | Path,
                 events: Sequence[EventLabel | Mapping[str, Any]] = ()) -> Path:
     """Per servo: target, sent (after the gate) and achieved angle over time, with the limits and
     the detected events (labels or live event records) shaded and named."""
-    events = [e if isinstance(e, EventLabel) else EventLabel.from_event(e, report.sim_time_s) for e in events]
+    labels = [e if isinstance(e, EventLabel) else EventLabel.from_event(e, report.sim_time_s) for e in events]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -305,7 +305,7 @@ def plot_servos(report: PlaybackReport, path: str | Path,
     for i, name in enumerate(report.servo_names):
         ax = axes[i // cols][i % cols]
         ax.axhspan(report.limits[i, 0], report.limits[i, 1], color="0.93", zorder=0)
-        for e in events:
+        for e in labels:
             ax.axvspan(e.start_s, e.end_s, color=ACTION_COLOURS.get(e.action, "0.6"), alpha=0.12, lw=0, zorder=0)
             if i < cols:
                 ax.text(e.start_s, 1.02, e.text(), transform=ax.get_xaxis_transform(), fontsize=6,
@@ -313,13 +313,13 @@ def plot_servos(report: PlaybackReport, path: str | Path,
         ax.plot(t, report.target_q[:, i], "k--", lw=1, label="target")
         ax.plot(t, report.sent_q[:, i], color="tab:orange", lw=1, label="sent (gate)")
         ax.plot(t, report.achieved_q[:, i], color="tab:blue", lw=1.2, label="achieved")
-        ax.set_title(f"{name} (rad)", fontsize=8, pad=9 if i < cols and events else 4)
+        ax.set_title(f"{name} (rad)", fontsize=8, pad=9 if i < cols and labels else 4)
         ax.tick_params(labelsize=7)
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
     axes[0][0].legend(fontsize=6, loc="lower left")
     fig.suptitle("Servo angles: target, sent by the safety gate, achieved"
-                 + (" (shaded: detected events, action and confidence)" if events else ""), fontsize=9)
+                 + (" (shaded: detected events, action and confidence)" if labels else ""), fontsize=9)
     fig.supxlabel("time (s)", fontsize=8)
     fig.supylabel("joint angle (rad)", fontsize=8)
     fig.tight_layout()

@@ -163,8 +163,9 @@ def mesh_from_grid(g: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np
     k = int(g["row_mouth"])
     theta_c = np.arctan2(CORNER[1] - CENTER[1], CORNER[0] - CENTER[0])
     inner = np.flatnonzero(np.abs(g["theta"]) < theta_c)[1:-1]
-    dup = {}
-    extra_v, extra_uv = [], []
+    dup: dict[int, int] = {}
+    extra_v: list[np.ndarray] = []
+    extra_uv: list[np.ndarray] = []
     for c in inner:
         dup[c] = len(verts) + len(extra_v)
         extra_v.append(verts[idx[k, c]])
@@ -188,13 +189,13 @@ def mesh_from_grid(g: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np
     lip_row = np.concatenate([lip_row, [0]])
     for j in range(cols - 1):
         faces.append((idx[-1, j], idx[-1, j + 1], top))
-    faces = np.array(faces, dtype=np.int64)
-    normal = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+    tri = np.array(faces, dtype=np.int64)
+    normal = np.cross(verts[tri[:, 1]] - verts[tri[:, 0]], verts[tri[:, 2]] - verts[tri[:, 0]])
     keep = np.linalg.norm(normal, axis=1) > 1e-12
     # counter-clockwise seen from outside: the surface is star-shaped about CENTER
-    out = np.einsum("ij,ij->i", normal, verts[faces].mean(axis=1) - CENTER) < 0
-    faces[out] = faces[out][:, ::-1]
-    return verts, uv, faces[keep], lip_row
+    out = np.einsum("ij,ij->i", normal, verts[tri].mean(axis=1) - CENTER) < 0
+    tri[out] = tri[out][:, ::-1]
+    return verts, uv, tri[keep], lip_row
 
 
 # --- binding to the rig's bodies --------------------------------------------------------------
@@ -369,10 +370,13 @@ def body_world_positions(xml: Path) -> dict[str, np.ndarray]:
             if b.get("quat") or b.get("euler") or b.get("axisangle"):
                 raise SystemExit(f"body {b.get('name')}: rotated bodies are not supported here")
             pos = base + np.array([float(v) for v in b.get("pos", "0 0 0").split()])
-            out[b.get("name")] = pos
+            out[str(b.get("name"))] = pos
             walk(b, pos)
 
-    walk(ET.parse(xml).getroot().find("worldbody"), np.zeros(3))
+    world = ET.parse(xml).getroot().find("worldbody")
+    if world is None:
+        raise SystemExit(f"{xml}: no <worldbody>")
+    walk(world, np.zeros(3))
     return out
 
 

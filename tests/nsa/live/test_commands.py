@@ -91,3 +91,39 @@ def test_a_bad_clip_fails_in_one_line_before_any_model_is_trained(command, tmp_p
     lines = r.stderr.strip().splitlines()
     assert lines[-1].startswith("nsa: error: ") and str(clip) in lines[-1] and "Traceback" not in r.stderr
     assert not any(cache.glob("bank-*")) and not any(cache.glob("corpus-*"))
+
+
+@pytest.mark.slow  # two sessions and a 4.6 s side-by-side video on software GL: ~1-2 min
+def test_replay_and_live_views_and_the_replay_video(stream_wav, tiny_bank_dir, tmp_path) -> None:
+    """`--view FILE.rrd` records the session without a display (read back: every stream, times
+    in order); `nsa replay --render` writes the played clip as a 640x512 30 fps mp4 with sound."""
+    pytest.importorskip("rerun", reason="rerun-sdk is not installed (pip install 'nsa[view]')")
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    from sim.video import probe
+
+    def entities(path) -> dict[str, list[int]]:
+        out: dict[str, list[int]] = {}
+        for chunk in RrdReader(path).stream():
+            rb = chunk.to_record_batch()
+            if "session_time" in rb.schema.names:
+                out.setdefault(chunk.entity_path, []).extend(rb.column("session_time").cast(pa.int64()).to_pylist())
+        return out
+
+    r = nsa("live", "--input-file", str(stream_wav), "--backend", "mock", "--model", str(tiny_bank_dir),
+            "--view", str(tmp_path / "live.rrd"), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = nsa("replay", str(stream_wav), "--backend", "mock", "--fast", "--model", str(tiny_bank_dir),
+            "--out", str(tmp_path / "replay"), "--view", str(tmp_path / "replay.rrd"),
+            "--render", str(tmp_path / "replay.mp4"), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    for name in ("live", "replay"):
+        got = entities(tmp_path / f"{name}.rrd")
+        print(name, {k: len(v) for k, v in got.items()})
+        assert {"/audio/level_db", "/events", "/servos/target", "/servos/sent", "/servos/measured"} <= set(got)
+        assert len(got["/servos/sent"]) > 100 and "/rig" in got  # the mock's pose, rendered on the sim rig
+        for entity, t in got.items():
+            assert np.all(np.diff(t) >= 0), f"{name} {entity}: timestamps go back"
+    info = probe(tmp_path / "replay.mp4")
+    assert (info.width, info.height, info.fps, info.audio_codec) == (1280, 512, 30.0, "aac")  # rig | markers
