@@ -116,9 +116,14 @@ class _Methods:
         return self._syn[key]
 
     def hmm_params(self, model, take: PreparedTake) -> dict[str, np.ndarray]:
+        """Each HMM method's output for the take: PCA parameters (T, d), or for avhmm+ the markers
+        (T, 30, 3) it renders (with ``[synth.plus]`` detail and GV; head-frame face, no head pose)."""
         return {"avhmm": self.synth(model, "avhmm").synthesize_params(take.A),
-                "avhmm+": self.synth(model, "avhmm+").synthesize_params(take.A),
+                "avhmm+": self.plus_markers(model, take),
                 "state_means": self.synth(model, "avhmm").state_means(take.A)}
+
+    def plus_markers(self, model, take: PreparedTake) -> np.ndarray:
+        return self.synth(model, "avhmm+").synthesize_frames(take.A).markers
 
     @staticmethod
     def baselines(train: Sequence[PreparedTake]) -> dict[str, Any]:
@@ -126,8 +131,9 @@ class _Methods:
         return {"mean_face": MeanFace().fit(V, A), "knn": KnnRegressor().fit(V, A),
                 "ridge": RidgeRegressor().fit(V, A)}
 
-    def row(self, V: np.ndarray, take: PreparedTake) -> dict[str, float]:
-        X_hat = self.prep.inverse(V)
+    def row(self, out: np.ndarray, take: PreparedTake) -> dict[str, float]:
+        """Metrics of one output: PCA parameters (T, d) or markers (T, 30, 3)."""
+        X_hat = out if out.ndim == 3 else self.prep.inverse(out)
         return {"rms_mm": rms_mm(X_hat, take.X), "vel_err_mm_s": velocity_error(X_hat, take.X, self.fps)}
 
 
@@ -272,9 +278,9 @@ def _t3(raw, proto: Protocol, base_params, cfg, options, fps, top_n, n_jobs, say
             for which, name in (("best", best), ("worst", worst)):
                 out = methods.hmm_params(bank.model(name), take)
                 if which == "best" and top_n > 1:
-                    # avhmm+ averages the parameter paths of the top-n models for this voice.
-                    out["avhmm+"] = np.mean([methods.synth(bank.model(n), "avhmm+")
-                                             .synthesize_params(take.A) for n in ranked[:top_n]], 0)
+                    # avhmm+ averages the outputs of the top-n models for this voice.
+                    out["avhmm+"] = np.mean([methods.plus_markers(bank.model(n), take)
+                                             for n in ranked[:top_n]], 0)
                 for m, V in out.items():
                     rows.append(_row("T3", take, m, methods.row(V, take), pick=which, model=name))
             for m, b in base_a[take.action].items():
