@@ -101,6 +101,9 @@ def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
 def check_front_end(meta: Mapping[str, Any] | None, path: Any = None) -> MfccConfig:
     """The config recorded in a model file's ``features`` metadata, or a one-line refusal when
     the file was made with another front end (its features cannot be reproduced here)."""
+    if meta is not None and not isinstance(meta, Mapping):
+        raise ModelFileError(f"expected the front-end settings as a table, got {type(meta).__name__}",
+                             path=path, field="features")
     meta = dict(meta or {})
     version = meta.pop("front_end", 1)
     if version != FRONT_END_VERSION:

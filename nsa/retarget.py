@@ -421,10 +421,32 @@ class Retarget:
             raise ModelFileError(f"missing or malformed metadata ({e})", path=file) from e
         for k in cls._ARRAYS:
             setattr(self, k, arrays[k.strip("_")])
+        n = len(self.servo_names_)
+        expect = {"limits_": (n, 2), "neutral_q_": (n,), "active_": (n,), "rig_neutral_": (30, 3),
+                  "source_neutral_": (30, 3)}
+        for k, shape in expect.items():
+            if getattr(self, k).shape != shape:
+                raise ModelFileError(f"expected shape {shape} for {n} servos, got {getattr(self, k).shape}",
+                                     path=file, field=k.strip("_"))
+        for k in cls._ARRAYS:  # the report arrays (residual_mm, motion_mm, ...) may hold NaN
+            a = getattr(self, k)
+            if a.dtype.kind not in "fiub" or (k in _FINITE and not np.isfinite(a).all()):
+                raise ModelFileError("expected finite numbers", path=file, field=k.strip("_"))
         self.active_ = self.active_.astype(bool)
-        self.warp_ = fit_warp(self.source_neutral_, self.rig_neutral_)
-        self._build_rbf()
+        # The map is rebuilt from the stored arrays and run once on the neutral face: arrays that
+        # do not fit together fail here, in one line, not at the first live frame.
+        try:
+            self.warp_ = fit_warp(self.source_neutral_, self.rig_neutral_)
+            self._build_rbf()
+            self.markers_to_servos(self.source_neutral_)
+        except (ValueError, TypeError, IndexError, np.linalg.LinAlgError) as e:
+            raise ModelFileError(f"stored arrays and settings do not fit together ({e})", path=file) from e
         return self
+
+
+# Arrays the map is computed from: NaN or infinity there would reach the servos.
+_FINITE = ("limits_", "neutral_q_", "rig_neutral_", "source_neutral_", "weights_", "pca_mean_", "pca_basis_",
+           "_x_train", "_y_train")
 
 
 def _opt(v: float) -> float | None:

@@ -309,13 +309,24 @@ class AVHMM:
         for k in cls._STREAMS:
             if k in arrays:
                 setattr(model, k, np.asarray(arrays[k]))
-        model.log_likelihood_ = float(arrays["log_likelihood_"])
-        model.converged_ = bool(arrays["converged_"])
+        for k in ("log_likelihood_", "converged_"):
+            if np.asarray(arrays[k]).size != 1:
+                raise InputError(f"expected one value, got shape {np.asarray(arrays[k]).shape}", field=k)
+        model.log_likelihood_ = float(np.asarray(arrays["log_likelihood_"]).reshape(-1)[0])
+        model.converged_ = bool(np.asarray(arrays["converged_"]).reshape(-1)[0])
         return model
 
     def validate(self) -> None:
         """Shapes and values consistent with one another; an InputError names the field."""
         K = self.n_states
+        if not isinstance(K, (int, np.integer)) or isinstance(K, bool) or K < 1:
+            raise InputError(f"expected a positive number of states, got {K!r}", field="n_states")
+        for k, ndim in (("means_", 2), ("audio_means_", 2), ("train_visual_", 2), ("lengths_", 1)):
+            if getattr(self, k).ndim != ndim:
+                raise InputError(f"expected a {ndim}-D array, got shape {getattr(self, k).shape}", field=k)
+        for k in ("lengths_", "labels_"):
+            if not np.issubdtype(getattr(self, k).dtype, np.integer):
+                raise InputError(f"expected integers, got {getattr(self, k).dtype}", field=k)
         Dv, Da = self.means_.shape[-1], self.audio_means_.shape[-1]
         N = len(self.train_visual_)
         expect = {"startprob_": (K,), "transmat_": (K, K), "means_": (K, Dv),
@@ -328,6 +339,9 @@ class AVHMM:
                 raise InputError(f"expected shape {shape}, got {got}", field=k)
             if not np.isfinite(getattr(self, k)).all():
                 raise InputError("contains NaN or infinite values", field=k)
+        if N < 1 or (self.lengths_ < 0).any():
+            raise InputError(f"{N} training frames, take lengths {self.lengths_.tolist()[:5]}",
+                             field="lengths_")
         if int(self.lengths_.sum()) != N:
             raise InputError(f"take lengths sum to {int(self.lengths_.sum())}, not {N}",
                              field="lengths_")

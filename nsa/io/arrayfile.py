@@ -120,7 +120,8 @@ def load_arrays(path: str | Path, kind: str, versions: int | Collection[int],
     if record.get("format") != kind:
         raise ModelFileError(f"expected a {kind} file, got format {record.get('format')!r}",
                              path=path, field="format")
-    if record.get("format_version") not in ok_versions:
+    version = record.get("format_version")
+    if not isinstance(version, int) or version not in ok_versions:
         want = " or ".join(str(v) for v in sorted(ok_versions))
         raise ModelFileError(f"expected {kind} format_version {want}, got "
                              f"{record.get('format_version')!r}; refit it with this nsa version",

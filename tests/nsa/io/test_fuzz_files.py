@@ -22,3 +22,11 @@ def test_manifest_survives_fuzzing(fuzz, assert_clean, seed) -> None:
 def test_artefact_files_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
     # Every array and the record are hashed: a damaged artefact is refused, never half-loaded.
     assert_clean(fuzz.fuzz(name, CASES, seed=seed), reaches_parser=False)
+
+
+@pytest.mark.parametrize("name", ["model_content", "retarget_content"])
+def test_artefact_contents_behind_the_hashes_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
+    """Record values and arrays edited and the hashes recomputed: the loaders' own checks of
+    shapes, types and values answer (found: 0-d arrays, float labels, lists for tables, arrays
+    that do not fit the RBF)."""
+    assert_clean(fuzz.fuzz(name, CASES, seed=seed))
