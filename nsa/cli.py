@@ -891,6 +891,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _bound_thread_pools()
+    from nsa.progress import set_enabled
+
+    set_enabled(not (args.quiet or getattr(args, "json", False)))  # JSON on stdout: a quiet stderr
     level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     logging.captureWarnings(True)

@@ -19,6 +19,7 @@ from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.bank import BANK_FILE, MODE_ALIASES, MODES, Bank, BankEntry
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes
 from nsa.prep.pipeline import Preprocessor
+from nsa.progress import Progress
 
 log = logging.getLogger(__name__)
 
@@ -62,12 +63,17 @@ def fit_models(takes: Sequence[PreparedTake], mode: str, params: dict[str, Any],
         groups.setdefault(name, []).append(tk)
         labels[name] = (person, action)
     jobs = [(n, g, params) for n, g in sorted(groups.items())]
-    if n_jobs == 1 or len(jobs) == 1:
-        fitted = [_fit_one(*j) for j in jobs]
-    else:
-        from joblib import Parallel, delayed
+    fitted = []
+    with Progress(f"training {len(jobs)} models", len(jobs)) as progress:
+        if n_jobs == 1 or len(jobs) == 1:
+            results = (_fit_one(*j) for j in jobs)
+        else:
+            from joblib import Parallel, delayed
 
-        fitted = Parallel(n_jobs=n_jobs)(delayed(_fit_one)(*j) for j in jobs)
+            results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_fit_one)(*j) for j in jobs)
+        for r in results:
+            fitted.append(r)
+            progress.step()
     entries = []
     for name, model, seconds in fitted:
         person, action = labels[name]

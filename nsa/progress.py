@@ -1,0 +1,43 @@
+"""Progress of long steps (training the models of a bank or of an evaluation) on stderr: one line
+rewritten in place, shown only when stderr is a terminal and the command's output is not JSON on
+stdout or silenced with -q (``set_enabled``, called by the CLI)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+_enabled = True
+
+
+def set_enabled(on: bool) -> None:
+    global _enabled
+    _enabled = bool(on)
+
+
+class Progress:
+    """``with Progress("training 32 models", 32) as p: ... p.step() ...``"""
+
+    def __init__(self, label: str, total: int, stream: TextIO | None = None):
+        self.label, self.total, self.done = label, int(total), 0
+        self.stream = stream or sys.stderr
+        self.on = _enabled and self.total > 1 and bool(getattr(self.stream, "isatty", lambda: False)())
+        self._t0 = time.perf_counter()
+
+    def step(self, n: int = 1) -> None:
+        self.done += n
+        if not self.on:
+            return
+        el = time.perf_counter() - self._t0
+        left = el / self.done * (self.total - self.done) if self.done else float("nan")
+        self.stream.write(f"\r{self.label}: {self.done}/{self.total} ({el:.0f} s, ~{left:.0f} s left)  ")
+        self.stream.flush()
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.on and self.done:
+            self.stream.write("\n")
+            self.stream.flush()

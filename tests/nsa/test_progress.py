@@ -1,0 +1,33 @@
+"""The progress line: shown on a terminal, silent otherwise or when the CLI turned it off."""
+
+from __future__ import annotations
+
+import io
+
+from nsa import progress
+
+
+class Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_counts_on_a_terminal_and_stays_silent_elsewhere():
+    out = Tty()
+    with progress.Progress("training 3 models", 3, stream=out) as p:
+        for _ in range(3):
+            p.step()
+    text = out.getvalue()
+    assert "training 3 models: 1/3" in text and "3/3" in text and text.endswith("\n")
+    pipe = io.StringIO()                      # not a terminal: nothing
+    with progress.Progress("x", 3, stream=pipe) as p:
+        p.step()
+    assert pipe.getvalue() == ""
+    progress.set_enabled(False)               # --json / -q
+    try:
+        quiet = Tty()
+        with progress.Progress("x", 3, stream=quiet) as p:
+            p.step()
+        assert quiet.getvalue() == ""
+    finally:
+        progress.set_enabled(True)
