@@ -2,7 +2,12 @@
 
 Each command is a thin handler ``cmd_<name>(args) -> int`` that imports its implementation
 lazily (hardware, simulator and audio-device libraries are only loaded by the commands that
-use them). Errors raised on purpose print as one line and exit 2; ``--debug`` shows tracebacks.
+use them). Errors raised on purpose print as one line (``--debug`` shows tracebacks). Exit codes,
+the same for every command: 0 done, 1 failed (bad input, an output refused, a device or servo
+fault, a run that did not finish), 2 usage (argparse, contradictory options), 128 + the signal
+when interrupted (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP). Outputs are checked before the work
+starts (``nsa.io.outputs``): an existing output needs ``--force``, and a file nsa did not write
+is never replaced.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from nsa.config import SYNTH_METHODS
-from nsa.errors import NsaError
+from nsa.errors import NsaError, UsageError
 
 log = logging.getLogger("nsa")
 
@@ -46,9 +51,23 @@ def cmd_corpus_make(args: argparse.Namespace) -> int:
     from nsa.corpus import make_corpus
     from nsa.dataset import Dataset
 
+    import os
+    import shutil
+    from pathlib import Path
+
+    from nsa.io.outputs import output_folder
+
+    plan = output_folder(args.out, force=args.force, writes=CORPUS_WRITES, flag="OUT")
+    out = Path(args.out).resolve()
+    # Built beside OUT, then moved in file by file: a user's files in OUT stay.
+    build = out.parent / f".{out.name}.new-{os.getpid()}-{time.time_ns()}"
     t0 = time.perf_counter()
-    out = make_corpus(args.out, performers=args.performers, takes=args.takes, seed=args.seed,
-                      workers=args.workers)
+    try:
+        make_corpus(build, performers=args.performers, takes=args.takes, seed=args.seed,
+                    workers=args.workers)
+        plan.publish(build)
+    finally:
+        shutil.rmtree(build, ignore_errors=True)
     ds = Dataset.load(out)
     summary = {"out": str(out), "takes": len(ds), "performers": ds.performers, "actions": ds.actions,
                "seconds": round(time.perf_counter() - t0, 2)}
@@ -57,10 +76,15 @@ def cmd_corpus_make(args: argparse.Namespace) -> int:
     return 0
 
 
+CORPUS_WRITES = ("audio/*", "motion/*", "manifest.csv", "corpus.json")
+
+
 def cmd_corpus_show(args: argparse.Namespace) -> int:
+    from nsa.io.outputs import output_file
     from nsa.research.plots import corpus_show
 
-    summary = corpus_show(args.take, args.output, args.data)
+    output = output_file(args.output, default_name="take.png", suffixes=(".png",), force=args.force)
+    summary = corpus_show(args.take, output, args.data)
     _report(args, summary, f"wrote {summary['output']}")
     return 0
 
@@ -69,13 +93,16 @@ def cmd_corpus_show(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from nsa.dataset import Dataset
     from nsa.hmm.train import train_bank
+    from nsa.io.outputs import output_file
     from nsa.parallel import cluster, jobs_for
 
+    # .npz: that file; anything else: a folder, with the bank file inside it
+    target = args.output if str(args.output).endswith(".npz") else f"{args.output}/"
+    output = output_file(target, default_name="bank.npz", suffixes=(".npz",), force=args.force)
     with cluster(args.cluster):
         bank = train_bank(Dataset.load(args.data), args.mode, args.states, args.seed,
                           n_jobs=jobs_for(2, args.cluster))
-    summary = bank.save_as(
-        args.output)
+    summary = bank.save_as(output)
     _report(args, summary, f"trained {summary['models']} model(s) ({summary['mode']}, "
                            f"K={args.states}) in {summary['train_seconds']:.1f} s -> {summary['output']}")
     return 0
@@ -84,7 +111,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_synth(args: argparse.Namespace) -> int:
     from nsa.app.synthesize import synthesize_file
 
-    summary = synthesize_file(args.model, args.audio, args.output, args.method, args.model_name)
+    from nsa.io.outputs import output_file
+
+    output = output_file(args.output, default_name="motion.c3d", suffixes=(".c3d", ".csv", ".tsv"),
+                         force=args.force)
+    summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name)
     _report(args, summary, f"{summary['frames']} frames ({summary['duration_s']:.2f} s) with model "
                            f"{summary['model']} (action {summary['action']}) -> {summary['output']}")
     return 0
@@ -94,6 +125,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from nsa.parallel import cluster, jobs_for
     from nsa.research.evaluate import run_eval, run_real_audio
 
+    from nsa.io.outputs import report_file
+
+    report_file(args.json_file, "--json")
+    report_file(args.md_file, "--md")
     command = "nsa " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None
     if args.real_audio:
         res = run_real_audio(args.real_audio, args.model, args.json_file, args.md_file, command)
@@ -106,7 +141,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from nsa.research.evaluate import run_select_plus
 
         if not args.data:
-            raise NsaError("--select-plus needs DATA: a development corpus, not the evaluation one")
+            raise UsageError("--select-plus needs DATA: a development corpus, not the evaluation one")
         rows = run_select_plus(args.data, args.json_file, args.md_file, args.jobs, command)
         for r in rows:
             print(f"{r['variant']:<28} T1 {r.get('T1_mean_rms_mm', float('nan')):.3f}  "
@@ -130,10 +165,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
 # [sim] ---------------------------------------------------------------------------------------
 def cmd_retarget_fit(args: argparse.Namespace) -> int:
     from nsa.errors import InputError
+    from nsa.io.outputs import output_file, report_file
     from nsa.retarget import estimate_neutral
     from sim.playback import load_motion
     from sim.rig import FaceRig, fit_retarget
 
+    output = output_file(args.output, default_name="retarget.npz", suffixes=(".npz",), force=args.force)
+    report_file(args.md, "--md")
     rig = FaceRig.from_xml_path(None, args.rig)
     frames = neutral = None
     if args.markers:
@@ -142,7 +180,7 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
             raise InputError("expected a marker file, got a servo trajectory", path=args.markers, field="--markers")
         neutral = estimate_neutral(frames)
     ret = fit_retarget(rig, n_samples=args.samples, seed=args.seed, source_neutral=neutral, source_frames=frames)
-    path = ret.save(args.output)
+    path = ret.save(output)
     if args.md:
         from nsa.io.atomic import write_text
         from nsa.retarget import summary_markdown
@@ -282,7 +320,7 @@ def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool =
 
     if name == "dynamixel":
         if not realtime:
-            raise NsaError("--backend dynamixel runs in real time only (use --realtime or a microphone)")
+            raise UsageError("--backend dynamixel runs in real time only (use --realtime or a microphone)")
         from robot.dynamixel.backend import DynamixelBackend
 
         return SafetyGate(DynamixelBackend(rig, port=port), rig, clock=time.monotonic), None
@@ -330,11 +368,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from robot.config import load_rig
 
     if args.fast and (args.backend == "dynamixel" or args.play_audio):
-        raise NsaError("--fast cannot drive real servos or play audio; drop --fast")
+        raise UsageError("--fast cannot drive real servos or play audio; drop --fast")
     if args.render and args.backend == "dynamixel":
-        raise NsaError("--render plays the clip on the simulated rig: use --backend sim or mock")
+        raise UsageError("--render plays the clip on the simulated rig: use --backend sim or mock")
     if (args.render or args.view) and args.backend != "dynamixel":
         import sim.gl  # noqa: F401 - renders: the GL backend is chosen before mujoco loads
+    from nsa.io.outputs import output_folder
+
+    out_dir = output_folder(args.out, reuse=True, writes=REPLAY_WRITES, flag="--out")
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
     player = _audio_player() if args.play_audio else None
@@ -374,6 +415,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"frames on {args.backend} ({summary['stop_reason']}); wrote {summary['files']['servos']} "
             f"and {summary['files']['markers']}")
     return 0 if summary["stop_reason"] == "end of clip" else 1
+
+
+REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d")
+LIVE_RECORD_WRITES = ("audio.wav", "servos.csv", "session.json")
+DEMO_WRITES = ("input.wav", "session/*", "live_stats.json", "demo.mp4", "contact_sheet.png", "servos.png",
+               "events.png", "summary.json", "summary.md")
 
 
 def _session_view(args: argparse.Namespace, rig: Any, names: Sequence[str]) -> Any:
@@ -463,6 +510,11 @@ def cmd_live(args: argparse.Namespace) -> int:
 
     if args.view and args.backend != "dynamixel":
         import sim.gl  # noqa: F401 - the view renders the rig: GL is chosen before mujoco loads
+    from nsa.io.outputs import output_folder, report_file
+
+    record = output_folder(args.record, reuse=True, writes=LIVE_RECORD_WRITES, flag="--record") \
+        if args.record else None
+    report_file(args.stats, "--stats")
     rig = load_rig(args.rig)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
     if args.backend == "dynamixel":
@@ -506,6 +558,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         _say_torque(gate, rig)
         if view is not None:
             view.close()
+        if record is not None:
+            record.commit_new()
     lat = result.stats["latency"]["arrival_to_command"]
     _report(args, result.to_json(),
             f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
@@ -522,8 +576,12 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
     from nsa.classify import train_from_folder
     from nsa.research.classifier_cv import cross_validate, cv_markdown
 
+    from nsa.io.outputs import output_file, report_file
+
+    output = output_file(args.output, default_name="detector.npz", suffixes=(".npz",), force=args.force)
+    report_file(args.md, "--md")
     clf, clips = train_from_folder(args.dir)
-    path = clf.save(args.output)
+    path = clf.save(output)
     summary: dict[str, Any] = {"classifier": str(path), "n_clips": len(clips),
                                "classes": list(clf.classes_)}
     if args.cv:
@@ -559,6 +617,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from sim.render import EventLabel, plot_servos, render_video
     from sim.rig import FaceRig
 
+    from nsa.io.outputs import output_folder
+
+    out_dir = output_folder(args.out, reuse=True, writes=DEMO_WRITES, flag="--out")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     rig = load_rig(args.rig)
@@ -597,6 +658,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig),
                        render=render, plot_servos=plot_servos, progress=log.info, timings=timings)
+    out_dir.commit_new()
     summary["timings_s"]["total_s"] = time.perf_counter() - t_start
     _report(args, summary,
             *(f"{c['action']:7s} -> {c['classified'] or 'not detected':7s} {c['model'] or ''}"
@@ -661,6 +723,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "sneezes and yawns.\n\nexamples:\n  nsa demo\n"
                                                  "  nsa replay laugh.wav --backend sim\n"
                                                  "  nsa live --device 0 --backend dynamixel --port /dev/ttyUSB0")
+    from nsa import __version__
+
+    parser.add_argument("--version", action="version", version=f"nsa {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -670,7 +735,9 @@ def build_parser() -> argparse.ArgumentParser:
                   "nsa corpus make out/corpus")
     p = _add(csub, "make", cmd_corpus_make, "write the synthetic performer corpus (WAV + C3D + manifest)",
              "nsa corpus make out/corpus --performers 8 --takes 8 --seed 0")
-    p.add_argument("out", help="output folder")
+    p.add_argument("out", help="output folder (new or empty; --force to rebuild nsa's files in it)")
+    p.add_argument("--force", action="store_true",
+                   help="replace nsa's own files in a non-empty OUT (other files are kept)")
     p.add_argument("--performers", type=int, default=8)
     p.add_argument("--takes", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
@@ -680,6 +747,7 @@ def build_parser() -> argparse.ArgumentParser:
              "nsa corpus show out/corpus/P01_laugh_01 -o take.png")
     p.add_argument("take", help="take id in a data set folder, or a take's WAV/C3D path")
     p.add_argument("-o", "--output", required=True, help="PNG file")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--data", help="data set folder (default: the take's folder)")
     p.add_argument("--json", action="store_true")
 
@@ -688,7 +756,8 @@ def build_parser() -> argparse.ArgumentParser:
              "nsa train out/corpus -o out/bank --mode bank --states 10")
     p.add_argument("data", help="data set folder with manifest.csv")
     p.add_argument("--cluster", metavar="ADDRESS", help="run the model fits on the Dask cluster at this scheduler address (tcp://host:8786); needs pip install 'nsa[cluster]'")
-    p.add_argument("-o", "--output", required=True, help="model file or bank folder")
+    p.add_argument("-o", "--output", required=True, help="model file (.npz) or a folder (the bank goes in FOLDER/bank.npz)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--mode", choices=["person-action", "action", "person", "bank"], default="bank",
                    help="models per person x action, per action, per person; bank = person-action")
     p.add_argument("--states", type=int, default=10)
@@ -698,7 +767,8 @@ def build_parser() -> argparse.ArgumentParser:
              "nsa synth out/bank clip.wav -o motion.c3d")
     p.add_argument("model", help="model file or bank folder")
     p.add_argument("audio", help="WAV/FLAC/OGG file")
-    p.add_argument("-o", "--output", required=True, help="motion file (.c3d or .csv)")
+    p.add_argument("-o", "--output", required=True, help="motion file (.c3d, .csv or .tsv; a folder: FOLDER/motion.c3d)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--method", choices=SYNTH_METHODS, default="avhmm+",
                    help="the paper's synthesis or the measured improvement")
     p.add_argument("--model-name", help="use this bank model instead of the best-scoring one")
@@ -725,7 +795,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(rsub, "fit", cmd_retarget_fit, "fit the marker -> servo map on sampled rig poses",
              "nsa retarget fit --rig config/rig.toml -o out/retarget.npz")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
-    p.add_argument("-o", "--output", required=True, help="retarget file (.npz)")
+    p.add_argument("-o", "--output", required=True, help="retarget file (.npz; a folder: FOLDER/retarget.npz)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--samples", type=int, default=1500, help="sampled rig poses to fit on")
     p.add_argument("--markers", help="a performer's marker file: aim the warp at their neutral face "
                                      "and down-weight the markers the rig cannot follow")
@@ -836,7 +907,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(dsub, "train", cmd_detect_train, "train the action classifier on folder-per-label audio",
              "nsa detect train ../shared/data/nonverbal -o out/detector.npz")
     p.add_argument("dir", help="folder with one sub-folder of clips per label")
-    p.add_argument("-o", "--output", required=True, help="classifier file (.npz: one artefact file)")
+    p.add_argument("-o", "--output", required=True, help="classifier file (.npz; a folder: FOLDER/detector.npz)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--cv", type=int, default=5, help="speaker-disjoint CV folds (0: skip)")
     p.add_argument("--md", help="write the CV table (per-class recall, confusion) here")
     p.add_argument("--bank", help="also score this bank (or 'default') alone and fused, on the same folds")
@@ -866,7 +938,12 @@ def _expected_errors() -> tuple[type[Exception], ...]:
     return tuple(bases)
 
 
+_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_received: list[int] = []
+
+
 def _interrupt(signum: int, frame: Any) -> None:
+    _received.append(signum)
     raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
 
@@ -891,31 +968,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _bound_thread_pools()
-    from nsa.progress import set_enabled
-
-    set_enabled(not (args.quiet or getattr(args, "json", False)))  # JSON on stdout: a quiet stderr
     level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     logging.captureWarnings(True)
     # `kill` and a closed terminal take the same safe-stop path as Ctrl-C: every backend's
     # context manager and the safety gate's `finally` run, so torque ends in its safe state.
-    for signum in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, _interrupt)
+    # A command that handles the interrupt itself (live, replay: a safe stop) still exits
+    # 128 + the signal, as a shell reports it.
+    _received.clear()
+    previous = {signum: signal.signal(signum, _interrupt) for signum in _SIGNALS}
     try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt as e:
+        code = int(args.func(args) or 0)
+    except KeyboardInterrupt:
         print("nsa: interrupted", file=sys.stderr)
-        return 143 if "SIGTERM" in str(e) else 130  # 128 + the signal, as a shell reports it
+        code = 128 + signal.SIGINT
+    except UsageError as e:
+        print(f"nsa: error: {e}", file=sys.stderr)
+        code = 2
     except _expected_errors() as e:
         if args.debug:
             raise
         print(f"nsa: error: {e}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, PermissionError, IsADirectoryError) as e:
+        code = 1
+    except OSError as e:  # a file or device the OS refused: one line, not a traceback
         if args.debug:
             raise
-        print(f"nsa: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
-        return 2
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"nsa: error: {where}{e.strerror or e}", file=sys.stderr)
+        code = 1
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return 128 + _received[0] if _received else code
 
 
 if __name__ == "__main__":
