@@ -222,7 +222,7 @@ def output_folder(path: str | Path, *, force: bool = False, writes: Sequence[str
                           "move it away or choose another folder (nsa never replaces a file it did "
                           "not write, even with --force)", path=p)
     if present and not force and not reuse:
-        what = f"{len(owned)} file(s) from an earlier nsa run" if owned else f"{len(present)} file(s)"
+        what = f"{len(present)} file(s)" + (f", {len(owned)} of them from an earlier nsa run" if owned else "")
         example = sorted(foreign or owned)[0]
         raise OutputError(f"{flag}: folder is not empty ({what}, e.g. {example}); pass --force to "
                           "replace nsa's own files (other files are kept), or choose a new folder", path=p)
