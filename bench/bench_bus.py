@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench._report import report  # noqa: E402
 from robot.config import RigConfig, load_rig  # noqa: E402
-from robot.dynamixel import DynamixelBackend  # noqa: E402
+from robot.dynamixel.backend import DynamixelBackend  # noqa: E402
 from robot.dynamixel.budget import bus_budget  # noqa: E402
 from robot.safety import SafetyGate  # noqa: E402
 from robot.simulated.chain import SimChain  # noqa: E402

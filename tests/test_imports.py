@@ -131,9 +131,7 @@ def test_the_graph_sees_function_level_and_relative_imports(tmp_path: Path) -> N
 
 @pytest.mark.parametrize("package", [
     "nsa",
-    pytest.param("robot", marks=pytest.mark.xfail(strict=True, reason=(
-        "robot.config's servo schema imports robot.dynamixel.tables, whose package __init__ "
-        "imports the backend, which imports robot.config (issue 13, robot's owner to break)"))),
+    "robot",
     "sim",
 ])
 def test_no_import_cycles(package: str) -> None:

@@ -1,8 +1,7 @@
-"""Dynamixel Protocol 2.0 over dynamixel_sdk: control tables, units, the bus, the backend.
+"""Dynamixel Protocol 2.0 over dynamixel_sdk: control tables (``tables``), units, the bus (``bus``),
+the backend (``backend.DynamixelBackend``), the bench tools (``tools``).
 
-Ticks exist only inside this package; everything outside speaks radians of joint angle.
+Ticks exist only inside this package; everything outside speaks radians of joint angle. Nothing
+is imported here, so reading the control tables (``robot.config`` does, for its schema) does not
+pull in the backend, which reads ``robot.config``.
 """
-
-from robot.dynamixel.backend import DynamixelBackend
-
-__all__ = ["DynamixelBackend"]

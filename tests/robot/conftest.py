@@ -54,7 +54,7 @@ class SimRig:
         self.chain.advance_to(self.chain.now + dt)
 
     def backend(self, **kw):
-        from robot.dynamixel import DynamixelBackend
+        from robot.dynamixel.backend import DynamixelBackend
 
         return DynamixelBackend(self.rig, port_handler=self.port, clock=self.clock, **kw)
 

@@ -83,7 +83,7 @@ def test_servo_calibrate_non_interactive_writes_the_file_atomically(pty_chain, t
     assert cal.servos["jaw"].neutral_tick == 2101 and cal.baudrate == 1_000_000
     assert not any(s.torque for s in chain.servos.values())  # calibrated with torque off
     # EEPROM limits now bracket the rig's range as seen through the calibration
-    from robot.dynamixel import DynamixelBackend
+    from robot.dynamixel.backend import DynamixelBackend
 
     be = DynamixelBackend(rig, port=pty.path, calibration=path)
     lo, hi = be.tick_limits["jaw"]
@@ -98,7 +98,7 @@ def test_bad_calibration_file_is_one_clear_line(pty_chain, tmp_path) -> None:
     rig_file = tmp_path / "rig.toml"
     shutil.copy(DEFAULT_RIG, rig_file)
     (tmp_path / "rig.calibration.json").write_text('{"format": 1, "servos": {"jaw": {"id": 4, "neutral_tick": "x"}}}')
-    code = "from robot.config import load_rig; from robot.dynamixel import DynamixelBackend; " \
+    code = "from robot.config import load_rig; from robot.dynamixel.backend import DynamixelBackend; " \
            f"DynamixelBackend(load_rig({str(rig_file)!r}))"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "servos.jaw.neutral_tick: expected an integer, got 'x'" in r.stderr

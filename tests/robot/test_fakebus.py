@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from robot.dynamixel import DynamixelBackend
+from robot.dynamixel.backend import DynamixelBackend
 from robot.dynamixel.backend import SUSPECT_PROBES
 from robot.dynamixel.bus import Bus
 from robot.dynamixel.tables import Reg
