@@ -14,6 +14,7 @@ docs/CORPUS.md). Every draw comes from the given generator, so a take's channel 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -214,3 +215,49 @@ def apply_channel(x: np.ndarray, sr: int, ch: Channel, rng: np.random.Generator)
     if ch.codec_lowpass_hz:
         y = sosfilt(butter(8, ch.codec_lowpass_hz, fs=sr, output="sos"), y)
     return np.clip(y, -1.0, 1.0).astype(np.float32)
+
+
+# --- the copies a user's clip arrives as (the channel-invariance check) --------------------------
+RECORDINGS = ("wav_48k", "wav_16k", "wav_8k", "ogg_vorbis", "mp3_128k", "noise_20db", "reverb_0.5s")
+
+
+def _ffmpeg(src: Path, dst: Path, *args: str) -> None:
+    import subprocess
+
+    import imageio_ffmpeg
+
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
+           "-i", str(src), *args, str(dst)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"ffmpeg failed on {src}: {done.stderr.strip()[:200]}")
+
+
+def recordings(x: np.ndarray, sr: int, folder: str | Path, seed: int = 0) -> dict[str, Path]:
+    """Write ``x`` (mono at ``sr``) as the files a user's clip arrives as: WAV at 48, 16 and
+    8 kHz (16-bit), OGG Vorbis and MP3 at 128 kbit/s (ffmpeg's libvorbis and libmp3lame, default
+    settings otherwise), with white noise 20 dB below the active level, and in a room
+    (RT60 0.5 s, DRR 3 dB). Returns name -> path (read them back with ``nsa.io.audio``)."""
+    import soundfile as sf
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    x = np.asarray(x, dtype=np.float64)
+    out: dict[str, Path] = {}
+    for rate in (48000, 16000, 8000):
+        p = folder / f"wav_{rate // 1000}k.wav"
+        sf.write(p, resample(x, sr, rate), rate, subtype="PCM_16")
+        out[p.stem] = p
+    src = out["wav_48k"]
+    out["ogg_vorbis"] = folder / "ogg_vorbis.ogg"
+    _ffmpeg(src, out["ogg_vorbis"], "-c:a", "libvorbis")
+    out["mp3_128k"] = folder / "mp3_128k.mp3"
+    _ffmpeg(src, out["mp3_128k"], "-c:a", "libmp3lame", "-b:a", "128k")
+    noisy, _ = add_noise(x, "stationary", 20.0, 0.0, sr, rng)
+    out["noise_20db"] = folder / "noise_20db.wav"
+    sf.write(out["noise_20db"], np.clip(noisy, -1, 1), sr, subtype="PCM_16")
+    out["reverb_0.5s"] = folder / "reverb_0.5s.wav"
+    wet = reverberate(x, 0.5, 3.0, sr, rng)
+    sf.write(out["reverb_0.5s"], np.clip(wet, -1, 1), sr, subtype="PCM_16")
+    return out

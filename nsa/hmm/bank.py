@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from nsa.errors import InputError, ModelFileError
-from nsa.features import MfccConfig
+from nsa.features import MfccConfig, check_front_end, front_end_record
 from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.modelfile import FORMAT as MODEL_FORMAT
 from nsa.hmm.modelfile import (build_model, build_preprocessor, data_sha256, load_model,
@@ -135,7 +135,7 @@ class Bank:
         if self.preprocessor is not None:
             arrays.update({f"prep.{k}": np.asarray(v)
                            for k, v in self.preprocessor.to_arrays().items()})
-        record = {"mode": self.mode, "features": asdict(self.features), "sr": self.sr,
+        record = {"mode": self.mode, "features": front_end_record(self.features), "sr": self.sr,
                   "fps": self.fps, "models": models}
         return save_arrays(file, BANK_FORMAT, BANK_VERSION, arrays, record)
 
@@ -163,7 +163,7 @@ class Bank:
             model, prep, meta = load_model(path)
             entry = BankEntry(meta.get("name", path.stem), model, meta.get("person"),
                               meta.get("action"), meta.get("sex"))
-            return cls([entry], prep, MfccConfig.from_mapping(meta.get("features", {})),
+            return cls([entry], prep, check_front_end(meta.get("features"), path),
                        meta.get("sr", 48000), meta.get("fps", 60.0), "single")
         record, data = load_arrays(path, BANK_FORMAT, BANK_VERSION, what="bank file")
         try:
@@ -172,7 +172,7 @@ class Bank:
                                  item.get("person"), item.get("action"), item.get("sex"),
                                  dict(item.get("meta") or {}))
                        for i, item in enumerate(record["models"])]
-            features = MfccConfig.from_mapping(record.get("features", {}))
+            features = check_front_end(record.get("features"), path)
         except (KeyError, TypeError, InputError) as e:
             if isinstance(e, ModelFileError):
                 raise

@@ -66,8 +66,10 @@ def small_corpus(tmp_path_factory):
     from nsa.corpus import make_corpus
 
     print("[seed] small corpus: 0")
+    # Pristine takes: these tests check the method on audio that carries the face (a channel take
+    # at 5 dB SNR may not); tests/nsa/hmm/test_adapt.py brings its own microphone.
     return make_corpus(tmp_path_factory.mktemp("corpus") / "c", performers=2, takes=3, seed=0,
-                       actions=("laugh", "sneeze"), workers=1)
+                       actions=("laugh", "sneeze"), workers=1, channel="none")
 
 
 @pytest.fixture(scope="session")

@@ -101,8 +101,15 @@ def test_a_model_file_loads_as_a_one_model_bank(tmp_path, small_bank, prepared):
     from nsa.hmm.modelfile import save_model
 
     e = small_bank.entries["P01_laugh"]
-    save_model(tmp_path / "m.npz", e.model, small_bank.preprocessor,
+    from nsa.features import front_end_record
+
+    save_model(tmp_path / "old.npz", e.model, small_bank.preprocessor,
                {"name": "P01_laugh", "action": "laugh", "fps": small_bank.fps, "sr": small_bank.sr})
+    with pytest.raises(ModelFileError, match="front end 1.*retrain"):  # no front-end record
+        Bank.load(tmp_path / "old.npz")
+    save_model(tmp_path / "m.npz", e.model, small_bank.preprocessor,
+               {"name": "P01_laugh", "action": "laugh", "fps": small_bank.fps, "sr": small_bank.sr,
+                "features": front_end_record(small_bank.features)})
     one = Bank.load(tmp_path / "m.npz")
     assert one.names == ["P01_laugh"] and one.entries["P01_laugh"].action == "laugh"
     assert one.score(prepared[0].A) == small_bank.score(prepared[0].A, ["P01_laugh"])
@@ -162,4 +169,6 @@ def test_awkward_real_audio_gives_bounded_motion(small_bank, kind, rng, caplog):
             V = small_bank.preprocessor.pca_.transform(X.reshape(len(X), -1))
             assert (V >= V_all.min(0) - 1e-6).all() and (V <= V_all.max(0) + 1e-6).all()
     if kind == "clipped noise":
-        assert "far outside" in caplog.text
+        # Stationary noise, however loud, is the background under front end 2: its energy sits
+        # at the tracked floor (the events and the bank see no sound), not far outside the models.
+        assert (A[:, 0] * 10 / np.log(10) < 3.0).all()

@@ -1,0 +1,145 @@
+"""MAP adaptation of a bank's audio emissions to a user's recordings (speaker and channel
+adaptation, the standard one for HMM systems: Gauvain & Lee 1994).
+
+For each model, the state posteriors of the adaptation clips under its audio HMM give per-state
+statistics (occupancy ``N``, first and second moments); each state's audio mean and covariance
+move toward them in proportion to how much data they saw:
+
+    μ̂ = (τ μ + Σ γ a) / (τ + N)
+    Σ̂ = (τ (Σ + μ μᵀ) + Σ γ a aᵀ) / (τ + N) − μ̂ μ̂ᵀ
+
+with ``τ`` (``relevance``) frames of prior weight: a state the clips never visit keeps its
+parameters. A few EM passes re-estimate the posteriors under the adapted model. The training
+frames' paired audio in each state's partition moves by the same mean shift, so the low-level
+search's audio costs follow the adapted means. The visual side (visual HMM, transitions,
+partitions, training motion) is untouched, and the result is an ordinary bank.
+
+Which models a clip adapts: a labelled clip (one of ACTIONS) adapts every model of its action;
+an unlabelled clip adapts the models of the action the bank itself picks for it (``None`` label).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+
+from nsa.errors import InputError
+from nsa.hmm import gauss
+from nsa.hmm.avhmm import AVHMM
+from nsa.markers import ACTIONS
+
+RELEVANCE = 16.0   # τ: frames of prior weight per state
+N_ITER = 3
+
+
+def state_posteriors(model: AVHMM, A: np.ndarray) -> np.ndarray:
+    """``γ_t(j)`` of the audio HMM on ``A`` by forward-backward in the log domain: ``(T, K)``."""
+    lb = model.audio_log_frameprob(A)
+    ls, lt = model.log_params()
+    T, K = lb.shape
+    fwd = np.empty((T, K))
+    bwd = np.zeros((T, K))
+    fwd[0] = ls + lb[0]
+    for t in range(1, T):
+        fwd[t] = logsumexp(fwd[t - 1][:, None] + lt, axis=0) + lb[t]
+    for t in range(T - 2, -1, -1):
+        bwd[t] = logsumexp(lt + (lb[t + 1] + bwd[t + 1])[None, :], axis=1)
+    g = fwd + bwd
+    return np.exp(g - logsumexp(g, axis=1, keepdims=True))
+
+
+def adapt_model(model: AVHMM, A_list: Sequence[np.ndarray], relevance: float = RELEVANCE,
+                n_iter: int = N_ITER) -> AVHMM:
+    """A copy of ``model`` with its audio emissions MAP-adapted to the clips ``A_list``."""
+    if not A_list:
+        return model
+    out = copy.deepcopy(model)
+    mu0, cov0 = model.audio_means_.copy(), model.audio_covars_.copy()
+    floor = model.audio_min_covar * np.var(model.train_audio_, axis=0).mean()
+    for _ in range(n_iter):
+        K, D = mu0.shape
+        N, F, S = np.zeros(K), np.zeros((K, D)), np.zeros((K, D, D))
+        for A in A_list:
+            A = out.check_audio(A)
+            g = state_posteriors(out, A)
+            N += g.sum(0)
+            F += g.T @ A
+            S += np.einsum("tk,ti,tj->kij", g, A, A)
+        w = (relevance + N)[:, None]
+        mu = (relevance * mu0 + F) / w
+        second = relevance * (cov0 + np.einsum("ki,kj->kij", mu0, mu0)) + S
+        cov = second / w[:, :, None] - np.einsum("ki,kj->kij", mu, mu)
+        out.audio_means_ = mu
+        out.audio_covars_ = gauss.floor_eigenvalues(cov, max(floor, 1e-9))
+        out.__dict__.pop("_audio_chols", None)
+    out.train_audio_ = model.train_audio_ + (out.audio_means_ - mu0)[model.labels_]
+    out.validate()
+    return out
+
+
+def adapt_bank_features(bank: Any, clips: Sequence[tuple[np.ndarray, str | None]],
+                        relevance: float = RELEVANCE, n_iter: int = N_ITER) -> Any:
+    """A new bank whose models' audio is adapted to ``clips``: (front-end features ``(T, D)`` as
+    ``bank.audio_features`` gives them, label in ACTIONS or None for "the bank decides")."""
+    from nsa.hmm.bank import Bank, BankEntry
+
+    if not clips:
+        raise InputError("no clips to adapt to", field="clips")
+    by_action: dict[str, list[np.ndarray]] = {}
+    for A, label in clips:
+        if label is not None and label not in ACTIONS:
+            raise InputError(f"unknown label {label!r}; expected one of {list(ACTIONS)} or None",
+                             field="label")
+        act = label if label is not None else bank.classify_action(A)[0]
+        by_action.setdefault(act, []).append(np.asarray(A, dtype=float))
+    entries = []
+    for name, e in bank.entries.items():
+        data = by_action.get(e.action, []) if e.action is not None else [a for v in by_action.values() for a in v]
+        model = adapt_model(e.model, data, relevance, n_iter) if data else e.model
+        meta = dict(e.meta)
+        if data:
+            meta["adapted"] = {"clips": len(data), "frames": int(sum(len(a) for a in data)),
+                               "relevance": relevance, "n_iter": n_iter}
+        entries.append(BankEntry(name, model, e.person, e.action, e.sex, meta))
+    return Bank(entries, bank.preprocessor, bank.features, bank.sr, bank.fps, bank.mode)
+
+
+def adaptation_clips(folder: str | Path) -> list[tuple[Path, str | None]]:
+    """Audio files to adapt to: ``folder/<label>/*`` (labels outside ACTIONS are skipped: the bank
+    has no model of them), or files directly in ``folder`` (unlabelled)."""
+    from nsa.classify import AUDIO_EXTS
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("not a folder of audio clips", path=folder)
+    out: list[tuple[Path, str | None]] = []
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir() and p.name in ACTIONS):
+        out += [(p, sub.name) for p in sorted(sub.iterdir()) if p.suffix.lower() in AUDIO_EXTS]
+    out += [(p, None) for p in sorted(folder.iterdir()) if p.suffix.lower() in AUDIO_EXTS]
+    if not out:
+        raise InputError(f"no audio clips in {'/'.join(ACTIONS)} sub-folders or in the folder "
+                         "itself", path=folder)
+    return out
+
+
+def adapt_bank(bank: Any, folder: str | Path, relevance: float = RELEVANCE,
+               n_iter: int = N_ITER) -> tuple[Any, dict[str, Any]]:
+    """``nsa adapt``: the bank adapted to the clips of ``folder`` and a summary."""
+    from nsa.io.audio import load_audio
+
+    t0 = time.perf_counter()
+    files = adaptation_clips(folder)
+    clips = [(bank.audio_features(load_audio(p, bank.sr).samples), lab) for p, lab in files]
+    clips = [(A, lab) for A, lab in clips if len(A) >= 3]
+    adapted = adapt_bank_features(bank, clips, relevance, n_iter)
+    summary = {"clips": len(clips), "labelled": sum(lab is not None for _, lab in clips),
+               "models_adapted": sum("adapted" in e.meta for e in adapted.entries.values()),
+               "relevance": relevance, "n_iter": n_iter,
+               "seconds": round(time.perf_counter() - t0, 3)}
+    return adapted, summary
