@@ -64,7 +64,7 @@ def cmd_corpus_make(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         make_corpus(build, performers=args.performers, takes=args.takes, seed=args.seed,
-                    workers=args.workers)
+                    workers=args.workers, channel="none" if args.clean else args.channel)
         plan.publish(build)
     finally:
         shutil.rmtree(build, ignore_errors=True)
@@ -93,8 +93,9 @@ def cmd_corpus_show(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from nsa.dataset import Dataset
     from nsa.hmm.train import train_bank
-    from nsa.io.outputs import output_file
     from nsa.parallel import cluster, jobs_for
+
+    from nsa.io.outputs import output_file
 
     # .npz: that file; anything else: a folder, with the bank file inside it
     target = args.output if str(args.output).endswith(".npz") else f"{args.output}/"
@@ -105,6 +106,23 @@ def cmd_train(args: argparse.Namespace) -> int:
     summary = bank.save_as(output)
     _report(args, summary, f"trained {summary['models']} model(s) ({summary['mode']}, "
                            f"K={args.states}) in {summary['train_seconds']:.1f} s -> {summary['output']}")
+    return 0
+
+
+def cmd_adapt(args: argparse.Namespace) -> int:
+    from nsa.hmm.adapt import adapt_bank
+    from nsa.hmm.bank import Bank
+    from nsa.hmm.train import default_bank
+    from nsa.io.outputs import output_file
+
+    target = args.output if str(args.output).endswith(".npz") else f"{args.output}/"
+    output = output_file(target, default_name="bank.npz", suffixes=(".npz",), force=args.force)
+    bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
+    adapted, summary = adapt_bank(bank, args.audio_dir, relevance=args.relevance)
+    summary["output"] = str(adapted.save(output))
+    _report(args, summary, f"adapted {summary['models_adapted']} of {len(bank)} models to "
+                           f"{summary['clips']} clips ({summary['labelled']} labelled) in "
+                           f"{summary['seconds']:.1f} s -> {summary['output']}")
     return 0
 
 
@@ -266,16 +284,8 @@ def cmd_servo(args: argparse.Namespace) -> int:
     from robot.dynamixel import tools as servo_tools
     from robot.config import load_rig
 
-    from robot.errors import RigConfigError, RobotError
-
     rig = load_rig(args.rig)
-    try:
-        res = _servo_action(servo_tools, rig, args)
-    except RobotError as e:  # the bus failed (a bad rig file is input: exit 2 from main)
-        if args.debug or isinstance(e, RigConfigError):
-            raise
-        print(f"nsa: error: {e}", file=sys.stderr)
-        return 1
+    res = _servo_action(servo_tools, rig, args)  # a bus failure: one line, exit 1 (main)
     _report(args, res, servo_tools.format_result(args.action, res))
     return 0 if res["ok"] else 1
 
@@ -307,6 +317,34 @@ def _live_bank(model: str | None) -> Any:
         return Bank.load(model)
     log.info("loading the default model bank (the first run trains it: about a minute and a half)")
     return default_bank()
+
+
+def _profile(args: argparse.Namespace) -> Any:
+    """The speaker profile a command uses: ``--profile FILE``, else the active one (``nsa enroll
+    --activate``), none with ``--no-profile``; one stderr line says which."""
+    if getattr(args, "no_profile", False):
+        return None
+    from nsa.profile import Profile, active_profile
+
+    profile = Profile.load(args.profile) if getattr(args, "profile", None) else active_profile()
+    if profile is not None:
+        print(f"nsa: using {profile.describe()}; --no-profile to run without it", file=sys.stderr)
+    return profile
+
+
+def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, Any]:
+    """The bank and the action classifier: the profile's (checked against ``--model`` when one is
+    given), else ``--model``/the default bank and ``--detector``."""
+    from nsa.classify import ActionClassifier
+
+    if profile is None:
+        return _live_bank(args.model), ActionClassifier.load(args.detector) if args.detector else None
+    if args.model:
+        from nsa.hmm.bank import Bank
+
+        profile.check_bank(Bank.load(args.model), args.model)
+    classifier = ActionClassifier.load(args.detector) if getattr(args, "detector", None) else profile.classifier
+    return profile.load_bank(), classifier
 
 
 def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:
@@ -361,7 +399,6 @@ def _audio_player() -> Callable[[Any, int], Any]:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from nsa.classify import ActionClassifier
     from nsa.io.audio import load_audio
     from nsa.live.replay import replay
     from nsa.motion.plan import Caps
@@ -379,8 +416,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
     player = _audio_player() if args.play_audio else None
-    bank = _live_bank(args.model)
-    classifier = ActionClassifier.load(args.detector) if args.detector else None
+    bank, classifier = _bank_and_classifier(args, _profile(args))
     retarget = _live_retarget(bank, rig, args.retarget)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
     view = _session_view(args, rig, retarget.servo_names)
@@ -482,27 +518,9 @@ def _bus_output_rate(cfg: Any, rig: Any) -> Any:
     return dataclasses.replace(cfg, output_hz=hz)
 
 
-def _bus_output_rate(cfg: Any, rig: Any) -> Any:
-    """``cfg`` with ``[output] rate_hz`` lowered to what the Dynamixel bus budget carries (every
-    state read falling due in one cycle), never below the rig's frame rate."""
-    import dataclasses
-    import math
-
-    from robot.dynamixel.budget import bus_budget
-
-    if cfg.output_hz <= rig.frame_rate:
-        return cfg
-    budget = bus_budget(rig, frame_rate=cfg.output_hz)
-    if budget.worst_cycle_ms <= budget.period_ms:
-        return cfg
-    hz = max(float(rig.frame_rate), float(math.floor(budget.max_frame_rate)))
-    log.info("output rate %g Hz lowered to %g Hz: the bus needs %.2f ms per cycle at %d baud",
-             cfg.output_hz, hz, budget.worst_cycle_ms, budget.baudrate)
-    return dataclasses.replace(cfg, output_hz=hz)
-
-
 def cmd_live(args: argparse.Namespace) -> int:
-    from nsa.classify import ActionClassifier
+    import dataclasses
+
     from nsa.live.config import LiveConfig
     from nsa.live.pipeline import LivePipeline
     from nsa.live.sources import MicSource, file_source
@@ -527,13 +545,15 @@ def cmd_live(args: argparse.Namespace) -> int:
         from nsa.io.audio import load_audio
 
         load_audio(args.input_file, sr=None)
-    bank = _live_bank(args.model)
+    profile = _profile(args)
+    bank, classifier = _bank_and_classifier(args, profile)
+    if profile is not None:  # the detector's thresholds for the room it was enrolled in
+        cfg = dataclasses.replace(cfg, detect=profile.detector_settings(cfg.detect))
     paced = args.input_file is None or args.realtime
     if args.input_file:
         source = file_source(args.input_file, bank.sr, realtime=args.realtime, blocksize=cfg.blocksize)
     else:
         source = MicSource(args.device, bank.sr, blocksize=cfg.blocksize, ring_seconds=cfg.ring_seconds)
-    classifier = ActionClassifier.load(args.detector) if args.detector else None
     retarget = _live_retarget(bank, rig, args.retarget)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=paced)
     view = _session_view(args, rig, retarget.servo_names)
@@ -548,7 +568,6 @@ def cmd_live(args: argparse.Namespace) -> int:
     pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
                         frame_clock=clock, observer=observer)
     pipe.warm_up()
-
     log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend, cfg.lag)
     try:
@@ -570,6 +589,52 @@ def cmd_live(args: argparse.Namespace) -> int:
     if result.stop_reason == "interrupted":
         return 130
     return 0 if result.stop_reason in ("end of input", "duration") else 1
+
+
+def cmd_enroll(args: argparse.Namespace) -> int:
+    import getpass
+    from pathlib import Path
+
+    from nsa.app.enroll import (FileFeed, MicFeed, Session, folder_prompts, make_profile, report_lines,
+                                session_prompts, terminal_ask)
+    from nsa.live.config import LiveConfig
+    from nsa.paths import user_config_dir
+    from nsa.profile import activate
+
+    name = args.name or getpass.getuser()
+    output = Path(args.output or user_config_dir() / "profiles" / f"{name}.npz").with_suffix(".npz")
+    cfg = LiveConfig.load(args.config)
+    if args.from_dir:  # a bad folder or microphone fails in one line before the bank is loaded
+        clips, prompts = folder_prompts(args.from_dir)
+    else:
+        from nsa.live.sources import import_sounddevice, resolve_input_device
+
+        resolve_input_device(import_sounddevice(), args.device)
+        prompts = session_prompts(args.takes)
+    bank = _live_bank(args.model)
+    feed = FileFeed(clips, bank.sr, realtime=args.realtime) if args.from_dir else MicFeed(args.device, bank.sr)
+    out = sys.stderr if args.json else sys.stdout
+    session = Session(bank, dict(cfg.detect), out=out, ask=None if args.from_dir else terminal_ask(sys.stdin),
+                      live_meter=out.isatty())
+    try:
+        results = session.run(feed, prompts)
+    finally:
+        if isinstance(feed, MicFeed):
+            feed.close()
+    if session.quit and not results:
+        raise NsaError("enrolment stopped before any take was kept: nothing written")
+    enrolment = make_profile(results, bank, output, name=name, base_detect=dict(cfg.detect),
+                             adapt=not args.no_adapt)
+    profile = enrolment.profile
+    summary = {"profile": str(profile.path), "bank": str(profile.bank_path), "name": profile.name,
+               "adapted": profile.adapted, "detect": profile.detect, "room": profile.room,
+               "report": profile.report, "takes_kept": len(results), "active": None}
+    if args.activate:
+        summary["active"] = str(activate(profile.path))
+    _report(args, summary, *report_lines(profile),
+            *([f"active profile: {profile.path} (nsa live and nsa replay use it; --no-profile to not)"]
+              if args.activate else [f"use it with --profile {profile.path}, or enroll with --activate"]))
+    return 0
 
 
 def cmd_detect_train(args: argparse.Namespace) -> int:
@@ -624,7 +689,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     timings: dict[str, float] = {}
     rig = load_rig(args.rig)
     t0 = time.perf_counter()
-    if args.model:
+    profile = None
+    if args.profile:  # --profile alone: the active one
+        from nsa.errors import InputError
+        from nsa.profile import Profile, active_profile
+
+        profile = active_profile() if args.profile == "active" else Profile.load(args.profile)
+        if profile is None:
+            raise InputError("no active profile: enroll one with `nsa enroll --activate`, or give "
+                             "--profile FILE", field="--profile")
+        print(f"nsa: using {profile.describe()}", file=sys.stderr)
+        bank, _ = _bank_and_classifier(args, profile)
+    elif args.model:
         bank = _live_bank(args.model)
     else:
         from nsa.app.demo import DEMO_CORPUS
@@ -657,7 +733,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             return None
 
     summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig),
-                       render=render, plot_servos=plot_servos, progress=log.info, timings=timings)
+                       render=render, plot_servos=plot_servos, progress=log.info, timings=timings,
+                       profile=profile)
     out_dir.commit_new()
     summary["timings_s"]["total_s"] = time.perf_counter() - t_start
     _report(args, summary,
@@ -713,6 +790,12 @@ def _group(sub: Any, name: str, help: str, title: str, example: str,
     return g.add_subparsers(dest=dest or f"{name}_command", metavar="ACTION", required=True)
 
 
+def _profile_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--profile", help="speaker profile from `nsa enroll` (default: the active one, if any)")
+    g.add_argument("--no-profile", action="store_true", help="do not use the active speaker profile")
+
+
 _RETARGET_HELP = ("retarget file from `nsa retarget fit` (needs no MuJoCo, so a Dynamixel run never "
                   "loads the simulator); without it the rig's default fit (fitted once and cached)")
 
@@ -742,6 +825,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--takes", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, help="processes (default: up to 4 for 64+ takes, else 1)")
+    p.add_argument("--channel", choices=("world", "none"), default="world",
+                   help="recording chain per take: world = random room, noise, microphone, rate, "
+                        "codec (docs/CORPUS.md); none = the pristine voice")
+    p.add_argument("--clean", action="store_true", help="the same as --channel none")
     p.add_argument("--json", action="store_true")
     p = _add(csub, "show", cmd_corpus_show, "plot a take: spectrogram, first PCA parameters, markers",
              "nsa corpus show out/corpus/P01_laugh_01 -o take.png")
@@ -762,6 +849,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="models per person x action, per action, per person; bank = person-action")
     p.add_argument("--states", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p = _add(sub, "adapt", cmd_adapt, "adapt a bank's audio models to your recordings (MAP)",
+             "nsa adapt out/bank my_clips/ -o out/my_bank   # my_clips/laugh/*.wav ... or unlabelled")
+    p.add_argument("bank", help="bank file or folder, or 'default'")
+    p.add_argument("audio_dir", help="folder of clips: <action>/ sub-folders, or clips directly (unlabelled)")
+    p.add_argument("-o", "--output", required=True, help="adapted bank file (.npz) or folder")
+    p.add_argument("--relevance", type=float, default=16.0,
+                   help="MAP prior weight in frames per state: larger trusts the bank more")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "synth", cmd_synth, "synthesise marker motion from audio",
              "nsa synth out/bank clip.wav -o motion.c3d")
@@ -875,6 +971,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
                                       "likelihoods choose the action")
     p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")
+    _profile_args(p)
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")
@@ -899,8 +996,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
                                       "likelihoods choose the action")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
+    _profile_args(p)
     p.add_argument("--view", nargs="?", const="viewer", metavar="FILE.rrd",
                    help="watch in rerun (pip install 'nsa[view]'); with FILE.rrd, record to that file")
+    p.add_argument("--json", action="store_true")
+    p = _add(sub, "enroll", cmd_enroll, "teach nsa your voice: a guided session that writes a speaker profile",
+             "nsa enroll --device 0 --name alex --activate")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--device", help="audio input by index or name (default: the default input)")
+    src.add_argument("--from", dest="from_dir", metavar="DIR",
+                     help="instead of a microphone: folder-per-label recordings (DIR/laugh/*.wav, "
+                          "DIR/room/ for room noise, any other folder is 'other')")
+    p.add_argument("-o", "--output", help="profile file (default: <user config>/nsa/profiles/NAME.npz); "
+                                          "its bank is written beside it as NAME.bank.npz")
+    p.add_argument("--name", help="the speaker's name (default: the login name)")
+    p.add_argument("--activate", action="store_true",
+                   help="make it the active profile: nsa live and nsa replay then use it by default")
+    p.add_argument("--takes", type=int, default=3, help="takes per action with a microphone (3-5 is plenty)")
+    p.add_argument("--model", help="the bank to adapt; without it the cached default bank")
+    p.add_argument("--no-adapt", action="store_true", help="do not adapt the bank (classifier and room only)")
+    p.add_argument("--realtime", action="store_true", help="with --from: play the clips at real time")
+    p.add_argument("--config", help="live settings file; without it config/live.toml")
     p.add_argument("--json", action="store_true")
     dsub = _group(sub, "detect", "non-speech event classifier: train", "non-speech event classifier",
                   "nsa detect train ../shared/data/nonverbal -o out/detector.npz")
@@ -919,6 +1035,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="bank folder; without it the demo's cached default bank (4x4 corpus)")
     p.add_argument("--rig", help="rig file; without it config/rig.toml")
     p.add_argument("--no-video", action="store_true", help="skip the mp4 (no offscreen GL needed)")
+    p.add_argument("--profile", nargs="?", const="active", metavar="FILE",
+                   help="use a speaker profile from `nsa enroll` (alone: the active one)")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "bench", cmd_bench, "run the benchmarks under bench/ and print a table",
              "nsa bench --json out/bench.json")
@@ -968,6 +1086,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _bound_thread_pools()
+    from nsa.progress import set_enabled
+
+    set_enabled(not (args.quiet or getattr(args, "json", False)))  # JSON on stdout: a quiet stderr
     level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     logging.captureWarnings(True)
