@@ -10,14 +10,15 @@ Training data is a folder of clips, one sub-folder per label (``scan_folder``).
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from nsa.errors import InputError, ModelFileError
-from nsa.features import MfccConfig, mfcc
+from nsa.features import MfccConfig, check_front_end, front_end_record, mfcc
 from nsa.hmm.takes import features_config
 from nsa.io.audio import load_audio
 from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
@@ -120,14 +121,40 @@ class ActionClassifier:
         return self.classes_[i], float(np.exp(lp[i]))
 
     # -- files ------------------------------------------------------------------------------------
-    def save(self, path: str | Path) -> Path:
-        """One artefact file (``nsa.io.arrayfile``: arrays, metadata and their hashes), atomic."""
+    def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """(arrays, metadata) of the fitted classifier: what its file holds, and what a file
+        that embeds it (an enrolment profile) stores."""
         self._check()
         meta = {"classes": list(self.classes_), "fps": self.fps, "sr": self.sr,
                 "active_db": self.active_db, "shrinkage": self.shrinkage,
-                "features": asdict(self.features), "n_train": self.n_train_}
-        return save_arrays(Path(path).with_suffix(".npz"), FORMAT, FORMAT_VERSION,
-                           {k: getattr(self, f"{k}_") for k in _ARRAYS}, meta)
+                "features": front_end_record(self.features), "n_train": self.n_train_}
+        return {k: getattr(self, f"{k}_") for k in _ARRAYS}, meta
+
+    @classmethod
+    def from_arrays(cls, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
+                    path: str | Path | None = None) -> ActionClassifier:
+        """The inverse of ``to_arrays``; a malformed record is a ModelFileError naming ``path``."""
+        missing = sorted(set(_ARRAYS) - set(arrays))
+        if missing:
+            raise ModelFileError(f"missing classifier arrays {missing}", path=path, field="arrays")
+        features = check_front_end(meta.get("features"), path)  # another front end: refused
+        try:
+            clf = cls(fps=meta["fps"], sr=meta["sr"], active_db=meta["active_db"],
+                      shrinkage=meta["shrinkage"], features=features)
+            clf.classes_ = tuple(meta["classes"])
+            clf.n_train_ = int(meta["n_train"])
+        except (KeyError, TypeError, InputError) as e:
+            raise ModelFileError(f"malformed classifier record: {e}", path=path, field="classes") from e
+        clf.mean_, clf.scale_, clf.coef_, clf.intercept_ = (np.asarray(arrays[k]) for k in _ARRAYS)
+        if clf.coef_.shape != (len(clf.classes_), clf.mean_.shape[0]):
+            raise ModelFileError(f"coef shape {clf.coef_.shape} does not fit {len(clf.classes_)} "
+                                 f"classes x {clf.mean_.shape[0]} features", path=path, field="coef")
+        return clf
+
+    def save(self, path: str | Path) -> Path:
+        """One artefact file (``nsa.io.arrayfile``: arrays, metadata and their hashes), atomic."""
+        arrays, meta = self.to_arrays()
+        return save_arrays(Path(path).with_suffix(".npz"), FORMAT, FORMAT_VERSION, arrays, meta)
 
     @classmethod
     def load(cls, path: str | Path) -> ActionClassifier:
@@ -138,15 +165,7 @@ class ActionClassifier:
             raise ModelFileError("a classifier of format 1 (.npz + .json): retrain it with `nsa detect "
                                  "train`", path=path, field="format_version")
         meta, arrays = load_arrays(path, FORMAT, FORMAT_VERSION, required=_ARRAYS, what="classifier file")
-        clf = cls(fps=meta["fps"], sr=meta["sr"], active_db=meta["active_db"],
-                  shrinkage=meta["shrinkage"], features=MfccConfig.from_mapping(meta["features"]))
-        clf.mean_, clf.scale_, clf.coef_, clf.intercept_ = (arrays[k] for k in _ARRAYS)
-        clf.classes_ = tuple(meta["classes"])
-        clf.n_train_ = int(meta["n_train"])
-        if clf.coef_.shape != (len(clf.classes_), clf.mean_.shape[0]):
-            raise ModelFileError(f"coef shape {clf.coef_.shape} does not fit {len(clf.classes_)} "
-                                 f"classes x {clf.mean_.shape[0]} features", path=path, field="coef")
-        return clf
+        return cls.from_arrays(meta, arrays, path)
 
 
 def default_features() -> MfccConfig:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,9 @@ import pytest
 from nsa.paths import shared_data_dir
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The user config folder (active speaker profile, calibration of the shipped rig) of the person
+# running the tests must not change what `nsa live`/`nsa replay` do in them.
+os.environ.setdefault("NSA_CONFIG", tempfile.mkdtemp(prefix="nsa-test-config-"))
 
 
 @pytest.fixture

@@ -15,6 +15,7 @@ gate are passed in by nsa/cli.py.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -74,8 +75,11 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
              play: Callable[[np.ndarray, float], Any],
              render: Callable[..., dict[str, Any] | None] | None = None,
              plot_servos: Callable[..., Any] | None = None,
-             progress: Callable[[str], None] = log.info, timings: dict[str, float] | None = None) -> dict[str, Any]:
-    """Run the demo into ``out``; returns the summary (also written as summary.json/.md)."""
+             progress: Callable[[str], None] = log.info, timings: dict[str, float] | None = None,
+             profile: Any = None) -> dict[str, Any]:
+    """Run the demo into ``out``; returns the summary (also written as summary.json/.md).
+    With a speaker ``profile`` (``nsa demo --profile``), ``bank`` is its bank, and its classifier
+    and room thresholds are used as ``nsa live`` uses them."""
     from nsa.io.audio import save_audio
 
     out = Path(out)
@@ -90,7 +94,11 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
     t0 = time.perf_counter()
     progress(f"streaming {len(sig) / bank.sr:.1f} s through the live pipeline "
              "(detect -> classify -> select -> fixed-lag synthesis -> retarget -> safety gate)")
-    pipe = LivePipeline(bank, retarget, gate, config=LiveConfig.load(idle=True), frame_clock=frame_clock)
+    cfg = LiveConfig.load(idle=True)
+    if profile is not None:
+        cfg = dataclasses.replace(cfg, detect=profile.detector_settings(cfg.detect))
+    pipe = LivePipeline(bank, retarget, gate, config=cfg, frame_clock=frame_clock,
+                        classifier=None if profile is None else profile.classifier)
     pipe.warm_up()
     result = pipe.run(ArraySource(sig, bank.sr), record=out / "session", stats_path=out / "live_stats.json")
     q_sent = pipe.recorded_servos()
@@ -133,7 +141,8 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
                "latency_ms": {k: lat[k] for k in ("p50_ms", "p95_ms", "p99_ms", "max_ms")},
                "lag_ms": result.stats["lag_ms"], "gate": result.stats.get("gate"),
                "playback": report.to_json() if hasattr(report, "to_json") else None,
-               "bank": {"models": len(bank), "mode": bank.mode}, "files": files, "timings_s": times}
+               "bank": {"models": len(bank), "mode": bank.mode}, "files": files, "timings_s": times,
+               "profile": None if profile is None else str(profile.path)}
     write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default))
     write_text(out / "summary.md", summary_markdown(summary))
     return summary
