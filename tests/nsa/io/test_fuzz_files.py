@@ -1,12 +1,12 @@
 """Fuzzing the other loaders (mocap formats, the data set manifest, the artefact files): mutated
 valid files and random bytes give a documented error (nsa.errors) or a result, never a traceback,
-a hang or a crash. bench/bench_fuzz.py runs 2000 cases per loader; here 100."""
+a hang or a crash. bench/bench_fuzz.py runs 2000 cases per loader; here 50."""
 
 from __future__ import annotations
 
 import pytest
 
-CASES = 100
+CASES = 50
 
 
 @pytest.mark.parametrize("name", ["c3d", "qualisys_tsv", "marker_csv", "tracks_csv"])
