@@ -1,7 +1,8 @@
 """Replay a recorded clip: offline synthesis, then playback on a backend in sync with the audio.
 
-Offline (the whole clip is known): the clip's MFCCs choose the action and the bank model
-(``nsa.live.choose.choose_model``), the synthesiser makes markers, the retarget maps them to
+Offline (the whole clip is known): the live event detector segments the clip, each event's
+features choose its action and bank model (``nsa.live.choose.choose_model``) and are
+synthesised; silence and ``other`` rest at the neutral face; the retarget maps the markers to
 servo angles. With ``caps`` the servo trajectory is first planned within the servos' speed and acceleration
 caps (``nsa.motion.plan.plan_offline``, from the rest pose), so the gate stays a backstop instead
 of shaping the motion. The trajectory is written (servo CSV in radians with a header of servo
@@ -34,19 +35,64 @@ from nsa.markers import MARKER_NAMES
 from nsa.motion.plan import Caps, plan_offline
 
 
+# An event whose frames lie this far outside the chosen model's audio (``far_fraction``) is not
+# matched frame by frame: the fallback renders the model's state means along its Viterbi path
+# (the action's typical trajectory, without the partition search that far-off audio misleads).
+OOD_FALLBACK_FRACTION = 0.5
+_FADE = 6  # frames of cross-fade between rest and an animated event at each edge
+
+
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
-                    bank_weight: float = 0.0) -> tuple[np.ndarray, dict[str, Any]]:
-    """Markers (T, 30, 3) mm for a mono clip at the bank's rate, and what was chosen."""
+                    bank_weight: float = 0.0, min_confidence: float = 0.0) -> tuple[np.ndarray, dict[str, Any]]:
+    """Markers (T, 30, 3) mm for a mono clip at the bank's rate, and what was chosen.
+
+    The live event detector segments the clip; each event gets its own action, model and
+    confidence (``choose_model`` on the event's frames) and its own synthesis; frames outside
+    events, and events that are ``other``, below ``min_confidence`` or without a model, rest
+    at the bank's neutral face. ``info["events"]`` lists every event; the top-level fields are
+    those of the first animated event (``action`` "none" when nothing was animated).
+    """
+    from nsa.hmm.synth import far_fraction
+    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.pipeline import bank_neutral_face
+
     A = bank.audio_features(samples)
-    choice = choose_model(bank, A, classifier, bank_weight)
-    model = choice.model
-    if model is None:  # "other", or the bank has no model of the action: best model overall
-        model = bank.select(A)[0]
+    fps = float(bank.fps)
+    markers = np.repeat(bank_neutral_face(bank)[None], len(A), axis=0)
     t0 = time.perf_counter()
-    # Offline there is no lag limit, so replay always uses the measured better method, avhmm+.
-    markers = bank.synthesizer(model, options_for("avhmm+")).synthesize(A)
-    info = {**choice.to_dict(), "model": model, "frames": len(A),
-            "synth_s": time.perf_counter() - t0}
+    events = []
+    first: dict[str, Any] | None = None
+    for ev in detect_events(A[:, 0], EventDetector(fps=fps)):
+        Ae = A[ev.onset:ev.offset]
+        choice = choose_model(bank, Ae, classifier, bank_weight)
+        animated = (choice.model is not None and choice.action not in ("other", "unknown")
+                    and choice.confidence >= min_confidence)
+        model = choice.model or bank.select(Ae)[0]
+        ood = far_fraction(bank.model(model), Ae)
+        synthesis = None
+        if animated:
+            syn = bank.synthesizer(model, options_for("avhmm+"))
+            if ood > OOD_FALLBACK_FRACTION:
+                synthesis = "fallback:state_means"
+                X = syn.to_markers(syn.state_means(Ae))
+            else:
+                synthesis = "avhmm+"
+                X = syn.synthesize(Ae)
+            n = len(X)
+            w = np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)
+            markers[ev.onset:ev.offset] = w[:, None, None] * X + (1 - w[:, None, None]) * markers[ev.onset:ev.offset]
+        row = {"start_s": ev.onset / fps, "end_s": ev.offset / fps, "action": choice.action,
+               "confidence": float(choice.confidence), "animated": bool(animated),
+               "model": model if animated else None, "ood_fraction": float(ood),
+               "synthesis": synthesis, "probs": choice.probs}
+        events.append(row)
+        if animated and first is None:
+            first = row
+    top = ({"action": first["action"], "model": first["model"], "confidence": first["confidence"],
+            "probs": first["probs"]} if first else
+           {"action": "none", "model": None, "confidence": 0.0, "probs": {}})
+    info = {**top, "frames": len(A), "synth_s": time.perf_counter() - t0, "events": events,
+            "ood_fallback_fraction": OOD_FALLBACK_FRACTION}
     return markers, info
 
 
@@ -70,7 +116,9 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
         out = Path(out_dir)
         servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
         c3d = write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps))
-        say(f"{info['action']} ({info['confidence']:.2f}) -> model {info['model']}; playing {len(q)} frames")
+        say(f"{len(info['events'])} event(s), {sum(e['animated'] for e in info['events'])} animated; "
+            f"first: {info['action']} ({info['confidence']:.2f}) -> model {info['model']}; "
+            f"playing {len(q)} frames")
         timer = CycleTimer(1.0 / fps) if paced else None
         t0 = time.perf_counter()
         played = play_frames(gate, q, timer=timer, frame_clock=frame_clock,
