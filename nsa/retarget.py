@@ -417,7 +417,7 @@ class Retarget:
             self.kernel_, self.smoothing_ = meta["kernel"], float(meta["smoothing"])
             self.neighbors_, self.variance_kept_ = meta["neighbors"], float(meta["variance_kept"])
             self.validation_, self.selection_ = meta["validation"], meta["selection"]
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ModelFileError(f"missing or malformed metadata ({e})", path=file) from e
         for k in cls._ARRAYS:
             setattr(self, k, arrays[k.strip("_")])
@@ -432,6 +432,9 @@ class Retarget:
             a = getattr(self, k)
             if a.dtype.kind not in "fiub" or (k in _FINITE and not np.isfinite(a).all()):
                 raise ModelFileError("expected finite numbers", path=file, field=k.strip("_"))
+        for k in ("rig_neutral_", "source_neutral_"):  # a damaged value of 1e265 mm hung fit_warp
+            if np.abs(getattr(self, k)).max() > MAX_MM:
+                raise ModelFileError(f"marker coordinates beyond {MAX_MM:g} mm", path=file, field=k.strip("_"))
         self.active_ = self.active_.astype(bool)
         # The map is rebuilt from the stored arrays and run once on the neutral face: arrays that
         # do not fit together fail here, in one line, not at the first live frame.
@@ -444,6 +447,7 @@ class Retarget:
         return self
 
 
+MAX_MM = 1e5  # no face marker is 100 m from the head frame's origin
 # Arrays the map is computed from: NaN or infinity there would reach the servos.
 _FINITE = ("limits_", "neutral_q_", "rig_neutral_", "source_neutral_", "weights_", "pca_mean_", "pca_basis_",
            "_x_train", "_y_train")

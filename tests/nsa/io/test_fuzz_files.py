@@ -30,3 +30,18 @@ def test_artefact_contents_behind_the_hashes_survive_fuzzing(fuzz, assert_clean,
     shapes, types and values answer (found: 0-d arrays, float labels, lists for tables, arrays
     that do not fit the RBF)."""
     assert_clean(fuzz.fuzz(name, CASES, seed=seed))
+
+
+def test_an_absurd_marker_value_behind_the_hashes_is_refused_at_once(fuzz, tmp_path) -> None:
+    """Found by the content fuzz: a source neutral of -3.6e265 mm (hashes recomputed) made
+    Retarget.load hang in the warp fit."""
+    from nsa.errors import ModelFileError
+    from nsa.retarget import Retarget
+
+    path = fuzz._make_retarget(tmp_path)
+    doc = fuzz._encode_arrayfile(path)
+    doc["arrays"]["source_neutral"] = doc["arrays"]["source_neutral"].copy()
+    doc["arrays"]["source_neutral"][0, 0] = -3.590895718887335e265
+    fuzz._decode_arrayfile(doc, path)
+    with pytest.raises(ModelFileError, match="source_neutral: marker coordinates beyond"):
+        Retarget.load(path)
