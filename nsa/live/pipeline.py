@@ -118,9 +118,10 @@ class LivePipeline:
         self._event_buf = np.zeros((self.detector.max_event + self.detector.attack + 1, d))
         self._preroll = np.zeros((self.detector.attack + 1, d))
         self._first = max(3, int(round(self.cfg.first_s * self.fps)))
-        # 0: no provisional choice; else the frames it is made on (the onset's preroll at least)
+        # 0: no provisional choice; else the frames it is made on (the onset's preroll at least;
+        # a classifier's clip statistics need 3)
         self._provisional = 0 if self.cfg.provisional_s <= 0 else \
-            min(self._first, max(1, int(round(self.cfg.provisional_s * self.fps))))
+            min(self._first, max(1 if classifier is None else 3, int(round(self.cfg.provisional_s * self.fps))))
         self._revise = max(1, int(round(self.cfg.revise_s * self.fps)))
         self._settle = int(round(self.cfg.settle_s * self.fps))
         self.events: list[EventRecord] = []
