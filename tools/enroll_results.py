@@ -184,6 +184,54 @@ def real_experiment(bank: Any, work: Path, folder: Path) -> dict[str, Any]:
             "profile_report": profile.report, "summary": _summary(rows), "rows": rows}
 
 
+def _pct(v: Any) -> str:
+    return "" if v is None else f"{100 * v:.0f} %"
+
+
+def to_markdown(res: dict[str, Any], command: str, machine: str) -> str:
+    """docs/results/enroll.md from the results JSON."""
+    syn, real = res["synthetic"], res.get("real")
+    lines = ["# What an enrolment profile changes", "",
+             f"Made by `{command}` ({machine}). Base bank: `{res['bank']}` ({res['bank_models']} models). "
+             "\"Without\" is the shipped path (`nsa replay` with no profile: the bank's likelihoods choose "
+             "the action and the model); \"with\" is `nsa replay` with the profile (its classifier chooses "
+             "the action, `other` is not animated, its MAP-adapted bank picks the model and synthesises). "
+             "Per-clip rows: `docs/results/enroll.json`.", "",
+             f"## Unseen synthetic performer ({syn['performer']}, performer seed {syn['seed']}, corpus channel "
+             f"model `{syn['channel']}`)", "",
+             f"Enrolled with `nsa enroll --from` on {syn['enroll_takes_per_action']} takes per action plus a room "
+             f"take and speech-shaped babble (as `other`); tested on {syn['test_takes_per_action']} other takes "
+             f"per action. Marker RMS against the generator's ground truth (aligned, the performer's identity "
+             f"shift from all their test frames, as T3 does). Enrolment took {syn['enroll_seconds']:.0f} s.", "",
+             "| | action accuracy | laugh | cry | sneeze | yawn | marker RMS (mm) | OOD fraction |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for tag in ("without", "with"):
+        m = syn["summary"][tag]
+        lines.append(f"| {tag} profile | {_pct(m['action_accuracy'])} | "
+                     + " | ".join(_pct(m["per_action"].get(a)) for a in ACTIONS)
+                     + f" | {m['rms_mm']:.2f} | {_pct(m['ood_fraction'])} |")
+    cv = syn["profile_report"]["cv"]
+    lines += ["", "The speaker's own leave-one-take-out accuracy, as the session reports it: "
+              + ", ".join(f"{a} {_pct(r['accuracy'])}" for a, r in cv["per_action"].items())
+              + f" (overall {_pct(cv['accuracy'])})."]
+    if real:
+        lines += ["", "## Real recordings (`../shared/data/nonverbal`, speaker-disjoint halves)", "",
+                  f"Speakers sorted by id, every other one to the enrolment half: {real['enroll_clips']} clips "
+                  f"enrolled (`nsa enroll --from`, cough and sigh as `other`, no room take: the default "
+                  f"thresholds), {real['test_clips']} clips of the other speakers tested. `other` rejection: "
+                  "the share of coughs and sighs that come out `other` (not animated). OOD fraction: frames "
+                  "no state of the synthesising model would produce once in a million (`far_fraction`). "
+                  f"Enrolment took {real['enroll_seconds']:.0f} s.", "",
+                  "| | action accuracy | laugh | cry | sneeze | yawn | `other` rejection | OOD fraction |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for tag in ("without", "with"):
+            m = real["summary"][tag]
+            lines.append(f"| {tag} profile | {_pct(m['action_accuracy'])} | "
+                         + " | ".join(_pct(m["per_action"].get(a)) for a in ACTIONS)
+                         + f" | {_pct(m.get('other_rejection'))} | {_pct(m['ood_fraction'])} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     import logging
     import tempfile
@@ -195,7 +243,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bank", help="base bank (default: the demo's default bank, 4x4 corpus)")
     ap.add_argument("--json", default=str(ROOT / "docs" / "results" / "enroll.json"))
     ap.add_argument("--work", help="folder for the takes and profiles (default: a temporary one)")
+    ap.add_argument("--md", default=str(ROOT / "docs" / "results" / "enroll.md"))
+    ap.add_argument("--md-from", metavar="JSON", help="only write the Markdown from an earlier run's JSON")
+    ap.add_argument("--machine", default="2 shared cores, under load from other sessions")
     args = ap.parse_args(argv)
+    from nsa.io.atomic import write_text
+
+    command = "python tools/enroll_results.py" + (f" --bank {args.bank}" if args.bank else "")
+    if args.md_from:
+        write_text(args.md, to_markdown(json.loads(Path(args.md_from).read_text()), command, args.machine))
+        return 0
     logging.basicConfig(level=logging.WARNING)
     if args.bank:
         bank, bank_name = Bank.load(args.bank), args.bank
@@ -211,10 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     if real.is_dir():
         res["real"] = real_experiment(bank, work, real)
     res["seconds"] = time.perf_counter() - t0
-    from nsa.io.atomic import write_text
     from nsa.io.jsonable import json_default
 
     write_text(args.json, json.dumps(res, indent=1, default=json_default))
+    write_text(args.md, to_markdown(res, command, args.machine))
     print(json.dumps({k: v["summary"] for k, v in res.items() if isinstance(v, dict) and "summary" in v},
                      indent=1, default=json_default))
     return 0
