@@ -143,12 +143,17 @@ class ActionClassifier:
                       shrinkage=meta["shrinkage"], features=features)
             clf.classes_ = tuple(meta["classes"])
             clf.n_train_ = int(meta["n_train"])
-        except (KeyError, TypeError, InputError) as e:
+        except (KeyError, TypeError, ValueError, OverflowError, InputError) as e:
             raise ModelFileError(f"malformed classifier record: {e}", path=path, field="classes") from e
         clf.mean_, clf.scale_, clf.coef_, clf.intercept_ = (np.asarray(arrays[k]) for k in _ARRAYS)
-        if clf.coef_.shape != (len(clf.classes_), clf.mean_.shape[0]):
-            raise ModelFileError(f"coef shape {clf.coef_.shape} does not fit {len(clf.classes_)} "
-                                 f"classes x {clf.mean_.shape[0]} features", path=path, field="coef")
+        d = clf.mean_.shape[0] if clf.mean_.ndim == 1 else -1
+        shapes = {"mean": (clf.mean_, (d,)), "scale": (clf.scale_, (d,)),
+                  "coef": (clf.coef_, (len(clf.classes_), d)), "intercept": (clf.intercept_, (len(clf.classes_),))}
+        for name, (a, shape) in shapes.items():  # found by the content fuzz: 0-d and text arrays
+            if a.shape != shape or a.dtype.kind not in "fiu" or not np.isfinite(a).all():
+                raise ModelFileError(f"{name} shape {a.shape} ({a.dtype}) does not fit {len(clf.classes_)} "
+                                     f"classes x {d} features: expected finite numbers of shape {shape}",
+                                     path=path, field=name)
         return clf
 
     def save(self, path: str | Path) -> Path:

@@ -180,5 +180,8 @@ class Bank:
                                  field="models") from e
         if not entries:
             raise ModelFileError("the bank lists no models", path=path, field="models")
-        return cls(entries, build_preprocessor(sub_arrays(data, "prep."), path), features,
-                   record.get("sr", 48000), record.get("fps", 60.0), record.get("mode", "?"))
+        try:
+            return cls(entries, build_preprocessor(sub_arrays(data, "prep."), path), features,
+                       record.get("sr", 48000), record.get("fps", 60.0), record.get("mode", "?"))
+        except (TypeError, ValueError, OverflowError) as e:  # found by the content fuzz: "sr": null
+            raise ModelFileError(f"malformed bank record: {e}", path=path, field="sr") from e

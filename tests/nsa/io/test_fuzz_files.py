@@ -24,7 +24,7 @@ def test_artefact_files_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
     assert_clean(fuzz.fuzz(name, CASES, seed=seed), reaches_parser=False)
 
 
-@pytest.mark.parametrize("name", ["model_content", "retarget_content"])
+@pytest.mark.parametrize("name", ["model_content", "bank_content", "classifier_content", "retarget_content"])
 def test_artefact_contents_behind_the_hashes_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
     """Record values and arrays edited and the hashes recomputed: the loaders' own checks of
     shapes, types and values answer (found: 0-d arrays, float labels, lists for tables, arrays
