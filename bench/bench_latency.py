@@ -196,6 +196,7 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
                     "packets": {INSTRUCTION_NAMES.get(i, str(i)): sum(1 for _, j, _ in chain.log if j == i)
                                 for i in sorted({j for _, j, _ in chain.log})}},
         "stats_json": {"arrival_to_command": stats["stats"]["latency"]["arrival_to_command"],
+                       "output": stats["stats"].get("output"),
                        "timer": stats["stats"].get("timer"), "events": len(stats["events"]),
                        "stop_reason": stats["stop_reason"], "event_list": stats["events"]},
     }
@@ -264,7 +265,7 @@ def offline_rows(tmp: Path, quick: bool) -> tuple[list[dict[str, Any]], dict[str
     sig, _ = make_stream(30.0, bank.sr, int(bank.fps))
     wav = tmp / "clip30.wav"
     save_audio(wav, sig, bank.sr)
-    med, walls, err = _wall([PY, "-m", "nsa.cli", "-q", "synth", str(folder), str(wav), "-o", str(tmp / "m.csv")],
+    med, walls, err = _wall([PY, "-m", "nsa.cli", "-q", "synth", str(folder), str(wav), "-o", str(tmp / "m.csv"), "--force"],
                             repeat=1 if quick else 3)
     rows.append({"what": "nsa synth, 30 s clip, default bank (avhmm+)", "value": med, "unit": "s wall",
                  "target": "<= 1.5", "runs": [round(w, 2) for w in walls], **({"error": err} if err else {})})
