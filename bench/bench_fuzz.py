@@ -508,7 +508,12 @@ def _worker(name: str, seed_dir: str, case_dir: str, n: int, hyp_seed: int, time
             outcome = f"traceback:{type(e).__name__} at {Path(tb.filename).name}:{tb.lineno}: {e}"[:300]
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
-        conn.send(("done", (outcome, time.perf_counter() - t0)))
+        dt = time.perf_counter() - t0
+        snapshot = None
+        if outcome not in ("loaded", "error"):  # this case's files, before the next case replaces them
+            snapshot = work.parent / f"problem-{time.time_ns()}"
+            shutil.copytree(work, snapshot)
+        conn.send(("done", (outcome, dt, snapshot and str(snapshot))))
 
     try:
         run()
@@ -569,7 +574,7 @@ def fuzz(name: str, cases: int, *, seed: int = 0, timeout: float = 10.0, memory_
                 if kind == "start":
                     started = time.perf_counter()
                 elif kind == "done":
-                    outcome, dt = payload
+                    outcome, dt, snapshot = payload
                     started = None
                     res.cases += 1
                     res.slowest_s = max(res.slowest_s, dt)
@@ -579,12 +584,12 @@ def fuzz(name: str, cases: int, *, seed: int = 0, timeout: float = 10.0, memory_
                         res.errors += 1
                     elif outcome == "hang":
                         res.hangs += 1
-                        _keep(case_dir, keep_dir, name, "hang", res)
+                        _keep(Path(snapshot), keep_dir, name, "hang", res)
                     else:
                         key = outcome.split(":", 2)[1].split(" at ")[0]
                         res.tracebacks[key] += 1
                         res.examples.setdefault(key, outcome)
-                        _keep(case_dir, keep_dir, name, "traceback", res)
+                        _keep(Path(snapshot), keep_dir, name, "traceback", res)
                 elif kind == "end":
                     break
             proc.join(5)
