@@ -173,7 +173,7 @@ class Bank:
                                  dict(item.get("meta") or {}))
                        for i, item in enumerate(record["models"])]
             features = check_front_end(record.get("features"), path)
-        except (KeyError, TypeError, InputError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError, InputError) as e:
             if isinstance(e, ModelFileError):
                 raise
             raise ModelFileError(f"missing or malformed bank record: {e}", path=path,
