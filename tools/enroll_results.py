@@ -87,9 +87,18 @@ def _choose(bank: Any, samples: np.ndarray, profile: Any) -> tuple[np.ndarray, d
             profile._bank)
 
 
+def _outcome(info: dict[str, Any]) -> dict[str, Any]:
+    """A replayed clip's result: the first animated event's action ("none": nothing animated),
+    and the frame-weighted out-of-distribution fraction of its events."""
+    evs = info.get("events", [])
+    frames = np.array([e["end_s"] - e["start_s"] for e in evs])
+    ood = float(np.sum(frames * [e["ood_fraction"] for e in evs]) / frames.sum()) if evs and frames.sum() else 0.0
+    return {"action": info["action"], "model": info["model"], "confidence": info["confidence"],
+            "events": len(evs), "far_fraction": ood}
+
+
 def synthetic_experiment(bank: Any, work: Path, *, perf_index: int = 9, seed: int = 101,
                          n_enroll: int = 3, n_test: int = 5) -> dict[str, Any]:
-    from nsa.hmm.synth import far_fraction
     from nsa.io.audio import load_audio
 
     enroll = work / "synthetic_enroll"
@@ -112,10 +121,8 @@ def synthetic_experiment(bank: Any, work: Path, *, perf_index: int = 9, seed: in
         for tag, prof in (("without", None), ("with", profile)):
             markers, info, b = _choose(bank, x, prof)
             n = min(len(markers), len(gt))
-            row[tag] = {"action": info["action"], "model": info["model"],
-                        "confidence": info["confidence"],
-                        "rms_mm": float(np.sqrt(((markers[:n] - gt[:n]) ** 2).sum(-1).mean())),
-                        "far_fraction": far_fraction(b.model(info["model"]), b.audio_features(x))}
+            row[tag] = {**_outcome(info),
+                        "rms_mm": float(np.sqrt(((markers[:n] - gt[:n]) ** 2).sum(-1).mean()))}
         rows.append(row)
     return {"performer": f"P{perf_index + 1:02d}", "seed": seed, "channel": "world",
             "enroll_takes_per_action": n_enroll, "test_takes_per_action": n_test,
@@ -136,7 +143,7 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             if all("rms_mm" in r[tag] for r in acts):
                 s["rms_mm"] = float(np.mean([r[tag]["rms_mm"] for r in acts]))
         if others:
-            s["other_rejection"] = float(np.mean([r[tag]["action"] == "other" for r in others]))
+            s["other_rejection"] = float(np.mean([r[tag]["action"] in ("none", "other") for r in others]))
         s["ood_fraction"] = float(np.mean([r[tag]["far_fraction"] for r in rows]))
         s["clips"] = len(rows)
         out[tag] = s
@@ -156,7 +163,6 @@ def speaker_halves(folder: Path) -> tuple[list[tuple[str, str]], list[tuple[str,
 
 
 def real_experiment(bank: Any, work: Path, folder: Path) -> dict[str, Any]:
-    from nsa.hmm.synth import far_fraction
     from nsa.io.audio import load_audio
 
     half_a, half_b = speaker_halves(folder)
@@ -175,8 +181,7 @@ def real_experiment(bank: Any, work: Path, folder: Path) -> dict[str, Any]:
         row: dict[str, Any] = {"clip": file, "label": label}
         for tag, prof in (("without", None), ("with", profile)):
             _, info, b = _choose(bank, x, prof)
-            row[tag] = {"action": info["action"], "model": info["model"], "confidence": info["confidence"],
-                        "far_fraction": far_fraction(b.model(info["model"]), b.audio_features(x))}
+            row[tag] = _outcome(info)
         rows.append(row)
     return {"folder": str(folder), "enroll_clips": len(half_a), "test_clips": len(half_b),
             "enroll_speakers": len({f.split("/")[-1].split("_")[0] for f, _ in half_a}),
@@ -219,8 +224,9 @@ def to_markdown(res: dict[str, Any], command: str, machine: str) -> str:
                   f"Speakers sorted by id, every other one to the enrolment half: {real['enroll_clips']} clips "
                   f"enrolled (`nsa enroll --from`, cough and sigh as `other`, no room take: the default "
                   f"thresholds), {real['test_clips']} clips of the other speakers tested. `other` rejection: "
-                  "the share of coughs and sighs that come out `other` (not animated). OOD fraction: frames "
-                  "no state of the synthesising model would produce once in a million (`far_fraction`). "
+                  "the share of coughs and sighs that animate nothing (no event, or every event `other`). "
+                  "OOD fraction: frames no state of the event's model would produce once in a million "
+                  "(`far_fraction`, per event as `nsa replay --json` reports it, frame-weighted). "
                   f"Enrolment took {real['enroll_seconds']:.0f} s.", "",
                   "| | action accuracy | laugh | cry | sneeze | yawn | `other` rejection | OOD fraction |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- |"]
