@@ -132,3 +132,29 @@ def test_make_corpus_channel_changes_audio_only(tmp_path) -> None:
         assert aw.shape == ac.shape
         info = next(t for t in meta_w["takes"] if t["take_id"] == rw.take_id)
         assert (not np.array_equal(aw, ac)) == bool(info["channel"])
+
+
+def test_a_take_reads_the_same_through_every_channel_copy(tmp_path) -> None:
+    """WAV 48/16/8 kHz of a take give front-end features within a tenth of their spread of the
+    pristine take's; OGG Vorbis and MP3 128k (real encoders: ffmpeg's libvorbis and libmp3lame)
+    keep the energy and the envelope (c1, c2) that close, not the high cepstra; noise and reverberation move them more but stay finite (bench/bench_channel.py
+    measures what that does to the bank's choice and the motion)."""
+    from nsa.corpus.channel import RECORDINGS, recordings
+    from nsa.corpus.make import TakeSpec, generate_take
+    from nsa.features import mfcc
+
+    x = generate_take(TakeSpec(1, "laugh", 9, 0, 60, SR, 0.3, 1.5, "none"))[0]
+    files = recordings(x, SR, tmp_path)
+    assert set(files) == set(RECORDINGS)
+    ref = mfcc(x, SR)
+    act = ref[:, 0] * 10 / np.log(10) > 10
+    for name, path in files.items():
+        y = load_audio(path, SR).samples
+        A = mfcc(y, SR)[: len(ref)]
+        rel = np.sqrt(np.mean((A[act] - ref[act][: len(A)]) ** 2, axis=0)) / ref[act].std(axis=0)
+        print(f"{name}: worst column error {rel.max():.3f} sd")
+        assert np.isfinite(A).all()
+        if name.startswith("wav"):  # resampling: the band survives whole
+            assert rel.max() < 0.1, name
+        elif name in ("ogg_vorbis", "mp3_128k"):  # codecs: energy and spectral envelope survive;
+            assert rel[:3].max() < 0.15, name     # the high cepstra carry their quantisation noise
