@@ -7,6 +7,7 @@ import platform
 import os
 import time
 from pathlib import Path
+from collections.abc import Callable, Sequence
 from typing import Any
 from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
@@ -34,3 +35,12 @@ def report(name: str, rows: list[dict[str, Any]], extra: dict[str, Any] | None =
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / f"{name}.json", json.dumps(obj, indent=2, default=json_default))
     return obj
+
+
+def write_outputs(obj: dict[str, Any], script: str, argv: Sequence[str], *, md: str | None, json_path: str | None,
+                  to_markdown: Callable[[dict[str, Any], str], str]) -> None:
+    """Write a benchmark's Markdown table (headed by the command that made it) and JSON, where asked."""
+    if md:
+        write_text(md, to_markdown(obj, f"python bench/{script}" + "".join(f" {a}" for a in argv)))
+    if json_path:
+        write_text(json_path, json.dumps(obj, indent=2, default=json_default))

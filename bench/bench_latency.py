@@ -40,7 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from _report import report  # noqa: E402
+from _report import report, write_outputs  # noqa: E402
 
 from robot.config import load_rig  # noqa: E402
 from robot.dynamixel.tables import model_spec  # noqa: E402
@@ -450,14 +450,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             extra.update(ex)
     extra["loadavg"] = f"{load0:.1f}/{os.getloadavg()[0]:.1f}"
     obj = report(args.name, rows, extra)
-    from nsa.io.atomic import write_text
-    from nsa.io.jsonable import json_default
-
-    if args.md:
-        cmd = "python bench/bench_latency.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-        write_text(args.md, to_markdown(obj, cmd))
-    if args.json:
-        write_text(args.json, json.dumps(obj, indent=2, default=json_default))
+    write_outputs(obj, "bench_latency.py", argv if argv is not None else sys.argv[1:], md=args.md, json_path=args.json,
+                  to_markdown=to_markdown)
     return obj
 
 

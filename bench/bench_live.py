@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _report import report  # noqa: E402
+from _report import report, write_outputs  # noqa: E402
 
 from nsa.corpus.make import TakeSpec, generate_take  # noqa: E402
 from nsa.app.demo import DEMO_CORPUS  # noqa: E402
@@ -43,7 +43,6 @@ from robot.config import load_rig  # noqa: E402
 from robot.safety import SafetyGate  # noqa: E402
 from robot.simulated import MockBackend  # noqa: E402
 from sim.rig import default_retarget  # noqa: E402
-from nsa.io.jsonable import json_default
 
 SEED = 0
 LAGS = (0, 3, 6, 10)
@@ -309,15 +308,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
              "note": "shared 2-core machine; timings are pessimistic",
              "loadavg": f"{load_start:.1f}/{os.getloadavg()[0]:.1f}"}
     obj = report("bench_live", rows, extra)
-    if args.md:
-        from nsa.io.atomic import write_text
-
-        cmd = "python bench/bench_live.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-        write_text(args.md, to_markdown(obj, cmd))
-    if args.json:
-        from nsa.io.atomic import write_text
-
-        write_text(args.json, json.dumps(obj, indent=2, default=json_default))
+    write_outputs(obj, "bench_live.py", argv if argv is not None else sys.argv[1:], md=args.md, json_path=args.json,
+                  to_markdown=to_markdown)
     return obj
 
 

@@ -120,9 +120,12 @@ def synthetic_experiment(bank: Any, work: Path, *, perf_index: int = 9, seed: in
         row: dict[str, Any] = {"clip": name, "label": name.split("/")[0]}
         for tag, prof in (("without", None), ("with", profile)):
             markers, info, b = _choose(bank, x, prof)
-            n = min(len(markers), len(gt))
+            # The output carries the synthesised head motion and the truth is aligned (head pose
+            # out): align the output the same way, so the RMS measures the face, not the head.
+            face = prep.align(markers)[0]
+            n = min(len(face), len(gt))
             row[tag] = {**_outcome(info),
-                        "rms_mm": float(np.sqrt(((markers[:n] - gt[:n]) ** 2).sum(-1).mean()))}
+                        "rms_mm": float(np.sqrt(((face[:n] - gt[:n]) ** 2).sum(-1).mean()))}
         rows.append(row)
     return {"performer": f"P{perf_index + 1:02d}", "seed": seed, "channel": "world",
             "enroll_takes_per_action": n_enroll, "test_takes_per_action": n_test,
@@ -207,7 +210,8 @@ def to_markdown(res: dict[str, Any], command: str, machine: str) -> str:
              f"Enrolled with `nsa enroll --from` on {syn['enroll_takes_per_action']} takes per action plus a room "
              f"take and speech-shaped babble (as `other`); tested on {syn['test_takes_per_action']} other takes "
              f"per action. Marker RMS against the generator's ground truth (aligned, the performer's identity "
-             f"shift from all their test frames, as T3 does). Enrolment took {syn['enroll_seconds']:.0f} s.", "",
+             f"shift from all their test frames, as T3 does), the output aligned the same way (its synthesised "
+             f"head motion removed, so the RMS measures the face). Enrolment took {syn['enroll_seconds']:.0f} s.", "",
              "| | action accuracy | laugh | cry | sneeze | yawn | marker RMS (mm) | OOD fraction |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for tag in ("without", "with"):

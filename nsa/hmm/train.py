@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from nsa.config import MODEL_CONFIG, load_model_config
 from nsa.errors import InputError, ModelFileError

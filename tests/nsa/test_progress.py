@@ -13,6 +13,7 @@ class Tty(io.StringIO):
 
 
 def test_progress_counts_on_a_terminal_and_stays_silent_elsewhere():
+    progress.set_enabled(True)                # process-wide: an in-process `nsa … --json` turned it off
     out = Tty()
     with progress.Progress("training 3 models", 3, stream=out) as p:
         for _ in range(3):
