@@ -416,7 +416,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
     player = _audio_player() if args.play_audio else None
-    bank, classifier = _bank_and_classifier(args, _profile(args))
+    from nsa.live.config import LiveConfig
+
+    profile = _profile(args)
+    bank, classifier = _bank_and_classifier(args, profile)
+    detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
+    if profile is not None:  # the detector's thresholds for the room it was enrolled in
+        detect = profile.detector_settings(detect)
     retarget = _live_retarget(bank, rig, args.retarget)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
     view = _session_view(args, rig, retarget.servo_names)
@@ -428,7 +434,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             shown = ViewedGate(gate, view, float(bank.fps), measure_from(gate.backend, retarget.servo_names))
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock,
-                         caps=Caps.from_servos(rig.servos), progress=log.info)
+                         caps=Caps.from_servos(rig.servos), detect=detect, progress=log.info)
         if view is not None:  # the clip's level and the choice, on the same timeline
             import numpy as np
 

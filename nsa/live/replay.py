@@ -14,7 +14,7 @@ names, markers as C3D) before anything moves, then played through the safety gat
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -43,13 +43,16 @@ _FADE = 6  # frames of cross-fade between rest and an animated event at each edg
 
 
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
-                    bank_weight: float = 0.0, min_confidence: float = 0.0) -> tuple[np.ndarray, dict[str, Any]]:
+                    bank_weight: float = 0.0, min_confidence: float = 0.0,
+                    detect: Mapping[str, float] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """Markers (T, 30, 3) mm for a mono clip at the bank's rate, and what was chosen.
 
     The live event detector segments the clip; each event gets its own action, model and
     confidence (``choose_model`` on the event's frames) and its own synthesis; frames outside
     events, and events that are ``other``, below ``min_confidence`` or without a model, rest
-    at the bank's neutral face. ``info["events"]`` lists every event; the top-level fields are
+    at the bank's neutral face. ``detect``: the event detector's settings (``[detect]`` of
+    config/live.toml, with a speaker profile's room thresholds on top); without it the detector's
+    defaults. ``info["events"]`` lists every event; the top-level fields are
     those of the first animated event (``action`` "none" when nothing was animated).
     """
     from nsa.hmm.synth import far_fraction
@@ -62,7 +65,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     t0 = time.perf_counter()
     events = []
     first: dict[str, Any] | None = None
-    for ev in detect_events(A[:, 0], EventDetector(fps=fps)):
+    for ev in detect_events(A[:, 0], EventDetector(fps=fps, **dict(detect or {}))):
         Ae = A[ev.onset:ev.offset]
         choice = choose_model(bank, Ae, classifier, bank_weight)
         animated = (choice.model is not None and choice.action not in ("other", "unknown")
@@ -100,6 +103,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
            classifier: ActionClassifier | None = None, bank_weight: float = 0.0, paced: bool = True,
            play_audio: Callable[[np.ndarray, int], Any] | None = None,
            frame_clock: FrameClock | None = None, caps: Caps | None = None,
+           detect: Mapping[str, float] | None = None,
            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary.
     ``caps`` (``gate.servo_names`` order): plan the trajectory within them first."""
@@ -108,7 +112,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
         audio = load_audio(audio_path, sr=bank.sr)
         say(f"synthesising {audio.duration:.2f} s of {Path(audio_path).name}")
-        markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight)
+        markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect)
         q = retarget.markers_to_servos(markers)
         fps = float(bank.fps)
         if caps is not None:

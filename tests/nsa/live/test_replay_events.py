@@ -47,3 +47,15 @@ def test_silence_the_silence_edge_and_noise_animate_nothing(tiny_bank, rng) -> N
         assert not any(e["animated"] for e in info["events"]), name
         assert info["action"] == "none" and info["model"] is None
         np.testing.assert_allclose(markers, np.broadcast_to(neutral, markers.shape))
+
+
+def test_the_detector_settings_decide_the_segmentation(tiny_bank, corpus_clips, rng) -> None:
+    """A profile's room thresholds reach replay: the same clip gives its events with the default
+    thresholds and none when the onset threshold is above anything the clip reaches."""
+    clips = [(a, corpus_clips[a]) for a in ("laugh", "yawn") if a in corpus_clips]
+    sig, placed = mixed_stream(clips, SR, rng, total_s=10.0, speech_fraction=0.0, gap_s=(1.5, 2.5))
+    _, default = synthesize_clip(tiny_bank, sig)
+    _, deaf = synthesize_clip(tiny_bank, sig, detect={"on_db": 200.0, "off_db": 100.0})
+    print(len(default["events"]), len(deaf["events"]))
+    assert len(default["events"]) == len(placed)
+    assert deaf["events"] == [] and deaf["action"] == "none"
