@@ -806,6 +806,21 @@ _RETARGET_HELP = ("retarget file from `nsa retarget fit` (needs no MuJoCo, so a 
                   "loads the simulator); without it the rig's default fit (fitted once and cached)")
 
 
+def _session_args(p: argparse.ArgumentParser) -> None:
+    """What `nsa replay` and `nsa live` share: the head, the models, the speaker profile, the view."""
+    p.add_argument("--backend", choices=["sim", "dynamixel", "mock"], default="sim")
+    p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
+    p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
+    p.add_argument("--rig", help="rig file; without it config/rig.toml")
+    p.add_argument("--retarget", help=_RETARGET_HELP)
+    p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
+                                      "likelihoods choose the action")
+    _profile_args(p)
+    p.add_argument("--view", nargs="?", const="viewer", metavar="FILE.rrd",
+                   help="watch in rerun (pip install 'nsa[view]'); with FILE.rrd, record to that file")
+    p.add_argument("--json", action="store_true")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nsa", formatter_class=_Formatter,
                                      description="Voice-driven animatronic face for laughs, cries, "
@@ -968,44 +983,24 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(sub, "replay", cmd_replay, "synthesise from a clip and play it on a backend in sync",
              "nsa replay laugh.wav --backend sim --play-audio")
     p.add_argument("audio", help="WAV/FLAC/OGG clip (any rate, any channels)")
-    p.add_argument("--backend", choices=["sim", "dynamixel", "mock"], default="sim")
-    p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
-    p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
-    p.add_argument("--rig", help="rig file; without it config/rig.toml")
-    p.add_argument("--retarget", help=_RETARGET_HELP)
+    _session_args(p)
     p.add_argument("--play-audio", action="store_true", help="play the clip in sync (needs PortAudio)")
-    p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
-                                      "likelihoods choose the action")
     p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")
-    _profile_args(p)
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")
-    p.add_argument("--view", nargs="?", const="viewer", metavar="FILE.rrd",
-                   help="watch in rerun (pip install 'nsa[view]'); with FILE.rrd, record to that file")
-    p.add_argument("--json", action="store_true")
     p = _add(sub, "live", cmd_live, "drive the head from a microphone (or a file in real time)",
              "nsa live --device 0 --backend sim --duration 30 --stats out/live.json")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--device", help="audio input by index or name")
     src.add_argument("--input-file", help="feed this clip instead of a microphone")
     p.add_argument("--realtime", action="store_true", help="pace --input-file at real time")
-    p.add_argument("--backend", choices=["sim", "dynamixel", "mock"], default="sim")
-    p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
-    p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
-    p.add_argument("--rig", help="rig file; without it config/rig.toml")
-    p.add_argument("--retarget", help=_RETARGET_HELP)
+    _session_args(p)
     p.add_argument("--lag", type=int, help="fixed-lag synthesis lag in frames")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--stats", help="write latency statistics JSON here")
     p.add_argument("--record", help="save the session (audio, servo CSV) into this folder")
-    p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
-                                      "likelihoods choose the action")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
-    _profile_args(p)
-    p.add_argument("--view", nargs="?", const="viewer", metavar="FILE.rrd",
-                   help="watch in rerun (pip install 'nsa[view]'); with FILE.rrd, record to that file")
-    p.add_argument("--json", action="store_true")
     p = _add(sub, "enroll", cmd_enroll, "teach nsa your voice: a guided session that writes a speaker profile",
              "nsa enroll --device 0 --name alex --activate")
     src = p.add_mutually_exclusive_group()
