@@ -220,6 +220,9 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
 def cmd_sim_play(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from nsa.io.outputs import report_file
+
+    report_file(args.render, "--render", suffix=".mp4", companions=RENDER_COMPANIONS)
     if args.render:
         import sim.gl  # noqa: F401 - the GL backend is chosen before mujoco loads
     from nsa.errors import InputError
@@ -410,9 +413,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UsageError("--render plays the clip on the simulated rig: use --backend sim or mock")
     if (args.render or args.view) and args.backend != "dynamixel":
         import sim.gl  # noqa: F401 - renders: the GL backend is chosen before mujoco loads
-    from nsa.io.outputs import output_folder
+    from nsa.io.outputs import output_folder, report_file
 
     out_dir = output_folder(args.out, reuse=True, writes=REPLAY_WRITES, flag="--out")
+    report_file(args.render, "--render", suffix=".mp4", companions=RENDER_COMPANIONS)
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
     player = _audio_player() if args.play_audio else None
@@ -460,6 +464,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d")
+# what --render writes beside its mp4 (sim.render: the contact sheet and the servo plot)
+RENDER_COMPANIONS = ("{stem}_sheet.png", "{stem}_servos.png")
 LIVE_RECORD_WRITES = ("audio.wav", "servos.csv", "session.json")
 DEMO_WRITES = ("input.wav", "session/*", "live_stats.json", "demo.mp4", "contact_sheet.png", "servos.png",
                "events.png", "summary.json", "summary.md")
@@ -607,8 +613,12 @@ def cmd_enroll(args: argparse.Namespace) -> int:
     from nsa.paths import user_config_dir
     from nsa.profile import activate
 
+    from nsa.io.outputs import report_file
+
     name = args.name or getpass.getuser()
     output = Path(args.output or user_config_dir() / "profiles" / f"{name}.npz").with_suffix(".npz")
+    # a re-enrolment replaces the profile (by design), but a bad path fails before the session
+    report_file(output, "-o", companions=("{stem}.bank.npz",))
     cfg = LiveConfig.load(args.config)
     if args.from_dir:  # a bad folder or microphone fails in one line before the bank is loaded
         clips, prompts = folder_prompts(args.from_dir)

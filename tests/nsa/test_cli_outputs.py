@@ -193,6 +193,30 @@ def test_synth_checks_its_output_before_synthesising(tmp_path, bank_file, corpus
     assert (out / "motion.c3d").is_file()
 
 
+def test_render_and_profile_outputs_are_checked_before_the_work(tmp_path, bank_file, corpus, capsys) -> None:
+    """A bad --render or enroll -o path fails in one line before the clip is played, the session
+    runs or the bank loads (the motion file and the enrolment folder here do not even exist)."""
+    missing = str(tmp_path / "no_such_motion.c3d")
+    code, _, err = run(capsys, "sim", "play", missing, "--render", str(tmp_path / "play.avi"))
+    assert code == 1
+    one_line_error(err, "--render", "expected a .mp4")
+    (tmp_path / "play_sheet.png").mkdir()  # where the contact sheet would go
+    code, _, err = run(capsys, "sim", "play", missing, "--render", str(tmp_path / "play.mp4"))
+    assert code == 1
+    one_line_error(err, "play_sheet.png", "is a folder")
+    clip = sorted((corpus / "audio").glob("*.wav"))[0]
+    code, _, err = run(capsys, "replay", str(clip), "--model", str(bank_file), "--backend", "mock",
+                       "--out", str(tmp_path / "r"), "--render", str(tmp_path / "r.mov"))
+    assert code == 1
+    one_line_error(err, "--render", "expected a .mp4")
+    assert not (tmp_path / "r" / "servos.csv").exists()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _, err = run(capsys, "enroll", "--from", str(tmp_path / "nowhere"), "-o", str(blocker / "p.npz"))
+    assert code == 1
+    one_line_error(err, "is a file, not a folder")
+
+
 # --- bad input ---------------------------------------------------------------------------------
 def test_a_c3d_cut_short_is_refused_in_one_line(tmp_path, capsys) -> None:
     from nsa.io.mocap import Motion, write_c3d
