@@ -20,6 +20,7 @@ import numpy as np
 
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, check_front_end, front_end_record
+from nsa.hmm import viterbi
 from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.modelfile import FORMAT as MODEL_FORMAT
 from nsa.hmm.modelfile import (build_model, build_preprocessor, data_sha256, load_model,
@@ -87,8 +88,21 @@ class Bank:
 
     # -- selection ---------------------------------------------------------------------------
     def score(self, A: np.ndarray, names: Sequence[str] | None = None) -> dict[str, float]:
-        """Forward log-likelihood of ``A`` under every (or the named) model's audio HMM."""
-        return {n: self.model(n).score(A) for n in (names or self.names)}
+        """Forward log-likelihood of ``A`` under every (or the named) model's audio HMM: the
+        same numbers as each ``AVHMM.score``, the models of one size in one batched recursion."""
+        names = list(names or self.names)
+        by_size: dict[int, list[str]] = {}
+        for n in names:
+            by_size.setdefault(self.model(n).n_states, []).append(n)
+        out: dict[str, float] = {}
+        for group in by_size.values():
+            models = [self.model(n) for n in group]
+            params = [m.log_params() for m in models]
+            ll = viterbi.forward_logprobs(np.stack([p[0] for p in params]),
+                                          np.stack([p[1] for p in params]),
+                                          np.stack([m.audio_log_frameprob(A) for m in models]))
+            out.update(zip(group, ll.tolist()))
+        return {n: out[n] for n in names}
 
     @staticmethod
     def _best(scores: dict[str, float]) -> tuple[str, float]:
@@ -137,7 +151,9 @@ class Bank:
                            for k, v in self.preprocessor.to_arrays().items()})
         record = {"mode": self.mode, "features": front_end_record(self.features), "sr": self.sr,
                   "fps": self.fps, "models": models}
-        return save_arrays(file, BANK_FORMAT, BANK_VERSION, arrays, record)
+        # Stored, not deflated: the training frames' markers barely compress (55 -> 50 MB for the
+        # default bank) and inflating them was two thirds of loading it (1.0 s -> 0.3 s).
+        return save_arrays(file, BANK_FORMAT, BANK_VERSION, arrays, record, compress=False)
 
     def save_as(self, output: str | Path) -> dict[str, Any]:
         """``save``, and the summary ``nsa train`` prints."""

@@ -45,39 +45,53 @@ def viterbi(log_startprob: np.ndarray, log_transmat: np.ndarray,
 
 def forward_logprob(log_startprob: np.ndarray, log_transmat: np.ndarray,
                     log_frameprob: np.ndarray) -> float:
-    """``log p(X)`` by the forward algorithm (sum over all state paths).
+    """``log p(X)`` by the forward algorithm (sum over all state paths); see ``forward_logprobs``."""
+    return float(forward_logprobs(log_startprob[None], log_transmat[None], log_frameprob[None])[0])
+
+
+def forward_logprobs(log_startprob: np.ndarray, log_transmat: np.ndarray,
+                     log_frameprob: np.ndarray) -> np.ndarray:
+    """``log p(X)`` under each of M HMMs with K states each, ``(M,)``: log start ``(M, K)``,
+    log transitions ``(M, K, K)``, log frame likelihoods ``(M, T, K)``.
 
     Scaled in the probability domain: each frame's likelihoods are divided by their maximum and
-    alpha is renormalised, the logs of both scales accumulating; one matrix product per frame.
-    A frame where that underflows (the states alpha can reach are all > ~700 nats less likely
-    than the frame's best state, e.g. audio far from a model) is done in the log domain, so the
-    result is -inf only when no path is possible.
+    alpha is renormalised, the logs of both scales accumulating; one batched product per frame
+    for all M models (a bank scores its models together: one Python step per frame, not M).
+    A model's frame where that underflows (the states alpha can reach are all > ~700 nats less
+    likely than the frame's best state, e.g. audio far from a model) is done in the log domain,
+    so a result is -inf only when no path is possible.
     """
-    T = log_frameprob.shape[0]
+    M, T = log_frameprob.shape[:2]
+    total = np.zeros(M)
     if T == 0:
-        return 0.0
+        return total
     trans = np.exp(log_transmat)
-    shift = log_frameprob.max(axis=1)
-    frame = np.exp(log_frameprob - shift[:, None])
-    total = float(shift.sum())
-    alpha = np.exp(log_startprob) * frame[0]
-    with np.errstate(divide="ignore"):
+    shift = log_frameprob.max(axis=2)
+    frame = np.exp(log_frameprob - shift[:, :, None])
+    total += shift.sum(axis=1)
+    alpha = np.exp(log_startprob) * frame[:, 0]
+    dead = np.zeros(M, dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
         for t in range(T):
             if t:
-                prev, alpha = alpha, (alpha @ trans) * frame[t]
-            c = alpha.sum()
-            if c <= 0.0:
-                rel = log_frameprob[t] - shift[t]
-                la = (log_startprob if t == 0 else
-                      _logsumexp0(np.log(prev)[:, None] + log_transmat)) + rel
+                prev = alpha
+                alpha = np.matmul(alpha[:, None, :], trans)[:, 0, :] * frame[:, t]
+            c = alpha.sum(axis=1)
+            for i in np.flatnonzero((c <= 0.0) & ~dead):
+                rel = log_frameprob[i, t] - shift[i, t]
+                la = (log_startprob[i] if t == 0 else
+                      _logsumexp0(np.log(prev[i])[:, None] + log_transmat[i])) + rel
                 m = la.max()
                 if not np.isfinite(m):  # every path is impossible
-                    return float("-inf")
-                alpha = np.exp(la - m)
-                c = alpha.sum()
-                total += float(m)
-            total += float(np.log(c))
-            alpha = alpha / c
+                    dead[i] = True
+                    continue
+                alpha[i] = np.exp(la - m)
+                c[i] = alpha[i].sum()
+                total[i] += float(m)
+            c[dead] = 1.0
+            total += np.log(c)
+            alpha = alpha / c[:, None]
+    total[dead] = -np.inf
     return total
 
 

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from nsa.errors import InputError
 from nsa.io.atomic import atomic_path
@@ -53,6 +52,9 @@ def resample(x: np.ndarray, sr_from: int, sr_to: int) -> np.ndarray:
     """Polyphase resampling (scipy.signal.resample_poly) between integer rates, as float32."""
     if sr_from == sr_to:
         return np.asarray(x, dtype=np.float32)
+    # scipy.signal costs ~0.5 s to import: only a clip at another rate pays for it.
+    from scipy.signal import resample_poly
+
     g = gcd(int(sr_from), int(sr_to))
     return resample_poly(np.asarray(x, dtype=np.float64), sr_to // g, sr_from // g).astype(np.float32)
 

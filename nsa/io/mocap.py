@@ -188,9 +188,9 @@ def write_marker_csv(path: str | Path, motion: Motion) -> Path:
     flat = motion.points.reshape(motion.n_frames, -1)
     header = ["time_s"] + [f"{n}_{a}" for n in motion.names for a in "XYZ"]
     lines = ["# units: mm", f"# fps: {motion.fps:g}", f"# frames: {motion.n_frames}", ",".join(header)]
-    for i in range(motion.n_frames):
-        vals = ["" if np.isnan(v) else f"{v:.4f}" for v in flat[i]]
-        lines.append(f"{t[i]:.6f}," + ",".join(vals))
+    # Python floats format as numpy's do, ten times faster than numpy scalars (v != v: NaN).
+    for ti, row in zip(t.tolist(), flat.tolist()):
+        lines.append(f"{ti:.6f}," + ",".join("" if v != v else f"{v:.4f}" for v in row))
     write_text(path, "\n".join(lines) + "\n")
     return path
 

@@ -1,0 +1,115 @@
+"""Issue 11's offline speed-ups change no result: the batched forward recursion, the bank's
+batched scoring, the stored (not deflated) bank file and the marker CSV writer give exactly what
+the code before them gave (the reference implementations below are that code)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nsa.hmm import viterbi
+from nsa.hmm.bank import Bank
+from nsa.io.mocap import Motion, write_motion
+from nsa.markers import MARKER_NAMES
+
+
+def _forward_before(ls: np.ndarray, lt: np.ndarray, lf: np.ndarray) -> float:
+    """forward_logprob as it was before the batched recursion (one model, one vector product)."""
+    T = lf.shape[0]
+    if T == 0:
+        return 0.0
+    trans = np.exp(lt)
+    shift = lf.max(axis=1)
+    frame = np.exp(lf - shift[:, None])
+    total = float(shift.sum())
+    alpha = np.exp(ls) * frame[0]
+    with np.errstate(divide="ignore"):
+        for t in range(T):
+            if t:
+                prev, alpha = alpha, (alpha @ trans) * frame[t]
+            c = alpha.sum()
+            if c <= 0.0:
+                rel = lf[t] - shift[t]
+                la = (ls if t == 0 else viterbi._logsumexp0(np.log(prev)[:, None] + lt)) + rel
+                m = la.max()
+                if not np.isfinite(m):
+                    return float("-inf")
+                alpha = np.exp(la - m)
+                c = alpha.sum()
+                total += float(m)
+            total += float(np.log(c))
+            alpha = alpha / c
+    return total
+
+
+@settings(derandomize=True, max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), M=st.integers(1, 6), K=st.integers(1, 10), T=st.integers(0, 60),
+       far=st.booleans(), forbid=st.booleans())
+def test_batched_forward_equals_the_one_model_recursion_bit_for_bit(seed, M, K, T, far, forbid):
+    rng = np.random.default_rng(seed)
+    ls = np.log(rng.dirichlet(np.ones(K), size=M))
+    P = rng.dirichlet(np.ones(K), size=(M, K))
+    if forbid and K > 1:
+        P[:, :, -1] = 0.0             # nothing reaches the last state
+        P /= P.sum(2, keepdims=True)
+    with np.errstate(divide="ignore"):
+        lt = np.log(P)
+    lf = rng.normal(size=(M, T, K)) * 5.0
+    if far and T > 2:
+        # frames where the scaled recursion underflows (the log-domain branch), and, with the
+        # last state unreachable, frames only it can emit (the score is -inf)
+        lf[:, T // 2, :-1] -= 2000.0
+    got = viterbi.forward_logprobs(ls, lt, lf)
+    want = [_forward_before(ls[i], lt[i], lf[i]) for i in range(M)]
+    assert got.tolist() == want
+    assert [viterbi.forward_logprob(ls[i], lt[i], lf[i]) for i in range(M)] == want
+
+
+def test_bank_scores_equal_each_models_own_score(small_bank, small_corpus):
+    from nsa.dataset import Dataset
+
+    take = Dataset.load(small_corpus).load_takes()[0]
+    A = small_bank.audio_features(take.audio)
+    scores = small_bank.score(A)
+    assert list(scores) == small_bank.names
+    assert scores == {n: small_bank.model(n).score(A) for n in small_bank.names}
+    two = small_bank.names[::-2]
+    assert small_bank.score(A, two) == {n: scores[n] for n in two}
+
+
+def test_bank_file_is_stored_and_round_trips_exactly(tmp_path, small_bank):
+    import zipfile
+
+    file = small_bank.save(tmp_path / "bank")
+    with zipfile.ZipFile(file) as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_STORED}
+    loaded = Bank.load(file)
+    for n in small_bank.names:
+        a, b = small_bank.model(n).to_arrays(), loaded.model(n).to_arrays()
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{n}.{k}")
+
+
+def _csv_before(motion: Motion) -> str:
+    t = np.arange(motion.n_frames) / motion.fps
+    flat = motion.points.reshape(motion.n_frames, -1)
+    header = ["time_s"] + [f"{n}_{a}" for n in motion.names for a in "XYZ"]
+    lines = ["# units: mm", f"# fps: {motion.fps:g}", f"# frames: {motion.n_frames}", ",".join(header)]
+    for i in range(motion.n_frames):
+        vals = ["" if np.isnan(v) else f"{v:.4f}" for v in flat[i]]
+        lines.append(f"{t[i]:.6f}," + ",".join(vals))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_marker_csv_is_byte_identical_to_the_writer_before(tmp_path, rng, dtype):
+    X = (rng.normal(size=(50, 30, 3)) * 10.0 ** rng.integers(-6, 4, size=(50, 30, 3))).astype(dtype)
+    X[3, 4, 1] = np.nan
+    X[5, :, :] = -0.0
+    X[6, 0, 0] = -0.00004            # rounds to -0.0000
+    motion = Motion(MARKER_NAMES, X, 59.94)
+    write_motion(tmp_path / "m.csv", motion)
+    assert (tmp_path / "m.csv").read_text() == _csv_before(motion)
