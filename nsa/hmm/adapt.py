@@ -39,17 +39,18 @@ N_ITER = 3
 
 
 def state_posteriors(model: AVHMM, A: np.ndarray) -> np.ndarray:
-    """``γ_t(j)`` of the audio HMM on ``A`` by forward-backward in the log domain: ``(T, K)``."""
-    lb = model.audio_log_frameprob(A)
-    ls, lt = model.log_params()
-    T, K = lb.shape
-    fwd = np.empty((T, K))
-    bwd = np.zeros((T, K))
-    fwd[0] = ls + lb[0]
-    for t in range(1, T):
-        fwd[t] = logsumexp(fwd[t - 1][:, None] + lt, axis=0) + lb[t]
-    for t in range(T - 2, -1, -1):
-        bwd[t] = logsumexp(lt + (lb[t + 1] + bwd[t + 1])[None, :], axis=1)
+    """``γ_t(j)`` of the audio HMM on ``A`` by forward-backward in the log domain: ``(T, K)``.
+
+    The recursions are hmmlearn's compiled ones (``_hmmc.forward_log``/``backward_log``, what
+    ``GaussianHMM.predict_proba`` runs): a per-frame Python loop made ``nsa adapt`` take minutes.
+    """
+    from hmmlearn import _hmmc
+
+    lb = np.ascontiguousarray(model.audio_log_frameprob(A), dtype=np.float64)
+    start = np.ascontiguousarray(model.startprob_, dtype=np.float64)
+    trans = np.ascontiguousarray(model.transmat_, dtype=np.float64)
+    _, fwd = _hmmc.forward_log(start, trans, lb)
+    bwd = _hmmc.backward_log(start, trans, lb)
     g = fwd + bwd
     return np.exp(g - logsumexp(g, axis=1, keepdims=True))
 
