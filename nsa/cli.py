@@ -64,7 +64,8 @@ def cmd_corpus_make(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         make_corpus(build, performers=args.performers, takes=args.takes, seed=args.seed,
-                    workers=args.workers, channel="none" if args.clean else args.channel)
+                    workers=args.workers, channel="none" if args.clean else args.channel,
+                    motion=args.motion)
         plan.publish(build)
     finally:
         shutil.rmtree(build, ignore_errors=True)
@@ -170,10 +171,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
                        jobs_for(args.jobs, args.cluster), command)
     columns = (("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
                ("T3_worst_mean_rms_mm", 9))
+    tracks = res["kind"] == "tracks"
     _report(args, {"summary": res["summary"], "t3_best_beats_worst_fraction":
-                   res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"]},
-            f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  (mean RMS, mm)",
-            *(f"{m:<12} " + " ".join(f"{s.get(k, float('nan')):>{w}.2f}" for k, w in columns)
+                   res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"],
+                   "kind": res["kind"], **({k: res[k] for k in ("channels", "per_channel")} if tracks else {})},
+            f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  "
+            f"(mean RMS, {'track units over ' + str(len(res['channels'])) + ' channels' if tracks else 'mm'})",
+            *(f"{m:<12} " + " ".join(f"{s.get(k, float('nan')):>{w}.{4 if tracks else 2}f}" for k, w in columns)
               for m, s in res["summary"].items()),
             f"T3 best beats worst in {100 * res['t3_best_beats_worst_fraction']:.0f}% of cells; "
             f"action accuracy {100 * res['action_accuracy']:.1f}%")
@@ -860,6 +864,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recording chain per take: world = random room, noise, microphone, rate, "
                         "codec (docs/CORPUS.md); none = the pristine voice")
     p.add_argument("--clean", action="store_true", help="the same as --channel none")
+    p.add_argument("--motion", choices=("markers", "tracks"), default="markers",
+                   help="the face as 30 markers (C3D) or as ARKit-style blendshape weights "
+                        "(tracks CSV, docs/CORPUS.md)")
     p.add_argument("--json", action="store_true")
     p = _add(csub, "show", cmd_corpus_show, "plot a take: spectrogram, first PCA parameters, markers",
              "nsa corpus show out/corpus/P01_laugh_01 -o take.png")

@@ -7,6 +7,9 @@ The synthetic corpus and a user's own capture are read the same way::
 
 Required columns: performer, action, audio, motion. Paths are relative to the folder. ``units``
 and ``mapping`` (a config/mappings name or a path) are only needed for files that do not say.
+``kind`` (``markers`` or ``tracks``; default: what the file declares in a ``# kind:`` line, else
+markers) and ``channels`` (a tracks take's columns: space-separated names or patterns such as
+``*_x *_y *_z``; default all) describe tracks takes: named channels in their own units.
 """
 
 from __future__ import annotations
@@ -26,11 +29,15 @@ from nsa.errors import InputError
 from nsa.features import frame_count, samples_for_frames
 from nsa.io.atomic import write_text
 from nsa.io.audio import load_audio
+from nsa.io.mocap import declared_kind
 from nsa.markers import MARKER_NAMES
 from nsa.prep.markers import load_markers
+from nsa.prep.tracks import load_tracks
 
 MANIFEST = "manifest.csv"
 COLUMNS = ("take_id", "performer", "sex", "action", "take", "audio", "motion", "fps", "units", "mapping")
+TRACKS_COLUMNS = ("kind", "channels")  # written only when a take has them (corpus manifests stay as they were)
+KINDS = ("markers", "tracks")
 REQUIRED = ("performer", "action", "audio", "motion")
 
 
@@ -48,18 +55,32 @@ class TakeRecord:
     fps: float | None = None
     units: str | None = None
     mapping: str | None = None
+    kind: str | None = None
+    channels: str | None = None
 
 
 @dataclass(frozen=True)
 class TakeData:
     """A loaded take: mono float32 ``audio`` at ``sr`` and ``markers`` (T, 30, 3) mm at ``fps``,
-    with the audio trimmed to exactly ``T`` motion frames (``samples_for_frames(T, sr, fps)``)."""
+    with the audio trimmed to exactly ``T`` motion frames (``samples_for_frames(T, sr, fps)``).
+
+    A tracks take (``channels`` named) holds its channels as ``markers`` (T, C, 1): C one-dimensional
+    points in the channels' own units (``nsa.prep.tracks``); ``tracks`` is the (T, C) view."""
 
     record: TakeRecord
     audio: np.ndarray
     sr: int
     markers: np.ndarray
     fps: float
+    channels: tuple[str, ...] = ()
+
+    @property
+    def kind(self) -> str:
+        return "tracks" if self.channels else "markers"
+
+    @property
+    def tracks(self) -> np.ndarray:
+        return self.markers[:, :, 0]
 
     @property
     def performer(self) -> str:
@@ -96,6 +117,13 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     A length difference above ``tolerance_s`` is an InputError naming both lengths.
     """
     audio = load_audio(record.audio, sr)
+    if take_kind(record) == "tracks":
+        tracks = load_tracks(record.motion, fps=fps, max_gap_s=max_gap_s,
+                             channels=record.channels.split() if record.channels else None)
+        n = common_length(frame_count(audio.samples.size, sr, fps), len(tracks.values), fps, tolerance_s,
+                          path=record.motion, field=record.take_id)
+        return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr,
+                        tracks.values[:n, :, None], float(fps), tracks.names)
     motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
                           max_gap_s=max_gap_s)
     if motion.names != MARKER_NAMES:
@@ -104,6 +132,14 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     n = common_length(frame_count(audio.samples.size, sr, fps), motion.n_frames, fps, tolerance_s,
                       path=record.motion, field=record.take_id)
     return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps))
+
+
+def take_kind(record: TakeRecord) -> str:
+    """``markers`` or ``tracks``: the manifest's ``kind``, else what the motion file declares."""
+    if record.kind:
+        return record.kind
+    return "tracks" if record.motion.suffix.lower() == ".csv" and declared_kind(record.motion) == "tracks" \
+        else "markers"
 
 
 def derived_take_ids(rows: Sequence[dict[str, str | None]]) -> list[str]:
@@ -173,8 +209,13 @@ class Dataset:
             if fps is not None and not (np.isfinite(fps) and fps > 0):
                 raise InputError(f"line {i}: fps must be a positive number, got {get('fps')!r}",
                                  path=manifest, field="fps")
+            kind = get("kind").lower() or None
+            if kind is not None and kind not in KINDS:
+                raise InputError(f"line {i}: kind must be one of {', '.join(KINDS)}, got {get('kind')!r}",
+                                 path=manifest, field="kind")
             takes.append(TakeRecord(tid, get("performer"), get("sex").upper(), get("action"), take,
-                                    audio, motion, fps, get("units") or None, get("mapping") or None))
+                                    audio, motion, fps, get("units") or None, get("mapping") or None,
+                                    kind, get("channels") or None))
         meta_path = folder / "corpus.json"
         meta = {}
         if meta_path.is_file():
@@ -230,12 +271,14 @@ def write_manifest(folder: str | Path, records: Sequence[TakeRecord]) -> Path:
     folder = Path(folder).resolve()
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
+    extra = any(r.kind or r.channels for r in records)
+    w.writerow(COLUMNS + (TRACKS_COLUMNS if extra else ()))
     for r in records:
         w.writerow([r.take_id, r.performer, r.sex, r.action, r.take,
                     Path(r.audio).resolve().relative_to(folder).as_posix(),
                     Path(r.motion).resolve().relative_to(folder).as_posix(),
-                    "" if r.fps is None else f"{r.fps:g}", r.units or "", r.mapping or ""])
+                    "" if r.fps is None else f"{r.fps:g}", r.units or "", r.mapping or ""]
+                   + ([r.kind or "", r.channels or ""] if extra else []))
     path = folder / MANIFEST
     write_text(path, buf.getvalue())
     return path

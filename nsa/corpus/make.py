@@ -26,7 +26,8 @@ from nsa.errors import InputError
 from nsa.features import samples_for_frames
 from nsa.io.atomic import write_text
 from nsa.io.audio import save_audio
-from nsa.io.mocap import Motion, write_c3d
+from nsa.corpus.tracks import TRACK_CHANNELS, controls_to_arkit
+from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.markers import ACTIONS, MARKER_NAMES
 from nsa.paths import cache_dir
 
@@ -34,6 +35,7 @@ log = logging.getLogger(__name__)
 
 # Bump whenever generated data would change: default_corpus() keys its cache on it.
 GENERATOR_VERSION = 4
+MOTIONS = ("markers", "tracks")
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,7 @@ class TakeSpec:
     noise_mm: float
     dropouts: float
     channel: str = "world"  # "world": a random recording chain per take (nsa.corpus.channel); "none"
+    motion: str = "markers"  # "tracks": ARKit-style blendshape weights (nsa.corpus.tracks) instead of C3D
 
     @property
     def take_id(self) -> str:
@@ -58,6 +61,14 @@ def generate_take(spec: TakeSpec, perf: Performer | None = None) -> tuple[np.nda
 
     Seeded by (seed, performer, action, take) only, so any take can be regenerated alone.
     """
+    audio, x, _, info = generate_take_controls(spec, perf)
+    return audio, x, info
+
+
+def generate_take_controls(spec: TakeSpec, perf: Performer | None = None
+                           ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], dict]:
+    """``generate_take`` plus the face-rig controls per motion frame (``AU_NAMES`` -> (T,)
+    activations the markers were made from): what ``nsa.corpus.tracks`` turns into blendshapes."""
     perf = perf or sample_performer(spec.perf_index, spec.seed)
     face = FaceModel(perf)
     rng = np.random.default_rng([spec.seed, spec.perf_index, ACTIONS.index(spec.action), spec.take, 0xA11])
@@ -87,34 +98,45 @@ def generate_take(spec: TakeSpec, perf: Performer | None = None) -> tuple[np.nda
     x = capture(x, rng, spec.noise_mm, spec.dropouts)
     info = {"take_id": spec.take_id, "frames": T, "lag_s": lag, "events": script.events,
             "channel": None if channel is None else channel.to_dict()}
-    return audio, x, info
+    return audio, x, au, info
 
 
 def _write_take(args: tuple[TakeSpec, str]) -> tuple[TakeRecord, dict]:
     spec, folder = args
     root = Path(folder)
     perf = sample_performer(spec.perf_index, spec.seed)
-    audio, x, info = generate_take(spec, perf)
+    audio, x, controls, info = generate_take_controls(spec, perf)
     wav = save_audio(root / "audio" / f"{spec.take_id}.wav", audio, spec.sr)
-    c3d = write_c3d(root / "motion" / f"{spec.take_id}.c3d", Motion(MARKER_NAMES, x, float(spec.fps)))
-    rec = TakeRecord(spec.take_id, perf.pid, perf.sex, spec.action, spec.take, wav, c3d, float(spec.fps))
+    if spec.motion == "tracks":
+        # The tracker's own noise, from its own generator: the take's voice and face are unchanged.
+        rng = np.random.default_rng([spec.seed, spec.perf_index, ACTIONS.index(spec.action), spec.take, 0x7AC])
+        motion = write_tracks(root / "motion" / f"{spec.take_id}.csv",
+                              Tracks(TRACK_CHANNELS, controls_to_arkit(controls, rng), float(spec.fps)),
+                              units="ARKit blendshape weight (0..1)")
+    else:
+        motion = write_c3d(root / "motion" / f"{spec.take_id}.c3d", Motion(MARKER_NAMES, x, float(spec.fps)))
+    rec = TakeRecord(spec.take_id, perf.pid, perf.sex, spec.action, spec.take, wav, motion, float(spec.fps))
     return rec, info
 
 
 def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int = 0,
                 actions: tuple[str, ...] = ACTIONS, fps: int = 60, sr: int = 48000,
                 noise_mm: float = 0.3, dropouts: float = 1.5, workers: int | None = None,
-                replace: bool = True, channel: str = "world") -> Path:
+                replace: bool = True, channel: str = "world", motion: str = "markers") -> Path:
     """Write ``performers`` x ``actions`` x ``takes`` takes into ``out`` and return ``out``.
 
     Built in a hidden sibling folder and renamed into place, so an interrupted build never looks
     complete. An existing corpus at ``out`` is replaced (``replace=False`` keeps it and discards
     the new build); any other non-empty folder is refused. ``channel="world"`` passes every take
     through a random recording chain (docs/CORPUS.md); ``"none"`` keeps the pristine audio.
+    ``motion="tracks"`` writes each take's face as ARKit-style blendshape weights (a tracks CSV,
+    ``nsa.corpus.tracks``) instead of a C3D of markers.
     """
     out = Path(out).resolve()
     if performers < 1 or takes < 1:
         raise InputError(f"need at least 1 performer and 1 take, got {performers} and {takes}")
+    if motion not in MOTIONS:
+        raise InputError(f"unknown motion {motion!r}; expected one of {', '.join(MOTIONS)}", field="motion")
     if channel not in CHANNELS:
         raise InputError(f"unknown channel {channel!r}; expected one of {', '.join(CHANNELS)}",
                          field="channel")
@@ -127,7 +149,7 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
     tmp.mkdir(parents=True)
     started = time.perf_counter()
     try:
-        specs = [TakeSpec(p, a, k, seed, fps, sr, noise_mm, dropouts, channel)
+        specs = [TakeSpec(p, a, k, seed, fps, sr, noise_mm, dropouts, channel, motion)
                  for p in range(performers) for a in actions for k in range(1, takes + 1)]
         # Worker start-up costs about a second; below ~64 takes one process is as fast.
         n_workers = workers if workers is not None else (min(os.cpu_count() or 1, 4) if len(specs) >= 64 else 1)
@@ -154,7 +176,7 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
             "generator": "nsa.corpus", "generator_version": GENERATOR_VERSION,
             "params": {"performers": performers, "takes": takes, "seed": seed, "actions": list(actions),
                        "fps": fps, "sr": sr, "noise_mm": noise_mm, "dropouts": dropouts,
-                       "channel": channel},
+                       "channel": channel, **({"motion": motion} if motion != "markers" else {})},
             "performers": [sample_performer(p, seed).to_dict() for p in range(performers)],
             "takes": [i for _, i in results],
             "build_seconds": round(time.perf_counter() - started, 3),

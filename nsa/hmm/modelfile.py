@@ -20,6 +20,7 @@ from nsa.errors import InputError, ModelFileError
 from nsa.hmm.avhmm import AVHMM
 from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
 from nsa.prep.pipeline import Preprocessor
+from nsa.prep.tracks import TracksPreprocessor
 
 FORMAT = "nsa-avhmm"
 FORMAT_VERSION = 1
@@ -66,11 +67,13 @@ def build_model(params: Any, hmm: dict[str, np.ndarray], path: Path) -> AVHMM:
     return model
 
 
-def build_preprocessor(prep: dict[str, np.ndarray], path: Path) -> Preprocessor | None:
-    """The stored preprocessor (None when the file holds none)."""
+def build_preprocessor(prep: dict[str, np.ndarray], path: Path) -> Preprocessor | TracksPreprocessor | None:
+    """The stored preprocessor (None when the file holds none): a tracks one when it says so."""
     if not prep:
         return None
     try:
+        if "prep_kind" in prep:
+            return TracksPreprocessor.from_arrays(prep)
         return Preprocessor.from_arrays(prep)
     except (KeyError, ValueError, TypeError) as e:
         raise ModelFileError(f"preprocessor arrays are malformed: {e}", path=path,

@@ -281,7 +281,8 @@ class Synthesizer:
             X = R[:, self._markers_cols].reshape(len(R), 30, 3)
         else:
             X = self.to_markers(V)
-        if self.options.gv and whole_clip and not self._far:
+        # GV works on marker groups; tracks (T, C, 1) have none, so they are rendered as chosen.
+        if self.options.gv and whole_clip and not self._far and X.shape[1:] == (30, 3):
             X = gv.compensate(X, self.gv_target())
         head = None if self._head_cols is None else R[:, self._head_cols]
         return Frames(V, X, head)

@@ -24,7 +24,7 @@ class PreparedTake:
     action: str
     V: np.ndarray  # (T, d) PCA parameters
     A: np.ndarray  # (T, D) MFCCs
-    X: np.ndarray  # (T, 30, 3) aligned, identity-normalised markers (mm): the ground truth
+    X: np.ndarray  # (T, 30, 3) aligned, identity-normalised markers (mm), or (T, C, 1) tracks: the ground truth
     head: np.ndarray | None = None  # (T, 6) head pose relative to the take's neutral head
 
     @property
@@ -65,8 +65,9 @@ def prepare_takes(takes: Sequence[Any], preprocessor: Any, config: MfccConfig,
         A = audio_features(tk.audio, tk.sr, tk.fps, config, n_frames=len(X))
         if len(A) != len(V):
             raise InputError(f"audio gives {len(A)} frames but motion {len(V)}", field=tk.take_id)
+        # A tracks take has no head pose (nsa.prep.tracks: align is the identity).
         out.append(PreparedTake(tk.take_id, tk.performer, tk.record.sex, tk.action, V, A, X,
-                                head_pose(pose.R, pose.t, tk.fps)))
+                                None if pose is None else head_pose(pose.R, pose.t, tk.fps)))
     return out
 
 

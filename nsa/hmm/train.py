@@ -18,6 +18,7 @@ from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.bank import BANK_FILE, MODE_ALIASES, MODES, Bank, BankEntry
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes
 from nsa.prep.pipeline import Preprocessor
+from nsa.prep.tracks import TracksPreprocessor, take_channels
 from nsa.progress import Progress
 
 log = logging.getLogger(__name__)
@@ -47,7 +48,8 @@ def _fit_one(name: str, takes: list[PreparedTake], params: dict[str, Any]) -> tu
     model = AVHMM(**params).fit(
         [t.V for t in takes], [t.A for t in takes],
         head=None if any(h is None for h in heads) else heads,
-        markers=[t.X.reshape(len(t.X), -1) for t in takes])
+        # the full-resolution passenger stream is the 30 markers' (tracks takes have none)
+        markers=[t.X.reshape(len(t.X), -1) for t in takes] if takes[0].X.shape[1:] == (30, 3) else None)
     return name, model, time.perf_counter() - t0
 
 
@@ -83,11 +85,14 @@ def fit_models(takes: Sequence[PreparedTake], mode: str, params: dict[str, Any],
     return entries
 
 
-def fit_preprocessor(takes: Sequence[Any], variance: float | None = None) -> Preprocessor:
-    """The preprocessor of config/model.toml's ``[pca]`` section, fitted on ``takes``."""
+def fit_preprocessor(takes: Sequence[Any], variance: float | None = None) -> Any:
+    """The preprocessor of config/model.toml's ``[pca]`` section, fitted on ``takes``: a
+    ``Preprocessor`` for marker takes, a ``TracksPreprocessor`` (no alignment) for tracks takes."""
     cfg = dict(load_model_config()["pca"])
     if variance is not None:
         cfg["variance"] = variance
+    if take_channels(takes) is not None:
+        return TracksPreprocessor(cfg["variance"], cfg.get("reference"), cfg.get("max_components")).fit(takes)
     return Preprocessor(**cfg).fit(takes)
 
 

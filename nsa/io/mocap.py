@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import logging
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,8 +114,11 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
         raise InputError("CSV has a header but no data rows", path=path)
     try:
         data = np.array([[float(v) if v.strip() else np.nan for v in r] for r in rows], dtype=np.float64)
-    except ValueError as e:
-        raise InputError(f"non-numeric value ({e})", path=path) from e
+    except ValueError:
+        i, j, v = next((i, j, v) for i, r in enumerate(rows) for j, v in enumerate(r)
+                       if v.strip() and not _is_number(v))
+        raise InputError(f"non-numeric value {v.strip()!r} in data row {i + 1} (a number, empty or "
+                         f"nan expected)", path=path, field=header[j]) from None
     if np.isinf(data).any():
         row = int(np.flatnonzero(np.isinf(data).any(axis=1))[0])
         raise InputError(f"data row {row + 1} holds an infinite value (missing samples are empty or nan)",
@@ -125,6 +129,14 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
             raise InputError(f"{'truncated CSV: ' if len(rows) < promised else ''}'# frames: {promised}' "
                              f"but the file holds {len(rows)} data rows", path=path, field="frames")
     return header, data, meta
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _count(text: str, path: Path, field_name: str) -> int:
@@ -174,7 +186,9 @@ def read_marker_csv(path: str | Path, units: str | None = None, default_units: s
             cols.setdefault(m.group(1), {})[m.group(2).upper()] = i
     names = [n for n, c in cols.items() if set(c) == {"X", "Y", "Z"}]
     if not names:
-        raise InputError("no marker columns; expected NAME_X, NAME_Y, NAME_Z triples", path=path)
+        raise InputError("no marker columns; expected NAME_X, NAME_Y, NAME_Z triples (named channels -- "
+                         "blendshape weights, EMA -- are tracks: a '# kind: tracks' line or the "
+                         "manifest's kind column)", path=path)
     idx = np.array([[cols[n][a] for a in "XYZ"] for n in names])
     declared = units or meta.get("units") or default_units
     fps = _rate(meta["fps"], path, "fps") if "fps" in meta else _fps_from_times(data[:, ti], path)
@@ -195,15 +209,21 @@ def write_marker_csv(path: str | Path, motion: Motion) -> Path:
     return path
 
 
-def read_tracks(path: str | Path, columns: list[str] | None = None) -> Tracks:
-    """Generic ``time_s, channel, ...`` CSV: every numeric column but time, or ``columns``."""
+def read_tracks(path: str | Path, columns: Sequence[str] | None = None) -> Tracks:
+    """Generic ``time_s, channel, ...`` CSV: every column but time, or ``columns`` -- names or
+    shell-style patterns (``"*_x"``), in the order given, each matching at least one column."""
     path = Path(path)
     header, data, meta = _read_csv(path)
     ti = _time_column(header, path)
-    names = [h for i, h in enumerate(header) if i != ti] if columns is None else list(columns)
+    chans = [h for i, h in enumerate(header) if i != ti]
+    names = chans if columns is None else select_channels(chans, columns, path)
     missing = [c for c in names if c not in header]
     if missing:
-        raise InputError(f"missing column(s) {missing}; the file has {header}", path=path)
+        raise InputError(f"missing column(s) {missing}; the file has {header}", path=path,
+                         field=missing[0])
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise InputError(f"column {dup!r} appears more than once", path=path, field=dup)
     idx = [header.index(c) for c in names]
     fps = _rate(meta["fps"], path, "fps") if "fps" in meta else _fps_from_times(data[:, ti], path)
     values = data[:, idx]
@@ -211,6 +231,57 @@ def read_tracks(path: str | Path, columns: list[str] | None = None) -> Tracks:
     if dead:
         raise InputError(f"channel(s) {dead} have no valid samples", path=path)
     return Tracks(tuple(names), values, fps, path)
+
+
+def select_channels(available: Sequence[str], wanted: Sequence[str], path: Path | None = None) -> list[str]:
+    """``wanted`` names or shell-style patterns resolved against ``available``, in order, each
+    column once; a name or pattern that matches nothing is an InputError naming it."""
+    import fnmatch
+
+    out: list[str] = []
+    for w in wanted:
+        hits = [c for c in available if fnmatch.fnmatchcase(c, w)] if any(ch in w for ch in "*?[") \
+            else ([w] if w in available else [])
+        if not hits:
+            raise InputError(f"missing column {w!r}; the file has {list(available)}", path=path, field=w)
+        out += [h for h in hits if h not in out]
+    return out
+
+
+TRACKS_KIND_LINE = "# kind: tracks"
+
+
+def declared_kind(path: str | Path) -> str | None:
+    """What a CSV says it holds in a ``# kind: ...`` line before its header (None: says nothing)."""
+    try:
+        with Path(path).open(encoding="utf-8-sig", errors="replace") as f:
+            for line in f:
+                if not line.strip():
+                    continue
+                if not line.lstrip().startswith("#"):
+                    return None
+                m = re.match(r"#\s*kind\s*[:=]\s*(\S+)", line.strip(), re.IGNORECASE)
+                if m:
+                    return m.group(1).lower()
+    except OSError:
+        return None
+    return None
+
+
+def write_tracks(path: str | Path, tracks: Tracks, units: str | None = None) -> Path:
+    """``time_s`` then one column per channel, with ``# kind: tracks``, ``# fps`` and ``# frames``
+    lines (so a copy cut short is detected), written atomically; ``units`` goes in a comment."""
+    path = Path(path)
+    values = np.asarray(tracks.values, dtype=np.float64).reshape(len(tracks.values), len(tracks.names))
+    lines = [TRACKS_KIND_LINE, f"# fps: {tracks.fps:g}", f"# frames: {len(values)}"]
+    if units:
+        lines.append(f"# units: {units}")
+    lines.append(",".join(("time_s", *tracks.names)))
+    t = np.arange(len(values)) / tracks.fps
+    for i in range(len(values)):
+        lines.append(f"{t[i]:.6f}," + ",".join("" if np.isnan(v) else f"{v:.6g}" for v in values[i]))
+    write_text(path, "\n".join(lines) + "\n")
+    return path
 
 
 # --- C3D ---------------------------------------------------------------------------------------

@@ -12,6 +12,11 @@
 Errors are RMS in mm per take (root of the mean squared per-marker 3-D distance, on the aligned,
 identity-normalised markers), then min/max/mean per cell; the temporal metric is the RMS error of
 frame-to-frame velocity (mm/s) against a lightly smoothed ground truth (Gaussian, σ = 1 frame).
+
+A tracks data set (``nsa.prep.tracks``: C named channels, ``(T, C, 1)``) is measured the same
+way, so ``rms_mm`` is then the RMS over frames and channels in the channels' own units (the keys
+keep their names); ``kind`` says which, and tracks results add ``channels`` and ``per_channel``
+(each method's mean per-channel RMS per table).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from nsa.hmm.bank import Bank
 from nsa.hmm.synth import PAPER, SynthOptions, Synthesizer, far_fraction, options_for
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
 from nsa.hmm.train import default_bank, fit_models, fit_preprocessor, hmm_params
+from nsa.prep.tracks import preprocessor_kind
 
 log = logging.getLogger(__name__)
 
@@ -131,10 +137,15 @@ class _Methods:
         return {"mean_face": MeanFace().fit(V, A), "knn": KnnRegressor().fit(V, A),
                 "ridge": RidgeRegressor().fit(V, A)}
 
-    def row(self, out: np.ndarray, take: PreparedTake) -> dict[str, float]:
-        """Metrics of one output: PCA parameters (T, d) or markers (T, 30, 3)."""
+    def row(self, out: np.ndarray, take: PreparedTake) -> dict[str, Any]:
+        """Metrics of one output: PCA parameters (T, d), markers (T, 30, 3) or tracks (T, C, 1);
+        for tracks also the RMS of each channel (``rms_per_channel``, track units)."""
         X_hat = out if out.ndim == 3 else self.prep.inverse(out)
-        return {"rms_mm": rms_mm(X_hat, take.X), "vel_err_mm_s": velocity_error(X_hat, take.X, self.fps)}
+        metrics: dict[str, Any] = {"rms_mm": rms_mm(X_hat, take.X),
+                                   "vel_err_mm_s": velocity_error(X_hat, take.X, self.fps)}
+        if preprocessor_kind(self.prep) == "tracks":
+            metrics["rms_per_channel"] = np.sqrt(((X_hat - take.X)[..., 0] ** 2).mean(0)).tolist()
+        return metrics
 
 
 def held_out_fold(raw: Sequence[Any], performer: str, cfg: Any
@@ -245,6 +256,10 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
                "k_sweep": sweep, "timing": timing, **t3}
     results["tables"] = tables(rows)
     results["summary"] = summary(rows)
+    results["kind"] = preprocessor_kind(prep)
+    if results["kind"] == "tracks":
+        results["channels"] = list(prep.channels_)
+        results["per_channel"] = per_channel(rows, prep.channels_)
     return results
 
 
@@ -367,6 +382,20 @@ def summary(rows: list[dict]) -> dict[str, dict[str, float]]:
                 s[f"T3_{pick}_mean_rms_mm"] = float(np.mean([r["rms_mm"] for r in sel]))
                 s[f"T3_{pick}_mean_vel_err_mm_s"] = float(np.mean([r["vel_err_mm_s"] for r in sel]))
         out[m] = s
+    return out
+
+
+def per_channel(rows: list[dict], channels: Sequence[str]) -> dict[str, dict[str, dict[str, float]]]:
+    """Tracks: ``per_channel.<method>.<T1|T2|T3_best>.<channel>`` = mean over takes of the
+    channel's RMS (track units)."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for m in METHODS:
+        for key, table, pick in (("T1", "T1", None), ("T2", "T2", None), ("T3_best", "T3", "best")):
+            sel = [r["rms_per_channel"] for r in rows if r["table"] == table and r["method"] == m
+                   and (pick is None or r.get("pick") == pick) and "rms_per_channel" in r]
+            if sel:
+                mean = np.mean(sel, axis=0)
+                out.setdefault(m, {})[key] = {c: float(v) for c, v in zip(channels, mean)}
     return out
 
 

@@ -25,6 +25,16 @@ def _grid(cells: dict[str, dict[str, dict]], rows: list[str], cols: list[str], c
     return out
 
 
+def _per_channel(per: dict[str, Any], channels: list[str]) -> list[str]:
+    """Tracks: each channel's mean RMS per method (T1, else T3 best-LL), track units."""
+    table = "T1" if any("T1" in v for v in per.values()) else "T3_best"
+    methods = [m for m in per if table in per[m]]
+    L = [f"## Per channel ({table.replace('_', ' ')}, mean RMS, track units)", "",
+         "| channel | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    L += [f"| {c} | " + " | ".join(_f(per[m][table][c], 4) for m in methods) + " |" for c in channels]
+    return L + [""]
+
+
 def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
     ds, proto, tabs = res["dataset"], res["protocol"], res["tables"]
     actions, people = ds["actions"], ds["performers"]
@@ -33,17 +43,25 @@ def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
         L += [f"Made by: `{command}`", ""]
     L += [f"Data: `{ds['folder']}` — {ds['takes']} takes, {len(people)} performers, "
           f"{ds['frames']} frames at {ds['fps']:g} fps; {res['pca_components']} PCA components. "
-          f"Seed {res['seed']}. Errors are RMS in mm per take (root of the mean squared 3-D marker "
-          "distance), shown as mean (min–max) over the takes of a cell; lower is better.", ""]
+          f"Seed {res['seed']}. " + (
+              f"Tracks: {len(res['channels'])} channels; errors are RMS per take in the channels' own "
+              "units (root of the mean over frames and channels of the squared difference; the "
+              "`*_mm` keys keep their names), shown as mean (min–max) over the takes of a cell; "
+              "lower is better." if res.get("kind") == "tracks" else
+              "Errors are RMS in mm per take (root of the mean squared 3-D marker "
+              "distance), shown as mean (min–max) over the takes of a cell; lower is better."), ""]
     L += ["## Summary", "",
           "| method | T1 mean | T2 mean | T3 best-LL | T3 worst-LL | T1 velocity err (mm/s) |",
           "|---|---|---|---|---|---|"]
+    nd = 4 if res.get("kind") == "tracks" else 2  # weights in 0..1 need more digits than mm
     for m, s in res["summary"].items():
-        L.append(f"| {m} | {_f(s.get('T1_mean_rms_mm'))} | {_f(s.get('T2_mean_rms_mm'))} | "
-                 f"{_f(s.get('T3_best_mean_rms_mm'))} | {_f(s.get('T3_worst_mean_rms_mm'))} | "
-                 f"{_f(s.get('T1_mean_vel_err_mm_s'), 1)} |")
+        L.append(f"| {m} | {_f(s.get('T1_mean_rms_mm'), nd)} | {_f(s.get('T2_mean_rms_mm'), nd)} | "
+                 f"{_f(s.get('T3_best_mean_rms_mm'), nd)} | {_f(s.get('T3_worst_mean_rms_mm'), nd)} | "
+                 f"{_f(s.get('T1_mean_vel_err_mm_s'), nd - 1)} |")
     L += ["", "Baselines do not select a model, so their T3 best and worst are the same number. "
           f"avhmm+ options: `{json.dumps(res['options']['avhmm+'], sort_keys=True)}`.", ""]
+    if res.get("per_channel"):
+        L += _per_channel(res["per_channel"], res["channels"])
     by_method = res.get("t3_best_beats_worst_fraction_by_method",
                         {"avhmm": res["t3_best_beats_worst_fraction"]})
     L += ["- T3: best-LL model beats worst-LL in "
