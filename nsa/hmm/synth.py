@@ -54,12 +54,12 @@ class SynthOptions:
 
     weight: float = 1.0
     beam: int | None = None
-    # The paper's search is exact, but a partition of P training frames costs P² per frame: on
-    # a capture where one state holds half the frames that is ~10¹¹ steps a clip. Above this many
-    # candidates only the best by audio cost are kept (docs/results/latency.md measures the gap
-    # to the exact search); every partition of the shipped corpora is smaller, so their results
-    # are the exact ones. None: always exact.
-    max_candidates: int | None = 2048
+    # The paper's search is exact. A partition of P training frames would cost P² per frame (a
+    # capture where one state holds half the frames: ~10¹¹ steps a clip); the low-level step
+    # bounds it exactly instead (``viterbi.candidate_step``; docs/results/offline_speed.md). A
+    # number keeps only that many candidates, the best by audio cost, and reports the frames cut
+    # (``capped_frames``). None: always exact.
+    max_candidates: int | None = None
     context: int = 0
     metric: str = "state"
     scope: str = "state"
@@ -238,6 +238,7 @@ class Synthesizer:
         groups = [np.arange(len(A))] if o.scope == "all" else \
             [m.partition(k) for k in range(m.n_states)]
         self._idx, self._audio_white, self._chols = [], [], []
+        self._group_visual: dict[int, np.ndarray] = {}
         for k, idx in enumerate(groups):
             chol = m.audio_chols()[k] if o.metric == "state" else None
             self._idx.append(idx)
@@ -312,7 +313,11 @@ class Synthesizer:
                 self.capped_frames += 1
             keep = np.argpartition(cost, keep_n - 1)[:keep_n]
             idx, cost = idx[keep], cost[keep]
-        return idx, cost, self._visual_white[idx]
+            return idx, cost, self._visual_white[idx]
+        # a whole partition: every frame in state g shares one array (a copy per frame is P x d)
+        if g not in self._group_visual:
+            self._group_visual[g] = self._visual_white[idx]
+        return idx, cost, self._group_visual[g]
 
     def _group(self, state: int) -> int:
         return 0 if self.options.scope == "all" else state

@@ -110,6 +110,7 @@ def sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 _BLOCK = 1 << 22  # score entries per block: bounds memory at 32 MiB for any partition size
+_FIRST_WIDTH = 32  # predecessors (the cheapest) that give every candidate its first bound
 
 
 def candidate_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarray,
@@ -122,6 +123,8 @@ def candidate_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarr
     search is one matrix product and a row-wise argmin (in row blocks for large partitions);
     it is added back afterwards.
     """
+    if len(vis_prev) * len(vis_t) > _BLOCK:
+        return _bounded_step(acc_prev, vis_prev, unary_t, vis_t, weight)
     base = acc_prev + weight * np.einsum("ij,ij->i", vis_prev, vis_prev)
     n = len(vis_t)
     back = np.empty(n, dtype=np.intp)
@@ -133,6 +136,50 @@ def candidate_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarr
         back[lo:lo + step] = b
         best[lo:lo + step] = S[np.arange(len(b)), b]
     return best + weight * np.einsum("ij,ij->i", vis_t, vis_t) + unary_t, back
+
+
+def _bounded_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarray,
+                  vis_t: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """``candidate_step`` for partitions too large for the full product (a state holding half
+    of a capture's frames is P ~ 24 000: P² ~ 6·10⁸ scores a frame), exact by a bound.
+
+    A transition costs ``weight ||v_i - v_j||² >= 0``, so predecessor i can only be best for
+    candidate j when ``acc_i`` is below the cost of some path into j already found. The
+    predecessors are visited in increasing ``acc`` in blocks (the first block: the cheapest
+    ones, which give every j a good bound), and each block only for the j whose bound it can
+    still beat. The minimum is the full product's (up to rounding, allowed for by ``tol``; a
+    tie may pick another predecessor of equal cost); in the worst case (every predecessor's
+    cost within one transition of the cheapest) it does the full product's work.
+    """
+    order = np.argsort(acc_prev, kind="stable")
+    acc_s, vis_s = acc_prev[order], vis_prev[order]
+    base = acc_s + weight * np.einsum("ij,ij->i", vis_s, vis_s)
+    vis_sq = weight * np.einsum("ij,ij->i", vis_t, vis_t)
+    # the expansion ||a||² + ||b||² - 2ab can fall below 0 by rounding: never prune on that
+    tol = 1e-9 * (1.0 + float(base.max() - acc_s.min()) + float(vis_sq.max(initial=0.0)))
+    n, P = len(vis_t), len(acc_s)
+    best = np.full(n, np.inf)
+    back = np.zeros(n, dtype=np.intp)
+    need = np.full(n, P)            # predecessors (in acc order) that may still beat best
+    lo, width = 0, _FIRST_WIDTH
+    while lo < P:
+        rows = np.flatnonzero(need > lo)
+        if rows.size == 0:
+            break
+        hi = min(P, lo + width)
+        for r0 in range(0, rows.size, max(1, _BLOCK // (hi - lo))):
+            r = rows[r0:r0 + max(1, _BLOCK // (hi - lo))]
+            S = (vis_t if len(r) == n else vis_t[r]) @ vis_s[lo:hi].T
+            S *= -2.0 * weight      # the same numbers as base - 2w(v_j . v_i), fewer temporaries
+            S += base[None, lo:hi]
+            b = np.argmin(S, axis=1)
+            v = S[np.arange(len(r)), b]
+            better = v < best[r]
+            best[r[better]], back[r[better]] = v[better], b[better] + lo
+        bound = best[rows] + vis_sq[rows] + tol
+        need[rows] = np.minimum(need[rows], np.searchsorted(acc_s, bound, side="right"))
+        lo, width = hi, 2 * width
+    return best + vis_sq + unary_t, order[back]
 
 
 def candidate_viterbi(unary: list[np.ndarray], visual: list[np.ndarray],

@@ -113,3 +113,48 @@ def test_marker_csv_is_byte_identical_to_the_writer_before(tmp_path, rng, dtype)
     motion = Motion(MARKER_NAMES, X, 59.94)
     write_motion(tmp_path / "m.csv", motion)
     assert (tmp_path / "m.csv").read_text() == _csv_before(motion)
+
+
+def _full_step(acc, vis_prev, unary, vis_t, w):
+    S = acc[None, :] + w * ((vis_t[:, None, :] - vis_prev[None, :, :]) ** 2).sum(2)
+    return S.min(1) + unary, S
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), P=st.integers(1, 400), Q=st.integers(1, 400),
+       d=st.integers(1, 6), w=st.sampled_from([0.0, 0.2, 1.0, 5.0]),
+       spread=st.sampled_from([0.0, 1e-3, 1.0, 100.0]), dup=st.booleans())
+def test_bounded_step_is_the_exact_minimum(seed, P, Q, d, w, spread, dup):
+    """The bounded low-level step (large partitions) finds the full product's minimum for every
+    candidate, and a predecessor that attains it, whatever the spread of the accumulated costs
+    (0: no candidate can be pruned) and with duplicated frames (exact ties)."""
+    rng = np.random.default_rng(seed)
+    acc = rng.random(P) * spread + rng.normal() * 50
+    vis_prev = rng.normal(size=(P, d)) * rng.choice([1e-3, 1.0, 10.0])
+    if dup and P > 3:
+        vis_prev[: P // 2] = vis_prev[0]
+        acc[: P // 2] = acc[0]
+    vis_t = np.concatenate([vis_prev[: Q // 2], rng.normal(size=(Q - Q // 2, d))])[:Q] \
+        if Q // 2 <= P else rng.normal(size=(Q, d))
+    unary = rng.random(len(vis_t))
+    got, back = viterbi._bounded_step(acc, vis_prev, unary, vis_t, w)
+    want, S = _full_step(acc, vis_prev, unary, vis_t, w)
+    scale = 1e-9 * (1 + np.abs(acc).max() + w * (vis_prev ** 2).sum(1).max() + w * (vis_t ** 2).sum(1).max())
+    np.testing.assert_allclose(got, want, rtol=0, atol=scale)
+    np.testing.assert_allclose(S[np.arange(len(vis_t)), back] + unary, want, rtol=0, atol=scale)
+
+
+def test_candidate_steps_over_the_block_size_are_bounded_and_exact(monkeypatch, rng):
+    """A whole low-level search through large partitions (forced with a small block) has the
+    brute-force path cost and the same cost as the full product."""
+    T, d = 6, 3
+    unary = [rng.random(p) * 4 for p in rng.integers(30, 60, size=T)]
+    visual = [rng.normal(size=(len(u), d)) for u in unary]
+    full_cost, full_path = viterbi.candidate_viterbi(unary, visual, 0.7)
+    monkeypatch.setattr(viterbi, "_BLOCK", 64)
+    cost, path = viterbi.candidate_viterbi(unary, visual, 0.7)
+    def path_cost(p):
+        c = sum(unary[t][i] for t, i in enumerate(p))
+        return c + 0.7 * sum(((visual[t][p[t]] - visual[t + 1][p[t + 1]]) ** 2).sum() for t in range(T - 1))
+    assert cost == pytest.approx(full_cost, abs=1e-9)
+    assert path_cost(path) == pytest.approx(full_cost, abs=1e-9)

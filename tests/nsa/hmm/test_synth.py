@@ -84,7 +84,7 @@ def test_the_candidate_cap_is_exact_below_it_reported_above_it(chain_data, chain
     exact = Synthesizer(chain_model, options=SynthOptions(max_candidates=None))
     fits = Synthesizer(chain_model, options=SynthOptions(max_candidates=largest))
     np.testing.assert_array_equal(fits.synthesize_params(A), exact.synthesize_params(A))
-    assert fits.capped_frames == 0 and Synthesizer(chain_model).options.max_candidates >= largest
+    assert fits.capped_frames == 0 and Synthesizer(chain_model).options.max_candidates is None  # exact by default
     capped = Synthesizer(chain_model, options=SynthOptions(max_candidates=20))
     got = capped.synthesize_params(A)
     assert capped.capped_frames == len(A)
