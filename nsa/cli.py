@@ -221,6 +221,44 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_retarget_fit_tracks(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nsa.dataset import Dataset
+    from nsa.io.outputs import output_file
+    from nsa.markers import RIGID_MARKERS, indices
+    from nsa.prep.align import align_to_reference
+    from nsa.prep.headframe import CANONICAL_FACE
+    from nsa.retarget import Retarget, estimate_neutral
+    from nsa.retarget_tracks import TracksRetarget, paired_frames
+    from sim.rig import FaceRig, default_retarget
+
+    output = output_file(args.output, default_name="tracks_retarget.npz", suffixes=(".npz",), force=args.force)
+    rig = FaceRig.from_xml_path(None, args.rig)
+    cfg = rig.config
+    marker_ret = Retarget.load(args.retarget) if args.retarget else default_retarget(cfg.path)
+    rigid = indices(RIGID_MARKERS)
+
+    def to_servos(markers: Any) -> Any:  # as `nsa sim play` retargets a marker take
+        aligned, _ = align_to_reference(markers, CANONICAL_FACE[rigid], rigid, scale="none")
+        return marker_ret.with_source(estimate_neutral(aligned)).markers_to_servos(aligned)
+
+    X, Q, channels, takes = paired_frames(Dataset.load(args.tracks_data), Dataset.load(args.markers_data),
+                                          to_servos)
+    ret = TracksRetarget(seed=args.seed).fit(channels, cfg.servo_names,
+                                             np.array([[s.min, s.max] for s in cfg.servos]),
+                                             np.array([s.neutral for s in cfg.servos]), X, Q)
+    path = ret.save(output)
+    summary = {k: v for k, v in ret.summary().items() if k != "selection"} | {
+        "path": str(path), "takes": len(takes), "frames": int(len(X))}
+    v = summary["validation"]
+    _report(args, summary,
+            f"tracks retarget: {path} ({summary['kernel']}, smoothing {summary['smoothing']:g}, "
+            f"{len(channels)} channels -> {len(cfg.servo_names)} servos, {len(takes)} paired takes)",
+            f"held-out joint error: median {v['median_rad']:.4f} rad, p95 {v['p95_rad']:.4f} rad")
+    return 0
+
+
 def cmd_sim_play(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -236,9 +274,18 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
     from sim.rig import FaceRig
 
     rig = FaceRig.from_xml_path(None, args.rig)
-    motion, fps, kind = load_motion(args.motion, rig.config)
+    tracks = _tracks_servos(args, rig.config)
+    motion, fps, kind = tracks[:3] if tracks else load_motion(args.motion, rig.config)
     neutral = None
+    if args.tracks_map is not None and kind != "tracks":
+        raise InputError("--tracks-map maps tracks, but this is a marker or servo file", path=args.motion,
+                         field="--tracks-map")
     if kind == "markers":
+        from nsa.retarget_tracks import is_tracks_retarget
+
+        if args.retarget and is_tracks_retarget(args.retarget):
+            raise InputError("a tracks retarget cannot map markers; give a marker retarget "
+                             "(nsa retarget fit)", path=args.retarget, field="--retarget")
         if args.neutral == "canonical":
             neutral = CANONICAL_FACE
         elif args.neutral == "median":
@@ -248,9 +295,10 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
             if rest_kind != "markers":
                 raise InputError("expected a marker file", path=args.neutral, field="--neutral")
             neutral = estimate_neutral(rest)
-    report = play(motion, fps, rig=rig.config, retarget=Retarget.load(args.retarget) if args.retarget else None,
+    marker_retarget = Retarget.load(args.retarget) if args.retarget and kind == "markers" else None
+    report = play(motion, fps, rig=rig.config, retarget=marker_retarget,
                   source_neutral=neutral, lead_frames=args.lead_frames, refine_steps=args.refine)
-    summary = report.to_json() | {"motion": str(args.motion)}
+    summary = report.to_json() | {"motion": str(args.motion)} | ({"tracks": tracks[3]} if tracks else {})
     if args.render:
         from sim.render import plot_servos, render_video
 
@@ -269,6 +317,27 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
             f"gate clips: {summary['gate']['clips_by_kind']}",
             *([f"video: {summary['render']['path']}"] if args.render else []))
     return 0
+
+
+def _tracks_servos(args: argparse.Namespace, cfg: Any) -> tuple[Any, float, str, dict[str, Any]] | None:
+    """A tracks file (``# kind: tracks``, or any CSV with ``--tracks-map``) as servo angles through
+    the mapping table or a fitted tracks retarget (``nsa.retarget_tracks``); None for other files."""
+    import numpy as np
+
+    from nsa.io.mocap import declared_kind
+
+    if args.tracks_map is None and declared_kind(args.motion) != "tracks":
+        return None
+    from nsa.prep.tracks import load_tracks
+    from nsa.retarget_tracks import servos_from_tracks, tracks_driver
+
+    driver = tracks_driver(args.retarget, args.tracks_map)
+    tr = load_tracks(args.motion, fps=cfg.frame_rate)
+    q, info = servos_from_tracks(tr.values, tr.names, driver, cfg.servo_names,
+                                 np.array([[s.min, s.max] for s in cfg.servos]),
+                                 np.array([s.neutral for s in cfg.servos]),
+                                 [(c.name, c.terms, c.min) for c in cfg.constraints])
+    return q, tr.fps, "tracks", info
 
 
 # [robot] -------------------------------------------------------------------------------------
@@ -321,7 +390,14 @@ def _live_bank(model: str | None) -> Any:
     from nsa.hmm.train import default_bank
 
     if model:
-        return Bank.load(model)
+        bank = Bank.load(model)
+        if getattr(bank.preprocessor, "kind", "markers") == "tracks":
+            from nsa.errors import InputError
+
+            raise InputError("a tracks model: live and replay drive markers; synthesise tracks with "
+                             "`nsa synth MODEL clip.wav -o out.csv` and play them with `nsa sim play out.csv`",
+                             path=model, field="--model")
+        return bank
     log.info("loading the default model bank (the first run trains it: about a minute and a half)")
     return default_bank()
 
@@ -937,13 +1013,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--md", help="also write the fit report (held-out joint errors, search) as Markdown")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
+    p = _add(rsub, "fit-tracks", cmd_retarget_fit_tracks,
+             "fit a tracks -> servo map on paired takes (a tracks data set and the marker data set of "
+             "the same takes, its markers retargeted)",
+             "nsa retarget fit-tracks out/tracks out/corpus -o out/tracks_retarget.npz")
+    p.add_argument("tracks_data", help="tracks data set folder (e.g. nsa corpus make --motion tracks)")
+    p.add_argument("markers_data", help="marker data set folder with the same take ids")
+    p.add_argument("--rig", help="rig file (default: config/rig.toml)")
+    p.add_argument("--retarget", help="marker retarget file (default: fitted and cached)")
+    p.add_argument("-o", "--output", required=True, help="tracks retarget file (.npz)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
     ssub = _group(sub, "sim", "MuJoCo simulation: play", "MuJoCo simulation",
                   "nsa sim play motion.c3d --render out/play.mp4")
     p = _add(ssub, "play", cmd_sim_play, "play a motion file on the simulated rig",
              "nsa sim play motion.c3d --render out/play.mp4 --json")
-    p.add_argument("motion", help="motion file (.c3d, .csv marker file, or servo trajectory .csv)")
+    p.add_argument("motion", help="motion file (.c3d, .csv marker file, servo trajectory .csv, or "
+                                  "tracks .csv such as `nsa synth` writes with a tracks model)")
     p.add_argument("--rig", help="rig file (default: config/rig.toml)")
-    p.add_argument("--retarget", help="retarget file (default: fitted and cached)")
+    p.add_argument("--retarget", help="retarget file (default: fitted and cached; for tracks: a "
+                                      "`nsa retarget fit-tracks` file, default the --tracks-map table)")
+    p.add_argument("--tracks-map", help="blendshape -> servo table for a tracks file "
+                                        "(default for tracks: config/arkit_map.toml)")
     p.add_argument("--neutral", default="median",
                    help="the performer's neutral face for the warp: 'median' (the take's per-marker "
                         "median; poor for a take that seldom rests, such as a yawn), 'canonical' (the "
