@@ -11,8 +11,9 @@ helps. Needs the optional extra ``cluster`` (``pip install 'nsa[cluster]'``).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 from nsa.errors import DependencyError, InputError
 
@@ -43,3 +44,33 @@ def cluster(address: object | None) -> Iterator[None]:
 def jobs_for(n_jobs: int, address: object | None) -> int:
     """On a cluster, every worker (-1); else ``n_jobs``."""
     return -1 if address else n_jobs
+
+
+def run_tasks(calls: Sequence[tuple[Callable[..., Any], tuple[Any, ...]]], n_jobs: int,
+              label: str) -> list[Any]:
+    """``fn(*args)`` of every call, the results in the calls' order: in this process when
+    ``n_jobs`` is 1, else through ``joblib.Parallel`` (worker processes, or a cluster inside
+    ``cluster``). A progress line (``nsa.progress``) counts the results as they arrive.
+    Callers order the calls longest first: joblib hands them out in order."""
+    from nsa.progress import Progress
+
+    out: list[Any] = [None] * len(calls)
+    with Progress(label, len(calls)) as progress:
+        if n_jobs == 1 or len(calls) <= 1:
+            results: Any = ((i, fn(*args)) for i, (fn, args) in enumerate(calls))
+        else:
+            from joblib import Parallel, delayed
+
+            results = Parallel(n_jobs=n_jobs, return_as="generator")(
+                delayed(_indexed)(i, fn, args) for i, (fn, args) in enumerate(calls))
+        for i, r in results:
+            out[i] = r
+            progress.step()
+    return out
+
+
+def _indexed(i: int, fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[int, Any]:
+    from nsa.progress import set_enabled
+
+    set_enabled(False)   # a worker shares the terminal: only the parent's line counts
+    return i, fn(*args)

@@ -1,6 +1,8 @@
-"""Progress of long steps (training the models of a bank or of an evaluation) on stderr: one line
-rewritten in place, shown only when stderr is a terminal and the command's output is not JSON on
-stdout or silenced with -q (``set_enabled``, called by the CLI)."""
+"""Progress of long steps (building a corpus, training the models of a bank, an evaluation's
+folds) on stderr: one line rewritten in place, shown only when stderr is a terminal and the
+command's output is not JSON on stdout or silenced with -q (``set_enabled``, called by the CLI).
+While one line is showing, a step inside it (the models a fold trains) keeps quiet, so the
+outer count is not overwritten; worker processes keep quiet too (``nsa.parallel``)."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import time
 from typing import TextIO
 
 _enabled = True
+_showing = 0   # progress lines open in this process
 
 
 def set_enabled(on: bool) -> None:
@@ -22,7 +25,8 @@ class Progress:
     def __init__(self, label: str, total: int, stream: TextIO | None = None):
         self.label, self.total, self.done = label, int(total), 0
         self.stream = stream or sys.stderr
-        self.on = _enabled and self.total > 1 and bool(getattr(self.stream, "isatty", lambda: False)())
+        self.on = _enabled and not _showing and self.total > 1 and \
+            bool(getattr(self.stream, "isatty", lambda: False)())
         self._t0 = time.perf_counter()
 
     def step(self, n: int = 1) -> None:
@@ -35,9 +39,13 @@ class Progress:
         self.stream.flush()
 
     def __enter__(self) -> Progress:
+        global _showing
+        _showing += self.on
         return self
 
     def __exit__(self, *exc: object) -> None:
+        global _showing
+        _showing -= self.on
         if self.on and self.done:
             self.stream.write("\n")
             self.stream.flush()

@@ -19,7 +19,7 @@ from nsa.hmm.bank import BANK_FILE, MODE_ALIASES, MODES, Bank, BankEntry
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes
 from nsa.prep.pipeline import Preprocessor
 from nsa.prep.tracks import TracksPreprocessor, take_channels
-from nsa.progress import Progress
+from nsa.parallel import run_tasks
 
 log = logging.getLogger(__name__)
 
@@ -64,17 +64,7 @@ def fit_models(takes: Sequence[PreparedTake], mode: str, params: dict[str, Any],
         groups.setdefault(name, []).append(tk)
         labels[name] = (person, action)
     jobs = [(n, g, params) for n, g in sorted(groups.items())]
-    fitted = []
-    with Progress(f"training {len(jobs)} models", len(jobs)) as progress:
-        if n_jobs == 1 or len(jobs) == 1:
-            results = (_fit_one(*j) for j in jobs)
-        else:
-            from joblib import Parallel, delayed
-
-            results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_fit_one)(*j) for j in jobs)
-        for r in results:
-            fitted.append(r)
-            progress.step()
+    fitted = run_tasks([(_fit_one, j) for j in jobs], n_jobs, f"training {len(jobs)} models")
     entries = []
     for name, model, seconds in fitted:
         person, action = labels[name]

@@ -13,7 +13,6 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import resample_poly
 
 from nsa.config import Field, MapOf, Table, load
 from nsa.errors import InputError
@@ -172,6 +171,8 @@ def resample_frames(x: np.ndarray, fps_from: float, fps_to: float) -> np.ndarray
     pad = (pad // down) * down  # whole output frames, so the crop below lands on k / fps_to
     if pad:
         flat = np.concatenate([2 * flat[:1] - flat[pad:0:-1], flat, 2 * flat[-1:] - flat[-2:-pad - 2:-1]])
+    from scipy.signal import resample_poly  # ~0.5 s to import: only a resampling caller pays
+
     y = resample_poly(flat, up, down, axis=0, padtype="line")
     skip = pad * up // down
     return y[skip: skip + n_out].reshape((n_out,) + x.shape[1:])

@@ -158,3 +158,14 @@ def test_candidate_steps_over_the_block_size_are_bounded_and_exact(monkeypatch, 
         return c + 0.7 * sum(((visual[t][p[t]] - visual[t + 1][p[t + 1]]) ** 2).sum() for t in range(T - 1))
     assert cost == pytest.approx(full_cost, abs=1e-9)
     assert path_cost(path) == pytest.approx(full_cost, abs=1e-9)
+
+
+def test_nsa_synth_imports_no_scipy_signal():
+    """scipy.signal costs ~0.5 s of `nsa synth`'s start-up; only resampling imports it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, nsa.cli, nsa.app.synthesize; "
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
