@@ -30,6 +30,7 @@ from nsa.corpus.tracks import TRACK_CHANNELS, controls_to_arkit
 from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.markers import ACTIONS, MARKER_NAMES
 from nsa.paths import cache_dir
+from nsa.progress import Progress
 
 log = logging.getLogger(__name__)
 
@@ -166,8 +167,10 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
                 produced = ex.map(_write_take, jobs, chunksize=4)
             else:
                 produced = map(_write_take, jobs)
+            progress = stack.enter_context(Progress(f"corpus: writing {len(jobs)} takes", len(jobs)))
             for i, res in enumerate(produced, 1):
                 results.append(res)
+                progress.step()
                 if i % step == 0 and i < len(jobs):
                     log.info("corpus: %d/%d takes (%.0f s)", i, len(jobs), time.perf_counter() - started)
         records = [r for r, _ in results]
