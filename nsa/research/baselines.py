@@ -5,6 +5,10 @@ returns self, ``predict(A)`` gives V. The mean face ignores the audio; kNN (Guti
 lookup) and ridge regression see an MFCC context window of ±``window`` frames, standardised with
 the training statistics. State means (the paper's named inferior) lives with the synthesiser:
 ``nsa.hmm.synth.Synthesizer.state_means``.
+
+They see only PCA parameters, so they take marker and tracks data sets alike: the preprocessor
+(``nsa.prep.pipeline.Preprocessor`` or ``nsa.prep.tracks.TracksPreprocessor``) maps their output
+back to markers or to the channels, where the evaluation measures it.
 """
 
 from __future__ import annotations
