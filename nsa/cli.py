@@ -616,6 +616,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from nsa.live.config import LiveConfig
     from nsa.live.pipeline import LivePipeline
     from nsa.live.sources import MicSource, file_source
+    from nsa.motion.plan import Caps
     from robot.config import load_rig
 
     if args.view and args.backend != "dynamixel":
@@ -658,7 +659,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         def observer(t: float, a: Any, target: Any, sent: Any, event: Any) -> None:
             view.frame(t, target, sent, measure(), energy=float(a[0]), event=event)
     pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
-                        frame_clock=clock, observer=observer)
+                        frame_clock=clock, observer=observer, caps=Caps.from_servos(rig.servos))
     pipe.warm_up()
     log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend, cfg.lag)
@@ -772,6 +773,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     import sim.gl  # noqa: F401 - the demo renders: the GL backend is chosen before mujoco loads
     from nsa.app.demo import run_demo
+    from nsa.motion.plan import Caps
     from robot.config import load_rig
     from sim.errors import RenderError
     from sim.playback import play
@@ -830,7 +832,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig),
                        render=render, plot_servos=plot_servos, progress=log.info, timings=timings,
-                       profile=profile)
+                       profile=profile, caps=Caps.from_servos(rig.servos))
     out_dir.commit_new()
     summary["timings_s"]["total_s"] = time.perf_counter() - t_start
     _report(args, summary,

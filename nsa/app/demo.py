@@ -76,10 +76,11 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
              render: Callable[..., dict[str, Any] | None] | None = None,
              plot_servos: Callable[..., Any] | None = None,
              progress: Callable[[str], None] = log.info, timings: dict[str, float] | None = None,
-             profile: Any = None) -> dict[str, Any]:
+             profile: Any = None, caps: Any = None) -> dict[str, Any]:
     """Run the demo into ``out``; returns the summary (also written as summary.json/.md).
     With a speaker ``profile`` (``nsa demo --profile``), ``bank`` is its bank, and its classifier
-    and room thresholds are used as ``nsa live`` uses them."""
+    and room thresholds are used as ``nsa live`` uses them. ``caps`` (``nsa.motion.plan.Caps``,
+    the gate's servo order): the live path plans its frames within them, as ``nsa live`` does."""
     from nsa.io.audio import save_audio
 
     out = Path(out)
@@ -98,7 +99,7 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
     if profile is not None:
         cfg = dataclasses.replace(cfg, detect=profile.detector_settings(cfg.detect))
     pipe = LivePipeline(bank, retarget, gate, config=cfg, frame_clock=frame_clock,
-                        classifier=None if profile is None else profile.classifier)
+                        classifier=None if profile is None else profile.classifier, caps=caps)
     pipe.warm_up()
     result = pipe.run(ArraySource(sig, bank.sr), record=out / "session", stats_path=out / "live_stats.json")
     q_sent = pipe.recorded_servos()

@@ -1,5 +1,6 @@
-"""Motion the live path makes itself: idle motion between events, and the cross-fade that joins
-one source of motion to the next (no jumps, whatever the sources).
+"""Motion the live path makes itself: idle motion between events, the cross-fade that joins
+one source of motion to the next (no jumps, whatever the sources), and the causal planner that
+keeps the frames it sends within the servos' speed and acceleration caps.
 """
 
 from __future__ import annotations
@@ -7,6 +8,14 @@ from __future__ import annotations
 import numpy as np
 
 from nsa.live.config import LiveConfig
+from nsa.motion.plan import Caps, braking_step
+
+#: Fraction of each cap the live follower uses. The gate brakes toward every goal as if it had to
+#: stop there, so it trails a goal moving at more than ``max_accel·dt`` per frame and then needs
+#: acceleration to catch up: through the real gate, a 5 Hz full-range square wave on every servo
+#: of the default rig (tests/nsa/live/test_live_plan.py) gets 2-5 acceleration clips in 6 s at
+#: 0.5 of the caps and none at 0.4.
+LIVE_MARGIN = 0.4
 
 
 class IdleMotion:
@@ -75,3 +84,46 @@ class Blend:
         np.multiply(self._from, 1 - w, out=self._out)
         self._out += w * target
         return self._out
+
+
+class CapFollower:
+    """Causal planning for the live path: each frame moves toward its target as fast as
+    ``margin`` × the caps allow while it can still stop on the target (an acceleration-limited,
+    time-optimal follower in joint space), and always able to stop inside the joint limits.
+
+    The safety gate brakes toward every goal it is sent as if it had to stop there, so a
+    trajectory at its full caps still trips it; at ``margin`` (``LIVE_MARGIN``) the gate has
+    headroom and stays the backstop instead of shaping the motion. Unlike the offline plan it cannot see ahead: a peak the servo cannot reach in time
+    is reached late by the few frames the caps need, where the offline plan shaves it on time.
+    O(servos) per frame, no allocation.
+    """
+
+    def __init__(self, caps: Caps, dt: float, margin: float = LIVE_MARGIN):
+        c = caps.scaled(margin)
+        self._vb, self._ab = c.max_speed * dt, c.max_accel * dt * dt
+        self._lo, self._hi = c.lo, c.hi
+        self._x: np.ndarray | None = None
+        self._step = np.zeros_like(self._vb)
+
+    def reset(self, pose: np.ndarray | None = None) -> None:
+        """Start from ``pose`` at rest (None: from the next target)."""
+        self._x = None if pose is None else np.clip(np.asarray(pose, dtype=float), self._lo, self._hi)
+        self._step[:] = 0.0
+
+    def step(self, target: np.ndarray) -> np.ndarray:
+        """The next planned frame (rad) toward ``target`` (rad, caps order)."""
+        q = np.clip(np.asarray(target, dtype=float), self._lo, self._hi)
+        if self._x is None:
+            self._x = q.copy()
+            return self._x.copy()
+        x, v, ab = self._x, self._step, self._ab
+        e = q - x
+        d = np.sign(e) * np.minimum(self._vb, braking_step(np.abs(e), ab))
+        d = np.clip(d, v - ab, v + ab)
+        up = np.minimum(self._vb, braking_step(self._hi - x, ab))
+        down = np.minimum(self._vb, braking_step(x - self._lo, ab))
+        d = np.clip(d, -down, up)
+        x += d
+        np.clip(x, self._lo, self._hi, out=x)
+        self._step = d
+        return x.copy()

@@ -46,12 +46,13 @@ from nsa.live.config import LiveConfig
 from nsa.live.drive import send_frame
 from nsa.live.events import EventDetector
 from nsa.live.gesture import OnsetGesture
-from nsa.live.motion import Blend, IdleMotion
+from nsa.live.motion import Blend, CapFollower, IdleMotion
 from nsa.live.output import MotionOutput, OutputStopped
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
 from nsa.live.timing import CycleTimer, FrameClock, StageTimes
+from nsa.motion.plan import Caps
 from nsa.retarget import estimate_neutral
 
 log = logging.getLogger(__name__)
@@ -95,7 +96,7 @@ class LivePipeline:
                  classifier: ActionClassifier | None = None, config: LiveConfig | None = None,
                  frame_clock: FrameClock | None = None, clock: Callable[[], float] = time.perf_counter,
                  observer: Callable[[float, np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None], object]
-                 | None = None):
+                 | None = None, caps: Caps | None = None):
         self.bank = bank
         self.retarget = retarget
         self.gate = gate
@@ -110,6 +111,11 @@ class LivePipeline:
         self.neutral = np.asarray(retarget.neutral_q_, dtype=float)
         self.idle = IdleMotion(self.names, self.neutral, self.cfg, self.fps)
         self.blend = Blend(len(self.names))
+        # With the servos' caps (``names`` order), every frame is planned within them before the
+        # gate (``CapFollower``), so the gate guards the motion instead of shaping it.
+        self.follower = None if caps is None else CapFollower(caps, 1.0 / self.fps)
+        if self.follower is not None:
+            self.follower.reset(self.neutral)
         self.detector = EventDetector(fps=self.fps, **self.cfg.detect)
         self.mfcc = StreamingMfcc(bank.sr, bank.fps, bank.features)
         self.times = StageTimes(STAGES)
@@ -342,6 +348,8 @@ class LivePipeline:
         else:
             target = self.idle.pose(self.t)
         out = self.blend.apply(target)
+        if self.follower is not None:
+            out = self.follower.step(out)
         self._last_out[:] = out
         if self._output is not None:
             self._output.check()
