@@ -459,6 +459,25 @@ def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool =
     return SafetyGate(MockBackend(rig, clock=clock), rig, clock=clock), clock
 
 
+def _live_gate(name: str, rig: Any, port: str | None, cfg: Any, fps: float, *, paced: bool) -> tuple[Any, Any]:
+    """``build_gate`` for ``nsa live``: the Dynamixel bus is owned by an output process of its own
+    (``nsa.live.output_process``), which builds the gate there with ``build_gate``; the other
+    backends live in this process (the frame loop's output thread drives them)."""
+    if name != "dynamixel" or not paced or cfg.output_hz <= 0:
+        return build_gate(name, rig, port, realtime=paced)
+    import functools
+
+    from nsa.live.output_process import OutputSettings, ProcessGate
+    from robot.backend import TorqueReport
+
+    w = rig.safety.bus_watchdog_ms
+    settings = OutputSettings(rate_hz=cfg.output_hz, frame_period_s=1.0 / fps, delay_s=cfg.output_delay_s,
+                              realtime_priority=cfg.output_realtime, bus_watchdog_ms=w,
+                              torque_unconfirmed=TorqueReport(len(rig.servos), (), rig.servo_names, int(w)))
+    return ProcessGate(functools.partial(build_gate, name, rig, port, realtime=True), rig.servo_names,
+                       settings), None
+
+
 def _live_retarget(bank: Any, rig: Any, path: str | None = None) -> Any:
     """``--retarget FILE`` (loading it needs no MuJoCo, so a Dynamixel run never imports it), else
     the rig's default fit (``sim.rig``, cached); its warp re-aimed at the bank's neutral face."""
@@ -648,7 +667,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     else:
         source = MicSource(args.device, bank.sr, blocksize=cfg.blocksize, ring_seconds=cfg.ring_seconds)
     retarget = _live_retarget(bank, rig, args.retarget)
-    gate, clock = build_gate(args.backend, rig, args.port, realtime=paced)
+    gate, clock = _live_gate(args.backend, rig, args.port, cfg, float(bank.fps), paced=paced)
     view = _session_view(args, rig, retarget.servo_names)
     observer = None
     if view is not None:

@@ -1,21 +1,31 @@
 """The output side of the live path on its own deadline clock.
 
-A dedicated thread sends one command to the safety gate every ``1 / rate_hz`` seconds, on
-absolute deadlines (a late tick does not push the next one back), whatever synthesis, selection
-or the audio source are doing. The frame loop only ``put``s motion frames; the thread plays them
-on a schedule fitted to their arrival (the earliest arrival, creeping later only slowly, so
-frames that come late by an audio block or a slow selection do not shift the playout), interpolating
-linearly between frames when it runs faster than the motion frame rate and holding the newest
-frame when the next one is late (never extrapolating past it).
+Commands go to the safety gate every ``1 / rate_hz`` seconds, on absolute deadlines (a late tick
+does not push the next one back), whatever synthesis, selection or the audio source are doing.
+The frame loop only ``put``s motion frames; a ``PlayoutSchedule`` plays them on a schedule fitted
+to their arrival (the earliest arrival, creeping later only slowly, so frames that come late by
+an audio block or a slow selection do not shift the playout), interpolating linearly between
+frames when the output runs faster than the motion frame rate and holding the newest frame when
+the next one is late (never extrapolating past it). A ``DeadlineSender`` is the tick loop.
+
+Two outputs use them, one per backend kind (docs/ARCHITECTURE.md):
+
+- ``MotionOutput`` (here): a thread of the frame loop's process, for backends that live in that
+  process (the in-process MuJoCo rig, the mock). Each command needs the interpreter lock, so a
+  descheduled thread holding it delays the command.
+- ``nsa.live.output_process.OutputProcess``: a process of its own that owns the serial port (the
+  Dynamixel bus), fed through shared memory, with no interpreter lock in common with synthesis.
 
 Every command still goes through the gate (its rate caps use the real time between sends), and
-the thread runs the gate's watchdog: a frame loop that stops putting frames (``STALE_FRAMES``)
-gets no more commands sent for it, so the gate's watchdog eases the head to neutral, as before. A gate fault or an exception in the thread is latched and raised in the
-frame loop by ``check()``.
+the sender runs the gate's watchdog: a frame loop that stops putting frames (``STALE_FRAMES``)
+gets no more commands sent for it, so the gate's watchdog eases the head to neutral. A gate
+fault or an exception in the thread is latched and raised in the frame loop by ``check()``.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import os
 import sys
@@ -36,23 +46,24 @@ log = logging.getLogger(__name__)
 # this fraction of a frame period per frame: a source clock up to 5 % slower than the host's (a
 # file fed by a busy machine) is tracked, while one late frame moves the schedule by 0.8 ms.
 ANCHOR_CREEP = 0.05
-# No frame for this many frame periods: the frame loop has stalled. The thread stops sending (it
+# No frame for this many frame periods: the frame loop has stalled. The sender stops sending (it
 # only runs the watchdog), so the gate's watchdog sees no new target and eases the head to
 # neutral, as it would with no output thread.
 STALE_FRAMES = 3.0
 # The GIL hand-off interval while the output thread runs: CPython's default 5 ms would let a
 # busy synthesis thread hold the interpreter for most of an output period.
 SWITCH_INTERVAL_S = 0.0005
+# The frame loop's niceness while an output runs (where allowed): the output thread needs the
+# GIL for each command, and the frame loop decides the onset; descheduled, it delays both by a
+# scheduler slice of the competing processes.
+FRAME_LOOP_NICE = -10
+# The slowest ticks kept for the stats (when, how late, how long), to tell a slow bus from a
+# late wake-up.
+SLOWEST_KEPT = 8
 
 
 class OutputStopped(RuntimeError):
-    """The output thread stopped on an error (it is the ``__cause__``)."""
-
-
-# The frame loop's niceness while the output thread runs (where allowed): the output thread
-# needs the GIL for each command, and a frame loop descheduled while holding it delays the
-# command by a scheduler slice of the competing processes.
-FRAME_LOOP_NICE = -10
+    """The output stopped on an error (it is the ``__cause__``, or named in the message)."""
 
 
 def try_set_thread_nice(nice: int) -> int | None:
@@ -80,42 +91,147 @@ def try_realtime_priority(priority: int = 10) -> bool:
         return False
 
 
-class MotionOutput:
-    """``start()``, then ``put(k, q)`` for motion frame k (rad, ``gate.servo_names`` order),
-    ``check()`` each frame, ``stop()`` at the end; ``stats()`` for the record.
+def try_mlockall() -> bool:
+    """Lock the calling process's pages in RAM (now and future) if the OS allows it, so a
+    page-in never stalls a deadline; False, changing nothing, otherwise."""
+    name = ctypes.util.find_library("c")
+    if name is None or not sys.platform.startswith("linux"):
+        return False
+    libc = ctypes.CDLL(name, use_errno=True)
+    return bool(libc.mlockall(1 | 2) == 0)   # MCL_CURRENT | MCL_FUTURE
+
+
+class PlayoutSchedule:
+    """The frames kept (the newest ``keep``) and the schedule fitted to their arrival.
 
     ``frame_period_s`` is the motion frame period (1/fps); ``delay_s`` is added to the fitted
     schedule, so a frame arriving up to that late is still interpolated towards on time.
     """
 
-    def __init__(self, gate: Gate, rate_hz: float, frame_period_s: float, *, delay_s: float = 0.0,
-                 realtime_priority: bool = True, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep):
+    def __init__(self, frame_period_s: float, delay_s: float = 0.0, keep: int = 8):
+        self.frame_period = float(frame_period_s)
+        self.delay = float(delay_s)
+        self._frames: deque[tuple[int, np.ndarray]] = deque(maxlen=keep)
+        self._anchor: float | None = None   # when frame 0 is due, fitted to the arrivals
+        self._t_put = 0.0
+        self._lock = threading.Lock()
+        self.held = 0   # targets with no newer frame to move towards
+
+    def put(self, k: int, q: np.ndarray, now: float) -> None:
+        """Motion frame ``k`` (counting up by one from 0 within a session), arrived at ``now``."""
+        with self._lock:
+            self._frames.append((k, np.array(q, dtype=float)))
+            a = now - k * self.frame_period
+            self._anchor = a if self._anchor is None else \
+                min(a, self._anchor + ANCHOR_CREEP * self.frame_period)
+            self._t_put = now
+
+    def target(self, now: float) -> np.ndarray | None:
+        """The pose due at ``now``: the frames interpolated on the fitted schedule; None when
+        there is no frame yet or the newest is stale (nothing to send)."""
+        with self._lock:
+            if not self._frames or now - self._t_put > STALE_FRAMES * self.frame_period:
+                return None
+            assert self._anchor is not None
+            f = (now - self._anchor - self.delay) / self.frame_period
+            frames = list(self._frames)
+        k_new, q_new = frames[-1]
+        if f >= k_new:
+            self.held += 1
+            return q_new
+        for (k0, q0), (k1, q1) in zip(frames, frames[1:]):
+            if k0 <= f < k1:
+                w = (f - k0) / (k1 - k0)
+                return q0 + w * (q1 - q0)
+        return frames[0][1]   # the schedule is behind every frame kept: the oldest one
+
+
+class DeadlineSender:
+    """The tick loop: on absolute deadlines every ``1 / rate_hz`` s, send the schedule's target
+    through the gate and run the gate's watchdog; ``run(poll)`` until ``poll()`` returns False
+    or the gate latches a fault."""
+
+    def __init__(self, gate: Gate, rate_hz: float, schedule: PlayoutSchedule, *,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
         if not rate_hz > 0:
             raise ValueError(f"output rate: expected > 0 Hz, got {rate_hz}")
         self.gate = gate
         self.period = 1.0 / float(rate_hz)
-        self.frame_period = float(frame_period_s)
-        self.delay = float(delay_s)
-        self.realtime_priority = realtime_priority
+        self.schedule = schedule
         self.clock = clock
         self.sleep = sleep
-        self._frames: deque[tuple[int, np.ndarray]] = deque(maxlen=8)
-        self._anchor: float | None = None   # when frame 0 is due, fitted to the arrivals
-        self._t_put = 0.0
-        self._lock = threading.Lock()
+        self.sends = 0
+        self.late_ticks = 0          # ticks that woke a whole period or more after their deadline
+        self.idle_ticks = 0          # ticks with nothing to send (no frame yet, or the loop stalled)
+        self.worst_late_s = 0.0
+        self.intervals = LatencyHistogram()
+        self.send_times = LatencyHistogram()   # how long one send took (the bus write and reads)
+        self.slowest: list[tuple[float, float, float]] = []   # (duration s, late s, at s) of the slowest ticks
+        self._t_last_send: float | None = None
+
+    def run(self, poll: Callable[[], bool]) -> None:
+        deadline = self.clock()
+        while poll():
+            now = self.clock()
+            late = now - deadline
+            self.worst_late_s = max(self.worst_late_s, late)
+            if late >= self.period:
+                self.late_ticks += 1
+                deadline = now   # skip the missed deadlines instead of sending a burst to catch up
+            q = self.schedule.target(now)
+            if q is None:
+                self.idle_ticks += 1
+            else:
+                self.gate.send_array(q)
+                if self._t_last_send is not None:
+                    self.intervals.record(now - self._t_last_send)
+                self._t_last_send = now
+                self.sends += 1
+            self.gate.tick()
+            self._note(now, late)
+            if self.gate.fault is not None:
+                return
+            deadline += self.period
+            wait = deadline - self.clock()
+            if wait > 0:
+                self.sleep(wait)
+
+    def _note(self, start: float, late: float) -> None:
+        took = self.clock() - start
+        self.send_times.record(took)
+        if len(self.slowest) < SLOWEST_KEPT or took > self.slowest[-1][0]:
+            self.slowest.append((took, late, start))
+            self.slowest.sort(reverse=True)
+            del self.slowest[SLOWEST_KEPT:]
+
+    def stats(self) -> dict[str, Any]:
+        s = self.schedule
+        return {"rate_hz": 1.0 / self.period, "delay_ms": 1e3 * s.delay, "sends": self.sends,
+                "late_ticks": self.late_ticks, "held_sends": s.held, "idle_ticks": self.idle_ticks,
+                "worst_late_ms": 1e3 * self.worst_late_s, "send_interval": self.intervals.to_dict(),
+                "tick_time": self.send_times.to_dict(),
+                "slowest_ticks": [{"ms": 1e3 * d, "late_ms": 1e3 * lt, "at_monotonic_s": t}
+                                  for d, lt, t in self.slowest]}
+
+
+class MotionOutput:
+    """The output thread. ``start()``, then ``put(k, q)`` for motion frame k (rad,
+    ``gate.servo_names`` order), ``check()`` each frame, ``stop()`` at the end; ``stats()`` for
+    the record. ``frame_period_s`` and ``delay_s``: see ``PlayoutSchedule``."""
+
+    def __init__(self, gate: Gate, rate_hz: float, frame_period_s: float, *, delay_s: float = 0.0,
+                 realtime_priority: bool = True, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.schedule = PlayoutSchedule(frame_period_s, delay_s)
+        self.sender = DeadlineSender(gate, rate_hz, self.schedule, clock=clock, sleep=sleep)
+        self.gate = gate
+        self.realtime_priority = realtime_priority
+        self.clock = clock
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
-        self.sends = 0
-        self.late_ticks = 0          # ticks that woke a whole period or more after their deadline
-        self.held_ticks = 0          # sends with no newer frame to move towards
-        self.idle_ticks = 0          # ticks with nothing to send (no frame yet, or the loop stalled)
-        self.worst_late_s = 0.0
         self.granted_priority = False
         self._nice_before: int | None = None
-        self.intervals = LatencyHistogram()
-        self._t_last_send: float | None = None
 
     # -- frame loop side ---------------------------------------------------------------------
     def start(self) -> None:
@@ -129,13 +245,10 @@ class MotionOutput:
 
     def put(self, k: int, q: np.ndarray) -> None:
         """Motion frame ``k`` (frames count up by one from 0 within a session)."""
-        now = self.clock()
-        with self._lock:
-            self._frames.append((k, np.array(q, dtype=float)))
-            a = now - k * self.frame_period
-            self._anchor = a if self._anchor is None else \
-                min(a, self._anchor + ANCHOR_CREEP * self.frame_period)
-            self._t_put = now
+        self.schedule.put(k, q, self.clock())
+
+    def target(self, now: float) -> np.ndarray | None:
+        return self.schedule.target(now)
 
     def check(self) -> None:
         """Raise what stopped the output thread, if anything did."""
@@ -152,59 +265,15 @@ class MotionOutput:
                 try_set_thread_nice(self._nice_before)
 
     # -- output thread -------------------------------------------------------------------------
-    def target(self, now: float) -> np.ndarray | None:
-        """The pose due at ``now``: the frames interpolated on the fitted schedule; None when
-        there is no frame yet or the newest is stale (nothing to send)."""
-        with self._lock:
-            if not self._frames or now - self._t_put > STALE_FRAMES * self.frame_period:
-                return None
-            assert self._anchor is not None
-            f = (now - self._anchor - self.delay) / self.frame_period
-            frames = list(self._frames)
-        k_new, q_new = frames[-1]
-        if f >= k_new:
-            self.held_ticks += 1
-            return q_new
-        for (k0, q0), (k1, q1) in zip(frames, frames[1:]):
-            if k0 <= f < k1:
-                w = (f - k0) / (k1 - k0)
-                return q0 + w * (q1 - q0)
-        return frames[0][1]   # the schedule is behind every frame kept: the oldest one
-
     def _run(self) -> None:
         if self.realtime_priority:
             self.granted_priority = try_realtime_priority()
-        deadline = self.clock()
         try:
-            while not self._stop.is_set():
-                now = self.clock()
-                late = now - deadline
-                self.worst_late_s = max(self.worst_late_s, late)
-                if late >= self.period:
-                    self.late_ticks += 1
-                    deadline = now   # skip the missed deadlines instead of sending a burst to catch up
-                q = self.target(now)
-                if q is None:
-                    self.idle_ticks += 1
-                else:
-                    self.gate.send_array(q)
-                    if self._t_last_send is not None:
-                        self.intervals.record(now - self._t_last_send)
-                    self._t_last_send = now
-                    self.sends += 1
-                self.gate.tick()
-                if self.gate.fault is not None:
-                    return
-                deadline += self.period
-                wait = deadline - self.clock()
-                if wait > 0:
-                    self.sleep(wait)
+            self.sender.run(lambda: not self._stop.is_set())
         except BaseException as e:  # noqa: BLE001 - latched, raised in the frame loop by check()
             self.error = e
 
     def stats(self) -> dict[str, Any]:
-        return {"rate_hz": 1.0 / self.period, "delay_ms": 1e3 * self.delay, "sends": self.sends,
-                "late_ticks": self.late_ticks, "held_sends": self.held_ticks, "idle_ticks": self.idle_ticks,
-                "worst_late_ms": 1e3 * self.worst_late_s, "realtime_priority": self.granted_priority,
+        return {**self.sender.stats(), "realtime_priority": self.granted_priority,
                 "frame_loop_nice": None if self._nice_before is None else FRAME_LOOP_NICE,
-                "send_interval": self.intervals.to_dict()}
+                "mode": "thread"}

@@ -16,14 +16,16 @@ Every change of source (idle -> gesture -> event, model switch, event -> idle) i
 from the pose last sent, so the motion has no jumps; the gate's velocity/acceleration caps are a
 second guard.
 
-In real time (``paced``) with ``[output] rate_hz`` > 0 the frames go to a ``MotionOutput``: a
-thread of its own sends them to the gate on a deadline clock, interpolated, so a slow frame or
-selection never delays a command; faster than real time the frame loop sends one command per
-frame itself (reproducible frame for frame).
+In real time (``paced``) the frames go to an output on a deadline clock, interpolated, so a slow
+frame or selection never delays a command: given a ``ProcessGate`` (the Dynamixel bus), to the
+output process that owns the bus (``nsa.live.output_process``); else, with ``[output] rate_hz``
+> 0, to a ``MotionOutput`` thread in front of the gate. Faster than real time the frame loop
+sends one command per frame itself (reproducible frame for frame).
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import time
@@ -48,6 +50,7 @@ from nsa.live.events import EventDetector
 from nsa.live.gesture import OnsetGesture
 from nsa.live.motion import Blend, CapFollower, IdleMotion
 from nsa.live.output import MotionOutput, OutputStopped
+from nsa.live.output_process import OutputProcess, ProcessGate
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
@@ -136,7 +139,7 @@ class LivePipeline:
         self._last_out = self.neutral.copy()
         self._recording: Recording | None = None
         self._executor: ThreadPoolExecutor | None = None
-        self._output: MotionOutput | None = None
+        self._output: MotionOutput | OutputProcess | None = None
         self._output_stats: dict[str, Any] | None = None
         self._gestures: dict[str, OnsetGesture] = {}
 
@@ -373,6 +376,8 @@ class LivePipeline:
         if source.sample_rate != self.bank.sr:
             raise InputError(f"source rate {source.sample_rate} Hz differs from the bank's {self.bank.sr} Hz",
                              field="sample_rate")
+        if isinstance(self.gate, ProcessGate) and not paced:
+            raise ValueError("the output process sends in real time only: run paced")
         self._recording = Recording(self.names, self.bank.sr, self.fps) if record is not None else None
         max_frames = None if duration_s is None else int(round(duration_s * self.fps))
         # Paced, the loop polls the ring at half the audio block period, not once per motion
@@ -386,7 +391,9 @@ class LivePipeline:
             # (the selection worker starts on first use, after the output has raised the frame
             # loop's priority, and inherits it)
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select")
-            if self.cfg.output_hz > 0:
+            if isinstance(self.gate, ProcessGate):
+                self._output = self.gate.output
+            elif self.cfg.output_hz > 0:
                 self._output = MotionOutput(self.gate, self.cfg.output_hz, 1.0 / self.fps,
                                             delay_s=self.cfg.output_delay_s,
                                             realtime_priority=self.cfg.output_realtime)
@@ -397,6 +404,10 @@ class LivePipeline:
             # The servos are connected and checked (the gate entered) before the audio starts,
             # so the first frames do not wait for the bus and pile up (the CLI has already
             # checked the microphone is there, before loading any model).
+            if paced:
+                # The models, the synthesisers and the bank are never collected: a full
+                # collection would otherwise walk every one of them in the middle of a frame.
+                gc.freeze()
             with threadpool_limits(limits=1, user_api="blas"), self.gate:
                 if self._output is not None:
                     self._output.start()

@@ -135,7 +135,7 @@ def test_a_stalled_frame_loop_stops_the_sends_but_not_the_watchdog():
     last = gate.sent[-1][0] - t0
     # sends continue for the newest frame's period plus STALE_FRAMES, then only ticks
     assert (3 + STALE_FRAMES) * PERIOD - 1 / 120 - 1e-9 <= last <= (3 + STALE_FRAMES) * PERIOD + 1e-9
-    assert out.idle_ticks > 150
+    assert out.sender.idle_ticks > 150
 
 
 def test_a_late_wakeup_skips_missed_deadlines_instead_of_bursting():
@@ -158,7 +158,7 @@ def test_a_late_wakeup_skips_missed_deadlines_instead_of_bursting():
     gaps = np.diff([t for t, _ in gate.sent])
     assert gaps.max() == pytest.approx(0.11, abs=1e-6)
     assert gaps.min() >= 0.01 - 1e-9             # no burst of catch-up sends after the stall
-    assert out.late_ticks == 1
+    assert out.sender.late_ticks == 1
 
 
 def test_an_error_in_the_thread_reaches_the_frame_loop():

@@ -1,0 +1,263 @@
+"""The output process (nsa.live.output_process) on the simulated Protocol 2.0 chain served on a
+pty: the SafetyGate's limits and velocity caps hold at the bus whatever the parent puts in the
+ring; a parent killed with SIGKILL or gone silent leaves the servos torque-off; a child killed
+(or hung) stops the parent with a clear error within a bounded time, and its servos stop by
+their own Bus Watchdog. Each test starts one output process (~1-2 s: a fresh interpreter that
+connects 18 servos)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nsa.cli import _live_gate
+from nsa.live.config import LiveConfig
+from nsa.live.output import OutputStopped
+from nsa.live.output_process import ProcessGate
+from robot.dynamixel.tables import Reg, model_spec
+from robot.dynamixel.units import ServoUnits
+from robot.simulated.chain import SimChain
+from robot.simulated.pty import PtyChain
+
+FPS = 60.0
+TICK_RAD = 2 * np.pi / 4096   # one position tick of the X series
+
+
+class GoalChain(SimChain):
+    """The chain, keeping every servo's goal (rad) after each goal SYNC_WRITE it received, with
+    the time it arrived."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.goals: list[tuple[float, np.ndarray]] = []
+        self.units: list[tuple[int, ServoUnits]] = []
+        self.goal_lock = threading.Lock()
+        self.prioritised = False
+
+    def process(self, data, host_baud=None):
+        if not self.prioritised:
+            # the pty server stands in for servo hardware, which the host's load never delays
+            # (best effort: where the OS allows it)
+            self.prioritised = True
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+            except (AttributeError, OSError):
+                pass
+        n = self.stats.packets["SYNC_WRITE"]
+        out = super().process(data, host_baud)
+        if self.stats.packets["SYNC_WRITE"] > n and self.units:
+            q = np.array([u.to_rad(self.servo(i).get(Reg.GOAL_POSITION)) for i, u in self.units])
+            with self.goal_lock:
+                self.goals.append((self.now, q))
+        return out
+
+    def since(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        with self.goal_lock:
+            rows = [(tt, q) for tt, q in self.goals if tt >= t]
+        return np.array([t for t, _ in rows]), np.array([q for _, q in rows]).reshape(len(rows), len(self.units))
+
+
+def goal_chain(rig) -> GoalChain:
+    chain = GoalChain.from_rig(rig)
+    chain.units = [(s.id, ServoUnits.for_servo(s, model_spec(s.model))) for s in rig.servos]
+    return chain
+
+
+def process_gate(rig, port: str, **kw) -> ProcessGate:
+    """The gate ``nsa live --backend dynamixel`` runs on (settings overridden by ``kw``)."""
+    gate, clock = _live_gate("dynamixel", rig, port, LiveConfig.load(output_hz=100.0), FPS, paced=True)
+    assert isinstance(gate, ProcessGate) and clock is None
+    gate.output.settings = dataclasses.replace(gate.output.settings, **kw)
+    return gate
+
+
+def wait_for(cond, timeout: float, step: float = 0.005) -> float | None:
+    """Seconds until ``cond()`` held, None if it did not within ``timeout``."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if cond():
+            return time.monotonic() - t0
+        time.sleep(step)
+    return None
+
+
+def torque_all_off(chain: SimChain, rig) -> bool:
+    return not any(chain.servo(s.id).torque for s in rig.servos)
+
+
+# -- limits and caps at the bus, for any frame stream ----------------------------------------
+@pytest.fixture(scope="module")
+def live_output(rig):
+    chain = goal_chain(rig)
+    with PtyChain(chain) as pty:
+        gate = process_gate(rig, pty.path)
+        with gate:
+            gate.output.start()
+            yield chain, gate
+        assert torque_all_off(chain, rig)   # a normal stop: the rig's safe state, torque off
+        assert gate.stats.as_dict()["frames"] > 0
+
+
+_value = st.one_of(st.floats(-4.0, 4.0), st.floats(-1e6, 1e6), st.sampled_from([np.nan, np.inf, -np.inf]))
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frames=st.lists(st.lists(_value, min_size=18, max_size=18), min_size=4, max_size=20),
+       jump=st.integers(0, 3))
+def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frames(live_output, rig, frames,
+                                                                                    jump):
+    chain, gate = live_output
+    out = gate.output
+    lo = np.array([s.min for s in rig.servos])
+    hi = np.array([s.max for s in rig.servos])
+    vmax = np.array([s.max_speed for s in rig.servos])
+    t0 = chain.now
+    k0 = getattr(out, "_test_k", 0) + jump   # frame numbers may skip, as a late loop's would
+    for i, q in enumerate(frames):
+        out.check()
+        out.put(k0 + i, np.array(q, dtype=float))
+        time.sleep(1 / FPS)
+    out._test_k = k0 + len(frames)
+    time.sleep(0.05)
+    t, q = chain.since(t0)
+    assert len(t) >= len(frames)     # it kept sending at its own rate
+    assert gate.fault is None
+    eps = 1.5 * TICK_RAD
+    assert np.all(q >= lo - eps) and np.all(q <= hi + eps), "a goal outside the joint limits reached the bus"
+    # the gate bounds each step by max_speed x min(real dt, one rig frame): per write, and over
+    # any stretch of writes (bus time stamps jitter by the host's scheduling, hence 2 frames' slack)
+    step = np.abs(np.diff(q, axis=0))
+    assert np.all(step <= vmax / rig.frame_rate + eps), "a step beyond the velocity cap reached the bus"
+    for i in range(0, len(t), 5):
+        span = np.abs(q[i:] - q[i]) - vmax * (t[i:, None] - t[i] + 2 / rig.frame_rate)
+        assert np.all(span <= eps), "motion faster than the velocity cap reached the bus"
+
+
+# -- the parent lost ---------------------------------------------------------------------------
+PARENT = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from nsa.cli import _live_gate
+    from nsa.live.config import LiveConfig
+    from robot.config import load_rig
+
+    if __name__ == "__main__":
+        rig = load_rig()
+        gate, _ = _live_gate("dynamixel", rig, sys.argv[1], LiveConfig.load(output_hz=100.0), 60.0, paced=True)
+        gate.__enter__()
+        gate.output.start()
+        print(gate.output.proc.pid, flush=True)
+        neutral = np.array([s.neutral for s in rig.servos])
+        k = 0
+        while True:
+            gate.output.check()
+            gate.output.put(k, neutral + 0.1 * np.sin(k / 10.0))
+            k += 1
+            time.sleep(1 / 60)
+""")
+
+
+
+def test_sigkill_of_the_parent_leaves_the_servos_torque_off_and_the_child_exits(rig):
+    chain = goal_chain(rig)
+    jaw = rig.servo("jaw").id
+    with PtyChain(chain) as pty:
+        parent = subprocess.Popen([sys.executable, "-c", PARENT, pty.path], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        try:
+            child = int(parent.stdout.readline())
+            assert wait_for(lambda: chain.servo(jaw).torque, 30), parent.stderr.read()
+            assert wait_for(lambda: len(chain.goals) > 30, 10)      # it is playing
+            parent.kill()
+            parent.wait(10)
+            took = wait_for(lambda: torque_all_off(chain, rig), 5.0)
+            assert took is not None, "the servos kept torque after the parent was killed"
+            assert took < 1.0
+            assert wait_for(lambda: not _alive(child), 5.0) is not None, "the output process outlived its parent"
+        finally:
+            parent.kill()
+            parent.wait(10)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:   # a zombie (not reaped yet, its parent gone) is not alive
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_silent_parent_gets_the_servos_torque_off_after_the_heartbeat_timeout(rig):
+    chain = goal_chain(rig)
+    with PtyChain(chain) as pty:
+        gate = process_gate(rig, pty.path, heartbeat_timeout_s=0.3)
+        with gate:
+            gate.output.start()
+            neutral = np.array([s.neutral for s in rig.servos])
+            for k in range(20):
+                gate.output.put(k, neutral)
+                time.sleep(1 / FPS)
+            t_silent = time.monotonic()
+            took = wait_for(lambda: torque_all_off(chain, rig), 3.0)   # nothing put, nothing checked
+            assert took is not None and 0.25 < time.monotonic() - t_silent < 1.0, took
+            assert wait_for(lambda: not gate.output.proc.is_alive(), 3.0) is not None
+            gate.output.poll_messages()
+        assert gate.output.report["reason"].startswith("no heartbeat from the parent")
+
+
+# -- the child lost -----------------------------------------------------------------------------
+@pytest.mark.parametrize("how", ["kill", "hang"])
+def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
+    chain = goal_chain(rig)
+    limit_s = rig.safety.bus_watchdog_ms / 1000.0
+    with PtyChain(chain) as pty:
+        gate = process_gate(rig, pty.path, heartbeat_timeout_s=0.3)
+        with gate:
+            out = gate.output
+            out.start()
+            neutral = np.array([s.neutral for s in rig.servos])
+            for k in range(20):
+                out.check()
+                out.put(k, neutral)
+                time.sleep(1 / FPS)
+            pid = out.proc.pid
+            os.kill(pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
+            t_lost = time.monotonic()
+            with pytest.raises(OutputStopped) as err:
+                while time.monotonic() - t_lost < 5.0:
+                    out.check()
+                    time.sleep(0.003)
+            noticed = time.monotonic() - t_lost
+            assert noticed < (0.05 if how == "kill" else 0.3 + 0.1), noticed
+            assert "bus watchdog stops them" in str(err.value) and "torque is not confirmed" in str(err.value)
+            assert not _alive(pid)                 # a hung child is killed: nobody half-owns the bus
+        # the parent never wrote to the bus after it: every servo stopped by its own watchdog
+        time.sleep(3 * limit_s)
+        for s in rig.servos:
+            sv = chain.servo(s.id)
+            assert sv.watchdog_fired_at is not None and sv.watchdog_fired_at - sv.fed_at <= limit_s + 1e-6, s.name
+        line = gate.backend.torque_report.line()
+        assert line.startswith("torque off: 0/18 servos confirmed") and "bus watchdog" in line
+
+
+def test_a_child_that_cannot_connect_is_one_clear_error(rig):
+    gate = process_gate(rig, "/dev/nonexistent-nsa-port")
+    with pytest.raises(Exception) as err:
+        gate.__enter__()
+    assert "nonexistent-nsa-port" in str(err.value)
+    assert gate.output.proc is None and gate.output.ring is None
