@@ -24,8 +24,10 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 from nsa.errors import InputError
 
 #: Fraction of each cap the planner uses: the gate's own rate limiter (which brakes toward every
-#: goal as if it had to stop there) then has headroom and stays a backstop.
-DEFAULT_MARGIN = 0.5
+#: goal as if it had to stop there) then has headroom and stays a backstop. At 0.5 two corpus cry
+#: takes still had 1-2 acceleration clips (1.9 per minute over 16 takes); at 0.4 none, on corpus
+#: takes and real clips alike (docs/results/motion_plan.md).
+DEFAULT_MARGIN = 0.4
 ADMM_SLACK = 0.95
 
 
@@ -98,7 +100,9 @@ def _project(q: np.ndarray, caps: Caps, dt: float, x_prev: np.ndarray | None,
     lo, hi = np.broadcast_to(caps.lo, (N, n)).copy(), np.broadcast_to(caps.hi, (N, n)).copy()
     if pinned:
         lo[:2] = hi[:2] = q[:2]
-    rho = 1.0
+    # The penalty: at 1 the ADMM was still 0.04 rad from the converged plan of a shaved 6-frame
+    # bump after 400 iterations (its peak 2 frames late); at 10 it is within 1e-4 rad.
+    rho = 10.0
     # Columns in units of each servo's step bound: every speed bound is 1, so one Gram matrix
     # (one factorisation) serves all servos; the problem is separable by column anyway.
     scale = vb
