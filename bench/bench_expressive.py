@@ -3,8 +3,9 @@
 T1 (person x action models, K=10, the first half of each cell's takes trained) and T3 (one
 performer left out, the best-likelihood model of the take's action; ``--t3-folds`` performers):
 
-- avhmm+ as shipped before issue 10 (``detail``, ``gv``, ``head`` off) against avhmm+ now
-  (``[synth.plus]``), and the ridge and kNN baselines: RMS (mm) and velocity error (mm/s);
+- avhmm+ as shipped before issue 10 (``detail``, ``gv``, ``head`` off), as shipped with corpus
+  v4 (transition weight 1, GV to the full training GV), without GV, and now (``[synth.plus]``),
+  and the ridge and kNN baselines: RMS (mm) and velocity error (mm/s), per action and per region;
 - per marker group, synthesised / true variance (GV ratio), mean over the held-out takes;
 - head: RMS (deg) and correlation of synthesised pitch/yaw/roll against the take's own head
   motion (``nsa.prep.headpose``), and the RMS of holding the head still (neutral);
@@ -47,6 +48,8 @@ def main() -> None:
     ap.add_argument("--performers", type=int, default=8)
     ap.add_argument("--takes", type=int, default=8)
     ap.add_argument("--t3-folds", type=int, default=2)
+    ap.add_argument("--t3-performers", default=None,
+                    help="comma-separated performers to hold out in T3 (default: the first --t3-folds)")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
     from threadpoolctl import threadpool_limits
@@ -54,10 +57,11 @@ def main() -> None:
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
     from nsa.hmm import gv
-    from nsa.hmm.synth import Synthesizer, plus_options
+    from nsa.config import load_model_config
+    from nsa.hmm.synth import Synthesizer, combine_frames, plus_options
     from nsa.hmm.takes import features_config, prepare_takes
     from nsa.hmm.train import fit_models, fit_preprocessor, hmm_params
-    from nsa.markers import EXPRESSIVE_GROUPS
+    from nsa.markers import EXPRESSIVE_GROUPS, indices
     from nsa.prep.pca import PCA
     from nsa.prep.regional import region_errors, regional_pca
     from nsa.research.baselines import KnnRegressor, RidgeRegressor
@@ -68,26 +72,38 @@ def main() -> None:
     raw = Dataset.load(corpus).load_takes()
     cfg = features_config()
     plus = plus_options()
-    variants = {"avhmm+ before": dataclasses.replace(plus, detail=False, gv=False, head=False),
-                "avhmm+ detail": dataclasses.replace(plus, gv=False),
+    variants = {"avhmm+ before": dataclasses.replace(plus, weight=1.0, detail=False, gv=False, head=False),
+                "avhmm+ v4": dataclasses.replace(plus, weight=1.0, gv_scale=1.0),
+                "avhmm+ no GV": dataclasses.replace(plus, gv=False),
                 "avhmm+": plus}
+    top_n = load_model_config()["bank"]["plus_top_n"]
     params = hmm_params({"random_state": 0, "n_states": 10})
     rows: list[dict] = []
+    cache: dict = {}
+
+    def synth(model, prep, opts):
+        if (id(model), opts) not in cache:
+            cache[(id(model), opts)] = Synthesizer(model, prep, opts)
+        return cache[(id(model), opts)]
+
+    def region_rms(X, Y):
+        return {f"rms_{g}_mm": float(np.sqrt(((X[:, indices(n)] - Y[:, indices(n)]) ** 2).sum(-1).mean()))
+                for g, n in EXPRESSIVE_GROUPS.items()}
 
     def evaluate_take(table, take, models, prep, base):
         truth_var = gv.group_variance(take.X)
         outs = {}
         for name, opts in variants.items():
-            frames = [Synthesizer(m, prep, opts).synthesize_frames(take.A) for m in models]
-            X = np.mean([f.markers for f in frames], 0)
-            H = None if frames[0].head is None or not opts.head else np.mean([f.head for f in frames], 0)
-            outs[name] = (X, H)
+            # as nsa eval: one model in T1; T3 combines the top-n (GV once on their average)
+            f = combine_frames([synth(m, prep, opts) for m in models], take.A)
+            outs[name] = (f.markers, f.head if opts.head else None)
         for name, b in base.items():
             outs[name] = (prep.inverse(b.predict(take.A)), None)
         for name, (X, H) in outs.items():
             gvs = gv.group_variance(X)
             rows.append({"table": table, "take": take.take_id, "action": take.action, "method": name,
                          "rms_mm": rms_mm(X, take.X), "vel_err_mm_s": velocity_error(X, take.X, 60.0),
+                         **region_rms(X, take.X),
                          **{f"gv_{g}": gvs[g] / truth_var[g] for g in EXPRESSIVE_GROUPS},
                          **head_metrics(H, take.head)})
 
@@ -117,7 +133,8 @@ def main() -> None:
         # T3
         performers = sorted({t.performer for t in raw})
         from nsa.hmm.bank import Bank
-        for p in performers[:args.t3_folds]:
+        held_out = args.t3_performers.split(",") if args.t3_performers else performers[:args.t3_folds]
+        for p in held_out:
             prep3, train3, test3 = held_out_fold(raw, p, cfg)
             ents = fit_models(train3, "person-action", params, args.jobs)
             bank = Bank(ents, prep3, cfg, fps=60.0)
@@ -131,7 +148,7 @@ def main() -> None:
                 g = by_action[take.action]
                 V, A = [t.V for t in g], [t.A for t in g]
                 base = {"ridge": RidgeRegressor().fit(V, A), "knn": KnnRegressor().fit(V, A)}
-                evaluate_take("T3", take, [bank.model(n) for n in ranked[:3]], prep3, base)
+                evaluate_take("T3", take, [bank.model(n) for n in ranked[:top_n]], prep3, base)
 
     summary = []
     for table in ("T1", "T3"):
@@ -140,10 +157,13 @@ def main() -> None:
             if not rs:
                 continue
             keys = [k for k in rs[0] if k not in ("table", "take", "action", "method")]
+            per_action = {f"rms_{a}_mm": float(np.mean([r["rms_mm"] for r in rs if r["action"] == a]))
+                          for a in sorted({r["action"] for r in rs})}
             summary.append({"table": table, "method": method, "takes": len(rs),
-                            **{k: float(np.nanmean([r.get(k, np.nan) for r in rs])) for k in keys}})
+                            **{k: float(np.nanmean([r.get(k, np.nan) for r in rs])) for k in keys},
+                            **per_action})
     report("expressive", summary, {"reconstruction": recon, "takes": rows,
-                                   "corpus": str(corpus), "t3_folds": performers[:args.t3_folds],
+                                   "corpus": str(corpus), "t3_folds": held_out,
                                    "seconds": time.perf_counter() - t_start})
     print({n: {g: round(v[g]["rms_mm"], 3) for g in EXPRESSIVE_GROUPS} | {"components": v["components"]}
            for n, v in recon.items()})

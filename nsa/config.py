@@ -246,6 +246,7 @@ _SYNTH_FIELDS: dict[str, Spec] = {
     "smooth": Field(int, min=0, help="Gaussian smoothing radius in frames"),
     "detail": Field(bool, help="render the chosen training frames' own markers, not their PCA reconstruction"),
     "gv": Field(bool, help="scale each marker group's motion to the training takes' global variance (offline)"),
+    "gv_scale": Field(float, min=0.0, help="GV target as a fraction of the training takes' mean GV"),
     "head": Field(bool, help="output markers moved by the synthesised head motion (drives the neck)"),
 }
 

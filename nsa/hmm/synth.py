@@ -23,13 +23,21 @@ config/model.toml ``[synth.plus]``):
 - ``soft`` τ: instead of the single cheapest path, each frame outputs the average of its
   candidates' visual vectors weighted by ``exp(−(M − min M)/τ)``, M being the cost of the cheapest
   whole path through that candidate (min-marginals; τ → 0 is the Viterbi path);
-- ``smooth`` r: a Gaussian moving average of the output over ±r frames.
+- ``smooth`` r: a Gaussian moving average of the output over ±r frames;
+- ``state_prior`` λ (scope "all"): a candidate outside the decoded state's partition costs λ more
+  (the state path as a prior instead of a filter; measured, it does not help: see
+  docs/results/expressive_motion.md);
+- ``detail``, ``gv``, ``gv_scale``, ``head``: rendering (``Synthesizer``): the chosen frames' own
+  markers, GV compensation to ``gv_scale`` × the training takes' GV, the head motion.
+
+``combine_frames`` is avhmm+'s top-n combination over several models (T3: unknown voices).
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -67,13 +75,15 @@ class SynthOptions:
     smooth: int = 0
     detail: bool = False
     gv: bool = False
+    gv_scale: float = 1.0
     head: bool = False
+    state_prior: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("detail", "gv", "head"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"expected true or false, got {getattr(self, name)!r}", field=name)
-        for name in ("weight", "soft"):
+        for name in ("weight", "soft", "state_prior", "gv_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"expected a finite number >= 0, got {v!r}", field=name)
@@ -92,6 +102,9 @@ class SynthOptions:
         if self.scope == "all" and self.metric == "state":
             raise InputError("scope 'all' compares candidates of every state: use metric 'zscore'",
                              field="metric")
+        if self.state_prior > 0 and self.scope != "all":
+            raise InputError("a state prior weighs candidates of other states: use scope 'all'",
+                             field="state_prior")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -201,6 +214,35 @@ class Frames:
         return self.markers if self.head is None else apply_head_pose(self.markers, self.head)
 
 
+def compensate_gv(X: np.ndarray, synths: Sequence[Synthesizer]) -> np.ndarray:
+    """Markers ``X`` with GV compensation (``nsa.hmm.gv``) to ``gv_scale`` × the mean training GV
+    of ``synths``' models, when their options ask for it. GV works on marker groups; tracks
+    (T, C, 1) have none, so they are returned as they are."""
+    o = synths[0].options
+    if not o.gv or X.shape[1:] != (30, 3) or len(X) < 2:
+        return X
+    targets = [s.gv_target() for s in synths]
+    return gv.compensate(X, {g: o.gv_scale * float(np.mean([t[g] for t in targets]))
+                             for g in targets[0]})
+
+
+def combine_frames(synths: Sequence[Synthesizer], A: np.ndarray) -> Frames:
+    """``avhmm+``'s top-n combination (``[bank] plus_top_n``): each model's synthesis of ``A``
+    rendered without GV, averaged frame by frame (parameters, markers, head pose), then GV once on
+    the average. GV on each model's output before averaging would see the average shrink the
+    motion again (the models' motions are not in phase). GV is skipped when most of the models
+    find the clip far from their audio (``Synthesizer.warn_input``)."""
+    if not synths:
+        raise InputError("expected at least one synthesiser to combine", field="synths")
+    frames = [s.render(s.synthesize_rows(A), whole_clip=False) for s in synths]
+    X = np.mean([f.markers for f in frames], 0)
+    if 2 * sum(s._far for s in synths) <= len(synths):
+        X = compensate_gv(X, synths)
+    heads = [f.head for f in frames if f.head is not None]
+    head = np.mean(heads, 0) if len(heads) == len(frames) else None
+    return Frames(np.mean([f.params for f in frames], 0), X, head)
+
+
 class Synthesizer:
     """Audio features ``(T, D)`` → PCA parameters ``(T, d)`` → markers ``(T, 30, 3)`` mm.
 
@@ -282,9 +324,8 @@ class Synthesizer:
             X = R[:, self._markers_cols].reshape(len(R), 30, 3)
         else:
             X = self.to_markers(V)
-        # GV works on marker groups; tracks (T, C, 1) have none, so they are rendered as chosen.
-        if self.options.gv and whole_clip and not self._far and X.shape[1:] == (30, 3):
-            X = gv.compensate(X, self.gv_target())
+        if whole_clip and not self._far:
+            X = compensate_gv(X, [self])
         head = None if self._head_cols is None else R[:, self._head_cols]
         return Frames(V, X, head)
 
@@ -326,7 +367,15 @@ class Synthesizer:
         """Training frame indices, audio costs and whitened visual vectors of one frame's candidates."""
         g = self._group(state)
         w = self._whiten(win_t[None], self._chols[g])
-        return self._select(g, viterbi.sq_dists(w, self._audio_white[g])[0])
+        return self._select(g, self._prior(viterbi.sq_dists(w, self._audio_white[g]), [state])[0])
+
+    def _prior(self, C: np.ndarray, states) -> np.ndarray:
+        """Audio costs ``C`` (frames, candidates) plus ``state_prior`` for every candidate outside
+        the decoded state's partition (scope "all": the state path as a prior, not a filter)."""
+        lam = self.options.state_prior
+        if lam == 0:
+            return C
+        return C + lam * (self.model.labels_[None, :] != np.asarray(states)[:, None])
 
     def all_candidates(self, W: np.ndarray, states: np.ndarray) -> list[Candidates]:
         """``candidates`` for every frame, the audio costs of a state's frames in one product."""
@@ -337,7 +386,8 @@ class Synthesizer:
             w = self._whiten(W[frames], self._chols[g])
             rows = max(1, (1 << 22) // max(1, len(self._idx[g])))  # bound the cost matrix
             for lo in range(0, len(frames), rows):
-                C = viterbi.sq_dists(w[lo:lo + rows], self._audio_white[g])
+                C = self._prior(viterbi.sq_dists(w[lo:lo + rows], self._audio_white[g]),
+                                states[frames[lo:lo + rows]])
                 for t, c in zip(frames[lo:lo + rows], C):
                     out[t] = self._select(g, c)
         return out
@@ -372,8 +422,10 @@ class Synthesizer:
         self.warn_input(A)
         if len(A) == 0:
             return np.empty((0, self._rows.shape[1]))
-        # With scope "all" the state path would not change the candidates: skip decoding.
-        states = self.states(A) if self.options.scope == "state" else np.zeros(len(A), dtype=int)
+        # With scope "all" and no state prior the state path would not change the candidates.
+        o = self.options
+        states = self.states(A) if o.scope == "state" or o.state_prior > 0 else \
+            np.zeros(len(A), dtype=int)
         R = self.low_level(self.clip_window(A), states)
         return smooth_path(R, self.options.smooth)
 

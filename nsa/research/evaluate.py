@@ -33,7 +33,8 @@ from nsa.research.baselines import KnnRegressor, MeanFace, RidgeRegressor
 from nsa.errors import InputError
 from nsa.config import SYNTH_METHODS, load_model_config
 from nsa.hmm.bank import Bank
-from nsa.hmm.synth import PAPER, SynthOptions, Synthesizer, far_fraction, options_for
+from nsa.hmm.synth import (PAPER, SynthOptions, Synthesizer, combine_frames, far_fraction,
+                            options_for)
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
 from nsa.hmm.train import default_bank, fit_models, fit_preprocessor, hmm_params
 from nsa.prep.tracks import preprocessor_kind
@@ -293,9 +294,9 @@ def _t3(raw, proto: Protocol, base_params, cfg, options, fps, top_n, n_jobs, say
             for which, name in (("best", best), ("worst", worst)):
                 out = methods.hmm_params(bank.model(name), take)
                 if which == "best" and top_n > 1:
-                    # avhmm+ averages the outputs of the top-n models for this voice.
-                    out["avhmm+"] = np.mean([methods.plus_markers(bank.model(n), take)
-                                             for n in ranked[:top_n]], 0)
+                    # avhmm+ combines the top-n models for this voice (averaged, GV once on the average).
+                    out["avhmm+"] = combine_frames([methods.synth(bank.model(n), "avhmm+")
+                                                    for n in ranked[:top_n]], take.A).markers
                 for m, V in out.items():
                     rows.append(_row("T3", take, m, methods.row(V, take), pick=which, model=name))
             for m, b in base_a[take.action].items():
