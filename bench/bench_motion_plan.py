@@ -28,6 +28,10 @@ from _report import report  # noqa: E402
 from nsa.motion.plan import Caps, plan_offline  # noqa: E402
 
 
+#: A target jaw that moves less than this over the clip has no peak whose timing could be kept.
+JAW_MOVES_RAD = 0.01
+
+
 def xcorr_lag(sent: np.ndarray, target: np.ndarray, max_lag: int = 15) -> int:
     """Frames by which ``sent`` trails ``target`` at their cross-correlation peak."""
     a, b = sent - sent.mean(), target - target.mean()
@@ -108,7 +112,9 @@ def main() -> None:
             out_rows.append({"source": source, "clip": name, "variant": variant, "frames": len(q),
                              "vel_clips_per_min": clips_by.get("velocity", 0) / minutes,
                              "acc_clips_per_min": clips_by.get("acceleration", 0) / minutes,
-                             "jaw_lag_frames": xcorr_lag(sent[:, jaw], q[:, jaw]),
+                             # no jaw motion in the target (no event detected): no peak to time
+                             "jaw_lag_frames": xcorr_lag(sent[:, jaw], q[:, jaw])
+                             if np.ptp(q[:, jaw]) >= JAW_MOVES_RAD else None,
                              "jaw_rms_rad": float(np.sqrt(np.mean((sent[:, jaw] - q[:, jaw]) ** 2))),
                              "max_abs_sent_minus_target_rad": float(np.abs(sent - q).max()),
                              "plan_ms": plan_s * 1e3 if variant == "planned" else 0.0})
@@ -124,7 +130,9 @@ def main() -> None:
                 "vel_clips_per_min": sum(r["vel_clips_per_min"] * r["frames"] for r in rs) / rig.frame_rate / 60 / mins,
                 "acc_clips_per_min": sum(r["acc_clips_per_min"] * r["frames"] for r in rs) / rig.frame_rate / 60 / mins,
                 "worst_clip_clips_per_min": max(r["vel_clips_per_min"] + r["acc_clips_per_min"] for r in rs),
-                "jaw_lag_frames_max": max(abs(r["jaw_lag_frames"]) for r in rs),
+                "jaw_lag_frames_max": max((abs(r["jaw_lag_frames"]) for r in rs
+                                           if r["jaw_lag_frames"] is not None), default=0),
+                "clips_with_jaw_motion": sum(r["jaw_lag_frames"] is not None for r in rs),
                 "jaw_rms_rad_mean": float(np.mean([r["jaw_rms_rad"] for r in rs])),
                 "max_abs_sent_minus_target_rad": max(r["max_abs_sent_minus_target_rad"] for r in rs),
                 "plan_ms_mean": float(np.mean([r["plan_ms"] for r in rs]))})
