@@ -18,6 +18,14 @@ uses, a sensor's noise) as much weight as the jaw, spending components on noise.
 whose channels mix units (degrees and mm) should select channels of one unit (the manifest's
 ``channels`` column) -- that is a property of the data, not something scaling can repair.
 
+The PCA parameters get one global unit (``ScaledPCA``): scaled so that their total standard
+deviation is ``PARAM_RMS``. Markers' parameters are millimetres (a face's total ~20); tracks'
+would be blendshape weights (~1), and the HMM's absolute floors (config/model.toml ``min_covar``,
+hmmlearn's covariance prior) then swamp them: EM with 20 states on two takes of weights fails
+with non-positive-definite covariances at a scale of 20 and works from 30 up. One constant for all
+channels changes no relative weighting, and nothing measured depends on it (synthesis compares
+visual vectors under their own covariance; kNN and ridge are equivariant; ``inverse`` undoes it).
+
 ``TracksPreprocessor`` follows the estimator contract (``fit`` returns self, fitted attributes
 end in ``_``) and stores as plain arrays under the same prefix as ``Preprocessor``, with
 ``<prefix>kind = "tracks"`` and the channel names, so a model file records what it was trained on.
@@ -40,6 +48,20 @@ from nsa.prep.pca import PCA
 log = logging.getLogger(__name__)
 
 KIND = "tracks"
+#: Total standard deviation of the PCA parameters of a tracks data set (see the module docstring).
+PARAM_RMS = 100.0
+
+
+class ScaledPCA(PCA):
+    """``PCA`` whose parameters are multiplied by ``scale_`` (one constant: a unit, not a weighting)."""
+
+    scale_: float = 1.0
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        return super().transform(X) * self.scale_
+
+    def inverse(self, V: np.ndarray) -> np.ndarray:
+        return super().inverse(np.asarray(V, dtype=np.float64) / self.scale_)
 
 
 def preprocessor_kind(preprocessor: Any) -> str:
@@ -108,7 +130,10 @@ class TracksPreprocessor:
         self.offsets_ = np.stack([means[ref] - means[p] for p in self.performers_])
         X = np.concatenate([np.concatenate(by_perf[p]) + self.offsets_[i][None]
                             for i, p in enumerate(self.performers_)]).reshape(-1, len(channels))
-        self.pca_ = PCA(self.variance, self.max_components).fit(X)
+        pca = ScaledPCA(self.variance, self.max_components)
+        pca.fit(X)
+        pca.scale_ = PARAM_RMS / max(float(np.sqrt(pca.explained_variance_.sum())), 1e-12)
+        self.pca_ = pca
         self.n_components_ = self.pca_.n_components_
         log.info("tracks preprocessor: %d performers, %d frames, %d channels, %d PCA components "
                  "keep %.1f%%", len(by_perf), X.shape[0], len(channels), self.n_components_,
@@ -174,6 +199,7 @@ class TracksPreprocessor:
             f"{prefix}pca_components": self.pca_.components_,
             f"{prefix}pca_explained_variance": self.pca_.explained_variance_,
             f"{prefix}pca_explained_variance_ratio": self.pca_.explained_variance_ratio_,
+            f"{prefix}param_scale": np.array(self.pca_.scale_),
         }
 
     @classmethod
@@ -189,7 +215,8 @@ class TracksPreprocessor:
             self.channels_ = tuple(str(c) for c in a["channels"].reshape(-1))
             self.performers_ = tuple(str(p) for p in a["performers"].reshape(-1))
             self.offsets_ = a["offsets"].astype(np.float64)
-            pca = PCA(variance, self.max_components)
+            pca = ScaledPCA(variance, self.max_components)
+            pca.scale_ = float(a["param_scale"])
             pca.mean_ = a["pca_mean"].astype(np.float64)
             pca.components_ = a["pca_components"].astype(np.float64)
             pca.explained_variance_ = a["pca_explained_variance"].astype(np.float64)
@@ -200,7 +227,8 @@ class TracksPreprocessor:
         except KeyError as e:
             raise ModelFileError(f"stored tracks preprocessor lacks array {prefix}{e.args[0]}") from e
         c = len(self.channels_)
-        if self.offsets_.shape != (len(self.performers_), c, 1) or pca.components_.shape[1] != c:
+        if self.offsets_.shape != (len(self.performers_), c, 1) or pca.components_.shape[1] != c or \
+                not (np.isfinite(pca.scale_) and pca.scale_ > 0):
             raise ModelFileError(f"stored tracks preprocessor arrays have inconsistent shapes "
                                  f"(offsets {self.offsets_.shape}, components {pca.components_.shape}, "
                                  f"{c} channels)")
