@@ -9,7 +9,7 @@ import pytest
 
 from nsa.errors import InputError, ModelFileError
 from nsa.hmm.modelfile import build_preprocessor
-from nsa.prep.tracks import TracksPreprocessor, preprocessor_kind
+from nsa.prep.tracks import PARAM_RMS, TracksPreprocessor, preprocessor_kind
 
 CH = ("jawOpen", "eyeBlinkLeft", "mouthSmileLeft", "browInnerUp")
 
@@ -34,6 +34,13 @@ def test_fit_shift_pca_and_storage(rng) -> None:
     Xr = prep.inverse(prep.transform(takes[2].markers, "P02"))
     assert Xr.shape == X.shape == (200, 4, 1)
     assert np.sqrt(((Xr - X) ** 2).mean()) < 0.02
+    # parameters in one global unit (total std PARAM_RMS), whatever the channels' own units
+    V = np.concatenate([prep.transform(t.markers, t.performer) for t in takes])
+    assert abs(np.sqrt(V.var(0).sum()) / PARAM_RMS - 1) < 0.05
+    big = TracksPreprocessor().fit([type(t)(markers=t.markers * 1000, channels=CH, performer=t.performer)
+                                    for t in takes])
+    np.testing.assert_allclose(big.transform(takes[0].markers * 1000, "P01"),
+                               prep.transform(takes[0].markers, "P01"), rtol=1e-6, atol=1e-6)
     back = build_preprocessor({k: v for k, v in prep.to_arrays().items()}, path=None)
     assert isinstance(back, TracksPreprocessor) and back.channels_ == CH
     np.testing.assert_array_equal(back.transform(takes[0].markers, "P01"), prep.transform(takes[0].markers, "P01"))
