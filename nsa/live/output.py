@@ -57,6 +57,11 @@ SWITCH_INTERVAL_S = 0.0005
 # GIL for each command, and the frame loop decides the onset; descheduled, it delays both by a
 # scheduler slice of the competing processes.
 FRAME_LOOP_NICE = -10
+# The frame loop's SCHED_FIFO priority while an output runs (where allowed): below the output's
+# (the thread's 10, the process's 30), above every normal process, so the onset is detected and
+# its gesture started however busy the machine is. Its selection worker (the costly scoring)
+# drops back to normal scheduling at FRAME_LOOP_NICE.
+FRAME_LOOP_FIFO = 5
 # The slowest ticks kept for the stats (when, how late, how long), to tell a slow bus from a
 # late wake-up.
 SLOWEST_KEPT = 8
@@ -89,6 +94,51 @@ def try_realtime_priority(priority: int = 10) -> bool:
         return True
     except (PermissionError, OSError):
         return False
+
+
+class FrameLoopPriority:
+    """Raise the calling thread (the frame loop) while an output runs: SCHED_FIFO
+    ``FRAME_LOOP_FIFO`` where allowed, else nice ``FRAME_LOOP_NICE``, else nothing; ``restore()``
+    puts it back. Threads it starts meanwhile inherit it (the audio feed)."""
+
+    def __init__(self) -> None:
+        self.policy: str | None = None
+        self._nice_before: int | None = None
+        self._sched_before: tuple[int, int] | None = None
+
+    def raise_(self) -> None:
+        if hasattr(os, "sched_getscheduler"):
+            before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            if try_realtime_priority(FRAME_LOOP_FIFO):
+                self._sched_before, self.policy = before, f"SCHED_FIFO {FRAME_LOOP_FIFO}"
+                return
+        self._nice_before = try_set_thread_nice(FRAME_LOOP_NICE)
+        if self._nice_before is not None:
+            self.policy = f"nice {FRAME_LOOP_NICE}"
+
+    @property
+    def nice(self) -> int | None:
+        return FRAME_LOOP_NICE if self._nice_before is not None else None
+
+    def restore(self) -> None:
+        if self._sched_before is not None:
+            os.sched_setscheduler(0, self._sched_before[0], os.sched_param(self._sched_before[1]))
+            self._sched_before = None
+        if self._nice_before is not None:
+            try_set_thread_nice(self._nice_before)
+            self._nice_before = None
+
+
+def background_priority() -> None:
+    """For a worker the frame loop starts (selection): normal scheduling at nice
+    ``FRAME_LOOP_NICE`` if it inherited SCHED_FIFO, so long scoring never holds a core at
+    real-time priority."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            return
+        try_set_thread_nice(FRAME_LOOP_NICE)
 
 
 def try_mlockall() -> bool:
@@ -231,13 +281,13 @@ class MotionOutput:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.granted_priority = False
-        self._nice_before: int | None = None
+        self.frame_loop = FrameLoopPriority()
 
     # -- frame loop side ---------------------------------------------------------------------
     def start(self) -> None:
         """Start ticking (the watchdog only, until the first frame arrives)."""
         if self.realtime_priority:
-            self._nice_before = try_set_thread_nice(FRAME_LOOP_NICE)
+            self.frame_loop.raise_()
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="nsa-output", daemon=True)
@@ -261,8 +311,7 @@ class MotionOutput:
             self._thread.join(timeout=5.0)
             self._thread = None
             sys.setswitchinterval(self._switch)
-            if self._nice_before is not None:   # called from the frame loop, as start() was
-                try_set_thread_nice(self._nice_before)
+            self.frame_loop.restore()   # called from the frame loop, as start() was
 
     # -- output thread -------------------------------------------------------------------------
     def _run(self) -> None:
@@ -275,5 +324,5 @@ class MotionOutput:
 
     def stats(self) -> dict[str, Any]:
         return {**self.sender.stats(), "realtime_priority": self.granted_priority,
-                "frame_loop_nice": None if self._nice_before is None else FRAME_LOOP_NICE,
+                "frame_loop_nice": self.frame_loop.nice, "frame_loop_priority": self.frame_loop.policy,
                 "mode": "thread"}

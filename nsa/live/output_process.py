@@ -43,6 +43,7 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -52,8 +53,8 @@ from typing import Any
 
 import numpy as np
 
-from nsa.live.output import (FRAME_LOOP_NICE, DeadlineSender, OutputStopped, PlayoutSchedule, try_mlockall,
-                             try_realtime_priority, try_set_thread_nice)
+from nsa.live.output import (SWITCH_INTERVAL_S, DeadlineSender, FrameLoopPriority, OutputStopped,
+                             PlayoutSchedule, try_mlockall, try_realtime_priority)
 from nsa.live.ports import Fault
 
 log = logging.getLogger(__name__)
@@ -282,7 +283,8 @@ class OutputProcess:
         self.report: dict[str, Any] | None = None
         self.fault: Fault | None = None
         self.lost: str | None = None     # why the child was lost, if it was
-        self._nice_before: int | None = None
+        self.frame_loop = FrameLoopPriority()
+        self._switch: float | None = None
 
     def launch(self) -> None:
         ctx = mp.get_context("spawn")   # a fresh interpreter: none of the parent's threads or models
@@ -337,8 +339,12 @@ class OutputProcess:
                 conn.close()
 
     def start(self) -> None:
+        """Raise the frame loop's priority (the onset path) while the session runs."""
         if self.settings.realtime_priority:
-            self._nice_before = try_set_thread_nice(FRAME_LOOP_NICE)
+            self.frame_loop.raise_()
+            # a real-time frame loop waiting for the GIL gets it within this, not 5 ms
+            self._switch = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL_S))
 
     def put(self, k: int, q: np.ndarray) -> None:
         assert self.ring is not None
@@ -368,9 +374,10 @@ class OutputProcess:
 
     def stop(self) -> None:
         """Ask the child to stop safely (torque off per the rig) and wait for its report."""
-        if self._nice_before is not None:
-            try_set_thread_nice(self._nice_before)
-            self._nice_before = None
+        self.frame_loop.restore()
+        if self._switch is not None:
+            sys.setswitchinterval(self._switch)
+            self._switch = None
         if self.proc is None:
             return
         assert self.ring is not None
@@ -407,7 +414,7 @@ class OutputProcess:
         prio = (self.ready or {}).get("priority") or rep.get("priority") or {}
         out = dict(rep.get("output") or {})
         out.update(realtime_priority=prio.get("policy") == "SCHED_FIFO",
-                   frame_loop_nice=FRAME_LOOP_NICE if self.settings.realtime_priority else None,
+                   frame_loop_nice=self.frame_loop.nice, frame_loop_priority=self.frame_loop.policy,
                    mode="process", priority=prio, frames_received=rep.get("frames_received"),
                    torn_reads=rep.get("torn_reads"), stop=self.lost or rep.get("reason"))
         if "error" in rep:

@@ -49,7 +49,7 @@ from nsa.live.drive import send_frame
 from nsa.live.events import EventDetector
 from nsa.live.gesture import OnsetGesture
 from nsa.live.motion import Blend, CapFollower, IdleMotion
-from nsa.live.output import MotionOutput, OutputStopped
+from nsa.live.output import MotionOutput, OutputStopped, background_priority
 from nsa.live.output_process import OutputProcess, ProcessGate
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
@@ -389,8 +389,9 @@ class LivePipeline:
         # every run.
         if paced:
             # (the selection worker starts on first use, after the output has raised the frame
-            # loop's priority, and inherits it)
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select")
+            # loop's priority; a real-time one it does not keep)
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nsa-select",
+                                                initializer=background_priority)
             if isinstance(self.gate, ProcessGate):
                 self._output = self.gate.output
             elif self.cfg.output_hz > 0:

@@ -4,6 +4,7 @@ running, a fault or an error stopping it and reaching the frame loop."""
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -198,3 +199,42 @@ def test_a_latched_gate_fault_stops_the_ticks():
     assert not out._thread.is_alive()
     assert len(gate.sent) == 4
     out.stop()
+
+
+def _in_thread(fn):
+    box = {}
+    t = threading.Thread(target=lambda: box.update(r=fn()))
+    t.start()
+    t.join(5.0)
+    return box["r"]
+
+
+def test_the_frame_loop_priority_is_raised_and_restored_and_a_worker_does_not_keep_real_time():
+
+    from nsa.live.output import FRAME_LOOP_FIFO, FrameLoopPriority, background_priority
+
+    def raised():
+        before = (os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0))
+        p = FrameLoopPriority()
+        p.raise_()
+        during = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+        worker = {}
+
+        def work():
+            background_priority()
+            worker["sched"] = os.sched_getscheduler(0)
+
+        w = threading.Thread(target=work)   # started while raised: inherits it, then drops it
+        w.start()
+        w.join(5.0)
+        p.restore()
+        after = (os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0))
+        return p.policy, before, during, worker["sched"], after
+
+    policy, before, during, worker, after = _in_thread(raised)
+    if policy is None:
+        pytest.skip("this OS allows no raised priority")
+    if policy.startswith("SCHED_FIFO"):
+        assert during == (os.SCHED_FIFO, FRAME_LOOP_FIFO)
+    assert worker == os.SCHED_OTHER       # the selection worker never holds a core at real-time priority
+    assert after == before
