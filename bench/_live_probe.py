@@ -1,6 +1,13 @@
-"""Run the ``nsa`` CLI with the audio feed time-stamped, for bench_latency.py.
+"""Run the ``nsa`` CLI with the audio feed time-stamped, for bench_latency.py; or measure what the
+machine itself allows a real-time process (``--floor``).
 
     python bench/_live_probe.py STAMPS.json live --input-file clip.wav --realtime ...
+    python bench/_live_probe.py --floor FLOOR.json      (until SIGTERM)
+
+``--floor``: a SCHED_FIFO process (the output process's priority) that sleeps 2 ms at a time and
+logs how late it wakes, with the CPU time the hypervisor stole from this machine meanwhile
+(/proc/stat): the floor under any real-time design on this machine, at the same moments as the
+live run's bus packets.
 
 Every block an audio source writes into its ring buffer is logged as (CLOCK_MONOTONIC seconds,
 samples written so far) and the log is written to STAMPS.json when the command returns. The
@@ -18,7 +25,45 @@ import time
 from nsa.live import ring
 
 
+FLOOR_PERIOD_S = 0.002
+FLOOR_PRIORITY = 30   # nsa.live.output_process.CHILD_PRIORITY
+
+
+def _steal_ticks() -> int:
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8])
+
+
+def floor(out_path: str) -> int:
+    import os
+    import signal
+
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FLOOR_PRIORITY))
+        fifo = True
+    except (AttributeError, OSError):
+        fifo = False
+    steal0, t0 = _steal_ticks(), time.monotonic()
+    late: list[float] = []
+    stalls: list[tuple[float, float]] = []   # (monotonic s, ms late) of wake-ups > 5 ms late
+    while not stop["now"]:
+        t = time.monotonic()
+        time.sleep(FLOOR_PERIOD_S)
+        d = time.monotonic() - t - FLOOR_PERIOD_S
+        late.append(d)
+        if d > 0.005:
+            stalls.append((t, 1e3 * d))
+    with open(out_path, "w") as f:
+        json.dump({"fifo": fifo, "seconds": time.monotonic() - t0, "late_s": late, "stalls": stalls,
+                   "steal_s": (_steal_ticks() - steal0) / os.sysconf("SC_CLK_TCK")}, f)
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--floor"]:
+        return floor(argv[1])
     stamps_path, cli_argv = argv[0], argv[1:]
     stamps: list[tuple[float, int]] = []
     write = ring.RingBuffer.write

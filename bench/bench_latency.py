@@ -24,6 +24,7 @@ processes (started and stopped by this benchmark) competing for the 2 cores.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import statistics
@@ -155,6 +156,11 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     chain = LoggedChain.from_rig(rig)
     stamps_path, stats_path = tmp / f"stamps_{hogs}.json", tmp / f"stats_{hogs}.json"
     procs = [_hog() for _ in range(hogs)]
+    floor_path = tmp / f"floor_{hogs}.json"
+    floor = subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--floor", str(floor_path)])
+    # The pty server stands in for servo hardware: no collector pause may delay its time stamps.
+    gc.collect()
+    gc.disable()
     try:
         with PtyChain(chain) as pty:
             t_launch = time.monotonic()
@@ -164,6 +170,9 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
             p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 300)
             t_end = time.monotonic()
     finally:
+        gc.enable()
+        floor.terminate()
+        floor.wait()
         for h in procs:
             h.kill()
             h.wait()
@@ -171,7 +180,9 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
         raise RuntimeError(f"nsa live exited {p.returncode} without a stats file: {p.stderr[-800:]}")
     stamps = json.loads(stamps_path.read_text())
     stats = json.loads(stats_path.read_text())
-    return analyse(chain, rig, stamps, stats, placed, sr) | {"chain_realtime_priority": chain.realtime,
+    out = analyse(chain, rig, stamps, stats, placed, sr)
+    out["machine_floor"] = machine_floor(json.loads(floor_path.read_text()), out["interval_ms"]["gaps_over_20ms"])
+    return out | {"chain_realtime_priority": chain.realtime,
         "hogs": hogs, "wall_s": t_end - t_launch, "exit": p.returncode,
         "stderr_tail": p.stderr[-600:] if p.returncode else "", "process_start_after_launch_s": stamps["process_start"] - t_launch}
 
@@ -190,7 +201,11 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
                         "max": float(iv.max()) if len(iv) else float("nan"),
                         "over_20ms": float(np.mean(iv > 20)) if len(iv) else float("nan"),
                         "over_25ms": float(np.mean(iv > 25)) if len(iv) else float("nan"),
-                        "under_1p5ms": float(np.mean(iv < 1.5)) if len(iv) else float("nan")},
+                        "under_1p5ms": float(np.mean(iv < 1.5)) if len(iv) else float("nan"),
+                        # the longest gaps at the bus: when (monotonic s, the output's clock) and how long
+                        "longest": [{"at_monotonic_s": float(t_goal[i]), "ms": float(iv[i])}
+                                    for i in np.argsort(iv)[::-1][:8]] if len(iv) else [],
+                        "gaps_over_20ms": [(float(t_goal[i]), float(iv[i])) for i in np.flatnonzero(iv > 20)]},
         "startup": {"first_packet_after_first_audio_ms": 1e3 * (first_packet - first_audio),
                     "first_goal_after_first_audio_ms": 1e3 * (t_goal[0] - first_audio) if len(t_goal) else None,
                     "packets": {INSTRUCTION_NAMES.get(i, str(i)): sum(1 for _, j, _ in chain.log if j == i)
@@ -234,6 +249,53 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
     out["onset_to_0.05rad_ms"] = {"p50": _pct(lat5, 50), "p95": _pct(lat5, 95), "n": len(lat5)}
     out["onsets"] = onsets
     return out
+
+
+def machine_floor(fl: dict[str, Any], gaps: list[tuple[float, float]]) -> dict[str, Any]:
+    """What the machine allowed a SCHED_FIFO sleeper during the run (bench/_live_probe.py
+    --floor), and how many of the bus's gaps over 20 ms overlap one of its stalls (> 5 ms late):
+    gaps that no priority inside this machine could have prevented."""
+    late = np.asarray(fl["late_s"]) * 1e3
+    stalls = np.asarray(fl["stalls"], dtype=float).reshape(-1, 2)
+    overlap = 0
+    for t, ms in gaps:
+        t0, t1 = t, t + ms / 1e3
+        if len(stalls) and np.any((stalls[:, 0] < t1) & (stalls[:, 0] + stalls[:, 1] / 1e3 + 0.002 > t0)):
+            overlap += 1
+    return {"fifo": fl["fifo"], "wake_late_ms": {"p50": _pct(late, 50), "p99": _pct(late, 99),
+                                                 "p999": _pct(late, 99.9), "max": float(late.max()) if len(late) else None},
+            "stalls_over_10ms": int(np.sum(late > 10)), "stalls_over_20ms": int(np.sum(late > 20)),
+            "steal_s": fl["steal_s"], "seconds": fl["seconds"],
+            "bus_gaps_over_20ms": len(gaps), "of_them_during_a_floor_stall": overlap}
+
+
+def content_latency(wav: Path, placed: list[Any], rig: Any, tmp: Path) -> dict[str, Any]:
+    """Onset -> 0.02 rad in stream time, with no machine in the way: the same stream through
+    `nsa live` faster than real time on the mock backend (--record), so the detector, the onset
+    gesture, the blends and the motion planner are all there is. The bus figure minus this is
+    the system's part (scheduling, the ring, the output process, the bus)."""
+    from nsa.io.servocsv import read_servo_csv
+
+    rec = tmp / "content"
+    p = subprocess.run([PY, "-m", "nsa.cli", "-q", "live", "--input-file", str(wav), "--backend", "mock",
+                        "--record", str(rec)], capture_output=True, text=True, cwd=ROOT)
+    if p.returncode != 0:
+        return {"error": p.stderr[-600:]}
+    q, fps = read_servo_csv(rec / "servos.csv", rig.servo_names, [s.neutral for s in rig.servos])
+    face = np.array([any(part in n for part in FACE_PARTS) for n in rig.servo_names])
+    rows = []
+    for label, _, audible_s in placed:
+        f0 = int(np.ceil(audible_s * fps))
+        if f0 < 1 or f0 >= len(q):
+            continue
+        ref = q[f0 - 1]
+        if np.abs(q[max(0, f0 - int(0.3 * fps)):f0][:, face] - ref[face]).max(initial=0.0) >= VISIBLE_RAD[0]:
+            continue
+        hit = np.flatnonzero(np.abs(q[f0:, face] - ref[face]).max(axis=1) >= VISIBLE_RAD[0])
+        if len(hit):   # frame f is complete when its last audio has come: (f + 1) / fps
+            rows.append({"label": label, "ms": 1e3 * ((f0 + hit[0] + 1) / fps - audible_s)})
+    ms = [r["ms"] for r in rows]
+    return {"p50": _pct(ms, 50), "p95": _pct(ms, 95), "max": max(ms, default=float("nan")), "n": len(ms), "rows": rows}
 
 
 # -- offline ---------------------------------------------------------------------------------
@@ -389,6 +451,25 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
                        f"{iv['p50']:.1f} | {iv['p95']:.1f} | {iv['p99']:.1f} | {iv['max']:.1f} | "
                        f"{100 * iv['over_25ms']:.1f} % | {s['first_goal_after_first_audio_ms']:.0f} | "
                        f"{r['stats_json']['stop_reason']} |")
+        out += ["", "| run | output process priority | its own send interval p99 / max (ms) | slowest tick (ms) | "
+                "machine floor: SCHED_FIFO sleeper late p99 / max (ms) | stalls > 20 ms | stolen CPU (s) | "
+                "bus gaps > 20 ms (during a floor stall) |", "| --- |" + " --- |" * 7]
+        for name, r in live["runs"].items():
+            o, fl = r["stats_json"]["output"] or {}, r.get("machine_floor", {})
+            si, wl = o.get("send_interval", {}), fl.get("wake_late_ms", {})
+            prio = o.get("priority", {})
+            slow = max((t["ms"] for t in o.get("slowest_ticks", [])), default=float("nan"))
+            out.append(f"| {name} | {prio.get('policy', '-')} {prio.get('fifo_priority') or ''}"
+                       f"{', mlockall' if prio.get('mlockall') else ''} | {si.get('p99_ms', float('nan')):.1f} / "
+                       f"{si.get('max_ms', float('nan')):.1f} | {slow:.1f} | {wl.get('p99', float('nan')):.2f} / "
+                       f"{wl.get('max') or float('nan'):.1f} | {fl.get('stalls_over_20ms', '-')} | "
+                       f"{fl.get('steal_s', float('nan')):.2f} | {fl.get('bus_gaps_over_20ms', '-')} "
+                       f"({fl.get('of_them_during_a_floor_stall', '-')}) |")
+        c = obj.get("content_latency", {})
+        if "p50" in c:
+            out += ["", f"Content latency (the same stream faster than real time on the mock backend: detector, "
+                    f"gesture, blends, planner only): onset->0.02 rad p50 {c['p50']:.0f} ms, p95 {c['p95']:.0f} ms, "
+                    f"max {c['max']:.0f} ms (n = {c['n']})."]
         if len(live["runs"]) == 2:
             a, b = live["runs"].values()
             out += ["", f"Loaded / idle ratio: onset p95 {b['onset_to_motion_ms']['p95'] / a['onset_to_motion_ms']['p95']:.2f}, "
@@ -441,6 +522,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                              "interval_p99_ms": iv["p99"], "interval_max_ms": iv["max"],
                              "first_goal_ms": r["startup"]["first_goal_after_first_audio_ms"],
                              "stop": r["stats_json"]["stop_reason"]})
+            extra["content_latency"] = content_latency(wav, onsets, rig, tmp)
             extra["live"] = {"stream_s": seconds, "sounds": len(onsets),
                              "placed": [p.__dict__ for p in placed], "runs": runs,
                              "live_args": args.live_args}
