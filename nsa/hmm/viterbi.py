@@ -151,35 +151,51 @@ def _bounded_step(acc_prev: np.ndarray, vis_prev: np.ndarray, unary_t: np.ndarra
     tie may pick another predecessor of equal cost); in the worst case (every predecessor's
     cost within one transition of the cheapest) it does the full product's work.
     """
-    order = np.argsort(acc_prev, kind="stable")
-    acc_s, vis_s = acc_prev[order], vis_prev[order]
-    base = acc_s + weight * np.einsum("ij,ij->i", vis_s, vis_s)
+    n, P = len(vis_t), len(acc_prev)
+    sq_prev = weight * np.einsum("ij,ij->i", vis_prev, vis_prev)
     vis_sq = weight * np.einsum("ij,ij->i", vis_t, vis_t)
     # the expansion ||a||² + ||b||² - 2ab can fall below 0 by rounding: never prune on that
-    tol = 1e-9 * (1.0 + float(base.max() - acc_s.min()) + float(vis_sq.max(initial=0.0)))
-    n, P = len(vis_t), len(acc_s)
+    tol = 1e-9 * (1.0 + float(sq_prev.max()) + float(vis_sq.max(initial=0.0)) +
+                  float(np.abs(acc_prev).max()))
     best = np.full(n, np.inf)
     back = np.zeros(n, dtype=np.intp)
-    need = np.full(n, P)            # predecessors (in acc order) that may still beat best
+
+    def visit(cols: np.ndarray, rows: np.ndarray | None) -> None:
+        """Predecessors ``cols`` against candidates ``rows`` (None: all), keeping improvements."""
+        S = (vis_t if rows is None else vis_t[rows]) @ vis_prev[cols].T
+        S *= -2.0 * weight      # the same numbers as base - 2w(v_j . v_i), fewer temporaries
+        S += (acc_prev[cols] + sq_prev[cols])[None, :]
+        b = np.argmin(S, axis=1)
+        v = S[np.arange(len(b)), b]
+        r = np.arange(n) if rows is None else rows
+        better = v < best[r]
+        best[r[better]], back[r[better]] = v[better], cols[b[better]]
+
+    # The cheapest predecessors give every candidate a first bound ...
+    k = min(P, _FIRST_WIDTH)
+    first = np.argpartition(acc_prev, k - 1)[:k] if k < P else np.arange(P)
+    for lo in range(0, n, max(1, _BLOCK // k)):
+        rows = np.arange(lo, min(n, lo + max(1, _BLOCK // k)))
+        visit(first, rows if len(rows) < n else None)
+    # ... and only the predecessors cheaper than some candidate's bound remain, in cost order.
+    bound = best + vis_sq + tol
+    rest = np.setdiff1d(np.flatnonzero(acc_prev <= bound.max()), first, assume_unique=True)
+    rest = rest[np.argsort(acc_prev[rest], kind="stable")]
+    acc_rest = acc_prev[rest]
+    need = np.searchsorted(acc_rest, bound, side="right")   # how many of them j may still want
     lo, width = 0, _FIRST_WIDTH
-    while lo < P:
+    while lo < len(rest):
         rows = np.flatnonzero(need > lo)
         if rows.size == 0:
             break
-        hi = min(P, lo + width)
-        for r0 in range(0, rows.size, max(1, _BLOCK // (hi - lo))):
-            r = rows[r0:r0 + max(1, _BLOCK // (hi - lo))]
-            S = (vis_t if len(r) == n else vis_t[r]) @ vis_s[lo:hi].T
-            S *= -2.0 * weight      # the same numbers as base - 2w(v_j . v_i), fewer temporaries
-            S += base[None, lo:hi]
-            b = np.argmin(S, axis=1)
-            v = S[np.arange(len(r)), b]
-            better = v < best[r]
-            best[r[better]], back[r[better]] = v[better], b[better] + lo
-        bound = best[rows] + vis_sq[rows] + tol
-        need[rows] = np.minimum(need[rows], np.searchsorted(acc_s, bound, side="right"))
+        hi = min(len(rest), lo + width)
+        step = max(1, _BLOCK // (hi - lo))
+        for r0 in range(0, rows.size, step):
+            visit(rest[lo:hi], rows[r0:r0 + step])
+        need[rows] = np.minimum(need[rows], np.searchsorted(acc_rest, best[rows] + vis_sq[rows] + tol,
+                                                            side="right"))
         lo, width = hi, 2 * width
-    return best + vis_sq + unary_t, order[back]
+    return best + vis_sq + unary_t, back
 
 
 def candidate_viterbi(unary: list[np.ndarray], visual: list[np.ndarray],
