@@ -52,6 +52,47 @@ def nearest_state(V: np.ndarray, means: np.ndarray, chols: np.ndarray) -> np.nda
     return np.argmin(gauss.mahalanobis_sq(V, means, chols), axis=1)
 
 
+def full_log_density(X: np.ndarray, means: np.ndarray, covars: np.ndarray) -> np.ndarray:
+    """hmmlearn's full-covariance log density (``hmmlearn.stats``), bit for bit: the same LAPACK
+    calls (potrf, then trtrs) on the same arrays in the same order, without scipy's per-call
+    validation, which was most of EM's time (K Cholesky factorisations and solves per iteration
+    of every restart). Anything unusual (non-float64 or non-finite input, a covariance that is
+    not positive definite) takes hmmlearn's own path, so its repairs and errors are unchanged."""
+    from hmmlearn import stats
+    from scipy.linalg import get_lapack_funcs
+
+    if (X.dtype != np.float64 or covars.dtype != np.float64 or means.dtype != np.float64
+            or not (np.isfinite(covars).all() and np.isfinite(means).all())):
+        return stats._log_multivariate_normal_density_full(X, means, covars)
+    nf = means.shape[1]
+    potrf, trtrs = get_lapack_funcs(("potrf", "trtrs"), (covars[0],))
+    log_prob = []
+    for mu, cv in zip(means, covars):
+        chol, info = potrf(cv, lower=True, overwrite_a=False, clean=True)
+        if info != 0 or not chol.flags.f_contiguous:
+            return stats._log_multivariate_normal_density_full(X, means, covars)
+        cv_log_det = 2 * np.sum(np.log(np.diagonal(chol)))
+        sol, info = trtrs(chol, (X - mu).T, overwrite_b=False, lower=True, trans=0, unitdiag=False)
+        if info != 0:
+            return stats._log_multivariate_normal_density_full(X, means, covars)
+        cv_sol = sol.T
+        log_prob.append(-.5 * (nf * np.log(2 * np.pi) + (cv_sol ** 2).sum(axis=1) + cv_log_det))
+    return np.transpose(log_prob)
+
+
+def _gaussian_hmm_class() -> type:
+    """hmmlearn's ``GaussianHMM`` with ``full_log_density`` for the full-covariance E-step."""
+    from hmmlearn.hmm import GaussianHMM
+
+    class FastGaussianHMM(GaussianHMM):
+        def _compute_log_likelihood(self, X):
+            if self.covariance_type != "full":
+                return super()._compute_log_likelihood(X)
+            return full_log_density(X, self.means_, self._covars_)
+
+    return FastGaussianHMM
+
+
 @contextlib.contextmanager
 def _quiet(logger_name: str):
     """Hold a library's log records below ERROR: its "not converging" lines (a likelihood drop
@@ -122,8 +163,9 @@ class AVHMM:
                              f"(need at least {2 * self.n_states})", field="V_list")
 
     def _fit_visual(self, V: np.ndarray, lengths: list[int]):
-        from hmmlearn.hmm import GaussianHMM
         from threadpoolctl import threadpool_limits
+
+        GaussianHMM = _gaussian_hmm_class()
 
         best, best_ll, fails = None, -np.inf, []
         for r in range(self.n_restarts):

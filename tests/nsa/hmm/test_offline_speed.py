@@ -169,3 +169,36 @@ def test_nsa_synth_imports_no_scipy_signal():
             "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), K=st.integers(1, 6), d=st.integers(1, 6), N=st.integers(1, 80),
+       singular=st.booleans())
+def test_full_log_density_is_hmmlearns_bit_for_bit(seed, K, d, N, singular):
+    from hmmlearn import stats
+
+    from nsa.hmm.avhmm import full_log_density
+
+    rng = np.random.default_rng(seed)
+    L = rng.normal(size=(K, d, d))
+    covars = L @ np.swapaxes(L, 1, 2) + 1e-3 * np.eye(d)
+    if singular:
+        covars[0] = 0.0       # not PD: hmmlearn's own repair path (min_covar added)
+    means, X = rng.normal(size=(K, d)), rng.normal(size=(N, d)) * 3
+    np.testing.assert_array_equal(full_log_density(X, means, covars),
+                                  stats._log_multivariate_normal_density_full(X, means, covars))
+
+
+def test_avhmm_fit_is_unchanged_by_the_fast_density(chain_data, monkeypatch):
+    from hmmlearn.hmm import GaussianHMM
+
+    from nsa.hmm import avhmm
+
+    _, train, _ = chain_data
+    V, A = [t[0] for t in train], [t[1] for t in train]
+    fast = avhmm.AVHMM(n_states=4, n_restarts=2, random_state=0).fit(V, A).to_arrays()
+    monkeypatch.setattr(avhmm, "_gaussian_hmm_class", lambda: GaussianHMM)
+    plain = avhmm.AVHMM(n_states=4, n_restarts=2, random_state=0).fit(V, A).to_arrays()
+    assert fast.keys() == plain.keys()
+    for k in fast:
+        np.testing.assert_array_equal(fast[k], plain[k], err_msg=k)
