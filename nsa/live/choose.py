@@ -5,7 +5,12 @@ log-likelihood, divided by the number of frames and by a temperature, is a log-s
 actions. The fused log-posterior of each action is ``log p_clf(action) + weight * log p_bank(action)``;
 "other" has no bank model, so it gets the bank's mean log-probability (the bank neither argues for
 nor against it), then all are renormalised. ``weight=0`` is the classifier alone; without a
-classifier the bank's per-action likelihoods alone decide.
+classifier the bank's per-action likelihoods alone decide. Both sides are calibrated before
+they meet: the classifier's posterior at its fitted temperature (``nsa.classify``), the bank's
+through ``temperature`` (per-frame log-likelihoods are far too peaked as probabilities);
+``nsa.research.classifier_cv.fit_fusion`` learns the bank temperature and the weight on
+training folds. The classifier's open-set floor then decides on the fused posterior
+(``ActionClassifier.decide``): an action below it is ``other``.
 """
 
 from __future__ import annotations
@@ -84,6 +89,9 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
         return Choice("unknown", max(scores, key=scores.__getitem__), 1.0, {})
     probs = {c: float(np.exp(v)) for c, v in zip(classes, lp)}
     action = max(probs, key=probs.__getitem__)
+    confidence = probs[action]
+    if classifier is not None:
+        action, confidence = classifier.decide(lp)
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
     model = max(models, key=scores.__getitem__) if models else None
-    return Choice(action, model, probs[action], probs)
+    return Choice(action, model, confidence, probs)

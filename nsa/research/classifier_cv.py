@@ -1,68 +1,246 @@
-"""The action classifier's speaker-disjoint cross-validation, alone and fused with a bank, and
-its Markdown report (``nsa detect train --cv N --md FILE``; docs/results/detect_nonverbal_cv.md).
+"""The action classifier's speaker-disjoint cross-validation, alone and fused with a bank, its
+calibration, and its open-set rejection; Markdown reports (``nsa detect train --cv N --md FILE``:
+docs/results/detect_nonverbal_cv.md; ``python -m nsa.research.classifier_cv``:
+docs/results/classifier_open_set.md and .json).
+
+Every number is out of fold: no speaker is in both a training and a test fold, and whatever is
+fitted (the classifier, its temperature and confidence floor, the bank's temperature and the
+fusion weight) is fitted on the training fold alone (inner folds where held-out scores are needed).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nsa.classify import CLASSES, ActionClassifier, clip_mfcc, default_features, scan_folder
+from nsa.classify import (CLASSES, ActionClassifier, clip_mfcc, default_features, expected_calibration_error,
+                          generated_other, log_softmax, scan_folder, temperature_fit)
 from nsa.live.choose import bank_action_loglik, fuse
 from nsa.live.ports import ModelBank
+from nsa.markers import ACTIONS
+
+FUSION_WEIGHTS = (0.0, 0.1, 0.3, 1.0, 3.0)
+
+
+@dataclass
+class LabelledSet:
+    """MFCCs of a labelled folder's clips with their labels, folder names and speakers."""
+    X: list[np.ndarray]
+    y: np.ndarray
+    source: np.ndarray
+    groups: np.ndarray
+
+    @classmethod
+    def load(cls, folder: str | Path, sr: int = 48000, fps: float = 60.0) -> LabelledSet:
+        clips = scan_folder(folder)
+        feats = default_features()
+        return cls([clip_mfcc(c.path, sr, fps, feats) for c in clips], np.array([c.label for c in clips]),
+                   np.array([c.source_label for c in clips]), np.array([c.speaker for c in clips]))
 
 
 def _scores(y: np.ndarray, pred: np.ndarray, labels: list[str]) -> dict[str, Any]:
     conf = np.array([[int(np.sum((y == a) & (pred == b))) for b in labels] for a in labels])
-    per_class = {a: float(conf[i, i] / conf[i].sum()) for i, a in enumerate(labels)}
+    per_class = {a: float(conf[i, i] / conf[i].sum()) for i, a in enumerate(labels) if conf[i].sum()}
     return {"accuracy": float(np.mean(pred == y)),
             "balanced_accuracy": float(np.mean(list(per_class.values()))),
             "per_class": per_class, "confusion": conf.tolist()}
 
 
-def cross_validate(folder: str | Path, n_folds: int = 5, seed: int = 0, sr: int = 48000,
-                   fps: float = 60.0, bank: ModelBank | None = None,
-                   weights: Sequence[float] = (0.03, 0.1, 0.3, 1.0)) -> dict[str, Any]:
-    """Speaker-disjoint stratified k-fold accuracy: no speaker is in both train and test.
-
-    With a ``bank``, also the bank alone (its per-action likelihoods; "other" cannot win) and
-    the classifier fused with it at each of ``weights`` (``fuse``), on the same folds.
-    """
+def _folds(y: np.ndarray, groups: np.ndarray, n_folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     from sklearn.model_selection import StratifiedGroupKFold
 
-    clips = scan_folder(folder)
-    feats = default_features()
-    X = [clip_mfcc(c.path, sr, fps, feats) for c in clips]
-    y = np.array([c.label for c in clips])
-    groups = np.array([c.speaker for c in clips])
-    labels = [c for c in CLASSES if c in set(y)]
-    log_p = np.zeros((len(y), len(labels)))
     cv = StratifiedGroupKFold(n_splits=n_folds, shuffle=True, random_state=seed)
-    for train, test in cv.split(np.zeros(len(y)), y, groups):
+    out = list(cv.split(np.zeros(len(y)), y, groups))
+    for train, test in out:
         assert not set(groups[train]) & set(groups[test])
-        clf = ActionClassifier(fps=fps, sr=sr, features=feats).fit([X[i] for i in train], list(y[train]))
-        order = [clf.classes_.index(c) for c in labels]
-        for i in test:
-            log_p[i] = clf.log_proba(X[i])[order]
-    pred = np.array(labels, dtype=object)[np.argmax(log_p, axis=1)]
-    out = {"n_clips": len(y), "n_speakers": len(set(groups)), "folds": n_folds, "seed": seed,
-           "majority_baseline": float(max(np.mean(y == a) for a in labels)), "labels": labels,
-           **_scores(y, pred, labels)}
-    if bank is not None:
-        ll = [bank_action_loglik(bank, a) for a in X]
-        acts = [a for a in labels if a in ll[0]]
-        bank_pred = np.array([max(acts, key=d.get) for d in ll], dtype=object)
-        out["bank_alone"] = _scores(y, bank_pred, labels)
-        out["fused"] = {}
-        for w in weights:
-            fp = [labels[int(np.argmax(fuse(labels, log_p[i], ll[i], len(X[i]), w)))] for i in range(len(y))]
-            out["fused"][f"{w:g}"] = _scores(y, np.array(fp, dtype=object), labels)
     return out
 
 
+def _fit(X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str], extra: Sequence[np.ndarray] = (),
+         fps: float = 60.0, sr: int = 48000) -> ActionClassifier:
+    """A classifier on ``X``/``y`` plus ``extra`` clips as generated ``other`` (own groups)."""
+    return ActionClassifier(fps=fps, sr=sr, features=default_features()).fit(
+        [*X, *extra], [*y, *(["other"] * len(extra))],
+        [*groups, *(f"generated:{i}" for i in range(len(extra)))])
+
+
+def _ordered(clf: ActionClassifier, lp: np.ndarray, labels: Sequence[str]) -> np.ndarray:
+    """``lp`` over ``clf.classes_`` reordered to ``labels`` (a class the fold lacks: -inf)."""
+    return np.array([lp[clf.classes_.index(c)] if c in clf.classes_ else -np.inf for c in labels])
+
+
+# --- fusion with the bank, learned on the training fold ------------------------------------------
+def fit_fusion(clf_lp: np.ndarray, ll: Sequence[Mapping[str, float]], n_frames: Sequence[int],
+               y: np.ndarray, labels: Sequence[str], weights: Sequence[float] = FUSION_WEIGHTS) -> tuple[float, float]:
+    """(bank temperature, fusion weight) from training-fold scores: the temperature maximises the
+    likelihood of the bank's per-action posterior on the fold's target clips; the weight the
+    fold's accuracy of the fused argmax (``clf_lp``: out-of-fold classifier log-posteriors over
+    ``labels``; ties go to the smaller weight)."""
+    acts = [a for a in labels if a in ll[0]]
+    tgt = np.flatnonzero(np.isin(y, acts))
+    Z = np.array([[ll[int(i)][a] / max(n_frames[int(i)], 1) for a in acts] for i in tgt])
+    temp = temperature_fit(Z, np.array([acts.index(str(y[i])) for i in tgt])) if len(tgt) else 1.0
+    best = (-1.0, 0.0)
+    for w in weights:
+        pred = [labels[int(np.argmax(fuse(labels, clf_lp[i], ll[i], n_frames[i], w, temp)))] for i in range(len(y))]
+        acc = float(np.mean(np.array(pred) == y))
+        if acc > best[0] + 1e-12:
+            best = (acc, float(w))
+    return temp, best[1]
+
+
+def _inner_oof(data: LabelledSet, train: np.ndarray, labels: list[str], n_folds: int, seed: int) -> np.ndarray:
+    """Out-of-fold classifier log-posteriors (over ``labels``) for the clips of ``train``, from
+    speaker-disjoint inner folds of it."""
+    out = np.zeros((len(train), len(labels)))
+    yt, gt = data.y[train], data.groups[train]
+    k = min(n_folds, min(int(np.sum(yt == c)) for c in labels), len(set(gt.tolist())))
+    for tr, te in _folds(yt, gt, k, seed):
+        clf = _fit([data.X[train[i]] for i in tr], list(yt[tr]), list(gt[tr]))
+        for i in te:
+            out[i] = _ordered(clf, clf.log_proba(data.X[train[i]]), labels)
+    return out
+
+
+# --- the cross-validation -------------------------------------------------------------------------
+def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int = 0, sr: int = 48000,
+                   fps: float = 60.0, bank: ModelBank | None = None,
+                   weights: Sequence[float] = (0.03, 0.1, 0.3, 1.0),
+                   bank_ll: Sequence[Mapping[str, float]] | None = None) -> dict[str, Any]:
+    """Speaker-disjoint stratified k-fold accuracy: no speaker is in both train and test.
+
+    Also the calibration (ECE and reliability table of the top-class probability, raw softmax
+    against the fitted temperature) and the open-set decision (``ActionClassifier.decide``).
+    With a ``bank`` (or its per-action log-likelihoods ``bank_ll``, one dict per clip), also
+    the bank alone, the classifier fused with it at each of ``weights`` (uncalibrated, as
+    before), and ``fused_learned``: bank temperature and weight fitted per training fold
+    (``fit_fusion`` on inner out-of-fold scores).
+    """
+    data = folder if isinstance(folder, LabelledSet) else LabelledSet.load(folder, sr, fps)
+    y, groups = data.y, data.groups
+    labels = [c for c in CLASSES if c in set(y)]
+    log_p = np.zeros((len(y), len(labels)))
+    raw_p = np.zeros_like(log_p)
+    open_pred = np.empty(len(y), dtype=object)
+    temps, floors = [], []
+    folds = _folds(y, groups, n_folds, seed)
+    for train, test in folds:
+        clf = _fit([data.X[i] for i in train], list(y[train]), list(groups[train]), fps=fps, sr=sr)
+        temps.append(clf.temperature_)
+        floors.append(clf.reject_below_)
+        for i in test:
+            lp = clf.log_proba(data.X[i])
+            log_p[i] = _ordered(clf, lp, labels)
+            raw_p[i] = _ordered(clf, log_softmax(lp * clf.temperature_), labels)
+            open_pred[i] = clf.decide(lp)[0]
+    pred = np.array(labels, dtype=object)[np.argmax(log_p, axis=1)]
+    yi = np.array([labels.index(c) for c in y])
+    ece_raw, table_raw = expected_calibration_error(np.exp(raw_p), yi)
+    ece_cal, table_cal = expected_calibration_error(np.exp(log_p), yi)
+    out = {"n_clips": len(y), "n_speakers": len(set(groups)), "folds": n_folds, "seed": seed,
+           "majority_baseline": float(max(np.mean(y == a) for a in labels)), "labels": labels,
+           **_scores(y, pred, labels),
+           "open_set": _scores(y, open_pred, labels),
+           "calibration": {"ece_uncalibrated": ece_raw, "ece_calibrated": ece_cal,
+                           "reliability_uncalibrated": table_raw, "reliability_calibrated": table_cal,
+                           "temperature_per_fold": temps, "reject_below_per_fold": floors}}
+    if bank is not None and bank_ll is None:
+        bank_ll = [bank_action_loglik(bank, a) for a in data.X]
+    if bank_ll is not None:
+        ll = list(bank_ll)
+        nf = [len(a) for a in data.X]
+        acts = [a for a in labels if a in ll[0]]
+        bank_pred = np.array([max(acts, key=d.__getitem__) for d in ll], dtype=object)
+        out["bank_alone"] = _scores(y, bank_pred, labels)
+        out["fused"] = {}
+        for w in weights:
+            fp = [labels[int(np.argmax(fuse(labels, log_p[i], ll[i], nf[i], w)))] for i in range(len(y))]
+            out["fused"][f"{w:g}"] = _scores(y, np.array(fp, dtype=object), labels)
+        fused = np.empty(len(y), dtype=object)
+        learned = []
+        for train, test in folds:
+            inner = _inner_oof(data, train, labels, n_folds, seed)
+            temp, w = fit_fusion(inner, [ll[i] for i in train], [nf[i] for i in train], y[train], labels)
+            learned.append({"bank_temperature": temp, "weight": w})
+            for i in test:
+                fused[i] = labels[int(np.argmax(fuse(labels, log_p[i], ll[i], nf[i], w, temp)))]
+        out["fused_learned"] = {**_scores(y, fused, labels), "per_fold": learned}
+    return out
+
+
+# --- open-set rejection -------------------------------------------------------------------------
+def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.ndarray]], n_folds: int = 5,
+                      seed: int = 0) -> dict[str, Any]:
+    """Rejection of non-target sounds the classifier never trained on.
+
+    Training per speaker-disjoint fold: the fold's target clips (labels in ACTIONS) plus the
+    generated ``other`` families. Never trained on: every non-target clip of ``data`` (its
+    cough/sigh folders), and per run one held-out generated family (each family in turn).
+    Reported: rejection (``other`` after ``decide``) of the real non-targets per source label,
+    of the held-out family, the false-rejection rate and open-set accuracy on the test targets,
+    each also for the argmax alone (no confidence floor) and for a classifier without any
+    generated ``other`` (4 actions and the floor only).
+    """
+    tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
+    non = np.flatnonzero(~np.isin(data.y, ACTIONS))
+    folds = _folds(data.y[tgt], data.groups[tgt], n_folds, seed)
+    families = list(generated)
+
+    def run(train_families: Sequence[str], test_family: str | None) -> dict[str, Any]:
+        extra = [a for f in train_families for a in generated[f]]
+        rej_real: dict[str, list[float]] = {}
+        rej_real_argmax: dict[str, list[float]] = {}
+        rej_ho, rej_ho_argmax, frr, frr_argmax, acc = [], [], [], [], []
+        for tr, te in folds:
+            tr, te = tgt[tr], tgt[te]
+            clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), extra)
+
+            def decisions(Xs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+                lps = [clf.log_proba(a) for a in Xs]
+                return (np.array([clf.decide(lp)[0] for lp in lps]),
+                        np.array([clf.classes_[int(np.argmax(lp))] for lp in lps]))
+            d_te, a_te = decisions([data.X[i] for i in te])
+            acc.append(float(np.mean(d_te == data.y[te])))
+            frr.append(float(np.mean(d_te == "other")))
+            frr_argmax.append(float(np.mean(a_te == "other")))
+            d_non, a_non = decisions([data.X[i] for i in non])
+            for s in sorted(set(data.source[non].tolist())):
+                m = data.source[non] == s
+                rej_real.setdefault(s, []).append(float(np.mean(d_non[m] == "other")))
+                rej_real_argmax.setdefault(s, []).append(float(np.mean(a_non[m] == "other")))
+            if test_family is not None:
+                d_ho, a_ho = decisions(generated[test_family])
+                rej_ho.append(float(np.mean(d_ho == "other")))
+                rej_ho_argmax.append(float(np.mean(a_ho == "other")))
+        mean = lambda v: float(np.mean(v)) if len(v) else None  # noqa: E731
+        r: dict[str, Any] = {"train_families": list(train_families), "target_accuracy": mean(acc),
+             "false_rejection": mean(frr), "false_rejection_argmax": mean(frr_argmax),
+             "real_rejection": {s: mean(v) for s, v in rej_real.items()},
+             "real_rejection_argmax": {s: mean(v) for s, v in rej_real_argmax.items()},
+             "real_rejection_all": mean([np.mean(v) for v in zip(*rej_real.values())])}
+        if test_family is not None:
+            r.update({"heldout_family": test_family, "heldout_rejection": mean(rej_ho),
+                      "heldout_rejection_argmax": mean(rej_ho_argmax)})
+        return r
+
+    return {"n_targets": len(tgt), "n_nontargets": len(non), "folds": n_folds, "seed": seed,
+            "n_generated_per_family": {f: len(v) for f, v in generated.items()},
+            "all_families": run(families, None),
+            "no_generated": run([], None),
+            "heldout": [run([g for g in families if g != f], f) for f in families]}
+
+
+# --- reports -------------------------------------------------------------------------------------
 def cv_markdown(result: dict[str, Any], command: str) -> str:
     labels = result["labels"]
     lines = ["# Action classifier: speaker-disjoint cross-validation", "",
@@ -71,8 +249,14 @@ def cv_markdown(result: dict[str, Any], command: str) -> str:
              f"(StratifiedGroupKFold by speaker, seed {result['seed']}).", "",
              f"- accuracy: {result['accuracy']:.3f}",
              f"- balanced accuracy (mean per-class recall): {result['balanced_accuracy']:.3f}",
-             f"- majority-class baseline: {result['majority_baseline']:.3f}", "",
-             "| class | recall |", "| --- | --- |"]
+             f"- majority-class baseline: {result['majority_baseline']:.3f}"]
+    if "open_set" in result:
+        cal = result["calibration"]
+        lines += [f"- with the open-set confidence floor (`decide`): accuracy {result['open_set']['accuracy']:.3f}",
+                  f"- calibration (top-class probability, 10 bins): ECE {cal['ece_uncalibrated']:.3f} raw softmax, "
+                  f"{cal['ece_calibrated']:.3f} at the temperature fitted on the training fold's inner folds "
+                  f"(T per fold: {', '.join(f'{t:.2f}' for t in cal['temperature_per_fold'])})"]
+    lines += ["", "| class | recall |", "| --- | --- |"]
     lines += [f"| {a} | {result['per_class'][a]:.3f} |" for a in labels]
     if "bank_alone" in result:
         lines += ["", "With the HMM bank (`nsa.live.choose.fuse`; weight 0 is the classifier alone):", "",
@@ -80,17 +264,111 @@ def cv_markdown(result: dict[str, Any], command: str) -> str:
                   "| --- | --- | --- |" + " --- |" * len(labels)]
         rows = [("classifier alone", result), ("bank alone", result["bank_alone"])]
         rows += [(f"fused, weight {w}", r) for w, r in result["fused"].items()]
+        if "fused_learned" in result:
+            rows.append(("fused, calibrated, weight learned per training fold", result["fused_learned"]))
         for name, r in rows:
             lines.append(f"| {name} | {r['accuracy']:.3f} | {r['balanced_accuracy']:.3f} | "
-                         + " | ".join(f"{r['per_class'][a]:.2f}" for a in labels) + " |")
+                         + " | ".join(f"{r['per_class'].get(a, float('nan')):.2f}" for a in labels) + " |")
         best_w, best = max(result["fused"].items(), key=lambda kv: kv[1]["accuracy"])
         verdict = "helps" if best["accuracy"] > result["accuracy"] else "does not help"
         lines += ["", f"Fusing the bank's likelihoods {verdict} on these clips (best fused accuracy "
                   f"{best['accuracy']:.3f} at weight {best_w}, classifier alone {result['accuracy']:.3f}); "
                   "`select.bank_weight` in config/live.toml follows this table."]
+        if "fused_learned" in result:
+            pf = result["fused_learned"]["per_fold"]
+            lines += [f"Learned per fold (bank temperature, weight): "
+                      + ", ".join(f"({p['bank_temperature']:.3g}, {p['weight']:g})" for p in pf) + "."]
     lines += ["", "Confusion matrix (rows: true, columns: predicted):", "",
               "| true \\ pred | " + " | ".join(labels) + " |",
               "| --- |" + " --- |" * len(labels)]
     for a, row in zip(labels, result["confusion"]):
         lines.append(f"| {a} | " + " | ".join(str(v) for v in row) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.0f} %"
+
+
+def open_set_markdown(report: dict[str, Any]) -> str:
+    o = report["open_set"]
+    allf, nog = o["all_families"], o["no_generated"]
+    srcs = sorted(allf["real_rejection"])
+    lines = ["# Open-set rejection and calibration of the action classifier (issue 9, item 4)", "",
+             f"Data: `../shared/data/nonverbal` ({o['n_targets']} target clips of laugh/cry/sneeze/yawn, "
+             f"{o['n_nontargets']} non-target clips: {', '.join(srcs)}); generated `other` "
+             f"(`nsa.corpus.other_sounds`, through the corpus channel): "
+             + ", ".join(f"{f} {n}" for f, n in o["n_generated_per_family"].items()) + " clips. "
+             f"{o['folds']} speaker-disjoint folds over the target clips (seed {o['seed']}). "
+             f"Machine: {report['machine']}, load average {report['load']}. "
+             "The real non-target clips are never trained on here; per-clip rows are not kept.", "",
+             "## Trained on the targets and generated `other` (every family)", "",
+             "| | with the confidence floor | argmax only |", "| --- | --- | --- |"]
+    for s in srcs:
+        lines.append(f"| real {s} rejected | {_pct(allf['real_rejection'][s])} | {_pct(allf['real_rejection_argmax'][s])} |")
+    lines += [f"| real targets falsely rejected | {_pct(allf['false_rejection'])} | {_pct(allf['false_rejection_argmax'])} |",
+              f"| open-set accuracy on real targets | {_pct(allf['target_accuracy'])} | |", "",
+              f"Without generated `other` (4 actions and the floor only): real non-targets rejected "
+              f"{_pct(nog['real_rejection_all'])}, targets falsely rejected {_pct(nog['false_rejection'])}.", "",
+              "## One generated family held out (trained on the others, tested on it)", "",
+              "| held-out family | rejected (floor) | rejected (argmax) | real non-targets rejected | targets falsely rejected |",
+              "| --- | --- | --- | --- | --- |"]
+    for h in o["heldout"]:
+        lines.append(f"| {h['heldout_family']} | {_pct(h['heldout_rejection'])} | {_pct(h['heldout_rejection_argmax'])} "
+                     f"| {_pct(h['real_rejection_all'])} | {_pct(h['false_rejection'])} |")
+    cv = report["cv"]
+    cal = cv["calibration"]
+    lines += ["", "## Calibration (5-class CV with the real cough/sigh as `other`)", "",
+              f"ECE of the top-class probability: {cal['ece_uncalibrated']:.3f} raw softmax -> "
+              f"{cal['ece_calibrated']:.3f} with the temperature fitted on each training fold's inner folds "
+              f"(T: {', '.join(f'{t:.2f}' for t in cal['temperature_per_fold'])}).", "",
+              "| bin | n | confidence raw | accuracy raw | | bin | n | confidence calibrated | accuracy calibrated |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    raw, calt = cal["reliability_uncalibrated"], cal["reliability_calibrated"]
+    for i in range(max(len(raw), len(calt))):
+        a = raw[i] if i < len(raw) else None
+        b = calt[i] if i < len(calt) else None
+        fa = f"| {a['lo']:.1f}-{a['hi']:.1f} | {a['n']} | {a['confidence']:.2f} | {a['accuracy']:.2f} |" if a else "| | | | |"
+        fb = f" | {b['lo']:.1f}-{b['hi']:.1f} | {b['n']} | {b['confidence']:.2f} | {b['accuracy']:.2f} |" if b else " | | | | |"
+        lines.append(fa + fb)
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m nsa.research.classifier_cv DIR --out docs/results/classifier_open_set``."""
+    from nsa.io.atomic import write_text
+
+    p = argparse.ArgumentParser(description=main.__doc__)
+    p.add_argument("dir")
+    p.add_argument("--out", required=True, help="report path without suffix (.md and .json are written)")
+    p.add_argument("--generated", type=int, default=20, help="generated clips per family")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="CV seeds (the first is the report's)")
+    p.add_argument("--bank", help="a bank file, or 'default', for the fusion rows")
+    args = p.parse_args(argv)
+    t0 = time.time()
+    data = LabelledSet.load(args.dir)
+    gen: dict[str, list[np.ndarray]] = {}
+    for fam, A in generated_other(args.generated, seed=1):
+        gen.setdefault(fam, []).append(A)
+    bank_ll = None
+    if args.bank:
+        from nsa.hmm.bank import Bank
+        from nsa.hmm.train import default_bank
+
+        bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
+        bank_ll = [bank_action_loglik(bank, a) for a in data.X]
+    cvs = [cross_validate(data, seed=s, bank_ll=bank_ll) for s in args.seeds]
+    report = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
+              "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "command": " ".join(sys.argv),
+              "generated_seed": 1, "cv_seeds": list(args.seeds),
+              "cv_accuracy_per_seed": [c["accuracy"] for c in cvs], "cv": cvs[0],
+              "open_set": open_set_evaluate(data, gen, seed=args.seeds[0])}
+    report["wall_s"] = time.time() - t0
+    out = Path(args.out)
+    write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))
+    write_text(out.with_suffix(".md"), open_set_markdown(report))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -100,3 +100,85 @@ def test_scan_folder_errors(tmp_path) -> None:
     (tmp_path / "laugh").mkdir()
     with pytest.raises(InputError, match="no audio clips"):
         scan_folder(tmp_path)
+
+
+# --- calibration and the open set ----------------------------------------------------------------
+def test_temperature_scaling_lowers_ece_on_held_out_scores(rng) -> None:
+    """Over-confident logits (4x the true ones): the temperature fitted on one half brings the
+    other half's expected calibration error down, and recovers the factor."""
+    from nsa.classify import expected_calibration_error, log_softmax, temperature_fit
+
+    z = rng.normal(0, 1.5, (4000, 5))
+    p = np.exp(log_softmax(z))
+    y = np.array([rng.choice(5, p=row) for row in p])
+    fit, held = slice(0, 2000), slice(2000, None)
+    t = temperature_fit(4 * z[fit], y[fit])
+    before, _ = expected_calibration_error(np.exp(log_softmax(4 * z[held])), y[held])
+    after, table = expected_calibration_error(np.exp(log_softmax(4 * z[held] / t)), y[held])
+    print(f"[calibration] T={t:.2f} ECE {before:.3f} -> {after:.3f}")
+    assert 3.4 < t < 4.6 and after < 0.5 * before and after < 0.03
+    assert sum(b["n"] for b in table) == 2000
+
+
+def test_classifier_with_generated_other_rejects_a_held_out_family(rng) -> None:
+    """Two toy actions plus generated ``other`` of five families: clips of a sixth family it
+    never heard come out ``other``, the actions stay themselves; the calibration fields survive
+    the file round trip."""
+    from nsa.classify import generated_other
+
+    X, y = _toy_clips(rng, n=8)
+    train = ["cough", "breath", "snore", "knock", "room"]
+    gen = generated_other(4, seed=0, sr=SR, fps=FPS, families=train)
+    clf = ActionClassifier().fit(X + [a for _, a in gen], y + ["other"] * len(gen))
+    held = [a for _, a in generated_other(6, seed=1, sr=SR, fps=FPS, families=["babble"])]
+    rejected = [clf.predict(a)[0] == "other" for a in held]
+    Xt, yt = _toy_clips(np.random.default_rng(99), n=4)
+    kept = [clf.predict(a)[0] == lab for a, lab in zip(Xt, yt)]
+    print(f"[open set] held-out babble rejected {np.mean(rejected):.2f}, toy actions kept {np.mean(kept):.2f}, "
+          f"T={clf.temperature_:.2f} floor={clf.reject_below_:.2f}")
+    assert np.mean(rejected) >= 0.8 and np.mean(kept) >= 0.75
+    assert clf.temperature_ > 0 and 0 <= clf.reject_below_ <= 0.5
+
+
+def test_confidence_floor_turns_an_unsure_action_into_other(tmp_path, rng) -> None:
+    X, y = _toy_clips(rng, n=6)
+    clf = ActionClassifier().fit(X, y)
+    assert clf.reject_below_ > 0                          # fitted on the inner folds
+    clf.reject_below_ = 0.7
+    lp = np.log(np.array([0.6, 0.4]))                      # laugh, sneeze
+    assert clf.decide(lp) == ("other", pytest.approx(0.4))
+    assert clf.decide(np.log(np.array([0.2, 0.8])))[0] == "sneeze"
+    back = ActionClassifier.load(clf.save(tmp_path / "det.npz"))
+    assert (back.temperature_, back.reject_below_) == (clf.temperature_, 0.7)
+
+
+def test_classifier_of_older_clip_features_is_refused(tmp_path, rng) -> None:
+    X, y = _toy_clips(rng, n=3)
+    arrays, meta = ActionClassifier().fit(X, y).to_arrays()
+    save_arrays(tmp_path / "old.npz", "nsa-action-classifier", 2, arrays, {**meta, "clip_features": 1})
+    with pytest.raises(ModelFileError, match="clip features 1.*retrain"):
+        ActionClassifier.load(tmp_path / "old.npz")
+
+
+def test_bad_other_folder_is_a_one_line_error(tmp_path, capsys) -> None:
+    from nsa.cli import main
+
+    for sub in ("laugh", "sneeze"):
+        (tmp_path / "set" / sub).mkdir(parents=True)
+        for i in range(3):
+            sf_write(tmp_path / "set" / sub / f"s{i}_x.wav", _clip(np.random.default_rng(i), sub))
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "notes.txt").write_text("no audio here")
+    for bad, expect in ((tmp_path / "missing", "not a folder of 'other' clips"),
+                        (tmp_path / "empty", "no audio clips")):
+        code = main(["detect", "train", str(tmp_path / "set"), "-o", str(tmp_path / "det.npz"),
+                     "--cv", "0", "--other", str(bad)])
+        err = capsys.readouterr().err.strip()
+        print(err)
+        assert code == 1 and expect in err and str(bad) in err and len(err.splitlines()) == 1
+
+
+def sf_write(path, x) -> None:
+    import soundfile as sf
+
+    sf.write(path, x, SR)

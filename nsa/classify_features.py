@@ -1,0 +1,81 @@
+"""Event-level statistics for the action classifier, from the front end's frames.
+
+One vector per event from its MFCC frames ``(T, D)`` (column 0 the band energy above the
+tracked floor, natural log; ``nsa.features``), so the classifier reads the same stream as the
+bank and the live path needs nothing else. What tells the four actions (and ``other``) apart is
+mostly in time, so beside the cepstral summary there are envelope and rhythm statistics:
+
+* cepstral summary over the active frames (within ``active_db`` of the loudest): mean, spread,
+  mean |delta| of every column; the 10/50/90 % quantiles of columns 0-4; the cepstra around the
+  loudest frame; the slope of every column over the event (a cry's falling contour, a yawn's
+  opening);
+* envelope: active duration and fraction, dynamic range, active span, onset sharpness (the
+  steepest 3-frame rise relative to the range: a sneeze's burst), the steepest fall, where in
+  the span the peak lies, burst rate (upward crossings of the half-range level per second: a
+  laugh's 3-5 bursts/s) and rhythm (the envelope's autocorrelation peak at 2.5-10 Hz);
+* the envelope's modulation spectrum in five bands (0.5-20 Hz), relative to their mean.
+
+``CLIP_FEATURES_VERSION`` names this definition; classifier files record it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nsa.errors import InputError
+
+CLIP_FEATURES_VERSION = 2   # 1: mean/spread/|delta|, 3 envelope shape values, modulation bands
+_DB = 10.0 / np.log(10.0)        # natural-log energy -> dB
+_MOD_BANDS = ((0.5, 2.0), (2.0, 4.0), (4.0, 6.0), (6.0, 10.0), (10.0, 20.0))  # Hz
+
+
+def _modulation(env: np.ndarray, fps: float) -> np.ndarray:
+    n_fft = max(256, 1 << int(np.ceil(np.log2(len(env)))))
+    spec = np.abs(np.fft.rfft(env * np.hanning(len(env)), n=n_fft))
+    f = np.fft.rfftfreq(n_fft, 1.0 / fps)
+    bands = np.log(np.array([spec[(f >= lo) & (f < hi)].mean() + 1e-9 for lo, hi in _MOD_BANDS]))
+    return bands - bands.mean()
+
+
+def _envelope(e: np.ndarray, act: np.ndarray, fps: float) -> list[float]:
+    peak, lo = float(e.max()), float(e.min())
+    rng_db = peak - lo + 1e-6
+    k = min(3, len(e) - 1)
+    rise = e[k:] - e[:-k]
+    idx = np.flatnonzero(act)
+    first, last = int(idx[0]), int(idx[-1])
+    span = last - first + 1
+    t_peak = (int(np.argmax(e)) - first) / span
+    smooth = np.convolve(e, np.ones(3) / 3, mode="same")
+    mid = peak - 0.5 * (peak - np.percentile(e, 10))
+    bursts = np.count_nonzero((smooth[1:] >= mid) & (smooth[:-1] < mid)) / (span / fps)
+    seg = e[first:last + 1] - e[first:last + 1].mean()
+    rhythm = 0.0
+    lag_lo, lag_hi = int(fps / 10), int(fps / 2.5)
+    if len(seg) > lag_hi + 1 and seg.any():
+        ac = np.correlate(seg, seg, "full")[len(seg) - 1:]
+        rhythm = float(ac[lag_lo:lag_hi + 1].max() / ac[0])
+    return [act.sum() / fps, act.mean(), float(np.percentile(e, 90) - np.percentile(e, 10)), span / fps,
+            float(rise.max() / rng_db), float(-rise.min() / rng_db), t_peak, bursts, rhythm,
+            float(np.log1p(act.sum()))]
+
+
+def clip_features(A: np.ndarray, fps: float = 60.0, active_db: float = 30.0) -> np.ndarray:
+    """One vector per event from its MFCCs ``(T >= 3, D)`` (see the module docstring)."""
+    A = np.asarray(A, dtype=float)
+    if A.ndim != 2 or A.shape[0] < 3:
+        raise InputError(f"expected MFCCs (T >= 3, D), got shape {A.shape}", field="features")
+    e = A[:, 0] * _DB
+    act = e > e.max() - active_db
+    Aa = A[act]
+    d = np.abs(np.diff(A, axis=0))
+    da = d[act[1:]] if act[1:].any() else d
+    idx = np.flatnonzero(act)
+    seg = A[idx[0]:idx[-1] + 1]
+    tt = np.linspace(-0.5, 0.5, len(seg))
+    slope = (tt @ (seg - seg.mean(0))) / (tt @ tt) if len(seg) > 2 else np.zeros(A.shape[1])
+    ipk = int(np.argmax(e))
+    at_peak = A[max(0, ipk - 2):ipk + 3].mean(0)
+    quant = np.percentile(Aa[:, :5], [10, 50, 90], axis=0).ravel()
+    return np.concatenate([Aa.mean(0), Aa.std(0), da.mean(0), _envelope(e, act, fps),
+                           _modulation(e - e.mean(), fps), slope, at_peak[1:], quant])
