@@ -761,10 +761,11 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
 
     output = output_file(args.output, default_name="detector.npz", suffixes=(".npz",), force=args.force)
     report_file(args.md, "--md")
-    clf, clips = train_from_folder(args.dir)
+    clf, clips = train_from_folder(args.dir, other_dirs=args.other or (), n_generated=args.generated_other)
     path = clf.save(output)
     summary: dict[str, Any] = {"classifier": str(path), "n_clips": len(clips),
-                               "classes": list(clf.classes_)}
+                               "classes": list(clf.classes_), "n_generated_other": args.generated_other,
+                               "temperature": clf.temperature_, "reject_below": clf.reject_below_}
     if args.cv:
         log.info("speaker-disjoint %d-fold cross-validation", args.cv)
         bank = None
@@ -1159,6 +1160,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cv", type=int, default=5, help="speaker-disjoint CV folds (0: skip)")
     p.add_argument("--md", help="write the CV table (per-class recall, confusion) here")
     p.add_argument("--bank", help="also score this bank (or 'default') alone and fused, on the same folds")
+    p.add_argument("--other", action="append", metavar="DIR",
+                   help="a folder of your own non-target sounds (coughs, speech, the TV...): trained as "
+                        "'other' (repeatable; sub-folders of DIR that are not an action already are)")
+    p.add_argument("--generated-other", type=int, default=0, metavar="N",
+                   help="also train 'other' on N generated clips per family of non-target sound "
+                        "(cough, breath, snore, babble, music, knock, room; nsa.corpus.other_sounds)")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "demo", cmd_demo, "the main job on embedded defaults (no mic or head needed)",
              "nsa demo --out out/demo")
