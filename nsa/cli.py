@@ -394,7 +394,7 @@ def _live_bank(model: str | None) -> Any:
         if getattr(bank.preprocessor, "kind", "markers") == "tracks":
             from nsa.errors import InputError
 
-            raise InputError("a tracks model: live and replay drive markers; synthesise tracks with "
+            raise InputError("a tracks model: live, replay and demo drive markers; synthesise tracks with "
                              "`nsa synth MODEL clip.wav -o out.csv` and play them with `nsa sim play out.csv`",
                              path=model, field="--model")
         return bank
