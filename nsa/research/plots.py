@@ -40,18 +40,29 @@ def show_take(take: TakeData, prep: Preprocessor, out: str | Path, n_params: int
     ax.set_ylim(0, 10)
     ax.set_ylabel("frequency (kHz)")
     ax.set_title("spectrogram of the audio")
+    tracks = bool(getattr(take, "channels", ()))
     fig.suptitle(f"Take {take.take_id}: {take.action} by {take.performer} ({take.record.sex or 'sex unknown'}), "
                  f"{take.n_frames / take.fps:.2f} s at {take.fps:g} fps — audio, first {k} PCA parameters of "
-                 "the normalised markers, marker paths over the take (dots: the mean face)", fontsize=10)
+                 + ("the normalised tracks, every channel over the take" if tracks else
+                    "the normalised markers, marker paths over the take (dots: the mean face)"), fontsize=10)
     ax.set_xlim(0, t_motion[-1])
     for i in range(k):
         a = fig.add_subplot(grid[2 + i, 0], sharex=ax)
         a.plot(t_motion, V[:, i], lw=1.2)
         ratio = prep.pca_.explained_variance_ratio_[i]
-        a.set_ylabel(f"PC{i + 1} (mm)\n{100 * ratio:.0f}% of var.")
+        a.set_ylabel(f"PC{i + 1} ({'scaled' if tracks else 'mm'})\n{100 * ratio:.0f}% of var.")
         if i == k - 1:
             a.set_xlabel("time (s)")
-    for col, (ax_i, name) in enumerate(((0, "front (x, y)"), (2, "side (z, y)")), start=1):
+    if tracks:  # no geometry to draw: the channels as an image over time
+        a = fig.add_subplot(grid[:, 1:])
+        C = len(take.channels)
+        im = a.imshow(X[:, :, 0].T, aspect="auto", origin="lower", cmap="viridis", interpolation="nearest",
+                      extent=(0, t_motion[-1], -0.5, C - 0.5))
+        a.set_yticks(range(C), take.channels, fontsize=6)
+        a.set_xlabel("time (s)")
+        a.set_title("channels, identity-normalised", fontsize=9)
+        fig.colorbar(im, ax=a, label="value (the channels' own units)", pad=0.01)
+    for col, (ax_i, name) in enumerate(() if tracks else ((0, "front (x, y)"), (2, "side (z, y)")), start=1):
         a = fig.add_subplot(grid[:, col])
         for g, (group, names) in enumerate(MARKER_GROUPS.items()):
             idx = [MARKER_INDEX[n] for n in names]
@@ -77,8 +88,9 @@ def corpus_show(take: str | Path, output: str | Path, data: str | Path | None = 
     """``nsa corpus show``: resolve the take, fit the preprocessor on its performer's takes, plot."""
     from nsa.dataset import resolve_take
     from nsa.prep.pipeline import Preprocessor
+    from nsa.prep.tracks import TracksPreprocessor, take_channels
 
     ds, rec = resolve_take(take, data)
     takes = ds.load_takes(ds.select(performers=[rec.performer]))
-    prep = Preprocessor().fit(takes)
+    prep = TracksPreprocessor().fit(takes) if take_channels(takes) else Preprocessor().fit(takes)
     return show_take(next(t for t in takes if t.take_id == rec.take_id), prep, output)

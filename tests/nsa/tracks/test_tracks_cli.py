@@ -67,3 +67,10 @@ def test_eval_reports_every_method_in_track_units(tracks_corpus, tmp_path, capsy
     # the per-channel RMS is consistent with the overall one (root of the mean of squares)
     pc = np.array(list(res["per_channel"]["mean_face"]["T1"].values()))
     assert abs(np.sqrt((pc ** 2).mean()) - mean_face) < 0.2 * mean_face
+
+
+def test_corpus_show_plots_a_tracks_take(tracks_corpus, tmp_path, capsys) -> None:
+    png = tmp_path / "take.png"
+    assert main(["-q", "corpus", "show", str(tracks_corpus / "P02_yawn_01"), "-o", str(png), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["pca_components"] >= 1
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
