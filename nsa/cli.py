@@ -417,11 +417,18 @@ def _profile(args: argparse.Namespace) -> Any:
 
 def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, Any]:
     """The bank and the action classifier: the profile's (checked against ``--model`` when one is
-    given), else ``--model``/the default bank and ``--detector``."""
+    given), else ``--model``/the default bank and ``--detector``, else the classifier trained on
+    that bank's own training takes (``nsa.hmm.bank_classifier``: the bank's likelihoods alone
+    rank voices, not actions, on real voices)."""
     from nsa.classify import ActionClassifier
 
     if profile is None:
-        return _live_bank(args.model), ActionClassifier.load(args.detector) if args.detector else None
+        bank = _live_bank(args.model)
+        if args.detector:
+            return bank, ActionClassifier.load(args.detector)
+        from nsa.hmm.bank_classifier import default_classifier
+
+        return bank, default_classifier(bank)
     if args.model:
         from nsa.hmm.bank import Bank
 

@@ -16,6 +16,12 @@ partitions, training motion) is untouched, and the result is an ordinary bank.
 
 Which models a clip adapts: a labelled clip (one of ACTIONS) adapts every model of its action;
 an unlabelled clip adapts the models of the action the bank itself picks for it (``None`` label).
+
+The selection is adapted too: the labelled clips' frames go into the adapted bank
+(``Bank.adaptation``), and the bank's default action classifier (``nsa.hmm.bank_classifier``,
+what replay and live use without a profile) is trained on them instead of the synthetic takes.
+Measured on ../shared/data/nonverbal (docs/results/real_voices.md): the adapted likelihoods
+alone pick the action of another fold's speakers 35-62 % right, the clips' classifier 81-92 %.
 """
 
 from __future__ import annotations
@@ -88,7 +94,7 @@ def adapt_bank_features(bank: Any, clips: Sequence[tuple[np.ndarray, str | None]
                         relevance: float = RELEVANCE, n_iter: int = N_ITER) -> Any:
     """A new bank whose models' audio is adapted to ``clips``: (front-end features ``(T, D)`` as
     ``bank.audio_features`` gives them, label in ACTIONS or None for "the bank decides")."""
-    from nsa.hmm.bank import Bank, BankEntry
+    from nsa.hmm.bank import AdaptationClips, Bank, BankEntry
 
     if not clips:
         raise InputError("no clips to adapt to", field="clips")
@@ -108,7 +114,11 @@ def adapt_bank_features(bank: Any, clips: Sequence[tuple[np.ndarray, str | None]
             meta["adapted"] = {"clips": len(data), "frames": int(sum(len(a) for a in data)),
                                "relevance": relevance, "n_iter": n_iter}
         entries.append(BankEntry(name, model, e.person, e.action, e.sex, meta))
-    return Bank(entries, bank.preprocessor, bank.features, bank.sr, bank.fps, bank.mode)
+    labelled = [(np.asarray(A, dtype=float), lab) for A, lab in clips if lab is not None]
+    if bank.adaptation is not None:  # adapting an adapted bank: its earlier clips stay
+        labelled = bank.adaptation.clips() + labelled
+    return Bank(entries, bank.preprocessor, bank.features, bank.sr, bank.fps, bank.mode,
+                AdaptationClips.from_clips(labelled) if labelled else None)
 
 
 def adaptation_clips(folder: str | Path) -> list[tuple[Path, str | None]]:

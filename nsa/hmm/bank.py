@@ -28,6 +28,7 @@ from nsa.hmm.modelfile import (build_model, build_preprocessor, data_sha256, loa
 from nsa.hmm.synth import SynthOptions, Synthesizer
 from nsa.hmm.takes import audio_features
 from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
+from nsa.markers import ACTIONS
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +37,43 @@ BANK_VERSION = 2  # 1 was a folder of bank.json + one model file per entry
 BANK_FILE = "bank.npz"
 MODES = ("person-action", "action", "person")
 MODE_ALIASES = {"bank": "person-action"}
+
+
+@dataclass(frozen=True)
+class AdaptationClips:
+    """The labelled clips ``nsa adapt`` adapted a bank to, as front-end frames: clip ``i`` is
+    ``frames[sum(lengths[:i]):][:lengths[i]]`` with label ``labels[i]`` (an action). Stored in the
+    adapted bank so that its default action classifier (``nsa.hmm.bank_classifier``) is trained
+    on the user's own voice (file arrays ``adapt.frames``, ``adapt.lengths``; record
+    ``adaptation.labels``)."""
+
+    frames: np.ndarray
+    lengths: np.ndarray
+    labels: tuple[str, ...]
+
+    def clips(self) -> list[tuple[np.ndarray, str]]:
+        ends = np.cumsum(self.lengths)
+        return [(self.frames[b - n:b], lab) for n, b, lab in zip(self.lengths, ends, self.labels)]
+
+    @classmethod
+    def from_clips(cls, clips: Sequence[tuple[np.ndarray, str]]) -> AdaptationClips:
+        return cls(np.concatenate([np.asarray(A, dtype=float) for A, _ in clips]),
+                   np.array([len(A) for A, _ in clips], dtype=np.int64), tuple(lab for _, lab in clips))
+
+    @classmethod
+    def from_file(cls, data: dict[str, np.ndarray], labels: Any, dim: int, path: Path) -> AdaptationClips:
+        frames, lengths = data.get("adapt.frames"), data.get("adapt.lengths")
+        names = tuple(labels) if isinstance(labels, list) else ()
+        ok = (frames is not None and lengths is not None and isinstance(labels, list)
+              and frames.ndim == 2 and frames.shape[1] == dim and frames.dtype.kind == "f"
+              and np.isfinite(frames).all() and lengths.ndim == 1 and lengths.dtype.kind in "iu"
+              and len(lengths) == len(names) and (lengths > 0).all() and int(lengths.sum()) == len(frames)
+              and all(lab in ACTIONS for lab in names))
+        if not ok or frames is None or lengths is None:
+            raise ModelFileError("malformed adaptation clips: expected adapt.frames (N, "
+                                 f"{dim}) finite, adapt.lengths summing to N and one action label per clip",
+                                 path=path, field="adaptation")
+        return cls(frames, lengths, names)
 
 
 @dataclass
@@ -52,7 +90,8 @@ class Bank:
     """Named AVHMMs sharing one preprocessor and one audio feature setting."""
 
     def __init__(self, entries: Sequence[BankEntry], preprocessor: Any, features: MfccConfig,
-                 sr: int = 48000, fps: float = 60.0, mode: str = "person-action"):
+                 sr: int = 48000, fps: float = 60.0, mode: str = "person-action",
+                 adaptation: AdaptationClips | None = None):
         if not entries:
             raise InputError("a bank needs at least one model", field="entries")
         self.entries = {e.name: e for e in entries}
@@ -61,6 +100,7 @@ class Bank:
         self.sr = int(sr)
         self.fps = float(fps)
         self.mode = mode
+        self.adaptation = adaptation
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -151,6 +191,10 @@ class Bank:
                            for k, v in self.preprocessor.to_arrays().items()})
         record = {"mode": self.mode, "features": front_end_record(self.features), "sr": self.sr,
                   "fps": self.fps, "models": models}
+        if self.adaptation is not None:
+            arrays["adapt.frames"] = self.adaptation.frames
+            arrays["adapt.lengths"] = self.adaptation.lengths
+            record["adaptation"] = {"labels": list(self.adaptation.labels)}
         # Stored, not deflated: the training frames' markers barely compress (55 -> 50 MB for the
         # default bank) and inflating them was two thirds of loading it (1.0 s -> 0.3 s).
         return save_arrays(file, BANK_FORMAT, BANK_VERSION, arrays, record, compress=False)
@@ -196,8 +240,14 @@ class Bank:
                                  field="models") from e
         if not entries:
             raise ModelFileError("the bank lists no models", path=path, field="models")
+        adaptation = None
+        if "adaptation" in record or "adapt.frames" in data:
+            info = record.get("adaptation")
+            adaptation = AdaptationClips.from_file(data, info.get("labels") if isinstance(info, dict) else None,
+                                                   entries[0].model.n_audio_features_, path)
         try:
             return cls(entries, build_preprocessor(sub_arrays(data, "prep."), path), features,
-                       record.get("sr", 48000), record.get("fps", 60.0), record.get("mode", "?"))
+                       record.get("sr", 48000), record.get("fps", 60.0), record.get("mode", "?"),
+                       adaptation)
         except (TypeError, ValueError, OverflowError) as e:  # found by the content fuzz: "sr": null
             raise ModelFileError(f"malformed bank record: {e}", path=path, field="sr") from e

@@ -1,0 +1,162 @@
+"""The shipped default action classifier (nsa.hmm.bank_classifier): trained on the bank's own
+takes, it picks the actions of synthetic voices the default bank never heard at least as well as
+the bank's per-model likelihoods, and those of real voices clearly better; cached per bank."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from nsa.hmm.bank_classifier import default_classifier, train_bank_classifier, training_clips
+from nsa.markers import ACTIONS
+
+
+def test_training_clips_are_the_banks_takes(small_bank) -> None:
+    X, y, groups = training_clips(small_bank)
+    takes = sum(len(e.model.lengths_) for e in small_bank.entries.values())
+    assert len(X) == len(y) == len(groups) == takes
+    assert sum(len(a) for a in X) == sum(len(e.model.train_audio_) for e in small_bank.entries.values())
+    assert set(y) == {"laugh", "sneeze"} and set(groups) == {"P01", "P02"}
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    """The default bank (cached; 8 synthetic performers) and its default classifier."""
+    from nsa.hmm.train import default_bank
+
+    bank = default_bank()
+    return bank, train_bank_classifier(bank)
+
+
+@pytest.fixture(scope="module")
+def unseen_voices(shipped):
+    """One take per action of two performers the default bank never heard (P09, P10 of the
+    default corpus's seed), through the corpus's recording channel: their first event."""
+    from nsa.corpus.make import TakeSpec, generate_take
+    from nsa.live.events import EventDetector, detect_events
+
+    bank = shipped[0]
+    print("[seed] unseen voices: 0 (performers 9-10)")
+    out = []
+    for perf in (8, 9):
+        for action in ACTIONS:
+            audio = generate_take(TakeSpec(perf, action, 1, 0, 60, 48000, 0.3, 1.5))[0]
+            A = bank.audio_features(np.asarray(audio, dtype=float))
+            ev = detect_events(A[:, 0], EventDetector(fps=bank.fps))[0]
+            out.append((A[ev.onset:ev.offset], action))
+    return out
+
+
+def test_default_choice_beats_the_banks_on_unseen_voices(shipped, unseen_voices) -> None:
+    from threadpoolctl import threadpool_limits
+
+    bank, clf = shipped
+    assert clf is not None and set(clf.classes_) == set(ACTIONS) and clf.reject_below_ == 0.0
+    with threadpool_limits(1):  # 13x13 triangular solves: BLAS threads only cost (as nsa's CLI sets)
+        clf_acc = np.mean([clf.predict(A)[0] == a for A, a in unseen_voices])
+        bank_acc = np.mean([bank.classify_action(A)[0] == a for A, a in unseen_voices])
+    print(f"unseen synthetic voices: classifier {clf_acc:.3f}, bank per-model max {bank_acc:.3f}")
+    assert clf_acc >= bank_acc and clf_acc >= 0.85
+
+
+def test_cached_per_bank(small_bank, tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("NSA_CACHE", str(tmp_path))
+    first = default_classifier(small_bank)
+    files = list(tmp_path.glob("bank-classifier-*.npz"))
+    assert len(files) == 1
+    again = default_classifier(small_bank)
+    A = small_bank.entries[next(iter(small_bank.entries))].model.train_audio_[:200]
+    np.testing.assert_allclose(again.log_proba(A), first.log_proba(A))
+    from nsa.hmm.bank import Bank, BankEntry
+
+    one = next(iter(small_bank.entries.values()))
+    lone = Bank([BankEntry(one.name, one.model, one.person, one.action)], small_bank.preprocessor,
+                small_bank.features, small_bank.sr, small_bank.fps)
+    assert default_classifier(lone) is None  # one action: nothing to classify
+
+
+def test_real_voices_default_classifier_beats_the_bank(shared_data) -> None:
+    """On the real target clips of ../shared/data/nonverbal (never seen in training), the shipped
+    default choice is well above the bank's likelihoods (25 %, chance, when measured)."""
+    from threadpoolctl import threadpool_limits
+
+    from nsa.hmm.train import default_bank
+    from nsa.io.audio import load_audio
+
+    folder = shared_data / "nonverbal"
+    with (folder / "manifest.csv").open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["label"] in ACTIONS]
+    with threadpool_limits(1):
+        bank = default_bank()
+        clf = default_classifier(bank)
+        clf_right = bank_right = 0
+        for r in rows:
+            A = bank.audio_features(load_audio(folder / r["file"], bank.sr).samples)
+            clf_right += clf.predict(A)[0] == r["label"]
+            bank_right += bank.classify_action(A)[0] == r["label"]
+    clf_acc, bank_acc = clf_right / len(rows), bank_right / len(rows)
+    print(f"real voices ({len(rows)} clips): default classifier {clf_acc:.3f}, bank {bank_acc:.3f}")
+    assert clf_acc >= bank_acc + 0.10
+
+
+def test_adapted_bank_carries_its_clips_and_its_classifier_learns_them(small_bank, tmp_path) -> None:
+    """``nsa adapt`` stores the labelled clips in the adapted bank (through save/load), and the
+    bank's default classifier is trained on them, not on the synthetic takes."""
+    from nsa.hmm.adapt import adapt_bank_features
+    from nsa.hmm.bank import Bank
+
+    X, y, _ = training_clips(small_bank)
+    clips = [(A[::-1].copy(), lab) for A, lab in zip(X, y)]  # "another voice": time-reversed takes
+    adapted = adapt_bank_features(small_bank, clips + [(X[0], None)], n_iter=1)
+    assert adapted.adaptation is not None and adapted.adaptation.labels == tuple(y)  # unlabelled: not kept
+    loaded = Bank.load(adapted.save(tmp_path / "adapted.npz"))
+    np.testing.assert_array_equal(loaded.adaptation.frames, adapted.adaptation.frames)
+    assert loaded.adaptation.labels == tuple(y)
+    Xa, ya, groups = training_clips(loaded)
+    assert len(Xa) == len(clips) and all(np.array_equal(a, b) for a, (b, _) in zip(Xa, clips))
+    assert groups[0].startswith("adapt:")
+    assert Bank.load(small_bank.save(tmp_path / "plain.npz")).adaptation is None
+
+
+def test_malformed_adaptation_clips_are_refused(small_bank, tmp_path) -> None:
+    from nsa.errors import ModelFileError
+    from nsa.hmm.bank import AdaptationClips, Bank
+
+    X, y, _ = training_clips(small_bank)
+    bank = Bank(list(small_bank.entries.values()), small_bank.preprocessor, small_bank.features,
+                small_bank.sr, small_bank.fps, small_bank.mode, AdaptationClips.from_clips(list(zip(X, y))))
+    bad = AdaptationClips(bank.adaptation.frames, bank.adaptation.lengths + 1, bank.adaptation.labels)
+    bank = Bank(list(small_bank.entries.values()), small_bank.preprocessor, small_bank.features,
+                small_bank.sr, small_bank.fps, small_bank.mode, bad)
+    with pytest.raises(ModelFileError, match="adaptation"):
+        Bank.load(bank.save(tmp_path / "bad.npz"))
+
+
+def test_real_voices_a_bank_carrying_one_folds_clips_chooses_the_others(shared_data) -> None:
+    """Speaker-disjoint halves of ../shared/data/nonverbal: a bank carrying one half's labelled
+    clips (as ``nsa adapt`` leaves it) picks the other half's actions far better than the bank's
+    likelihoods do (measured: 81-92 % against 25 %)."""
+    from threadpoolctl import threadpool_limits
+
+    from nsa.hmm.bank import AdaptationClips, Bank
+    from nsa.hmm.train import default_bank
+    from nsa.io.audio import load_audio
+
+    folder = shared_data / "nonverbal"
+    with (folder / "manifest.csv").open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["label"] in ACTIONS]
+    first = set(sorted({r["speaker"] for r in rows})[::2])
+    with threadpool_limits(1):
+        bank = default_bank()
+        feats = [(bank.audio_features(load_audio(folder / r["file"], bank.sr).samples), r["label"],
+                  r["speaker"] in first) for r in rows]
+        adapted = Bank(list(bank.entries.values()), bank.preprocessor, bank.features, bank.sr, bank.fps,
+                       bank.mode, AdaptationClips.from_clips([(A, lab) for A, lab, a in feats if a]))
+        clf = train_bank_classifier(adapted)
+        test = [(A, lab) for A, lab, a in feats if not a]
+        acc = np.mean([clf.predict(A)[0] == lab for A, lab in test])
+        bank_acc = np.mean([bank.classify_action(A)[0] == lab for A, lab in test])
+    print(f"other half ({len(test)} clips): classifier of the carried clips {acc:.3f}, bank {bank_acc:.3f}")
+    assert acc >= 0.7 and acc >= bank_acc + 0.3

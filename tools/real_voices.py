@@ -1,0 +1,145 @@
+"""Issue 9's real-voice measurements of the bank side: what the shipped defaults choose on
+``../shared/data/nonverbal`` (no real data in training), and after ``nsa adapt`` on a
+speaker-disjoint fold. Writes ``docs/results/real_voices_bank.json`` (no per-clip rows: they
+would name the recordings).
+
+Each clip is segmented and chosen as ``nsa replay`` does it (``choose_events`` repeats
+``nsa.live.replay.synthesize_clip``'s choice without the synthesis; the live detector's settings
+from config/live.toml): its action is the first animated event's ("none" when nothing was
+animated: wrong), its out-of-distribution fraction the frame-weighted ``ood_fraction`` of its
+events. Choices compared:
+
+* ``bank``: the bank's per-action best log-likelihood alone (what replay did with no profile);
+* ``default``: the shipped default, the classifier trained on the bank's own training takes
+  (``nsa.hmm.bank_classifier``), picking the action; the bank's best model of it synthesises.
+
+Adaptation folds: speakers sorted by id, every other one to fold 0 (as tools/enroll_results.py);
+``nsa adapt``'s MAP on one fold's labelled laugh/cry/sneeze/yawn clips, tested on the other.
+
+    .venv/bin/python tools/real_voices.py [--folder ../shared/data/nonverbal] [--no-adapt]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _clips(folder: Path) -> list[dict[str, str]]:
+    with (folder / "manifest.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def choose_events(bank: Any, samples: np.ndarray, classifier: Any, detect: dict) -> tuple[str, float]:
+    """What ``nsa.live.replay.synthesize_clip`` chooses for a clip, without synthesising: the first
+    animated event's action ("none": nothing animated) and the frame-weighted out-of-distribution
+    fraction of its events (replay's ``ood_fraction``)."""
+    from nsa.hmm.synth import far_fraction
+    from nsa.live.choose import choose_model
+    from nsa.live.events import EventDetector, detect_events
+
+    A = bank.audio_features(samples)
+    action, frames, far = "none", 0, 0.0
+    for ev in detect_events(A[:, 0], EventDetector(fps=float(bank.fps), **detect)):
+        Ae = A[ev.onset:ev.offset]
+        choice = choose_model(bank, Ae, classifier, 0.0)
+        animated = choice.model is not None and choice.action not in ("other", "unknown")
+        if animated and action == "none":
+            action = choice.action
+        frames += len(Ae)
+        far += len(Ae) * far_fraction(bank.model(choice.model or bank.select(Ae)[0]), Ae)
+    return action, far / frames if frames else 0.0
+
+
+def measure(bank: Any, clips: list[tuple[np.ndarray, str]], classifier: Any, detect: dict) -> dict[str, Any]:
+    """Accuracy, mean OOD fraction, recall and guesses over ``clips`` (samples, label)."""
+    from nsa.markers import ACTIONS
+
+    got = [(label, *choose_events(bank, x, classifier, detect)) for x, label in clips]
+    labels = [g[0] for g in got]
+    return {"accuracy": float(np.mean([a == lab for lab, a, _ in got])),
+            "ood_fraction": float(np.mean([o for *_, o in got])),
+            "recall": {c: float(np.mean([a == c for lab, a, _ in got if lab == c])) for c in ACTIONS if c in labels},
+            "predicted": {c: sum(a == c for _, a, _ in got) for c in (*ACTIONS, "other", "none")},
+            "clips": len(got)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--folder", default=str(ROOT.parent / "shared" / "data" / "nonverbal"))
+    ap.add_argument("--no-adapt", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "real_voices_bank.json"))
+    args = ap.parse_args(argv)
+    from threadpoolctl import threadpool_limits
+
+    from nsa.hmm.adapt import adapt_bank_features
+    from nsa.hmm.bank_classifier import default_classifier
+    from nsa.hmm.train import default_bank
+    from nsa.io.atomic import write_text
+    from nsa.io.audio import load_audio
+    from nsa.live.config import LiveConfig
+    from nsa.markers import ACTIONS
+
+    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))  # as the CLI runs
+    folder = Path(args.folder)
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    bank = default_bank()
+    clf = default_classifier(bank)
+    detect = dict(LiveConfig.load().detect)
+    rows = [r for r in _clips(folder) if r["label"] in ACTIONS]
+    audio = {r["file"]: load_audio(folder / r["file"], bank.sr).samples for r in rows}
+    every = [(audio[r["file"]], r["label"]) for r in rows]
+    res: dict[str, Any] = {
+        "data": f"{folder.name}: {len(rows)} laugh/cry/sneeze/yawn clips",
+        "machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
+        "bank": f"default bank, {len(bank)} models, mode {bank.mode}",
+        "seeds": {"corpus": 0, "bank": 0, "folds": "speakers sorted, every other one"},
+        "shipped": {"bank": measure(bank, every, None, detect),
+                    "default": measure(bank, every, clf, detect)}}
+    print(json.dumps(res["shipped"], indent=1), flush=True)
+    if not args.no_adapt:
+        speakers = sorted({r["speaker"] for r in rows})
+        first = set(speakers[::2])
+        folds = []
+        for k in (0, 1):
+            train = [r for r in rows if (r["speaker"] in first) == (k == 0)]
+            test = [(audio[r["file"]], r["label"]) for r in rows if (r["speaker"] in first) != (k == 0)]
+            ta = time.perf_counter()
+            feats = [(bank.audio_features(audio[r["file"]]), r["label"]) for r in train]
+            adapted = adapt_bank_features(bank, [(A, lab) for A, lab in feats if len(A) >= 3])
+            adapt_s = time.perf_counter() - ta
+            tc = time.perf_counter()
+            aclf = default_classifier(adapted)
+            clf_s = time.perf_counter() - tc
+            row = {"fold": k, "train_clips": len(train), "test_clips": len(test),
+                   "adapt_seconds": adapt_s, "classifier_seconds": clf_s,
+                   "before": {"bank": measure(bank, test, None, detect), "default": measure(bank, test, clf, detect)},
+                   "after": {"bank": measure(adapted, test, None, detect),
+                             "default": measure(adapted, test, aclf, detect)}}
+            folds.append(row)
+            print(json.dumps(row, indent=1), flush=True)
+        res["adapt"] = {"folds": folds,
+                        "after": {c: {m: float(np.mean([f["after"][c][m] for f in folds]))
+                                      for m in ("accuracy", "ood_fraction")} for c in ("bank", "default")}}
+    res["seconds"] = time.perf_counter() - t0
+    res["load_average"] = {"start": load0, "end": os.getloadavg()}
+    write_text(Path(args.out), json.dumps(res, indent=1) + "\n")
+    print("wrote", args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
