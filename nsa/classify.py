@@ -328,13 +328,13 @@ def scan_other_folder(folder: str | Path) -> list[Path]:
 
 def generated_other(n_per_family: int, seed: int = 0, sr: int = 48000, fps: float = 60.0,
                     features: MfccConfig | None = None,
-                    families: Sequence[str] | None = None) -> list[tuple[str, np.ndarray]]:
+                    families: Sequence[str] | None = None, channel: bool = True) -> list[tuple[str, np.ndarray]]:
     """(family, MFCCs) of generated non-target sounds (``nsa.corpus.other_sounds``)."""
     from nsa.corpus.other_sounds import FAMILIES, other_sounds
 
     cfg = features or default_features()
     return [(fam, mfcc(x, sr, fps, config=cfg))
-            for fam, x in other_sounds(n_per_family, seed, families or FAMILIES, sr)]
+            for fam, x in other_sounds(n_per_family, seed, families or FAMILIES, sr, channel)]
 
 
 def train_from_folder(folder: str | Path, sr: int = 48000, fps: float = 60.0,
