@@ -10,6 +10,7 @@ from nsa.cli import main
 from nsa.io.mocap import read_tracks
 
 
+# ~5 s idle (~20 s at load 15): the real CLI train and synth on the only real AV pair there is
 def test_ema_trains_and_synthesises_as_tracks(shared_data, tmp_path, capsys) -> None:
     ema = shared_data / "ema"
     rows = [f"{p}_S01,{p},{p[0]},speech,1,{ema}/{p}_B01_S01_R01_N_audio.wav,"

@@ -33,6 +33,7 @@ def test_tracks_corpus_is_an_ordinary_data_set(tracks_corpus) -> None:
     assert jaw.max() > 0.2  # a laugh opens the jaw
 
 
+# ~5 s idle, ~15 s at load 15: the real `nsa train` (8 models) is what is being tested
 def test_train_synth_round_trip(tracks_corpus, tmp_path, capsys) -> None:
     bank = tmp_path / "bank"
     assert main(["-q", "train", str(tracks_corpus), "-o", str(bank), "--states", "3", "--json"]) == 0
