@@ -14,14 +14,15 @@ def _f(x: float | None, nd: int = 2) -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
 
-def _cell(c: dict[str, float] | None) -> str:
-    return "–" if not c else f"{c['mean']:.2f} ({c['min']:.2f}–{c['max']:.2f})"
+def _cell(c: dict[str, float] | None, nd: int = 2) -> str:
+    return "–" if not c else f"{c['mean']:.{nd}f} ({c['min']:.{nd}f}–{c['max']:.{nd}f})"
 
 
-def _grid(cells: dict[str, dict[str, dict]], rows: list[str], cols: list[str], corner: str) -> list[str]:
+def _grid(cells: dict[str, dict[str, dict]], rows: list[str], cols: list[str], corner: str,
+          nd: int = 2) -> list[str]:
     out = [f"| {corner} | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for r in rows:
-        out.append(f"| {r} | " + " | ".join(_cell(cells.get(c, {}).get(r)) for c in cols) + " |")
+        out.append(f"| {r} | " + " | ".join(_cell(cells.get(c, {}).get(r), nd) for c in cols) + " |")
     return out
 
 
@@ -51,7 +52,8 @@ def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
               "Errors are RMS in mm per take (root of the mean squared 3-D marker "
               "distance), shown as mean (min–max) over the takes of a cell; lower is better."), ""]
     L += ["## Summary", "",
-          "| method | T1 mean | T2 mean | T3 best-LL | T3 worst-LL | T1 velocity err (mm/s) |",
+          "| method | T1 mean | T2 mean | T3 best-LL | T3 worst-LL | T1 velocity err "
+          f"({'units/s' if res.get('kind') == 'tracks' else 'mm/s'}) |",
           "|---|---|---|---|---|---|"]
     nd = 4 if res.get("kind") == "tracks" else 2  # weights in 0..1 need more digits than mm
     for m, s in res["summary"].items():
@@ -74,12 +76,12 @@ def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
     for m in ("avhmm", "avhmm+"):
         if m in tabs.get("T1", {}):
             L += [f"## T1 — person- and action-specific models, K = {proto['k_t1']} ({m})", ""]
-            L += _grid(tabs["T1"][m], people, actions, "performer") + [""]
+            L += _grid(tabs["T1"][m], people, actions, "performer", nd) + [""]
     if "T2" in tabs:
         L += [f"## T2 — one model per action over all performers, K = {proto['k_t2']}", ""]
         L += ["| method | " + " | ".join(actions) + " |", "|---" * (len(actions) + 1) + "|"]
         for m, cells in tabs["T2"].items():
-            L.append(f"| {m} | " + " | ".join(_cell(cells.get(a, {}).get("all")) for a in actions)
+            L.append(f"| {m} | " + " | ".join(_cell(cells.get(a, {}).get("all"), nd) for a in actions)
                      + " |")
         L.append("")
     if "T3" in tabs:
@@ -90,12 +92,12 @@ def to_markdown(res: dict[str, Any], command: str | None = None) -> str:
         cells = {(c["person"], c["action"]): c for c in res["t3_cells"]}
         for p in sorted({c["person"] for c in res["t3_cells"]}):
             L.append(f"| {p} | " + " | ".join(
-                f"{_f(cells[(p, a)]['best_rms_mm'])} / {_f(cells[(p, a)]['worst_rms_mm'])}"
+                f"{_f(cells[(p, a)]['best_rms_mm'], nd)} / {_f(cells[(p, a)]['worst_rms_mm'], nd)}"
                 if (p, a) in cells else "–" for a in actions) + " |")
         L += ["", "| method | " + " | ".join(actions) + " |", "|---" * (len(actions) + 1) + "|"]
         for key, c in tabs["T3"].items():
             if key.endswith("@best") or key.split("@")[0] in ("avhmm", "state_means"):
-                L.append(f"| {key} | " + " | ".join(_cell(c.get(a, {}).get("all"))
+                L.append(f"| {key} | " + " | ".join(_cell(c.get(a, {}).get("all"), nd)
                                                     for a in actions) + " |")
         L += ["", "Sex analysis (how often the best / worst model was trained on a same-sex "
               "performer):", "", "| input voice | n | best same-sex | worst same-sex |",
