@@ -316,13 +316,13 @@ class RunningCmvn:
             n, s, s2 = own
             m = s / n
             self._prior = (m, np.maximum(s2 / n - m * m, _VAR_FLOOR))
-        # [active frames, all frames]: (count, sum, sum of squares)
-        self._acc = [[0, 0.0, 0.0], [0, 0.0, 0.0]]
+        # [active frames, all frames]: (count, sum, sum of squares); the sums become arrays
+        self._acc: list[list[Any]] = [[0, 0.0, 0.0], [0, 0.0, 0.0]]
 
-    def _own(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+    def _own(self) -> tuple[Any, Any, Any] | None:
         act, every = self._acc
         pick = act if act[0] >= _MIN_ACTIVE else every
-        return tuple(pick) if pick[0] else None
+        return (pick[0], pick[1], pick[2]) if pick[0] else None
 
     def stats(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Current (mean, std) estimate, or None when nothing at all is known yet."""
@@ -331,10 +331,10 @@ class RunningCmvn:
         if own is None and w == 0:
             return None
         n, s, s2 = own if own is not None else (0, 0.0, 0.0)
-        if w:
+        if w and self._prior is not None:
             pm, pv = self._prior
             n, s, s2 = n + w, s + w * pm, s2 + w * (pv + pm * pm)
-        m = s / n
+        m = np.asarray(s / n, dtype=np.float64)
         return m, np.sqrt(np.maximum(s2 / n - m * m, _VAR_FLOOR))
 
     def push(self, A_raw: np.ndarray) -> np.ndarray:
@@ -348,7 +348,9 @@ class RunningCmvn:
                     acc[0] += wi
                     acc[1] = acc[1] + wi * c
                     acc[2] = acc[2] + wi * c * c
-            m, sd = self.stats()
+            est = self.stats()
+            assert est is not None  # this frame was just counted
+            m, sd = est
             out[i, 1:] = np.clip((c - m) / sd, -self.CLIP, self.CLIP) if self._prior is None else (c - m) / sd
         return out
 
