@@ -318,6 +318,24 @@ def open_set_markdown(report: dict[str, Any]) -> str:
                      f"| {_pct(h['real_rejection_all'])} | {_pct(h['false_rejection'])} |")
     cv = report["cv"]
     cal = cv["calibration"]
+    accs = report["cv_accuracy_per_seed"]
+    ho = {h["heldout_family"]: h["heldout_rejection"] for h in o["heldout"]}
+    lines += ["", "## Against the issue's targets", "",
+              "| must show | measured | target | status |", "| --- | --- | --- | --- |",
+              f"| classifier speaker-disjoint CV accuracy (5 classes, seeds {', '.join(map(str, report['cv_seeds']))}) "
+              f"| {', '.join(f'{a:.3f}' for a in accs)} (yawn recall {cv['per_class'].get('yawn', float('nan')):.2f} at seed "
+              f"{report['cv_seeds'][0]}) | >= 0.85 | {'met' if min(accs) >= 0.85 else 'not met'} |",
+              f"| real coughs and sighs never trained on, rejected | {_pct(allf['real_rejection_all'])} "
+              f"({', '.join(f'{s} {_pct(v)}' for s, v in allf['real_rejection'].items())}) | >= 80 % | "
+              f"{'met' if (allf['real_rejection_all'] or 0) >= 0.8 else 'not met'} |",
+              f"| held-out generated family rejected | " + ", ".join(f"{f} {_pct(v)}" for f, v in ho.items())
+              + f" | >= 80 % | {sum((v or 0) >= 0.8 for v in ho.values())} of {len(ho)} families |",
+              f"| real targets falsely rejected (open set, all families) | {_pct(allf['false_rejection'])} | (reported) | |"]
+    if "fused_learned" in cv:
+        gain = cv["fused_learned"]["accuracy"] - cv["accuracy"]
+        lines.append(f"| fused (calibrated, weight learned per training fold) vs classifier alone | "
+                     f"{cv['fused_learned']['accuracy']:.3f} vs {cv['accuracy']:.3f} ({100 * gain:+.1f} points; "
+                     f"bank alone {cv['bank_alone']['accuracy']:.3f}) | +3 points | {'met' if gain >= 0.03 else 'not met'} |")
     lines += ["", "## Calibration (5-class CV with the real cough/sigh as `other`)", "",
               f"ECE of the top-class probability: {cal['ece_uncalibrated']:.3f} raw softmax -> "
               f"{cal['ece_calibrated']:.3f} with the temperature fitted on each training fold's inner folds "
