@@ -3,12 +3,13 @@
 For unseen takes of the default corpus's performers (take 9 of P01 and P02, every action, the
 pristine voice), the same clip as a user would bring it: WAV at 48/16/8 kHz, OGG Vorbis, MP3
 128 kbit/s, +20 dB SNR white noise, a room of RT60 0.5 s (``nsa.corpus.channel.recordings``).
-Each copy goes through the bank as replay does (features, best model, avhmm+ synthesis) and is
+Each copy goes through the bank as replay does with no profile (features; action and model by
+``nsa.live.choose.choose_model`` with the bank's default classifier; avhmm+ synthesis) and is
 compared with the pristine copy: the same action? marker RMS (mm, against the take's motion
 capture) within 10 % of the pristine RMS? Then the front end's cost per frame (batch and
 streaming, the shipped front end against the paper's full-band MFCC, as a ratio in one run).
 
-    python bench/bench_channel.py [--bank BANK] [--json-name channel]
+    python bench/bench_channel.py [--quick] [--bank BANK] [--json-name channel]
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,12 +32,15 @@ def invariance(bank, takes_dir: Path, performers: int = 2, take: int = 9) -> lis
     from nsa.hmm.synth import options_for
     from nsa.hmm.takes import prepare_takes
     from nsa.io.audio import load_audio
+    from nsa.hmm.bank_classifier import default_classifier
+    from nsa.live.choose import choose_model
     from nsa.research.evaluate import rms_mm
 
     corpus = make_corpus(takes_dir / "clean", performers=performers, takes=take, seed=0, channel="none")
     ds = Dataset.load(corpus)
     recs = [r for r in ds.takes if r.take == take]
     plus = options_for("avhmm+")
+    classifier = default_classifier(bank)  # what replay chooses with (no profile)
     rows = []
     for rec in recs:
         tk = ds.load_take(rec)
@@ -47,8 +52,8 @@ def invariance(bank, takes_dir: Path, performers: int = 2, take: int = 9) -> lis
             A = bank.audio_features(x)
             n = min(len(A), len(prepared.X))
             A = A[:n]
-            action = bank.classify_action(A)[0]
-            model, _ = bank.select(A)
+            choice = choose_model(bank, A, classifier)
+            action, model = choice.action, choice.model or bank.select(A)[0]
             X = bank.synthesizer(model, plus).synthesize(A)
             rms = rms_mm(X, prepared.X[:n])
             if ref is None:
@@ -89,17 +94,23 @@ def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
     return rows
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bank", help="bank file (default: the default bank)")
     ap.add_argument("--json-name", default="channel")
-    args = ap.parse_args()
+    ap.add_argument("--quick", action="store_true", help="one performer's takes, a 2 s front-end clip")
+    args = ap.parse_args(argv)
+    import os
+
+    from threadpoolctl import threadpool_limits
+
     from nsa.hmm.bank import Bank
     from nsa.hmm.train import default_bank
 
+    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))  # as the CLI runs
     bank = Bank.load(args.bank) if args.bank else default_bank()
     with tempfile.TemporaryDirectory() as tmp:
-        rows = invariance(bank, Path(tmp))
+        rows = invariance(bank, Path(tmp), performers=1 if args.quick else 2)
     summary = []
     for name in dict.fromkeys(r["copy"] for r in rows):
         sub = [r for r in rows if r["copy"] == name]
@@ -112,10 +123,11 @@ def main() -> None:
     totals = {"same_action": float(np.mean([r["same_action"] for r in degraded])),
               "rms_within_10pct": float(np.mean([abs(r["rms_ratio"] - 1) <= 0.10 for r in degraded])),
               "cases": len(degraded)}
-    report(f"{args.json_name}_invariance", summary, {"per_take": rows, "totals": totals,
-                                                     "features": bank.features})
+    inv = report(f"{args.json_name}_invariance", summary, {"per_take": rows, "totals": totals,
+                                                           "features": bank.features})
     print("degraded copies:", totals)
-    report(f"{args.json_name}_front_end_cost", front_end_cost())
+    cost = report(f"{args.json_name}_front_end_cost", front_end_cost(2.0 if args.quick else 10.0))
+    return {"invariance": inv, "front_end_cost": cost}
 
 
 if __name__ == "__main__":
