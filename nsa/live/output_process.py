@@ -361,7 +361,10 @@ class OutputProcess:
         if self.lost is None:
             if not self.proc.is_alive():
                 self.poll_messages()
-                if self.report is None or self.report.get("reason") not in ("stop", "fault"):
+                rep = self.report or {}
+                if "error" in rep:
+                    self.lost = f"the output process (pid {self.proc.pid}) stopped on an error: {rep['error']}"
+                elif rep.get("reason") not in ("stop", "fault"):
                     self.lost = f"the output process (pid {self.proc.pid}) died (exit code {self.proc.exitcode})"
             elif ring.age(1) > self.settings.heartbeat_timeout_s:
                 self.lost = (f"the output process (pid {self.proc.pid}) stopped ticking for "

@@ -261,3 +261,38 @@ def test_a_child_that_cannot_connect_is_one_clear_error(rig):
         gate.__enter__()
     assert "nonexistent-nsa-port" in str(err.value)
     assert gate.output.proc is None and gate.output.ring is None
+
+
+def _failing_gate():
+    """A gate whose backend fails with an unexpected error after 20 writes (built in the child)."""
+    from robot.config import load_rig
+    from robot.safety import SafetyGate
+    from robot.simulated import MockBackend
+
+    class Failing(MockBackend):
+        writes = 0
+
+        def write_targets(self, targets):
+            Failing.writes += 1
+            if Failing.writes > 20:
+                raise RuntimeError("the mock's cable came loose")
+            super().write_targets(targets)
+
+    rig = load_rig()
+    return SafetyGate(Failing(rig), rig), None
+
+
+def test_an_error_in_the_output_process_reaches_the_parent_by_name(rig):
+    from nsa.live.output_process import OutputSettings
+
+    gate = ProcessGate(_failing_gate, rig.servo_names, OutputSettings(rate_hz=100.0, frame_period_s=1 / FPS))
+    with gate:
+        out = gate.output
+        out.start()
+        neutral = np.array([s.neutral for s in rig.servos])
+        with pytest.raises(OutputStopped, match="stopped on an error: the mock's cable came loose"):
+            for k in range(300):
+                out.check()
+                out.put(k, neutral)
+                time.sleep(1 / FPS)
+    assert gate.output.proc is None
