@@ -30,8 +30,13 @@ _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115
 class PtyChain:
     """``with PtyChain(chain) as pty: ... pty.path ...`` (or start()/stop())."""
 
-    def __init__(self, chain: SimChain):
+    def __init__(self, chain: SimChain, *, realtime: bool = False):
+        """``realtime``: serve at SCHED_FIFO where the OS allows it, so that the host's load
+        delays the simulated servos no more than it would delay real ones (tests of a live run on
+        a busy machine); ``realtime_granted`` says whether it was."""
         self.chain = chain
+        self.realtime = realtime
+        self.realtime_granted = False
         self.path = ""
         self._master = self._slave = -1
         self._stop = threading.Event()
@@ -58,6 +63,12 @@ class PtyChain:
             return None
 
     def _serve(self) -> None:
+        if self.realtime:
+            try:  # pid 0: this thread only (Linux schedules threads, not processes)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+                self.realtime_granted = True
+            except (AttributeError, OSError):
+                pass
         try:
             while not self._stop.is_set():
                 ready, _, _ = select.select([self._master], [], [], 0.02)

@@ -100,7 +100,7 @@ def torque_all_off(chain: SimChain, rig) -> bool:
 @pytest.fixture(scope="module")
 def live_output(rig):
     chain = goal_chain(rig)
-    with PtyChain(chain) as pty:
+    with PtyChain(chain, realtime=True) as pty:
         gate = process_gate(rig, pty.path)
         with gate:
             gate.output.start()
@@ -172,7 +172,7 @@ PARENT = textwrap.dedent("""
 def test_sigkill_of_the_parent_leaves_the_servos_torque_off_and_the_child_exits(rig):
     chain = goal_chain(rig)
     jaw = rig.servo("jaw").id
-    with PtyChain(chain) as pty:
+    with PtyChain(chain, realtime=True) as pty:
         parent = subprocess.Popen([sys.executable, "-c", PARENT, pty.path], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         try:
@@ -204,7 +204,7 @@ def _alive(pid: int) -> bool:
 
 def test_a_silent_parent_gets_the_servos_torque_off_after_the_heartbeat_timeout(rig):
     chain = goal_chain(rig)
-    with PtyChain(chain) as pty:
+    with PtyChain(chain, realtime=True) as pty:
         gate = process_gate(rig, pty.path, heartbeat_timeout_s=0.3)
         with gate:
             gate.output.start()
@@ -225,7 +225,7 @@ def test_a_silent_parent_gets_the_servos_torque_off_after_the_heartbeat_timeout(
 def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
     chain = goal_chain(rig)
     limit_s = rig.safety.bus_watchdog_ms / 1000.0
-    with PtyChain(chain) as pty:
+    with PtyChain(chain, realtime=True) as pty:
         gate = process_gate(rig, pty.path, heartbeat_timeout_s=0.3)
         with gate:
             out = gate.output

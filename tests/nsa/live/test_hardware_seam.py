@@ -87,7 +87,9 @@ def test_dynamixel_with_a_retarget_file_never_loads_the_simulator(command, tiny_
     jaw = rig.servo("jaw").id
     source = [str(clip)] if command == "replay" else ["--input-file", str(clip), "--realtime"]
     out = ["--out", str(tmp_path / "out")] if command == "replay" else ["--record", str(tmp_path / "out")]
-    with PtyChain(chain) as pty:
+    # the servos' stand-in at real-time priority: on a loaded machine a normal-priority server
+    # misses the host's read timeouts, which is a fault of the test rig, not of nsa
+    with PtyChain(chain, realtime=True) as pty:
         r, imports = nsa_watched(command, *source, "--backend", "dynamixel", "--port", pty.path,
                                  "--retarget", str(retarget_file), "--model", str(tiny_bank_dir), *out, "--json")
         assert pty.error is None

@@ -25,7 +25,7 @@ def _clip(corpus_clips) -> np.ndarray:
 
 def _session(tiny_bank, tiny_retarget, rig, sig, observer=None):
     chain = goal_chain(rig)
-    with PtyChain(chain) as pty:
+    with PtyChain(chain, realtime=True) as pty:
         gate = process_gate(rig, pty.path)
         pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load(output_hz=100.0),
                             observer=observer)
