@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -181,7 +182,8 @@ def real_experiment(bank: Any, work: Path, folder: Path) -> dict[str, Any]:
     rows = []
     for file, label in half_b:
         x = load_audio(folder / file, bank.sr).samples
-        row: dict[str, Any] = {"clip": file, "label": label}
+        # no file names: the recordings' licences allow testing, not redistributing what names them
+        row: dict[str, Any] = {"label": label}
         for tag, prof in (("without", None), ("with", profile)):
             _, info, b = _choose(bank, x, prof)
             row[tag] = _outcome(info)
@@ -189,7 +191,13 @@ def real_experiment(bank: Any, work: Path, folder: Path) -> dict[str, Any]:
     return {"folder": str(folder), "enroll_clips": len(half_a), "test_clips": len(half_b),
             "enroll_speakers": len({f.split("/")[-1].split("_")[0] for f, _ in half_a}),
             "enroll_seconds": enroll_s, "adapted": profile.adapted, "detect": profile.detect,
-            "profile_report": profile.report, "summary": _summary(rows), "rows": rows}
+            "profile_report": _without_file_names(profile.report), "summary": _summary(rows), "rows": rows}
+
+
+def _without_file_names(report: dict[str, Any]) -> dict[str, Any]:
+    """The profile's report with the real clips' file names taken out ("yawn take 2 (X.wav)" ->
+    "yawn take 2"): the recordings' licences allow testing, not redistributing what names them."""
+    return json.loads(re.sub(r" \([^()\"]*\.wav\)", "", json.dumps(report)))
 
 
 def _pct(v: Any) -> str:
