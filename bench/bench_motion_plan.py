@@ -96,8 +96,10 @@ def main() -> None:
             by_label.setdefault(row["label"], []).append(row)
         per = max(1, args.clips // max(1, len(by_label)))
         for label, rs in sorted(by_label.items()):
-            for row in rs[:per]:
-                clips.append(("nonverbal", row["file"], load_audio(nv / row["file"], sr=bank.sr).samples))
+            # named by label and index, not file: the recordings' licences allow testing, not
+            # redistributing what names them
+            for i, row in enumerate(rs[:per]):
+                clips.append(("nonverbal", f"{label} {i + 1}", load_audio(nv / row["file"], sr=bank.sr).samples))
     out_rows = []
     kw = {} if args.margin is None else {"margin": args.margin}
     for source, name, audio in clips:
