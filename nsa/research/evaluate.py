@@ -37,6 +37,7 @@ from nsa.hmm.synth import (PAPER, SynthOptions, Synthesizer, combine_frames, far
                             options_for)
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes, unseen_offsets
 from nsa.hmm.train import default_bank, fit_models, fit_preprocessor, hmm_params
+from nsa.parallel import run_tasks
 from nsa.prep.tracks import preprocessor_kind
 
 log = logging.getLogger(__name__)
@@ -122,12 +123,14 @@ class _Methods:
             self._syn[key] = Synthesizer(model, self.prep, self.options[which])
         return self._syn[key]
 
-    def hmm_params(self, model, take: PreparedTake) -> dict[str, np.ndarray]:
+    def hmm_params(self, model, take: PreparedTake, plus: bool = True) -> dict[str, np.ndarray]:
         """Each HMM method's output for the take: PCA parameters (T, d), or for avhmm+ the markers
-        (T, 30, 3) it renders (with ``[synth.plus]`` detail and GV; head-frame face, no head pose)."""
-        return {"avhmm": self.synth(model, "avhmm").synthesize_params(take.A),
-                "avhmm+": self.plus_markers(model, take),
-                "state_means": self.synth(model, "avhmm").state_means(take.A)}
+        (T, 30, 3) it renders (with ``[synth.plus]`` detail and GV; head-frame face, no head pose).
+        ``plus=False``: no avhmm+ (a caller that renders it otherwise)."""
+        out = {"avhmm": self.synth(model, "avhmm").synthesize_params(take.A),
+               "avhmm+": self.plus_markers(model, take) if plus else None,
+               "state_means": self.synth(model, "avhmm").state_means(take.A)}
+        return {m: v for m, v in out.items() if v is not None}
 
     def plus_markers(self, model, take: PreparedTake) -> np.ndarray:
         return self.synth(model, "avhmm+").synthesize_frames(take.A).markers
@@ -203,46 +206,37 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
     prepared = prepare_takes(raw, prep, cfg)
     train, test = ([t for t in prepared if t.take_id in split_ids],
                    [t for t in prepared if t.take_id not in split_ids])
-    methods = _Methods(prep, options, fps)
     timing["prepare_s"] = time.perf_counter() - t0
 
-    say(f"T1: {len({(t.performer, t.action) for t in train})} person x action models, K={proto.k_t1}")
+    # T1, T2, T3's folds and the K sweep are independent once the takes are prepared: one
+    # fan-out (nsa.parallel.run_tasks), the longest tasks first, keeps every worker busy to the
+    # end; each task fits its own models in its worker.
+    performers = sorted({t.performer for t in raw})
+    held_out = performers if proto.t3_folds is None else performers[:proto.t3_folds]
+    say(f"T1 ({len({(t.performer, t.action) for t in train})} person x action models, "
+        f"K={proto.k_t1}), T2 (one model per action, K={proto.k_t2}), T3 ({len(held_out)} folds, "
+        f"one performer held out, K={proto.k_t3}) and the K sweep over {proto.sweep}")
     t0 = time.perf_counter()
-    t1_entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t1}, n_jobs)
-    timing["T1_train_s"] = time.perf_counter() - t0
-    t1 = {(e.person, e.action): e.model for e in t1_entries}
-    base_pa = _group_baselines(train, lambda t: (t.performer, t.action))
-    for take in test:
-        model = t1[(take.performer, take.action)]
-        for m, V in methods.hmm_params(model, take).items():
-            rows.append(_row("T1", take, m, methods.row(V, take)))
-        for m, b in base_pa[(take.performer, take.action)].items():
-            rows.append(_row("T1", take, m, methods.row(b.predict(take.A), take)))
-    bank = Bank(t1_entries, prep, cfg, fps=fps)
-    hits = [bank.classify_action(t.A)[0] == t.action for t in test]
-    action_accuracy = float(np.mean(hits)) if hits else float("nan")
-    timing["T1_total_s"] = time.perf_counter() - t0
-
-    say(f"T2: one model per action, K={proto.k_t2}")
-    t0 = time.perf_counter()
-    t2_entries = fit_models(train, "action", {**base_params, "n_states": proto.k_t2}, n_jobs)
-    timing["T2_train_s"] = time.perf_counter() - t0
-    t2 = {e.action: e.model for e in t2_entries}
-    base_a = _group_baselines(train, lambda t: t.action)
-    for take in test:
-        for m, V in methods.hmm_params(t2[take.action], take).items():
-            rows.append(_row("T2", take, m, methods.row(V, take)))
-        for m, b in base_a[take.action].items():
-            rows.append(_row("T2", take, m, methods.row(b.predict(take.A), take)))
-    timing["T2_total_s"] = time.perf_counter() - t0
-
-    t3 = _t3(raw, proto, base_params, cfg, options, fps, top_n, n_jobs, say, rows)
+    # (longest first: T2's K = 20 models on every performer, the folds, the sweep, T1)
+    tasks = {"T2": (_t12, ("T2", "action", proto.k_t2, train, test, base_params, prep, cfg, options, fps)),
+             **{("T3", p): (_t3_fold, (raw, p, proto, base_params, cfg, options, fps, top_n))
+                for p in held_out},
+             **{("K", K): (_sweep_one, (K, train, test, prep, base_params, fps))
+                for K in sorted(proto.sweep, reverse=True)},
+             "T1": (_t12, ("T1", "person-action", proto.k_t1, train, test, base_params, prep, cfg,
+                           options, fps))}
+    done = dict(zip(tasks, run_tasks(list(tasks.values()), n_jobs,
+                                     f"evaluation: {len(tasks)} tasks (T1, T2, T3 folds, K sweep)")))
+    timing["tasks_s"] = time.perf_counter() - t0
+    rows += done["T1"]["rows"] + done["T2"]["rows"]
+    action_accuracy = done["T1"]["action_accuracy"]
+    timing.update(done["T1"]["timing"])
+    timing.update(done["T2"]["timing"])
+    sweep = [done["K", K] for K in proto.sweep]
+    t3 = _t3([done["T3", p] for p in held_out], {t.performer: t.record.sex for t in raw}, rows)
     timing.update(t3.pop("timing"))
-
-    say(f"K sweep over {proto.sweep}")
-    t0 = time.perf_counter()
-    sweep = _k_sweep(train, test, prep, proto, base_params, fps, n_jobs)
-    timing["sweep_s"] = time.perf_counter() - t0
+    # per-task seconds (the tasks ran side by side: tasks_s is their wall time together)
+    timing["sweep_s"] = float(sum(r["seconds"] for r in sweep))
     timing["total_s"] = time.perf_counter() - t_start
 
     results = {"protocol": asdict(proto), "seed": seed,
@@ -264,46 +258,85 @@ def evaluate(dataset: Any, protocol: str | Protocol = "paper", n_jobs: int = 2, 
     return results
 
 
-def _t3(raw, proto: Protocol, base_params, cfg, options, fps, top_n, n_jobs, say, rows) -> dict:
-    performers = sorted({t.performer for t in raw})
-    held_out = performers if proto.t3_folds is None else performers[:proto.t3_folds]
-    sex = {t.performer: t.record.sex for t in raw}
-    sex_rows, hits = [], []
-    timing = {"T3_train_s": 0.0}
-    t_all = time.perf_counter()
-    for p in held_out:
-        say(f"T3: performer {p} held out ({len(performers) - 1} others, K={proto.k_t3})")
-        prep, train, test = held_out_fold(raw, p, cfg)
-        t0 = time.perf_counter()
-        entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t3}, n_jobs)
-        timing["T3_train_s"] += time.perf_counter() - t0
+def _t12(table: str, mode: str, K: int, train, test, base_params, prep, cfg, options, fps
+         ) -> dict[str, Any]:
+    """T1 (``mode`` person-action) or T2 (action): fit the models on the training halves, then
+    every method on the held-out takes; T1 also classifies their actions with its bank."""
+    t0 = time.perf_counter()
+    entries = fit_models(train, mode, {**base_params, "n_states": K}, n_jobs=1)
+    train_s = time.perf_counter() - t0
+    group = (lambda t: (t.performer, t.action)) if mode == "person-action" else (lambda t: t.action)
+    models = {_entry_key(e, mode): e.model for e in entries}
+    base = _group_baselines(train, group)
+    methods = _Methods(prep, options, fps)
+    rows: list[dict[str, Any]] = []
+    for take in test:
+        for m, V in methods.hmm_params(models[group(take)], take).items():
+            rows.append(_row(table, take, m, methods.row(V, take)))
+        for m, b in base[group(take)].items():
+            rows.append(_row(table, take, m, methods.row(b.predict(take.A), take)))
+    out: dict[str, Any] = {"rows": rows}
+    if table == "T1":
         bank = Bank(entries, prep, cfg, fps=fps)
-        methods = _Methods(prep, options, fps)
-        base_a = _group_baselines(train, lambda t: t.action)
-        for take in test:
-            hits.append(bank.classify_action(take.A)[0] == take.action)
-            names = [e.name for e in entries if e.action == take.action]
-            if not names:
-                continue
-            scores = bank.score(take.A, names)
-            ranked = sorted(names, key=lambda n: scores[n], reverse=True)
-            best, worst = ranked[0], ranked[-1]
-            sex_rows.append({"person": p, "sex": take.sex, "action": take.action,
-                             "best": best, "best_sex": bank.entries[best].sex,
-                             "worst": worst, "worst_sex": bank.entries[worst].sex})
-            for which, name in (("best", best), ("worst", worst)):
-                out = methods.hmm_params(bank.model(name), take)
-                if which == "best" and top_n > 1:
-                    # avhmm+ combines the top-n models for this voice (averaged, GV once on the average).
-                    out["avhmm+"] = combine_frames([methods.synth(bank.model(n), "avhmm+")
-                                                    for n in ranked[:top_n]], take.A).markers
-                for m, V in out.items():
-                    rows.append(_row("T3", take, m, methods.row(V, take), pick=which, model=name))
-            for m, b in base_a[take.action].items():
-                metrics = methods.row(b.predict(take.A), take)
-                for which in ("best", "worst"):
-                    rows.append(_row("T3", take, m, metrics, pick=which, model=None))
-    timing["T3_total_s"] = time.perf_counter() - t_all
+        hits = [bank.classify_action(t.A)[0] == t.action for t in test]
+        out["action_accuracy"] = float(np.mean(hits)) if hits else float("nan")
+    out["timing"] = {f"{table}_train_s": train_s, f"{table}_total_s": time.perf_counter() - t0}
+    return out
+
+
+def _entry_key(entry: Any, mode: str) -> Any:
+    return (entry.person, entry.action) if mode == "person-action" else entry.action
+
+
+def _t3_fold(raw, p: str, proto: Protocol, base_params, cfg, options, fps, top_n) -> dict[str, Any]:
+    """One T3 fold: performer ``p`` held out; its rows, selections and action hits."""
+    t_fold = time.perf_counter()
+    prep, train, test = held_out_fold(raw, p, cfg)
+    t0 = time.perf_counter()
+    entries = fit_models(train, "person-action", {**base_params, "n_states": proto.k_t3}, n_jobs=1)
+    train_s = time.perf_counter() - t0
+    bank = Bank(entries, prep, cfg, fps=fps)
+    methods = _Methods(prep, options, fps)
+    base_a = _group_baselines(train, lambda t: t.action)
+    rows: list[dict[str, Any]] = []
+    sex_rows, hits = [], []
+    for take in test:
+        hits.append(bank.classify_action(take.A)[0] == take.action)
+        names = [e.name for e in entries if e.action == take.action]
+        if not names:
+            continue
+        scores = bank.score(take.A, names)
+        ranked = sorted(names, key=lambda n: scores[n], reverse=True)
+        best, worst = ranked[0], ranked[-1]
+        sex_rows.append({"person": p, "sex": take.sex, "action": take.action,
+                         "best": best, "best_sex": bank.entries[best].sex,
+                         "worst": worst, "worst_sex": bank.entries[worst].sex})
+        for which, name in (("best", best), ("worst", worst)):
+            combine = which == "best" and top_n > 1
+            out = methods.hmm_params(bank.model(name), take, plus=not combine)
+            if combine:
+                # avhmm+ combines the top-n models for this voice (averaged, GV once on the average).
+                out["avhmm+"] = combine_frames([methods.synth(bank.model(n), "avhmm+")
+                                                for n in ranked[:top_n]], take.A).markers
+            for m in ("avhmm", "avhmm+", "state_means"):
+                rows.append(_row("T3", take, m, methods.row(out[m], take), pick=which, model=name))
+        for m, b in base_a[take.action].items():
+            metrics = methods.row(b.predict(take.A), take)
+            for which in ("best", "worst"):
+                rows.append(_row("T3", take, m, metrics, pick=which, model=None))
+    return {"rows": rows, "sex_rows": sex_rows, "hits": hits, "train_s": train_s,
+            "seconds": time.perf_counter() - t_fold}
+
+
+def _t3(folds: list[dict[str, Any]], sex: dict[str, str], rows: list[dict[str, Any]]) -> dict:
+    """T3's results from its folds (``_t3_fold``, in held-out order); the rows join ``rows``."""
+    sex_rows, hits = [], []
+    for f in folds:
+        rows += f["rows"]
+        sex_rows += f["sex_rows"]
+        hits += f["hits"]
+    timing = {"T3_train_s": float(sum(f["train_s"] for f in folds)),
+              "T3_total_s": float(sum(f["seconds"] for f in folds))}
     # A (person, action) cell counts for the paper's claim when its best-LL mean beats worst-LL.
     # The headline key is the paper's method; the methods that select a model are reported too.
     fractions = {}
@@ -339,15 +372,6 @@ def _sweep_one(K: int, train, test, prep, params, fps) -> dict[str, Any]:
     errs = [methods.row(methods.synth(models[(t.performer, t.action)], "avhmm")
                         .synthesize_params(t.A), t)["rms_mm"] for t in test]
     return {"K": K, "mean_rms_mm": float(np.mean(errs)), "seconds": time.perf_counter() - t0}
-
-
-def _k_sweep(train, test, prep, proto: Protocol, params, fps, n_jobs) -> list[dict[str, Any]]:
-    if n_jobs == 1:
-        return [_sweep_one(K, train, test, prep, params, fps) for K in proto.sweep]
-    from joblib import Parallel, delayed
-
-    return list(Parallel(n_jobs=n_jobs)(delayed(_sweep_one)(K, train, test, prep, params, fps)
-                                        for K in proto.sweep))
 
 
 # -- aggregation ---------------------------------------------------------------------------------
