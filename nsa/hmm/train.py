@@ -106,6 +106,19 @@ def train_bank(dataset: Any, mode: str = "person-action", n_states: int = 10, se
 
 
 DEFAULT_BANK_STATES = 10
+
+
+def default_bank_folder(corpus: Path, n_states: int = DEFAULT_BANK_STATES,
+                        mode: str = "person-action") -> Path:
+    """Where ``default_bank`` caches the bank trained on ``corpus``."""
+    from nsa.paths import cache_dir
+
+    # corpus.json carries the generator version and parameters: the manifest alone is the same
+    # across generator versions, and a bank trained on an older corpus must not be reused.
+    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
+    h.update((corpus / "corpus.json").read_bytes())
+    h.update(MODEL_CONFIG.read_bytes())
+    return cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
 # One EM run per model: the protocol's three restarts would triple the demo's first-run training
 # time (the demo has about two minutes for corpus, bank and everything else).
 DEFAULT_BANK_PARAMS = {"n_restarts": 1}
@@ -117,15 +130,9 @@ def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action
     ``nsa.paths.cache_dir()`` (keyed by the corpus manifest and generator record, mode, K and config/model.toml)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
-    from nsa.paths import cache_dir
 
     corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
-    # corpus.json carries the generator version and parameters: the manifest alone is the same
-    # across generator versions, and a bank trained on an older corpus must not be reused.
-    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
-    h.update((corpus / "corpus.json").read_bytes())
-    h.update(MODEL_CONFIG.read_bytes())
-    folder = cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
+    folder = default_bank_folder(corpus, n_states, mode)
     if (folder / BANK_FILE).is_file():
         try:
             return Bank.load(folder)
