@@ -191,12 +191,14 @@ def soft_average(marginals: np.ndarray, visual: np.ndarray, tau: float) -> np.nd
 
 def far_fraction(model: AVHMM, A: np.ndarray) -> float:
     """Fraction of frames that no state's audio Gaussian would produce once in a million."""
-    from scipy.stats import chi2
+    # chi2.ppf(q, d) is 2·gammaincinv(d/2, q), bit for bit; scipy.stats would add 0.5 s to
+    # every `nsa synth` just to import it, scipy.special is loaded already
+    from scipy.special import gammaincinv
 
     if len(A) == 0:
         return 0.0
     d2 = gauss.mahalanobis_sq(A, model.audio_means_, model.audio_chols()).min(1)
-    return float(np.mean(d2 > chi2.ppf(1.0 - 1e-6, A.shape[1])))
+    return float(np.mean(d2 > 2.0 * gammaincinv(A.shape[1] / 2.0, 1.0 - 1e-6)))
 
 
 @dataclass(frozen=True)

@@ -160,15 +160,21 @@ def test_candidate_steps_over_the_block_size_are_bounded_and_exact(monkeypatch, 
     assert path_cost(path) == pytest.approx(full_cost, abs=1e-9)
 
 
-def test_nsa_synth_imports_no_scipy_signal():
-    """scipy.signal costs ~0.5 s of `nsa synth`'s start-up; only resampling imports it."""
+def test_nsa_synth_imports_no_scipy_signal(tmp_path, small_bank, small_corpus):
+    """scipy.signal and scipy.stats cost ~0.5 s each of `nsa synth`; only resampling imports
+    scipy.signal, and nothing on the way from a bank-rate clip to the motion file imports either
+    (a whole `nsa synth` run, the out-of-distribution check included)."""
     import subprocess
     import sys
 
-    code = ("import sys, nsa.cli, nsa.app.synthesize; "
+    bank = small_bank.save(tmp_path / "bank")
+    clip = sorted((small_corpus / "audio").glob("*.wav"))[0]
+    code = ("import sys; from nsa.cli import main; "
+            f"main(['-q', 'synth', {str(bank)!r}, {str(clip)!r}, '-o', {str(tmp_path / 'm.csv')!r}]); "
             "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout + out.stderr
+    assert (tmp_path / "m.csv").is_file()
 
 
 @settings(derandomize=True, max_examples=30, deadline=None)
