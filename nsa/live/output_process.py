@@ -167,12 +167,16 @@ class OutputSettings:
 
 
 # -- the child ----------------------------------------------------------------------------------
-def _picklable(e: BaseException) -> BaseException:
-    try:
-        pickle.loads(pickle.dumps(e))
+#: modules whose exceptions carry only their message, so they cross the pipe as they are and the
+#: parent raises the child's own error (the CLI's one-line message and exit code)
+_CROSSING_ERRORS = ("builtins", "nsa", "robot")
+
+
+def _crossable(e: BaseException) -> BaseException:
+    """``e`` itself when it can cross the pipe to the parent, else its type and text."""
+    if type(e).__module__.split(".")[0] in _CROSSING_ERRORS:
         return e
-    except Exception:  # noqa: BLE001 - an exception that does not cross: its text does
-        return OutputStopped(f"{type(e).__name__}: {e}")
+    return OutputStopped(f"{type(e).__name__}: {e}")
 
 
 def _child_priority(realtime: bool) -> dict[str, Any]:
@@ -246,7 +250,7 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
                 gate.disable_torque()
             report.update(output=sender.stats(), frames_received=frames, torn_reads=ring.torn)
     except BaseException as e:  # noqa: BLE001 - reported to the parent; the gate has left its safe state
-        report["error"] = _picklable(e)
+        report["error"] = _crossable(e)
         if ring.ctl[_STATE] != _READY:
             _send(conn, ("error", report["error"]))
     finally:

@@ -232,9 +232,10 @@ def test_the_frame_loop_priority_is_raised_and_restored_and_a_worker_does_not_ke
         return p.policy, before, during, worker["sched"], after
 
     policy, before, during, worker, after = _in_thread(raised)
-    if policy is None:
-        pytest.skip("this OS allows no raised priority")
-    if policy.startswith("SCHED_FIFO"):
+    print(f"[priority] granted: {policy}")
+    if policy is None:  # nothing could be raised here: then nothing may have changed either
+        assert during[0] == before[0]
+    elif policy.startswith("SCHED_FIFO"):
         assert during == (os.SCHED_FIFO, FRAME_LOOP_FIFO)
     assert worker == os.SCHED_OTHER       # the selection worker never holds a core at real-time priority
     assert after == before
