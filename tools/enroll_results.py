@@ -200,6 +200,13 @@ def _without_file_names(report: dict[str, Any]) -> dict[str, Any]:
     return json.loads(re.sub(r" \([^()\"]*\.wav\)", "", json.dumps(report)))
 
 
+def _row(tag: str, m: dict[str, Any], extra: str) -> str:
+    """One results row: accuracy, per-action recall, ``extra`` (the table's own column), OOD."""
+    return (f"| {tag} profile | {_pct(m['action_accuracy'])} | "
+            + " | ".join(_pct(m["per_action"].get(a)) for a in ACTIONS)
+            + f" | {extra} | {_pct(m['ood_fraction'])} |")
+
+
 def _pct(v: Any) -> str:
     return "" if v is None else f"{100 * v:.0f} %"
 
@@ -222,11 +229,7 @@ def to_markdown(res: dict[str, Any], command: str, machine: str) -> str:
              f"head motion removed, so the RMS measures the face). Enrolment took {syn['enroll_seconds']:.0f} s.", "",
              "| | action accuracy | laugh | cry | sneeze | yawn | marker RMS (mm) | OOD fraction |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for tag in ("without", "with"):
-        m = syn["summary"][tag]
-        lines.append(f"| {tag} profile | {_pct(m['action_accuracy'])} | "
-                     + " | ".join(_pct(m["per_action"].get(a)) for a in ACTIONS)
-                     + f" | {m['rms_mm']:.2f} | {_pct(m['ood_fraction'])} |")
+    lines += [_row(tag, syn["summary"][tag], f"{syn['summary'][tag]['rms_mm']:.2f}") for tag in ("without", "with")]
     cv = syn["profile_report"]["cv"]
     lines += ["", "The speaker's own leave-one-take-out accuracy, as the session reports it: "
               + ", ".join(f"{a} {_pct(r['accuracy'])}" for a, r in cv["per_action"].items())
@@ -242,11 +245,8 @@ def to_markdown(res: dict[str, Any], command: str, machine: str) -> str:
                   f"Enrolment took {real['enroll_seconds']:.0f} s.", "",
                   "| | action accuracy | laugh | cry | sneeze | yawn | `other` rejection | OOD fraction |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for tag in ("without", "with"):
-            m = real["summary"][tag]
-            lines.append(f"| {tag} profile | {_pct(m['action_accuracy'])} | "
-                         + " | ".join(_pct(m["per_action"].get(a)) for a in ACTIONS)
-                         + f" | {_pct(m.get('other_rejection'))} | {_pct(m['ood_fraction'])} |")
+        lines += [_row(tag, real["summary"][tag], _pct(real["summary"][tag].get("other_rejection")))
+                  for tag in ("without", "with")]
     return "\n".join(lines) + "\n"
 
 
