@@ -4,6 +4,7 @@ on one monotonic session timeline."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,13 @@ def test_replayed_session_is_recorded_and_reads_back(face_rig, renderer_factory,
         events = iter([None] * 30 + [{"onset_s": 0.5, "action": None}] * 10
                       + [{"onset_s": 0.5, "action": "laugh", "confidence": 0.9, "model": "P01_laugh"}] * 40
                       + [None] * 10)
-        shown = ViewedGate(gate, view, 60.0, measure_from(backend, face_rig.servo_names), event=lambda: next(events))
+        def paced_event():
+            # at the live rate: unpaced, the 90 frames can be over before the render thread has
+            # its GL context, and every pose after the first queued one is (rightly) skipped
+            time.sleep(1 / 60)
+            return next(events)
+
+        shown = ViewedGate(gate, view, 60.0, measure_from(backend, face_rig.servo_names), event=paced_event)
         played = play_frames(shown, q)
     assert played.frames == 90 and played.stop_reason is None
     times = _read_rrd(path)
