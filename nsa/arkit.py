@@ -22,10 +22,23 @@ ARKIT_NAMES: tuple[str, ...] = (
     "tongueOut",
 )
 
+# Live Link Face writes the head's and the eyes' rotation after the 52 weights. The app does not
+# document their units, so no map drives a servo from them; a map can list them as unused.
+LIVE_LINK_POSE_NAMES: tuple[str, ...] = (
+    "HeadYaw", "HeadPitch", "HeadRoll", "LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll",
+    "RightEyeYaw", "RightEyePitch", "RightEyeRoll",
+)
+
 _BY_KEY = {n.lower(): n for n in ARKIT_NAMES}
+_POSE_KEY = {n.lower(): n for n in LIVE_LINK_POSE_NAMES}
 
 
 def arkit_name(channel: str) -> str | None:
     """The ARKit name a channel stands for, matched without case (``EyeBlinkLeft`` from Live Link
     Face is ``eyeBlinkLeft``); None when it is none of the 52."""
     return _BY_KEY.get(channel.strip().lower())
+
+
+def live_link_pose_name(channel: str) -> str | None:
+    """The Live Link Face head/eye rotation a channel stands for, without case; None otherwise."""
+    return _POSE_KEY.get(channel.strip().lower())

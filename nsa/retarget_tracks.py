@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from nsa.arkit import ARKIT_NAMES, arkit_name
+from nsa.arkit import ARKIT_NAMES, arkit_name, live_link_pose_name
 from nsa.config import Field, ListOf, MapOf, Table, did_you_mean, load
 from nsa.errors import InputError, ModelFileError
 from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
@@ -52,7 +52,7 @@ Constraint = tuple[str, dict[str, float], float]
 
 
 def _key(name: str, arkit: bool) -> str:
-    return (arkit_name(name) or name) if arkit else name
+    return (arkit_name(name) or live_link_pose_name(name) or name) if arkit else name
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,9 @@ def load_tracks_map(path: str | Path = ARKIT_MAP) -> TracksMap:
     if arkit:
         lower = [n.lower() for n in ARKIT_NAMES]
         named = [(f"servo.{s}.{c}", c) for s, g in doc["servo"].items() for c in g]
-        named += [(f"unused[{i}]", c) for i, c in enumerate(doc["unused"])]
+        for i, c in enumerate(doc["unused"]):
+            if live_link_pose_name(c) is None:
+                named.append((f"unused[{i}]", c))
         for where, c in named:
             if arkit_name(c) is None:
                 hint = did_you_mean(c.lower(), lower)

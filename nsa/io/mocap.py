@@ -1,5 +1,5 @@
 """Motion capture file formats in and out: C3D (ezc3d), Qualisys TSV, marker CSV, generic CSV
-tracks.
+tracks (and Live Link Face's CSV export, read as tracks).
 
 Every reader returns a :class:`Motion` in millimetres with NaN where a marker was not seen, in
 the file's own marker layout. Cleaning a take (mapping onto the canonical 30, gap filling,
@@ -112,6 +112,8 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
         raise InputError("empty CSV: expected a header row 'time_s,...' and data rows", path=path)
     if not rows:
         raise InputError("CSV has a header but no data rows", path=path)
+    if _is_live_link(header):
+        header, rows = _live_link_grid(header, rows, path, meta)
     try:
         data = np.array([[float(v) if v.strip() else np.nan for v in r] for r in rows], dtype=np.float64)
     except ValueError:
@@ -129,6 +131,54 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
             raise InputError(f"{'truncated CSV: ' if len(rows) < promised else ''}'# frames: {promised}' "
                              f"but the file holds {len(rows)} data rows", path=path, field="frames")
     return header, data, meta
+
+
+# --- Live Link Face ----------------------------------------------------------------------------
+# Epic's Live Link Face app (iPhone ARKit capture) writes ``Timecode,BlendShapeCount,EyeBlinkLeft,
+# ...`` with SMPTE-style ``HH:MM:SS:FF.fff`` timecodes and no frame rate. Frames the phone dropped
+# are simply absent, so rows are put back on their frame grid (NaN where a frame is missing, which
+# the gap filling downstream interpolates up to 0.25 s) rather than timed from row order.
+LIVE_LINK_RATES = (24, 25, 30, 48, 50, 60, 120)
+_TIMECODE = re.compile(r"^\s*(\d{1,2}):(\d{2}):(\d{2})[:;](\d{1,3})(?:\.\d+)?\s*$")
+
+
+def _is_live_link(header: list[str]) -> bool:
+    return len(header) >= 2 and header[0].lower() == "timecode" and header[1].lower() == "blendshapecount"
+
+
+def _live_link_grid(header: list[str], rows: list[list[str]], path: Path,
+                    meta: dict[str, str]) -> tuple[list[str], list[list[str]]]:
+    """``time_s`` + the channels (``BlendShapeCount`` dropped), one row per frame of the grid;
+    the frame rate (into ``meta``) is the smallest standard rate above every frame number seen."""
+    hmsf = []
+    for i, r in enumerate(rows):
+        m = _TIMECODE.match(r[0])
+        if not m:
+            raise InputError(f"data row {i + 1}: timecode {r[0].strip()!r} is not HH:MM:SS:FF[.fff]",
+                             path=path, field=header[0])
+        hmsf.append([int(g) for g in m.groups()])
+    tc = np.array(hmsf, dtype=np.int64)
+    seconds = tc[:, 0] * 3600 + tc[:, 1] * 60 + tc[:, 2]
+    if seconds.max() == seconds.min():
+        raise InputError("the timecodes span less than one second, so the frame rate cannot be known "
+                         "(Live Link Face writes none); record at least 1 s", path=path, field=header[0])
+    top = int(tc[:, 3].max())
+    rate = next((r for r in LIVE_LINK_RATES if r > top), None)
+    if rate is None:
+        raise InputError(f"frame number {top} in the timecodes is above every standard rate "
+                         f"{LIVE_LINK_RATES}", path=path, field=header[0])
+    seconds = np.where(seconds < seconds[0], seconds + 86400, seconds)  # a take across midnight
+    frame = seconds * rate + tc[:, 3]
+    if np.any(np.diff(frame) <= 0):
+        i = int(np.flatnonzero(np.diff(frame) <= 0)[0])
+        raise InputError(f"timecodes must increase: data row {i + 2} ({rows[i + 1][0].strip()}) does not "
+                         f"come after row {i + 1} ({rows[i][0].strip()})", path=path, field=header[0])
+    frame -= frame[0]
+    grid: list[list[str]] = [[f"{k / rate:.6f}"] + [""] * (len(header) - 2) for k in range(int(frame[-1]) + 1)]
+    for k, r in zip(frame.tolist(), rows):
+        grid[k][1:] = r[2:]
+    meta.setdefault("fps", str(rate))
+    return ["time_s"] + header[2:], grid
 
 
 def _is_number(text: str) -> bool:
@@ -210,8 +260,9 @@ def write_marker_csv(path: str | Path, motion: Motion) -> Path:
 
 
 def read_tracks(path: str | Path, columns: Sequence[str] | None = None) -> Tracks:
-    """Generic ``time_s, channel, ...`` CSV: every column but time, or ``columns`` -- names or
-    shell-style patterns (``"*_x"``), in the order given, each matching at least one column."""
+    """Generic ``time_s, channel, ...`` CSV, or Live Link Face's ``Timecode, BlendShapeCount, ...``
+    export: every column but time, or ``columns`` -- names or shell-style patterns (``"*_x"``),
+    in the order given, each matching at least one column."""
     path = Path(path)
     header, data, meta = _read_csv(path)
     ti = _time_column(header, path)
@@ -252,14 +303,15 @@ TRACKS_KIND_LINE = "# kind: tracks"
 
 
 def declared_kind(path: str | Path) -> str | None:
-    """What a CSV says it holds in a ``# kind: ...`` line before its header (None: says nothing)."""
+    """What a CSV says it holds: a ``# kind: ...`` line before its header, or ``tracks`` for Live
+    Link Face's own layout (None: says nothing)."""
     try:
         with Path(path).open(encoding="utf-8-sig", errors="replace") as f:
             for line in f:
                 if not line.strip():
                     continue
                 if not line.lstrip().startswith("#"):
-                    return None
+                    return "tracks" if _is_live_link(next(csv.reader([line]))) else None
                 m = re.match(r"#\s*kind\s*[:=]\s*(\S+)", line.strip(), re.IGNORECASE)
                 if m:
                     return m.group(1).lower()

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nsa.arkit import ARKIT_NAMES
+from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES
 from nsa.errors import InputError, ModelFileError
 from nsa.retarget_tracks import (ARKIT_MAP, TracksRetarget, load_tracks_map, servos_from_tracks,
                                  tracks_driver)
@@ -24,7 +24,8 @@ MAP = load_tracks_map()
 
 
 def test_map_covers_arkit_and_the_face() -> None:
-    assert set(MAP.channels) == set(ARKIT_NAMES)  # every name mapped or listed unused
+    # every name mapped or listed unused, and Live Link Face's head/eye rotations known (unused)
+    assert set(MAP.channels) == set(ARKIT_NAMES) | set(LIVE_LINK_POSE_NAMES)
     MAP.check_rig(NAMES, LIMITS, NEUTRAL, CONSTRAINTS)
     w = {n: 0.0 for n in ARKIT_NAMES}
 
@@ -59,9 +60,9 @@ def test_any_weights_stay_within_limits_and_constraints(w) -> None:
 
 def test_unknown_channel_is_reported_not_dropped() -> None:
     with pytest.raises(InputError) as e:
-        MAP.servos(np.zeros((2, 3)), ["jawOpen", "mouthWobble", "HeadYaw"], NAMES, LIMITS, NEUTRAL)
+        MAP.servos(np.zeros((2, 3)), ["jawOpen", "mouthWobble", "NeckTwist"], NAMES, LIMITS, NEUTRAL)
     msg = str(e.value)
-    assert "mouthWobble" in msg and "HeadYaw" in msg and str(ARKIT_MAP) in msg and "\n" not in msg
+    assert "mouthWobble" in msg and "NeckTwist" in msg and str(ARKIT_MAP) in msg and "\n" not in msg
 
 
 def test_live_link_face_capitals_match() -> None:
