@@ -2,12 +2,15 @@
 
 For unseen takes of the default corpus's performers (take 9 of P01 and P02, every action, the
 pristine voice), the same clip as a user would bring it: WAV at 48/16/8 kHz, OGG Vorbis, MP3
-128 kbit/s, +20 dB SNR white noise, a room of RT60 0.5 s (``nsa.corpus.channel.recordings``).
-Each copy goes through the bank as replay does with no profile (features; action and model by
+128 kbit/s, +20 dB SNR pink noise, a room of RT60 ~0.5 s (``nsa.corpus.channel.recordings``: the
+noise and the room are not the corpus channel model's generators). Each copy goes through the
+bank as replay does with no profile (features; action and model by
 ``nsa.live.choose.choose_model`` with the bank's default classifier; avhmm+ synthesis) and is
 compared with the pristine copy: the same action? marker RMS (mm, against the take's motion
-capture) within 10 % of the pristine RMS? Then the front end's cost per frame (batch and
-streaming, the shipped front end against the paper's full-band MFCC, as a ratio in one run).
+capture) within 10 % of the pristine RMS? The RMS is the head-frame face as ``nsa eval`` scores
+it (T1-T3); ``posed_*`` is the output moved by the synthesised head against the capture moved by
+its own head motion. Then the front end's cost per frame (batch and streaming, the shipped front
+end against the paper's full-band MFCC, as a ratio in one run).
 
     python bench/bench_channel.py [--quick] [--bank BANK] [--json-name channel]
 """
@@ -34,6 +37,7 @@ def invariance(bank, takes_dir: Path, performers: int = 2, take: int = 9) -> lis
     from nsa.io.audio import load_audio
     from nsa.hmm.bank_classifier import default_classifier
     from nsa.live.choose import choose_model
+    from nsa.prep.headpose import apply_head_pose
     from nsa.research.evaluate import rms_mm
 
     corpus = make_corpus(takes_dir / "clean", performers=performers, takes=take, seed=0, channel="none")
@@ -54,13 +58,18 @@ def invariance(bank, takes_dir: Path, performers: int = 2, take: int = 9) -> lis
             A = A[:n]
             choice = choose_model(bank, A, classifier)
             action, model = choice.action, choice.model or bank.select(A)[0]
-            X = bank.synthesizer(model, plus).synthesize(A)
-            rms = rms_mm(X, prepared.X[:n])
+            frames = bank.synthesizer(model, plus).synthesize_frames(A)
+            # The face as nsa eval scores it (head frame, T1-T3), and the posed output (face
+            # moved by the synthesised head) against the capture posed by its own head motion.
+            rms = rms_mm(frames.markers, prepared.X[:n])
+            posed = rms_mm(frames.posed(), apply_head_pose(prepared.X[:n], prepared.head[:n])) \
+                if frames.head is not None and prepared.head is not None else float("nan")
             if ref is None:
-                ref = {"action": action, "rms": rms}
+                ref = {"action": action, "rms": rms, "posed": posed}
             rows.append({"take": rec.take_id, "copy": name, "action": action, "model": model,
                          "rms_mm": rms, "same_action": action == ref["action"],
-                         "rms_ratio": rms / ref["rms"], "true_action": rec.action})
+                         "rms_ratio": rms / ref["rms"], "posed_rms_mm": posed,
+                         "posed_rms_ratio": posed / ref["posed"], "true_action": rec.action})
     return rows
 
 
@@ -118,10 +127,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         "same_action": float(np.mean([r["same_action"] for r in sub])),
                         "rms_within_10pct": float(np.mean([abs(r["rms_ratio"] - 1) <= 0.10 for r in sub])),
                         "mean_rms_ratio": float(np.mean([r["rms_ratio"] for r in sub])),
+                        "worst_rms_ratio": float(max(abs(r["rms_ratio"] - 1) for r in sub) + 1),
+                        "posed_within_10pct": float(np.mean([abs(r["posed_rms_ratio"] - 1) <= 0.10 for r in sub])),
+                        "mean_posed_ratio": float(np.mean([r["posed_rms_ratio"] for r in sub])),
                         "correct_action": float(np.mean([r["action"] == r["true_action"] for r in sub]))})
     degraded = [r for r in rows if r["copy"] != "wav_48k"]
     totals = {"same_action": float(np.mean([r["same_action"] for r in degraded])),
               "rms_within_10pct": float(np.mean([abs(r["rms_ratio"] - 1) <= 0.10 for r in degraded])),
+              "posed_within_10pct": float(np.mean([abs(r["posed_rms_ratio"] - 1) <= 0.10 for r in degraded])),
               "cases": len(degraded)}
     inv = report(f"{args.json_name}_invariance", summary, {"per_take": rows, "totals": totals,
                                                            "features": bank.features})

@@ -233,16 +233,56 @@ def _ffmpeg(src: Path, dst: Path, *args: str) -> None:
         raise RuntimeError(f"ffmpeg failed on {src}: {done.stderr.strip()[:200]}")
 
 
+# The user's conditions, deliberately not the corpus channel model's generators (a check made
+# with the noise and room we train on would measure our own training conditions): pink noise
+# from an IIR filter (J. O. Smith's 3-pole approximation of 1/f) on Philox draws, and a
+# shoebox room simulated by pyroomacoustics' image-source method, not the exponential-noise
+# tail of ``room_ir``.
+USER_ROOM = {"size_m": (6.0, 4.5, 2.8), "source_m": (2.0, 1.6, 1.5), "mic_m": (2.5, 1.9, 1.4),
+             "absorption": 0.28, "max_order": 60}  # measured RT60 0.48 s, DRR +4 dB at 0.59 m
+_PINK_B = np.array([0.049922035, -0.095993537, 0.050612699, -0.004408786])
+_PINK_A = np.array([1.0, -2.494956002, 2.017265875, -0.522189400])
+
+
+def _user_rng(seed: int) -> np.random.Generator:
+    return np.random.Generator(np.random.Philox(np.random.SeedSequence([seed, 0x05E2])))
+
+
+def user_noise(x: np.ndarray, snr_db: float, sr: int, rng: np.random.Generator) -> np.ndarray:
+    """``x`` plus pink noise ``snr_db`` below its active level (``active_level``)."""
+    noise = lfilter(_PINK_B, _PINK_A, rng.standard_normal(len(x) + sr))[sr:]  # filter settled
+    rms = active_level(x, sr) * 10 ** (-snr_db / 20)
+    return x + noise * (rms / (np.sqrt(np.mean(noise ** 2)) + 1e-20))
+
+
+def user_room_ir(sr: int) -> np.ndarray:
+    """The impulse response of ``USER_ROOM`` (pyroomacoustics, image sources), direct path at lag 0."""
+    try:
+        import pyroomacoustics as pra
+    except ImportError as e:  # only the channel-invariance check needs it (the 'test' extra)
+        raise RuntimeError("the user's room needs pyroomacoustics (pip install 'nsa[test]')") from e
+    r = USER_ROOM
+    room = pra.ShoeBox(list(r["size_m"]), fs=sr, materials=pra.Material(r["absorption"]),
+                       max_order=r["max_order"], use_rand_ism=False)
+    room.add_source(list(r["source_m"]))
+    room.add_microphone(list(r["mic_m"]))
+    room.compute_rir()
+    h = np.asarray(room.rir[0][0], dtype=np.float64)
+    d = int(np.argmax(np.abs(h)))
+    return h[d:] / h[d]
+
+
 def recordings(x: np.ndarray, sr: int, folder: str | Path, seed: int = 0) -> dict[str, Path]:
     """Write ``x`` (mono at ``sr``) as the files a user's clip arrives as: WAV at 48, 16 and
     8 kHz (16-bit), OGG Vorbis and MP3 at 128 kbit/s (ffmpeg's libvorbis and libmp3lame, default
-    settings otherwise), with white noise 20 dB below the active level, and in a room
-    (RT60 0.5 s, DRR 3 dB). Returns name -> path (read them back with ``nsa.io.audio``)."""
+    settings otherwise), with pink noise 20 dB below the active level (``user_noise``), and in a
+    room of RT60 ~0.5 s (``user_room_ir``). Returns name -> path (read them back with
+    ``nsa.io.audio``)."""
     import soundfile as sf
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
+    rng = _user_rng(seed)
     x = np.asarray(x, dtype=np.float64)
     out: dict[str, Path] = {}
     for rate in (48000, 16000, 8000):
@@ -254,10 +294,9 @@ def recordings(x: np.ndarray, sr: int, folder: str | Path, seed: int = 0) -> dic
     _ffmpeg(src, out["ogg_vorbis"], "-c:a", "libvorbis")
     out["mp3_128k"] = folder / "mp3_128k.mp3"
     _ffmpeg(src, out["mp3_128k"], "-c:a", "libmp3lame", "-b:a", "128k")
-    noisy, _ = add_noise(x, "stationary", 20.0, 0.0, sr, rng)
     out["noise_20db"] = folder / "noise_20db.wav"
-    sf.write(out["noise_20db"], np.clip(noisy, -1, 1), sr, subtype="PCM_16")
+    sf.write(out["noise_20db"], np.clip(user_noise(x, 20.0, sr, rng), -1, 1), sr, subtype="PCM_16")
     out["reverb_0.5s"] = folder / "reverb_0.5s.wav"
-    wet = reverberate(x, 0.5, 3.0, sr, rng)
+    wet = fftconvolve(x, user_room_ir(sr))[: len(x)]
     sf.write(out["reverb_0.5s"], np.clip(wet, -1, 1), sr, subtype="PCM_16")
     return out

@@ -158,3 +158,39 @@ def test_a_take_reads_the_same_through_every_channel_copy(tmp_path) -> None:
             assert rel.max() < 0.1, name
         elif name in ("ogg_vorbis", "mp3_128k"):  # codecs: energy and spectral envelope survive;
             assert rel[:3].max() < 0.15, name     # the high cepstra carry their quantisation noise
+
+
+def test_the_users_noise_and_room_are_not_the_corpus_channel_models() -> None:
+    """The channel-invariance copies (``recordings``) meet conditions we did not train on: pink
+    noise from an IIR filter (not the corpus's frequency-domain tilt on default_rng draws), 20 dB
+    below the active level, and a shoebox room by image sources (pyroomacoustics), RT60 ~0.5 s,
+    its direct path at lag 0 (onsets unmoved), not the exponential-noise tail of ``room_ir``."""
+    pra = __import__("pytest").importorskip("pyroomacoustics")
+    from scipy.signal import welch
+
+    from nsa.corpus.channel import _user_rng, user_noise, user_room_ir
+
+    h = user_room_ir(SR)
+    assert h[0] == 1.0 and np.abs(h).argmax() == 0
+    rt60 = pra.experimental.measure_rt60(h, fs=SR)
+    late = np.sum(h[int(0.0025 * SR):] ** 2)
+    drr = 10 * np.log10(np.sum(h[:int(0.0025 * SR)] ** 2) / late)
+    print(f"user room: RT60 {rt60:.3f} s, DRR {drr:.1f} dB")
+    assert 0.4 <= rt60 <= 0.6 and 0.0 < drr < 8.0
+    # image sources: the early part is discrete reflections (peaky: excess kurtosis in the
+    # tens); the corpus's room is Gaussian noise from its first reflection on (about 0)
+    from scipy.stats import kurtosis
+
+    early = slice(int(0.003 * SR), int(0.02 * SR))
+    ours = room_ir(0.5, 3.0, SR, np.random.default_rng(0))
+    assert kurtosis(h[early]) > 10.0 > 2.0 > kurtosis(ours[early])
+
+    x = np.zeros(4 * SR)
+    x[SR:3 * SR] = 0.3 * np.sin(2 * np.pi * 220 * np.arange(2 * SR) / SR)
+    noise = user_noise(x, 20.0, SR, _user_rng(0)) - x
+    assert abs(20 * np.log10(active_level(x, SR) / np.sqrt(np.mean(noise ** 2))) - 20.0) < 0.01
+    f, p = welch(noise, SR, nperseg=8192)
+    band = (f >= 200) & (f <= 3200)
+    slope = np.polyfit(np.log2(f[band]), 10 * np.log10(p[band]), 1)[0]
+    print(f"user noise: {slope:.2f} dB/octave")
+    assert -3.5 < slope < -2.5  # pink; the corpus's stationary noise is drawn in 0..-6 (white: 0)
