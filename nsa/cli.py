@@ -390,14 +390,7 @@ def _live_bank(model: str | None) -> Any:
     from nsa.hmm.train import default_bank
 
     if model:
-        bank = Bank.load(model)
-        if getattr(bank.preprocessor, "kind", "markers") == "tracks":
-            from nsa.errors import InputError
-
-            raise InputError("a tracks model: live, replay and demo drive markers; synthesise tracks with "
-                             "`nsa synth MODEL clip.wav -o out.csv` and play them with `nsa sim play out.csv`",
-                             path=model, field="--model")
-        return bank
+        return Bank.load(model)
     log.info("loading the default model bank (the first run trains it: about a minute and a half)")
     return default_bank()
 
@@ -485,11 +478,27 @@ def _live_gate(name: str, rig: Any, port: str | None, cfg: Any, fps: float, *, p
                        settings), None
 
 
-def _live_retarget(bank: Any, rig: Any, path: str | None = None) -> Any:
+def _live_retarget(bank: Any, rig: Any, path: str | None = None, tracks_map: str | None = None) -> Any:
     """``--retarget FILE`` (loading it needs no MuJoCo, so a Dynamixel run never imports it), else
-    the rig's default fit (``sim.rig``, cached); its warp re-aimed at the bank's neutral face."""
+    the rig's default fit (``sim.rig``, cached); its warp re-aimed at the bank's neutral face.
+    A tracks bank drives the servos through a tracks retarget file or a mapping table
+    (``--tracks-map``, default config/arkit_map.toml)."""
     from nsa.live.pipeline import bank_neutral_face
 
+    if getattr(bank.preprocessor, "kind", "markers") == "tracks":
+        import numpy as np
+
+        from nsa.retarget_tracks import TracksServos, tracks_driver
+
+        return TracksServos(tracks_driver(path, tracks_map), bank.preprocessor.channels_, rig.servo_names,
+                            np.array([[s.min, s.max] for s in rig.servos]),
+                            np.array([s.neutral for s in rig.servos]),
+                            [(c.name, c.terms, c.min) for c in rig.constraints])
+    if tracks_map is not None:
+        from nsa.errors import InputError
+
+        raise InputError("--tracks-map maps a tracks model's channels, but this model synthesises markers",
+                         path=tracks_map, field="--tracks-map")
     neutral = bank_neutral_face(bank)
     if path:
         from nsa.retarget import Retarget
@@ -533,7 +542,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
-    retarget = _live_retarget(bank, rig, args.retarget)
+    retarget = _live_retarget(bank, rig, args.retarget, args.tracks_map)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
     view = _session_view(args, rig, retarget.servo_names)
     try:
@@ -565,11 +574,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     _report(args, summary,
             f"{summary['audio']}: {summary['action']} -> {summary['model']}, {summary['frames_played']} "
             f"frames on {args.backend} ({summary['stop_reason']}); wrote {summary['files']['servos']} "
-            f"and {summary['files']['markers']}")
+            f"and {summary['files'].get('markers') or summary['files']['tracks']}")
     return 0 if summary["stop_reason"] == "end of clip" else 1
 
 
-REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d")
+REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d", "tracks.csv")
 # what --render writes beside its mp4 (sim.render: the contact sheet and the servo plot)
 RENDER_COMPANIONS = ("{stem}_sheet.png", "{stem}_servos.png")
 LIVE_RECORD_WRITES = ("audio.wav", "servos.csv", "session.json")
@@ -673,7 +682,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         source = file_source(args.input_file, bank.sr, realtime=args.realtime, blocksize=cfg.blocksize)
     else:
         source = MicSource(args.device, bank.sr, blocksize=cfg.blocksize, ring_seconds=cfg.ring_seconds)
-    retarget = _live_retarget(bank, rig, args.retarget)
+    retarget = _live_retarget(bank, rig, args.retarget, args.tracks_map)
     gate, clock = _live_gate(args.backend, rig, args.port, cfg, float(bank.fps), paced=paced)
     view = _session_view(args, rig, retarget.servo_names)
     observer = None
@@ -827,6 +836,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
         bank, _ = _bank_and_classifier(args, profile)
     elif args.model:
         bank = _live_bank(args.model)
+        if getattr(bank.preprocessor, "kind", "markers") == "tracks":
+            from nsa.errors import InputError
+
+            raise InputError("a tracks model: the demo shows markers; drive the head with `nsa replay CLIP "
+                             "--model MODEL` (tracks through config/arkit_map.toml or --retarget)",
+                             path=args.model, field="--model")
     else:
         from nsa.app.demo import DEMO_CORPUS
         from nsa.hmm.train import default_bank
@@ -932,6 +947,9 @@ def _session_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
     p.add_argument("--rig", help="rig file; without it config/rig.toml")
     p.add_argument("--retarget", help=_RETARGET_HELP)
+    p.add_argument("--tracks-map", help="blendshape -> servo table for a tracks model (default: "
+                                        "config/arkit_map.toml; a `nsa retarget fit-tracks` file goes "
+                                        "in --retarget)")
     p.add_argument("--detector", help="action classifier from `nsa detect train`; without it the bank's "
                                       "likelihoods choose the action")
     _profile_args(p)

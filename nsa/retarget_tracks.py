@@ -331,6 +331,43 @@ def servos_from_tracks(values: np.ndarray, channels: Sequence[str], driver: Trac
     return q, {**report, "channels": len(channels), "frames": int(len(q))}
 
 
+class TracksServos:
+    """A tracks model's output onto the rig, shaped as the live and replay paths' retargeter
+    (``nsa.live.ports.Retargeter``): ``markers_to_servos`` takes the synthesised frames
+    ``(C, 1)`` / ``(T, C, 1)`` (or ``(T, C)``) in ``channels`` and returns ``(n,)`` / ``(T, n)`` rad.
+    A mapping table is checked against the rig's limits and constraints once, here."""
+
+    def __init__(self, driver: TracksMap | TracksRetarget, channels: Sequence[str], servo_names: Sequence[str],
+                 limits: np.ndarray, neutral: np.ndarray, constraints: Sequence[Constraint] = ()):
+        self.driver = driver
+        self.channels = tuple(channels)
+        self._names = tuple(servo_names)
+        self._limits = np.asarray(limits, dtype=np.float64)
+        self._neutral = np.asarray(neutral, dtype=np.float64)
+        # Both refuse channels they cannot place before anything moves, naming them.
+        servos_from_tracks(np.zeros((1, len(self.channels))), self.channels, driver, self._names,
+                           self._limits, self._neutral, constraints)
+
+    @property
+    def servo_names(self) -> tuple[str, ...]:
+        return self._names
+
+    @property
+    def neutral_q_(self) -> np.ndarray:
+        return self._neutral
+
+    @property
+    def limits_(self) -> np.ndarray:
+        return self._limits
+
+    def markers_to_servos(self, markers: np.ndarray) -> np.ndarray:
+        v = np.asarray(markers, dtype=np.float64)
+        single = v.ndim == 1 or (v.ndim == 2 and v.shape == (len(self.channels), 1))
+        q = self.driver.servos(v.reshape(1, -1) if single else v, self.channels, self._names,
+                               self._limits, self._neutral)
+        return q[0] if single else q
+
+
 def paired_frames(tracks_data: Any, markers_data: Any, markers_to_servos: Any
                   ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], list[str]]:
     """Paired frames for ``TracksRetarget.fit`` from two ``nsa.dataset.Dataset``s of the same

@@ -534,6 +534,8 @@ class LivePipeline:
 
 def bank_neutral_face(bank: ModelBank) -> np.ndarray:
     """The bank's neutral face (30, 3) mm: the per-marker median of its training frames, in the
-    space its synthesised markers live in; re-aims a retarget at the bank's output."""
+    space its synthesised markers live in; re-aims a retarget at the bank's output. A tracks
+    bank's is the per-channel median, (C, 1) in its channels' units."""
     V = np.concatenate([bank.model(n).train_visual_ for n in bank.names])
-    return estimate_neutral(bank.preprocessor.inverse(V))
+    X = bank.preprocessor.inverse(V)
+    return np.median(X, axis=0) if getattr(bank.preprocessor, "kind", "markers") == "tracks" else estimate_neutral(X)

@@ -3,10 +3,12 @@
 Offline (the whole clip is known): the live event detector segments the clip, each event's
 features choose its action and bank model (``nsa.live.choose.choose_model``) and are
 synthesised; silence and ``other`` rest at the neutral face; the retarget maps the markers to
-servo angles. With ``caps`` the servo trajectory is first planned within the servos' speed and acceleration
-caps (``nsa.motion.plan.plan_offline``, from the rest pose), so the gate stays a backstop instead
-of shaping the motion. The trajectory is written (servo CSV in radians with a header of servo
-names, markers as C3D) before anything moves, then played through the safety gate at the frame rate
+servo angles (a tracks bank's channels go through its tracks driver,
+``nsa.retarget_tracks.TracksServos``). With ``caps`` the servo trajectory is first planned within
+the servos' speed and acceleration caps (``nsa.motion.plan.plan_offline``, from the rest pose),
+so the gate stays a backstop instead of shaping the motion. The trajectory is written (servo CSV
+in radians with a header of servo names, markers as C3D or a tracks bank's channels as tracks
+CSV) before anything moves, then played through the safety gate at the frame rate
 (``nsa.live.drive.play_frames``), optionally with the audio (``play_audio`` is started at frame
 0). The gate, the retarget and the audio player are passed in.
 """
@@ -24,7 +26,7 @@ from threadpoolctl import threadpool_limits
 from nsa.classify import ActionClassifier
 from nsa.hmm.synth import options_for
 from nsa.io.audio import load_audio
-from nsa.io.mocap import Motion, write_c3d
+from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.io.servocsv import write_servo_csv
 from nsa.live.choose import choose_model
 from nsa.live.drive import play_frames
@@ -45,7 +47,8 @@ _FADE = 6  # frames of cross-fade between rest and an animated event at each edg
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
                     bank_weight: float = 0.0, min_confidence: float = 0.0,
                     detect: Mapping[str, float] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-    """Markers (T, 30, 3) mm for a mono clip at the bank's rate, and what was chosen.
+    """Markers (T, 30, 3) mm (a tracks bank: channels (T, C, 1)) for a mono clip at the bank's
+    rate, and what was chosen.
 
     The live event detector segments the clip; each event gets its own action, model and
     confidence (``choose_model`` on the event's frames) and its own synthesis; frames outside
@@ -119,7 +122,13 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
             q = plan_offline(q, caps, 1.0 / fps, start=retarget.neutral_q_)
         out = Path(out_dir)
         servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
-        c3d = write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps))
+        channels = getattr(bank.preprocessor, "channels_", None) \
+            if getattr(bank.preprocessor, "kind", "markers") == "tracks" else None
+        if channels is None:
+            frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps)))}
+        else:
+            frames_file = {"tracks": str(write_tracks(out / "tracks.csv",
+                                                       Tracks(tuple(channels), markers[:, :, 0], fps)))}
         say(f"{len(info['events'])} event(s), {sum(e['animated'] for e in info['events'])} animated; "
             f"first: {info['action']} ({info['confidence']:.2f}) -> model {info['model']}; "
             f"playing {len(q)} frames")
@@ -138,7 +147,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
                "wall_s": wall, "limit_violations": violations, "planned": caps is not None,
                "max_abs_sent_minus_target_rad":
                    float(np.nanmax(np.abs(done - q[:played.frames]))) if played.frames else 0.0,
-               "files": {"servos": str(servo_csv), "servos_sent": str(sent_csv), "markers": str(c3d)},
+               "files": {"servos": str(servo_csv), "servos_sent": str(sent_csv), **frames_file},
                "gate": gate.stats.as_dict()}
     if timer:
         summary["timer"] = timer.stats()
