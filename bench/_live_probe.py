@@ -2,12 +2,13 @@
 machine itself allows a real-time process (``--floor``).
 
     python bench/_live_probe.py STAMPS.json live --input-file clip.wav --realtime ...
-    python bench/_live_probe.py --floor FLOOR.json      (until SIGTERM)
+    python bench/_live_probe.py --floor FLOOR.json [--cpu K]     (until SIGTERM)
 
-``--floor``: a SCHED_FIFO process (the output process's priority) that sleeps 2 ms at a time and
-logs how late it wakes, with the CPU time the hypervisor stole from this machine meanwhile
-(/proc/stat): the floor under any real-time design on this machine, at the same moments as the
-live run's bus packets.
+``--floor``: a SCHED_FIFO process (one above the output process's priority), pinned to CPU K,
+that sleeps 2 ms at a time and logs how late it wakes, with the CPU time the hypervisor stole
+from CPU K (/proc/stat, sampled every 0.1 s): the floor under any real-time design on this
+machine, at the same moments as the live run's bus packets. One per CPU: a vCPU the host
+deschedules stalls only what runs on it.
 
 Every block an audio source writes into its ring buffer is logged as (CLOCK_MONOTONIC seconds,
 samples written so far) and the log is written to STAMPS.json when the command returns. The
@@ -26,28 +27,39 @@ from nsa.live import ring
 
 
 FLOOR_PERIOD_S = 0.002
-FLOOR_PRIORITY = 30   # nsa.live.output_process.CHILD_PRIORITY
+FLOOR_PRIORITY = 31   # just above nsa.live.output_process.CHILD_PRIORITY: it never waits for it
+STEAL_EVERY_S = 0.1
 
 
-def _steal_ticks() -> int:
+def _steal_ticks(cpu: int | None = None) -> int:
+    """Steal ticks of the machine (cpu None) or of one CPU, from /proc/stat."""
+    want = "cpu" if cpu is None else f"cpu{cpu}"
     with open("/proc/stat") as f:
-        return int(f.readline().split()[8])
+        for line in f:
+            parts = line.split()
+            if parts[0] == want:
+                return int(parts[8])
+    return 0
 
 
-def floor(out_path: str) -> int:
+def floor(out_path: str, cpu: int | None = None) -> int:
     import os
     import signal
 
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FLOOR_PRIORITY))
         fifo = True
     except (AttributeError, OSError):
         fifo = False
+    tick = os.sysconf("SC_CLK_TCK")
     steal0, t0 = _steal_ticks(), time.monotonic()
     late: list[float] = []
     stalls: list[tuple[float, float]] = []   # (monotonic s, ms late) of wake-ups > 5 ms late
+    steal = [(t0, _steal_ticks(cpu) / tick)]  # (monotonic s, s stolen from this CPU so far)
     while not stop["now"]:
         t = time.monotonic()
         time.sleep(FLOOR_PERIOD_S)
@@ -55,15 +67,17 @@ def floor(out_path: str) -> int:
         late.append(d)
         if d > 0.005:
             stalls.append((t, 1e3 * d))
+        if t - steal[-1][0] >= STEAL_EVERY_S:
+            steal.append((time.monotonic(), _steal_ticks(cpu) / tick))
     with open(out_path, "w") as f:
-        json.dump({"fifo": fifo, "seconds": time.monotonic() - t0, "late_s": late, "stalls": stalls,
-                   "steal_s": (_steal_ticks() - steal0) / os.sysconf("SC_CLK_TCK")}, f)
+        json.dump({"fifo": fifo, "cpu": cpu, "seconds": time.monotonic() - t0, "late_s": late, "stalls": stalls,
+                   "steal_s": (_steal_ticks() - steal0) / tick, "cpu_steal": steal}, f)
     return 0
 
 
 def main(argv: list[str]) -> int:
     if argv[:1] == ["--floor"]:
-        return floor(argv[1])
+        return floor(argv[1], int(argv[3]) if argv[2:3] == ["--cpu"] else None)
     stamps_path, cli_argv = argv[0], argv[1:]
     stamps: list[tuple[float, int]] = []
     write = ring.RingBuffer.write

@@ -54,6 +54,8 @@ UNSEEN = (8, 9)          # P09, P10: voices the default bank never heard
 GOAL_POSITION = 116      # X-series Goal Position (robot/dynamixel/tables.py)
 VISIBLE_RAD = (0.02, 0.05)
 FACE_PARTS = ("jaw", "lip", "corner", "brow")   # mouth and brow servos (config/rig.toml names)
+LONG_MS = 25.0           # goal-write intervals attributed one by one
+RIG_PRIORITY = 50        # robot.simulated.pty.PRIORITY: the rig above everything it measures
 PY = sys.executable
 
 
@@ -64,27 +66,29 @@ class LoggedChain(SimChain):
         super().__init__(*a, **k)
         self.log: list[tuple[float, int, bytes]] = []
         self._log_parser = PacketParser()
-        self._prioritised = False
-        self.realtime = False
 
     def process(self, data: bytes, host_baud: int | None = None) -> list[tuple[float, bytes]]:
         t = time.monotonic()
-        if not self._prioritised:
-            # The pty server thread stands in for servo hardware, which the host's load never
-            # delays: real-time priority where the OS allows it (recorded in the JSON).
-            self._prioritised = True
-            self.realtime = _try_fifo()
         for pkt in self._log_parser.feed(data):
             self.log.append((t, pkt.instruction, bytes(pkt.params) if pkt.instruction == SYNC_WRITE else b""))
         return super().process(data, host_baud)
 
 
-def _try_fifo() -> bool:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
-        return True
-    except (AttributeError, OSError):
-        return False
+class _RealtimeHere:
+    """This thread at SCHED_FIFO (reset on fork: the processes it starts run normally) while the
+    pty server runs in it: a normal-priority thread descheduled while it holds the interpreter
+    lock would hold up the server (the rig) behind the competing processes."""
+
+    def __enter__(self) -> bool:
+        self.before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(RIG_PRIORITY))
+            return True
+        except (AttributeError, OSError):
+            return False
+
+    def __exit__(self, *exc: object) -> None:
+        os.sched_setscheduler(0, self.before[0], os.sched_param(self.before[1]))
 
 
 def _goal_writes(chain: LoggedChain, rig: Any) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -153,26 +157,38 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     """One `nsa live` session against the pty chain; every packet and audio block time-stamped."""
     from robot.simulated.pty import PtyChain
 
+    from nsa.live.output_process import TRACE_ENV
+
     chain = LoggedChain.from_rig(rig)
     stamps_path, stats_path = tmp / f"stamps_{hogs}.json", tmp / f"stats_{hogs}.json"
+    trace_path = tmp / f"trace_{hogs}.npz"
     procs = [_hog() for _ in range(hogs)]
-    floor_path = tmp / f"floor_{hogs}.json"
-    floor = subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--floor", str(floor_path)])
+    cpus = sorted(os.sched_getaffinity(0))
+    floor_paths = [tmp / f"floor_{hogs}_cpu{k}.json" for k in cpus]
+    floors = [subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--floor", str(fp), "--cpu", str(k)])
+              for k, fp in zip(cpus, floor_paths)]
     # The pty server stands in for servo hardware: no collector pause may delay its time stamps.
     gc.collect()
     gc.disable()
+    load = [os.getloadavg()[0]]
+    steal0 = _steal_s()
     try:
-        with PtyChain(chain) as pty:
+        with PtyChain(chain, realtime=True, log_replies=True) as pty, _RealtimeHere() as main_rt:
             t_launch = time.monotonic()
             cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live",
                    "--input-file", str(wav), "--realtime", "--backend", "dynamixel", "--port", pty.path,
                    "--stats", str(stats_path), *extra_args]
-            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 300)
+            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 300,
+                               env={**os.environ, TRACE_ENV: str(trace_path)})
             t_end = time.monotonic()
+            replies = list(pty.replies or [])
+            rig_rt = pty.realtime_granted and main_rt
     finally:
+        load.append(os.getloadavg()[0])
         gc.enable()
-        floor.terminate()
-        floor.wait()
+        for f in floors:
+            f.terminate()
+            f.wait()
         for h in procs:
             h.kill()
             h.wait()
@@ -181,8 +197,14 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     stamps = json.loads(stamps_path.read_text())
     stats = json.loads(stats_path.read_text())
     out = analyse(chain, rig, stamps, stats, placed, sr)
-    out["machine_floor"] = machine_floor(json.loads(floor_path.read_text()), out["interval_ms"]["gaps_over_20ms"])
-    return out | {"chain_realtime_priority": chain.realtime,
+    fl = _merge_floors([json.loads(fp.read_text()) for fp in floor_paths])
+    out["machine_floor"] = machine_floor(fl, out["interval_ms"]["gaps_over_20ms"])
+    trace = np.load(trace_path) if trace_path.is_file() else None
+    blocks = [b[0] for b in stamps["blocks"] if b[1] >= 0]
+    window = (blocks[0], blocks[-1]) if blocks else (-np.inf, np.inf)
+    out["attribution"] = attribute_gaps(chain, rig, trace, fl, replies, (stats["stats"].get("output") or {}), window)
+    out["machine"] = {"loadavg_1min": load, "steal_s": _steal_s() - steal0}
+    return out | {"chain_realtime_priority": rig_rt,
         "hogs": hogs, "wall_s": t_end - t_launch, "exit": p.returncode,
         "stderr_tail": p.stderr[-600:] if p.returncode else "", "process_start_after_launch_s": stamps["process_start"] - t_launch}
 
@@ -192,8 +214,13 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
     blocks = np.array([b for b in stamps["blocks"] if b[1] >= 0], dtype=float).reshape(-1, 2)
     t_goal, q, names = _goal_writes(chain, rig)
     face = np.array([any(part in n for part in FACE_PARTS) for n in names])
-    iv = np.diff(t_goal) * 1e3
     first_audio = float(blocks[0, 0]) if len(blocks) else float("nan")
+    # the show: from the first audio block fed to the last (connecting and the safe stop are
+    # outside it; their intervals are in interval_ms_all)
+    show = (t_goal >= first_audio) & (t_goal <= float(blocks[-1, 0])) if len(blocks) else t_goal > 0
+    iv_all = np.diff(t_goal) * 1e3
+    iv = iv_all[show[1:] & show[:-1]]
+    gap_at = t_goal[:-1][show[1:] & show[:-1]]
     first_packet = chain.log[0][0] if chain.log else float("nan")
     out: dict[str, Any] = {
         "goal_writes": int(len(t_goal)), "audio_blocks": int(len(blocks)),
@@ -203,9 +230,12 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
                         "over_25ms": float(np.mean(iv > 25)) if len(iv) else float("nan"),
                         "under_1p5ms": float(np.mean(iv < 1.5)) if len(iv) else float("nan"),
                         # the longest gaps at the bus: when (monotonic s, the output's clock) and how long
-                        "longest": [{"at_monotonic_s": float(t_goal[i]), "ms": float(iv[i])}
+                        "longest": [{"at_monotonic_s": float(gap_at[i]), "ms": float(iv[i])}
                                     for i in np.argsort(iv)[::-1][:8]] if len(iv) else [],
-                        "gaps_over_20ms": [(float(t_goal[i]), float(iv[i])) for i in np.flatnonzero(iv > 20)]},
+                        "gaps_over_20ms": [(float(gap_at[i]), float(iv[i])) for i in np.flatnonzero(iv > 20)],
+                        "window": "first to last audio block"},
+        "interval_ms_all": {"p99": _pct(iv_all, 99), "max": float(iv_all.max()) if len(iv_all) else float("nan"),
+                            "n": int(len(iv_all)), "window": "every goal write, connect and stop included"},
         "startup": {"first_packet_after_first_audio_ms": 1e3 * (first_packet - first_audio),
                     "first_goal_after_first_audio_ms": 1e3 * (t_goal[0] - first_audio) if len(t_goal) else None,
                     "packets": {INSTRUCTION_NAMES.get(i, str(i)): sum(1 for _, j, _ in chain.log if j == i)
@@ -251,12 +281,32 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
     return out
 
 
+def _merge_floors(fls: list[dict[str, Any]]) -> dict[str, Any]:
+    """One floor record from the per-CPU probes: every wake-up's lateness, the stalls as
+    (monotonic s, ms late, cpu), the machine's steal and each CPU's steal series."""
+    stalls = sorted((t, ms, f["cpu"]) for f in fls for t, ms in f["stalls"])
+    return {"fifo": all(f["fifo"] for f in fls), "seconds": max(f["seconds"] for f in fls),
+            "late_s": [x for f in fls for x in f["late_s"]], "stalls": stalls, "steal_s": fls[0]["steal_s"],
+            "per_cpu": {str(f["cpu"]): {"max_late_ms": 1e3 * max(f["late_s"], default=0.0),
+                                        "stalls": len(f["stalls"]), "cpu_steal": f["cpu_steal"]} for f in fls}}
+
+
+def _cpu_steal_ms(fl: dict[str, Any], cpu: int, t0: float, t1: float) -> float:
+    """CPU ``cpu``'s stolen time over the 0.1 s samples that overlap [t0, t1] (an upper bound)."""
+    series = np.asarray(fl["per_cpu"].get(str(cpu), {}).get("cpu_steal", []), dtype=float).reshape(-1, 2)
+    if len(series) < 2:
+        return float("nan")
+    i0 = max(0, int(np.searchsorted(series[:, 0], t0)) - 1)
+    i1 = min(len(series) - 1, int(np.searchsorted(series[:, 0], t1)))
+    return 1e3 * float(series[i1, 1] - series[i0, 1])
+
+
 def machine_floor(fl: dict[str, Any], gaps: list[tuple[float, float]]) -> dict[str, Any]:
     """What the machine allowed a SCHED_FIFO sleeper during the run (bench/_live_probe.py
     --floor), and how many of the bus's gaps over 20 ms overlap one of its stalls (> 5 ms late):
     gaps that no priority inside this machine could have prevented."""
     late = np.asarray(fl["late_s"]) * 1e3
-    stalls = np.asarray(fl["stalls"], dtype=float).reshape(-1, 2)
+    stalls = np.asarray(fl["stalls"], dtype=float).reshape(-1, 3)
     overlap = 0
     for t, ms in gaps:
         t0, t1 = t, t + ms / 1e3
@@ -266,7 +316,105 @@ def machine_floor(fl: dict[str, Any], gaps: list[tuple[float, float]]) -> dict[s
                                                  "p999": _pct(late, 99.9), "max": float(late.max()) if len(late) else None},
             "stalls_over_10ms": int(np.sum(late > 10)), "stalls_over_20ms": int(np.sum(late > 20)),
             "steal_s": fl["steal_s"], "seconds": fl["seconds"],
+            "per_cpu": {k: {"max_late_ms": v["max_late_ms"], "stalls": v["stalls"],
+                            "steal_s": v["cpu_steal"][-1][1] - v["cpu_steal"][0][1] if v["cpu_steal"] else None}
+                        for k, v in fl["per_cpu"].items()},
             "bus_gaps_over_20ms": len(gaps), "of_them_during_a_floor_stall": overlap}
+
+
+def _steal_s() -> float:
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+
+
+def attribute_gaps(chain: LoggedChain, rig: Any, trace: Any, floor: dict[str, Any],
+                   replies: list[tuple[float, float, int]], output: dict[str, Any],
+                   window: tuple[float, float]) -> dict[str, Any]:
+    """The cause of every goal-write interval over LONG_MS at the bus. The output process's tick
+    trace (nsa.live.cycle_trace) says when it handed each goal write to the port; matched to the
+    write's arrival at the rig:
+
+    - handed over late too -> the output process's own attribution of that interval (a state
+      read, a late wake-up and whether it was runnable meanwhile, the collector, page faults),
+      marked "(floor probe stalled too)" when the SCHED_FIFO sleeper was stalled in it: the
+      whole machine was;
+    - handed over on time but arrived late -> the way to the rig: "rig server late" when the
+      rig was writing a status packet late (its schedule slipped), else the pty's transport (the
+      kernel's tty layer).
+    """
+    from nsa.live.cycle_trace import attribute
+
+    t_bus, _, _ = _goal_writes(chain, rig)
+    if trace is None or len(t_bus) < 2:
+        return {"error": "no tick trace from the output process"}
+    cols = [str(c) for c in trace["columns"]]
+    rows = trace["rows"]
+    c = {n: i for i, n in enumerate(cols)}
+    sent = rows[rows[:, c["sent"]] == 1.0]
+    t_host = sent[:, c["write0"]]
+    t_host = t_host[np.isfinite(t_host)]
+    child = attribute(rows, cols, 1.0 / float(output.get("rate_hz") or 100.0))
+    child_long = child.get("long", [])
+    stalls = np.asarray(floor["stalls"], dtype=float).reshape(-1, 3)
+    rep_late = np.array([(due, done - due) for due, done, _ in replies]).reshape(-1, 2)
+    handed = _match(t_bus, t_host)
+    iv = np.diff(t_bus)
+    rows_out: list[dict[str, Any]] = []
+    for i in np.flatnonzero((iv * 1e3 > LONG_MS) & (t_bus[:-1] >= window[0]) & (t_bus[1:] <= window[1])):
+        t0, t1 = t_bus[i], t_bus[i + 1]
+        h0, h1 = handed[i], handed[i + 1]
+        if not (np.isfinite(h0) and np.isfinite(h1)):
+            rows_out.append({"at_monotonic_s": float(t0), "ms": 1e3 * float(iv[i]),
+                             "cause": "a write outside the tick loop (connect, keep-alive, stop)"})
+            continue
+        host_ms = 1e3 * (h1 - h0)
+        near = [r for r in child_long if abs(r["at_monotonic_s"] - h0) < 1e-6] if host_ms > LONG_MS else []
+        # the probes on the CPUs the output process ran on (any CPU for the way to the rig)
+        on = near[0]["cpus"] if near else sorted({int(x) for x in stalls[:, 2]}) if len(stalls) else []
+        in_window = ((stalls[:, 0] < max(t1, h1)) & (stalls[:, 0] + stalls[:, 1] / 1e3 > min(t0, h0))
+                     & np.isin(stalls[:, 2], on)) if len(stalls) else np.array([], dtype=bool)
+        floor_ms = float(stalls[in_window, 1].max()) if np.any(in_window) else 0.0
+        steal_ms = max((_cpu_steal_ms(floor, k, min(t0, h0), max(t1, h1)) for k in on), default=float("nan"))
+        rig_late = rep_late[(rep_late[:, 0] > t0 - 0.02) & (rep_late[:, 0] < t1), 1] if len(rep_late) else np.array([])
+        rig_ms = 1e3 * float(rig_late.max()) if len(rig_late) else 0.0
+        row: dict[str, Any] = {"at_monotonic_s": float(t0), "ms": 1e3 * float(iv[i]), "host_interval_ms": host_ms,
+                               "transport_ms": 1e3 * float(t1 - h1), "floor_stall_ms": floor_ms,
+                               "cpu_steal_ms": steal_ms, "rig_late_ms": rig_ms}
+        if host_ms > LONG_MS:
+            cause = near[0]["cause"] if near else "output process (not attributed)"
+            row["host"] = near[0] if near else None
+        elif rig_ms > 5.0:
+            cause = "rig server late"
+        else:
+            cause = "pty transport (tty layer)"
+        if floor_ms > 5.0:
+            cause += " (floor probe on its CPU stalled too)"
+        row["cause"] = cause
+        rows_out.append(row)
+    causes: dict[str, dict[str, float]] = {}
+    for r in rows_out:
+        e = causes.setdefault(r["cause"], {"n": 0, "max_ms": 0.0})
+        e["n"] += 1
+        e["max_ms"] = max(e["max_ms"], r["ms"])
+    rl = rep_late[:, 1] * 1e3 if len(rep_late) else np.zeros(1)
+    transport = 1e3 * (t_bus - handed)[np.isfinite(handed)]
+    return {"long_ms": LONG_MS, "gaps": len(rows_out), "causes": causes, "rows": rows_out,
+            "host_side": {k: child.get(k) for k in ("intervals", "p99_ms", "max_ms", "causes")},
+            "rig_reply_late_ms": {"p99": _pct(rl, 99), "max": float(rl.max())},
+            "transport_ms": {"p99": _pct(transport, 99), "max": float(np.max(transport, initial=0.0))}}
+
+
+def _match(t_bus: np.ndarray, t_host: np.ndarray) -> np.ndarray:
+    """When each goal write at the bus was handed to the port by the tick loop (NaN: a write
+    from outside it). The pty loses nothing and keeps the order, so the n-th traced write is the
+    next bus write that arrives after it was handed over."""
+    out = np.full(len(t_bus), np.nan)
+    j = 0
+    for i, t in enumerate(t_bus):
+        if j < len(t_host) and t_host[j] <= t:
+            out[i] = t_host[j]
+            j += 1
+    return out
 
 
 def content_latency(wav: Path, placed: list[Any], rig: Any, tmp: Path) -> dict[str, Any]:
@@ -443,13 +591,15 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
                 f"Stream: {live['stream_s']:.0f} s, unseen voices, {live['sounds']} non-speech sounds. "
                 "`+2 hogs`: two CPU-bound processes started by the benchmark.", "",
                 "| run | onset->0.02 rad p50 (ms) | p95 (ms) | max (ms) | n | onset->0.05 rad p50 | "
-                "goal-write interval p50 (ms) | p95 | p99 | max | > 25 ms | first goal after first audio (ms) | stop |",
-                "| --- |" + " --- |" * 12]
+                "goal-write interval p50 (ms) | p95 | p99 | max | > 25 ms | max with connect and stop (ms) | "
+                "first goal after first audio (ms) | stop |",
+                "| --- |" + " --- |" * 13]
         for name, r in live["runs"].items():
             o, o5, iv, s = r["onset_to_motion_ms"], r["onset_to_0.05rad_ms"], r["interval_ms"], r["startup"]
             out.append(f"| {name} | {o['p50']:.0f} | {o['p95']:.0f} | {o['max']:.0f} | {o['n']} | {o5['p50']:.0f} | "
                        f"{iv['p50']:.1f} | {iv['p95']:.1f} | {iv['p99']:.1f} | {iv['max']:.1f} | "
-                       f"{100 * iv['over_25ms']:.1f} % | {s['first_goal_after_first_audio_ms']:.0f} | "
+                       f"{100 * iv['over_25ms']:.1f} % | {r.get('interval_ms_all', {}).get('max', float('nan')):.1f} | "
+                       f"{s['first_goal_after_first_audio_ms']:.0f} | "
                        f"{r['stats_json']['stop_reason']} |")
         out += ["", "| run | output process priority | its own send interval p99 / max (ms) | slowest tick (ms) | "
                 "machine floor: SCHED_FIFO sleeper late p99 / max (ms) | stalls > 20 ms | stolen CPU (s) | "
@@ -465,6 +615,21 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
                        f"{wl.get('max') or float('nan'):.1f} | {fl.get('stalls_over_20ms', '-')} | "
                        f"{fl.get('steal_s', float('nan')):.2f} | {fl.get('bus_gaps_over_20ms', '-')} "
                        f"({fl.get('of_them_during_a_floor_stall', '-')}) |")
+        out += ["", "Every goal-write interval over 25 ms at the bus, by cause (`attribute_gaps`: the output "
+                "process's tick trace joined with the rig's packet time stamps and the floor probe):", "",
+                "| run | load (1-min, start/end) | stolen CPU (s) | output: handed-over interval p99 / max (ms) | "
+                "handed over -> at the rig p99 / max (ms) | rig reply late p99 / max (ms) | gaps > 25 ms | "
+                "causes: n (max ms) |", "| --- |" + " --- |" * 7]
+        for name, r in live["runs"].items():
+            a, m = r.get("attribution", {}), r.get("machine", {})
+            hs, tr, rl = a.get("host_side", {}), a.get("transport_ms", {}), a.get("rig_reply_late_ms", {})
+            causes = "; ".join(f"{k}: {v['n']} ({v['max_ms']:.0f})" for k, v in a.get("causes", {}).items()) or "none"
+            ld = m.get("loadavg_1min", [float("nan")] * 2)
+            out.append(f"| {name} | {ld[0]:.1f} / {ld[-1]:.1f} | {m.get('steal_s', float('nan')):.2f} | "
+                       f"{hs.get('p99_ms') or float('nan'):.1f} / {hs.get('max_ms') or float('nan'):.1f} | "
+                       f"{tr.get('p99', float('nan')):.1f} / {tr.get('max', float('nan')):.1f} | "
+                       f"{rl.get('p99', float('nan')):.1f} / {rl.get('max', float('nan')):.1f} | "
+                       f"{a.get('gaps', '-')} | {causes} |")
         c = obj.get("content_latency", {})
         if "p50" in c:
             out += ["", f"Content latency (the same stream faster than real time on the mock backend: detector, "

@@ -80,6 +80,18 @@ class KeepsAlive(Protocol):
     def keep_alive(self) -> None: ...
 
 
+@runtime_checkable
+class BoundedReads(Protocol):
+    """A backend whose state reads after a write can be told when the next write is due
+    (``set_read_deadline``), so that a slow reply never delays it; ``marks`` time the phases of
+    the last write (robot.dynamixel.backend.MARKS)."""
+
+    marks: list[float]
+    mark_names: tuple[str, ...]
+
+    def set_read_deadline(self, t: float | None) -> None: ...
+
+
 @dataclass(frozen=True)
 class TorqueReport:
     """Which servos confirmed a torque-off (a backend that talks to servos fills it in)."""

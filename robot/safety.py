@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from robot.backend import Backend, KeepsAlive, ServoState, fault_kinds
+from robot.backend import Backend, BoundedReads, KeepsAlive, ServoState, fault_kinds
 from robot.config import RigConfig
 from robot.errors import RobotError, SafetyError, UnknownServoError
 
@@ -280,6 +280,21 @@ class SafetyGate:
 
     def close(self) -> None:
         self.stop()
+
+    def set_read_deadline(self, t: float | None) -> None:
+        """When the next send is due (this gate's clock): the backend's state reads after each
+        write end by then, where it can bound them (``BoundedReads``)."""
+        if isinstance(self.backend, BoundedReads):
+            self.backend.set_read_deadline(t)
+
+    @property
+    def cycle_marks(self) -> list[float] | None:
+        """The backend's timing of the last write and its reads (``BoundedReads.marks``)."""
+        return self.backend.marks if isinstance(self.backend, BoundedReads) else None
+
+    @property
+    def cycle_mark_names(self) -> tuple[str, ...]:
+        return tuple(self.backend.mark_names) if isinstance(self.backend, BoundedReads) else ()
 
     def __enter__(self) -> "SafetyGate":
         try:

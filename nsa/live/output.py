@@ -27,6 +27,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
+import math
 import os
 import sys
 import threading
@@ -37,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from nsa.live.cycle_trace import CycleTrace
 from nsa.live.ports import Gate
 from nsa.live.timing import LatencyHistogram
 
@@ -65,6 +67,9 @@ FRAME_LOOP_FIFO = 5
 # The slowest ticks kept for the stats (when, how late, how long), to tell a slow bus from a
 # late wake-up.
 SLOWEST_KEPT = 8
+# The state reads after a send end this long before the next deadline (a gate that can bound
+# them: ``set_read_deadline``), for the wake-up's jitter and the next tick's own work.
+READ_GUARD_S = 0.0008
 
 
 class OutputStopped(RuntimeError):
@@ -141,6 +146,29 @@ def background_priority() -> None:
         try_set_thread_nice(FRAME_LOOP_NICE)
 
 
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+def _absolute_sleeper() -> Callable[[float], None] | None:
+    """``sleep_until(t)`` on CLOCK_MONOTONIC (``time.monotonic``'s clock on Linux) with an
+    absolute deadline: a thread preempted between reading the clock and going to sleep still
+    wakes at ``t``, not that much later. None where libc's clock_nanosleep is not there."""
+    name = ctypes.util.find_library("c")
+    if name is None or not sys.platform.startswith("linux"):
+        return None
+    nanosleep = ctypes.CDLL(name, use_errno=True).clock_nanosleep
+    monotonic, abstime, eintr = 1, 1, 4   # CLOCK_MONOTONIC, TIMER_ABSTIME, EINTR
+
+    def sleep_until(t: float) -> None:
+        sec = math.floor(t)
+        ts = _Timespec(sec, int((t - sec) * 1e9))
+        while nanosleep(monotonic, abstime, ctypes.byref(ts), None) == eintr:
+            pass
+
+    return sleep_until
+
+
 def try_mlockall() -> bool:
     """Lock the calling process's pages in RAM (now and future) if the OS allows it, so a
     page-in never stalls a deadline; False, changing nothing, otherwise."""
@@ -202,7 +230,11 @@ class DeadlineSender:
     or the gate latches a fault."""
 
     def __init__(self, gate: Gate, rate_hz: float, schedule: PlayoutSchedule, *,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                 trace: CycleTrace | None = None, idle: Callable[[float], None] | None = None):
+        """``trace`` records every tick's phases; ``idle(seconds_left)`` runs after each tick
+        before the sleep (housekeeping in the slack). With the real clock and sleep, the sleep
+        is to the absolute deadline."""
         if not rate_hz > 0:
             raise ValueError(f"output rate: expected > 0 Hz, got {rate_hz}")
         self.gate = gate
@@ -210,6 +242,9 @@ class DeadlineSender:
         self.schedule = schedule
         self.clock = clock
         self.sleep = sleep
+        self._sleep_until = _absolute_sleeper() if clock is time.monotonic and sleep is time.sleep else None
+        self.trace = trace
+        self.idle = idle
         self.sends = 0
         self.late_ticks = 0          # ticks that woke a whole period or more after their deadline
         self.idle_ticks = 0          # ticks with nothing to send (no frame yet, or the loop stalled)
@@ -220,8 +255,15 @@ class DeadlineSender:
         self._t_last_send: float | None = None
 
     def run(self, poll: Callable[[], bool]) -> None:
-        deadline = self.clock()
-        while poll():
+        gate, trace = self.gate, self.trace
+        # a gate that can bound its state reads is told when each tick's must end
+        bound_reads = getattr(gate, "set_read_deadline", None)
+        deadline = woke = self.clock()
+        while True:
+            if trace is not None:
+                trace.wake(deadline, woke)
+            if not poll():
+                break
             now = self.clock()
             late = now - deadline
             self.worst_late_s = max(self.worst_late_s, late)
@@ -232,19 +274,37 @@ class DeadlineSender:
             if q is None:
                 self.idle_ticks += 1
             else:
-                self.gate.send_array(q)
+                if bound_reads is not None:
+                    bound_reads(deadline + self.period - READ_GUARD_S)
+                t0 = self.clock()
+                gate.send_array(q)
+                if trace is not None:
+                    trace.send(t0, self.clock(), getattr(gate, "cycle_marks", None))
                 if self._t_last_send is not None:
                     self.intervals.record(now - self._t_last_send)
                 self._t_last_send = now
                 self.sends += 1
-            self.gate.tick()
+            gate.tick()
             self._note(now, late)
-            if self.gate.fault is not None:
+            if trace is not None:
+                if q is None:   # a keep-alive write of the last goals counts as a write
+                    marks = getattr(gate, "cycle_marks", None)
+                    if marks is not None and marks[0] >= woke:
+                        trace.send(math.nan, math.nan, marks)
+                trace.end(self.clock())
+            if gate.fault is not None:
                 return
             deadline += self.period
             wait = deadline - self.clock()
+            if self.idle is not None and wait > 0:
+                self.idle(wait)
+                wait = deadline - self.clock()
             if wait > 0:
-                self.sleep(wait)
+                if self._sleep_until is not None:
+                    self._sleep_until(deadline)
+                else:
+                    self.sleep(wait)
+            woke = self.clock()
 
     def _note(self, start: float, late: float) -> None:
         took = self.clock() - start

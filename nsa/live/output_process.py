@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from nsa.live.cycle_trace import CycleTrace
 from nsa.live.output import (SWITCH_INTERVAL_S, DeadlineSender, FrameLoopPriority, OutputStopped,
                              PlayoutSchedule, try_mlockall, try_realtime_priority)
 from nsa.live.ports import Fault
@@ -69,6 +70,9 @@ READY_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 15.0
 SLOTS = 16            # frames in the ring: the child reads every ~5-10 ms, 16 frames are 267 ms
 CHILD_PRIORITY = 30   # SCHED_FIFO priority of the output process (the frame loop's thread had 10)
+# Where the output process writes its tick trace (nsa.live.cycle_trace, .npz) when set: for a
+# benchmark joining it with time stamps taken at the bus.
+TRACE_ENV = "NSA_OUTPUT_TRACE"
 
 _CTL = 8              # int64 control words
 _HEAD, _STOP, _STATE, _FAULT = range(4)
@@ -213,11 +217,13 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
     try:
         gate, _ = build()
         schedule = PlayoutSchedule(settings.frame_period_s, settings.delay_s)
-        sender = DeadlineSender(gate, settings.rate_hz, schedule)
+        trace = CycleTrace(mark_names=getattr(gate, "cycle_mark_names", ()))
+        sender = DeadlineSender(gate, settings.rate_hz, schedule, trace=trace, idle=_Collector())
         with gate:   # connect, check the servos, torque on (Bus Watchdog armed)
-            # what was built so far is never collected: a full collection no longer walks it
-            # in the middle of a tick
+            # what was built so far is never collected, and the collector runs only in a
+            # tick's slack (_Collector): never in the middle of a tick
             gc.freeze()
+            gc.disable()
             ring.beat(1)
             ring.ctl[_STATE] = _READY
             conn.send(("ready", {"pid": os.getpid(), "priority": priority}))
@@ -239,7 +245,16 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
                     report["reason"] = f"no heartbeat from the parent for {settings.heartbeat_timeout_s:g} s"
                 return report["reason"] is None
 
-            sender.run(poll)
+            steal0, delay0 = _steal_s(), _run_delay_s()
+            try:
+                sender.run(poll)
+            finally:
+                gc.enable()
+                trace.close()
+            report["cycles"] = {**trace.summary(sender.period), "steal_s": _steal_s() - steal0,
+                                "run_delay_s": _run_delay_s() - delay0}
+            if os.environ.get(TRACE_ENV):
+                trace.save(os.environ[TRACE_ENV])
             if gate.fault is not None:
                 report["reason"] = report["reason"] or "fault"
                 ring.ctl[_FAULT] = 1
@@ -248,7 +263,8 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
                 # nobody is in control any more: torque off now, whatever the rig's safe state
                 log.error("%s: torque off and stopping", report["reason"])
                 gate.disable_torque()
-            report.update(output=sender.stats(), frames_received=frames, torn_reads=ring.torn)
+            report.update(output=sender.stats(), frames_received=frames, torn_reads=ring.torn,
+                          bus=_bus_stats(gate))
     except BaseException as e:  # noqa: BLE001 - reported to the parent; the gate has left its safe state
         report["error"] = _crossable(e)
         if ring.ctl[_STATE] != _READY:
@@ -261,6 +277,48 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
         ring.ctl[_STATE] = _DONE
         _send(conn, ("done", report))
         ring.close()
+
+
+class _Collector:
+    """The output process runs with the collector off; this collects the young generations in
+    a tick's slack, once a second, so that cyclic garbage cannot pile up over a long show."""
+
+    def __init__(self, every_s: float = 1.0, needs_s: float = 0.003):
+        self.every_s, self.needs_s = every_s, needs_s
+        self._last = time.monotonic()
+
+    def __call__(self, left_s: float) -> None:
+        now = time.monotonic()
+        if left_s >= self.needs_s and now - self._last >= self.every_s:
+            gc.collect(1)
+            self._last = now
+
+
+def _steal_s() -> float:
+    """CPU time the hypervisor has stolen from this machine (all CPUs, /proc/stat)."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def _run_delay_s() -> float:
+    """Time this process has spent runnable but not running (/proc/self/schedstat)."""
+    try:
+        with open("/proc/self/schedstat") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def _bus_stats(gate: Any) -> dict[str, Any] | None:
+    """The bus's own counts (robot.dynamixel.bus.BusStats) and the reads postponed for time."""
+    backend = getattr(gate, "backend", None)
+    stats = getattr(getattr(backend, "bus", None), "stats", None)
+    if stats is None:
+        return None
+    return {**stats.as_dict(), "reads_postponed": getattr(backend, "reads_postponed", 0)}
 
 
 def _send(conn: Connection, msg: tuple[str, Any]) -> None:
@@ -416,10 +474,14 @@ class OutputProcess:
 
     def stats(self) -> dict[str, Any]:
         """The thread's keys (``MotionOutput.stats``), plus: ``mode`` "process", ``priority``
-        (what the child got), ``frames_received``, ``torn_reads``, ``stop`` (why it stopped)."""
+        (what the child got), ``frames_received``, ``torn_reads``, ``stop`` (why it stopped),
+        ``cycles`` (every interval over 25 ms between goal writes and its cause, with the CPU
+        stolen by the host and this process's run delay over the run: nsa.live.cycle_trace),
+        ``bus`` (the bus's counts, reads cut by their deadline or postponed for time)."""
         rep = self.report or {}
         prio = (self.ready or {}).get("priority") or rep.get("priority") or {}
         out = dict(rep.get("output") or {})
+        out.update(cycles=rep.get("cycles"), bus=rep.get("bus"))
         out.update(realtime_priority=prio.get("policy") == "SCHED_FIFO",
                    frame_loop_nice=self.frame_loop.nice, frame_loop_priority=self.frame_loop.policy,
                    mode="process", priority=prio, frames_received=rep.get("frames_received"),

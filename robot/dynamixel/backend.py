@@ -29,7 +29,7 @@ from pathlib import Path
 
 from robot.backend import SafeExit, ServoState, TorqueReport
 from robot.config import RigConfig
-from robot.dynamixel.budget import bus_budget
+from robot.dynamixel.budget import bus_budget, read_transfer
 from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus, SyncResult
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
@@ -48,6 +48,24 @@ SUSPECT_PROBES = 2                    # failed single PINGs (one per frame) befo
 REPROBE_S = 1.0                       # how often a servo that has gone is looked for again
 BUS_DOWN_READS = 2                    # consecutive group reads with no servo answering: the bus is down
 PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with time for its PING
+# No goal written for this many rig frames: the last goals go out again (keep_alive).
+KEEP_ALIVE_FRAMES = 0.9
+# A group read given a deadline (``set_read_deadline``: the next goal write) starts only if its
+# wire time plus this (the SDK's per-packet Python work, a reply's scheduling) fits before it;
+# else it waits for a frame with time, up to POSTPONE_MAX of its own periods overdue (then it
+# starts anyway, and what does not fit is taken next frame).
+READ_MARGIN_S = 0.0015
+POSTPONE_MAX = 2.0
+
+# ``marks`` of the last write_targets call (clock seconds; NaN: not done): when the goal
+# SYNC_WRITE was handed to the port and returned, when each group read (or the part of it in
+# this frame) started and ended, the PING probe; and how each read went (READ_OK, READ_CUT: the
+# deadline came with replies still to come, it stays open; READ_MISSING: a reply did not come
+# within its timeout; READ_POSTPONED: no time to start it).
+MARKS = ("write0", "write1", "position0", "position1", "position", "temperature0", "temperature1",
+         "temperature", "probe0", "probe1")
+READ_OK, READ_CUT, READ_MISSING, READ_POSTPONED = 0.0, 1.0, 2.0, 3.0
+_NO_MARKS = [math.nan] * len(MARKS)
 
 
 def bus_watchdog_units(ms: float) -> int:
@@ -113,6 +131,11 @@ class DynamixelBackend(SafeExit):
         self._bus_down = 0
         self._probe_wait = 0
         self._pending: list[CommError] = []        # faults found while writing, raised by read_state
+        self._open: tuple[str, object] | None = None   # a group read whose replies are still coming
+        self.read_deadline: float | None = None    # group reads end by then (set_read_deadline)
+        self.marks = [math.nan] * len(MARKS)
+        self.mark_names = MARKS
+        self.reads_postponed = 0
 
     def _load_calibration(self, calibration: Calibration | str | Path | None) -> Calibration | None:
         if isinstance(calibration, Calibration):
@@ -331,12 +354,71 @@ class DynamixelBackend(SafeExit):
         bus.write(sid, Reg.BUS_WATCHDOG, self.watchdog_units)
 
     # -- state reads --
+    def set_read_deadline(self, t: float | None) -> None:
+        """The state reads after each goal write return by ``t`` (this backend's clock): the next
+        goal write is due then. A read that cannot fit waits for a later frame; one whose replies
+        are still coming then stays open, and the next frames take them after their goal write
+        (each reply still within its own timeout, so a silent servo is found as before)."""
+        self.read_deadline = t
+
     def _poll(self) -> None:
-        now = self.clock()
-        if now >= self._due["temperature"]:
-            self._read_slow(now)
-        if now >= self._due["position"]:
-            self._read_fast(now)
+        if self._open is not None and not self._collect(*self._open):
+            return
+        for key, reader in (("position", self._fast), ("temperature", self._slow)):
+            now = self.clock()
+            if now < self._due[key]:
+                continue
+            budget = self._read_budget(key, reader, now)
+            if budget is not None and budget <= 0.0:
+                self.reads_postponed += 1
+                self.marks[MARKS.index(key)] = READ_POSTPONED
+                continue
+            self._schedule(key, now)
+            self.marks[MARKS.index(key) - 2] = self.clock()
+            reader.request()  # type: ignore[attr-defined]
+            if not self._collect(key, reader, budget):
+                return
+
+    def _collect(self, key: str, reader: object, budget_ms: float | None | bool = False) -> bool:
+        """Take the replies of ``reader``'s read that have come, within the budget (False: up to
+        this frame's read deadline); True when the read is done (and its result taken), False
+        while it stays open."""
+        if budget_ms is False:
+            budget_ms = None if self.read_deadline is None else max(0.0, 1000.0 * (self.read_deadline - self.clock()))
+        i = MARKS.index(key)
+        if math.isnan(self.marks[i - 2]):
+            self.marks[i - 2] = self.clock()
+        res = reader.collect(budget_ms)  # type: ignore[attr-defined]
+        self.marks[i - 1] = self.clock()
+        self.marks[i] = READ_CUT if res.cut else READ_MISSING if res.missing else READ_OK
+        if res.cut:
+            self._open = (key, reader)
+            return False
+        self._open = None
+        (self._take_fast if key == "position" else self._take_slow)(res)
+        return True
+
+    def _settle(self) -> None:
+        """Finish an open read (its replies' own timeouts) before a transfer of another kind."""
+        if self._open is not None:
+            self._collect(*self._open, None)
+
+    def _abandon(self) -> None:
+        if self._open is not None:
+            self._open[1].abandon()  # type: ignore[attr-defined]
+            self._open = None
+
+    def _read_budget(self, key: str, reader: object, now: float) -> float | None:
+        """ms the read may take (None: no deadline); <= 0: no time for it in this frame."""
+        if self.read_deadline is None:
+            return None
+        left = self.read_deadline - now
+        need = read_transfer(key, 0.0, len(reader.ids), reader.length).wire_s(  # type: ignore[attr-defined]
+            self.baudrate, self.rig.bus.return_delay_us, self._budget_latency_ms) + READ_MARGIN_S
+        if left >= need or now - self._due[key] >= POSTPONE_MAX / self._rate(key):
+            # (starved for too long: it starts now, and what does not fit comes next frame)
+            return 1000.0 * max(left, 0.0)
+        return 0.0
 
     def _rate(self, key: str) -> float:
         return float(self.rig.bus.state_rate_hz.get(key, 0.0)) or self.rig.frame_rate
@@ -350,7 +432,9 @@ class DynamixelBackend(SafeExit):
 
     def _read_fast(self, now: float) -> None:
         self._schedule("position", now)
-        res = self._fast.read()
+        self._take_fast(self._fast.read())
+
+    def _take_fast(self, res: SyncResult) -> None:
         self._alerts(res.errors)
         for sid, _ in res.raw.items():
             n = self.names_by_id[sid]
@@ -364,7 +448,9 @@ class DynamixelBackend(SafeExit):
 
     def _read_slow(self, now: float) -> None:
         self._schedule("temperature", now)
-        res = self._slow.read()
+        self._take_slow(self._slow.read())
+
+    def _take_slow(self, res: SyncResult) -> None:
         self._alerts(res.errors)
         for sid in res.raw:
             n = self.names_by_id[sid]
@@ -391,10 +477,11 @@ class DynamixelBackend(SafeExit):
         """Replies that did not come (or came garbled). None of the asked answered: the bus is
         down (after ``BUS_DOWN_READS`` such reads). Else each is isolated at once (out of the group
         reads) and probed later, off the hot path, by :meth:`_probe`."""
-        if not res.missing:
+        missing = res.missing
+        if not missing:
             self._bus_down = 0
             return
-        if len(res.missing) == len(asked) > 1:
+        if len(missing) == len(asked) > 1:
             self._bus_down += 1
             if self._bus_down == BUS_DOWN_READS:
                 garbled = len(res.corrupt) == len(asked)
@@ -408,7 +495,7 @@ class DynamixelBackend(SafeExit):
                                                register=reg.value, cause="corrupt" if garbled else "bus"))
             return
         self._bus_down = 0
-        for sid in res.missing:
+        for sid in missing:
             self._isolate(sid)
             log.debug("%s: no usable reply to SYNC_READ of %s (%s); isolated, will probe it",
                       self.who(self.names_by_id[sid]), reg.value,
@@ -427,12 +514,13 @@ class DynamixelBackend(SafeExit):
     def _probe(self, frame_start: float) -> None:
         """At most one single PING per frame, only if the frame has time left for its timeout:
         a suspect (recently silent) first, else a servo that has gone, every ``REPROBE_S``."""
-        if not self._suspects and not self._next_probe:
-            return
+        if (not self._suspects and not self._next_probe) or self._open is not None:
+            return   # (a PING's reply must not be taken for one of an open read's)
         bus = self.bus
         assert bus is not None
         now = self.clock()
-        left = 1.0 / self.rig.frame_rate - (now - frame_start)
+        left = 1.0 / self.rig.frame_rate - (now - frame_start) if self.read_deadline is None else \
+            self.read_deadline - now
         self._probe_wait += 1
         # a suspect is probed within PROBE_WAIT_MAX frames even on a bus too slow for the frame
         # rate (a 16 ms USB latency timer); an absent servo only in a frame with time to spare
@@ -447,9 +535,11 @@ class DynamixelBackend(SafeExit):
                 return
             sid = due[0]
         n = self.names_by_id[sid]
+        self.marks[MARKS.index("probe0")] = now
         try:
             number = bus.ping(sid, retries=0)
         except CommError as e:
+            self.marks[MARKS.index("probe1")] = self.clock()
             if sid in self._next_probe:
                 self._next_probe[sid] = now + REPROBE_S
                 return
@@ -458,6 +548,7 @@ class DynamixelBackend(SafeExit):
             if len(causes) >= SUSPECT_PROBES:
                 self._declare_gone(sid, causes)
             return
+        self.marks[MARKS.index("probe1")] = self.clock()
         if number != self.specs[n].model_number:
             log.error("%s answers as model %d (%s), not %s: left out", self.who(n), number, model_name(number),
                       self.specs[n].name)
@@ -521,6 +612,7 @@ class DynamixelBackend(SafeExit):
             return
         bus = self.bus
         assert bus is not None
+        self._settle()
         res = self._wd.read()
         fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
         if not fired:
@@ -560,6 +652,7 @@ class DynamixelBackend(SafeExit):
     def enable_torque(self, names: Iterable[str] | None = None) -> None:
         """Torque on, each servo first told to stay where it is (no jump to a stale goal)."""
         bus = self._require()
+        self._settle()
         for n in self._names(names):
             if n in self.absent:
                 raise CommError(f"{self.who(n)}: has gone from the bus; cannot enable its torque", servo=n,
@@ -578,7 +671,9 @@ class DynamixelBackend(SafeExit):
         still hold torque; their bus watchdog stops them within ``safety.bus_watchdog_ms``)."""
         bus = self._require()
         # Torque off is the last word: whatever transfer an interrupt cut short, the port is
-        # freed first (reads and group reads outside the guarded calls can leave it "in use").
+        # freed first (reads and group reads outside the guarded calls can leave it "in use"),
+        # and a read still open is given up.
+        self._abandon()
         bus.free_port()
         if names is not None:
             for n in self._names(names):
@@ -618,25 +713,30 @@ class DynamixelBackend(SafeExit):
     def write_targets(self, targets: Mapping[str, float]) -> None:
         self._require()
         frame_start = self.clock()
+        self.marks[:] = _NO_MARKS
         self._check_watchdog()
         ticks = {}
         for n in self._names(targets):
             lo, hi = self.tick_limits[n]
             # the last line of defence: never a tick outside the rig's range
             ticks[self.ids[n]] = min(max(self.units[n].to_ticks(float(targets[n])), lo), hi)
+        self.marks[0] = self.clock()
         self._writer.write(ticks)
-        self._t_fed = self.clock()
+        self._t_fed = self.marks[1] = self.clock()
         self._poll()
         self._probe(frame_start)
 
     def keep_alive(self) -> None:
-        """Between frames (the gate's ``tick``): when no goal has gone out for two frames, send
-        the last goals again, which feeds every servo's Bus Watchdog without moving anything."""
+        """Between frames (the gate's ``tick``): when no goal has gone out for most of a frame
+        (``KEEP_ALIVE_FRAMES``), send the last goals again, which feeds every servo's Bus
+        Watchdog without moving anything, and keeps the bus's cadence while no new targets come."""
         self._require()
-        if self._t_fed is not None and self.clock() - self._t_fed >= 2.0 / self.rig.frame_rate:
+        if self._t_fed is not None and self.clock() - self._t_fed >= KEEP_ALIVE_FRAMES / self.rig.frame_rate:
             self._check_watchdog()
+            self.marks[:] = _NO_MARKS
+            self.marks[0] = self.clock()
             self._writer.write({})
-            self._t_fed = self.clock()
+            self._t_fed = self.marks[1] = self.clock()
 
     def read_state(self, names: Iterable[str] | None = None) -> dict[str, ServoState]:
         """The latest state of each servo that answers; a fault found while writing (a servo gone,
@@ -647,6 +747,7 @@ class DynamixelBackend(SafeExit):
         return {n: self._state[n] for n in self._names(names) if n in self._state}
 
     def close(self) -> None:
+        self._abandon()
         if self.bus is not None:
             if self.connected:
                 try:  # a clean stop leaves no watchdog armed for the next program on this bus

@@ -104,6 +104,12 @@ class BusBudget:
                           f"but a cycle is {self.period_ms:.2f} ms; {fix}")
 
 
+def read_transfer(name: str, rate_hz: float, n_servos: int, block_bytes: int) -> Transfer:
+    """One SYNC_READ of a ``block_bytes`` register block from ``n_servos`` servos."""
+    return Transfer(name, rate_hz, SYNC_WRITE_OVERHEAD + n_servos * SYNC_ID,
+                    n_servos * (STATUS_OVERHEAD + block_bytes), n_servos)
+
+
 def bus_budget(rig: RigConfig, baudrate: int | None = None, *, latency_ms: float = 1.0,
                return_delay_us: float | None = None, frame_rate: float | None = None) -> BusBudget:
     n = len(rig.servos)
@@ -113,8 +119,7 @@ def bus_budget(rig: RigConfig, baudrate: int | None = None, *, latency_ms: float
         size = READ_BLOCKS.get(key)
         if size is None or rate <= 0:
             continue
-        transfers.append(Transfer(f"{key} read", float(rate), SYNC_WRITE_OVERHEAD + n * SYNC_ID,
-                                  n * (STATUS_OVERHEAD + size), n))
+        transfers.append(read_transfer(f"{key} read", float(rate), n, size))
     return BusBudget(baudrate or rig.bus.baudrate, rig.frame_rate if frame_rate is None else frame_rate, n,
                      rig.bus.return_delay_us if return_delay_us is None else return_delay_us, latency_ms,
                      tuple(transfers))

@@ -84,13 +84,17 @@ class Bus(Protocol):
 class BusStats:
     """What the bus saw. Per servo id: replies that never came (``timeouts``), replies that came
     garbled (``corrupt``: a bad CRC or cut short) and status packets with the hardware-alert bit
-    (``alerts``); ``port_failures``: transfers the serial port itself failed (an OS error)."""
+    (``alerts``); ``port_failures``: transfers the serial port itself failed (an OS error);
+    ``cut_reads``/``late_replies``: group reads left open over a tick's end (the next goal
+    write was due), and the replies they took in a later tick."""
     transfers: int = 0
     retries: int = 0
     missing_replies: int = 0
     corrupt_replies: int = 0
     port_recoveries: int = 0
     port_failures: int = 0
+    cut_reads: int = 0        # group reads still open when the tick's budget ended
+    late_replies: int = 0     # replies of those reads taken in a later tick
     timeouts: Counter[int] = field(default_factory=Counter)
     corrupt: Counter[int] = field(default_factory=Counter)
     alerts: Counter[int] = field(default_factory=Counter)
@@ -111,7 +115,8 @@ class BusStats:
     def as_dict(self) -> dict[str, Any]:
         return {"transfers": self.transfers, "retries": self.retries, "missing_replies": self.missing_replies,
                 "corrupt_replies": self.corrupt_replies, "port_recoveries": self.port_recoveries,
-                "port_failures": self.port_failures, "timeouts": dict(self.timeouts),
+                "port_failures": self.port_failures, "cut_reads": self.cut_reads,
+                "late_replies": self.late_replies, "timeouts": dict(self.timeouts),
                 "corrupt": dict(self.corrupt), "alerts": dict(self.alerts)}
 
 
@@ -358,6 +363,9 @@ class SyncResult:
     errors: dict[int, int] = field(default_factory=dict)  # id -> status error byte (non-zero only)
     missing: list[int] = field(default_factory=list)      # no usable reply (timeout or garbled)
     corrupt: list[int] = field(default_factory=list)      # of those, the ones whose reply came garbled
+    # collect's budget ran out before the replies' own timeouts: the read is still open, the
+    # replies not yet in are late, not (yet) known to be silent
+    cut: bool = False
 
 
 class RegisterBlock:
@@ -397,6 +405,7 @@ class SyncReader(RegisterBlock):
         a0, _ = bus.models[ids[0]].addr(first)
         a1, s1 = bus.models[ids[0]].addr(last)
         self.group = SdkGroupSyncRead(bus.port, bus.ph, a0, a1 + s1 - a0)
+        self._open = self._was_cut = False
         super().__init__(bus.models, first, last, ids)
 
     def add(self, dxl_id: int) -> None:
@@ -409,22 +418,59 @@ class SyncReader(RegisterBlock):
             self.group.removeParam(dxl_id)
         super().remove(dxl_id)
 
-    def read(self) -> SyncResult:
-        res = SyncResult()
+    def read(self, budget_ms: float | None = None) -> SyncResult:
+        """Every servo's block: ``request()`` then ``collect(budget_ms)``."""
+        self.request()
+        return self.collect(budget_ms)
+
+    def request(self) -> None:
+        """Send the SYNC_READ; the replies are taken by ``collect``. Until they all came or
+        timed out, the port keeps what arrives (``keep_input``: a goal write between does not
+        throw the replies away)."""
+        self._res, self._pending = SyncResult(), set(self.ids)
+        self._open = self._was_cut = False
         if not self.ids:
-            return res
+            return
         bus = self.bus
         result = bus._guard("sync read", None, self.group.txPacket)
         if result != COMM_SUCCESS:
             bus._recover()
-            res.missing = list(self.ids)
+            self._res.missing = list(self.ids)
+            self._pending = set()
+            return
+        self._open = True
+        self._t_last = bus.port.getCurrentTime()
+        bus.port.keep_input = True
+
+    def collect(self, budget_ms: float | None = None) -> SyncResult:
+        """Take the replies of the SYNC_READ ``request`` sent, each within its own timeout from
+        the one before (as the SDK's). ``budget_ms``: return within this, whatever those
+        timeouts (the next goal write is due); if replies are still to come the result has
+        ``cut`` set and the read stays open: call ``collect`` again, next tick."""
+        res, pending = self._res, self._pending
+        if not self._open:
             return res
-        pending = set(self.ids)
+        bus, port = self.bus, self.bus.port
+        # only a port that can give back half a reply (NsaPortHandler.unread) can be cut
+        end = None if budget_ms is None or not hasattr(port, "unread") else port.getCurrentTime() + budget_ms
+        res.cut = False
         while pending:
-            # each status packet gets its own timeout, so a missing one costs one reply's wait
-            bus.port.setPacketTimeout(11 + self.length)
+            port.setPacketTimeout(11 + self.length)
+            port.packet_start_time = self._t_last   # each reply's timeout runs from the one before
+            cut = end is not None and self._t_last + port.packet_timeout > end
+            if cut:
+                port.packet_timeout = end - self._t_last
             rx, result = bus._guard("sync read", None, bus.ph.rxPacket, bus.port, False)
             if result != COMM_SUCCESS:
+                if cut and port.isPacketTimeout():
+                    # the budget ended, not the reply's own timeout: the rest is still to come
+                    port.unread(rx)
+                    port.is_using = False
+                    res.cut = True
+                    if not self._was_cut:
+                        self._was_cut = True
+                        bus.stats.cut_reads += 1
+                    return res
                 if result == COMM_RX_TIMEOUT:
                     break
                 # garbled: the id byte still says (most likely) whose it was
@@ -432,7 +478,9 @@ class SyncReader(RegisterBlock):
                 bus.stats.failed(sid, result)
                 if sid is not None:
                     res.corrupt.append(sid)
+                self._t_last = port.getCurrentTime()
                 continue
+            self._t_last = port.getCurrentTime()
             dxl_id = rx[_PKT_ID]
             if dxl_id not in pending:
                 continue
@@ -442,11 +490,13 @@ class SyncReader(RegisterBlock):
                 bus.stats.failed(None, COMM_RX_CORRUPT)
                 pending.add(dxl_id)
                 continue
+            if self._was_cut:
+                bus.stats.late_replies += 1
             res.raw[dxl_id] = data
             res.data[dxl_id] = from_bytes(data)
             if rx[_PKT_ERROR]:
                 res.errors[dxl_id] = rx[_PKT_ERROR]
-        bus.port.is_using = False
+        self.abandon()
         res.missing = [i for i in self.ids if i in pending]
         if res.missing:
             bus._drain()
@@ -455,3 +505,14 @@ class SyncReader(RegisterBlock):
                 bus.stats.timeouts[i] += 1
         bus.stats.missing_replies += len(res.missing)
         return res
+
+    def abandon(self) -> None:
+        """Stop waiting for this read's replies (what comes later is thrown away as stale)."""
+        self._open = False
+        self.bus.port.keep_input = False
+        self.bus.port.is_using = False
+
+    @property
+    def open(self) -> bool:
+        """A read ``collect`` returned from with replies still to come."""
+        return self._open

@@ -5,8 +5,13 @@ The SDK (4.1.0) opens pyserial with ``timeout=0`` and waits for a status packet 
 ``tx time + 2*LATENCY_TIMER + 2`` ms, with LATENCY_TIMER fixed at 16 ms (~34 ms per missing
 reply). Its clock is ``time.time()``, so a wall-clock step (NTP) stretches or cuts a timeout.
 And an exception inside a transfer leaves ``is_using`` True, after which every call answers
-"port busy". Here: the timeout uses the port's real USB latency timer, waiting sleeps in
-``select`` instead of spinning, the clock is monotonic, and :meth:`recover` clears the flag.
+"port busy". And before every packet it sends, it flushes the input with ``tcflush``: in the
+kernel that waits for the tty layer's flush worker (a normal-priority kworker that hands
+received bytes over) to let go of the port's buffer, so under load a real-time sender waited
+behind it for up to ~30 ms (docs/results/latency.md). Here: the timeout uses the port's real USB
+latency timer, waiting sleeps in ``select`` instead of spinning, the clock is monotonic,
+:meth:`clearPort` throws away what has arrived by reading it (no lock the worker holds), and
+:meth:`recover` clears the flag (and does flush).
 """
 
 from __future__ import annotations
@@ -23,6 +28,10 @@ class NsaPortHandler(PortHandler):
     def __init__(self, port_name: str, latency_ms: float = DEFAULT_LATENCY_MS):
         super().__init__(port_name)
         self.latency_ms = float(latency_ms)
+        # a group read left open over a tick (robot.dynamixel.bus.SyncReader.collect): what
+        # arrives is its replies, kept across the goal write in between
+        self.keep_input = False
+        self._unread = b""
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
@@ -31,10 +40,30 @@ class NsaPortHandler(PortHandler):
     def getCurrentTime(self) -> float:  # noqa: N802 - SDK name
         return time.monotonic() * 1000.0
 
+    def clearPort(self) -> None:  # noqa: N802 - SDK name
+        """Drop what has arrived (stale replies) without waiting for the tty layer; nothing
+        while a group read is open (its replies are coming)."""
+        if self.ser is None or self.keep_input:
+            return
+        self._unread = b""
+        while self.ser.read(4096):
+            pass
+
+    def unread(self, data: list[int] | bytes) -> None:
+        """Give back the start of a reply that a read's budget cut off: the next read gets it
+        first, followed by the rest as it arrives."""
+        self._unread = bytes(data) + self._unread
+
+    def _take_unread(self, length: int) -> bytes:
+        out, self._unread = self._unread[:length], self._unread[length:]
+        return out
+
     def remaining_ms(self) -> float:
         return self.packet_timeout - (self.getCurrentTime() - self.packet_start_time)
 
     def readPort(self, length: int) -> bytes:  # noqa: N802 - SDK name
+        if self._unread:
+            return self._take_unread(length)
         data = self.ser.read(length)
         if data:
             return data
@@ -47,6 +76,8 @@ class NsaPortHandler(PortHandler):
     def recover(self) -> None:
         """Clear the SDK's in-use flag and stale input after a failed transfer."""
         self.is_using = False
+        self.keep_input = False
+        self._unread = b""
         if self.is_open and self.ser is not None:
             try:
                 self.ser.reset_input_buffer()

@@ -51,6 +51,8 @@ class _Faults:
     corrupt: Counter = field(default_factory=Counter)   # id -> replies to send with a bad CRC
     vanished: set[int] = field(default_factory=set)
     vanish_at: dict[int, float] = field(default_factory=dict)
+    late: Counter = field(default_factory=Counter)      # id -> replies to send late
+    late_s: dict[int, float] = field(default_factory=dict)
 
 
 class SimChain:
@@ -95,6 +97,14 @@ class SimChain:
     def drop_replies(self, dxl_id: int, count: int = 1) -> None:
         with self.lock:
             self.faults.drop[dxl_id] += count
+
+    def delay_replies(self, dxl_id: int, seconds: float, count: int = 1) -> None:
+        """The next ``count`` replies of ``dxl_id`` come ``seconds`` late (and the replies after
+        them in the same transfer with them): a host that is slow to deliver what the servo sent
+        (a USB latency timer, a busy tty layer)."""
+        with self.lock:
+            self.faults.late[dxl_id] += count
+            self.faults.late_s[dxl_id] = float(seconds)
 
     def corrupt_replies(self, dxl_id: int, count: int = 1) -> None:
         with self.lock:
@@ -153,6 +163,9 @@ class SimChain:
                 self.stats.packets[pkt.name] += 1
                 for servo, reply in self._handle(pkt):
                     rdt = servo.return_delay_s
+                    if self.faults.late[servo.id] > 0:
+                        self.faults.late[servo.id] -= 1
+                        t += self.faults.late_s[servo.id]
                     t += rdt + self.wire_time(len(reply))
                     self.stats.wire_time_s += rdt + self.wire_time(len(reply))
                     self.stats.bytes_out += len(reply)

@@ -132,7 +132,18 @@ class FakeSyncReader(RegisterBlock):
         self.bus = bus
         super().__init__(bus.models, first, last, ids)
 
-    def read(self) -> SyncResult:
+    open = False   # every read completes at once: no wire here
+
+    def request(self) -> None:
+        pass
+
+    def collect(self, budget_ms: float | None = None) -> SyncResult:
+        return self.read()
+
+    def abandon(self) -> None:
+        pass
+
+    def read(self, budget_ms: float | None = None) -> SyncResult:
         res = SyncResult()
         self.bus.stats.transfers += 1
         for i in self.ids:

@@ -86,6 +86,8 @@ class FakePortHandler(NsaPortHandler):
         return self.chain.now * 1000.0
 
     def readPort(self, length: int) -> bytes:  # noqa: N802 - SDK name
+        if self._unread:
+            return self._take_unread(length)
         data = self.ser.read(length)
         if data:
             return data

@@ -27,16 +27,24 @@ _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115
                                                   3000000, 3500000, 4000000) if hasattr(termios, f"B{b}")}
 
 
+# SCHED_FIFO priority of a realtime server: above everything the host runs (the nsa output
+# process is 30), as servo hardware is never descheduled by the host's load.
+PRIORITY = 50
+
+
 class PtyChain:
     """``with PtyChain(chain) as pty: ... pty.path ...`` (or start()/stop())."""
 
-    def __init__(self, chain: SimChain, *, realtime: bool = False):
-        """``realtime``: serve at SCHED_FIFO where the OS allows it, so that the host's load
-        delays the simulated servos no more than it would delay real ones (tests of a live run on
-        a busy machine); ``realtime_granted`` says whether it was."""
+    def __init__(self, chain: SimChain, *, realtime: bool = False, log_replies: bool = False):
+        """``realtime``: serve at SCHED_FIFO ``PRIORITY`` where the OS allows it, so that the
+        host's load delays the simulated servos no more than it would delay real ones (tests of
+        a live run on a busy machine); ``realtime_granted`` says whether it was.
+        ``log_replies``: keep (when due, when written: CLOCK_MONOTONIC s, bytes) of every status
+        packet in ``replies``, to tell a late rig from a late host."""
         self.chain = chain
         self.realtime = realtime
         self.realtime_granted = False
+        self.replies: list[tuple[float, float, int]] | None = [] if log_replies else None
         self.path = ""
         self._master = self._slave = -1
         self._stop = threading.Event()
@@ -65,7 +73,7 @@ class PtyChain:
     def _serve(self) -> None:
         if self.realtime:
             try:  # pid 0: this thread only (Linux schedules threads, not processes)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
                 self.realtime_granted = True
             except (AttributeError, OSError):
                 pass
@@ -83,6 +91,8 @@ class PtyChain:
                     if delay > 0:
                         time.sleep(delay)
                     os.write(self._master, reply)
+                    if self.replies is not None:
+                        self.replies.append((t_arrive + self._t0, time.monotonic(), len(reply)))
         except OSError as e:  # the pty went away under us: report it, do not hang the host
             if not self._stop.is_set():
                 self.error = e

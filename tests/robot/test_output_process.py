@@ -43,20 +43,11 @@ class GoalChain(SimChain):
         self.goals: list[tuple[float, np.ndarray]] = []
         self.units: list[tuple[int, ServoUnits]] = []
         self.goal_lock = threading.Lock()
-        self.prioritised = False
 
-    def process(self, data, host_baud=None):
-        if not self.prioritised:
-            # the pty server stands in for servo hardware, which the host's load never delays
-            # (best effort: where the OS allows it)
-            self.prioritised = True
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
-            except (AttributeError, OSError):
-                pass
-        n = self.stats.packets["SYNC_WRITE"]
-        out = super().process(data, host_baud)
-        if self.stats.packets["SYNC_WRITE"] > n and self.units:
+    def _handle(self, pkt):
+        # every goal SYNC_WRITE on its own, also when the tty layer delivers two in one read
+        out = super()._handle(pkt)
+        if pkt.name == "SYNC_WRITE" and self.units:
             q = np.array([u.to_rad(self.servo(i).get(Reg.GOAL_POSITION)) for i, u in self.units])
             with self.goal_lock:
                 self.goals.append((self.now, q))
