@@ -3,12 +3,17 @@ machine itself allows a real-time process (``--floor``).
 
     python bench/_live_probe.py STAMPS.json live --input-file clip.wav --realtime ...
     python bench/_live_probe.py --floor FLOOR.json [--cpu K]     (until SIGTERM)
+    python bench/_live_probe.py --rt-scan RT.json                (until SIGTERM)
 
 ``--floor``: a SCHED_FIFO process (one above the output process's priority), pinned to CPU K,
 that sleeps 2 ms at a time and logs how late it wakes, with the CPU time the hypervisor stole
 from CPU K (/proc/stat, sampled every 0.1 s): the floor under any real-time design on this
 machine, at the same moments as the live run's bus packets. One per CPU: a vCPU the host
 deschedules stalls only what runs on it.
+
+``--rt-scan``: at normal priority, every 0.5 s, every real-time thread on the machine (policy
+FIFO/RR) with the CPU time it used: which other real-time processes ran during the run (the
+machine is shared; their tests start output processes at the same priority).
 
 Every block an audio source writes into its ring buffer is logged as (CLOCK_MONOTONIC seconds,
 samples written so far) and the log is written to STAMPS.json when the command returns. The
@@ -75,7 +80,47 @@ def floor(out_path: str, cpu: int | None = None) -> int:
     return 0
 
 
+RT_SCAN_S = 0.5
+
+
+def rt_scan(out_path: str) -> int:
+    import os
+    import signal
+
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    samples: list[tuple[float, list[tuple[int, int, int, int, str]]]] = []
+    cmd: dict[int, str] = {}
+    while not stop["now"]:
+        t = time.monotonic()
+        seen = []
+        for pid in os.listdir("/proc"):
+            if not pid.isdigit():
+                continue
+            try:
+                for tid in os.listdir(f"/proc/{pid}/task"):
+                    with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                        st = f.read()
+                    rest = st[st.rindex(")") + 2:].split()
+                    policy, rtprio = int(rest[38]), int(rest[37])
+                    if policy in (1, 2):   # SCHED_FIFO, SCHED_RR
+                        if int(pid) not in cmd:
+                            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                                cmd[int(pid)] = f.read().replace(b"\0", b" ").decode(errors="replace")[:160]
+                        seen.append((int(pid), int(tid), int(rest[1]), rtprio, int(rest[11]) + int(rest[12])))
+            except (OSError, ValueError, IndexError):
+                continue
+        samples.append((t, seen))
+        time.sleep(max(0.0, RT_SCAN_S - (time.monotonic() - t)))
+    with open(out_path, "w") as f:
+        json.dump({"samples": samples, "cmdline": {str(k): v for k, v in cmd.items()},
+                   "ticks_per_s": os.sysconf("SC_CLK_TCK")}, f)
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--rt-scan"]:
+        return rt_scan(argv[1])
     if argv[:1] == ["--floor"]:
         return floor(argv[1], int(argv[3]) if argv[2:3] == ["--cpu"] else None)
     stamps_path, cli_argv = argv[0], argv[1:]

@@ -167,6 +167,9 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     floor_paths = [tmp / f"floor_{hogs}_cpu{k}.json" for k in cpus]
     floors = [subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--floor", str(fp), "--cpu", str(k)])
               for k, fp in zip(cpus, floor_paths)]
+    rt_path = tmp / f"rt_{hogs}.json"
+    floors.append(subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--rt-scan", str(rt_path)]))
+    ours = {os.getpid(), *(f.pid for f in floors), *(h.pid for h in procs)}
     # The pty server stands in for servo hardware: no collector pause may delay its time stamps.
     gc.collect()
     gc.disable()
@@ -203,6 +206,13 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     blocks = [b[0] for b in stamps["blocks"] if b[1] >= 0]
     window = (blocks[0], blocks[-1]) if blocks else (-np.inf, np.inf)
     out["attribution"] = attribute_gaps(chain, rig, trace, fl, replies, (stats["stats"].get("output") or {}), window)
+    others = other_realtime(json.loads(rt_path.read_text()), ours, str(tmp)) if rt_path.is_file() else []
+    out["other_realtime"] = {"tasks": sorted({o["cmdline"] for o in others}), "busy_samples": len(others)}
+    for row in out["attribution"].get("rows", []):
+        busy = [o for o in others if o["t0"] - 0.05 <= row["at_monotonic_s"] <= o["t1"] + 0.05]
+        if busy and "scheduling delay" in row["cause"]:
+            row["other_realtime"] = busy
+            row["cause"] += " (another real-time process ran)"
     out["machine"] = {"loadavg_1min": load, "steal_s": _steal_s() - steal0}
     return out | {"chain_realtime_priority": rig_rt,
         "hogs": hogs, "wall_s": t_end - t_launch, "exit": p.returncode,
@@ -320,6 +330,28 @@ def machine_floor(fl: dict[str, Any], gaps: list[tuple[float, float]]) -> dict[s
                             "steal_s": v["cpu_steal"][-1][1] - v["cpu_steal"][0][1] if v["cpu_steal"] else None}
                         for k, v in fl["per_cpu"].items()},
             "bus_gaps_over_20ms": len(gaps), "of_them_during_a_floor_stall": overlap}
+
+
+def other_realtime(scan: dict[str, Any], ours: set[int], tmp: str) -> list[dict[str, Any]]:
+    """Real-time threads of other processes (not this benchmark's, not the `nsa live` it runs,
+    not the kernel's) that used CPU between two scans: (t0, t1, pid, priority, ms, command)."""
+    cmd = scan["cmdline"]
+
+    def mine(pid: int, ppid: int) -> bool:
+        return pid in ours or tmp in cmd.get(str(pid), "") or tmp in cmd.get(str(ppid), "") \
+            or not cmd.get(str(pid), "")   # kernel threads have no command line
+    out = []
+    prev: dict[int, int] = {}
+    t_prev = None
+    for t, seen in scan["samples"]:
+        for pid, tid, ppid, prio, ticks in seen:
+            used = ticks - prev.get(tid, ticks)
+            prev[tid] = ticks
+            if used > 0 and t_prev is not None and not mine(pid, ppid):
+                out.append({"t0": t_prev, "t1": t, "pid": pid, "priority": prio,
+                            "ms": 1e3 * used / scan["ticks_per_s"], "cmdline": cmd.get(str(pid), "")})
+        t_prev = t
+    return out
 
 
 def _steal_s() -> float:

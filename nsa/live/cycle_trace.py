@@ -136,6 +136,7 @@ def attribute(rows: np.ndarray, cols: Sequence[str], period_s: float) -> dict[st
             if f"{k}0" in c and np.isfinite(a[c[f"{k}0"]]) and np.isfinite(a[c[f"{k}1"]]):
                 reads[k] = float(a[c[f"{k}1"]] - a[c[f"{k}0"]])
         state = {k: int(a[c[k]]) for k in ("position", "temperature") if k in c and np.isfinite(a[c[k]])}
+        io_ms = 1e3 * float(a[c["io_max"]]) if "io_max" in c and np.isfinite(a[c["io_max"]]) else 0.0
         row = {"at_monotonic_s": float(t_write[i]), "ms": 1e3 * float(iv[i]),
                "late_wake_ms": 1e3 * float(b[c["wake"]] - b[c["deadline"]]),
                "reads_ms": {k: round(1e3 * v, 2) for k, v in reads.items()}, "read_state": state,
@@ -145,7 +146,7 @@ def attribute(rows: np.ndarray, cols: Sequence[str], period_s: float) -> dict[st
                "gc_ms": 1e3 * float(b[c["gc_s"]] - a[c["gc_s"]]),
                "majflt": int(b[c["majflt"]] - a[c["majflt"]]), "minflt": int(b[c["minflt"]] - a[c["minflt"]]),
                "involuntary_switches": int(b[c["nivcsw"]] - a[c["nivcsw"]]),
-               "cpus": sorted({int(a[c["cpu"]]), int(b[c["cpu"]])})}
+               "cpus": sorted({int(a[c["cpu"]]), int(b[c["cpu"]])}), "port_call_max_ms": io_ms}
         row["cause"] = _cause(row, 1e3 * sum(reads.values()), period_s)
         long_rows.append(row)
     causes: dict[str, int] = {}
@@ -164,6 +165,10 @@ def _cause(r: dict[str, Any], reads_ms: float, period_s: float) -> str:
         return "no frame to send"
     if r["run_delay_ms"] > 0.5 * (r["ms"] - 1e3 * period_s):
         return "scheduling delay (runnable, not run)"
+    if r["port_call_max_ms"] > 0.5 * (r["ms"] - 1e3 * period_s):
+        # one read or write call into the serial port took the time: blocked in the kernel's
+        # tty layer (the flush worker that hands bytes over holds the port's buffer)
+        return "blocked in the tty layer"
     phases = {"read": reads_ms, "tick": r["tick_ms"] - reads_ms, "wake": r["late_wake_ms"]}
     phase = max(phases, key=phases.get)   # type: ignore[arg-type]
     if phase == "read":

@@ -61,9 +61,10 @@ POSTPONE_MAX = 2.0
 # SYNC_WRITE was handed to the port and returned, when each group read (or the part of it in
 # this frame) started and ended, the PING probe; and how each read went (READ_OK, READ_CUT: the
 # deadline came with replies still to come, it stays open; READ_MISSING: a reply did not come
-# within its timeout; READ_POSTPONED: no time to start it).
+# within its timeout; READ_POSTPONED: no time to start it); io_max: the longest single call into
+# the serial port in it (s; a call blocked in the kernel's tty layer).
 MARKS = ("write0", "write1", "position0", "position1", "position", "temperature0", "temperature1",
-         "temperature", "probe0", "probe1")
+         "temperature", "probe0", "probe1", "io_max")
 READ_OK, READ_CUT, READ_MISSING, READ_POSTPONED = 0.0, 1.0, 2.0, 3.0
 _NO_MARKS = [math.nan] * len(MARKS)
 
@@ -714,6 +715,9 @@ class DynamixelBackend(SafeExit):
         self._require()
         frame_start = self.clock()
         self.marks[:] = _NO_MARKS
+        port = self.bus.port if self.bus is not None else None
+        if hasattr(port, "io_max_s"):
+            port.io_max_s = 0.0  # type: ignore[union-attr]
         self._check_watchdog()
         ticks = {}
         for n in self._names(targets):
@@ -725,6 +729,7 @@ class DynamixelBackend(SafeExit):
         self._t_fed = self.marks[1] = self.clock()
         self._poll()
         self._probe(frame_start)
+        self.marks[-1] = getattr(port, "io_max_s", math.nan)
 
     def keep_alive(self) -> None:
         """Between frames (the gate's ``tick``): when no goal has gone out for most of a frame

@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import select
 import time
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from dynamixel_sdk import PortHandler
 
+T = TypeVar("T")
 DEFAULT_LATENCY_MS = 16.0  # the FTDI default, and what the SDK assumes
 
 
@@ -32,6 +35,9 @@ class NsaPortHandler(PortHandler):
         # arrives is its replies, kept across the goal write in between
         self.keep_input = False
         self._unread = b""
+        # the longest single read or write call into the serial port since the backend last
+        # reset it (a call that blocks in the kernel's tty layer, not a wait for bytes)
+        self.io_max_s = 0.0
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
@@ -64,14 +70,23 @@ class NsaPortHandler(PortHandler):
     def readPort(self, length: int) -> bytes:  # noqa: N802 - SDK name
         if self._unread:
             return self._take_unread(length)
-        data = self.ser.read(length)
+        data = self._timed(self.ser.read, length)
         if data:
             return data
         wait = min(self.remaining_ms(), 5.0)
         if wait > 0:
             # sleep until bytes arrive (or a slice of the timeout passes) instead of spinning
             select.select([self.ser.fileno()], [], [], wait / 1000.0)
-        return self.ser.read(length)
+        return self._timed(self.ser.read, length)
+
+    def writePort(self, packet: list[int]) -> int:  # noqa: N802 - SDK name
+        return self._timed(super().writePort, packet)
+
+    def _timed(self, call: Callable[[Any], T], arg: Any) -> T:
+        t0 = time.monotonic()
+        out = call(arg)
+        self.io_max_s = max(self.io_max_s, time.monotonic() - t0)
+        return out
 
     def recover(self) -> None:
         """Clear the SDK's in-use flag and stale input after a failed transfer."""

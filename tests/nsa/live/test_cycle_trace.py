@@ -12,18 +12,18 @@ from nsa.live.cycle_trace import LONG_S, CycleTrace, attribute
 from nsa.live.output import DeadlineSender, PlayoutSchedule
 
 MARKS = ("write0", "write1", "position0", "position1", "position", "temperature0", "temperature1",
-         "temperature", "probe0", "probe1")
+         "temperature", "probe0", "probe1", "io_max")
 P = 0.01   # tick period
 
 
 def _tick(tr: CycleTrace, t: float, gc_total: float, delay_total: float, *, late=0.0, read_s=0.0,
-          read_state=0.0, sent=True) -> None:
+          read_state=0.0, sent=True, io_s=0.0) -> None:
     tr.wake(t, t + late)
     r = tr._row
     r[6], r[10], r[8] = gc_total, delay_total, 0.0   # the cumulative counters, set by hand
     if sent:
         w = t + late + 0.0003
-        marks = [w, w + 0.0005, w + 0.0006, w + 0.0006 + read_s, read_state] + [math.nan] * 5
+        marks = [w, w + 0.0005, w + 0.0006, w + 0.0006 + read_s, read_state] + [math.nan] * 5 + [io_s]
         tr.send(t + late, w + 0.0006 + read_s, marks)
     tr.end(t + late + 0.001 + read_s)
 
@@ -48,6 +48,7 @@ def _rows(events: dict[int, dict]) -> tuple[np.ndarray, tuple[str, ...]]:
     # (the next tick wakes when the read is over)
     ({5: {"read_s": 0.030, "read_state": 2.0}, 6: {"late": 0.022}}, "state read (a reply timed out)"),
     ({5: {"read_s": 0.030}, 6: {"late": 0.022}}, "state read (slow replies)"),
+    ({5: {"read_s": 0.030, "io_s": 0.028}, 6: {"late": 0.022}}, "blocked in the tty layer"),
     ({6: {"late": 0.030, "run_delay": 0.029}}, "scheduling delay (runnable, not run)"),
     ({6: {"late": 0.030}}, "host stall (late wake-up)"),
     ({6: {"late": 0.030, "gc_s": 0.028}}, "garbage collector"),
