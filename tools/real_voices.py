@@ -10,8 +10,10 @@ animated: wrong), its out-of-distribution fraction the frame-weighted ``ood_frac
 events. Choices compared:
 
 * ``bank``: the bank's per-action best log-likelihood alone (what replay did with no profile);
-* ``default``: the shipped default, the classifier trained on the bank's own training takes
-  (``nsa.hmm.bank_classifier``), picking the action; the bank's best model of it synthesises.
+* ``default``: the shipped default, the classifier trained on the synthetic voice world
+  (``nsa.hmm.bank_classifier``, ``nsa.corpus.voice_world``), picking the action; the bank's best
+  model of it synthesises. ``default_classifier_seconds``: building it (0 when it was cached:
+  ``default_classifier_cached``).
 
 Adaptation folds: speakers sorted by id, every other one to fold 0 (as tools/enroll_results.py);
 ``nsa adapt``'s MAP on one fold's labelled laugh/cry/sneeze/yawn clips, tested on the other.
@@ -69,7 +71,10 @@ def measure(bank: Any, clips: list[tuple[np.ndarray, str]], classifier: Any, det
 
     got = [(label, *choose_events(bank, x, classifier, detect)) for x, label in clips]
     labels = [g[0] for g in got]
+    guesses = (*ACTIONS, "other", "none")
     return {"accuracy": float(np.mean([a == lab for lab, a, _ in got])),
+            "confusion": {c: {g: sum(a == g for lab, a, _ in got if lab == c) for g in guesses}
+                          for c in ACTIONS if c in labels},
             "ood_fraction": float(np.mean([o for *_, o in got])),
             "recall": {c: float(np.mean([a == c for lab, a, _ in got if lab == c])) for c in ACTIONS if c in labels},
             "predicted": {c: sum(a == c for _, a, _ in got) for c in (*ACTIONS, "other", "none")},
@@ -97,7 +102,12 @@ def main(argv: list[str] | None = None) -> int:
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     bank = default_bank()
+    from nsa.hmm.bank_classifier import WORLD_SPEAKERS, classifier_path
+
+    cached = classifier_path(bank).is_file()
+    tc = time.perf_counter()
     clf = default_classifier(bank)
+    clf_s = time.perf_counter() - tc
     detect = dict(LiveConfig.load().detect)
     rows = [r for r in _clips(folder) if r["label"] in ACTIONS]
     audio = {r["file"]: load_audio(folder / r["file"], bank.sr).samples for r in rows}
@@ -106,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         "data": f"{folder.name}: {len(rows)} laugh/cry/sneeze/yawn clips",
         "machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
         "bank": f"default bank, {len(bank)} models, mode {bank.mode}",
+        "default_classifier": f"voice world, {WORLD_SPEAKERS} speakers x 1 take per action",
+        "default_classifier_seconds": 0.0 if cached else clf_s, "default_classifier_cached": cached,
         "seeds": {"corpus": 0, "bank": 0, "folds": "speakers sorted, every other one"},
         "shipped": {"bank": measure(bank, every, None, detect),
                     "default": measure(bank, every, clf, detect)}}

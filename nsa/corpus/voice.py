@@ -4,7 +4,7 @@ Source: a Rosenberg glottal pulse train on the script's f0 contour with cycle-to
 and shimmer, aspiration noise (breathy voicing pulsed by the glottis, and 'h'), ingressive
 inhalation noise, and a broadband frication burst (sneeze). Filter: a cascade of five formant
 resonators whose F1/F2 follow jaw opening, lip spreading and rounding, scaled by the
-performer's vocal-tract length, updated every ``BLOCK`` samples.
+performer's vocal-tract length, updated every 10 ms.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from scipy.signal import butter, sosfilt
 from nsa.corpus.actions import Script
 from nsa.corpus.performer import Performer
 
-BLOCK = 480  # samples per formant update (10 ms at 48 kHz)
+BLOCK = 480  # samples per formant update at 48 kHz (10 ms; scaled with the rate)
 NOISE_FLOOR = 3e-4  # room + preamp noise, RMS of full scale (about -70 dBFS)
 
 
@@ -54,8 +54,16 @@ def _glottal(phase: np.ndarray, open_q: float = 0.45, close_q: float = 0.16) -> 
 
 
 def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
-               rng: np.random.Generator) -> np.ndarray:
-    """The take's audio (n_samples,) float32; the voice follows the script with no lag."""
+               rng: np.random.Generator, open_q: float = 0.45, close_q: float = 0.16,
+               frication_hz: tuple[float, float] = (1500.0, 9000.0)) -> np.ndarray:
+    """The take's audio (n_samples,) float32; the voice follows the script with no lag.
+
+    ``perf`` needs only the voice traits (``f0``, ``vtl_cm``, ``jitter``, ``shimmer``,
+    ``breathiness``, ``loudness``; ``nsa.corpus.voice_world.Speaker`` has them too);
+    ``open_q``/``close_q``: the glottal pulse's open and closing quotients (pressed to breathy
+    phonation), ``frication_hz`` the sneeze burst's noise band; the corpus's performers all use
+    the defaults. Any ``sr`` from 16 kHz up: the formants update every 10 ms and the frication
+    band stops below Nyquist (at 48 kHz exactly the corpus's ``BLOCK`` and band)."""
     t = np.arange(n_samples) / sr
     tc = script.t
     at = {k: np.interp(t, tc, script.tracks[k]) for k in
@@ -67,7 +75,7 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     phase = np.cumsum(f0) / sr
     cycle = phase.astype(np.int64)
     shimmer = 1 + perf.shimmer * rng.standard_normal(cycle[-1] + 2)[cycle]
-    pulse = _glottal(phase) * shimmer * (sr / perf.f0 / 20.0)
+    pulse = _glottal(phase, open_q, close_q) * shimmer * (sr / perf.f0 / 20.0)
     voiced = at["voicing"] * pulse
     p = phase % 1.0
     breath = perf.breathiness * at["voicing"] * (0.3 + (p < 0.5)) * rng.standard_normal(n_samples) * 0.25
@@ -77,8 +85,9 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     excitation = voiced + breath + asp + inh
 
     # Formants per block from the articulators at the block's centre.
-    nb = -(-n_samples // BLOCK)
-    tb = (np.arange(nb) * BLOCK + BLOCK / 2) / sr
+    block = BLOCK * sr // 48000
+    nb = -(-n_samples // block)
+    tb = (np.arange(nb) * block + block / 2) / sr
     tr = script.tracks
     g = lambda k: np.interp(tb, tc, tr[k])  # noqa: E731
     spread = np.clip(0.7 * g("lip_corner_pull") + 0.8 * g("lip_stretch"), 0, 1)
@@ -89,7 +98,7 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     out = np.empty(n_samples)
     zi = np.zeros((f.shape[1], 2))
     for b in range(nb):
-        sl = slice(b * BLOCK, min(n_samples, (b + 1) * BLOCK))
+        sl = slice(b * block, min(n_samples, (b + 1) * block))
         if not excitation[sl].any() and np.abs(zi).max() < 1e-9:
             out[sl] = 0.0  # silence in, silence out: skip the filter call (most of the cost)
             continue
@@ -97,7 +106,7 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     # The poles above F5 that a five-formant cascade leaves out (Klatt's higher-pole correction),
     # crudely: a little of the excitation above 4 kHz in parallel.
     out += 0.08 * sosfilt(butter(2, 4000, "highpass", fs=sr, output="sos"), excitation)
-    bp = butter(2, [1500, 9000], "bandpass", fs=sr, output="sos")
+    bp = butter(2, [frication_hz[0], min(frication_hz[1], 0.45 * sr)], "bandpass", fs=sr, output="sos")
     out += at["frication"] * sosfilt(bp, rng.standard_normal(n_samples)) * 0.9
     out *= 0.25 * perf.loudness * rng.uniform(0.8, 1.25)
     out += NOISE_FLOOR * rng.standard_normal(n_samples)

@@ -1,58 +1,151 @@
-"""The shipped default action classifier: trained on a bank's own training audio, no real data.
+"""The shipped default action classifier: trained on a synthetic voice world, no real data.
 
 Without a speaker profile or ``--detector``, replay and live used to let the bank's likelihoods
 pick the action. On real voices those rank voices, not actions: over the laugh/cry/sneeze/yawn
 clips of ``../shared/data/nonverbal`` the per-action best log-likelihood of the default bank is
-25 % right (chance), and pooling over performers (log-sum-exp or mean of an action's models)
-gives 25-29 % (docs/results/real_voices.md). The action classifier's event statistics (envelope,
-rhythm, cepstral summary; ``nsa.classify``) transfer better from synthetic to real voices, so the
-default choice is a classifier fitted on the takes every bank already carries: each model's
-training audio (``train_audio_`` split by ``lengths_``), labelled with the model's action, one
-group per performer for the speaker-disjoint calibration.
+24 % right (chance; docs/results/real_voices.md). The action classifier's event statistics
+(envelope, rhythm, cepstral summary; ``nsa.classify``) transfer better, so the default choice is
+a classifier; the model within its action is still the bank's best-scoring one
+(``nsa.live.choose.choose_model``).
 
-Four classes only and no confidence floor (``max_false_reject=0``): generated non-target
-sounds as ``other`` and the floor calibrated on synthetic folds made 91 % (floor) / 58 %
-(``other`` class) of the real target clips ``other``. Open-set rejection is the profile's job
-(``nsa enroll``) until the corpus sounds more like people.
+What it is trained on, decoupled from the bank's corpus: the **voice world**
+(``nsa.corpus.voice_world``), ``WORLD_SPEAKERS`` synthetic speakers (children, women, men, rough
+and breathy voices) with one take of each of the bank's actions, timed from broad literature
+ranges, of varied vowel quality, through the corpus's recording channel; plus the bank's own
+training takes (its voices must not be strangers: on the corpus's unseen performers P09/P10 the
+world alone took 2 of their 4 sneezes for cries). Trained on the bank's 8 performers' takes
+alone, the classifier learnt their one way of timing each action and reached 44 % on the real
+clips; with the world 50-58 % (docs/results/real_voices.md). Every clip is cut to its event as
+the live detector would (``event_span``) before its statistics are taken, so training sees what
+replay and live classify. 120 speakers: held-out world speakers are 91-95 % right from 24
+speakers up, and the build stays near a minute on 2 cores.
+
+Four classes (the bank's actions) and no confidence floor (``max_false_reject=0``): generated
+non-target sounds as ``other`` and the floor calibrated on synthetic folds made most real
+target clips ``other`` (docs/results/real_voices.md). Open-set rejection is the profile's job
+(``nsa enroll``).
 
 A bank adapted by ``nsa adapt`` carries the labelled clips it was adapted to
 (``Bank.adaptation``); when they cover two actions or more the classifier is trained on those
 real clips instead: on ../shared/data/nonverbal, trained on one speaker-disjoint fold, it is
-81-92 % right on the other (the synthetic takes added to them pull it down to 70 %).
+81-92 % right on the other.
 
-The classifier is cached beside the default bank (``nsa.paths.cache_dir()``), keyed by the
-models' training-data hashes, the adaptation clips, the front end and the clip-feature version.
+Cached under ``nsa.paths.cache_dir()``, built only when a no-profile choice first needs it: the
+world's event frames (``cached_world_clips``: keyed by the world's version and size, the front
+end's whole record, the rate, frame rate and action set, so every bank of one front end shares
+them) and the classifier per bank (keyed by those, the clip-feature version and the models'
+training data; an adapted bank's by its clips).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from nsa.classify import CLIP_FEATURES_VERSION, ActionClassifier
 from nsa.errors import ModelFileError
-from nsa.features import FRONT_END_VERSION
+from nsa.features import MfccConfig, front_end_record
 from nsa.hmm.modelfile import data_sha256
-from nsa.io.arrayfile import array_sha256
+from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
 from nsa.markers import ACTIONS
 
 log = logging.getLogger(__name__)
 
-CLASSIFIER_VERSION = 1  # bump when what the default classifier is trained on changes
+CLASSIFIER_VERSION = 2  # 1: trained on the bank's own takes alone
+WORLD_FILE = "nsa-voice-world-features"
 MIN_CLIPS = 3  # clips an action needs to be learnt (LDA needs more samples than classes)
+WORLD_SPEAKERS = 120  # speakers of the voice world, one take of each action each (module docstring)
+WORLD_SEED = 0
+_DB = 10.0 / np.log(10.0)  # natural-log energy -> dB
+# The live detector's thresholds (config/live.toml [detect]: on_db, off_db) on the front end's
+# floor-relative energy: where an event starts and ends.
+EVENT_ON_DB, EVENT_OFF_DB = 8.0, 4.0
 
 
-def training_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]:
-    """(front-end frames, action, group) to train on: the clips ``nsa adapt`` stored in the bank
-    when they cover two actions or more (the user's voice; one group per clip), else every
-    training take of the bank's action models (one group per performer)."""
-    adapted = bank.adaptation.clips() if getattr(bank, "adaptation", None) is not None else []
-    adapted = _learnable([(A, lab, f"adapt:{i}") for i, (A, lab) in enumerate(adapted)])
-    if adapted:
-        return [c[0] for c in adapted], [c[1] for c in adapted], [c[2] for c in adapted]
+def bank_actions(bank: Any) -> tuple[str, ...]:
+    """The actions the bank has models of, in ``ACTIONS`` order."""
+    have = {e.action for e in bank.entries.values()}
+    return tuple(a for a in ACTIONS if a in have)
+
+
+def event_span(A: np.ndarray, on_db: float = EVENT_ON_DB, off_db: float = EVENT_OFF_DB) -> np.ndarray:
+    """The frames of ``A`` from the first one ``on_db`` above the floor to the last one
+    ``off_db`` above it (what the live detector cuts from a clip holding one sound); the whole
+    of ``A`` when nothing rises ``on_db`` above the floor."""
+    e = A[:, 0] * _DB
+    on = np.flatnonzero(e >= on_db)
+    if len(on) == 0:
+        return A
+    off = np.flatnonzero(e >= off_db)
+    return A[on[0]:max(off[-1] + 1, on[0] + 3)]
+
+
+def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                   seed: int) -> list[tuple[np.ndarray, str]]:
+    """(event frames, action) of world speaker ``index``'s take of each action."""
+    from nsa.corpus.voice_world import world_take
+    from nsa.hmm.takes import audio_features
+
+    out = []
+    for action in actions:
+        audio, _ = world_take(index, action, 1, seed, sr)
+        A = event_span(audio_features(audio, sr, fps, features))
+        if len(A) >= 3:
+            out.append((A.astype(np.float32), action))
+    return out
+
+
+def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                speakers: int = WORLD_SPEAKERS, seed: int = WORLD_SEED,
+                n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(front-end frames, action, speaker) of the voice world's events: ``speakers`` speakers x
+    one take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``)."""
+    from nsa.parallel import run_tasks
+
+    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed)) for i in range(speakers)]
+    per = run_tasks(calls, n_jobs, f"voice world: {speakers} speakers x {len(actions)} actions")
+    X, y, groups = [], [], []
+    for i, clips in enumerate(per):
+        for A, action in clips:
+            X.append(np.asarray(A, dtype=float))
+            y.append(action)
+            groups.append(f"W{i + 1:03d}")
+    return X, y, groups
+
+
+def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                       speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version and
+    size, front end, rate, frame rate and action set: every bank of one front end shares it)."""
+    from nsa.corpus.voice_world import WORLD_VERSION
+    from nsa.paths import cache_dir
+
+    h = hashlib.sha256(f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {sr} {fps} {','.join(actions)} ".encode())
+    h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
+    path = cache_dir() / f"voice-world-{h.hexdigest()[:16]}.npz"
+    if path.is_file():
+        try:
+            meta, arr = load_arrays(path, WORLD_FILE, 1, required=("frames", "lengths"), what="voice world")
+            ends = np.cumsum(arr["lengths"])
+            X = [arr["frames"][a:b].astype(float) for a, b in zip(ends - arr["lengths"], ends)]
+            return X, list(meta["labels"]), list(meta["groups"])
+        except (ModelFileError, KeyError, ValueError) as e:
+            log.warning("cached voice world unusable (%s); rebuilding", e)
+    log.info("building the voice world (%d speakers x %d actions) for the default classifier", speakers, len(actions))
+    X, y, groups = world_clips(actions, sr, fps, features, speakers, WORLD_SEED, n_jobs)
+    save_arrays(path, WORLD_FILE, 1, {"frames": np.concatenate(X).astype(np.float32),
+                                      "lengths": np.array([len(a) for a in X])},
+                {"labels": y, "groups": groups})
+    return X, y, groups
+
+
+def bank_takes(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, action, performer) of every training take of the bank's action models."""
     X: list[np.ndarray] = []
     y: list[str] = []
     groups: list[str] = []
@@ -62,53 +155,87 @@ def training_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]:
         m = e.model
         ends = np.cumsum(m.lengths_)
         for a, b in zip(ends - m.lengths_, ends):
-            if b - a >= 3:
-                X.append(np.asarray(m.train_audio_[a:b], dtype=float))
+            A = event_span(np.asarray(m.train_audio_[a:b], dtype=float))
+            if len(A) >= 3:
+                X.append(A)
                 y.append(e.action)
                 groups.append(e.person or name)
-    kept = _learnable(list(zip(X, y, groups)))
+    return X, y, groups
+
+
+def adaptation_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(frames, action, group) of the labelled clips ``nsa adapt`` stored in the bank, one group
+    per clip, when at least two actions have ``MIN_CLIPS`` of them; else empty lists."""
+    adapted = bank.adaptation.clips() if getattr(bank, "adaptation", None) is not None else []
+    clips = [(A, lab, f"adapt:{i}") for i, (A, lab) in enumerate(adapted)]
+    counts = {lab: sum(c[1] == lab for c in clips) for _, lab, _ in clips}
+    kept = [c for c in clips if counts[c[1]] >= MIN_CLIPS]
+    if len({c[1] for c in kept}) < 2:
+        return [], [], []
     return [c[0] for c in kept], [c[1] for c in kept], [c[2] for c in kept]
 
 
-def _learnable(clips: list[tuple[np.ndarray, str, str]]) -> list[tuple[np.ndarray, str, str]]:
-    """The clips of the actions with at least ``MIN_CLIPS`` clips; none unless two actions are left."""
-    counts = {lab: sum(c[1] == lab for c in clips) for _, lab, _ in clips}
-    kept = [c for c in clips if counts[c[1]] >= MIN_CLIPS]
-    return kept if len({c[1] for c in kept}) >= 2 else []
+def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
+                   n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(front-end frames, action, group) to train on: the bank's adaptation clips when it has
+    them (the user's voice), else the voice world's events of the bank's actions plus the bank's
+    own training takes (none when the bank has models of fewer than two actions)."""
+    X, y, groups = adaptation_clips(bank)
+    if X:
+        return X, y, groups
+    actions = bank_actions(bank)
+    if len(actions) < 2:
+        return [], [], []
+    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs)
+    Xb, yb, gb = bank_takes(bank)
+    return Xw + Xb, yw + yb, gw + gb
 
 
-def train_bank_classifier(bank: Any) -> ActionClassifier | None:
-    """An action classifier on ``training_clips(bank)``; None when fewer than two actions have
-    ``MIN_CLIPS`` clips (a per-person bank, a single model, a one-take corpus): the bank decides."""
-    X, y, groups = training_clips(bank)
+def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> ActionClassifier | None:
+    """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
+    apart (a per-person bank, a bank of one action): the bank decides."""
+    X, y, groups = training_clips(bank, speakers, n_jobs)
     if not X:
         return None
     clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=0.0)
     return clf.fit(X, y, groups)
 
 
-def _key(bank: Any) -> str:
-    h = hashlib.sha256(f"v{CLASSIFIER_VERSION} fe{FRONT_END_VERSION} cf{CLIP_FEATURES_VERSION} "
-                       f"{bank.sr} {bank.fps}".encode())
-    for name, e in bank.entries.items():
-        h.update(f"{name}:{e.action}:{e.person}:{data_sha256(e.model)};".encode())
-    if getattr(bank, "adaptation", None) is not None:
+def _key(bank: Any, speakers: int) -> str:
+    from nsa.corpus.voice_world import WORLD_VERSION
+
+    h = hashlib.sha256(f"v{CLASSIFIER_VERSION} cf{CLIP_FEATURES_VERSION} {bank.sr} {bank.fps} ".encode())
+    h.update(json.dumps(front_end_record(bank.features), sort_keys=True).encode())
+    X, y, _ = adaptation_clips(bank)
+    if X:
         ad = bank.adaptation
-        h.update(f"{array_sha256(ad.frames)} {array_sha256(ad.lengths)} {','.join(ad.labels)}".encode())
+        h.update(f"adapted {array_sha256(ad.frames)} {array_sha256(ad.lengths)} {','.join(ad.labels)}".encode())
+    else:
+        h.update(f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {','.join(bank_actions(bank))}".encode())
+        for name, e in bank.entries.items():
+            h.update(f"{name}:{e.action}:{e.person}:{data_sha256(e.model)};".encode())
     return h.hexdigest()[:16]
 
 
-def default_classifier(bank: Any) -> ActionClassifier | None:
-    """``train_bank_classifier(bank)``, cached under ``nsa.paths.cache_dir()``."""
+def classifier_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:
+    """Where ``default_classifier`` caches the classifier of ``bank``."""
     from nsa.paths import cache_dir
 
-    path = cache_dir() / f"bank-classifier-{_key(bank)}.npz"
+    return cache_dir() / f"bank-classifier-{_key(bank, speakers)}.npz"
+
+
+def default_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> ActionClassifier | None:
+    """``train_bank_classifier(bank)``, cached at ``classifier_path(bank)`` (module docstring)."""
+    if not adaptation_clips(bank)[0] and len(bank_actions(bank)) < 2:
+        return None
+    path = classifier_path(bank, speakers)
     if path.is_file():
         try:
             return ActionClassifier.load(path)
         except ModelFileError as e:
             log.warning("cached default classifier unusable (%s); retraining", e)
-    clf = train_bank_classifier(bank)
+    log.info("training the default action classifier on the voice world (%d speakers)", speakers)
+    clf = train_bank_classifier(bank, speakers, n_jobs)
     if clf is not None:
         clf.save(path)
     return clf

@@ -1,6 +1,7 @@
-"""The shipped default action classifier (nsa.hmm.bank_classifier): trained on the bank's own
-takes, it picks the actions of synthetic voices the default bank never heard at least as well as
-the bank's per-model likelihoods, and those of real voices clearly better; cached per bank."""
+"""The shipped default action classifier (nsa.hmm.bank_classifier): trained on the synthetic
+voice world (not on the bank's corpus), it picks the actions of corpus voices the default bank
+never heard at least as well as the bank's per-model likelihoods, and those of real voices
+clearly better; cached per front end and action set."""
 
 from __future__ import annotations
 
@@ -9,25 +10,51 @@ import csv
 import numpy as np
 import pytest
 
-from nsa.hmm.bank_classifier import default_classifier, train_bank_classifier, training_clips
+from nsa.hmm.bank_classifier import (EVENT_ON_DB, bank_takes, cached_world_clips, default_classifier, event_span,
+                                     train_bank_classifier, training_clips)
 from nsa.markers import ACTIONS
 
+SMALL_WORLD = 3  # speakers: enough to fit the two-action classifier of small_bank in a test
 
-def test_training_clips_are_the_banks_takes(small_bank) -> None:
-    X, y, groups = training_clips(small_bank)
+
+def test_training_clips_are_world_events_and_the_banks_takes(small_bank, tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("NSA_CACHE", str(tmp_path))
+    X, y, groups = training_clips(small_bank, speakers=SMALL_WORLD, n_jobs=1)
     takes = sum(len(e.model.lengths_) for e in small_bank.entries.values())
-    assert len(X) == len(y) == len(groups) == takes
-    assert sum(len(a) for a in X) == sum(len(e.model.train_audio_) for e in small_bank.entries.values())
-    assert set(y) == {"laugh", "sneeze"} and set(groups) == {"P01", "P02"}
+    assert len(X) == len(y) == len(groups) == 2 * SMALL_WORLD + takes
+    assert sorted(set(y)) == ["laugh", "sneeze"]
+    assert sorted(set(groups)) == ["P01", "P02", "W001", "W002", "W003"]
+    for A in X:  # each an event: it starts where the detector would start one
+        assert A.shape[1] == small_bank.features.numcep and len(A) >= 3
+        assert A[0, 0] * 10 / np.log(10) >= EVENT_ON_DB
+    Xb, _, _ = bank_takes(small_bank)
+    assert all(np.array_equal(a, b) for a, b in zip(X[2 * SMALL_WORLD:], Xb))
+    # the world's events are cached per front end and read back as they were built
+    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 1
+    X2, y2, g2 = cached_world_clips(("laugh", "sneeze"), small_bank.sr, small_bank.fps, small_bank.features,
+                                    SMALL_WORLD, n_jobs=1)
+    assert (y2, g2) == (y[:2 * SMALL_WORLD], groups[:2 * SMALL_WORLD])
+    assert all(np.allclose(a, b, atol=1e-4) for a, b in zip(X2, X))
+
+
+def test_event_span_cuts_what_the_detector_would() -> None:
+    # nats above the floor: 13 dB (starts an event), 5.2 dB (keeps it), 2.6 dB (ends it)
+    e = np.r_[np.zeros(30), np.full(20, 3.0), np.full(10, 1.2), np.full(10, 0.6), np.zeros(40)]
+    A = np.column_stack([e, np.zeros((len(e), 12))])
+    cut = event_span(A)
+    assert len(cut) == 30 and cut[0, 0] == 3.0 and cut[-1, 0] == 1.2
+    quiet = np.zeros((50, 13))
+    assert event_span(quiet) is quiet
 
 
 @pytest.fixture(scope="module")
 def shipped():
-    """The default bank (cached; 8 synthetic performers) and its default classifier."""
+    """The default bank (cached; 8 synthetic performers) and its default classifier (cached:
+    the first use builds the voice world, ~1-4 min on 2 cores)."""
     from nsa.hmm.train import default_bank
 
     bank = default_bank()
-    return bank, train_bank_classifier(bank)
+    return bank, default_classifier(bank)
 
 
 @pytest.fixture(scope="module")
@@ -63,10 +90,10 @@ def test_default_choice_beats_the_banks_on_unseen_voices(shipped, unseen_voices)
 
 def test_cached_per_bank(small_bank, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("NSA_CACHE", str(tmp_path))
-    first = default_classifier(small_bank)
+    first = default_classifier(small_bank, speakers=SMALL_WORLD, n_jobs=1)
     files = list(tmp_path.glob("bank-classifier-*.npz"))
-    assert len(files) == 1
-    again = default_classifier(small_bank)
+    assert len(files) == 1 and first.classes_ == ("laugh", "sneeze")
+    again = default_classifier(small_bank, speakers=SMALL_WORLD, n_jobs=1)
     A = small_bank.entries[next(iter(small_bank.entries))].model.train_audio_[:200]
     np.testing.assert_allclose(again.log_proba(A), first.log_proba(A))
     from nsa.hmm.bank import Bank, BankEntry
@@ -74,7 +101,8 @@ def test_cached_per_bank(small_bank, tmp_path, monkeypatch) -> None:
     one = next(iter(small_bank.entries.values()))
     lone = Bank([BankEntry(one.name, one.model, one.person, one.action)], small_bank.preprocessor,
                 small_bank.features, small_bank.sr, small_bank.fps)
-    assert default_classifier(lone) is None  # one action: nothing to classify
+    assert default_classifier(lone, speakers=SMALL_WORLD) is None  # one action: nothing to classify
+    assert list(tmp_path.glob("bank-classifier-*.npz")) == files
 
 
 def test_real_voices_default_classifier_beats_the_bank(shared_data) -> None:
@@ -107,7 +135,7 @@ def test_adapted_bank_carries_its_clips_and_its_classifier_learns_them(small_ban
     from nsa.hmm.adapt import adapt_bank_features
     from nsa.hmm.bank import Bank
 
-    X, y, _ = training_clips(small_bank)
+    X, y, _ = bank_takes(small_bank)
     clips = [(A[::-1].copy(), lab) for A, lab in zip(X, y)]  # "another voice": time-reversed takes
     adapted = adapt_bank_features(small_bank, clips + [(X[0], None)], n_iter=1)
     assert adapted.adaptation is not None and adapted.adaptation.labels == tuple(y)  # unlabelled: not kept
@@ -124,7 +152,7 @@ def test_malformed_adaptation_clips_are_refused(small_bank, tmp_path) -> None:
     from nsa.errors import ModelFileError
     from nsa.hmm.bank import AdaptationClips, Bank
 
-    X, y, _ = training_clips(small_bank)
+    X, y, _ = bank_takes(small_bank)
     bank = Bank(list(small_bank.entries.values()), small_bank.preprocessor, small_bank.features,
                 small_bank.sr, small_bank.fps, small_bank.mode, AdaptationClips.from_clips(list(zip(X, y))))
     bad = AdaptationClips(bank.adaptation.frames, bank.adaptation.lengths + 1, bank.adaptation.labels)

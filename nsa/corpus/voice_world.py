@@ -1,0 +1,324 @@
+"""The voice world: audio-only takes of the four actions from many synthetic speakers, for the
+shipped default action classifier (``nsa.hmm.bank_classifier``).
+
+The corpus (``nsa.corpus.make``) has 8 performers because every take also needs a face, and its
+actions are timed one way (a laugh is 3-8 bursts at 4-5 /s, a sneeze always has its 'ah-ah'
+build). A classifier needs only audio, so it can learn from a much wider world: here every
+speaker and every take is drawn from broad ranges taken from the literature on these sounds (not
+fitted to any recording), and every take passes through the corpus's recording channel
+(``nsa.corpus.channel``). Ranges: ``SPEAKER_RANGES`` and the action functions below, listed in
+docs/CORPUS.md ("The voice world").
+
+* Speakers: children, women and men in overlapping ranges of modal f0 (75-400 Hz), vocal-tract
+  length (10.5-19 cm), jitter (up to rough/creaky voices), shimmer, breathiness, glottal open and
+  closing quotients (pressed to breathy), loudness.
+* Laughter (Bachorowski, Smoski & Owren 2001; Provine 1996): episodes of 1-3 bouts, each of 1-12
+  calls at 3.5-6 calls/s, voiced (song-like, f0 well above modal), unvoiced (breathy 'h-h-h') or
+  snort-like; inhalations between bouts.
+* Crying: sobs (0.15-0.6 s), wails (0.6-2 s) and whimpers, f0 above modal with a 4-9 Hz
+  tremor, separated by stuttered gasping inhalations.
+* Sneezes (0.3-1.5 s): with or without the 'ah-ah' inhale, an explosive frication burst with or
+  without a voiced 'choo', stifled ones, sometimes two in a row.
+* Yawns (1-7 s): a long inhalation (sometimes voiced), a peak, and a voiced descending or a
+  breathy unvoiced exhale, sometimes ending in creak.
+
+Synthesised at 16 kHz (the front end reads 100-3800 Hz; phones record at 8-16 kHz) and returned
+at the caller's rate. Every take is seeded by (seed, speaker, action, take), so the world is the
+same on every machine; ``WORLD_VERSION`` names it (caches key on it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+from scipy.fft import next_fast_len
+
+from nsa.corpus.actions import Script, _new, _smooth_noise, env
+from nsa.corpus.channel import apply_channel, draw_channel
+from nsa.corpus.voice import synthesize
+from nsa.io.audio import resample
+from nsa.markers import ACTIONS
+
+WORLD_VERSION = 2  # bump whenever the generated world would change
+WORLD_SR = 16000
+MAX_F0_HZ = 1000.0  # a laugh's f0 peaks stay below this even for children
+
+SPEAKER_RANGES: dict[str, tuple[float, float]] = {
+    "child_f0": (230.0, 400.0), "female_f0": (150.0, 290.0), "male_f0": (75.0, 170.0),
+    "child_vtl_cm": (10.5, 13.5), "female_vtl_cm": (13.0, 16.0), "male_vtl_cm": (15.0, 19.0),
+    "jitter": (0.003, 0.06), "shimmer": (0.02, 0.15), "breathiness": (0.0, 0.6),
+    "loudness": (0.2, 1.0), "open_q": (0.35, 0.7), "close_q": (0.08, 0.3),
+    "laugh_rate": (3.5, 6.0), "lead_s": (0.3, 1.5), "trail_s": (0.3, 1.5),
+}
+# Vowel quality per take, for every action alike: laughs are mostly schwa-like but range over
+# the vowel space (Bachorowski et al. 2001), and cries and yawns are no more uniform. The jaw's
+# opening is scaled, the lips spread, round and pull down by offsets that drift within a take.
+VOWEL_RANGES: dict[str, tuple[float, float]] = {
+    "jaw_scale": (0.5, 1.3), "lip_corner_pull": (0.0, 0.5), "lip_round": (0.0, 0.5),
+    "lip_corner_depress": (0.0, 0.4), "lip_stretch": (0.0, 0.3), "drift_sd": (0.0, 0.12),
+}
+FRICATION_LOW_HZ = (400.0, 2500.0)   # the sneeze noise band's lower edge ...
+FRICATION_HIGH_HZ = (4000.0, 9000.0)  # ... and upper edge (below Nyquist at 16 kHz)
+P_CHILD = 0.15
+
+
+@dataclass(frozen=True)
+class Speaker:
+    """The voice traits ``nsa.corpus.voice.synthesize`` reads, plus phonation and laugh rate."""
+
+    sid: str
+    group: str          # "child", "female" or "male"
+    f0: float
+    vtl_cm: float
+    jitter: float
+    shimmer: float
+    breathiness: float
+    loudness: float
+    open_q: float
+    close_q: float
+    laugh_rate: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def sample_speaker(index: int, seed: int = 0) -> Speaker:
+    """Speaker ``index`` of world ``seed`` (seeded by both alone: a smaller world is a prefix)."""
+    rng = np.random.default_rng([seed, index, 0x3071D])
+    r = SPEAKER_RANGES
+    u = lambda key: float(rng.uniform(*r[key]))  # noqa: E731
+    group = "child" if rng.random() < P_CHILD else ("female" if rng.random() < 0.5 else "male")
+    jitter = float(np.exp(rng.uniform(*np.log(r["jitter"]))))  # log-uniform: most voices are smooth
+    return Speaker(f"W{index + 1:03d}", group, u(f"{group}_f0"), u(f"{group}_vtl_cm"), jitter,
+                   u("shimmer"), u("breathiness"), u("loudness"), u("open_q"), u("close_q"), u("laugh_rate"))
+
+
+def _f0_cap(spk: Speaker) -> float:
+    return MAX_F0_HZ / spk.f0
+
+
+def _call(s: Script, rng: np.random.Generator, kind: str, on: float, period: float, amp: float,
+          f0: float, smile: float) -> None:
+    """One laugh call starting at ``on``: voiced 'h'+vowel, unvoiced 'h' or a snort."""
+    t = s.t
+    if kind == "voiced":
+        h = rng.uniform(0.015, 0.06)
+        off = on + h + rng.uniform(0.35, 0.75) * period
+        s.add("aspiration", rng.uniform(0.4, 0.9) * amp * env(t, on, on + h, 0.01, 0.03))
+        v = amp * env(t, on + h, off, 0.015, 0.04)
+        s.hold_max("voicing", v)
+        contour = f0 * (1.0 + rng.uniform(-0.12, 0.06) * np.clip((t - on) / period, 0, 1))
+        s.tracks["f0_rel"] = np.where(v > 1e-3, contour, s.tracks["f0_rel"])
+        s.hold_max("jaw_open", rng.uniform(0.3, 0.7) * amp * env(t, on, off - 0.02, 0.05, 0.06))
+    elif kind == "unvoiced":
+        off = on + rng.uniform(0.3, 0.7) * period
+        s.add("aspiration", rng.uniform(0.5, 1.0) * amp * env(t, on, off, 0.015, 0.05))
+        s.hold_max("jaw_open", rng.uniform(0.2, 0.5) * amp * env(t, on, off, 0.04, 0.05))
+    else:  # snort: a short closed-mouth noise burst
+        off = on + rng.uniform(0.25, 0.5) * period
+        s.add("aspiration", rng.uniform(0.5, 1.0) * amp * env(t, on, off, 0.008, 0.03))
+        s.hold_max("lip_round", rng.uniform(0.2, 0.5) * env(t, on, off, 0.02, 0.03))
+    s.hold_max("lip_corner_pull", smile * env(t, on - 0.05, off, 0.05, 0.1))
+
+
+def laugh(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
+    n_bouts = int(rng.choice([1, 1, 1, 2, 2, 3]))
+    bouts = []
+    t_cur = lead
+    for b in range(n_bouts):
+        n_calls = int(rng.integers(1, 13))
+        rate = spk.laugh_rate * rng.uniform(0.85, 1.15)
+        kind = str(rng.choice(["voiced", "unvoiced", "snort"], p=[0.55, 0.3, 0.15]))
+        periods = rng.normal(1.0, 0.1, n_calls).clip(0.75, 1.3) / rate
+        bouts.append((t_cur, kind, periods))
+        t_cur += periods.sum()
+        if b < n_bouts - 1 or rng.random() < 0.6:  # an inhalation between bouts, often at the end
+            t_cur += rng.uniform(0.2, 0.7)
+    s = _new(t_cur + 0.1 + trail)
+    t = s.t
+    smile = rng.uniform(0.5, 1.0)
+    f0_start = min(rng.uniform(1.1, 2.4), _f0_cap(spk))
+    for b, (start, kind, periods) in enumerate(bouts):
+        decay = rng.uniform(0.75, 1.02)
+        drift = rng.uniform(0.93, 1.02)
+        on = start
+        for i, p in enumerate(periods):
+            call_kind = kind if rng.random() < 0.85 else str(rng.choice(["voiced", "unvoiced"]))
+            _call(s, rng, call_kind, on, p, min(1.0, decay ** i * rng.uniform(0.8, 1.1)),
+                  min(f0_start * drift ** i, _f0_cap(spk)), smile)
+            s.events.append((f"call:{call_kind}", float(on), float(on + p)))
+            on += p
+        if on < s.duration - trail - 0.15:
+            i_len = rng.uniform(0.15, 0.6)
+            s.add("inhale", rng.uniform(0.1, 0.6) * env(t, on + 0.03, on + i_len, 0.04, 0.08))
+            if rng.random() < 0.2:  # a voiced ingressive gasp
+                v = rng.uniform(0.15, 0.35) * env(t, on + 0.05, on + 0.05 + 0.5 * i_len, 0.03, 0.05)
+                s.hold_max("voicing", v)
+                s.tracks["f0_rel"] = np.where(v > 1e-3, min(1.5 * f0_start, _f0_cap(spk)), s.tracks["f0_rel"])
+            s.events.append(("inhale", float(on), float(on + i_len)))
+    return s
+
+
+def cry(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
+    n_units = int(rng.integers(2, 8))
+    kinds = rng.choice(["sob", "wail", "whimper"], n_units, p=[0.6, 0.25, 0.15])
+    lens = np.array([rng.uniform(0.15, 0.6) if k == "sob" else rng.uniform(0.6, 2.0) if k == "wail"
+                     else rng.uniform(0.2, 0.5) for k in kinds])
+    gaps = rng.uniform(0.1, 1.0, n_units)
+    starts = lead + np.cumsum(np.r_[0.0, (lens + gaps)[:-1]])
+    s = _new(starts[-1] + lens[-1] + gaps[-1] + trail)
+    t = s.t
+    sad = env(t, lead - 0.2, s.duration - trail, 0.3, 0.3)
+    s.hold_max("lip_corner_depress", rng.uniform(0.4, 0.95) * sad)
+    f0_base = rng.uniform(1.0, 1.9)
+    tremor = 1 + rng.uniform(0.03, 0.12) * np.sin(2 * np.pi * rng.uniform(4.0, 9.0) * t + rng.uniform(0, 6.3))
+    for kind, on, ln, gap in zip(kinds, starts, lens, gaps):
+        a = rng.uniform(0.25, 0.6) if kind == "whimper" else rng.uniform(0.5, 1.0)
+        v = a * env(t, on, on + ln, rng.uniform(0.02, 0.1), rng.uniform(0.05, 0.2))
+        s.hold_max("voicing", v)
+        f0 = min(f0_base * (1.3 if kind == "whimper" else 1.0), _f0_cap(spk))
+        fall = rng.uniform(0.0, 0.25) * np.clip((t - on) / ln, 0, 1)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, f0 * tremor * (1 - fall), s.tracks["f0_rel"])
+        s.add("aspiration", (0.5 if kind == "whimper" else rng.uniform(0.1, 0.4)) * v)
+        s.hold_max("jaw_open", rng.uniform(0.2, 0.6) * a * env(t, on - 0.02, on + ln - 0.03, 0.06, 0.1))
+        s.hold_max("lip_stretch", rng.uniform(0.2, 0.6) * a * env(t, on, on + ln, 0.06, 0.1))
+        s.events.append((kind, float(on), float(on + ln)))
+        g_on = on + ln + rng.uniform(0.02, 0.1)
+        for _ in range(int(rng.integers(1, 4))):  # stuttered gasps
+            g_len = rng.uniform(0.05, 0.25)
+            if g_on + g_len > on + ln + gap:
+                break
+            s.add("inhale", rng.uniform(0.3, 0.8) * env(t, g_on, g_on + g_len, 0.015, 0.04))
+            s.events.append(("gasp", float(g_on), float(g_on + g_len)))
+            g_on += g_len + rng.uniform(0.02, 0.08)
+    return s
+
+
+def _one_sneeze(s: Script, rng: np.random.Generator, spk: Speaker, start: float, build: float,
+                burst: float, tail: float) -> None:
+    t = s.t
+    if build > 0:  # the 'ah-ah' inhale: 0-3 rising voiced syllables on an ingressive breath
+        n_ah = int(rng.integers(0, 4))
+        ramp = np.clip((t - start) / build, 0, 1) * (t < start + build)
+        s.add("inhale", rng.uniform(0.2, 0.6) * ramp)
+        s.hold_max("jaw_open", rng.uniform(0.3, 0.6) * ramp)
+        seg = build / max(n_ah, 1)
+        for i in range(n_ah):
+            on = start + i * seg
+            v = rng.uniform(0.2, 0.7) * (i + 1) / n_ah * env(t, on + 0.03, on + seg - 0.05, 0.04, 0.05)
+            s.hold_max("voicing", v)
+            s.tracks["f0_rel"] = np.where(v > 1e-3, min(rng.uniform(1.0, 1.6), _f0_cap(spk)), s.tracks["f0_rel"])
+            s.events.append(("ah", float(on), float(on + seg)))
+    b_on = start + build
+    stifled = rng.random() < 0.15
+    bt = env(t, b_on, b_on + burst * 0.5, 0.01, burst * 0.6)
+    s.add("frication", (rng.uniform(0.25, 0.5) if stifled else rng.uniform(0.6, 1.0)) * bt)
+    s.add("aspiration", rng.uniform(0.2, 0.6) * bt)
+    if rng.random() < 0.6:  # a voiced 'choo'
+        v = rng.uniform(0.2, 0.6) * env(t, b_on + 0.01, b_on + burst, 0.02, 0.06)
+        s.hold_max("voicing", v)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, min(rng.uniform(1.0, 1.8), _f0_cap(spk)), s.tracks["f0_rel"])
+    s.tracks["jaw_open"] *= 1 - env(t, b_on - 0.04, s.duration, 0.04, 0.1)
+    s.hold_max("jaw_open", (0.05 if stifled else rng.uniform(0.1, 0.4)) * env(t, b_on, b_on + burst, 0.02, 0.08))
+    s.hold_max("lip_round", rng.uniform(0.2, 0.6) * env(t, b_on, b_on + burst, 0.02, 0.08))
+    s.add("aspiration", rng.uniform(0.1, 0.35) * env(t, b_on + burst, b_on + burst + 0.01, 0.01, tail))
+    s.events.append(("burst", float(b_on), float(b_on + burst)))
+
+
+def sneeze(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
+    n = 2 if rng.random() < 0.15 else 1
+    parts = []
+    t_cur = lead
+    for k in range(n):
+        build = rng.uniform(0.15, 1.0) if rng.random() < 0.6 else 0.0
+        burst, tail = rng.uniform(0.05, 0.3), rng.uniform(0.05, 0.4)
+        parts.append((t_cur, build, burst, tail))
+        t_cur += build + burst + tail + (rng.uniform(0.3, 1.2) if k < n - 1 else 0.0)
+    s = _new(t_cur + trail)
+    for start, build, burst, tail in parts:
+        _one_sneeze(s, rng, spk, start, build, burst, tail)
+    return s
+
+
+def yawn(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
+    inhale, peak, exhale = rng.uniform(0.5, 3.0), rng.uniform(0.0, 1.0), rng.uniform(0.3, 2.5)
+    ex_on = lead + inhale + peak
+    s = _new(ex_on + exhale + trail)
+    t = s.t
+    wide = rng.uniform(0.7, 1.0)
+    s.hold_max("jaw_open", wide * env(t, lead, ex_on + 0.6 * exhale, inhale, 0.4 * exhale + 0.2))
+    s.hold_max("lip_stretch", rng.uniform(0.1, 0.5) * env(t, lead, ex_on + exhale, inhale, 0.3))
+    s.add("inhale", rng.uniform(0.15, 0.6) * env(t, lead + 0.05, ex_on - 0.05, rng.uniform(0.1, 0.6), 0.2))
+    if rng.random() < 0.3:  # voiced ingressive
+        v = rng.uniform(0.1, 0.4) * env(t, lead + 0.3 * inhale, lead + inhale, 0.2, 0.2)
+        s.hold_max("voicing", v)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, rng.uniform(0.9, 1.5), s.tracks["f0_rel"])
+    if rng.random() < 0.3 and peak > 0.2:  # a held 'aaah' at the peak
+        v = rng.uniform(0.2, 0.6) * env(t, lead + inhale, ex_on, 0.1, 0.1)
+        s.hold_max("voicing", v)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, rng.uniform(1.0, 1.6), s.tracks["f0_rel"])
+    frac = np.clip((t - ex_on) / exhale, 0, 1)
+    ex = env(t, ex_on, ex_on + exhale, rng.uniform(0.05, 0.3), rng.uniform(0.2, 0.6))
+    if rng.random() < 0.65:  # voiced, descending, sometimes into creak
+        v = rng.uniform(0.3, 0.9) * ex
+        s.hold_max("voicing", v)
+        f0 = rng.uniform(0.8, 1.4) - rng.uniform(0.2, 0.5) * frac
+        if rng.random() < 0.3:
+            f0 = np.where(frac > 0.7, rng.uniform(0.35, 0.6), f0)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, f0, s.tracks["f0_rel"])
+        s.add("aspiration", rng.uniform(0.1, 0.4) * v)
+    else:  # a breathy sigh
+        s.add("aspiration", rng.uniform(0.3, 0.7) * ex)
+    s.hold_max("lip_round", rng.uniform(0.1, 0.45) * frac * ex)
+    s.events += [("inhale", float(lead), float(lead + inhale)), ("exhale", float(ex_on), float(ex_on + exhale))]
+    return s
+
+
+WORLD_SCRIPTS = {"laugh": laugh, "cry": cry, "sneeze": sneeze, "yawn": yawn}
+
+
+def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
+               channel: bool = True) -> tuple[np.ndarray, dict]:
+    """(audio (n,) float32 at ``sr``, info) of speaker ``index``'s ``take`` of ``action``: the
+    sound between ``lead_s`` and ``trail_s`` of room noise (so the front end's floor tracker
+    has quiet to learn from), through a random recording channel unless ``channel=False``."""
+    spk = sample_speaker(index, seed)
+    rng = np.random.default_rng([seed, index, ACTIONS.index(action), take, 0x3071D])
+    lead, trail = (float(rng.uniform(*SPEAKER_RANGES[k])) for k in ("lead_s", "trail_s"))
+    script = WORLD_SCRIPTS[action](spk, rng, lead, trail)
+    _vary_vowel(script, rng)
+    band = (float(rng.uniform(*FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
+    # An FFT-friendly length (a little more trailing quiet): the channel's noise shaping and room
+    # are FFTs of the whole take, several times slower at lengths with large prime factors.
+    n = next_fast_len(int(round(script.duration * WORLD_SR)), real=True)
+    audio = synthesize(spk, script, WORLD_SR, n, rng, open_q=spk.open_q, close_q=spk.close_q,  # type: ignore[arg-type]
+                       frication_hz=band)
+    ch = None
+    if channel:
+        ch_rng = np.random.default_rng([seed, index, ACTIONS.index(action), take, 0xC4A])
+        ch = _at_rate(draw_channel(ch_rng), WORLD_SR)
+        audio = apply_channel(audio, WORLD_SR, ch, ch_rng)
+    info = {"speaker": spk.sid, "action": action, "take": take, "lead_s": lead, "trail_s": trail,
+            "duration_s": script.duration, "events": script.events,
+            "channel": None if ch is None else ch.to_dict()}
+    return resample(audio, WORLD_SR, sr), info
+
+
+def _vary_vowel(s: Script, rng: np.random.Generator) -> None:
+    """The take's vowel quality (``VOWEL_RANGES``), in place."""
+    r = VOWEL_RANGES
+    sd = float(rng.uniform(*r["drift_sd"]))
+    jaw = s.tracks["jaw_open"] * float(rng.uniform(*r["jaw_scale"])) * (1 + _smooth_noise(rng, s.n, 2.0, 2 * sd))
+    s.tracks["jaw_open"] = np.clip(jaw, 0.0, 1.0)
+    for key in ("lip_corner_pull", "lip_round", "lip_corner_depress", "lip_stretch"):
+        offset = float(rng.uniform(*r[key])) + _smooth_noise(rng, s.n, 3.0, sd)
+        s.tracks[key] = np.clip(s.tracks[key] + offset, 0.0, 1.0)
+
+
+def _at_rate(ch, sr: int):
+    """The channel as a recording made at ``sr``: a converter above it changes nothing, and a
+    codec low-pass at or above 0.45 ``sr`` is the converter's own."""
+    keep_rate = ch.sample_rate is not None and ch.sample_rate < sr
+    codec = ch.codec_lowpass_hz if ch.codec_lowpass_hz is not None and ch.codec_lowpass_hz < 0.45 * sr else None
+    return replace(ch, sample_rate=ch.sample_rate if keep_rate else None, codec_lowpass_hz=codec)

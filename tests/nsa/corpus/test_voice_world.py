@@ -1,0 +1,96 @@
+"""The voice world (nsa.corpus.voice_world): seeded, drawn from its documented ranges, through the
+recording channel; and the corpus it must not touch stays byte-identical."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from nsa.corpus.make import TakeSpec, generate_take
+from nsa.corpus.voice_world import (SPEAKER_RANGES, WORLD_SCRIPTS, WORLD_SR, sample_speaker, world_take)
+from nsa.markers import ACTIONS
+
+# sha256 (first 16 hex digits) of generate_take's audio and markers, computed with the corpus
+# code before the world's optional parameters were added to nsa.corpus.voice (commit bbe991b).
+CORPUS_TAKES = {
+    (0, "laugh", "world"): ("18b02238d5f6c738", "7c8ce9d9ec3df3b3"),
+    (0, "cry", "none"): ("7b1a941a9be1d9fd", "c98e1d6fd98f1cbe"),
+    (5, "sneeze", "world"): ("6bc13daf0c933148", "e6c09b816e98cd69"),
+    (5, "yawn", "world"): ("ff8574c92fd6e85b", "3a0a616cbd50ef70"),
+}
+
+
+@pytest.mark.parametrize("perf,action,channel", list(CORPUS_TAKES))
+def test_corpus_takes_are_byte_identical(perf: int, action: str, channel: str) -> None:
+    audio, x, _ = generate_take(TakeSpec(perf, action, 3, 0, 60, 48000, 0.3, 1.5, channel))
+    got = (hashlib.sha256(audio.tobytes()).hexdigest()[:16], hashlib.sha256(x.tobytes()).hexdigest()[:16])
+    assert got == CORPUS_TAKES[(perf, action, channel)]
+
+
+def test_speakers_are_seeded_and_span_overlapping_ranges() -> None:
+    print("[seed] world speakers: 0")
+    spk = [sample_speaker(i) for i in range(300)]
+    assert sample_speaker(7) == spk[7] and sample_speaker(7, seed=1) != spk[7]
+    groups = {g: [s for s in spk if s.group == g] for g in ("child", "female", "male")}
+    assert all(len(v) >= 20 for v in groups.values())
+    for g, members in groups.items():
+        f0 = np.array([s.f0 for s in members])
+        lo, hi = SPEAKER_RANGES[f"{g}_f0"]
+        assert f0.min() >= lo and f0.max() <= hi
+        assert f0.max() - f0.min() > 0.7 * (hi - lo)  # the range is used, not a point
+    # women and men overlap in f0 and vocal-tract length: no single trait tells the sexes apart
+    assert max(s.f0 for s in groups["male"]) > min(s.f0 for s in groups["female"])
+    assert max(s.vtl_cm for s in groups["female"]) > min(s.vtl_cm for s in groups["male"])
+    jit = np.array([s.jitter for s in spk])
+    assert np.median(jit) < 0.02 < jit.max()  # mostly smooth voices, some rough ones
+
+
+def _scripts(action: str, n: int = 60):
+    out = []
+    for i in range(n):
+        rng = np.random.default_rng([0, i, ACTIONS.index(action)])
+        out.append(WORLD_SCRIPTS[action](sample_speaker(i), rng, 0.5, 0.5))
+    return out
+
+
+def test_laughs_are_bouts_of_1_to_12_calls_of_every_kind() -> None:
+    kinds, rates, calls = set(), [], []
+    for s in _scripts("laugh"):
+        ev = [e for e in s.events if e[0].startswith("call:")]
+        kinds |= {e[0] for e in ev}
+        calls.append(len(ev))
+        rates += [1.0 / (e[2] - e[1]) for e in ev]
+    assert kinds == {"call:voiced", "call:unvoiced", "call:snort"}
+    assert min(calls) >= 1 and max(calls) > 12  # several bouts of up to 12 calls each
+    assert 3.5 * 0.85 / 1.3 <= min(rates) and max(rates) <= 6.0 * 1.15 / 0.75
+
+
+def test_sneezes_short_with_and_without_the_inhale_and_yawns_long() -> None:
+    sneezes = _scripts("sneeze")
+    lengths = [s.duration - 1.0 for s in sneezes]
+    with_ah = [any(e[0] == "ah" for e in s.events) for s in sneezes]
+    assert min(lengths) >= 0.1 and np.median(lengths) < 1.5
+    assert 0 < sum(with_ah) < len(sneezes)
+    yawns = [s.duration - 1.0 for s in _scripts("yawn")]
+    assert min(yawns) >= 0.8 and max(yawns) <= 6.5 and np.median(yawns) > np.median(lengths)
+    cries = _scripts("cry")
+    assert all({"gasp"} & {e[0] for e in s.events} or len(s.events) > 1 for s in cries)
+    assert {"sob", "wail"} <= {e[0] for s in cries for e in s.events}
+
+
+def test_a_world_take_is_seeded_quiet_around_the_sound_and_channelled() -> None:
+    a, info = world_take(3, "laugh", sr=48000)
+    b, _ = world_take(3, "laugh", sr=48000)
+    np.testing.assert_array_equal(a, b)
+    assert a.dtype == np.float32 and np.isfinite(a).all() and np.abs(a).max() <= 1.0
+    assert len(a) == round(len(world_take(3, "laugh", sr=WORLD_SR)[0]) * 48000 / WORLD_SR)
+    lead = int(info["lead_s"] * 48000)
+    assert np.std(a[: lead // 2]) < 0.5 * np.std(a[lead:])
+    channels = [world_take(i, "sneeze")[1]["channel"] for i in range(12)]
+    assert any(c for c in channels)  # most takes meet a channel ...
+    for c in channels:  # ... recorded at the world's 16 kHz: nothing above its Nyquist
+        assert c.get("sample_rate", 0) < WORLD_SR and c.get("codec_lowpass_hz", 0) < 0.45 * WORLD_SR
+    clean, _ = world_take(3, "laugh", channel=False)
+    assert not np.array_equal(clean, world_take(3, "laugh")[0]) or info["channel"] == {}
