@@ -248,6 +248,9 @@ _SYNTH_FIELDS: dict[str, Spec] = {
     "gv": Field(bool, help="scale each marker group's motion to the training takes' global variance (offline)"),
     "gv_scale": Field(float, min=0.0, help="GV target as a fraction of the training takes' mean GV"),
     "head": Field(bool, help="output markers moved by the synthesised head motion (drives the neck)"),
+    "context_dims": Field(int, min=0, help="audio cost in this many leading principal directions of "
+                                           "the neighbourhoods (metric zscore); 0: all of them"),
+    "context_whiten": Field(bool, help="scale those directions to unit spread"),
 }
 
 _FEATURE_CHECKS: dict[str, Spec] = {

@@ -24,6 +24,9 @@ config/model.toml ``[synth.plus]``):
   candidates' visual vectors weighted by ``exp(−(M − min M)/τ)``, M being the cost of the cheapest
   whole path through that candidate (min-marginals; τ → 0 is the Viterbi path);
 - ``smooth`` r: a Gaussian moving average of the output over ±r frames;
+- ``context_dims`` m: the audio cost in the m leading principal directions of the training
+  neighbourhoods (0: all of them, the exact cost); ``context_whiten``: each of those directions
+  scaled to unit spread (a Mahalanobis cost over the neighbourhoods' own covariance);
 - ``state_prior`` λ (scope "all"): a candidate outside the decoded state's partition costs λ more
   (the state path as a prior instead of a filter; measured, it does not help: see
   docs/results/expressive_motion.md);
@@ -56,6 +59,7 @@ log = logging.getLogger(__name__)
 Candidates = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
+
 @dataclass(frozen=True)
 class SynthOptions:
     """How the low-level search weighs, prunes and renders; the defaults are the paper's method."""
@@ -78,16 +82,18 @@ class SynthOptions:
     gv_scale: float = 1.0
     head: bool = False
     state_prior: float = 0.0
+    context_dims: int = 0
+    context_whiten: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("detail", "gv", "head"):
+        for name in ("detail", "gv", "head", "context_whiten"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"expected true or false, got {getattr(self, name)!r}", field=name)
         for name in ("weight", "soft", "state_prior", "gv_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"expected a finite number >= 0, got {v!r}", field=name)
-        for name in ("context", "smooth"):
+        for name in ("context", "smooth", "context_dims"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise InputError(f"expected an integer >= 0, got {v!r}", field=name)
@@ -105,6 +111,17 @@ class SynthOptions:
         if self.state_prior > 0 and self.scope != "all":
             raise InputError("a state prior weighs candidates of other states: use scope 'all'",
                              field="state_prior")
+        if self.context_dims and self.metric != "zscore":
+            raise InputError("context_dims projects one set of neighbourhoods: use metric 'zscore'",
+                             field="context_dims")
+        if self.context_whiten and self.context_dims == 0:
+            raise InputError("context_whiten scales the leading directions: set context_dims",
+                             field="context_whiten")
+
+    @property
+    def keep(self) -> int | None:
+        """How many candidates a frame keeps at most (the beam or the cap; None: all)."""
+        return min((n for n in (self.beam, self.max_candidates) if n is not None), default=None)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -187,6 +204,64 @@ def soft_average(marginals: np.ndarray, visual: np.ndarray, tau: float) -> np.nd
         return visual[int(np.argmin(marginals))]
     w = np.exp(-(marginals - marginals.min()) / tau)
     return w @ visual / w.sum()
+
+
+def soft_averages(M: np.ndarray, rows: np.ndarray, idx: np.ndarray, tau: float) -> np.ndarray:
+    """``soft_average`` of every frame: marginals ``M`` (T, k) of the candidates ``idx`` (T, k),
+    rows of ``rows`` → ``(T, columns)`` (the same averages up to rounding)."""
+    W = np.exp(-(M - M.min(1, keepdims=True)) / tau)
+    W /= W.sum(1, keepdims=True)
+    out = np.empty((len(M), rows.shape[1]))
+    step = max(1, (1 << 19) // max(1, idx.shape[1] * rows.shape[1]))   # gathered rows: 4 MiB
+    for lo in range(0, len(M), step):
+        out[lo:lo + step] = np.einsum("tk,tkc->tc", W[lo:lo + step], rows[idx[lo:lo + step]])
+    return out
+
+
+def cheapest(cost: np.ndarray, k: int, rtol: float = 1e-9) -> np.ndarray:
+    """Indices of the ``k`` smallest of ``cost`` (k < len), in increasing index order of ties.
+
+    Costs within ``rtol`` of the k-th smallest count as tied (training frames with identical audio
+    neighbourhoods: a corpus's silent stretches give hundreds); the tied ones kept are an even
+    sample of them, so the candidates do not depend on how the costs were computed (rounding,
+    selection order) and their average is that of all the tied frames' faces, not of a few takes'.
+    """
+    v = np.partition(cost, k - 1)[k - 1]
+    tol = rtol * max(1.0, abs(float(v)))
+    below = np.flatnonzero(cost < v - tol)
+    tied = np.flatnonzero(np.abs(cost - v) <= tol)
+    need = k - len(below)
+    if need == len(tied):
+        return np.concatenate([below, tied])
+    return np.concatenate([below, tied[np.linspace(0, len(tied) - 1, need).round().astype(np.intp)]])
+
+
+def cheapest_rows(C: np.ndarray, k: int, rtol: float = 1e-9) -> np.ndarray:
+    """``cheapest`` of each row of ``C`` (n, m > k): ``(n, k)`` column indices."""
+    top = np.argpartition(C, k - 1, axis=1)[:, :k]
+    v = np.take_along_axis(C, top, 1).max(1, keepdims=True)
+    tol = rtol * np.maximum(1.0, np.abs(v))
+    for i in np.flatnonzero(np.count_nonzero(C <= v + tol, axis=1) > k):  # ties to sample from
+        top[i] = cheapest(C[i], k, rtol)
+    return top
+
+
+def augment_rows(X: np.ndarray) -> np.ndarray:
+    """``[-2x, ||x||², 1]`` for each row x of ``X`` (N, D): ``Synthesizer._costs``'s right side."""
+    return np.ascontiguousarray(np.hstack([-2.0 * X, np.einsum("ij,ij->i", X, X)[:, None],
+                                           np.ones((len(X), 1))]))
+
+
+def reduction(X: np.ndarray, dims: int, whiten: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(center, projection (D, m))`` onto the ``dims`` leading principal directions of the rows
+    ``X`` (N, D); with ``whiten`` each direction scaled to unit spread."""
+    center = X.mean(0)
+    evals, evecs = np.linalg.eigh(np.cov(X, rowvar=False, bias=True))
+    order = np.argsort(evals)[::-1][:min(dims, X.shape[1])]
+    proj = evecs[:, order]
+    if whiten:
+        proj = proj / np.sqrt(np.maximum(evals[order], 1e-12))
+    return center, proj
 
 
 def far_fraction(model: AVHMM, A: np.ndarray) -> float:
@@ -276,18 +351,23 @@ class Synthesizer:
         v_cov[np.diag_indices_from(v_cov)] += m.min_covar
         self._visual_white = gauss.whiten(V, gauss.cholesky(v_cov[None])[0])
         self._mu, self._sd = A.mean(0), np.maximum(A.std(0), 1e-9)
-        # Each training frame's audio neighbourhood, (N, 2w+1, D), in the cost's own units.
-        win = (A if o.metric == "state" else (A - self._mu) / self._sd)[
-            take_neighbours(m.lengths_, o.context)]
+        units = A if o.metric == "state" else (A - self._mu) / self._sd
         groups = [np.arange(len(A))] if o.scope == "all" else \
             [m.partition(k) for k in range(m.n_states)]
+        self._reduce: tuple[np.ndarray, np.ndarray] | None = None
         self._idx, self._audio_white, self._chols = [], [], []
         self._group_visual: dict[int, np.ndarray] = {}
+        # Each training frame's audio neighbourhood, (N, 2w+1, D), in the cost's own units.
+        win = units[take_neighbours(m.lengths_, o.context)]
+        if o.context_dims:
+            self._reduce = reduction(self._whiten(win, None), o.context_dims, o.context_whiten)
         for k, idx in enumerate(groups):
             chol = m.audio_chols()[k] if o.metric == "state" else None
             self._idx.append(idx)
             self._chols.append(chol)
             self._audio_white.append(self._whiten(win[idx], chol))
+        # A beam's costs in one product of augmented vectors (see _costs)
+        self._augmented = [None if o.keep is None else augment_rows(x) for x in self._audio_white]
         self._weights = smoothing_weights(o.smooth)
         # The rows the low level outputs: visual parameters, then the passenger streams.
         d = m.n_visual_features_
@@ -332,10 +412,15 @@ class Synthesizer:
         return Frames(V, X, head)
 
     def _whiten(self, W: np.ndarray, chol: np.ndarray | None) -> np.ndarray:
-        """``(n, 2w+1, D)`` neighbourhoods → flat ``(n, (2w+1)·D)`` whitened, scaled by 1/√(2w+1)."""
+        """``(n, 2w+1, D)`` neighbourhoods → flat ``(n, (2w+1)·D)`` whitened, scaled by 1/√(2w+1)
+        (with ``context_dims``: their coordinates in the leading directions, ``(n, m)``)."""
         n, k, D = W.shape
         flat = W.reshape(n * k, D) if chol is None else gauss.whiten(W.reshape(n * k, D), chol)
-        return flat.reshape(n, k * D) / np.sqrt(k)
+        flat = flat.reshape(n, k * D) / np.sqrt(k)
+        if self._reduce is None:
+            return flat
+        center, proj = self._reduce
+        return (flat - center) @ proj
 
     def clip_window(self, A: np.ndarray) -> np.ndarray:
         """The clip's audio neighbourhoods ``(T, 2w+1, D)`` in the cost's units (before whitening)."""
@@ -348,19 +433,21 @@ class Synthesizer:
         """High level: the audio HMM's Viterbi state path."""
         return self.model.decode(A)
 
-    def _select(self, g: int, cost: np.ndarray) -> Candidates:
+    def _select(self, g: int, C: np.ndarray) -> list[Candidates]:
+        """Each row of the audio costs ``C`` (frames, group g's frames) → that frame's candidates:
+        the beam (``cheapest_rows``) or the whole partition."""
         idx, o = self._idx[g], self.options
-        keep_n = min((n for n in (o.beam, o.max_candidates) if n is not None), default=None)
-        if keep_n is not None and len(cost) > keep_n:
+        keep_n = o.keep
+        if keep_n is not None and C.shape[1] > keep_n:
             if o.beam is None or o.beam > keep_n:   # the cap, not a beam asked for: report it
-                self.capped_frames += 1
-            keep = np.argpartition(cost, keep_n - 1)[:keep_n]
-            idx, cost = idx[keep], cost[keep]
-            return idx, cost, self._visual_white[idx]
+                self.capped_frames += len(C)
+            top = cheapest_rows(C, keep_n)
+            chosen = idx[top]
+            return list(zip(chosen, np.take_along_axis(C, top, 1), self._visual_white[chosen]))
         # a whole partition: every frame in state g shares one array (a copy per frame is P x d)
         if g not in self._group_visual:
             self._group_visual[g] = self._visual_white[idx]
-        return idx, cost, self._group_visual[g]
+        return [(idx, c, self._group_visual[g]) for c in C]
 
     def _group(self, state: int) -> int:
         return 0 if self.options.scope == "all" else state
@@ -369,7 +456,18 @@ class Synthesizer:
         """Training frame indices, audio costs and whitened visual vectors of one frame's candidates."""
         g = self._group(state)
         w = self._whiten(win_t[None], self._chols[g])
-        return self._select(g, self._prior(viterbi.sq_dists(w, self._audio_white[g]), [state])[0])
+        return self._select(g, self._prior(self._costs(g, w), [state]))[0]
+
+    def _costs(self, g: int, w: np.ndarray) -> np.ndarray:
+        """Audio costs ``(n, P)`` of whitened neighbourhoods ``w`` against group g's frames. With a
+        beam, ``||q||² + ||x||² - 2 q·x`` is one product of ``[q, 1, ||q||²]`` and
+        ``[-2x, ||x||², 1]`` (the same costs up to rounding: the elementwise passes over the
+        (n, P) matrix cost more than the product at avhmm+'s 24 dimensions)."""
+        if self._augmented[g] is None:
+            return viterbi.sq_dists(w, self._audio_white[g])
+        q = np.hstack([w, np.ones((len(w), 1)), np.einsum("ij,ij->i", w, w)[:, None]])
+        C = q @ self._augmented[g].T
+        return np.maximum(C, 0.0, out=C)
 
     def _prior(self, C: np.ndarray, states) -> np.ndarray:
         """Audio costs ``C`` (frames, candidates) plus ``state_prior`` for every candidate outside
@@ -380,7 +478,8 @@ class Synthesizer:
         return C + lam * (self.model.labels_[None, :] != np.asarray(states)[:, None])
 
     def all_candidates(self, W: np.ndarray, states: np.ndarray) -> list[Candidates]:
-        """``candidates`` for every frame, the audio costs of a state's frames in one product."""
+        """``candidates`` for every frame of a clip (its neighbourhoods ``W``, ``clip_window``),
+        the audio costs of a state's frames in one product."""
         groups = np.array([self._group(int(s)) for s in states])
         out: list[Candidates] = [(np.empty(0, int), np.empty(0), np.empty((0, 0)))] * len(states)
         for g in np.unique(groups):
@@ -388,10 +487,9 @@ class Synthesizer:
             w = self._whiten(W[frames], self._chols[g])
             rows = max(1, (1 << 22) // max(1, len(self._idx[g])))  # bound the cost matrix
             for lo in range(0, len(frames), rows):
-                C = self._prior(viterbi.sq_dists(w[lo:lo + rows], self._audio_white[g]),
-                                states[frames[lo:lo + rows]])
-                for t, c in zip(frames[lo:lo + rows], C):
-                    out[t] = self._select(g, c)
+                C = self._prior(self._costs(g, w[lo:lo + rows]), states[frames[lo:lo + rows]])
+                for t, c in zip(frames[lo:lo + rows], self._select(g, C)):
+                    out[t] = c
         return out
 
     def low_level(self, W: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -403,6 +501,8 @@ class Synthesizer:
             _, path = viterbi.candidate_viterbi(unary, vis, self.options.weight)
             return Vtr[[c[0][i] for c, i in zip(cands, path)]]
         M = viterbi.candidate_min_marginals(unary, vis, self.options.weight)
+        if len({len(c[0]) for c in cands}) == 1:   # a beam: every frame's average at once
+            return soft_averages(np.asarray(M), Vtr, np.asarray([c[0] for c in cands]), self.options.soft)
         return np.stack([soft_average(m, Vtr[c[0]], self.options.soft) for m, c in zip(M, cands)])
 
     def warn_input(self, A: np.ndarray) -> None:

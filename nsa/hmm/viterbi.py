@@ -222,20 +222,31 @@ def candidate_min_marginals(unary: list[np.ndarray], visual: list[np.ndarray],
                             weight: float = 1.0) -> list[np.ndarray]:
     """For every frame and candidate, the cost of the cheapest whole path through it.
 
-    A forward and a backward min-sum pass of ``candidate_step``; the minimum of every frame's
-    marginals is the Viterbi cost, attained at the Viterbi path's candidate.
+    A forward and a backward min-sum pass of ``candidate_step`` (its costs only: no backpointers
+    are needed, and each frame's squared norms are computed once for both passes); the minimum of
+    every frame's marginals is the Viterbi cost, attained at the Viterbi path's candidate.
     """
     T = len(unary)
     if T == 0:
         return []
+    sq = [weight * np.einsum("ij,ij->i", v, v) for v in visual]
     fwd = [np.asarray(unary[0], dtype=float)]
     for t in range(1, T):
-        fwd.append(candidate_step(fwd[-1], visual[t - 1], unary[t], visual[t], weight)[0])
+        fwd.append(_min_step(fwd[-1], visual[t - 1], sq[t - 1], visual[t], sq[t], weight) + unary[t])
     out = [None] * T
     beta = np.zeros(len(unary[-1]))
     out[-1] = fwd[-1]
     for t in range(T - 2, -1, -1):
-        beta = candidate_step(unary[t + 1] + beta, visual[t + 1], np.zeros(len(unary[t])),
-                              visual[t], weight)[0]
+        beta = _min_step(unary[t + 1] + beta, visual[t + 1], sq[t + 1], visual[t], sq[t], weight)
         out[t] = fwd[t] + beta
     return out
+
+
+def _min_step(acc_prev: np.ndarray, vis_prev: np.ndarray, sq_prev: np.ndarray, vis_t: np.ndarray,
+              sq_t: np.ndarray, weight: float) -> np.ndarray:
+    """``candidate_step``'s costs before the unary term, ``sq_*`` being ``weight`` times the
+    squared norms of ``vis_*``: the same numbers, bit for bit."""
+    if len(vis_prev) * len(vis_t) > _BLOCK:
+        return candidate_step(acc_prev, vis_prev, np.zeros(len(vis_t)), vis_t, weight)[0]
+    S = (acc_prev + sq_prev)[None, :] - (2.0 * weight) * (vis_t @ vis_prev.T)
+    return S.min(axis=1) + sq_t

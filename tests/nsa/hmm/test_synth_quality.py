@@ -81,3 +81,32 @@ def test_top_n_combination_applies_gv_once_to_the_average(t1) -> None:
     assert all(got[g] > shrunk[g] for g in EXPRESSIVE_GROUPS), (got, shrunk)
     single = combine_frames(synths[:1], take.A)
     assert np.allclose(single.markers, synths[0].synthesize_frames(take.A).markers)
+
+
+def test_reduced_audio_context_generalises_to_a_voice_it_was_not_trained_on(t1) -> None:
+    """Unknown voices (T3's question, on the small corpus): each held-out take synthesised by the
+    other performer's model of its action. The shipped reduced audio context (the leading
+    principal directions of the neighbourhoods, docs/results/avhmm_plus_t3.md) does better than
+    the full 221-number one, and than ridge fitted on that performer's takes. (kNN and even the
+    mean face win here: one training take of one other voice per cell says little about a new
+    voice; the 8-performer corpus's T3 is where avhmm+ is measured against them.)"""
+    from dataclasses import replace
+
+    from nsa.research.baselines import RidgeRegressor
+    from nsa.research.evaluate import rms_mm
+
+    prep, train, test, models = t1
+    shipped = plus_options()
+    assert shipped.context_dims > 0
+    err: dict[str, list[float]] = {}
+    for t in test:
+        other = [(p, a) for (p, a) in models if a == t.action and p != t.performer]
+        cell = [u for u in train if (u.performer, u.action) in other]
+        V, A = [u.V for u in cell], [u.A for u in cell]
+        err.setdefault("ridge", []).append(rms_mm(prep.inverse(RidgeRegressor().fit(V, A).predict(t.A)), t.X))
+        for name, o in (("avhmm+", shipped), ("full context", replace(shipped, context_dims=0))):
+            X = combine_frames([Synthesizer(models[k], prep, o) for k in other], t.A).markers
+            err.setdefault(name, []).append(rms_mm(X, t.X))
+    mean = {k: float(np.mean(v)) for k, v in err.items()}
+    print("[unknown voice, small corpus] mean RMS mm", {k: round(v, 3) for k, v in mean.items()})
+    assert mean["avhmm+"] < min(mean["full context"], mean["ridge"]), mean
