@@ -1,18 +1,27 @@
 """The audio-only action classifier: laugh / cry / sneeze / yawn / other from one event's MFCCs.
 
 Event-level statistics of the front end's frames (``nsa.classify_features``: cepstral summary,
-envelope, rhythm and modulation spectrum). Shrinkage LDA (scikit-learn) fits it; the fitted model
-is a standardisation plus a linear softmax, stored as plain arrays, so loading needs neither
-pickle nor sklearn.
+envelope, rhythm, modulation spectrum and dynamics). Shrinkage LDA (scikit-learn) fits it; the
+fitted model is a standardisation plus a linear softmax, stored as plain arrays, so loading needs
+neither pickle nor sklearn.
 
 Open set: the background class ``other`` is trained on whatever non-target sound is given (a
 labelled folder's non-action sub-folders, a user's ``--other`` folders, and generated sounds,
-``nsa.corpus.other_sounds``). ``fit`` then calibrates on held-out inner folds (speaker-disjoint
-when ``groups`` are given): a softmax **temperature** fitted by maximum likelihood on the
-out-of-fold scores, and a **confidence floor** ``reject_below_``: an event whose most probable
-action has a calibrated probability below it is ``other`` (``decide``); the floor is the
-``max_false_reject`` quantile of the out-of-fold confidences of the target clips (at most
-``MAX_FLOOR``).
+``nsa.corpus.other_sounds``). Those are unlike each other (a cough, a sigh, music), and one
+Gaussian per class (LDA) fits a mixture badly, so each source of ``other`` with at least
+``MIN_COMPONENT`` clips is a **component** of its own (``components_``, mapped to their class by
+``member_``); a class's probability is that of its best component (``class_log_proba``; on the
+real nonverbal clips, speaker-disjoint CV 0.82 -> 0.85 from this alone,
+docs/results/detect_nonverbal_cv.md).
+``fit`` then calibrates on held-out inner folds (speaker-disjoint when ``groups`` are given): a
+softmax **temperature** fitted by maximum likelihood on the out-of-fold scores, a **confidence
+floor** ``reject_below_`` (an event whose most probable action has a calibrated probability below
+it is ``other``; the ``max_false_reject`` quantile of the out-of-fold confidences of the target
+clips, at most ``MAX_FLOOR``) and a **distance check** ``reject_distance_``: an event whose
+features lie further from every action's mean than the (1 - ``max_false_reject``) quantile of
+the out-of-fold target clips (Mahalanobis, pooled within-component covariance, Ledoit-Wolf) is
+``other`` whatever the softmax says: a linear softmax is confident far from all its training
+data, which is where unheard sounds (music, speech) fall. ``max_false_reject=0`` turns both off.
 Training data is a folder of clips, one sub-folder per label (``scan_folder``).
 """
 
@@ -40,11 +49,12 @@ __all__ = ["CLASSES", "CLIP_FEATURES_VERSION", "ActionClassifier", "Clip", "clip
 CLASSES: tuple[str, ...] = (*ACTIONS, "other")
 FORMAT = "nsa-action-classifier"
 FORMAT_VERSION = 2        # 1 was an .npz + .json pair
-_ARRAYS = ("mean", "scale", "coef", "intercept")
+_ARRAYS = ("mean", "scale", "coef", "intercept", "member", "centroids", "precision")
 AUDIO_EXTS = (".wav", ".flac", ".ogg")
 # The confidence floor never exceeds an even chance: on well-separated training data the
 # quantile approaches 1 and would reject confident decisions on new audio.
 MAX_FLOOR = 0.5
+MIN_COMPONENT = 3   # clips a source of `other` needs to be a component of its own
 
 
 # --- the classifier ------------------------------------------------------------------------------
@@ -54,15 +64,36 @@ def log_softmax(z: np.ndarray) -> np.ndarray:
     return z - np.log(np.exp(z).sum(axis=-1, keepdims=True))
 
 
-def temperature_fit(logits: np.ndarray, y_index: np.ndarray) -> float:
+def class_log_proba(component_log_proba: np.ndarray, member: np.ndarray, n_classes: int) -> np.ndarray:
+    """Per class the log-probability of its most probable component (``member``: each
+    component's class index), renormalised over the classes, along the last axis.
+
+    The best component, not the sum: at a calibrated temperature of 5-9 the softmax is flat, and
+    a sum would give a class of k components a prior of up to k times the others' that nothing
+    in the data asked for (speaker-disjoint CV on the real nonverbal clips, seeds 0-4: 0.858
+    with the best component, 0.849 with the sum)."""
+    lp = np.asarray(component_log_proba, dtype=float)
+    out = np.full((*lp.shape[:-1], n_classes), -np.inf)
+    for c in range(n_classes):
+        sel = lp[..., member == c]
+        if sel.shape[-1]:
+            out[..., c] = sel.max(axis=-1)
+    return log_softmax(out)
+
+
+def temperature_fit(logits: np.ndarray, y_index: np.ndarray, member: np.ndarray | None = None) -> float:
     """The softmax temperature minimising the negative log-likelihood of ``y_index`` under
-    ``logits / T`` (temperature scaling, Guo et al. 2017), T in [0.05, 20]."""
+    ``logits / T`` (temperature scaling, Guo et al. 2017), T in [0.05, 20]. With ``member``,
+    ``logits`` are per component and ``y_index`` indexes classes (``class_log_proba``)."""
     from scipy.optimize import minimize_scalar
 
     rows = np.arange(len(y_index))
 
     def nll(log_t: float) -> float:
-        return float(-np.mean(log_softmax(logits / np.exp(log_t))[rows, y_index]))
+        lp = log_softmax(logits / np.exp(log_t))
+        if member is not None:
+            lp = class_log_proba(lp, member, int(member.max()) + 1)
+        return float(-np.mean(lp[rows, y_index]))
 
     return float(np.exp(minimize_scalar(nll, bounds=(np.log(0.05), np.log(20.0)), method="bounded").x))
 
@@ -84,9 +115,34 @@ def expected_calibration_error(probs: np.ndarray, y_index: np.ndarray, n_bins: i
     return float(ece), table
 
 
+def _component_labels(y: Sequence[str], sources: Sequence[str | None] | None) -> np.ndarray:
+    """Each clip's component: its action, or ``other:<source>`` for a source of ``other`` with
+    at least ``MIN_COMPONENT`` clips (the rest pool into ``other``)."""
+    src = [None] * len(y) if sources is None else list(sources)
+    comp = [lab if lab != "other" or s is None else f"other:{s}" for lab, s in zip(y, src)]
+    counts = {c: comp.count(c) for c in set(comp)}
+    return np.array([c if counts[c] >= MIN_COMPONENT or not c.startswith("other:") else "other" for c in comp])
+
+
+def _pooled_precision(Z: np.ndarray, comp: np.ndarray, actions: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(action means, Ledoit-Wolf precision of the pooled within-component residuals: every
+    component's, as the LDA pools them) of standardised rows ``Z``."""
+    from sklearn.covariance import LedoitWolf
+
+    R = np.vstack([Z[comp == c] - Z[comp == c].mean(0) for c in sorted(set(comp.tolist()))])
+    return np.stack([Z[comp == a].mean(0) for a in actions]), LedoitWolf().fit(R).precision_
+
+
+def _min_distance(Z: np.ndarray, centroids: np.ndarray, precision: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance of each row of ``Z`` to its nearest centroid, per dimension."""
+    d = np.stack([np.einsum("ij,jk,ik->i", Z - m, precision, Z - m) for m in centroids], axis=1)
+    return d.min(axis=1) / Z.shape[1]
+
+
 class ActionClassifier:
-    """Standardised event features -> shrinkage LDA -> linear softmax over ``classes_`` at a
-    calibrated temperature, with an open-set confidence floor (module docstring)."""
+    """Standardised event features -> shrinkage LDA over components -> linear softmax over
+    ``classes_`` at a calibrated temperature, with an open-set confidence floor and distance
+    check (module docstring)."""
 
     def __init__(self, fps: float = 60.0, sr: int = 48000, active_db: float = 30.0,
                  shrinkage: float | str = "auto", features: MfccConfig | None = None,
@@ -106,7 +162,8 @@ class ActionClassifier:
 
     def _fit_linear(self, F: np.ndarray, y: Sequence[str]) -> tuple[tuple[str, ...], np.ndarray, np.ndarray,
                                                                      np.ndarray, np.ndarray]:
-        """(classes, mean, scale, coef, intercept) of an LDA on the feature rows ``F``."""
+        """(components, mean, scale, coef, intercept) of an LDA on the feature rows ``F``
+        labelled with their components ``y``."""
         from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 
         mean = F.mean(0)
@@ -121,12 +178,13 @@ class ActionClassifier:
             intercept = np.array([-intercept[0], intercept[0]]) / 2.0
         return classes, mean, scale, coef, intercept
 
-    def _inner_logits(self, F: np.ndarray, y: np.ndarray, groups: np.ndarray | None) -> np.ndarray | None:
-        """Out-of-fold logits over ``classes_`` from inner folds (speaker-disjoint with
-        ``groups``), or None when the data are too few to hold any out."""
+    def _inner_scores(self, F: np.ndarray, comp: np.ndarray,
+                      groups: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Out-of-fold component logits and distances (``_min_distance``) from inner folds
+        (speaker-disjoint with ``groups``), or None when the data are too few to hold any out."""
         from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
-        counts = [int(np.sum(y == c)) for c in self.classes_]
+        counts = [int(np.sum(comp == c)) for c in self.components_]
         k = min(self.inner_folds, min(counts))
         if groups is not None:
             k = min(k, len(set(groups.tolist())))
@@ -134,19 +192,27 @@ class ActionClassifier:
             return None
         cv = (StratifiedGroupKFold(k, shuffle=True, random_state=0) if groups is not None
               else StratifiedKFold(k, shuffle=True, random_state=0))
-        Z = np.full((len(y), len(self.classes_)), np.nan)
-        for tr, te in cv.split(F, y, groups):
-            if min(int(np.sum(y[tr] == c)) for c in self.classes_) < 2 or len(tr) <= len(self.classes_):
-                return None  # too few of a class in an inner training fold for a covariance
-            classes, mean, scale, coef, icpt = self._fit_linear(F[tr], y[tr])
-            Z[te] = ((F[te] - mean) / scale) @ coef.T + icpt
-        return Z
+        Z = np.full((len(comp), len(self.components_)), np.nan)
+        dist = np.full(len(comp), np.nan)
+        acts = [c for c in self.components_ if c in ACTIONS]
+        for tr, te in cv.split(F, comp, groups):
+            if min(int(np.sum(comp[tr] == c)) for c in self.components_) < 1 or len(tr) <= len(self.components_):
+                return None  # a component missing from an inner training fold, or too few clips for a covariance
+            _, mean, scale, coef, icpt = self._fit_linear(F[tr], comp[tr])
+            Zte = (F[te] - mean) / scale
+            Z[te] = Zte @ coef.T + icpt
+            if acts:
+                dist[te] = _min_distance(Zte, *_pooled_precision((F[tr] - mean) / scale, comp[tr], acts))
+        return Z, dist
 
-    def fit(self, X: Sequence[np.ndarray], y: Sequence[str],
-            groups: Sequence[str] | None = None) -> ActionClassifier:
+    def fit(self, X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str] | None = None,
+            sources: Sequence[str | None] | None = None) -> ActionClassifier:
         """``X``: MFCCs ``(T, D)`` of each clip; ``y``: its label (one of ``CLASSES``);
-        ``groups``: its speaker, so the calibration's inner folds are speaker-disjoint."""
-        if len(X) != len(y) or (groups is not None and len(groups) != len(y)):
+        ``groups``: its speaker, so the calibration's inner folds are speaker-disjoint;
+        ``sources``: for ``other`` clips, where they come from (a folder or generated family
+        name: one component each, module docstring; None: one ``other`` component)."""
+        if len(X) != len(y) or (groups is not None and len(groups) != len(y)) \
+                or (sources is not None and len(sources) != len(y)):
             raise InputError(f"{len(X)} clips but {len(y)} labels"
                              + ("" if groups is None else f" and {len(groups)} speakers"), field="labels")
         bad = sorted({lab for lab in y if lab not in CLASSES})
@@ -156,15 +222,26 @@ class ActionClassifier:
         if len(present) < 2:
             raise InputError(f"need at least two classes to train, got {present}", field="labels")
         F = np.stack([clip_features(a, self.fps, self.active_db) for a in X])
-        self.classes_, self.mean_, self.scale_, self.coef_, self.intercept_ = self._fit_linear(F, y)
+        comp = _component_labels(y, sources)
+        self.components_, self.mean_, self.scale_, self.coef_, self.intercept_ = self._fit_linear(F, comp)
+        self.classes_ = tuple(c for c in sorted(set(y)))
+        self.member_ = np.array([self.classes_.index(c.split(":")[0]) for c in self.components_])
+        acts = [c for c in self.components_ if c in ACTIONS]
+        self.centroids_, self.precision_ = _pooled_precision((F - self.mean_) / self.scale_, comp, acts) if acts \
+            else (np.zeros((0, F.shape[1])), np.eye(F.shape[1]))
         self.n_train_ = len(y)
-        self.temperature_, self.reject_below_ = 1.0, 0.0
+        self.temperature_, self.reject_below_, self.reject_distance_ = 1.0, 0.0, 0.0
         ya = np.asarray(y)
-        Z = self._inner_logits(F, ya, None if groups is None else np.asarray(groups)) if self.calibrate else None
-        if Z is not None:
+        inner = self._inner_scores(F, comp, None if groups is None else np.asarray(groups)) if self.calibrate else None
+        if inner is not None:
+            Z, dist = inner
             yi = np.array([self.classes_.index(c) for c in ya])
-            self.temperature_ = temperature_fit(Z, yi)
-            self.reject_below_ = self._floor(np.exp(log_softmax(Z / self.temperature_)), ya)
+            self.temperature_ = temperature_fit(Z, yi, self.member_)
+            P = np.exp(class_log_proba(log_softmax(Z / self.temperature_), self.member_, len(self.classes_)))
+            self.reject_below_ = self._floor(P, ya)
+            is_target = np.isin(ya, ACTIONS) & np.isfinite(dist)
+            if self.max_false_reject > 0 and is_target.any():
+                self.reject_distance_ = float(np.quantile(dist[is_target], 1.0 - self.max_false_reject))
         return self
 
     def _floor(self, P: np.ndarray, y: np.ndarray) -> float:
@@ -175,37 +252,51 @@ class ActionClassifier:
             return 0.0
         return min(MAX_FLOOR, float(np.quantile(P[is_target][:, acts].max(axis=1), self.max_false_reject)))
 
+    def _z(self, A: np.ndarray) -> np.ndarray:
+        self._check()
+        return (clip_features(A, self.fps, self.active_db) - self.mean_) / self.scale_
+
     def log_proba(self, A: np.ndarray) -> np.ndarray:
         """Calibrated log-posterior over ``classes_`` for one event's MFCCs ``(T, D)``."""
-        self._check()
-        z = (clip_features(A, self.fps, self.active_db) - self.mean_) / self.scale_
-        return log_softmax((self.coef_ @ z + self.intercept_) / self.temperature_)
+        z = self._z(A)
+        lp = log_softmax((self.coef_ @ z + self.intercept_) / self.temperature_)
+        return class_log_proba(lp, self.member_, len(self.classes_))
 
-    def decide(self, log_proba: np.ndarray) -> tuple[str, float]:
+    def distance(self, A: np.ndarray) -> float:
+        """How far one event's features lie from the nearest action (squared Mahalanobis
+        distance per feature; ``reject_distance_`` is the open-set limit)."""
+        if not len(self.centroids_):
+            return 0.0
+        return float(_min_distance(self._z(A)[None], self.centroids_, self.precision_)[0])
+
+    def decide(self, log_proba: np.ndarray, distance: float | None = None) -> tuple[str, float]:
         """The open-set decision on a (possibly fused) log-posterior over ``classes_``: the most
-        probable label, or ``other`` when that is an action below the confidence floor (its
-        confidence then 1 - the action's probability)."""
+        probable label, or ``other`` when that is an action below the confidence floor or the
+        event's ``distance`` is beyond ``reject_distance_`` (its confidence then 1 - the
+        action's probability)."""
         p = np.exp(np.asarray(log_proba, dtype=float))
         i = int(np.argmax(p))
         label = self.classes_[i]
-        if label in ACTIONS and p[i] < self.reject_below_:
+        far = distance is not None and self.reject_distance_ > 0 and distance > self.reject_distance_
+        if label in ACTIONS and (p[i] < self.reject_below_ or far):
             return "other", float(1.0 - p[i])
         return label, float(p[i])
 
     def predict(self, A: np.ndarray) -> tuple[str, float]:
         """The open-set label of one event and its probability (``decide``)."""
-        return self.decide(self.log_proba(A))
+        return self.decide(self.log_proba(A), self.distance(A))
 
     # -- files ------------------------------------------------------------------------------------
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """(arrays, metadata) of the fitted classifier: what its file holds, and what a file
         that embeds it (an enrolment profile) stores."""
         self._check()
-        meta = {"classes": list(self.classes_), "fps": self.fps, "sr": self.sr,
+        meta = {"classes": list(self.classes_), "components": list(self.components_), "fps": self.fps, "sr": self.sr,
                 "active_db": self.active_db, "shrinkage": self.shrinkage,
                 "features": front_end_record(self.features), "n_train": self.n_train_,
                 "clip_features": CLIP_FEATURES_VERSION, "temperature": self.temperature_,
-                "reject_below": self.reject_below_, "max_false_reject": self.max_false_reject}
+                "reject_below": self.reject_below_, "reject_distance": self.reject_distance_,
+                "max_false_reject": self.max_false_reject}
         return {k: getattr(self, f"{k}_") for k in _ARRAYS}, meta
 
     @classmethod
@@ -224,23 +315,35 @@ class ActionClassifier:
             clf = cls(fps=meta["fps"], sr=meta["sr"], active_db=meta["active_db"],
                       shrinkage=meta["shrinkage"], features=features)
             clf.classes_ = tuple(meta["classes"])
+            clf.components_ = tuple(meta["components"])
             clf.n_train_ = int(meta["n_train"])
             clf.temperature_ = float(meta["temperature"])
             clf.reject_below_ = float(meta["reject_below"])
+            clf.reject_distance_ = float(meta["reject_distance"])
             clf.max_false_reject = float(meta["max_false_reject"])
-            if not (clf.temperature_ > 0 and np.isfinite(clf.temperature_) and 0 <= clf.reject_below_ <= 1):
-                raise ValueError(f"temperature {clf.temperature_} / reject_below {clf.reject_below_} out of range")
+            if not (clf.temperature_ > 0 and np.isfinite(clf.temperature_) and 0 <= clf.reject_below_ <= 1
+                    and 0 <= clf.reject_distance_ < np.inf):
+                raise ValueError(f"temperature {clf.temperature_} / reject_below {clf.reject_below_} / "
+                                 f"reject_distance {clf.reject_distance_} out of range")
         except (KeyError, TypeError, ValueError, OverflowError, InputError) as e:
             raise ModelFileError(f"malformed classifier record: {e}", path=path, field="classes") from e
-        clf.mean_, clf.scale_, clf.coef_, clf.intercept_ = (np.asarray(arrays[k]) for k in _ARRAYS)
+        (clf.mean_, clf.scale_, clf.coef_, clf.intercept_, clf.member_, clf.centroids_,
+         clf.precision_) = (np.asarray(arrays[k]) for k in _ARRAYS)
         d = clf.mean_.shape[0] if clf.mean_.ndim == 1 else -1
+        m = len(clf.components_)
+        n_act = sum(c in ACTIONS for c in clf.components_)
         shapes = {"mean": (clf.mean_, (d,)), "scale": (clf.scale_, (d,)),
-                  "coef": (clf.coef_, (len(clf.classes_), d)), "intercept": (clf.intercept_, (len(clf.classes_),))}
+                  "coef": (clf.coef_, (m, d)), "intercept": (clf.intercept_, (m,)), "member": (clf.member_, (m,)),
+                  "centroids": (clf.centroids_, (n_act, d)), "precision": (clf.precision_, (d, d))}
         for name, (a, shape) in shapes.items():  # found by the content fuzz: 0-d and text arrays
             if a.shape != shape or a.dtype.kind not in "fiu" or not np.isfinite(a).all():
-                raise ModelFileError(f"{name} shape {a.shape} ({a.dtype}) does not fit {len(clf.classes_)} "
-                                     f"classes x {d} features: expected finite numbers of shape {shape}",
-                                     path=path, field=name)
+                raise ModelFileError(f"{name} shape {a.shape} ({a.dtype}) does not fit {m} components of "
+                                     f"{len(clf.classes_)} classes x {d} features: expected finite numbers of "
+                                     f"shape {shape}", path=path, field=name)
+        if set(clf.member_.tolist()) != set(range(len(clf.classes_))):
+            raise ModelFileError(f"member {clf.member_.tolist()} does not map the components onto the "
+                                 f"{len(clf.classes_)} classes", path=path, field="member")
+        clf.member_ = clf.member_.astype(int)
         return clf
 
     def save(self, path: str | Path) -> Path:
@@ -345,13 +448,15 @@ def train_from_folder(folder: str | Path, sr: int = 48000, fps: float = 60.0,
     (the labelled folder's, then the other folders')."""
     clips = scan_folder(folder)
     for d in other_dirs:
-        clips += [Clip(p, "other", "other", f"other:{Path(d).name}:{p.stem}") for p in scan_other_folder(d)]
+        clips += [Clip(p, "other", f"user:{Path(d).name}", f"other:{Path(d).name}:{p.stem}") for p in scan_other_folder(d)]
     clf = ActionClassifier(fps=fps, sr=sr)
     X = [clip_mfcc(c.path, sr, fps, clf.features) for c in clips]
     y = [c.label for c in clips]
     groups = [c.speaker for c in clips]
+    sources = [c.source_label for c in clips]
     for i, (fam, A) in enumerate(generated_other(n_generated, seed, sr, fps, clf.features)):
         X.append(A)
         y.append("other")
         groups.append(f"generated:{fam}:{i}")
-    return clf.fit(X, y, groups), clips
+        sources.append(f"generated:{fam}")
+    return clf.fit(X, y, groups, sources), clips

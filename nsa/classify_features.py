@@ -13,7 +13,11 @@ mostly in time, so beside the cepstral summary there are envelope and rhythm sta
   steepest 3-frame rise relative to the range: a sneeze's burst), the steepest fall, where in
   the span the peak lies, burst rate (upward crossings of the half-range level per second: a
   laugh's 3-5 bursts/s) and rhythm (the envelope's autocorrelation peak at 2.5-10 Hz);
-* the envelope's modulation spectrum in five bands (0.5-20 Hz), relative to their mean.
+* the envelope's modulation spectrum in five bands (0.5-20 Hz), relative to their mean;
+* dynamics (v3): the spread of every column's regression delta (+-2 frames) over the active
+  frames, and the spectral flux (the norm of the cepstral delta per frame: its mean, spread and
+  10/90 % quantiles) - how fast the sound changes, which separates a yawn's slow glide and a
+  sigh's steady exhale from a laugh's or a cough's bursts.
 
 ``CLIP_FEATURES_VERSION`` names this definition; classifier files record it.
 """
@@ -24,7 +28,7 @@ import numpy as np
 
 from nsa.errors import InputError
 
-CLIP_FEATURES_VERSION = 2   # 1: mean/spread/|delta|, 3 envelope shape values, modulation bands
+CLIP_FEATURES_VERSION = 3   # 1: mean/spread/|delta|, envelope shape, modulation; 2: + envelope, slopes, quantiles
 _DB = 10.0 / np.log(10.0)        # natural-log energy -> dB
 _MOD_BANDS = ((0.5, 2.0), (2.0, 4.0), (4.0, 6.0), (6.0, 10.0), (10.0, 20.0))  # Hz
 
@@ -35,6 +39,13 @@ def _modulation(env: np.ndarray, fps: float) -> np.ndarray:
     f = np.fft.rfftfreq(n_fft, 1.0 / fps)
     bands = np.log(np.array([spec[(f >= lo) & (f < hi)].mean() + 1e-9 for lo, hi in _MOD_BANDS]))
     return bands - bands.mean()
+
+
+def _delta(A: np.ndarray, n: int = 2) -> np.ndarray:
+    """Regression deltas over +-``n`` frames (the HTK formula), edges repeated."""
+    P = np.pad(A, ((n, n), (0, 0)), mode="edge")
+    T = len(A)
+    return sum(k * (P[n + k:n + k + T] - P[n - k:n - k + T]) for k in range(1, n + 1)) / (2 * sum(k * k for k in range(1, n + 1)))
 
 
 def _envelope(e: np.ndarray, act: np.ndarray, fps: float) -> list[float]:
@@ -77,5 +88,8 @@ def clip_features(A: np.ndarray, fps: float = 60.0, active_db: float = 30.0) -> 
     ipk = int(np.argmax(e))
     at_peak = A[max(0, ipk - 2):ipk + 3].mean(0)
     quant = np.percentile(Aa[:, :5], [10, 50, 90], axis=0).ravel()
+    D = _delta(A)[act]
+    flux = np.linalg.norm(D[:, 1:], axis=1)
+    dynamics = [flux.mean(), flux.std(), np.percentile(flux, 90), np.percentile(flux, 10)]
     return np.concatenate([Aa.mean(0), Aa.std(0), da.mean(0), _envelope(e, act, fps),
-                           _modulation(e - e.mean(), fps), slope, at_peak[1:], quant])
+                           _modulation(e - e.mean(), fps), slope, at_peak[1:], quant, D.std(0), dynamics])

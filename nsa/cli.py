@@ -411,17 +411,24 @@ def _profile(args: argparse.Namespace) -> Any:
 def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, Any]:
     """The bank and the action classifier: the profile's (checked against ``--model`` when one is
     given), else ``--model``/the default bank and ``--detector``, else the classifier trained on
-    that bank's own training takes (``nsa.hmm.bank_classifier``: the bank's likelihoods alone
-    rank voices, not actions, on real voices)."""
+    the synthetic voice world and that bank's own takes (``nsa.hmm.bank_classifier``: the bank's
+    likelihoods alone rank voices, not actions, on real voices). The default bank (no ``--model``)
+    comes with its audio widened to the voice world (``nsa.hmm.world_bank``)."""
     from nsa.classify import ActionClassifier
 
     if profile is None:
         bank = _live_bank(args.model)
         if args.detector:
-            return bank, ActionClassifier.load(args.detector)
-        from nsa.hmm.bank_classifier import default_classifier
+            classifier = ActionClassifier.load(args.detector)
+        else:
+            from nsa.hmm.bank_classifier import default_classifier
 
-        return bank, default_classifier(bank)
+            classifier = default_classifier(bank)
+        if not args.model:
+            from nsa.hmm.world_bank import world_adapted
+
+            bank = world_adapted(bank)
+        return bank, classifier
     if args.model:
         from nsa.hmm.bank import Bank
 
@@ -770,8 +777,8 @@ def cmd_enroll(args: argparse.Namespace) -> int:
 
 
 def cmd_detect_train(args: argparse.Namespace) -> int:
-    from nsa.classify import train_from_folder
-    from nsa.research.classifier_cv import cross_validate, cv_markdown
+    from nsa.classify import generated_other, train_from_folder
+    from nsa.research.classifier_cv import LabelledSet, cross_validate, cv_markdown
 
     from nsa.io.outputs import output_file, report_file
 
@@ -790,7 +797,10 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
             from nsa.hmm.train import default_bank
 
             bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
-        cv = cross_validate(args.dir, n_folds=args.cv, bank=bank)
+        # the same clips as the classifier just trained on: --other folders split into the folds,
+        # generated sounds in every training fold
+        cv = cross_validate(LabelledSet.load(args.dir, other_dirs=args.other or ()), n_folds=args.cv, bank=bank,
+                            generated=generated_other(args.generated_other) if args.generated_other else ())
         summary["cv"] = cv
         if args.md:
             from nsa.io.atomic import write_text

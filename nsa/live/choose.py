@@ -10,7 +10,8 @@ they meet: the classifier's posterior at its fitted temperature (``nsa.classify`
 through ``temperature`` (per-frame log-likelihoods are far too peaked as probabilities);
 ``nsa.research.classifier_cv.fit_fusion`` learns the bank temperature and the weight on
 training folds. The classifier's open-set floor then decides on the fused posterior
-(``ActionClassifier.decide``): an action below it is ``other``.
+(``ActionClassifier.decide``): an action below it, or an event far from every action's
+features, is ``other``.
 """
 
 from __future__ import annotations
@@ -91,7 +92,7 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     action = max(probs, key=probs.__getitem__)
     confidence = probs[action]
     if classifier is not None:
-        action, confidence = classifier.decide(lp)
+        action, confidence = classifier.decide(lp, classifier.distance(A))
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
     model = max(models, key=scores.__getitem__) if models else None
     return Choice(action, model, confidence, probs)

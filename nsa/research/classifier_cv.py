@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from nsa.classify import (CLASSES, ActionClassifier, clip_mfcc, default_features, expected_calibration_error,
-                          generated_other, log_softmax, scan_folder, temperature_fit)
+from nsa.classify import (CLASSES, ActionClassifier, Clip, clip_mfcc, default_features, expected_calibration_error,
+                          generated_other, log_softmax, scan_folder, scan_other_folder, temperature_fit)
 from nsa.live.choose import bank_action_loglik, fuse
 from nsa.live.ports import ModelBank
 from nsa.markers import ACTIONS
@@ -41,8 +41,14 @@ class LabelledSet:
     groups: np.ndarray
 
     @classmethod
-    def load(cls, folder: str | Path, sr: int = 48000, fps: float = 60.0) -> LabelledSet:
+    def load(cls, folder: str | Path, sr: int = 48000, fps: float = 60.0,
+             other_dirs: Sequence[str | Path] = ()) -> LabelledSet:
+        """The clips of a folder-per-label set, then those of each of ``other_dirs`` (a user's
+        ``--other`` folders: label ``other``, one speaker per clip)."""
         clips = scan_folder(folder)
+        for d in other_dirs:
+            clips += [Clip(p, "other", f"user:{Path(d).name}", f"other:{Path(d).name}:{p.stem}")
+                      for p in scan_other_folder(d)]
         feats = default_features()
         return cls([clip_mfcc(c.path, sr, fps, feats) for c in clips], np.array([c.label for c in clips]),
                    np.array([c.source_label for c in clips]), np.array([c.speaker for c in clips]))
@@ -66,12 +72,14 @@ def _folds(y: np.ndarray, groups: np.ndarray, n_folds: int, seed: int) -> list[t
     return out
 
 
-def _fit(X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str], extra: Sequence[np.ndarray] = (),
-         fps: float = 60.0, sr: int = 48000) -> ActionClassifier:
-    """A classifier on ``X``/``y`` plus ``extra`` clips as generated ``other`` (own groups)."""
+def _fit(X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str], sources: Sequence[str],
+         extra: Sequence[tuple[str, np.ndarray]] = (), fps: float = 60.0, sr: int = 48000) -> ActionClassifier:
+    """A classifier on ``X``/``y`` (``sources``: their folder names) plus ``extra`` (family,
+    clip) as generated ``other`` (own groups, one component per family)."""
     return ActionClassifier(fps=fps, sr=sr, features=default_features()).fit(
-        [*X, *extra], [*y, *(["other"] * len(extra))],
-        [*groups, *(f"generated:{i}" for i in range(len(extra)))])
+        [*X, *(a for _, a in extra)], [*y, *(["other"] * len(extra))],
+        [*groups, *(f"generated:{i}" for i in range(len(extra)))],
+        [*sources, *(f"generated:{f}" for f, _ in extra)])
 
 
 def _ordered(clf: ActionClassifier, lp: np.ndarray, labels: Sequence[str]) -> np.ndarray:
@@ -106,7 +114,7 @@ def _inner_oof(data: LabelledSet, train: np.ndarray, labels: list[str], n_folds:
     yt, gt = data.y[train], data.groups[train]
     k = min(n_folds, min(int(np.sum(yt == c)) for c in labels), len(set(gt.tolist())))
     for tr, te in _folds(yt, gt, k, seed):
-        clf = _fit([data.X[train[i]] for i in tr], list(yt[tr]), list(gt[tr]))
+        clf = _fit([data.X[train[i]] for i in tr], list(yt[tr]), list(gt[tr]), list(data.source[train[tr]]))
         for i in te:
             out[i] = _ordered(clf, clf.log_proba(data.X[train[i]]), labels)
     return out
@@ -116,8 +124,12 @@ def _inner_oof(data: LabelledSet, train: np.ndarray, labels: list[str], n_folds:
 def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int = 0, sr: int = 48000,
                    fps: float = 60.0, bank: ModelBank | None = None,
                    weights: Sequence[float] = (0.03, 0.1, 0.3, 1.0),
-                   bank_ll: Sequence[Mapping[str, float]] | None = None) -> dict[str, Any]:
+                   bank_ll: Sequence[Mapping[str, float]] | None = None,
+                   generated: Sequence[tuple[str, np.ndarray]] = ()) -> dict[str, Any]:
     """Speaker-disjoint stratified k-fold accuracy: no speaker is in both train and test.
+
+    ``generated``: (family, MFCCs) of generated ``other`` sounds, added to every training fold
+    (as ``nsa detect train --generated-other`` adds them to its training set; never tested on).
 
     Also the calibration (ECE and reliability table of the top-class probability, raw softmax
     against the fitted temperature) and the open-set decision (``ActionClassifier.decide``).
@@ -135,14 +147,15 @@ def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int
     temps, floors = [], []
     folds = _folds(y, groups, n_folds, seed)
     for train, test in folds:
-        clf = _fit([data.X[i] for i in train], list(y[train]), list(groups[train]), fps=fps, sr=sr)
+        clf = _fit([data.X[i] for i in train], list(y[train]), list(groups[train]), list(data.source[train]),
+                   generated, fps=fps, sr=sr)
         temps.append(clf.temperature_)
         floors.append(clf.reject_below_)
         for i in test:
             lp = clf.log_proba(data.X[i])
             log_p[i] = _ordered(clf, lp, labels)
             raw_p[i] = _ordered(clf, log_softmax(lp * clf.temperature_), labels)
-            open_pred[i] = clf.decide(lp)[0]
+            open_pred[i] = clf.decide(lp, clf.distance(data.X[i]))[0]
     pred = np.array(labels, dtype=object)[np.argmax(log_p, axis=1)]
     yi = np.array([labels.index(c) for c in y])
     ece_raw, table_raw = expected_calibration_error(np.exp(raw_p), yi)
@@ -197,17 +210,17 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
     families = list(generated)
 
     def run(train_families: Sequence[str], test_family: str | None) -> dict[str, Any]:
-        extra = [a for f in train_families for a in generated[f]]
+        extra = [(f, a) for f in train_families for a in generated[f]]
         rej_real: dict[str, list[float]] = {}
         rej_real_argmax: dict[str, list[float]] = {}
         rej_ho, rej_ho_argmax, frr, frr_argmax, acc = [], [], [], [], []
         for tr, te in folds:
             tr, te = tgt[tr], tgt[te]
-            clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), extra)
+            clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), list(data.source[tr]), extra)
 
             def decisions(Xs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
                 lps = [clf.log_proba(a) for a in Xs]
-                return (np.array([clf.decide(lp)[0] for lp in lps]),
+                return (np.array([clf.decide(lp, clf.distance(a))[0] for lp, a in zip(lps, Xs)]),
                         np.array([clf.classes_[int(np.argmax(lp))] for lp in lps]))
             d_te, a_te = decisions([data.X[i] for i in te])
             acc.append(float(np.mean(d_te == data.y[te])))
@@ -238,6 +251,67 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
             "all_families": run(families, None),
             "no_generated": run([], None),
             "heldout": [run([g for g in families if g != f], f) for f in families]}
+
+
+# --- fusion after `nsa adapt` -------------------------------------------------------------------
+def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np.ndarray,
+                    labels: list[str]) -> tuple[np.ndarray, list[dict[str, float]]]:
+    """For the clips ``test``: the log-posteriors of a four-action classifier trained on the clips
+    ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor) and the
+    per-action log-likelihoods of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips."""
+    from nsa.hmm.adapt import adapt_bank_features
+
+    adapted = adapt_bank_features(bank, [(data.X[i], str(data.y[i])) for i in adapt_on])
+    clf = ActionClassifier(features=default_features(), max_false_reject=0.0).fit(
+        [data.X[i] for i in adapt_on], list(data.y[adapt_on]), list(data.groups[adapt_on]))
+    return (np.array([_ordered(clf, clf.log_proba(data.X[i]), labels) for i in test]),
+            [bank_action_loglik(adapted, data.X[i]) for i in test])
+
+
+def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int = 0,
+                   weights: Sequence[float] = FUSION_WEIGHTS) -> dict[str, Any]:
+    """The classifier fused with an adapted bank against the classifier alone, after ``nsa adapt``.
+
+    Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0,
+    as tools/real_voices.py): the bank is adapted to one fold's labelled clips and a classifier
+    trained on them; both score the other fold. The bank temperature and fusion weight are learned
+    on the adaptation fold alone (``fit_fusion`` on out-of-fold scores: inner speaker-disjoint
+    folds of it, each adapting the bank and training the classifier on the rest of the fold); the
+    test fold is touched once. Also reported: every fixed weight on the test fold (not chosen)."""
+    tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
+    labels = [a for a in ACTIONS if a in set(data.y[tgt])]
+    speakers = sorted(set(data.groups[tgt].tolist()))
+    first = set(speakers[::2])
+    in_first = np.array([g in first for g in data.groups[tgt]])
+    rows = []
+    for k in (0, 1):
+        adapt_on, test = tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]
+        t0 = time.perf_counter()
+        inner_lp = np.zeros((len(adapt_on), len(labels)))
+        inner_ll: list[dict[str, float]] = [{} for _ in adapt_on]
+        for tr, te in _folds(data.y[adapt_on], data.groups[adapt_on], inner_folds, seed):
+            lp, ll = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels)
+            inner_lp[te] = lp
+            for j, d in zip(te, ll):
+                inner_ll[j] = d
+        nf_in = [len(data.X[i]) for i in adapt_on]
+        temp, w = fit_fusion(inner_lp, inner_ll, nf_in, data.y[adapt_on], labels, weights)
+        lp, ll = _adapted_scores(bank, data, adapt_on, test, labels)
+        yt, nf = data.y[test], [len(data.X[i]) for i in test]
+        pred = lambda ww, tt: np.array([labels[int(np.argmax(fuse(labels, lp[j], ll[j], nf[j], ww, tt)))]  # noqa: E731
+                                        for j in range(len(test))], dtype=object)
+        bank_pred = np.array([max(labels, key=d.__getitem__) for d in ll], dtype=object)
+        rows.append({"fold": k, "adapt_clips": len(adapt_on), "test_clips": len(test),
+                     "bank_temperature": temp, "weight": w, "seconds": time.perf_counter() - t0,
+                     "classifier": _scores(yt, pred(0.0, temp), labels),
+                     "bank": _scores(yt, bank_pred, labels),
+                     "fused_learned": _scores(yt, pred(w, temp), labels),
+                     "fused_fixed": {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights},
+                     "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)]
+                                                                    == data.y[adapt_on]))}})
+    mean = lambda key: float(np.mean([r[key]["accuracy"] for r in rows]))  # noqa: E731
+    return {"folds": rows, "classifier": mean("classifier"), "bank": mean("bank"),
+            "fused_learned": mean("fused_learned"), "inner_folds": inner_folds, "seed": seed}
 
 
 # --- reports -------------------------------------------------------------------------------------

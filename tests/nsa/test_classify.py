@@ -152,12 +152,65 @@ def test_confidence_floor_turns_an_unsure_action_into_other(tmp_path, rng) -> No
     assert (back.temperature_, back.reject_below_) == (clf.temperature_, 0.7)
 
 
+def _tone(rng: np.random.Generator, kind: str) -> np.ndarray:
+    """MFCCs of 0.3 s of noise either side of a steady hum (low tone) or a click train."""
+    n = int(1.0 * SR)
+    t = np.arange(n) / SR
+    if kind == "hum":
+        x = np.sin(2 * np.pi * rng.uniform(90, 130) * t) + 0.3 * np.sin(2 * np.pi * 3 * rng.uniform(90, 130) * t)
+    else:
+        x = np.zeros(n)
+        x[:: int(SR / rng.uniform(8, 12))] = 1.0
+    pad = np.zeros(int(0.3 * SR))
+    return mfcc((np.concatenate([pad, 0.3 * x, pad]) + rng.normal(0, 1e-3, n + 2 * len(pad))).astype(np.float32), SR, FPS)
+
+
+def test_other_of_unlike_sources_is_one_component_each_and_survives_the_file(tmp_path, rng) -> None:
+    """`other` from two unlike sources (a hum, clicks) becomes two components of one class: new
+    clips of either come out `other`, the classes' probabilities sum to one, and the file keeps
+    the components."""
+    X, y = _toy_clips(rng, n=6)
+    other = [(kind, _tone(rng, kind)) for kind in ("hum", "click") for _ in range(6)]
+    clf = ActionClassifier().fit(X + [a for _, a in other], y + ["other"] * len(other),
+                                 sources=[None] * len(X) + [k for k, _ in other])
+    assert clf.classes_ == ("laugh", "other", "sneeze")
+    assert set(clf.components_) == {"laugh", "sneeze", "other:hum", "other:click"}
+    new = [_tone(np.random.default_rng(7 + i), kind) for i, kind in enumerate(("hum", "click") * 3)]
+    assert [clf.predict(a)[0] for a in new] == ["other"] * 6
+    lp = clf.log_proba(new[0])
+    assert lp.shape == (3,) and np.isclose(np.exp(lp).sum(), 1.0)
+    back = ActionClassifier.load(clf.save(tmp_path / "det.npz"))
+    assert back.components_ == clf.components_ and back.reject_distance_ == clf.reject_distance_
+    np.testing.assert_allclose(back.log_proba(new[1]), clf.log_proba(new[1]), rtol=1e-12)
+    assert back.distance(new[1]) == pytest.approx(clf.distance(new[1]))
+
+
+def test_distance_check_rejects_a_sound_far_from_every_action(rng) -> None:
+    """Trained on two toy actions only (no `other` class): a hum it never heard still comes out
+    `other`, through the distance check, while new clips of the actions are kept; with
+    ``max_false_reject=0`` the check is off and the softmax's confident argmax stands."""
+    X, y = _toy_clips(rng, n=8)
+    clf = ActionClassifier().fit(X, y)
+    hums = [_tone(np.random.default_rng(20 + i), "hum") for i in range(5)]
+    Xt, yt = _toy_clips(np.random.default_rng(99), n=4)
+    print(f"[distance] limit {clf.reject_distance_:.2f}, hums {[round(clf.distance(a), 1) for a in hums]}, "
+          f"actions {[round(clf.distance(a), 2) for a in Xt]}")
+    assert clf.reject_distance_ > 0
+    assert all(clf.predict(a)[0] == "other" for a in hums)
+    assert np.mean([clf.predict(a)[0] == lab for a, lab in zip(Xt, yt)]) >= 0.75
+    off = ActionClassifier(max_false_reject=0.0).fit(X, y)
+    assert off.reject_distance_ == 0.0 and off.reject_below_ == 0.0
+    assert all(off.predict(a)[0] in ("laugh", "sneeze") for a in hums)
+
+
 def test_classifier_of_older_clip_features_is_refused(tmp_path, rng) -> None:
     X, y = _toy_clips(rng, n=3)
     arrays, meta = ActionClassifier().fit(X, y).to_arrays()
-    save_arrays(tmp_path / "old.npz", "nsa-action-classifier", 2, arrays, {**meta, "clip_features": 1})
-    with pytest.raises(ModelFileError, match="clip features 1.*retrain"):
-        ActionClassifier.load(tmp_path / "old.npz")
+    for old in (1, 2):  # 2: before the dynamics features, the components and the distance check
+        save_arrays(tmp_path / "old.npz", "nsa-action-classifier", 2, arrays, {**meta, "clip_features": old})
+        with pytest.raises(ModelFileError, match=f"clip features {old}.*retrain") as e:
+            ActionClassifier.load(tmp_path / "old.npz")
+        assert len(str(e.value).splitlines()) == 1
 
 
 def test_bad_other_folder_is_a_one_line_error(tmp_path, capsys) -> None:
@@ -182,3 +235,27 @@ def sf_write(path, x) -> None:
     import soundfile as sf
 
     sf.write(path, x, SR)
+
+
+def test_detect_train_cv_folds_hold_the_other_folder(tmp_path, capsys) -> None:
+    """`nsa detect train --cv N --other DIR` cross-validates on what it trained on: the user's
+    `other` clips are in the folds (and scored), not only in the shipped model."""
+    import json
+
+    from nsa.cli import main
+
+    for sub in ("laugh", "sneeze"):
+        (tmp_path / "set" / sub).mkdir(parents=True)
+        for i in range(6):
+            sf_write(tmp_path / "set" / sub / f"s{i}_x.wav", _clip(np.random.default_rng(10 * i + len(sub)), sub))
+    (tmp_path / "hums").mkdir()
+    for i in range(6):
+        x = np.sin(2 * np.pi * 110 * np.arange(SR) / SR) * 0.3 + np.random.default_rng(i).normal(0, 1e-3, SR)
+        sf_write(tmp_path / "hums" / f"h{i}.wav", x.astype(np.float32))
+    code = main(["detect", "train", str(tmp_path / "set"), "-o", str(tmp_path / "det.npz"), "--cv", "2",
+                 "--other", str(tmp_path / "hums"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["n_clips"] == 18
+    assert out["cv"]["n_clips"] == 18 and "other" in out["cv"]["labels"]
+    print("[cv with --other]", out["cv"]["accuracy"], out["cv"]["per_class"])
+    assert out["cv"]["per_class"]["other"] >= 0.8

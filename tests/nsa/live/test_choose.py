@@ -49,3 +49,40 @@ def test_a_per_person_bank_gives_its_best_model() -> None:
     bank = _Bank({"P1": -10.0, "P2": -5.0}, {"P1": None, "P2": None})
     c = choose_model(bank, np.zeros((5, 13)))
     assert (c.action, c.model, c.probs) == ("unknown", "P2", {})
+
+
+def test_learned_fusion_is_never_below_the_better_expert(rng) -> None:
+    """Two complementary experts on synthetic clips: the classifier tells laugh from cry but not
+    sneeze from yawn, the bank the other way round. The bank temperature and weight learned on one
+    half (``fit_fusion``) make the fused choice on the other half better than either alone; with a
+    bank of pure noise the fused choice stays within 2 points of the classifier alone."""
+    from nsa.research.classifier_cv import fit_fusion
+
+    labels = ["laugh", "cry", "sneeze", "yawn"]
+    n, frames = 400, 100
+    y = rng.integers(0, 4, n)
+    pair = y // 2                                        # 0: laugh/cry, 1: sneeze/yawn
+    clf = rng.normal(0, 1.0, (n, 4))
+    clf[np.arange(n), y] += np.where(pair == 0, 3.0, 0.0)
+    clf[:, 2:] += np.where(pair == 1, 1.5, 0.0)[:, None]   # it knows the pair, not which of the two
+    clf_lp = np.stack([np.log(np.exp(r - r.max()) / np.exp(r - r.max()).sum()) for r in clf])
+    bank = rng.normal(0, 1.0, (n, 4)) * frames
+    bank[np.arange(n), y] += np.where(pair == 1, 3.0, 0.0) * frames
+    ll = [dict(zip(labels, row)) for row in bank]
+    yl = np.array(labels)[y]
+    fit, held = np.arange(n // 2), np.arange(n // 2, n)
+
+    def acc(w: float, t: float, ll_: list) -> float:
+        return float(np.mean([labels[int(np.argmax(fuse(labels, clf_lp[i], ll_[i], frames, w, t)))] == yl[i]
+                              for i in held]))
+
+    t, w = fit_fusion(clf_lp[fit], [ll[i] for i in fit], [frames] * len(fit), yl[fit], labels)
+    alone = acc(0.0, t, ll)
+    bank_alone = float(np.mean([max(labels, key=ll[i].__getitem__) == yl[i] for i in held]))
+    fused = acc(w, t, ll)
+    print(f"[fusion] T={t:.2f} w={w}: classifier {alone:.3f}, bank {bank_alone:.3f}, fused {fused:.3f}")
+    assert w > 0 and fused >= max(alone, bank_alone) + 0.05
+    noise = [dict(zip(labels, row)) for row in rng.normal(0, 1.0, (n, 4)) * frames]
+    t0, w0 = fit_fusion(clf_lp[fit], [noise[i] for i in fit], [frames] * len(fit), yl[fit], labels)
+    print(f"[fusion, noise bank] T={t0:.2f} w={w0}: fused {acc(w0, t0, noise):.3f}")
+    assert acc(w0, t0, noise) >= alone - 0.02
