@@ -384,12 +384,14 @@ def attribute_gaps(chain: LoggedChain, rig: Any, trace: Any, floor: dict[str, An
     c = {n: i for i, n in enumerate(cols)}
     sent = rows[rows[:, c["sent"]] == 1.0]
     t_host = sent[:, c["write0"]]
-    t_host = t_host[np.isfinite(t_host)]
+    n_host = sent[:, c["writes"]] if "writes" in c else np.full(len(sent), np.nan)
+    ok = np.isfinite(t_host)
+    t_host, n_host = t_host[ok], n_host[ok]
     child = attribute(rows, cols, 1.0 / float(output.get("rate_hz") or 100.0))
     child_long = child.get("long", [])
     stalls = np.asarray(floor["stalls"], dtype=float).reshape(-1, 3)
     rep_late = np.array([(due, done - due) for due, done, _ in replies]).reshape(-1, 2)
-    handed = _match(t_bus, t_host)
+    handed = _match(t_bus, t_host, n_host)
     iv = np.diff(t_bus)
     rows_out: list[dict[str, Any]] = []
     for i in np.flatnonzero((iv * 1e3 > LONG_MS) & (t_bus[:-1] >= window[0]) & (t_bus[1:] <= window[1])):
@@ -401,8 +403,9 @@ def attribute_gaps(chain: LoggedChain, rig: Any, trace: Any, floor: dict[str, An
             continue
         host_ms = 1e3 * (h1 - h0)
         near = [r for r in child_long if abs(r["at_monotonic_s"] - h0) < 1e-6] if host_ms > LONG_MS else []
-        # the probes on the CPUs the output process ran on (any CPU for the way to the rig)
-        on = near[0]["cpus"] if near else sorted({int(x) for x in stalls[:, 2]}) if len(stalls) else []
+        # the probes on every CPU: a task queued on a stalled CPU waits there even if it woke
+        # and ran on the other one
+        on = sorted({int(x) for x in stalls[:, 2]}) if len(stalls) else []
         in_window = ((stalls[:, 0] < max(t1, h1)) & (stalls[:, 0] + stalls[:, 1] / 1e3 > min(t0, h0))
                      & np.isin(stalls[:, 2], on)) if len(stalls) else np.array([], dtype=bool)
         floor_ms = float(stalls[in_window, 1].max()) if np.any(in_window) else 0.0
@@ -420,7 +423,7 @@ def attribute_gaps(chain: LoggedChain, rig: Any, trace: Any, floor: dict[str, An
         else:
             cause = "pty transport (tty layer)"
         if floor_ms > 5.0:
-            cause += " (floor probe on its CPU stalled too)"
+            cause += " (a floor probe stalled too)"
         row["cause"] = cause
         rows_out.append(row)
     causes: dict[str, dict[str, float]] = {}
@@ -436,11 +439,18 @@ def attribute_gaps(chain: LoggedChain, rig: Any, trace: Any, floor: dict[str, An
             "transport_ms": {"p99": _pct(transport, 99), "max": float(np.max(transport, initial=0.0))}}
 
 
-def _match(t_bus: np.ndarray, t_host: np.ndarray) -> np.ndarray:
+def _match(t_bus: np.ndarray, t_host: np.ndarray, n_host: np.ndarray) -> np.ndarray:
     """When each goal write at the bus was handed to the port by the tick loop (NaN: a write
-    from outside it). The pty loses nothing and keeps the order, so the n-th traced write is the
-    next bus write that arrives after it was handed over."""
+    from outside it: connecting, a watchdog recovery, the safe stop). The pty loses nothing and
+    keeps the order: the trace numbers each write (the backend's count since connect), so
+    write n is the bus's n-th goal write; without numbers, the next traced write is the next
+    bus write that arrives after it was handed over."""
     out = np.full(len(t_bus), np.nan)
+    if len(n_host) and np.all(np.isfinite(n_host)):
+        idx = n_host.astype(int) - 1
+        ok = (idx >= 0) & (idx < len(t_bus))
+        out[idx[ok]] = t_host[ok]
+        return out
     j = 0
     for i, t in enumerate(t_bus):
         if j < len(t_host) and t_host[j] <= t:

@@ -163,9 +163,10 @@ def _cause(r: dict[str, Any], reads_ms: float, period_s: float) -> str:
     read is split by what the counters saw in it."""
     if r["idle_ticks_between"] > 0 and r["late_wake_ms"] < 1e3 * CAUSE_S:
         return "no frame to send"
-    if r["run_delay_ms"] > 0.5 * (r["ms"] - 1e3 * period_s):
+    lost = r["ms"] - 1e3 * period_s
+    if r["run_delay_ms"] > 0.5 * lost:
         return "scheduling delay (runnable, not run)"
-    if r["port_call_max_ms"] > 0.5 * (r["ms"] - 1e3 * period_s):
+    if r["port_call_max_ms"] > 0.5 * lost:
         # one read or write call into the serial port took the time: blocked in the kernel's
         # tty layer (the flush worker that hands bytes over holds the port's buffer)
         return "blocked in the tty layer"

@@ -330,10 +330,12 @@ class DynamixelBus:
 
 
 class SyncWriter:
-    """One GroupSyncWrite of a register for a fixed set of servos: one packet per frame."""
+    """One GroupSyncWrite of a register for a fixed set of servos: one packet per frame;
+    ``sent`` counts the packets sent."""
 
     def __init__(self, bus: DynamixelBus, reg: Reg, ids: Iterable[int]):
         self.bus, self.reg = bus, reg
+        self.sent = 0
         self.ids = list(ids)
         addr, self.size = bus.models[self.ids[0]].addr(reg)
         self.group = SdkGroupSyncWrite(bus.port, bus.ph, addr, self.size)
@@ -354,6 +356,7 @@ class SyncWriter:
         if result != COMM_SUCCESS:
             raise CommError(f"sync write of {self.reg.value} to ids {self.ids} could not be sent "
                             f"({self.bus.ph.getTxRxResult(result)}); check the USB cable", register=self.reg.value)
+        self.sent += 1
 
 
 @dataclass
@@ -498,7 +501,9 @@ class SyncReader(RegisterBlock):
                 res.errors[dxl_id] = rx[_PKT_ERROR]
         self.abandon()
         res.missing = [i for i in self.ids if i in pending]
-        if res.missing:
+        if res.missing and end is None:
+            # (with a budget the next goal write is due: no waiting for late replies here; the
+            # next transmission drops what has come, and a reply checks its id and length)
             bus._drain()
         for i in res.missing:
             if i not in res.corrupt:

@@ -112,6 +112,7 @@ class FakeSyncWriter:
     def __init__(self, bus: FakeBus, reg: Reg, ids: Iterable[int]):
         self.bus, self.reg = bus, reg
         self.values = {i: 0 for i in ids}
+        self.sent = 0
 
     def set(self, dxl_id: int, value: int) -> None:
         self.values[dxl_id] = value
@@ -119,6 +120,7 @@ class FakeSyncWriter:
     def write(self, values: Mapping[int, int]) -> None:
         self.values.update(values)
         self.bus.stats.transfers += 1
+        self.sent += 1
         for i, v in self.values.items():
             if self.bus.chain.is_present(i):
                 addr, size = self.bus.models[i].addr(self.reg)
