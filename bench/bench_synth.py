@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 import tempfile
 import time
 from pathlib import Path
@@ -115,11 +116,14 @@ def core_rows(extra: dict, args: argparse.Namespace) -> list[dict]:
         rows.append({"what": f"train one T3 fold ({held} out, K={k1}, incl. preprocessing)",
                      "value": time.perf_counter() - t0, "unit": "s"})
 
-    # Offline synthesis real-time factor, K = 20 per-action model trained on all performers.
+    # Offline synthesis real-time factor, K = 20 per-action model trained on all performers; the
+    # full audio context (context_dims 0, avhmm+ before issue 10/11's reduced one) for the ratio.
     model = {e.action: e.model for e in t2}
     extra["corpus"] = str(corpus)
     with threadpool_limits(1):
-        for name, opts in (("avhmm", PAPER), ("avhmm+", plus_options())):
+        for name, opts in (("avhmm", PAPER), ("avhmm+", plus_options()),
+                           ("avhmm+ full audio context (context_dims 0)",
+                            replace(plus_options(), context_dims=0))):
             secs, cpu, dur, errs = 0.0, 0.0, 0.0, []
             for t in test:
                 syn = Synthesizer(model[t.action], prep, opts)
@@ -282,6 +286,8 @@ def offline_rows(extra: dict, quick: bool) -> list[dict]:
         timed("score 32 models one by one (as before)", lambda: [b.model(n).score(A) for n in b.names])
         X = timed("avhmm+ synthesis (K=10 model)",
                   lambda: b.synthesizer(name, options_for("avhmm+")).synthesize(A))
+        timed("avhmm+ synthesis, full audio context (context_dims 0)",
+              lambda: b.synthesizer(name, replace(options_for("avhmm+"), context_dims=0)).synthesize(A))
         timed("write the CSV", lambda: write_motion(tmp / "m.csv", Motion(MARKER_NAMES, X, b.fps)))
     for what, (wall, cpu) in pieces.items():
         rows.append({"what": f"  {what}", "value": wall, "unit": "s", "cpu_s": cpu})
