@@ -10,10 +10,13 @@ animated: wrong), its out-of-distribution fraction the frame-weighted ``ood_frac
 events. Choices compared:
 
 * ``bank``: the bank's per-action best log-likelihood alone (what replay did with no profile);
-* ``default``: the shipped default, the classifier trained on the synthetic voice world
-  (``nsa.hmm.bank_classifier``, ``nsa.corpus.voice_world``), picking the action; the bank's best
-  model of it synthesises. ``default_classifier_seconds``: building it (0 when it was cached:
-  ``default_classifier_cached``).
+* ``default_corpus_bank``: the classifier trained on the synthetic voice world and the bank's
+  takes (``nsa.hmm.bank_classifier``, ``nsa.corpus.voice_world``) picking the action, the
+  corpus-trained default bank's best model of it synthesising;
+* ``default``: the shipped default: that classifier with the default bank's audio MAP-adapted
+  to the voice world (``nsa.hmm.world_bank``), as ``nsa replay``/``nsa live`` without
+  ``--model`` use it. ``default_classifier_seconds`` / ``world_bank_seconds``: building them
+  (0 when cached: ``..._cached``).
 
 Adaptation folds: speakers sorted by id, every other one to fold 0 (as tools/enroll_results.py);
 ``nsa adapt``'s MAP on one fold's labelled laugh/cry/sneeze/yawn clips, tested on the other.
@@ -104,10 +107,15 @@ def main(argv: list[str] | None = None) -> int:
     bank = default_bank()
     from nsa.hmm.bank_classifier import WORLD_SPEAKERS, classifier_path
 
+    from nsa.hmm.world_bank import world_adapted
+
     cached = classifier_path(bank).is_file()
     tc = time.perf_counter()
     clf = default_classifier(bank)
     clf_s = time.perf_counter() - tc
+    tw = time.perf_counter()
+    wbank = world_adapted(bank)
+    wbank_s = time.perf_counter() - tw
     detect = dict(LiveConfig.load().detect)
     rows = [r for r in _clips(folder) if r["label"] in ACTIONS]
     audio = {r["file"]: load_audio(folder / r["file"], bank.sr).samples for r in rows}
@@ -118,9 +126,11 @@ def main(argv: list[str] | None = None) -> int:
         "bank": f"default bank, {len(bank)} models, mode {bank.mode}",
         "default_classifier": f"voice world, {WORLD_SPEAKERS} speakers x 1 take per action",
         "default_classifier_seconds": 0.0 if cached else clf_s, "default_classifier_cached": cached,
+        "world_bank_seconds": wbank_s,
         "seeds": {"corpus": 0, "bank": 0, "folds": "speakers sorted, every other one"},
         "shipped": {"bank": measure(bank, every, None, detect),
-                    "default": measure(bank, every, clf, detect)}}
+                    "default_corpus_bank": measure(bank, every, clf, detect),
+                    "default": measure(wbank, every, clf, detect)}}
     print(json.dumps(res["shipped"], indent=1), flush=True)
     if not args.no_adapt:
         speakers = sorted({r["speaker"] for r in rows})

@@ -1,0 +1,66 @@
+"""The default bank's audio emissions widened to the voice world: what replay and live use with
+no profile and no ``--model``.
+
+The default bank's 32 models are trained on the corpus's 8 voices. On real voices most loud
+voiced frames lie outside every state's audio Gaussian (docs/results/real_voices.md: 71 % of
+the frames more than 10 nats above the floor are beyond the chosen model's 1e-6 chi-square
+level, 5 % of those within 1 nat of it; every cepstral dimension contributes), so a third of
+a real event's frames are out of distribution and replay falls back to state means on many
+events. The corpus must stay as it is (the bank's motion, T1-T3), so instead the audio side is
+MAP-adapted (``nsa.hmm.adapt``, the same as ``nsa adapt``) to the voice world's events
+(``nsa.corpus.voice_world``): ``ADAPT_SPEAKERS`` of its speakers, each action's clips adapting
+that action's models, one EM pass. The visual side is untouched; the result is an ordinary
+bank, without the world's clips as ``adaptation`` (the default classifier, trained on the
+unadapted bank, stays the one choice).
+
+Cached under ``nsa.paths.cache_dir()``, keyed by the bank's models' training data, the world's
+key and the adaptation settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from typing import Any
+
+from nsa.errors import ModelFileError
+from nsa.hmm.bank_classifier import WORLD_SPEAKERS, bank_actions, cached_world_clips
+from nsa.hmm.modelfile import data_sha256
+
+log = logging.getLogger(__name__)
+
+ADAPT_SPEAKERS = 16  # 64 clips, one EM pass: ~8 s on 2 cores under load (docs/results/real_voices.md)
+ADAPT_ITER = 1
+
+
+def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT_ITER,
+                  world_speakers: int = WORLD_SPEAKERS) -> Any:
+    """``bank`` with its audio emissions MAP-adapted to the first ``speakers`` speakers' events
+    of the ``world_speakers``-speaker voice world (module docstring; the default classifier's
+    world, so its cached events serve both), cached; ``bank`` itself when it has models of fewer
+    than two actions or carries a user's adaptation clips."""
+    from nsa.corpus.voice_world import WORLD_VERSION
+    from nsa.hmm.adapt import RELEVANCE, adapt_bank_features
+    from nsa.hmm.bank import Bank
+    from nsa.paths import cache_dir
+
+    actions = bank_actions(bank)
+    if len(actions) < 2 or bank.adaptation is not None:
+        return bank
+    h = hashlib.sha256(f"world v{WORLD_VERSION} n{speakers}/{world_speakers} it{n_iter} r{RELEVANCE} ".encode())
+    for name, e in bank.entries.items():
+        h.update(f"{name}:{e.action}:{data_sha256(e.model)};".encode())
+    path = cache_dir() / f"bank-world-{h.hexdigest()[:16]}.npz"
+    if path.is_file():
+        try:
+            return Bank.load(path)
+        except ModelFileError as e:
+            log.warning("cached world-adapted bank unusable (%s); adapting again", e)
+    X, y, groups = cached_world_clips(actions, bank.sr, bank.fps, bank.features, world_speakers)
+    keep = {f"W{i + 1:03d}" for i in range(speakers)}
+    clips = [(A, lab) for A, lab, g in zip(X, y, groups) if g in keep]
+    log.info("adapting the default bank's audio to %d voice-world clips", len(clips))
+    adapted = adapt_bank_features(bank, clips, n_iter=n_iter)
+    out = Bank(list(adapted.entries.values()), bank.preprocessor, bank.features, bank.sr, bank.fps, bank.mode)
+    out.save(path)
+    return out
