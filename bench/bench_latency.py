@@ -24,6 +24,7 @@ processes (started and stopped by this benchmark) competing for the 2 cores.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import os
@@ -203,6 +204,7 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     fl = _merge_floors([json.loads(fp.read_text()) for fp in floor_paths])
     out["machine_floor"] = machine_floor(fl, out["interval_ms"]["gaps_over_20ms"])
     trace = np.load(trace_path) if trace_path.is_file() else None
+    np.save(tmp / f"bus_goal_writes_{hogs}.npy", _goal_writes(chain, rig)[0])   # for --keep
     blocks = [b[0] for b in stamps["blocks"] if b[1] >= 0]
     window = (blocks[0], blocks[-1]) if blocks else (-np.inf, np.inf)
     out["attribution"] = attribute_gaps(chain, rig, trace, fl, replies, (stats["stats"].get("output") or {}), window)
@@ -700,6 +702,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--name", default="bench_latency", help="JSON name under out/bench/")
     ap.add_argument("--md", help="write the tables as Markdown here")
     ap.add_argument("--json", help="also write the JSON here")
+    ap.add_argument("--keep", help="keep the runs' raw files (packet stamps, tick traces, floor probes) here")
     args = ap.parse_args(argv)
     print(f"[seed] bench_latency: {SEED}")
     seconds = args.seconds or (20.0 if args.quick else 60.0)
@@ -707,7 +710,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     rig = load_rig()
     rows: list[dict[str, Any]] = []
     extra: dict[str, Any] = {"quick": args.quick}
-    with tempfile.TemporaryDirectory(prefix="nsa-bench-latency-") as d:
+    if args.keep:
+        Path(args.keep).mkdir(parents=True, exist_ok=True)
+    with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="nsa-bench-latency-")) as d:
         tmp = Path(d)
         if "live" in args.only:
             from nsa.hmm.train import default_bank

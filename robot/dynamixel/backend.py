@@ -731,6 +731,8 @@ class DynamixelBackend(SafeExit):
         self.marks[-1] = self._writer.sent
         self._poll()
         self._probe(frame_start)
+        # the frame's reads feed the Bus Watchdog too: no keep-alive right after a long frame
+        self._t_fed = self.clock()
         self.marks[-2] = getattr(port, "io_max_s", math.nan)
 
     def keep_alive(self) -> None:
