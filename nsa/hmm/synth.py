@@ -238,10 +238,11 @@ def cheapest(cost: np.ndarray, k: int, rtol: float = 1e-9) -> np.ndarray:
 
 def cheapest_rows(C: np.ndarray, k: int, rtol: float = 1e-9) -> np.ndarray:
     """``cheapest`` of each row of ``C`` (n, m > k): ``(n, k)`` column indices."""
-    part = np.argpartition(C, (k - 1, k), axis=1)   # the k-th and (k+1)-th smallest in place
-    v, after = np.take_along_axis(C, part[:, k - 1:k + 1], 1).T
-    top = part[:, :k]
-    for i in np.flatnonzero(after <= v + rtol * np.maximum(1.0, np.abs(v))):  # ties to sample
+    top = np.argpartition(C, k - 1, axis=1)[:, :k]
+    v = np.take_along_axis(C, top, 1).max(1, keepdims=True)
+    tol = rtol * np.maximum(1.0, np.abs(v))
+    # (one argpartition with two kths, k-th and (k+1)-th, costs 3x one: counting is cheaper)
+    for i in np.flatnonzero(np.count_nonzero(C <= v + tol, axis=1) > k):  # ties to sample from
         top[i] = cheapest(C[i], k, rtol)
     return top
 
