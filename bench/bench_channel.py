@@ -81,8 +81,11 @@ def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
     paper = MfccConfig(nfilt=26, nfft=None, lowfreq=0.0, highfreq=None, energy="absolute", cmvn="none")
     shipped = MfccConfig.from_mapping(__import__("nsa.config", fromlist=["x"]).load_model_config()["features"])
     rows = []
-    for label, cfg in (("paper full-band MFCC", paper), ("front end 2 (shipped)", shipped),
-                       ("front end 2 + CMVN", MfccConfig.resolve(shipped, cmvn="event"))):
+    variants = (("paper full-band MFCC", paper),
+                ("front end 2, level floor off", MfccConfig.resolve(shipped, level_floor_db=0.0)),
+                ("front end 2, level floor 20 dB", MfccConfig.resolve(shipped, level_floor_db=20.0)),
+                ("front end 2 + CMVN", MfccConfig.resolve(shipped, cmvn="event")))
+    for label, cfg in variants:
         n = len(mfcc(x, 48000, config=cfg))
         t = []
         for _ in range(repeats):
@@ -94,7 +97,7 @@ def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
         for i in range(0, len(x), 800):
             s.push(x[i:i + 800])
         stream = time.perf_counter() - t0
-        rows.append({"front end": label, "batch_us_per_frame": 1e6 * min(t) / n,
+        rows.append({"front end": label, "shipped": cfg == shipped, "batch_us_per_frame": 1e6 * min(t) / n,
                      "stream_us_per_frame": 1e6 * stream / n})
     base = rows[0]
     for r in rows:

@@ -17,6 +17,12 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   floor tracked causally (the minimum over the last ``floor_window_s``, never below
   ``min_floor_dbfs``), clamped at 0. A gain change moves signal and floor
   together; digital silence and a quiet noise floor both give 0.
+* **Level-relative band floor** (``level_floor_db`` > 0, off by default): before the log,
+  each mel band is raised to ``level_floor_db`` dB below the recent level (the maximum of the
+  mean band power over the last ``level_window_s``, causal, like the noise floor). What lies
+  that far below the voice, a noise floor 20 dB down or a room's reverberant tail, reads the
+  same as in a studio; the voice's own bands are untouched. Gain-independent, stateless per
+  event, so streaming equals batch with no reset.
 * **Cepstral mean and variance normalisation** of columns 1.. (``cmvn = "event"``; off by
   default until the live path resets it per event and carries a prior from the bank): offline over
   the active frames of the clip (one event; frames at least ``active_db`` above the floor),
@@ -67,6 +73,8 @@ class MfccConfig:
     floor_window_s: float = 4.0
     cmvn: str = "none"  # "event": normalise cepstra per event (offline) / running (live); "none"
     active_db: float = 10.0  # frames this far above the floor feed the CMVN statistics (+-5 dB ramp)
+    level_floor_db: float = 0.0  # > 0: mel bands floored this far below the recent level; 0: off
+    level_window_s: float = 4.0  # the recent level: the maximum mean band power over this window (s)
 
     @classmethod
     def resolve(cls, config: MfccConfig | Mapping[str, Any] | None = None, **overrides: Any) -> MfccConfig:
@@ -87,15 +95,28 @@ class MfccConfig:
         if conf.energy not in ("floor", "absolute"):
             raise InputError(f"unknown energy {conf.energy!r}; expected 'floor' or 'absolute'",
                              field="features.energy")
+        if not (np.isfinite(conf.level_floor_db) and conf.level_floor_db >= 0):
+            raise InputError(f"expected level_floor_db >= 0 dB (0: off), got {conf.level_floor_db!r}",
+                             field="features.level_floor_db")
         if conf.cmvn not in ("event", "none"):
             raise InputError(f"unknown cmvn {conf.cmvn!r}; expected 'event' or 'none'",
                              field="features.cmvn")
         return conf
 
 
+# Options added after front end 2's first model files: recorded only when they differ from their
+# default (off), so a file made before them and one made now with them off carry the same record
+# (and the caches keyed by it stay valid); a file without them reads them as off.
+_LATER_OPTIONS = ("level_floor_db", "level_window_s")
+
+
 def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
     """What a model file stores about its front end (``features`` metadata)."""
-    return {**asdict(cfg), "front_end": FRONT_END_VERSION}
+    rec, default = asdict(cfg), asdict(MfccConfig())
+    for key in _LATER_OPTIONS:
+        if rec[key] == default[key]:
+            del rec[key]
+    return {**rec, "front_end": FRONT_END_VERSION}
 
 
 def check_front_end(meta: Mapping[str, Any] | None, path: Any = None) -> MfccConfig:
@@ -187,19 +208,56 @@ class _Kernel:
         pre = np.abs(1.0 - cfg.preemph * np.exp(-2j * np.pi * f / self.sr)) ** 2
         self.band = ((f >= cfg.lowfreq) & (f <= hi)) * 2.0 / (self.nfft * float(np.sum(self.window ** 2)) * pre)
 
-    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def level_tracker(self) -> RunningLevel:
+        """A fresh recent-level tracker for ``__call__`` (one per stream or clip)."""
+        return RunningLevel(self.fps, self.cfg.level_window_s)
+
+    def __call__(self, frames: np.ndarray, level: RunningLevel | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(log band energy, cepstra) of ``frames``; ``level`` tracks the recent level across
+        calls (needed when ``level_floor_db`` is on)."""
         c = self.cfg
         if frames.shape[0] == 0:
             return np.zeros(0), np.zeros((0, c.numcep))
         pspec = powspec(frames * self.window, self.nfft) * self.nfft  # |X|^2
         energy = np.maximum(pspec @ self.band, c.floor)
         bands = np.maximum(pspec @ self.fb.T / self.nfft, c.floor)
+        if c.level_floor_db > 0:
+            assert level is not None, "level_floor_db needs a RunningLevel"
+            recent = level.push(np.log(bands.mean(axis=1)))
+            bands = np.maximum(bands, np.exp(recent - c.level_floor_db / _DB)[:, None])
         feat = dct(np.log(bands), type=2, axis=1, norm="ortho")[:, : c.numcep]
         feat = lifter(feat, c.ceplifter)
         return np.log(energy), feat
 
 
-class NoiseFloor:
+class _SlidingExtreme:
+    """The minimum (or maximum) over the last ``window_s`` of frames, causal: ``push`` returns
+    it for each new frame, the frame itself included."""
+
+    _largest = False
+
+    def __init__(self, fps: float, window_s: float):
+        self.n = max(1, int(round(window_s * fps)))
+        self.reset()
+
+    def reset(self) -> None:
+        self._hist = np.zeros(0)
+
+    def _extreme(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.size == 0:
+            return np.zeros(0)
+        h = np.concatenate([self._hist, x])
+        k = self._hist.size
+        # Sliding extreme over the window ending at each new frame: an (m, n) strided view.
+        pad = -np.inf if self._largest else np.inf
+        padded = np.concatenate([np.full(max(0, self.n - 1 - k), pad), h])
+        view = np.lib.stride_tricks.sliding_window_view(padded, self.n)[-x.size:]
+        self._hist = h[-(self.n - 1):] if self.n > 1 else np.zeros(0)
+        return view.max(axis=1) if self._largest else view.min(axis=1)
+
+
+class NoiseFloor(_SlidingExtreme):
     """Causal noise-floor tracker on log band energy (natural log): the minimum over the last
     ``window_s`` of frames (minimum statistics), never below ``min_dbfs``. An event shorter than
     the window leaves the floor where the quiet before it put it; a background that really got
@@ -208,23 +266,20 @@ class NoiseFloor:
 
     def __init__(self, fps: float, min_dbfs: float = -70.0, window_s: float = 4.0):
         self.min = float(min_dbfs) / _DB
-        self.n = max(1, int(round(window_s * fps)))
-        self.reset()
-
-    def reset(self) -> None:
-        self._hist = np.zeros(0)
+        super().__init__(fps, window_s)
 
     def push(self, log_e: np.ndarray) -> np.ndarray:
-        log_e = np.asarray(log_e, dtype=float)
-        if log_e.size == 0:
-            return np.zeros(0)
-        h = np.concatenate([self._hist, log_e])
-        k = self._hist.size
-        # Sliding minimum over the window ending at each new frame: an (m, n) strided view.
-        padded = np.concatenate([np.full(max(0, self.n - 1 - k), np.inf), h])
-        view = np.lib.stride_tricks.sliding_window_view(padded, self.n)[-log_e.size:]
-        self._hist = h[-(self.n - 1):] if self.n > 1 else np.zeros(0)
-        return np.maximum(view.min(axis=1), self.min)
+        return np.maximum(self._extreme(log_e), self.min)
+
+
+class RunningLevel(_SlidingExtreme):
+    """The recent level for ``level_floor_db``: the maximum log mean band power (natural log)
+    over the last ``window_s`` of frames, causal."""
+
+    _largest = True
+
+    def push(self, log_power: np.ndarray) -> np.ndarray:
+        return self._extreme(log_power)
 
 
 def _energy_column(log_e: np.ndarray, floor: NoiseFloor, cfg: MfccConfig) -> np.ndarray:
@@ -245,7 +300,7 @@ def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: Mf
     need = int(starts[-1]) + k.win if n else 0
     y = np.zeros(max(need, k.pad + x.size))
     y[k.pad: k.pad + x.size] = _preemphasis(x, cfg.preemph, 0.0)
-    log_e, feat = k(y[starts[:, None] + np.arange(k.win)[None, :]])
+    log_e, feat = k(y[starts[:, None] + np.arange(k.win)[None, :]], k.level_tracker())
     feat[:, 0] = _energy_column(log_e, NoiseFloor(fps, cfg.min_floor_dbfs, cfg.floor_window_s), cfg)
     return feat
 
@@ -407,6 +462,7 @@ class StreamingMfcc:
         self._n_in = 0
         self._prev = 0.0
         self._floor = NoiseFloor(self.fps, self.config.min_floor_dbfs, self.config.floor_window_s)
+        self._level = self._k.level_tracker()
         self.cmvn = RunningCmvn(self.config, self._cmvn_prior)
 
     def reset_cmvn(self) -> None:
@@ -426,7 +482,7 @@ class StreamingMfcc:
         if not starts:
             return np.zeros((0, self.dim))
         idx = np.asarray(starts)[:, None] - self._base + np.arange(self._k.win)[None, :]
-        log_e, out = self._k(self._buf[idx])
+        log_e, out = self._k(self._buf[idx], self._level)
         out[:, 0] = _energy_column(log_e, self._floor, self.config)
         self._t = t
         keep_from = int(frame_start(t, self.sr, self.fps)) - self._base

@@ -60,13 +60,15 @@ def test_n_frames_pads_and_truncates(rng: np.random.Generator) -> None:
 
 @settings(derandomize=True, max_examples=40, deadline=None)
 @given(blocks=st.lists(st.integers(1, 4000), min_size=1, max_size=30),
-       win_s=st.sampled_from([None, 0.025, 0.04]), sr=st.sampled_from([48000, 16000, 44100]))
-def test_streaming_equals_batch(blocks: list[int], win_s: float | None, sr: int) -> None:
+       win_s=st.sampled_from([None, 0.025, 0.04]), sr=st.sampled_from([48000, 16000, 44100]),
+       level_floor_db=st.sampled_from([0.0, 20.0]))
+def test_streaming_equals_batch(blocks: list[int], win_s: float | None, sr: int, level_floor_db: float) -> None:
     rng = np.random.default_rng(sum(blocks) + sr)
     x = rng.normal(0, 0.1, sum(blocks))
-    x[: len(x) // 3] *= 0.01  # a quiet start then louder: the floor tracker has work to do
-    batch = mfcc(x, sr, 60, win_s=win_s, raw=True)
-    s = StreamingMfcc(sr, 60, win_s=win_s, normalise=False)
+    x[: len(x) // 3] *= 0.01  # a quiet start then louder: the floor and level trackers have work to do
+    opts = dict(win_s=win_s, level_floor_db=level_floor_db, level_window_s=0.2)
+    batch = mfcc(x, sr, 60, raw=True, **opts)
+    s = StreamingMfcc(sr, 60, normalise=False, **opts)
     parts, i = [], 0
     for n in blocks:
         out = s.push(x[i:i + n])
@@ -116,6 +118,42 @@ def test_energy_follows_the_floor_not_the_gain(rng: np.random.Generator) -> None
     x = tone + rng.normal(0, 0.03, t.size)
     a, b = mfcc(x, 48000), mfcc(x * 0.1, 48000)
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_level_floor_hides_what_lies_far_below_the_voice(rng: np.random.Generator) -> None:
+    """``level_floor_db``: a voice alone and with pink-ish noise 30 dB below it give nearly the same
+    cepstra on its loud frames (the raw log bands read the noise in the spectral valleys);
+    gain-independent; digital silence and a clip with no quiet part are untouched."""
+    from scipy.signal import lfilter
+
+    x = _take("laugh")
+    noise = lfilter([1.0], [1.0, -0.9], rng.standard_normal(x.size))
+    noise *= np.sqrt(np.mean(x[np.abs(x) > 0.1 * np.abs(x).max()] ** 2) / np.mean(noise ** 2)) * 10 ** (-30 / 20)
+    on = dict(level_floor_db=20.0)
+    ref = mfcc(x, 48000, raw=True)
+    loud = ref[:, 0] * _DB > 25
+    err = {}
+    for name, kw in (("log bands", {}), ("level floor", on)):
+        a, b = mfcc(x, 48000, raw=True, **kw), mfcc(x + noise, 48000, raw=True, **kw)
+        err[name] = float(np.sqrt(np.mean((a[loud, 1:] - b[loud, 1:]) ** 2)))
+    print("c1-c12 RMS change with noise 30 dB down:", err)
+    assert err["level floor"] < 0.5 * err["log bands"]
+    # the cepstra (the energy column meets the -70 dBFS minimum floor at this gain)
+    np.testing.assert_allclose(mfcc(x + noise, 48000, **on)[:, 1:], mfcc(0.1 * (x + noise), 48000, **on)[:, 1:],
+                               atol=1e-9)
+    np.testing.assert_array_equal(mfcc(np.zeros(4800), 48000, **on), mfcc(np.zeros(4800), 48000))
+    tone = 0.3 * np.sin(2 * np.pi * 440 * np.arange(4800) / 48000) + 0.1 * rng.standard_normal(4800)
+    np.testing.assert_array_equal(mfcc(tone, 48000, level_floor_db=60.0), mfcc(tone, 48000))
+
+
+def test_front_end_record_omits_later_options_left_off() -> None:
+    """A file made before ``level_floor_db`` existed and one made now with it off carry the same
+    record (the caches keyed by it stay valid); one made with it on records it and reads back."""
+    assert "level_floor_db" not in front_end_record(MfccConfig())
+    rec = front_end_record(MfccConfig(level_floor_db=20.0))
+    assert rec["level_floor_db"] == 20.0 and check_front_end(rec).level_floor_db == 20.0
+    with pytest.raises(InputError, match="level_floor_db"):
+        MfccConfig.from_mapping({"level_floor_db": -3.0})
 
 
 def _take(action: str = "laugh"):
