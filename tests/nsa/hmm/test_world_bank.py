@@ -53,3 +53,32 @@ def test_a_bank_carrying_a_users_clips_or_one_action_is_left_alone(small_bank) -
     user = Bank(list(small_bank.entries.values()), small_bank.preprocessor, small_bank.features, small_bank.sr,
                 small_bank.fps, small_bank.mode, AdaptationClips.from_clips([(A, one.action)] * 3))
     assert world_adapted(user, ADAPT, world_speakers=WORLD) is user
+
+
+def test_the_demo_clip_is_four_events_with_the_right_actions_under_the_shipped_defaults() -> None:
+    """The demo's stream (one take per action by the unseen performer P09) through replay's
+    choice with no profile and no --model: the world-adapted default bank and the default
+    classifier (both cached; the first use builds the voice world, ~1-2 min on 2 cores)."""
+    from threadpoolctl import threadpool_limits
+
+    from nsa.app.demo import demo_clips, demo_stream
+    from nsa.hmm.bank_classifier import default_classifier
+    from nsa.hmm.synth import far_fraction
+    from nsa.hmm.train import default_bank
+    from nsa.live.choose import choose_model
+    from nsa.live.config import LiveConfig
+    from nsa.live.events import EventDetector, detect_events
+    from nsa.markers import ACTIONS
+
+    with threadpool_limits(1):
+        bank = default_bank()
+        clf = default_classifier(bank)
+        wb = world_adapted(bank)
+        sig, placed = demo_stream(demo_clips(bank.sr, int(bank.fps)), bank.sr)
+        A = wb.audio_features(sig)
+        events = detect_events(A[:, 0], EventDetector(fps=float(wb.fps), **dict(LiveConfig.load().detect)))
+        chosen = [(choose_model(wb, A[e.onset:e.offset], clf, 0.0), A[e.onset:e.offset]) for e in events]
+    print("demo events:", [(c.action, c.model, round(far_fraction(wb.model(c.model), Ae), 3)) for c, Ae in chosen])
+    assert [c.action for c, _ in chosen] == list(ACTIONS) == [p.label for p in placed]
+    assert all(wb.entries[c.model].action == c.action for c, _ in chosen)
+    assert all(far_fraction(wb.model(c.model), Ae) < 0.1 for c, Ae in chosen)  # corpus voices stay in distribution
