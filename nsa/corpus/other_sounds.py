@@ -6,15 +6,10 @@ physical model, randomised per clip and passed through the corpus channel model
 (``nsa.corpus.channel``: room, noise, microphone, converter, codec), so the background class
 sounds like the recordings it will meet:
 
-* ``cough``: bouts of 1-4 coughs, each in the three phases of the cough-sound literature
-  (Korpas, Sadlonova and Vrabec 1996: an explosive broadband burst of 30-50 ms, an intermediate
-  turbulent phase through the open tract, a rough voiced closing phase in most coughs; 0.2-0.45 s
-  in all), a bout often led by a quick inhalation; or throat clearing (a rough voiced "ahem").
+* ``cough``: 1-4 expulsions; each a sharp glottal burst (broadband noise, 2-15 ms attack,
+  40-200 ms exponential decay) through a tract resonance, often with a short voiced tail.
 * ``breath``: 1-3 inhale/exhale cycles of band-passed turbulence with slow raised-cosine
   envelopes (a sigh: one long exhale, a weak voiced onset falling in pitch).
-* ``sigh``: a deep inhalation, then a long breathy exhalation (0.8-2.2 s): aspiration through an
-  open vowel's formants with a fast rise and slow decay, often a breathy voiced "haa" falling in
-  pitch.
 * ``snore``: low palatal flutter (25-70 Hz pulse trains) on inhalation, formant-filtered, in
   a 2-4 s breathing rhythm.
 * ``babble``: speech-like syllables at 3-7 Hz: glottal pulses on a declining f0 with jitter
@@ -40,15 +35,10 @@ from scipy.signal import butter, sosfilt
 from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
 from nsa.corpus.voice import _glottal, _resonators
 
-FAMILIES: tuple[str, ...] = ("cough", "breath", "snore", "babble", "music", "knock", "room", "sigh")
+FAMILIES: tuple[str, ...] = ("cough", "breath", "snore", "babble", "music", "knock", "room")
 # The corpus channel, with quieter backgrounds: the clips stand for events a detector caught, so
 # most are well above the noise (a 5 dB SNR cough would teach the classifier "noisy = other").
 OTHER_CHANNEL = {**CHANNEL_RANGES, "snr_db": (15.0, 45.0)}
-# ... and each family as loud as it is against a room's 30-40 dBA: a cough or a knock peaks at
-# 85-100 dB SPL at 1 m (a sneeze's level), a breath or a sigh at 45-60, speech and humming at 60-65.
-SNR_DB: dict[str, tuple[float, float]] = {"cough": (35.0, 60.0), "knock": (30.0, 55.0), "breath": (10.0, 30.0),
-                                          "sigh": (15.0, 35.0), "snore": (20.0, 40.0), "babble": (20.0, 40.0),
-                                          "music": (20.0, 45.0), "room": OTHER_CHANNEL["snr_db"]}
 _VOWELS = ((730, 1090, 2440), (270, 2290, 3010), (300, 870, 2240), (530, 1840, 2480),
            (570, 840, 2410), (440, 1020, 2240), (660, 1720, 2410))  # F1-F3 (Hz), adult vowels
 
@@ -86,100 +76,21 @@ def _place(out: np.ndarray, x: np.ndarray, at: int) -> None:
 
 
 # --- families ------------------------------------------------------------------------------------
-def _shimmer(m: int, sr: int, rng: np.random.Generator, depth: float) -> np.ndarray:
-    """A slow random amplitude wobble (cycle-to-cycle shimmer of a rough voice), mean 1."""
-    k = max(4, int(m / sr * 120))
-    return 1 + depth * np.interp(np.arange(m), np.linspace(0, m, k), rng.standard_normal(k))
-
-
-def _cough_one(sr: int, rng: np.random.Generator, tract: Sequence[float], f0: float) -> np.ndarray:
-    """One cough in its three phases (Korpas et al. 1996): an explosive burst (30-50 ms,
-    1-4 ms attack, broadband, the loudest part), an intermediate phase of turbulent airflow
-    through the open tract (100-250 ms, decaying) and, in most coughs, a voiced closing phase
-    (50-150 ms, rough: high jitter and shimmer, at or above the speaking f0)."""
-    def unit(x: np.ndarray) -> np.ndarray:  # each phase's carrier at unit RMS: the envelopes set the levels
-        return x / (np.std(x) + 1e-12)
-
-    parts = []
-    m = int(rng.uniform(0.03, 0.05) * sr)
-    noise = rng.standard_normal(m)
-    carrier = unit(0.7 * unit(_formant_filter(noise, tract, sr, bw_scale=1.5)) + 0.5 * unit(_bandpass(noise, 150, 6000, sr)))
-    parts.append(carrier * _decay_env(m, sr, rng.uniform(0.001, 0.004), rng.uniform(0.015, 0.04)))
-    m = int(rng.uniform(0.1, 0.25) * sr)
-    level = rng.uniform(0.25, 0.6)
-    env = level * 10 ** (-np.linspace(0, rng.uniform(12, 30), m) / 20)
-    parts.append(unit(_formant_filter(rng.standard_normal(m), tract, sr)) * env)
-    if rng.random() < 0.75:
-        m = int(rng.uniform(0.05, 0.15) * sr)
-        contour = f0 * rng.uniform(1.0, 1.4) * np.linspace(1.0, rng.uniform(0.75, 0.95), m)
-        v = unit(_formant_filter(_voiced(contour, sr, rng, rng.uniform(0.03, 0.08)), tract, sr)) * _shimmer(m, sr, rng, 0.25)
-        ramp = np.minimum(1.0, np.arange(m) / (0.01 * sr)) * np.linspace(1.0, 0.2, m)
-        parts.append(level * ramp * (rng.uniform(0.3, 1.0) * v + 0.3 * unit(_formant_filter(rng.standard_normal(m), tract, sr))))
-    x = np.concatenate(parts)
-    return x / (np.abs(x).max() or 1.0)
-
-
 def _cough(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
-    """Bouts of 1-4 coughs 0.12-0.45 s apart, a bout often led by a quick inhalation (26-40 dB
-    below the cough); a third of
-    the clips are throat clearing (a rough voiced "ahem" with a noisy onset) instead."""
     out = np.zeros(n)
-    t = int(rng.uniform(0.1, 0.6) * sr)
-    f0 = rng.uniform(170, 320) if rng.random() < 0.6 else rng.uniform(90, 170)
-    k = rng.uniform(0.85, 1.2)
-    tract = [rng.uniform(500, 800) * k, rng.uniform(1000, 1600) * k, rng.uniform(2200, 3000) * k]
-    if rng.random() < 0.3:
-        for _ in range(int(rng.integers(1, 3))):
-            m = int(rng.uniform(0.2, 0.5) * sr)
-            contour = f0 * np.linspace(rng.uniform(0.9, 1.2), rng.uniform(0.7, 0.9), m)
-            v = _formant_filter(_voiced(contour, sr, rng, 0.06), tract, sr) * _shimmer(m, sr, rng, 0.3)
-            noise = _formant_filter(rng.standard_normal(m), tract, sr) * _decay_env(m, sr, 0.005, 0.06)
-            _place(out, (v + 0.5 * noise) * np.sin(np.pi * np.arange(m) / m) ** 0.5, t)
-            t += m + int(rng.uniform(0.1, 0.4) * sr)
-        return out
-    while t < n - int(0.3 * sr):
-        if rng.random() < 0.6:  # the inspiration before a bout
-            m = int(rng.uniform(0.2, 0.5) * sr)
-            _place(out, rng.uniform(0.01, 0.05) * _bandpass(rng.standard_normal(m), 800, 4000, sr)
-                   * np.sin(np.pi * np.arange(m) / m), t)
-            t += m + int(rng.uniform(0.02, 0.1) * sr)
-        gain = 1.0
-        for _ in range(int(rng.integers(1, 5))):
-            x = _cough_one(sr, rng, tract, f0)
-            _place(out, gain * x, t)
-            t += len(x) + int(rng.uniform(0.12, 0.45) * sr)
-            gain *= rng.uniform(0.6, 1.0)
-        if rng.random() < 0.5:
-            break
-        t += int(rng.uniform(0.4, 1.2) * sr)
-    return out
-
-
-def _sigh(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
-    """One or two sighs: a deep inhalation (0.3-0.9 s, quiet, higher turbulence), then a long
-    breathy exhalation (0.8-2.2 s: aspiration through the open vowel tract, a fast rise and a
-    slow decay, often a breathy voiced "haa" on a falling pitch)."""
-    out = np.zeros(n)
-    t = int(rng.uniform(0.1, 0.5) * sr)
-    f0 = rng.uniform(170, 300) if rng.random() < 0.6 else rng.uniform(90, 160)
-    vowel = [f * rng.uniform(0.9, 1.15) for f in _VOWELS[int(rng.choice([0, 3, 4, 6]))]]
-    for _ in range(1 if rng.random() < 0.7 else 2):
-        if rng.random() < 0.8:
-            m = int(rng.uniform(0.3, 0.9) * sr)
-            env = np.sin(np.pi * np.arange(m) / m) ** 1.5
-            _place(out, rng.uniform(0.1, 0.35) * _bandpass(rng.standard_normal(m), 700, 3500, sr) * env, t)
-            t += m + int(rng.uniform(0.05, 0.3) * sr)
-        m = int(rng.uniform(0.8, 2.2) * sr)
-        tt = np.arange(m) / sr
-        env = np.minimum(1.0, tt / rng.uniform(0.05, 0.15)) * np.exp(-tt / rng.uniform(0.3, 0.9))
-        x = _formant_filter(rng.standard_normal(m), vowel, sr, bw_scale=1.5)
-        if rng.random() < 0.7:
-            contour = f0 * np.linspace(rng.uniform(1.0, 1.3), rng.uniform(0.6, 0.85), m)
-            v = _formant_filter(_voiced(contour, sr, rng, 0.03), vowel, sr)
-            x = x / (np.std(x) + 1e-12) + rng.uniform(0.3, 1.2) * v / (np.std(v) + 1e-12) \
-                * np.exp(-tt / rng.uniform(0.2, 0.6))
-        _place(out, x * env, t)
-        t += m + int(rng.uniform(0.3, 1.0) * sr)
+    t = int(rng.uniform(0.2, 0.8) * sr)
+    tract = [rng.uniform(400, 900), rng.uniform(1100, 1900), rng.uniform(2300, 3200)]
+    for _ in range(int(rng.integers(1, 5))):
+        dur = rng.uniform(0.15, 0.45)
+        m = int(dur * sr)
+        burst = rng.standard_normal(m) * _decay_env(m, sr, rng.uniform(0.002, 0.015), rng.uniform(0.04, 0.2))
+        x = 0.6 * _formant_filter(burst, tract, sr, bw_scale=3.0) + 0.4 * _bandpass(burst, 300, 5000, sr)
+        if rng.random() < 0.85:  # the voiced part of most coughs (the glottis closes into it)
+            v = _voiced(np.full(m, rng.uniform(110, 350)) * np.linspace(1.0, 0.85, m), sr, rng, 0.03)
+            x += rng.uniform(0.5, 2.0) * _formant_filter(v, tract, sr) \
+                * _decay_env(m, sr, 0.01, rng.uniform(0.05, 0.2))
+        _place(out, x * rng.uniform(0.5, 1.0), t)
+        t += m + int(rng.uniform(0.1, 0.6) * sr)
     return out
 
 
@@ -316,7 +227,7 @@ def _room(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
 
 _MAKERS: dict[str, Callable[[int, int, np.random.Generator], np.ndarray]] = {
     "cough": _cough, "breath": _breath, "snore": _snore, "babble": _babble,
-    "music": _music, "knock": _knock, "room": _room, "sigh": _sigh}
+    "music": _music, "knock": _knock, "room": _room}
 
 
 def generate(family: str, seed: int = 0, index: int = 0, sr: int = 48000,
@@ -332,7 +243,7 @@ def generate(family: str, seed: int = 0, index: int = 0, sr: int = 48000,
     x = x / (np.abs(x).max() or 1.0) * 10 ** (rng.uniform(-20.0, -3.0) / 20)
     x = x + 3e-4 * rng.standard_normal(n)  # the recording's own floor (about -70 dBFS)
     if channel:
-        return apply_channel(x, sr, draw_channel(rng, {**OTHER_CHANNEL, "snr_db": SNR_DB[family]}), rng)
+        return apply_channel(x, sr, draw_channel(rng, OTHER_CHANNEL), rng)
     return x.astype(np.float32)
 
 

@@ -410,6 +410,8 @@ def open_set_markdown(report: dict[str, Any]) -> str:
         lines.append(f"| fused (calibrated, weight learned per training fold) vs classifier alone | "
                      f"{cv['fused_learned']['accuracy']:.3f} vs {cv['accuracy']:.3f} ({100 * gain:+.1f} points; "
                      f"bank alone {cv['bank_alone']['accuracy']:.3f}) | +3 points | {'met' if gain >= 0.03 else 'not met'} |")
+    if "adapted_fusion" in report:
+        lines += adapted_fusion_markdown(report["adapted_fusion"])
     lines += ["", "## Calibration (5-class CV with the real cough/sigh as `other`)", "",
               f"ECE of the top-class probability: {cal['ece_uncalibrated']:.3f} raw softmax -> "
               f"{cal['ece_calibrated']:.3f} with the temperature fitted on each training fold's inner folds "
@@ -426,6 +428,32 @@ def open_set_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
+    """The fusion-after-adapt section of the open-set report (``adapted_fusion``)."""
+    gain = af["fused_learned"] - af["classifier"]
+    weights = list(af["folds"][0]["fused_fixed"])
+    lines = ["", "## Fusion after `nsa adapt` (issue 9: fused >= classifier alone + 3 points)", "",
+             "Two speaker-disjoint folds of the 80 target clips (speakers sorted, every other one to fold 0). "
+             "Per fold: the default bank adapted (`nsa adapt`'s MAP) to one fold's labelled clips and a "
+             "four-action classifier trained on them; both score the other fold (whole clips). The bank "
+             f"temperature and the weight are learned on the adaptation fold alone ({af['inner_folds']} inner "
+             "speaker-disjoint folds, each adapting the bank anew); the test fold is scored once.", "",
+             "| fold | adapt / test clips | classifier alone | adapted bank alone | fused (learned) | learned T, weight | "
+             + " | ".join(f"fixed w={w}" for w in weights) + " |",
+             "| --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
+    for r in af["folds"]:
+        lines.append(f"| {r['fold']} | {r['adapt_clips']} / {r['test_clips']} | {r['classifier']['accuracy']:.3f} | "
+                     f"{r['bank']['accuracy']:.3f} | {r['fused_learned']['accuracy']:.3f} | "
+                     f"{r['bank_temperature']:.3g}, {r['weight']:g} | "
+                     + " | ".join(f"{r['fused_fixed'][w]:.3f}" for w in weights) + " |")
+    lines += [f"| mean | | {af['classifier']:.3f} | {af['bank']:.3f} | {af['fused_learned']:.3f} | | "
+              + " | ".join(f"{np.mean([r['fused_fixed'][w] for r in af['folds']]):.3f}" for w in weights) + " |",
+              "", f"Fused (learned) against the classifier alone: {100 * gain:+.1f} points "
+              f"(target +3: {'met' if gain >= 0.03 else 'not met'}). The fixed-weight columns are not chosen "
+              "on anything; they show what a weight could do on each test fold."]
+    return lines
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m nsa.research.classifier_cv DIR --out docs/results/classifier_open_set``."""
     from nsa.io.atomic import write_text
@@ -436,6 +464,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--generated", type=int, default=20, help="generated clips per family")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="CV seeds (the first is the report's)")
     p.add_argument("--bank", help="a bank file, or 'default', for the fusion rows")
+    p.add_argument("--adapt", action="store_true", help="also the fusion after `nsa adapt` (needs --bank)")
+    p.add_argument("--cv-md", help="also write the seed-0 CV report here (docs/results/detect_nonverbal_cv.md)")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
@@ -455,10 +485,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               "generated_seed": 1, "cv_seeds": list(args.seeds),
               "cv_accuracy_per_seed": [c["accuracy"] for c in cvs], "cv": cvs[0],
               "open_set": open_set_evaluate(data, gen, seed=args.seeds[0])}
+    if args.adapt and args.bank:
+        report["adapted_fusion"] = adapted_fusion(bank, data, seed=args.seeds[0])
     report["wall_s"] = time.time() - t0
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))
     write_text(out.with_suffix(".md"), open_set_markdown(report))
+    if args.cv_md:
+        write_text(args.cv_md, cv_markdown(cvs[0], report["command"]))
     return 0
 
 

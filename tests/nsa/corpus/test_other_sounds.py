@@ -43,21 +43,3 @@ def test_families_are_distinct_in_the_classifier_features() -> None:
         right += min(means, key=lambda f: np.sum((Z[i] - means[f]) ** 2)) == fam[i]
     print(f"[families] leave-one-out nearest-mean accuracy {right}/{len(Z)}")
     assert right / len(Z) >= 0.8
-
-
-def test_a_generated_cough_has_an_explosive_onset_and_a_short_decay() -> None:
-    """The cough-sound literature's three phases (Korpas et al. 1996): the level peaks within
-    25 ms of the onset (in the 30-50 ms explosive burst), the burst (first 30 ms) is the loudest part, and the
-    whole cough lasts 0.13-0.45 s, its later phases well below the burst."""
-    from nsa.corpus.other_sounds import _cough_one
-
-    hop = SR // 1000                                                  # 1 ms frames
-    for i in range(20):
-        rng = np.random.default_rng(i)
-        x = _cough_one(SR, rng, [600.0, 1300.0, 2500.0], 200.0)
-        lev = 10 * np.log10(np.convolve(x ** 2, np.ones(hop) / hop, "same")[::hop] + 1e-12)
-        print(f"[cough {i}] {len(x) / SR:.3f} s, peak at {np.argmax(lev)} ms, "
-              f"burst {lev[:30].mean():.1f} dB, rest {lev[60:].mean():.1f} dB")
-        assert 0.13 <= len(x) / SR <= 0.45
-        assert np.argmax(lev) < 25
-        assert lev[:30].mean() - lev[60:].mean() >= 4
