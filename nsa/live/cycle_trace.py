@@ -146,7 +146,8 @@ def attribute(rows: np.ndarray, cols: Sequence[str], period_s: float) -> dict[st
                "gc_ms": 1e3 * float(b[c["gc_s"]] - a[c["gc_s"]]),
                "majflt": int(b[c["majflt"]] - a[c["majflt"]]), "minflt": int(b[c["minflt"]] - a[c["minflt"]]),
                "involuntary_switches": int(b[c["nivcsw"]] - a[c["nivcsw"]]),
-               "cpus": sorted({int(a[c["cpu"]]), int(b[c["cpu"]])}), "port_call_max_ms": io_ms}
+               "cpus": sorted({int(a[c["cpu"]]), int(b[c["cpu"]])}), "port_call_max_ms": io_ms,
+               "waiting_for_bytes_ms": 1e3 * float(a[c["io_wait"]]) if "io_wait" in c else math.nan}
         row["cause"] = _cause(row, 1e3 * sum(reads.values()), period_s)
         long_rows.append(row)
     causes: dict[str, int] = {}

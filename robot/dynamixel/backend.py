@@ -63,9 +63,10 @@ POSTPONE_MAX = 2.0
 # deadline came with replies still to come, it stays open; READ_MISSING: a reply did not come
 # within its timeout; READ_POSTPONED: no time to start it); io_max: the longest single call into
 # the serial port in it (s; a call blocked in the kernel's tty layer); writes: goal SYNC_WRITEs
-# sent since connect, this one included (to match a write with its arrival at the bus).
+# sent since connect, this one included (to match a write with its arrival at the bus); io_wait:
+# the time the frame spent waiting for bytes to arrive.
 MARKS = ("write0", "write1", "position0", "position1", "position", "temperature0", "temperature1",
-         "temperature", "probe0", "probe1", "io_max", "writes")
+         "temperature", "probe0", "probe1", "io_max", "writes", "io_wait")
 READ_OK, READ_CUT, READ_MISSING, READ_POSTPONED = 0.0, 1.0, 2.0, 3.0
 _NO_MARKS = [math.nan] * len(MARKS)
 
@@ -718,7 +719,7 @@ class DynamixelBackend(SafeExit):
         self.marks[:] = _NO_MARKS
         port = getattr(self.bus, "port", None)
         if hasattr(port, "io_max_s"):
-            port.io_max_s = 0.0  # type: ignore[union-attr]
+            port.io_max_s = port.wait_s = 0.0  # type: ignore[union-attr]
         self._check_watchdog()
         ticks = {}
         for n in self._names(targets):
@@ -728,12 +729,13 @@ class DynamixelBackend(SafeExit):
         self.marks[0] = self.clock()
         self._writer.write(ticks)
         self._t_fed = self.marks[1] = self.clock()
-        self.marks[-1] = self._writer.sent
+        self.marks[-2] = self._writer.sent
         self._poll()
         self._probe(frame_start)
         # the frame's reads feed the Bus Watchdog too: no keep-alive right after a long frame
         self._t_fed = self.clock()
-        self.marks[-2] = getattr(port, "io_max_s", math.nan)
+        self.marks[-3] = getattr(port, "io_max_s", math.nan)
+        self.marks[-1] = getattr(port, "wait_s", math.nan)
 
     def keep_alive(self) -> None:
         """Between frames (the gate's ``tick``): when no goal has gone out for most of a frame
@@ -746,7 +748,7 @@ class DynamixelBackend(SafeExit):
             self.marks[0] = self.clock()
             self._writer.write({})
             self._t_fed = self.marks[1] = self.clock()
-            self.marks[-1] = self._writer.sent
+            self.marks[-2] = self._writer.sent
 
     def read_state(self, names: Iterable[str] | None = None) -> dict[str, ServoState]:
         """The latest state of each servo that answers; a fault found while writing (a servo gone,

@@ -5,18 +5,25 @@ The SDK (4.1.0) opens pyserial with ``timeout=0`` and waits for a status packet 
 ``tx time + 2*LATENCY_TIMER + 2`` ms, with LATENCY_TIMER fixed at 16 ms (~34 ms per missing
 reply). Its clock is ``time.time()``, so a wall-clock step (NTP) stretches or cuts a timeout.
 And an exception inside a transfer leaves ``is_using`` True, after which every call answers
-"port busy". And before every packet it sends, it flushes the input with ``tcflush``: in the
-kernel that waits for the tty layer's flush worker (a normal-priority kworker that hands
-received bytes over) to let go of the port's buffer, so under load a real-time sender waited
-behind it for up to ~30 ms (docs/results/latency.md). Here: the timeout uses the port's real USB
-latency timer, waiting sleeps in ``select`` instead of spinning, the clock is monotonic,
-:meth:`clearPort` throws away what has arrived by reading it (no lock the worker holds), and
-:meth:`recover` clears the flag (and does flush).
+"port busy". And before every packet it sends, it flushes the input with ``tcflush``.
+
+Linux's tty layer hands received bytes to readers in a normal-priority kworker (the flip
+buffer's flush work). ``tcflush`` waits for that worker to let go of the buffer, and so do
+``select``/``poll`` and ``read`` on a tty with no input ready: they wait for the queued flush
+work to finish (``tty_buffer_flush_work``). Under load the worker waits its turn behind every
+normal process, so a real-time reader was held 25-120 ms (docs/results/latency.md). Here: the
+timeout uses the port's real USB latency timer, the clock is monotonic, and the port is only
+read when the tty says bytes are there (``FIONREAD``), sleeping ``POLL_S`` between looks, so
+neither waiting nor :meth:`clearPort` (which drops what has arrived by reading it) ever waits
+for the worker; :meth:`recover` clears the in-use flag (and does flush).
 """
 
 from __future__ import annotations
 
-import select
+import fcntl
+import os
+import struct
+import termios
 import time
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -24,7 +31,8 @@ from typing import Any, TypeVar
 from dynamixel_sdk import PortHandler
 
 T = TypeVar("T")
-DEFAULT_LATENCY_MS = 16.0  # the FTDI default, and what the SDK assumes
+DEFAULT_LATENCY_MS = 16.0
+POLL_S = 0.0005   # between looks for bytes while a reply is awaited  # the FTDI default, and what the SDK assumes
 
 
 class NsaPortHandler(PortHandler):
@@ -38,6 +46,7 @@ class NsaPortHandler(PortHandler):
         # the longest single read or write call into the serial port since the backend last
         # reset it (a call that blocks in the kernel's tty layer, not a wait for bytes)
         self.io_max_s = 0.0
+        self.wait_s = 0.0   # time spent waiting for bytes (select) since the same reset
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
@@ -52,8 +61,17 @@ class NsaPortHandler(PortHandler):
         if self.ser is None or self.keep_input:
             return
         self._unread = b""
-        while self.ser.read(4096):
+        while self._read_ready(4096):
             pass
+
+    def _read_ready(self, length: int) -> bytes:
+        """What has arrived (up to ``length`` bytes), read only if the tty says it is there."""
+        try:
+            fd = self.ser.fileno()
+        except (AttributeError, OSError, ValueError):   # not a tty (a fake serial)
+            return self.ser.read(length)
+        ready = struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+        return os.read(fd, min(ready, length)) if ready > 0 else b""
 
     def unread(self, data: list[int] | bytes) -> None:
         """Give back the start of a reply that a read's budget cut off: the next read gets it
@@ -70,14 +88,15 @@ class NsaPortHandler(PortHandler):
     def readPort(self, length: int) -> bytes:  # noqa: N802 - SDK name
         if self._unread:
             return self._take_unread(length)
-        data = self._timed(self.ser.read, length)
+        data = self._timed(self._read_ready, length)
         if data:
             return data
-        wait = min(self.remaining_ms(), 5.0)
+        wait = min(self.remaining_ms() / 1000.0, POLL_S)
         if wait > 0:
-            # sleep until bytes arrive (or a slice of the timeout passes) instead of spinning
-            select.select([self.ser.fileno()], [], [], wait / 1000.0)
-        return self._timed(self.ser.read, length)
+            t0 = time.monotonic()
+            time.sleep(wait)
+            self.wait_s += time.monotonic() - t0
+        return self._timed(self._read_ready, length)
 
     def writePort(self, packet: list[int]) -> int:  # noqa: N802 - SDK name
         return self._timed(super().writePort, packet)

@@ -12,7 +12,7 @@ from nsa.live.cycle_trace import LONG_S, CycleTrace, attribute
 from nsa.live.output import DeadlineSender, PlayoutSchedule
 
 MARKS = ("write0", "write1", "position0", "position1", "position", "temperature0", "temperature1",
-         "temperature", "probe0", "probe1", "io_max", "writes")
+         "temperature", "probe0", "probe1", "io_max", "writes", "io_wait")
 P = 0.01   # tick period
 
 
@@ -23,7 +23,7 @@ def _tick(tr: CycleTrace, t: float, gc_total: float, delay_total: float, *, late
     r[6], r[10], r[8] = gc_total, delay_total, 0.0   # the cumulative counters, set by hand
     if sent:
         w = t + late + 0.0003
-        marks = [w, w + 0.0005, w + 0.0006, w + 0.0006 + read_s, read_state] + [math.nan] * 5 + [io_s, math.nan]
+        marks = [w, w + 0.0005, w + 0.0006, w + 0.0006 + read_s, read_state] + [math.nan] * 5 + [io_s, math.nan, math.nan]
         tr.send(t + late, w + 0.0006 + read_s, marks)
     tr.end(t + late + 0.001 + read_s)
 
