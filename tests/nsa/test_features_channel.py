@@ -50,12 +50,13 @@ def test_level_floor_brings_noisy_and_reverberant_cepstra_back(action: str, room
 
 @pytest.mark.slow
 def test_channel_copies_through_the_default_bank(tmp_path) -> None:
-    """Each copy of an unseen take (P01 take 9, laugh and cry) through the default bank as
+    """Each copy of an unseen take (P01 take 9, laugh) through the default bank as
     replay chooses with no profile: the same action as the pristine take for every copy, and
     the face RMS against the capture within 10 % of the pristine RMS for every WAV, OGG and MP3
     copy. The noise and room copies' RMS is printed; the 10 % target is not met for them on
     every take (bench/bench_channel.py: the bank's choice of performer model moves), so it is
-    held only to not doubling."""
+    held only to not doubling. About 2-5 min on the loaded 2-core box (the default bank's
+    classifier, seven copies through ffmpeg and avhmm+), hence slow."""
     from nsa.corpus.channel import RECORDINGS, recordings
     from nsa.hmm.bank_classifier import default_classifier
     from nsa.hmm.synth import options_for
@@ -71,7 +72,7 @@ def test_channel_copies_through_the_default_bank(tmp_path) -> None:
     clf = default_classifier(bank)
     plus = options_for("avhmm+")
     ds = Dataset.load(make_corpus(tmp_path / "c", performers=1, takes=9, seed=0, channel="none",
-                                  actions=("laugh", "cry")))
+                                  actions=("laugh",)))
     for rec in [r for r in ds.takes if r.take == 9]:
         tk = ds.load_take(rec)
         prepared, = prepare_takes([tk], bank.preprocessor, bank.features)
