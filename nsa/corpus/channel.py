@@ -238,7 +238,7 @@ def _ffmpeg(src: Path, dst: Path, *args: str) -> None:
 # from an IIR filter (J. O. Smith's 3-pole approximation of 1/f) on Philox draws, and a
 # shoebox room simulated by pyroomacoustics' image-source method, not the exponential-noise
 # tail of ``room_ir``.
-USER_ROOM = {"size_m": (6.0, 4.5, 2.8), "source_m": (2.0, 1.6, 1.5), "mic_m": (2.5, 1.9, 1.4),
+USER_ROOM: dict[str, Any] = {"size_m": (6.0, 4.5, 2.8), "source_m": (2.0, 1.6, 1.5), "mic_m": (2.5, 1.9, 1.4),
              "absorption": 0.28, "max_order": 60}  # measured RT60 0.48 s, DRR +4 dB at 0.59 m
 _PINK_B = np.array([0.049922035, -0.095993537, 0.050612699, -0.004408786])
 _PINK_A = np.array([1.0, -2.494956002, 2.017265875, -0.522189400])
