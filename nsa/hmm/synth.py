@@ -237,14 +237,24 @@ def cheapest(cost: np.ndarray, k: int, rtol: float = 1e-9) -> np.ndarray:
 
 
 def cheapest_rows(C: np.ndarray, k: int, rtol: float = 1e-9) -> np.ndarray:
-    """``cheapest`` of each row of ``C`` (n, m > k): ``(n, k)`` column indices."""
-    top = np.argpartition(C, k - 1, axis=1)[:, :k]
-    v = np.take_along_axis(C, top, 1).max(1, keepdims=True)
-    tol = rtol * np.maximum(1.0, np.abs(v))
-    # (one argpartition with two kths, k-th and (k+1)-th, costs 3x one: counting is cheaper)
-    for i in np.flatnonzero(np.count_nonzero(C <= v + tol, axis=1) > k):  # ties to sample from
-        top[i] = cheapest(C[i], k, rtol)
-    return top
+    """``cheapest`` of each row of ``C`` (n, m > k): ``(n, k)`` column indices.
+
+    Rows are a clip's consecutive frames, so the frames after the previous row's choice are
+    good guesses: any k distinct columns cost at least the k-th smallest, so the largest of
+    their costs bounds every cost ``cheapest`` can keep (the k-th smallest and its ties), and
+    only the columns under that bound are searched: the same choice as the whole row's.
+    """
+    n, m = C.shape
+    out = np.empty((n, k), dtype=np.intp)
+    for i in range(n):
+        row = C[i]
+        if i == 0:
+            out[i] = cheapest(row, k, rtol)
+            continue
+        u = float(row[(out[i - 1] + 1) % m].max())   # a shift modulo m: k distinct columns
+        near = np.flatnonzero(row <= u + rtol * max(1.0, abs(u)))
+        out[i] = near[cheapest(row[near], k, rtol)] if len(near) > k else near
+    return out
 
 
 def augment_rows(X: np.ndarray) -> np.ndarray:

@@ -35,10 +35,10 @@ def test_beam_keeps_the_k_cheapest_and_an_even_sample_of_ties(n, k, levels, seed
     kept = np.sort(got[cost[got] == v])
     if 1 < len(kept) < len(tied):
         assert kept[0] == tied[0] and kept[-1] == tied[-1]
-    # the rows form: the same choice per row
-    rows = np.stack([cost, cost[::-1]])
+    # the rows form (each row's search narrowed by the previous row's choice): the same choice
+    rows = np.vstack([cost, cost[::-1], np.roll(cost, 1), rng.integers(0, levels, (3, n))])
     np.testing.assert_array_equal(np.sort(cheapest_rows(rows, k), 1),
-                                  np.sort(np.stack([got, cheapest(cost[::-1], k)]), 1))
+                                  np.sort(np.stack([cheapest(r, k) for r in rows]), 1))
 
 
 def _min_marginals_frame_by_frame(unary, visual, weight):
