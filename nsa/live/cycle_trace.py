@@ -162,8 +162,6 @@ def _cause(r: dict[str, Any], reads_ms: float, period_s: float) -> str:
     """The phase that took the time: the first tick's state reads, the rest of that tick, the
     second tick's wake-up, or ticks with nothing to send between them; a phase that is not a
     read is split by what the counters saw in it."""
-    if r["idle_ticks_between"] > 0 and r["late_wake_ms"] < 1e3 * CAUSE_S:
-        return "no frame to send"
     lost = r["ms"] - 1e3 * period_s
     if r["run_delay_ms"] > 0.5 * lost:
         return "scheduling delay (runnable, not run)"
@@ -173,6 +171,8 @@ def _cause(r: dict[str, Any], reads_ms: float, period_s: float) -> str:
         return "blocked in the tty layer"
     phases = {"read": reads_ms, "tick": r["tick_ms"] - reads_ms, "wake": r["late_wake_ms"]}
     phase = max(phases, key=phases.get)   # type: ignore[arg-type]
+    if r["idle_ticks_between"] > 0 and phases[phase] < 1e3 * CAUSE_S:
+        return "no frame to send"
     if phase == "read":
         return "state read (a reply timed out)" if 2 in r["read_state"].values() else "state read (slow replies)"
     if r["gc_ms"] > 1e3 * CAUSE_S / 2:

@@ -53,6 +53,8 @@ def _rows(events: dict[int, dict]) -> tuple[np.ndarray, tuple[str, ...]]:
     ({6: {"late": 0.030}}, "host stall (late wake-up)"),
     ({6: {"late": 0.030, "gc_s": 0.028}}, "garbage collector"),
     ({6: {"sent": False}, 7: {"sent": False}, 8: {"sent": False}}, "no frame to send"),
+    # a slow tick, then one with nothing to send: the slow tick is the cause
+    ({5: {"read_s": 0.030}, 6: {"late": 0.022, "sent": False}, 7: {"late": 0.015}}, "state read (slow replies)"),
 ])
 def test_each_long_interval_gets_the_phase_that_took_the_time(event, cause) -> None:
     rows, cols = _rows(event)
