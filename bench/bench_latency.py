@@ -18,7 +18,12 @@ processes (started and stopped by this benchmark) competing for the 2 cores.
   (or 0.05 rad) away from the pose written last before the onset; sounds that start while the
   face is still moving from the previous one are left out (counted);
 - goal-write interval: between consecutive goal-position SYNC_WRITEs at the bus;
-- start-up: first bus packet and first goal write against the first audio block.
+- start-up: first bus packet and first goal write against the first audio block;
+- every goal-write interval over 25 ms attributed (``attribute_gaps``): the output process's
+  tick trace (nsa.live.cycle_trace, via NSA_OUTPUT_TRACE) joined with the rig's packet and reply
+  time stamps, one SCHED_FIFO floor probe per CPU and a scan of the machine's other real-time
+  threads. The rig serves at SCHED_FIFO 50, above the output process. ``--keep DIR`` keeps the
+  raw files.
 """
 
 from __future__ import annotations
