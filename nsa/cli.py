@@ -788,7 +788,8 @@ def cmd_detect_train(args: argparse.Namespace) -> int:
     path = clf.save(output)
     summary: dict[str, Any] = {"classifier": str(path), "n_clips": len(clips),
                                "classes": list(clf.classes_), "n_generated_other": args.generated_other,
-                               "temperature": clf.temperature_, "reject_below": clf.reject_below_}
+                               "temperature": clf.temperature_, "reject_below": clf.reject_below_,
+                               "reject_distance": clf.reject_distance_, "components": list(clf.components_)}
     if args.cv:
         log.info("speaker-disjoint %d-fold cross-validation", args.cv)
         bank = None
