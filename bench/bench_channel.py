@@ -5,7 +5,8 @@ pristine voice), the same clip as a user would bring it: WAV at 48/16/8 kHz, OGG
 128 kbit/s, +20 dB SNR pink noise, a room of RT60 ~0.5 s (``nsa.corpus.channel.recordings``: the
 noise and the room are not the corpus channel model's generators). Each copy goes through the
 bank as replay does with no profile (features; action and model by
-``nsa.live.choose.choose_model`` with the bank's default classifier; avhmm+ synthesis) and is
+``nsa.live.choose.choose_model`` with the bank's default classifier; without ``--bank`` the default
+bank's audio widened to the voice world, ``nsa.hmm.world_bank``; avhmm+ synthesis) and is
 compared with the pristine copy: the same action? marker RMS (mm, against the take's motion
 capture) within 10 % of the pristine RMS? The RMS is the head-frame face as ``nsa eval`` scores
 it (T1-T3); ``posed_*`` is the output moved by the synthesised head against the capture moved by
@@ -28,14 +29,13 @@ import numpy as np
 from _report import report
 
 
-def invariance(bank, takes_dir: Path, performers: int = 2, take: int = 9) -> list[dict]:
+def invariance(bank, classifier, takes_dir: Path, performers: int = 2, take: int = 9) -> list[dict]:
     from nsa.corpus import make_corpus
     from nsa.corpus.channel import RECORDINGS, recordings
     from nsa.dataset import Dataset
     from nsa.hmm.synth import options_for
     from nsa.hmm.takes import prepare_takes
     from nsa.io.audio import load_audio
-    from nsa.hmm.bank_classifier import default_classifier
     from nsa.live.choose import choose_model
     from nsa.prep.headpose import apply_head_pose
     from nsa.research.evaluate import rms_mm
@@ -44,7 +44,6 @@ def invariance(bank, takes_dir: Path, performers: int = 2, take: int = 9) -> lis
     ds = Dataset.load(corpus)
     recs = [r for r in ds.takes if r.take == take]
     plus = options_for("avhmm+")
-    classifier = default_classifier(bank)  # what replay chooses with (no profile)
     rows = []
     for rec in recs:
         tk = ds.load_take(rec)
@@ -109,6 +108,8 @@ def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
 def main(argv: Sequence[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bank", help="bank file (default: the default bank)")
+    ap.add_argument("--world", action="store_true",
+                    help="widen --bank's audio to the voice world as replay does for the default bank")
     ap.add_argument("--json-name", default="channel")
     ap.add_argument("--quick", action="store_true", help="one performer's takes, a 2 s front-end clip")
     args = ap.parse_args(argv)
@@ -120,9 +121,17 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from nsa.hmm.train import default_bank
 
     threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))  # as the CLI runs
+    # As nsa replay chooses with no profile (cli._bank_and_classifier): the bank's default
+    # classifier; without --model the default bank's audio widened to the voice world.
+    from nsa.hmm.bank_classifier import default_classifier
+    from nsa.hmm.world_bank import world_adapted
+
     bank = Bank.load(args.bank) if args.bank else default_bank()
+    classifier = default_classifier(bank)
+    if not args.bank or args.world:
+        bank = world_adapted(bank)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = invariance(bank, Path(tmp), performers=1 if args.quick else 2)
+        rows = invariance(bank, classifier, Path(tmp), performers=1 if args.quick else 2)
     summary = []
     for name in dict.fromkeys(r["copy"] for r in rows):
         sub = [r for r in rows if r["copy"] == name]

@@ -50,26 +50,28 @@ def test_level_floor_brings_noisy_and_reverberant_cepstra_back(action: str, room
 
 @pytest.mark.slow
 def test_channel_copies_through_the_default_bank(tmp_path) -> None:
-    """Each copy of an unseen take (P01 take 9, laugh) through the default bank as
-    replay chooses with no profile: the same action as the pristine take for every copy, and
+    """Each copy of an unseen take (P01 take 9, laugh) through the bank replay uses with no
+    profile and no ``--model`` (the default bank's audio widened to the voice world, the default
+    bank's classifier choosing): the same action as the pristine take for every copy, and
     the face RMS against the capture within 10 % of the pristine RMS for every WAV, OGG and MP3
     copy. The noise and room copies' RMS is printed; the 10 % target is not met for them on
     every take (bench/bench_channel.py: the bank's choice of performer model moves), so it is
-    held only to not doubling. About 2-5 min on the loaded 2-core box (the default bank's
-    classifier, seven copies through ffmpeg and avhmm+), hence slow."""
+    held only to not doubling. About 25 s on the loaded 2-core box with the bank, classifier
+    and world-adapted bank cached (minutes when one is built first), hence slow."""
     from nsa.corpus.channel import RECORDINGS, recordings
     from nsa.hmm.bank_classifier import default_classifier
     from nsa.hmm.synth import options_for
     from nsa.hmm.takes import prepare_takes
     from nsa.hmm.train import default_bank
+    from nsa.hmm.world_bank import world_adapted
     from nsa.io.audio import load_audio
     from nsa.live.choose import choose_model
     from nsa.research.evaluate import rms_mm
     from nsa.corpus import make_corpus
     from nsa.dataset import Dataset
 
-    bank = default_bank()
-    clf = default_classifier(bank)
+    clf = default_classifier(default_bank())
+    bank = world_adapted(default_bank())
     plus = options_for("avhmm+")
     ds = Dataset.load(make_corpus(tmp_path / "c", performers=1, takes=9, seed=0, channel="none",
                                   actions=("laugh",)))
