@@ -160,7 +160,7 @@ class ActionClassifier:
         if not hasattr(self, "coef_"):
             raise InputError("classifier is not fitted: call fit() or load()", field="classifier")
 
-    def _fit_linear(self, F: np.ndarray, y: Sequence[str]) -> tuple[tuple[str, ...], np.ndarray, np.ndarray,
+    def _fit_linear(self, F: np.ndarray, y: Sequence[str] | np.ndarray) -> tuple[tuple[str, ...], np.ndarray, np.ndarray,
                                                                      np.ndarray, np.ndarray]:
         """(components, mean, scale, coef, intercept) of an LDA on the feature rows ``F``
         labelled with their components ``y``."""
@@ -227,8 +227,10 @@ class ActionClassifier:
         self.classes_ = tuple(c for c in sorted(set(y)))
         self.member_ = np.array([self.classes_.index(c.split(":")[0]) for c in self.components_])
         acts = [c for c in self.components_ if c in ACTIONS]
-        self.centroids_, self.precision_ = _pooled_precision((F - self.mean_) / self.scale_, comp, acts) if acts \
+        spread: tuple[np.ndarray, np.ndarray] = \
+            _pooled_precision((F - self.mean_) / self.scale_, comp, acts) if acts \
             else (np.zeros((0, F.shape[1])), np.eye(F.shape[1]))
+        self.centroids_, self.precision_ = spread
         self.n_train_ = len(y)
         self.temperature_, self.reject_below_, self.reject_distance_ = 1.0, 0.0, 0.0
         ya = np.asarray(y)

@@ -474,10 +474,11 @@ class Synthesizer:
         beam, ``||q||² + ||x||² - 2 q·x`` is one product of ``[q, 1, ||q||²]`` and
         ``[-2x, ||x||², 1]`` (the same costs up to rounding: the elementwise passes over the
         (n, P) matrix cost more than the product at avhmm+'s 24 dimensions)."""
-        if self._augmented[g] is None:
+        aug = self._augmented[g]
+        if aug is None:
             return viterbi.sq_dists(w, self._audio_white[g])
         q = np.hstack([w, np.ones((len(w), 1)), np.einsum("ij,ij->i", w, w)[:, None]])
-        C = q @ self._augmented[g].T
+        C = q @ aug.T
         return np.maximum(C, 0.0, out=C)
 
     def _prior(self, C: np.ndarray, states) -> np.ndarray:

@@ -18,7 +18,7 @@ import math
 import os
 import resource
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -46,7 +46,7 @@ class _Counters:
         except OSError:
             self._sched = None
         try:   # which CPU the tick ran on (a vCPU the host deschedules stalls only its own)
-            self.cpu = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").sched_getcpu
+            self.cpu: Callable[[], int] = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").sched_getcpu
         except (OSError, AttributeError):
             self.cpu = lambda: -1
 
@@ -128,7 +128,7 @@ def attribute(rows: np.ndarray, cols: Sequence[str], period_s: float) -> dict[st
     t_write = sent[:, c["write0"]] if "write0" in c else sent[:, c["send0"]]
     t_write = np.where(np.isfinite(t_write), t_write, sent[:, c["send0"]])
     iv = np.diff(t_write)
-    long_rows = []
+    long_rows: list[dict[str, Any]] = []
     for i in np.flatnonzero(iv > LONG_S):
         a, b = sent[i], sent[i + 1]
         reads = {}

@@ -283,7 +283,7 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
     speakers = sorted(set(data.groups[tgt].tolist()))
     first = set(speakers[::2])
     in_first = np.array([g in first for g in data.groups[tgt]])
-    rows = []
+    rows: list[dict[str, Any]] = []
     for k in (0, 1):
         adapt_on, test = tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]
         t0 = time.perf_counter()
@@ -350,7 +350,7 @@ def cv_markdown(result: dict[str, Any], command: str) -> str:
                   "`select.bank_weight` in config/live.toml follows this table."]
         if "fused_learned" in result:
             pf = result["fused_learned"]["per_fold"]
-            lines += [f"Learned per fold (bank temperature, weight): "
+            lines += ["Learned per fold (bank temperature, weight): "
                       + ", ".join(f"({p['bank_temperature']:.3g}, {p['weight']:g})" for p in pf) + "."]
     lines += ["", "Confusion matrix (rows: true, columns: predicted):", "",
               "| true \\ pred | " + " | ".join(labels) + " |",
@@ -404,7 +404,7 @@ def open_set_markdown(report: dict[str, Any]) -> str:
               f"| real coughs and sighs never trained on, rejected | {_pct(allf['real_rejection_all'])} "
               f"({', '.join(f'{s} {_pct(v)}' for s, v in allf['real_rejection'].items())}) | >= 80 % | "
               f"{'met' if (allf['real_rejection_all'] or 0) >= 0.8 else 'not met'} |",
-              f"| held-out generated family rejected | " + ", ".join(f"{f} {_pct(v)}" for f, v in ho.items())
+              "| held-out generated family rejected | " + ", ".join(f"{f} {_pct(v)}" for f, v in ho.items())
               + f" | >= 80 % | {sum((v or 0) >= 0.8 for v in ho.values())} of {len(ho)} families |",
               f"| real targets falsely rejected (open set, all families) | {_pct(allf['false_rejection'])} | (reported) | |"]
     if "fused_learned" in cv:
@@ -494,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))
     write_text(out.with_suffix(".md"), open_set_markdown(report))
     if args.cv_md:
-        write_text(args.cv_md, cv_markdown(cvs[0], report["command"]))
+        write_text(args.cv_md, cv_markdown(cvs[0], str(report["command"])))
     return 0
 
 

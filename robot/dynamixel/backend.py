@@ -378,7 +378,7 @@ class DynamixelBackend(SafeExit):
                 continue
             self._schedule(key, now)
             self.marks[MARKS.index(key) - 2] = self.clock()
-            reader.request()  # type: ignore[attr-defined]
+            reader.request()
             if not self._collect(key, reader, budget):
                 return
 

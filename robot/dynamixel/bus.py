@@ -443,7 +443,8 @@ class SyncReader(RegisterBlock):
             return
         self._open = True
         self._t_last = bus.port.getCurrentTime()
-        bus.port.keep_input = True
+        port: Any = bus.port  # keep_input: NsaPortHandler's, set on the SDK's port too (harmless there)
+        port.keep_input = True
 
     def collect(self, budget_ms: float | None = None) -> SyncResult:
         """Take the replies of the SYNC_READ ``request`` sent, each within its own timeout from
@@ -453,7 +454,8 @@ class SyncReader(RegisterBlock):
         res, pending = self._res, self._pending
         if not self._open:
             return res
-        bus, port = self.bus, self.bus.port
+        bus = self.bus
+        port: Any = bus.port  # the SDK's packet_start_time/packet_timeout, set as rxPacket reads them
         # only a port that can give back half a reply (NsaPortHandler.unread) can be cut
         end = None if budget_ms is None or not hasattr(port, "unread") else port.getCurrentTime() + budget_ms
         res.cut = False
@@ -461,7 +463,7 @@ class SyncReader(RegisterBlock):
             port.setPacketTimeout(11 + self.length)
             port.packet_start_time = self._t_last   # each reply's timeout runs from the one before
             cut = end is not None and self._t_last + port.packet_timeout > end
-            if cut:
+            if cut and end is not None:
                 port.packet_timeout = end - self._t_last
             rx, result = bus._guard("sync read", None, bus.ph.rxPacket, bus.port, False)
             if result != COMM_SUCCESS:
@@ -514,8 +516,9 @@ class SyncReader(RegisterBlock):
     def abandon(self) -> None:
         """Stop waiting for this read's replies (what comes later is thrown away as stale)."""
         self._open = False
-        self.bus.port.keep_input = False
-        self.bus.port.is_using = False
+        port: Any = self.bus.port
+        port.keep_input = False
+        port.is_using = False
 
     @property
     def open(self) -> bool:
