@@ -491,8 +491,9 @@ def _live_retarget(bank: Any, rig: Any, path: str | None = None, tracks_map: str
     A tracks bank drives the servos through a tracks retarget file or a mapping table
     (``--tracks-map``, default config/arkit_map.toml)."""
     from nsa.live.pipeline import bank_neutral_face
+    from nsa.prep.tracks import preprocessor_kind
 
-    if getattr(bank.preprocessor, "kind", "markers") == "tracks":
+    if preprocessor_kind(bank.preprocessor) == "tracks":
         import numpy as np
 
         from nsa.retarget_tracks import TracksServos, tracks_driver
@@ -847,7 +848,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         bank, _ = _bank_and_classifier(args, profile)
     elif args.model:
         bank = _live_bank(args.model)
-        if getattr(bank.preprocessor, "kind", "markers") == "tracks":
+        from nsa.prep.tracks import preprocessor_kind
+
+        if preprocessor_kind(bank.preprocessor) == "tracks":
             from nsa.errors import InputError
 
             raise InputError("a tracks model: the demo shows markers; drive the head with `nsa replay CLIP "

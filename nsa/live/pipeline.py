@@ -56,6 +56,7 @@ from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
 from nsa.live.timing import CycleTimer, FrameClock, StageTimes
 from nsa.motion.plan import Caps
+from nsa.prep.tracks import preprocessor_kind
 from nsa.retarget import estimate_neutral
 
 log = logging.getLogger(__name__)
@@ -538,4 +539,4 @@ def bank_neutral_face(bank: ModelBank) -> np.ndarray:
     bank's is the per-channel median, (C, 1) in its channels' units."""
     V = np.concatenate([bank.model(n).train_visual_ for n in bank.names])
     X = bank.preprocessor.inverse(V)
-    return np.median(X, axis=0) if getattr(bank.preprocessor, "kind", "markers") == "tracks" else estimate_neutral(X)
+    return np.median(X, axis=0) if preprocessor_kind(bank.preprocessor) == "tracks" else estimate_neutral(X)

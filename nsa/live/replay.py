@@ -35,6 +35,7 @@ from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.timing import CycleTimer, FrameClock
 from nsa.markers import MARKER_NAMES
 from nsa.motion.plan import Caps, plan_offline
+from nsa.prep.tracks import TracksPreprocessor
 
 
 # An event whose frames lie this far outside the chosen model's audio (``far_fraction``) is not
@@ -122,13 +123,12 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
             q = plan_offline(q, caps, 1.0 / fps, start=retarget.neutral_q_)
         out = Path(out_dir)
         servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
-        channels = getattr(bank.preprocessor, "channels_", None) \
-            if getattr(bank.preprocessor, "kind", "markers") == "tracks" else None
-        if channels is None:
-            frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps)))}
+        prep = bank.preprocessor
+        if isinstance(prep, TracksPreprocessor):
+            frames_file = {"tracks": str(write_tracks(out / "tracks.csv", Tracks(
+                tuple(prep.channels_), markers[:, :, 0], fps)))}
         else:
-            frames_file = {"tracks": str(write_tracks(out / "tracks.csv",
-                                                       Tracks(tuple(channels), markers[:, :, 0], fps)))}
+            frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps)))}
         say(f"{len(info['events'])} event(s), {sum(e['animated'] for e in info['events'])} animated; "
             f"first: {info['action']} ({info['confidence']:.2f}) -> model {info['model']}; "
             f"playing {len(q)} frames")
