@@ -260,16 +260,26 @@ class ActionClassifier:
 
     def log_proba(self, A: np.ndarray) -> np.ndarray:
         """Calibrated log-posterior over ``classes_`` for one event's MFCCs ``(T, D)``."""
-        z = self._z(A)
-        lp = log_softmax((self.coef_ @ z + self.intercept_) / self.temperature_)
-        return class_log_proba(lp, self.member_, len(self.classes_))
+        return self._log_proba_z(self._z(A))
 
     def distance(self, A: np.ndarray) -> float:
         """How far one event's features lie from the nearest action (squared Mahalanobis
         distance per feature; ``reject_distance_`` is the open-set limit)."""
+        return self._distance_z(self._z(A))
+
+    def log_proba_and_distance(self, A: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(log_proba(A), distance(A))`` from one computation of the event's clip features."""
+        z = self._z(A)
+        return self._log_proba_z(z), self._distance_z(z)
+
+    def _log_proba_z(self, z: np.ndarray) -> np.ndarray:
+        lp = log_softmax((self.coef_ @ z + self.intercept_) / self.temperature_)
+        return class_log_proba(lp, self.member_, len(self.classes_))
+
+    def _distance_z(self, z: np.ndarray) -> float:
         if not len(self.centroids_):
             return 0.0
-        return float(_min_distance(self._z(A)[None], self.centroids_, self.precision_)[0])
+        return float(_min_distance(z[None], self.centroids_, self.precision_)[0])
 
     def decide(self, log_proba: np.ndarray, distance: float | None = None) -> tuple[str, float]:
         """The open-set decision on a (possibly fused) log-posterior over ``classes_``: the most
@@ -286,7 +296,7 @@ class ActionClassifier:
 
     def predict(self, A: np.ndarray) -> tuple[str, float]:
         """The open-set label of one event and its probability (``decide``)."""
-        return self.decide(self.log_proba(A), self.distance(A))
+        return self.decide(*self.log_proba_and_distance(A))
 
     # -- files ------------------------------------------------------------------------------------
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

@@ -82,7 +82,8 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     best_of = per_action(bank, scores)
     if classifier is not None:
         classes = list(classifier.classes_)
-        lp = fuse(classes, classifier.log_proba(A), best_of, len(A), weight, temperature)
+        clf_lp, distance = classifier.log_proba_and_distance(A)
+        lp = fuse(classes, clf_lp, best_of, len(A), weight, temperature)
     elif best_of:
         classes = list(best_of)
         lp = log_softmax(np.array([best_of[c] for c in classes]) / (max(len(A), 1) * temperature))
@@ -92,7 +93,7 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     action = max(probs, key=probs.__getitem__)
     confidence = probs[action]
     if classifier is not None:
-        action, confidence = classifier.decide(lp, classifier.distance(A))
+        action, confidence = classifier.decide(lp, distance)
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
     model = max(models, key=scores.__getitem__) if models else None
     return Choice(action, model, confidence, probs)

@@ -152,10 +152,10 @@ def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int
         temps.append(clf.temperature_)
         floors.append(clf.reject_below_)
         for i in test:
-            lp = clf.log_proba(data.X[i])
+            lp, dist = clf.log_proba_and_distance(data.X[i])
             log_p[i] = _ordered(clf, lp, labels)
             raw_p[i] = _ordered(clf, log_softmax(lp * clf.temperature_), labels)
-            open_pred[i] = clf.decide(lp, clf.distance(data.X[i]))[0]
+            open_pred[i] = clf.decide(lp, dist)[0]
     pred = np.array(labels, dtype=object)[np.argmax(log_p, axis=1)]
     yi = np.array([labels.index(c) for c in y])
     ece_raw, table_raw = expected_calibration_error(np.exp(raw_p), yi)
@@ -219,9 +219,9 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
             clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), list(data.source[tr]), extra)
 
             def decisions(Xs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-                lps = [clf.log_proba(a) for a in Xs]
-                return (np.array([clf.decide(lp, clf.distance(a))[0] for lp, a in zip(lps, Xs)]),
-                        np.array([clf.classes_[int(np.argmax(lp))] for lp in lps]))
+                scored = [clf.log_proba_and_distance(a) for a in Xs]
+                return (np.array([clf.decide(lp, dist)[0] for lp, dist in scored]),
+                        np.array([clf.classes_[int(np.argmax(lp))] for lp, _ in scored]))
             d_te, a_te = decisions([data.X[i] for i in te])
             acc.append(float(np.mean(d_te == data.y[te])))
             frr.append(float(np.mean(d_te == "other")))
