@@ -8,7 +8,7 @@ nor against it), then all are renormalised. ``weight=0`` is the classifier alone
 classifier the bank's per-action likelihoods alone decide. Both sides are calibrated before
 they meet: the classifier's posterior at its fitted temperature (``nsa.classify``), the bank's
 through ``temperature`` (per-frame log-likelihoods are far too peaked as probabilities);
-``nsa.research.classifier_cv.fit_fusion`` learns the bank temperature and the weight on
+``fit_fusion`` learns the bank temperature and the weight on
 training folds. The classifier's open-set floor then decides on the fused posterior
 (``ActionClassifier.decide``): an action below it, or an event far from every action's
 features, is ``other``.
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from nsa.classify import ActionClassifier, log_softmax
+from nsa.classify import ActionClassifier, log_softmax, temperature_fit
 from nsa.live.ports import ModelBank
 
 
@@ -41,6 +41,28 @@ def fuse(classes: Sequence[str], clf_log_proba: np.ndarray, bank_action_loglik: 
     return log_softmax(lp)
 
 
+FUSION_WEIGHTS = (0.0, 0.1, 0.3, 1.0, 3.0)
+
+
+def fit_fusion(clf_lp: np.ndarray, ll: Sequence[Mapping[str, float]], n_frames: Sequence[int],
+               y: np.ndarray, labels: Sequence[str], weights: Sequence[float] = FUSION_WEIGHTS) -> tuple[float, float]:
+    """(bank temperature, fusion weight) from training-fold scores: the temperature maximises the
+    likelihood of the bank's per-action posterior on the fold's target clips; the weight the
+    fold's accuracy of the fused argmax (``clf_lp``: out-of-fold classifier log-posteriors over
+    ``labels``; ties go to the smaller weight)."""
+    acts = [a for a in labels if a in ll[0]]
+    tgt = np.flatnonzero(np.isin(y, acts))
+    Z = np.array([[ll[int(i)][a] / max(n_frames[int(i)], 1) for a in acts] for i in tgt])
+    temp = temperature_fit(Z, np.array([acts.index(str(y[i])) for i in tgt])) if len(tgt) else 1.0
+    best = (-1.0, 0.0)
+    for w in weights:
+        pred = [labels[int(np.argmax(fuse(labels, clf_lp[i], ll[i], n_frames[i], w, temp)))] for i in range(len(y))]
+        acc = float(np.mean(np.array(pred) == y))
+        if acc > best[0] + 1e-12:
+            best = (acc, float(w))
+    return temp, best[1]
+
+
 def per_action(bank: ModelBank, scores: Mapping[str, float]) -> dict[str, float]:
     """Per action, the best of ``scores`` (model name -> log-likelihood) among its models."""
     out: dict[str, float] = {}
@@ -56,14 +78,39 @@ def bank_action_loglik(bank: ModelBank, A: np.ndarray) -> dict[str, float]:
     return per_action(bank, bank.score(A))
 
 
+def blend(ranked: Sequence[tuple[str, float]], temperature: float, top_k: int,
+          min_weight: float = 0.0) -> list[tuple[str, float]]:
+    """Weights over an action's models (``Choice.ranked``: name, per-frame log-likelihood, best
+    first) for replay's blend of near-tied models: a softmax of the per-frame log-likelihoods at
+    ``temperature`` (nats per frame), kept to the ``top_k`` best and to those of at least
+    ``min_weight``, renormalised to sum to 1. A clear winner gets (nearly) all the weight; models
+    within about ``temperature`` of each other share it, so the blend moves smoothly when noise
+    or a room shifts their scores instead of flipping from one model to the other."""
+    if not ranked:
+        return []
+    if temperature <= 0 or top_k < 1 or not 0 <= min_weight < 1:
+        raise ValueError(f"blend needs temperature > 0, top_k >= 1 and 0 <= min_weight < 1; got "
+                         f"{temperature}, {top_k}, {min_weight}")
+    top = list(ranked)[:top_k]
+    ll = np.array([v for _, v in top], dtype=float)
+    w = np.exp((ll - ll.max()) / temperature)
+    w /= w.sum()
+    kept = [(n, float(x)) for i, ((n, _), x) in enumerate(zip(top, w)) if i == 0 or x >= min_weight]
+    total = sum(x for _, x in kept)
+    return [(n, x / total) for n, x in kept]
+
+
 @dataclass(frozen=True)
 class Choice:
     """What to animate an event with: the action, the bank model (None: no model of it), the
-    action's fused probability, and the probability of every action."""
+    action's fused probability, and the probability of every action. ``ranked``: the action's
+    models (all of them for a bank without action labels) with their per-frame log-likelihoods,
+    best first (``model`` is the first); ``blend`` turns it into weights."""
     action: str
     model: str | None
     confidence: float
     probs: dict[str, float]
+    ranked: tuple[tuple[str, float], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"action": self.action, "model": self.model, "confidence": self.confidence,
@@ -95,5 +142,6 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     if classifier is not None:
         action, confidence = classifier.decide(lp, distance)
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
-    model = max(models, key=scores.__getitem__) if models else None
-    return Choice(action, model, confidence, probs)
+    ranked = sorted(models, key=scores.__getitem__, reverse=True)
+    return Choice(action, ranked[0] if ranked else None, confidence, probs,
+                  tuple((n, scores[n] / max(len(A), 1)) for n in ranked))

@@ -24,13 +24,10 @@ from typing import Any
 import numpy as np
 
 from nsa.classify import (CLASSES, ActionClassifier, Clip, clip_mfcc, default_features, expected_calibration_error,
-                          generated_other, log_softmax, scan_folder, scan_other_folder, temperature_fit)
-from nsa.live.choose import bank_action_loglik, fuse
+                          generated_other, log_softmax, scan_folder, scan_other_folder)
+from nsa.live.choose import bank_action_loglik, fit_fusion, fuse
 from nsa.live.ports import ModelBank
 from nsa.markers import ACTIONS
-
-FUSION_WEIGHTS = (0.0, 0.1, 0.3, 1.0, 3.0)
-
 
 @dataclass
 class LabelledSet:
@@ -85,26 +82,6 @@ def _fit(X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str], sourc
 def _ordered(clf: ActionClassifier, lp: np.ndarray, labels: Sequence[str]) -> np.ndarray:
     """``lp`` over ``clf.classes_`` reordered to ``labels`` (a class the fold lacks: -inf)."""
     return np.array([lp[clf.classes_.index(c)] if c in clf.classes_ else -np.inf for c in labels])
-
-
-# --- fusion with the bank, learned on the training fold ------------------------------------------
-def fit_fusion(clf_lp: np.ndarray, ll: Sequence[Mapping[str, float]], n_frames: Sequence[int],
-               y: np.ndarray, labels: Sequence[str], weights: Sequence[float] = FUSION_WEIGHTS) -> tuple[float, float]:
-    """(bank temperature, fusion weight) from training-fold scores: the temperature maximises the
-    likelihood of the bank's per-action posterior on the fold's target clips; the weight the
-    fold's accuracy of the fused argmax (``clf_lp``: out-of-fold classifier log-posteriors over
-    ``labels``; ties go to the smaller weight)."""
-    acts = [a for a in labels if a in ll[0]]
-    tgt = np.flatnonzero(np.isin(y, acts))
-    Z = np.array([[ll[int(i)][a] / max(n_frames[int(i)], 1) for a in acts] for i in tgt])
-    temp = temperature_fit(Z, np.array([acts.index(str(y[i])) for i in tgt])) if len(tgt) else 1.0
-    best = (-1.0, 0.0)
-    for w in weights:
-        pred = [labels[int(np.argmax(fuse(labels, clf_lp[i], ll[i], n_frames[i], w, temp)))] for i in range(len(y))]
-        acc = float(np.mean(np.array(pred) == y))
-        if acc > best[0] + 1e-12:
-            best = (acc, float(w))
-    return temp, best[1]
 
 
 def _inner_oof(data: LabelledSet, train: np.ndarray, labels: list[str], n_folds: int, seed: int) -> np.ndarray:
@@ -253,67 +230,6 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
             "heldout": [run([g for g in families if g != f], f) for f in families]}
 
 
-# --- fusion after `nsa adapt` -------------------------------------------------------------------
-def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np.ndarray,
-                    labels: list[str]) -> tuple[np.ndarray, list[dict[str, float]]]:
-    """For the clips ``test``: the log-posteriors of a four-action classifier trained on the clips
-    ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor) and the
-    per-action log-likelihoods of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips."""
-    from nsa.hmm.adapt import adapt_bank_features
-
-    adapted = adapt_bank_features(bank, [(data.X[i], str(data.y[i])) for i in adapt_on])
-    clf = ActionClassifier(features=default_features(), max_false_reject=0.0).fit(
-        [data.X[i] for i in adapt_on], list(data.y[adapt_on]), list(data.groups[adapt_on]))
-    return (np.array([_ordered(clf, clf.log_proba(data.X[i]), labels) for i in test]),
-            [bank_action_loglik(adapted, data.X[i]) for i in test])
-
-
-def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int = 0,
-                   weights: Sequence[float] = FUSION_WEIGHTS) -> dict[str, Any]:
-    """The classifier fused with an adapted bank against the classifier alone, after ``nsa adapt``.
-
-    Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0,
-    as tools/real_voices.py): the bank is adapted to one fold's labelled clips and a classifier
-    trained on them; both score the other fold. The bank temperature and fusion weight are learned
-    on the adaptation fold alone (``fit_fusion`` on out-of-fold scores: inner speaker-disjoint
-    folds of it, each adapting the bank and training the classifier on the rest of the fold); the
-    test fold is touched once. Also reported: every fixed weight on the test fold (not chosen)."""
-    tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
-    labels = [a for a in ACTIONS if a in set(data.y[tgt])]
-    speakers = sorted(set(data.groups[tgt].tolist()))
-    first = set(speakers[::2])
-    in_first = np.array([g in first for g in data.groups[tgt]])
-    rows: list[dict[str, Any]] = []
-    for k in (0, 1):
-        adapt_on, test = tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]
-        t0 = time.perf_counter()
-        inner_lp = np.zeros((len(adapt_on), len(labels)))
-        inner_ll: list[dict[str, float]] = [{} for _ in adapt_on]
-        for tr, te in _folds(data.y[adapt_on], data.groups[adapt_on], inner_folds, seed):
-            lp, ll = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels)
-            inner_lp[te] = lp
-            for j, d in zip(te, ll):
-                inner_ll[j] = d
-        nf_in = [len(data.X[i]) for i in adapt_on]
-        temp, w = fit_fusion(inner_lp, inner_ll, nf_in, data.y[adapt_on], labels, weights)
-        lp, ll = _adapted_scores(bank, data, adapt_on, test, labels)
-        yt, nf = data.y[test], [len(data.X[i]) for i in test]
-        pred = lambda ww, tt: np.array([labels[int(np.argmax(fuse(labels, lp[j], ll[j], nf[j], ww, tt)))]  # noqa: E731
-                                        for j in range(len(test))], dtype=object)
-        bank_pred = np.array([max(labels, key=d.__getitem__) for d in ll], dtype=object)
-        rows.append({"fold": k, "adapt_clips": len(adapt_on), "test_clips": len(test),
-                     "bank_temperature": temp, "weight": w, "seconds": time.perf_counter() - t0,
-                     "classifier": _scores(yt, pred(0.0, temp), labels),
-                     "bank": _scores(yt, bank_pred, labels),
-                     "fused_learned": _scores(yt, pred(w, temp), labels),
-                     "fused_fixed": {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights},
-                     "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)]
-                                                                    == data.y[adapt_on]))}})
-    mean = lambda key: float(np.mean([r[key]["accuracy"] for r in rows]))  # noqa: E731
-    return {"folds": rows, "classifier": mean("classifier"), "bank": mean("bank"),
-            "fused_learned": mean("fused_learned"), "inner_folds": inner_folds, "seed": seed}
-
-
 # --- reports -------------------------------------------------------------------------------------
 def cv_markdown(result: dict[str, Any], command: str) -> str:
     labels = result["labels"]
@@ -412,8 +328,6 @@ def open_set_markdown(report: dict[str, Any]) -> str:
         lines.append(f"| fused (calibrated, weight learned per training fold) vs classifier alone | "
                      f"{cv['fused_learned']['accuracy']:.3f} vs {cv['accuracy']:.3f} ({100 * gain:+.1f} points; "
                      f"bank alone {cv['bank_alone']['accuracy']:.3f}) | +3 points | {'met' if gain >= 0.03 else 'not met'} |")
-    if "adapted_fusion" in report:
-        lines += adapted_fusion_markdown(report["adapted_fusion"])
     lines += ["", "## Calibration (5-class CV with the real cough/sigh as `other`)", "",
               f"ECE of the top-class probability: {cal['ece_uncalibrated']:.3f} raw softmax -> "
               f"{cal['ece_calibrated']:.3f} with the temperature fitted on each training fold's inner folds "
@@ -430,32 +344,6 @@ def open_set_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
-    """The fusion-after-adapt section of the open-set report (``adapted_fusion``)."""
-    gain = af["fused_learned"] - af["classifier"]
-    weights = list(af["folds"][0]["fused_fixed"])
-    lines = ["", "## Fusion after `nsa adapt` (issue 9: fused >= classifier alone + 3 points)", "",
-             "Two speaker-disjoint folds of the 80 target clips (speakers sorted, every other one to fold 0). "
-             "Per fold: the default bank adapted (`nsa adapt`'s MAP) to one fold's labelled clips and a "
-             "four-action classifier trained on them; both score the other fold (whole clips). The bank "
-             f"temperature and the weight are learned on the adaptation fold alone ({af['inner_folds']} inner "
-             "speaker-disjoint folds, each adapting the bank anew); the test fold is scored once.", "",
-             "| fold | adapt / test clips | classifier alone | adapted bank alone | fused (learned) | learned T, weight | "
-             + " | ".join(f"fixed w={w}" for w in weights) + " |",
-             "| --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
-    for r in af["folds"]:
-        lines.append(f"| {r['fold']} | {r['adapt_clips']} / {r['test_clips']} | {r['classifier']['accuracy']:.3f} | "
-                     f"{r['bank']['accuracy']:.3f} | {r['fused_learned']['accuracy']:.3f} | "
-                     f"{r['bank_temperature']:.3g}, {r['weight']:g} | "
-                     + " | ".join(f"{r['fused_fixed'][w]:.3f}" for w in weights) + " |")
-    lines += [f"| mean | | {af['classifier']:.3f} | {af['bank']:.3f} | {af['fused_learned']:.3f} | | "
-              + " | ".join(f"{np.mean([r['fused_fixed'][w] for r in af['folds']]):.3f}" for w in weights) + " |",
-              "", f"Fused (learned) against the classifier alone: {100 * gain:+.1f} points "
-              f"(target +3: {'met' if gain >= 0.03 else 'not met'}). The fixed-weight columns are not chosen "
-              "on anything; they show what a weight could do on each test fold."]
-    return lines
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m nsa.research.classifier_cv DIR --out docs/results/classifier_open_set``."""
     from nsa.io.atomic import write_text
@@ -466,7 +354,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--generated", type=int, default=20, help="generated clips per family")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="CV seeds (the first is the report's)")
     p.add_argument("--bank", help="a bank file, or 'default', for the fusion rows")
-    p.add_argument("--adapt", action="store_true", help="also the fusion after `nsa adapt` (needs --bank)")
     p.add_argument("--cv-md", help="also write the seed-0 CV report here (docs/results/detect_nonverbal_cv.md)")
     args = p.parse_args(argv)
     t0 = time.time()
@@ -487,8 +374,6 @@ def main(argv: Sequence[str] | None = None) -> int:
               "generated_seed": 1, "cv_seeds": list(args.seeds),
               "cv_accuracy_per_seed": [c["accuracy"] for c in cvs], "cv": cvs[0],
               "open_set": open_set_evaluate(data, gen, seed=args.seeds[0])}
-    if args.adapt and args.bank:
-        report["adapted_fusion"] = adapted_fusion(bank, data, seed=args.seeds[0])
     report["wall_s"] = time.time() - t0
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))

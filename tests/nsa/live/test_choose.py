@@ -56,7 +56,7 @@ def test_learned_fusion_is_never_below_the_better_expert(rng) -> None:
     sneeze from yawn, the bank the other way round. The bank temperature and weight learned on one
     half (``fit_fusion``) make the fused choice on the other half better than either alone; with a
     bank of pure noise the fused choice stays within 2 points of the classifier alone."""
-    from nsa.research.classifier_cv import fit_fusion
+    from nsa.live.choose import fit_fusion
 
     labels = ["laugh", "cry", "sneeze", "yawn"]
     n, frames = 400, 100
