@@ -297,7 +297,8 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
             neutral = estimate_neutral(rest)
     marker_retarget = Retarget.load(args.retarget) if args.retarget and kind == "markers" else None
     report = play(motion, fps, rig=rig.config, retarget=marker_retarget,
-                  source_neutral=neutral, lead_frames=args.lead_frames, refine_steps=args.refine)
+                  source_neutral=neutral, lead_frames=args.lead_frames, refine_steps=args.refine,
+                  plan=not args.no_plan)
     summary = report.to_json() | {"motion": str(args.motion)} | ({"tracks": tracks[3]} if tracks else {})
     if args.render:
         from sim.render import plot_servos, render_video
@@ -1101,6 +1102,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the performer's neutral face for the warp: 'median' (the take's per-marker "
                         "median; poor for a take that seldom rests, such as a yawn), 'canonical' (the "
                         "canonical head-frame face), or a marker file of the performer at rest")
+    p.add_argument("--no-plan", action="store_true",
+                   help="send the file's frames to the gate as they are, without planning them within "
+                        "the servos' speed and acceleration caps first (shows what the gate clips)")
     p.add_argument("--refine", type=int, default=0, metavar="STEPS",
                    help="polish the retarget with this many least-squares steps through the rig's "
                         "kinematics per frame (offline; 5-25 ms a frame; helps wide-open yawns)")

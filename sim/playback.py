@@ -108,7 +108,7 @@ def gate_on_sim_time(backend: SimBackend) -> SafetyGate:
 def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None = None,
          retarget: Retarget | None = None, source_neutral: np.ndarray | None = None,
          model_path: str | Path | None = None, settle_s: float = 0.0,
-         lead_frames: int = LEAD_FRAMES, refine_steps: int = 0) -> PlaybackReport:
+         lead_frames: int = LEAD_FRAMES, refine_steps: int = 0, plan: bool = True) -> PlaybackReport:
     """Play ``motion`` on a fresh simulated rig and report what happened.
 
     ``motion``: servo angles (T, n) rad in the rig file's servo order, or markers (T, 30, 3) mm
@@ -120,7 +120,11 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
     Errors are measured against the motion at its own times either way. ``refine_steps`` > 0
     polishes each frame's RBF answer with that many bounded least-squares steps through the rig's
     FK (``Retarget.refine``): offline only, at 5-25 ms a frame; it pays on wide-open yawns
-    (docs/results/sim_chain.md).
+    (docs/results/sim_chain.md). ``plan``: the servo targets are first planned within the servos'
+    speed and acceleration caps from the rest pose, as ``nsa replay`` plans a clip
+    (``nsa.motion.plan.plan_offline``), so a capture's fast blink is not cut by the gate's rate
+    clips; errors are still measured against the unplanned targets. False: the raw targets go
+    to the gate (what a capture asks of the head, clips and all).
     """
     backend = SimBackend(rig, model_path=model_path)
     names = backend.servo_names
@@ -161,7 +165,14 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
         raise TargetError(f"lead_frames: expected >= 0, got {lead_frames}")
     lead = min(lead_frames, n_frames - 1)
     command = np.vstack([m[lead:], np.repeat(m[-1:], lead, axis=0)])
+    if plan:  # what is commanded is planned, the lead included, so its first frame leaves the rest pose
+        from nsa.motion.plan import Caps, plan_offline
+
+        servos = backend.config.servos
+        command = plan_offline(command, Caps.from_servos(servos), 1.0 / backend.config.frame_rate,
+                               start=np.array([s.neutral for s in servos]))
     extra["lead_frames"] = lead
+    extra["planned"] = plan
     achieved = np.empty_like(m)
     sites = np.empty((n_frames, N_MARKERS, 3))
     qpos = np.empty((n_frames, backend.model.nq))

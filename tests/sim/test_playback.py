@@ -18,11 +18,15 @@ from sim.playback import load_motion, play
 def test_limits_and_speed_caps_hold_for_wild_targets(face_rig, rng) -> None:
     lo, hi = face_rig.limits[:, 0], face_rig.limits[:, 1]
     wild = rng.uniform(lo - 0.5, hi + 0.5, size=(90, len(lo)))  # beyond the limits, jumping every frame
-    rep = play(wild, 60.0)
+    rep = play(wild, 60.0, plan=False)  # the raw targets reach the gate, which must hold them
     assert rep.limit_violations() == {} and rep.speed_violations() == {}
     assert np.all(rep.sent_q >= lo - 1e-12) and np.all(rep.sent_q <= hi + 1e-12)
     clips = rep.gate_stats["clips_by_kind"]
     assert clips["limit"] > 0 and clips["velocity"] + clips["acceleration"] > 0
+    planned = play(wild, 60.0)  # planned within the caps first: the gate has nothing left to cut
+    assert planned.limit_violations() == {} and planned.speed_violations() == {}
+    assert sum(planned.gate_stats["clips_by_kind"].values()) == 0
+    assert planned.to_json()["planned"] is True
     summary = json.loads(json.dumps(rep.to_json()))
     assert summary["frames"] == 90 and summary["real_time_factor"] > 0
     assert set(summary["tracking_mm"]["rms_by_group"]) >= {"mouth", "brows", "lids"}

@@ -60,7 +60,7 @@ def test_video_is_640x512_at_30fps_with_its_sound_in_sync(face_rig, renderer_fac
     fps, t_click, sr = 60.0, 1.0, 16000
     q = np.repeat(face_rig.neutral[None], 90, axis=0)
     q[int(t_click * fps):, face_rig.servo_names.index("jaw")] = 0.4
-    rep = play(q, fps, lead_frames=0)
+    rep = play(q, fps, lead_frames=0, plan=False)  # the step as commanded: sync, not the planner, is measured
     audio = np.random.default_rng(0).normal(0, 1e-3, int(1.5 * sr)).astype(np.float32)
     c = int(t_click * sr)
     audio[c:c + 80] = 0.8  # a 5 ms click
