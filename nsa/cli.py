@@ -624,7 +624,7 @@ def _render_replay(args: argparse.Namespace, rig: Any, bank: Any, summary: dict[
     from sim.rig import FaceRig
 
     q, fps = read_servo_csv(summary["files"]["servos_sent"], rig.servo_names, [s.neutral for s in rig.servos])
-    report = play(q, fps, rig=rig)
+    report = play(q, fps, rig=rig, plan=False)  # what the gate sent, already planned: shown as sent
     audio = load_audio(args.audio, sr=bank.sr)
     label = [EventLabel(0.0, report.sim_time_s, summary["action"], summary["confidence"], summary["model"])]
     out = Path(args.render)
@@ -887,7 +887,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             log.warning("no video: %s", e)
             return None
 
-    summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig),
+    summary = run_demo(args.out, bank, retarget, gate, clock, play=lambda q, fps: play(q, fps, rig=rig, plan=False),
                        render=render, plot_servos=plot_servos, progress=log.info, timings=timings,
                        profile=profile, caps=Caps.from_servos(rig.servos))
     out_dir.commit_new()
