@@ -4,16 +4,23 @@ For unseen takes of the default corpus's performers (take 9 of P01 and P02, ever
 pristine voice), the same clip as a user would bring it: WAV at 48/16/8 kHz, OGG Vorbis, MP3
 128 kbit/s, +20 dB SNR pink noise, a room of RT60 ~0.5 s (``nsa.corpus.channel.recordings``: the
 noise and the room are not the corpus channel model's generators). Each copy goes through the
-bank as replay does with no profile (features; action and model by
+bank as replay does with no profile (features; action and models by
 ``nsa.live.choose.choose_model`` with the bank's default classifier; without ``--bank`` the default
-bank's audio widened to the voice world, ``nsa.hmm.world_bank``; avhmm+ synthesis) and is
-compared with the pristine copy: the same action? marker RMS (mm, against the take's motion
-capture) within 10 % of the pristine RMS? The RMS is the head-frame face as ``nsa eval`` scores
-it (T1-T3); ``posed_*`` is the output moved by the synthesised head against the capture moved by
-its own head motion. Then the front end's cost per frame (batch and streaming, the shipped front
-end against the paper's full-band MFCC, as a ratio in one run).
+bank's audio widened to the voice world, ``nsa.hmm.world_bank``; avhmm+ synthesis of the blend of
+the action's near-tied models, ``nsa.live.replay.synthesize_event``) and is compared with the
+pristine copy: the same action? marker RMS (mm, against the take's motion capture) within 10 % of
+the pristine RMS? Every copy is also synthesised with the single best model (``SINGLE_MODEL``, the
+path before the blend) in the same run, for the ratio and the synthesis time. The RMS is the
+head-frame face as ``nsa eval`` scores it (T1-T3); ``posed_*`` is the output moved by the
+synthesised head against the capture moved by its own head motion. Then the front end's cost per
+frame (batch and streaming, the shipped front end against the paper's full-band MFCC, as a ratio
+in one run).
 
-    python bench/bench_channel.py [--quick] [--bank BANK] [--json-name channel]
+``--dev``: the development set the blend's settings were chosen on instead (take 10 of P03-P06,
+unseen, never the bench's takes; the noise copy with another seed, the room another room,
+``DEV_ROOM``), a grid of blends (``blends``) and the selection rule (``select``).
+
+    python bench/bench_channel.py [--quick] [--dev] [--bank BANK] [--json-name channel]
 """
 
 from __future__ import annotations
@@ -21,55 +28,113 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from _report import report
 
+# The development set's room: not the bench's (nsa.corpus.channel.USER_ROOM), smaller, harder
+# walls, other source and microphone places.
+DEV_ROOM: dict[str, Any] = {"size_m": (4.2, 3.4, 2.6), "source_m": (1.1, 2.3, 1.6), "mic_m": (1.9, 1.6, 1.2),
+                            "absorption": 0.16, "max_order": 60}  # RT60 0.60 s
+DEV_SEED = 1000  # the dev noise copies' seed offset (the bench's is the take number)
 
-def invariance(bank, classifier, takes_dir: Path, performers: int = 2, take: int = 9) -> list[dict]:
+
+def blends(dev: bool) -> dict[str, Any]:
+    from nsa.live.replay import DEFAULT_BLEND, SINGLE_MODEL, Blend
+
+    if not dev:
+        return {"blend": DEFAULT_BLEND, "single": SINGLE_MODEL}
+    grid = {"single": SINGLE_MODEL}
+    for k in (2, 3, 4):
+        for t in (0.1, 0.25, 0.5, 1.0, 2.0):
+            grid[f"k{k} T{t:g}"] = Blend(t, k, 0.05)
+        grid[f"k{k} equal"] = Blend(1e6, k, 0.0)  # T3's plain top-k mean
+    return grid
+
+
+def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("P01", "P02"),
+               take: int = 9, hows: Mapping[str, Any] | None = None, dev: bool = False) -> list[dict]:
+    import soundfile as sf
+    from scipy.signal import fftconvolve
+
     from nsa.corpus import make_corpus
-    from nsa.corpus.channel import RECORDINGS, recordings
+    from nsa.corpus.channel import RECORDINGS, recordings, user_room_ir
     from nsa.dataset import Dataset
-    from nsa.hmm.synth import options_for
     from nsa.hmm.takes import prepare_takes
     from nsa.io.audio import load_audio
     from nsa.live.choose import choose_model
+    from nsa.live.replay import synthesize_event
     from nsa.prep.headpose import apply_head_pose
     from nsa.research.evaluate import rms_mm
 
-    corpus = make_corpus(takes_dir / "clean", performers=performers, takes=take, seed=0, channel="none")
+    hows = hows or blends(False)
+    n_perf = max(int(p[1:]) for p in performers)
+    corpus = make_corpus(takes_dir / "clean", performers=n_perf, takes=take, seed=0, channel="none")
     ds = Dataset.load(corpus)
-    recs = [r for r in ds.takes if r.take == take]
-    plus = options_for("avhmm+")
+    recs = [r for r in ds.takes if r.take == take and r.performer in performers]
+    room = user_room_ir(48000, DEV_ROOM) if dev else None
     rows = []
     for rec in recs:
         tk = ds.load_take(rec)
         prepared, = prepare_takes([tk], bank.preprocessor, bank.features)
-        files = recordings(tk.audio, tk.sr, takes_dir / rec.take_id, seed=rec.take)
-        ref = None
+        files = recordings(tk.audio, tk.sr, takes_dir / rec.take_id, seed=rec.take + (DEV_SEED if dev else 0))
+        if room is not None:  # the dev set's own room (the 48 kHz copy's samples, as recordings does)
+            x = np.asarray(tk.audio, dtype=np.float64)
+            wet = fftconvolve(x, room if tk.sr == 48000 else user_room_ir(tk.sr, DEV_ROOM))[: len(x)]
+            sf.write(files["reverb_0.5s"], np.clip(wet, -1, 1), tk.sr, subtype="PCM_16")
+        ref: dict[str, dict] = {}
         for name in RECORDINGS:
-            x = load_audio(files[name], bank.sr).samples
-            A = bank.audio_features(x)
+            A = bank.audio_features(load_audio(files[name], bank.sr).samples)
             n = min(len(A), len(prepared.X))
             A = A[:n]
             choice = choose_model(bank, A, classifier)
-            action, model = choice.action, choice.model or bank.select(A)[0]
-            frames = bank.synthesizer(model, plus).synthesize_frames(A)
-            # The face as nsa eval scores it (head frame, T1-T3), and the posed output (face
-            # moved by the synthesised head) against the capture posed by its own head motion.
-            rms = rms_mm(frames.markers, prepared.X[:n])
-            posed = rms_mm(frames.posed(), apply_head_pose(prepared.X[:n], prepared.head[:n])) \
-                if frames.head is not None and prepared.head is not None else float("nan")
-            if ref is None:
-                ref = {"action": action, "rms": rms, "posed": posed}
-            rows.append({"take": rec.take_id, "copy": name, "action": action, "model": model,
-                         "rms_mm": rms, "same_action": action == ref["action"],
-                         "rms_ratio": rms / ref["rms"], "posed_rms_mm": posed,
-                         "posed_rms_ratio": posed / ref["posed"], "true_action": rec.action})
+            for label, how in hows.items():
+                t0 = time.perf_counter()
+                frames, _, used = synthesize_event(bank, A, choice, how)
+                synth_s = time.perf_counter() - t0
+                # The face as nsa eval scores it (head frame, T1-T3), and the posed output (face
+                # moved by the synthesised head) against the capture posed by its own head motion.
+                rms = rms_mm(frames.markers, prepared.X[:n])
+                posed = rms_mm(frames.posed(), apply_head_pose(prepared.X[:n], prepared.head[:n])) \
+                    if frames.head is not None and prepared.head is not None else float("nan")
+                r0 = ref.setdefault(label, {"action": choice.action, "rms": rms, "posed": posed})
+                rows.append({"take": rec.take_id, "copy": name, "blend": label, "action": choice.action,
+                             "model": used["model"], "models": used["models"], "rms_mm": rms,
+                             "same_action": choice.action == r0["action"], "rms_ratio": rms / r0["rms"],
+                             "posed_rms_mm": posed, "posed_rms_ratio": posed / r0["posed"],
+                             "true_action": rec.action, "synth_s": synth_s,
+                             "ranked": [[m, v] for m, v in choice.ranked[:4]]})
     return rows
+
+
+def _within(rows: list[dict], key: str = "rms_ratio") -> float:
+    return float(np.mean([abs(r[key] - 1) <= 0.10 for r in rows])) if rows else float("nan")
+
+
+def summarise(rows: list[dict], label: str) -> dict[str, Any]:
+    """One blend's totals over the degraded copies, and its pristine RMS."""
+    mine = [r for r in rows if r["blend"] == label]
+    deg = [r for r in mine if r["copy"] != "wav_48k"]
+    hard = [r for r in deg if r["copy"] in ("noise_20db", "reverb_0.5s")]
+    return {"blend": label, "cases": len(deg),
+            "same_action": float(np.mean([r["same_action"] for r in deg])),
+            "rms_within_10pct": _within(deg), "noise_room_within_10pct": _within(hard),
+            "mean_abs_log_ratio": float(np.mean([abs(np.log(r["rms_ratio"])) for r in deg])),
+            "posed_within_10pct": _within(deg, "posed_rms_ratio"),
+            "pristine_rms_mm": float(np.mean([r["rms_mm"] for r in mine if r["copy"] == "wav_48k"])),
+            "synth_s": float(sum(r["synth_s"] for r in mine))}
+
+
+def select(totals: list[dict]) -> dict:
+    """The dev set's rule, fixed before it ran: among blends whose pristine RMS is no worse than the
+    single model's, the most degraded copies within 10 %, then the smallest mean |log ratio|."""
+    single = next(t for t in totals if t["blend"] == "single")
+    ok = [t for t in totals if t["pristine_rms_mm"] <= single["pristine_rms_mm"] * (1 + 1e-9)]
+    return max(ok, key=lambda t: (round(t["rms_within_10pct"], 9), -t["mean_abs_log_ratio"]))
 
 
 def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
@@ -112,6 +177,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="widen --bank's audio to the voice world as replay does for the default bank")
     ap.add_argument("--json-name", default="channel")
     ap.add_argument("--quick", action="store_true", help="one performer's takes, a 2 s front-end clip")
+    ap.add_argument("--dev", action="store_true",
+                    help="the development set and the grid of blends the shipped blend was chosen on")
     args = ap.parse_args(argv)
     import os
 
@@ -130,27 +197,49 @@ def main(argv: Sequence[str] | None = None) -> dict:
     classifier = default_classifier(bank)
     if not args.bank or args.world:
         bank = world_adapted(bank)
+    if args.dev:
+        performers: tuple[str, ...] = ("P03",) if args.quick else ("P03", "P04", "P05", "P06")
+        take = 10
+    else:
+        performers, take = (("P01",) if args.quick else ("P01", "P02")), 9
+    hows = blends(args.dev)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = invariance(bank, classifier, Path(tmp), performers=1 if args.quick else 2)
+        rows = invariance(bank, classifier, Path(tmp), performers, take, hows, args.dev)
+    totals = [summarise(rows, label) for label in hows]
+    if args.dev:
+        chosen = select(totals)
+        out = report(f"{args.json_name}_dev", totals, {"per_take": rows, "selected": chosen["blend"],
+                                                       "performers": performers, "take": take,
+                                                       "room": DEV_ROOM, "noise_seed_offset": DEV_SEED})
+        print("selected:", chosen)
+        return {"dev": out}
     summary = []
     for name in dict.fromkeys(r["copy"] for r in rows):
-        sub = [r for r in rows if r["copy"] == name]
-        summary.append({"copy": name, "takes": len(sub),
-                        "same_action": float(np.mean([r["same_action"] for r in sub])),
-                        "rms_within_10pct": float(np.mean([abs(r["rms_ratio"] - 1) <= 0.10 for r in sub])),
-                        "mean_rms_ratio": float(np.mean([r["rms_ratio"] for r in sub])),
-                        "worst_rms_ratio": float(max(abs(r["rms_ratio"] - 1) for r in sub) + 1),
-                        "posed_within_10pct": float(np.mean([abs(r["posed_rms_ratio"] - 1) <= 0.10 for r in sub])),
-                        "mean_posed_ratio": float(np.mean([r["posed_rms_ratio"] for r in sub])),
-                        "correct_action": float(np.mean([r["action"] == r["true_action"] for r in sub]))})
-    degraded = [r for r in rows if r["copy"] != "wav_48k"]
-    totals = {"same_action": float(np.mean([r["same_action"] for r in degraded])),
-              "rms_within_10pct": float(np.mean([abs(r["rms_ratio"] - 1) <= 0.10 for r in degraded])),
-              "posed_within_10pct": float(np.mean([abs(r["posed_rms_ratio"] - 1) <= 0.10 for r in degraded])),
-              "cases": len(degraded)}
-    inv = report(f"{args.json_name}_invariance", summary, {"per_take": rows, "totals": totals,
+        sub = {label: [r for r in rows if r["copy"] == name and r["blend"] == label] for label in hows}
+        b, s1 = sub["blend"], sub["single"]
+        summary.append({"copy": name, "takes": len(b),
+                        "same_action": float(np.mean([r["same_action"] for r in b])),
+                        "rms_within_10pct": _within(b), "rms_within_10pct_single": _within(s1),
+                        "mean_rms_ratio": float(np.mean([r["rms_ratio"] for r in b])),
+                        "mean_rms_ratio_single": float(np.mean([r["rms_ratio"] for r in s1])),
+                        "worst_rms_ratio": float(max(abs(r["rms_ratio"] - 1) for r in b) + 1),
+                        "worst_rms_ratio_single": float(max(abs(r["rms_ratio"] - 1) for r in s1) + 1),
+                        "posed_within_10pct": _within(b, "posed_rms_ratio"),
+                        "mean_posed_ratio": float(np.mean([r["posed_rms_ratio"] for r in b])),
+                        "mean_rms_mm": float(np.mean([r["rms_mm"] for r in b])),
+                        "mean_rms_mm_single": float(np.mean([r["rms_mm"] for r in s1])),
+                        "correct_action": float(np.mean([r["action"] == r["true_action"] for r in b]))})
+    by = {t["blend"]: t for t in totals}
+    degraded = {"same_action": by["blend"]["same_action"], "rms_within_10pct": by["blend"]["rms_within_10pct"],
+                "posed_within_10pct": by["blend"]["posed_within_10pct"], "cases": by["blend"]["cases"],
+                "rms_within_10pct_single": by["single"]["rms_within_10pct"],
+                "pristine_rms_mm": by["blend"]["pristine_rms_mm"],
+                "pristine_rms_mm_single": by["single"]["pristine_rms_mm"],
+                "synth_time_ratio_blend_vs_single": by["blend"]["synth_s"] / by["single"]["synth_s"]}
+    inv = report(f"{args.json_name}_invariance", summary, {"per_take": rows, "totals": degraded,
+                                                           "blends": {k: v.__dict__ for k, v in hows.items()},
                                                            "features": bank.features})
-    print("degraded copies:", totals)
+    print("degraded copies:", degraded)
     cost = report(f"{args.json_name}_front_end_cost", front_end_cost(2.0 if args.quick else 10.0))
     return {"invariance": inv, "front_end_cost": cost}
 

@@ -13,6 +13,7 @@ docs/CORPUS.md). Every draw comes from the given generator, so a take's channel 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -255,13 +256,14 @@ def user_noise(x: np.ndarray, snr_db: float, sr: int, rng: np.random.Generator) 
     return x + noise * (rms / (np.sqrt(np.mean(noise ** 2)) + 1e-20))
 
 
-def user_room_ir(sr: int) -> np.ndarray:
-    """The impulse response of ``USER_ROOM`` (pyroomacoustics, image sources), direct path at lag 0."""
+def user_room_ir(sr: int, room_spec: Mapping[str, Any] = USER_ROOM) -> np.ndarray:
+    """The impulse response of ``room_spec`` (``USER_ROOM``'s keys; pyroomacoustics, image
+    sources), direct path at lag 0."""
     try:
         import pyroomacoustics as pra
     except ImportError as e:  # only the channel-invariance check needs it (the 'test' extra)
         raise RuntimeError("the user's room needs pyroomacoustics (pip install 'nsa[test]')") from e
-    r = USER_ROOM
+    r = room_spec
     room = pra.ShoeBox(list(r["size_m"]), fs=sr, materials=pra.Material(r["absorption"]),
                        max_order=r["max_order"], use_rand_ism=False)
     room.add_source(list(r["source_m"]))

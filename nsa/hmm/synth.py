@@ -302,33 +302,42 @@ class Frames:
         return self.markers if self.head is None else apply_head_pose(self.markers, self.head)
 
 
-def compensate_gv(X: np.ndarray, synths: Sequence[Synthesizer]) -> np.ndarray:
+def compensate_gv(X: np.ndarray, synths: Sequence[Synthesizer],
+                  weights: np.ndarray | None = None) -> np.ndarray:
     """Markers ``X`` with GV compensation (``nsa.hmm.gv``) to ``gv_scale`` × the mean training GV
-    of ``synths``' models, when their options ask for it. GV works on marker groups; tracks
-    (T, C, 1) have none, so they are returned as they are."""
+    of ``synths``' models (weighted by ``weights``, when given), when their options ask for it.
+    GV works on marker groups; tracks (T, C, 1) have none, so they are returned as they are."""
     o = synths[0].options
     if not o.gv or X.shape[1:] != (30, 3) or len(X) < 2:
         return X
     targets = [s.gv_target() for s in synths]
-    return gv.compensate(X, {g: o.gv_scale * float(np.mean([t[g] for t in targets]))
+    return gv.compensate(X, {g: o.gv_scale * float(np.average([t[g] for t in targets], weights=weights))
                              for g in targets[0]})
 
 
-def combine_frames(synths: Sequence[Synthesizer], A: np.ndarray) -> Frames:
+def combine_frames(synths: Sequence[Synthesizer], A: np.ndarray,
+                   weights: Sequence[float] | None = None) -> Frames:
     """``avhmm+``'s top-n combination (``[bank] plus_top_n``): each model's synthesis of ``A``
     rendered without GV, averaged frame by frame (parameters, markers, head pose), then GV once on
     the average. GV on each model's output before averaging would see the average shrink the
     motion again (the models' motions are not in phase). GV is skipped when most of the models
-    find the clip far from their audio (``Synthesizer.warn_input``)."""
+    (by weight) find the clip far from their audio (``Synthesizer.warn_input``).
+
+    ``weights`` (one per synthesiser, positive; None: equal) make the averages and the GV target
+    weighted ones: replay's blend of an action's near-tied models (``nsa.live.choose.blend``)."""
     if not synths:
         raise InputError("expected at least one synthesiser to combine", field="synths")
+    w = np.ones(len(synths)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (len(synths),) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise InputError(f"expected {len(synths)} positive finite weights, got {list(w)}", field="weights")
     frames = [s.render(s.synthesize_rows(A), whole_clip=False) for s in synths]
-    X = np.mean([f.markers for f in frames], 0)
-    if 2 * sum(s._far for s in synths) <= len(synths):
-        X = compensate_gv(X, synths)
+    # With equal weights np.average is np.mean bit for bit (a sum, then one division).
+    X = np.average([f.markers for f in frames], 0, weights=w)
+    if 2 * float(np.dot(w, [s._far for s in synths])) <= float(w.sum()):
+        X = compensate_gv(X, synths, w)
     heads = [f.head for f in frames if f.head is not None]
-    head = np.mean(heads, 0) if len(heads) == len(frames) else None
-    return Frames(np.mean([f.params for f in frames], 0), X, head)
+    head = np.average(heads, 0, weights=w) if len(heads) == len(frames) else None
+    return Frames(np.average([f.params for f in frames], 0, weights=w), X, head)
 
 
 class Synthesizer:

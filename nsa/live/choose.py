@@ -95,7 +95,7 @@ def blend(ranked: Sequence[tuple[str, float]], temperature: float, top_k: int,
     ll = np.array([v for _, v in top], dtype=float)
     w = np.exp((ll - ll.max()) / temperature)
     w /= w.sum()
-    kept = [(n, float(x)) for i, ((n, _), x) in enumerate(zip(top, w)) if i == 0 or x >= min_weight]
+    kept = [(n, float(x)) for i, ((n, _), x) in enumerate(zip(top, w)) if i == 0 or (x > 0 and x >= min_weight)]
     total = sum(x for _, x in kept)
     return [(n, x / total) for n, x in kept]
 

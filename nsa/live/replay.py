@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,11 +25,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from nsa.classify import ActionClassifier
-from nsa.hmm.synth import options_for
+from nsa.hmm.synth import Frames, combine_frames, far_fraction, options_for
 from nsa.io.audio import load_audio
 from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.io.servocsv import write_servo_csv
-from nsa.live.choose import choose_model
+from nsa.live.choose import Choice, blend, choose_model
 from nsa.live.drive import play_frames
 from nsa.live.pipeline import check_servos
 from nsa.live.ports import Gate, ModelBank, Retargeter
@@ -45,21 +46,70 @@ OOD_FALLBACK_FRACTION = 0.5
 _FADE = 6  # frames of cross-fade between rest and an animated event at each edge
 
 
+@dataclass(frozen=True)
+class Blend:
+    """How replay blends an action's near-tied models (``nsa.live.choose.blend``): softmax
+    ``temperature`` over their per-frame log-likelihoods (nats per frame), at most ``top_k``
+    models, none below ``min_weight``. ``top_k = 1`` is the single best model."""
+    temperature: float
+    top_k: int
+    min_weight: float
+
+    def weights(self, choice: Choice) -> list[tuple[str, float]]:
+        return blend(choice.ranked, self.temperature, self.top_k, self.min_weight)
+
+
+# Chosen on a development set distinct from bench_channel's takes (bench/bench_channel.py --dev:
+# take 10 of P03-P06, another noise seed, another room; its rule: the most degraded copies within
+# 10 % of the pristine RMS without a worse pristine RMS), not on the bench; docs/results/
+# channel_invariance.md. The per-frame log-likelihood gap to the second model is ~0.6 nats.
+DEFAULT_BLEND = Blend(temperature=0.5, top_k=4, min_weight=0.05)
+SINGLE_MODEL = Blend(temperature=1.0, top_k=1, min_weight=0.0)
+
+
+def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
+                     how: Blend = DEFAULT_BLEND) -> tuple[Frames, np.ndarray, dict[str, Any]]:
+    """One event's frames (head frame) from its MFCCs ``A`` and ``choice``, the markers replay
+    plays (``Synthesizer.output``: posed by the head with ``options.head``), and what was used: ``model`` (the top model), ``models`` (name and weight of
+    each model blended, weights summing to 1), ``ood_fraction`` (of the top model) and
+    ``synthesis``. avhmm+ of each model, averaged with the blend's weights and GV once on the
+    average (``nsa.hmm.synth.combine_frames``); an event far outside the top model's audio is
+    rendered as that model's state means instead (``OOD_FALLBACK_FRACTION``)."""
+    model = choice.model or bank.select(A)[0]
+    ood = far_fraction(bank.model(model), A)
+    opts = options_for("avhmm+")
+    if ood > OOD_FALLBACK_FRACTION:
+        syn = bank.synthesizer(model, opts)
+        V = syn.state_means(A)
+        frames = Frames(V, syn.to_markers(V), None)
+        weights = [(model, 1.0)]
+        synthesis = "fallback:state_means"
+    else:
+        weights = how.weights(choice) if choice.model else [(model, 1.0)]
+        synths = [bank.synthesizer(n, opts) for n, _ in weights]
+        frames = combine_frames(synths, A, [w for _, w in weights])
+        syn = synths[0]
+        synthesis = "avhmm+"
+    return frames, syn.output(frames), {"model": model, "models": [{"name": n, "weight": w} for n, w in weights],
+                    "ood_fraction": ood, "synthesis": synthesis}
+
+
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
                     bank_weight: float = 0.0, min_confidence: float = 0.0,
-                    detect: Mapping[str, float] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+                    detect: Mapping[str, float] | None = None,
+                    how: Blend = DEFAULT_BLEND) -> tuple[np.ndarray, dict[str, Any]]:
     """Markers (T, 30, 3) mm (a tracks bank: channels (T, C, 1)) for a mono clip at the bank's
     rate, and what was chosen.
 
     The live event detector segments the clip; each event gets its own action, model and
-    confidence (``choose_model`` on the event's frames) and its own synthesis; frames outside
+    confidence (``choose_model`` on the event's frames) and its own synthesis, a blend of the
+    action's near-tied models (``synthesize_event``, ``how``); frames outside
     events, and events that are ``other``, below ``min_confidence`` or without a model, rest
     at the bank's neutral face. ``detect``: the event detector's settings (``[detect]`` of
     config/live.toml, with a speaker profile's room thresholds on top); without it the detector's
     defaults. ``info["events"]`` lists every event; the top-level fields are
     those of the first animated event (``action`` "none" when nothing was animated).
     """
-    from nsa.hmm.synth import far_fraction
     from nsa.live.events import EventDetector, detect_events
     from nsa.live.pipeline import bank_neutral_face
 
@@ -74,32 +124,27 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
         choice = choose_model(bank, Ae, classifier, bank_weight)
         animated = (choice.model is not None and choice.action not in ("other", "unknown")
                     and choice.confidence >= min_confidence)
-        model = choice.model or bank.select(Ae)[0]
-        ood = far_fraction(bank.model(model), Ae)
-        synthesis = None
         if animated:
-            syn = bank.synthesizer(model, options_for("avhmm+"))
-            if ood > OOD_FALLBACK_FRACTION:
-                synthesis = "fallback:state_means"
-                X = syn.to_markers(syn.state_means(Ae))
-            else:
-                synthesis = "avhmm+"
-                X = syn.synthesize(Ae)
+            _, X, used = synthesize_event(bank, Ae, choice, how)
             n = len(X)
             w = np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)
             markers[ev.onset:ev.offset] = w[:, None, None] * X + (1 - w[:, None, None]) * markers[ev.onset:ev.offset]
+        else:
+            model = choice.model or bank.select(Ae)[0]
+            used = {"model": None, "models": [], "ood_fraction": far_fraction(bank.model(model), Ae),
+                    "synthesis": None}
         row = {"start_s": ev.onset / fps, "end_s": ev.offset / fps, "action": choice.action,
                "confidence": float(choice.confidence), "animated": bool(animated),
-               "model": model if animated else None, "ood_fraction": float(ood),
-               "synthesis": synthesis, "probs": choice.probs}
+               "model": used["model"], "ood_fraction": float(used["ood_fraction"]),
+               "synthesis": used["synthesis"], "probs": choice.probs, "models": used["models"]}
         events.append(row)
         if animated and first is None:
             first = row
     top = ({"action": first["action"], "model": first["model"], "confidence": first["confidence"],
-            "probs": first["probs"]} if first else
-           {"action": "none", "model": None, "confidence": 0.0, "probs": {}})
+            "probs": first["probs"], "models": first["models"]} if first else
+           {"action": "none", "model": None, "confidence": 0.0, "probs": {}, "models": []})
     info = {**top, "frames": len(A), "synth_s": time.perf_counter() - t0, "events": events,
-            "ood_fallback_fraction": OOD_FALLBACK_FRACTION}
+            "ood_fallback_fraction": OOD_FALLBACK_FRACTION, "blend": asdict(how)}
     return markers, info
 
 
