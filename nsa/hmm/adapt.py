@@ -44,6 +44,32 @@ RELEVANCE = 16.0   # τ: frames of prior weight per state
 N_ITER = 3
 
 
+ACTIVE_NATS = 10.0 / (10.0 / np.log(10.0))  # frames 10 dB above the floor (column 0) count as voice
+
+
+def _active(A: np.ndarray) -> np.ndarray:
+    on = A[:, 0] >= ACTIVE_NATS
+    return A[on] if on.sum() >= 3 else A
+
+
+def reference_cepstra(bank: Any) -> np.ndarray:
+    """The mean cepstrum (columns 1..) of the bank's training voices' active frames: where a
+    speaker-normalised clip is put (``speaker_normalised``)."""
+    return np.mean([_active(e.model.train_audio_)[:, 1:].mean(axis=0) for e in bank.entries.values()], axis=0)
+
+
+def speaker_normalised(A: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``A`` with its cepstra's mean over the active frames moved to ``reference``: per-clip
+    cepstral mean normalisation, which removes the speaker's long-term spectrum and the channel
+    (a fixed filter is a constant cepstral offset) before the bank sees the clip, so that an
+    action's models, MAP-adapted to few speakers, learn the action rather than those voices.
+    The energy column is untouched."""
+    A = np.asarray(A, dtype=float)
+    out = A.copy()
+    out[:, 1:] += reference - _active(A)[:, 1:].mean(axis=0)
+    return out
+
+
 def state_posteriors(model: AVHMM, A: np.ndarray) -> np.ndarray:
     """``γ_t(j)`` of the audio HMM on ``A`` by forward-backward in the log domain: ``(T, K)``.
 

@@ -21,92 +21,144 @@ from typing import Any
 import numpy as np
 
 from nsa.classify import ActionClassifier, default_features
-from nsa.live.choose import FUSION_WEIGHTS, bank_action_loglik, fit_fusion, fuse
+from nsa.live.choose import FUSION_WEIGHTS, fit_fusion, fuse
+from nsa.live.fusion import BANK_SCORES, Stacking, best_per_frame, fit_stacking
 from nsa.markers import ACTIONS
 from nsa.research.classifier_cv import LabelledSet, _folds, _ordered, _scores
 
 
 def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np.ndarray,
-                    labels: list[str]) -> tuple[np.ndarray, list[dict[str, float]]]:
+                    labels: list[str], bank_X: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, list[dict[str, float]]]:
     """For the clips ``test``: the log-posteriors of a four-action classifier trained on the clips
     ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor) and the
-    per-action log-likelihoods of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips."""
+    log-likelihood under every model of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips
+    (``bank_X``: the clips as the bank sees them, default ``data.X``)."""
     from nsa.hmm.adapt import adapt_bank_features
 
-    adapted = adapt_bank_features(bank, [(data.X[i], str(data.y[i])) for i in adapt_on])
+    BX = data.X if bank_X is None else bank_X
+    adapted = adapt_bank_features(bank, [(BX[i], str(data.y[i])) for i in adapt_on])
     clf = ActionClassifier(features=default_features(), max_false_reject=0.0).fit(
         [data.X[i] for i in adapt_on], list(data.y[adapt_on]), list(data.groups[adapt_on]))
     return (np.array([_ordered(clf, clf.log_proba(data.X[i]), labels) for i in test]),
-            [bank_action_loglik(adapted, data.X[i]) for i in test])
+            [{n: float(v) for n, v in adapted.score(BX[i]).items()} for i in test])
+
+
+def _per_action(entries: Any, scores: Sequence[dict[str, float]]) -> list[dict[str, float]]:
+    """Per clip, the best raw log-likelihood among each action's models (``choose.per_action``)."""
+    return [best_per_frame(entries, s, 1) for s in scores]
+
+
+def two_folds(data: LabelledSet) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(adaptation clips, test clips) of the two speaker-disjoint folds of the target clips:
+    speakers sorted, every other one to fold 0 (as tools/real_voices.py)."""
+    tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
+    first = set(sorted(set(data.groups[tgt].tolist()))[::2])
+    in_first = np.array([g in first for g in data.groups[tgt]])
+    return [(tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]) for k in (0, 1)]
 
 
 def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int = 0,
-                   weights: Sequence[float] = FUSION_WEIGHTS) -> dict[str, Any]:
+                   weights: Sequence[float] = FUSION_WEIGHTS, normalise: bool = False) -> dict[str, Any]:
     """The classifier fused with an adapted bank against the classifier alone, after ``nsa adapt``.
 
-    Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0,
-    as tools/real_voices.py): the bank is adapted to one fold's labelled clips and a classifier
-    trained on them; both score the other fold. The bank temperature and fusion weight are learned
-    on the adaptation fold alone (``fit_fusion`` on out-of-fold scores: inner speaker-disjoint
-    folds of it, each adapting the bank and training the classifier on the rest of the fold); the
-    test fold is touched once. Also reported: every fixed weight on the test fold (not chosen)."""
-    tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
-    labels = [a for a in ACTIONS if a in set(data.y[tgt])]
-    speakers = sorted(set(data.groups[tgt].tolist()))
-    first = set(speakers[::2])
-    in_first = np.array([g in first for g in data.groups[tgt]])
+    Two speaker-disjoint folds of the target clips (``two_folds``): the bank is adapted to one
+    fold's labelled clips and a classifier trained on them; both score the other fold. Whatever
+    the fusions learn is learned on the adaptation fold alone, from out-of-fold scores: inner
+    speaker-disjoint folds of it, each adapting the bank and training the classifier on the rest
+    of the fold; the test fold is touched once. Fusions: ``fused_learned``, the one-weight fusion
+    (``fit_fusion``: bank temperature, weight among ``weights``) of the best model per action;
+    ``stacked`` (``nsa.live.fusion.fit_stacking``) of the performer-normalised bank scores, the
+    method; ``stacked_max``, the same stacking of the best model per action. Also every fixed
+    weight of the one-weight fusion on the test fold (not chosen), and the bank alone with either
+    score. ``normalise``: the bank adapts to and scores speaker-normalised clips
+    (``nsa.hmm.adapt.speaker_normalised``; the classifier sees the clips as they are)."""
+    labels = [a for a in ACTIONS if a in set(data.y[np.isin(data.y, ACTIONS)])]
+    entries = bank.entries
+    bank_X = None
+    if normalise:
+        from nsa.hmm.adapt import reference_cepstra, speaker_normalised
+
+        ref = reference_cepstra(bank)
+        bank_X = [speaker_normalised(A, ref) for A in data.X]
     rows: list[dict[str, Any]] = []
-    for k in (0, 1):
-        adapt_on, test = tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]
+    for k, (adapt_on, test) in enumerate(two_folds(data)):
         t0 = time.perf_counter()
         inner_lp = np.zeros((len(adapt_on), len(labels)))
-        inner_ll: list[dict[str, float]] = [{} for _ in adapt_on]
+        inner_sc: list[dict[str, float]] = [{} for _ in adapt_on]
         for tr, te in _folds(data.y[adapt_on], data.groups[adapt_on], inner_folds, seed):
-            lp, ll = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels)
+            lp, sc = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X)
             inner_lp[te] = lp
-            for j, d in zip(te, ll):
-                inner_ll[j] = d
+            for j, d in zip(te, sc):
+                inner_sc[j] = d
         nf_in = [len(data.X[i]) for i in adapt_on]
-        temp, w = fit_fusion(inner_lp, inner_ll, nf_in, data.y[adapt_on], labels, weights)
-        lp, ll = _adapted_scores(bank, data, adapt_on, test, labels)
+        y_in = data.y[adapt_on]
+        temp, w = fit_fusion(inner_lp, _per_action(entries, inner_sc), nf_in, y_in, labels, weights)
+        stackings = {kind: fit_stacking(labels, inner_lp, [fn(entries, d, n) for d, n in zip(inner_sc, nf_in)],
+                                        list(y_in), kind) for kind, fn in BANK_SCORES.items()}
+        lp, sc = _adapted_scores(bank, data, adapt_on, test, labels, bank_X)
+        ll = _per_action(entries, sc)
         yt, nf = data.y[test], [len(data.X[i]) for i in test]
         pred = lambda ww, tt: np.array([labels[int(np.argmax(fuse(labels, lp[j], ll[j], nf[j], ww, tt)))]  # noqa: E731
                                         for j in range(len(test))], dtype=object)
-        bank_pred = np.array([max(labels, key=d.__getitem__) for d in ll], dtype=object)
+
+        def stacked(st: Stacking) -> np.ndarray:
+            fn = BANK_SCORES[st.scores]
+            return np.array([labels[int(np.argmax(st.log_proba(lp[j], fn(entries, sc[j], nf[j]))))]
+                             for j in range(len(test))], dtype=object)
+
+        def bank_alone(kind: str) -> np.ndarray:
+            return np.array([max(d, key=d.__getitem__) for d in
+                             (BANK_SCORES[kind](entries, sc[j], nf[j]) for j in range(len(test)))], dtype=object)
+
         rows.append({"fold": k, "adapt_clips": len(adapt_on), "test_clips": len(test),
                      "bank_temperature": temp, "weight": w, "seconds": time.perf_counter() - t0,
                      "classifier": _scores(yt, pred(0.0, temp), labels),
-                     "bank": _scores(yt, bank_pred, labels),
+                     "bank": _scores(yt, bank_alone("max"), labels),
+                     "bank_performer": _scores(yt, bank_alone("performer"), labels),
                      "fused_learned": _scores(yt, pred(w, temp), labels),
                      "fused_fixed": {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights},
-                     "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)]
-                                                                    == data.y[adapt_on]))}})
+                     "stacked": _scores(yt, stacked(stackings["performer"]), labels),
+                     "stacked_max": _scores(yt, stacked(stackings["max"]), labels),
+                     "stacking": {kind: st.to_dict() for kind, st in stackings.items()},
+                     "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)] == y_in))}})
     mean = lambda key: float(np.mean([r[key]["accuracy"] for r in rows]))  # noqa: E731
-    return {"folds": rows, "classifier": mean("classifier"), "bank": mean("bank"),
-            "fused_learned": mean("fused_learned"), "inner_folds": inner_folds, "seed": seed}
+    return {"folds": rows, "inner_folds": inner_folds, "seed": seed, "normalise": normalise,
+            **{key: mean(key) for key in ("classifier", "bank", "bank_performer", "fused_learned", "stacked",
+                                          "stacked_max")}}
 
 
 def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
     """The fusion-after-adapt section of the open-set report (``adapted_fusion``)."""
-    gain = af["fused_learned"] - af["classifier"]
+    gain = af["stacked"] - af["classifier"]
     weights = list(af["folds"][0]["fused_fixed"])
+    st = lambda r, k: r["stacking"][k]  # noqa: E731
     lines = ["", "## Fusion after `nsa adapt` (issue 9: fused >= classifier alone + 3 points)", "",
-             "Two speaker-disjoint folds of the 80 target clips (speakers sorted, every other one to fold 0). "
+             "Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0). "
              "Per fold: the default bank adapted (`nsa adapt`'s MAP) to one fold's labelled clips and a "
-             "four-action classifier trained on them; both score the other fold (whole clips). The bank "
-             f"temperature and the weight are learned on the adaptation fold alone ({af['inner_folds']} inner "
-             "speaker-disjoint folds, each adapting the bank anew); the test fold is scored once.", "",
-             "| fold | adapt / test clips | classifier alone | adapted bank alone | fused (learned) | learned T, weight | "
+             "four-action classifier trained on them; both score the other fold (whole clips). Everything a "
+             f"fusion learns is learned on the adaptation fold alone ({af['inner_folds']} inner "
+             "speaker-disjoint folds, each adapting the bank anew); the test fold is scored once. Bank scores: "
+             "*max*, the best model of each action (per frame); *performer*, per performer the posterior of "
+             "each action among its own four models, averaged over performers (`nsa.live.fusion`). Fusions: "
+             "*one weight* (`fit_fusion`: bank temperature T and weight w on max, as before); *stacked* "
+             "(`fit_stacking`: z = alpha log p_clf + beta (s_bank + b), L2 toward the classifier alone), "
+             "on performer scores (the method) and on max.", "",
+             "| fold | adapt / test clips | classifier alone | bank alone: max | bank alone: performer "
+             "| one weight (T, w) | **stacked, performer** (alpha, beta) | stacked, max (alpha, beta) | "
              + " | ".join(f"fixed w={w}" for w in weights) + " |",
-             "| --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
+             "| --- | --- | --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
     for r in af["folds"]:
         lines.append(f"| {r['fold']} | {r['adapt_clips']} / {r['test_clips']} | {r['classifier']['accuracy']:.3f} | "
-                     f"{r['bank']['accuracy']:.3f} | {r['fused_learned']['accuracy']:.3f} | "
-                     f"{r['bank_temperature']:.3g}, {r['weight']:g} | "
+                     f"{r['bank']['accuracy']:.3f} | {r['bank_performer']['accuracy']:.3f} | "
+                     f"{r['fused_learned']['accuracy']:.3f} ({r['bank_temperature']:.3g}, {r['weight']:g}) | "
+                     f"**{r['stacked']['accuracy']:.3f}** ({st(r, 'performer')['alpha']:.2f}, "
+                     f"{st(r, 'performer')['beta']:.2f}) | {r['stacked_max']['accuracy']:.3f} "
+                     f"({st(r, 'max')['alpha']:.2f}, {st(r, 'max')['beta']:.2f}) | "
                      + " | ".join(f"{r['fused_fixed'][w]:.3f}" for w in weights) + " |")
-    lines += [f"| mean | | {af['classifier']:.3f} | {af['bank']:.3f} | {af['fused_learned']:.3f} | | "
+    lines += [f"| mean | | {af['classifier']:.3f} | {af['bank']:.3f} | {af['bank_performer']:.3f} | "
+              f"{af['fused_learned']:.3f} | **{af['stacked']:.3f}** | {af['stacked_max']:.3f} | "
               + " | ".join(f"{np.mean([r['fused_fixed'][w] for r in af['folds']]):.3f}" for w in weights) + " |",
-              "", f"Fused (learned) against the classifier alone: {100 * gain:+.1f} points "
+              "", f"Stacked (performer) against the classifier alone: {100 * gain:+.1f} points "
               f"(target +3: {'met' if gain >= 0.03 else 'not met'}). The fixed-weight columns are not chosen "
               "on anything; they show what a weight could do on each test fold."]
     return lines
@@ -123,13 +175,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="report path without suffix (.md and .json are written)")
     p.add_argument("--bank", default="default", help="a bank file, or 'default'")
     p.add_argument("--seed", type=int, default=0, help="seed of the inner folds")
+    p.add_argument("--raw", action="store_true", help="the bank sees the clips as they are (no speaker normalisation)")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
     bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
     report: dict[str, Any] = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
                               "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
-                              "command": " ".join(sys.argv), "adapted_fusion": adapted_fusion(bank, data, seed=args.seed)}
+                              "command": " ".join(sys.argv),
+                              "adapted_fusion": adapted_fusion(bank, data, seed=args.seed, normalise=not args.raw)}
     report["wall_s"] = time.time() - t0
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))

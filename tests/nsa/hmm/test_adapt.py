@@ -98,3 +98,23 @@ def test_unlabelled_and_bad_folders(small_bank, tmp_path) -> None:
     sf.write(tmp_path / "clip.wav", rng.normal(0, 0.05, 48000).astype(np.float32), 48000)
     adapted, summary = adapt_bank(small_bank, tmp_path)  # unlabelled: the bank picks the action
     assert summary["clips"] == 1 and summary["labelled"] == 0 and summary["models_adapted"] >= 1
+
+
+def test_speaker_normalisation_removes_a_fixed_filter_and_keeps_the_energy(small_bank, rng) -> None:
+    """A fixed channel filter is a constant cepstral offset: two copies of a clip that differ by
+    one normalise to the same features, whose active frames' mean cepstrum is the bank's
+    reference; the energy column and the frames' shape around their mean are untouched."""
+    from nsa.hmm.adapt import ACTIVE_NATS, reference_cepstra, speaker_normalised
+
+    m = next(iter(small_bank.entries.values())).model
+    A = m.train_audio_[: m.lengths_[0]].copy()
+    ref = reference_cepstra(small_bank)
+    assert ref.shape == (A.shape[1] - 1,)
+    tilt = np.r_[0.0, rng.normal(0, 2.0, A.shape[1] - 1)]
+    a, b = speaker_normalised(A, ref), speaker_normalised(A + tilt, ref)
+    np.testing.assert_allclose(a, b, atol=1e-9)
+    np.testing.assert_array_equal(a[:, 0], A[:, 0])
+    on = A[:, 0] >= ACTIVE_NATS
+    assert on.sum() >= 3
+    np.testing.assert_allclose(a[on, 1:].mean(axis=0), ref, atol=1e-9)
+    np.testing.assert_allclose(a - a[on].mean(axis=0), A - A[on].mean(axis=0), atol=1e-9)

@@ -1,0 +1,133 @@
+"""The bank as an action expert, and a stacked fusion of it with the action classifier.
+
+**Why the bank's raw choice is a voice detector.** The bank holds one model per (performer,
+action). Today's per-action score is the best of that action's models (``nsa.live.choose.per_action``):
+``max_p log p(x | p, a)``. Most of a clip's likelihood is the voice and the channel, not the
+action, so the maximum first picks the performer whose voice is nearest, and the action is then
+whatever that performer's best model is: one performer model that fits a voice well argues for
+its action on every clip of that voice.
+
+**Performer-normalised scores** (``performer_normalised``) compare actions with the voice held
+fixed: for each performer, the log-posterior of each action among that performer's own models
+(``log p(x|p,a) - log sum_a' p(x|p,a')``, per frame), then the mean over performers. A
+performer whose voice fits raises all of its actions alike and so cancels; what is left is
+which action the models agree on, whatever the voice.
+
+**Stacked fusion** (``Stacking``, fitted by ``fit_stacking``): a multinomial logistic
+regression on the two experts' per-action scores, with one weight per expert and one offset per
+action on the bank's side (linear logistic fusion, as in speaker recognition's score fusion):
+
+    z_a = alpha * log p_clf(a) + beta * (s_bank(a) + b_a)
+
+Fitted on out-of-fold scores of the adaptation clips (never on the clips it is then used on),
+with an L2 prior centred on the classifier alone (alpha = 1, beta = 0, b = 0): with ~40 clips
+the data must argue for the bank before it gets weight. The offsets correct the bank's own
+action bias (one action's models fitting every voice better) and are scaled by ``beta``, so
+``beta = 0`` is exactly the classifier's choice: an offset on the classifier's side, fitted on
+40 clips, would move its decisions even when the bank is worthless. "other" (no bank model) gets the
+bank's mean score, as in ``nsa.live.choose.fuse``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+
+from nsa.classify import log_softmax
+
+L2 = 1.0  # strength of the prior toward the classifier alone (in clips' worth of log-loss)
+
+
+def _table(entries: Mapping[str, Any], scores: Mapping[str, float]) -> tuple[list[str], list[str], np.ndarray]:
+    """(performers, actions, (P, A) scores) of the models with a person and an action; a
+    performer lacking a model of some action is left out (its posterior would not compare)."""
+    acts = sorted({e.action for n, e in entries.items() if n in scores and e.action is not None})
+    cell = {(e.person, e.action): float(scores[n]) for n, e in entries.items()
+            if n in scores and e.action is not None and e.person is not None}
+    perfs = sorted({p for p, _ in cell if all((p, a) in cell for a in acts)})
+    return perfs, acts, np.array([[cell[(p, a)] for a in acts] for p in perfs]).reshape(len(perfs), len(acts))
+
+
+def performer_normalised(entries: Mapping[str, Any], scores: Mapping[str, float], n_frames: int) -> dict[str, float]:
+    """Per action, the mean over performers of its per-frame log-posterior among that
+    performer's models (module docstring). ``entries``: the bank's (``person``, ``action``);
+    ``scores``: model name -> log-likelihood. Empty when no performer has every action."""
+    perfs, acts, M = _table(entries, scores)
+    if not perfs:
+        return {}
+    M = M / max(n_frames, 1)
+    return dict(zip(acts, (M - logsumexp(M, axis=1, keepdims=True)).mean(axis=0).tolist()))
+
+
+def best_per_frame(entries: Mapping[str, Any], scores: Mapping[str, float], n_frames: int) -> dict[str, float]:
+    """Per action, the best per-frame log-likelihood among its models (today's raw score)."""
+    out: dict[str, float] = {}
+    for n, s in scores.items():
+        act = entries[n].action
+        if act is not None:
+            out[act] = max(out.get(act, -np.inf), float(s) / max(n_frames, 1))
+    return out
+
+
+BANK_SCORES = {"performer": performer_normalised, "max": best_per_frame}
+
+
+def _bank_matrix(classes: Sequence[str], bank: Sequence[Mapping[str, float]]) -> np.ndarray:
+    """(N, C) bank scores over ``classes``; a class without a bank score gets the clip's mean."""
+    out = np.zeros((len(bank), len(classes)))
+    for i, d in enumerate(bank):
+        mean = float(np.mean(list(d.values()))) if d else 0.0
+        out[i] = [d.get(c, mean) for c in classes]
+    return out
+
+
+@dataclass(frozen=True)
+class Stacking:
+    """``z_a = alpha * clf_lp[a] + beta * (bank[a] + bias[a])`` (module docstring). The default
+    (1, 0, no bias) is the classifier alone."""
+    classes: tuple[str, ...]
+    alpha: float = 1.0
+    beta: float = 0.0
+    bias: tuple[float, ...] = field(default=())
+    scores: str = "performer"  # which bank score (BANK_SCORES) beta weighs
+
+    def log_proba(self, clf_lp: np.ndarray, bank: Mapping[str, float]) -> np.ndarray:
+        """The fused log-posterior over ``classes`` of one clip."""
+        z = self.alpha * np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
+        if self.beta != 0 and bank:
+            z = z + self.beta * (_bank_matrix(self.classes, [bank])[0] + (np.asarray(self.bias) if self.bias else 0.0))
+        return log_softmax(z)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"classes": list(self.classes), "alpha": self.alpha, "beta": self.beta,
+                "bias": list(self.bias), "scores": self.scores}
+
+
+def fit_stacking(classes: Sequence[str], clf_lp: np.ndarray, bank: Sequence[Mapping[str, float]],
+                 y: Sequence[str], scores: str = "performer", l2: float = L2) -> Stacking:
+    """The ``Stacking`` maximising the log-likelihood of ``y`` on out-of-fold scores (``clf_lp``:
+    (N, C) classifier log-posteriors over ``classes``; ``bank``: per clip, the bank's per-action
+    scores of kind ``scores``), minus ``l2`` times the squared distance of (alpha, beta, bias)
+    from the classifier alone. The first class's bias is 0 (softmax is shift-invariant); alpha and
+    beta are >= 0 (a likelihood that argued against its own action would be a broken expert, not
+    one to turn around on 40 clips)."""
+    from scipy.optimize import minimize
+
+    classes = tuple(classes)
+    C = np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
+    B = _bank_matrix(classes, bank)
+    yi = np.array([classes.index(str(c)) for c in y])
+    rows = np.arange(len(yi))
+
+    def loss(th: np.ndarray) -> float:
+        z = th[0] * C + th[1] * (B + np.r_[0.0, th[2:]])
+        nll = -(z[rows, yi] - logsumexp(z, axis=1)).sum()
+        return float(nll + l2 * ((th[0] - 1.0) ** 2 + th[1] ** 2 + np.sum(th[2:] ** 2)))
+
+    bounds = [(0.0, None), (0.0, None)] + [(None, None)] * (len(classes) - 1)
+    th = minimize(loss, np.r_[1.0, 0.0, np.zeros(len(classes) - 1)], method="L-BFGS-B", bounds=bounds).x
+    return Stacking(classes, float(th[0]), float(th[1]), (0.0, *map(float, th[2:])), scores)
