@@ -12,7 +12,8 @@ pristine copy: the same action? marker RMS (mm, against the take's motion captur
 the pristine RMS? Every copy is also synthesised with the single best model (``SINGLE_MODEL``, the
 path before the blend) in the same run, for the ratio and the synthesis time. The RMS is the
 head-frame face as ``nsa eval`` scores it (T1-T3); ``posed_*`` is the output moved by the
-synthesised head against the capture moved by its own head motion. Then the front end's cost per
+synthesised head against the capture moved by its own head motion; ``face_change_mm`` is how far
+the face itself moves from the pristine copy's face (RMS between the two outputs). Then the front end's cost per
 frame (batch and streaming, the shipped front end against the paper's full-band MFCC, as a ratio
 in one run).
 
@@ -101,12 +102,15 @@ def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("
                 rms = rms_mm(frames.markers, prepared.X[:n])
                 posed = rms_mm(frames.posed(), apply_head_pose(prepared.X[:n], prepared.head[:n])) \
                     if frames.head is not None and prepared.head is not None else float("nan")
-                r0 = ref.setdefault(label, {"action": choice.action, "rms": rms, "posed": posed})
+                r0 = ref.setdefault(label, {"action": choice.action, "rms": rms, "posed": posed,
+                                            "markers": frames.markers})
                 rows.append({"take": rec.take_id, "copy": name, "blend": label, "action": choice.action,
                              "model": used["model"], "models": used["models"], "rms_mm": rms,
                              "same_action": choice.action == r0["action"], "rms_ratio": rms / r0["rms"],
                              "posed_rms_mm": posed, "posed_rms_ratio": posed / r0["posed"],
                              "true_action": rec.action, "synth_s": synth_s,
+                             # how far the face itself moves from the pristine copy's face
+                             "face_change_mm": rms_mm(frames.markers, r0["markers"]),
                              "ranked": [[m, v] for m, v in choice.ranked[:4]]})
     return rows
 
@@ -124,6 +128,7 @@ def summarise(rows: list[dict], label: str) -> dict[str, Any]:
             "same_action": float(np.mean([r["same_action"] for r in deg])),
             "rms_within_10pct": _within(deg), "noise_room_within_10pct": _within(hard),
             "mean_abs_log_ratio": float(np.mean([abs(np.log(r["rms_ratio"])) for r in deg])),
+            "noise_room_face_change_mm": float(np.mean([r["face_change_mm"] for r in hard])),
             "posed_within_10pct": _within(deg, "posed_rms_ratio"),
             "pristine_rms_mm": float(np.mean([r["rms_mm"] for r in mine if r["copy"] == "wav_48k"])),
             "synth_s": float(sum(r["synth_s"] for r in mine))}
@@ -228,6 +233,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         "mean_posed_ratio": float(np.mean([r["posed_rms_ratio"] for r in b])),
                         "mean_rms_mm": float(np.mean([r["rms_mm"] for r in b])),
                         "mean_rms_mm_single": float(np.mean([r["rms_mm"] for r in s1])),
+                        "face_change_mm": float(np.mean([r["face_change_mm"] for r in b])),
+                        "face_change_mm_single": float(np.mean([r["face_change_mm"] for r in s1])),
                         "correct_action": float(np.mean([r["action"] == r["true_action"] for r in b]))})
     by = {t["blend"]: t for t in totals}
     degraded = {"same_action": by["blend"]["same_action"], "rms_within_10pct": by["blend"]["rms_within_10pct"],
