@@ -14,17 +14,21 @@ performer whose voice fits raises all of its actions alike and so cancels; what 
 which action the models agree on, whatever the voice.
 
 **Stacked fusion** (``Stacking``, fitted by ``fit_stacking``): a multinomial logistic
-regression on the two experts' per-action scores, with one weight per expert and one offset per
-action on the bank's side (linear logistic fusion, as in speaker recognition's score fusion):
+regression on the two experts' per-action scores: a scale, the bank's weight relative to the
+classifier, and one offset per action on the bank's side (linear logistic fusion, as in speaker
+recognition's score fusion):
 
-    z_a = alpha * log p_clf(a) + beta * (s_bank(a) + b_a)
+    z_a = alpha * (log p_clf(a) + w * (s_bank(a) + b_a))
 
 Fitted on out-of-fold scores of the adaptation clips (never on the clips it is then used on),
-with an L2 prior centred on the classifier alone (alpha = 1, beta = 0, b = 0): with ~40 clips
-the data must argue for the bank before it gets weight. The offsets correct the bank's own
-action bias (one action's models fitting every voice better) and are scaled by ``beta``, so
-``beta = 0`` is exactly the classifier's choice: an offset on the classifier's side, fitted on
-40 clips, would move its decisions even when the bank is worthless. "other" (no bank model) gets the
+with an L2 prior centred on the classifier alone (alpha = 1, w = 0, b = 0): with ~40 clips
+the data must argue for the bank before it gets weight. The prior is on the *relative* weight
+``w``: ``alpha`` only calibrates (an over-confident classifier's few confident errors pull it far
+below 1), and a prior on the bank's absolute weight ``alpha * w`` would then hand the bank a
+large relative weight for free. The offsets correct the bank's own action bias (one action's
+models fitting every voice better) and are scaled by ``w``, so ``w = 0`` is exactly the
+classifier's choice: an offset on the classifier's side, fitted on 40 clips, would move its
+decisions even when the bank is worthless. "other" (no bank model) gets the
 bank's mean score, as in ``nsa.live.choose.fuse``.
 """
 
@@ -87,36 +91,40 @@ def _bank_matrix(classes: Sequence[str], bank: Sequence[Mapping[str, float]]) ->
 
 @dataclass(frozen=True)
 class Stacking:
-    """``z_a = alpha * clf_lp[a] + beta * (bank[a] + bias[a])`` (module docstring). The default
+    """``z_a = alpha * (clf_lp[a] + weight * (bank[a] + bias[a]))`` (module docstring). The default
     (1, 0, no bias) is the classifier alone."""
     classes: tuple[str, ...]
     alpha: float = 1.0
-    beta: float = 0.0
+    weight: float = 0.0
     bias: tuple[float, ...] = field(default=())
-    scores: str = "performer"  # which bank score (BANK_SCORES) beta weighs
+    scores: str = "performer"  # which bank score (BANK_SCORES) the weight weighs
 
     def log_proba(self, clf_lp: np.ndarray, bank: Mapping[str, float]) -> np.ndarray:
         """The fused log-posterior over ``classes`` of one clip."""
-        z = self.alpha * np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
-        if self.beta != 0 and bank:
-            z = z + self.beta * (_bank_matrix(self.classes, [bank])[0] + (np.asarray(self.bias) if self.bias else 0.0))
+        z = np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
+        if self.weight != 0 and bank:
+            z = z + self.weight * (_bank_matrix(self.classes, [bank])[0] + (np.asarray(self.bias) if self.bias else 0.0))
+        z = self.alpha * z
         return log_softmax(z)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"classes": list(self.classes), "alpha": self.alpha, "beta": self.beta,
+        return {"classes": list(self.classes), "alpha": self.alpha, "weight": self.weight,
                 "bias": list(self.bias), "scores": self.scores}
 
 
 def fit_stacking(classes: Sequence[str], clf_lp: np.ndarray, bank: Sequence[Mapping[str, float]],
-                 y: Sequence[str], scores: str = "performer", l2: float = L2) -> Stacking:
+                 y: Sequence[str], scores: str = "performer", l2: float = L2, prior: str = "relative") -> Stacking:
     """The ``Stacking`` maximising the log-likelihood of ``y`` on out-of-fold scores (``clf_lp``:
     (N, C) classifier log-posteriors over ``classes``; ``bank``: per clip, the bank's per-action
-    scores of kind ``scores``), minus ``l2`` times the squared distance of (alpha, beta, bias)
-    from the classifier alone. The first class's bias is 0 (softmax is shift-invariant); alpha and
-    beta are >= 0 (a likelihood that argued against its own action would be a broken expert, not
-    one to turn around on 40 clips)."""
+    scores of kind ``scores``), minus ``l2`` times the squared distance of (alpha, w, bias) from
+    the classifier alone (1, 0, 0). ``prior="absolute"`` puts the prior on the bank's absolute
+    weight ``alpha * w`` instead of ``w`` (the first form tried; module docstring). The first
+    class's bias is 0 (softmax is shift-invariant); alpha and w are >= 0 (a likelihood that
+    argued against its own action would be a broken expert, not one to turn around on 40 clips)."""
     from scipy.optimize import minimize
 
+    if prior not in ("relative", "absolute"):
+        raise ValueError(f"prior must be 'relative' or 'absolute', not {prior!r}")
     classes = tuple(classes)
     C = np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
     B = _bank_matrix(classes, bank)
@@ -124,9 +132,10 @@ def fit_stacking(classes: Sequence[str], clf_lp: np.ndarray, bank: Sequence[Mapp
     rows = np.arange(len(yi))
 
     def loss(th: np.ndarray) -> float:
-        z = th[0] * C + th[1] * (B + np.r_[0.0, th[2:]])
+        z = th[0] * (C + th[1] * (B + np.r_[0.0, th[2:]]))
         nll = -(z[rows, yi] - logsumexp(z, axis=1)).sum()
-        return float(nll + l2 * ((th[0] - 1.0) ** 2 + th[1] ** 2 + np.sum(th[2:] ** 2)))
+        w = th[1] if prior == "relative" else th[0] * th[1]
+        return float(nll + l2 * ((th[0] - 1.0) ** 2 + w ** 2 + np.sum(th[2:] ** 2)))
 
     bounds = [(0.0, None), (0.0, None)] + [(None, None)] * (len(classes) - 1)
     th = minimize(loss, np.r_[1.0, 0.0, np.zeros(len(classes) - 1)], method="L-BFGS-B", bounds=bounds).x

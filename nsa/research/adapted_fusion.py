@@ -22,7 +22,7 @@ import numpy as np
 
 from nsa.classify import ActionClassifier, default_features
 from nsa.live.choose import FUSION_WEIGHTS, fit_fusion, fuse
-from nsa.live.fusion import BANK_SCORES, Stacking, best_per_frame, fit_stacking
+from nsa.live.fusion import BANK_SCORES, Stacking, best_per_frame, fit_stacking, performer_normalised
 from nsa.markers import ACTIONS
 from nsa.research.classifier_cv import LabelledSet, _folds, _ordered, _scores
 
@@ -95,6 +95,9 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
         temp, w = fit_fusion(inner_lp, _per_action(entries, inner_sc), nf_in, y_in, labels, weights)
         stackings = {kind: fit_stacking(labels, inner_lp, [fn(entries, d, n) for d, n in zip(inner_sc, nf_in)],
                                         list(y_in), kind) for kind, fn in BANK_SCORES.items()}
+        stackings["performer_absolute"] = fit_stacking(
+            labels, inner_lp, [performer_normalised(entries, d, n) for d, n in zip(inner_sc, nf_in)], list(y_in),
+            "performer", prior="absolute")
         lp, sc = _adapted_scores(bank, data, adapt_on, test, labels, bank_X)
         ll = _per_action(entries, sc)
         yt, nf = data.y[test], [len(data.X[i]) for i in test]
@@ -119,44 +122,52 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
                      "fused_fixed": {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights},
                      "stacked": _scores(yt, stacked(stackings["performer"]), labels),
                      "stacked_max": _scores(yt, stacked(stackings["max"]), labels),
+                     "stacked_absolute": _scores(yt, stacked(stackings["performer_absolute"]), labels),
                      "stacking": {kind: st.to_dict() for kind, st in stackings.items()},
                      "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)] == y_in))}})
     mean = lambda key: float(np.mean([r[key]["accuracy"] for r in rows]))  # noqa: E731
     return {"folds": rows, "inner_folds": inner_folds, "seed": seed, "normalise": normalise,
             **{key: mean(key) for key in ("classifier", "bank", "bank_performer", "fused_learned", "stacked",
-                                          "stacked_max")}}
+                                          "stacked_max", "stacked_absolute")}}
 
 
 def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
     """The fusion-after-adapt section of the open-set report (``adapted_fusion``)."""
     gain = af["stacked"] - af["classifier"]
     weights = list(af["folds"][0]["fused_fixed"])
-    st = lambda r, k: r["stacking"][k]  # noqa: E731
+
+    def st(r: dict[str, Any], key: str, kind: str) -> str:
+        p = r["stacking"][kind]
+        return f"{r[key]['accuracy']:.3f} ({p['alpha']:.2f}, {p['weight']:.2f})"
+
     lines = ["", "## Fusion after `nsa adapt` (issue 9: fused >= classifier alone + 3 points)", "",
              "Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0). "
              "Per fold: the default bank adapted (`nsa adapt`'s MAP) to one fold's labelled clips and a "
-             "four-action classifier trained on them; both score the other fold (whole clips). Everything a "
-             f"fusion learns is learned on the adaptation fold alone ({af['inner_folds']} inner "
-             "speaker-disjoint folds, each adapting the bank anew); the test fold is scored once. Bank scores: "
-             "*max*, the best model of each action (per frame); *performer*, per performer the posterior of "
-             "each action among its own four models, averaged over performers (`nsa.live.fusion`). Fusions: "
-             "*one weight* (`fit_fusion`: bank temperature T and weight w on max, as before); *stacked* "
-             "(`fit_stacking`: z = alpha log p_clf + beta (s_bank + b), L2 toward the classifier alone), "
-             "on performer scores (the method) and on max.", "",
+             "four-action classifier trained on them; both score the other fold (whole clips). "
+             + ("The bank adapts to and scores speaker-normalised clips (`nsa.hmm.adapt.speaker_normalised`). "
+                if af.get("normalise") else "The bank sees the clips as they are. ")
+             + "Everything a fusion learns is learned on the adaptation fold alone "
+             f"({af['inner_folds']} inner speaker-disjoint folds, each adapting the bank anew); the test fold "
+             "is scored once. Bank scores: *max*, the best model of each action (per frame); *performer*, per "
+             "performer the posterior of each action among its own four models, averaged over performers "
+             "(`nsa.live.fusion`). Fusions: *one weight* (`fit_fusion`: bank temperature T and weight w on max, "
+             "as before); *stacked* (`fit_stacking`: z = alpha (log p_clf + w (s_bank + b)), L2 toward the "
+             "classifier alone on alpha - 1, w and b; *absolute*: the prior on alpha w instead of w).", "",
              "| fold | adapt / test clips | classifier alone | bank alone: max | bank alone: performer "
-             "| one weight (T, w) | **stacked, performer** (alpha, beta) | stacked, max (alpha, beta) | "
+             "| one weight (T, w) | **stacked, performer** (alpha, w) | stacked, max (alpha, w) "
+             "| stacked, performer, absolute prior (alpha, w) | "
              + " | ".join(f"fixed w={w}" for w in weights) + " |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
     for r in af["folds"]:
         lines.append(f"| {r['fold']} | {r['adapt_clips']} / {r['test_clips']} | {r['classifier']['accuracy']:.3f} | "
                      f"{r['bank']['accuracy']:.3f} | {r['bank_performer']['accuracy']:.3f} | "
                      f"{r['fused_learned']['accuracy']:.3f} ({r['bank_temperature']:.3g}, {r['weight']:g}) | "
-                     f"**{r['stacked']['accuracy']:.3f}** ({st(r, 'performer')['alpha']:.2f}, "
-                     f"{st(r, 'performer')['beta']:.2f}) | {r['stacked_max']['accuracy']:.3f} "
-                     f"({st(r, 'max')['alpha']:.2f}, {st(r, 'max')['beta']:.2f}) | "
+                     f"**{st(r, 'stacked', 'performer')}** | {st(r, 'stacked_max', 'max')} | "
+                     f"{st(r, 'stacked_absolute', 'performer_absolute')} | "
                      + " | ".join(f"{r['fused_fixed'][w]:.3f}" for w in weights) + " |")
     lines += [f"| mean | | {af['classifier']:.3f} | {af['bank']:.3f} | {af['bank_performer']:.3f} | "
               f"{af['fused_learned']:.3f} | **{af['stacked']:.3f}** | {af['stacked_max']:.3f} | "
+              f"{af['stacked_absolute']:.3f} | "
               + " | ".join(f"{np.mean([r['fused_fixed'][w] for r in af['folds']]):.3f}" for w in weights) + " |",
               "", f"Stacked (performer) against the classifier alone: {100 * gain:+.1f} points "
               f"(target +3: {'met' if gain >= 0.03 else 'not met'}). The fixed-weight columns are not chosen "
@@ -175,6 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="report path without suffix (.md and .json are written)")
     p.add_argument("--bank", default="default", help="a bank file, or 'default'")
     p.add_argument("--seed", type=int, default=0, help="seed of the inner folds")
+    p.add_argument("--inner-folds", type=int, default=3, help="speaker-disjoint inner folds of each adaptation fold")
     p.add_argument("--raw", action="store_true", help="the bank sees the clips as they are (no speaker normalisation)")
     args = p.parse_args(argv)
     t0 = time.time()
@@ -183,7 +195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     report: dict[str, Any] = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
                               "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
                               "command": " ".join(sys.argv),
-                              "adapted_fusion": adapted_fusion(bank, data, seed=args.seed, normalise=not args.raw)}
+                              "adapted_fusion": adapted_fusion(bank, data, args.inner_folds, args.seed,
+                                                               normalise=not args.raw)}
     report["wall_s"] = time.time() - t0
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))

@@ -87,11 +87,11 @@ def test_stacking_learns_complementary_experts_and_ignores_a_useless_one(rng, n_
     st = fit_stacking(ACTS, clf[fit], [bank[i] for i in fit], yl[fit])
     st0 = fit_stacking(ACTS, clf[fit], [noise[i] for i in fit], yl[fit])
     print(f"[stacking n={n_fit}] classifier {alone:.3f}, bank {bank_alone:.3f}, stacked {acc(st, bank):.3f} "
-          f"(alpha {st.alpha:.2f} beta {st.beta:.2f}); noise bank: stacked {acc(st0, noise):.3f} (beta {st0.beta:.2f})")
+          f"(alpha {st.alpha:.2f} w {st.weight:.2f}); noise bank: stacked {acc(st0, noise):.3f} (w {st0.weight:.2f})")
     assert acc(st, bank) >= max(alone, bank_alone) + 0.05
-    assert st.beta > 0
+    assert st.weight > 0
     assert acc(st0, noise) >= alone - 0.03
-    assert abs(st0.beta) < abs(st.beta)
+    assert abs(st0.weight) < abs(st.weight)
 
 
 def test_the_default_stacking_is_the_classifier_alone(rng) -> None:
@@ -101,6 +101,6 @@ def test_the_default_stacking_is_the_classifier_alone(rng) -> None:
         bank = dict(zip(ACTS, rng.normal(0, 10, 4)))
         assert np.allclose(st.log_proba(lp, bank), lp)
     # "other" has no bank model: it gets the bank's mean, so the bank neither argues for nor against it
-    st = Stacking(("other", *ACTS), beta=1.0)
+    st = Stacking(("other", *ACTS), weight=1.0)
     out = st.log_proba(np.log(np.full(5, 0.2)), {"laugh": 1.0, "cry": -1.0, "sneeze": 0.0, "yawn": 0.0})
     assert np.argmax(out) == 1 and np.isclose(out[0], out[3])
