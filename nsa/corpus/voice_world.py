@@ -15,12 +15,19 @@ docs/CORPUS.md ("The voice world").
 * Laughter (Bachorowski, Smoski & Owren 2001; Provine 1996): episodes of 1-3 bouts, each of 1-12
   calls at 3.5-6 calls/s, voiced (song-like, f0 well above modal), unvoiced (breathy 'h-h-h') or
   snort-like; inhalations between bouts.
-* Crying: sobs (0.15-0.6 s), wails (0.6-2 s) and whimpers, f0 above modal with a 4-9 Hz
-  tremor, separated by stuttered gasping inhalations.
-* Sneezes (0.3-1.5 s): with or without the 'ah-ah' inhale, an explosive frication burst with or
-  without a voiced 'choo', stifled ones, sometimes two in a row.
-* Yawns (1-7 s): a long inhalation (sometimes voiced), a peak, and a voiced descending or a
-  breathy unvoiced exhale, sometimes ending in creak.
+* Crying: sobs (0.15-0.6 s), trains of sobs at 1.5-4 /s (each a gasp and a short exhalation),
+  wails (0.6-2 s) and whimpers, f0 above modal with a 4-9 Hz tremor and falling within a unit,
+  a breathy voice, separated by stuttered gasping or sniffing inhalations.
+* Sneezes (0.3-1.5 s): with or without the 'ah-ah' inhale (quiet against the burst) and the
+  glottis closed before it, an explosive frication burst with or without a voiced 'choo',
+  stifled ones, sometimes two in a row.
+* Yawns (1.5-8.5 s): a long inspiration, mostly flow noise 10-30 dB below the expiration
+  (sometimes a voiced ingressive squeak), an acme (sometimes a held 'aaah'), and a voiced
+  expiration falling in f0 (or rising to an early hump first), or a breathy sigh, sometimes
+  ending in creak; some stifled, mouth nearly closed.
+* Inspirations in every action are flow noise 10-30 dB below the take's phonation
+  (``INSPIRATION_DB``), a sob's gasps 3-15 dB (``GASP_DB``). The recording channel is the
+  corpus's, with SNRs up to 55 dB (close-talking phones) where the corpus stops at 35.
 
 Synthesised at 16 kHz (the front end reads 100-3800 Hz; phones record at 8-16 kHz) and returned
 at the caller's rate. Every take is seeded by (seed, speaker, action, take), so the world is the
@@ -35,12 +42,12 @@ import numpy as np
 from scipy.fft import next_fast_len
 
 from nsa.corpus.actions import Script, _new, _smooth_noise, env
-from nsa.corpus.channel import apply_channel, draw_channel
+from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
 from nsa.corpus.voice import synthesize
 from nsa.io.audio import resample
 from nsa.markers import ACTIONS
 
-WORLD_VERSION = 2  # bump whenever the generated world would change
+WORLD_VERSION = 4  # bump whenever the generated world would change (3: drafts of 4, never shipped)
 WORLD_SR = 16000
 MAX_F0_HZ = 1000.0  # a laugh's f0 peaks stay below this even for children
 
@@ -58,6 +65,28 @@ VOWEL_RANGES: dict[str, tuple[float, float]] = {
     "jaw_scale": (0.5, 1.3), "lip_corner_pull": (0.0, 0.5), "lip_round": (0.0, 0.5),
     "lip_corner_depress": (0.0, 0.4), "lip_stretch": (0.0, 0.3), "drift_sd": (0.0, 0.12),
 }
+# Inspiration is flow noise: at the mouth a deep breath is some 20-40 dB SPL where a phonated
+# vowel or sigh is 60-70 dB, so a yawn's or a sneeze's inspiration, or a laugh's inhalation
+# (rarely voiced: Bachorowski et al. 2001), lies 10-30 dB below the take's phonation; a sob's
+# gasp is a convulsive, audible inspiration, closer to it.
+INSPIRATION_DB = (-30.0, -10.0)
+GASP_DB = (-15.0, -3.0)
+YAWN_INSPIRATION_DB = (-40.0, -10.0)  # a slow yawning inspiration can be all but silent
+# Yawn phases (s): Barbizet 1958, Provine 1986 (a yawn ~6 s in all, 3.5 to over 10 s; the
+# inspiration longest, the expiration faster).
+YAWN_PHASES_S = {"inhale": (1.0, 4.0), "acme": (0.0, 1.5), "exhale": (0.5, 3.0)}
+RECOIL_TAU_S = (0.3, 1.2)  # passive expiration's time constant, with some active braking
+# Sobs (Lavan et al. 2016 on laughter and crying sharing their acoustics): trains of short
+# voiced or breathy exhalations, each after a gasp, at 1.5-4 /s, the slow end of a laugh's rate.
+SOB_RATE_HZ = (1.5, 4.0)
+# Close-talking phone and headset recordings in a quiet room reach 40-55 dB SNR; the corpus's
+# channel stops at 35 dB. The world's SNR spans both, so absolute level is no cue. The long-term
+# spectrum varies more than the corpus's channel lets it: a phone's microphone and case are
+# +-10 dB across the voice band, a close mouth adds a bass boost (proximity), and vocal effort
+# tilts a voice's spectrum by several dB/octave; so the world's tilt and resonance are wider and
+# the classifier cannot lean on the synthesiser's own spectral envelope.
+WORLD_CHANNEL_RANGES = {**CHANNEL_RANGES, "snr_db": (5.0, 55.0), "tilt_db_oct": (-6.0, 6.0),
+                        "eq_gain_db": (-12.0, 12.0)}
 FRICATION_LOW_HZ = (400.0, 2500.0)   # the sneeze noise band's lower edge ...
 FRICATION_HIGH_HZ = (4000.0, 9000.0)  # ... and upper edge (below Nyquist at 16 kHz)
 P_CHILD = 0.15
@@ -151,7 +180,7 @@ def laugh(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> 
             on += p
         if on < s.duration - trail - 0.15:
             i_len = rng.uniform(0.15, 0.6)
-            s.add("inhale", rng.uniform(0.1, 0.6) * env(t, on + 0.03, on + i_len, 0.04, 0.08))
+            s.add("inhale", _inspiration(rng) * env(t, on + 0.03, on + i_len, 0.04, 0.08))
             if rng.random() < 0.2:  # a voiced ingressive gasp
                 v = rng.uniform(0.15, 0.35) * env(t, on + 0.05, on + 0.05 + 0.5 * i_len, 0.03, 0.05)
                 s.hold_max("voicing", v)
@@ -162,9 +191,10 @@ def laugh(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> 
 
 def cry(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
     n_units = int(rng.integers(2, 8))
-    kinds = rng.choice(["sob", "wail", "whimper"], n_units, p=[0.6, 0.25, 0.15])
+    kinds = rng.choice(["sob", "sobs", "wail", "whimper"], n_units, p=[0.35, 0.25, 0.25, 0.15])
+    trains = [(int(rng.integers(3, 9)), float(rng.uniform(*SOB_RATE_HZ))) if k == "sobs" else (0, 0.0) for k in kinds]
     lens = np.array([rng.uniform(0.15, 0.6) if k == "sob" else rng.uniform(0.6, 2.0) if k == "wail"
-                     else rng.uniform(0.2, 0.5) for k in kinds])
+                     else n / rate if k == "sobs" else rng.uniform(0.2, 0.5) for k, (n, rate) in zip(kinds, trains)])
     gaps = rng.uniform(0.1, 1.0, n_units)
     starts = lead + np.cumsum(np.r_[0.0, (lens + gaps)[:-1]])
     s = _new(starts[-1] + lens[-1] + gaps[-1] + trail)
@@ -173,24 +203,47 @@ def cry(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Sc
     s.hold_max("lip_corner_depress", rng.uniform(0.4, 0.95) * sad)
     f0_base = rng.uniform(1.0, 1.9)
     tremor = 1 + rng.uniform(0.03, 0.12) * np.sin(2 * np.pi * rng.uniform(4.0, 9.0) * t + rng.uniform(0, 6.3))
-    for kind, on, ln, gap in zip(kinds, starts, lens, gaps):
+    breathy = rng.uniform(0.1, 0.6)  # a crying voice is breathy, some very
+    for kind, on, ln, gap, (n_sobs, rate) in zip(kinds, starts, lens, gaps, trains):
         a = rng.uniform(0.25, 0.6) if kind == "whimper" else rng.uniform(0.5, 1.0)
-        v = a * env(t, on, on + ln, rng.uniform(0.02, 0.1), rng.uniform(0.05, 0.2))
-        s.hold_max("voicing", v)
-        f0 = min(f0_base * (1.3 if kind == "whimper" else 1.0), _f0_cap(spk))
-        fall = rng.uniform(0.0, 0.25) * np.clip((t - on) / ln, 0, 1)
-        s.tracks["f0_rel"] = np.where(v > 1e-3, f0 * tremor * (1 - fall), s.tracks["f0_rel"])
-        s.add("aspiration", (0.5 if kind == "whimper" else rng.uniform(0.1, 0.4)) * v)
-        s.hold_max("jaw_open", rng.uniform(0.2, 0.6) * a * env(t, on - 0.02, on + ln - 0.03, 0.06, 0.1))
+        # each unit its own register and vowel: a crying voice breaks, jumps and changes shape
+        f0 = min(f0_base * rng.uniform(0.8, 1.5) * (1.3 if kind == "whimper" else 1.0), _f0_cap(spk))
+        unit = env(t, on - 0.03, on + ln, 0.03, 0.05)
+        s.hold_max("lip_round", rng.uniform(0.0, 0.6) * unit)
+        s.hold_max("lip_corner_pull", rng.uniform(0.0, 0.4) * unit)
+        if kind == "sobs":  # each sob a gasp, then a short voiced or breathy exhalation with a falling f0
+            for k in range(n_sobs):
+                s_on = on + k / rate
+                g_len = rng.uniform(0.04, 0.12)
+                s.add("inhale", _inspiration(rng, GASP_DB) * env(t, s_on, s_on + g_len, 0.01, 0.03))
+                x_on, x_len = s_on + g_len, min(rng.uniform(0.08, 0.25), 0.9 / rate - g_len)
+                v = a * rng.uniform(0.6, 1.0) * env(t, x_on, x_on + x_len, 0.015, 0.04)
+                fall = rng.uniform(0.05, 0.3) * np.clip((t - x_on) / x_len, 0, 1)
+                if rng.random() < 0.7:
+                    s.hold_max("voicing", v)
+                    s.tracks["f0_rel"] = np.where(v > 1e-3, f0 * tremor * (1 - fall), s.tracks["f0_rel"])
+                s.add("aspiration", (breathy + 0.3) * v)
+                s.hold_max("jaw_open", rng.uniform(0.2, 0.5) * a * env(t, x_on - 0.02, x_on + x_len, 0.03, 0.05))
+                s.events.append(("sob", float(s_on), float(x_on + x_len)))
+        else:
+            v = a * env(t, on, on + ln, rng.uniform(0.02, 0.1), rng.uniform(0.05, 0.2))
+            s.hold_max("voicing", v)
+            fall = rng.uniform(0.0, 0.25) * np.clip((t - on) / ln, 0, 1)
+            s.tracks["f0_rel"] = np.where(v > 1e-3, f0 * tremor * (1 - fall), s.tracks["f0_rel"])
+            s.add("aspiration", (0.5 if kind == "whimper" else breathy) * v)
+            s.hold_max("jaw_open", rng.uniform(0.2, 0.6) * a * env(t, on - 0.02, on + ln - 0.03, 0.06, 0.1))
+            s.events.append((str(kind), float(on), float(on + ln)))
         s.hold_max("lip_stretch", rng.uniform(0.2, 0.6) * a * env(t, on, on + ln, 0.06, 0.1))
-        s.events.append((kind, float(on), float(on + ln)))
         g_on = on + ln + rng.uniform(0.02, 0.1)
-        for _ in range(int(rng.integers(1, 4))):  # stuttered gasps
+        for _ in range(int(rng.integers(1, 4))):  # stuttered gasps, or sniffs
             g_len = rng.uniform(0.05, 0.25)
             if g_on + g_len > on + ln + gap:
                 break
-            s.add("inhale", rng.uniform(0.3, 0.8) * env(t, g_on, g_on + g_len, 0.015, 0.04))
-            s.events.append(("gasp", float(g_on), float(g_on + g_len)))
+            sniff = rng.random() < 0.3
+            s.add("inhale", _inspiration(rng, GASP_DB) * env(t, g_on, g_on + g_len, 0.015, 0.04))
+            if sniff:  # through the nose: the lips closed, a narrower, noisier tract
+                s.hold_max("lip_round", 0.6 * env(t, g_on - 0.02, g_on + g_len, 0.02, 0.03))
+            s.events.append(("sniff" if sniff else "gasp", float(g_on), float(g_on + g_len)))
             g_on += g_len + rng.uniform(0.02, 0.08)
     return s
 
@@ -201,16 +254,16 @@ def _one_sneeze(s: Script, rng: np.random.Generator, spk: Speaker, start: float,
     if build > 0:  # the 'ah-ah' inhale: 0-3 rising voiced syllables on an ingressive breath
         n_ah = int(rng.integers(0, 4))
         ramp = np.clip((t - start) / build, 0, 1) * (t < start + build)
-        s.add("inhale", rng.uniform(0.2, 0.6) * ramp)
+        s.add("inhale", _inspiration(rng) * ramp)
         s.hold_max("jaw_open", rng.uniform(0.3, 0.6) * ramp)
         seg = build / max(n_ah, 1)
         for i in range(n_ah):
             on = start + i * seg
-            v = rng.uniform(0.2, 0.7) * (i + 1) / n_ah * env(t, on + 0.03, on + seg - 0.05, 0.04, 0.05)
+            v = rng.uniform(0.1, 0.5) * (i + 1) / n_ah * env(t, on + 0.03, on + seg - 0.05, 0.04, 0.05)
             s.hold_max("voicing", v)
             s.tracks["f0_rel"] = np.where(v > 1e-3, min(rng.uniform(1.0, 1.6), _f0_cap(spk)), s.tracks["f0_rel"])
             s.events.append(("ah", float(on), float(on + seg)))
-    b_on = start + build
+    b_on = start + build + (rng.uniform(0.03, 0.2) if build > 0 else 0.0)  # the glottis closed: compression
     stifled = rng.random() < 0.15
     bt = env(t, b_on, b_on + burst * 0.5, 0.01, burst * 0.6)
     s.add("frication", (rng.uniform(0.25, 0.5) if stifled else rng.uniform(0.6, 1.0)) * bt)
@@ -234,7 +287,7 @@ def sneeze(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) ->
         build = rng.uniform(0.15, 1.0) if rng.random() < 0.6 else 0.0
         burst, tail = rng.uniform(0.05, 0.3), rng.uniform(0.05, 0.4)
         parts.append((t_cur, build, burst, tail))
-        t_cur += build + burst + tail + (rng.uniform(0.3, 1.2) if k < n - 1 else 0.0)
+        t_cur += build + 0.2 + burst + tail + (rng.uniform(0.3, 1.2) if k < n - 1 else 0.0)
     s = _new(t_cur + trail)
     for start, build, burst, tail in parts:
         _one_sneeze(s, rng, spk, start, build, burst, tail)
@@ -242,37 +295,70 @@ def sneeze(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) ->
 
 
 def yawn(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
-    inhale, peak, exhale = rng.uniform(0.5, 3.0), rng.uniform(0.0, 1.0), rng.uniform(0.3, 2.5)
+    # Phases after Barbizet (1958) and Provine (1986): a long inspiration, a brief acme, a faster
+    # expiration (the whole act ~6 s, 3.5 to over 10 s; YAWN_PHASES_S). The inspiration is flow
+    # noise well below the expiration's phonation (INSPIRATION_DB), so what a microphone hears of
+    # most yawns is the acme and the expiration.
+    r = YAWN_PHASES_S
+    inhale, peak, exhale = (float(rng.uniform(*r[k])) for k in ("inhale", "acme", "exhale"))
     ex_on = lead + inhale + peak
     s = _new(ex_on + exhale + trail)
     t = s.t
-    wide = rng.uniform(0.7, 1.0)
+    stifled = rng.random() < 0.2  # mouth kept (nearly) closed: a hummed, quieter yawn
+    wide = rng.uniform(0.2, 0.4) if stifled else rng.uniform(0.7, 1.0)
+    loud = rng.uniform(0.3, 0.6) if stifled else 1.0
     s.hold_max("jaw_open", wide * env(t, lead, ex_on + 0.6 * exhale, inhale, 0.4 * exhale + 0.2))
     s.hold_max("lip_stretch", rng.uniform(0.1, 0.5) * env(t, lead, ex_on + exhale, inhale, 0.3))
-    s.add("inhale", rng.uniform(0.15, 0.6) * env(t, lead + 0.05, ex_on - 0.05, rng.uniform(0.1, 0.6), 0.2))
-    if rng.random() < 0.3:  # voiced ingressive
-        v = rng.uniform(0.1, 0.4) * env(t, lead + 0.3 * inhale, lead + inhale, 0.2, 0.2)
+    if stifled:
+        s.hold_max("lip_round", rng.uniform(0.4, 0.8) * env(t, lead, ex_on + exhale, 0.3, 0.3))
+    s.add("inhale", _inspiration(rng, YAWN_INSPIRATION_DB) * env(t, lead + 0.05, ex_on - 0.05, rng.uniform(0.1, 0.6), 0.2))
+    if rng.random() < 0.25:  # voiced ingressive: a squeak rising to the acme
+        v = loud * rng.uniform(0.1, 0.4) * env(t, lead + 0.3 * inhale, lead + inhale, 0.2, 0.2)
         s.hold_max("voicing", v)
-        s.tracks["f0_rel"] = np.where(v > 1e-3, rng.uniform(0.9, 1.5), s.tracks["f0_rel"])
-    if rng.random() < 0.3 and peak > 0.2:  # a held 'aaah' at the peak
-        v = rng.uniform(0.2, 0.6) * env(t, lead + inhale, ex_on, 0.1, 0.1)
+        rise = np.clip((t - lead - 0.3 * inhale) / (0.7 * inhale), 0, 1)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, min(rng.uniform(1.0, 1.8), _f0_cap(spk)) * (0.85 + 0.15 * rise),
+                                      s.tracks["f0_rel"])
+    f0_top = min(rng.uniform(0.9, 1.8), _f0_cap(spk))
+    if rng.random() < 0.35 and peak > 0.2:  # a held 'aaah' at the acme
+        v = loud * rng.uniform(0.2, 0.6) * env(t, lead + inhale, ex_on, 0.1, 0.1)
         s.hold_max("voicing", v)
-        s.tracks["f0_rel"] = np.where(v > 1e-3, rng.uniform(1.0, 1.6), s.tracks["f0_rel"])
+        s.tracks["f0_rel"] = np.where(v > 1e-3, f0_top, s.tracks["f0_rel"])
     frac = np.clip((t - ex_on) / exhale, 0, 1)
-    ex = env(t, ex_on, ex_on + exhale, rng.uniform(0.05, 0.3), rng.uniform(0.2, 0.6))
-    if rng.random() < 0.65:  # voiced, descending, sometimes into creak
-        v = rng.uniform(0.3, 0.9) * ex
+    # The expiration is the lungs' passive recoil from full: the driving pressure, and with it
+    # loudness and f0, decays about exponentially with the respiratory system's time constant
+    # (resistance x compliance, ~0.5 s; RECOIL_TAU_S), loudest at its start.
+    tau = float(rng.uniform(*RECOIL_TAU_S))
+    ex = env(t, ex_on, ex_on + exhale, rng.uniform(0.03, 0.2), rng.uniform(0.2, 0.6)) \
+        * np.exp(-np.clip(t - ex_on, 0, None) / tau)
+    if rng.random() < 0.65:  # voiced: falling, or rising to an early hump then falling; sometimes creak
+        # phonation stops when the pressure falls below its threshold; the breath goes on
+        v = loud * rng.uniform(0.3, 0.9) * ex * (ex > rng.uniform(0.05, 0.3))
         s.hold_max("voicing", v)
-        f0 = rng.uniform(0.8, 1.4) - rng.uniform(0.2, 0.5) * frac
+        fall = rng.uniform(0.2, 0.55)
+        if rng.random() < 0.4:
+            hump = rng.uniform(0.1, 0.4)
+            shape = np.where(frac < hump, frac / hump, 1 - (frac - hump) / (1 - hump))
+            f0 = f0_top * (1 - fall + fall * shape) * (1 + rng.uniform(0.05, 0.25) * (frac < hump))
+        else:
+            f0 = f0_top * (1 - fall * frac)
         if rng.random() < 0.3:
             f0 = np.where(frac > 0.7, rng.uniform(0.35, 0.6), f0)
-        s.tracks["f0_rel"] = np.where(v > 1e-3, f0, s.tracks["f0_rel"])
-        s.add("aspiration", rng.uniform(0.1, 0.4) * v)
+        s.tracks["f0_rel"] = np.where(v > 1e-3, np.minimum(f0, _f0_cap(spk)), s.tracks["f0_rel"])
+        s.add("aspiration", loud * rng.uniform(0.1, 0.5) * ex)
     else:  # a breathy sigh
-        s.add("aspiration", rng.uniform(0.3, 0.7) * ex)
+        s.add("aspiration", loud * rng.uniform(0.3, 0.7) * ex)
     s.hold_max("lip_round", rng.uniform(0.1, 0.45) * frac * ex)
     s.events += [("inhale", float(lead), float(lead + inhale)), ("exhale", float(ex_on), float(ex_on + exhale))]
     return s
+
+
+def _inspiration(rng: np.random.Generator, db: tuple[float, float] | None = None) -> float:
+    """The ``inhale`` track's amplitude for an inspiration ``db`` (default ``INSPIRATION_DB``)
+    below the same take's phonation: the synthesiser's inhale source at amplitude 0.6 sits
+    within about 10 dB of a voiced vowel at the same amplitude (-11 to +3 dB over four world
+    speakers in the front end's band), and its level is linear in the amplitude."""
+    lo, hi = db or INSPIRATION_DB
+    return 0.6 * 10 ** (float(rng.uniform(lo, hi)) / 20)
 
 
 WORLD_SCRIPTS = {"laugh": laugh, "cry": cry, "sneeze": sneeze, "yawn": yawn}
@@ -297,7 +383,7 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     ch = None
     if channel:
         ch_rng = np.random.default_rng([seed, index, ACTIONS.index(action), take, 0xC4A])
-        ch = _at_rate(draw_channel(ch_rng), WORLD_SR)
+        ch = _at_rate(draw_channel(ch_rng, WORLD_CHANNEL_RANGES), WORLD_SR)
         audio = apply_channel(audio, WORLD_SR, ch, ch_rng)
     info = {"speaker": spk.sid, "action": action, "take": take, "lead_s": lead, "trail_s": trail,
             "duration_s": script.duration, "events": script.events,

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from nsa.corpus.make import TakeSpec, generate_take
-from nsa.corpus.voice_world import (SPEAKER_RANGES, WORLD_SCRIPTS, WORLD_SR, sample_speaker, world_take)
+from nsa.corpus.voice_world import (SOB_RATE_HZ, SPEAKER_RANGES, WORLD_CHANNEL_RANGES, WORLD_SCRIPTS, WORLD_SR,
+                                    YAWN_PHASES_S, sample_speaker, world_take)
 from nsa.markers import ACTIONS
 
 # sha256 (first 16 hex digits) of generate_take's audio and markers, computed with the corpus
@@ -74,10 +75,70 @@ def test_sneezes_short_with_and_without_the_inhale_and_yawns_long() -> None:
     assert min(lengths) >= 0.1 and np.median(lengths) < 1.5
     assert 0 < sum(with_ah) < len(sneezes)
     yawns = [s.duration - 1.0 for s in _scripts("yawn")]
-    assert min(yawns) >= 0.8 and max(yawns) <= 6.5 and np.median(yawns) > np.median(lengths)
+    lo, hi = (sum(YAWN_PHASES_S[k][i] for k in ("inhale", "acme", "exhale")) for i in (0, 1))
+    assert min(yawns) >= lo and max(yawns) <= hi and np.median(yawns) > np.median(lengths)
+    assert max(yawns) > 6.0  # Provine's yawns of 6 s and more are in the world
     cries = _scripts("cry")
-    assert all({"gasp"} & {e[0] for e in s.events} or len(s.events) > 1 for s in cries)
-    assert {"sob", "wail"} <= {e[0] for s in cries for e in s.events}
+    assert all({"gasp", "sniff"} & {e[0] for e in s.events} or len(s.events) > 1 for s in cries)
+    assert {"sob", "wail", "whimper", "gasp", "sniff"} <= {e[0] for s in cries for e in s.events}
+
+
+def test_cries_hold_trains_of_sobs_at_the_slow_end_of_a_laughs_rate() -> None:
+    rates = []
+    for s in _scripts("cry", 80):
+        on = [e[1] for e in s.events if e[0] == "sob"]
+        steps = np.diff(on)
+        rates += [1.0 / d for d in steps if d < 1.0 / SOB_RATE_HZ[0] + 1e-6]  # within a train
+    assert len(rates) > 50
+    assert SOB_RATE_HZ[0] - 1e-6 <= min(rates) and max(rates) <= SOB_RATE_HZ[1] + 1e-6
+    assert np.percentile(rates, 90) > 3.0  # overlapping a slow laugh (3.5 /s)
+
+
+def _energy_db(audio: np.ndarray, sr: int) -> np.ndarray:
+    from nsa.classify import default_features
+    from nsa.hmm.takes import audio_features
+
+    return audio_features(audio, sr, FPS, default_features())[:, 0] * 10 / np.log(10)
+
+
+FPS = 60.0
+
+
+def test_a_yawns_inspiration_is_quiet_and_its_expiration_decays() -> None:
+    """The synthesised audio itself (no channel): the inspiration's flow noise lies well below
+    the expiration's start (INSPIRATION_DB, passive recoil), and the expiration is loudest at its
+    start (RECOIL_TAU_S)."""
+    gaps, decays = [], []
+    for i in range(16):
+        audio, info = world_take(i, "yawn", channel=False)
+        e = _energy_db(audio, WORLD_SR)
+        ph = {k: (int(a * FPS), int(b * FPS)) for k, a, b in info["events"]}
+        (i0, i1), (x0, x1) = ph["inhale"], ph["exhale"]
+        third = max(1, (x1 - x0) // 3)
+        start = np.percentile(e[x0:x0 + third], 90)
+        gaps.append(start - np.median(e[i0 + (i1 - i0) // 4:i1]))
+        decays.append(start - np.percentile(e[x1 - third:x1], 90))
+    print("yawn inspiration below the expiration (dB):", np.round(gaps, 1).tolist())
+    assert np.median(gaps) >= 10.0 and np.mean(np.array(gaps) > 3.0) >= 0.75  # voiced ingressive ones excepted
+    assert np.median(decays) >= 6.0 and min(decays) > 0.0
+
+
+def test_a_world_yawn_or_cry_is_one_event_for_the_live_detector() -> None:
+    """A yawn (a long inspiration, an acme, an expiration: seconds) and a cry (sobs, wails and
+    gasps) are one vocal episode: the live detector (config/live.toml [detect]) makes one event
+    of each, holding its loudest moment, rather than fragments whose first could be mistaken."""
+    from nsa.live.config import LiveConfig
+    from nsa.live.events import EventDetector, detect_events
+
+    detect = dict(LiveConfig.load().detect)
+    for action in ("yawn", "cry"):
+        one = []
+        for i in range(12):
+            audio, _ = world_take(i, action)
+            e = _energy_db(audio, WORLD_SR)
+            ev = detect_events(e * np.log(10) / 10, EventDetector(fps=FPS, **detect))
+            one.append(len(ev) == 1 and ev[0].onset <= int(np.argmax(e)) < ev[0].offset)
+        assert np.mean(one) >= 0.9, (action, one)
 
 
 def test_a_world_take_is_seeded_quiet_around_the_sound_and_channelled() -> None:
@@ -92,5 +153,8 @@ def test_a_world_take_is_seeded_quiet_around_the_sound_and_channelled() -> None:
     assert any(c for c in channels)  # most takes meet a channel ...
     for c in channels:  # ... recorded at the world's 16 kHz: nothing above its Nyquist
         assert c.get("sample_rate", 0) < WORLD_SR and c.get("codec_lowpass_hz", 0) < 0.45 * WORLD_SR
+    snr = [c["snr_db"] for c in (world_take(i, "cry")[1]["channel"] for i in range(40)) if "snr_db" in c]
+    lo, hi = WORLD_CHANNEL_RANGES["snr_db"]
+    assert lo <= min(snr) and max(snr) <= hi and max(snr) > 40.0  # close-talking phones, past the corpus's 35
     clean, _ = world_take(3, "laugh", channel=False)
     assert not np.array_equal(clean, world_take(3, "laugh")[0]) or info["channel"] == {}

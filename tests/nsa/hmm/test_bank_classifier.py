@@ -88,6 +88,25 @@ def test_default_choice_beats_the_banks_on_unseen_voices(shipped, unseen_voices)
     assert clf_acc >= bank_acc and clf_acc >= 0.85
 
 
+def test_default_choice_holds_on_world_speakers_it_never_heard(shipped) -> None:
+    """Speakers 201-215 of the voice world (the classifier learnt speakers 1-120): the held-out
+    world speakers are the dev set the world's ranges were judged on (docs/results/real_voices.md:
+    0.87 on 60 of them)."""
+    from threadpoolctl import threadpool_limits
+
+    from nsa.hmm.bank_classifier import WORLD_SEED, _speaker_clips
+
+    bank, clf = shipped
+    print(f"[seed] voice world: {WORLD_SEED} (speakers 201-215)")
+    clips = [c for i in range(200, 215) for c in _speaker_clips(i, ACTIONS, bank.sr, bank.fps, bank.features, WORLD_SEED)]
+    with threadpool_limits(1):
+        pred = [clf.predict(A)[0] for A, _ in clips]
+    recall = {a: np.mean([p == a for p, (_, t) in zip(pred, clips) if t == a]) for a in ACTIONS}
+    acc = np.mean([p == t for p, (_, t) in zip(pred, clips)])
+    print(f"held-out world speakers: accuracy {acc:.3f}, recall {recall}")
+    assert len(clips) == 15 * len(ACTIONS) and acc >= 0.8 and min(recall.values()) >= 0.6
+
+
 def test_cached_per_bank(small_bank, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("NSA_CACHE", str(tmp_path))
     first = default_classifier(small_bank, speakers=SMALL_WORLD, n_jobs=1)
