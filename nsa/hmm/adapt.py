@@ -53,20 +53,32 @@ def _active(A: np.ndarray) -> np.ndarray:
 
 
 def reference_cepstra(bank: Any) -> np.ndarray:
-    """The mean cepstrum (columns 1..) of the bank's training voices' active frames: where a
+    """``(2, D - 1)``: the mean and the standard deviation of the cepstra (columns 1..) over the
+    active frames of the bank's training voices, averaged over its models: where a
     speaker-normalised clip is put (``speaker_normalised``)."""
-    return np.mean([_active(e.model.train_audio_)[:, 1:].mean(axis=0) for e in bank.entries.values()], axis=0)
+    act = [_active(e.model.train_audio_)[:, 1:] for e in bank.entries.values()]
+    return np.array([np.mean([a.mean(axis=0) for a in act], axis=0), np.mean([a.std(axis=0) for a in act], axis=0)])
 
 
-def speaker_normalised(A: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """``A`` with its cepstra's mean over the active frames moved to ``reference``: per-clip
-    cepstral mean normalisation, which removes the speaker's long-term spectrum and the channel
-    (a fixed filter is a constant cepstral offset) before the bank sees the clip, so that an
-    action's models, MAP-adapted to few speakers, learn the action rather than those voices.
-    The energy column is untouched."""
+NORMALISATIONS = ("none", "mean", "cmvn")
+
+
+def speaker_normalised(A: np.ndarray, reference: np.ndarray, how: str = "cmvn") -> np.ndarray:
+    """``A`` with its cepstra's mean over the active frames moved to the reference mean
+    (``how="mean"``), and also their spread to the reference spread (``"cmvn"``): per-clip
+    cepstral mean (and variance) normalisation, which removes the speaker's long-term spectrum
+    and the channel (a fixed filter is a constant cepstral offset) before the bank sees the clip,
+    so that an action's models, MAP-adapted to few speakers, learn the action rather than those
+    voices. ``reference``: ``reference_cepstra``. The energy column is untouched."""
+    if how not in NORMALISATIONS:
+        raise ValueError(f"how must be one of {NORMALISATIONS}, not {how!r}")
     A = np.asarray(A, dtype=float)
     out = A.copy()
-    out[:, 1:] += reference - _active(A)[:, 1:].mean(axis=0)
+    if how == "none":
+        return out
+    on = _active(A)[:, 1:]
+    scale = reference[1] / np.maximum(on.std(axis=0), 1e-3) if how == "cmvn" else 1.0
+    out[:, 1:] = (A[:, 1:] - on.mean(axis=0)) * scale + reference[0]
     return out
 
 

@@ -58,7 +58,7 @@ def two_folds(data: LabelledSet) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int = 0,
-                   weights: Sequence[float] = FUSION_WEIGHTS, normalise: bool = False) -> dict[str, Any]:
+                   weights: Sequence[float] = FUSION_WEIGHTS, normalise: str = "none") -> dict[str, Any]:
     """The classifier fused with an adapted bank against the classifier alone, after ``nsa adapt``.
 
     Two speaker-disjoint folds of the target clips (``two_folds``): the bank is adapted to one
@@ -70,16 +70,17 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
     ``stacked`` (``nsa.live.fusion.fit_stacking``) of the performer-normalised bank scores, the
     method; ``stacked_max``, the same stacking of the best model per action. Also every fixed
     weight of the one-weight fusion on the test fold (not chosen), and the bank alone with either
-    score. ``normalise``: the bank adapts to and scores speaker-normalised clips
-    (``nsa.hmm.adapt.speaker_normalised``; the classifier sees the clips as they are)."""
+    score. ``normalise`` ("none", "mean", "cmvn"): the bank adapts to and scores clips
+    speaker-normalised so (``nsa.hmm.adapt.speaker_normalised``; the classifier sees the clips
+    as they are)."""
     labels = [a for a in ACTIONS if a in set(data.y[np.isin(data.y, ACTIONS)])]
     entries = bank.entries
     bank_X = None
-    if normalise:
+    if normalise != "none":
         from nsa.hmm.adapt import reference_cepstra, speaker_normalised
 
         ref = reference_cepstra(bank)
-        bank_X = [speaker_normalised(A, ref) for A in data.X]
+        bank_X = [speaker_normalised(A, ref, normalise) for A in data.X]
     rows: list[dict[str, Any]] = []
     for k, (adapt_on, test) in enumerate(two_folds(data)):
         t0 = time.perf_counter()
@@ -144,8 +145,8 @@ def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
              "Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0). "
              "Per fold: the default bank adapted (`nsa adapt`'s MAP) to one fold's labelled clips and a "
              "four-action classifier trained on them; both score the other fold (whole clips). "
-             + ("The bank adapts to and scores speaker-normalised clips (`nsa.hmm.adapt.speaker_normalised`). "
-                if af.get("normalise") else "The bank sees the clips as they are. ")
+             + (f"The bank adapts to and scores speaker-normalised clips (`nsa.hmm.adapt.speaker_normalised`, "
+                f"`{af['normalise']}`). " if af.get("normalise", "none") != "none" else "The bank sees the clips as they are. ")
              + "Everything a fusion learns is learned on the adaptation fold alone "
              f"({af['inner_folds']} inner speaker-disjoint folds, each adapting the bank anew); the test fold "
              "is scored once. Bank scores: *max*, the best model of each action (per frame); *performer*, per "
@@ -187,7 +188,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bank", default="default", help="a bank file, or 'default'")
     p.add_argument("--seed", type=int, default=0, help="seed of the inner folds")
     p.add_argument("--inner-folds", type=int, default=3, help="speaker-disjoint inner folds of each adaptation fold")
-    p.add_argument("--raw", action="store_true", help="the bank sees the clips as they are (no speaker normalisation)")
+    p.add_argument("--normalise", default="cmvn", choices=("none", "mean", "cmvn"),
+                   help="per-clip speaker normalisation of what the bank sees (nsa.hmm.adapt.speaker_normalised)")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
@@ -196,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
                               "command": " ".join(sys.argv),
                               "adapted_fusion": adapted_fusion(bank, data, args.inner_folds, args.seed,
-                                                               normalise=not args.raw)}
+                                                               normalise=args.normalise)}
     report["wall_s"] = time.time() - t0
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))

@@ -101,20 +101,26 @@ def test_unlabelled_and_bad_folders(small_bank, tmp_path) -> None:
 
 
 def test_speaker_normalisation_removes_a_fixed_filter_and_keeps_the_energy(small_bank, rng) -> None:
-    """A fixed channel filter is a constant cepstral offset: two copies of a clip that differ by
-    one normalise to the same features, whose active frames' mean cepstrum is the bank's
-    reference; the energy column and the frames' shape around their mean are untouched."""
+    """A fixed channel filter is a constant cepstral offset, a louder or more expressive voice a
+    wider spread: copies of a clip that differ by an offset (and, for ``cmvn``, a scale) normalise
+    to the same features, whose active frames' mean (and spread) is the bank's reference; the
+    energy column is untouched."""
     from nsa.hmm.adapt import ACTIVE_NATS, reference_cepstra, speaker_normalised
 
     m = next(iter(small_bank.entries.values())).model
     A = m.train_audio_[: m.lengths_[0]].copy()
     ref = reference_cepstra(small_bank)
-    assert ref.shape == (A.shape[1] - 1,)
+    assert ref.shape == (2, A.shape[1] - 1) and np.all(ref[1] > 0)
     tilt = np.r_[0.0, rng.normal(0, 2.0, A.shape[1] - 1)]
-    a, b = speaker_normalised(A, ref), speaker_normalised(A + tilt, ref)
-    np.testing.assert_allclose(a, b, atol=1e-9)
-    np.testing.assert_array_equal(a[:, 0], A[:, 0])
+    gain = np.r_[1.0, rng.uniform(0.5, 2.0, A.shape[1] - 1)]
     on = A[:, 0] >= ACTIVE_NATS
     assert on.sum() >= 3
-    np.testing.assert_allclose(a[on, 1:].mean(axis=0), ref, atol=1e-9)
-    np.testing.assert_allclose(a - a[on].mean(axis=0), A - A[on].mean(axis=0), atol=1e-9)
+    for how, other in (("mean", A + tilt), ("cmvn", A * gain + tilt)):
+        a, b = speaker_normalised(A, ref, how), speaker_normalised(other, ref, how)
+        np.testing.assert_allclose(a, b, atol=1e-9)
+        np.testing.assert_array_equal(a[:, 0], A[:, 0])
+        np.testing.assert_allclose(a[on, 1:].mean(axis=0), ref[0], atol=1e-9)
+    np.testing.assert_allclose(speaker_normalised(A, ref, "cmvn")[on, 1:].std(axis=0), ref[1], rtol=1e-9)
+    np.testing.assert_array_equal(speaker_normalised(A, ref, "none"), A)
+    with pytest.raises(ValueError, match="how must be"):
+        speaker_normalised(A, ref, "per-speaker")
