@@ -61,9 +61,10 @@ class Blend:
 
 # Chosen on a development set distinct from bench_channel's takes (bench/bench_channel.py --dev:
 # take 10 of P03-P06, another noise seed, another room; its rule: the most degraded copies within
-# 10 % of the pristine RMS without a worse pristine RMS), not on the bench; docs/results/
-# channel_invariance.md. The per-frame log-likelihood gap to the second model is ~0.6 nats.
-DEFAULT_BLEND = Blend(temperature=0.5, top_k=4, min_weight=0.05)
+# 10 % of the pristine RMS without a worse pristine RMS), pooled over two runs of it, not on the
+# bench; docs/results/channel_invariance.md. The per-frame log-likelihood gap to the second model
+# is ~0.6 nats (median).
+DEFAULT_BLEND = Blend(temperature=1.0, top_k=3, min_weight=0.05)
 SINGLE_MODEL = Blend(temperature=1.0, top_k=1, min_weight=0.0)
 
 
@@ -174,9 +175,10 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
                 tuple(prep.channels_), markers[:, :, 0], fps)))}
         else:
             frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps)))}
+        others = len(info["models"]) - 1
         say(f"{len(info['events'])} event(s), {sum(e['animated'] for e in info['events'])} animated; "
-            f"first: {info['action']} ({info['confidence']:.2f}) -> model {info['model']}; "
-            f"playing {len(q)} frames")
+            f"first: {info['action']} ({info['confidence']:.2f}) -> model {info['model']}"
+            f"{f' (+{others} blended)' if others > 0 else ''}; playing {len(q)} frames")
         timer = CycleTimer(1.0 / fps) if paced else None
         t0 = time.perf_counter()
         played = play_frames(gate, q, timer=timer, frame_clock=frame_clock,

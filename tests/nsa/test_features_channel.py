@@ -127,7 +127,7 @@ def test_the_blend_keeps_noisy_and_reverberant_copies_nearer_the_pristine_rms(tm
     capture stays nearer the pristine copy's (mean |log ratio| over the 8 copies) than with the
     single best model (``SINGLE_MODEL``, the path before the blend), and the face itself moves
     less from the pristine copy's face. Measured when written (world-adapted default bank):
-    |log ratio| 0.32 -> 0.23, face change 1.23 -> 1.16 mm. About 10 s with the banks cached
+    |log ratio| 0.29 -> 0.25, face change 1.26 -> 1.00 mm. About 10 s with the banks cached
     (minutes when one is built first), hence slow."""
     from nsa.live.replay import DEFAULT_BLEND, SINGLE_MODEL
     from nsa.research.evaluate import rms_mm
