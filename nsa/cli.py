@@ -526,13 +526,18 @@ def _audio_player() -> Callable[[Any, int], Any]:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from nsa.io.audio import load_audio
-    from nsa.live.replay import replay
+    from nsa.live.replay import DEFAULT_BLEND, replay
     from nsa.motion.plan import Caps
     from robot.config import load_rig
 
     if args.fast and (args.backend == "dynamixel" or args.play_audio):
         raise UsageError("--fast cannot drive real servos or play audio; drop --fast")
+    if args.blend is not None and args.blend < 1:
+        raise UsageError(f"--blend needs at least 1 model, got {args.blend}")
+    how = DEFAULT_BLEND if args.blend is None else replace(DEFAULT_BLEND, top_k=args.blend)
     if args.render and args.backend == "dynamixel":
         raise UsageError("--render plays the clip on the simulated rig: use --backend sim or mock")
     if (args.render or args.view) and args.backend != "dynamixel":
@@ -562,7 +567,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             shown = ViewedGate(gate, view, float(bank.fps), measure_from(gate.backend, retarget.servo_names))
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock,
-                         caps=Caps.from_servos(rig.servos), detect=detect, progress=log.info)
+                         caps=Caps.from_servos(rig.servos), detect=detect, how=how, progress=log.info)
         if view is not None:  # the clip's level and the choice, on the same timeline
             import numpy as np
 
@@ -1160,6 +1165,9 @@ def build_parser() -> argparse.ArgumentParser:
     _session_args(p)
     p.add_argument("--play-audio", action="store_true", help="play the clip in sync (needs PortAudio)")
     p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")
+    p.add_argument("--blend", type=int, metavar="N",
+                   help="animate each event with up to N near-tied models of its action, weighted by "
+                        "their scores (default 3; 1: the single best model)")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")

@@ -153,16 +153,17 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
            classifier: ActionClassifier | None = None, bank_weight: float = 0.0, paced: bool = True,
            play_audio: Callable[[np.ndarray, int], Any] | None = None,
            frame_clock: FrameClock | None = None, caps: Caps | None = None,
-           detect: Mapping[str, float] | None = None,
+           detect: Mapping[str, float] | None = None, how: Blend = DEFAULT_BLEND,
            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary.
-    ``caps`` (``gate.servo_names`` order): plan the trajectory within them first."""
+    ``caps`` (``gate.servo_names`` order): plan the trajectory within them first. ``how``: the
+    blend of near-tied models (``SINGLE_MODEL``: the best model alone)."""
     names = check_servos(retarget, gate)
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
         audio = load_audio(audio_path, sr=bank.sr)
         say(f"synthesising {audio.duration:.2f} s of {Path(audio_path).name}")
-        markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect)
+        markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect, how=how)
         q = retarget.markers_to_servos(markers)
         fps = float(bank.fps)
         if caps is not None:

@@ -112,3 +112,31 @@ def test_replay_json_lists_the_models_blended(tiny_bank, corpus_clips) -> None:
         assert models[0]["name"] == ev["model"] and 1 <= len(models) <= DEFAULT_BLEND.top_k
         assert abs(sum(m["weight"] for m in models) - 1) < 1e-12
         assert all(tiny_bank.entries[m["name"]].action == ev["action"] for m in models)
+
+
+def test_replay_command_blend_option(tiny_bank_dir, corpus_clips, tmp_path) -> None:
+    """``nsa replay --blend 1`` animates every event with one model (the path before the blend),
+    the default with up to ``DEFAULT_BLEND.top_k``; ``--blend 0`` is a usage error in one line."""
+    import json
+    import subprocess
+    import sys
+
+    from nsa.cli import build_parser
+    from nsa.io.audio import save_audio
+
+    clip = save_audio(tmp_path / "laugh.wav", np.concatenate([np.zeros(24000), corpus_clips["laugh"]]), 48000)
+
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "nsa.cli", "replay", str(clip), "--backend", "mock",
+                               "--fast", "--model", str(tiny_bank_dir), "--out", str(tmp_path / "out"),
+                               "--json", *extra], capture_output=True, text=True, timeout=180)
+
+    one = run("--blend", "1")
+    assert one.returncode == 0, one.stderr
+    s = json.loads(one.stdout)
+    assert s["blend"]["top_k"] == 1 and s["events"]
+    assert all(len(e["models"]) == 1 for e in s["events"] if e["animated"])
+    bad = run("--blend", "0")
+    assert bad.returncode == 2 and "--blend" in bad.stderr and "Traceback" not in bad.stderr
+    replay_help = build_parser()._subparsers._group_actions[0].choices["replay"].format_help()
+    assert f"default {DEFAULT_BLEND.top_k};" in " ".join(replay_help.split())
