@@ -188,21 +188,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bank", default="default", help="a bank file, or 'default'")
     p.add_argument("--seed", type=int, default=0, help="seed of the inner folds")
     p.add_argument("--inner-folds", type=int, default=3, help="speaker-disjoint inner folds of each adaptation fold")
-    p.add_argument("--normalise", default="cmvn", choices=("none", "mean", "cmvn"),
-                   help="per-clip speaker normalisation of what the bank sees (nsa.hmm.adapt.speaker_normalised)")
+    p.add_argument("--normalise", nargs="+", default=["mean", "none", "cmvn"], choices=("none", "mean", "cmvn"),
+                   help="per-clip speaker normalisation of what the bank sees (nsa.hmm.adapt.speaker_normalised); "
+                        "the first is the method (JSON key adapted_fusion), every one is in variants")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
     bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
+    variants = {how: adapted_fusion(bank, data, args.inner_folds, args.seed, normalise=how) for how in args.normalise}
     report: dict[str, Any] = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
                               "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
-                              "command": " ".join(sys.argv),
-                              "adapted_fusion": adapted_fusion(bank, data, args.inner_folds, args.seed,
-                                                               normalise=args.normalise)}
-    report["wall_s"] = time.time() - t0
+                              "command": " ".join(sys.argv), "adapted_fusion": variants[args.normalise[0]],
+                              "variants": variants, "wall_s": time.time() - t0}
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))
-    write_text(out.with_suffix(".md"), "\n".join(adapted_fusion_markdown(report["adapted_fusion"])).lstrip() + "\n")
+    text = [f"# Fusion after `nsa adapt`: every variant measured (`{report['command']}`)", "",
+            f"Machine: {report['machine']}, load average at the end {report['load']}, {report['wall_s']:.0f} s. "
+            f"The method is the first (`{args.normalise[0]}`); the others are the variants measured beside it."]
+    for how, af in variants.items():
+        text += ["", f"## Speaker normalisation `{how}`"] + adapted_fusion_markdown(af)[2:]
+    write_text(out.with_suffix(".md"), "\n".join(text) + "\n")
     return 0
 
 
