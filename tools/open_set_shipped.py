@@ -1,0 +1,84 @@
+"""Issue 9's open set as a user meets it: what the shipped defaults (no profile, no ``--model``,
+no ``--detector``) do with every clip of ``../shared/data/nonverbal``, the real coughs and sighs
+included (never trained on: the default classifier learns from the synthetic voice world and the
+bank's takes alone, ``nsa.hmm.bank_classifier``).
+
+Each clip is segmented and chosen as ``nsa replay`` does (``tools/real_voices.py``'s
+``choose_events``: the live detector's settings, the default classifier, the world-adapted default
+bank); its outcome is the first animated event's action, or "none" when nothing was animated (a
+rejected non-target). Writes ``docs/results/classifier_open_set_shipped.json`` (counts per label,
+no per-clip rows: they would name the recordings):
+
+* ``per_label``: for each folder label, how many clips came out as each action or "none";
+* ``rejected``: per non-target label the fraction not animated; ``false_rejection``: the fraction
+  of laugh/cry/sneeze/yawn clips not animated; ``target_accuracy``: the fraction right;
+* ``classes``: the default classifier's classes; ``clip_features``: its feature version.
+
+    .venv/bin/python tools/open_set_shipped.py [--folder ../shared/data/nonverbal]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--folder", default=str(ROOT.parent / "shared" / "data" / "nonverbal"))
+    ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "classifier_open_set_shipped.json"))
+    args = ap.parse_args(argv)
+    from real_voices import _clips, choose_events
+    from threadpoolctl import threadpool_limits
+
+    from nsa.classify import CLIP_FEATURES_VERSION
+    from nsa.corpus.voice_world import WORLD_VERSION
+    from nsa.hmm.bank_classifier import default_classifier
+    from nsa.hmm.train import default_bank
+    from nsa.hmm.world_bank import world_adapted
+    from nsa.io.atomic import write_text
+    from nsa.io.audio import load_audio
+    from nsa.live.config import LiveConfig
+    from nsa.markers import ACTIONS
+
+    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))  # as the CLI runs
+    t0 = time.perf_counter()
+    load0 = os.getloadavg()
+    folder = Path(args.folder)
+    bank = default_bank()
+    clf = default_classifier(bank)
+    wbank = world_adapted(bank)
+    detect = dict(LiveConfig.load().detect)
+    got: dict[str, list[str]] = {}
+    for r in _clips(folder):
+        action, _ = choose_events(wbank, load_audio(folder / r["file"], bank.sr).samples, clf, detect)
+        got.setdefault(r["label"], []).append(action)
+    targets = [(lab, a) for lab, v in got.items() if lab in ACTIONS for a in v]
+    res = {"data": f"{folder.name}: {sum(map(len, got.values()))} clips",
+           "machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
+           "classes": list(clf.classes_) if clf is not None else [], "clip_features": CLIP_FEATURES_VERSION,
+           "world_version": WORLD_VERSION,
+           "per_label": {lab: {a: v.count(a) for a in sorted(set(v))} for lab, v in sorted(got.items())},
+           "rejected": {lab: float(np.mean([a == "none" for a in v])) for lab, v in sorted(got.items())
+                        if lab not in ACTIONS},
+           "false_rejection": float(np.mean([a == "none" for _, a in targets])),
+           "target_accuracy": float(np.mean([a == lab for lab, a in targets])),
+           "seconds": time.perf_counter() - t0, "load_average": {"start": load0, "end": os.getloadavg()}}
+    print(json.dumps(res, indent=1))
+    write_text(Path(args.out), json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
