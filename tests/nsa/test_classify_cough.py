@@ -17,7 +17,9 @@ FPS = 60.0
 def test_sneezes_with_their_build_stay_sneezes_and_held_out_cough_bouts_are_other() -> None:
     """Synthetic only: sneezes of voice-world speakers 0-23 (``nsa.corpus.voice_world``) against
     generated coughs (seed 0) as ``other``; new speakers' sneezes with an 'ah-ah' build stay
-    sneezes and generated cough bouts of a seed it never heard (7) come out ``other``."""
+    sneezes and generated cough bouts of a seed it never heard (7) come out ``other``. The
+    softmax decides alone (``max_false_reject=0``): the floor and the distance check spend a
+    false-rejection budget on every class, which is not what this test is about."""
     from nsa.classify import ActionClassifier, generated_other
     from nsa.corpus.voice_world import world_take
 
@@ -28,7 +30,7 @@ def test_sneezes_with_their_build_stay_sneezes_and_held_out_cough_bouts_are_othe
 
     X = [frames(world_take(i, "sneeze", 1, 0, sr)[0]) for i in range(24)]
     coughs = [A for _, A in generated_other(16, seed=0, sr=sr, fps=FPS, families=["cough"])]
-    clf = ActionClassifier(sr=sr).fit(X + coughs, ["sneeze"] * len(X) + ["other"] * len(coughs),
+    clf = ActionClassifier(sr=sr, max_false_reject=0.0).fit(X + coughs, ["sneeze"] * len(X) + ["other"] * len(coughs),
                                       [f"W{i}" for i in range(len(X))] + [f"g{i}" for i in range(len(coughs))])
     built = []
     for i in range(40, 80):
