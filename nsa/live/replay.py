@@ -2,8 +2,9 @@
 
 Offline (the whole clip is known): the live event detector segments the clip, each event's
 features choose its action and bank model (``nsa.live.choose.choose_model``) and are
-synthesised; silence and ``other`` rest at the neutral face; the retarget maps the markers to
-servo angles (a tracks bank's channels go through its tracks driver,
+synthesised with a blend of the action's near-tied models (``synthesize_event``); silence and
+``other`` rest at the neutral face; the retarget maps the markers to servo angles (a tracks
+bank's channels go through its tracks driver,
 ``nsa.retarget_tracks.TracksServos``). With ``caps`` the servo trajectory is first planned within
 the servos' speed and acceleration caps (``nsa.motion.plan.plan_offline``, from the rest pose),
 so the gate stays a backstop instead of shaping the motion. The trajectory is written (servo CSV
@@ -71,9 +72,9 @@ SINGLE_MODEL = Blend(temperature=1.0, top_k=1, min_weight=0.0)
 def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
                      how: Blend = DEFAULT_BLEND) -> tuple[Frames, np.ndarray, dict[str, Any]]:
     """One event's frames (head frame) from its MFCCs ``A`` and ``choice``, the markers replay
-    plays (``Synthesizer.output``: posed by the head with ``options.head``), and what was used: ``model`` (the top model), ``models`` (name and weight of
-    each model blended, weights summing to 1), ``ood_fraction`` (of the top model) and
-    ``synthesis``. avhmm+ of each model, averaged with the blend's weights and GV once on the
+    plays (``Synthesizer.output``: posed by the head with ``options.head``), and what was used:
+    ``model`` (the top model), ``models`` (name and weight of each model blended, weights summing
+    to 1), ``ood_fraction`` (of the top model) and ``synthesis``. avhmm+ of each model, averaged with the blend's weights and GV once on the
     average (``nsa.hmm.synth.combine_frames``); an event far outside the top model's audio is
     rendered as that model's state means instead (``OOD_FALLBACK_FRACTION``)."""
     model = choice.model or bank.select(A)[0]
@@ -91,8 +92,9 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
         frames = combine_frames(synths, A, [w for _, w in weights])
         syn = synths[0]
         synthesis = "avhmm+"
-    return frames, syn.output(frames), {"model": model, "models": [{"name": n, "weight": w} for n, w in weights],
-                    "ood_fraction": ood, "synthesis": synthesis}
+    used = {"model": model, "models": [{"name": n, "weight": w} for n, w in weights],
+            "ood_fraction": ood, "synthesis": synthesis}
+    return frames, syn.output(frames), used
 
 
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
