@@ -17,8 +17,9 @@ world alone took 2 of their 4 sneezes for cries). Trained on the bank's 8 perfor
 alone, the classifier learnt their one way of timing each action and reached 44 % on the real
 clips; with the world 50-58 % (docs/results/real_voices.md). Every clip is cut to its event as
 the live detector would (``event_span``) before its statistics are taken, so training sees what
-replay and live classify. 120 speakers: held-out world speakers are 91-95 % right from 24
-speakers up, and the build stays near a minute on 2 cores.
+replay and live classify (every real clip there is one detector event, as a world yawn or cry
+is). 120 speakers: 60 held-out speakers of world 4 are 87 % right, and the build stays near a
+minute of CPU on 2 cores.
 
 Four classes (the bank's actions) and no confidence floor (``max_false_reject=0``): generated
 non-target sounds as ``other`` and the floor calibrated on synthetic folds made most real
