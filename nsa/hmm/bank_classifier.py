@@ -103,15 +103,17 @@ def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, fe
 
 def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                 speakers: int = WORLD_SPEAKERS, seed: int = WORLD_SEED,
-                n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
-    """(front-end frames, action, speaker) of the voice world's events: ``speakers`` speakers x
-    one take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``)."""
+                n_jobs: int = 2, first: int = 0) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(front-end frames, action, speaker) of the voice world's events: ``speakers`` speakers
+    from index ``first`` on (the default classifier's are 0 up; held-out ones lie beyond) x one
+    take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``)."""
     from nsa.parallel import run_tasks
 
-    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed)) for i in range(speakers)]
+    idx = range(first, first + speakers)
+    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed)) for i in idx]
     per = run_tasks(calls, n_jobs, f"voice world: {speakers} speakers x {len(actions)} actions")
     X, y, groups = [], [], []
-    for i, clips in enumerate(per):
+    for i, clips in zip(idx, per):
         for A, action in clips:
             X.append(np.asarray(A, dtype=float))
             y.append(action)

@@ -94,11 +94,13 @@ def test_default_choice_holds_on_world_speakers_it_never_heard(shipped) -> None:
     0.87 on 60 of them)."""
     from threadpoolctl import threadpool_limits
 
-    from nsa.hmm.bank_classifier import WORLD_SEED, _speaker_clips
+    from nsa.hmm.bank_classifier import WORLD_SEED, WORLD_SPEAKERS, world_clips
 
     bank, clf = shipped
     print(f"[seed] voice world: {WORLD_SEED} (speakers 201-215)")
-    clips = [c for i in range(200, 215) for c in _speaker_clips(i, ACTIONS, bank.sr, bank.fps, bank.features, WORLD_SEED)]
+    X, y, groups = world_clips(ACTIONS, bank.sr, bank.fps, bank.features, 15, WORLD_SEED, n_jobs=2, first=200)
+    assert groups[0] == "W201" and int(groups[-1][1:]) == 215 > WORLD_SPEAKERS  # none of them learnt
+    clips = list(zip(X, y))
     with threadpool_limits(1):
         pred = [clf.predict(A)[0] for A, _ in clips]
     recall = {a: np.mean([p == a for p, (_, t) in zip(pred, clips) if t == a]) for a in ACTIONS}
