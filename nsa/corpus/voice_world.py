@@ -72,7 +72,7 @@ VOWEL_RANGES: dict[str, tuple[float, float]] = {
 INSPIRATION_DB = (-30.0, -10.0)
 GASP_DB = (-15.0, -3.0)
 YAWN_INSPIRATION_DB = (-40.0, -10.0)  # a slow yawning inspiration can be all but silent
-# Yawn phases (s): Barbizet 1958, Provine 1986 (a yawn ~6 s in all, 3.5 to over 10 s; the
+# Yawn phases (s): Barbizet 1958, Provine 1986 (a yawn about 6 s in all on average; the
 # inspiration longest, the expiration faster).
 YAWN_PHASES_S = {"inhale": (1.0, 4.0), "acme": (0.0, 1.5), "exhale": (0.5, 3.0)}
 RECOIL_TAU_S = (0.3, 1.2)  # passive expiration's time constant, with some active braking
@@ -296,7 +296,7 @@ def sneeze(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) ->
 
 def yawn(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
     # Phases after Barbizet (1958) and Provine (1986): a long inspiration, a brief acme, a faster
-    # expiration (the whole act ~6 s, 3.5 to over 10 s; YAWN_PHASES_S). The inspiration is flow
+    # expiration (the whole act about 6 s on average; YAWN_PHASES_S). The inspiration is flow
     # noise well below the expiration's phonation (INSPIRATION_DB), so what a microphone hears of
     # most yawns is the acme and the expiration.
     r = YAWN_PHASES_S
