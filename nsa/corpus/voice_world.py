@@ -76,8 +76,9 @@ YAWN_INSPIRATION_DB = (-40.0, -10.0)  # a slow yawning inspiration can be all bu
 # inspiration longest, the expiration faster).
 YAWN_PHASES_S = {"inhale": (1.0, 4.0), "acme": (0.0, 1.5), "exhale": (0.5, 3.0)}
 RECOIL_TAU_S = (0.3, 1.2)  # passive expiration's time constant, with some active braking
-# Sobs (Lavan et al. 2016 on laughter and crying sharing their acoustics): trains of short
-# voiced or breathy exhalations, each after a gasp, at 1.5-4 /s, the slow end of a laugh's rate.
+# Sobs: trains of short voiced or breathy exhalations, each after a gasp. The rate, 1.5-4 /s, is
+# our assumption: it reaches the slow end of a laugh's, as heard out of context laughter and
+# crying are confused (Lavan et al. 2015), so rhythm alone must not tell them apart.
 SOB_RATE_HZ = (1.5, 4.0)
 # Close-talking phone and headset recordings in a quiet room reach 40-55 dB SNR; the corpus's
 # channel stops at 35 dB. The world's SNR spans both, so absolute level is no cue. The long-term
