@@ -65,7 +65,7 @@ VOWEL_RANGES: dict[str, tuple[float, float]] = {
     "jaw_scale": (0.5, 1.3), "lip_corner_pull": (0.0, 0.5), "lip_round": (0.0, 0.5),
     "lip_corner_depress": (0.0, 0.4), "lip_stretch": (0.0, 0.3), "drift_sd": (0.0, 0.12),
 }
-# Inspiration is flow noise: at the mouth a deep breath is some 20-40 dB SPL where a phonated
+# Inspiration is flow noise: at the mouth a deep breath is roughly 20-40 dB SPL where a phonated
 # vowel or sigh is 60-70 dB, so a yawn's or a sneeze's inspiration, or a laugh's inhalation
 # (rarely voiced: Bachorowski et al. 2001), lies 10-30 dB below the take's phonation; a sob's
 # gasp is a convulsive, audible inspiration, closer to it.
@@ -327,7 +327,8 @@ def yawn(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> S
     frac = np.clip((t - ex_on) / exhale, 0, 1)
     # The expiration is the lungs' passive recoil from full: the driving pressure, and with it
     # loudness and f0, decays about exponentially with the respiratory system's time constant
-    # (resistance x compliance, ~0.5 s; RECOIL_TAU_S), loudest at its start.
+    # (resistance x compliance: a few tenths of a second, longer with the braking phonation adds;
+    # RECOIL_TAU_S), loudest at its start.
     tau = float(rng.uniform(*RECOIL_TAU_S))
     ex = env(t, ex_on, ex_on + exhale, rng.uniform(0.03, 0.2), rng.uniform(0.2, 0.6)) \
         * np.exp(-np.clip(t - ex_on, 0, None) / tau)
