@@ -27,7 +27,7 @@ alone pick the action of another fold's speakers 35-62 % right, the clips' class
 variance) normalisation to the bank's reference before adapting and scoring. Nearly every real
 speaker there has clips of one action only, so per-action MAP teaches an action's models those
 speakers' voices; normalising first makes the adapted bank a better action expert (alone 44 % ->
-50-55 %, on a synthetic world with one action per speaker 53 % -> 69 %), but fusing it with the
+50-56 %, on a synthetic world with one action per speaker 53 % -> 69 %), but fusing it with the
 classifier gains about one clip in 80 (docs/results/classifier_open_set.md, "Fusion after
 `nsa adapt`"), so the shipped choice after adapting stays the classifier's.
 """
