@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from nsa.classify import ActionClassifier, log_softmax, temperature_fit
+from nsa.live.fusion import best_per_frame
 from nsa.live.ports import ModelBank
 
 
@@ -65,12 +66,7 @@ def fit_fusion(clf_lp: np.ndarray, ll: Sequence[Mapping[str, float]], n_frames: 
 
 def per_action(bank: ModelBank, scores: Mapping[str, float]) -> dict[str, float]:
     """Per action, the best of ``scores`` (model name -> log-likelihood) among its models."""
-    out: dict[str, float] = {}
-    for name, s in scores.items():
-        act = bank.entries[name].action
-        if act is not None:
-            out[act] = max(out.get(act, -np.inf), float(s))
-    return out
+    return best_per_frame(bank.entries, scores, 1)
 
 
 def bank_action_loglik(bank: ModelBank, A: np.ndarray) -> dict[str, float]:
