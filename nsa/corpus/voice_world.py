@@ -48,6 +48,7 @@ from nsa.io.audio import resample
 from nsa.markers import ACTIONS
 
 WORLD_VERSION = 4  # bump whenever the generated world would change (3: drafts of 4, never shipped)
+SPEECH_VERSION = 1  # bump whenever world_speech would change (the action takes have WORLD_VERSION)
 WORLD_SR = 16000
 MAX_F0_HZ = 1000.0  # a laugh's f0 peaks stay below this even for children
 
@@ -91,6 +92,22 @@ WORLD_CHANNEL_RANGES = {**CHANNEL_RANGES, "snr_db": (5.0, 55.0), "tilt_db_oct": 
 FRICATION_LOW_HZ = (400.0, 2500.0)   # the sneeze noise band's lower edge ...
 FRICATION_HIGH_HZ = (4000.0, 9000.0)  # ... and upper edge (below Nyquist at 16 kHz)
 P_CHILD = 0.15
+# Speech (the classifier's ``other``: a person talking near the microphone). Syllable rates of
+# read and conversational speech are 3-7 /s (Jacewicz, Fox & Wei 2010: 4-6 /s on average across
+# dialects and ages; Pellegrino, Coupe & Marsico 2011: 5-8 /s across languages in read speech);
+# phrases (breath groups) mostly 1-4 s between pauses of 0.2-1 s (Goldman-Eisler 1968:
+# pauses >= 250 ms at phrase boundaries); f0 starts a phrase 0-30 % above the speaker's modal
+# f0 and declines 10-30 % across it (declination: 't Hart, Collier & Cohen 1990), with accents
+# and a final fall; most syllables open with a consonant, CVC ones close with one. Stop bursts
+# 5-30 ms, voice onset times 0-80 ms (Lisker & Abramson 1964); fricative noise from 1.5 kHz up.
+SPEECH_RANGES: dict[str, tuple[float, float]] = {
+    "syllable_rate": (3.0, 7.0), "phrase_s": (1.0, 4.0), "pause_s": (0.2, 1.0),
+    "f0_start": (1.0, 1.3), "declination": (0.1, 0.3), "p_onset": (0.8, 0.8), "p_coda": (0.35, 0.35),
+}
+SPEECH_BURST_S = (0.005, 0.03)
+SPEECH_VOT_S = (0.0, 0.08)
+SPEECH_FRICATION_LOW_HZ = (1500.0, 4000.0)
+SPEECH_KEY = 0x5EEC  # speech's random streams, apart from the actions' (0-3)
 
 
 @dataclass(frozen=True)
@@ -354,6 +371,76 @@ def yawn(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> S
     return s
 
 
+def _syllable_part(s: Script, rng: np.random.Generator, kind: str, on: float, dur: float, amp: float) -> float:
+    """One consonant of ``kind`` from ``on`` (s) for about ``dur``; returns where it ends."""
+    t = s.t
+    if kind == "stop":  # closure (silence), release burst, then aspiration (voice onset time)
+        closure = dur * rng.uniform(0.5, 0.8)
+        b_on = on + closure
+        burst = rng.uniform(*SPEECH_BURST_S)
+        s.add("frication", amp * rng.uniform(0.3, 0.7) * env(t, b_on, b_on + burst, 0.002, 0.01))
+        vot = rng.uniform(*SPEECH_VOT_S)
+        s.add("aspiration", amp * rng.uniform(0.2, 0.6) * env(t, b_on, b_on + burst + vot, 0.005, 0.02))
+        s.events.append(("stop", float(on), float(b_on + burst + vot)))
+        return b_on + burst + vot
+    if kind == "fricative":
+        s.add("frication", amp * rng.uniform(0.2, 0.6) * env(t, on, on + dur, 0.02, 0.02))
+        if rng.random() < 0.4:  # voiced: [v], [z]
+            s.hold_max("voicing", 0.3 * amp * env(t, on, on + dur, 0.02, 0.02))
+        s.events.append(("fricative", float(on), float(on + dur)))
+        return on + dur
+    # a nasal or approximant: voiced, quieter, the mouth nearly closed
+    s.hold_max("voicing", amp * rng.uniform(0.3, 0.6) * env(t, on, on + dur, 0.015, 0.015))
+    s.hold_max("lip_round", rng.uniform(0.0, 0.6) * env(t, on, on + dur, 0.02, 0.02))
+    s.events.append(("sonorant", float(on), float(on + dur)))
+    return on + dur
+
+
+def speech(spk: Speaker, rng: np.random.Generator, lead: float, trail: float) -> Script:
+    # Phrases of CV/CVC syllables (SPEECH_RANGES); per syllable a vowel target (jaw, spread,
+    # round), an onset consonant in most and a coda in some; f0 declines over each phrase with
+    # accents on some syllables and a final fall.
+    r = SPEECH_RANGES
+    rate = float(rng.uniform(*r["syllable_rate"]))
+    phrases: list[tuple[float, np.ndarray]] = []
+    t_cur = lead
+    for _ in range(int(rng.integers(1, 3))):  # one or two phrases: an utterance a detector keeps whole
+        length = float(rng.uniform(*r["phrase_s"]))
+        durs = rng.uniform(0.7, 1.3, max(2, int(round(length * rate)))) / rate
+        phrases.append((t_cur, durs))
+        t_cur += float(durs.sum()) + float(rng.uniform(*r["pause_s"]))
+    s = _new(t_cur + trail)
+    t = s.t
+    for start, durs in phrases:
+        end = start + float(durs.sum())
+        top, fall = float(rng.uniform(*r["f0_start"])), float(rng.uniform(*r["declination"]))
+        on = start
+        for d in durs:
+            amp = float(rng.uniform(0.6, 1.0))
+            v_on = on
+            if rng.random() < r["p_onset"][0]:
+                kind = str(rng.choice(["stop", "fricative", "sonorant"], p=[0.45, 0.35, 0.2]))
+                v_on = _syllable_part(s, rng, kind, on, d * rng.uniform(0.2, 0.4), amp)
+            coda = rng.random() < r["p_coda"][0]
+            v_off = on + d * (rng.uniform(0.7, 0.85) if coda else 1.0)
+            v = amp * env(t, v_on, v_off, 0.015, 0.025)
+            s.hold_max("voicing", v)
+            frac = np.clip((t - start) / (end - start), 0, 1)
+            accent = rng.uniform(1.05, 1.3) if rng.random() < 0.3 else 1.0
+            f0 = top * (1 - fall * frac) * accent * (1 - 0.1 * (frac > 0.85) * (frac - 0.85) / 0.15)
+            s.tracks["f0_rel"] = np.where(v > 1e-3, np.minimum(f0, _f0_cap(spk)), s.tracks["f0_rel"])
+            art = env(t, v_on - 0.02, v_off, 0.03, 0.03)
+            s.hold_max("jaw_open", rng.uniform(0.1, 0.9) * art)
+            s.hold_max(str(rng.choice(["lip_corner_pull", "lip_round", "lip_stretch"])), rng.uniform(0.0, 0.8) * art)
+            s.events.append(("vowel", float(v_on), float(v_off)))
+            if coda:
+                _syllable_part(s, rng, str(rng.choice(["stop", "fricative", "sonorant"])), v_off, on + d - v_off, amp)
+            on += d
+        if end < s.duration - trail - 0.1:
+            s.add("inhale", _inspiration(rng) * env(t, end + 0.05, end + 0.3, 0.05, 0.05))
+    return s
+
+
 def _inspiration(rng: np.random.Generator, db: tuple[float, float] | None = None) -> float:
     """The ``inhale`` track's amplitude for an inspiration ``db`` (default ``INSPIRATION_DB``)
     below the same take's phonation: the synthesiser's inhale source at amplitude 0.6 sits
@@ -363,7 +450,7 @@ def _inspiration(rng: np.random.Generator, db: tuple[float, float] | None = None
     return 0.6 * 10 ** (float(rng.uniform(lo, hi)) / 20)
 
 
-WORLD_SCRIPTS = {"laugh": laugh, "cry": cry, "sneeze": sneeze, "yawn": yawn}
+WORLD_SCRIPTS = {"laugh": laugh, "cry": cry, "sneeze": sneeze, "yawn": yawn, "speech": speech}
 
 
 def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
@@ -371,12 +458,27 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     """(audio (n,) float32 at ``sr``, info) of speaker ``index``'s ``take`` of ``action``: the
     sound between ``lead_s`` and ``trail_s`` of room noise (so the front end's floor tracker
     has quiet to learn from), through a random recording channel unless ``channel=False``."""
+    return _render(index, action, ACTIONS.index(action), take, seed, sr, channel)
+
+
+def world_speech(index: int, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
+                 channel: bool = True) -> tuple[np.ndarray, dict]:
+    """``world_take`` of speaker ``index`` talking (``speech``): a non-target sound, for the
+    classifier's ``other`` (its own random streams: the action takes do not change)."""
+    return _render(index, "speech", SPEECH_KEY, take, seed, sr, channel)
+
+
+def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
+            channel: bool) -> tuple[np.ndarray, dict]:
     spk = sample_speaker(index, seed)
-    rng = np.random.default_rng([seed, index, ACTIONS.index(action), take, 0x3071D])
+    rng = np.random.default_rng([seed, index, key, take, 0x3071D])
     lead, trail = (float(rng.uniform(*SPEAKER_RANGES[k])) for k in ("lead_s", "trail_s"))
-    script = WORLD_SCRIPTS[action](spk, rng, lead, trail)
-    _vary_vowel(script, rng)
+    script = WORLD_SCRIPTS[kind](spk, rng, lead, trail)
+    if kind != "speech":  # speech draws its own vowel per syllable
+        _vary_vowel(script, rng)
     band = (float(rng.uniform(*FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
+    if kind == "speech":  # fricatives and bursts: [f]/[s]/[sh]-like bands, not a sneeze's
+        band = (float(rng.uniform(*SPEECH_FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
     # An FFT-friendly length (a little more trailing quiet): the channel's noise shaping and room
     # are FFTs of the whole take, several times slower at lengths with large prime factors.
     n = next_fast_len(int(round(script.duration * WORLD_SR)), real=True)
@@ -384,10 +486,10 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
                        frication_hz=band)
     ch = None
     if channel:
-        ch_rng = np.random.default_rng([seed, index, ACTIONS.index(action), take, 0xC4A])
+        ch_rng = np.random.default_rng([seed, index, key, take, 0xC4A])
         ch = _at_rate(draw_channel(ch_rng, WORLD_CHANNEL_RANGES), WORLD_SR)
         audio = apply_channel(audio, WORLD_SR, ch, ch_rng)
-    info = {"speaker": spk.sid, "action": action, "take": take, "lead_s": lead, "trail_s": trail,
+    info = {"speaker": spk.sid, "action": kind, "take": take, "lead_s": lead, "trail_s": trail,
             "duration_s": script.duration, "events": script.events,
             "channel": None if ch is None else ch.to_dict()}
     return resample(audio, WORLD_SR, sr), info

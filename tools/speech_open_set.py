@@ -1,0 +1,79 @@
+"""The default classifier with `other` learnt from speech (``train_bank_classifier(other=True)``,
+not shipped) on held-out synthetic data (no real clip): the variants of
+docs/results/classifier_open_set.md "Speech and the shipped open set", trained on the default bank, and
+tested on what they never heard: the voice world's speakers ``--first`` on (their four action
+takes: false rejection and accuracy; and their speech: rejection) and generated clips of
+another seed (``--seed``) of every ``nsa.corpus.other_sounds`` family. Each clip is cut to its
+event (``event_span``) as training cuts it. Writes ``docs/results/classifier_speech_synthetic.json``.
+
+    .venv/bin/python tools/speech_open_set.py [--speakers 60] [--first 200] [--seed 7] [--n 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+VARIANTS = {"A_argmax": 0.0, "B_floor_distance_5pct": 0.05}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--speakers", type=int, default=60)
+    ap.add_argument("--first", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--n", type=int, default=20, help="generated clips per family")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "classifier_speech_synthetic.json"))
+    args = ap.parse_args(argv)
+    from threadpoolctl import threadpool_limits
+
+    from nsa.classify import generated_other
+    from nsa.corpus.other_sounds import FAMILIES
+    from nsa.hmm.bank_classifier import SPEECH, bank_actions, event_span, train_bank_classifier, world_clips
+    from nsa.hmm.train import default_bank
+    from nsa.io.atomic import write_text
+
+    threadpool_limits(1)
+    t0, load0 = time.perf_counter(), os.getloadavg()
+    bank = default_bank()
+    acts = bank_actions(bank)
+    Xt, yt, _ = world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, first=args.first)
+    Xs, _, _ = world_clips((SPEECH,), bank.sr, bank.fps, bank.features, args.speakers, first=args.first)
+    held = {SPEECH: Xs}
+    for fam, A in generated_other(args.n, args.seed, bank.sr, bank.fps, bank.features, FAMILIES):
+        held.setdefault(fam, []).append(event_span(A))
+    res: dict = {"machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
+                 "held_out": {"world_speakers": [args.first, args.first + args.speakers - 1],
+                              "target_clips": len(Xt), "generated_seed": args.seed, "per_family": args.n},
+                 "variants": {}}
+    for name, mfr in VARIANTS.items():
+        clf = train_bank_classifier(bank, other=True, max_false_reject=mfr)
+        assert clf is not None
+        pred = [clf.predict(A)[0] for A in Xt]
+        rej = {fam: float(np.mean([clf.predict(A)[0] == "other" for A in X])) for fam, X in held.items()}
+        res["variants"][name] = {
+            "max_false_reject": mfr, "classes": list(clf.classes_),
+            "reject_below": clf.reject_below_, "reject_distance": clf.reject_distance_,
+            "target_false_rejection": float(np.mean([p == "other" for p in pred])),
+            "target_accuracy": float(np.mean([p == y for p, y in zip(pred, yt)])),
+            "target_recall": {a: float(np.mean([p == a for p, y in zip(pred, yt) if y == a])) for a in acts},
+            "rejection": rej}
+        print(name, json.dumps(res["variants"][name]), flush=True)
+    res["seconds"] = time.perf_counter() - t0
+    res["load_average"] = {"start": load0, "end": os.getloadavg()}
+    write_text(Path(args.out), json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
