@@ -24,7 +24,11 @@ minute of CPU on 2 cores.
 Four classes (the bank's actions) and no confidence floor (``max_false_reject=0``): generated
 non-target sounds as ``other`` and the floor calibrated on synthetic folds made most real
 target clips ``other`` (docs/results/real_voices.md). Open-set rejection is the profile's job
-(``nsa enroll``).
+(``nsa enroll``). Learning `other` from the world's speakers talking and generated music,
+knocks, room noise and babble (``train_bank_classifier(other=True)``) rejects 83 % of held-out
+world speech at 1.7 % false rejection of held-out world targets, but 25 % of the real target
+clips fall to it (56 -> 41 % right; docs/results/classifier_open_set.md, "Speech and the
+shipped open set"), so it is not the default.
 
 A bank adapted by ``nsa adapt`` carries the labelled clips it was adapted to
 (``Bank.adaptation``); when they cover two actions or more the classifier is trained on those
@@ -43,6 +47,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +63,15 @@ from nsa.markers import ACTIONS
 log = logging.getLogger(__name__)
 
 CLASSIFIER_VERSION = 2  # 1: trained on the bank's own takes alone
+SPEECH = "speech"  # world_clips' name for a speaker talking (nsa.corpus.voice_world.world_speech)
+# The generated families ``train_bank_classifier(other=True)``'s `other` learns besides speech:
+# sounds no vocal target is like. Not cough, breath, snore or sigh: against the real targets they
+# collide (the real recordings are nearer each other than any synthetic sound;
+# docs/results/classifier_open_set.md, "Cough against sneeze").
+OTHER_FAMILIES: tuple[str, ...] = ("babble", "music", "knock", "room")
+OTHER_PER_FAMILY = 20
+OTHER_SEED = 0
+OTHER_VERSION = 1  # bump whenever nsa.corpus.other_sounds' clips of OTHER_FAMILIES would change
 WORLD_FILE = "nsa-voice-world-features"
 MIN_CLIPS = 3  # clips an action needs to be learnt (LDA needs more samples than classes)
 WORLD_SPEAKERS = 120  # speakers of the voice world, one take of each action each (module docstring)
@@ -114,13 +128,14 @@ def onset_prefixes(X: list[np.ndarray], y: list[str], groups: list[str], fps: fl
 
 def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                    seed: int) -> list[tuple[np.ndarray, str]]:
-    """(event frames, action) of world speaker ``index``'s take of each action."""
-    from nsa.corpus.voice_world import world_take
+    """(event frames, action) of world speaker ``index``'s take of each action (``SPEECH``:
+    the speaker talking)."""
+    from nsa.corpus.voice_world import world_speech, world_take
     from nsa.hmm.takes import audio_features
 
     out = []
     for action in actions:
-        audio, _ = world_take(index, action, 1, seed, sr)
+        audio, _ = world_speech(index, 1, seed, sr) if action == SPEECH else world_take(index, action, 1, seed, sr)
         A = event_span(audio_features(audio, sr, fps, features))
         if len(A) >= 3:
             out.append((A.astype(np.float32), action))
@@ -151,22 +166,63 @@ def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: 
                        speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
     """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version and
     size, front end, rate, frame rate and action set: every bank of one front end shares it)."""
-    from nsa.corpus.voice_world import WORLD_VERSION
+    from nsa.corpus.voice_world import SPEECH_VERSION, WORLD_VERSION
+
+    tag = f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {sr} {fps} {','.join(actions)} "
+    if SPEECH in actions:  # the action takes' cache stays valid when speech changes
+        tag += f"speech v{SPEECH_VERSION}"
+    return _cached_clips("voice-world", tag, features, lambda: world_clips(actions, sr, fps, features, speakers,
+                                                                             WORLD_SEED, n_jobs))
+
+
+def _generated_clip(family: str, seed: int, index: int, sr: int, fps: float, features: MfccConfig) -> np.ndarray:
+    """The event frames of generated clip ``index`` of ``family`` (``nsa.corpus.other_sounds``)."""
+    from nsa.corpus.other_sounds import generate
+    from nsa.hmm.takes import audio_features
+
+    return event_span(audio_features(generate(family, seed, index, sr), sr, fps, features)).astype(np.float32)
+
+
+def cached_generated_clips(sr: int, fps: float, features: MfccConfig, families: tuple[str, ...] = OTHER_FAMILIES,
+                           per_family: int = OTHER_PER_FAMILY, seed: int = OTHER_SEED,
+                           n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, family, group) of ``per_family`` generated clips of each of ``families``,
+    cached as ``cached_world_clips`` is; ten pseudo-speakers (``G0``-``G9``) per family, so
+    speaker-disjoint inner folds hold clips of every family out."""
+    from nsa.corpus.other_sounds import FAMILIES
+
+    def build() -> tuple[list[np.ndarray], list[str], list[str]]:
+        from nsa.parallel import run_tasks
+
+        keys = [(fam, i) for fam in families for i in range(per_family)]
+        calls = [(_generated_clip, (fam, seed, i, int(sr), float(fps), features)) for fam, i in keys]
+        X = run_tasks(calls, n_jobs, f"generated other: {len(families)} families x {per_family}")
+        kept = [(np.asarray(A, dtype=float), fam, f"G{i % 10}") for A, (fam, i) in zip(X, keys) if len(A) >= 3]
+        return [k[0] for k in kept], [k[1] for k in kept], [k[2] for k in kept]
+
+    tag = f"other v{OTHER_VERSION} {','.join(families)} of {','.join(FAMILIES)} x{per_family} s{seed} {sr} {fps} "
+    return _cached_clips("generated-other", tag, features, build)
+
+
+def _cached_clips(name: str, tag: str, features: MfccConfig,
+                  build: Callable[[], tuple[list[np.ndarray], list[str], list[str]]]) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """``build()``'s (frames, labels, groups), cached under ``nsa.paths.cache_dir()`` as
+    ``name``-<hash of ``tag`` and the front end's record>."""
     from nsa.paths import cache_dir
 
-    h = hashlib.sha256(f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {sr} {fps} {','.join(actions)} ".encode())
+    h = hashlib.sha256(tag.encode())
     h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
-    path = cache_dir() / f"voice-world-{h.hexdigest()[:16]}.npz"
+    path = cache_dir() / f"{name}-{h.hexdigest()[:16]}.npz"
     if path.is_file():
         try:
-            meta, arr = load_arrays(path, WORLD_FILE, 1, required=("frames", "lengths"), what="voice world")
+            meta, arr = load_arrays(path, WORLD_FILE, 1, required=("frames", "lengths"), what=name)
             ends = np.cumsum(arr["lengths"])
             X = [arr["frames"][a:b].astype(float) for a, b in zip(ends - arr["lengths"], ends)]
             return X, list(meta["labels"]), list(meta["groups"])
         except (ModelFileError, KeyError, ValueError) as e:
-            log.warning("cached voice world unusable (%s); rebuilding", e)
-    log.info("building the voice world (%d speakers x %d actions) for the default classifier", speakers, len(actions))
-    X, y, groups = world_clips(actions, sr, fps, features, speakers, WORLD_SEED, n_jobs)
+            log.warning("cached %s unusable (%s); rebuilding", name, e)
+    log.info("building %s (%s) for the default classifier", name, tag.strip())
+    X, y, groups = build()
     save_arrays(path, WORLD_FILE, 1, {"frames": np.concatenate(X).astype(np.float32),
                                       "lengths": np.array([len(a) for a in X])},
                 {"labels": y, "groups": groups})
@@ -220,14 +276,32 @@ def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
     return Xw + Xb, yw + yb, gw + gb
 
 
-def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> ActionClassifier | None:
+def other_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
+                n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, source, group) of ``train_bank_classifier(other=True)``'s ``other``: the world's
+    speakers talking (source ``speech``; the same speakers as its action takes, so a voice is
+    no cue) and the generated ``OTHER_FAMILIES`` (``cached_generated_clips``)."""
+    Xs, _, gs = cached_world_clips((SPEECH,), bank.sr, bank.fps, bank.features, speakers, n_jobs)
+    Xg, fg, gg = cached_generated_clips(bank.sr, bank.fps, bank.features, n_jobs=n_jobs)
+    return Xs + Xg, [SPEECH] * len(Xs) + fg, gs + gg
+
+
+def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, other: bool = False,
+                          max_false_reject: float = 0.0) -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
-    apart (a per-person bank, a bank of one action): the bank decides."""
+    apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
+    ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
+    default: module docstring); ``max_false_reject``: the open-set floor's and distance check's
+    budget on inner folds (0: argmax)."""
     X, y, groups = training_clips(bank, speakers, n_jobs)
     if not X:
         return None
-    clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=0.0)
-    return clf.fit(X, y, groups)
+    sources: list[str | None] = [None] * len(X)
+    if other and not adaptation_clips(bank)[0]:
+        Xo, so, go = other_clips(bank, speakers, n_jobs)
+        X, y, groups, sources = X + Xo, y + ["other"] * len(Xo), groups + go, sources + list(so)
+    clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=max_false_reject)
+    return clf.fit(X, y, groups, sources)
 
 
 def _key(bank: Any, speakers: int) -> str:
