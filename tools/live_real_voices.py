@@ -16,8 +16,10 @@ CLI's printing. Per clip, of its first event:
 * ``first_motion_frames``: frames from the detector's onset to the first command moving a mouth
   or brow servo 0.02 rad from its pose at the onset (docs/results/latency.md's content latency).
 
-``--variant`` picks the classifier: ``default`` (whatever ``default_classifier`` ships) or
-``whole`` / ``prefix`` (``train_bank_classifier`` with ``prefixes`` off / on). Results are merged
+``--variant`` picks the classifier: ``default`` (what ``nsa live`` ships: ``default_classifier``)
+or ``whole`` / ``prefix`` (``build_classifier``); ``--replay`` adds replay's metric
+(tools/real_voices.py's ``measure``) on the real clips with the same classifier.
+``--dev N``: only the classifier-level dev set (``dev_prefixes``), no live runs. Results are merged
 into the JSON under the variant's name; no per-clip rows of the real clips are written (they
 would name the recordings).
 
@@ -86,7 +88,7 @@ class LiveRun:
 
     def summarise(self, events: list[dict[str, Any]], q: np.ndarray, fps: float) -> dict[str, Any]:
         if not events:
-            return {"events": 0, "at": {}, "weighted": "none", "first_motion_frames": None}
+            return {"events": 0, "at": {}, "weighted": "none", "first_motion_frames": None, "provisional_shown": False}
         ev = events[0]
         onset = int(round(ev["onset_s"] * fps))
         end = len(q) if ev["offset_s"] is None else int(round(ev["offset_s"] * fps))
@@ -107,7 +109,9 @@ class LiveRun:
         vals, counts = np.unique(per, return_counts=True)
         return {"events": len(events), "at": at, "weighted": str(vals[int(np.argmax(counts))]),
                 "duration_s": (end - onset) / fps,
-                "first_motion_frames": _first_motion(q, onset, self.face) if onset < len(q) else None}
+                "first_motion_frames": _first_motion(q, onset, self.face) if onset < len(q) else None,
+                # the provisional choice starts the onset gesture only when it is animated
+                "provisional_shown": bool(made) and made[0][1] != "none"}
 
 
 def score(rows: list[tuple[str, dict[str, Any]]], settle_s: float) -> dict[str, Any]:
@@ -132,6 +136,8 @@ def score(rows: list[tuple[str, dict[str, Any]]], settle_s: float) -> dict[str, 
     out["first_motion_frames"] = {"p50": float(np.median(fm)) if fm else None,
                                   "p95": float(np.percentile(fm, 95)) if fm else None,
                                   "max": int(max(fm)) if fm else None, "n": len(fm)}
+    out["provisional_unshown"] = int(sum(not r["provisional_shown"] for _, r in rows))
+    out["first_motion_over_4_frames"] = int(sum(f > 4 for f in fm))
     out["events_per_clip"] = float(np.mean([r["events"] for _, r in rows]))
     out["no_event"] = int(sum(r["events"] == 0 for _, r in rows))
     return out
@@ -155,7 +161,9 @@ def dev_prefixes(held_out: int, jobs: int) -> dict[str, Any]:
     Xt, yt, _ = world_clips(acts, bank.sr, bank.fps, bank.features, held_out, 0, jobs, WORLD_FIRST)
     out: dict[str, Any] = {"held_out": f"world speakers {WORLD_FIRST + 1}-{WORLD_FIRST + held_out}",
                            "clips": len(yt)}
-    for name, (Xa, ya, ga) in {"whole": (X, y, g), "prefix": onset_prefixes(X, y, g, bank.fps)}.items():
+    recipes = {"whole": (X, y, g), "prefix": onset_prefixes(X, y, g, bank.fps),
+               "live_only": onset_prefixes(X, y, g, bank.fps, whole=False)}
+    for name, (Xa, ya, ga) in recipes.items():
         clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=0.0)
         t = time.perf_counter()
         clf.fit(Xa, ya, ga)
@@ -170,11 +178,19 @@ def dev_prefixes(held_out: int, jobs: int) -> dict[str, Any]:
 
 
 def build_classifier(bank: Any, variant: str) -> Any:
-    from nsa.hmm.bank_classifier import default_classifier, train_bank_classifier
+    """``default``: what ``nsa live`` uses (``default_classifier(bank)``);
+    ``whole`` / ``prefix``: the four-class recipe of the default classifier before the speech
+    ``other`` (the world's and the bank's action events), on whole events / with their onset
+    prefixes (so the prefix change is measured alone, whatever else the default learns)."""
+    from nsa.classify import ActionClassifier
+    from nsa.hmm.bank_classifier import default_classifier, onset_prefixes, training_clips
 
     if variant == "default":
         return default_classifier(bank)
-    return train_bank_classifier(bank, prefixes=(variant == "prefix"))
+    X, y, g = training_clips(bank)
+    if variant == "prefix":
+        X, y, g = onset_prefixes(X, y, g, bank.fps)
+    return ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=0.0).fit(X, y, g)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -183,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant", default="default", choices=("default", "whole", "prefix"))
     ap.add_argument("--world", type=int, default=20, help="held-out world speakers (0: none)")
     ap.add_argument("--no-real", action="store_true")
+    ap.add_argument("--replay", action="store_true", help="also replay's metric on the real clips with this classifier")
     ap.add_argument("--dev", type=int, default=0, help="only the classifier-level dev set on this "
                     "many held-out world speakers (no live runs, no real data)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "live_real_voices.json"))
@@ -221,6 +238,19 @@ def main(argv: list[str] | None = None) -> int:
                            "select": {"provisional_s": cfg.provisional_s, "first_s": cfg.first_s,
                                       "revise_s": cfg.revise_s, "settle_s": cfg.settle_s,
                                       "min_confidence": cfg.min_confidence}}
+    if args.replay:  # replay's metric with this classifier (tools/real_voices.py's protocol)
+        sys.path.insert(0, str(ROOT / "tools"))
+        import csv
+
+        from real_voices import measure
+
+        folder = Path(args.folder)
+        with (folder / "manifest.csv").open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r["label"] in ACTIONS]
+        clips = [(load_audio(folder / r["file"], bank.sr).samples, r["label"]) for r in rows]
+        rep = measure(bank, clips, clf, dict(cfg.detect))
+        res["replay_real"] = {k: rep[k] for k in ("accuracy", "recall", "ood_fraction", "clips")}
+        print("replay", json.dumps(res["replay_real"]), flush=True)
     if not args.no_real:
         import csv
 
