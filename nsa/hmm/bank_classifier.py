@@ -81,7 +81,8 @@ _DB = 10.0 / np.log(10.0)  # natural-log energy -> dB
 # floor-relative energy: where an event starts and ends.
 EVENT_ON_DB, EVENT_OFF_DB = 8.0, 4.0
 # The live path decides on an event's first frames (config/live.toml [select]: first_s, its
-# revisions every revise_s, settle_s): ``onset_prefixes`` cuts training events the same way
+# revisions every revise_s until settle_s, 1.0 s when this was measured, 6.0 s since):
+# ``onset_prefixes`` cuts training events as the first second's decisions cut them
 # (docs/results/live_real_voices.md: trained on them too, the classifier names held-out world
 # speakers' prefixes better but real voices' no better, so the default does not use them).
 PREFIX_S = (0.15, 0.4, 0.65, 0.9, 1.0)

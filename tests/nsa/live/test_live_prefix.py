@@ -45,7 +45,9 @@ def test_onset_prefixes_cut_as_the_live_path_cuts() -> None:
     assert all(np.array_equal(a, long[:len(a)]) for a in X[2:7])  # from the event's onset
     X2, _, _ = onset_prefixes([long, short], ["laugh", "yawn"], ["W001", "W002"], FPS, whole=False)
     assert [len(a) for a in X2] == [30, 9, 24, 39, 54, 60, 9, 24]  # the long event is never seen whole live
-    assert max(PREFIX_S) == LiveConfig.load().settle_s and min(PREFIX_S) == LiveConfig.load().first_s
+    cfg = LiveConfig.load()  # the first choice and the revisions of an event's first second (settle_s is later now)
+    assert min(PREFIX_S) == cfg.first_s and max(PREFIX_S) <= cfg.settle_s
+    assert np.allclose(np.diff(PREFIX_S[:-1]), cfg.revise_s)
 
 
 @pytest.mark.slow  # the module's small world: ~10-15 s to generate on 2 loaded cores
