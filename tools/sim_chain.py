@@ -77,7 +77,7 @@ def run_chain(corpus: str | Path, *, down_weight: bool = False, retarget: Retarg
                 fit_s = time.perf_counter() - t0
             for name, ret in variants.items():
                 rep = play(markers, fps, retarget=ret)
-                live = play(markers, fps, retarget=ret, lead_frames=0)
+                live = play(markers, fps, retarget=ret, lead_frames=0, plan=False)  # no future: as live
                 target = rep.input_sites
                 static = rig.fk(ret.markers_to_servos(target, space="rig"))
                 hold = np.broadcast_to(rig.neutral_sites(), target.shape)
