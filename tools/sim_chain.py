@@ -139,10 +139,12 @@ def to_markdown(result: dict[str, Any], command: str) -> str:
     lines = ["# The full chain on corpus takes: captured markers -> retarget -> simulated rig", "",
              f"Made by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "RMS distance (mm, rig space) between the performer's warped markers and the rig, per marker "
-             "group, averaged over takes. *played*: achieved sites after playback through the safety gate "
-             f"(servo dynamics, speed and acceleration caps), each frame commanded {LEAD_FRAMES} frames early "
-             "to make up for the servos' lag (offline playback's default); *live*: the same commanded on "
-             "time, as the live path must; *static*: the retarget's answer without dynamics; "
+             "group, averaged over takes. *played*: the frames planned within the servos' speed and "
+             "acceleration caps from the rest pose (as `nsa replay` and `nsa sim play` do), then the "
+             "achieved sites after playback through the safety gate (servo dynamics, the same caps), each "
+             f"frame commanded {LEAD_FRAMES} frames early to make up for the servos' lag (offline "
+             "playback's default); *live*: the frames as they come, unplanned and commanded on time, as "
+             "the live path must; *static*: the retarget's answer without dynamics; "
              "*neutral hold*: the rig left at neutral (baseline). The performer's neutral face is the corpus "
              "generator's (ground truth), aligned like the takes. `LID_LO_*` cannot move on this rig (no "
              "lower-lid servos), so *lids* keeps a floor.", ""]
