@@ -19,9 +19,14 @@ in one run).
 
 ``--dev``: the development set the blend's settings were chosen on instead (take 10 of P03-P06,
 unseen, never the bench's takes; the noise copy with another seed, the room another room,
-``DEV_ROOM``), a grid of blends (``blends``) and the selection rule (``select``).
+``DEV_ROOM``), a grid of blends (``blends``) and the selection rule (``select``); with
+``--shipped-blend`` only the single model and the shipped blend (how the front end's
+enhancement variants were compared: each one's own bank, ``--bank BANK --world``).
+``--heldout``: the held-out check instead (take 11 of P05-P08, the bench's copies), reported as
+the bench is.
 
-    python bench/bench_channel.py [--quick] [--dev] [--bank BANK] [--json-name channel]
+    python bench/bench_channel.py [--quick] [--dev [--shipped-blend] | --heldout] [--bank BANK [--world]]
+                                  [--json-name channel]
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ DEV_SEED = 1000  # the dev noise copies' seed offset (the bench's is the take nu
 def blends(dev: bool) -> dict[str, Any]:
     from nsa.live.replay import DEFAULT_BLEND, SINGLE_MODEL, Blend
 
-    if not dev:
+    if not dev:  # the shipped blend against the single model
         return {"blend": DEFAULT_BLEND, "single": SINGLE_MODEL}
     grid = {"single": SINGLE_MODEL}
     for k in (2, 3, 4):
@@ -134,6 +139,29 @@ def summarise(rows: list[dict], label: str) -> dict[str, Any]:
             "synth_s": float(sum(r["synth_s"] for r in mine))}
 
 
+def _by_copy(rows: list[dict], hows: Mapping[str, Any]) -> list[dict]:
+    """The shipped blend's (and the single model's) totals per copy type."""
+    summary = []
+    for name in dict.fromkeys(r["copy"] for r in rows):
+        sub = {label: [r for r in rows if r["copy"] == name and r["blend"] == label] for label in hows}
+        b, s1 = sub["blend"], sub["single"]
+        summary.append({"copy": name, "takes": len(b),
+                        "same_action": float(np.mean([r["same_action"] for r in b])),
+                        "rms_within_10pct": _within(b), "rms_within_10pct_single": _within(s1),
+                        "mean_rms_ratio": float(np.mean([r["rms_ratio"] for r in b])),
+                        "mean_rms_ratio_single": float(np.mean([r["rms_ratio"] for r in s1])),
+                        "worst_rms_ratio": float(max(abs(r["rms_ratio"] - 1) for r in b) + 1),
+                        "worst_rms_ratio_single": float(max(abs(r["rms_ratio"] - 1) for r in s1) + 1),
+                        "posed_within_10pct": _within(b, "posed_rms_ratio"),
+                        "mean_posed_ratio": float(np.mean([r["posed_rms_ratio"] for r in b])),
+                        "mean_rms_mm": float(np.mean([r["rms_mm"] for r in b])),
+                        "mean_rms_mm_single": float(np.mean([r["rms_mm"] for r in s1])),
+                        "face_change_mm": float(np.mean([r["face_change_mm"] for r in b])),
+                        "face_change_mm_single": float(np.mean([r["face_change_mm"] for r in s1])),
+                        "correct_action": float(np.mean([r["action"] == r["true_action"] for r in b]))})
+    return summary
+
+
 def select(totals: list[dict]) -> dict:
     """The dev set's rule, fixed before it ran: among blends whose pristine RMS is no worse than the
     single model's, the most degraded copies within 10 %, then the smallest mean |log ratio|."""
@@ -150,10 +178,14 @@ def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
     paper = MfccConfig(nfilt=26, nfft=None, lowfreq=0.0, highfreq=None, energy="absolute", cmvn="none")
     shipped = MfccConfig.from_mapping(__import__("nsa.config", fromlist=["x"]).load_model_config()["features"])
     rows = []
+    plain = MfccConfig.resolve(shipped, level_floor_db=0.0, denoise=0.0, dereverb_rt60=0.0)
     variants = (("paper full-band MFCC", paper),
-                ("front end 2, level floor off", MfccConfig.resolve(shipped, level_floor_db=0.0)),
-                ("front end 2, level floor 20 dB", MfccConfig.resolve(shipped, level_floor_db=20.0)),
-                ("front end 2 + CMVN", MfccConfig.resolve(shipped, cmvn="event")))
+                ("front end 2, no level floor, no enhancement", plain),
+                ("front end 2, level floor 20 dB", MfccConfig.resolve(plain, level_floor_db=20.0)),
+                ("front end 2, enhancement: denoise 2", MfccConfig.resolve(plain, denoise=2.0)),
+                ("front end 2, enhancement: dereverb RT60 0.5 s", MfccConfig.resolve(plain, dereverb_rt60=0.5)),
+                ("front end 2, enhancement: both", MfccConfig.resolve(plain, denoise=2.0, dereverb_rt60=0.5)),
+                ("front end 2 + CMVN", MfccConfig.resolve(plain, cmvn="event")))
     for label, cfg in variants:
         n = len(mfcc(x, 48000, config=cfg))
         t = []
@@ -184,6 +216,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--quick", action="store_true", help="one performer's takes, a 2 s front-end clip")
     ap.add_argument("--dev", action="store_true",
                     help="the development set and the grid of blends the shipped blend was chosen on")
+    ap.add_argument("--shipped-blend", action="store_true",
+                    help="with --dev: only the single model and the shipped blend (front-end variants)")
+    ap.add_argument("--heldout", action="store_true",
+                    help="the held-out check (take 11 of P05-P08, the bench's copies) instead of the bench")
     args = ap.parse_args(argv)
     import os
 
@@ -205,37 +241,29 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if args.dev:
         performers: tuple[str, ...] = ("P03",) if args.quick else ("P03", "P04", "P05", "P06")
         take = 10
+    elif args.heldout:
+        performers, take = (("P05",) if args.quick else ("P05", "P06", "P07", "P08")), 11
     else:
         performers, take = (("P01",) if args.quick else ("P01", "P02")), 9
-    hows = blends(args.dev)
+    hows = blends(args.dev and not args.shipped_blend)
     with tempfile.TemporaryDirectory() as tmp:
         rows = invariance(bank, classifier, Path(tmp), performers, take, hows, args.dev)
     totals = [summarise(rows, label) for label in hows]
-    if args.dev:
+    if args.dev and not args.shipped_blend:
         chosen = select(totals)
         out = report(f"{args.json_name}_dev", totals, {"per_take": rows, "selected": chosen["blend"],
                                                        "performers": performers, "take": take,
                                                        "room": DEV_ROOM, "noise_seed_offset": DEV_SEED})
         print("selected:", chosen)
         return {"dev": out}
-    summary = []
-    for name in dict.fromkeys(r["copy"] for r in rows):
-        sub = {label: [r for r in rows if r["copy"] == name and r["blend"] == label] for label in hows}
-        b, s1 = sub["blend"], sub["single"]
-        summary.append({"copy": name, "takes": len(b),
-                        "same_action": float(np.mean([r["same_action"] for r in b])),
-                        "rms_within_10pct": _within(b), "rms_within_10pct_single": _within(s1),
-                        "mean_rms_ratio": float(np.mean([r["rms_ratio"] for r in b])),
-                        "mean_rms_ratio_single": float(np.mean([r["rms_ratio"] for r in s1])),
-                        "worst_rms_ratio": float(max(abs(r["rms_ratio"] - 1) for r in b) + 1),
-                        "worst_rms_ratio_single": float(max(abs(r["rms_ratio"] - 1) for r in s1) + 1),
-                        "posed_within_10pct": _within(b, "posed_rms_ratio"),
-                        "mean_posed_ratio": float(np.mean([r["posed_rms_ratio"] for r in b])),
-                        "mean_rms_mm": float(np.mean([r["rms_mm"] for r in b])),
-                        "mean_rms_mm_single": float(np.mean([r["rms_mm"] for r in s1])),
-                        "face_change_mm": float(np.mean([r["face_change_mm"] for r in b])),
-                        "face_change_mm_single": float(np.mean([r["face_change_mm"] for r in s1])),
-                        "correct_action": float(np.mean([r["action"] == r["true_action"] for r in b]))})
+    if args.dev:
+        by_copy = _by_copy(rows, hows)
+        out = report(f"{args.json_name}_dev", by_copy, {"per_take": rows, "totals": totals, "performers": performers,
+                                                       "take": take, "room": DEV_ROOM, "noise_seed_offset": DEV_SEED,
+                                                       "features": bank.features})
+        print("totals:", totals)
+        return {"dev": out}
+    summary = _by_copy(rows, hows)
     by = {t["blend"]: t for t in totals}
     degraded = {"same_action": by["blend"]["same_action"], "rms_within_10pct": by["blend"]["rms_within_10pct"],
                 "posed_within_10pct": by["blend"]["posed_within_10pct"], "cases": by["blend"]["cases"],
@@ -243,10 +271,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
                 "pristine_rms_mm": by["blend"]["pristine_rms_mm"],
                 "pristine_rms_mm_single": by["single"]["pristine_rms_mm"],
                 "synth_time_ratio_blend_vs_single": by["blend"]["synth_s"] / by["single"]["synth_s"]}
-    inv = report(f"{args.json_name}_invariance", summary, {"per_take": rows, "totals": degraded,
-                                                           "blends": {k: v.__dict__ for k, v in hows.items()},
-                                                           "features": bank.features})
+    name = f"{args.json_name}_heldout" if args.heldout else f"{args.json_name}_invariance"
+    inv = report(name, summary, {"per_take": rows, "totals": degraded,
+                                 "blends": {k: v.__dict__ for k, v in hows.items()}, "features": bank.features})
     print("degraded copies:", degraded)
+    if args.heldout:
+        return {"heldout": inv}
     cost = report(f"{args.json_name}_front_end_cost", front_end_cost(2.0 if args.quick else 10.0))
     return {"invariance": inv, "front_end_cost": cost}
 

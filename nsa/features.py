@@ -23,6 +23,18 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   that far below the voice, a noise floor 20 dB down or a room's reverberant tail, reads the
   same as in a studio; the voice's own bands are untouched. Gain-independent, stateless per
   event, so streaming equals batch with no reset.
+* **Enhancement** (``denoise`` > 0 and/or ``dereverb_rt60`` > 0, off by default): before the
+  log, each mel band's power ``P`` loses a causally tracked noise power and a predicted late
+  reverberation: the power gain ``xi / (1 + xi)`` on the decision-directed a priori SNR ``xi``
+  against ``denoise * N + R`` (Ephraim & Malah 1984; power subtraction with a smoothed SNR, so
+  no musical noise), never below ``-enhance_floor_db`` dB (the spectral floor of Berouti,
+  Schwartz & Makhoul 1979). ``N`` is minimum
+  statistics per band (Martin 2001): the minimum over the last ``floor_window_s`` of the
+  recursively smoothed band power. ``R`` is Lebart, Boucher & Denbigh's (2001) late-reverb
+  power, the smoothed noise-free power ``Td`` = 50 ms earlier decayed as a room of
+  ``dereverb_rt60`` would decay it, ``exp(-6 ln 10 * Td / RT60)``. The energy column gets the
+  same broadband gain. Gain-independent; causal state carried across pushes, so streaming
+  equals batch.
 * **Cepstral mean and variance normalisation** of columns 1.. (``cmvn = "event"``; off by
   default until the live path resets it per event and carries a prior from the bank): offline over
   the active frames of the clip (one event; frames at least ``active_db`` above the floor),
@@ -75,6 +87,9 @@ class MfccConfig:
     active_db: float = 10.0  # frames this far above the floor feed the CMVN statistics (+-5 dB ramp)
     level_floor_db: float = 0.0  # > 0: mel bands floored this far below the recent level; 0: off
     level_window_s: float = 4.0  # the recent level: the maximum mean band power over this window (s)
+    denoise: float = 0.0  # > 0: over-subtraction factor of the tracked per-band noise power; 0: off
+    dereverb_rt60: float = 0.0  # > 0: late reverberation of a room of this RT60 (s) subtracted; 0: off
+    enhance_floor_db: float = 10.0  # the enhancement never takes a band more than this far down
 
     @classmethod
     def resolve(cls, config: MfccConfig | Mapping[str, Any] | None = None, **overrides: Any) -> MfccConfig:
@@ -98,6 +113,10 @@ class MfccConfig:
         if not (np.isfinite(conf.level_floor_db) and conf.level_floor_db >= 0):
             raise InputError(f"expected level_floor_db >= 0 dB (0: off), got {conf.level_floor_db!r}",
                              field="features.level_floor_db")
+        for key in ("denoise", "dereverb_rt60", "enhance_floor_db"):
+            value = getattr(conf, key)
+            if not (np.isfinite(value) and value >= 0):
+                raise InputError(f"expected {key} >= 0 (0: off), got {value!r}", field=f"features.{key}")
         if conf.cmvn not in ("event", "none"):
             raise InputError(f"unknown cmvn {conf.cmvn!r}; expected 'event' or 'none'",
                              field="features.cmvn")
@@ -107,7 +126,7 @@ class MfccConfig:
 # Options added after front end 2's first model files: recorded only when they differ from their
 # default (off), so a file made before them and one made now with them off carry the same record
 # (and the caches keyed by it stay valid); a file without them reads them as off.
-_LATER_OPTIONS = ("level_floor_db", "level_window_s")
+_LATER_OPTIONS = ("level_floor_db", "level_window_s", "denoise", "dereverb_rt60", "enhance_floor_db")
 
 
 def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
@@ -208,22 +227,28 @@ class _Kernel:
         pre = np.abs(1.0 - cfg.preemph * np.exp(-2j * np.pi * f / self.sr)) ** 2
         self.band = ((f >= cfg.lowfreq) & (f <= hi)) * 2.0 / (self.nfft * float(np.sum(self.window ** 2)) * pre)
 
-    def level_tracker(self) -> RunningLevel:
-        """A fresh recent-level tracker for ``__call__`` (one per stream or clip)."""
-        return RunningLevel(self.fps, self.cfg.level_window_s)
+    def state(self) -> KernelState:
+        """Fresh causal state for ``__call__`` (one per stream or clip)."""
+        c = self.cfg
+        enhance = Enhancer(self.fps, c) if c.denoise > 0 or c.dereverb_rt60 > 0 else None
+        return KernelState(RunningLevel(self.fps, c.level_window_s), enhance)
 
-    def __call__(self, frames: np.ndarray, level: RunningLevel | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(log band energy, cepstra) of ``frames``; ``level`` tracks the recent level across
-        calls (needed when ``level_floor_db`` is on)."""
+    def __call__(self, frames: np.ndarray, state: KernelState | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(log band energy, cepstra) of ``frames``; ``state`` carries the recent level and the
+        enhancement across calls (needed when either is on)."""
         c = self.cfg
         if frames.shape[0] == 0:
             return np.zeros(0), np.zeros((0, c.numcep))
         pspec = powspec(frames * self.window, self.nfft) * self.nfft  # |X|^2
         energy = np.maximum(pspec @ self.band, c.floor)
         bands = np.maximum(pspec @ self.fb.T / self.nfft, c.floor)
+        if state is not None and state.enhance is not None:
+            clean = state.enhance.push(bands)
+            energy = np.maximum(energy * clean.sum(axis=1) / bands.sum(axis=1), c.floor)
+            bands = np.maximum(clean, c.floor)
         if c.level_floor_db > 0:
-            assert level is not None, "level_floor_db needs a RunningLevel"
-            recent = level.push(np.log(bands.mean(axis=1)))
+            assert state is not None, "level_floor_db needs the kernel's state"
+            recent = state.level.push(np.log(bands.mean(axis=1)))
             bands = np.maximum(bands, np.exp(recent - c.level_floor_db / _DB)[:, None])
         feat = dct(np.log(bands), type=2, axis=1, norm="ortho")[:, : c.numcep]
         feat = lifter(feat, c.ceplifter)
@@ -241,20 +266,22 @@ class _SlidingExtreme:
         self.reset()
 
     def reset(self) -> None:
-        self._hist = np.zeros(0)
+        self._hist: np.ndarray | None = None
 
     def _extreme(self, x: np.ndarray) -> np.ndarray:
+        """Along axis 0 (frames); any further axes (bands) are tracked independently."""
         x = np.asarray(x, dtype=float)
-        if x.size == 0:
-            return np.zeros(0)
-        h = np.concatenate([self._hist, x])
-        k = self._hist.size
-        # Sliding extreme over the window ending at each new frame: an (m, n) strided view.
+        if x.shape[0] == 0:
+            return np.zeros(x.shape)
+        hist = self._hist if self._hist is not None else np.zeros((0,) + x.shape[1:])
+        h = np.concatenate([hist, x])
+        k = hist.shape[0]
+        # Sliding extreme over the window ending at each new frame: an (m, ..., n) strided view.
         pad = -np.inf if self._largest else np.inf
-        padded = np.concatenate([np.full(max(0, self.n - 1 - k), pad), h])
-        view = np.lib.stride_tricks.sliding_window_view(padded, self.n)[-x.size:]
-        self._hist = h[-(self.n - 1):] if self.n > 1 else np.zeros(0)
-        return view.max(axis=1) if self._largest else view.min(axis=1)
+        padded = np.concatenate([np.full((max(0, self.n - 1 - k),) + x.shape[1:], pad), h])
+        view = np.lib.stride_tricks.sliding_window_view(padded, self.n, axis=0)[-x.shape[0]:]
+        self._hist = h[-(self.n - 1):] if self.n > 1 else h[:0]
+        return view.max(axis=-1) if self._largest else view.min(axis=-1)
 
 
 class NoiseFloor(_SlidingExtreme):
@@ -282,6 +309,66 @@ class RunningLevel(_SlidingExtreme):
         return self._extreme(log_power)
 
 
+@dataclass
+class KernelState:
+    """What the kernel carries from one block of frames to the next."""
+
+    level: RunningLevel
+    enhance: Enhancer | None
+
+
+class Enhancer:
+    """The enhancement stage's causal state (see the module docstring): per-band smoothed power,
+    its minimum statistics (the noise) and the last ``Td`` frames of noise-free power (the
+    source of the late reverberation). ``push`` maps band powers ``(k, nfilt)`` to enhanced ones."""
+
+    SMOOTH = 0.7  # recursive smoothing of the band power per 16.7 ms frame (a ~50 ms time constant)
+    TD_S = 0.05  # Lebart's delay between the direct sound and the late reverberation
+    DD = 0.9  # decision-directed weight of the last frame's clean estimate (0.98 at 10 ms hops)
+
+    def __init__(self, fps: float, cfg: MfccConfig):
+        self.alpha = float(cfg.denoise)
+        self.lag = max(1, int(round(self.TD_S * fps)))
+        # power decay over Td in a room of this RT60 (60 dB in RT60 s)
+        self.decay = math.exp(-6.0 * math.log(10.0) * self.lag / fps / cfg.dereverb_rt60) \
+            if cfg.dereverb_rt60 > 0 else 0.0
+        self.gain_floor = 10.0 ** (-cfg.enhance_floor_db / 10.0)
+        self.noise = _SlidingExtreme(fps, cfg.floor_window_s)
+        self._smoothed: np.ndarray | None = None  # the last frame's smoothed power
+        self._past = np.zeros((self.lag, 0))  # noise-free smoothed power of the last lag frames
+        self._last_clean: np.ndarray | None = None  # the last frame's enhanced power
+
+    def push(self, bands: np.ndarray) -> np.ndarray:
+        a = self.SMOOTH
+        S = np.empty_like(bands)
+        prev = bands[0] if self._smoothed is None else self._smoothed
+        for i, p in enumerate(bands):  # few bands: a per-frame recursion is cheap
+            prev = a * prev + (1.0 - a) * p
+            S[i] = prev
+        self._smoothed = prev
+        N = self.noise._extreme(S) if self.alpha > 0 else np.zeros_like(S)
+        free = np.maximum(S - N, 0.0)
+        if self._past.shape[1] != bands.shape[1]:
+            self._past = np.zeros((self.lag, bands.shape[1]))
+        history = np.concatenate([self._past, free])
+        self._past = history[-self.lag:]
+        R = self.decay * history[: len(bands)]
+        # The power gain xi / (1 + xi) on the decision-directed a priori SNR xi (Ephraim & Malah
+        # 1984) against the noise and the late reverberation: power subtraction's gain with the
+        # SNR smoothed by the last frame's clean estimate, where power subtraction's own estimate
+        # flickers wherever a band's voice is near the noise (musical noise).
+        D = np.maximum(self.alpha * N + R, 1e-300)
+        ml = np.maximum(bands / D - 1.0, 0.0)
+        out = np.empty_like(bands)
+        last = self._last_clean
+        for i in range(len(bands)):
+            xi = ml[i] if last is None else self.DD * last / D[i] + (1.0 - self.DD) * ml[i]
+            out[i] = np.maximum(xi / (1.0 + xi), self.gain_floor) * bands[i]
+            last = out[i]
+        self._last_clean = last
+        return out
+
+
 def _energy_column(log_e: np.ndarray, floor: NoiseFloor, cfg: MfccConfig) -> np.ndarray:
     if cfg.energy == "absolute":
         return log_e
@@ -300,7 +387,7 @@ def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: Mf
     need = int(starts[-1]) + k.win if n else 0
     y = np.zeros(max(need, k.pad + x.size))
     y[k.pad: k.pad + x.size] = _preemphasis(x, cfg.preemph, 0.0)
-    log_e, feat = k(y[starts[:, None] + np.arange(k.win)[None, :]], k.level_tracker())
+    log_e, feat = k(y[starts[:, None] + np.arange(k.win)[None, :]], k.state())
     feat[:, 0] = _energy_column(log_e, NoiseFloor(fps, cfg.min_floor_dbfs, cfg.floor_window_s), cfg)
     return feat
 
@@ -462,7 +549,7 @@ class StreamingMfcc:
         self._n_in = 0
         self._prev = 0.0
         self._floor = NoiseFloor(self.fps, self.config.min_floor_dbfs, self.config.floor_window_s)
-        self._level = self._k.level_tracker()
+        self._state = self._k.state()
         self.cmvn = RunningCmvn(self.config, self._cmvn_prior)
 
     def reset_cmvn(self) -> None:
@@ -482,7 +569,7 @@ class StreamingMfcc:
         if not starts:
             return np.zeros((0, self.dim))
         idx = np.asarray(starts)[:, None] - self._base + np.arange(self._k.win)[None, :]
-        log_e, out = self._k(self._buf[idx], self._level)
+        log_e, out = self._k(self._buf[idx], self._state)
         out[:, 0] = _energy_column(log_e, self._floor, self.config)
         self._t = t
         keep_from = int(frame_start(t, self.sr, self.fps)) - self._base
