@@ -30,6 +30,12 @@ world speech at 1.7 % false rejection of held-out world targets, but 25 % of the
 clips fall to it (56 -> 41 % right; docs/results/classifier_open_set.md, "Speech and the
 shipped open set"), so it is not the default.
 
+Training-time augmentation (``train_bank_classifier(augment=...)``: crops and tempo changes,
+spectral-rate and channel copies, the LDA shrunk as the originals ask) is an option, not the
+default: on proxy shifts between synthesisers (``tools/cross_synth.py``) no augmented recipe
+transferred better than the plain one, the worst shift (the corpus's performers -> world
+speakers) losing 2-5 points (docs/results/cross_synth.md).
+
 A bank adapted by ``nsa adapt`` carries the labelled clips it was adapted to
 (``Bank.adaptation``); when they cover two actions or more the classifier is trained on those
 real clips instead: on ../shared/data/nonverbal, trained on one speaker-disjoint fold, it is
@@ -86,6 +92,10 @@ EVENT_ON_DB, EVENT_OFF_DB = 8.0, 4.0
 # (docs/results/live_real_voices.md: trained on them too, the classifier names held-out world
 # speakers' prefixes better but real voices' no better, so the default does not use them).
 PREFIX_S = (0.15, 0.4, 0.65, 0.9, 1.0)
+# The default classifier's augmentation (``augmented``): none (docs/results/cross_synth.md; an
+# option of ``train_bank_classifier``).
+DEFAULT_AUGMENT: tuple[str, ...] = ()
+AUGMENT_COPIES = 2
 
 
 def bank_actions(bank: Any) -> tuple[str, ...]:
@@ -127,16 +137,123 @@ def onset_prefixes(X: list[np.ndarray], y: list[str], groups: list[str], fps: fl
     return Xo, yo, go
 
 
+
+# Training-time augmentation (``augment``): copies of each training event as a source other than
+# the voice world could deliver it, so the classifier leans less on what one synthesiser fixes
+# (docs/results/cross_synth.md). Ranges: users trim clips and real events are shorter or longer
+# than the literature's (``time``: crop to 40-100 % of the event, tempo x0.7-1.4 by resampling
+# the frame sequence); a synthesiser's spectrum changes at its own rate (``spectral``: the cepstra
+# smoothed over 3-5 frames, or jittered frame by frame by 0.3-0.8 of their mean frame-to-frame
+# change; the energy column untouched); a microphone's or a room's colouring is a constant
+# cepstral offset (``channel``: c1-c12 offset by N(0, 0.3) of each column's spread).
+AUGMENTATIONS: tuple[str, ...] = ("time", "spectral", "channel")
+CROP = (0.4, 1.0)
+TEMPO = (0.7, 1.4)
+SMOOTH_FRAMES = (3, 5)
+JITTER = (0.3, 0.8)
+CHANNEL_SD = 0.3
+
+
+def crop_tempo(A: np.ndarray, rng: np.random.Generator, crop: tuple[float, float] = CROP,
+               tempo: tuple[float, float] = TEMPO) -> np.ndarray:
+    """A random ``crop`` fraction of event ``A`` (random start), its frame sequence resampled at a
+    random ``tempo`` (> 1 faster, so fewer frames; linear interpolation per column), re-cut to
+    its event (``event_span``), at least 3 frames."""
+    T = len(A)
+    n = min(T, max(3, int(round(rng.uniform(*crop) * T))))
+    start = int(rng.integers(0, T - n + 1))
+    B = A[start:start + n]
+    m = max(3, int(round(n / rng.uniform(*tempo))))
+    t = np.linspace(0.0, n - 1.0, m)
+    B = np.stack([np.interp(t, np.arange(n), B[:, j]) for j in range(B.shape[1])], axis=1)
+    C = event_span(B)
+    return C if len(C) >= 3 else B
+
+
+def spectral_rate(A: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``A`` with its cepstra (columns 1 on) changing more slowly (a moving average over
+    ``SMOOTH_FRAMES`` frames) or faster (frame-wise Gaussian jitter of ``JITTER`` times each
+    column's mean frame-to-frame change), even odds; the energy column untouched."""
+    B = np.array(A, dtype=float)
+    C = B[:, 1:]
+    if rng.random() < 0.5:
+        w = int(rng.choice(SMOOTH_FRAMES))
+        P = np.pad(C, ((w // 2, w // 2), (0, 0)), mode="edge")
+        B[:, 1:] = np.stack([np.convolve(P[:, j], np.ones(w) / w, mode="valid") for j in range(C.shape[1])], axis=1)
+    else:
+        step = np.abs(np.diff(C, axis=0)).mean(0) if len(C) > 1 else np.zeros(C.shape[1])
+        B[:, 1:] = C + rng.normal(0.0, 1.0, C.shape) * rng.uniform(*JITTER) * step
+    return B
+
+
+def channel_offset(A: np.ndarray, rng: np.random.Generator, sd: float = CHANNEL_SD) -> np.ndarray:
+    """``A`` with a constant random offset on its cepstra (columns 1 on): ``sd`` times each
+    column's spread over the event, a fixed colouring of the spectrum."""
+    B = np.array(A, dtype=float)
+    B[:, 1:] += rng.normal(0.0, sd, B.shape[1] - 1) * (B[:, 1:].std(0) + 1e-9)
+    return B
+
+
+_AUGMENT_FN: dict[str, Callable[[np.ndarray, np.random.Generator], np.ndarray]] = {
+    "time": crop_tempo, "spectral": spectral_rate, "channel": channel_offset}
+
+
+def original_shrinkage(X: list[np.ndarray], y: list[str], fps: float) -> float:
+    """The Ledoit-Wolf shrinkage of the LDA's class covariances (as scikit-learn's
+    ``shrinkage="auto"`` estimates it per class on standardised features; here averaged over the
+    classes) on the un-augmented events ``X``: augmented copies are not independent samples, and
+    counted as such they shrink the covariance three times less (0.22 -> 0.07 on the world), which
+    costs 10 points from the world to the corpus (docs/results/cross_synth.md)."""
+    from sklearn.covariance import ledoit_wolf_shrinkage
+
+    from nsa.classify_features import clip_features
+
+    F = np.stack([clip_features(A, fps) for A in X])
+    F = (F - F.mean(0)) / np.where(F.std(0) < 1e-9, 1.0, F.std(0))
+    ya = np.asarray(y)
+    per = []
+    for c in sorted(set(y)):
+        Fc = F[ya == c]
+        if len(Fc) >= 2:
+            sd = Fc.std(0)
+            per.append(float(ledoit_wolf_shrinkage((Fc - Fc.mean(0)) / np.where(sd < 1e-9, 1.0, sd))))
+    return float(np.mean(per)) if per else 0.0
+
+
+def augmented(X: list[np.ndarray], y: list[str], groups: list[str], kinds: tuple[str, ...], copies: int = 2,
+              seed: int = 0) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """``X`` and ``copies`` augmented copies of each event, each through every one of ``kinds``
+    (``AUGMENTATIONS``, applied in that order) with its own draws; a copy keeps its event's
+    label and group, so calibration folds stay speaker-disjoint. Seeded by ``seed`` alone."""
+    bad = sorted(set(kinds) - set(AUGMENTATIONS))
+    if bad:
+        raise ValueError(f"unknown augmentations {bad}; expected some of {AUGMENTATIONS}")
+    if not kinds or copies <= 0:
+        return list(X), list(y), list(groups)
+    rng = np.random.default_rng(seed)
+    Xo, yo, go = list(X), list(y), list(groups)
+    for _ in range(copies):
+        for A, lab, g in zip(X, y, groups):
+            B = np.asarray(A, dtype=float)
+            for k in AUGMENTATIONS:
+                if k in kinds:
+                    B = _AUGMENT_FN[k](B, rng)
+            Xo.append(B)
+            yo.append(lab)
+            go.append(g)
+    return Xo, yo, go
+
 def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
-                   seed: int) -> list[tuple[np.ndarray, str]]:
+                   seed: int, version: int | None = None) -> list[tuple[np.ndarray, str]]:
     """(event frames, action) of world speaker ``index``'s take of each action (``SPEECH``:
-    the speaker talking)."""
-    from nsa.corpus.voice_world import world_speech, world_take
+    the speaker talking) in world ``version`` (None: ``WORLD_VERSION``)."""
+    from nsa.corpus.voice_world import WORLD_VERSION, world_speech, world_take
     from nsa.hmm.takes import audio_features
 
     out = []
     for action in actions:
-        audio, _ = world_speech(index, 1, seed, sr) if action == SPEECH else world_take(index, action, 1, seed, sr)
+        audio, _ = (world_speech(index, 1, seed, sr) if action == SPEECH else
+                    world_take(index, action, 1, seed, sr, version=version or WORLD_VERSION))
         A = event_span(audio_features(audio, sr, fps, features))
         if len(A) >= 3:
             out.append((A.astype(np.float32), action))
@@ -145,14 +262,16 @@ def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, fe
 
 def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                 speakers: int = WORLD_SPEAKERS, seed: int = WORLD_SEED,
-                n_jobs: int = 2, first: int = 0) -> tuple[list[np.ndarray], list[str], list[str]]:
+                n_jobs: int = 2, first: int = 0,
+                version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, speaker) of the voice world's events: ``speakers`` speakers
     from index ``first`` on (the default classifier's are 0 up; held-out ones lie beyond) x one
-    take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``)."""
+    take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``), of world
+    ``version`` (None: the shipped ``WORLD_VERSION``; ``nsa.corpus.voice_world.WORLD_VERSIONS``)."""
     from nsa.parallel import run_tasks
 
     idx = range(first, first + speakers)
-    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed)) for i in idx]
+    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed, version)) for i in idx]
     per = run_tasks(calls, n_jobs, f"voice world: {speakers} speakers x {len(actions)} actions")
     X, y, groups = [], [], []
     for i, clips in zip(idx, per):
@@ -164,16 +283,20 @@ def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccCon
 
 
 def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
-                       speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
-    """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version and
-    size, front end, rate, frame rate and action set: every bank of one front end shares it)."""
+                       speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED,
+                       first: int = 0) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version,
+    seed, speakers, front end, rate, frame rate and action set: every bank of one front end
+    shares it)."""
     from nsa.corpus.voice_world import SPEECH_VERSION, WORLD_VERSION
 
-    tag = f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {sr} {fps} {','.join(actions)} "
+    tag = f"world v{WORLD_VERSION} n{speakers} s{seed} {sr} {fps} {','.join(actions)} "
+    if first:  # the default world's tag (first 0) is unchanged, so its cache stays valid
+        tag += f"from {first} "
     if SPEECH in actions:  # the action takes' cache stays valid when speech changes
         tag += f"speech v{SPEECH_VERSION}"
     return _cached_clips("voice-world", tag, features, lambda: world_clips(actions, sr, fps, features, speakers,
-                                                                             WORLD_SEED, n_jobs))
+                                                                             seed, n_jobs, first))
 
 
 def _generated_clip(family: str, seed: int, index: int, sr: int, fps: float, features: MfccConfig) -> np.ndarray:
@@ -261,18 +384,18 @@ def adaptation_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]
     return [c[0] for c in kept], [c[1] for c in kept], [c[2] for c in kept]
 
 
-def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
-                   n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+                   seed: int = WORLD_SEED) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, group) to train on: the bank's adaptation clips when it has
-    them (the user's voice), else the voice world's events of the bank's actions plus the bank's
-    own training takes (none when the bank has models of fewer than two actions)."""
+    them (the user's voice), else the voice world's (of ``seed``) events of the bank's actions
+    plus the bank's own training takes (none when the bank has models of fewer than two actions)."""
     X, y, groups = adaptation_clips(bank)
     if X:
         return X, y, groups
     actions = bank_actions(bank)
     if len(actions) < 2:
         return [], [], []
-    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs)
+    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs, seed)
     Xb, yb, gb = bank_takes(bank)
     return Xw + Xb, yw + yb, gw + gb
 
@@ -288,20 +411,29 @@ def other_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
 
 
 def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, other: bool = False,
-                          max_false_reject: float = 0.0) -> ActionClassifier | None:
+                          max_false_reject: float = 0.0, augment: tuple[str, ...] = DEFAULT_AUGMENT,
+                          copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED) -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
     apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
     ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
     default: module docstring); ``max_false_reject``: the open-set floor's and distance check's
-    budget on inner folds (0: argmax)."""
-    X, y, groups = training_clips(bank, speakers, n_jobs)
+    budget on inner folds (0: argmax); ``augment``: with ``copies`` augmented copies of each
+    world and bank event (``augmented``; not of a user's adaptation clips), the LDA shrunk as
+    the originals alone ask (``original_shrinkage``); ``seed``: the world's."""
+    X, y, groups = training_clips(bank, speakers, n_jobs, seed)
     if not X:
         return None
+    adapted = bool(adaptation_clips(bank)[0])
+    shrinkage: float | str = "auto"
+    if augment and not adapted:
+        shrinkage = original_shrinkage(X, y, bank.fps)
+        X, y, groups = augmented(X, y, groups, tuple(augment), copies, seed)
     sources: list[str | None] = [None] * len(X)
-    if other and not adaptation_clips(bank)[0]:
+    if other and not adapted:
         Xo, so, go = other_clips(bank, speakers, n_jobs)
         X, y, groups, sources = X + Xo, y + ["other"] * len(Xo), groups + go, sources + list(so)
-    clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=max_false_reject)
+    clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=max_false_reject,
+                           shrinkage=shrinkage)
     return clf.fit(X, y, groups, sources)
 
 
@@ -316,6 +448,8 @@ def _key(bank: Any, speakers: int) -> str:
         h.update(f"adapted {array_sha256(ad.frames)} {array_sha256(ad.lengths)} {','.join(ad.labels)}".encode())
     else:
         h.update(f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {','.join(bank_actions(bank))}".encode())
+        if DEFAULT_AUGMENT:  # without augmentation the key is what it was, so caches stay valid
+            h.update(f" augment {','.join(DEFAULT_AUGMENT)} x{AUGMENT_COPIES}".encode())
         for name, e in bank.entries.items():
             h.update(f"{name}:{e.action}:{e.person}:{data_sha256(e.model)};".encode())
     return h.hexdigest()[:16]
