@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from nsa.classify import ActionClassifier, log_softmax, temperature_fit
-from nsa.live.fusion import best_per_frame
 from nsa.live.ports import ModelBank
 
 
@@ -62,6 +61,16 @@ def fit_fusion(clf_lp: np.ndarray, ll: Sequence[Mapping[str, float]], n_frames: 
         if acc > best[0] + 1e-12:
             best = (acc, float(w))
     return temp, best[1]
+
+
+def best_per_frame(entries: Mapping[str, Any], scores: Mapping[str, float], n_frames: int) -> dict[str, float]:
+    """Per action, the best per-frame log-likelihood among its models (the raw score ``per_action`` uses)."""
+    out: dict[str, float] = {}
+    for n, s in scores.items():
+        act = entries[n].action
+        if act is not None:
+            out[act] = max(out.get(act, -np.inf), float(s) / max(n_frames, 1))
+    return out
 
 
 def per_action(bank: ModelBank, scores: Mapping[str, float]) -> dict[str, float]:

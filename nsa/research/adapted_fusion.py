@@ -21,26 +21,31 @@ from typing import Any
 import numpy as np
 
 from nsa.classify import ActionClassifier, default_features
-from nsa.live.choose import FUSION_WEIGHTS, fit_fusion, fuse
-from nsa.live.fusion import BANK_SCORES, Stacking, best_per_frame, fit_stacking, performer_normalised
+from nsa.live.choose import FUSION_WEIGHTS, best_per_frame, fit_fusion, fuse
 from nsa.markers import ACTIONS
+from nsa.research.bank_block import THIRDS, BlockStacking, posteriorgram, posteriorgram_block
 from nsa.research.classifier_cv import LabelledSet, _folds, _ordered, _scores
+from nsa.research.fusion_stacking import BANK_SCORES, fit_stacking
 
 
 def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np.ndarray,
-                    labels: list[str], bank_X: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, list[dict[str, float]]]:
+                    labels: list[str], bank_X: Sequence[np.ndarray] | None = None,
+                    block: bool = False) -> tuple[np.ndarray, list[dict[str, float]], np.ndarray | None]:
     """For the clips ``test``: the log-posteriors of a four-action classifier trained on the clips
-    ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor) and the
+    ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor), the
     log-likelihood under every model of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips
-    (``bank_X``: the clips as the bank sees them, default ``data.X``)."""
+    (``bank_X``: the clips as the bank sees them, default ``data.X``) and, with ``block``, the
+    adapted bank's posteriorgram block of each (``nsa.research.bank_block``; else None)."""
     from nsa.hmm.adapt import adapt_bank_features
 
     BX = data.X if bank_X is None else bank_X
     adapted = adapt_bank_features(bank, [(BX[i], str(data.y[i])) for i in adapt_on])
     clf = ActionClassifier(features=default_features(), max_false_reject=0.0).fit(
         [data.X[i] for i in adapt_on], list(data.y[adapt_on]), list(data.groups[adapt_on]))
+    blocks = (np.array([posteriorgram_block(posteriorgram(adapted, BX[i], labels)) for i in test])
+              if block else None)
     return (np.array([_ordered(clf, clf.log_proba(data.X[i]), labels) for i in test]),
-            [{n: float(v) for n, v in adapted.score(BX[i]).items()} for i in test])
+            [{n: float(v) for n, v in adapted.score(BX[i]).items()} for i in test], blocks)
 
 
 def _per_action(entries: Any, scores: Sequence[dict[str, float]]) -> list[dict[str, float]]:
@@ -57,22 +62,36 @@ def two_folds(data: LabelledSet) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]) for k in (0, 1)]
 
 
+# What ``adapted_fusion`` can compute besides the classifier and the bank alone (``methods``).
+# ``block_default`` / ``block_adapted``: ``BlockStacking`` of the posteriorgram block of the
+# default (unadapted) or the adapted bank, one result per ``block_l2`` (key ``block_<src>_l2_<l2>``).
+METHODS = ("fused_learned", "fused_fixed", "stacked", "stacked_max", "stacked_absolute", "block_default",
+           "block_adapted")
+BLOCK_L2 = (1.0, 10.0)
+
+
 def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int = 0,
-                   weights: Sequence[float] = FUSION_WEIGHTS, normalise: str = "none") -> dict[str, Any]:
+                   weights: Sequence[float] = FUSION_WEIGHTS, normalise: str = "none",
+                   methods: Sequence[str] = METHODS[:5], block_l2: Sequence[float] = BLOCK_L2) -> dict[str, Any]:
     """The classifier fused with an adapted bank against the classifier alone, after ``nsa adapt``.
 
     Two speaker-disjoint folds of the target clips (``two_folds``): the bank is adapted to one
     fold's labelled clips and a classifier trained on them; both score the other fold. Whatever
     the fusions learn is learned on the adaptation fold alone, from out-of-fold scores: inner
     speaker-disjoint folds of it, each adapting the bank and training the classifier on the rest
-    of the fold; the test fold is touched once. Fusions: ``fused_learned``, the one-weight fusion
-    (``fit_fusion``: bank temperature, weight among ``weights``) of the best model per action;
-    ``stacked`` (``nsa.live.fusion.fit_stacking``) of the performer-normalised bank scores, the
-    method; ``stacked_max``, the same stacking of the best model per action. Also every fixed
-    weight of the one-weight fusion on the test fold (not chosen), and the bank alone with either
-    score. ``normalise`` ("none", "mean", "cmvn"): the bank adapts to and scores clips
-    speaker-normalised so (``nsa.hmm.adapt.speaker_normalised``; the classifier sees the clips
-    as they are)."""
+    of the fold; the test fold is touched once. ``methods`` (``METHODS``) picks the fusions
+    computed: ``fused_learned``, the one-weight fusion (``fit_fusion``: bank temperature, weight
+    among ``weights``) of the best model per action, and ``fused_fixed``, its every fixed weight on
+    the test fold (not chosen); ``stacked`` (``nsa.research.fusion_stacking.fit_stacking``) of the
+    performer-normalised bank scores; ``stacked_max``, the same of the best model per action;
+    ``stacked_absolute``, the prior on the bank's absolute weight; ``block_default`` /
+    ``block_adapted`` (``nsa.research.bank_block``). The classifier alone and the bank alone with
+    either score are always there. ``normalise`` ("none", "mean", "cmvn"): the bank adapts to and
+    scores clips speaker-normalised so (``nsa.hmm.adapt.speaker_normalised``; the classifier
+    sees the clips as they are)."""
+    unknown = set(methods) - set(METHODS)
+    if unknown:
+        raise ValueError(f"unknown methods {sorted(unknown)}; expected some of {METHODS}")
     labels = [a for a in ACTIONS if a in set(data.y[np.isin(data.y, ACTIONS)])]
     entries = bank.entries
     bank_X = None
@@ -81,65 +100,109 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
 
         ref = reference_cepstra(bank)
         bank_X = [speaker_normalised(A, ref, normalise) for A in data.X]
+    adapted_block = "block_adapted" in methods
+    default_block: dict[int, np.ndarray] = {}
+    if "block_default" in methods:
+        default_block = {int(i): posteriorgram_block(posteriorgram(bank, data.X[i], labels))
+                         for i in np.flatnonzero(np.isin(data.y, labels))}
     rows: list[dict[str, Any]] = []
     for k, (adapt_on, test) in enumerate(two_folds(data)):
         t0 = time.perf_counter()
         inner_lp = np.zeros((len(adapt_on), len(labels)))
         inner_sc: list[dict[str, float]] = [{} for _ in adapt_on]
+        inner_blk = np.zeros((len(adapt_on), len(labels) * (THIRDS + 1)))
         for tr, te in _folds(data.y[adapt_on], data.groups[adapt_on], inner_folds, seed):
-            lp, sc = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X)
+            lp, sc, blk = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X, adapted_block)
             inner_lp[te] = lp
+            if blk is not None:
+                inner_blk[te] = blk
             for j, d in zip(te, sc):
                 inner_sc[j] = d
         nf_in = [len(data.X[i]) for i in adapt_on]
         y_in = data.y[adapt_on]
-        temp, w = fit_fusion(inner_lp, _per_action(entries, inner_sc), nf_in, y_in, labels, weights)
-        stackings = {kind: fit_stacking(labels, inner_lp, [fn(entries, d, n) for d, n in zip(inner_sc, nf_in)],
-                                        list(y_in), kind) for kind, fn in BANK_SCORES.items()}
-        stackings["performer_absolute"] = fit_stacking(
-            labels, inner_lp, [performer_normalised(entries, d, n) for d, n in zip(inner_sc, nf_in)], list(y_in),
-            "performer", prior="absolute")
-        lp, sc = _adapted_scores(bank, data, adapt_on, test, labels, bank_X)
+        lp, sc, blk = _adapted_scores(bank, data, adapt_on, test, labels, bank_X, adapted_block)
         ll = _per_action(entries, sc)
         yt, nf = data.y[test], [len(data.X[i]) for i in test]
-        pred = lambda ww, tt: np.array([labels[int(np.argmax(fuse(labels, lp[j], ll[j], nf[j], ww, tt)))]  # noqa: E731
-                                        for j in range(len(test))], dtype=object)
-
-        def stacked(st: Stacking) -> np.ndarray:
-            fn = BANK_SCORES[st.scores]
-            return np.array([labels[int(np.argmax(st.log_proba(lp[j], fn(entries, sc[j], nf[j]))))]
-                             for j in range(len(test))], dtype=object)
 
         def bank_alone(kind: str) -> np.ndarray:
             return np.array([max(d, key=d.__getitem__) for d in
                              (BANK_SCORES[kind](entries, sc[j], nf[j]) for j in range(len(test)))], dtype=object)
 
-        rows.append({"fold": k, "adapt_clips": len(adapt_on), "test_clips": len(test),
-                     "bank_temperature": temp, "weight": w, "seconds": time.perf_counter() - t0,
-                     "classifier": _scores(yt, pred(0.0, temp), labels),
-                     "bank": _scores(yt, bank_alone("max"), labels),
-                     "bank_performer": _scores(yt, bank_alone("performer"), labels),
-                     "fused_learned": _scores(yt, pred(w, temp), labels),
-                     "fused_fixed": {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights},
-                     "stacked": _scores(yt, stacked(stackings["performer"]), labels),
-                     "stacked_max": _scores(yt, stacked(stackings["max"]), labels),
-                     "stacked_absolute": _scores(yt, stacked(stackings["performer_absolute"]), labels),
-                     "stacking": {kind: st.to_dict() for kind, st in stackings.items()},
-                     "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)] == y_in))}})
-    mean = lambda key: float(np.mean([r[key]["accuracy"] for r in rows]))  # noqa: E731
+        row: dict[str, Any] = {"fold": k, "adapt_clips": len(adapt_on), "test_clips": len(test),
+                               "classifier": _scores(yt, np.array(labels, dtype=object)[lp.argmax(1)], labels),
+                               "bank": _scores(yt, bank_alone("max"), labels),
+                               "bank_performer": _scores(yt, bank_alone("performer"), labels),
+                               "inner_accuracy": {"classifier": float(np.mean(np.array(labels)[inner_lp.argmax(1)] == y_in))}}
+        if "fused_learned" in methods or "fused_fixed" in methods:
+            temp, w = fit_fusion(inner_lp, _per_action(entries, inner_sc), nf_in, y_in, labels, weights)
+            pred = lambda ww, tt: np.array([labels[int(np.argmax(fuse(labels, lp[j], ll[j], nf[j], ww, tt)))]  # noqa: E731
+                                            for j in range(len(test))], dtype=object)
+            row.update({"bank_temperature": temp, "weight": w})
+            if "fused_learned" in methods:
+                row["fused_learned"] = _scores(yt, pred(w, temp), labels)
+            if "fused_fixed" in methods:
+                row["fused_fixed"] = {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights}
+        kinds = {"stacked": ("performer", "relative"), "stacked_max": ("max", "relative"),
+                 "stacked_absolute": ("performer", "absolute")}
+        stackings = {}
+        for key, (kind, prior) in kinds.items():
+            if key not in methods:
+                continue
+            fn = BANK_SCORES[kind]
+            st = fit_stacking(labels, inner_lp, [fn(entries, d, n) for d, n in zip(inner_sc, nf_in)], list(y_in),
+                              kind, prior=prior)
+            stackings[{"stacked": "performer", "stacked_max": "max"}.get(key, "performer_absolute")] = st.to_dict()
+            row[key] = _scores(yt, np.array([labels[int(np.argmax(st.log_proba(lp[j], fn(entries, sc[j], nf[j]))))]
+                                             for j in range(len(test))], dtype=object), labels)
+        if stackings:
+            row["stacking"] = stackings
+        blocks = {"block_default": (np.array([default_block[int(i)] for i in adapt_on]) if default_block else None,
+                                    np.array([default_block[int(i)] for i in test]) if default_block else None),
+                  "block_adapted": (inner_blk, blk)}
+        yi_in = [labels.index(str(c)) for c in y_in]
+        for key, (F_in, F_te) in blocks.items():
+            if key not in methods or F_in is None or F_te is None:
+                continue
+            for l2 in block_l2:
+                bs = BlockStacking(l2).fit(inner_lp, F_in, yi_in)
+                row[f"{key}_l2_{l2:g}"] = _scores(yt, np.array([labels[int(np.argmax(bs.log_proba(lp[j], F_te[j])))]
+                                                                for j in range(len(test))], dtype=object), labels)
+        row["seconds"] = time.perf_counter() - t0
+        rows.append(row)
+    keys = [key for key, v in rows[0].items() if isinstance(v, dict) and "accuracy" in v]
     return {"folds": rows, "inner_folds": inner_folds, "seed": seed, "normalise": normalise,
-            **{key: mean(key) for key in ("classifier", "bank", "bank_performer", "fused_learned", "stacked",
-                                          "stacked_max", "stacked_absolute")}}
+            "methods": list(methods), **{key: float(np.mean([r[key]["accuracy"] for r in rows])) for key in keys}}
 
 
-def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
-    """The fusion-after-adapt section of the open-set report (``adapted_fusion``)."""
-    gain = af["stacked"] - af["classifier"]
-    weights = list(af["folds"][0]["fused_fixed"])
+COLUMNS = {"classifier": "classifier alone", "bank": "bank alone: max", "bank_performer": "bank alone: performer",
+           "fused_learned": "one weight (T, w)", "stacked": "stacked, performer (alpha, w)",
+           "stacked_max": "stacked, max (alpha, w)", "stacked_absolute": "stacked, performer, absolute prior (alpha, w)"}
+STACKING_OF = {"stacked": "performer", "stacked_max": "max", "stacked_absolute": "performer_absolute"}
 
-    def st(r: dict[str, Any], key: str, kind: str) -> str:
-        p = r["stacking"][kind]
-        return f"{r[key]['accuracy']:.3f} ({p['alpha']:.2f}, {p['weight']:.2f})"
+
+def _column(key: str) -> str:
+    if key in COLUMNS:
+        return COLUMNS[key]
+    src, _, l2 = key.removeprefix("block_").partition("_l2_")
+    return f"posteriorgram block, {src} bank (l2 {l2})"
+
+
+def adapted_fusion_markdown(af: dict[str, Any], method: str = "stacked") -> list[str]:
+    """The fusion-after-adapt section of a report (``adapted_fusion``): every accuracy it holds,
+    per fold and on the mean, and ``method``'s gain over the classifier alone."""
+    gain = af[method] - af["classifier"]
+    folds = af["folds"]
+    keys = [k for k, v in folds[0].items() if isinstance(v, dict) and "accuracy" in v]
+    weights = list(folds[0].get("fused_fixed", {}))
+
+    def cell(r: dict[str, Any], key: str) -> str:
+        text = f"{r[key]['accuracy']:.3f}"
+        if key == "fused_learned":
+            text += f" ({r['bank_temperature']:.3g}, {r['weight']:g})"
+        elif key in STACKING_OF and STACKING_OF[key] in r.get("stacking", {}):
+            p = r["stacking"][STACKING_OF[key]]
+            text += f" ({p['alpha']:.2f}, {p['weight']:.2f})"
+        return f"**{text}**" if key == method else text
 
     lines = ["", "## Fusion after `nsa adapt` (issue 9: fused >= classifier alone + 3 points)", "",
              "Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0). "
@@ -151,28 +214,24 @@ def adapted_fusion_markdown(af: dict[str, Any]) -> list[str]:
              f"({af['inner_folds']} inner speaker-disjoint folds, each adapting the bank anew); the test fold "
              "is scored once. Bank scores: *max*, the best model of each action (per frame); *performer*, per "
              "performer the posterior of each action among its own four models, averaged over performers "
-             "(`nsa.live.fusion`). Fusions: *one weight* (`fit_fusion`: bank temperature T and weight w on max, "
-             "as before); *stacked* (`fit_stacking`: z = alpha (log p_clf + w (s_bank + b)), L2 toward the "
-             "classifier alone on alpha - 1, w and b; *absolute*: the prior on alpha w instead of w).", "",
-             "| fold | adapt / test clips | classifier alone | bank alone: max | bank alone: performer "
-             "| one weight (T, w) | **stacked, performer** (alpha, w) | stacked, max (alpha, w) "
-             "| stacked, performer, absolute prior (alpha, w) | "
-             + " | ".join(f"fixed w={w}" for w in weights) + " |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |" + " --- |" * len(weights)]
-    for r in af["folds"]:
-        lines.append(f"| {r['fold']} | {r['adapt_clips']} / {r['test_clips']} | {r['classifier']['accuracy']:.3f} | "
-                     f"{r['bank']['accuracy']:.3f} | {r['bank_performer']['accuracy']:.3f} | "
-                     f"{r['fused_learned']['accuracy']:.3f} ({r['bank_temperature']:.3g}, {r['weight']:g}) | "
-                     f"**{st(r, 'stacked', 'performer')}** | {st(r, 'stacked_max', 'max')} | "
-                     f"{st(r, 'stacked_absolute', 'performer_absolute')} | "
-                     + " | ".join(f"{r['fused_fixed'][w]:.3f}" for w in weights) + " |")
-    lines += [f"| mean | | {af['classifier']:.3f} | {af['bank']:.3f} | {af['bank_performer']:.3f} | "
-              f"{af['fused_learned']:.3f} | **{af['stacked']:.3f}** | {af['stacked_max']:.3f} | "
-              f"{af['stacked_absolute']:.3f} | "
-              + " | ".join(f"{np.mean([r['fused_fixed'][w] for r in af['folds']]):.3f}" for w in weights) + " |",
-              "", f"Stacked (performer) against the classifier alone: {100 * gain:+.1f} points "
-              f"(target +3: {'met' if gain >= 0.03 else 'not met'}). The fixed-weight columns are not chosen "
-              "on anything; they show what a weight could do on each test fold."]
+             "(`nsa.research.fusion_stacking`). Fusions: *one weight* (`fit_fusion`: bank temperature T and weight w on max); "
+             "*stacked* (`fit_stacking`: z = alpha (log p_clf + w (s_bank + b)), L2 toward the classifier alone on "
+             "alpha - 1, w and b; *absolute*: the prior on alpha w instead of w); *posteriorgram block* "
+             "(`nsa.research.bank_block.BlockStacking`: z = alpha log p_clf + W f + b, f the per-frame "
+             "performer-normalised action posteriors of the default or the adapted bank summarised per clip).", "",
+             "| fold | adapt / test clips | " + " | ".join(_column(k) for k in keys) + " | "
+             + "".join(f"fixed w={w} | " for w in weights),
+             "| --- | --- |" + " --- |" * (len(keys) + len(weights))]
+    for r in folds:
+        lines.append(f"| {r['fold']} | {r['adapt_clips']} / {r['test_clips']} | "
+                     + " | ".join(cell(r, k) for k in keys) + " | "
+                     + "".join(f"{r['fused_fixed'][w]:.3f} | " for w in weights))
+    lines += ["| mean | | " + " | ".join(f"**{af[k]:.3f}**" if k == method else f"{af[k]:.3f}" for k in keys) + " | "
+              + "".join(f"{np.mean([r['fused_fixed'][w] for r in folds]):.3f} | " for w in weights),
+              "", f"{_column(method)} against the classifier alone: {100 * gain:+.1f} points "
+              f"(target +3: {'met' if gain >= 0.03 else 'not met'})."
+              + (" The fixed-weight columns are not chosen on anything; they show what a weight could do on "
+                 "each test fold." if weights else "")]
     return lines
 
 
@@ -191,11 +250,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--normalise", nargs="+", default=["mean", "none", "cmvn"], choices=("none", "mean", "cmvn"),
                    help="per-clip speaker normalisation of what the bank sees (nsa.hmm.adapt.speaker_normalised); "
                         "the first is the method (JSON key adapted_fusion), every one is in variants")
+    p.add_argument("--methods", nargs="+", default=list(METHODS[:5]), choices=METHODS,
+                   help="the fusions computed (every one is measured: list them all in the results)")
+    p.add_argument("--method", default="stacked", help="the key whose gain over the classifier alone is reported")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
     bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
-    variants = {how: adapted_fusion(bank, data, args.inner_folds, args.seed, normalise=how) for how in args.normalise}
+    variants = {how: adapted_fusion(bank, data, args.inner_folds, args.seed, normalise=how, methods=args.methods)
+                for how in args.normalise}
     report: dict[str, Any] = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
                               "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
                               "command": " ".join(sys.argv), "adapted_fusion": variants[args.normalise[0]],
@@ -206,7 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"Machine: {report['machine']}, load average at the end {report['load']}, {report['wall_s']:.0f} s. "
             f"The method is the first (`{args.normalise[0]}`); the others are the variants measured beside it."]
     for how, af in variants.items():
-        text += ["", f"## Speaker normalisation `{how}`"] + adapted_fusion_markdown(af)[2:]
+        text += ["", f"## Speaker normalisation `{how}`"] + adapted_fusion_markdown(af, args.method)[2:]
     write_text(out.with_suffix(".md"), "\n".join(text) + "\n")
     return 0
 

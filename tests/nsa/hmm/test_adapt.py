@@ -124,3 +124,29 @@ def test_speaker_normalisation_removes_a_fixed_filter_and_keeps_the_energy(small
     np.testing.assert_array_equal(speaker_normalised(A, ref, "none"), A)
     with pytest.raises(ValueError, match="how must be"):
         speaker_normalised(A, ref, "per-speaker")
+
+
+def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(small_bank, new_voices) -> None:
+    """Each action's adaptation clips come through its own microphone (a constant cepstral
+    offset), as when every speaker of a user's folder says one action: plain MAP teaches each
+    action's models its microphone, and a held-out clip through the other action's microphone
+    goes to the other action. Normalising every clip first (``speaker_normalised``) adapts and
+    scores the action, not the microphone."""
+    from nsa.hmm.adapt import reference_cepstra, speaker_normalised
+
+    adapt, test = new_voices
+    d = adapt[0][0].shape[1]
+    # large offsets: they must outweigh MAP's prior (relevance) and the two actions' own difference
+    mic = {"laugh": np.r_[0.0, np.full(d - 1, 6.0)], "sneeze": np.r_[0.0, np.full(d - 1, -6.0)]}
+    other = {"laugh": "sneeze", "sneeze": "laugh"}
+    ref = reference_cepstra(small_bank)
+
+    def accuracy(how: str) -> float:
+        bank = adapt_bank_features(small_bank, [(speaker_normalised(A + mic[a], ref, how), a) for A, a in adapt])
+        return float(np.mean([bank.classify_action(speaker_normalised(A + mic[other[a]], ref, how))[0] == a
+                              for A, a in test]))
+
+    plain, normalised = accuracy("none"), accuracy("mean")
+    print(f"[crossed microphones] plain MAP {plain:.2f}, speaker-normalised {normalised:.2f}")
+    assert plain <= 0.5
+    assert normalised >= 0.75 and normalised >= plain + 0.25

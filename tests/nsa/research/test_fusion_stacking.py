@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from nsa.classify import log_softmax
-from nsa.live.fusion import Stacking, best_per_frame, fit_stacking, performer_normalised
+from nsa.live.choose import best_per_frame
+from nsa.research.fusion_stacking import Stacking, fit_stacking, performer_normalised
 
 ACTS = ["laugh", "cry", "sneeze", "yawn"]
 

@@ -1,7 +1,9 @@
-"""The bank as an action expert, and a stacked fusion of it with the action classifier.
+"""The bank as an action expert, and a stacked fusion of it with the action classifier (research:
+nothing shipped uses them; docs/results/adapted_fusion.md, docs/results/fusion_synthetic.md).
 
 **Why the bank's raw choice is a voice detector.** The bank holds one model per (performer,
-action). Today's per-action score is the best of that action's models (``nsa.live.choose.per_action``):
+action). The shipped per-action score is the best of that action's models (``nsa.live.choose.per_action``,
+``best_per_frame``):
 ``max_p log p(x | p, a)``. Most of a clip's likelihood is the voice and the channel, not the
 action, so the maximum first picks the performer whose voice is nearest, and the action is then
 whatever that performer's best model is: one performer model that fits a voice well argues for
@@ -42,6 +44,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from nsa.classify import log_softmax
+from nsa.live.choose import best_per_frame
 
 L2 = 1.0  # strength of the prior toward the classifier alone (in clips' worth of log-loss)
 
@@ -65,16 +68,6 @@ def performer_normalised(entries: Mapping[str, Any], scores: Mapping[str, float]
         return {}
     M = M / max(n_frames, 1)
     return dict(zip(acts, (M - logsumexp(M, axis=1, keepdims=True)).mean(axis=0).tolist()))
-
-
-def best_per_frame(entries: Mapping[str, Any], scores: Mapping[str, float], n_frames: int) -> dict[str, float]:
-    """Per action, the best per-frame log-likelihood among its models (today's raw score)."""
-    out: dict[str, float] = {}
-    for n, s in scores.items():
-        act = entries[n].action
-        if act is not None:
-            out[act] = max(out.get(act, -np.inf), float(s) / max(n_frames, 1))
-    return out
 
 
 BANK_SCORES = {"performer": performer_normalised, "max": best_per_frame}
