@@ -243,6 +243,7 @@ def augmented(X: list[np.ndarray], y: list[str], groups: list[str], kinds: tuple
             go.append(g)
     return Xo, yo, go
 
+
 def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                    seed: int) -> list[tuple[np.ndarray, str]]:
     """(event frames, action) of world speaker ``index``'s take of each action (``SPEECH``:

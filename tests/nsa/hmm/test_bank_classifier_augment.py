@@ -137,3 +137,40 @@ def test_an_augmented_default_is_shrunk_as_its_originals_ask(small_bank, tmp_pat
     assert aug.shrinkage == pytest.approx(s) and 0.0 < s <= 1.0
     Xa, ya, _ = augmented(X, y, ["g"] * len(X), ("time", "channel"), 2, 0)
     assert original_shrinkage(Xa, ya, small_bank.fps) < s  # what "auto" would have used
+
+
+def test_cross_synth_feature_groups_name_the_right_columns(rng) -> None:
+    """The proxy benchmark's ablations drop what they say: changing only the cepstra's mean
+    moves only (and all of) the ``voice`` means; changing only the event's length moves the
+    ``abs_duration`` columns; the groups are disjoint and inside the vector."""
+    from nsa.classify_features import clip_features
+    from tools.cross_synth import feature_groups
+
+    groups = feature_groups(D)
+    A = _event(200, rng)
+    f = clip_features(A, FPS)
+    allcols = np.concatenate(list(groups.values()))
+    assert len(set(allcols.tolist())) == len(allcols) and allcols.max() < len(f)
+    B = A.copy()
+    B[:, 1:] += 5.0  # a constant colouring: only level-type cepstral statistics move
+    moved = np.flatnonzero(~np.isclose(clip_features(B, FPS), f))
+    assert set(groups["voice"].tolist()) <= set(moved.tolist())
+    assert not set(groups["dynamics"].tolist()) & set(moved.tolist())
+    C = np.concatenate([A, A])  # twice as long
+    longer = np.flatnonzero(~np.isclose(clip_features(C, FPS), f))
+    assert set(groups["abs_duration"].tolist()) <= set(longer.tolist())
+
+
+def test_cross_synth_spectral_shift_scales_the_fast_change(rng) -> None:
+    """S3's shift: the frame-to-frame change of the cepstra scales by about ``k``, the energy
+    and the slow trajectory stay."""
+    from tools.cross_synth import scale_fast
+
+    A = _event(300, rng)
+    base = np.abs(np.diff(A[:, 1:], axis=0)).mean()
+    for k in (0.6, 1.6):
+        B = scale_fast(A, k)
+        assert np.array_equal(B[:, 0], A[:, 0])
+        ratio = np.abs(np.diff(B[:, 1:], axis=0)).mean() / base
+        assert abs(ratio - k) < 0.15 * k
+    assert np.allclose(scale_fast(A, 1.0), A)
