@@ -22,6 +22,12 @@ features lie further from every action's mean than the (1 - ``max_false_reject``
 the out-of-fold target clips (Mahalanobis, pooled within-component covariance, Ledoit-Wolf) is
 ``other`` whatever the softmax says: a linear softmax is confident far from all its training
 data, which is where unheard sounds (music, speech) fall. ``max_false_reject=0`` turns both off.
+Opt-in (session 20, docs/results/classifier_open_set.md "Session 6"): ``structure_check`` q > 0
+adds a **class-conditional structure check**: per action a Gaussian (Ledoit-Wolf) of the event's
+structure (``nsa.classify_structure``: release, what precedes it, bursts, tail), and per action the
+(1 - q) quantile of the inner-fold distances of its own clips; an event assigned an action whose
+limit it exceeds is ``other`` (the distance check asks "near any action?", this one "does it look
+like the action it is called?"). ``structure_block`` appends the same statistics to the features.
 Training data is a folder of clips, one sub-folder per label (``scan_folder``).
 """
 
@@ -36,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from nsa.classify_features import CLIP_FEATURES_VERSION, clip_features
+from nsa.classify_structure import STRUCTURE_NAMES, STRUCTURE_VERSION, structure_features
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, check_front_end, front_end_record, mfcc
 from nsa.hmm.takes import features_config
@@ -50,6 +57,7 @@ CLASSES: tuple[str, ...] = (*ACTIONS, "other")
 FORMAT = "nsa-action-classifier"
 FORMAT_VERSION = 2        # 1 was an .npz + .json pair
 _ARRAYS = ("mean", "scale", "coef", "intercept", "member", "centroids", "precision")
+_STRUCTURE_ARRAYS = ("s_mean", "s_scale", "s_centroids", "s_precision", "s_limit")  # with structure_check only
 AUDIO_EXTS = (".wav", ".flac", ".ogg")
 # The confidence floor never exceeds an even chance: on well-separated training data the
 # quantile approaches 1 and would reject confident decisions on new audio.
@@ -139,6 +147,33 @@ def _min_distance(Z: np.ndarray, centroids: np.ndarray, precision: np.ndarray) -
     return d.min(axis=1) / Z.shape[1]
 
 
+def _standardiser(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, spread) of the rows ``F``; a constant column's spread is 1."""
+    scale = F.std(0)
+    scale[scale < 1e-9] = 1.0
+    return F.mean(0), scale
+
+
+def _class_gaussians(S: np.ndarray, y: np.ndarray, actions: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(means, Ledoit-Wolf precisions) of the rows ``S`` of each of ``actions``, each its own
+    covariance (a sneeze's structure is tight where a laugh's varies; pooling would hide it)."""
+    from sklearn.covariance import LedoitWolf
+
+    means, precs = [], []
+    for a in actions:
+        R = S[y == a]
+        if len(R) < 2:
+            raise InputError(f"structure check: {len(R)} clips of {a!r}, need at least 2", field="labels")
+        means.append(R.mean(0))
+        precs.append(LedoitWolf().fit(R).precision_)
+    return np.stack(means), np.stack(precs)
+
+
+def _class_distances(S: np.ndarray, means: np.ndarray, precisions: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance per dimension of each row of ``S`` to each class's Gaussian ``(n, k)``."""
+    return np.stack([np.einsum("ij,jk,ik->i", S - m, P, S - m) for m, P in zip(means, precisions)], axis=1) / S.shape[1]
+
+
 class ActionClassifier:
     """Standardised event features -> shrinkage LDA over components -> linear softmax over
     ``classes_`` at a calibrated temperature, with an open-set confidence floor and distance
@@ -146,7 +181,8 @@ class ActionClassifier:
 
     def __init__(self, fps: float = 60.0, sr: int = 48000, active_db: float = 30.0,
                  shrinkage: float | str = "auto", features: MfccConfig | None = None,
-                 calibrate: bool = True, max_false_reject: float = 0.1, inner_folds: int = 5):
+                 calibrate: bool = True, max_false_reject: float = 0.1, inner_folds: int = 5,
+                 structure_check: float = 0.0, structure_block: bool = False):
         self.fps = float(fps)
         self.sr = int(sr)
         self.active_db = float(active_db)
@@ -155,6 +191,15 @@ class ActionClassifier:
         self.calibrate = bool(calibrate)
         self.max_false_reject = float(max_false_reject)
         self.inner_folds = int(inner_folds)
+        if not 0.0 <= structure_check < 1.0:
+            raise InputError(f"structure_check must be in [0, 1), got {structure_check}", field="structure_check")
+        self.structure_check = float(structure_check)
+        self.structure_block = bool(structure_block)
+
+    def _features(self, A: np.ndarray) -> np.ndarray:
+        """The LDA's feature row of one event: the clip statistics (and the structure block)."""
+        f = clip_features(A, self.fps, self.active_db)
+        return np.concatenate([f, structure_features(A, self.fps)]) if self.structure_block else f
 
     def _check(self) -> None:
         if not hasattr(self, "coef_"):
@@ -166,9 +211,7 @@ class ActionClassifier:
         labelled with their components ``y``."""
         from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 
-        mean = F.mean(0)
-        scale = F.std(0)
-        scale[scale < 1e-9] = 1.0
+        mean, scale = _standardiser(F)
         lda = LinearDiscriminantAnalysis(solver="lsqr", shrinkage=self.shrinkage).fit((F - mean) / scale, list(y))
         classes = tuple(str(c) for c in lda.classes_)
         coef = np.atleast_2d(lda.coef_)
@@ -178,10 +221,11 @@ class ActionClassifier:
             intercept = np.array([-intercept[0], intercept[0]]) / 2.0
         return classes, mean, scale, coef, intercept
 
-    def _inner_scores(self, F: np.ndarray, comp: np.ndarray,
-                      groups: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
-        """Out-of-fold component logits and distances (``_min_distance``) from inner folds
-        (speaker-disjoint with ``groups``), or None when the data are too few to hold any out."""
+    def _inner_scores(self, F: np.ndarray, comp: np.ndarray, groups: np.ndarray | None,
+                      S: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Out-of-fold component logits, distances (``_min_distance``) and, with structure rows
+        ``S``, each action clip's structure distance to its own action (NaN elsewhere) from inner
+        folds (speaker-disjoint with ``groups``), or None when the data are too few to hold any out."""
         from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
         counts = [int(np.sum(comp == c)) for c in self.components_]
@@ -194,6 +238,7 @@ class ActionClassifier:
               else StratifiedKFold(k, shuffle=True, random_state=0))
         Z = np.full((len(comp), len(self.components_)), np.nan)
         dist = np.full(len(comp), np.nan)
+        sdist = np.full(len(comp), np.nan)
         acts = [c for c in self.components_ if c in ACTIONS]
         for tr, te in cv.split(F, comp, groups):
             if min(int(np.sum(comp[tr] == c)) for c in self.components_) < 1 or len(tr) <= len(self.components_):
@@ -203,7 +248,14 @@ class ActionClassifier:
             Z[te] = Zte @ coef.T + icpt
             if acts:
                 dist[te] = _min_distance(Zte, *_pooled_precision((F[tr] - mean) / scale, comp[tr], acts))
-        return Z, dist
+            if S is not None and acts:
+                s_mean, s_scale = _standardiser(S[tr])
+                gauss = _class_gaussians((S[tr] - s_mean) / s_scale, comp[tr], acts)
+                d = _class_distances((S[te] - s_mean) / s_scale, *gauss)
+                for j, a in enumerate(acts):
+                    own = comp[te] == a
+                    sdist[te[own]] = d[own, j]
+        return Z, dist, sdist
 
     def fit(self, X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str] | None = None,
             sources: Sequence[str | None] | None = None) -> ActionClassifier:
@@ -221,7 +273,8 @@ class ActionClassifier:
         present = [c for c in CLASSES if c in set(y)]
         if len(present) < 2:
             raise InputError(f"need at least two classes to train, got {present}", field="labels")
-        F = np.stack([clip_features(a, self.fps, self.active_db) for a in X])
+        F = np.stack([self._features(a) for a in X])
+        S = np.stack([structure_features(a, self.fps) for a in X]) if self.structure_check > 0 else None
         comp = _component_labels(y, sources)
         self.components_, self.mean_, self.scale_, self.coef_, self.intercept_ = self._fit_linear(F, comp)
         self.classes_ = tuple(c for c in sorted(set(y)))
@@ -234,9 +287,22 @@ class ActionClassifier:
         self.n_train_ = len(y)
         self.temperature_, self.reject_below_, self.reject_distance_ = 1.0, 0.0, 0.0
         ya = np.asarray(y)
-        inner = self._inner_scores(F, comp, None if groups is None else np.asarray(groups)) if self.calibrate else None
+        self.s_actions_ = tuple(a for a in self.classes_ if a in ACTIONS) if S is not None else ()
+        if S is not None:
+            self.s_mean_, self.s_scale_ = _standardiser(S)
+            self.s_centroids_, self.s_precision_ = _class_gaussians((S - self.s_mean_) / self.s_scale_, ya,
+                                                                    self.s_actions_)
+            self.s_limit_ = np.full(len(self.s_actions_), np.inf)
+        inner = self._inner_scores(F, comp, None if groups is None else np.asarray(groups), S) if self.calibrate else None
+        if S is not None and (inner is None or not np.isfinite(inner[2]).any()):
+            raise InputError("the structure check needs held-out inner folds: too few clips or speakers per action",
+                             field="structure_check")
         if inner is not None:
-            Z, dist = inner
+            Z, dist, sdist = inner
+            for j, a in enumerate(self.s_actions_):
+                own = sdist[(ya == a) & np.isfinite(sdist)]
+                if len(own) >= 3:  # fewer: no limit (a quantile of 1-2 clips says nothing)
+                    self.s_limit_[j] = float(np.quantile(own, 1.0 - self.structure_check))
             yi = np.array([self.classes_.index(c) for c in ya])
             self.temperature_ = temperature_fit(Z, yi, self.member_)
             P = np.exp(class_log_proba(log_softmax(Z / self.temperature_), self.member_, len(self.classes_)))
@@ -256,7 +322,21 @@ class ActionClassifier:
 
     def _z(self, A: np.ndarray) -> np.ndarray:
         self._check()
-        return (clip_features(A, self.fps, self.active_db) - self.mean_) / self.scale_
+        return (self._features(A) - self.mean_) / self.scale_
+
+    def structure_distances(self, A: np.ndarray) -> np.ndarray:
+        """One event's structure distance to each of ``s_actions_`` (squared Mahalanobis per
+        statistic; ``s_limit_`` the limits), empty without the structure check."""
+        self._check()
+        if not self.s_actions_:
+            return np.zeros(0)
+        s = (structure_features(A, self.fps) - self.s_mean_) / self.s_scale_
+        return _class_distances(s[None], self.s_centroids_, self.s_precision_)[0]
+
+    def open_set_scores(self, A: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """``(log_proba, distance, structure_distances)`` of one event: what ``decide`` takes."""
+        z = self._z(A)
+        return self._log_proba_z(z), self._distance_z(z), self.structure_distances(A)
 
     def log_proba(self, A: np.ndarray) -> np.ndarray:
         """Calibrated log-posterior over ``classes_`` for one event's MFCCs ``(T, D)``."""
@@ -281,22 +361,27 @@ class ActionClassifier:
             return 0.0
         return float(_min_distance(z[None], self.centroids_, self.precision_)[0])
 
-    def decide(self, log_proba: np.ndarray, distance: float | None = None) -> tuple[str, float]:
+    def decide(self, log_proba: np.ndarray, distance: float | None = None,
+               structure: np.ndarray | None = None) -> tuple[str, float]:
         """The open-set decision on a (possibly fused) log-posterior over ``classes_``: the most
-        probable label, or ``other`` when that is an action below the confidence floor or the
-        event's ``distance`` is beyond ``reject_distance_`` (its confidence then 1 - the
-        action's probability)."""
+        probable label, or ``other`` when that is an action below the confidence floor, the
+        event's ``distance`` is beyond ``reject_distance_``, or its ``structure`` distance to
+        that action (``structure_distances``) is beyond the action's ``s_limit_`` (its
+        confidence then 1 - the action's probability)."""
         p = np.exp(np.asarray(log_proba, dtype=float))
         i = int(np.argmax(p))
         label = self.classes_[i]
         far = distance is not None and self.reject_distance_ > 0 and distance > self.reject_distance_
+        if structure is not None and label in self.s_actions_:
+            j = self.s_actions_.index(label)
+            far = far or bool(structure[j] > self.s_limit_[j])
         if label in ACTIONS and (p[i] < self.reject_below_ or far):
             return "other", float(1.0 - p[i])
         return label, float(p[i])
 
     def predict(self, A: np.ndarray) -> tuple[str, float]:
         """The open-set label of one event and its probability (``decide``)."""
-        return self.decide(*self.log_proba_and_distance(A))
+        return self.decide(*self.open_set_scores(A))
 
     # -- files ------------------------------------------------------------------------------------
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -308,8 +393,12 @@ class ActionClassifier:
                 "features": front_end_record(self.features), "n_train": self.n_train_,
                 "clip_features": CLIP_FEATURES_VERSION, "temperature": self.temperature_,
                 "reject_below": self.reject_below_, "reject_distance": self.reject_distance_,
-                "max_false_reject": self.max_false_reject}
-        return {k: getattr(self, f"{k}_") for k in _ARRAYS}, meta
+                "max_false_reject": self.max_false_reject, "structure_check": self.structure_check,
+                "structure_block": self.structure_block, "structure_actions": list(self.s_actions_)}
+        if self.structure_check > 0 or self.structure_block:
+            meta["structure_version"] = STRUCTURE_VERSION
+        names = _ARRAYS + (_STRUCTURE_ARRAYS if self.s_actions_ else ())
+        return {k: getattr(self, f"{k}_") for k in names}, meta
 
     @classmethod
     def from_arrays(cls, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
@@ -325,7 +414,10 @@ class ActionClassifier:
                                  path=path, field="clip_features")
         try:
             clf = cls(fps=meta["fps"], sr=meta["sr"], active_db=meta["active_db"],
-                      shrinkage=meta["shrinkage"], features=features)
+                      shrinkage=meta["shrinkage"], features=features,
+                      structure_check=float(meta.get("structure_check", 0.0)),
+                      structure_block=bool(meta.get("structure_block", False)))
+            clf.s_actions_ = tuple(meta.get("structure_actions", ()))
             clf.classes_ = tuple(meta["classes"])
             clf.components_ = tuple(meta["components"])
             clf.n_train_ = int(meta["n_train"])
@@ -356,6 +448,12 @@ class ActionClassifier:
             raise ModelFileError(f"member {clf.member_.tolist()} does not map the components onto the "
                                  f"{len(clf.classes_)} classes", path=path, field="member")
         clf.member_ = clf.member_.astype(int)
+        if clf.structure_check > 0 or clf.structure_block:
+            if meta.get("structure_version") != STRUCTURE_VERSION:
+                raise ModelFileError(f"classifier of structure statistics {meta.get('structure_version')}, this nsa "
+                                     f"computes {STRUCTURE_VERSION}: retrain it", path=path, field="structure_version")
+        if clf.s_actions_:
+            _load_structure(clf, arrays, path)
         return clf
 
     def save(self, path: str | Path) -> Path:
@@ -373,6 +471,24 @@ class ActionClassifier:
                                  "train`", path=path, field="format_version")
         meta, arrays = load_arrays(path, FORMAT, FORMAT_VERSION, required=_ARRAYS, what="classifier file")
         return cls.from_arrays(meta, arrays, path)
+
+
+def _load_structure(clf: ActionClassifier, arrays: Mapping[str, np.ndarray], path: str | Path | None) -> None:
+    """The structure check's arrays of a classifier record, checked against its actions."""
+    missing = sorted(set(_STRUCTURE_ARRAYS) - set(arrays))
+    if missing or clf.structure_check <= 0 or not set(clf.s_actions_) <= set(clf.classes_):
+        raise ModelFileError(f"structure check of actions {list(clf.s_actions_)} (q {clf.structure_check}) "
+                             f"without its arrays {missing} or outside the classes", path=path, field="structure_actions")
+    k, ds = len(clf.s_actions_), len(STRUCTURE_NAMES)
+    shapes = {"s_mean": (ds,), "s_scale": (ds,), "s_centroids": (k, ds), "s_precision": (k, ds, ds), "s_limit": (k,)}
+    for name, shape in shapes.items():
+        a = np.asarray(arrays[name])
+        ok = a.shape == shape and a.dtype.kind == "f" and (np.isfinite(a).all() if name != "s_limit"
+                                                           else bool((a > 0).all() and not np.isnan(a).any()))
+        if not ok:
+            raise ModelFileError(f"{name} shape {a.shape} ({a.dtype}): expected finite numbers of shape {shape}",
+                                 path=path, field=name)
+        setattr(clf, f"{name}_", a)
 
 
 def default_features() -> MfccConfig:

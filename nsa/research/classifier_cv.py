@@ -69,11 +69,28 @@ def _folds(y: np.ndarray, groups: np.ndarray, n_folds: int, seed: int) -> list[t
     return out
 
 
+# The open-set variants of docs/results/classifier_open_set.md "Session 6" (ActionClassifier options;
+# pre-registered in that section: which of them is measured on the real non-targets is chosen on
+# held-out generated families, held-out synthetic speech, the CV accuracy and the targets' false rejection).
+VARIANTS: dict[str, dict[str, Any]] = {
+    "V0": {},
+    "VS1": {"structure_check": 0.1},
+    "VS2": {"structure_check": 0.1, "max_false_reject": 0.05},
+    # round 2: the old total budget split over the three checks instead of added to
+    "VS3": {"structure_check": 0.067, "max_false_reject": 0.067},
+    "VS4": {"structure_check": 0.05, "max_false_reject": 0.05},
+    "VF": {"structure_block": True},
+    "VFS": {"structure_block": True, "structure_check": 0.1, "max_false_reject": 0.05},
+}
+
+
 def _fit(X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str], sources: Sequence[str],
-         extra: Sequence[tuple[str, np.ndarray]] = (), fps: float = 60.0, sr: int = 48000) -> ActionClassifier:
+         extra: Sequence[tuple[str, np.ndarray]] = (), fps: float = 60.0, sr: int = 48000,
+         options: Mapping[str, Any] | None = None) -> ActionClassifier:
     """A classifier on ``X``/``y`` (``sources``: their folder names) plus ``extra`` (family,
-    clip) as generated ``other`` (own groups, one component per family)."""
-    return ActionClassifier(fps=fps, sr=sr, features=default_features()).fit(
+    clip) as generated ``other`` (own groups, one component per family); ``options``: more
+    ``ActionClassifier`` arguments (a variant of ``VARIANTS``)."""
+    return ActionClassifier(fps=fps, sr=sr, features=default_features(), **(options or {})).fit(
         [*X, *(a for _, a in extra)], [*y, *(["other"] * len(extra))],
         [*groups, *(f"generated:{i}" for i in range(len(extra)))],
         [*sources, *(f"generated:{f}" for f, _ in extra)])
@@ -102,7 +119,8 @@ def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int
                    fps: float = 60.0, bank: ModelBank | None = None,
                    weights: Sequence[float] = (0.03, 0.1, 0.3, 1.0),
                    bank_ll: Sequence[Mapping[str, float]] | None = None,
-                   generated: Sequence[tuple[str, np.ndarray]] = ()) -> dict[str, Any]:
+                   generated: Sequence[tuple[str, np.ndarray]] = (),
+                   options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Speaker-disjoint stratified k-fold accuracy: no speaker is in both train and test.
 
     ``generated``: (family, MFCCs) of generated ``other`` sounds, added to every training fold
@@ -113,7 +131,7 @@ def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int
     With a ``bank`` (or its per-action log-likelihoods ``bank_ll``, one dict per clip), also
     the bank alone, the classifier fused with it at each of ``weights`` (uncalibrated, as
     before), and ``fused_learned``: bank temperature and weight fitted per training fold
-    (``fit_fusion`` on inner out-of-fold scores).
+    (``fit_fusion`` on inner out-of-fold scores). ``options``: the classifier's (``_fit``).
     """
     data = folder if isinstance(folder, LabelledSet) else LabelledSet.load(folder, sr, fps)
     y, groups = data.y, data.groups
@@ -125,14 +143,14 @@ def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int
     folds = _folds(y, groups, n_folds, seed)
     for train, test in folds:
         clf = _fit([data.X[i] for i in train], list(y[train]), list(groups[train]), list(data.source[train]),
-                   generated, fps=fps, sr=sr)
+                   generated, fps=fps, sr=sr, options=options)
         temps.append(clf.temperature_)
         floors.append(clf.reject_below_)
         for i in test:
-            lp, dist = clf.log_proba_and_distance(data.X[i])
+            lp, dist, struct = clf.open_set_scores(data.X[i])
             log_p[i] = _ordered(clf, lp, labels)
             raw_p[i] = _ordered(clf, log_softmax(lp * clf.temperature_), labels)
-            open_pred[i] = clf.decide(lp, dist)[0]
+            open_pred[i] = clf.decide(lp, dist, struct)[0]
     pred = np.array(labels, dtype=object)[np.argmax(log_p, axis=1)]
     yi = np.array([labels.index(c) for c in y])
     ece_raw, table_raw = expected_calibration_error(np.exp(raw_p), yi)
@@ -170,7 +188,9 @@ def cross_validate(folder: str | Path | LabelledSet, n_folds: int = 5, seed: int
 
 # --- open-set rejection -------------------------------------------------------------------------
 def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.ndarray]], n_folds: int = 5,
-                      seed: int = 0) -> dict[str, Any]:
+                      seed: int = 0, options: Mapping[str, Any] | None = None,
+                      extra_heldout: Mapping[str, Sequence[np.ndarray]] | None = None,
+                      score_real: bool = True, heldout: bool = True) -> dict[str, Any]:
     """Rejection of non-target sounds the classifier never trained on.
 
     Training per speaker-disjoint fold: the fold's target clips (labels in ACTIONS) plus the
@@ -179,7 +199,11 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
     Reported: rejection (``other`` after ``decide``) of the real non-targets per source label,
     of the held-out family, the false-rejection rate and open-set accuracy on the test targets,
     each also for the argmax alone (no confidence floor) and for a classifier without any
-    generated ``other`` (4 actions and the floor only).
+    generated ``other`` (4 actions and the floor only). ``options``: the classifier's (``_fit``);
+    ``extra_heldout``: more never-trained sets (name -> MFCCs, e.g. synthetic speech), their
+    rejection in every run (``extra_rejection``); ``score_real=False`` leaves the real
+    non-targets unscored (a run that chooses a variant must not see them); ``heldout=False``
+    skips the leave-one-family-out runs.
     """
     tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
     non = np.flatnonzero(~np.isin(data.y, ACTIONS))
@@ -191,23 +215,28 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
         rej_real: dict[str, list[float]] = {}
         rej_real_argmax: dict[str, list[float]] = {}
         rej_ho, rej_ho_argmax, frr, frr_argmax, acc = [], [], [], [], []
+        rej_extra: dict[str, list[float]] = {}
         for tr, te in folds:
             tr, te = tgt[tr], tgt[te]
-            clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), list(data.source[tr]), extra)
+            clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), list(data.source[tr]), extra,
+                       options=options)
 
             def decisions(Xs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-                scored = [clf.log_proba_and_distance(a) for a in Xs]
-                return (np.array([clf.decide(lp, dist)[0] for lp, dist in scored]),
-                        np.array([clf.classes_[int(np.argmax(lp))] for lp, _ in scored]))
+                scored = [clf.open_set_scores(a) for a in Xs]
+                return (np.array([clf.decide(*sc)[0] for sc in scored]),
+                        np.array([clf.classes_[int(np.argmax(sc[0]))] for sc in scored]))
             d_te, a_te = decisions([data.X[i] for i in te])
             acc.append(float(np.mean(d_te == data.y[te])))
             frr.append(float(np.mean(d_te == "other")))
             frr_argmax.append(float(np.mean(a_te == "other")))
-            d_non, a_non = decisions([data.X[i] for i in non])
-            for s in sorted(set(data.source[non].tolist())):
-                m = data.source[non] == s
-                rej_real.setdefault(s, []).append(float(np.mean(d_non[m] == "other")))
-                rej_real_argmax.setdefault(s, []).append(float(np.mean(a_non[m] == "other")))
+            if score_real and len(non):
+                d_non, a_non = decisions([data.X[i] for i in non])
+                for s in sorted(set(data.source[non].tolist())):
+                    m = data.source[non] == s
+                    rej_real.setdefault(s, []).append(float(np.mean(d_non[m] == "other")))
+                    rej_real_argmax.setdefault(s, []).append(float(np.mean(a_non[m] == "other")))
+            for name, Xs in (extra_heldout or {}).items():
+                rej_extra.setdefault(name, []).append(float(np.mean(decisions(Xs)[0] == "other")))
             if test_family is not None:
                 d_ho, a_ho = decisions(generated[test_family])
                 rej_ho.append(float(np.mean(d_ho == "other")))
@@ -217,7 +246,8 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
              "false_rejection": mean(frr), "false_rejection_argmax": mean(frr_argmax),
              "real_rejection": {s: mean(v) for s, v in rej_real.items()},
              "real_rejection_argmax": {s: mean(v) for s, v in rej_real_argmax.items()},
-             "real_rejection_all": mean([np.mean(v) for v in zip(*rej_real.values())])}
+             "real_rejection_all": mean([np.mean(v) for v in zip(*rej_real.values())]),
+             "extra_rejection": {s: mean(v) for s, v in rej_extra.items()}}
         if test_family is not None:
             r.update({"heldout_family": test_family, "heldout_rejection": mean(rej_ho),
                       "heldout_rejection_argmax": mean(rej_ho_argmax)})
@@ -227,7 +257,45 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
             "n_generated_per_family": {f: len(v) for f, v in generated.items()},
             "all_families": run(families, None),
             "no_generated": run([], None),
-            "heldout": [run([g for g in families if g != f], f) for f in families]}
+            "heldout": [run([g for g in families if g != f], f) for f in families] if heldout else []}
+
+
+def variant_study(data: LabelledSet, generated: Mapping[str, Sequence[np.ndarray]],
+                  speech: Sequence[np.ndarray], variants: Sequence[str], seeds: Sequence[int] = (0, 1, 2, 3, 4),
+                  score_real: bool = False) -> dict[str, Any]:
+    """Per variant of ``VARIANTS``: the 5-class CV accuracy per seed, the open set with every
+    generated family (target false rejection, held-out ``speech`` rejection) and with each
+    family held out, and whether it is eligible by session 6's pre-registered rule (CV mean >=
+    0.85, target false rejection <= 24 %, >= 6 of 7 held-out families >= 80 %), its synthetic
+    open-set score (mean rejection over the held-out families and speech) and the chosen one.
+    ``score_real``: also the real non-targets (only for the one run of the chosen variant)."""
+    out: dict[str, Any] = {"variants": {}}
+    for name in variants:
+        opts = VARIANTS[name]
+        t0 = time.time()
+        cv = [cross_validate(data, seed=s, options=opts)["accuracy"] for s in seeds]
+        o = open_set_evaluate(data, generated, seed=seeds[0], options=opts, extra_heldout={"speech": speech},
+                              score_real=score_real)
+        ho = {h["heldout_family"]: h["heldout_rejection"] for h in o["heldout"]}
+        allf = o["all_families"]
+        score = float(np.mean([*ho.values(), allf["extra_rejection"]["speech"]]))
+        eligible = bool(np.mean(cv) >= 0.85 and allf["false_rejection"] <= 0.24 and sum(v >= 0.8 for v in ho.values()) >= 6)
+        out["variants"][name] = {"options": opts, "cv_accuracy_per_seed": cv, "cv_mean": float(np.mean(cv)),
+                                 "false_rejection": allf["false_rejection"], "target_accuracy": allf["target_accuracy"],
+                                 "speech_rejection": allf["extra_rejection"]["speech"], "heldout_rejection": ho,
+                                 "heldout_families_met": int(sum(v >= 0.8 for v in ho.values())),
+                                 "synthetic_score": score, "eligible": eligible,
+                                 "real_rejection": allf["real_rejection"], "real_rejection_all": allf["real_rejection_all"],
+                                 "seconds": time.time() - t0}
+        print(name, json.dumps(out["variants"][name], default=float), flush=True)
+    ok = {n: v for n, v in out["variants"].items() if v["eligible"]}
+    ok = {n: v for n, v in ok.items() if n != "V0"}  # V0 is the reference, not a candidate
+    if ok:  # the best synthetic score; within 2 points the earlier (simpler) variant of VARIANTS
+        best = max(v["synthetic_score"] for v in ok.values())
+        out["chosen"] = next(n for n in VARIANTS if n in ok and ok[n]["synthetic_score"] >= best - 0.02)
+    else:
+        out["chosen"] = None
+    return out
 
 
 # --- reports -------------------------------------------------------------------------------------
@@ -355,12 +423,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="CV seeds (the first is the report's)")
     p.add_argument("--bank", help="a bank file, or 'default', for the fusion rows")
     p.add_argument("--cv-md", help="also write the seed-0 CV report here (docs/results/detect_nonverbal_cv.md)")
+    p.add_argument("--study", nargs="+", choices=list(VARIANTS),
+                   help="instead: the open-set variant study (``variant_study``), JSON to --out.json")
+    p.add_argument("--speech", type=int, default=40, help="study: held-out voice-world speakers talking (200 on)")
+    p.add_argument("--score-real", action="store_true",
+                   help="study: also score the real non-targets (the one run of the chosen variant)")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
     gen: dict[str, list[np.ndarray]] = {}
     for fam, A in generated_other(args.generated, seed=1):
         gen.setdefault(fam, []).append(A)
+    if args.study:
+        from nsa.hmm.bank_classifier import SPEECH, world_clips
+
+        speech = world_clips((SPEECH,), 48000, 60.0, default_features(), args.speech, first=200)[0]
+        study = variant_study(data, gen, speech, args.study, args.seeds, args.score_real)
+        study.update({"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
+                      "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "command": " ".join(sys.argv),
+                      "generated_seed": 1, "speech_speakers": [200, 200 + args.speech - 1],
+                      "score_real": args.score_real, "wall_s": time.time() - t0})
+        write_text(Path(args.out).with_suffix(".json"), json.dumps(study, indent=1, default=float))
+        return 0
     bank_ll = None
     if args.bank:
         from nsa.hmm.bank import Bank
