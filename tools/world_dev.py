@@ -7,7 +7,7 @@ takes, every clip cut to its event), then scored on ``--held-out`` speakers from
 ``--first`` on (one take of each action each). No real data is read: this is where changes to
 the world's ranges are judged before anything is measured on ``../shared/data``.
 
-    .venv/bin/python tools/world_dev.py [--speakers 120] [--held-out 60] [--first 200] [--seed 0]
+    .venv/bin/python tools/world_dev.py [--speakers 120] [--held-out 60] [--first 200] [--seed 0] [--version 5]
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--held-out", type=int, default=60)
     ap.add_argument("--first", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--version", type=int, default=None, help="world version (default: the shipped WORLD_VERSION)")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
     if args.first < args.speakers:
@@ -47,15 +48,17 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     bank = default_bank()
     acts = bank_actions(bank)
+    version = args.version or WORLD_VERSION
     X, y, g = (cached_world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, args.jobs)
-               if args.seed == WORLD_SEED else
-               world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, args.seed, args.jobs))
+               if args.seed == WORLD_SEED and version == WORLD_VERSION else
+               world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, args.seed, args.jobs, version=version))
     Xb, yb, gb = bank_takes(bank)
     clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=0.0)
     clf.fit(X + Xb, y + yb, g + gb)
-    Xt, yt, _ = world_clips(acts, bank.sr, bank.fps, bank.features, args.held_out, args.seed, args.jobs, args.first)
+    Xt, yt, _ = world_clips(acts, bank.sr, bank.fps, bank.features, args.held_out, args.seed, args.jobs, args.first,
+                            version=version)
     pred = [clf.predict(A)[0] for A in Xt]
-    res = {"world_version": WORLD_VERSION, "seed": args.seed, "train_speakers": args.speakers,
+    res = {"world_version": version, "seed": args.seed, "train_speakers": args.speakers,
            "held_out": f"speakers {args.first + 1}-{args.first + args.held_out}", "clips": len(yt),
            "accuracy": float(np.mean([p == t for p, t in zip(pred, yt)])),
            "recall": {a: float(np.mean([p == a for p, t in zip(pred, yt) if t == a])) for a in ACTIONS if a in yt},

@@ -41,13 +41,14 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from scipy.fft import next_fast_len
 
-from nsa.corpus.actions import Script, _new, _smooth_noise, env
+from nsa.corpus.actions import CTRL_RATE, Script, _new, _smooth_noise, env
 from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
 from nsa.corpus.voice import synthesize
 from nsa.io.audio import resample
 from nsa.markers import ACTIONS
 
 WORLD_VERSION = 4  # bump whenever the generated world would change (3: drafts of 4, never shipped)
+WORLD_VERSIONS = (4, 5)  # what world_take can generate (5: ``_spectral_motion`` on top of 4; not shipped)
 SPEECH_VERSION = 1  # bump whenever world_speech would change (the action takes have WORLD_VERSION)
 WORLD_SR = 16000
 MAX_F0_HZ = 1000.0  # a laugh's f0 peaks stay below this even for children
@@ -92,6 +93,47 @@ WORLD_CHANNEL_RANGES = {**CHANNEL_RANGES, "snr_db": (5.0, 55.0), "tilt_db_oct": 
 FRICATION_LOW_HZ = (400.0, 2500.0)   # the sneeze noise band's lower edge ...
 FRICATION_HIGH_HZ = (4000.0, 9000.0)  # ... and upper edge (below Nyquist at 16 kHz)
 P_CHILD = 0.15
+# World 5: spectral motion the way voices move (``_spectral_motion``), drawn on its own random
+# stream so a world-5 take is its world-4 take (same timing, same noise) plus these mechanisms.
+# * Laughter (Bachorowski, Smoski & Owren 2001: call vowels vary from call to call, f0 jumps
+#   between calls and within a bout by tens of %; Provine 1996: each call an aspirated 'h' into a
+#   vowel): per call a vowel step (jaw and lips, sd per take) and an f0 step (log sd per take),
+#   and an aspirated onset of 20-80 ms.
+# * Sneezes: the release after the glottal closure is explosive, a broadband transient of tens
+#   of ms rising within a few ms, while the tongue, lips and jaw move fast from the compression
+#   posture to the open 'choo' (turbulent flow fluctuating at 15-40 Hz): a release of
+#   ``SNEEZE_RELEASE_S`` and a fast articulatory sweep over the burst.
+# * Crying: sustained wails hold a vowel with slow f0 contours (a rise-fall over the wail), their
+#   tremor depth from none to the world-4 range, breath noise reduced in a steady wail.
+# * Every action: a per-take articulatory wander of rate ``ARTIC_RATE_HZ`` (log-uniform: from a
+#   held posture to syllable-rate movement, 4-8 Hz in speech) and depth ``ARTIC_SD``, so no action
+#   has one rate of spectral change (domain randomisation; docs/CORPUS.md).
+LAUGH_CALL_STEP_SD = {"jaw": (0.0, 0.3), "lips": (0.0, 0.3), "log_f0": (0.0, 0.2)}
+LAUGH_GLIDE_SD = (0.0, 0.4)   # a call's own f0 rise or fall over the call (relative), sd per take
+LAUGH_BREATHY = (0.0, 0.8)    # breath noise in a voiced call, relative to its voicing, per take
+LAUGH_ONSET_S = (0.02, 0.08)
+SNEEZE_RELEASE_S = (0.01, 0.06)
+SNEEZE_SWEEP_HZ = (15.0, 40.0)
+SNEEZE_SWEEP_SD = (0.1, 0.6)
+SNEEZE_TURBULENCE = (0.2, 0.8)  # the burst's flow-noise level fluctuation (relative sd)
+WAIL_GLIDE = (-0.15, 0.2)     # a wail's f0 rise-fall, relative to its level
+WAIL_TREMOR = (0.0, 0.12)     # a steady wail's tremor depth (world 4: 0.03-0.12 in every cry)
+ARTIC_RATE_HZ = (0.5, 12.0)
+ARTIC_SD = (0.0, 0.2)
+# Turbulent flow is not one stationary noise: in an explosive release or an aspirated 'h' the
+# flow through the glottis, the velopharynx and the oral constrictions fluctuates within tens of
+# ms, so the noise's spectral shape changes from frame to frame (the synthesiser's own noise
+# sources are stationary filtered noise). Our assumption, as domain randomisation: in a livelier
+# take's sneeze bursts and laugh onsets and unvoiced calls, 2-4 band noises (centres 300-6000 Hz,
+# log-uniform) whose levels wander independently at 15-60 Hz by up to 10 dB (sd), at a level up to
+# the segment's own (``_turbulence``).
+TURBULENT_BANDS = (2, 4)
+TURBULENT_CENTRE_HZ = (300.0, 6000.0)
+TURBULENT_RATE_HZ = (15.0, 60.0)
+TURBULENT_SD_DB = (2.0, 10.0)
+TURBULENT_SEGMENTS = ("burst", "onset", "call:unvoiced", "call:snort")
+STEADY_S = 0.25  # ``_steadier``'s running mean: slower than a laugh call or a 4-9 Hz tremor
+MOTION_KEY = 0x5D7  # world 5's random stream
 # Speech (the classifier's ``other``: a person talking near the microphone). Syllable rates of
 # read and conversational speech are 3-7 /s (Jacewicz, Fox & Wei 2010: 4-6 /s on average across
 # dialects and ages; Pellegrino, Coupe & Marsico 2011: 5-8 /s across languages in read speech);
@@ -454,11 +496,14 @@ WORLD_SCRIPTS = {"laugh": laugh, "cry": cry, "sneeze": sneeze, "yawn": yawn, "sp
 
 
 def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
-               channel: bool = True) -> tuple[np.ndarray, dict]:
+               channel: bool = True, version: int = WORLD_VERSION) -> tuple[np.ndarray, dict]:
     """(audio (n,) float32 at ``sr``, info) of speaker ``index``'s ``take`` of ``action``: the
     sound between ``lead_s`` and ``trail_s`` of room noise (so the front end's floor tracker
-    has quiet to learn from), through a random recording channel unless ``channel=False``."""
-    return _render(index, action, ACTIONS.index(action), take, seed, sr, channel)
+    has quiet to learn from), through a random recording channel unless ``channel=False``; in
+    world ``version`` (``WORLD_VERSIONS``: 5 adds ``_spectral_motion`` to the same take)."""
+    if version not in WORLD_VERSIONS:
+        raise ValueError(f"voice world version {version!r}: expected one of {WORLD_VERSIONS}")
+    return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version)
 
 
 def world_speech(index: int, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
@@ -469,13 +514,16 @@ def world_speech(index: int, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
 
 
 def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
-            channel: bool) -> tuple[np.ndarray, dict]:
+            channel: bool, version: int = WORLD_VERSION) -> tuple[np.ndarray, dict]:
     spk = sample_speaker(index, seed)
     rng = np.random.default_rng([seed, index, key, take, 0x3071D])
     lead, trail = (float(rng.uniform(*SPEAKER_RANGES[k])) for k in ("lead_s", "trail_s"))
     script = WORLD_SCRIPTS[kind](spk, rng, lead, trail)
+    motion = None
     if kind != "speech":  # speech draws its own vowel per syllable
         _vary_vowel(script, rng)
+        if version >= 5:
+            motion = _spectral_motion(script, kind, spk, np.random.default_rng([seed, index, key, take, MOTION_KEY]))
     band = (float(rng.uniform(*FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
     if kind == "speech":  # fricatives and bursts: [f]/[s]/[sh]-like bands, not a sneeze's
         band = (float(rng.uniform(*SPEECH_FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
@@ -484,12 +532,15 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
     n = next_fast_len(int(round(script.duration * WORLD_SR)), real=True)
     audio = synthesize(spk, script, WORLD_SR, n, rng, open_q=spk.open_q, close_q=spk.close_q,  # type: ignore[arg-type]
                        frication_hz=band)
+    if motion is not None and motion > 0:
+        audio = _turbulence(audio, script.events, motion, np.random.default_rng([seed, index, key, take, MOTION_KEY, 1]))
     ch = None
     if channel:
         ch_rng = np.random.default_rng([seed, index, key, take, 0xC4A])
         ch = _at_rate(draw_channel(ch_rng, WORLD_CHANNEL_RANGES), WORLD_SR)
         audio = apply_channel(audio, WORLD_SR, ch, ch_rng)
-    info = {"speaker": spk.sid, "action": kind, "take": take, "lead_s": lead, "trail_s": trail,
+    info = {"speaker": spk.sid, "action": kind, "take": take, "version": version, "motion": motion,
+            "lead_s": lead, "trail_s": trail,
             "duration_s": script.duration, "events": script.events,
             "channel": None if ch is None else ch.to_dict()}
     return resample(audio, WORLD_SR, sr), info
@@ -504,6 +555,148 @@ def _vary_vowel(s: Script, rng: np.random.Generator) -> None:
     for key in ("lip_corner_pull", "lip_round", "lip_corner_depress", "lip_stretch"):
         offset = float(rng.uniform(*r[key])) + _smooth_noise(rng, s.n, 3.0, sd)
         s.tracks[key] = np.clip(s.tracks[key] + offset, 0.0, 1.0)
+
+
+def _spectral_motion(s: Script, action: str, spk: Speaker, rng: np.random.Generator) -> float:
+    """World 5's mechanisms of spectral change (the ranges above ``MOTION_KEY``), in place on a
+    world-4 script; every draw from ``rng``, so the world-4 take underneath is unchanged.
+    Returns the take's strength k (info ``motion``)."""
+    # The take's strength of world 5's mechanisms, k in [-1, 1]: above 0 its action's mechanisms
+    # and an articulatory wander at k, below 0 a steadier take than world 4's (``_steadier``), so
+    # the world spans world 4's spectral motion on both sides rather than moving to a new rate.
+    k = float(rng.uniform(-1.0, 1.0))
+    if k < 0:
+        _steadier(s, -k)
+        if action == "cry":
+            _steady_wails(s, spk, rng, -k)
+        return k
+    rate = float(np.exp(rng.uniform(*np.log(ARTIC_RATE_HZ))))
+    sd = k * float(rng.uniform(*ARTIC_SD))
+    s.tracks["jaw_open"] = np.clip(s.tracks["jaw_open"] * (1 + _smooth_noise(rng, s.n, rate, 2 * sd)), 0.0, 1.0)
+    for key in ("lip_corner_pull", "lip_round", "lip_stretch"):
+        s.tracks[key] = np.clip(s.tracks[key] + _smooth_noise(rng, s.n, rate, sd), 0.0, 1.0)
+    if action == "laugh":
+        _laugh_calls(s, spk, rng, k)
+    elif action == "sneeze":
+        _sneeze_release(s, rng, k)
+    return k
+
+
+def _turbulence(audio: np.ndarray, events: list[tuple[str, float, float]], k: float,
+                rng: np.random.Generator) -> np.ndarray:
+    """``audio`` (at ``WORLD_SR``) plus non-stationary turbulent noise over its
+    ``TURBULENT_SEGMENTS`` (the ranges above them), at strength ``k`` (0-1)."""
+    from scipy.signal import butter, sosfilt
+
+    out = audio.astype(float)
+    for name, on, off in events:
+        if name not in TURBULENT_SEGMENTS:
+            continue
+        a, b = int(on * WORLD_SR), min(len(out), int(off * WORLD_SR) + int(0.01 * WORLD_SR))
+        if b - a < 32:
+            continue
+        level = float(np.sqrt(np.mean(out[a:b] ** 2)))
+        t = np.arange(b - a) / WORLD_SR
+        noise = np.zeros(b - a)
+        for _ in range(int(rng.integers(TURBULENT_BANDS[0], TURBULENT_BANDS[1] + 1))):
+            fc = float(np.exp(rng.uniform(*np.log(TURBULENT_CENTRE_HZ))))
+            sos = butter(2, [fc / 1.5, min(fc * 1.5, 0.45 * WORLD_SR)], "bandpass", fs=WORLD_SR, output="sos")
+            band = sosfilt(sos, rng.standard_normal(b - a))
+            knots = rng.normal(0.0, float(rng.uniform(*TURBULENT_SD_DB)), int(t[-1] * rng.uniform(*TURBULENT_RATE_HZ)) + 2)
+            gain_db = np.interp(t, np.linspace(0.0, t[-1], len(knots)), knots)
+            noise += band / (band.std() + 1e-12) * 10 ** (gain_db / 20)
+        shape = env(t, 0.0, t[-1] - 0.01, 0.002, 0.01)
+        noise *= shape * k * float(rng.uniform(0.5, 1.0)) * level / (np.sqrt(np.mean(noise ** 2)) + 1e-12)
+        out[a:b] += noise
+    peak = np.abs(out).max()
+    return (out * (0.95 / peak if peak > 0.95 else 1.0)).astype(np.float32)
+
+
+def _steadier(s: Script, amount: float) -> None:
+    """A steadier voice than world 4's by ``amount`` (0-1): within voicing, f0 and the vowel
+    blended towards their ``STEADY_S`` running means (contours, tremor and drift smoothed away)
+    and breath noise reduced, as a held, tonal phonation is."""
+    width = max(1, int(STEADY_S * CTRL_RATE))
+    box = np.ones(width) / width
+    v = s.tracks["voicing"]
+    voiced = v > 1e-3
+    mean_f0 = np.convolve(s.tracks["f0_rel"] * voiced, box, "same") / np.maximum(np.convolve(voiced * 1.0, box, "same"), 1e-9)
+    mix = amount * voiced
+    s.tracks["f0_rel"] = np.where(voiced, (1 - mix) * s.tracks["f0_rel"] + mix * mean_f0, s.tracks["f0_rel"])
+    for key in ("jaw_open", "lip_corner_pull", "lip_round", "lip_stretch"):
+        x = s.tracks[key]
+        s.tracks[key] = (1 - mix) * x + mix * np.convolve(x, box, "same")
+    s.tracks["aspiration"] = s.tracks["aspiration"] * (1 - 0.9 * mix)
+
+
+def _step(t: np.ndarray, on: float, off: float) -> np.ndarray:
+    """1 over [on, off] with 8 ms edges: a call's own value, changing between calls."""
+    return env(t, on, off, 0.008, 0.008)
+
+
+def _laugh_calls(s: Script, spk: Speaker, rng: np.random.Generator, k: float) -> None:
+    t = s.t
+    r = LAUGH_CALL_STEP_SD
+    sd_jaw, sd_lip, sd_f0 = (k * float(rng.uniform(*r[key])) for key in ("jaw", "lips", "log_f0"))
+    sd_glide, breathy = k * float(rng.uniform(*LAUGH_GLIDE_SD)), k * float(rng.uniform(*LAUGH_BREATHY))
+    for name, on, off in s.events:
+        if not name.startswith("call:"):
+            continue
+        w = _step(t, on, off)
+        s.tracks["jaw_open"] = np.clip(s.tracks["jaw_open"] + rng.normal(0, sd_jaw) * w, 0.0, 1.0)
+        for key in ("lip_corner_pull", "lip_round", "lip_stretch"):
+            s.tracks[key] = np.clip(s.tracks[key] + rng.normal(0, sd_lip) * w, 0.0, 1.0)
+        voiced = (w > 0.5) & (s.tracks["voicing"] > 1e-3)
+        step = float(np.exp(rng.normal(0, sd_f0)))
+        glide = 1 + rng.normal(0, sd_glide) * np.clip((t - on) / max(off - on, 1e-6), 0, 1)
+        f0 = s.tracks["f0_rel"] * step * np.clip(glide, 0.5, 1.6)
+        s.tracks["f0_rel"] = np.where(voiced, np.minimum(f0, _f0_cap(spk)), s.tracks["f0_rel"])
+        s.add("aspiration", breathy * w * s.tracks["voicing"])
+        level = float(max(s.tracks["voicing"][w > 0.5].max(initial=0.0), s.tracks["aspiration"][w > 0.5].max(initial=0.0)))
+        h = float(rng.uniform(*LAUGH_ONSET_S))
+        s.add("aspiration", k * rng.uniform(0.4, 1.0) * level * env(t, on, on + h, 0.004, 0.02))
+        s.events.append(("onset", float(on), float(on + h)))
+
+
+def _sneeze_release(s: Script, rng: np.random.Generator, k: float) -> None:
+    t = s.t
+    for name, on, off in list(s.events):
+        if name != "burst":
+            continue
+        r_len = float(rng.uniform(*SNEEZE_RELEASE_S))
+        level = float(max(s.tracks["frication"][(t >= on) & (t <= off)].max(initial=0.0), 0.3))
+        release = level * env(t, on, on + 0.3 * r_len, 0.002, 0.7 * r_len)
+        s.add("frication", max(k, 0.2) * rng.uniform(0.5, 1.0) * release)  # every sneeze is explosive
+        s.add("aspiration", max(k, 0.2) * rng.uniform(0.3, 0.8) * release)
+        burst = env(t, on, off, 0.005, 0.03)
+        sweep_hz, sweep_sd = float(rng.uniform(*SNEEZE_SWEEP_HZ)), k * float(rng.uniform(*SNEEZE_SWEEP_SD))
+        for key in ("jaw_open", "lip_round", "lip_stretch"):
+            s.tracks[key] = np.clip(s.tracks[key] + burst * _smooth_noise(rng, s.n, sweep_hz, sweep_sd), 0.0, 1.0)
+        turb = 1 + burst * _smooth_noise(rng, s.n, sweep_hz, k * float(rng.uniform(*SNEEZE_TURBULENCE)))
+        for key in ("frication", "aspiration"):
+            s.tracks[key] = s.tracks[key] * np.clip(turb, 0.1, 2.0)
+        s.events.append(("release", float(on), float(on + r_len)))
+
+
+def _steady_wails(s: Script, spk: Speaker, rng: np.random.Generator, steady: float) -> None:
+    """``steady``: how steadily this crier holds a wail, from world 4's (0) to all of it (1)."""
+    t = s.t
+    for name, on, off in s.events:
+        if name != "wail":
+            continue
+        inside = (t >= on) & (t <= off) & (s.tracks["voicing"] > 1e-3)
+        if not inside.any():
+            continue
+        frac = np.clip((t - on) / max(off - on, 1e-6), 0, 1)
+        level = float(np.median(s.tracks["f0_rel"][inside]))
+        depth = float(rng.uniform(*WAIL_TREMOR)) * (1 - steady)
+        f0 = level * (1 + rng.uniform(*WAIL_GLIDE) * np.sin(np.pi * frac)) \
+            * (1 + depth * np.sin(2 * np.pi * rng.uniform(4.0, 9.0) * t + rng.uniform(0, 6.3)))
+        mix = steady * inside
+        s.tracks["f0_rel"] = np.where(inside, (1 - mix) * s.tracks["f0_rel"] + mix * np.minimum(f0, _f0_cap(spk)),
+                                      s.tracks["f0_rel"])
+        s.tracks["aspiration"] = s.tracks["aspiration"] * (1 - 0.9 * mix)
+        s.events.append(("steady", float(on), float(off)))
 
 
 def _at_rate(ch, sr: int):

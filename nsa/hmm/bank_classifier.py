@@ -245,15 +245,16 @@ def augmented(X: list[np.ndarray], y: list[str], groups: list[str], kinds: tuple
 
 
 def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
-                   seed: int) -> list[tuple[np.ndarray, str]]:
+                   seed: int, version: int | None = None) -> list[tuple[np.ndarray, str]]:
     """(event frames, action) of world speaker ``index``'s take of each action (``SPEECH``:
-    the speaker talking)."""
-    from nsa.corpus.voice_world import world_speech, world_take
+    the speaker talking) in world ``version`` (None: ``WORLD_VERSION``)."""
+    from nsa.corpus.voice_world import WORLD_VERSION, world_speech, world_take
     from nsa.hmm.takes import audio_features
 
     out = []
     for action in actions:
-        audio, _ = world_speech(index, 1, seed, sr) if action == SPEECH else world_take(index, action, 1, seed, sr)
+        audio, _ = (world_speech(index, 1, seed, sr) if action == SPEECH else
+                    world_take(index, action, 1, seed, sr, version=version or WORLD_VERSION))
         A = event_span(audio_features(audio, sr, fps, features))
         if len(A) >= 3:
             out.append((A.astype(np.float32), action))
@@ -262,14 +263,16 @@ def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, fe
 
 def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                 speakers: int = WORLD_SPEAKERS, seed: int = WORLD_SEED,
-                n_jobs: int = 2, first: int = 0) -> tuple[list[np.ndarray], list[str], list[str]]:
+                n_jobs: int = 2, first: int = 0,
+                version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, speaker) of the voice world's events: ``speakers`` speakers
     from index ``first`` on (the default classifier's are 0 up; held-out ones lie beyond) x one
-    take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``)."""
+    take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``), of world
+    ``version`` (None: the shipped ``WORLD_VERSION``; ``nsa.corpus.voice_world.WORLD_VERSIONS``)."""
     from nsa.parallel import run_tasks
 
     idx = range(first, first + speakers)
-    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed)) for i in idx]
+    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed, version)) for i in idx]
     per = run_tasks(calls, n_jobs, f"voice world: {speakers} speakers x {len(actions)} actions")
     X, y, groups = [], [], []
     for i, clips in zip(idx, per):
