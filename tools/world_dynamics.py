@@ -11,7 +11,8 @@ the frames within 10 dB of the event's peak:
   ``nsa.classify_features`` computes it).
 
 Printed and written (``--out``) per version and action: the mean and the 5/50/95 % quantiles over
-takes, and the 5-95 % width. No real data is read.
+takes, and the 5-95 % width. ``--clean``: the same takes without the recording channel (what the
+synthesiser itself makes; generated here, in one process). No real data is read.
 
     .venv/bin/python tools/world_dynamics.py [--versions 4 5] [--speakers 60] [--first 200] [--seed 0]
 """
@@ -23,6 +24,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +52,22 @@ def summary(values: list[float]) -> dict[str, float]:
             "width": float(q95 - q5), "n": len(values)}
 
 
+def clean_clips(actions: tuple[str, ...], bank: Any, speakers: range, seed: int,
+                version: int) -> tuple[list[np.ndarray], list[str]]:
+    """(event frames, action) of ``speakers``' takes without the recording channel."""
+    from nsa.corpus.voice_world import world_take
+    from nsa.hmm.bank_classifier import event_span
+    from nsa.hmm.takes import audio_features
+
+    X, y = [], []
+    for i in speakers:
+        for a in actions:
+            audio, _ = world_take(i, a, 1, seed, bank.sr, channel=False, version=version)
+            X.append(event_span(audio_features(audio, bank.sr, bank.fps, bank.features)))
+            y.append(a)
+    return X, y
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--versions", type=int, nargs="+", default=[4, 5])
@@ -57,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--clean", action="store_true", help="without the recording channel")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
@@ -68,10 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     bank = default_bank()
     acts = bank_actions(bank)
     res: dict = {"speakers": f"{args.first + 1}-{args.first + args.speakers}", "seed": args.seed,
-                 "loud_db": LOUD_DB, "versions": {}}
+                 "loud_db": LOUD_DB, "channel": not args.clean, "versions": {}}
     for v in args.versions:
-        X, y, _ = world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, args.seed, args.jobs,
-                              args.first, version=v)
+        X, y = (clean_clips(acts, bank, range(args.first, args.first + args.speakers), args.seed, v) if args.clean else
+                world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, args.seed, args.jobs,
+                            args.first, version=v)[:2])
         per = [(lab, take_dynamics(A)) for A, lab in zip(X, y)]
         res["versions"][str(v)] = {a: {k: summary([d[k] for lab, d in per if lab == a]) for k in ("dc", "flux")}
                                    for a in acts}
