@@ -138,9 +138,13 @@ class RecipeModel:
             (F - self.mean_) / self.scale_, ya)
         return self
 
-    def accuracy(self, X: list[np.ndarray], y: list[str]) -> float:
+    def score(self, X: list[np.ndarray], y: list[str]) -> tuple[float, dict[str, dict[str, int]]]:
+        """(accuracy, confusion: per true action the count of each predicted one) on ``X``."""
         pred = self.lda_.predict((self.features(X) - self.mean_) / self.scale_)
-        return float(np.mean(pred == np.asarray(y)))
+        yt = np.asarray(y)
+        acts = [a for a in self.lda_.classes_ if a in set(y)]
+        conf = {t: {str(q): int(np.sum((yt == t) & (pred == q))) for q in self.lda_.classes_} for t in acts}
+        return float(np.mean(pred == yt)), conf
 
 
 def _corpus_take(perf: int, action: str, take: int, sr: int, fps: float, features: Any) -> np.ndarray:
@@ -194,13 +198,16 @@ def run(copies: int = 2, jobs: int = 2, recipes: dict[str, dict[str, Any]] | Non
             return RecipeModel(bank.fps, copies=copies, **r).fit(*train)
 
         m_world, m_bank, m_ship = model(world), model(takes), model(shipped)
-        acc = {"S1a world->corpus": m_world.accuracy(corpus_X, corpus_y),
-               "S1b corpus->world": m_bank.accuracy(held0[0], held0[1]),
-               **{s: m_ship.accuracy(X, held0[1]) for s, X in tests.items()},
-               "S4 world seed 1": m_ship.accuracy(held1[0], held1[1])}
+        scored = {"S1a world->corpus": m_world.score(corpus_X, corpus_y),
+                  "S1b corpus->world": m_bank.score(held0[0], held0[1]),
+                  **{s: m_ship.score(X, held0[1]) for s, X in tests.items()},
+                  "S4 world seed 1": m_ship.score(held1[0], held1[1]),
+                  "ID held-out world": m_ship.score(held0[0], held0[1])}
+        acc = {s: a for s, (a, _) in scored.items() if s in SHIFTS}
         row = {"shifts": acc, "mean": float(np.mean(list(acc.values()))), "worst": float(min(acc.values())),
-               "ID held-out world": m_ship.accuracy(held0[0], held0[1]),
-               "S1a unseen P09-P16 only": m_world.accuracy(unseen[0], unseen[1]),
+               "ID held-out world": scored["ID held-out world"][0],
+               "confusion": {s: c for s, (_, c) in scored.items()},
+               "S1a unseen P09-P16 only": m_world.score(unseen[0], unseen[1])[0],
                "recipe": {k: list(v) if isinstance(v, tuple) else v for k, v in r.items()},
                "eligible": "drop" not in r, "seconds": time.perf_counter() - t0}
         out[name] = row
