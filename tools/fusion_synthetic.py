@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed in args.seeds:
         data = one_action_world(bank, seed, args.speakers, args.takes, args.first)
         for how in args.normalise:
-            methods = ("stacked", "block_default", "block_adapted") if how != "none" else ("stacked", "block_default")
+            methods = {"none": ("stacked", "block_default"), "bias": ("stacked",)}.get(
+                how, ("stacked", "block_default", "block_adapted"))
             af = adapted_fusion(bank, data, normalise=how, methods=methods)
             runs[f"{seed}/{how}"] = af
             print(f"seed {seed} normalise {how}: " + ", ".join(

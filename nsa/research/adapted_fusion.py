@@ -30,22 +30,25 @@ from nsa.research.fusion_stacking import BANK_SCORES, fit_stacking
 
 def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np.ndarray,
                     labels: list[str], bank_X: Sequence[np.ndarray] | None = None,
-                    block: bool = False) -> tuple[np.ndarray, list[dict[str, float]], np.ndarray | None]:
+                    block: bool = False, bias: bool = False) -> tuple[np.ndarray, list[dict[str, float]], np.ndarray | None]:
     """For the clips ``test``: the log-posteriors of a four-action classifier trained on the clips
     ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor), the
     log-likelihood under every model of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips
     (``bank_X``: the clips as the bank sees them, default ``data.X``) and, with ``block``, the
-    adapted bank's posteriorgram block of each (``nsa.research.bank_block``; else None)."""
+    adapted bank's posteriorgram block of each (``nsa.research.bank_block``; else None). With
+    ``bias``, the bank adapts and scores through per-clip offsets (``nsa.research.speaker_bias``)."""
     from nsa.hmm.adapt import adapt_bank_features
+    from nsa.research.speaker_bias import bias_adapted_bank, bias_scores
 
     BX = data.X if bank_X is None else bank_X
-    adapted = adapt_bank_features(bank, [(BX[i], str(data.y[i])) for i in adapt_on])
+    adapted = (bias_adapted_bank if bias else adapt_bank_features)(bank, [(BX[i], str(data.y[i])) for i in adapt_on])
     clf = ActionClassifier(features=default_features(), max_false_reject=0.0).fit(
         [data.X[i] for i in adapt_on], list(data.y[adapt_on]), list(data.groups[adapt_on]))
     blocks = (np.array([posteriorgram_block(posteriorgram(adapted, BX[i], labels)) for i in test])
               if block else None)
     return (np.array([_ordered(clf, clf.log_proba(data.X[i]), labels) for i in test]),
-            [{n: float(v) for n, v in adapted.score(BX[i]).items()} for i in test], blocks)
+            [{n: float(v) for n, v in (bias_scores(adapted, BX[i]) if bias else adapted.score(BX[i])).items()}
+             for i in test], blocks)
 
 
 def _per_action(entries: Any, scores: Sequence[dict[str, float]]) -> list[dict[str, float]]:
@@ -88,14 +91,16 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
     ``block_adapted`` (``nsa.research.bank_block``). The classifier alone and the bank alone with
     either score are always there. ``normalise`` ("none", "mean", "cmvn"): the bank adapts to and
     scores clips speaker-normalised so (``nsa.hmm.adapt.speaker_normalised``; the classifier
-    sees the clips as they are)."""
+    sees the clips as they are); "bias": through per-clip offsets estimated against the models
+    (``nsa.research.speaker_bias``)."""
     unknown = set(methods) - set(METHODS)
     if unknown:
         raise ValueError(f"unknown methods {sorted(unknown)}; expected some of {METHODS}")
     labels = [a for a in ACTIONS if a in set(data.y[np.isin(data.y, ACTIONS)])]
     entries = bank.entries
     bank_X = None
-    if normalise != "none":
+    bias = normalise == "bias"
+    if normalise not in ("none", "bias"):
         from nsa.hmm.adapt import reference_cepstra, speaker_normalised
 
         ref = reference_cepstra(bank)
@@ -112,7 +117,7 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
         inner_sc: list[dict[str, float]] = [{} for _ in adapt_on]
         inner_blk = np.zeros((len(adapt_on), len(labels) * (THIRDS + 1)))
         for tr, te in _folds(data.y[adapt_on], data.groups[adapt_on], inner_folds, seed):
-            lp, sc, blk = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X, adapted_block)
+            lp, sc, blk = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X, adapted_block, bias)
             inner_lp[te] = lp
             if blk is not None:
                 inner_blk[te] = blk
@@ -120,7 +125,7 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
                 inner_sc[j] = d
         nf_in = [len(data.X[i]) for i in adapt_on]
         y_in = data.y[adapt_on]
-        lp, sc, blk = _adapted_scores(bank, data, adapt_on, test, labels, bank_X, adapted_block)
+        lp, sc, blk = _adapted_scores(bank, data, adapt_on, test, labels, bank_X, adapted_block, bias)
         ll = _per_action(entries, sc)
         yt, nf = data.y[test], [len(data.X[i]) for i in test]
 
@@ -208,7 +213,9 @@ def adapted_fusion_markdown(af: dict[str, Any], method: str = "stacked") -> list
              "Two speaker-disjoint folds of the target clips (speakers sorted, every other one to fold 0). "
              "Per fold: the default bank adapted (`nsa adapt`'s MAP) to one fold's labelled clips and a "
              "four-action classifier trained on them; both score the other fold (whole clips). "
-             + (f"The bank adapts to and scores speaker-normalised clips (`nsa.hmm.adapt.speaker_normalised`, "
+             + ("The bank adapts to and scores each clip minus its own offset, estimated against the models "
+                "(`nsa.research.speaker_bias`). " if af.get("normalise") == "bias" else
+                f"The bank adapts to and scores speaker-normalised clips (`nsa.hmm.adapt.speaker_normalised`, "
                 f"`{af['normalise']}`). " if af.get("normalise", "none") != "none" else "The bank sees the clips as they are. ")
              + "Everything a fusion learns is learned on the adaptation fold alone "
              f"({af['inner_folds']} inner speaker-disjoint folds, each adapting the bank anew); the test fold "
@@ -247,7 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bank", default="default", help="a bank file, or 'default'")
     p.add_argument("--seed", type=int, default=0, help="seed of the inner folds")
     p.add_argument("--inner-folds", type=int, default=3, help="speaker-disjoint inner folds of each adaptation fold")
-    p.add_argument("--normalise", nargs="+", default=["mean", "none", "cmvn"], choices=("none", "mean", "cmvn"),
+    p.add_argument("--normalise", nargs="+", default=["mean", "none", "cmvn"], choices=("none", "mean", "cmvn", "bias"),
                    help="per-clip speaker normalisation of what the bank sees (nsa.hmm.adapt.speaker_normalised); "
                         "the first is the method (JSON key adapted_fusion), every one is in variants")
     p.add_argument("--methods", nargs="+", default=list(METHODS[:5]), choices=METHODS,

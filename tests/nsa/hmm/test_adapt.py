@@ -130,9 +130,11 @@ def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(smal
     """Each action's adaptation clips come through its own microphone (a constant cepstral
     offset), as when every speaker of a user's folder says one action: plain MAP teaches each
     action's models its microphone, and a held-out clip through the other action's microphone
-    goes to the other action. Normalising every clip first (``speaker_normalised``) adapts and
-    scores the action, not the microphone."""
+    goes to the other action. Normalising every clip first (``speaker_normalised``), or adapting
+    and scoring through per-clip offsets estimated against the models
+    (``nsa.research.speaker_bias``), adapts and scores the action, not the microphone."""
     from nsa.hmm.adapt import reference_cepstra, speaker_normalised
+    from nsa.research.speaker_bias import bias_adapted_bank, bias_scores, ml_bias
 
     adapt, test = new_voices
     d = adapt[0][0].shape[1]
@@ -146,7 +148,21 @@ def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(smal
         return float(np.mean([bank.classify_action(speaker_normalised(A + mic[other[a]], ref, how))[0] == a
                               for A, a in test]))
 
-    plain, normalised = accuracy("none"), accuracy("mean")
-    print(f"[crossed microphones] plain MAP {plain:.2f}, speaker-normalised {normalised:.2f}")
+    def bias_accuracy() -> float:
+        bank = bias_adapted_bank(small_bank, [(A + mic[a], a) for A, a in adapt])
+        right = 0
+        for A, a in test:
+            s = bias_scores(bank, A + mic[other[a]])
+            right += bank.entries[max(s, key=s.__getitem__)].action == a
+        return right / len(test)
+
+    plain, normalised, biased = accuracy("none"), accuracy("mean"), bias_accuracy()
+    print(f"[crossed microphones] plain MAP {plain:.2f}, speaker-normalised {normalised:.2f}, "
+          f"per-clip ML offsets {biased:.2f}")
     assert plain <= 0.5
     assert normalised >= 0.75 and normalised >= plain + 0.25
+    assert biased >= 0.75 and biased >= plain + 0.25
+    # the offset is shift-equivariant: a fixed filter changes nothing the model sees
+    m = next(iter(small_bank.entries.values())).model
+    A = test[0][0]
+    np.testing.assert_allclose(ml_bias(m, A + mic["laugh"]) - ml_bias(m, A), mic["laugh"], atol=1e-6)
