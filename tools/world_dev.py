@@ -7,7 +7,7 @@ takes, every clip cut to its event), then scored on ``--held-out`` speakers from
 ``--first`` on (one take of each action each). No real data is read: this is where changes to
 the world's ranges are judged before anything is measured on ``../shared/data``.
 
-    .venv/bin/python tools/world_dev.py [--speakers 120] [--held-out 60] [--first 200] [--seed 0] [--version 5]
+    .venv/bin/python tools/world_dev.py [--speakers 120] [--held-out 60] [--first 200] [--seed 0] [--version 5] [--test-version 4]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--version", type=int, default=None, help="world version (default: the shipped WORLD_VERSION)")
+    ap.add_argument("--test-version", type=int, default=None, help="the held-out speakers' world (default: --version's)")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
     if args.first < args.speakers:
@@ -55,10 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     Xb, yb, gb = bank_takes(bank)
     clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=0.0)
     clf.fit(X + Xb, y + yb, g + gb)
+    test_version = args.test_version or version
     Xt, yt, _ = world_clips(acts, bank.sr, bank.fps, bank.features, args.held_out, args.seed, args.jobs, args.first,
-                            version=version)
+                            version=test_version)
     pred = [clf.predict(A)[0] for A in Xt]
-    res = {"world_version": version, "seed": args.seed, "train_speakers": args.speakers,
+    res = {"world_version": version, "test_world_version": test_version, "seed": args.seed, "train_speakers": args.speakers,
            "held_out": f"speakers {args.first + 1}-{args.first + args.held_out}", "clips": len(yt),
            "accuracy": float(np.mean([p == t for p, t in zip(pred, yt)])),
            "recall": {a: float(np.mean([p == a for p, t in zip(pred, yt) if t == a])) for a in ACTIONS if a in yt},
