@@ -260,6 +260,40 @@ def open_set_evaluate(data: LabelledSet, generated: Mapping[str, Sequence[np.nda
             "heldout": [run([g for g in families if g != f], f) for f in families] if heldout else []}
 
 
+def rejection_attribution(data: LabelledSet, generated: Mapping[str, Sequence[np.ndarray]],
+                          options: Mapping[str, Any] | None = None, n_folds: int = 5,
+                          seed: int = 0) -> dict[str, dict[str, int]]:
+    """Which check rejects which action's held-out real *targets* (the open-set folds, every
+    generated family in training; no non-target is scored): per action the clips ``n``,
+    ``rejected`` (``decide``), ``argmax_other``, and how many the ``floor``, the ``distance``
+    check and the ``structure`` check each reject (``structure_only``: by nothing else)."""
+    tgt = np.flatnonzero(np.isin(data.y, ACTIONS))
+    extra = [(f, a) for f, v in generated.items() for a in v]
+    rows = []
+    for tr, te in _folds(data.y[tgt], data.groups[tgt], n_folds, seed):
+        tr, te = tgt[tr], tgt[te]
+        clf = _fit([data.X[i] for i in tr], list(data.y[tr]), list(data.groups[tr]), list(data.source[tr]), extra,
+                   options=options)
+        for i in te:
+            lp, dist, struct = clf.open_set_scores(data.X[i])
+            k = int(np.argmax(lp))
+            lab = clf.classes_[k]
+            act = lab in ACTIONS
+            floor = act and float(np.exp(lp[k])) < clf.reject_below_
+            far = act and clf.reject_distance_ > 0 and dist > clf.reject_distance_
+            j = clf.s_actions_.index(lab) if lab in clf.s_actions_ else -1
+            odd = j >= 0 and bool(struct[j] > clf.s_limit_[j])
+            rows.append((data.y[i], lab, floor, far, odd, clf.decide(lp, dist, struct)[0]))
+    out = {}
+    for a in ACTIONS:
+        r = [x for x in rows if x[0] == a]
+        out[a] = {"n": len(r), "rejected": sum(x[5] == "other" for x in r),
+                  "argmax_other": sum(x[1] == "other" for x in r), "floor": sum(x[2] for x in r),
+                  "distance": sum(x[3] for x in r), "structure": sum(x[4] for x in r),
+                  "structure_only": sum(x[4] and not (x[2] or x[3]) and x[1] != "other" for x in r)}
+    return out
+
+
 def variant_study(data: LabelledSet, generated: Mapping[str, Sequence[np.ndarray]],
                   speech: Sequence[np.ndarray], variants: Sequence[str], seeds: Sequence[int] = (0, 1, 2, 3, 4),
                   score_real: bool = False) -> dict[str, Any]:
@@ -426,6 +460,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--study", nargs="+", choices=list(VARIANTS),
                    help="instead: the open-set variant study (``variant_study``), JSON to --out.json")
     p.add_argument("--speech", type=int, default=40, help="study: held-out voice-world speakers talking (200 on)")
+    p.add_argument("--attribution", nargs="+", choices=list(VARIANTS),
+                   help="instead: which check rejects which held-out real targets (``rejection_attribution``)")
     p.add_argument("--score-real", action="store_true",
                    help="study: also score the real non-targets (the one run of the chosen variant)")
     args = p.parse_args(argv)
@@ -434,6 +470,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     gen: dict[str, list[np.ndarray]] = {}
     for fam, A in generated_other(args.generated, seed=1):
         gen.setdefault(fam, []).append(A)
+    if args.attribution:
+        att = {v: rejection_attribution(data, gen, VARIANTS[v], seed=args.seeds[0]) for v in args.attribution}
+        write_text(Path(args.out).with_suffix(".json"), json.dumps(att, indent=1))
+        return 0
     if args.study:
         from nsa.hmm.bank_classifier import SPEECH, world_clips
 

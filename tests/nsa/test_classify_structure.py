@@ -134,7 +134,7 @@ def test_the_open_set_evaluation_scores_variants_without_seeing_the_real_non_tar
     """``open_set_evaluate`` (the variant study's runs): with ``score_real=False`` the folder's
     non-target clips are never scored; a never-trained set (``extra_heldout``) is; the structure
     check rejects events built unlike either action that the checks-off classifier lets through."""
-    from nsa.research.classifier_cv import LabelledSet, open_set_evaluate
+    from nsa.research.classifier_cv import LabelledSet, open_set_evaluate, rejection_attribution
 
     X, y, g = _structured_set(rng, 10)
     coughs = [mfcc(_event(rng, bursts=2, tail_s=0.04, gap_s=0.35), SR, FPS) for _ in range(3)]
@@ -154,3 +154,9 @@ def test_the_open_set_evaluation_scores_variants_without_seeing_the_real_non_tar
     assert res["structure"]["all_families"]["extra_rejection"]["odd"] >= 0.8
     assert res["off"]["all_families"]["extra_rejection"]["odd"] <= 0.2
     assert res["structure"]["all_families"]["false_rejection"] <= 0.3
+    att = rejection_attribution(data, {"hum": hum}, {"max_false_reject": 0.0, "inner_folds": 3, "structure_check": 0.1},
+                                n_folds=3)
+    assert {a: att[a]["n"] for a in ("laugh", "sneeze")} == {"laugh": 10, "sneeze": 10}
+    for a in att.values():   # every rejection is the argmax's or a check's; the floor and distance are off
+        assert a["floor"] == a["distance"] == 0 and a["structure_only"] <= a["structure"]
+        assert a["rejected"] == a["argmax_other"] + a["structure_only"]
