@@ -268,6 +268,9 @@ class _SlidingExtreme:
     def reset(self) -> None:
         self._hist: np.ndarray | None = None
 
+    def push(self, x: np.ndarray) -> np.ndarray:
+        return self._extreme(x)
+
     def _extreme(self, x: np.ndarray) -> np.ndarray:
         """Along axis 0 (frames); any further axes (bands) are tracked independently."""
         x = np.asarray(x, dtype=float)
@@ -305,9 +308,6 @@ class RunningLevel(_SlidingExtreme):
 
     _largest = True
 
-    def push(self, log_power: np.ndarray) -> np.ndarray:
-        return self._extreme(log_power)
-
 
 @dataclass
 class KernelState:
@@ -335,7 +335,7 @@ class Enhancer:
         self.gain_floor = 10.0 ** (-cfg.enhance_floor_db / 10.0)
         self.noise = _SlidingExtreme(fps, cfg.floor_window_s)
         self._smoothed: np.ndarray | None = None  # the last frame's smoothed power
-        self._past = np.zeros((self.lag, 0))  # noise-free smoothed power of the last lag frames
+        self._past = np.zeros((self.lag, cfg.nfilt))  # noise-free smoothed power of the last lag frames
         self._last_clean: np.ndarray | None = None  # the last frame's enhanced power
 
     def push(self, bands: np.ndarray) -> np.ndarray:
@@ -346,10 +346,8 @@ class Enhancer:
             prev = a * prev + (1.0 - a) * p
             S[i] = prev
         self._smoothed = prev
-        N = self.noise._extreme(S) if self.alpha > 0 else np.zeros_like(S)
+        N = self.noise.push(S) if self.alpha > 0 else np.zeros_like(S)
         free = np.maximum(S - N, 0.0)
-        if self._past.shape[1] != bands.shape[1]:
-            self._past = np.zeros((self.lag, bands.shape[1]))
         history = np.concatenate([self._past, free])
         self._past = history[-self.lag:]
         R = self.decay * history[: len(bands)]
