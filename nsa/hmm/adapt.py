@@ -28,8 +28,10 @@ variance) normalisation to the bank's reference before adapting and scoring. Nea
 speaker there has clips of one action only, so per-action MAP teaches an action's models those
 speakers' voices; normalising first makes the adapted bank a better action expert (alone 44 % ->
 50-56 %, on a synthetic world with one action per speaker 53 % -> 69 %), but fusing it with the
-classifier gains about one clip in 80 (docs/results/classifier_open_set.md, "Fusion after
-`nsa adapt`"), so the shipped choice after adapting stays the classifier's.
+classifier gains about one clip in 80 (docs/results/adapted_fusion.md), so the shipped choice
+after adapting stays the classifier's. Session 20 chose among such variants on a synthetic
+analogue (docs/results/fusion_synthetic.md); the chosen one, per-clip offsets estimated against
+each model (``nsa.research.speaker_bias``), gained nothing on the real folds.
 """
 
 from __future__ import annotations
