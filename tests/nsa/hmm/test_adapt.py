@@ -126,7 +126,7 @@ def test_speaker_normalisation_removes_a_fixed_filter_and_keeps_the_energy(small
         speaker_normalised(A, ref, "per-speaker")
 
 
-def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(small_bank, new_voices) -> None:
+def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(small_bank, new_voices, tmp_path) -> None:
     """Each action's adaptation clips come through its own microphone (a constant cepstral
     offset), as when every speaker of a user's folder says one action: plain MAP teaches each
     action's models its microphone, and a held-out clip through the other action's microphone
@@ -150,6 +150,8 @@ def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(smal
 
     def bias_accuracy() -> float:
         bank = bias_adapted_bank(small_bank, [(A + mic[a], a) for A, a in adapt])
+        loaded = Bank.load(bank.save(tmp_path / "bias_adapted"))  # still an ordinary bank file
+        np.testing.assert_array_equal(loaded.model(bank.names[0]).audio_means_, bank.model(bank.names[0]).audio_means_)
         right = 0
         for A, a in test:
             s = bias_scores(bank, A + mic[other[a]])
