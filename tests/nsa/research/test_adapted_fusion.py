@@ -33,3 +33,26 @@ def test_the_report_names_the_gain_of_the_method() -> None:
     assert "+5.0 points (target +3: met)" in text
     assert "speaker-normalised" in text
     assert "+0.0 points" in "\n".join(adapted_fusion_markdown({**af, "stacked": 0.8}))
+
+
+def test_the_synthetic_analogue_gives_each_speaker_one_action_and_each_fold_every_action() -> None:
+    """tools/fusion_synthetic.py: as in ``nonverbal``, a speaker says one action only, and the
+    protocol's folds (sorted speakers, alternating) still hold every action on both sides."""
+    import importlib.util
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from nsa.classify import default_features
+
+    path = Path(__file__).resolve().parents[3] / "tools" / "fusion_synthetic.py"
+    spec = importlib.util.spec_from_file_location("fusion_synthetic", path)
+    assert spec is not None and spec.loader is not None
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    data = tool.one_action_world(SimpleNamespace(sr=16000, fps=60.0, features=default_features()),
+                                 seed=0, speakers=8, takes=2, first=300)
+    assert len(data.X) == 16 and all(A.ndim == 2 and len(A) >= 3 for A in data.X)
+    for g in set(data.groups.tolist()):
+        assert len(set(data.y[data.groups == g].tolist())) == 1
+    for adapt_on, test in two_folds(data):
+        assert set(data.y[adapt_on].tolist()) == set(data.y[test].tolist()) == {"laugh", "cry", "sneeze", "yawn"}
