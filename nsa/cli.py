@@ -22,6 +22,7 @@ from typing import Any
 
 from nsa.config import SYNTH_METHODS
 from nsa.errors import NsaError, UsageError
+from nsa.parallel import bound_thread_pools
 
 log = logging.getLogger("nsa")
 
@@ -1254,27 +1255,10 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
 
-def _bound_thread_pools() -> Any:
-    """One BLAS/OpenMP thread per process for every command: the products here are small, and
-    on shared cores the default pool is the slow path (model selection for a 5 s clip: 4.9 s with
-    OpenBLAS's default threads, 0.14 s with one; docs/results/latency.md). The environment
-    covers libraries loaded later and worker processes; threadpoolctl the ones loaded now (for
-    the rest of the process). ``NSA_THREADS`` overrides the count."""
-    import os
-
-    n = os.environ.get("NSA_THREADS", "1")
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, n)
-    import numpy  # noqa: F401 - loads OpenBLAS, so that the limit below applies to it
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=int(n))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _bound_thread_pools()
+    bound_thread_pools()
     from nsa.progress import set_enabled
 
     set_enabled(not (args.quiet or getattr(args, "json", False)))  # JSON on stdout: a quiet stderr

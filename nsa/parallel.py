@@ -74,3 +74,22 @@ def _indexed(i: int, fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[int
 
     set_enabled(False)   # a worker shares the terminal: only the parent's line counts
     return i, fn(*args)
+
+
+def bound_thread_pools() -> Any:
+    """One BLAS/OpenMP thread per process, set first by the CLI, the research runners and the
+    tools: the products here are small, and on shared cores the default pool is the slow path
+    (model selection for a 5 s clip: 4.9 s with OpenBLAS's default threads, 0.14 s with one,
+    docs/results/latency.md; a 13 x 13 triangular solve in `nsa adapt` 16 ms with two threads,
+    0.07 ms with one). The environment covers libraries loaded later and worker processes;
+    threadpoolctl the ones loaded now (for the rest of the process). ``NSA_THREADS`` overrides
+    the count."""
+    import os
+
+    n = os.environ.get("NSA_THREADS", "1")
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, n)
+    import numpy  # noqa: F401 - loads OpenBLAS, so that the limit below applies to it
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=int(n))

@@ -77,13 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--normalise", nargs="+", default=["none", "mean"])
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from nsa.hmm.train import default_bank
     from nsa.io.atomic import write_text
+    from nsa.parallel import bound_thread_pools
     from nsa.research.adapted_fusion import METHODS, adapted_fusion
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     t0 = time.time()
     bank = default_bank()
     runs: dict[str, dict[str, Any]] = {}

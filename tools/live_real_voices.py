@@ -204,8 +204,6 @@ def main(argv: list[str] | None = None) -> int:
                     "many held-out world speakers (no live runs, no real data)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "live_real_voices.json"))
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from nsa.cli import _live_retarget
     from nsa.corpus.voice_world import WORLD_VERSION, world_take
     from nsa.hmm.bank_classifier import bank_actions
@@ -215,9 +213,10 @@ def main(argv: list[str] | None = None) -> int:
     from nsa.io.audio import load_audio
     from nsa.live.config import LiveConfig
     from nsa.markers import ACTIONS
+    from nsa.parallel import bound_thread_pools
     from robot.config import load_rig
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     t0 = time.perf_counter()
     load0 = os.getloadavg()
     out = Path(args.out)

@@ -40,7 +40,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "classifier_open_set_shipped.json"))
     args = ap.parse_args(argv)
     from real_voices import _clips, choose_events
-    from threadpoolctl import threadpool_limits
 
     from nsa.classify import CLIP_FEATURES_VERSION
     from nsa.corpus.voice_world import WORLD_VERSION
@@ -51,8 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     from nsa.io.audio import load_audio
     from nsa.live.config import LiveConfig
     from nsa.markers import ACTIONS
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))  # as the CLI runs
+    bound_thread_pools()  # as the CLI runs
     t0 = time.perf_counter()
     load0 = os.getloadavg()
     folder = Path(args.folder)

@@ -32,8 +32,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--augment", default="", help="comma-separated augmentations (none: the shipped recipe)")
     ap.add_argument("--seeds", default="0,1,2")
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from real_voices import _clips, measure
 
     from nsa.hmm.bank_classifier import train_bank_classifier
@@ -42,8 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     from nsa.io.audio import load_audio
     from nsa.live.config import LiveConfig
     from nsa.markers import ACTIONS
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     t0 = time.perf_counter()
     load0 = os.getloadavg()
     augment = tuple(a for a in args.augment.split(",") if a)

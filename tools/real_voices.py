@@ -90,8 +90,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-adapt", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "real_voices_bank.json"))
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from nsa.hmm.adapt import adapt_bank_features
     from nsa.hmm.bank_classifier import default_classifier
     from nsa.hmm.train import default_bank
@@ -99,8 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     from nsa.io.audio import load_audio
     from nsa.live.config import LiveConfig
     from nsa.markers import ACTIONS
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))  # as the CLI runs
+    bound_thread_pools()  # as the CLI runs
     folder = Path(args.folder)
     load0 = os.getloadavg()
     t0 = time.perf_counter()

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -37,15 +36,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.first < args.speakers:
         ap.error(f"--first {args.first} overlaps the {args.speakers} training speakers")
-    from threadpoolctl import threadpool_limits
-
     from nsa.classify import ActionClassifier
     from nsa.corpus.voice_world import WORLD_VERSION
     from nsa.hmm.bank_classifier import WORLD_SEED, bank_actions, bank_takes, cached_world_clips, world_clips
     from nsa.hmm.train import default_bank
     from nsa.markers import ACTIONS
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     t0 = time.perf_counter()
     bank = default_bank()
     acts = bank_actions(bank)

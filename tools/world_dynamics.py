@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -78,12 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clean", action="store_true", help="without the recording channel")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from nsa.hmm.bank_classifier import bank_actions, world_clips
     from nsa.hmm.train import default_bank
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     bank = default_bank()
     acts = bank_actions(bank)
     res: dict = {"speakers": f"{args.first + 1}-{args.first + args.speakers}", "seed": args.seed,

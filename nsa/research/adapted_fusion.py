@@ -247,7 +247,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from nsa.hmm.bank import Bank
     from nsa.hmm.train import default_bank
     from nsa.io.atomic import write_text
+    from nsa.parallel import bound_thread_pools
 
+    bound_thread_pools()  # as the CLI runs (the real run: 647 s with the default pool, 47 s with one thread)
     p = argparse.ArgumentParser(description=main.__doc__)
     p.add_argument("dir")
     p.add_argument("--out", required=True, help="report path without suffix (.md and .json are written)")

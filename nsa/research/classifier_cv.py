@@ -449,6 +449,9 @@ def open_set_markdown(report: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m nsa.research.classifier_cv DIR --out docs/results/classifier_open_set``."""
     from nsa.io.atomic import write_text
+    from nsa.parallel import bound_thread_pools
+
+    bound_thread_pools()  # as the CLI runs
 
     p = argparse.ArgumentParser(description=main.__doc__)
     p.add_argument("dir")
