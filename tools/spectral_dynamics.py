@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Callable
 from functools import partial
@@ -481,13 +480,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from nsa.classify import default_features
     from nsa.corpus.voice_world import world_take
+    from nsa.parallel import bound_thread_pools
     from nsa.paths import shared_data_dir
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     cfg = default_features()
     res: dict[str, Any] = {"loud_db": LOUD_DB, "high_f0_hz": HIGH_F0, "voiced_r": VOICED_R, "seed": args.seed,
                            "probes": run_probes(cfg, args.seed)}
