@@ -19,7 +19,8 @@ Real part: the four target actions of ``../shared/data/nonverbal`` (or ``--data`
 at the bank's rate as ``nsa replay`` loads it, and again at its own 16 kHz (hypothesis 3). Only
 aggregates per action are printed and written (``--out``), no row per recording. Skipped with a
 message when the folder is absent. World part: voice world 4 (shipped), held-out speakers
-``--first``.. (``--speakers``), seed 0, with its recording channel.
+``--first``.. (``--speakers``), seed 0, with its recording channel (``--clean``: without;
+``--world-version`` 5: B's world 5).
 
     .venv/bin/python tools/spectral_dynamics.py [--speakers 20] [--first 200] [--out FILE]
 """
@@ -89,6 +90,29 @@ def frame_f0(x: np.ndarray, sr: int, fps: float, n: int) -> tuple[np.ndarray, np
     return 16000.0 / lag, best
 
 
+def frame_cpp(x: np.ndarray, sr: int, fps: float, n: int) -> np.ndarray:
+    """Cepstral peak prominence (dB) per front-end frame (Hillenbrand & Houde 1996): on the 40 ms
+    Hann window at 16 kHz, the real cepstrum of the dB spectrum, its peak in 1-14.3 ms (70-1000 Hz)
+    above the regression line over that range: how deep and regular the harmonic comb is (in the
+    units of the cepstrum of a dB spectrum; compare with the probes' steady vowels and noise)."""
+    from scipy.signal import resample_poly
+
+    y = resample_poly(np.asarray(x, float), 16000, sr) if sr != 16000 else np.asarray(x, float)
+    win, nfft = int(F0_WIN_S * 16000), 1024
+    centres = ((frame_start(np.arange(n), sr, fps) + sr / fps / 2) * 16000 / sr).astype(int)
+    pad = np.concatenate([np.zeros(win), y, np.zeros(2 * win)])
+    seg = pad[centres[:, None] + win // 2 + np.arange(win)[None, :]] * np.hanning(win)
+    db = 10 * np.log10(np.abs(np.fft.rfft(seg, nfft)) ** 2 + 1e-12)
+    ceps = np.fft.irfft(db, nfft)
+    q = np.arange(nfft) / 16000
+    lo, hi = int(16000 / F0_MAX), int(16000 / F0_MIN)
+    qs, cs = q[lo:hi + 1], ceps[:, lo:hi + 1]
+    slope, icpt = np.polyfit(qs, cs.T, 1)
+    k = cs.argmax(axis=1)
+    rows = np.arange(n)
+    return cs[rows, k] - (slope * qs[k] + icpt)
+
+
 def frame_crest(x: np.ndarray, sr: int, fps: float, n: int, blocks: int = 8) -> np.ndarray:
     """Per front-end frame, max / mean of the energies of ``blocks`` equal sub-blocks (~2 ms) of the
     100-3800 Hz signal in its window: ~2-3 for stationary noise, up to ``blocks`` for a click."""
@@ -142,6 +166,8 @@ def pair_table(x: np.ndarray, sr: int, cfg: MfccConfig, fps: float = FPS,
         out["r_min"] = np.minimum(rr[1:], rr[:-1])[both]
         crest = frame_crest(x, sr, fps, len(A))[a:b]
         out["crest"] = np.maximum(crest[1:], crest[:-1])[both]
+        cpp = frame_cpp(x, sr, fps, len(A))[a:b]
+        out["cpp"] = ((cpp[1:] + cpp[:-1]) / 2)[both]
         out["f0"] = np.where(pv, np.sqrt(f0[1:] * f0[:-1])[both], np.nan)
     return out
 
@@ -190,6 +216,9 @@ def group_summary(tables: list[dict[str, np.ndarray]], dcs: list[float]) -> dict
         "dc_unvoiced_high_crest": _mean(dc[~v & (cat["crest"] >= CREST_HI[0])]),
         "dc_unvoiced_low_crest": _mean(dc[~v & (cat["crest"] < CREST_HI[0])]),
         "crest_median": float(np.median(cat["crest"])) if n else None,
+        "cpp_median_voiced": float(np.median(cat["cpp"][v])) if v.any() else None,
+        "cpp_median_voiced_high_f0": float(np.median(cat["cpp"][hi])) if hi.any() else None,
+        "cpp_median_all": float(np.median(cat["cpp"])) if n else None,
         "loud_pairs_per_clip": float(n / max(1, len(dcs))),
         "dc_at_lag_1_2_4_8": lag_dc,
     }
@@ -252,14 +281,29 @@ def _frame(sound: np.ndarray, rng: np.random.Generator, sr: int = SR) -> np.ndar
     return y + rng.normal(0, 10 ** (-60 / 20), len(y))
 
 
-def harmonic_vowel(f0: np.ndarray, sr: int = SR) -> np.ndarray:
+def harmonic_vowel(f0: np.ndarray, sr: int = SR, amp: np.ndarray | None = None) -> np.ndarray:
     """A voiced /a/ on the per-sample f0 track ``f0`` (Hz): harmonics at -6 dB/octave up to 4 kHz
     (a glottal source's average tilt, Fant 1960) through the vowel's formants."""
     phase = 2 * np.pi * np.cumsum(f0) / sr
     x = np.zeros(len(f0))
     for k in range(1, int(4000 / f0.min()) + 1):
         x += np.where(k * f0 < 4000, np.sin(k * phase) / k, 0.0)
-    return _formants(x, sr)
+    return _formants(x if amp is None else x * amp, sr)
+
+
+def rough_vowel(rng: np.random.Generator, f0: float, jitter: float, shimmer: float, dur: float = 2.0,
+                sr: int = SR) -> np.ndarray:
+    """``harmonic_vowel`` at ``f0`` with every glottal cycle's period and amplitude perturbed by
+    N(0, ``jitter``) and N(0, ``shimmer``) (relative)."""
+    f: list[np.ndarray] = []
+    a: list[np.ndarray] = []
+    n, done = int(dur * sr), 0
+    while done < n:
+        period = max(2, int(round(sr / f0 * (1 + rng.normal(0, jitter)))))
+        f.append(np.full(period, sr / period))
+        a.append(np.full(period, max(0.0, 1 + rng.normal(0, shimmer))))
+        done += period
+    return harmonic_vowel(np.concatenate(f)[:n], sr, amp=np.concatenate(a)[:n])
 
 
 def f0_calls(rng: np.random.Generator, lo: float, hi: float, dur: float = 2.0, sr: int = SR) -> np.ndarray:
@@ -330,6 +374,9 @@ def probes(rng: np.random.Generator) -> dict[str, tuple[str, np.ndarray]]:
         "post hoc: noise, formants redrawn every 20 ms": ("7", jumping_env),
         **{f"post hoc: noise, formant random walk, step sd {sd:g} (log) per frame": ("7", moving_formant_noise(rng, sd))
            for sd in (0.03, 0.1, 0.3)},
+        **{f"post hoc: vowel 300 Hz, jitter {j:.1%} / shimmer {sh:.0%} per cycle": (
+            "7", rough_vowel(rng, 300.0, j, sh))
+           for j, sh in ((0.005, 0.03), (0.02, 0.08), (0.06, 0.15))},
         **{f"post hoc: vowel, per-call log-f0 step sd {sd:g} around 420 Hz": (
             "1", harmonic_vowel(np.concatenate([np.full(int(rng.uniform(0.08, 0.14) * SR),
                                                         np.clip(420.0 * np.exp(rng.normal(0, sd)), 150.0, 1000.0))
@@ -356,12 +403,13 @@ def run_probes(cfg: MfccConfig, seed: int) -> dict[str, Any]:
                      "voiced_share": float(t["voiced"].mean()),
                      "mixed_share": float(t["mixed"].mean()), "dc_mixed": _mean(t["dc"][t["mixed"]]),
                      "crest_median": float(np.median(t["crest"])),
+                     "cpp_median": float(np.median(t["cpp"])),
                      "median_f0": float(np.nanmedian(t["f0"])) if t["voiced"].any() else None,
                      "cols_mean": [float(c) for c in t["cols"].mean(axis=0)],
                      "dc_at_lag_1_2_4_8": [float(v) for v in t["lag_dc"][0]]}
         print(f"probe H{hyp:8s} {name:52s} dc {res[name]['dc']:5.2f} ({len(t['dc'])} pairs, "
               f"voiced {res[name]['voiced_share']:.2f}, f0 {res[name]['median_f0'] or 0:.0f}, "
-              f"crest {res[name]['crest_median']:.1f}) lags "
+              f"crest {res[name]['crest_median']:.1f}, cpp {res[name]['cpp_median']:.2f}) lags "
               + " ".join(f"{v:.1f}" for v in res[name]["dc_at_lag_1_2_4_8"]), flush=True)
     res["_crest_hi"] = CREST_HI[0]
     print(f"CREST_HI (q95 of stationary formant noise) {CREST_HI[0]:.2f}", flush=True)
@@ -465,7 +513,9 @@ def _print(tag: str, group: dict[str, Any]) -> None:
               f"{r['near_floor_share']:.2f} {f(r['dc_near_floor'])} | crest med {f(r['crest_median'])} "
               f"unv-hi-crest {f(r['unvoiced_high_crest_share'])} dc {f(r['dc_unvoiced_high_crest'])} "
               f"lo {f(r['dc_unvoiced_low_crest'])} | mixed {r['mixed_share']:.2f} {f(r['dc_mixed'])} "
-              f"both-unv {f(r['dc_both_unvoiced'])} (weakly periodic {r['weakly_periodic_share_of_unvoiced']:.2f} "
+              f"cpp voiced {f(r['cpp_median_voiced'])} hi-f0 {f(r['cpp_median_voiced_high_f0'])} all "
+              f"{f(r['cpp_median_all'])} | both-unv {f(r['dc_both_unvoiced'])} "
+              f"(weakly periodic {r['weakly_periodic_share_of_unvoiced']:.2f} "
               f"{f(r['dc_unvoiced_weakly_periodic'])}, aperiodic {f(r['dc_unvoiced_aperiodic'])})", flush=True)
         print("      cols " + " ".join(f"{c:4.1f}" for c in r["cols_mean"]) + "  lags 1/2/4/8 "
               + " ".join(f"{c:4.1f}" for c in r["dc_at_lag_1_2_4_8"]), flush=True)
@@ -476,6 +526,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speakers", type=int, default=20)
     ap.add_argument("--first", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--world-version", type=int, default=4, help="voice world version (4: shipped)")
+    ap.add_argument("--clean", action="store_true", help="world takes without their recording channel")
     ap.add_argument("--data", default=None, help="the nonverbal folder (default ../shared/data/nonverbal)")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--out", default=None)
@@ -491,12 +543,13 @@ def main(argv: list[str] | None = None) -> int:
                            "probes": run_probes(cfg, args.seed)}
     spk = range(args.first, args.first + args.speakers)
     def world_audio(i: int, a: str) -> np.ndarray:
-        return world_take(i, a, 1, args.seed, SR)[0].astype(float)
+        return world_take(i, a, 1, args.seed, SR, channel=not args.clean, version=args.world_version)[0].astype(float)
 
     world = measure_group([(a, partial(world_audio, i, a)) for i in spk for a in ACTIONS], SR, cfg)
     _finish(world)
     _print("world", world)
-    res["world"] = {"version": 4, "speakers": f"{args.first}-{args.first + args.speakers - 1}", "actions": world}
+    res["world"] = {"version": args.world_version, "channel": not args.clean,
+                    "speakers": f"{args.first}-{args.first + args.speakers - 1}", "actions": world}
     folder = Path(args.data) if args.data else shared_data_dir() / "nonverbal"
     if args.no_real or not folder.is_dir():
         print(f"real clips skipped: {folder} not present" if not args.no_real else "real clips skipped (--no-real)")

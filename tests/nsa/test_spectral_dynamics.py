@@ -49,3 +49,20 @@ def test_stationary_noise_is_lag_flat_and_unvoiced_a_moving_envelope_is_not(sd: 
     assert noise["voiced"].mean() < 0.1
     assert abs(n4 / n1 - 1) < 0.1 and abs(n2 / n1 - 1) < 0.1
     assert w1 > n1 and w4 > 1.15 * w1
+
+
+def test_cepstral_peak_prominence_orders_clean_rough_and_noise(sd: Any, rng: np.random.Generator) -> None:
+    """A clean vowel's harmonic comb is deeper than a rough one's (6 % jitter, 15 % shimmer), and
+    both deeper than noise's: the measure that tells the world's voiced frames from real ones."""
+    n = sd.SR
+
+    def cpp(x: np.ndarray) -> float:
+        y = sd._frame(x, rng)
+        c = sd.frame_cpp(y, sd.SR, sd.FPS, int(len(y) * sd.FPS / sd.SR))
+        return float(np.median(c[int(0.6 * sd.FPS):-int(0.6 * sd.FPS)]))
+
+    clean = cpp(sd.rough_vowel(rng, 300.0, 0.005, 0.03, dur=1.0))
+    rough = cpp(sd.rough_vowel(rng, 300.0, 0.06, 0.15, dur=1.0))
+    noise = cpp(sd._formants(rng.normal(size=n)))
+    print(f"cpp clean {clean:.2f} rough {rough:.2f} noise {noise:.2f}")
+    assert clean > 1.5 * rough and rough > noise
