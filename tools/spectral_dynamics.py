@@ -528,6 +528,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--world-version", type=int, default=4, help="voice world version (4: shipped)")
     ap.add_argument("--clean", action="store_true", help="world takes without their recording channel")
+    ap.add_argument("--speaker-range", action="append", default=[], metavar="KEY=LO,HI",
+                    help="a synthetic probe: override voice_world.SPEAKER_RANGES[KEY] in this process "
+                         "(e.g. jitter=0.003,0.01); the world part then is not the shipped world")
     ap.add_argument("--data", default=None, help="the nonverbal folder (default ../shared/data/nonverbal)")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--out", default=None)
@@ -538,6 +541,18 @@ def main(argv: list[str] | None = None) -> int:
     from nsa.paths import shared_data_dir
 
     bound_thread_pools()
+    overrides = {}
+    for item in args.speaker_range:
+        key, _, lohi = item.partition("=")
+        lo, hi = (float(v) for v in lohi.split(","))
+        overrides[key] = (lo, hi)
+    if overrides:
+        import nsa.corpus.voice_world as voice_world
+
+        unknown = sorted(set(overrides) - set(voice_world.SPEAKER_RANGES))
+        if unknown:
+            ap.error(f"unknown speaker range(s) {unknown}; expected some of {sorted(voice_world.SPEAKER_RANGES)}")
+        voice_world.SPEAKER_RANGES.update(overrides)
     cfg = default_features()
     res: dict[str, Any] = {"loud_db": LOUD_DB, "high_f0_hz": HIGH_F0, "voiced_r": VOICED_R, "seed": args.seed,
                            "probes": run_probes(cfg, args.seed)}
@@ -548,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     world = measure_group([(a, partial(world_audio, i, a)) for i in spk for a in ACTIONS], SR, cfg)
     _finish(world)
     _print("world", world)
-    res["world"] = {"version": args.world_version, "channel": not args.clean,
+    res["world"] = {"version": args.world_version, "channel": not args.clean, "speaker_ranges_overridden": overrides,
                     "speakers": f"{args.first}-{args.first + args.speakers - 1}", "actions": world}
     folder = Path(args.data) if args.data else shared_data_dir() / "nonverbal"
     if args.no_real or not folder.is_dir():
