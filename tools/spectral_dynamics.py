@@ -55,15 +55,20 @@ _DB = 10.0 / np.log(10.0)
 
 
 # --- per-frame analysis ---------------------------------------------------------------------------
-def frame_f0(x: np.ndarray, sr: int, fps: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(f0 in Hz, peak normalised autocorrelation) of ``n`` frames centred on the front end's hops."""
+def _windows_16k(x: np.ndarray, sr: int, fps: float, n: int) -> tuple[np.ndarray, int]:
+    """(``(n, win)`` samples at 16 kHz, win): ``F0_WIN_S`` centred on each of the front end's hops."""
     from scipy.signal import resample_poly
 
     y = resample_poly(np.asarray(x, float), 16000, sr) if sr != 16000 else np.asarray(x, float)
     win = int(F0_WIN_S * 16000)
     centres = ((frame_start(np.arange(n), sr, fps) + sr / fps / 2) * 16000 / sr).astype(int)
     pad = np.concatenate([np.zeros(win), y, np.zeros(2 * win)])
-    seg = pad[centres[:, None] + win // 2 + np.arange(win)[None, :]]
+    return pad[centres[:, None] + win // 2 + np.arange(win)[None, :]], win
+
+
+def frame_f0(x: np.ndarray, sr: int, fps: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(f0 in Hz, peak normalised autocorrelation) of ``n`` frames centred on the front end's hops."""
+    seg, win = _windows_16k(x, sr, fps, n)
     seg = seg - seg.mean(axis=1, keepdims=True)
     w = np.hanning(win)
     nfft = 2 * win
@@ -95,13 +100,9 @@ def frame_cpp(x: np.ndarray, sr: int, fps: float, n: int) -> np.ndarray:
     Hann window at 16 kHz, the real cepstrum of the dB spectrum, its peak in 1-14.3 ms (70-1000 Hz)
     above the regression line over that range: how deep and regular the harmonic comb is (in the
     units of the cepstrum of a dB spectrum; compare with the probes' steady vowels and noise)."""
-    from scipy.signal import resample_poly
-
-    y = resample_poly(np.asarray(x, float), 16000, sr) if sr != 16000 else np.asarray(x, float)
-    win, nfft = int(F0_WIN_S * 16000), 1024
-    centres = ((frame_start(np.arange(n), sr, fps) + sr / fps / 2) * 16000 / sr).astype(int)
-    pad = np.concatenate([np.zeros(win), y, np.zeros(2 * win)])
-    seg = pad[centres[:, None] + win // 2 + np.arange(win)[None, :]] * np.hanning(win)
+    seg, win = _windows_16k(x, sr, fps, n)
+    nfft = 1024
+    seg = seg * np.hanning(win)
     db = 10 * np.log10(np.abs(np.fft.rfft(seg, nfft)) ** 2 + 1e-12)
     ceps = np.fft.irfft(db, nfft)
     q = np.arange(nfft) / 16000
@@ -228,12 +229,17 @@ def group_summary(tables: list[dict[str, np.ndarray]], dcs: list[float]) -> dict
 VOWEL = ((700.0, 80.0), (1220.0, 90.0), (2600.0, 120.0), (3300.0, 200.0))  # an /a/ (Peterson & Barney 1952)
 
 
+def _resonator(f: float, bw: float, sr: int) -> tuple[list[float], list[float]]:
+    """(b, a) of a two-pole resonance at ``f`` Hz, ``bw`` Hz wide."""
+    r = float(np.exp(-np.pi * bw / sr))
+    return [1 - r], [1.0, -2 * r * float(np.cos(2 * np.pi * f / sr)), r * r]
+
+
 def _formants(x: np.ndarray, sr: int = SR) -> np.ndarray:
     from scipy.signal import lfilter
 
     for f, bw in VOWEL:
-        r = np.exp(-np.pi * bw / sr)
-        x = lfilter([1 - r], [1.0, -2 * r * np.cos(2 * np.pi * f / sr), r * r], x)
+        x = lfilter(*_resonator(f, bw, sr), x)
     return x
 
 
@@ -243,8 +249,7 @@ def _formants_at(x: np.ndarray, rng: np.random.Generator, sr: int = SR) -> np.nd
 
     for lo, hi in ((300, 900), (900, 2500), (2300, 3300), (3300, 3700)):
         f, bw = rng.uniform(lo, hi), rng.uniform(80, 200)
-        r = np.exp(-np.pi * bw / sr)
-        x = lfilter([1 - r], [1.0, -2 * r * np.cos(2 * np.pi * f / sr), r * r], x)
+        x = lfilter(*_resonator(f, bw, sr), x)
     return x / np.std(x)
 
 
@@ -266,9 +271,8 @@ def moving_formant_noise(rng: np.random.Generator, step_sd: float, dur: float = 
         walk = 0.97 * walk + rng.normal(0, step_sd / np.sqrt(per_frame), len(VOWEL))
         y = x[i:i + blk]
         for j, ((_, bw), lf) in enumerate(zip(VOWEL, logf)):
-            f = min(np.exp(lf + walk[j]), 0.45 * sr)
-            r = np.exp(-np.pi * bw / sr)
-            y, zi[j] = lfilter([1 - r], [1.0, -2 * r * np.cos(2 * np.pi * f / sr), r * r], y, zi=zi[j])
+            f = min(float(np.exp(lf + walk[j])), 0.45 * sr)
+            y, zi[j] = lfilter(*_resonator(f, bw, sr), y, zi=zi[j])
         out[i:i + blk] = y
     return out
 
