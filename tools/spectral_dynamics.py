@@ -390,6 +390,21 @@ def probes(rng: np.random.Generator) -> dict[str, tuple[str, np.ndarray]]:
     return out
 
 
+def suppress(x: np.ndarray, sr: int, over: float = 2.0, floor: float = 0.05) -> np.ndarray:
+    """A phone-like noise suppressor (a synthetic probe of hypothesis 2 on the harmonic comb): STFT
+    power subtraction (32 ms Hann, 8 ms hop), the noise power per bin the 10th percentile over the
+    clip's frames, gain ``max(1 - over * N / P, floor)`` on the magnitude (Berouti et al. 1979)."""
+    from scipy.signal import istft, stft
+
+    nper = int(0.032 * sr)
+    _, _, Z = stft(x, sr, nperseg=nper, noverlap=nper * 3 // 4)
+    P = np.abs(Z) ** 2
+    N = np.percentile(P, 10, axis=1, keepdims=True)
+    g = np.sqrt(np.maximum(1.0 - over * N / np.maximum(P, 1e-30), floor ** 2))
+    _, y = istft(Z * g, sr, nperseg=nper, noverlap=nper * 3 // 4)
+    return np.asarray(y[: len(x)], float)
+
+
 def run_probes(cfg: MfccConfig, seed: int) -> dict[str, Any]:
     from nsa.io.audio import resample
 
@@ -532,6 +547,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--world-version", type=int, default=4, help="voice world version (4: shipped)")
     ap.add_argument("--clean", action="store_true", help="world takes without their recording channel")
+    ap.add_argument("--suppress", action="store_true",
+                    help="world takes through a phone-like noise suppressor (``suppress``), a synthetic probe")
     ap.add_argument("--speaker-range", action="append", default=[], metavar="KEY=LO,HI",
                     help="a synthetic probe: override voice_world.SPEAKER_RANGES[KEY] in this process "
                          "(e.g. jitter=0.003,0.01); the world part then is not the shipped world")
@@ -562,12 +579,14 @@ def main(argv: list[str] | None = None) -> int:
                            "probes": run_probes(cfg, args.seed)}
     spk = range(args.first, args.first + args.speakers)
     def world_audio(i: int, a: str) -> np.ndarray:
-        return world_take(i, a, 1, args.seed, SR, channel=not args.clean, version=args.world_version)[0].astype(float)
+        x = world_take(i, a, 1, args.seed, SR, channel=not args.clean, version=args.world_version)[0].astype(float)
+        return suppress(x, SR) if args.suppress else x
 
     world = measure_group([(a, partial(world_audio, i, a)) for i in spk for a in ACTIONS], SR, cfg)
     _finish(world)
     _print("world", world)
-    res["world"] = {"version": args.world_version, "channel": not args.clean, "speaker_ranges_overridden": overrides,
+    res["world"] = {"version": args.world_version, "channel": not args.clean, "suppressed": args.suppress,
+                    "speaker_ranges_overridden": overrides,
                     "speakers": f"{args.first}-{args.first + args.speakers - 1}", "actions": world}
     folder = Path(args.data) if args.data else shared_data_dir() / "nonverbal"
     if args.no_real or not folder.is_dir():
