@@ -48,7 +48,8 @@ from nsa.io.audio import resample
 from nsa.markers import ACTIONS
 
 WORLD_VERSION = 4  # bump whenever the generated world would change (3: drafts of 4, never shipped)
-WORLD_VERSIONS = (4, 5)  # what world_take can generate (5: ``_spectral_motion`` on top of 4; not shipped)
+WORLD_VERSIONS = (4, 5, 6)  # what world_take can generate (5: ``_spectral_motion`` on top of 4; 6: 5 with
+# a normal voice source, ``sample_speaker``; neither shipped)
 SPEECH_VERSION = 1  # bump whenever world_speech would change (the action takes have WORLD_VERSION)
 WORLD_SR = 16000
 MAX_F0_HZ = 1000.0  # a laugh's f0 peaks stay below this even for children
@@ -134,6 +135,33 @@ TURBULENT_SD_DB = (2.0, 10.0)
 TURBULENT_SEGMENTS = ("burst", "onset", "call:unvoiced", "call:snort")
 STEADY_S = 0.25  # ``_steadier``'s running mean: slower than a laugh call or a 4-9 Hz tremor
 MOTION_KEY = 0x5D7  # world 5's random stream
+# World 6: world 5 with a voice source drawn from normal-voice norms. World 4's speakers draw
+# jitter 0.3-6 % (log-uniform), shimmer 2-15 % and breathiness 0-0.6, far rougher than normal
+# voices: MDVP's thresholds of normal are 1.04 % local jitter and 3.81 % shimmer (Kay Elemetrics;
+# Baken & Orlikoff 2000), and the synthesised voiced frames came out with almost no harmonic comb
+# (docs/results/spectral_dynamics.md: cepstral peak prominence near noise's). So most world-6
+# speakers are modal voices within those norms, and a minority keeps world 4's rough, creaky or
+# breathy upper range (domain randomisation spans, it does not centre on roughness). The source is
+# redrawn on a stream of its own (``SOURCE_KEY``), so every other trait of a speaker is world 4's.
+# The synthesiser's jitter is a random f0 factor on a grid at twice the modal f0, close to but not
+# the same as per-cycle local jitter.
+SOURCE_KEY = 0x50C
+P_ROUGH = 0.15
+MODAL_SOURCE = {"jitter": (0.002, 0.015), "shimmer": (0.01, 0.05), "breathiness": (0.0, 0.2)}
+ROUGH_SOURCE = {"jitter": (0.015, 0.06), "shimmer": (0.05, 0.15), "breathiness": (0.2, 0.6)}
+# World 6's phonation in laughs, cries and yawns: world 4's scripts add breath noise to their voicing
+# (a cry's units 0.1-0.9 of the voicing, a yawn's voiced expiration 0.1-0.5, world 5's voiced laugh
+# calls up to 0.8); a voice ranges from that breathy phonation to a clear, tonal one. Per take the
+# breath noise where the take is voiced times a factor drawn log-uniformly here (1: world 4's), i.e.
+# uniformly in dB over 34 dB of harmonics-to-noise ratio: our assumption, as domain randomisation.
+# Sneezes are left as they are (a voiced 'choo' is voiced frication).
+CLEAR_BREATH = (0.02, 1.0)
+CLEAR_ACTIONS = ("laugh", "cry", "yawn")
+CLEAR_VOICING = 0.05  # the voicing level from which the factor applies in full (a smooth mask)
+# World 6's laughs: world 5's per-call f0 step widened (f0 varies strongly from call to call within
+# a bout: Bachorowski, Smoski & Owren 2001); the vowel steps as world 5's.
+LAUGH_CALL_STEP_SD_6 = {**LAUGH_CALL_STEP_SD, "log_f0": (0.0, 0.4)}
+CLEAR_KEY = 0x6C1  # world 6's clearer-voicing stream
 # Speech (the classifier's ``other``: a person talking near the microphone). Syllable rates of
 # read and conversational speech are 3-7 /s (Jacewicz, Fox & Wei 2010: 4-6 /s on average across
 # dialects and ages; Pellegrino, Coupe & Marsico 2011: 5-8 /s across languages in read speech);
@@ -172,15 +200,24 @@ class Speaker:
         return asdict(self)
 
 
-def sample_speaker(index: int, seed: int = 0) -> Speaker:
-    """Speaker ``index`` of world ``seed`` (seeded by both alone: a smaller world is a prefix)."""
+def sample_speaker(index: int, seed: int = 0, version: int = WORLD_VERSION) -> Speaker:
+    """Speaker ``index`` of world ``seed`` (seeded by both alone: a smaller world is a prefix);
+    from ``version`` 6 on with a normal voice source (``MODAL_SOURCE``, ``P_ROUGH`` of them
+    ``ROUGH_SOURCE``), every other trait the same."""
     rng = np.random.default_rng([seed, index, 0x3071D])
     r = SPEAKER_RANGES
     u = lambda key: float(rng.uniform(*r[key]))  # noqa: E731
     group = "child" if rng.random() < P_CHILD else ("female" if rng.random() < 0.5 else "male")
     jitter = float(np.exp(rng.uniform(*np.log(r["jitter"]))))  # log-uniform: most voices are smooth
-    return Speaker(f"W{index + 1:03d}", group, u(f"{group}_f0"), u(f"{group}_vtl_cm"), jitter,
-                   u("shimmer"), u("breathiness"), u("loudness"), u("open_q"), u("close_q"), u("laugh_rate"))
+    spk = Speaker(f"W{index + 1:03d}", group, u(f"{group}_f0"), u(f"{group}_vtl_cm"), jitter,
+                  u("shimmer"), u("breathiness"), u("loudness"), u("open_q"), u("close_q"), u("laugh_rate"))
+    if version < 6:
+        return spk
+    src_rng = np.random.default_rng([seed, index, 0x3071D, SOURCE_KEY])
+    src = ROUGH_SOURCE if src_rng.random() < P_ROUGH else MODAL_SOURCE
+    log_u = lambda key: float(np.exp(src_rng.uniform(*np.log(src[key]))))  # noqa: E731
+    return replace(spk, jitter=log_u("jitter"), shimmer=log_u("shimmer"),
+                   breathiness=float(src_rng.uniform(*src["breathiness"])))
 
 
 def _f0_cap(spk: Speaker) -> float:
@@ -500,7 +537,9 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     """(audio (n,) float32 at ``sr``, info) of speaker ``index``'s ``take`` of ``action``: the
     sound between ``lead_s`` and ``trail_s`` of room noise (so the front end's floor tracker
     has quiet to learn from), through a random recording channel unless ``channel=False``; in
-    world ``version`` (``WORLD_VERSIONS``: 5 adds ``_spectral_motion`` to the same take)."""
+    world ``version`` (``WORLD_VERSIONS``: 5 adds ``_spectral_motion`` to the same take, 6 also
+    gives the speaker a normal voice source, ``sample_speaker``, and the voicing of laughs, cries
+    and yawns less breath noise, ``_clearer_voicing``)."""
     if version not in WORLD_VERSIONS:
         raise ValueError(f"voice world version {version!r}: expected one of {WORLD_VERSIONS}")
     return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version)
@@ -515,7 +554,7 @@ def world_speech(index: int, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
 
 def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
             channel: bool, version: int = WORLD_VERSION) -> tuple[np.ndarray, dict]:
-    spk = sample_speaker(index, seed)
+    spk = sample_speaker(index, seed, version)
     rng = np.random.default_rng([seed, index, key, take, 0x3071D])
     lead, trail = (float(rng.uniform(*SPEAKER_RANGES[k])) for k in ("lead_s", "trail_s"))
     script = WORLD_SCRIPTS[kind](spk, rng, lead, trail)
@@ -523,7 +562,10 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
     if kind != "speech":  # speech draws its own vowel per syllable
         _vary_vowel(script, rng)
         if version >= 5:
-            motion = _spectral_motion(script, kind, spk, np.random.default_rng([seed, index, key, take, MOTION_KEY]))
+            motion = _spectral_motion(script, kind, spk, np.random.default_rng([seed, index, key, take, MOTION_KEY]),
+                                      version)
+        if version >= 6 and kind in CLEAR_ACTIONS:
+            _clearer_voicing(script, np.random.default_rng([seed, index, key, take, CLEAR_KEY]))
     band = (float(rng.uniform(*FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
     if kind == "speech":  # fricatives and bursts: [f]/[s]/[sh]-like bands, not a sneeze's
         band = (float(rng.uniform(*SPEECH_FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
@@ -557,10 +599,10 @@ def _vary_vowel(s: Script, rng: np.random.Generator) -> None:
         s.tracks[key] = np.clip(s.tracks[key] + offset, 0.0, 1.0)
 
 
-def _spectral_motion(s: Script, action: str, spk: Speaker, rng: np.random.Generator) -> float:
-    """World 5's mechanisms of spectral change (the ranges above ``MOTION_KEY``), in place on a
-    world-4 script; every draw from ``rng``, so the world-4 take underneath is unchanged.
-    Returns the take's strength k (info ``motion``)."""
+def _spectral_motion(s: Script, action: str, spk: Speaker, rng: np.random.Generator, version: int = 5) -> float:
+    """World 5's mechanisms of spectral change (the ranges above ``MOTION_KEY``; world 6's laugh
+    f0 steps ``LAUGH_CALL_STEP_SD_6``), in place on a world-4 script; every draw from ``rng``, so
+    the world-4 take underneath is unchanged. Returns the take's strength k (info ``motion``)."""
     # The take's strength of world 5's mechanisms, k in [-1, 1]: above 0 its action's mechanisms
     # and an articulatory wander at k, below 0 a steadier take than world 4's (``_steadier``), so
     # the world spans world 4's spectral motion on both sides rather than moving to a new rate.
@@ -576,7 +618,7 @@ def _spectral_motion(s: Script, action: str, spk: Speaker, rng: np.random.Genera
     for key in ("lip_corner_pull", "lip_round", "lip_stretch"):
         s.tracks[key] = np.clip(s.tracks[key] + _smooth_noise(rng, s.n, rate, sd), 0.0, 1.0)
     if action == "laugh":
-        _laugh_calls(s, spk, rng, k)
+        _laugh_calls(s, spk, rng, k, LAUGH_CALL_STEP_SD_6 if version >= 6 else LAUGH_CALL_STEP_SD)
     elif action == "sneeze":
         _sneeze_release(s, rng, k)
     return k
@@ -634,9 +676,9 @@ def _step(t: np.ndarray, on: float, off: float) -> np.ndarray:
     return env(t, on, off, 0.008, 0.008)
 
 
-def _laugh_calls(s: Script, spk: Speaker, rng: np.random.Generator, k: float) -> None:
+def _laugh_calls(s: Script, spk: Speaker, rng: np.random.Generator, k: float,
+                 r: dict[str, tuple[float, float]] = LAUGH_CALL_STEP_SD) -> None:
     t = s.t
-    r = LAUGH_CALL_STEP_SD
     sd_jaw, sd_lip, sd_f0 = (k * float(rng.uniform(*r[key])) for key in ("jaw", "lips", "log_f0"))
     sd_glide, breathy = k * float(rng.uniform(*LAUGH_GLIDE_SD)), k * float(rng.uniform(*LAUGH_BREATHY))
     for name, on, off in s.events:
@@ -676,6 +718,15 @@ def _sneeze_release(s: Script, rng: np.random.Generator, k: float) -> None:
         for key in ("frication", "aspiration"):
             s.tracks[key] = s.tracks[key] * np.clip(turb, 0.1, 2.0)
         s.events.append(("release", float(on), float(on + r_len)))
+
+
+def _clearer_voicing(s: Script, rng: np.random.Generator) -> None:
+    """World 6: the breath noise of the take's voicing times a factor of ``CLEAR_BREATH``
+    (log-uniform), fading in with the voicing (unvoiced calls, sobs, gasps, sniffs and breathy
+    sighs as they were)."""
+    factor = float(np.exp(rng.uniform(*np.log(CLEAR_BREATH))))
+    voiced = np.clip(s.tracks["voicing"] / CLEAR_VOICING, 0.0, 1.0)
+    s.tracks["aspiration"] = s.tracks["aspiration"] * (1 - (1 - factor) * voiced)
 
 
 def _steady_wails(s: Script, spk: Speaker, rng: np.random.Generator, steady: float) -> None:
