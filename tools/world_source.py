@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         per["all"] = summary(out)
         res["versions"][str(v)] = per
         for a, r in per.items():
-            print(f"world {v} {a:6s} CPP voiced median {r['cpp_voiced_median']} take q5-q95 {r['cpp_take_median_q5_q95']}"
+            print(f"world {v} {a:6s} CPP voiced median {r['cpp_voiced_median']} "
+                  f"take q5-q95 {r['cpp_take_median_q5_q95']}"
                   f" | lag1 {r['lag1_mean']:.2f} lag8 {r['lag8_mean']} q5-q95 {r['lag8_q5_q95']}", flush=True)
     res["seconds"], res["load_average"] = time.perf_counter() - t0, {"start": load0, "end": os.getloadavg()}
     if args.out:

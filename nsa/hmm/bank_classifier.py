@@ -285,19 +285,19 @@ def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccCon
 
 def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                        speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED,
-                       first: int = 0) -> tuple[list[np.ndarray], list[str], list[str]]:
-    """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version,
-    seed, speakers, front end, rate, frame rate and action set: every bank of one front end
-    shares it)."""
+                       first: int = 0, version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version
+    (None: ``WORLD_VERSION``), seed, speakers, front end, rate, frame rate and action set: every
+    bank of one front end shares it)."""
     from nsa.corpus.voice_world import SPEECH_VERSION, WORLD_VERSION
 
-    tag = f"world v{WORLD_VERSION} n{speakers} s{seed} {sr} {fps} {','.join(actions)} "
+    tag = f"world v{version or WORLD_VERSION} n{speakers} s{seed} {sr} {fps} {','.join(actions)} "
     if first:  # the default world's tag (first 0) is unchanged, so its cache stays valid
         tag += f"from {first} "
     if SPEECH in actions:  # the action takes' cache stays valid when speech changes
         tag += f"speech v{SPEECH_VERSION}"
     return _cached_clips("voice-world", tag, features, lambda: world_clips(actions, sr, fps, features, speakers,
-                                                                             seed, n_jobs, first))
+                                                                             seed, n_jobs, first, version))
 
 
 def _generated_clip(family: str, seed: int, index: int, sr: int, fps: float, features: MfccConfig) -> np.ndarray:
@@ -385,18 +385,19 @@ def adaptation_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]
     return [c[0] for c in kept], [c[1] for c in kept], [c[2] for c in kept]
 
 
-def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
-                   seed: int = WORLD_SEED) -> tuple[list[np.ndarray], list[str], list[str]]:
+def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED,
+                   version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, group) to train on: the bank's adaptation clips when it has
-    them (the user's voice), else the voice world's (of ``seed``) events of the bank's actions
-    plus the bank's own training takes (none when the bank has models of fewer than two actions)."""
+    them (the user's voice), else the voice world's (of ``seed`` and ``version``, None: the
+    shipped one) events of the bank's actions plus the bank's own training takes (none when the
+    bank has models of fewer than two actions)."""
     X, y, groups = adaptation_clips(bank)
     if X:
         return X, y, groups
     actions = bank_actions(bank)
     if len(actions) < 2:
         return [], [], []
-    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs, seed)
+    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs, seed, version=version)
     Xb, yb, gb = bank_takes(bank)
     return Xw + Xb, yw + yb, gw + gb
 
@@ -413,15 +414,17 @@ def other_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
 
 def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, other: bool = False,
                           max_false_reject: float = 0.0, augment: tuple[str, ...] = DEFAULT_AUGMENT,
-                          copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED) -> ActionClassifier | None:
+                          copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED,
+                          version: int | None = None) -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
     apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
     ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
     default: module docstring); ``max_false_reject``: the open-set floor's and distance check's
     budget on inner folds (0: argmax); ``augment``: with ``copies`` augmented copies of each
     world and bank event (``augmented``; not of a user's adaptation clips), the LDA shrunk as
-    the originals alone ask (``original_shrinkage``); ``seed``: the world's."""
-    X, y, groups = training_clips(bank, speakers, n_jobs, seed)
+    the originals alone ask (``original_shrinkage``); ``seed``, ``version``: the world's (None:
+    the shipped ``WORLD_VERSION``)."""
+    X, y, groups = training_clips(bank, speakers, n_jobs, seed, version)
     if not X:
         return None
     adapted = bool(adaptation_clips(bank)[0])

@@ -34,11 +34,12 @@ ADAPT_ITER = 1
 
 
 def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT_ITER,
-                  world_speakers: int = WORLD_SPEAKERS) -> Any:
+                  world_speakers: int = WORLD_SPEAKERS, version: int | None = None) -> Any:
     """``bank`` with its audio emissions MAP-adapted to the first ``speakers`` speakers' events
     of the ``world_speakers``-speaker voice world (module docstring; the default classifier's
     world, so its cached events serve both), cached; ``bank`` itself when it has models of fewer
-    than two actions or carries a user's adaptation clips."""
+    than two actions or carries a user's adaptation clips. ``version``: the world's (None: the
+    shipped ``WORLD_VERSION``)."""
     from nsa.corpus.voice_world import WORLD_VERSION
     from nsa.hmm.adapt import RELEVANCE, adapt_bank_features
     from nsa.hmm.bank import Bank
@@ -47,7 +48,8 @@ def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT
     actions = bank_actions(bank)
     if len(actions) < 2 or bank.adaptation is not None:
         return bank
-    h = hashlib.sha256(f"world v{WORLD_VERSION} n{speakers}/{world_speakers} it{n_iter} r{RELEVANCE} ".encode())
+    world = f"world v{version or WORLD_VERSION} n{speakers}/{world_speakers}"
+    h = hashlib.sha256(f"{world} it{n_iter} r{RELEVANCE} ".encode())
     for name, e in bank.entries.items():
         h.update(f"{name}:{e.action}:{data_sha256(e.model)};".encode())
     path = cache_dir() / f"bank-world-{h.hexdigest()[:16]}.npz"
@@ -56,7 +58,7 @@ def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT
             return Bank.load(path)
         except ModelFileError as e:
             log.warning("cached world-adapted bank unusable (%s); adapting again", e)
-    X, y, groups = cached_world_clips(actions, bank.sr, bank.fps, bank.features, world_speakers)
+    X, y, groups = cached_world_clips(actions, bank.sr, bank.fps, bank.features, world_speakers, version=version)
     keep = {f"W{i + 1:03d}" for i in range(speakers)}
     clips = [(A, lab) for A, lab, g in zip(X, y, groups) if g in keep]
     log.info("adapting the default bank's audio to %d voice-world clips", len(clips))

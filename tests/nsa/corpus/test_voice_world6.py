@@ -23,7 +23,8 @@ SPEAKERS = range(200, 206)  # held out from the shipped classifier's 0-119
 @pytest.fixture(scope="module")
 def sd() -> Any:
     """tools/spectral_dynamics.py's functions (the CPP and lag measures the diagnosis used)."""
-    return SimpleNamespace(**runpy.run_path(str(Path(__file__).resolve().parents[3] / "tools" / "spectral_dynamics.py")))
+    path = Path(__file__).resolve().parents[3] / "tools" / "spectral_dynamics.py"
+    return SimpleNamespace(**runpy.run_path(str(path)))
 
 
 def test_world_6_speakers_are_mostly_modal_voices_with_a_rough_minority() -> None:
@@ -39,7 +40,8 @@ def test_world_6_speakers_are_mostly_modal_voices_with_a_rough_minority() -> Non
     print(f"rough share {rough.mean():.3f}; world 4 median jitter {np.median([s.jitter for s in spk4]):.4f}, "
           f"world 6 {np.median(jitter):.4f}")
     assert abs(rough.mean() - P_ROUGH) < 0.05  # the rough minority exists, at its share
-    assert (shimmer[rough] >= ROUGH_SOURCE["shimmer"][0]).all() and (shimmer[~rough] <= MODAL_SOURCE["shimmer"][1]).all()
+    assert (shimmer[rough] >= ROUGH_SOURCE["shimmer"][0]).all()
+    assert (shimmer[~rough] <= MODAL_SOURCE["shimmer"][1]).all()
     assert np.median(jitter[~rough]) < 0.0104 and np.median(shimmer[~rough]) < 0.0381  # MDVP's normal thresholds
     assert jitter.max() > 0.03 and shimmer.max() > 0.1  # rough voices reach world 4's upper range
     assert np.median(jitter) < np.median([s.jitter for s in spk4])

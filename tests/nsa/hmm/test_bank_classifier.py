@@ -37,6 +37,28 @@ def test_training_clips_are_world_events_and_the_banks_takes(small_bank, tmp_pat
     assert all(np.allclose(a, b, atol=1e-4) for a, b in zip(X2, X))
 
 
+def test_training_clips_of_another_world_version_are_that_worlds_and_cached_apart(small_bank, tmp_path,
+                                                                                 monkeypatch) -> None:
+    """``version`` reaches the world's takes and the cache key; None is the shipped world's key."""
+    from nsa.corpus.voice_world import WORLD_VERSION
+    from nsa.hmm.bank_classifier import world_clips
+    from nsa.hmm.world_bank import world_adapted
+
+    monkeypatch.setenv("NSA_CACHE", str(tmp_path))
+    b = small_bank
+    X4, y4, _ = training_clips(b, speakers=2, n_jobs=1)
+    X6, y6, g6 = training_clips(b, speakers=2, n_jobs=1, version=6)
+    assert y6 == y4 and len(list(tmp_path.glob("voice-world-*.npz"))) == 2
+    Xw, yw, gw = world_clips(("laugh", "sneeze"), b.sr, b.fps, b.features, 2, n_jobs=1, version=6)
+    assert (yw, gw) == (y6[:4], g6[:4]) and all(np.allclose(a, c, atol=1e-4) for a, c in zip(X6, Xw))
+    assert not all(a.shape == c.shape and np.allclose(a, c) for a, c in zip(X6[:4], X4[:4]))
+    training_clips(b, speakers=2, n_jobs=1, version=WORLD_VERSION)  # the shipped world's cache, not a third
+    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 2
+    world_adapted(b, speakers=2, world_speakers=2, version=6)
+    world_adapted(b, speakers=2, world_speakers=2)
+    assert len(list(tmp_path.glob("bank-world-*.npz"))) == 2
+
+
 def test_event_span_cuts_what_the_detector_would() -> None:
     # nats above the floor: 13 dB (starts an event), 5.2 dB (keeps it), 2.6 dB (ends it)
     e = np.r_[np.zeros(30), np.full(20, 3.0), np.full(10, 1.2), np.full(10, 0.6), np.zeros(40)]
