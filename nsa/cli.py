@@ -135,9 +135,16 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     output = output_file(args.output, default_name="motion.c3d", suffixes=(".c3d", ".csv", ".tsv"),
                          force=args.force)
-    summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name)
-    _report(args, summary, f"{summary['frames']} frames ({summary['duration_s']:.2f} s) with model "
-                           f"{summary['model']} (action {summary['action']}) -> {summary['output']}")
+    summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name,
+                              whole_clip=args.whole_clip, detector=args.detector)
+    if summary["segmentation"] == "events":
+        animated = [e for e in summary["events"] if e["animated"]]
+        what = (f"{len(summary['events'])} event(s), {len(animated)} animated"
+                + (f": {', '.join(e['action'] for e in animated)}" if animated else ""))
+    else:
+        what = f"model {summary['model']} (action {summary['action']})"
+    _report(args, summary, f"{summary['frames']} frames ({summary['duration_s']:.2f} s), {what} -> "
+                           f"{summary['output']}")
     return 0
 
 
@@ -1049,7 +1056,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--method", choices=SYNTH_METHODS, default="avhmm+",
                    help="the paper's synthesis or the measured improvement")
-    p.add_argument("--model-name", help="use this bank model instead of the best-scoring one")
+    p.add_argument("--model-name", help="use this bank model for the whole clip (no segmentation)")
+    p.add_argument("--whole-clip", action="store_true",
+                   help="the paper's path: the bank's best model for the whole clip, not one choice per "
+                        "event (also taken with --model-name, --method avhmm, or a bank of other labels)")
+    p.add_argument("--detector", help="action classifier file (nsa detect train) choosing each event's "
+                                      "action (default: the bank's default classifier)")
     p.add_argument("--json", action="store_true")
     p = _add(sub, "eval", cmd_eval, "reproduce the paper's experiments with baselines",
              "nsa eval out/corpus --protocol paper --json out/eval.json --md out/eval.md")

@@ -1,4 +1,14 @@
-"""``nsa synth``: an audio file → a motion file with the best model of a bank (or one model file)."""
+"""``nsa synth``: an audio file → a motion file from a bank (or one model file).
+
+A bank of the nonverbal actions (two or more of laugh/cry/sneeze/yawn) synthesises **per event**,
+as ``nsa replay`` does (``nsa.live.replay.synthesize_clip``): the live event detector segments the
+clip, each event gets its own action, model and confidence (the action classifier: ``detector``
+or the bank's default one, ``nsa.hmm.bank_classifier``) and its own avhmm+ synthesis (a blend of
+the action's near-tied models), and silence and ``other`` rest at the bank's neutral face; the
+summary lists the ``events``. The paper's path, one model for the whole clip, is taken with
+``whole_clip``, a ``model_name``, the paper's method (``avhmm``), a one-model file, or a bank of
+other labels (speech); ``segmentation`` says which path ran.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +20,7 @@ import numpy as np
 
 from nsa.errors import InputError
 from nsa.hmm.bank import Bank
+from nsa.hmm.bank_classifier import bank_actions
 from nsa.hmm.synth import options_for
 from nsa.io.audio import load_audio
 from nsa.io.mocap import Motion, Tracks, write_motion, write_tracks
@@ -17,13 +28,32 @@ from nsa.markers import MARKER_NAMES
 from nsa.prep.tracks import preprocessor_kind
 
 
+def segmentation(bank: Bank, method: str, model_name: str | None, whole_clip: bool) -> str:
+    """``"events"`` or why the whole clip is synthesised with one model (module docstring)."""
+    if whole_clip:
+        return "whole_clip"
+    if model_name is not None:
+        return "whole_clip:model_name"
+    if method != "avhmm+":
+        return "whole_clip:method"
+    if len(bank) == 1:
+        return "whole_clip:one_model"
+    if len(bank_actions(bank)) < 2:
+        return "whole_clip:not_nonverbal"
+    return "events"
+
+
 def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
-                    method: str = "avhmm+", model_name: str | None = None) -> dict[str, Any]:
+                    method: str = "avhmm+", model_name: str | None = None, *, whole_clip: bool = False,
+                    detector: str | Path | None = None) -> dict[str, Any]:
     """Audio file → motion file (.c3d/.csv/.tsv); a tracks bank writes a tracks CSV with the
     channels it was trained on (``nsa.prep.tracks``).
 
     Returns a summary: frames, seconds, the model used, its selection margin, the bank's action
-    guess, and the synthesis real-time factor.
+    guess, the synthesis real-time factor and ``segmentation``; per event (module docstring) also
+    ``events`` (``nsa replay --json``'s keys), the top-level ``model``/``action``/``confidence``
+    being the first animated event's (``action`` "none" and ``model`` null when nothing was
+    animated; ``margin`` null).
     """
     opts = options_for(method)
     bank = Bank.load(model_path)
@@ -32,12 +62,19 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
         raise InputError(f"a tracks model ({len(bank.preprocessor.channels_)} channels) writes a "
                          f"tracks CSV; give -o FILE.csv", path=out_path, field="-o")
     audio = load_audio(audio_path, bank.sr)
+    how = segmentation(bank, method, model_name, whole_clip)
+    if detector is not None and how != "events":
+        raise InputError(f"a detector chooses each event's action, and this clip is synthesised whole "
+                         f"({how}); drop --detector", field="--detector")
+    if how == "events":
+        return _per_event(bank, audio.samples, out_path, kind, detector)
     t0 = time.perf_counter()
     A = bank.audio_features(audio.samples)
+    margin: float | None
     if model_name is None:
         name, margin = bank.select(A)
     else:
-        name, margin = model_name, float("nan")
+        name, margin = model_name, None  # not selected: no margin (NaN is not JSON)
     syn = bank.synthesizer(name, opts)
     X = syn.synthesize(A)
     seconds = time.perf_counter() - t0
@@ -49,14 +86,45 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
             action = bank.classify_action(A)[0]
         except InputError:
             action = None
-    if kind == "tracks":
-        write_tracks(out_path, Tracks(bank.preprocessor.channels_, X[:, :, 0], bank.fps))
-    else:
-        write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
+    _write(out_path, bank, kind, X)
     duration = len(A) / bank.fps
     return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
             "model": name, "margin": margin, "action": action, "method": method, "kind": kind,
             "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
             "finite": bool(np.isfinite(X).all()),
             # frames whose candidates were cut to SynthOptions.max_candidates (0: exact search)
-            "capped_frames": syn.capped_frames}
+            "capped_frames": syn.capped_frames, "segmentation": how}
+
+
+def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
+    if kind == "tracks":
+        write_tracks(out_path, Tracks(bank.preprocessor.channels_, X[:, :, 0], bank.fps))
+    else:
+        write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
+
+
+def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
+               detector: str | Path | None) -> dict[str, Any]:
+    """The events path: segmented and chosen as ``nsa replay`` does, with the live path's
+    detector settings (``[detect]`` of config/live.toml)."""
+    from threadpoolctl import threadpool_limits
+
+    from nsa.classify import ActionClassifier
+    from nsa.hmm.bank_classifier import default_classifier
+    from nsa.live.config import LiveConfig
+    from nsa.live.replay import synthesize_clip
+
+    classifier = ActionClassifier.load(detector) if detector else default_classifier(bank)
+    with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
+        t0 = time.perf_counter()
+        X, info = synthesize_clip(bank, samples, classifier, detect=dict(LiveConfig.load().detect))
+        seconds = time.perf_counter() - t0
+    _write(out_path, bank, kind, X)
+    duration = len(X) / bank.fps
+    return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
+            "model": info["model"], "margin": None, "action": info["action"],
+            "confidence": info["confidence"], "method": "avhmm+", "kind": kind,
+            "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
+            "finite": bool(np.isfinite(X).all()), "capped_frames": info["capped_frames"],
+            "segmentation": "events", "events": info["events"], "models": info["models"],
+            "blend": info["blend"], "ood_fallback_fraction": info["ood_fallback_fraction"]}

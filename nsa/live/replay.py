@@ -74,9 +74,11 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
     """One event's frames (head frame) from its MFCCs ``A`` and ``choice``, the markers replay
     plays (``Synthesizer.output``: posed by the head with ``options.head``), and what was used:
     ``model`` (the top model), ``models`` (name and weight of each model blended, weights summing
-    to 1), ``ood_fraction`` (of the top model) and ``synthesis``. avhmm+ of each model, averaged with the blend's weights and GV once on the
-    average (``nsa.hmm.synth.combine_frames``); an event far outside the top model's audio is
-    rendered as that model's state means instead (``OOD_FALLBACK_FRACTION``)."""
+    to 1), ``ood_fraction`` (of the top model), ``synthesis`` and ``capped_frames`` (frames whose
+    candidates were cut to ``SynthOptions.max_candidates``, over the models blended). avhmm+ of
+    each model, averaged with the blend's weights and GV once on the average
+    (``nsa.hmm.synth.combine_frames``); an event far outside the top model's audio is rendered as
+    that model's state means instead (``OOD_FALLBACK_FRACTION``)."""
     model = choice.model or bank.select(A)[0]
     ood = far_fraction(bank.model(model), A)
     opts = options_for("avhmm+")
@@ -86,14 +88,16 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
         frames = Frames(V, syn.to_markers(V), None)
         weights = [(model, 1.0)]
         synthesis = "fallback:state_means"
+        capped = 0
     else:
         weights = how.weights(choice) if choice.model else [(model, 1.0)]
         synths = [bank.synthesizer(n, opts) for n, _ in weights]
         frames = combine_frames(synths, A, [w for _, w in weights])
         syn = synths[0]
         synthesis = "avhmm+"
+        capped = sum(s.capped_frames for s in synths)
     used = {"model": model, "models": [{"name": n, "weight": w} for n, w in weights],
-            "ood_fraction": ood, "synthesis": synthesis}
+            "ood_fraction": ood, "synthesis": synthesis, "capped_frames": capped}
     return frames, syn.output(frames), used
 
 
@@ -111,7 +115,8 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     at the bank's neutral face. ``detect``: the event detector's settings (``[detect]`` of
     config/live.toml, with a speaker profile's room thresholds on top); without it the detector's
     defaults. ``info["events"]`` lists every event; the top-level fields are
-    those of the first animated event (``action`` "none" when nothing was animated).
+    those of the first animated event (``action`` "none" when nothing was animated);
+    ``info["capped_frames"]`` sums the animated events' capped frames.
     """
     from nsa.live.events import EventDetector, detect_events
     from nsa.live.pipeline import bank_neutral_face
@@ -121,6 +126,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     markers = np.repeat(bank_neutral_face(bank)[None], len(A), axis=0)
     t0 = time.perf_counter()
     events = []
+    capped = 0
     first: dict[str, Any] | None = None
     for ev in detect_events(A[:, 0], EventDetector(fps=fps, **dict(detect or {}))):
         Ae = A[ev.onset:ev.offset]
@@ -129,6 +135,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
                     and choice.confidence >= min_confidence)
         if animated:
             _, X, used = synthesize_event(bank, Ae, choice, how)
+            capped += used["capped_frames"]
             n = len(X)
             w = np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)
             markers[ev.onset:ev.offset] = w[:, None, None] * X + (1 - w[:, None, None]) * markers[ev.onset:ev.offset]
@@ -147,7 +154,8 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
             "probs": first["probs"], "models": first["models"]} if first else
            {"action": "none", "model": None, "confidence": 0.0, "probs": {}, "models": []})
     info = {**top, "frames": len(A), "synth_s": time.perf_counter() - t0, "events": events,
-            "ood_fallback_fraction": OOD_FALLBACK_FRACTION, "blend": asdict(how)}
+            "ood_fallback_fraction": OOD_FALLBACK_FRACTION, "blend": asdict(how),
+            "capped_frames": capped}
     return markers, info
 
 
