@@ -19,6 +19,7 @@ import csv
 import difflib
 import io
 import json
+import logging
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,11 +29,13 @@ import numpy as np
 from nsa.errors import InputError
 from nsa.features import frame_count, samples_for_frames
 from nsa.io.atomic import write_text
-from nsa.io.audio import load_audio
+from nsa.io.audio import CLIP_WARN_FRACTION, load_audio
 from nsa.io.mocap import declared_kind
 from nsa.markers import MARKER_NAMES
 from nsa.prep.markers import load_markers
 from nsa.prep.tracks import load_tracks
+
+log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.csv"
 COLUMNS = ("take_id", "performer", "sex", "action", "take", "audio", "motion", "fps", "units", "mapping")
@@ -73,6 +76,7 @@ class TakeData:
     markers: np.ndarray
     fps: float
     channels: tuple[str, ...] = ()
+    clipped_fraction: float = 0.0  # of the audio file's samples at full scale (nsa.io.audio)
 
     @property
     def kind(self) -> str:
@@ -111,19 +115,19 @@ def common_length(t_audio: int, t_motion: int, fps: float, tolerance_s: float = 
 
 
 def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,
-              max_gap_s: float = 0.25) -> TakeData:
+              max_gap_s: float = 0.25, warn_clipping: bool = True) -> TakeData:
     """Load, import and trim a take so audio and motion cover the same ``T`` frames.
 
     A length difference above ``tolerance_s`` is an InputError naming both lengths.
     """
-    audio = load_audio(record.audio, sr)
+    audio = load_audio(record.audio, sr, warn_clipping=warn_clipping)
     if take_kind(record) == "tracks":
         tracks = load_tracks(record.motion, fps=fps, max_gap_s=max_gap_s,
                              channels=record.channels.split() if record.channels else None)
         n = common_length(frame_count(audio.samples.size, sr, fps), len(tracks.values), fps, tolerance_s,
                           path=record.motion, field=record.take_id)
         return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr,
-                        tracks.values[:n, :, None], float(fps), tracks.names)
+                        tracks.values[:n, :, None], float(fps), tracks.names, audio.clipped_fraction)
     motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
                           max_gap_s=max_gap_s)
     if motion.names != MARKER_NAMES:
@@ -131,7 +135,8 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
         raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)
     n = common_length(frame_count(audio.samples.size, sr, fps), motion.n_frames, fps, tolerance_s,
                       path=record.motion, field=record.take_id)
-    return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps))
+    return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps),
+                    clipped_fraction=audio.clipped_fraction)
 
 
 def take_kind(record: TakeRecord) -> str:
@@ -263,7 +268,16 @@ class Dataset:
         return load_take(self.get(record) if isinstance(record, str) else record, **kw)
 
     def load_takes(self, records: Iterable[TakeRecord] | None = None, **kw) -> list[TakeData]:
-        return [load_take(r, **kw) for r in (self.takes if records is None else records)]
+        """Every take (or ``records``); clipped audio is reported in one warning for the set, not
+        one per file (the default corpus's channel model clips some takes on purpose)."""
+        takes = [load_take(r, warn_clipping=False, **kw) for r in (self.takes if records is None else records)]
+        clipped = [t for t in takes if t.clipped_fraction >= CLIP_WARN_FRACTION]
+        if clipped:
+            worst = max(clipped, key=lambda t: t.clipped_fraction)
+            log.warning("%s: %d of %d takes have clipped audio (at full scale; the most, %s, %.3g%% of its "
+                        "samples); their features may be distorted", self.folder, len(clipped), len(takes),
+                        worst.record.take_id, 100 * worst.clipped_fraction)
+        return takes
 
 
 def write_manifest(folder: str | Path, records: Sequence[TakeRecord]) -> Path:

@@ -122,11 +122,11 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
     return data, int(file_sr)
 
 
-def load_audio(path: str | Path, sr: int | None = 48000) -> Audio:
+def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool = True) -> Audio:
     """Read WAV/FLAC/OGG as mono float32, resampled to ``sr`` (``None`` keeps the file's rate).
 
-    Clipping is measured on the file's own samples, logged as a warning and returned in
-    ``clipped_fraction``.
+    Clipping is measured on the file's own samples, returned in ``clipped_fraction`` and logged as
+    a warning (``warn_clipping=False``: at debug level, for a caller that reports many files at once).
     """
     path = Path(path)
     if not path.is_file():
@@ -141,7 +141,7 @@ def load_audio(path: str | Path, sr: int | None = 48000) -> Audio:
     clip = max(clipped_fraction(data[:, c]) for c in range(channels))
     # A handful of full-scale samples is normal in a loud recording; warn when clipping is
     # frequent enough to distort the spectrum (and so the MFCCs).
-    if clip >= CLIP_WARN_FRACTION:
+    if clip >= CLIP_WARN_FRACTION and warn_clipping:
         log.warning("%s: %.3g%% of samples are clipped (at full scale); features may be distorted",
                     path, 100 * clip)
     elif clip > 0:

@@ -116,3 +116,31 @@ def test_take_ids_from_relative_paths(tmp_path) -> None:
         "take_id,performer,action,audio,motion\nt,P01,laugh,a.wav,x/q.c3d\n,P02,laugh,b.wav,y/t.c3d\n")
     with pytest.raises(InputError, match="line 3: duplicate take_id 't'"):
         Dataset.load(tmp_path)
+
+
+def test_clipped_takes_are_reported_once_for_the_set(tmp_path, small_dataset, caplog) -> None:
+    """Three takes, two clipped: ``load_takes`` says so in one warning (count and the worst),
+    not one per file; a single ``load_take`` still warns about its own file."""
+    import logging
+
+    src = small_dataset.takes[0]
+    d = tmp_path / "d"
+    d.mkdir()
+    rows = []
+    audio = load_take(src).audio
+    for i, gain in enumerate((1.0, 50.0, 80.0)):
+        save_audio(d / f"a{i}.wav", np.clip(audio * gain, -1, 1), 48000)
+        shutil.copy(src.motion, d / f"m{i}.c3d")
+        rows.append(f"X,laugh,a{i}.wav,m{i}.c3d")
+    (d / "manifest.csv").write_text("performer,action,audio,motion\n" + "\n".join(rows) + "\n")
+    ds = Dataset.load(d)
+    with caplog.at_level(logging.WARNING):
+        takes = ds.load_takes()
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    print(warnings)
+    assert len(warnings) == 1 and "2 of 3 takes have clipped audio" in warnings[0] and "m2" in warnings[0]
+    assert takes[0].clipped_fraction == 0.0 < takes[1].clipped_fraction < takes[2].clipped_fraction
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        load_take(ds.takes[2])
+    assert any("a2.wav" in r.getMessage() and "clipped" in r.getMessage() for r in caplog.records)
