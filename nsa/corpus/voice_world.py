@@ -44,13 +44,10 @@ from scipy.fft import next_fast_len
 from nsa.corpus.actions import CTRL_RATE, Script, _new, _smooth_noise, env
 from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
 from nsa.corpus.voice import synthesize
+from nsa.corpus.world_version import SPEECH_VERSION, WORLD_VERSION, WORLD_VERSIONS
 from nsa.io.audio import resample
 from nsa.markers import ACTIONS
 
-WORLD_VERSION = 4  # bump whenever the generated world would change (3: drafts of 4, never shipped)
-WORLD_VERSIONS = (4, 5, 6)  # what world_take can generate (5: ``_spectral_motion`` on top of 4; 6: 5 with
-# a normal voice source, ``sample_speaker``; neither shipped)
-SPEECH_VERSION = 1  # bump whenever world_speech would change (the action takes have WORLD_VERSION)
 WORLD_SR = 16000
 MAX_F0_HZ = 1000.0  # a laugh's f0 peaks stay below this even for children
 

@@ -163,18 +163,24 @@ def test_candidate_steps_over_the_block_size_are_bounded_and_exact(monkeypatch, 
 def test_nsa_synth_imports_no_scipy_signal(tmp_path, small_bank, small_corpus):
     """scipy.signal and scipy.stats cost ~0.5 s each of `nsa synth`; only resampling imports
     scipy.signal, and nothing on the way from a bank-rate clip to the motion file imports either
-    (a whole `nsa synth` run, the out-of-distribution check included)."""
+    (a whole `nsa synth` run per event, the classifier and the out-of-distribution check
+    included). The bank's default classifier is built first: its one-time training on the voice
+    world (cached) synthesises voices, which needs scipy.signal; every later run only loads it."""
     import subprocess
     import sys
 
+    from nsa.hmm.bank import Bank
+    from nsa.hmm.bank_classifier import default_classifier
+
     bank = small_bank.save(tmp_path / "bank")
+    default_classifier(Bank.load(bank))  # what a first `nsa synth` with this bank caches
     clip = sorted((small_corpus / "audio").glob("*.wav"))[0]
     code = ("import sys; from nsa.cli import main; "
             f"main(['-q', 'synth', {str(bank)!r}, {str(clip)!r}, '-o', {str(tmp_path / 'm.csv')!r}]); "
             "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout + out.stderr
-    assert (tmp_path / "m.csv").is_file()
+    assert (tmp_path / "m.csv").is_file() and "event(s)" in out.stdout  # the per-event path ran
 
 
 @settings(derandomize=True, max_examples=30, deadline=None)
