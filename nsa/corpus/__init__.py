@@ -9,16 +9,19 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from nsa.corpus.default import default_corpus
+from nsa.corpus.versions import GENERATOR_VERSION
+
 if TYPE_CHECKING:
-    from nsa.corpus.make import GENERATOR_VERSION, default_corpus, generate_take, make_corpus
+    from nsa.corpus.make import generate_take, make_corpus
 
 __all__ = ["GENERATOR_VERSION", "default_corpus", "generate_take", "make_corpus"]
 
 
 def __getattr__(name: str) -> Any:
-    # Loaded on first use (PEP 562): importing a light module of the package (the voice world's
-    # version numbers, nsa.corpus.world_version) must not load the generator and scipy.signal.
-    if name in __all__:
+    # The generator is loaded on first use (PEP 562): finding the cached default corpus and naming
+    # the generators' versions (nsa.corpus.versions) must not load it and scipy.signal.
+    if name in ("generate_take", "make_corpus"):
         from nsa.corpus import make
 
         return getattr(make, name)

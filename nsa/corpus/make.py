@@ -27,15 +27,14 @@ from nsa.features import samples_for_frames
 from nsa.io.atomic import write_text
 from nsa.io.audio import save_audio
 from nsa.corpus.tracks import TRACK_CHANNELS, controls_to_arkit
+from nsa.corpus.versions import GENERATOR_VERSION
 from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.markers import ACTIONS, MARKER_NAMES
-from nsa.paths import cache_dir
 from nsa.progress import Progress
 
 log = logging.getLogger(__name__)
 
 # Bump whenever generated data would change: default_corpus() keys its cache on it.
-GENERATOR_VERSION = 4
 MOTIONS = ("markers", "tracks")
 
 
@@ -206,31 +205,3 @@ def make_corpus(out: str | Path, performers: int = 8, takes: int = 8, seed: int 
         raise
     log.info("corpus: %d takes written to %s in %.1f s", len(records), out, time.perf_counter() - started)
     return out
-
-
-def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: str = "world") -> Path:
-    """The embedded default corpus, built once into nsa.paths.cache_dir() and reused.
-
-    Keyed by GENERATOR_VERSION and the parameters; a folder without a manifest (an interrupted
-    build cannot produce one, since builds are renamed into place whole) is rebuilt.
-    """
-    suffix = "" if channel == "world" else f"-{channel}"
-    path = cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}{suffix}"
-    if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
-        return path
-    _remove_dead_builds(path)
-    log.info("building the default corpus (%d performers x %d takes) into %s", performers, takes, path)
-    return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False,
-                       channel=channel)
-
-
-def _remove_dead_builds(path: Path) -> None:
-    """Delete hidden build folders beside ``path`` left by processes that no longer exist."""
-    for debris in path.parent.glob(f".{path.name}.building-*"):
-        try:
-            pid = int(debris.name.rsplit(".building-", 1)[1].split("-")[0])
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            shutil.rmtree(debris, ignore_errors=True)
-        except (ValueError, IndexError, PermissionError):
-            continue

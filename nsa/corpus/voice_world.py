@@ -44,7 +44,7 @@ from scipy.fft import next_fast_len
 from nsa.corpus.actions import CTRL_RATE, Script, _new, _smooth_noise, env
 from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
 from nsa.corpus.voice import synthesize
-from nsa.corpus.world_version import SPEECH_VERSION, WORLD_VERSION, WORLD_VERSIONS
+from nsa.corpus.versions import SPEECH_VERSION, WORLD_VERSION, WORLD_VERSIONS
 from nsa.io.audio import resample
 from nsa.markers import ACTIONS
 

@@ -289,7 +289,7 @@ def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: 
     """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version
     (None: ``WORLD_VERSION``), seed, speakers, front end, rate, frame rate and action set: every
     bank of one front end shares it)."""
-    from nsa.corpus.world_version import SPEECH_VERSION, WORLD_VERSION
+    from nsa.corpus.versions import SPEECH_VERSION, WORLD_VERSION
 
     tag = f"world v{version or WORLD_VERSION} n{speakers} s{seed} {sr} {fps} {','.join(actions)} "
     if first:  # the default world's tag (first 0) is unchanged, so its cache stays valid
@@ -442,7 +442,7 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
 
 
 def _key(bank: Any, speakers: int) -> str:
-    from nsa.corpus.world_version import WORLD_VERSION
+    from nsa.corpus.versions import WORLD_VERSION
 
     h = hashlib.sha256(f"v{CLASSIFIER_VERSION} cf{CLIP_FEATURES_VERSION} {bank.sr} {bank.fps} ".encode())
     h.update(json.dumps(front_end_record(bank.features), sort_keys=True).encode())

@@ -40,7 +40,7 @@ def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT
     world, so its cached events serve both), cached; ``bank`` itself when it has models of fewer
     than two actions or carries a user's adaptation clips. ``version``: the world's (None: the
     shipped ``WORLD_VERSION``)."""
-    from nsa.corpus.world_version import WORLD_VERSION
+    from nsa.corpus.versions import WORLD_VERSION
     from nsa.hmm.adapt import RELEVANCE, adapt_bank_features
     from nsa.hmm.bank import Bank
     from nsa.paths import cache_dir

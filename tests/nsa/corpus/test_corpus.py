@@ -164,6 +164,17 @@ def test_default_corpus_is_built_once(tmp_path, monkeypatch) -> None:
     assert p1 == p2 and os.stat(p2 / "manifest.csv").st_mtime_ns == stamp
     assert p1.parent == tmp_path and (p1 / "corpus.json").is_file()
     assert not dead.exists() and alive.exists()
+    # finding the cached corpus loads neither the generator nor scipy.signal (every `nsa replay`
+    # and `nsa live` start with the default bank does it)
+    import subprocess
+    import sys
+
+    code = ("import sys; from nsa.corpus import default_corpus; print(default_corpus(performers=1, takes=1)); "
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'nsa.corpus.make'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "NSA_CACHE": str(tmp_path)})
+    lines = out.stdout.strip().splitlines()
+    assert lines == [str(p1), "[]"], out.stdout + out.stderr
 
 
 @settings(derandomize=True, max_examples=12, deadline=None)

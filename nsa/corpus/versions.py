@@ -1,0 +1,10 @@
+"""The synthetic generators' version numbers, kept apart from the generators: the caches of the
+default corpus, the default classifier and the world-adapted bank key on them, and naming them
+must not import the synthesisers (scipy.signal and scipy.stats: ~1 s of every `nsa replay`,
+`nsa live` and `nsa synth` start)."""
+
+GENERATOR_VERSION = 4  # the corpus (nsa.corpus.make): bump whenever a generated take would change
+WORLD_VERSION = 4  # bump whenever the generated world would change (3: drafts of 4, never shipped)
+WORLD_VERSIONS = (4, 5, 6)  # what world_take can generate (5: ``_spectral_motion`` on top of 4; 6: 5 with
+# a normal voice source, ``sample_speaker``; neither shipped)
+SPEECH_VERSION = 1  # bump whenever world_speech would change (the action takes have WORLD_VERSION)
