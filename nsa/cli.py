@@ -135,8 +135,18 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     output = output_file(args.output, default_name="motion.c3d", suffixes=(".c3d", ".csv", ".tsv"),
                          force=args.force)
+    profile = None
+    if not args.no_profile:
+        from nsa.profile import Profile, active_profile
+
+        profile = Profile.load(args.profile) if args.profile else active_profile()
     summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name,
-                              whole_clip=args.whole_clip, detector=args.detector)
+                              whole_clip=args.whole_clip, detector=args.detector, profile=profile,
+                              profile_named=bool(args.profile))
+    if summary["profile"] is not None and profile is not None:
+        print(f"nsa: using {profile.describe()}; --no-profile to run without it", file=sys.stderr)
+    elif summary["profile_skipped"]:
+        print(f"nsa: {summary['profile_skipped']} ({args.model}); not used", file=sys.stderr)
     if summary["segmentation"] == "events":
         animated = [e for e in summary["events"] if e["animated"]]
         what = (f"{len(summary['events'])} event(s), {len(animated)} animated"
@@ -1061,7 +1071,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the paper's path: the bank's best model for the whole clip, not one choice per "
                         "event (also taken with --model-name, --method avhmm, or a bank of other labels)")
     p.add_argument("--detector", help="action classifier file (nsa detect train) choosing each event's "
-                                      "action (default: the bank's default classifier)")
+                                      "action (default: the profile's, else the bank's default classifier)")
+    _profile_args(p)
     p.add_argument("--json", action="store_true")
     p = _add(sub, "eval", cmd_eval, "reproduce the paper's experiments with baselines",
              "nsa eval out/corpus --protocol paper --json out/eval.json --md out/eval.md")

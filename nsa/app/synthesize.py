@@ -8,6 +8,11 @@ the action's near-tied models), and silence and ``other`` rest at the bank's neu
 summary lists the ``events``. The paper's path, one model for the whole clip, is taken with
 ``whole_clip``, a ``model_name``, the paper's method (``avhmm``), a one-model file, or a bank of
 other labels (speech); ``segmentation`` says which path ran.
+
+A speaker profile (``nsa enroll``) made from this bank is used as ``nsa replay`` uses it: its
+adapted bank, and on the events path its classifier and its room's detector thresholds. The
+active profile is used only when it was made from the given bank (``nsa synth`` always names its
+bank, often not the default one); a profile given by name for another bank is refused.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from nsa.errors import InputError
+from nsa.errors import InputError, ModelFileError
 from nsa.hmm.bank import Bank
 from nsa.hmm.bank_classifier import bank_actions
 from nsa.hmm.synth import options_for
@@ -26,6 +31,7 @@ from nsa.io.audio import load_audio
 from nsa.io.mocap import Motion, Tracks, write_motion, write_tracks
 from nsa.markers import MARKER_NAMES
 from nsa.prep.tracks import preprocessor_kind
+from nsa.profile import Profile
 
 
 def segmentation(bank: Bank, method: str, model_name: str | None, whole_clip: bool) -> str:
@@ -45,7 +51,8 @@ def segmentation(bank: Bank, method: str, model_name: str | None, whole_clip: bo
 
 def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
                     method: str = "avhmm+", model_name: str | None = None, *, whole_clip: bool = False,
-                    detector: str | Path | None = None) -> dict[str, Any]:
+                    detector: str | Path | None = None, profile: Profile | None = None,
+                    profile_named: bool = False) -> dict[str, Any]:
     """Audio file → motion file (.c3d/.csv/.tsv); a tracks bank writes a tracks CSV with the
     channels it was trained on (``nsa.prep.tracks``).
 
@@ -53,10 +60,15 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     guess, the synthesis real-time factor and ``segmentation``; per event (module docstring) also
     ``events`` (``nsa replay --json``'s keys), the top-level ``model``/``action``/``confidence``
     being the first animated event's (``action`` "none" and ``model`` null when nothing was
-    animated; ``margin`` null).
+    animated; ``margin`` null). ``profile`` (with ``profile_named`` when the user named it rather
+    than it being the active one): module docstring; the summary's ``profile`` is the path of the
+    one used, ``profile_skipped`` why the active one was not (else null).
     """
     opts = options_for(method)
     bank = Bank.load(model_path)
+    profile, skipped = _profile_for(bank, model_path, profile, profile_named)
+    if profile is not None:
+        bank = profile.load_bank()
     kind = preprocessor_kind(bank.preprocessor)
     if kind == "tracks" and Path(out_path).suffix.lower() != ".csv":
         raise InputError(f"a tracks model ({len(bank.preprocessor.channels_)} channels) writes a "
@@ -66,8 +78,9 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     if detector is not None and how != "events":
         raise InputError(f"a detector chooses each event's action, and this clip is synthesised whole "
                          f"({how}); drop --detector", field="--detector")
+    used = {"profile": None if profile is None else str(profile.path), "profile_skipped": skipped}
     if how == "events":
-        return _per_event(bank, audio.samples, out_path, kind, detector)
+        return {**_per_event(bank, audio.samples, out_path, kind, detector, profile), **used}
     t0 = time.perf_counter()
     A = bank.audio_features(audio.samples)
     margin: float | None
@@ -93,7 +106,21 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
             "synthesis_s": seconds, "real_time_factor": seconds / duration if duration else 0.0,
             "finite": bool(np.isfinite(X).all()),
             # frames whose candidates were cut to SynthOptions.max_candidates (0: exact search)
-            "capped_frames": syn.capped_frames, "segmentation": how}
+            "capped_frames": syn.capped_frames, "segmentation": how, **used}
+
+
+def _profile_for(bank: Bank, model_path: str | Path, profile: Profile | None,
+                 named: bool) -> tuple[Profile | None, str | None]:
+    """The profile to use and, when the active one is passed over, why."""
+    if profile is None:
+        return None, None
+    try:
+        profile.check_bank(bank, str(model_path))
+    except ModelFileError:
+        if named:
+            raise
+        return None, f"the active profile {profile.name!r} was made for another bank or front end"
+    return profile, None
 
 
 def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
@@ -104,9 +131,9 @@ def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
 
 
 def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
-               detector: str | Path | None) -> dict[str, Any]:
+               detector: str | Path | None, profile: Profile | None) -> dict[str, Any]:
     """The events path: segmented and chosen as ``nsa replay`` does, with the live path's
-    detector settings (``[detect]`` of config/live.toml)."""
+    detector settings (``[detect]`` of config/live.toml, the profile's room on top)."""
     from threadpoolctl import threadpool_limits
 
     from nsa.classify import ActionClassifier
@@ -114,10 +141,16 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
     from nsa.live.config import LiveConfig
     from nsa.live.replay import synthesize_clip
 
-    classifier = ActionClassifier.load(detector) if detector else default_classifier(bank)
+    if detector:
+        classifier = ActionClassifier.load(detector)
+    else:
+        classifier = profile.classifier if profile is not None else default_classifier(bank)
+    detect = dict(LiveConfig.load().detect)
+    if profile is not None:
+        detect = profile.detector_settings(detect)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
         t0 = time.perf_counter()
-        X, info = synthesize_clip(bank, samples, classifier, detect=dict(LiveConfig.load().detect))
+        X, info = synthesize_clip(bank, samples, classifier, detect=detect)
         seconds = time.perf_counter() - t0
     _write(out_path, bank, kind, X)
     duration = len(X) / bank.fps

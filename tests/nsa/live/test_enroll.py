@@ -312,3 +312,34 @@ def test_enroll_from_real_speakers(shared_data, tiny_bank, detect, tmp_path) -> 
     loaded = Profile.load(prof.path)
     assert loaded.report["takes"]["other"] >= 4             # coughs and sighs are "other"
     assert set(loaded.classifier.classes_) == {*ACTIONS, "other"}
+
+
+@pytest.mark.slow  # subprocesses with the profile's adapted bank: 10-30 s on the shared machine
+def test_synth_uses_the_active_profile_of_its_bank_and_passes_over_another_banks(
+        cli_profile, stream_wav, tiny_bank_dir, small_action_bank, tmp_path) -> None:
+    env, path = cli_profile
+    r = nsa("-q", "synth", str(tiny_bank_dir), str(stream_wav), "-o", str(tmp_path / "p.c3d"), "--json", env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    said = [ln for ln in r.stderr.splitlines() if "using profile" in ln]
+    assert len(said) == 1 and "'sam'" in said[0] and out["profile"] == str(path) and out["profile_skipped"] is None
+    # the profile's classifier chose each event: the bank's default one has no "other" class
+    assert out["segmentation"] == "events" and out["events"]
+    assert all("other" in ev["probs"] for ev in out["events"])
+    r = nsa("-q", "synth", str(tiny_bank_dir), str(stream_wav), "-o", str(tmp_path / "n.c3d"), "--json",
+            "--no-profile", env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert out["profile"] is None and "profile" not in r.stderr
+    assert not any("other" in ev["probs"] for ev in out["events"])
+    # the active profile belongs to another bank than this one: said in one line, not used
+    other = small_action_bank.save(tmp_path / "other.npz")
+    r = nsa("-q", "synth", str(other), str(stream_wav), "-o", str(tmp_path / "o.c3d"), "--json", env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert out["profile"] is None and "'sam'" in out["profile_skipped"]
+    assert [ln for ln in r.stderr.splitlines() if "not used" in ln] == [r.stderr.strip()]
+    # ... but named with --profile, another bank's profile is refused in one line
+    r = nsa("-q", "synth", str(other), str(stream_wav), "-o", str(tmp_path / "x.c3d"), "--profile", str(path),
+            env=env)
+    assert r.returncode == 1 and "another bank" in r.stderr and len(r.stderr.strip().splitlines()) == 1
