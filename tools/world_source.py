@@ -1,11 +1,11 @@
-"""Voice world 6's synthetic qualification (issue 9; docs/results/real_voices.md, "Session 5
-(session 20): V, world 6"): on the same held-out world speakers' takes of two world versions,
+"""Voice worlds 6 and 7's synthetic qualification (issue 9; docs/results/real_voices.md, "Session 5
+(session 20): V, world 6" and "Session 21: W, world 7"): on the same held-out world speakers' takes of world versions,
 with their recording channel (``--clean``: without), the harmonic-comb depth of voiced frames (cepstral peak
 prominence, ``tools/spectral_dynamics.py``'s ``frame_cpp``) and the lag-8 spectral change
 (its ``pair_table``'s |c(t+8) - c(t)|), per action: pooled median and per-take 5-95 % ranges.
 No real data is read.
 
-    .venv/bin/python tools/world_source.py [--speakers 20] [--first 200] [--seed 0] [--versions 4,6] [--clean]
+    .venv/bin/python tools/world_source.py [--speakers 20] [--first 200] [--seed 0] [--versions 4,7] [--clean]
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speakers", type=int, default=20)
     ap.add_argument("--first", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--versions", default="4,6")
+    ap.add_argument("--versions", default="4,7")
     ap.add_argument("--clean", action="store_true", help="the takes without their recording channel")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)

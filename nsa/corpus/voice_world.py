@@ -159,6 +159,43 @@ CLEAR_VOICING = 0.05  # the voicing level from which the factor applies in full 
 # a bout: Bachorowski, Smoski & Owren 2001); the vowel steps as world 5's.
 LAUGH_CALL_STEP_SD_6 = {**LAUGH_CALL_STEP_SD, "log_f0": (0.0, 0.4)}
 CLEAR_KEY = 0x6C1  # world 6's clearer-voicing stream
+# World 7: world 6 heard through a channel whose SNR follows from sound levels, and articulators
+# that move like articulators.
+# * SNR. The world's uniform 5-55 dB put as many takes at 5-15 dB as at 35-45, and its noise hid
+#   world 6's harmonic comb (docs/results/real_voices.md, world 6). Per take, from levels instead
+#   (``_level_snr``): the voice's level at 1 m ~ N(65, 6) dBA (Pearsons, Bennett & Fidell 1977:
+#   casual 55-58, normal 60-62, raised 66-68, loud 75 dBA; laughs, cries and sneezes mostly at
+#   raised effort, yawns and sighs casual), raised by the Lombard effect 0.5 dB per dB of noise
+#   above 45 dBA (their slope is about 0.6); the phone 0.1-1 m away (log-uniform: held to the mouth
+#   to across a table), +20 to 0 dB by the inverse-square law; the room's noise ~ N(42, 6) dBA
+#   (occupied homes and offices 35-50 dBA: Pearsons et al. 1977; ANSI S12.60's classrooms <= 35).
+#   The SNR is the difference, clipped to 5-55 dB: median about 33 dB, most takes 20-45, the tails
+#   to 5 and 55 kept. The corpus's channel (``CHANNEL_RANGES``, the issue's 5-35 dB) is untouched.
+# * Articulation. Real spectra change in a correlated way over 30-130 ms (spectral_dynamics.md); the
+#   world's tracks moved either in steps with 8 ms edges (world 5's per-call steps), in 15-40 Hz
+#   jitter, or slowly. In world 7 the jaw and lips go to a new target at every call, sob, unit,
+#   burst and phase boundary, and within longer segments every 100-300 ms (syllable-like, 3-10 /s),
+#   the target deviations' sd per take times world 5's strength k (none in its steadier half, so the
+#   world keeps spanning world 4's motion on both sides); and the whole articulator track (world
+#   6's and these targets) passes through the dynamics of articulators, a critically damped
+#   second-order system whose 10-90 % transition takes 40-120 ms per take (formant transitions of 40-120 ms: Kent & Moll 1969; a laugh's jaw opens and closes
+#   once per call at 4-5 calls/s, Bachorowski et al. 2001). A sneeze's release is a sweep: the
+#   frication moves from the compression posture's narrow, high constriction noise (centre 3-6 kHz)
+#   down to the open tract's (1-2 kHz) through the same dynamics, at 0.3-1 of the burst's level
+#   times k (``_release_sweep``). Every change is drawn on world 7's own streams (``ARTIC_KEY``),
+#   so a world-7 take is its world-6 take (same timing, source, channel but for its SNR) moved.
+LEVEL_DBA = (65.0, 6.0)        # the voice at 1 m: mean, sd
+NOISE_DBA = (42.0, 6.0)        # the room
+LOMBARD = (45.0, 0.5)          # from this noise level, dB of voice per dB of noise
+MIC_DISTANCE_M = (0.1, 1.0)    # log-uniform
+WORLD7_SNR_DB = (5.0, 55.0)    # the clip bounds (world 4-6's range)
+TRANSITION_S = (0.04, 0.12)    # 10-90 % of a critically damped step: 3.36 time constants
+HOLD_S = (0.1, 0.3)            # a new target within a long segment after this
+TARGET_SD = {"jaw_open": (0.05, 0.25), "lip_stretch": (0.05, 0.25), "lip_round": (0.05, 0.25)}
+SWEEP_FROM_HZ = (3000.0, 6000.0)
+SWEEP_TO_HZ = (1000.0, 2000.0)
+SWEEP_LEVEL = (0.3, 1.0)       # the sweep's band noise, relative to the burst's level
+ARTIC_KEY = 0x7A7              # world 7's streams (articulation, sweep, SNR)
 # Speech (the classifier's ``other``: a person talking near the microphone). Syllable rates of
 # read and conversational speech are 3-7 /s (Jacewicz, Fox & Wei 2010: 4-6 /s on average across
 # dialects and ages; Pellegrino, Coupe & Marsico 2011: 5-8 /s across languages in read speech);
@@ -536,7 +573,9 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     has quiet to learn from), through a random recording channel unless ``channel=False``; in
     world ``version`` (``WORLD_VERSIONS``: 5 adds ``_spectral_motion`` to the same take, 6 also
     gives the speaker a normal voice source, ``sample_speaker``, and the voicing of laughs, cries
-    and yawns less breath noise, ``_clearer_voicing``)."""
+    and yawns less breath noise, ``_clearer_voicing``; 7 also draws the channel's SNR from sound
+    levels, ``_level_snr``, and moves the articulators with their dynamics, ``_articulation`` and
+    ``_release_sweep``)."""
     if version not in WORLD_VERSIONS:
         raise ValueError(f"voice world version {version!r}: expected one of {WORLD_VERSIONS}")
     return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version)
@@ -563,6 +602,8 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
                                       version)
         if version >= 6 and kind in CLEAR_ACTIONS:
             _clearer_voicing(script, np.random.default_rng([seed, index, key, take, CLEAR_KEY]))
+        if version >= 7:
+            _articulation(script, np.random.default_rng([seed, index, key, take, ARTIC_KEY]), max(motion or 0.0, 0.0))
     band = (float(rng.uniform(*FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
     if kind == "speech":  # fricatives and bursts: [f]/[s]/[sh]-like bands, not a sneeze's
         band = (float(rng.uniform(*SPEECH_FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
@@ -573,10 +614,15 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
                        frication_hz=band)
     if motion is not None and motion > 0:
         audio = _turbulence(audio, script.events, motion, np.random.default_rng([seed, index, key, take, MOTION_KEY, 1]))
+    if version >= 7 and kind == "sneeze" and motion is not None and motion > 0:
+        audio = _release_sweep(audio, script.events, motion,
+                               np.random.default_rng([seed, index, key, take, ARTIC_KEY, 1]))
     ch = None
     if channel:
         ch_rng = np.random.default_rng([seed, index, key, take, 0xC4A])
         ch = _at_rate(draw_channel(ch_rng, WORLD_CHANNEL_RANGES), WORLD_SR)
+        if version >= 7 and ch.snr_db is not None:  # the rest of the chain as world 4-6's
+            ch = replace(ch, snr_db=_level_snr(np.random.default_rng([seed, index, key, take, ARTIC_KEY, 2])))
         audio = apply_channel(audio, WORLD_SR, ch, ch_rng)
     info = {"speaker": spk.sid, "action": kind, "take": take, "version": version, "motion": motion,
             "lead_s": lead, "trail_s": trail,
@@ -647,6 +693,11 @@ def _turbulence(audio: np.ndarray, events: list[tuple[str, float, float]], k: fl
         shape = env(t, 0.0, t[-1] - 0.01, 0.002, 0.01)
         noise *= shape * k * float(rng.uniform(0.5, 1.0)) * level / (np.sqrt(np.mean(noise ** 2)) + 1e-12)
         out[a:b] += noise
+    return _below_full_scale(out)
+
+
+def _below_full_scale(out: np.ndarray) -> np.ndarray:
+    """``out`` as float32, scaled down to a 0.95 peak if an added noise took it above."""
     peak = np.abs(out).max()
     return (out * (0.95 / peak if peak > 0.95 else 1.0)).astype(np.float32)
 
@@ -745,6 +796,85 @@ def _steady_wails(s: Script, spk: Speaker, rng: np.random.Generator, steady: flo
                                       s.tracks["f0_rel"])
         s.tracks["aspiration"] = s.tracks["aspiration"] * (1 - 0.9 * mix)
         s.events.append(("steady", float(on), float(off)))
+
+
+def _level_snr(rng: np.random.Generator) -> float:
+    """World 7's SNR (dB) of one take from the voice's level, the microphone's distance and the
+    room's noise (``LEVEL_DBA``, ``LOMBARD``, ``MIC_DISTANCE_M``, ``NOISE_DBA``)."""
+    noise = float(rng.normal(*NOISE_DBA))
+    distance = float(np.exp(rng.uniform(*np.log(MIC_DISTANCE_M))))
+    voice = float(rng.normal(*LEVEL_DBA)) + LOMBARD[1] * max(0.0, noise - LOMBARD[0]) - 20 * np.log10(distance)
+    return float(np.clip(voice - noise, *WORLD7_SNR_DB))
+
+
+def _critically_damped(x: np.ndarray, transition_s: float, rate: float) -> np.ndarray:
+    """``x`` through a critically damped second-order low-pass (two equal poles) whose 10-90 %
+    step response takes ``transition_s``, advanced by its mean delay (two time constants) so a
+    movement is centred where its target changes."""
+    from scipy.signal import lfilter, lfilter_zi
+
+    tau = transition_s / 3.36
+    alpha = 1.0 - np.exp(-1.0 / (rate * tau))
+    b, a = [alpha], [1.0, alpha - 1.0]
+    y = x
+    for _ in range(2):
+        y = lfilter(b, a, y, zi=lfilter_zi(b, a) * y[0])[0]
+    lag = int(round(2 * tau * rate))
+    return np.concatenate([y[lag:], np.full(lag, y[-1])]) if lag else y
+
+
+def _articulation(s: Script, rng: np.random.Generator, strength: float) -> None:
+    """World 7's articulators (``TRANSITION_S``, ``HOLD_S``, ``TARGET_SD``), in place: a new
+    jaw and lip target at every event edge and within long segments, their deviations' sd times
+    ``strength`` (world 5's k where it is positive, 0 in its steadier takes), and every
+    articulator track through the critically damped dynamics."""
+    transition = float(rng.uniform(*TRANSITION_S))
+    edges = sorted({0.0, s.duration} | {min(max(x, 0.0), s.duration) for _, on, off in s.events for x in (on, off)})
+    points: list[float] = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        x = a
+        while x < b:
+            points.append(x)
+            x += float(rng.uniform(*HOLD_S))
+    idx = np.clip(np.searchsorted(np.array(points), s.t, side="right") - 1, 0, len(points) - 1)
+    for key, sd in TARGET_SD.items():
+        targets = rng.normal(0.0, strength * float(rng.uniform(*sd)), len(points))
+        s.tracks[key] = np.clip(s.tracks[key] + targets[idx], 0.0, 1.0)
+    for key in ("jaw_open", "lip_corner_pull", "lip_round", "lip_stretch", "lip_corner_depress"):
+        s.tracks[key] = np.clip(_critically_damped(s.tracks[key], transition, CTRL_RATE), 0.0, 1.0)
+
+
+def _release_sweep(audio: np.ndarray, events: list[tuple[str, float, float]], k: float,
+                   rng: np.random.Generator) -> np.ndarray:
+    """``audio`` (at ``WORLD_SR``) plus, over each sneeze burst, frication noise whose centre
+    moves from ``SWEEP_FROM_HZ`` down to ``SWEEP_TO_HZ`` with the articulators' dynamics, at
+    ``SWEEP_LEVEL`` times world 5's strength ``k`` (0-1)."""
+    from scipy.signal import butter, sosfilt
+
+    out = audio.astype(float)
+    centres = np.geomspace(700.0, 7000.0, 10)
+    transition = float(rng.uniform(*TRANSITION_S))
+    for name, on, off in events:
+        if name != "burst":
+            continue
+        a, b = int(on * WORLD_SR), min(len(out), int(off * WORLD_SR) + int(0.05 * WORLD_SR))
+        if b - a < 64:
+            continue
+        level = float(np.sqrt(np.mean(out[a:b] ** 2)))
+        t = np.arange(b - a) / WORLD_SR
+        start = float(np.log(rng.uniform(*SWEEP_FROM_HZ)))
+        step = np.where(t >= float(rng.uniform(0.0, 0.3)) * (off - on), 1.0, 0.0)
+        centre = np.exp(start + (float(np.log(rng.uniform(*SWEEP_TO_HZ))) - start)
+                        * _critically_damped(step, transition, WORLD_SR))
+        noise = np.zeros(b - a)
+        for fc in centres:
+            sos = butter(2, [fc / 1.26, min(fc * 1.26, 0.45 * WORLD_SR)], "bandpass", fs=WORLD_SR, output="sos")
+            band = sosfilt(sos, rng.standard_normal(b - a))
+            noise += band / (band.std() + 1e-12) * np.exp(-0.5 * (np.log(fc / centre) / 0.35) ** 2)
+        noise *= env(t, 0.0, t[-1] - 0.03, 0.003, 0.03)
+        noise *= k * float(rng.uniform(*SWEEP_LEVEL)) * level / (np.sqrt(np.mean(noise ** 2)) + 1e-12)
+        out[a:b] += noise
+    return _below_full_scale(out)
 
 
 def _at_rate(ch, sr: int):
