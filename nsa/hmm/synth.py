@@ -39,6 +39,7 @@ config/model.toml ``[synth.plus]``):
 from __future__ import annotations
 
 import collections
+import copy
 import logging
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
@@ -273,6 +274,13 @@ def reduction(X: np.ndarray, dims: int, whiten: bool) -> tuple[np.ndarray, np.nd
     if whiten:
         proj = proj / np.sqrt(np.maximum(evals[order], 1e-12))
     return center, proj
+
+
+# An event whose frames lie this far outside the chosen model's audio (``far_fraction``) is not
+# matched frame by frame: replay and live render the model's state means along its Viterbi path
+# instead (the action's typical trajectory, without the partition search that far-off audio
+# misleads), and GV does not amplify it.
+OOD_FALLBACK_FRACTION = 0.5
 
 
 def far_fraction(model: AVHMM, A: np.ndarray) -> float:
@@ -532,7 +540,7 @@ class Synthesizer:
             log.warning("empty clip: synthesising 0 frames")
             return
         far = far_fraction(self.model, A)
-        self._far = far > 0.5
+        self._far = far > OOD_FALLBACK_FRACTION
         if self._far and not self._warned:
             self._warned = True
             log.warning("%.0f%% of the clip's frames lie far outside the model's training audio; "
@@ -582,6 +590,19 @@ class Synthesizer:
         return self.output(self.synthesize_frames(A))
 
 
+def _state_rows(model: AVHMM, rows: np.ndarray) -> np.ndarray:
+    """Per state, the row the fallback renders: its visual mean, then its training frames' mean
+    passenger streams (zeros for a state with no training frame)."""
+    d = model.n_visual_features_
+    out = np.zeros((model.n_states, rows.shape[1]))
+    for k in range(model.n_states):
+        out[k, :d] = model.means_[k]
+        idx = model.partition(k)
+        if len(idx) and rows.shape[1] > d:
+            out[k, d:] = rows[idx, d:].mean(0)
+    return out
+
+
 class FixedLagSynthesizer:
     """Online two-level synthesis: ``push(aₜ)`` returns the markers of frame ``t − lag``.
 
@@ -590,13 +611,20 @@ class FixedLagSynthesizer:
     search (decides frame t − L₁ − L₂ from the candidates up to t − L₁) and the output smoothing
     (radius r). Each level runs the offline kernels' own ``*_step``, so a lag longer than the clip
     gives exactly the offline result once ``flush()`` is called.
+
+    ``state_means``: the out-of-distribution fallback (``OOD_FALLBACK_FRACTION``): the low level
+    renders each frame as its state's visual mean (``Synthesizer.state_means``; the passenger
+    streams as their mean over the state's training frames) instead of searching the partition,
+    with the same lag, so a switch between the two keeps the motion in time with the voice.
     """
 
     def __init__(self, model: AVHMM, preprocessor: Any = None, lag: int = 12,
-                 options: SynthOptions | None = None):
+                 options: SynthOptions | None = None, *, state_means: bool = False):
         if not isinstance(lag, (int, np.integer)) or lag < 0:
             raise InputError(f"expected an integer >= 0, got {lag!r}", field="lag")
         self.core = Synthesizer(model, preprocessor, options)
+        self.state_means = bool(state_means)
+        self._state_rows = _state_rows(model, self.core._rows) if self.state_means else None
         o = self.core.options
         if lag < o.context + o.smooth:
             raise InputError(f"lag {lag} is shorter than the options' look-ahead (context "
@@ -607,6 +635,15 @@ class FixedLagSynthesizer:
         self.lag_low = self.lag - self.radius - self.lag_high
         self._log_start, self._log_trans = model.log_params()
         self.reset()
+
+    def fallback(self) -> FixedLagSynthesizer:
+        """This synthesiser's ``state_means`` twin, sharing its set-up (the costly part); it never
+        calls the shared core's search, so the two may run in different threads."""
+        twin = copy.copy(self)
+        twin.state_means = True
+        twin._state_rows = _state_rows(self.core.model, self.core._rows)
+        twin.reset()
+        return twin
 
     def reset(self) -> None:
         """Forget the clip so far (a new utterance starts)."""
@@ -668,6 +705,11 @@ class FixedLagSynthesizer:
 
     # -- low level -----------------------------------------------------------------------------
     def _push_low(self, win: np.ndarray, state: int) -> None:
+        if self._state_rows is not None:  # the fallback: no search, the same lag
+            self._low.append(self._state_rows[state])
+            if len(self._low) > self.lag_low:
+                self._committed.append(self._low.popleft())
+            return
         idx, cost, vis = self.core.candidates(win, state)
         if self._acc is None or self._prev_vis is None:
             self._acc, back = np.asarray(cost, dtype=float), None
@@ -705,7 +747,10 @@ class FixedLagSynthesizer:
             self._low.popleft()
 
     def _flush_low(self) -> None:
-        if self._low:
+        if self._state_rows is not None:
+            self._committed.extend(self._low)
+            self._low.clear()
+        elif self._low:
             self._commit_low(len(self._low))
 
     # -- smoothing and output ------------------------------------------------------------------

@@ -40,7 +40,7 @@ from threadpoolctl import threadpool_limits
 from nsa.classify import ActionClassifier
 from nsa.errors import InputError
 from nsa.features import StreamingMfcc, frame_start
-from nsa.hmm.synth import FixedLagSynthesizer
+from nsa.hmm.synth import OOD_FALLBACK_FRACTION, FixedLagSynthesizer, far_fraction
 from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
 from nsa.live.choose import Choice, choose_model
@@ -69,8 +69,11 @@ STAGES = ("features", "detect", "select", "select_wait", "synth", "retarget", "g
 MAX_EVENTS_KEPT = 10000
 
 # What the selection worker returns: the choice, the new model's synthesiser caught up on the
-# event (None: no change of model), its last output, and the seconds it took.
-_Selected = tuple[Choice, FixedLagSynthesizer | None, np.ndarray | None, float]
+# event (None: no change of model or of how it renders), its last output, the event's fraction of
+# frames outside the chosen model's audio (None: not animated), and the seconds it took.
+_Selected = tuple[Choice, FixedLagSynthesizer | None, np.ndarray | None, float | None, float]
+# How an animated event is rendered (``EventRecord.synthesis``), as replay names it.
+SYNTHESIS, FALLBACK = "avhmm+", "fallback:state_means"
 
 
 class _BackendFault(Exception):
@@ -123,7 +126,7 @@ class LivePipeline:
         self.detector = EventDetector(fps=self.fps, **self.cfg.detect)
         self.mfcc = StreamingMfcc(bank.sr, bank.fps, bank.features)
         self.times = StageTimes(STAGES)
-        self._synths: dict[str, FixedLagSynthesizer] = {}
+        self._synths: dict[tuple[str, bool], FixedLagSynthesizer] = {}
         d = self.mfcc.dim
         self._event_buf = np.zeros((self.detector.max_event + self.detector.attack + 1, d))
         self._preroll = np.zeros((self.detector.attack + 1, d))
@@ -145,12 +148,15 @@ class LivePipeline:
         self._gestures: dict[str, OnsetGesture] = {}
 
     # -- selection and synthesis --------------------------------------------------------------
-    def synth_for(self, model: str) -> FixedLagSynthesizer:
-        """The model's fixed-lag synthesiser, built once per session (its set-up is the costly part)."""
-        if model not in self._synths:
-            self._synths[model] = FixedLagSynthesizer(self.bank.model(model), self.bank.preprocessor,
-                                                      lag=self.cfg.lag, options=self._options)
-        return self._synths[model]
+    def synth_for(self, model: str, fallback: bool = False) -> FixedLagSynthesizer:
+        """The model's fixed-lag synthesiser, built once per session (its set-up is the costly
+        part); ``fallback``: its state-means twin for audio far outside the model's."""
+        key = (model, fallback)
+        if key not in self._synths:
+            self._synths[key] = self.synth_for(model).fallback() if fallback else \
+                FixedLagSynthesizer(self.bank.model(model), self.bank.preprocessor, lag=self.cfg.lag,
+                                    options=self._options)
+        return self._synths[key]
 
     def gesture_for(self, model: str) -> OnsetGesture:
         if model not in self._gestures:
@@ -162,6 +168,7 @@ class LivePipeline:
         stream starts, so the first onset pays no set-up cost."""
         for name in self.bank.names:
             self.synth_for(name)
+            self.synth_for(name, fallback=True)
             if self._provisional:
                 self.gesture_for(name)
         choose_model(self.bank, np.zeros((self._first, self.mfcc.dim)), self.classifier, self.cfg.bank_weight)
@@ -181,21 +188,26 @@ class LivePipeline:
         return choice.model is not None and choice.confidence >= self.cfg.min_confidence \
             and choice.action != "other"
 
-    def _select_job(self, A: np.ndarray, current: str | None) -> _Selected:
-        """Worker side: choose, and if the model changes, run its synthesiser over the event so
-        far (the costly part: scoring every model and catching up). Touches only the synthesiser
-        of a model other than ``current``, which the frame loop is not using."""
+    def _select_job(self, A: np.ndarray, current: tuple[str | None, str | None]) -> _Selected:
+        """Worker side: choose, and if the model or how it renders changes (the state-means
+        fallback for audio far outside the model's, ``OOD_FALLBACK_FRACTION``, as replay does),
+        run its synthesiser over the event so far (the costly part: scoring every model and
+        catching up). Touches only a synthesiser other than ``current`` (model, synthesis), which
+        the frame loop is not using."""
         t0 = time.perf_counter()
         choice = choose_model(self.bank, A, self.classifier, self.cfg.bank_weight)
-        synth, out = None, None
-        if self._animates(choice) and choice.model != current:
+        synth, out, ood = None, None, None
+        if self._animates(choice):
             assert choice.model is not None
-            synth = self.synth_for(choice.model)
-            synth.reset()
-            for a in A:
-                m = synth.push(a)
-                out = m if m is not None else out
-        return choice, synth, out, time.perf_counter() - t0
+            ood = far_fraction(self.bank.model(choice.model), A)
+            how = FALLBACK if ood > OOD_FALLBACK_FRACTION else SYNTHESIS
+            if (choice.model, how) != current:
+                synth = self.synth_for(choice.model, fallback=how == FALLBACK)
+                synth.reset()
+                for a in A:
+                    m = synth.push(a)
+                    out = m if m is not None else out
+        return choice, synth, out, ood, time.perf_counter() - t0
 
     def _submit_choice(self, inline: bool = False) -> None:
         assert self._ev is not None
@@ -203,26 +215,29 @@ class LivePipeline:
         A = self._event_buf[:self._ev_len].copy()
         if self._executor is None or inline:
             fut: Future[_Selected] = Future()
-            fut.set_result(self._select_job(A, self._ev.model))
+            fut.set_result(self._select_job(A, (self._ev.model, self._ev.synthesis)))
         else:
-            fut = self._executor.submit(self._select_job, A, self._ev.model)
+            fut = self._executor.submit(self._select_job, A, (self._ev.model, self._ev.synthesis))
         self._pending = (fut, len(A))
 
     def _apply_choice(self, fut: Future[_Selected], n_done: int) -> None:
         ev = self._ev
         assert ev is not None
-        choice, synth, out, seconds = fut.result()
+        choice, synth, out, ood, seconds = fut.result()
         self.times.record("select", seconds)
         ev.choices.append({"at_s": (ev.onset_frame + n_done) / self.fps,
-                           "applied_at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict()})
+                           "applied_at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict(),
+                           "ood_fraction": ood})
         new_model = choice.model if self._animates(choice) else None
+        new_how = None if new_model is None or ood is None else \
+            FALLBACK if ood > OOD_FALLBACK_FRACTION else SYNTHESIS
         if ev.model is not None and new_model != ev.model:
             ev.revisions += 1
-        ev.action, ev.confidence = choice.action, choice.confidence
-        if new_model == ev.model:
+        ev.action, ev.confidence, ev.ood_fraction = choice.action, choice.confidence, ood
+        if (new_model, new_how) == (ev.model, ev.synthesis):
             return
         prev = ev.model
-        ev.model = new_model
+        ev.model, ev.synthesis = new_model, new_how
         self._synth, self._synth_target = synth, None
         self._gesture = self._gesture_pose = None
         if synth is not None:

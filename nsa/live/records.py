@@ -28,12 +28,16 @@ class EventRecord:
     confidence: float = 0.0
     revisions: int = 0
     choices: list[dict[str, Any]] = field(default_factory=list)
+    # of the frames so far outside the animating model's audio, at its last choice (None: not animated)
+    ood_fraction: float | None = None
+    synthesis: str | None = None   # "avhmm+", or "fallback:state_means" far outside the model's audio
 
     def to_dict(self, fps: float) -> dict[str, Any]:
         return {"onset_s": self.onset_frame / fps,
                 "offset_s": None if self.offset_frame is None else self.offset_frame / fps,
                 "action": self.action, "model": self.model, "confidence": self.confidence,
-                "revisions": self.revisions, "choices": self.choices}
+                "revisions": self.revisions, "choices": self.choices,
+                "ood_fraction": self.ood_fraction, "synthesis": self.synthesis}
 
 
 @dataclass

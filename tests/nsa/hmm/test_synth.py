@@ -65,6 +65,33 @@ def test_fixed_lag_emits_frame_t_minus_lag_and_converges_with_lag(chain_data, ch
     assert gaps[64] <= gaps[shortest] and gaps[64] < 0.05 * rms(V, 0 * V)
 
 
+@pytest.mark.parametrize("options", [SynthOptions(), PLUS, HARD_PLUS], ids=["paper", "plus", "hard"])
+def test_fixed_lag_state_means_fallback_is_offline_state_means_at_the_same_lag(chain_data, chain_model, options):
+    """The live out-of-distribution fallback renders what replay's does (each frame its state's
+    visual mean, smoothed as the search's output is) and keeps the search's lag, so switching
+    between the two mid-event keeps the motion in time with the voice."""
+    V, A, _ = chain_data[2][1]
+    offline = Synthesizer(chain_model, options=options)
+    want = smooth_path(offline.state_means(A), options.smooth)
+    whole = FixedLagSynthesizer(chain_model, lag=500, options=options).fallback()
+    assert all(whole.push_params(a) is None for a in A)
+    np.testing.assert_allclose(whole.flush_params(), want, rtol=1e-12, atol=1e-12)
+    lag = options.context + options.smooth + 4
+    search = FixedLagSynthesizer(chain_model, lag=lag, options=options)
+    twin = search.fallback()
+    outs = [twin.push_params(a) for a in A]
+    assert all(o is None for o in outs[:lag]) and all(o is not None for o in outs[lag:])
+    # the twin shares the search's set-up but none of its per-clip state
+    assert twin.core is search.core and [search.push_params(a) for a in A][lag] is not None
+    got = np.vstack([np.array(outs[lag:]).reshape(-1, V.shape[1]), twin.flush_params()])
+    assert got.shape == want.shape
+    # the state path is decided lag_high frames late: it agrees with the offline path on most frames
+    assert np.mean(np.all(np.isclose(got, want), axis=1)) > 0.8
+    far = FixedLagSynthesizer(chain_model, lag=500, options=options, state_means=True)
+    assert all(far.push_params(a) is None for a in A)
+    np.testing.assert_allclose(far.flush_params(), want, rtol=1e-12, atol=1e-12)
+
+
 def test_unpruned_beam_is_exact_and_a_beam_costs_little(chain_data, chain_model):
     V, A, _ = chain_data[2][0]
     exact = Synthesizer(chain_model).synthesize_params(A)

@@ -324,3 +324,34 @@ def test_paced_run_drives_the_gate_from_the_output_thread(tiny_bank, tiny_retarg
     assert out["sends"] == out["send_interval"]["count"] + 1
     _check_limits(mock, rig)
     assert not any(mock.torque.values())
+
+
+def test_an_event_far_outside_the_models_audio_falls_back_to_state_means_and_says_so(
+        tiny_bank, tiny_retarget, rig, stream, rng) -> None:
+    """Issue 9 item 7 live, as replay does it: per event the fraction of frames outside the
+    animating model's audio, and above OOD_FALLBACK_FRACTION the state-means fallback; the
+    event record says which rendered it. A corpus voice is synthesised; a steady whistle (a
+    sound no take of the bank has) animates through the fallback, within the limits."""
+    from nsa.hmm.synth import OOD_FALLBACK_FRACTION
+
+    sig, _ = stream
+    pipe, mock, _ = _session(tiny_bank, tiny_retarget, rig)
+    pipe.warm_up()
+    voice = pipe.run(ArraySource(sig, SR)).events
+    assert voice and all(ev["synthesis"] == "avhmm+" for ev in voice if ev["model"] is not None)
+    assert all(ev["ood_fraction"] <= OOD_FALLBACK_FRACTION for ev in voice if ev["model"] is not None)
+    t = np.arange(int(2.0 * SR)) / SR
+    whistle = (0.3 * np.sin(2 * np.pi * 2500 * t) * np.minimum(1, np.minimum(t, t[-1] - t) / 0.05))
+    noise = rng.normal(0, 1e-3, SR)
+    clip = np.concatenate([noise, whistle, noise, noise]).astype(np.float32)
+    pipe, mock, _ = _session(tiny_bank, tiny_retarget, rig)
+    pipe.warm_up()
+    events = pipe.run(ArraySource(clip, SR)).events
+    animated = [ev for ev in events if ev["model"] is not None]
+    print("whistle events:", [(ev["onset_s"], ev["model"], ev["ood_fraction"], ev["synthesis"]) for ev in events])
+    assert animated, events
+    assert all(ev["synthesis"] == "fallback:state_means" and ev["ood_fraction"] > OOD_FALLBACK_FRACTION
+               for ev in animated)
+    assert all(ev["choices"][-1]["ood_fraction"] == ev["ood_fraction"] for ev in animated)
+    _check_limits(mock, rig)
+    assert not any(mock.torque.values())
