@@ -28,6 +28,14 @@ structure (``nsa.classify_structure``: release, what precedes it, bursts, tail),
 (1 - q) quantile of the inner-fold distances of its own clips; an event assigned an action whose
 limit it exceeds is ``other`` (the distance check asks "near any action?", this one "does it look
 like the action it is called?"). ``structure_block`` appends the same statistics to the features.
+Opt-in (session 21, ``calibration="conformal"``, same section "Session 7"): the per-check limits
+above are each a quantile of their own, per action of 10-23 clips, and add up; instead one
+**split-conformal** limit (``conformal_limit``) on one combined score of the pooled inner-fold
+target clips of every action: per check its score (1 - the top action's probability, the
+distance, with ``structure_score`` the structure distance to the assigned action over that
+action's median, ``class_normalised``), each on a log scale standardised by the calibration
+clips' median and IQR (``robust_location_scale``), combined by the max; a clip the inner argmax calls ``other`` counts as rejected, so ``max_false_reject``
+is the budget of all false rejections together, with a finite-sample guarantee for exchangeable clips.
 Training data is a folder of clips, one sub-folder per label (``scan_folder``).
 """
 
@@ -58,6 +66,8 @@ FORMAT = "nsa-action-classifier"
 FORMAT_VERSION = 2        # 1 was an .npz + .json pair
 _ARRAYS = ("mean", "scale", "coef", "intercept", "member", "centroids", "precision")
 _STRUCTURE_ARRAYS = ("s_mean", "s_scale", "s_centroids", "s_precision", "s_limit")  # with structure_check only
+CONFORMAL_CHECKS = ("confidence", "distance", "structure")  # the scores of calibration="conformal"
+CALIBRATIONS = ("per_check", "conformal")
 AUDIO_EXTS = (".wav", ".flac", ".ogg")
 # The confidence floor never exceeds an even chance: on well-separated training data the
 # quantile approaches 1 and would reject confident decisions on new audio.
@@ -174,6 +184,60 @@ def _class_distances(S: np.ndarray, means: np.ndarray, precisions: np.ndarray) -
     return np.stack([np.einsum("ij,jk,ik->i", S - m, P, S - m) for m, P in zip(means, precisions)], axis=1) / S.shape[1]
 
 
+# --- conformal calibration of the open set (session 21) -------------------------------------------
+def conformal_limit(scores: np.ndarray, alpha: float) -> float:
+    """The split-conformal threshold of calibration ``scores`` (Vovk et al. 2005; Angelopoulos &
+    Bates 2021): their ceil((n + 1)(1 - alpha))-th smallest, +inf when that exceeds n. For a new
+    score exchangeable with them, P(new > limit) <= alpha (and > alpha - 1/(n + 1) without ties),
+    whatever their distribution: a per-class ``np.quantile`` of 10 clips at alpha 0.1 rejects ~17 %."""
+    s = np.asarray(scores, dtype=float).ravel()
+    if not 0.0 < alpha < 1.0:
+        raise InputError(f"conformal alpha must be in (0, 1), got {alpha}", field="max_false_reject")
+    if not len(s) or np.isnan(s).any():
+        raise InputError(f"conformal calibration needs scores without NaN, got {len(s)} "
+                         f"({int(np.isnan(s).sum())} NaN)", field="scores")
+    k = int(np.ceil((len(s) + 1) * (1.0 - alpha)))
+    return float(np.sort(s)[k - 1]) if k <= len(s) else float("inf")
+
+
+def robust_location_scale(v: np.ndarray) -> tuple[float, float]:
+    """(median, IQR / 1.349) of ``v``: a normal's (mean, sd), unmoved by the tail the open set
+    cares about; a degenerate spread falls back to the standard deviation, then 1."""
+    v = np.asarray(v, dtype=float)
+    if not len(v):
+        return 0.0, 1.0
+    q1, med, q3 = np.quantile(v, [0.25, 0.5, 0.75])
+    scale = (q3 - q1) / 1.349
+    if not scale > 1e-9:
+        scale = float(v.std()) if v.std() > 1e-9 else 1.0
+    return float(med), float(scale)
+
+
+def confidence_score(p_action: np.ndarray | float) -> np.ndarray:
+    """The confidence check's score of the top action's probability: its log-odds against, so
+    a doubt grows without bound where 1 - p does not."""
+    p = np.clip(np.asarray(p_action, dtype=float), 1e-12, 1 - 1e-12)
+    return np.log1p(-p) - np.log(p)
+
+
+def class_normalised(scores: np.ndarray, classes: np.ndarray, min_class: int = 3) -> tuple[np.ndarray, dict[Any, float]]:
+    """``scores`` divided by their class's median (each calibration score by the median of its
+    class's *other* scores, as a new one would be; a class of fewer than ``min_class`` by the
+    pooled median), and the per-class medians of all its scores (what a new score is divided by).
+    One pooled threshold then serves classes of different spreads."""
+    s = np.asarray(scores, dtype=float)
+    c = np.asarray(classes)
+    pooled = float(np.median(s)) if len(s) else 1.0
+    norm, out = {}, np.empty(len(s))
+    for k in sorted(set(c.tolist()), key=str):
+        idx = np.flatnonzero(c == k)
+        norm[k] = float(np.median(s[idx])) if len(idx) >= min_class else pooled
+        for i in idx:
+            rest = np.delete(s[idx], np.flatnonzero(idx == i))
+            out[i] = s[i] / max(float(np.median(rest)) if len(rest) >= min_class - 1 else pooled, 1e-12)
+    return out, {k: max(v, 1e-12) for k, v in norm.items()}
+
+
 class ActionClassifier:
     """Standardised event features -> shrinkage LDA over components -> linear softmax over
     ``classes_`` at a calibrated temperature, with an open-set confidence floor and distance
@@ -182,7 +246,8 @@ class ActionClassifier:
     def __init__(self, fps: float = 60.0, sr: int = 48000, active_db: float = 30.0,
                  shrinkage: float | str = "auto", features: MfccConfig | None = None,
                  calibrate: bool = True, max_false_reject: float = 0.1, inner_folds: int = 5,
-                 structure_check: float = 0.0, structure_block: bool = False):
+                 structure_check: float = 0.0, structure_block: bool = False,
+                 calibration: str = "per_check", structure_score: bool = False):
         self.fps = float(fps)
         self.sr = int(sr)
         self.active_db = float(active_db)
@@ -195,6 +260,21 @@ class ActionClassifier:
             raise InputError(f"structure_check must be in [0, 1), got {structure_check}", field="structure_check")
         self.structure_check = float(structure_check)
         self.structure_block = bool(structure_block)
+        if calibration not in CALIBRATIONS:
+            raise InputError(f"calibration must be one of {CALIBRATIONS}, got {calibration!r}", field="calibration")
+        if calibration == "conformal" and (structure_check > 0 or not 0.0 < max_false_reject < 1.0):
+            raise InputError(f"conformal calibration takes the total budget max_false_reject in (0, 1) (got "
+                             f"{max_false_reject}) and structure_score, not structure_check ({structure_check})",
+                             field="calibration")
+        if structure_score and calibration != "conformal":
+            raise InputError("structure_score is a score of the conformal calibration: pass calibration='conformal'",
+                             field="structure_score")
+        self.calibration = calibration
+        self.structure_score = bool(structure_score)
+
+    @property
+    def _uses_structure(self) -> bool:
+        return self.structure_check > 0 or self.structure_score
 
     def _features(self, A: np.ndarray) -> np.ndarray:
         """The LDA's feature row of one event: the clip statistics (and the structure block)."""
@@ -224,8 +304,8 @@ class ActionClassifier:
     def _inner_scores(self, F: np.ndarray, comp: np.ndarray, groups: np.ndarray | None,
                       S: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Out-of-fold component logits, distances (``_min_distance``) and, with structure rows
-        ``S``, each action clip's structure distance to its own action (NaN elsewhere) from inner
-        folds (speaker-disjoint with ``groups``), or None when the data are too few to hold any out."""
+        ``S``, each clip's structure distance to every action ``(n, actions)`` (NaN without) from
+        inner folds (speaker-disjoint with ``groups``), or None when the data are too few to hold any out."""
         from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
         counts = [int(np.sum(comp == c)) for c in self.components_]
@@ -238,8 +318,8 @@ class ActionClassifier:
               else StratifiedKFold(k, shuffle=True, random_state=0))
         Z = np.full((len(comp), len(self.components_)), np.nan)
         dist = np.full(len(comp), np.nan)
-        sdist = np.full(len(comp), np.nan)
         acts = [c for c in self.components_ if c in ACTIONS]
+        sdist = np.full((len(comp), len(acts)), np.nan)
         for tr, te in cv.split(F, comp, groups):
             if min(int(np.sum(comp[tr] == c)) for c in self.components_) < 1 or len(tr) <= len(self.components_):
                 return None  # a component missing from an inner training fold, or too few clips for a covariance
@@ -251,10 +331,7 @@ class ActionClassifier:
             if S is not None and acts:
                 s_mean, s_scale = _standardiser(S[tr])
                 gauss = _class_gaussians((S[tr] - s_mean) / s_scale, comp[tr], acts)
-                d = _class_distances((S[te] - s_mean) / s_scale, *gauss)
-                for j, a in enumerate(acts):
-                    own = comp[te] == a
-                    sdist[te[own]] = d[own, j]
+                sdist[te] = _class_distances((S[te] - s_mean) / s_scale, *gauss)
         return Z, dist, sdist
 
     def fit(self, X: Sequence[np.ndarray], y: Sequence[str], groups: Sequence[str] | None = None,
@@ -274,7 +351,7 @@ class ActionClassifier:
         if len(present) < 2:
             raise InputError(f"need at least two classes to train, got {present}", field="labels")
         F = np.stack([self._features(a) for a in X])
-        S = np.stack([structure_features(a, self.fps) for a in X]) if self.structure_check > 0 else None
+        S = np.stack([structure_features(a, self.fps) for a in X]) if self._uses_structure else None
         comp = _component_labels(y, sources)
         self.components_, self.mean_, self.scale_, self.coef_, self.intercept_ = self._fit_linear(F, comp)
         self.classes_ = tuple(c for c in sorted(set(y)))
@@ -299,18 +376,68 @@ class ActionClassifier:
                              field="structure_check")
         if inner is not None:
             Z, dist, sdist = inner
-            for j, a in enumerate(self.s_actions_):
-                own = sdist[(ya == a) & np.isfinite(sdist)]
-                if len(own) >= 3:  # fewer: no limit (a quantile of 1-2 clips says nothing)
-                    self.s_limit_[j] = float(np.quantile(own, 1.0 - self.structure_check))
             yi = np.array([self.classes_.index(c) for c in ya])
             self.temperature_ = temperature_fit(Z, yi, self.member_)
             P = np.exp(class_log_proba(log_softmax(Z / self.temperature_), self.member_, len(self.classes_)))
+            if self.calibration == "conformal":
+                self._fit_conformal(P, dist, sdist, ya)
+                return self
+            for j, a in enumerate(self.s_actions_):
+                own = sdist[ya == a, j]
+                own = own[np.isfinite(own)]
+                if len(own) >= 3:  # fewer: no limit (a quantile of 1-2 clips says nothing)
+                    self.s_limit_[j] = float(np.quantile(own, 1.0 - self.structure_check))
             self.reject_below_ = self._floor(P, ya)
             is_target = np.isin(ya, ACTIONS) & np.isfinite(dist)
             if self.max_false_reject > 0 and is_target.any():
                 self.reject_distance_ = float(np.quantile(dist[is_target], 1.0 - self.max_false_reject))
+        elif self.calibration == "conformal":
+            raise InputError("conformal calibration needs held-out inner folds: too few clips or speakers per class",
+                             field="calibration")
         return self
+
+    def _fit_conformal(self, P: np.ndarray, dist: np.ndarray, sdist: np.ndarray, y: np.ndarray) -> None:
+        """One split-conformal limit ``c_limit_`` on one combined score of the inner-fold target
+        clips (module docstring). Per check a score on a log scale: the top action's log-odds
+        against (``confidence_score``), the log distance, and with ``structure_score`` the log
+        structure distance to the assigned action over that action's median (``class_normalised``;
+        the medians in ``s_limit_``); each standardised by the calibration clips' robust location
+        and scale (``c_location_``, ``c_scale_``), combined by the max. A clip the inner argmax
+        calls ``other`` scores +inf, so ``max_false_reject`` is the budget of all false rejections."""
+        acts = [i for i, c in enumerate(self.classes_) if c in ACTIONS]
+        cal = np.flatnonzero(np.isin(y, ACTIONS) & np.isfinite(dist))
+        top = P[cal].argmax(axis=1)
+        kept = np.isin(top, acts)  # the argmax says an action: the checks decide
+        if not kept.any():
+            raise InputError("conformal calibration needs held-out target clips the argmax calls an action",
+                             field="calibration")
+        cols = [confidence_score(P[cal][kept][:, acts].max(axis=1)), np.log(np.maximum(dist[cal][kept], 1e-12))]
+        if self.s_actions_:
+            assigned = np.array([self.s_actions_.index(self.classes_[t]) for t in top[kept]], dtype=int)
+            sd = sdist[cal[kept], assigned]
+            if not np.isfinite(sd).all():
+                raise InputError("conformal calibration: a target clip without its structure distance", field="calibration")
+            normed, norm = class_normalised(sd, assigned)
+            cols.append(np.log(np.maximum(normed, 1e-12)))
+            pooled = max(float(np.median(sd)), 1e-12)
+            self.s_limit_ = np.array([norm.get(j, pooled) for j in range(len(self.s_actions_))])
+        loc_scale = np.array([robust_location_scale(v) for v in cols])
+        self.c_location_, self.c_scale_ = loc_scale[:, 0], loc_scale[:, 1]
+        combined = np.full(len(cal), np.inf)
+        combined[kept] = np.max([(v - m) / sc for v, m, sc in zip(cols, self.c_location_, self.c_scale_)], axis=0)
+        self.c_limit_ = conformal_limit(combined, self.max_false_reject)
+        self.reject_below_, self.reject_distance_ = 0.0, 0.0
+
+    def conformal_score(self, p_action: float, distance: float | None, structure: np.ndarray | None,
+                        action: str) -> float:
+        """The combined open-set score of an event the argmax calls ``action`` with probability
+        ``p_action`` (``_fit_conformal``): the max of its checks' standardised scores (a check
+        without its input, e.g. the structure on the live path, is left out)."""
+        raw = [float(confidence_score(p_action)), None if distance is None else float(np.log(max(distance, 1e-12)))]
+        if self.structure_score and structure is not None and len(structure) and action in self.s_actions_:
+            j = self.s_actions_.index(action)
+            raw.append(float(np.log(max(structure[j] / self.s_limit_[j], 1e-12))))
+        return max((r - m) / sc for r, m, sc in zip(raw, self.c_location_, self.c_scale_) if r is not None)
 
     def _floor(self, P: np.ndarray, y: np.ndarray) -> float:
         """The ``max_false_reject`` quantile of the target clips' best-action probability."""
@@ -367,10 +494,15 @@ class ActionClassifier:
         probable label, or ``other`` when that is an action below the confidence floor, the
         event's ``distance`` is beyond ``reject_distance_``, or its ``structure`` distance to
         that action (``structure_distances``) is beyond the action's ``s_limit_`` (its
-        confidence then 1 - the action's probability)."""
+        confidence then 1 - the action's probability); with ``calibration="conformal"``, when
+        its ``conformal_score`` is beyond ``c_limit_`` instead."""
         p = np.exp(np.asarray(log_proba, dtype=float))
         i = int(np.argmax(p))
         label = self.classes_[i]
+        if self.calibration == "conformal":
+            if label in ACTIONS and self.conformal_score(float(p[i]), distance, structure, label) > self.c_limit_:
+                return "other", float(1.0 - p[i])
+            return label, float(p[i])
         far = distance is not None and self.reject_distance_ > 0 and distance > self.reject_distance_
         if structure is not None and label in self.s_actions_:
             j = self.s_actions_.index(label)
@@ -395,9 +527,12 @@ class ActionClassifier:
                 "reject_below": self.reject_below_, "reject_distance": self.reject_distance_,
                 "max_false_reject": self.max_false_reject, "structure_check": self.structure_check,
                 "structure_block": self.structure_block, "structure_actions": list(self.s_actions_)}
-        if self.structure_check > 0 or self.structure_block:
+        if self._uses_structure or self.structure_block:
             meta["structure_version"] = STRUCTURE_VERSION
         names = _ARRAYS + (_STRUCTURE_ARRAYS if self.s_actions_ else ())
+        if self.calibration == "conformal":  # older readers see a per-check record with both checks off
+            meta.update(calibration=self.calibration, structure_score=self.structure_score, conformal_limit=self.c_limit_,
+                        conformal_location=self.c_location_.tolist(), conformal_scale=self.c_scale_.tolist())
         return {k: getattr(self, f"{k}_") for k in names}, meta
 
     @classmethod
@@ -416,7 +551,10 @@ class ActionClassifier:
             clf = cls(fps=meta["fps"], sr=meta["sr"], active_db=meta["active_db"],
                       shrinkage=meta["shrinkage"], features=features,
                       structure_check=float(meta.get("structure_check", 0.0)),
-                      structure_block=bool(meta.get("structure_block", False)))
+                      structure_block=bool(meta.get("structure_block", False)),
+                      calibration=str(meta.get("calibration", "per_check")),
+                      max_false_reject=float(meta.get("max_false_reject", 0.1)),
+                      structure_score=bool(meta.get("structure_score", False)))
             clf.s_actions_ = tuple(meta.get("structure_actions", ()))
             clf.classes_ = tuple(meta["classes"])
             clf.components_ = tuple(meta["components"])
@@ -448,12 +586,14 @@ class ActionClassifier:
             raise ModelFileError(f"member {clf.member_.tolist()} does not map the components onto the "
                                  f"{len(clf.classes_)} classes", path=path, field="member")
         clf.member_ = clf.member_.astype(int)
-        if clf.structure_check > 0 or clf.structure_block:
+        if clf._uses_structure or clf.structure_block:
             if meta.get("structure_version") != STRUCTURE_VERSION:
                 raise ModelFileError(f"classifier of structure statistics {meta.get('structure_version')}, this nsa "
                                      f"computes {STRUCTURE_VERSION}: retrain it", path=path, field="structure_version")
         if clf.s_actions_:
             _load_structure(clf, arrays, path)
+        if clf.calibration == "conformal":
+            _load_conformal(clf, meta, path)
         return clf
 
     def save(self, path: str | Path) -> Path:
@@ -476,7 +616,7 @@ class ActionClassifier:
 def _load_structure(clf: ActionClassifier, arrays: Mapping[str, np.ndarray], path: str | Path | None) -> None:
     """The structure check's arrays of a classifier record, checked against its actions."""
     missing = sorted(set(_STRUCTURE_ARRAYS) - set(arrays))
-    if missing or clf.structure_check <= 0 or not set(clf.s_actions_) <= set(clf.classes_):
+    if missing or not clf._uses_structure or not set(clf.s_actions_) <= set(clf.classes_):
         raise ModelFileError(f"structure check of actions {list(clf.s_actions_)} (q {clf.structure_check}) "
                              f"without its arrays {missing} or outside the classes", path=path, field="structure_actions")
     k, ds = len(clf.s_actions_), len(STRUCTURE_NAMES)
@@ -489,6 +629,24 @@ def _load_structure(clf: ActionClassifier, arrays: Mapping[str, np.ndarray], pat
             raise ModelFileError(f"{name} shape {a.shape} ({a.dtype}): expected finite numbers of shape {shape}",
                                  path=path, field=name)
         setattr(clf, f"{name}_", a)
+
+
+def _load_conformal(clf: ActionClassifier, meta: Mapping[str, Any], path: str | Path | None) -> None:
+    """The conformal calibration's limit and per-check location and scale of a classifier record."""
+    n = 3 if clf.structure_score else 2
+    try:
+        limit = float(meta["conformal_limit"])
+        loc = np.asarray(meta["conformal_location"], dtype=float)
+        scale = np.asarray(meta["conformal_scale"], dtype=float)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelFileError(f"conformal calibration without its limit, location and scale: {e}", path=path,
+                             field="conformal_limit") from e
+    if np.isnan(limit) or loc.shape != (n,) or scale.shape != (n,) or not np.isfinite(loc).all() \
+            or not (np.isfinite(scale) & (scale > 0)).all():
+        raise ModelFileError(f"conformal limit {limit}, location {loc.tolist()}, scale {scale.tolist()}: expected a "
+                             f"number and {n} finite locations and positive scales ({', '.join(CONFORMAL_CHECKS[:n])})",
+                             path=path, field="conformal_scale")
+    clf.c_limit_, clf.c_location_, clf.c_scale_ = limit, loc, scale
 
 
 def default_features() -> MfccConfig:

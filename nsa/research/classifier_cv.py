@@ -81,6 +81,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "VS4": {"structure_check": 0.05, "max_false_reject": 0.05},
     "VF": {"structure_block": True},
     "VFS": {"structure_block": True, "structure_check": 0.1, "max_false_reject": 0.05},
+    # session 21 ("Session 7"): one split-conformal limit on the max of the checks' standardised log
+    # scores, the total budget (round 1's C0-C2 combined ranks instead, removed: a rank saturates at 1)
+    "Z0": {"calibration": "conformal", "max_false_reject": 0.2},
+    "Z1": {"calibration": "conformal", "max_false_reject": 0.2, "structure_score": True},
+    "Z2": {"calibration": "conformal", "max_false_reject": 0.15, "structure_score": True},
 }
 
 
