@@ -70,8 +70,9 @@ MAX_EVENTS_KEPT = 10000
 
 # What the selection worker returns: the choice, the new model's synthesiser caught up on the
 # event (None: no change of model or of how it renders), its last output, the event's fraction of
-# frames outside the chosen model's audio (None: not animated), and the seconds it took.
-_Selected = tuple[Choice, FixedLagSynthesizer | None, np.ndarray | None, float | None, float]
+# frames outside the chosen model's audio and how it is rendered (both None: not animated), and
+# the seconds it took.
+_Selected = tuple[Choice, FixedLagSynthesizer | None, np.ndarray | None, float | None, str | None, float]
 # How an animated event is rendered (``EventRecord.synthesis``), as replay names it.
 SYNTHESIS, FALLBACK = "avhmm+", "fallback:state_means"
 
@@ -193,21 +194,23 @@ class LivePipeline:
         fallback for audio far outside the model's, ``OOD_FALLBACK_FRACTION``, as replay does),
         run its synthesiser over the event so far (the costly part: scoring every model and
         catching up). Touches only a synthesiser other than ``current`` (model, synthesis), which
-        the frame loop is not using."""
+        the frame loop is not using. The provisional choice on an onset's first few frames never
+        falls back: an onset's transient is no evidence about the voice, and the fallback would cut
+        the onset gesture short."""
         t0 = time.perf_counter()
         choice = choose_model(self.bank, A, self.classifier, self.cfg.bank_weight)
-        synth, out, ood = None, None, None
+        synth, out, ood, how = None, None, None, None
         if self._animates(choice):
             assert choice.model is not None
             ood = far_fraction(self.bank.model(choice.model), A)
-            how = FALLBACK if ood > OOD_FALLBACK_FRACTION else SYNTHESIS
+            how = FALLBACK if ood > OOD_FALLBACK_FRACTION and len(A) >= self._first else SYNTHESIS
             if (choice.model, how) != current:
                 synth = self.synth_for(choice.model, fallback=how == FALLBACK)
                 synth.reset()
                 for a in A:
                     m = synth.push(a)
                     out = m if m is not None else out
-        return choice, synth, out, ood, time.perf_counter() - t0
+        return choice, synth, out, ood, how, time.perf_counter() - t0
 
     def _submit_choice(self, inline: bool = False) -> None:
         assert self._ev is not None
@@ -223,14 +226,12 @@ class LivePipeline:
     def _apply_choice(self, fut: Future[_Selected], n_done: int) -> None:
         ev = self._ev
         assert ev is not None
-        choice, synth, out, ood, seconds = fut.result()
+        choice, synth, out, ood, new_how, seconds = fut.result()
         self.times.record("select", seconds)
         ev.choices.append({"at_s": (ev.onset_frame + n_done) / self.fps,
                            "applied_at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict(),
                            "ood_fraction": ood})
         new_model = choice.model if self._animates(choice) else None
-        new_how = None if new_model is None or ood is None else \
-            FALLBACK if ood > OOD_FALLBACK_FRACTION else SYNTHESIS
         if ev.model is not None and new_model != ev.model:
             ev.revisions += 1
         ev.action, ev.confidence, ev.ood_fraction = choice.action, choice.confidence, ood
