@@ -63,7 +63,11 @@ def blends(dev: bool) -> dict[str, Any]:
 
 
 def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("P01", "P02"),
-               take: int = 9, hows: Mapping[str, Any] | None = None, dev: bool = False) -> list[dict]:
+               take: int = 9, hows: Mapping[str, Any] | None = None, dev: bool = False,
+               compensations: Mapping[str, Any] | None = None) -> list[dict]:
+    """Every copy of every take, synthesised as each label of ``hows`` (a blend) says; a label in
+    ``compensations`` also compensates the models for the event's room and noise
+    (``nsa.hmm.compensate``) after the same choice."""
     import soundfile as sf
     from scipy.signal import fftconvolve
 
@@ -100,7 +104,7 @@ def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("
             choice = choose_model(bank, A, classifier)
             for label, how in hows.items():
                 t0 = time.perf_counter()
-                frames, _, used = synthesize_event(bank, A, choice, how)
+                frames, _, used = synthesize_event(bank, A, choice, how, (compensations or {}).get(label))
                 synth_s = time.perf_counter() - t0
                 # The face as nsa eval scores it (head frame, T1-T3), and the posed output (face
                 # moved by the synthesised head) against the capture posed by its own head motion.
@@ -116,7 +120,8 @@ def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("
                              "true_action": rec.action, "synth_s": synth_s,
                              # how far the face itself moves from the pristine copy's face
                              "face_change_mm": rms_mm(frames.markers, r0["markers"]),
-                             "ranked": [[m, v] for m, v in choice.ranked[:4]]})
+                             "ranked": [[m, v] for m, v in choice.ranked[:4]],
+                             "compensation": (used.get("compensation") or {}).get("condition")})
     return rows
 
 
@@ -144,7 +149,9 @@ def _by_copy(rows: list[dict], hows: Mapping[str, Any]) -> list[dict]:
     summary = []
     for name in dict.fromkeys(r["copy"] for r in rows):
         sub = {label: [r for r in rows if r["copy"] == name and r["blend"] == label] for label in hows}
-        b, s1 = sub["blend"], sub["single"]
+        # the shipped blend against the single model, or (--compensate) the compensated blend
+        # against the shipped one; the keys keep their names ("..._single": the second)
+        b, s1 = (sub["compensated"], sub["blend"]) if "compensated" in sub else (sub["blend"], sub["single"])
         summary.append({"copy": name, "takes": len(b),
                         "same_action": float(np.mean([r["same_action"] for r in b])),
                         "rms_within_10pct": _within(b), "rms_within_10pct_single": _within(s1),
@@ -177,7 +184,7 @@ def front_end_cost(seconds: float = 10.0, repeats: int = 3) -> list[dict]:
     x = rng.normal(0, 0.05, int(48000 * seconds))
     paper = MfccConfig(nfilt=26, nfft=None, lowfreq=0.0, highfreq=None, energy="absolute", cmvn="none")
     shipped = MfccConfig.from_mapping(__import__("nsa.config", fromlist=["x"]).load_model_config()["features"])
-    rows = []
+    rows: list[dict[str, Any]] = []
     plain = MfccConfig.resolve(shipped, level_floor_db=0.0, denoise=0.0, dereverb_rt60=0.0)
     variants = (("paper full-band MFCC", paper),
                 ("front end 2, no level floor, no enhancement", plain),
@@ -218,10 +225,22 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="the development set and the grid of blends the shipped blend was chosen on")
     ap.add_argument("--shipped-blend", action="store_true",
                     help="with --dev: only the single model and the shipped blend (front-end variants)")
+    ap.add_argument("--compensate", metavar="KIND",
+                    help="also synthesise every copy with the models compensated for the event's room "
+                         "and noise (nsa.hmm.compensate: reverb, reverb+noise or noise), against the shipped "
+                         "blend in the same run (the JSON's '..._single' keys are then the shipped blend's)")
     ap.add_argument("--heldout", action="store_true",
                     help="the held-out check (take 11 of P05-P08, the bench's copies) instead of the bench")
     args = ap.parse_args(argv)
     import os
+
+    from nsa.errors import InputError
+    from nsa.hmm.compensate import Compensation
+
+    try:
+        compensations = {"compensated": Compensation.parse(args.compensate)} if args.compensate else {}
+    except InputError as e:
+        ap.error(str(e))
 
     from threadpoolctl import threadpool_limits
 
@@ -245,11 +264,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
         performers, take = (("P05",) if args.quick else ("P05", "P06", "P07", "P08")), 11
     else:
         performers, take = (("P01",) if args.quick else ("P01", "P02")), 9
-    hows = blends(args.dev and not args.shipped_blend)
+    hows = blends(args.dev and not args.shipped_blend and not compensations)
+    if compensations:
+        hows = {"blend": hows["blend"], "compensated": hows["blend"]}
     with tempfile.TemporaryDirectory() as tmp:
-        rows = invariance(bank, classifier, Path(tmp), performers, take, hows, args.dev)
+        rows = invariance(bank, classifier, Path(tmp), performers, take, hows, args.dev, compensations)
     totals = [summarise(rows, label) for label in hows]
-    if args.dev and not args.shipped_blend:
+    if args.dev and not args.shipped_blend and not compensations:
         chosen = select(totals)
         out = report(f"{args.json_name}_dev", totals, {"per_take": rows, "selected": chosen["blend"],
                                                        "performers": performers, "take": take,
@@ -265,12 +286,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
         return {"dev": out}
     summary = _by_copy(rows, hows)
     by = {t["blend"]: t for t in totals}
-    degraded = {"same_action": by["blend"]["same_action"], "rms_within_10pct": by["blend"]["rms_within_10pct"],
-                "posed_within_10pct": by["blend"]["posed_within_10pct"], "cases": by["blend"]["cases"],
-                "rms_within_10pct_single": by["single"]["rms_within_10pct"],
-                "pristine_rms_mm": by["blend"]["pristine_rms_mm"],
-                "pristine_rms_mm_single": by["single"]["pristine_rms_mm"],
-                "synth_time_ratio_blend_vs_single": by["blend"]["synth_s"] / by["single"]["synth_s"]}
+    first, second = ("compensated", "blend") if compensations else ("blend", "single")
+    degraded = {"same_action": by[first]["same_action"], "rms_within_10pct": by[first]["rms_within_10pct"],
+                "posed_within_10pct": by[first]["posed_within_10pct"], "cases": by[first]["cases"],
+                "rms_within_10pct_single": by[second]["rms_within_10pct"],
+                "pristine_rms_mm": by[first]["pristine_rms_mm"],
+                "pristine_rms_mm_single": by[second]["pristine_rms_mm"],
+                "synth_time_ratio_blend_vs_single": by[first]["synth_s"] / by[second]["synth_s"],
+                "compared": [first, second], "totals": totals}
     name = f"{args.json_name}_heldout" if args.heldout else f"{args.json_name}_invariance"
     inv = report(name, summary, {"per_take": rows, "totals": degraded,
                                  "blends": {k: v.__dict__ for k, v in hows.items()}, "features": bank.features})

@@ -26,7 +26,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from nsa.classify import ActionClassifier
-from nsa.hmm.synth import Frames, combine_frames, far_fraction, options_for
+from nsa.hmm.compensate import Compensation, choose_condition, compensate_model
+from nsa.hmm.synth import Frames, Synthesizer, combine_frames, far_fraction, options_for
 from nsa.io.audio import load_audio
 from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.io.servocsv import write_servo_csv
@@ -69,8 +70,8 @@ DEFAULT_BLEND = Blend(temperature=1.0, top_k=3, min_weight=0.05)
 SINGLE_MODEL = Blend(temperature=1.0, top_k=1, min_weight=0.0)
 
 
-def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
-                     how: Blend = DEFAULT_BLEND) -> tuple[Frames, np.ndarray, dict[str, Any]]:
+def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend = DEFAULT_BLEND,
+                     compensation: Compensation | None = None) -> tuple[Frames, np.ndarray, dict[str, Any]]:
     """One event's frames (head frame) from its MFCCs ``A`` and ``choice``, the markers replay
     plays (``Synthesizer.output``: posed by the head with ``options.head``), and what was used:
     ``model`` (the top model), ``models`` (name and weight of each model blended, weights summing
@@ -78,10 +79,15 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
     candidates were cut to ``SynthOptions.max_candidates``, over the models blended). avhmm+ of
     each model, averaged with the blend's weights and GV once on the average
     (``nsa.hmm.synth.combine_frames``); an event far outside the top model's audio is rendered as
-    that model's state means instead (``OOD_FALLBACK_FRACTION``)."""
+    that model's state means instead (``OOD_FALLBACK_FRACTION``). ``compensation`` (opt-in):
+    after the action, the models and their weights are chosen as without it, the event's room and
+    noise are chosen by maximum likelihood (``nsa.hmm.compensate``) and every blended model
+    synthesises from its training frames compensated for them (``used["compensation"]``); when
+    no compensation wins, the synthesis is the uncompensated one bit for bit."""
     model = choice.model or bank.select(A)[0]
     ood = far_fraction(bank.model(model), A)
     opts = options_for("avhmm+")
+    compensated: dict[str, Any] | None = None  # the fallback renders state means: nothing to compensate
     if ood > OOD_FALLBACK_FRACTION:
         syn = bank.synthesizer(model, opts)
         V = syn.state_means(A)
@@ -91,13 +97,22 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice,
         capped = 0
     else:
         weights = how.weights(choice) if choice.model else [(model, 1.0)]
-        synths = [bank.synthesizer(n, opts) for n, _ in weights]
+        if compensation is None:
+            synths = [bank.synthesizer(n, opts) for n, _ in weights]
+        else:
+            cond, noise, chosen = choose_condition(bank.model(model), A, compensation, bank.features, bank.fps,
+                                                   opts)
+            synths = [Synthesizer(compensate_model(bank.model(n), cond, bank.features, bank.fps, noise),
+                                  bank.preprocessor, opts) for n, _ in weights]
+            compensated = chosen
         frames = combine_frames(synths, A, [w for _, w in weights])
         syn = synths[0]
         synthesis = "avhmm+"
         capped = sum(s.capped_frames for s in synths)
     used = {"model": model, "models": [{"name": n, "weight": w} for n, w in weights],
             "ood_fraction": ood, "synthesis": synthesis, "capped_frames": capped}
+    if compensation is not None:
+        used["compensation"] = compensated
     return frames, syn.output(frames), used
 
 

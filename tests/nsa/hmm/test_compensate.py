@@ -1,0 +1,168 @@
+"""Model-side compensation for a room (``nsa.hmm.compensate``): the feature-domain room model
+recovers a known room, the condition is chosen by likelihood, the compensated synthesis follows
+the clean motion better in a room, no compensation is bit for bit the uncompensated path, and
+bad options are refused in one line.
+
+A synthetic voice with known motion: bursts of noise through one of three formant filters (the
+"vowels") separated by pauses, over a -60 dB noise floor; the visual parameters are the burst's
+envelope (the mouth opens with the voice and rests in the pauses) and which vowel it is. The room
+is an exponentially decaying noise impulse response of a known RT60."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.signal import fftconvolve, lfilter
+
+from nsa.errors import InputError
+from nsa.features import MfccConfig, mfcc
+from nsa.hmm.avhmm import AVHMM
+from nsa.hmm.compensate import (Compensation, Condition, band_powers, choose_condition,
+                                compensate_audio, compensate_model, exemplar_loglik)
+from nsa.hmm.synth import Synthesizer, options_for
+
+SR, FPS = 16000, 60
+HOP = SR // FPS
+FORMANTS = ((500, 1500), (800, 1200), (300, 2300))
+TRUE_RT60 = 0.6
+WORLD_SEED = 20261216
+
+
+def _resonator(f: float, bw: float = 120.0) -> tuple[list[float], list[float]]:
+    r = np.exp(-np.pi * bw / SR)
+    return [1.0 - r], [1.0, -2 * r * np.cos(2 * np.pi * f / SR), r * r]
+
+
+def voice_take(rng: np.random.Generator, seconds: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """(samples, visual (frames, 2)): bursts and pauses; visual = envelope, vowel index - 1."""
+    n = int(seconds * SR)
+    x = np.zeros(n)
+    env = np.zeros(n)
+    vowel = np.zeros(n)
+    t = int(rng.uniform(0.2, 0.4) * SR)
+    while t < n - SR // 5:
+        length = int(rng.uniform(0.15, 0.4) * SR)
+        k = int(rng.integers(len(FORMANTS)))
+        src = rng.normal(size=length)
+        y = sum(lfilter(*_resonator(f), src) for f in FORMANTS[k])
+        ramp = np.minimum(1.0, np.minimum(np.arange(length), np.arange(length)[::-1]) / (0.02 * SR))
+        seg = slice(t, min(n, t + length))
+        x[seg] = (0.1 * y * ramp)[: seg.stop - seg.start]
+        env[seg] = ramp[: seg.stop - seg.start]
+        vowel[seg] = k - 1.0
+        t += length + int(rng.uniform(0.15, 0.5) * SR)
+    x += 1e-3 * rng.normal(size=n)  # the floor
+    frames = n // HOP
+    V = np.stack([env[: frames * HOP].reshape(frames, HOP).mean(1),
+                  vowel[: frames * HOP].reshape(frames, HOP).mean(1)], axis=1)
+    return x, V
+
+
+def room(rng: np.random.Generator, rt60: float) -> np.ndarray:
+    t = np.arange(int(1.2 * rt60 * SR)) / SR
+    h = rng.normal(size=len(t)) * np.exp(-3.0 * np.log(10.0) * t / rt60)  # amplitude: 60 dB in rt60
+    h[0] = 3.0  # the direct sound
+    return h / np.sqrt(np.sum(h * h))
+
+
+@pytest.fixture(scope="module")
+def world():
+    print(f"[seed] synthetic voice and room: {WORLD_SEED}")
+    rng = np.random.default_rng(WORLD_SEED)
+    cfg = MfccConfig()
+    train = [voice_take(rng) for _ in range(6)]
+    feats = [mfcc(x, SR, FPS, len(V), cfg) for x, V in train]
+    model = AVHMM(n_states=4, n_iter=10, n_restarts=1, random_state=0).fit([V for _, V in train], feats)
+    x, V = voice_take(rng)
+    wet = fftconvolve(x, room(rng, TRUE_RT60))[: len(x)]
+    return {"cfg": cfg, "model": model, "V": V, "dry": mfcc(x, SR, FPS, len(V), cfg),
+            "wet": mfcc(wet, SR, FPS, len(V), cfg), "train": feats}
+
+
+def test_features_round_trip_through_band_powers(world):
+    """The reconstruction is exact where it matters: band powers back to features give the stored
+    features (the compensation adds only the change a condition makes)."""
+    cfg, A = world["cfg"], world["train"][0]
+    P = band_powers(A, cfg)
+    np.testing.assert_allclose(np.log(P.sum(1)), A[:, 0], atol=1e-9)
+    assert compensate_audio(A, [len(A)], Condition(), cfg, FPS) is A
+
+
+def test_room_model_recovers_the_rt60(world):
+    """Compensating the dry take's features for a room brings them nearest the reverberant take's
+    at the true RT60 (of 0.3 / 0.45 / 0.6 / 0.8 / 1.2 s), and much nearer than doing nothing."""
+    cfg, dry, wet = world["cfg"], world["dry"], world["wet"]
+    sd = dry.std(0) + 1e-9
+
+    def dist(A: np.ndarray) -> float:
+        return float(np.sqrt((((A - wet) / sd) ** 2).mean()))
+
+    grid = (0.3, 0.45, 0.6, 0.8, 1.2)
+    d = {rt: dist(compensate_audio(dry, [len(dry)], Condition(rt), cfg, FPS)) for rt in grid}
+    print("distance to the room copy: none %.3f," % dist(dry), {k: round(v, 3) for k, v in d.items()})
+    assert min(d, key=d.__getitem__) in (0.45, 0.6, 0.8)
+    assert d[TRUE_RT60] < 0.7 * dist(dry)
+
+
+def test_condition_is_chosen_by_likelihood(world):
+    """The room take's condition is a room (0.45-0.8 s of the grid); a training take of the model
+    itself (its own exemplars: distance 0) is left uncompensated."""
+    cfg, model = world["cfg"], world["model"]
+    opts = options_for("avhmm+")
+    grid = Compensation(rt60_grid=(0.3, 0.45, 0.6, 0.8))
+    cond, _, info = choose_condition(model, world["wet"], grid, cfg, FPS, opts)
+    print("room take:", [(c["rt60_s"], round(c["loglik_per_frame"], 2)) for c in info["candidates"]])
+    assert 0.45 <= cond.rt60 <= 0.8
+    own, _, _ = choose_condition(model, world["train"][1], grid, cfg, FPS, opts)
+    assert own.clean
+
+
+def test_compensated_synthesis_follows_the_clean_motion_in_a_room(world):
+    """In the room, the face synthesised from compensated exemplars is nearer the true motion than
+    the uncompensated one, most of all in the pauses (where the tails are read as voice)."""
+    cfg, model, V = world["cfg"], world["model"], world["V"]
+    opts = dataclasses.replace(options_for("avhmm+"), detail=False, gv=False, head=False)
+    plain = Synthesizer(model, None, opts).synthesize_params(world["wet"])
+    comp_model = compensate_model(model, Condition(TRUE_RT60), cfg, FPS)
+    comp = Synthesizer(comp_model, None, opts).synthesize_params(world["wet"])
+    pause = V[:, 0] < 0.05
+    err = {name: (float(np.sqrt(((X - V) ** 2).mean())), float(np.sqrt(((X[pause] - V[pause]) ** 2).mean())))
+           for name, X in (("uncompensated", plain), ("compensated", comp))}
+    print("RMS error against the true motion (all frames, pauses):", err)
+    assert err["compensated"][0] < err["uncompensated"][0]
+    assert err["compensated"][1] < err["uncompensated"][1]
+
+
+def test_compensated_model_keeps_the_visual_side_and_stays_valid(world):
+    cfg, model = world["cfg"], world["model"]
+    out = compensate_model(model, Condition(0.5), cfg, FPS)
+    out.validate()
+    assert out.train_visual_ is model.train_visual_ and out.means_ is model.means_
+    assert not np.array_equal(out.train_audio_, model.train_audio_)
+    assert compensate_model(model, Condition(), cfg, FPS) is model
+    # the stored model is untouched
+    assert np.array_equal(model.train_audio_, np.concatenate(world["train"]))
+
+
+def test_exemplar_loglik_prefers_the_matching_exemplars(rng):
+    X = rng.normal(size=(50, 4))
+    assert exemplar_loglik(X, X) > exemplar_loglik(X, X + 0.5)
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: Compensation.parse("echo"), "compensation"),
+    (lambda: Compensation(rt60_grid=(0.0, 0.5)), "rt60_grid"),
+    (lambda: Compensation(rt60_grid=(float("nan"),)), "rt60_grid"),
+    (lambda: Compensation(rt60_grid=(), noise_grid_db=()), "compensation"),
+])
+def test_bad_options_are_refused_in_one_line(make, field):
+    with pytest.raises(InputError) as e:
+        make()
+    assert e.value.field == field and "\n" not in str(e.value)
+
+
+def test_a_noise_level_needs_the_noise_spectrum(world):
+    with pytest.raises(InputError, match="noise spectrum"):
+        compensate_audio(world["dry"], [len(world["dry"])], Condition(0.0, 10.0), world["cfg"], FPS)

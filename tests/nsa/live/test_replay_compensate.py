@@ -1,0 +1,53 @@
+"""Replay's opt-in compensation (``synthesize_event(..., compensation=)``, ``nsa.hmm.compensate``):
+it changes only the synthesis after the choice, records what it chose, and when no compensation
+wins the output is the uncompensated one bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nsa.hmm.compensate import Compensation
+from nsa.live.choose import choose_model
+from nsa.live.replay import DEFAULT_BLEND, synthesize_event
+
+
+def _own_take(bank, name: str) -> np.ndarray:
+    """The first training take of a model: its own exemplars, so no compensation can explain it better."""
+    m = bank.model(name)
+    return np.asarray(m.train_audio_[: int(m.lengths_[0])], dtype=float)
+
+
+def test_no_compensation_chosen_is_bit_identical(tiny_bank) -> None:
+    name = sorted(n for n, e in tiny_bank.entries.items() if e.action == "laugh")[0]
+    A = _own_take(tiny_bank, name)
+    choice = choose_model(tiny_bank, A)
+    plain_frames, plain, used0 = synthesize_event(tiny_bank, A, choice, DEFAULT_BLEND)
+    frames, X, used = synthesize_event(tiny_bank, A, choice, DEFAULT_BLEND, Compensation.parse("reverb+noise"))
+    assert used["compensation"]["condition"] == {"rt60_s": 0.0, "noise_db": None}
+    assert len(used["compensation"]["candidates"]) == 4 * 5
+    np.testing.assert_array_equal(X, plain)
+    np.testing.assert_array_equal(frames.markers, plain_frames.markers)
+    assert "compensation" not in used0                      # off: the record is as before
+    assert used["models"] == used0["models"] and used["model"] == used0["model"]
+
+
+def test_compensation_changes_the_face_not_the_choice(tiny_bank, corpus_clips) -> None:
+    """A reverberated clip: the action, the models and their weights are those chosen without
+    compensation; the chosen room is recorded and changes the face."""
+    from scipy.signal import fftconvolve
+
+    rng = np.random.default_rng(7)
+    print("[seed] room impulse response: 7")
+    t = np.arange(int(0.8 * tiny_bank.sr)) / tiny_bank.sr
+    h = rng.normal(size=len(t)) * np.exp(-3.0 * np.log(10.0) * t / 0.8)
+    h[0] = 2.0
+    x = corpus_clips["laugh"]
+    wet = fftconvolve(x, h / np.sqrt(np.sum(h * h)))[: len(x)]
+    A = tiny_bank.audio_features(wet)
+    choice = choose_model(tiny_bank, A)
+    _, plain, used0 = synthesize_event(tiny_bank, A, choice, DEFAULT_BLEND)
+    _, X, used = synthesize_event(tiny_bank, A, choice, DEFAULT_BLEND, Compensation())
+    print("chosen:", used["compensation"]["condition"])
+    assert used["models"] == used0["models"]
+    assert used["compensation"]["condition"]["rt60_s"] > 0
+    assert not np.array_equal(X, plain)
