@@ -134,6 +134,9 @@ def test_the_conformal_classifier_keeps_targets_rejects_a_far_event_and_round_tr
     with pytest.raises(ModelFileError, match="conformal_scale") as e:
         ActionClassifier.load(tmp_path / "bad.npz")
     assert "\n" not in str(e.value)
+    # a budget below 1/(n + 1): no check may reject, the limit is +inf and survives the file
+    tiny = ActionClassifier(fps=FPS, sr=SR, calibration="conformal", max_false_reject=0.01).fit(X, y, g)
+    assert tiny.c_limit_ == np.inf and ActionClassifier.load(tiny.save(tmp_path / "t.npz")).c_limit_ == np.inf
 
 
 def test_conformal_bad_input_is_a_one_line_error() -> None:
