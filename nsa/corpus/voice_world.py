@@ -196,6 +196,24 @@ SWEEP_FROM_HZ = (3000.0, 6000.0)
 SWEEP_TO_HZ = (1000.0, 2000.0)
 SWEEP_LEVEL = (0.3, 1.0)       # the sweep's band noise, relative to the burst's level
 ARTIC_KEY = 0x7A7              # world 7's streams (articulation, sweep, SNR)
+# World 8: world 6 heard through world 7's level-based SNR, with the take's vocal effort setting its
+# source, and world 7's articulator dynamics only where world 5's mechanisms act.
+# * Effort. The voice's level at 1 m that world 7's level model draws for the take (Lombard included)
+#   is its effort L, and the speaker's jitter, shimmer and breathiness (world 6's) are multiplied by
+#   2 ** (-(L - EFFORT_REF_DBA) / EFFORT_HALVING_DB), clipped to ``EFFORT_FACTOR``: world 6's source at
+#   Pearsons' normal effort (60 dBA), halved 20 dB louder, doubled 20 dB softer. Jitter and shimmer
+#   fall as loudness rises (Orlikoff & Kahane 1991; Brockmann et al. 2008, soft / normal / loud voice
+#   in healthy adults: shimmer about halves from soft to loud, some 20 dB), and louder phonation closes
+#   the glottis more completely, with less leakage flow and breath noise (Holmberg, Hillman & Perkell
+#   1988); the halving per 20 dB is our reading of those studies. A loud take is so heard at a higher
+#   SNR and phonated with a cleaner source, a soft one is noisier and rougher (the rough minority stays).
+# * Articulation. World 7 filtered every take's tracks, which lifted the steadiest takes' slow spectral
+#   change above world 4's (docs/results/real_voices.md, world 7); in world 8 ``_articulation`` and the
+#   sneeze's ``_release_sweep`` act only in takes with k > 0, and the steadier half keeps world 6's
+#   tracks (their envelopes' own 10-100 ms ramps).
+EFFORT_REF_DBA = 60.0          # Pearsons et al. 1977's normal voice at 1 m
+EFFORT_HALVING_DB = 20.0       # the source's perturbation halves per this much more effort
+EFFORT_FACTOR = (0.5, 2.0)
 # Speech (the classifier's ``other``: a person talking near the microphone). Syllable rates of
 # read and conversational speech are 3-7 /s (Jacewicz, Fox & Wei 2010: 4-6 /s on average across
 # dialects and ages; Pellegrino, Coupe & Marsico 2011: 5-8 /s across languages in read speech);
@@ -575,7 +593,8 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     gives the speaker a normal voice source, ``sample_speaker``, and the voicing of laughs, cries
     and yawns less breath noise, ``_clearer_voicing``; 7 also draws the channel's SNR from sound
     levels, ``_level_snr``, and moves the articulators with their dynamics, ``_articulation`` and
-    ``_release_sweep``)."""
+    ``_release_sweep``; 8 is 6 with 7's SNR, the source at the take's vocal effort, ``_effort_source``,
+    and 7's articulator dynamics only in takes where world 5's k > 0)."""
     if version not in WORLD_VERSIONS:
         raise ValueError(f"voice world version {version!r}: expected one of {WORLD_VERSIONS}")
     return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version)
@@ -602,8 +621,10 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
                                       version)
         if version >= 6 and kind in CLEAR_ACTIONS:
             _clearer_voicing(script, np.random.default_rng([seed, index, key, take, CLEAR_KEY]))
-        if version >= 7:
+        if version == 7 or (version >= 8 and (motion or 0.0) > 0):
             _articulation(script, np.random.default_rng([seed, index, key, take, ARTIC_KEY]), max(motion or 0.0, 0.0))
+        if version >= 8:  # the effort of the level world 7's channel draws its SNR from (the same stream)
+            spk = _effort_source(spk, _levels(np.random.default_rng([seed, index, key, take, ARTIC_KEY, 2]))[0])
     band = (float(rng.uniform(*FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
     if kind == "speech":  # fricatives and bursts: [f]/[s]/[sh]-like bands, not a sneeze's
         band = (float(rng.uniform(*SPEECH_FRICATION_LOW_HZ)), float(rng.uniform(*FRICATION_HIGH_HZ)))
@@ -798,13 +819,26 @@ def _steady_wails(s: Script, spk: Speaker, rng: np.random.Generator, steady: flo
         s.events.append(("steady", float(on), float(off)))
 
 
-def _level_snr(rng: np.random.Generator) -> float:
-    """World 7's SNR (dB) of one take from the voice's level, the microphone's distance and the
-    room's noise (``LEVEL_DBA``, ``LOMBARD``, ``MIC_DISTANCE_M``, ``NOISE_DBA``)."""
+def _levels(rng: np.random.Generator) -> tuple[float, float]:
+    """(the voice's level at 1 m in dBA, Lombard included; the SNR in dB at the microphone) of one
+    take, from the voice's level, the microphone's distance and the room's noise (``LEVEL_DBA``,
+    ``LOMBARD``, ``MIC_DISTANCE_M``, ``NOISE_DBA``)."""
     noise = float(rng.normal(*NOISE_DBA))
     distance = float(np.exp(rng.uniform(*np.log(MIC_DISTANCE_M))))
-    voice = float(rng.normal(*LEVEL_DBA)) + LOMBARD[1] * max(0.0, noise - LOMBARD[0]) - 20 * np.log10(distance)
-    return float(np.clip(voice - noise, *WORLD7_SNR_DB))
+    voice = float(rng.normal(*LEVEL_DBA)) + LOMBARD[1] * max(0.0, noise - LOMBARD[0])
+    return voice, float(np.clip(voice - 20 * np.log10(distance) - noise, *WORLD7_SNR_DB))
+
+
+def _level_snr(rng: np.random.Generator) -> float:
+    """World 7's SNR (dB) of one take (``_levels``)."""
+    return _levels(rng)[1]
+
+
+def _effort_source(spk: Speaker, level_dba: float) -> Speaker:
+    """World 8: ``spk``'s jitter, shimmer and breathiness at the vocal effort of a voice
+    ``level_dba`` at 1 m (``EFFORT_REF_DBA``, ``EFFORT_HALVING_DB``, ``EFFORT_FACTOR``)."""
+    f = float(np.clip(2.0 ** (-(level_dba - EFFORT_REF_DBA) / EFFORT_HALVING_DB), *EFFORT_FACTOR))
+    return replace(spk, jitter=spk.jitter * f, shimmer=spk.shimmer * f, breathiness=spk.breathiness * f)
 
 
 def _critically_damped(x: np.ndarray, transition_s: float, rate: float) -> np.ndarray:

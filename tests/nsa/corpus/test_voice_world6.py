@@ -5,10 +5,7 @@ remains, and only the source and the breath differ from the world-5 take underne
 
 from __future__ import annotations
 
-import runpy
-from pathlib import Path
-from types import SimpleNamespace
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -18,13 +15,6 @@ from nsa.corpus.voice_world import (MODAL_SOURCE, P_ROUGH, ROUGH_SOURCE, WORLD_V
 
 WORLD_SEED = 0
 SPEAKERS = range(200, 206)  # held out from the shipped classifier's 0-119
-
-
-@pytest.fixture(scope="module")
-def sd() -> Any:
-    """tools/spectral_dynamics.py's functions (the CPP and lag measures the diagnosis used)."""
-    path = Path(__file__).resolve().parents[3] / "tools" / "spectral_dynamics.py"
-    return SimpleNamespace(**runpy.run_path(str(path)))
 
 
 def test_world_6_speakers_are_mostly_modal_voices_with_a_rough_minority() -> None:
@@ -53,24 +43,16 @@ def test_world_6_is_world_5_with_its_source_and_not_shipped() -> None:
     a6, i6 = world_take(3, "sneeze", channel=False, version=6)
     assert i6["version"] == 6 and i6["events"] == i5["events"] and i6["motion"] == i5["motion"]
     assert len(a6) == len(a5) and not np.array_equal(a6, a5)  # same take, another voice source
-    with pytest.raises(ValueError, match="voice world version 8"):
-        world_take(3, "laugh", version=8)
+    with pytest.raises(ValueError, match="voice world version 9"):
+        world_take(3, "laugh", version=9)
 
 
-def test_world_6_voiced_frames_have_a_deeper_harmonic_comb_than_world_4s(sd: Any) -> None:
+def test_world_6_voiced_frames_have_a_deeper_harmonic_comb_than_world_4s(voiced_cpp: Callable) -> None:
     """Cepstral peak prominence (Hillenbrand & Houde 1996; ``spectral_dynamics.frame_cpp``) of the
     voiced pairs of the same takes, with their recording channel: world 6 above world 4 in
     laughs and cries, pooled."""
-    from nsa.classify import default_features
-
     print(f"[seed] world {WORLD_SEED}, speakers {SPEAKERS.start}-{SPEAKERS.stop - 1}, laugh and cry")
-    cpp: dict[int, list[np.ndarray]] = {4: [], 6: []}
-    for i in SPEAKERS:
-        for action in ("laugh", "cry"):
-            for v in (4, 6):
-                x = world_take(i, action, 1, WORLD_SEED, sd.SR, version=v)[0].astype(float)
-                t = sd.pair_table(x, sd.SR, default_features())
-                cpp[v].append(t["cpp"][t["voiced"]])
+    cpp = voiced_cpp((4, 6), SPEAKERS, ("laugh", "cry"), WORLD_SEED)
     med = {v: float(np.median(np.concatenate(c))) for v, c in cpp.items()}
     print(f"median voiced CPP: world 4 {med[4]:.2f}, world 6 {med[6]:.2f}")
     assert med[6] > med[4] + 0.3

@@ -6,9 +6,6 @@ deeper harmonic comb than world 4's and its spectra change more over 133 ms than
 
 from __future__ import annotations
 
-import runpy
-from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -20,13 +17,6 @@ from nsa.corpus.voice_world import (WORLD7_SNR_DB, WORLD_VERSION, WORLD_VERSIONS
 
 WORLD_SEED = 0
 SPEAKERS = range(200, 205)  # held out from the shipped classifier's 0-119
-
-
-@pytest.fixture(scope="module")
-def sd() -> Any:
-    """tools/spectral_dynamics.py's functions (the CPP and lag measures the diagnosis used)."""
-    path = Path(__file__).resolve().parents[3] / "tools" / "spectral_dynamics.py"
-    return SimpleNamespace(**runpy.run_path(str(path)))
 
 
 def test_world_7_snrs_follow_the_level_model(seed: int) -> None:
@@ -55,7 +45,7 @@ def test_world_7_changes_only_the_snr_of_world_6s_channel_and_is_not_shipped() -
         assert {k: v for k, v in c6.items() if k != "snr_db"} == {k: v for k, v in c7.items() if k != "snr_db"}
         if "snr_db" in c7:
             assert WORLD7_SNR_DB[0] <= c7["snr_db"] <= WORLD7_SNR_DB[1] and c7["snr_db"] != c6["snr_db"]
-    for bad in (3, 8):
+    for bad in (3, 9):
         with pytest.raises(ValueError, match=f"voice world version {bad}"):
             world_take(3, "laugh", version=bad)
 
