@@ -556,6 +556,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.blend is not None and args.blend < 1:
         raise UsageError(f"--blend needs at least 1 model, got {args.blend}")
     how = DEFAULT_BLEND if args.blend is None else replace(DEFAULT_BLEND, top_k=args.blend)
+    from nsa.hmm.compensate import Compensation
+
+    compensation = Compensation.parse(args.compensate) if args.compensate else None
     if args.render and args.backend == "dynamixel":
         raise UsageError("--render plays the clip on the simulated rig: use --backend sim or mock")
     if (args.render or args.view) and args.backend != "dynamixel":
@@ -585,7 +588,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
             shown = ViewedGate(gate, view, float(bank.fps), measure_from(gate.backend, retarget.servo_names))
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock,
-                         caps=Caps.from_servos(rig.servos), detect=detect, how=how, progress=log.info)
+                         caps=Caps.from_servos(rig.servos), detect=detect, how=how,
+                         compensation=compensation, progress=log.info)
         if view is not None:  # the clip's level and the choice, on the same timeline
             import numpy as np
 
@@ -1192,6 +1196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blend", type=int, metavar="N",
                    help="animate each event with up to N near-tied models of its action, weighted by "
                         "their scores (default 3; 1: the single best model)")
+    p.add_argument("--compensate", choices=("reverb", "reverb+noise", "noise"),
+                   help="opt-in: compensate each event's models for the room (and noise) chosen from the "
+                        "clip by likelihood (nsa.hmm.compensate; the JSON's events record it); off by default")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")

@@ -119,7 +119,8 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend 
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
                     bank_weight: float = 0.0, min_confidence: float = 0.0,
                     detect: Mapping[str, float] | None = None,
-                    how: Blend = DEFAULT_BLEND) -> tuple[np.ndarray, dict[str, Any]]:
+                    how: Blend = DEFAULT_BLEND,
+                    compensation: Compensation | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """Markers (T, 30, 3) mm (a tracks bank: channels (T, C, 1)) for a mono clip at the bank's
     rate, and what was chosen.
 
@@ -131,7 +132,9 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     config/live.toml, with a speaker profile's room thresholds on top); without it the detector's
     defaults. ``info["events"]`` lists every event; the top-level fields are
     those of the first animated event (``action`` "none" when nothing was animated);
-    ``info["capped_frames"]`` sums the animated events' capped frames.
+    ``info["capped_frames"]`` sums the animated events' capped frames. ``compensation``
+    (opt-in, ``synthesize_event``): each animated event's room and noise compensation, recorded
+    as the event's ``compensation`` (the condition chosen and the candidates compared).
     """
     from nsa.live.events import EventDetector, detect_events
     from nsa.live.pipeline import bank_neutral_face
@@ -149,7 +152,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
         animated = (choice.model is not None and choice.action not in ("other", "unknown")
                     and choice.confidence >= min_confidence)
         if animated:
-            _, X, used = synthesize_event(bank, Ae, choice, how)
+            _, X, used = synthesize_event(bank, Ae, choice, how, compensation)
             capped += used["capped_frames"]
             n = len(X)
             w = np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)
@@ -162,6 +165,8 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
                "confidence": float(choice.confidence), "animated": bool(animated),
                "model": used["model"], "ood_fraction": float(used["ood_fraction"]),
                "synthesis": used["synthesis"], "probs": choice.probs, "models": used["models"]}
+        if compensation is not None:
+            row["compensation"] = used.get("compensation")
         events.append(row)
         if animated and first is None:
             first = row
@@ -179,16 +184,19 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
            play_audio: Callable[[np.ndarray, int], Any] | None = None,
            frame_clock: FrameClock | None = None, caps: Caps | None = None,
            detect: Mapping[str, float] | None = None, how: Blend = DEFAULT_BLEND,
+           compensation: Compensation | None = None,
            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary.
     ``caps`` (``gate.servo_names`` order): plan the trajectory within them first. ``how``: the
-    blend of near-tied models (``SINGLE_MODEL``: the best model alone)."""
+    blend of near-tied models (``SINGLE_MODEL``: the best model alone). ``compensation``: each
+    event's models compensated for its room and noise (opt-in, ``synthesize_event``)."""
     names = check_servos(retarget, gate)
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
         audio = load_audio(audio_path, sr=bank.sr)
         say(f"synthesising {audio.duration:.2f} s of {Path(audio_path).name}")
-        markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect, how=how)
+        markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect, how=how,
+                                        compensation=compensation)
         q = retarget.markers_to_servos(markers)
         fps = float(bank.fps)
         if caps is not None:

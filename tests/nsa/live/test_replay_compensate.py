@@ -51,3 +51,31 @@ def test_compensation_changes_the_face_not_the_choice(tiny_bank, corpus_clips) -
     assert used["models"] == used0["models"]
     assert used["compensation"]["condition"]["rt60_s"] > 0
     assert not np.array_equal(X, plain)
+
+
+def test_replay_command_compensate_option(tiny_bank_dir, corpus_clips, tmp_path) -> None:
+    """``nsa replay --compensate reverb --json``: each animated event records the condition chosen;
+    without it the events have no ``compensation`` key (the JSON is as before); a kind it does not
+    know is a usage error without a traceback."""
+    import json
+    import subprocess
+    import sys
+
+    from nsa.io.audio import save_audio
+
+    clip = save_audio(tmp_path / "laugh.wav", np.concatenate([np.zeros(24000), corpus_clips["laugh"]]), 48000)
+
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "nsa.cli", "replay", str(clip), "--backend", "mock",
+                               "--fast", "--model", str(tiny_bank_dir), "--out", str(tmp_path / "out"),
+                               "--json", *extra], capture_output=True, text=True, timeout=180)
+
+    on = run("--compensate", "reverb")
+    assert on.returncode == 0, on.stderr
+    events = [e for e in json.loads(on.stdout)["events"] if e["animated"]]
+    assert events and all(set(e["compensation"]["condition"]) == {"rt60_s", "noise_db"} for e in events)
+    off = run()
+    assert off.returncode == 0, off.stderr
+    assert all("compensation" not in e for e in json.loads(off.stdout)["events"])
+    bad = run("--compensate", "echo")
+    assert bad.returncode == 2 and "--compensate" in bad.stderr and "Traceback" not in bad.stderr
