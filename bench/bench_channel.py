@@ -23,10 +23,14 @@ unseen, never the bench's takes; the noise copy with another seed, the room anot
 ``--shipped-blend`` only the single model and the shipped blend (how the front end's
 enhancement variants were compared: each one's own bank, ``--bank BANK --world``).
 ``--heldout``: the held-out check instead (take 11 of P05-P08, the bench's copies), reported as
-the bench is.
+the bench is. ``--compensate KIND`` (``reverb``, ``reverb+noise``, ``noise``; with any of the
+three sets): every copy also synthesised with the models compensated for the event's room and
+noise (``nsa.hmm.compensate``), against the shipped blend in the same run; the tables' second
+columns ("..._single") are then the shipped blend's, and the synthesis time ratio is
+compensated / uncompensated.
 
     python bench/bench_channel.py [--quick] [--dev [--shipped-blend] | --heldout] [--bank BANK [--world]]
-                                  [--json-name channel]
+                                  [--compensate KIND] [--json-name channel]
 """
 
 from __future__ import annotations
