@@ -6,7 +6,7 @@ takes: false rejection and accuracy; and their speech: rejection) and generated 
 another seed (``--seed``) of every ``nsa.corpus.other_sounds`` family. Each clip is cut to its
 event (``event_span``) as training cuts it. Writes ``docs/results/classifier_speech_synthetic.json``.
 
-    .venv/bin/python tools/speech_open_set.py [--speakers 60] [--first 200] [--seed 7] [--n 20]
+    .venv/bin/python tools/speech_open_set.py [--speakers 60] [--first 200] [--seed 7] [--n 20] [--variants ...]
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-VARIANTS = {"A_argmax": 0.0, "B_floor_distance_5pct": 0.05}
+# name: (max_false_reject, calibration); C (session 21): one conformal limit for the whole 5 % budget
+VARIANTS = {"A_argmax": (0.0, "per_check"), "B_floor_distance_5pct": (0.05, "per_check"),
+            "C_conformal_5pct": (0.05, "conformal")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--n", type=int, default=20, help="generated clips per family")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "classifier_speech_synthetic.json"))
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
@@ -56,13 +59,14 @@ def main(argv: list[str] | None = None) -> int:
                  "held_out": {"world_speakers": [args.first, args.first + args.speakers - 1],
                               "target_clips": len(Xt), "generated_seed": args.seed, "per_family": args.n},
                  "variants": {}}
-    for name, mfr in VARIANTS.items():
-        clf = train_bank_classifier(bank, other=True, max_false_reject=mfr)
+    for name in args.variants:
+        mfr, calibration = VARIANTS[name]
+        clf = train_bank_classifier(bank, other=True, max_false_reject=mfr, calibration=calibration)
         assert clf is not None
         pred = [clf.predict(A)[0] for A in Xt]
         rej = {fam: float(np.mean([clf.predict(A)[0] == "other" for A in X])) for fam, X in held.items()}
         res["variants"][name] = {
-            "max_false_reject": mfr, "classes": list(clf.classes_),
+            "max_false_reject": mfr, "calibration": calibration, "classes": list(clf.classes_),
             "reject_below": clf.reject_below_, "reject_distance": clf.reject_distance_,
             "target_false_rejection": float(np.mean([p == "other" for p in pred])),
             "target_accuracy": float(np.mean([p == y for p, y in zip(pred, yt)])),

@@ -415,7 +415,7 @@ def other_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
 def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, other: bool = False,
                           max_false_reject: float = 0.0, augment: tuple[str, ...] = DEFAULT_AUGMENT,
                           copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED,
-                          version: int | None = None) -> ActionClassifier | None:
+                          version: int | None = None, calibration: str = "per_check") -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
     apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
     ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
@@ -423,7 +423,7 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
     budget on inner folds (0: argmax); ``augment``: with ``copies`` augmented copies of each
     world and bank event (``augmented``; not of a user's adaptation clips), the LDA shrunk as
     the originals alone ask (``original_shrinkage``); ``seed``, ``version``: the world's (None:
-    the shipped ``WORLD_VERSION``)."""
+    the shipped ``WORLD_VERSION``); ``calibration``: the open set's (``ActionClassifier``)."""
     X, y, groups = training_clips(bank, speakers, n_jobs, seed, version)
     if not X:
         return None
@@ -437,7 +437,7 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
         Xo, so, go = other_clips(bank, speakers, n_jobs)
         X, y, groups, sources = X + Xo, y + ["other"] * len(Xo), groups + go, sources + list(so)
     clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=max_false_reject,
-                           shrinkage=shrinkage)
+                           shrinkage=shrinkage, calibration=calibration)
     return clf.fit(X, y, groups, sources)
 
 
