@@ -31,11 +31,12 @@ like the action it is called?"). ``structure_block`` appends the same statistics
 Opt-in (session 21, ``calibration="conformal"``, same section "Session 7"): the per-check limits
 above are each a quantile of their own, per action of 10-23 clips, and add up; instead one
 **split-conformal** limit (``conformal_limit``) on one combined score of the pooled inner-fold
-target clips of every action: per check its score (1 - the top action's probability, the
+target clips of every action: per check its score (the top action's log-odds against, the
 distance, with ``structure_score`` the structure distance to the assigned action over that
 action's median, ``class_normalised``), each on a log scale standardised by the calibration
-clips' median and IQR (``robust_location_scale``), combined by the max; a clip the inner argmax calls ``other`` counts as rejected, so ``max_false_reject``
-is the budget of all false rejections together, with a finite-sample guarantee for exchangeable clips.
+clips' median and IQR (``robust_location_scale``), combined by the max; a clip the inner argmax
+calls ``other`` counts as rejected, so ``max_false_reject`` is the budget of all false
+rejections together, with a finite-sample guarantee for exchangeable clips.
 Training data is a folder of clips, one sub-folder per label (``scan_folder``).
 """
 
