@@ -142,7 +142,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         profile = Profile.load(args.profile) if args.profile else active_profile()
     summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name,
                               whole_clip=args.whole_clip, detector=args.detector, profile=profile,
-                              profile_named=bool(args.profile))
+                              profile_named=bool(args.profile), compensate=args.compensate)
     if summary["profile"] is not None and profile is not None:
         print(f"nsa: using {profile.describe()}; --no-profile to run without it", file=sys.stderr)
     elif summary["profile_skipped"]:
@@ -1076,6 +1076,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "event (also taken with --model-name, --method avhmm, or a bank of other labels)")
     p.add_argument("--detector", help="action classifier file (nsa detect train) choosing each event's "
                                       "action (default: the profile's, else the bank's default classifier)")
+    p.add_argument("--compensate", choices=("reverb", "reverb+noise", "noise"),
+                   help="opt-in, per event: compensate each event's models for the room (and noise) chosen "
+                        "from the clip by likelihood (nsa.hmm.compensate); off by default")
     _profile_args(p)
     p.add_argument("--json", action="store_true")
     p = _add(sub, "eval", cmd_eval, "reproduce the paper's experiments with baselines",

@@ -52,7 +52,7 @@ def segmentation(bank: Bank, method: str, model_name: str | None, whole_clip: bo
 def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
                     method: str = "avhmm+", model_name: str | None = None, *, whole_clip: bool = False,
                     detector: str | Path | None = None, profile: Profile | None = None,
-                    profile_named: bool = False) -> dict[str, Any]:
+                    profile_named: bool = False, compensate: str | None = None) -> dict[str, Any]:
     """Audio file → motion file (.c3d/.csv/.tsv); a tracks bank writes a tracks CSV with the
     channels it was trained on (``nsa.prep.tracks``).
 
@@ -62,7 +62,10 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     being the first animated event's (``action`` "none" and ``model`` null when nothing was
     animated; ``margin`` null). ``profile`` (with ``profile_named`` when the user named it rather
     than it being the active one): module docstring; the summary's ``profile`` is the path of the
-    one used, ``profile_skipped`` why the active one was not (else null).
+    one used, ``profile_skipped`` why the active one was not (else null). ``compensate``
+    (``reverb``, ``reverb+noise``, ``noise``; opt-in, per event only): each event's models
+    compensated for its room and noise (``nsa.hmm.compensate``), recorded as the events'
+    ``compensation``.
     """
     opts = options_for(method)
     bank = Bank.load(model_path)
@@ -78,9 +81,12 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     if detector is not None and how != "events":
         raise InputError(f"a detector chooses each event's action, and this clip is synthesised whole "
                          f"({how}); drop --detector", field="--detector")
+    if compensate is not None and how != "events":
+        raise InputError(f"compensation is chosen per event, and this clip is synthesised whole ({how}); "
+                         f"drop --compensate", field="--compensate")
     used = {"profile": None if profile is None else str(profile.path), "profile_skipped": skipped}
     if how == "events":
-        return {**_per_event(bank, audio.samples, out_path, kind, detector, profile), **used}
+        return {**_per_event(bank, audio.samples, out_path, kind, detector, profile, compensate), **used}
     t0 = time.perf_counter()
     A = bank.audio_features(audio.samples)
     margin: float | None
@@ -131,16 +137,19 @@ def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
 
 
 def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
-               detector: str | Path | None, profile: Profile | None) -> dict[str, Any]:
+               detector: str | Path | None, profile: Profile | None,
+               compensate: str | None = None) -> dict[str, Any]:
     """The events path: segmented and chosen as ``nsa replay`` does, with the live path's
     detector settings (``[detect]`` of config/live.toml, the profile's room on top)."""
     from threadpoolctl import threadpool_limits
 
     from nsa.classify import ActionClassifier
     from nsa.hmm.bank_classifier import default_classifier
+    from nsa.hmm.compensate import Compensation
     from nsa.live.config import LiveConfig
     from nsa.live.replay import synthesize_clip
 
+    compensation = Compensation.parse(compensate) if compensate is not None else None
     if detector:
         classifier = ActionClassifier.load(detector)
     else:
@@ -150,7 +159,7 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
         detect = profile.detector_settings(detect)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
         t0 = time.perf_counter()
-        X, info = synthesize_clip(bank, samples, classifier, detect=detect)
+        X, info = synthesize_clip(bank, samples, classifier, detect=detect, compensation=compensation)
         seconds = time.perf_counter() - t0
     _write(out_path, bank, kind, X)
     duration = len(X) / bank.fps

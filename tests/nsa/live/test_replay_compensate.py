@@ -79,3 +79,24 @@ def test_replay_command_compensate_option(tiny_bank_dir, corpus_clips, tmp_path)
     assert all("compensation" not in e for e in json.loads(off.stdout)["events"])
     bad = run("--compensate", "echo")
     assert bad.returncode == 2 and "--compensate" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_synth_command_compensate_option(tiny_bank_dir, corpus_clips, tmp_path, capsys) -> None:
+    """``nsa synth --compensate reverb`` per event records each animated event's condition; with
+    the whole clip it is refused in one line (the condition is chosen per event)."""
+    import json
+
+    from nsa.cli import main
+    from nsa.io.audio import save_audio
+
+    wav = save_audio(tmp_path / "laugh.wav", np.concatenate([np.zeros(24000), corpus_clips["laugh"]]), 48000)
+    assert main(["-q", "synth", str(tiny_bank_dir), str(wav), "-o", str(tmp_path / "m.c3d"), "--no-profile",
+                 "--compensate", "reverb", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    animated = [e for e in s["events"] if e["animated"]]
+    assert s["segmentation"] == "events" and animated
+    assert all(set(e["compensation"]["condition"]) == {"rt60_s", "noise_db"} for e in animated)
+    assert main(["synth", str(tiny_bank_dir), str(wav), "-o", str(tmp_path / "x.c3d"), "--no-profile",
+                 "--whole-clip", "--compensate", "reverb"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--compensate" in err
