@@ -615,6 +615,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d", "tracks.csv")
+# nsa.hmm.compensate.Compensation.parse's kinds, named here so that building the parser loads no numerics
+COMPENSATIONS = ("reverb", "reverb+noise", "noise")
 # what --render writes beside its mp4 (sim.render: the contact sheet and the servo plot)
 RENDER_COMPANIONS = ("{stem}_sheet.png", "{stem}_servos.png")
 LIVE_RECORD_WRITES = ("audio.wav", "servos.csv", "session.json")
@@ -1076,7 +1078,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "event (also taken with --model-name, --method avhmm, or a bank of other labels)")
     p.add_argument("--detector", help="action classifier file (nsa detect train) choosing each event's "
                                       "action (default: the profile's, else the bank's default classifier)")
-    p.add_argument("--compensate", choices=("reverb", "reverb+noise", "noise"),
+    p.add_argument("--compensate", choices=COMPENSATIONS,
                    help="opt-in, per event: compensate each event's models for the room (and noise) chosen "
                         "from the clip by likelihood (nsa.hmm.compensate); off by default")
     _profile_args(p)
@@ -1199,7 +1201,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blend", type=int, metavar="N",
                    help="animate each event with up to N near-tied models of its action, weighted by "
                         "their scores (default 3; 1: the single best model)")
-    p.add_argument("--compensate", choices=("reverb", "reverb+noise", "noise"),
+    p.add_argument("--compensate", choices=COMPENSATIONS,
                    help="opt-in: compensate each event's models for the room (and noise) chosen from the "
                         "clip by likelihood (nsa.hmm.compensate; the JSON's events record it); off by default")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")

@@ -99,10 +99,16 @@ class Compensation:
         return [Condition(float(r), None if n is None else float(n)) for r, n in itertools.product(rooms, noises)]
 
     @classmethod
+    def grids(cls) -> dict[str, Compensation]:
+        """The named grids: rooms of 0.3 / 0.5 / 0.8 s, noise at 0 / 10 / 20 / 30 dB, or both."""
+        noise = (0.0, 10.0, 20.0, 30.0)
+        return {"reverb": cls(), "reverb+noise": cls(noise_grid_db=noise),
+                "noise": cls(rt60_grid=(), noise_grid_db=noise)}
+
+    @classmethod
     def parse(cls, text: str) -> Compensation:
-        """``"reverb"``, ``"reverb+noise"`` or ``"noise"`` (the default grids), for the CLI and the bench."""
-        grids = {"reverb": cls(), "reverb+noise": cls(noise_grid_db=(0.0, 10.0, 20.0, 30.0)),
-                 "noise": cls(rt60_grid=(), noise_grid_db=(0.0, 10.0, 20.0, 30.0))}
+        """One of ``grids`` by name (``nsa replay/synth --compensate``, the bench)."""
+        grids = cls.grids()
         if text not in grids:
             raise InputError(f"unknown compensation {text!r}; expected one of {', '.join(grids)}",
                              field="compensation")

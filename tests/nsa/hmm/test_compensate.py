@@ -163,6 +163,12 @@ def test_bad_options_are_refused_in_one_line(make, field):
     assert e.value.field == field and "\n" not in str(e.value)
 
 
+def test_the_cli_offers_every_named_grid():
+    from nsa.cli import COMPENSATIONS
+
+    assert tuple(Compensation.grids()) == COMPENSATIONS
+
+
 def test_a_noise_level_needs_the_noise_spectrum(world):
     with pytest.raises(InputError, match="noise spectrum"):
         compensate_audio(world["dry"], [len(world["dry"])], Condition(0.0, 10.0), world["cfg"], FPS)
