@@ -27,7 +27,7 @@ from threadpoolctl import threadpool_limits
 
 from nsa.classify import ActionClassifier
 from nsa.hmm.compensate import Compensation, choose_condition, compensate_model
-from nsa.hmm.synth import Frames, Synthesizer, combine_frames, far_fraction, options_for
+from nsa.hmm.synth import OOD_FALLBACK_FRACTION, Frames, Synthesizer, combine_frames, far_fraction, options_for
 from nsa.io.audio import load_audio
 from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.io.servocsv import write_servo_csv
@@ -41,10 +41,6 @@ from nsa.motion.plan import Caps, plan_offline
 from nsa.prep.tracks import TracksPreprocessor
 
 
-# An event whose frames lie this far outside the chosen model's audio (``far_fraction``) is not
-# matched frame by frame: the fallback renders the model's state means along its Viterbi path
-# (the action's typical trajectory, without the partition search that far-off audio misleads).
-OOD_FALLBACK_FRACTION = 0.5
 _FADE = 6  # frames of cross-fade between rest and an animated event at each edge
 
 
