@@ -214,6 +214,26 @@ ARTIC_KEY = 0x7A7              # world 7's streams (articulation, sweep, SNR)
 EFFORT_REF_DBA = 60.0          # Pearsons et al. 1977's normal voice at 1 m
 EFFORT_HALVING_DB = 20.0       # the source's perturbation halves per this much more effort
 EFFORT_FACTOR = (0.5, 2.0)
+# World 9: world 8 with world 5's steady/varied axis on a sneeze's frication too, and breathiness by sex.
+# * Steady frication. A turbulent noise's spectrum is set by the constriction and the cavity in front of it
+#   (Stevens 1998, Acoustic Phonetics ch. 8; Shadle 1985), so a held posture gives a stationary noise
+#   spectrum, as a sustained fricative has. World 5's steadier half (k < 0) steadied only voicing, which left
+#   a sneeze (mostly frication) at world 4's motion. In a world-9 sneeze with k < 0, over each burst and its
+#   tail the articulators and the aspiration-to-frication ratio are blended by -k towards their
+#   level-weighted means over that burst (``_steady_frication``): the noise's shape holds while its level
+#   rises and falls. k > 0 sneezes are world 8's (world 5's release and turbulence and world 7's sweep
+#   already scale with k).
+# * Breathiness. Healthy women's voices commonly close the glottis incompletely (a posterior glottal chink:
+#   Soedersten & Lindestad 1990) and carry more aspiration noise than men's (Klatt & Klatt 1990; Hanson
+#   1997); breathiness lowers the cepstral peak prominence, its best single acoustic correlate (Hillenbrand,
+#   Cleveland & Erickson 1994). World 6's modal speakers draw 0-0.2 whatever their sex; world 9's map the
+#   same draw into ``MODAL_BREATHINESS_9`` by group (children with women: incomplete closure is common in
+#   children too, our reading). The direction is the literature's, the magnitudes our assumption; the rough
+#   minority is unchanged. Yawns and cries are left breathy: a yawn's expiration is a sigh (Provine 1986;
+#   the voice therapists' yawn-sigh gives relaxed, breathy-onset phonation), and sad, crying voices are lax
+#   and breathy (Scherer 1986).
+MODAL_BREATHINESS_9 = {"male": (0.0, 0.15), "female": (0.05, 0.25), "child": (0.05, 0.25)}
+STEADY_TAIL_FLOOR = 0.01  # a burst's tail ends where its noise falls below this fraction of its peak
 # Speech (the classifier's ``other``: a person talking near the microphone). Syllable rates of
 # read and conversational speech are 3-7 /s (Jacewicz, Fox & Wei 2010: 4-6 /s on average across
 # dialects and ages; Pellegrino, Coupe & Marsico 2011: 5-8 /s across languages in read speech);
@@ -268,8 +288,12 @@ def sample_speaker(index: int, seed: int = 0, version: int = WORLD_VERSION) -> S
     src_rng = np.random.default_rng([seed, index, 0x3071D, SOURCE_KEY])
     src = ROUGH_SOURCE if src_rng.random() < P_ROUGH else MODAL_SOURCE
     log_u = lambda key: float(np.exp(src_rng.uniform(*np.log(src[key]))))  # noqa: E731
-    return replace(spk, jitter=log_u("jitter"), shimmer=log_u("shimmer"),
-                   breathiness=float(src_rng.uniform(*src["breathiness"])))
+    spk = replace(spk, jitter=log_u("jitter"), shimmer=log_u("shimmer"),
+                  breathiness=float(src_rng.uniform(*src["breathiness"])))
+    if version >= 9 and src is MODAL_SOURCE:  # the same draw, mapped into the group's range
+        (lo6, hi6), (lo, hi) = MODAL_SOURCE["breathiness"], MODAL_BREATHINESS_9[spk.group]
+        spk = replace(spk, breathiness=lo + (hi - lo) * (spk.breathiness - lo6) / (hi6 - lo6))
+    return spk
 
 
 def _f0_cap(spk: Speaker) -> float:
@@ -594,7 +618,8 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     and yawns less breath noise, ``_clearer_voicing``; 7 also draws the channel's SNR from sound
     levels, ``_level_snr``, and moves the articulators with their dynamics, ``_articulation`` and
     ``_release_sweep``; 8 is 6 with 7's SNR, the source at the take's vocal effort, ``_effort_source``,
-    and 7's articulator dynamics only in takes where world 5's k > 0)."""
+    and 7's articulator dynamics only in takes where world 5's k > 0; 9 is 8 with a steady frication in
+    sneezes where k < 0, ``_steady_frication``, and breathiness by sex, ``MODAL_BREATHINESS_9``)."""
     if version not in WORLD_VERSIONS:
         raise ValueError(f"voice world version {version!r}: expected one of {WORLD_VERSIONS}")
     return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version)
@@ -619,6 +644,8 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
         if version >= 5:
             motion = _spectral_motion(script, kind, spk, np.random.default_rng([seed, index, key, take, MOTION_KEY]),
                                       version)
+        if version >= 9 and kind == "sneeze" and (motion or 0.0) < 0:
+            _steady_frication(script, -motion)
         if version >= 6 and kind in CLEAR_ACTIONS:
             _clearer_voicing(script, np.random.default_rng([seed, index, key, take, CLEAR_KEY]))
         if version == 7 or (version >= 8 and (motion or 0.0) > 0):
@@ -738,6 +765,34 @@ def _steadier(s: Script, amount: float) -> None:
         x = s.tracks[key]
         s.tracks[key] = (1 - mix) * x + mix * np.convolve(x, box, "same")
     s.tracks["aspiration"] = s.tracks["aspiration"] * (1 - 0.9 * mix)
+
+
+def _steady_frication(s: Script, amount: float) -> None:
+    """World 9: over each sneeze burst and its tail (until its noise falls below ``STEADY_TAIL_FLOOR`` of
+    its peak), the articulators and the aspiration-to-frication ratio blended by ``amount`` (0-1) towards
+    their means over it, weighted by the noise's level: a held posture, a stationary noise spectrum."""
+    if amount <= 0:
+        return
+    t = s.t
+    noise = s.tracks["frication"] + s.tracks["aspiration"]
+    for name, on, off in list(s.events):
+        if name != "burst":
+            continue
+        inside = (t >= on) & (t <= off)
+        peak = float(noise[inside].max(initial=0.0))
+        if peak <= 0:
+            continue
+        after = np.flatnonzero((t > off) & (noise < STEADY_TAIL_FLOOR * peak))
+        end = t[after[0]] if len(after) else s.duration
+        w = np.where((t >= on) & (t <= end), noise, 0.0)
+        mix = amount * np.clip(w / (0.05 * peak), 0.0, 1.0)  # fading in with the noise
+        share = float((w * s.tracks["aspiration"]).sum() / (w * noise).sum())
+        s.tracks["aspiration"] = (1 - mix) * s.tracks["aspiration"] + mix * share * noise
+        s.tracks["frication"] = (1 - mix) * s.tracks["frication"] + mix * (1 - share) * noise
+        for key in ("jaw_open", "lip_corner_pull", "lip_round", "lip_stretch", "lip_corner_depress"):
+            mean = float((w * s.tracks[key]).sum() / w.sum())
+            s.tracks[key] = (1 - mix) * s.tracks[key] + mix * mean
+        s.events.append(("steady", float(on), float(end)))
 
 
 def _step(t: np.ndarray, on: float, off: float) -> np.ndarray:
