@@ -616,7 +616,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d", "tracks.csv")
 # nsa.hmm.compensate.Compensation.parse's kinds, named here so that building the parser loads no numerics
-COMPENSATIONS = ("reverb", "reverb+noise", "noise")
+COMPENSATIONS = ("reverb", "reverb+noise", "noise", "blind", "blind+nn", "blind-dry", "blind-dry+nn")
 # what --render writes beside its mp4 (sim.render: the contact sheet and the servo plot)
 RENDER_COMPANIONS = ("{stem}_sheet.png", "{stem}_servos.png")
 LIVE_RECORD_WRITES = ("audio.wav", "servos.csv", "session.json")
@@ -1080,7 +1080,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "action (default: the profile's, else the bank's default classifier)")
     p.add_argument("--compensate", choices=COMPENSATIONS,
                    help="opt-in, per event: compensate each event's models for the room (and noise) chosen "
-                        "from the clip by likelihood (nsa.hmm.compensate); off by default")
+                        "from the clip by likelihood, or ('blind...') estimated from the whole clip's free "
+                        "decays and level (nsa.hmm.compensate); off by default")
     _profile_args(p)
     p.add_argument("--json", action="store_true")
     p = _add(sub, "eval", cmd_eval, "reproduce the paper's experiments with baselines",
@@ -1203,7 +1204,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "their scores (default 3; 1: the single best model)")
     p.add_argument("--compensate", choices=COMPENSATIONS,
                    help="opt-in: compensate each event's models for the room (and noise) chosen from the "
-                        "clip by likelihood (nsa.hmm.compensate; the JSON's events record it); off by default")
+                        "clip by likelihood, or ('blind...') estimated from the whole clip's free decays and "
+                        "level (nsa.hmm.compensate; the JSON's events record it); off by default")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")

@@ -23,16 +23,20 @@ follow by single-pass retraining on the same state labels:
   *change* of each feature is added to the stored one, so that no condition leaves the training
   frames bit for bit as they are.
 
-The condition is chosen per event by maximum likelihood over a small grid (``Compensation``):
-the event's forward log-likelihood under the compensated audio HMM of its top model, with a BIC
-penalty of ``0.5 k ln T`` nats against no compensation (``k`` the condition's non-zero
-parameters, ``T`` the event's frames; Schwarz 1978). Pure numeric kernels apart from the two
-dataclasses; opt-in (``nsa.live.replay.synthesize_event(..., compensation=)``).
+The condition is chosen per event over a small grid (``Compensation``) by the nearest-neighbour
+likelihood of the event under the top model's compensated exemplars, in the space avhmm+ matches
+in, with a BIC penalty of ``0.5 k ln T`` nats against no compensation (``k`` the condition's
+non-zero parameters, ``T`` the event's frames; Schwarz 1978); or blind (``BlindGate``), from the
+whole recording's own signal: its free decays (Prego et al. 2015) and its level over the floor,
+against a null of recordings (the bank's training takes, or a dry voice's), none unless they lie
+beyond it. Pure numeric kernels apart from the dataclasses; opt-in
+(``nsa.live.replay.synthesize_event(..., compensation=)``).
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
 import itertools
 import math
 from collections.abc import Sequence
@@ -79,6 +83,12 @@ class Compensation:
 
     rt60_grid: tuple[float, ...] = (0.3, 0.5, 0.8)
     noise_grid_db: tuple[float, ...] = ()
+    #: "" chooses on the grids above; "fixed" takes the recording's blind estimate (``BlindGate``)
+    #: as it is; "neighbourhood" lets the exemplar likelihood choose near it (``NEIGHBOURHOOD``)
+    blind: str = ""
+    #: the blind gate's null: the bank's own training takes ("training") or a dry voice's ("dry":
+    #: the default corpus without its channel model, ``nsa.live.replay.dry_voice_takes``)
+    null: str = "training"
 
     def __post_init__(self) -> None:
         for name, grid in (("rt60_grid", self.rt60_grid), ("noise_grid_db", self.noise_grid_db)):
@@ -88,7 +98,11 @@ class Compensation:
         if any(v <= 0 for v in self.rt60_grid):
             raise InputError(f"expected RT60 values > 0 s (none is always a candidate), got "
                              f"{self.rt60_grid}", field="rt60_grid")
-        if not self.rt60_grid and not self.noise_grid_db:
+        if self.blind not in ("", "fixed", "neighbourhood"):
+            raise InputError(f"expected blind '', 'fixed' or 'neighbourhood', got {self.blind!r}", field="blind")
+        if self.null not in ("training", "dry"):
+            raise InputError(f"expected null 'training' or 'dry', got {self.null!r}", field="null")
+        if not self.rt60_grid and not self.noise_grid_db and not self.blind:
             raise InputError("expected at least one room or noise level to compensate for",
                              field="compensation")
 
@@ -100,10 +114,16 @@ class Compensation:
 
     @classmethod
     def grids(cls) -> dict[str, Compensation]:
-        """The named grids: rooms of 0.3 / 0.5 / 0.8 s, noise at 0 / 10 / 20 / 30 dB, or both."""
+        """The named kinds: rooms of 0.3 / 0.5 / 0.8 s, noise at 0 / 10 / 20 / 30 dB, or both,
+        chosen per event by likelihood; or the recording's blind room and noise (``BlindGate``),
+        as estimated or with the likelihood choosing in their neighbourhood, against the bank's
+        training takes or ("-dry") a dry voice."""
         noise = (0.0, 10.0, 20.0, 30.0)
         return {"reverb": cls(), "reverb+noise": cls(noise_grid_db=noise),
-                "noise": cls(rt60_grid=(), noise_grid_db=noise)}
+                "noise": cls(rt60_grid=(), noise_grid_db=noise),
+                "blind": cls(rt60_grid=(), blind="fixed"), "blind+nn": cls(rt60_grid=(), blind="neighbourhood"),
+                "blind-dry": cls(rt60_grid=(), blind="fixed", null="dry"),
+                "blind-dry+nn": cls(rt60_grid=(), blind="neighbourhood", null="dry")}
 
     @classmethod
     def parse(cls, text: str) -> Compensation:
@@ -269,26 +289,182 @@ def exemplar_loglik(clip: np.ndarray, exemplars: np.ndarray) -> float:
     return float(-0.5 * clip.shape[1] * np.log(nearest + 1e-6).sum())
 
 
-def choose_condition(model: AVHMM, A: np.ndarray, compensation: Compensation, cfg: MfccConfig,
-                     fps: float, options: SynthOptions) -> tuple[Condition, np.ndarray | None, dict[str, Any]]:
-    """The condition of ``compensation``'s grid under which ``model``'s compensated training
-    frames explain the event ``A`` best, in the space avhmm+ matches in (``options``): the
-    nearest-neighbour log-likelihood (``exemplar_loglik``) with a BIC penalty of ``0.5 k ln T``
-    (module docstring). Returns it, the noise spectrum it was compensated with (None without a
-    noise grid), and what was compared: each candidate's log-likelihood per frame and penalty."""
-    A = model.check_audio(A)
+def _best_of(model: AVHMM, A: np.ndarray, candidates: Sequence[Condition], cfg: MfccConfig, fps: float,
+             options: SynthOptions, noise: np.ndarray | None, penalise: bool) -> tuple[Condition, list[dict[str, Any]]]:
+    """The candidate whose compensated exemplars explain ``A`` best (``exemplar_loglik``), with
+    the BIC penalty ``0.5 k ln T`` if ``penalise``; and each candidate's row."""
     T = len(A)
-    noise = noise_spectrum(A, cfg) if compensation.noise_grid_db else None
     space = _MatchSpace(model, options)
     clip = space.clip(A) if T else np.zeros((0, 1))
     rows = []
     best: tuple[float, Condition] | None = None
-    for cond in compensation.conditions():
+    for cond in candidates:
         A1 = compensate_audio(model.train_audio_, model.lengths_, cond, cfg, fps, noise)
         ll = exemplar_loglik(clip, space.exemplars(A1)) if T else 0.0
-        penalty = 0.5 * cond.n_params * math.log(max(T, 1))
+        penalty = 0.5 * cond.n_params * math.log(max(T, 1)) if penalise else 0.0
         rows.append({**cond.to_dict(), "loglik_per_frame": ll / max(T, 1), "penalty": penalty})
         if best is None or ll - penalty > best[0]:
             best = (ll - penalty, cond)
     assert best is not None
-    return best[1], noise, {"condition": best[1].to_dict(), "candidates": rows}
+    return best[1], rows
+
+
+def choose_condition(model: AVHMM, A: np.ndarray, compensation: Compensation, cfg: MfccConfig,
+                     fps: float, options: SynthOptions, gate: BlindGate | None = None,
+                     recording: np.ndarray | None = None) -> tuple[Condition, np.ndarray | None, dict[str, Any]]:
+    """The condition of ``compensation``'s grid under which ``model``'s compensated training
+    frames explain the event ``A`` best, in the space avhmm+ matches in (``options``): the
+    nearest-neighbour log-likelihood (``exemplar_loglik``) with a BIC penalty of ``0.5 k ln T``
+    (module docstring). A blind ``compensation`` takes ``gate``'s condition of the whole
+    ``recording`` (default: the event) instead, as it is ("fixed") or the likelihood's choice in
+    its neighbourhood ("neighbourhood": none is then no candidate). Returns the condition, the
+    noise spectrum it was compensated with (None without noise), and what was compared: each
+    candidate's log-likelihood per frame and penalty (and the blind estimates)."""
+    A = model.check_audio(A)
+    if compensation.blind:
+        if gate is None:
+            raise InputError("a blind compensation needs the bank's gate (BlindGate.of_models)", field="gate")
+        rec = A if recording is None else model.check_audio(recording)
+        cond, est = gate.condition(rec, cfg, fps)
+        noise = noise_spectrum(rec, cfg) if cond.noise_db is not None else None
+        info: dict[str, Any] = {"blind": est}
+        if compensation.blind == "neighbourhood" and not cond.clean:
+            cond, info["candidates"] = _best_of(model, A, neighbourhood(cond), cfg, fps, options, noise, False)
+        info["condition"] = cond.to_dict()
+        return cond, noise, info
+    noise = noise_spectrum(A, cfg) if compensation.noise_grid_db else None
+    best, rows = _best_of(model, A, compensation.conditions(), cfg, fps, options, noise, True)
+    return best, noise, {"condition": best.to_dict(), "candidates": rows}
+
+
+# -- the recording's room and noise, estimated blind --------------------------------------------
+# A free-decay region (Prego, de Lima, Zambrano-Lopez & Lee, WASPAA 2015; the sub-band method of
+# the ACE challenge, Eaton et al. 2016): a run of frames over which a mel band's power falls every
+# frame, cut to the part above the band's floor, long and deep enough for a slope. A room bounds
+# how fast a band can decay (Ratnam et al. 2003), so the median decay over a whole recording
+# measures the room; the voice's own offsets make a dry take's estimate > 0.
+FDR_MIN_FRAMES = 6
+FDR_MIN_RANGE_DB = 10.0
+FDR_FLOOR_PERCENTILE = 10.0
+FDR_FLOOR_MARGIN_DB = 5.0
+SNR_PERCENTILE = 95.0  # the recording's level: this percentile of the floor-relative energy
+NULL_ROOM_QUANTILE = 0.95  # a room only if the decays are slower than 95 % of the training takes'
+NULL_SNR_QUANTILE = 0.05  # a noise only if louder than in 95 % of the training takes
+CALIBRATION_RT60 = (0.2, 0.3, 0.5, 0.8, 1.2)  # rooms the training takes are put in to map estimates
+NEIGHBOURHOOD = ((0.75, 1.0, 4.0 / 3.0), (-5.0, 0.0, 5.0))  # RT60 factors, noise dB steps
+_DB = 10.0 / math.log(10.0)
+
+
+def free_decay_rt60s(A: np.ndarray, cfg: MfccConfig, fps: float) -> np.ndarray:
+    """Each free-decay region's RT60 (s): ``-60 / slope``, the slope (dB/s) by least squares."""
+    L = 10.0 * np.log10(np.maximum(band_powers(A, cfg), 1e-300))
+    out = []
+    for x in L.T:
+        above = x > np.percentile(x, FDR_FLOOR_PERCENTILE) + FDR_FLOOR_MARGIN_DB
+        falls = np.diff(x) < 0
+        t, n = 0, len(falls)
+        while t < n:
+            if not falls[t]:
+                t += 1
+                continue
+            s = t
+            while t < n and falls[t]:
+                t += 1
+            seg = x[s:t + 1][above[s:t + 1]]  # a falling run: above the floor is a prefix of it
+            if len(seg) >= FDR_MIN_FRAMES and seg[0] - seg[-1] >= FDR_MIN_RANGE_DB:
+                slope = np.polyfit(np.arange(len(seg)) / fps, seg, 1)[0]
+                if slope < 0:
+                    out.append(-60.0 / slope)
+    return np.asarray(out, dtype=np.float64)
+
+
+def blind_rt60(A: np.ndarray, cfg: MfccConfig, fps: float) -> float:
+    """The recording's RT60 estimate (s): the median over its free-decay regions; NaN without."""
+    v = free_decay_rt60s(A, cfg, fps)
+    return float(np.median(v)) if len(v) else float("nan")
+
+
+def snr_db(A: np.ndarray) -> float:
+    """The recording's level over its tracked floor (dB): ``SNR_PERCENTILE`` of column 0."""
+    return float(_DB * np.percentile(np.asarray(A)[:, 0], SNR_PERCENTILE)) if len(A) else float("nan")
+
+
+@dataclass(frozen=True)
+class BlindGate:
+    """A recording's room and noise from its own signal, against the null of the bank's training
+    takes (``of_models``): a room of ``rt60_map(estimate)`` s only if its blind RT60 exceeds
+    ``room_limit_s``; a noise only if its SNR is under ``snr_limit_db``, at the level that brings
+    the median training take (``snr_median_db``) to the recording's SNR."""
+
+    room_limit_s: float
+    snr_limit_db: float
+    snr_median_db: float
+    calibration: tuple[tuple[float, float], ...]  # (room added, median estimate), 0 first
+
+    @classmethod
+    def of_models(cls, models: Sequence[AVHMM], cfg: MfccConfig, fps: float,
+                  null: Sequence[np.ndarray] | None = None) -> BlindGate:
+        """The null and the calibration from every training take of ``models``: each take
+        as it is (one take = one recording), then put in each of ``CALIBRATION_RT60``'s rooms by
+        the compensation's own room model. ``null``: other recordings' features to take the
+        limits from (the levels stay the training takes': the compensation acts on them)."""
+        takes = []
+        for m in models:
+            bounds = np.cumsum([0, *np.asarray(m.lengths_, dtype=np.int64)])
+            takes += [m.train_audio_[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+        if not takes or (null is not None and not len(null)):
+            raise InputError("expected models with training takes and a non-empty null", field="models")
+        est0 = np.array([blind_rt60(a, cfg, fps) for a in takes])
+        snr = np.array([snr_db(a) for a in takes])
+        calib = [(0.0, float(np.nanmedian(est0)))]
+        for r in CALIBRATION_RT60:
+            est = [blind_rt60(compensate_audio(a, [len(a)], Condition(r), cfg, fps), cfg, fps) for a in takes]
+            calib.append((r, float(np.nanmedian(est))))
+        est_null = est0 if null is None else np.array([blind_rt60(a, cfg, fps) for a in null])
+        snr_null = snr if null is None else np.array([snr_db(a) for a in null])
+        return cls(float(np.nanquantile(est_null, NULL_ROOM_QUANTILE)),
+                   float(np.nanquantile(snr_null, NULL_SNR_QUANTILE)), float(np.nanmedian(snr)), tuple(calib))
+
+    def rt60_map(self, estimate: float) -> float:
+        """The room to add for a blind estimate: the calibration inverted (piecewise linear)."""
+        est = [e for _, e in self.calibration]
+        rooms = [r for r, _ in self.calibration]
+        order = np.argsort(est)
+        return float(np.clip(np.interp(estimate, np.asarray(est)[order], np.asarray(rooms)[order]),
+                             0.1, max(CALIBRATION_RT60)))
+
+    def condition(self, A: np.ndarray, cfg: MfccConfig, fps: float) -> tuple[Condition, dict[str, Any]]:
+        """The recording ``A``'s condition and its estimates."""
+        est, snr = blind_rt60(A, cfg, fps), snr_db(A)
+        room = self.rt60_map(est) if est > self.room_limit_s else 0.0
+        noise = None
+        if snr < self.snr_limit_db:
+            noise = _DB * math.log(max(10.0 ** ((self.snr_median_db - snr) / 10.0) - 1.0, 1e-3))
+        return Condition(room, noise), {"rt60_s": est if math.isfinite(est) else None,
+                                        "snr_db": snr if math.isfinite(snr) else None}
+
+
+def neighbourhood(cond: Condition) -> list[Condition]:
+    """``cond``'s present components times ``NEIGHBOURHOOD``'s factors / steps (noise >= 0 dB)."""
+    rooms = [cond.rt60 * f for f in NEIGHBOURHOOD[0]] if cond.rt60 > 0 else [0.0]
+    noises: list[float | None] = ([max(0.0, cond.noise_db + d) for d in NEIGHBOURHOOD[1]]
+                                  if cond.noise_db is not None else [None])
+    return [Condition(r, n) for r, n in dict.fromkeys(itertools.product(rooms, noises))]
+
+
+_GATES: dict[str, BlindGate] = {}
+
+
+def blind_gate(models: Sequence[AVHMM], cfg: MfccConfig, fps: float,
+               null: Sequence[np.ndarray] | None = None) -> BlindGate:
+    """``BlindGate.of_models``, once per process for the same training takes and null."""
+    h = hashlib.sha256(f"{cfg} {fps}".encode())
+    for m in models:
+        h.update(np.ascontiguousarray(m.train_audio_).tobytes())
+        h.update(np.asarray(m.lengths_, dtype=np.int64).tobytes())
+    for a in null or ():
+        h.update(b"null" + np.ascontiguousarray(a).tobytes())
+    key = h.hexdigest()
+    if key not in _GATES:
+        _GATES[key] = BlindGate.of_models(models, cfg, fps, null)
+    return _GATES[key]

@@ -26,7 +26,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from nsa.classify import ActionClassifier
-from nsa.hmm.compensate import Compensation, choose_condition, compensate_model
+from nsa.hmm.compensate import Compensation, blind_gate, choose_condition, compensate_model
 from nsa.hmm.synth import OOD_FALLBACK_FRACTION, Frames, Synthesizer, combine_frames, far_fraction, options_for
 from nsa.io.audio import load_audio
 from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
@@ -67,7 +67,8 @@ SINGLE_MODEL = Blend(temperature=1.0, top_k=1, min_weight=0.0)
 
 
 def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend = DEFAULT_BLEND,
-                     compensation: Compensation | None = None) -> tuple[Frames, np.ndarray, dict[str, Any]]:
+                     compensation: Compensation | None = None,
+                     recording: np.ndarray | None = None) -> tuple[Frames, np.ndarray, dict[str, Any]]:
     """One event's frames (head frame) from its MFCCs ``A`` and ``choice``, the markers replay
     plays (``Synthesizer.output``: posed by the head with ``options.head``), and what was used:
     ``model`` (the top model), ``models`` (name and weight of each model blended, weights summing
@@ -79,7 +80,9 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend 
     after the action, the models and their weights are chosen as without it, the event's room and
     noise are chosen by maximum likelihood (``nsa.hmm.compensate``) and every blended model
     synthesises from its training frames compensated for them (``used["compensation"]``); when
-    no compensation wins, the synthesis is the uncompensated one bit for bit."""
+    no compensation wins, the synthesis is the uncompensated one bit for bit. A blind
+    ``compensation`` estimates the room and noise from the whole ``recording``'s features (the
+    event's own without it) against the bank's training takes (``nsa.hmm.compensate.BlindGate``)."""
     model = choice.model or bank.select(A)[0]
     ood = far_fraction(bank.model(model), A)
     opts = options_for("avhmm+")
@@ -96,8 +99,11 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend 
         if compensation is None:
             synths = [bank.synthesizer(n, opts) for n, _ in weights]
         else:
+            gate = (blind_gate([bank.model(n) for n in bank.names], bank.features, bank.fps,
+                               dry_voice_takes(bank) if compensation.null == "dry" else None)
+                    if compensation.blind else None)
             cond, noise, chosen = choose_condition(bank.model(model), A, compensation, bank.features, bank.fps,
-                                                   opts)
+                                                   opts, gate, recording)
             synths = [Synthesizer(compensate_model(bank.model(n), cond, bank.features, bank.fps, noise),
                                   bank.preprocessor, opts) for n, _ in weights]
             compensated = chosen
@@ -110,6 +116,25 @@ def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend 
     if compensation is not None:
         used["compensation"] = compensated
     return frames, syn.output(frames), used
+
+
+_DRY: dict[tuple[int, float, str], list[np.ndarray]] = {}
+
+
+def dry_voice_takes(bank: ModelBank) -> list[np.ndarray]:
+    """The features (as replay computes them) of the default corpus's takes without its channel
+    model: a dry voice, the null of ``Compensation(null="dry")``; once per process."""
+    from nsa.corpus.default import default_corpus
+    from nsa.dataset import Dataset
+    from nsa.io.audio import resample
+
+    key = (int(bank.sr), float(bank.fps), repr(bank.features))
+    if key not in _DRY:
+        ds = Dataset.load(default_corpus(channel="none"))
+        _DRY[key] = [bank.audio_features(np.asarray(tk.audio, dtype=np.float64) if tk.sr == bank.sr
+                                         else resample(tk.audio, tk.sr, bank.sr))
+                     for tk in (ds.load_take(rec) for rec in ds.takes)]
+    return _DRY[key]
 
 
 def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClassifier | None = None,
@@ -148,7 +173,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
         animated = (choice.model is not None and choice.action not in ("other", "unknown")
                     and choice.confidence >= min_confidence)
         if animated:
-            _, X, used = synthesize_event(bank, Ae, choice, how, compensation)
+            _, X, used = synthesize_event(bank, Ae, choice, how, compensation, recording=A)
             capped += used["capped_frames"]
             n = len(X)
             w = np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)

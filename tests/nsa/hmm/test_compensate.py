@@ -11,6 +11,7 @@ is an exponentially decaying noise impulse response of a known RT60."""
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import numpy as np
 import pytest
@@ -19,8 +20,9 @@ from scipy.signal import fftconvolve, lfilter
 from nsa.errors import InputError
 from nsa.features import MfccConfig, mfcc
 from nsa.hmm.avhmm import AVHMM
-from nsa.hmm.compensate import (Compensation, Condition, band_powers, choose_condition,
-                                compensate_audio, compensate_model, exemplar_loglik)
+from nsa.hmm.compensate import (CALIBRATION_RT60, BlindGate, Compensation, Condition, band_powers, blind_rt60,
+                                choose_condition, compensate_audio, compensate_model, exemplar_loglik,
+                                neighbourhood)
 from nsa.hmm.synth import Synthesizer, options_for
 
 SR, FPS = 16000, 60
@@ -156,6 +158,7 @@ def test_exemplar_loglik_prefers_the_matching_exemplars(rng):
     (lambda: Compensation(rt60_grid=(0.0, 0.5)), "rt60_grid"),
     (lambda: Compensation(rt60_grid=(float("nan"),)), "rt60_grid"),
     (lambda: Compensation(rt60_grid=(), noise_grid_db=()), "compensation"),
+    (lambda: Compensation(blind="oracle"), "blind"),
 ])
 def test_bad_options_are_refused_in_one_line(make, field):
     with pytest.raises(InputError) as e:
@@ -172,3 +175,70 @@ def test_the_cli_offers_every_named_grid():
 def test_a_noise_level_needs_the_noise_spectrum(world):
     with pytest.raises(InputError, match="noise spectrum"):
         compensate_audio(world["dry"], [len(world["dry"])], Condition(0.0, 10.0), world["cfg"], FPS)
+
+
+def test_blind_rt60_grows_with_the_room(world, rng):
+    """The free-decay estimate from the signal alone orders rooms: the dry take's < a 0.4 s
+    room's < a 0.9 s room's, which is above every dry training take's."""
+    cfg = world["cfg"]
+    x, V = voice_take(rng)
+    est = {rt: blind_rt60(mfcc(fftconvolve(x, room(rng, rt))[: len(x)] if rt else x, SR, FPS, len(V), cfg),
+                          cfg, FPS) for rt in (0.0, 0.4, 0.9)}
+    train = [blind_rt60(A, cfg, FPS) for A in world["train"]]
+    print("blind RT60 by room:", {k: round(v, 3) for k, v in est.items()}, "training takes:", np.round(train, 3))
+    assert est[0.0] < est[0.4] < est[0.9]
+    assert est[0.9] > np.nanmax(train)  # a take without a free decay has none (NaN)
+
+
+@pytest.fixture(scope="module")
+def gate(world):
+    """The gate of 40 dry training takes of the synthetic voice (the null needs more than the
+    model's six; only the takes' audio is read)."""
+    rng = np.random.default_rng(WORLD_SEED + 1)
+    feats = []
+    for _ in range(40):
+        x, V = voice_take(rng)
+        feats.append(mfcc(x, SR, FPS, len(V), world["cfg"]))
+    takes = types.SimpleNamespace(train_audio_=np.concatenate(feats), lengths_=np.array([len(A) for A in feats]))
+    return BlindGate.of_models([takes], world["cfg"], FPS)
+
+
+def test_blind_gate_leaves_dry_takes_alone_and_finds_rooms_and_noise(world, gate, rng):
+    """Against the null of dry training takes (a room only above their 95th percentile), of 20
+    held-out dry takes at most 3 get a room and at most 3 a noise (nominal 1 each); the same takes in a
+    0.6 s room get one in >= 18 of 20, each within 0.3-1.2 s and with no noise; under loud noise,
+    a noise in >= 18 of 20."""
+    cfg = world["cfg"]
+    print(gate)
+    assert [r for r, _ in gate.calibration] == [0.0, *CALIBRATION_RT60]
+    got: dict[str, list[Condition]] = {"dry": [], "room": [], "noisy": []}
+    for _ in range(20):
+        x, V = voice_take(rng)
+        copies = {"dry": x, "room": fftconvolve(x, room(rng, TRUE_RT60))[: len(x)],
+                  "noisy": x + 0.02 * rng.normal(size=len(x))}
+        for name, y in copies.items():
+            got[name].append(gate.condition(mfcc(y, SR, FPS, len(V), cfg), cfg, FPS)[0])
+    print({k: [(round(c.rt60, 2), c.noise_db and round(c.noise_db, 1)) for c in v] for k, v in got.items()})
+    assert sum(c.rt60 > 0 for c in got["dry"]) <= 3 and sum(c.noise_db is not None for c in got["dry"]) <= 3
+    assert sum(0.3 <= c.rt60 <= 1.2 and c.noise_db is None for c in got["room"]) >= 18
+    assert sum(c.noise_db is not None and c.noise_db > 0 for c in got["noisy"]) >= 18
+
+
+def test_blind_compensation_takes_the_recordings_condition(world, gate):
+    """A blind compensation needs the gate; "fixed" returns the gate's condition of the recording,
+    "neighbourhood" chooses among its neighbours only (none is no candidate), and a recording
+    the gate calls dry is none for both."""
+    cfg, model = world["cfg"], world["model"]
+    opts = options_for("avhmm+")
+    grids = Compensation.grids()
+    with pytest.raises(InputError, match="gate"):
+        choose_condition(model, world["wet"], grids["blind"], cfg, FPS, opts)
+    fixed, _, info = choose_condition(model, world["wet"], grids["blind"], cfg, FPS, opts, gate)
+    assert fixed == gate.condition(world["wet"], cfg, FPS)[0] and "rt60_s" in info["blind"]
+    near, _, info = choose_condition(model, world["wet"][:120], grids["blind+nn"], cfg, FPS, opts, gate,
+                                     recording=world["wet"])
+    assert near in neighbourhood(fixed) and not near.clean and len(info["candidates"]) == 3
+    dry = world["train"][1]
+    assert gate.condition(dry, cfg, FPS)[0].clean
+    for kind in ("blind", "blind+nn"):
+        assert choose_condition(model, dry, grids[kind], cfg, FPS, opts, gate)[0].clean

@@ -100,3 +100,36 @@ def test_synth_command_compensate_option(tiny_bank_dir, corpus_clips, tmp_path, 
                  "--whole-clip", "--compensate", "reverb"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "--compensate" in err
+
+
+def test_blind_compensation_reads_the_whole_recording(tiny_bank, corpus_clips) -> None:
+    """A blind compensation estimates the room and noise once from the whole recording: two events
+    of one reverberated clip get the same estimates and condition, the event's own frames alone
+    may give others; a recording the gate calls dry is the uncompensated synthesis bit for bit."""
+    from scipy.signal import fftconvolve
+
+    from nsa.hmm.compensate import blind_gate
+
+    rng = np.random.default_rng(8)
+    print("[seed] room impulse response: 8")
+    t = np.arange(int(1.0 * tiny_bank.sr)) / tiny_bank.sr
+    h = rng.normal(size=len(t)) * np.exp(-3.0 * np.log(10.0) * t / 1.0)
+    h[0] = 2.0
+    x = np.concatenate([corpus_clips["laugh"], corpus_clips["cry"]])
+    A = tiny_bank.audio_features(fftconvolve(x, h / np.sqrt(np.sum(h * h)))[: len(x)])
+    gate = blind_gate([tiny_bank.model(n) for n in tiny_bank.names], tiny_bank.features, tiny_bank.fps)
+    whole, est = gate.condition(A, tiny_bank.features, tiny_bank.fps)
+    print("gate:", gate, "recording:", whole, est)
+    assert whole.rt60 > 0
+    blind = Compensation.parse("blind")
+    half = len(A) // 2
+    used = [synthesize_event(tiny_bank, Ae, choose_model(tiny_bank, Ae), DEFAULT_BLEND, blind, recording=A)[2]
+            for Ae in (A[:half], A[half:])]
+    assert [u["compensation"] for u in used] == [{"blind": est, "condition": whole.to_dict()}] * 2
+    name = sorted(n for n, e in tiny_bank.entries.items() if e.action == "laugh")[0]
+    dry = _own_take(tiny_bank, name)
+    assert gate.condition(dry, tiny_bank.features, tiny_bank.fps)[0].clean  # a take of the null itself
+    choice = choose_model(tiny_bank, dry)
+    _, plain, _ = synthesize_event(tiny_bank, dry, choice, DEFAULT_BLEND)
+    _, X, _ = synthesize_event(tiny_bank, dry, choice, DEFAULT_BLEND, blind)
+    np.testing.assert_array_equal(X, plain)
