@@ -52,12 +52,14 @@ import numpy as np
 
 from nsa.classify_features import CLIP_FEATURES_VERSION, clip_features
 from nsa.classify_structure import STRUCTURE_NAMES, STRUCTURE_VERSION, structure_features
+from nsa.conformal import conformal_limit
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, check_front_end, front_end_record, mfcc
 from nsa.hmm.takes import features_config
 from nsa.io.audio import load_audio
 from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
 from nsa.markers import ACTIONS
+from nsa.speech_gate import SpeechGate
 
 __all__ = ["CLASSES", "CLIP_FEATURES_VERSION", "ActionClassifier", "Clip", "clip_features",
            "clip_mfcc", "generated_other", "scan_folder", "scan_other_folder", "train_from_folder"]
@@ -186,21 +188,6 @@ def _class_distances(S: np.ndarray, means: np.ndarray, precisions: np.ndarray) -
 
 
 # --- conformal calibration of the open set (session 21) -------------------------------------------
-def conformal_limit(scores: np.ndarray, alpha: float) -> float:
-    """The split-conformal threshold of calibration ``scores`` (Vovk et al. 2005; Angelopoulos &
-    Bates 2021): their ceil((n + 1)(1 - alpha))-th smallest, +inf when that exceeds n. For a new
-    score exchangeable with them, P(new > limit) <= alpha (and > alpha - 1/(n + 1) without ties),
-    whatever their distribution: a per-class ``np.quantile`` of 10 clips at alpha 0.1 rejects ~17 %."""
-    s = np.asarray(scores, dtype=float).ravel()
-    if not 0.0 < alpha < 1.0:
-        raise InputError(f"conformal alpha must be in (0, 1), got {alpha}", field="max_false_reject")
-    if not len(s) or np.isnan(s).any():
-        raise InputError(f"conformal calibration needs scores without NaN, got {len(s)} "
-                         f"({int(np.isnan(s).sum())} NaN)", field="scores")
-    k = int(np.ceil((len(s) + 1) * (1.0 - alpha)))
-    return float(np.sort(s)[k - 1]) if k <= len(s) else float("inf")
-
-
 def robust_location_scale(v: np.ndarray) -> tuple[float, float]:
     """(median, IQR / 1.349) of ``v``: a normal's (mean, sd), unmoved by the tail the open set
     cares about; a degenerate spread falls back to the standard deviation, then 1."""
@@ -243,6 +230,8 @@ class ActionClassifier:
     """Standardised event features -> shrinkage LDA over components -> linear softmax over
     ``classes_`` at a calibrated temperature, with an open-set confidence floor and distance
     check (module docstring)."""
+
+    speech_gate_: SpeechGate | None = None  # ``with_speech_gate``
 
     def __init__(self, fps: float = 60.0, sr: int = 48000, active_db: float = 30.0,
                  shrinkage: float | str = "auto", features: MfccConfig | None = None,
@@ -513,8 +502,23 @@ class ActionClassifier:
         return label, float(p[i])
 
     def predict(self, A: np.ndarray) -> tuple[str, float]:
-        """The open-set label of one event and its probability (``decide``)."""
-        return self.decide(*self.open_set_scores(A))
+        """The open-set label of one event and its probability (``decide``, then ``gate``)."""
+        return self.gate(A, *self.decide(*self.open_set_scores(A)))
+
+    def with_speech_gate(self, gate: SpeechGate | None) -> ActionClassifier:
+        """This classifier with ``gate`` (``nsa.speech_gate``; None: none) before its actions:
+        ``gate`` and its file then carry it."""
+        self.speech_gate_ = gate
+        return self
+
+    def gate(self, A: np.ndarray, label: str, confidence: float) -> tuple[str, float]:
+        """``(label, confidence)`` of event ``A`` as ``decide`` gave it, or ``other`` (at 1 -
+        that confidence, as ``decide`` rejects) when it is an action and the classifier's speech
+        gate takes ``A`` for a person talking."""
+        gate = self.speech_gate_
+        if gate is not None and label in ACTIONS and gate.is_speech(A):
+            return "other", float(1.0 - confidence)
+        return label, confidence
 
     # -- files ------------------------------------------------------------------------------------
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -534,7 +538,11 @@ class ActionClassifier:
         if self.calibration == "conformal":  # older readers see a per-check record with both checks off
             meta.update(calibration=self.calibration, structure_score=self.structure_score, conformal_limit=self.c_limit_,
                         conformal_location=self.c_location_.tolist(), conformal_scale=self.c_scale_.tolist())
-        return {k: getattr(self, f"{k}_") for k in names}, meta
+        arrays = {k: getattr(self, f"{k}_") for k in names}
+        if self.speech_gate_ is not None:  # older readers ignore it
+            gate_arrays, meta["speech_gate"] = self.speech_gate_.to_record()
+            arrays.update(gate_arrays)
+        return arrays, meta
 
     @classmethod
     def from_arrays(cls, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
@@ -595,6 +603,10 @@ class ActionClassifier:
             _load_structure(clf, arrays, path)
         if clf.calibration == "conformal":
             _load_conformal(clf, meta, path)
+        if "speech_gate" in meta:
+            if not isinstance(meta["speech_gate"], Mapping):
+                raise ModelFileError("speech_gate record is not a mapping", path=path, field="speech_gate")
+            clf.speech_gate_ = SpeechGate.from_record(meta["speech_gate"], arrays, path)
         return clf
 
     def save(self, path: str | Path) -> Path:

@@ -12,9 +12,16 @@ no per-clip rows: they would name the recordings):
 * ``per_label``: for each folder label, how many clips came out as each action or "none";
 * ``rejected``: per non-target label the fraction not animated; ``false_rejection``: the fraction
   of laugh/cry/sneeze/yawn clips not animated; ``target_accuracy``: the fraction right;
-* ``classes``: the default classifier's classes; ``clip_features``: its feature version.
+* ``classes``: the default classifier's classes; ``clip_features``: its feature version;
+* ``speech_gate``: the speech gate's alpha and limit (None: none); ``speech_files``: per speech
+  recording of ``--speech`` (``../shared/data/ema``: read sentences) what came out ("none": nothing
+  animated).
 
-    .venv/bin/python tools/open_set_shipped.py [--folder ../shared/data/nonverbal]
+``--speech-gate ALPHA``: the default classifier with a speech gate at ALPHA
+(``nsa.hmm.bank_classifier.train_speech_gate``) attached, as replay would use it were it the
+default (for measuring before shipping; with the shipped gate, pass nothing).
+
+    .venv/bin/python tools/open_set_shipped.py [--folder ../shared/data/nonverbal] [--speech-gate 0.01] [--out ...]
 """
 
 from __future__ import annotations
@@ -38,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--folder", default=str(ROOT.parent / "shared" / "data" / "nonverbal"))
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "classifier_open_set_shipped.json"))
+    ap.add_argument("--speech", default=str(ROOT.parent / "shared" / "data" / "ema"),
+                    help="a folder of speech recordings (*_audio.wav) that must animate nothing")
+    ap.add_argument("--speech-gate", type=float, default=None, metavar="ALPHA")
     args = ap.parse_args(argv)
     from real_voices import _clips, choose_events
 
@@ -58,17 +68,27 @@ def main(argv: list[str] | None = None) -> int:
     folder = Path(args.folder)
     bank = default_bank()
     clf = default_classifier(bank)
+    if args.speech_gate is not None and clf is not None:
+        from nsa.hmm.bank_classifier import train_speech_gate
+
+        clf.with_speech_gate(train_speech_gate(bank, alpha=args.speech_gate))
+    gate = clf.speech_gate_ if clf is not None else None
     wbank = world_adapted(bank)
     detect = dict(LiveConfig.load().detect)
     got: dict[str, list[str]] = {}
     for r in _clips(folder):
         action, _ = choose_events(wbank, load_audio(folder / r["file"], bank.sr).samples, clf, detect)
         got.setdefault(r["label"], []).append(action)
+    speech_files = {}
+    for f in sorted(Path(args.speech).glob("*_audio.wav")):
+        speech_files[f.name] = choose_events(wbank, load_audio(f, bank.sr).samples, clf, detect)[0]
     targets = [(lab, a) for lab, v in got.items() if lab in ACTIONS for a in v]
     res = {"data": f"{folder.name}: {sum(map(len, got.values()))} clips",
            "machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
            "classes": list(clf.classes_) if clf is not None else [], "clip_features": CLIP_FEATURES_VERSION,
            "world_version": WORLD_VERSION,
+           "speech_gate": None if gate is None else {"alpha": gate.alpha, "limit": gate.limit_},
+           "speech_files": speech_files,
            "per_label": {lab: {a: v.count(a) for a in sorted(set(v))} for lab, v in sorted(got.items())},
            "rejected": {lab: float(np.mean([a == "none" for a in v])) for lab, v in sorted(got.items())
                         if lab not in ACTIONS},

@@ -6,7 +6,12 @@ takes: false rejection and accuracy; and their speech: rejection) and generated 
 another seed (``--seed``) of every ``nsa.corpus.other_sounds`` family. Each clip is cut to its
 event (``event_span``) as training cuts it. Writes ``docs/results/classifier_speech_synthetic.json``.
 
+``--gate``: instead, the speech gate (``nsa.speech_gate``, ``train_speech_gate``) at each of
+``GATE_VARIANTS``' budgets, on the same held-out speakers (targets gated, per action; speech
+gated) and generated families; writes ``docs/results/classifier_speech_gate.json``.
+
     .venv/bin/python tools/speech_open_set.py [--speakers 60] [--first 200] [--seed 7] [--n 20] [--variants ...]
+    .venv/bin/python tools/speech_open_set.py --gate
 """
 
 from __future__ import annotations
@@ -27,6 +32,24 @@ sys.path.insert(0, str(ROOT))
 # name: (max_false_reject, calibration); C (session 21): one conformal limit for the whole 5 % budget
 VARIANTS = {"A_argmax": (0.0, "per_check"), "B_floor_distance_5pct": (0.05, "per_check"),
             "C_conformal_5pct": (0.05, "conformal")}
+# name: the speech gate's alpha (session 21, O round 2; G1/G2 were the first feature set's)
+GATE_VARIANTS = {"G3_alpha_2pct": 0.02, "G4_alpha_1pct": 0.01}
+
+
+def gate_study(bank, Xt: list, yt: list, held: dict, res: dict) -> None:
+    """The speech gate at each of ``GATE_VARIANTS`` on the held-out clips, into ``res``."""
+    from nsa.hmm.bank_classifier import bank_actions, train_speech_gate
+
+    acts = bank_actions(bank)
+    for name, alpha in GATE_VARIANTS.items():
+        gate = train_speech_gate(bank, alpha=alpha)
+        gt = [gate.is_speech(A) for A in Xt]
+        res["variants"][name] = {
+            "alpha": alpha, "limit": gate.limit_,
+            "target_false_gating": float(np.mean(gt)),
+            "target_gated_per_action": {a: float(np.mean([g for g, y in zip(gt, yt) if y == a])) for a in acts},
+            "gated": {fam: float(np.mean([gate.is_speech(A) for A in X])) for fam, X in held.items()}}
+        print(name, json.dumps(res["variants"][name]), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,12 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=20, help="generated clips per family")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "classifier_speech_synthetic.json"))
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--gate", action="store_true", help="the speech gate's variants instead (module docstring)")
     args = ap.parse_args(argv)
+    if args.gate and args.out.endswith("classifier_speech_synthetic.json"):
+        args.out = str(ROOT / "docs" / "results" / "classifier_speech_gate.json")
     from threadpoolctl import threadpool_limits
 
     from nsa.classify import generated_other
     from nsa.corpus.other_sounds import FAMILIES
-    from nsa.hmm.bank_classifier import SPEECH, bank_actions, event_span, train_bank_classifier, world_clips
+    from nsa.hmm.bank_classifier import SPEECH, bank_actions, cached_world_clips, event_span, train_bank_classifier
     from nsa.hmm.train import default_bank
     from nsa.io.atomic import write_text
 
@@ -50,8 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     t0, load0 = time.perf_counter(), os.getloadavg()
     bank = default_bank()
     acts = bank_actions(bank)
-    Xt, yt, _ = world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, first=args.first)
-    Xs, _, _ = world_clips((SPEECH,), bank.sr, bank.fps, bank.features, args.speakers, first=args.first)
+    Xt, yt, _ = cached_world_clips(acts, bank.sr, bank.fps, bank.features, args.speakers, first=args.first)
+    Xs, _, _ = cached_world_clips((SPEECH,), bank.sr, bank.fps, bank.features, args.speakers, first=args.first)
     held = {SPEECH: Xs}
     for fam, A in generated_other(args.n, args.seed, bank.sr, bank.fps, bank.features, FAMILIES):
         held.setdefault(fam, []).append(event_span(A))
@@ -59,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                  "held_out": {"world_speakers": [args.first, args.first + args.speakers - 1],
                               "target_clips": len(Xt), "generated_seed": args.seed, "per_family": args.n},
                  "variants": {}}
-    for name in args.variants:
+    for name in ([] if args.gate else args.variants):
         mfr, calibration = VARIANTS[name]
         clf = train_bank_classifier(bank, other=True, max_false_reject=mfr, calibration=calibration)
         assert clf is not None
@@ -73,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             "target_recall": {a: float(np.mean([p == a for p, y in zip(pred, yt) if y == a])) for a in acts},
             "rejection": rej}
         print(name, json.dumps(res["variants"][name]), flush=True)
+    if args.gate:
+        gate_study(bank, Xt, yt, held, res)
     res["seconds"] = time.perf_counter() - t0
     res["load_average"] = {"start": load0, "end": os.getloadavg()}
     write_text(Path(args.out), json.dumps(res, indent=1) + "\n")

@@ -28,7 +28,11 @@ target clips ``other`` (docs/results/real_voices.md). Open-set rejection is the 
 knocks, room noise and babble (``train_bank_classifier(other=True)``) rejects 83 % of held-out
 world speech at 1.7 % false rejection of held-out world targets, but 25 % of the real target
 clips fall to it (56 -> 41 % right; docs/results/classifier_open_set.md, "Speech and the
-shipped open set"), so it is not the default.
+shipped open set"), so it is not the default. Nor is a separate speech gate before the four
+actions (``train_bank_classifier(speech_gate=0.01)``, ``nsa.speech_gate``): it catches 92 % of
+held-out world speech at 1.25 % of held-out world targets and both real read sentences animate
+nothing, but it takes 7 of 13 real laughs (56 -> 46 % right; docs/results/classifier_open_set.md,
+"a speech gate").
 
 Training-time augmentation (``train_bank_classifier(augment=...)``: crops and tempo changes,
 spectral-rate and channel copies, the LDA shrunk as the originals ask) is an option, not the
@@ -65,6 +69,7 @@ from nsa.features import MfccConfig, front_end_record
 from nsa.hmm.modelfile import data_sha256
 from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
 from nsa.markers import ACTIONS
+from nsa.speech_gate import SpeechGate
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +101,9 @@ PREFIX_S = (0.15, 0.4, 0.65, 0.9, 1.0)
 # option of ``train_bank_classifier``).
 DEFAULT_AUGMENT: tuple[str, ...] = ()
 AUGMENT_COPIES = 2
+# The speech gate's budget of targets gated (``train_speech_gate``; nsa.speech_gate): at 0.02 it
+# gated 2.9 % of held-out world targets, at 0.01 1.25 % (docs/results/classifier_open_set.md).
+SPEECH_GATE_ALPHA = 0.01
 
 
 def bank_actions(bank: Any) -> tuple[str, ...]:
@@ -415,7 +423,8 @@ def other_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
 def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, other: bool = False,
                           max_false_reject: float = 0.0, augment: tuple[str, ...] = DEFAULT_AUGMENT,
                           copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED,
-                          version: int | None = None, calibration: str = "per_check") -> ActionClassifier | None:
+                          version: int | None = None, calibration: str = "per_check",
+                          speech_gate: float | None = None) -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
     apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
     ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
@@ -423,7 +432,9 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
     budget on inner folds (0: argmax); ``augment``: with ``copies`` augmented copies of each
     world and bank event (``augmented``; not of a user's adaptation clips), the LDA shrunk as
     the originals alone ask (``original_shrinkage``); ``seed``, ``version``: the world's (None:
-    the shipped ``WORLD_VERSION``); ``calibration``: the open set's (``ActionClassifier``)."""
+    the shipped ``WORLD_VERSION``); ``calibration``: the open set's (``ActionClassifier``);
+    ``speech_gate``: with a speech gate at that alpha (``train_speech_gate``; None: none, the
+    default: module docstring) when the clips are the voice world's."""
     X, y, groups = training_clips(bank, speakers, n_jobs, seed, version)
     if not X:
         return None
@@ -438,7 +449,23 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
         X, y, groups, sources = X + Xo, y + ["other"] * len(Xo), groups + go, sources + list(so)
     clf = ActionClassifier(fps=bank.fps, sr=bank.sr, features=bank.features, max_false_reject=max_false_reject,
                            shrinkage=shrinkage, calibration=calibration)
-    return clf.fit(X, y, groups, sources)
+    clf.fit(X, y, groups, sources)
+    return clf.with_speech_gate(train_speech_gate(bank, speakers, n_jobs, speech_gate)
+                                if speech_gate is not None and not adapted else None)
+
+
+def train_speech_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+                      alpha: float = SPEECH_GATE_ALPHA) -> SpeechGate:
+    """A ``SpeechGate`` on the voice world's speakers talking (``speakers`` of them) against the
+    same speakers' takes of the bank's actions and the bank's own training takes, its threshold
+    conformal at ``alpha`` on speaker-disjoint out-of-fold target scores (``nsa.speech_gate``;
+    not the default: the module docstring)."""
+    acts = bank_actions(bank)
+    Xw, _, gw = cached_world_clips(acts, bank.sr, bank.fps, bank.features, speakers, n_jobs)
+    Xb, _, gb = bank_takes(bank)
+    Xs, _, gs = cached_world_clips((SPEECH,), bank.sr, bank.fps, bank.features, speakers, n_jobs)
+    return SpeechGate(bank.fps, alpha).fit(Xw + Xb + Xs, [False] * (len(Xw) + len(Xb)) + [True] * len(Xs),
+                                           gw + gb + gs)
 
 
 def _key(bank: Any, speakers: int) -> str:

@@ -145,7 +145,7 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     action = max(probs, key=probs.__getitem__)
     confidence = probs[action]
     if classifier is not None:
-        action, confidence = classifier.decide(lp, distance)
+        action, confidence = classifier.gate(A, *classifier.decide(lp, distance))
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
     ranked = sorted(models, key=scores.__getitem__, reverse=True)
     return Choice(action, ranked[0] if ranked else None, confidence, probs,

@@ -1,0 +1,275 @@
+"""A speech gate: a binary "is this event a person talking?" test before the action classifier.
+
+The default classifier knows four actions and no ``other``; with it, a person talking near the
+microphone makes the head sneeze. Speech as a fifth class of the same LDA takes whatever real
+audio is unlike the synthetic targets (docs/results/classifier_open_set.md, "Speech and the
+shipped open set"), so this gate is separate and specific: it reads only what makes speech
+speech and none of the four actions has.
+
+* **Many syllables over a second or more.** Read and conversational speech runs at 3-7
+  syllables/s in phrases of 1-4 s (Jacewicz, Fox & Wei 2010; Goldman-Eisler 1968): many energy
+  nuclei, a syllabic peak in the envelope's modulation spectrum. A sneeze or a yawn has one or
+  two nuclei, a cry a few long ones. Events shorter than ``MIN_SPAN_S`` are never gated.
+* **Changing vowels.** A laugh's calls also come at 4-5 /s, but they repeat one vowel; speech's
+  nuclei each have their own. So the spectra (cepstra c1..) at the nuclei are compared: their
+  median pairwise distance and the median distance between successive nuclei, each relative to
+  the median distance between any two active frames (so a channel that scales the cepstra does
+  not move them), and the number of distinct vowel-like spectra among the nuclei.
+* **Voiced/unvoiced alternation.** Consonants between vowels flip the spectral tilt (c1) many
+  times a second; a laugh's [h]-vowel alternation does too, a cry's or a yawn's rarely.
+
+Every feature is gain-invariant: energy enters only as differences (peak prominence, the
+modulation spectrum of the mean-removed envelope, the active set relative to the peak), the
+cepstra from c1 on do not carry level.
+
+The gate is a logistic regression on these features, trained on the voice world's speech against
+the world's targets and the bank's takes (``nsa.hmm.bank_classifier.train_speech_gate``); its
+threshold is split-conformal (``nsa.conformal.conformal_limit``) on out-of-fold, speaker-grouped
+scores of the training targets, so a new target is gated with probability at most ``alpha``.
+An ``ActionClassifier`` that carries one (``speech_gate_``) calls a gated event ``other``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from nsa.conformal import conformal_limit
+from nsa.errors import InputError, ModelFileError
+
+SPEECH_GATE_VERSION = 1  # bump whenever speech_features or the gate's decision changes
+FEATURE_NAMES = ("log_span_s", "nuclei_rate", "interval_variation", "adjacent_change", "nuclei_spread",
+                 "nuclei_diversity", "vowel_transition", "adjacent_change_6db", "cepstral_syllabic_share",
+                 "cepstral_slow_share", "envelope_syllabic_share", "envelope_slow_share", "envelope_maxima_rate",
+                 "envelope_periodicity", "cepstral_periodicity", "pause_fraction")
+MIN_SPAN_S = 0.8        # shorter events are never speech to this gate (speech needs several syllables)
+MIN_NUCLEI = 5          # nor events of fewer nuclei (half a second of speech at the slowest rate has 2)
+ACTIVE_DB = 30.0        # active frames: within this of the event's peak
+PROMINENCE_DB = 6.0     # an envelope peak this far (and half as far) above the dips either side: a nucleus
+PAUSE_DB = 20.0         # frames this far below the peak: a pause (speech runs on between phrases)
+MIN_GAP_S = 0.1         # nuclei at least this far apart (7 /s is ~0.14 s)
+SYLLABIC_HZ = (3.0, 7.0)
+MODULATION_HZ = (0.5, 20.0)
+FOLDS = 5
+_DB = 10.0 / np.log(10.0)
+
+
+def _smooth(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1 or len(x) < n:
+        return x
+    return np.convolve(np.pad(x, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
+
+
+def nuclei(e_db: np.ndarray, fps: float, prominence_db: float = PROMINENCE_DB,
+           min_gap_s: float = MIN_GAP_S) -> np.ndarray:
+    """Frame indices of the syllable nuclei of an energy envelope in dB: local maxima of the
+    envelope smoothed over ~50 ms that rise ``prominence_db`` above the lowest point between
+    them and their neighbouring higher-or-equal peaks (scipy's prominence), ``min_gap_s`` apart."""
+    from scipy.signal import find_peaks
+
+    s = _smooth(np.asarray(e_db, dtype=float), max(1, int(round(0.05 * fps))))
+    peaks, _ = find_peaks(s, prominence=prominence_db, distance=max(1, int(round(min_gap_s * fps))))
+    return peaks
+
+
+def _modulation_shares(x: np.ndarray, fps: float) -> tuple[float, float]:
+    """The shares of the trajectories ``x`` (T, k)'s summed modulation power (``MODULATION_HZ``)
+    in ``SYLLABIC_HZ`` and below 2 Hz (a phrase's slow change)."""
+    x = x - x.mean(0)
+    n_fft = max(256, 1 << int(np.ceil(np.log2(len(x)))))
+    p = (np.abs(np.fft.rfft(x * np.hanning(len(x))[:, None], n=n_fft, axis=0)) ** 2).sum(1)
+    f = np.fft.rfftfreq(n_fft, 1.0 / fps)
+    tot = p[(f >= MODULATION_HZ[0]) & (f < MODULATION_HZ[1])].sum()
+    if tot <= 0:
+        return 0.0, 0.0
+    return (float(p[(f >= SYLLABIC_HZ[0]) & (f < SYLLABIC_HZ[1])].sum() / tot),
+            float(p[(f >= MODULATION_HZ[0]) & (f < 2.0)].sum() / tot))
+
+
+def _periodicity(x: np.ndarray, fps: float) -> float:
+    """The largest normalised autocorrelation of the trajectories ``x`` (T, k) at lags of
+    2.5-10 Hz: high for a laugh's or a cry's repeated calls, lower for speech's changing syllables."""
+    x = x - x.mean(0)
+    lo, hi = int(fps / 10), int(fps / 2.5)
+    if len(x) <= hi + 1 or not x.any():
+        return 0.0
+    ac = np.sum([np.correlate(x[:, j], x[:, j], "full")[len(x) - 1:] for j in range(x.shape[1])], axis=0)
+    return float(ac[lo:hi + 1].max() / ac[0])
+
+
+def _nuclei_stats(es: np.ndarray, C: np.ndarray, fps: float,
+                  prominence_db: float) -> tuple[float, float, float, float, float, float]:
+    """(rate /s, interval variation, adjacent change, spread, diversity, transition) of the
+    nuclei at ``prominence_db``: the change between successive nuclei's cepstra relative to the
+    median frame-to-frame change (a new vowel per syllable against one vowel repeated), the
+    nuclei cepstra's spread relative to all frames', their median pairwise distance, and the
+    cepstral change across each nucleus (formant transitions into and out of a short vowel
+    against a held one), both relative to the frame-to-frame change."""
+    nk = nuclei(es, fps, prominence_db)
+    rate = len(nk) / (len(es) / fps)
+    iv = np.diff(nk) / fps
+    ivcv = float(iv.std() / iv.mean()) if len(iv) >= 2 else 0.0
+    if len(nk) < 3:
+        return rate, ivcv, 0.0, 0.0, 0.0, 0.0
+    Cn = C[nk]
+    step = float(np.median(np.linalg.norm(np.diff(C, axis=0), axis=1))) + 1e-9
+    adjacent = float(np.median(np.linalg.norm(np.diff(Cn, axis=0), axis=1))) / step
+    spread = float(np.linalg.norm(Cn.std(0)) / (np.linalg.norm(C.std(0)) + 1e-9))
+    pair = np.linalg.norm(Cn[:, None, :] - Cn[None, :, :], axis=2)[np.triu_indices(len(nk), 1)]
+    w = max(1, int(round(0.03 * fps)))  # the vowel's own motion: cepstral change within +-30 ms of its nucleus
+    moving = [np.linalg.norm(C[min(k + w, len(C) - 1)] - C[max(k - w, 0)]) for k in nk]
+    return rate, ivcv, adjacent, spread, float(np.median(pair)) / step, float(np.median(moving)) / step
+
+
+def dynamic_clip_stats(A: np.ndarray, fps: float) -> np.ndarray:
+    """The action classifier's event statistics (``nsa.classify_features.clip_features``) that
+    say how the sound moves, not what its spectrum is: the cepstra's spread and mean |change|,
+    the envelope, its modulation spectrum, the deltas' spread and the spectral flux. The
+    cepstral means, quantiles, slopes and peak spectrum are left out: they describe a voice
+    and a synthesiser (the world's vowels), not speech."""
+    from nsa.classify_features import clip_features
+
+    f = clip_features(A, fps)
+    d = A.shape[1]
+    # clip_features' layout: mean d, spread d, |delta| d, envelope 10, modulation 5, slope d,
+    # peak d-1, quantiles 15, delta spread d, flux 4
+    spread_to_modulation = f[d:3 * d + 15]
+    delta_spread_and_flux = f[len(f) - d - 4:]
+    return np.concatenate([spread_to_modulation, delta_spread_and_flux])
+
+
+def speech_features(A: np.ndarray, fps: float) -> np.ndarray:
+    """``FEATURE_NAMES`` of one event's front-end frames ``A`` (T >= 3, D >= 7; column 0 the
+    floor-relative log energy, then the cepstra), then its ``dynamic_clip_stats``: see the
+    module docstring."""
+    A = np.asarray(A, dtype=float)
+    if A.ndim != 2 or A.shape[0] < 3 or A.shape[1] < 7 or not np.isfinite(A).all():
+        raise InputError(f"expected finite front-end frames (T >= 3, D >= 7), got shape {A.shape}", field="frames")
+    e = A[:, 0] * _DB
+    act = np.flatnonzero(e > e.max() - ACTIVE_DB)
+    seg = A[act[0]:act[-1] + 1]
+    es = seg[:, 0] * _DB
+    C = seg[:, 1:]
+    low = _nuclei_stats(es, C, fps, PROMINENCE_DB / 2)
+    high = _nuclei_stats(es, C, fps, PROMINENCE_DB)
+    syllabic, slow = _modulation_shares(C[:, :6], fps)
+    maxima = np.count_nonzero((es[1:-1] > es[:-2]) & (es[1:-1] >= es[2:])) / (len(es) / fps)
+    env_syllabic, env_slow = _modulation_shares(es[:, None], fps)
+    own = [np.log(len(seg) / fps), *low, high[2], syllabic, slow, env_syllabic, env_slow, maxima,
+           _periodicity(es[:, None], fps), _periodicity(C[:, :6], fps), float(np.mean(es < es.max() - PAUSE_DB))]
+    return np.concatenate([own, dynamic_clip_stats(A, fps)])
+
+
+def eligible(f: np.ndarray, min_span_s: float = MIN_SPAN_S, min_nuclei: int = MIN_NUCLEI) -> bool:
+    """Whether an event of features ``f`` (``speech_features``) can be speech at all: at least
+    ``min_span_s`` long with at least ``min_nuclei`` nuclei (at half ``PROMINENCE_DB``).
+    Whatever the regression says, a sneeze's one burst or a yawn's one vowel is never gated."""
+    span = float(np.exp(f[0]))
+    return span >= min_span_s and int(round(f[1] * span)) >= min_nuclei
+
+
+class SpeechGate:
+    """Logistic regression on ``speech_features`` with a split-conformal threshold (module
+    docstring). ``alpha``: the budget of targets gated; events not ``eligible`` (``min_span_s``,
+    ``min_nuclei``) pass; ``c``: the regression's inverse L2 strength."""
+
+    def __init__(self, fps: float = 60.0, alpha: float = 0.02, min_span_s: float = MIN_SPAN_S,
+                 min_nuclei: int = MIN_NUCLEI, c: float = 0.1):
+        if not 0.0 < alpha < 1.0:
+            raise InputError(f"speech gate alpha must be in (0, 1), got {alpha}", field="alpha")
+        self.fps, self.alpha, self.min_span_s, self.c = float(fps), float(alpha), float(min_span_s), float(c)
+        self.min_nuclei = int(min_nuclei)
+
+    def _fit_lr(self, F: np.ndarray, is_speech: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        from sklearn.linear_model import LogisticRegression
+
+        mean, sd = F.mean(0), F.std(0)
+        sd = np.where(sd < 1e-9, 1.0, sd)
+        lr = LogisticRegression(C=self.c, class_weight="balanced", max_iter=3000).fit((F - mean) / sd, is_speech)
+        return mean, sd, lr.coef_[0], float(lr.intercept_[0])
+
+    def fit(self, X: Sequence[np.ndarray], is_speech: Sequence[bool], groups: Sequence[str]) -> SpeechGate:
+        """``X``: events' frames; ``is_speech``: whether each is a person talking; ``groups``:
+        its speaker (the calibration's folds are speaker-disjoint). The regression learns from
+        the ``eligible`` events; the limit is conformal over every non-speech event's
+        out-of-fold score (an ineligible one scores -inf: it cannot be gated)."""
+        if not (len(X) == len(is_speech) == len(groups)):
+            raise InputError(f"{len(X)} events, {len(is_speech)} labels, {len(groups)} speakers", field="labels")
+        ys = np.asarray(is_speech, dtype=bool)
+        F = np.stack([speech_features(A, self.fps) for A in X])
+        ok = np.array([eligible(f, self.min_span_s, self.min_nuclei) for f in F])
+        if not (ys & ok).any() or not (~ys & ok).any():
+            raise InputError("the speech gate needs eligible speech and non-speech events "
+                             f"(>= {self.min_span_s} s, >= {self.min_nuclei} nuclei)", field="labels")
+        g = np.asarray(groups)
+        uniq = np.unique(g)
+        if len(uniq) < FOLDS:
+            raise InputError(f"the speech gate's calibration needs >= {FOLDS} speakers, got {len(uniq)}",
+                             field="groups")
+        fold_of = dict(zip(uniq, np.random.default_rng(0).permutation(len(uniq)) % FOLDS))
+        fold = np.array([fold_of[v] for v in g])
+        oof = np.full(len(F), -np.inf)
+        for k in range(FOLDS):
+            tr, te = (fold != k) & ok, (fold == k) & ok
+            if len(set(ys[tr])) < 2:
+                raise InputError("a calibration fold lacks speech or non-speech: too few speakers", field="groups")
+            mean, sd, w, b = self._fit_lr(F[tr], ys[tr])
+            oof[te] = ((F[te] - mean) / sd) @ w + b
+        self.limit_ = conformal_limit(oof[~ys], self.alpha)
+        self.mean_, self.scale_, self.coef_, self.intercept_ = self._fit_lr(F[ok], ys[ok])
+        self.n_train_ = int(len(F))
+        return self
+
+    def score(self, A: np.ndarray) -> float:
+        """The gate's log-odds that event ``A`` is speech (-inf when it is not ``eligible``)."""
+        self._check()
+        f = speech_features(A, self.fps)
+        if len(f) != len(self.mean_):
+            raise InputError(f"event of {A.shape[1]} front-end columns gives {len(f)} gate features, the gate "
+                             f"was trained on {len(self.mean_)}", field="frames")
+        if not eligible(f, self.min_span_s, self.min_nuclei):
+            return float("-inf")
+        return float(((f - self.mean_) / self.scale_) @ self.coef_ + self.intercept_)
+
+    def is_speech(self, A: np.ndarray) -> bool:
+        """Whether event ``A`` is gated as speech (its score beyond the conformal limit)."""
+        return self.score(A) > self.limit_
+
+    def _check(self) -> None:
+        if not hasattr(self, "coef_"):
+            raise InputError("speech gate is not fitted: call fit()", field="speech_gate")
+
+    # -- records (an ActionClassifier file embeds one) --------------------------------------------
+    def to_record(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """(arrays, metadata) of the fitted gate."""
+        self._check()
+        return ({"gate_mean": self.mean_, "gate_scale": self.scale_, "gate_coef": self.coef_},
+                {"version": SPEECH_GATE_VERSION, "fps": self.fps, "alpha": self.alpha, "min_span_s": self.min_span_s,
+                 "min_nuclei": self.min_nuclei, "c": self.c, "limit": self.limit_, "intercept": self.intercept_,
+                 "n_train": self.n_train_})
+
+    @classmethod
+    def from_record(cls, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], path: Any = None) -> SpeechGate:
+        """The inverse of ``to_record``; a malformed or other-version record is a ModelFileError."""
+        if meta.get("version") != SPEECH_GATE_VERSION:
+            raise ModelFileError(f"speech gate of version {meta.get('version')}, this nsa computes "
+                                 f"{SPEECH_GATE_VERSION}: retrain the classifier", path=path, field="speech_gate")
+        try:
+            gate = cls(fps=float(meta["fps"]), alpha=float(meta["alpha"]), min_span_s=float(meta["min_span_s"]),
+                       min_nuclei=int(meta["min_nuclei"]), c=float(meta["c"]))
+            gate.limit_, gate.intercept_ = float(meta["limit"]), float(meta["intercept"])
+            gate.n_train_ = int(meta["n_train"])
+            gate.mean_, gate.scale_, gate.coef_ = (np.asarray(arrays[k], dtype=float)
+                                                   for k in ("gate_mean", "gate_scale", "gate_coef"))
+        except (KeyError, TypeError, ValueError, InputError) as e:
+            raise ModelFileError(f"malformed speech gate record: {e}", path=path, field="speech_gate") from e
+        n = gate.mean_.shape[0] if gate.mean_.ndim == 1 else -1
+        ok = n > len(FEATURE_NAMES) and all(a.shape == (n,) and np.isfinite(a).all()
+                                            for a in (gate.mean_, gate.scale_, gate.coef_))
+        if not ok or not (gate.scale_ > 0).all() or np.isnan(gate.limit_) or not np.isfinite(gate.intercept_):
+            raise ModelFileError(f"speech gate arrays must be {len(FEATURE_NAMES)}+ finite numbers of one length "
+                                 "(scale > 0) and the limit a number",
+                                 path=path, field="speech_gate")
+        return gate

@@ -1,0 +1,147 @@
+"""The speech gate (``nsa.speech_gate``; session 21, not shipped): its features do not move with
+the level; its conformal limit gates fresh targets at no more than its budget; trained on the
+voice world, a held-out speaker talking is gated and the same speaker laughing is not, through the
+classifier and its file; bad input is a one-line error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nsa.classify import ActionClassifier
+from nsa.errors import InputError, ModelFileError
+from nsa.speech_gate import FEATURE_NAMES, SpeechGate, eligible, speech_features
+
+FPS = 60.0
+D = 13
+HELD_OUT = 300  # first held-out world speaker (the gate learns 0 .. WORLD_SPEAKERS - 1)
+
+
+def _event(rng: np.random.Generator, speech: bool) -> np.ndarray:
+    """Toy front-end frames: syllable-like energy bumps (nats above the floor) at 3-6 /s for
+    1.5-3 s, each with a vowel-like cepstrum: a new one per syllable for speech, one repeated
+    (jittered) otherwise; the two overlap (a speaker's few vowels, a caller's drifting one)."""
+    T = int(rng.uniform(1.5, 3.0) * FPS)
+    rate = rng.uniform(3.0, 6.0)
+    t = np.arange(T) / FPS
+    centres = np.arange(0.15, T / FPS - 0.1, 1.0 / rate)
+    e = np.full(T, 0.5)
+    C = np.zeros((T, D - 1))
+    own = rng.normal(0, 3, D - 1)
+    vowels = rng.normal(0, 3, (3, D - 1))
+    for c in centres:
+        w = np.exp(-0.5 * ((t - c) / 0.05) ** 2)
+        e = np.maximum(e, 0.5 + rng.uniform(4, 7) * w)
+        v = vowels[rng.integers(3)] if speech else own + rng.normal(0, rng.uniform(0.3, 2.5), D - 1)
+        C += w[:, None] * v
+    return np.column_stack([e, C + rng.normal(0, 0.3, C.shape)])
+
+
+def _toy_set(rng: np.random.Generator, speakers: int) -> tuple[list[np.ndarray], list[bool], list[str]]:
+    X, y, g = [], [], []
+    for s in range(speakers):
+        for speech in (False, False, False, True):
+            X.append(_event(rng, speech))
+            y.append(speech)
+            g.append(f"S{s}")
+    return X, y, g
+
+
+@settings(max_examples=25, deadline=None)
+@given(offset=st.floats(-8.0, 8.0), seed=st.integers(0, 2 ** 16))
+def test_features_do_not_move_with_the_level(offset: float, seed: int) -> None:
+    # A gain is a constant offset of the front end's energy column (2 ln g, whenever the floor
+    # tracker sits at its minimum; none when it tracks) and leaves cepstra c1.. alone.
+    A = _event(np.random.default_rng(seed), bool(seed % 2))
+    B = A.copy()
+    B[:, 0] += offset
+    np.testing.assert_allclose(speech_features(B, FPS), speech_features(A, FPS), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.slow  # ~15 s: five calibrations and their fresh draws, so the rate's spread is small enough to test
+def test_conformal_limit_holds_its_budget_on_fresh_targets(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    alpha, fresh = 0.1, 300
+    rates = []
+    for _ in range(5):
+        X, y, g = _toy_set(rng, 60)
+        gate = SpeechGate(FPS, alpha=alpha).fit(X, y, g)
+        targets = [_event(rng, False) for _ in range(fresh)]
+        assert all(eligible(speech_features(A, FPS)) for A in targets[:20])  # the limit, not eligibility, decides
+        rates.append(np.mean([gate.is_speech(A) for A in targets]))
+        speech = np.mean([gate.is_speech(_event(rng, True)) for _ in range(50)])
+        assert speech > 0.5, speech  # and it does gate speech
+    # 180 calibration targets: over calibrations the expected rate is in (alpha - 1/181, alpha];
+    # one calibration's rate spreads by ~sqrt(alpha (1 - alpha) / 180), the fresh draws add theirs.
+    sd = np.sqrt(alpha * (1 - alpha) * (1 / 180 + 1 / fresh) / len(rates))
+    print(f"[gate] fresh-target gating {np.round(rates, 3)} at alpha {alpha}")
+    assert alpha - 1 / 181 - 3 * sd < float(np.mean(rates)) <= alpha + 3 * sd
+
+
+def test_bad_input_is_a_one_line_error(rng: np.random.Generator) -> None:
+    for bad in (np.zeros((2, D)), np.zeros((30, 2)), np.full((30, D), np.nan), np.zeros(30)):
+        with pytest.raises(InputError) as e:
+            speech_features(bad, FPS)
+        assert "\n" not in str(e.value) and "frames" in str(e.value)
+    X, y, g = _toy_set(rng, 6)
+    with pytest.raises(InputError, match="speech and non-speech"):
+        SpeechGate(FPS).fit(X, [False] * len(X), g)
+    with pytest.raises(InputError, match="speakers"):
+        SpeechGate(FPS).fit(X, y, ["one"] * len(X))
+    with pytest.raises(InputError, match="events"):
+        SpeechGate(FPS).fit(X, y[:-1], g)
+    with pytest.raises(InputError, match="alpha"):
+        SpeechGate(FPS, alpha=0.0)
+    with pytest.raises(InputError, match="not fitted"):
+        SpeechGate(FPS).is_speech(X[0])
+    gate = SpeechGate(FPS).fit(*_toy_set(rng, 10))
+    arrays, meta = gate.to_record()
+    with pytest.raises(ModelFileError, match="version"):
+        SpeechGate.from_record({**meta, "version": 0}, arrays)
+    with pytest.raises(ModelFileError, match="finite"):
+        SpeechGate.from_record(meta, {**arrays, "gate_coef": arrays["gate_coef"][:3]})
+    with pytest.raises(ModelFileError, match="malformed"):
+        SpeechGate.from_record({k: v for k, v in meta.items() if k != "limit"}, arrays)
+
+
+@pytest.fixture(scope="module")
+def world_gate():
+    """The default bank and the speech gate trained on it (the world's events are cached)."""
+    from nsa.hmm.bank_classifier import SPEECH_GATE_ALPHA, train_speech_gate
+    from nsa.hmm.train import default_bank
+
+    bank = default_bank()
+    return bank, train_speech_gate(bank, alpha=SPEECH_GATE_ALPHA)
+
+
+@pytest.mark.slow  # ~20 s: ten held-out world speakers rendered, two default classifiers fitted
+def test_held_out_speaker_talking_is_gated_and_laughing_is_not(world_gate, tmp_path) -> None:
+    from nsa.hmm.bank_classifier import SPEECH, WORLD_SEED, WORLD_SPEAKERS, train_bank_classifier, world_clips
+
+    bank, gate = world_gate
+    assert HELD_OUT > WORLD_SPEAKERS and len(gate.mean_) > len(FEATURE_NAMES)
+    print(f"[seed] voice world {WORLD_SEED}, speakers {HELD_OUT + 1}-{HELD_OUT + 10}")
+    X, y, g = world_clips((SPEECH, "laugh"), bank.sr, bank.fps, bank.features, 10, WORLD_SEED, n_jobs=2,
+                          first=HELD_OUT)
+    talking = {s: gate.is_speech(A) for A, lab, s in zip(X, y, g) if lab == SPEECH}
+    laughing = {s: gate.is_speech(A) for A, lab, s in zip(X, y, g) if lab == "laugh"}
+    print(f"[gate] talking gated {sum(talking.values())}/{len(talking)}, laughing {sum(laughing.values())}/{len(laughing)}")
+    both = [s for s in talking if s in laughing]
+    # held-out world speech 92 % gated, laughs 1.7 % (docs/results/classifier_open_set.md)
+    assert sum(talking[s] and not laughing[s] for s in both) >= 7 and sum(laughing.values()) <= 1
+    # through the classifier and its file: the gated event is `other`, the laugh is not rejected by the gate
+    clf = train_bank_classifier(bank).with_speech_gate(gate)  # type: ignore[union-attr]
+    loaded = ActionClassifier.load(clf.save(tmp_path / "gated.npz"))
+    assert loaded.speech_gate_ is not None and loaded.speech_gate_.limit_ == gate.limit_
+    s = next(s for s in both if talking[s] and not laughing[s])
+    utterance = next(A for A, lab, sp in zip(X, y, g) if lab == SPEECH and sp == s)
+    laugh = next(A for A, lab, sp in zip(X, y, g) if lab == "laugh" and sp == s)
+    assert loaded.predict(utterance)[0] == "other" and ActionClassifier.load(tmp_path / "gated.npz").predict(
+        laugh) == clf.predict(laugh)
+    assert train_bank_classifier(bank).predict(utterance)[0] != "other"  # without the gate: an action
+    from nsa.live.choose import choose_model  # as replay and live choose: the utterance is not animated
+
+    assert choose_model(bank, utterance, loaded).action == "other"
+    assert choose_model(bank, laugh, loaded).action == choose_model(bank, laugh, clf).action != "other"
