@@ -10,7 +10,7 @@ per N the minimum over the test sets other than its own world (the own world is 
 its ``dev``), the highest minimum chosen (ties within 0.01 to the earlier world), qualified only
 when it is not the shipped world, beats the shipped world's minimum by >= 0.02 and keeps dev >= 0.80.
 
-    .venv/bin/python tools/cross_world.py [--train 4,7,8,9] [--test 4,5,6,7,8,9] [--held-out 60]
+    .venv/bin/python tools/cross_world.py [--train 4,7,8,9] [--test 4,5,6,7,8,9] [--held-out 60] [--world-only]
 """
 
 from __future__ import annotations
@@ -59,7 +59,10 @@ def select(acc: dict[int, dict[str, float]], shipped: int = 4) -> dict[str, Any]
     return {"per_world": {str(n): p for n, p in per.items()}, "chosen": chosen, "qualified": bool(qualified)}
 
 
-def run(train: tuple[int, ...], test: tuple[int, ...], held: int, jobs: int) -> dict[str, Any]:
+def run(train: tuple[int, ...], test: tuple[int, ...], held: int, jobs: int,
+        world_only: bool = False) -> dict[str, Any]:
+    """``select``'s accuracies and their confusions; ``world_only``: without the bank's takes in
+    training (a diagnostic, not the shipped recipe: it keeps the corpus performers unseen in kind)."""
     from cross_synth import HELD_FIRST, RecipeModel, unseen_corpus
 
     from nsa.hmm.bank_classifier import bank_actions, bank_takes, cached_world_clips
@@ -67,7 +70,7 @@ def run(train: tuple[int, ...], test: tuple[int, ...], held: int, jobs: int) -> 
 
     bank = default_bank()
     acts = bank_actions(bank)
-    takes = bank_takes(bank)
+    takes: tuple[list[np.ndarray], list[str], list[str]] = ([], [], []) if world_only else bank_takes(bank)
     sets = {f"world {v}": cached_world_clips(acts, bank.sr, bank.fps, bank.features, held, jobs, 0, HELD_FIRST,
                                              version=v)[:2] for v in test}
     sets[CORPUS] = unseen_corpus(bank, acts, jobs)[:2]
@@ -84,7 +87,7 @@ def run(train: tuple[int, ...], test: tuple[int, ...], held: int, jobs: int) -> 
         print(f"train world {n}: " + " ".join(f"{s} {a:.3f}" for s, a in acc[n].items()), flush=True)
     return {"accuracy": {str(n): r for n, r in acc.items()}, "confusion": confusion, "selection": select(acc),
             "clips": {s: len(xy[1]) for s, xy in sets.items()}, "held_out_speakers": held,
-            "train_clips": n_train}
+            "train_clips": n_train, "world_only": world_only}
 
 
 def markdown(res: dict[str, Any]) -> str:
@@ -105,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test", default="4,5,6,7,8,9")
     ap.add_argument("--held-out", type=int, default=60)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--world-only", action="store_true",
+                    help="diagnostic: train on the world alone (not the shipped recipe; not a candidate)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "cross_world.json"))
     args = ap.parse_args(argv)
     from nsa.corpus.versions import WORLD_VERSIONS
@@ -120,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     bound_thread_pools()
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    res = run(train, test, args.held_out, args.jobs)
+    res = run(train, test, args.held_out, args.jobs, args.world_only)
     res.update({"machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
                 "seconds": time.perf_counter() - t0, "load_average": {"start": load0, "end": os.getloadavg()}})
     print(markdown(res))
