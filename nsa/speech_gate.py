@@ -3,30 +3,38 @@
 The default classifier knows four actions and no ``other``; with it, a person talking near the
 microphone makes the head sneeze. Speech as a fifth class of the same LDA takes whatever real
 audio is unlike the synthetic targets (docs/results/classifier_open_set.md, "Speech and the
-shipped open set"), so this gate is separate and specific: it reads only what makes speech
-speech and none of the four actions has.
+shipped open set"), so this gate is separate and specific: it reads how speech is built (syllables,
+changing vowels, movement), not what a voice sounds like.
 
 * **Many syllables over a second or more.** Read and conversational speech runs at 3-7
   syllables/s in phrases of 1-4 s (Jacewicz, Fox & Wei 2010; Goldman-Eisler 1968): many energy
-  nuclei, a syllabic peak in the envelope's modulation spectrum. A sneeze or a yawn has one or
-  two nuclei, a cry a few long ones. Events shorter than ``MIN_SPAN_S`` are never gated.
-* **Changing vowels.** A laugh's calls also come at 4-5 /s, but they repeat one vowel; speech's
-  nuclei each have their own. So the spectra (cepstra c1..) at the nuclei are compared: their
-  median pairwise distance and the median distance between successive nuclei, each relative to
-  the median distance between any two active frames (so a channel that scales the cepstra does
-  not move them), and the number of distinct vowel-like spectra among the nuclei.
-* **Voiced/unvoiced alternation.** Consonants between vowels flip the spectral tilt (c1) many
-  times a second; a laugh's [h]-vowel alternation does too, a cry's or a yawn's rarely.
+  nuclei (envelope peaks 3 and 6 dB prominent), irregularly spaced, with short pauses. A sneeze
+  or a yawn has one or two nuclei, a cry a few long ones with breaths between. Events shorter
+  than ``MIN_SPAN_S`` or with fewer than ``MIN_NUCLEI`` nuclei are never gated (``eligible``).
+* **Changing vowels.** A laugh's calls also come at 4-5 /s, but (in the voice world) they
+  repeat one vowel; speech's nuclei each have their own. So the cepstra (c1..) at the nuclei are
+  compared: the change between successive nuclei, their pairwise diversity and spread, and the
+  change across each nucleus (formant transitions), all relative to the frame-to-frame change.
+* **Modulation.** The share of the cepstral (c1-c6) and energy modulation power at the syllabic
+  3-7 Hz and below 2 Hz, their periodicity at 2.5-10 Hz (a laugh's or a cry's calls repeat).
+* **How the sound moves** (``dynamic_clip_stats``): the action classifier's statistics of
+  spread, change, envelope and flux, not those of the spectrum itself (a voice's, a synthesiser's).
 
-Every feature is gain-invariant: energy enters only as differences (peak prominence, the
-modulation spectrum of the mean-removed envelope, the active set relative to the peak), the
-cepstra from c1 on do not carry level.
+Every feature is invariant to a constant offset of the energy column (a gain, whenever the
+front end's floor sits at its minimum): energy enters only as differences (peak prominence, the
+modulation spectrum of the mean-removed envelope, the active set and pauses relative to the
+peak), and the cepstra from c1 on do not carry level.
 
 The gate is a logistic regression on these features, trained on the voice world's speech against
 the world's targets and the bank's takes (``nsa.hmm.bank_classifier.train_speech_gate``); its
 threshold is split-conformal (``nsa.conformal.conformal_limit``) on out-of-fold, speaker-grouped
 scores of the training targets, so a new target is gated with probability at most ``alpha``.
 An ``ActionClassifier`` that carries one (``speech_gate_``) calls a gated event ``other``.
+
+Not the default: at alpha 0.01 it gates 92 % of held-out world speech and 1.25 % of held-out
+world targets, and both real read sentences of ``../shared/data/ema`` animate nothing, but it
+takes 7 of 13 real laughs, whose calls vary in spectrum as the world's do not (56 -> 46 % of the
+real targets right; docs/results/classifier_open_set.md, "Session 7 (session 21): O, a speech gate").
 """
 
 from __future__ import annotations

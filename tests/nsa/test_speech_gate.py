@@ -118,7 +118,8 @@ def world_gate():
 
 @pytest.mark.slow  # ~20 s: ten held-out world speakers rendered, two default classifiers fitted
 def test_held_out_speaker_talking_is_gated_and_laughing_is_not(world_gate, tmp_path) -> None:
-    from nsa.hmm.bank_classifier import SPEECH, WORLD_SEED, WORLD_SPEAKERS, train_bank_classifier, world_clips
+    from nsa.hmm.bank_classifier import (SPEECH, SPEECH_GATE_ALPHA, WORLD_SEED, WORLD_SPEAKERS, train_bank_classifier,
+                                         world_clips)
 
     bank, gate = world_gate
     assert HELD_OUT > WORLD_SPEAKERS and len(gate.mean_) > len(FEATURE_NAMES)
@@ -127,12 +128,14 @@ def test_held_out_speaker_talking_is_gated_and_laughing_is_not(world_gate, tmp_p
                           first=HELD_OUT)
     talking = {s: gate.is_speech(A) for A, lab, s in zip(X, y, g) if lab == SPEECH}
     laughing = {s: gate.is_speech(A) for A, lab, s in zip(X, y, g) if lab == "laugh"}
-    print(f"[gate] talking gated {sum(talking.values())}/{len(talking)}, laughing {sum(laughing.values())}/{len(laughing)}")
+    print(f"[gate] talking gated {sum(talking.values())}/{len(talking)}, "
+          f"laughing {sum(laughing.values())}/{len(laughing)}")
     both = [s for s in talking if s in laughing]
     # held-out world speech 92 % gated, laughs 1.7 % (docs/results/classifier_open_set.md)
     assert sum(talking[s] and not laughing[s] for s in both) >= 7 and sum(laughing.values()) <= 1
     # through the classifier and its file: the gated event is `other`, the laugh is not rejected by the gate
-    clf = train_bank_classifier(bank).with_speech_gate(gate)  # type: ignore[union-attr]
+    clf = train_bank_classifier(bank, speech_gate=SPEECH_GATE_ALPHA)
+    assert clf is not None and clf.speech_gate_ is not None and clf.speech_gate_.limit_ == gate.limit_  # deterministic
     loaded = ActionClassifier.load(clf.save(tmp_path / "gated.npz"))
     assert loaded.speech_gate_ is not None and loaded.speech_gate_.limit_ == gate.limit_
     s = next(s for s in both if talking[s] and not laughing[s])
