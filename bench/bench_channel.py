@@ -23,9 +23,10 @@ unseen, never the bench's takes; the noise copy with another seed, the room anot
 ``--shipped-blend`` only the single model and the shipped blend (how the front end's
 enhancement variants were compared: each one's own bank, ``--bank BANK --world``).
 ``--heldout``: the held-out check instead (take 11 of P05-P08, the bench's copies), reported as
-the bench is. ``--compensate KIND`` (``reverb``, ``reverb+noise``, ``noise``; with any of the
-three sets): every copy also synthesised with the models compensated for the event's room and
-noise (``nsa.hmm.compensate``), against the shipped blend in the same run; the tables' second
+the bench is. ``--compensate KIND`` (``reverb``, ``reverb+noise``, ``noise``, or the blind gate's
+``blind``, ``blind+nn``, ``blind-dry``, ``blind-dry+nn``; with any of the three sets): every copy
+also synthesised with the models compensated for the room and noise chosen for it
+(``nsa.hmm.compensate``; a copy is one recording), against the shipped blend in the same run; the tables' second
 columns ("..._single") are then the shipped blend's, and the synthesis time ratio is
 compensated / uncompensated.
 
@@ -231,7 +232,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="with --dev: only the single model and the shipped blend (front-end variants)")
     ap.add_argument("--compensate", metavar="KIND",
                     help="also synthesise every copy with the models compensated for the event's room "
-                         "and noise (nsa.hmm.compensate: reverb, reverb+noise or noise), against the shipped "
+                         "and noise (nsa.hmm.compensate: reverb, reverb+noise, noise, blind, blind+nn, "
+                         "blind-dry or blind-dry+nn), against the shipped "
                          "blend in the same run (the JSON's '..._single' keys are then the shipped blend's)")
     ap.add_argument("--heldout", action="store_true",
                     help="the held-out check (take 11 of P05-P08, the bench's copies) instead of the bench")
