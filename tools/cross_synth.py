@@ -249,11 +249,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "cross_synth.json"))
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     from nsa.io.atomic import write_text
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(int(os.environ.get("NSA_THREADS", "1")))
+    bound_thread_pools()
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     res = run(args.copies, args.jobs)

@@ -64,15 +64,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.gate and args.out.endswith("classifier_speech_synthetic.json"):
         args.out = str(ROOT / "docs" / "results" / "classifier_speech_gate.json")
-    from threadpoolctl import threadpool_limits
-
     from nsa.classify import generated_other
     from nsa.corpus.other_sounds import FAMILIES
     from nsa.hmm.bank_classifier import SPEECH, bank_actions, cached_world_clips, event_span, train_bank_classifier
     from nsa.hmm.train import default_bank
     from nsa.io.atomic import write_text
+    from nsa.parallel import bound_thread_pools
 
-    threadpool_limits(1)
+    bound_thread_pools()
     t0, load0 = time.perf_counter(), os.getloadavg()
     bank = default_bank()
     acts = bank_actions(bank)
