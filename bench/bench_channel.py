@@ -69,10 +69,12 @@ def blends(dev: bool) -> dict[str, Any]:
 
 def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("P01", "P02"),
                take: int = 9, hows: Mapping[str, Any] | None = None, dev: bool = False,
-               compensations: Mapping[str, Any] | None = None) -> list[dict]:
+               compensations: Mapping[str, Any] | None = None,
+               ranks: Mapping[str, str] | None = None) -> list[dict]:
     """Every copy of every take, synthesised as each label of ``hows`` (a blend) says; a label in
     ``compensations`` also compensates the models for the event's room and noise
-    (``nsa.hmm.compensate``) after the same choice."""
+    (``nsa.hmm.compensate``) after the same choice; a label in ``ranks`` ranks the action's
+    models on those frames (``nsa.live.choose.RANKS``), the action chosen as for the others."""
     import soundfile as sf
     from scipy.signal import fftconvolve
 
@@ -106,8 +108,9 @@ def invariance(bank, classifier, takes_dir: Path, performers: Sequence[str] = ("
             A = bank.audio_features(load_audio(files[name], bank.sr).samples)
             n = min(len(A), len(prepared.X))
             A = A[:n]
-            choice = choose_model(bank, A, classifier)
+            choices = {r: choose_model(bank, A, classifier, rank=r) for r in {None, *(ranks or {}).values()}}
             for label, how in hows.items():
+                choice = choices[(ranks or {}).get(label)]
                 t0 = time.perf_counter()
                 frames, _, used = synthesize_event(bank, A, choice, how, (compensations or {}).get(label))
                 synth_s = time.perf_counter() - t0
@@ -154,9 +157,10 @@ def _by_copy(rows: list[dict], hows: Mapping[str, Any]) -> list[dict]:
     summary = []
     for name in dict.fromkeys(r["copy"] for r in rows):
         sub = {label: [r for r in rows if r["copy"] == name and r["blend"] == label] for label in hows}
-        # the shipped blend against the single model, or (--compensate) the compensated blend
-        # against the shipped one; the keys keep their names ("..._single": the second)
-        b, s1 = (sub["compensated"], sub["blend"]) if "compensated" in sub else (sub["blend"], sub["single"])
+        # the shipped blend against the single model, or (--compensate, --rank) the variant
+        # against the shipped blend; the keys keep their names ("..._single": the second)
+        variant = next((v for v in ("compensated", "ranked") if v in sub), None)
+        b, s1 = (sub[variant], sub["blend"]) if variant else (sub["blend"], sub["single"])
         summary.append({"copy": name, "takes": len(b),
                         "same_action": float(np.mean([r["same_action"] for r in b])),
                         "rms_within_10pct": _within(b), "rms_within_10pct_single": _within(s1),
@@ -235,6 +239,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
                          "and noise (nsa.hmm.compensate: reverb, reverb+noise, noise, blind, blind+nn, "
                          "blind-dry or blind-dry+nn), against the shipped "
                          "blend in the same run (the JSON's '..._single' keys are then the shipped blend's)")
+    ap.add_argument("--rank", choices=["active"],
+                    help="also rank each action's models on the event's active frames only "
+                         "(nsa.live.choose, rank='active'), against the shipped ranking in the same run "
+                         "(the JSON's '..._single' keys are then the shipped ranking's)")
     ap.add_argument("--heldout", action="store_true",
                     help="the held-out check (take 11 of P05-P08, the bench's copies) instead of the bench")
     args = ap.parse_args(argv)
@@ -270,13 +278,19 @@ def main(argv: Sequence[str] | None = None) -> dict:
         performers, take = (("P05",) if args.quick else ("P05", "P06", "P07", "P08")), 11
     else:
         performers, take = (("P01",) if args.quick else ("P01", "P02")), 9
-    hows = blends(args.dev and not args.shipped_blend and not compensations)
+    if compensations and args.rank:
+        ap.error("--compensate and --rank are compared with the shipped path one at a time")
+    ranks = {"ranked": args.rank} if args.rank else {}
+    variant = compensations or ranks
+    hows = blends(args.dev and not args.shipped_blend and not variant)
     if compensations:
         hows = {"blend": hows["blend"], "compensated": hows["blend"]}
+    if ranks:
+        hows = {"blend": hows["blend"], "ranked": hows["blend"]}
     with tempfile.TemporaryDirectory() as tmp:
-        rows = invariance(bank, classifier, Path(tmp), performers, take, hows, args.dev, compensations)
+        rows = invariance(bank, classifier, Path(tmp), performers, take, hows, args.dev, compensations, ranks)
     totals = [summarise(rows, label) for label in hows]
-    if args.dev and not args.shipped_blend and not compensations:
+    if args.dev and not args.shipped_blend and not variant:
         chosen = select(totals)
         out = report(f"{args.json_name}_dev", totals, {"per_take": rows, "selected": chosen["blend"],
                                                        "performers": performers, "take": take,
@@ -292,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         return {"dev": out}
     summary = _by_copy(rows, hows)
     by = {t["blend"]: t for t in totals}
-    first, second = ("compensated", "blend") if compensations else ("blend", "single")
+    first, second = ("compensated", "blend") if compensations else ("ranked", "blend") if ranks else ("blend", "single")
     degraded = {"same_action": by[first]["same_action"], "rms_within_10pct": by[first]["rms_within_10pct"],
                 "posed_within_10pct": by[first]["posed_within_10pct"], "cases": by[first]["cases"],
                 "rms_within_10pct_single": by[second]["rms_within_10pct"],

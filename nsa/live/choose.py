@@ -23,7 +23,16 @@ from typing import Any
 import numpy as np
 
 from nsa.classify import ActionClassifier, log_softmax, temperature_fit
+from nsa.features import frame_weights
+from nsa.hmm import viterbi
 from nsa.live.ports import ModelBank
+
+# Which frames rank the chosen action's models (never the action itself): "all", or "active",
+# the frames at least the front end's active threshold over the tracked floor, the others
+# marginalised out of the forward likelihood (missing-data scoring, Cooke et al. 2001), so that
+# the noise's or a room tail's cepstra in the pauses do not vote for a performer.
+RANKS = ("all", "active")
+DEFAULT_RANK = "all"
 
 
 def fuse(classes: Sequence[str], clf_log_proba: np.ndarray, bank_action_loglik: Mapping[str, float],
@@ -122,14 +131,37 @@ class Choice:
                 "probs": self.probs}
 
 
+def active_frames(A: np.ndarray, bank: ModelBank) -> np.ndarray | None:
+    """The frames ``rank="active"`` scores on (weight >= 0.5 in ``frame_weights``: the active
+    threshold itself), None when that is every frame or fewer than three."""
+    mask = frame_weights(A, bank.features) >= 0.5
+    n = int(mask.sum())
+    return None if n < 3 or n == len(A) else mask
+
+
+def masked_loglik(bank: ModelBank, name: str, A: np.ndarray, mask: np.ndarray) -> float:
+    """The forward log-likelihood of the frames ``mask`` keeps, the others marginalised (their
+    emission log-probability 0, the transitions still run through them)."""
+    m = bank.model(name)
+    lf = m.audio_log_frameprob(A)
+    lf[~mask] = 0.0
+    ls, lt = m.log_params()
+    return float(viterbi.forward_logprob(ls, lt, lf))
+
+
 def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | None = None,
-                 weight: float = 1.0, temperature: float = 1.0) -> Choice:
+                 weight: float = 1.0, temperature: float = 1.0, rank: str | None = None) -> Choice:
     """Classify an event's MFCCs ``A`` and pick the best-scoring bank model of that action.
 
     With a classifier, its posterior is fused with the bank's (``fuse``); without, the bank's
     per-action likelihoods alone decide. A bank without action labels (per-person) gives the
-    best model overall, and the classifier's action.
+    best model overall, and the classifier's action. ``rank`` (``RANKS``; default
+    ``DEFAULT_RANK``): which frames rank the chosen action's models; the action is chosen on
+    every frame either way.
     """
+    rank = DEFAULT_RANK if rank is None else rank
+    if rank not in RANKS:
+        raise ValueError(f"rank must be one of {RANKS}, got {rank!r}")
     scores = {n: float(s) for n, s in bank.score(A).items()}
     best_of = per_action(bank, scores)
     if classifier is not None:
@@ -147,6 +179,11 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     if classifier is not None:
         action, confidence = classifier.gate(A, *classifier.decide(lp, distance))
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
-    ranked = sorted(models, key=scores.__getitem__, reverse=True)
+    mask = active_frames(A, bank) if rank == "active" else None
+    if mask is None:
+        per_frame = {n: scores[n] / max(len(A), 1) for n in models}
+    else:
+        per_frame = {n: masked_loglik(bank, n, A, mask) / int(mask.sum()) for n in models}
+    ranked = sorted(models, key=per_frame.__getitem__, reverse=True)
     return Choice(action, ranked[0] if ranked else None, confidence, probs,
-                  tuple((n, scores[n] / max(len(A), 1)) for n in ranked))
+                  tuple((n, per_frame[n]) for n in ranked))

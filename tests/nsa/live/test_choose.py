@@ -86,3 +86,39 @@ def test_learned_fusion_is_never_below_the_better_expert(rng) -> None:
     t0, w0 = fit_fusion(clf_lp[fit], [noise[i] for i in fit], [frames] * len(fit), yl[fit], labels)
     print(f"[fusion, noise bank] T={t0:.2f} w={w0}: fused {acc(w0, t0, noise):.3f}")
     assert acc(w0, t0, noise) >= alone - 0.02
+
+
+def test_ranking_on_active_frames_ignores_what_fills_the_pauses(tiny_bank, corpus_clips, rng) -> None:
+    """rank="active" (missing-data scoring): the pauses of an event, the frames under the front
+    end's active threshold, do not vote for a performer. Whatever cepstra fill them (a noise's, a
+    room tail's) the action's models rank exactly as before and the action is the one chosen on
+    every frame; ranked on every frame, the same fill moves the scores. All frames active, the
+    masked likelihood is the forward likelihood itself."""
+    import pytest
+
+    from nsa.live.choose import active_frames, masked_loglik
+
+    A = tiny_bank.audio_features(corpus_clips["laugh"])
+    mask = active_frames(A, tiny_bank)
+    assert mask is not None and 3 <= mask.sum() < len(A)
+    name = tiny_bank.names[0]
+    assert np.isclose(masked_loglik(tiny_bank, name, A, np.ones(len(A), bool)),
+                      tiny_bank.score(A, [name])[name], rtol=1e-12)
+    base_active = choose_model(tiny_bank, A, rank="active")
+    base_all = choose_model(tiny_bank, A, rank="all")
+    assert base_active.action == base_all.action
+    same_action = 0
+    for _ in range(5):
+        B = A.copy()
+        B[~mask, 1:] = rng.normal(0, 3 * A[:, 1:].std(0), (int((~mask).sum()), A.shape[1] - 1))
+        assert np.array_equal(active_frames(B, tiny_bank), mask)
+        c = choose_model(tiny_bank, B, rank="active")
+        if c.action != base_active.action:  # the action is chosen on every frame, the fill included
+            continue
+        same_action += 1
+        assert c.ranked == base_active.ranked
+        moved = choose_model(tiny_bank, B, rank="all")
+        assert any(abs(a[1] - b[1]) > 1e-6 for a, b in zip(sorted(moved.ranked), sorted(base_all.ranked)))
+    assert same_action >= 1
+    with pytest.raises(ValueError, match="rank must be one of"):
+        choose_model(tiny_bank, A, rank="loud")
