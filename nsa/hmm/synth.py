@@ -623,8 +623,7 @@ class FixedLagSynthesizer:
         if not isinstance(lag, (int, np.integer)) or lag < 0:
             raise InputError(f"expected an integer >= 0, got {lag!r}", field="lag")
         self.core = Synthesizer(model, preprocessor, options)
-        self.state_means = bool(state_means)
-        self._state_rows = _state_rows(model, self.core._rows) if self.state_means else None
+        self._state_rows = _state_rows(model, self.core._rows) if state_means else None
         o = self.core.options
         if lag < o.context + o.smooth:
             raise InputError(f"lag {lag} is shorter than the options' look-ahead (context "
@@ -636,11 +635,15 @@ class FixedLagSynthesizer:
         self._log_start, self._log_trans = model.log_params()
         self.reset()
 
+    @property
+    def state_means(self) -> bool:
+        """Whether this is the state-means fallback (class docstring)."""
+        return self._state_rows is not None
+
     def fallback(self) -> FixedLagSynthesizer:
         """This synthesiser's ``state_means`` twin, sharing its set-up (the costly part); it never
         calls the shared core's search, so the two may run in different threads."""
         twin = copy.copy(self)
-        twin.state_means = True
         twin._state_rows = _state_rows(self.core.model, self.core._rows)
         twin.reset()
         return twin
