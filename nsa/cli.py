@@ -31,9 +31,10 @@ def _report(args: argparse.Namespace, obj: Any, *lines: str) -> None:
     """The one way a command prints its result: ``obj`` as one JSON document with ``--json``,
     else ``lines`` for a person."""
     if getattr(args, "json", False):
-        from nsa.io.jsonable import json_default  # numpy: not imported for `nsa --help`
+        from nsa.io.jsonable import finite, json_default  # numpy: not imported for `nsa --help`
 
-        json.dump(obj, sys.stdout, indent=2, sort_keys=True, default=json_default)
+        # strict JSON for other programs: a non-finite number (a lone model's margin) is null
+        json.dump(finite(obj), sys.stdout, indent=2, sort_keys=True, default=json_default, allow_nan=False)
         sys.stdout.write("\n")
     else:
         for line in lines:

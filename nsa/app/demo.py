@@ -32,7 +32,7 @@ from nsa.live.sources import ArraySource
 from nsa.live.streams import Placed, match_events, sound_onset
 from nsa.live.timing import FrameClock
 from nsa.markers import ACTIONS
-from nsa.io.jsonable import json_default
+from nsa.io.jsonable import finite, json_default
 
 log = logging.getLogger(__name__)
 
@@ -144,7 +144,7 @@ def run_demo(out: str | Path, bank: Any, retarget: Any, gate: Any, frame_clock: 
                "playback": report.to_json() if hasattr(report, "to_json") else None,
                "bank": {"models": len(bank), "mode": bank.mode}, "files": files, "timings_s": times,
                "profile": None if profile is None else str(profile.path)}
-    write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default))
+    write_text(out / "summary.json", json.dumps(finite(summary), indent=2, default=json_default, allow_nan=False))
     write_text(out / "summary.md", summary_markdown(summary))
     return summary
 

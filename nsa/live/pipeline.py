@@ -43,7 +43,7 @@ from nsa.errors import InputError
 from nsa.features import StreamingMfcc, frame_start
 from nsa.hmm.synth import OOD_FALLBACK_FRACTION, FixedLagSynthesizer, far_fraction
 from nsa.io.atomic import write_text
-from nsa.io.jsonable import json_default
+from nsa.io.jsonable import finite, json_default
 from nsa.live.choose import Choice, choose_model
 from nsa.live.config import LiveConfig
 from nsa.live.drive import send_frame
@@ -541,7 +541,8 @@ class LivePipeline:
             rec_path = str(self._recording.save(record, events, stats))
         result = LiveResult(reason, self.t, seconds, events, stats, rec_path)
         if stats_path is not None:
-            write_text(stats_path, json.dumps(result.to_json(), indent=2, default=json_default))
+            write_text(stats_path, json.dumps(finite(result.to_json()), indent=2, default=json_default,
+                                                   allow_nan=False))
         if progress:
             progress(f"stopped ({reason}) after {self.t} frames, {len(self.events)} events")
         return result

@@ -14,7 +14,7 @@ import numpy as np
 
 from nsa.io.atomic import write_text
 from nsa.io.audio import save_audio
-from nsa.io.jsonable import json_default
+from nsa.io.jsonable import finite, json_default
 from nsa.io.servocsv import write_servo_csv
 
 
@@ -88,6 +88,6 @@ class Recording:
         audio = np.concatenate(self._audio) if self._audio else np.zeros(0, np.float32)
         save_audio(folder / "audio.wav", audio, self.sr)
         write_servo_csv(folder / "servos.csv", self.servo_names, self.servos(), self.fps)
-        write_text(folder / "session.json", json.dumps({"events": events, "stats": stats}, indent=2,
-                                                       default=json_default))
+        write_text(folder / "session.json", json.dumps(finite({"events": events, "stats": stats}), indent=2,
+                                                       default=json_default, allow_nan=False))
         return folder

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from nsa.io.atomic import write_text
+from nsa.io.jsonable import finite
 
 
 def _f(x: float | None, nd: int = 2) -> str:
@@ -121,8 +122,8 @@ def write_results(res: dict[str, Any], json_path: str | Path | None = None,
                   md_path: str | Path | None = None, command: str | None = None) -> None:
     """Write the JSON (all per-take rows included) and/or the Markdown tables, atomically."""
     if json_path:
-        write_text(json_path, json.dumps({**res, "command": command}, indent=1, sort_keys=True,
-                                         default=float))
+        write_text(json_path, json.dumps(finite({**res, "command": command}), indent=1, sort_keys=True,
+                                         default=float, allow_nan=False))
     if md_path:
         write_text(md_path, to_markdown(res, command))
 
