@@ -13,7 +13,7 @@ its event. The protocol is ``nsa.research.adapted_fusion.adapted_fusion`` unchan
 speaker-disjoint folds, the default bank MAP-adapted to one and a classifier trained on it, both
 scoring the other, every fusion learnt on inner speaker-disjoint folds of the adaptation fold.
 
-    .venv/bin/python tools/fusion_synthetic.py [--seeds 0 1 2] [--speakers 40] [--takes 2]
+    .venv/bin/python tools/fusion_synthetic.py [--seeds 0 1 2] [--speakers 40] [--takes 2] [--methods ...]
 """
 
 from __future__ import annotations
@@ -75,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--takes", type=int, default=2)
     ap.add_argument("--first", type=int, default=300)
     ap.add_argument("--normalise", nargs="+", default=["none", "mean"])
+    ap.add_argument("--methods", nargs="+", default=None,
+                    help="adapted_fusion's methods for every normalisation (default: session 20's per-normalisation set)")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
     from nsa.hmm.train import default_bank
@@ -89,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed in args.seeds:
         data = one_action_world(bank, seed, args.speakers, args.takes, args.first)
         for how in args.normalise:
-            methods = {"none": ("stacked", "block_default"), "bias": ("stacked",)}.get(
+            methods = args.methods or {"none": ("stacked", "block_default"), "bias": ("stacked",)}.get(
                 how, ("stacked", "block_default", "block_adapted"))
             af = adapted_fusion(bank, data, normalise=how, methods=methods)
             runs[f"{seed}/{how}"] = af

@@ -23,6 +23,7 @@ import numpy as np
 from nsa.classify import ActionClassifier, default_features
 from nsa.live.choose import FUSION_WEIGHTS, best_per_frame, fit_fusion, fuse
 from nsa.markers import ACTIONS
+from nsa.research.action_expert import ActionExpert
 from nsa.research.bank_block import THIRDS, BlockStacking, posteriorgram, posteriorgram_block
 from nsa.research.classifier_cv import LabelledSet, _folds, _ordered, _scores
 from nsa.research.fusion_stacking import BANK_SCORES, fit_stacking
@@ -30,13 +31,16 @@ from nsa.research.fusion_stacking import BANK_SCORES, fit_stacking
 
 def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np.ndarray,
                     labels: list[str], bank_X: Sequence[np.ndarray] | None = None,
-                    block: bool = False, bias: bool = False) -> tuple[np.ndarray, list[dict[str, float]], np.ndarray | None]:
+                    block: bool = False, bias: bool = False,
+                    expert: bool = False) -> tuple[np.ndarray, list[dict[str, float]], np.ndarray | None, list[dict[str, float]]]:
     """For the clips ``test``: the log-posteriors of a four-action classifier trained on the clips
     ``adapt_on`` (as the adapted bank's default classifier is, no confidence floor), the
     log-likelihood under every model of ``bank`` adapted (MAP, ``nsa adapt``) to the same clips
     (``bank_X``: the clips as the bank sees them, default ``data.X``) and, with ``block``, the
     adapted bank's posteriorgram block of each (``nsa.research.bank_block``; else None). With
-    ``bias``, the bank adapts and scores through per-clip offsets (``nsa.research.speaker_bias``)."""
+    ``bias``, the bank adapts and scores through per-clip offsets (``nsa.research.speaker_bias``).
+    With ``expert``, last: the per-action scores of an ``ActionExpert`` fitted to the same clips as
+    the bank sees them (``nsa.research.action_expert``; else empty dicts)."""
     from nsa.hmm.adapt import adapt_bank_features
     from nsa.research.speaker_bias import bias_adapted_bank, bias_scores
 
@@ -46,9 +50,10 @@ def _adapted_scores(bank: Any, data: LabelledSet, adapt_on: np.ndarray, test: np
         [data.X[i] for i in adapt_on], list(data.y[adapt_on]), list(data.groups[adapt_on]))
     blocks = (np.array([posteriorgram_block(posteriorgram(adapted, BX[i], labels)) for i in test])
               if block else None)
+    ex = ActionExpert().fit(bank, [(BX[i], str(data.y[i])) for i in adapt_on]) if expert else None
     return (np.array([_ordered(clf, clf.log_proba(data.X[i]), labels) for i in test]),
             [{n: float(v) for n, v in (bias_scores(adapted, BX[i]) if bias else adapted.score(BX[i])).items()}
-             for i in test], blocks)
+             for i in test], blocks, [dict(ex.scores(BX[i])) if ex is not None else {} for i in test])
 
 
 def _per_action(entries: Any, scores: Sequence[dict[str, float]]) -> list[dict[str, float]]:
@@ -65,11 +70,20 @@ def two_folds(data: LabelledSet) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(tgt[in_first == (k == 0)], tgt[in_first != (k == 0)]) for k in (0, 1)]
 
 
+def within_fold(data: LabelledSet, k: int) -> LabelledSet:
+    """Only the clips of adaptation fold ``k`` of ``two_folds``: the protocol run on them splits them
+    into their own two speaker-disjoint halves, so a variant can be chosen without the test folds."""
+    keep = two_folds(data)[k][0]
+    return LabelledSet([data.X[i] for i in keep], data.y[keep], data.source[keep], data.groups[keep])
+
+
 # What ``adapted_fusion`` can compute besides the classifier and the bank alone (``methods``).
 # ``block_default`` / ``block_adapted``: ``BlockStacking`` of the posteriorgram block of the
 # default (unadapted) or the adapted bank, one result per ``block_l2`` (key ``block_<src>_l2_<l2>``).
+# ``stacked_expert``: ``fit_stacking`` of the pooled per-action HMMs' scores (``nsa.research.action_expert``),
+# with the expert alone as a diagnostic (key ``expert``).
 METHODS = ("fused_learned", "fused_fixed", "stacked", "stacked_max", "stacked_absolute", "block_default",
-           "block_adapted")
+           "block_adapted", "stacked_expert")
 BLOCK_L2 = (1.0, 10.0)
 
 
@@ -88,7 +102,8 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
     the test fold (not chosen); ``stacked`` (``nsa.research.fusion_stacking.fit_stacking``) of the
     performer-normalised bank scores; ``stacked_max``, the same of the best model per action;
     ``stacked_absolute``, the prior on the bank's absolute weight; ``block_default`` /
-    ``block_adapted`` (``nsa.research.bank_block``). The classifier alone and the bank alone with
+    ``block_adapted`` (``nsa.research.bank_block``); ``stacked_expert``, the same stacking of one
+    pooled HMM per action (``nsa.research.action_expert``). The classifier alone and the bank alone with
     either score are always there. ``normalise`` ("none", "mean", "cmvn"): the bank adapts to and
     scores clips speaker-normalised so (``nsa.hmm.adapt.speaker_normalised``; the classifier
     sees the clips as they are); "bias": through per-clip offsets estimated against the models
@@ -106,6 +121,7 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
         ref = reference_cepstra(bank)
         bank_X = [speaker_normalised(A, ref, normalise) for A in data.X]
     adapted_block = "block_adapted" in methods
+    expert = "stacked_expert" in methods
     default_block: dict[int, np.ndarray] = {}
     if "block_default" in methods:
         default_block = {int(i): posteriorgram_block(posteriorgram(bank, data.X[i], labels))
@@ -116,16 +132,18 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
         inner_lp = np.zeros((len(adapt_on), len(labels)))
         inner_sc: list[dict[str, float]] = [{} for _ in adapt_on]
         inner_blk = np.zeros((len(adapt_on), len(labels) * (THIRDS + 1)))
+        inner_ex: list[dict[str, float]] = [{} for _ in adapt_on]
         for tr, te in _folds(data.y[adapt_on], data.groups[adapt_on], inner_folds, seed):
-            lp, sc, blk = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X, adapted_block, bias)
+            lp, sc, blk, exs = _adapted_scores(bank, data, adapt_on[tr], adapt_on[te], labels, bank_X, adapted_block,
+                                               bias, expert)
             inner_lp[te] = lp
             if blk is not None:
                 inner_blk[te] = blk
-            for j, d in zip(te, sc):
-                inner_sc[j] = d
+            for j, d, e in zip(te, sc, exs):
+                inner_sc[j], inner_ex[j] = d, e
         nf_in = [len(data.X[i]) for i in adapt_on]
         y_in = data.y[adapt_on]
-        lp, sc, blk = _adapted_scores(bank, data, adapt_on, test, labels, bank_X, adapted_block, bias)
+        lp, sc, blk, ex = _adapted_scores(bank, data, adapt_on, test, labels, bank_X, adapted_block, bias, expert)
         ll = _per_action(entries, sc)
         yt, nf = data.y[test], [len(data.X[i]) for i in test]
 
@@ -159,6 +177,12 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
             stackings[{"stacked": "performer", "stacked_max": "max"}.get(key, "performer_absolute")] = st.to_dict()
             row[key] = _scores(yt, np.array([labels[int(np.argmax(st.log_proba(lp[j], fn(entries, sc[j], nf[j]))))]
                                              for j in range(len(test))], dtype=object), labels)
+        if expert:
+            st = fit_stacking(labels, inner_lp, inner_ex, list(y_in), "expert")
+            stackings["expert"] = st.to_dict()
+            row["expert"] = _scores(yt, np.array([max(d, key=d.__getitem__) for d in ex], dtype=object), labels)
+            row["stacked_expert"] = _scores(yt, np.array([labels[int(np.argmax(st.log_proba(lp[j], ex[j])))]
+                                                          for j in range(len(test))], dtype=object), labels)
         if stackings:
             row["stacking"] = stackings
         blocks = {"block_default": (np.array([default_block[int(i)] for i in adapt_on]) if default_block else None,
@@ -181,8 +205,10 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
 
 COLUMNS = {"classifier": "classifier alone", "bank": "bank alone: max", "bank_performer": "bank alone: performer",
            "fused_learned": "one weight (T, w)", "stacked": "stacked, performer (alpha, w)",
-           "stacked_max": "stacked, max (alpha, w)", "stacked_absolute": "stacked, performer, absolute prior (alpha, w)"}
-STACKING_OF = {"stacked": "performer", "stacked_max": "max", "stacked_absolute": "performer_absolute"}
+           "stacked_max": "stacked, max (alpha, w)", "stacked_absolute": "stacked, performer, absolute prior (alpha, w)",
+           "expert": "action expert alone", "stacked_expert": "stacked, action expert (alpha, w)"}
+STACKING_OF = {"stacked": "performer", "stacked_max": "max", "stacked_absolute": "performer_absolute",
+               "stacked_expert": "expert"}
 
 
 def _column(key: str) -> str:
@@ -225,7 +251,10 @@ def adapted_fusion_markdown(af: dict[str, Any], method: str = "stacked") -> list
              "*stacked* (`fit_stacking`: z = alpha (log p_clf + w (s_bank + b)), L2 toward the classifier alone on "
              "alpha - 1, w and b; *absolute*: the prior on alpha w instead of w); *posteriorgram block* "
              "(`nsa.research.bank_block.BlockStacking`: z = alpha log p_clf + W f + b, f the per-frame "
-             "performer-normalised action posteriors of the default or the adapted bank summarised per clip).", "",
+             "performer-normalised action posteriors of the default or the adapted bank summarised per clip); "
+             "*action expert* (`nsa.research.action_expert`): per action one pooled audio HMM, MAP-EM on all that "
+             "action's adaptation clips (as the bank sees them) with the bank's best-fitting model of it as the "
+             "prior, scored per frame, and stacked as above.", "",
              "| fold | adapt / test clips | " + " | ".join(_column(k) for k in keys) + " | "
              + "".join(f"fixed w={w} | " for w in weights),
              "| --- | --- |" + " --- |" * (len(keys) + len(weights))]
@@ -262,15 +291,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--methods", nargs="+", default=list(METHODS[:5]), choices=METHODS,
                    help="the fusions computed (every one is measured: list them all in the results)")
     p.add_argument("--method", default="stacked", help="the key whose gain over the classifier alone is reported")
+    p.add_argument("--within-fold", type=int, choices=(0, 1), default=None,
+                   help="run the whole protocol on adaptation fold K's clips only (its own two speaker-disjoint "
+                        "halves): a choice among variants that never touches the outer test folds")
     args = p.parse_args(argv)
     t0 = time.time()
     data = LabelledSet.load(args.dir)
+    if args.within_fold is not None:
+        data = within_fold(data, args.within_fold)
     bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
     variants = {how: adapted_fusion(bank, data, args.inner_folds, args.seed, normalise=how, methods=args.methods)
                 for how in args.normalise}
     report: dict[str, Any] = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
                               "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
-                              "command": " ".join(sys.argv), "adapted_fusion": variants[args.normalise[0]],
+                              "command": " ".join(sys.argv), "within_fold": args.within_fold,
+                              "adapted_fusion": variants[args.normalise[0]],
                               "variants": variants, "wall_s": time.time() - t0}
     out = Path(args.out)
     write_text(out.with_suffix(".json"), json.dumps(report, indent=1, default=float))

@@ -56,3 +56,32 @@ def test_the_synthetic_analogue_gives_each_speaker_one_action_and_each_fold_ever
         assert len(set(data.y[data.groups == g].tolist())) == 1
     for adapt_on, test in two_folds(data):
         assert set(data.y[adapt_on].tolist()) == set(data.y[test].tolist()) == {"laugh", "cry", "sneeze", "yawn"}
+
+
+def test_within_fold_holds_only_that_adaptation_folds_clips(rng) -> None:
+    """``--within-fold K`` (a choice among variants without the test folds): the set is fold K's
+    adaptation clips, none of the other fold's speakers, and its own halves are speaker-disjoint."""
+    from nsa.research.adapted_fusion import within_fold
+
+    n = 80
+    y = np.array(rng.choice(["laugh", "cry", "sneeze", "yawn"], n))
+    groups = np.array([f"S{int(g):02d}" for g in rng.integers(0, 30, n)])
+    data = LabelledSet([np.full((5, 13), float(i)) for i in range(n)], y, y, groups)
+    for k, (adapt_on, test) in enumerate(two_folds(data)):
+        sub = within_fold(data, k)
+        assert sorted(int(A[0, 0]) for A in sub.X) == sorted(adapt_on.tolist())
+        assert not set(sub.groups.tolist()) & set(groups[test].tolist())
+        (a0, t0), _ = two_folds(sub)
+        assert not set(sub.groups[a0].tolist()) & set(sub.groups[t0].tolist())
+
+
+def test_the_report_has_the_action_experts_columns() -> None:
+    acc = lambda a: {"accuracy": a}  # noqa: E731
+    fold = {"fold": 0, "adapt_clips": 40, "test_clips": 40, "classifier": acc(0.8), "bank": acc(0.4),
+            "bank_performer": acc(0.5), "expert": acc(0.6), "stacked_expert": acc(0.9),
+            "stacking": {"expert": {"alpha": 1.1, "weight": 0.3, "bias": [0, 0, 0, 0]}}}
+    af = {"folds": [fold, {**fold, "fold": 1}], "inner_folds": 3, "normalise": "cmvn", "classifier": 0.8,
+          "bank": 0.4, "bank_performer": 0.5, "expert": 0.6, "stacked_expert": 0.9}
+    text = "\n".join(adapted_fusion_markdown(af, "stacked_expert"))
+    assert "action expert alone" in text and "**0.900 (1.10, 0.30)**" in text
+    assert "+10.0 points (target +3: met)" in text
