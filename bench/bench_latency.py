@@ -509,9 +509,9 @@ def _wall(cmd: Sequence[str], repeat: int = 1, env: dict[str, str] | None = None
 
 
 def offline_rows(tmp: Path, quick: bool) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    from nsa.hmm.train import default_bank
+    from nsa.corpus import default_corpus
+    from nsa.hmm.train import default_bank, default_bank_folder
     from nsa.io.audio import save_audio
-    from nsa.paths import cache_dir
 
     rows: list[dict[str, Any]] = []
     extra: dict[str, Any] = {}
@@ -520,7 +520,7 @@ def offline_rows(tmp: Path, quick: bool) -> tuple[list[dict[str, Any]], dict[str
                  "runs": [round(w, 3) for w in walls], **({"error": err} if err else {})})
 
     bank = default_bank()
-    folder = max(cache_dir().glob("bank-person-action-K10-*"), key=lambda p: p.stat().st_mtime)
+    folder = default_bank_folder(default_corpus())  # the one default_bank() uses, not the newest in the cache
     sig, _ = make_stream(30.0, bank.sr, int(bank.fps))
     wav = tmp / "clip30.wav"
     save_audio(wav, sig, bank.sr)

@@ -5,6 +5,7 @@ default synthetic corpus and cached."""
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import time
 from collections.abc import Sequence
@@ -113,12 +114,29 @@ def default_bank_folder(corpus: Path, n_states: int = DEFAULT_BANK_STATES,
     """Where ``default_bank`` caches the bank trained on ``corpus``."""
     from nsa.paths import cache_dir
 
-    # corpus.json carries the generator version and parameters: the manifest alone is the same
-    # across generator versions, and a bank trained on an older corpus must not be reused.
-    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
-    h.update((corpus / "corpus.json").read_bytes())
+    h = hashlib.sha256(corpus_key(corpus).encode())
     h.update(MODEL_CONFIG.read_bytes())
     return cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
+
+
+# corpus.json fields that record how a build went, not what it made: a key that read them would
+# differ between two builds of the same corpus (another machine, a rebuilt cache).
+BUILD_RECORD_FIELDS = ("build_seconds",)
+
+
+def corpus_key(corpus: Path) -> str:
+    """SHA-256 of what a corpus holds: its manifest and ``corpus.json`` (the generator version,
+    parameters, performers and every take's draws: the manifest alone is the same across
+    generator versions) without ``BUILD_RECORD_FIELDS``, so identical builds share one key."""
+    try:
+        meta = json.loads((corpus / "corpus.json").read_text())
+    except ValueError as e:
+        raise InputError(f"corpus.json is not JSON ({e})", path=corpus / "corpus.json") from e
+    if not isinstance(meta, dict):
+        raise InputError("corpus.json is not a JSON object", path=corpus / "corpus.json")
+    h = hashlib.sha256((corpus / "manifest.csv").read_bytes())
+    h.update(json.dumps({k: v for k, v in meta.items() if k not in BUILD_RECORD_FIELDS}, sort_keys=True).encode())
+    return h.hexdigest()
 # One EM run per model: the protocol's three restarts would triple the demo's first-run training
 # time (the demo has about two minutes for corpus, bank and everything else).
 DEFAULT_BANK_PARAMS = {"n_restarts": 1}
