@@ -443,32 +443,18 @@ def _profile(args: argparse.Namespace) -> Any:
 
 
 def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, Any]:
-    """The bank and the action classifier: the profile's (checked against ``--model`` when one is
-    given), else ``--model``/the default bank and ``--detector``, else the classifier trained on
-    the synthetic voice world and that bank's own takes (``nsa.hmm.bank_classifier``: the bank's
-    likelihoods alone rank voices, not actions, on real voices). The default bank (no ``--model``)
-    comes with its audio widened to the voice world (``nsa.hmm.world_bank``)."""
-    from nsa.classify import ActionClassifier
+    """The bank and the action classifier (``nsa.app.synthesize.bank_and_classifier``): the
+    profile's bank (checked against ``--model`` when one is given), else ``--model`` or the
+    default bank, which comes widened to the voice world."""
+    from nsa.app.synthesize import bank_and_classifier
 
     if profile is None:
-        bank = _live_bank(args.model)
-        if args.detector:
-            classifier = ActionClassifier.load(args.detector)
-        else:
-            from nsa.hmm.bank_classifier import default_classifier
-
-            classifier = default_classifier(bank)
-        if not args.model:
-            from nsa.hmm.world_bank import world_adapted
-
-            bank = world_adapted(bank)
-        return bank, classifier
+        return bank_and_classifier(_live_bank(args.model), args.detector, widen=not args.model)
     if args.model:
         from nsa.hmm.bank import Bank
 
         profile.check_bank(Bank.load(args.model), args.model)
-    classifier = ActionClassifier.load(args.detector) if getattr(args, "detector", None) else profile.classifier
-    return profile.load_bank(), classifier
+    return bank_and_classifier(profile.load_bank(), getattr(args, "detector", None), profile.classifier)
 
 
 def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:

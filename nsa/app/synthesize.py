@@ -143,6 +143,30 @@ def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
         write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
 
 
+def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_classifier: Any = None,
+                        *, widen: bool = False) -> tuple[Bank, Any]:
+    """The bank and classifier replay, live and synth choose actions with: ``detector``'s file, else
+    the profile's classifier, else the bank's default (``nsa.hmm.bank_classifier``: the voice world
+    and the bank's takes; the bank's likelihoods alone rank voices, not actions, on real voices).
+    ``widen`` (the default bank): its audio widened to the voice world (``nsa.hmm.world_bank``)
+    *after* the classifier is chosen, because the default classifier is keyed by the bank as trained."""
+    from nsa.classify import ActionClassifier
+
+    if detector:
+        classifier = ActionClassifier.load(detector)
+    elif profile_classifier is not None:
+        classifier = profile_classifier
+    else:
+        from nsa.hmm.bank_classifier import default_classifier
+
+        classifier = default_classifier(bank)
+    if widen:
+        from nsa.hmm.world_bank import world_adapted
+
+        bank = world_adapted(bank)
+    return bank, classifier
+
+
 def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
                detector: str | Path | None, profile: Profile | None,
                compensate: str | None = None, *, widen: bool = False) -> dict[str, Any]:
@@ -152,21 +176,13 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
     chosen, as replay and live take the default bank (``nsa.hmm.world_bank``)."""
     from threadpoolctl import threadpool_limits
 
-    from nsa.classify import ActionClassifier
-    from nsa.hmm.bank_classifier import default_classifier
     from nsa.hmm.compensate import Compensation
     from nsa.live.config import LiveConfig
     from nsa.live.replay import synthesize_clip
 
     compensation = Compensation.parse(compensate) if compensate is not None else None
-    if detector:
-        classifier = ActionClassifier.load(detector)
-    else:
-        classifier = profile.classifier if profile is not None else default_classifier(bank)
-    if widen:
-        from nsa.hmm.world_bank import world_adapted
-
-        bank = world_adapted(bank)
+    bank, classifier = bank_and_classifier(bank, detector, None if profile is None else profile.classifier,
+                                           widen=widen)
     detect = dict(LiveConfig.load().detect)
     if profile is not None:
         detect = profile.detector_settings(detect)
