@@ -4,9 +4,12 @@ converter, codec), drawn at random per take so the corpus sounds like the world.
 The chain, in the order sound meets it: room reverberation (a synthetic exponentially decaying
 noise impulse response after the direct path), background noise (stationary coloured noise or
 babble-like modulated speech-shaped noise) at an SNR against the voice's active level,
-microphone (high-pass, spectral tilt, one resonance), automatic gain, occasional clipping, a
-noise gate (phone noise suppression: digital silence between sounds), the converter's sample
-rate (anti-aliased resampling) and a lossy codec's low-pass. The result is returned at the
+microphone (high-pass, spectral tilt, one resonance), a static gain to a peak level, occasional
+clipping, optionally a phone's spectral noise suppression, a noise gate (digital silence between
+sounds), optionally a phone's dynamic automatic gain control (the two optional stages are
+``nsa.corpus.capture``'s, drawn by its ``Capture``, not by ``draw_channel``, so the corpus's draws
+are unchanged), the converter's sample rate (anti-aliased resampling), a lossy codec's low-pass
+and optionally a voice-note codec (Opus; ``nsa.corpus.capture`` likewise). The result is returned at the
 input rate so audio and motion keep their frame alignment. Ranges: ``CHANNEL_RANGES`` (and
 docs/CORPUS.md). Every draw comes from the given generator, so a take's channel is seeded.
 """
@@ -21,6 +24,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import butter, fftconvolve, lfilter, sosfilt
 
+from nsa.corpus.capture import AGC_RANGES, agc, noise_suppress, opus_roundtrip
 from nsa.io.audio import resample
 
 SAMPLE_RATES = (8000, 11025, 16000, 22050, 32000, 44100, 48000)
@@ -56,6 +60,12 @@ class Channel:
     peak_dbfs: float | None = None
     clip_over_db: float | None = None
     gate_above_noise_db: float | None = None
+    ns_over_subtraction: float | None = None  # phone noise suppression (nsa.corpus.capture; not drawn here)
+    ns_min_gain: float | None = None
+    agc_target_dbfs: float | None = None  # automatic gain control (likewise)
+    agc_gain_db: float | None = None
+    agc_release_s: float | None = None
+    opus_kbps: float | None = None  # a voice-note codec after everything (likewise)
     sample_rate: int | None = None
     codec_lowpass_hz: float | None = None
 
@@ -208,13 +218,19 @@ def apply_channel(x: np.ndarray, sr: int, ch: Channel, rng: np.random.Generator)
         y = y * gain
     if ch.clip_over_db:
         y = np.clip(y, -1.0, 1.0)
+    if ch.ns_over_subtraction is not None:  # the capture's processing, in WebRTC's order: NS, then AGC
+        y = noise_suppress(y, sr, ch.ns_over_subtraction, ch.ns_min_gain or 1.0)
     if ch.gate_above_noise_db and noise_rms > 0:
         y = noise_gate(y, noise_rms * gain * 10 ** (ch.gate_above_noise_db / 20), sr)
+    if ch.agc_target_dbfs is not None:
+        y = agc(y, sr, ch.agc_target_dbfs, ch.agc_gain_db or 0.0, ch.agc_release_s or AGC_RANGES["agc_release_s"][0])
     if ch.sample_rate and ch.sample_rate != sr:
         y = resample(resample(y, sr, ch.sample_rate), ch.sample_rate, sr).astype(np.float64)
         y = np.pad(y, (0, max(0, len(x) - len(y))))[: len(x)]
     if ch.codec_lowpass_hz:
         y = sosfilt(butter(8, ch.codec_lowpass_hz, fs=sr, output="sos"), y)
+    if ch.opus_kbps is not None:
+        y = opus_roundtrip(y, sr, ch.opus_kbps)
     return np.clip(y, -1.0, 1.0).astype(np.float32)
 
 

@@ -42,7 +42,8 @@ import numpy as np
 from scipy.fft import next_fast_len
 
 from nsa.corpus.actions import CTRL_RATE, Script, _new, _smooth_noise, env
-from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
+from nsa.corpus.capture import NO_CAPTURE, Capture
+from nsa.corpus.channel import CHANNEL_RANGES, Channel, apply_channel, draw_channel
 from nsa.corpus.voice import synthesize
 from nsa.corpus.versions import SPEECH_VERSION, WORLD_VERSION, WORLD_VERSIONS
 from nsa.io.audio import resample
@@ -265,6 +266,7 @@ ROOM_VOLUME_M3 = (20.0, 150.0)  # log-uniform
 MOUTH_DIRECTIVITY = 2.0
 WORLD11_DRR_DB = (-5.0, 25.0)
 ROOM_KEY = 0x11B
+AGC_KEY, NS_KEY, OPUS_KEY = 0xA6C, 0x5E5, 0x0E5  # the capture's streams (``world_take``'s ``capture``)
 # World 12: world 11 with a steady vowel core in every voiced laugh note (W, session 22, round 3).
 # * A note is one expiratory pulse through an adducted glottis (Filippelli et al. 2001; Ruch & Ekman 2001),
 #   with a burst of laryngeal adductor activity per note and abduction between notes (Luschei et al. 2006), so
@@ -679,7 +681,8 @@ WORLD_SCRIPTS = {"laugh": laugh, "cry": cry, "sneeze": sneeze, "yawn": yawn, "sp
 
 
 def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
-               channel: bool = True, version: int = WORLD_VERSION) -> tuple[np.ndarray, dict]:
+               channel: bool = True, version: int = WORLD_VERSION,
+               capture: Capture = NO_CAPTURE) -> tuple[np.ndarray, dict]:
     """(audio (n,) float32 at ``sr``, info) of speaker ``index``'s ``take`` of ``action``: the
     sound between ``lead_s`` and ``trail_s`` of room noise (so the front end's floor tracker
     has quiet to learn from), through a random recording channel unless ``channel=False``; in
@@ -692,10 +695,13 @@ def world_take(index: int, action: str, take: int = 1, seed: int = 0, sr: int = 
     sneezes where k < 0, ``_steady_frication``, and breathiness by sex, ``MODAL_BREATHINESS_9``; 10 is 9 with
     laughs of staccato notes in short bouts, ``laugh``'s ``timing``; 11 is 10 with the room's direct-to-
     reverberant ratio from the microphone's distance, ``_room_drr``; 12 is 11 with a steady vowel core in voiced
-    laugh notes, ``_call``'s ``core`` and ``_pitch_speed_limit``)."""
+    laugh notes, ``_call``'s ``core`` and ``_pitch_speed_limit``). ``capture``: the odds that a
+    channelled take's capture also ran a phone's automatic gain control, noise suppression or Opus
+    (``nsa.corpus.capture``; each drawn on its own stream, so at 0 the take is as before and at 1
+    every take gets the stage it got at 0.5)."""
     if version not in WORLD_VERSIONS:
         raise ValueError(f"voice world version {version!r}: expected one of {WORLD_VERSIONS}")
-    return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version)
+    return _render(index, action, ACTIONS.index(action), take, seed, sr, channel, version, capture)
 
 
 def world_speech(index: int, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
@@ -706,7 +712,7 @@ def world_speech(index: int, take: int = 1, seed: int = 0, sr: int = WORLD_SR,
 
 
 def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
-            channel: bool, version: int = WORLD_VERSION) -> tuple[np.ndarray, dict]:
+            channel: bool, version: int = WORLD_VERSION, capture: Capture = NO_CAPTURE) -> tuple[np.ndarray, dict]:
     spk = sample_speaker(index, seed, version)
     rng = np.random.default_rng([seed, index, key, take, 0x3071D])
     lead, trail = (float(rng.uniform(*SPEAKER_RANGES[k])) for k in ("lead_s", "trail_s"))
@@ -745,6 +751,10 @@ def _render(index: int, kind: str, key: int, take: int, seed: int, sr: int,
     if channel:
         ch_rng = np.random.default_rng([seed, index, key, take, 0xC4A])
         ch = _at_rate(draw_channel(ch_rng, WORLD_CHANNEL_RANGES), WORLD_SR)
+        if capture != NO_CAPTURE and ch != Channel():  # a studio take has no phone capture
+            ch = replace(ch, **capture.draw(np.random.default_rng([seed, index, key, take, AGC_KEY]),
+                                            np.random.default_rng([seed, index, key, take, NS_KEY]),
+                                            np.random.default_rng([seed, index, key, take, OPUS_KEY])))
         if version >= 7 and ch.snr_db is not None:  # the rest of the chain as world 4-6's
             ch = replace(ch, snr_db=_level_snr(np.random.default_rng([seed, index, key, take, ARTIC_KEY, 2])))
         if version >= 11 and ch.rt60_s:  # the room as heard from the SNR's microphone distance

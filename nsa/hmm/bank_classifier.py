@@ -72,6 +72,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from nsa.classify import CLIP_FEATURES_VERSION, ActionClassifier
+from nsa.corpus.capture import NO_CAPTURE, Capture
 from nsa.errors import ModelFileError
 from nsa.features import MfccConfig, front_end_record
 from nsa.hmm.modelfile import data_sha256
@@ -109,6 +110,10 @@ PREFIX_S = (0.15, 0.4, 0.65, 0.9, 1.0)
 # option of ``train_bank_classifier``).
 DEFAULT_AUGMENT: tuple[str, ...] = ()
 AUGMENT_COPIES = 2
+# The odds that a world training take's capture ran a phone's AGC, noise suppression or Opus
+# (``nsa.corpus.capture``; ``train_bank_classifier(capture=...)``): none, as shipped, until the
+# rule pre-registered in docs/results/real_voices.md "Session 23: Y" says otherwise.
+DEFAULT_CAPTURE = NO_CAPTURE
 # The default classifier's speech gate (``train_speech_gate``; nsa.speech_gate): its budget of
 # targets gated and the world versions whose targets are its non-speech (None: the shipped world).
 # Chosen by the rule pre-registered in docs/results/classifier_open_set.md "Session 22: O" (H2).
@@ -270,16 +275,17 @@ def augmented(X: list[np.ndarray], y: list[str], groups: list[str], kinds: tuple
 
 
 def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
-                   seed: int, version: int | None = None) -> list[tuple[np.ndarray, str]]:
+                   seed: int, version: int | None = None, capture: Capture = NO_CAPTURE) -> list[tuple[np.ndarray, str]]:
     """(event frames, action) of world speaker ``index``'s take of each action (``SPEECH``:
-    the speaker talking) in world ``version`` (None: ``WORLD_VERSION``)."""
+    the speaker talking) in world ``version`` (None: ``WORLD_VERSION``), the action takes
+    captured with a phone's AGC and noise suppression at ``capture``'s odds (``world_take``)."""
     from nsa.corpus.voice_world import WORLD_VERSION, world_speech, world_take
     from nsa.hmm.takes import audio_features
 
     out = []
     for action in actions:
         audio, _ = (world_speech(index, 1, seed, sr) if action == SPEECH else
-                    world_take(index, action, 1, seed, sr, version=version or WORLD_VERSION))
+                    world_take(index, action, 1, seed, sr, version=version or WORLD_VERSION, capture=capture))
         A = event_span(audio_features(audio, sr, fps, features))
         if len(A) >= 3:
             out.append((A.astype(np.float32), action))
@@ -288,16 +294,17 @@ def _speaker_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, fe
 
 def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                 speakers: int = WORLD_SPEAKERS, seed: int = WORLD_SEED,
-                n_jobs: int = 2, first: int = 0,
-                version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
+                n_jobs: int = 2, first: int = 0, version: int | None = None,
+                capture: Capture = NO_CAPTURE) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, speaker) of the voice world's events: ``speakers`` speakers
     from index ``first`` on (the default classifier's are 0 up; held-out ones lie beyond) x one
     take of each of ``actions``, generated in ``n_jobs`` processes (``nsa.parallel``), of world
-    ``version`` (None: the shipped ``WORLD_VERSION``; ``nsa.corpus.voice_world.WORLD_VERSIONS``)."""
+    ``version`` (None: the shipped ``WORLD_VERSION``; ``nsa.corpus.voice_world.WORLD_VERSIONS``),
+    captured with a phone's AGC and noise suppression at ``capture``'s odds (``nsa.corpus.capture``)."""
     from nsa.parallel import run_tasks
 
     idx = range(first, first + speakers)
-    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed, version)) for i in idx]
+    calls = [(_speaker_clips, (i, tuple(actions), int(sr), float(fps), features, seed, version, capture)) for i in idx]
     per = run_tasks(calls, n_jobs, f"voice world: {speakers} speakers x {len(actions)} actions")
     X, y, groups = [], [], []
     for i, clips in zip(idx, per):
@@ -310,10 +317,11 @@ def world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccCon
 
 def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                        speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED,
-                       first: int = 0, version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
+                       first: int = 0, version: int | None = None,
+                       capture: Capture = NO_CAPTURE) -> tuple[list[np.ndarray], list[str], list[str]]:
     """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version
-    (None: ``WORLD_VERSION``), seed, speakers, front end, rate, frame rate and action set: every
-    bank of one front end shares it)."""
+    (None: ``WORLD_VERSION``), seed, speakers, capture odds, front end, rate, frame rate and
+    action set: every bank of one front end shares it)."""
     from nsa.corpus.versions import SPEECH_VERSION, WORLD_VERSION
 
     tag = f"world v{version or WORLD_VERSION} n{speakers} s{seed} {sr} {fps} {','.join(actions)} "
@@ -321,8 +329,10 @@ def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: 
         tag += f"from {first} "
     if SPEECH in actions:  # the action takes' cache stays valid when speech changes
         tag += f"speech v{SPEECH_VERSION}"
+    if capture.tag():  # likewise without the capture's stages
+        tag += f" {capture.tag()}"
     return _cached_clips("voice-world", tag, features, lambda: world_clips(actions, sr, fps, features, speakers,
-                                                                             seed, n_jobs, first, version))
+                                                                             seed, n_jobs, first, version, capture))
 
 
 def _generated_clip(family: str, seed: int, index: int, sr: int, fps: float, features: MfccConfig) -> np.ndarray:
@@ -411,18 +421,20 @@ def adaptation_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]
 
 
 def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED,
-                   version: int | None = None) -> tuple[list[np.ndarray], list[str], list[str]]:
+                   version: int | None = None,
+                   capture: Capture = NO_CAPTURE) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, group) to train on: the bank's adaptation clips when it has
     them (the user's voice), else the voice world's (of ``seed`` and ``version``, None: the
-    shipped one) events of the bank's actions plus the bank's own training takes (none when the
-    bank has models of fewer than two actions)."""
+    shipped one; captured at ``capture``'s odds) events of the bank's actions plus the bank's own training
+    takes (none when the bank has models of fewer than two actions)."""
     X, y, groups = adaptation_clips(bank)
     if X:
         return X, y, groups
     actions = bank_actions(bank)
     if len(actions) < 2:
         return [], [], []
-    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs, seed, version=version)
+    Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs, seed, version=version,
+                                    capture=capture)
     Xb, yb, gb = bank_takes(bank)
     return Xw + Xb, yw + yb, gw + gb
 
@@ -441,7 +453,7 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
                           max_false_reject: float = 0.0, augment: tuple[str, ...] = DEFAULT_AUGMENT,
                           copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED,
                           version: int | None = None, calibration: str = "per_check",
-                          speech_gate: float | None = None) -> ActionClassifier | None:
+                          speech_gate: float | None = None, capture: Capture | None = None) -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
     apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
     ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
@@ -451,8 +463,10 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
     the originals alone ask (``original_shrinkage``); ``seed``, ``version``: the world's (None:
     the shipped ``WORLD_VERSION``); ``calibration``: the open set's (``ActionClassifier``);
     ``speech_gate``: with a speech gate at that alpha (``train_speech_gate``; None: none;
-    ``default_classifier`` asks for ``SPEECH_GATE_ALPHA``) when the clips are the voice world's."""
-    X, y, groups = training_clips(bank, speakers, n_jobs, seed, version)
+    ``default_classifier`` asks for ``SPEECH_GATE_ALPHA``) when the clips are the voice world's;
+    ``capture``: the world takes' odds of a phone's AGC and noise suppression (None:
+    ``DEFAULT_CAPTURE``; the speech gate's clips keep none)."""
+    X, y, groups = training_clips(bank, speakers, n_jobs, seed, version, DEFAULT_CAPTURE if capture is None else capture)
     if not X:
         return None
     adapted = bool(adaptation_clips(bank)[0])
@@ -561,6 +575,8 @@ def _key(bank: Any, speakers: int) -> str:
         h.update(f"world v{WORLD_VERSION} n{speakers} s{WORLD_SEED} {','.join(bank_actions(bank))}".encode())
         if DEFAULT_AUGMENT:  # without augmentation the key is what it was, so caches stay valid
             h.update(f" augment {','.join(DEFAULT_AUGMENT)} x{AUGMENT_COPIES}".encode())
+        if DEFAULT_CAPTURE.tag():  # likewise without the capture's stages
+            h.update(f" {DEFAULT_CAPTURE.tag()}".encode())
         h.update(f" gate v{SPEECH_GATE_VERSION} a{SPEECH_GATE_ALPHA} w{SPEECH_GATE_WORLDS}".encode())
         for name, e in bank.entries.items():
             h.update(f"{name}:{e.action}:{e.person}:{data_sha256(e.model)};".encode())
