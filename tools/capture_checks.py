@@ -7,6 +7,10 @@ world speakers (``--first`` on, ``--held-out`` of them, seed 0, one take of each
 rendered twice, with the shipped channel and with the same channel plus stage S on every
 channelled take (odds 1): the confusion both ways, and the pre-registered verdict (``verdict``).
 
+``trimmed`` (a diagnostic, not a candidate): the same classifier on the same held-out takes with
+their lead and trail room noise cut off, as a clip cut to the sound arrives (the front end then
+has no quiet before the sound to learn its floor from).
+
 ``checks --stage S``: the synthetic checks of a recipe whose world training takes get stage S at
 odds ``--odds`` against the shipped recipe (none), as ``tools/world_dev.py`` trains (world speakers
 1-120 + the bank's takes, argmax): S1 dev (held-out speakers, shipped channel), S2 the corpus
@@ -14,7 +18,8 @@ generator's unseen performers P09-P16 (``tools/cross_synth.py``'s ``unseen_corpu
 speaker-disjoint 5-fold CV of the training clips (``nsa.research.classifier_cv``), and, for the
 record, dev with the stage on every held-out take.
 
-    .venv/bin/python tools/capture_checks.py diagnose --stage agc|ns|opus [--held-out 60] [--first 200]
+    .venv/bin/python tools/capture_checks.py diagnose --stage agc|ns|opus|all [--held-out 60] [--first 200]
+    .venv/bin/python tools/capture_checks.py trimmed [--held-out 60] [--first 200]
     .venv/bin/python tools/capture_checks.py checks --stage agc|ns|opus [--odds 0.5]
 """
 
@@ -60,9 +65,12 @@ def verdict(without: dict[str, dict[str, float]], with_stage: dict[str, dict[str
 
 
 def capture(stage: str, odds: float) -> Any:
-    """``nsa.corpus.capture.Capture`` with ``stage`` ("agc", "ns" or "opus") at ``odds``."""
+    """``nsa.corpus.capture.Capture`` with ``stage`` ("agc", "ns" or "opus"; "all": the three, as a
+    phone's capture chain runs them together) at ``odds``."""
     from nsa.corpus.capture import Capture
 
+    if stage == "all":
+        return Capture(p_agc=odds, p_ns=odds, p_opus=odds)
     return Capture(**{f"p_{stage}": odds})
 
 
@@ -85,9 +93,54 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
         X, y, _ = _held(bank, acts, args.held_out, args.first, capture(args.stage, p), args.jobs)
         pred = [clf.predict(A)[0] for A in X]
         conf = confusion(y, pred, acts)
+        post = np.exp(np.array([clf.log_proba(A) for A in X]))
+        mean_post = {t: {c: float(post[[v == t for v in y], k].mean()) for k, c in enumerate(clf.classes_)}
+                     for t in acts}
         res[name] = {"accuracy": float(np.mean([a == b for a, b in zip(pred, y)])), "confusion": conf,
-                     "shares": shares(conf)}
+                     "shares": shares(conf), "mean_posterior": mean_post}
     res["verdict"] = verdict(res["shipped channel"]["shares"], res[f"channel + {args.stage}"]["shares"])
+    return res
+
+
+def _trimmed_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: Any,
+                   seed: int) -> list[tuple[np.ndarray, str]]:
+    """(event frames, action) of world speaker ``index``'s takes with their lead and trail cut off."""
+    from nsa.corpus.voice_world import world_take
+    from nsa.hmm.bank_classifier import event_span
+    from nsa.hmm.takes import audio_features
+
+    out = []
+    for action in actions:
+        audio, info = world_take(index, action, 1, seed, sr)
+        cut = audio[int(info["lead_s"] * sr):int((info["duration_s"] - info["trail_s"]) * sr)]
+        A = event_span(audio_features(cut, sr, fps, features))
+        if len(A) >= 3:
+            out.append((A.astype(np.float32), action))
+    return out
+
+
+def trimmed(args: argparse.Namespace) -> dict[str, Any]:
+    from nsa.hmm.bank_classifier import bank_actions, default_classifier
+    from nsa.hmm.train import default_bank
+    from nsa.parallel import run_tasks
+
+    bank = default_bank()
+    acts = bank_actions(bank)
+    clf = default_classifier(bank)
+    assert clf is not None
+    X, y, _ = _held(bank, acts, args.held_out, args.first, capture("agc", 0.0), args.jobs)
+    idx = range(args.first, args.first + args.held_out)
+    per = run_tasks([(_trimmed_clips, (i, acts, int(bank.sr), float(bank.fps), bank.features, 0)) for i in idx],
+                    args.jobs, "trimmed world takes")
+    Xt = [A for clips in per for A, _ in clips]
+    yt = [a for clips in per for _, a in clips]
+    res: dict[str, Any] = {}
+    for name, (XX, yy) in (("as shipped (lead and trail noise)", (X, y)), ("cut to the sound", (Xt, yt))):
+        pred = [clf.predict(A)[0] for A in XX]
+        conf = confusion(yy, pred, acts)
+        res[name] = {"accuracy": float(np.mean([a == b for a, b in zip(pred, yy)])), "confusion": conf,
+                     "event_s_median": {a: float(np.median([len(A) / bank.fps for A, t in zip(XX, yy) if t == a]))
+                                        for a in acts}}
     return res
 
 
@@ -131,19 +184,21 @@ def checks(args: argparse.Namespace) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("diagnose", "checks"))
+    ap.add_argument("what", choices=("diagnose", "checks", "trimmed"))
     ap.add_argument("--held-out", type=int, default=60)
     ap.add_argument("--first", type=int, default=200)
-    ap.add_argument("--stage", choices=("agc", "ns", "opus"), required=True)
+    ap.add_argument("--stage", choices=("agc", "ns", "opus", "all"), default=None, help="diagnose, checks: the stage")
     ap.add_argument("--odds", type=float, default=0.5, help="checks: the variant's odds of the stage")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
+    if args.what != "trimmed" and args.stage is None:
+        ap.error(f"{args.what} needs --stage")
     from nsa.parallel import bound_thread_pools
 
     bound_thread_pools()
     t0, load0 = time.perf_counter(), os.getloadavg()
-    res = diagnose(args) if args.what == "diagnose" else checks(args)
+    res = {"diagnose": diagnose, "checks": checks, "trimmed": trimmed}[args.what](args)
     res.update({"what": args.what, "stage": args.stage, "held_out": f"speakers {args.first + 1}-{args.first + args.held_out}",
                 "seconds": time.perf_counter() - t0, "load_average": {"start": load0, "end": os.getloadavg()}})
     text = json.dumps(res, indent=1)
