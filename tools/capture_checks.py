@@ -7,9 +7,10 @@ world speakers (``--first`` on, ``--held-out`` of them, seed 0, one take of each
 rendered twice, with the shipped channel and with the same channel plus stage S on every
 channelled take (odds 1): the confusion both ways, and the pre-registered verdict (``verdict``).
 
-``trimmed`` (a diagnostic, not a candidate): the same classifier on the same held-out takes with
-their lead and trail room noise cut off, as a clip cut to the sound arrives (the front end then
-has no quiet before the sound to learn its floor from).
+``trimmed`` (a diagnostic, not a candidate): the same classifier on the same held-out takes cut
+as a user's clip may be (``CUTS``): to the sound (the front end then has no quiet before it to
+learn its floor from), or to a 2-6 s clip that stops before a long sound ends or starts after it
+began.
 
 ``checks --stage S``: the synthetic checks of a recipe whose world training takes get stage S at
 odds ``--odds`` against the shipped recipe (none), as ``tools/world_dev.py`` trains (world speakers
@@ -102,18 +103,42 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
     return res
 
 
-def _trimmed_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: Any,
-                   seed: int) -> list[tuple[np.ndarray, str]]:
-    """(event frames, action) of world speaker ``index``'s takes with their lead and trail cut off."""
+CUTS = ("sound", "first", "last")
+CLIP_S = (2.0, 6.0)  # a clip's length for the "first"/"last" cuts (data/README.md's 2-6 s clips)
+CUT_MARGIN_S = 0.3  # room noise kept before ("first") or after ("last") the sound (mine)
+
+
+def cut_take(audio: np.ndarray, sr: int, on_s: float, off_s: float, cut: str, clip_s: float) -> np.ndarray:
+    """``audio`` whose sound lies in ``on_s``-``off_s`` cut as ``cut`` (``CUTS``; ``_cut_clips``) with a
+    clip of ``clip_s`` s for ``first`` and ``last``."""
+    on, off, n, margin = int(on_s * sr), int(off_s * sr), int(clip_s * sr), int(CUT_MARGIN_S * sr)
+    if cut == "sound":
+        return audio[on:off]
+    if cut == "first":
+        return audio[max(0, on - margin):max(0, on - margin) + n]
+    if cut == "last":
+        end = min(len(audio), off + margin)
+        return audio[max(0, end - n):end]
+    raise ValueError(f"cut {cut!r}: expected one of {CUTS}")
+
+
+def _cut_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: Any, seed: int,
+               cut: str) -> list[tuple[np.ndarray, str]]:
+    """(event frames, action) of world speaker ``index``'s takes cut as ``cut`` says: ``sound``,
+    the lead and trail room noise cut off; ``first``, a clip of U(``CLIP_S``) s from
+    ``CUT_MARGIN_S`` before the sound (a recording stopped at its limit); ``last``, one ending
+    ``CUT_MARGIN_S`` after it (a recording started late)."""
     from nsa.corpus.voice_world import world_take
     from nsa.hmm.bank_classifier import event_span
     from nsa.hmm.takes import audio_features
+    from nsa.markers import ACTIONS
 
     out = []
     for action in actions:
         audio, info = world_take(index, action, 1, seed, sr)
-        cut = audio[int(info["lead_s"] * sr):int((info["duration_s"] - info["trail_s"]) * sr)]
-        A = event_span(audio_features(cut, sr, fps, features))
+        clip_s = float(np.random.default_rng([seed, index, ACTIONS.index(action), 0xC209]).uniform(*CLIP_S))
+        clip = cut_take(audio, sr, info["lead_s"], info["duration_s"] - info["trail_s"], cut, clip_s)
+        A = event_span(audio_features(clip, sr, fps, features))
         if len(A) >= 3:
             out.append((A.astype(np.float32), action))
     return out
@@ -128,14 +153,15 @@ def trimmed(args: argparse.Namespace) -> dict[str, Any]:
     acts = bank_actions(bank)
     clf = default_classifier(bank)
     assert clf is not None
-    X, y, _ = _held(bank, acts, args.held_out, args.first, capture("agc", 0.0), args.jobs)
+    sets = {"as shipped (lead and trail noise)": _held(bank, acts, args.held_out, args.first, capture("agc", 0.0),
+                                                       args.jobs)[:2]}
     idx = range(args.first, args.first + args.held_out)
-    per = run_tasks([(_trimmed_clips, (i, acts, int(bank.sr), float(bank.fps), bank.features, 0)) for i in idx],
-                    args.jobs, "trimmed world takes")
-    Xt = [A for clips in per for A, _ in clips]
-    yt = [a for clips in per for _, a in clips]
+    for cut, name in zip(CUTS, ("cut to the sound", "the first 2-6 s", "the last 2-6 s")):
+        per = run_tasks([(_cut_clips, (i, acts, int(bank.sr), float(bank.fps), bank.features, 0, cut)) for i in idx],
+                        args.jobs, f"world takes cut: {cut}")
+        sets[name] = ([A for clips in per for A, _ in clips], [a for clips in per for _, a in clips])
     res: dict[str, Any] = {}
-    for name, (XX, yy) in (("as shipped (lead and trail noise)", (X, y)), ("cut to the sound", (Xt, yt))):
+    for name, (XX, yy) in sets.items():
         pred = [clf.predict(A)[0] for A in XX]
         conf = confusion(yy, pred, acts)
         res[name] = {"accuracy": float(np.mean([a == b for a, b in zip(pred, yy)])), "confusion": conf,

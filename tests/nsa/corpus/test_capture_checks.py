@@ -7,7 +7,10 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tools.capture_checks import confusion, shares, verdict
+import numpy as np
+import pytest
+
+from tools.capture_checks import CUT_MARGIN_S, confusion, cut_take, shares, verdict
 
 ACTS = ("laugh", "cry", "sneeze", "yawn")
 
@@ -34,3 +37,18 @@ def test_the_sessions_numbers_say_it_does_not_matter() -> None:
     assert not verdict(_counts(0, 2, 1), _counts(0, 1, 1))["matters"]
     assert confusion(["yawn", "yawn"], ["sneeze", "other"], ACTS)["yawn"] == {
         "laugh": 0, "cry": 0, "sneeze": 1, "yawn": 0, "other": 1}
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(lead=st.floats(0.0, 1.5), sound=st.floats(0.2, 9.0), trail=st.floats(0.0, 1.5), clip=st.floats(2.0, 6.0))
+def test_the_cuts_keep_what_they_say(lead: float, sound: float, trail: float, clip: float) -> None:
+    sr = 1000
+    audio = np.arange(int((lead + sound + trail) * sr), dtype=float)  # a sample's value is its index
+    on, off = int(lead * sr), int((lead + sound) * sr)
+    assert np.array_equal(cut_take(audio, sr, lead, lead + sound, "sound", clip), audio[on:off])
+    first = cut_take(audio, sr, lead, lead + sound, "first", clip)
+    assert first[0] == max(0, on - int(CUT_MARGIN_S * sr)) and len(first) <= int(clip * sr)
+    last = cut_take(audio, sr, lead, lead + sound, "last", clip)
+    assert last[-1] == min(len(audio), off + int(CUT_MARGIN_S * sr)) - 1 and len(last) <= int(clip * sr)
+    with pytest.raises(ValueError, match="cut 'middle'"):
+        cut_take(audio, sr, lead, lead + sound, "middle", clip)
