@@ -61,6 +61,24 @@ def _per_action(entries: Any, scores: Sequence[dict[str, float]]) -> list[dict[s
     return [best_per_frame(entries, s, 1) for s in scores]
 
 
+def complementarity(y: np.ndarray, clf_lp: np.ndarray, other: np.ndarray, labels: list[str]) -> dict[str, Any]:
+    """What a fusion of the classifier (log-posteriors ``clf_lp`` over ``labels``) with another
+    expert (its choices ``other``) could at most gain, per test fold: the classifier's errors, how
+    many of them the other gets right, how many clips the other gets wrong that the classifier
+    gets right, the accuracy of "either right" (an oracle's ceiling), and the median log-posterior
+    margin, in nats, of the classifier's wrong choice over the true action on its errors (what
+    the other's evidence must outweigh to correct one)."""
+    pred = np.array(labels, dtype=object)[clf_lp.argmax(1)]
+    wrong = pred != y
+    right_other = other == y
+    truth = np.array([labels.index(str(c)) for c in y])
+    margins = clf_lp.max(1)[wrong] - np.maximum(clf_lp[np.arange(len(y)), truth], -50.0)[wrong]
+    return {"classifier_errors": int(wrong.sum()), "other_right_on_them": int((wrong & right_other).sum()),
+            "other_wrong_where_classifier_right": int((~wrong & ~right_other).sum()),
+            "either_right": float(np.mean(~wrong | right_other)),
+            "median_error_margin_nats": float(np.median(margins)) if wrong.any() else 0.0}
+
+
 def two_folds(data: LabelledSet) -> list[tuple[np.ndarray, np.ndarray]]:
     """(adaptation clips, test clips) of the two speaker-disjoint folds of the target clips:
     speakers sorted, every other one to fold 0 (as tools/real_voices.py)."""
@@ -185,6 +203,10 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
                                                           for j in range(len(test))], dtype=object), labels)
         if stackings:
             row["stacking"] = stackings
+        alone = {"bank": bank_alone("max"), "bank_performer": bank_alone("performer")}
+        if expert:
+            alone["expert"] = np.array([max(d, key=d.__getitem__) for d in ex], dtype=object)
+        row["complementarity"] = {key: complementarity(yt, lp, pr, labels) for key, pr in alone.items()}
         blocks = {"block_default": (np.array([default_block[int(i)] for i in adapt_on]) if default_block else None,
                                     np.array([default_block[int(i)] for i in test]) if default_block else None),
                   "block_adapted": (inner_blk, blk)}

@@ -85,3 +85,16 @@ def test_the_report_has_the_action_experts_columns() -> None:
     text = "\n".join(adapted_fusion_markdown(af, "stacked_expert"))
     assert "action expert alone" in text and "**0.900 (1.10, 0.30)**" in text
     assert "+10.0 points (target +3: met)" in text
+
+
+def test_complementarity_counts_what_a_fusion_could_fix() -> None:
+    from nsa.research.adapted_fusion import complementarity
+
+    labels = ["laugh", "cry", "sneeze", "yawn"]
+    y = np.array(["laugh", "cry", "sneeze", "yawn"], dtype=object)
+    lp = np.log(np.array([[0.9, 0.1, 0, 0], [0.7, 0.3, 0, 0], [0, 0, 1.0, 0], [0, 0, 0.2, 0.8]]) + 1e-30)
+    other = np.array(["cry", "cry", "laugh", "yawn"], dtype=object)  # right on the classifier's one error
+    c = complementarity(y, lp, other, labels)
+    assert c["classifier_errors"] == 1 and c["other_right_on_them"] == 1
+    assert c["other_wrong_where_classifier_right"] == 2 and c["either_right"] == 1.0
+    assert np.isclose(c["median_error_margin_nats"], np.log(0.7 / 0.3))
