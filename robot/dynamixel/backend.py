@@ -33,7 +33,7 @@ from robot.dynamixel.budget import bus_budget, read_transfer
 from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus, SyncResult
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
-from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
+from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler, open_port
 from robot.dynamixel.sdk import PortHandler
 from robot.dynamixel.tables import (BAUD_RATES, BUS_WATCHDOG_FIRED, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS,
                                     EEPROM_END, OPERATING_MODES, ModelSpec, Reg, model_name, model_spec)
@@ -210,15 +210,7 @@ class DynamixelBackend(SafeExit):
         else:
             self._budget_latency_ms = float(getattr(port, "latency_ms", 0.0))
         port.baudrate = self.baudrate
-        try:
-            ok = port.openPort()
-        except Exception as e:  # noqa: BLE001 - pyserial: missing device, permissions, busy
-            hint = " (add yourself to the dialout group, then log in again)" if "ermission" in str(e) else \
-                " (list the serial ports with: nsa devices)"
-            raise CommError(f"cannot open serial port {self.port_name}: {e}{hint}") from e
-        if not ok:
-            raise CommError(f"{self.port_name}: baud rate {self.baudrate} is not one dynamixel_sdk supports; "
-                            f"use one of {', '.join(str(b) for b in BAUD_RATES.values())}")
+        open_port(port, self.port_name)
         return port
 
     def _check_servos(self) -> None:
@@ -258,8 +250,8 @@ class DynamixelBackend(SafeExit):
                 break
         self.bus.set_baudrate(self.baudrate)
         if found:
-            return (f"servos answer at {found} baud: set [bus].baudrate = {found} in "
-                    f"{self.rig.path or 'the rig file'} (or pass --baud {found})")
+            # only the rig file: nsa replay and nsa live take no --baud (the servo tools do)
+            return f"servos answer at {found} baud: set [bus].baudrate = {found} in {self.rig.path or 'the rig file'}"
         return "none answered at any baud rate either: check the power supply, the cable and the adapter"
 
     def _check_servo(self, name: str) -> None:

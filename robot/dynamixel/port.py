@@ -30,6 +30,9 @@ from typing import Any, TypeVar
 
 from dynamixel_sdk import PortHandler
 
+from robot.dynamixel.tables import BAUD_RATES
+from robot.errors import CommError
+
 T = TypeVar("T")
 DEFAULT_LATENCY_MS = 16.0
 POLL_S = 0.0005   # between looks for bytes while a reply is awaited  # the FTDI default, and what the SDK assumes
@@ -117,3 +120,19 @@ class NsaPortHandler(PortHandler):
                 self.ser.reset_input_buffer()
             except Exception:  # noqa: BLE001 - the port may be gone; the next call will say so
                 pass
+
+
+def open_port(port: Any, name: str) -> None:
+    """Open ``port`` (a PortHandler) at its ``baudrate``, or raise one CommError that says why.
+    The SDK's ``openPort`` returns False, leaving no serial object behind, for a rate it cannot
+    set (4.5 Mbps, which the servos have, is one)."""
+    try:
+        ok = port.openPort()
+    except Exception as e:  # noqa: BLE001 - pyserial: missing device, permissions, busy
+        hint = " (add yourself to the dialout group, then log in again)" if "ermission" in str(e) else \
+            " (list the serial ports with: nsa devices)"
+        raise CommError(f"cannot open serial port {name}: {e}{hint}") from e
+    if not ok:
+        usable = [b for b in BAUD_RATES.values() if PortHandler.getCFlagBaud(port, b) > 0]
+        raise CommError(f"{name}: baud rate {port.baudrate} is not one dynamixel_sdk supports; "
+                        f"use one of {', '.join(str(b) for b in usable)}")

@@ -15,7 +15,7 @@ from robot.backend import TorqueReport
 from robot.config import RigConfig
 from robot.dynamixel.bus import DynamixelBus
 from robot.dynamixel.calibration import Calibration, ServoCalibration, calibration_path, save_calibration
-from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler
+from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler, open_port
 from robot.dynamixel.checks import usb_latency_timer_ms
 from robot.dynamixel.tables import BAUD_RATES, MODEL_BY_NUMBER, MODELS, Reg, model_name, model_spec
 from robot.dynamixel.units import ServoUnits, signed
@@ -30,10 +30,7 @@ def open_bus(rig: RigConfig, port: str | None = None, baud: int | None = None) -
     timer = usb_latency_timer_ms(name)
     handler = NsaPortHandler(name, DEFAULT_LATENCY_MS if timer is None else timer)
     handler.baudrate = int(baud or rig.bus.baudrate)
-    try:
-        handler.openPort()
-    except Exception as e:  # noqa: BLE001 - pyserial: missing device, permissions
-        raise CommError(f"cannot open serial port {name}: {e} (list the serial ports with: nsa devices)") from e
+    open_port(handler, name)
     models = {s.id: model_spec(s.model) for s in rig.servos}
     bus = DynamixelBus(handler, models, names={s.id: s.name for s in rig.servos})
     try:

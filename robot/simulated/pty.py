@@ -48,6 +48,7 @@ class PtyChain:
         self.path = ""
         self._master = self._slave = -1
         self._stop = threading.Event()
+        self._serving = threading.Event()  # set once the thread has asked for its priority
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
         self.error: BaseException | None = None
@@ -59,6 +60,7 @@ class PtyChain:
         self._t0 = time.monotonic() - self.chain.now
         self._thread = threading.Thread(target=self._serve, name=f"pty-chain {self.path}", daemon=True)
         self._thread.start()
+        self._serving.wait(timeout=2.0)  # so realtime_granted is known when start() returns
         return self
 
     def clock(self) -> float:
@@ -77,6 +79,7 @@ class PtyChain:
                 self.realtime_granted = True
             except (AttributeError, OSError):
                 pass
+        self._serving.set()
         try:
             while not self._stop.is_set():
                 ready, _, _ = select.select([self._master], [], [], 0.02)
@@ -115,10 +118,15 @@ class PtyChain:
 
 def serve(rig: RigConfig, baud: int | None = None, duration: float | None = None,
           announce: Callable[[str], None] = print) -> dict[str, Any]:
-    """Serve a simulated chain of the rig's servos on a pty until Ctrl-C (or ``duration`` s)."""
+    """Serve a simulated chain of the rig's servos on a pty until Ctrl-C (or ``duration`` s), at
+    real-time priority where the OS grants it: at normal priority a loaded host delays the
+    simulated servos' replies as no real servo's are, and nsa live / replay then see a bus that
+    stopped answering."""
     chain = SimChain.from_rig(rig, baud)
-    with PtyChain(chain) as pty:
-        announce(f"simulated chain of {len(chain.servos)} servos at {pty.path} ({chain.baudrate} baud); "
+    with PtyChain(chain, realtime=True) as pty:
+        priority = "real-time priority" if pty.realtime_granted else \
+            "normal priority: under load its replies come late (real-time needs root, CAP_SYS_NICE or an rtprio limit)"
+        announce(f"simulated chain of {len(chain.servos)} servos at {pty.path} ({chain.baudrate} baud, {priority}); "
                  f"use --port {pty.path}; Ctrl-C to stop")
         t_end = None if duration is None else time.monotonic() + duration
         try:

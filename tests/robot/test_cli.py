@@ -160,6 +160,31 @@ def test_servo_simulate_serves_a_chain_for_other_commands() -> None:
         proc.wait(timeout=10)
 
 
+def _may_use_sched_fifo() -> bool:
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+def test_servo_simulate_serves_at_real_time_priority_where_granted() -> None:
+    # at normal priority a loaded host starved the simulated servos: nsa live stopped on a
+    # "bus-wide failure: no servo answers" that no real servo would have caused (load ~11)
+    import os
+
+    if not _may_use_sched_fifo():
+        pytest.skip("this process may not use SCHED_FIFO (needs root, CAP_SYS_NICE or an rtprio limit)")
+    proc = subprocess.Popen([sys.executable, "-m", "nsa.cli", "servo", "simulate", "--duration", "20"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "(1000000 baud, real-time priority)" in line, line
+        fifo = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")
+                if os.sched_getscheduler(int(t)) == os.SCHED_FIFO]
+        assert len(fifo) == 1, fifo  # the thread that answers the packets, and only it
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
 def test_calibrate_at_end_of_input_is_one_line_with_the_servos_safe(pty_chain, tmp_path) -> None:
     chain, pty = pty_chain
     rig_file = tmp_path / "rig.toml"
@@ -198,6 +223,31 @@ def test_servo_subcommands_have_their_own_flags_and_exit_codes(pty_chain) -> Non
     assert "--write-eeprom" in help_text and "--reboot" not in help_text
     r = nsa("servo", "ping", "--port", "/dev/nonexistent-nsa-port")
     assert r.returncode == 1 and "cannot open serial port" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_baud_rate_no_servo_has_is_a_usage_error(pty_chain) -> None:
+    # --baud 12345 ended in a traceback from the SDK's closePort (its openPort had returned False)
+    chain, pty = pty_chain
+    for action in (["scan"], ["ping"], ["reboot", "--id", "4"], ["calibrate", "--non-interactive"]):
+        r = nsa("servo", *action, "--port", pty.path, "--baud", "12345")
+        assert r.returncode == 2 and "Traceback" not in r.stderr, (action, r.stderr[-2000:])
+        assert r.stderr.strip() == "nsa: error: --baud 12345: not a Dynamixel baud rate; expected one of " \
+                                   "9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000", r.stderr
+    r = nsa("servo", "simulate", "--baud", "12345", "--duration", "1")
+    assert r.returncode == 2 and "not a Dynamixel baud rate" in r.stderr and "simulated chain" not in r.stdout
+    assert sum(chain.stats.packets.values()) == 0
+
+
+def test_a_baud_rate_the_sdk_cannot_set_is_one_line(pty_chain, tmp_path) -> None:
+    # 4.5 Mbps is a Dynamixel rate (and the rig file may name it), but dynamixel_sdk cannot set it
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(DEFAULT_RIG.read_text().replace("baudrate = 1000000", "baudrate = 4500000"))
+    for args in (["--baud", "4500000"], ["--rig", str(rig_file)]):
+        r = nsa("servo", "scan", "--port", pty.path, *args)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+        assert r.stderr.strip() == f"nsa: error: {pty.path}: baud rate 4500000 is not one dynamixel_sdk supports; " \
+                                   "use one of 9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000", r.stderr
 
 
 def test_servo_reboot_clears_a_hardware_error_and_confirms_torque_off(pty_chain) -> None:

@@ -106,8 +106,9 @@ def test_a_missing_servo_at_connect_is_named(sim_rig) -> None:
 
 def test_wrong_baud_gets_advice_with_the_right_one(make_sim_rig) -> None:
     sim = make_sim_rig(baudrate=57_600)  # the servos are at 57600, the rig says 1 M
-    with pytest.raises(CommError, match=r"servos answer at 57600 baud: set \[bus\].baudrate = 57600"):
+    with pytest.raises(CommError, match=r"servos answer at 57600 baud: set \[bus\].baudrate = 57600") as e:
         sim.backend().connect()
+    assert "--baud" not in str(e.value)  # replay and live, which connect this way, take no --baud
 
 
 def test_return_delay_time_is_advised_and_fixed_only_on_the_flag(make_sim_rig) -> None:
