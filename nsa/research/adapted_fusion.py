@@ -99,9 +99,11 @@ def within_fold(data: LabelledSet, k: int) -> LabelledSet:
 # ``block_default`` / ``block_adapted``: ``BlockStacking`` of the posteriorgram block of the
 # default (unadapted) or the adapted bank, one result per ``block_l2`` (key ``block_<src>_l2_<l2>``).
 # ``stacked_expert``: ``fit_stacking`` of the pooled per-action HMMs' scores (``nsa.research.action_expert``),
-# with the expert alone as a diagnostic (key ``expert``).
+# with the expert alone as a diagnostic (key ``expert``). ``stacked_mix`` / ``stacked_expert_mix``: ``stacked`` /
+# ``stacked_expert`` with the classifier's posterior mixed with the uniform one first (``MIX``; fusion_stacking.mixed).
 METHODS = ("fused_learned", "fused_fixed", "stacked", "stacked_max", "stacked_absolute", "block_default",
-           "block_adapted", "stacked_expert")
+           "block_adapted", "stacked_expert", "stacked_mix", "stacked_expert_mix")
+MIX = 0.1  # about the real classifier's error rate (1 - 0.87), not tuned
 BLOCK_L2 = (1.0, 10.0)
 
 
@@ -139,7 +141,7 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
         ref = reference_cepstra(bank)
         bank_X = [speaker_normalised(A, ref, normalise) for A in data.X]
     adapted_block = "block_adapted" in methods
-    expert = "stacked_expert" in methods
+    expert = "stacked_expert" in methods or "stacked_expert_mix" in methods
     default_block: dict[int, np.ndarray] = {}
     if "block_default" in methods:
         default_block = {int(i): posteriorgram_block(posteriorgram(bank, data.X[i], labels))
@@ -183,24 +185,27 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
                 row["fused_learned"] = _scores(yt, pred(w, temp), labels)
             if "fused_fixed" in methods:
                 row["fused_fixed"] = {f"{ww:g}": _scores(yt, pred(ww, temp), labels)["accuracy"] for ww in weights}
-        kinds = {"stacked": ("performer", "relative"), "stacked_max": ("max", "relative"),
-                 "stacked_absolute": ("performer", "absolute")}
+        kinds = {"stacked": ("performer", "relative", 0.0), "stacked_max": ("max", "relative", 0.0),
+                 "stacked_absolute": ("performer", "absolute", 0.0), "stacked_mix": ("performer", "relative", MIX)}
         stackings = {}
-        for key, (kind, prior) in kinds.items():
+        for key, (kind, prior, mix) in kinds.items():
             if key not in methods:
                 continue
             fn = BANK_SCORES[kind]
             st = fit_stacking(labels, inner_lp, [fn(entries, d, n) for d, n in zip(inner_sc, nf_in)], list(y_in),
-                              kind, prior=prior)
-            stackings[{"stacked": "performer", "stacked_max": "max"}.get(key, "performer_absolute")] = st.to_dict()
+                              kind, prior=prior, mix=mix)
+            stackings[STACKING_OF[key]] = st.to_dict()
             row[key] = _scores(yt, np.array([labels[int(np.argmax(st.log_proba(lp[j], fn(entries, sc[j], nf[j]))))]
                                              for j in range(len(test))], dtype=object), labels)
         if expert:
-            st = fit_stacking(labels, inner_lp, inner_ex, list(y_in), "expert")
-            stackings["expert"] = st.to_dict()
             row["expert"] = _scores(yt, np.array([max(d, key=d.__getitem__) for d in ex], dtype=object), labels)
-            row["stacked_expert"] = _scores(yt, np.array([labels[int(np.argmax(st.log_proba(lp[j], ex[j])))]
-                                                          for j in range(len(test))], dtype=object), labels)
+        for key, mix in (("stacked_expert", 0.0), ("stacked_expert_mix", MIX)):
+            if key not in methods:
+                continue
+            st = fit_stacking(labels, inner_lp, inner_ex, list(y_in), "expert", mix=mix)
+            stackings[STACKING_OF[key]] = st.to_dict()
+            row[key] = _scores(yt, np.array([labels[int(np.argmax(st.log_proba(lp[j], ex[j])))]
+                                             for j in range(len(test))], dtype=object), labels)
         if stackings:
             row["stacking"] = stackings
         alone = {"bank": bank_alone("max"), "bank_performer": bank_alone("performer")}
@@ -228,9 +233,11 @@ def adapted_fusion(bank: Any, data: LabelledSet, inner_folds: int = 3, seed: int
 COLUMNS = {"classifier": "classifier alone", "bank": "bank alone: max", "bank_performer": "bank alone: performer",
            "fused_learned": "one weight (T, w)", "stacked": "stacked, performer (alpha, w)",
            "stacked_max": "stacked, max (alpha, w)", "stacked_absolute": "stacked, performer, absolute prior (alpha, w)",
-           "expert": "action expert alone", "stacked_expert": "stacked, action expert (alpha, w)"}
+           "expert": "action expert alone", "stacked_expert": "stacked, action expert (alpha, w)",
+           "stacked_mix": "stacked, performer, mixed classifier (alpha, w)",
+           "stacked_expert_mix": "stacked, action expert, mixed classifier (alpha, w)"}
 STACKING_OF = {"stacked": "performer", "stacked_max": "max", "stacked_absolute": "performer_absolute",
-               "stacked_expert": "expert"}
+               "stacked_expert": "expert", "stacked_mix": "performer_mix", "stacked_expert_mix": "expert_mix"}
 
 
 def _column(key: str) -> str:

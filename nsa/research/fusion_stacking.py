@@ -32,6 +32,13 @@ models fitting every voice better) and are scaled by ``w``, so ``w = 0`` is exac
 classifier's choice: an offset on the classifier's side, fitted on 40 clips, would move its
 decisions even when the bank is worthless. "other" (no bank model) gets the
 bank's mean score, as in ``nsa.live.choose.fuse``.
+
+**A robust classifier likelihood** (``mix``): a few confident out-of-fold errors (log-posterior
+of the truth near the -50 clamp) dominate the log-loss, pull ``alpha`` toward 0 and, with the
+prior on ``w``, price out any bank weight (docs/results/adapted_fusion.md, "Session 23: F"). With
+``mix = eps`` the classifier's posterior is first mixed with the uniform one,
+``p' = (1 - eps) p + eps / C`` ("right with probability 1 - eps, else no information"), so one
+error costs at most ``log(C / eps)``.
 """
 
 from __future__ import annotations
@@ -47,6 +54,16 @@ from nsa.classify import log_softmax
 from nsa.live.choose import best_per_frame
 
 L2 = 1.0  # strength of the prior toward the classifier alone (in clips' worth of log-loss)
+
+
+def mixed(clf_lp: np.ndarray, mix: float) -> np.ndarray:
+    """Log of ``(1 - mix) p + mix / C`` for the log-posteriors ``clf_lp`` (``(..., C)``)."""
+    lp = np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
+    if not 0.0 <= mix < 1.0:
+        raise ValueError(f"mix must be in [0, 1), not {mix!r}")
+    if mix == 0.0:
+        return lp
+    return np.logaddexp(np.log1p(-mix) + lp, np.log(mix / lp.shape[-1]))
 
 
 def _table(entries: Mapping[str, Any], scores: Mapping[str, float]) -> tuple[list[str], list[str], np.ndarray]:
@@ -91,10 +108,11 @@ class Stacking:
     weight: float = 0.0
     bias: tuple[float, ...] = field(default=())
     scores: str = "performer"  # which bank score (BANK_SCORES) the weight weighs
+    mix: float = 0.0  # the classifier's posterior mixed with the uniform one first (``mixed``)
 
     def log_proba(self, clf_lp: np.ndarray, bank: Mapping[str, float]) -> np.ndarray:
         """The fused log-posterior over ``classes`` of one clip."""
-        z = np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
+        z = mixed(clf_lp, self.mix)
         if self.weight != 0 and bank:
             z = z + self.weight * (_bank_matrix(self.classes, [bank])[0] + (np.asarray(self.bias) if self.bias else 0.0))
         z = self.alpha * z
@@ -102,24 +120,26 @@ class Stacking:
 
     def to_dict(self) -> dict[str, Any]:
         return {"classes": list(self.classes), "alpha": self.alpha, "weight": self.weight,
-                "bias": list(self.bias), "scores": self.scores}
+                "bias": list(self.bias), "scores": self.scores, "mix": self.mix}
 
 
 def fit_stacking(classes: Sequence[str], clf_lp: np.ndarray, bank: Sequence[Mapping[str, float]],
-                 y: Sequence[str], scores: str = "performer", l2: float = L2, prior: str = "relative") -> Stacking:
+                 y: Sequence[str], scores: str = "performer", l2: float = L2, prior: str = "relative",
+                 mix: float = 0.0) -> Stacking:
     """The ``Stacking`` maximising the log-likelihood of ``y`` on out-of-fold scores (``clf_lp``:
     (N, C) classifier log-posteriors over ``classes``; ``bank``: per clip, the bank's per-action
     scores of kind ``scores``), minus ``l2`` times the squared distance of (alpha, w, bias) from
     the classifier alone (1, 0, 0). ``prior="absolute"`` puts the prior on the bank's absolute
     weight ``alpha * w`` instead of ``w`` (the first form tried; module docstring). The first
     class's bias is 0 (softmax is shift-invariant); alpha and w are >= 0 (a likelihood that
-    argued against its own action would be a broken expert, not one to turn around on 40 clips)."""
+    argued against its own action would be a broken expert, not one to turn around on 40 clips).
+    ``mix``: the classifier's posteriors are first mixed with the uniform one (``mixed``)."""
     from scipy.optimize import minimize
 
     if prior not in ("relative", "absolute"):
         raise ValueError(f"prior must be 'relative' or 'absolute', not {prior!r}")
     classes = tuple(classes)
-    C = np.maximum(np.asarray(clf_lp, dtype=float), -50.0)
+    C = mixed(clf_lp, mix)
     B = _bank_matrix(classes, bank)
     yi = np.array([classes.index(str(c)) for c in y])
     rows = np.arange(len(yi))
@@ -132,4 +152,4 @@ def fit_stacking(classes: Sequence[str], clf_lp: np.ndarray, bank: Sequence[Mapp
 
     bounds = [(0.0, None), (0.0, None)] + [(None, None)] * (len(classes) - 1)
     th = minimize(loss, np.r_[1.0, 0.0, np.zeros(len(classes) - 1)], method="L-BFGS-B", bounds=bounds).x
-    return Stacking(classes, float(th[0]), float(th[1]), (0.0, *map(float, th[2:])), scores)
+    return Stacking(classes, float(th[0]), float(th[1]), (0.0, *map(float, th[2:])), scores, mix)

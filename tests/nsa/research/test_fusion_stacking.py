@@ -105,3 +105,37 @@ def test_the_default_stacking_is_the_classifier_alone(rng) -> None:
     st = Stacking(("other", *ACTS), weight=1.0)
     out = st.log_proba(np.log(np.full(5, 0.2)), {"laugh": 1.0, "cry": -1.0, "sneeze": 0.0, "yawn": 0.0})
     assert np.argmax(out) == 1 and np.isclose(out[0], out[3])
+
+
+def test_a_mixed_classifier_keeps_its_scale_and_lets_a_good_bank_fix_its_confident_errors(rng) -> None:
+    """An over-confident classifier (right on 85 % at ~30 nats of margin, wrong on 15 % with the
+    truth at the -50 clamp) beside a bank that is sure where it is right: unmixed, the few
+    confident errors pull alpha toward 0 and the bank gets no say; mixed with the uniform
+    posterior (mix 0.1) an error costs at most log(C / 0.1), alpha stays near 1 and the bank
+    corrects held-out errors."""
+    from nsa.research.fusion_stacking import mixed
+
+    def draw(n: int) -> tuple[np.ndarray, np.ndarray, list[dict[str, float]]]:
+        y = rng.integers(0, 4, n)
+        pick = np.where(rng.random(n) < 0.85, y, (y + rng.integers(1, 4, n)) % 4)
+        lp = np.full((n, 4), -30.0)
+        lp[np.arange(n), pick] = 0.0
+        lp[(pick != y), y[pick != y]] = -60.0
+        sure = rng.random(n) < 0.7
+        b = rng.normal(0, 0.5, (n, 4))
+        b[np.arange(n), np.where(sure, y, rng.integers(0, 4, n))] += np.where(sure, 3.0, 0.5)
+        return y, lp, [dict(zip(ACTS, r)) for r in b]
+
+    y, lp, bank = draw(60)
+    yt, lpt, bankt = draw(400)
+    plain = fit_stacking(ACTS, lp, bank, np.array(ACTS)[y])
+    mix = fit_stacking(ACTS, lp, bank, np.array(ACTS)[y], mix=0.1)
+    acc = lambda st: np.mean([np.argmax(st.log_proba(lpt[i], bankt[i])) == yt[i] for i in range(400)])  # noqa: E731
+    print(f"[mix] plain alpha {plain.alpha:.2f} w {plain.weight:.2f} acc {acc(plain):.3f}; "
+          f"mixed alpha {mix.alpha:.2f} w {mix.weight:.2f} acc {acc(mix):.3f}; classifier {np.mean(lpt.argmax(1) == yt):.3f}")
+    assert plain.alpha < 0.2 and mix.alpha > 0.5
+    assert acc(mix) >= np.mean(lpt.argmax(1) == yt) + 0.05 and acc(mix) > acc(plain) + 0.03
+    assert mixed(lp, 0.1).min() >= np.log(0.1 / 4) - 1e-9
+    assert np.allclose(mixed(lp, 0.0), np.maximum(lp, -50.0))
+    with pytest.raises(ValueError, match="mix"):
+        mixed(lp, 1.0)
