@@ -31,7 +31,9 @@ speakers' voices; normalising first makes the adapted bank a better action exper
 classifier gains about one clip in 80 (docs/results/adapted_fusion.md), so the shipped choice
 after adapting stays the classifier's. Session 20 chose among such variants on a synthetic
 analogue (docs/results/fusion_synthetic.md); the chosen one, per-clip offsets estimated against
-each model (``nsa.research.speaker_bias``), gained nothing on the real folds.
+each model (``nsa.research.speaker_bias``), gained nothing on the real folds; nor did session 23's
+one pooled HMM per action (``nsa.research.action_expert``, chosen the same way): alone it ranks
+actions no better than the adapted bank.
 """
 
 from __future__ import annotations
