@@ -321,7 +321,10 @@ def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: 
                        capture: Capture = NO_CAPTURE) -> tuple[list[np.ndarray], list[str], list[str]]:
     """``world_clips``, cached under ``nsa.paths.cache_dir()`` (one file per world version
     (None: ``WORLD_VERSION``), seed, speakers, capture odds, front end, rate, frame rate and
-    action set: every bank of one front end shares it)."""
+    action set: every bank of one front end shares it). Several actions are put together from
+    each action's own file (a speaker's take of one action does not depend on the others'), so
+    banks of other action sets share the work: after a laugh-and-sneeze bank's build, the
+    default bank's has only the cries and yawns to make."""
     from nsa.corpus.versions import SPEECH_VERSION, WORLD_VERSION
 
     tag = f"world v{version or WORLD_VERSION} n{speakers} s{seed} {sr} {fps} {','.join(actions)} "
@@ -331,8 +334,29 @@ def cached_world_clips(actions: tuple[str, ...], sr: int, fps: float, features: 
         tag += f"speech v{SPEECH_VERSION}"
     if capture.tag():  # likewise without the capture's stages
         tag += f" {capture.tag()}"
-    return _cached_clips("voice-world", tag, features, lambda: world_clips(actions, sr, fps, features, speakers,
-                                                                             seed, n_jobs, first, version, capture))
+    if len(actions) == 1:
+        return _cached_clips("voice-world", tag, features, lambda: world_clips(actions, sr, fps, features, speakers,
+                                                                                 seed, n_jobs, first, version, capture))
+    return _cached_clips("voice-world", tag, features, lambda: _speaker_major(
+        actions, [cached_world_clips((a,), sr, fps, features, speakers, n_jobs, seed, first, version, capture)
+                  for a in actions]))
+
+
+def _speaker_major(actions: tuple[str, ...], parts: list[tuple[list[np.ndarray], list[str], list[str]]]
+                   ) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """``world_clips(actions)``'s order (speaker by speaker, each speaker's takes in ``actions``
+    order) from ``parts``, each action's own ``world_clips`` in speaker order."""
+    speakers = list(dict.fromkeys(g for _, _, groups in parts for g in groups))
+    speakers.sort(key=lambda g: int(g[1:]))  # W001, W002, ...: a speaker missing from one part keeps its place
+    by = [dict(zip(groups, X)) for X, _, groups in parts]
+    X, y, out = [], [], []
+    for g in speakers:
+        for action, clips in zip(actions, by):
+            if g in clips:
+                X.append(clips[g])
+                y.append(action)
+                out.append(g)
+    return X, y, out
 
 
 def _generated_clip(family: str, seed: int, index: int, sr: int, fps: float, features: MfccConfig) -> np.ndarray:

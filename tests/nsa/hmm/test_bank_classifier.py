@@ -29,8 +29,9 @@ def test_training_clips_are_world_events_and_the_banks_takes(small_bank, tmp_pat
         assert A[0, 0] * 10 / np.log(10) >= EVENT_ON_DB
     Xb, _, _ = bank_takes(small_bank)
     assert all(np.array_equal(a, b) for a, b in zip(X[2 * SMALL_WORLD:], Xb))
-    # the world's events are cached per front end and read back as they were built
-    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 1
+    # the world's events are cached per front end and read back as they were built: one file for
+    # the pair and one for each action's own takes (cached_world_clips), no more
+    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 3
     X2, y2, g2 = cached_world_clips(("laugh", "sneeze"), small_bank.sr, small_bank.fps, small_bank.features,
                                     SMALL_WORLD, n_jobs=1)
     assert (y2, g2) == (y[:2 * SMALL_WORLD], groups[:2 * SMALL_WORLD])
@@ -48,12 +49,12 @@ def test_training_clips_of_another_world_version_are_that_worlds_and_cached_apar
     b = small_bank
     X4, y4, _ = training_clips(b, speakers=2, n_jobs=1)
     X6, y6, g6 = training_clips(b, speakers=2, n_jobs=1, version=6)
-    assert y6 == y4 and len(list(tmp_path.glob("voice-world-*.npz"))) == 2
+    assert y6 == y4 and len(list(tmp_path.glob("voice-world-*.npz"))) == 2 * 3  # per version: the pair's, each action's
     Xw, yw, gw = world_clips(("laugh", "sneeze"), b.sr, b.fps, b.features, 2, n_jobs=1, version=6)
     assert (yw, gw) == (y6[:4], g6[:4]) and all(np.allclose(a, c, atol=1e-4) for a, c in zip(X6, Xw))
     assert not all(a.shape == c.shape and np.allclose(a, c) for a, c in zip(X6[:4], X4[:4]))
     training_clips(b, speakers=2, n_jobs=1, version=WORLD_VERSION)  # the shipped world's cache, not a third
-    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 2
+    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 2 * 3
     world_adapted(b, speakers=2, world_speakers=2, version=6)
     world_adapted(b, speakers=2, world_speakers=2)
     assert len(list(tmp_path.glob("bank-world-*.npz"))) == 2

@@ -15,10 +15,10 @@ def test_capture_reaches_the_world_takes_and_is_cached_apart(small_bank, tmp_pat
     monkeypatch.setenv("NSA_CACHE", str(tmp_path))
     X0, y0, g0 = training_clips(small_bank, speakers=2, n_jobs=1)
     Xn, yn, gn = training_clips(small_bank, speakers=2, n_jobs=1, capture=NO_CAPTURE)
-    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 1  # no capture: the shipped key, one file
+    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 3  # no capture: the shipped key, one set (the pair's, each action's)
     assert (yn, gn) == (y0, g0) and all(np.array_equal(a, b) for a, b in zip(Xn, X0))
     Xa, ya, ga = training_clips(small_bank, speakers=2, n_jobs=1, capture=Capture(p_agc=1.0))
-    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 2
+    assert len(list(tmp_path.glob("voice-world-*.npz"))) == 2 * 3
     assert (ya, ga) == (y0, g0)
     world = 2 * 2  # 2 speakers x laugh, sneeze; the bank's takes follow, untouched
     assert not all(a.shape == b.shape and np.allclose(a, b) for a, b in zip(Xa[:world], X0[:world]))
