@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import re
+import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +18,47 @@ from nsa.paths import shared_data_dir
 os.environ.setdefault("MUJOCO_GL", "egl")
 # The user config folder (active speaker profile, calibration of the shipped rig) of the person
 # running the tests must not change what `nsa live`/`nsa replay` do in them.
-os.environ.setdefault("NSA_CONFIG", tempfile.mkdtemp(prefix="nsa-test-config-"))
+if "NSA_CONFIG" not in os.environ:
+    os.environ["NSA_CONFIG"] = tempfile.mkdtemp(prefix="nsa-test-config-")
+    atexit.register(shutil.rmtree, os.environ["NSA_CONFIG"], ignore_errors=True)  # one per run, not left in /tmp
+
+# First-use costs. On a fresh machine the default corpus, bank, voice worlds and classifiers are
+# built inside whichever test first needs them (in process or in a CLI subprocess), so that test's
+# duration is mostly the build. Each test that added an entry to the user cache is listed at the
+# end of the run ("[build]") with what it added; a warm cache lists nothing.
+_CACHE_ROOT = Path(os.environ.get("NSA_CACHE") or Path.home() / ".cache" / "nsa")
+_BUILDS: list[tuple[float, str, list[str]]] = []
+
+
+def _cache_entries() -> set[str]:
+    try:
+        return {n for n in os.listdir(_CACHE_ROOT) if not n.startswith(".")}  # not builds under way
+    except OSError:
+        return set()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    before, t0 = _cache_entries(), time.perf_counter()
+    yield
+    made = sorted(_cache_entries() - before)
+    if made:
+        _BUILDS.append((time.perf_counter() - t0, item.nodeid, made))
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if not _BUILDS:
+        return
+    tr = terminalreporter
+    tr.write_sep("=", f"[build] {len(_BUILDS)} tests filled {_CACHE_ROOT} (setup + call + teardown, s)")
+    for seconds, nodeid, made in sorted(_BUILDS, reverse=True):
+        kinds: dict[str, int] = {}
+        for name in made:  # bank-classifier-<hash>.npz -> bank-classifier
+            kind = re.sub(r"-[0-9a-f]{12,16}(\.npz)?$", "", name)
+            kinds[kind] = kinds.get(kind, 0) + 1
+        tr.write_line(f"[build] {seconds:7.1f} {nodeid}: "
+                      + ", ".join(k if n == 1 else f"{k} x{n}" for k, n in kinds.items()))
+    tr.write_line(f"[build] {sum(b[0] for b in _BUILDS):.1f} s in these tests in all")
 
 
 @pytest.fixture
