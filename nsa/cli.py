@@ -461,6 +461,9 @@ def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, A
     return bank_and_classifier(profile.load_bank(), getattr(args, "detector", None), profile.classifier)
 
 
+REALTIME_ONLY = "--backend dynamixel runs in real time only (use --realtime or a microphone)"
+
+
 def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:
     """The safety gate over ``--backend`` NAME, and the frame clock the loop advances (None: the
     gate runs on the wall clock, or on the simulation's own time). The one place a backend is
@@ -472,7 +475,7 @@ def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool =
 
     if name == "dynamixel":
         if not realtime:
-            raise UsageError("--backend dynamixel runs in real time only (use --realtime or a microphone)")
+            raise UsageError(REALTIME_ONLY)
         from robot.dynamixel.backend import DynamixelBackend
 
         return SafetyGate(DynamixelBackend(rig, port=port), rig, clock=time.monotonic), None
@@ -579,6 +582,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     profile = _profile(args)
     bank, classifier = _bank_and_classifier(args, profile)
+    if args.backend == "dynamixel":
+        _replay_bus_check(rig, float(bank.fps))
     detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
@@ -612,12 +617,32 @@ def cmd_replay(args: argparse.Namespace) -> int:
         summary["render"] = _render_replay(args, rig, bank, summary)
     what = (f"{summary['action']} -> {summary['model']}" if summary["model"] is not None
             else f"nothing animated ({len(summary.get('events', []))} event(s))")
-    wrote = [summary["files"]["servos"], summary["files"].get("markers") or summary["files"]["tracks"],
+    wrote = [summary["files"]["servos"], summary["files"]["servos_sent"],
+             summary["files"].get("markers") or summary["files"]["tracks"],
              *([summary["render"]["path"]] if args.render else [])]
     _report(args, summary,
             f"{summary['audio']}: {what}, {summary['frames_played']} frames on {args.backend} "
             f"({summary['stop_reason']}); wrote {', '.join(wrote)}")
     return 0 if summary["stop_reason"] == "end of clip" else 1
+
+
+def _replay_bus_check(rig: Any, fps: float) -> None:
+    """``nsa replay`` sends every motion frame, ``fps`` a second, whatever ``[rig].frame_rate``
+    says (the backend checks its bus budget at that rate): refuse, before the synthesis, a bus that
+    cannot carry that many. A lowered frame_rate used to pass the connect check and then flood the
+    bus (frames queued, the Bus Watchdog fired, the run stopped on a bus-wide failure)."""
+    from robot.dynamixel.budget import bus_budget
+    from robot.errors import SafetyError
+
+    budget = bus_budget(rig, frame_rate=fps)
+    if budget.worst_cycle_ms <= budget.period_ms:
+        return
+    baud = budget.min_baudrate()
+    raise SafetyError(f"nsa replay sends each of the motion's {fps:g} frames a second, and {budget.n_servos} servos "
+                      f"at {budget.baudrate} baud need {budget.worst_cycle_ms:.2f} ms a frame (a frame has "
+                      f"{budget.period_ms:.2f} ms; [rig].frame_rate does not lower the rate replay sends at): "
+                      f"{f'raise [bus].baudrate to {baud}, or ' if baud else ''}play the clip with nsa live "
+                      f"--input-file CLIP --realtime, which sends at the rate the bus carries")
 
 
 REPLAY_WRITES = ("servos.csv", "servos_sent.csv", "markers.c3d", "tracks.csv")
@@ -731,6 +756,8 @@ def cmd_live(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
     if args.lag is not None and args.lag < 0:  # a bad option value is usage (exit 2), before any work
         raise UsageError(f"--lag needs 0 or more frames, got {args.lag}")
+    if args.backend == "dynamixel" and args.input_file is not None and not args.realtime:
+        raise UsageError(REALTIME_ONLY)  # before the models load (the first time: minutes of training)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
     if args.backend == "dynamixel":
         cfg = _bus_output_rate(cfg, rig)

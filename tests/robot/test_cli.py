@@ -280,3 +280,37 @@ def test_replay_ends_with_the_torque_line(replay_files, tmp_path) -> None:
             timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stderr.strip().splitlines()[-1] == "torque off: 18/18 servos confirmed"
+    # the summary names what reached the servos too, not only the synthesised targets and markers
+    out = tmp_path / "o"
+    assert r.stdout.strip().endswith(f"wrote {out / 'servos.csv'}, {out / 'servos_sent.csv'}, {out / 'markers.c3d'}"), \
+        r.stdout
+
+
+def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising(replay_files, tmp_path) -> None:
+    # [rig].frame_rate 7 (what the bus budget advised at 57600 baud) passed the connect check, but
+    # replay still sent 60 frames a second: 557 of 1282 frames in 62 s, the Bus Watchdog fired,
+    # and the run stopped on a "bus-wide failure: no servo answers"
+    rig_file = tmp_path / "slow.toml"
+    rig_file.write_text(DEFAULT_RIG.read_text().replace("baudrate = 1000000", "baudrate = 57600")
+                        .replace("frame_rate = 60 ", "frame_rate = 7 ", 1))
+    assert load_rig(rig_file).frame_rate == 7.0
+    r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", "/dev/nonexistent-nsa-port",
+            "--rig", str(rig_file), "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
+            "--out", str(tmp_path / "o"), timeout=120)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("nsa: error: nsa replay sends each of the motion's 60 frames a second, and 18 servos "
+                           "at 57600 baud need "), last
+    assert "raise [bus].baudrate to 1000000, or play the clip with nsa live --input-file CLIP --realtime" in last
+    assert "synthesising" not in r.stderr and not (tmp_path / "o" / "servos.csv").exists()  # refused first
+
+
+def test_live_from_a_file_on_the_bus_without_realtime_is_refused_before_the_models_load(replay_files,
+                                                                                       tmp_path) -> None:
+    # it was refused only after the bank and classifier had loaded (on a first run: minutes of
+    # training); a bank that does not exist shows the order: usage (2) comes first now
+    r = nsa("live", "--input-file", str(replay_files["clip"]), "--backend", "dynamixel", "--port", "/dev/null",
+            "--model", str(tmp_path / "no-such-bank"))
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines()[-1] == \
+        "nsa: error: --backend dynamixel runs in real time only (use --realtime or a microphone)"
