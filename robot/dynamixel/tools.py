@@ -187,7 +187,11 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
             servos[s.name] = ServoCalibration(s.id, neutral, lo, hi)
             units = ServoUnits.for_servo(s, model_spec(s.model), neutral)
             reach_lo, reach_hi = sorted((units.to_rad(lo), units.to_rad(hi)))
-            if s.min < reach_lo - 0.02 or s.max > reach_hi + 0.02:
+            if reach_hi - reach_lo < 0.02:  # narrowing the rig to this would freeze the part
+                advice.append(f"{s.name}: MIN and MAX read the same position (ticks {lo} and {hi}): the part did "
+                              f"not move between the prompts (Enter without moving it, or a loose horn); "
+                              f"calibrate again")
+            elif s.min < reach_lo - 0.02 or s.max > reach_hi + 0.02:
                 advice.append(f"{s.name}: the rig allows {s.min:+.2f}..{s.max:+.2f} rad but the part only "
                               f"reaches {reach_lo:+.2f}..{reach_hi:+.2f}: narrow min/max in {rig.path}")
         baudrate = bus.port.getBaudRate()
@@ -236,4 +240,5 @@ def format_result(action: str, res: dict[str, Any]) -> str:
         return "\n".join([f"  id {r['id']:3d}  {r.get('servo') or '-':<16} " +
                           (f"rebooted, hw error 0x{r.get('hardware_error', 0):02X}" if "rebooted" in r else r["error"])
                           for r in res["servos"]] + [res["torque_off"]])
-    return f"served {res['port']}: {res['packets']}"  # simulate (robot.simulated.pty.serve)
+    packets = ", ".join(f"{n} {kind}" for kind, n in sorted(res["packets"].items())) or "no packets"
+    return f"served {res['port']}: {packets}"  # simulate (robot.simulated.pty.serve)

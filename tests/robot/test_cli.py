@@ -145,6 +145,9 @@ def test_interactive_calibration_records_neutral_and_limits(pty_chain, tmp_path,
     c = cal.servos["jaw"]
     assert (c.neutral_tick, c.min_tick, c.max_tick) == tuple(units.to_ticks(poses[k]) for k in ("NEUTRAL", "MIN", "MAX"))
     assert any(a.startswith("jaw: the rig allows +0.00..+0.45 rad but the part only reaches") for a in res["advice"])
+    # the parts the hands did not move: not "narrow min/max to +0.00..+0.00" (a frozen part), but redo
+    others = [a for a in res["advice"] if not a.startswith("jaw:")]
+    assert len(others) == len(rig.servos) - 1 and all("did not move between the prompts" in a for a in others), others
 
 
 def test_servo_simulate_serves_a_chain_for_other_commands() -> None:
@@ -158,6 +161,12 @@ def test_servo_simulate_serves_a_chain_for_other_commands() -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+    assert json.loads(proc.stdout.read())["packets"]["PING"] == 1
+    from robot.dynamixel.tools import format_result
+
+    # the text summary reads as counts, not a Python dict
+    assert format_result("simulate", {"port": "/dev/pts/9", "packets": {"READ": 3, "PING": 18}}) == \
+        "served /dev/pts/9: 18 PING, 3 READ"
 
 
 def _may_use_sched_fifo() -> bool:
