@@ -6,6 +6,7 @@ The simulation and the Dynamixel backend read the same file through this module.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -128,13 +129,25 @@ def rig_schema() -> Table:
     })
 
 
+def _servo_named(message: str, data: dict[str, Any]) -> str:
+    """``servo[3].max_sped: ...`` -> ``servo[3] 'jaw'.max_sped: ...``: with 18 [[servo]] tables a
+    builder should not have to count to the one meant."""
+    def name(m: re.Match[str]) -> str:
+        servos = data.get("servo")
+        i = int(m.group(1))
+        t = servos[i] if isinstance(servos, list) and i < len(servos) else None
+        return f"{m.group(0)} {t['name']!r}" if isinstance(t, dict) and isinstance(t.get("name"), str) else m.group(0)
+
+    return re.sub(r"\bservo\[(\d+)\]", name, message, count=1)
+
+
 def parse_rig(data: dict[str, Any], source: str = "rig config") -> RigConfig:
     """Validate a parsed rig TOML (unknown keys, types and ranges by the strict loader, then
     what involves several keys); every error names the file, the servo and the field."""
     try:
         doc = check(data, rig_schema(), path=source)
     except InputError as e:
-        raise RigConfigError(str(e)) from e
+        raise RigConfigError(_servo_named(str(e), data)) from e
     servos: list[ServoConfig] = []
     seen_ids: set[int] = set()
     for i, t in enumerate(doc["servo"]):

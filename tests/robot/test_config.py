@@ -36,15 +36,15 @@ def test_the_misspelt_watchdog_key_is_refused_naming_watchdog_ms(tmp_path) -> No
     ("bus_watchdog_ms = 100", "bus_watchdog_ms = 5000", r"safety\.bus_watchdog_ms: expected <= 2540"),
     ("watchdog_ms = 250", "watchdog_ms = 0", r"safety\.watchdog_ms: expected > 0"),
     ("watchdog_ms = 250", 'watchdog_ms = "250"', r"safety\.watchdog_ms: expected a number"),
-    ("min = -0.35", "min = -4.0", r"servo\[0\]\.min: expected >= -3\.14"),
-    ('model = "XM430-W350"', 'model = "XM430-W530"', r"servo\[0\]\.model: .*did you mean 'XM430-W350'"),
+    ("min = -0.35", "min = -4.0", r"servo\[0\] 'neck_pitch'\.min: expected >= -3\.14"),
+    ('model = "XM430-W350"', 'model = "XM430-W530"', r"servo\[0\] 'neck_pitch'\.model: .*did you mean 'XM430-W350'"),
     ("baudrate = 1000000", "baudrate = 1000001", r"bus\.baudrate: expected one of"),
     ("max_temperature_c = 70.0", "max_temp_c = 70.0", r"safety\.max_temp_c: unknown key; did you mean 'max_temperature_c'"),
     ("[rig]", "[rigg]", r"rigg: unknown key; did you mean 'rig'"),
     ('continue_without = ["corner_l_pull"', 'continue_without = ["corner_l_pul"',
      r"safety\.continue_without: no servo named 'corner_l_pul'; did you mean 'corner_l_pull'"),
-    ("direction = 1", "direction = 2", r"servo\[0\]\.direction: expected one of 1, -1"),
-    ("id = 1\n", "idd = 1\n", r"servo\[0\]\.idd: unknown key; did you mean 'id'"),
+    ("direction = 1", "direction = 2", r"servo\[0\] 'neck_pitch'\.direction: expected one of 1, -1"),
+    ("id = 1\n", "idd = 1\n", r"servo\[0\] 'neck_pitch'\.idd: unknown key; did you mean 'id'"),
 ])
 def test_bad_rig_values_are_refused_with_file_and_key(tmp_path, old, new, expect) -> None:
     path = _rig(tmp_path, old, new)
