@@ -66,7 +66,8 @@ def clip(corpus_clips, tmp_path_factory) -> Path:
 
 def test_the_page_has_every_table() -> None:
     for prefix in ("`nsa replay", "Events", "gate", "`nsa synth", "`nsa live", "Live events", "Live stats",
-                   "`nsa sim play"):
+                   "`nsa sim play", "`nsa adapt", "`nsa corpus make", "`nsa train", "`nsa detect train",
+                   "`nsa retarget fit", "`nsa devices", "`nsa servo"):
         assert _section(prefix), prefix
 
 
@@ -118,3 +119,45 @@ def test_live_keys_and_stats_file(tiny_bank_dir, clip, tmp_path, capsys) -> None
     for ev in d["events"]:
         _check(ev, _section("Live events"), "nsa live event")
     _check(d["stats"], _section("Live stats"), "nsa live stats")
+
+
+def test_corpus_train_detect_and_devices_keys(tiny_corpus, corpus_clips, tmp_path, capsys) -> None:
+    c = _run(capsys, "corpus", "make", str(tmp_path / "c"), "--performers", "1", "--takes", "1")
+    _check(c, _section("`nsa corpus make"), "nsa corpus make")
+    t = _run(capsys, "train", str(tiny_corpus), "-o", str(tmp_path / "m.npz"), "--mode", "action", "--states", "3")
+    _check(t, _section("`nsa train"), "nsa train")
+    clips = tmp_path / "clips"
+    for action, x in corpus_clips.items():
+        (clips / action).mkdir(parents=True)
+        for i in range(3):
+            save_audio(clips / action / f"s{i}_{action}.wav", x, 48000)
+    d = _run(capsys, "detect", "train", str(clips), "-o", str(tmp_path / "det.npz"), "--cv", "0")
+    _check(d, _section("`nsa detect train"), "nsa detect train")
+    _check(_run(capsys, "devices"), _section("`nsa devices"), "nsa devices")
+
+
+def test_retarget_fit_keys(tmp_path, capsys) -> None:
+    _check(_run(capsys, "retarget", "fit", "-o", str(tmp_path / "r.npz")), _section("`nsa retarget fit"),
+           "nsa retarget fit")
+
+
+def test_servo_keys_against_the_simulated_bus(rig, tmp_path, capsys) -> None:
+    import shutil
+
+    from nsa.paths import DEFAULT_RIG
+    from robot.simulated.chain import SimChain
+    from robot.simulated.pty import PtyChain
+
+    keys = _section("`nsa servo")
+    common = {k for k, a in keys.items() if a}
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    with PtyChain(SimChain.from_rig(rig)) as pty:
+        for argv, own in ((["scan"], {"port", "baudrate", "found", "missing", "found_at_other_baud"}),
+                          (["ping", "--id", "1"], {"port", "servos"}),
+                          (["reboot", "--id", "1"], {"port", "servos", "torque_off"}),
+                          (["calibrate", "--rig", str(rig_file), "--non-interactive"],
+                           {"servos", "torque_off", "calibration_file", "eeprom_written", "advice"})):
+            doc = _run(capsys, "servo", argv[0], "--port", pty.path, *argv[1:])
+            _check(doc, keys, f"nsa servo {argv[0]}")
+            assert set(doc) == common | own, (argv[0], sorted(set(doc) ^ (common | own)))
