@@ -223,9 +223,17 @@ def main(argv: list[str] | None = None) -> int:
     from nsa.parallel import bound_thread_pools
 
     bound_thread_pools()
+    run_and_report(lambda: {"diagnose": diagnose, "checks": checks, "trimmed": trimmed}[args.what](args), args,
+                   {"what": args.what, "stage": args.stage})
+    return 0
+
+
+def run_and_report(run: Any, args: argparse.Namespace, extra: dict[str, Any]) -> dict[str, Any]:
+    """``run()``'s JSON with ``extra``, the held-out speakers (``args.first``, ``args.held_out``), the
+    wall time and the load, printed and, with ``args.out``, written there."""
     t0, load0 = time.perf_counter(), os.getloadavg()
-    res = {"diagnose": diagnose, "checks": checks, "trimmed": trimmed}[args.what](args)
-    res.update({"what": args.what, "stage": args.stage, "held_out": f"speakers {args.first + 1}-{args.first + args.held_out}",
+    res = run()
+    res.update({**extra, "held_out": f"speakers {args.first + 1}-{args.first + args.held_out}",
                 "seconds": time.perf_counter() - t0, "load_average": {"start": load0, "end": os.getloadavg()}})
     text = json.dumps(res, indent=1)
     print(text)
@@ -233,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         from nsa.io.atomic import write_text
 
         write_text(Path(args.out), text + "\n")
-    return 0
+    return res
 
 
 if __name__ == "__main__":

@@ -73,6 +73,7 @@ import numpy as np
 
 from nsa.classify import CLIP_FEATURES_VERSION, ActionClassifier
 from nsa.corpus.capture import NO_CAPTURE, Capture
+from nsa.corpus.crops import NO_CROPS, Crops, take_cuts
 from nsa.errors import ModelFileError
 from nsa.features import MfccConfig, front_end_record
 from nsa.hmm.modelfile import data_sha256
@@ -114,6 +115,10 @@ AUGMENT_COPIES = 2
 # (``nsa.corpus.capture``; ``train_bank_classifier(capture=...)``): none, as shipped, until the
 # rule pre-registered in docs/results/real_voices.md "Session 23: Y" says otherwise.
 DEFAULT_CAPTURE = NO_CAPTURE
+# Cut copies of each world training take (``nsa.corpus.crops``: live-path prefixes, recording windows;
+# ``train_bank_classifier(crops=...)``): none, as shipped, until the rule pre-registered in
+# docs/results/real_voices.md "Session 23: Y, round 2" says otherwise.
+DEFAULT_CROPS = NO_CROPS
 # The default classifier's speech gate (``train_speech_gate``; nsa.speech_gate): its budget of
 # targets gated and the world versions whose targets are its non-speech (None: the shipped world).
 # Chosen by the rule pre-registered in docs/results/classifier_open_set.md "Session 22: O" (H2).
@@ -359,6 +364,50 @@ def _speaker_major(actions: tuple[str, ...], parts: list[tuple[list[np.ndarray],
     return X, y, out
 
 
+def _speaker_crops(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                   seed: int, version: int | None, capture: Capture, crops: Crops) -> list[tuple[np.ndarray, str]]:
+    """(event frames, action) of ``crops``' audio cuts (``nsa.corpus.crops.take_cuts``) of world speaker
+    ``index``'s take of each action, each cut clip through the front end and ``event_span`` as a whole take."""
+    from nsa.corpus.voice_world import WORLD_VERSION, world_take
+    from nsa.hmm.takes import audio_features
+
+    out = []
+    for action in actions:
+        audio, info = world_take(index, action, 1, seed, sr, version=version or WORLD_VERSION, capture=capture)
+        on, off = info["lead_s"], info["duration_s"] - info["trail_s"]
+        for _, r0, r1 in take_cuts(crops, seed, index, ACTIONS.index(action), on, off, len(audio) / sr):
+            A = event_span(audio_features(audio[int(r0 * sr):int(r1 * sr)], sr, fps, features))
+            if len(A) >= 3:
+                out.append((A.astype(np.float32), action))
+    return out
+
+
+def cached_world_crops(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig, crops: Crops,
+                       speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED, first: int = 0,
+                       version: int | None = None,
+                       capture: Capture = NO_CAPTURE) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, action, speaker) of ``crops``' cuts of the takes ``cached_world_clips`` holds whole
+    (the same speakers, seed, version and capture), cached as it is; empty without crops."""
+    from nsa.corpus.versions import WORLD_VERSION
+
+    if not crops.tag():
+        return [], [], []
+
+    def build() -> tuple[list[np.ndarray], list[str], list[str]]:
+        from nsa.parallel import run_tasks
+
+        idx = range(first, first + speakers)
+        calls = [(_speaker_crops, (i, tuple(actions), int(sr), float(fps), features, seed, version, capture, crops))
+                 for i in idx]
+        per = run_tasks(calls, n_jobs, f"voice world crops: {speakers} speakers x {len(actions)} actions")
+        rows = [(np.asarray(A, dtype=float), a, f"W{i + 1:03d}") for i, clips in zip(idx, per) for A, a in clips]
+        return [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+
+    tag = f"world v{version or WORLD_VERSION} n{speakers} s{seed} from {first} {sr} {fps} {','.join(actions)} "
+    tag += f"{crops.tag()} {capture.tag()}"
+    return _cached_clips("voice-world-crops", tag, features, build)
+
+
 def _generated_clip(family: str, seed: int, index: int, sr: int, fps: float, features: MfccConfig) -> np.ndarray:
     """The event frames of generated clip ``index`` of ``family`` (``nsa.corpus.other_sounds``)."""
     from nsa.corpus.other_sounds import generate
@@ -445,12 +494,13 @@ def adaptation_clips(bank: Any) -> tuple[list[np.ndarray], list[str], list[str]]
 
 
 def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, seed: int = WORLD_SEED,
-                   version: int | None = None,
-                   capture: Capture = NO_CAPTURE) -> tuple[list[np.ndarray], list[str], list[str]]:
+                   version: int | None = None, capture: Capture = NO_CAPTURE,
+                   crops: Crops = NO_CROPS) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(front-end frames, action, group) to train on: the bank's adaptation clips when it has
     them (the user's voice), else the voice world's (of ``seed`` and ``version``, None: the
-    shipped one; captured at ``capture``'s odds) events of the bank's actions plus the bank's own training
-    takes (none when the bank has models of fewer than two actions)."""
+    shipped one; captured at ``capture``'s odds) events of the bank's actions, ``crops``' cuts of
+    them (``cached_world_crops``), plus the bank's own training takes (none when the bank has
+    models of fewer than two actions)."""
     X, y, groups = adaptation_clips(bank)
     if X:
         return X, y, groups
@@ -459,8 +509,10 @@ def training_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2, s
         return [], [], []
     Xw, yw, gw = cached_world_clips(actions, bank.sr, bank.fps, bank.features, speakers, n_jobs, seed, version=version,
                                     capture=capture)
+    Xc, yc, gc = cached_world_crops(actions, bank.sr, bank.fps, bank.features, crops, speakers, n_jobs, seed,
+                                    version=version, capture=capture)
     Xb, yb, gb = bank_takes(bank)
-    return Xw + Xb, yw + yb, gw + gb
+    return Xw + Xc + Xb, yw + yc + yb, gw + gc + gb
 
 
 def other_clips(bank: Any, speakers: int = WORLD_SPEAKERS,
@@ -477,7 +529,8 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
                           max_false_reject: float = 0.0, augment: tuple[str, ...] = DEFAULT_AUGMENT,
                           copies: int = AUGMENT_COPIES, seed: int = WORLD_SEED,
                           version: int | None = None, calibration: str = "per_check",
-                          speech_gate: float | None = None, capture: Capture | None = None) -> ActionClassifier | None:
+                          speech_gate: float | None = None, capture: Capture | None = None,
+                          crops: Crops | None = None) -> ActionClassifier | None:
     """An action classifier on ``training_clips(bank)``; None when there is nothing to tell
     apart (a per-person bank, a bank of one action): the bank decides. ``other``: with
     ``other_clips(bank)`` as a fifth class when the clips are the voice world's (not the
@@ -489,8 +542,10 @@ def train_bank_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
     ``speech_gate``: with a speech gate at that alpha (``train_speech_gate``; None: none;
     ``default_classifier`` asks for ``SPEECH_GATE_ALPHA``) when the clips are the voice world's;
     ``capture``: the world takes' odds of a phone's AGC and noise suppression (None:
-    ``DEFAULT_CAPTURE``; the speech gate's clips keep none)."""
-    X, y, groups = training_clips(bank, speakers, n_jobs, seed, version, DEFAULT_CAPTURE if capture is None else capture)
+    ``DEFAULT_CAPTURE``; the speech gate's clips keep none); ``crops``: cut copies of the world takes
+    (``nsa.corpus.crops``; None: ``DEFAULT_CROPS``; the speech gate's clips keep none)."""
+    X, y, groups = training_clips(bank, speakers, n_jobs, seed, version, DEFAULT_CAPTURE if capture is None else capture,
+                                  DEFAULT_CROPS if crops is None else crops)
     if not X:
         return None
     adapted = bool(adaptation_clips(bank)[0])
@@ -601,6 +656,8 @@ def _key(bank: Any, speakers: int) -> str:
             h.update(f" augment {','.join(DEFAULT_AUGMENT)} x{AUGMENT_COPIES}".encode())
         if DEFAULT_CAPTURE.tag():  # likewise without the capture's stages
             h.update(f" {DEFAULT_CAPTURE.tag()}".encode())
+        if DEFAULT_CROPS.tag():  # likewise without crops
+            h.update(f" {DEFAULT_CROPS.tag()}".encode())
         h.update(f" gate v{SPEECH_GATE_VERSION} a{SPEECH_GATE_ALPHA} w{SPEECH_GATE_WORLDS}".encode())
         for name, e in bank.entries.items():
             h.update(f"{name}:{e.action}:{e.person}:{data_sha256(e.model)};".encode())
