@@ -464,6 +464,14 @@ def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, A
 REALTIME_ONLY = "--backend dynamixel runs in real time only (use --realtime or a microphone)"
 
 
+def _check_bus_port(rig: Any, port: str | None) -> None:
+    """--backend dynamixel: the serial port opens, before the models load (a wrong or missing
+    adapter used to be reported only after the synthesis)."""
+    from robot.dynamixel.port import check_port
+
+    check_port(port or rig.bus.port, rig.bus.baudrate)
+
+
 def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:
     """The safety gate over ``--backend`` NAME, and the frame clock the loop advances (None: the
     gate runs on the wall clock, or on the simulation's own time). The one place a backend is
@@ -577,6 +585,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     report_file(args.render, "--render", suffix=".mp4", companions=RENDER_COMPANIONS)
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
+    if args.backend == "dynamixel":
+        _check_bus_port(rig, args.port)
     player = _audio_player() if args.play_audio else None
     from nsa.live.config import LiveConfig
 
@@ -758,6 +768,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise UsageError(f"--lag needs 0 or more frames, got {args.lag}")
     if args.backend == "dynamixel" and args.input_file is not None and not args.realtime:
         raise UsageError(REALTIME_ONLY)  # before the models load (the first time: minutes of training)
+    if args.backend == "dynamixel":
+        _check_bus_port(rig, args.port)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
     if args.backend == "dynamixel":
         cfg = _bus_output_rate(cfg, rig)

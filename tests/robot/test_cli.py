@@ -295,7 +295,8 @@ def test_replay_ends_with_the_torque_line(replay_files, tmp_path) -> None:
         r.stdout
 
 
-def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising(replay_files, tmp_path) -> None:
+def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising(replay_files, pty_chain,
+                                                                                  tmp_path) -> None:
     # [rig].frame_rate 7 (what the bus budget advised at 57600 baud) passed the connect check, but
     # replay still sent 60 frames a second: 557 of 1282 frames in 62 s, the Bus Watchdog fired,
     # and the run stopped on a "bus-wide failure: no servo answers"
@@ -303,8 +304,9 @@ def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising
     rig_file.write_text(DEFAULT_RIG.read_text().replace("baudrate = 1000000", "baudrate = 57600")
                         .replace("frame_rate = 60 ", "frame_rate = 7 ", 1))
     assert load_rig(rig_file).frame_rate == 7.0
-    r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", "/dev/nonexistent-nsa-port",
-            "--rig", str(rig_file), "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
+    chain, pty = pty_chain
+    r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", pty.path, "--rig", str(rig_file),
+            "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
             "--out", str(tmp_path / "o"), timeout=120)
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
     last = r.stderr.strip().splitlines()[-1]
@@ -312,6 +314,7 @@ def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising
                            "at 57600 baud need "), last
     assert "raise [bus].baudrate to 1000000, or play the clip with nsa live --input-file CLIP --realtime" in last
     assert "synthesising" not in r.stderr and not (tmp_path / "o" / "servos.csv").exists()  # refused first
+    assert sum(chain.stats.packets.values()) == 0  # before any packet
 
 
 def test_live_from_a_file_on_the_bus_without_realtime_is_refused_before_the_models_load(replay_files,
@@ -323,3 +326,16 @@ def test_live_from_a_file_on_the_bus_without_realtime_is_refused_before_the_mode
     assert r.returncode == 2, r.stderr[-2000:]
     assert r.stderr.strip().splitlines()[-1] == \
         "nsa: error: --backend dynamixel runs in real time only (use --realtime or a microphone)"
+
+
+@pytest.mark.parametrize("command", [["replay", "CLIP"], ["live", "--input-file", "CLIP", "--realtime"]])
+def test_a_port_that_does_not_open_is_reported_before_the_models_load(command, replay_files, tmp_path) -> None:
+    # a mistyped --port was reported only after the bank had loaded and (replay) the clip had been
+    # synthesised; a bank that does not exist shows the order
+    args = [str(replay_files["clip"]) if a == "CLIP" else a for a in command]
+    r = nsa(*args, "--backend", "dynamixel", "--port", "/dev/nonexistent-nsa-port",
+            "--model", str(tmp_path / "no-such-bank"), "--retarget", str(replay_files["retarget"]),
+            *(["--out", str(tmp_path / "o")] if command[0] == "replay" else []))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("nsa: error: cannot open serial port /dev/nonexistent-nsa-port: "), last
