@@ -59,6 +59,7 @@ from nsa.hmm.takes import features_config
 from nsa.io.audio import load_audio
 from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
 from nsa.markers import ACTIONS
+from nsa.nontarget_gate import NontargetGate
 from nsa.speech_gate import SpeechGate
 
 __all__ = ["CLASSES", "CLIP_FEATURES_VERSION", "ActionClassifier", "Clip", "clip_features",
@@ -232,6 +233,7 @@ class ActionClassifier:
     check (module docstring)."""
 
     speech_gate_: SpeechGate | None = None  # ``with_speech_gate``
+    nontarget_gate_: NontargetGate | None = None  # ``with_nontarget_gate``
 
     def __init__(self, fps: float = 60.0, sr: int = 48000, active_db: float = 30.0,
                  shrinkage: float | str = "auto", features: MfccConfig | None = None,
@@ -511,12 +513,19 @@ class ActionClassifier:
         self.speech_gate_ = gate
         return self
 
+    def with_nontarget_gate(self, gate: NontargetGate | None) -> ActionClassifier:
+        """This classifier with ``gate`` (``nsa.nontarget_gate``: coughs and sighs; None: none)
+        after its actions: ``gate`` and its file then carry it."""
+        self.nontarget_gate_ = gate
+        return self
+
     def gate(self, A: np.ndarray, label: str, confidence: float) -> tuple[str, float]:
         """``(label, confidence)`` of event ``A`` as ``decide`` gave it, or ``other`` (at 1 -
         that confidence, as ``decide`` rejects) when it is an action and the classifier's speech
-        gate takes ``A`` for a person talking."""
-        gate = self.speech_gate_
-        if gate is not None and label in ACTIONS and gate.is_speech(A):
+        gate takes ``A`` for a person talking, or its cough-and-sigh gate for a cough or a sigh
+        (asked about the action ``decide`` named)."""
+        if label in ACTIONS and ((self.speech_gate_ is not None and self.speech_gate_.is_speech(A))
+                                 or (self.nontarget_gate_ is not None and self.nontarget_gate_.gated(A, label))):
             return "other", float(1.0 - confidence)
         return label, confidence
 
@@ -542,6 +551,9 @@ class ActionClassifier:
         if self.speech_gate_ is not None:  # older readers ignore it
             gate_arrays, meta["speech_gate"] = self.speech_gate_.to_record()
             arrays.update(gate_arrays)
+        if self.nontarget_gate_ is not None:
+            nt_arrays, meta["nontarget_gate"] = self.nontarget_gate_.to_record()
+            arrays.update({f"nontarget_{k}": v for k, v in nt_arrays.items()})
         return arrays, meta
 
     @classmethod
@@ -614,6 +626,12 @@ class ActionClassifier:
             if not isinstance(meta["speech_gate"], Mapping):
                 raise ModelFileError("speech_gate record is not a mapping", path=path, field="speech_gate")
             clf.speech_gate_ = SpeechGate.from_record(meta["speech_gate"], arrays, path)
+        if "nontarget_gate" in meta:
+            if not isinstance(meta["nontarget_gate"], Mapping):
+                raise ModelFileError("nontarget_gate record is not a mapping", path=path, field="nontarget_gate")
+            clf.nontarget_gate_ = NontargetGate.from_record(
+                meta["nontarget_gate"], {k[len("nontarget_"):]: v for k, v in arrays.items()
+                                         if k.startswith("nontarget_")}, path)
         return clf
 
     def save(self, path: str | Path) -> Path:

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -226,7 +226,15 @@ def eligible(f: np.ndarray, min_span_s: float = MIN_SPAN_S, min_nuclei: int = MI
 class SpeechGate:
     """Logistic regression on ``speech_features`` with a split-conformal threshold (module
     docstring). ``alpha``: the budget of targets gated; events not ``eligible`` (``min_span_s``,
-    ``min_nuclei``) pass; ``c``: the regression's inverse L2 strength."""
+    ``min_nuclei``) pass; ``c``: the regression's inverse L2 strength. A gate for another kind of
+    sound (``nsa.nontarget_gate``) overrides ``features`` and ``eligible`` and its record's
+    ``VERSION``, ``PREFIX`` (array names) and ``WHAT``."""
+
+    VERSION = SPEECH_GATE_VERSION
+    PREFIX = "gate_"
+    WHAT = "speech gate"
+    SIDES = "speech and non-speech"
+    N_OWN = len(FEATURE_NAMES)  # a record holds more features than the gate's own (the clip statistics)
 
     def __init__(self, fps: float = 60.0, alpha: float = 0.02, min_span_s: float = MIN_SPAN_S,
                  min_nuclei: int = MIN_NUCLEI, c: float = 0.1):
@@ -234,6 +242,14 @@ class SpeechGate:
             raise InputError(f"speech gate alpha must be in (0, 1), got {alpha}", field="alpha")
         self.fps, self.alpha, self.min_span_s, self.c = float(fps), float(alpha), float(min_span_s), float(c)
         self.min_nuclei = int(min_nuclei)
+
+    def features(self, A: np.ndarray) -> np.ndarray:
+        """The gate's features of event ``A``."""
+        return speech_features(A, self.fps)
+
+    def eligible(self, f: np.ndarray) -> bool:
+        """Whether an event of features ``f`` can be gated at all."""
+        return eligible(f, self.min_span_s, self.min_nuclei)
 
     def _fit_lr(self, F: np.ndarray, is_speech: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         from sklearn.linear_model import LogisticRegression
@@ -244,27 +260,30 @@ class SpeechGate:
         return mean, sd, lr.coef_[0], float(lr.intercept_[0])
 
     def fit(self, X: Sequence[np.ndarray], is_speech: Sequence[bool], groups: Sequence[str],
-            usable: Sequence[bool] | None = None) -> SpeechGate:
+            usable: Sequence[bool] | None = None, strata: Sequence[str] | None = None) -> Self:
         """``X``: events' frames; ``is_speech``: whether each is a person talking; ``groups``:
         its speaker (the calibration's folds are speaker-disjoint). The regression learns from
         the ``eligible`` events; the limit is conformal over every non-speech event's
         out-of-fold score (an ineligible one scores -inf: it cannot be gated). ``usable``
         (default all): events the gate is never asked about count as ineligible (a prefix
-        gate's events shorter than its prefix)."""
-        if not (len(X) == len(is_speech) == len(groups)) or (usable is not None and len(usable) != len(X)):
+        gate's events shorter than its prefix). ``strata`` (default none): a label per event (its
+        action); each stratum's non-speech then gets its own limit (``limits_``, label-conditional
+        conformal), and ``limit_`` is the largest of them, so no one action is gated beyond ``alpha``."""
+        if not (len(X) == len(is_speech) == len(groups)) or any(v is not None and len(v) != len(X)
+                                                                 for v in (usable, strata)):
             raise InputError(f"{len(X)} events, {len(is_speech)} labels, {len(groups)} speakers", field="labels")
         ys = np.asarray(is_speech, dtype=bool)
-        F = np.stack([speech_features(A, self.fps) for A in X])
-        ok = np.array([eligible(f, self.min_span_s, self.min_nuclei) for f in F])
+        F = np.stack([self.features(A) for A in X])
+        ok = np.array([self.eligible(f) for f in F])
         if usable is not None:
             ok &= np.asarray(usable, dtype=bool)
         if not (ys & ok).any() or not (~ys & ok).any():
-            raise InputError("the speech gate needs eligible speech and non-speech events "
+            raise InputError(f"the {self.WHAT} needs eligible {self.SIDES} events "
                              f"(>= {self.min_span_s} s, >= {self.min_nuclei} nuclei)", field="labels")
         g = np.asarray(groups)
         uniq = np.unique(g)
         if len(uniq) < FOLDS:
-            raise InputError(f"the speech gate's calibration needs >= {FOLDS} speakers, got {len(uniq)}",
+            raise InputError(f"the {self.WHAT}'s calibration needs >= {FOLDS} speakers, got {len(uniq)}",
                              field="groups")
         fold_of = dict(zip(uniq, np.random.default_rng(0).permutation(len(uniq)) % FOLDS))
         fold = np.array([fold_of[v] for v in g])
@@ -275,7 +294,12 @@ class SpeechGate:
                 raise InputError("a calibration fold lacks speech or non-speech: too few speakers", field="groups")
             mean, sd, w, b = self._fit_lr(F[tr], ys[tr])
             oof[te] = ((F[te] - mean) / sd) @ w + b
-        self.limit_ = conformal_limit(oof[~ys], self.alpha)
+        if strata is None:
+            self.limit_ = conformal_limit(oof[~ys], self.alpha)
+        else:
+            st = np.asarray(strata)
+            self.limits_ = {str(v): conformal_limit(oof[~ys & (st == v)], self.alpha) for v in np.unique(st[~ys])}
+            self.limit_ = max(self.limits_.values())
         self.mean_, self.scale_, self.coef_, self.intercept_ = self._fit_lr(F[ok], ys[ok])
         self.n_train_ = int(len(F))
         return self
@@ -283,11 +307,11 @@ class SpeechGate:
     def score(self, A: np.ndarray) -> float:
         """The gate's log-odds that event ``A`` is speech (-inf when it is not ``eligible``)."""
         self._check()
-        f = speech_features(A, self.fps)
+        f = self.features(A)
         if len(f) != len(self.mean_):
             raise InputError(f"event of {A.shape[1]} front-end columns gives {len(f)} gate features, the gate "
                              f"was trained on {len(self.mean_)}", field="frames")
-        if not eligible(f, self.min_span_s, self.min_nuclei):
+        if not self.eligible(f):
             return float("-inf")
         return float(((f - self.mean_) / self.scale_) @ self.coef_ + self.intercept_)
 
@@ -297,37 +321,43 @@ class SpeechGate:
 
     def _check(self) -> None:
         if not hasattr(self, "coef_"):
-            raise InputError("speech gate is not fitted: call fit()", field="speech_gate")
+            raise InputError(f"{self.WHAT} is not fitted: call fit()", field="speech_gate")
 
     # -- records (an ActionClassifier file embeds one) --------------------------------------------
     def to_record(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """(arrays, metadata) of the fitted gate."""
         self._check()
-        return ({"gate_mean": self.mean_, "gate_scale": self.scale_, "gate_coef": self.coef_},
-                {"version": SPEECH_GATE_VERSION, "fps": self.fps, "alpha": self.alpha, "min_span_s": self.min_span_s,
+        p = self.PREFIX
+        return ({f"{p}mean": self.mean_, f"{p}scale": self.scale_, f"{p}coef": self.coef_},
+                {"version": self.VERSION, "fps": self.fps, "alpha": self.alpha, "min_span_s": self.min_span_s,
                  "min_nuclei": self.min_nuclei, "c": self.c, "limit": self.limit_, "intercept": self.intercept_,
                  "n_train": self.n_train_})
 
     @classmethod
-    def from_record(cls, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], path: Any = None) -> SpeechGate:
+    def _from_meta(cls, meta: Mapping[str, Any]) -> Self:
+        """An unfitted gate of a record's settings."""
+        return cls(fps=float(meta["fps"]), alpha=float(meta["alpha"]), min_span_s=float(meta["min_span_s"]),
+                   min_nuclei=int(meta["min_nuclei"]), c=float(meta["c"]))
+
+    @classmethod
+    def from_record(cls, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], path: Any = None) -> Self:
         """The inverse of ``to_record``; a malformed or other-version record is a ModelFileError."""
-        if meta.get("version") != SPEECH_GATE_VERSION:
-            raise ModelFileError(f"speech gate of version {meta.get('version')}, this nsa computes "
-                                 f"{SPEECH_GATE_VERSION}: retrain the classifier", path=path, field="speech_gate")
+        if meta.get("version") != cls.VERSION:
+            raise ModelFileError(f"{cls.WHAT} of version {meta.get('version')}, this nsa computes "
+                                 f"{cls.VERSION}: retrain the classifier", path=path, field="speech_gate")
         try:
-            gate = cls(fps=float(meta["fps"]), alpha=float(meta["alpha"]), min_span_s=float(meta["min_span_s"]),
-                       min_nuclei=int(meta["min_nuclei"]), c=float(meta["c"]))
+            gate = cls._from_meta(meta)
             gate.limit_, gate.intercept_ = float(meta["limit"]), float(meta["intercept"])
             gate.n_train_ = int(meta["n_train"])
-            gate.mean_, gate.scale_, gate.coef_ = (np.asarray(arrays[k], dtype=float)
-                                                   for k in ("gate_mean", "gate_scale", "gate_coef"))
+            gate.mean_, gate.scale_, gate.coef_ = (np.asarray(arrays[f"{cls.PREFIX}{k}"], dtype=float)
+                                                   for k in ("mean", "scale", "coef"))
         except (KeyError, TypeError, ValueError, InputError) as e:
-            raise ModelFileError(f"malformed speech gate record: {e}", path=path, field="speech_gate") from e
+            raise ModelFileError(f"malformed {cls.WHAT} record: {e}", path=path, field="speech_gate") from e
         n = gate.mean_.shape[0] if gate.mean_.ndim == 1 else -1
-        ok = n > len(FEATURE_NAMES) and all(a.shape == (n,) and np.isfinite(a).all()
+        ok = n > cls.N_OWN and all(a.shape == (n,) and np.isfinite(a).all()
                                             for a in (gate.mean_, gate.scale_, gate.coef_))
         if not ok or not (gate.scale_ > 0).all() or np.isnan(gate.limit_) or not np.isfinite(gate.intercept_):
-            raise ModelFileError(f"speech gate arrays must be {len(FEATURE_NAMES)}+ finite numbers of one length "
+            raise ModelFileError(f"{cls.WHAT} arrays must be {cls.N_OWN}+ finite numbers of one length "
                                  "(scale > 0) and the limit a number",
                                  path=path, field="speech_gate")
         return gate

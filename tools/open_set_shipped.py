@@ -17,6 +17,11 @@ no per-clip rows: they would name the recordings):
   recording of ``--speech`` (``../shared/data/ema``: read sentences) what came out ("none": nothing
   animated).
 
+``--nontarget-gate VARIANT``: the default classifier with a cough-and-sigh gate
+(``nsa.nontarget_gate``, ``train_nontarget_gate``) of ``tools/nontarget_open_set.py``'s ``VARIANTS``
+attached after its speech gate, as replay would use it were it the default (for measuring before
+shipping); its settings are recorded under ``nontarget_gate``.
+
 ``--speech-gate ALPHA``: the default classifier with a speech gate at ALPHA
 (``nsa.hmm.bank_classifier.train_speech_gate``) attached, as replay would use it were it the
 default (for measuring before shipping; with the shipped gate, pass nothing); ``--gate-worlds``:
@@ -51,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="a folder of speech recordings (*_audio.wav) that must animate nothing")
     ap.add_argument("--speech-gate", type=float, default=None, metavar="ALPHA")
     ap.add_argument("--gate-worlds", type=int, nargs="+", default=None, metavar="VERSION")
+    ap.add_argument("--nontarget-gate", default=None, metavar="VARIANT")
     args = ap.parse_args(argv)
     from real_voices import _clips, choose_events
 
@@ -77,7 +83,16 @@ def main(argv: list[str] | None = None) -> int:
 
         worlds = tuple(args.gate_worlds) if args.gate_worlds else SPEECH_GATE_WORLDS
         clf.with_speech_gate(train_speech_gate(bank, alpha=args.speech_gate, worlds=worlds))
+    by_source = None
+    if args.nontarget_gate is not None and clf is not None:
+        from nontarget_open_set import VARIANTS
+
+        from nsa.hmm.bank_classifier import train_nontarget_gate
+
+        alpha, fs, c, by_source = VARIANTS[args.nontarget_gate]
+        clf.with_nontarget_gate(train_nontarget_gate(bank, alpha=alpha, feature_set=fs, c=c, by_source=by_source))
     gate = clf.speech_gate_ if clf is not None else None
+    ntg = clf.nontarget_gate_ if clf is not None else None
     wbank = world_adapted(bank)
     detect = dict(LiveConfig.load().detect)
     got: dict[str, list[str]] = {}
@@ -94,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
            "world_version": WORLD_VERSION,
            "speech_gate": None if gate is None else {"alpha": gate.alpha, "limit": gate.limit_,
                                                      "version": SPEECH_GATE_VERSION, "worlds": args.gate_worlds},
+           "nontarget_gate": None if ntg is None else {
+               "variant": args.nontarget_gate, "by_source": by_source, "alpha": ntg.alpha,
+               "feature_set": ntg.feature_set, "c": ntg.c,
+               "limits": {k: g.limits_ for k, g in ntg.gates_.items()}},
            "speech_files": speech_files,
            "per_label": {lab: {a: v.count(a) for a in sorted(set(v))} for lab, v in sorted(got.items())},
            "rejected": {lab: float(np.mean([a == "none" for a in v])) for lab, v in sorted(got.items())

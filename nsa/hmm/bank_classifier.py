@@ -79,6 +79,7 @@ from nsa.features import MfccConfig, front_end_record
 from nsa.hmm.modelfile import data_sha256
 from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
 from nsa.markers import ACTIONS
+from nsa.nontarget_gate import NontargetGate
 from nsa.speech_gate import PREFIX_GATE_VERSION, SPEECH_GATE_VERSION, SPEECH_PREFIX_S, PrefixGate, SpeechGate
 
 log = logging.getLogger(__name__)
@@ -131,6 +132,16 @@ SPEECH_GATE_WORLDS: tuple[int | None, ...] = (None, 7, 8)
 # whole-event gate). Off by default: live, it gated neither real read sentence.
 SPEECH_PREFIX_ALPHA = 0.0025
 SPEECH_PREFIX_MIN_NUCLEI = 1
+# The cough-and-sigh gate (``train_nontarget_gate``; nsa.nontarget_gate): its budget of targets
+# gated per kind, action and world, its features, and the world versions whose speakers and
+# channels its coughs and sighs (nsa.corpus.nontarget) are drawn from. Opt-in, not in the default
+# classifier: no variant met the rules pre-registered in docs/results/classifier_open_set.md
+# "Session 23: K" on held-out speakers (these are round 2's L4, which gated 2 of 60 held-out
+# world-4 yawns and 31 % of the held-out coughs and sighs), so no real clip was measured with it.
+NONTARGET_GATE_ALPHA = 0.01
+NONTARGET_GATE_FEATURES = "clip+speech"
+NONTARGET_GATE_C = 0.1
+NONTARGET_GATE_WORLDS: tuple[int, ...] = (4, 8)
 
 
 def bank_actions(bank: Any) -> tuple[str, ...]:
@@ -588,6 +599,76 @@ def speech_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2
     Xb, _, gb = bank_takes(bank)
     Xs, _, gs = cached_world_clips((SPEECH,), bank.sr, bank.fps, bank.features, speakers, n_jobs)
     return Xw + Xb + Xs, [False] * (len(Xw) + len(Xb)) + [True] * len(Xs), gw + gb + gs
+
+
+def _nontarget_speaker_clips(index: int, kinds: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                             seed: int, version: int) -> list[tuple[np.ndarray, str]]:
+    """(event frames, kind) of world speaker ``index``'s cough and sigh (``nsa.corpus.nontarget``)."""
+    from nsa.corpus.nontarget import nontarget_take
+    from nsa.hmm.takes import audio_features
+
+    out = []
+    for kind in kinds:
+        A = event_span(audio_features(nontarget_take(index, kind, 1, seed, sr, version=version)[0], sr, fps, features))
+        if len(A) >= 3:
+            out.append((A.astype(np.float32), kind))
+    return out
+
+
+def cached_nontarget_clips(sr: int, fps: float, features: MfccConfig, speakers: int = WORLD_SPEAKERS,
+                           n_jobs: int = 2, seed: int = WORLD_SEED, first: int = 0,
+                           version: int = 4) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, kind, speaker) of the coughs and sighs (``nsa.corpus.nontarget.NONTARGETS``)
+    of world speakers ``first`` .. ``first + speakers - 1`` as world ``version`` draws its
+    speakers and channel, cached as ``cached_world_clips`` is."""
+    from nsa.corpus.nontarget import NONTARGET_VERSION, NONTARGETS
+
+    def build() -> tuple[list[np.ndarray], list[str], list[str]]:
+        from nsa.parallel import run_tasks
+
+        idx = range(first, first + speakers)
+        calls = [(_nontarget_speaker_clips, (i, NONTARGETS, int(sr), float(fps), features, seed, version)) for i in idx]
+        per = run_tasks(calls, n_jobs, f"coughs and sighs: {speakers} speakers")
+        rows = [(np.asarray(A, dtype=float), kind, f"W{i + 1:03d}") for i, clips in zip(idx, per) for A, kind in clips]
+        return [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+
+    tag = f"nontarget v{NONTARGET_VERSION} world v{version} n{speakers} s{seed} from {first} {sr} {fps} "
+    return _cached_clips("nontarget", tag, features, build)
+
+
+def nontarget_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+                         worlds: tuple[int | None, ...] = SPEECH_GATE_WORLDS,
+                         nontarget_worlds: tuple[int, ...] = NONTARGET_GATE_WORLDS
+                         ) -> tuple[list[np.ndarray], list[str], list[str], list[str]]:
+    """(event frames, action or kind, speaker, source) the cough-and-sigh gate learns from
+    (``train_nontarget_gate``): the targets of ``worlds`` and the bank's takes, and the same
+    speakers' coughs and sighs as each of ``nontarget_worlds`` draws speakers and channels. The
+    source is the world version (``world4`` for None); the bank's takes count as the first
+    world's, the default classifier's other training data (too few for a limit of their own)."""
+    from nsa.corpus.versions import WORLD_VERSION
+
+    acts = bank_actions(bank)
+    names = [f"world{v or WORLD_VERSION}" for v in dict.fromkeys(worlds)]
+    parts = [cached_world_clips(acts, bank.sr, bank.fps, bank.features, speakers, n_jobs, version=v)
+             for v in dict.fromkeys(worlds)] + [bank_takes(bank)]
+    parts += [cached_nontarget_clips(bank.sr, bank.fps, bank.features, speakers, n_jobs, version=v)
+              for v in dict.fromkeys(nontarget_worlds)]
+    names += [names[0]] + [f"nontarget{v}" for v in dict.fromkeys(nontarget_worlds)]
+    return ([A for p in parts for A in p[0]], [a for p in parts for a in p[1]], [g for p in parts for g in p[2]],
+            [n for p, n in zip(parts, names) for _ in p[0]])
+
+
+def train_nontarget_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+                         alpha: float = NONTARGET_GATE_ALPHA, feature_set: str = NONTARGET_GATE_FEATURES,
+                         c: float = NONTARGET_GATE_C, worlds: tuple[int | None, ...] = SPEECH_GATE_WORLDS,
+                         nontarget_worlds: tuple[int, ...] = NONTARGET_GATE_WORLDS,
+                         by_source: bool = True) -> NontargetGate:
+    """A ``NontargetGate`` on ``nontarget_gate_clips(bank)``: per kind, per action conformal at
+    ``alpha`` (``by_source``: the largest of each world's limit for the action; else one limit
+    over the worlds pooled, session 23 round 1's), the regressions' inverse L2 strength ``c``
+    (``nsa.nontarget_gate``)."""
+    X, labels, groups, sources = nontarget_gate_clips(bank, speakers, n_jobs, worlds, nontarget_worlds)
+    return NontargetGate(bank.fps, alpha, feature_set, c).fit(X, labels, groups, sources if by_source else None)
 
 
 def train_prefix_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
