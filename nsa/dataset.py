@@ -31,7 +31,7 @@ from nsa.features import frame_count, samples_for_frames
 from nsa.io.atomic import write_text
 from nsa.io.audio import CLIP_WARN_FRACTION, load_audio
 from nsa.io.mocap import declared_kind
-from nsa.markers import MARKER_NAMES
+from nsa.markers import ACTIONS, MARKER_NAMES
 from nsa.prep.markers import load_markers
 from nsa.prep.tracks import load_tracks
 
@@ -168,6 +168,29 @@ def _read_text(path: Path) -> str:
         raise InputError(f"not UTF-8 text (byte {e.start}: {e.reason})", path=path) from e
 
 
+def _mapping(value: str, folder: Path) -> str | None:
+    """A manifest's ``mapping``: a config/mappings name as it is; a file (``vx.toml``, ``maps/vx.toml``)
+    relative to the data set folder, as the audio and motion paths are."""
+    if not value:
+        return None
+    return str((folder / value).resolve()) if Path(value).suffix else value
+
+
+def _warn_unknown_actions(takes: Sequence[TakeRecord], manifest: Path) -> None:
+    """Warn about an action label that looks like one of ``ACTIONS`` but is not (``Laugh``,
+    ``laughing``): replay's and live's classifier choose among ``ACTIONS`` only, so the models of
+    such a label would never be animated. Other labels (``speech``) are left alone."""
+    counts = collections.Counter(t.action for t in takes)
+    for action, n in counts.items():
+        if action in ACTIONS:
+            continue
+        close = difflib.get_close_matches(action.lower(), ACTIONS, n=1, cutoff=0.6)
+        if close:
+            log.warning("%s: action %r (%d take(s)) is not one of %s (labels are matched exactly), so "
+                        "replay and live never choose its models; did you mean %r?", manifest, action, n,
+                        ", ".join(ACTIONS), close[0])
+
+
 class Dataset:
     """The takes of a data set folder. ``Dataset.load(folder)``; ``.takes``; ``.load_take(rec)``."""
 
@@ -185,14 +208,23 @@ class Dataset:
             raise InputError(f"no {MANIFEST}; a data set is a folder with a manifest (see docs/CORPUS.md)",
                              path=folder)
         try:
-            rows = list(csv.DictReader(io.StringIO(_read_text(manifest))))
+            reader = csv.DictReader(io.StringIO(_read_text(manifest)))
+            # "performer, action, ..." (a space after each comma) and "Performer" are the same columns
+            header = [(h or "").strip().lower() for h in reader.fieldnames or ()]
+            twice = sorted({h for h in header if h and header.count(h) > 1})
+            if twice:
+                raise InputError(f"column(s) {twice} appear more than once (names are matched without case "
+                                 "or surrounding spaces)", path=manifest)
+            reader.fieldnames = header
+            rows = list(reader)
         except csv.Error as e:
             raise InputError(f"not a readable CSV ({e})", path=manifest) from e
         if not rows:
             raise InputError("manifest lists no takes", path=manifest)
         absent = [c for c in REQUIRED if c not in rows[0]]
         if absent:
-            raise InputError(f"missing column(s) {absent}; expected {', '.join(COLUMNS)}", path=manifest)
+            raise InputError(f"missing column(s) {absent}; expected {', '.join(COLUMNS)}; the header has "
+                             f"{[h for h in header if h]}", path=manifest)
         for i, r in enumerate(rows, 2):
             for k in REQUIRED:
                 if not (r.get(k) or "").strip():
@@ -219,8 +251,9 @@ class Dataset:
                 raise InputError(f"line {i}: kind must be one of {', '.join(KINDS)}, got {get('kind')!r}",
                                  path=manifest, field="kind")
             takes.append(TakeRecord(tid, get("performer"), get("sex").upper(), get("action"), take,
-                                    audio, motion, fps, get("units") or None, get("mapping") or None,
+                                    audio, motion, fps, get("units") or None, _mapping(get("mapping"), folder),
                                     kind, get("channels") or None))
+        _warn_unknown_actions(takes, manifest)
         meta_path = folder / "corpus.json"
         meta = {}
         if meta_path.is_file():

@@ -101,22 +101,26 @@ def apply_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Motio
     return replace(motion, names=tuple(order), points=motion.points[:, idx])
 
 
-def fill_gaps(motion: Motion, max_gap_frames: int) -> Motion:
+def fill_gaps(motion: Motion, max_gap_frames: int, source_names: dict[str, str] | None = None) -> Motion:
     """Linearly interpolate runs of missing frames up to ``max_gap_frames``; longer runs, and a
-    marker never seen, are an InputError naming the marker and the frames."""
+    marker never seen, are an InputError naming the marker and the frames (and, given
+    ``source_names`` -- a mapping's canonical -> file names -- the name the file gives it, the one
+    its owner knows)."""
     pts = motion.points.copy()
     t = np.arange(pts.shape[0])
     for j, name in enumerate(motion.names):
         bad = np.isnan(pts[:, j]).any(axis=1)
         if not bad.any():
             continue
+        source = (source_names or {}).get(name, name)
+        label = name if source == name else f"{name} ({source!r} in the file)"
         if bad.all():
-            raise InputError(f"marker {name} has no valid samples (all NaN)", path=motion.path, field=name)
+            raise InputError(f"marker {label} has no valid samples (all NaN)", path=motion.path, field=name)
         edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
         longest = int(np.argmax(ends - starts))
         if ends[longest] - starts[longest] > max_gap_frames:
-            raise InputError(f"marker {name} is missing for {ends[longest] - starts[longest]} frames "
+            raise InputError(f"marker {label} is missing for {ends[longest] - starts[longest]} frames "
                              f"({starts[longest]}..{ends[longest] - 1}); at most {max_gap_frames} "
                              f"are interpolated", path=motion.path, field=name)
         good = ~bad
@@ -194,7 +198,7 @@ def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
                          source_units=declared.lower())
     motion = apply_mapping(motion, m)
     motion = fill_rigid_gaps(motion)
-    motion = fill_gaps(motion, max(1, int(round(max_gap_s * motion.fps))))
+    motion = fill_gaps(motion, max(1, int(round(max_gap_s * motion.fps))), m.markers)
     pts = resample_frames(motion.points, motion.fps, fps)
     span = np.nanmax(np.ptp(pts.reshape(-1, 3), axis=0)) if pts.size else 0.0
     if not 20.0 <= span <= 1000.0:

@@ -144,3 +144,57 @@ def test_clipped_takes_are_reported_once_for_the_set(tmp_path, small_dataset, ca
     with caplog.at_level(logging.WARNING):
         load_take(ds.takes[2])
     assert any("a2.wav" in r.getMessage() and "clipped" in r.getMessage() for r in caplog.records)
+
+
+def test_manifest_header_spaces_and_case(tmp_path, small_dataset) -> None:
+    """A manifest written as the docs list the columns ("performer, action, audio, motion") or
+    with capitalised names reads as the plain one; a name given twice that way is an error."""
+    plain = _copy_take(small_dataset, tmp_path / "d")
+    for header, row in (("performer, action, audio, motion", "X, laugh, a.wav, m.c3d"),
+                        ("Performer,Action,Audio,Motion", "X,laugh,a.wav,m.c3d")):
+        (tmp_path / "d" / "manifest.csv").write_text(f"{header}\n{row}\n")
+        ds = Dataset.load(tmp_path / "d")
+        assert ds.takes == plain.takes
+    (tmp_path / "d" / "manifest.csv").write_text("performer,Action,action,audio,motion\nX,laugh,laugh,a.wav,m.c3d\n")
+    with pytest.raises(InputError, match=r"column\(s\) \['action'\] appear more than once"):
+        Dataset.load(tmp_path / "d")
+    (tmp_path / "d" / "manifest.csv").write_text("performer,actoin,audio,motion\nX,laugh,a.wav,m.c3d\n")
+    with pytest.raises(InputError, match=r"missing column\(s\) \['action'\].*the header has \['performer', 'actoin'"):
+        Dataset.load(tmp_path / "d")
+
+
+def test_manifest_mapping_file_is_relative_to_the_folder(tmp_path, small_dataset, monkeypatch) -> None:
+    """``mapping = vx.toml`` names a file beside the manifest, as its audio and motion paths do,
+    whatever the working directory; a bare name is still a config/mappings name."""
+    from nsa.io.mocap import Motion, read_motion, write_motion
+
+    ds = _copy_take(small_dataset, tmp_path / "d")
+    m = read_motion(ds.takes[0].motion)
+    write_motion(tmp_path / "d" / "vx.c3d", Motion(tuple(f"VX_{n}" for n in m.names), m.points, m.fps))
+    (tmp_path / "d" / "maps").mkdir()
+    (tmp_path / "d" / "maps" / "vx.toml").write_text(
+        'name = "vx"\n[markers]\n' + "".join(f'{n} = "VX_{n}"\n' for n in MARKER_NAMES))
+    (tmp_path / "d" / "manifest.csv").write_text(
+        "performer,action,audio,motion,mapping\nX,laugh,a.wav,vx.c3d,maps/vx.toml\n")
+    monkeypatch.chdir(tmp_path)  # not the data set folder
+    rec = Dataset.load(tmp_path / "d").takes[0]
+    assert rec.mapping == str(tmp_path / "d" / "maps" / "vx.toml")
+    np.testing.assert_allclose(load_take(rec).markers, load_take(ds.takes[0]).markers)
+    (tmp_path / "d" / "manifest.csv").write_text("performer,action,audio,motion,mapping\nX,laugh,a.wav,m.c3d,animface41\n")
+    assert Dataset.load(tmp_path / "d").takes[0].mapping == "animface41"
+
+
+def test_action_labels_like_the_four_are_warned_about(tmp_path, small_dataset, caplog) -> None:
+    """"Laugh" or "crying" is not an action replay's classifier chooses: one warning naming the
+    label and the one meant; a label unlike any of the four ("speech") and the four are silent."""
+    import logging
+
+    _copy_take(small_dataset, tmp_path / "d")
+    rows = "X,Laugh,a.wav,m.c3d\nY,crying,a.wav,m2.c3d\nZ,speech,a.wav,m3.c3d\nW,yawn,a.wav,m4.c3d\n"
+    (tmp_path / "d" / "manifest.csv").write_text("performer,action,audio,motion\n" + rows)
+    with caplog.at_level(logging.WARNING):
+        Dataset.load(tmp_path / "d")
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 2, warnings
+    assert "'Laugh' (1 take(s))" in warnings[0] and "did you mean 'laugh'" in warnings[0]
+    assert "'crying'" in warnings[1] and "did you mean 'cry'" in warnings[1]

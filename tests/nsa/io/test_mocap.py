@@ -123,6 +123,23 @@ def test_mapping_and_missing_markers(tmp_path, motion: Motion) -> None:
         load_mapping("nonexistent")
 
 
+
+def test_gap_errors_name_the_files_own_marker(tmp_path, motion: Motion) -> None:
+    """A capture in another layout with a long dropout: the error names the marker as the file
+    calls it (AnimFace's 'Mouth_Up'), not only by the canonical name its owner never used."""
+    m = load_mapping("animface41")
+    pts = motion.points.copy()
+    pts[20:60, MARKER_NAMES.index("UL_C")] = np.nan  # 40 frames, above 0.25 s at 60 fps
+    path = write_motion(tmp_path / "af.c3d", Motion(tuple(m.markers[n] for n in MARKER_NAMES), pts, 60.0))
+    with pytest.raises(InputError, match=r"marker UL_C \('Mouth_Up' in the file\) is missing for 40 frames"):
+        load_markers(path)
+    pts[:, MARKER_NAMES.index("UL_C")] = np.nan
+    path = write_motion(tmp_path / "af.c3d", Motion(tuple(m.markers[n] for n in MARKER_NAMES), pts, 60.0))
+    with pytest.raises(InputError, match=r"marker UL_C \('Mouth_Up' in the file\) has no valid samples"):
+        load_markers(path)
+    with pytest.raises(InputError, match=r"marker NT is missing for 3 frames"):  # canonical files: as before
+        fill_gaps(motion, 2, {n: n for n in MARKER_NAMES})
+
 def test_resample_preserves_smooth_motion() -> None:
     t100 = np.arange(300) / 100
     x = np.sin(2 * np.pi * 1.3 * t100)[:, None]
