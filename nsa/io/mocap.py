@@ -64,7 +64,13 @@ def unit_scale(units: str | None, path: Path | None, field_name: str = "units") 
     return UNIT_SCALE[u]
 
 
-def _fps_from_times(t: np.ndarray, path: Path) -> float:
+def _frame_grid(data: np.ndarray, ti: int, path: Path) -> tuple[np.ndarray, float]:
+    """The rows of a CSV timed by column ``ti`` put on their frame grid, and its frame rate (from
+    the median step). A step of k whole frames (frames a tracker or a capture app dropped: ARKit
+    and optical systems leave such holes) becomes k - 1 rows of NaN, which the gap filling
+    downstream interpolates like any dropout (up to 0.25 s); a step that is no whole number of
+    frames is an error."""
+    t = data[:, ti]
     if t.size < 2:
         raise InputError(f"need at least 2 frames to know the frame rate, got {t.size}", path=path,
                          field="time_s")
@@ -72,11 +78,21 @@ def _fps_from_times(t: np.ndarray, path: Path) -> float:
     if np.any(~np.isfinite(dt)) or np.any(dt <= 0):
         raise InputError("time_s must be finite and strictly increasing", path=path, field="time_s")
     step = float(np.median(dt))
-    if np.max(np.abs(dt - step)) > 0.25 * step:
-        raise InputError(f"time_s is not evenly sampled (steps {dt.min():.4g}..{dt.max():.4g} s)",
-                         path=path, field="time_s")
+    frames = np.rint(dt / step)
+    if np.any(frames < 1) or np.max(np.abs(dt - frames * step)) > 0.25 * step:
+        raise InputError(f"time_s is not evenly sampled (steps {dt.min():.4g}..{dt.max():.4g} s, not whole "
+                         f"multiples of the usual {step:.4g} s)", path=path, field="time_s")
     fps = 1.0 / step
-    return float(round(fps)) if abs(fps - round(fps)) < 1e-3 * fps else fps
+    fps = float(round(fps)) if abs(fps - round(fps)) < 1e-3 * fps else fps
+    if np.any(frames > 1):
+        rows = np.concatenate([[0], np.cumsum(frames)]).astype(np.int64)
+        grid = np.full((int(rows[-1]) + 1, data.shape[1]), np.nan)
+        grid[rows] = data
+        grid[:, ti] = t[0] + np.arange(len(grid)) / fps
+        log.info("%s: %d frame(s) missing from time_s (the longest hole %d frames) are gaps to fill",
+                 path, len(grid) - len(data), int(frames.max()) - 1)
+        data = grid
+    return data, fps
 
 
 # --- CSV ---------------------------------------------------------------------------------------
@@ -241,7 +257,10 @@ def read_marker_csv(path: str | Path, units: str | None = None, default_units: s
                          "manifest's kind column)", path=path)
     idx = np.array([[cols[n][a] for a in "XYZ"] for n in names])
     declared = units or meta.get("units") or default_units
-    fps = _rate(meta["fps"], path, "fps") if "fps" in meta else _fps_from_times(data[:, ti], path)
+    if "fps" in meta:
+        fps = _rate(meta["fps"], path, "fps")
+    else:
+        data, fps = _frame_grid(data, ti, path)
     return Motion(tuple(names), data[:, idx] * unit_scale(declared or "mm", path), fps, path,
                   (declared or "").lower())
 
@@ -276,7 +295,10 @@ def read_tracks(path: str | Path, columns: Sequence[str] | None = None) -> Track
         dup = next(n for n in names if names.count(n) > 1)
         raise InputError(f"column {dup!r} appears more than once", path=path, field=dup)
     idx = [header.index(c) for c in names]
-    fps = _rate(meta["fps"], path, "fps") if "fps" in meta else _fps_from_times(data[:, ti], path)
+    if "fps" in meta:
+        fps = _rate(meta["fps"], path, "fps")
+    else:
+        data, fps = _frame_grid(data, ti, path)
     values = data[:, idx]
     dead = [n for n, col in zip(names, values.T) if np.all(np.isnan(col))]
     if dead:

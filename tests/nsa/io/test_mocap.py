@@ -158,6 +158,31 @@ def test_generic_tracks(tmp_path) -> None:
         read_tracks(tmp_path / "bs.csv", columns=["blink"])
 
 
+def test_frames_missing_from_time_s_become_gaps(tmp_path) -> None:
+    """An ARKit or optical export timed by time_s that dropped frames (steps of 2 and 3 frames at
+    60 fps): the rows go back on their frame grid with NaN in the holes, which the import chain
+    interpolates; the rate is still the usual step's. A step of 1.5 frames is still refused."""
+    from nsa.prep.tracks import load_tracks
+
+    t = np.arange(120) / 60
+    keep = np.setdiff1d(np.arange(120), [30, 70, 71])
+    jaw = 0.5 + 0.4 * np.sin(2 * np.pi * t)
+    rows = "".join(f"{t[i]:.5f},{jaw[i]:.6f},0.2\n" for i in keep)
+    (tmp_path / "arkit.csv").write_text("time_s,jawOpen,eyeBlinkLeft\n" + rows)
+    tr = read_tracks(tmp_path / "arkit.csv")
+    assert tr.fps == 60 and tr.values.shape == (120, 2)
+    assert np.isnan(tr.values[[30, 70, 71], 0]).all() and np.isfinite(np.delete(tr.values[:, 0], [30, 70, 71])).all()
+    filled = load_tracks(tmp_path / "arkit.csv")
+    np.testing.assert_allclose(filled.values[:, 0], jaw, atol=0.01)  # one frame off would be 0.04
+    marker_rows = "".join(f"{t[i]:.5f},{jaw[i]:.4f},2,3\n" for i in keep)
+    (tmp_path / "m.csv").write_text("time_s,A_X,A_Y,A_Z\n" + marker_rows)
+    m = read_motion(tmp_path / "m.csv")
+    assert m.fps == 60 and m.n_frames == 120 and np.isnan(m.points[30, 0]).all()
+    (tmp_path / "half.csv").write_text("time_s,A_X,A_Y,A_Z\n0,1,2,3\n0.1,1,2,3\n0.2,1,2,3\n0.35,1,2,3\n")
+    with pytest.raises(InputError, match="evenly"):
+        read_motion(tmp_path / "half.csv")
+
+
 def test_qualisys_tsv_without_frame_columns(tmp_path) -> None:
     """Older QTM exports: header block, then bare X Y Z triples; 0 0 0 marks an unseen marker."""
     text = ("NO_OF_FRAMES\t3\nNO_OF_CAMERAS\t6\nNO_OF_MARKERS\t2\nFREQUENCY\t120\nNO_OF_ANALOG\t0\n"
