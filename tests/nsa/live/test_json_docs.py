@@ -84,6 +84,21 @@ def test_replay_and_sim_play_keys_are_the_documented_ones(tiny_bank_dir, clip, t
     _check(s["gate"], _section("gate"), "nsa sim play gate")
 
 
+def test_sim_play_keys_for_markers_and_a_live_link_face_capture(tiny_bank_dir, clip, tmp_path, capsys) -> None:
+    """A researcher's own Live Link Face CSV on the simulated rig: its `tracks` key (how the
+    channels drove the servos) is documented, and the marker-only keys are printed for markers."""
+    from tests.nsa.tracks.test_live_link import _capture, write_live_link
+
+    keys = _section("`nsa sim play")
+    r = _run(capsys, "synth", str(tiny_bank_dir), str(clip), "-o", str(tmp_path / "m.c3d"))
+    m = _run(capsys, "sim", "play", r["output"])
+    _check(m, keys, "nsa sim play (markers)")
+    assert m["input"] == "markers" and {"refine_steps", "retarget_ms_per_frame"} <= set(m) and "tracks" not in m
+    t = _run(capsys, "sim", "play", str(write_live_link(tmp_path / "take_iPhone.csv", _capture(150, 60))))
+    _check(t, keys, "nsa sim play (Live Link Face)")
+    assert t["input"] == "servos" and t["tracks"]["driver"] == "map" and t["tracks"]["frames"] == 150
+
+
 def test_synth_keys_per_event_and_whole_clip(tiny_bank_dir, clip, tmp_path, capsys) -> None:
     keys = _section("`nsa synth")
     per_event = _run(capsys, "synth", str(tiny_bank_dir), str(clip), "-o", str(tmp_path / "a.c3d"))
