@@ -54,7 +54,7 @@ def pytest_terminal_summary(terminalreporter) -> None:
     for seconds, nodeid, made in sorted(_BUILDS, reverse=True):
         kinds: dict[str, int] = {}
         for name in made:  # bank-classifier-<hash>.npz -> bank-classifier
-            kind = re.sub(r"-[0-9a-f]{12,16}(\.npz)?$", "", name)
+            kind = re.sub(r"[-_][0-9a-f]{12,16}(\.npz)?$", "", name)
             kinds[kind] = kinds.get(kind, 0) + 1
         tr.write_line(f"[build] {seconds:7.1f} {nodeid}: "
                       + ", ".join(k if n == 1 else f"{k} x{n}" for k, n in kinds.items()))
