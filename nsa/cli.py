@@ -190,18 +190,27 @@ def cmd_eval(args: argparse.Namespace) -> int:
     with cluster(args.cluster):
         res = run_eval(args.data, args.protocol, args.json_file, args.md_file,
                        jobs_for(args.jobs, args.cluster), command)
+    import math
+
     columns = (("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
                ("T3_worst_mean_rms_mm", 9))
     tracks = res["kind"] == "tracks"
+
+    def cell(v: float | None, w: int) -> str:
+        """A cell with no takes (one take per performer x action leaves T1/T2 nothing to hold
+        out) reads as the Markdown's "–", not "nan"."""
+        return f"{v:>{w}.{4 if tracks else 2}f}" if v is not None and math.isfinite(v) else f"{'–':>{w}}"
+
+    acc, beats = res["action_accuracy"], res["t3_best_beats_worst_fraction"]
     _report(args, {"summary": res["summary"], "t3_best_beats_worst_fraction":
                    res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"],
                    "kind": res["kind"], **({k: res[k] for k in ("channels", "per_channel")} if tracks else {})},
             f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  "
             f"(mean RMS, {'track units over ' + str(len(res['channels'])) + ' channels' if tracks else 'mm'})",
-            *(f"{m:<12} " + " ".join(f"{s.get(k, float('nan')):>{w}.{4 if tracks else 2}f}" for k, w in columns)
-              for m, s in res["summary"].items()),
-            f"T3 best beats worst in {100 * res['t3_best_beats_worst_fraction']:.0f}% of cells; "
-            f"action accuracy {100 * res['action_accuracy']:.1f}%")
+            *(f"{m:<12} " + " ".join(cell(s.get(k), w) for k, w in columns) for m, s in res["summary"].items()),
+            f"T3 best beats worst in {f'{100 * beats:.0f}%' if math.isfinite(beats) else '–'} of cells; "
+            + (f"action accuracy {100 * acc:.1f}% on T1's held-out takes" if math.isfinite(acc) else
+               "no T1/T2 scores: they hold out one take of each performer x action, and none has 2 or more"))
     return 0
 
 

@@ -84,3 +84,24 @@ def test_real_nonverbal_audio_gives_finite_in_range_motion(shared_data, small_ba
     res = evaluate_real_audio(small_bank, shared_data / "nonverbal", limit=12)
     print({k: v for k, v in res.items() if k != "rows"})
     assert res["clips"] == 12 and res["all_finite"] and res["all_in_range"]
+
+
+def test_one_take_per_cell_prints_dashes_and_why(small_corpus, tmp_path, capsys):
+    """A researcher's set with one take per performer x action: T1/T2 have nothing to hold out.
+    The console says so and prints "–" as the Markdown does, not "nan" and "action accuracy nan%"."""
+    import csv
+
+    from nsa.cli import main
+
+    rows = list(csv.DictReader((small_corpus / "manifest.csv").open()))
+    keep = [r for r in rows if r["take"] == "1" and r["performer"] in ("P01", "P02")]
+    with (tmp_path / "manifest.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in keep:
+            w.writerow({**r, "audio": str(small_corpus / r["audio"]), "motion": str(small_corpus / r["motion"])})
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path), "--protocol", "quick", "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "nan" not in out, out
+    assert "no T1/T2 scores" in out and "–" in out.splitlines()[1]
