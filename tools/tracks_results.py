@@ -34,15 +34,19 @@ NSA = str(Path(sys.executable).with_name("nsa"))
 
 def run(*args: str, out: Path | None = None, flag: str = "--json") -> dict[str, Any]:
     """``nsa ARGS --json`` (``flag``: ``nsa eval`` prints its JSON with ``--print-json``); the JSON is
-    kept beside ``out`` so a rerun reads it instead."""
+    kept beside ``out`` so a rerun of the same command reads it instead (a file left by another
+    command for the same output, e.g. other --states, is run again, not reused)."""
+    command = "nsa " + " ".join(args)
     cache = None if out is None else out.with_name(out.name + ".cli.json")
     if cache is not None and cache.is_file():
-        return json.loads(cache.read_text())
+        kept = json.loads(cache.read_text())
+        if kept.get("command") == command:
+            return kept
     t0 = time.perf_counter()
     res = subprocess.run([NSA, "-q", *args, flag], capture_output=True, text=True)
     if res.returncode != 0:
         raise SystemExit(f"nsa {' '.join(args)} failed ({res.returncode}): {res.stderr.strip()[-800:]}")
-    obj = {"command": "nsa " + " ".join(args), "wall_s": round(time.perf_counter() - t0, 1),
+    obj = {"command": command, "wall_s": round(time.perf_counter() - t0, 1),
            "result": json.loads(res.stdout)}
     if cache is not None:
         cache.write_text(json.dumps(obj, indent=1))
