@@ -80,9 +80,14 @@ def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Mar
             fits = [m for m in known_mappings() if not m.partial and set(m.markers.values()) <= have]
             if not fits:
                 missing = [n for n in MARKER_NAMES if n not in have]
+                # EMA sensors' NAME_x/_y/_z columns read as markers too: say how to read them as tracks
+                tracks = (" (or, if its columns are tracks -- EMA sensors, blendshape weights -- set the "
+                          "manifest's kind column to tracks or add a '# kind: tracks' line)"
+                          if motion.path is not None and motion.path.suffix.lower() == ".csv" else "")
                 raise InputError(f"markers {missing[:6]}{'...' if len(missing) > 6 else ''} are missing "
-                                 f"and no mapping in {MAPPINGS_DIR} fits; pass a mapping file",
-                                 path=motion.path)
+                                 f"and no mapping in {MAPPINGS_DIR} fits the file's {sorted(have)[:6]}"
+                                 f"{'...' if len(have) > 6 else ''}; pass a mapping file (the manifest's "
+                                 f"mapping column){tracks}", path=motion.path)
             mapping = fits[0]
             log.info("%s: using marker mapping %r", motion.path, mapping.name)
     return mapping

@@ -277,3 +277,16 @@ def test_mapping_files_are_read_strictly(tmp_path) -> None:
     text.write_text('partial = true\n[markers]\nFH_L = "a"\n')
     m = load_mapping(text)
     assert m.name == "m" and m.markers == {"FH_L": "a"} and m.partial and m.units is None
+
+
+def test_unmapped_csv_says_how_to_read_it_as_tracks(tmp_path) -> None:
+    """EMA sensors as NAME_x/_y/_z columns with no kind: they read as 8 markers no mapping fits;
+    the error names the file's markers and the manifest's kind column, not only 'pass a mapping'."""
+    rows = "".join(f"{i / 100:.2f}," + ",".join(["1.0"] * 6) + "\n" for i in range(20))
+    (tmp_path / "ema.csv").write_text("time_s,TT_x,TT_y,TT_z,JAW_x,JAW_y,JAW_z\n" + rows)
+    with pytest.raises(InputError, match=r"fits the file's \['JAW', 'TT'\]; pass a mapping file.*kind column to tracks"):
+        load_markers(tmp_path / "ema.csv")
+    m = read_motion(tmp_path / "ema.csv")
+    with pytest.raises(InputError) as e:  # a C3D cannot hold tracks: no such advice
+        load_markers(write_c3d(tmp_path / "ema.c3d", m))
+    assert "fits the file's" in str(e.value) and "kind" not in str(e.value)
