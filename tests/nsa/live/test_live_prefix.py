@@ -12,7 +12,7 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from nsa.classify import ActionClassifier
-from nsa.hmm.bank_classifier import PREFIX_S, onset_prefixes, world_clips
+from nsa.hmm.bank_classifier import PREFIX_S, WORLD_SPEAKERS, cached_world_clips, onset_prefixes, world_clips
 from nsa.live.config import LiveConfig
 from nsa.live.pipeline import LivePipeline
 from nsa.live.sources import ArraySource
@@ -28,7 +28,11 @@ def world(tiny_bank):
     """Both recipes on a small world (the tiny bank's front end), and held-out speakers' events."""
     print(f"[seed] voice world {WORLD_SEED}: speakers 1-{TRAIN} learnt, {FIRST + 1}-{FIRST + HELD_OUT} held out")
     b = tiny_bank
-    X, y, g = world_clips(ACTIONS, b.sr, b.fps, b.features, TRAIN, WORLD_SEED, n_jobs=2)
+    # speakers 1-20 are the first 20 of the default classifier's cached world, bit for bit what
+    # world_clips makes of them, so a suite that has built that world does not synthesise them again
+    Xa, ya, ga = cached_world_clips(ACTIONS, b.sr, b.fps, b.features, WORLD_SPEAKERS, 2, WORLD_SEED)
+    learnt = {f"W{i + 1:03d}" for i in range(TRAIN)}
+    X, y, g = (list(c) for c in zip(*[(A, a, s) for A, a, s in zip(Xa, ya, ga) if s in learnt]))
     Xt, yt, _ = world_clips(ACTIONS, b.sr, b.fps, b.features, HELD_OUT, WORLD_SEED, n_jobs=2, first=FIRST)
     with threadpool_limits(1):
         whole = ActionClassifier(fps=b.fps, sr=b.sr, features=b.features, max_false_reject=0.0).fit(X, y, g)
