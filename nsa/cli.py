@@ -384,7 +384,7 @@ def _say_torque(gate: Any, rig: Any) -> None:
     """The last line of every safe stop (stderr, so ``--json`` output stays one document)."""
     from robot.backend import torque_line
 
-    print(torque_line(gate.backend, rig.safety.safe_state), file=sys.stderr)
+    print(torque_line(gate.backend, rig.safety.safe_state, getattr(gate, "torque_on", None)), file=sys.stderr)
 
 
 def cmd_servo(args: argparse.Namespace) -> int:

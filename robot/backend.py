@@ -110,13 +110,17 @@ class TorqueReport:
         return text
 
 
-def torque_line(backend: Any, safe_state: str) -> str:
+def torque_line(backend: Any, safe_state: str, torque_on: bool | None = None) -> str:
     """The last line of a run: what is true of the torque. A backend that confirmed a torque-off
-    says how many servos confirmed it; the MuJoCo rig has no servos to ask."""
+    says how many servos confirmed it; the MuJoCo rig has no servos to ask. ``torque_on``: whether
+    the gate left torque on (None: not known), so that a safe state that keeps it (hold, neutral)
+    is not reported as torque that was never switched on."""
     report = getattr(backend, "torque_report", None)
     if report is not None:
         return str(report.line())
     if hasattr(backend, "torque_report"):
+        if safe_state != "torque_off" and torque_on:
+            return f"torque left on: safety.safe_state is {safe_state!r} (the servos hold; power them off to release)"
         return "torque off: it was never switched on"
     if safe_state != "torque_off":
         return f"torque left on: safety.safe_state is {safe_state!r}"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -35,6 +36,12 @@ SCENE_XML = ASSET_DIR / "scene.xml"
 RIG_XML = ASSET_DIR / "face_rig.xml"
 HEAD_BODY = "skull"
 SITE_PREFIX = "site_"
+
+
+def _pair(lo_hi: Any) -> str:
+    """A range as a person reads it: (0, 0.45), not (np.float64(0.0), np.float64(0.45))."""
+    lo, hi = (float(x) for x in lo_hi)
+    return f"({lo:g}, {hi:g})"
 
 
 def _as_config(rig: RigConfig | str | Path | None) -> RigConfig:
@@ -91,12 +98,12 @@ class FaceRig:
                 problems.append(f"servo {s.name!r}: actuator drives joint "
                                 f"{m.joint(m.actuator_trnid[aid, 0]).name!r}, rig file says {s.joint!r}")
             if not m.jnt_limited[jid] or not np.allclose(m.jnt_range[jid], (s.min, s.max), atol=1e-9):
-                problems.append(f"servo {s.name!r}: joint range {tuple(m.jnt_range[jid])} != rig file "
-                                f"({s.min}, {s.max})")
+                problems.append(f"servo {s.name!r}: joint range {_pair(m.jnt_range[jid])} != rig file "
+                                f"{_pair((s.min, s.max))}")
             if not m.actuator_ctrllimited[aid] or not np.allclose(m.actuator_ctrlrange[aid], (s.min, s.max),
                                                                    atol=1e-9):
-                problems.append(f"servo {s.name!r}: actuator ctrlrange {tuple(m.actuator_ctrlrange[aid])} != "
-                                f"rig file ({s.min}, {s.max})")
+                problems.append(f"servo {s.name!r}: actuator ctrlrange {_pair(m.actuator_ctrlrange[aid])} != "
+                                f"rig file {_pair((s.min, s.max))}")
         known = set(self.config.servo_names)
         extra = [m.actuator(i).name for i in range(m.nu) if m.actuator(i).name not in known]
         if extra:

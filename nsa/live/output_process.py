@@ -274,6 +274,7 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
             report["gate_stats"] = gate.stats.as_dict()
             report["fault"] = gate.fault
             report["torque_report"] = getattr(getattr(gate, "backend", None), "torque_report", None)
+            report["torque_on"] = bool(getattr(gate, "torque_on", False))  # a safe state that keeps it
         ring.ctl[_STATE] = _DONE
         _send(conn, ("done", report))
         ring.close()
@@ -515,6 +516,8 @@ class _RemoteBackend:
         rep = self._owner.report or {}
         if rep.get("torque_report") is not None or self._owner.ready is None:
             return rep.get("torque_report")
+        if rep.get("torque_on"):  # it ended and left torque on (safety.safe_state hold or neutral)
+            return None
         return self._owner.settings.torque_unconfirmed   # it switched torque on and was lost
 
     def read_state(self, names: Any = None) -> Any:
@@ -534,6 +537,11 @@ class ProcessGate:
     @property
     def servo_names(self) -> tuple[str, ...]:
         return self.output.servo_names
+
+    @property
+    def torque_on(self) -> bool:
+        """Whether the child's gate left torque on when it ended (the torque line's question)."""
+        return bool((self.output.report or {}).get("torque_on"))
 
     @property
     def mode(self) -> str:

@@ -339,3 +339,37 @@ def test_a_port_that_does_not_open_is_reported_before_the_models_load(command, r
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("nsa: error: cannot open serial port /dev/nonexistent-nsa-port: "), last
+
+
+@pytest.mark.parametrize("safe_state", ["hold", "neutral"])
+def test_a_safe_state_that_keeps_torque_is_not_reported_as_never_switched_on(safe_state, replay_files, pty_chain,
+                                                                             tmp_path) -> None:
+    # the last line said "torque off: it was never switched on" while every servo held torque
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(DEFAULT_RIG.read_text().replace('safe_state = "torque_off"', f'safe_state = "{safe_state}"'))
+    assert load_rig(rig_file).safety.safe_state == safe_state
+    r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", pty.path, "--rig", str(rig_file),
+            "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
+            "--out", str(tmp_path / "o"), timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert all(s.torque for s in chain.servos.values())  # what the servos say
+    assert r.stderr.strip().splitlines()[-1] == \
+        f"torque left on: safety.safe_state is '{safe_state}' (the servos hold; power them off to release)"
+
+
+def test_live_on_the_bus_with_a_safe_state_that_keeps_torque_says_so(replay_files, tmp_path, rig) -> None:
+    # the output process's run ended "torque off: 0/18 servos confirmed ... their bus watchdog stops
+    # them" while every servo held torque with its watchdog cleared (a clean stop)
+    chain = SimChain.from_rig(rig)
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(DEFAULT_RIG.read_text().replace('safe_state = "torque_off"', 'safe_state = "hold"'))
+    with PtyChain(chain, realtime=True) as pty:
+        r = nsa("live", "--input-file", str(replay_files["clip"]), "--realtime", "--backend", "dynamixel",
+                "--port", pty.path, "--rig", str(rig_file), "--model", str(replay_files["bank"]),
+                "--retarget", str(replay_files["retarget"]), "--duration", "2", timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert all(s.torque for s in chain.servos.values())
+    lines = r.stderr.strip().splitlines()
+    assert "torque left on: safety.safe_state is 'hold' (the servos hold; power them off to release)" in lines, \
+        lines[-3:]

@@ -69,8 +69,9 @@ def test_config_mismatch_is_a_clear_error(tmp_path: Path) -> None:
     assert text != DEFAULT_RIG.read_text()
     bad = tmp_path / "rig.toml"
     bad.write_text(text)
-    with pytest.raises(RigModelError, match=r"servo 'jaw': joint range .* != rig file \(0.0, 0.6\)"):
-        FaceRig.from_xml_path(SCENE_XML, bad)
+    with pytest.raises(RigModelError, match=r"servo 'jaw': joint range \(0, 0.45\) != rig file \(0, 0.6\); "
+                                            r"servo 'jaw': actuator ctrlrange \(0, 0.45\) != rig file \(0, 0.6\)"):
+        FaceRig.from_xml_path(SCENE_XML, bad)  # numbers as written, not np.float64(0.45)
     bad.write_text(DEFAULT_RIG.read_text().replace('joint = "neck_pitch"', 'joint = "neck_tilt"'))
     with pytest.raises(RigModelError, match="no joint 'neck_tilt'"):
         FaceRig.from_xml_path(SCENE_XML, bad)
