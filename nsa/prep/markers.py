@@ -196,6 +196,8 @@ def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
     m = mapping if isinstance(mapping, MarkerMapping) or mapping is None else load_mapping(mapping)
     motion = read_motion(path, units)
     m = resolve_mapping(motion, m)
+    said = f"declared {motion.source_units or m.units}" if motion.source_units or m.units else \
+        "the file, the manifest and the mapping declare none, so mm"
     if not motion.source_units:
         # A CSV that does not say: the layout's mapping file knows its capture system's units.
         declared = m.units or "mm"
@@ -205,8 +207,14 @@ def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
     motion = fill_rigid_gaps(motion)
     motion = fill_gaps(motion, max(1, int(round(max_gap_s * motion.fps))), m.markers)
     pts = resample_frames(motion.points, motion.fps, fps)
-    span = np.nanmax(np.ptp(pts.reshape(-1, 3), axis=0)) if pts.size else 0.0
-    if not 20.0 <= span <= 1000.0:
-        log.warning("%s: markers span %.1f mm, implausible for a face; are the units right "
-                    "(declared %s)?", path, span, motion.source_units)
+    if motion.names == MARKER_NAMES and pts.size:
+        # One frame's face, forehead to chin (~150 mm on the canonical face), not the take's whole
+        # range: head travel in the capture volume would let a face in cm (15 units) pass as mm.
+        size, low, high, what = float(np.median(np.ptp(pts, axis=1).max(axis=1))), 60.0, 600.0, "the face measures"
+    else:
+        size, low, high, what = (float(np.nanmax(np.ptp(pts.reshape(-1, 3), axis=0))) if pts.size else 0.0,
+                                 20.0, 1000.0, "markers span")
+    if not low <= size <= high:
+        log.warning("%s: %s %.1f mm, implausible for a face; are the units right (%s)? Set them with a "
+                    "'# units: cm' line, the manifest's units column or the mapping's units", path, what, size, said)
     return replace(motion, points=pts, fps=float(fps))

@@ -290,3 +290,27 @@ def test_unmapped_csv_says_how_to_read_it_as_tracks(tmp_path) -> None:
     with pytest.raises(InputError) as e:  # a C3D cannot hold tracks: no such advice
         load_markers(write_c3d(tmp_path / "ema.c3d", m))
     assert "fits the file's" in str(e.value) and "kind" not in str(e.value)
+
+
+def test_a_face_in_cm_read_as_mm_is_warned_about_despite_head_travel(tmp_path, caplog) -> None:
+    """A CSV in cm with no unit anywhere is read as mm. Its face is 15 units tall, but the head
+    moving 40 cm in the capture volume spans 40+ units, so a check on the take's whole range
+    passed it silently; the check is on one frame's face. A face in mm that travels is quiet."""
+    import logging
+
+    from nsa.prep.headframe import CANONICAL_FACE
+
+    T = 120
+    travel = np.linspace(0, 400, T)[:, None, None] * np.array([1.0, 0.0, 0.0])
+    for name, face, warned in (("cm.csv", CANONICAL_FACE / 10 + travel / 10, True),
+                               ("mm.csv", CANONICAL_FACE + travel, False)):
+        header = "time_s," + ",".join(f"{n}_{a}" for n in MARKER_NAMES for a in "XYZ")
+        rows = [f"{k / 60:.5f}," + ",".join(f"{v:.4f}" for v in face[k].reshape(-1)) for k in range(T)]
+        (tmp_path / name).write_text("\n".join([header, *rows]) + "\n")
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            load_markers(tmp_path / name)
+        msgs = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        assert bool(msgs) == warned, msgs
+        if warned:
+            assert "the face measures 15.2 mm" in msgs[0] and "declare none, so mm" in msgs[0]
