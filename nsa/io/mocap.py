@@ -64,6 +64,9 @@ def unit_scale(units: str | None, path: Path | None, field_name: str = "units") 
     return UNIT_SCALE[u]
 
 
+MAX_FRAME_STEP_S = 1.0  # no capture samples a face less than once a second
+
+
 def _frame_grid(data: np.ndarray, ti: int, path: Path) -> tuple[np.ndarray, float]:
     """The rows of a CSV timed by column ``ti`` put on their frame grid, and its frame rate (from
     the median step). A step of k whole frames (frames a tracker or a capture app dropped: ARKit
@@ -78,6 +81,10 @@ def _frame_grid(data: np.ndarray, ti: int, path: Path) -> tuple[np.ndarray, floa
     if np.any(~np.isfinite(dt)) or np.any(dt <= 0):
         raise InputError("time_s must be finite and strictly increasing", path=path, field="time_s")
     step = float(np.median(dt))
+    if step > MAX_FRAME_STEP_S:  # time in milliseconds (an app's "time" column): 16.7 "s" per frame
+        raise InputError(f"time_s steps by {step:g} per frame, so {1 / step:.3g} frames per second; time_s is "
+                         "in seconds (milliseconds? divide by 1000, or give the rate in a '# fps:' line)",
+                         path=path, field="time_s")
     frames = np.rint(dt / step)
     if np.any(frames < 1) or np.max(np.abs(dt - frames * step)) > 0.25 * step:
         raise InputError(f"time_s is not evenly sampled (steps {dt.min():.4g}..{dt.max():.4g} s, not whole "

@@ -314,3 +314,17 @@ def test_a_face_in_cm_read_as_mm_is_warned_about_despite_head_travel(tmp_path, c
         assert bool(msgs) == warned, msgs
         if warned:
             assert "the face measures 15.2 mm" in msgs[0] and "declare none, so mm" in msgs[0]
+
+
+def test_time_in_milliseconds_is_refused_not_resampled(tmp_path) -> None:
+    """An export whose time column is in ms (0, 16.667, 33.333, ...) read as seconds is 0.06
+    frames per second: 2 s of capture became 2000 s (120 000 frames) at 60 fps. Now one error."""
+    rows = "".join(f"{k * 1000 / 60:.3f},{0.1 * (k % 7):.2f}\n" for k in range(120))
+    (tmp_path / "ms.csv").write_text("time,jawOpen\n" + rows)
+    with pytest.raises(InputError, match=r"time_s: time_s steps by 16.667 per frame.*milliseconds"):
+        read_tracks(tmp_path / "ms.csv")
+    (tmp_path / "m.csv").write_text("time,A_X,A_Y,A_Z\n" + "".join(f"{k * 1000 / 60:.3f},1,2,3\n" for k in range(9)))
+    with pytest.raises(InputError, match="milliseconds"):
+        read_motion(tmp_path / "m.csv")
+    (tmp_path / "s.csv").write_text("time,jawOpen\n" + "".join(f"{k / 60:.5f},0.1\n" for k in range(9)))
+    assert read_tracks(tmp_path / "s.csv").fps == 60
