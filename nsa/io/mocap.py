@@ -384,7 +384,7 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     while f"LABELS{i}" in point:  # C3D keeps labels past the 255th in LABELS2, LABELS3, ...
         labels += list(point[f"LABELS{i}"]["value"])
         i += 1
-    names = tuple(str(n).strip() for n in labels)
+    names = _without_subject(tuple(str(n).strip() for n in labels))
     pts = np.asarray(c["data"]["points"], dtype=np.float64)
     if pts.ndim != 3 or pts.shape[1] == 0 or pts.shape[2] == 0 or not names:
         raise InputError("C3D holds no 3D points (POINT:USED is 0 or no frames)", path=path, field="POINT")
@@ -401,6 +401,17 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"POINT:RATE must be positive, got {fps}", path=path, field="POINT:RATE")
     return Motion(names[: xyz.shape[1]], xyz, fps, path, (units or file_units).lower())
+
+
+def _without_subject(names: tuple[str, ...]) -> tuple[str, ...]:
+    """Vicon Nexus labels a subject's markers ``Subject:Marker``; with one subject in the file the
+    prefix goes, so one mapping file serves every performer (unlabelled ``*12`` points keep their
+    names). Two subjects' prefixes, or a name that would then repeat, keep every label as it is."""
+    prefixes = {n.split(":", 1)[0] for n in names if ":" in n}
+    if len(prefixes) != 1:
+        return names
+    bare = tuple(n.split(":", 1)[1] if ":" in n else n for n in names)
+    return bare if len(set(bare)) == len(bare) and all(bare) else names
 
 
 def write_c3d(path: str | Path, motion: Motion) -> Path:

@@ -328,3 +328,16 @@ def test_time_in_milliseconds_is_refused_not_resampled(tmp_path) -> None:
         read_motion(tmp_path / "m.csv")
     (tmp_path / "s.csv").write_text("time,jawOpen\n" + "".join(f"{k / 60:.5f},0.1\n" for k in range(9)))
     assert read_tracks(tmp_path / "s.csv").fps == 60
+
+
+def test_vicon_subject_prefixes_are_dropped(tmp_path, motion: Motion) -> None:
+    """Vicon Nexus writes 'Jo:FH_L' for subject Jo's markers (and '*3' for an unlabelled one): the
+    prefix goes, so the markers (or one mapping file for all performers) match; two subjects in
+    one file keep their labels."""
+    labels = tuple(f"Jo:{n}" for n in MARKER_NAMES)
+    pts = np.concatenate([motion.points, motion.points[:, :1] + 50], axis=1)
+    path = write_c3d(tmp_path / "vicon.c3d", Motion(labels + ("*3",), pts, 60.0))
+    loaded = load_markers(path)
+    assert loaded.names == MARKER_NAMES
+    two = tuple(f"{'Jo' if i % 2 else 'Al'}:{n}" for i, n in enumerate(MARKER_NAMES))
+    assert read_motion(write_c3d(tmp_path / "two.c3d", Motion(two, motion.points, 60.0))).names == two
