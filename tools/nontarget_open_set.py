@@ -1,6 +1,6 @@
 """The cough-and-sigh gate (``nsa.nontarget_gate``) on held-out synthetic speakers (no real clip):
-each variant of ``VARIANTS`` is trained on the default bank's voice world (speakers 0-119, as
-``train_nontarget_gate`` trains it) and attached to the default classifier (its speech gate
+each variant of ``VARIANTS`` is trained on the default bank's voice world (speakers 0-119, or 0-239
+for round 3's, as ``train_nontarget_gate`` trains it) and attached to the default classifier (its speech gate
 kept), then asked about what it never heard, speakers ``--first`` .. ``--first + --speakers - 1``:
 
 * their four action takes in the shipped world and in each of ``--stress-worlds`` (worlds never
@@ -14,7 +14,11 @@ kept), then asked about what it never heard, speakers ``--first`` .. ``--first +
 Labels are the default classifier's (``predict``: the speech gate first), as replay asks the gate.
 Writes ``docs/results/classifier_nontarget_gate.json``.
 
-    .venv/bin/python tools/nontarget_open_set.py [--variants K1 K2] [--first 200] [--speakers 60]
+Session 23 (docs/results/classifier_open_set.md "Session 23: K"): round 1 ``--variants K1 K2 K3`` (200-259);
+round 2 ``--variants L1 L4 --first 300``; round 3 ``--variants M1 M2 --first 600`` (M1 chosen; its variants train
+on 240 speakers, so their held-out speakers start above 239).
+
+    .venv/bin/python tools/nontarget_open_set.py [--variants M1 M2] [--first 600] [--speakers 60]
 """
 
 from __future__ import annotations
@@ -35,11 +39,15 @@ sys.path.insert(0, str(ROOT))
 
 # name: (alpha per kind per action, feature set, C); pre-registered in docs/results/classifier_open_set.md
 # "Session 23: K" (/tmp/nsa_coord/K_open_set.md)
-# round 1 (00:44 UTC, limits over the worlds pooled): K1-K3; round 2 (limits per world, the largest): L1-L3
-VARIANTS: dict[str, tuple[float, str, float, bool]] = {
-    "K1": (0.005, "clip+speech", 0.1, False), "K2": (0.01, "clip", 0.1, False), "K3": (0.01, "clip+speech", 0.1, False),
-    "L1": (0.01, "clip", 0.1, True), "L2": (0.02, "clip", 0.1, True), "L3": (0.02, "clip+speech", 0.1, True),
-    "L4": (0.01, "clip+speech", 0.1, True)}
+# name: (alpha, features, C, limits per world (the largest), world speakers trained and calibrated on).
+# Round 1 (00:44 UTC, limits over the worlds pooled): K1-K3; round 2 (00:58, limits per world): L1, L4 (L2, L3:
+# development only); round 3 (twice the calibration speakers): M1, M2.
+VARIANTS: dict[str, tuple[float, str, float, bool, int]] = {
+    "K1": (0.005, "clip+speech", 0.1, False, 120), "K2": (0.01, "clip", 0.1, False, 120),
+    "K3": (0.01, "clip+speech", 0.1, False, 120),
+    "L1": (0.01, "clip", 0.1, True, 120), "L2": (0.02, "clip", 0.1, True, 120), "L3": (0.02, "clip+speech", 0.1, True, 120),
+    "L4": (0.01, "clip+speech", 0.1, True, 120),
+    "M1": (0.005, "clip+speech", 0.1, True, 240), "M2": (0.005, "clip", 0.1, True, 240)}
 
 
 def _rates(clf, gate, X: list, y: list, keys: tuple[str, ...]) -> dict:
@@ -107,10 +115,10 @@ def main(argv: list[str] | None = None) -> int:
                  "clip_features": CLIP_FEATURES_VERSION, "nontarget_version": NONTARGET_VERSION,
                  "gate_version": NONTARGET_GATE_VERSION, "variants": {}}
     for name in args.variants:
-        alpha, fs, c, by_source = VARIANTS[name]
+        alpha, fs, c, by_source, speakers = VARIANTS[name]
         t1 = time.perf_counter()
-        gate = train_nontarget_gate(bank, alpha=alpha, feature_set=fs, c=c, by_source=by_source)
-        out: dict[str, Any] = {"alpha": alpha, "feature_set": fs, "c": c, "by_source": by_source,
+        gate = train_nontarget_gate(bank, speakers, alpha=alpha, feature_set=fs, c=c, by_source=by_source)
+        out: dict[str, Any] = {"alpha": alpha, "feature_set": fs, "c": c, "by_source": by_source, "speakers": speakers,
                "limits": {k: g.limits_ for k, g in gate.gates_.items()},
                "targets": {w: _rates(clf, gate, X, y, acts) for w, (X, y) in worlds.items()},
                "nontargets": {w: _rates(clf, gate, X, y, NONTARGETS) for w, (X, y) in nontargets.items()},

@@ -89,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
 
         from nsa.hmm.bank_classifier import train_nontarget_gate
 
-        alpha, fs, c, by_source = VARIANTS[args.nontarget_gate]
-        clf.with_nontarget_gate(train_nontarget_gate(bank, alpha=alpha, feature_set=fs, c=c, by_source=by_source))
+        alpha, fs, c, by_source, speakers = VARIANTS[args.nontarget_gate]
+        clf.with_nontarget_gate(train_nontarget_gate(bank, speakers, alpha=alpha, feature_set=fs, c=c,
+                                                     by_source=by_source))
     gate = clf.speech_gate_ if clf is not None else None
     ntg = clf.nontarget_gate_ if clf is not None else None
     wbank = world_adapted(bank)

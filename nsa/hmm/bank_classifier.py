@@ -133,14 +133,17 @@ SPEECH_GATE_WORLDS: tuple[int | None, ...] = (None, 7, 8)
 SPEECH_PREFIX_ALPHA = 0.0025
 SPEECH_PREFIX_MIN_NUCLEI = 1
 # The cough-and-sigh gate (``train_nontarget_gate``; nsa.nontarget_gate): its budget of targets
-# gated per kind, action and world, its features, and the world versions whose speakers and
-# channels its coughs and sighs (nsa.corpus.nontarget) are drawn from. Opt-in, not in the default
-# classifier: no variant met the rules pre-registered in docs/results/classifier_open_set.md
-# "Session 23: K" on held-out speakers (these are round 2's L4, which gated 2 of 60 held-out
-# world-4 yawns and 31 % of the held-out coughs and sighs), so no real clip was measured with it.
-NONTARGET_GATE_ALPHA = 0.01
+# gated per kind, action and world, its features, the world speakers it trains and calibrates on
+# (twice the classifier's: at 120 the limit, the largest out-of-fold score, let 2 of 60 held-out
+# yawns through) and the world versions whose speakers and channels its coughs and sighs
+# (nsa.corpus.nontarget) are drawn from. These are M1, chosen on fresh held-out speakers by the rule
+# pre-registered in docs/results/classifier_open_set.md "Session 23: K" (no held-out world-4 target
+# gated, 41 % of the held-out coughs and sighs). Opt-in, not in the default classifier: on the real
+# clips it gated no cough or sigh (and one yawn the default calls a sneeze).
+NONTARGET_GATE_ALPHA = 0.005
 NONTARGET_GATE_FEATURES = "clip+speech"
 NONTARGET_GATE_C = 0.1
+NONTARGET_GATE_SPEAKERS = 240
 NONTARGET_GATE_WORLDS: tuple[int, ...] = (4, 8)
 
 
@@ -658,7 +661,7 @@ def nontarget_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int 
             [n for p, n in zip(parts, names) for _ in p[0]])
 
 
-def train_nontarget_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+def train_nontarget_gate(bank: Any, speakers: int = NONTARGET_GATE_SPEAKERS, n_jobs: int = 2,
                          alpha: float = NONTARGET_GATE_ALPHA, feature_set: str = NONTARGET_GATE_FEATURES,
                          c: float = NONTARGET_GATE_C, worlds: tuple[int | None, ...] = SPEECH_GATE_WORLDS,
                          nontarget_worlds: tuple[int, ...] = NONTARGET_GATE_WORLDS,
