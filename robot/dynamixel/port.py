@@ -51,6 +51,20 @@ class NsaPortHandler(PortHandler):
         self.io_max_s = 0.0
         self.wait_s = 0.0   # time spent waiting for bytes (select) since the same reset
 
+    def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 - SDK name
+        """The SDK's, then an exclusive lock on the port: a second program on the bus (nsa servo
+        scan during a replay) read the other's replies as garbage ("unknown model 120") and made
+        it declare a servo that was there gone from the bus."""
+        ok = bool(super().setupPort(cflag_baud))
+        try:
+            fcntl.flock(self.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            self.ser.close()
+            self.is_open = False
+            raise CommError(f"{self.port_name} is in use by another program (an nsa replay, live or servo "
+                            f"command, a serial terminal): stop it first") from e
+        return ok
+
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
@@ -128,6 +142,8 @@ def open_port(port: Any, name: str) -> None:
     set (4.5 Mbps, which the servos have, is one)."""
     try:
         ok = port.openPort()
+    except CommError:  # already says what is wrong (NsaPortHandler: the port is in use)
+        raise
     except Exception as e:  # noqa: BLE001 - pyserial: missing device, permissions, busy
         hint = " (add yourself to the dialout group, then log in again)" if "ermission" in str(e) else \
             " (list the serial ports with: nsa devices)"

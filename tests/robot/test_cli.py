@@ -373,3 +373,22 @@ def test_live_on_the_bus_with_a_safe_state_that_keeps_torque_says_so(replay_file
     lines = r.stderr.strip().splitlines()
     assert "torque left on: safety.safe_state is 'hold' (the servos hold; power them off to release)" in lines, \
         lines[-3:]
+
+
+def test_a_bus_in_use_by_another_program_is_refused_in_one_line(pty_chain) -> None:
+    # a scan during a replay read the replay's replies ("unknown model 120") and the replay
+    # declared brow_outer_l gone from the bus; the second program is now refused
+    from robot.dynamixel.port import NsaPortHandler
+
+    chain, pty = pty_chain
+    owner = NsaPortHandler(pty.path)
+    assert owner.openPort()
+    try:
+        r = nsa("servo", "scan", "--port", pty.path)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+        assert r.stderr.strip() == f"nsa: error: {pty.path} is in use by another program (an nsa replay, live or " \
+                                   "servo command, a serial terminal): stop it first"
+        assert sum(chain.stats.packets.values()) == 0
+    finally:
+        owner.closePort()
+    assert nsa("servo", "scan", "--port", pty.path).returncode == 0  # free again once the owner lets go
