@@ -111,8 +111,11 @@ class TracksMap:
         own = {_key(c, self.arkit): c for c in self.channels}
         unknown = [c for c in channels if _key(c, self.arkit) not in own]
         if unknown:
-            raise InputError(f"channel(s) {unknown} are not in the mapping; map them under [servo.*] "
-                             f"or list them in unused", path=self.path, field="unused")
+            # tracks that are not blendshapes (EMA sensors) need a table or a fitted map of their own
+            raise InputError(f"channel(s) {unknown} are not in the mapping; map them under [servo.*] or list "
+                             f"them in unused{' (in a copy of this table)' if len(unknown) == len(channels) else ''}, "
+                             "or give your own table (--tracks-map) or a fitted map (nsa retarget fit-tracks, "
+                             "then --retarget)", path=self.path, field="unused")
         G = np.zeros((len(channels), len(servo_names)))
         for j, s in enumerate(servo_names):
             g = {_key(c, self.arkit): v for c, v in self.gains.get(s, {}).items()}

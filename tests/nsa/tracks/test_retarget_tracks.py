@@ -63,6 +63,9 @@ def test_unknown_channel_is_reported_not_dropped() -> None:
         MAP.servos(np.zeros((2, 3)), ["jawOpen", "mouthWobble", "NeckTwist"], NAMES, LIMITS, NEUTRAL)
     msg = str(e.value)
     assert "mouthWobble" in msg and "NeckTwist" in msg and str(ARKIT_MAP) in msg and "\n" not in msg
+    assert "--tracks-map" in msg and "nsa retarget fit-tracks" in msg  # not only "edit the shipped table"
+    with pytest.raises(InputError, match=r"in unused \(in a copy of this table\), or give your own table"):
+        MAP.servos(np.zeros((2, 2)), ["TT_x", "JAW_y"], NAMES, LIMITS, NEUTRAL)  # EMA: none is a blendshape
 
 
 def test_live_link_face_capitals_match() -> None:
