@@ -173,6 +173,9 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
                 raise SafetyError(f"calibration stopped at the end of input (no terminal to answer on?): "
                                   f"nothing was written; {report.line()}; run it in a terminal, or with "
                                   f"--non-interactive to record the present pose as neutral") from None
+            except KeyboardInterrupt:  # Ctrl-C, kill: end as every safe stop does, with the torque line
+                raise SafetyError(f"calibration interrupted: nothing was written; "
+                                  f"{confirm_torque_off(bus, rig).line()}") from None
 
         for s in rig.servos:
             if non_interactive:

@@ -392,3 +392,25 @@ def test_a_bus_in_use_by_another_program_is_refused_in_one_line(pty_chain) -> No
     finally:
         owner.closePort()
     assert nsa("servo", "scan", "--port", pty.path).returncode == 0  # free again once the owner lets go
+
+
+def test_calibration_interrupted_at_a_prompt_ends_with_the_torque_line(pty_chain, tmp_path) -> None:
+    # Ctrl-C at a prompt ended "nsa: interrupted" alone, though the tools end every stop that
+    # leaves the servos limp with the torque line
+    import signal
+
+    chain, pty = pty_chain
+    out = tmp_path / "cal.json"
+    proc = subprocess.Popen([sys.executable, "-m", "nsa.cli", "servo", "calibrate", "--port", pty.path,
+                             "--output", str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.read(len("move neck_pitch")) == "move neck_pitch"  # at the first prompt
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == \
+        "nsa: error: calibration interrupted: nothing was written; torque off: 18/18 servos confirmed", err
+    assert not out.exists() and not any(s.torque for s in chain.servos.values())
