@@ -123,13 +123,13 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     audio = load_audio(record.audio, sr, warn_clipping=warn_clipping)
     if take_kind(record) == "tracks":
         tracks = load_tracks(record.motion, fps=fps, max_gap_s=max_gap_s,
-                             channels=record.channels.split() if record.channels else None)
+                             channels=record.channels.split() if record.channels else None, declared_fps=record.fps)
         n = common_length(frame_count(audio.samples.size, sr, fps), len(tracks.values), fps, tolerance_s,
                           path=record.motion, field=record.take_id)
         return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr,
                         tracks.values[:n, :, None], float(fps), tracks.names, audio.clipped_fraction)
     motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
-                          max_gap_s=max_gap_s)
+                          max_gap_s=max_gap_s, declared_fps=record.fps)
     if motion.names != MARKER_NAMES:
         missing = [n for n in MARKER_NAMES if n not in motion.names]
         raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)

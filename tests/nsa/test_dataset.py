@@ -198,3 +198,20 @@ def test_action_labels_like_the_four_are_warned_about(tmp_path, small_dataset, c
     assert len(warnings) == 2, warnings
     assert "'Laugh' (1 take(s))" in warnings[0] and "did you mean 'laugh'" in warnings[0]
     assert "'crying'" in warnings[1] and "did you mean 'cry'" in warnings[1]
+
+
+def test_manifest_fps_that_disagrees_with_the_file_is_warned_about(tmp_path, small_dataset, caplog) -> None:
+    """The manifest's fps is informational (the file's rate is used), but a 120 where the file is
+    at 60 is a wrong export or a wrong manifest: one warning naming both. 60 (or none) is silent."""
+    import logging
+
+    _copy_take(small_dataset, tmp_path / "d")
+    for fps, warned in (("120", True), ("60", False), ("", False)):
+        (tmp_path / "d" / "manifest.csv").write_text(f"performer,action,audio,motion,fps\nX,laugh,a.wav,m.c3d,{fps}\n")
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            load_take(Dataset.load(tmp_path / "d").takes[0])
+        msgs = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        assert bool(msgs) == warned, msgs
+        if warned:
+            assert "the manifest says 120 fps but the file is at 60 fps" in msgs[0]
