@@ -769,6 +769,9 @@ def cmd_live(args: argparse.Namespace) -> int:
         import sim.gl  # noqa: F401 - the view renders the rig: GL is chosen before mujoco loads
     from nsa.io.outputs import output_folder, report_file
 
+    if args.clip is not None:
+        raise UsageError(f"nsa live takes a clip as --input-file {args.clip} (add --realtime to pace it); "
+                         f"nsa replay {args.clip} plays it offline")
     record = output_folder(args.record, reuse=True, writes=LIVE_RECORD_WRITES, flag="--record") \
         if args.record else None
     report_file(args.stats, "--stats")
@@ -1295,6 +1298,7 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--device", help="audio input by index or name")
     src.add_argument("--input-file", help="feed this clip instead of a microphone")
+    p.add_argument("clip", nargs="?", help=argparse.SUPPRESS)  # `nsa live FILE`: said how to give it (cmd_live)
     p.add_argument("--realtime", action="store_true", help="pace --input-file at real time")
     _session_args(p)
     p.add_argument("--lag", type=int, help="fixed-lag synthesis lag in frames")

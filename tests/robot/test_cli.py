@@ -414,3 +414,11 @@ def test_calibration_interrupted_at_a_prompt_ends_with_the_torque_line(pty_chain
     assert err.strip().splitlines()[-1] == \
         "nsa: error: calibration interrupted: nothing was written; torque off: 18/18 servos confirmed", err
     assert not out.exists() and not any(s.torque for s in chain.servos.values())
+
+
+def test_nsa_live_given_a_clip_as_an_argument_says_how_to_give_it(tmp_path) -> None:
+    # it was "nsa: error: unrecognized arguments: laugh.wav" under the top-level usage
+    r = nsa("live", "laugh.wav", "--backend", "mock")
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == "nsa: error: nsa live takes a clip as --input-file laugh.wav (add --realtime to " \
+                               "pace it); nsa replay laugh.wav plays it offline"
