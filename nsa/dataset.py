@@ -77,6 +77,14 @@ class TakeData:
     fps: float
     channels: tuple[str, ...] = ()
     clipped_fraction: float = 0.0  # of the audio file's samples at full scale (nsa.io.audio)
+    source_fps: float | None = None  # the motion file's own rate (resampled to ``fps``)
+
+    @property
+    def rate_disagrees(self) -> bool:
+        """The manifest's ``fps`` (informational) is not the motion file's own rate, the one used:
+        a wrong export setting or a wrong manifest."""
+        declared, own = self.record.fps, self.source_fps
+        return declared is not None and own is not None and abs(own - declared) > 0.01 * declared
 
     @property
     def kind(self) -> str:
@@ -119,24 +127,31 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     """Load, import and trim a take so audio and motion cover the same ``T`` frames.
 
     A length difference above ``tolerance_s`` is an InputError naming both lengths.
+    ``warn_clipping``: warn about this file's clipped audio and a manifest ``fps`` its motion
+    file does not have (``Dataset.load_takes`` says both once for the set instead).
     """
     audio = load_audio(record.audio, sr, warn_clipping=warn_clipping)
     if take_kind(record) == "tracks":
         tracks = load_tracks(record.motion, fps=fps, max_gap_s=max_gap_s,
-                             channels=record.channels.split() if record.channels else None, declared_fps=record.fps)
+                             channels=record.channels.split() if record.channels else None)
         n = common_length(frame_count(audio.samples.size, sr, fps), len(tracks.values), fps, tolerance_s,
                           path=record.motion, field=record.take_id)
-        return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr,
-                        tracks.values[:n, :, None], float(fps), tracks.names, audio.clipped_fraction)
-    motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
-                          max_gap_s=max_gap_s, declared_fps=record.fps)
-    if motion.names != MARKER_NAMES:
-        missing = [n for n in MARKER_NAMES if n not in motion.names]
-        raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)
-    n = common_length(frame_count(audio.samples.size, sr, fps), motion.n_frames, fps, tolerance_s,
-                      path=record.motion, field=record.take_id)
-    return TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n], float(fps),
-                    clipped_fraction=audio.clipped_fraction)
+        take = TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, tracks.values[:n, :, None],
+                        float(fps), tracks.names, audio.clipped_fraction, tracks.source_fps)
+    else:
+        motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
+                              max_gap_s=max_gap_s)
+        if motion.names != MARKER_NAMES:
+            missing = [n for n in MARKER_NAMES if n not in motion.names]
+            raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)
+        n = common_length(frame_count(audio.samples.size, sr, fps), motion.n_frames, fps, tolerance_s,
+                          path=record.motion, field=record.take_id)
+        take = TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n],
+                        float(fps), clipped_fraction=audio.clipped_fraction, source_fps=motion.source_fps)
+    if warn_clipping and take.rate_disagrees:
+        log.warning("%s: the manifest says %g fps but the file is at %g fps; the file's rate is used",
+                    record.motion, record.fps, take.source_fps)
+    return take
 
 
 def take_kind(record: TakeRecord) -> str:
@@ -310,6 +325,11 @@ class Dataset:
             log.warning("%s: %d of %d takes have clipped audio (at full scale; the most, %s, %.3g%% of its "
                         "samples); their features may be distorted", self.folder, len(clipped), len(takes),
                         worst.record.take_id, 100 * worst.clipped_fraction)
+        off = [t for t in takes if t.rate_disagrees]
+        if off:
+            log.warning("%s: %d of %d takes' motion files are not at the manifest's fps (e.g. %s: manifest %g, "
+                        "file %g fps); the files' rates are used", self.folder, len(off), len(takes),
+                        off[0].record.take_id, off[0].record.fps, off[0].source_fps)
         return takes
 
 

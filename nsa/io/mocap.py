@@ -35,6 +35,7 @@ class Motion:
     fps: float
     path: Path | None = None
     source_units: str = "mm"
+    source_fps: float | None = None  # the file's own rate, once resampled to ``fps``
 
     @property
     def n_frames(self) -> int:
@@ -52,6 +53,7 @@ class Tracks:
     values: np.ndarray
     fps: float
     path: Path | None = None
+    source_fps: float | None = None  # the file's own rate, once resampled to ``fps``
 
 
 def unit_scale(units: str | None, path: Path | None, field_name: str = "units") -> float:

@@ -187,25 +187,15 @@ def resample_frames(x: np.ndarray, fps_from: float, fps_to: float) -> np.ndarray
     return y[skip: skip + n_out].reshape((n_out,) + x.shape[1:])
 
 
-def check_declared_rate(path: str | Path, file_fps: float, declared_fps: float | None) -> None:
-    """Warn when a manifest's ``fps`` (informational) disagrees with the file's own rate, the one
-    used: a wrong export setting or a wrong manifest is then seen, not trained on in silence."""
-    if declared_fps is not None and abs(file_fps - declared_fps) > 0.01 * declared_fps:
-        log.warning("%s: the manifest says %g fps but the file is at %g fps; the file's rate is used", path,
-                    declared_fps, file_fps)
-
-
 def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
-                 mapping: str | Path | MarkerMapping | None = None, max_gap_s: float = 0.25,
-                 declared_fps: float | None = None) -> Motion:
-    """The import chain: read -> canonical layout -> fill gaps (<= ``max_gap_s``) -> resample to ``fps``.
+                 mapping: str | Path | MarkerMapping | None = None, max_gap_s: float = 0.25) -> Motion:
+    """The import chain: read -> canonical layout -> fill gaps (<= ``max_gap_s``) -> resample to ``fps``
+    (``source_fps``: the file's own rate).
 
     A partial mapping (EMA sensors, a reduced marker set) returns only the markers it maps.
-    ``declared_fps``: the rate a manifest gives (``check_declared_rate``).
     """
     m = mapping if isinstance(mapping, MarkerMapping) or mapping is None else load_mapping(mapping)
     motion = read_motion(path, units)
-    check_declared_rate(path, motion.fps, declared_fps)
     m = resolve_mapping(motion, m)
     said = f"declared {motion.source_units or m.units}" if motion.source_units or m.units else \
         "the file, the manifest and the mapping declare none, so mm"
@@ -228,4 +218,4 @@ def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
     if not low <= size <= high:
         log.warning("%s: %s %.1f mm, implausible for a face; are the units right (%s)? Set them with a "
                     "'# units: cm' line, the manifest's units column or the mapping's units", path, what, size, said)
-    return replace(motion, points=pts, fps=float(fps))
+    return replace(motion, points=pts, fps=float(fps), source_fps=motion.fps)

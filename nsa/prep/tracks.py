@@ -42,7 +42,7 @@ import numpy as np
 
 from nsa.errors import InputError, ModelFileError
 from nsa.io.mocap import Tracks, read_tracks
-from nsa.prep.markers import check_declared_rate, resample_frames
+from nsa.prep.markers import resample_frames
 from nsa.prep.pca import PCA
 
 log = logging.getLogger(__name__)
@@ -258,11 +258,9 @@ def fill_track_gaps(values: np.ndarray, names: Sequence[str], max_gap_frames: in
 
 
 def load_tracks(path: Any, fps: float = 60, channels: Sequence[str] | None = None,
-                max_gap_s: float = 0.25, declared_fps: float | None = None) -> Tracks:
+                max_gap_s: float = 0.25) -> Tracks:
     """Read a tracks CSV (``nsa.io.mocap.read_tracks``; ``channels``: names or patterns, default
-    all), fill short gaps, resample to ``fps``: the tracks twin of ``nsa.prep.markers.load_markers``
-    (``declared_fps`` as there)."""
+    all), fill short gaps, resample to ``fps``: the tracks twin of ``nsa.prep.markers.load_markers``."""
     tr = read_tracks(path, channels)
-    check_declared_rate(path, tr.fps, declared_fps)
     values = fill_track_gaps(tr.values, tr.names, max(1, int(round(max_gap_s * tr.fps))), tr.path)
-    return replace(tr, values=resample_frames(values, tr.fps, fps), fps=float(fps))
+    return replace(tr, values=resample_frames(values, tr.fps, fps), fps=float(fps), source_fps=tr.fps)

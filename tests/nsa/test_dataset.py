@@ -215,3 +215,13 @@ def test_manifest_fps_that_disagrees_with_the_file_is_warned_about(tmp_path, sma
         assert bool(msgs) == warned, msgs
         if warned:
             assert "the manifest says 120 fps but the file is at 60 fps" in msgs[0]
+    # a whole set: one warning with the count, not one per take (as clipped audio)
+    shutil.copy(tmp_path / "d" / "m.c3d", tmp_path / "d" / "m2.c3d")
+    (tmp_path / "d" / "manifest.csv").write_text(
+        "performer,action,audio,motion,fps\nX,laugh,a.wav,m.c3d,120\nX,laugh,a.wav,m2.c3d,120\n")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        Dataset.load(tmp_path / "d").load_takes()
+    msgs = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(msgs) == 1 and "2 of 2 takes' motion files are not at the manifest's fps (e.g. m: manifest 120, file 60" \
+        in msgs[0], msgs
