@@ -7,6 +7,10 @@ mapping table (``nsa.retarget_tracks``, config/arkit_map.toml).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+import numpy as np
+
 ARKIT_NAMES: tuple[str, ...] = (
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
     "eyeSquintLeft", "eyeWideLeft", "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight",
@@ -42,3 +46,14 @@ def arkit_name(channel: str) -> str | None:
 def live_link_pose_name(channel: str) -> str | None:
     """The Live Link Face head/eye rotation a channel stands for, without case; None otherwise."""
     return _POSE_KEY.get(channel.strip().lower())
+
+
+def clip_weights(names: Sequence[str], values: np.ndarray) -> np.ndarray:
+    """``values`` (T, C) with the channels among ``names`` that are ARKit blendshapes clipped to
+    0..1, the range ARKit defines every coefficient in: a synthesis overshoots it a little
+    (PCA reconstruction), and an engine importing the file expects it. Other channels (Live Link
+    Face's head/eye rotations, EMA coordinates) are returned as they are."""
+    cols = [j for j, n in enumerate(names) if arkit_name(n) is not None]
+    out = np.array(values, dtype=np.float64, copy=True)
+    out[:, cols] = np.clip(out[:, cols], 0.0, 1.0)
+    return out

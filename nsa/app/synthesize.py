@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from nsa.arkit import clip_weights
 from nsa.errors import InputError, ModelFileError
 from nsa.hmm.bank import Bank
 from nsa.hmm.bank_classifier import bank_actions
@@ -138,7 +139,8 @@ def _profile_for(bank: Bank, model_path: str | Path, profile: Profile | None,
 
 def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
     if kind == "tracks":
-        write_tracks(out_path, Tracks(bank.preprocessor.channels_, X[:, :, 0], bank.fps))
+        names = bank.preprocessor.channels_
+        write_tracks(out_path, Tracks(names, clip_weights(names, X[:, :, 0]), bank.fps))
     else:
         write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from nsa.arkit import clip_weights
 from nsa.classify import ActionClassifier
 from nsa.hmm.compensate import Compensation, blind_gate, choose_condition, compensate_model
 from nsa.hmm.synth import OOD_FALLBACK_FRACTION, Frames, Synthesizer, combine_frames, far_fraction, options_for
@@ -215,7 +216,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
         prep = bank.preprocessor
         if isinstance(prep, TracksPreprocessor):
             frames_file = {"tracks": str(write_tracks(out / "tracks.csv", Tracks(
-                tuple(prep.channels_), markers[:, :, 0], fps)))}
+                tuple(prep.channels_), clip_weights(prep.channels_, markers[:, :, 0]), fps)))}
         else:
             frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps)))}
         others = len(info["models"]) - 1

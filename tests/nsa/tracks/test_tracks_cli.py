@@ -45,6 +45,8 @@ def test_train_synth_round_trip(tracks_corpus, tmp_path, capsys) -> None:
     back = read_tracks(out)
     assert back.names == TRACK_CHANNELS and len(back.values) == summary["frames"] > 60
     assert summary["kind"] == "tracks" and np.isfinite(back.values).all()
+    # ARKit weights stay in ARKit's 0..1 (the synthesis overshoots a little; engines expect the range)
+    assert back.values.min() >= 0.0 and back.values.max() <= 1.0, (back.values.min(), back.values.max())
     # the model records its kind: a marker output format is refused in one line
     assert main(["synth", str(bank), str(wav), "-o", str(tmp_path / "x.c3d")]) == 1
     err = capsys.readouterr().err.strip()

@@ -43,6 +43,7 @@ def test_replay_drives_the_servos_and_writes_the_channels(tracks_bank, tmp_path,
     assert "markers" not in s["files"] and s["files"]["tracks"] == str(out / "tracks.csv")
     synthesised = read_tracks(out / "tracks.csv")
     assert synthesised.names == TRACK_CHANNELS and len(synthesised.values) == s["frames_played"]
+    assert synthesised.values.min() >= 0.0 and synthesised.values.max() <= 1.0  # ARKit's range, as synth writes
     q, _ = read_servo_csv(out / "servos_sent.csv", RIG.servo_names, NEUTRAL)
     jaw = RIG.servo_names.index("jaw")
     assert q[:, jaw].max() > NEUTRAL[jaw] + 0.05  # the laugh opens the jaw
