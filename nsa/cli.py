@@ -202,13 +202,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return f"{v:>{w}.{4 if tracks else 2}f}" if v is not None and math.isfinite(v) else f"{'–':>{w}}"
 
     acc, beats = res["action_accuracy"], res["t3_best_beats_worst_fraction"]
+    # best-LL = worst-LL in every cell: the other performers left one model per action, so no choice
+    one_model = bool(res["t3_cells"]) and all(c["best_rms_mm"] == c["worst_rms_mm"] for c in res["t3_cells"])
     _report(args, {"summary": res["summary"], "t3_best_beats_worst_fraction":
                    res["t3_best_beats_worst_fraction"], "action_accuracy": res["action_accuracy"],
                    "kind": res["kind"], **({k: res[k] for k in ("channels", "per_channel")} if tracks else {})},
             f"{'method':<12} {'T1':>6} {'T2':>6} {'T3 best':>8} {'T3 worst':>9}  "
             f"(mean RMS, {'track units over ' + str(len(res['channels'])) + ' channels' if tracks else 'mm'})",
             *(f"{m:<12} " + " ".join(cell(s.get(k), w) for k, w in columns) for m, s in res["summary"].items()),
-            f"T3 best beats worst in {f'{100 * beats:.0f}%' if math.isfinite(beats) else '–'} of cells; "
+            (f"T3 best beats worst in {100 * beats:.0f}% of cells; " if math.isfinite(beats) and not one_model else
+             "T3 best beats worst: – (each cell had one model to choose from); " if one_model else
+             "T3 best beats worst: –; ")
             + (f"action accuracy {100 * acc:.1f}% on T1's held-out takes" if math.isfinite(acc) else
                "no T1/T2 scores: they hold out one take of each performer x action, and none has 2 or more"))
     return 0

@@ -105,3 +105,5 @@ def test_one_take_per_cell_prints_dashes_and_why(small_corpus, tmp_path, capsys)
     out = capsys.readouterr().out
     assert "nan" not in out, out
     assert "no T1/T2 scores" in out and "–" in out.splitlines()[1]
+    # two performers, one take each: T3's held-out performer meets one model per action, best = worst
+    assert "T3 best beats worst: – (each cell had one model to choose from)" in out, out
