@@ -145,7 +145,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
         profile = Profile.load(args.profile) if args.profile else active_profile()
     summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name,
                               whole_clip=args.whole_clip, detector=args.detector, profile=profile,
-                              profile_named=bool(args.profile), compensate=args.compensate)
+                              profile_named=bool(args.profile), compensate=args.compensate,
+                              live_link=args.live_link)
     if summary["profile"] is not None and profile is not None:
         print(f"nsa: using {profile.describe()}; --no-profile to run without it", file=sys.stderr)
     elif summary["profile_skipped"]:
@@ -1158,6 +1159,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("audio", help="WAV/FLAC/OGG/MP3 file")
     p.add_argument("-o", "--output", required=True, help="motion file (.c3d, .csv or .tsv; a folder: FOLDER/motion.c3d)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
+    p.add_argument("--live-link", action="store_true",
+                   help="a blendshape model: write the CSV in Live Link Face's layout (Timecode, "
+                        "BlendShapeCount, the 52 ARKit weights), as Unreal's Live Link Face importer reads it")
     p.add_argument("--method", choices=SYNTH_METHODS, default="avhmm+",
                    help="the paper's synthesis or the measured improvement")
     p.add_argument("--model-name", help="use this bank model for the whole clip (no segmentation)")

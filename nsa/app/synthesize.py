@@ -29,7 +29,7 @@ from nsa.hmm.bank import Bank
 from nsa.hmm.bank_classifier import bank_actions
 from nsa.hmm.synth import options_for
 from nsa.io.audio import load_audio
-from nsa.io.mocap import Motion, Tracks, write_motion, write_tracks
+from nsa.io.mocap import Motion, Tracks, write_live_link, write_motion, write_tracks
 from nsa.markers import MARKER_NAMES
 from nsa.prep.tracks import preprocessor_kind
 from nsa.profile import Profile
@@ -53,9 +53,11 @@ def segmentation(bank: Bank, method: str, model_name: str | None, whole_clip: bo
 def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: str | Path,
                     method: str = "avhmm+", model_name: str | None = None, *, whole_clip: bool = False,
                     detector: str | Path | None = None, profile: Profile | None = None,
-                    profile_named: bool = False, compensate: str | None = None) -> dict[str, Any]:
+                    profile_named: bool = False, compensate: str | None = None,
+                    live_link: bool = False) -> dict[str, Any]:
     """Audio file → motion file (.c3d/.csv/.tsv); a tracks bank writes a tracks CSV with the
-    channels it was trained on (``nsa.prep.tracks``).
+    channels it was trained on (``nsa.prep.tracks``), or with ``live_link`` (a blendshape bank)
+    Live Link Face's CSV layout (``nsa.io.mocap.write_live_link``), which engines import.
 
     Returns a summary: frames, seconds, the model used, its selection margin, the bank's action
     guess, the synthesis real-time factor and ``segmentation``; per event (module docstring) also
@@ -83,6 +85,9 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     if kind == "tracks" and Path(out_path).suffix.lower() != ".csv":
         raise InputError(f"a tracks model ({len(bank.preprocessor.channels_)} channels) writes a "
                          f"tracks CSV; give -o FILE.csv", path=out_path, field="-o")
+    if live_link and kind != "tracks":
+        raise InputError("Live Link Face's layout holds blendshape weights, and this model synthesises "
+                         "markers; drop --live-link (or train on a blendshape capture)", field="--live-link")
     audio = load_audio(audio_path, bank.sr)
     how = segmentation(bank, method, model_name, whole_clip)
     if detector is not None and how != "events":
@@ -94,7 +99,7 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     used = {"profile": None if profile is None else str(profile.path), "profile_skipped": skipped}
     if how == "events":
         return {**_per_event(bank, audio.samples, out_path, kind, detector, profile, compensate,
-                             widen=default and profile is None), **used}
+                             widen=default and profile is None, live_link=live_link), **used}
     t0 = time.perf_counter()
     A = bank.audio_features(audio.samples)
     margin: float | None
@@ -113,7 +118,7 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
             action = bank.classify_action(A)[0]
         except InputError:
             action = None
-    _write(out_path, bank, kind, X)
+    _write(out_path, bank, kind, X, live_link)
     duration = len(A) / bank.fps
     return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
             "model": name, "margin": margin, "action": action, "method": method, "kind": kind,
@@ -137,10 +142,11 @@ def _profile_for(bank: Bank, model_path: str | Path, profile: Profile | None,
     return profile, None
 
 
-def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray) -> None:
+def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray, live_link: bool = False) -> None:
     if kind == "tracks":
         names = bank.preprocessor.channels_
-        write_tracks(out_path, Tracks(names, clip_weights(names, X[:, :, 0]), bank.fps))
+        tracks = Tracks(names, clip_weights(names, X[:, :, 0]), bank.fps)
+        (write_live_link if live_link else write_tracks)(out_path, tracks)
     else:
         write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
 
@@ -171,7 +177,7 @@ def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_
 
 def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
                detector: str | Path | None, profile: Profile | None,
-               compensate: str | None = None, *, widen: bool = False) -> dict[str, Any]:
+               compensate: str | None = None, *, widen: bool = False, live_link: bool = False) -> dict[str, Any]:
     """The events path: segmented and chosen as ``nsa replay`` does, with the live path's
     detector settings (``[detect]`` of config/live.toml, the profile's room on top). ``widen``
     (MODEL ``default``): the bank's audio widened to the voice world after the classifier is
@@ -192,7 +198,7 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
         t0 = time.perf_counter()
         X, info = synthesize_clip(bank, samples, classifier, detect=detect, compensation=compensation)
         seconds = time.perf_counter() - t0
-    _write(out_path, bank, kind, X)
+    _write(out_path, bank, kind, X, live_link)
     duration = len(X) / bank.fps
     return {"output": str(out_path), "frames": int(len(X)), "duration_s": duration,
             "model": info["model"], "margin": None, "action": info["action"],

@@ -206,6 +206,39 @@ def _live_link_grid(header: list[str], rows: list[list[str]], path: Path,
     return ["time_s"] + header[2:], grid
 
 
+def write_live_link(path: str | Path, tracks: Tracks) -> Path:
+    """``tracks`` in Live Link Face's CSV layout (``Timecode,BlendShapeCount,EyeBlinkLeft,...``),
+    what Unreal's Live Link Face importer and tools made for the app read: the 52 ARKit weights in
+    ARKit's order (capitalised as the app writes them; a blendshape the tracks do not hold is 0, its
+    rest weight), then the head/eye rotations the tracks hold, one row per frame with an
+    ``HH:MM:SS:FF.000`` timecode from 00:00:00:00. Written atomically. The frame rate must be one
+    the app records at (``LIVE_LINK_RATES``): the file carries no rate, only frame numbers."""
+    from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
+
+    path = Path(path)
+    rate = int(round(tracks.fps))
+    if abs(tracks.fps - rate) > 1e-6 or rate not in LIVE_LINK_RATES:
+        raise InputError(f"Live Link Face's layout needs a frame rate of {LIVE_LINK_RATES}, got "
+                         f"{tracks.fps:g} fps", path=path, field="fps")
+    other = [n for n in tracks.names if arkit_name(n) is None and live_link_pose_name(n) is None]
+    if other:
+        raise InputError(f"Live Link Face's layout holds ARKit blendshapes and head/eye rotations only; "
+                         f"these channels are neither: {other[:5]}", path=path, field="channels")
+    values = np.asarray(tracks.values, dtype=np.float64).reshape(len(tracks.values), len(tracks.names))
+    column = {arkit_name(n) or live_link_pose_name(n): j for j, n in enumerate(tracks.names)}
+    poses = [n for n in LIVE_LINK_POSE_NAMES if n in column]
+    names = [n[0].upper() + n[1:] for n in ARKIT_NAMES] + poses
+    cols = [column.get(n) for n in (*ARKIT_NAMES, *poses)]
+    lines = [",".join(("Timecode", "BlendShapeCount", *names))]
+    for i in range(len(values)):
+        s, f = divmod(i, rate)
+        tc = f"{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}:{f:02d}.000"
+        row = ["0" if j is None else ("" if np.isnan(values[i, j]) else f"{values[i, j]:.6g}") for j in cols]
+        lines.append(",".join((tc, str(len(names)), *row)))
+    write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)

@@ -105,3 +105,10 @@ def test_synth_default_is_the_default_bank_as_replay_takes_it(stream, tmp_path, 
         assert (got["action"], got["model"], got["animated"]) == (want["action"], want["model"], want["animated"])
         assert got["start_s"] == pytest.approx(want["start_s"]) and got["ood_fraction"] == pytest.approx(want["ood_fraction"])
     np.testing.assert_allclose(read_c3d(out).points, X, atol=1e-3)
+
+
+def test_live_link_layout_of_a_marker_bank_is_refused_in_one_line(tiny_bank_dir, stream, tmp_path, capsys) -> None:
+    wav, _ = stream
+    assert main(["synth", str(tiny_bank_dir), str(wav), "-o", str(tmp_path / "m.csv"), "--live-link"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "--live-link" in err and "markers" in err and "\n" not in err and not (tmp_path / "m.csv").exists()

@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES
 from nsa.errors import InputError
-from nsa.io.mocap import declared_kind, read_tracks
+from nsa.io.mocap import LIVE_LINK_RATES, declared_kind, read_tracks
 from nsa.prep.tracks import load_tracks
 from nsa.retarget_tracks import load_tracks_map
 from robot.config import load_rig
@@ -98,3 +100,36 @@ def test_bad_timecodes_are_one_line_errors(tmp_path, edit, match) -> None:
     with pytest.raises(InputError, match=match) as e:
         read_tracks(path)
     assert str(path) in str(e.value) and "Timecode" in str(e.value) and "\n" not in str(e.value)
+
+
+# --- writing: synthesised blendshapes in the app's layout --------------------------------------
+@settings(max_examples=25, deadline=None)
+@given(rate=st.sampled_from(LIVE_LINK_RATES), frames=st.integers(1, 200), seed=st.integers(0, 2**31 - 1))
+def test_written_live_link_reads_back_on_its_grid(tmp_path_factory, rate, frames, seed) -> None:
+    from nsa.io.mocap import Tracks, write_live_link
+
+    rng = np.random.default_rng(seed)
+    names = ["jawOpen", "mouthSmileLeft", "HeadYaw"]  # a subset, and a pose channel
+    values = rng.uniform(0, 1, (frames, len(names)))
+    path = write_live_link(tmp_path_factory.mktemp("llf") / "out.csv", Tracks(names, values, rate))
+    header = path.read_text().splitlines()[0].split(",")
+    assert header[:3] == ["Timecode", "BlendShapeCount", "EyeBlinkLeft"] and len(header) == 2 + 52 + 1
+    if frames < rate:  # the reader needs a second of timecodes to know the rate
+        return
+    back = read_tracks(path)
+    assert back.fps == rate and len(back.values) == frames
+    col = {n.lower(): j for j, n in enumerate(back.names)}
+    np.testing.assert_allclose(back.values[:, col["jawopen"]], values[:, 0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(back.values[:, col["headyaw"]], values[:, 2], rtol=1e-5, atol=1e-6)
+    absent = [col[n.lower()] for n in ARKIT_NAMES if n not in names]
+    assert np.all(back.values[:, absent] == 0)  # a blendshape the tracks lack rests at 0
+
+
+def test_live_link_refuses_what_it_cannot_hold(tmp_path) -> None:
+    from nsa.io.mocap import Tracks, write_live_link
+
+    with pytest.raises(InputError, match="frame rate"):
+        write_live_link(tmp_path / "a.csv", Tracks(["jawOpen"], np.zeros((10, 1)), 100.0))
+    with pytest.raises(InputError, match="TR_x"):
+        write_live_link(tmp_path / "b.csv", Tracks(["jawOpen", "TR_x"], np.zeros((10, 2)), 60.0))
+    assert not (tmp_path / "a.csv").exists() and not (tmp_path / "b.csv").exists()

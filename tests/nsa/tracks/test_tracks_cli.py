@@ -51,6 +51,15 @@ def test_train_synth_round_trip(tracks_corpus, tmp_path, capsys) -> None:
     assert main(["synth", str(bank), str(wav), "-o", str(tmp_path / "x.c3d")]) == 1
     err = capsys.readouterr().err.strip()
     assert "tracks" in err and "\n" not in err and not (tmp_path / "x.c3d").exists()
+    # --live-link: the same synthesis in Live Link Face's layout, read back as the app's export is
+    llf = tmp_path / "out.llf.csv"
+    assert main(["-q", "synth", str(bank), str(wav), "-o", str(llf), "--live-link"]) == 0
+    assert llf.read_text().startswith("Timecode,BlendShapeCount,EyeBlinkLeft,")
+    again = read_tracks(llf)
+    col = {n.lower(): j for j, n in enumerate(again.names)}
+    ours = np.stack([again.values[:, col[n.lower()]] for n in TRACK_CHANNELS], axis=1)
+    assert again.fps == 60 and ours.shape == back.values.shape
+    np.testing.assert_allclose(ours, back.values, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.slow  # ~15-30 s: the quick protocol's T1, T2, T3 and K sweep on 16 takes
