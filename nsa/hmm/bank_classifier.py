@@ -764,4 +764,5 @@ def default_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 
     return _cached(classifier_path(bank, speakers), ActionClassifier.load,
                    lambda: train_bank_classifier(bank, speakers, n_jobs, speech_gate=SPEECH_GATE_ALPHA),
                    "default classifier", f"training the default action classifier on the voice world ({speakers} "
-                   "speakers): once per bank, then cached; about two minutes on 2 cores for the shipped world")
+                   "speakers): once per bank, then cached; a few minutes on 2 cores for the shipped world "
+                   "(2-6 min seen on fresh machines, the longer ones under load)")
