@@ -154,7 +154,9 @@ def test_a_studio_take_gets_no_capture_processing() -> None:
 
 def test_the_cache_tag_names_only_what_is_drawn() -> None:
     assert NO_CAPTURE.tag() == "" and Capture(p_agc=0.0, p_ns=0.0) == NO_CAPTURE
-    assert Capture(p_agc=0.5).tag() != Capture(p_agc=1.0).tag() != Capture(p_ns=1.0).tag()
+    tags = [c.tag() for c in (Capture(p_agc=0.5), Capture(p_agc=1.0), Capture(p_ns=1.0), Capture(p_opus=1.0),
+                              Capture(p_agc=1.0, p_ns=1.0))]
+    assert len(set(tags)) == len(tags), tags  # every pair apart (a chained != compared neighbours only)
     assert "agc" in Capture(p_agc=0.5).tag() and "ns" in Capture(p_ns=0.5).tag()
 
 
