@@ -29,7 +29,7 @@ from nsa.hmm.bank import Bank
 from nsa.hmm.bank_classifier import bank_actions
 from nsa.hmm.synth import options_for
 from nsa.io.audio import load_audio
-from nsa.io.mocap import Motion, Tracks, write_live_link, write_motion, write_tracks
+from nsa.io.mocap import Motion, Tracks, check_live_link, write_live_link, write_motion, write_tracks
 from nsa.markers import MARKER_NAMES
 from nsa.prep.tracks import preprocessor_kind
 from nsa.profile import Profile
@@ -88,6 +88,8 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     if live_link and kind != "tracks":
         raise InputError("Live Link Face's layout holds blendshape weights, and this model synthesises "
                          "markers; drop --live-link (or train on a blendshape capture)", field="--live-link")
+    if live_link:  # before the synthesis, not after it
+        check_live_link(bank.preprocessor.channels_, bank.fps, out_path)
     audio = load_audio(audio_path, bank.sr)
     how = segmentation(bank, method, model_name, whole_clip)
     if detector is not None and how != "events":

@@ -206,6 +206,21 @@ def _live_link_grid(header: list[str], rows: list[list[str]], path: Path,
     return ["time_s"] + header[2:], grid
 
 
+def check_live_link(names: Sequence[str], fps: float, path: str | Path | None = None) -> None:
+    """What ``write_live_link`` refuses, as one InputError: a rate the app does not record at, or a
+    channel that is neither an ARKit weight nor a head/eye rotation (a caller checks before the work)."""
+    from nsa.arkit import arkit_name, live_link_pose_name
+
+    rate = int(round(fps))
+    if abs(fps - rate) > 1e-6 or rate not in LIVE_LINK_RATES:
+        raise InputError(f"Live Link Face's layout needs a frame rate of {LIVE_LINK_RATES}, got "
+                         f"{fps:g} fps", path=path, field="fps")
+    other = [n for n in names if arkit_name(n) is None and live_link_pose_name(n) is None]
+    if other:
+        raise InputError(f"Live Link Face's layout holds ARKit blendshapes and head/eye rotations only; "
+                         f"these channels are neither: {other[:5]}", path=path, field="channels")
+
+
 def write_live_link(path: str | Path, tracks: Tracks) -> Path:
     """``tracks`` in Live Link Face's CSV layout (``Timecode,BlendShapeCount,EyeBlinkLeft,...``),
     what Unreal's Live Link Face importer and tools made for the app read: the 52 ARKit weights in
@@ -216,14 +231,8 @@ def write_live_link(path: str | Path, tracks: Tracks) -> Path:
     from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
 
     path = Path(path)
+    check_live_link(tracks.names, tracks.fps, path)
     rate = int(round(tracks.fps))
-    if abs(tracks.fps - rate) > 1e-6 or rate not in LIVE_LINK_RATES:
-        raise InputError(f"Live Link Face's layout needs a frame rate of {LIVE_LINK_RATES}, got "
-                         f"{tracks.fps:g} fps", path=path, field="fps")
-    other = [n for n in tracks.names if arkit_name(n) is None and live_link_pose_name(n) is None]
-    if other:
-        raise InputError(f"Live Link Face's layout holds ARKit blendshapes and head/eye rotations only; "
-                         f"these channels are neither: {other[:5]}", path=path, field="channels")
     values = np.asarray(tracks.values, dtype=np.float64).reshape(len(tracks.values), len(tracks.names))
     column = {arkit_name(n) or live_link_pose_name(n): j for j, n in enumerate(tracks.names)}
     poses = [n for n in LIVE_LINK_POSE_NAMES if n in column]
