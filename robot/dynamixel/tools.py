@@ -14,12 +14,13 @@ from typing import Any, Iterator
 from robot.backend import TorqueReport
 from robot.config import RigConfig
 from robot.dynamixel.bus import DynamixelBus
-from robot.dynamixel.calibration import Calibration, ServoCalibration, calibration_path, save_calibration
+from robot.dynamixel.calibration import (Calibration, ServoCalibration, calibration_path, load_calibration,
+                                         save_calibration)
 from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler, open_port
 from robot.dynamixel.checks import usb_latency_timer_ms
 from robot.dynamixel.tables import BAUD_RATES, MODEL_BY_NUMBER, MODELS, Reg, model_name, model_spec
 from robot.dynamixel.units import ServoUnits, signed
-from robot.errors import CommError, RobotError, SafetyError
+from robot.errors import CommError, RigConfigError, RobotError, SafetyError
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +158,9 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
     path = Path(output) if output else calibration_path(rig)
     servos: dict[str, ServoCalibration] = {}
     advice: list[str] = []
+    # a non-interactive run re-records neutral only: the MIN/MAX ticks an earlier (interactive)
+    # calibration measured by hand are kept, not silently dropped
+    earlier = _earlier_limit_ticks(path, rig) if non_interactive else {}
     with open_bus(rig, port, baud) as bus:
         for s in rig.servos:
             bus.ping(s.id)
@@ -179,7 +183,8 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
 
         for s in rig.servos:
             if non_interactive:
-                servos[s.name] = ServoCalibration(s.id, present(s.id))
+                lo, hi = earlier.get(s.name, (None, None))
+                servos[s.name] = ServoCalibration(s.id, present(s.id), lo, hi)
                 continue
             ask(f"move {s.name} (id {s.id}) to its NEUTRAL pose, then press Enter ")
             neutral = present(s.id)
@@ -210,10 +215,23 @@ def calibrate(rig: RigConfig, port: str | None = None, baud: int | None = None, 
         be.connect()
         be.close()
         written = True
-    for a in advice:
-        log.warning("%s", a)
+    kept = sorted(earlier)
     return {"calibration_file": str(path), "servos": {n: c.__dict__ for n, c in servos.items()},
-            "advice": advice, "eeprom_written": written, "torque_off": torque.line(), "ok": True}
+            "advice": advice, "eeprom_written": written, "torque_off": torque.line(),
+            "kept_limit_ticks": kept, "ok": True}
+
+
+def _earlier_limit_ticks(path: Path, rig: RigConfig) -> dict[str, tuple[int, int]]:
+    """The measured MIN/MAX ticks of each servo in an existing calibration file (none if absent)."""
+    if not path.exists():
+        return {}
+    try:
+        cal = load_calibration(path, rig)
+    except RigConfigError as e:
+        raise RigConfigError(f"{e}; the earlier calibration holds MIN/MAX ticks a non-interactive run would "
+                             f"keep: fix or remove the file first") from e
+    return {n: (c.min_tick, c.max_tick) for n, c in cal.servos.items()
+            if c.min_tick is not None and c.max_tick is not None}
 
 
 def format_result(action: str, res: dict[str, Any]) -> str:
@@ -235,6 +253,9 @@ def format_result(action: str, res: dict[str, Any]) -> str:
     if action == "calibrate":
         lines = [f"calibration written to {res['calibration_file']}"]
         lines += [f"  {n:<16} neutral tick {c['neutral_tick']}" for n, c in res["servos"].items()]
+        if res.get("kept_limit_ticks"):
+            lines.append(f"  MIN/MAX ticks kept from the earlier calibration for {len(res['kept_limit_ticks'])} "
+                         f"servo(s); neutral re-recorded (run without --non-interactive to measure them again)")
         lines += [f"  advice: {a}" for a in res["advice"]]
         if res["eeprom_written"]:
             lines.append("  EEPROM: limits, Return Delay Time and Operating Mode written")

@@ -93,6 +93,36 @@ def test_servo_calibrate_non_interactive_writes_the_file_atomically(pty_chain, t
         assert be.read_state()["jaw"].position == pytest.approx(rig.servo("jaw").neutral, abs=1e-3)
 
 
+def test_non_interactive_calibration_keeps_the_limits_measured_by_hand(pty_chain, tmp_path) -> None:
+    # the builder measured MIN/MAX interactively, then re-recorded neutral with --non-interactive:
+    # the hand-measured ticks were silently replaced by "not measured"
+    from robot.dynamixel.calibration import Calibration, ServoCalibration, save_calibration
+
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    rig = load_rig(rig_file)
+    earlier = {"jaw": ServoCalibration(4, 2048, 1900, 2400),
+               "neck_yaw": ServoCalibration(rig.servo("neck_yaw").id, 2048)}
+    path = save_calibration(Calibration(earlier), tmp_path / "rig.calibration.json")
+    chain.servo(4).pos = 2101.0
+    r = nsa("servo", "calibrate", "--port", pty.path, "--rig", str(rig_file), "--non-interactive")
+    assert r.returncode == 0, r.stderr
+    cal = load_calibration(path, rig)
+    jaw = cal.servos["jaw"]
+    assert (jaw.neutral_tick, jaw.min_tick, jaw.max_tick) == (2101, 1900, 2400)
+    assert cal.servos["neck_yaw"].min_tick is None  # never measured: still not measured
+    said = [line for line in r.stdout.splitlines() if "kept" in line]
+    assert said == ["  MIN/MAX ticks kept from the earlier calibration for 1 servo(s); neutral re-recorded "
+                    "(run without --non-interactive to measure them again)"], r.stdout
+    # an unreadable earlier file is not replaced blindly: one line, nothing written, before the bus
+    path.write_text('{"format": 1, "servos": {"jaw": {"id": 4, "neutral_tick": "x"}}}')
+    r = nsa("servo", "calibrate", "--port", pty.path, "--rig", str(rig_file), "--non-interactive")
+    assert r.returncode == 1 and r.stderr.strip().count("\n") == 0, r.stderr
+    assert "neutral_tick: expected an integer" in r.stderr and "fix or remove the file first" in r.stderr
+    assert "x" in path.read_text()
+
+
 def test_bad_calibration_file_is_one_clear_line(pty_chain, tmp_path) -> None:
     chain, pty = pty_chain
     rig_file = tmp_path / "rig.toml"
@@ -148,6 +178,20 @@ def test_interactive_calibration_records_neutral_and_limits(pty_chain, tmp_path,
     # the parts the hands did not move: not "narrow min/max to +0.00..+0.00" (a frozen part), but redo
     others = [a for a in res["advice"] if not a.startswith("jaw:")]
     assert len(others) == len(rig.servos) - 1 and all("did not move between the prompts" in a for a in others), others
+    assert res["kept_limit_ticks"] == []  # measured, not kept
+
+
+def test_calibrate_prints_each_advice_once(pty_chain, tmp_path) -> None:
+    # each advice came twice: a WARNING on stderr and an "advice:" line on stdout
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    shutil.copy(DEFAULT_RIG, rig_file)
+    proc = subprocess.run([sys.executable, "-m", "nsa.cli", "servo", "calibrate", "--port", pty.path, "--rig",
+                           str(rig_file)], input="\n" * 54, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout + proc.stderr
+    assert out.count("did not move between the prompts") == 18, out  # the hands moved nothing: 18 advices
+    assert out.count("jaw: MIN and MAX read the same position") == 1, out
 
 
 def test_servo_simulate_serves_a_chain_for_other_commands() -> None:
