@@ -339,13 +339,16 @@ def _t3(folds: list[dict[str, Any]], sex: dict[str, str], rows: list[dict[str, A
               "T3_total_s": float(sum(f["seconds"] for f in folds))}
     # A (person, action) cell counts for the paper's claim when its best-LL mean beats worst-LL.
     # The headline key is the paper's method; the methods that select a model are reported too.
+    # Every held-out take met one candidate (best-LL = worst-LL model): there was no choice to
+    # score, so the fractions are undefined (NaN, null in JSON), not a 0 % that reads as a failure.
+    no_choice = bool(sex_rows) and all(s["best"] == s["worst"] for s in sex_rows)
     fractions = {}
     for m in ("avhmm", "avhmm+", "state_means"):
         m_cells = _best_worst_cells([r for r in rows if r["table"] == "T3" and r["method"] == m])
         if m == "avhmm":
             cells = m_cells
         fractions[m] = (float(np.mean([c["best_beats_worst"] for c in m_cells]))
-                        if m_cells else float("nan"))
+                        if m_cells and not no_choice else float("nan"))
     return {"t3_cells": cells, "t3_best_beats_worst_fraction": fractions["avhmm"],
             "t3_best_beats_worst_fraction_by_method": fractions,
             "sex_analysis": sex_analysis(sex_rows, sex), "t3_selection": sex_rows,

@@ -31,13 +31,16 @@ def test_results_carry_the_keys_others_rely_on(quick_results):
     # The headline fractions are recomputed from the per-take rows they summarise.
     by_method = res["t3_best_beats_worst_fraction_by_method"]
     assert by_method["avhmm"] == res["t3_best_beats_worst_fraction"]
+    # A choice was scored when some held-out take's best-LL model is not its worst-LL one (the quick
+    # protocol's two performers leave one candidate per action: then the fractions are null).
+    chose = any(s["best"] != s["worst"] for s in res["t3_selection"])
     for m in ("avhmm", "avhmm+", "state_means"):
         cells: dict = {}
         for r in res["takes"]:
             if r["table"] == "T3" and r["method"] == m:
                 cells.setdefault((r["person"], r["action"]), {"best": [], "worst": []})[r["pick"]].append(r["rms_mm"])
         wins = [np.mean(c["best"]) < np.mean(c["worst"]) for c in cells.values()]
-        assert cells and by_method[m] == pytest.approx(np.mean(wins)), m
+        assert cells and by_method[m] == (pytest.approx(np.mean(wins)) if chose else None), m
     print(f"[eval quick] action accuracy {res['action_accuracy']:.3f}, unknown voice "
           f"{res['action_accuracy_unknown_voice']:.3f}")
     assert res["action_accuracy"] >= 0.75, "the bank should tell synthetic actions apart"
@@ -101,9 +104,15 @@ def test_one_take_per_cell_prints_dashes_and_why(small_corpus, tmp_path, capsys)
         for r in keep:
             w.writerow({**r, "audio": str(small_corpus / r["audio"]), "motion": str(small_corpus / r["motion"])})
     capsys.readouterr()
-    assert main(["eval", str(tmp_path), "--protocol", "quick", "--jobs", "1"]) == 0
+    assert main(["eval", str(tmp_path), "--protocol", "quick", "--jobs", "1",
+                 "--json", str(tmp_path / "e.json")]) == 0
     out = capsys.readouterr().out
     assert "nan" not in out, out
     assert "no T1/T2 scores" in out and "–" in out.splitlines()[1]
     # two performers, one take each: T3's held-out performer meets one model per action, best = worst
     assert "T3 best beats worst: – (each cell had one model to choose from)" in out, out
+    # ... so the JSON's fraction is null (no choice was scored), not 0.0; the cells are still listed
+    res = json.loads((tmp_path / "e.json").read_text())
+    assert res["t3_cells"] and all(c["best_rms_mm"] == c["worst_rms_mm"] for c in res["t3_cells"])
+    assert res["t3_best_beats_worst_fraction"] is None
+    assert all(v is None for v in res["t3_best_beats_worst_fraction_by_method"].values())
