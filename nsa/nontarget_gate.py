@@ -68,6 +68,9 @@ class KindGate(SpeechGate):
     def features(self, A: np.ndarray) -> np.ndarray:
         return nontarget_features(A, self.fps, self.feature_set)
 
+    def feature_key(self) -> tuple[Any, ...]:
+        return (*super().feature_key(), self.feature_set)
+
     def eligible(self, f: np.ndarray) -> bool:
         return True
 

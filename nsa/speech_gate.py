@@ -49,6 +49,7 @@ neither real read sentence (docs/results/classifier_open_set.md, "Session 22: O,
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Self
@@ -76,6 +77,11 @@ SYLLABIC_HZ = (3.0, 7.0)
 MODULATION_HZ = (0.5, 20.0)
 FOLDS = 5
 _DB = 10.0 / np.log(10.0)
+# A fit's features of events already seen in this process, by content (``SpeechGate.fit_features``):
+# every bank's default classifier fits its gates on the same ~1550 voice-world events, and their
+# features were ~20 s of a 29 s gate fit. Cleared when it reaches ``_MEMO_MAX`` entries (~0.5 KB each).
+_FEATURE_MEMO: dict[tuple[Any, ...], np.ndarray] = {}
+_MEMO_MAX = 100_000
 
 
 def find_peaks(x: np.ndarray, prominence: float, distance: int) -> np.ndarray:
@@ -251,6 +257,29 @@ class SpeechGate:
         """Whether an event of features ``f`` can be gated at all."""
         return eligible(f, self.min_span_s, self.min_nuclei)
 
+    def feature_key(self) -> tuple[Any, ...]:
+        """What ``features`` depends on besides the event's frames (a subclass that changes
+        ``features`` extends it): the memo of ``fit_features`` is keyed by it."""
+        return (type(self).__qualname__, self.VERSION, self.fps)
+
+    def fit_features(self, X: Sequence[np.ndarray]) -> np.ndarray:
+        """``features`` of each event of ``X`` stacked, each computed once per process per
+        ``feature_key`` and event content (its float64 frames, as ``features`` reads them):
+        the same numbers, bit for bit, as computing them afresh."""
+        fk = self.feature_key()
+        out = []
+        for A in X:
+            a = np.ascontiguousarray(A, dtype=float)
+            key = (fk, a.shape, hashlib.sha256(a.data).digest())
+            f = _FEATURE_MEMO.get(key)
+            if f is None:
+                if len(_FEATURE_MEMO) >= _MEMO_MAX:
+                    _FEATURE_MEMO.clear()
+                f = _FEATURE_MEMO[key] = self.features(a)
+                f.flags.writeable = False  # shared by every fit that meets this event
+            out.append(f)
+        return np.stack(out)
+
     def _fit_lr(self, F: np.ndarray, is_speech: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         from sklearn.linear_model import LogisticRegression
 
@@ -273,7 +302,7 @@ class SpeechGate:
                                                                  for v in (usable, strata)):
             raise InputError(f"{len(X)} events, {len(is_speech)} labels, {len(groups)} speakers", field="labels")
         ys = np.asarray(is_speech, dtype=bool)
-        F = np.stack([self.features(A) for A in X])
+        F = self.fit_features(X)
         ok = np.array([self.eligible(f) for f in F])
         if usable is not None:
             ok &= np.asarray(usable, dtype=bool)
