@@ -395,11 +395,11 @@ def _say_torque(gate: Any, rig: Any) -> None:
 def cmd_servo(args: argparse.Namespace) -> int:
     from robot.dynamixel import tools as servo_tools
     from robot.config import load_rig
-    from robot.dynamixel.tables import BAUD_RATES
+    from robot.dynamixel.tables import HOST_BAUD_RATES
 
-    if args.baud is not None and args.baud not in BAUD_RATES.values():
-        raise UsageError(f"--baud {args.baud}: not a Dynamixel baud rate; expected one of "
-                         f"{', '.join(str(b) for b in BAUD_RATES.values())}")
+    if args.baud is not None and args.baud not in HOST_BAUD_RATES:
+        raise UsageError(f"--baud {args.baud}: not a Dynamixel baud rate dynamixel_sdk can set; expected one of "
+                         f"{', '.join(str(b) for b in HOST_BAUD_RATES)}")
     rig = load_rig(args.rig)
     res = _servo_action(servo_tools, rig, args)  # a bus failure: one line, exit 1 (main)
     _report(args, res, servo_tools.format_result(args.action, res))

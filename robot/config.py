@@ -104,12 +104,12 @@ def _servo_table() -> Table:
 
 def rig_schema() -> Table:
     """config/rig.toml as the strict loader (nsa.config) checks it: every key, type and range."""
-    from robot.dynamixel.tables import BAUD_RATES, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS, OPERATING_MODES
+    from robot.dynamixel.tables import BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS, HOST_BAUD_RATES, OPERATING_MODES
 
     return Table({
         "rig": Table({"name": Field(str), "frame_rate": Field(float, gt=0.0, max=1000.0)}),
         "bus": Table({
-            "port": Field(str), "baudrate": Field(int, choices=tuple(BAUD_RATES.values())),
+            "port": Field(str), "baudrate": Field(int, choices=HOST_BAUD_RATES),
             "protocol": Field(float, choices=(2.0,)), "return_delay_us": Field(int, min=0, max=508),
             "operating_mode": Field(str, choices=tuple(OPERATING_MODES)),
             "state_rate_hz": MapOf(Field(float, gt=0.0, max=1000.0), keys=("position", "temperature")),

@@ -35,8 +35,8 @@ from robot.dynamixel.calibration import Calibration, calibration_path, load_cali
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
 from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler, open_port
 from robot.dynamixel.sdk import PortHandler
-from robot.dynamixel.tables import (BAUD_RATES, BUS_WATCHDOG_FIRED, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS,
-                                    EEPROM_END, OPERATING_MODES, ModelSpec, Reg, model_name, model_spec)
+from robot.dynamixel.tables import (BUS_WATCHDOG_FIRED, BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_MS, EEPROM_END,
+                                    HOST_BAUD_RATES, OPERATING_MODES, ModelSpec, Reg, model_name, model_spec)
 from robot.dynamixel.units import ServoUnits, signed
 from robot.errors import CommError, RigConfigError, RobotError, ServoFaultError, UnknownServoError
 
@@ -241,7 +241,7 @@ class DynamixelBackend(SafeExit):
         """No servo answers: look for them at the other baud rates (one broadcast PING each)."""
         assert self.bus is not None
         found = None
-        for baud in BAUD_RATES.values():
+        for baud in HOST_BAUD_RATES:
             if baud == self.baudrate or not self.bus.set_baudrate(baud):
                 continue
             log.info("no servo answers at %d baud; trying %d", self.baudrate, baud)

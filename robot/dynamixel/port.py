@@ -30,7 +30,7 @@ from typing import Any, TypeVar
 
 from dynamixel_sdk import PortHandler
 
-from robot.dynamixel.tables import BAUD_RATES
+from robot.dynamixel.tables import HOST_BAUD_RATES
 from robot.errors import CommError
 
 T = TypeVar("T")
@@ -149,9 +149,8 @@ def open_port(port: Any, name: str) -> None:
             " (list the serial ports with: nsa devices)"
         raise CommError(f"cannot open serial port {name}: {e}{hint}") from e
     if not ok:
-        usable = [b for b in BAUD_RATES.values() if PortHandler.getCFlagBaud(port, b) > 0]
         raise CommError(f"{name}: baud rate {port.baudrate} is not one dynamixel_sdk supports; "
-                        f"use one of {', '.join(str(b) for b in usable)}")
+                        f"use one of {', '.join(str(b) for b in HOST_BAUD_RATES)}")
 
 
 def check_port(name: str, baudrate: int) -> None:

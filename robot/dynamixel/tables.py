@@ -104,6 +104,9 @@ READ_ONLY = frozenset({Reg.MODEL_NUMBER, Reg.FIRMWARE_VERSION, Reg.HARDWARE_ERRO
 # Baud Rate register value -> bit/s (the same on the three models).
 BAUD_RATES: dict[int, int] = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
                               6: 4_000_000, 7: 4_500_000}
+# The ones a host can drive: dynamixel_sdk's PortHandler has no 4.5 Mbps (getCFlagBaud refuses it,
+# and its custom-baud path is a TODO), so a --baud, rig file or scan offers only these.
+HOST_BAUD_RATES: tuple[int, ...] = tuple(b for b in BAUD_RATES.values() if b != 4_500_000)
 
 OPERATING_MODES: dict[str, int] = {"current": 0, "velocity": 1, "position": 3, "extended_position": 4,
                                    "current_position": 5, "pwm": 16}

@@ -18,7 +18,7 @@ from robot.dynamixel.calibration import (Calibration, ServoCalibration, calibrat
                                          save_calibration)
 from robot.dynamixel.port import DEFAULT_LATENCY_MS, NsaPortHandler, open_port
 from robot.dynamixel.checks import usb_latency_timer_ms
-from robot.dynamixel.tables import BAUD_RATES, MODEL_BY_NUMBER, MODELS, Reg, model_name, model_spec
+from robot.dynamixel.tables import HOST_BAUD_RATES, MODEL_BY_NUMBER, MODELS, Reg, model_name, model_spec
 from robot.dynamixel.units import ServoUnits, signed
 from robot.errors import CommError, RigConfigError, RobotError, SafetyError
 
@@ -47,7 +47,7 @@ def scan(rig: RigConfig, port: str | None = None, baud: int | None = None) -> di
         found = bus.broadcast_ping()
         elsewhere = None
         if not found:
-            for b in BAUD_RATES.values():
+            for b in HOST_BAUD_RATES:
                 if b == baudrate:
                     continue
                 log.info("no servo answers at %d baud; trying %d", baudrate, b)

@@ -284,23 +284,38 @@ def test_a_baud_rate_no_servo_has_is_a_usage_error(pty_chain) -> None:
     for action in (["scan"], ["ping"], ["reboot", "--id", "4"], ["calibrate", "--non-interactive"]):
         r = nsa("servo", *action, "--port", pty.path, "--baud", "12345")
         assert r.returncode == 2 and "Traceback" not in r.stderr, (action, r.stderr[-2000:])
-        assert r.stderr.strip() == "nsa: error: --baud 12345: not a Dynamixel baud rate; expected one of " \
-                                   "9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000", r.stderr
+        assert r.stderr.strip() == "nsa: error: --baud 12345: not a Dynamixel baud rate dynamixel_sdk can set; " \
+                                   "expected one of 9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000", r.stderr
     r = nsa("servo", "simulate", "--baud", "12345", "--duration", "1")
     assert r.returncode == 2 and "not a Dynamixel baud rate" in r.stderr and "simulated chain" not in r.stdout
     assert sum(chain.stats.packets.values()) == 0
 
 
-def test_a_baud_rate_the_sdk_cannot_set_is_one_line(pty_chain, tmp_path) -> None:
-    # 4.5 Mbps is a Dynamixel rate (and the rig file may name it), but dynamixel_sdk cannot set it
+def test_a_baud_rate_the_sdk_cannot_set_is_never_offered(pty_chain, tmp_path) -> None:
+    # 4.5 Mbps is a Dynamixel rate, but dynamixel_sdk cannot set it: the --baud usage message
+    # listed it, and the rig file took it, then the port said "not one dynamixel_sdk supports"
+    from dynamixel_sdk import PortHandler
+
+    from robot.dynamixel.tables import BAUD_RATES, HOST_BAUD_RATES
+
+    assert HOST_BAUD_RATES == tuple(b for b in BAUD_RATES.values() if PortHandler.getCFlagBaud(None, b) > 0)
     chain, pty = pty_chain
+    r = nsa("servo", "scan", "--port", pty.path, "--baud", "4500000")
+    assert r.returncode == 2 and "4500000" not in r.stderr.split("expected one of")[1], r.stderr
     rig_file = tmp_path / "rig.toml"
     rig_file.write_text(DEFAULT_RIG.read_text().replace("baudrate = 1000000", "baudrate = 4500000"))
-    for args in (["--baud", "4500000"], ["--rig", str(rig_file)]):
-        r = nsa("servo", "scan", "--port", pty.path, *args)
-        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
-        assert r.stderr.strip() == f"nsa: error: {pty.path}: baud rate 4500000 is not one dynamixel_sdk supports; " \
-                                   "use one of 9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000", r.stderr
+    r = nsa("servo", "scan", "--port", pty.path, "--rig", str(rig_file))
+    assert r.returncode == 1 and r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr, r.stderr
+    assert "bus.baudrate" in r.stderr and "4000000" in r.stderr and "4500000" in r.stderr, r.stderr
+    assert sum(chain.stats.packets.values()) == 0  # refused before the bus
+    # the port's own refusal (a rate the OS or adapter cannot set) lists the same rates
+    from robot.dynamixel.port import NsaPortHandler, open_port
+    from robot.errors import CommError
+
+    port = NsaPortHandler(pty.path)
+    port.baudrate = 4_500_000
+    with pytest.raises(CommError, match="use one of 9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000$"):
+        open_port(port, pty.path)
 
 
 def test_servo_reboot_clears_a_hardware_error_and_confirms_torque_off(pty_chain) -> None:
