@@ -52,6 +52,7 @@ from nsa.features import MfccConfig, NoiseFloor
 from nsa.hmm import gauss, viterbi
 from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.synth import SynthOptions, reduction, take_neighbours, window_frames
+from nsa.io.arrayfile import array_sha256, held_array_sha256
 
 QUIET_SHARE = 0.1  # the clip's quietest tenth of frames give its noise spectrum
 
@@ -459,9 +460,9 @@ def blind_gate(models: Sequence[AVHMM], cfg: MfccConfig, fps: float,
                null: Sequence[np.ndarray] | None = None) -> BlindGate:
     """``BlindGate.of_models``, once per process for the same training takes and null."""
     h = hashlib.sha256(f"{cfg} {fps}".encode())
-    for m in models:
-        h.update(np.ascontiguousarray(m.train_audio_).tobytes())
-        h.update(np.asarray(m.lengths_, dtype=np.int64).tobytes())
+    for m in models:  # the training takes hashed once per array (replay asks once per event)
+        lengths = array_sha256(np.asarray(m.lengths_, dtype=np.int64))
+        h.update(f"{held_array_sha256(m.train_audio_)}:{lengths};".encode())
     for a in null or ():
         h.update(b"null" + np.ascontiguousarray(a).tobytes())
     key = h.hexdigest()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import weakref
 import zipfile
 import zlib
 from collections.abc import Collection, Mapping
@@ -41,6 +42,27 @@ def array_sha256(a: np.ndarray) -> str:
     h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
     h.update(a.tobytes())
     return h.hexdigest()
+
+
+_HELD_DIGESTS: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
+
+
+def held_array_sha256(a: np.ndarray) -> str:
+    """``array_sha256`` of an array that is replaced, never edited, once per array object: a
+    fitted model's training frames (a fit, a load and ``nsa adapt``'s copies all assign new
+    arrays; 6 MB for the default bank, most of what a per-call key would hash). Not for arrays
+    edited in place: their digest would be the first one's."""
+    if not isinstance(a, np.ndarray):
+        return array_sha256(np.asarray(a))
+    key = id(a)
+    held = _HELD_DIGESTS.get(key)
+    if held is None or held[0]() is not a:
+        def forget(_: object) -> None:  # the entry leaves with its array, before its id is reused
+            _HELD_DIGESTS.pop(key, None)
+
+        held = (weakref.ref(a, forget), array_sha256(a))
+        _HELD_DIGESTS[key] = held
+    return held[1]
 
 
 def _digest(record: Mapping[str, Any]) -> str:

@@ -23,7 +23,6 @@ these slopes; another bank is refused in one line.
 from __future__ import annotations
 
 import hashlib
-import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -31,7 +30,7 @@ import numpy as np
 
 from nsa.errors import InputError
 from nsa.hmm.compensate import blind_rt60, snr_db
-from nsa.io.arrayfile import array_sha256
+from nsa.io.arrayfile import array_sha256, held_array_sha256
 from nsa.live.ports import ModelBank
 
 # rank kind -> the descriptors it normalises for (indices into ``descriptors``' output), and the
@@ -130,24 +129,6 @@ def _fit(bank: ModelBank, pairs: _Pairs, dims: tuple[int, ...]) -> ChannelNorm:
 _PAIRS: dict[tuple[str, str], _Pairs] = {}
 # the audio HMM a model's scores come from (``AVHMM.score``): small, hashed on every call
 _EMISSIONS = ("startprob_", "transmat_", "audio_means_", "audio_covars_")
-_TAKE_DIGESTS: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
-
-
-def _takes_digest(a: np.ndarray) -> str:
-    """``array_sha256`` of a model's training frames, once per array object: a fitted model's
-    record of its takes is replaced, never edited (a fit, a load and ``nsa adapt``'s copies all
-    assign new arrays), and at 6 MB for the default bank it is most of what a key would hash."""
-    if not isinstance(a, np.ndarray):
-        return array_sha256(np.asarray(a))
-    key = id(a)
-    held = _TAKE_DIGESTS.get(key)
-    if held is None or held[0]() is not a:
-        def forget(_: object) -> None:  # the entry leaves with its array, before its id is reused
-            _TAKE_DIGESTS.pop(key, None)
-
-        held = (weakref.ref(a, forget), array_sha256(a))
-        _TAKE_DIGESTS[key] = held
-    return held[1]
 
 
 def norm_key(bank: ModelBank) -> str:
@@ -158,7 +139,7 @@ def norm_key(bank: ModelBank) -> str:
     h = hashlib.sha256(f"{bank.sr} {bank.fps} {bank.features}".encode())
     for n in bank.names:
         m, e = bank.model(n), bank.entries[n]
-        h.update(f"{n}:{e.person}:{e.action}:{_takes_digest(m.train_audio_)}:{array_sha256(np.asarray(m.lengths_))}".encode())
+        h.update(f"{n}:{e.person}:{e.action}:{held_array_sha256(m.train_audio_)}:{array_sha256(np.asarray(m.lengths_))}".encode())
         for k in _EMISSIONS:
             if hasattr(m, k):
                 h.update(f"{k}:{array_sha256(np.asarray(getattr(m, k)))};".encode())

@@ -9,6 +9,7 @@ import copy
 import numpy as np
 import pytest
 
+from nsa.io import arrayfile
 from nsa.live import channel_rank
 from nsa.live.channel_rank import norm_key
 
@@ -54,6 +55,7 @@ def test_a_second_call_does_not_hash_the_training_frames_again(tiny_bank, monkey
         return real(a)
 
     monkeypatch.setattr(channel_rank, "array_sha256", counted)
+    monkeypatch.setattr(arrayfile, "array_sha256", counted)  # held_array_sha256's
     bank = copy.deepcopy(tiny_bank)  # arrays no earlier test has hashed
     frames = {bank.model(n).train_audio_.size for n in bank.names}
     first = norm_key(bank)
@@ -68,9 +70,9 @@ def test_a_freed_arrays_digest_is_not_given_to_a_new_one() -> None:
     rng = np.random.default_rng(5)
     for _ in range(50):  # a new array often takes a freed one's id
         a = rng.normal(size=(40, 13))
-        assert channel_rank._takes_digest(a) == channel_rank.array_sha256(a)
+        assert arrayfile.held_array_sha256(a) == arrayfile.array_sha256(a)
         del a
-    assert all(ref() is not None for ref, _ in channel_rank._TAKE_DIGESTS.values())  # freed: gone
+    assert all(ref() is not None for ref, _ in arrayfile._HELD_DIGESTS.values())  # freed: gone
 
 
 @pytest.mark.parametrize("field", ["sr", "fps"])
