@@ -249,6 +249,7 @@ class SafetyGate:
         self.fault: FaultEvent | None = None
         self.degraded: set[str] = set()  # servos lost that safety.continue_without lets the show go on without
         self.torque_on = False
+        self._torque_off_failure: str | None = None  # the last torque-off error logged
         self._goal = self.neutral.copy()
         self._last: np.ndarray | None = None
         self._vel = np.zeros(len(self.names))
@@ -363,8 +364,15 @@ class SafetyGate:
         try:
             self.backend.disable_torque()
             self.torque_on = False
+            self._torque_off_failure = None
         except Exception as e:  # noqa: BLE001 - the bus may be gone; say so, keep closing
-            log.error("could not disable torque: %s", e)
+            # the fault policy tries, then the safe stop tries again: a bus that is gone fails
+            # both times the same way, and the user needs to read it once
+            if str(e) != self._torque_off_failure:
+                log.error("could not disable torque: %s", e)
+            else:
+                log.debug("could not disable torque (again): %s", e)
+            self._torque_off_failure = str(e)
 
     def _seed_from_state(self) -> None:
         states = self._read_checked()

@@ -182,8 +182,23 @@ class DynamixelBackend(SafeExit):
             raise
         self.connected = True
         self._summarise_limit_advice()
+        for line in self._advice_lines():
+            log.warning("%s", line)
+
+    def _advice_lines(self) -> list[str]:
+        """The advice as logged: the same advice for several servos is one line naming them
+        (a Return Delay Time set on the whole chain was 18 near-identical lines)."""
+        groups: dict[tuple[str, str], list[str]] = {}
+        lines: list[str] = []
         for a in self.advice:
-            log.warning("%s", a.message)
+            if a.servo is None or not a.message.startswith(prefix := f"{self.who(a.servo)}: "):
+                lines.append(a.message)
+                continue
+            groups.setdefault((a.field, a.message[len(prefix):]), []).append(a.servo)
+        for (_, rest), names in groups.items():
+            who = self.who(names[0]) if len(names) == 1 else f"{len(names)} servos ({', '.join(names)})"
+            lines.append(f"{who}: {rest}")
+        return lines
 
     def _summarise_limit_advice(self) -> None:
         wide = [a.servo for a in self.advice if a.field == "position_limits"]

@@ -111,12 +111,18 @@ def test_wrong_baud_gets_advice_with_the_right_one(make_sim_rig) -> None:
     assert "--baud" not in str(e.value)  # replay and live, which connect this way, take no --baud
 
 
-def test_return_delay_time_is_advised_and_fixed_only_on_the_flag(make_sim_rig) -> None:
+def test_return_delay_time_is_advised_and_fixed_only_on_the_flag(make_sim_rig, caplog) -> None:
     sim = make_sim_rig(return_delay_us=500)
     be = sim.backend()
-    be.connect()
+    with caplog.at_level(logging.WARNING, logger="robot.dynamixel.backend"):
+        be.connect()
     rdt = [a for a in be.advice if a.field == "return_delay_time"]
     assert len(rdt) == 18 and "Return Delay Time is 500 us" in rdt[0].message
+    # logged as one line naming the servos, not 18 near-identical lines
+    said = [r.getMessage() for r in caplog.records if "Return Delay Time" in r.getMessage()]
+    assert len(said) == 1, said
+    assert said[0].startswith("18 servos (" + ", ".join(s.name for s in sim.rig.servos) + "): Return Delay Time "
+                              "is 500 us, the rig expects 0 us"), said
     assert sim.chain.servo(1).get(Reg.RETURN_DELAY_TIME) == 250
     be.close()
     be = sim.backend(write_eeprom=True)

@@ -79,3 +79,4 @@ def test_a_line_cut_mid_replay_every_servo_stops_and_the_cli_says_torque_is_unco
     assert proc.returncode == 1 and "Traceback" not in err, err[-2000:]
     last = err.strip().splitlines()[-1]
     assert last.startswith("torque off: 0/18 servos confirmed") and "bus watchdog stops them" in last, err[-2000:]
+    assert err.count("could not disable torque") == 1, err[-4000:]  # the fault policy's try, not repeated

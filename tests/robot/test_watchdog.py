@@ -142,3 +142,6 @@ def test_a_closed_port_mid_run_leaves_every_servo_stopped_within_the_watchdog_ti
     report = gate.backend.torque_report
     assert report.confirmed == () and report.line().startswith("torque off: 0/18 servos confirmed")
     assert "bus watchdog stops them within 100 ms" in report.line()
+    # the fault policy and then the safe stop both fail to switch torque off: said once, not twice
+    said = [r for r in caplog.records if r.getMessage().startswith("could not disable torque")]
+    assert len(said) == 1, [r.getMessage() for r in said]
