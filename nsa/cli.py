@@ -231,8 +231,10 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
     report_file(args.md, "--md")
     rig = FaceRig.from_xml_path(None, args.rig)
     frames = neutral = None
+    if (args.mapping or args.units) and not args.markers:
+        raise InputError("--mapping and --units describe the --markers file; give one", field="--markers")
     if args.markers:
-        frames, _, kind = load_motion(args.markers, rig.config)
+        frames, _, kind = load_motion(args.markers, rig.config, units=args.units, mapping=args.mapping)
         if kind != "markers":
             raise InputError("expected a marker file, got a servo trajectory", path=args.markers, field="--markers")
         neutral = estimate_neutral(frames)
@@ -310,7 +312,11 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
 
     rig = FaceRig.from_xml_path(None, args.rig)
     tracks = _tracks_servos(args, rig.config)
-    motion, fps, kind = tracks[:3] if tracks else load_motion(args.motion, rig.config)
+    if tracks and (args.mapping or args.units):
+        raise InputError("--mapping and --units are for a marker file, but this is a tracks file",
+                         path=args.motion, field="--mapping" if args.mapping else "--units")
+    layout = {"units": args.units, "mapping": args.mapping}  # the performer's capture: motion and --neutral
+    motion, fps, kind = tracks[:3] if tracks else load_motion(args.motion, rig.config, **layout)
     neutral = None
     if args.tracks_map is not None and kind != "tracks":
         raise InputError("--tracks-map maps tracks, but this is a marker or servo file", path=args.motion,
@@ -326,7 +332,7 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
         elif args.neutral == "median":
             neutral = estimate_neutral(motion)
         else:  # a recording of the performer at rest (or any of their takes)
-            rest, _, rest_kind = load_motion(args.neutral, rig.config)
+            rest, _, rest_kind = load_motion(args.neutral, rig.config, **layout)
             if rest_kind != "markers":
                 raise InputError("expected a marker file", path=args.neutral, field="--neutral")
             neutral = estimate_neutral(rest)
@@ -1062,6 +1068,15 @@ def _group(sub: Any, name: str, help: str, title: str, example: str,
     return g.add_subparsers(dest=dest or f"{name}_command", metavar="ACTION", required=True)
 
 
+def _marker_layout_args(p: argparse.ArgumentParser, what: str) -> None:
+    """A marker file in the user's own layout, as a data set manifest's mapping and units columns say it."""
+    p.add_argument("--mapping", help=f"marker mapping of the {what}: a config/mappings name or a .toml "
+                                     "file (default: the file's canonical names, else a shipped mapping "
+                                     "that fits; docs/CORPUS.md 'Your marker layout')")
+    p.add_argument("--units", choices=("mm", "cm", "m"),
+                   help=f"units of the {what}'s coordinates (default: what the file or the mapping says, else mm)")
+
+
 def _profile_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--profile", help="speaker profile from `nsa enroll` (default: the active one, if any)")
@@ -1203,6 +1218,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=1500, help="sampled rig poses to fit on")
     p.add_argument("--markers", help="a performer's marker file: aim the warp at their neutral face "
                                      "and down-weight the markers the rig cannot follow")
+    _marker_layout_args(p, "--markers file")
     p.add_argument("--md", help="also write the fit report (held-out joint errors, search) as Markdown")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
@@ -1229,6 +1245,7 @@ def build_parser() -> argparse.ArgumentParser:
                                       "`nsa retarget fit-tracks` file, default the --tracks-map table)")
     p.add_argument("--tracks-map", help="blendshape -> servo table for a tracks file "
                                         "(default for tracks: config/arkit_map.toml)")
+    _marker_layout_args(p, "marker file (and a --neutral file)")
     p.add_argument("--neutral", default="median",
                    help="the performer's neutral face for the warp: 'median' (the take's per-marker "
                         "median; poor for a take that seldom rests, such as a yawn), 'canonical' (the "

@@ -18,7 +18,7 @@ import numpy as np
 from nsa.prep.markers import load_markers, resample_frames
 from nsa.io.servocsv import is_servo_csv, read_servo_csv
 from nsa.live.drive import play_frames
-from nsa.markers import MARKER_GROUPS, N_MARKERS, RIGID_MARKERS, indices
+from nsa.markers import MARKER_GROUPS, MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
 from nsa.retarget import Retarget
 from robot.config import RigConfig
 from robot.safety import SafetyGate
@@ -204,25 +204,36 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
         input_sites=input_sites, extra=extra)
 
 
-def load_motion(path: str | Path, rig: RigConfig) -> tuple[np.ndarray, float, str]:
+def load_motion(path: str | Path, rig: RigConfig, *, units: str | None = None,
+                mapping: str | Path | None = None) -> tuple[np.ndarray, float, str]:
     """A file for ``nsa sim play``: ``(motion, fps, kind)``.
 
     A CSV whose header names servos is a servo trajectory (kind ``"servos"``, rad;
     ``nsa.io.servocsv``: a servo without a column holds its neutral). Anything else
     is a marker file read through ``nsa.prep.markers.load_markers`` and rigidly aligned on the skull
     markers to the canonical head frame (kind ``"markers"``, mm); alignment keeps the performer's
-    own size, which the retarget's warp maps onto the rig.
+    own size, which the retarget's warp maps onto the rig. ``units`` and ``mapping`` are a
+    manifest's columns of the same names (mm/cm/m; a config/mappings name or a .toml path), for a
+    marker file in the user's own layout; a servo trajectory takes neither.
     """
+    from nsa.errors import InputError
     from nsa.prep.align import align_to_reference
     from nsa.prep.headframe import CANONICAL_FACE
 
     path = Path(path)
     if is_servo_csv(path, rig.servo_names):
+        if units is not None or mapping is not None:
+            raise InputError("a servo trajectory (radians, servo columns) takes no marker units or mapping",
+                             path=path, field="--mapping" if mapping is not None else "--units")
         q, fps = read_servo_csv(path, rig.servo_names, [s.neutral for s in rig.servos])
         return q, fps, "servos"
-    motion = load_markers(path, fps=rig.frame_rate)
+    motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
     if motion.points.shape[1:] != (N_MARKERS, 3):
-        raise TargetError(f"{path}: expected the {N_MARKERS} canonical markers, got {len(motion.names)}")
+        missing = [n for n in MARKER_NAMES if n not in motion.names]
+        raise InputError(f"expected the {N_MARKERS} canonical markers, got {len(motion.names)} (a partial "
+                         f"mapping maps no source to {missing[:6]}{'...' if len(missing) > 6 else ''}); "
+                         "the rig's retarget needs all of them", path=path,
+                         field="--mapping" if mapping is not None else None)
     rigid = indices(RIGID_MARKERS)
     aligned, _ = align_to_reference(motion.points, CANONICAL_FACE[rigid], rigid, scale="none")
     return aligned, motion.fps, "markers"
