@@ -485,11 +485,12 @@ REALTIME_ONLY = "--backend dynamixel runs in real time only (use --realtime or a
 
 
 def _check_bus_port(rig: Any, port: str | None) -> None:
-    """--backend dynamixel: the serial port opens, before the models load (a wrong or missing
-    adapter used to be reported only after the synthesis)."""
-    from robot.dynamixel.port import check_port
+    """--backend dynamixel: the serial port opens and every servo of the rig answers PING at the
+    rig's baud rate, before the models load (a wrong adapter, baud rate or servo id used to be
+    reported only after the synthesis)."""
+    from robot.dynamixel.backend import DynamixelBackend
 
-    check_port(port or rig.bus.port, rig.bus.baudrate)
+    DynamixelBackend(rig, port=port).check_reachable()
 
 
 def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:

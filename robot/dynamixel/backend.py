@@ -228,7 +228,27 @@ class DynamixelBackend(SafeExit):
         open_port(port, self.port_name)
         return port
 
+    def check_reachable(self) -> None:
+        """Open the port, PING every servo of the rig (their model numbers checked) and close it
+        again, raising what connect would: a wrong port, baud rate or servo id is found before a
+        command's long work (a first replay trains models for minutes before it connects)."""
+        if self.connected or self._given_bus is not None:
+            return
+        models = {self.ids[n]: self.specs[n] for n in self.servo_names}
+        self.bus = DynamixelBus(self._open_port(), models, names=self.names_by_id, retries=self.retries)
+        try:
+            self._ping_servos()
+        finally:
+            self.bus.close()
+            self.bus = None
+            self.advice.clear()  # connect gathers (and logs) the advice again
+
     def _check_servos(self) -> None:
+        self._ping_servos()
+        for s in self.rig.servos:
+            self._check_servo(s.name)
+
+    def _ping_servos(self) -> None:
         bus = self.bus
         assert bus is not None
         missing = []
@@ -249,8 +269,6 @@ class DynamixelBackend(SafeExit):
                 "check their power and cables, and their ids (nsa servo scan)"
             raise CommError(f"{names} did not answer PING at {self.baudrate} baud on {self.port_name}; {hint}",
                             servo=missing[0].name, servo_id=missing[0].id)
-        for s in self.rig.servos:
-            self._check_servo(s.name)
 
     def _baud_hint(self) -> str:
         """No servo answers: look for them at the other baud rates (one broadcast PING each)."""

@@ -151,13 +151,3 @@ def open_port(port: Any, name: str) -> None:
     if not ok:
         raise CommError(f"{name}: baud rate {port.baudrate} is not one dynamixel_sdk supports; "
                         f"use one of {', '.join(str(b) for b in HOST_BAUD_RATES)}")
-
-
-def check_port(name: str, baudrate: int) -> None:
-    """Open and close ``name`` at ``baudrate`` (one CommError that says why when it cannot), so a
-    command that talks to the bus later finds a wrong, missing or unusable port before its work,
-    not after it (a first replay trains models for minutes first)."""
-    port = NsaPortHandler(name)
-    port.baudrate = baudrate
-    open_port(port, name)
-    port.closePort()

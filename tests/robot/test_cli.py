@@ -354,8 +354,7 @@ def test_replay_ends_with_the_torque_line(replay_files, tmp_path) -> None:
         r.stdout
 
 
-def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising(replay_files, pty_chain,
-                                                                                  tmp_path) -> None:
+def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising(replay_files, tmp_path) -> None:
     # [rig].frame_rate 7 (what the bus budget advised at 57600 baud) passed the connect check, but
     # replay still sent 60 frames a second: 557 of 1282 frames in 62 s, the Bus Watchdog fired,
     # and the run stopped on a "bus-wide failure: no servo answers"
@@ -363,17 +362,19 @@ def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising
     rig_file.write_text(DEFAULT_RIG.read_text().replace("baudrate = 1000000", "baudrate = 57600")
                         .replace("frame_rate = 60 ", "frame_rate = 7 ", 1))
     assert load_rig(rig_file).frame_rate == 7.0
-    chain, pty = pty_chain
-    r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", pty.path, "--rig", str(rig_file),
-            "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
-            "--out", str(tmp_path / "o"), timeout=120)
+    chain = SimChain.from_rig(load_rig(rig_file))  # the servos are at 57600 too: they answer the PINGs
+    with PtyChain(chain) as pty:
+        r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", pty.path, "--rig",
+                str(rig_file), "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
+                "--out", str(tmp_path / "o"), timeout=120)
+    assert pty.error is None
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("nsa: error: nsa replay sends each of the motion's 60 frames a second, and 18 servos "
                            "at 57600 baud need "), last
     assert "raise [bus].baudrate to 1000000, or play the clip with nsa live --input-file CLIP --realtime" in last
     assert "synthesising" not in r.stderr and not (tmp_path / "o" / "servos.csv").exists()  # refused first
-    assert sum(chain.stats.packets.values()) == 0  # before any packet
+    assert dict(chain.stats.packets) == {"PING": 18}  # the servos were looked for, nothing written
 
 
 def test_live_from_a_file_on_the_bus_without_realtime_is_refused_before_the_models_load(replay_files,
@@ -398,6 +399,34 @@ def test_a_port_that_does_not_open_is_reported_before_the_models_load(command, r
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("nsa: error: cannot open serial port /dev/nonexistent-nsa-port: "), last
+
+
+@pytest.mark.parametrize("command", [["replay", "CLIP"], ["live", "--input-file", "CLIP", "--realtime"]])
+@pytest.mark.parametrize("mistake", ["servo id", "baud rate"])
+def test_a_wrong_servo_id_or_baud_is_reported_before_the_models_load(command, mistake, replay_files, pty_chain,
+                                                                     tmp_path) -> None:
+    # the port was checked first, but a wrong servo id or baud rate came out only after the
+    # synthesis (a first replay: minutes of training); a bank that does not exist shows the order
+    chain, pty = pty_chain
+    rig_file = tmp_path / "rig.toml"
+    text = DEFAULT_RIG.read_text()
+    wrong = text.replace("baudrate = 1000000", "baudrate = 57600") if mistake == "baud rate" else \
+        text.replace("id = 4\n", "id = 40\n", 1)
+    assert wrong != text
+    rig_file.write_text(wrong)
+    args = [str(replay_files["clip"]) if a == "CLIP" else a for a in command]
+    r = nsa(*args, "--backend", "dynamixel", "--port", pty.path, "--rig", str(rig_file),
+            "--model", str(tmp_path / "no-such-bank"), "--retarget", str(replay_files["retarget"]),
+            *(["--out", str(tmp_path / "o")] if command[0] == "replay" else []))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    if mistake == "baud rate":
+        assert "did not answer PING at 57600 baud" in last and \
+            "servos answer at 1000000 baud: set [bus].baudrate = 1000000" in last, last
+    else:
+        assert last.startswith("nsa: error: jaw (id 40) did not answer PING at 1000000 baud") and \
+            "their ids (nsa servo scan)" in last, last
+    assert not any(s.torque for s in chain.servos.values())  # looked, moved nothing
 
 
 @pytest.mark.parametrize("safe_state", ["hold", "neutral"])
