@@ -132,6 +132,7 @@ def test_a_bus_that_does_not_answer_the_first_read_is_a_fault_not_a_crash(safe_s
     mock.inject("comm", on="read", count=1)
     with gate:
         assert gate.mode == "fault" and gate.fault.kind == "comm"
+        assert not gate.torque_on  # never switched on (kills `torque_on = True` in __init__)
         for _ in range(5):
             clock.t += DT
             sent = gate.send({"jaw": 0.4})
@@ -724,3 +725,28 @@ def test_a_servo_refusing_torque_and_a_failing_keep_alive_are_faults() -> None:
         clock.t += DT
         assert gate.tick() == {}
         assert gate.mode == "fault" and gate.fault.kind == "comm"
+
+
+def test_a_milder_hardware_fault_while_latched_on_neutral_does_not_cut_torque() -> None:
+    # Kills: `_fault(..., write_failed=False)` defaulting to True: a hold-kind hardware error
+    # reported while the head eased to neutral after a comm fault was taken for a failed write
+    # and cut torque.
+    gate, mock, clock = _gate()
+    with gate:
+        clock.t += DT
+        gate.send({"jaw": 0.3})
+        mock.inject("comm", "jaw", on="read", count=1)
+        clock.t += DT
+        gate.send({"jaw": 0.3})
+        assert gate.fault.action == "neutral"
+        mock.inject("input_voltage", "lid_l")
+        for _ in range(3):
+            clock.t += DT
+            gate.tick()
+        assert gate.fault.kind == "comm" and gate.fault.action == "neutral" and all(mock.torque.values())
+
+
+def test_one_inverted_joint_limit_among_many_is_refused() -> None:
+    # Kills: `np.any(lo > hi)` -> `np.all` in clip_limits.
+    with pytest.raises(ValueError, match="lo <= hi"):
+        clip_limits([0.0, 0.0], [0.0, 1.0], [1.0, 0.0])
