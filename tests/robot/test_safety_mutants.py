@@ -594,9 +594,10 @@ def test_a_measured_start_velocity_past_the_cap_is_flagged_as_both_caps() -> Non
 
 def test_an_infeasible_box_gives_its_closest_corner_for_any_coefficients() -> None:
     # Kills: `prev_lam * a` -> `prev_lam / a` in the infeasible return (unit coefficients hid it).
-    a, b = np.array([[2.0, 0.5]]), np.array([5.0])
-    x, _ = project_constraints([-0.5, -0.5], a, b, [-0.5, -0.5], [-0.4, -0.3])
-    np.testing.assert_allclose(x, [-0.4, -0.3], rtol=0, atol=1e-12)
+    for coef in ([2.0, 0.5], [2.0, 2.0]):
+        a, b = np.array([coef]), np.array([5.0])
+        x, _ = project_constraints([-0.5, -0.5], a, b, [-0.5, -0.5], [-0.4, -0.3], rounds=1)
+        np.testing.assert_allclose(x, [-0.4, -0.3], rtol=0, atol=1e-12)
 
 
 def test_the_watchdog_trips_after_watchdog_ms_not_before() -> None:
