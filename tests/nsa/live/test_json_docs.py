@@ -172,7 +172,8 @@ def test_servo_keys_against_the_simulated_bus(rig, tmp_path, capsys) -> None:
                           (["ping", "--id", "1"], {"port", "servos"}),
                           (["reboot", "--id", "1"], {"port", "servos", "torque_off"}),
                           (["calibrate", "--rig", str(rig_file), "--non-interactive"],
-                           {"servos", "torque_off", "calibration_file", "eeprom_written", "advice"})):
+                           {"servos", "torque_off", "calibration_file", "eeprom_written", "advice",
+                            "kept_limit_ticks"})):
             doc = _run(capsys, "servo", argv[0], "--port", pty.path, *argv[1:])
             _check(doc, keys, f"nsa servo {argv[0]}")
             assert set(doc) == common | own, (argv[0], sorted(set(doc) ^ (common | own)))
