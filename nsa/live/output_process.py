@@ -147,11 +147,12 @@ class FrameRing:
     def age(self, which: int) -> float:
         return time.monotonic() - float(self.clk[which])
 
-    def close(self) -> None:
+    def close(self, unlink: bool = False) -> None:
+        """Detach; the owner (or, with ``unlink``, the reader whose owner is dead) removes it."""
         # the numpy views hold exports of the buffer: drop them before closing it
         del self.ctl, self.clk, self.seq, self.k, self.t, self.q
         self.shm.close()
-        if self.owner:
+        if self.owner or unlink:
             self.shm.unlink()
 
 
@@ -277,7 +278,9 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
             report["torque_on"] = bool(getattr(gate, "torque_on", False))  # a safe state that keeps it
         ring.ctl[_STATE] = _DONE
         _send(conn, ("done", report))
-        ring.close()
+        # a parent killed (SIGKILL) cannot unlink the ring it made: the child does, else Python's
+        # resource tracker warns of a "leaked shared_memory" object when the session is over
+        ring.close(unlink=report["reason"] == "parent died")
 
 
 class _Collector:

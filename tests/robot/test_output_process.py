@@ -15,6 +15,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -148,7 +149,7 @@ PARENT = textwrap.dedent("""
         gate, _ = _live_gate("dynamixel", rig, sys.argv[1], LiveConfig.load(output_hz=100.0), 60.0, paced=True)
         gate.__enter__()
         gate.output.start()
-        print(gate.output.proc.pid, flush=True)
+        print(gate.output.proc.pid, gate.output.ring.name, flush=True)
         neutral = np.array([s.neutral for s in rig.servos])
         k = 0
         while True:
@@ -167,7 +168,8 @@ def test_sigkill_of_the_parent_leaves_the_servos_torque_off_and_the_child_exits(
         parent = subprocess.Popen([sys.executable, "-c", PARENT, pty.path], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         try:
-            child = int(parent.stdout.readline())
+            pid, ring = parent.stdout.readline().split()
+            child = int(pid)
             assert wait_for(lambda: chain.servo(jaw).torque, 30), parent.stderr.read()
             assert wait_for(lambda: len(chain.goals) > 30, 10)      # it is playing
             parent.kill()
@@ -176,6 +178,11 @@ def test_sigkill_of_the_parent_leaves_the_servos_torque_off_and_the_child_exits(
             assert took is not None, "the servos kept torque after the parent was killed"
             assert took < 1.0
             assert wait_for(lambda: not _alive(child), 5.0) is not None, "the output process outlived its parent"
+            # the ring the killed parent made is removed (by the child), with no "resource_tracker:
+            # There appear to be 1 leaked shared_memory objects" warning once the session is over
+            _, err = parent.communicate(timeout=30)   # EOF: the child and the resource tracker are gone too
+            assert "leaked shared_memory" not in err, err[-2000:]
+            assert not (Path("/dev/shm") / ring.lstrip("/")).exists()
         finally:
             parent.kill()
             parent.wait(10)
