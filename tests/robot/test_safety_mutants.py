@@ -51,7 +51,7 @@ def _nearest_on_one_halfspace(y, a, b, lo, hi):
     if f(0.0) >= b:
         return y
     lo_l, hi_l = 0.0, 1.0
-    while f(hi_l) < b:
+    while f(hi_l) < b and hi_l < 1e9:  # b at the box's top may be out of reach by rounding
         hi_l *= 2.0
     for _ in range(200):
         mid = 0.5 * (lo_l + hi_l)
@@ -71,7 +71,7 @@ def _halfspace_in_box(draw):
     a = np.array(draw(st.lists(_coef, min_size=n, max_size=n)))
     # b between a.y and the largest a.x the box allows: the constraint binds and is feasible
     top = float(np.sum(np.where(a > 0, a * hi, a * lo)))
-    b = float(a @ y) + draw(st.floats(0, 1)) * (top - float(a @ y))
+    b = float(a @ y) + draw(st.floats(0, 0.999)) * (top - float(a @ y))
     return y, a, b, lo, hi
 
 
