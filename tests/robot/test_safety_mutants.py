@@ -14,6 +14,7 @@ from robot.config import load_rig
 from robot.errors import RobotError, SafetyError, ServoFaultError
 from robot.safety import RateCaps, SafetyGate, clip_limits, limit_rate, project_constraints
 from robot.simulated import MockBackend
+from tests.robot.conftest import ManualClock
 
 RIG = load_rig()
 NAMES = RIG.servo_names
@@ -21,15 +22,7 @@ NEUTRAL = np.array([s.neutral for s in RIG.servos])
 DT = 1 / RIG.frame_rate
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, dt: float) -> None:
-        self.t += dt
+Clock = ManualClock  # the robot tests' manual clock (tests/robot/conftest.py)
 
 
 def _gate(rig=RIG):

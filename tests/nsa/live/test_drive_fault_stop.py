@@ -9,19 +9,12 @@ from nsa.live.drive import play_frames
 from robot.config import load_rig
 from robot.safety import SafetyGate
 from robot.simulated import MockBackend
+from tests.robot.conftest import ManualClock
 
 RIG = load_rig()
 
 
-class _Clock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, dt: float) -> None:
-        self.t += dt
+_Clock = ManualClock  # the robot tests' manual clock (tests/robot/conftest.py)
 
 
 def test_a_fault_mid_playout_stops_the_frames_and_names_the_fault() -> None:
