@@ -223,19 +223,42 @@ def test_servo_simulate_serves_at_real_time_priority_where_granted() -> None:
     # "bus-wide failure: no servo answers" that no real servo would have caused (load ~11)
     import os
 
-    if not _may_use_sched_fifo():
-        pytest.skip("this process may not use SCHED_FIFO (needs root, CAP_SYS_NICE or an rtprio limit)")
+    granted = _may_use_sched_fifo()
     proc = subprocess.Popen([sys.executable, "-m", "nsa.cli", "servo", "simulate", "--duration", "20"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
-        assert "(1000000 baud, real-time priority)" in line, line
         fifo = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")
                 if os.sched_getscheduler(int(t)) == os.SCHED_FIFO]
-        assert len(fifo) == 1, fifo  # the thread that answers the packets, and only it
+        if granted:
+            assert "(1000000 baud, real-time priority)" in line, line
+            assert len(fifo) == 1, fifo  # the thread that answers the packets, and only it
+        else:  # refused: it says so and serves at normal priority
+            assert "normal priority" in line and "CAP_SYS_NICE" in line, line
+            assert fifo == [], fifo
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_a_refused_real_time_priority_still_serves(rig, monkeypatch) -> None:
+    """Where the OS refuses SCHED_FIFO (no root, no CAP_SYS_NICE) the chain serves anyway, and
+    says it was not granted: the branch a root CI machine never takes by itself."""
+    import os
+
+    from robot.dynamixel.tables import Reg
+
+    def refuse(*_: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    chain = SimChain.from_rig(rig)
+    with PtyChain(chain, realtime=True) as pty:
+        assert not pty.realtime_granted
+        r = nsa("servo", "ping", "--port", pty.path, "--id", "4", "--json")
+    assert pty.error is None and r.returncode == 0, r.stderr
+    row = json.loads(r.stdout)["servos"][0]
+    assert row["ok"] and row["servo"] == "jaw" and chain.servo(4).get(Reg.MODEL_NUMBER) == 1020
 
 
 def test_calibrate_at_end_of_input_is_one_line_with_the_servos_safe(pty_chain, tmp_path) -> None:
