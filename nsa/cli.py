@@ -466,19 +466,27 @@ def _profile(args: argparse.Namespace) -> Any:
     return profile
 
 
-def _bank_and_classifier(args: argparse.Namespace, profile: Any) -> tuple[Any, Any]:
+def _bank_and_classifier(args: argparse.Namespace, profile: Any,
+                         check: Callable[[Any], None] | None = None) -> tuple[Any, Any]:
     """The bank and the action classifier (``nsa.app.synthesize.bank_and_classifier``): the
     profile's bank (checked against ``--model`` when one is given), else ``--model`` or the
-    default bank, which comes widened to the voice world."""
+    default bank, which comes widened to the voice world. ``check(bank)`` runs before the
+    classifier is loaded or trained (on a first run that takes minutes)."""
     from nsa.app.synthesize import bank_and_classifier
 
     if profile is None:
-        return bank_and_classifier(_live_bank(args.model), args.detector, widen=not args.model)
+        bank = _live_bank(args.model)
+        if check is not None:
+            check(bank)
+        return bank_and_classifier(bank, args.detector, widen=not args.model)
     if args.model:
         from nsa.hmm.bank import Bank
 
         profile.check_bank(Bank.load(args.model), args.model)
-    return bank_and_classifier(profile.load_bank(), getattr(args, "detector", None), profile.classifier)
+    bank = profile.load_bank()
+    if check is not None:
+        check(bank)
+    return bank_and_classifier(bank, getattr(args, "detector", None), profile.classifier)
 
 
 REALTIME_ONLY = "--backend dynamixel runs in real time only (use --realtime or a microphone)"
@@ -612,9 +620,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from nsa.live.config import LiveConfig
 
     profile = _profile(args)
-    bank, classifier = _bank_and_classifier(args, profile)
-    if args.backend == "dynamixel":
-        _replay_bus_check(rig, float(bank.fps))
+    # a bus too slow for the motion's frame rate is refused before the classifier trains
+    bus_check = (lambda b: _replay_bus_check(rig, float(b.fps))) if args.backend == "dynamixel" else None
+    bank, classifier = _bank_and_classifier(args, profile, bus_check)
     detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)

@@ -56,6 +56,8 @@ class NsaPortHandler(PortHandler):
         scan during a replay) read the other's replies as garbage ("unknown model 120") and made
         it declare a servo that was there gone from the bus."""
         ok = bool(super().setupPort(cflag_baud))
+        if not ok:
+            return ok
         try:
             fcntl.flock(self.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:
