@@ -123,17 +123,20 @@ class MfccConfig:
         return conf
 
 
-# Options added after front end 2's first model files: recorded only when they differ from their
-# default (off), so a file made before them and one made now with them off carry the same record
-# (and the caches keyed by it stay valid); a file without them reads them as off.
-_LATER_OPTIONS = ("level_floor_db", "level_window_s", "denoise", "dereverb_rt60", "enhance_floor_db")
+# Options added after front end 2's first model files, with the values those files ran with (off):
+# recorded only when they differ from these, so a file made before them and one made now with them
+# off carry the same record (and the caches keyed by it stay valid); a file without them reads them
+# as these. Fixed values, not MfccConfig's current defaults: a default turned on in the code must
+# show in the record (a new cache key) and must not be read into an old file.
+_LATER_OPTIONS: dict[str, Any] = {"level_floor_db": 0.0, "level_window_s": 4.0, "denoise": 0.0,
+                                  "dereverb_rt60": 0.0, "enhance_floor_db": 10.0}
 
 
 def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
     """What a model file stores about its front end (``features`` metadata)."""
-    rec, default = asdict(cfg), asdict(MfccConfig())
-    for key in _LATER_OPTIONS:
-        if rec[key] == default[key]:
+    rec = asdict(cfg)
+    for key, off in _LATER_OPTIONS.items():
+        if rec[key] == off:
             del rec[key]
     return {**rec, "front_end": FRONT_END_VERSION}
 
@@ -151,7 +154,7 @@ def check_front_end(meta: Mapping[str, Any] | None, path: Any = None) -> MfccCon
                              f"{FRONT_END_VERSION}: retrain it (nsa train / nsa detect train)",
                              path=path, field="features")
     try:
-        return MfccConfig.from_mapping(meta)
+        return MfccConfig.from_mapping({**_LATER_OPTIONS, **meta})
     except InputError as e:
         raise ModelFileError(f"unreadable front-end settings ({e})", path=path, field="features") from e
 

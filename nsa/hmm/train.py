@@ -5,6 +5,7 @@ default synthetic corpus and cached."""
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import logging
 import time
@@ -15,6 +16,7 @@ from typing import Any
 
 from nsa.config import MODEL_CONFIG, load_model_config
 from nsa.errors import InputError, ModelFileError
+from nsa.features import front_end_record
 from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.bank import BANK_FILE, MODE_ALIASES, MODES, Bank, BankEntry
 from nsa.hmm.takes import PreparedTake, features_config, prepare_takes
@@ -49,8 +51,8 @@ def _fit_one(name: str, takes: list[PreparedTake], params: dict[str, Any]) -> tu
     model = AVHMM(**params).fit(
         [t.V for t in takes], [t.A for t in takes],
         head=None if any(h is None for h in heads) else heads,
-        # the full-resolution passenger stream is the 30 markers' (tracks takes have none)
-        markers=[t.X.reshape(len(t.X), -1) for t in takes] if takes[0].X.shape[1:] == (30, 3) else None)
+        # the full-resolution passenger stream is the markers' (tracks takes, (T, C, 1), have none)
+        markers=[t.X.reshape(len(t.X), -1) for t in takes] if takes[0].X.shape[-1] == 3 else None)
     return name, model, time.perf_counter() - t0
 
 
@@ -107,15 +109,40 @@ def train_bank(dataset: Any, mode: str = "person-action", n_states: int = 10, se
 
 
 DEFAULT_BANK_STATES = 10
+# Bump when the same corpus, config and options would train another bank: the EM or its kernels
+# (nsa.hmm.avhmm, gauss, viterbi), the preprocessor (nsa.prep), how takes are read and prepared.
+# default_bank's cache key holds it, so an upgraded nsa never loads a bank the old code trained;
+# tests/nsa/hmm/test_cache_versions.py records that code's fingerprint under this number and
+# fails when the code changes and the number does not.
+BANK_VERSION = 1
+
+
+def _resolved(cls: Any, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` with ``cls``'s own defaults for what they leave out: what ``cls(**kwargs)`` runs with."""
+    bound = inspect.signature(cls).bind(**kwargs)
+    bound.apply_defaults()
+    return dict(bound.arguments)
+
+
+def training_record(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", seed: int = 0) -> dict[str, Any]:
+    """What ``default_bank`` trains with besides the corpus, every option resolved (config/model.toml
+    over the code's defaults, ``DEFAULT_BANK_PARAMS``): a default changed in the code, not only in
+    the config, gives another cache key."""
+    hmm = hmm_params({"n_states": n_states, "random_state": seed, **DEFAULT_BANK_PARAMS})
+    return {"bank_version": BANK_VERSION, "mode": MODE_ALIASES.get(mode, mode),
+            "features": front_end_record(features_config()), "hmm": _resolved(AVHMM, hmm),
+            "pca": _resolved(Preprocessor, dict(load_model_config()["pca"]))}
 
 
 def default_bank_folder(corpus: Path, n_states: int = DEFAULT_BANK_STATES,
-                        mode: str = "person-action") -> Path:
-    """Where ``default_bank`` caches the bank trained on ``corpus``."""
+                        mode: str = "person-action", seed: int = 0) -> Path:
+    """Where ``default_bank`` caches the bank trained on ``corpus``: keyed by what the corpus holds,
+    config/model.toml and ``training_record`` (the code's version and every resolved option)."""
     from nsa.paths import cache_dir
 
     h = hashlib.sha256(corpus_key(corpus).encode())
     h.update(MODEL_CONFIG.read_bytes())
+    h.update(json.dumps(training_record(n_states, mode, seed), sort_keys=True).encode())
     return cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
 
 
@@ -145,12 +172,13 @@ DEFAULT_BANK_PARAMS = {"n_restarts": 1}
 def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
                  performers: int = 8, takes: int = 8, seed: int = 0) -> Bank:
     """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed)``, cached under
-    ``nsa.paths.cache_dir()`` (keyed by the corpus manifest and generator record, mode, K and config/model.toml)."""
+    ``nsa.paths.cache_dir()`` (``default_bank_folder``: keyed by the corpus's content, config/model.toml,
+    the training code's version and options)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
 
     corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
-    folder = default_bank_folder(corpus, n_states, mode)
+    folder = default_bank_folder(corpus, n_states, mode, seed)
     if (folder / BANK_FILE).is_file():
         try:
             return Bank.load(folder)
