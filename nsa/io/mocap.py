@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
 from nsa.errors import InputError
 from nsa.io.c3dcheck import check_c3d
 from nsa.io.atomic import atomic_path, write_text
@@ -209,8 +210,6 @@ def _live_link_grid(header: list[str], rows: list[list[str]], path: Path,
 def check_live_link(names: Sequence[str], fps: float, path: str | Path | None = None) -> None:
     """What ``write_live_link`` refuses, as one InputError: a rate the app does not record at, or a
     channel that is neither an ARKit weight nor a head/eye rotation (a caller checks before the work)."""
-    from nsa.arkit import arkit_name, live_link_pose_name
-
     rate = int(round(fps))
     if abs(fps - rate) > 1e-6 or rate not in LIVE_LINK_RATES:
         raise InputError(f"Live Link Face's layout needs a frame rate of {LIVE_LINK_RATES}, got "
@@ -221,29 +220,41 @@ def check_live_link(names: Sequence[str], fps: float, path: str | Path | None = 
                          f"these channels are neither: {other[:5]}", path=path, field="channels")
 
 
-def write_live_link(path: str | Path, tracks: Tracks) -> Path:
-    """``tracks`` in Live Link Face's CSV layout (``Timecode,BlendShapeCount,EyeBlinkLeft,...``),
-    what Unreal's Live Link Face importer and tools made for the app read: the 52 ARKit weights in
-    ARKit's order (capitalised as the app writes them; a blendshape the tracks do not hold is 0, its
-    rest weight), then the head/eye rotations the tracks hold, one row per frame with an
-    ``HH:MM:SS:FF.000`` timecode from 00:00:00:00. Written atomically. The frame rate must be one
-    the app records at (``LIVE_LINK_RATES``): the file carries no rate, only frame numbers."""
-    from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
+# The export's own column order: ARKit's 52 capitalised, but with JawRight before JawLeft and
+# MouthRight before MouthLeft (ARKit documents left first), then the nine head/eye rotations,
+# always all 61 (BlendShapeCount 61). Tools that read the CSV by position (Blender add-ons, Unity
+# scripts) rely on it; nsa's own reader goes by name. Live Link Face's UDP packets use ARKit's order
+# instead (``nsa.live.stream``).
+def _export_order() -> tuple[str, ...]:
+    names = [n[0].upper() + n[1:] for n in ARKIT_NAMES]
+    for left in ("JawLeft", "MouthLeft"):
+        i = names.index(left)
+        names[i], names[i + 1] = names[i + 1], names[i]
+    return (*names, *LIVE_LINK_POSE_NAMES)
 
+
+LIVE_LINK_CSV_COLUMNS: tuple[str, ...] = _export_order()
+
+
+def write_live_link(path: str | Path, tracks: Tracks) -> Path:
+    """``tracks`` in Live Link Face's CSV export layout (``Timecode,BlendShapeCount,EyeBlinkLeft,
+    ...``), what Unreal's Live Link Face importer and tools made for the app read: exactly the
+    export's 61 columns in its order (``LIVE_LINK_CSV_COLUMNS``; a blendshape or rotation the tracks
+    do not hold is 0, its rest value), one row per frame with an ``HH:MM:SS:FF.000`` timecode from
+    00:00:00:00 and ``BlendShapeCount`` 61. Written atomically. The frame rate must be one the app
+    records at (``LIVE_LINK_RATES``): the file carries no rate, only frame numbers."""
     path = Path(path)
     check_live_link(tracks.names, tracks.fps, path)
     rate = int(round(tracks.fps))
     values = np.asarray(tracks.values, dtype=np.float64).reshape(len(tracks.values), len(tracks.names))
-    column = {arkit_name(n) or live_link_pose_name(n): j for j, n in enumerate(tracks.names)}
-    poses = [n for n in LIVE_LINK_POSE_NAMES if n in column]
-    names = [n[0].upper() + n[1:] for n in ARKIT_NAMES] + poses
-    cols = [column.get(n) for n in (*ARKIT_NAMES, *poses)]
-    lines = [",".join(("Timecode", "BlendShapeCount", *names))]
+    column = {(arkit_name(n) or live_link_pose_name(n) or n).lower(): j for j, n in enumerate(tracks.names)}
+    cols = [column.get(n.lower()) for n in LIVE_LINK_CSV_COLUMNS]
+    lines = [",".join(("Timecode", "BlendShapeCount", *LIVE_LINK_CSV_COLUMNS))]
     for i in range(len(values)):
         s, f = divmod(i, rate)
         tc = f"{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}:{f:02d}.000"
         row = ["0" if j is None else ("" if np.isnan(values[i, j]) else f"{values[i, j]:.6g}") for j in cols]
-        lines.append(",".join((tc, str(len(names)), *row)))
+        lines.append(",".join((tc, str(len(LIVE_LINK_CSV_COLUMNS)), *row)))
     write_text(path, "\n".join(lines) + "\n")
     return path
 

@@ -113,7 +113,7 @@ def test_written_live_link_reads_back_on_its_grid(tmp_path_factory, rate, frames
     values = rng.uniform(0, 1, (frames, len(names)))
     path = write_live_link(tmp_path_factory.mktemp("llf") / "out.csv", Tracks(names, values, rate))
     header = path.read_text().splitlines()[0].split(",")
-    assert header[:3] == ["Timecode", "BlendShapeCount", "EyeBlinkLeft"] and len(header) == 2 + 52 + 1
+    assert header[:3] == ["Timecode", "BlendShapeCount", "EyeBlinkLeft"] and len(header) == 2 + 61  # as the app
     if frames < rate:  # the reader needs a second of timecodes to know the rate
         return
     back = read_tracks(path)
@@ -121,8 +121,8 @@ def test_written_live_link_reads_back_on_its_grid(tmp_path_factory, rate, frames
     col = {n.lower(): j for j, n in enumerate(back.names)}
     np.testing.assert_allclose(back.values[:, col["jawopen"]], values[:, 0], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(back.values[:, col["headyaw"]], values[:, 2], rtol=1e-5, atol=1e-6)
-    absent = [col[n.lower()] for n in ARKIT_NAMES if n not in names]
-    assert np.all(back.values[:, absent] == 0)  # a blendshape the tracks lack rests at 0
+    absent = [col[n.lower()] for n in (*ARKIT_NAMES, *LIVE_LINK_POSE_NAMES) if n not in names]
+    assert np.all(back.values[:, absent] == 0)  # a blendshape or rotation the tracks lack rests at 0
 
 
 def test_live_link_refuses_what_it_cannot_hold(tmp_path) -> None:
