@@ -41,7 +41,7 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "485432ddd471"),
+    "bank": ((1,), "72fcf5ac2001"),
     "front end": ((2,), "618b0c64fe82"),
     "classifier": ((2, 5, 1), "b530e4b73a4f"),
     "speech gates": ((3, 1), "891d2fbcf5fe"),
