@@ -55,10 +55,11 @@ from nsa.live.output_process import OutputProcess, ProcessGate
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
+from nsa.live.stream import ChannelFrames, WeightSink
 from nsa.live.timing import CycleTimer, FrameClock, StageTimes
 from nsa.markers import ACTIONS
 from nsa.motion.plan import Caps
-from nsa.prep.tracks import preprocessor_kind
+from nsa.prep.tracks import TracksPreprocessor, preprocessor_kind
 from nsa.retarget import estimate_neutral
 from nsa.speech_gate import PrefixGate
 
@@ -67,6 +68,10 @@ log = logging.getLogger(__name__)
 # A paced source that delivers nothing for this long is treated as lost (a stalled driver, an
 # unplugged USB microphone that PortAudio still reports active).
 SOURCE_STALL_S = 1.0
+# ... but a device just opened may take a few seconds to deliver its first block (a sound
+# server waking an idle sink: PulseAudio's null sink renders 2 s blocks when idle; a Bluetooth
+# headset switching to its microphone profile), so the first block gets this long.
+FIRST_AUDIO_S = 5.0
 
 STAGES = ("features", "detect", "select", "select_wait", "synth", "retarget", "gate", "frame", "arrival_to_command")
 MAX_EVENTS_KEPT = 10000
@@ -111,7 +116,8 @@ class LivePipeline:
                  classifier: ActionClassifier | None = None, config: LiveConfig | None = None,
                  frame_clock: FrameClock | None = None, clock: Callable[[], float] = time.perf_counter,
                  observer: Callable[[float, np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None], object]
-                 | None = None, caps: Caps | None = None, speech_prefix_gate: PrefixGate | None = None):
+                 | None = None, caps: Caps | None = None, speech_prefix_gate: PrefixGate | None = None,
+                 stream: WeightSink | None = None):
         self.bank = bank
         self.retarget = retarget
         self.gate = gate
@@ -155,6 +161,15 @@ class LivePipeline:
         self._output: MotionOutput | OutputProcess | None = None
         self._output_stats: dict[str, Any] | None = None
         self._gestures: dict[str, OnsetGesture] = {}
+        # ``stream`` (a tracks model): the synthesised channels themselves, per frame, cross-faded
+        # where the servos are, to an engine (``nsa.live.stream``)
+        self._channels: ChannelFrames | None = None
+        if stream is not None:
+            pre = bank.preprocessor
+            if not isinstance(pre, TracksPreprocessor):
+                raise InputError("streaming blendshape weights needs a tracks model (blendshapes); this one "
+                                 "synthesises markers", field="stream")
+            self._channels = ChannelFrames(stream, len(pre.channels_))
 
     # -- selection and synthesis --------------------------------------------------------------
     def synth_for(self, model: str, fallback: bool = False) -> FixedLagSynthesizer:
@@ -187,6 +202,7 @@ class LivePipeline:
         self._ev_len = 0
         self._synth: FixedLagSynthesizer | None = None
         self._synth_target: np.ndarray | None = None
+        self._synth_frame: np.ndarray | None = None    # its last frame in the model's channels
         self._gesture: OnsetGesture | None = None
         self._gesture_pose: np.ndarray | None = None
         self._last_choice_len = 0
@@ -257,7 +273,7 @@ class LivePipeline:
             return
         prev = ev.model
         ev.model, ev.synthesis = new_model, new_how
-        self._synth, self._synth_target = synth, None
+        self._synth, self._synth_target, self._synth_frame = synth, None, None
         self._gesture = self._gesture_pose = None
         if synth is not None:
             # Frames that arrived while the worker ran (a few) are fed here; the current frame
@@ -266,7 +282,7 @@ class LivePipeline:
                 m = synth.push(a)
                 out = m if m is not None else out
             if out is not None:
-                self._synth_target = self.retarget.markers_to_servos(out)
+                self._synth_target, self._synth_frame = self.retarget.markers_to_servos(out), out
             elif self._provisional and new_model is not None:
                 # the lag has not produced a frame yet: the onset gesture fills it (the current
                 # frame is pushed by the caller)
@@ -276,7 +292,7 @@ class LivePipeline:
             n = self.cfg.blend_gesture_s if prev is None else self.cfg.blend_switch_s
         else:
             n = self.cfg.blend_in_s if prev is None else self.cfg.blend_switch_s
-        self.blend.start(self._last_out, int(round(n * self.fps)))
+        self._start_blend(n)
 
     # -- one motion frame ------------------------------------------------------------------------
     def process_frame(self, a: np.ndarray, arrival: float) -> np.ndarray:
@@ -356,10 +372,10 @@ class LivePipeline:
         m = self._synth.push(a)
         t = self._lap("synth", t)
         if m is not None:
-            self._synth_target = self.retarget.markers_to_servos(m)
+            self._synth_target, self._synth_frame = self.retarget.markers_to_servos(m), m
             if self._gesture is not None:  # the synthesised motion takes over from the gesture
                 self._gesture = self._gesture_pose = None
-                self.blend.start(self._last_out, int(round(self.cfg.blend_in_s * self.fps)))
+                self._start_blend(self.cfg.blend_in_s)
             t = self._lap("retarget", t)
         elif self._gesture is not None:
             self._gesture_pose = self._gesture.push(a)
@@ -374,7 +390,13 @@ class LivePipeline:
         was_animated = self._ev.model is not None
         self._reset_event()
         if was_animated:
-            self.blend.start(self._last_out, int(round(self.cfg.blend_out_s * self.fps)))
+            self._start_blend(self.cfg.blend_out_s)
+
+    def _start_blend(self, seconds: float) -> None:
+        n = int(round(seconds * self.fps))
+        self.blend.start(self._last_out, n)
+        if self._channels is not None:
+            self._channels.start_blend(n)
 
     def _emit(self) -> np.ndarray:
         """Blend towards this frame's target and send it through the gate."""
@@ -397,6 +419,18 @@ class LivePipeline:
             sent = send_frame(self.gate, out, self.frame_clock)
         if self._recording is not None:
             self._recording.add_frame(sent)
+        if self._channels is not None:
+            # the same sources in the model's channels: the synthesis, else the onset gesture's,
+            # else (the lag not yet filled) the frame last sent; between events the rest pose
+            if self._synth is None:
+                frame = None
+            elif self._synth_frame is not None:
+                frame = self._synth_frame
+            elif self._gesture is not None and self._gesture_pose is not None:
+                frame = self._gesture.channels()
+            else:
+                frame = self._channels.last
+            self._channels.emit(self.t, frame)
         return sent
 
     # -- the session ------------------------------------------------------------------------------
@@ -492,12 +526,14 @@ class LivePipeline:
         else:
             timer.start()
         last_audio = time.monotonic()
+        stall_s = FIRST_AUDIO_S
         while True:
             if max_frames is not None and self.t >= max_frames:
                 return "duration"
             source.check()
             if self._read_pass(source, buf, max_frames):
                 last_audio = time.monotonic()
+                stall_s = SOURCE_STALL_S
             elif timer is not None:
                 # No audio this pass: the gate's watchdog still runs (on the output thread when
                 # there is one), so a stream that stalls without erroring eases the head to
@@ -506,7 +542,10 @@ class LivePipeline:
                     self.gate.tick()
                 else:
                     self._output.check()
-                if time.monotonic() - last_audio > SOURCE_STALL_S:
+                if time.monotonic() - last_audio > stall_s:
+                    if stall_s == FIRST_AUDIO_S:
+                        raise SourceLostError(f"the input delivered no audio in the {FIRST_AUDIO_S:g} s "
+                                              "after it was opened")
                     raise SourceLostError(f"no audio for {SOURCE_STALL_S:g} s (the input stream stalled)")
             if source.finished:
                 return "end of input"
@@ -557,6 +596,8 @@ class LivePipeline:
         if source is not None:
             out["ring"] = source.ring.stats()
         out["gate"] = self.gate.stats.as_dict()
+        if self._channels is not None:
+            out["stream"] = self._channels.sink.stats()
         fault = self.gate.fault
         out["fault"] = None if fault is None else vars(fault)
         return out
