@@ -542,7 +542,9 @@ class LivePipeline:
                     self.gate.tick()
                 else:
                     self._output.check()
-                if time.monotonic() - last_audio > stall_s:
+                # (audio waiting in the ring is no stall: this process itself was held up, a
+                # stopped or descheduled process, and the device kept delivering)
+                if time.monotonic() - last_audio > stall_s and source.ring.available == 0:
                     if stall_s == FIRST_AUDIO_S:
                         raise SourceLostError(f"the input delivered no audio in the {FIRST_AUDIO_S:g} s "
                                               "after it was opened")
@@ -574,6 +576,7 @@ class LivePipeline:
                 record: str | Path | None, stats_path: str | Path | None,
                 progress: Callable[[str], None] | None) -> LiveResult:
         stats = self.stats(source, timer)
+        _warn_lost_input(stats["ring"], source.sample_rate)
         events = [e.to_dict(self.fps) for e in self.events]
         rec_path = None
         if record is not None and self._recording is not None:
@@ -595,6 +598,8 @@ class LivePipeline:
             out["output"] = self._output_stats
         if source is not None:
             out["ring"] = source.ring.stats()
+            if source.info is not None:
+                out["input"] = source.info
         out["gate"] = self.gate.stats.as_dict()
         if self._channels is not None:
             out["stream"] = self._channels.sink.stats()
@@ -607,6 +612,17 @@ class LivePipeline:
         if self._recording is None:
             return np.zeros((0, len(self.names)))
         return self._recording.servos()
+
+
+def _warn_lost_input(ring: dict[str, int], sample_rate: int) -> None:
+    """One line when audio was lost on the way in: the ring dropped blocks (the frame loop fell
+    behind) or the device flagged an input overflow (its own buffer ran over)."""
+    if ring["overflows"]:
+        log.warning("audio input: %d blocks (%.2f s of audio) dropped because the frame loop fell behind "
+                    "the device (ring full)", ring["overflows"], ring["dropped_samples"] / sample_rate)
+    if ring.get("input_overflows"):
+        log.warning("audio input: the device reported %d input overflows (audio lost before nsa got it)",
+                    ring["input_overflows"])
 
 
 def bank_neutral_face(bank: ModelBank) -> np.ndarray:

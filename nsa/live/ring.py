@@ -40,6 +40,7 @@ class RingBuffer:
         self.overflows = 0
         self.dropped_samples = 0
         self.status_flags = 0   # callbacks that reported any PortAudio status flag
+        self.input_overflows = 0   # ... of them, the device's own input buffer ran over
 
     # -- producer side (callback-safe) ---------------------------------------------------------
     def write(self, block: np.ndarray) -> bool:
@@ -68,6 +69,8 @@ class RingBuffer:
         """Count a callback whose PortAudio status is set (input overflow and the like)."""
         if status:
             self.status_flags += 1
+            if getattr(status, "input_overflow", False):
+                self.input_overflows += 1
 
     # -- consumer side -------------------------------------------------------------------------
     @property
@@ -97,4 +100,4 @@ class RingBuffer:
     def stats(self) -> dict[str, int]:
         return {"capacity": self.capacity, "written": self._write, "read": self._read,
                 "overflows": self.overflows, "dropped_samples": self.dropped_samples,
-                "status_flags": self.status_flags}
+                "status_flags": self.status_flags, "input_overflows": self.input_overflows}

@@ -30,6 +30,7 @@ class Source(Protocol):
     sample_rate: int
     blocksize: int          # samples per producer block (a PortAudio callback)
     ring: RingBuffer
+    info: dict[str, Any] | None   # the device as opened (a microphone; live stats' ``input``)
 
     def start(self) -> None: ...
 
@@ -50,6 +51,7 @@ class _RingSource:
         self.sample_rate = int(sample_rate)
         self.blocksize = int(blocksize)
         self.ring = RingBuffer(max(int(ring_seconds * sample_rate), 2 * blocksize))
+        self.info: dict[str, Any] | None = None
 
     def _on_block(self, block: np.ndarray) -> None:
         self.ring.write(block)
@@ -155,18 +157,45 @@ class MicSource(_RingSource):
     def _finished_callback(self) -> None:
         self._aborted = True
 
+    @property
+    def label(self) -> str:
+        """The device as the user named it, for messages."""
+        if self.info is not None:
+            return f"{self.info['index']}: {self.info['name']}"
+        return "the default input" if self.device is None else repr(self.device)
+
     def start(self) -> None:
         sd = import_sounddevice()
         device = resolve_input_device(sd, self.device)
         try:
+            dev = sd.query_devices(device, "input")
             self._stream = sd.InputStream(device=device, channels=1, samplerate=self.sample_rate,
                                           blocksize=self.blocksize, dtype="float32",
                                           callback=self._callback,
                                           finished_callback=self._finished_callback)
+        except (sd.PortAudioError, ValueError) as e:
+            raise InputError(f"cannot open input device {self.label} at {self.sample_rate} Hz ({e}); "
+                             "list inputs with `nsa devices`", field="--device") from e
+        self.info = {"index": int(dev["index"]), "name": str(dev["name"]),
+                     "hostapi": str(sd.query_hostapis(dev["hostapi"])["name"]),
+                     "samplerate": float(self._stream.samplerate),
+                     "default_samplerate": float(dev["default_samplerate"]),
+                     "channels": 1, "max_input_channels": int(dev["max_input_channels"]),
+                     "blocksize": self.blocksize, "latency_s": float(self._stream.latency)}
+        # The models' features assume this rate: audio at any other (PortAudio may settle on a
+        # nearby rate) would be pitch-shifted and animated as the wrong sound.
+        if abs(self.info["samplerate"] - self.sample_rate) > 0.5:
+            self._stream.close()
+            self._stream = None
+            raise InputError(f"input device {self.label} runs at {self.info['samplerate']:g} Hz, not the "
+                             f"{self.sample_rate} Hz asked for; pick a device that converts (e.g. `default` "
+                             "or `pulse`), see `nsa devices`", field="--device")
+        try:
             self._stream.start()
         except sd.PortAudioError as e:
-            raise InputError(f"cannot open input device {device!r} at {self.sample_rate} Hz ({e}); "
-                             "list inputs with `nsa devices`", field="--device") from e
+            self._stream.close()
+            self._stream = None
+            raise InputError(f"cannot start input device {self.label} ({e})", field="--device") from e
 
     def stop(self) -> None:
         if self._stream is not None:
@@ -183,7 +212,8 @@ class MicSource(_RingSource):
 
     def check(self) -> None:
         if self._aborted or (self._stream is not None and not self._stream.active):
-            raise SourceLostError(f"audio input {self.device!r} stopped delivering (unplugged?)")
+            raise SourceLostError(f"audio input {self.label} stopped delivering (unplugged, or its sound "
+                                  "server stopped?)")
 
 
 def import_sounddevice() -> Any:
