@@ -84,7 +84,7 @@ class RigConfig:
 
 _NUM = (int, float)
 _KINDS = ("comm", "overheating", "overload", "input_voltage", "electrical_shock", "encoder", "hardware",
-          "watchdog", "instruction", "setup")
+          "watchdog", "instruction", "setup", "nonfinite")
 
 
 def _servo_table() -> Table:

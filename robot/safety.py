@@ -186,12 +186,15 @@ class FaultEvent:
 @dataclass
 class SafetyStats:
     """What the gate did. ``clips[servo][kind]`` counts frames in which that servo was clipped
-    for that reason (kinds: limit, velocity, acceleration, constraint, nonfinite)."""
+    for that reason (kinds: limit, velocity, acceleration, constraint, nonfinite: a non-finite
+    target, held at the last finite goal). ``nonfinite_commands`` counts frames refused because
+    the command the gate computed was not finite (a ``nonfinite`` fault)."""
     servo_names: tuple[str, ...]
     frames: int = 0
     clips: dict[str, dict[str, int]] = field(default_factory=dict)
     watchdog_trips: int = 0
     faults: list[FaultEvent] = field(default_factory=list)
+    nonfinite_commands: int = 0   # frames refused because the gate's own command was not finite
 
     def __post_init__(self) -> None:
         for n in self.servo_names:
@@ -208,7 +211,8 @@ class SafetyStats:
         return {"frames": self.frames, "clips_by_kind": self.by_kind(),
                 "clips": {n: {k: v for k, v in c.items() if v} for n, c in self.clips.items() if any(c.values())},
                 "watchdog_trips": self.watchdog_trips,
-                "faults": [f.__dict__ for f in self.faults]}
+                "faults": [f.__dict__ for f in self.faults],
+                "nonfinite_commands": self.nonfinite_commands}
 
 
 class SafetyGate:
@@ -358,7 +362,10 @@ class SafetyGate:
             if self.clock() > t_end or (self.fault is not None and self.fault.action == "torque_off"):
                 break
             self.sleep(self.dt)
+            refused = self.stats.nonfinite_commands
             self._step(self.neutral, self.clock())
+            if self.stats.nonfinite_commands > refused:
+                break  # the chain cannot compute the way home: the servos hold where they are
 
     def _torque_off_quietly(self) -> None:
         try:
@@ -475,7 +482,8 @@ class SafetyGate:
             s, rc = limit_rate(g, self._last, self._vel, dt, self.caps)
         else:  # two frames at one instant: no time to move in
             s, rc = self._last.copy(), RateClipped(*(np.zeros(len(g), dtype=bool),) * 2)
-        if self._a.size and np.any(self._a @ s < self._b - 1e-12):
+        # (a non-finite s is refused below, not repaired: the repair would clip a -inf into its box)
+        if self._a.size and np.isfinite(s).all() and np.any(self._a @ s < self._b - 1e-12):
             box_lo = np.maximum(self.lo, self._last - self.vmax * dt)
             box_hi = np.minimum(self.hi, self._last + self.vmax * dt)
             # A servo that started outside its limits (sagged with torque off) was put on the
@@ -485,6 +493,10 @@ class SafetyGate:
             s2, c_rep = project_constraints(s, self._a, self._b, box_lo, box_hi)
             c_con = c_con | c_rep
             s = s2
+        bad = ~np.isfinite(s)
+        if bad.any():
+            self._refuse_nonfinite(s, bad)
+            return {}
         self.stats.count("limit", c_lim)
         self.stats.count("constraint", c_con)
         self.stats.count("velocity", rc.velocity)
@@ -503,6 +515,19 @@ class SafetyGate:
         if self.stats.frames % self.check_every == 0:
             self._read_checked()
         return sent
+
+    def _refuse_nonfinite(self, s: np.ndarray, bad: np.ndarray) -> None:
+        """The command this step computed is not a number for some servos: a fault inside the
+        chain (the targets were checked on the way in). Nothing of the frame is written (the
+        other servos' values came from the same computation, and writing only some could break a
+        cross-joint constraint), the servos keep the last command the gate checked, and a
+        ``nonfinite`` fault (``hold`` unless the policy says otherwise) is latched."""
+        self.stats.nonfinite_commands += 1
+        names = [self.names[i] for i in np.flatnonzero(bad)]
+        what = ", ".join(f"{n} {float(s[i])!r}" for n, i in zip(names, np.flatnonzero(bad)))
+        self._fault("nonfinite", names[0] if len(names) == 1 else None,
+                    f"the safety chain computed a non-finite command ({what} rad): not written, the servos "
+                    f"keep the last checked command; this is a bug in nsa, please report it", write_failed=True)
 
     # -- faults --
     def _read_checked(self) -> dict[str, ServoState] | None:
@@ -541,6 +566,9 @@ class SafetyGate:
         """A lost servo answers again: torque on where it is, and it follows the show again from
         there under the same caps."""
         i = self.names.index(name)
+        if not math.isfinite(state.position):  # no pose to rejoin from yet: it waits for one
+            log.debug("%s answers again but its position reads %r; it waits", self._who(name), state.position)
+            return
         try:
             self.backend.enable_torque([name])
         except RobotError as e:
@@ -560,7 +588,7 @@ class SafetyGate:
                 self.stats.faults.append(event)
                 log.warning("%s fault: %s", kind, event.message)
             return
-        action = self.rig.safety.fault_policy.get(kind, "torque_off")
+        action = self.rig.safety.fault_policy.get(kind, _DEFAULT_ACTION.get(kind, "torque_off"))
         if self.mode == "fault" and self.fault is not None:
             # Latched already: only a stricter action changes anything, and a neutral ease that
             # cannot be written falls back to torque off.
@@ -577,6 +605,10 @@ class SafetyGate:
 
 
 _SEVERITY = {"hold": 0, "neutral": 1, "torque_off": 2}
+# Fault kinds whose action is not torque_off when safety.fault_policy does not name them: a
+# non-finite command is refused before the bus, so the servos can safely keep the last one
+# (torque off would drop the head for a fault of the software, not of the servos).
+_DEFAULT_ACTION = {"nonfinite": "hold"}
 _REMEDY = {
     "overheating": "let it cool, and look for a jammed part or a load too heavy for it",
     "overload": "something blocks the part, or the load needs more torque than the servo has",

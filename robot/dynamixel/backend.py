@@ -678,13 +678,23 @@ class DynamixelBackend(SafeExit):
         return out
 
     def enable_torque(self, names: Iterable[str] | None = None) -> None:
-        """Torque on, each servo first told to stay where it is (no jump to a stale goal)."""
+        """Torque on, each servo first told to stay where it is (no jump to a stale goal).
+
+        Servos that kept torque (the gate's ``hold`` fault, then ``clear_fault``) have their Bus
+        Watchdog running: one that fired while nothing was written is cleared first (its goal
+        would be refused), and the others are fed while the servos are set up one by one (three
+        transfers each: the last of 18 would wait longer than the watchdog)."""
         bus = self._require()
         self._settle()
+        self._check_watchdog()
         for n in self._names(names):
             if n in self.absent:
                 raise CommError(f"{self.who(n)}: has gone from the bus; cannot enable its torque", servo=n,
                                 servo_id=self.ids[n])
+            if self._t_fed is not None and \
+                    self.clock() - self._t_fed >= self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 4000.0:
+                self._writer.write({})   # the last goals again: feeds every Bus Watchdog, moves nothing
+                self._t_fed = self.clock()
             sid = self.ids[n]
             present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
             bus.write(sid, Reg.GOAL_POSITION, min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1]))
