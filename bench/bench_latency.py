@@ -134,18 +134,22 @@ def make_stream(seconds: float, sr: int, fps: int) -> tuple[np.ndarray, list[Any
     return mixed_stream(clips, sr, np.random.default_rng(SEED), total_s=seconds, speech_fraction=0.2)
 
 
-def audible_onsets(sig: np.ndarray, sr: int, fps: int, placed: list[Any]) -> list[tuple[str, float, float]]:
+def audible_onsets(sig: np.ndarray, sr: int, fps: int, placed: list[Any], bank: Any = None
+                   ) -> list[tuple[str, float, float]]:
     """(label, sound onset s, audible onset s) per non-speech sound: the audible onset is the
     first frame of the run above the live detector's threshold (config/live.toml [detect]) that
     starts an event, found offline on the stream; the earliest moment a level detector at that
-    threshold can know of the sound. Sounds no event starts within are left out."""
+    threshold can know of the sound. Sounds no event starts within are left out. ``bank``: the
+    one live runs (default: the default bank)."""
     from nsa.live.config import LiveConfig
     from nsa.live.events import EventDetector, detect_events
 
-    from nsa.hmm.train import default_bank
+    if bank is None:
+        from nsa.hmm.train import default_bank
 
+        bank = default_bank()
     # the live path's own features (the bank's) and detector settings
-    energy = default_bank().audio_features(sig)[:, 0]
+    energy = bank.audio_features(sig)[:, 0]
     events = detect_events(energy, EventDetector(fps=fps, **LiveConfig.load().detect))
     starts = np.array([ev.onset for ev in events], dtype=float) / fps
     out = []

@@ -776,6 +776,21 @@ def _bus_output_rate(cfg: Any, rig: Any) -> Any:
     return dataclasses.replace(cfg, output_hz=hz)
 
 
+def _check_streamable(bank: Any) -> None:
+    """--live-link-udp: a tracks model of ARKit weights (and head/eye rotations) at a rate Live Link
+    Face carries, checked before the classifier loads or trains."""
+    from nsa.io.mocap import check_live_link
+    from nsa.prep.tracks import preprocessor_kind
+
+    if preprocessor_kind(bank.preprocessor) != "tracks":
+        from nsa.errors import InputError
+
+        raise InputError("streams ARKit blendshape weights, so it needs a tracks model; this one synthesises "
+                         "markers: train one on blendshapes (nsa corpus make OUT --motion tracks, nsa train "
+                         "OUT -o BANK) and pass --model BANK", field="--live-link-udp")
+    check_live_link(bank.preprocessor.channels_, bank.fps)
+
+
 def cmd_live(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -800,6 +815,13 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise UsageError(f"--lag needs 0 or more frames, got {args.lag}")
     if args.backend == "dynamixel" and args.input_file is not None and not args.realtime:
         raise UsageError(REALTIME_ONLY)  # before the models load (the first time: minutes of training)
+    stream_to = None
+    if args.live_link_udp is not None:
+        if args.input_file is not None and not args.realtime:
+            raise UsageError("--live-link-udp streams in real time only (use --realtime or a microphone)")
+        from nsa.live.stream import parse_target
+
+        stream_to = parse_target(args.live_link_udp)
     if args.backend == "dynamixel":
         _check_bus_port(rig, args.port)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
@@ -814,7 +836,7 @@ def cmd_live(args: argparse.Namespace) -> int:
 
         load_audio(args.input_file, sr=None)
     profile = _profile(args)
-    bank, classifier = _bank_and_classifier(args, profile)
+    bank, classifier = _bank_and_classifier(args, profile, None if stream_to is None else _check_streamable)
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         cfg = dataclasses.replace(cfg, detect=profile.detector_settings(cfg.detect))
     paced = args.input_file is None or args.realtime
@@ -833,16 +855,24 @@ def cmd_live(args: argparse.Namespace) -> int:
 
         def observer(t: float, a: Any, target: Any, sent: Any, event: Any) -> None:
             view.frame(t, target, sent, measure(), energy=float(a[0]), event=event)
+    stream = None
+    if stream_to is not None:
+        from nsa.live.stream import LiveLinkUdp
+
+        stream = LiveLinkUdp(*stream_to, bank.preprocessor.channels_, bank.fps, subject=args.live_link_subject)
     pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
                         frame_clock=clock, observer=observer, caps=Caps.from_servos(rig.servos),
-                        speech_prefix_gate=_speech_prefix_gate(args, profile, cfg))
+                        speech_prefix_gate=_speech_prefix_gate(args, profile, cfg), stream=stream)
     pipe.warm_up()
-    log.info("live: %s -> %s (lag %d frames); Ctrl-C stops safely",
-             args.input_file or f"input device {args.device or 'default'}", args.backend, cfg.lag)
+    log.info("live: %s -> %s%s (lag %d frames); Ctrl-C stops safely",
+             args.input_file or f"input device {args.device or 'default'}", args.backend,
+             "" if stream is None else f" and Live Link Face UDP to {stream.target}", cfg.lag)
     try:
         result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
                           stats_path=args.stats, progress=log.info)
     finally:
+        if stream is not None:
+            stream.close()
         _say_torque(gate, rig)
         if view is not None:
             view.close()
@@ -1340,6 +1370,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", help="write latency statistics JSON here")
     p.add_argument("--record", help="save the session (audio, servo CSV) into this folder")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
+    p.add_argument("--live-link-udp", metavar="HOST[:PORT]",
+                   help="also stream the synthesised ARKit blendshape weights of a tracks model as Live Link "
+                        "Face UDP packets, one per motion frame, rest pose between events (Unreal's Live Link "
+                        "Face source listens on port 11111, the default; needs a microphone or --realtime)")
+    p.add_argument("--live-link-subject", default="nsa", metavar="NAME",
+                   help="the subject name an engine lists the stream under (default: nsa)")
     p = _add(sub, "enroll", cmd_enroll, "teach nsa your voice: a guided session that writes a speaker profile",
              "nsa enroll --device 0 --name alex --activate")
     src = p.add_mutually_exclusive_group()

@@ -24,7 +24,9 @@ class OnsetGesture:
     def __init__(self, model: AVHMM, preprocessor: Preprocessor, retarget: Retargeter):
         self.model = model
         self._log_start, self._log_trans = model.log_params()
-        self.poses = np.asarray(retarget.markers_to_servos(preprocessor.inverse(model.means_)))  # (K, n)
+        frames = np.asarray(preprocessor.inverse(model.means_))
+        self.poses = np.asarray(retarget.markers_to_servos(frames))  # (K, n)
+        self._frames = frames.reshape(len(frames), -1)                # (K, the model's channels)
         self._alpha: np.ndarray | None = None
 
     def start(self, A: np.ndarray) -> np.ndarray | None:
@@ -42,3 +44,9 @@ class OnsetGesture:
             alpha = logsumexp(self._alpha[:, None] + self._log_trans, axis=0) + lf
         self._alpha = alpha - logsumexp(alpha)
         return np.exp(self._alpha) @ self.poses
+
+    def channels(self) -> np.ndarray:
+        """The same gesture before the retarget, in the model's own channels (flattened): what
+        a blendshape stream sends. Needs a ``push`` first."""
+        assert self._alpha is not None
+        return np.exp(self._alpha) @ self._frames

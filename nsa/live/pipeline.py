@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from nsa.arkit import arkit_name
 from nsa.classify import ActionClassifier
 from nsa.errors import InputError
 from nsa.features import StreamingMfcc, frame_start
@@ -59,7 +60,7 @@ from nsa.live.stream import ChannelFrames, WeightSink
 from nsa.live.timing import CycleTimer, FrameClock, StageTimes
 from nsa.markers import ACTIONS
 from nsa.motion.plan import Caps
-from nsa.prep.tracks import TracksPreprocessor, preprocessor_kind
+from nsa.prep.tracks import TracksPreprocessor
 from nsa.retarget import estimate_neutral
 from nsa.speech_gate import PrefixGate
 
@@ -169,7 +170,7 @@ class LivePipeline:
             if not isinstance(pre, TracksPreprocessor):
                 raise InputError("streaming blendshape weights needs a tracks model (blendshapes); this one "
                                  "synthesises markers", field="stream")
-            self._channels = ChannelFrames(stream, len(pre.channels_))
+            self._channels = ChannelFrames(stream, bank_neutral_face(bank).ravel())
 
     # -- selection and synthesis --------------------------------------------------------------
     def synth_for(self, model: str, fallback: bool = False) -> FixedLagSynthesizer:
@@ -628,7 +629,14 @@ def _warn_lost_input(ring: dict[str, int], sample_rate: int) -> None:
 def bank_neutral_face(bank: ModelBank) -> np.ndarray:
     """The bank's neutral face (30, 3) mm: the per-marker median of its training frames, in the
     space its synthesised markers live in; re-aims a retarget at the bank's output. A tracks
-    bank's is the per-channel median, (C, 1) in its channels' units."""
+    bank's is (C, 1) in its channels' units: 0 for an ARKit blendshape (ARKit defines 0 as the
+    neutral expression; the median of laughs and yawns left the jaw 15 % open at rest), the
+    per-channel median for any other channel (head/eye rotations, EMA coordinates)."""
     V = np.concatenate([bank.model(n).train_visual_ for n in bank.names])
     X = bank.preprocessor.inverse(V)
-    return np.median(X, axis=0) if preprocessor_kind(bank.preprocessor) == "tracks" else estimate_neutral(X)
+    pre = bank.preprocessor
+    if not isinstance(pre, TracksPreprocessor):
+        return estimate_neutral(X)
+    rest = np.median(X, axis=0)
+    rest[[j for j, c in enumerate(pre.channels_) if arkit_name(c) is not None]] = 0.0
+    return rest

@@ -1,0 +1,205 @@
+"""The live path's synthesised blendshape weights into a game engine, as Live Link Face UDP
+packets (``nsa live --live-link-udp HOST[:PORT]``): what Epic's Live Link Face app sends, so
+Unreal's Live Link Face source (UDP 11111; MetaHuman face blueprints read it) and tools made for
+the app (Blender, Unity, VTuber receivers) take nsa as if it were a phone.
+
+One packet per motion frame, sent from the frame loop (never from the audio callback) on a
+non-blocking socket: a packet the kernel cannot take at once is dropped, not waited for, and a
+send error (an ICMP "port unreachable" from a closed port, no route to the host) is counted and
+swallowed, so the stream can never stop or slow the head. Between events the rest pose (every
+ARKit weight 0, ARKit's neutral expression) is sent, frame after frame: an engine marks a subject
+that stops sending as lost, and the face at rest is what the head shows between events too.
+
+Packet layout (the app's, as the open-source PyLiveLinkFace encodes and decodes it):
+
+    uint32 little-endian  version, 6
+    37 bytes utf-8        device id: '$' and a 36-character UUID
+    int32 big-endian      subject name length, then the name (utf-8)
+    uint32 big-endian     frame number; float32 big-endian sub-frame
+    int32 big-endian      frame rate (fps), int32 big-endian denominator (1)
+    uint8                 value count, 61
+    61 x float32 BE       ARKit's 52 weights in ARKit's documented order (``PACKET_NAMES``:
+                          JawLeft before JawRight, MouthLeft before MouthRight), then HeadYaw,
+                          HeadPitch, HeadRoll, LeftEyeYaw, LeftEyePitch, LeftEyeRoll, RightEyeYaw,
+                          RightEyePitch, RightEyeRoll
+
+The app's CSV export orders Jaw/Mouth Right before Left (``nsa.io.mocap.LIVE_LINK_CSV_COLUMNS``);
+its packets do not, and each is written in its own order. The frame number counts motion frames
+from the session's start (the app sends its time-of-day timecode; Live Link's default evaluation
+uses arrival time, and a session count keeps the numbers increasing across midnight).
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import struct
+import uuid
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
+from nsa.errors import InputError
+from nsa.live.motion import Blend
+
+LIVE_LINK_PORT = 11111          # Unreal's Live Link Face source listens here
+PACKET_VERSION = 6
+PACKET_NAMES: tuple[str, ...] = (*(n[0].upper() + n[1:] for n in ARKIT_NAMES), *LIVE_LINK_POSE_NAMES)
+_N_WEIGHTS = len(ARKIT_NAMES)
+_BODY = struct.Struct(f">Ifii B{len(PACKET_NAMES)}f")
+FLAG = "--live-link-udp"
+
+
+def parse_target(text: str) -> tuple[str, int]:
+    """``HOST[:PORT]`` (``[v6addr]:PORT`` for IPv6; port default 11111) -> (host, port), the host
+    resolved once here: a name that does not resolve is a one-line error before any work."""
+    host, port_text = text.strip(), str(LIVE_LINK_PORT)
+    if host.startswith("["):
+        end = host.find("]")
+        host, rest = (host[1:end], host[end + 1:]) if end > 0 else (host, "")
+        if rest.startswith(":"):
+            port_text = rest[1:]
+    elif host.count(":") == 1:
+        host, port_text = host.split(":")
+    if not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise InputError(f"expected HOST[:PORT] with a port 1-65535 (Unreal's Live Link Face source: "
+                         f"{LIVE_LINK_PORT}), got {text!r}", field=FLAG)
+    try:
+        socket.getaddrinfo(host, int(port_text), type=socket.SOCK_DGRAM)
+    except socket.gaierror as e:
+        raise InputError(f"host {host!r} does not resolve ({e.strerror})", field=FLAG) from None
+    return host, int(port_text)
+
+
+def packet_values(channels: Sequence[str]) -> np.ndarray:
+    """For each of the packet's 61 values, the column of ``channels`` holding it (-1: absent, sent
+    as 0, its rest value); a channel that is neither an ARKit weight nor a head/eye rotation is
+    refused by name."""
+    where = {(arkit_name(c) or live_link_pose_name(c) or c).lower(): j for j, c in enumerate(channels)}
+    other = [c for c in channels if arkit_name(c) is None and live_link_pose_name(c) is None]
+    if other:
+        raise InputError(f"Live Link Face carries ARKit blendshapes and head/eye rotations only; the model's "
+                         f"channels {other[:5]} are neither", field=FLAG)
+    return np.array([where.get(n.lower(), -1) for n in PACKET_NAMES], dtype=np.intp)
+
+
+class LiveLinkPacket:
+    """Live Link Face packets of one subject: a fixed head, then frame, rate and the 61 values."""
+
+    def __init__(self, subject: str = "nsa", device_id: str | None = None):
+        dev = "$" + (device_id or str(uuid.uuid4()))
+        name = subject.encode("utf-8")
+        self.head = struct.pack("<I", PACKET_VERSION) + dev.encode("utf-8") + struct.pack(">i", len(name)) + name
+
+    def encode(self, frame: int, fps: int, values: np.ndarray) -> bytes:
+        """``values``: the 61 in ``PACKET_NAMES`` order."""
+        return self.head + _BODY.pack(frame & 0xFFFFFFFF, 0.0, fps, 1, len(PACKET_NAMES), *values.tolist())
+
+
+def decode_packet(data: bytes) -> dict[str, Any]:
+    """One packet -> ``{version, device_id, subject, frame, sub_frame, fps, denominator, values}``
+    (``values`` by ``PACKET_NAMES``), for a receiver of one's own and the benchmark."""
+    (version,) = struct.unpack_from("<I", data, 0)
+    device_id = data[4:41].decode("utf-8")
+    (n,) = struct.unpack_from(">i", data, 41)
+    subject = data[45:45 + n].decode("utf-8")
+    frame, sub, fps, den, count, *vals = _BODY.unpack_from(data, 45 + n)
+    return {"version": version, "device_id": device_id, "subject": subject, "frame": frame, "sub_frame": sub,
+            "fps": fps, "denominator": den, "count": count, "values": dict(zip(PACKET_NAMES, vals))}
+
+
+class WeightSink(Protocol):
+    """Where the live path's per-frame channel values go (``LiveLinkUdp``)."""
+
+    def put(self, frame: int, values: np.ndarray) -> None: ...
+
+    def stats(self) -> dict[str, Any]: ...
+
+
+class LiveLinkUdp:
+    """``put(frame, channels)`` sends one packet to ``host:port`` without ever blocking: the ARKit
+    weights clipped to 0..1 (as ``nsa synth`` writes them), the head/eye rotations the model holds,
+    0 for the rest. ``stats()`` goes into the live stats JSON under ``stream``."""
+
+    def __init__(self, host: str, port: int, channels: Sequence[str], fps: float, subject: str = "nsa"):
+        self._cols = packet_values(channels)
+        self._held = self._cols >= 0
+        self._values = np.zeros(len(PACKET_NAMES))
+        self.fps = int(round(fps))
+        self.packet = LiveLinkPacket(subject)
+        self.target = f"{host}:{port}"
+        self.subject = subject
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+        self._sock = socket.socket(info[0], socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._addr = info[4]
+        # Connected, the kernel hands an ICMP error for an earlier packet to the next send (a
+        # closed port: ECONNREFUSED), which is counted; where connect itself fails (no route),
+        # each send says so.
+        self._connected = False
+        self.errors: Counter[str] = Counter()
+        try:
+            self._sock.connect(self._addr)
+            self._connected = True
+        except OSError as e:
+            self.errors[errno.errorcode.get(e.errno or 0, str(e.errno))] += 1
+        self.sent = 0
+        self.dropped = 0
+        self.last_frame: int | None = None
+
+    def put(self, frame: int, values: np.ndarray) -> None:
+        v = self._values
+        v[self._held] = np.asarray(values, dtype=float).ravel()[self._cols[self._held]]
+        np.clip(v[:_N_WEIGHTS], 0.0, 1.0, out=v[:_N_WEIGHTS])
+        data = self.packet.encode(frame, self.fps, v)
+        self.last_frame = frame
+        try:
+            if self._connected:
+                self._sock.send(data)
+            else:
+                self._sock.sendto(data, self._addr)
+            self.sent += 1
+        except BlockingIOError:
+            self.dropped += 1
+        except OSError as e:   # ECONNREFUSED (ICMP from a closed port), EHOSTUNREACH, ENETUNREACH...
+            self.errors[errno.errorcode.get(e.errno or 0, str(e.errno))] += 1
+
+    def stats(self) -> dict[str, Any]:
+        return {"kind": "live_link_udp", "target": self.target, "subject": self.subject, "fps": self.fps,
+                "packets_sent": self.sent, "dropped_would_block": self.dropped,
+                "send_errors": sum(self.errors.values()), "errors_by_kind": dict(self.errors),
+                "channels_sent": [n for n, h in zip(PACKET_NAMES, self._held) if h]}
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> LiveLinkUdp:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class ChannelFrames:
+    """The live path's synthesised channels frame by frame for a ``WeightSink``: cross-faded
+    wherever the servos are (the pipeline starts both blends together), ``rest`` (the bank's
+    rest face, ``nsa.live.pipeline.bank_neutral_face``: 0 for every ARKit weight) between events."""
+
+    def __init__(self, sink: WeightSink, rest: np.ndarray):
+        self.sink = sink
+        self.rest = np.array(rest, dtype=float).ravel()
+        self.last = self.rest.copy()
+        self.blend = Blend(len(self.rest))
+
+    def start_blend(self, n_frames: int) -> None:
+        self.blend.start(self.last, n_frames)
+
+    def emit(self, frame: int, target: np.ndarray | None) -> np.ndarray:
+        """Send this frame: toward ``target`` (C,) or (C, 1); None: toward the rest pose."""
+        out = self.blend.apply(self.rest if target is None else np.asarray(target, dtype=float).ravel())
+        self.last[:] = out
+        self.sink.put(frame, self.last)
+        return self.last
