@@ -223,22 +223,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_retarget_fit(args: argparse.Namespace) -> int:
     from nsa.errors import InputError
     from nsa.io.outputs import output_file, report_file
+    from pathlib import Path
+
+    from nsa.io.servocsv import is_servo_csv
+    from nsa.markers import MARKER_NAMES
     from nsa.retarget import estimate_neutral
-    from sim.playback import load_motion
+    from sim.playback import load_marker_file
     from sim.rig import FaceRig, fit_retarget
 
     output = output_file(args.output, default_name="retarget.npz", suffixes=(".npz",), force=args.force)
     report_file(args.md, "--md")
     rig = FaceRig.from_xml_path(None, args.rig)
     frames = neutral = None
+    markers = MARKER_NAMES
     if (args.mapping or args.units) and not args.markers:
         raise InputError("--mapping and --units describe the --markers file; give one", field="--markers")
     if args.markers:
-        frames, _, kind = load_motion(args.markers, rig.config, units=args.units, mapping=args.mapping)
-        if kind != "markers":
+        if is_servo_csv(Path(args.markers), rig.config.servo_names):
             raise InputError("expected a marker file, got a servo trajectory", path=args.markers, field="--markers")
+        # a reduced marker set fits the map on the rig's sites of those markers (nsa.retarget)
+        frames, _, markers = load_marker_file(args.markers, rig.config, units=args.units, mapping=args.mapping)
         neutral = estimate_neutral(frames)
-    ret = fit_retarget(rig, n_samples=args.samples, seed=args.seed, source_neutral=neutral, source_frames=frames)
+    ret = fit_retarget(rig, n_samples=args.samples, seed=args.seed, source_neutral=neutral, source_frames=frames,
+                       markers=markers)
     path = ret.save(output)
     if args.md:
         from nsa.io.atomic import write_text
@@ -254,7 +261,9 @@ def cmd_retarget_fit(args: argparse.Namespace) -> int:
             f"held-out joint error: median {v['median_rad']:.4f} rad, p95 {v['p95_rad']:.4f} rad",
             f"markers the rig cannot move: {', '.join(summary['markers_rig_cannot_move']) or 'none'}",
             *([f"markers not followed: {', '.join(summary['markers_not_followed']) or 'none'}"]
-              if frames is not None else []))
+              if frames is not None else []),
+            *([f"servos held at neutral (they move none of the file's {len(markers)} markers): "
+               f"{', '.join(ret.servos_without_markers_)}"] if ret.servos_without_markers_ else []))
     return 0
 
 
@@ -571,14 +580,19 @@ def _live_retarget(bank: Any, rig: Any, path: str | None = None, tracks_map: str
 
         raise InputError("--tracks-map maps a tracks model's channels, but this model synthesises markers",
                          path=tracks_map, field="--tracks-map")
-    neutral = bank_neutral_face(bank)
+    from nsa.markers import MARKER_NAMES
+
+    markers = tuple(getattr(bank.preprocessor, "markers_", MARKER_NAMES))  # a reduced set's own
     if path:
         from nsa.retarget import Retarget
 
-        return Retarget.load(path).with_source(neutral)
-    from sim.rig import default_retarget
+        ret = Retarget.load(path)
+    else:
+        from sim.rig import default_retarget
 
-    return default_retarget(rig.path, source_neutral=neutral)
+        ret = default_retarget(rig.path)
+    ret.check_markers(markers)
+    return ret.with_source(bank_neutral_face(bank))
 
 
 def _audio_player() -> Callable[[Any, int], Any]:

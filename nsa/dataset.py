@@ -10,6 +10,13 @@ and ``mapping`` (a config/mappings name or a path) are only needed for files tha
 ``kind`` (``markers`` or ``tracks``; default: what the file declares in a ``# kind:`` line, else
 markers) and ``channels`` (a tracks take's columns: space-separated names or patterns such as
 ``*_x *_y *_z``; default all) describe tracks takes: named channels in their own units.
+
+``offset_s`` (default 0) syncs audio and motion captured from different start instants: **the
+motion starts ``offset_s`` seconds after the audio** (negative: before it). It is applied before
+the two are trimmed to a common length, to the audio sample (:func:`apply_offset`).
+
+A marker take holds the canonical markers its file (or mapping) gives: all 30 or a subset; every
+take of a set must have the same ones (``nsa.prep.pipeline.take_markers``).
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from nsa.io.audio import CLIP_WARN_FRACTION, load_audio
 from nsa.io.mocap import declared_kind
 from nsa.markers import ACTIONS, MARKER_NAMES
 from nsa.prep.markers import load_markers
+from nsa.prep.pipeline import take_markers
 from nsa.prep.tracks import load_tracks
 
 log = logging.getLogger(__name__)
@@ -40,6 +48,7 @@ log = logging.getLogger(__name__)
 MANIFEST = "manifest.csv"
 COLUMNS = ("take_id", "performer", "sex", "action", "take", "audio", "motion", "fps", "units", "mapping")
 TRACKS_COLUMNS = ("kind", "channels")  # written only when a take has them (corpus manifests stay as they were)
+OFFSET_COLUMNS = ("offset_s",)  # likewise
 KINDS = ("markers", "tracks")
 REQUIRED = ("performer", "action", "audio", "motion")
 
@@ -60,12 +69,14 @@ class TakeRecord:
     mapping: str | None = None
     kind: str | None = None
     channels: str | None = None
+    offset_s: float = 0.0  # the motion starts this long after the audio
 
 
 @dataclass(frozen=True)
 class TakeData:
-    """A loaded take: mono float32 ``audio`` at ``sr`` and ``markers`` (T, 30, 3) mm at ``fps``,
-    with the audio trimmed to exactly ``T`` motion frames (``samples_for_frames(T, sr, fps)``).
+    """A loaded take: mono float32 ``audio`` at ``sr`` and ``markers`` (T, M, 3) mm at ``fps`` (the
+    ``marker_names``: the canonical 30 or the subset the file gives, in canonical order), with the
+    audio trimmed to exactly ``T`` motion frames (``samples_for_frames(T, sr, fps)``).
 
     A tracks take (``channels`` named) holds its channels as ``markers`` (T, C, 1): C one-dimensional
     points in the channels' own units (``nsa.prep.tracks``); ``tracks`` is the (T, C) view."""
@@ -78,6 +89,7 @@ class TakeData:
     channels: tuple[str, ...] = ()
     clipped_fraction: float = 0.0  # of the audio file's samples at full scale (nsa.io.audio)
     source_fps: float | None = None  # the motion file's own rate (resampled to ``fps``)
+    marker_names: tuple[str, ...] = MARKER_NAMES
 
     @property
     def rate_disagrees(self) -> bool:
@@ -122,32 +134,58 @@ def common_length(t_audio: int, t_motion: int, fps: float, tolerance_s: float = 
     return min(t_audio, t_motion)
 
 
+def apply_offset(samples: np.ndarray, sr: int, frames: np.ndarray, fps: float, offset_s: float,
+                 path: str | Path | None = None, field: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Audio ``samples`` and motion ``frames`` (T, ...) cut so that both start at the same instant,
+    the motion having started ``offset_s`` after the audio (negative: before it).
+
+    Sub-frame, without filtering the motion: a positive offset drops its length of audio; a
+    negative one drops the whole motion frames recorded before the audio started, rounded up,
+    and the audio up to the first kept frame. Either way the cut is exact to one audio sample.
+    An offset as long as the audio (or, negative, the motion) is an InputError naming both."""
+    if offset_s >= 0:
+        if offset_s >= samples.size / sr:
+            raise InputError(f"{offset_s:g} s is not shorter than the audio ({samples.size / sr:.3f} s)",
+                             path=path, field=field)
+        return samples[int(round(offset_s * sr)):], frames
+    skip = int(np.ceil(-offset_s * fps - 1e-9))
+    if skip >= len(frames):
+        raise InputError(f"{offset_s:g} s: the motion ({len(frames) / fps:.3f} s) ends before the "
+                         "audio starts", path=path, field=field)
+    return samples[int(round((skip / fps + offset_s) * sr)):], frames[skip:]
+
+
 def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,
               max_gap_s: float = 0.25, warn_clipping: bool = True) -> TakeData:
-    """Load, import and trim a take so audio and motion cover the same ``T`` frames.
+    """Load, import, sync (``record.offset_s``) and trim a take so audio and motion cover the
+    same ``T`` frames.
 
-    A length difference above ``tolerance_s`` is an InputError naming both lengths.
-    ``warn_clipping``: warn about this file's clipped audio and a manifest ``fps`` its motion
-    file does not have (``Dataset.load_takes`` says both once for the set instead).
+    A length difference above ``tolerance_s`` (after the offset) is an InputError naming both
+    lengths. ``warn_clipping``: warn about this file's clipped audio and a manifest ``fps`` its
+    motion file does not have (``Dataset.load_takes`` says both once for the set instead).
     """
     audio = load_audio(record.audio, sr, warn_clipping=warn_clipping)
+    names: tuple[str, ...] = MARKER_NAMES
     if take_kind(record) == "tracks":
         tracks = load_tracks(record.motion, fps=fps, max_gap_s=max_gap_s,
                              channels=record.channels.split() if record.channels else None)
-        n = common_length(frame_count(audio.samples.size, sr, fps), len(tracks.values), fps, tolerance_s,
-                          path=record.motion, field=record.take_id)
-        take = TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, tracks.values[:n, :, None],
-                        float(fps), tracks.names, audio.clipped_fraction, tracks.source_fps)
+        frames, channels, source_fps = tracks.values[:, :, None], tracks.names, tracks.source_fps
     else:
         motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
                               max_gap_s=max_gap_s)
-        if motion.names != MARKER_NAMES:
-            missing = [n for n in MARKER_NAMES if n not in motion.names]
-            raise InputError(f"take needs all 30 canonical markers; missing {missing}", path=record.motion)
-        n = common_length(frame_count(audio.samples.size, sr, fps), motion.n_frames, fps, tolerance_s,
-                          path=record.motion, field=record.take_id)
-        take = TakeData(record, audio.samples[: samples_for_frames(n, sr, fps)], sr, motion.points[:n],
-                        float(fps), clipped_fraction=audio.clipped_fraction, source_fps=motion.source_fps)
+        frames, channels, source_fps, names = motion.points, (), motion.source_fps, motion.names
+    samples, same_duration = audio.samples, False
+    if record.offset_s:
+        # Two recorders started offset_s apart either stopped together (their lengths agree once
+        # synced) or ran for the same time (the files' lengths agree): either is a consistent take.
+        same_duration = abs(frame_count(samples.size, sr, fps) - len(frames)) <= tolerance_s * fps
+        samples, frames = apply_offset(samples, sr, frames, fps, record.offset_s,
+                                       path=record.audio, field=f"take {record.take_id}: offset_s")
+    n_audio = frame_count(samples.size, sr, fps)
+    n = min(n_audio, len(frames)) if same_duration else \
+        common_length(n_audio, len(frames), fps, tolerance_s, path=record.motion, field=record.take_id)
+    take = TakeData(record, samples[: samples_for_frames(n, sr, fps)], sr, frames[:n], float(fps), channels,
+                    audio.clipped_fraction, source_fps, names)
     if warn_clipping and take.rate_disagrees:
         log.warning("%s: the manifest says %g fps but the file is at %g fps; the file's rate is used",
                     record.motion, record.fps, take.source_fps)
@@ -261,13 +299,21 @@ class Dataset:
             if fps is not None and not (np.isfinite(fps) and fps > 0):
                 raise InputError(f"line {i}: fps must be a positive number, got {get('fps')!r}",
                                  path=manifest, field="fps")
+            try:
+                offset_s = float(get("offset_s") or 0)
+            except ValueError:
+                offset_s = float("nan")
+            if not np.isfinite(offset_s):
+                raise InputError(f"line {i} ({tid}): offset_s must be a number of seconds (the motion starts "
+                                 f"that long after the audio), got {get('offset_s')!r}", path=manifest,
+                                 field="offset_s")
             kind = get("kind").lower() or None
             if kind is not None and kind not in KINDS:
                 raise InputError(f"line {i}: kind must be one of {', '.join(KINDS)}, got {get('kind')!r}",
                                  path=manifest, field="kind")
             takes.append(TakeRecord(tid, get("performer"), get("sex").upper(), get("action"), take,
                                     audio, motion, fps, get("units") or None, _mapping(get("mapping"), folder),
-                                    kind, get("channels") or None))
+                                    kind, get("channels") or None, offset_s))
         _warn_unknown_actions(takes, manifest)
         meta_path = folder / "corpus.json"
         meta = {}
@@ -317,8 +363,12 @@ class Dataset:
 
     def load_takes(self, records: Iterable[TakeRecord] | None = None, **kw) -> list[TakeData]:
         """Every take (or ``records``); clipped audio is reported in one warning for the set, not
-        one per file (the default corpus's channel model clips some takes on purpose)."""
+        one per file (the default corpus's channel model clips some takes on purpose). Marker takes
+        with other markers than the first take's are an InputError naming the first that differs."""
         takes = [load_take(r, warn_clipping=False, **kw) for r in (self.takes if records is None else records)]
+        marker_takes = [t for t in takes if t.kind == "markers"]
+        if marker_takes:
+            take_markers(marker_takes, path=self.folder / MANIFEST)
         clipped = [t for t in takes if t.clipped_fraction >= CLIP_WARN_FRACTION]
         if clipped:
             worst = max(clipped, key=lambda t: t.clipped_fraction)
@@ -339,13 +389,15 @@ def write_manifest(folder: str | Path, records: Sequence[TakeRecord]) -> Path:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     extra = any(r.kind or r.channels for r in records)
-    w.writerow(COLUMNS + (TRACKS_COLUMNS if extra else ()))
+    offsets = any(r.offset_s for r in records)
+    w.writerow(COLUMNS + (TRACKS_COLUMNS if extra else ()) + (OFFSET_COLUMNS if offsets else ()))
     for r in records:
         w.writerow([r.take_id, r.performer, r.sex, r.action, r.take,
                     Path(r.audio).resolve().relative_to(folder).as_posix(),
                     Path(r.motion).resolve().relative_to(folder).as_posix(),
                     "" if r.fps is None else f"{r.fps:g}", r.units or "", r.mapping or ""]
-                   + ([r.kind or "", r.channels or ""] if extra else []))
+                   + ([r.kind or "", r.channels or ""] if extra else [])
+                   + ([repr(r.offset_s)] if offsets else []))
     path = folder / MANIFEST
     write_text(path, buf.getvalue())
     return path

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 MARKER_NAMES: tuple[str, ...] = (
     "FH_L", "FH_C", "FH_R",
     "NB", "NT",
@@ -44,3 +46,9 @@ def indices(names: tuple[str, ...] | list[str]) -> list[int]:
             raise KeyError(f"unknown marker {n!r}; canonical markers are {', '.join(MARKER_NAMES)}")
         out.append(MARKER_INDEX[n])
     return out
+
+
+def missing_and_extra(have: Sequence[str], want: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The names of ``want`` that ``have`` lacks, and those it has beyond them (for the errors that
+    refuse a take, data set or retarget of another marker set by name)."""
+    return [n for n in want if n not in have], [n for n in have if n not in want]

@@ -13,7 +13,12 @@ Two stages, both ``scipy.interpolate.RBFInterpolator``:
    the rig's manifold.
 
 Markers the rig cannot move (on the skull, or a servo it lacks) get weight 0; with performer
-frames, markers whose motion the rig cannot reproduce are down-weighted and reported. The module
+frames, markers whose motion the rig cannot reproduce are down-weighted and reported.
+
+A performer's capture may hold a reduced marker set (``fit(markers=...)``: a subset of the canonical
+30, with three skull markers not on one line): the map is fitted on the rig's sites of those markers
+only, and a servo that moves none of them is held at neutral (named once in a warning and in
+``servos_without_markers``): no marker of the capture could say where it should be. The module
 is pure: forward kinematics comes in as arrays (samples) or a callable ``fk(q) -> (30, 3) mm``
 (see ``sim.rig``), never as a simulator.
 
@@ -27,6 +32,7 @@ rig). Aligned markers (no head motion) fit the identity and leave the neck at ne
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -37,7 +43,7 @@ from scipy.optimize import least_squares
 
 from nsa.errors import InputError, ModelFileError
 from nsa.io.arrayfile import load_arrays, save_arrays
-from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
+from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices, missing_and_extra
 from nsa.motion.neck import with_neck
 from nsa.prep.align import apply_similarity, umeyama_batch
 from nsa.prep.headpose import euler_from_rotation
@@ -53,33 +59,64 @@ KERNELS = ("thin_plate_spline", "cubic", "linear")
 
 FK = Callable[[np.ndarray], np.ndarray]
 
+log = logging.getLogger(__name__)
+
 
 def fit_warp(source_neutral: np.ndarray, target_neutral: np.ndarray) -> RBFInterpolator:
     """The Lorenzo warp: an interpolating thin-plate spline (with its affine part) source -> target."""
-    src = _check_markers(source_neutral, "source_neutral", single=True)
-    dst = _check_markers(target_neutral, "target_neutral", single=True)
+    n = len(np.asarray(target_neutral))  # the canonical 30, or a reduced set's markers
+    names = MARKER_NAMES if n == N_MARKERS else tuple(f"marker {i}" for i in range(n))
+    src = _check_markers(source_neutral, "source_neutral", single=True, names=names)
+    dst = _check_markers(target_neutral, "target_neutral", single=True, names=names)
     return RBFInterpolator(src, dst, kernel="thin_plate_spline", degree=1)
 
 
 def estimate_neutral(frames: np.ndarray) -> np.ndarray:
-    """A performer's neutral face from aligned frames (T, 30, 3): the per-marker median.
+    """A performer's neutral face from aligned frames (T, M, 3): the per-marker median.
 
     Expressions are brief next to rest, so the median sits near rest; a take that never rests
     (a whole-take yawn) biases it, and the performer's captured neutral is better when known.
     """
-    return np.median(_check_markers(frames, "frames"), axis=0)
+    a = np.asarray(frames, dtype=np.float64)
+    return np.median(_check_markers(a, "frames", names=MARKER_NAMES if a.ndim != 3 or a.shape[1] == N_MARKERS
+                                    else tuple(f"marker {i}" for i in range(a.shape[1]))), axis=0)
 
 
-def _check_markers(x: Any, field: str, single: bool = False) -> np.ndarray:
+def _check_markers(x: Any, field: str, single: bool = False,
+                   names: Sequence[str] = MARKER_NAMES) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
-    ok = a.shape == (N_MARKERS, 3) if single else a.ndim == 3 and a.shape[1:] == (N_MARKERS, 3)
+    n = len(names)
+    ok = a.shape == (n, 3) if single else a.ndim == 3 and a.shape[1:] == (n, 3)
     if not ok:
-        want = f"({N_MARKERS}, 3)" if single else f"(T, {N_MARKERS}, 3)"
+        want = f"({n}, 3)" if single else f"(T, {n}, 3)"
         raise InputError(f"expected markers of shape {want} in mm, got {a.shape}", field=field)
     if not np.isfinite(a).all():
-        bad = sorted({MARKER_NAMES[j] for j in np.argwhere(~np.isfinite(a))[:, -2]})
+        bad = sorted({names[j] for j in np.argwhere(~np.isfinite(a))[:, -2]})
         raise InputError(f"non-finite values in markers {', '.join(bad)}", field=field)
     return a
+
+
+#: A servo drives the markers it moves by at least this share of its largest marker's motion.
+DRIVE_SHARE = 0.1
+
+
+def driving_markers(q: np.ndarray, disp: np.ndarray, share: float = DRIVE_SHARE) -> list[set[int]]:
+    """Per servo, the markers it drives: from sampled poses ``q`` (N, n) and their site
+    displacements ``disp`` (N, M, 3), the joint least-squares slope of every site on all servos
+    at once (one servo's marginal slope also picks up the chance correlation of the others'
+    motion), over the servo's sampled range; a marker moved by at least ``share`` of the servo's
+    largest is driven. A servo that is not sampled, or moves nothing, drives none."""
+    qc = q - q.mean(axis=0)
+    moving = np.flatnonzero(qc.std(axis=0) > 1e-9)
+    out: list[set[int]] = [set() for _ in range(q.shape[1])]
+    if not moving.size:
+        return out
+    B = np.linalg.lstsq(qc[:, moving], disp.reshape(len(q), -1) - disp.reshape(len(q), -1).mean(0), rcond=None)[0]
+    for k, j in enumerate(moving):
+        mm = np.abs(B[k]).reshape(-1, 3).max(axis=1) * float(np.ptp(q[:, j]))
+        if mm.max() > 1e-6:
+            out[j] = set(np.flatnonzero(mm >= share * mm.max()).tolist())
+    return out
 
 
 class Retarget:
@@ -109,14 +146,25 @@ class Retarget:
     def fit(self, servo_names: Sequence[str], limits: np.ndarray, neutral_q: np.ndarray,
             rig_neutral: np.ndarray, q_samples: np.ndarray, site_samples: np.ndarray, *,
             source_neutral: np.ndarray | None = None, source_frames: np.ndarray | None = None,
-            fk: FK | None = None) -> "Retarget":
+            fk: FK | None = None, markers: Sequence[str] = MARKER_NAMES) -> "Retarget":
         """Fit on sampled rig poses ``q_samples (N, n)`` with their sites ``site_samples (N, 30, 3)`` mm.
 
-        ``source_neutral`` (30, 3): the performer's neutral face (default: already in rig space).
-        ``source_frames`` (T, 30, 3) with ``fk``: performer motion used to find and down-weight
-        the markers the rig cannot follow (reported by ``marker_report()``).
+        ``markers``: the performer's markers (default the canonical 30; a reduced set in canonical
+        order, with three skull markers not on one line). ``source_neutral`` (M, 3): the
+        performer's neutral face on them (default: already in rig space). ``source_frames``
+        (T, M, 3) with ``fk``: performer motion used to find and down-weight the markers the rig
+        cannot follow (reported by ``marker_report()``).
         """
+        from nsa.prep.pipeline import skull_markers
+
         self._check_hyper()
+        self.markers_ = tuple(markers)
+        order = [n for n in MARKER_NAMES if n in self.markers_]
+        if order != list(self.markers_) or not self.markers_:
+            raise InputError(f"expected canonical marker names in canonical order, got {list(self.markers_)[:6]}",
+                             field="markers")
+        skull_markers(self.markers_)
+        keep = indices(self.markers_)
         if source_frames is not None and fk is None:
             raise InputError("source_frames need fk to measure what the rig follows", field="fk")
         names = tuple(servo_names)
@@ -130,7 +178,8 @@ class Retarget:
             raise InputError(f"expected ({n},) neutral angles, got {q0.shape}", field="neutral_q")
         if q.ndim != 2 or q.shape[1] != n:
             raise InputError(f"expected (N, {n}) joint samples, got {q.shape}", field="q_samples")
-        sites = _check_markers(site_samples, "site_samples")
+        all_sites = _check_markers(site_samples, "site_samples")
+        sites = all_sites[:, keep]
         if len(sites) != len(q):
             raise InputError(f"{len(sites)} site samples for {len(q)} joint samples", field="site_samples")
         if len(q) < 50:
@@ -138,9 +187,10 @@ class Retarget:
         self.servo_names_ = names
         self.limits_ = lim
         self.neutral_q_ = q0
-        self.rig_neutral_ = _check_markers(rig_neutral, "rig_neutral", single=True)
+        all_neutral = _check_markers(rig_neutral, "rig_neutral", single=True)
+        self.rig_neutral_ = all_neutral[keep]
         self.source_neutral_ = (self.rig_neutral_.copy() if source_neutral is None
-                                else _check_markers(source_neutral, "source_neutral", single=True))
+                                else _check_markers(source_neutral, "source_neutral", single=True, names=self.markers_))
         self.warp_ = fit_warp(self.source_neutral_, self.rig_neutral_)
 
         disp = sites - self.rig_neutral_
@@ -148,18 +198,30 @@ class Retarget:
         dq = q.std(axis=0)
         self.active_ = dq > 1e-9
         # A servo whose motion moves no marker (the neck, in the head frame) is not observable.
+        self.servos_without_markers_: tuple[str, ...] = ()
         for j in np.flatnonzero(self.active_):
             if self._moves_nothing(q, disp, j):
                 self.active_[j] = False
+        if len(keep) < N_MARKERS:
+            for j, drives in enumerate(driving_markers(q, all_sites - all_neutral)):
+                if self.active_[j] and drives and not drives & set(keep):
+                    self.active_[j] = False
+                    self.servos_without_markers_ += (names[j],)
+        if self.servos_without_markers_:
+            log.warning("servos %s move none of the capture's %d markers: they are held at neutral",
+                        ", ".join(self.servos_without_markers_), len(keep))
         self.weights_ = (self.mobility_mm_ >= self.min_mobility_mm).astype(np.float64)
         self._q_samples, self._disp_samples = q, disp
         self._fit_map(select=True)
 
-        self.residual_mm_ = np.full(N_MARKERS, np.nan)
-        self.motion_mm_ = np.full(N_MARKERS, np.nan)
+        self.residual_mm_ = np.full(len(keep), np.nan)
+        self.motion_mm_ = np.full(len(keep), np.nan)
         self.follow_scale_mm_ = np.asarray(np.nan)
         if source_frames is not None:
-            self._down_weight(_check_markers(source_frames, "source_frames"), fk)
+            assert fk is not None
+            full_fk = fk
+            self._down_weight(_check_markers(source_frames, "source_frames", names=self.markers_),
+                              fk if len(keep) == N_MARKERS else (lambda qq: full_fk(qq)[keep]))
         del self._q_samples, self._disp_samples
         return self
 
@@ -282,7 +344,7 @@ class Retarget:
         self._check_fitted()
         a = np.asarray(markers, dtype=np.float64)
         single = a.ndim == 2
-        a = _check_markers(a[None] if single else a, "markers")
+        a = _check_markers(a[None] if single else a, "markers", names=self.markers_)
         out = self.warp_(a.reshape(-1, 3)).reshape(a.shape)
         return out[0] if single else out
 
@@ -296,7 +358,7 @@ class Retarget:
             raise InputError(f"expected 'source' or 'rig', got {space!r}", field="space")
         a = np.asarray(markers, dtype=np.float64)
         single = a.ndim == 2
-        a = _check_markers(a[None] if single else a, "markers")
+        a = _check_markers(a[None] if single else a, "markers", names=self.markers_)
         head = None
         if space == "source":
             a, head = self.head_pose(a)
@@ -312,7 +374,7 @@ class Retarget:
         """Source markers (T, 30, 3) -> (the markers with head motion taken out, head angles
         (T, 3) pitch/yaw/roll rad relative to the source neutral), by a rigid fit of the skull
         markers onto the source neutral's."""
-        skull = indices(RIGID_MARKERS)
+        skull = [self.markers_.index(n) for n in RIGID_MARKERS if n in self.markers_]
         s, R, t = umeyama_batch(markers[:, skull], self.source_neutral_[skull], with_scale=False)
         return apply_similarity(markers, s, R, t), euler_from_rotation(np.transpose(R, (0, 2, 1)))
 
@@ -320,8 +382,11 @@ class Retarget:
         """The RBF answer polished by a few bounded least-squares steps through ``fk`` (offline use)."""
         a = np.asarray(markers, dtype=np.float64)
         single = a.ndim == 2
-        a = _check_markers(a[None] if single else a, "markers")
+        a = _check_markers(a[None] if single else a, "markers", names=self.markers_)
         rig = self.warp(a) if space == "source" else a
+        if len(self.markers_) < N_MARKERS:
+            keep, full_fk = indices(self.markers_), fk
+            fk = lambda qq: full_fk(qq)[keep]  # noqa: E731 (the rig's FK gives all 30 sites)
         q = self.markers_to_servos(rig, space="rig")
         act = np.flatnonzero(self.active_)
         lo, hi = self.limits_[act, 0], self.limits_[act, 1]
@@ -338,12 +403,21 @@ class Retarget:
                                       diff_step=1e-4).x
         return q[0] if single else q
 
+    def check_markers(self, names: Sequence[str], what: str = "the model") -> None:
+        """An InputError naming the difference when ``what`` gives other markers than this map reads."""
+        self._check_fitted()
+        if tuple(names) != self.markers_:
+            missing, extra = missing_and_extra(names, self.markers_)
+            raise InputError(f"the retarget reads {len(self.markers_)} markers but {what} gives {len(names)} "
+                             f"(lacking {missing}, extra {extra}); fit a retarget on its markers "
+                             "(nsa retarget fit --markers FILE)", field="markers")
+
     def with_source(self, source_neutral: np.ndarray) -> "Retarget":
         """A copy whose warp starts from another performer's neutral face (the map is shared)."""
         self._check_fitted()
         other = object.__new__(Retarget)
         other.__dict__.update(self.__dict__)
-        other.source_neutral_ = _check_markers(source_neutral, "source_neutral", single=True)
+        other.source_neutral_ = _check_markers(source_neutral, "source_neutral", single=True, names=self.markers_)
         other.warp_ = fit_warp(other.source_neutral_, self.rig_neutral_)
         return other
 
@@ -356,7 +430,7 @@ class Retarget:
         """Per marker: weight, how far the rig moves it, and (with performer frames) how well it follows."""
         self._check_fitted()
         rows = []
-        for i, name in enumerate(MARKER_NAMES):
+        for i, name in enumerate(self.markers_):
             follows = None
             if np.isfinite(self.residual_mm_[i]):
                 # Followed: missed by no more than the typical miss, and by under follow_ratio
@@ -402,6 +476,9 @@ class Retarget:
         meta = {"hyper": {k: getattr(self, k) for k in _HYPER},
                 **{k: v for k, v in self.summary().items() if k != "markers"},
                 "markers": self.marker_report()}
+        if len(self.markers_) < N_MARKERS:  # a reduced set (files of the canonical 30 stay as they were)
+            meta["marker_names"] = list(self.markers_)
+            meta["servos_without_markers"] = list(self.servos_without_markers_)
         return save_arrays(file, FORMAT, FORMAT_VERSION, arrays, meta, compress=False)
 
     @classmethod
@@ -417,13 +494,18 @@ class Retarget:
             self.kernel_, self.smoothing_ = meta["kernel"], float(meta["smoothing"])
             self.neighbors_, self.variance_kept_ = meta["neighbors"], float(meta["variance_kept"])
             self.validation_, self.selection_ = meta["validation"], meta["selection"]
+            self.markers_ = tuple(str(n) for n in meta.get("marker_names", MARKER_NAMES))
+            self.servos_without_markers_ = tuple(meta.get("servos_without_markers", ()))
+            if [n for n in MARKER_NAMES if n in self.markers_] != list(self.markers_):
+                raise ValueError(f"marker_names {list(self.markers_)[:6]} are not canonical markers in canonical order")
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ModelFileError(f"missing or malformed metadata ({e})", path=file) from e
         for k in cls._ARRAYS:
             setattr(self, k, arrays[k.strip("_")])
         n = len(self.servo_names_)
-        expect = {"limits_": (n, 2), "neutral_q_": (n,), "active_": (n,), "rig_neutral_": (30, 3),
-                  "source_neutral_": (30, 3)}
+        m = len(self.markers_)
+        expect = {"limits_": (n, 2), "neutral_q_": (n,), "active_": (n,), "rig_neutral_": (m, 3),
+                  "source_neutral_": (m, 3), "weights_": (m,)}
         for k, shape in expect.items():
             if getattr(self, k).shape != shape:
                 raise ModelFileError(f"expected shape {shape} for {n} servos, got {getattr(self, k).shape}",

@@ -18,7 +18,7 @@ import numpy as np
 from nsa.prep.markers import load_markers, resample_frames
 from nsa.io.servocsv import is_servo_csv, read_servo_csv
 from nsa.live.drive import play_frames
-from nsa.markers import MARKER_GROUPS, MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
+from nsa.markers import MARKER_GROUPS, MARKER_NAMES, N_MARKERS, indices
 from nsa.retarget import Retarget
 from robot.config import RigConfig
 from robot.safety import SafetyGate
@@ -217,8 +217,6 @@ def load_motion(path: str | Path, rig: RigConfig, *, units: str | None = None,
     marker file in the user's own layout; a servo trajectory takes neither.
     """
     from nsa.errors import InputError
-    from nsa.prep.align import align_to_reference
-    from nsa.prep.headframe import CANONICAL_FACE
 
     path = Path(path)
     if is_servo_csv(path, rig.servo_names):
@@ -227,13 +225,27 @@ def load_motion(path: str | Path, rig: RigConfig, *, units: str | None = None,
                              path=path, field="--mapping" if mapping is not None else "--units")
         q, fps = read_servo_csv(path, rig.servo_names, [s.neutral for s in rig.servos])
         return q, fps, "servos"
-    motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
-    if motion.points.shape[1:] != (N_MARKERS, 3):
-        missing = [n for n in MARKER_NAMES if n not in motion.names]
-        raise InputError(f"expected the {N_MARKERS} canonical markers, got {len(motion.names)} (a partial "
+    aligned, fps, names = load_marker_file(path, rig, units=units, mapping=mapping)
+    if names != MARKER_NAMES:
+        missing = [n for n in MARKER_NAMES if n not in names]
+        raise InputError(f"expected the {N_MARKERS} canonical markers, got {len(names)} (a partial "
                          f"mapping maps no source to {missing[:6]}{'...' if len(missing) > 6 else ''}); "
-                         "the rig's retarget needs all of them", path=path,
-                         field="--mapping" if mapping is not None else None)
-    rigid = indices(RIGID_MARKERS)
-    aligned, _ = align_to_reference(motion.points, CANONICAL_FACE[rigid], rigid, scale="none")
-    return aligned, motion.fps, "markers"
+                         "the rig's retarget needs all of them (`nsa retarget fit --markers` fits one on "
+                         "a reduced set)", path=path, field="--mapping" if mapping is not None else None)
+    return aligned, fps, "markers"
+
+
+def load_marker_file(path: str | Path, rig: RigConfig, *, units: str | None = None,
+                     mapping: str | Path | None = None) -> tuple[np.ndarray, float, tuple[str, ...]]:
+    """A marker file read through ``nsa.prep.markers.load_markers`` at the rig's frame rate and
+    rigidly aligned on the skull markers it has to the canonical head frame: ``(frames (T, M, 3)
+    mm, fps, the M canonical names)``; a reduced set needs three skull markers not on one line."""
+    from nsa.prep.align import align_to_reference
+    from nsa.prep.headframe import CANONICAL_FACE
+    from nsa.prep.pipeline import skull_markers
+
+    motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
+    skull = skull_markers(motion.names)
+    rigid = [motion.names.index(n) for n in skull]
+    aligned, _ = align_to_reference(motion.points, CANONICAL_FACE[indices(skull)], rigid, scale="none")
+    return aligned, motion.fps, motion.names

@@ -182,22 +182,24 @@ def mj_from_head(points_mm: np.ndarray, data: mujoco.MjData, head_id: int) -> np
 
 def fit_retarget(rig: FaceRig, *, n_samples: int = 1500, seed: int = 0,
                  source_neutral: np.ndarray | None = None, source_frames: np.ndarray | None = None,
-                 **hyper: object) -> Retarget:
+                 markers: tuple[str, ...] = MARKER_NAMES, **hyper: object) -> Retarget:
     """Fit a ``Retarget`` on ``n_samples`` sampled poses of ``rig`` (FK passed in as arrays).
 
-    ``source_neutral`` defaults to the canonical head-frame face (``nsa.prep.headframe``).
+    ``source_neutral`` defaults to the canonical head-frame face (``nsa.prep.headframe``);
+    ``markers``: the source's markers (a reduced set fits on the rig's sites of those only).
     """
+    from nsa.markers import indices
     from nsa.prep.headframe import CANONICAL_FACE
 
     if source_neutral is None:
-        source_neutral = CANONICAL_FACE
+        source_neutral = CANONICAL_FACE[indices(markers)]
     rng = np.random.default_rng(seed)
     q = rig.sample_poses(n_samples, rng)
     sites = rig.fk(q)
     return Retarget(seed=seed, **hyper).fit(  # type: ignore[arg-type]
         rig.servo_names, rig.limits, rig.neutral, rig.neutral_sites(), q, sites,
         source_neutral=source_neutral, source_frames=source_frames,
-        fk=rig.fk if source_frames is not None else None)
+        fk=rig.fk if source_frames is not None else None, markers=markers)
 
 
 def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.ndarray | None = None,

@@ -150,7 +150,8 @@ def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray, live_link
         tracks = Tracks(names, clip_weights(names, X[:, :, 0]), bank.fps)
         (write_live_link if live_link else write_tracks)(out_path, tracks)
     else:
-        write_motion(out_path, Motion(MARKER_NAMES, X, bank.fps))
+        # a bank trained on a reduced marker set writes its own markers (nsa.prep.pipeline)
+        write_motion(out_path, Motion(tuple(getattr(bank.preprocessor, "markers_", MARKER_NAMES)), X, bank.fps))
 
 
 def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_classifier: Any = None,

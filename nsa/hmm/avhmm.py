@@ -202,15 +202,16 @@ class AVHMM:
             markers: Sequence[np.ndarray] | None = None) -> AVHMM:
         """EM on ``V_list``, then the audio remap and partitions (PAPER_NOTES steps 5-7).
 
-        ``head`` ((T, 6) head pose per take, ``nsa.prep.headpose``) and ``markers`` ((T, 90)
-        normalised markers per take) are passenger streams: not modelled, kept frame for frame
+        ``head`` ((T, 6) head pose per take, ``nsa.prep.headpose``) and ``markers`` ((T, 3M)
+        normalised markers per take: 90 for the canonical 30) are passenger streams: not modelled, kept frame for frame
         beside the training frames (``train_head_``, ``train_markers_``) so that synthesis,
         which picks or averages training frames, returns the head motion and the full-resolution
         face of the frames it chose."""
         V_list, A_list = _as_list("V_list", V_list), _as_list("A_list", A_list)
         self._check(V_list, A_list)
         streams = {}
-        for name, value, width in (("train_head_", head, 6), ("train_markers_", markers, 90)):
+        marker_width = 3 * (np.shape(markers[0])[-1] // 3) if markers is not None and len(markers) else 90
+        for name, value, width in (("train_head_", head, 6), ("train_markers_", markers, marker_width)):
             if value is None:
                 continue
             lst = _as_list(name.strip("_").replace("train_", ""), value)
@@ -374,7 +375,9 @@ class AVHMM:
         expect = {"startprob_": (K,), "transmat_": (K, K), "means_": (K, Dv),
                   "covars_": (K, Dv, Dv), "audio_means_": (K, Da), "audio_covars_": (K, Da, Da),
                   "train_visual_": (N, Dv), "train_audio_": (N, Da), "labels_": (N,)}
-        expect.update({k: (N, w) for k, w in zip(self._STREAMS, (6, 90)) if hasattr(self, k)})
+        # the markers' stream: 3 columns per marker, as many markers as the preprocessor's
+        width = 3 * max(1, getattr(self, "train_markers_", np.empty((0, 90))).shape[-1] // 3)
+        expect.update({k: (N, w) for k, w in zip(self._STREAMS, (6, width)) if hasattr(self, k)})
         for k, shape in expect.items():
             got = getattr(self, k).shape
             if got != shape:

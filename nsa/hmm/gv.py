@@ -29,7 +29,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from nsa.errors import InputError
-from nsa.markers import EXPRESSIVE_GROUPS, MARKER_GROUPS, N_MARKERS, indices
+from nsa.markers import EXPRESSIVE_GROUPS, MARKER_GROUPS, MARKER_NAMES
 
 #: Largest gain applied to any group.
 MAX_GAIN = 3.0
@@ -37,38 +37,49 @@ MAX_GAIN = 3.0
 SMOOTH_SIGMA = 2.0
 
 
-def _check(X: np.ndarray) -> np.ndarray:
+def _check(X: np.ndarray, names: Sequence[str]) -> np.ndarray:
     X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 3 or X.shape[1:] != (N_MARKERS, 3):
-        raise InputError(f"expected markers (T, {N_MARKERS}, 3), got {X.shape}", field="markers")
+    if X.ndim != 3 or X.shape[1:] != (len(names), 3):
+        raise InputError(f"expected markers (T, {len(names)}, 3), got {X.shape}", field="markers")
     return X
 
 
-def group_variance(X: np.ndarray, groups: Mapping[str, tuple[str, ...]] = MARKER_GROUPS
-                   ) -> dict[str, float]:
-    """Variance of markers ``X`` (T, 30, 3) mm over the clip, per marker group: the mean over the
-    group's markers of the summed x/y/z variance (mm²)."""
-    per_marker = _check(X).var(axis=0).sum(axis=-1)
-    return {g: float(per_marker[indices(names)].mean()) for g, names in groups.items()}
+def present_groups(groups: Mapping[str, tuple[str, ...]], names: Sequence[str]
+                   ) -> dict[str, list[int]]:
+    """Each group's markers among ``names`` (a reduced marker set), as indices into ``names``;
+    a group with none of them is left out."""
+    pos = {n: i for i, n in enumerate(names)}
+    out = {g: [pos[n] for n in members if n in pos] for g, members in groups.items()}
+    return {g: idx for g, idx in out.items() if idx}
 
 
-def group_target(takes: Sequence[np.ndarray], groups: Mapping[str, tuple[str, ...]] = MARKER_GROUPS
-                 ) -> dict[str, float]:
-    """The GV to match per group: the mean over training takes (each (T, 30, 3) mm) of
+def group_variance(X: np.ndarray, groups: Mapping[str, tuple[str, ...]] = MARKER_GROUPS,
+                   names: Sequence[str] = MARKER_NAMES) -> dict[str, float]:
+    """Variance of markers ``X`` (T, M, 3) mm (the ``names``: default the canonical 30) over the
+    clip, per marker group: the mean over the group's markers of the summed x/y/z variance (mm²)."""
+    per_marker = _check(X, names).var(axis=0).sum(axis=-1)
+    return {g: float(per_marker[idx].mean()) for g, idx in present_groups(groups, names).items()}
+
+
+def group_target(takes: Sequence[np.ndarray], groups: Mapping[str, tuple[str, ...]] = MARKER_GROUPS,
+                 names: Sequence[str] = MARKER_NAMES) -> dict[str, float]:
+    """The GV to match per group: the mean over training takes (each (T, M, 3) mm) of
     :func:`group_variance`."""
     if not len(takes):
         raise InputError("a GV target needs at least one training take", field="takes")
-    per = [group_variance(x, groups) for x in takes]
-    return {g: float(np.mean([p[g] for p in per])) for g in groups}
+    per = [group_variance(x, groups, names) for x in takes]
+    return {g: float(np.mean([p[g] for p in per])) for g in per[0]}
 
 
 def compensate(X: np.ndarray, target: Mapping[str, float],
                groups: Mapping[str, tuple[str, ...]] | None = None, *, max_gain: float = MAX_GAIN,
-               sigma: float = SMOOTH_SIGMA, fast: float = 0.0) -> np.ndarray:
-    """Markers ``X`` (T, 30, 3) with each group's slow motion scaled so that the group's GV
-    matches ``target`` (one gain per group, in [1, max_gain]); ``fast`` keeps that fraction of
-    the jitter above the low-pass. Markers in no group (by default the skull's) are unchanged."""
-    X = _check(X)
+               sigma: float = SMOOTH_SIGMA, fast: float = 0.0, names: Sequence[str] = MARKER_NAMES
+               ) -> np.ndarray:
+    """Markers ``X`` (T, M, 3) (the ``names``) with each group's slow motion scaled so that the
+    group's GV matches ``target`` (one gain per group, in [1, max_gain]); ``fast`` keeps that
+    fraction of the jitter above the low-pass. Markers in no group (by default the skull's) are
+    unchanged."""
+    X = _check(X, names)
     if len(X) < 2:
         return X.copy()
     groups = EXPRESSIVE_GROUPS if groups is None else groups
@@ -76,8 +87,7 @@ def compensate(X: np.ndarray, target: Mapping[str, float],
     slow = gaussian_filter1d(X, sigma, axis=0, mode="nearest") if sigma > 0 else X
     dev, jitter = slow - m, fast * (X - slow)
     out = X.copy()
-    for g, names in groups.items():
-        idx = indices(names)
+    for g, idx in present_groups(groups, names).items():
         v_slow = float(dev[:, idx].var(axis=0).sum(-1).mean())
         v_jit = float(jitter[:, idx].var(axis=0).sum(-1).mean())
         # Var(m + gain·dev + jitter) ≈ gain²·var(dev) + var(jitter): the cross term is small

@@ -52,6 +52,7 @@ from nsa.config import MODEL_CONFIG, SYNTH_METHODS, load_model_config
 from nsa.errors import InputError
 from nsa.hmm import gauss, gv, viterbi
 from nsa.hmm.avhmm import AVHMM
+from nsa.markers import MARKER_NAMES
 from nsa.prep.headpose import apply_head_pose
 
 log = logging.getLogger(__name__)
@@ -316,11 +317,11 @@ def compensate_gv(X: np.ndarray, synths: Sequence[Synthesizer],
     of ``synths``' models (weighted by ``weights``, when given), when their options ask for it.
     GV works on marker groups; tracks (T, C, 1) have none, so they are returned as they are."""
     o = synths[0].options
-    if not o.gv or X.shape[1:] != (30, 3) or len(X) < 2:
+    if not o.gv or X.shape[-1] != 3 or len(X) < 2:
         return X
     targets = [s.gv_target() for s in synths]
     return gv.compensate(X, {g: o.gv_scale * float(np.average([t[g] for t in targets], weights=weights))
-                             for g in targets[0]})
+                             for g in targets[0]}, names=synths[0].marker_names(X.shape[1]))
 
 
 def combine_frames(synths: Sequence[Synthesizer], A: np.ndarray,
@@ -400,16 +401,27 @@ class Synthesizer:
         # The rows the low level outputs: visual parameters, then the passenger streams.
         d = m.n_visual_features_
         parts, self._markers_cols, self._head_cols = [V], None, None
-        if o.detail and hasattr(m, "train_markers_"):
-            self._markers_cols = slice(d, d + 90)
-            parts.append(m.train_markers_)
+        stored = getattr(m, "train_markers_", None)
+        width = 0 if stored is None else stored.shape[1]
+        if o.detail and stored is not None:
+            self._markers_cols = slice(d, d + width)
+            parts.append(stored)
         if hasattr(m, "train_head_"):
-            start = d + (90 if self._markers_cols else 0)
+            start = d + (width if self._markers_cols else 0)
             self._head_cols = slice(start, start + 6)
             parts.append(m.train_head_)
         self._rows = np.hstack(parts) if len(parts) > 1 else V
         self._gv_target: dict[str, float] | None = None
         self._far = False
+
+    def marker_names(self, n: int) -> tuple[str, ...]:
+        """The names of the ``n`` markers this model's frames hold: its preprocessor's (a reduced
+        marker set), else the canonical 30."""
+        names = tuple(getattr(self.preprocessor, "markers_", MARKER_NAMES))
+        if len(names) != n:
+            raise InputError(f"the model's frames hold {n} markers but its preprocessor names {len(names)}",
+                             field="markers")
+        return names
 
     def gv_target(self) -> dict[str, float]:
         """The per-group GV of the model's training takes (their stored markers, or the PCA
@@ -418,8 +430,10 @@ class Synthesizer:
             m = self.model
             X = m.train_markers_ if hasattr(m, "train_markers_") else \
                 self.to_markers(m.train_visual_).reshape(len(m.train_visual_), -1)
-            takes = np.split(np.asarray(X, dtype=np.float64).reshape(-1, 30, 3), np.cumsum(m.lengths_)[:-1])
-            self._gv_target = gv.group_target(takes)
+            X = np.asarray(X, dtype=np.float64)
+            names = self.marker_names(X.shape[1] // 3)
+            takes = np.split(X.reshape(-1, len(names), 3), np.cumsum(m.lengths_)[:-1])
+            self._gv_target = gv.group_target(takes, names=names)
         return self._gv_target
 
     def render(self, R: np.ndarray, *, whole_clip: bool = True) -> Frames:
@@ -431,7 +445,7 @@ class Synthesizer:
         d = self.model.n_visual_features_
         V = R[:, :d]
         if self._markers_cols is not None:
-            X = R[:, self._markers_cols].reshape(len(R), 30, 3)
+            X = R[:, self._markers_cols].reshape(len(R), -1, 3)
         else:
             X = self.to_markers(V)
         if whole_clip and not self._far:
@@ -577,7 +591,7 @@ class Synthesizer:
             raise InputError("no preprocessor given: cannot map parameters to markers",
                              field="preprocessor")
         if len(V) == 0:
-            return np.empty((0, 30, 3))
+            return np.empty((0, len(getattr(self.preprocessor, "markers_", MARKER_NAMES)), 3))
         return np.asarray(self.preprocessor.inverse(V))
 
     def output(self, frames: Frames) -> np.ndarray:

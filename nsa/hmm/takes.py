@@ -13,7 +13,9 @@ import numpy as np
 from nsa.config import load_model_config
 from nsa.errors import InputError
 from nsa.features import MfccConfig, mfcc
+from nsa.markers import MARKER_NAMES
 from nsa.prep.headpose import head_pose
+from nsa.prep.pipeline import check_markers_match
 
 
 @dataclass(frozen=True)
@@ -24,7 +26,7 @@ class PreparedTake:
     action: str
     V: np.ndarray  # (T, d) PCA parameters
     A: np.ndarray  # (T, D) MFCCs
-    X: np.ndarray  # (T, 30, 3) aligned, identity-normalised markers (mm), or (T, C, 1) tracks: the ground truth
+    X: np.ndarray  # (T, M, 3) aligned, identity-normalised markers (mm), or (T, C, 1) tracks: the ground truth
     head: np.ndarray | None = None  # (T, 6) head pose relative to the take's neutral head
 
     @property
@@ -55,7 +57,10 @@ def prepare_takes(takes: Sequence[Any], preprocessor: Any, config: MfccConfig,
     ``offsets`` (see :func:`unseen_offsets`), else the take's own mean would be used.
     """
     out = []
+    model_markers = getattr(preprocessor, "markers_", None)  # a tracks preprocessor has channels instead
     for tk in takes:
+        if model_markers is not None:
+            check_markers_match(getattr(tk, "marker_names", MARKER_NAMES), model_markers, f"take {tk.take_id}")
         aligned, pose = preprocessor.align(tk.markers)
         if offsets is not None and tk.performer in offsets:
             X = aligned + offsets[tk.performer][None]

@@ -71,13 +71,19 @@ def known_mappings() -> list[MarkerMapping]:
 
 def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> MarkerMapping:
     """``mapping``, or for none: identity if the file has the canonical names, else the first
-    complete mapping in config/mappings whose source names are all present."""
+    complete mapping in config/mappings whose source names are all present, else, when the file
+    names three or more canonical skull markers, the canonical markers it has (a reduced set)."""
     have = set(motion.names)
     if mapping is None:
         if set(MARKER_NAMES) <= have:
             mapping = MarkerMapping("canonical", {n: n for n in MARKER_NAMES})
         else:
             fits = [m for m in known_mappings() if not m.partial and set(m.markers.values()) <= have]
+            if not fits and len(have & set(RIGID_MARKERS)) >= 3:
+                mapping = MarkerMapping("canonical subset", {n: n for n in MARKER_NAMES if n in have}, partial=True)
+                log.info("%s: %d of the 30 canonical markers (no %s)", motion.path, len(mapping.markers),
+                         ", ".join(n for n in MARKER_NAMES if n not in have))
+                return mapping
             if not fits:
                 missing = [n for n in MARKER_NAMES if n not in have]
                 # EMA sensors' NAME_x/_y/_z columns read as markers too: say how to read them as tracks

@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from nsa.errors import InputError, ModelFileError
-from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices
+from nsa.markers import MARKER_NAMES, RIGID_MARKERS, indices, missing_and_extra
 from nsa.prep.align import Similarity, align_to_reference, procrustes_mean, umeyama
 from nsa.prep.headframe import CANONICAL_FACE
 from nsa.prep.identity import identity_offsets, identity_residual
@@ -33,14 +33,60 @@ class HasMarkers(Protocol):
     def performer(self) -> str: ...
 
 
-def _check_markers(markers: np.ndarray) -> np.ndarray:
+#: Below this ratio of the second to the first singular value of the centred skull markers they
+#: are (nearly) on one line: the rotation about that line is then undetermined.
+COLLINEAR_RATIO = 0.05
+
+
+def _check_markers(markers: np.ndarray, n: int) -> np.ndarray:
     x = np.asarray(markers, dtype=np.float64)
-    if x.ndim != 3 or x.shape[1:] != (N_MARKERS, 3):
-        raise InputError(f"expected markers (T, {N_MARKERS}, 3), got {x.shape}", field="markers")
+    if x.ndim != 3 or x.shape[1:] != (n, 3):
+        raise InputError(f"expected markers (T, {n}, 3), got {x.shape}", field="markers")
     if not np.isfinite(x).all():
         raise InputError("markers contain NaN or inf; import through nsa.prep.markers.load_markers "
                          "(it fills short gaps)", field="markers")
     return x
+
+
+def take_markers(takes: Sequence[Any], path: Any = None) -> tuple[str, ...]:
+    """The marker names every take shares (``TakeData.marker_names``; takes without the attribute
+    carry the canonical 30). A take whose markers differ from the first take's is an InputError
+    naming it and the difference: one model is one marker layout."""
+    first = tuple(getattr(takes[0], "marker_names", MARKER_NAMES))
+    for tk in takes[1:]:
+        names = tuple(getattr(tk, "marker_names", MARKER_NAMES))
+        if names != first:
+            missing, extra = missing_and_extra(names, first)
+            raise InputError(f"take {getattr(tk, 'take_id', '?')} has other markers than the first take "
+                             f"{getattr(takes[0], 'take_id', '?')} (missing {missing}, extra {extra}); every "
+                             f"take of a set needs the same markers", path=path, field="markers")
+    return first
+
+
+def check_markers_match(have: Sequence[str], model: Sequence[str], what: str) -> None:
+    """``what`` (a take, a data set) holds the markers ``have``; a model trained on ``model`` can
+    only be scored, prepared or retargeted on the same markers: else an InputError naming both."""
+    if tuple(have) != tuple(model):
+        missing, extra = missing_and_extra(have, model)
+        raise InputError(f"{what} has {len(have)} markers but the model was trained on {len(model)} "
+                         f"(the {what} lacks {missing}, has extra {extra})", field="markers")
+
+
+def skull_markers(names: Sequence[str], rigid: Sequence[str] = RIGID_MARKERS,
+                  skull: np.ndarray | None = None) -> tuple[str, ...]:
+    """The ``rigid`` markers among ``names`` that alignment fits on; fewer than three, or three or
+    more on one line (in ``skull``, their (N, 3) positions; default the canonical face's), is an
+    InputError saying which are present and what is needed."""
+    present = tuple(n for n in rigid if n in names)
+    need = f"alignment needs at least 3 skull markers not on one line, of {', '.join(rigid)}"
+    if len(present) < 3:
+        raise InputError(f"{need}; the takes have {', '.join(present) or 'none'} "
+                         f"({len(names)} markers)", field="markers")
+    pts = CANONICAL_FACE[indices(present)] if skull is None else np.asarray(skull, dtype=np.float64)
+    sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    if sv[1] < COLLINEAR_RATIO * sv[0]:
+        raise InputError(f"{need}; the takes' {', '.join(present)} lie on one line", field="markers")
+    return present
 
 
 class Preprocessor:
@@ -48,6 +94,10 @@ class Preprocessor:
 
     ``reference``: the performer whose identity and head frame everything is mapped to (default:
     the first performer in sorted order). ``scale``: see :func:`nsa.prep.align.align_to_reference`.
+
+    The takes' markers (``markers_``, canonical order) are the canonical 30 or any subset of them
+    that keeps three skull markers not on one line (:func:`skull_markers`); alignment fits on the
+    ``rigid`` markers present (``rigid_``).
     """
 
     def __init__(self, variance: float = 0.95, reference: str | None = None,
@@ -64,20 +114,24 @@ class Preprocessor:
     def fit(self, takes: Sequence[HasMarkers]) -> Preprocessor:
         if not takes:
             raise InputError("Preprocessor.fit needs at least one take", field="takes")
-        rig = indices(self.rigid)
+        names = take_markers(takes)
         by_perf: dict[str, list[np.ndarray]] = {}
         for tk in takes:
-            by_perf.setdefault(tk.performer, []).append(_check_markers(tk.markers))
+            by_perf.setdefault(tk.performer, []).append(_check_markers(tk.markers, len(names)))
         ref = self.reference or sorted(by_perf)[0]
         if ref not in by_perf:
             raise InputError(f"reference performer {ref!r} is not among {sorted(by_perf)}", field="reference")
         ref_frames = np.concatenate(by_perf[ref])
         self.reference_ = ref
+        self.markers_ = names
+        present = [names.index(n) for n in self.rigid if n in names]
+        self.rigid_ = skull_markers(names, self.rigid, ref_frames[0, present] if present else None)
+        rig = [names.index(n) for n in self.rigid_]
         self.rigid_idx_ = np.asarray(rig)
         # The reference's mean skull, placed rigidly on the canonical face so that aligned
         # markers are in the head frame of nsa.prep.headframe whatever the capture's axes.
         mean_skull = procrustes_mean(ref_frames[:, rig])
-        s, R, t = umeyama(mean_skull, CANONICAL_FACE[rig], with_scale=False)
+        s, R, t = umeyama(mean_skull, CANONICAL_FACE[indices(self.rigid_)], with_scale=False)
         self.ref_shape_ = mean_skull @ R.T + t
         aligned: dict[str, np.ndarray] = {}
         residuals = []
@@ -90,7 +144,7 @@ class Preprocessor:
         self.identity_residual_mm_ = identity_residual(aligned, offsets, ref)
         self.performers_ = tuple(sorted(offsets))
         self.offsets_ = np.stack([offsets[p] for p in self.performers_])
-        X = np.concatenate([(aligned[p] + offsets[p]).reshape(-1, 3 * N_MARKERS) for p in self.performers_])
+        X = np.concatenate([(aligned[p] + offsets[p]).reshape(-1, 3 * len(names)) for p in self.performers_])
         self.pca_ = PCA(self.variance, self.max_components).fit(X)
         self.n_components_ = self.pca_.n_components_
         log.info("preprocessor: %d performers, %d frames, alignment residual %.3f mm, %d PCA "
@@ -107,7 +161,8 @@ class Preprocessor:
         """Head pose out: frames in the reference head frame, and the fitted transforms."""
         if not hasattr(self, "ref_shape_"):
             self._require_fit()
-        return align_to_reference(_check_markers(markers), self.ref_shape_, list(self.rigid_idx_), self.scale)
+        return align_to_reference(_check_markers(markers, len(self.markers_)), self.ref_shape_,
+                                  list(self.rigid_idx_), self.scale)
 
     def offset_for(self, performer: str, aligned: np.ndarray | None = None) -> np.ndarray:
         """The identity shift of ``performer``; for one not seen in ``fit``, the shift that moves
@@ -118,32 +173,32 @@ class Preprocessor:
         if aligned is None:
             raise InputError(f"performer {performer!r} was not in training; give their frames",
                              field="performer")
-        ref_mean = self.pca_.mean_.reshape(N_MARKERS, 3)
+        ref_mean = self.pca_.mean_.reshape(-1, 3)
         return ref_mean - aligned.mean(axis=0)
 
     def normalise_markers(self, markers: np.ndarray, performer: str) -> np.ndarray:
-        """Aligned + identity-normalised markers (T, 30, 3): what synthesis is compared against."""
+        """Aligned + identity-normalised markers (T, M, 3): what synthesis is compared against."""
         aligned, _ = self.align(markers)
         return aligned + self.offset_for(performer, aligned)[None]
 
     def transform(self, markers: np.ndarray, performer: str) -> np.ndarray:
-        """Markers (T, 30, 3) -> PCA parameters V (T, d)."""
+        """Markers (T, M, 3) -> PCA parameters V (T, d)."""
         x = self.normalise_markers(markers, performer)
         return self.pca_.transform(x.reshape(x.shape[0], -1))
 
     def inverse(self, V: np.ndarray) -> np.ndarray:
-        """PCA parameters (T, d) -> markers (T, 30, 3) in the reference identity's head frame."""
+        """PCA parameters (T, d) -> markers (T, M, 3) in the reference identity's head frame."""
         self._require_fit()
         V = np.asarray(V, dtype=np.float64)
         if V.ndim != 2 or V.shape[1] != self.n_components_:
             raise InputError(f"expected V (T, {self.n_components_}), got {V.shape}", field="V")
-        return self.pca_.inverse(V).reshape(V.shape[0], N_MARKERS, 3)
+        return self.pca_.inverse(V).reshape(V.shape[0], -1, 3)
 
     @property
     def mean_face_(self) -> np.ndarray:
-        """The reference performer's mean aligned face (30, 3)."""
+        """The reference performer's mean aligned face (M, 3)."""
         self._require_fit()
-        return self.pca_.mean_.reshape(N_MARKERS, 3)
+        return self.pca_.mean_.reshape(-1, 3)
 
     # --- storage ----------------------------------------------------------------------------------
     def to_arrays(self, prefix: str = "prep_") -> dict[str, np.ndarray]:
@@ -153,7 +208,7 @@ class Preprocessor:
                                          -1 if self.max_components is None else self.max_components]),
             f"{prefix}scale_mode": np.array(self.scale),
             f"{prefix}reference": np.array(self.reference_),
-            f"{prefix}rigid": np.array(self.rigid),
+            f"{prefix}rigid": np.array(self.rigid_),
             f"{prefix}ref_shape": self.ref_shape_,
             f"{prefix}performers": np.array(self.performers_),
             f"{prefix}offsets": self.offsets_,
@@ -163,20 +218,27 @@ class Preprocessor:
             f"{prefix}pca_explained_variance_ratio": self.pca_.explained_variance_ratio_,
             f"{prefix}stats": np.array([self.align_residual_mm_, self.identity_residual_mm_,
                                         self.identity_iterations_]),
-            f"{prefix}markers": np.array(MARKER_NAMES),
+            f"{prefix}markers": np.array(self.markers_),
         }
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, Any], prefix: str = "prep_") -> Preprocessor:
         try:
             a = {k[len(prefix):]: np.asarray(arrays[k]) for k in arrays if k.startswith(prefix)}
-            if tuple(str(n) for n in a["markers"]) != MARKER_NAMES:
-                raise ModelFileError("stored preprocessor uses another marker set", field=f"{prefix}markers")
+            names = tuple(str(n) for n in a["markers"].reshape(-1))
+            if not names or [n for n in MARKER_NAMES if n in names] != list(names):
+                raise ModelFileError(f"stored preprocessor's markers {list(names)[:6]} are not canonical "
+                                     "markers in canonical order", field=f"{prefix}markers")
             variance, tol, maxc = (float(v) for v in a["config"])
             self = cls(variance, str(a["reference"]), tuple(str(r) for r in a["rigid"]), str(a["scale_mode"]),
                        tol, None if maxc < 0 else int(maxc))
             self.reference_ = str(a["reference"])
-            self.rigid_idx_ = np.asarray(indices(self.rigid))
+            self.markers_ = names
+            self.rigid_ = self.rigid
+            if not set(self.rigid_) <= set(names):
+                raise ModelFileError(f"stored skull markers {list(self.rigid_)} are not among its markers",
+                                     field=f"{prefix}rigid")
+            self.rigid_idx_ = np.asarray([names.index(n) for n in self.rigid_])
             self.ref_shape_ = a["ref_shape"].astype(np.float64)
             self.performers_ = tuple(str(p) for p in a["performers"])
             self.offsets_ = a["offsets"].astype(np.float64)
@@ -192,8 +254,8 @@ class Preprocessor:
             self.identity_iterations_ = int(it)
         except KeyError as e:
             raise ModelFileError(f"stored preprocessor lacks array {prefix}{e.args[0]}") from e
-        if self.offsets_.shape != (len(self.performers_), N_MARKERS, 3) or \
-                pca.components_.shape[1] != 3 * N_MARKERS:
+        if self.offsets_.shape != (len(self.performers_), len(names), 3) or \
+                pca.components_.shape[1] != 3 * len(names):
             raise ModelFileError(f"stored preprocessor arrays have inconsistent shapes "
                                  f"(offsets {self.offsets_.shape}, components {pca.components_.shape})")
         return self

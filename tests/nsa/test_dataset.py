@@ -88,12 +88,15 @@ def test_resolve_take(small_corpus, small_dataset) -> None:
         resolve_take("nowhere/at/all")
 
 
-def test_markers_must_be_complete(tmp_path, small_dataset) -> None:
+def test_a_reduced_marker_set_loads_only_with_three_skull_markers(tmp_path, small_dataset) -> None:
     from nsa.io.mocap import Motion, read_motion, write_motion
 
     ds = _copy_take(small_dataset, tmp_path / "d")
     m = read_motion(ds.takes[0].motion)
     write_motion(tmp_path / "d" / "m.c3d", Motion(MARKER_NAMES[:29], m.points[:, :29], m.fps))
+    assert load_take(ds.takes[0]).marker_names == MARKER_NAMES[:29]
+    # NB and NT are the only skull markers left: no mapping fits, and no alignment could
+    write_motion(tmp_path / "d" / "m.c3d", Motion(MARKER_NAMES[3:], m.points[:, 3:], m.fps))
     with pytest.raises(InputError, match="no mapping|missing"):
         load_take(ds.takes[0])
 

@@ -41,7 +41,7 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "72fcf5ac2001"),
+    "bank": ((1,), "b276395891bc"),  # M: reduced marker sets, offset_s (the canonical path trains the same arrays)
     "front end": ((2,), "618b0c64fe82"),
     "classifier": ((2, 5, 1), "b530e4b73a4f"),
     "speech gates": ((3, 1), "891d2fbcf5fe"),

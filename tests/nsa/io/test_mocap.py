@@ -116,7 +116,10 @@ def test_mapping_and_missing_markers(tmp_path, motion: Motion) -> None:
     assert loaded.names == MARKER_NAMES
     ok = ~np.isnan(motion.points)
     np.testing.assert_allclose(loaded.points[ok], motion.points[ok], atol=1e-3)  # C3D says mm
+    # canonical names, some missing: the markers it has (a reduced set), when 3 skull markers are among them
     partial = Motion(MARKER_NAMES[:20], motion.points[:, :20], 60.0)
+    assert load_markers(write_motion(tmp_path / "p.c3d", partial)).names == MARKER_NAMES[:20]
+    partial = Motion(MARKER_NAMES[3:20], motion.points[:, 3:20], 60.0)  # NB, NT: no alignment possible
     with pytest.raises(InputError, match="no mapping"):
         load_markers(write_motion(tmp_path / "p.c3d", partial))
     with pytest.raises(InputError, match="known mappings"):

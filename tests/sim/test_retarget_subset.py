@@ -1,0 +1,94 @@
+"""A retarget fitted on a lab's reduced marker set: the map reads only those markers, a servo that
+moves none of them is held at neutral and named once, and the file records the markers."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from nsa.errors import InputError
+from nsa.markers import MARKER_NAMES, indices
+from nsa.retarget import Retarget
+from sim.rig import fit_retarget
+
+# No lids: lid_l / lid_r move none of these (the brows' and mouth's servos do move some)
+NO_LIDS = tuple(n for n in MARKER_NAMES if not n.startswith("LID_") and n != "NT")
+HYPER = dict(kernels=("thin_plate_spline",), smoothings=(0.0,), neighbors=(None,), variances=(0.9999,))
+SEED = 7
+
+
+@pytest.fixture(scope="module")
+def fits(face_rig):
+    print(f"[seed] retarget subset: {SEED}")
+    full = fit_retarget(face_rig, n_samples=600, seed=SEED, source_neutral=face_rig.neutral_sites(), **HYPER)
+    sub = fit_retarget(face_rig, n_samples=600, seed=SEED, markers=NO_LIDS,
+                       source_neutral=face_rig.neutral_sites()[indices(NO_LIDS)], **HYPER)
+    return full, sub
+
+
+def test_servos_without_markers_are_held_at_neutral_and_the_rest_follow(face_rig, fits, caplog) -> None:
+    full, sub = fits
+    assert sub.servos_without_markers_ == ("lid_l", "lid_r") and full.servos_without_markers_ == ()
+    rng = np.random.default_rng(SEED + 1)
+    q = face_rig.sample_poses(200, rng)  # held-out poses (another seed than the fits')
+    sites = face_rig.fk(q)
+    got_full = full.markers_to_servos(sites, space="rig")
+    got_sub = sub.markers_to_servos(sites[:, indices(NO_LIDS)], space="rig")
+    lids = [face_rig.servo_names.index(n) for n in ("lid_l", "lid_r")]
+    np.testing.assert_array_equal(got_sub[:, lids], np.repeat(face_rig.neutral[None, lids], len(q), 0))
+    others = [i for i, a in enumerate(full.active_) if a and i not in lids]
+    e_full = float(np.median(np.abs(got_full[:, others] - q[:, others])))
+    e_sub = float(np.median(np.abs(got_sub[:, others] - q[:, others])))
+    print(f"[retarget on {len(NO_LIDS)} markers] median joint error of the other servos: "
+          f"full {e_full:.5f} rad, reduced {e_sub:.5f} rad")
+    assert e_sub <= 1.5 * e_full + 0.005
+    with caplog.at_level(logging.WARNING, logger="nsa.retarget"):
+        fit_retarget(face_rig, n_samples=200, seed=SEED, markers=NO_LIDS, **HYPER)
+    said = [r.getMessage() for r in caplog.records if "held at neutral" in r.getMessage()]
+    assert len(said) == 1 and "lid_l, lid_r" in said[0]
+
+
+def test_the_file_records_its_markers_and_refuses_others(fits, tmp_path) -> None:
+    full, sub = fits
+    loaded = Retarget.load(sub.save(tmp_path / "r.npz"))
+    assert loaded.markers_ == NO_LIDS and loaded.servos_without_markers_ == ("lid_l", "lid_r")
+    neutral = loaded.source_neutral_
+    np.testing.assert_array_equal(loaded.markers_to_servos(neutral), sub.markers_to_servos(neutral))
+    assert [r["marker"] for r in loaded.marker_report()] == list(NO_LIDS)
+    with pytest.raises(InputError, match=f"expected markers of shape \\(T, {len(NO_LIDS)}, 3\\)"):
+        loaded.markers_to_servos(np.zeros((2, 30, 3)))
+    assert Retarget.load(full.save(tmp_path / "f.npz")).markers_ == MARKER_NAMES
+
+
+def test_retarget_fit_takes_a_reduced_marker_file(face_rig, tmp_path, capsys) -> None:
+    from nsa.cli import main
+    from nsa.io.mocap import Motion, write_motion
+
+    q = face_rig.sample_poses(120, np.random.default_rng(SEED))
+    sites = face_rig.fk(q)[:, indices(NO_LIDS)]
+    path = write_motion(tmp_path / "lab.c3d", Motion(NO_LIDS, sites, 60.0))
+    assert main(["retarget", "fit", "-o", str(tmp_path / "r.npz"), "--markers", str(path), "--samples", "200"]) == 0
+    out = capsys.readouterr().out
+    assert f"servos held at neutral (they move none of the file's {len(NO_LIDS)} markers): lid_l, lid_r" in out
+    assert Retarget.load(tmp_path / "r.npz").markers_ == NO_LIDS
+    two = tuple(n for n in NO_LIDS if n not in ("FH_L", "FH_R"))  # FH_C and NB: no skull to align on
+    write_motion(tmp_path / "two.c3d", Motion(two, face_rig.fk(q)[:, indices(two)], 60.0))
+    assert main(["retarget", "fit", "-o", str(tmp_path / "r2.npz"), "--markers", str(tmp_path / "two.c3d"),
+                 "--samples", "200"]) != 0
+    err = capsys.readouterr().err
+    assert "no mapping" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "r2.npz").exists()
+
+
+def test_a_model_and_a_retarget_of_other_markers_are_refused_by_name(face_rig, fits, tmp_path) -> None:
+    from types import SimpleNamespace
+
+    from nsa.cli import _live_retarget
+
+    full, sub = fits
+    model = SimpleNamespace(preprocessor=SimpleNamespace(markers_=NO_LIDS))  # what replay/live read of a bank
+    with pytest.raises(InputError, match=r"reads 30 markers but the model gives 25 \(lacking \['NT', 'LID_UP_L'"):
+        _live_retarget(model, face_rig.config, str(full.save(tmp_path / "f.npz")))
+    with pytest.raises(InputError, match=r"reads 25 markers but the model gives 30 \(lacking \[\], extra \['NT'"):
+        sub.check_markers(MARKER_NAMES)
