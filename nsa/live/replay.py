@@ -218,7 +218,8 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
             frames_file = {"tracks": str(write_tracks(out / "tracks.csv", Tracks(
                 tuple(prep.channels_), clip_weights(prep.channels_, markers[:, :, 0]), fps)))}
         else:
-            frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(MARKER_NAMES, markers, fps)))}
+            names_ = tuple(getattr(prep, "markers_", MARKER_NAMES))  # a reduced marker set's own
+            frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(names_, markers, fps)))}
         others = len(info["models"]) - 1
         chosen = (f"first: {info['action']} ({info['confidence']:.2f}) -> model {info['model']}"
                   f"{f' (+{others} blended)' if others > 0 else ''}" if info["model"] is not None

@@ -312,3 +312,25 @@ def test_the_real_animface_capture_with_a_partial_mapping_imports_and_aligns(sha
         # the full set's own bound (tests/nsa/test_real_data.py); the gap is reported, not bounded
         # (AnimFace's nose tip, which the 30-marker fit also uses, moves in the cheek exercises)
         assert after < before and np.median(sim.residual_mm) < 2.0
+
+
+def test_replay_and_its_files_use_the_models_markers(corpus, tmp_path) -> None:
+    """A reduced set's bank through replay with a retarget fitted on the same markers: it plays to
+    the end and its marker C3D holds the set's markers (the rig's default retarget is refused by
+    name: tests/sim/test_retarget_subset.py)."""
+    from nsa.cli import build_gate
+    from nsa.hmm.train import train_bank
+    from nsa.io.mocap import read_c3d
+    from nsa.live.replay import replay
+    from sim.rig import FaceRig, fit_retarget
+
+    ds = _with_mapping(Dataset.load(corpus), KEPT)
+    bank = train_bank(ds, "action", 3, 0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5})
+    rig = FaceRig.from_xml_path()
+    ret = fit_retarget(rig, n_samples=200, seed=0, markers=KEPT, kernels=("thin_plate_spline",), smoothings=(0.0,),
+                       neighbors=(None,), variances=(0.9999,))
+    gate, clock = build_gate("mock", rig.config)
+    s = replay(ds.takes[0].audio, bank, ret.with_source(bank.preprocessor.mean_face_), gate, tmp_path / "out",
+               paced=False, frame_clock=clock)
+    assert s["stop_reason"] == "end of clip" and s["frames_played"] == s["frames"] > 0
+    assert read_c3d(tmp_path / "out" / "markers.c3d").names == KEPT
