@@ -1,0 +1,109 @@
+"""Tests added by mutation testing of the rest of the safety chain (docs/results/safety_mutation.md,
+"Session 24: S"): robot/backend.py, robot/dynamixel/backend.py and nsa/live/output_process.py.
+Each test fails on mutants the other tests let through and names them (ids of that section)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import types
+
+import pytest
+
+from robot.backend import TorqueReport, fault_kinds, torque_line
+from robot.config import load_rig
+from robot.errors import CommError
+from robot.safety import SafetyGate
+from robot.simulated import MockBackend
+from tests.robot.conftest import ManualClock, SimRig
+
+RIG = load_rig()
+
+
+def _with(rig=RIG, **safety):
+    return dataclasses.replace(rig, safety=dataclasses.replace(rig.safety, **safety))
+
+
+# --- robot/backend.py ------------------------------------------------------------------------
+@pytest.mark.parametrize("bits, kinds", [(0x02, ["hardware"]), (0x40, ["hardware"]), (0x80, ["hardware"]),
+                                         (0x24, ["overheating", "overload"]), (0x01, ["input_voltage"]),
+                                         (0x100, []), (0x00, [])])
+def test_hardware_error_bits_the_manual_does_not_name_are_a_hardware_fault(bits, kinds) -> None:
+    """rb 1, 18, 35, 37: a bit outside the five named ones (a newer firmware's, a corrupted
+    register) must still fault the servo, not pass as no error; only the register's byte counts."""
+    assert fault_kinds(bits) == kinds
+
+
+def test_a_servo_reporting_an_unnamed_hardware_bit_gets_the_hardware_fault_policy() -> None:
+    clock = ManualClock()
+    mock = MockBackend(RIG, clock=clock)
+    with SafetyGate(mock, RIG, clock=clock, sleep=clock.sleep) as gate:
+        mock.hardware_error["jaw"] = 0x40
+        clock.advance(1 / RIG.frame_rate)
+        gate.send({"jaw": 0.1})
+        assert gate.fault is not None and gate.fault.kind == "hardware" and gate.fault.servo == "jaw"
+        assert gate.fault.action == "torque_off" and not any(mock.torque.values())
+
+
+def test_the_torque_line_says_what_is_true_for_every_kind_of_backend() -> None:
+    """rb 3-7, 24-30, 42, 43, 53, 54: the last line of every run (only subprocess tests read it)."""
+    confirmed = types.SimpleNamespace(torque_report=TorqueReport(18, tuple("abc"), ("d",), watchdog_ms=100))
+    assert torque_line(confirmed, "torque_off") == confirmed.torque_report.line()
+    assert torque_line(confirmed, "hold", torque_on=True).startswith("torque off: 3/18 servos confirmed")
+    unreported = types.SimpleNamespace(torque_report=None)
+    for safe in ("hold", "neutral"):
+        assert torque_line(unreported, safe, torque_on=True) == \
+            f"torque left on: safety.safe_state is {safe!r} (the servos hold; power them off to release)"
+        assert torque_line(unreported, safe, torque_on=False) == "torque off: it was never switched on"
+    assert torque_line(unreported, "torque_off", torque_on=True) == "torque off: it was never switched on"
+    simulated = types.SimpleNamespace()
+    assert torque_line(simulated, "neutral") == "torque left on: safety.safe_state is 'neutral'"
+    assert torque_line(simulated, "torque_off") == "torque off: SimpleNamespace is simulated (no servos to confirm it)"
+
+
+def _torque(sr: SimRig) -> list[bool]:
+    return [sr.chain.servo(s.id).torque for s in sr.rig.servos]
+
+
+def test_the_backend_as_a_context_manager_is_itself_and_leaves_torque_off_and_the_port_closed(sim_rig) -> None:
+    """rb 32 (``return self`` deleted): ``with DynamixelBackend(...) as b`` gave None."""
+    backend = sim_rig.backend()
+    with backend as b:
+        assert b is backend and b.connected
+        b.enable_torque()
+        assert all(_torque(sim_rig))
+    assert not any(_torque(sim_rig)) and not backend.connected
+    assert backend.torque_report is not None and len(backend.torque_report.confirmed) == len(RIG.servos)
+
+
+@pytest.mark.parametrize("safe_state", ["hold", "neutral"])
+def test_a_backend_whose_rig_keeps_torque_does_not_switch_it_off_on_exit(make_sim_rig, safe_state) -> None:
+    """rb 55 (``connected and safe_state == "torque_off"`` -> ``or``): a rig whose safe state holds
+    had its torque cut on every exit."""
+    sr = make_sim_rig(rig=_with(safe_state=safe_state))
+    backend = sr.backend()
+    with backend:
+        backend.enable_torque()
+    assert all(_torque(sr)) and not backend.connected
+
+
+def test_a_torque_off_that_fails_on_exit_is_said_and_the_port_is_still_closed(sim_rig, caplog) -> None:
+    """rb 57: the error line is what tells the builder the head may still hold torque."""
+    backend = sim_rig.backend()
+
+    def fails(names=None):
+        raise CommError("the adapter is gone", cause="port")
+
+    with caplog.at_level(logging.ERROR, logger="robot.backend"):
+        with backend:
+            backend.enable_torque()
+            backend.disable_torque = fails  # type: ignore[method-assign]
+    assert not backend.connected
+    assert any("could not disable torque on exit: the adapter is gone" in r.getMessage() for r in caplog.records)
+
+
+def test_exit_of_a_backend_that_never_connected_does_not_try_a_torque_off(sim_rig, caplog) -> None:
+    backend = sim_rig.backend()
+    with caplog.at_level(logging.ERROR, logger="robot.backend"):
+        backend.__exit__(None, None, None)
+    assert not caplog.records   # (the `or` mutant of rb 55 logs a torque-off that cannot be sent)
