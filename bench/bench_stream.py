@@ -15,6 +15,9 @@ noise floor); onsets are bench_latency.audible_onsets with the tracks bank's own
   arrival of the first packet in which jawOpen, mouthSmileLeft or mouthSmileRight differs by
   >= 0.05 (and >= 0.10) from the last packet before the onset; sounds whose face was not at rest
   (one of the three moved >= 0.05 in the 0.3 s before) are left out and counted;
+- onset -> any weight moving (added after the first run, whose p95 came from a yawn and a cry
+  whose first motion is not the jaw or a smile): the same with every weight the model holds, the
+  analogue of bench_latency's "any mouth or brow servo";
 - packet interval at the receiver (the model's 60 fps is 16.7 ms); packets before the first onset
   (the rest pose, not nothing);
 - a closed-port run: the frame loop's arrival_to_command p95 and the counted send errors against
@@ -141,6 +144,7 @@ def analyse(packets: list[tuple[float, bytes]], stamps: dict[str, Any], onsets: 
     dec = [decode_packet(d) for _, d in packets]
     frames = np.array([d["frame"] for d in dec])
     v = np.array([[d["values"][n] for n in WATCH] for d in dec]).reshape(-1, len(WATCH))
+    every = np.array([list(d["values"].values()) for d in dec]).reshape(len(dec), -1)
     iv = np.diff(t) * 1e3
     first_on = None
     rows, skipped = [], 0
@@ -164,8 +168,11 @@ def analyse(packets: list[tuple[float, bytes]], stamps: dict[str, Any], onsets: 
         for thr in MOVES:
             hit = np.flatnonzero(dev >= thr)
             row[f"ms_{thr:g}"] = 1e3 * (t[after[hit[0]]] - t_on) if len(hit) else None
+        hit = np.flatnonzero(np.abs(every[after] - every[before[-1]]).max(axis=1) >= MOVES[0])
+        row["any_ms_0.05"] = 1e3 * (t[after[hit[0]]] - t_on) if len(hit) else None
         rows.append(row)
     lat = {thr: [r[f"ms_{thr:g}"] for r in rows if r[f"ms_{thr:g}"] is not None] for thr in MOVES}
+    anyw = [r["any_ms_0.05"] for r in rows if r["any_ms_0.05"] is not None]
     idle = np.flatnonzero(t < first_on) if first_on is not None else np.arange(len(t))
     rest = np.array([max(abs(x) for x in dec[i]["values"].values()) for i in idle])
     return {"packets": int(len(t)), "frames_in_order": bool(np.all(np.diff(frames) == 1)),
@@ -180,6 +187,8 @@ def analyse(packets: list[tuple[float, bytes]], stamps: dict[str, Any], onsets: 
                                           "skipped_not_at_rest": skipped},
             "onset_to_0.10_ms": {"p50": _pct(lat[MOVES[1]], 50), "p95": _pct(lat[MOVES[1]], 95),
                                  "n": len(lat[MOVES[1]])},
+            "onset_to_any_weight_ms": {"p50": _pct(anyw, 50), "p95": _pct(anyw, 95),
+                                       "max": max(anyw, default=float("nan")), "n": len(anyw)},
             "onsets": rows}
 
 
@@ -190,19 +199,21 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
            f"Model: {obj['model']}. Stream: {obj['stream_s']:.0f} s, {obj['sounds']} non-speech sounds "
            "(unseen voices). `+2 hogs`: two CPU-bound processes started by the benchmark.", "",
            "| run | load (1-min, start/end) | onset->packet moving 0.05 p50 (ms) | p95 | max | n | never | "
-           "not at rest | 0.10 p50 | 0.10 p95 | packet interval p50 (ms) | p95 | p99 | max | packets/s | "
+           "not at rest | 0.10 p50 | 0.10 p95 | any weight 0.05 p50 | p95 | packet interval p50 (ms) | p95 | p99 | max | packets/s | "
            "idle packets (at rest) | send errors | frame loop arrival->command p95 (ms) |",
-           "| --- |" + " --- |" * 17]
+           "| --- |" + " --- |" * 19]
     for name, r in obj["runs"].items():
         ld, s = r["loadavg_1min"], r["stream_stats"] or {}
         a2c = r["arrival_to_command"]["p95_ms"]
         if r["closed_port"]:
-            out.append(f"| {name} | {ld[0]:.1f} / {ld[-1]:.1f} |" + " – |" * 14 +
+            out.append(f"| {name} | {ld[0]:.1f} / {ld[-1]:.1f} |" + " – |" * 16 +
                        f" {s.get('send_errors')} of {r['frames']} ({', '.join(f'{k} {v}' for k, v in s.get('errors_by_kind', {}).items())}) | {a2c:.2f} |")
             continue
         o, o10, iv = r["onset_to_moving_packet_ms"], r["onset_to_0.10_ms"], r["interval_ms"]
+        oa = r.get("onset_to_any_weight_ms", {"p50": float("nan"), "p95": float("nan")})
         out.append(f"| {name} | {ld[0]:.1f} / {ld[-1]:.1f} | {o['p50']:.0f} | {o['p95']:.0f} | {o['max']:.0f} | "
                    f"{o['n']} | {o['never_moved']} | {o['skipped_not_at_rest']} | {o10['p50']:.0f} | {o10['p95']:.0f} | "
+                   f"{oa['p50']:.0f} | {oa['p95']:.0f} | "
                    f"{iv['p50']:.1f} | {iv['p95']:.1f} | {iv['p99']:.1f} | {iv['max']:.1f} | {r['packets_per_s']:.1f} | "
                    f"{r['idle_packets']} ({r['idle_packets_at_rest']}) | {s.get('send_errors')} | {a2c:.2f} |")
     return "\n".join(out) + "\n"
@@ -241,6 +252,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             if not closed:
                 o, iv = r["onset_to_moving_packet_ms"], r["interval_ms"]
                 row.update({"onset_p50_ms": o["p50"], "onset_p95_ms": o["p95"], "onset_max_ms": o["max"],
+                            "any_weight_p95_ms": r["onset_to_any_weight_ms"]["p95"],
                             "onset_n": o["n"], "interval_p50_ms": iv["p50"], "interval_p99_ms": iv["p99"],
                             "interval_max_ms": iv["max"], "idle_packets": r["idle_packets"],
                             "idle_at_rest": r["idle_packets_at_rest"], "in_order": r["frames_in_order"]})
