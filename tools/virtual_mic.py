@@ -126,6 +126,17 @@ class VirtualMic:
                                 env=self.env(), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE if verbose else subprocess.DEVNULL)
 
+    def keep_alive(self, sink: str) -> subprocess.Popen[bytes]:
+        """Play silence into ``sink`` until stopped, so its monitor delivers from the moment a
+        stream opens, as a real microphone does (an idle null sink renders in blocks of up to 2 s,
+        and its monitor then delivers nothing for that long)."""
+        spec = next(s for s in self.sinks if s.name == sink)
+        with open("/dev/zero", "rb") as zeros:
+            return subprocess.Popen(["pacat", "--playback", "--raw", "--format=s16le", f"--rate={spec.rate}",
+                                     f"--channels={spec.channels}", "--latency-msec=20", f"--device={sink}"],
+                                    env=self.env(), stdin=zeros, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL)
+
     def kill(self) -> None:
         """SIGKILL the server: every stream on it dies at once, as when a USB mic is pulled."""
         if self.proc is not None and self.proc.poll() is None:
