@@ -279,3 +279,24 @@ def test_a_tracks_model_rests_at_arkits_neutral_offline_too(tracks_bank, take, t
     synth = read_tracks(out)
     assert np.all(synth.values[:30] == 0.0), synth.values[:30].max(axis=0)   # the quiet second before the laugh
     assert synth.values[:, synth.names.index("jawOpen")].max() > 0.1
+
+
+@pytest.mark.parametrize("text, want", [
+    ("127.0.0.1", ("127.0.0.1", 11111)),            # Unreal's Live Link Face port by default
+    ("localhost:5000", ("localhost", 5000)),
+    ("[::1]:11112", ("::1", 11112)),
+    ("[::1]", ("::1", 11111)),
+])
+def test_targets(text, want) -> None:
+    from nsa.live.stream import parse_target
+
+    assert parse_target(text) == want
+
+
+@pytest.mark.parametrize("text", ["", ":11111", "host:", "host:0", "host:x", "a:b:c"])
+def test_bad_targets_name_the_flag(text) -> None:
+    from nsa.errors import InputError
+    from nsa.live.stream import parse_target
+
+    with pytest.raises(InputError, match="--live-link-udp"):
+        parse_target(text)
