@@ -79,6 +79,11 @@ class Feed:
     def source(self, prompt: Prompt) -> Source | None:
         raise NotImplementedError
 
+    def own_rate(self, source: Source) -> tuple[np.ndarray, int] | None:
+        """The take behind ``source`` as recorded, at its own rate, when ``source`` plays it
+        resampled (a clip file); None when ``source``'s samples are the recording (a microphone)."""
+        return None
+
 
 class MicFeed(Feed):
     """The microphone, opened once for the whole session."""
@@ -114,9 +119,10 @@ class FileFeed(Feed):
         self.blocksize = blocksize
         self._next = {k: 0 for k in self.clips}
         self.names: dict[int, str] = {}
+        self._own: dict[int, tuple[np.ndarray, int]] = {}
 
     def source(self, prompt: Prompt) -> Source | None:
-        from nsa.io.audio import load_audio
+        from nsa.io.audio import load_audio, resample
 
         pool = self.clips.get(prompt.kind) or []
         if not pool:
@@ -124,14 +130,23 @@ class FileFeed(Feed):
         i = self._next[prompt.kind]
         clip = pool[i % len(pool)]
         self._next[prompt.kind] = i + 1
+        own = None
         if isinstance(clip, Path):
-            x, name = load_audio(clip, sr=self.sample_rate).samples, clip.name
+            audio = load_audio(clip, sr=None)
+            x, name = resample(audio.samples, audio.sr, self.sample_rate), clip.name
+            if audio.sr != self.sample_rate:
+                own = (audio.samples, audio.sr)
         else:
             x, name = np.asarray(clip, dtype=np.float32), f"{prompt.kind} clip {i + 1}"
         src = ArraySource(x, self.sample_rate, realtime=self.realtime, blocksize=self.blocksize,
                           ring_seconds=max(2.0, len(x) / self.sample_rate + 1.0))
         self.names[id(src)] = name
+        if own is not None:
+            self._own[id(src)] = own
         return src
+
+    def own_rate(self, source: Source) -> tuple[np.ndarray, int] | None:
+        return self._own.get(id(source))
 
 
 def folder_prompts(folder: str | Path) -> tuple[dict[str, list[Path]], list[Prompt]]:
@@ -158,6 +173,13 @@ def folder_prompts(folder: str | Path) -> tuple[dict[str, list[Path]], list[Prom
 # --- one take ----------------------------------------------------------------------------------------
 def dbfs(x: np.ndarray) -> float:
     return float(10 * np.log10(np.mean(np.square(x, dtype=np.float64)) + 1e-12)) if len(x) else -120.0
+
+
+def peak_dbfs(x: np.ndarray) -> float:
+    """The sample peak (dBFS) of ``x``, which must be the recording at its own rate: resampled,
+    a loud take overshoots between its samples (+1.9 dBFS from a clip peaking at -0.2), which is
+    no clipping of the recording."""
+    return float(20 * np.log10(np.abs(x).max() + 1e-12)) if len(x) else -120.0
 
 
 def meter(level_dbfs: float, peak_dbfs: float, width: int = 30) -> str:
@@ -224,11 +246,14 @@ class TakeResult:
 
 
 def analyse_take(prompt: Prompt, samples: np.ndarray, source: str, bank: Any,
-                 detect: dict[str, float]) -> TakeResult:
+                 detect: dict[str, float], own_rate: np.ndarray | None = None) -> TakeResult:
+    """``samples`` at the bank's rate; ``own_rate``: the same take as recorded, when ``samples`` is
+    it resampled (``Feed.own_rate``): its peak and clipping are measured there (``peak_dbfs``)."""
     sr, fps = bank.sr, bank.fps
     x = np.asarray(samples, dtype=np.float32)
-    peak = float(20 * np.log10(np.abs(x).max() + 1e-12)) if len(x) else -120.0
-    clipped = float(np.mean(np.abs(x) >= 0.999)) if len(x) else 0.0
+    recorded = x if own_rate is None else np.asarray(own_rate, dtype=np.float32)
+    peak = peak_dbfs(recorded)
+    clipped = float(np.mean(np.abs(recorded) >= 0.999)) if len(recorded) else 0.0
     events: list[tuple[float, float]] = []
     still_sounding = False
     if len(x) >= 3 * sr / fps:
@@ -316,12 +341,22 @@ class Session:
         self.out.write(text + "\n")
         self.out.flush()
 
-    def _meter_cb(self) -> tuple[Callable[[np.ndarray], None], list[float]]:
+    def _meter_cb(self, sr: int, own: tuple[np.ndarray, int] | None = None
+                  ) -> tuple[Callable[[np.ndarray], None], list[float]]:
+        """The live meter's block callback; the peak so far is the recording's at its own rate
+        (``own``: the take as recorded, when the blocks are it resampled), as the take's line says."""
         peak = [-120.0]
+        played = [0]
+        running = None if own is None else np.maximum.accumulate(np.abs(own[0]))
 
         def on_block(block: np.ndarray) -> None:
             lvl = dbfs(block)
-            peak[0] = max(peak[0], float(20 * np.log10(np.abs(block).max() + 1e-12)))
+            played[0] += len(block)
+            if running is None:
+                peak[0] = max(peak[0], peak_dbfs(block))
+            elif len(running):
+                upto = min(len(running), int(np.ceil(played[0] * own[1] / sr)))
+                peak[0] = float(20 * np.log10(running[max(upto, 1) - 1] + 1e-12))
             if self.live_meter:
                 self.out.write("\r    " + meter(lvl, peak[0]))
                 self.out.flush()
@@ -332,9 +367,12 @@ class Session:
         if source is None:
             return None
         name = getattr(feed, "names", {}).get(id(source), "microphone")
-        on_block, _ = self._meter_cb()
+        own = feed.own_rate(source)
+        on_block, _ = self._meter_cb(source.sample_rate, own)
         samples = capture(source, prompt.seconds, on_block)
-        res = analyse_take(prompt, samples, name, self.bank, self.detect)
+        # the part of the recording that was captured (a take stops at its prompt's length)
+        recorded = None if own is None else own[0][:int(np.ceil(len(samples) * own[1] / source.sample_rate))]
+        res = analyse_take(prompt, samples, name, self.bank, self.detect, recorded)
         if self.live_meter:
             self.out.write("\r" + " " * 70 + "\r")
         self.say("    " + meter(res.level_dbfs, res.peak_dbfs))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -343,3 +344,31 @@ def test_synth_uses_the_active_profile_of_its_bank_and_passes_over_another_banks
     r = nsa("-q", "synth", str(other), str(stream_wav), "-o", str(tmp_path / "x.c3d"), "--profile", str(path),
             env=env)
     assert r.returncode == 1 and "another bank" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_peak_is_the_recordings_own_not_the_resamplers_overshoot(tiny_bank, detect, tmp_path) -> None:
+    # a 44.1 kHz clip peaking at -0.2 dBFS, played at the bank's 48 kHz, read "peak +1.9 dBFS" and
+    # "clipped (3.1% of samples)": the resampler's overshoot between samples, not the recording's
+    from nsa.io.audio import load_audio, resample, save_audio
+
+    sr = 44_100
+    t = np.arange(2 * sr) / sr
+    x = np.where((t > 0.5) & (t < 1.5), 0.98 * np.sign(np.sin(2 * np.pi * 300 * t)), 0.0)
+    clip = save_audio(tmp_path / "hot.wav", x, sr, subtype="FLOAT")
+    own_peak = 20 * np.log10(0.98)
+    assert 20 * np.log10(np.abs(resample(load_audio(clip, sr=None).samples, sr, tiny_bank.sr)).max()) > 1.0
+    s = Session(tiny_bank, detect, out=io.StringIO(), live_meter=True)
+    res = s.record(FileFeed({"laugh": [clip]}, tiny_bank.sr), Prompt("laugh", "laugh", "laugh now", float("inf")))
+    assert res.peak_dbfs == pytest.approx(own_peak, abs=0.01)
+    assert res.clipped == 0 and not any("clipped" in p for p in res.problems), res.problems
+    shown = [float(v) for v in re.findall(r"peak\s+(-?[\d.]+)", s.out.getvalue())]
+    assert shown and max(shown) == pytest.approx(own_peak, abs=0.05)  # the live meter's peak too
+    assert len(res.samples) == pytest.approx(2 * tiny_bank.sr, abs=2)  # the take is still at the bank's rate
+    # a clip that does clip at its own rate still says so; a take cut short measures its own part
+    clipped = save_audio(tmp_path / "clipped.wav", np.clip(3 * x, -1, 1), sr, subtype="FLOAT")
+    res = Session(tiny_bank, detect, out=io.StringIO()).record(FileFeed({"cry": [clipped]}, tiny_bank.sr),
+                                                               Prompt("cry", "cry", "cry now", float("inf")))
+    assert res.peak_dbfs == pytest.approx(0.0, abs=1e-3) and any("clipped" in p for p in res.problems)
+    res = Session(tiny_bank, detect, out=io.StringIO()).record(FileFeed({"cry": [clipped]}, tiny_bank.sr),
+                                                               Prompt("cry", "cry", "cry now", 0.4))
+    assert res.peak_dbfs < -100 and res.clipped == 0  # the first 0.4 s are silent
