@@ -34,6 +34,9 @@ log = logging.getLogger(__name__)
 
 ALERT_BIT = 0x80
 _PKT_ID, _PKT_ERROR, _PKT_DATA = 4, 8, 9
+# The resynchronising read (``DynamixelBus._resync``): this many bytes from the ID register, a
+# read no other request makes (registers are 1, 2 or 4 bytes) whose reply starts with the id.
+_RESYNC_BYTES = 3
 _EEPROM_HINT = {7: " (EEPROM registers are locked while torque is on: disable torque first)",
                 4: " (the value is outside the servo's range or position limits)"}
 T = TypeVar("T")
@@ -95,6 +98,7 @@ class BusStats:
     port_failures: int = 0
     cut_reads: int = 0        # group reads still open when the tick's budget ended
     late_replies: int = 0     # replies of those reads taken in a later tick
+    stale_replies: int = 0    # replies of earlier tries thrown away after a retry (``_resync``)
     timeouts: Counter[int] = field(default_factory=Counter)
     corrupt: Counter[int] = field(default_factory=Counter)
     alerts: Counter[int] = field(default_factory=Counter)
@@ -197,6 +201,33 @@ class DynamixelBus:
             self.port.readPort(1024)
         self.port.clearPort()
 
+    def _resync(self, dxl_id: int) -> None:
+        """After a transfer that needed a retry: the failed tries' replies may still be on their way
+        (later than ``_drain`` waits: a servo, or a host, slow for a moment), and the reply a try
+        took may have been an earlier try's. Replies carry no register, so a late reply to a read
+        of MIN_POSITION_LIMIT was taken for the next read's answer of the same size (a rig refused
+        with "EEPROM limits 0..0" under load). The servo answers in order: read ``_RESYNC_BYTES``
+        from its ID register and throw away every status packet before that reply; without it
+        (the servo fell silent again), ``_drain``."""
+        model = self.models.get(dxl_id)
+        if model is None:
+            return
+        addr = model.addr(Reg.ID)[0]
+
+        def call() -> tuple[None, int, int]:
+            result = self.ph.readTx(self.port, dxl_id, addr, _RESYNC_BYTES)
+            while result == COMM_SUCCESS:
+                rx, result = self.ph.rxPacket(self.port, False)
+                if result == COMM_SUCCESS and rx[_PKT_ID] == dxl_id and \
+                        _param_length(rx) == _RESYNC_BYTES + 1 and rx[_PKT_DATA] == dxl_id:
+                    return None, COMM_SUCCESS, 0
+                if result == COMM_SUCCESS:
+                    self.stats.stale_replies += 1
+            return None, result, 0
+
+        if self._guard("resync", dxl_id, call)[1] != COMM_SUCCESS:
+            self._drain()
+
     def _transfer(self, what: str, dxl_id: int, register: str | None, call: Transfer,
                   tries: int | None = None) -> tuple[Any, int]:
         """The one retry loop: run ``call`` up to ``tries`` times (default: 1 + ``retries``);
@@ -210,6 +241,8 @@ class DynamixelBus:
                 self.stats.retries += 1
             value, result, error = self._guard(what, dxl_id, call)
             if result == COMM_SUCCESS:
+                if attempt:
+                    self._resync(dxl_id)
                 return value, error
             causes.append(self.stats.failed(dxl_id, result))
             if result == COMM_PORT_BUSY:
