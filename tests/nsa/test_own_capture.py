@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nsa.dataset import Dataset, apply_offset, load_take
 from nsa.errors import InputError, ModelFileError
@@ -243,14 +245,27 @@ def test_the_right_offset_trains_to_a_lower_error(corpus, tmp_path) -> None:
     assert right < zero
 
 
-@pytest.mark.parametrize("offset", [0.0, 0.0123, 0.5, -0.0123, -0.5, -0.0166667])
-def test_apply_offset_starts_both_streams_at_one_instant(offset) -> None:
-    sr, fps = 48000, 60.0
-    audio_t = np.arange(2 * sr) / sr             # each sample holds its own time on the audio clock
-    motion_t = np.arange(120) / fps + offset     # each frame its time on the audio clock
+@settings(max_examples=200, deadline=None)
+@given(offset=st.floats(-1.9, 1.9, allow_nan=False), sr=st.sampled_from([8000, 16000, 44100, 48000]),
+       fps=st.sampled_from([30.0, 50.0, 59.94, 60.0, 100.0, 120.0]))
+def test_apply_offset_starts_both_streams_at_one_instant(offset, sr, fps) -> None:
+    audio_t = np.arange(2 * sr) / sr                 # each sample holds its own time on the audio clock
+    motion_t = np.arange(int(2 * fps)) / fps + offset  # each frame its time on the audio clock
     a, m = apply_offset(audio_t, sr, motion_t, fps, offset)
-    assert abs(a[0] - m[0]) <= 0.5 / sr
-    assert len(m) >= 120 - np.ceil(abs(offset) * fps) and m[-1] == motion_t[-1]
+    assert abs(a[0] - m[0]) <= 0.5 / sr + 1e-12      # the first kept sample and frame: one instant
+    assert a[-1] == audio_t[-1] and m[-1] == motion_t[-1]  # only the start is cut
+    assert len(motion_t) - len(m) <= np.ceil(max(-offset, 0) * fps - 1e-9)
+
+
+def test_offsets_round_trip_through_the_manifest(corpus, tmp_path) -> None:
+    from nsa.dataset import write_manifest
+
+    ds = _shifted(corpus, tmp_path / "d", -0.0125)
+    assert {r.offset_s for r in ds.takes} == {-0.0125}
+    write_manifest(ds.folder, [replace(r, offset_s=0.1 * i) for i, r in enumerate(ds.takes)])
+    assert [r.offset_s for r in Dataset.load(ds.folder).takes] == [0.1 * i for i in range(len(ds.takes))]
+    write_manifest(ds.folder, [replace(r, offset_s=0.0) for r in ds.takes])  # none: no column (corpus manifests as before)
+    assert "offset_s" not in (ds.folder / "manifest.csv").read_text().splitlines()[0]
 
 
 def test_bad_offsets_are_one_line_errors_naming_the_row(corpus, tmp_path) -> None:
