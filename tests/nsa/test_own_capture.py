@@ -238,6 +238,32 @@ def test_the_offset_lines_the_arrays_up_to_the_sample(corpus, tmp_path) -> None:
     assert zero < own
 
 
+def test_a_negative_offset_drops_the_motion_recorded_before_the_audio(corpus, tmp_path) -> None:
+    """Mocap started first: 15 frames of motion before the audio, then the take; the recorders
+    stopped together. offset_s = -0.25 gives back the original take exactly."""
+    from nsa.io.mocap import read_motion, write_motion
+
+    src = Dataset.load(corpus)
+    dst = tmp_path / "neg"
+    dst.mkdir()
+    lead = round(SHIFT_S * 60)
+    rows = ["take_id,performer,action,take,audio,motion,offset_s"]
+    for r in src.takes[:2]:
+        m = read_motion(r.motion)
+        write_motion(dst / f"{r.take_id}.c3d", replace(m, points=np.concatenate([np.repeat(m.points[:1], lead, 0),
+                                                                                 m.points])))
+        shutil.copy(r.audio, dst / f"{r.take_id}.wav")
+        rows.append(f"{r.take_id},{r.performer},{r.action},{r.take},{r.take_id}.wav,{r.take_id}.c3d,{-SHIFT_S:g}")
+    (dst / "manifest.csv").write_text("\n".join(rows) + "\n")
+    for a, b in zip(src.load_takes(src.takes[:2]), Dataset.load(dst).load_takes()):
+        assert b.n_frames == a.n_frames
+        np.testing.assert_allclose(b.markers, a.markers, atol=1e-3)  # C3D stores float32
+        np.testing.assert_array_equal(b.audio, a.audio)
+    # without the offset the 0.25 s more motion is an error naming both lengths
+    with pytest.raises(InputError, match="differ by more than 0.1 s"):
+        load_take(replace(Dataset.load(dst).takes[0], offset_s=0.0))
+
+
 def test_the_right_offset_trains_to_a_lower_error(corpus, tmp_path) -> None:
     right = _t1(_shifted(corpus, tmp_path / "right", SHIFT_S).load_takes())[2]
     zero = _t1(_shifted(corpus, tmp_path / "zero", None).load_takes())[2]
