@@ -33,7 +33,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -47,51 +46,13 @@ sys.path.insert(0, str(ROOT / "bench"))
 from _report import report, write_outputs  # noqa: E402
 from bench_latency import _hog, _pct, audible_onsets, make_stream  # noqa: E402
 
-from nsa.live.stream import decode_packet  # noqa: E402
+from nsa.live.stream import PacketReceiver, decode_packet  # noqa: E402
 
 SEED = 0
 MOVES = (0.05, 0.10)
 WATCH = ("JawOpen", "MouthSmileLeft", "MouthSmileRight")
 RECEIVER_PRIORITY = 50
 PY = sys.executable
-
-
-class Receiver:
-    """Every datagram on a localhost UDP port, time-stamped on arrival (monotonic)."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.bind(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
-        self.sock.settimeout(0.05)
-        self.packets: list[tuple[float, bytes]] = []
-        self.realtime = False
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        try:  # on Linux this sets the calling thread's policy only
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RECEIVER_PRIORITY))
-            self.realtime = True
-        except (AttributeError, OSError):
-            pass
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            self.packets.append((time.monotonic(), data))
-
-    def __enter__(self) -> Receiver:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        time.sleep(0.2)
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
 
 
 def _closed_port() -> int:
@@ -109,7 +70,7 @@ def live_run(bank_dir: str, wav: Path, onsets: list[tuple[str, float, float]], s
     procs = [_hog() for _ in range(hogs)]
     load = [os.getloadavg()[0]]
     try:
-        with Receiver() as rx:
+        with PacketReceiver(realtime=RECEIVER_PRIORITY) as rx:
             port = _closed_port() if closed else rx.port
             cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live", "--input-file",
                    str(wav), "--realtime", "--backend", "mock", "--model", bank_dir,
@@ -127,7 +88,7 @@ def live_run(bank_dir: str, wav: Path, onsets: list[tuple[str, float, float]], s
     stats = json.loads(stats_path.read_text())
     stamps = json.loads(stamps_path.read_text())
     out: dict[str, Any] = {"hogs": hogs, "closed_port": closed, "exit": p.returncode, "wall_s": wall,
-                           "loadavg_1min": load, "receiver_realtime": rx.realtime,
+                           "loadavg_1min": load, "receiver_realtime": rx.realtime_granted,
                            "stream_stats": stats["stats"].get("stream"),
                            "arrival_to_command": stats["stats"]["latency"]["arrival_to_command"],
                            "frame": stats["stats"]["latency"]["frame"], "frames": stats["frames"],

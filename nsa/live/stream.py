@@ -32,8 +32,11 @@ uses arrival time, and a session count keeps the numbers increasing across midni
 from __future__ import annotations
 
 import errno
+import os
 import socket
 import struct
+import threading
+import time
 import uuid
 from collections import Counter
 from collections.abc import Sequence
@@ -109,6 +112,49 @@ def decode_packet(data: bytes) -> dict[str, Any]:
     frame, sub, fps, den, count, *vals = _BODY.unpack_from(data, 45 + n)
     return {"version": version, "device_id": device_id, "subject": subject, "frame": frame, "sub_frame": sub,
             "fps": fps, "denominator": den, "count": count, "values": dict(zip(PACKET_NAMES, vals))}
+
+
+class PacketReceiver:
+    """Every datagram on a localhost UDP port, time-stamped on arrival (``time.monotonic``) by a
+    thread of its own: the engine's side, to check a stream (the tests, bench/bench_stream.py).
+    ``realtime``: that thread at SCHED_FIFO ``realtime`` where the OS allows it (``.realtime_granted``),
+    so its time stamps do not wait for the machine's other work."""
+
+    def __init__(self, realtime: int | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port: int = self.sock.getsockname()[1]
+        self.packets: list[tuple[float, bytes]] = []
+        self._priority = realtime
+        self.realtime_granted = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="nsa-udp-receiver")
+
+    def _run(self) -> None:
+        if self._priority is not None:
+            try:  # on Linux: the calling thread's policy only
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._priority))
+                self.realtime_granted = True
+            except (AttributeError, OSError):
+                pass
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            self.packets.append((time.monotonic(), data))
+
+    def __enter__(self) -> PacketReceiver:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        time.sleep(0.2)  # the last datagrams in flight
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
 
 
 class WeightSink(Protocol):

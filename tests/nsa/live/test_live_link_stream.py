@@ -15,8 +15,6 @@ from __future__ import annotations
 import json
 import socket
 import struct
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +28,11 @@ from nsa.io.audio import load_audio, save_audio
 from nsa.live.config import LiveConfig
 from nsa.live.pipeline import LivePipeline
 from nsa.live.sources import ArraySource
-from nsa.live.stream import LiveLinkPacket, LiveLinkUdp, decode_packet
+from nsa.live.stream import LiveLinkPacket, LiveLinkUdp, PacketReceiver, decode_packet
 from nsa.retarget_tracks import load_tracks_map
 from robot.config import load_rig
 from tests.nsa.live.test_json_docs import _check, _section
+from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank (and cached classifier)
 
 RIG = load_rig()
 LIMITS = np.array([[s.min, s.max] for s in RIG.servos])
@@ -66,38 +65,6 @@ def decode(data: bytes) -> dict:
             "sub": sub, "fps": fps, "den": den, "count": count, "values": dict(zip(ENUM, values))}
 
 
-class Receiver:
-    """A UDP socket on localhost that time-stamps every datagram on a thread of its own."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.packets: list[tuple[float, bytes]] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            self.packets.append((time.monotonic(), data))
-
-    def __enter__(self) -> Receiver:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        time.sleep(0.2)  # the last datagrams in flight
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
-
-
 class Tee:
     """What the pipeline hands the stream, kept, then sent on."""
 
@@ -111,18 +78,6 @@ class Tee:
 
     def stats(self) -> dict:
         return self.inner.stats()
-
-
-@pytest.fixture(scope="module")
-def tracks_bank(tmp_path_factory):
-    """A small ARKit-style tracks bank (tests/nsa/tracks/test_tracks_drive.py's recipe, so its
-    cached default classifier is shared)."""
-    root = tmp_path_factory.mktemp("llf_stream")
-    corpus, bank = root / "c", root / "bank"
-    assert main(["-q", "corpus", "make", str(corpus), "--performers", "2", "--takes", "2", "--seed", "3",
-                 "--motion", "tracks"]) == 0
-    assert main(["-q", "train", str(corpus), "-o", str(bank), "--states", "3"]) == 0
-    return corpus, bank
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +109,7 @@ def _run(bank_dir: Path, wav: Path, stream=None):
 
 def test_every_frame_is_one_packet_of_what_drives_the_head_and_rest_at_idle(tracks_bank, take) -> None:
     _, bank_dir = tracks_bank
-    with Receiver() as rx:
+    with PacketReceiver() as rx:
         with LiveLinkUdp("127.0.0.1", rx.port, Bank.load(bank_dir).preprocessor.channels_, 60.0) as udp:
             tee = Tee(udp)
             pipe, bank, res, q = _run(bank_dir, take, tee)
@@ -193,7 +148,7 @@ def test_the_encoder_round_trips_through_nsas_decoder_and_clips_only_weights() -
     assert list(b["values"]) == ENUM
     np.testing.assert_allclose(list(a["values"].values()), list(b["values"].values()))
     # LiveLinkUdp clips the 52 weights to 0..1, not the rotations (radians)
-    with Receiver() as rx:
+    with PacketReceiver() as rx:
         with LiveLinkUdp("127.0.0.1", rx.port, ("jawOpen", "HeadYaw", "mouthLeft"), 60.0) as udp:
             udp.put(3, np.array([1.7, -0.4, 0.25]))
     (d,) = [decode(p) for _, p in rx.packets]
@@ -227,7 +182,7 @@ def test_a_target_that_is_not_there_changes_no_servo_command(tracks_bank, take, 
 def test_live_cli_streams_at_the_frame_rate_with_documented_stats(tracks_bank, take, tmp_path, capsys) -> None:
     _, bank_dir = tracks_bank
     stats = tmp_path / "stats.json"
-    with Receiver() as rx:
+    with PacketReceiver() as rx:
         assert main(["-q", "live", "--input-file", str(take), "--realtime", "--backend", "mock",
                      "--model", str(bank_dir), "--live-link-udp", f"127.0.0.1:{rx.port}",
                      "--live-link-subject", "Voice", "--stats", str(stats), "--json"]) == 0
