@@ -12,6 +12,7 @@ import pytest
 
 from robot.backend import TorqueReport, fault_kinds, torque_line
 from robot.config import load_rig
+from robot.dynamixel.tables import Reg
 from robot.errors import CommError
 from robot.safety import SafetyGate
 from robot.simulated import MockBackend
@@ -107,3 +108,112 @@ def test_exit_of_a_backend_that_never_connected_does_not_try_a_torque_off(sim_ri
     with caplog.at_level(logging.ERROR, logger="robot.backend"):
         backend.__exit__(None, None, None)
     assert not caplog.records   # (the `or` mutant of rb 55 logs a torque-off that cannot be sent)
+
+
+# --- robot/dynamixel/backend.py --------------------------------------------------------------
+def _playing(sr: SimRig, frames: int = 5):
+    gate = sr.gate()
+    gate.__enter__()
+    sr.frames(gate, frames, lambda k: {"jaw": 0.05 * k})
+    return gate
+
+
+def test_a_watchdog_left_fired_is_said_at_connect(sim_rig, caplog) -> None:
+    """dx 126: the line that tells the builder the last run did not end with a clean stop."""
+    sim_rig.chain.servo(RIG.servo("jaw").id).set(Reg.BUS_WATCHDOG, 0xFF)
+    with caplog.at_level(logging.INFO, logger="robot.dynamixel.backend"):
+        with sim_rig.backend():
+            pass
+    assert any("bus watchdog had fired" in r.getMessage() and "jaw" in r.getMessage() for r in caplog.records)
+
+
+def test_a_pause_shorter_than_the_bus_watchdog_is_no_recovery(sim_rig, caplog) -> None:
+    """dx 213: a host silent for ~85 ms (past the 80 % mark where the backend looks, short of the
+    servos' 100 ms) finds no servo stopped: nothing is cleared, re-armed or reported."""
+    gate = _playing(sim_rig)
+    try:
+        sim_rig.chain.advance_to(sim_rig.chain.now + 0.07)   # + the frame just played: ~85 ms
+        with caplog.at_level(logging.WARNING, logger="robot.dynamixel.backend"):
+            sim_rig.frames(gate, 2, lambda k: {"jaw": 0.3})
+        assert gate.backend.watchdog_recoveries == []
+        assert not [r for r in caplog.records if "bus watchdog" in r.getMessage()]
+    finally:
+        gate.__exit__(None, None, None)
+
+
+def test_torque_off_of_some_servos_leaves_the_others_holding(sim_rig) -> None:
+    """dx 236: ``disable_torque(names)`` switched off the whole head."""
+    with sim_rig.backend() as b:
+        b.enable_torque()
+        b.disable_torque(["jaw"])
+        on = {s.name: sim_rig.chain.servo(s.id).torque for s in RIG.servos}
+        assert not on["jaw"] and all(v for n, v in on.items() if n != "jaw")
+
+
+def test_the_torque_off_broadcast_reaches_a_servo_whose_replies_are_lost(sim_rig) -> None:
+    """dx 239: torque off is first one broadcast write, which needs no reply; a servo whose
+    status packets no longer arrive is switched off by it (and reported unconfirmed)."""
+    jaw = RIG.servo("jaw").id
+    with sim_rig.backend() as b:
+        b.enable_torque()
+        sim_rig.chain.drop_replies(jaw, count=1000)
+        with pytest.raises(CommError, match="jaw"):
+            b.disable_torque()
+        assert not sim_rig.chain.servo(jaw).torque
+        assert b.torque_report is not None and b.torque_report.unconfirmed == ("jaw",)
+        sim_rig.chain.faults.drop.clear()
+
+
+def test_torque_off_after_a_transfer_an_interrupt_cut_short(sim_rig) -> None:
+    """dx 234, 235: Ctrl-C inside a transfer leaves the SDK's port busy (and a read open); the
+    torque-off frees it first and every servo confirms."""
+    with sim_rig.backend() as b:
+        b.enable_torque()
+        b.bus.port.is_using = True
+        b.disable_torque()
+        assert not any(sim_rig.chain.servo(s.id).torque for s in RIG.servos)
+        assert len(b.torque_report.confirmed) == len(RIG.servos)
+
+
+def test_a_backend_not_connected_refuses_to_keep_the_bus_alive(sim_rig) -> None:
+    """dx 260: ``keep_alive`` of a backend never connected returned as if it had fed the bus."""
+    backend = sim_rig.backend()
+    with pytest.raises(CommError, match="not connected"):
+        backend.keep_alive()
+    with pytest.raises(CommError, match="not connected"):
+        backend.read_state()
+
+
+# --- nsa/live/output_process.py --------------------------------------------------------------
+def test_sigterm_to_the_output_process_is_a_safe_stop_torque_off() -> None:
+    """op 11 (the SIGTERM handler deleted): ``kill PID`` / systemd's stop / ``timeout`` killed the
+    output process on the spot, leaving torque on (the Bus Watchdog only stops the servos);
+    SIGTERM is a safe stop: the rig's safe state (torque off), then it exits and reports."""
+    import os
+    import signal
+    import time
+
+    import numpy as np
+
+    from robot.simulated.pty import PtyChain
+    from tests.robot.test_output_process import goal_chain, process_gate, torque_all_off, wait_for
+
+    chain = goal_chain(RIG)
+    with PtyChain(chain, realtime=True) as pty:
+        gate = process_gate(RIG, pty.path)
+        with gate:
+            out = gate.output
+            out.start()
+            neutral = np.array([s.neutral for s in RIG.servos])
+            for k in range(20):
+                out.check()
+                out.put(k, neutral + 0.05)
+                time.sleep(1 / 60)
+            assert not torque_all_off(chain, RIG)
+            os.kill(out.proc.pid, signal.SIGTERM)
+            took = wait_for(lambda: torque_all_off(chain, RIG), 5.0)
+            assert took is not None and took < 1.0, "SIGTERM left torque on"
+            assert wait_for(lambda: not out.proc.is_alive(), 5.0) is not None
+            out.poll_messages()
+            assert out.report is not None and out.report["reason"] == "stop"
+            assert out.report["torque_report"] is not None and len(out.report["torque_report"].confirmed) == 18
