@@ -514,7 +514,10 @@ def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool =
     """The safety gate over ``--backend`` NAME, and the frame clock the loop advances (None: the
     gate runs on the wall clock, or on the simulation's own time). The one place a backend is
     built with its clock: without ``realtime`` the sim runs on simulated time and the mock on a
-    frame clock, so rate caps act per frame however fast the audio is read."""
+    frame clock, so rate caps act per frame however fast the audio is read; with it both run on
+    the wall clock (a paced live run's output thread writes between the frame loop's frames, and
+    the loop no longer advances a frame clock: every write at one instant held the mock at
+    neutral)."""
     import time
 
     from robot.safety import SafetyGate
@@ -535,6 +538,8 @@ def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool =
     from nsa.live.timing import FrameClock
     from robot.simulated import MockBackend
 
+    if realtime:
+        return SafetyGate(MockBackend(rig), rig, clock=time.monotonic), None
     clock = FrameClock(rig.frame_rate)
     return SafetyGate(MockBackend(rig, clock=clock), rig, clock=clock), clock
 
