@@ -633,6 +633,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     report_file(args.render, "--render", suffix=".mp4", companions=RENDER_COMPANIONS)
     rig = load_rig(args.rig)
     load_audio(args.audio, sr=None)  # a bad clip fails in one line before the bank is loaded or trained
+    stream_to = _stream_target(args, args.fast)
     if args.backend == "dynamixel":
         _check_bus_port(rig, args.port)
     player = _audio_player() if args.play_audio else None
@@ -641,13 +642,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     profile = _profile(args)
     # a bus too slow for the motion's frame rate is refused before the classifier trains
     bus_check = (lambda b: _replay_bus_check(rig, float(b.fps))) if args.backend == "dynamixel" else None
-    bank, classifier = _bank_and_classifier(args, profile, bus_check)
+    checks = [c for c in (bus_check, None if stream_to is None else _check_streamable) if c is not None]
+    bank, classifier = _bank_and_classifier(args, profile,
+                                            (lambda b: [c(b) for c in checks]) if checks else None)
     detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
     retarget = _live_retarget(bank, rig, args.retarget, args.tracks_map)
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
     view = _session_view(args, rig, retarget.servo_names)
+    stream = _open_stream(stream_to, bank, args)
     try:
         shown = gate
         if view is not None:
@@ -657,7 +661,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock,
                          caps=Caps.from_servos(rig.servos), detect=detect, how=how,
-                         compensation=compensation, progress=log.info)
+                         compensation=compensation, stream=stream, progress=log.info)
         if view is not None:  # the clip's level and the choice, on the same timeline
             import numpy as np
 
@@ -665,6 +669,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
             view.audio_levels(np.arange(len(energy)) / bank.fps, energy)
             view_replay_events(view, summary["events"])
     finally:
+        if stream is not None:
+            stream.close()
         _say_torque(gate, rig)
         if view is not None:
             view.close()
@@ -795,6 +801,35 @@ def _bus_output_rate(cfg: Any, rig: Any) -> Any:
     return dataclasses.replace(cfg, output_hz=hz)
 
 
+def _stream_args(p: argparse.ArgumentParser, when: str) -> None:
+    p.add_argument("--live-link-udp", metavar="HOST[:PORT]",
+                   help="also stream the synthesised ARKit blendshape weights of a tracks model as Live Link "
+                        "Face UDP packets, one per motion frame, rest pose between events (Unreal's Live Link "
+                        f"Face source listens on port 11111, the default; {when})")
+    p.add_argument("--live-link-subject", default="nsa", metavar="NAME",
+                   help="the subject name an engine lists the stream under (default: nsa)")
+
+
+def _stream_target(args: argparse.Namespace, faster_than_real_time: bool) -> tuple[str, int] | None:
+    """--live-link-udp's (host, port), checked before any work; None without it."""
+    if args.live_link_udp is None:
+        return None
+    if faster_than_real_time:
+        raise UsageError("--live-link-udp streams in real time only (use --realtime or a microphone; "
+                         "nsa replay: drop --fast)")
+    from nsa.live.stream import parse_target
+
+    return parse_target(args.live_link_udp)
+
+
+def _open_stream(target: tuple[str, int] | None, bank: Any, args: argparse.Namespace) -> Any:
+    if target is None:
+        return None
+    from nsa.live.stream import LiveLinkUdp
+
+    return LiveLinkUdp(*target, bank.preprocessor.channels_, bank.fps, subject=args.live_link_subject)
+
+
 def _check_streamable(bank: Any) -> None:
     """--live-link-udp: a tracks model of ARKit weights (and head/eye rotations) at a rate Live Link
     Face carries, checked before the classifier loads or trains."""
@@ -834,13 +869,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise UsageError(f"--lag needs 0 or more frames, got {args.lag}")
     if args.backend == "dynamixel" and args.input_file is not None and not args.realtime:
         raise UsageError(REALTIME_ONLY)  # before the models load (the first time: minutes of training)
-    stream_to = None
-    if args.live_link_udp is not None:
-        if args.input_file is not None and not args.realtime:
-            raise UsageError("--live-link-udp streams in real time only (use --realtime or a microphone)")
-        from nsa.live.stream import parse_target
-
-        stream_to = parse_target(args.live_link_udp)
+    stream_to = _stream_target(args, args.input_file is not None and not args.realtime)
     if args.backend == "dynamixel":
         _check_bus_port(rig, args.port)
     cfg = LiveConfig.load(args.config, **({"lag": args.lag} if args.lag is not None else {}))
@@ -874,11 +903,7 @@ def cmd_live(args: argparse.Namespace) -> int:
 
         def observer(t: float, a: Any, target: Any, sent: Any, event: Any) -> None:
             view.frame(t, target, sent, measure(), energy=float(a[0]), event=event)
-    stream = None
-    if stream_to is not None:
-        from nsa.live.stream import LiveLinkUdp
-
-        stream = LiveLinkUdp(*stream_to, bank.preprocessor.channels_, bank.fps, subject=args.live_link_subject)
+    stream = _open_stream(stream_to, bank, args)
     pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
                         frame_clock=clock, observer=observer, caps=Caps.from_servos(rig.servos),
                         speech_prefix_gate=_speech_prefix_gate(args, profile, cfg), stream=stream)
@@ -1376,6 +1401,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")
+    _stream_args(p, "not with --fast; --play-audio plays the clip in time with it")
     p = _add(sub, "live", cmd_live, "drive the head from a microphone (or a file in real time)",
              "nsa live --device 0 --backend sim --duration 30 --stats out/live.json")
     src = p.add_mutually_exclusive_group()
@@ -1389,12 +1415,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", help="write latency statistics JSON here")
     p.add_argument("--record", help="save the session (audio, servo CSV) into this folder")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
-    p.add_argument("--live-link-udp", metavar="HOST[:PORT]",
-                   help="also stream the synthesised ARKit blendshape weights of a tracks model as Live Link "
-                        "Face UDP packets, one per motion frame, rest pose between events (Unreal's Live Link "
-                        "Face source listens on port 11111, the default; needs a microphone or --realtime)")
-    p.add_argument("--live-link-subject", default="nsa", metavar="NAME",
-                   help="the subject name an engine lists the stream under (default: nsa)")
+    _stream_args(p, "needs a microphone or --realtime")
     p = _add(sub, "enroll", cmd_enroll, "teach nsa your voice: a guided session that writes a speaker profile",
              "nsa enroll --device 0 --name alex --activate")
     src = p.add_mutually_exclusive_group()

@@ -27,12 +27,14 @@ def audio_inputs() -> tuple[list[dict[str, Any]], str | None]:
         return [], (f"audio inputs: not listed, PortAudio is not available ({e}); install it with: "
                     f"sudo apt-get install libportaudio2")
     inputs = []
+    default = sd.default.device[0]   # what `nsa live` without --device opens
     for i, d in enumerate(sd.query_devices()):
         if d["max_input_channels"] > 0:
             inputs.append({"index": i, "name": d["name"], "channels": d["max_input_channels"],
                            "default_samplerate": d["default_samplerate"],
-                           "hostapi": sd.query_hostapis(d["hostapi"])["name"]})
-    return inputs, None if inputs else "audio inputs: PortAudio found no input device"
+                           "hostapi": sd.query_hostapis(d["hostapi"])["name"], "default": i == default})
+    return inputs, None if inputs else ("audio inputs: PortAudio found no input device (no sound card, "
+                                        "or no sound server running)")
 
 
 def list_devices() -> dict[str, Any]:
@@ -50,7 +52,8 @@ def format_devices(info: dict[str, Any]) -> str:
     if info["audio_note"]:
         lines.append(info["audio_note"])
     if info["audio_inputs"]:
-        lines.append("audio inputs:")
-        lines += [f"  [{d['index']}] {d['name']}  ({d['channels']} ch, {d['default_samplerate']:g} Hz, "
-                  f"{d['hostapi']})" for d in info["audio_inputs"]]
+        lines.append("audio inputs (nsa live --device INDEX or a part of the name; * = the default, "
+                     "used without --device):")
+        lines += [f"{'*' if d.get('default') else ' '} [{d['index']}] {d['name']}  ({d['channels']} ch, "
+                  f"{d['default_samplerate']:g} Hz, {d['hostapi']})" for d in info["audio_inputs"]]
     return "\n".join(lines)

@@ -27,6 +27,7 @@ from threadpoolctl import threadpool_limits
 
 from nsa.arkit import clip_weights
 from nsa.classify import ActionClassifier
+from nsa.errors import InputError
 from nsa.hmm.compensate import Compensation, blind_gate, choose_condition, compensate_model
 from nsa.hmm.synth import OOD_FALLBACK_FRACTION, Frames, Synthesizer, combine_frames, far_fraction, options_for
 from nsa.io.audio import load_audio
@@ -37,6 +38,7 @@ from nsa.live.choose import Choice, blend, choose_model
 from nsa.live.drive import play_frames
 from nsa.live.pipeline import check_servos
 from nsa.live.ports import Gate, ModelBank, Retargeter
+from nsa.live.stream import WeightSink
 from nsa.live.timing import CycleTimer, FrameClock
 from nsa.markers import MARKER_NAMES
 from nsa.motion.plan import Caps, plan_offline
@@ -194,12 +196,14 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
            play_audio: Callable[[np.ndarray, int], Any] | None = None,
            frame_clock: FrameClock | None = None, caps: Caps | None = None,
            detect: Mapping[str, float] | None = None, how: Blend = DEFAULT_BLEND,
-           compensation: Compensation | None = None,
+           compensation: Compensation | None = None, stream: WeightSink | None = None,
            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary.
     ``caps`` (``gate.servo_names`` order): plan the trajectory within them first. ``how``: the
     blend of near-tied models (``SINGLE_MODEL``: the best model alone). ``compensation``: each
-    event's models compensated for its room and noise (opt-in, ``synthesize_event``)."""
+    event's models compensated for its room and noise (opt-in, ``synthesize_event``). ``stream``
+    (a tracks bank): each played frame's channels, as written to ``tracks.csv``, after the frame
+    is sent (``nsa.live.stream``: an engine previewing the clip in time with the head)."""
     names = check_servos(retarget, gate)
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
@@ -214,9 +218,14 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
         out = Path(out_dir)
         servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
         prep = bank.preprocessor
+        if stream is not None and not isinstance(prep, TracksPreprocessor):
+            raise InputError("streaming blendshape weights needs a tracks model (blendshapes); this one "
+                             "synthesises markers", field="stream")
+        channels = None
         if isinstance(prep, TracksPreprocessor):
-            frames_file = {"tracks": str(write_tracks(out / "tracks.csv", Tracks(
-                tuple(prep.channels_), clip_weights(prep.channels_, markers[:, :, 0]), fps)))}
+            channels = clip_weights(prep.channels_, markers[:, :, 0])
+            frames_file = {"tracks": str(write_tracks(out / "tracks.csv", Tracks(tuple(prep.channels_), channels,
+                                                                                 fps)))}
         else:
             names_ = tuple(getattr(prep, "markers_", MARKER_NAMES))  # a reduced marker set's own
             frames_file = {"markers": str(write_c3d(out / "markers.c3d", Motion(names_, markers, fps)))}
@@ -228,8 +237,11 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
             f"{chosen}; playing {len(q)} frames")
         timer = CycleTimer(1.0 / fps) if paced else None
         t0 = time.perf_counter()
+        after = None if stream is None or channels is None else \
+            (lambda k, w=channels: stream.put(k, w[k]))
         played = play_frames(gate, q, timer=timer, frame_clock=frame_clock,
-                             on_start=None if play_audio is None else lambda: play_audio(audio.samples, audio.sr))
+                             on_start=None if play_audio is None else lambda: play_audio(audio.samples, audio.sr),
+                             after_frame=after)
         wall = time.perf_counter() - t0
     done = played.sent
     sent_csv = write_servo_csv(out / "servos_sent.csv", names, done, fps)
@@ -245,4 +257,6 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
                "gate": gate.stats.as_dict()}
     if timer:
         summary["timer"] = timer.stats()
+    if stream is not None:
+        summary["stream"] = stream.stats()
     return summary

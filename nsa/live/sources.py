@@ -232,8 +232,8 @@ def resolve_input_device(sd: Any, device: int | str | None) -> int | None:
     devices = list(sd.query_devices())
     inputs = [(i, d) for i, d in enumerate(devices) if d.get("max_input_channels", 0) > 0]
     if not inputs:
-        raise InputError("no audio input device found: plug in a microphone, or use --input-file",
-                         field="--device")
+        raise InputError("no audio input device found (no sound card, or no sound server running): plug in "
+                         "a microphone, or use --input-file", field="--device")
     if device is None:
         return None
     if isinstance(device, str) and device.isdigit():

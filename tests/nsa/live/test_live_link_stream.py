@@ -255,3 +255,39 @@ def test_bad_targets_name_the_flag(text) -> None:
 
     with pytest.raises(InputError, match="--live-link-udp"):
         parse_target(text)
+
+
+def test_replay_streams_each_played_frame_in_time(tracks_bank, take, tmp_path, capsys) -> None:
+    """``nsa replay CLIP --live-link-udp``: an engine previews a recorded clip in time with the
+    head (and ``--play-audio``'s sound): every played frame is one packet, the weights replay
+    writes to tracks.csv, at the frame rate."""
+    from nsa.io.mocap import read_tracks
+
+    _, bank_dir = tracks_bank
+    with PacketReceiver() as rx:
+        assert main(["-q", "replay", str(take), "--backend", "mock", "--model", str(bank_dir), "--out",
+                     str(tmp_path / "r"), "--live-link-udp", f"127.0.0.1:{rx.port}", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    got = [decode(p) for _, p in rx.packets]
+    assert len(got) == d["frames_played"] and [g["frame"] for g in got] == list(range(d["frames_played"]))
+    tracks = read_tracks(d["files"]["tracks"])
+    sent = np.array([[g["values"][c[0].upper() + c[1:]] for c in tracks.names] for g in got])
+    np.testing.assert_allclose(sent, tracks.values, atol=1e-5)   # float32 on the wire, %.6g in the file
+    assert np.all(sent[:30] == 0.0) and sent[:, tracks.names.index("mouthSmileLeft")].max() > 0.2
+    span = rx.packets[-1][0] - rx.packets[0][0]
+    assert span > 0.8 * d["frames_played"] / 60, span
+    s = d["stream"]
+    assert s["packets_sent"] == d["frames_played"] and s["send_errors"] == 0
+    _check(d, _section("`nsa replay"), "nsa replay", always=False)
+    _check(s, _section("Live stream"), "nsa replay stream")
+    # faster than real time is refused before any work
+    assert main(["replay", str(take), "--backend", "mock", "--fast", "--model", str(bank_dir),
+                 "--live-link-udp", "127.0.0.1"]) == 2
+    assert "real time" in capsys.readouterr().err
+
+
+def test_replay_refuses_a_marker_model_in_one_line(tiny_bank_dir, take, tmp_path, capsys) -> None:
+    assert main(["replay", str(take), "--backend", "mock", "--model", str(tiny_bank_dir), "--out",
+                 str(tmp_path / "r"), "--live-link-udp", "127.0.0.1"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "tracks model" in err and "--live-link-udp" in err and "\n" not in err, err

@@ -92,8 +92,13 @@ def test_the_virtual_mics_are_listed_by_name(vmic) -> None:
     r = subprocess.run([sys.executable, "-m", "nsa.cli", "devices", "--json"], env=vmic.env(),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    names = [d["name"] for d in json.loads(r.stdout)["audio_inputs"]]
+    inputs = json.loads(r.stdout)["audio_inputs"]
+    names = [d["name"] for d in inputs]
     assert {"nsa_mic48", "nsa_mic44"} <= set(names), names
+    assert [d["name"] for d in inputs if d["default"]] == ["default"]
+    text = subprocess.run([sys.executable, "-m", "nsa.cli", "devices"], env=vmic.env(), capture_output=True,
+                          text=True, timeout=60).stdout
+    assert "--device INDEX" in text and "* [" in text and "default" in text.split("* [")[1].split("\n")[0]
 
 
 def test_a_laugh_at_the_microphone_is_animated_as_a_laugh(vmic, laugh_wavs, tiny_bank_dir, tmp_path) -> None:
