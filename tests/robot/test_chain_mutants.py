@@ -184,6 +184,30 @@ def test_a_backend_not_connected_refuses_to_keep_the_bus_alive(sim_rig) -> None:
         backend.read_state()
 
 
+@pytest.mark.parametrize("ms, units", [(1, 1), (20, 1), (20.5, 2), (100, 5), (2540, 127), (9999, 127)])
+def test_the_bus_watchdog_register_rounds_up_to_its_20_ms_unit(ms, units) -> None:
+    """dx 514 (``max(1, ...)`` -> ``max(2, ...)``): a 20 ms watchdog was armed at 40 ms."""
+    from robot.dynamixel.backend import bus_watchdog_units
+
+    assert bus_watchdog_units(ms) == units
+
+
+def test_torque_on_never_jumps_to_a_stale_goal(sim_rig) -> None:
+    """dx 485, 486: a part moved by hand with torque off keeps its old Goal Position; torque on
+    must first set the goal (and the group write's stored goal) to where the part is, or the
+    servo jumps back at torque on, or at the next keep-alive."""
+    jaw = sim_rig.chain.servo(RIG.servo("jaw").id)
+    with sim_rig.backend() as b:
+        start = jaw.get(Reg.PRESENT_POSITION)
+        jaw.pos = float(start + 150)          # the builder opened the limp jaw by hand
+        b.enable_torque()
+        for _ in range(10):
+            sim_rig.chain.advance_to(sim_rig.chain.now + 1 / RIG.frame_rate)
+            b.keep_alive()
+        assert abs(jaw.get(Reg.PRESENT_POSITION) - (start + 150)) <= 1
+        assert abs(jaw.get(Reg.GOAL_POSITION) - (start + 150)) <= 1
+
+
 # --- nsa/live/output_process.py --------------------------------------------------------------
 def test_sigterm_to_the_output_process_is_a_safe_stop_torque_off() -> None:
     """op 11 (the SIGTERM handler deleted): ``kill PID`` / systemd's stop / ``timeout`` killed the
@@ -217,3 +241,30 @@ def test_sigterm_to_the_output_process_is_a_safe_stop_torque_off() -> None:
             out.poll_messages()
             assert out.report is not None and out.report["reason"] == "stop"
             assert out.report["torque_report"] is not None and len(out.report["torque_report"].confirmed) == 18
+
+
+def test_a_frame_loop_that_only_checks_keeps_the_output_process_alive() -> None:
+    """op 116 (the heartbeat in ``check`` deleted): between frames the loop only calls
+    ``check()``; the output process took a loop that put nothing for its heartbeat timeout for a
+    hung parent and stopped the show, torque off."""
+    import time
+
+    import numpy as np
+
+    from robot.simulated.pty import PtyChain
+    from tests.robot.test_output_process import goal_chain, process_gate, torque_all_off
+
+    chain = goal_chain(RIG)
+    with PtyChain(chain, realtime=True) as pty:
+        gate = process_gate(RIG, pty.path, heartbeat_timeout_s=0.3)
+        with gate:
+            out = gate.output
+            out.start()
+            out.put(0, np.array([s.neutral for s in RIG.servos]))
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:
+                out.check()
+                time.sleep(0.01)
+            assert out.proc.is_alive() and not torque_all_off(chain, RIG)
+            out.poll_messages()
+            assert out.report is None
