@@ -6,7 +6,19 @@ import os
 from pathlib import Path
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-CONFIG_DIR = PROJECT_ROOT / "config"
+
+
+def _config_dir() -> Path:
+    """The embedded defaults (model.toml, live.toml, rig.toml, arkit_map.toml, mappings/).
+
+    One source: the checkout's ``config/``. A built wheel ships that folder as the data-only
+    package ``nsa._config`` (setup.py), so an installed nsa finds it beside this file; a checkout
+    (editable install or run in place) has no ``nsa/_config`` and reads ``config/`` itself."""
+    packaged = Path(__file__).resolve().parent / "_config"
+    return packaged if packaged.is_dir() else PROJECT_ROOT / "config"
+
+
+CONFIG_DIR = _config_dir()
 DEFAULT_RIG = CONFIG_DIR / "rig.toml"
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from nsa.config import Field, ListOf, MapOf, Table, check, did_you_mean, read_document
 from nsa.errors import InputError
+from nsa.paths import DEFAULT_RIG
 from robot.errors import RigConfigError
 
 FAULT_ACTIONS = ("hold", "neutral", "torque_off")
@@ -190,7 +191,7 @@ def parse_rig(data: dict[str, Any], source: str = "rig config") -> RigConfig:
 def load_rig(path: str | Path | None = None) -> RigConfig:
     """Read and validate a rig file (default: the project's config/rig.toml)."""
     if path is None:
-        path = Path(__file__).resolve().parents[1] / "config" / "rig.toml"
+        path = DEFAULT_RIG
     path = Path(path)
     if not path.is_file():
         raise RigConfigError(f"{path}: rig file not found")
