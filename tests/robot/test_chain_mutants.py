@@ -201,11 +201,55 @@ def test_torque_on_never_jumps_to_a_stale_goal(sim_rig) -> None:
         start = jaw.get(Reg.PRESENT_POSITION)
         jaw.pos = float(start + 150)          # the builder opened the limp jaw by hand
         b.enable_torque()
+        sim_rig.chain.advance_to(sim_rig.chain.now + 1 / RIG.frame_rate)   # before any keep-alive
+        assert abs(jaw.get(Reg.PRESENT_POSITION) - (start + 150)) <= 1
         for _ in range(10):
             sim_rig.chain.advance_to(sim_rig.chain.now + 1 / RIG.frame_rate)
             b.keep_alive()
         assert abs(jaw.get(Reg.PRESENT_POSITION) - (start + 150)) <= 1
         assert abs(jaw.get(Reg.GOAL_POSITION) - (start + 150)) <= 1
+
+
+def test_hardware_alerts_are_counted_only_when_a_status_packet_carries_the_alert_bit(sim_rig) -> None:
+    """dx 594, 597, 746, 748: ``err & ALERT_BIT`` -> ``|`` read every servo's Hardware Error
+    Status after every reply (18 more reads a frame); the count is how a builder sees a servo
+    that keeps alerting."""
+    jaw = RIG.servo("jaw").id
+    gate = _playing(sim_rig, 10)
+    try:
+        assert sum(gate.backend.bus.stats.alerts.values()) == 0
+        sim_rig.chain.hardware_error(jaw, "input_voltage")    # hold: the servo keeps answering
+        sim_rig.frames(gate, 3)
+        assert gate.fault is not None and gate.fault.kind == "input_voltage"
+        assert set(gate.backend.bus.stats.alerts) == {jaw} and gate.backend.bus.stats.alerts[jaw] == 1
+    finally:
+        gate.__exit__(None, None, None)
+
+
+def test_a_stall_is_recorded_with_how_long_the_host_was_silent(sim_rig) -> None:
+    """dx 642: ``silent * 1000`` -> ``/``: the recovery's record said 0.0002 ms for a 150 ms stall."""
+    gate = _playing(sim_rig)
+    try:
+        sim_rig.chain.advance_to(sim_rig.chain.now + 0.15)
+        sim_rig.frames(gate, 1, lambda k: {"jaw": 0.2})
+        (rec,) = gate.backend.watchdog_recoveries
+        assert 150.0 <= rec["silent_ms"] <= 200.0 and len(rec["servos"]) == len(RIG.servos)
+    finally:
+        gate.__exit__(None, None, None)
+
+
+def test_keep_alive_right_after_a_frame_sends_nothing(sim_rig) -> None:
+    """dx 501 (``_t_fed is not None and late`` -> ``or``): every tick re-sent all goals."""
+    gate = _playing(sim_rig)
+    try:
+        sent = sim_rig.chain.stats.packets["SYNC_WRITE"]
+        gate.backend.keep_alive()
+        assert sim_rig.chain.stats.packets["SYNC_WRITE"] == sent
+        sim_rig.chain.advance_to(sim_rig.chain.now + 1 / RIG.frame_rate)
+        gate.backend.keep_alive()
+        assert sim_rig.chain.stats.packets["SYNC_WRITE"] == sent + 1
+    finally:
+        gate.__exit__(None, None, None)
 
 
 # --- nsa/live/output_process.py --------------------------------------------------------------
@@ -268,3 +312,60 @@ def test_a_frame_loop_that_only_checks_keeps_the_output_process_alive() -> None:
             assert out.proc.is_alive() and not torque_all_off(chain, RIG)
             out.poll_messages()
             assert out.report is None
+
+
+def _hold_rig():
+    return _with(safe_state="hold")
+
+
+def test_a_parent_gone_silent_gets_torque_off_even_when_the_rigs_safe_state_holds() -> None:
+    """op 213: "nobody is in control any more: torque off now, whatever the rig's safe state" --
+    with safe_state hold the child left torque on after losing its parent."""
+    import time
+
+    import numpy as np
+
+    from robot.simulated.pty import PtyChain
+    from tests.robot.test_output_process import goal_chain, process_gate, torque_all_off, wait_for
+
+    rig = _hold_rig()
+    chain = goal_chain(rig)
+    with PtyChain(chain, realtime=True) as pty:
+        gate = process_gate(rig, pty.path, heartbeat_timeout_s=0.3)
+        with gate:
+            gate.output.start()
+            for k in range(10):
+                gate.output.put(k, np.array([s.neutral for s in rig.servos]))
+                time.sleep(1 / 60)
+            assert wait_for(lambda: torque_all_off(chain, rig), 3.0) is not None, "torque left on"
+
+
+def test_a_fault_in_the_output_process_ends_in_the_rigs_safe_state_not_a_forced_torque_off() -> None:
+    """op 212: the child's fault block deleted: a latched fault ended as "parent lost" (torque off
+    whatever the rig says) instead of a fault stop, and the parent heard of it only at the end."""
+    import time
+
+    import numpy as np
+
+    from robot.simulated.pty import PtyChain
+    from tests.robot.test_output_process import goal_chain, process_gate, wait_for
+
+    rig = _hold_rig()
+    chain = goal_chain(rig)
+    with PtyChain(chain, realtime=True) as pty:
+        gate = process_gate(rig, pty.path)
+        with gate:
+            out = gate.output
+            out.start()
+            neutral = np.array([s.neutral for s in rig.servos])
+            for k in range(10):
+                out.check()
+                out.put(k, neutral)
+                time.sleep(1 / 60)
+            chain.hardware_error(rig.servo("jaw").id, "input_voltage")   # fault_policy: hold
+            assert wait_for(lambda: gate.fault is not None, 5.0) is not None
+            assert gate.fault.kind == "input_voltage"
+            assert wait_for(lambda: not out.proc.is_alive(), 5.0) is not None
+            out.poll_messages()
+            assert out.report["reason"] == "fault"
+        assert all(chain.servo(s.id).torque for s in rig.servos), "the rig's safe state (hold) was not kept"
