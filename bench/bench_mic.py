@@ -6,17 +6,19 @@ servo bus, for `nsa live --device` on a real PortAudio input device, against `ns
 
 The device is a PulseAudio null sink's monitor (tools/virtual_mic.py: a private server; PortAudio
 reads it through ALSA and alsa-plugins' pulse PCM, as on a Linux desktop); the "voice" is
-`paplay -v` of the stream into the sink. Both runs drive the simulated Protocol 2.0 chain on a
-pty served by this process (bench_latency.py's LoggedChain: every goal SYNC_WRITE time-stamped
-on CLOCK_MONOTONIC) under `--backend dynamixel`, and `nsa live` runs under bench/_live_probe.py,
-which time-stamps every block PortAudio (or the file feeder) puts into the ring, on the same clock.
+`paplay -v` of the stream into the sink. Both runs are `nsa live --backend mock` under
+bench/_mic_probe.py (bench/_live_probe.py's ring-block time stamps, PortAudio's own capture delay
+per callback, and every goal write at the mock, all on CLOCK_MONOTONIC). (The mock, not the
+simulated Protocol 2.0 bus: served from this process at load 10-13 on the shared VM, the bus
+failed every run within 10-40 s, "no servo answers", before most onsets were measured.)
 
 - sound leaving the player: `paplay -v` prints the stream's playback position (pa_stream_get_time:
   the sample the server is playing now, its latency included) every 50 ms; a sound at position
   x left the player at x + min(wall - position) over the reports of the second before it (the
   least-delayed report; an underrun in that second would make it early: underruns are counted);
-- arrival: the time-stamp of the ring block holding the sound's onset (the stream's start in
-  the ring is found by cross-correlating `--record`'s audio with the stream);
+- arrival: the time-stamp of the ring block holding the sound's onset (found in `--record`'s
+  audio by cross-correlating the second around it with the stream: an underrun of the player
+  shifts what follows);
 - first motion: the first goal write moving a mouth or brow servo 0.02 rad from the pose written
   last before the sound (bench_latency's rule; sounds that start while the face still moves are
   left out, counted);
@@ -30,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import json
 import os
 import signal
@@ -48,8 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 from _report import report, write_outputs  # noqa: E402
-from bench_latency import (FACE_PARTS, VISIBLE_RAD, LoggedChain, _goal_writes, _hog, _pct,  # noqa: E402
-                           _RealtimeHere, audible_onsets, make_stream)
+from bench_latency import FACE_PARTS, VISIBLE_RAD, _hog, _pct, audible_onsets, make_stream  # noqa: E402
 
 from tools.virtual_mic import VirtualMic, missing  # noqa: E402
 
@@ -58,8 +58,17 @@ MIC = "nsa_mic48"
 READY = "Ctrl-C stops safely"
 LEAD_S = 2.0          # the device runs this long before the stream plays
 # paplay's buffer: its reported position already accounts for it; 20 ms underran 22 times in 15 s
-# at load 7.5 (the player is a normal process competing like any other)
-PLAYER_LATENCY_MS = 100
+# at load 7.5, 100 ms 85 times in 60 s at load 10
+PLAYER_LATENCY_MS = 250
+
+
+def _player_priority() -> None:
+    """The player stands in for a voice, which never waits for the CPU: nice -10 where allowed
+    (at nice 10 and load 10 paplay underran 85 times in 60 s)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+    except OSError:
+        pass
 
 
 class PlayerClock:
@@ -107,54 +116,73 @@ def stream_start(recorded: np.ndarray, sig: np.ndarray, sr: int) -> int:
     return int(np.argmax(c))
 
 
+def ring_sample(recorded: np.ndarray, sig: np.ndarray, sr: int, s0: int, x: float) -> int:
+    """Sample of the recording holding stream position ``x`` s: the 1 s around it found again
+    within [-0.5, +3] s of where a gapless copy would put it (a player underrun leaves a gap in
+    the sink, so later audio reaches the ring later than the stream's own clock says)."""
+    from scipy.signal import correlate
+
+    k, half = int(x * sr), sr // 2
+    tmpl = sig[max(0, k - half): k + half]
+    lo = max(0, s0 + k - half - half)
+    win = recorded[lo: s0 + k + 3 * sr + half]
+    if len(win) < len(tmpl):
+        return s0 + k
+    c = correlate(win, tmpl, mode="valid", method="fft")
+    return lo + int(np.argmax(c)) + (k - max(0, k - half))
+
+
+def mock_goals(path: Path, rig: Any) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(times, targets (n, servos) rad, names) of the mock's goal writes (bench/_mic_probe.py)."""
+    names = [sv.name for sv in rig.servos]
+    last = {sv.name: sv.neutral for sv in rig.servos}
+    times, q = [], []
+    for t, targets in json.loads(path.read_text()):
+        last = {**last, **targets}
+        times.append(t)
+        q.append([last[n] for n in names])
+    return np.asarray(times), np.asarray(q, dtype=float).reshape(-1, len(names)), names
+
+
 def run(mode: str, rig: Any, mic: VirtualMic, wav: Path, sig: np.ndarray, onsets: list[tuple[str, float, float]],
         sr: int, hogs: int, tmp: Path) -> dict[str, Any]:
-    from robot.simulated.pty import PtyChain
-
     tag = f"{mode}_{hogs}"
     stamps_path, stats_path, rec = tmp / f"stamps_{tag}.json", tmp / f"stats_{tag}.json", tmp / f"rec_{tag}"
-    chain = LoggedChain.from_rig(rig)
+    goals_path = tmp / f"goals_{tag}.json"
     procs = [_hog() for _ in range(hogs)]
     load = [os.getloadavg()[0]]
     clock = None
-    gc.collect()
-    gc.disable()   # the pty server stands in for servo hardware: no collector pause in its replies
+    probe = [PY, str(ROOT / "bench" / "_mic_probe.py"), str(stamps_path), str(tmp / f"adc_{tag}.json"),
+             str(goals_path), "live"]
+    common = ["--backend", "mock", "--stats", str(stats_path)]
     try:
-        with PtyChain(chain, realtime=True) as pty, _RealtimeHere():
-            common = ["--backend", "dynamixel", "--port", pty.path, "--stats", str(stats_path)]
-            probe = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "live"]
-            if mode == "file":
-                p = subprocess.run([*probe, "--input-file", str(wav), "--realtime", *common], cwd=ROOT,
-                                   env=mic.env(), capture_output=True, text=True, timeout=len(sig) / sr + 300)
-                err = p.stderr
-            else:
-                silence = mic.keep_alive(MIC)   # the mic delivers from the moment it opens
-                err_path = tmp / f"stderr_{tag}.txt"
-                # No thread in this process but the rig's: one holding the interpreter lock while
-                # descheduled would hold up the simulated servos' replies (bench_latency's rule).
-                with open(err_path, "w") as err_file:
-                    live = subprocess.Popen([PY, str(ROOT / "bench" / "_mic_probe.py"), str(stamps_path),
-                                             str(tmp / f"adc_{tag}.json"), "live", "--device", MIC,
-                                             "--record", str(rec), *common], cwd=ROOT, env=mic.env(),
-                                            stdout=subprocess.DEVNULL, stderr=err_file)
-                    while READY not in err_path.read_text():
-                        if live.poll() is not None:
-                            raise RuntimeError("nsa live exited before listening: " + err_path.read_text()[-800:])
-                        time.sleep(0.2)
-                    time.sleep(LEAD_S)
-                    player_path = tmp / f"player_{tag}.json"
-                    subprocess.run([PY, str(ROOT / "bench" / "_mic_probe.py"), "--player", str(wav), MIC,
-                                    str(PLAYER_LATENCY_MS), str(player_path)], env=mic.env(),
-                                   timeout=len(sig) / sr + 60, check=True)
-                    clock = PlayerClock(json.loads(player_path.read_text()))
-                    time.sleep(1.0)
-                    live.send_signal(signal.SIGINT)
-                    live.wait(timeout=60)
-                silence.kill()
-                silence.wait()
-                err = err_path.read_text()
+        if mode == "file":
+            p = subprocess.run([*probe, "--input-file", str(wav), "--realtime", *common], cwd=ROOT,
+                               env=mic.env(), capture_output=True, text=True, timeout=len(sig) / sr + 300)
+            err = p.stderr
+        else:
+            silence = mic.keep_alive(MIC)   # the mic delivers from the moment it opens
+            err_path = tmp / f"stderr_{tag}.txt"
+            with open(err_path, "w") as err_file:
+                live = subprocess.Popen([*probe, "--device", MIC, "--record", str(rec), *common], cwd=ROOT,
+                                        env=mic.env(), stdout=subprocess.DEVNULL, stderr=err_file)
+                while READY not in err_path.read_text():
+                    if live.poll() is not None:
+                        raise RuntimeError("nsa live exited before listening: " + err_path.read_text()[-800:])
+                    time.sleep(0.2)
+                time.sleep(LEAD_S)
+                player_path = tmp / f"player_{tag}.json"
+                subprocess.run([PY, str(ROOT / "bench" / "_mic_probe.py"), "--player", str(wav), MIC,
+                                str(PLAYER_LATENCY_MS), str(player_path)], env=mic.env(),
+                               timeout=len(sig) / sr + 60, check=True, preexec_fn=_player_priority)
+                clock = PlayerClock(json.loads(player_path.read_text()))
+                time.sleep(1.0)
+                live.send_signal(signal.SIGINT)
+                live.wait(timeout=60)
+            silence.kill()
+            silence.wait()
+            err = err_path.read_text()
     finally:
-        gc.enable()
         load.append(os.getloadavg()[0])
         for h in procs:
             h.kill()
@@ -163,12 +191,13 @@ def run(mode: str, rig: Any, mic: VirtualMic, wav: Path, sig: np.ndarray, onsets
         raise RuntimeError(f"nsa live ({mode}) wrote no stats: {err[-800:]}")
     stats = json.loads(stats_path.read_text())
     blocks = np.array([b for b in json.loads(stamps_path.read_text())["blocks"] if b[1] >= 0], dtype=float)
-    t_goal, q, names = _goal_writes(chain, rig)
+    t_goal, q, names = mock_goals(goals_path, rig)
     face = np.array([any(part in n for part in FACE_PARTS) for n in names])
     out: dict[str, Any] = {"mode": mode, "hogs": hogs, "loadavg_1min": load, "stop_reason": stats["stop_reason"],
                            "ring": stats["stats"]["ring"], "input": stats["stats"].get("input"),
-                           "events": [(e["onset_s"], e["action"]) for e in stats["events"]]}
+                           "goal_writes": len(t_goal), "events": [(e["onset_s"], e["action"]) for e in stats["events"]]}
     s0 = 0
+    recorded = None
     if mode == "device":
         import soundfile as sf
 
@@ -177,13 +206,13 @@ def run(mode: str, rig: Any, mic: VirtualMic, wav: Path, sig: np.ndarray, onsets
         out["stream_start_in_ring_s"] = s0 / sr
         assert clock is not None
         out["player_underruns"] = clock.underruns
-        np.save(tmp / f"goals_{tag}.npy", t_goal)
         adc = json.loads((tmp / f"adc_{tag}.json").read_text())
         out["portaudio_capture_delay_ms"] = {"p50": 1e3 * _pct(adc, 50), "p95": 1e3 * _pct(adc, 95),
                                              "max": 1e3 * max(adc, default=float("nan")), "callbacks": len(adc)}
     rows = []
     for label, _, audible_s in onsets:
-        arrival = block_time(blocks, s0 + int(audible_s * sr))
+        at = s0 + int(audible_s * sr) if recorded is None else ring_sample(recorded, sig, sr, s0, audible_s)
+        arrival = block_time(blocks, at)
         row: dict[str, Any] = {"label": label, "audible_onset_s": audible_s}
         if mode == "file":
             row["motion_ms"] = first_motion(t_goal, q, face, arrival)
@@ -203,7 +232,7 @@ def run(mode: str, rig: Any, mic: VirtualMic, wav: Path, sig: np.ndarray, onsets
     }
     if mode == "device":
         cap = [r["capture_ms"] for r in ok]
-        aft = [r["after_arrival_ms"] for r in ok if isinstance(r["after_arrival_ms"], float)]
+        aft = [r["after_arrival_ms"] for r in rows if isinstance(r["after_arrival_ms"], float)]
         out["summary"]["capture_ms"] = {"p50": _pct(cap, 50), "p95": _pct(cap, 95), "max": max(cap, default=float("nan"))}
         out["summary"]["after_arrival_ms"] = {"p50": _pct(aft, 50), "p95": _pct(aft, 95), "n": len(aft)}
     return out
