@@ -2,8 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
+import time
+from collections.abc import Iterator
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks here; concurrent first runs may build twice
+    fcntl = None  # type: ignore[assignment]
+
+log = logging.getLogger(__name__)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,6 +39,31 @@ def cache_dir() -> Path:
     path = Path(root) if root else Path.home() / ".cache" / "nsa"
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@contextlib.contextmanager
+def build_lock(target: Path) -> Iterator[None]:
+    """Hold the lock on building the cached ``target`` (``.NAME.lock`` beside it): a second nsa
+    process that needs the same default waits here, says so, then finds it built (the caller
+    checks again under the lock) instead of building it twice. The lock file stays (removing
+    it would let a third process lock a file the second still waits on)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target.parent / f".{target.name}.lock", "a+") as f:
+        if fcntl is not None:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = f.read().strip() or "?"
+                log.info("waiting for another nsa process (pid %s) to finish building %s", holder, target)
+                started = time.monotonic()
+                fcntl.flock(f, fcntl.LOCK_EX)
+                log.info("%s: the other process finished (waited %.0f s)", target.name, time.monotonic() - started)
+            f.seek(0)
+            f.truncate()
+            f.write(str(os.getpid()))
+            f.flush()
+        yield  # closing the file releases the lock, also when the process dies
 
 
 def user_config_dir() -> Path:

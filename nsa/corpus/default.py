@@ -9,7 +9,7 @@ import shutil
 from pathlib import Path
 
 from nsa.corpus.versions import GENERATOR_VERSION
-from nsa.paths import cache_dir
+from nsa.paths import build_lock, cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -26,10 +26,13 @@ def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: 
         return path
     from nsa.corpus.make import make_corpus
 
-    _remove_dead_builds(path)
-    log.info("building the default corpus (%d performers x %d takes) into %s", performers, takes, path)
-    return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False,
-                       channel=channel)
+    with build_lock(path):  # a second process waits, then finds the first one's corpus
+        if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
+            return path
+        _remove_dead_builds(path)
+        log.info("building the default corpus (%d performers x %d takes) into %s", performers, takes, path)
+        return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False,
+                           channel=channel)
 
 
 def _remove_dead_builds(path: Path) -> None:

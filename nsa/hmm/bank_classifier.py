@@ -455,24 +455,25 @@ def _cached_clips(name: str, tag: str, features: MfccConfig,
                   build: Callable[[], tuple[list[np.ndarray], list[str], list[str]]]) -> tuple[list[np.ndarray], list[str], list[str]]:
     """``build()``'s (frames, labels, groups), cached under ``nsa.paths.cache_dir()`` as
     ``name``-<hash of ``tag`` and the front end's record>."""
-    from nsa.paths import cache_dir
+    from nsa.paths import build_lock, cache_dir
 
     h = hashlib.sha256(tag.encode())
     h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
     path = cache_dir() / f"{name}-{h.hexdigest()[:16]}.npz"
-    if path.is_file():
-        try:
-            meta, arr = load_arrays(path, WORLD_FILE, 1, required=("frames", "lengths"), what=name)
-            ends = np.cumsum(arr["lengths"])
-            X = [arr["frames"][a:b].astype(float) for a, b in zip(ends - arr["lengths"], ends)]
-            return X, list(meta["labels"]), list(meta["groups"])
-        except (ModelFileError, KeyError, ValueError) as e:
-            log.warning("cached %s unusable (%s); rebuilding", name, e)
-    log.info("building %s (%s) for the default classifier", name, tag.strip())
-    X, y, groups = build()
-    save_arrays(path, WORLD_FILE, 1, {"frames": np.concatenate(X).astype(np.float32),
-                                      "lengths": np.array([len(a) for a in X])},
-                {"labels": y, "groups": groups})
+    with build_lock(path):
+        if path.is_file():
+            try:
+                meta, arr = load_arrays(path, WORLD_FILE, 1, required=("frames", "lengths"), what=name)
+                ends = np.cumsum(arr["lengths"])
+                X = [arr["frames"][a:b].astype(float) for a, b in zip(ends - arr["lengths"], ends)]
+                return X, list(meta["labels"]), list(meta["groups"])
+            except (ModelFileError, KeyError, ValueError) as e:
+                log.warning("cached %s unusable (%s); rebuilding", name, e)
+        log.info("building %s (%s) for the default classifier", name, tag.strip())
+        X, y, groups = build()
+        save_arrays(path, WORLD_FILE, 1, {"frames": np.concatenate(X).astype(np.float32),
+                                          "lengths": np.array([len(a) for a in X])},
+                    {"labels": y, "groups": groups})
     return X, y, groups
 
 
@@ -712,16 +713,20 @@ _Saved = TypeVar("_Saved", bound=_SavesItself)  # a model file kind with save(pa
 def _cached(path: Path, load: Callable[[Path], _Saved], train: Callable[[], _Saved | None], what: str,
             training: str) -> _Saved | None:
     """``load(path)``; a missing or unusable file (a ModelFileError: another version, a damaged
-    file) is trained anew (``training`` logged first, as the wait is long) and saved there."""
-    if path.is_file():
-        try:
-            return load(path)
-        except ModelFileError as e:
-            log.warning("cached %s unusable (%s); retraining", what, e)
-    log.info("%s", training)
-    made = train()
-    if made is not None:
-        made.save(path)
+    file) is trained anew (``training`` logged first, as the wait is long) and saved there. Under
+    ``nsa.paths.build_lock``: a second process wanting it at the same time waits and loads it."""
+    from nsa.paths import build_lock
+
+    with build_lock(path):
+        if path.is_file():
+            try:
+                return load(path)
+            except ModelFileError as e:
+                log.warning("cached %s unusable (%s); retraining", what, e)
+        log.info("%s", training)
+        made = train()
+        if made is not None:
+            made.save(path)
     return made
 
 

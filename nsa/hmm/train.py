@@ -176,15 +176,17 @@ def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action
     the training code's version and options)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
+    from nsa.paths import build_lock
 
     corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
     folder = default_bank_folder(corpus, n_states, mode, seed)
-    if (folder / BANK_FILE).is_file():
-        try:
-            return Bank.load(folder)
-        except ModelFileError as e:
-            log.warning("cached bank unusable (%s); retraining", e)
-    log.info("training the default bank (%s, K=%d) on %s", mode, n_states, corpus)
-    bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
-    bank.save(folder)
+    with build_lock(folder):  # a second process waits, then loads what the first trained
+        if (folder / BANK_FILE).is_file():
+            try:
+                return Bank.load(folder)
+            except ModelFileError as e:
+                log.warning("cached bank unusable (%s); retraining", e)
+        log.info("training the default bank (%s, K=%d) on %s", mode, n_states, corpus)
+        bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
+        bank.save(folder)
     return bank

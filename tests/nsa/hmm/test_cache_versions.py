@@ -41,9 +41,9 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "b276395891bc"),  # M: reduced marker sets, offset_s (the canonical path trains the same arrays)
+    "bank": ((1,), "f2ff296c5f24"),  # M: default_bank under nsa.paths.build_lock (builds the same bank)
     "front end": ((2,), "618b0c64fe82"),
-    "classifier": ((2, 5, 1), "b530e4b73a4f"),
+    "classifier": ((2, 5, 1), "4256c39a5fa9"),  # M: _cached/_cached_clips under build_lock (same files)
     "speech gates": ((3, 1), "891d2fbcf5fe"),
 }
 
