@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nsa.live.output import FrameLoopPriority
 from nsa.live.ports import Gate
 from nsa.live.timing import CycleTimer, FrameClock
 
@@ -47,8 +48,24 @@ def play_frames(gate: Gate, q: np.ndarray, *, timer: CycleTimer | None = None,
     ``timer`` paces one frame per period (None: as fast as the backend takes them); ``on_start``
     runs once torque is on (start the audio there); ``after_frame(k)`` after frame k was sent.
     A latched fault stops the playout; Ctrl-C stops it too (the gate is left safely first).
+
+    A paced playout runs at the live frame loop's priority (``FrameLoopPriority``: SCHED_FIFO where
+    allowed), connect and safe stop included: at normal priority beside two CPU hogs an
+    ``nsa replay --backend dynamixel`` missed its servos' reply deadlines and stopped with "no status
+    packet" / "no servo answers" in 11 of 17 runs on servos that had answered (0 of 8 at SCHED_FIFO).
     """
-    q = np.asarray(q, dtype=float)
+    prio = FrameLoopPriority() if timer is not None else None
+    if prio is not None:
+        prio.raise_()
+    try:
+        return _play(gate, np.asarray(q, dtype=float), timer, frame_clock, on_start, after_frame)
+    finally:
+        if prio is not None:
+            prio.restore()
+
+
+def _play(gate: Gate, q: np.ndarray, timer: CycleTimer | None, frame_clock: FrameClock | None,
+          on_start: Callable[[], object] | None, after_frame: Callable[[int], object] | None) -> Playout:
     sent = np.full_like(q, np.nan)
     n_done, reason = 0, None
     with gate:
