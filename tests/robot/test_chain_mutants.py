@@ -164,6 +164,19 @@ def test_the_torque_off_broadcast_reaches_a_servo_whose_replies_are_lost(sim_rig
         sim_rig.chain.faults.drop.clear()
 
 
+def test_a_servo_that_missed_the_torque_off_broadcast_is_switched_off_one_by_one(sim_rig) -> None:
+    """dx 799: the confirmation pass reads each servo's Torque Enable and writes 0 where it is
+    still on; deleted, a servo that missed the broadcast kept torque and was reported confirmed."""
+    with sim_rig.backend() as b:
+        b.enable_torque()
+        real = b.bus.broadcast_write
+        b.bus.broadcast_write = lambda reg, value, spec: None if reg == Reg.TORQUE_ENABLE else real(reg, value, spec)
+        b.disable_torque()
+        assert not any(sim_rig.chain.servo(s.id).torque for s in RIG.servos)
+        assert len(b.torque_report.confirmed) == len(RIG.servos)
+        b.bus.broadcast_write = real
+
+
 def test_torque_off_after_a_transfer_an_interrupt_cut_short(sim_rig) -> None:
     """dx 234, 235: Ctrl-C inside a transfer leaves the SDK's port busy (and a read open); the
     torque-off frees it first and every servo confirms."""
@@ -369,3 +382,4 @@ def test_a_fault_in_the_output_process_ends_in_the_rigs_safe_state_not_a_forced_
             out.poll_messages()
             assert out.report["reason"] == "fault"
         assert all(chain.servo(s.id).torque for s in rig.servos), "the rig's safe state (hold) was not kept"
+        assert gate.torque_on   # op 221: the last line must not say "torque off: it was never switched on"
