@@ -62,6 +62,15 @@ def missing() -> str | None:
     return None
 
 
+def _die_with_parent() -> None:
+    """In the server's child: SIGKILL it when the process that started it dies (a killed test
+    run must not leave a sound server behind; one was found running with its folder gone)."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
 class VirtualMic:
     """A PulseAudio server of its own under ``root`` with ``sinks``; ``env()`` points a client
     process (PortAudio inside it) at it and at the ALSA names of its microphones."""
@@ -97,7 +106,7 @@ class VirtualMic:
         env["HOME"] = str(self.root)            # its own state and cookie, not the user's
         env["XDG_RUNTIME_DIR"] = str(self.root)
         self.proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=_die_with_parent)
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
             if self.proc.poll() is not None:
