@@ -36,8 +36,15 @@ DEFAULT_RIG = CONFIG_DIR / "rig.toml"
 def cache_dir() -> Path:
     """Cache for the default corpus and model bank: ``$NSA_CACHE`` or ``~/.cache/nsa``."""
     root = os.environ.get("NSA_CACHE")
-    path = Path(root) if root else Path.home() / ".cache" / "nsa"
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path = Path(root) if root else Path.home() / ".cache" / "nsa"
+        path.mkdir(parents=True, exist_ok=True)
+    except (OSError, RuntimeError) as e:  # a read-only or missing HOME (containers, service users)
+        from nsa.errors import OutputError
+
+        where = f"NSA_CACHE={root}" if root else "~/.cache/nsa"
+        raise OutputError(f"cannot create the cache folder {where} ({e.strerror if isinstance(e, OSError) else e}); "
+                          "set NSA_CACHE to a writable folder", path=getattr(e, "filename", None)) from e
     return path
 
 
