@@ -251,6 +251,22 @@ def test_a_stall_is_recorded_with_how_long_the_host_was_silent(sim_rig) -> None:
         gate.__exit__(None, None, None)
 
 
+def test_a_stall_in_a_pause_of_targets_leaves_each_servo_where_it_stopped(sim_rig) -> None:
+    """dx 912, 216, 218, 219: the host stalls mid-motion while no new targets come (the gate only
+    ticks); the recovery in ``keep_alive`` must set each stopped servo's goal to where it stopped
+    (``min(max(..., lo), hi)`` -> ``max`` sent them all to their upper limits; without the fresh
+    read or the loop they were sent back toward the goals from before the stall)."""
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 12, lambda k: {"jaw": 0.3, "neck_yaw": -0.3})   # moving
+        sim_rig.chain.advance_to(sim_rig.chain.now + 0.15)                    # the host stalls
+        gate.tick()
+        (rec,) = gate.backend.watchdog_recoveries
+        for s in RIG.servos:
+            sv = sim_rig.chain.servo(s.id)
+            assert abs(sv.get(Reg.GOAL_POSITION) - sv.get(Reg.PRESENT_POSITION)) <= 2, s.name
+
+
 def test_keep_alive_right_after_a_frame_sends_nothing(sim_rig) -> None:
     """dx 501 (``_t_fed is not None and late`` -> ``or``): every tick re-sent all goals."""
     gate = _playing(sim_rig)
