@@ -441,14 +441,12 @@ def _servo_action(servo_tools: Any, rig: Any, args: argparse.Namespace) -> dict[
 
 # [live] --------------------------------------------------------------------------------------
 def _live_bank(model: str | None) -> Any:
-    from nsa.hmm.bank import Bank
-    from nsa.hmm.train import default_bank
+    from nsa.hmm.train import is_default_model, resolve_bank
 
-    if model:
-        return Bank.load(model)
-    # default_bank says so itself when it trains (first use only); a cached bank loads in a second
-    log.info("loading the default model bank (built once on first use, then cached)")
-    return default_bank()
+    if is_default_model(model):
+        # default_bank says so itself when it trains (first use only); a cached bank loads in a second
+        log.info("loading the %s model bank (built once on first use, then cached)", model or "default")
+    return resolve_bank(model)
 
 
 def _speech_prefix_gate(args: argparse.Namespace, profile: Any, cfg: Any) -> Any:
@@ -458,8 +456,9 @@ def _speech_prefix_gate(args: argparse.Namespace, profile: Any, cfg: Any) -> Any
     if not cfg.speech_prefix_gate or profile is not None or getattr(args, "detector", None):
         return None
     from nsa.hmm.bank_classifier import default_prefix_gate
+    from nsa.hmm.train import classifier_bank
 
-    return default_prefix_gate(_live_bank(args.model))
+    return default_prefix_gate(classifier_bank(args.model, _live_bank(args.model)))
 
 
 def _profile(args: argparse.Namespace) -> Any:
@@ -482,16 +481,16 @@ def _bank_and_classifier(args: argparse.Namespace, profile: Any,
     default bank, which comes widened to the voice world. ``check(bank)`` runs before the
     classifier is loaded or trained (on a first run that takes minutes)."""
     from nsa.app.synthesize import bank_and_classifier
+    from nsa.hmm.train import is_default_model
 
     if profile is None:
         bank = _live_bank(args.model)
         if check is not None:
             check(bank)
-        return bank_and_classifier(bank, args.detector, widen=not args.model)
+        return bank_and_classifier(bank, args.detector,
+                                   default=(args.model or "default") if is_default_model(args.model) else None)
     if args.model:
-        from nsa.hmm.bank import Bank
-
-        profile.check_bank(Bank.load(args.model), args.model)
+        profile.check_bank(_live_bank(args.model), args.model)
     bank = profile.load_bank()
     if check is not None:
         check(bank)
@@ -1174,7 +1173,8 @@ def _session_args(p: argparse.ArgumentParser) -> None:
     """What `nsa replay` and `nsa live` share: the head, the models, the speaker profile, the view."""
     p.add_argument("--backend", choices=["sim", "dynamixel", "mock"], default="sim")
     p.add_argument("--port", help="serial port of the servo bus (dynamixel; default: the rig file's)")
-    p.add_argument("--model", help="bank folder or model file; without it the cached default bank")
+    p.add_argument("--model", help="bank folder or model file, or 'default-tracks' (the default blendshape "
+                                   "bank, built once on first use); without it the cached default bank")
     p.add_argument("--rig", help="rig file; without it config/rig.toml")
     p.add_argument("--retarget", help=_RETARGET_HELP)
     p.add_argument("--tracks-map", help="blendshape -> servo table for a tracks model (default: "
@@ -1253,7 +1253,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add(sub, "synth", cmd_synth, "synthesise marker motion from audio",
              "nsa synth out/bank clip.wav -o motion.c3d")
     p.add_argument("model", help="model file or bank folder, or 'default' (the default bank, as nsa replay "
-                                 "takes it without --model)")
+                                 "takes it without --model) or 'default-tracks' (the default blendshape bank: "
+                                 "ARKit weights, built once on first use, then cached)")
     p.add_argument("audio", help="WAV/FLAC/OGG/MP3 file")
     p.add_argument("-o", "--output", required=True, help="motion file (.c3d, .csv or .tsv; a folder: FOLDER/motion.c3d)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")

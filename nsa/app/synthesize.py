@@ -70,14 +70,11 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     compensated for its room and noise (``nsa.hmm.compensate``), recorded as the events'
     ``compensation``.
     """
-    opts = options_for(method)
-    default = str(model_path) == "default"
-    if default:
-        from nsa.hmm.train import default_bank
+    from nsa.hmm.train import is_default_model, resolve_bank
 
-        bank = default_bank()
-    else:
-        bank = Bank.load(model_path)
+    opts = options_for(method)
+    default = is_default_model(model_path)
+    bank = resolve_bank(model_path)
     profile, skipped = _profile_for(bank, model_path, profile, profile_named)
     if profile is not None:
         bank = profile.load_bank()
@@ -101,7 +98,8 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     used = {"profile": None if profile is None else str(profile.path), "profile_skipped": skipped}
     if how == "events":
         return {**_per_event(bank, audio.samples, out_path, kind, detector, profile, compensate,
-                             widen=default and profile is None, live_link=live_link), **used}
+                             default=str(model_path) if default and profile is None else None,
+                             live_link=live_link), **used}
     t0 = time.perf_counter()
     A = bank.audio_features(audio.samples)
     margin: float | None
@@ -155,12 +153,14 @@ def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray, live_link
 
 
 def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_classifier: Any = None,
-                        *, widen: bool = False) -> tuple[Bank, Any]:
+                        *, default: str | None = None) -> tuple[Bank, Any]:
     """The bank and classifier replay, live and synth choose actions with: ``detector``'s file, else
     the profile's classifier, else the bank's default (``nsa.hmm.bank_classifier``: the voice world
     and the bank's takes; the bank's likelihoods alone rank voices, not actions, on real voices).
-    ``widen`` (the default bank): its audio widened to the voice world (``nsa.hmm.world_bank``)
-    *after* the classifier is chosen, because the default classifier is keyed by the bank as trained."""
+    ``default`` (``bank`` is that default bank, ``nsa.hmm.train.DEFAULT_MODELS``): the markers
+    default bank's classifier (``nsa.hmm.train.classifier_bank``: one audio), and ``bank``'s audio
+    widened to the voice world (``nsa.hmm.world_bank``) *after* the classifier is chosen, because
+    the default classifier is keyed by the bank as trained."""
     from nsa.classify import ActionClassifier
 
     if detector:
@@ -169,9 +169,10 @@ def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_
         classifier = profile_classifier
     else:
         from nsa.hmm.bank_classifier import default_classifier
+        from nsa.hmm.train import classifier_bank
 
-        classifier = default_classifier(bank)
-    if widen:
+        classifier = default_classifier(bank if default is None else classifier_bank(default, bank))
+    if default is not None:
         from nsa.hmm.world_bank import world_adapted
 
         bank = world_adapted(bank)
@@ -180,11 +181,12 @@ def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_
 
 def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
                detector: str | Path | None, profile: Profile | None,
-               compensate: str | None = None, *, widen: bool = False, live_link: bool = False) -> dict[str, Any]:
+               compensate: str | None = None, *, default: str | None = None,
+               live_link: bool = False) -> dict[str, Any]:
     """The events path: segmented and chosen as ``nsa replay`` does, with the live path's
-    detector settings (``[detect]`` of config/live.toml, the profile's room on top). ``widen``
-    (MODEL ``default``): the bank's audio widened to the voice world after the classifier is
-    chosen, as replay and live take the default bank (``nsa.hmm.world_bank``)."""
+    detector settings (``[detect]`` of config/live.toml, the profile's room on top). ``default``
+    (MODEL a default bank's name): its classifier and widened audio as replay and live take the
+    default bank (``bank_and_classifier``)."""
     from threadpoolctl import threadpool_limits
 
     from nsa.hmm.compensate import Compensation
@@ -193,7 +195,7 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
 
     compensation = Compensation.parse(compensate) if compensate is not None else None
     bank, classifier = bank_and_classifier(bank, detector, None if profile is None else profile.classifier,
-                                           widen=widen)
+                                           default=default)
     detect = dict(LiveConfig.load().detect)
     if profile is not None:
         detect = profile.detector_settings(detect)

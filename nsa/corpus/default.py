@@ -14,13 +14,15 @@ from nsa.paths import build_lock, cache_dir
 log = logging.getLogger(__name__)
 
 
-def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: str = "world") -> Path:
+def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: str = "world",
+                   motion: str = "markers") -> Path:
     """The embedded default corpus, built once into nsa.paths.cache_dir() and reused.
 
     Keyed by GENERATOR_VERSION and the parameters; a folder without a manifest (an interrupted
-    build cannot produce one, since builds are renamed into place whole) is rebuilt.
+    build cannot produce one, since builds are renamed into place whole) is rebuilt. ``motion``
+    "tracks": the same takes (the same audio, byte for byte) with the face as blendshape weights.
     """
-    suffix = "" if channel == "world" else f"-{channel}"
+    suffix = ("" if channel == "world" else f"-{channel}") + ("" if motion == "markers" else f"-{motion}")
     path = cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}{suffix}"
     if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
         return path
@@ -30,9 +32,10 @@ def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: 
         if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
             return path
         _remove_dead_builds(path)
-        log.info("building the default corpus (%d performers x %d takes) into %s", performers, takes, path)
+        log.info("building the default corpus (%d performers x %d takes%s) into %s", performers, takes,
+                 "" if motion == "markers" else f", {motion}", path)
         return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False,
-                           channel=channel)
+                           channel=channel, motion=motion)
 
 
 def _remove_dead_builds(path: Path) -> None:

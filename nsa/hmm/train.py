@@ -124,26 +124,35 @@ def _resolved(cls: Any, kwargs: dict[str, Any]) -> dict[str, Any]:
     return dict(bound.arguments)
 
 
-def training_record(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", seed: int = 0) -> dict[str, Any]:
+def training_record(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", seed: int = 0,
+                    motion: str = "markers") -> dict[str, Any]:
     """What ``default_bank`` trains with besides the corpus, every option resolved (config/model.toml
     over the code's defaults, ``DEFAULT_BANK_PARAMS``): a default changed in the code, not only in
-    the config, gives another cache key."""
+    the config, gives another cache key. A tracks bank's (``motion``) records its own preprocessor
+    (``fit_preprocessor``); the markers bank's record is what it was."""
     hmm = hmm_params({"n_states": n_states, "random_state": seed, **DEFAULT_BANK_PARAMS})
-    return {"bank_version": BANK_VERSION, "mode": MODE_ALIASES.get(mode, mode),
-            "features": front_end_record(features_config()), "hmm": _resolved(AVHMM, hmm),
-            "pca": _resolved(Preprocessor, dict(load_model_config()["pca"]))}
+    pca = dict(load_model_config()["pca"])
+    record = {"bank_version": BANK_VERSION, "mode": MODE_ALIASES.get(mode, mode),
+              "features": front_end_record(features_config()), "hmm": _resolved(AVHMM, hmm),
+              "pca": _resolved(Preprocessor, pca)}
+    if motion != "markers":
+        record.update(motion=motion, pca=_resolved(TracksPreprocessor, {
+            "variance": pca["variance"], "reference": pca.get("reference"),
+            "max_components": pca.get("max_components")}))
+    return record
 
 
 def default_bank_folder(corpus: Path, n_states: int = DEFAULT_BANK_STATES,
-                        mode: str = "person-action", seed: int = 0) -> Path:
+                        mode: str = "person-action", seed: int = 0, motion: str = "markers") -> Path:
     """Where ``default_bank`` caches the bank trained on ``corpus``: keyed by what the corpus holds,
     config/model.toml and ``training_record`` (the code's version and every resolved option)."""
     from nsa.paths import cache_dir
 
     h = hashlib.sha256(corpus_key(corpus).encode())
     h.update(MODEL_CONFIG.read_bytes())
-    h.update(json.dumps(training_record(n_states, mode, seed), sort_keys=True).encode())
-    return cache_dir() / f"bank-{mode}-K{n_states}-{h.hexdigest()[:12]}"
+    h.update(json.dumps(training_record(n_states, mode, seed, motion), sort_keys=True).encode())
+    kind = "" if motion == "markers" else f"{motion}-"
+    return cache_dir() / f"bank-{kind}{mode}-K{n_states}-{h.hexdigest()[:12]}"
 
 
 # corpus.json fields that record how a build went, not what it made: a key that read them would
@@ -170,23 +179,57 @@ DEFAULT_BANK_PARAMS = {"n_restarts": 1}
 
 
 def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action", *,
-                 performers: int = 8, takes: int = 8, seed: int = 0) -> Bank:
-    """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed)``, cached under
-    ``nsa.paths.cache_dir()`` (``default_bank_folder``: keyed by the corpus's content, config/model.toml,
-    the training code's version and options)."""
+                 performers: int = 8, takes: int = 8, seed: int = 0, motion: str = "markers") -> Bank:
+    """The bank trained on ``nsa.corpus.default_corpus(performers, takes, seed, motion=motion)``,
+    cached under ``nsa.paths.cache_dir()`` (``default_bank_folder``: keyed by the corpus's content,
+    config/model.toml, the training code's version and options). ``motion`` "tracks": the default
+    blendshape bank (``DEFAULT_MODELS``)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
     from nsa.paths import build_lock
 
-    corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed))
-    folder = default_bank_folder(corpus, n_states, mode, seed)
+    corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed, motion=motion))
+    folder = default_bank_folder(corpus, n_states, mode, seed, motion)
     with build_lock(folder):  # a second process waits, then loads what the first trained
         if (folder / BANK_FILE).is_file():
             try:
                 return Bank.load(folder)
             except ModelFileError as e:
                 log.warning("cached bank unusable (%s); retraining", e)
-        log.info("training the default bank (%s, K=%d) on %s", mode, n_states, corpus)
+        log.info("training the default %sbank (%s, K=%d) on %s: once, then cached (1-2 min on 2 cores, "
+                 "longer under load)", "" if motion == "markers" else "blendshape ", mode, n_states, corpus)
         bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
         bank.save(folder)
+    return bank
+
+
+# The default banks by the name MODEL takes (nsa synth, replay/live --model): the motion their
+# corpus is made with. Both corpora hold the same audio, byte for byte (nsa.corpus.make draws a
+# take's voice before its face, the tracker's noise from a generator of its own), so the tracks
+# bank's training audio is the markers bank's and the classifier either would train is one and
+# the same: both use the markers bank's cached default classifier (``classifier_bank``).
+DEFAULT_MODELS = {"default": "markers", "default-tracks": "tracks"}
+
+
+def is_default_model(model: str | Path | None) -> bool:
+    """Whether MODEL names a default bank (None: the default bank, as replay/live take no --model)."""
+    return model is None or str(model) in DEFAULT_MODELS
+
+
+def resolve_bank(model: str | Path | None) -> Bank:
+    """The bank MODEL names: a default's name (``DEFAULT_MODELS``; None: ``default``), else a bank
+    file or folder."""
+    if not is_default_model(model):
+        return Bank.load(model)  # type: ignore[arg-type]
+    return default_bank(motion=DEFAULT_MODELS[str(model or "default")])
+
+
+def classifier_bank(model: str | Path | None, bank: Bank) -> Bank:
+    """The bank whose default classifier (``nsa.hmm.bank_classifier.default_classifier``) chooses
+    ``bank``'s actions: the markers default bank for every default (``DEFAULT_MODELS``: one audio,
+    so no second classifier is trained), else ``bank`` itself."""
+    if is_default_model(model) and str(model or "default") != "default":
+        log.info("%s's actions are chosen by the default classifier, which is the default bank's (the same "
+                 "voices): loading that bank (built once on first use)", model)
+        return default_bank()
     return bank

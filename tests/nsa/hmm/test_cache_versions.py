@@ -32,7 +32,7 @@ CODE = {
     "bank": (("nsa.hmm.train.BANK_VERSION",),
              ("hmm/avhmm.py", "hmm/gauss.py", "hmm/viterbi.py", "hmm/takes.py", "hmm/train.py", "dataset.py",
               "prep/pipeline.py", "prep/align.py", "prep/pca.py", "prep/identity.py", "prep/headframe.py",
-              "prep/headpose.py", "prep/markers.py")),
+              "prep/headpose.py", "prep/markers.py", "prep/tracks.py")),
     "front end": (("nsa.features.FRONT_END_VERSION",), ("features.py",)),
     "classifier": (("nsa.hmm.bank_classifier.CLASSIFIER_VERSION", "nsa.classify_features.CLIP_FEATURES_VERSION",
                     "nsa.classify_structure.STRUCTURE_VERSION"),
@@ -41,7 +41,7 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "f2ff296c5f24"),  # M: default_bank under nsa.paths.build_lock (builds the same bank)
+    "bank": ((1,), "4618c623cd23"),  # G: default_bank(motion="tracks") + prep/tracks.py listed (the markers bank as it was)
     "front end": ((2,), "618b0c64fe82"),
     "classifier": ((2, 5, 1), "4256c39a5fa9"),  # M: _cached/_cached_clips under build_lock (same files)
     "speech gates": ((3, 1), "891d2fbcf5fe"),
