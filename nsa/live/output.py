@@ -70,6 +70,11 @@ SLOWEST_KEPT = 8
 # The state reads after a send end this long before the next deadline (a gate that can bound
 # them: ``set_read_deadline``), for the wake-up's jitter and the next tick's own work.
 READ_GUARD_S = 0.0008
+# The frame number ``put`` takes for the rest pose of a frame loop still waiting for its first
+# audio (a device may take seconds to deliver its first block): the gate gets targets from a
+# frame loop that is alive, so its watchdog does not trip (a false "no new target" at every
+# start), and a frame loop that hangs before its first audio stops them as it would later.
+REST_FRAME = -1
 
 
 class OutputStopped(RuntimeError):
@@ -192,12 +197,19 @@ class PlayoutSchedule:
         self._frames: deque[tuple[int, np.ndarray]] = deque(maxlen=keep)
         self._anchor: float | None = None   # when frame 0 is due, fitted to the arrivals
         self._t_put = 0.0
+        self._rest: np.ndarray | None = None   # the pose before the first frame (REST_FRAME)
         self._lock = threading.Lock()
         self.held = 0   # targets with no newer frame to move towards
 
     def put(self, k: int, q: np.ndarray, now: float) -> None:
-        """Motion frame ``k`` (counting up by one from 0 within a session), arrived at ``now``."""
+        """Motion frame ``k`` (counting up by one from 0 within a session), arrived at ``now``;
+        ``k == REST_FRAME``: the pose to hold until frame 0 (it leaves the schedule unfitted)."""
         with self._lock:
+            if k == REST_FRAME:
+                if not self._frames:
+                    self._rest, self._t_put = np.array(q, dtype=float), now
+                return
+            self._rest = None
             self._frames.append((k, np.array(q, dtype=float)))
             a = now - k * self.frame_period
             self._anchor = a if self._anchor is None else \
@@ -206,10 +218,13 @@ class PlayoutSchedule:
 
     def target(self, now: float) -> np.ndarray | None:
         """The pose due at ``now``: the frames interpolated on the fitted schedule; None when
-        there is no frame yet or the newest is stale (nothing to send)."""
+        there is no frame yet or the newest is stale (nothing to send); before frame 0, the rest
+        pose while it is fresh."""
         with self._lock:
-            if not self._frames or now - self._t_put > STALE_FRAMES * self.frame_period:
+            if now - self._t_put > STALE_FRAMES * self.frame_period:
                 return None
+            if not self._frames:
+                return self._rest
             assert self._anchor is not None
             f = (now - self._anchor - self.delay) / self.frame_period
             frames = list(self._frames)

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from nsa.live.cycle_trace import CycleTrace
-from nsa.live.output import (SWITCH_INTERVAL_S, DeadlineSender, FrameLoopPriority, OutputStopped,
+from nsa.live.output import (REST_FRAME, SWITCH_INTERVAL_S, DeadlineSender, FrameLoopPriority, OutputStopped,
                              PlayoutSchedule, try_mlockall, try_realtime_priority)
 from nsa.live.ports import Fault
 
@@ -237,7 +237,7 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
                 new, since = ring.read_new(since)
                 for k, q, t in new:
                     schedule.put(k, q, t)
-                frames += len(new)
+                    frames += k != REST_FRAME
                 if ring.ctl[_STOP] or stop_asked["term"]:
                     report["reason"] = "stop"
                 elif os.getppid() != parent_pid:

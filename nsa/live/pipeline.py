@@ -51,7 +51,7 @@ from nsa.live.drive import send_frame
 from nsa.live.events import EventDetector
 from nsa.live.gesture import OnsetGesture
 from nsa.live.motion import Blend, CapFollower, IdleMotion
-from nsa.live.output import MotionOutput, OutputStopped, background_priority
+from nsa.live.output import REST_FRAME, MotionOutput, OutputStopped, background_priority
 from nsa.live.output_process import OutputProcess, ProcessGate
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
@@ -161,6 +161,7 @@ class LivePipeline:
         self._executor: ThreadPoolExecutor | None = None
         self._output: MotionOutput | OutputProcess | None = None
         self._output_stats: dict[str, Any] | None = None
+        self._t_rest = -float("inf")   # the last rest pose sent by the frame loop (_hold_rest)
         self._gestures: dict[str, OnsetGesture] = {}
         # ``stream`` (a tracks model): the synthesised channels themselves, per frame, cross-faded
         # where the servos are, to an engine (``nsa.live.stream``)
@@ -483,6 +484,8 @@ class LivePipeline:
                 if self._output is not None:
                     self._output.start()
                 try:
+                    if paced:
+                        self._hold_rest()
                     source.start()
                     reason = self._stream(source, timer, max_frames)
                 finally:
@@ -532,6 +535,8 @@ class LivePipeline:
             if max_frames is not None and self.t >= max_frames:
                 return "duration"
             source.check()
+            if timer is not None and self.t == 0:
+                self._hold_rest()
             if self._read_pass(source, buf, max_frames):
                 last_audio = time.monotonic()
                 stall_s = SOURCE_STALL_S
@@ -554,6 +559,22 @@ class LivePipeline:
                 return "end of input"
             if timer is not None:
                 timer.wait()
+
+    def _hold_rest(self) -> None:
+        """Before the first motion frame (a device may take seconds to deliver its first block):
+        the rest pose the face starts from, to the gate, from this loop while it runs, so the
+        gate's watchdog, armed when the servos were connected, does not trip on a wait that is no
+        fault, and still trips if this loop hangs (``REST_FRAME``)."""
+        if self._output is not None:
+            self._output.check()
+        now = time.monotonic()
+        if now - self._t_rest < 1.0 / self.fps:   # once per motion frame period, as frames come
+            return
+        self._t_rest = now
+        if self._output is not None:
+            self._output.put(REST_FRAME, self._last_out)
+        else:
+            self.gate.send_array(self._last_out)
 
     def _read_pass(self, source: Source, buf: np.ndarray, max_frames: int | None) -> int:
         """Read what audio there is, and process every motion frame it completes; returns the

@@ -111,7 +111,10 @@ def test_a_laugh_at_the_microphone_is_animated_as_a_laugh(vmic, laugh_wavs, tiny
     code, out, err = live.finish()
     assert code == 0, err[-3000:]
     assert "Traceback" not in err and "torque off" in err
+    # the server's first block came 1-2 s after the open: no "watchdog: no new target" for that wait
+    assert "watchdog" not in err, err[-2000:]
     stats = json.loads(stats_path.read_text())
+    assert stats["stats"]["gate"]["watchdog_trips"] == 0
     actions = [e["action"] for e in stats["events"] if e["model"]]
     assert actions == ["laugh"], (stats["events"], err[-2000:])
     dev = stats["stats"]["input"]
