@@ -47,6 +47,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+from _procs import CpuHogs, read_stats  # noqa: E402
 from _report import report, write_outputs  # noqa: E402
 
 from robot.config import load_rig  # noqa: E402
@@ -120,10 +121,6 @@ def _pct(x: Sequence[float], q: float) -> float:
     return float(np.percentile(np.asarray(x, dtype=float), q)) if len(x) else float("nan")
 
 
-def _hog() -> subprocess.Popen:
-    return subprocess.Popen([PY, "-c", "while True: pass"])
-
-
 def make_stream(seconds: float, sr: int, fps: int) -> tuple[np.ndarray, list[Any]]:
     from nsa.corpus.make import TakeSpec, generate_take
     from nsa.live.streams import mixed_stream
@@ -172,43 +169,36 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
     chain = LoggedChain.from_rig(rig)
     stamps_path, stats_path = tmp / f"stamps_{hogs}.json", tmp / f"stats_{hogs}.json"
     trace_path = tmp / f"trace_{hogs}.npz"
-    procs = [_hog() for _ in range(hogs)]
-    cpus = sorted(os.sched_getaffinity(0))
-    floor_paths = [tmp / f"floor_{hogs}_cpu{k}.json" for k in cpus]
-    floors = [subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--floor", str(fp), "--cpu", str(k)])
-              for k, fp in zip(cpus, floor_paths)]
-    rt_path = tmp / f"rt_{hogs}.json"
-    floors.append(subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--rt-scan", str(rt_path)]))
-    ours = {os.getpid(), *(f.pid for f in floors), *(h.pid for h in procs)}
-    # The pty server stands in for servo hardware: no collector pause may delay its time stamps.
-    gc.collect()
-    gc.disable()
-    load = [os.getloadavg()[0]]
-    steal0 = _steal_s()
-    try:
-        with PtyChain(chain, realtime=True, log_replies=True) as pty, _RealtimeHere() as main_rt:
-            t_launch = time.monotonic()
-            cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live",
-                   "--input-file", str(wav), "--realtime", "--backend", "dynamixel", "--port", pty.path,
-                   "--stats", str(stats_path), *extra_args]
-            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 300,
-                               env={**os.environ, TRACE_ENV: str(trace_path)})
-            t_end = time.monotonic()
-            replies = list(pty.replies or [])
-            rig_rt = pty.realtime_granted and main_rt
-    finally:
-        load.append(os.getloadavg()[0])
-        gc.enable()
-        for f in floors:
-            f.terminate()
-            f.wait()
-        for h in procs:
-            h.kill()
-            h.wait()
-    if not stats_path.is_file():
-        raise RuntimeError(f"nsa live exited {p.returncode} without a stats file: {p.stderr[-800:]}")
+    with CpuHogs(hogs) as hog:
+        cpus = sorted(os.sched_getaffinity(0))
+        floor_paths = [tmp / f"floor_{hogs}_cpu{k}.json" for k in cpus]
+        floors = [subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--floor", str(fp), "--cpu", str(k)])
+                  for k, fp in zip(cpus, floor_paths)]
+        rt_path = tmp / f"rt_{hogs}.json"
+        floors.append(subprocess.Popen([PY, str(ROOT / "bench" / "_live_probe.py"), "--rt-scan", str(rt_path)]))
+        ours = {os.getpid(), *(f.pid for f in floors), *hog.pids}
+        # The pty server stands in for servo hardware: no collector pause may delay its time stamps.
+        gc.collect()
+        gc.disable()
+        steal0 = _steal_s()
+        try:
+            with PtyChain(chain, realtime=True, log_replies=True) as pty, _RealtimeHere() as main_rt:
+                t_launch = time.monotonic()
+                cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live",
+                       "--input-file", str(wav), "--realtime", "--backend", "dynamixel", "--port", pty.path,
+                       "--stats", str(stats_path), *extra_args]
+                p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 300,
+                                   env={**os.environ, TRACE_ENV: str(trace_path)})
+                t_end = time.monotonic()
+                replies = list(pty.replies or [])
+                rig_rt = pty.realtime_granted and main_rt
+        finally:
+            gc.enable()
+            for f in floors:
+                f.terminate()
+                f.wait()
+    stats = read_stats(stats_path, f"nsa live (exit {p.returncode})", p.stderr)
     stamps = json.loads(stamps_path.read_text())
-    stats = json.loads(stats_path.read_text())
     out = analyse(chain, rig, stamps, stats, placed, sr)
     fl = _merge_floors([json.loads(fp.read_text()) for fp in floor_paths])
     out["machine_floor"] = machine_floor(fl, out["interval_ms"]["gaps_over_20ms"])
@@ -224,7 +214,7 @@ def live_run(rig: Any, wav: Path, placed: list[Any], sr: int, seconds: float, ho
         if busy and "scheduling delay" in row["cause"]:
             row["other_realtime"] = busy
             row["cause"] += " (another real-time process ran)"
-    out["machine"] = {"loadavg_1min": load, "steal_s": _steal_s() - steal0}
+    out["machine"] = {"loadavg_1min": hog.load, "steal_s": _steal_s() - steal0}
     return out | {"chain_realtime_priority": rig_rt,
         "hogs": hogs, "wall_s": t_end - t_launch, "exit": p.returncode,
         "stderr_tail": p.stderr[-600:] if p.returncode else "", "process_start_after_launch_s": stamps["process_start"] - t_launch}

@@ -48,8 +48,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+from _procs import CpuHogs, read_stats  # noqa: E402
 from _report import report, write_outputs  # noqa: E402
-from bench_latency import FACE_PARTS, VISIBLE_RAD, _hog, _pct, audible_onsets, make_stream  # noqa: E402
+from bench_latency import FACE_PARTS, VISIBLE_RAD, _pct, audible_onsets, make_stream  # noqa: E402
 
 from tools.virtual_mic import VirtualMic, missing  # noqa: E402
 
@@ -149,13 +150,11 @@ def run(mode: str, rig: Any, mic: VirtualMic, wav: Path, sig: np.ndarray, onsets
     tag = f"{mode}_{hogs}"
     stamps_path, stats_path, rec = tmp / f"stamps_{tag}.json", tmp / f"stats_{tag}.json", tmp / f"rec_{tag}"
     goals_path = tmp / f"goals_{tag}.json"
-    procs = [_hog() for _ in range(hogs)]
-    load = [os.getloadavg()[0]]
     clock = None
     probe = [PY, str(ROOT / "bench" / "_mic_probe.py"), str(stamps_path), str(tmp / f"adc_{tag}.json"),
              str(goals_path), "live"]
     common = ["--backend", "mock", "--stats", str(stats_path)]
-    try:
+    with CpuHogs(hogs) as hog:
         if mode == "file":
             p = subprocess.run([*probe, "--input-file", str(wav), "--realtime", *common], cwd=ROOT,
                                env=mic.env(), capture_output=True, text=True, timeout=len(sig) / sr + 300)
@@ -182,18 +181,11 @@ def run(mode: str, rig: Any, mic: VirtualMic, wav: Path, sig: np.ndarray, onsets
             silence.kill()
             silence.wait()
             err = err_path.read_text()
-    finally:
-        load.append(os.getloadavg()[0])
-        for h in procs:
-            h.kill()
-            h.wait()
-    if not stats_path.is_file():
-        raise RuntimeError(f"nsa live ({mode}) wrote no stats: {err[-800:]}")
-    stats = json.loads(stats_path.read_text())
+    stats = read_stats(stats_path, f"nsa live ({mode})", err)
     blocks = np.array([b for b in json.loads(stamps_path.read_text())["blocks"] if b[1] >= 0], dtype=float)
     t_goal, q, names = mock_goals(goals_path, rig)
     face = np.array([any(part in n for part in FACE_PARTS) for n in names])
-    out: dict[str, Any] = {"mode": mode, "hogs": hogs, "loadavg_1min": load, "stop_reason": stats["stop_reason"],
+    out: dict[str, Any] = {"mode": mode, "hogs": hogs, "loadavg_1min": hog.load, "stop_reason": stats["stop_reason"],
                            "ring": stats["stats"]["ring"], "input": stats["stats"].get("input"),
                            "goal_writes": len(t_goal), "events": [(e["onset_s"], e["action"]) for e in stats["events"]]}
     s0 = 0

@@ -43,8 +43,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+from _procs import CpuHogs, read_stats  # noqa: E402
 from _report import report, write_outputs  # noqa: E402
-from bench_latency import _hog, _pct, audible_onsets, make_stream  # noqa: E402
+from bench_latency import _pct, audible_onsets, make_stream  # noqa: E402
 
 from nsa.live.stream import PacketReceiver, decode_packet  # noqa: E402
 
@@ -67,9 +68,7 @@ def live_run(bank_dir: str, wav: Path, onsets: list[tuple[str, float, float]], s
              hogs: int, tmp: Path, closed: bool = False) -> dict[str, Any]:
     tag = f"{hogs}{'_closed' if closed else ''}"
     stamps_path, stats_path = tmp / f"stamps_{tag}.json", tmp / f"stats_{tag}.json"
-    procs = [_hog() for _ in range(hogs)]
-    load = [os.getloadavg()[0]]
-    try:
+    with CpuHogs(hogs) as hog:
         with PacketReceiver(realtime=RECEIVER_PRIORITY) as rx:
             port = _closed_port() if closed else rx.port
             cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live", "--input-file",
@@ -78,17 +77,10 @@ def live_run(bank_dir: str, wav: Path, onsets: list[tuple[str, float, float]], s
             t0 = time.monotonic()
             p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 600)
             wall = time.monotonic() - t0
-    finally:
-        load.append(os.getloadavg()[0])
-        for h in procs:
-            h.kill()
-            h.wait()
-    if not stats_path.is_file():
-        raise RuntimeError(f"nsa live exited {p.returncode} without a stats file: {p.stderr[-800:]}")
-    stats = json.loads(stats_path.read_text())
+    stats = read_stats(stats_path, f"nsa live (exit {p.returncode})", p.stderr)
     stamps = json.loads(stamps_path.read_text())
     out: dict[str, Any] = {"hogs": hogs, "closed_port": closed, "exit": p.returncode, "wall_s": wall,
-                           "loadavg_1min": load, "receiver_realtime": rx.realtime_granted,
+                           "loadavg_1min": hog.load, "receiver_realtime": rx.realtime_granted,
                            "stream_stats": stats["stats"].get("stream"),
                            "arrival_to_command": stats["stats"]["latency"]["arrival_to_command"],
                            "frame": stats["stats"]["latency"]["frame"], "frames": stats["frames"],
