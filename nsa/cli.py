@@ -504,9 +504,17 @@ def _check_bus_port(rig: Any, port: str | None) -> None:
     """--backend dynamixel: the serial port opens and every servo of the rig answers PING at the
     rig's baud rate, before the models load (a wrong adapter, baud rate or servo id used to be
     reported only after the synthesis)."""
+    from nsa.live.output import FrameLoopPriority
     from robot.dynamixel.backend import DynamixelBackend
 
-    DynamixelBackend(rig, port=port).check_reachable()
+    # at the playout's priority (nsa.live.drive.play_frames): at normal priority beside two CPU
+    # hogs servos that answer were reported as not answering PING
+    prio = FrameLoopPriority()
+    prio.raise_()
+    try:
+        DynamixelBackend(rig, port=port).check_reachable()
+    finally:
+        prio.restore()
 
 
 def build_gate(name: str, rig: Any, port: str | None = None, *, realtime: bool = False) -> tuple[Any, Any]:

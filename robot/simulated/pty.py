@@ -35,10 +35,12 @@ PRIORITY = 50
 class PtyChain:
     """``with PtyChain(chain) as pty: ... pty.path ...`` (or start()/stop())."""
 
-    def __init__(self, chain: SimChain, *, realtime: bool = False, log_replies: bool = False):
+    def __init__(self, chain: SimChain, *, realtime: bool = True, log_replies: bool = False):
         """``realtime``: serve at SCHED_FIFO ``PRIORITY`` where the OS allows it, so that the
-        host's load delays the simulated servos no more than it would delay real ones (tests of
-        a live run on a busy machine); ``realtime_granted`` says whether it was.
+        host's load delays the simulated servos no more than it would delay real ones; on by
+        default, since nsa replay and live drive the bus at SCHED_FIFO themselves (a host at real-time
+        priority beside a simulated chain at normal priority starved it: "no servo answers" in 9 of 9
+        replays beside two CPU hogs); ``realtime_granted`` says whether it was.
         ``log_replies``: keep (when due, when written: CLOCK_MONOTONIC s, bytes) of every status
         packet in ``replies``, to tell a late rig from a late host."""
         self.chain = chain
