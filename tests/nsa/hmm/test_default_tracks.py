@@ -160,8 +160,15 @@ def test_default_tracks_takes_the_markers_default_classifier_and_synthesises_ark
     assert weights.max() > 0.1  # the laugh moves the face
 
 
+def _own_classifier_file() -> tuple[int, int] | None:
+    """(mtime, size) of the classifier file under the default tracks bank's own key, or None."""
+    path = bank_classifier.classifier_path(train.resolve_bank("default-tracks"))
+    return (path.stat().st_mtime_ns, path.stat().st_size) if path.exists() else None
+
+
 @pytest.mark.slow
-def test_nsa_synth_default_tracks_uses_the_cached_default_classifier(tmp_path: Path, capsys) -> None:
+def test_nsa_synth_default_tracks_uses_the_cached_default_classifier(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     """The real recipe and the user's cache: the first use trains the tracks bank (1-2 min), never a
     classifier of its own; the classifier file is the markers default bank's."""
     from nsa.corpus.make import TakeSpec, generate_take
@@ -172,11 +179,14 @@ def test_nsa_synth_default_tracks_uses_the_cached_default_classifier(tmp_path: P
     clip = tmp_path / "laugh.wav"
     sf.write(clip, np.concatenate([np.zeros(48000, np.float32), audio]), 48000)
     out = tmp_path / "out.csv"
+    before = _own_classifier_file()  # a user's `nsa train` of this recipe may have made one (round 1 did)
+    real, asked = bank_classifier.default_classifier, []
+    monkeypatch.setattr(bank_classifier, "default_classifier", lambda bank, *a, **k: asked.append(bank) or real(bank, *a, **k))
     assert main(["-q", "synth", "default-tracks", str(clip), "-o", str(out), "--live-link", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    tracks, markers = train.resolve_bank("default-tracks"), train.resolve_bank("default")
-    assert bank_classifier.classifier_path(markers).is_file()
-    assert not bank_classifier.classifier_path(tracks).exists()
+    default_file = bank_classifier.classifier_path(train.resolve_bank("default"))
+    assert [bank_classifier.classifier_path(b) for b in asked] == [default_file] and default_file.is_file()
+    assert _own_classifier_file() == before  # none trained (or rewritten) under the tracks bank's own key
     assert any(e["animated"] and e["action"] == "laugh" for e in summary["events"]), summary["events"]
     weights = arkit_weights(out)
     assert 0.0 <= weights.min() <= weights.max() <= 1.0
