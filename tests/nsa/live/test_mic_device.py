@@ -23,15 +23,25 @@ from tools.virtual_mic import VirtualMic, missing
 READY = "Ctrl-C stops safely"
 
 
-@pytest.fixture(scope="module")
-def vmic(tmp_path_factory):
+def _why_not() -> str | None:
     why = missing()
     if why:
-        pytest.skip(f"no virtual microphone: {why}")
+        return f"no virtual microphone: {why}"
     try:
         import sounddevice  # noqa: F401
     except OSError as e:
-        pytest.skip(f"PortAudio is not installed ({e})")
+        return f"PortAudio is not installed ({e})"
+    return None
+
+
+# Skipped at collection, not in the vmic fixture: pytest sets up the session-scoped fixtures
+# first (the corpus clips, the tiny bank: ~10 s), and a skip there came after building them.
+_WHY = _why_not()
+pytestmark = pytest.mark.skipif(_WHY is not None, reason=str(_WHY))
+
+
+@pytest.fixture(scope="module")
+def vmic(tmp_path_factory):
     mic = VirtualMic(tmp_path_factory.mktemp("pulse"))
     try:
         mic.start()
