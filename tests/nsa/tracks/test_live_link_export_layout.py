@@ -5,8 +5,8 @@ head/eye rotations, ``BlendShapeCount`` 61). Tools that read the CSV by position
 Unity scripts) would swap left and right on a file in ARKit's order.
 
 The header below is restated from a real export (Epic's Live Link Face app, take S07-001 of the
-public repository alexdjulin/LiveLinkFace-CSV-Retarget-For-Motionbuilder); where the lead's copy of
-its first rows is on this machine, it is compared too (skipped when absent; never copied here)."""
+public repository alexdjulin/LiveLinkFace-CSV-Retarget-For-Motionbuilder; its licence is not stated,
+so no copy of it is kept: the rows below are made in its layout)."""
 
 from __future__ import annotations
 
@@ -18,8 +18,6 @@ import pytest
 
 from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES
 from nsa.io.mocap import LIVE_LINK_CSV_COLUMNS, Tracks, read_tracks, write_live_link
-
-REAL_EXPORT = Path("/tmp/nsa_coord/ref/live_link_face_export_S07_head.csv")
 
 EXPORT_HEADER = (
     "Timecode,BlendShapeCount,EyeBlinkLeft,EyeLookDownLeft,EyeLookInLeft,EyeLookOutLeft,EyeLookUpLeft,"
@@ -45,8 +43,6 @@ def test_header_is_the_real_exports(tmp_path: Path) -> None:
     rows = list(csv.reader(path.read_text().splitlines()))
     assert rows[0] == EXPORT_HEADER and list(LIVE_LINK_CSV_COLUMNS) == EXPORT_HEADER[2:]
     assert all(r[1] == "61" and len(r) == 63 for r in rows[1:])
-    if REAL_EXPORT.is_file():
-        assert rows[0] == next(csv.reader(REAL_EXPORT.read_text().splitlines()))
 
 
 @pytest.mark.parametrize("held", ["all", "subset"])
@@ -82,11 +78,8 @@ def _export_like(path: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize("source", ["restated", "real"])
-def test_an_export_with_frames_stepping_by_two_reads_on_its_60_fps_grid(tmp_path: Path, source: str) -> None:
-    if source == "real" and not REAL_EXPORT.is_file():
-        pytest.skip(f"{REAL_EXPORT} (the lead's reference copy) is not on this machine")
-    path = REAL_EXPORT if source == "real" else _export_like(tmp_path / "e.csv")
+def test_an_export_with_frames_stepping_by_two_reads_on_its_60_fps_grid(tmp_path: Path) -> None:
+    path = _export_like(tmp_path / "e.csv")
     rows = list(csv.reader(path.read_text().splitlines()))[1:]
     back = read_tracks(path)
     assert back.fps == 60.0 and back.names == tuple(EXPORT_HEADER[2:])
