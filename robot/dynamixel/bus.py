@@ -27,7 +27,7 @@ from dynamixel_sdk.robotis_def import BROADCAST_ID, COMM_PORT_BUSY, COMM_RX_CORR
 
 from robot.backend import fault_kinds
 from robot.dynamixel.sdk import PacketHandler, PortHandler
-from robot.dynamixel.tables import Reg, ModelSpec
+from robot.dynamixel.tables import EEPROM_END, ModelSpec, Reg
 from robot.errors import CommError, ServoFaultError
 
 log = logging.getLogger(__name__)
@@ -37,8 +37,12 @@ _PKT_ID, _PKT_ERROR, _PKT_DATA = 4, 8, 9
 # The resynchronising read (``DynamixelBus._resync``): this many bytes from the ID register, a
 # read no other request makes (registers are 1, 2 or 4 bytes) whose reply starts with the id.
 _RESYNC_BYTES = 3
-_EEPROM_HINT = {7: " (EEPROM registers are locked while torque is on: disable torque first)",
-                4: " (the value is outside the servo's range or position limits)"}
+_RANGE_HINT = " (the value is outside the servo's range or position limits)"
+# An Access error means two things on the X series: an EEPROM write while torque is on, or a goal
+# (RAM) write after the servo's Bus Watchdog fired (e-Manual, address 98).
+_EEPROM_LOCKED_HINT = " (EEPROM registers are locked while torque is on: disable torque first)"
+_WATCHDOG_FIRED_HINT = (" (the servo's Bus Watchdog fired: the host sent nothing for longer than its "
+                        "watchdog time, and goals are refused until it is re-armed, as switching torque on does)")
 T = TypeVar("T")
 
 
@@ -281,9 +285,22 @@ class DynamixelBus:
         err = error & ~ALERT_BIT
         if err:
             text = self.ph.getRxPacketError(err).removeprefix("[RxPacketError] ")
-            raise ServoFaultError(f"{self.who(dxl_id)}: {what} refused: {text}{_EEPROM_HINT.get(err, '')}",
+            raise ServoFaultError(f"{self.who(dxl_id)}: {what} refused: {text}{self._hint(dxl_id, err, register)}",
                                   servo=self.names.get(dxl_id), servo_id=dxl_id, register=register,
                                   kind="instruction")
+
+    def _hint(self, dxl_id: int, err: int, register: str | None) -> str:
+        if err == 4:
+            return _RANGE_HINT
+        if err != 7:
+            return ""
+        if register is None or dxl_id not in self.models:
+            return _EEPROM_LOCKED_HINT
+        try:
+            addr, _ = self.models[dxl_id].addr(Reg(register))
+        except (KeyError, ValueError):
+            return _EEPROM_LOCKED_HINT
+        return _EEPROM_LOCKED_HINT if addr < EEPROM_END else _WATCHDOG_FIRED_HINT
 
     def hardware_error(self, dxl_id: int) -> int:
         """Hardware Error Status, read without the alert check (which would recurse); 0xFF when

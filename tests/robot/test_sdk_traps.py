@@ -95,3 +95,23 @@ def test_a_servo_heating_under_load_is_stopped_at_the_rig_limit_before_its_own(s
         assert "degC" in gate.fault.message
         assert rig.safety.max_temperature_c < jaw.temperature_c < jaw.get(Reg.TEMPERATURE_LIMIT)
         assert not any(s.torque for s in sim_rig.chain.servos.values())
+
+
+def test_an_access_error_says_which_of_its_two_causes_it_is(three) -> None:
+    """The X series answers Access error both to an EEPROM write with torque on and to a goal
+    after its Bus Watchdog fired; the hint names the one that happened (it used to say "EEPROM
+    registers are locked" for a refused goal too, sending a builder to the wrong register)."""
+    from robot.errors import ServoFaultError
+
+    chain, port, bus = three
+    bus.write(1, Reg.TORQUE_ENABLE, 1)
+    with pytest.raises(ServoFaultError, match="EEPROM registers are locked") as eeprom:
+        bus.write(1, Reg.MIN_POSITION_LIMIT, 100)
+    assert "Bus Watchdog" not in str(eeprom.value)
+    bus.write(1, Reg.BUS_WATCHDOG, 5)  # 100 ms
+    bus.write(1, Reg.GOAL_POSITION, 2100)
+    chain.advance_to(chain.now + 0.5)
+    assert chain.servo(1).watchdog_fired
+    with pytest.raises(ServoFaultError, match="Bus Watchdog fired") as goal:
+        bus.write(1, Reg.GOAL_POSITION, 2048)
+    assert "EEPROM" not in str(goal.value) and goal.value.servo == "a"
