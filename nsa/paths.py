@@ -55,7 +55,15 @@ def build_lock(target: Path) -> Iterator[None]:
     checks again under the lock) instead of building it twice. The lock file stays (removing
     it would let a third process lock a file the second still waits on)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    with open(target.parent / f".{target.name}.lock", "a+") as f:
+    try:
+        f = open(target.parent / f".{target.name}.lock", "a+")
+    except PermissionError:
+        # a read-only cache (a container's pre-built one): nothing can be built into it, so there
+        # is nothing to wait for; loading what it holds must still work
+        log.debug("%s: read-only cache, no build lock", target.parent)
+        yield
+        return
+    with f:
         if fcntl is not None:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -137,3 +137,27 @@ def test_a_killed_builder_releases_the_lock(tmp_path: Path) -> None:
 
     threading.Thread(target=take, daemon=True).start()
     assert done.wait(10), "a lock held by a dead process was not released"
+
+
+def test_a_read_only_cache_still_loads_what_it_holds(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A pre-built cache mounted read-only (a container image): the lock file cannot be made, and
+    there is nothing to build, so loading goes on without it instead of failing (root ignores file
+    modes, so the refusal is made by hand)."""
+    import builtins
+
+    import nsa.paths as paths
+
+    target = tmp_path / "bank-x"
+    target.mkdir()
+    real_open = builtins.open
+
+    def read_only(file, mode="r", *a, **k):
+        if str(file).endswith(".lock") and any(c in mode for c in "wa+"):
+            raise PermissionError(13, "Read-only file system", str(file))
+        return real_open(file, mode, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", read_only)
+    entered = []
+    with paths.build_lock(target):
+        entered.append(True)
+    assert entered == [True] and not (tmp_path / ".bank-x.lock").exists()
