@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import time
@@ -57,7 +58,9 @@ def build_lock(target: Path) -> Iterator[None]:
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
         f = open(target.parent / f".{target.name}.lock", "a+")
-    except PermissionError:
+    except OSError as e:
+        if e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise
         # a read-only cache (a container's pre-built one): nothing can be built into it, so there
         # is nothing to wait for; loading what it holds must still work
         log.debug("%s: read-only cache, no build lock", target.parent)

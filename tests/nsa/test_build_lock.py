@@ -139,7 +139,9 @@ def test_a_killed_builder_releases_the_lock(tmp_path: Path) -> None:
     assert done.wait(10), "a lock held by a dead process was not released"
 
 
-def test_a_read_only_cache_still_loads_what_it_holds(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("refusal", [(13, "Permission denied"), (30, "Read-only file system")])
+def test_a_read_only_cache_still_loads_what_it_holds(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                    refusal: tuple[int, str]) -> None:
     """A pre-built cache mounted read-only (a container image): the lock file cannot be made, and
     there is nothing to build, so loading goes on without it instead of failing (root ignores file
     modes, so the refusal is made by hand)."""
@@ -153,7 +155,7 @@ def test_a_read_only_cache_still_loads_what_it_holds(tmp_path: Path, monkeypatch
 
     def read_only(file, mode="r", *a, **k):
         if str(file).endswith(".lock") and any(c in mode for c in "wa+"):
-            raise PermissionError(13, "Read-only file system", str(file))
+            raise OSError(*refusal, str(file))  # EACCES is a PermissionError, EROFS is not
         return real_open(file, mode, *a, **k)
 
     monkeypatch.setattr(builtins, "open", read_only)
