@@ -293,7 +293,7 @@ def test_sigterm_to_the_output_process_is_a_safe_stop_torque_off() -> None:
     import numpy as np
 
     from robot.simulated.pty import PtyChain
-    from tests.robot.test_output_process import goal_chain, process_gate, torque_all_off, wait_for
+    from tests.robot.test_output_process import goal_chain, process_gate, put_frames, torque_all_off, wait_for
 
     chain = goal_chain(RIG)
     with PtyChain(chain, realtime=True) as pty:
@@ -301,11 +301,7 @@ def test_sigterm_to_the_output_process_is_a_safe_stop_torque_off() -> None:
         with gate:
             out = gate.output
             out.start()
-            neutral = np.array([s.neutral for s in RIG.servos])
-            for k in range(20):
-                out.check()
-                out.put(k, neutral + 0.05)
-                time.sleep(1 / 60)
+            put_frames(out, np.array([s.neutral for s in RIG.servos]) + 0.05, 20, fps=60)
             assert not torque_all_off(chain, RIG)
             os.kill(out.proc.pid, signal.SIGTERM)
             took = wait_for(lambda: torque_all_off(chain, RIG), 5.0)
@@ -377,7 +373,7 @@ def test_a_fault_in_the_output_process_ends_in_the_rigs_safe_state_not_a_forced_
     import numpy as np
 
     from robot.simulated.pty import PtyChain
-    from tests.robot.test_output_process import goal_chain, process_gate, wait_for
+    from tests.robot.test_output_process import goal_chain, process_gate, put_frames, wait_for
 
     rig = _hold_rig()
     chain = goal_chain(rig)
@@ -386,11 +382,7 @@ def test_a_fault_in_the_output_process_ends_in_the_rigs_safe_state_not_a_forced_
         with gate:
             out = gate.output
             out.start()
-            neutral = np.array([s.neutral for s in rig.servos])
-            for k in range(10):
-                out.check()
-                out.put(k, neutral)
-                time.sleep(1 / 60)
+            put_frames(out, np.array([s.neutral for s in rig.servos]), 10, fps=60)
             chain.hardware_error(rig.servo("jaw").id, "input_voltage")   # fault_policy: hold
             assert wait_for(lambda: gate.fault is not None, 5.0) is not None
             assert gate.fault.kind == "input_voltage"

@@ -84,6 +84,15 @@ def wait_for(cond, timeout: float, step: float = 0.005) -> float | None:
     return None
 
 
+def put_frames(out, pose, n: int, fps: float = FPS) -> None:
+    """Hand the output process ``n`` frames of ``pose`` at the frame rate, checking it each time
+    as the frame loop does."""
+    for k in range(n):
+        out.check()
+        out.put(k, pose)
+        time.sleep(1 / fps)
+
+
 def torque_all_off(chain: SimChain, rig) -> bool:
     return not any(chain.servo(s.id).torque for s in rig.servos)
 
@@ -228,11 +237,7 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
         with gate:
             out = gate.output
             out.start()
-            neutral = np.array([s.neutral for s in rig.servos])
-            for k in range(20):
-                out.check()
-                out.put(k, neutral)
-                time.sleep(1 / FPS)
+            put_frames(out, np.array([s.neutral for s in rig.servos]), 20)
             pid = out.proc.pid
             os.kill(pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
             t_lost = time.monotonic()
@@ -289,8 +294,5 @@ def test_an_error_in_the_output_process_reaches_the_parent_by_name(rig):
         out.start()
         neutral = np.array([s.neutral for s in rig.servos])
         with pytest.raises(OutputStopped, match="stopped on an error: the mock's cable came loose"):
-            for k in range(300):
-                out.check()
-                out.put(k, neutral)
-                time.sleep(1 / FPS)
+            put_frames(out, neutral, 300)
     assert gate.output.proc is None
