@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -47,7 +45,7 @@ from _procs import CpuHogs, read_stats  # noqa: E402
 from _report import report, write_outputs  # noqa: E402
 from bench_latency import _pct, audible_onsets, make_stream  # noqa: E402
 
-from nsa.live.stream import PacketReceiver, decode_packet  # noqa: E402
+from nsa.live.stream import PacketReceiver, closed_udp_port, decode_packet  # noqa: E402
 
 SEED = 0
 MOVES = (0.05, 0.10)
@@ -56,21 +54,13 @@ RECEIVER_PRIORITY = 50
 PY = sys.executable
 
 
-def _closed_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def live_run(bank_dir: str, wav: Path, onsets: list[tuple[str, float, float]], sr: int, seconds: float,
              hogs: int, tmp: Path, closed: bool = False) -> dict[str, Any]:
     tag = f"{hogs}{'_closed' if closed else ''}"
     stamps_path, stats_path = tmp / f"stamps_{tag}.json", tmp / f"stats_{tag}.json"
     with CpuHogs(hogs) as hog:
         with PacketReceiver(realtime=RECEIVER_PRIORITY) as rx:
-            port = _closed_port() if closed else rx.port
+            port = closed_udp_port() if closed else rx.port
             cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live", "--input-file",
                    str(wav), "--realtime", "--backend", "mock", "--model", bank_dir,
                    "--live-link-udp", f"127.0.0.1:{port}", "--stats", str(stats_path)]

@@ -114,6 +114,16 @@ def decode_packet(data: bytes) -> dict[str, Any]:
             "fps": fps, "denominator": den, "count": count, "values": dict(zip(PACKET_NAMES, vals))}
 
 
+def closed_udp_port() -> int:
+    """A localhost UDP port nothing listens on (bound, then released): an engine that is not
+    running, for the stream's tests and bench."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port: int = s.getsockname()[1]
+    s.close()
+    return port
+
+
 class PacketReceiver:
     """Every datagram on a localhost UDP port, time-stamped on arrival (``time.monotonic``) by a
     thread of its own: the engine's side, to check a stream (the tests, bench/bench_stream.py).

@@ -13,7 +13,6 @@ this file from the packet layout (PyLiveLinkFace's, restated below), not by nsa'
 from __future__ import annotations
 
 import json
-import socket
 import struct
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from nsa.io.audio import load_audio, save_audio
 from nsa.live.config import LiveConfig
 from nsa.live.pipeline import LivePipeline
 from nsa.live.sources import ArraySource
-from nsa.live.stream import LiveLinkPacket, LiveLinkUdp, PacketReceiver, decode_packet
+from nsa.live.stream import LiveLinkPacket, LiveLinkUdp, PacketReceiver, closed_udp_port, decode_packet
 from nsa.retarget_tracks import load_tracks_map
 from robot.config import load_rig
 from tests.nsa.live.test_json_docs import _check, _section
@@ -156,19 +155,11 @@ def test_the_encoder_round_trips_through_nsas_decoder_and_clips_only_weights() -
     assert d["values"]["HeadYaw"] == pytest.approx(-0.4)
 
 
-def _closed_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 @pytest.mark.parametrize("where", ["closed port", "unreachable host"])
 def test_a_target_that_is_not_there_changes_no_servo_command(tracks_bank, take, where) -> None:
     _, bank_dir = tracks_bank
     _, _, res0, q0 = _run(bank_dir, take)
-    host, port = ("127.0.0.1", _closed_port()) if where == "closed port" else ("192.0.2.1", 11111)  # TEST-NET-1
+    host, port = ("127.0.0.1", closed_udp_port()) if where == "closed port" else ("192.0.2.1", 11111)  # TEST-NET-1
     with LiveLinkUdp(host, port, Bank.load(bank_dir).preprocessor.channels_, 60.0) as udp:
         _, _, res, q = _run(bank_dir, take, udp)
     assert res.stop_reason == "end of input" and res.frames == res0.frames
