@@ -85,7 +85,7 @@ def analyse(packets: list[tuple[float, bytes]], stamps: dict[str, Any], onsets: 
     blocks = np.array([b for b in stamps["blocks"] if b[1] >= 0], dtype=float).reshape(-1, 2)
     t = np.array([a for a, _ in packets])
     dec = [decode_packet(d) for _, d in packets]
-    frames = np.array([d["frame"] for d in dec])
+    frames = np.array([d["frame"] + d["sub_frame"] for d in dec])  # time of day, in frames
     v = np.array([[d["values"][n] for n in WATCH] for d in dec]).reshape(-1, len(WATCH))
     every = np.array([list(d["values"].values()) for d in dec]).reshape(len(dec), -1)
     iv = np.diff(t) * 1e3
@@ -118,7 +118,7 @@ def analyse(packets: list[tuple[float, bytes]], stamps: dict[str, Any], onsets: 
     anyw = [r["any_ms_0.05"] for r in rows if r["any_ms_0.05"] is not None]
     idle = np.flatnonzero(t < first_on) if first_on is not None else np.arange(len(t))
     rest = np.array([max(abs(x) for x in dec[i]["values"].values()) for i in idle])
-    return {"packets": int(len(t)), "frames_in_order": bool(np.all(np.diff(frames) == 1)),
+    return {"packets": int(len(t)), "frames_in_order": bool(np.all(np.diff(frames) > 0)),
             "interval_ms": {"p50": _pct(iv, 50), "p95": _pct(iv, 95), "p99": _pct(iv, 99),
                             "max": float(iv.max()) if len(iv) else float("nan")},
             "packets_per_s": float((len(t) - 1) / (t[-1] - t[0])) if len(t) > 1 else float("nan"),

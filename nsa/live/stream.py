@@ -24,14 +24,22 @@ Packet layout (the app's, as the open-source PyLiveLinkFace encodes and decodes 
                           RightEyePitch, RightEyeRoll
 
 The app's CSV export orders Jaw/Mouth Right before Left (``nsa.io.mocap.LIVE_LINK_CSV_COLUMNS``);
-its packets do not, and each is written in its own order. The frame number counts motion frames
-from the session's start (the app sends its time-of-day timecode; Live Link's default evaluation
-uses arrival time, and a session count keeps the numbers increasing across midnight).
+its packets do not, and each is written in its own order.
+
+Frame time (``TimeOfDay``): as the app does, the local time of day when the packet is sent, at the
+packet's frame rate: frame = floor(seconds since midnight x fps), sub-frame = the fraction (0 <= s < 1),
+what an engine syncing sources on timecode (Take Recorder, timecode-synced Live Link) lines up with
+its own clock. Local, not UTC: the app stamps the phone's local clock and Unreal's default system-time
+timecode is local time of day too. Within a session frame times never go backwards: a wall clock
+stepped back (NTP, a user) is bridged by the monotonic clock until it catches up, and past midnight
+the count runs on (24:00:00:00 = 86400 x fps) instead of wrapping; an engine reading the timecode
+modulo 24 h sees the time of day.
 """
 
 from __future__ import annotations
 
 import errno
+import math
 import os
 import socket
 import struct
@@ -39,7 +47,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -54,6 +62,8 @@ PACKET_NAMES: tuple[str, ...] = (*(n[0].upper() + n[1:] for n in ARKIT_NAMES), *
 _N_WEIGHTS = len(ARKIT_NAMES)
 _BODY = struct.Struct(f">Ifii B{len(PACKET_NAMES)}f")
 FLAG = "--live-link-udp"
+DAY_S = 86400.0
+_SUB_MAX = float(np.nextafter(np.float32(1.0), np.float32(0.0)))  # below 1 after float32 rounding too
 
 
 def parse_target(text: str) -> tuple[str, int]:
@@ -97,9 +107,39 @@ class LiveLinkPacket:
         name = subject.encode("utf-8")
         self.head = struct.pack("<I", PACKET_VERSION) + dev.encode("utf-8") + struct.pack(">i", len(name)) + name
 
-    def encode(self, frame: int, fps: int, values: np.ndarray) -> bytes:
+    def encode(self, frame: int, fps: int, values: np.ndarray, sub_frame: float = 0.0) -> bytes:
         """``values``: the 61 in ``PACKET_NAMES`` order."""
-        return self.head + _BODY.pack(frame & 0xFFFFFFFF, 0.0, fps, 1, len(PACKET_NAMES), *values.tolist())
+        return self.head + _BODY.pack(frame & 0xFFFFFFFF, sub_frame, fps, 1, len(PACKET_NAMES), *values.tolist())
+
+
+def _local_utc_offset(wall: float) -> float:
+    return float(time.localtime(wall).tm_gmtoff)
+
+
+class TimeOfDay:
+    """``()`` -> (frame, sub-frame) now: local time of day at ``fps`` (module docstring, "Frame
+    time"). Seconds count from the local midnight before the session's first call (its UTC offset
+    then: a DST change inside a session is not followed); each call is at least the previous one
+    plus the monotonic time since, so a wall clock stepped back never moves frames back."""
+
+    def __init__(self, fps: int, wall: Callable[[], float] = time.time, mono: Callable[[], float] = time.monotonic,
+                 utc_offset: Callable[[float], float] = _local_utc_offset):
+        self.fps = fps
+        self.wall, self.mono, self.utc_offset = wall, mono, utc_offset
+        self._midnight: float | None = None
+        self._t = self._m = 0.0
+
+    def __call__(self) -> tuple[int, float]:
+        w, m = self.wall(), self.mono()
+        if self._midnight is None:
+            self._midnight = w - (w + self.utc_offset(w)) % DAY_S
+            t = w - self._midnight
+        else:
+            t = max(w - self._midnight, self._t + (m - self._m))
+        self._t, self._m = t, m
+        x = t * self.fps
+        frame = math.floor(x)
+        return frame, min(x - frame, _SUB_MAX)
 
 
 def decode_packet(data: bytes) -> dict[str, Any]:
@@ -178,13 +218,15 @@ class WeightSink(Protocol):
 class LiveLinkUdp:
     """``put(frame, channels)`` sends one packet to ``host:port`` without ever blocking: the ARKit
     weights clipped to 0..1 (as ``nsa synth`` writes them), the head/eye rotations the model holds,
-    0 for the rest. ``stats()`` goes into the live stats JSON under ``stream``."""
+    0 for the rest, stamped by ``timecode`` (default ``TimeOfDay``; ``frame`` is the caller's count). ``stats()`` goes into the live stats JSON under ``stream``."""
 
-    def __init__(self, host: str, port: int, channels: Sequence[str], fps: float, subject: str = "nsa"):
+    def __init__(self, host: str, port: int, channels: Sequence[str], fps: float, subject: str = "nsa",
+                 timecode: Callable[[], tuple[int, float]] | None = None):
         self._cols = packet_values(channels)
         self._held = self._cols >= 0
         self._values = np.zeros(len(PACKET_NAMES))
         self.fps = int(round(fps))
+        self.timecode = TimeOfDay(self.fps) if timecode is None else timecode
         self.packet = LiveLinkPacket(subject)
         self.target = f"{host}:{port}"
         self.subject = subject
@@ -210,7 +252,8 @@ class LiveLinkUdp:
         v = self._values
         v[self._held] = np.asarray(values, dtype=float).ravel()[self._cols[self._held]]
         np.clip(v[:_N_WEIGHTS], 0.0, 1.0, out=v[:_N_WEIGHTS])
-        data = self.packet.encode(frame, self.fps, v)
+        tc_frame, sub = self.timecode()
+        data = self.packet.encode(tc_frame, self.fps, v, sub)
         self.last_frame = frame
         try:
             if self._connected:

@@ -3,7 +3,8 @@ Face UDP packets, received here on a real localhost socket and decoded by a deco
 this file from the packet layout (PyLiveLinkFace's, restated below), not by nsa's own.
 
 - every motion frame is one packet, in order, holding what the pipeline produced (the weights
-  that drive the head: the servo commands are the ARKit map of them);
+  that drive the head: the servo commands are the ARKit map of them), stamped with the local time
+  of day (the clock's own tests: test_live_link_timecode.py);
 - between events the rest pose is sent, not nothing (an engine drops a silent subject);
 - paced, the packets come at the model's frame rate, not in a burst;
 - a closed port or an unreachable host neither stops the run nor changes a servo command; the
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +66,22 @@ def decode(data: bytes) -> dict:
             "sub": sub, "fps": fps, "den": den, "count": count, "values": dict(zip(ENUM, values))}
 
 
+def time_of_day() -> float:
+    """Local seconds since midnight now, worked out here rather than by nsa."""
+    w = time.time()
+    return (w + time.localtime(w).tm_gmtoff) % 86400.0
+
+
+def assert_stamped_between(got: list[dict], before: float, after: float) -> None:
+    """Frame times (frame + sub-frame, over fps) increase packet by packet, within the local time
+    of day the run took (a run across midnight is not checked against the window)."""
+    t = np.array([(g["frame"] + g["sub"]) / g["fps"] for g in got])
+    assert all(0.0 <= g["sub"] < 1.0 for g in got)
+    assert np.all(np.diff(t) > 0), "frame times never repeat or go back"
+    if before <= after:
+        assert before - 0.02 <= t[0] and t[-1] <= after + 0.02, (before, t[0], t[-1], after)
+
+
 class Tee:
     """What the pipeline hands the stream, kept, then sent on."""
 
@@ -111,13 +129,15 @@ def test_every_frame_is_one_packet_of_what_drives_the_head_and_rest_at_idle(trac
     with PacketReceiver() as rx:
         with LiveLinkUdp("127.0.0.1", rx.port, Bank.load(bank_dir).preprocessor.channels_, 60.0) as udp:
             tee = Tee(udp)
+            before = time_of_day()
             pipe, bank, res, q = _run(bank_dir, take, tee)
+            after = time_of_day()
     assert res.stop_reason == "end of input" and res.events
     got = [decode(d) for _, d in rx.packets]
     assert len(got) == len(tee.frames) == res.frames, "one packet per motion frame, none lost on localhost"
-    assert [g["frame"] for g in got] == list(range(res.frames)), "in order, numbered by motion frame"
+    assert_stamped_between(got, before, after)
     g0 = got[0]
-    assert (g0["version"], g0["count"], g0["fps"], g0["den"], g0["sub"], g0["subject"]) == (6, 61, 60, 1, 0.0, "nsa")
+    assert (g0["version"], g0["count"], g0["fps"], g0["den"], g0["subject"]) == (6, 61, 60, 1, "nsa")
     assert g0["device"].startswith("$") and len({g["device"] for g in got}) == 1
     channels = bank.preprocessor.channels_
     sent = np.array([[g["values"][c[0].upper() + c[1:]] for c in channels] for g in got])
@@ -173,14 +193,19 @@ def test_a_target_that_is_not_there_changes_no_servo_command(tracks_bank, take, 
 def test_live_cli_streams_at_the_frame_rate_with_documented_stats(tracks_bank, take, tmp_path, capsys) -> None:
     _, bank_dir = tracks_bank
     stats = tmp_path / "stats.json"
+    before = time_of_day()
     with PacketReceiver() as rx:
         assert main(["-q", "live", "--input-file", str(take), "--realtime", "--backend", "mock",
                      "--model", str(bank_dir), "--live-link-udp", f"127.0.0.1:{rx.port}",
                      "--live-link-subject", "Voice", "--stats", str(stats), "--json"]) == 0
+    after = time_of_day()
     d = json.loads(capsys.readouterr().out)
     got = [(t, decode(p)) for t, p in rx.packets]
     assert len(got) == d["frames"] and {g["subject"] for _, g in got} == {"Voice"}
-    assert [g["frame"] for _, g in got] == list(range(d["frames"]))
+    assert_stamped_between([g for _, g in got], before, after)
+    # sent in real time, the packets' time-of-day stamps advance as the receiver's clock does
+    stamped = (got[-1][1]["frame"] + got[-1][1]["sub"] - got[0][1]["frame"] - got[0][1]["sub"]) / 60
+    assert stamped == pytest.approx(got[-1][0] - got[0][0], abs=0.25)
     # paced by the audio, not sent in a burst: the packets span (nearly) the clip's length
     span = got[-1][0] - got[0][0]
     assert span > 0.8 * d["frames"] / 60, (span, d["frames"])
@@ -255,12 +280,15 @@ def test_replay_streams_each_played_frame_in_time(tracks_bank, take, tmp_path, c
     from nsa.io.mocap import read_tracks
 
     _, bank_dir = tracks_bank
+    before = time_of_day()
     with PacketReceiver() as rx:
         assert main(["-q", "replay", str(take), "--backend", "mock", "--model", str(bank_dir), "--out",
                      str(tmp_path / "r"), "--live-link-udp", f"127.0.0.1:{rx.port}", "--json"]) == 0
+    after = time_of_day()
     d = json.loads(capsys.readouterr().out)
     got = [decode(p) for _, p in rx.packets]
-    assert len(got) == d["frames_played"] and [g["frame"] for g in got] == list(range(d["frames_played"]))
+    assert len(got) == d["frames_played"]
+    assert_stamped_between(got, before, after)
     tracks = read_tracks(d["files"]["tracks"])
     sent = np.array([[g["values"][c[0].upper() + c[1:]] for c in tracks.names] for g in got])
     np.testing.assert_allclose(sent, tracks.values, atol=1e-5)   # float32 on the wire, %.6g in the file
