@@ -30,6 +30,17 @@ def pty_chain(rig):
     assert pty.error is None
 
 
+@pytest.fixture
+def chain_process():
+    """The chain of ``pty_chain`` served from its own process (tests/robot/chain_process.py: in
+    the test process, its replies came late during a replay beside CPU hogs)."""
+    from tests.robot.chain_process import ChainProcess
+
+    with ChainProcess() as (chain, pty):
+        yield chain, pty
+    assert pty.error is None
+
+
 def test_servo_scan_end_to_end_on_a_pty(pty_chain) -> None:
     chain, pty = pty_chain
     chain.vanish(12)
@@ -453,10 +464,10 @@ def test_a_wrong_servo_id_or_baud_is_reported_before_the_models_load(command, mi
 
 
 @pytest.mark.parametrize("safe_state", ["hold", "neutral"])
-def test_a_safe_state_that_keeps_torque_is_not_reported_as_never_switched_on(safe_state, replay_files, pty_chain,
-                                                                             tmp_path) -> None:
+def test_a_safe_state_that_keeps_torque_is_not_reported_as_never_switched_on(safe_state, replay_files,
+                                                                             chain_process, tmp_path) -> None:
     # the last line said "torque off: it was never switched on" while every servo held torque
-    chain, pty = pty_chain
+    chain, pty = chain_process
     rig_file = tmp_path / "rig.toml"
     rig_file.write_text(DEFAULT_RIG.read_text().replace('safe_state = "torque_off"', f'safe_state = "{safe_state}"'))
     assert load_rig(rig_file).safety.safe_state == safe_state

@@ -1,0 +1,117 @@
+"""A simulated chain served on a pty from its own process, for end-to-end tests whose host
+(``nsa replay``) keeps the bus's deadlines.
+
+Served from a thread of the test process, the chain's Python work shares that process's
+interpreter: its garbage collector walks the whole pytest heap (the banks, clips and chains of
+every test so far) and the thread waits for the interpreter lock, so beside CPU hogs its replies
+came late ("no usable reply" during a replay) although its thread ran at SCHED_FIFO. A spawned
+process holds one chain and nothing else, as ``nsa servo simulate`` does for a user.
+
+``with ChainProcess() as (chain, pty):`` gives a ``chain`` whose ``servo(id)`` and ``servos``
+reach the child's servos (attribute reads, writes and method calls are forwarded; each read is
+the servo brought up to the chain's clock, as ``SimChain.servo`` gives it) and a ``pty`` with
+``path`` and, after the block, ``error``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from multiprocessing.connection import Connection
+from typing import Any
+
+_METHOD = "<method>"
+_TIMEOUT = 30.0  # s for a reply from the child (its start included); far above what it needs
+
+
+def _serve(conn: Connection) -> None:
+    from robot.config import load_rig
+    from robot.simulated.chain import SimChain
+    from robot.simulated.pty import PtyChain
+
+    chain = SimChain.from_rig(load_rig())
+    with PtyChain(chain) as pty:
+        conn.send(pty.path)
+        while True:
+            op, *args = conn.recv()
+            if op == "stop":
+                break
+            try:
+                if op == "ids":
+                    out: Any = sorted(chain.servos)
+                elif op == "get":
+                    out = getattr(chain.servo(args[0]), args[1])
+                    if callable(out):  # a method: called in the child (see RemoteServo)
+                        out = _METHOD
+                elif op == "set":
+                    setattr(chain.servo(args[0]), args[1], args[2])
+                    out = None
+                else:  # "call"
+                    out = getattr(chain.servo(args[0]), args[1])(*args[2])
+                conn.send(("ok", out))
+            except Exception as e:  # noqa: BLE001 - handed to the test, which raises it
+                conn.send(("error", e))
+    conn.send(None if pty.error is None else repr(pty.error))
+
+
+class RemoteServo:
+    def __init__(self, process: "ChainProcess", dxl_id: int):
+        object.__setattr__(self, "_process", process)
+        object.__setattr__(self, "_id", dxl_id)
+
+    def __getattr__(self, name: str) -> Any:
+        value = self._process.ask("get", self._id, name)
+        if isinstance(value, str) and value == _METHOD:
+            return lambda *args: self._process.ask("call", self._id, name, args)
+        return value
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        self._process.ask("set", self._id, name, value)
+
+
+class RemoteChain:
+    def __init__(self, process: "ChainProcess"):
+        self._process = process
+
+    def servo(self, dxl_id: int) -> RemoteServo:
+        return RemoteServo(self._process, dxl_id)
+
+    @property
+    def servos(self) -> dict[int, RemoteServo]:
+        return {i: RemoteServo(self._process, i) for i in self._process.ask("ids")}
+
+
+class ChainProcess:
+    def __init__(self) -> None:
+        ctx = multiprocessing.get_context("spawn")  # not fork: a fork would copy the pytest heap
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child,), name="chain-process", daemon=True)
+        self.path = ""
+        self.error: str | None = None
+
+    def ask(self, op: str, *args: Any) -> Any:
+        self._conn.send((op, *args))
+        if not self._conn.poll(_TIMEOUT):
+            raise TimeoutError(f"the chain process did not answer {op!r} in {_TIMEOUT:.0f} s")
+        status, out = self._conn.recv()
+        if status == "error":
+            raise out
+        return out
+
+    def __enter__(self) -> tuple[RemoteChain, "ChainProcess"]:
+        self._proc.start()
+        if not self._conn.poll(_TIMEOUT):
+            self._proc.kill()
+            raise TimeoutError(f"the chain process did not start in {_TIMEOUT:.0f} s")
+        self.path = self._conn.recv()
+        return RemoteChain(self), self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self._conn.send(("stop",))
+            if self._conn.poll(_TIMEOUT):
+                self.error = self._conn.recv()
+        finally:
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
