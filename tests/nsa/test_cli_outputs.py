@@ -284,7 +284,7 @@ def test_loading_a_cached_default_bank_announces_no_training_time(monkeypatch, c
     from nsa.cli import _live_bank
 
     cached = object()
-    monkeypatch.setattr(nsa.hmm.train, "default_bank", lambda: cached)  # trains nothing
+    monkeypatch.setattr(nsa.hmm.train, "default_bank", lambda **kw: cached)  # trains nothing
     with caplog.at_level(logging.INFO, logger="nsa"):  # other tests set "nsa" to WARNING
         assert _live_bank(None) is cached
     said = " ".join(r.getMessage() for r in caplog.records)

@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -516,6 +517,20 @@ def test_a_bus_in_use_by_another_program_is_refused_in_one_line(pty_chain) -> No
     assert nsa("servo", "scan", "--port", pty.path).returncode == 0  # free again once the owner lets go
 
 
+def _wait_blocked_in_read(pid: int, timeout: float = 30.0) -> bool:
+    """Whether the process ``pid`` comes to sleep in a pipe read (Linux /proc) within ``timeout``."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        wchan = Path(f"/proc/{pid}/wchan").read_text()
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        if state == "S" and ("pipe_read" in wchan or wchan in ("", "0")):  # "0": a kernel that hides it
+            return True
+        time.sleep(0.005)
+    return False
+
+
 def test_calibration_interrupted_at_a_prompt_ends_with_the_torque_line(pty_chain, tmp_path) -> None:
     # Ctrl-C at a prompt ended "nsa: interrupted" alone, though the tools end every stop that
     # leaves the servos limp with the torque line
@@ -528,8 +543,14 @@ def test_calibration_interrupted_at_a_prompt_ends_with_the_torque_line(pty_chain
                             stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.read(len("move neck_pitch")) == "move neck_pitch"  # at the first prompt
+        # Ctrl-C as a person presses it: once the prompt waits in its read, and with stdin still
+        # open. Signalled the instant the prompt appeared, it could land between input()'s flush
+        # and its read on the pipe, where CPython runs the handler only once the read returns (at
+        # the end of input); a beside-hogs CI run hit that window
+        assert _wait_blocked_in_read(proc.pid), "calibrate never waited at its prompt"
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        proc.wait(timeout=60)
+        err = proc.stderr.read()
     finally:
         proc.kill()
     assert proc.returncode == 130, err
