@@ -26,8 +26,12 @@ the session with ``OutputStopped``; the parent never opens the port itself. The 
 Watchdog (armed by the child's connect) stops them within ``safety.bus_watchdog_ms`` when no
 process is left sending.
 
-Ctrl-C reaches the whole process group: the child ignores SIGINT and stops when the parent asks
-(the parent's normal stop path) or when the parent goes silent. SIGTERM asks it to stop safely.
+Ctrl-C and a closed terminal (SIGINT, SIGHUP) reach the whole process group: the child ignores
+both and stops when the parent asks (the parent's normal stop path) or when the parent goes
+silent. SIGTERM asks it to stop safely. The child and multiprocessing's resource tracker are
+started with SIGHUP blocked (``_hangup_blocked``): the tracker ignores only SIGINT and SIGTERM
+itself, and a hangup that killed it (or the child before it got to its handlers) left the
+parent's safe stop with no process owning the bus, torque on.
 
 The slots are written and read with plain stores through numpy: the seqlock needs stores to be
 seen in order, which x86-64 guarantees; on a weakly ordered CPU a torn frame is possible in
@@ -36,6 +40,7 @@ principle (one frame, bounded by the gate like any other).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import logging
@@ -45,7 +50,7 @@ import pickle
 import signal
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -205,6 +210,7 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
     to stop or the parent is lost, leave the safe state, report."""
     logging.basicConfig(level=settings.log_level, format="nsa output: %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides the stop on Ctrl-C
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)   # and on a closed terminal
     stop_asked = {"term": False}
 
     def on_term(signum: int, frame: object) -> None:
@@ -333,6 +339,19 @@ def _send(conn: Connection, msg: tuple[str, Any]) -> None:
 
 
 # -- the parent ---------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _hangup_blocked() -> Iterator[None]:
+    """SIGHUP blocked in this thread while processes are spawned: a blocked signal stays blocked
+    across fork and exec, and neither the resource tracker nor the child unblocks it (the child
+    ignores it once its handlers are set). A hangup that arrives meanwhile is delivered here
+    when the block ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class OutputProcess:
     """The frame loop's side: ``launch()`` (the gate's entry: the child connects and switches
     torque on), ``start()``, then ``put(k, q)`` per motion frame and ``check()`` on every pass,
@@ -354,14 +373,15 @@ class OutputProcess:
 
     def launch(self) -> None:
         ctx = mp.get_context("spawn")   # a fresh interpreter: none of the parent's threads or models
-        self.ring = FrameRing(len(self.servo_names))
-        here, there = ctx.Pipe(duplex=False)
-        self._conn = here
-        s = dataclasses.replace(self.settings, log_level=logging.getLogger().getEffectiveLevel())
-        self.proc = ctx.Process(target=serve, name="nsa-output",
-                                args=(self.build, self.ring.name, len(self.servo_names), s, there, os.getpid()),
-                                daemon=False)
-        self.proc.start()
+        with _hangup_blocked():   # inherited by the resource tracker the ring starts, and the child
+            self.ring = FrameRing(len(self.servo_names))
+            here, there = ctx.Pipe(duplex=False)
+            self._conn = here
+            s = dataclasses.replace(self.settings, log_level=logging.getLogger().getEffectiveLevel())
+            self.proc = ctx.Process(target=serve, name="nsa-output",
+                                    args=(self.build, self.ring.name, len(self.servo_names), s, there, os.getpid()),
+                                    daemon=False)
+            self.proc.start()
         there.close()
         try:
             self._wait_ready(here)
