@@ -649,7 +649,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     profile = _profile(args)
     # a bus too slow for the motion's frame rate is refused before the classifier trains
     bus_check = (lambda b: _replay_bus_check(rig, float(b.fps))) if args.backend == "dynamixel" else None
-    checks = [c for c in (bus_check, None if stream_to is None else _check_streamable) if c is not None]
+    streamable = None if stream_to is None else (lambda b: _check_streamable(b, stream_to[0]))
+    checks = [c for c in (bus_check, streamable) if c is not None]
     bank, classifier = _bank_and_classifier(args, profile,
                                             (lambda b: [c(b) for c in checks]) if checks else None)
     detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
@@ -809,37 +810,60 @@ def _bus_output_rate(cfg: Any, rig: Any) -> Any:
 
 
 def _stream_args(p: argparse.ArgumentParser, when: str) -> None:
-    p.add_argument("--live-link-udp", metavar="HOST[:PORT]",
-                   help="also stream the synthesised ARKit blendshape weights of a tracks model as Live Link "
-                        "Face UDP packets, one per motion frame, rest pose between events (Unreal's Live Link "
-                        f"Face source listens on port 11111, the default; {when})")
+    to = p.add_mutually_exclusive_group()
+    to.add_argument("--live-link-udp", metavar="HOST[:PORT]",
+                    help="also stream the synthesised ARKit blendshape weights of a tracks model as Live Link "
+                         "Face UDP packets, one per motion frame, rest pose between events (Unreal's Live Link "
+                         f"Face source listens on port 11111, the default; {when})")
     p.add_argument("--live-link-subject", default="nsa", metavar="NAME",
                    help="the subject name an engine lists the stream under (default: nsa)")
+    to.add_argument("--vmc-udp", metavar="HOST[:PORT]",
+                    help="or stream them by the VMC protocol (OSC) to a VTuber/avatar app's VMC receiver "
+                         "(VSeeFace, VMagicMirror, Warudo, VNyan, EVMC4U, VMC4UE, VMC4B; port 39539, the "
+                         f"default), one bundle per motion frame, rest pose between events ({when})")
+    p.add_argument("--vmc-names", default="vrm0", metavar="SET",
+                   help="the blendshape names sent by --vmc-udp: vrm0 (VRM 0.x presets A I U E O Blink Joy "
+                        "Sorrow..., the default), vrm1 (VRM 1.0's aa ih ou ee oh blink happy sad...) or arkit "
+                        "(ARKit's names, for perfect-sync avatars)")
 
 
-def _stream_target(args: argparse.Namespace, faster_than_real_time: bool) -> tuple[str, int] | None:
-    """--live-link-udp's (host, port), checked before any work; None without it."""
-    if args.live_link_udp is None:
+def _stream_target(args: argparse.Namespace, faster_than_real_time: bool) -> tuple[str, str, int] | None:
+    """The stream asked for, (flag, host, port), checked before any work; None without one."""
+    flag, text = ("--live-link-udp", args.live_link_udp) if args.live_link_udp is not None else \
+        ("--vmc-udp", args.vmc_udp)
+    if text is None:
         return None
     if faster_than_real_time:
-        raise UsageError("--live-link-udp streams in real time only (use --realtime or a microphone; "
+        raise UsageError(f"{flag} streams in real time only (use --realtime or a microphone; "
                          "nsa replay: drop --fast)")
     from nsa.live.stream import parse_target
 
-    return parse_target(args.live_link_udp)
+    if flag == "--live-link-udp":
+        return (flag, *parse_target(text))
+    from nsa.live.stream_vmc import NAME_SETS, RECEIVER, VMC_PORT
+
+    if args.vmc_names not in NAME_SETS:
+        raise UsageError(f"--vmc-names takes one of {', '.join(NAME_SETS)}, got {args.vmc_names!r}")
+    return (flag, *parse_target(text, VMC_PORT, flag, RECEIVER))
 
 
-def _open_stream(target: tuple[str, int] | None, bank: Any, args: argparse.Namespace) -> Any:
+def _open_stream(target: tuple[str, str, int] | None, bank: Any, args: argparse.Namespace) -> Any:
     if target is None:
         return None
+    flag, host, port = target
+    channels = bank.preprocessor.channels_
+    if flag == "--vmc-udp":
+        from nsa.live.stream_vmc import VmcUdp
+
+        return VmcUdp(host, port, channels, args.vmc_names)
     from nsa.live.stream import LiveLinkUdp
 
-    return LiveLinkUdp(*target, bank.preprocessor.channels_, bank.fps, subject=args.live_link_subject)
+    return LiveLinkUdp(host, port, channels, bank.fps, subject=args.live_link_subject)
 
 
-def _check_streamable(bank: Any) -> None:
-    """--live-link-udp: a tracks model of ARKit weights (and head/eye rotations) at a rate Live Link
-    Face carries, checked before the classifier loads or trains."""
+def _check_streamable(bank: Any, flag: str = "--live-link-udp") -> None:
+    """A stream (``flag``): a tracks model of ARKit weights (and head/eye rotations); Live Link
+    Face: at a rate it carries. Checked before the classifier loads or trains."""
     from nsa.io.mocap import check_live_link
     from nsa.prep.tracks import preprocessor_kind
 
@@ -848,8 +872,13 @@ def _check_streamable(bank: Any) -> None:
 
         raise InputError("streams ARKit blendshape weights, so it needs a tracks model; this one synthesises "
                          "markers: train one on blendshapes (nsa corpus make OUT --motion tracks, nsa train "
-                         "OUT -o BANK) and pass --model BANK", field="--live-link-udp")
-    check_live_link(bank.preprocessor.channels_, bank.fps)
+                         "OUT -o BANK) or pass --model default-tracks", field=flag)
+    if flag == "--live-link-udp":
+        check_live_link(bank.preprocessor.channels_, bank.fps)
+    else:
+        from nsa.live.stream_vmc import VmcEncoder
+
+        VmcEncoder(bank.preprocessor.channels_)   # refuses what it cannot send
 
 
 def cmd_live(args: argparse.Namespace) -> int:
@@ -891,7 +920,8 @@ def cmd_live(args: argparse.Namespace) -> int:
 
         load_audio(args.input_file, sr=None)
     profile = _profile(args)
-    bank, classifier = _bank_and_classifier(args, profile, None if stream_to is None else _check_streamable)
+    bank, classifier = _bank_and_classifier(
+        args, profile, None if stream_to is None else (lambda b: _check_streamable(b, stream_to[0])))
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         cfg = dataclasses.replace(cfg, detect=profile.detector_settings(cfg.detect))
     paced = args.input_file is None or args.realtime
@@ -917,7 +947,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     pipe.warm_up()
     log.info("live: %s -> %s%s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend,
-             "" if stream is None else f" and Live Link Face UDP to {stream.target}", cfg.lag)
+             "" if stream is None else f" and {stream.encoder.protocol} UDP to {stream.target}", cfg.lag)
     try:
         result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
                           stats_path=args.stats, progress=log.info)

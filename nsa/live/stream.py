@@ -66,10 +66,12 @@ DAY_S = 86400.0
 _SUB_MAX = float(np.nextafter(np.float32(1.0), np.float32(0.0)))  # below 1 after float32 rounding too
 
 
-def parse_target(text: str) -> tuple[str, int]:
-    """``HOST[:PORT]`` (``[v6addr]:PORT`` for IPv6; port default 11111) -> (host, port), the host
-    resolved once here: a name that does not resolve is a one-line error before any work."""
-    host, port_text = text.strip(), str(LIVE_LINK_PORT)
+def parse_target(text: str, default_port: int = LIVE_LINK_PORT, flag: str = FLAG,
+                 receiver: str = "Unreal's Live Link Face source") -> tuple[str, int]:
+    """``HOST[:PORT]`` (``[v6addr]:PORT`` for IPv6; port default ``default_port``, where ``receiver``
+    listens) -> (host, port), the host resolved once here: a name that does not resolve is a
+    one-line error naming ``flag`` before any work."""
+    host, port_text = text.strip(), str(default_port)
     if host.startswith("["):
         end = host.find("]")
         host, rest = (host[1:end], host[end + 1:]) if end > 0 else (host, "")
@@ -78,24 +80,30 @@ def parse_target(text: str) -> tuple[str, int]:
     elif host.count(":") == 1:
         host, port_text = host.split(":")
     if not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-        raise InputError(f"expected HOST[:PORT] with a port 1-65535 (Unreal's Live Link Face source: "
-                         f"{LIVE_LINK_PORT}), got {text!r}", field=FLAG)
+        raise InputError(f"expected HOST[:PORT] with a port 1-65535 ({receiver}: {default_port}), "
+                         f"got {text!r}", field=flag)
     try:
         socket.getaddrinfo(host, int(port_text), type=socket.SOCK_DGRAM)
     except socket.gaierror as e:
-        raise InputError(f"host {host!r} does not resolve ({e.strerror})", field=FLAG) from None
+        raise InputError(f"host {host!r} does not resolve ({e.strerror})", field=flag) from None
     return host, int(port_text)
+
+
+def check_face_channels(channels: Sequence[str], protocol: str, flag: str) -> None:
+    """Refuse by name a channel that is neither an ARKit weight nor a Live Link Face head/eye
+    rotation: what a face stream of ``protocol`` can carry."""
+    other = [c for c in channels if arkit_name(c) is None and live_link_pose_name(c) is None]
+    if other:
+        raise InputError(f"{protocol} carries ARKit blendshapes and head/eye rotations only; the model's "
+                         f"channels {other[:5]} are neither", field=flag)
 
 
 def packet_values(channels: Sequence[str]) -> np.ndarray:
     """For each of the packet's 61 values, the column of ``channels`` holding it (-1: absent, sent
     as 0, its rest value); a channel that is neither an ARKit weight nor a head/eye rotation is
     refused by name."""
+    check_face_channels(channels, "Live Link Face", FLAG)
     where = {(arkit_name(c) or live_link_pose_name(c) or c).lower(): j for j, c in enumerate(channels)}
-    other = [c for c in channels if arkit_name(c) is None and live_link_pose_name(c) is None]
-    if other:
-        raise InputError(f"Live Link Face carries ARKit blendshapes and head/eye rotations only; the model's "
-                         f"channels {other[:5]} are neither", field=FLAG)
     return np.array([where.get(n.lower(), -1) for n in PACKET_NAMES], dtype=np.intp)
 
 
@@ -208,28 +216,33 @@ class PacketReceiver:
 
 
 class WeightSink(Protocol):
-    """Where the live path's per-frame channel values go (``LiveLinkUdp``)."""
+    """Where the live path's per-frame channel values go (``UdpStream``)."""
 
     def put(self, frame: int, values: np.ndarray) -> None: ...
 
     def stats(self) -> dict[str, Any]: ...
 
 
-class LiveLinkUdp:
-    """``put(frame, channels)`` sends one packet to ``host:port`` without ever blocking: the ARKit
-    weights clipped to 0..1 (as ``nsa synth`` writes them), the head/eye rotations the model holds,
-    0 for the rest, stamped by ``timecode`` (default ``TimeOfDay``; ``frame`` is the caller's count). ``stats()`` goes into the live stats JSON under ``stream``."""
+class Encoder(Protocol):
+    """One frame of the model's channels -> one datagram of an engine's protocol
+    (``LiveLinkEncoder``; ``nsa.live.stream_vmc.VmcEncoder``)."""
 
-    def __init__(self, host: str, port: int, channels: Sequence[str], fps: float, subject: str = "nsa",
-                 timecode: Callable[[], tuple[int, float]] | None = None):
-        self._cols = packet_values(channels)
-        self._held = self._cols >= 0
-        self._values = np.zeros(len(PACKET_NAMES))
-        self.fps = int(round(fps))
-        self.timecode = TimeOfDay(self.fps) if timecode is None else timecode
-        self.packet = LiveLinkPacket(subject)
+    kind: str        # the stats JSON's ``kind``
+    protocol: str    # for people: "Live Link Face", "VMC"
+
+    def encode(self, values: np.ndarray) -> bytes: ...
+
+    def stats(self) -> dict[str, Any]: ...
+
+
+class UdpStream:
+    """``put(frame, channels)`` encodes the frame (``encoder``) and sends it to ``host:port`` as
+    one datagram without ever blocking (module docstring). ``stats()`` goes into the live stats
+    JSON under ``stream``: the encoder's ``kind``, the target, the sender's counts, the encoder's own keys."""
+
+    def __init__(self, host: str, port: int, encoder: Encoder):
+        self.encoder = encoder
         self.target = f"{host}:{port}"
-        self.subject = subject
         info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         self._sock = socket.socket(info[0], socket.SOCK_DGRAM)
         self._sock.setblocking(False)
@@ -249,11 +262,7 @@ class LiveLinkUdp:
         self.last_frame: int | None = None
 
     def put(self, frame: int, values: np.ndarray) -> None:
-        v = self._values
-        v[self._held] = np.asarray(values, dtype=float).ravel()[self._cols[self._held]]
-        np.clip(v[:_N_WEIGHTS], 0.0, 1.0, out=v[:_N_WEIGHTS])
-        tc_frame, sub = self.timecode()
-        data = self.packet.encode(tc_frame, self.fps, v, sub)
+        data = self.encoder.encode(values)
         self.last_frame = frame
         try:
             if self._connected:
@@ -267,19 +276,56 @@ class LiveLinkUdp:
             self.errors[errno.errorcode.get(e.errno or 0, str(e.errno))] += 1
 
     def stats(self) -> dict[str, Any]:
-        return {"kind": "live_link_udp", "target": self.target, "subject": self.subject, "fps": self.fps,
-                "packets_sent": self.sent, "dropped_would_block": self.dropped,
-                "send_errors": sum(self.errors.values()), "errors_by_kind": dict(self.errors),
-                "channels_sent": [n for n, h in zip(PACKET_NAMES, self._held) if h]}
+        return {"kind": self.encoder.kind, "target": self.target, "packets_sent": self.sent,
+                "dropped_would_block": self.dropped, "send_errors": sum(self.errors.values()),
+                "errors_by_kind": dict(self.errors), **self.encoder.stats()}
 
     def close(self) -> None:
         self._sock.close()
 
-    def __enter__(self) -> LiveLinkUdp:
+    def __enter__(self) -> UdpStream:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class LiveLinkEncoder:
+    """A frame of the model's channels -> one Live Link Face packet: the ARKit weights clipped to
+    0..1 (as ``nsa synth`` writes them), the head/eye rotations the model holds, 0 for the rest,
+    stamped by ``timecode`` (default ``TimeOfDay``)."""
+
+    kind = "live_link_udp"
+    protocol = "Live Link Face"
+
+    def __init__(self, channels: Sequence[str], fps: float, subject: str = "nsa",
+                 timecode: Callable[[], tuple[int, float]] | None = None):
+        self._cols = packet_values(channels)
+        self._held = self._cols >= 0
+        self._values = np.zeros(len(PACKET_NAMES))
+        self.fps = int(round(fps))
+        self.timecode = TimeOfDay(self.fps) if timecode is None else timecode
+        self.packet = LiveLinkPacket(subject)
+        self.subject = subject
+
+    def encode(self, values: np.ndarray) -> bytes:
+        v = self._values
+        v[self._held] = np.asarray(values, dtype=float).ravel()[self._cols[self._held]]
+        np.clip(v[:_N_WEIGHTS], 0.0, 1.0, out=v[:_N_WEIGHTS])
+        tc_frame, sub = self.timecode()
+        return self.packet.encode(tc_frame, self.fps, v, sub)
+
+    def stats(self) -> dict[str, Any]:
+        return {"subject": self.subject, "fps": self.fps,
+                "channels_sent": [n for n, h in zip(PACKET_NAMES, self._held) if h]}
+
+
+class LiveLinkUdp(UdpStream):
+    """``nsa live --live-link-udp``'s stream: Live Link Face packets of ``channels`` to ``host:port``."""
+
+    def __init__(self, host: str, port: int, channels: Sequence[str], fps: float, subject: str = "nsa",
+                 timecode: Callable[[], tuple[int, float]] | None = None):
+        super().__init__(host, port, LiveLinkEncoder(channels, fps, subject, timecode))
 
 
 class ChannelFrames:
