@@ -400,11 +400,20 @@ def cmd_devices(args: argparse.Namespace) -> int:
     return 0
 
 
+def _say(line: str) -> None:
+    """One line on stderr. A stderr whose reader went away (journald restarted under a systemd
+    service) loses the line, not the rest of the stop: the JSON, the outputs' record, the exit code."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except OSError:
+        pass
+
+
 def _say_torque(gate: Any, rig: Any) -> None:
     """The last line of every safe stop (stderr, so ``--json`` output stays one document)."""
     from robot.backend import torque_line
 
-    print(torque_line(gate.backend, rig.safety.safe_state, getattr(gate, "torque_on", None)), file=sys.stderr)
+    _say(torque_line(gate.backend, rig.safety.safe_state, getattr(gate, "torque_on", None)))
 
 
 def cmd_servo(args: argparse.Namespace) -> int:
@@ -1545,21 +1554,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         code = int(args.func(args) or 0)
     except KeyboardInterrupt:
-        print("nsa: interrupted", file=sys.stderr)
+        _say("nsa: interrupted")
         code = 128 + signal.SIGINT
     except UsageError as e:
-        print(f"nsa: error: {e}", file=sys.stderr)
+        _say(f"nsa: error: {e}")
         code = 2
     except _expected_errors() as e:
         if args.debug:
             raise
-        print(f"nsa: error: {e}", file=sys.stderr)
+        _say(f"nsa: error: {e}")
         code = 1
     except OSError as e:  # a file or device the OS refused: one line, not a traceback
         if args.debug:
             raise
         where = f"{e.filename}: " if e.filename else ""
-        print(f"nsa: error: {where}{e.strerror or e}", file=sys.stderr)
+        _say(f"nsa: error: {where}{e.strerror or e}")
         code = 1
     finally:
         for signum, handler in previous.items():
