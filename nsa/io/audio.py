@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import struct
 from dataclasses import dataclass
 from math import gcd
@@ -97,7 +98,9 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
     truncated file.
     """
     try:
-        with sf.SoundFile(str(path)) as f:
+        # bytes, as the OS gave the name: soundfile encodes a str strictly, so a name that is not
+        # UTF-8 (a Latin-1 name from an old share or SD card) could not be opened
+        with sf.SoundFile(os.fsencode(path)) as f:
             declared, file_sr, channels = f.frames, f.samplerate, f.channels
             if not MIN_RATE <= file_sr <= MAX_RATE:
                 raise InputError(f"sample rate {file_sr} Hz is outside {MIN_RATE}..{MAX_RATE} Hz "
@@ -160,5 +163,5 @@ def save_audio(path: str | Path, samples: np.ndarray, sr: int, subtype: str = "P
     if x.ndim != 1:
         raise InputError(f"expected mono samples (n,), got shape {x.shape}", path=path)
     with atomic_path(path) as tmp:
-        sf.write(str(tmp), x, int(sr), subtype=subtype if path.suffix.lower() != ".ogg" else None)
+        sf.write(os.fsencode(tmp), x, int(sr), subtype=subtype if path.suffix.lower() != ".ogg" else None)
     return path
