@@ -90,6 +90,7 @@ class TakeData:
     clipped_fraction: float = 0.0  # of the audio file's samples at full scale (nsa.io.audio)
     source_fps: float | None = None  # the motion file's own rate (resampled to ``fps``)
     marker_names: tuple[str, ...] = MARKER_NAMES
+    align: str = "skull"  # "none": the capture mapping says the markers are already in head space
 
     @property
     def rate_disagrees(self) -> bool:
@@ -166,6 +167,7 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     """
     audio = load_audio(record.audio, sr, warn_clipping=warn_clipping)
     names: tuple[str, ...] = MARKER_NAMES
+    align = "skull"
     if take_kind(record) == "tracks":
         tracks = load_tracks(record.motion, fps=fps, max_gap_s=max_gap_s,
                              channels=record.channels.split() if record.channels else None)
@@ -174,6 +176,7 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
         motion = load_markers(record.motion, fps=fps, units=record.units, mapping=record.mapping,
                               max_gap_s=max_gap_s)
         frames, channels, source_fps, names = motion.points, (), motion.source_fps, motion.names
+        align = motion.align
     samples, same_duration = audio.samples, False
     if record.offset_s:
         # Two recorders started offset_s apart either stopped together (their lengths agree once
@@ -185,7 +188,7 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     n = min(n_audio, len(frames)) if same_duration else \
         common_length(n_audio, len(frames), fps, tolerance_s, path=record.motion, field=record.take_id)
     take = TakeData(record, samples[: samples_for_frames(n, sr, fps)], sr, frames[:n], float(fps), channels,
-                    audio.clipped_fraction, source_fps, names)
+                    audio.clipped_fraction, source_fps, names, align)
     if warn_clipping and take.rate_disagrees:
         log.warning("%s: the manifest says %g fps but the file is at %g fps; the file's rate is used",
                     record.motion, record.fps, take.source_fps)

@@ -50,8 +50,9 @@ class PlaybackReport:
     limits: np.ndarray            # (n, 2)
     max_speed: np.ndarray         # (n,)
     gate_stats: dict[str, Any]
-    input_sites: np.ndarray | None = None   # (T, 30, 3) rig-space input markers, when markers were played
+    input_sites: np.ndarray | None = None   # (T, M, 3) rig-space input markers, when markers were played
     extra: dict[str, Any] = field(default_factory=dict)
+    input_markers: tuple[str, ...] = MARKER_NAMES  # the M canonical names of input_sites (a reduced set's own)
 
     @property
     def n_frames(self) -> int:
@@ -72,7 +73,9 @@ class PlaybackReport:
 
     def marker_error_mm(self) -> dict[str, Any] | None:
         """Achieved vs input markers (rig space, mm): the whole chain, retarget included."""
-        return None if self.input_sites is None else _site_errors(self.achieved_sites, self.input_sites)
+        if self.input_sites is None:
+            return None
+        return _site_errors(self.achieved_sites[:, indices(self.input_markers)], self.input_sites, self.input_markers)
 
     def limit_violations(self) -> dict[str, int]:
         lo, hi = self.limits[:, 0] - LIMIT_TOL_RAD, self.limits[:, 1] + LIMIT_TOL_RAD
@@ -89,12 +92,16 @@ class PlaybackReport:
                 "wall_time_s": self.wall_time_s, "real_time_factor": self.real_time_factor,
                 "tracking_mm": self.tracking_mm(), "marker_error_mm": self.marker_error_mm(),
                 "limit_violations": self.limit_violations(), "speed_violations": self.speed_violations(),
-                "gate": self.gate_stats, **self.extra}
+                "gate": self.gate_stats, **self.extra,
+                **({} if self.input_sites is None else {"input_markers": list(self.input_markers)})}
 
 
-def _site_errors(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
-    e = np.linalg.norm(a - b, axis=2)  # (T, 30)
-    groups = {g: float(np.sqrt((e[:, indices(MARKER_GROUPS[g])] ** 2).mean())) for g in FACE_GROUPS}
+def _site_errors(a: np.ndarray, b: np.ndarray, names: tuple[str, ...] = MARKER_NAMES) -> dict[str, Any]:
+    """RMS, p95 and max distance of sites ``a`` from ``b`` (T, M, 3) over the markers ``names``, and
+    the RMS of each face group that has markers among them (a reduced set may have no lids)."""
+    e = np.linalg.norm(a - b, axis=2)  # (T, M)
+    cols = {g: [names.index(n) for n in MARKER_GROUPS[g] if n in names] for g in FACE_GROUPS}
+    groups = {g: float(np.sqrt((e[:, c] ** 2).mean())) for g, c in cols.items() if c}
     return {"rms": float(np.sqrt((e ** 2).mean())), "p95": float(np.percentile(e, 95)), "max": float(e.max()),
             "rms_by_group": groups}
 
@@ -108,12 +115,14 @@ def gate_on_sim_time(backend: SimBackend) -> SafetyGate:
 def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None = None,
          retarget: Retarget | None = None, source_neutral: np.ndarray | None = None,
          model_path: str | Path | None = None, settle_s: float = 0.0,
-         lead_frames: int = LEAD_FRAMES, refine_steps: int = 0, plan: bool = True) -> PlaybackReport:
+         lead_frames: int = LEAD_FRAMES, refine_steps: int = 0, plan: bool = True,
+         markers: tuple[str, ...] = MARKER_NAMES) -> PlaybackReport:
     """Play ``motion`` on a fresh simulated rig and report what happened.
 
-    ``motion``: servo angles (T, n) rad in the rig file's servo order, or markers (T, 30, 3) mm
-    in the performer's aligned head frame (retargeted with ``retarget``, default: the cached
-    ``sim.rig.default_retarget``), its warp re-aimed at ``source_neutral`` (30, 3) if given.
+    ``motion``: servo angles (T, n) rad in the rig file's servo order, or markers (T, M, 3) mm
+    in the performer's aligned head frame, the canonical ``markers`` (default all 30; a reduced
+    set needs a ``retarget`` fitted on the same markers), retargeted with ``retarget`` (default:
+    the cached ``sim.rig.default_retarget``), its warp re-aimed at ``source_neutral`` (M, 3) if given.
     ``settle_s`` holds the last frame a little longer. ``lead_frames``: each frame is commanded
     that many frames early, so that the servos (position loop plus the gate's caps, about two
     frames of lag) arrive on time; offline only, since it needs the future (0 behaves as live).
@@ -131,10 +140,11 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
     m = np.asarray(motion, dtype=np.float64)
     input_sites = None
     extra: dict[str, Any] = {"input": "servos"}
-    if m.ndim == 3 and m.shape[1:] == (N_MARKERS, 3):
+    if m.ndim == 3 and m.shape[1:] == (len(markers), 3):
         if retarget is None:
             from sim.rig import default_retarget
-            retarget = default_retarget(backend.config.path, model_path=model_path)
+            retarget = default_retarget(backend.config.path, model_path=model_path, markers=tuple(markers))
+        retarget.check_markers(markers, "the motion")  # before a warp on the wrong markers
         if source_neutral is not None:
             retarget = retarget.with_source(source_neutral)
         if tuple(retarget.servo_names) != names:
@@ -149,7 +159,7 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
     elif m.ndim == 2 and m.shape[1] == len(names):
         m = resample_frames(m, fps, backend.config.frame_rate)
     else:
-        raise TargetError(f"motion: expected (T, {len(names)}) servo angles or (T, {N_MARKERS}, 3) markers, "
+        raise TargetError(f"motion: expected (T, {len(names)}) servo angles or (T, {len(markers)}, 3) markers, "
                           f"got {m.shape}")
     if len(m) == 0:
         raise TargetError("motion: no frames")
@@ -201,17 +211,19 @@ def play(motion: np.ndarray, fps: float, *, rig: RigConfig | str | Path | None =
         target_sites=backend.rig.fk(np.clip(m, lo, hi)), achieved_sites=sites, qpos=qpos, wall_time_s=wall,
         limits=backend.rig.limits, max_speed=np.array([s.max_speed for s in backend.config.servos]),
         gate_stats=gate.stats.as_dict() | {"backend_clamped": backend.clamped},
-        input_sites=input_sites, extra=extra)
+        input_sites=input_sites, extra=extra, input_markers=tuple(markers))
 
 
 def load_motion(path: str | Path, rig: RigConfig, *, units: str | None = None,
-                mapping: str | Path | None = None) -> tuple[np.ndarray, float, str]:
-    """A file for ``nsa sim play``: ``(motion, fps, kind)``.
+                mapping: str | Path | None = None) -> tuple[np.ndarray, float, str, tuple[str, ...]]:
+    """A file for ``nsa sim play``: ``(motion, fps, kind, markers)`` (``markers``: the canonical
+    names of a marker file's M markers, all 30 or a reduced set; ``()`` for servos).
 
     A CSV whose header names servos is a servo trajectory (kind ``"servos"``, rad;
     ``nsa.io.servocsv``: a servo without a column holds its neutral). Anything else
     is a marker file read through ``nsa.prep.markers.load_markers`` and rigidly aligned on the skull
-    markers to the canonical head frame (kind ``"markers"``, mm); alignment keeps the performer's
+    markers to the canonical head frame (kind ``"markers"``, mm; a capture mapping's
+    ``align = "none"``: already in head space, left as it is); alignment keeps the performer's
     own size, which the retarget's warp maps onto the rig. ``units`` and ``mapping`` are a
     manifest's columns of the same names (mm/cm/m; a config/mappings name or a .toml path), for a
     marker file in the user's own layout; a servo trajectory takes neither.
@@ -224,27 +236,24 @@ def load_motion(path: str | Path, rig: RigConfig, *, units: str | None = None,
             raise InputError("a servo trajectory (radians, servo columns) takes no marker units or mapping",
                              path=path, field="--mapping" if mapping is not None else "--units")
         q, fps = read_servo_csv(path, rig.servo_names, [s.neutral for s in rig.servos])
-        return q, fps, "servos"
+        return q, fps, "servos", ()
     aligned, fps, names = load_marker_file(path, rig, units=units, mapping=mapping)
-    if names != MARKER_NAMES:
-        missing = [n for n in MARKER_NAMES if n not in names]
-        raise InputError(f"expected the {N_MARKERS} canonical markers, got {len(names)} (a partial "
-                         f"mapping maps no source to {missing[:6]}{'...' if len(missing) > 6 else ''}); "
-                         "the rig's retarget needs all of them (`nsa retarget fit --markers` fits one on "
-                         "a reduced set)", path=path, field="--mapping" if mapping is not None else None)
-    return aligned, fps, "markers"
+    return aligned, fps, "markers", names
 
 
 def load_marker_file(path: str | Path, rig: RigConfig, *, units: str | None = None,
                      mapping: str | Path | None = None) -> tuple[np.ndarray, float, tuple[str, ...]]:
     """A marker file read through ``nsa.prep.markers.load_markers`` at the rig's frame rate and
     rigidly aligned on the skull markers it has to the canonical head frame: ``(frames (T, M, 3)
-    mm, fps, the M canonical names)``; a reduced set needs three skull markers not on one line."""
+    mm, fps, the M canonical names)``; a reduced set needs three skull markers not on one line,
+    unless its mapping says ``align = "none"`` (already in head space: returned as it is)."""
     from nsa.prep.align import align_to_reference
     from nsa.prep.headframe import CANONICAL_FACE
     from nsa.prep.pipeline import skull_markers
 
     motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
+    if motion.align == "none":
+        return motion.points, motion.fps, motion.names
     skull = skull_markers(motion.names)
     rigid = [motion.names.index(n) for n in skull]
     aligned, _ = align_to_reference(motion.points, CANONICAL_FACE[indices(skull)], rigid, scale="none")

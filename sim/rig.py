@@ -203,11 +203,13 @@ def fit_retarget(rig: FaceRig, *, n_samples: int = 1500, seed: int = 0,
 
 
 def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.ndarray | None = None,
-                     model_path: str | Path | None = None) -> Retarget:
+                     model_path: str | Path | None = None, markers: tuple[str, ...] = MARKER_NAMES) -> Retarget:
     """The default fitted retarget for the rig, fitted once and cached in ``nsa.paths.cache_dir()``.
 
     The cache key hashes the rig file, the MJCF files and the retarget code, so editing any of
-    them refits. ``source_neutral`` (30, 3) mm re-aims the warp at a performer's neutral face.
+    them refits. ``source_neutral`` (M, 3) mm re-aims the warp at a performer's neutral face.
+    ``markers``: a reduced set's canonical markers get their own fit (on the rig's sites of those
+    markers, as ``nsa retarget fit`` would make it) and their own cache file.
     """
     import nsa.retarget as rt
 
@@ -215,11 +217,14 @@ def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.n
     h = hashlib.sha256()
     for p in (rig.config.path, RIG_XML, rig.model_path, Path(rt.__file__)):
         h.update(Path(p).read_bytes() if p is not None else b"")
+    if tuple(markers) != MARKER_NAMES:  # the canonical 30 keep the key they had
+        h.update(" ".join(markers).encode())
     path = cache_dir() / f"retarget_{h.hexdigest()[:16]}.npz"
     if path.exists():
         ret = Retarget.load(path)
     else:
-        log.info("fitting the default retarget (cached at %s)", path)
-        ret = fit_retarget(rig)
+        log.info("fitting the default retarget%s (cached at %s)",
+                 "" if tuple(markers) == MARKER_NAMES else f" on {len(markers)} markers", path)
+        ret = fit_retarget(rig, markers=tuple(markers))
         ret.save(path)
     return ret if source_neutral is None else ret.with_source(source_neutral)

@@ -104,7 +104,7 @@ def run_files(paths: Sequence[str | Path], *, rig: FaceRig | None = None,
     base = retarget or default_retarget(rig.config.path)
     rows = []
     for path in paths:
-        markers, fps, kind = load_motion(path, rig.config)
+        markers, fps, kind, _ = load_motion(path, rig.config)
         ret = base.with_source(estimate_neutral(markers))
         rep = play(markers, fps, retarget=ret)
         target = rep.input_sites

@@ -58,9 +58,14 @@ def prepare_takes(takes: Sequence[Any], preprocessor: Any, config: MfccConfig,
     """
     out = []
     model_markers = getattr(preprocessor, "markers_", None)  # a tracks preprocessor has channels instead
+    model_align = getattr(preprocessor, "align_", None)
     for tk in takes:
         if model_markers is not None:
             check_markers_match(getattr(tk, "marker_names", MARKER_NAMES), model_markers, f"take {tk.take_id}")
+        if model_align is not None and getattr(tk, "align", "skull") != model_align:
+            raise InputError(f"take {tk.take_id} has align = {getattr(tk, 'align', 'skull')!r} but the model was "
+                             f"trained on takes with align = {model_align!r} (the capture mapping's align)",
+                             field="align")
         aligned, pose = preprocessor.align(tk.markers)
         if offsets is not None and tk.performer in offsets:
             X = aligned + offsets[tk.performer][None]

@@ -37,6 +37,8 @@ class Motion:
     path: Path | None = None
     source_units: str = "mm"
     source_fps: float | None = None  # the file's own rate, once resampled to ``fps``
+    # "none": the capture mapping says the frames are in head space (``nsa.prep.markers``)
+    align: str = "skull"
 
     @property
     def n_frames(self) -> int:

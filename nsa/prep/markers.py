@@ -20,6 +20,7 @@ from nsa.io.mocap import UNIT_SCALE, Motion, read_motion, unit_scale
 from nsa.markers import MARKER_NAMES, RIGID_MARKERS
 from nsa.paths import CONFIG_DIR
 from nsa.prep.align import umeyama
+from nsa.prep.pipeline import ALIGN_MODES
 
 log = logging.getLogger(__name__)
 
@@ -35,19 +36,23 @@ class MarkerMapping:
     units: str | None = None
     partial: bool = False
     path: Path | None = field(default=None, compare=False)
+    align: str = "skull"  # "none": the capture is already in head space (no skull markers needed)
 
 
 MAPPING_SCHEMA = Table({
     "name": Field(str),
     "units": Field(str, choices=tuple(UNIT_SCALE)),
     "partial": Field(bool, default=False),
+    "align": Field(str, choices=ALIGN_MODES, default="skull"),
     "markers": MapOf(Field(str), keys=MARKER_NAMES, required=True),
 })
 
 
 def load_mapping(name_or_path: str | Path) -> MarkerMapping:
-    """A mapping file: ``[markers] CANONICAL = "source name"``, optional ``units``, ``partial``
-    (read by ``nsa.config``: an unknown key or marker name names the closest valid one)."""
+    """A mapping file: ``[markers] CANONICAL = "source name"``, optional ``units``, ``partial``,
+    ``align`` (``"skull"``, the default: aligned per frame on the skull markers; ``"none"``: the
+    takes are already in head space) (read by ``nsa.config``: an unknown key or marker name names
+    the closest valid one)."""
     p = Path(name_or_path)
     if not p.suffix:
         p = MAPPINGS_DIR / f"{name_or_path}.toml"
@@ -62,7 +67,8 @@ def load_mapping(name_or_path: str | Path) -> MarkerMapping:
         missing = [n for n in MARKER_NAMES if n not in markers]
         raise InputError(f"maps no source to {missing} (set partial = true if intended)", path=p,
                          field="markers")
-    return MarkerMapping(doc.get("name", p.stem), dict(markers), doc.get("units"), doc["partial"], p)
+    return MarkerMapping(doc.get("name", p.stem), dict(markers), doc.get("units"), doc["partial"], p,
+                         doc["align"])
 
 
 def known_mappings() -> list[MarkerMapping]:
@@ -90,6 +96,9 @@ def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Mar
                 tracks = (" (or, if its columns are tracks -- EMA sensors, blendshape weights -- set the "
                           "manifest's kind column to tracks or add a '# kind: tracks' line)"
                           if motion.path is not None and motion.path.suffix.lower() == ".csv" else "")
+                if have & set(MARKER_NAMES):  # canonical names but < 3 skull markers: a head-space capture?
+                    tracks += ("; canonical names with fewer than 3 skull markers need a mapping with "
+                               "partial = true, and align = \"none\" if the takes are already in head space")
                 raise InputError(f"markers {missing[:6]}{'...' if len(missing) > 6 else ''} are missing "
                                  f"and no mapping in {MAPPINGS_DIR} fits the file's {sorted(have)[:6]}"
                                  f"{'...' if len(have) > 6 else ''}; pass a mapping file (the manifest's "
@@ -224,4 +233,4 @@ def load_markers(path: str | Path, fps: float = 60, units: str | None = None,
     if not low <= size <= high:
         log.warning("%s: %s %.1f mm, implausible for a face; are the units right (%s)? Set them with a "
                     "'# units: cm' line, the manifest's units column or the mapping's units", path, what, size, said)
-    return replace(motion, points=pts, fps=float(fps), source_fps=motion.fps)
+    return replace(motion, points=pts, fps=float(fps), source_fps=motion.fps, align=m.align)

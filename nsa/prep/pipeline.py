@@ -81,12 +81,30 @@ def skull_markers(names: Sequence[str], rigid: Sequence[str] = RIGID_MARKERS,
     need = f"alignment needs at least 3 skull markers not on one line, of {', '.join(rigid)}"
     if len(present) < 3:
         raise InputError(f"{need}; the takes have {', '.join(present) or 'none'} "
-                         f"({len(names)} markers)", field="markers")
+                         f"({len(names)} markers). If they are already in head space (a head-mounted "
+                         f"camera, a solver's stabilised export), say so with align = \"none\" in the "
+                         f"capture mapping", field="markers")
     pts = CANONICAL_FACE[indices(present)] if skull is None else np.asarray(skull, dtype=np.float64)
     sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
     if sv[1] < COLLINEAR_RATIO * sv[0]:
         raise InputError(f"{need}; the takes' {', '.join(present)} lie on one line", field="markers")
     return present
+
+
+ALIGN_MODES = ("skull", "none")
+
+
+def take_alignment(takes: Sequence[Any]) -> str:
+    """How the takes are to be aligned: ``"skull"`` (per frame, on the skull markers) or
+    ``"none"`` (their capture mapping says they are already in head space: ``TakeData.align``).
+    Takes that disagree are an InputError naming the first that differs: one model, one head frame."""
+    first = getattr(takes[0], "align", "skull")
+    for tk in takes[1:]:
+        if getattr(tk, "align", "skull") != first:
+            raise InputError(f"take {getattr(tk, 'take_id', '?')} has align = {getattr(tk, 'align', 'skull')!r} "
+                             f"but the first take {getattr(takes[0], 'take_id', '?')} has {first!r}; every take "
+                             "of a set needs the same alignment (the capture mapping's align)", field="align")
+    return str(first)
 
 
 class Preprocessor:
@@ -98,6 +116,12 @@ class Preprocessor:
     The takes' markers (``markers_``, canonical order) are the canonical 30 or any subset of them
     that keeps three skull markers not on one line (:func:`skull_markers`); alignment fits on the
     ``rigid`` markers present (``rigid_``).
+
+    Takes whose capture mapping says ``align = "none"`` (already in head space: ``align_`` is
+    ``"none"``) need no skull marker: the per-frame fit is skipped, and one rigid transform for the
+    whole set (``head_transform_``, (4, 3): R's rows, then t) places the reference performer's mean
+    face on the canonical face's same markers, as the skull fit places its mean skull, so the
+    output is in the same head frame; ``rigid_`` is empty and ``align`` returns no head pose.
     """
 
     def __init__(self, variance: float = 0.95, reference: str | None = None,
@@ -124,22 +148,33 @@ class Preprocessor:
         ref_frames = np.concatenate(by_perf[ref])
         self.reference_ = ref
         self.markers_ = names
-        present = [names.index(n) for n in self.rigid if n in names]
-        self.rigid_ = skull_markers(names, self.rigid, ref_frames[0, present] if present else None)
-        rig = [names.index(n) for n in self.rigid_]
-        self.rigid_idx_ = np.asarray(rig)
-        # The reference's mean skull, placed rigidly on the canonical face so that aligned
-        # markers are in the head frame of nsa.prep.headframe whatever the capture's axes.
-        mean_skull = procrustes_mean(ref_frames[:, rig])
-        s, R, t = umeyama(mean_skull, CANONICAL_FACE[indices(self.rigid_)], with_scale=False)
-        self.ref_shape_ = mean_skull @ R.T + t
+        self.align_ = take_alignment(takes)
+        if self.align_ == "none":
+            self.rigid_, self.rigid_idx_ = (), np.zeros(0, dtype=np.int64)
+            # Already in head space: one rigid placement of the reference's mean face on the
+            # canonical face (no scale: the capture's mm stay mm), no per-frame transform.
+            _, R, t = umeyama(ref_frames.mean(axis=0), CANONICAL_FACE[indices(names)], with_scale=False)
+            self.head_transform_ = np.vstack([R, t[None]])
+            self.ref_shape_ = ref_frames.mean(axis=0) @ R.T + t
+        else:
+            present = [names.index(n) for n in self.rigid if n in names]
+            self.rigid_ = skull_markers(names, self.rigid, ref_frames[0, present] if present else None)
+            rig = [names.index(n) for n in self.rigid_]
+            self.rigid_idx_ = np.asarray(rig)
+            # The reference's mean skull, placed rigidly on the canonical face so that aligned
+            # markers are in the head frame of nsa.prep.headframe whatever the capture's axes.
+            mean_skull = procrustes_mean(ref_frames[:, rig])
+            s, R, t = umeyama(mean_skull, CANONICAL_FACE[indices(self.rigid_)], with_scale=False)
+            self.ref_shape_ = mean_skull @ R.T + t
         aligned: dict[str, np.ndarray] = {}
         residuals = []
         for p, xs in by_perf.items():
             outs = [self.align(x) for x in xs]
             aligned[p] = np.concatenate([a for a, _ in outs])
-            residuals += [s.residual_mm for _, s in outs]
-        self.align_residual_mm_ = float(np.sqrt(np.mean(np.concatenate(residuals) ** 2)))
+            residuals += [s.residual_mm for _, s in outs if s is not None]
+        # NaN: no skull fit, so no residual to report (align = "none")
+        self.align_residual_mm_ = float(np.sqrt(np.mean(np.concatenate(residuals) ** 2))) if residuals \
+            else float("nan")
         offsets, self.identity_iterations_ = identity_offsets(aligned, ref, tol=self.identity_tol)
         self.identity_residual_mm_ = identity_residual(aligned, offsets, ref)
         self.performers_ = tuple(sorted(offsets))
@@ -147,9 +182,10 @@ class Preprocessor:
         X = np.concatenate([(aligned[p] + offsets[p]).reshape(-1, 3 * len(names)) for p in self.performers_])
         self.pca_ = PCA(self.variance, self.max_components).fit(X)
         self.n_components_ = self.pca_.n_components_
-        log.info("preprocessor: %d performers, %d frames, alignment residual %.3f mm, %d PCA "
-                 "components keep %.1f%%", len(by_perf), X.shape[0], self.align_residual_mm_,
-                 self.n_components_, 100 * self.pca_.explained_variance_ratio_.sum())
+        log.info("preprocessor: %d performers, %d frames, %s, %d PCA components keep %.1f%%", len(by_perf),
+                 X.shape[0], "alignment skipped (align = none: already in head space)" if self.align_ == "none"
+                 else f"alignment residual {self.align_residual_mm_:.3f} mm", self.n_components_,
+                 100 * self.pca_.explained_variance_ratio_.sum())
         return self
 
     def _require_fit(self) -> None:
@@ -157,12 +193,15 @@ class Preprocessor:
             raise RuntimeError("Preprocessor is not fitted; call fit(takes) or from_arrays(...) first")
 
     # --- per-take operations ----------------------------------------------------------------------
-    def align(self, markers: np.ndarray) -> tuple[np.ndarray, Similarity]:
-        """Head pose out: frames in the reference head frame, and the fitted transforms."""
+    def align(self, markers: np.ndarray) -> tuple[np.ndarray, Similarity | None]:
+        """Head pose out: frames in the reference head frame, and the fitted transforms (None for
+        takes already in head space: there is no head pose to remove)."""
         if not hasattr(self, "ref_shape_"):
             self._require_fit()
-        return align_to_reference(_check_markers(markers, len(self.markers_)), self.ref_shape_,
-                                  list(self.rigid_idx_), self.scale)
+        x = _check_markers(markers, len(self.markers_))
+        if self.align_ == "none":
+            return x @ self.head_transform_[:3].T + self.head_transform_[3], None
+        return align_to_reference(x, self.ref_shape_, list(self.rigid_idx_), self.scale)
 
     def offset_for(self, performer: str, aligned: np.ndarray | None = None) -> np.ndarray:
         """The identity shift of ``performer``; for one not seen in ``fit``, the shift that moves
@@ -219,6 +258,9 @@ class Preprocessor:
             f"{prefix}stats": np.array([self.align_residual_mm_, self.identity_residual_mm_,
                                         self.identity_iterations_]),
             f"{prefix}markers": np.array(self.markers_),
+            # only for takes in head space, so a skull-aligned model's file is as it was
+            **({f"{prefix}align": np.array(self.align_), f"{prefix}head_transform": self.head_transform_}
+               if self.align_ == "none" else {}),
         }
 
     @classmethod
@@ -234,7 +276,13 @@ class Preprocessor:
                        tol, None if maxc < 0 else int(maxc))
             self.reference_ = str(a["reference"])
             self.markers_ = names
+            self.align_ = str(a["align"]) if "align" in a else "skull"
+            if self.align_ not in ALIGN_MODES:
+                raise ModelFileError(f"stored alignment {self.align_!r} is not one of {ALIGN_MODES}",
+                                     field=f"{prefix}align")
             self.rigid_ = self.rigid
+            if self.align_ == "none":
+                self.head_transform_ = a["head_transform"].astype(np.float64).reshape(4, 3)
             if not set(self.rigid_) <= set(names):
                 raise ModelFileError(f"stored skull markers {list(self.rigid_)} are not among its markers",
                                      field=f"{prefix}rigid")

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nsa.io.atomic import atomic_path
-from nsa.markers import MARKER_GROUPS, MARKER_INDEX
+from nsa.markers import MARKER_GROUPS
 
 if TYPE_CHECKING:
     from nsa.dataset import TakeData
@@ -65,7 +65,9 @@ def show_take(take: TakeData, prep: Preprocessor, out: str | Path, n_params: int
     for col, (ax_i, name) in enumerate(() if tracks else ((0, "front (x, y)"), (2, "side (z, y)")), start=1):
         a = fig.add_subplot(grid[:, col])
         for g, (group, names) in enumerate(MARKER_GROUPS.items()):
-            idx = [MARKER_INDEX[n] for n in names]
+            idx = [take.marker_names.index(n) for n in names if n in take.marker_names]  # a reduced set's own
+            if not idx:
+                continue
             color = f"C{g}"
             for j in idx:
                 a.plot(X[:, j, ax_i], X[:, j, 1], lw=0.6, alpha=0.6, color=color)

@@ -44,9 +44,9 @@ def _mapping(folder: Path, names: tuple[str, ...]) -> Path:
     return path
 
 
-def _t1(raw) -> tuple[float, float, float]:
-    """T1 mean RMS (mm) of avhmm on ``KEPT`` markers, of the mean face on them, and on all of the
-    takes' own markers."""
+def _t1(raw, kept: tuple[str, ...] = KEPT) -> tuple[float, float, float]:
+    """T1 mean RMS (mm) of avhmm on the ``kept`` markers, of the mean face on them, and on all of
+    the takes' own markers."""
     from nsa.hmm.synth import PAPER, Synthesizer
     from nsa.hmm.takes import features_config, prepare_takes
     from nsa.hmm.train import fit_models, fit_preprocessor, hmm_params
@@ -61,7 +61,7 @@ def _t1(raw) -> tuple[float, float, float]:
     entries = fit_models(train, "person-action", hmm_params({"n_states": 4, "random_state": 0, "n_restarts": 1,
                                                              "n_iter": 10}))
     models = {(e.person, e.action): e.model for e in entries}
-    keep = [prep.markers_.index(n) for n in KEPT]
+    keep = [prep.markers_.index(n) for n in kept]
     hmm, mean, own = [], [], []
     for tk in test:
         X = Synthesizer(models[tk.performer, tk.action], prep, PAPER).synthesize(tk.A)
@@ -123,24 +123,40 @@ def test_synth_writes_the_models_markers(corpus, tmp_path) -> None:
         assert read_motion(out).names == KEPT, suffix
 
 
+def _lab_copy(corpus: Path, dst: Path) -> Path:
+    """The corpus as a lab's data set folder: its manifest names a mapping of the ``KEPT`` markers."""
+    shutil.copytree(corpus, dst)
+    _mapping(dst, KEPT)
+    rows = list(csv.DictReader(open(dst / "manifest.csv")))
+    with open(dst / "manifest.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows([{**r, "mapping": "lab.toml"} for r in rows])
+    return dst
+
+
 @pytest.mark.slow  # the quick protocol end to end (~20 s on a loaded 2-core machine)
 def test_nsa_eval_scores_a_reduced_set_on_its_markers(corpus, tmp_path) -> None:
     import json
 
     from nsa.cli import main
 
-    shutil.copytree(corpus, tmp_path / "lab")
-    _mapping(tmp_path / "lab", KEPT)
-    rows = list(csv.DictReader(open(tmp_path / "lab" / "manifest.csv")))
-    with open(tmp_path / "lab" / "manifest.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows([{**r, "mapping": "lab.toml"} for r in rows])
+    _lab_copy(corpus, tmp_path / "lab")
     assert main(["eval", str(tmp_path / "lab"), "--protocol", "quick", "--jobs", "1",
                  "--json", str(tmp_path / "e.json")]) == 0
     s = json.loads((tmp_path / "e.json").read_text())["summary"]
     assert all(np.isfinite(s[m]["T1_mean_rms_mm"]) for m in s)
     assert s["avhmm"]["T1_mean_rms_mm"] < s["mean_face"]["T1_mean_rms_mm"]
+
+
+def test_corpus_show_plots_a_reduced_set(corpus, tmp_path) -> None:
+    """It indexed the 30 canonical positions into the take's 18 markers (an IndexError)."""
+    from nsa.research.plots import corpus_show
+
+    lab = _lab_copy(corpus, tmp_path / "lab")
+    take = Dataset.load(lab).takes[0].take_id
+    out = corpus_show(lab / take, tmp_path / "show.png")
+    assert out["frames"] > 0 and (tmp_path / "show.png").stat().st_size > 10_000
 
 
 def test_alignment_needs_three_skull_markers_not_on_one_line(corpus) -> None:
@@ -375,3 +391,122 @@ def test_replay_and_its_files_use_the_models_markers(corpus, tmp_path) -> None:
                paced=False, frame_clock=clock)
     assert s["stop_reason"] == "end of clip" and s["frames_played"] == s["frames"] > 0
     assert read_c3d(tmp_path / "out" / "markers.c3d").names == KEPT
+
+
+# -- align = "none": takes already in head space ---------------------------------------------------
+FACE_ONLY = tuple(n for n in MARKER_NAMES if n not in ("FH_L", "FH_C", "FH_R", "NB", "NT"))  # no skull marker
+#: Pre-registered bounds (/tmp/nsa_coord/M_capture_align_c3daudio.md, 05:55 UTC, before any run):
+#: without alignment a take rotated per frame trains to at least this factor of the aligned error ...
+UNALIGNED_FACTOR = 2.0
+#: ... and the same takes stabilised, with align = "none", within this fraction of the aligned error.
+STABILISED_TOL = 0.10
+
+
+def _head_mapping(folder: Path, names: tuple[str, ...], align: str = '"none"') -> Path:
+    path = folder / "head.toml"
+    path.write_text(f'name = "head"\npartial = true\nalign = {align}\n[markers]\n'
+                    + "".join(f'{n} = "{n}"\n' for n in names))
+    return path
+
+
+def _stabilised(raw) -> list:
+    """Each take as a head-stabilised export holds it: every frame in the head frame (the skull fit
+    of a preprocessor fitted on all takes, as a solver would remove the head pose)."""
+    from nsa.prep.pipeline import Preprocessor
+
+    prep = Preprocessor().fit(raw)
+    return [replace(tk, markers=prep.align(tk.markers)[0]) for tk in raw]
+
+
+def _rotated(takes, seed: int) -> list:
+    """Smooth head motion put back on head-space takes: per frame a rotation of up to 15 degrees
+    about each axis and a translation of up to 10 mm (sines of 0.4-1.2 Hz, random phases)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for tk in takes:
+        t = np.arange(tk.n_frames)[:, None] / tk.fps
+        f, ph = rng.uniform(0.4, 1.2, (2, 3)), rng.uniform(0, 2 * np.pi, (2, 3))
+        R = Rotation.from_euler("xyz", 15 * np.sin(2 * np.pi * f[0] * t + ph[0]), degrees=True).as_matrix()
+        shift = 10 * np.sin(2 * np.pi * f[1] * t + ph[1])
+        out.append(replace(tk, markers=np.einsum("tij,tmj->tmi", R, tk.markers) + shift[:, None]))
+    return out
+
+
+def test_alignment_matters_for_a_take_rotated_per_frame(corpus) -> None:
+    print("[seed] head motion: seed=11")
+    moving = _rotated(_stabilised(Dataset.load(corpus).load_takes()), seed=11)
+    aligned = _t1(moving, FACE_ONLY)[0]
+    unaligned = _t1([replace(tk, align="none") for tk in moving], FACE_ONLY)[0]
+    print(f"[align] T1 on the {len(FACE_ONLY)} face markers of takes rotated per frame: skull-aligned "
+          f"{aligned:.3f} mm, align = none {unaligned:.3f} mm (x{unaligned / aligned:.2f})")
+    assert unaligned >= UNALIGNED_FACTOR * aligned
+
+
+def test_a_stabilised_export_without_skull_markers_trains_as_the_aligned_capture(corpus, tmp_path) -> None:
+    """The corpus as a head-mounted rig or a solver exports it: head space, no skull markers, a
+    mapping saying align = "none". Through files, manifest and mapping, it trains to the aligned
+    capture's error on the same markers, and the model says alignment was skipped."""
+    from nsa.hmm.bank import Bank
+    from nsa.hmm.train import train_bank
+    from nsa.io.mocap import Motion, write_c3d
+    from nsa.markers import indices
+
+    ds = Dataset.load(corpus)
+    raw = ds.load_takes()
+    folder = tmp_path / "hmc"
+    folder.mkdir()
+    _head_mapping(folder, FACE_ONLY)
+    rows = ["take_id,performer,sex,action,take,audio,motion,mapping"]
+    for r, tk in zip(ds.takes, _stabilised(raw)):
+        write_c3d(folder / f"{r.take_id}.c3d", Motion(FACE_ONLY, tk.markers[:, indices(FACE_ONLY)], tk.fps))
+        rows.append(f"{r.take_id},{r.performer},{r.sex},{r.action},{r.take},{r.audio},{r.take_id}.c3d,head.toml")
+    (folder / "manifest.csv").write_text("\n".join(rows) + "\n")
+    hmc = Dataset.load(folder)
+    takes = hmc.load_takes()
+    assert {(t.align, t.marker_names) for t in takes} == {("none", FACE_ONLY)}
+    aligned, mean_face, _ = _t1(raw, FACE_ONLY)
+    head_space = _t1(takes, FACE_ONLY)[0]
+    print(f"[align none] T1 on the {len(FACE_ONLY)} face markers: skull-aligned capture {aligned:.4f} mm, "
+          f"stabilised export with align = none {head_space:.4f} mm ({head_space / aligned - 1:+.2%}), "
+          f"mean face {mean_face:.3f} mm")
+    assert abs(head_space / aligned - 1) <= STABILISED_TOL
+    bank = train_bank(hmc, "action", 3, 0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5})
+    bank.save(tmp_path / "b")
+    prep = Bank.load(tmp_path / "b").preprocessor
+    assert prep.align_ == "none" and prep.rigid_ == () and np.isnan(prep.align_residual_mm_)
+    # in the canonical head frame, as an aligned model's output is: its mean face on the canonical one
+    from nsa.prep.headframe import CANONICAL_FACE
+
+    assert np.sqrt(((prep.mean_face_ - CANONICAL_FACE[indices(FACE_ONLY)]) ** 2).sum(-1).mean()) < 10.0
+    aligned_prep = train_bank(ds, "action", 3, 0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5}).preprocessor
+    assert "prep_align" not in aligned_prep.to_arrays()  # a skull-aligned model's file is as it was
+    assert prep.align(takes[0].markers)[1] is None  # no head pose to remove
+    from nsa.hmm.takes import features_config, prepare_takes
+
+    with pytest.raises(InputError, match="has align = 'skull' but the model was trained on takes with align = 'none'"):
+        prepare_takes([replace(takes[0], align="skull")], prep, features_config())
+
+
+def test_no_skull_markers_and_no_align_none_is_refused_naming_the_fix(corpus, tmp_path) -> None:
+    from nsa.prep.pipeline import Preprocessor
+
+    ds = Dataset.load(corpus)
+    m = _head_mapping(tmp_path, FACE_ONLY, '"skull"')
+    takes = Dataset(ds.folder, [replace(r, mapping=str(m)) for r in ds.takes]).load_takes()
+    with pytest.raises(InputError, match='the takes have none .*align = "none" in the capture mapping') as e:
+        Preprocessor().fit(takes)
+    assert "\n" not in str(e.value)
+    mixed = [replace(tk, align="none") if i == 1 else tk for i, tk in enumerate(ds.load_takes())]
+    with pytest.raises(InputError, match=f"take {mixed[1].take_id} has align = 'none' but the first take"):
+        Preprocessor().fit(mixed)
+
+
+@pytest.mark.parametrize("value, match", [('"nome"', "align: expected one of 'skull', 'none', got 'nome'"), ("3", "align")])
+def test_a_bad_align_value_is_a_one_line_error_naming_the_field(tmp_path, value, match) -> None:
+    from nsa.prep.markers import load_mapping
+
+    with pytest.raises(InputError, match=match) as e:
+        load_mapping(_head_mapping(tmp_path, FACE_ONLY, value))
+    assert "\n" not in str(e.value) and "align" in str(e.value)

@@ -99,10 +99,12 @@ def test_a_mapping_that_does_not_fit_is_one_line(takes, tmp_path, capsys) -> Non
     other.write_text(_lab_mapping(tmp_path / "o.toml").read_text().replace('"lab_jaw_l"', '"LJaw"'))
     err = _one_line_error([*play, "--mapping", str(other), "--units", "cm"], capsys)
     assert "LJaw" in err and "lacks" in err
-    # a partial mapping imports, but the rig's retarget needs all 30 markers
+    # a partial mapping plays on its markers, through the rig's retarget fitted on them (it was refused
+    # before reduced sets played: tests/sim/test_retarget_subset.py)
     partial = _lab_mapping(tmp_path / "partial.toml", tuple(n for n in MARKER_NAMES if n != "JAW_L"), partial=True)
-    err = _one_line_error([*play, "--mapping", str(partial), "--units", "cm"], capsys)
-    assert "JAW_L" in err and "--mapping" in err
+    capsys.readouterr()
+    assert main([*play, "--mapping", str(partial), "--units", "cm", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["input_markers"] == [n for n in MARKER_NAMES if n != "JAW_L"]
     # a servo trajectory takes no marker layout
     servo = tmp_path / "servo.csv"
     servo.write_text("time_s,jaw\n0,0\n0.1,0\n")

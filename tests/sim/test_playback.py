@@ -86,8 +86,8 @@ def test_servo_csv_motion(tmp_path: Path) -> None:
     rig = load_rig()
     p = tmp_path / "servo.csv"
     p.write_text("time_s,jaw,lid_l\n" + "".join(f"{k / 30:.6f},0.1,0.5\n" for k in range(10)))
-    q, fps, kind = load_motion(p, rig)
-    assert kind == "servos" and fps == pytest.approx(30.0) and q.shape == (10, len(rig.servos))
+    q, fps, kind, names = load_motion(p, rig)
+    assert kind == "servos" and names == () and fps == pytest.approx(30.0) and q.shape == (10, len(rig.servos))
     assert np.all(q[:, rig.servo_names.index("jaw")] == 0.1)
     assert np.all(q[:, rig.servo_names.index("brow_inner_l")] == rig.servo("brow_inner_l").neutral)
     p.write_text("time_s,jaw,lip_up\n0,0,0\n0.1,0,0\n")

@@ -92,3 +92,95 @@ def test_a_model_and_a_retarget_of_other_markers_are_refused_by_name(face_rig, f
         _live_retarget(model, face_rig.config, str(full.save(tmp_path / "f.npz")))
     with pytest.raises(InputError, match=r"reads 25 markers but the model gives 30 \(lacking \[\], extra \['NT'"):
         sub.check_markers(MARKER_NAMES)
+
+
+# -- nsa sim play on a reduced set -----------------------------------------------------------------
+def _rig_take(face_rig, path, names, n_frames: int = 120):
+    """A take the rig can play: FK sites of a smooth path through 4 sampled poses, its ``names``
+    markers written to a C3D (the rig's head frame is the capture's)."""
+    from nsa.io.mocap import Motion, write_c3d
+
+    key = face_rig.sample_poses(4, np.random.default_rng(SEED))
+    t = np.linspace(0, 3, n_frames)
+    q = np.stack([np.interp(t, np.arange(4), key[:, j]) for j in range(key.shape[1])], axis=1)
+    sites = face_rig.fk(q)
+    write_c3d(path, Motion(tuple(names), sites[:, indices(names)], 60.0))
+    return sites
+
+
+def _sim_play(capsys, *args: str) -> dict:
+    import json
+
+    from nsa.cli import main
+
+    capsys.readouterr()
+    assert main(["sim", "play", *args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_sim_play_plays_a_reduced_marker_file_with_a_retarget_on_its_markers(face_rig, fits, tmp_path,
+                                                                               capsys) -> None:
+    full, sub = fits
+    _rig_take(face_rig, tmp_path / "full.c3d", MARKER_NAMES)
+    _rig_take(face_rig, tmp_path / "sub.c3d", NO_LIDS)
+    full.save(tmp_path / "full.npz")
+    sub.save(tmp_path / "sub.npz")
+    a = _sim_play(capsys, str(tmp_path / "full.c3d"), "--retarget", str(tmp_path / "full.npz"))
+    b = _sim_play(capsys, str(tmp_path / "sub.c3d"), "--retarget", str(tmp_path / "sub.npz"))
+    ea, eb = a["marker_error_mm"], b["marker_error_mm"]
+    with capsys.disabled():
+        print(f"[sim play] marker error rms: 30 markers {ea['rms']:.3f} mm, {len(NO_LIDS)} markers {eb['rms']:.3f} "
+              f"mm; by group {eb['rms_by_group']}")
+    assert b["frames"] == a["frames"] == 120 and not b["limit_violations"] and not b["speed_violations"]
+    assert "lids" not in eb["rms_by_group"] and set(eb["rms_by_group"]) == set(ea["rms_by_group"]) - {"lids"}
+    # the same bound as the retarget's own on held-out poses (above): the reduced set follows as well
+    assert eb["rms"] <= 1.5 * ea["rms"] + 0.5
+    # a retarget of other markers is refused by name, in one line, before anything plays
+    from nsa.cli import main
+
+    assert main(["sim", "play", str(tmp_path / "sub.c3d"), "--retarget", str(tmp_path / "full.npz")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"the retarget reads 30 markers but the motion gives {len(NO_LIDS)} (lacking ['NT', 'LID_UP_L'" in err
+
+
+def test_the_default_retarget_of_a_reduced_set_is_its_own_fit_and_file(face_rig, tmp_path, monkeypatch) -> None:
+    """What replay, live, demo and sim play use without --retarget: the rig's fit on the set's
+    markers, cached under its own key; the canonical 30 keep the key (and the file) they had."""
+    import hashlib
+    from pathlib import Path
+
+    import nsa.retarget as rt
+    import sim.rig as simrig
+
+    fitted = []
+
+    def small_fit(rig, **kw):  # the real fit, on fewer poses
+        fitted.append(kw.get("markers"))
+        return fit_retarget(rig, n_samples=200, seed=SEED, **kw, **HYPER)
+
+    monkeypatch.setattr(simrig, "cache_dir", lambda: tmp_path)
+    monkeypatch.setattr(simrig, "fit_retarget", small_fit)
+    ret = simrig.default_retarget(markers=NO_LIDS)
+    assert ret.markers_ == NO_LIDS and fitted == [NO_LIDS]
+    assert simrig.default_retarget(markers=NO_LIDS).markers_ == NO_LIDS and len(fitted) == 1  # cached
+    assert simrig.default_retarget().markers_ == MARKER_NAMES and fitted[-1] == MARKER_NAMES
+    h = hashlib.sha256()  # the key the canonical 30 had before reduced sets got their own
+    for p in (face_rig.config.path, simrig.RIG_XML, face_rig.model_path, Path(rt.__file__)):
+        h.update(Path(p).read_bytes() if p is not None else b"")
+    files = sorted(f.name for f in tmp_path.glob("retarget_*.npz"))
+    assert len(files) == 2 and f"retarget_{h.hexdigest()[:16]}.npz" in files
+
+
+def test_sim_play_takes_a_head_space_file_as_it_is_with_align_none(face_rig, tmp_path) -> None:
+    from sim.playback import load_motion
+
+    face = tuple(n for n in MARKER_NAMES if n not in ("FH_L", "FH_C", "FH_R", "NB", "NT"))
+    sites = _rig_take(face_rig, tmp_path / "hmc.c3d", face)
+    for align in ("none", "skull"):
+        (tmp_path / f"{align}.toml").write_text(f'name = "hmc"\npartial = true\nalign = "{align}"\n[markers]\n'
+                                                + "".join(f'{n} = "{n}"\n' for n in face))
+    m, fps, kind, names = load_motion(tmp_path / "hmc.c3d", face_rig.config, mapping=tmp_path / "none.toml")
+    assert (kind, names, fps) == ("markers", face, 60.0)
+    np.testing.assert_allclose(m, sites[:, indices(face)], atol=1e-3)  # C3D floats; no transform
+    with pytest.raises(InputError, match='align = "none"'):
+        load_motion(tmp_path / "hmc.c3d", face_rig.config, mapping=tmp_path / "skull.toml")
