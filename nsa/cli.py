@@ -325,7 +325,7 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
         raise InputError("--mapping and --units are for a marker file, but this is a tracks file",
                          path=args.motion, field="--mapping" if args.mapping else "--units")
     layout = {"units": args.units, "mapping": args.mapping}  # the performer's capture: motion and --neutral
-    motion, fps, kind = tracks[:3] if tracks else load_motion(args.motion, rig.config, **layout)
+    motion, fps, kind, markers = (*tracks[:3], ()) if tracks else load_motion(args.motion, rig.config, **layout)
     neutral = None
     if args.tracks_map is not None and kind != "tracks":
         raise InputError("--tracks-map maps tracks, but this is a marker or servo file", path=args.motion,
@@ -337,18 +337,23 @@ def cmd_sim_play(args: argparse.Namespace) -> int:
             raise InputError("a tracks retarget cannot map markers; give a marker retarget "
                              "(nsa retarget fit)", path=args.retarget, field="--retarget")
         if args.neutral == "canonical":
-            neutral = CANONICAL_FACE
+            from nsa.markers import indices
+
+            neutral = CANONICAL_FACE[indices(markers)]
         elif args.neutral == "median":
             neutral = estimate_neutral(motion)
         else:  # a recording of the performer at rest (or any of their takes)
-            rest, _, rest_kind = load_motion(args.neutral, rig.config, **layout)
+            rest, _, rest_kind, rest_markers = load_motion(args.neutral, rig.config, **layout)
             if rest_kind != "markers":
                 raise InputError("expected a marker file", path=args.neutral, field="--neutral")
+            if rest_markers != markers:
+                raise InputError(f"the rest file has {len(rest_markers)} markers, the motion {len(markers)}; "
+                                 "expected the same markers", path=args.neutral, field="--neutral")
             neutral = estimate_neutral(rest)
     marker_retarget = Retarget.load(args.retarget) if args.retarget and kind == "markers" else None
     report = play(motion, fps, rig=rig.config, retarget=marker_retarget,
                   source_neutral=neutral, lead_frames=args.lead_frames, refine_steps=args.refine,
-                  plan=not args.no_plan)
+                  plan=not args.no_plan, **({"markers": markers} if kind == "markers" else {}))
     summary = report.to_json() | {"motion": str(args.motion)} | ({"tracks": tracks[3]} if tracks else {})
     if args.render:
         from sim.render import plot_servos, render_video
@@ -611,7 +616,7 @@ def _live_retarget(bank: Any, rig: Any, path: str | None = None, tracks_map: str
     else:
         from sim.rig import default_retarget
 
-        ret = default_retarget(rig.path)
+        ret = default_retarget(rig.path, markers=markers)  # a reduced set: the rig's fit on its markers
     ret.check_markers(markers)
     return ret.with_source(bank_neutral_face(bank))
 
