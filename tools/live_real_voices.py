@@ -48,6 +48,10 @@ WORLD_FIRST = 200  # held-out world speakers start here (tools/world_dev.py)
 
 
 def _shown(choice: dict[str, Any], min_confidence: float) -> str:
+    """The action a choice shows; "hedge" for the live hedge's mixture (``[select]
+    hedge_confidence``), which is never the right action; "none" when not animated."""
+    if choice.get("hedged"):
+        return "hedge"
     animated = choice["model"] is not None and choice["confidence"] >= min_confidence \
         and choice["action"] not in ("other", "unknown")
     return str(choice["action"]) if animated else "none"
