@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
@@ -1537,7 +1538,15 @@ _received: list[int] = []
 
 def _interrupt(signum: int, frame: Any) -> None:
     _received.append(signum)
-    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+    if len(_received) == 1:
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+    # A second signal while the first one's safe stop runs (Ctrl-C pressed twice, SIGINT then
+    # SIGTERM from a supervisor) must not cut it short: raised inside the torque-off transfer it
+    # left torque on. Every stop is bounded (bus timeouts, the output process's stop timeout).
+    try:
+        os.write(2, b"nsa: already stopping safely (torque first); SIGKILL ends it at once\n")
+    except OSError:
+        pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
