@@ -11,6 +11,10 @@ and ``mapping`` (a config/mappings name or a path) are only needed for files tha
 markers) and ``channels`` (a tracks take's columns: space-separated names or patterns such as
 ``*_x *_y *_z``; default all) describe tracks takes: named channels in their own units.
 
+``audio = c3d:CHANNEL`` takes the audio from the take's motion C3D: the analog channel of that
+label (a voice recorded into the mocap system's analog board), synchronous with the markers
+(:func:`load_take_audio`).
+
 ``offset_s`` (default 0) syncs audio and motion captured from different start instants: **the
 motion starts ``offset_s`` seconds after the audio** (negative: before it). It is applied before
 the two are trimmed to a common length, to the audio sample (:func:`apply_offset`).
@@ -36,7 +40,7 @@ import numpy as np
 from nsa.errors import InputError
 from nsa.features import frame_count, samples_for_frames
 from nsa.io.atomic import write_text
-from nsa.io.audio import CLIP_WARN_FRACTION, load_audio
+from nsa.io.audio import CLIP_WARN_FRACTION, Audio, load_audio, resample
 from nsa.io.mocap import declared_kind
 from nsa.markers import ACTIONS, MARKER_NAMES
 from nsa.prep.markers import load_markers
@@ -70,6 +74,7 @@ class TakeRecord:
     kind: str | None = None
     channels: str | None = None
     offset_s: float = 0.0  # the motion starts this long after the audio
+    audio_channel: str | None = None  # manifest audio = c3d:NAME: that analog channel of the motion C3D (``audio``)
 
 
 @dataclass(frozen=True)
@@ -156,6 +161,36 @@ def apply_offset(samples: np.ndarray, sr: int, frames: np.ndarray, fps: float, o
     return samples[int(round((skip / fps + offset_s) * sr)):], frames[skip:]
 
 
+#: The front end's band reaches 3800 Hz (nsa.features): an analog channel sampled below this loses it.
+MIN_ANALOG_AUDIO_RATE = 8000
+C3D_AUDIO = "c3d:"  # the manifest's audio column: c3d:CHANNEL
+
+
+def load_take_audio(record: TakeRecord, sr: int = 48000, *, warn_clipping: bool = True) -> Audio:
+    """A take's audio at ``sr``: its audio file (``nsa.io.audio.load_audio``), or with ``audio =
+    c3d:CHANNEL`` that analog channel of the motion C3D (``nsa.io.mocap.read_c3d_analog``: in its
+    units, scale and offset applied, not normalised: the front end is level-independent), resampled
+    from ANALOG:RATE. The C3D's analog board samples in step with its frames, so no offset is implied.
+    No full scale is known for an analog channel, so clipping is not measured (0)."""
+    if record.audio_channel is None:
+        return load_audio(record.audio, sr, warn_clipping=warn_clipping)
+    from nsa.io.mocap import read_c3d_analog
+
+    ch = read_c3d_analog(record.motion, record.audio_channel)
+    field = f"take {record.take_id}: audio"
+    rate = int(round(ch.rate))
+    if abs(ch.rate - rate) > 1e-6 * ch.rate:
+        raise InputError(f"analog channel {ch.name!r} is sampled at {ch.rate:g} Hz, not a whole number of "
+                         "hertz", path=record.motion, field=field)
+    if rate < MIN_ANALOG_AUDIO_RATE:
+        raise InputError(f"analog channel {ch.name!r} is sampled at {rate} Hz; audio needs at least "
+                         f"{MIN_ANALOG_AUDIO_RATE} Hz (the front end's band reaches 3.8 kHz)", path=record.motion,
+                         field=field)
+    if not np.isfinite(ch.samples).all():
+        raise InputError(f"analog channel {ch.name!r} holds non-finite samples", path=record.motion, field=field)
+    return Audio(samples=resample(ch.samples, rate, sr), sr=sr, source_sr=rate, path=record.motion)
+
+
 def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,
               max_gap_s: float = 0.25, warn_clipping: bool = True) -> TakeData:
     """Load, import, sync (``record.offset_s``) and trim a take so audio and motion cover the
@@ -165,7 +200,7 @@ def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s:
     lengths. ``warn_clipping``: warn about this file's clipped audio and a manifest ``fps`` its
     motion file does not have (``Dataset.load_takes`` says both once for the set instead).
     """
-    audio = load_audio(record.audio, sr, warn_clipping=warn_clipping)
+    audio = load_take_audio(record, sr, warn_clipping=warn_clipping)
     names: tuple[str, ...] = MARKER_NAMES
     align = "skull"
     if take_kind(record) == "tracks":
@@ -296,9 +331,17 @@ class Dataset:
             try:
                 take = int(get("take") or 0)
                 fps = float(get("fps")) if get("fps") else None
-                audio, motion = (folder / get("audio")).resolve(), (folder / get("motion")).resolve()
+                motion = (folder / get("motion")).resolve()
+                channel = get("audio")[len(C3D_AUDIO):].strip() if get("audio").lower().startswith(C3D_AUDIO) \
+                    else None
+                audio = motion if channel is not None else (folder / get("audio")).resolve()
             except ValueError as e:  # also a NUL byte in a path
                 raise InputError(f"line {i}: {e}", path=manifest) from e
+            if channel is not None and (not channel or motion.suffix.lower() != ".c3d"):
+                raise InputError(f"line {i} ({tid}): audio = {get('audio')!r} " + (
+                    "names no channel; expected c3d:CHANNEL, an analog label of the motion C3D" if not channel
+                    else f"reads a C3D's analog channel, but the motion file is {motion.suffix or 'no'} "
+                         f"{motion.name!r}, not a .c3d"), path=manifest, field="audio")
             if fps is not None and not (np.isfinite(fps) and fps > 0):
                 raise InputError(f"line {i}: fps must be a positive number, got {get('fps')!r}",
                                  path=manifest, field="fps")
@@ -316,7 +359,7 @@ class Dataset:
                                  path=manifest, field="kind")
             takes.append(TakeRecord(tid, get("performer"), get("sex").upper(), get("action"), take,
                                     audio, motion, fps, get("units") or None, _mapping(get("mapping"), folder),
-                                    kind, get("channels") or None, offset_s))
+                                    kind, get("channels") or None, offset_s, channel))
         _warn_unknown_actions(takes, manifest)
         meta_path = folder / "corpus.json"
         meta = {}
@@ -396,7 +439,8 @@ def write_manifest(folder: str | Path, records: Sequence[TakeRecord]) -> Path:
     w.writerow(COLUMNS + (TRACKS_COLUMNS if extra else ()) + (OFFSET_COLUMNS if offsets else ()))
     for r in records:
         w.writerow([r.take_id, r.performer, r.sex, r.action, r.take,
-                    Path(r.audio).resolve().relative_to(folder).as_posix(),
+                    f"{C3D_AUDIO}{r.audio_channel}" if r.audio_channel is not None
+                    else Path(r.audio).resolve().relative_to(folder).as_posix(),
                     Path(r.motion).resolve().relative_to(folder).as_posix(),
                     "" if r.fps is None else f"{r.fps:g}", r.units or "", r.mapping or ""]
                    + ([r.kind or "", r.channels or ""] if extra else [])

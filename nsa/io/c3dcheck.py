@@ -160,8 +160,10 @@ def _check_parameter_shapes(params: dict, endian: str, processor: str, size: int
     for used_key, arrays in _PER_USED.items():
         used = _int_param(params, used_key, endian, processor) or 0
         for key in arrays if used else ():
-            dims = params.get(key, (0, (0,), b""))[1]
-            if not dims or dims[-1] < used:
+            ptype, dims, _ = params.get(key, (0, (0,), b""))
+            # a number with no dimensions is one value: ezc3d writes one channel's SCALE so
+            n = 1 if ptype != -1 and key in params and not dims else (dims[-1] if dims else 0)
+            if n < used:
                 raise InputError(f"{used_key} is {used} but {key} has dimensions {list(dims)}",
                                  path=path, field=key)
     if (_int_param(params, "ROTATION:USED", endian, processor) or 0) > 0:

@@ -460,6 +460,71 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
     return Motion(names[: xyz.shape[1]], xyz, fps, path, (units or file_units).lower())
 
 
+@dataclass(frozen=True)
+class AnalogChannel:
+    """One analog channel of a C3D: ``samples`` (n,) float64 in the channel's ``units`` at ``rate``
+    Hz (ANALOG:RATE), ``channels`` the file's analog labels."""
+
+    name: str
+    samples: np.ndarray
+    rate: float
+    units: str
+    channels: tuple[str, ...]
+    path: Path | None = None
+
+
+def _param(group: dict, name: str, n: int, default: float) -> np.ndarray:
+    """A numeric ANALOG parameter as one value per channel (a single value applies to all)."""
+    v = np.asarray(group[name]["value"], dtype=np.float64).reshape(-1) if name in group else np.zeros(0)
+    if v.size == 0:
+        return np.full(n, default)
+    return np.resize(v, n) if v.size < n else v[:n]
+
+
+def read_c3d_analog(path: str | Path, channel: str) -> AnalogChannel:
+    """The analog channel labelled ``channel`` (ANALOG:LABELS, case and surrounding spaces ignored)
+    of a C3D, read by ezc3d at ANALOG:RATE: the value ``(raw - OFFSET) * SCALE * GEN_SCALE`` of
+    the C3D guide, in the channel's ANALOG:UNITS. ezc3d (1.7) subtracts ``|OFFSET|``; a negative
+    OFFSET (a signed parameter) is put right here. A label the file lacks is an InputError listing
+    its channels."""
+    import ezc3d
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", path=path)
+    check_c3d(path)
+    try:
+        c = ezc3d.c3d(str(path))
+    except (RuntimeError, OSError, ValueError) as e:
+        raise InputError(f"cannot read C3D ({e})", path=path) from e
+    group = c["parameters"].get("ANALOG", {})
+    labels: list[str] = list(group["LABELS"]["value"]) if "LABELS" in group else []
+    i = 2
+    while f"LABELS{i}" in group:  # as POINT: labels past the 255th in LABELS2, ...
+        labels += list(group[f"LABELS{i}"]["value"])
+        i += 1
+    names = tuple(str(n).strip() for n in labels)
+    data = np.asarray(c["data"]["analogs"], dtype=np.float64)
+    n = data.shape[1] if data.ndim == 3 else 0
+    names = names[:n]
+    if not names:
+        raise InputError(f"the C3D holds no analog channels, so no audio channel {channel!r}", path=path,
+                         field="ANALOG")
+    want = [k for k, nm in enumerate(names) if nm.lower() == channel.strip().lower()]
+    if not want:
+        raise InputError(f"no analog channel {channel!r}; the file's channels: {', '.join(names)}", path=path,
+                         field="ANALOG:LABELS")
+    k = want[0]
+    rate = float(np.asarray(group["RATE"]["value"]).reshape(-1)[0]) if "RATE" in group else 0.0
+    if not (np.isfinite(rate) and rate > 0):
+        raise InputError(f"ANALOG:RATE must be positive, got {rate}", path=path, field="ANALOG:RATE")
+    offset = _param(group, "OFFSET", n, 0.0)[k]
+    gain = _param(group, "SCALE", n, 1.0)[k] * _param(group, "GEN_SCALE", 1, 1.0)[0]
+    samples = data[0, k] + (abs(offset) - offset) * gain  # ezc3d took |OFFSET|; the guide says OFFSET
+    units = [str(u).strip() for u in group["UNITS"]["value"]] if "UNITS" in group else []
+    return AnalogChannel(names[k], samples, rate, units[k] if k < len(units) else "", names, path)
+
+
 def _without_subject(names: tuple[str, ...]) -> tuple[str, ...]:
     """Vicon Nexus labels a subject's markers ``Subject:Marker``; with one subject in the file the
     prefix goes, so one mapping file serves every performer (unlabelled ``*12`` points keep their

@@ -41,7 +41,7 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "99259ec9a9cf"),  # M (session 25): align = "none" (the 30-marker bank: every array equal)
+    "bank": ((1,), "994946559408"),  # M (session 25): align = "none", audio = c3d:CHANNEL (the 30-marker WAV bank: every array equal)
     "front end": ((2,), "618b0c64fe82"),
     "classifier": ((2, 5, 1), "4256c39a5fa9"),  # M: _cached/_cached_clips under build_lock (same files)
     "speech gates": ((3, 1), "891d2fbcf5fe"),

@@ -1,0 +1,177 @@
+"""Audio from a C3D's analog channels: labs record the voice into the mocap system's analog board,
+so the C3D holds it beside the markers. The manifest's ``audio = c3d:CHANNEL`` reads that channel
+(``nsa.io.mocap.read_c3d_analog``: ezc3d, ``(raw - OFFSET) * SCALE * GEN_SCALE`` at ANALOG:RATE)
+and a take trains from it as from a WAV.
+
+The files are written by ezc3d itself (float data: the C3D's quantisation is float32's)."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nsa.dataset import Dataset, load_take, write_manifest
+from nsa.errors import InputError
+from nsa.io.audio import resample
+from nsa.io.mocap import Motion, read_c3d, read_c3d_analog, read_motion
+
+#: float32 data: one rounding to store raw = value / (SCALE * GEN_SCALE), one to hand the samples
+#: on as float32 (nsa.io.audio), each within half an ulp.
+F32_RTOL = 2 * 2.0 ** -24 + 1e-12
+
+
+def write_c3d_with_analog(path: Path, motion: Motion, channels: dict[str, np.ndarray], rate: float, *,
+                          scale: list[float] | None = None, gen_scale: float = 1.0,
+                          units: list[str] | None = None) -> Path:
+    """``motion``'s markers and analog ``channels`` (each cut or zero-padded to the frames' span at
+    ``rate``) in one C3D, as a mocap system with an analog board writes it."""
+    import ezc3d
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([float(motion.fps)])
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(motion.names)
+    c.add_parameter("POINT", "UNITS", "mm")
+    c["parameters"]["ANALOG"]["RATE"]["value"] = np.array([float(rate)])
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = tuple(channels)
+    c.add_parameter("ANALOG", "SCALE", scale or [1.0] * len(channels))
+    c["parameters"]["ANALOG"]["GEN_SCALE"]["value"] = np.array([gen_scale])
+    c.add_parameter("ANALOG", "UNITS", units or ["V"] * len(channels))
+    t, m = motion.points.shape[:2]
+    pts = np.ones((4, m, t))
+    pts[:3] = np.transpose(motion.points, (2, 1, 0))
+    c["data"]["points"] = pts
+    n = int(round(t * rate / motion.fps))
+    an = np.zeros((1, len(channels), n))
+    for k, x in enumerate(channels.values()):
+        an[0, k, : min(n, len(x))] = x[:n]
+    c["data"]["analogs"] = an
+    c.write(str(path))
+    return path
+
+
+def _negate_offsets(path: Path, offsets: tuple[int, ...]) -> None:
+    """Set ANALOG:OFFSET (INT16 per channel; ezc3d writes zeros and cannot be told otherwise) in the file."""
+    b = bytearray(path.read_bytes())
+    i = b.find(b"OFFSET")
+    at = i + len("OFFSET") + 2  # the name, then the offset to the next entry
+    kind, ndims, dim = struct.unpack("<bBB", b[at: at + 3])
+    assert (kind, ndims, dim) == (2, 1, len(offsets))
+    b[at + 3: at + 3 + 2 * dim] = struct.pack(f"<{dim}h", *offsets)
+    path.write_bytes(bytes(b))
+
+
+@pytest.fixture(scope="module")
+def voiced(tmp_path_factory, small_corpus) -> Path:
+    """A lab's data set: the corpus's takes with the voice in each C3D's analog channel ``Mic``
+    (48 kHz, 800 samples per frame), a force-plate channel beside it, and no WAV."""
+    from nsa.io.audio import load_audio
+
+    src = Dataset.load(small_corpus)
+    dst = tmp_path_factory.mktemp("voiced")
+    rows = []
+    for r in src.takes[:4]:
+        voice = load_audio(r.audio, None).samples.astype(np.float64)
+        m = read_motion(r.motion)
+        write_c3d_with_analog(dst / f"{r.take_id}.c3d", m, {"Fz1": np.linspace(0, 700, voice.size), "Mic": voice},
+                              48000, scale=[0.5, 0.25], gen_scale=2.0, units=["N", "V"])
+        rows.append(replace(r, audio=dst / f"{r.take_id}.c3d", motion=dst / f"{r.take_id}.c3d", audio_channel="Mic"))
+    write_manifest(dst, rows)
+    return dst
+
+
+def test_the_analog_voice_equals_the_written_one_within_the_c3ds_quantisation(voiced, small_corpus) -> None:
+    """Read back through the manifest, each take's audio is the WAV's, sample for sample, and
+    the markers are the C3D's."""
+    lab, wav = Dataset.load(voiced), Dataset.load(small_corpus)
+    assert (voiced / "manifest.csv").read_text().count(",c3d:Mic,") == len(lab.takes)
+    for r in lab.takes:
+        a, b = load_take(r), load_take(wav.get(r.take_id))
+        assert a.n_frames == b.n_frames and a.audio.dtype == np.float32
+        np.testing.assert_allclose(a.audio, b.audio, rtol=F32_RTOL, atol=1e-12)
+        np.testing.assert_array_equal(a.markers, b.markers)
+    ch = read_c3d_analog(lab.takes[0].motion, "mic")  # labels match without case
+    assert (ch.name, ch.rate, ch.units, ch.channels) == ("Mic", 48000.0, "V", ("Fz1", "Mic"))
+    assert read_c3d(lab.takes[0].motion).names == read_motion(wav.takes[0].motion).names
+
+
+def test_scale_gen_scale_and_a_signed_offset_are_applied_as_the_c3d_guide_defines(tmp_path, rng) -> None:
+    """value = (raw - OFFSET) * SCALE * GEN_SCALE. ezc3d 1.7 subtracts |OFFSET|: for OFFSET -3 it
+    is 2 x 3 x SCALE x GEN_SCALE off."""
+    import ezc3d
+
+    x = rng.normal(0, 0.1, 4800)
+    y = rng.normal(0, 0.1, 4800)
+    m = Motion(("A", "B", "C"), rng.normal(size=(60, 3, 3)), 60.0)
+    path = write_c3d_with_analog(tmp_path / "t.c3d", m, {"Mic": x, "Aux": y}, 4800.0, scale=[0.5, 2.0], gen_scale=4.0)
+    np.testing.assert_allclose(read_c3d_analog(path, "Mic").samples, x, rtol=F32_RTOL, atol=1e-12)
+    _negate_offsets(path, (100, -3))  # raw counts: Mic 100 above zero, Aux 3 below
+    mic, aux = read_c3d_analog(path, "Mic").samples, read_c3d_analog(path, "Aux").samples
+    np.testing.assert_allclose(mic, x - 100 * 0.5 * 4.0, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(aux, y + 3 * 2.0 * 4.0, rtol=1e-6, atol=1e-9)
+    ez = ezc3d.c3d(str(path))["data"]["analogs"][0, 1]
+    np.testing.assert_allclose(ez, y - 3 * 2.0 * 4.0, rtol=1e-6, atol=1e-9)  # what ezc3d alone gives
+
+
+def test_an_analog_rate_other_than_the_models_is_resampled(tmp_path, rng) -> None:
+    from nsa.dataset import TakeRecord, load_take_audio
+
+    voice = rng.normal(0, 0.1, 9600)  # 1 s at 9.6 kHz (160 samples per 60 fps frame)
+    m = Motion(("A", "B", "C"), rng.normal(size=(60, 3, 3)), 60.0)
+    path = write_c3d_with_analog(tmp_path / "t.c3d", m, {"Mic": voice}, 9600.0)
+    rec = TakeRecord("t", "P", "", "laugh", 1, path, path, audio_channel="Mic")
+    a = load_take_audio(rec, 48000)
+    assert (a.sr, a.source_sr, a.samples.size) == (48000, 9600, 48000)
+    np.testing.assert_allclose(a.samples, resample(voice, 9600, 48000), rtol=1e-5, atol=1e-7)
+    low = write_c3d_with_analog(tmp_path / "low.c3d", m, {"Mic": voice[:1200]}, 1200.0)  # 20 per frame
+    with pytest.raises(InputError, match="sampled at 1200 Hz; audio needs at least 8000 Hz") as e:
+        load_take_audio(replace(rec, audio=low, motion=low), 48000)
+    assert "\n" not in str(e.value)
+
+
+def test_a_wrong_channel_is_a_one_line_error_listing_the_channels(voiced) -> None:
+    r = Dataset.load(voiced).takes[0]
+    with pytest.raises(InputError, match=r"no analog channel 'Voice'; the file's channels: Fz1, Mic") as e:
+        load_take(replace(r, audio_channel="Voice"))
+    assert "\n" not in str(e.value) and str(r.motion) in str(e.value)
+
+
+def test_bad_audio_columns_are_one_line_errors_naming_the_row(voiced, small_corpus, tmp_path) -> None:
+    text = (voiced / "manifest.csv").read_text()
+    first = Dataset.load(voiced).takes[0]
+    (tmp_path / "manifest.csv").write_text(text.replace(",c3d:Mic,", ",c3d:,", 1))
+    with pytest.raises(InputError, match=f"line 2 \\({first.take_id}\\): audio = 'c3d:' names no channel"):
+        Dataset.load(tmp_path)
+    wav = Dataset.load(small_corpus).takes[0]  # the corpus's C3D carries no analog channel
+    with pytest.raises(InputError, match="the C3D holds no analog channels, so no audio channel 'Mic'"):
+        load_take(replace(wav, audio=wav.motion, audio_channel="Mic"))
+
+
+def test_a_take_trains_from_the_analog_voice_as_from_the_wav(voiced, small_corpus, tmp_path) -> None:
+    """The same takes, voice from the C3D or from the WAV: the same bank up to float32 rounding."""
+    from nsa.hmm.bank import Bank
+    from nsa.hmm.train import train_bank
+
+    lab, wav = Dataset.load(voiced), Dataset.load(small_corpus)
+    opts = dict(mode="action", n_states=3, seed=0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5})
+    train_bank(lab, **opts).save(tmp_path / "b")
+    analog = Bank.load(tmp_path / "b")
+    ref = train_bank(wav, records=[wav.get(r.take_id) for r in lab.takes], **opts)
+    assert analog.names == ref.names
+    worst = max(float(np.max(np.abs(analog.model(n).means_ - ref.model(n).means_))) for n in ref.names)
+    print(f"[c3d audio] largest difference of a state mean, C3D voice vs WAV voice: {worst:.2e}")
+    assert worst < 1e-3
+
+
+def test_the_real_mocap_folder_holds_no_analog_audio(shared_data, tmp_path) -> None:
+    """../shared/data/mocap (AnimFace) is marker CSVs only: a user pointing audio = c3d:Mic at one
+    is told, in one line, that the motion is no C3D."""
+    src = shared_data / "mocap" / "JawMoCap.csv"
+    assert not list((shared_data / "mocap").rglob("*.c3d"))
+    (tmp_path / "manifest.csv").write_text(f"performer,action,audio,motion,mapping\nAF,laugh,c3d:Mic,{src},animface41\n")
+    with pytest.raises(InputError, match="reads a C3D's analog channel, but the motion file is .csv 'JawMoCap.csv'") as e:
+        Dataset.load(tmp_path)
+    assert "\n" not in str(e.value)
