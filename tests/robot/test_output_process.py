@@ -146,26 +146,35 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
 
 
 # -- the parent lost ---------------------------------------------------------------------------
+# The parent as `nsa live --backend dynamixel` runs it: nsa.cli's handlers turn SIGINT, SIGTERM
+# and SIGHUP into a safe stop (the gate's exit), then the torque line on stderr. Prints the output
+# process's pid and the ring's name once it plays.
 PARENT = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
     import numpy as np
-    from nsa.cli import _live_gate
+    from nsa.cli import _SIGNALS, _interrupt, _live_gate
     from nsa.live.config import LiveConfig
     from robot.config import load_rig
 
     if __name__ == "__main__":
+        for s in _SIGNALS:
+            signal.signal(s, _interrupt)
         rig = load_rig()
         gate, _ = _live_gate("dynamixel", rig, sys.argv[1], LiveConfig.load(output_hz=100.0), 60.0, paced=True)
-        gate.__enter__()
-        gate.output.start()
-        print(gate.output.proc.pid, gate.output.ring.name, flush=True)
-        neutral = np.array([s.neutral for s in rig.servos])
-        k = 0
-        while True:
-            gate.output.check()
-            gate.output.put(k, neutral + 0.1 * np.sin(k / 10.0))
-            k += 1
-            time.sleep(1 / 60)
+        try:
+            with gate:
+                gate.output.start()
+                print(gate.output.proc.pid, gate.output.ring.name, flush=True)
+                neutral = np.array([s.neutral for s in rig.servos])
+                k = 0
+                while True:
+                    gate.output.check()
+                    gate.output.put(k, neutral + 0.1 * np.sin(k / 10.0))
+                    k += 1
+                    time.sleep(1 / 60)
+        except KeyboardInterrupt as e:
+            print(f"stopped: {e}; {gate.backend.torque_report.line()}", file=sys.stderr, flush=True)
+            sys.exit(1)
 """)
 
 

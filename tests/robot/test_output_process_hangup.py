@@ -14,41 +14,11 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 
 import pytest
 
 from robot.simulated.pty import PtyChain
-from tests.robot.test_output_process import _alive, goal_chain, torque_all_off, wait_for
-
-# the parent as `nsa live` runs it: nsa.cli's handlers turn the signal into a safe stop
-PARENT = textwrap.dedent("""
-    import signal, sys, time
-    import numpy as np
-    from nsa.cli import _SIGNALS, _interrupt, _live_gate
-    from nsa.live.config import LiveConfig
-    from robot.config import load_rig
-
-    if __name__ == "__main__":
-        for s in _SIGNALS:
-            signal.signal(s, _interrupt)
-        rig = load_rig()
-        gate, _ = _live_gate("dynamixel", rig, sys.argv[1], LiveConfig.load(output_hz=100.0), 60.0, paced=True)
-        try:
-            with gate:
-                gate.output.start()
-                print(gate.output.proc.pid, flush=True)
-                neutral = np.array([s.neutral for s in rig.servos])
-                k = 0
-                while True:
-                    gate.output.check()
-                    gate.output.put(k, neutral + 0.1 * np.sin(k / 10.0))
-                    k += 1
-                    time.sleep(1 / 60)
-        except KeyboardInterrupt as e:
-            print(f"stopped: {e}; {gate.backend.torque_report.line()}", file=sys.stderr, flush=True)
-            sys.exit(1)
-""")
+from tests.robot.test_output_process import PARENT, _alive, goal_chain, torque_all_off, wait_for
 
 
 @pytest.mark.parametrize("signame", ["SIGHUP", "SIGTERM", "SIGINT"])
@@ -61,7 +31,7 @@ def test_a_signal_to_the_whole_process_group_leaves_the_servos_torque_off(rig, s
         parent = subprocess.Popen([sys.executable, "-c", PARENT, pty.path], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
-            child = int(parent.stdout.readline())
+            child = int(parent.stdout.readline().split()[0])
             assert wait_for(lambda: chain.servo(jaw).torque, 30), parent.stderr.read()
             assert wait_for(lambda: len(chain.goals) > 30, 10)      # it is playing
             os.killpg(parent.pid, getattr(signal, signame))
