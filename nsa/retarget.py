@@ -150,7 +150,8 @@ class Retarget:
         """Fit on sampled rig poses ``q_samples (N, n)`` with their sites ``site_samples (N, 30, 3)`` mm.
 
         ``markers``: the performer's markers (default the canonical 30; a reduced set in canonical
-        order, with three skull markers not on one line). ``source_neutral`` (M, 3): the
+        order, with three skull markers not on one line, or with none: a head-space capture's,
+        ``align = "none"``, whose head pose is not known and leaves the neck at neutral). ``source_neutral`` (M, 3): the
         performer's neutral face on them (default: already in rig space). ``source_frames``
         (T, M, 3) with ``fk``: performer motion used to find and down-weight the markers the rig
         cannot follow (reported by ``marker_report()``).
@@ -163,7 +164,8 @@ class Retarget:
         if order != list(self.markers_) or not self.markers_:
             raise InputError(f"expected canonical marker names in canonical order, got {list(self.markers_)[:6]}",
                              field="markers")
-        skull_markers(self.markers_)
+        if set(RIGID_MARKERS) & set(self.markers_):
+            skull_markers(self.markers_)
         keep = indices(self.markers_)
         if source_frames is not None and fk is None:
             raise InputError("source_frames need fk to measure what the rig follows", field="fk")
@@ -373,8 +375,11 @@ class Retarget:
     def head_pose(self, markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Source markers (T, 30, 3) -> (the markers with head motion taken out, head angles
         (T, 3) pitch/yaw/roll rad relative to the source neutral), by a rigid fit of the skull
-        markers onto the source neutral's."""
+        markers onto the source neutral's. Without skull markers (a head-space capture) there is
+        no pose to take out: the markers as they are, angles 0."""
         skull = [self.markers_.index(n) for n in RIGID_MARKERS if n in self.markers_]
+        if not skull:
+            return markers, np.zeros((len(markers), 3))
         s, R, t = umeyama_batch(markers[:, skull], self.source_neutral_[skull], with_scale=False)
         return apply_similarity(markers, s, R, t), euler_from_rotation(np.transpose(R, (0, 2, 1)))
 

@@ -487,6 +487,19 @@ def test_a_stabilised_export_without_skull_markers_trains_as_the_aligned_capture
 
     with pytest.raises(InputError, match="has align = 'skull' but the model was trained on takes with align = 'none'"):
         prepare_takes([replace(takes[0], align="skull")], prep, features_config())
+    # and it drives the head: replay through a retarget of its markers (no skull: no head pose, neck at rest)
+    from nsa.cli import build_gate
+    from nsa.live.replay import replay
+    from sim.rig import FaceRig, fit_retarget
+
+    rig = FaceRig.from_xml_path()
+    ret = fit_retarget(rig, n_samples=200, seed=0, markers=FACE_ONLY, kernels=("thin_plate_spline",),
+                       smoothings=(0.0,), neighbors=(None,), variances=(0.9999,))
+    gate, clock = build_gate("mock", rig.config)
+    b = Bank.load(tmp_path / "b")
+    s = replay(ds.takes[0].audio, b, ret.with_source(b.preprocessor.mean_face_), gate, tmp_path / "out",
+               paced=False, frame_clock=clock)
+    assert s["stop_reason"] == "end of clip" and s["frames_played"] == s["frames"] > 0
 
 
 def test_no_skull_markers_and_no_align_none_is_refused_naming_the_fix(corpus, tmp_path) -> None:

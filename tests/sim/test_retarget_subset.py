@@ -171,7 +171,10 @@ def test_the_default_retarget_of_a_reduced_set_is_its_own_fit_and_file(face_rig,
     assert len(files) == 2 and f"retarget_{h.hexdigest()[:16]}.npz" in files
 
 
-def test_sim_play_takes_a_head_space_file_as_it_is_with_align_none(face_rig, tmp_path) -> None:
+def test_sim_play_takes_a_head_space_file_as_it_is_with_align_none(face_rig, fits, tmp_path, capsys) -> None:
+    """No skull marker: read as it is (no alignment), retargeted with no head pose to take out
+    (the neck at neutral); it follows as the 30 do. A retarget of such markers was refused
+    ("alignment needs at least 3 skull markers"), so replay/live/demo of an align = "none" bank failed."""
     from sim.playback import load_motion
 
     face = tuple(n for n in MARKER_NAMES if n not in ("FH_L", "FH_C", "FH_R", "NB", "NT"))
@@ -184,3 +187,21 @@ def test_sim_play_takes_a_head_space_file_as_it_is_with_align_none(face_rig, tmp
     np.testing.assert_allclose(m, sites[:, indices(face)], atol=1e-3)  # C3D floats; no transform
     with pytest.raises(InputError, match='align = "none"'):
         load_motion(tmp_path / "hmc.c3d", face_rig.config, mapping=tmp_path / "skull.toml")
+    ret = fit_retarget(face_rig, n_samples=600, seed=SEED, markers=face, source_neutral=face_rig.neutral_sites()[
+        indices(face)], **HYPER)
+    moved, angles = ret.head_pose(m)
+    assert moved is m and not angles.any()
+    ret.save(tmp_path / "face.npz")
+    fits[0].save(tmp_path / "full.npz")
+    _rig_take(face_rig, tmp_path / "full.c3d", MARKER_NAMES)
+    a = _sim_play(capsys, str(tmp_path / "full.c3d"), "--retarget", str(tmp_path / "full.npz"))
+    b = _sim_play(capsys, str(tmp_path / "hmc.c3d"), "--mapping", str(tmp_path / "none.toml"), "--retarget",
+                  str(tmp_path / "face.npz"))
+    assert b["input_markers"] == list(face) and not b["limit_violations"]
+    neck = [i for i, n in enumerate(face_rig.servo_names) if n.startswith("neck_")]
+    np.testing.assert_array_equal(ret.markers_to_servos(m)[:, neck], np.broadcast_to(face_rig.neutral[neck],
+                                                                                       (len(m), len(neck))))
+    assert b["marker_error_mm"]["rms"] <= 1.5 * a["marker_error_mm"]["rms"] + 0.5
+    with capsys.disabled():
+        print(f"[sim play, align none] marker error rms: 30 markers {a['marker_error_mm']['rms']:.3f} mm, "
+              f"{len(face)} head-space markers {b['marker_error_mm']['rms']:.3f} mm")
