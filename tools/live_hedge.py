@@ -246,6 +246,9 @@ def measure(args: argparse.Namespace) -> int:
             return out
 
     runs = {"V0 shipped": Run(bank, clf, rig, retarget, cfg0), "V1 hedge": Run(bank, clf, rig, retarget, cfg1)}
+    if args.diagnostic:  # D1: V1 with its mixture collapsed to the top action (motion only, no rule)
+        runs = {"D1 top-action gestures": Run(bank, clf, rig, retarget,
+                                              dataclasses.replace(cfg1, hedge_temperature=0.01))}
     res: dict[str, Any] = {"hedge_confidence": tau, "hedge_temperature": temp, "hedge_max_s": HEDGE_MAX_S,
                            "machine": f"{platform.machine()} {os.cpu_count()} cores, shared"}
     # -- labels: synthetic held-out speakers
@@ -274,7 +277,7 @@ def measure(args: argparse.Namespace) -> int:
     # -- motion: corpus performers with true markers
     prep = bank.preprocessor
     lag = cfg0.lag
-    motion: dict[str, list[dict[str, Any]]] = {k: [] for k in (*runs, "replay")}
+    motion: dict[str, list[dict[str, Any]]] = {k: [] for k in (*runs, *(() if args.diagnostic else ("replay",)))}
     for p in PERFORMERS:
         takes = {}
         for a in bank_actions(corpus_bank):
@@ -302,10 +305,12 @@ def measure(args: argparse.Namespace) -> int:
                 motion[name].append({"performer": p, "label": a, "same_mm": same, "content_mm": content,
                                      "weighted": r["weighted"], "first_motion_frames": r["first_motion_frames"],
                                      "hedged_choices": r["hedged_choices"], "frames": n - on})
+            if args.diagnostic:
+                continue
             markers, info = synthesize_clip(corpus_bank, audio, clf, cfg0.bank_weight, cfg0.min_confidence,
                                             detect=dict(cfg0.detect))
             face = prep.align(markers)[0]
-            span = spans["V0 shipped"]
+            span = spans.get("V0 shipped")
             if span is None:
                 motion["replay"].append({"performer": p, "label": a, "same_mm": None})
             else:
@@ -332,7 +337,7 @@ def measure(args: argparse.Namespace) -> int:
                      "rows": motion}
     res["seconds"] = time.perf_counter() - t0
     res["load_average"] = [load0[0], os.getloadavg()[0]]
-    _merge("measure", res)
+    _merge("diagnostic_D1" if args.diagnostic else "measure", res)
     print(json.dumps({k: ({kk: vv for kk, vv in v.items() if kk != "rows"} if isinstance(v, dict) else v)
                       for k, v in res.items()}, indent=1))
     return 0
@@ -344,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("dev")
     m = sub.add_parser("measure")
     m.add_argument("--no-labels", action="store_true")
+    m.add_argument("--diagnostic", action="store_true", help="D1 only (motion set): V1 with a one-hot mixture")
     args = ap.parse_args(argv)
     return dev(args) if args.cmd == "dev" else measure(args)
 
