@@ -16,6 +16,11 @@ timeout uses the port's real USB latency timer, the clock is monotonic, and the 
 read when the tty says bytes are there (``FIONREAD``), sleeping ``POLL_S`` between looks, so
 neither waiting nor :meth:`clearPort` (which drops what has arrived by reading it) ever waits
 for the worker; :meth:`recover` clears the in-use flag (and does flush).
+
+And the SDK declares a reply missing when its check of the clock, made after a look that found
+nothing, says the deadline has passed: a host descheduled (or paused by its garbage collector)
+between that look and the check wakes past the deadline with the reply waiting in the tty, and
+drops it. Here a timeout needs one look made after the deadline (:meth:`isPacketTimeout`).
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ class NsaPortHandler(PortHandler):
         # reset it (a call that blocks in the kernel's tty layer, not a wait for bytes)
         self.io_max_s = 0.0
         self.wait_s = 0.0   # time spent waiting for bytes (select) since the same reset
+        self._looked_late = False   # a look for the reply was made since its deadline passed
 
     def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 - SDK name
         """The SDK's, then an exclusive lock on the port: a second program on the bus (nsa servo
@@ -70,6 +76,24 @@ class NsaPortHandler(PortHandler):
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
+        self._looked_late = False
+
+    def setPacketTimeoutMillis(self, msec: float) -> None:  # noqa: N802 - SDK name
+        super().setPacketTimeoutMillis(msec)
+        self._looked_late = False
+
+    def isPacketTimeout(self) -> bool:  # noqa: N802 - SDK name
+        """The SDK's check, made after a look for the reply found it incomplete: past the
+        deadline, the first check asks for one more look (the last one may have been made before
+        the deadline by a host that was then descheduled: a reply that came in time is in the
+        tty); the next says timed out. One look, so bytes that keep coming cannot hold a read open."""
+        if self.remaining_ms() >= 0.0:
+            return False
+        if not self._looked_late:
+            self._looked_late = True
+            return False
+        self.packet_timeout = 0
+        return True
 
     def getCurrentTime(self) -> float:  # noqa: N802 - SDK name
         return time.monotonic() * 1000.0

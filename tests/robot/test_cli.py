@@ -77,8 +77,12 @@ def test_servo_ping_names_what_does_not_answer(pty_chain) -> None:
     assert r.returncode == 0 and chain.servo(17).hardware_error == 0
 
 
-def test_servo_calibrate_non_interactive_writes_the_file_atomically(pty_chain, tmp_path) -> None:
-    chain, pty = pty_chain
+def test_servo_calibrate_non_interactive_writes_the_file_atomically(chain_process, tmp_path) -> None:
+    # the chain in its own process: served from a thread of this one, `nsa servo calibrate` missed its
+    # replies beside two CPU hogs (1 of 30); the backend below, at normal priority, missed a PING reply
+    # (1 of 22), as a host descheduled between its last look and the deadline check can (now fixed:
+    # robot.dynamixel.port, tests/robot/test_port_deadline.py)
+    chain, pty = chain_process
     rig_file = tmp_path / "rig.toml"
     shutil.copy(DEFAULT_RIG, rig_file)
     rig = load_rig(rig_file)
