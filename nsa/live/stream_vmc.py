@@ -58,6 +58,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
@@ -171,3 +172,16 @@ class VmcUdp(UdpStream):
     def __init__(self, host: str, port: int, channels: Sequence[str], names: str = DEFAULT_NAMES,
                  clock: Callable[[], float] = time.monotonic):
         super().__init__(host, port, VmcEncoder(channels, names, clock))
+
+
+def decode_bundle(data: bytes) -> dict[str, Any]:
+    """One VMC datagram -> ``{t, values}`` (``values`` by blendshape name, in the bundle's order),
+    read with python-osc's parser: the receiving app's side, for a receiver of one's own and the benchmark."""
+    t = float("nan")
+    values: dict[str, float] = {}
+    for m in OscBundle(data):
+        if m.address == TIME:
+            t = float(m.params[0])
+        elif m.address == VAL:
+            values[str(m.params[0])] = float(m.params[1])
+    return {"t": t, "values": values}

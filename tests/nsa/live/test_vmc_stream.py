@@ -24,7 +24,7 @@ from pythonosc.parsing import osc_types
 from nsa.cli import main
 from nsa.hmm.bank import Bank
 from nsa.live.stream import PacketReceiver, closed_udp_port
-from nsa.live.stream_vmc import VMC_PORT, VRM_INPUTS, VRM_NAMES, VmcEncoder, VmcUdp, vrm_presets
+from nsa.live.stream_vmc import VMC_PORT, VRM_INPUTS, VRM_NAMES, VmcEncoder, VmcUdp, decode_bundle, vrm_presets
 from tests.nsa.live.test_json_docs import _check, _section
 from tests.nsa.live.test_live_link_stream import Tee, _run, take  # noqa: F401 - its laugh take
 from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank (and cached classifier)
@@ -122,6 +122,8 @@ def test_one_bundle_per_frame_from_a_real_socket_with_case_exact_names(names, wa
     assert s["kind"] == "vmc_udp" and s["names"] == names and s["blendshapes_sent"] == want
     assert s["packets_sent"] == 3 and s["send_errors"] == 0
     _check(s, _section("Live stream"), "vmc stream", always=False)
+    # nsa's own reader (the bench's) reads what python-osc's parser reads
+    assert [decode_bundle(d) for _, d in rx.packets] == [{"t": g["t"], "values": g["values"]} for g in got]
 
 
 def test_every_frame_is_one_bundle_of_what_drives_the_head_and_rest_at_idle(tracks_bank, take) -> None:
