@@ -53,15 +53,62 @@ def write_c3d_with_analog(path: Path, motion: Motion, channels: dict[str, np.nda
     return path
 
 
-def _negate_offsets(path: Path, offsets: tuple[int, ...]) -> None:
+def _set_offsets(path: Path, offsets: tuple[int, ...]) -> None:
     """Set ANALOG:OFFSET (INT16 per channel; ezc3d writes zeros and cannot be told otherwise) in the file."""
     b = bytearray(path.read_bytes())
-    i = b.find(b"OFFSET")
-    at = i + len("OFFSET") + 2  # the name, then the offset to the next entry
-    kind, ndims, dim = struct.unpack("<bBB", b[at: at + 3])
-    assert (kind, ndims, dim) == (2, 1, len(offsets))
-    b[at + 3: at + 3 + 2 * dim] = struct.pack(f"<{dim}h", *offsets)
+    kind, dims, at = _parameter_at(bytes(b), "ANALOG", "OFFSET")
+    assert kind == 2 and int(np.prod(dims)) == len(offsets)
+    b[at:at + 2 * len(offsets)] = struct.pack(f"<{len(offsets)}h", *offsets)
     path.write_bytes(bytes(b))
+
+
+def _parameter_at(b: bytes, group: str, name: str) -> tuple[int, tuple[int, ...], int]:
+    """Parameter GROUP:NAME of a C3D's bytes: its type, dimensions and where its data start (the
+    parameter section walked as the C3D guide lays it out: name length, group id, name, offset to
+    the next entry, then a parameter's type, dimension count, dimensions, data)."""
+    pos = (b[0] - 1) * 512 + 4
+    groups: dict[int, str] = {}
+    found: dict[tuple[int, str], tuple[int, tuple[int, ...], int]] = {}
+    while True:
+        n, gid = abs(struct.unpack("b", b[pos:pos + 1])[0]), struct.unpack("b", b[pos + 1:pos + 2])[0]
+        if n == 0:
+            break
+        label = b[pos + 2:pos + 2 + n].decode()
+        nxt = struct.unpack("<h", b[pos + 2 + n:pos + 4 + n])[0]
+        if gid < 0:
+            groups[-gid] = label
+        else:
+            kind, ndims = struct.unpack("b", b[pos + 4 + n:pos + 5 + n])[0], b[pos + 5 + n]
+            found[gid, label] = (kind, tuple(b[pos + 6 + n:pos + 6 + n + ndims]), pos + 6 + n + ndims)
+        if nxt == 0:
+            break
+        pos += 2 + n + nxt
+    gid = next(k for k, v in groups.items() if v == group)
+    return found[gid, name]
+
+
+def to_integer_c3d(src: Path, dst: Path, point_scale: float) -> Path:
+    """ezc3d's float C3D rewritten in the integer format most capture systems write: points as
+    16-bit multiples of POINT:SCALE (mm per count), analog as 16-bit ADC counts (the float file's
+    raw values, which must be whole counts already)."""
+    b = bytearray(src.read_bytes())
+    n_points, n_analog = struct.unpack("<HH", b[2:6])  # points; analog samples per frame
+    first, last = struct.unpack("<HH", b[6:10])
+    start = (struct.unpack("<H", b[16:18])[0] - 1) * 512
+    frames, per = last - first + 1, 4 * n_points + n_analog
+    data = np.frombuffer(bytes(b[start:start + 4 * per * frames]), "<f4").reshape(frames, per)
+    pts = data[:, :4 * n_points].reshape(frames, n_points, 4)
+    counts = data[:, 4 * n_points:]
+    assert np.array_equal(counts, np.round(counts)) and np.abs(counts).max() < 2 ** 15
+    words = np.zeros((frames, n_points, 4))
+    words[..., :3] = np.round(pts[..., :3] / point_scale)
+    words[..., 3] = np.where(pts[..., 3] < 0, -1, 0)  # the residual word: -1 marks a point not seen
+    body = np.concatenate([words.reshape(frames, -1), counts], axis=1).astype("<i2").tobytes()
+    b[12:16] = struct.pack("<f", point_scale)  # header: a positive scale means integer data
+    at = _parameter_at(bytes(b), "POINT", "SCALE")[2]
+    b[at:at + 4] = struct.pack("<f", point_scale)
+    dst.write_bytes(bytes(b[:start]) + body + bytes(-len(body) % 512))
+    return dst
 
 
 @pytest.fixture(scope="module")
@@ -108,12 +155,30 @@ def test_scale_gen_scale_and_a_signed_offset_are_applied_as_the_c3d_guide_define
     m = Motion(("A", "B", "C"), rng.normal(size=(60, 3, 3)), 60.0)
     path = write_c3d_with_analog(tmp_path / "t.c3d", m, {"Mic": x, "Aux": y}, 4800.0, scale=[0.5, 2.0], gen_scale=4.0)
     np.testing.assert_allclose(read_c3d_analog(path, "Mic").samples, x, rtol=F32_RTOL, atol=1e-12)
-    _negate_offsets(path, (100, -3))  # raw counts: Mic 100 above zero, Aux 3 below
+    _set_offsets(path, (100, -3))  # raw counts: Mic 100 above zero, Aux 3 below
     mic, aux = read_c3d_analog(path, "Mic").samples, read_c3d_analog(path, "Aux").samples
     np.testing.assert_allclose(mic, x - 100 * 0.5 * 4.0, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(aux, y + 3 * 2.0 * 4.0, rtol=1e-6, atol=1e-9)
     ez = ezc3d.c3d(str(path))["data"]["analogs"][0, 1]
     np.testing.assert_allclose(ez, y - 3 * 2.0 * 4.0, rtol=1e-6, atol=1e-9)  # what ezc3d alone gives
+
+
+def test_an_integer_c3d_gives_the_voice_within_half_an_adc_count(tmp_path, rng) -> None:
+    """The format Vicon and Qualisys systems write: 16-bit analog counts, a 12-bit ADC's OFFSET of
+    2048 counts, SCALE in volts per count. What comes back is the voice to within half a count."""
+    step = 10.0 / 2048  # volts per count: a +/-10 V 12-bit board
+    voice = 2.0 * np.sin(2 * np.pi * 220 * np.arange(9600) / 9600) + rng.normal(0, 0.05, 9600)  # V
+    counts = np.round(voice / step)
+    m = Motion(("A", "B", "C"), rng.uniform(-100, 100, size=(60, 3, 3)), 60.0)
+    # float raw = value / (SCALE * GEN_SCALE): whole counts, offset by the board's 2048
+    floating = write_c3d_with_analog(tmp_path / "f.c3d", m, {"Mic": (counts + 2048) * step}, 9600.0, scale=[step])
+    _set_offsets(floating, (2048,))
+    path = to_integer_c3d(floating, tmp_path / "i.c3d", point_scale=0.01)
+    ch = read_c3d_analog(path, "Mic")
+    assert (ch.rate, ch.samples.size) == (9600.0, 9600)
+    assert np.max(np.abs(ch.samples - voice)) <= 0.5 * step + 1e-9
+    np.testing.assert_allclose(ch.samples, counts * step, rtol=1e-6, atol=1e-9)  # the counts, exactly
+    np.testing.assert_allclose(read_c3d(path).points, m.points, atol=0.005 + 1e-6)  # points: half of 0.01 mm
 
 
 def test_an_analog_rate_other_than_the_models_is_resampled(tmp_path, rng) -> None:
