@@ -29,7 +29,6 @@ would name the recordings).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -49,10 +48,6 @@ WORLD_FIRST = 200  # held-out world speakers start here (tools/world_dev.py)
 
 
 def _shown(choice: dict[str, Any], min_confidence: float) -> str:
-    """The action a choice shows; "hedge" for the live hedge's mixture (``[select]
-    hedge_confidence``), which is never the right action; "none" when not animated."""
-    if choice.get("hedged"):
-        return "hedge"
     animated = choice["model"] is not None and choice["confidence"] >= min_confidence \
         and choice["action"] not in ("other", "unknown")
     return str(choice["action"]) if animated else "none"
@@ -219,8 +214,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world", type=int, default=20, help="held-out world speakers (0: none)")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--replay", action="store_true", help="also replay's metric on the real clips with this classifier")
-    ap.add_argument("--hedge", action="store_true", help="the live hedge on, at the numbers its dev rule "
-                    "chose (docs/results/live_hedge.json \"dev\"; tools/live_hedge.py); kept under \"<variant>+hedge\"")
     ap.add_argument("--dev", type=int, default=0, help="only the classifier-level dev set on this "
                     "many held-out world speakers (no live runs, no real data)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "live_real_voices.json"))
@@ -252,17 +245,12 @@ def main(argv: list[str] | None = None) -> int:
     bank = world_adapted(corpus_bank)
     rig = load_rig()
     cfg = LiveConfig.load()
-    if args.hedge:
-        chosen = json.loads((ROOT / "docs" / "results" / "live_hedge.json").read_text())["dev"]
-        cfg = dataclasses.replace(cfg, hedge_confidence=chosen["chosen_tau"], hedge_max_s=1.0,
-                                  hedge_temperature=chosen["hedge_temperature"])
     run = LiveRun(bank, clf, rig, _live_retarget(bank, rig), cfg)
     res: dict[str, Any] = {"machine": f"{platform.machine()} {os.cpu_count()} cores, shared",
                            "classifier_classes": list(clf.classes_) if clf is not None else None,
                            "select": {"provisional_s": cfg.provisional_s, "first_s": cfg.first_s,
                                       "revise_s": cfg.revise_s, "settle_s": cfg.settle_s,
-                                      "min_confidence": cfg.min_confidence, "hedge_confidence": cfg.hedge_confidence,
-                                      "hedge_max_s": cfg.hedge_max_s, "hedge_temperature": cfg.hedge_temperature}}
+                                      "min_confidence": cfg.min_confidence}}
     if args.replay:  # replay's metric with this classifier (tools/real_voices.py's protocol)
         sys.path.insert(0, str(ROOT / "tools"))
         import csv
@@ -299,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     res["seconds"] = time.perf_counter() - t0
     res["load_average"] = [load0[0], os.getloadavg()[0]]
     doc = json.loads(out.read_text()) if out.is_file() else {}
-    doc[args.variant + ("+hedge" if args.hedge else "")] = res
+    doc[args.variant] = res
     write_text(out, json.dumps(doc, indent=1, sort_keys=True) + "\n")
     print(f"{args.variant}: {res['seconds']:.0f} s -> {out}")
     return 0

@@ -124,14 +124,12 @@ class Choice:
     """What to animate an event with: the action, the bank model (None: no model of it), the
     action's fused probability, and the probability of every action. ``ranked``: the action's
     models (all of them for a bank without action labels) with their per-frame log-likelihoods,
-    best first (``model`` is the first); ``blend`` turns it into weights. ``best``: every action's
-    best-scoring model (action, model), for the live hedge's mixture (``nsa.live.pipeline``)."""
+    best first (``model`` is the first); ``blend`` turns it into weights."""
     action: str
     model: str | None
     confidence: float
     probs: dict[str, float]
     ranked: tuple[tuple[str, float], ...] = ()
-    best: tuple[tuple[str, str], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"action": self.action, "model": self.model, "confidence": self.confidence,
@@ -211,10 +209,5 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
         phi = descriptors(A if recording is None else recording, bank)
         per_frame = {n: v - norm.correction(n, action, phi) for n, v in per_frame.items()}
     ranked = sorted(models, key=per_frame.__getitem__, reverse=True)
-    best: dict[str, str] = {}
-    for n, s in scores.items():
-        act = bank.entries[n].action
-        if act is not None and (act not in best or s > scores[best[act]]):
-            best[act] = n
     return Choice(action, ranked[0] if ranked else None, confidence, probs,
-                  tuple((n, per_frame[n]) for n in ranked), tuple(best.items()))
+                  tuple((n, per_frame[n]) for n in ranked))

@@ -82,10 +82,9 @@ MAX_EVENTS_KEPT = 10000
 # frames outside the chosen model's audio and how it is rendered (both None: not animated), and
 # the seconds it took, and the onset prefix (s) the speech prefix gate took for talking (None: not).
 _Selected = tuple[Choice, FixedLagSynthesizer | None, np.ndarray | None, float | None, str | None, float,
-                  float | None, bool]
-# How an animated event is rendered (``EventRecord.synthesis``), as replay names it; HEDGE: not
-# committed yet, the actions' onset gestures mixed by the posterior (``[select] hedge_confidence``).
-SYNTHESIS, FALLBACK, HEDGE = "avhmm+", "fallback:state_means", "hedge:onset_gestures"
+                  float | None]
+# How an animated event is rendered (``EventRecord.synthesis``), as replay names it.
+SYNTHESIS, FALLBACK = "avhmm+", "fallback:state_means"
 
 
 class _BackendFault(Exception):
@@ -154,7 +153,6 @@ class LivePipeline:
             min(self._first, max(1 if classifier is None else 3, int(round(self.cfg.provisional_s * self.fps))))
         self._revise = max(1, int(round(self.cfg.revise_s * self.fps)))
         self._settle = int(round(self.cfg.settle_s * self.fps))
-        self._hedge_max = int(round(self.cfg.hedge_max_s * self.fps))
         self.events: list[EventRecord] = []
         self.t = 0
         self._reset_event()
@@ -197,7 +195,7 @@ class LivePipeline:
         for name in self.bank.names:
             self.synth_for(name)
             self.synth_for(name, fallback=True)
-            if self._provisional or self.cfg.hedge_confidence > 0:
+            if self._provisional:
                 self.gesture_for(name)
         choose_model(self.bank, np.zeros((self._first, self.mfcc.dim)), self.classifier, self.cfg.bank_weight)
 
@@ -209,10 +207,6 @@ class LivePipeline:
         self._synth_frame: np.ndarray | None = None    # its last frame in the model's channels
         self._gesture: OnsetGesture | None = None
         self._gesture_pose: np.ndarray | None = None
-        # The hedge (before the event's first committed choice): (weight, model, its gesture) per action.
-        self._hedge: list[tuple[float, str, OnsetGesture]] | None = None
-        self._hedge_pose: np.ndarray | None = None
-        self._committed = False
         self._last_choice_len = 0
         # A selection running on the worker thread, and how many event frames it was given.
         self._pending: tuple[Future[_Selected], int] | None = None
@@ -221,17 +215,14 @@ class LivePipeline:
         return choice.model is not None and choice.confidence >= self.cfg.min_confidence \
             and choice.action != "other"
 
-    def _select_job(self, A: np.ndarray, current: tuple[str | None, str | None], may_hedge: bool = False
-                    ) -> _Selected:
+    def _select_job(self, A: np.ndarray, current: tuple[str | None, str | None]) -> _Selected:
         """Worker side: choose, and if the model or how it renders changes (the state-means
         fallback for audio far outside the model's, ``OOD_FALLBACK_FRACTION``, as replay does),
         run its synthesiser over the event so far (the costly part: scoring every model and
         catching up). Touches only a synthesiser other than ``current`` (model, synthesis), which
         the frame loop is not using. The provisional choice on an onset's first few frames never
         falls back: an onset's transient is no evidence about the voice, and the fallback would cut
-        the onset gesture short. ``may_hedge`` (the event not committed yet, the hedge on): an
-        animated choice below ``hedge_confidence`` on fewer than ``hedge_max_s`` of the event is
-        a hedge (no synthesiser: the frame loop mixes the actions' onset gestures)."""
+        the onset gesture short."""
         t0 = time.perf_counter()
         choice = choose_model(self.bank, A, self.classifier, self.cfg.bank_weight)
         talking = None
@@ -243,12 +234,7 @@ class LivePipeline:
                 choice = dataclasses.replace(choice, action="other", model=None, confidence=1.0 - choice.confidence,
                                              ranked=())  # as the classifier's own gate leaves it
         synth, out, ood, how = None, None, None, None
-        # (hedge_confidence 1: every decision on less than hedge_max_s hedges, however confident)
-        hedged = may_hedge and self._animates(choice) and len(A) < self._hedge_max and bool(choice.best) \
-            and (choice.confidence < self.cfg.hedge_confidence or self.cfg.hedge_confidence >= 1.0)
-        if hedged:
-            how = HEDGE
-        elif self._animates(choice):
+        if self._animates(choice):
             assert choice.model is not None
             ood = far_fraction(self.bank.model(choice.model), A)
             how = FALLBACK if ood > OOD_FALLBACK_FRACTION and len(A) >= self._first else SYNTHESIS
@@ -258,47 +244,36 @@ class LivePipeline:
                 for a in A:
                     m = synth.push(a)
                     out = m if m is not None else out
-        return choice, synth, out, ood, how, time.perf_counter() - t0, talking, hedged
+        return choice, synth, out, ood, how, time.perf_counter() - t0, talking
 
     def _submit_choice(self, inline: bool = False) -> None:
         assert self._ev is not None
         self._last_choice_len = self._ev_len
         A = self._event_buf[:self._ev_len].copy()
-        current = (self._ev.model, self._ev.synthesis)
-        may_hedge = self.cfg.hedge_confidence > 0 and not self._committed
         if self._executor is None or inline:
             fut: Future[_Selected] = Future()
-            fut.set_result(self._select_job(A, current, may_hedge))
+            fut.set_result(self._select_job(A, (self._ev.model, self._ev.synthesis)))
         else:
-            fut = self._executor.submit(self._select_job, A, current, may_hedge)
+            fut = self._executor.submit(self._select_job, A, (self._ev.model, self._ev.synthesis))
         self._pending = (fut, len(A))
 
     def _apply_choice(self, fut: Future[_Selected], n_done: int) -> None:
         ev = self._ev
         assert ev is not None
-        choice, synth, out, ood, new_how, seconds, talking, hedged = fut.result()
+        choice, synth, out, ood, new_how, seconds, talking = fut.result()
         self.times.record("select", seconds)
         if talking is not None and ev.speech_prefix_s is None:
             ev.speech_prefix_s = talking
         ev.choices.append({"at_s": (ev.onset_frame + n_done) / self.fps,
                            "applied_at_s": (ev.onset_frame + self._ev_len) / self.fps, **choice.to_dict(),
-                           "ood_fraction": ood, **({"hedged": hedged} if self.cfg.hedge_confidence > 0 else {})})
-        if hedged:
-            ev.action, ev.confidence, ev.ood_fraction = choice.action, choice.confidence, None
-            ev.synthesis = HEDGE
-            self._start_hedge(choice)
-            ev.choices[-1]["mixture"] = {name: w for w, name, _ in self._hedge or ()}
-            return
+                           "ood_fraction": ood})
         new_model = choice.model if self._animates(choice) else None
         if ev.model is not None and new_model != ev.model:
             ev.revisions += 1
         ev.action, ev.confidence, ev.ood_fraction = choice.action, choice.confidence, ood
-        self._committed = self._committed or new_model is not None
         if (new_model, new_how) == (ev.model, ev.synthesis):
             return
-        # from a hedge: a switch from motion, as from another model
-        prev = ev.model if self._hedge is None else HEDGE
-        self._hedge = self._hedge_pose = None
+        prev = ev.model
         ev.model, ev.synthesis = new_model, new_how
         self._synth, self._synth_target, self._synth_frame = synth, None, None
         self._gesture = self._gesture_pose = None
@@ -320,33 +295,6 @@ class LivePipeline:
         else:
             n = self.cfg.blend_in_s if prev is None else self.cfg.blend_switch_s
         self._start_blend(n)
-
-    def _start_hedge(self, choice: Choice) -> None:
-        """Show the hedge for ``choice``: every action's best model's onset gesture, weighted by
-        the action's posterior over the bank's actions at ``hedge_temperature`` (a whole-event
-        classifier is overconfident on a prefix): the mean of the actions' motions under the
-        posterior, which minimises the expected squared error of the face while the action is
-        uncertain. A gesture already in the mixture keeps running; a new one is filtered over the
-        event so far (the current frame is pushed by the caller). A new mixture cross-fades from
-        the pose last sent."""
-        best = dict(choice.best)
-        w = hedge_weights([choice.probs.get(a, 0.0) for a in best], self.cfg.hedge_temperature)
-        running = {name for _, name, _ in self._hedge or ()}
-        mix = []
-        for wi, model in zip(w, best.values()):
-            g = self.gesture_for(model)
-            if model not in running:
-                g.start(self._event_buf[:self._ev_len - 1])
-            mix.append((float(wi), model, g))
-        was = self._hedge
-        self._hedge = mix
-        self._synth = self._synth_target = self._synth_frame = None
-        self._gesture = self._gesture_pose = None
-        if was is None:
-            self._start_blend(self.cfg.blend_gesture_s)
-        elif [m for _, m, _ in was] != [m for _, m, _ in mix] or \
-                not np.allclose([x for x, _, _ in was], [x for x, _, _ in mix], rtol=0.0, atol=1e-12):
-            self._start_blend(self.cfg.blend_switch_s)
 
     # -- one motion frame ------------------------------------------------------------------------
     def process_frame(self, a: np.ndarray, arrival: float) -> np.ndarray:
@@ -421,9 +369,6 @@ class LivePipeline:
             self._submit_choice()
 
     def _synthesise(self, a: np.ndarray, t: float) -> float:
-        if self._hedge is not None:
-            self._hedge_pose = sum((w * g.push(a) for w, _, g in self._hedge), np.zeros(len(self.names)))
-            return self._lap("synth", t)
         if self._synth is None:
             return t
         m = self._synth.push(a)
@@ -444,7 +389,7 @@ class LivePipeline:
         self._ev.offset_frame = self.detector.offset_frame
         if len(self.events) < MAX_EVENTS_KEPT:
             self.events.append(self._ev)
-        was_animated = self._ev.model is not None or self._hedge is not None
+        was_animated = self._ev.model is not None
         self._reset_event()
         if was_animated:
             self._start_blend(self.cfg.blend_out_s)
@@ -462,8 +407,6 @@ class LivePipeline:
             # the pose last sent.
             target = self._synth_target if self._synth_target is not None else \
                 self._gesture_pose if self._gesture_pose is not None else self._last_out
-        elif self._hedge is not None:
-            target = self._hedge_pose if self._hedge_pose is not None else self._last_out
         else:
             target = self.idle.pose(self.t)
         out = self.blend.apply(target)
@@ -481,9 +424,7 @@ class LivePipeline:
         if self._channels is not None:
             # the same sources in the model's channels: the synthesis, else the onset gesture's,
             # else (the lag not yet filled) the frame last sent; between events the rest pose
-            if self._hedge is not None:
-                frame = sum((w * g.channels() for w, _, g in self._hedge), np.zeros_like(self._channels.last))
-            elif self._synth is None:
+            if self._synth is None:
                 frame = None
             elif self._synth_frame is not None:
                 frame = self._synth_frame
@@ -693,17 +634,6 @@ class LivePipeline:
         if self._recording is None:
             return np.zeros((0, len(self.names)))
         return self._recording.servos()
-
-
-def hedge_weights(probs: Any, temperature: float) -> np.ndarray:
-    """``probs`` (the actions' posterior) tempered: ∝ p^(1/temperature), summing to 1 (uniform
-    when every probability is 0)."""
-    with np.errstate(divide="ignore"):
-        lp = np.log(np.asarray(probs, dtype=float)) / temperature
-    if not np.isfinite(lp).any():
-        return np.full(len(lp), 1.0 / len(lp))
-    w = np.exp(lp - lp[np.isfinite(lp)].max())
-    return w / w.sum()
 
 
 def _warn_lost_input(ring: dict[str, int], sample_rate: int) -> None:

@@ -30,9 +30,7 @@ class EventRecord:
     choices: list[dict[str, Any]] = field(default_factory=list)
     # of the frames so far outside the animating model's audio, at its last choice (None: not animated)
     ood_fraction: float | None = None
-    # "avhmm+", "fallback:state_means" far outside the model's audio, or "hedge:onset_gestures" (the
-    # event ended while its choice was still a hedge: [select] hedge_confidence)
-    synthesis: str | None = None
+    synthesis: str | None = None   # "avhmm+", or "fallback:state_means" far outside the model's audio
     # the onset prefix (s) on which the speech prefix gate took the event for a person talking
     # (None: it did not, or no prefix gate ran)
     speech_prefix_s: float | None = None
