@@ -224,6 +224,10 @@ def test_one_stream_per_run(tiny_bank_dir, take, capsys) -> None:
         main(["live", "--input-file", str(take), "--realtime", "--backend", "mock", "--model", str(tiny_bank_dir),
               "--vmc-udp", "127.0.0.1", "--live-link-udp", "127.0.0.1"])
     assert e.value.code == 2 and "not allowed with argument --vmc-udp" in capsys.readouterr().err
+    # and only in real time: replay --fast is refused before any work
+    assert main(["replay", str(take), "--backend", "mock", "--fast", "--model", str(tiny_bank_dir),
+                 "--vmc-udp", "127.0.0.1"]) == 2
+    assert "--vmc-udp streams in real time only" in capsys.readouterr().err
 
 
 def test_a_model_without_any_preset_input_is_refused() -> None:
