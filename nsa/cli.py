@@ -273,21 +273,20 @@ def cmd_retarget_fit_tracks(args: argparse.Namespace) -> int:
 
     from nsa.dataset import Dataset
     from nsa.io.outputs import output_file
-    from nsa.markers import RIGID_MARKERS, indices
-    from nsa.prep.align import align_to_reference
-    from nsa.prep.headframe import CANONICAL_FACE
     from nsa.retarget import Retarget, estimate_neutral
     from nsa.retarget_tracks import TracksRetarget, paired_frames
+    from sim.playback import to_head_frame
     from sim.rig import FaceRig, default_retarget
 
     output = output_file(args.output, default_name="tracks_retarget.npz", suffixes=(".npz",), force=args.force)
     rig = FaceRig.from_xml_path(None, args.rig)
     cfg = rig.config
-    marker_ret = Retarget.load(args.retarget) if args.retarget else default_retarget(cfg.path)
-    rigid = indices(RIGID_MARKERS)
+    given = Retarget.load(args.retarget) if args.retarget else None
 
-    def to_servos(markers: Any) -> Any:  # as `nsa sim play` retargets a marker take
-        aligned, _ = align_to_reference(markers, CANONICAL_FACE[rigid], rigid, scale="none")
+    def to_servos(markers: Any, names: tuple[str, ...], align: str) -> Any:  # as `nsa sim play` retargets a take
+        marker_ret = given or default_retarget(cfg.path, markers=names)  # a reduced set: the rig's fit on its markers
+        marker_ret.check_markers(names, "the marker data set")
+        aligned = to_head_frame(markers, names, align)
         return marker_ret.with_source(estimate_neutral(aligned)).markers_to_servos(aligned)
 
     X, Q, channels, takes = paired_frames(Dataset.load(args.tracks_data), Dataset.load(args.markers_data),

@@ -375,8 +375,9 @@ def paired_frames(tracks_data: Any, markers_data: Any, markers_to_servos: Any
                   ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], list[str]]:
     """Paired frames for ``TracksRetarget.fit`` from two ``nsa.dataset.Dataset``s of the same
     takes (matched by take id; e.g. ``nsa corpus make --motion tracks`` and the marker corpus of
-    the same seed): ``(X (N, C), Q (N, n), channels, take ids)``. ``markers_to_servos(markers)``
-    maps one take's lab-frame markers (T, 30, 3) to servo angles (T, n)."""
+    the same seed): ``(X (N, C), Q (N, n), channels, take ids)``. ``markers_to_servos(markers,
+    names, align)`` maps one take's lab-frame markers (T, M, 3), their canonical names (all 30 or
+    a reduced set's) and its alignment (``TakeData.align``) to servo angles (T, n)."""
     ids = {t.take_id for t in markers_data.takes}
     pairs = [t for t in tracks_data.takes if t.take_id in ids]
     if not pairs:
@@ -396,7 +397,7 @@ def paired_frames(tracks_data: Any, markers_data: Any, markers_to_servos: Any
             raise InputError("tracks takes name different channels", path=rec.motion, field="channels")
         n = min(tk.n_frames, mk.n_frames)
         X.append(tk.tracks[:n])
-        Q.append(np.asarray(markers_to_servos(mk.markers[:n])))
+        Q.append(np.asarray(markers_to_servos(mk.markers[:n], mk.marker_names, mk.align)))
         used.append(rec.take_id)
     assert channels is not None
     return np.concatenate(X), np.concatenate(Q), channels, used

@@ -247,14 +247,20 @@ def load_marker_file(path: str | Path, rig: RigConfig, *, units: str | None = No
     rigidly aligned on the skull markers it has to the canonical head frame: ``(frames (T, M, 3)
     mm, fps, the M canonical names)``; a reduced set needs three skull markers not on one line,
     unless its mapping says ``align = "none"`` (already in head space: returned as it is)."""
+    motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
+    return to_head_frame(motion.points, motion.names, motion.align), motion.fps, motion.names
+
+
+def to_head_frame(points: np.ndarray, names: tuple[str, ...], align: str = "skull") -> np.ndarray:
+    """A capture's markers (T, M, 3) of canonical ``names`` in the canonical head frame: each frame
+    fitted rigidly on the skull markers it has (the performer keeps their size), or, for takes
+    already in head space (``align = "none"``), as they are."""
+    if align == "none":
+        return points
     from nsa.prep.align import align_to_reference
     from nsa.prep.headframe import CANONICAL_FACE
     from nsa.prep.pipeline import skull_markers
 
-    motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
-    if motion.align == "none":
-        return motion.points, motion.fps, motion.names
-    skull = skull_markers(motion.names)
-    rigid = [motion.names.index(n) for n in skull]
-    aligned, _ = align_to_reference(motion.points, CANONICAL_FACE[indices(skull)], rigid, scale="none")
-    return aligned, motion.fps, motion.names
+    skull = skull_markers(names)
+    rigid = [names.index(n) for n in skull]
+    return align_to_reference(points, CANONICAL_FACE[indices(skull)], rigid, scale="none")[0]

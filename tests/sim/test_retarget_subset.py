@@ -205,3 +205,37 @@ def test_sim_play_takes_a_head_space_file_as_it_is_with_align_none(face_rig, fit
     with capsys.disabled():
         print(f"[sim play, align none] marker error rms: 30 markers {a['marker_error_mm']['rms']:.3f} mm, "
               f"{len(face)} head-space markers {b['marker_error_mm']['rms']:.3f} mm")
+
+
+def test_fit_tracks_pairs_a_tracks_set_with_a_reduced_marker_set(tmp_path, capsys) -> None:
+    """`nsa retarget fit-tracks` aligned every marker take on the 30's skull indices: a reduced
+    marker set failed. It now goes as `nsa sim play` does: the set's skull markers, its retarget."""
+    import csv
+    import json
+
+    from nsa.cli import main
+    from nsa.corpus import make_corpus
+
+    print("[seed] fit-tracks: corpora seed 3, 2 performers x (laugh, sneeze) x 2 takes")
+    common = dict(performers=2, takes=2, seed=3, actions=("laugh", "sneeze"), channel="none", workers=1)
+    tracks = make_corpus(tmp_path / "tracks", motion="tracks", **common)
+    markers = make_corpus(tmp_path / "markers", **common)
+    (markers / "lab.toml").write_text('name = "lab"\npartial = true\n[markers]\n'
+                                      + "".join(f'{n} = "{n}"\n' for n in NO_LIDS))
+    rows = list(csv.DictReader(open(markers / "manifest.csv")))
+    with open(markers / "manifest.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows([{**r, "mapping": "lab.toml"} for r in rows])
+    fit = ["retarget", "fit-tracks", str(tracks), str(markers), "--json"]
+    capsys.readouterr()
+    assert main([*fit, "-o", str(tmp_path / "t.npz")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["takes"] == 8 and out["frames"] > 0
+    # a marker retarget of the 30 against the reduced set: one line naming the difference
+    from sim.rig import FaceRig, fit_retarget
+
+    fit_retarget(FaceRig.from_xml_path(), n_samples=200, seed=SEED, **HYPER).save(tmp_path / "r30.npz")
+    assert main([*fit, "-o", str(tmp_path / "t2.npz"), "--retarget", str(tmp_path / "r30.npz")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"the retarget reads 30 markers but the marker data set gives {len(NO_LIDS)}" in err
