@@ -39,6 +39,7 @@ modulo 24 h sees the time of day.
 from __future__ import annotations
 
 import errno
+import logging
 import math
 import os
 import socket
@@ -55,6 +56,8 @@ import numpy as np
 from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
 from nsa.errors import InputError
 from nsa.live.motion import Blend
+
+log = logging.getLogger(__name__)
 
 LIVE_LINK_PORT = 11111          # Unreal's Live Link Face source listens here
 PACKET_VERSION = 6
@@ -252,14 +255,25 @@ class UdpStream:
         # each send says so.
         self._connected = False
         self.errors: Counter[str] = Counter()
+        self.sent = 0
+        self.dropped = 0
+        self.last_frame: int | None = None
         try:
             self._sock.connect(self._addr)
             self._connected = True
         except OSError as e:
-            self.errors[errno.errorcode.get(e.errno or 0, str(e.errno))] += 1
-        self.sent = 0
-        self.dropped = 0
-        self.last_frame: int | None = None
+            self._error(e)
+
+    def _error(self, e: OSError) -> None:
+        """Count it; the first of each kind is said once (a receiver that is not on is the usual
+        reason nothing moves in the app), and the stream goes on."""
+        kind = errno.errorcode.get(e.errno or 0, str(e.errno))
+        if kind not in self.errors:
+            why = "nothing listens on that port: is the receiver on, on this port?" \
+                if e.errno == errno.ECONNREFUSED else e.strerror
+            log.warning("%s UDP to %s: %s (%s); still sending, errors counted in the stats",
+                        self.encoder.protocol, self.target, kind, why)
+        self.errors[kind] += 1
 
     def put(self, frame: int, values: np.ndarray) -> None:
         data = self.encoder.encode(values)
@@ -273,7 +287,7 @@ class UdpStream:
         except BlockingIOError:
             self.dropped += 1
         except OSError as e:   # ECONNREFUSED (ICMP from a closed port), EHOSTUNREACH, ENETUNREACH...
-            self.errors[errno.errorcode.get(e.errno or 0, str(e.errno))] += 1
+            self._error(e)
 
     def stats(self) -> dict[str, Any]:
         return {"kind": self.encoder.kind, "target": self.target, "packets_sent": self.sent,

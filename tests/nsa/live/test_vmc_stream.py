@@ -12,6 +12,7 @@ OSC bundles, received here on a real localhost socket and decoded by python-osc'
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -150,18 +151,23 @@ def test_every_frame_is_one_bundle_of_what_drives_the_head_and_rest_at_idle(trac
 
 
 @pytest.mark.parametrize("where", ["closed port", "unreachable host"])
-def test_a_receiver_that_is_not_there_changes_no_servo_command(tracks_bank, take, where) -> None:
+def test_a_receiver_that_is_not_there_changes_no_servo_command(tracks_bank, take, where, caplog) -> None:
     _, bank_dir = tracks_bank
     _, _, res0, q0 = _run(bank_dir, take)
     host, port = ("127.0.0.1", closed_udp_port()) if where == "closed port" else ("192.0.2.1", VMC_PORT)  # TEST-NET-1
-    with VmcUdp(host, port, Bank.load(bank_dir).preprocessor.channels_) as udp:
-        _, _, res, q = _run(bank_dir, take, udp)
+    with caplog.at_level(logging.WARNING, logger="nsa.live.stream"):
+        with VmcUdp(host, port, Bank.load(bank_dir).preprocessor.channels_) as udp:
+            _, _, res, q = _run(bank_dir, take, udp)
+    said = [r.getMessage() for r in caplog.records if r.name == "nsa.live.stream"]
+    # said once per kind of error, naming the stream and the target, not once per frame
+    assert len(said) == len(res.stats["stream"]["errors_by_kind"]) and all(f"VMC UDP to {host}:{port}" in m for m in said)
     assert res.stop_reason == "end of input" and res.frames == res0.frames
     np.testing.assert_array_equal(q, q0)
     s = res.stats["stream"]
     assert s["packets_sent"] + s["dropped_would_block"] + s["send_errors"] == res.frames
     if where == "closed port":
         assert s["errors_by_kind"].get("ECONNREFUSED", 0) > 0, s
+        assert "is the receiver on" in said[0]
 
 
 def test_live_cli_streams_vmc_at_the_frame_rate_with_documented_stats(tracks_bank, take, tmp_path, capsys) -> None:
