@@ -895,6 +895,25 @@ def _check_streamable(bank: Any, flag: str = "--live-link-udp") -> None:
         VmcEncoder(bank.preprocessor.channels_)   # refuses what it cannot send
 
 
+def _event_lines(where: str | None, fps: float) -> Any:
+    """``--events FILE|-``: the session's events as JSON lines while it runs (nsa.live.event_lines)."""
+    if where is None:
+        return None
+    from nsa.live.event_lines import EventLines
+
+    # a FIFO opens when its reader does: nsa waits for it here, before the session starts
+    if where == "-":
+        return EventLines(sys.stdout, fps)
+    return EventLines(open(where, "w", encoding="utf-8"), fps, owns_out=True)
+
+
+def _both(first: Callable[..., object], second: Callable[..., object]) -> Callable[..., None]:
+    def both(*args: Any) -> None:
+        first(*args)
+        second(*args)
+    return both
+
+
 def cmd_live(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -914,6 +933,10 @@ def cmd_live(args: argparse.Namespace) -> int:
     record = output_folder(args.record, reuse=True, writes=LIVE_RECORD_WRITES, flag="--record") \
         if args.record else None
     report_file(args.stats, "--stats")
+    if args.events == "-" and args.json:
+        raise UsageError("--events - and --json both write to stdout: give --events a file (or a FIFO)")
+    if args.events not in (None, "-"):
+        report_file(args.events, "--events")
     rig = load_rig(args.rig)
     if args.lag is not None and args.lag < 0:  # a bad option value is usage (exit 2), before any work
         raise UsageError(f"--lag needs 0 or more frames, got {args.lag}")
@@ -954,14 +977,20 @@ def cmd_live(args: argparse.Namespace) -> int:
 
         def observer(t: float, a: Any, target: Any, sent: Any, event: Any) -> None:
             view.frame(t, target, sent, measure(), energy=float(a[0]), event=event)
+    event_lines = _event_lines(args.events, float(bank.fps))
+    if event_lines is not None:
+        observer = event_lines if observer is None else _both(observer, event_lines)
     stream = _open_stream(stream_to, bank, args)
     pipe = LivePipeline(bank, retarget, gate, classifier=classifier, config=cfg,
                         frame_clock=clock, observer=observer, caps=Caps.from_servos(rig.servos),
                         speech_prefix_gate=_speech_prefix_gate(args, profile, cfg), stream=stream)
+    if event_lines is not None:
+        event_lines.attach(pipe)
     pipe.warm_up()
     log.info("live: %s -> %s%s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend,
              "" if stream is None else f" and {stream.encoder.protocol} UDP to {stream.target}", cfg.lag)
+    result = None
     try:
         result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
                           stats_path=args.stats, progress=log.info)
@@ -969,17 +998,23 @@ def cmd_live(args: argparse.Namespace) -> int:
         if stream is not None:
             stream.close()
         _say_torque(gate, rig)
+        if event_lines is not None:
+            event_lines.close(None if result is None else result.stop_reason)
         if view is not None:
             view.close()
         if record is not None:
             record.commit_new()
     lat = result.stats["latency"]["arrival_to_command"]
-    _report(args, result.to_json(),
-            f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
-            f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
-            f"(+ lag {result.stats['lag_ms']:.0f} ms)",
-            *(f"  {ev['onset_s']:7.2f} s  {ev['action'] or '-':7s} {ev['model'] or '(not animated)'}"
-              for ev in result.events))
+    lines = [f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
+             f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
+             f"(+ lag {result.stats['lag_ms']:.0f} ms)",
+             *(f"  {ev['onset_s']:7.2f} s  {ev['action'] or '-':7s} {ev['model'] or '(not animated)'}"
+               for ev in result.events)]
+    if args.events == "-":   # stdout holds the event lines alone: the summary for a person on stderr
+        for line in lines:
+            _say(line)
+    else:
+        _report(args, result.to_json(), *lines)
     if result.stop_reason == "interrupted":
         return 130
     return 0 if result.stop_reason in ("end of input", "duration") else 1
@@ -1466,6 +1501,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lag", type=int, help="fixed-lag synthesis lag in frames")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--stats", help="write latency statistics JSON here")
+    p.add_argument("--events", metavar="FILE",
+                   help="write each event's onset, choices and offset as they happen, one JSON object per "
+                        "line, flushed per line ('-': stdout, not with --json; docs/JSON.md)")
     p.add_argument("--record", help="save the session (audio, servo CSV) into this folder")
     p.add_argument("--config", help="live settings file; without it config/live.toml")
     _stream_args(p, "needs a microphone or --realtime")
