@@ -109,7 +109,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                           n_jobs=jobs_for(2, args.cluster))
     summary = bank.save_as(output)
     _report(args, summary, f"trained {summary['models']} model(s) ({summary['mode']}, "
-                           f"K={args.states}) in {summary['train_seconds']:.1f} s -> {summary['output']}")
+                           f"K={args.states}) in {summary['train_seconds']:.1f} s -> {summary['output']}"
+                           + (" (alignment skipped: align = none)" if summary["alignment"] == "none" else ""))
     return 0
 
 

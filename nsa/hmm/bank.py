@@ -205,7 +205,9 @@ class Bank:
         return {"output": str(output), "file": str(file), "mode": self.mode, "models": len(self),
                 "names": self.names,
                 "train_seconds": float(sum(e.meta.get("train_seconds", 0.0)
-                                           for e in self.entries.values()))}
+                                           for e in self.entries.values())),
+                # "skull" (aligned per frame) or "none" (takes already in head space); null for tracks
+                "alignment": getattr(self.preprocessor, "align_", None)}
 
     @classmethod
     def load(cls, path: str | Path) -> Bank:

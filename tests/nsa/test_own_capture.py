@@ -473,15 +473,16 @@ def test_a_stabilised_export_without_skull_markers_trains_as_the_aligned_capture
           f"mean face {mean_face:.3f} mm")
     assert abs(head_space / aligned - 1) <= STABILISED_TOL
     bank = train_bank(hmc, "action", 3, 0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5})
-    bank.save(tmp_path / "b")
+    assert bank.save_as(tmp_path / "b")["alignment"] == "none"  # nsa train's summary says so
     prep = Bank.load(tmp_path / "b").preprocessor
     assert prep.align_ == "none" and prep.rigid_ == () and np.isnan(prep.align_residual_mm_)
     # in the canonical head frame, as an aligned model's output is: its mean face on the canonical one
     from nsa.prep.headframe import CANONICAL_FACE
 
     assert np.sqrt(((prep.mean_face_ - CANONICAL_FACE[indices(FACE_ONLY)]) ** 2).sum(-1).mean()) < 10.0
-    aligned_prep = train_bank(ds, "action", 3, 0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5}).preprocessor
-    assert "prep_align" not in aligned_prep.to_arrays()  # a skull-aligned model's file is as it was
+    aligned_bank = train_bank(ds, "action", 3, 0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5})
+    assert aligned_bank.save_as(tmp_path / "a")["alignment"] == "skull"
+    assert "prep_align" not in aligned_bank.preprocessor.to_arrays()  # a skull-aligned model's file is as it was
     assert prep.align(takes[0].markers)[1] is None  # no head pose to remove
     from nsa.hmm.takes import features_config, prepare_takes
 
