@@ -484,15 +484,16 @@ def _param(group: dict, name: str, n: int, default: float) -> np.ndarray:
 def read_c3d_analog(path: str | Path, channel: str) -> AnalogChannel:
     """The analog channel labelled ``channel`` (ANALOG:LABELS, case and surrounding spaces ignored)
     of a C3D, read by ezc3d at ANALOG:RATE: the value ``(raw - OFFSET) * SCALE * GEN_SCALE`` of
-    the C3D guide, in the channel's ANALOG:UNITS. ezc3d (1.7) subtracts ``|OFFSET|``; a negative
-    OFFSET (a signed parameter) is put right here. A label the file lacks is an InputError listing
-    its channels."""
+    the C3D guide, in the channel's ANALOG:UNITS. Two places where ezc3d (1.7) departs from the
+    guide are put right here: it subtracts ``|OFFSET|`` (OFFSET is signed), and it reads integer
+    data as signed 16-bit even when ANALOG:FORMAT is ``UNSIGNED`` (then raw counts and OFFSET are
+    unsigned: 0..65535). A label the file lacks is an InputError listing its channels."""
     import ezc3d
 
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found", path=path)
-    check_c3d(path)
+    layout = check_c3d(path)
     try:
         c = ezc3d.c3d(str(path))
     except (RuntimeError, OSError, ValueError) as e:
@@ -520,7 +521,12 @@ def read_c3d_analog(path: str | Path, channel: str) -> AnalogChannel:
         raise InputError(f"ANALOG:RATE must be positive, got {rate}", path=path, field="ANALOG:RATE")
     offset = _param(group, "OFFSET", n, 0.0)[k]
     gain = _param(group, "SCALE", n, 1.0)[k] * _param(group, "GEN_SCALE", 1, 1.0)[0]
-    samples = data[0, k] + (abs(offset) - offset) * gain  # ezc3d took |OFFSET|; the guide says OFFSET
+    formats = [str(f).strip().upper() for f in group["FORMAT"]["value"]] if "FORMAT" in group else []
+    if not layout.float_data and formats[:1] == ["UNSIGNED"] and gain != 0:
+        raw = np.rint(data[0, k] / gain + abs(offset)) % 65536  # ezc3d's signed reading, as the unsigned count
+        samples = (raw - offset % 65536) * gain
+    else:
+        samples = data[0, k] + (abs(offset) - offset) * gain  # ezc3d took |OFFSET|; the guide says OFFSET
     units = [str(u).strip() for u in group["UNITS"]["value"]] if "UNITS" in group else []
     return AnalogChannel(names[k], samples, rate, units[k] if k < len(units) else "", names, path)
 

@@ -181,6 +181,27 @@ def test_an_integer_c3d_gives_the_voice_within_half_an_adc_count(tmp_path, rng) 
     np.testing.assert_allclose(read_c3d(path).points, m.points, atol=0.005 + 1e-6)  # points: half of 0.01 mm
 
 
+def test_unsigned_16_bit_counts_are_read_as_unsigned(tmp_path) -> None:
+    """ANALOG:FORMAT UNSIGNED (offset-binary boards: counts 0..65535 around OFFSET 32768, which the
+    INT16 parameter stores as -32768). ezc3d 1.7 reads the counts as signed: 32769 came back as
+    -32767."""
+    import ezc3d
+
+    counts = (np.arange(9600) % 4096) - 2048 + 32768
+    counts = np.where(counts == 32768, 32769, counts)  # the float file's raw must be a valid INT16 too
+    step = 5.0 / 32768
+    m = Motion(("A", "B", "C"), np.zeros((60, 3, 3)), 60.0)
+    bits = np.where(counts >= 32768, counts - 65536, counts)  # the same 16 bits, as INT16
+    f = write_c3d_with_analog(tmp_path / "f.c3d", m, {"Mic": bits * step}, 9600.0, scale=[step])
+    c = ezc3d.c3d(str(f))
+    c["parameters"]["ANALOG"]["FORMAT"]["value"] = ["UNSIGNED"]
+    c.write(str(f))
+    _set_offsets(f, (-32768,))
+    path = to_integer_c3d(f, tmp_path / "i.c3d", point_scale=0.01)
+    np.testing.assert_allclose(read_c3d_analog(path, "Mic").samples, (counts - 32768) * step, rtol=1e-6, atol=1e-9)
+    assert ezc3d.c3d(str(path))["data"]["analogs"][0, 0, 2049] != (counts[2049] - 32768) * step  # ezc3d alone
+
+
 def test_an_analog_rate_other_than_the_models_is_resampled(tmp_path, rng) -> None:
     from nsa.dataset import TakeRecord, load_take_audio
 
