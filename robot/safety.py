@@ -372,6 +372,12 @@ class SafetyGate:
             self.backend.disable_torque()
             self.torque_on = False
             self._torque_off_failure = None
+        except KeyboardInterrupt:
+            # A signal inside the torque-off transfer (a stop asked just as a run ends): it is
+            # done again whole (the bus freed the port), then the interrupt goes on. Half done,
+            # torque stayed on, or went off unconfirmed with a torque line that said otherwise.
+            self._torque_off_quietly()
+            raise
         except Exception as e:  # noqa: BLE001 - the bus may be gone; say so, keep closing
             # the fault policy tries, then the safe stop tries again: a bus that is gone fails
             # both times the same way, and the user needs to read it once
