@@ -104,7 +104,10 @@ class _Pipe:
         self.events: list[EventRecord] = []
 
 
-def test_a_reader_that_stops_reading_never_delays_the_frame_loop() -> None:
+def test_a_reader_that_stops_reading_never_delays_the_frame_loop(monkeypatch) -> None:
+    import nsa.live.event_lines
+
+    monkeypatch.setattr(nsa.live.event_lines, "CLOSE_WAIT_S", 0.2)   # the end's wait, short here
     out, pipe = _Stuck(), _Pipe()
     lines = EventLines(out, 60.0, queue_lines=8)   # type: ignore[arg-type]
     lines.attach(pipe)
@@ -123,7 +126,7 @@ def test_a_reader_that_stops_reading_never_delays_the_frame_loop() -> None:
     lines.close("end of input")
     took = time.perf_counter() - t0
     assert worst < 0.05, f"an observer call took {worst * 1e3:.1f} ms with the reader stuck"
-    assert lines.dropped > 0 and took < 5.0
+    assert lines.dropped > 0 and took < 1.0, took   # the end does not wait for the stuck reader
     out.release.set()
     time.sleep(0.1)
     got = [json.loads(s) for s in out.lines]
