@@ -471,9 +471,8 @@ def _speech_prefix_gate(args: argparse.Namespace, profile: Any, cfg: Any) -> Any
     if not cfg.speech_prefix_gate or profile is not None or getattr(args, "detector", None):
         return None
     from nsa.hmm.bank_classifier import default_prefix_gate
-    from nsa.hmm.train import classifier_bank
 
-    return default_prefix_gate(classifier_bank(args.model, _live_bank(args.model)))
+    return default_prefix_gate(_live_bank(args.model))
 
 
 def _profile(args: argparse.Namespace) -> Any:

@@ -157,10 +157,10 @@ def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_
     """The bank and classifier replay, live and synth choose actions with: ``detector``'s file, else
     the profile's classifier, else the bank's default (``nsa.hmm.bank_classifier``: the voice world
     and the bank's takes; the bank's likelihoods alone rank voices, not actions, on real voices).
-    ``default`` (``bank`` is that default bank, ``nsa.hmm.train.DEFAULT_MODELS``): the markers
-    default bank's classifier (``nsa.hmm.train.classifier_bank``: one audio), and ``bank``'s audio
+    ``default`` (``bank`` is that default bank, ``nsa.hmm.train.DEFAULT_MODELS``): ``bank``'s audio
     widened to the voice world (``nsa.hmm.world_bank``) *after* the classifier is chosen, because
-    the default classifier is keyed by the bank as trained."""
+    the default classifier is keyed by the bank's training audio as trained (one file for the
+    markers and the tracks default, whose audio is the same)."""
     from nsa.classify import ActionClassifier
 
     if detector:
@@ -169,9 +169,8 @@ def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_
         classifier = profile_classifier
     else:
         from nsa.hmm.bank_classifier import default_classifier
-        from nsa.hmm.train import classifier_bank
 
-        classifier = default_classifier(bank if default is None else classifier_bank(default, bank))
+        classifier = default_classifier(bank)
     if default is not None:
         from nsa.hmm.world_bank import world_adapted
 

@@ -56,8 +56,10 @@ real clips instead: on ../shared/data/nonverbal, trained on one speaker-disjoint
 Cached under ``nsa.paths.cache_dir()``, built only when a no-profile choice first needs it: the
 world's event frames (``cached_world_clips``: keyed by the world's version and size, the front
 end's whole record, the rate, frame rate and action set, so every bank of one front end shares
-them) and the classifier per bank (keyed by those, the clip-feature version and the models'
-training data; an adapted bank's by its clips).
+them) and the classifier per bank (keyed by those, the clip-feature version and what it reads of
+the models: each entry's name, action, person, training audio and take lengths, not the visual
+side, so a blendshape bank trained on a marker bank's audio shares its file; an adapted bank's by
+its clips).
 """
 
 from __future__ import annotations
@@ -76,8 +78,7 @@ from nsa.corpus.capture import NO_CAPTURE, Capture
 from nsa.corpus.crops import NO_CROPS, Crops, take_cuts
 from nsa.errors import ModelFileError
 from nsa.features import MfccConfig, front_end_record
-from nsa.hmm.modelfile import data_sha256
-from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
+from nsa.io.arrayfile import array_sha256, held_array_sha256, load_arrays, save_arrays
 from nsa.markers import ACTIONS
 from nsa.nontarget_gate import NontargetGate
 from nsa.speech_gate import PREFIX_GATE_VERSION, SPEECH_GATE_VERSION, SPEECH_PREFIX_S, PrefixGate, SpeechGate
@@ -748,13 +749,18 @@ def _key(bank: Any, speakers: int) -> str:
         if DEFAULT_CROPS.tag():  # likewise without crops
             h.update(f" {DEFAULT_CROPS.tag()}".encode())
         h.update(f" gate v{SPEECH_GATE_VERSION} a{SPEECH_GATE_ALPHA} w{SPEECH_GATE_WORLDS}".encode())
+        # what bank_takes reads, no more: the visual side never reaches the classifier, so a blendshape
+        # bank trained on the markers bank's audio keys to the markers bank's classifier (default-tracks)
         for name, e in bank.entries.items():
-            h.update(f"{name}:{e.action}:{e.person}:{data_sha256(e.model)};".encode())
+            m = e.model
+            h.update(f"{name}:{e.action}:{e.person}:{held_array_sha256(m.train_audio_)}:"
+                     f"{array_sha256(np.asarray(m.lengths_))};".encode())
     return h.hexdigest()[:16]
 
 
 def classifier_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:
-    """Where ``default_classifier`` caches the classifier of ``bank``."""
+    """Where ``default_classifier`` caches the classifier of ``bank``: one file for every bank of the
+    same training audio (``_key``; the default markers and tracks banks of one recipe)."""
     from nsa.paths import cache_dir
 
     return cache_dir() / f"bank-classifier-{_key(bank, speakers)}.npz"

@@ -206,8 +206,9 @@ def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action
 # The default banks by the name MODEL takes (nsa synth, replay/live --model): the motion their
 # corpus is made with. Both corpora hold the same audio, byte for byte (nsa.corpus.make draws a
 # take's voice before its face, the tracker's noise from a generator of its own), so the tracks
-# bank's training audio is the markers bank's and the classifier either would train is one and
-# the same: both use the markers bank's cached default classifier (``classifier_bank``).
+# bank's training audio is the markers bank's, and the default classifier, keyed on that audio
+# alone (``nsa.hmm.bank_classifier.classifier_path``), is one file for both: each bank asks for
+# its own, and neither needs the other built.
 DEFAULT_MODELS = {"default": "markers", "default-tracks": "tracks"}
 
 
@@ -222,14 +223,3 @@ def resolve_bank(model: str | Path | None) -> Bank:
     if not is_default_model(model):
         return Bank.load(model)  # type: ignore[arg-type]
     return default_bank(motion=DEFAULT_MODELS[str(model or "default")])
-
-
-def classifier_bank(model: str | Path | None, bank: Bank) -> Bank:
-    """The bank whose default classifier (``nsa.hmm.bank_classifier.default_classifier``) chooses
-    ``bank``'s actions: the markers default bank for every default (``DEFAULT_MODELS``: one audio,
-    so no second classifier is trained), else ``bank`` itself."""
-    if is_default_model(model) and str(model or "default") != "default":
-        log.info("%s's actions are chosen by the default classifier, which is the default bank's (the same "
-                 "voices): loading that bank (built once on first use)", model)
-        return default_bank()
-    return bank

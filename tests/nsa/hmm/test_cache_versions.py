@@ -41,9 +41,9 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "994946559408"),  # M (session 25): align = "none", audio = c3d:CHANNEL (the 30-marker WAV bank: every array equal)
+    "bank": ((1,), "71f9b3feeed7"),  # L (session 25): train.classifier_bank removed (no bank training changed)
     "front end": ((2,), "618b0c64fe82"),
-    "classifier": ((2, 5, 1), "4256c39a5fa9"),  # M: _cached/_cached_clips under build_lock (same files)
+    "classifier": ((2, 5, 1), "33fa84a0f59f"),  # L (session 25): _key hashes the training audio, not the visual side (same classifier, new keys)
     "speech gates": ((3, 1), "891d2fbcf5fe"),
 }
 

@@ -1,6 +1,7 @@
 """The default blendshape bank (MODEL ``default-tracks``): the default corpus recipe made with
 ``motion="tracks"``, trained once and cached; its actions chosen by THE default classifier, the
-markers default bank's, because the two corpora hold the same audio byte for byte.
+markers default bank's file, because the two corpora hold the same audio byte for byte and the
+classifier is keyed on the training audio (tests/nsa/hmm/test_classifier_key.py).
 
 The cheap tests shrink the recipe (``nsa.corpus.default_corpus`` at 1 performer x 1 take) and
 cache into a temporary folder; the one slow test runs ``nsa synth default-tracks`` on the real
@@ -151,6 +152,7 @@ def test_default_tracks_takes_the_markers_default_classifier_and_synthesises_ark
     assert main(["-q", "synth", "default-tracks", str(clip), "-o", str(out), "--live-link"]) == 0
     assert len(asked) == 1 and len(widened) == 1
     assert preprocessor_kind(widened[0].preprocessor) == "tracks"  # the tracks bank is the one widened
+    assert preprocessor_kind(asked[0].preprocessor) == "tracks"  # and the one the classifier is asked of
     markers = train.resolve_bank("default")
     assert bank_classifier.classifier_path(asked[0]) == bank_classifier.classifier_path(markers)
     weights = arkit_weights(out)
@@ -160,17 +162,11 @@ def test_default_tracks_takes_the_markers_default_classifier_and_synthesises_ark
     assert weights.max() > 0.1  # the laugh moves the face
 
 
-def _own_classifier_file() -> tuple[int, int] | None:
-    """(mtime, size) of the classifier file under the default tracks bank's own key, or None."""
-    path = bank_classifier.classifier_path(train.resolve_bank("default-tracks"))
-    return (path.stat().st_mtime_ns, path.stat().st_size) if path.exists() else None
-
-
 @pytest.mark.slow
 def test_nsa_synth_default_tracks_uses_the_cached_default_classifier(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    """The real recipe and the user's cache: the first use trains the tracks bank (1-2 min), never a
-    classifier of its own; the classifier file is the markers default bank's."""
+    """The real recipe and the user's cache: the first use trains the tracks bank (1-2 min); the
+    classifier it asks for, keyed on its training audio, is the markers default bank's file."""
     from nsa.corpus.make import TakeSpec, generate_take
     from nsa.corpus.performer import sample_performer
 
@@ -179,14 +175,13 @@ def test_nsa_synth_default_tracks_uses_the_cached_default_classifier(
     clip = tmp_path / "laugh.wav"
     sf.write(clip, np.concatenate([np.zeros(48000, np.float32), audio]), 48000)
     out = tmp_path / "out.csv"
-    before = _own_classifier_file()  # a user's `nsa train` of this recipe may have made one (round 1 did)
     real, asked = bank_classifier.default_classifier, []
     monkeypatch.setattr(bank_classifier, "default_classifier", lambda bank, *a, **k: asked.append(bank) or real(bank, *a, **k))
     assert main(["-q", "synth", "default-tracks", str(clip), "-o", str(out), "--live-link", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     default_file = bank_classifier.classifier_path(train.resolve_bank("default"))
     assert [bank_classifier.classifier_path(b) for b in asked] == [default_file] and default_file.is_file()
-    assert _own_classifier_file() == before  # none trained (or rewritten) under the tracks bank's own key
+    assert [preprocessor_kind(b.preprocessor) for b in asked] == ["tracks"]
     assert any(e["animated"] and e["action"] == "laugh" for e in summary["events"]), summary["events"]
     weights = arkit_weights(out)
     assert 0.0 <= weights.min() <= weights.max() <= 1.0
