@@ -73,7 +73,9 @@ def live_run(model: str, wav: Path, onsets: list[tuple[str, float, float]], sr: 
             port = closed_udp_port() if closed else rx.port
             cmd = [PY, str(ROOT / "bench" / "_live_probe.py"), str(stamps_path), "-q", "live", "--input-file",
                    str(wav), "--realtime", "--backend", "mock", "--model", model,
-                   FLAGS[sink], f"127.0.0.1:{port}", "--stats", str(stats_path)]
+                   FLAGS[sink], f"127.0.0.1:{port}", "--stats", str(stats_path),
+                   # onset latency is measured from the rest pose: idle blinks would count as motion
+                   "--stream-rest", "zero"]
             t0 = time.monotonic()
             p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=seconds + 600)
             wall = time.monotonic() - t0

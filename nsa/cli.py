@@ -839,10 +839,15 @@ def _stream_args(p: argparse.ArgumentParser, when: str) -> None:
                    help="the blendshape names sent by --vmc-udp: vrm0 (VRM 0.x presets A I U E O Blink Joy "
                         "Sorrow..., the default), vrm1 (VRM 1.0's aa ih ou ee oh blink happy sad...) or arkit "
                         "(ARKit's names, for perfect-sync avatars)")
+    p.add_argument("--stream-rest", choices=("idle", "zero", "omit"), default=None,
+                   help="what the stream sends between events: idle (the head's own breathing and blinks, at the "
+                        "frames the head blinks; nsa live only, replay rests), zero (every weight 0) or omit "
+                        "(--vmc-udp only: the blink presets never sent, so the app's own auto-blink keeps them); "
+                        "default: config/live.toml [idle] stream_rest, idle")
 
 
-def _stream_target(args: argparse.Namespace, faster_than_real_time: bool) -> tuple[str, str, int] | None:
-    """The stream asked for, (flag, host, port), checked before any work; None without one."""
+def _stream_target(args: argparse.Namespace, faster_than_real_time: bool) -> tuple[str, str, int, str] | None:
+    """The stream asked for, (flag, host, port, rest), checked before any work; None without one."""
     flag, text = ("--live-link-udp", args.live_link_udp) if args.live_link_udp is not None else \
         ("--vmc-udp", args.vmc_udp)
     if text is None:
@@ -850,29 +855,33 @@ def _stream_target(args: argparse.Namespace, faster_than_real_time: bool) -> tup
     if faster_than_real_time:
         raise UsageError(f"{flag} streams in real time only (use --realtime or a microphone; "
                          "nsa replay: drop --fast)")
-    from nsa.live.stream import parse_target
+    from nsa.live.config import LiveConfig
+    from nsa.live.stream import NO_OMIT, parse_target
 
+    rest = args.stream_rest or LiveConfig.load(getattr(args, "config", None)).stream_rest
     if flag == "--live-link-udp":
-        return (flag, *parse_target(text))
+        if rest == "omit":
+            raise UsageError(NO_OMIT)
+        return (flag, *parse_target(text), rest)
     from nsa.live.stream_vmc import NAME_SETS, RECEIVER, VMC_PORT
 
     if args.vmc_names not in NAME_SETS:
         raise UsageError(f"--vmc-names takes one of {', '.join(NAME_SETS)}, got {args.vmc_names!r}")
-    return (flag, *parse_target(text, VMC_PORT, flag, RECEIVER))
+    return (flag, *parse_target(text, VMC_PORT, flag, RECEIVER), rest)
 
 
-def _open_stream(target: tuple[str, str, int] | None, bank: Any, args: argparse.Namespace) -> Any:
+def _open_stream(target: tuple[str, str, int, str] | None, bank: Any, args: argparse.Namespace) -> Any:
     if target is None:
         return None
-    flag, host, port = target
+    flag, host, port, rest = target
     channels = bank.preprocessor.channels_
     if flag == "--vmc-udp":
         from nsa.live.stream_vmc import VmcUdp
 
-        return VmcUdp(host, port, channels, args.vmc_names)
+        return VmcUdp(host, port, channels, args.vmc_names, rest=rest)
     from nsa.live.stream import LiveLinkUdp
 
-    return LiveLinkUdp(host, port, channels, bank.fps, subject=args.live_link_subject)
+    return LiveLinkUdp(host, port, channels, bank.fps, subject=args.live_link_subject, rest=rest)
 
 
 def _check_streamable(bank: Any, flag: str = "--live-link-udp") -> None:

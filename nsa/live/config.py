@@ -38,7 +38,10 @@ LIVE_SCHEMA = Table({
                      "realtime_priority": Field(bool)}),
     "idle": Table({"enabled": Field(bool), "breath_period_s": Field(float, gt=0.0),
                    "breath": MapOf(Field(float)), "blink_every_s": ListOf(_SECONDS, min_len=2, max_len=2),
-                   "blink_s": Field(float, gt=0.0), "blink": MapOf(Field(float)), "seed": Field(int, min=0)}),
+                   "blink_s": Field(float, gt=0.0), "blink": MapOf(Field(float)), "seed": Field(int, min=0),
+                   "stream_rest": Field(str, choices=("idle", "zero", "omit")),
+                   "stream_breath": MapOf(Field(float, min=0.0, max=1.0)),
+                   "stream_blink": MapOf(Field(float, min=0.0, max=1.0))}),
 })
 # config/live.toml [section] key -> LiveConfig field, where the names differ.
 _FIELD_OF = {("blend", "in_s"): "blend_in_s", ("blend", "out_s"): "blend_out_s",
@@ -73,6 +76,9 @@ class LiveConfig:
     blink_s: float = 0.5
     blink: dict[str, float] = field(default_factory=dict)
     seed: int = 0
+    stream_rest: str = "idle"
+    stream_breath: dict[str, float] = field(default_factory=dict)
+    stream_blink: dict[str, float] = field(default_factory=dict)
     output_hz: float = 0.0
     output_delay_s: float = 0.0
     output_realtime: bool = True

@@ -19,7 +19,8 @@ LIVE_MARGIN = 0.4
 
 
 class IdleMotion:
-    """Neutral pose plus a slow breathing sway and random blinks, per frame (deterministic)."""
+    """Neutral pose plus a slow breathing sway and random blinks, per frame (deterministic: the
+    blink times come from ``seed`` and the frames ``pose`` is called on)."""
 
     def __init__(self, names: tuple[str, ...], neutral: np.ndarray, cfg: LiveConfig, fps: float):
         self.fps = fps
@@ -42,23 +43,41 @@ class IdleMotion:
         self._rng = np.random.default_rng(cfg.seed)
         self._next_blink = self._draw(0)
         self._out = self.neutral.copy()
+        self._t: int | None = None
+        self._levels = (0.0, 0.0)
 
     def _draw(self, t: int) -> int:
         return t + int(self._rng.uniform(*self._every) * self.fps)
 
     def pose(self, t: int) -> np.ndarray:
+        self._t = t
         if not self.enabled:
+            self._levels = (0.0, 0.0)
             return self.neutral
         phase = 2 * np.pi * t / (self._period * self.fps)
-        np.multiply(self._breath, 0.5 * (1 - np.cos(phase)), out=self._out)
+        breath = 0.5 * (1 - np.cos(phase))
+        np.multiply(self._breath, breath, out=self._out)
         self._out += self.neutral
+        blink = 0.0
         k = t - self._next_blink
         if 0 <= k < self._blink_len:
             w = np.sin(np.pi * (k + 0.5) / self._blink_len)  # close and reopen
             self._out[self._blink_mask] += w * (self._blink - self.neutral)[self._blink_mask]
+            blink = float(w)
         elif k >= self._blink_len:
             self._next_blink = self._draw(t)
+        self._levels = (float(breath), blink)
         return self._out
+
+    def levels(self, t: int) -> tuple[float, float]:
+        """Frame ``t``'s (breath, blink), each 0..1: how far the breathing sway and the blink are
+        from neutral, the same for every channel they move; what a blendshape stream shows of
+        the same idle (``nsa.live.stream.ChannelIdle``). Frame ``t``'s pose is computed if it was
+        not the last one (``pose`` is idempotent for a repeated ``t``), so the blink times stay
+        those of the frames the head idles on."""
+        if t != self._t:
+            self.pose(t)
+        return self._levels
 
 
 class Blend:

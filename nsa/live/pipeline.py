@@ -56,7 +56,7 @@ from nsa.live.output_process import OutputProcess, ProcessGate
 from nsa.live.ports import Gate, ModelBank, Retargeter
 from nsa.live.records import EventRecord, LiveResult, Recording
 from nsa.live.sources import Source, SourceLostError
-from nsa.live.stream import ChannelFrames, WeightSink
+from nsa.live.stream import ChannelFrames, ChannelIdle, WeightSink
 from nsa.live.timing import CycleTimer, FrameClock, StageTimes
 from nsa.markers import ACTIONS
 from nsa.motion.plan import Caps
@@ -171,7 +171,9 @@ class LivePipeline:
             if not isinstance(pre, TracksPreprocessor):
                 raise InputError("streaming blendshape weights needs a tracks model (blendshapes); this one "
                                  "synthesises markers", field="stream")
-            self._channels = ChannelFrames(stream, bank_neutral_face(bank).ravel())
+            rest = bank_neutral_face(bank).ravel()
+            self._channels = ChannelFrames(stream, rest, ChannelIdle.from_config(pre.channels_, rest, self.idle,
+                                                                                 self.cfg))
 
     # -- selection and synthesis --------------------------------------------------------------
     def synth_for(self, model: str, fallback: bool = False) -> FixedLagSynthesizer:
@@ -624,7 +626,7 @@ class LivePipeline:
                 out["input"] = source.info
         out["gate"] = self.gate.stats.as_dict()
         if self._channels is not None:
-            out["stream"] = self._channels.sink.stats()
+            out["stream"] = self._channels.stats()
         fault = self.gate.fault
         out["fault"] = None if fault is None else vars(fault)
         return out

@@ -6,9 +6,12 @@ the app (Blender, Unity, VTuber receivers) take nsa as if it were a phone.
 One packet per motion frame, sent from the frame loop (never from the audio callback) on a
 non-blocking socket: a packet the kernel cannot take at once is dropped, not waited for, and a
 send error (an ICMP "port unreachable" from a closed port, no route to the host) is counted and
-swallowed, so the stream can never stop or slow the head. Between events the rest pose (every
-ARKit weight 0, ARKit's neutral expression) is sent, frame after frame: an engine marks a subject
-that stops sending as lost, and the face at rest is what the head shows between events too.
+swallowed, so the stream can never stop or slow the head. Between events a frame is sent every
+frame too (an engine marks a subject that stops sending as lost): by default (``[idle] stream_rest =
+"idle"`` of config/live.toml, ``--stream-rest``) the rest face (every ARKit weight 0, ARKit's neutral
+expression) with the head's own idle motion on it, the blinks at the frames the head blinks
+(``ChannelIdle``); ``zero``: the rest face alone. A Live Link Face packet always carries all 61
+values and the engine applies each, so nothing can be left to the engine (``omit`` is VMC's only).
 
 Packet layout (the app's, as the open-source PyLiveLinkFace encodes and decodes it):
 
@@ -55,7 +58,8 @@ import numpy as np
 
 from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
 from nsa.errors import InputError
-from nsa.live.motion import Blend
+from nsa.live.config import LiveConfig
+from nsa.live.motion import Blend, IdleMotion
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +71,8 @@ _BODY = struct.Struct(f">Ifii B{len(PACKET_NAMES)}f")
 FLAG = "--live-link-udp"
 DAY_S = 86400.0
 _SUB_MAX = float(np.nextafter(np.float32(1.0), np.float32(0.0)))  # below 1 after float32 rounding too
+#: What a stream sends between events (module docstring; ``nsa.live.stream_vmc`` for ``omit``).
+REST_MODES = ("idle", "zero", "omit")
 
 
 def parse_target(text: str, default_port: int = LIVE_LINK_PORT, flag: str = FLAG,
@@ -219,7 +225,10 @@ class PacketReceiver:
 
 
 class WeightSink(Protocol):
-    """Where the live path's per-frame channel values go (``UdpStream``)."""
+    """Where the live path's per-frame channel values go (``UdpStream``); ``rest``: one of
+    ``REST_MODES``, what it is sent between events."""
+
+    rest: str
 
     def put(self, frame: int, values: np.ndarray) -> None: ...
 
@@ -241,10 +250,14 @@ class Encoder(Protocol):
 class UdpStream:
     """``put(frame, channels)`` encodes the frame (``encoder``) and sends it to ``host:port`` as
     one datagram without ever blocking (module docstring). ``stats()`` goes into the live stats
-    JSON under ``stream``: the encoder's ``kind``, the target, the sender's counts, the encoder's own keys."""
+    JSON under ``stream``: the encoder's ``kind``, the target, the sender's counts, the encoder's own keys.
+    ``rest`` (``REST_MODES``): what the live path sends it between events (``ChannelFrames``)."""
 
-    def __init__(self, host: str, port: int, encoder: Encoder):
+    def __init__(self, host: str, port: int, encoder: Encoder, rest: str = "idle"):
+        if rest not in REST_MODES:
+            raise InputError(f"expected one of {', '.join(REST_MODES)}, got {rest!r}", field="--stream-rest")
         self.encoder = encoder
+        self.rest = rest
         self.target = f"{host}:{port}"
         info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         self._sock = socket.socket(info[0], socket.SOCK_DGRAM)
@@ -292,7 +305,7 @@ class UdpStream:
     def stats(self) -> dict[str, Any]:
         return {"kind": self.encoder.kind, "target": self.target, "packets_sent": self.sent,
                 "dropped_would_block": self.dropped, "send_errors": sum(self.errors.values()),
-                "errors_by_kind": dict(self.errors), **self.encoder.stats()}
+                "errors_by_kind": dict(self.errors), "rest": self.rest, **self.encoder.stats()}
 
     def close(self) -> None:
         self._sock.close()
@@ -334,31 +347,100 @@ class LiveLinkEncoder:
                 "channels_sent": [n for n, h in zip(PACKET_NAMES, self._held) if h]}
 
 
+#: Why a Live Link Face stream cannot leave a channel to the engine.
+NO_OMIT = ("a Live Link Face packet carries all 61 values and the engine applies every one, so no channel can be "
+           "left to it: use --stream-rest idle (the default) or zero with --live-link-udp")
+
+
 class LiveLinkUdp(UdpStream):
-    """``nsa live --live-link-udp``'s stream: Live Link Face packets of ``channels`` to ``host:port``."""
+    """``nsa live --live-link-udp``'s stream: Live Link Face packets of ``channels`` to ``host:port``;
+    ``rest`` idle or zero (``NO_OMIT``)."""
 
     def __init__(self, host: str, port: int, channels: Sequence[str], fps: float, subject: str = "nsa",
-                 timecode: Callable[[], tuple[int, float]] | None = None):
-        super().__init__(host, port, LiveLinkEncoder(channels, fps, subject, timecode))
+                 timecode: Callable[[], tuple[int, float]] | None = None, rest: str = "idle"):
+        if rest == "omit":
+            raise InputError(NO_OMIT, field="--stream-rest")
+        super().__init__(host, port, LiveLinkEncoder(channels, fps, subject, timecode), rest)
+
+
+class ChannelIdle:
+    """The head's idle motion (``IdleMotion``, the live pipeline's own) on a tracks model's rest
+    face: per frame the rest face, plus ``breath`` (ARKit name -> weight at the top of a breath)
+    times the head's breathing level, plus the way to ``blink`` (ARKit name -> weight at the closed
+    point) times the head's blink level. One generator and the same frames, so a head and an
+    avatar driven together blink together. Names the model lacks are skipped; a name that is not
+    an ARKit weight is refused by name (``field``)."""
+
+    def __init__(self, channels: Sequence[str], rest: np.ndarray, idle: IdleMotion,
+                 breath: dict[str, float], blink: dict[str, float], field: str = "idle"):
+        col = {(arkit_name(c) or c).lower(): j for j, c in enumerate(channels)}
+        self.idle = idle
+        self.rest = np.asarray(rest, dtype=float).ravel()
+        self._breath = np.zeros(len(self.rest))
+        self._closed = self.rest.copy()
+        self._mask = np.zeros(len(self.rest), dtype=bool)
+        for key, table in (("stream_breath", breath), ("stream_blink", blink)):
+            for name, value in table.items():
+                if arkit_name(name) is None:
+                    raise InputError(f"{name!r} is not one of ARKit's 52 blendshapes", field=f"{field}.{key}")
+                j = col.get(name.lower())
+                if j is None:
+                    continue
+                if key == "stream_breath":
+                    self._breath[j] = value
+                else:
+                    self._closed[j], self._mask[j] = value, True
+        self._out = self.rest.copy()
+        self.blinks = 0
+        self._blinking = False
+
+    @classmethod
+    def from_config(cls, channels: Sequence[str], rest: np.ndarray, idle: IdleMotion, cfg: LiveConfig) -> ChannelIdle:
+        return cls(channels, rest, idle, cfg.stream_breath, cfg.stream_blink)
+
+    def face(self, t: int) -> np.ndarray:
+        """Frame ``t``'s idle face in the model's channels."""
+        breath, blink = self.idle.levels(t)
+        np.multiply(self._breath, breath, out=self._out)
+        self._out += self.rest
+        if blink > 0.0:
+            self._out[self._mask] += blink * (self._closed - self.rest)[self._mask]
+        self.blinks += blink > 0.0 and not self._blinking
+        self._blinking = blink > 0.0
+        return self._out
 
 
 class ChannelFrames:
     """The live path's synthesised channels frame by frame for a ``WeightSink``: cross-faded
-    wherever the servos are (the pipeline starts both blends together), ``rest`` (the bank's
-    rest face, ``nsa.live.pipeline.bank_neutral_face``: 0 for every ARKit weight) between events."""
+    wherever the servos are (the pipeline starts both blends together), between events ``rest``
+    (the bank's rest face, ``nsa.live.pipeline.bank_neutral_face``: 0 for every ARKit weight)
+    with ``idle`` on it (``ChannelIdle``) when the sink's ``rest`` is "idle", else alone."""
 
-    def __init__(self, sink: WeightSink, rest: np.ndarray):
+    def __init__(self, sink: WeightSink, rest: np.ndarray, idle: ChannelIdle | None = None):
         self.sink = sink
         self.rest = np.array(rest, dtype=float).ravel()
+        self.idle = idle if sink.rest == "idle" else None
         self.last = self.rest.copy()
         self.blend = Blend(len(self.rest))
+        self.rest_frames = 0
 
     def start_blend(self, n_frames: int) -> None:
         self.blend.start(self.last, n_frames)
 
     def emit(self, frame: int, target: np.ndarray | None) -> np.ndarray:
-        """Send this frame: toward ``target`` (C,) or (C, 1); None: toward the rest pose."""
-        out = self.blend.apply(self.rest if target is None else np.asarray(target, dtype=float).ravel())
+        """Send this frame: toward ``target`` (C,) or (C, 1); None: toward the rest (idle) face."""
+        if target is None:
+            self.rest_frames += 1
+            goal = self.rest if self.idle is None else self.idle.face(frame)
+        else:
+            goal = np.asarray(target, dtype=float).ravel()
+        out = self.blend.apply(goal)
         self.last[:] = out
         self.sink.put(frame, self.last)
         return self.last
+
+    def stats(self) -> dict[str, Any]:
+        """The sink's stats and how many frames went to the rest face (``rest_frames``) and how
+        many idle blinks were sent (``idle_blinks``)."""
+        return {**self.sink.stats(), "rest_frames": self.rest_frames,
+                "idle_blinks": 0 if self.idle is None else self.idle.blinks}

@@ -17,8 +17,16 @@ Per motion frame one OSC bundle (time tag "immediately"), in this order:
     /VMC/Ext/Blend/Apply                    after the frame's values: the receiver applies them
 
 The datagrams are sent by ``nsa.live.stream.UdpStream``, the Live Link Face stream's sender:
-never blocking, errors counted, the rest pose (every weight 0) between events, frame after frame.
-Only the blendshapes of the name set are sent; a receiver keeps the others as they are.
+never blocking, errors counted, a bundle every frame between events too. Only the blendshapes of the
+name set are sent; a receiver keeps the others as they are.
+
+Between events (``--stream-rest``, config/live.toml ``[idle] stream_rest``): ``idle`` (default) the
+head's own breathing and blinks (``nsa.live.stream.ChannelIdle``: Blink closes at the frames the
+head's lids do); ``zero`` every preset 0; ``omit`` the blink presets (``BLINK_NAMES``: Blink, Blink_L,
+Blink_R; blink, blinkLeft, blinkRight; eyeBlinkLeft, eyeBlinkRight) are never sent, the rest as
+``zero``, so the app's own auto-blink keeps the eyes. Never, not only at rest: a receiver such as
+EVMC4U keeps every name it was sent and re-applies its last value at each Apply, so a Blink 0 sent
+once would hold the eyes open from then on. The trade: a sneeze's shut eyes are not shown.
 
 Name sets (``--vmc-names``; names are case-sensitive in UniVRM and sent exactly as below):
 
@@ -86,6 +94,9 @@ VRM_NAMES: dict[str, tuple[str, ...]] = {
 #: OSC addresses (case-sensitive, as the protocol spells them).
 OK, TIME, VAL, APPLY = "/VMC/Ext/OK", "/VMC/Ext/T", "/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply"
 OK_ARGS = (1, 3, 0, 1)      # loaded, calibration state 3 (calibrated), mode 0 (normal), tracking 1 (ok)
+#: The presets ``--stream-rest omit`` leaves to the app (its auto-blink), in every name set.
+BLINK_NAMES = frozenset({"Blink", "Blink_L", "Blink_R", "blink", "blinkLeft", "blinkRight",
+                         "eyeBlinkLeft", "eyeBlinkRight"})
 
 
 def vrm_presets(x: np.ndarray) -> np.ndarray:
@@ -113,13 +124,14 @@ def _message(address: str, *args: tuple[Any, str]) -> OscMessage:
 
 class VmcEncoder:
     """A frame of the model's channels -> one VMC OSC bundle (module docstring) of the name set
-    ``names``; ``clock`` (seconds) stamps ``/VMC/Ext/T`` from the encoder's creation."""
+    ``names``; ``clock`` (seconds) stamps ``/VMC/Ext/T`` from the encoder's creation; ``omit_blinks``:
+    the ``BLINK_NAMES`` are never sent (``--stream-rest omit``)."""
 
     kind = "vmc_udp"
     protocol = "VMC"
 
     def __init__(self, channels: Sequence[str], names: str = DEFAULT_NAMES,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, omit_blinks: bool = False):
         check_face_channels(channels, "VMC", FLAG)
         if names not in NAME_SETS:
             raise InputError(f"expected one of {NAME_SETS}, got {names!r}", field="--vmc-names")
@@ -136,6 +148,11 @@ class VmcEncoder:
                                  "holds none of them", field=FLAG)
             self.blendshapes = VRM_NAMES[names]
             self._used = [channels[j] for j in self._cols if j >= 0]
+        self.left_to_app = tuple(n for n in self.blendshapes if omit_blinks and n in BLINK_NAMES)
+        self._send = np.array([n not in self.left_to_app for n in self.blendshapes], dtype=bool)
+        self.blendshapes = tuple(n for n, k in zip(self.blendshapes, self._send) if k)
+        if names == "arkit":
+            self._used = [c for c, k in zip(self._used, self._send) if k]
         if not self.blendshapes:
             raise InputError("the model holds no ARKit blendshape to send", field=FLAG)
         self._inputs = np.zeros(len(self._cols))
@@ -148,10 +165,10 @@ class VmcEncoder:
         """The blendshapes' weights (``blendshapes`` order, 0..1) for one frame of the model's channels."""
         v = np.asarray(values, dtype=float).ravel()
         if self.names == "arkit":
-            return np.clip(v[self._cols], 0.0, 1.0)
+            return np.clip(v[self._cols], 0.0, 1.0)[self._send]
         held = self._cols >= 0
         self._inputs[held] = v[self._cols[held]]
-        return vrm_presets(self._inputs)
+        return vrm_presets(self._inputs)[self._send]
 
     def encode(self, values: np.ndarray) -> bytes:
         bundle = OscBundleBuilder(IMMEDIATELY)
@@ -163,15 +180,17 @@ class VmcEncoder:
         return bundle.build().dgram
 
     def stats(self) -> dict[str, Any]:
-        return {"names": self.names, "blendshapes_sent": list(self.blendshapes), "channels_sent": self._used}
+        return {"names": self.names, "blendshapes_sent": list(self.blendshapes), "channels_sent": self._used,
+                "blendshapes_left_to_app": list(self.left_to_app)}
 
 
 class VmcUdp(UdpStream):
-    """``nsa live --vmc-udp``'s stream: VMC bundles of ``channels`` under the name set ``names`` to ``host:port``."""
+    """``nsa live --vmc-udp``'s stream: VMC bundles of ``channels`` under the name set ``names`` to
+    ``host:port``; ``rest`` (``nsa.live.stream.REST_MODES``) what goes between events (module docstring)."""
 
     def __init__(self, host: str, port: int, channels: Sequence[str], names: str = DEFAULT_NAMES,
-                 clock: Callable[[], float] = time.monotonic):
-        super().__init__(host, port, VmcEncoder(channels, names, clock))
+                 clock: Callable[[], float] = time.monotonic, rest: str = "idle"):
+        super().__init__(host, port, VmcEncoder(channels, names, clock, omit_blinks=rest == "omit"), rest)
 
 
 def decode_bundle(data: bytes) -> dict[str, Any]:

@@ -5,7 +5,8 @@ this file from the packet layout (PyLiveLinkFace's, restated below), not by nsa'
 - every motion frame is one packet, in order, holding what the pipeline produced (the weights
   that drive the head: the servo commands are the ARKit map of them), stamped with the local time
   of day (the clock's own tests: test_live_link_timecode.py);
-- between events the rest pose is sent, not nothing (an engine drops a silent subject);
+- between events the rest pose is sent, not nothing (an engine drops a silent subject): here with
+  ``rest="zero"`` (every weight 0); the default, the head's idle on it, is test_stream_idle.py's;
 - paced, the packets come at the model's frame rate, not in a burst;
 - a closed port or an unreachable host neither stops the run nor changes a servo command; the
   errors are counted in the stats JSON (documented in docs/JSON.md);
@@ -87,6 +88,7 @@ class Tee:
 
     def __init__(self, inner: LiveLinkUdp) -> None:
         self.inner = inner
+        self.rest = inner.rest
         self.frames: list[tuple[int, np.ndarray]] = []
 
     def put(self, frame: int, values: np.ndarray) -> None:
@@ -127,7 +129,7 @@ def _run(bank_dir: Path, wav: Path, stream=None):
 def test_every_frame_is_one_packet_of_what_drives_the_head_and_rest_at_idle(tracks_bank, take) -> None:
     _, bank_dir = tracks_bank
     with PacketReceiver() as rx:
-        with LiveLinkUdp("127.0.0.1", rx.port, Bank.load(bank_dir).preprocessor.channels_, 60.0) as udp:
+        with LiveLinkUdp("127.0.0.1", rx.port, Bank.load(bank_dir).preprocessor.channels_, 60.0, rest="zero") as udp:
             tee = Tee(udp)
             before = time_of_day()
             pipe, bank, res, q = _run(bank_dir, take, tee)

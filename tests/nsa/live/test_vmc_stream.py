@@ -5,7 +5,8 @@ OSC bundles, received here on a real localhost socket and decoded by python-osc'
 - one bundle per motion frame: ``/VMC/Ext/OK`` (i i i i), ``/VMC/Ext/T`` (f), one
   ``/VMC/Ext/Blend/Val`` (s f) per blendshape of the name set, ``/VMC/Ext/Blend/Apply`` last;
 - names case-exact (VRM 0.x presets, VRM 1.0's, ARKit's), weights in 0..1, every weight 0 at rest
-  (between events), the VRM presets the documented function of the ARKit weights;
+  (between events, ``rest="zero"``; the default idle: test_stream_idle.py), the VRM presets the
+  documented function of the ARKit weights;
 - a closed port or an unreachable host changes no servo command (as the Live Link Face stream);
 - refusals in one line; pythonosc is imported by the VMC stream's module alone."""
 
@@ -131,7 +132,7 @@ def test_every_frame_is_one_bundle_of_what_drives_the_head_and_rest_at_idle(trac
     _, bank_dir = tracks_bank
     channels = Bank.load(bank_dir).preprocessor.channels_
     with PacketReceiver() as rx:
-        with VmcUdp("127.0.0.1", rx.port, channels, "vrm0") as udp:
+        with VmcUdp("127.0.0.1", rx.port, channels, "vrm0", rest="zero") as udp:
             tee = Tee(udp)
             _, _, res, _ = _run(bank_dir, take, tee)
     assert res.stop_reason == "end of input" and res.events
