@@ -187,7 +187,8 @@ def encode_cost(channels: Sequence[str], fps: float, n: int = ENCODE_FRAMES) -> 
 
     frames = np.random.default_rng(SEED).uniform(0.0, 1.0, (n, len(channels)))
     out: dict[str, Any] = {}
-    for sink, enc in (("live_link", LiveLinkEncoder(channels, fps)), ("vmc", VmcEncoder(channels, "vrm0"))):
+    for sink, enc in (("live_link", LiveLinkEncoder(channels, fps)), ("vmc", VmcEncoder(channels, "vrm0")),
+                      ("vmc_arkit", VmcEncoder(channels, "arkit"))):
         us = []
         for f in frames:
             t0 = time.perf_counter()
@@ -195,6 +196,7 @@ def encode_cost(channels: Sequence[str], fps: float, n: int = ENCODE_FRAMES) -> 
             us.append((time.perf_counter() - t0) * 1e6)
         out[sink] = {"p50_us": _pct(us, 50), "p95_us": _pct(us, 95), "frames": n}
     out["vmc_over_live_link_p50"] = out["vmc"]["p50_us"] / out["live_link"]["p50_us"]
+    out["vmc_arkit_over_live_link_p50"] = out["vmc_arkit"]["p50_us"] / out["live_link"]["p50_us"]
     return out
 
 
@@ -258,7 +260,9 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
         out += ["", f"Encode cost per frame (each encoder alone, {e['live_link']['frames']} frames of the bank's "
                 "channels, in the bench's process): Live Link "
                 f"{e['live_link']['p50_us']:.1f} µs median ({e['live_link']['p95_us']:.1f} p95), VMC vrm0 "
-                f"{e['vmc']['p50_us']:.1f} µs ({e['vmc']['p95_us']:.1f}): VMC / Live Link {e['vmc_over_live_link_p50']:.1f}x."]
+                f"{e['vmc']['p50_us']:.1f} µs ({e['vmc']['p95_us']:.1f}): VMC / Live Link {e['vmc_over_live_link_p50']:.1f}x"
+                + (f"; VMC arkit {e['vmc_arkit']['p50_us']:.1f} µs ({e['vmc_arkit']['p95_us']:.1f}), "
+                   f"{e['vmc_arkit_over_live_link_p50']:.1f}x." if "vmc_arkit" in e else ".")]
     if obj.get("ratios"):
         out += ["", "| VMC / Live Link, same stream | packets/s | bytes/packet | onset->jaw rise p50 | p95 | "
                 "arrival->command p95 | jaw rise VMC - Live Link, sound by sound: median (min..max) ms |",
