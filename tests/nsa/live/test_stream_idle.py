@@ -177,7 +177,7 @@ def test_an_event_cross_fades_out_of_a_blink_and_back_into_idle() -> None:
     assert frames.stats()["rest_frames"] == len(out) - 40 and frames.stats()["idle_blinks"] >= 2
 
 
-def test_zero_and_omit_send_no_idle() -> None:
+def test_zero_omit_and_a_still_head_send_no_idle() -> None:
     cfg = LiveConfig.load()
     idle = IdleMotion(RIG.servo_names, np.array([s.neutral for s in RIG.servos]), cfg, FPS)
     for rest in ("zero", "omit"):
@@ -187,6 +187,14 @@ def test_zero_and_omit_send_no_idle() -> None:
             f.emit(t, None)
         assert all(np.all(v == 0.0) for _, v in f.sink.frames)
         assert f.stats()["idle_blinks"] == 0 and f.stats()["rest_frames"] == 10 * FPS
+    # a head whose idle is switched off ([idle] enabled = false) rests still, and so does the avatar
+    off = IdleMotion(RIG.servo_names, np.array([s.neutral for s in RIG.servos]), LiveConfig.load(idle=False), FPS)
+    f = ChannelFrames(Kept("idle"), np.zeros(2), ChannelIdle(("jawOpen", "eyeBlinkLeft"), np.zeros(2), off,
+                                                            cfg.stream_breath, cfg.stream_blink))
+    for t in range(10 * FPS):
+        off.pose(t)
+        f.emit(t, None)
+    assert all(np.all(v == 0.0) for _, v in f.sink.frames) and f.stats()["idle_blinks"] == 0
 
 
 @pytest.fixture(scope="module")
