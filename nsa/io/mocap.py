@@ -1,5 +1,6 @@
 """Motion capture file formats in and out: C3D (ezc3d), Qualisys TSV, marker CSV, generic CSV
-tracks (and Live Link Face's CSV export, read as tracks).
+tracks (and Live Link Face's CSV export, read as tracks); Vicon Nexus CSV, OptiTrack Motive CSV
+and TRC in (parsed by ``nsa.io.exports``).
 
 Every reader returns a :class:`Motion` in millimetres with NaN where a marker was not seen, in
 the file's own marker layout. Cleaning a take (mapping onto the canonical 30, gap filling,
@@ -20,6 +21,7 @@ import numpy as np
 from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
 from nsa.errors import InputError
 from nsa.io.c3dcheck import check_c3d
+from nsa.io.exports import Export, csv_layout, read_motive_csv, read_trc, read_vicon_csv
 from nsa.io.atomic import atomic_path, write_text
 
 log = logging.getLogger(__name__)
@@ -637,17 +639,43 @@ def write_qualisys_tsv(path: str | Path, motion: Motion) -> Path:
 
 # --- dispatch ------------------------------------------------------------------------------------
 def read_motion(path: str | Path, units: str | None = None, default_units: str | None = None) -> Motion:
-    """Read a .c3d, .tsv (Qualisys) or .csv marker file; ``units`` overrides what the file says,
-    ``default_units`` applies to a CSV that says nothing."""
+    """Read a motion file: .c3d, .tsv (Qualisys), .trc, or a .csv told apart by its first line
+    (nsa's marker CSV -- AnimFace's too --, a Vicon Nexus or an OptiTrack Motive export;
+    ``nsa.io.exports.csv_layout``). ``units`` overrides what the file says, ``default_units``
+    applies to a file that says nothing."""
     path = Path(path)
     ext = path.suffix.lower()
     if ext == ".c3d":
         return read_c3d(path, units)
     if ext == ".tsv":
         return read_qualisys_tsv(path, units)
+    if ext == ".trc":
+        return _from_export(read_trc(_existing(path)), path, units, default_units)
     if ext == ".csv":
+        layout = csv_layout(_existing(path))
+        if layout == "vicon":
+            return _from_export(read_vicon_csv(path), path, units, default_units)
+        if layout == "motive":
+            return _from_export(read_motive_csv(path), path, units, default_units)
         return read_marker_csv(path, units, default_units)
-    raise InputError(f"unknown motion format {ext!r}; expected .c3d, .tsv or .csv", path=path)
+    raise InputError(f"unknown motion format {ext!r}; expected .c3d, .tsv, .trc or .csv", path=path)
+
+
+def _existing(path: Path) -> Path:
+    if not path.is_file():
+        raise InputError("file not found", path=path)
+    return path
+
+
+def _from_export(export: Export, path: Path, units: str | None, default_units: str | None) -> Motion:
+    """An export's markers in mm, the ``Subject:``/``Asset:`` prefix dropped as for a C3D."""
+    said = [units or u or default_units or "" for u in export.units]
+    if not all(said):
+        raise InputError(f"the {export.layout} export states no length units; give them (mm, cm or m) in "
+                         "the manifest's units column", path=path, field="units")
+    scale = np.array([unit_scale(u, path) for u in said])
+    return Motion(_without_subject(export.names), export.points * scale[None, :, None], export.fps, path,
+                  ",".join(dict.fromkeys(u.lower() for u in said)))
 
 
 def write_motion(path: str | Path, motion: Motion) -> Path:
