@@ -37,8 +37,8 @@ CSV_LAYOUTS = ("nsa marker CSV (time_s, NAME_X, NAME_Y, NAME_Z, ...; AnimFace's 
 
 @dataclass(frozen=True)
 class Export:
-    """Markers as a file holds them: ``points`` (T, M, 3) in ``units[m]`` per marker, NaN where
-    unseen, row k at frame ``first_frame + k``."""
+    """Markers as a file holds them (``layout``: the system's name, for messages): ``points``
+    (T, M, 3) in ``units[m]`` per marker, NaN where unseen, row k at frame ``first_frame + k``."""
 
     layout: str
     names: tuple[str, ...]
@@ -220,7 +220,7 @@ def read_vicon_csv(path: Path) -> Export:
         raise InputError(f"line {sub[0][0]}: Sub Frame {sub[0][1][1].strip()!r}; trajectories are at the "
                          "marker rate (Sub Frame 0)", path=path)
     points, first = _rows(path, data, 0, columns, "Trajectories section")
-    return Export("vicon", names_t, points, fps, tuple(units), first)
+    return Export("Vicon Nexus", names_t, points, fps, tuple(units), first)
 
 
 # --- OptiTrack Motive -------------------------------------------------------------------------------
@@ -271,7 +271,7 @@ def read_motive_csv(path: Path) -> Export:
     names_t = _unique(names, path, f"line {label['name'][0]}")
     columns = np.array([[found[n][a] for a in "XYZ"] for n in names_t], dtype=np.int64)
     points, first_frame = _rows(path, body[axis_at + 1:], 0, columns, "Motive export")
-    return Export("motive", names_t, points, fps, (units,) * len(names_t), first_frame)
+    return Export("OptiTrack Motive", names_t, points, fps, (units,) * len(names_t), first_frame)
 
 
 # --- TRC --------------------------------------------------------------------------------------------
@@ -312,4 +312,4 @@ def read_trc(path: Path) -> Export:
                              f"{' (truncated?)' if key == 'NumFrames' and have < said else ''}; "
                              f"correct the header or the file", path=path)
     points, first = _rows(path, lines[5:], 0, np.array(cols, dtype=np.int64), "TRC")
-    return Export("trc", names_t, points, fps, (head["Units"],) * len(names_t), first)
+    return Export("TRC", names_t, points, fps, (head["Units"],) * len(names_t), first)

@@ -296,3 +296,49 @@ def test_a_damaged_export_is_read_or_refused_in_one_line_never_a_traceback(tmp_p
         assert "\n" not in str(e)
     else:
         assert back.points.ndim == 3 and back.points.shape[1:] == (len(back.names), 3)
+
+
+#: Pre-registered (/tmp/nsa_coord/M_lab_exports.md, 06:47 UTC, before the run): an align = "none"
+#: set exported Y up trains the Z-up set's arrays within float rounding through the one placing transform.
+AXES_TOL = 1e-6
+
+
+def test_an_align_none_set_exported_y_up_trains_as_the_z_up_one(small_corpus, tmp_path) -> None:
+    """Head-space takes (no skull markers, mapping align = "none") written as Motive exports in its
+    default Y up and as Vicon exports in Z up: nsa needs no axis conversion, the one rigid placement
+    of the set onto the head frame absorbs the world frame."""
+    from nsa.dataset import Dataset, write_manifest
+    from nsa.hmm.bank import model_arrays
+    from nsa.hmm.train import train_bank
+    from nsa.prep.pipeline import Preprocessor
+
+    face = tuple(n for n in MARKER_NAMES if n not in ("FH_L", "FH_C", "FH_R", "NB", "NT"))
+    src = Dataset.load(small_corpus)
+    records = src.takes[:4]
+    raw = src.load_takes(records)
+    prep = Preprocessor().fit(raw)
+    keep = [MARKER_NAMES.index(n) for n in face]
+    y_up = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # (x, y, z) -> (x, z, -y): a proper rotation
+    banks = {}
+    for name, write, R in (("vicon.csv", write_vicon, np.eye(3)), ("motive.csv", write_motive, y_up)):
+        folder = tmp_path / name.replace(".", "_")
+        folder.mkdir()
+        (folder / "head.toml").write_text('name = "head"\npartial = true\nalign = "none"\n[markers]\n'
+                                          + "".join(f'{n} = "{n}"\n' for n in face))
+        rows = []
+        for r, tk in zip(records, raw):
+            pts = prep.align(tk.markers)[0][:, keep] @ R.T
+            shutil.copy(r.audio, folder / r.audio.name)
+            motion = write(folder / f"{r.take_id}-{name}", Motion(face, pts, tk.fps))
+            rows.append(replace(r, audio=folder / r.audio.name, motion=motion, mapping="head.toml", fps=tk.fps))
+        write_manifest(folder, rows)
+        banks[name] = train_bank(Dataset.load(folder), mode="action", n_states=3, seed=0, n_jobs=1,
+                                 params={"n_restarts": 1, "n_iter": 5})
+    z, y = banks["vicon.csv"], banks["motive.csv"]
+    assert z.preprocessor.align_ == y.preprocessor.align_ == "none"
+    pairs = [(z.preprocessor.mean_face_, y.preprocessor.mean_face_)]
+    pairs += [(a, model_arrays(y.model(n))[k]) for n in z.names for k, a in model_arrays(z.model(n)).items()
+              if a.dtype.kind == "f"]
+    worst = max(float(np.max(np.abs(a - b), initial=0.0)) for a, b in pairs)
+    print(f"[exports] align none, Motive Y up vs Vicon Z up: largest difference of {len(pairs)} arrays {worst:.1e}")
+    assert worst <= AXES_TOL
