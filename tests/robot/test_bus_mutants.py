@@ -1,0 +1,141 @@
+"""robot/dynamixel/bus.py under mutation (docs/results/safety_mutation.md, "Session 25: S"): the
+holes its mutants showed that matter for a head, each closed here. The real SDK on the simulated
+Protocol 2.0 chain in virtual time (conftest's ``sim_rig``). Docstrings name the mutants killed
+("bus N": ids of the session's listing)."""
+
+from __future__ import annotations
+
+import pytest
+
+from robot.dynamixel.bus import ALERT_BIT, DynamixelBus
+from robot.dynamixel.tables import Reg, model_spec
+from robot.errors import CommError, ServoFaultError
+from tests.robot.test_stale_reply import _bus
+
+JAW = 4          # XM430-W350
+NECK_ROLL = 3
+
+
+def _jaw_model(sim_rig) -> int:
+    return model_spec(sim_rig.rig.servo("jaw").model).model_number
+
+
+def test_ping_and_read_take_exactly_the_tries_asked(sim_rig) -> None:
+    """A caller's ``retries`` (connect's PING: 1, the torque-off check's read: 1) gives that many
+    more tries, no fewer, and each is counted. Kills bus 451, 464, 530 (ping), 467, 538 (read),
+    455 (the retry count)."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    chain.drop_replies(JAW, 1)
+    assert bus.ping(JAW, retries=1) == _jaw_model(sim_rig)
+    assert bus.stats.retries == 1
+    chain.drop_replies(JAW, 2)
+    with pytest.raises(CommError, match="after 2 tries"):
+        bus.ping(JAW, retries=1)
+    chain.drop_replies(JAW, 1)
+    with pytest.raises(CommError, match="after 1 try"):
+        bus.ping(JAW, retries=0)
+    position = chain.servo(JAW).get(Reg.PRESENT_POSITION)
+    chain.drop_replies(JAW, 1)
+    assert bus.read(JAW, Reg.PRESENT_POSITION, retries=1) == position
+    chain.drop_replies(JAW, 2)
+    with pytest.raises(CommError, match="after 2 tries"):
+        bus.read(JAW, Reg.PRESENT_POSITION, retries=1)
+    assert bus.stats.retries == 1 + 1 + 1 + 1   # one per second try
+
+
+@pytest.mark.parametrize("error, register, hint", [
+    (4, "goal_position", "outside the servo's range"),                 # Data Range error
+    (7, "max_position_limit", "EEPROM registers are locked"),          # Access, an EEPROM register
+    (7, "goal_position", "Bus Watchdog fired"),                         # Access, a RAM register
+    (7, None, "EEPROM registers are locked"),                          # no register known
+    (1, "goal_position", None),                                        # Result Fail: no hint
+])
+def test_a_refused_instruction_says_what_and_why(sim_rig, error, register, hint) -> None:
+    """Status-error decoding: an instruction error is a ServoFaultError of kind ``instruction``
+    with the hint its code and register call for. Kills bus 64, 362, 219 (range hint), 66, 223
+    (no register), 221 (no hint)."""
+    bus = _bus(sim_rig)
+    with pytest.raises(ServoFaultError) as e:
+        bus.check_status(JAW, error, "write x", register)
+    assert e.value.kind == "instruction" and e.value.servo_id == JAW
+    msg = str(e.value)
+    if hint is None:
+        assert msg.endswith("refused: " + bus.ph.getRxPacketError(error).removeprefix("[RxPacketError] "))
+    else:
+        assert hint in msg
+    if register is not None:   # a servo the bus has no model for: the EEPROM hint (its addresses are unknown)
+        other = DynamixelBus(bus.port, {}, retries=0)
+        with pytest.raises(ServoFaultError, match="EEPROM registers are locked" if error == 7 else "."):
+            other.check_status(JAW, error, "write x", register)
+
+
+def test_the_alert_bit_raises_the_servo_s_own_fault_and_is_counted(sim_rig) -> None:
+    """A status packet with the hardware-alert bit: the first named fault of its Hardware Error
+    Status (two bits: the first in the manual's order), ``hardware`` when it names none, counted
+    per servo; without ``raise_alert`` counted only. A write (a goal, a torque-on) raises it by
+    default. Kills bus 61, 213, 354, 356, 358, 459, 594, 236."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    with pytest.raises(ServoFaultError) as e:           # the alert bit, but no bit in the register
+        bus.check_status(JAW, ALERT_BIT, "read x", "present_position")
+    assert e.value.kind == "hardware" and "Hardware Error Status 0x00" in str(e.value)
+    assert bus.stats.alerts[JAW] == 1
+    chain.hardware_error(JAW, "overload")
+    chain.hardware_error(JAW, "overheating")
+    with pytest.raises(ServoFaultError) as e:
+        bus.check_status(JAW, ALERT_BIT, "read x", "present_position")
+    assert e.value.kind == "overheating" and "overheating, overload" in str(e.value)
+    bus.check_status(JAW, ALERT_BIT, "torque off", "torque_enable", raise_alert=False)
+    assert bus.stats.alerts[JAW] == 3
+    with pytest.raises(ServoFaultError, match="overheating"):
+        bus.write(JAW, Reg.GOAL_POSITION, 2048)
+
+
+def test_a_sync_write_that_could_not_be_sent_is_an_error_not_a_frame_sent(sim_rig, monkeypatch) -> None:
+    """A goal packet the port did not take (a short write: COMM_TX_FAIL) raises, and is not
+    counted as sent; the next one goes out. Kills bus 104, 106, 254."""
+    bus = _bus(sim_rig)
+    writer = bus.sync_writer(Reg.GOAL_POSITION, [JAW, NECK_ROLL])
+    monkeypatch.setattr(sim_rig.port, "writePort", lambda packet: 0)
+    with pytest.raises(CommError, match="could not be sent"):
+        writer.write({JAW: 2100, NECK_ROLL: 2000})
+    assert writer.sent == 0
+    monkeypatch.undo()
+    writer.write({JAW: 2100, NECK_ROLL: 2000})
+    assert writer.sent == 1
+    sim_rig.chain.advance_to(sim_rig.chain.now + 0.01)
+    assert sim_rig.chain.servo(JAW).get(Reg.GOAL_POSITION) == 2100
+
+
+LATE_S = 0.007   # a reply late by this arrives while the bus waits for the next request's reply
+
+
+def _late_reply_to_a_failed_read(sim_rig, reg: Reg) -> DynamixelBus:
+    """A read of ``reg`` whose reply comes after the bus gave up on it (no retry): it arrives
+    while the next request waits, a status packet of the same id and another length."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    chain.servo(JAW).pos = 2300.0          # low byte 252: not the other register's value
+    chain.advance_to(chain.now + 0.01)
+    chain.delay_replies(JAW, LATE_S, count=1)
+    with pytest.raises(CommError, match="no status packet"):
+        bus.read(JAW, reg, retries=0)
+    return bus
+
+
+def test_a_late_reply_of_another_length_is_not_taken_for_a_read(sim_rig) -> None:
+    """Replies carry no register: a late PRESENT_POSITION reply (4 data bytes) taken by a read of
+    RETURN_DELAY_TIME (1 byte) was its first byte, 252. It is garbled (its length says so), and
+    the read's retry gets the register. Kills bus 84, 235."""
+    bus = _late_reply_to_a_failed_read(sim_rig, Reg.PRESENT_POSITION)
+    assert bus.read(JAW, Reg.RETURN_DELAY_TIME) == sim_rig.chain.servo(JAW).get(Reg.RETURN_DELAY_TIME)
+    assert bus.stats.corrupt_replies == 1 and bus.stats.retries == 1
+
+
+def test_a_late_reply_of_another_length_is_not_taken_for_a_group_read(sim_rig) -> None:
+    """The same in a group read of the position block: the late 1-byte reply is skipped and the
+    servo's own block is taken, so the gate never sees a position made of another register.
+    Kills bus 290."""
+    bus = _late_reply_to_a_failed_read(sim_rig, Reg.RETURN_DELAY_TIME)
+    reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
+    res = reader.read()
+    assert res.missing == [] and bus.stats.corrupt_replies == 1
+    assert reader.field(res, JAW, Reg.PRESENT_POSITION) == sim_rig.chain.servo(JAW).get(Reg.PRESENT_POSITION)
