@@ -78,7 +78,7 @@ from nsa.corpus.capture import NO_CAPTURE, Capture
 from nsa.corpus.crops import NO_CROPS, Crops, take_cuts
 from nsa.errors import ModelFileError
 from nsa.features import MfccConfig, front_end_record
-from nsa.io.arrayfile import array_sha256, held_array_sha256, load_arrays, save_arrays
+from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
 from nsa.markers import ACTIONS
 from nsa.nontarget_gate import NontargetGate
 from nsa.speech_gate import PREFIX_GATE_VERSION, SPEECH_GATE_VERSION, SPEECH_PREFIX_S, PrefixGate, SpeechGate
@@ -753,9 +753,20 @@ def _key(bank: Any, speakers: int) -> str:
         # bank trained on the markers bank's audio keys to the markers bank's classifier (default-tracks)
         for name, e in bank.entries.items():
             m = e.model
-            h.update(f"{name}:{e.action}:{e.person}:{held_array_sha256(m.train_audio_)}:"
+            h.update(f"{name}:{e.action}:{e.person}:{_audio_sha256(m.train_audio_)}:"
                      f"{array_sha256(np.asarray(m.lengths_))};".encode())
     return h.hexdigest()[:16]
+
+
+# Decimals of the training audio the key hashes: the same WAV's features differ in the last bit with
+# BLAS's thread count (1.8e-15 in one energy value of the default bank, built under 1 thread and under
+# 2); features are cepstra and energies of magnitude 1-100: a difference below 1e-6 is noise, not other audio.
+AUDIO_KEY_DECIMALS = 6
+
+
+def _audio_sha256(A: np.ndarray) -> str:
+    """``array_sha256`` of ``A`` rounded to ``AUDIO_KEY_DECIMALS`` (-0.0 as 0.0)."""
+    return array_sha256(np.round(np.asarray(A, dtype=np.float64), AUDIO_KEY_DECIMALS) + 0.0)
 
 
 def classifier_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:

@@ -43,7 +43,7 @@ CODE = {
 RECORDED = {
     "bank": ((1,), "71f9b3feeed7"),  # L (session 25): train.classifier_bank removed (no bank training changed)
     "front end": ((2,), "618b0c64fe82"),
-    "classifier": ((2, 5, 1), "33fa84a0f59f"),  # L (session 25): _key hashes the training audio, not the visual side (same classifier, new keys)
+    "classifier": ((2, 5, 1), "f9db775161ba"),  # L (session 25): _key hashes the training audio (to 1e-6), not the visual side (same classifier, new keys)
     "speech gates": ((3, 1), "891d2fbcf5fe"),
 }
 

@@ -1,6 +1,6 @@
 """The default classifier's cache key (``nsa.hmm.bank_classifier.classifier_path``, and the prefix
 gate's, which holds it) is what the classifier reads from a bank: per entry its name, action,
-person, training audio and take lengths (``bank_takes``), beside the rate, frame rate, front end,
+person, training audio (to 1e-6) and take lengths (``bank_takes``), beside the rate, frame rate, front end,
 world and gate settings. The visual side never reaches the classifier, so it is not in the key:
 the default blendshape bank (``default-tracks``), trained on the markers default bank's audio,
 keys to the markers bank's classifier file and needs no markers bank built to find it.
@@ -58,6 +58,20 @@ def test_one_frame_of_training_audio_gives_another_classifier(small_bank: Any) -
     print({name: p[0].name for name, p in paths.items()})
     assert len({p[0] for p in paths.values()}) == len(paths)
     assert len({p[1] for p in paths.values()}) == len(paths)
+
+
+def test_last_bit_noise_in_the_training_audio_keeps_the_key(small_bank: Any) -> None:
+    """The same WAV's features differ in the last bit with BLAS's thread count (1.8e-15 in one energy
+    value of the default bank): banks built under 1 and 2 threads share one classifier file."""
+    A = np.asarray(next(iter(small_bank.entries.values())).model.train_audio_)
+    noisy, zero, below = A.copy(), A.copy(), A.copy()
+    noisy[5, 0] += 2e-15 * max(1.0, abs(noisy[5, 0]))
+    noisy[7, 3] -= 1e-12
+    zero[9, 2] = 0.0
+    below[9, 2] = -1e-12  # rounds to -0.0, hashed as 0.0
+    paths = {_paths(_changed(small_bank, train_audio_=X)) for X in (A, noisy)}
+    assert paths == {_paths(small_bank)}
+    assert _paths(_changed(small_bank, train_audio_=zero)) == _paths(_changed(small_bank, train_audio_=below))
 
 
 def test_the_visual_side_is_not_in_the_key(small_bank: Any) -> None:
