@@ -667,7 +667,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     checks = [c for c in (bus_check, streamable) if c is not None]
     bank, classifier = _bank_and_classifier(args, profile,
                                             (lambda b: [c(b) for c in checks]) if checks else None)
-    detect = dict(LiveConfig.load().detect)  # the live path's detector, so a clip segments as live would
+    live_cfg = LiveConfig.load()  # the live path's detector and idle, so a clip segments and rests as live's
+    detect = dict(live_cfg.detect)
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
     retarget = _live_retarget(bank, rig, args.retarget, args.tracks_map)
@@ -683,7 +684,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock,
                          caps=Caps.from_servos(rig.servos), detect=detect, how=how,
-                         compensation=compensation, stream=stream, progress=log.info)
+                         compensation=compensation, stream=stream, idle=live_cfg, progress=log.info)
         if view is not None:  # the clip's level and the choice, on the same timeline
             import numpy as np
 
@@ -841,7 +842,7 @@ def _stream_args(p: argparse.ArgumentParser, when: str) -> None:
                         "(ARKit's names, for perfect-sync avatars)")
     p.add_argument("--stream-rest", choices=("idle", "zero", "omit"), default=None,
                    help="what the stream sends between events: idle (the head's own breathing and blinks, at the "
-                        "frames the head blinks; nsa live only, replay rests), zero (every weight 0) or omit "
+                        "frames the head blinks), zero (every weight 0) or omit "
                         "(--vmc-udp only: the blink presets never sent, so the app's own auto-blink keeps them); "
                         "default: config/live.toml [idle] stream_rest, idle")
 

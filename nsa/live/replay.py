@@ -3,7 +3,9 @@
 Offline (the whole clip is known): the live event detector segments the clip, each event's
 features choose its action and bank model (``nsa.live.choose.choose_model``) and are
 synthesised with a blend of the action's near-tied models (``synthesize_event``); silence and
-``other`` rest at the neutral face; the retarget maps the markers to servo angles (a tracks
+``other`` rest at the neutral face in the synthesis (the face file written, and ``nsa synth``'s),
+and in playback get live's idle motion, breathing and blinks (``add_idle``; ``[idle]`` of
+config/live.toml), cross-faded over the events' edges; the retarget maps the markers to servo angles (a tracks
 bank's channels go through its tracks driver,
 ``nsa.retarget_tracks.TracksServos``). With ``caps`` the servo trajectory is first planned within
 the servos' speed and acceleration caps (``nsa.motion.plan.plan_offline``, from the rest pose),
@@ -35,10 +37,12 @@ from nsa.io.mocap import Motion, Tracks, write_c3d, write_tracks
 from nsa.io.servocsv import write_servo_csv
 from nsa.live.channel_rank import dry_takes
 from nsa.live.choose import Choice, blend, choose_model
+from nsa.live.config import LiveConfig
 from nsa.live.drive import play_frames
-from nsa.live.pipeline import check_servos
+from nsa.live.motion import IdleMotion
+from nsa.live.pipeline import bank_neutral_face, check_servos
 from nsa.live.ports import Gate, ModelBank, Retargeter
-from nsa.live.stream import WeightSink
+from nsa.live.stream import ChannelIdle, WeightSink
 from nsa.live.timing import CycleTimer, FrameClock
 from nsa.markers import MARKER_NAMES
 from nsa.motion.plan import Caps, plan_offline
@@ -68,6 +72,23 @@ class Blend:
 # is ~0.6 nats (median).
 DEFAULT_BLEND = Blend(temperature=1.0, top_k=3, min_weight=0.05)
 SINGLE_MODEL = Blend(temperature=1.0, top_k=1, min_weight=0.0)
+
+
+def fade_weights(n: int) -> np.ndarray:
+    """The weight (0..1) of an animated event's own motion on each of its ``n`` frames: a linear
+    cross-fade of ``_FADE`` frames from the rest face at each edge, 1 between."""
+    return np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)
+
+
+def event_weights(events: list[dict[str, Any]], fps: float, frames: int) -> np.ndarray:
+    """Per frame of a clip, the weight of the animated events' motion (``fade_weights``; 0 in
+    silence and in events not animated), from ``synthesize_clip``'s ``info["events"]``."""
+    w = np.zeros(frames)
+    for e in events:
+        if e["animated"]:
+            on, off = int(round(e["start_s"] * fps)), int(round(e["end_s"] * fps))
+            w[on:off] = fade_weights(off - on)
+    return w
 
 
 def synthesize_event(bank: ModelBank, A: np.ndarray, choice: Choice, how: Blend = DEFAULT_BLEND,
@@ -149,7 +170,6 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     as the event's ``compensation`` (the condition chosen and the candidates compared).
     """
     from nsa.live.events import EventDetector, detect_events
-    from nsa.live.pipeline import bank_neutral_face
 
     A = bank.audio_features(samples)
     fps = float(bank.fps)
@@ -166,8 +186,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
         if animated:
             _, X, used = synthesize_event(bank, Ae, choice, how, compensation, recording=A)
             capped += used["capped_frames"]
-            n = len(X)
-            w = np.minimum(1.0, np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) / _FADE)
+            w = fade_weights(len(X))
             markers[ev.onset:ev.offset] = w[:, None, None] * X + (1 - w[:, None, None]) * markers[ev.onset:ev.offset]
         else:
             model = choice.model or bank.select(Ae)[0]
@@ -197,13 +216,16 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
            frame_clock: FrameClock | None = None, caps: Caps | None = None,
            detect: Mapping[str, float] | None = None, how: Blend = DEFAULT_BLEND,
            compensation: Compensation | None = None, stream: WeightSink | None = None,
-           progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+           idle: LiveConfig | None = None, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Synthesise ``audio_path`` and play it through ``gate``; returns a JSON-able summary.
     ``caps`` (``gate.servo_names`` order): plan the trajectory within them first. ``how``: the
     blend of near-tied models (``SINGLE_MODEL``: the best model alone). ``compensation``: each
     event's models compensated for its room and noise (opt-in, ``synthesize_event``). ``stream``
     (a tracks bank): each played frame's channels, as written to ``tracks.csv``, after the frame
-    is sent (``nsa.live.stream``: an engine previewing the clip in time with the head)."""
+    is sent (``nsa.live.stream``: an engine previewing the clip in time with the head). ``idle``
+    (``nsa replay`` passes config/live.toml): the servos between events breathe and blink as
+    live's do (``add_idle``), and so does the stream when its ``rest`` is "idle"; the face file
+    written (markers.c3d / tracks.csv) stays the synthesis, neutral between events."""
     names = check_servos(retarget, gate)
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
@@ -213,17 +235,27 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
                                         compensation=compensation)
         q = retarget.markers_to_servos(markers)
         fps = float(bank.fps)
-        if caps is not None:
-            q = plan_offline(q, caps, 1.0 / fps, start=retarget.neutral_q_)
-        out = Path(out_dir)
-        servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
         prep = bank.preprocessor
         if stream is not None and not isinstance(prep, TracksPreprocessor):
             raise InputError("streaming blendshape weights needs a tracks model (blendshapes); this one "
                              "synthesises markers", field="stream")
-        channels = None
-        if isinstance(prep, TracksPreprocessor):
-            channels = clip_weights(prep.channels_, markers[:, :, 0])
+        channels = None if not isinstance(prep, TracksPreprocessor) else clip_weights(prep.channels_,
+                                                                                      markers[:, :, 0])
+        shown = channels  # what the stream sends: the synthesis, with the idle between events
+        w = event_weights(info["events"], fps, len(q))
+        quiet = {"enabled": bool(idle is not None and idle.idle), "frames": 0, "blinks": 0}
+        chan_idle = None
+        if idle is not None and idle.idle:
+            motion = IdleMotion(names, retarget.neutral_q_, idle, fps)
+            if stream is not None and stream.rest == "idle" and channels is not None:
+                shown = channels.copy()
+                chan_idle = ChannelIdle.from_config(prep.channels_, bank_neutral_face(bank).ravel(), motion, idle)
+            quiet.update(add_idle(q, w, motion, shown, chan_idle))
+        if caps is not None:
+            q = plan_offline(q, caps, 1.0 / fps, start=retarget.neutral_q_)
+        out = Path(out_dir)
+        servo_csv = write_servo_csv(out / "servos.csv", names, q, fps)
+        if channels is not None:
             frames_file = {"tracks": str(write_tracks(out / "tracks.csv", Tracks(tuple(prep.channels_), channels,
                                                                                  fps)))}
         else:
@@ -237,8 +269,8 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
             f"{chosen}; playing {len(q)} frames")
         timer = CycleTimer(1.0 / fps) if paced else None
         t0 = time.perf_counter()
-        after = None if stream is None or channels is None else \
-            (lambda k, w=channels: stream.put(k, w[k]))
+        after = None if stream is None or shown is None else \
+            (lambda k, s=shown: stream.put(k, s[k]))
         played = play_frames(gate, q, timer=timer, frame_clock=frame_clock,
                              on_start=None if play_audio is None else lambda: play_audio(audio.samples, audio.sr),
                              after_frame=after)
@@ -254,9 +286,34 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
                "max_abs_sent_minus_target_rad":
                    float(np.nanmax(np.abs(done - q[:played.frames]))) if played.frames else 0.0,
                "files": {"servos": str(servo_csv), "servos_sent": str(sent_csv), **frames_file},
-               "gate": gate.stats.as_dict()}
+               "gate": gate.stats.as_dict(), "idle": quiet}
     if timer:
         summary["timer"] = timer.stats()
     if stream is not None:
-        summary["stream"] = stream.stats()
+        summary["stream"] = {**stream.stats(), "rest_frames": int(np.sum(w == 0.0)),
+                             "idle_blinks": 0 if chan_idle is None else chan_idle.blinks}
     return summary
+
+
+def add_idle(q: np.ndarray, w: np.ndarray, motion: IdleMotion, shown: np.ndarray | None = None,
+             chan_idle: ChannelIdle | None = None) -> dict[str, int]:
+    """Put ``motion`` (live's idle: breathing and blinks) on the servo frames ``q`` (T, n) rad, in
+    place, where the animated events' weight ``w`` (``event_weights``) is below 1, weighted by
+    1 - w: the idle alone between events and in ``other``, cross-faded with the event over its
+    fade windows; frames with w == 1 are not touched. ``motion.pose`` is asked for exactly those
+    frames in order, as live asks it for every frame it does not animate, so a seed gives the
+    same blinks in replay as live on the same quiet frames. ``chan_idle`` (a stream's idle,
+    ``nsa.live.stream.ChannelIdle`` on the same ``motion``) is put on ``shown`` (T, C) the same
+    way. Returns how many frames got the idle and how many blinks began on them."""
+    frames = blinks = 0
+    blinking = False
+    for t in np.flatnonzero(w < 1.0):
+        k = 1.0 - w[t]
+        q[t] += k * (motion.pose(int(t)) - motion.neutral)
+        blink = motion.levels(int(t))[1] > 0.0
+        blinks += blink and not blinking
+        blinking = blink
+        frames += 1
+        if chan_idle is not None and shown is not None:
+            shown[t] += k * (chan_idle.face(int(t)) - chan_idle.rest)
+    return {"frames": frames, "blinks": int(blinks)}

@@ -278,14 +278,15 @@ def test_bad_targets_name_the_flag(text) -> None:
 def test_replay_streams_each_played_frame_in_time(tracks_bank, take, tmp_path, capsys) -> None:
     """``nsa replay CLIP --live-link-udp``: an engine previews a recorded clip in time with the
     head (and ``--play-audio``'s sound): every played frame is one packet, the weights replay
-    writes to tracks.csv, at the frame rate."""
+    writes to tracks.csv (``--stream-rest zero``: no idle between events), at the frame rate."""
     from nsa.io.mocap import read_tracks
 
     _, bank_dir = tracks_bank
     before = time_of_day()
     with PacketReceiver() as rx:
         assert main(["-q", "replay", str(take), "--backend", "mock", "--model", str(bank_dir), "--out",
-                     str(tmp_path / "r"), "--live-link-udp", f"127.0.0.1:{rx.port}", "--json"]) == 0
+                     str(tmp_path / "r"), "--live-link-udp", f"127.0.0.1:{rx.port}", "--stream-rest", "zero",
+                     "--json"]) == 0
     after = time_of_day()
     d = json.loads(capsys.readouterr().out)
     got = [decode(p) for _, p in rx.packets]

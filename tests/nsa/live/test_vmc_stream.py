@@ -194,13 +194,14 @@ def test_live_cli_streams_vmc_at_the_frame_rate_with_documented_stats(tracks_ban
 
 def test_replay_streams_vmc_in_time(tracks_bank, take, tmp_path, capsys) -> None:
     """``nsa replay CLIP --vmc-udp``: every played frame one bundle, the presets of the weights
-    replay writes to tracks.csv."""
+    replay writes to tracks.csv (``--stream-rest zero``: no idle between events)."""
     from nsa.io.mocap import read_tracks
 
     _, bank_dir = tracks_bank
     with PacketReceiver() as rx:
         assert main(["-q", "replay", str(take), "--backend", "mock", "--model", str(bank_dir), "--out",
-                     str(tmp_path / "r"), "--vmc-udp", f"127.0.0.1:{rx.port}", "--json"]) == 0
+                     str(tmp_path / "r"), "--vmc-udp", f"127.0.0.1:{rx.port}", "--stream-rest", "zero",
+                     "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     got = [decode(p) for _, p in rx.packets]
     assert len(got) == d["frames_played"] and d["stream"]["kind"] == "vmc_udp"

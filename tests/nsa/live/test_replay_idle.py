@@ -1,0 +1,216 @@
+"""Replay is alive between events as live is: its quiet frames (silence, ``other``, the events'
+fade windows) get live's idle motion (``nsa.live.motion.IdleMotion``, config/live.toml
+``[idle]``, one seeded generator), added in servo space after the retarget
+(``nsa.live.replay.add_idle``); the face file (markers.c3d) stays the synthesis.
+
+- ten seconds of digital silence replay as breathing and blinks within every limit and cap, not
+  as an event (``events`` empty, nothing animated), the markers file neutral;
+- the idle is live's own: on the same silence, replay's idle offsets are exactly the servo
+  commands a live session sends minus its neutral (the same blink frames);
+- a four-action clip: every event's JSON field as with the idle off, and every servo frame
+  inside an event (weight 1, outside the fade windows) bit-identical;
+- the same clip twice gives the same trajectory; ``[idle] enabled = false`` gives the old one;
+- on the real Dynamixel SDK and the simulated Protocol 2.0 chain the gate never clips an idle
+  blink (velocity and acceleration clips counted: 0)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import nsa.live.replay as replay_mod
+from nsa.cli import build_gate
+from nsa.io.audio import save_audio
+from nsa.io.mocap import read_c3d
+from nsa.live.config import LiveConfig
+from nsa.live.pipeline import LivePipeline, bank_neutral_face
+from nsa.live.replay import event_weights, replay
+from nsa.live.sources import ArraySource
+from nsa.live.streams import mixed_stream
+from nsa.motion.plan import Caps
+from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank
+
+SR = 48000
+FPS = 60
+
+
+@pytest.fixture(scope="module")
+def silence(tmp_path_factory):
+    return save_audio(tmp_path_factory.mktemp("idle") / "silence.wav", np.zeros(10 * SR, dtype=np.float32), SR)
+
+
+def _replay(clip, bank, retarget, rig, out, monkeypatch, *, idle: LiveConfig | None, caps: bool = False):
+    """One replay on the mock backend: (summary, the trajectory it planned to send)."""
+    kept = {}
+    write = replay_mod.write_servo_csv
+
+    def keep(path, names, q, fps):
+        kept.setdefault(path.name, np.array(q))
+        return write(path, names, q, fps)
+
+    monkeypatch.setattr(replay_mod, "write_servo_csv", keep)
+    gate, clock = build_gate("mock", rig)
+    s = replay(clip, bank, retarget, gate, out, paced=False, frame_clock=clock, idle=idle,
+               caps=Caps.from_servos(rig.servos) if caps else None)
+    return s, kept["servos.csv"]
+
+
+def test_silence_replays_as_breathing_and_blinks_within_limits(tiny_bank, tiny_retarget, rig, silence,
+                                                               tmp_path, monkeypatch) -> None:
+    s, q = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "out", monkeypatch, idle=LiveConfig.load(),
+                   caps=True)
+    print(s["idle"], s["gate"]["clips_by_kind"])
+    assert s["events"] == [] and s["action"] == "none" and s["model"] is None   # not an event
+    assert s["idle"] == {"enabled": True, "frames": s["frames"], "blinks": s["idle"]["blinks"]}
+    assert s["idle"]["blinks"] >= 2   # one every 2.5-6 s
+    names = rig.servo_names
+    lid, jaw, pitch = (names.index(n) for n in ("lid_l", "jaw", "neck_pitch"))
+    neutral = np.array([sv.neutral for sv in rig.servos])
+    # not a frozen face: the lids close a good part of the way (planned within 0.4 of the caps,
+    # as live's follower), the jaw and neck sway with the breath
+    assert q[:, lid].max() > neutral[lid] + 0.4
+    assert np.ptp(q[:, jaw]) > 0.01 and np.ptp(q[:, pitch]) > 0.005
+    lo, hi = np.array([sv.min for sv in rig.servos]), np.array([sv.max for sv in rig.servos])
+    assert ((q >= lo) & (q <= hi)).all() and s["limit_violations"] == 0
+    vmax = np.array([sv.max_speed for sv in rig.servos])
+    assert (np.abs(np.diff(q, axis=0)) * FPS <= vmax).all()
+    assert s["max_abs_sent_minus_target_rad"] < 1e-9   # the gate sent the plan as it was
+    kinds = s["gate"]["clips_by_kind"]
+    assert kinds["velocity"] == 0 and kinds["acceleration"] == 0, kinds
+    # the face file stays the synthesis: neutral throughout
+    m = read_c3d(s["files"]["markers"]).points
+    np.testing.assert_allclose(m, np.broadcast_to(bank_neutral_face(tiny_bank), m.shape), atol=1e-3)
+
+
+def test_the_idle_is_lives_own_on_the_same_silence(tiny_bank, tiny_retarget, rig, silence, tmp_path,
+                                                   monkeypatch) -> None:
+    cfg = LiveConfig.load(seed=3)
+    _, still = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "a", monkeypatch, idle=None)
+    _, q = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "b", monkeypatch, idle=cfg)
+    gate, clock = build_gate("mock", rig)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=cfg, frame_clock=clock)
+    res = pipe.run(ArraySource(np.zeros(10 * SR, dtype=np.float32), SR))
+    live = np.array([[w.targets[n] for n in rig.servo_names] for w in gate.backend.writes])
+    assert res.events == [] and len(live) == len(q)
+    np.testing.assert_allclose(q - still, live - pipe.neutral, atol=1e-12)
+    lid = rig.servo_names.index("lid_l")
+    assert (live[:, lid] > pipe.neutral[lid] + 0.1).any()   # it did blink
+
+
+def test_four_actions_keep_their_events_and_event_frames(tiny_bank, tiny_retarget, rig, corpus_clips, rng,
+                                                         tmp_path, monkeypatch) -> None:
+    clips = [(a, corpus_clips[a]) for a in ("laugh", "sneeze", "cry", "yawn")]
+    sig, placed = mixed_stream(clips, SR, rng, total_s=22.0, speech_fraction=0.0, gap_s=(1.5, 2.5))
+    clip = save_audio(tmp_path / "four.wav", sig, SR)
+    off, q0 = _replay(clip, tiny_bank, tiny_retarget, rig, tmp_path / "off", monkeypatch, idle=None)
+    on, q1 = _replay(clip, tiny_bank, tiny_retarget, rig, tmp_path / "on", monkeypatch, idle=LiveConfig.load())
+    assert len(on["events"]) == len(placed) and all(e["animated"] for e in on["events"])
+    assert json.dumps(on["events"], sort_keys=True) == json.dumps(off["events"], sort_keys=True)
+    for k in ("action", "model", "confidence", "probs", "models", "frames", "capped_frames"):
+        assert on[k] == off[k], k
+    w = event_weights(on["events"], FPS, len(q1))
+    inside = w == 1.0
+    assert inside.sum() > 0.3 * len(w)
+    assert np.array_equal(q1[inside], q0[inside])   # bit for bit outside the fade windows
+    assert not np.array_equal(q1[w == 0.0], q0[w == 0.0])   # alive between them
+    assert on["idle"]["frames"] == int((w < 1.0).sum()) and off["idle"]["enabled"] is False
+    # the cross-fade: no idle step into or out of an event beyond the idle's own and the fade's
+    step = np.abs(np.diff(q1 - q0, axis=0)).max(axis=0)
+    lid = rig.servo_names.index("lid_l")
+    assert step[lid] <= 0.8 / replay_mod._FADE + 0.8 * np.pi / (0.5 * FPS) + 1e-9
+
+
+def test_the_same_clip_twice_is_the_same_motion_and_enabled_false_is_the_old(tiny_bank, tiny_retarget, rig,
+                                                                             silence, tmp_path,
+                                                                             monkeypatch) -> None:
+    cfg = LiveConfig.load()
+    _, a = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "a", monkeypatch, idle=cfg, caps=True)
+    _, b = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "b", monkeypatch, idle=cfg, caps=True)
+    assert np.array_equal(a, b)
+    _, old = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "c", monkeypatch, idle=None, caps=True)
+    s, still = _replay(silence, tiny_bank, tiny_retarget, rig, tmp_path / "d", monkeypatch,
+                       idle=dataclasses.replace(cfg, idle=False), caps=True)
+    assert np.array_equal(still, old) and s["idle"] == {"enabled": False, "frames": 0, "blinks": 0}
+
+
+@pytest.mark.slow
+def test_the_gate_never_clips_an_idle_blink_on_the_real_sdk(tiny_bank_dir, silence, rig, tmp_path) -> None:
+    """10 s in real time (the Dynamixel backend is paced): the blinks a show runs between laughs."""
+    from robot.simulated.chain import SimChain
+    from robot.simulated.pty import PtyChain
+
+    chain = SimChain.from_rig(rig)
+    with PtyChain(chain) as pty:
+        r = subprocess.run([sys.executable, "-m", "nsa.cli", "replay", str(silence), "--backend", "dynamixel",
+                            "--port", pty.path, "--model", str(tiny_bank_dir), "--out", str(tmp_path / "out"),
+                            "--json"], capture_output=True, text=True, timeout=180)
+        assert pty.error is None
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    print(s["idle"], s["gate"]["clips_by_kind"], s["max_abs_sent_minus_target_rad"])
+    assert s["events"] == [] and s["stop_reason"] == "end of clip" and s["idle"]["blinks"] >= 2
+    kinds = s["gate"]["clips_by_kind"]
+    assert kinds["velocity"] == 0 and kinds["acceleration"] == 0, kinds
+    assert s["limit_violations"] == 0 and s["gate"]["faults"] == []
+    assert all(not chain.servo(sv.id).torque for sv in rig.servos)
+
+
+def _onsets(x: np.ndarray) -> set[int]:
+    return {int(i) + 1 for i in np.flatnonzero(np.diff((x > 0).astype(int)) == 1)}
+
+
+@pytest.mark.parametrize("rest", ["idle", "zero"])
+def test_the_stream_in_replay_blinks_with_the_head(tracks_bank, rest, tmp_path, monkeypatch) -> None:
+    """A tracks model's stream in replay (``--live-link-udp``, ``--vmc-udp``): "idle" blinks the
+    avatar on the frames the lid servo starts each blink and sways jawOpen, event frames as
+    tracks.csv; "zero" is tracks.csv throughout; tracks.csv itself stays the synthesis."""
+    from nsa.cli import _live_retarget
+    from nsa.hmm.bank import Bank
+    from nsa.io.audio import load_audio
+    from nsa.io.mocap import read_tracks
+    from tests.nsa.live.test_live_link_stream import RIG
+    from tests.nsa.live.test_stream_idle import Kept
+
+    corpus, bank_dir = tracks_bank
+    x = load_audio(corpus / "audio" / "P01_laugh_02.wav", sr=SR).samples
+    quiet = np.random.default_rng(8)
+    clip = save_audio(tmp_path / "laugh.wav", np.concatenate(
+        [quiet.normal(0, 1e-3, 7 * SR), x / np.abs(x).max() * 0.5, quiet.normal(0, 1e-3, 7 * SR)]).astype(np.float32),
+        SR)
+    bank = Bank.load(bank_dir)
+    sink = Kept(rest)
+    kept = {}
+    write = replay_mod.write_servo_csv
+    monkeypatch.setattr(replay_mod, "write_servo_csv",
+                        lambda p, n, q, fps: (kept.setdefault(p.name, np.array(q)), write(p, n, q, fps))[1])
+    gate, clock = build_gate("mock", RIG)
+    s = replay(clip, bank, _live_retarget(bank, RIG), gate, tmp_path / "out", paced=False, frame_clock=clock,
+               stream=sink, idle=LiveConfig.load())
+    q = kept["servos.csv"]
+    sent = np.array([v for _, v in sink.frames])
+    tracks = read_tracks(s["files"]["tracks"])
+    ch = list(tracks.names)
+    assert len(sent) == len(q) == s["frames_played"] and any(e["animated"] for e in s["events"])
+    w = event_weights(s["events"], FPS, len(q))
+    np.testing.assert_allclose(sent[w == 1.0], tracks.values[w == 1.0], atol=1e-5)   # events as synthesised
+    assert tracks.values[w == 0.0, ch.index("eyeBlinkLeft")].max() == 0.0   # the file: no idle
+    blink = sent[:, ch.index("eyeBlinkLeft")]
+    print(rest, s["idle"], s["stream"])
+    assert s["stream"]["rest_frames"] == int((w == 0.0).sum())
+    if rest == "zero":
+        np.testing.assert_allclose(sent, tracks.values, atol=1e-5)
+        assert s["stream"]["idle_blinks"] == 0
+        return
+    lid = RIG.servo_names.index("lid_l")
+    still = w == 0.0
+    head = np.where(q[:, lid] > RIG.servo("lid_l").neutral + 1e-3, 1.0, 0.0)
+    avatar = _onsets(np.where(still, blink, 0.0))
+    assert len(avatar) >= 2 and avatar == _onsets(np.where(still, head, 0.0))
+    assert blink.max() > 0.99 and sent.min() >= 0.0 and sent.max() <= 1.0 + 1e-9
+    assert 0.03 < sent[still, ch.index("jawOpen")].max() <= 0.0375 + 1e-9
+    assert s["stream"]["idle_blinks"] == s["idle"]["blinks"] >= 2
