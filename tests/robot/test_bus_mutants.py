@@ -22,8 +22,8 @@ def _jaw_model(sim_rig) -> int:
 
 def test_ping_and_read_take_exactly_the_tries_asked(sim_rig) -> None:
     """A caller's ``retries`` (connect's PING: 1, the torque-off check's read: 1) gives that many
-    more tries, no fewer, and each is counted. Kills bus 451, 464, 530 (ping), 467, 538 (read),
-    455 (the retry count)."""
+    more tries, no fewer, and each is counted; without, the bus's own two. Kills bus 451, 464, 530
+    (ping), 467, 538 (read), 455 (the retry count), 448, 454 (the default)."""
     bus, chain = _bus(sim_rig), sim_rig.chain
     chain.drop_replies(JAW, 1)
     assert bus.ping(JAW, retries=1) == _jaw_model(sim_rig)
@@ -41,6 +41,11 @@ def test_ping_and_read_take_exactly_the_tries_asked(sim_rig) -> None:
     with pytest.raises(CommError, match="after 2 tries"):
         bus.read(JAW, Reg.PRESENT_POSITION, retries=1)
     assert bus.stats.retries == 1 + 1 + 1 + 1   # one per second try
+    chain.drop_replies(JAW, 2)                   # the default: two retries (bus 448, 454)
+    assert bus.read(JAW, Reg.PRESENT_POSITION) == position
+    chain.drop_replies(JAW, 3)
+    with pytest.raises(CommError, match="after 3 tries"):
+        bus.read(JAW, Reg.PRESENT_POSITION)
 
 
 @pytest.mark.parametrize("error, register, hint", [
@@ -139,3 +144,97 @@ def test_a_late_reply_of_another_length_is_not_taken_for_a_group_read(sim_rig) -
     res = reader.read()
     assert res.missing == [] and bus.stats.corrupt_replies == 1
     assert reader.field(res, JAW, Reg.PRESENT_POSITION) == sim_rig.chain.servo(JAW).get(Reg.PRESENT_POSITION)
+
+
+def test_a_failed_try_is_drained_for_twice_the_latency_timer(rig) -> None:
+    """After a reply that did not come, the bus waits two USB latency timers (its late reply's
+    worst delay) and throws away what came, so it is not taken for the next request's answer; at
+    the FTDI default of 16 ms that is 32 ms, not the 2 ms floor. Kills bus 328, 332."""
+    from robot.simulated.chain import SimChain
+    from robot.simulated.fakeport import FakePortHandler
+
+    chain = SimChain.from_rig(rig)
+    port = FakePortHandler(chain, latency_ms=16.0)
+    port.baudrate = chain.baudrate
+    assert port.openPort()
+    bus = DynamixelBus(port, {s.id: model_spec(s.model) for s in rig.servos}, retries=0)
+    chain.drop_replies(JAW, 1)
+    t0 = chain.now
+    with pytest.raises(CommError):
+        bus.read(JAW, Reg.PRESENT_POSITION)
+    waited_ms = (chain.now - t0) * 1000.0
+    # the reply's timeout (two latency timers + 2 ms + wire time), then the drain's two timers
+    print(f"waited {waited_ms:.2f} ms")
+    assert 2 * 16.0 + 2.0 + 2 * 16.0 <= waited_ms < 2 * 16.0 + 2.0 + 2 * 16.0 + 2.0
+
+
+def test_the_resync_after_a_retry_costs_one_read_and_knows_its_own_reply(sim_rig) -> None:
+    """A retried read resynchronises with one READ of the ID register, whose reply it takes for
+    its own (no stale reply counted, no drain); for a servo the bus has no model of, no resync
+    (nsa servo ping --id of any id). Kills bus 333, 334, 335, 50, 196."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    reads = chain.stats.packets["READ"]
+    t0 = chain.now
+    chain.drop_replies(JAW, 1)
+    assert bus.read(JAW, Reg.PRESENT_POSITION) == chain.servo(JAW).get(Reg.PRESENT_POSITION)
+    assert chain.stats.packets["READ"] - reads == 3    # the lost try, the retry, the resync
+    assert bus.stats.stale_replies == 0 and bus.stats.retries == 1
+    assert chain.now - t0 < 0.015     # one timeout and one drain, no second (a resync that failed)
+    anonymous = DynamixelBus(sim_rig.port, {}, retries=1)
+    chain.drop_replies(JAW, 1)
+    assert anonymous.ping(JAW) == _jaw_model(sim_rig)
+
+
+def test_a_resync_that_gets_no_reply_leaves_the_read_s_value(sim_rig) -> None:
+    """The servo answers the retry, then misses the resync's READ: the read still returns what
+    it got, and the next read is the servo's own answer. Kills bus 199."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    ser = sim_rig.port.ser
+    writes = {"n": 0}
+    real_write = ser.write
+
+    def write(data):
+        writes["n"] += 1
+        if writes["n"] == 3:            # the resync's READ
+            chain.drop_replies(JAW, 1)
+        return real_write(data)
+
+    ser.write = write
+    chain.drop_replies(JAW, 1)
+    assert bus.read(JAW, Reg.PRESENT_POSITION) == chain.servo(JAW).get(Reg.PRESENT_POSITION)
+    assert writes["n"] == 3 and bus.stats.timeouts[JAW] == 1
+    assert bus.read(JAW, Reg.RETURN_DELAY_TIME) == chain.servo(JAW).get(Reg.RETURN_DELAY_TIME)
+
+
+def test_a_port_left_busy_is_recovered_not_waited_on(sim_rig) -> None:
+    """The SDK's in-use flag left set (a transfer an interrupt cut short): the read and the goal
+    write free the port and go out at their second try, with no reply timeout spent; a group read
+    that could not be sent frees it for the next. Kills bus 350, 82, 229, 250, 270."""
+    bus, chain, port = _bus(sim_rig), sim_rig.chain, sim_rig.port
+    port.is_using = True
+    assert bus.read(JAW, Reg.PRESENT_POSITION) == chain.servo(JAW).get(Reg.PRESENT_POSITION)
+    assert bus.stats.timeouts[JAW] == 0 and bus.stats.retries == 1
+    port.is_using = True                # the SDK's PING does not free it itself
+    assert bus.ping(JAW) == _jaw_model(sim_rig)
+    assert bus.stats.timeouts[JAW] == 0 and bus.stats.retries == 2
+    reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
+    port.is_using = True                # a group read not sent: every servo missing this time, not the next
+    assert reader.read().missing == [JAW, NECK_ROLL]
+    assert reader.read().missing == []
+    writer = bus.sync_writer(Reg.GOAL_POSITION, [JAW])
+    port.is_using = True
+    writer.write({JAW: 2100})
+    assert writer.sent == 1
+    chain.advance_to(chain.now + 0.01)
+    assert chain.servo(JAW).get(Reg.GOAL_POSITION) == 2100
+
+
+def test_a_group_read_counts_the_reply_that_did_not_come(sim_rig) -> None:
+    """A servo missing from a group read: named in the result and counted (the stats JSON's
+    ``timeouts`` per id and ``missing_replies``). Kills bus 152, 154."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
+    chain.drop_replies(JAW, 1)
+    res = reader.read()
+    assert res.missing == [JAW] and NECK_ROLL in res.raw
+    assert bus.stats.timeouts[JAW] == 1 and bus.stats.missing_replies == 1
