@@ -238,3 +238,21 @@ def test_a_group_read_counts_the_reply_that_did_not_come(sim_rig) -> None:
     res = reader.read()
     assert res.missing == [JAW] and NECK_ROLL in res.raw
     assert bus.stats.timeouts[JAW] == 1 and bus.stats.missing_replies == 1
+
+
+def test_a_group_read_of_a_block_the_servo_byte_stuffed_is_unstuffed(sim_rig, monkeypatch) -> None:
+    """Protocol 2.0 stuffs FF FF FD inside a packet (FF FF FD FD): a present current of -1 and a
+    velocity of -3 put that sequence in the position block, and the block read back is the
+    servo's own, position included. Kills bus 489."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    servo = chain.servo(JAW)
+    monkeypatch.setattr(servo, "_sync_present", lambda: None)   # hold the registers as set here
+    servo.set(Reg.PRESENT_CURRENT, -1)
+    servo.set(Reg.PRESENT_VELOCITY, -3)
+    servo.set(Reg.PRESENT_POSITION, 2300)
+    reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
+    res = reader.read()
+    assert res.missing == [] and chain.stats.bytes_out > 0
+    assert reader.field(res, JAW, Reg.PRESENT_CURRENT) == 0xFFFF
+    assert reader.field(res, JAW, Reg.PRESENT_VELOCITY) == 0xFFFFFFFD
+    assert reader.field(res, JAW, Reg.PRESENT_POSITION) == 2300
