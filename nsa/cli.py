@@ -1352,7 +1352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="model file or bank folder, or 'default' (the default bank, as nsa replay "
                                  "takes it without --model) or 'default-tracks' (the default blendshape bank: "
                                  "ARKit weights, built once on first use, then cached)")
-    p.add_argument("audio", help="WAV/FLAC/OGG/MP3 file")
+    p.add_argument("audio", help="WAV/FLAC/OGG/MP3 file, or TAKE.c3d:CHANNEL (a C3D's analog channel)")
     p.add_argument("-o", "--output", required=True, help="motion file (.c3d, .csv or .tsv; a folder: FOLDER/motion.c3d)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--live-link", action="store_true",
@@ -1485,7 +1485,8 @@ def build_parser() -> argparse.ArgumentParser:
     # [live parser]
     p = _add(sub, "replay", cmd_replay, "synthesise from a clip and play it on a backend in sync",
              "nsa replay laugh.wav --backend sim --play-audio")
-    p.add_argument("audio", help="WAV/FLAC/OGG/MP3 clip (any rate, any channels)")
+    p.add_argument("audio", help="WAV/FLAC/OGG/MP3 clip (any rate, any channels), or TAKE.c3d:CHANNEL "
+                                 "(a C3D's analog channel, e.g. take.c3d:Mic)")
     _session_args(p)
     p.add_argument("--play-audio", action="store_true", help="play the clip in sync (needs PortAudio)")
     p.add_argument("--fast", action="store_true", help="play as fast as possible (sim/mock only, no audio)")

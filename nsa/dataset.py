@@ -40,7 +40,7 @@ import numpy as np
 from nsa.errors import InputError
 from nsa.features import frame_count, samples_for_frames
 from nsa.io.atomic import write_text
-from nsa.io.audio import CLIP_WARN_FRACTION, Audio, load_audio, resample
+from nsa.io.audio import CLIP_WARN_FRACTION, Audio, load_audio, load_c3d_audio
 from nsa.io.mocap import declared_kind
 from nsa.markers import ACTIONS, MARKER_NAMES
 from nsa.prep.markers import load_markers
@@ -161,8 +161,6 @@ def apply_offset(samples: np.ndarray, sr: int, frames: np.ndarray, fps: float, o
     return samples[int(round((skip / fps + offset_s) * sr)):], frames[skip:]
 
 
-#: The front end's band reaches 3800 Hz (nsa.features): an analog channel sampled below this loses it.
-MIN_ANALOG_AUDIO_RATE = 8000
 C3D_AUDIO = "c3d:"  # the manifest's audio column: c3d:CHANNEL
 
 
@@ -174,21 +172,7 @@ def load_take_audio(record: TakeRecord, sr: int = 48000, *, warn_clipping: bool 
     No full scale is known for an analog channel, so clipping is not measured (0)."""
     if record.audio_channel is None:
         return load_audio(record.audio, sr, warn_clipping=warn_clipping)
-    from nsa.io.mocap import read_c3d_analog
-
-    ch = read_c3d_analog(record.motion, record.audio_channel)
-    field = f"take {record.take_id}: audio"
-    rate = int(round(ch.rate))
-    if abs(ch.rate - rate) > 1e-6 * ch.rate:
-        raise InputError(f"analog channel {ch.name!r} is sampled at {ch.rate:g} Hz, not a whole number of "
-                         "hertz", path=record.motion, field=field)
-    if rate < MIN_ANALOG_AUDIO_RATE:
-        raise InputError(f"analog channel {ch.name!r} is sampled at {rate} Hz; audio needs at least "
-                         f"{MIN_ANALOG_AUDIO_RATE} Hz (the front end's band reaches 3.8 kHz)", path=record.motion,
-                         field=field)
-    if not np.isfinite(ch.samples).all():
-        raise InputError(f"analog channel {ch.name!r} holds non-finite samples", path=record.motion, field=field)
-    return Audio(samples=resample(ch.samples, rate, sr), sr=sr, source_sr=rate, path=record.motion)
+    return load_c3d_audio(record.motion, record.audio_channel, sr, field=f"take {record.take_id}: audio")
 
 
 def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,

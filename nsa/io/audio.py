@@ -125,12 +125,53 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
     return data, int(file_sr)
 
 
+#: The front end's band reaches 3800 Hz (nsa.features): an analog channel sampled below this loses it.
+MIN_ANALOG_AUDIO_RATE = 8000
+
+
+def c3d_channel(path: str | Path) -> tuple[Path, str] | None:
+    """``take.c3d:Mic`` as (``take.c3d``, ``"Mic"``): a clip that is a C3D's analog channel (only
+    when no file has that whole name); None for anything else."""
+    text = str(path)
+    i = text.lower().rfind(".c3d:")
+    if i < 0 or Path(text).exists():
+        return None
+    channel = text[i + 5:]
+    return None if not channel.strip() or "/" in channel or os.sep in channel else (Path(text[: i + 4]), channel)
+
+
+def load_c3d_audio(path: str | Path, channel: str, sr: int | None = 48000, field: str = "audio") -> Audio:
+    """The analog channel ``channel`` of a C3D as audio at ``sr`` (``None``: its ANALOG:RATE):
+    ``nsa.io.mocap.read_c3d_analog``'s values, in the channel's units, not normalised (the front end
+    is level-independent). No full scale is known for an analog channel, so clipping is not measured."""
+    from nsa.io.mocap import read_c3d_analog
+
+    path = Path(path)
+    ch = read_c3d_analog(path, channel)
+    rate = int(round(ch.rate))
+    if abs(ch.rate - rate) > 1e-6 * ch.rate:
+        raise InputError(f"analog channel {ch.name!r} is sampled at {ch.rate:g} Hz, not a whole number of "
+                         "hertz", path=path, field=field)
+    if rate < MIN_ANALOG_AUDIO_RATE:
+        raise InputError(f"analog channel {ch.name!r} is sampled at {rate} Hz; audio needs at least "
+                         f"{MIN_ANALOG_AUDIO_RATE} Hz (the front end's band reaches 3.8 kHz)", path=path,
+                         field=field)
+    if not np.isfinite(ch.samples).all():
+        raise InputError(f"analog channel {ch.name!r} holds non-finite samples", path=path, field=field)
+    out_sr = rate if sr is None else int(sr)
+    return Audio(samples=resample(ch.samples, rate, out_sr), sr=out_sr, source_sr=rate, path=path)
+
+
 def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool = True) -> Audio:
-    """Read WAV/FLAC/OGG/MP3 (libsndfile >= 1.1) as mono float32, resampled to ``sr`` (``None`` keeps the file's rate).
+    """Read WAV/FLAC/OGG/MP3 (libsndfile >= 1.1) as mono float32, resampled to ``sr`` (``None`` keeps the file's rate),
+    or ``take.c3d:CHANNEL``: that analog channel of a C3D (:func:`load_c3d_audio`).
 
     Clipping is measured on the file's own samples, returned in ``clipped_fraction`` and logged as
     a warning (``warn_clipping=False``: at debug level, for a caller that reports many files at once).
     """
+    analog = c3d_channel(path)
+    if analog is not None:
+        return load_c3d_audio(*analog, sr)
     path = Path(path)
     if not path.is_file():
         raise InputError("is a folder; expected an audio file" if path.is_dir() else "audio file not found",

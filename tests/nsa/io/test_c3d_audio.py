@@ -261,3 +261,37 @@ def test_the_real_mocap_folder_holds_no_analog_audio(shared_data, tmp_path) -> N
     with pytest.raises(InputError, match="reads a C3D's analog channel, but the motion file is .csv 'JawMoCap.csv'") as e:
         Dataset.load(tmp_path)
     assert "\n" not in str(e.value)
+
+
+def test_synth_and_replay_take_their_clip_from_a_c3d_analog_channel(voiced, small_corpus, tmp_path, capsys) -> None:
+    """``nsa synth BANK take.c3d:Mic`` and ``nsa replay take.c3d:Mic``: the voice read from the C3D's
+    channel, as the manifest's ``audio = c3d:Mic`` reads it; the same motion and events as from the WAV
+    the channel was written from (markers within float32 rounding of the voice: 1e-3 mm)."""
+    import json
+
+    from nsa.cli import main
+    from nsa.hmm.train import train_bank
+
+    lab, wav = Dataset.load(voiced), Dataset.load(small_corpus)
+    bank = train_bank(wav, records=[wav.get(r.take_id) for r in lab.takes], mode="action", n_states=3, seed=0,
+                      n_jobs=1, params={"n_restarts": 1, "n_iter": 5}).save(tmp_path / "bank")
+    take = lab.takes[0]
+    clips = {"c3d": f"{take.motion}:Mic", "wav": str(wav.get(take.take_id).audio)}
+    motions, events = {}, {}
+    for kind, clip in clips.items():
+        assert main(["-q", "synth", str(bank), clip, "-o", str(tmp_path / f"{kind}.c3d")]) == 0
+        motions[kind] = read_motion(tmp_path / f"{kind}.c3d").points
+        capsys.readouterr()
+        assert main(["-q", "replay", clip, "--model", str(bank), "--backend", "mock", "--fast", "--json",
+                     "--out", str(tmp_path / f"r-{kind}")]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        events[kind] = [(e["action"], e["animated"]) for e in doc["events"]]
+    worst = float(np.max(np.abs(motions["c3d"] - motions["wav"])))
+    with capsys.disabled():
+        print(f"[c3d audio] synth from take.c3d:Mic vs the WAV: largest marker difference {worst:.1e} mm; "
+              f"replay events {events['c3d']}")
+    assert motions["c3d"].shape == motions["wav"].shape and worst <= 1e-3
+    assert events["c3d"] == events["wav"] and events["c3d"]
+    assert main(["-q", "synth", str(bank), f"{take.motion}:Voice", "-o", str(tmp_path / "x.c3d")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "no analog channel 'Voice'; the file's channels: Fz1, Mic" in err and "\n" not in err
