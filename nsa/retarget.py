@@ -43,7 +43,7 @@ from scipy.optimize import least_squares
 
 from nsa.errors import InputError, ModelFileError
 from nsa.io.arrayfile import load_arrays, save_arrays
-from nsa.markers import MARKER_NAMES, N_MARKERS, RIGID_MARKERS, indices, missing_and_extra
+from nsa.markers import MARKER_NAMES, N_MARKERS, indices, missing_and_extra
 from nsa.motion.neck import with_neck
 from nsa.prep.align import apply_similarity, umeyama_batch
 from nsa.prep.headpose import euler_from_rotation
@@ -119,6 +119,17 @@ def driving_markers(q: np.ndarray, disp: np.ndarray, share: float = DRIVE_SHARE)
     return out
 
 
+
+def _pose_markers(names: Sequence[str]) -> list[int]:
+    """Where in ``names`` the skull markers a head pose is fitted on are: the ones alignment fits on
+    (three or more not on one line, ``nsa.prep.pipeline.skull_markers``), else none."""
+    from nsa.prep.pipeline import skull_markers
+
+    try:
+        return [list(names).index(n) for n in skull_markers(names)]
+    except InputError:
+        return []
+
 class Retarget:
     """Fitted map from a performer's aligned head-frame markers (mm) to servo angles (rad).
 
@@ -150,22 +161,19 @@ class Retarget:
         """Fit on sampled rig poses ``q_samples (N, n)`` with their sites ``site_samples (N, 30, 3)`` mm.
 
         ``markers``: the performer's markers (default the canonical 30; a reduced set in canonical
-        order, with three skull markers not on one line, or with none: a head-space capture's,
-        ``align = "none"``, whose head pose is not known and leaves the neck at neutral). ``source_neutral`` (M, 3): the
+        order, with three skull markers not on one line, or with fewer (none, or a forehead marker
+        or two): a head-space capture's, ``align = "none"``, whose head pose is not known and leaves
+        the neck at neutral). ``source_neutral`` (M, 3): the
         performer's neutral face on them (default: already in rig space). ``source_frames``
         (T, M, 3) with ``fk``: performer motion used to find and down-weight the markers the rig
         cannot follow (reported by ``marker_report()``).
         """
-        from nsa.prep.pipeline import skull_markers
-
         self._check_hyper()
         self.markers_ = tuple(markers)
         order = [n for n in MARKER_NAMES if n in self.markers_]
         if order != list(self.markers_) or not self.markers_:
             raise InputError(f"expected canonical marker names in canonical order, got {list(self.markers_)[:6]}",
                              field="markers")
-        if set(RIGID_MARKERS) & set(self.markers_):
-            skull_markers(self.markers_)
         keep = indices(self.markers_)
         if source_frames is not None and fk is None:
             raise InputError("source_frames need fk to measure what the rig follows", field="fk")
@@ -376,8 +384,10 @@ class Retarget:
         """Source markers (T, 30, 3) -> (the markers with head motion taken out, head angles
         (T, 3) pitch/yaw/roll rad relative to the source neutral), by a rigid fit of the skull
         markers onto the source neutral's. Without skull markers (a head-space capture) there is
-        no pose to take out: the markers as they are, angles 0."""
-        skull = [self.markers_.index(n) for n in RIGID_MARKERS if n in self.markers_]
+        no pose to take out: the markers as they are, angles 0. So it is with one or two skull
+        markers, or three on one line: alignment cannot fit on those, so such a set trained only as
+        a head-space capture (``align = "none"``, e.g. a head-mounted rig with a forehead marker)."""
+        skull = _pose_markers(self.markers_)
         if not skull:
             return markers, np.zeros((len(markers), 3))
         s, R, t = umeyama_batch(markers[:, skull], self.source_neutral_[skull], with_scale=False)

@@ -207,6 +207,26 @@ def test_sim_play_takes_a_head_space_file_as_it_is_with_align_none(face_rig, fit
               f"{len(face)} head-space markers {b['marker_error_mm']['rms']:.3f} mm")
 
 
+
+@pytest.mark.parametrize("skull", [("FH_C",), ("FH_C", "NB")])
+def test_a_head_space_set_keeping_one_or_two_skull_markers_retargets_with_no_head_pose(face_rig, skull) -> None:
+    """A head-mounted rig with a forehead marker (align = "none" plus 1-2 skull markers) trained, but
+    its retarget refused ("alignment needs at least 3 skull markers", C's review): alignment cannot
+    fit on fewer than three, so such a set is in head space: fitted, no head pose, the neck at rest."""
+    face = tuple(n for n in MARKER_NAMES if n not in ("FH_L", "FH_C", "FH_R", "NB", "NT") or n in skull)
+    ret = fit_retarget(face_rig, n_samples=200, seed=SEED, markers=face,
+                       source_neutral=face_rig.neutral_sites()[indices(face)], **HYPER)
+    assert ret.markers_ == face
+    m = face_rig.fk(face_rig.sample_poses(20, np.random.default_rng(SEED)))[:, indices(face)]
+    moved, angles = ret.head_pose(m)
+    assert moved is m and not angles.any()
+    neck = [i for i, n in enumerate(face_rig.servo_names) if n.startswith("neck_")]
+    q = ret.markers_to_servos(m)
+    np.testing.assert_array_equal(q[:, neck], np.broadcast_to(face_rig.neutral[neck], (len(m), len(neck))))
+    full = fit_retarget(face_rig, n_samples=200, seed=SEED, source_neutral=face_rig.neutral_sites(), **HYPER)
+    assert full.head_pose(face_rig.fk(face_rig.sample_poses(3, np.random.default_rng(1))))[1].shape == (3, 3)
+
+
 def test_fit_tracks_pairs_a_tracks_set_with_a_reduced_marker_set(tmp_path, capsys) -> None:
     """`nsa retarget fit-tracks` aligned every marker take on the 30's skull indices: a reduced
     marker set failed. It now goes as `nsa sim play` does: the set's skull markers, its retarget."""
