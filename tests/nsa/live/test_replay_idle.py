@@ -214,3 +214,38 @@ def test_the_stream_in_replay_blinks_with_the_head(tracks_bank, rest, tmp_path, 
     assert blink.max() > 0.99 and sent.min() >= 0.0 and sent.max() <= 1.0 + 1e-9
     assert 0.03 < sent[still, ch.index("jawOpen")].max() <= 0.0375 + 1e-9
     assert s["stream"]["idle_blinks"] == s["idle"]["blinks"] >= 2
+
+
+def test_other_gets_the_idle_and_an_animated_event_keeps_its_frames(rig) -> None:
+    """``event_weights``/``add_idle`` on their own: an ``other`` event is quiet (the idle alone), an
+    animated one keeps its frames bit for bit inside its fade windows and cross-fades the idle
+    linearly over them; the idle's poses are asked for the quiet frames only, in order."""
+    from nsa.live.replay import _FADE, add_idle
+
+    events = [{"start_s": 1.0, "end_s": 2.0, "animated": False}, {"start_s": 3.0, "end_s": 4.0, "animated": True}]
+    w = event_weights(events, FPS, 5 * FPS)
+    assert (w[:3 * FPS] == 0.0).all() and (w[3 * FPS + _FADE - 1:4 * FPS - _FADE + 1] == 1.0).all()
+    np.testing.assert_allclose(w[3 * FPS:3 * FPS + _FADE], np.arange(1, _FADE + 1) / _FADE)
+
+    class Seen:   # an IdleMotion that records the frames asked and moves every servo by 1
+        neutral = np.zeros(len(rig.servo_names))
+
+        def __init__(self) -> None:
+            self.asked: list[int] = []
+
+        def pose(self, t: int) -> np.ndarray:
+            self.asked.append(t)
+            return self.neutral + 1.0
+
+        def levels(self, t: int) -> tuple[float, float]:
+            return 0.0, float(t % 100 < 10)
+
+    rng = np.random.default_rng(1)
+    q0 = rng.normal(size=(len(w), len(rig.servo_names)))
+    q = q0.copy()
+    seen = Seen()
+    got = add_idle(q, w, seen)   # type: ignore[arg-type]
+    assert seen.asked == [int(t) for t in np.flatnonzero(w < 1.0)]
+    assert np.array_equal(q[w == 1.0], q0[w == 1.0])
+    np.testing.assert_allclose(q - q0, np.broadcast_to((1.0 - w)[:, None], q.shape), atol=1e-12)
+    assert got == {"frames": int((w < 1.0).sum()), "blinks": 2}   # at 0 and 100; 200 is inside the event
