@@ -146,15 +146,17 @@ def test_a_late_reply_of_another_length_is_not_taken_for_a_group_read(sim_rig) -
     assert reader.field(res, JAW, Reg.PRESENT_POSITION) == sim_rig.chain.servo(JAW).get(Reg.PRESENT_POSITION)
 
 
-def test_a_failed_try_is_drained_for_twice_the_latency_timer(rig) -> None:
+@pytest.mark.parametrize("latency_ms", [16.0, 0.0])
+def test_a_failed_try_is_drained_for_twice_the_latency_timer(rig, latency_ms) -> None:
     """After a reply that did not come, the bus waits two USB latency timers (its late reply's
-    worst delay) and throws away what came, so it is not taken for the next request's answer; at
-    the FTDI default of 16 ms that is 32 ms, not the 2 ms floor. Kills bus 328, 332."""
+    worst delay), at least 2 ms (a pty or a native UART has no timer), and throws away what came,
+    so it is not taken for the next request's answer: 32 ms at the FTDI default of 16 ms. Kills
+    bus 328, 332, 331."""
     from robot.simulated.chain import SimChain
     from robot.simulated.fakeport import FakePortHandler
 
     chain = SimChain.from_rig(rig)
-    port = FakePortHandler(chain, latency_ms=16.0)
+    port = FakePortHandler(chain, latency_ms=latency_ms)
     port.baudrate = chain.baudrate
     assert port.openPort()
     bus = DynamixelBus(port, {s.id: model_spec(s.model) for s in rig.servos}, retries=0)
@@ -163,9 +165,9 @@ def test_a_failed_try_is_drained_for_twice_the_latency_timer(rig) -> None:
     with pytest.raises(CommError):
         bus.read(JAW, Reg.PRESENT_POSITION)
     waited_ms = (chain.now - t0) * 1000.0
-    # the reply's timeout (two latency timers + 2 ms + wire time), then the drain's two timers
-    print(f"waited {waited_ms:.2f} ms")
-    assert 2 * 16.0 + 2.0 + 2 * 16.0 <= waited_ms < 2 * 16.0 + 2.0 + 2 * 16.0 + 2.0
+    # the reply's timeout (two latency timers + 2 ms, + wire time), then the drain
+    expected = 2 * latency_ms + 2.0 + max(2.0, 2 * latency_ms)
+    assert expected <= waited_ms < expected + 1.0, waited_ms
 
 
 def test_the_resync_after_a_retry_costs_one_read_and_knows_its_own_reply(sim_rig) -> None:
