@@ -660,6 +660,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     player = _audio_player() if args.play_audio else None
     from nsa.live.config import LiveConfig
 
+    # the live path's detector and idle (a clip segments and rests as live's), read before any work
+    live_cfg = LiveConfig.load(args.config)
     profile = _profile(args)
     # a bus too slow for the motion's frame rate is refused before the classifier trains
     bus_check = (lambda b: _replay_bus_check(rig, float(b.fps))) if args.backend == "dynamixel" else None
@@ -667,7 +669,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
     checks = [c for c in (bus_check, streamable) if c is not None]
     bank, classifier = _bank_and_classifier(args, profile,
                                             (lambda b: [c(b) for c in checks]) if checks else None)
-    live_cfg = LiveConfig.load()  # the live path's detector and idle, so a clip segments and rests as live's
     detect = dict(live_cfg.detect)
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
@@ -1498,6 +1499,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "clip by likelihood, or ('blind...') estimated from the whole clip's free decays and "
                         "level (nsa.hmm.compensate; the JSON's events record it); off by default")
     p.add_argument("--out", default="out/replay", help="folder for the servo CSV and marker C3D")
+    p.add_argument("--config", help="live settings file, as nsa live takes it: its [detect] segments the clip, its "
+                                    "[idle] moves the head between events ([idle] enabled = false: the neutral face); "
+                                    "without it config/live.toml")
     p.add_argument("--render", metavar="FILE.mp4", help="also write the played clip as video with its sound "
                                                         "(plus _sheet.png and _servos.png beside it; sim/mock)")
     _stream_args(p, "not with --fast; --play-audio plays the clip in time with it")

@@ -249,3 +249,32 @@ def test_other_gets_the_idle_and_an_animated_event_keeps_its_frames(rig) -> None
     assert np.array_equal(q[w == 1.0], q0[w == 1.0])
     np.testing.assert_allclose(q - q0, np.broadcast_to((1.0 - w)[:, None], q.shape), atol=1e-12)
     assert got == {"frames": int((w < 1.0).sum()), "blinks": 2}   # at 0 and 100; 200 is inside the event
+
+
+def test_replay_cli_idles_by_default_and_its_config_can_still_the_head(tiny_bank_dir, silence, rig, tmp_path,
+                                                                       capsys) -> None:
+    """``nsa replay`` reads config/live.toml's ``[idle]`` (``--config FILE``: another live settings
+    file, as ``nsa live --config``); ``enabled = false`` rests at the neutral face as before."""
+    from nsa.cli import main
+    from nsa.io.servocsv import read_servo_csv
+    from nsa.live.config import LIVE_CONFIG
+
+    still = tmp_path / "still.toml"
+    text = LIVE_CONFIG.read_text()
+    assert text.count("[idle]\n") == 1 and "\nenabled = true\n" in text.split("[idle]\n")[1]
+    head, idle = text.split("[idle]\n")
+    still.write_text(head + "[idle]\n" + idle.replace("\nenabled = true\n", "\nenabled = false\n", 1))
+    jaw = rig.servo_names.index("jaw")
+    neutral = [sv.neutral for sv in rig.servos]
+    got = {}
+    for name, extra in (("default", []), ("still", ["--config", str(still)])):
+        out = tmp_path / name
+        assert main(["-q", "replay", str(silence), "--backend", "mock", "--fast", "--model", str(tiny_bank_dir),
+                     "--out", str(out), "--json", *extra]) == 0
+        s = json.loads(capsys.readouterr().out)
+        q = read_servo_csv(s["files"]["servos"], rig.servo_names, neutral)[0]
+        got[name] = (s, np.ptp(q[:, jaw]))
+    print({k: (v[0]["idle"], v[1]) for k, v in got.items()})
+    assert got["default"][0]["idle"]["enabled"] and got["default"][0]["idle"]["blinks"] >= 2
+    assert got["default"][1] > 0.01
+    assert got["still"][0]["idle"] == {"enabled": False, "frames": 0, "blinks": 0} and got["still"][1] == 0.0
