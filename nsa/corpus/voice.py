@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.signal import butter, sosfilt
+from scipy.signal._sosfilt import _sosfilt  # sosfilt's own kernel (scipy pinned exactly in pyproject.toml)
 
 from nsa.corpus.actions import Script
 from nsa.corpus.performer import Performer
@@ -51,6 +52,27 @@ def _glottal(phase: np.ndarray, open_q: float = 0.45, close_q: float = 0.16) -> 
     flow = np.where(p < open_q, 0.5 * (1 - np.cos(np.pi * p / open_q)),
                     np.where(p < open_q + close_q, np.cos(0.5 * np.pi * (p - open_q) / close_q), 0.0))
     return np.diff(flow, prepend=flow[0])
+
+
+def formant_cascade(sos: np.ndarray, excitation: np.ndarray, block: int) -> np.ndarray:
+    """``excitation`` (n,) through the time-varying cascade ``sos`` (nb, sections, 6): block ``b``
+    of ``block`` samples through ``sos[b]``, the filter state carried from block to block.
+
+    The same numbers as ``sosfilt(sos[b], excitation[block b], zi=zi)`` block by block, from the
+    same kernel (scipy's ``_sosfilt``, which ``sosfilt`` calls after validating, copying and
+    moving axes): those steps cost ~0.2 ms a call, ~10x the filtering of a 10 ms block, and a
+    take has hundreds of blocks (docs/results/first_use.md)."""
+    x = np.asarray(excitation, dtype=np.float64)
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    out = x.copy()  # C-contiguous, filtered in place block by block
+    zi = np.zeros((1, sos.shape[1], 2))
+    for b in range(len(sos)):
+        seg = out[b * block:(b + 1) * block]
+        if not seg.any() and np.abs(zi).max() < 1e-9:
+            seg[:] = 0.0  # silence in, silence out (as +0.0): skip the filter call
+            continue
+        _sosfilt(sos[b], seg[None], zi)
+    return out
 
 
 def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
@@ -94,15 +116,7 @@ def synthesize(perf: Performer, script: Script, sr: int, n_samples: int,
     f = formants(g("jaw_open").clip(0, 1), spread, g("lip_round").clip(0, 1),
                  g("lip_corner_depress").clip(0, 1), perf.vtl_cm)
     bw = np.array([70.0, 90.0, 140.0, 220.0, 350.0]) * (1 + perf.breathiness)
-    sos = _resonators(f, np.broadcast_to(bw, f.shape), sr)
-    out = np.empty(n_samples)
-    zi = np.zeros((f.shape[1], 2))
-    for b in range(nb):
-        sl = slice(b * block, min(n_samples, (b + 1) * block))
-        if not excitation[sl].any() and np.abs(zi).max() < 1e-9:
-            out[sl] = 0.0  # silence in, silence out: skip the filter call (most of the cost)
-            continue
-        out[sl], zi = sosfilt(sos[b], excitation[sl], zi=zi)
+    out = formant_cascade(_resonators(f, np.broadcast_to(bw, f.shape), sr), excitation, block)
     # The poles above F5 that a five-formant cascade leaves out (Klatt's higher-pole correction),
     # crudely: a little of the excitation above 4 kHz in parallel.
     out += 0.08 * sosfilt(butter(2, 4000, "highpass", fs=sr, output="sos"), excitation)
