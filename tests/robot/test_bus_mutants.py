@@ -77,8 +77,9 @@ def test_a_refused_instruction_says_what_and_why(sim_rig, error, register, hint)
 def test_the_alert_bit_raises_the_servo_s_own_fault_and_is_counted(sim_rig) -> None:
     """A status packet with the hardware-alert bit: the first named fault of its Hardware Error
     Status (two bits: the first in the manual's order), ``hardware`` when it names none, counted
-    per servo; without ``raise_alert`` counted only. A write (a goal, a torque-on) raises it by
-    default. Kills bus 61, 213, 354, 356, 358, 459, 594, 236."""
+    per servo; without ``raise_alert`` counted only. A write (a goal, a torque-on) and a read raise
+    it by default; a PING does not (it finds the servo, faulted or not). Kills bus 61, 213, 354,
+    356, 358, 459, 594, 236, 79, 226, 465."""
     bus, chain = _bus(sim_rig), sim_rig.chain
     with pytest.raises(ServoFaultError) as e:           # the alert bit, but no bit in the register
         bus.check_status(JAW, ALERT_BIT, "read x", "present_position")
@@ -93,6 +94,12 @@ def test_the_alert_bit_raises_the_servo_s_own_fault_and_is_counted(sim_rig) -> N
     assert bus.stats.alerts[JAW] == 3
     with pytest.raises(ServoFaultError, match="overheating"):
         bus.write(JAW, Reg.GOAL_POSITION, 2048)
+    with pytest.raises(ServoFaultError, match="overheating"):   # a read at connect finds it
+        bus.read(JAW, Reg.RETURN_DELAY_TIME)
+    position = chain.servo(JAW).get(Reg.PRESENT_POSITION)
+    assert bus.read(JAW, Reg.PRESENT_POSITION, raise_alert=False) == position
+    assert bus.ping(JAW) == _jaw_model(sim_rig)                # PING still finds the servo
+    assert bus.stats.alerts[JAW] == 7
 
 
 def test_a_sync_write_that_could_not_be_sent_is_an_error_not_a_frame_sent(sim_rig, monkeypatch) -> None:
