@@ -166,13 +166,13 @@ C3D_AUDIO = "c3d:"  # the manifest's audio column: c3d:CHANNEL
 
 def load_take_audio(record: TakeRecord, sr: int = 48000, *, warn_clipping: bool = True) -> Audio:
     """A take's audio at ``sr``: its audio file (``nsa.io.audio.load_audio``), or with ``audio =
-    c3d:CHANNEL`` that analog channel of the motion C3D (``nsa.io.mocap.read_c3d_analog``: in its
-    units, scale and offset applied, not normalised: the front end is level-independent), resampled
-    from ANALOG:RATE. The C3D's analog board samples in step with its frames, so no offset is implied.
-    No full scale is known for an analog channel, so clipping is not measured (0)."""
+    c3d:CHANNEL`` that analog channel of the motion C3D relative to the board's full scale
+    (``nsa.io.audio.load_c3d_audio``), resampled from ANALOG:RATE. The C3D's analog board samples in
+    step with its frames, so no offset is implied."""
     if record.audio_channel is None:
         return load_audio(record.audio, sr, warn_clipping=warn_clipping)
-    return load_c3d_audio(record.motion, record.audio_channel, sr, field=f"take {record.take_id}: audio")
+    return load_c3d_audio(record.motion, record.audio_channel, sr, field=f"take {record.take_id}: audio",
+                          warn_clipping=warn_clipping)
 
 
 def load_take(record: TakeRecord, fps: float = 60, sr: int = 48000, tolerance_s: float = 0.1,

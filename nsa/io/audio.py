@@ -140,10 +140,15 @@ def c3d_channel(path: str | Path) -> tuple[Path, str] | None:
     return None if not channel.strip() or "/" in channel or os.sep in channel else (Path(text[: i + 4]), channel)
 
 
-def load_c3d_audio(path: str | Path, channel: str, sr: int | None = 48000, field: str = "audio") -> Audio:
-    """The analog channel ``channel`` of a C3D as audio at ``sr`` (``None``: its ANALOG:RATE):
-    ``nsa.io.mocap.read_c3d_analog``'s values, in the channel's units, not normalised (the front end
-    is level-independent). No full scale is known for an analog channel, so clipping is not measured."""
+def load_c3d_audio(path: str | Path, channel: str, sr: int | None = 48000, field: str = "audio", *,
+                   warn_clipping: bool = True) -> Audio:
+    """The analog channel ``channel`` of a C3D as audio at ``sr`` (``None``: its ANALOG:RATE), relative
+    to the converter's full scale as a WAV's samples are: ``(raw - OFFSET) / 2**(BITS - 1)``
+    (``nsa.io.mocap.read_c3d_analog``'s value over its ``full_scale``), so a voice at -30 dBFS of the
+    board is at -30 dBFS here, and the front end's minimum floor (``min_floor_dbfs``) and the clipping
+    count mean what they mean for a WAV. Clipping: samples at or beyond CLIP_LEVEL of full scale,
+    counted on the channel's own samples. A float C3D without ANALOG:BITS has no known full scale:
+    its values in the channel's units, clipping not measured."""
     from nsa.io.mocap import read_c3d_analog
 
     path = Path(path)
@@ -158,8 +163,24 @@ def load_c3d_audio(path: str | Path, channel: str, sr: int | None = 48000, field
                          field=field)
     if not np.isfinite(ch.samples).all():
         raise InputError(f"analog channel {ch.name!r} holds non-finite samples", path=path, field=field)
+    if ch.full_scale > 0:
+        samples, clip = ch.samples / ch.full_scale, clipped_fraction(ch.samples / ch.full_scale)
+    else:
+        samples, clip = ch.samples, 0.0
+    _log_clipping(f"{path}:{ch.name}", clip, warn_clipping)
     out_sr = rate if sr is None else int(sr)
-    return Audio(samples=resample(ch.samples, rate, out_sr), sr=out_sr, source_sr=rate, path=path)
+    return Audio(samples=resample(samples, rate, out_sr), sr=out_sr, clipped_fraction=clip, source_sr=rate,
+                 path=path)
+
+
+def _log_clipping(what: str, clip: float, warn: bool) -> None:
+    # A handful of full-scale samples is normal in a loud recording; warn when clipping is
+    # frequent enough to distort the spectrum (and so the MFCCs).
+    if clip >= CLIP_WARN_FRACTION and warn:
+        log.warning("%s: %.3g%% of samples are clipped (at full scale); features may be distorted",
+                    what, 100 * clip)
+    elif clip > 0:
+        log.debug("%s: %.3g%% of samples at full scale", what, 100 * clip)
 
 
 def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool = True) -> Audio:
@@ -171,7 +192,7 @@ def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool 
     """
     analog = c3d_channel(path)
     if analog is not None:
-        return load_c3d_audio(*analog, sr)
+        return load_c3d_audio(*analog, sr, warn_clipping=warn_clipping)
     path = Path(path)
     if not path.is_file():
         raise InputError("is a folder; expected an audio file" if path.is_dir() else "audio file not found",
@@ -184,13 +205,7 @@ def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool 
     channels = data.shape[1]
     mono = to_mono(data).astype(np.float32)
     clip = max(clipped_fraction(data[:, c]) for c in range(channels))
-    # A handful of full-scale samples is normal in a loud recording; warn when clipping is
-    # frequent enough to distort the spectrum (and so the MFCCs).
-    if clip >= CLIP_WARN_FRACTION and warn_clipping:
-        log.warning("%s: %.3g%% of samples are clipped (at full scale); features may be distorted",
-                    path, 100 * clip)
-    elif clip > 0:
-        log.debug("%s: %.3g%% of samples at full scale", path, 100 * clip)
+    _log_clipping(str(path), clip, warn_clipping)
     out_sr = int(file_sr) if sr is None else int(sr)
     samples = resample(mono, int(file_sr), out_sr)
     return Audio(samples=samples, sr=out_sr, clipped_fraction=clip, source_sr=int(file_sr),

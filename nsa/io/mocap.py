@@ -465,7 +465,10 @@ def read_c3d(path: str | Path, units: str | None = None) -> Motion:
 @dataclass(frozen=True)
 class AnalogChannel:
     """One analog channel of a C3D: ``samples`` (n,) float64 in the channel's ``units`` at ``rate``
-    Hz (ANALOG:RATE), ``channels`` the file's analog labels."""
+    Hz (ANALOG:RATE), ``channels`` the file's analog labels. ``full_scale``: the converter's full
+    scale in those units, ``2**(bits - 1)`` counts of ``|SCALE * GEN_SCALE|`` (``bits`` from
+    ANALOG:BITS, else 16 for integer data: the C3D's word), 0.0 when unknown (float data without
+    ANALOG:BITS)."""
 
     name: str
     samples: np.ndarray
@@ -473,6 +476,8 @@ class AnalogChannel:
     units: str
     channels: tuple[str, ...]
     path: Path | None = None
+    full_scale: float = 0.0
+    bits: int = 0
 
 
 def _param(group: dict, name: str, n: int, default: float) -> np.ndarray:
@@ -530,7 +535,12 @@ def read_c3d_analog(path: str | Path, channel: str) -> AnalogChannel:
     else:
         samples = data[0, k] + (abs(offset) - offset) * gain  # ezc3d took |OFFSET|; the guide says OFFSET
     units = [str(u).strip() for u in group["UNITS"]["value"]] if "UNITS" in group else []
-    return AnalogChannel(names[k], samples, rate, units[k] if k < len(units) else "", names, path)
+    bits = int(_param(group, "BITS", 1, 0.0)[0]) if "BITS" in group else 0
+    if not 1 <= bits <= 16:  # absent, or a value no 16-bit word holds: the integer word's own range
+        bits = 0 if layout.float_data else 16
+    full_scale = float(2 ** (bits - 1) * abs(gain)) if bits else 0.0
+    return AnalogChannel(names[k], samples, rate, units[k] if k < len(units) else "", names, path,
+                         full_scale, bits)
 
 
 def _without_subject(names: tuple[str, ...]) -> tuple[str, ...]:

@@ -41,7 +41,7 @@ CODE = {
                      ("speech_gate.py",)),
 }
 RECORDED = {
-    "bank": ((1,), "71f9b3feeed7"),  # L (session 25): train.classifier_bank removed (no bank training changed)
+    "bank": ((1,), "c51d2c699ec7"),  # M (session 25): a C3D analog take's clipping warning follows warn_clipping (a C3D voice is now relative to the board's full scale; cached banks train on WAVs: unchanged)
     "front end": ((2,), "618b0c64fe82"),
     "classifier": ((2, 5, 1), "f9db775161ba"),  # L (session 25): _key hashes the training audio (to 1e-6), not the visual side (same classifier, new keys)
     "speech gates": ((3, 1), "891d2fbcf5fe"),

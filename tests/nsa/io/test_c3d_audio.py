@@ -26,7 +26,7 @@ F32_RTOL = 2 * 2.0 ** -24 + 1e-12
 
 def write_c3d_with_analog(path: Path, motion: Motion, channels: dict[str, np.ndarray], rate: float, *,
                           scale: list[float] | None = None, gen_scale: float = 1.0,
-                          units: list[str] | None = None) -> Path:
+                          units: list[str] | None = None, bits: int | None = None) -> Path:
     """``motion``'s markers and analog ``channels`` (each cut or zero-padded to the frames' span at
     ``rate``) in one C3D, as a mocap system with an analog board writes it."""
     import ezc3d
@@ -40,6 +40,8 @@ def write_c3d_with_analog(path: Path, motion: Motion, channels: dict[str, np.nda
     c.add_parameter("ANALOG", "SCALE", scale or [1.0] * len(channels))
     c["parameters"]["ANALOG"]["GEN_SCALE"]["value"] = np.array([gen_scale])
     c.add_parameter("ANALOG", "UNITS", units or ["V"] * len(channels))
+    if bits is not None:
+        c.add_parameter("ANALOG", "BITS", [bits])
     t, m = motion.points.shape[:2]
     pts = np.ones((4, m, t))
     pts[:3] = np.transpose(motion.points, (2, 1, 0))
@@ -247,8 +249,9 @@ def test_a_take_trains_from_the_analog_voice_as_from_the_wav(voiced, small_corpu
     analog = Bank.load(tmp_path / "b")
     ref = train_bank(wav, records=[wav.get(r.take_id) for r in lab.takes], **opts)
     assert analog.names == ref.names
-    worst = max(float(np.max(np.abs(analog.model(n).means_ - ref.model(n).means_))) for n in ref.names)
-    print(f"[c3d audio] largest difference of a state mean, C3D voice vs WAV voice: {worst:.2e}")
+    worst = max(float(np.max(np.abs(getattr(analog.model(n), part) - getattr(ref.model(n), part))))
+                for n in ref.names for part in ("means_", "audio_means_"))
+    print(f"[c3d audio] largest difference of a state mean (visual or audio), C3D voice vs WAV voice: {worst:.2e}")
     assert worst < 1e-3
 
 
@@ -263,6 +266,15 @@ def test_the_real_mocap_folder_holds_no_analog_audio(shared_data, tmp_path) -> N
     assert "\n" not in str(e.value)
 
 
+def _small_bank(small_corpus: Path, lab: Dataset, tmp_path: Path) -> Path:
+    """A small action bank on the WAV takes behind ``lab`` (its default classifier is cached once)."""
+    from nsa.hmm.train import train_bank
+
+    wav = Dataset.load(small_corpus)
+    return train_bank(wav, records=[wav.get(r.take_id) for r in lab.takes], mode="action", n_states=3, seed=0,
+                      n_jobs=1, params={"n_restarts": 1, "n_iter": 5}).save(tmp_path / "bank")
+
+
 def test_synth_and_replay_take_their_clip_from_a_c3d_analog_channel(voiced, small_corpus, tmp_path, capsys) -> None:
     """``nsa synth BANK take.c3d:Mic`` and ``nsa replay take.c3d:Mic``: the voice read from the C3D's
     channel, as the manifest's ``audio = c3d:Mic`` reads it; the same motion and events as from the WAV
@@ -270,11 +282,9 @@ def test_synth_and_replay_take_their_clip_from_a_c3d_analog_channel(voiced, smal
     import json
 
     from nsa.cli import main
-    from nsa.hmm.train import train_bank
 
     lab, wav = Dataset.load(voiced), Dataset.load(small_corpus)
-    bank = train_bank(wav, records=[wav.get(r.take_id) for r in lab.takes], mode="action", n_states=3, seed=0,
-                      n_jobs=1, params={"n_restarts": 1, "n_iter": 5}).save(tmp_path / "bank")
+    bank = _small_bank(small_corpus, lab, tmp_path)
     take = lab.takes[0]
     clips = {"c3d": f"{take.motion}:Mic", "wav": str(wav.get(take.take_id).audio)}
     motions, events = {}, {}
@@ -295,3 +305,131 @@ def test_synth_and_replay_take_their_clip_from_a_c3d_analog_channel(voiced, smal
     assert main(["-q", "synth", str(bank), f"{take.motion}:Voice", "-o", str(tmp_path / "x.c3d")]) == 1
     err = capsys.readouterr().err.strip()
     assert "no analog channel 'Voice'; the file's channels: Fz1, Mic" in err and "\n" not in err
+
+
+# --- the level: relative to the converter's full scale, as a WAV's samples are --------------------
+BOARD_V = 10.0  # a +/-10 V analog board
+
+
+def _board_c3d(tmp: Path, name: str, counts: np.ndarray, sr: int, *, bits: int, offset: int = 0) -> Path:
+    """``counts`` (whole ADC counts around the board's zero) as the integer C3D a capture system
+    writes: 16-bit words ``counts + offset``, SCALE in volts per count of a ``bits``-bit
+    +/-10 V board, ANALOG:BITS ``bits``; 1 s of three still markers per 60 frames."""
+    step = BOARD_V / 2 ** (bits - 1)
+    frames = int(np.ceil(counts.size * 60 / sr))
+    m = Motion(("A", "B", "C"), np.tile(np.array([[0.0, 0, 0], [50, 0, 0], [0, 50, 0]]), (frames, 1, 1)), 60.0)
+    f = write_c3d_with_analog(tmp / f"{name}-f.c3d", m, {"Mic": (counts + offset) * step}, float(sr), scale=[step],
+                              bits=bits)
+    if offset:
+        _set_offsets(f, (offset,))
+    return to_integer_c3d(f, tmp / f"{name}.c3d", point_scale=0.01)
+
+
+def test_a_quiet_voice_in_a_c3d_is_at_the_wavs_level_and_replays_with_its_events(voiced, small_corpus, tmp_path,
+                                                                                  capsys) -> None:
+    """A voice at -30 dBFS (peak) of a 16-bit +/-10 V board (0.32 V) and the same counts in a
+    PCM_16 WAV: the same samples (the volts were 10x them: 20 dB louder against the front end's
+    -70 dBFS minimum floor) and nsa replay --json's events."""
+    import json
+
+    import soundfile as sf
+
+    from nsa.cli import main
+    from nsa.io.audio import load_audio
+
+    wav = Dataset.load(small_corpus)
+    take = wav.get(Dataset.load(voiced).takes[0].take_id)
+    voice = load_audio(take.audio, None).samples.astype(np.float64)
+    counts = np.round(voice / np.max(np.abs(voice)) * 10 ** (-30 / 20) * 2 ** 15)
+    sf.write(tmp_path / "quiet.wav", counts.astype(np.int16), 48000, subtype="PCM_16")
+    c3d = _board_c3d(tmp_path, "quiet", counts, 48000, bits=16)
+    a, b = load_audio(f"{c3d}:Mic"), load_audio(tmp_path / "quiet.wav")
+    assert a.samples.size >= b.samples.size and a.clipped_fraction == b.clipped_fraction == 0.0
+    np.testing.assert_allclose(a.samples[: b.samples.size], b.samples, rtol=0, atol=1e-6)
+    assert 20 * np.log10(np.max(np.abs(a.samples))) == pytest.approx(-30, abs=0.01)
+    assert np.max(np.abs(read_c3d_analog(c3d, "Mic").samples)) == pytest.approx(BOARD_V * 10 ** (-30 / 20), rel=1e-3)
+    bank = _small_bank(small_corpus, Dataset.load(voiced), tmp_path)
+    events = {}
+    for kind, clip in {"c3d": f"{c3d}:Mic", "wav": str(tmp_path / "quiet.wav")}.items():
+        capsys.readouterr()
+        assert main(["-q", "replay", clip, "--model", str(bank), "--backend", "mock", "--fast", "--json",
+                     "--out", str(tmp_path / f"r-{kind}")]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        events[kind] = [(e["action"], e["animated"], round(e["start_s"], 3), round(e["end_s"], 3)) for e in doc["events"]]
+    with capsys.disabled():
+        print(f"[c3d audio] -30 dBFS voice: replay events from the C3D {events['c3d']}, from the WAV {events['wav']}")
+    assert events["c3d"] == events["wav"] and events["c3d"]
+
+
+def test_a_channel_above_one_volt_is_not_clipped_and_one_at_the_rails_is(tmp_path, rng, caplog) -> None:
+    """A 12-bit board (offset binary: OFFSET 2048, BITS 12). A voice peaking at 3 V of +/-10 V is 3.0
+    in volts (beyond a WAV's unit range) but 0.3 of the board's full scale: not clipped. The same
+    board driven to its rails (-2048 / +2047 counts) is."""
+    from nsa.io.audio import load_audio
+
+    t = np.arange(9600) / 9600
+    tone = np.sin(2 * np.pi * 220 * t) + 0.01 * rng.normal(size=t.size)
+    counts = np.round(0.3 * 2048 * tone / np.max(np.abs(tone)))
+    path = _board_c3d(tmp_path, "loud", counts, 9600, bits=12, offset=2048)
+    assert np.max(np.abs(read_c3d_analog(path, "Mic").samples)) == pytest.approx(3.0, abs=BOARD_V / 2048)
+    a = load_audio(f"{path}:Mic", None)
+    assert a.clipped_fraction == 0.0 and np.max(np.abs(a.samples)) == pytest.approx(0.3, abs=1 / 2048)
+    np.testing.assert_allclose(a.samples, counts / 2048, rtol=0, atol=1e-6)
+    railed = np.clip(np.round(5 * 2048 * tone / np.max(np.abs(tone))), -2048, 2047)
+    with caplog.at_level("WARNING"):
+        b = load_audio(f"{_board_c3d(tmp_path, 'railed', railed, 9600, bits=12, offset=2048)}:Mic", None)
+    assert b.clipped_fraction == pytest.approx(float(np.mean(np.abs(railed) >= 0.999 * 2048)))
+    assert b.clipped_fraction > 0.1 and "clipped" in caplog.text
+
+
+def test_a_float_c3d_without_bits_keeps_its_units_and_an_integer_one_uses_its_word(tmp_path) -> None:
+    """No ANALOG:BITS: integer data are relative to the 16-bit word (2**15 counts); float data have
+    no known full scale and stay in the channel's units, clipping unmeasured."""
+    from nsa.io.audio import load_audio
+
+    counts = np.round(1000 * np.sin(np.arange(9600) / 7.0))
+    step = 0.5
+    m = Motion(("A", "B", "C"), np.ones((60, 3, 3)), 60.0)
+    f = write_c3d_with_analog(tmp_path / "f.c3d", m, {"Mic": counts * step}, 9600.0, scale=[step])
+    ch = read_c3d_analog(f, "Mic")
+    assert (ch.full_scale, ch.bits) == (0.0, 0)
+    np.testing.assert_allclose(load_audio(f"{f}:Mic", None).samples, counts * step, rtol=F32_RTOL)
+    i = read_c3d_analog(to_integer_c3d(f, tmp_path / "i.c3d", point_scale=0.01), "Mic")
+    assert (i.full_scale, i.bits) == (2 ** 15 * step, 16)
+    np.testing.assert_allclose(load_audio(f"{tmp_path / 'i.c3d'}:Mic", None).samples,
+                               counts / 2 ** 15, rtol=0, atol=1e-7)
+
+
+def test_training_on_the_board_level_or_on_volts(voiced, small_corpus, tmp_path, capsys) -> None:
+    """The same raw counts, normalised (ANALOG:BITS 16 of a +/-10 V board: the WAV's level) or in
+    volts (no BITS: 10x, 20 dB up): how far apart the banks' state means are (pre-registered: within
+    1e-3, the C3D-vs-WAV test's bound, else the number is the tolerance)."""
+    from nsa.hmm.train import train_bank
+    from nsa.io.audio import load_audio
+
+    wav = Dataset.load(small_corpus)
+    lab = Dataset.load(voiced)
+    step = BOARD_V / 2 ** 15
+    rows = {"bits": [], "volts": []}
+    for kind in rows:
+        folder = tmp_path / kind
+        folder.mkdir()
+        for r in lab.takes:
+            src = wav.get(r.take_id)
+            voice = load_audio(src.audio, None).samples.astype(np.float64)
+            out = write_c3d_with_analog(folder / f"{r.take_id}.c3d", read_motion(src.motion),
+                                        {"Mic": np.round(voice * 2 ** 15) * step}, 48000, scale=[step],
+                                        bits=16 if kind == "bits" else None)
+            rows[kind].append(replace(src, audio=out, motion=out, audio_channel="Mic"))
+        write_manifest(folder, rows[kind])
+    opts = dict(mode="action", n_states=3, seed=0, n_jobs=1, params={"n_restarts": 1, "n_iter": 5})
+    banks = {kind: train_bank(Dataset.load(tmp_path / kind), **opts) for kind in rows}
+    ref = train_bank(wav, records=[wav.get(r.take_id) for r in lab.takes], **opts)
+    worst = {(kind, part): max(float(np.max(np.abs(getattr(b.model(n), part) - getattr(ref.model(n), part))))
+                               for n in ref.names)
+             for kind, b in banks.items() for part in ("means_", "audio_means_")}
+    with capsys.disabled():
+        print("[c3d audio] largest state-mean difference to the WAV bank (visual, audio): board level "
+              f"{worst['bits', 'means_']:.2e}, {worst['bits', 'audio_means_']:.2e}; volts (+20 dB) "
+              f"{worst['volts', 'means_']:.2e}, {worst['volts', 'audio_means_']:.2e}")
+    assert worst["bits", "means_"] < 1e-3 and worst["bits", "audio_means_"] < 1e-3
