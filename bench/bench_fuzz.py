@@ -229,6 +229,55 @@ for _ext in (".wav", ".flac", ".ogg"):
     register(Target(_ext[1:], _audio_maker(_ext), _load_audio))
 register(Target("c3d", _motion_maker(".c3d"), _read_motion))
 register(Target("qualisys_tsv", _motion_maker(".tsv"), _read_motion))
+
+
+def _cells(row: np.ndarray) -> list[str]:
+    return ["" if v != v else repr(float(v)) for v in row.reshape(-1).tolist()]
+
+
+def _make_vicon(folder: Path) -> Path:
+    """A Vicon Nexus CSV: a Devices section, then Trajectories (Subject:Marker over X/Y/Z, roles, units)."""
+    m = _motion()
+    out = ["Devices", "1000", ",,Force Plate 1 - Force,", "Frame,Sub Frame,Fz", ",,N", "1,0,700", "",
+           "Trajectories", f"{m.fps:g},,,", ",," + ",".join(f"Lab01:{n},," for n in m.names),
+           "Frame,Sub Frame," + ",".join("X,Y,Z" for _ in m.names), ",," + ",".join(["mm"] * 3 * len(m.names))]
+    out += [f"{101 + k},0," + ",".join(_cells(m.points[k])) for k in range(m.n_frames)]
+    (folder / "vicon.csv").write_text("\n".join(out) + "\n")
+    return folder / "vicon.csv"
+
+
+def _make_motive(folder: Path) -> Path:
+    """An OptiTrack Motive 1.23 CSV: key/value line, Type / Name / ID / component / axis rows, one
+    rigid body beside the labelled markers."""
+    m = _motion()
+    cols = [("Marker", f"Face:{n}", "Position", a) for n in m.names for a in "XYZ"]
+    cols += [("Rigid Body", "Head", "Rotation", a) for a in "XYZW"]
+    out = [f"Format Version,1.23,Take Name,fuzz,Export Frame Rate,{m.fps:.6f},Total Exported Frames,{m.n_frames},"
+           "Rotation Type,Quaternion,Length Units,Millimeters,Coordinate Space,Global", ""]
+    out += [",".join(["", row] + [c[i] for c in cols]) for i, row in ((0, "Type"), (1, "Name"))]
+    out += [",".join(["", "ID"] + [str(j // 3 + 1) for j in range(len(cols))]),
+            ",".join(["", ""] + [c[2] for c in cols]), ",".join(["Frame", "Time (Seconds)"] + [c[3] for c in cols])]
+    out += [f"{k},{k / m.fps:.6f}," + ",".join(_cells(m.points[k]) + ["0.5"] * 4) for k in range(m.n_frames)]
+    (folder / "motive.csv").write_text("\n".join(out) + "\n")
+    return folder / "motive.csv"
+
+
+def _make_trc(folder: Path) -> Path:
+    """A TRC as OpenSim writes it: tab-separated header keys and values, names over three cells."""
+    m = _motion()
+    out = ["PathFileType\t4\t(X/Y/Z)\ttake.trc",
+           "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+           f"{m.fps:.2f}\t{m.fps:.2f}\t{m.n_frames}\t{len(m.names)}\tmm\t{m.fps:.2f}\t1\t{m.n_frames}",
+           "Frame#\tTime\t" + "\t".join(f"{n}\t\t" for n in m.names),
+           "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(m.names))), ""]
+    out += [f"{1 + k}\t{k / m.fps:.6f}\t" + "\t".join(_cells(m.points[k])) for k in range(m.n_frames)]
+    (folder / "take.trc").write_text("\n".join(out) + "\n")
+    return folder / "take.trc"
+
+
+register(Target("vicon_csv", _make_vicon, _read_motion))
+register(Target("motive_csv", _make_motive, _read_motion))
+register(Target("trc", _make_trc, _read_motion))
 register(Target("marker_csv", _motion_maker(".csv"), _read_motion))
 register(Target("tracks_csv", _make_tracks, _read_tracks))
 register(Target("manifest", _make_dataset, _load_dataset, mutate=("data/manifest.csv", "data/corpus.json")))

@@ -9,7 +9,7 @@ import pytest
 CASES = 50
 
 
-@pytest.mark.parametrize("name", ["c3d", "qualisys_tsv", "marker_csv", "tracks_csv"])
+@pytest.mark.parametrize("name", ["c3d", "qualisys_tsv", "marker_csv", "tracks_csv", "vicon_csv", "motive_csv", "trc"])
 def test_mocap_readers_survive_fuzzing(fuzz, assert_clean, name, seed) -> None:
     assert_clean(fuzz.fuzz(name, CASES, seed=seed))
 
