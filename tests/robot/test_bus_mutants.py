@@ -265,3 +265,55 @@ def test_a_group_read_of_a_block_the_servo_byte_stuffed_is_unstuffed(sim_rig, mo
     assert reader.field(res, JAW, Reg.PRESENT_CURRENT) == 0xFFFF
     assert reader.field(res, JAW, Reg.PRESENT_VELOCITY) == 0xFFFFFFFD
     assert reader.field(res, JAW, Reg.PRESENT_POSITION) == 2300
+
+
+def test_ctrl_c_mid_transfer_is_raised_with_the_port_freed(sim_rig, monkeypatch) -> None:
+    """Ctrl-C (or a signal's handler raising) inside a transfer reaches the caller, so the show
+    stops and its safe stop can still use the port. Kills bus 321."""
+    bus, port = _bus(sim_rig), sim_rig.port
+
+    def interrupted(packet):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(port, "writePort", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        bus.read(JAW, Reg.PRESENT_POSITION)
+    monkeypatch.undo()
+    assert not port.is_using
+    assert bus.read(JAW, Reg.PRESENT_POSITION) == sim_rig.chain.servo(JAW).get(Reg.PRESENT_POSITION)
+
+
+def test_a_broadcast_that_could_not_be_sent_is_an_error(sim_rig, monkeypatch) -> None:
+    """The torque-off broadcast (it reaches a servo whose replies are lost) not taken by the
+    port raises, so the backend does not count it as sent. Kills bus 92, 240."""
+    bus = _bus(sim_rig)
+    spec = model_spec(sim_rig.rig.servo("jaw").model)
+    monkeypatch.setattr(sim_rig.port, "writePort", lambda packet: 0)
+    with pytest.raises(CommError, match="could not be sent"):
+        bus.broadcast_write(Reg.TORQUE_ENABLE, 0, spec)
+
+
+def test_reboot_clears_the_hardware_error_and_an_unreadable_status_names_every_bit(sim_rig) -> None:
+    """REBOOT reaches the servo and clears its Hardware Error Status; an alert whose status
+    cannot be read is reported as 0xFF (every bit, the first named fault first), not a crash.
+    Kills bus 93, 242, 371, 461."""
+    bus, chain = _bus(sim_rig), sim_rig.chain
+    chain.hardware_error(JAW, "overload")
+    assert bus.hardware_error(JAW) == 0x20
+    bus.reboot(JAW)
+    assert chain.servo(JAW).hardware_error == 0 and bus.hardware_error(JAW) == 0
+    chain.drop_replies(JAW, 3)          # the status read's three tries
+    with pytest.raises(ServoFaultError) as e:
+        bus.check_status(JAW, ALERT_BIT, "read x", "present_position")
+    assert "Hardware Error Status 0xFF" in str(e.value) and e.value.kind == "input_voltage"
+
+
+def test_a_group_read_that_ended_lets_the_port_drop_stale_input_again(sim_rig) -> None:
+    """While a group read is open the port keeps what arrives (its replies); once it ended the
+    port drops stale input before each request again. Kills bus 149."""
+    bus = _bus(sim_rig)
+    reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
+    reader.request()
+    assert sim_rig.port.keep_input
+    assert reader.collect().missing == []
+    assert not sim_rig.port.keep_input and not reader.open
