@@ -5,7 +5,6 @@ and exits with the documented code (README "Commands"): 0 done, 1 failed, 2 usag
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -338,12 +337,16 @@ def test_an_interrupted_replay_exits_128_plus_the_signal(tmp_path, bank_file, co
     try:
         # wait until playback runs (paced: the clip lasts seconds), then signal
         deadline = time.monotonic() + 240
-        line = ""
-        while "playing" not in line and time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line and proc.poll() is not None:
+        said: list[str] = []
+        while not said or "playing" not in said[-1]:
+            said.append(proc.stderr.readline())
+            if (not said[-1] and proc.poll() is not None) or time.monotonic() > deadline:
                 break
-        os.kill(proc.pid, sig)
+        # A child that ended before playing (an error at start) is reported with its own stderr, not as
+        # os.kill's ProcessLookupError on a reaped pid (which a new process may already reuse): send_signal
+        # signals only a child not yet reaped.
+        assert "playing" in said[-1], f"no playback to interrupt (exit {proc.poll()}): " + "".join(said)[-2000:]
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
