@@ -697,8 +697,11 @@ class DynamixelBackend(SafeExit):
                 self._t_fed = self.clock()
             sid = self.ids[n]
             present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
-            bus.write(sid, Reg.GOAL_POSITION, min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1]))
-            self._writer.set(sid, present)
+            # the group write's stored goal too: a feed of it (below, keep_alive) re-sent a servo
+            # moved by hand past the rig's range out of it again
+            goal = min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1])
+            bus.write(sid, Reg.GOAL_POSITION, goal)
+            self._writer.set(sid, goal)
             bus.write(sid, Reg.TORQUE_ENABLE, 1)
 
     def disable_torque(self, names: Iterable[str] | None = None) -> None:
