@@ -294,15 +294,22 @@ def read_trc(path: Path) -> Export:
         raise InputError(f"line {names_no}: expected 'Frame#\\tTime\\tNAME...', got {names_row[0].strip()!r}",
                          path=path)
     axes_no, axes = lines[4]
+    named = [(j, n.strip()) for j, n in enumerate(names_row) if j >= 2 and n.strip()]
+    if len(named) > 1 and [j for j, _ in named] == list(range(2, 2 + len(named))):
+        # Names not padded over their three columns (some exporters write each once): the i-th
+        # name's columns are those of X<i>, Y<i>, Z<i> on the axis line.
+        named = [(2 + 3 * i, n) for i, (_, n) in enumerate(named)]
+        expect = [[f"{a}{i + 1}" for a in "XYZ"] for i in range(len(named))]
+    else:
+        expect = [list("XYZ")] * len(named)
     names, cols = [], []
-    for j, n in enumerate(names_row):
-        if j >= 2 and n.strip():
-            got = [axes[j + a].strip()[:1].upper() if j + a < len(axes) else "" for a in range(3)]
-            if got != ["X", "Y", "Z"]:
-                raise InputError(f"line {axes_no}: marker {n.strip()!r}'s columns are {got}, expected X, Y, Z",
-                                 path=path)
-            names.append(n.strip())
-            cols.append([j, j + 1, j + 2])
+    for (j, n), want in zip(named, expect):
+        got = [axes[j + a].strip() if j + a < len(axes) else "" for a in range(3)]
+        if [g[:len(w)].upper() for g, w in zip(got, want)] != [w.upper() for w in want]:
+            raise InputError(f"line {axes_no}: marker {n!r}'s columns are {got}, expected {', '.join(want)}",
+                             path=path)
+        names.append(n)
+        cols.append([j, j + 1, j + 2])
     names_t = _unique(names, path, f"line {names_no}")
     for key, have in (("NumMarkers", len(names_t)), ("NumFrames", len(lines) - 5)):
         said = _frame(head[key], path, vals_no, key)

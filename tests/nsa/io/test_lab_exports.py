@@ -78,15 +78,16 @@ def write_motive(path: Path, m: Motion, *, asset: str = "Face", units: str = "Mi
 
 
 def write_trc(path: Path, m: Motion, *, units: str = "mm", frames: int | None = None, first: int = 1,
-              gap: str = "") -> Path:
-    """TRC as OpenSim writes it: tab-separated, header keys and values, names each over three cells;
-    a gap is ``gap`` (empty, or the NaN some writers put)."""
+              gap: str = "", pad: bool = True) -> Path:
+    """TRC as OpenSim writes it: tab-separated, header keys and values, names each over three cells
+    (``pad=False``: each name once, in order, as some exporters write it); a gap is ``gap`` (empty,
+    or the NaN some writers put)."""
     s = SCALE[units]
     n = m.n_frames if frames is None else frames
     out = [f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
            f"{m.fps:.2f}\t{m.fps:.2f}\t{n}\t{len(m.names)}\t{units}\t{m.fps:.2f}\t{first}\t{n}",
-           "Frame#\tTime\t" + "\t".join(f"{name}\t\t" for name in m.names),
+           "Frame#\tTime\t" + "\t".join(f"{name}\t\t" if pad else name for name in m.names),
            "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(m.names))), ""]
     for k in range(m.n_frames):
         out.append(f"{first + k}\t{k / m.fps:.6f}\t" + "\t".join(_cell(v, s) or gap for v in m.points[k].reshape(-1).tolist()))
@@ -171,6 +172,32 @@ def test_a_motive_file_without_length_units_needs_them_given(tmp_path, motion) -
 
 def test_a_trc_with_nan_for_gaps_and_frames_from_0(tmp_path, motion) -> None:
     _same(read_motion(write_trc(tmp_path / "t.trc", motion, gap="NaN", first=0)), motion)
+
+
+def test_a_trc_whose_names_are_not_padded_reads_as_the_padded_one(tmp_path, motion) -> None:
+    """Names each written once (``Frame# Time FH_L FH_C ...``, as a Kinect-to-OpenSim exporter
+    writes them; C's review): the i-th name takes X<i>/Y<i>/Z<i>'s columns."""
+    padded = read_motion(write_trc(tmp_path / "p.trc", motion))
+    bare = read_motion(write_trc(tmp_path / "b.trc", motion, pad=False))
+    assert bare.names == padded.names == motion.names and bare.fps == padded.fps
+    np.testing.assert_array_equal(bare.points, padded.points)
+    _same(bare, motion)
+
+
+def test_a_trc_whose_axis_line_fits_no_name_layout_names_the_line(tmp_path, motion) -> None:
+    path = write_trc(tmp_path / "b.trc", motion, pad=False)
+    lines = path.read_text().split("\n")
+    lines[4] = lines[4].replace("X2\tY2\tZ2", "Y2\tZ2\tX2")
+    path.write_text("\n".join(lines))
+    with pytest.raises(InputError, match=r"line 5: marker 'FH_C''s columns are \['Y2', 'Z2', 'X2'\], expected X2, Y2, Z2") as e:
+        read_motion(path)
+    assert "b.trc" in str(e.value) and "\n" not in str(e.value)
+    padded = write_trc(tmp_path / "p.trc", motion)
+    lines = padded.read_text().split("\n")
+    lines[4] = lines[4].replace("X1\tY1\tZ1", "Y1\tZ1\tX1")
+    padded.write_text("\n".join(lines))
+    with pytest.raises(InputError, match=r"line 5: marker 'FH_L''s columns are \['Y1', 'Z1', 'X1'\], expected X, Y, Z"):
+        read_motion(padded)
 
 
 @pytest.mark.parametrize("frames", [39, 41])
