@@ -23,7 +23,7 @@ def _jaw_model(sim_rig) -> int:
 def test_ping_and_read_take_exactly_the_tries_asked(sim_rig) -> None:
     """A caller's ``retries`` (connect's PING: 1, the torque-off check's read: 1) gives that many
     more tries, no fewer, and each is counted; without, the bus's own two. Kills bus 451, 464, 530
-    (ping), 467, 538 (read), 455 (the retry count), 448, 454 (the default)."""
+    (ping), 467, 538 (read), 455 (the retry count), 448 (the default), 529, 537, 539."""
     bus, chain = _bus(sim_rig), sim_rig.chain
     chain.drop_replies(JAW, 1)
     assert bus.ping(JAW, retries=1) == _jaw_model(sim_rig)
@@ -58,7 +58,7 @@ def test_ping_and_read_take_exactly_the_tries_asked(sim_rig) -> None:
 def test_a_refused_instruction_says_what_and_why(sim_rig, error, register, hint) -> None:
     """Status-error decoding: an instruction error is a ServoFaultError of kind ``instruction``
     with the hint its code and register call for. Kills bus 64, 362, 219 (range hint), 66, 223
-    (no register), 221 (no hint)."""
+    (no register), 221 (no hint), 65, 361, 363."""
     bus = _bus(sim_rig)
     with pytest.raises(ServoFaultError) as e:
         bus.check_status(JAW, error, "write x", register)
@@ -79,7 +79,7 @@ def test_the_alert_bit_raises_the_servo_s_own_fault_and_is_counted(sim_rig) -> N
     Status (two bits: the first in the manual's order), ``hardware`` when it names none, counted
     per servo; without ``raise_alert`` counted only. A write (a goal, a torque-on) and a read raise
     it by default; a PING does not (it finds the servo, faulted or not). Kills bus 61, 213, 354,
-    356, 358, 459, 594, 236, 79, 226, 465."""
+    356, 358, 459, 594, 236, 79, 226, 465, 210, 214, 355, 357, 359, 593, 595."""
     bus, chain = _bus(sim_rig), sim_rig.chain
     with pytest.raises(ServoFaultError) as e:           # the alert bit, but no bit in the register
         bus.check_status(JAW, ALERT_BIT, "read x", "present_position")
@@ -104,7 +104,7 @@ def test_the_alert_bit_raises_the_servo_s_own_fault_and_is_counted(sim_rig) -> N
 
 def test_a_sync_write_that_could_not_be_sent_is_an_error_not_a_frame_sent(sim_rig, monkeypatch) -> None:
     """A goal packet the port did not take (a short write: COMM_TX_FAIL) raises, and is not
-    counted as sent; the next one goes out. Kills bus 104, 106, 254."""
+    counted as sent; the next one goes out. Kills bus 104, 105, 106, 252, 253, 254, 255."""
     bus = _bus(sim_rig)
     writer = bus.sync_writer(Reg.GOAL_POSITION, [JAW, NECK_ROLL])
     monkeypatch.setattr(sim_rig.port, "writePort", lambda packet: 0)
@@ -136,7 +136,7 @@ def _late_reply_to_a_failed_read(sim_rig, reg: Reg) -> DynamixelBus:
 def test_a_late_reply_of_another_length_is_not_taken_for_a_read(sim_rig) -> None:
     """Replies carry no register: a late PRESENT_POSITION reply (4 data bytes) taken by a read of
     RETURN_DELAY_TIME (1 byte) was its first byte, 252. It is garbled (its length says so), and
-    the read's retry gets the register. Kills bus 84, 235."""
+    the read's retry gets the register. Kills bus 84, 235, 169, 380, 473."""
     bus = _late_reply_to_a_failed_read(sim_rig, Reg.PRESENT_POSITION)
     assert bus.read(JAW, Reg.RETURN_DELAY_TIME) == sim_rig.chain.servo(JAW).get(Reg.RETURN_DELAY_TIME)
     assert bus.stats.corrupt_replies == 1 and bus.stats.retries == 1
@@ -145,7 +145,7 @@ def test_a_late_reply_of_another_length_is_not_taken_for_a_read(sim_rig) -> None
 def test_a_late_reply_of_another_length_is_not_taken_for_a_group_read(sim_rig) -> None:
     """The same in a group read of the position block: the late 1-byte reply is skipped and the
     servo's own block is taken, so the gate never sees a position made of another register.
-    Kills bus 290."""
+    Kills bus 290, 405."""
     bus = _late_reply_to_a_failed_read(sim_rig, Reg.RETURN_DELAY_TIME)
     reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
     res = reader.read()
@@ -158,7 +158,7 @@ def test_a_failed_try_is_drained_for_twice_the_latency_timer(rig, latency_ms) ->
     """After a reply that did not come, the bus waits two USB latency timers (its late reply's
     worst delay), at least 2 ms (a pty or a native UART has no timer), and throws away what came,
     so it is not taken for the next request's answer: 32 ms at the FTDI default of 16 ms. Kills
-    bus 328, 332, 331."""
+    bus 328, 331, 332, 433."""
     from robot.simulated.chain import SimChain
     from robot.simulated.fakeport import FakePortHandler
 
@@ -218,7 +218,8 @@ def test_a_resync_that_gets_no_reply_leaves_the_read_s_value(sim_rig) -> None:
 def test_a_port_left_busy_is_recovered_not_waited_on(sim_rig) -> None:
     """The SDK's in-use flag left set (a transfer an interrupt cut short): the read and the goal
     write free the port and go out at their second try, with no reply timeout spent; a group read
-    that could not be sent frees it for the next. Kills bus 350, 82, 229, 250, 270."""
+    that could not be sent frees it for the next. Kills bus 350, 82, 229, 250, 270, 20, 103, 249,
+    271, 273."""
     bus, chain, port = _bus(sim_rig), sim_rig.chain, sim_rig.port
     port.is_using = True
     assert bus.read(JAW, Reg.PRESENT_POSITION) == chain.servo(JAW).get(Reg.PRESENT_POSITION)
@@ -240,7 +241,7 @@ def test_a_port_left_busy_is_recovered_not_waited_on(sim_rig) -> None:
 
 def test_a_group_read_counts_the_reply_that_did_not_come(sim_rig) -> None:
     """A servo missing from a group read: named in the result and counted (the stats JSON's
-    ``timeouts`` per id and ``missing_replies``). Kills bus 152, 154."""
+    ``timeouts`` per id and ``missing_replies``). Kills bus 152, 154, 413, 505, 507."""
     bus, chain = _bus(sim_rig), sim_rig.chain
     reader = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, [JAW, NECK_ROLL])
     chain.drop_replies(JAW, 1)
@@ -252,7 +253,7 @@ def test_a_group_read_counts_the_reply_that_did_not_come(sim_rig) -> None:
 def test_a_group_read_of_a_block_the_servo_byte_stuffed_is_unstuffed(sim_rig, monkeypatch) -> None:
     """Protocol 2.0 stuffs FF FF FD inside a packet (FF FF FD FD): a present current of -1 and a
     velocity of -3 put that sequence in the position block, and the block read back is the
-    servo's own, position included. Kills bus 489."""
+    servo's own, position included. Kills bus 489, 576."""
     bus, chain = _bus(sim_rig), sim_rig.chain
     servo = chain.servo(JAW)
     monkeypatch.setattr(servo, "_sync_present", lambda: None)   # hold the registers as set here
