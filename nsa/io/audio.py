@@ -127,6 +127,9 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
 
 #: The front end's band reaches 3800 Hz (nsa.features): an analog channel sampled below this loses it.
 MIN_ANALOG_AUDIO_RATE = 8000
+#: A C3D voice peaking below -60 dBFS of its board (10 dB above the front end's -70 dBFS minimum
+#: floor) is warned about: its BITS or SCALE probably do not describe the board.
+QUIET_ANALOG_PEAK = 10 ** (-60 / 20)
 
 
 def c3d_channel(path: str | Path) -> tuple[Path, str] | None:
@@ -165,6 +168,15 @@ def load_c3d_audio(path: str | Path, channel: str, sr: int | None = 48000, field
         raise InputError(f"analog channel {ch.name!r} holds non-finite samples", path=path, field=field)
     if ch.full_scale > 0:
         samples, clip = ch.samples / ch.full_scale, clipped_fraction(ch.samples / ch.full_scale)
+        peak = float(np.max(np.abs(samples))) if samples.size else 0.0
+        if peak < QUIET_ANALOG_PEAK:
+            # A voice this far down is near silence to the front end's -70 dBFS floor: more often a
+            # BITS or SCALE that does not describe the board (volts stored with SCALE 1) than a voice.
+            (log.warning if warn_clipping else log.debug)(
+                "%s:%s peaks at %s of the board's full scale (ANALOG:BITS %d, SCALE x GEN_SCALE %g %s per "
+                "count): near silence to the front end; check the board's BITS and SCALE", path, ch.name,
+                f"{20 * np.log10(peak):.1f} dBFS" if peak > 0 else "zero", ch.bits,
+                ch.full_scale / 2 ** (ch.bits - 1), ch.units or "units")
     else:
         samples, clip = ch.samples, 0.0
     _log_clipping(f"{path}:{ch.name}", clip, warn_clipping)

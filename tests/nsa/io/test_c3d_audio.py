@@ -400,6 +400,25 @@ def test_a_float_c3d_without_bits_keeps_its_units_and_an_integer_one_uses_its_wo
                                counts / 2 ** 15, rtol=0, atol=1e-7)
 
 
+def test_a_board_level_near_silence_is_warned_about(tmp_path, caplog) -> None:
+    """Volts stored with SCALE 1 and ANALOG:BITS 16 (a writer that did not mean counts): a 1 V peak
+    reads -90 dBFS of the 'board', near silence to the front end: one warning naming the channel."""
+    from nsa.io.audio import load_audio
+
+    m = Motion(("A", "B", "C"), np.ones((60, 3, 3)), 60.0)
+    voice = np.sin(np.arange(9600) / 5.0)
+    f = write_c3d_with_analog(tmp_path / "v.c3d", m, {"Mic": voice}, 9600.0, scale=[1.0], bits=16)
+    with caplog.at_level("WARNING"):
+        a = load_audio(f"{f}:Mic", None)
+    assert np.max(np.abs(a.samples)) == pytest.approx(2.0 ** -15, rel=1e-6)
+    assert "v.c3d:Mic peaks at -90.3 dBFS of the board's full scale (ANALOG:BITS 16" in caplog.text
+    caplog.clear()
+    counts = np.round(voice * 10 ** (-30 / 20) * 2 ** 15)
+    with caplog.at_level("WARNING"):
+        load_audio(f"{_board_c3d(tmp_path, 'ok', counts, 9600, bits=16)}:Mic", None)
+    assert "peaks at" not in caplog.text
+
+
 def test_training_on_the_board_level_or_on_volts(voiced, small_corpus, tmp_path, capsys) -> None:
     """The same raw counts, normalised (ANALOG:BITS 16 of a +/-10 V board: the WAV's level) or in
     volts (no BITS: 10x, 20 dB up): how far apart the banks' state means are (pre-registered: within
