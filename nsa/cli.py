@@ -412,6 +412,23 @@ def _say(line: str) -> None:
     try:
         print(line, file=sys.stderr, flush=True)
     except OSError:
+        _drop_broken_stderr()
+
+
+def _drop_broken_stderr() -> None:
+    """A stderr whose reader went away keeps the lines it could not write (log lines too) in its
+    buffer, and the interpreter's last flush of it would fail and exit 120 instead of nsa's code:
+    point fd 2 at /dev/null so they drop (the Python docs' advice for a closed pipe)."""
+    try:
+        sys.stderr.flush()
+        return
+    except (OSError, ValueError):
+        pass
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stderr.fileno())
+        os.close(fd)
+    except (OSError, ValueError):
         pass
 
 
@@ -1639,6 +1656,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        _drop_broken_stderr()
     return 128 + _received[0] if _received else code
 
 

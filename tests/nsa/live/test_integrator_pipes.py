@@ -25,14 +25,21 @@ import pytest
 from nsa.io.audio import save_audio
 
 
-def test_a_closed_stderr_loses_the_log_lines_not_the_json_or_the_outputs(tiny_bank_dir, corpus_clips, tmp_path):
+@pytest.mark.parametrize("unbuffered", [False, True])
+def test_a_closed_stderr_loses_the_log_lines_not_the_json_or_the_outputs(tiny_bank_dir, corpus_clips, tmp_path,
+                                                                         unbuffered):
+    # a service's stderr is buffered (no PYTHONUNBUFFERED): the lines it could not write stay in
+    # the buffer, and the interpreter's last flush failed on them with exit code 120
     clip = save_audio(tmp_path / "laugh.wav", corpus_clips["laugh"][: int(1.0 * 48000)], 48000)
     cmd = [sys.executable, "-m", "nsa.cli", "replay", str(clip), "--backend", "mock", "--fast",
            "--model", str(tiny_bank_dir), "--out", str(tmp_path / "out"), "--json"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    if unbuffered:
+        env["PYTHONUNBUFFERED"] = "1"
     r, w = os.pipe()
     os.close(r)   # nobody reads stderr: every write to it fails with EPIPE
     try:
-        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=w, text=True, timeout=600)
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=w, text=True, timeout=600, env=env)
     finally:
         os.close(w)
     assert p.returncode == 0
