@@ -28,6 +28,32 @@ from nsa.parallel import bound_thread_pools
 log = logging.getLogger("nsa")
 
 
+class _Stages:
+    """The step ``nsa replay``/``nsa live`` is in, kept on ``args.run_stages``: a signal before the
+    command has its own document still leaves one with ``--json`` (``stopped_document``; docs/JSON.md,
+    "A run stopped before its document"), so a program driving nsa tells "stopped while the models
+    loaded" (minutes on a first run) from a crash, and sees how far the run got."""
+
+    def __init__(self, args: argparse.Namespace, command: str, first: str) -> None:
+        self.command = command
+        self.stage: str | None = first
+        self.completed: list[str] = []
+        args.run_stages = self
+
+    def next(self, stage: str | None) -> None:
+        """``stage`` begins and the current one is done; None: the command prints its own document."""
+        if self.stage is not None:
+            self.completed.append(self.stage)
+        self.stage = stage
+
+    def stopped_document(self, signum: int) -> dict[str, Any] | None:
+        """The document of a run a signal stopped in the current stage (None: it has its own)."""
+        if self.stage is None:
+            return None
+        return {"stopped": "signal", "signal": signal.Signals(signum).name, "stop_reason": "interrupted",
+                "command": self.command, "stage": self.stage, "completed": list(self.completed)}
+
+
 def _report(args: argparse.Namespace, obj: Any, *lines: str) -> None:
     """The one way a command prints its result: ``obj`` as one JSON document with ``--json``,
     else ``lines`` for a person."""
@@ -653,6 +679,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from nsa.motion.plan import Caps
     from robot.config import load_rig
 
+    stages = _Stages(args, "replay", "checking the inputs")
     if args.fast and (args.backend == "dynamixel" or args.play_audio):
         raise UsageError("--fast cannot drive real servos or play audio; drop --fast")
     if args.blend is not None and args.blend < 1:
@@ -679,6 +706,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     # the live path's detector and idle (a clip segments and rests as live's), read before any work
     live_cfg = LiveConfig.load(args.config)
+    stages.next("loading the models")  # a first run trains the default classifier: minutes
     profile = _profile(args)
     # a bus too slow for the motion's frame rate is refused before the classifier trains
     bus_check = (lambda b: _replay_bus_check(rig, float(b.fps))) if args.backend == "dynamixel" else None
@@ -689,7 +717,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     detect = dict(live_cfg.detect)
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
+    stages.next("loading the retarget")
     retarget = _live_retarget(bank, rig, args.retarget, args.tracks_map)
+    stages.next("starting the backend")
     gate, clock = build_gate(args.backend, rig, args.port, realtime=args.backend == "dynamixel")
     view = _session_view(args, rig, retarget.servo_names)
     stream = _open_stream(stream_to, bank, args)
@@ -699,6 +729,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             from nsa.app.view import ViewedGate, measure_from
 
             shown = ViewedGate(gate, view, float(bank.fps), measure_from(gate.backend, retarget.servo_names))
+        stages.next("synthesising and playing")  # a signal while playing: replay's own document
         summary = replay(args.audio, bank, retarget, shown, args.out, classifier=classifier,
                          paced=not args.fast, play_audio=player, frame_clock=clock,
                          caps=Caps.from_servos(rig.servos), detect=detect, how=how,
@@ -719,7 +750,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if view is not None and view.path is not None:
         summary["files"]["view"] = str(view.path)
     if args.render:
+        stages.next("rendering the video")
         summary["render"] = _render_replay(args, rig, bank, summary)
+    stages.next(None)
     what = (f"{summary['action']} -> {summary['model']}" if summary["model"] is not None
             else f"nothing animated ({len(summary.get('events', []))} event(s))")
     wrote = [summary["files"]["servos"], summary["files"]["servos_sent"],
@@ -951,6 +984,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from nsa.motion.plan import Caps
     from robot.config import load_rig
 
+    stages = _Stages(args, "live", "checking the inputs")
     if args.view and args.backend != "dynamixel":
         import sim.gl  # noqa: F401 - the view renders the rig: GL is chosen before mujoco loads
     from nsa.io.outputs import output_folder, report_file
@@ -984,6 +1018,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         from nsa.io.audio import load_audio
 
         load_audio(args.input_file, sr=None)
+    stages.next("loading the models")  # a first run trains the default classifier: minutes
     profile = _profile(args)
     bank, classifier = _bank_and_classifier(
         args, profile, None if stream_to is None else (lambda b: _check_streamable(b, stream_to[0])))
@@ -994,7 +1029,9 @@ def cmd_live(args: argparse.Namespace) -> int:
         source = file_source(args.input_file, bank.sr, realtime=args.realtime, blocksize=cfg.blocksize)
     else:
         source = MicSource(args.device, bank.sr, blocksize=cfg.blocksize, ring_seconds=cfg.ring_seconds)
+    stages.next("loading the retarget")
     retarget = _live_retarget(bank, rig, args.retarget, args.tracks_map)
+    stages.next("starting the backend")
     gate, clock = _live_gate(args.backend, rig, args.port, cfg, float(bank.fps), paced=paced)
     view = _session_view(args, rig, retarget.servo_names)
     observer = None
@@ -1014,11 +1051,13 @@ def cmd_live(args: argparse.Namespace) -> int:
                         speech_prefix_gate=_speech_prefix_gate(args, profile, cfg), stream=stream)
     if event_lines is not None:
         event_lines.attach(pipe)
+    stages.next("warming up")
     pipe.warm_up()
     log.info("live: %s -> %s%s (lag %d frames); Ctrl-C stops safely",
              args.input_file or f"input device {args.device or 'default'}", args.backend,
              "" if stream is None else f" and {stream.encoder.protocol} UDP to {stream.target}", cfg.lag)
     result = None
+    stages.next("running")  # a signal while running: the run's own document
     try:
         result = pipe.run(source, duration_s=args.duration, paced=paced, record=args.record,
                           stats_path=args.stats, progress=log.info)
@@ -1032,6 +1071,7 @@ def cmd_live(args: argparse.Namespace) -> int:
             view.close()
         if record is not None:
             record.commit_new()
+    stages.next(None)
     lat = result.stats["latency"]["arrival_to_command"]
     lines = [f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
              f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
@@ -1618,6 +1658,19 @@ def _interrupt(signum: int, frame: Any) -> None:
         pass
 
 
+def _report_stopped(args: argparse.Namespace) -> None:
+    """With ``--json``, the document of a run a signal stopped before it had its own (``_Stages``)."""
+    stages = getattr(args, "run_stages", None)
+    doc = None if stages is None else stages.stopped_document(_received[0] if _received else signal.SIGINT)
+    if doc is None or not getattr(args, "json", False):
+        return
+    try:
+        _report(args, doc)
+        sys.stdout.flush()
+    except OSError as e:  # stdout closed by its reader: the exit code still says what happened
+        _say(f"nsa: error: {e.strerror or e}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -1637,6 +1690,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         code = int(args.func(args) or 0)
     except KeyboardInterrupt:
+        _report_stopped(args)
         _say("nsa: interrupted")
         code = 128 + signal.SIGINT
     except UsageError as e:
