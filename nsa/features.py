@@ -17,6 +17,19 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   floor tracked causally (the minimum over the last ``floor_window_s``, never below
   ``min_floor_dbfs``), clamped at 0. A gain change moves signal and floor
   together; digital silence and a quiet noise floor both give 0.
+* **No absolute level** (``floors = "relative"``; front end 2 as first shipped is ``"absolute"``).
+  Under ``"absolute"`` two clamps are absolute levels, so quiet recordings (a quiet studio or USB
+  microphone, a noise-gated or trimmed clip) read with the gain: the tracked floor never goes
+  below ``min_floor_dbfs``, and mel band powers are floored at ``floor`` (1e-10) before the log.
+  Under ``"relative"`` neither is: the noise floor tracks any level, and frames holding digital
+  silence (``ZERO_RUN_S`` of exact zeros in the window: a gate, a trim, a stream's start; they have
+  no noise level of their own) do not count in it, so the first frame after digital silence with a
+  level is its own floor (item 6 at any level: front end 2 kept it only for floors at or below
+  -70 dBFS) and a floor not known yet (nothing but digital silence in the window) reads 0; the mel
+  bands are floored ``BAND_RANGE_DB`` below the recent level (as ``level_floor_db``, which then
+  takes the nearer of the two). A gain changes no feature (to rounding); a frame of digital silence
+  with nothing heard before it reads 0 in every column, as under front end 2. ``floor`` remains
+  only the floor of ``energy = "absolute"``'s absolute reading.
 * **Level-relative band floor** (``level_floor_db`` > 0, off by default): before the log,
   each mel band is raised to ``level_floor_db`` dB below the recent level (the maximum of the
   mean band power over the last ``level_window_s``, causal, like the noise floor). What lies
@@ -82,6 +95,9 @@ class MfccConfig:
     floor: float = 1e-10
     energy: str = "floor"  # "floor": band energy relative to the tracked floor; "absolute"
     min_floor_dbfs: float = -70.0
+    # "absolute": the noise floor never below min_floor_dbfs, mel bands floored at ``floor`` (front end
+    # 2 as first shipped); "relative": no absolute level anywhere (gain-free; the module docstring)
+    floors: str = "absolute"
     floor_window_s: float = 4.0
     cmvn: str = "none"  # "event": normalise cepstra per event (offline) / running (live); "none"
     active_db: float = 10.0  # frames this far above the floor feed the CMVN statistics (+-5 dB ramp)
@@ -107,6 +123,9 @@ class MfccConfig:
             raise InputError(f"unknown MFCC option(s) {unknown}; expected some of {sorted(known)}",
                              field="features")
         conf = cls(**merged)
+        if conf.floors not in ("absolute", "relative"):
+            raise InputError(f"unknown floors {conf.floors!r}; expected 'absolute' or 'relative'",
+                             field="features.floors")
         if conf.energy not in ("floor", "absolute"):
             raise InputError(f"unknown energy {conf.energy!r}; expected 'floor' or 'absolute'",
                              field="features.energy")
@@ -129,7 +148,7 @@ class MfccConfig:
 # as these. Fixed values, not MfccConfig's current defaults: a default turned on in the code must
 # show in the record (a new cache key) and must not be read into an old file.
 _LATER_OPTIONS: dict[str, Any] = {"level_floor_db": 0.0, "level_window_s": 4.0, "denoise": 0.0,
-                                  "dereverb_rt60": 0.0, "enhance_floor_db": 10.0}
+                                  "dereverb_rt60": 0.0, "enhance_floor_db": 10.0, "floors": "absolute"}
 
 
 def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
@@ -201,8 +220,23 @@ def _preemphasis(x: np.ndarray, coeff: float, prev: float) -> np.ndarray:
     return y
 
 
+# floors = "relative": a window holding this much exact digital silence (a noise gate, a trimmed
+# clip, a stream's start) has no noise level of its own. 1 ms of zeros never happens by chance in
+# audio with any noise in it (a 16-bit noise of 0.5 LSB RMS is zero 68 % of the time: 48 zeros in a
+# row at 48 kHz once in ~10^8 windows), while a frame that is mostly digital silence would make
+# the tracked floor as low as its few live samples and every later frame an event.
+ZERO_RUN_S = 0.001
+# floors = "relative": mel bands are floored this far below the recent level (the maximum mean band
+# power over level_window_s), where front end 2 floors them at 1e-10. 1e-10 lies 69 dB below the
+# default corpus's median take level (its maximum mean band power; p10-p90 56-81 dB: a level
+# statistic, docs/results/real_voices.md "Session 26: L"), so a take at the corpus's level reads
+# about as before, and a quiet frame's bands read the same at any gain; what lies further below
+# the voice than this reads flat (silence stays finite and says nothing about the spectrum).
+BAND_RANGE_DB = 70.0
+
+
 class _Kernel:
-    """Frames -> (band energy in dBFS, cepstra); shared by batch and streaming."""
+    """Frames -> (log band energy, cepstra, digital silence); shared by batch and streaming."""
 
     def __init__(self, sr: int, fps: float, cfg: MfccConfig):
         self.sr, self.fps, self.cfg = int(sr), float(fps), cfg
@@ -236,12 +270,17 @@ class _Kernel:
         enhance = Enhancer(self.fps, c) if c.denoise > 0 or c.dereverb_rt60 > 0 else None
         return KernelState(RunningLevel(self.fps, c.level_window_s), enhance)
 
-    def __call__(self, frames: np.ndarray, state: KernelState | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(log band energy, cepstra) of ``frames``; ``state`` carries the recent level and the
-        enhancement across calls (needed when either is on)."""
+    def __call__(self, frames: np.ndarray, state: KernelState | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(log band energy, cepstra, which frames hold digital silence) of ``frames``; ``state``
+        carries the recent level and the enhancement across calls (needed when either is on, and
+        with ``floors = "relative"``). The last is None with ``floors = "absolute"``."""
         c = self.cfg
         if frames.shape[0] == 0:
-            return np.zeros(0), np.zeros((0, c.numcep))
+            return np.zeros(0), np.zeros((0, c.numcep)), np.zeros(0, bool)
+        if c.floors == "relative":
+            assert state is not None, "floors = 'relative' needs the kernel's state"
+            return self._relative(frames, state)
         pspec = powspec(frames * self.window, self.nfft) * self.nfft  # |X|^2
         energy = np.maximum(pspec @ self.band, c.floor)
         bands = np.maximum(pspec @ self.fb.T / self.nfft, c.floor)
@@ -253,9 +292,45 @@ class _Kernel:
             assert state is not None, "level_floor_db needs the kernel's state"
             recent = state.level.push(np.log(bands.mean(axis=1)))
             bands = np.maximum(bands, np.exp(recent - c.level_floor_db / _DB)[:, None])
-        feat = dct(np.log(bands), type=2, axis=1, norm="ortho")[:, : c.numcep]
-        feat = lifter(feat, c.ceplifter)
-        return np.log(energy), feat
+        return np.log(energy), self._cepstra(bands), None
+
+    def _cepstra(self, bands: np.ndarray) -> np.ndarray:
+        feat = dct(np.log(bands), type=2, axis=1, norm="ortho")[:, : self.cfg.numcep]
+        return lifter(feat, self.cfg.ceplifter)
+
+    def _relative(self, frames: np.ndarray, state: KernelState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``floors = "relative"``: every floor is a level of the clip itself, so a gain moves the
+        log powers by one constant and the cepstra and the floor-relative energy not at all."""
+        c = self.cfg
+        pspec = powspec(frames * self.window, self.nfft) * self.nfft
+        energy = pspec @ self.band
+        bands = pspec @ self.fb.T / self.nfft
+        with np.errstate(divide="ignore"):  # a frame of digital silence: log 0 = -inf, no level
+            recent = state.level.push(np.log(bands.mean(axis=1)))
+        # 0 where nothing but digital silence has been heard within the window: such a frame's bands
+        # stay 0 and it reads a flat spectrum (cepstra 0), as digital silence did under front end 2
+        lo = np.exp(recent - BAND_RANGE_DB / _DB)[:, None]
+        bands = np.maximum(bands, lo)
+        if state.enhance is not None:
+            clean = state.enhance.push(bands)
+            total = bands.sum(axis=1)
+            energy = energy * np.divide(clean.sum(axis=1), total, out=np.zeros_like(total), where=total > 0)
+            bands = np.maximum(clean, lo)
+        if c.level_floor_db > 0:
+            bands = np.maximum(bands, np.exp(recent - c.level_floor_db / _DB)[:, None])
+        live = bands > 0  # a row is all live or all silent (lo > 0 wherever any band is)
+        feat = self._cepstra(np.where(live, bands, 1.0))
+        with np.errstate(divide="ignore"):
+            log_e = np.log(energy)
+        return log_e, feat, _holds_digital_silence(frames, int(round(ZERO_RUN_S * self.sr))) | (energy == 0)
+
+
+def _holds_digital_silence(frames: np.ndarray, run: int) -> np.ndarray:
+    """Per frame: does it hold ``run`` or more exact zeros in a row? (``(n, win)`` -> ``(n,)``)"""
+    run = max(1, min(run, frames.shape[1]))
+    zeros = np.zeros((frames.shape[0], frames.shape[1] + 1), dtype=np.int32)
+    np.cumsum(frames == 0, axis=1, out=zeros[:, 1:])
+    return np.asarray(((zeros[:, run:] - zeros[:, :-run]) == run).any(axis=1))
 
 
 class _SlidingExtreme:
@@ -295,14 +370,16 @@ class NoiseFloor(_SlidingExtreme):
     ``window_s`` of frames (minimum statistics), never below ``min_dbfs``. An event shorter than
     the window leaves the floor where the quiet before it put it; a background that really got
     louder is the floor after one window. ``push`` returns the floor for each frame, the frame
-    itself included."""
+    itself included; frames marked ``silent`` (digital silence: no level) do not count, and where
+    no other frame lies in the window the floor is +inf (unknown)."""
 
     def __init__(self, fps: float, min_dbfs: float = -70.0, window_s: float = 4.0):
         self.min = float(min_dbfs) / _DB
         super().__init__(fps, window_s)
 
-    def push(self, log_e: np.ndarray) -> np.ndarray:
-        return np.maximum(self._extreme(log_e), self.min)
+    def push(self, log_e: np.ndarray, silent: np.ndarray | None = None) -> np.ndarray:
+        x = np.asarray(log_e, dtype=float) if silent is None else np.where(silent, np.inf, log_e)
+        return np.maximum(self._extreme(x), self.min)
 
 
 class RunningLevel(_SlidingExtreme):
@@ -370,10 +447,17 @@ class Enhancer:
         return out
 
 
-def _energy_column(log_e: np.ndarray, floor: NoiseFloor, cfg: MfccConfig) -> np.ndarray:
-    if cfg.energy == "absolute":
-        return log_e
-    return np.maximum(log_e - floor.push(log_e), 0.0)
+def _energy_column(log_e: np.ndarray, silent: np.ndarray | None, floor: NoiseFloor, cfg: MfccConfig) -> np.ndarray:
+    if cfg.energy == "absolute":  # an absolute reading: ``floor`` keeps digital silence finite
+        return np.maximum(log_e, math.log(cfg.floor))
+    # -inf (digital silence, or a floor not known yet: +inf) reads 0, at the floor
+    return np.maximum(log_e - floor.push(log_e, silent), 0.0)
+
+
+def _noise_floor(fps: float, cfg: MfccConfig) -> NoiseFloor:
+    """The energy column's tracker: no minimum with ``floors = "relative"`` (digital silence is
+    skipped instead, so a noise floor after it is its own floor at any level)."""
+    return NoiseFloor(fps, -math.inf if cfg.floors == "relative" else cfg.min_floor_dbfs, cfg.floor_window_s)
 
 
 def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: MfccConfig) -> np.ndarray:
@@ -388,8 +472,8 @@ def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: Mf
     need = int(starts[-1]) + k.win if n else 0
     y = np.zeros(max(need, k.pad + x.size))
     y[k.pad: k.pad + x.size] = _preemphasis(x, cfg.preemph, 0.0)
-    log_e, feat = k(y[starts[:, None] + np.arange(k.win)[None, :]], k.state())
-    feat[:, 0] = _energy_column(log_e, NoiseFloor(fps, cfg.min_floor_dbfs, cfg.floor_window_s), cfg)
+    log_e, feat, silent = k(y[starts[:, None] + np.arange(k.win)[None, :]], k.state())
+    feat[:, 0] = _energy_column(log_e, silent, _noise_floor(fps, cfg), cfg)
     return feat
 
 
@@ -549,7 +633,7 @@ class StreamingMfcc:
         self._t = 0
         self._n_in = 0
         self._prev = 0.0
-        self._floor = NoiseFloor(self.fps, self.config.min_floor_dbfs, self.config.floor_window_s)
+        self._floor = _noise_floor(self.fps, self.config)
         self._state = self._k.state()
         self.cmvn = RunningCmvn(self.config, self._cmvn_prior)
 
@@ -570,8 +654,8 @@ class StreamingMfcc:
         if not starts:
             return np.zeros((0, self.dim))
         idx = np.asarray(starts)[:, None] - self._base + np.arange(self._k.win)[None, :]
-        log_e, out = self._k(self._buf[idx], self._state)
-        out[:, 0] = _energy_column(log_e, self._floor, self.config)
+        log_e, out, silent = self._k(self._buf[idx], self._state)
+        out[:, 0] = _energy_column(log_e, silent, self._floor, self.config)
         self._t = t
         keep_from = int(frame_start(t, self.sr, self.fps)) - self._base
         self._buf = self._buf[keep_from:]

@@ -452,15 +452,23 @@ def cached_generated_clips(sr: int, fps: float, features: MfccConfig, families: 
     return _cached_clips("generated-other", tag, features, build)
 
 
+def clips_path(name: str, tag: str, features: MfccConfig) -> Path:
+    """Where ``_cached_clips`` keeps ``name``'s frames: keyed by ``tag`` and the front end's record,
+    so clips featurised by another front end are never served."""
+    from nsa.paths import cache_dir
+
+    h = hashlib.sha256(tag.encode())
+    h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
+    return cache_dir() / f"{name}-{h.hexdigest()[:16]}.npz"
+
+
 def _cached_clips(name: str, tag: str, features: MfccConfig,
                   build: Callable[[], tuple[list[np.ndarray], list[str], list[str]]]) -> tuple[list[np.ndarray], list[str], list[str]]:
     """``build()``'s (frames, labels, groups), cached under ``nsa.paths.cache_dir()`` as
     ``name``-<hash of ``tag`` and the front end's record>."""
-    from nsa.paths import build_lock, cache_dir
+    from nsa.paths import build_lock
 
-    h = hashlib.sha256(tag.encode())
-    h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
-    path = cache_dir() / f"{name}-{h.hexdigest()[:16]}.npz"
+    path = clips_path(name, tag, features)
     with build_lock(path):
         if path.is_file():
             try:

@@ -13,17 +13,20 @@ that action's models, one EM pass. The visual side is untouched; the result is a
 bank, without the world's clips as ``adaptation`` (the default classifier, trained on the
 unadapted bank, stays the one choice).
 
-Cached under ``nsa.paths.cache_dir()``, keyed by the bank's models' training data, the world's
-key and the adaptation settings.
+Cached under ``nsa.paths.cache_dir()``, keyed by the bank's front end and models' training data,
+the world's key and the adaptation settings.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
+from pathlib import Path
 from typing import Any
 
 from nsa.errors import ModelFileError
+from nsa.features import front_end_record
 from nsa.hmm.bank_classifier import WORLD_SPEAKERS, bank_actions, cached_world_clips
 from nsa.hmm.modelfile import data_sha256
 
@@ -33,6 +36,24 @@ ADAPT_SPEAKERS = 16  # 64 clips, one EM pass: ~8 s on 2 cores under load (docs/r
 ADAPT_ITER = 1
 
 
+def world_bank_path(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT_ITER,
+                    world_speakers: int = WORLD_SPEAKERS, version: int | None = None) -> Path:
+    """Where ``world_adapted`` caches ``bank`` adapted to the world: keyed by the world, the bank's
+    front end (the file records it and the adapted bank computes its features with it: a bank of
+    another front end must never be served, even where its training frames came out the same) and
+    every model's training data (``data_sha256``)."""
+    from nsa.corpus.versions import WORLD_VERSION
+    from nsa.hmm.adapt import RELEVANCE
+    from nsa.paths import cache_dir
+
+    world = f"world v{version or WORLD_VERSION} n{speakers}/{world_speakers}"
+    h = hashlib.sha256(f"{world} it{n_iter} r{RELEVANCE} ".encode())
+    h.update(json.dumps(front_end_record(bank.features), sort_keys=True).encode())
+    for name, e in bank.entries.items():
+        h.update(f"{name}:{e.action}:{data_sha256(e.model)};".encode())
+    return cache_dir() / f"bank-world-{h.hexdigest()[:16]}.npz"
+
+
 def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT_ITER,
                   world_speakers: int = WORLD_SPEAKERS, version: int | None = None) -> Any:
     """``bank`` with its audio emissions MAP-adapted to the first ``speakers`` speakers' events
@@ -40,19 +61,13 @@ def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT
     world, so its cached events serve both), cached; ``bank`` itself when it has models of fewer
     than two actions or carries a user's adaptation clips. ``version``: the world's (None: the
     shipped ``WORLD_VERSION``)."""
-    from nsa.corpus.versions import WORLD_VERSION
-    from nsa.hmm.adapt import RELEVANCE, adapt_bank_features
+    from nsa.hmm.adapt import adapt_bank_features
     from nsa.hmm.bank import Bank
-    from nsa.paths import cache_dir
 
     actions = bank_actions(bank)
     if len(actions) < 2 or bank.adaptation is not None:
         return bank
-    world = f"world v{version or WORLD_VERSION} n{speakers}/{world_speakers}"
-    h = hashlib.sha256(f"{world} it{n_iter} r{RELEVANCE} ".encode())
-    for name, e in bank.entries.items():
-        h.update(f"{name}:{e.action}:{data_sha256(e.model)};".encode())
-    path = cache_dir() / f"bank-world-{h.hexdigest()[:16]}.npz"
+    path = world_bank_path(bank, speakers, n_iter, world_speakers, version)
     if path.is_file():
         try:
             return Bank.load(path)
