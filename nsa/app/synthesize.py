@@ -152,6 +152,22 @@ def _write(out_path: str | Path, bank: Bank, kind: str, X: np.ndarray, live_link
         write_motion(out_path, Motion(tuple(getattr(bank.preprocessor, "markers_", MARKER_NAMES)), X, bank.fps))
 
 
+def _check_detector_front_end(classifier: Any, bank: Bank, detector: str | Path) -> None:
+    """The classifier is fed the bank's features (one MFCC stream serves both), so a detector
+    trained on other front-end settings (another ``[features]``, or kept across an upgrade that
+    changed the default) would classify features it never saw: refused, with what rebuilds it."""
+    from dataclasses import asdict
+
+    from nsa.errors import ModelFileError
+
+    mine, banks = asdict(classifier.features), asdict(bank.features)
+    if mine != banks:
+        diff = ", ".join(f"{k} {mine[k]!r}, the bank's {banks[k]!r}" for k in sorted(mine) if mine[k] != banks[k])
+        raise ModelFileError(f"trained on other audio features than the bank computes ({diff}): retrain it with "
+                             f"the bank's [features] in config/model.toml (nsa detect train DIR -o {detector}), "
+                             "or pass --model the bank it was made with", path=detector, field="features")
+
+
 def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_classifier: Any = None,
                         *, default: str | None = None) -> tuple[Bank, Any]:
     """The bank and classifier replay, live and synth choose actions with: ``detector``'s file, else
@@ -165,6 +181,7 @@ def bank_and_classifier(bank: Bank, detector: str | Path | None = None, profile_
 
     if detector:
         classifier = ActionClassifier.load(detector)
+        _check_detector_front_end(classifier, bank, detector)
     elif profile_classifier is not None:
         classifier = profile_classifier
     else:
