@@ -1138,20 +1138,56 @@ def cmd_enroll(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_CV_FOLDS = 5
+
+
+def _cv_folds_problem(folder: str, n_folds: int) -> str | None:
+    """Why ``folder``'s labelled clips cannot give ``n_folds`` speaker-disjoint folds (None: they
+    can). Read from the file names alone, before any training: one person's own recordings are
+    one speaker, and sklearn's fold split failed on them with a traceback after the file was written."""
+    from nsa.classify import scan_folder
+
+    clips = scan_folder(folder)
+    speakers = sorted({c.speaker for c in clips})
+    if len(speakers) < n_folds:
+        return (f"{n_folds}-fold speaker-disjoint cross-validation needs clips of {n_folds} or more speakers "
+                f"(a file name up to its first '_', or manifest.csv's speaker column); {folder} has "
+                f"{len(speakers)} speaker{'s' if len(speakers) != 1 else ''} ({', '.join(speakers[:5])})")
+    per_label = {lab: sum(c.label == lab for c in clips) for lab in {c.label for c in clips}}
+    if max(per_label.values()) < n_folds:
+        return (f"{n_folds}-fold cross-validation needs {n_folds} or more clips of some label; {folder} has "
+                + ", ".join(f"{n} {lab}" for lab, n in sorted(per_label.items())))
+    return None
+
+
 def cmd_detect_train(args: argparse.Namespace) -> int:
     from nsa.classify import generated_other, train_from_folder
+    from nsa.errors import InputError
     from nsa.research.classifier_cv import LabelledSet, cross_validate, cv_markdown
 
     from nsa.io.outputs import output_file, report_file
 
     output = output_file(args.output, default_name="detector.npz", suffixes=(".npz",), force=args.force)
     report_file(args.md, "--md")
+    skipped = None
+    if args.cv is None:  # the default: skipped, with a warning, where the clips cannot give it
+        args.cv = DEFAULT_CV_FOLDS
+        skipped = _cv_folds_problem(args.dir, args.cv)
+        if skipped is not None:
+            log.warning("cross-validation skipped: %s", skipped)
+            args.cv = 0
+    elif args.cv > 0:
+        problem = _cv_folds_problem(args.dir, args.cv)
+        if problem is not None:
+            raise InputError(f"--cv {args.cv}: {problem}; give fewer folds, or --cv 0 to skip it", path=args.dir)
     clf, clips = train_from_folder(args.dir, other_dirs=args.other or (), n_generated=args.generated_other)
     path = clf.save(output)
     summary: dict[str, Any] = {"classifier": str(path), "n_clips": len(clips),
                                "classes": list(clf.classes_), "n_generated_other": args.generated_other,
                                "temperature": clf.temperature_, "reject_below": clf.reject_below_,
                                "reject_distance": clf.reject_distance_, "components": list(clf.components_)}
+    if skipped is not None:
+        summary["cv_skipped"] = skipped
     if args.cv:
         log.info("speaker-disjoint %d-fold cross-validation", args.cv)
         bank = None
@@ -1604,7 +1640,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", help="folder with one sub-folder of clips per label")
     p.add_argument("-o", "--output", required=True, help="classifier file (.npz; a folder: FOLDER/detector.npz)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
-    p.add_argument("--cv", type=int, default=5, help="speaker-disjoint CV folds (0: skip)")
+    p.add_argument("--cv", type=int, default=None,
+                   help=f"speaker-disjoint CV folds (0: skip; default {DEFAULT_CV_FOLDS}, skipped with a warning "
+                        "when the clips come from fewer speakers)")
     p.add_argument("--md", help="write the CV table (per-class recall, confusion) here")
     p.add_argument("--bank", help="also score this bank (or 'default') alone and fused, on the same folds")
     p.add_argument("--other", action="append", metavar="DIR",
