@@ -48,6 +48,9 @@ FAULTS: list[tuple[str, Callable[[SimChain, FakePortHandler], None]]] = [
     ("lost replies (jaw, 2 in a row)", lambda c, p: c.drop_replies(JAW, 2)),
     ("bad CRC, one servo (corner_l_pull)", lambda c, p: c.corrupt_replies(CORNER, 10**6)),
     ("bad CRC, every servo", lambda c, p: _corrupt_all(c)),
+    ("every servo silent (bus down)", lambda c, p: [c.vanish(i) for i in c.servos]),
+    # a busy host's tty layer hands every reply over late (the first id's reply late delays all)
+    ("replies 40 ms late, 2 reads", lambda c, p: c.delay_replies(1, 0.040, count=2)),
     *[(f"hardware error {k} (jaw)", (lambda kind: lambda c, p: c.hardware_error(JAW, kind))(k))
       for k in ("input_voltage", "overheating", "encoder", "electrical_shock", "overload")],
     ("host stalls 300 ms", lambda c, p: c.advance_to(c.now + 0.3)),

@@ -47,6 +47,11 @@ PROFILE_HEADROOM = 1.25               # Profile Velocity above the gate's cap: b
 SUSPECT_PROBES = 2                    # failed single PINGs (one per frame) before a servo is declared gone
 REPROBE_S = 1.0                       # how often a servo that has gone is looked for again
 BUS_DOWN_READS = 2                    # consecutive group reads with no servo answering: the bus is down
+# ... and they span this long (s): a host's tty layer that hands the replies over late for a
+# moment (a normal-priority kernel worker: 25-45 ms beside two CPU hogs, a 117 ms stall seen in
+# one tick, docs/results/latency.md) is not a bus that went down. Two reads alone were ~20 ms
+# with a 1 ms USB latency timer: the show stopped on servos that had answered.
+BUS_DOWN_S = 0.15
 PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with time for its PING
 # No goal written for this many rig frames: the last goals go out again (keep_alive).
 KEEP_ALIVE_FRAMES = 0.9
@@ -132,6 +137,8 @@ class DynamixelBackend(SafeExit):
         self._suspects: dict[int, list[str]] = {}  # id -> causes of its failed probes so far
         self._next_probe: dict[int, float] = {}    # absent id -> when to look for it again
         self._bus_down = 0
+        self._bus_down_since = 0.0   # when the first read of a run with no reply ended
+        self._bus_down_said = False
         self._probe_wait = 0
         self._pending: list[CommError] = []        # faults found while writing, raised by read_state
         self._open: tuple[str, object] | None = None   # a group read whose replies are still coming
@@ -503,15 +510,21 @@ class DynamixelBackend(SafeExit):
 
     def _missing(self, res: SyncResult, asked: list[int], reg: Reg) -> None:
         """Replies that did not come (or came garbled). None of the asked answered: the bus is
-        down (after ``BUS_DOWN_READS`` such reads). Else each is isolated at once (out of the group
-        reads) and probed later, off the hot path, by :meth:`_probe`."""
+        down (after ``BUS_DOWN_READS`` such reads in a row, over at least ``BUS_DOWN_S``). Else each
+        is isolated at once (out of the group reads) and probed later, off the hot path, by
+        :meth:`_probe`."""
         missing = res.missing
         if not missing:
-            self._bus_down = 0
+            self._bus_down, self._bus_down_said = 0, False
             return
         if len(missing) == len(asked) > 1:
+            now = self.clock()
+            if self._bus_down == 0:
+                self._bus_down_since = now
             self._bus_down += 1
-            if self._bus_down == BUS_DOWN_READS:
+            silent_s = now - self._bus_down_since
+            if self._bus_down >= BUS_DOWN_READS and silent_s >= BUS_DOWN_S and not self._bus_down_said:
+                self._bus_down_said = True   # once per outage
                 garbled = len(res.corrupt) == len(asked)
                 why = ("every reply came garbled (bad CRC): noise or a bad ground on the bus, a wrong baud rate "
                        "or two devices answering" if garbled else
@@ -519,10 +532,10 @@ class DynamixelBackend(SafeExit):
                        "servo; or the baud rate")
                 self._pending.append(CommError(f"bus-wide failure on {self.port_name}: SYNC_READ of {reg.value} "
                                                f"got no usable reply from any of {len(asked)} servos "
-                                               f"{BUS_DOWN_READS} times running: {why}",
+                                               f"{self._bus_down} times running over {1000.0 * silent_s:.0f} ms: {why}",
                                                register=reg.value, cause="corrupt" if garbled else "bus"))
             return
-        self._bus_down = 0
+        self._bus_down, self._bus_down_said = 0, False
         for sid in missing:
             self._isolate(sid)
             log.debug("%s: no usable reply to SYNC_READ of %s (%s); isolated, will probe it",

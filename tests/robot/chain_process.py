@@ -9,26 +9,58 @@ process holds one chain and nothing else, as ``nsa servo simulate`` does for a u
 
 ``with ChainProcess() as (chain, pty):`` gives a ``chain`` whose ``servo(id)`` and ``servos``
 reach the child's servos (attribute reads, writes and method calls are forwarded; each read is
-the servo brought up to the chain's clock, as ``SimChain.servo`` gives it) and a ``pty`` with
-``path`` and, after the block, ``error``.
+the servo brought up to the chain's clock, as ``SimChain.servo`` gives it), ``get(name)`` reads
+an attribute of the chain itself, and a ``pty`` with ``path`` and, after the block, ``error``.
+``ChainProcess(make)`` serves the chain ``make()`` builds (a module-level function, so that it
+pickles): ``torque_chain`` for a chain that keeps every torque-on.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import threading
+from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
+
+from robot.config import load_rig
+from robot.dynamixel.tables import Reg
+from robot.simulated.chain import SimChain
 
 _METHOD = "<method>"
 _TIMEOUT = 30.0  # s for a reply from the child (its start included); far above what it needs
 
 
-def _serve(conn: Connection) -> None:
-    from robot.config import load_rig
-    from robot.simulated.chain import SimChain
+class TorqueChain(SimChain):
+    """The chain, keeping every torque-on a servo accepted: (id, its Bus Watchdog register then,
+    chain time)."""
+
+    def __init__(self, *a: Any, **k: Any):
+        super().__init__(*a, **k)
+        self.torque_ons: list[tuple[int, int, float]] = []
+        self._lock = threading.Lock()
+
+    def _write(self, servo: Any, addr: int, data: bytes) -> int:
+        was = servo.torque
+        err = super()._write(servo, addr, data)
+        if not err and not was and servo.torque:
+            with self._lock:
+                self.torque_ons.append((servo.id, servo.get(Reg.BUS_WATCHDOG), self.now))
+        return err
+
+
+def default_chain() -> SimChain:
+    return SimChain.from_rig(load_rig())
+
+
+def torque_chain() -> TorqueChain:
+    return TorqueChain.from_rig(load_rig())
+
+
+def _serve(conn: Connection, make: Callable[[], SimChain]) -> None:
     from robot.simulated.pty import PtyChain
 
-    chain = SimChain.from_rig(load_rig())
+    chain = make()
     with PtyChain(chain) as pty:
         conn.send(pty.path)
         while True:
@@ -38,6 +70,8 @@ def _serve(conn: Connection) -> None:
             try:
                 if op == "ids":
                     out: Any = sorted(chain.servos)
+                elif op == "chain":
+                    out = getattr(chain, args[0])
                 elif op == "get":
                     out = getattr(chain.servo(args[0]), args[1])
                     if callable(out):  # a method: called in the child (see RemoteServo)
@@ -79,12 +113,15 @@ class RemoteChain:
     def servos(self) -> dict[int, RemoteServo]:
         return {i: RemoteServo(self._process, i) for i in self._process.ask("ids")}
 
+    def get(self, name: str) -> Any:
+        return self._process.ask("chain", name)
+
 
 class ChainProcess:
-    def __init__(self) -> None:
+    def __init__(self, make: Callable[[], SimChain] = default_chain) -> None:
         ctx = multiprocessing.get_context("spawn")  # not fork: a fork would copy the pytest heap
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child,), name="chain-process", daemon=True)
+        self._proc = ctx.Process(target=_serve, args=(child, make), name="chain-process", daemon=True)
         self.path = ""
         self.error: str | None = None
 

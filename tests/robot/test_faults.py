@@ -9,9 +9,11 @@ import math
 
 import pytest
 
-from robot.dynamixel.backend import REPROBE_S, SUSPECT_PROBES
+from robot.dynamixel.backend import BUS_DOWN_S, REPROBE_S, SUSPECT_PROBES
 
 FRAMES_AFTER = 120  # 2 s at 60 Hz
+# frames for a bus gone silent to be a fault: BUS_DOWN_S of reads with no reply, and three more
+_BUS_DOWN_FRAMES = math.ceil(BUS_DOWN_S * 60) + 3
 
 
 def _wave(rig, k: int) -> dict[str, float]:
@@ -61,8 +63,10 @@ def test_every_reply_garbled_is_a_bus_wide_failure_not_one_servo(sim_rig, rig) -
         sim_rig.frames(gate, 10, lambda k: {})
         for i in sim_rig.chain.servos:
             sim_rig.chain.corrupt_replies(i, 10_000)
-        sim_rig.frames(gate, 3, lambda k: {})
+        t0 = sim_rig.chain.now
+        sim_rig.frames(gate, _BUS_DOWN_FRAMES, lambda k: {})
         assert gate.mode == "fault" and gate.fault.servo is None
+        assert gate.fault.time - t0 <= BUS_DOWN_S + 2 / rig.frame_rate
         assert "bus-wide failure" in gate.fault.message and "garbled" in gate.fault.message
 
 
@@ -72,8 +76,10 @@ def test_no_servo_answering_is_a_bus_wide_failure(sim_rig, rig) -> None:
         sim_rig.frames(gate, 10, lambda k: {})
         for i in sim_rig.chain.servos:
             sim_rig.chain.vanish(i)
-        sim_rig.frames(gate, 3, lambda k: {})
+        t0 = sim_rig.chain.now
+        sim_rig.frames(gate, _BUS_DOWN_FRAMES, lambda k: {})
         assert gate.mode == "fault" and gate.fault.servo is None
+        assert gate.fault.time - t0 <= BUS_DOWN_S + 2 / rig.frame_rate
         assert "bus-wide failure" in gate.fault.message and "no servo answers" in gate.fault.message
     assert gate.backend.torque_report.confirmed == ()
 

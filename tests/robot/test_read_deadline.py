@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nsa.live.output import DeadlineSender, PlayoutSchedule
-from robot.dynamixel.backend import KEEP_ALIVE_FRAMES, DynamixelBackend
+from robot.dynamixel.backend import BUS_DOWN_S, KEEP_ALIVE_FRAMES, DynamixelBackend
 from robot.safety import SafetyGate
 from robot.simulated.chain import SimChain
 from robot.simulated.fakeport import FakePortHandler
@@ -143,7 +143,9 @@ def test_a_bus_that_goes_down_is_still_a_fault(rig) -> None:
         r.run(1.0)
         assert r.gate.fault is not None and r.gate.fault.kind == "comm"
         assert "bus-wide" in r.gate.fault.message
-        assert r.gate.fault.time - t0 < 0.2
+        # BUS_DOWN_S of reads with no reply (a tty layer late for a moment is not a bus gone:
+        # tests/robot/test_late_replies.py), after the first such read's own timeouts (34 ms here)
+        assert BUS_DOWN_S <= r.gate.fault.time - t0 < BUS_DOWN_S + 0.1
 
 
 def test_with_no_frames_the_last_goals_go_out_at_the_frame_cadence(rig) -> None:

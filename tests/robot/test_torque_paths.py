@@ -14,36 +14,18 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 from robot.config import load_rig
-from robot.dynamixel.tables import BUS_WATCHDOG_MAX, Reg
+from robot.dynamixel.tables import BUS_WATCHDOG_MAX
 from robot.simulated.chain import SimChain
 from robot.simulated.pty import PtyChain
+from tests.robot.chain_process import ChainProcess, TorqueChain, torque_chain
 from tests.robot.conftest import SimRig
 from tests.robot.test_kill import _late, _start_replay
 from tests.robot.test_output_process import PARENT, wait_for
 
 RIG = load_rig()
-
-
-class TorqueChain(SimChain):
-    """The chain, keeping every torque-on a servo accepted: (id, its Bus Watchdog register then,
-    chain time)."""
-
-    def __init__(self, *a, **k):
-        super().__init__(*a, **k)
-        self.torque_ons: list[tuple[int, int, float]] = []
-        self._lock = threading.Lock()
-
-    def _write(self, servo, addr, data):
-        was = servo.torque
-        err = super()._write(servo, addr, data)
-        if not err and not was and servo.torque:
-            with self._lock:
-                self.torque_ons.append((servo.id, servo.get(Reg.BUS_WATCHDOG), self.now))
-        return err
 
 
 def _unarmed(chain: TorqueChain) -> list[tuple[int, int, float]]:
@@ -120,13 +102,15 @@ def test_clear_fault_and_a_rejoining_servo_take_torque_only_with_the_watchdog_ar
 
 
 def test_servo_calibrate_never_switches_torque_on(tmp_path) -> None:
+    # the chain in its own process (tests/robot/chain_process.py): served from a thread of this
+    # one, a PING reply came late once ("PING failed", session 25's traced run)
     rig_file = tmp_path / "rig.toml"
     shutil.copy(RIG.path, rig_file)
-    chain = TorqueChain.from_rig(load_rig(rig_file))
-    with PtyChain(chain, realtime=True) as pty:
+    with ChainProcess(torque_chain) as (chain, pty):
         for extra in ([], ["--write-eeprom"]):
             r = subprocess.run([sys.executable, "-m", "nsa.cli", "servo", "calibrate", "--port", pty.path,
                                 "--rig", str(rig_file), "--non-interactive", *extra, "--json"],
                                capture_output=True, text=True, timeout=120)
             assert r.returncode == 0, r.stderr[-2000:]
-    assert chain.torque_ons == []
+        assert len(chain.servos) == len(RIG.servos) and chain.get("torque_ons") == []
+    assert pty.error is None
