@@ -160,22 +160,34 @@ def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
     return {**rec, "front_end": FRONT_END_VERSION}
 
 
-def check_front_end(meta: Mapping[str, Any] | None, path: Any = None) -> MfccConfig:
+# What rebuilds a file of another front end, said by each loader (a bank, a classifier, a profile).
+RETRAIN = "retrain it with this nsa"
+
+
+def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: str = RETRAIN) -> MfccConfig:
     """The config recorded in a model file's ``features`` metadata, or a one-line refusal when
-    the file was made with another front end (its features cannot be reproduced here)."""
+    the file was made with another front end (its features cannot be reproduced here), ending in
+    ``rebuild`` (the command that rebuilds this kind of file). A file of a later front end, or with an
+    option this nsa does not know, was made by a newer nsa: the line says to upgrade, or rebuild."""
     if meta is not None and not isinstance(meta, Mapping):
         raise ModelFileError(f"expected the front-end settings as a table, got {type(meta).__name__}",
                              path=path, field="features")
     meta = dict(meta or {})
     version = meta.pop("front_end", 1)
+    if isinstance(version, int) and version > FRONT_END_VERSION:
+        raise ModelFileError(f"made by a newer nsa (audio front end {version}; this one computes front end "
+                             f"{FRONT_END_VERSION}): upgrade nsa, or {rebuild}", path=path, field="features")
     if version != FRONT_END_VERSION:
         raise ModelFileError(f"trained with audio front end {version}, this nsa computes front end "
-                             f"{FRONT_END_VERSION}: retrain it (nsa train / nsa detect train)",
-                             path=path, field="features")
+                             f"{FRONT_END_VERSION}: {rebuild}", path=path, field="features")
+    unknown = sorted(set(meta) - set(asdict(MfccConfig())))
+    if unknown:
+        raise ModelFileError(f"made by a newer nsa (front-end option(s) {unknown} unknown here): upgrade nsa, "
+                             f"or {rebuild}", path=path, field="features")
     try:
         return MfccConfig.from_mapping({**_LATER_OPTIONS, **meta})
     except InputError as e:
-        raise ModelFileError(f"unreadable front-end settings ({e})", path=path, field="features") from e
+        raise ModelFileError(f"unreadable front-end settings ({e}): {rebuild}", path=path, field="features") from e
 
 
 def _layout(sr: int, fps: float, cfg: MfccConfig) -> tuple[int, int, int]:

@@ -30,7 +30,7 @@ import numpy as np
 
 from nsa.classify import CLASSES, ActionClassifier
 from nsa.errors import InputError, ModelFileError
-from nsa.features import FRONT_END_VERSION, MfccConfig, check_front_end, front_end_record
+from nsa.features import MfccConfig, check_front_end, front_end_record
 from nsa.io.arrayfile import array_sha256, load_arrays, save_arrays
 from nsa.io.atomic import write_text
 from nsa.markers import ACTIONS
@@ -118,12 +118,10 @@ class Profile:
         except ModelFileError as e:
             raise ModelFileError(f"{e}; {REENROLL}") from e
         feats = record.get("features")
-        version = feats.get("front_end", 1) if isinstance(feats, dict) else None
-        if version != FRONT_END_VERSION:
-            raise ModelFileError(f"made with audio front end {version}, this nsa uses front end "
-                                 f"{FRONT_END_VERSION}: {REENROLL}", path=path, field="features")
+        if not isinstance(feats, dict):
+            raise ModelFileError(f"no front-end record: {REENROLL}", path=path, field="features")
+        check_front_end(feats, path, REENROLL)  # another front end (a newer nsa's: upgrade): re-enroll
         try:
-            check_front_end(feats, path)
             bank = record["bank"]
             clf = ActionClassifier.from_arrays(
                 record["classifier"], {k[4:]: v for k, v in arrays.items() if k.startswith("clf.")}, path)

@@ -32,6 +32,8 @@ from nsa.markers import ACTIONS
 
 log = logging.getLogger(__name__)
 
+# what rebuilds a bank file of another front end (nsa.features.check_front_end's last words)
+RETRAIN_BANK = "retrain it (nsa train DATA -o FILE; an adapted bank: then nsa adapt it again)"
 BANK_FORMAT = "nsa-bank"
 BANK_VERSION = 2  # 1 was a folder of bank.json + one model file per entry
 BANK_FILE = "bank.npz"
@@ -225,7 +227,7 @@ class Bank:
             model, prep, meta = load_model(path)
             entry = BankEntry(meta.get("name", path.stem), model, meta.get("person"),
                               meta.get("action"), meta.get("sex"))
-            return cls([entry], prep, check_front_end(meta.get("features"), path),
+            return cls([entry], prep, check_front_end(meta.get("features"), path, RETRAIN_BANK),
                        meta.get("sr", 48000), meta.get("fps", 60.0), "single")
         record, data = load_arrays(path, BANK_FORMAT, BANK_VERSION, what="bank file")
         try:
@@ -234,7 +236,7 @@ class Bank:
                                  item.get("person"), item.get("action"), item.get("sex"),
                                  dict(item.get("meta") or {}))
                        for i, item in enumerate(record["models"])]
-            features = check_front_end(record.get("features"), path)
+            features = check_front_end(record.get("features"), path, RETRAIN_BANK)
         except (KeyError, TypeError, ValueError, AttributeError, InputError) as e:
             if isinstance(e, ModelFileError):
                 raise
