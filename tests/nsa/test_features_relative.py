@@ -138,3 +138,18 @@ def test_an_old_record_reads_front_end_2() -> None:
     assert "floors" not in old and check_front_end(old).floors == "absolute" and old != rec
     with pytest.raises(ModelFileError, match="floors"):
         check_front_end({**rec, "floors": "dbfs"}, path="bank.json")
+
+
+@pytest.mark.xfail(strict=True, reason="a noise-gated voice has no noise floor: with every digital-silence frame "
+                   "skipped the floor is the voice's own quietest passed frame, so the column peaks at 2.7 dB here "
+                   "(front end 2: 41 dB over its -70 dBFS pin) and no event starts. Why floors='relative' is not the "
+                   "default (docs/results/real_voices.md, Session 26: L)")
+def test_a_noise_gated_voice_is_an_event() -> None:
+    """P03_laugh_09 of the held-out takes through the corpus's channel model: 86 % of its samples are
+    digital zeros (a gate 9.7 dB over an 8.9 dB-SNR noise passes only the voice)."""
+    from nsa.corpus.make import TakeSpec, generate_take
+
+    x = generate_take(TakeSpec(2, "laugh", 9, 0, 60, SR, 0.3, 1.5, "world"))[0].astype(np.float64)
+    assert (x == 0).mean() > 0.8
+    assert _onsets(mfcc(x, SR, raw=True, floors="absolute")[:, 0] * _DB) > 0
+    assert _onsets(mfcc(x, SR, raw=True, **REL)[:, 0] * _DB) > 0
