@@ -80,10 +80,10 @@ CHILD_PRIORITY = 30   # SCHED_FIFO priority of the output process (the frame loo
 TRACE_ENV = "NSA_OUTPUT_TRACE"
 
 _CTL = 8              # int64 control words
-_HEAD, _STOP, _STATE, _FAULT = range(4)
+_HEAD, _STOP, _STATE = range(3)
 _CLK = 4              # float64 clocks
 _PARENT_BEAT, _CHILD_BEAT = range(2)
-_READY, _DONE = 1, 2
+_READY = 1
 
 
 class FrameRing:
@@ -264,7 +264,6 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
                 trace.save(os.environ[TRACE_ENV])
             if gate.fault is not None:
                 report["reason"] = report["reason"] or "fault"
-                ring.ctl[_FAULT] = 1
                 _send(conn, ("fault", gate.fault))
             if report["reason"] not in ("stop", "fault"):
                 # nobody is in control any more: torque off now, whatever the rig's safe state
@@ -282,7 +281,6 @@ def serve(build: Callable[[], Any], ring_name: str, n_servos: int, settings: Out
             report["fault"] = gate.fault
             report["torque_report"] = getattr(getattr(gate, "backend", None), "torque_report", None)
             report["torque_on"] = bool(getattr(gate, "torque_on", False))  # a safe state that keeps it
-        ring.ctl[_STATE] = _DONE
         _send(conn, ("done", report))
         # a parent killed (SIGKILL) cannot unlink the ring it made: the child does, else Python's
         # resource tracker warns of a "leaked shared_memory" object when the session is over

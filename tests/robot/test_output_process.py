@@ -257,6 +257,9 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
             noticed = time.monotonic() - t_lost
             assert noticed < (0.05 if how == "kill" else 0.3 + 0.1), noticed
             assert "bus watchdog stops them" in str(err.value) and "torque is not confirmed" in str(err.value)
+            if how == "hang":   # how long it was silent, as measured (session 26: op 125-127)
+                silent = float(str(err.value).split("stopped ticking for ")[1].split(" s")[0])
+                assert 0.3 <= silent <= noticed + 0.1, str(err.value)
             assert not _alive(pid)                 # a hung child is killed: nobody half-owns the bus
         # the parent never wrote to the bus after it: every servo stopped by its own watchdog
         time.sleep(3 * limit_s)
