@@ -17,7 +17,9 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   floor tracked causally (the minimum over the last ``floor_window_s``, never below
   ``min_floor_dbfs``), clamped at 0. A gain change moves signal and floor
   together; digital silence and a quiet noise floor both give 0.
-* **No absolute level** (``floors = "relative"``; front end 2 as first shipped is ``"absolute"``).
+* **No absolute level** (``floors = "relative"``, opt-in; the default ``"absolute"`` is front end 2
+  as first shipped. Not the default because a noise-gated voice has no noise floor to read against
+  and loses its event: docs/results/real_voices.md, "Session 26: L").
   Under ``"absolute"`` two clamps are absolute levels, so quiet recordings (a quiet studio or USB
   microphone, a noise-gated or trimmed clip) read with the gain: the tracked floor never goes
   below ``min_floor_dbfs``, and mel band powers are floored at ``floor`` (1e-10) before the log.
