@@ -226,3 +226,16 @@ def test_the_torque_line_of_a_session_in_the_output_process_says_what_is_true() 
     owner.report = None
     assert rb.torque_report is unconfirmed                            # lost after torque on
     assert unconfirmed.line().startswith("torque off: 0/2 servos confirmed")
+
+
+def test_check_on_an_output_that_is_not_running_does_nothing(rig) -> None:
+    """op 97-101 (``check``'s early return deleted or inverted): before ``launch`` and after the
+    session stopped there is no child to watch; a frame loop's last pass that checks then got
+    an AttributeError instead of nothing."""
+    gate = ProcessGate(_mock_gate, rig.servo_names, _settings())
+    gate.output.check()                    # before launch
+    with gate:
+        gate.output.start()
+        put_frames(gate.output, np.array([s.neutral for s in rig.servos]), 5)
+    gate.output.check()                    # after the stop (the child reaped)
+    assert gate.output.proc is None and gate.output.lost is None
