@@ -54,18 +54,86 @@ def test_a_bus_that_stays_silent_is_still_a_bus_wide_failure_within_bus_down_s(s
         assert BUS_DOWN_S <= gate.fault.time - t0 <= BUS_DOWN_S + 2 * period
 
 
-def test_late_replies_do_not_stop_the_deadline_loop_on_a_pty_s_timeouts(rig) -> None:
+@pytest.mark.parametrize("late_ms", [60, 100])
+def test_late_replies_do_not_stop_the_deadline_loop_on_a_pty_s_timeouts(rig, late_ms) -> None:
     """The same on ``nsa live``'s path (the output process's deadline loop, reads cut at the next
     goal write and finished later) with a pty's 16 ms latency margin (34 ms per missing reply):
-    the latency bench's "+2 hogs" run stopped on this (docs/results/latency.json, after_live2)."""
+    the latency bench's "+2 hogs" run stopped on this (docs/results/latency.json, after_live2).
+    60 ms, not the 45 ms measured on the pty: in this loop 45 ms late leaves the next read with
+    7 of 18 missing (not all), so the old rule (two all-missing reads) never fired and the test
+    passed without the fix; 60 and 100 ms (under latency.md's 117 ms stall) give two
+    all-missing reads in a row, which the old rule declared a bus-wide failure."""
     from tests.robot.test_read_deadline import Rig
 
     r = Rig(rig)
     with r:
         r.run(0.3)
-        r.chain.delay_replies(FIRST, 0.045, count=2)
+        missing0 = r.backend.bus.stats.missing_replies
+        r.chain.delay_replies(FIRST, late_ms / 1000.0, count=2)
         r.run(0.6)
+        assert r.backend.bus.stats.missing_replies - missing0 >= 2 * 18   # two reads got no reply in time
         assert r.gate.fault is None, r.gate.fault
         assert not r.backend.absent   # none declared gone: the ones a cut read missed answer PING
         r.run(0.8)                    # and rejoin the reads, one PING per frame with time for it
         assert set(r.backend.read_state()) == set(rig.servo_names)
+
+
+def test_until_bus_down_s_the_servos_that_still_hear_get_goals_inside_limits_and_caps(sim_rig) -> None:
+    """BUS_DOWN_S (0.15 s) is longer than the shipped rig's 100 ms Bus Watchdog, which fires only
+    when the host stops sending. While no reply comes but the servos still hear the host (a tty
+    layer late, a broken reply line), the host goes on writing goals every frame, each inside the
+    joint limits and its speed cap for the time since the last write (the gate bounds goals
+    against what it last wrote, not against what it read), so no servo's watchdog fires; then the
+    fault's policy eases to neutral under the same bounds. (When the bus is really gone the servos
+    hear nothing and their watchdog stops them where they are, ~50 ms before nsa reports it.)"""
+    from robot.dynamixel.tables import BUS_WATCHDOG_FIRED, Reg
+
+    rig = sim_rig.rig
+    gate = sim_rig.gate()
+    with gate:
+        be = gate.backend
+        lo = {n: be.tick_limits[n][0] for n in rig.servo_names}
+        hi = {n: be.tick_limits[n][1] for n in rig.servo_names}
+        period = 1.0 / rig.frame_rate
+        speed = {s.name: s.max_speed * be.units[s.name].ticks_per_rad for s in rig.servos}   # ticks/s
+
+        def goals() -> dict[str, int]:
+            return {s.name: sim_rig.chain.servo(s.id).get(Reg.GOAL_POSITION) for s in rig.servos}
+
+        written: list[tuple[float, dict[str, int]]] = []   # (the gate's time of each goal write, goals)
+        real_write = be.write_targets
+
+        def write_targets(targets):
+            now = sim_rig.chain.now   # (the gate's clock as it bounds the step: the write's start)
+            real_write(targets)
+            g = goals()
+            if not written:
+                written.append((now, g))
+                return
+            t_prev, g_prev = written[-1]
+            for n in rig.servo_names:
+                assert lo[n] <= g[n] <= hi[n], (n, g[n])
+                # one tick of rounding: the gate bounds radians, the servo holds ticks
+                assert abs(g[n] - g_prev[n]) <= speed[n] * min(now - t_prev, period) + 1.0, (n, g_prev[n], g[n])
+            written.append((now, g))
+
+        be.write_targets = write_targets
+        sim_rig.frames(gate, 10)
+        for s in rig.servos:
+            sim_rig.chain.drop_replies(s.id, count=10_000)
+        t0 = sim_rig.chain.now
+        frames = 0
+        while gate.mode != "fault" or frames < 40:   # the window, then 40 frames of the fault's policy
+            far = {n: (10.0 if frames % 2 else -10.0) for n in rig.servo_names}   # outside every limit
+            sim_rig.frames(gate, 1, lambda k: {} if gate.mode == "fault" else far)
+            gate.tick()
+            frames += 1
+            assert not [s.id for s in rig.servos
+                        if sim_rig.chain.servo(s.id).get(Reg.BUS_WATCHDOG) == BUS_WATCHDOG_FIRED]
+            assert frames < 200, "no bus-wide failure"
+        assert gate.fault.servo is None and "bus-wide failure" in gate.fault.message
+        assert gate.fault.time - t0 >= BUS_DOWN_S > rig.safety.bus_watchdog_ms / 1000.0
+        # the servos were fed throughout: no gap between goal writes near their watchdog's time
+        times = [t for t, _ in written]
+        assert max(b - a for a, b in zip(times, times[1:])) < 2 * period
+        assert times[-1] > gate.fault.time and gate.fault.action == "neutral"
