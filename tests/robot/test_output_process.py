@@ -250,14 +250,26 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
             pid = out.proc.pid
             os.kill(pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
             t_lost = time.monotonic()
+            calm: list[float] = []   # when each check() that found nothing wrong started
             with pytest.raises(OutputStopped) as err:
                 while time.monotonic() - t_lost < 5.0:
+                    t_check = time.monotonic()
                     out.check()
+                    calm.append(t_check)
                     time.sleep(0.003)
-            noticed = time.monotonic() - t_lost
-            assert noticed < (0.05 if how == "kill" else 0.3 + 0.1), noticed
+            t_raised = time.monotonic()
+            noticed = t_raised - t_lost
             assert "bus watchdog stops them" in str(err.value) and "torque is not confirmed" in str(err.value)
-            if how == "hang":   # how long it was silent, as measured (session 26: op 125-127)
+            if how == "kill":
+                assert noticed < 0.05, noticed
+            else:
+                # The product's claim, on the product's clock: the first check() after the
+                # heartbeat timeout (0.3 s) raises, and that check (kill, reap, message) is quick.
+                # Not the test loop's cadence: on a loaded 2-core CI host its 3 ms sleep alone
+                # overshoots by tens of ms (the old "noticed < 0.4 s" failed there, no product fault).
+                assert max(calm, default=t_lost) <= t_lost + 0.3 + 0.005, (max(calm) - t_lost, len(calm))
+                assert t_raised - t_check < 0.1, (t_raised - t_check, noticed)   # the check that raised
+                # how long it was silent, as measured (session 26: op 125-127)
                 silent = float(str(err.value).split("stopped ticking for ")[1].split(" s")[0])
                 assert 0.3 <= silent <= noticed + 0.1, str(err.value)
             assert not _alive(pid)                 # a hung child is killed: nobody half-owns the bus
