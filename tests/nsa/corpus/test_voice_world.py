@@ -1,9 +1,7 @@
 """The voice world (nsa.corpus.voice_world): seeded, drawn from its documented ranges, through the
-recording channel; and the corpus it must not touch stays byte-identical."""
+recording channel; and the corpus it must not touch stays unchanged."""
 
 from __future__ import annotations
-
-import hashlib
 
 import numpy as np
 import pytest
@@ -13,21 +11,48 @@ from nsa.corpus.voice_world import (SOB_RATE_HZ, SPEAKER_RANGES, WORLD_CHANNEL_R
                                     YAWN_PHASES_S, sample_speaker, world_take)
 from nsa.markers import ACTIONS
 
-# sha256 (first 16 hex digits) of generate_take's audio and markers, computed with the corpus
-# code before the world's optional parameters were added to nsa.corpus.voice (commit bbe991b).
+# Per take: the RMS of the audio in 8 equal parts, then of the markers (about their mean, gaps left
+# out) in 8 equal parts. Until session 26 these were sha256 digests of the bytes, computed with the
+# corpus code before the world's optional parameters were added to nsa.corpus.voice (commit bbe991b);
+# the same code then gave another digest for the yawn's audio on a rebuilt machine (another CPU: the
+# last bits of float arithmetic, not the code; the paper protocol moved by under 0.4 %), so bytes are
+# not what a machine guarantees. These values were computed on that machine with code whose digests
+# had matched bbe991b's. rtol 1e-6 keeps the guard: raising noise_mm from 0.3 to 0.31 moves them by
+# 1e-4 to 4e-4.
 CORPUS_TAKES = {
-    (0, "laugh", "world"): ("18b02238d5f6c738", "7c8ce9d9ec3df3b3"),
-    (0, "cry", "none"): ("7b1a941a9be1d9fd", "c98e1d6fd98f1cbe"),
-    (5, "sneeze", "world"): ("6bc13daf0c933148", "e6c09b816e98cd69"),
-    (5, "yawn", "world"): ("ff8574c92fd6e85b", "3a0a616cbd50ef70"),
+    (0, "laugh", "world"): (0.000302601594, 0.165292344, 0.0569295052, 0.0395098162, 0.022708807, 0.0111118956,
+                            0.00341595513, 0.000296646366, 9.2070004, 6.40090967, 3.21085947, 6.51400598, 8.55628714,
+                            7.15090374, 2.66313764, 7.13468861),
+    (0, "cry", "none"): (0.0948250814, 0.096249459, 0.0679863265, 0.0150665751, 0.0450354623, 0.034454474, 0.0556749478,
+                         0.00195325946, 5.58530163, 2.78627945, 2.13722377, 2.22456951, 1.84782204, 1.69744382,
+                         2.40183129, 5.09867644),
+    (5, "sneeze", "world"): (0.000299532999, 0.0330249302, 0.0491091812, 0.0556556601, 0.0664460401, 0.0644816817,
+                             0.0040419918, 0.000300022849, 1.58739652, 1.70722393, 3.33197721, 6.15468212, 8.70663468,
+                             18.4283512, 2.1282419, 1.92564883),
+    (5, "yawn", "world"): (0.000775243764, 0.00311055596, 0.00706757194, 0.0120541094, 0.012077747, 0.0391455323,
+                           0.03147151, 0.00936421239, 9.00285067, 5.10080519, 2.57096899, 4.82575493, 6.30822623,
+                           6.45228259, 3.62532807, 5.73859048),
 }
 
 
+def _take_fingerprint(audio: np.ndarray, x: np.ndarray, parts: int = 8) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    audio_rms = [np.sqrt(np.mean(s ** 2)) for s in np.array_split(np.asarray(audio, np.float64), parts)]
+    marker_rms = [np.sqrt(np.nanmean(s ** 2)) for s in np.array_split(x - np.nanmean(x, axis=0), parts)]
+    return np.array(audio_rms + marker_rms)
+
+
 @pytest.mark.parametrize("perf,action,channel", list(CORPUS_TAKES))
-def test_corpus_takes_are_byte_identical(perf: int, action: str, channel: str) -> None:
+def test_corpus_takes_are_unchanged(perf: int, action: str, channel: str) -> None:
     audio, x, _ = generate_take(TakeSpec(perf, action, 3, 0, 60, 48000, 0.3, 1.5, channel))
-    got = (hashlib.sha256(audio.tobytes()).hexdigest()[:16], hashlib.sha256(x.tobytes()).hexdigest()[:16])
-    assert got == CORPUS_TAKES[(perf, action, channel)]
+    np.testing.assert_allclose(_take_fingerprint(audio, x), CORPUS_TAKES[(perf, action, channel)], rtol=1e-6)
+
+
+def test_the_fingerprint_sees_a_small_change_of_the_corpus() -> None:
+    """The guard is not loose: 0.01 mm more marker noise (0.3 -> 0.31) fails it."""
+    audio, x, _ = generate_take(TakeSpec(5, "yawn", 3, 0, 60, 48000, 0.31, 1.5, "world"))
+    with pytest.raises(AssertionError):
+        np.testing.assert_allclose(_take_fingerprint(audio, x), CORPUS_TAKES[(5, "yawn", "world")], rtol=1e-6)
 
 
 def test_speakers_are_seeded_and_span_overlapping_ranges() -> None:
