@@ -148,9 +148,9 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
 # -- the parent lost ---------------------------------------------------------------------------
 # The parent as `nsa live --backend dynamixel` runs it: nsa.cli's handlers turn SIGINT, SIGTERM
 # and SIGHUP into a safe stop (the gate's exit), then the torque line on stderr. Prints the output
-# process's pid and the ring's name once it plays.
+# process's pid and the ring's name once it plays, and the output's stats as JSON after the stop.
 PARENT = textwrap.dedent("""
-    import signal, sys, time
+    import json, signal, sys, time
     import numpy as np
     from nsa.cli import _SIGNALS, _interrupt, _live_gate
     from nsa.live.config import LiveConfig
@@ -173,6 +173,7 @@ PARENT = textwrap.dedent("""
                     k += 1
                     time.sleep(1 / 60)
         except KeyboardInterrupt as e:
+            print(json.dumps(gate.output.stats(), default=str), flush=True)
             print(f"stopped: {e}; {gate.backend.torque_report.line()}", file=sys.stderr, flush=True)
             sys.exit(1)
 """)

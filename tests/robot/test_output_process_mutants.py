@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from nsa.live.output import OutputStopped
 from nsa.live.output_process import OutputSettings, ProcessGate
 from robot.errors import RigConfigError
 from robot.simulated.pty import PtyChain
-from tests.robot.test_output_process import FPS, goal_chain, put_frames, torque_all_off, wait_for
+from tests.robot.test_output_process import FPS, PARENT, goal_chain, put_frames, torque_all_off, wait_for
 
 
 def _mock_gate():
@@ -70,38 +69,6 @@ def test_the_output_process_s_log_lines_say_whose_they_are(rig, capfd) -> None:
     assert "nsa output: WARNING a warning from the output process" in err, err[-2000:]
 
 
-# The parent as `nsa live --backend dynamixel` runs it (tests/robot/test_output_process.py's
-# PARENT), printing the output's stats as JSON after the safe stop.
-PARENT_STATS = textwrap.dedent("""
-    import json, signal, sys, time
-    import numpy as np
-    from nsa.cli import _SIGNALS, _interrupt, _live_gate
-    from nsa.live.config import LiveConfig
-    from robot.config import load_rig
-
-    if __name__ == "__main__":
-        for s in _SIGNALS:
-            signal.signal(s, _interrupt)
-        rig = load_rig()
-        gate, _ = _live_gate("dynamixel", rig, sys.argv[1], LiveConfig.load(output_hz=100.0), 60.0, paced=True)
-        try:
-            with gate:
-                gate.output.start()
-                print(gate.output.proc.pid, flush=True)
-                neutral = np.array([s.neutral for s in rig.servos])
-                k = 0
-                while True:
-                    gate.output.check()
-                    gate.output.put(k, neutral + 0.1 * np.sin(k / 10.0))
-                    k += 1
-                    time.sleep(1 / 60)
-        except KeyboardInterrupt:
-            print(json.dumps(gate.output.stats(), default=str), flush=True)
-            print(gate.backend.torque_report.line(), file=sys.stderr, flush=True)
-            sys.exit(1)
-""")
-
-
 def test_ctrl_c_to_the_whole_group_is_the_parent_s_stop_and_the_record_is_whole(rig) -> None:
     """op 1 (the child's SIGINT ignore deleted): Ctrl-C reaches every process of the terminal's
     group. The child then stopped on its own KeyboardInterrupt, mid-tick: the servos still went
@@ -110,7 +77,7 @@ def test_ctrl_c_to_the_whole_group_is_the_parent_s_stop_and_the_record_is_whole(
     chain = goal_chain(rig)
     jaw = rig.servo("jaw").id
     with PtyChain(chain, realtime=True) as pty:
-        parent = subprocess.Popen([sys.executable, "-c", PARENT_STATS, pty.path], stdout=subprocess.PIPE,
+        parent = subprocess.Popen([sys.executable, "-c", PARENT, pty.path], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
             parent.stdout.readline()
