@@ -1296,6 +1296,59 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_cache(args: argparse.Namespace) -> int:
+    """``nsa cache list|prune``: what the cache holds, and removing what this nsa's defaults cannot
+    use (``nsa.app.cache``; the default rig's retarget path comes from sim, wired here)."""
+    import time
+    from dataclasses import replace
+
+    from nsa.app.cache import DEFAULT, UNKNOWN, builds_under_way, default_uses, prune, scan
+    from nsa.live.config import LiveConfig
+    from nsa.paths import cache_dir
+
+    root = cache_dir()
+    try:
+        from sim.rig import default_retarget_path
+
+        retarget = default_retarget_path()
+    except ImportError:  # no MuJoCo: the retarget fits cannot be named, so none is judged
+        retarget = None
+    uses = default_uses(args.model or (), retarget, LiveConfig.load(None).speech_prefix_gate)
+    entries = scan(root, uses)
+    if retarget is None:
+        entries = [e if e.kind != "retarget" else replace(e, status=UNKNOWN, why="MuJoCo absent: cannot tell")
+                   for e in entries]
+    mb = 1e6
+    if args.cache_command == "list":
+        doc = {"cache": str(root), "entries": [e.record() for e in entries],
+               "total_bytes": sum(e.bytes for e in entries),
+               "default_bytes": sum(e.bytes for e in entries if e.status == DEFAULT),
+               "prunable_bytes": sum(e.bytes for e in entries if e.status not in (DEFAULT, UNKNOWN))}
+        _report(args, doc, *(f"{e.status:8s} {e.kind:11s} {e.bytes / mb:8.1f} MB  "
+                             f"{time.strftime('%Y-%m-%d %H:%M', time.gmtime(e.last_used))}  {e.name}: {e.why}"
+                             for e in entries),
+                f"{root}: {len(entries)} entries, {doc['total_bytes'] / mb:.0f} MB; "
+                f"`nsa cache prune` would free {doc['prunable_bytes'] / mb:.0f} MB")
+        return 0
+    busy = builds_under_way(root)
+    done = prune(root, entries, dry_run=args.dry_run)
+    if busy and not args.dry_run:
+        raise NsaError(f"{root}: a build is under way ({busy[0][0]}, pid {busy[0][1]}): nothing removed; "
+                       "run `nsa cache prune` when it is done")
+    removed = [d for d in done if d.removed]
+    freed = sum(d.entry.bytes for d in removed)
+    doc = {"cache": str(root), "dry_run": bool(args.dry_run),
+           "removed": [{"name": d.entry.name, "kind": d.entry.kind, "bytes": d.entry.bytes} for d in removed],
+           "skipped": [{"name": d.entry.name, "kind": d.entry.kind, "reason": d.reason} for d in done if not d.removed],
+           "freed_bytes": freed, "kept": len(entries) - len(removed),
+           "builds_under_way": [{"name": n, "pid": pid} for n, pid in busy]}
+    verb = "would remove" if args.dry_run else "removed"
+    _report(args, doc, *(f"{verb} {d.entry.name} ({d.entry.bytes / mb:.1f} MB)" for d in removed),
+            *(f"skipped {d.entry.name}: {d.reason}" for d in done if not d.removed),
+            f"{root}: {verb} {len(removed)} entries, {freed / mb:.0f} MB; kept {doc['kept']}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import importlib.util
 
@@ -1661,6 +1714,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", nargs="?", const="active", metavar="FILE",
                    help="use a speaker profile from `nsa enroll` (alone: the active one)")
     p.add_argument("--json", action="store_true")
+    csub = _group(sub, "cache", "what nsa's cache holds: list, prune", "nsa's cache (nsa.paths.cache_dir(): "
+                  "$NSA_CACHE or ~/.cache/nsa)", "nsa cache list")
+    for name, help, example in (
+            ("list", "each cached entry: kind, size, last use, whether this nsa's defaults use it", "nsa cache list"),
+            ("prune", "remove the entries this nsa's defaults cannot use (older versions, other config); "
+                      "never one a build is using", "nsa cache prune --dry-run")):
+        p = _add(csub, name, cmd_cache, help, example)
+        p.add_argument("--model", action="append", metavar="BANK",
+                       help="also keep what replay/live --model BANK would use (repeatable)")
+        if name == "prune":
+            p.add_argument("--dry-run", action="store_true", help="only say what would be removed")
+        p.add_argument("--json", action="store_true")
+
     p = _add(sub, "bench", cmd_bench, "run the benchmarks under bench/ and print a table",
              "nsa bench --json out/bench.json")
     p.add_argument("--json", dest="json_file", help="write every benchmark's JSON, combined, here")

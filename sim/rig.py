@@ -202,6 +202,21 @@ def fit_retarget(rig: FaceRig, *, n_samples: int = 1500, seed: int = 0,
         fk=rig.fk if source_frames is not None else None, markers=markers)
 
 
+def default_retarget_path(rig_path: RigConfig | str | Path | None = None, model_path: str | Path | None = None,
+                          markers: tuple[str, ...] = MARKER_NAMES) -> Path:
+    """Where ``default_retarget`` caches the fit for this rig file, model and marker set (fitted or
+    not; nothing is compiled): the key hashes the rig file, the MJCF files and the retarget code."""
+    import nsa.retarget as rt
+
+    config = _as_config(rig_path)
+    h = hashlib.sha256()
+    for p in (config.path, RIG_XML, Path(model_path) if model_path is not None else SCENE_XML, Path(rt.__file__)):
+        h.update(Path(p).read_bytes() if p is not None else b"")
+    if tuple(markers) != MARKER_NAMES:  # the canonical 30 keep the key they had
+        h.update(" ".join(markers).encode())
+    return cache_dir() / f"retarget_{h.hexdigest()[:16]}.npz"
+
+
 def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.ndarray | None = None,
                      model_path: str | Path | None = None, markers: tuple[str, ...] = MARKER_NAMES) -> Retarget:
     """The default fitted retarget for the rig, fitted once and cached in ``nsa.paths.cache_dir()``.
@@ -211,15 +226,8 @@ def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.n
     ``markers``: a reduced set's canonical markers get their own fit (on the rig's sites of those
     markers, as ``nsa retarget fit`` would make it) and their own cache file.
     """
-    import nsa.retarget as rt
-
     rig = FaceRig.from_xml_path(model_path, rig_path)
-    h = hashlib.sha256()
-    for p in (rig.config.path, RIG_XML, rig.model_path, Path(rt.__file__)):
-        h.update(Path(p).read_bytes() if p is not None else b"")
-    if tuple(markers) != MARKER_NAMES:  # the canonical 30 keep the key they had
-        h.update(" ".join(markers).encode())
-    path = cache_dir() / f"retarget_{h.hexdigest()[:16]}.npz"
+    path = default_retarget_path(rig.config, rig.model_path, markers)
     if path.exists():
         ret = Retarget.load(path)
     else:

@@ -22,8 +22,7 @@ def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: 
     build cannot produce one, since builds are renamed into place whole) is rebuilt. ``motion``
     "tracks": the same takes (the same audio, byte for byte) with the face as blendshape weights.
     """
-    suffix = ("" if channel == "world" else f"-{channel}") + ("" if motion == "markers" else f"-{motion}")
-    path = cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}{suffix}"
+    path = default_corpus_path(performers, takes, seed, channel, motion)
     if (path / "manifest.csv").is_file() and (path / "corpus.json").is_file():
         return path
     from nsa.corpus.make import make_corpus
@@ -36,6 +35,13 @@ def default_corpus(performers: int = 8, takes: int = 8, seed: int = 0, channel: 
                  "" if motion == "markers" else f", {motion}", path)
         return make_corpus(path, performers=performers, takes=takes, seed=seed, replace=False,
                            channel=channel, motion=motion)
+
+
+def default_corpus_path(performers: int = 8, takes: int = 8, seed: int = 0, channel: str = "world",
+                        motion: str = "markers") -> Path:
+    """Where ``default_corpus`` keeps the corpus of these parameters (built or not)."""
+    suffix = ("" if channel == "world" else f"-{channel}") + ("" if motion == "markers" else f"-{motion}")
+    return cache_dir() / f"corpus-v{GENERATOR_VERSION}-p{performers}-t{takes}-s{seed}{suffix}"
 
 
 def _remove_dead_builds(path: Path) -> None:
