@@ -150,7 +150,13 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     if not 0 < args.relevance < float("inf"):  # 0 divides by zero in an unvisited state; < 0 is no prior
         raise UsageError(f"--relevance needs a positive number of frames per state, got {args.relevance:g}")
     output = output_file(target, default_name="bank.npz", suffixes=(".npz",), force=args.force)
-    bank = default_bank() if args.bank == "default" else Bank.load(args.bank)
+    if args.bank == "default":
+        bank = default_bank()
+    else:
+        from nsa.app.front_end_note import say_front_end
+
+        bank = Bank.load(args.bank)
+        say_front_end(bank, args.bank)
     adapted, summary = adapt_bank(bank, args.audio_dir, relevance=args.relevance)
     summary["output"] = str(adapted.save(output))
     _report(args, summary, f"adapted {summary['models_adapted']} of {len(bank)} models to "
@@ -504,7 +510,12 @@ def _live_bank(model: str | None) -> Any:
     if is_default_model(model):
         # default_bank says so itself when it trains (first use only); a cached bank loads in a second
         log.info("loading the %s model bank (built once on first use, then cached)", model or "default")
-    return resolve_bank(model)
+        return resolve_bank(model)
+    from nsa.app.front_end_note import say_front_end
+
+    bank = resolve_bank(model)
+    say_front_end(bank, str(model))
+    return bank
 
 
 def _speech_prefix_gate(args: argparse.Namespace, profile: Any, cfg: Any) -> Any:

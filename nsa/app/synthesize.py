@@ -75,6 +75,10 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
     opts = options_for(method)
     default = is_default_model(model_path)
     bank = resolve_bank(model_path)
+    if not default:
+        from nsa.app.front_end_note import say_front_end
+
+        say_front_end(bank, model_path)
     profile, skipped = _profile_for(bank, model_path, profile, profile_named)
     if profile is not None:
         bank = profile.load_bank()
