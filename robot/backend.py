@@ -81,6 +81,16 @@ class KeepsAlive(Protocol):
 
 
 @runtime_checkable
+class WatchdogStops(Protocol):
+    """A backend whose servos can stop by themselves (their Bus Watchdog fired: they did not hear
+    the host for that long) and that finds them when it recovers them: ``watchdog_stops()`` gives
+    each servo found stopped since the last call and where it stopped (rad), so that the gate goes
+    on from there and not from where it last sent that servo."""
+
+    def watchdog_stops(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
 class BoundedReads(Protocol):
     """A backend whose state reads after a write can be told when the next write is due
     (``set_read_deadline``), so that a slow reply never delays it; ``marks`` time the phases of

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from robot.backend import Backend, BoundedReads, KeepsAlive, ServoState, fault_kinds
+from robot.backend import Backend, BoundedReads, KeepsAlive, ServoState, WatchdogStops, fault_kinds
 from robot.config import RigConfig
 from robot.errors import RobotError, SafetyError, UnknownServoError
 
@@ -479,6 +479,8 @@ class SafetyGate:
 
     def _step(self, goal: np.ndarray, now: float) -> dict[str, float]:
         assert self._last is not None
+        if isinstance(self.backend, WatchdogStops):
+            self._go_on_from(self.backend.watchdog_stops())
         if self._t_send is not None and now - self._t_send > 1.5 * self.dt:
             self._vel = np.zeros_like(self._vel)  # frames were missed: the servos have held the last goal
         dt = self.dt if self._t_send is None else min(max(now - self._t_send, 0.0), self.dt)
@@ -521,6 +523,15 @@ class SafetyGate:
         if self.stats.frames % self.check_every == 0:
             self._read_checked()
         return sent
+
+    def _go_on_from(self, stopped: Mapping[str, float]) -> None:
+        """Servos their own Bus Watchdog stopped (the backend recovered them, each goal now where
+        it stopped): the rate limiter steps on from there, at rest, under the same caps."""
+        assert self._last is not None
+        for name, position in stopped.items():
+            i = self.names.index(name)
+            self._last[i] = min(max(position, self.lo[i]), self.hi[i])
+            self._vel[i] = 0.0
 
     def _refuse_nonfinite(self, s: np.ndarray, bad: np.ndarray) -> None:
         """The command this step computed is not a number for some servos: a fault inside the

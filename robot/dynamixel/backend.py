@@ -132,6 +132,9 @@ class DynamixelBackend(SafeExit):
         self._temp: dict[str, tuple[float, float]] = {}
         self.watchdog_units = bus_watchdog_units(rig.safety.bus_watchdog_ms)
         self.watchdog_recoveries: list[dict[str, object]] = []
+        # servos a recovery found stopped by their Bus Watchdog, and where (rad), until the gate
+        # takes them (watchdog_stops) to go on from there
+        self._stopped: dict[str, float] = {}
         self.torque_report: TorqueReport | None = None
         self._t_fed: float | None = None
         self._suspects: dict[int, list[str]] = {}  # id -> causes of its failed probes so far
@@ -640,24 +643,25 @@ class DynamixelBackend(SafeExit):
         log.warning("%s answers again: set up (torque off) and read again", self.who(n))
 
     # -- the Bus Watchdog --
-    def _check_watchdog(self) -> None:
+    def _check_watchdog(self) -> set[str]:
         """The host has been silent for most of the watchdog time (it stalled): find the servos
         whose watchdog fired (they stopped), clear it, set their goal to where they stopped and
         re-arm it; goals would be refused until then. A few transfers for the whole bus (one
         group read, two broadcast writes, one position read, one group write), so that the first
-        servo cleared is not starved again while the last is seen to."""
+        servo cleared is not starved again while the last is seen to. Returns the servos
+        recovered."""
         if self._t_fed is None:
-            return
+            return set()
         silent = self.clock() - self._t_fed
         if silent < 0.8 * self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 1000.0:
-            return
+            return set()
         bus = self.bus
         assert bus is not None
         self._settle()
         res = self._wd.read()
         fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
         if not fired:
-            return
+            return set()
         spec = next(iter(self.specs.values()))
         bus.broadcast_write(Reg.BUS_WATCHDOG, 0, spec)
         self._read_fast(self.clock())
@@ -667,6 +671,7 @@ class DynamixelBackend(SafeExit):
             if n in self._state:
                 lo, hi = self.tick_limits[n]
                 ticks[sid] = min(max(self.units[n].to_ticks(self._state[n].position), lo), hi)
+                self._stopped[n] = self.units[n].to_rad(ticks[sid])
         self._writer.write(ticks)
         bus.broadcast_write(Reg.BUS_WATCHDOG, self.watchdog_units, spec)
         names = [self.names_by_id[i] for i in fired]
@@ -675,6 +680,17 @@ class DynamixelBackend(SafeExit):
                     "(safety.bus_watchdog_ms %g): cleared, goal set to where each stopped, re-armed; "
                     "playback goes on from there", len(names), ", ".join(names), silent * 1000.0,
                     self.rig.safety.bus_watchdog_ms)
+        return set(names)
+
+    def watchdog_stops(self) -> dict[str, float]:
+        """The servos a recovery found stopped by their Bus Watchdog since the last call, with
+        where each stopped (rad, its goal now). The gate goes on from there: its last command is
+        where the servo was going, and the servo may have stood still while it advanced (the host
+        kept sending, the servos did not hear it, and their goals refused the writes), so the next
+        command stepped from it jumped the goal by all that way (17 speed caps in one write,
+        tests/robot/test_watchdog.py)."""
+        out, self._stopped = self._stopped, {}
+        return out
 
     # -- Backend --
     def _require(self) -> Bus:
@@ -771,9 +787,11 @@ class DynamixelBackend(SafeExit):
         port = getattr(self.bus, "port", None)
         if hasattr(port, "io_max_s"):
             port.io_max_s = port.wait_s = 0.0  # type: ignore[union-attr]
-        self._check_watchdog()
+        stopped = self._check_watchdog()
         ticks = {}
         for n in self._names(targets):
+            if n in stopped:
+                continue  # found stopped in this frame: it holds there (the target came from elsewhere)
             lo, hi = self.tick_limits[n]
             # the last line of defence: never a tick outside the rig's range
             ticks[self.ids[n]] = min(max(self.units[n].to_ticks(float(targets[n])), lo), hi)

@@ -123,6 +123,17 @@ class SimChain:
             else:
                 self.faults.vanish_at[dxl_id] = at
 
+    def fire_watchdogs(self) -> None:
+        """Every servo with its Bus Watchdog armed and torque on stops now, as if the host had
+        gone quiet for the watchdog time, while the host itself saw no gap: what a pty's tty
+        worker, stalled on a loaded machine, does when it hands the servos 100 ms of packets late
+        and at once (the host's own clock, which triggers its recovery, saw no stall)."""
+        with self.lock:
+            self._catch_up()
+            for s in self.servos.values():
+                if s._watchdog_deadline() is not None:
+                    s._fire_watchdog()
+
     def is_present(self, dxl_id: int) -> bool:
         return dxl_id in self.servos and dxl_id not in self.faults.vanished
 

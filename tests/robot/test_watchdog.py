@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
@@ -101,6 +102,44 @@ def test_after_the_host_stalls_the_stopped_servos_are_cleared_and_rearmed(sim_ri
         sim_rig.frames(gate, 30, lambda k: {"jaw": -0.1})
         assert sim_rig.chain.servo(jaw).get(Reg.GOAL_POSITION) != before  # goals are taken again
         assert gate.mode == "running" and gate.fault is None
+
+
+def test_servos_stopped_while_the_host_kept_sending_go_on_from_where_they_stopped(sim_rig, rig) -> None:
+    """The servos' watchdogs fire while the host sees no gap of its own (a loaded pty's tty worker
+    handed them 100 ms of packets late: the output process's limits-and-caps test under two CPU
+    hogs, 5 of 25 runs): their goals refuse the writes while the gate's commands go on, and the
+    host's recovery (after its own next stall) set each goal to where it stopped, then wrote the
+    gate's command stepped from where that servo was never going: 17 speed caps in one write.
+    Now every goal from the recovery on is within one frame's cap of the one before."""
+    names = [s.name for s in rig.servos]
+    lo, hi = np.array([s.min for s in rig.servos]), np.array([s.max for s in rig.servos])
+    cap = np.array([s.max_speed for s in rig.servos]) / rig.frame_rate + 1.5 * 2 * math.pi / 4096
+
+    def sweep(k: int) -> dict[str, float]:  # limit to limit at full speed
+        return dict(zip(names, (hi if (k // 40) % 2 == 0 else lo).tolist()))
+
+    def goals() -> np.ndarray:
+        return np.array([gate.backend.units[s.name].to_rad(sim_rig.chain.servo(s.id).get(Reg.GOAL_POSITION))
+                         for s in rig.servos])
+
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 60, sweep)
+        sim_rig.chain.fire_watchdogs()
+        frozen = goals()
+        sim_rig.frames(gate, 20, lambda k: sweep(k + 60))
+        assert np.array_equal(goals(), frozen)       # refused: the host did not know
+        assert gate.backend.watchdog_recoveries == []
+        sim_rig.sleep(0.12)                           # the host's own stall: now it looks
+        seen = [frozen]
+        for k in range(30):
+            sim_rig.frames(gate, 1, lambda _: sweep(k + 80))
+            seen.append(goals())
+        assert len(gate.backend.watchdog_recoveries) == 1 and gate.fault is None
+    step = np.abs(np.diff(np.array(seen), axis=0))
+    assert np.all(step <= cap), f"a goal jumped {np.max(step / cap):.1f} speed caps after the recovery"
+    # and it plays on from there: every servo went toward its new target (hi), or reached it
+    assert np.all((np.abs(seen[-1] - hi) < np.abs(frozen - hi) - cap) | (np.abs(seen[-1] - hi) <= cap))
 
 
 def test_a_watchdog_left_fired_by_a_killed_run_is_cleared_at_connect(sim_rig) -> None:
