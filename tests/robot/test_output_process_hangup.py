@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -44,3 +45,64 @@ def test_a_signal_to_the_whole_process_group_leaves_the_servos_torque_off(rig, s
             if parent.poll() is None:
                 parent.kill()
                 parent.wait(10)
+
+
+# How late a pty hands the chain what the host wrote, on a loaded 2-core host: gaps of up to 146 ms
+# between packets reaching the chain beside two CPU hogs (session 27, load 6-10); no real servo's
+# line has this, a USB adapter's transmit path does not go through the tty worker.
+PTY_LATE_S = 0.2
+
+
+def test_sigkill_of_the_whole_group_leaves_the_servos_stopped_by_their_watchdog_torque_on(rig):
+    """SIGKILL to every process of ``nsa live --backend dynamixel`` (systemd after its stop timeout,
+    ``kill -9 -PGID``): nothing is left to switch torque off, and docs/JSON.md says the servos' own
+    Bus Watchdog stops them, torque on. On the simulated chain's control table (address 98, units
+    of 20 ms): armed at 100 ms by the shipped rig, every servo stops within that time of the last
+    packet it heard, holds torque where it stopped (it does not drop, it does not move on), and
+    refuses goal writes until a host writes 0 there, which the next connect does."""
+    from robot.dynamixel.backend import DynamixelBackend
+    from robot.dynamixel.tables import BUS_WATCHDOG_FIRED, Reg
+    from robot.simulated.protocol import ERR_ACCESS
+
+    chain = goal_chain(rig)
+    limit_s = rig.safety.bus_watchdog_ms / 1000.0
+    units = rig.safety.bus_watchdog_ms // 20
+    with PtyChain(chain, realtime=True) as pty:
+        parent = subprocess.Popen([sys.executable, "-c", PARENT, pty.path], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            child = int(parent.stdout.readline().split()[0])
+            jaw = rig.servo("jaw").id
+            assert wait_for(lambda: chain.servo(jaw).torque, 30), parent.stderr.read()
+            assert wait_for(lambda: len(chain.goals) > 30, 10)      # it is playing
+            # armed (a servo may have fired already: a loaded pty hands it packets 100+ ms late)
+            assert all(chain.servo(s.id).get(Reg.BUS_WATCHDOG) in (units, BUS_WATCHDOG_FIRED) for s in rig.servos)
+            os.killpg(parent.pid, signal.SIGKILL)
+            t_kill = pty.clock()
+            parent.communicate(timeout=30)
+            assert wait_for(lambda: not _alive(child), 5.0) is not None, "the output process outlived SIGKILL"
+            assert wait_for(lambda: all(chain.servo(s.id).watchdog_fired for s in rig.servos), 2.0) is not None
+            time.sleep(0.05)
+            held = {s.name: chain.servo(s.id).get(Reg.PRESENT_POSITION) for s in rig.servos}
+            time.sleep(0.5)
+            for s in rig.servos:
+                sv = chain.servo(s.id)
+                # stopped within the watchdog time of the last packet it heard, which left the host
+                # before the kill (a pty's tty worker may hand it over up to PTY_LATE_S later)
+                assert sv.watchdog_fired_at <= t_kill + limit_s + PTY_LATE_S, (s.name, sv.watchdog_fired_at - t_kill)
+                assert sv.torque and sv.get(Reg.BUS_WATCHDOG) == BUS_WATCHDOG_FIRED, s.name
+                assert abs(sv.get(Reg.PRESENT_POSITION) - held[s.name]) <= 2, s.name   # it holds still
+                goal = sv.get(Reg.GOAL_POSITION)
+                assert sv.write(116, (goal + 100).to_bytes(4, "little")) == ERR_ACCESS, s.name
+                assert sv.get(Reg.GOAL_POSITION) == goal
+        finally:
+            if parent.poll() is None:
+                parent.kill()
+                parent.wait(10)
+        # the next program on the bus clears it (and arms it again) at connect
+        with DynamixelBackend(rig, pty.path) as backend:
+            assert all(chain.servo(s.id).get(Reg.BUS_WATCHDOG) == units for s in rig.servos)
+            backend.enable_torque(["jaw"])
+            before = chain.servo(jaw).get(Reg.GOAL_POSITION)
+            backend.write_targets({"jaw": backend.units["jaw"].to_rad(before) + 0.05})
+            assert chain.servo(jaw).get(Reg.GOAL_POSITION) != before   # goals are taken again
