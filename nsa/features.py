@@ -32,6 +32,14 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   takes the nearer of the two). A gain changes no feature (to rounding); a frame of digital silence
   with nothing heard before it reads 0 in every column, as under front end 2. ``floor`` remains
   only the floor of ``energy = "absolute"``'s absolute reading.
+* **No absolute level, except right after digital silence** (``floors = "relative-gated"``, V4,
+  opt-in): ``"relative"``'s cepstra everywhere, and its energy column wherever the floor's window
+  (the last ``floor_window_s``) holds no frame of digital silence; where it holds one, the energy
+  column is ``"absolute"``'s (over front end 2's floor, never below ``min_floor_dbfs``)
+  (:class:`SilenceGatedFloor`). A noise gate closes between the sounds it passes, so a gated voice
+  reads against the pin throughout and keeps its event; a recording with no digital silence is
+  gain-free in every column. Right after digital silence a gain moves the energy column as under
+  front end 2, and a noise floor above ``min_floor_dbfs`` there reads over the pin.
 * **Level-relative band floor** (``level_floor_db`` > 0, off by default): before the log,
   each mel band is raised to ``level_floor_db`` dB below the recent level (the maximum of the
   mean band power over the last ``level_window_s``, causal, like the noise floor). What lies
@@ -98,7 +106,9 @@ class MfccConfig:
     energy: str = "floor"  # "floor": band energy relative to the tracked floor; "absolute"
     min_floor_dbfs: float = -70.0
     # "absolute": the noise floor never below min_floor_dbfs, mel bands floored at ``floor`` (front end
-    # 2 as first shipped); "relative": no absolute level anywhere (gain-free; the module docstring)
+    # 2 as first shipped); "relative": no absolute level anywhere (gain-free; the module docstring);
+    # "relative-gated": "relative" but for floor_window_s after digital silence, where the energy
+    # column is "absolute"'s (a noise-gated voice keeps its event)
     floors: str = "absolute"
     floor_window_s: float = 4.0
     cmvn: str = "none"  # "event": normalise cepstra per event (offline) / running (live); "none"
@@ -125,8 +135,8 @@ class MfccConfig:
             raise InputError(f"unknown MFCC option(s) {unknown}; expected some of {sorted(known)}",
                              field="features")
         conf = cls(**merged)
-        if conf.floors not in ("absolute", "relative"):
-            raise InputError(f"unknown floors {conf.floors!r}; expected 'absolute' or 'relative'",
+        if conf.floors not in FLOORS:
+            raise InputError(f"unknown floors {conf.floors!r}; expected one of {list(FLOORS)}",
                              field="features.floors")
         if conf.energy not in ("floor", "absolute"):
             raise InputError(f"unknown energy {conf.energy!r}; expected 'floor' or 'absolute'",
@@ -142,6 +152,10 @@ class MfccConfig:
             raise InputError(f"unknown cmvn {conf.cmvn!r}; expected 'event' or 'none'",
                              field="features.cmvn")
         return conf
+
+
+# The ``floors`` values (the module docstring): front end 2 as first shipped, V3, V4.
+FLOORS = ("absolute", "relative", "relative-gated")
 
 
 # Options added after front end 2's first model files, with the values those files ran with (off):
@@ -292,7 +306,7 @@ class _Kernel:
         c = self.cfg
         if frames.shape[0] == 0:
             return np.zeros(0), np.zeros((0, c.numcep)), np.zeros(0, bool)
-        if c.floors == "relative":
+        if c.floors != "absolute":  # "relative" and "relative-gated" share the gain-free kernel
             assert state is not None, "floors = 'relative' needs the kernel's state"
             return self._relative(frames, state)
         pspec = powspec(frames * self.window, self.nfft) * self.nfft  # |X|^2
@@ -461,16 +475,53 @@ class Enhancer:
         return out
 
 
-def _energy_column(log_e: np.ndarray, silent: np.ndarray | None, floor: NoiseFloor, cfg: MfccConfig) -> np.ndarray:
+class _RecentSilence(_SlidingExtreme):
+    """1 where a frame of the last ``window_s`` held digital silence (a sliding maximum of the mark)."""
+
+    _largest = True
+
+
+class SilenceGatedFloor:
+    """The energy column's floor with ``floors = "relative-gated"``: where the last ``window_s`` of
+    frames (the floor's own window, the frame itself included) hold a frame of digital silence, front
+    end 2's floor (the minimum of the band energy floored at ``floor``, never below ``min_dbfs``: the
+    pin a gated voice reads against); elsewhere ``"relative"``'s (the minimum, no absolute level).
+
+    A noise gate closes between the sounds it passes, so a gated voice never leaves the span and its
+    column is front end 2's throughout (``"relative"``'s floor there is the voice's own quietest
+    passed frame: no event). A recording with no digital silence never enters it and no gain moves
+    its column. Inside the span front end 2's artefacts stay: the column moves with a gain, and a
+    noise floor above ``min_dbfs`` right after digital silence reads over the pin (item 6 above
+    -70 dBFS is then the detector's). ``push`` is causal, so streaming equals batch."""
+
+    def __init__(self, fps: float, min_dbfs: float, window_s: float, floor: float):
+        self.relative = NoiseFloor(fps, -math.inf, window_s)
+        self.pinned = NoiseFloor(fps, min_dbfs, window_s)
+        self.recent_silence = _RecentSilence(fps, window_s)
+        self.log_floor = math.log(floor)
+
+    def push(self, log_e: np.ndarray, silent: np.ndarray | None) -> np.ndarray:
+        assert silent is not None, "floors = 'relative-gated' needs the kernel's digital-silence mark"
+        relative = self.relative.push(log_e, silent)
+        pinned = self.pinned.push(np.maximum(log_e, self.log_floor))  # front end 2's band energy and floor
+        after_silence = self.recent_silence.push(silent.astype(float)) > 0
+        return np.where(after_silence, pinned, relative)
+
+
+def _energy_column(log_e: np.ndarray, silent: np.ndarray | None, floor: NoiseFloor | SilenceGatedFloor,
+                   cfg: MfccConfig) -> np.ndarray:
     if cfg.energy == "absolute":  # an absolute reading: ``floor`` keeps digital silence finite
         return np.maximum(log_e, math.log(cfg.floor))
     # -inf (digital silence, or a floor not known yet: +inf) reads 0, at the floor
     return np.maximum(log_e - floor.push(log_e, silent), 0.0)
 
 
-def _noise_floor(fps: float, cfg: MfccConfig) -> NoiseFloor:
+def _noise_floor(fps: float, cfg: MfccConfig) -> NoiseFloor | SilenceGatedFloor:
     """The energy column's tracker: no minimum with ``floors = "relative"`` (digital silence is
-    skipped instead, so a noise floor after it is its own floor at any level)."""
+    skipped instead, so a noise floor after it is its own floor at any level); front end 2's after
+    digital silence and that one elsewhere with ``"relative-gated"``."""
+    if cfg.floors == "relative-gated":
+        return SilenceGatedFloor(fps, cfg.min_floor_dbfs, cfg.floor_window_s, cfg.floor)
     return NoiseFloor(fps, -math.inf if cfg.floors == "relative" else cfg.min_floor_dbfs, cfg.floor_window_s)
 
 

@@ -1,6 +1,6 @@
 """Every cache keyed by the front end rebuilds when the front end changes: a bank, a world-adapted
 bank, a classifier or featurised clips made with front end 2's floors (``floors = "absolute"``)
-are never served to ``floors = "relative"``, and the other way round."""
+are never served to ``floors = "relative"`` or ``"relative-gated"``, nor any of them to another."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from nsa.hmm.bank_classifier import classifier_path, clips_path
 from nsa.hmm.train import default_bank_folder, train_bank
 from nsa.hmm.world_bank import world_bank_path
 
-FLOORS = ("absolute", "relative")
+FLOORS = ("absolute", "relative", "relative-gated")
 
 
 @pytest.fixture(scope="module")
@@ -41,14 +41,14 @@ def test_the_default_bank_folder_follows_the_front_end(small_corpus: Path, monke
     for floors in FLOORS:
         monkeypatch.setattr(train_mod, "features_config", lambda f=floors: MfccConfig(floors=f))
         folders.add(default_bank_folder(small_corpus))
-    assert len(folders) == 2
+    assert len(folders) == len(FLOORS)
 
 
 def test_the_world_bank_classifier_and_clips_follow_the_front_end(banks, tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("NSA_CACHE", str(tmp_path))
-    assert world_bank_path(banks["absolute"]) != world_bank_path(banks["relative"])
-    assert classifier_path(banks["absolute"]) != classifier_path(banks["relative"])
-    assert len({clips_path("voice-world", "world v4", MfccConfig(floors=f)) for f in FLOORS}) == 2
+    assert len({world_bank_path(banks[f]) for f in FLOORS}) == len(FLOORS)
+    assert len({classifier_path(banks[f]) for f in FLOORS}) == len(FLOORS)
+    assert len({clips_path("voice-world", "world v4", MfccConfig(floors=f)) for f in FLOORS}) == len(FLOORS)
 
 
 def test_the_world_bank_key_reads_the_front_end_itself(banks, tmp_path: Path, monkeypatch) -> None:
