@@ -77,7 +77,9 @@ def ping(rig: RigConfig, port: str | None = None, baud: int | None = None, ids: 
             row: dict[str, Any] = {"id": i, "servo": bus.names.get(i)}
             t0 = time.monotonic()
             try:
-                number = bus.ping(i, retries=0)
+                # the bus's own tries: one reply lost (or late: a loaded host's tty worker hands a
+                # USB adapter's or a pty's bytes over late) is not a servo gone ("check the cable")
+                number = bus.ping(i)
             except CommError as e:
                 row.update(ok=False, error=str(e))
                 rows.append(row)

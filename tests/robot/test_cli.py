@@ -277,6 +277,18 @@ def test_a_refused_real_time_priority_still_serves(rig, monkeypatch) -> None:
     assert row["ok"] and row["servo"] == "jaw" and chain.servo(4).get(Reg.MODEL_NUMBER) == 1020
 
 
+def test_ping_finds_a_servo_whose_first_reply_is_lost(rig) -> None:
+    # one try only: a lost or late reply said "no status packet ... check the cable and the baud
+    # rate" for a servo that answers; beside two CPU hogs a normal-priority chain (the refused-
+    # priority test above, the README's `nsa servo simulate` for a user without root) lost 2 of 25
+    chain = SimChain.from_rig(rig)
+    with PtyChain(chain, realtime=True) as pty:
+        chain.drop_replies(4, 1)
+        r = nsa("servo", "ping", "--port", pty.path, "--id", "4", "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert json.loads(r.stdout)["servos"][0]["ok"] and chain.stats.packets["PING"] >= 2
+
+
 def test_calibrate_at_end_of_input_is_one_line_with_the_servos_safe(pty_chain, tmp_path) -> None:
     chain, pty = pty_chain
     rig_file = tmp_path / "rig.toml"
