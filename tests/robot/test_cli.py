@@ -267,14 +267,26 @@ def test_a_refused_real_time_priority_still_serves(rig, monkeypatch) -> None:
     def refuse(*_: object) -> None:
         raise PermissionError(1, "Operation not permitted")
 
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler
+
+    from robot.dynamixel.port import NsaPortHandler
+
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     chain = SimChain.from_rig(rig)
     with PtyChain(chain, realtime=True) as pty:
         assert not pty.realtime_granted
-        r = nsa("servo", "ping", "--port", pty.path, "--id", "4", "--json")
-    assert pty.error is None and r.returncode == 0, r.stderr
-    row = json.loads(r.stdout)["servos"][0]
-    assert row["ok"] and row["servo"] == "jaw" and chain.servo(4).get(Reg.MODEL_NUMBER) == 1020
+        # What is tested is that it answers, so the client waits as long as a normal-priority
+        # server may take on a loaded host (robot.md says its replies come late; beside two CPU
+        # hogs, load 9-15, `nsa servo ping` with its 34 ms per try saw none in 3 tries, 1 of 7
+        # runs): 0.5 s latency timer -> ~1 s per try.
+        port = NsaPortHandler(pty.path, latency_ms=500.0)
+        assert port.openPort() and port.setBaudRate(rig.bus.baudrate)
+        try:
+            model, result, error = PacketHandler(2.0).ping(port, 4)
+        finally:
+            port.closePort()
+    assert pty.error is None and result == COMM_SUCCESS and error == 0, (result, error)
+    assert model == 1020 == chain.servo(4).get(Reg.MODEL_NUMBER)   # the jaw's XM430-W350
 
 
 def test_ping_finds_a_servo_whose_first_reply_is_lost(rig) -> None:
