@@ -107,7 +107,7 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
     from nsa.corpus.default import default_corpus_path
     from nsa.hmm.bank import Bank
     from nsa.hmm.bank_classifier import classifier_path, prefix_gate_path
-    from nsa.hmm.train import BANK_FILE, DEFAULT_MODELS, default_bank_folder
+    from nsa.hmm.train import BANK_FILE, DEFAULT_MODELS, default_bank_folder, is_default_model
     from nsa.hmm.world_bank import world_bank_path
 
     uses = DefaultUses()
@@ -132,6 +132,8 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
         if prefix_gate:
             uses.names[prefix_gate_path(bank).name] = f"the {model!r} bank's live speech prefix gate"
     for model in models:
+        if is_default_model(model):
+            continue  # named above
         bank = Bank.load(model)
         uses.names.setdefault(classifier_path(bank).name, f"{model}'s default classifier")
         derived.append(classifier_path(bank))

@@ -151,6 +151,7 @@ def test_the_json_documents_are_the_documented_ones(tmp_path, monkeypatch, capsy
     _check(doc, _section("`nsa cache prune"), "nsa cache prune")
     assert doc["removed"] and all(set(r) == {"name", "kind", "bytes"} for r in doc["removed"])
     assert (tmp_path / "corpus-v1-p8-t8-s0").is_dir()  # a dry run removes nothing
+    assert main(["cache", "list", "--model", "default-tracks"]) == 0  # a default's name is no file to load
 
 
 def _link_tree(src: Path, dst: Path) -> None:
