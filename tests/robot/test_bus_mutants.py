@@ -318,3 +318,69 @@ def test_a_group_read_that_ended_lets_the_port_drop_stale_input_again(sim_rig) -
     assert sim_rig.port.keep_input
     assert reader.collect().missing == []
     assert not sim_rig.port.keep_input and not reader.open
+
+
+def test_a_servo_taken_out_of_the_group_reads_is_no_longer_asked(sim_rig, monkeypatch) -> None:
+    """A servo whose replies come garbled is taken out of the group reads: the SYNC_READ no longer
+    names it, so its garbled reply no longer comes between the others' (where its bytes can break
+    the framing of the replies after it), and the reads no longer wait for it; once it answers PING
+    again it is asked again. Session 27 listing: kills bus 445, 446 (the condition around the
+    SDK's removeParam deleted, or inverted) and 447 (removeParam deleted)."""
+    chain = sim_rig.chain
+    asked: list[set[int]] = []
+    handle = chain._handle
+
+    def record(pkt):
+        if pkt.name == "SYNC_READ":
+            asked.append(set(pkt.params[4:]))
+        return handle(pkt)
+
+    monkeypatch.setattr(chain, "_handle", record)
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 10, lambda k: {})
+        assert all(7 in ids for ids in asked)
+        chain.corrupt_replies(7, 10_000)  # corner_l_pull: every reply fails its CRC
+        sim_rig.frames(gate, 1, lambda k: {})
+        n = len(asked)
+        sim_rig.frames(gate, 30, lambda k: {})
+        assert len(asked) > n and not any(7 in ids for ids in asked[n:]), asked[n:]
+        assert all(ids == set(chain.servos) - {7} for ids in asked[n:])
+        chain.faults.corrupt.clear()          # it answers again: looked for every REPROBE_S
+        sim_rig.frames(gate, int(1.5 * sim_rig.rig.frame_rate), lambda k: {})
+        assert 7 in asked[-1]
+
+
+def test_a_bus_error_names_the_servo_and_the_stats_say_what_happened(sim_rig) -> None:
+    """The error a user reads names the servo as the rig does and its id (bus 1, 92: 'servo None:'
+    or no name at all), an id the rig does not name by its id alone; ``as_dict`` (the stats JSON of
+    replay, live and the output process) has the counts (bus 75: None)."""
+    sim_rig.port.baudrate = sim_rig.chain.baudrate
+    assert sim_rig.port.openPort()
+    models = {s.id: model_spec(s.model) for s in sim_rig.rig.servos}
+    bus = DynamixelBus(sim_rig.port, models, names={s.id: s.name for s in sim_rig.rig.servos}, retries=1)
+    sim_rig.chain.drop_replies(JAW, 2)
+    with pytest.raises(CommError, match=r"^servo jaw \(id 4\): PING failed") as err:
+        bus.ping(JAW)
+    assert err.value.servo == "jaw"
+    sim_rig.chain.drop_replies(NECK_ROLL, 2)
+    with pytest.raises(CommError, match=r"^servo id 3: PING failed"):
+        DynamixelBus(sim_rig.port, models, retries=1).ping(NECK_ROLL)
+    stats = bus.stats.as_dict()
+    assert stats["retries"] == 1 and stats["timeouts"] == {JAW: 2} and stats["corrupt"] == {}
+    assert stats["transfers"] >= 1
+
+
+def test_torque_off_after_a_transfer_an_interrupt_cut_short_reaches_every_servo(sim_rig) -> None:
+    """Ctrl-C outside a guarded call (between the SDK's send and its read) leaves the SDK's port
+    "in use": torque off frees it first (``free_port``). Without (bus 96, session 27 listing) the
+    broadcast torque-off was refused as "port busy", taken for a port that failed, and no servo
+    was even asked: torque stayed on all 18, "torque off: 0/18 servos confirmed"."""
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 5, lambda k: {"jaw": 0.1})
+        assert all(s.torque for s in sim_rig.chain.servos.values())
+        sim_rig.port.is_using = True      # what the cut-short transfer left
+        gate.backend.disable_torque()
+        assert gate.backend.torque_report.line() == "torque off: 18/18 servos confirmed"
+        assert not any(s.torque for s in sim_rig.chain.servos.values())
