@@ -82,7 +82,7 @@ def test_sigkill_of_the_whole_group_leaves_the_servos_stopped_by_their_watchdog_
             parent.communicate(timeout=30)
             assert wait_for(lambda: not _alive(child), 5.0) is not None, "the output process outlived SIGKILL"
             assert wait_for(lambda: all(chain.servo(s.id).watchdog_fired for s in rig.servos), 2.0) is not None
-            time.sleep(0.05)
+            time.sleep(0.2)   # braking from the speed it had when it fired is over
             held = {s.name: chain.servo(s.id).get(Reg.PRESENT_POSITION) for s in rig.servos}
             time.sleep(0.5)
             for s in rig.servos:
