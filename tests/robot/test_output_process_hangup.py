@@ -105,4 +105,5 @@ def test_sigkill_of_the_whole_group_leaves_the_servos_stopped_by_their_watchdog_
             backend.enable_torque(["jaw"])
             before = chain.servo(jaw).get(Reg.GOAL_POSITION)
             backend.write_targets({"jaw": backend.units["jaw"].to_rad(before) + 0.05})
-            assert chain.servo(jaw).get(Reg.GOAL_POSITION) != before   # goals are taken again
+            # goals are taken again (a SYNC_WRITE has no reply: the chain takes it when the pty hands it over)
+            assert wait_for(lambda: chain.servo(jaw).get(Reg.GOAL_POSITION) != before, 2.0) is not None
