@@ -661,6 +661,27 @@ def mfcc(samples: np.ndarray, sr: int, fps: float = 60, n_frames: int | None = N
     return A if raw else normalise(A, conf)
 
 
+def digital_silence(samples: np.ndarray, sr: int, fps: float = 60, n_frames: int | None = None,
+                    config: MfccConfig | Mapping[str, Any] | None = None, **cfg: Any) -> np.ndarray:
+    """Per frame of :func:`mfcc` (the same frames): does its window hold ``ZERO_RUN_S`` of exact
+    zeros? What the event detector reads as a mute (``nsa.live.events``); under ``floors =
+    "absolute"`` no feature depends on it. ``StreamingMfcc.silent`` is the streaming twin."""
+    conf = MfccConfig.resolve(config, **cfg)
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim != 1:
+        raise InputError(f"expected mono samples (n,), got shape {x.shape}", field="samples")
+    win, pad, _ = _layout(sr, fps, conf)
+    n = frame_count(x.size, sr, fps) if n_frames is None else int(n_frames)
+    if n < 0:
+        raise InputError(f"n_frames must be >= 0, got {n}", field="n_frames")
+    starts = frame_start(np.arange(n), sr, fps)
+    y = np.zeros(max(int(starts[-1]) + win if n else 0, pad + x.size))
+    y[pad: pad + x.size] = _preemphasis(x, conf.preemph, 0.0)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    return _holds_digital_silence(y[starts[:, None] + np.arange(win)[None, :]], int(round(ZERO_RUN_S * sr)))
+
+
 class StreamingMfcc:
     """Incremental front end: ``push`` blocks of any size, get the frames they complete.
 
@@ -701,6 +722,16 @@ class StreamingMfcc:
         self._floor = _noise_floor(self.fps, self.config)
         self._state = self._k.state()
         self.cmvn = RunningCmvn(self.config, self._cmvn_prior)
+        self._marks_of: np.ndarray = np.zeros(0, dtype=bool)  # the last frames returned, or their marks
+
+    @property
+    def silent(self) -> np.ndarray:
+        """Which of the frames the last ``push``/``flush`` returned hold digital silence (as
+        :func:`digital_silence`): the event detector's mutes. Computed when asked (they are opt-in);
+        no feature value depends on it under ``floors = "absolute"``."""
+        if self._marks_of.ndim == 1:
+            return self._marks_of
+        return _holds_digital_silence(self._marks_of, int(round(ZERO_RUN_S * self.sr)))
 
     def reset_cmvn(self) -> None:
         """An event starts: its cepstra are normalised by its own statistics from here on."""
@@ -717,9 +748,12 @@ class StreamingMfcc:
             starts.append(s)
             t += 1
         if not starts:
+            self._marks_of = np.zeros(0, dtype=bool)
             return np.zeros((0, self.dim))
         idx = np.asarray(starts)[:, None] - self._base + np.arange(self._k.win)[None, :]
-        log_e, out, silent = self._k(self._buf[idx], self._state)
+        frames = self._buf[idx]
+        log_e, out, silent = self._k(frames, self._state)
+        self._marks_of = frames if silent is None else silent
         out[:, 0] = _energy_column(log_e, silent, self._floor, self.config)
         self._t = t
         keep_from = int(frame_start(t, self.sr, self.fps)) - self._base
@@ -743,6 +777,7 @@ class StreamingMfcc:
         """Frames still owed for the audio pushed so far, computed on zero padding at the end."""
         n = frame_count(self._n_in, self.sr, self.fps)
         if n <= self._t:
+            self._marks_of = np.zeros(0, dtype=bool)
             return np.zeros((0, self.dim))
         last = int(frame_start(n - 1, self.sr, self.fps)) + self._k.win
         short = last - (self._base + self._buf.size)

@@ -144,8 +144,10 @@ class LivePipeline:
         self.times = StageTimes(STAGES)
         self._synths: dict[tuple[str, bool], FixedLagSynthesizer] = {}
         d = self.mfcc.dim
-        self._event_buf = np.zeros((self.detector.max_event + self.detector.attack + 1, d))
-        self._preroll = np.zeros((self.detector.attack + 1, d))
+        # an onset is decided up to ``lookback`` frames after it (the attack; after digital silence,
+        # a gated stretch and its mute): the preroll holds them
+        self._event_buf = np.zeros((self.detector.max_event + self.detector.lookback + 1, d))
+        self._preroll = np.zeros((self.detector.lookback + 1, d))
         self._first = max(3, int(round(self.cfg.first_s * self.fps)))
         # 0: no provisional choice; else the frames it is made on (the onset's preroll at least;
         # a classifier's clip statistics need 3)
@@ -299,12 +301,12 @@ class LivePipeline:
         self._start_blend(n)
 
     # -- one motion frame ------------------------------------------------------------------------
-    def process_frame(self, a: np.ndarray, arrival: float) -> np.ndarray:
+    def process_frame(self, a: np.ndarray, arrival: float, silent: bool = False) -> np.ndarray:
         """Advance the state by one frame of MFCCs ``a`` and send one command; returns what the
         gate wrote (rad, ``names`` order). ``arrival``: when the frame's last audio came (NaN:
-        unknown)."""
+        unknown); ``silent``: the frame holds digital silence (``StreamingMfcc.silent``)."""
         t0 = self.clock()
-        change = self._detect(a)
+        change = self._detect(a, silent)
         t = self._lap("detect", t0)
         if self._ev is not None and change != "offset":
             self._poll_selection()
@@ -330,10 +332,10 @@ class LivePipeline:
         self.times.record(stage, now - since)
         return now
 
-    def _detect(self, a: np.ndarray) -> str | None:
+    def _detect(self, a: np.ndarray, silent: bool = False) -> str | None:
         """Push the frame to the detector; an onset opens an event with the frames that led to it."""
         det = self.detector
-        change = det.push(a[0])
+        change = det.push(a[0], silent)
         pre = self._preroll
         pre[:-1] = pre[1:]
         pre[-1] = a
@@ -584,6 +586,7 @@ class LivePipeline:
         t0 = self.clock()
         n = source.read_into(buf)
         frames = self.mfcc.push(buf[:n])
+        silent = self.mfcc.silent if self.detector.mute else None  # marks only for the opt-in mutes
         if self._recording is not None:
             self._recording.add_audio(buf[:n])
         if len(frames):
@@ -591,7 +594,7 @@ class LivePipeline:
         done0 = self.mfcc.frames_out - len(frames)
         for k, a in enumerate(frames):
             last_sample = int(frame_start(done0 + k + 1, self.bank.sr, self.fps)) - 1
-            self.process_frame(a, source.ring.arrival_time(last_sample))
+            self.process_frame(a, source.ring.arrival_time(last_sample), silent is not None and bool(silent[k]))
             if max_frames is not None and self.t >= max_frames:
                 break
         return n

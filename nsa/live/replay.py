@@ -169,6 +169,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     (opt-in, ``synthesize_event``): each animated event's room and noise compensation, recorded
     as the event's ``compensation`` (the condition chosen and the candidates compared).
     """
+    from nsa.features import digital_silence
     from nsa.live.events import EventDetector, detect_events
 
     A = bank.audio_features(samples)
@@ -178,7 +179,10 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     events = []
     capped = 0
     first: dict[str, Any] | None = None
-    for ev in detect_events(A[:, 0], EventDetector(fps=fps, **dict(detect or {}))):
+    detector = EventDetector(fps=fps, **dict(detect or {}))
+    # the mutes' digital-silence marks (``[detect] mute_s``, off by default: nsa.live.events)
+    silent = digital_silence(samples, bank.sr, fps, len(A), bank.features) if detector.mute else None
+    for ev in detect_events(A[:, 0], detector, silent):
         Ae = A[ev.onset:ev.offset]
         choice = choose_model(bank, Ae, classifier, bank_weight)
         animated = (choice.model is not None and choice.action not in ("other", "unknown")
