@@ -19,6 +19,7 @@ Features are the shipped front end's (``features_config()``); the detector's set
 ``[detect]`` of config/live.toml, plus ``mute_s``/``gate_hold_s`` for D.
 
     python bench/bench_mute.py --only design floors corpus heldout dropouts latency [--json FILE]
+    python bench/bench_mute.py --only floors dropouts --plain --floors relative-gated  # a front end pinned
 """
 
 from __future__ import annotations
@@ -70,11 +71,23 @@ def run_detector(e: np.ndarray, silent: np.ndarray, **settings: float) -> list[d
     return [{"onset": ev.onset, "offset": ev.offset, "decided": when[ev.onset]} for ev in events]
 
 
-def features(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from nsa.features import digital_silence, mfcc
+# ``--floors``: the front end's ``floors`` pinned for this run (None: config/model.toml's default),
+# so a comparison of front ends never depends on which one is the default at the time.
+FLOORS_PIN: str | None = None
+
+
+def front_end() -> Any:
+    from nsa.features import MfccConfig
     from nsa.hmm.takes import features_config
 
     cfg = features_config()
+    return cfg if FLOORS_PIN is None else MfccConfig.resolve(cfg, floors=FLOORS_PIN)
+
+
+def features(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from nsa.features import digital_silence, mfcc
+
+    cfg = front_end()
     A = mfcc(x, SR, FPS, config=cfg, raw=True)
     return A[:, 0], digital_silence(x, SR, FPS, len(A), cfg)
 
@@ -82,9 +95,8 @@ def features(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def streamed(x: np.ndarray, block: int = 256) -> tuple[np.ndarray, np.ndarray]:
     """The live front end's energy column and marks, pushed in PortAudio-sized blocks."""
     from nsa.features import StreamingMfcc
-    from nsa.hmm.takes import features_config
 
-    m = StreamingMfcc(SR, FPS, features_config(), normalise=False)
+    m = StreamingMfcc(SR, FPS, front_end(), normalise=False)
     cols, marks = [], []
     for i in range(0, len(x), block):
         cols.append(m.push(x[i:i + block])[:, 0])
@@ -299,8 +311,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--only", nargs="+", default=["floors", "corpus", "heldout", "dropouts"],
                     choices=["design", "floors", "corpus", "heldout", "dropouts", "latency"])
     ap.add_argument("--json", default=None, help="write every row here")
+    ap.add_argument("--floors", default=None, choices=["absolute", "relative", "relative-gated"],
+                    help="pin the front end's floors (default: config/model.toml's)")
+    ap.add_argument("--plain", action="store_true", help="only the plain detector (V2: mute_s = 0)")
     args = ap.parse_args(argv)
-    out: dict[str, Any] = {"detect": detect_settings(), "variants": variants()}
+    global FLOORS_PIN
+    FLOORS_PIN = args.floors
+    out: dict[str, Any] = {"detect": detect_settings(), "variants": variants(), "front_end_floors": front_end().floors}
+    print("front end floors:", out["front_end_floors"])
     t0 = time.time()
     if "design" in args.only:
         vs = {"V2": {"mute_s": 0.0}}
@@ -316,11 +334,11 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{v}: lost {len(s['lost'])} {s['lost']} start>0.3 {s['over_0_3s_start']} "
                   f"start {s['gated_start_delay_s']} decided {s['gated_decision_delay_s']} floor events {fl}")
         print("V2 floor events", sum(r["events_V2"] for r in out["design_floors"]))
-    vs = variants()
+    vs = {"V2": variants()["V2"]} if args.plain else variants()
     if "floors" in args.only:
         rows = floor_rows(("zeros-noise", "noise-zeros-noise"), LEVELS, (0, 1, 2), (SR, 16000), vs)
         out["floors"] = rows
-        for col in ("events_V2", "events_V2_stream", "events_D", "events_D_stream"):
+        for col in (f"events_{v}{m}" for v in vs for m in ("", "_stream")):
             print(col, sum(r[col] for r in rows), "clips with any:", sum(r[col] > 0 for r in rows), "of", len(rows))
         print("stream == batch (energy and marks):", sum(r["stream_equals_batch"] for r in rows), "of", len(rows))
     if "dropouts" in args.only:
@@ -328,8 +346,8 @@ def main(argv: list[str] | None = None) -> None:
         out["dropouts"] = rows
         for case in ("dropouts", "mute-dropouts"):
             rs = [r for r in rows if r["case"] == case]
-            print(case, {c: sum(r[c] for r in rs) for c in ("events_V2", "events_V2_stream", "events_D",
-                                                             "events_D_stream")}, "of", len(rs), "clips")
+            print(case, {c: sum(r[c] for r in rs) for c in (f"events_{v}{m}" for v in vs for m in ("", "_stream"))},
+                  "of", len(rs), "clips")
     if "corpus" in args.only:
         rows = corpus_rows(vs)
         out["corpus"] = rows
