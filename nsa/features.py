@@ -17,9 +17,8 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   floor tracked causally (the minimum over the last ``floor_window_s``, never below
   ``min_floor_dbfs``), clamped at 0. A gain change moves signal and floor
   together; digital silence and a quiet noise floor both give 0.
-* **No absolute level** (``floors = "relative"``, opt-in; ``"absolute"`` is front end 2 as first
-  shipped, what a model file without the option reads; the default is ``"relative-gated"``, below.
-  ``"relative"`` is not the default because a noise-gated voice has no noise floor to read against
+* **No absolute level** (``floors = "relative"``, opt-in; the default ``"absolute"`` is front end 2
+  as first shipped. Not the default because a noise-gated voice has no noise floor to read against
   and loses its event: docs/results/real_voices.md, "Session 26: L").
   Under ``"absolute"`` two clamps are absolute levels, so quiet recordings (a quiet studio or USB
   microphone, a noise-gated or trimmed clip) read with the gain: the tracked floor never goes
@@ -34,10 +33,9 @@ Front end 2 (``FRONT_END_VERSION``), what every model file records and every loa
   with nothing heard before it reads 0 in every column, as under front end 2. ``floor`` remains
   only the floor of ``energy = "absolute"``'s absolute reading.
 * **No absolute level, except right after digital silence** (``floors = "relative-gated"``, V4,
-  the default since session 27: docs/results/real_voices.md, "Session 27: V"): ``"relative"``'s
-  cepstra everywhere, and its energy column wherever the floor's window (the last
-  ``floor_window_s``) holds no frame of digital silence; where it holds one, the energy column is
-  ``"absolute"``'s (over front end 2's floor, never below ``min_floor_dbfs``)
+  opt-in): ``"relative"``'s cepstra everywhere, and its energy column wherever the floor's window
+  (the last ``floor_window_s``) holds no frame of digital silence; where it holds one, the energy
+  column is ``"absolute"``'s (over front end 2's floor, never below ``min_floor_dbfs``)
   (:class:`SilenceGatedFloor`). A noise gate closes between the sounds it passes, so a gated voice
   reads against the pin throughout and keeps its event; a recording with no digital silence is
   gain-free in every column. Right after digital silence a gain moves the energy column as under
@@ -108,11 +106,10 @@ class MfccConfig:
     energy: str = "floor"  # "floor": band energy relative to the tracked floor; "absolute"
     min_floor_dbfs: float = -70.0
     # "absolute": the noise floor never below min_floor_dbfs, mel bands floored at ``floor`` (front end
-    # 2 as first shipped; what a file without the option reads); "relative": no absolute level anywhere
-    # (gain-free; the module docstring); "relative-gated" (the default): "relative" but for
-    # floor_window_s after digital silence, where the energy column is "absolute"'s (a noise-gated
-    # voice keeps its event)
-    floors: str = "relative-gated"
+    # 2 as first shipped); "relative": no absolute level anywhere (gain-free; the module docstring);
+    # "relative-gated": "relative" but for floor_window_s after digital silence, where the energy
+    # column is "absolute"'s (a noise-gated voice keeps its event)
+    floors: str = "absolute"
     floor_window_s: float = 4.0
     cmvn: str = "none"  # "event": normalise cepstra per event (offline) / running (live); "none"
     active_db: float = 10.0  # frames this far above the floor feed the CMVN statistics (+-5 dB ramp)

@@ -42,7 +42,7 @@ CODE = {
 }
 RECORDED = {
     "bank": ((1,), "c51d2c699ec7"),  # M (session 25): a C3D analog take's clipping warning follows warn_clipping (a C3D voice is now relative to the board's full scale; cached banks train on WAVs: unchanged)
-    "front end": ((2,), "127d4c765bca"),  # V (session 27): the default floors is "relative-gated" (V4; docs/results/real_voices.md "Session 27: V"): a new record, so every front-end-keyed cache gets a new key; a file without floors still reads "absolute"
+    "front end": ((2,), "5c97b231cbfd"),  # V (session 27): floors = "relative-gated" added, off ("absolute" and "relative" bit for bit: 32 corpus takes x 5 configs, batch + streaming; on, it is in the record, so its caches get new keys); L (session 27): digital_silence() and StreamingMfcc.silent (marks for the event detector's opt-in mutes; no feature value changes, test_events_mute)
     "classifier": ((2, 5, 1), "8988e4150248"),  # L (session 26): clips_path factored out of _cached_clips (same keys); C: check_front_end's rebuild message
     "speech gates": ((3, 1), "891d2fbcf5fe"),
 }
