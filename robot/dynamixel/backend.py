@@ -375,11 +375,16 @@ class DynamixelBackend(SafeExit):
         self._read_fast(now)
         # the group write starts from where the servos are, so a partial first frame moves nothing
         self._writer.write({self.ids[n]: self.units[n].to_ticks(st.position) for n, st in self._state.items()})
+        # armed last, all at once: armed one by one in the loop above, a servo a killed run left
+        # with torque on fired again before anything reached it after its setup (17 servos x 4
+        # transfers later; at 2 ms a transfer servos 1-7 did) and refused the first goal write
+        bus.broadcast_write(Reg.BUS_WATCHDOG, self.watchdog_units, next(iter(self.specs.values())))
         self._t_fed = self.clock()
 
     def _prepare_servo(self, sid: int) -> None:
-        """Profile Velocity (a hardware speed backstop) and the Bus Watchdog: a watchdog that fired
-        in an earlier run (it ended without a clean stop) is cleared first, then armed."""
+        """Profile Velocity (a hardware speed backstop) and the Bus Watchdog cleared: one that fired
+        in an earlier run (it ended without a clean stop) refuses goals until then. :meth:`_prepare`
+        arms them all after the first group write."""
         bus = self.bus
         assert bus is not None
         n = self.names_by_id[sid]
@@ -389,7 +394,6 @@ class DynamixelBackend(SafeExit):
             log.info("%s: its bus watchdog had fired (the last run did not end with a clean stop); cleared",
                      self.who(n))
         bus.write(sid, Reg.BUS_WATCHDOG, 0)
-        bus.write(sid, Reg.BUS_WATCHDOG, self.watchdog_units)
 
     # -- state reads --
     def set_read_deadline(self, t: float | None) -> None:
@@ -633,6 +637,8 @@ class DynamixelBackend(SafeExit):
         try:
             self.bus.write(sid, Reg.TORQUE_ENABLE, 0, raise_alert=False)  # type: ignore[union-attr]
             self._prepare_servo(sid)
+            # armed at once: torque is off, so it has no deadline to miss before the next frame
+            self.bus.write(sid, Reg.BUS_WATCHDOG, self.watchdog_units)  # type: ignore[union-attr]
         except RobotError as e:
             log.warning("%s answers again but could not be set up: %s", self.who(n), e)
             self._next_probe[sid] = self.clock() + REPROBE_S

@@ -99,11 +99,36 @@ def test_sigkill_of_the_whole_group_leaves_the_servos_stopped_by_their_watchdog_
             if parent.poll() is None:
                 parent.kill()
                 parent.wait(10)
-        # the next program on the bus clears it (and arms it again) at connect
+        # the next program on the bus clears it at connect and arms it again once every servo is
+        # set up: the chain's record of what it took at address 98 (the register's value after
+        # connect proves neither: the arming is a broadcast with no reply, and a servo armed and
+        # then not fed fires again 100 ms later)
+        taken: list[tuple[int, int, int]] = []   # (id, value, status error) of each write to 98
+        write = chain._write
+
+        def record(servo, addr, data):
+            err = write(servo, addr, data)
+            if addr == servo.spec.addr(Reg.BUS_WATCHDOG)[0]:
+                taken.append((servo.id, data[0], err))
+            return err
+
+        chain._write = record
         with DynamixelBackend(rig, pty.path) as backend:
-            assert all(chain.servo(s.id).get(Reg.BUS_WATCHDOG) == units for s in rig.servos)
-            backend.enable_torque(["jaw"])
+            backend.enable_torque(["jaw"])   # replies from the jaw: the chain has taken the arming before
+            for s in rig.servos:
+                assert [(v, e) for i, v, e in taken if i == s.id] == [(0, 0), (units, 0)], (s.name, taken)
+            # armed only after the last servo's setup: armed one by one, the first fired again before
+            # anything reached it after its own setup (a restart after a kill faulted, test_watchdog.py)
+            assert max(k for k, (_, v, _) in enumerate(taken) if v == 0) < \
+                min(k for k, (_, v, _) in enumerate(taken) if v == units), taken
             before = chain.servo(jaw).get(Reg.GOAL_POSITION)
-            backend.write_targets({"jaw": backend.units["jaw"].to_rad(before) + 0.05})
-            # goals are taken again (a SYNC_WRITE has no reply: the chain takes it when the pty hands it over)
-            assert wait_for(lambda: chain.servo(jaw).get(Reg.GOAL_POSITION) != before, 2.0) is not None
+            target = backend.units["jaw"].to_rad(before) + 0.05
+            lo, hi = backend.tick_limits["jaw"]
+            want = min(max(backend.units["jaw"].to_ticks(target), lo), hi)
+            assert want != before
+            # goals are taken again, sent every 20 ms as a frame loop does: after a host stall of
+            # 100 ms (this loaded machine) the servos fire again, and the frame that finds them holds
+            # them where they stopped (write_targets' recovery); the next frame's goal is taken
+            # (a SYNC_WRITE has no reply: the chain takes it when the pty hands it over)
+            assert wait_for(lambda: (backend.write_targets({"jaw": target}),
+                                     chain.servo(jaw).get(Reg.GOAL_POSITION) == want)[1], 2.0, step=0.02) is not None

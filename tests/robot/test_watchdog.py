@@ -153,6 +153,33 @@ def test_a_watchdog_left_fired_by_a_killed_run_is_cleared_at_connect(sim_rig) ->
     assert not any(s.torque for s in sim_rig.chain.servos.values())
 
 
+@pytest.mark.parametrize("latency_ms", [2.0, 4.0])
+def test_a_restart_after_a_kill_with_torque_left_on_starts_on_a_slow_bus(sim_rig, rig, latency_ms) -> None:
+    """What a SIGKILLed run leaves: every servo FIRED and torque ON. Connect used to arm each
+    servo's watchdog inside the per-servo setup (4 transfers each) and send servo 1 nothing more
+    until the group read after all 18: at 2 ms a transfer, servos 1-7 fired again before the first
+    goal write, which was refused, and the start faulted (torque off). Now every servo is cleared
+    in the loop and all are armed by one broadcast after the first group write."""
+    sim_rig.port = FakePortHandler(sim_rig.chain, latency_ms=latency_ms)
+    for s in sim_rig.chain.servos.values():
+        s.set(Reg.TORQUE_ENABLE, 1)
+        s.set(Reg.BUS_WATCHDOG, BUS_WATCHDOG_FIRED)
+    units = bus_watchdog_units(rig.safety.bus_watchdog_ms)
+    backend = sim_rig.backend(check_budget=False)
+    gate = sim_rig.gate(backend)
+    with gate:
+        assert [s.id for s in sim_rig.chain.servos.values() if s.watchdog_fired] == []
+        assert {s.id: s.get(Reg.BUS_WATCHDOG) for s in sim_rig.chain.servos.values()} == \
+            {s.id: units for s in sim_rig.chain.servos.values()}
+        jaw = rig.servo("jaw").id
+        before = sim_rig.chain.servo(jaw).get(Reg.GOAL_POSITION)
+        sim_rig.frames(gate, 30, lambda k: {"jaw": 0.2})
+        assert gate.fault is None, gate.fault
+        assert sim_rig.chain.servo(jaw).get(Reg.GOAL_POSITION) != before
+        assert backend.watchdog_recoveries == []   # nothing fired: the product's recovery had no work
+        assert not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+
+
 def _stopped_within(chain, rig, t_last: float) -> dict[str, float]:
     """Per servo: how long after the host's last packet it stopped (its watchdog fired)."""
     out = {}
