@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from nsa.features import MfccConfig, StreamingMfcc, check_front_end, front_end_record, mfcc
 from nsa.live.events import EventDetector
+from tests.nsa.test_features_relative import assert_streaming_equals_batch
 
 SR = 48000
 HOP = 800  # 48 kHz / 60 fps; the default window is one hop, no padding
@@ -131,17 +132,8 @@ def test_streaming_equals_batch(blocks: list[int], sr: int, win_s: float | None,
     for where, n in spans:
         a0 = int(where * (len(x) - 1))
         x[a0:a0 + n] = 0.0
-    opts = dict(win_s=win_s, floor_window_s=0.2, level_window_s=0.2, denoise=denoise, **GATED)
-    batch = mfcc(x, sr, 60, raw=True, **opts)
-    s = StreamingMfcc(sr, 60, normalise=False, **opts)
-    parts, i = [], 0
-    for n in blocks:
-        parts.append(s.push(x[i:i + n]))
-        i += n
-    parts.append(s.flush())
-    stream = np.concatenate(parts)
-    assert stream.shape == batch.shape and np.isfinite(batch).all()
-    np.testing.assert_allclose(stream, batch, rtol=1e-9, atol=1e-9)
+    assert_streaming_equals_batch(x, sr, blocks, win_s=win_s, floor_window_s=0.2, level_window_s=0.2,
+                                  denoise=denoise, **GATED)
 
 
 def test_the_option_is_recorded_and_read_back() -> None:

@@ -73,7 +73,11 @@ def test_streaming_equals_batch(blocks: list[int], sr: int, win_s: float | None,
     x = rng.normal(0, 0.1, sum(blocks))
     x[: len(x) // 3] *= 1e-4  # a quiet start then louder: the floor and level trackers have work to do
     x = _with_zeros(x, spans)
-    opts = dict(win_s=win_s, level_window_s=0.2, level_floor_db=level_floor_db, **REL)
+    assert_streaming_equals_batch(x, sr, blocks, win_s=win_s, level_window_s=0.2, level_floor_db=level_floor_db, **REL)
+
+
+def assert_streaming_equals_batch(x: np.ndarray, sr: int, blocks: list[int], **opts) -> None:
+    """``x`` pushed in ``blocks`` through ``StreamingMfcc`` gives the batch front end's raw features."""
     batch = mfcc(x, sr, 60, raw=True, **opts)
     s = StreamingMfcc(sr, 60, normalise=False, **opts)
     parts, i = [], 0
