@@ -72,6 +72,7 @@ The un-normalised ("raw") features are what streaming and batch share exactly.
 from __future__ import annotations
 
 import math
+import typing
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -151,11 +152,15 @@ class MfccConfig:
         if conf.cmvn not in ("event", "none"):
             raise InputError(f"unknown cmvn {conf.cmvn!r}; expected 'event' or 'none'",
                              field="features.cmvn")
+        if conf.window not in WINDOWS:  # here too, not only in the kernel: a model file's record is read here
+            raise InputError(f"unknown window {conf.window!r}; expected 'hamming' or 'rect'",
+                             field="features.window")
         return conf
 
 
 # The ``floors`` values (the module docstring): front end 2 as first shipped, V3, V4.
 FLOORS = ("absolute", "relative", "relative-gated")
+WINDOWS = ("hamming", "rect")
 
 
 # Options added after front end 2's first model files, with the values those files ran with (off):
@@ -183,14 +188,19 @@ RETRAIN = "retrain it with this nsa"
 def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: str = RETRAIN) -> MfccConfig:
     """The config recorded in a model file's ``features`` metadata, or a one-line refusal when
     the file was made with another front end (its features cannot be reproduced here), ending in
-    ``rebuild`` (the command that rebuilds this kind of file). A file of a later front end, or with an
-    option this nsa does not know, was made by a newer nsa: the line says to upgrade, or rebuild."""
+    ``rebuild`` (the command that rebuilds this kind of file). A file of a later front end, with an
+    option this nsa does not know, or with a value of a known option this nsa does not know (a
+    later ``floors``, a range widened later) was made by a newer nsa: the line says to upgrade, or
+    rebuild. A value no nsa writes (another type, a non-finite number) is a damaged record."""
     if meta is not None and not isinstance(meta, Mapping):
         raise ModelFileError(f"expected the front-end settings as a table, got {type(meta).__name__}",
                              path=path, field="features")
     meta = dict(meta or {})
     version = meta.pop("front_end", 1)
-    if isinstance(version, int) and version > FRONT_END_VERSION:
+    if not _is_int(version):
+        raise ModelFileError(f"unreadable front-end settings (front_end {version!r}: expected a version number): "
+                             f"{rebuild}", path=path, field="features.front_end")
+    if version > FRONT_END_VERSION:
         raise ModelFileError(f"made by a newer nsa (audio front end {version}; this one computes front end "
                              f"{FRONT_END_VERSION}): upgrade nsa, or {rebuild}", path=path, field="features")
     if version != FRONT_END_VERSION:
@@ -200,10 +210,45 @@ def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: s
     if unknown:
         raise ModelFileError(f"made by a newer nsa (front-end option(s) {unknown} unknown here): upgrade nsa, "
                              f"or {rebuild}", path=path, field="features")
+    for key, value in meta.items():
+        expected = _option_kind_error(key, value)
+        if expected:
+            raise ModelFileError(f"unreadable front-end settings ({key} {value!r}: expected {expected}): {rebuild}",
+                                 path=path, field=f"features.{key}")
     try:
         return MfccConfig.from_mapping({**_LATER_OPTIONS, **meta})
     except InputError as e:
+        key = (e.field or "").removeprefix("features.")
+        if key in meta:  # a value of the right kind this nsa refuses: a newer nsa's (the kinds are checked above)
+            raise ModelFileError(f"made by a newer nsa (front-end option {key} = {meta[key]!r} unknown here): "
+                                 f"upgrade nsa, or {rebuild}", path=path, field=f"features.{key}") from e
         raise ModelFileError(f"unreadable front-end settings ({e}): {rebuild}", path=path, field="features") from e
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _option_kind_error(key: str, value: Any) -> str | None:
+    """What option ``key``'s value must be in any nsa's record (its MfccConfig field's type), when
+    ``value`` is not that; None when it is. A later nsa may add values (a ``floors`` name, a wider
+    range) but writes each option as the same kind, and never a non-finite number (every numeric
+    option is a finite size, rate or level), so another kind is damage, not a newer file."""
+    kinds = typing.get_args(_FIELD_TYPES[key]) or (_FIELD_TYPES[key],)
+    nullable = type(None) in kinds
+    if value is None and nullable:
+        return None
+    if str in kinds:
+        ok, want = isinstance(value, str), "a name"
+    elif float in kinds:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        want = "a finite number"
+    else:
+        ok, want = _is_int(value), "a whole number"
+    return None if ok else want + (" or null" if nullable else "")
+
+
+_FIELD_TYPES: dict[str, Any] = typing.get_type_hints(MfccConfig)
 
 
 def _layout(sr: int, fps: float, cfg: MfccConfig) -> tuple[int, int, int]:
@@ -269,7 +314,7 @@ class _Kernel:
     def __init__(self, sr: int, fps: float, cfg: MfccConfig):
         self.sr, self.fps, self.cfg = int(sr), float(fps), cfg
         self.win, self.pad, self.nfft = _layout(self.sr, self.fps, cfg)
-        if cfg.window not in ("hamming", "rect"):
+        if cfg.window not in WINDOWS:
             raise InputError(f"unknown window {cfg.window!r}; expected 'hamming' or 'rect'",
                              field="features.window")
         self.window = np.hamming(self.win) if cfg.window == "hamming" else np.ones(self.win)

@@ -143,8 +143,12 @@ def load_arrays(path: str | Path, kind: str, versions: int | Collection[int],
         raise ModelFileError(f"expected a {kind} file, got format {record.get('format')!r}",
                              path=path, field="format")
     version = record.get("format_version")
+    want = " or ".join(str(v) for v in sorted(ok_versions))
+    if isinstance(version, int) and not isinstance(version, bool) and version > max(ok_versions):
+        # a later layout of this kind: a newer nsa wrote it (a user who downgraded, or a colleague's file)
+        raise ModelFileError(f"made by a newer nsa ({kind} format_version {version}; this one reads {want}): "
+                             "upgrade nsa, or rebuild it with this nsa version", path=path, field="format_version")
     if not isinstance(version, int) or version not in ok_versions:
-        want = " or ".join(str(v) for v in sorted(ok_versions))
         raise ModelFileError(f"expected {kind} format_version {want}, got "
                              f"{record.get('format_version')!r}; refit it with this nsa version",
                              path=path, field="format_version")

@@ -80,6 +80,23 @@ def test_damage_is_refused_naming_file_and_field(saved: Path, damage, field, mes
     assert e.value.path == str(saved) and e.value.field == field and message in str(e.value)
 
 
+@pytest.mark.parametrize("newer", [4, 9])
+def test_a_later_format_version_says_made_by_a_newer_nsa(saved: Path, newer: int) -> None:
+    """A file of a later layout (a newer nsa's; a user who downgraded) says so and to upgrade, in one
+    line, not "refit" alone as if it were an old one; an older or a non-number version does not."""
+    rewrite_arrayfile(saved, meta_edit=lambda m: m.update(format_version=newer))
+    with pytest.raises(ModelFileError) as e:
+        load_arrays(saved, KIND, {2, 3})
+    msg = str(e.value)
+    assert e.value.field == "format_version" and str(saved) in msg and len(msg.splitlines()) == 1
+    assert f"made by a newer nsa ({KIND} format_version {newer}; this one reads 2 or 3): upgrade nsa" in msg
+    for other in (1, "4", True, None):
+        rewrite_arrayfile(saved, meta_edit=lambda m, v=other: m.update(format_version=v))
+        with pytest.raises(ModelFileError) as e:
+            load_arrays(saved, KIND, {2, 3})
+        assert "newer" not in str(e.value) and f"got {other!r}" in str(e.value)
+
+
 def test_missing_required_array_and_not_arrayfiles(saved: Path, tmp_path: Path) -> None:
     with pytest.raises(ModelFileError, match=r"missing arrays \['z'\]"):
         load_arrays(saved, KIND, 3, required=("a", "z"))
