@@ -177,6 +177,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
         from nsa.profile import Profile, active_profile
 
         profile = Profile.load(args.profile) if args.profile else active_profile()
+        if profile is not None:
+            _check_profile_detector(profile)
     summary = synthesize_file(args.model, args.audio, output, args.method, args.model_name,
                               whole_clip=args.whole_clip, detector=args.detector, profile=profile,
                               profile_named=bool(args.profile), compensate=args.compensate,
@@ -538,8 +540,25 @@ def _profile(args: argparse.Namespace) -> Any:
 
     profile = Profile.load(args.profile) if getattr(args, "profile", None) else active_profile()
     if profile is not None:
+        _check_profile_detector(profile)
         print(f"nsa: using {profile.describe()}; --no-profile to run without it", file=sys.stderr)
     return profile
+
+
+def _check_profile_detector(profile: Any) -> None:
+    """A profile's detector settings must be ones this nsa's detector has: a newer nsa's profile may
+    carry a setting it added, which would reach ``EventDetector`` as an unknown keyword (a traceback).
+    Checked here, not in ``nsa.profile``: the core does not import ``nsa.live``."""
+    import inspect
+
+    from nsa.errors import ModelFileError
+    from nsa.live.events import EventDetector
+    from nsa.profile import REENROLL
+
+    unknown = sorted(set(profile.detect) - (set(inspect.signature(EventDetector).parameters) - {"fps"}))
+    if unknown:
+        raise ModelFileError(f"made by a newer nsa (detector setting(s) {unknown} unknown here): upgrade nsa, "
+                             f"or {REENROLL}", path=profile.path, field="detect")
 
 
 def _bank_and_classifier(args: argparse.Namespace, profile: Any,
@@ -1252,6 +1271,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         if profile is None:
             raise InputError("no active profile: enroll one with `nsa enroll --activate`, or give "
                              "--profile FILE", field="--profile")
+        _check_profile_detector(profile)
         print(f"nsa: using {profile.describe()}", file=sys.stderr)
         bank, _ = _bank_and_classifier(args, profile)
     elif args.model:

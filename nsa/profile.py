@@ -20,6 +20,7 @@ import datetime as _dt
 import hashlib
 import json
 import logging
+import math
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -121,6 +122,11 @@ class Profile:
         if not isinstance(feats, dict):
             raise ModelFileError(f"no front-end record: {REENROLL}", path=path, field="features")
         check_front_end(feats, path, REENROLL)  # another front end (a newer nsa's: upgrade): re-enroll
+        detect = record.get("detect") or {}
+        if not isinstance(detect, dict) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in detect.values()):
+            raise ModelFileError(f"malformed detector settings {detect!r} (expected numbers by name); {REENROLL}",
+                                 path=path, field="detect")
         try:
             bank = record["bank"]
             clf = ActionClassifier.from_arrays(
