@@ -117,7 +117,9 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
     except (sf.LibsndfileError, RuntimeError, TypeError, ValueError, OverflowError) as e:
         if isinstance(e, InputError):
             raise
-        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC or OGG", path=path) from e
+        # a phone's recorder writes .m4a (AAC), which libsndfile does not read: say how to convert it
+        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC, OGG (Vorbis or Opus) or MP3: convert "
+                         f"it first, e.g. ffmpeg -i '{path.name}' '{path.stem}.wav'", path=path) from e
     data = np.concatenate(blocks) if blocks else np.zeros((0, channels), np.float32)
     if 0 < len(data) < declared:
         raise InputError(f"truncated or damaged audio: the header declares {declared} frames but "

@@ -71,6 +71,30 @@ def test_truncated_wav_is_one_line_error(tmp_path) -> None:
     assert "cut.wav" in msg and "truncated" in msg and "\n" not in msg
 
 
+def test_a_phone_clip_nsa_cannot_read_says_how_to_convert_it(tmp_path) -> None:
+    """A phone's voice memo is AAC in an .m4a (libsndfile reads no AAC): one line naming the file, the
+    formats that do work (MP3 and Opus included) and the command that converts it; the converted
+    file then reads."""
+    import subprocess
+
+    import imageio_ffmpeg  # a dependency of nsa (video), with its own ffmpeg binary
+
+    ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
+    clip = tmp_path / "Voice Memo 3.m4a"
+    subprocess.run([ffmpeg, "-loglevel", "error", "-f", "lavfi", "-i", "sine=frequency=440:duration=1",
+                    "-ar", "44100", "-c:a", "aac", str(clip)], check=True, timeout=60)
+    with pytest.raises(InputError) as e:
+        load_audio(clip)
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and str(clip) in msg
+    assert "WAV, FLAC, OGG (Vorbis or Opus) or MP3" in msg
+    command = "ffmpeg -i 'Voice Memo 3.m4a' 'Voice Memo 3.wav'"
+    assert command in msg
+    subprocess.run([ffmpeg, "-loglevel", "error", "-i", clip.name, "Voice Memo 3.wav"], check=True, timeout=60,
+                   cwd=tmp_path)  # the command as said, in the clip's folder
+    assert load_audio(tmp_path / "Voice Memo 3.wav").duration == pytest.approx(1.0, abs=0.05)
+
+
 def test_not_audio_and_missing(tmp_path) -> None:
     (tmp_path / "x.wav").write_text("hello")
     with pytest.raises(InputError, match="x.wav"):
