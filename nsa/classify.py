@@ -56,7 +56,7 @@ from nsa.conformal import conformal_limit
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, check_front_end, front_end_record, mfcc
 from nsa.hmm.takes import features_config
-from nsa.io.audio import load_audio
+from nsa.io.audio import READ_SUFFIXES, load_audio
 from nsa.io.arrayfile import load_arrays, read_kind, save_arrays
 from nsa.markers import ACTIONS
 from nsa.nontarget_gate import NontargetGate
@@ -72,7 +72,7 @@ _ARRAYS = ("mean", "scale", "coef", "intercept", "member", "centroids", "precisi
 _STRUCTURE_ARRAYS = ("s_mean", "s_scale", "s_centroids", "s_precision", "s_limit")  # with structure_check only
 CONFORMAL_CHECKS = ("confidence", "distance", "structure")  # the scores of calibration="conformal"
 CALIBRATIONS = ("per_check", "conformal")
-AUDIO_EXTS = (".wav", ".flac", ".ogg", ".mp3")  # what load_audio reads (libsndfile >= 1.1 decodes MP3)
+AUDIO_EXTS = READ_SUFFIXES  # what load_audio reads (nsa.io.audio)
 # The confidence floor never exceeds an even chance: on well-separated training data the
 # quantile approaches 1 and would reject confident decisions on new audio.
 MAX_FLOOR = 0.5

@@ -25,6 +25,14 @@ CLIP_WARN_FRACTION = 1e-4
 MIN_RATE, MAX_RATE = 1000, 768_000
 MAX_CHANNELS = 64
 BLOCK_FRAMES = 1 << 16
+# What a phone, a messenger or a browser records and libsndfile does not read: AAC in MP4/M4A/3GP
+# (iPhone and most Android recorders), raw AAC, AMR, WebM. Decoded by the ffmpeg binary that
+# imageio-ffmpeg ships (a dependency of nsa), and only these: ffmpeg decodes a damaged WAV or FLAC
+# without a word, where libsndfile's refusal is what a user needs.
+FFMPEG_SUFFIXES = (".m4a", ".mp4", ".aac", ".3gp", ".amr", ".webm")
+# Every file suffix load_audio reads (libsndfile >= 1.1 decodes MP3 and Opus in OGG); the commands
+# that take a folder of clips pick these up.
+READ_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3") + FFMPEG_SUFFIXES
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,37 @@ def _check_wav_length(path: Path) -> None:
         raise InputError("WAV file has no data chunk", path=path)
 
 
+def _read_decoded(path: Path) -> tuple[np.ndarray, int]:
+    """``_read`` of an ``FFMPEG_SUFFIXES`` file: its first audio stream decoded by ffmpeg to a
+    temporary float WAV (rate and channels kept), then read as any WAV."""
+    import subprocess
+    import tempfile
+
+    import imageio_ffmpeg
+
+    with tempfile.TemporaryDirectory(prefix="nsa-audio-") as tmp:
+        wav = Path(tmp) / "decoded.wav"
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-hide_banner", "-loglevel", "error",
+               "-i", f"file:{path}", "-map", "0:a:0", "-vn", "-c:a", "pcm_f32le", wav]  # file: a name with ':' is no protocol
+        try:
+            done = subprocess.run(cmd, capture_output=True, timeout=600)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise InputError(f"cannot decode {path.suffix} audio with ffmpeg ({e})", path=path) from e
+        # At -loglevel error ffmpeg says nothing about a whole file; a cut one still exits 0 with the
+        # audio up to the cut ("partial file"): refused, as a truncated WAV is, not read shorter.
+        said = done.stderr.decode(errors="replace").strip().splitlines()
+        if done.returncode != 0 or said or not wav.is_file():
+            why = said[0].split("] ")[-1] if said else "no audio written"
+            why = "no audio stream in it" if "matches no streams" in why else why  # -map 0:a:0 found none
+            raise InputError(f"cannot decode {path.suffix} audio (ffmpeg: {why}): a damaged or "
+                             "truncated file, or one with no sound?", path=path)
+        try:
+            return _read(wav)
+        except InputError as e:
+            raise InputError(f"decoded by ffmpeg, then: {e}".replace(str(wav), "the decoded WAV"),
+                             path=path) from e
+
+
 def _read(path: Path) -> tuple[np.ndarray, int]:
     """All frames as float32 ``(n, channels)``, read block by block.
 
@@ -117,9 +156,10 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
     except (sf.LibsndfileError, RuntimeError, TypeError, ValueError, OverflowError) as e:
         if isinstance(e, InputError):
             raise
-        # a phone's recorder writes .m4a (AAC), which libsndfile does not read: say how to convert it
-        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC, OGG (Vorbis or Opus) or MP3: convert "
-                         f"it first, e.g. ffmpeg -i '{path.name}' '{path.stem}.wav'", path=path) from e
+        # a format neither libsndfile nor FFMPEG_SUFFIXES covers: say what reads and how to convert it
+        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC, OGG (Vorbis or Opus), MP3 or "
+                         f"{'/'.join(x[1:].upper() for x in FFMPEG_SUFFIXES)}: convert it first, e.g. "
+                         f"ffmpeg -i '{path.name}' '{path.stem}.wav'", path=path) from e
     data = np.concatenate(blocks) if blocks else np.zeros((0, channels), np.float32)
     if 0 < len(data) < declared:
         raise InputError(f"truncated or damaged audio: the header declares {declared} frames but "
@@ -198,7 +238,8 @@ def _log_clipping(what: str, clip: float, warn: bool) -> None:
 
 
 def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool = True) -> Audio:
-    """Read WAV/FLAC/OGG/MP3 (libsndfile >= 1.1) as mono float32, resampled to ``sr`` (``None`` keeps the file's rate),
+    """Read WAV/FLAC/OGG/MP3 (libsndfile >= 1.1), or a phone's AAC/AMR/WebM (``FFMPEG_SUFFIXES``,
+    decoded by ffmpeg), as mono float32, resampled to ``sr`` (``None`` keeps the file's rate),
     or ``take.c3d:CHANNEL``: that analog channel of a C3D (:func:`load_c3d_audio`).
 
     Clipping is measured on the file's own samples, returned in ``clipped_fraction`` and logged as
@@ -213,7 +254,7 @@ def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool 
                          path=path)
     if path.suffix.lower() in (".wav", ".wave"):
         _check_wav_length(path)
-    data, file_sr = _read(path)
+    data, file_sr = _read_decoded(path) if path.suffix.lower() in FFMPEG_SUFFIXES else _read(path)
     if data.shape[0] == 0:
         raise InputError("audio file holds no samples", path=path)
     channels = data.shape[1]

@@ -43,7 +43,7 @@ CODE = {
 RECORDED = {
     "bank": ((1,), "c51d2c699ec7"),  # M (session 25): a C3D analog take's clipping warning follows warn_clipping (a C3D voice is now relative to the board's full scale; cached banks train on WAVs: unchanged)
     "front end": ((2,), "52ec2014dd92"),  # C (session 28): check_front_end's refusals only (a newer nsa's value, a damaged kind; window checked on reading a record too): every record it reads gives the same config. V (session 27): floors = "relative-gated" added, off ("absolute" and "relative" bit for bit: 32 corpus takes x 5 configs, batch + streaming; on, it is in the record, so its caches get new keys); L (session 27): digital_silence() and StreamingMfcc.silent (marks for the event detector's opt-in mutes; no feature value changes, test_events_mute)
-    "classifier": ((2, 5, 1), "8988e4150248"),  # L (session 26): clips_path factored out of _cached_clips (same keys); C: check_front_end's rebuild message
+    "classifier": ((2, 5, 1), "78ea0aa74489"),  # C (session 28): AUDIO_EXTS is nsa.io.audio's READ_SUFFIXES (a user's folders take .m4a; no cached classifier reads a folder). L (session 26): clips_path factored out of _cached_clips (same keys); C: check_front_end's rebuild message
     "speech gates": ((3, 1), "891d2fbcf5fe"),
 }
 

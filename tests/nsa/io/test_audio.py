@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,28 +72,79 @@ def test_truncated_wav_is_one_line_error(tmp_path) -> None:
     assert "cut.wav" in msg and "truncated" in msg and "\n" not in msg
 
 
-def test_a_phone_clip_nsa_cannot_read_says_how_to_convert_it(tmp_path) -> None:
-    """A phone's voice memo is AAC in an .m4a (libsndfile reads no AAC): one line naming the file, the
-    formats that do work (MP3 and Opus included) and the command that converts it; the converted
-    file then reads."""
+def _ffmpeg(*args: str, cwd: Path | None = None) -> None:
     import subprocess
 
-    import imageio_ffmpeg  # a dependency of nsa (video), with its own ffmpeg binary
+    import imageio_ffmpeg  # a dependency of nsa (video, codecs), with its own ffmpeg binary
 
-    ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
-    clip = tmp_path / "Voice Memo 3.m4a"
-    subprocess.run([ffmpeg, "-loglevel", "error", "-f", "lavfi", "-i", "sine=frequency=440:duration=1",
-                    "-ar", "44100", "-c:a", "aac", str(clip)], check=True, timeout=60)
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-loglevel", "error", "-y", *args], check=True,
+                   timeout=60, cwd=cwd)
+
+
+@pytest.mark.parametrize("name, codec, channels", [("Voice Memo 3.m4a", "aac", 1), ("take:2.m4a", "aac", 2),
+                                                  ("clip.3gp", "aac", 1), ("clip.aac", "aac", 1),
+                                                  ("clip.webm", "libopus", 1), ("video.mp4", "aac", 2)])
+def test_a_phone_recording_reads_as_recorded(tmp_path, name: str, codec: str, channels: int) -> None:
+    """What a phone records (AAC in .m4a/.3gp/.mp4, raw AAC, Opus in WebM) reads through ffmpeg at its own
+    rate and channel count, with its pitch and length; a ':' in the name is no ffmpeg protocol."""
+    clip = tmp_path / name
+    extra = ["-f", "lavfi", "-i", "testsrc=size=64x64:rate=10:duration=1", "-map", "0:a", "-map", "1:v",
+             "-c:v", "mpeg4"] if name.startswith("video") else []
+    _ffmpeg("-f", "lavfi", "-i", "sine=frequency=440:duration=1", *extra, "-ac", str(channels),
+            "-ar", "48000" if codec == "libopus" else "44100", "-c:a", codec, f"file:{clip}")
+    a = load_audio(clip, 16000)
+    assert a.source_sr == (48000 if codec == "libopus" else 44100) and a.source_channels == channels
+    # raw ADTS AAC has no edit list: the encoder's priming and last-frame padding stay (<= 2048 samples)
+    assert a.duration == pytest.approx(1.0, abs=0.05 if name.endswith(".aac") else 0.005)
+    spec = np.abs(np.fft.rfft(a.samples[1600:-1600]))
+    assert np.argmax(spec) * 16000 / (a.samples.size - 3200) == pytest.approx(440, abs=3)
+
+
+def test_a_cut_or_soundless_phone_recording_is_refused_not_read_shorter(tmp_path) -> None:
+    """ffmpeg decodes a cut MP4 up to the cut and exits 0 ("partial file"): refused in one line, as a
+    truncated WAV is; so are a file with no sound stream and one that is no MP4 at all."""
+    whole = tmp_path / "whole.m4a"
+    _ffmpeg("-f", "lavfi", "-i", "sine=frequency=440:duration=10", "-c:a", "aac", "-movflags", "+faststart",
+            str(whole))
+    assert load_audio(whole).duration == pytest.approx(10.0, abs=0.03)
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.m4a"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    silent_video = tmp_path / "silent.mp4"
+    _ffmpeg("-f", "lavfi", "-i", "testsrc=size=64x64:rate=10:duration=1", "-c:v", "mpeg4", str(silent_video))
+    text = tmp_path / "notes.m4a"
+    text.write_text("hello")
+    for bad, why in ((cut, "partial file"), (silent_video, "no audio stream"), (text, "moov atom not found")):
+        with pytest.raises(InputError) as e:
+            load_audio(bad)
+        msg = str(e.value)
+        print(msg)
+        assert len(msg.splitlines()) == 1 and str(bad) in msg and "cannot decode" in msg and why in msg
+
+
+def test_a_format_nsa_cannot_read_says_how_to_convert_it(tmp_path) -> None:
+    """Outside libsndfile's formats and the phone formats: one line naming the formats that do read and
+    the command that converts this file; the converted file then reads."""
+    clip = tmp_path / "Voice Memo 3.caf"
+    _ffmpeg("-f", "lavfi", "-i", "sine=frequency=440:duration=1", "-c:a", "alac", str(clip))  # Apple Lossless
     with pytest.raises(InputError) as e:
         load_audio(clip)
     msg = str(e.value)
     assert len(msg.splitlines()) == 1 and str(clip) in msg
-    assert "WAV, FLAC, OGG (Vorbis or Opus) or MP3" in msg
-    command = "ffmpeg -i 'Voice Memo 3.m4a' 'Voice Memo 3.wav'"
-    assert command in msg
-    subprocess.run([ffmpeg, "-loglevel", "error", "-i", clip.name, "Voice Memo 3.wav"], check=True, timeout=60,
-                   cwd=tmp_path)  # the command as said, in the clip's folder
+    assert "WAV, FLAC, OGG (Vorbis or Opus), MP3 or M4A/MP4/AAC/3GP/AMR/WEBM" in msg
+    assert "ffmpeg -i 'Voice Memo 3.caf' 'Voice Memo 3.wav'" in msg
+    _ffmpeg("-i", clip.name, "Voice Memo 3.wav", cwd=tmp_path)  # the command as said, in the clip's folder
     assert load_audio(tmp_path / "Voice Memo 3.wav").duration == pytest.approx(1.0, abs=0.05)
+
+
+def test_folders_of_clips_take_phone_recordings(tmp_path) -> None:
+    """`nsa adapt`/`nsa detect train`/`nsa enroll --from` pick clips by suffix: a phone's .m4a among them."""
+    from nsa.hmm.adapt import adaptation_clips
+
+    (tmp_path / "laugh").mkdir()
+    _ffmpeg("-f", "lavfi", "-i", "sine=frequency=440:duration=1", "-c:a", "aac", str(tmp_path / "laugh" / "a.m4a"))
+    sf.write(tmp_path / "laugh" / "b.wav", _tone(16000, 0.5), 16000)
+    assert [p.name for p, _ in adaptation_clips(tmp_path)] == ["a.m4a", "b.wav"]
 
 
 def test_not_audio_and_missing(tmp_path) -> None:
