@@ -17,6 +17,10 @@ from nsa.paths import DEFAULT_RIG
 from robot.errors import RigConfigError
 
 FAULT_ACTIONS = ("hold", "neutral", "torque_off")
+# How often the backend reads every servo's Bus Watchdog (address 98) when [bus].state_rate_hz
+# has no "watchdog": a servo stopped by it while the host saw no silence of its own (its packets
+# came late) is found within this period (docs/robot.md "The servos' own backstop").
+WATCHDOG_CHECK_HZ = 4.0
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,8 @@ class BusConfig:
     protocol: float = 2.0
     return_delay_us: int = 0
     operating_mode: str = "position"
+    # reads per second of each register block: "position" (present current..position),
+    # "temperature" (input voltage, temperature), "watchdog" (the Bus Watchdog, address 98)
     state_rate_hz: dict[str, float] = field(default_factory=lambda: {"position": 20.0, "temperature": 1.0})
 
 
@@ -113,7 +119,7 @@ def rig_schema() -> Table:
             "port": Field(str), "baudrate": Field(int, choices=HOST_BAUD_RATES),
             "protocol": Field(float, choices=(2.0,)), "return_delay_us": Field(int, min=0, max=508),
             "operating_mode": Field(str, choices=tuple(OPERATING_MODES)),
-            "state_rate_hz": MapOf(Field(float, gt=0.0, max=1000.0), keys=("position", "temperature")),
+            "state_rate_hz": MapOf(Field(float, gt=0.0, max=1000.0), keys=("position", "temperature", "watchdog")),
         }),
         "safety": Table({
             "watchdog_ms": Field(float, gt=0.0, max=60_000.0),

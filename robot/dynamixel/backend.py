@@ -17,6 +17,12 @@ Bus Watchdog (X series, address 98): armed at connect on every servo (``safety.b
 fed by the goal stream, cleared on a clean stop. If the host is silent longer (it stalled), the
 next frame finds the servos that stopped, clears their watchdog, sets their goal to where they
 stopped and re-arms it: the e-Manual's rule is that goals are refused until it is cleared.
+Servos also stop while the host saw no silence of its own (its packets reached them late: a USB
+adapter's latency timer, a hub, a loaded pty's tty worker), and nothing in the goal stream says so:
+a refused SYNC_WRITE has no status packet (the SDK's ``txPacket`` returns success), and a read's
+status packet carries only the hardware-alert bit. So address 98 is read like the state blocks, at
+``[bus].state_rate_hz.watchdog`` (``WATCHDOG_CHECK_HZ`` when absent), and a stop it finds is
+recovered the same way.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 from robot.backend import SafeExit, ServoState, TorqueReport
-from robot.config import RigConfig
+from robot.config import WATCHDOG_CHECK_HZ, RigConfig
 from robot.dynamixel.budget import bus_budget, read_transfer
 from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus, SyncResult
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
@@ -71,7 +77,7 @@ POSTPONE_MAX = 2.0
 # sent since connect, this one included (to match a write with its arrival at the bus); io_wait:
 # the time the frame spent waiting for bytes to arrive.
 MARKS = ("write0", "write1", "position0", "position1", "position", "temperature0", "temperature1",
-         "temperature", "probe0", "probe1", "io_max", "writes", "io_wait")
+         "temperature", "watchdog0", "watchdog1", "watchdog", "probe0", "probe1", "io_max", "writes", "io_wait")
 READ_OK, READ_CUT, READ_MISSING, READ_POSTPONED = 0.0, 1.0, 2.0, 3.0
 _NO_MARKS = [math.nan] * len(MARKS)
 
@@ -127,7 +133,7 @@ class DynamixelBackend(SafeExit):
         self.connected = False
         self.bus: Bus | None = None
         self._state: dict[str, ServoState] = {}
-        self._due = {"position": -math.inf, "temperature": -math.inf}
+        self._due = {"position": -math.inf, "temperature": -math.inf, "watchdog": -math.inf}
         self._hw: dict[str, int] = {n: 0 for n in rig.servo_names}
         self._temp: dict[str, tuple[float, float]] = {}
         self.watchdog_units = bus_watchdog_units(rig.safety.bus_watchdog_ms)
@@ -135,6 +141,10 @@ class DynamixelBackend(SafeExit):
         # servos a recovery found stopped by their Bus Watchdog, and where (rad), until the gate
         # takes them (watchdog_stops) to go on from there
         self._stopped: dict[str, float] = {}
+        # of those, the ones the next goal write leaves where they stopped: its target was stepped
+        # from where the servo was going (the gate had not taken the stop when it computed it)
+        self._hold: set[str] = set()
+        self._gap_max = 0.0   # the host's longest silence since the last read of address 98 (s)
         self.torque_report: TorqueReport | None = None
         self._t_fed: float | None = None
         self._suspects: dict[int, list[str]] = {}  # id -> causes of its failed probes so far
@@ -380,6 +390,7 @@ class DynamixelBackend(SafeExit):
         # transfers later; at 2 ms a transfer servos 1-7 did) and refused the first goal write
         bus.broadcast_write(Reg.BUS_WATCHDOG, self.watchdog_units, next(iter(self.specs.values())))
         self._t_fed = self.clock()
+        self._due["watchdog"] = self._t_fed + 1.0 / self._rate("watchdog")  # (just armed: none fired)
 
     def _prepare_servo(self, sid: int) -> None:
         """Profile Velocity (a hardware speed backstop) and the Bus Watchdog cleared: one that fired
@@ -406,7 +417,7 @@ class DynamixelBackend(SafeExit):
     def _poll(self) -> None:
         if self._open is not None and not self._collect(*self._open):
             return
-        for key, reader in (("position", self._fast), ("temperature", self._slow)):
+        for key, reader in (("position", self._fast), ("temperature", self._slow), ("watchdog", self._wd)):
             now = self.clock()
             if now < self._due[key]:
                 continue
@@ -437,7 +448,7 @@ class DynamixelBackend(SafeExit):
             self._open = (key, reader)
             return False
         self._open = None
-        (self._take_fast if key == "position" else self._take_slow)(res)
+        {"position": self._take_fast, "temperature": self._take_slow, "watchdog": self._take_watchdog}[key](res)
         return True
 
     def _settle(self) -> None:
@@ -463,7 +474,8 @@ class DynamixelBackend(SafeExit):
         return 0.0
 
     def _rate(self, key: str) -> float:
-        return float(self.rig.bus.state_rate_hz.get(key, 0.0)) or self.rig.frame_rate
+        default = WATCHDOG_CHECK_HZ if key == "watchdog" else self.rig.frame_rate
+        return float(self.rig.bus.state_rate_hz.get(key, 0.0)) or default
 
     def _schedule(self, key: str, now: float) -> None:
         # keep the phase, so the rate is the configured one and not stretched by each frame's
@@ -649,25 +661,49 @@ class DynamixelBackend(SafeExit):
         log.warning("%s answers again: set up (torque off) and read again", self.who(n))
 
     # -- the Bus Watchdog --
+    def _fed(self) -> float:
+        """A packet to every servo has just gone out: note the host's silence before it."""
+        now = self.clock()
+        if self._t_fed is not None:
+            self._gap_max = max(self._gap_max, now - self._t_fed)
+        self._t_fed = now
+        return now
+
     def _check_watchdog(self) -> set[str]:
         """The host has been silent for most of the watchdog time (it stalled): find the servos
-        whose watchdog fired (they stopped), clear it, set their goal to where they stopped and
-        re-arm it; goals would be refused until then. A few transfers for the whole bus (one
-        group read, two broadcast writes, one position read, one group write), so that the first
-        servo cleared is not starved again while the last is seen to. Returns the servos
-        recovered."""
+        whose watchdog fired (they stopped) and recover them (:meth:`_recover`). Returns the
+        servos recovered."""
         if self._t_fed is None:
             return set()
         silent = self.clock() - self._t_fed
         if silent < 0.8 * self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 1000.0:
             return set()
-        bus = self.bus
-        assert bus is not None
         self._settle()
         res = self._wd.read()
+        self._schedule("watchdog", self.clock())
         fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
-        if not fired:
-            return set()
+        self._gap_max = 0.0
+        return self._recover(fired, silent) if fired else set()
+
+    def _take_watchdog(self, res: SyncResult) -> None:
+        """The periodic read of address 98: servos that stopped while this host kept sending (its
+        packets reached them late, or not at all) are recovered as after a stall of the host."""
+        self._alerts(res.errors)
+        self._missing(res, self._wd.ids, Reg.BUS_WATCHDOG)
+        fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
+        gap, self._gap_max = self._gap_max, 0.0
+        if fired:
+            self._recover(fired, None, gap)
+
+    def _recover(self, fired: list[int], silent: float | None, gap: float = 0.0) -> set[str]:
+        """Clear the watchdog of the servos that ``fired``, set their goal to where they stopped
+        and re-arm it; goals would be refused until then. A few transfers for the whole bus (two
+        broadcast writes, one position read, one group write), so that the first servo cleared is
+        not starved again while the last is seen to. ``silent``: the host's own silence that
+        found them (s), None when the periodic read did (``gap``: the host's longest silence
+        before it). Returns the servos recovered."""
+        bus = self.bus
+        assert bus is not None
         spec = next(iter(self.specs.values()))
         bus.broadcast_write(Reg.BUS_WATCHDOG, 0, spec)
         self._read_fast(self.clock())
@@ -678,14 +714,26 @@ class DynamixelBackend(SafeExit):
                 lo, hi = self.tick_limits[n]
                 ticks[sid] = min(max(self.units[n].to_ticks(self._state[n].position), lo), hi)
                 self._stopped[n] = self.units[n].to_rad(ticks[sid])
+                self._hold.add(n)
         self._writer.write(ticks)
         bus.broadcast_write(Reg.BUS_WATCHDOG, self.watchdog_units, spec)
+        self._fed()
         names = [self.names_by_id[i] for i in fired]
-        self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": silent * 1000.0, "servos": names})
-        log.warning("bus watchdog: %d servo(s) (%s) stopped after %.0f ms without a packet from this host "
-                    "(safety.bus_watchdog_ms %g): cleared, goal set to where each stopped, re-armed; "
-                    "playback goes on from there", len(names), ", ".join(names), silent * 1000.0,
-                    self.rig.safety.bus_watchdog_ms)
+        wd_ms = self.rig.safety.bus_watchdog_ms
+        if silent is not None:
+            self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": silent * 1000.0, "servos": names,
+                                             "found": "host_silent"})
+            log.warning("bus watchdog: %d servo(s) (%s) stopped after %.0f ms without a packet from this host "
+                        "(safety.bus_watchdog_ms %g): cleared, goal set to where each stopped, re-armed; "
+                        "playback goes on from there", len(names), ", ".join(names), silent * 1000.0, wd_ms)
+        else:
+            self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": gap * 1000.0, "servos": names,
+                                             "found": "check"})
+            log.warning("bus watchdog: %d servo(s) (%s) had stopped though this host sent to them at least every "
+                        "%.0f ms (safety.bus_watchdog_ms %g): its packets reached them late or not at all (a USB "
+                        "adapter's latency timer, a hub, a loaded pty); found by the read of address 98 every "
+                        "%.0f ms: cleared, goal set to where each stopped, re-armed; playback goes on from there",
+                        len(names), ", ".join(names), gap * 1000.0, wd_ms, 1000.0 / self._rate("watchdog"))
         return set(names)
 
     def watchdog_stops(self) -> dict[str, float]:
@@ -696,6 +744,7 @@ class DynamixelBackend(SafeExit):
         command stepped from it jumped the goal by all that way (17 speed caps in one write,
         tests/robot/test_watchdog.py)."""
         out, self._stopped = self._stopped, {}
+        self._hold -= set(out)   # the gate's next command steps from where each stopped
         return out
 
     # -- Backend --
@@ -729,7 +778,7 @@ class DynamixelBackend(SafeExit):
             if self._t_fed is not None and \
                     self.clock() - self._t_fed >= self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 4000.0:
                 self._writer.write({})   # the last goals again: feeds every Bus Watchdog, moves nothing
-                self._t_fed = self.clock()
+                self._fed()
             sid = self.ids[n]
             present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
             # the group write's stored goal too: a feed of it (below, keep_alive) re-sent a servo
@@ -793,22 +842,25 @@ class DynamixelBackend(SafeExit):
         port = getattr(self.bus, "port", None)
         if hasattr(port, "io_max_s"):
             port.io_max_s = port.wait_s = 0.0  # type: ignore[union-attr]
-        stopped = self._check_watchdog()
+        self._check_watchdog()
+        # servos a recovery found stopped, their stop not yet taken by the gate: they hold there
+        # this once (the target was stepped from where they were going)
+        held, self._hold = self._hold, set()
         ticks = {}
         for n in self._names(targets):
-            if n in stopped:
-                continue  # found stopped in this frame: it holds there (the target came from elsewhere)
+            if n in held:
+                continue
             lo, hi = self.tick_limits[n]
             # the last line of defence: never a tick outside the rig's range
             ticks[self.ids[n]] = min(max(self.units[n].to_ticks(float(targets[n])), lo), hi)
         self.marks[0] = self.clock()
         self._writer.write(ticks)
-        self._t_fed = self.marks[1] = self.clock()
+        self.marks[1] = self._fed()
         self.marks[-2] = self._writer.sent
         self._poll()
         self._probe(frame_start)
         # the frame's reads feed the Bus Watchdog too: no keep-alive right after a long frame
-        self._t_fed = self.clock()
+        self._fed()
         self.marks[-3] = getattr(port, "io_max_s", math.nan)
         self.marks[-1] = getattr(port, "wait_s", math.nan)
 
@@ -822,7 +874,7 @@ class DynamixelBackend(SafeExit):
             self.marks[:] = _NO_MARKS
             self.marks[0] = self.clock()
             self._writer.write({})
-            self._t_fed = self.marks[1] = self.clock()
+            self.marks[1] = self._fed()
             self.marks[-2] = self._writer.sent
 
     def read_state(self, names: Iterable[str] | None = None) -> dict[str, ServoState]:

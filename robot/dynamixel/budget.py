@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from robot.config import RigConfig
+from robot.config import WATCHDOG_CHECK_HZ, RigConfig
 from robot.errors import SafetyError
 
 # SYNC_WRITE: header(4) id(1) len(2) inst(1) addr(2) size(2) crc(2) + n*(id + data)
@@ -20,7 +20,8 @@ SYNC_WRITE_OVERHEAD, SYNC_ID = 14, 1
 STATUS_OVERHEAD = 11
 
 # The register blocks the backend reads (bytes per servo) for each state_rate_hz key.
-READ_BLOCKS = {"position": 10, "temperature": 3}  # present current..position; input voltage..temperature
+# present current..position; input voltage..temperature; the Bus Watchdog (address 98)
+READ_BLOCKS = {"position": 10, "temperature": 3, "watchdog": 1}
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ def bus_budget(rig: RigConfig, baudrate: int | None = None, *, latency_ms: float
     n = len(rig.servos)
     transfers = [Transfer("goal write", rig.frame_rate if frame_rate is None else frame_rate,
                           SYNC_WRITE_OVERHEAD + n * (SYNC_ID + 4), 0, 0)]
-    for key, rate in rig.bus.state_rate_hz.items():
+    for key, rate in {"watchdog": WATCHDOG_CHECK_HZ, **rig.bus.state_rate_hz}.items():
         size = READ_BLOCKS.get(key)
         if size is None or rate <= 0:
             continue

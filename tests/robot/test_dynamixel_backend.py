@@ -260,12 +260,13 @@ def test_an_absent_servo_is_diagnosed_without_stalling_and_then_looked_for_once_
         assert gate.stats.faults[-1].servo == "corner_r_pull" and gate.stats.faults[-1].action == "continue"
         # each of those frames waited one reply timeout at most (the group read, then one PING)
         assert max(sim.bus_time) <= healthy + be._reply_timeout_s() + 1e-3 and sim.overruns == 0
-        before = be.bus.stats.missing_replies
+        before, pings = be.bus.stats.missing_replies, sim.chain.stats.packets["PING"]
         sim.bus_time.clear()
         sim.frames(gate, 30, lambda k: {})
         assert be.bus.stats.missing_replies == before  # it is no longer in the group reads
-        slow = [t for t in sim.bus_time if t > healthy + 1e-4]
-        assert len(slow) <= 1  # looked for again once a second (30 frames = 0.5 s): one PING at most
+        # looked for again once a second (30 frames = 0.5 s): one PING at most (counted at the
+        # chain: a frame's bus time no longer tells, two of these 30 read the Bus Watchdog too)
+        assert sim.chain.stats.packets["PING"] - pings <= 1
         assert sim.overruns == 0 and max(sim.bus_time) < period
         assert "corner_r_pull" not in be.read_state()
 

@@ -4,6 +4,7 @@ it fired; and a closed port mid-run leaves every servo stopped within the watchd
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -104,13 +105,13 @@ def test_after_the_host_stalls_the_stopped_servos_are_cleared_and_rearmed(sim_ri
         assert gate.mode == "running" and gate.fault is None
 
 
-def test_servos_stopped_while_the_host_kept_sending_go_on_from_where_they_stopped(sim_rig, rig) -> None:
-    """The servos' watchdogs fire while the host sees no gap of its own (a loaded pty's tty worker
-    handed them 100 ms of packets late: the output process's limits-and-caps test under two CPU
-    hogs, 5 of 25 runs): their goals refuse the writes while the gate's commands go on, and the
-    host's recovery (after its own next stall) set each goal to where it stopped, then wrote the
-    gate's command stepped from where that servo was never going: 17 speed caps in one write.
-    Now every goal from the recovery on is within one frame's cap of the one before."""
+def _with_check_rate(rig, hz: float):
+    """The rig with the backend's read of address 98 at ``hz``."""
+    return dataclasses.replace(rig, bus=dataclasses.replace(
+        rig.bus, state_rate_hz={**rig.bus.state_rate_hz, "watchdog": hz}))
+
+
+def _sweep_and_goals(rig, chain):
     names = [s.name for s in rig.servos]
     lo, hi = np.array([s.min for s in rig.servos]), np.array([s.max for s in rig.servos])
     cap = np.array([s.max_speed for s in rig.servos]) / rig.frame_rate + 1.5 * 2 * math.pi / 4096
@@ -118,27 +119,79 @@ def test_servos_stopped_while_the_host_kept_sending_go_on_from_where_they_stoppe
     def sweep(k: int) -> dict[str, float]:  # limit to limit at full speed
         return dict(zip(names, (hi if (k // 40) % 2 == 0 else lo).tolist()))
 
-    def goals() -> np.ndarray:
-        return np.array([gate.backend.units[s.name].to_rad(sim_rig.chain.servo(s.id).get(Reg.GOAL_POSITION))
+    def goals(backend) -> np.ndarray:
+        return np.array([backend.units[s.name].to_rad(chain.servo(s.id).get(Reg.GOAL_POSITION))
                          for s in rig.servos])
 
+    return sweep, goals, cap, hi
+
+
+def test_servos_stopped_while_the_host_kept_sending_go_on_from_where_they_stopped(make_sim_rig, rig) -> None:
+    """The servos' watchdogs fire while the host sees no gap of its own (a loaded pty's tty worker
+    handed them 100 ms of packets late: the output process's limits-and-caps test under two CPU
+    hogs, 5 of 25 runs): their goals refuse the writes while the gate's commands go on, and the
+    host's recovery (after its own next stall) set each goal to where it stopped, then wrote the
+    gate's command stepped from where that servo was never going: 17 speed caps in one write.
+    Now every goal from the recovery on is within one frame's cap of the one before. (The read
+    of address 98 is slowed to once in 100 s here, so that the host's own stall finds them.)"""
+    sim_rig = make_sim_rig(rig=_with_check_rate(rig, 0.01))
+    sweep, goals, cap, hi = _sweep_and_goals(rig, sim_rig.chain)
     gate = sim_rig.gate()
     with gate:
         sim_rig.frames(gate, 60, sweep)
         sim_rig.chain.fire_watchdogs()
-        frozen = goals()
+        frozen = goals(gate.backend)
         sim_rig.frames(gate, 20, lambda k: sweep(k + 60))
-        assert np.array_equal(goals(), frozen)       # refused: the host did not know
+        assert np.array_equal(goals(gate.backend), frozen)       # refused: the host did not know
         assert gate.backend.watchdog_recoveries == []
         sim_rig.sleep(0.12)                           # the host's own stall: now it looks
         seen = [frozen]
         for k in range(30):
             sim_rig.frames(gate, 1, lambda _: sweep(k + 80))
-            seen.append(goals())
+            seen.append(goals(gate.backend))
         assert len(gate.backend.watchdog_recoveries) == 1 and gate.fault is None
+        assert gate.backend.watchdog_recoveries[0]["found"] == "host_silent"
     step = np.abs(np.diff(np.array(seen), axis=0))
     assert np.all(step <= cap), f"a goal jumped {np.max(step / cap):.1f} speed caps after the recovery"
     # and it plays on from there: every servo went toward its new target (hi), or reached it
+    assert np.all((np.abs(seen[-1] - hi) < np.abs(frozen - hi) - cap) | (np.abs(seen[-1] - hi) <= cap))
+
+
+@pytest.mark.parametrize("frames_before", [0, 7, 14])
+def test_servos_stopped_while_the_host_kept_sending_are_found_by_the_host_itself(sim_rig, rig, caplog,
+                                                                                  frames_before) -> None:
+    """The same stop, and the host never stalls: until session 28 the head stood still, torque on,
+    goals refused, with no error, for as long as the host kept up (its recovery looked only after
+    a silence of its own). The backend now reads every servo's Bus Watchdog (address 98) at
+    WATCHDOG_CHECK_HZ: the head moves again within one check period and two frames, at most
+    one speed cap per write from where each servo stopped, with one warning that says so.
+    (``frames_before``: where in the check's period the servos stop.)"""
+    from robot.config import WATCHDOG_CHECK_HZ
+
+    sweep, goals, cap, hi = _sweep_and_goals(rig, sim_rig.chain)
+    bound_frames = math.ceil(rig.frame_rate / WATCHDOG_CHECK_HZ) + 2
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 60 + frames_before, sweep)
+        sim_rig.chain.fire_watchdogs()
+        t_fired = sim_rig.chain.now
+        frozen = goals(gate.backend)
+        seen, moved_at = [frozen], None
+        for k in range(3 * bound_frames):
+            sim_rig.frames(gate, 1, lambda _: sweep(0))   # every servo back toward hi
+            seen.append(goals(gate.backend))
+            if moved_at is None and not np.array_equal(seen[-1], frozen):
+                moved_at = k + 1
+        assert moved_at is not None, "the head stood still: the host never found that its servos had stopped"
+        assert moved_at <= bound_frames, f"the head moved again after {moved_at} frames (bound {bound_frames})"
+        rec = gate.backend.watchdog_recoveries
+        assert len(rec) == 1 and rec[0]["found"] == "check" and len(rec[0]["servos"]) == 18, rec
+        assert rec[0]["time"] - t_fired <= 1.0 / WATCHDOG_CHECK_HZ + 1.0 / rig.frame_rate
+        assert rec[0]["silent_ms"] < 0.8 * rig.safety.bus_watchdog_ms   # the host never fell silent
+        assert caplog.text.count("bus watchdog:") == 1 and "though this host sent" in caplog.text
+        assert gate.fault is None and not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+    step = np.abs(np.diff(np.array(seen), axis=0))
+    assert np.all(step <= cap), f"a goal jumped {np.max(step / cap):.1f} speed caps after the recovery"
     assert np.all((np.abs(seen[-1] - hi) < np.abs(frozen - hi) - cap) | (np.abs(seen[-1] - hi) <= cap))
 
 

@@ -1,0 +1,140 @@
+"""What the backend's read of every servo's Bus Watchdog (address 98) costs, and what it buys.
+
+- wire: the read's wire time (budget model, 18 servos, Return Delay 0, USB latency 1 ms) at
+  57 600 baud and 1 Mbps, and the rig's mean and worst frame with and without it;
+- measured: the bus time per 60 Hz frame on the in-process chain (real dynamixel_sdk, virtual wire
+  time), the check at its default rate against a check once in 100 s, alternating in one run;
+- found: every servo's watchdog fired while the host kept sending (``SimChain.fire_watchdogs``)
+  at evenly spread phases of the check's period; frames until the head moves again.
+
+    python bench/bench_watchdog_check.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench._report import report  # noqa: E402
+from robot.config import WATCHDOG_CHECK_HZ, RigConfig, load_rig  # noqa: E402
+from robot.dynamixel.backend import DynamixelBackend  # noqa: E402
+from robot.dynamixel.budget import bus_budget, read_transfer  # noqa: E402
+from robot.dynamixel.tables import Reg  # noqa: E402
+from robot.safety import SafetyGate  # noqa: E402
+from robot.simulated.chain import SimChain  # noqa: E402
+from robot.simulated.fakeport import FakePortHandler  # noqa: E402
+
+BAUDS = (57_600, 1_000_000)
+
+
+def with_check_rate(rig: RigConfig, hz: float) -> RigConfig:
+    return dataclasses.replace(rig, bus=dataclasses.replace(rig.bus, state_rate_hz={**rig.bus.state_rate_hz,
+                                                                                      "watchdog": hz}))
+
+
+def wire_rows(rig: RigConfig) -> list[dict[str, Any]]:
+    rows = []
+    n = len(rig.servos)
+    for baud in BAUDS:
+        with_check = bus_budget(rig, baud, latency_ms=1.0)
+        without = dataclasses.replace(with_check, transfers=tuple(t for t in with_check.transfers
+                                                                  if t.name != "watchdog read"))
+        t = read_transfer("watchdog read", WATCHDOG_CHECK_HZ, n, 1)
+        rows.append({"baud": baud, "check_hz": WATCHDOG_CHECK_HZ,
+                     "read_bytes": t.tx_bytes + t.rx_bytes,
+                     "read_ms": round(1e3 * t.wire_s(baud, rig.bus.return_delay_us, 1.0), 3),
+                     "mean_ms_without": round(without.mean_cycle_ms, 3), "mean_ms_with": round(with_check.mean_cycle_ms, 3),
+                     "worst_ms_without": round(without.worst_cycle_ms, 3),
+                     "worst_ms_with": round(with_check.worst_cycle_ms, 3),
+                     "period_ms": round(with_check.period_ms, 3),
+                     "max_frame_hz_without": round(without.max_frame_rate, 1),
+                     "max_frame_hz_with": round(with_check.max_frame_rate, 1)})
+    return rows
+
+
+def _gate(rig: RigConfig) -> tuple[SafetyGate, SimChain]:
+    chain = SimChain.from_rig(rig)
+    be = DynamixelBackend(rig, port_handler=FakePortHandler(chain, latency_ms=1.0), clock=lambda: chain.now)
+    return SafetyGate(be, rig, clock=lambda: chain.now, sleep=lambda s: chain.advance_to(chain.now + s)), chain
+
+
+def _targets(rig: RigConfig, k: int) -> dict[str, float]:
+    return {s.name: (s.min + s.max) / 2 + (s.max - s.min) * 0.4 * math.sin(2 * math.pi * 0.7 * k / rig.frame_rate + j)
+            for j, s in enumerate(rig.servos)}
+
+
+def bus_time(rig: RigConfig, frames: int, rounds: int) -> list[dict[str, Any]]:
+    """Virtual bus time per frame (the chain's clock: wire time and latency timers), alternating."""
+    out: dict[str, list[float]] = {"default": [], "off (0.01 Hz)": []}
+    for _ in range(rounds):
+        for label, hz in (("default", WATCHDOG_CHECK_HZ), ("off (0.01 Hz)", 0.01)):
+            r = with_check_rate(rig, hz)
+            gate, chain = _gate(r)
+            period = 1.0 / r.frame_rate
+            with gate:
+                for k in range(frames):
+                    t0 = chain.now
+                    gate.send(_targets(r, k))
+                    out[label].append(chain.now - t0)
+                    chain.advance_to(max(chain.now, t0 + period))
+    base = sum(out["off (0.01 Hz)"]) / len(out["off (0.01 Hz)"])
+    return [{"check": label, "frames": len(v), "bus_ms_mean": round(1e3 * sum(v) / len(v), 3),
+             "bus_ms_max": round(1e3 * max(v), 3), "ratio_to_off": round(sum(v) / len(v) / base, 4)}
+            for label, v in out.items()]
+
+
+def frames_to_move(rig: RigConfig, phases: int) -> dict[str, Any]:
+    """Fire every watchdog at ``phases`` spread over one check period; frames until a goal moves."""
+    per_check = rig.frame_rate / WATCHDOG_CHECK_HZ
+    found = []
+    for i in range(phases):
+        gate, chain = _gate(rig)
+        with gate:
+            for k in range(30 + int(round(i * per_check / phases))):
+                t0 = chain.now
+                gate.send(_targets(rig, k))
+                chain.advance_to(max(chain.now, t0 + 1.0 / rig.frame_rate))
+            chain.fire_watchdogs()
+            frozen = [chain.servo(s.id).get(Reg.GOAL_POSITION) for s in rig.servos]
+            for m in range(1, 4 * int(per_check)):
+                t0 = chain.now
+                gate.send(_targets(rig, 1000 + m))
+                chain.advance_to(max(chain.now, t0 + 1.0 / rig.frame_rate))
+                if [chain.servo(s.id).get(Reg.GOAL_POSITION) for s in rig.servos] != frozen:
+                    found.append(m)
+                    break
+            else:
+                found.append(-1)
+    return {"phases": phases, "frames_to_move": found, "max_frames": max(found),
+            "bound_frames": math.ceil(per_check) + 2, "never": found.count(-1)}
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a short run")
+    a = ap.parse_args(argv)
+    logging.disable(logging.WARNING)   # one warning per recovery, by design: not the bench's output
+    try:
+        rig = load_rig()
+        out = {"wire": report("watchdog_check_wire", wire_rows(rig)),
+               "bus_time": report("watchdog_check_bus_time", bus_time(rig, 120 if a.quick else 600,
+                                                                         1 if a.quick else 3))}
+        found = frames_to_move(rig, 5 if a.quick else 15)
+        out["found"] = report("watchdog_check_found", [found])
+    finally:
+        logging.disable(logging.NOTSET)
+    if found["never"] or found["max_frames"] > found["bound_frames"]:
+        raise SystemExit(f"bench_watchdog_check: a stop was found after {found['max_frames']} frames "
+                         f"(bound {found['bound_frames']}), never {found['never']} times")
+    return out
+
+
+if __name__ == "__main__":
+    main()
