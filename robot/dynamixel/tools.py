@@ -75,17 +75,19 @@ def ping(rig: RigConfig, port: str | None = None, baud: int | None = None, ids: 
     with open_bus(rig, port, baud) as bus:
         for i in ids or [s.id for s in rig.servos]:
             row: dict[str, Any] = {"id": i, "servo": bus.names.get(i)}
-            t0 = time.monotonic()
+            t0, retries0 = time.monotonic(), bus.stats.retries
             try:
                 # the bus's own tries: one reply lost (or late: a loaded host's tty worker hands a
                 # USB adapter's or a pty's bytes over late) is not a servo gone ("check the cable")
                 number = bus.ping(i)
             except CommError as e:
-                row.update(ok=False, error=str(e))
+                row.update(ok=False, error=str(e), tries=1 + bus.stats.retries - retries0)
                 rows.append(row)
                 continue
+            # the tries it took: a servo that answers only on a second try has a flaky cable or
+            # connector, or a host that hands its bytes over late; the retries hide it otherwise
             row.update(ok=True, round_trip_ms=round((time.monotonic() - t0) * 1000, 3), model_number=number,
-                       model=model_name(number))
+                       model=model_name(number), tries=1 + bus.stats.retries - retries0)
             if i not in bus.models and number in MODEL_BY_NUMBER:
                 bus.models[i] = MODEL_BY_NUMBER[number]
             if i in bus.models:
@@ -236,6 +238,14 @@ def _earlier_limit_ticks(path: Path, rig: RigConfig) -> dict[str, tuple[int, int
             if c.min_tick is not None and c.max_tick is not None}
 
 
+def _tries_note(row: dict[str, Any]) -> str:
+    """A ping that needed more than one try says so: it is how a flaky cable shows."""
+    if row.get("tries", 1) <= 1:
+        return ""
+    return (f"  (answered on try {row['tries']}: {row['tries'] - 1} reply lost or late; the round trip counts "
+            f"the wait; if it repeats, check this servo's cable and connectors)")
+
+
 def format_result(action: str, res: dict[str, Any]) -> str:
     if action == "scan":
         lines = [f"{res['port']} at {res['baudrate']} baud: {len(res['found'])} servo(s)"]
@@ -251,7 +261,8 @@ def format_result(action: str, res: dict[str, Any]) -> str:
     if action == "ping":
         return "\n".join(f"  id {r['id']:3d}  {r.get('servo') or '-':<16} " +
                          (f"{r['model']:<12} {r['round_trip_ms']:.2f} ms  hw error 0x{r.get('hardware_error', 0):02X}  "
-                          f"{r.get('temperature_c', '?')} degC" if r["ok"] else r["error"]) for r in res["servos"])
+                          f"{r.get('temperature_c', '?')} degC" + _tries_note(r) if r["ok"] else r["error"])
+                         for r in res["servos"])
     if action == "calibrate":
         lines = [f"calibration written to {res['calibration_file']}"]
         lines += [f"  {n:<16} neutral tick {c['neutral_tick']}" for n, c in res["servos"].items()]

@@ -296,9 +296,17 @@ def test_ping_finds_a_servo_whose_first_reply_is_lost(rig) -> None:
     chain = SimChain.from_rig(rig)
     with PtyChain(chain, realtime=True) as pty:
         chain.drop_replies(4, 1)
-        r = nsa("servo", "ping", "--port", pty.path, "--id", "4", "--json")
+        r = nsa("servo", "ping", "--port", pty.path, "--id", "4", "--id", "5", "--json")
+        chain.drop_replies(4, 1)
+        text = nsa("servo", "ping", "--port", pty.path, "--id", "4", "--id", "5")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert json.loads(r.stdout)["servos"][0]["ok"] and chain.stats.packets["PING"] >= 2
+    four, five = json.loads(r.stdout)["servos"]
+    assert four["ok"] and chain.stats.packets["PING"] >= 2
+    # ... and the retries do not hide it (a flaky cable): the tries per servo, a note in the text
+    assert (four["tries"], five["tries"]) == (2, 1), (four, five)
+    assert text.returncode == 0, text.stdout + text.stderr
+    lines = [ln for ln in text.stdout.splitlines() if ln.strip().startswith("id")]
+    assert "answered on try 2" in lines[0] and "cable" in lines[0] and "answered on try" not in lines[1], lines
 
 
 def test_calibrate_at_end_of_input_is_one_line_with_the_servos_safe(pty_chain, tmp_path) -> None:
