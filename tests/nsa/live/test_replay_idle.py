@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -138,22 +136,44 @@ def test_the_same_clip_twice_is_the_same_motion_and_enabled_false_is_the_old(tin
     assert np.array_equal(still, old) and s["idle"] == {"enabled": False, "frames": 0, "blinks": 0}
 
 
-@pytest.mark.slow
-def test_the_gate_never_clips_an_idle_blink_on_the_real_sdk(tiny_bank_dir, silence, rig, tmp_path) -> None:
-    """10 s in real time (the Dynamixel backend is paced): the blinks a show runs between laughs."""
+class ChainFrames:
+    """A replay's frame clock on the simulated chain's virtual time: each frame starts one period
+    after the one before, or when the last one's bus time ends if that is later."""
+
+    def __init__(self, chain, fps: float):
+        self.chain, self.dt, self.t = chain, 1.0 / fps, chain.now
+
+    def __call__(self) -> float:
+        return self.chain.now
+
+    def advance(self, dt: float | None = None) -> None:
+        self.t = max(self.t + (self.dt if dt is None else dt), self.chain.now)
+        self.chain.advance_to(self.t)
+
+
+def test_the_gate_never_clips_an_idle_blink_on_the_real_sdk(tiny_bank, silence, rig, tmp_path) -> None:
+    """Ten seconds of idle through the real Dynamixel SDK (its PacketHandler and group reads and
+    writes) on the simulated Protocol 2.0 chain, on the chain's virtual clock. It ran in real
+    time over a pty until session 28, and failed 8 of 12 runs beside two CPU hogs: the pty's tty
+    worker (a kernel thread at normal priority) handed the chain 100+ ms of packets late, the
+    simulated servos' Bus Watchdogs fired (an eyelid stopped at the top of a blink for 2.5 s,
+    robot/dynamixel/backend.py now finds such a stop within a check period), and the gate
+    brought them back from where they had stopped under its caps: clips it counts as it must. A
+    real servo does not hear its packets late because the host is loaded; here time is exact."""
+    from nsa.cli import _live_retarget
+    from robot.dynamixel.backend import DynamixelBackend
+    from robot.safety import SafetyGate
     from robot.simulated.chain import SimChain
-    from robot.simulated.pty import PtyChain
+    from robot.simulated.fakeport import FakePortHandler
 
     chain = SimChain.from_rig(rig)
-    with PtyChain(chain) as pty:
-        r = subprocess.run([sys.executable, "-m", "nsa.cli", "replay", str(silence), "--backend", "dynamixel",
-                            "--port", pty.path, "--model", str(tiny_bank_dir), "--out", str(tmp_path / "out"),
-                            "--json"], capture_output=True, text=True, timeout=180)
-        assert pty.error is None
-    assert r.returncode == 0, r.stderr[-2000:]
-    s = json.loads(r.stdout)
-    print(s["idle"], s["gate"]["clips_by_kind"], s["max_abs_sent_minus_target_rad"])
+    backend = DynamixelBackend(rig, port_handler=FakePortHandler(chain, latency_ms=1.0), clock=lambda: chain.now)
+    gate = SafetyGate(backend, rig, clock=lambda: chain.now, sleep=lambda dt: chain.advance_to(chain.now + dt))
+    s = replay(silence, tiny_bank, _live_retarget(tiny_bank, rig), gate, tmp_path / "out", paced=False,
+               frame_clock=ChainFrames(chain, rig.frame_rate), idle=LiveConfig.load())
+    print(s["idle"], s["gate"]["clips_by_kind"], backend.watchdog_recoveries)
     assert s["events"] == [] and s["stop_reason"] == "end of clip" and s["idle"]["blinks"] >= 2
+    assert s["frames_played"] == 10 * rig.frame_rate and backend.watchdog_recoveries == []
     kinds = s["gate"]["clips_by_kind"]
     assert kinds["velocity"] == 0 and kinds["acceleration"] == 0, kinds
     assert s["limit_violations"] == 0 and s["gate"]["faults"] == []
