@@ -729,11 +729,15 @@ class DynamixelBackend(SafeExit):
         else:
             self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": gap * 1000.0, "servos": names,
                                              "found": "check"})
-            log.warning("bus watchdog: %d servo(s) (%s) had stopped though this host sent to them at least every "
-                        "%.0f ms (safety.bus_watchdog_ms %g): its packets reached them late or not at all (a USB "
-                        "adapter's latency timer, a hub, a loaded pty); found by the read of address 98 every "
-                        "%.0f ms: cleared, goal set to where each stopped, re-armed; playback goes on from there",
-                        len(names), ", ".join(names), gap * 1000.0, wd_ms, 1000.0 / self._rate("watchdog"))
+            # (a host silence of most of the watchdog time since the last read: the servos may have
+            # fired after the host's own look at it; the message must not say the host kept sending)
+            why = ("this host was silent for up to %.0f ms" if gap >= 0.8 * wd_ms / 1000.0 else
+                   "though this host sent to them at least every %.0f ms") % (gap * 1000.0)
+            log.warning("bus watchdog: %d servo(s) (%s) had stopped, %s (safety.bus_watchdog_ms %g): its "
+                        "packets reached them late or not at all (a USB adapter's latency timer, a hub, a loaded "
+                        "pty, a stalled host); found by the read of address 98 every %.0f ms: cleared, goal set "
+                        "to where each stopped, re-armed; playback goes on from there", len(names),
+                        ", ".join(names), why, wd_ms, 1000.0 / self._rate("watchdog"))
         return set(names)
 
     def watchdog_stops(self) -> dict[str, float]:

@@ -27,7 +27,7 @@ from dynamixel_sdk.robotis_def import BROADCAST_ID, COMM_PORT_BUSY, COMM_RX_CORR
 
 from robot.backend import fault_kinds
 from robot.dynamixel.sdk import PacketHandler, PortHandler
-from robot.dynamixel.tables import EEPROM_END, ModelSpec, Reg
+from robot.dynamixel.tables import EEPROM_END, GOAL_REGS, ModelSpec, Reg
 from robot.errors import CommError, ServoFaultError
 
 log = logging.getLogger(__name__)
@@ -38,11 +38,18 @@ _PKT_ID, _PKT_ERROR, _PKT_DATA = 4, 8, 9
 # read no other request makes (registers are 1, 2 or 4 bytes) whose reply starts with the id.
 _RESYNC_BYTES = 3
 _RANGE_HINT = " (the value is outside the servo's range or position limits)"
-# An Access error means two things on the X series: an EEPROM write while torque is on, or a goal
-# (RAM) write after the servo's Bus Watchdog fired (e-Manual, address 98).
+# The e-Manual's answer to a goal written after the servo's Bus Watchdog fired (address 98) is a
+# Data Range error too, whatever the value: on a goal register that is the likelier cause.
+_GOAL_RANGE_HINT = (" (the servo's Bus Watchdog fired: the host's packets did not reach it for longer than its "
+                    "watchdog time, and goals are refused until it is cleared, as switching torque on does; or "
+                    "the value is outside the servo's range or position limits)")
+# An Access error on the X series: an EEPROM write while torque is on; on a RAM register, taken for
+# a goal refused after the servo's Bus Watchdog fired (the simulated servo answered that until
+# session 28; the e-Manual's answer is a Data Range error, _GOAL_RANGE_HINT).
 _EEPROM_LOCKED_HINT = " (EEPROM registers are locked while torque is on: disable torque first)"
 _WATCHDOG_FIRED_HINT = (" (the servo's Bus Watchdog fired: the host sent nothing for longer than its "
                         "watchdog time, and goals are refused until it is re-armed, as switching torque on does)")
+_GOAL_NAMES = frozenset(r.value for r in GOAL_REGS)
 T = TypeVar("T")
 
 
@@ -291,7 +298,7 @@ class DynamixelBus:
 
     def _hint(self, dxl_id: int, err: int, register: str | None) -> str:
         if err == 4:
-            return _RANGE_HINT
+            return _GOAL_RANGE_HINT if register in _GOAL_NAMES else _RANGE_HINT
         if err != 7:
             return ""
         if register is None or dxl_id not in self.models:

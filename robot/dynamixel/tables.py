@@ -90,7 +90,8 @@ _WITH_CURRENT = {**_X_SERIES, Reg.CURRENT_LIMIT: (38, 2), Reg.GOAL_CURRENT: (102
 
 # Bus Watchdog (address 98, RAM): 1..127 arms it in units of 20 ms, 0 disarms it (and clears a
 # fired watchdog), 0xFF (-1) is what it reads once it has fired. While it reads 0xFF the servo has
-# stopped and its goal registers are read-only (a WRITE of a goal gets an Access error).
+# stopped and its goal registers are read-only (a WRITE of a goal gets a Data Range error, the
+# e-Manual's control table for address 98).
 BUS_WATCHDOG_UNIT_MS = 20
 BUS_WATCHDOG_MAX = 127
 BUS_WATCHDOG_FIRED = 0xFF

@@ -138,7 +138,9 @@ class SimServo:
         if addr < EEPROM_END and self.torque:
             return ERR_ACCESS  # EEPROM is locked while torque is on
         if self.watchdog_fired and any(r in GOAL_REGS for r in regs):
-            return ERR_ACCESS  # goals are read-only until the host clears the Bus Watchdog
+            # goals are read-only until the host clears the Bus Watchdog, and the e-Manual's
+            # answer to a goal written meanwhile is a Data Range error (control table, address 98)
+            return ERR_DATA_RANGE
         new = bytearray(self.mem)
         new[addr:addr + len(data)] = data
         if Reg.GOAL_POSITION in regs:

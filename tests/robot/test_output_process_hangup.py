@@ -62,7 +62,7 @@ def test_sigkill_of_the_whole_group_leaves_the_servos_stopped_by_their_watchdog_
     refuses goal writes until a host writes 0 there, which the next connect does."""
     from robot.dynamixel.backend import DynamixelBackend
     from robot.dynamixel.tables import BUS_WATCHDOG_FIRED, Reg
-    from robot.simulated.protocol import ERR_ACCESS
+    from robot.simulated.protocol import ERR_DATA_RANGE
 
     chain = goal_chain(rig)
     limit_s = rig.safety.bus_watchdog_ms / 1000.0
@@ -93,7 +93,7 @@ def test_sigkill_of_the_whole_group_leaves_the_servos_stopped_by_their_watchdog_
                 assert sv.torque and sv.get(Reg.BUS_WATCHDOG) == BUS_WATCHDOG_FIRED, s.name
                 assert abs(sv.get(Reg.PRESENT_POSITION) - held[s.name]) <= 2, s.name   # it holds still
                 goal = sv.get(Reg.GOAL_POSITION)
-                assert sv.write(116, (goal + 100).to_bytes(4, "little")) == ERR_ACCESS, s.name
+                assert sv.write(116, (goal + 100).to_bytes(4, "little")) == ERR_DATA_RANGE, s.name
                 assert sv.get(Reg.GOAL_POSITION) == goal
         finally:
             if parent.poll() is None:

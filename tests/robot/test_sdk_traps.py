@@ -98,9 +98,11 @@ def test_a_servo_heating_under_load_is_stopped_at_the_rig_limit_before_its_own(s
 
 
 def test_an_access_error_says_which_of_its_two_causes_it_is(three) -> None:
-    """The X series answers Access error both to an EEPROM write with torque on and to a goal
-    after its Bus Watchdog fired; the hint names the one that happened (it used to say "EEPROM
-    registers are locked" for a refused goal too, sending a builder to the wrong register)."""
+    """An EEPROM write with torque on gets an Access error, a goal after the servo's Bus Watchdog
+    fired a Data Range error (the e-Manual; the simulated servo answered Access until session 28);
+    the hint names the one that happened (it used to say "EEPROM registers are locked" for a
+    refused goal too, and a real servo's Data Range error said only "outside the servo's range",
+    sending a builder to the wrong register or value)."""
     from robot.errors import ServoFaultError
 
     chain, port, bus = three

@@ -52,7 +52,8 @@ def test_the_simulated_watchdog_follows_the_e_manual(one_servo) -> None:
     assert abs(chain.servo(1).get(Reg.PRESENT_POSITION) - stopped_at) <= 40  # it only braked
     assert PH.read1ByteTxRx(port, 1, WD)[0] == BUS_WATCHDOG_FIRED
     # goals are read-only until the host writes 0; a new value does not clear it
-    assert PH.write4ByteTxRx(port, 1, GOAL, 2048) == (COMM_SUCCESS, ERR_ACCESS)
+    # (the e-Manual, address 98: "the Status Packet will send the Data Range Error")
+    assert PH.write4ByteTxRx(port, 1, GOAL, 2048) == (COMM_SUCCESS, ERR_DATA_RANGE)
     assert PH.write1ByteTxRx(port, 1, WD, 5) == (COMM_SUCCESS, ERR_ACCESS)
     assert PH.write1ByteTxRx(port, 1, WD, 0) == (COMM_SUCCESS, 0)
     assert PH.write4ByteTxRx(port, 1, GOAL, 2048) == (COMM_SUCCESS, 0)
@@ -193,6 +194,23 @@ def test_servos_stopped_while_the_host_kept_sending_are_found_by_the_host_itself
     step = np.abs(np.diff(np.array(seen), axis=0))
     assert np.all(step <= cap), f"a goal jumped {np.max(step / cap):.1f} speed caps after the recovery"
     assert np.all((np.abs(seen[-1] - hi) < np.abs(frozen - hi) - cap) | (np.abs(seen[-1] - hi) <= cap))
+
+
+def test_a_stop_found_by_the_check_after_a_host_silence_says_the_host_was_silent(sim_rig, rig, caplog) -> None:
+    """The host falls silent for ~85 ms (its own look finds nothing: the watchdog is 100 ms), then
+    the servos fire: the check's warning must not say the host kept sending."""
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 20, lambda k: {"jaw": 0.2})
+        sim_rig.sleep(0.075)   # + the rest of the last frame's period: 80-100 ms without a packet
+        sim_rig.frames(gate, 1, lambda k: {"jaw": 0.2})
+        assert gate.backend.watchdog_recoveries == []
+        sim_rig.chain.fire_watchdogs()
+        sim_rig.frames(gate, 20, lambda k: {"jaw": 0.2})
+    (rec,) = gate.backend.watchdog_recoveries
+    assert rec["found"] == "check" and 80.0 <= rec["silent_ms"] < 100.0, rec
+    assert f"this host was silent for up to {rec['silent_ms']:.0f} ms" in caplog.text
+    assert "though this host sent" not in caplog.text
 
 
 def test_a_watchdog_left_fired_by_a_killed_run_is_cleared_at_connect(sim_rig) -> None:
