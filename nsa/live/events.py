@@ -16,6 +16,22 @@ after a mute that falls back into a mute within ``gate_hold_s`` is a gate at wor
 not stop), and is one event from its first frame, decided when the mute is confirmed. Without
 digital silence every decision is the plain detector's. Opt-in (``mute_s = 0``, off, by default):
 it starts some gated voices late (docs/results/real_voices.md, "Session 27: L").
+
+A room's noise (issue 9, "a noise-only clip animates nothing"; real_voices.md "Session 28: L"): the
+features' column 0 is the level over the front end's floor, the minimum of the last 4 s, which one
+deep dip of babble drops by 10-20 dB for 4 s: the column steps up and the plain detector starts an
+event that lasts until ``max_event_s``. And 50 Hz hum seen through one-hop frames at 60 fps swings
+5-15 dB in a 6-frame cycle. So the detector can read (``level_s`` > 0) the frame's band level
+itself (re full scale, never below the front end's ``min_floor_dbfs``: what the column reads where
+that floor is at its pin), as a power mean over the last ``level_s`` (0.1 s: whole periods of
+50 Hz, 60 Hz and their harmonics, so hum reads flat). A power mean has no look-ahead: a loud onset
+crosses on its first frame, and the onset's frame is then taken from the unsmoothed level (the
+first frame, within the window, from which it stayed up). The first frames of a stream, before one
+whole window, only learn the floor (a prefix of a hum cycle is no level), and a stream whose first
+window lies ``on_db`` over the floor its first ``floor_window_s`` show began inside a sound (an event
+from frame 0). Opt-in (``level_s = 0``, off, by default): it starts many clips that begin inside a
+sound later than the plain detector, whose early onset there comes from the front end's floor
+dropping at the sound's first gap (docs/results/real_voices.md, "Session 28: L").
 """
 
 from __future__ import annotations
@@ -25,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nsa.errors import InputError
+from nsa.features import MfccConfig, StreamingMfcc, mfcc
 
 _DB = 10.0 / np.log(10.0)        # natural-log energy -> dB
 # A mute: this long of frames in a row holding digital silence (4 frames at 60 fps). A zero run marks
@@ -40,6 +57,10 @@ GATE_HOLD_S = 0.8
 # minimum, and babble or 50 Hz hum seen at 60 fps swings 10-15 dB within 0.2 s (same design set:
 # 0.2 and 0.3 s tie, 0.5 s loses two gated laughs).
 MUTE_SETTLE_S = 0.2
+# ``level_s``: the band level's power-mean window. 0.1 s holds whole periods of 50 and 60 Hz and of
+# their harmonics, and a whole number of 60 fps frames, so a steady hum reads one value (first
+# principles, not tuned on any set: at 30 fps it is 3 frames, the 50 Hz cycle's length there too).
+LEVEL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -68,13 +89,20 @@ class EventDetector:
     def __init__(self, fps: float = 60.0, on_db: float = 8.0, off_db: float = 4.0,
                  attack_s: float = 0.03, hangover_s: float = 1.0, min_event_s: float = 0.12,
                  max_event_s: float = 12.0, floor_window_s: float = 2.0, floor_percentile: float = 20.0,
-                 mute_s: float = 0.0, gate_hold_s: float = GATE_HOLD_S, mute_settle_s: float = MUTE_SETTLE_S):
+                 mute_s: float = 0.0, gate_hold_s: float = GATE_HOLD_S, mute_settle_s: float = MUTE_SETTLE_S,
+                 level_s: float = 0.0):
         if not on_db > off_db >= 0:
             raise InputError(f"expected on_db > off_db >= 0, got on_db={on_db}, off_db={off_db}",
                              field="detect")
         if not (mute_s >= 0 and gate_hold_s >= 0 and mute_settle_s >= 0):
             raise InputError(f"expected mute_s >= 0, gate_hold_s >= 0 and mute_settle_s >= 0, got {mute_s}, "
                              f"{gate_hold_s}, {mute_settle_s}", field="detect")
+        if not (np.isfinite(level_s) and 0 <= level_s <= 1.0):
+            raise InputError(f"expected 0 <= level_s <= 1 s, got {level_s!r}", field="detect.level_s")
+        # what push() is fed: the band level (``band_level``/``StreamingLevel``), or column 0
+        self.reads_level = level_s > 0
+        # frames in the power mean (1: the frame alone, the plain detector)
+        self.smooth = max(1, int(round(level_s * fps))) if self.reads_level else 1
         self.fps = float(fps)
         self.on_db, self.off_db = float(on_db), float(off_db)
         self.attack = max(1, int(round(attack_s * fps)))
@@ -86,7 +114,11 @@ class EventDetector:
         self.mute = 0 if mute_s <= 0 else max(1, int(round(mute_s * fps)))
         self.gate_hold = int(round(gate_hold_s * fps)) if self.mute else 0
         self.settle = int(round(mute_settle_s * fps)) if self.mute else 0
-        self.lookback = max(self.attack, self.gate_hold + max(self.mute, self.attack))
+        # (a smoothed onset lies up to smooth - 1 frames before its run: the raw level's first frame)
+        # a stream that starts inside a sound: learnt within the floor's first window (below)
+        self.start_window = len(self._hist) if self.smooth > 1 else 0
+        self.lookback = max(self.attack + self.smooth - 1, self.gate_hold + max(self.mute, self.attack),
+                            self.start_window)
         self.reset()
 
     def reset(self) -> None:
@@ -96,6 +128,7 @@ class EventDetector:
         self.active = False
         self._run = 0
         self._quiet = 0
+        self._quiet_from = 0               # the frame the current quiet run began, read unsmoothed
         self.onset_frame = -1
         self.offset_frame = -1
         self._zeros = 0                    # frames in a row holding digital silence, up to this one
@@ -103,6 +136,87 @@ class EventDetector:
         self._zero_db = 0.0                # the least the last mute read (what a gate hides reads so)
         self._stretch: int | None = None   # first frame with sound after a mute, until the next mute
         self._loud = self._loud_run = 0    # its longest run of frames on_db over the zeros, the current one
+        self._raw = np.zeros(self.smooth + self.attack)  # the last frames' unsmoothed dB, newest last
+        # the stream's first floor window of (smoothed) levels, until it ends or an event starts
+        self._start: list[tuple[float, float]] | None = [] if self.start_window else None
+
+    def _smoothed(self, e: float) -> float:
+        """The power mean of the last ``smooth`` frames, this one included, in dB."""
+        if self.smooth == 1:
+            return e
+        r = self._raw
+        r[:-1] = r[1:]
+        r[-1] = e
+        last = r[-min(self.t, self.smooth):]
+        top = float(np.max(last))       # powers re the loudest frame: 10 ** (dB / 10) stays finite
+        return top + 10.0 * float(np.log10(np.mean(10.0 ** ((last - top) / 10.0))))
+
+    def _raw_onset(self, c: int) -> int | None:
+        """The onset of a smoothed run that started at frame ``c``, read on the unsmoothed level:
+        the stretch up to the newest frame that stayed over the floor by ``off_db`` (not before the
+        window that lifted the mean), from its first frame over it by ``on_db``; None while that
+        stretch is shorter than the attack or has no such frame (a lone click lifts the mean for a
+        window, but is over before the attack ends)."""
+        if self.smooth == 1:
+            return c
+        assert self.floor_db is not None
+        t = self.t - 1                                     # the newest frame, last in ``_raw``
+        r = self._raw
+
+        def at(k: int) -> float:
+            return float(r[len(r) - 1 - (t - k)])
+
+        lo = max(c - self.smooth + 1, 0, t - len(r) + 1)
+        j = t + 1
+        while j - 1 >= lo and at(j - 1) > self.floor_db + self.off_db:
+            j -= 1
+        if t + 1 - j < self.attack:
+            return None
+        return next((k for k in range(j, t + 1) if at(k) > self.floor_db + self.on_db), None)
+
+    def _started_inside_a_sound(self, t: int, e: float) -> bool:
+        """A stream that starts inside a sound (a clip cut from a laugh) has no quiet before it:
+        its first whole window is the floor, and what follows rises over it only after a gap. So
+        while the floor's first window lasts and no event has started, the stream's first level
+        is compared with the floor the frames since have shown: ``on_db`` over it, the stream began
+        in a sound, and the event starts at frame 0 (still sounding, or quiet since, as the levels
+        since say). Stationary noise and babble read one level: their first window never lies
+        ``on_db`` over their floor."""
+        assert self._start is not None and self.floor_db is not None
+        if t >= self.smooth - 1:                       # (smoothed, unsmoothed) from the first whole window
+            self._start.append((e, float(self._raw[-1])))
+        start, self._start = self._start, (None if t + 1 >= self.start_window else self._start)
+        if not (start and start[0][0] > self.floor_db + self.on_db):
+            return False
+        quiet = 0
+        for v, _ in reversed(start):
+            if v >= self.floor_db + self.off_db:
+                break
+            quiet += 1
+        # where the sound fell, read unsmoothed within the window that held the mean up
+        first = len(start) - quiet
+        ended = max(first - self.smooth + 1, 0)
+        for i in range(first - 1, ended - 1, -1):
+            if start[i][1] > self.floor_db + self.off_db:
+                ended = i + 1
+                break
+        self.active, self._run, self._start = True, 0, None
+        self.onset_frame, self._quiet = 0, quiet
+        self._quiet_from = ended + self.smooth - 1
+        return True
+
+    def _raw_offset(self, q: int) -> int:
+        """The end of a sound whose smoothed level fell under the floor + ``off_db`` at frame
+        ``q`` (the newest): the frame after its last unsmoothed frame over that, within the window
+        that held the mean up (never before the onset)."""
+        if self.smooth == 1:
+            return q
+        assert self.floor_db is not None
+        low = max(q - self.smooth + 1, self.onset_frame + 1, q - len(self._raw) + 1)
+        for j in range(q - 1, low - 1, -1):
+            if self._raw[len(self._raw) - 1 - (q - j)] > self.floor_db + self.off_db:
+                return j + 1
+        return low
 
     def _note_quiet(self, e: float) -> None:
         h = self._hist
@@ -112,9 +226,11 @@ class EventDetector:
         self.floor_db = float(np.percentile(h[:k], self.floor_percentile))
 
     def push(self, log_energy: float, silent: bool = False) -> str | None:
-        e = float(log_energy) * _DB
         t = self.t
         self.t += 1
+        e = self._smoothed(float(log_energy) * _DB)
+        if t < self.smooth - 1:   # no whole window yet: a prefix of a hum cycle is no level
+            self._n_hist, self.floor_db = 0, None
         if self.mute and not self.active:
             if silent:
                 self._zeros += 1
@@ -137,14 +253,17 @@ class EventDetector:
         if self.floor_db is None:
             self._note_quiet(e)
         assert self.floor_db is not None
+        if self._start is not None and not self.active and self._started_inside_a_sound(t, e):
+            return "onset"
         if not self.active:
             # (the first ``settle`` frames after a mute only learn the new floor: three frames of
             # babble or hum are no floor yet)
             if e > self.floor_db + self.on_db and (self._stretch is None or t - self._stretch >= self.settle):
                 self._run += 1
-                if self._run >= self.attack:
-                    self.active, self._quiet = True, 0
-                    self.onset_frame = t - self._run + 1
+                onset = self._raw_onset(t - self._run + 1) if self._run >= self.attack and t >= self.smooth - 1 else None
+                if onset is not None:
+                    self.active, self._quiet, self._start = True, 0, None
+                    self.onset_frame = onset
                     if self._stretch is not None and self._loud >= self.attack and \
                             self.onset_frame - self._stretch <= self.gate_hold:
                         # a stretch loud over the zeros that rises soon after: one sound from its start
@@ -155,7 +274,12 @@ class EventDetector:
             self._run = 0
             self._note_quiet(e)
             return None
-        self._quiet = self._quiet + 1 if e < self.floor_db + self.off_db else 0
+        if e < self.floor_db + self.off_db:
+            if not self._quiet:  # the quiet run's first frame, read where the unsmoothed level fell
+                self._quiet_from = self._raw_offset(t)
+            self._quiet += 1
+        else:
+            self._quiet = 0
         if t + 1 - self.onset_frame >= self.max_event:
             self.active, self._run = False, 0
             self.offset_frame = t + 1
@@ -164,7 +288,7 @@ class EventDetector:
             return "offset"
         if self._quiet >= self.hangover:
             self.active, self._run = False, 0
-            self.offset_frame = t + 1 - self._quiet
+            self.offset_frame = self._quiet_from
             return "offset"
         return None
 
@@ -179,11 +303,40 @@ class EventDetector:
         if not (self.attack <= length <= self.gate_hold and self._loud >= self.attack):
             return False
         self.active, self._run = True, 0
-        self._quiet = self.mute
+        self._quiet, self._quiet_from = self.mute, t + 1 - self.mute
         self.onset_frame, self._stretch = t - self.mute + 1 - length, None
         assert self.floor_db is not None
         self.floor_db = min(self.floor_db, self._run_min)
         return True
+
+
+def _level_config(config: MfccConfig) -> MfccConfig:
+    # the same front end with an absolute energy column: the band level, no floor taken off (its
+    # frames, window and band are the features', so its frames are theirs one for one)
+    return MfccConfig.resolve(config, energy="absolute")
+
+
+def band_level(samples: np.ndarray, sr: int, fps: float, n_frames: int, config: MfccConfig) -> np.ndarray:
+    """What a detector with ``level_s`` > 0 reads, per frame: the band level (natural log,
+    re full scale) of the front end ``config``'s frames, never below its ``min_floor_dbfs``
+    (as its column reads wherever its floor is at that pin). Batch form of ``StreamingLevel``."""
+    level = mfcc(samples, sr, fps, n_frames, config=_level_config(config), raw=True)[:, 0]
+    return np.maximum(level, config.min_floor_dbfs / _DB)
+
+
+class StreamingLevel:
+    """``band_level`` block by block, in step with a ``StreamingMfcc`` of the same front end:
+    ``push(block)`` returns the levels of the frames that push completed."""
+
+    def __init__(self, sr: int, fps: float, config: MfccConfig):
+        self._m = StreamingMfcc(sr, fps, _level_config(config), normalise=False)
+        self._pin = config.min_floor_dbfs / _DB
+
+    def push(self, block: np.ndarray) -> np.ndarray:
+        return np.maximum(self._m.push(block)[:, 0], self._pin)
+
+    def flush(self) -> np.ndarray:
+        return np.maximum(self._m.flush()[:, 0], self._pin)
 
 
 def detect_events(log_energy: np.ndarray, detector: EventDetector | None = None,

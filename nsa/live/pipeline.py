@@ -48,7 +48,7 @@ from nsa.io.jsonable import finite, json_default
 from nsa.live.choose import Choice, choose_model
 from nsa.live.config import LiveConfig
 from nsa.live.drive import send_frame
-from nsa.live.events import EventDetector
+from nsa.live.events import EventDetector, StreamingLevel
 from nsa.live.gesture import OnsetGesture
 from nsa.live.motion import Blend, CapFollower, IdleMotion
 from nsa.live.output import REST_FRAME, MotionOutput, OutputStopped, background_priority
@@ -141,6 +141,8 @@ class LivePipeline:
             self.follower.reset(self.neutral)
         self.detector = EventDetector(fps=self.fps, **self.cfg.detect)
         self.mfcc = StreamingMfcc(bank.sr, bank.fps, bank.features)
+        # the detector's input when it reads the band level ([detect] level_s > 0), frame for frame
+        self.level = StreamingLevel(bank.sr, bank.fps, bank.features) if self.detector.reads_level else None
         self.times = StageTimes(STAGES)
         self._synths: dict[tuple[str, bool], FixedLagSynthesizer] = {}
         d = self.mfcc.dim
@@ -301,12 +303,14 @@ class LivePipeline:
         self._start_blend(n)
 
     # -- one motion frame ------------------------------------------------------------------------
-    def process_frame(self, a: np.ndarray, arrival: float, silent: bool = False) -> np.ndarray:
+    def process_frame(self, a: np.ndarray, arrival: float, silent: bool = False,
+                      level: float | None = None) -> np.ndarray:
         """Advance the state by one frame of MFCCs ``a`` and send one command; returns what the
         gate wrote (rad, ``names`` order). ``arrival``: when the frame's last audio came (NaN:
-        unknown); ``silent``: the frame holds digital silence (``StreamingMfcc.silent``)."""
+        unknown); ``silent``: the frame holds digital silence (``StreamingMfcc.silent``);
+        ``level``: what the detector reads (``StreamingLevel``), None: ``a[0]``."""
         t0 = self.clock()
-        change = self._detect(a, silent)
+        change = self._detect(a, silent, level)
         t = self._lap("detect", t0)
         if self._ev is not None and change != "offset":
             self._poll_selection()
@@ -332,10 +336,10 @@ class LivePipeline:
         self.times.record(stage, now - since)
         return now
 
-    def _detect(self, a: np.ndarray, silent: bool = False) -> str | None:
+    def _detect(self, a: np.ndarray, silent: bool = False, level: float | None = None) -> str | None:
         """Push the frame to the detector; an onset opens an event with the frames that led to it."""
         det = self.detector
-        change = det.push(a[0], silent)
+        change = det.push(a[0] if level is None else level, silent)
         pre = self._preroll
         pre[:-1] = pre[1:]
         pre[-1] = a
@@ -587,6 +591,7 @@ class LivePipeline:
         n = source.read_into(buf)
         frames = self.mfcc.push(buf[:n])
         silent = self.mfcc.silent if self.detector.mute else None  # marks only for the opt-in mutes
+        levels = None if self.level is None else self.level.push(buf[:n])
         if self._recording is not None:
             self._recording.add_audio(buf[:n])
         if len(frames):
@@ -594,7 +599,8 @@ class LivePipeline:
         done0 = self.mfcc.frames_out - len(frames)
         for k, a in enumerate(frames):
             last_sample = int(frame_start(done0 + k + 1, self.bank.sr, self.fps)) - 1
-            self.process_frame(a, source.ring.arrival_time(last_sample), silent is not None and bool(silent[k]))
+            self.process_frame(a, source.ring.arrival_time(last_sample), silent is not None and bool(silent[k]),
+                               None if levels is None else float(levels[k]))
             if max_frames is not None and self.t >= max_frames:
                 break
         return n

@@ -170,7 +170,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     as the event's ``compensation`` (the condition chosen and the candidates compared).
     """
     from nsa.features import digital_silence
-    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.events import EventDetector, band_level, detect_events
 
     A = bank.audio_features(samples)
     fps = float(bank.fps)
@@ -182,7 +182,8 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     detector = EventDetector(fps=fps, **dict(detect or {}))
     # the mutes' digital-silence marks (``[detect] mute_s``, off by default: nsa.live.events)
     silent = digital_silence(samples, bank.sr, fps, len(A), bank.features) if detector.mute else None
-    for ev in detect_events(A[:, 0], detector, silent):
+    energy = band_level(samples, bank.sr, fps, len(A), bank.features) if detector.reads_level else A[:, 0]
+    for ev in detect_events(energy, detector, silent):
         Ae = A[ev.onset:ev.offset]
         choice = choose_model(bank, Ae, classifier, bank_weight)
         animated = (choice.model is not None and choice.action not in ("other", "unknown")

@@ -1,0 +1,423 @@
+"""A room's noise and the event detector (issue 9: "a noise-only clip animates nothing"): the plain
+detector (P: the features' column 0, frame by frame) against the level detector (N: ``[detect]
+level_s``, the band level as a power mean over 0.1 s), in one run.
+
+Parts (the lead's pre-registered rule: docs/results/real_voices.md "Session 28: L"):
+
+* ``design``: the set N was looked at on while it was written (never a rule's set): noise seeds
+  100-102 and takes 17-20 of P01-P08 through the default channel model;
+* ``noise`` (a): 10 s of white, pink, brown, 12- and 8-talker babble, 50 Hz and 60 Hz hum (four
+  harmonics, random phases), -70..-30 dBFS RMS in steps of 10, int16, made at 48 kHz and 16 kHz
+  (resampled to the bank's 48 kHz, as replay reads it), seeds 20-22: events, batch and streaming;
+* ``replay`` (a): ``nsa replay CLIP --backend mock --fast --json`` on the -50 and -30 dBFS clips of
+  each kind at 48 kHz (written as int16 WAV), both variants: animated events;
+* ``corpus`` (b): the 256 takes of the default corpus: events and first onset;
+* ``room`` (c): takes 21-24 of P01-P08, every action, default channel model, alone and mixed with
+  50 Hz hum and with 12-talker babble at 15 dB SNR (the take's RMS over the noise's): replay's
+  action and events (``synthesize_clip`` as ``nsa replay`` runs it);
+* ``latency`` (e): bench_latency's stream (no digital silence) through the live front end(s) and
+  detector one hop at a time, P and N alternating in one process: each placed sound's decision
+  latency (the end of the frame its onset was decided on, minus the sound's start) and the time
+  per frame.
+
+    python bench/bench_noise_events.py --only noise replay corpus room latency [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+SR, FPS = 48000, 60
+KINDS = ("white", "pink", "brown", "babble12", "babble8", "hum50", "hum60")
+LEVELS = tuple(range(-70, -29, 10))
+RATES = (48000, 16000)
+
+
+def variants() -> dict[str, dict[str, float]]:
+    from nsa.live.events import LEVEL_S
+
+    return {"P": {"level_s": 0.0}, "N": {"level_s": LEVEL_S}}
+
+
+def detect_settings(extra: dict[str, float]) -> dict[str, float]:
+    from nsa.live.config import LiveConfig
+
+    return {**{k: v for k, v in LiveConfig.load().detect.items() if k != "level_s"}, **extra}
+
+
+# --- noise -----------------------------------------------------------------------------------
+def noise(kind: str, n: int, rng: np.random.Generator, sr: int) -> np.ndarray:
+    """One of the rule's backgrounds, unit RMS before ``at_level``."""
+    from nsa.corpus.channel import babble
+
+    if kind == "white":
+        return rng.standard_normal(n)
+    if kind in ("pink", "brown"):   # 1/f and 1/f^2 power (a fan's rumble is brown-like)
+        X = np.fft.rfft(rng.standard_normal(n))
+        f = np.fft.rfftfreq(n, 1.0 / sr)
+        X[1:] /= np.sqrt(f[1:]) if kind == "pink" else f[1:]
+        X[0] = 0.0
+        return np.fft.irfft(X, n)
+    if kind.startswith("babble"):
+        return babble(n, sr, rng, talkers=int(kind[6:]))
+    if kind.startswith("hum"):      # mains and three harmonics (1/k), random phases, a little hiss
+        f0 = float(kind[3:])
+        t = np.arange(n) / sr
+        ph = rng.uniform(0, 2 * np.pi, 4)
+        h = sum(np.sin(2 * np.pi * f0 * (k + 1) * t + ph[k]) / (k + 1) for k in range(4))
+        return h / np.std(h) + 10 ** (-30 / 20) * rng.standard_normal(n)
+    raise ValueError(f"unknown noise kind {kind!r}")
+
+
+def at_level(v: np.ndarray, dbfs: float) -> np.ndarray:
+    """RMS at ``dbfs`` re full scale 1.0, quantised to int16 as a WAV holds it."""
+    v = v / np.sqrt(np.mean(v ** 2)) * 10 ** (dbfs / 20)
+    return np.clip(np.round(v * 32767.0), -32768, 32767) / 32767.0
+
+
+def noise_clip(kind: str, level: float, seed: int, sr: int, seconds: float = 10.0) -> np.ndarray:
+    """A noise-only clip made at ``sr``, int16, then at the bank's 48 kHz (as replay reads it)."""
+    from nsa.io.audio import resample
+
+    rng = np.random.default_rng([seed, int(-level), KINDS.index(kind), sr, 0x5E28])
+    x = at_level(noise(kind, int(seconds * sr), rng, sr), level)
+    return x if sr == SR else np.asarray(resample(x, sr, SR), dtype=np.float64)
+
+
+# --- the detector's input, batch and streaming ------------------------------------------------
+def detector_input(x: np.ndarray, extra: dict[str, float]) -> np.ndarray:
+    from nsa.features import mfcc
+    from nsa.hmm.takes import features_config
+    from nsa.live.events import EventDetector, band_level
+
+    cfg = features_config()
+    A = mfcc(x, SR, FPS, config=cfg, raw=True)
+    det = EventDetector(fps=FPS, **detect_settings(extra))
+    return band_level(x, SR, FPS, len(A), cfg) if det.reads_level else A[:, 0]
+
+
+def streamed_input(x: np.ndarray, extra: dict[str, float], block: int = 256) -> np.ndarray:
+    """What the live pipeline feeds its detector, pushed in PortAudio-sized blocks."""
+    from nsa.features import StreamingMfcc
+    from nsa.hmm.takes import features_config
+    from nsa.live.events import EventDetector, StreamingLevel
+
+    cfg = features_config()
+    det = EventDetector(fps=FPS, **detect_settings(extra))
+    m: Any = StreamingLevel(SR, FPS, cfg) if det.reads_level else None
+    f = StreamingMfcc(SR, FPS, cfg, normalise=False)
+    cols = []
+    for i in range(0, len(x), block):
+        a = f.push(x[i:i + block])
+        cols.append(a[:, 0] if m is None else m.push(x[i:i + block]))
+    cols.append(f.flush()[:, 0] if m is None else m.flush())
+    return np.concatenate(cols)
+
+
+def events_of(e: np.ndarray, extra: dict[str, float]) -> list[dict[str, int]]:
+    """Every event ``detect_events`` keeps, with the frame its onset was decided on (pushed live)."""
+    from nsa.live.events import EventDetector, detect_events
+
+    det = EventDetector(fps=FPS, **detect_settings(extra))
+    decided = {}
+    for k, v in enumerate(e):
+        if det.push(v) == "onset":
+            decided.setdefault(det.onset_frame, k)
+    evs = detect_events(e, EventDetector(fps=FPS, **detect_settings(extra)))
+    return [{"onset": ev.onset, "offset": ev.offset, "decided": decided.get(ev.onset, -1)} for ev in evs]
+
+
+def noise_rows(seeds: Iterable[int], rates: Iterable[int], levels: Iterable[int] = LEVELS) -> list[dict[str, Any]]:
+    vs = variants()
+    rows = []
+    for kind in KINDS:
+        for level in levels:
+            for seed in seeds:
+                for sr in rates:
+                    x = noise_clip(kind, level, seed, sr)
+                    row: dict[str, Any] = {"kind": kind, "level_dbfs": level, "seed": seed, "sr": sr}
+                    for name, extra in vs.items():
+                        batch = events_of(detector_input(x, extra), extra)
+                        stream = events_of(streamed_input(x, extra), extra)
+                        row[f"events_{name}"] = len(batch)
+                        row[f"events_{name}_stream"] = len(stream)
+                        row[f"spans_{name}"] = [(ev["onset"], ev["offset"]) for ev in batch]
+                        row[f"stream_same_{name}"] = [(ev["onset"], ev["offset"]) for ev in stream] == row[f"spans_{name}"]
+                    rows.append(row)
+    return rows
+
+
+def noise_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {"clips": len(rows)}
+    for v in variants():
+        out[v] = {"events": sum(r[f"events_{v}"] for r in rows),
+                  "events_stream": sum(r[f"events_{v}_stream"] for r in rows),
+                  "clips_with_event": sum(r[f"events_{v}"] > 0 for r in rows),
+                  "stream_same": sum(r[f"stream_same_{v}"] for r in rows),
+                  "by_kind": {k: sum(r[f"events_{v}"] for r in rows if r["kind"] == k) for k in KINDS},
+                  "by_level": {str(lv): sum(r[f"events_{v}"] for r in rows if r["level_dbfs"] == lv) for lv in LEVELS},
+                  "by_rate": {str(sr): sum(r[f"events_{v}"] for r in rows if r["sr"] == sr) for sr in RATES}}
+    return out
+
+
+# --- nsa replay --json on noise (a) ------------------------------------------------------------
+def replay_rows(seeds: Iterable[int], levels: Iterable[int] = (-50, -30)) -> list[dict[str, Any]]:
+    """``nsa replay CLIP --backend mock --fast --json --config LIVE`` (nsa.cli.main, in process),
+    LIVE = config/live.toml with the variant's ``[detect]`` keys set."""
+    import contextlib
+    import io
+
+    import soundfile as sf
+
+    from nsa.cli import main as cli_main
+    from nsa.live.config import LIVE_CONFIG
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        configs = {}
+        for name, extra in variants().items():
+            text = LIVE_CONFIG.read_text()
+            keys = "".join(f"{k} = {v!r}\n" for k, v in extra.items())
+            configs[name] = Path(tmp) / f"live_{name}.toml"
+            configs[name].write_text(text.replace("[detect]\n", "[detect]\n" + keys, 1))
+        for kind in KINDS:
+            for level in levels:
+                for seed in seeds:
+                    wav = Path(tmp) / f"{kind}_{-level}_{seed}.wav"
+                    sf.write(wav, noise_clip(kind, level, seed, SR), SR, subtype="PCM_16")
+                    row: dict[str, Any] = {"kind": kind, "level_dbfs": level, "seed": seed}
+                    for name in variants():
+                        out = io.StringIO()
+                        with contextlib.redirect_stdout(out):
+                            cli_main(["replay", str(wav), "--backend", "mock", "--fast", "--json",
+                                      "--config", str(configs[name]), "--out", str(Path(tmp) / f"out_{name}")])
+                        doc = json.loads(out.getvalue())
+                        evs = doc.get("events", [])
+                        row[f"events_{name}"] = len(evs)
+                        row[f"animated_{name}"] = sum(bool(ev.get("animated")) for ev in evs)
+                        row[f"actions_{name}"] = [ev.get("action") for ev in evs]
+                    rows.append(row)
+                    print("[replay]", json.dumps(row), flush=True)
+    return rows
+
+
+# --- corpus takes (b) ------------------------------------------------------------------------
+def take_row(name: str, x: np.ndarray) -> dict[str, Any]:
+    row: dict[str, Any] = {"take": name}
+    for v, extra in variants().items():
+        evs = events_of(detector_input(x, extra), extra)
+        row[f"events_{v}"] = [(ev["onset"], ev["offset"]) for ev in evs]
+        row[f"start_{v}"] = evs[0]["onset"] / FPS if evs else None
+        row[f"decided_{v}"] = evs[0]["decided"] / FPS if evs else None
+    return row
+
+
+def corpus_rows() -> list[dict[str, Any]]:
+    from nsa.corpus import default_corpus
+    from nsa.io.audio import load_audio
+
+    files = sorted((Path(default_corpus()) / "audio").glob("*.wav"))
+    return [take_row(f.stem, load_audio(f, sr=SR, warn_clipping=False).samples.astype(np.float64)) for f in files]
+
+
+def generated_rows(takes: Iterable[int]) -> list[dict[str, Any]]:
+    from nsa.corpus.make import TakeSpec, generate_take
+    from nsa.markers import ACTIONS
+
+    return [take_row(spec.take_id, generate_take(spec)[0].astype(np.float64))
+            for p in range(8) for action in ACTIONS for take in takes
+            for spec in [TakeSpec(p, action, take, 0, 60, SR, 0.3, 1.5, "world")]]
+
+
+def take_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    lost = [r["take"] for r in rows if r["events_P"] and not r["events_N"]]
+    both = [r for r in rows if r["start_P"] is not None and r["start_N"] is not None]
+    d = np.array([r["start_N"] - r["start_P"] for r in both])
+    dd = np.array([r["decided_N"] - r["decided_P"] for r in both])
+
+    def dist(v: np.ndarray) -> dict[str, float] | None:
+        if not v.size:
+            return None
+        return {"min": float(v.min()), "p5": float(np.percentile(v, 5)), "median": float(np.median(v)),
+                "p95": float(np.percentile(v, 95)), "max": float(v.max()), "n_nonzero": int(np.sum(np.abs(v) > 1e-9))}
+
+    return {"takes": len(rows), "with_event_P": sum(bool(r["events_P"]) for r in rows),
+            "with_event_N": sum(bool(r["events_N"]) for r in rows), "lost": lost,
+            "gained": [r["take"] for r in rows if r["events_N"] and not r["events_P"]],
+            "start_delay_s": dist(d), "decision_delay_s": dist(dd),
+            "within_0_1s": int(np.sum(d <= 0.1 + 1e-9)), "over_0_3s": [r["take"] for r in both
+                                                                         if r["start_N"] - r["start_P"] > 0.3 + 1e-9]}
+
+
+# --- voices in room noise (c) -----------------------------------------------------------------
+def mix(x: np.ndarray, kind: str, snr_db: float, seed: int) -> np.ndarray:
+    """``x`` plus ``kind`` noise whose RMS lies ``snr_db`` under the take's, int16 as a WAV."""
+    rng = np.random.default_rng([seed, KINDS.index(kind), 0xC28])
+    v = noise(kind, len(x), rng, SR)
+    rms = float(np.sqrt(np.mean(np.asarray(x, dtype=np.float64) ** 2)))
+    y = x + v / np.sqrt(np.mean(v ** 2)) * rms * 10 ** (-snr_db / 20)
+    return np.clip(np.round(y * 32767.0), -32768, 32767) / 32767.0
+
+
+def room_rows(takes: Iterable[int]) -> list[dict[str, Any]]:
+    from threadpoolctl import threadpool_limits
+
+    from nsa.app.synthesize import bank_and_classifier
+    from nsa.corpus.make import TakeSpec, generate_take
+    from nsa.hmm.train import default_bank
+    from nsa.live.replay import synthesize_clip
+    from nsa.markers import ACTIONS
+
+    bank, clf = bank_and_classifier(default_bank(), default="default")
+    rows = []
+    for p in range(8):
+        for ai, action in enumerate(ACTIONS):
+            for take in takes:
+                spec = TakeSpec(p, action, take, 0, 60, SR, 0.3, 1.5, "world")
+                audio = generate_take(spec)[0].astype(np.float64)
+                for cond in ("clean", "hum50", "babble12"):
+                    x = audio if cond == "clean" else mix(audio, cond, 15.0, p * 1000 + ai * 100 + take)
+                    row: dict[str, Any] = {"take": spec.take_id, "cond": cond, "true_action": action}
+                    for v, extra in variants().items():
+                        with threadpool_limits(limits=1, user_api="blas"):
+                            _, info = synthesize_clip(bank, x, clf, detect=detect_settings(extra))
+                        row[f"action_{v}"] = info["action"]
+                        row[f"events_{v}"] = len(info["events"])
+                        row[f"starts_{v}"] = [ev["start_s"] for ev in info["events"]]
+                    rows.append(row)
+                print("[room]", spec.take_id, flush=True)
+    return rows
+
+
+def room_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    out = {}
+    for cond in ("clean", "hum50", "babble12"):
+        rs = [r for r in rows if r["cond"] == cond]
+        both = [r for r in rs if r["starts_P"] and r["starts_N"]]
+        d = [r["starts_N"][0] - r["starts_P"][0] for r in both]
+        out[cond] = {"clips": len(rs), "same_action": sum(r["action_P"] == r["action_N"] for r in rs),
+                     "correct_P": sum(r["action_P"] == r["true_action"] for r in rs),
+                     "correct_N": sum(r["action_N"] == r["true_action"] for r in rs),
+                     "lost_event": [r["take"] for r in rs if r["events_P"] and not r["events_N"]],
+                     "differ": [(r["take"], r["action_P"], r["action_N"]) for r in rs if r["action_P"] != r["action_N"]],
+                     "start_delay_max_s": max(d) if d else None, "start_delay_min_s": min(d) if d else None,
+                     "over_0_3s": [r["take"] for r in both if r["starts_N"][0] - r["starts_P"][0] > 0.3 + 1e-9]}
+    return out
+
+
+# --- live onset latency (e) -------------------------------------------------------------------
+def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
+    """bench_latency's stream, fed one hop at a time to the live front end (and, for N, the level
+    front end) and detector, as unpaced ``nsa live`` does. Per placed non-speech sound, the first
+    onset decided within [start - 0.1 s, end]: latency = the end of that frame's audio plus the
+    compute time up to the decision, minus the sound's start (ms)."""
+    from bench_latency import make_stream
+
+    from nsa.features import StreamingMfcc
+    from nsa.hmm.takes import features_config
+    from nsa.live.events import EventDetector, StreamingLevel
+
+    sig, placed = make_stream(seconds, SR, FPS)
+    hop = SR // FPS
+    cfg = features_config()
+    sounds = [(pl.start_s, pl.end_s) for pl in placed if pl.label != "speech"]
+    out: dict[str, Any] = {"seconds": seconds, "rounds": rounds, "sounds": len(sounds),
+                           "frame_us": {v: [] for v in variants()}, "latency_ms": {}}
+    for _ in range(rounds):
+        for name, extra in variants().items():
+            m = StreamingMfcc(SR, FPS, cfg, normalise=False)
+            det = EventDetector(fps=FPS, **detect_settings(extra))
+            lev = StreamingLevel(SR, FPS, cfg) if det.reads_level else None
+            decided, times = [], []
+            t_compute = 0.0
+            for i in range(0, len(sig), hop):
+                t0 = time.perf_counter()
+                block = sig[i:i + hop]
+                frames = m.push(block)
+                levels = frames[:, 0] if lev is None else lev.push(block)
+                for v in levels:
+                    if det.push(float(v)) == "onset":
+                        decided.append(((det.t) / FPS, time.perf_counter() - t0))
+                dt = time.perf_counter() - t0
+                times.append(dt)
+                t_compute += dt
+            lat = []
+            for a, b in sounds:
+                hit = [t_end + c for t_end, c in decided if a - 0.1 <= t_end <= b]
+                lat.append(None if not hit else (hit[0] - a) * 1e3)
+            out["frame_us"][name].append(float(np.mean(times) * 1e6))
+            out["latency_ms"][name] = lat
+    summ: dict[str, Any] = {}
+    for name in variants():
+        v = np.array([x for x in out["latency_ms"][name] if x is not None])
+        summ[name] = {"found": int(v.size), "p50_ms": float(np.percentile(v, 50)), "p95_ms": float(np.percentile(v, 95)),
+                      "us_per_frame": float(np.median(out["frame_us"][name]))}
+    both = [(a, b) for a, b in zip(out["latency_ms"]["P"], out["latency_ms"]["N"]) if a is not None and b is not None]
+    summ["N_minus_P_ms"] = {"p50": summ["N"]["p50_ms"] - summ["P"]["p50_ms"], "p95": summ["N"]["p95_ms"] - summ["P"]["p95_ms"],
+                            "per_sound_median": float(np.median([b - a for a, b in both])) if both else None,
+                            "per_sound_max": float(np.max([b - a for a, b in both])) if both else None}
+    out["summary"] = summ
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", nargs="+", default=["noise", "corpus"],
+                    choices=["design", "noise", "replay", "corpus", "room", "latency"])
+    ap.add_argument("--json", default=None, help="write every row here")
+    args = ap.parse_args(argv)
+    out: dict[str, Any] = {"variants": variants(), "detect": detect_settings({}), "loadavg_start": os.getloadavg()}
+    t0 = time.time()
+    if "design" in args.only:
+        rows = noise_rows((100, 101, 102), (SR,))
+        out["design_noise"] = rows
+        out["design_noise_summary"] = noise_summary(rows)
+        print(json.dumps(out["design_noise_summary"]), flush=True)
+        takes = generated_rows((17, 18, 19, 20))
+        out["design_takes"] = takes
+        out["design_takes_summary"] = take_summary(takes)
+        print(json.dumps(out["design_takes_summary"]), flush=True)
+    if "noise" in args.only:
+        rows = noise_rows((20, 21, 22), RATES)
+        out["noise"] = rows
+        out["noise_summary"] = noise_summary(rows)
+        print(json.dumps(out["noise_summary"], indent=1), flush=True)
+    if "replay" in args.only:
+        out["replay"] = replay_rows((20, 21, 22))
+        out["replay_summary"] = {v: {"clips": len(out["replay"]), "animated": sum(r[f"animated_{v}"] for r in out["replay"]),
+                                     "events": sum(r[f"events_{v}"] for r in out["replay"])} for v in variants()}
+        print(json.dumps(out["replay_summary"]), flush=True)
+    if "corpus" in args.only:
+        rows = corpus_rows()
+        out["corpus"] = rows
+        out["corpus_summary"] = take_summary(rows)
+        print(json.dumps(out["corpus_summary"], indent=1), flush=True)
+    if "room" in args.only:
+        rows = room_rows((21, 22, 23, 24))
+        out["room"] = rows
+        out["room_summary"] = room_summary(rows)
+        print(json.dumps(out["room_summary"], indent=1), flush=True)
+    if "latency" in args.only:
+        out["latency"] = latency_rows(60.0, 5)
+        out["latency"]["loadavg"] = os.getloadavg()
+        print(json.dumps(out["latency"]["summary"]), "load", out["latency"]["loadavg"], flush=True)
+    out["seconds"] = time.time() - t0
+    out["loadavg_end"] = os.getloadavg()
+    print(f"{out['seconds']:.0f} s, load {out['loadavg_end']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
