@@ -251,18 +251,32 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
             pid = out.proc.pid
             os.kill(pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
             t_lost = time.monotonic()
+            t_dead = None            # when the killed child was first seen dead (a zombie or gone)
             calm: list[float] = []   # when each check() that found nothing wrong started
             with pytest.raises(OutputStopped) as err:
                 while time.monotonic() - t_lost < 5.0:
                     t_check = time.monotonic()
+                    if t_dead is None and how == "kill" and not _alive(pid):
+                        t_dead = t_check
                     out.check()
                     calm.append(t_check)
                     time.sleep(0.003)
+                # (seen once beside two CPU hogs, session 28: say what the child had reported)
+                pytest.fail(f"check() did not raise in 5 s: alive {out.proc.is_alive()}, report {out.report}, "
+                            f"lost {out.lost!r}")
             t_raised = time.monotonic()
             noticed = t_raised - t_lost
             assert "bus watchdog stops them" in str(err.value) and "torque is not confirmed" in str(err.value)
             if how == "kill":
-                assert noticed < 0.05, noticed
+                # The product's claim: the first check() after the child died says so. Timed from
+                # its death, not from the SIGKILL: how long the kernel takes to tear the child down
+                # is the host's (0.056 and 0.109 s beside two CPU hogs failed "noticed < 0.05",
+                # session 28; this thread, at the frame loop's SCHED_FIFO, waited 0.000 s for a CPU
+                # in 14 loaded runs, read from /proc/thread-self/schedstat).
+                dead_by = t_check if t_dead is None else t_dead   # (None: it died during that check)
+                print(f"kill: noticed {noticed:.4f} s, dead after {dead_by - t_lost:.4f} s")
+                assert t_raised - dead_by < 0.05, (t_raised - dead_by, noticed)
+                assert noticed < 1.0, noticed
             else:
                 # The product's claim, on the product's clock: the first check() after the
                 # heartbeat timeout (0.3 s) raises, and that check (kill, reap, message) is quick.
