@@ -253,6 +253,8 @@ class EventDetector:
         if self.floor_db is None:
             self._note_quiet(e)
         assert self.floor_db is not None
+        if silent:  # digital silence is no room's quiet: it says nothing of how the stream began
+            self._start = None
         if self._start is not None and not self.active and self._started_inside_a_sound(t, e):
             return "onset"
         if not self.active:

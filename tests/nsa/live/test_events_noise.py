@@ -24,6 +24,7 @@ from nsa.live.events import LEVEL_S, EventDetector, StreamingLevel, band_level, 
 SR, FPS = 48000, 60
 _DB = 10 / np.log(10)
 N = {"level_s": LEVEL_S}
+P = {"level_s": 0.0}   # the plain detector, named (not the class default)
 
 
 def _noise(kind: str, seconds: float, dbfs: float, rng: np.random.Generator) -> np.ndarray:
@@ -66,7 +67,7 @@ def test_a_hum_cycle_seen_at_60fps_reads_one_level() -> None:
     starts an event on its peaks, the power mean over 0.1 s reads one value and starts none, from
     the stream's first frame (its first frames are a prefix of the cycle: they only learn)."""
     hum = _cycle([-65.0, -57.7, -50.0, -51.0, -59.8, -64.4], 600)
-    assert len(detect_events(hum, EventDetector(fps=FPS))) >= 1
+    assert len(detect_events(hum, EventDetector(fps=FPS, **P))) >= 1
     assert detect_events(hum, EventDetector(fps=FPS, **N)) == []
     # (starting anywhere in the cycle)
     for k in range(6):
@@ -77,7 +78,7 @@ def test_a_loud_onset_is_decided_on_the_plain_detectors_frame() -> None:
     """No look-ahead: a 30 dB step lifts the 0.1 s mean over the threshold on its first frame, so
     the decision and the onset are the plain detector's."""
     e = np.r_[np.full(120, -60.0), np.full(60, -30.0), np.full(120, -60.0)] / _DB
-    for extra in ({}, N):
+    for extra in (P, N):
         det = EventDetector(fps=FPS, **extra)
         decided = [k for k, v in enumerate(e) if det.push(v) == "onset"]
         assert decided == [121] and det.onset_frame == 120, (extra, decided, det.onset_frame)
@@ -111,9 +112,25 @@ def test_a_stream_that_starts_inside_a_sound_starts_an_event_at_frame_0() -> Non
     lies on_db under the stream's first window, the event is from frame 0 to where the sound
     fell (the plain detector, whose floor starts at the sound, finds none)."""
     e = np.r_[np.full(40, -30.0), np.full(200, -60.0)] / _DB
-    assert detect_events(e, EventDetector(fps=FPS)) == []
+    assert detect_events(e, EventDetector(fps=FPS, **P)) == []
     events = detect_events(e, EventDetector(fps=FPS, **N))
     assert [(ev.onset, ev.offset) for ev in events] == [(0, 40)]
+
+
+def test_digital_silence_is_not_the_quiet_after_a_sound(rng) -> None:
+    """Noise, an app's mute (digital zeros), noise: the zeros read at the -70 dBFS pin, under the
+    noise by more than on_db, but they say nothing of how the stream began: with the mutes' marks
+    no event from frame 0 (and, with the mutes on, none at all)."""
+    from nsa.features import digital_silence
+    from nsa.live.events import GATE_HOLD_S, MUTE_S, MUTE_SETTLE_S
+
+    x = np.concatenate([_noise("white", 1.5, -40.0, rng), np.zeros(SR // 2), _noise("white", 3.0, -40.0, rng)])
+    cfg = features_config()
+    n = len(mfcc(x, SR, FPS, config=cfg, raw=True))
+    level, silent = band_level(x, SR, FPS, n, cfg), digital_silence(x, SR, FPS, n, cfg)
+    mutes = {"mute_s": MUTE_S, "gate_hold_s": GATE_HOLD_S, "mute_settle_s": MUTE_SETTLE_S}
+    assert detect_events(level, EventDetector(fps=FPS, **N, **mutes), silent) == []
+    assert all(ev.onset > 0 for ev in detect_events(level, EventDetector(fps=FPS, **N), silent))
 
 
 def test_clicks_are_no_onset() -> None:
@@ -122,7 +139,7 @@ def test_clicks_are_no_onset() -> None:
     it (the plain detector needs two loud frames in a row too)."""
     e = np.full(300, -60.0)
     e[[116, 118]] = -40.0
-    for extra in ({}, N):
+    for extra in (P, N):
         det = EventDetector(fps=FPS, **extra)
         assert [det.push(v) for v in e / _DB].count("onset") == 0, extra
 
@@ -135,7 +152,7 @@ def test_hum_and_babble_start_no_event_on_the_level(kind: str, dbfs: float, seed
     babble whose deep dip drops the front end's floor): none on the band level. (Seeds 100-103
     at -50/-40/-30 dBFS: the plain detector starts one on 29 of 36 clips of these kinds.)"""
     x = _noise(kind, 10.0, dbfs, np.random.default_rng([seed, int(-dbfs)]))
-    assert len(_events(x)) >= 1, "the plain detector no longer fails here: pick another case"
+    assert len(_events(x, **P)) >= 1, "the plain detector no longer fails here: pick another case"
     assert _events(x, **N) == []
 
 
@@ -203,7 +220,7 @@ def test_the_live_pipeline_feeds_the_level_as_replay_does(tiny_bank, tiny_retarg
     x[5 * SR:5 * SR + len(laugh)] += laugh
     x = x.astype(np.float32)
     spans = {}
-    for name, extra in (("N", N), ("P", {"level_s": 0.0})):
+    for name, extra in (("N", N), ("P", P)):
         detect = {**LiveConfig.load().detect, **extra}
         gate, clock = build_gate("mock", rig)
         pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load(detect=detect), frame_clock=clock)
