@@ -377,6 +377,11 @@ class DynamixelBackend(SafeExit):
         for n in self.servo_names:
             self._prepare_servo(self.ids[n])
         self._writer = bus.sync_writer(Reg.GOAL_POSITION, ids)
+        # every servo's Profile Velocity, for a recovery to write again (a fired watchdog may
+        # leave it 0: no limit, the e-Manual's example of address 98)
+        self._profile = bus.sync_writer(Reg.PROFILE_VELOCITY, ids)
+        for n in self.servo_names:
+            self._profile.set(self.ids[n], self._profile_velocity(n))
         self._fast = bus.sync_reader(Reg.PRESENT_CURRENT, Reg.PRESENT_POSITION, ids)
         self._slow = bus.sync_reader(Reg.PRESENT_INPUT_VOLTAGE, Reg.PRESENT_TEMPERATURE, ids)
         self._wd = bus.sync_reader(Reg.BUS_WATCHDOG, Reg.BUS_WATCHDOG, ids)
@@ -392,6 +397,11 @@ class DynamixelBackend(SafeExit):
         self._t_fed = self.clock()
         self._due["watchdog"] = self._t_fed + 1.0 / self._rate("watchdog")  # (just armed: none fired)
 
+    def _profile_velocity(self, name: str) -> int:
+        """Profile Velocity register value: the rig's speed with headroom (a hardware backstop)."""
+        s, spec = self.rig.servo(name), self.specs[name]
+        return max(1, int(math.ceil(s.max_speed * PROFILE_HEADROOM / spec.velocity_unit)))
+
     def _prepare_servo(self, sid: int) -> None:
         """Profile Velocity (a hardware speed backstop) and the Bus Watchdog cleared: one that fired
         in an earlier run (it ended without a clean stop) refuses goals until then. :meth:`_prepare`
@@ -399,8 +409,7 @@ class DynamixelBackend(SafeExit):
         bus = self.bus
         assert bus is not None
         n = self.names_by_id[sid]
-        s, spec = self.rig.servo(n), self.specs[n]
-        bus.write(sid, Reg.PROFILE_VELOCITY, max(1, int(math.ceil(s.max_speed * PROFILE_HEADROOM / spec.velocity_unit))))
+        bus.write(sid, Reg.PROFILE_VELOCITY, self._profile_velocity(n))
         if bus.read(sid, Reg.BUS_WATCHDOG) == BUS_WATCHDOG_FIRED:
             log.info("%s: its bus watchdog had fired (the last run did not end with a clean stop); cleared",
                      self.who(n))
@@ -696,17 +705,17 @@ class DynamixelBackend(SafeExit):
             self._recover(fired, None, gap)
 
     def _recover(self, fired: list[int], silent: float | None, gap: float = 0.0) -> set[str]:
-        """Clear the watchdog of the servos that ``fired``, set their goal to where they stopped
-        and re-arm it; goals would be refused until then. A few transfers for the whole bus (two
-        broadcast writes, one position read, one group write), so that the first servo cleared is
-        not starved again while the last is seen to. ``silent``: the host's own silence that
-        found them (s), None when the periodic read did (``gap``: the host's longest silence
-        before it). Returns the servos recovered."""
+        """Clear the watchdog of the servos that ``fired`` whose position is read, set their goal
+        to where they stopped and re-arm it; goals would be refused until then; and write every
+        Profile Velocity again. A few transfers for the whole bus (one position read, three group
+        writes, one broadcast), so that the first servo cleared is not starved again while the
+        last is seen to. ``silent``: the host's own silence that found them (s), None when the
+        periodic read did (``gap``: the host's longest silence before it). Returns the servos
+        recovered."""
         bus = self.bus
         assert bus is not None
         spec = next(iter(self.specs.values()))
-        bus.broadcast_write(Reg.BUS_WATCHDOG, 0, spec)
-        self._read_fast(self.clock())
+        self._read_fast(self.clock())   # (a fired servo answers reads)
         ticks = {}
         for sid in fired:
             n = self.names_by_id[sid]
@@ -715,10 +724,18 @@ class DynamixelBackend(SafeExit):
                 ticks[sid] = min(max(self.units[n].to_ticks(self._state[n].position), lo), hi)
                 self._stopped[n] = self.units[n].to_rad(ticks[sid])
                 self._hold.add(n)
+        if not ticks:
+            return set()
+        # Cleared: only these, each with its goal set where it stopped. A servo whose position did
+        # not come, or that fired after the read, stays fired (stopped, its goals refused) for the
+        # next look: cleared by a broadcast, it took the next goal write, stepped from where the
+        # gate was going while it stood (the jump of session 27, on a rarer path).
+        bus.sync_writer(Reg.BUS_WATCHDOG, list(ticks)).write({})
         self._writer.write(ticks)
+        self._profile.write({})   # the speed backstop again: the stop may have zeroed it
         bus.broadcast_write(Reg.BUS_WATCHDOG, self.watchdog_units, spec)
         self._fed()
-        names = [self.names_by_id[i] for i in fired]
+        names = [self.names_by_id[i] for i in ticks]
         wd_ms = self.rig.safety.bus_watchdog_ms
         if silent is not None:
             self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": silent * 1000.0, "servos": names,

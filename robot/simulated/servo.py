@@ -3,8 +3,11 @@ one enforces, the Bus Watchdog, and a small model of motion, current and tempera
 
 The Bus Watchdog follows the X-series e-Manual (address 98): with 1..127 written (units of
 20 ms) and torque on, a servo that receives no instruction packet for that long stops (it holds
-where it is), its Bus Watchdog reads 0xFF and its goal registers refuse writes (Access error)
-until the host writes 0 to the Bus Watchdog; a new value re-arms it. Torque stays as it was.
+where it is), its Bus Watchdog reads 0xFF and its goal registers refuse writes (a Data Range
+error) until the host writes 0 to the Bus Watchdog; a new value re-arms it. Torque stays as it
+was. "When it stops, the Profile Acceleration(108) and Profile Velocity(112) are applied as 0"
+(the e-Manual's example) is read as the registers becoming 0 (no profile limit): the worst case
+for a host that set Profile Velocity as a backstop.
 """
 
 from __future__ import annotations
@@ -111,6 +114,8 @@ class SimServo:
     def _fire_watchdog(self) -> None:
         self.set(Reg.BUS_WATCHDOG, BUS_WATCHDOG_FIRED)
         self.set(Reg.GOAL_POSITION, int(round(self.pos)))  # it stops where it is
+        self.set(Reg.PROFILE_VELOCITY, 0)
+        self.set(Reg.PROFILE_ACCELERATION, 0)
         self.watchdog_fired_at = self.t
 
     def error_byte(self, err: int = 0) -> int:

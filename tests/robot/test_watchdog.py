@@ -48,6 +48,8 @@ def test_the_simulated_watchdog_follows_the_e_manual(one_servo) -> None:
     stopped_at = s.get(Reg.PRESENT_POSITION)
     assert 2048 < stopped_at < 3000 and s.get(Reg.GOAL_POSITION) != 3000  # it stopped on the way
     assert s.torque  # torque stays as it was
+    # "Profile Acceleration(108) and Profile Velocity(112) are applied as 0" (read as: they read 0)
+    assert s.get(Reg.PROFILE_VELOCITY) == 0 and s.get(Reg.PROFILE_ACCELERATION) == 0
     chain.advance_to(chain.now + 0.5)
     assert abs(chain.servo(1).get(Reg.PRESENT_POSITION) - stopped_at) <= 40  # it only braked
     assert PH.read1ByteTxRx(port, 1, WD)[0] == BUS_WATCHDOG_FIRED
@@ -98,6 +100,7 @@ def test_after_the_host_stalls_the_stopped_servos_are_cleared_and_rearmed(sim_ri
         assert len(rec) == 1 and len(rec[0]["servos"]) == 18 and rec[0]["silent_ms"] >= 300
         assert "bus watchdog: 18 servo(s)" in caplog.text and "re-armed" in caplog.text
         assert not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+        assert all(s.get(Reg.PROFILE_VELOCITY) > 0 for s in sim_rig.chain.servos.values())  # written again
         units = gate.backend.watchdog_units
         assert all(s.get(Reg.BUS_WATCHDOG) == units for s in sim_rig.chain.servos.values())
         before = sim_rig.chain.servo(jaw).get(Reg.GOAL_POSITION)
@@ -174,6 +177,8 @@ def test_servos_stopped_while_the_host_kept_sending_are_found_by_the_host_itself
     gate = sim_rig.gate()
     with gate:
         sim_rig.frames(gate, 60 + frames_before, sweep)
+        profile = {i: s.get(Reg.PROFILE_VELOCITY) for i, s in sim_rig.chain.servos.items()}
+        assert min(profile.values()) > 0   # the speed backstop connect wrote
         sim_rig.chain.fire_watchdogs()
         t_fired = sim_rig.chain.now
         frozen = goals(gate.backend)
@@ -191,9 +196,49 @@ def test_servos_stopped_while_the_host_kept_sending_are_found_by_the_host_itself
         assert rec[0]["silent_ms"] < 0.8 * rig.safety.bus_watchdog_ms   # the host never fell silent
         assert caplog.text.count("bus watchdog:") == 1 and "though this host sent" in caplog.text
         assert gate.fault is None and not any(s.watchdog_fired for s in sim_rig.chain.servos.values())
+        # the stop zeroed each Profile Velocity; the recovery wrote it again
+        assert {i: s.get(Reg.PROFILE_VELOCITY) for i, s in sim_rig.chain.servos.items()} == profile
     step = np.abs(np.diff(np.array(seen), axis=0))
     assert np.all(step <= cap), f"a goal jumped {np.max(step / cap):.1f} speed caps after the recovery"
     assert np.all((np.abs(seen[-1] - hi) < np.abs(frozen - hi) - cap) | (np.abs(seen[-1] - hi) <= cap))
+
+
+def test_a_stopped_servo_whose_position_does_not_come_stays_stopped_until_it_is_read(sim_rig, rig) -> None:
+    """The check finds every servo stopped, and the jaw's reply to the recovery's position read is
+    lost. The recovery used to clear every watchdog with one broadcast first: the jaw, with no
+    goal set where it stopped, took the next goal write, stepped from where the gate had been
+    going while it stood. Now only servos whose position came are cleared; the jaw stays stopped
+    (goals refused) until a later look reads it, and no write is over the speed cap."""
+    from robot.simulated.protocol import SYNC_READ
+
+    sweep, goals, cap, hi = _sweep_and_goals(rig, sim_rig.chain)
+    chain, jaw = sim_rig.chain, rig.servo("jaw").id
+    handle, armed = chain._handle, []
+
+    def lose_the_jaws_next_reply(pkt):
+        out = handle(pkt)
+        if armed and pkt.instruction == SYNC_READ and int.from_bytes(pkt.params[0:2], "little") == 98:
+            armed.clear()
+            chain.faults.drop[jaw] += 1   # (in the chain's lock: not drop_replies) the recovery's read
+        return out
+
+    chain._handle = lose_the_jaws_next_reply
+    gate = sim_rig.gate()
+    with gate:
+        sim_rig.frames(gate, 60, sweep)
+        chain.fire_watchdogs()
+        armed.append(True)
+        seen = [goals(gate.backend)]
+        for _ in range(90):
+            sim_rig.frames(gate, 1, lambda _: sweep(0))
+            seen.append(goals(gate.backend))
+        assert not armed and chain.stats.dropped == 1
+        step = np.abs(np.diff(np.array(seen), axis=0))
+        assert np.all(step <= cap), f"a goal jumped {np.max(step / cap):.1f} speed caps after the recovery"
+        recs = gate.backend.watchdog_recoveries
+        assert "jaw" not in recs[0]["servos"] and len(recs[0]["servos"]) == 17, recs
+        assert any("jaw" in r["servos"] for r in recs[1:]), recs   # a later look read it
+        assert gate.fault is None and not any(s.watchdog_fired for s in chain.servos.values())
 
 
 def test_a_stop_found_by_the_check_after_a_host_silence_says_the_host_was_silent(sim_rig, rig, caplog) -> None:

@@ -166,18 +166,22 @@ def test_the_gate_never_clips_an_idle_blink_on_the_real_sdk(tiny_bank, silence, 
     from robot.simulated.chain import SimChain
     from robot.simulated.fakeport import FakePortHandler
 
-    chain = SimChain.from_rig(rig)
-    backend = DynamixelBackend(rig, port_handler=FakePortHandler(chain, latency_ms=1.0), clock=lambda: chain.now)
-    gate = SafetyGate(backend, rig, clock=lambda: chain.now, sleep=lambda dt: chain.advance_to(chain.now + dt))
-    s = replay(silence, tiny_bank, _live_retarget(tiny_bank, rig), gate, tmp_path / "out", paced=False,
-               frame_clock=ChainFrames(chain, rig.frame_rate), idle=LiveConfig.load())
-    print(s["idle"], s["gate"]["clips_by_kind"], backend.watchdog_recoveries)
-    assert s["events"] == [] and s["stop_reason"] == "end of clip" and s["idle"]["blinks"] >= 2
-    assert s["frames_played"] == 10 * rig.frame_rate and backend.watchdog_recoveries == []
-    kinds = s["gate"]["clips_by_kind"]
-    assert kinds["velocity"] == 0 and kinds["acceleration"] == 0, kinds
-    assert s["limit_violations"] == 0 and s["gate"]["faults"] == []
-    assert all(not chain.servo(sv.id).torque for sv in rig.servos)
+    # the idle as it comes, and planned within the caps first as `nsa replay` does
+    for caps in (None, Caps.from_servos(rig.servos)):
+        chain = SimChain.from_rig(rig)
+        backend = DynamixelBackend(rig, port_handler=FakePortHandler(chain, latency_ms=1.0),
+                                   clock=lambda: chain.now)
+        gate = SafetyGate(backend, rig, clock=lambda: chain.now,
+                          sleep=lambda dt: chain.advance_to(chain.now + dt))
+        s = replay(silence, tiny_bank, _live_retarget(tiny_bank, rig), gate, tmp_path / f"out{caps is None}",
+                   paced=False, frame_clock=ChainFrames(chain, rig.frame_rate), idle=LiveConfig.load(), caps=caps)
+        print(s["idle"], s["gate"]["clips_by_kind"], backend.watchdog_recoveries)
+        assert s["events"] == [] and s["stop_reason"] == "end of clip" and s["idle"]["blinks"] >= 2
+        assert s["frames_played"] == 10 * rig.frame_rate and backend.watchdog_recoveries == []
+        kinds = s["gate"]["clips_by_kind"]
+        assert kinds["velocity"] == 0 and kinds["acceleration"] == 0, (caps is None, kinds)
+        assert s["limit_violations"] == 0 and s["gate"]["faults"] == []
+        assert all(not chain.servo(sv.id).torque for sv in rig.servos)
 
 
 def _onsets(x: np.ndarray) -> set[int]:
