@@ -254,7 +254,9 @@ def analyse(chain: LoggedChain, rig: Any, stamps: dict[str, Any], stats: dict[st
         "stats_json": {"arrival_to_command": stats["stats"]["latency"]["arrival_to_command"],
                        "output": stats["stats"].get("output"),
                        "timer": stats["stats"].get("timer"), "events": len(stats["events"]),
-                       "stop_reason": stats["stop_reason"], "event_list": stats["events"]},
+                       "stop_reason": stats["stop_reason"],
+                       # (each event without its per-revision classifier trace: ~6 KB an event, no latency in it)
+                       "event_list": [{k: v for k, v in e.items() if k != "choices"} for e in stats["events"]]},
     }
     onsets: list[dict[str, Any]] = []
     skipped = 0
