@@ -58,8 +58,11 @@ def _report(args: argparse.Namespace, obj: Any, *lines: str) -> None:
     """The one way a command prints its result: ``obj`` as one JSON document with ``--json``,
     else ``lines`` for a person."""
     if getattr(args, "json", False):
+        from nsa import __version__
         from nsa.io.jsonable import finite, json_default  # numpy: not imported for `nsa --help`
 
+        if isinstance(obj, dict):  # which nsa wrote it: a consumer tells an older nsa's keys by it
+            obj = {**obj, "nsa_version": __version__}
         # strict JSON for other programs: a non-finite number (a lone model's margin) is null
         json.dump(finite(obj), sys.stdout, indent=2, sort_keys=True, default=json_default, allow_nan=False)
         sys.stdout.write("\n")

@@ -84,3 +84,13 @@ def test_an_unpacked_wheel_reads_its_own_defaults_from_elsewhere(wheel: Path, tm
         assert Path(opened).is_relative_to(site / "nsa" / "_config"), opened
     assert seen["mappings"] == len(list(CONFIG_DIR.glob("mappings/*.toml")))
     assert Path(seen["assets"]).is_relative_to(site)
+
+
+def test_the_wheel_carries_the_version_nsa_reports(wheel: Path) -> None:
+    """pyproject.toml reads the version from nsa/__init__.py: the built wheel, `nsa --version` and
+    every document's `nsa_version` say the same."""
+    import nsa
+
+    meta = next(n for n in zipfile.ZipFile(wheel).namelist() if n.endswith(".dist-info/METADATA"))
+    lines = zipfile.ZipFile(wheel).read(meta).decode().splitlines()
+    assert f"Version: {nsa.__version__}" in lines and f"-{nsa.__version__}-" in wheel.name

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from nsa import __version__
 from nsa.io.atomic import write_text
 from nsa.io.audio import save_audio
 from nsa.io.jsonable import finite, json_default
@@ -59,7 +60,8 @@ class LiveResult:
 
     def to_json(self) -> dict[str, Any]:
         return {"stop_reason": self.stop_reason, "frames": self.frames, "seconds": self.seconds,
-                "events": self.events, "stats": self.stats, "recording": self.recording}
+                "events": self.events, "stats": self.stats, "recording": self.recording,
+                "nsa_version": __version__}  # the --stats file too: which nsa wrote it
 
 
 class Recording:
@@ -88,6 +90,6 @@ class Recording:
         audio = np.concatenate(self._audio) if self._audio else np.zeros(0, np.float32)
         save_audio(folder / "audio.wav", audio, self.sr)
         write_servo_csv(folder / "servos.csv", self.servo_names, self.servos(), self.fps)
-        write_text(folder / "session.json", json.dumps(finite({"events": events, "stats": stats}), indent=2,
+        write_text(folder / "session.json", json.dumps(finite({"events": events, "stats": stats, "nsa_version": __version__}), indent=2,
                                                        default=json_default, allow_nan=False))
         return folder

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from nsa import __version__
 from nsa.io.atomic import write_text
 from nsa.io.jsonable import finite
 
@@ -122,7 +123,7 @@ def write_results(res: dict[str, Any], json_path: str | Path | None = None,
                   md_path: str | Path | None = None, command: str | None = None) -> None:
     """Write the JSON (all per-take rows included) and/or the Markdown tables, atomically."""
     if json_path:
-        write_text(json_path, json.dumps(finite({**res, "command": command}), indent=1, sort_keys=True,
+        write_text(json_path, json.dumps(finite({**res, "command": command, "nsa_version": __version__}), indent=1, sort_keys=True,
                                          default=float, allow_nan=False))
     if md_path:
         write_text(md_path, to_markdown(res, command))
@@ -134,7 +135,7 @@ def write_real_audio(res: dict[str, Any], json_path: str | Path | None = None,
     if json_path:
         # Per-clip rows stay out: they name the recordings, which must not travel with the project.
         summary = {k: v for k, v in res.items() if k != "rows"}
-        write_text(json_path, json.dumps({**summary, "command": command}, indent=1, default=float))
+        write_text(json_path, json.dumps({**summary, "command": command, "nsa_version": __version__}, indent=1, default=float))
     if not md_path:
         return
     labels = sorted(res["confusion"])
@@ -173,7 +174,7 @@ def write_select_plus(rows: list[dict[str, Any]], data: str, json_path: str | Pa
                       md_path: str | Path | None = None, command: str | None = None) -> None:
     """The avhmm+ selection table (``nsa.research.evaluate.select_plus``) as JSON and Markdown."""
     if json_path:
-        write_text(json_path, json.dumps({"data": str(data), "rows": rows, "command": command},
+        write_text(json_path, json.dumps({"data": str(data), "rows": rows, "command": command, "nsa_version": __version__},
                                          indent=1, default=float))
     if not md_path:
         return

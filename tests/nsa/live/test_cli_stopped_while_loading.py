@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from nsa import __version__
 from nsa.io.audio import save_audio
 from tests.nsa.live.test_json_docs import _section
 
@@ -63,7 +64,8 @@ def test_a_run_stopped_while_the_models_load_says_so_in_its_document(command, si
     doc = json.loads(out)  # one document, the whole of stdout
     assert set(doc) == set(_section("A run stopped before its document")), "docs/JSON.md names other keys"
     assert doc == {"stopped": "signal", "signal": sig.name, "stop_reason": "interrupted", "command": command,
-                   "stage": "loading the models", "completed": ["checking the inputs"]}, out
+                   "stage": "loading the models", "completed": ["checking the inputs"],
+                   "nsa_version": __version__}, out
     # nothing half-built is left to be served as the classifier next time
     assert not list((tmp_path / "cache").glob("bank-classifier-*.npz"))
 
