@@ -10,6 +10,14 @@ never a silent default. The result is plain dicts and lists, defaults filled in.
 A key that is absent takes the field's ``default``; a field without a default is left out (so a
 class's own default applies) unless ``required=True``. TOML has no null: a ``nullable`` field
 accepts JSON's ``null`` and is otherwise simply left out.
+
+A file made for a newer nsa (a user's config copied from a newer install, a downgrade) meets a key
+this nsa does not know. The file can tell: a top-level ``nsa_version = "0.30.0"`` (accepted in
+every document from nsa 0.29 on, and left out of the result) above this nsa's version makes every
+unknown key "made by a newer nsa (...): upgrade nsa, or remove <key>". Without it only the key can
+tell: one close to a valid key is a typo ("did you mean"), any other says it is not a key of this
+nsa and that a newer nsa's file needs an upgrade (or the key removed). A format number above the
+one this nsa writes (``Field(newer_above=N)``, the calibration file's ``format``) is a newer nsa's.
 """
 
 from __future__ import annotations
@@ -17,12 +25,14 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
+from nsa import __version__
 from nsa.errors import InputError
 from nsa.paths import CONFIG_DIR
 
@@ -43,6 +53,8 @@ class Field:
     nullable: bool = False
     required: bool = False
     help: str = ""
+    # a format number: an integer above this one was written by a newer nsa (not a damaged file)
+    newer_above: int | None = None
 
 
 @dataclass(frozen=True)
@@ -103,10 +115,42 @@ def dataclass_table(cls: type, checks: Mapping[str, Spec] | None = None) -> Tabl
     return Table(out)
 
 
+class UnknownKeyError(InputError):
+    """A key the schema does not have: a typo (``close``: the valid key nearest ``name``) or a key
+    of a newer nsa's file (``writer``: the newer nsa_version the file declares). ``key`` is the
+    dotted path."""
+
+    def __init__(self, name: str, key: str, options: Any, *, path: Path | None = None, writer: str | None = None):
+        self.key, self.close, self.writer = key, _closest(name, options), writer
+        expected = f"expected some of {', '.join(sorted(str(o) for o in options))}"
+        if writer is not None:  # the file says a newer nsa made it: the key is that nsa's
+            msg = f"made by a newer nsa (nsa_version {writer}; this is nsa {__version__}): upgrade nsa, or remove {key}"
+        elif self.close is not None:
+            msg = f"unknown key; did you mean {self.close!r}? ({expected})"
+        else:
+            msg = (f"unknown key ({expected}): not a key of nsa {__version__}; a file for a newer nsa? "
+                   f"upgrade nsa, or remove {key}")
+        super().__init__(msg, path=path, field=key)
+
+
+_VERSION = re.compile(r"(\d+)\.(\d+)\.(\d+)")
+
+
+def version_tuple(version: str) -> tuple[int, int, int] | None:
+    """``"0.29.0"`` -> (0, 29, 0); None when ``version`` is not three dot-separated numbers."""
+    m = _VERSION.fullmatch(version)
+    return None if m is None else (int(m.group(1)), int(m.group(2)), int(m.group(3)))
+
+
+def _closest(name: str, options: Any) -> str | None:
+    close = difflib.get_close_matches(name, sorted(str(o) for o in options), n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
 def did_you_mean(name: str, options: Any) -> str:
     """``"; did you mean 'x'?"`` for the closest of ``options`` to ``name`` (empty if none)."""
-    close = difflib.get_close_matches(name, sorted(options), n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
+    close = _closest(name, options)
+    return f"; did you mean {close!r}?" if close else ""
 
 
 def _join(where: str, key: str | int) -> str:
@@ -134,6 +178,9 @@ def _scalar(value: Any, spec: Field, where: str, path: Path | None) -> Any:
         raise bad(f"expected {_TYPE_NAMES.get(t, t.__name__)}, got {value!r}")
     if t is float and not math.isfinite(value):
         raise bad(f"expected a finite number, got {value!r}")
+    if spec.newer_above is not None and t is int and value > spec.newer_above:
+        raise bad(f"made by a newer nsa (format {value}; this nsa reads up to {spec.newer_above}): upgrade nsa, "
+                  f"or make the file again with this one")
     if spec.choices is not None and value not in spec.choices:
         opts = ", ".join(repr(c) for c in spec.choices)
         hint = did_you_mean(value, [str(c) for c in spec.choices]) if isinstance(value, str) else ""
@@ -147,23 +194,21 @@ def _scalar(value: Any, spec: Field, where: str, path: Path | None) -> Any:
     return value
 
 
-def _table(value: Any, spec: Table, where: str, path: Path | None) -> dict[str, Any]:
+def _table(value: Any, spec: Table, where: str, path: Path | None, writer: str | None) -> dict[str, Any]:
     if not isinstance(value, Mapping):
         raise InputError(f"expected a table, got {value!r}", path=path, field=where or None)
     for key in value:
         if key not in spec.fields:
-            raise InputError(f"unknown key{did_you_mean(str(key), spec.fields)} (expected some of "
-                             f"{', '.join(sorted(spec.fields))})", path=path,
-                             field=_join(where, str(key)))
+            raise UnknownKeyError(str(key), _join(where, str(key)), spec.fields, path=path, writer=writer)
     out: dict[str, Any] = {}
     for key, sub in spec.fields.items():
         here = _join(where, key)
         if key in value:
-            out[key] = check(value[key], sub, where=here, path=path)
+            out[key] = _check(value[key], sub, here, path, writer)
         elif isinstance(sub, Table):
             if sub.required:
                 raise InputError("missing table", path=path, field=here)
-            out[key] = check({}, sub, where=here, path=path)
+            out[key] = _check({}, sub, here, path, writer)
         elif sub.required:
             raise InputError("missing key", path=path, field=here)
         elif sub.default is not _MISSING:
@@ -171,13 +216,40 @@ def _table(value: Any, spec: Table, where: str, path: Path | None) -> dict[str, 
     return out
 
 
+# The top-level key by which a file says which nsa it was written for (this module's docstring).
+VERSION_KEY = "nsa_version"
+
+
+def _writer(value: Any, spec: Spec, path: Path | None) -> tuple[Any, str | None]:
+    """``value`` without its ``nsa_version`` (when the schema has no key of that name), and that
+    version when it is newer than this nsa (else None)."""
+    if not isinstance(value, Mapping) or VERSION_KEY not in value or not isinstance(spec, (Table, MapOf)):
+        return value, None
+    if isinstance(spec, Table) and VERSION_KEY in spec.fields:
+        return value, None
+    declared = value[VERSION_KEY]
+    got = version_tuple(declared) if isinstance(declared, str) else None
+    if got is None:
+        raise InputError(f"expected a version like {__version__!r}, got {declared!r}", path=path, field=VERSION_KEY)
+    rest = {k: v for k, v in value.items() if k != VERSION_KEY}
+    return rest, declared if got > (version_tuple(__version__) or (0, 0, 0)) else None
+
+
 def check(value: Any, spec: Spec, *, where: str = "", path: str | Path | None = None) -> Any:
-    """``value`` (parsed TOML/JSON) checked against ``spec``, defaults filled; else InputError."""
+    """``value`` (parsed TOML/JSON) checked against ``spec``, defaults filled; else InputError.
+    A whole document (``where`` empty) may say which nsa it was written for (``nsa_version``)."""
     p = None if path is None else Path(path)
+    writer = None
+    if not where:
+        value, writer = _writer(value, spec, p)
+    return _check(value, spec, where, p, writer)
+
+
+def _check(value: Any, spec: Spec, where: str, p: Path | None, writer: str | None) -> Any:
     if isinstance(spec, Field):
         return _scalar(value, spec, where, p)
     if isinstance(spec, Table):
-        return _table(value, spec, where, p)
+        return _table(value, spec, where, p, writer)
     if isinstance(spec, ListOf):
         if not isinstance(value, list):
             raise InputError(f"expected an array, got {value!r}", path=p, field=where or None)
@@ -186,16 +258,15 @@ def check(value: Any, spec: Spec, *, where: str = "", path: str | Path | None = 
                  f"at least {spec.min_len}" if spec.max_len is None else
                  f"{spec.min_len} to {spec.max_len}")
             raise InputError(f"expected {n} items, got {len(value)}", path=p, field=where or None)
-        return [check(v, spec.item, where=_join(where, i), path=p) for i, v in enumerate(value)]
+        return [_check(v, spec.item, _join(where, i), p, writer) for i, v in enumerate(value)]
     if isinstance(spec, MapOf):
         if not isinstance(value, Mapping):
             raise InputError(f"expected a table, got {value!r}", path=p, field=where or None)
         out = {}
         for key, v in value.items():
             if spec.keys is not None and key not in spec.keys:
-                raise InputError(f"unknown key{did_you_mean(str(key), spec.keys)} (expected some "
-                                 f"of {', '.join(spec.keys)})", path=p, field=_join(where, key))
-            out[key] = check(v, spec.value, where=_join(where, key), path=p)
+                raise UnknownKeyError(str(key), _join(where, str(key)), spec.keys, path=p, writer=writer)
+            out[key] = _check(v, spec.value, _join(where, key), p, writer)
         return out
     raise TypeError(f"not a config spec: {spec!r}")
 

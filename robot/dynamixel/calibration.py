@@ -62,7 +62,7 @@ def calibration_schema() -> Table:
     """A calibration file as the strict loader (nsa.config) checks it."""
     top = max(m.resolution for m in MODELS.values()) - 1
     return Table({
-        "format": Field(int, required=True, choices=(FORMAT,)),
+        "format": Field(int, required=True, choices=(FORMAT,), newer_above=FORMAT),  # 2: a newer nsa's
         "baudrate": Field(int, nullable=True, choices=tuple(BAUD_RATES.values())),
         "recorded": Field(str, nullable=True),
         "servos": MapOf(Table({"id": Field(int, required=True, min=0, max=252),
