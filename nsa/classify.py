@@ -564,7 +564,7 @@ class ActionClassifier:
         if missing:
             raise ModelFileError(f"missing classifier arrays {missing}", path=path, field="arrays")
         features = check_front_end(meta.get("features"), path,  # another front end: refused
-                                   "retrain it (nsa detect train DIR -o FILE)")
+                                   "retrain it (nsa detect train DIR -o FILE)", meta.get("sr"), meta.get("fps"))
         if meta.get("clip_features") != CLIP_FEATURES_VERSION:
             raise ModelFileError(f"classifier of clip features {meta.get('clip_features', 1)}, this nsa computes "
                                  f"{CLIP_FEATURES_VERSION}: retrain it with `nsa detect train` (or re-enroll)",

@@ -554,13 +554,13 @@ def _check_profile_detector(profile: Any) -> None:
     Checked here, not in ``nsa.profile``: the core does not import ``nsa.live``."""
     import inspect
 
-    from nsa.errors import ModelFileError
+    from nsa.errors import NewerFileError
     from nsa.live.events import EventDetector
     from nsa.profile import REENROLL
 
     unknown = sorted(set(profile.detect) - (set(inspect.signature(EventDetector).parameters) - {"fps"}))
     if unknown:
-        raise ModelFileError(f"made by a newer nsa (detector setting(s) {unknown} unknown here): upgrade nsa, "
+        raise NewerFileError(f"made by a newer nsa (detector setting(s) {unknown} unknown here): upgrade nsa, "
                              f"or {REENROLL}", path=profile.path, field="detect")
 
 

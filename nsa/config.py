@@ -362,5 +362,14 @@ def model_schema() -> Table:
 
 
 def load_model_config(path: str | Path = MODEL_CONFIG) -> dict[str, Any]:
-    """config/model.toml checked against ``model_schema()`` (every section present, maybe empty)."""
-    return load(path, model_schema())
+    """config/model.toml checked against ``model_schema()`` (every section present, maybe empty).
+    ``[features]`` combinations the feature kernel would refuse at the first frame (``numcep`` above
+    ``nfilt``, a band upside down) are refused here, naming the file."""
+    from nsa.features import MfccConfig, check_layout
+
+    doc = load(path, model_schema())
+    try:
+        check_layout(MfccConfig.from_mapping(doc["features"]))
+    except InputError as e:
+        raise InputError(str(e).removeprefix(f"{e.field}: "), path=path, field=e.field) from e
+    return doc

@@ -27,6 +27,11 @@ class ModelFileError(InputError):
     """A model or retarget file that is missing, truncated, tampered with or of another version."""
 
 
+class NewerFileError(ModelFileError):
+    """A file a newer nsa made (a later format or front end, an option or value this nsa does not
+    know): not damaged, just unreadable here. A cache keeps it (``nsa.paths.own_copy``)."""
+
+
 class DependencyError(NsaError, ImportError):
     """An optional system library or package is missing; the message says what to install."""
 

@@ -82,7 +82,7 @@ from python_speech_features.base import get_filterbanks, lifter
 from python_speech_features.sigproc import powspec
 from scipy.fft import dct
 
-from nsa.errors import InputError, ModelFileError
+from nsa.errors import InputError, ModelFileError, NewerFileError
 
 # Bump when the same config would give different features; model files carry it.
 FRONT_END_VERSION = 2
@@ -185,13 +185,30 @@ def front_end_record(cfg: MfccConfig) -> dict[str, Any]:
 RETRAIN = "retrain it with this nsa"
 
 
-def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: str = RETRAIN) -> MfccConfig:
+def check_layout(cfg: MfccConfig, sr: int | None = None, fps: float | None = None) -> None:
+    """What the feature kernel would refuse at the first frame, checked when a file is read so the
+    error can name the file: the options' combinations (``numcep`` above ``nfilt``, a band whose low
+    edge is not below its high edge) and, with the audio's ``sr`` and ``fps``, the window, ``nfft``
+    and the band against that rate's Nyquist frequency. An ``InputError`` naming the field."""
+    if cfg.numcep > cfg.nfilt:
+        raise InputError(f"numcep {cfg.numcep} exceeds nfilt {cfg.nfilt}", field="features.numcep")
+    if cfg.highfreq is not None and not cfg.lowfreq < cfg.highfreq:
+        raise InputError(f"band {cfg.lowfreq:g}-{cfg.highfreq:g} Hz: lowfreq must be below highfreq",
+                         field="features.lowfreq")
+    if sr is not None:
+        _Kernel(sr, 60.0 if fps is None else fps, cfg)  # its own checks, at this rate
+
+
+def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: str = RETRAIN,
+                    sr: Any = None, fps: Any = None) -> MfccConfig:
     """The config recorded in a model file's ``features`` metadata, or a one-line refusal when
     the file was made with another front end (its features cannot be reproduced here), ending in
     ``rebuild`` (the command that rebuilds this kind of file). A file of a later front end, with an
     option this nsa does not know, or with a value of a known option this nsa does not know (a
     later ``floors``, a range widened later) was made by a newer nsa: the line says to upgrade, or
-    rebuild. A value no nsa writes (another type, a non-finite number) is a damaged record."""
+    rebuild. A value no nsa writes (another type, a non-finite number) is a damaged record. With
+    the file's ``sr`` and ``fps`` the settings are also checked against that rate (``check_layout``):
+    what this nsa cannot compute is refused here, naming the file, not at the first frame."""
     if meta is not None and not isinstance(meta, Mapping):
         raise ModelFileError(f"expected the front-end settings as a table, got {type(meta).__name__}",
                              path=path, field="features")
@@ -201,14 +218,14 @@ def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: s
         raise ModelFileError(f"unreadable front-end settings (front_end {version!r}: expected a version number): "
                              f"{rebuild}", path=path, field="features.front_end")
     if version > FRONT_END_VERSION:
-        raise ModelFileError(f"made by a newer nsa (audio front end {version}; this one computes front end "
+        raise NewerFileError(f"made by a newer nsa (audio front end {version}; this one computes front end "
                              f"{FRONT_END_VERSION}): upgrade nsa, or {rebuild}", path=path, field="features")
     if version != FRONT_END_VERSION:
         raise ModelFileError(f"trained with audio front end {version}, this nsa computes front end "
                              f"{FRONT_END_VERSION}: {rebuild}", path=path, field="features")
     unknown = sorted(set(meta) - set(asdict(MfccConfig())))
     if unknown:
-        raise ModelFileError(f"made by a newer nsa (front-end option(s) {unknown} unknown here): upgrade nsa, "
+        raise NewerFileError(f"made by a newer nsa (front-end option(s) {unknown} unknown here): upgrade nsa, "
                              f"or {rebuild}", path=path, field="features")
     for key, value in meta.items():
         expected = _option_kind_error(key, value)
@@ -216,13 +233,23 @@ def check_front_end(meta: Mapping[str, Any] | None, path: Any = None, rebuild: s
             raise ModelFileError(f"unreadable front-end settings ({key} {value!r}: expected {expected}): {rebuild}",
                                  path=path, field=f"features.{key}")
     try:
-        return MfccConfig.from_mapping({**_LATER_OPTIONS, **meta})
+        cfg = MfccConfig.from_mapping({**_LATER_OPTIONS, **meta})
     except InputError as e:
         key = (e.field or "").removeprefix("features.")
         if key in meta:  # a value of the right kind this nsa refuses: a newer nsa's (the kinds are checked above)
-            raise ModelFileError(f"made by a newer nsa (front-end option {key} = {meta[key]!r} unknown here): "
+            raise NewerFileError(f"made by a newer nsa (front-end option {key} = {meta[key]!r} unknown here): "
                                  f"upgrade nsa, or {rebuild}", path=path, field=f"features.{key}") from e
         raise ModelFileError(f"unreadable front-end settings ({e}): {rebuild}", path=path, field="features") from e
+    rate = sr if _is_int(sr) and sr > 0 else None  # a malformed rate is the record's own error, said later
+    frames = float(fps) if isinstance(fps, (int, float)) and not isinstance(fps, bool) and fps > 0 else None
+    try:
+        check_layout(cfg, rate, frames)
+    except InputError as e:
+        where = "" if rate is None else f" at {rate} Hz, {frames or 60:g} fps"
+        raise ModelFileError(f"front-end settings this nsa cannot compute{where} ({str(e).removeprefix(f'{e.field}: ')}): "
+                             f"a newer nsa's file? upgrade nsa; else {rebuild}", path=path,
+                             field=e.field or "features") from e
+    return cfg
 
 
 def _is_int(value: Any) -> bool:
@@ -318,7 +345,7 @@ class _Kernel:
             raise InputError(f"unknown window {cfg.window!r}; expected 'hamming' or 'rect'",
                              field="features.window")
         self.window = np.hamming(self.win) if cfg.window == "hamming" else np.ones(self.win)
-        if cfg.numcep > cfg.nfilt:
+        if cfg.numcep > cfg.nfilt:  # also in check_layout, which reading a file runs
             raise InputError(f"numcep {cfg.numcep} exceeds nfilt {cfg.nfilt}", field="features.numcep")
         hi = cfg.highfreq if cfg.highfreq is not None else self.sr / 2
         if not 0 <= cfg.lowfreq < hi <= self.sr / 2:

@@ -7,8 +7,9 @@ import errno
 import logging
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TypeVar
 
 try:
     import fcntl
@@ -96,3 +97,40 @@ def user_config_dir() -> Path:
 def shared_data_dir() -> Path:
     """``../shared/data`` beside the checkout (real recordings for tests; may be absent)."""
     return Path(os.environ.get("NSA_SHARED_DATA", PROJECT_ROOT.parent / "shared" / "data"))
+
+
+T = TypeVar("T")
+
+
+def own_copy(path: Path) -> Path:
+    """Where this nsa keeps its own build of a cache entry whose file at ``path`` a newer nsa made:
+    beside it, named by this nsa's version (``bank.npz`` -> ``bank.nsa-0.29.0.npz``)."""
+    from nsa import __version__
+
+    return path.with_name(f"{path.stem}.nsa-{__version__}{path.suffix}")
+
+
+def load_cached(path: Path, load: Callable[[Path], T], what: str) -> tuple[T | None, Path]:
+    """(what the cache holds for ``path``, loaded; or None: build it, and where to save the build).
+    A damaged file or an older nsa's is built over at ``path``. A newer nsa's file (``NewerFileError``)
+    is kept, and this nsa reads and builds its own copy beside it (``own_copy``): building over it
+    would make that nsa find an older file in its cache and rebuild in turn, each run undoing the
+    other's work; two copies cost one build each, once. Call it under ``build_lock(path)``."""
+    from nsa.errors import ModelFileError, NewerFileError
+
+    if path.exists():
+        try:
+            return load(path), path
+        except NewerFileError as e:
+            mine = own_copy(path)
+            log.info("cached %s was made by a newer nsa (%s): kept; this nsa uses its own copy %s", what, e, mine.name)
+            if not mine.exists():
+                return None, mine
+            try:
+                return load(mine), mine
+            except ModelFileError as e2:
+                log.warning("cached %s unusable (%s); rebuilding", what, e2)
+                return None, mine
+        except ModelFileError as e:
+            log.warning("cached %s unusable (%s); rebuilding", what, e)
+    return None, path

@@ -61,6 +61,8 @@ _KINDS: tuple[tuple[re.Pattern[str], str], ...] = tuple((re.compile(p), k) for p
 _BUILDING = re.compile(r"^\.(?P<name>.+)\.building-(?P<pid>\d+)-\d+$")
 _PRUNING = re.compile(r"^\.(?P<name>.+)\.pruning-(?P<pid>\d+)$")
 _LOCK = re.compile(r"^\.(?P<name>.+)\.lock$")
+# This nsa's own copy of an entry a newer nsa made (``nsa.paths.own_copy``): ``NAME.nsa-X.Y.Z.npz``.
+_OWN_COPY = re.compile(r"^(?P<stem>.+)\.nsa-(?P<version>\d+\.\d+\.\d+)(?P<suffix>\.npz)?$")
 _TEMP = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}(\.[a-z0-9]+)?$")  # tempfile.mkstemp's 8 random characters
 # An atomic write's temp file is written in one go (seconds); one untouched this long is a dead
 # process's, not a write under way.
@@ -221,10 +223,12 @@ def scan(root: Path, uses: DefaultUses, now: float | None = None) -> list[Entry]
             if judged:
                 out.append(Entry(name, "debris", _size(path), _mtime(path), *judged))
             continue
-        kind = kind_of(name)
+        own = _OWN_COPY.match(name)
+        base = f"{own['stem']}{own['suffix'] or ''}" if own else name
+        kind = kind_of(base)
         last = max(_mtime(path), _mtime(root / f".{name}.lock"))
-        if name in uses.names:
-            status, why = DEFAULT, uses.names[name]
+        if base in uses.names:
+            status, why = DEFAULT, uses.names[base]
         elif kind == "unknown":
             status, why = UNKNOWN, "not a name nsa makes: left alone"
         elif kind == "clips" and uses.clips_needed:
@@ -232,7 +236,14 @@ def scan(root: Path, uses: DefaultUses, now: float | None = None) -> list[Entry]
         elif kind in ("classifier", "world-bank", "prefix-gate") and uses.derived_unknown:
             status, why = UNKNOWN, f"cannot tell yet: {uses.derived_unknown} (run `nsa replay` once)"
         else:
-            status, why = UNUSED, _unused_why(kind, name)
+            status, why = UNUSED, _unused_why(kind, base)
+        if own and kind != "unknown":  # a copy beside a newer nsa's file of that name (nsa.paths.own_copy)
+            from nsa import __version__
+
+            if own["version"] == __version__:
+                why = f"this nsa's own copy beside {base}, a newer nsa's: {why}"
+            else:
+                status, why = UNUSED, f"nsa {own['version']}'s own copy beside {base} (not this nsa's)"
         out.append(Entry(name, kind, _size(path), last, status, why))
     return out
 

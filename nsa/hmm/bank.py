@@ -227,7 +227,8 @@ class Bank:
             model, prep, meta = load_model(path)
             entry = BankEntry(meta.get("name", path.stem), model, meta.get("person"),
                               meta.get("action"), meta.get("sex"))
-            return cls([entry], prep, check_front_end(meta.get("features"), path, RETRAIN_BANK),
+            return cls([entry], prep, check_front_end(meta.get("features"), path, RETRAIN_BANK,
+                                                      meta.get("sr", 48000), meta.get("fps", 60.0)),
                        meta.get("sr", 48000), meta.get("fps", 60.0), "single")
         record, data = load_arrays(path, BANK_FORMAT, BANK_VERSION, what="bank file")
         try:
@@ -236,7 +237,8 @@ class Bank:
                                  item.get("person"), item.get("action"), item.get("sex"),
                                  dict(item.get("meta") or {}))
                        for i, item in enumerate(record["models"])]
-            features = check_front_end(record.get("features"), path, RETRAIN_BANK)
+            features = check_front_end(record.get("features"), path, RETRAIN_BANK,
+                                       record.get("sr", 48000), record.get("fps", 60.0))
         except (KeyError, TypeError, ValueError, AttributeError, InputError) as e:
             if isinstance(e, ModelFileError):
                 raise

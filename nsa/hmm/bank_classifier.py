@@ -468,16 +468,22 @@ def _cached_clips(name: str, tag: str, features: MfccConfig,
     ``name``-<hash of ``tag`` and the front end's record>."""
     from nsa.paths import build_lock
 
+    from nsa.paths import load_cached
+
+    def load(file: Path) -> tuple[list[np.ndarray], list[str], list[str]]:
+        meta, arr = load_arrays(file, WORLD_FILE, 1, required=("frames", "lengths"), what=name)
+        try:
+            ends = np.cumsum(arr["lengths"])
+            X = [arr["frames"][a:b].astype(float) for a, b in zip(ends - arr["lengths"], ends)]
+            return X, list(meta["labels"]), list(meta["groups"])
+        except (KeyError, ValueError) as e:
+            raise ModelFileError(f"malformed clips record: {e}", path=file) from e
+
     path = clips_path(name, tag, features)
     with build_lock(path):
-        if path.is_file():
-            try:
-                meta, arr = load_arrays(path, WORLD_FILE, 1, required=("frames", "lengths"), what=name)
-                ends = np.cumsum(arr["lengths"])
-                X = [arr["frames"][a:b].astype(float) for a, b in zip(ends - arr["lengths"], ends)]
-                return X, list(meta["labels"]), list(meta["groups"])
-            except (ModelFileError, KeyError, ValueError) as e:
-                log.warning("cached %s unusable (%s); rebuilding", name, e)
+        cached, path = load_cached(path, load, name)  # a newer nsa's file: kept, this nsa's own beside it
+        if cached is not None:
+            return cached
         log.info("building %s (%s) for the default classifier", name, tag.strip())
         X, y, groups = build()
         save_arrays(path, WORLD_FILE, 1, {"frames": np.concatenate(X).astype(np.float32),
@@ -721,21 +727,21 @@ _Saved = TypeVar("_Saved", bound=_SavesItself)  # a model file kind with save(pa
 
 def _cached(path: Path, load: Callable[[Path], _Saved], train: Callable[[], _Saved | None], what: str,
             training: str) -> _Saved | None:
-    """``load(path)``; a missing or unusable file (a ModelFileError: another version, a damaged
-    file) is trained anew (``training`` logged first, as the wait is long) and saved there. Under
+    """``load(path)``; a missing or unusable file (a ModelFileError: an older version, a damaged
+    file; a newer nsa's is kept and this nsa's own copy used beside it, ``nsa.paths.load_cached``) is trained anew (``training`` logged first, as the wait is long) and saved there. Under
     ``nsa.paths.build_lock``: a second process wanting it at the same time waits and loads it."""
     from nsa.paths import build_lock
 
+    from nsa.paths import load_cached
+
     with build_lock(path):
-        if path.is_file():
-            try:
-                return load(path)
-            except ModelFileError as e:
-                log.warning("cached %s unusable (%s); retraining", what, e)
+        cached, file = load_cached(path, load, what)  # a newer nsa's file: kept, this nsa's own beside it
+        if cached is not None:
+            return cached
         log.info("%s", training)
         made = train()
         if made is not None:
-            made.save(path)
+            made.save(file)
     return made
 
 

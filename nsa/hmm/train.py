@@ -15,7 +15,7 @@ from typing import Any
 
 
 from nsa.config import MODEL_CONFIG, load_model_config
-from nsa.errors import InputError, ModelFileError
+from nsa.errors import InputError
 from nsa.features import front_end_record
 from nsa.hmm.avhmm import AVHMM
 from nsa.hmm.bank import BANK_FILE, MODE_ALIASES, MODES, Bank, BankEntry
@@ -186,20 +186,18 @@ def default_bank(n_states: int = DEFAULT_BANK_STATES, mode: str = "person-action
     blendshape bank (``DEFAULT_MODELS``)."""
     from nsa.corpus import default_corpus
     from nsa.dataset import Dataset
-    from nsa.paths import build_lock
+    from nsa.paths import build_lock, load_cached
 
     corpus = Path(default_corpus(performers=performers, takes=takes, seed=seed, motion=motion))
     folder = default_bank_folder(corpus, n_states, mode, seed, motion)
     with build_lock(folder):  # a second process waits, then loads what the first trained
-        if (folder / BANK_FILE).is_file():
-            try:
-                return Bank.load(folder)
-            except ModelFileError as e:
-                log.warning("cached bank unusable (%s); retraining", e)
+        cached, file = load_cached(folder / BANK_FILE, Bank.load, "bank")  # a newer nsa's: kept, ours beside
+        if cached is not None:
+            return cached
         log.info("training the default %sbank (%s, K=%d) on %s: once, then cached (1-2 min on 2 cores, "
                  "longer under load)", "" if motion == "markers" else "blendshape ", mode, n_states, corpus)
         bank = train_bank(Dataset.load(corpus), mode, n_states, seed, params=DEFAULT_BANK_PARAMS)
-        bank.save(folder)
+        bank.save(file)
     return bank
 
 

@@ -25,7 +25,6 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from nsa.errors import ModelFileError
 from nsa.features import front_end_record
 from nsa.hmm.bank_classifier import WORLD_SPEAKERS, bank_actions, cached_world_clips
 from nsa.hmm.modelfile import data_sha256
@@ -67,12 +66,12 @@ def world_adapted(bank: Any, speakers: int = ADAPT_SPEAKERS, n_iter: int = ADAPT
     actions = bank_actions(bank)
     if len(actions) < 2 or bank.adaptation is not None:
         return bank
-    path = world_bank_path(bank, speakers, n_iter, world_speakers, version)
-    if path.is_file():
-        try:
-            return Bank.load(path)
-        except ModelFileError as e:
-            log.warning("cached world-adapted bank unusable (%s); adapting again", e)
+    from nsa.paths import load_cached
+
+    cached, path = load_cached(world_bank_path(bank, speakers, n_iter, world_speakers, version), Bank.load,
+                               "world-adapted bank")  # a newer nsa's file: kept, this nsa's own beside it
+    if cached is not None:
+        return cached
     X, y, groups = cached_world_clips(actions, bank.sr, bank.fps, bank.features, world_speakers, version=version)
     keep = {f"W{i + 1:03d}" for i in range(speakers)}
     clips = [(A, lab) for A, lab, g in zip(X, y, groups) if g in keep]

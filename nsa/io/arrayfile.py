@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from nsa.errors import InputError, ModelFileError
+from nsa.errors import InputError, ModelFileError, NewerFileError
 from nsa.io.atomic import atomic_path
 from nsa.io.jsonable import json_default
 
@@ -146,7 +146,7 @@ def load_arrays(path: str | Path, kind: str, versions: int | Collection[int],
     want = " or ".join(str(v) for v in sorted(ok_versions))
     if isinstance(version, int) and not isinstance(version, bool) and version > max(ok_versions):
         # a later layout of this kind: a newer nsa wrote it (a user who downgraded, or a colleague's file)
-        raise ModelFileError(f"made by a newer nsa ({kind} format_version {version}; this one reads {want}): "
+        raise NewerFileError(f"made by a newer nsa ({kind} format_version {version}; this one reads {want}): "
                              "upgrade nsa, or rebuild it with this nsa version", path=path, field="format_version")
     if not isinstance(version, int) or version not in ok_versions:
         raise ModelFileError(f"expected {kind} format_version {want}, got "
