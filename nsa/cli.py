@@ -805,7 +805,8 @@ def _replay_bus_check(rig: Any, fps: float) -> None:
     from robot.dynamixel.budget import bus_budget
     from robot.errors import SafetyError
 
-    budget = bus_budget(rig, frame_rate=fps)
+    # (no read deadline in replay: every read due runs in its frame, none waits for one with time)
+    budget = bus_budget(rig, frame_rate=fps, postpone=False)
     if budget.worst_cycle_ms <= budget.period_ms:
         return
     baud = budget.min_baudrate()
@@ -890,8 +891,9 @@ def _render_replay(args: argparse.Namespace, rig: Any, bank: Any, summary: dict[
 
 
 def _bus_output_rate(cfg: Any, rig: Any) -> Any:
-    """``cfg`` with ``[output] rate_hz`` lowered to what the Dynamixel bus budget carries (every
-    state read falling due in one cycle), never below the rig's frame rate."""
+    """``cfg`` with ``[output] rate_hz`` lowered to what the Dynamixel bus budget carries (the
+    output loop gives the backend a read deadline, so the reads that can wait take turns in the
+    ticks' spare time: ``robot.dynamixel.budget``), never below the rig's frame rate."""
     import dataclasses
     import math
 

@@ -85,7 +85,11 @@ class WatchdogStops(Protocol):
     """A backend whose servos can stop by themselves (their Bus Watchdog fired: they did not hear
     the host for that long) and that finds them when it recovers them: ``watchdog_stops()`` gives
     each servo found stopped since the last call and where it stopped (rad), so that the gate goes
-    on from there and not from where it last sent that servo."""
+    on from there and not from where it last sent that servo. ``watchdog_recoveries``: every
+    recovery so far (``at_s`` since connect, ``servos``, ``found``: "host_silent" | "check",
+    ``silent_ms``, ``goal_writes`` sent before it), which the gate's stats report."""
+
+    watchdog_recoveries: list[dict[str, Any]]
 
     def watchdog_stops(self) -> dict[str, float]: ...
 

@@ -18,7 +18,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -31,6 +31,9 @@ log = logging.getLogger(__name__)
 ArrayLike = float | int | Sequence[float] | np.ndarray
 
 CLIP_KINDS = ("limit", "velocity", "acceleration", "constraint", "nonfinite")
+# Bus Watchdog recoveries listed in the stats (all are counted): a loaded pty saw 6-14 in one
+# replay, and a show of hours on a flaky cable must not grow the JSON without end.
+BUS_WATCHDOG_STOPS_KEPT = 100
 _TOL = 1e-12
 
 
@@ -195,6 +198,10 @@ class SafetyStats:
     watchdog_trips: int = 0
     faults: list[FaultEvent] = field(default_factory=list)
     nonfinite_commands: int = 0   # frames refused because the gate's own command was not finite
+    # the backend's Bus Watchdog recoveries (its own list, WatchdogStops.watchdog_recoveries): the
+    # servos that stopped themselves, and how the host found them; a log warning alone until
+    # session 29, so a JSON reader saw a face that froze for a while and no reason
+    bus_watchdog: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         for n in self.servo_names:
@@ -212,7 +219,11 @@ class SafetyStats:
                 "clips": {n: {k: v for k, v in c.items() if v} for n, c in self.clips.items() if any(c.values())},
                 "watchdog_trips": self.watchdog_trips,
                 "faults": [f.__dict__ for f in self.faults],
-                "nonfinite_commands": self.nonfinite_commands}
+                "nonfinite_commands": self.nonfinite_commands,
+                "bus_watchdog_recoveries": len(self.bus_watchdog),
+                "bus_watchdog_stops": [{"at_s": r["at_s"], "servos": list(r["servos"]), "cause": r["found"],
+                                        "host_silent_ms": r["silent_ms"], "goal_writes": r["goal_writes"]}
+                                       for r in self.bus_watchdog[:BUS_WATCHDOG_STOPS_KEPT]]}
 
 
 class SafetyGate:
@@ -249,6 +260,8 @@ class SafetyGate:
         self._a, self._b = constraint_matrix(rig)
         self.dt = 1.0 / rig.frame_rate
         self.stats = SafetyStats(self.names)
+        if isinstance(backend, WatchdogStops):
+            self.stats.bus_watchdog = backend.watchdog_recoveries   # (the same list: kept up to date)
         self.mode = "idle"          # idle | running | watchdog | fault | closed
         self.fault: FaultEvent | None = None
         self.degraded: set[str] = set()  # servos lost that safety.continue_without lets the show go on without

@@ -32,10 +32,11 @@ import math
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 from robot.backend import SafeExit, ServoState, TorqueReport
 from robot.config import WATCHDOG_CHECK_HZ, RigConfig
-from robot.dynamixel.budget import bus_budget, read_transfer
+from robot.dynamixel.budget import POSTPONE_MAX, READ_MARGIN_S, bus_budget, read_transfer
 from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus, SyncResult
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
@@ -62,11 +63,9 @@ PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with 
 # No goal written for this many rig frames: the last goals go out again (keep_alive).
 KEEP_ALIVE_FRAMES = 0.9
 # A group read given a deadline (``set_read_deadline``: the next goal write) starts only if its
-# wire time plus this (the SDK's per-packet Python work, a reply's scheduling) fits before it;
-# else it waits for a frame with time, up to POSTPONE_MAX of its own periods overdue (then it
-# starts anyway, and what does not fit is taken next frame).
-READ_MARGIN_S = 0.0015
-POSTPONE_MAX = 2.0
+# wire time plus READ_MARGIN_S fits before it; else it waits for a frame with time, up to
+# POSTPONE_MAX of its own periods overdue (robot.dynamixel.budget: the bus budget plays the same
+# rule to say how long a read that can wait is held back).
 
 # ``marks`` of the last write_targets call (clock seconds; NaN: not done): when the goal
 # SYNC_WRITE was handed to the port and returned, when each group read (or the part of it in
@@ -137,7 +136,8 @@ class DynamixelBackend(SafeExit):
         self._hw: dict[str, int] = {n: 0 for n in rig.servo_names}
         self._temp: dict[str, tuple[float, float]] = {}
         self.watchdog_units = bus_watchdog_units(rig.safety.bus_watchdog_ms)
-        self.watchdog_recoveries: list[dict[str, object]] = []
+        self.watchdog_recoveries: list[dict[str, Any]] = []
+        self._t_connected = 0.0   # (clock) the recoveries' at_s count from it
         # servos a recovery found stopped by their Bus Watchdog, and where (rad), until the gate
         # takes them (watchdog_stops) to go on from there
         self._stopped: dict[str, float] = {}
@@ -201,6 +201,7 @@ class DynamixelBackend(SafeExit):
             self.bus = None
             raise
         self.connected = True
+        self._t_connected = self.clock()
         self._summarise_limit_advice()
         for line in self._advice_lines():
             log.warning("%s", line)
@@ -737,14 +738,17 @@ class DynamixelBackend(SafeExit):
         self._fed()
         names = [self.names_by_id[i] for i in ticks]
         wd_ms = self.rig.safety.bus_watchdog_ms
+        now = self.clock()
+        # (the JSON's record: when since connect, and how many goal writes had gone out before)
+        when = {"time": now, "at_s": now - self._t_connected, "goal_writes": self._writer.sent - 1}
         if silent is not None:
-            self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": silent * 1000.0, "servos": names,
+            self.watchdog_recoveries.append({**when, "silent_ms": silent * 1000.0, "servos": names,
                                              "found": "host_silent"})
             log.warning("bus watchdog: %d servo(s) (%s) stopped after %.0f ms without a packet from this host "
                         "(safety.bus_watchdog_ms %g): cleared, goal set to where each stopped, re-armed; "
                         "playback goes on from there", len(names), ", ".join(names), silent * 1000.0, wd_ms)
         else:
-            self.watchdog_recoveries.append({"time": self.clock(), "silent_ms": gap * 1000.0, "servos": names,
+            self.watchdog_recoveries.append({**when, "silent_ms": gap * 1000.0, "servos": names,
                                              "found": "check"})
             # (a host silence of most of the watchdog time since the last read: the servos may have
             # fired after the host's own look at it; the message must not say the host kept sending)

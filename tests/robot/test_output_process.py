@@ -219,6 +219,54 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _exited(pid: int) -> bool:
+    """Whether this process's child ``pid`` has exited, every thread of it: waitable (looked at
+    without reaping it, WNOWAIT) or reaped already. Not /proc's state: the leader thread shows "Z"
+    while the others still exit, and the last one tears down the locked memory (mlockall): the
+    [kill] half once saw "dead after 0.0001 s" and the check raise 0.064 s later, unloaded."""
+    try:
+        return os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+    except ChildProcessError:
+        return True
+
+
+def _state(pid: int) -> str | None:
+    """The process's state letter (T stopped, Z zombie, ...), None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+
+
+class Teardown(threading.Thread):
+    """Watches a SIGSTOPped child of this process: when it leaves the stop (the SIGKILL reached
+    it) and when it has exited (``_exited``). Between the two is the kernel's teardown of the
+    process, the host's time, not the product's: on a loaded host, 0.017-0.125 s for the output
+    process (its memory locked: mlockall), session 28."""
+
+    def __init__(self, pid: int):
+        super().__init__(daemon=True)
+        self.pid = pid
+        self.woke: float | None = None
+        self.dead: float | None = None
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.is_set():
+            st, gone, now = _state(self.pid), _exited(self.pid), time.monotonic()
+            if self.woke is None and st != "T":
+                self.woke = now
+            if gone:
+                self.dead = now
+                return
+            time.sleep(0.0005)
+
+    @property
+    def seconds(self) -> float:
+        return 0.0 if self.woke is None or self.dead is None else self.dead - self.woke
+
+
 def test_a_silent_parent_gets_the_servos_torque_off_after_the_heartbeat_timeout(rig):
     chain = goal_chain(rig)
     with PtyChain(chain, realtime=True) as pty:
@@ -251,12 +299,17 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
             pid = out.proc.pid
             os.kill(pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
             t_lost = time.monotonic()
-            t_dead = None            # when the killed child was first seen dead (a zombie or gone)
+            teardown = None
+            if how == "hang":
+                wait_for(lambda: _state(pid) == "T", 1.0, 0.0005)
+                teardown = Teardown(pid)   # (this thread's SCHED_FIFO, inherited)
+                teardown.start()
+            t_dead = None            # when the killed child was first seen dead (exited, every thread)
             calm: list[float] = []   # when each check() that found nothing wrong started
             with pytest.raises(OutputStopped) as err:
                 while time.monotonic() - t_lost < 5.0:
                     t_check = time.monotonic()
-                    if t_dead is None and how == "kill" and not _alive(pid):
+                    if t_dead is None and how == "kill" and _exited(pid):
                         t_dead = t_check
                     out.check()
                     calm.append(t_check)
@@ -283,7 +336,15 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
                 # Not the test loop's cadence: on a loaded 2-core CI host its 3 ms sleep alone
                 # overshoots by tens of ms (the old "noticed < 0.4 s" failed there, no product fault).
                 assert max(calm, default=t_lost) <= t_lost + 0.3 + 0.005, (max(calm) - t_lost, len(calm))
-                assert t_raised - t_check < 0.1, (t_raised - t_check, noticed)   # the check that raised
+                # the check that raised, less the kernel's teardown of the child it killed and
+                # waited for (0.103 s in all failed < 0.1 once beside two CPU hogs, session 28)
+                assert teardown is not None
+                teardown.join(1.0)
+                took = t_raised - t_check
+                print(f"hang: the check that raised took {took:.4f} s, of it the child's teardown "
+                      f"{teardown.seconds:.4f} s (woke {teardown.woke}, dead {teardown.dead})")
+                assert teardown.dead is not None and teardown.woke is not None and teardown.woke >= t_check
+                assert took - teardown.seconds < 0.1, (took, teardown.seconds, noticed)
                 # how long it was silent, as measured (session 26: op 125-127)
                 silent = float(str(err.value).split("stopped ticking for ")[1].split(" s")[0])
                 assert 0.3 <= silent <= noticed + 0.1, str(err.value)
@@ -295,6 +356,34 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
             assert sv.watchdog_fired_at is not None and sv.watchdog_fired_at - sv.fed_at <= limit_s + 1e-6, s.name
         line = gate.backend.torque_report.line()
         assert line.startswith("torque off: 0/18 servos confirmed") and "bus watchdog" in line
+
+
+def test_live_stats_say_when_the_servos_stopped_themselves(rig):
+    """Every servo's Bus Watchdog fires while nsa live's output process keeps sending (a loaded
+    pty does this); its check finds them and the head plays on. The live stats' ``gate`` (the
+    child gate's counts, sent to the parent at the end) say how many times, when, which servos
+    and the cause; until session 29 a log line in the child said it, nothing in the JSON."""
+    chain = goal_chain(rig)
+    with PtyChain(chain, realtime=True) as pty:
+        gate = process_gate(rig, pty.path)
+        with gate:
+            out = gate.output
+            out.start()
+            pose = np.array([s.neutral for s in rig.servos])
+            put_frames(out, pose, 30)
+            chain.fire_watchdogs()
+            t_fired = chain.now
+            put_frames(out, pose + 0.05, 40)
+        g = gate.stats.as_dict()   # what LivePipeline.stats() puts under "gate"
+    print(g["bus_watchdog_recoveries"], g["bus_watchdog_stops"])
+    assert g["faults"] == [] and g["bus_watchdog_recoveries"] >= 1
+    assert len(g["bus_watchdog_stops"]) == g["bus_watchdog_recoveries"]
+    found = [r for r in g["bus_watchdog_stops"] if len(r["servos"]) == 18]
+    assert found, g["bus_watchdog_stops"]
+    # a goal went to every servo after the recovery: none stood still to the end
+    t, q = chain.since(t_fired)
+    assert len(t) and np.allclose(q[-1], pose + 0.05, atol=0.01)
+    assert all(r["cause"] in ("check", "host_silent") and r["at_s"] > 0 for r in g["bus_watchdog_stops"])
 
 
 def test_a_child_that_cannot_connect_is_one_clear_error(rig):

@@ -302,3 +302,46 @@ def test_replay_cli_idles_by_default_and_its_config_can_still_the_head(tiny_bank
     assert got["default"][0]["idle"]["enabled"] and got["default"][0]["idle"]["blinks"] >= 2
     assert got["default"][1] > 0.01
     assert got["still"][0]["idle"] == {"enabled": False, "frames": 0, "blinks": 0} and got["still"][1] == 0.0
+
+
+def test_replay_json_says_when_the_servos_stopped_themselves(tiny_bank, silence, rig, tmp_path) -> None:
+    """Every servo's Bus Watchdog fires five seconds into a replay on the real SDK (the host kept
+    sending: a loaded pty does this); the backend's check finds them and the head plays on. Until
+    session 29 that was a log warning only: nothing in the JSON said why the face had frozen.
+    Now the gate's counts say how many times, when, which servos and the cause."""
+    from nsa.cli import _live_retarget
+    from nsa.io.jsonable import json_default
+    from robot.config import WATCHDOG_CHECK_HZ
+    from robot.dynamixel.backend import DynamixelBackend
+    from robot.safety import SafetyGate
+    from robot.simulated.chain import SimChain
+    from robot.simulated.fakeport import FakePortHandler
+
+    chain = SimChain.from_rig(rig)
+    backend = DynamixelBackend(rig, port_handler=FakePortHandler(chain, latency_ms=1.0), clock=lambda: chain.now)
+    gate = SafetyGate(backend, rig, clock=lambda: chain.now, sleep=lambda dt: chain.advance_to(chain.now + dt))
+    frames = ChainFrames(chain, rig.frame_rate)
+    t_fire: list[float] = []
+    advance = frames.advance
+
+    def advance_and_fire(dt=None) -> None:
+        advance(dt)
+        if not t_fire and chain.now - frames_start[0] >= 5.0:
+            chain.fire_watchdogs()
+            t_fire.append(chain.now)
+    frames.advance = advance_and_fire
+    frames_start = [chain.now]
+    s = replay(silence, tiny_bank, _live_retarget(tiny_bank, rig), gate, tmp_path / "out", paced=False,
+               frame_clock=frames, idle=LiveConfig.load(), caps=Caps.from_servos(rig.servos))
+    g = json.loads(json.dumps(s, default=json_default))["gate"]
+    print(g["bus_watchdog_recoveries"], g["bus_watchdog_stops"], t_fire)
+    assert s["stop_reason"] == "end of clip" and s["frames_played"] == 10 * rig.frame_rate
+    assert g["bus_watchdog_recoveries"] == 1 and g["faults"] == []
+    (stop,) = g["bus_watchdog_stops"]
+    assert stop["cause"] == "check" and stop["servos"] == list(rig.servo_names)
+    assert stop["host_silent_ms"] < 0.8 * rig.safety.bus_watchdog_ms
+    # found within one check period (and two frames) of the stop, at the clip's frame it happened
+    t_connect = backend._t_connected
+    assert 0.0 <= stop["at_s"] - (t_fire[0] - t_connect) <= 1.0 / WATCHDOG_CHECK_HZ + 2.0 / rig.frame_rate
+    assert abs(stop["goal_writes"] - (t_fire[0] - t_connect) * rig.frame_rate) <= \
+        rig.frame_rate / WATCHDOG_CHECK_HZ + 3
