@@ -91,7 +91,7 @@ def synthesize_file(model_path: str | Path, audio_path: str | Path, out_path: st
                          "markers; drop --live-link (or train on a blendshape capture)", field="--live-link")
     if live_link:  # before the synthesis, not after it
         check_live_link(bank.preprocessor.channels_, bank.fps, out_path)
-    audio = load_audio(audio_path, bank.sr)
+    audio = load_audio(audio_path, bank.sr, min_duration_s=1.0 / bank.fps)
     how = segmentation(bank, method, model_name, whole_clip)
     if detector is not None and how != "events":
         raise InputError(f"a detector chooses each event's action, and this clip is synthesised whole "

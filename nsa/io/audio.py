@@ -157,9 +157,12 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
         if isinstance(e, InputError):
             raise
         # a format neither libsndfile nor FFMPEG_SUFFIXES covers: say what reads and how to convert it
-        raise InputError(f"cannot read audio ({e}); expected WAV, FLAC, OGG (Vorbis or Opus), MP3 or "
+        # (libsndfile's "Error opening b'/the/path': " repeats the path the line starts with)
+        why = str(e).split("': ", 1)[-1] if str(e).startswith("Error opening") else str(e)
+        target = f"{path.stem}-converted.wav" if path.suffix.lower() == ".wav" else f"{path.stem}.wav"
+        raise InputError(f"cannot read audio ({why}); expected WAV, FLAC, OGG (Vorbis or Opus), MP3 or "
                          f"{'/'.join(x[1:].upper() for x in FFMPEG_SUFFIXES)}: convert it first, e.g. "
-                         f"ffmpeg -i '{path.name}' '{path.stem}.wav'", path=path) from e
+                         f"ffmpeg -i '{path.name}' '{target}'", path=path) from e
     data = np.concatenate(blocks) if blocks else np.zeros((0, channels), np.float32)
     if 0 < len(data) < declared:
         raise InputError(f"truncated or damaged audio: the header declares {declared} frames but "
@@ -237,13 +240,16 @@ def _log_clipping(what: str, clip: float, warn: bool) -> None:
         log.debug("%s: %.3g%% of samples at full scale", what, 100 * clip)
 
 
-def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool = True) -> Audio:
+def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool = True,
+               min_duration_s: float = 0.0) -> Audio:
     """Read WAV/FLAC/OGG/MP3 (libsndfile >= 1.1), or a phone's AAC/AMR/WebM (``FFMPEG_SUFFIXES``,
     decoded by ffmpeg), as mono float32, resampled to ``sr`` (``None`` keeps the file's rate),
     or ``take.c3d:CHANNEL``: that analog channel of a C3D (:func:`load_c3d_audio`).
 
     Clipping is measured on the file's own samples, returned in ``clipped_fraction`` and logged as
     a warning (``warn_clipping=False``: at debug level, for a caller that reports many files at once).
+    ``min_duration_s``: a shorter clip is refused naming the file (a synthesis's one motion frame:
+    a clip shorter than that gives no frame, and nothing downstream has one to work on).
     """
     analog = c3d_channel(path)
     if analog is not None:
@@ -257,6 +263,9 @@ def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool 
     data, file_sr = _read_decoded(path) if path.suffix.lower() in FFMPEG_SUFFIXES else _read(path)
     if data.shape[0] == 0:
         raise InputError("audio file holds no samples", path=path)
+    if data.shape[0] < min_duration_s * file_sr:
+        raise InputError(f"{1000 * data.shape[0] / file_sr:.1f} ms of audio: shorter than one motion frame "
+                         f"({1000 * min_duration_s:.1f} ms); nothing to animate", path=path)
     channels = data.shape[1]
     mono = to_mono(data).astype(np.float32)
     clip = max(clipped_fraction(data[:, c]) for c in range(channels))

@@ -234,7 +234,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
     names = check_servos(retarget, gate)
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline
-        audio = load_audio(audio_path, sr=bank.sr)
+        audio = load_audio(audio_path, sr=bank.sr, min_duration_s=1.0 / bank.fps)  # no frame: nothing to play
         say(f"synthesising {audio.duration:.2f} s of {Path(audio_path).name}")
         markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect, how=how,
                                         compensation=compensation)
