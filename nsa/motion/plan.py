@@ -58,18 +58,25 @@ class Caps:
         return Caps(self.max_speed * margin, self.max_accel * margin, self.lo, self.hi)
 
 
+# The first and second difference operators' stencils: row i of D has c[a] at column i + a.
+_D1, _D2 = (-1.0, 1.0), (1.0, -2.0, 1.0)
+
+
 def _difference_gram(T: int, w1: float, w2: float) -> np.ndarray:
-    """Upper banded form (3, T) of ``I + w1 D1ᵀD1 + w2 D2ᵀD2`` (D1, D2: first/second differences)."""
-    full = np.eye(T)
-    if T > 1:
-        D1 = np.diff(np.eye(T), axis=0)
-        full += w1 * D1.T @ D1
-    if T > 2:
-        D2 = np.diff(np.eye(T), n=2, axis=0)
-        full += w2 * D2.T @ D2
+    """Upper banded form (3, T) of ``I + w1 D1ᵀD1 + w2 D2ᵀD2`` (D1, D2: first/second differences),
+    built on the band alone: (DᵀD)[i + a, i + b] collects c[a]·c[b] from each of D's rows i. (The
+    T x T matrices this was once read off cost T² memory and T³ time: 6.4 GB and minutes for a
+    3.5-minute clip, out of memory for ten.) Every term is a small integer times a weight, so the
+    band is exactly the dense product's."""
     ab = np.zeros((3, T))
-    for k in range(3):
-        ab[2 - k, k:] = np.diagonal(full, k)
+    ab[2] = 1.0
+    for w, c in ((w1, _D1), (w2, _D2)):
+        rows = T - len(c) + 1
+        if rows <= 0:
+            continue
+        for a in range(len(c)):
+            for b in range(a, len(c)):
+                ab[2 - (b - a), b:b + rows] += w * c[a] * c[b]
     return ab
 
 
