@@ -139,15 +139,15 @@ def audible_onsets(sig: np.ndarray, sr: int, fps: int, placed: list[Any], bank: 
     threshold can know of the sound. Sounds no event starts within are left out. ``bank``: the
     one live runs (default: the default bank)."""
     from nsa.live.config import LiveConfig
-    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.events import EventDetector, clip_events
 
     if bank is None:
         from nsa.hmm.train import default_bank
 
         bank = default_bank()
     # the live path's own features (the bank's) and detector settings
-    energy = bank.audio_features(sig)[:, 0]
-    events = detect_events(energy, EventDetector(fps=fps, **LiveConfig.load().detect))
+    A = bank.audio_features(sig)
+    events = clip_events(sig, sr, fps, A, bank.features, EventDetector(fps=fps, **LiveConfig.load().detect))
     starts = np.array([ev.onset for ev in events], dtype=float) / fps
     out = []
     for pl in placed:

@@ -46,7 +46,8 @@ DESIGN_SETTLES = (0.2, 0.3, 0.5)
 def detect_settings() -> dict[str, float]:
     from nsa.live.config import LiveConfig
 
-    return {k: v for k, v in LiveConfig.load().detect.items() if k not in ("mute_s", "gate_hold_s")}
+    # (the mutes on the plain detector, whatever [detect] level_s says: this bench feeds column 0 only)
+    return {k: v for k, v in LiveConfig.load().detect.items() if k not in ("mute_s", "gate_hold_s", "level_s")}
 
 
 def variants(hold: float | None = None) -> dict[str, dict[str, float]]:

@@ -1,22 +1,25 @@
 """A room's noise and the event detector (issue 9: "a noise-only clip animates nothing"): the plain
-detector (P: the features' column 0, frame by frame) against the level detector (N: ``[detect]
-level_s``, the band level as a power mean over 0.1 s), in one run.
+detector (P: the features' column 0, frame by frame) against the confirmed detector (N2: ``[detect]
+level_s``: P's events, announced only once the band level, a power mean over 0.1 s, confirms them),
+in one run.
 
-Parts (the lead's pre-registered rule: docs/results/real_voices.md "Session 28: L"):
+Parts (the lead's pre-registered rules: docs/results/real_voices.md "Session 28: L" (N, session 28's
+level reader as the detector) and "Session 29: L" (N2)):
 
-* ``design``: the set N was looked at on while it was written (never a rule's set): noise seeds
-  100-102 and takes 17-20 of P01-P08 through the default channel model;
+* ``design``: the sets the detectors were looked at on while written (never a rule's set): noise
+  seeds 100-102 and takes 17-24 of P01-P08 through the default channel model;
 * ``noise`` (a): 10 s of white, pink, brown, 12- and 8-talker babble, 50 Hz and 60 Hz hum (four
   harmonics, random phases), -70..-30 dBFS RMS in steps of 10, int16, made at 48 kHz and 16 kHz
-  (resampled to the bank's 48 kHz, as replay reads it), seeds 20-22: events, batch and streaming;
+  (resampled to the bank's 48 kHz, as replay reads it), seeds 23-25: events, batch and streaming;
 * ``replay`` (a): ``nsa replay CLIP --backend mock --fast --json`` on the -50 and -30 dBFS clips of
   each kind at 48 kHz (written as int16 WAV), both variants: animated events;
-* ``corpus`` (b): the 256 takes of the default corpus: events and first onset;
-* ``room`` (c): takes 21-24 of P01-P08, every action, default channel model, alone and mixed with
-  50 Hz hum and with 12-talker babble at 15 dB SNR (the take's RMS over the noise's): replay's
-  action and events (``synthesize_clip`` as ``nsa replay`` runs it);
+* ``corpus`` (b): the 256 takes of the default corpus: events and first onset, and the voice's
+  true start (``truth``: the generator's script, and the clean take's own level);
+* ``room`` (c): takes 25-28 of P01-P08, every action, default channel model, alone and mixed with
+  50 Hz hum and with 12-talker babble at 15 dB SNR (the take's RMS over the noise's; noise seeds
+  23-25): replay's action and events (``synthesize_clip`` as ``nsa replay`` runs it);
 * ``latency`` (e): bench_latency's stream (no digital silence) through the live front end(s) and
-  detector one hop at a time, P and N alternating in one process: each placed sound's decision
+  detector one hop at a time, P and N2 alternating in one process: each placed sound's decision
   latency (the end of the frame its onset was decided on, minus the sound's start) and the time
   per frame.
 
@@ -47,7 +50,7 @@ RATES = (48000, 16000)
 def variants() -> dict[str, dict[str, float]]:
     from nsa.live.events import LEVEL_S
 
-    return {"P": {"level_s": 0.0}, "N": {"level_s": LEVEL_S}}
+    return {"P": {"level_s": 0.0}, "N2": {"level_s": LEVEL_S}}
 
 
 def detect_settings(extra: dict[str, float]) -> dict[str, float]:
@@ -96,7 +99,11 @@ def noise_clip(kind: str, level: float, seed: int, sr: int, seconds: float = 10.
 
 
 # --- the detector's input, batch and streaming ------------------------------------------------
-def detector_input(x: np.ndarray, extra: dict[str, float]) -> np.ndarray:
+Inputs = tuple[np.ndarray, "np.ndarray | None"]   # (column 0, the band level or None), per frame
+
+
+def detector_input(x: np.ndarray, extra: dict[str, float]) -> Inputs:
+    """What replay feeds its detector: column 0, and the band level when ``level_s`` confirms."""
     from nsa.features import mfcc
     from nsa.hmm.takes import features_config
     from nsa.live.events import EventDetector, band_level
@@ -104,10 +111,10 @@ def detector_input(x: np.ndarray, extra: dict[str, float]) -> np.ndarray:
     cfg = features_config()
     A = mfcc(x, SR, FPS, config=cfg, raw=True)
     det = EventDetector(fps=FPS, **detect_settings(extra))
-    return band_level(x, SR, FPS, len(A), cfg) if det.reads_level else A[:, 0]
+    return A[:, 0], (band_level(x, SR, FPS, len(A), cfg) if det.reads_level else None)
 
 
-def streamed_input(x: np.ndarray, extra: dict[str, float], block: int = 256) -> np.ndarray:
+def streamed_input(x: np.ndarray, extra: dict[str, float], block: int = 256) -> Inputs:
     """What the live pipeline feeds its detector, pushed in PortAudio-sized blocks."""
     from nsa.features import StreamingMfcc
     from nsa.hmm.takes import features_config
@@ -117,24 +124,28 @@ def streamed_input(x: np.ndarray, extra: dict[str, float], block: int = 256) -> 
     det = EventDetector(fps=FPS, **detect_settings(extra))
     m: Any = StreamingLevel(SR, FPS, cfg) if det.reads_level else None
     f = StreamingMfcc(SR, FPS, cfg, normalise=False)
-    cols = []
+    cols, levels = [], []
     for i in range(0, len(x), block):
-        a = f.push(x[i:i + block])
-        cols.append(a[:, 0] if m is None else m.push(x[i:i + block]))
-    cols.append(f.flush()[:, 0] if m is None else m.flush())
-    return np.concatenate(cols)
+        cols.append(f.push(x[i:i + block])[:, 0])
+        if m is not None:
+            levels.append(m.push(x[i:i + block]))
+    cols.append(f.flush()[:, 0])
+    if m is not None:
+        levels.append(m.flush())
+    return np.concatenate(cols), (np.concatenate(levels) if m is not None else None)
 
 
-def events_of(e: np.ndarray, extra: dict[str, float]) -> list[dict[str, int]]:
+def events_of(inputs: Inputs, extra: dict[str, float]) -> list[dict[str, int]]:
     """Every event ``detect_events`` keeps, with the frame its onset was decided on (pushed live)."""
     from nsa.live.events import EventDetector, detect_events
 
+    e, level = inputs
     det = EventDetector(fps=FPS, **detect_settings(extra))
     decided = {}
     for k, v in enumerate(e):
-        if det.push(v) == "onset":
+        if det.push(v, False, None if level is None else float(level[k])) == "onset":
             decided.setdefault(det.onset_frame, k)
-    evs = detect_events(e, EventDetector(fps=FPS, **detect_settings(extra)))
+    evs = detect_events(e, EventDetector(fps=FPS, **detect_settings(extra)), level=level)
     return [{"onset": ev.onset, "offset": ev.offset, "decided": decided.get(ev.onset, -1)} for ev in evs]
 
 
@@ -213,14 +224,40 @@ def replay_rows(seeds: Iterable[int], levels: Iterable[int] = (-50, -30)) -> lis
 
 
 # --- corpus takes (b) ------------------------------------------------------------------------
-def take_row(name: str, x: np.ndarray) -> dict[str, Any]:
+def truth(spec: Any) -> dict[str, float]:
+    """Where the take's voice really starts: ``script_s``, the first phase of the generator's script
+    (a laugh's burst, a sob, a sneeze's 'ah', a yawn's opening), and ``level_s``, the first frame the
+    CLEAN take (the same voice, no channel) reads within 30 dB of its own peak band level."""
+    from dataclasses import replace
+
+    from nsa.corpus.make import generate_take
+    from nsa.features import mfcc
+    from nsa.hmm.takes import features_config
+    from nsa.live.events import _level_config
+
+    clean, _, info = generate_take(replace(spec, channel="none"))
+    lev = mfcc(clean.astype(np.float64), SR, FPS, config=_level_config(features_config()), raw=True)[:, 0]
+    return {"script_s": float(min(s for _, s, _ in info["events"])),
+            "level_s": float(np.argmax(lev >= lev.max() - 30 / (10 / np.log(10))) / FPS)}
+
+
+def take_row(name: str, x: np.ndarray, spec: Any = None) -> dict[str, Any]:
     row: dict[str, Any] = {"take": name}
     for v, extra in variants().items():
         evs = events_of(detector_input(x, extra), extra)
         row[f"events_{v}"] = [(ev["onset"], ev["offset"]) for ev in evs]
         row[f"start_{v}"] = evs[0]["onset"] / FPS if evs else None
         row[f"decided_{v}"] = evs[0]["decided"] / FPS if evs else None
+    if spec is not None:
+        row["truth"] = truth(spec)
     return row
+
+
+def _spec(take_id: str, take: int | None = None) -> Any:
+    from nsa.corpus.make import TakeSpec
+
+    perf, action, k = take_id.split("_")
+    return TakeSpec(int(perf[1:]) - 1, action, int(k) if take is None else take, 0, 60, SR, 0.3, 1.5, "world")
 
 
 def corpus_rows() -> list[dict[str, Any]]:
@@ -228,49 +265,59 @@ def corpus_rows() -> list[dict[str, Any]]:
     from nsa.io.audio import load_audio
 
     files = sorted((Path(default_corpus()) / "audio").glob("*.wav"))
-    return [take_row(f.stem, load_audio(f, sr=SR, warn_clipping=False).samples.astype(np.float64)) for f in files]
+    return [take_row(f.stem, load_audio(f, sr=SR, warn_clipping=False).samples.astype(np.float64), _spec(f.stem))
+            for f in files]
 
 
 def generated_rows(takes: Iterable[int]) -> list[dict[str, Any]]:
     from nsa.corpus.make import TakeSpec, generate_take
     from nsa.markers import ACTIONS
 
-    return [take_row(spec.take_id, generate_take(spec)[0].astype(np.float64))
+    return [take_row(spec.take_id, generate_take(spec)[0].astype(np.float64), spec)
             for p in range(8) for action in ACTIONS for take in takes
             for spec in [TakeSpec(p, action, take, 0, 60, SR, 0.3, 1.5, "world")]]
 
 
+def dist(v: np.ndarray) -> dict[str, float] | None:
+    if not v.size:
+        return None
+    return {"min": float(v.min()), "p5": float(np.percentile(v, 5)), "median": float(np.median(v)),
+            "p95": float(np.percentile(v, 95)), "max": float(v.max()), "n_nonzero": int(np.sum(np.abs(v) > 1e-9))}
+
+
 def take_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    lost = [r["take"] for r in rows if r["events_P"] and not r["events_N"]]
-    both = [r for r in rows if r["start_P"] is not None and r["start_N"] is not None]
-    d = np.array([r["start_N"] - r["start_P"] for r in both])
-    dd = np.array([r["decided_N"] - r["decided_P"] for r in both])
-
-    def dist(v: np.ndarray) -> dict[str, float] | None:
-        if not v.size:
-            return None
-        return {"min": float(v.min()), "p5": float(np.percentile(v, 5)), "median": float(np.median(v)),
-                "p95": float(np.percentile(v, 95)), "max": float(v.max()), "n_nonzero": int(np.sum(np.abs(v) > 1e-9))}
-
-    return {"takes": len(rows), "with_event_P": sum(bool(r["events_P"]) for r in rows),
-            "with_event_N": sum(bool(r["events_N"]) for r in rows), "lost": lost,
-            "gained": [r["take"] for r in rows if r["events_N"] and not r["events_P"]],
-            "start_delay_s": dist(d), "decision_delay_s": dist(dd),
-            "within_0_1s": int(np.sum(d <= 0.1 + 1e-9)), "over_0_3s": [r["take"] for r in both
-                                                                         if r["start_N"] - r["start_P"] > 0.3 + 1e-9]}
+    lost = [r["take"] for r in rows if r["events_P"] and not r["events_N2"]]
+    both = [r for r in rows if r["start_P"] is not None and r["start_N2"] is not None]
+    d = np.array([r["start_N2"] - r["start_P"] for r in both])
+    dd = np.array([r["decided_N2"] - r["decided_P"] for r in both])
+    edges = (-np.inf, -0.3, -0.1, -1e-9, 1e-9, 0.1 + 1e-9, 0.3 + 1e-9, 1.0, np.inf)
+    out = {"takes": len(rows), "with_event_P": sum(bool(r["events_P"]) for r in rows),
+           "with_event_N2": sum(bool(r["events_N2"]) for r in rows), "lost": lost,
+           "gained": [r["take"] for r in rows if r["events_N2"] and not r["events_P"]],
+           "start_delay_s": dist(d), "decision_delay_s": dist(dd),
+           "start_delay_histogram": {"edges": [float(e) for e in edges],
+                                     "counts": [int(c) for c in np.histogram(d, bins=np.array(edges))[0]]},
+           "within_0_1s": int(np.sum(d <= 0.1 + 1e-9)), "over_0_3s": [r["take"] for r in both
+                                                                        if r["start_N2"] - r["start_P"] > 0.3 + 1e-9]}
+    for what in ("script_s", "level_s"):      # against the voice's true start (task 1)
+        for v in variants():
+            err = [r[f"start_{v}"] - r["truth"][what] for r in rows if "truth" in r and r[f"start_{v}"] is not None]
+            out[f"start_{v}_minus_truth_{what}"] = dist(np.array(err))
+            out[f"start_{v}_before_truth_{what}_by_0_1s"] = int(np.sum(np.array(err) < -0.1))
+    return out
 
 
 # --- voices in room noise (c) -----------------------------------------------------------------
-def mix(x: np.ndarray, kind: str, snr_db: float, seed: int) -> np.ndarray:
+def mix(x: np.ndarray, kind: str, snr_db: float, seed: int | list[int]) -> np.ndarray:
     """``x`` plus ``kind`` noise whose RMS lies ``snr_db`` under the take's, int16 as a WAV."""
-    rng = np.random.default_rng([seed, KINDS.index(kind), 0xC28])
+    rng = np.random.default_rng([*np.atleast_1d(seed).tolist(), KINDS.index(kind), 0xC28])
     v = noise(kind, len(x), rng, SR)
     rms = float(np.sqrt(np.mean(np.asarray(x, dtype=np.float64) ** 2)))
     y = x + v / np.sqrt(np.mean(v ** 2)) * rms * 10 ** (-snr_db / 20)
     return np.clip(np.round(y * 32767.0), -32768, 32767) / 32767.0
 
 
-def room_rows(takes: Iterable[int]) -> list[dict[str, Any]]:
+def room_rows(takes: Iterable[int], seeds: tuple[int, ...] = (23, 24, 25)) -> list[dict[str, Any]]:
     from threadpoolctl import threadpool_limits
 
     from nsa.app.synthesize import bank_and_classifier
@@ -286,9 +333,11 @@ def room_rows(takes: Iterable[int]) -> list[dict[str, Any]]:
             for take in takes:
                 spec = TakeSpec(p, action, take, 0, 60, SR, 0.3, 1.5, "world")
                 audio = generate_take(spec)[0].astype(np.float64)
+                seed = seeds[take % len(seeds)]     # the rule's noise seeds, in turn; the clip in the stream
                 for cond in ("clean", "hum50", "babble12"):
-                    x = audio if cond == "clean" else mix(audio, cond, 15.0, p * 1000 + ai * 100 + take)
-                    row: dict[str, Any] = {"take": spec.take_id, "cond": cond, "true_action": action}
+                    x = audio if cond == "clean" else mix(audio, cond, 15.0, [seed, p, ai, take])
+                    row: dict[str, Any] = {"take": spec.take_id, "cond": cond, "true_action": action,
+                                           "noise_seed": None if cond == "clean" else seed}
                     for v, extra in variants().items():
                         with threadpool_limits(limits=1, user_api="blas"):
                             _, info = synthesize_clip(bank, x, clf, detect=detect_settings(extra))
@@ -304,21 +353,21 @@ def room_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     out = {}
     for cond in ("clean", "hum50", "babble12"):
         rs = [r for r in rows if r["cond"] == cond]
-        both = [r for r in rs if r["starts_P"] and r["starts_N"]]
-        d = [r["starts_N"][0] - r["starts_P"][0] for r in both]
-        out[cond] = {"clips": len(rs), "same_action": sum(r["action_P"] == r["action_N"] for r in rs),
+        both = [r for r in rs if r["starts_P"] and r["starts_N2"]]
+        d = [r["starts_N2"][0] - r["starts_P"][0] for r in both]
+        out[cond] = {"clips": len(rs), "same_action": sum(r["action_P"] == r["action_N2"] for r in rs),
                      "correct_P": sum(r["action_P"] == r["true_action"] for r in rs),
-                     "correct_N": sum(r["action_N"] == r["true_action"] for r in rs),
-                     "lost_event": [r["take"] for r in rs if r["events_P"] and not r["events_N"]],
-                     "differ": [(r["take"], r["action_P"], r["action_N"]) for r in rs if r["action_P"] != r["action_N"]],
+                     "correct_N2": sum(r["action_N2"] == r["true_action"] for r in rs),
+                     "lost_event": [r["take"] for r in rs if r["events_P"] and not r["events_N2"]],
+                     "differ": [(r["take"], r["action_P"], r["action_N2"]) for r in rs if r["action_P"] != r["action_N2"]],
                      "start_delay_max_s": max(d) if d else None, "start_delay_min_s": min(d) if d else None,
-                     "over_0_3s": [r["take"] for r in both if r["starts_N"][0] - r["starts_P"][0] > 0.3 + 1e-9]}
+                     "over_0_3s": [r["take"] for r in both if r["starts_N2"][0] - r["starts_P"][0] > 0.3 + 1e-9]}
     return out
 
 
 # --- live onset latency (e) -------------------------------------------------------------------
 def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
-    """bench_latency's stream, fed one hop at a time to the live front end (and, for N, the level
+    """bench_latency's stream, fed one hop at a time to the live front end (and, for N2, the level
     front end) and detector, as unpaced ``nsa live`` does. Per placed non-speech sound, the first
     onset decided within [start - 0.1 s, end]: latency = the end of that frame's audio plus the
     compute time up to the decision, minus the sound's start (ms)."""
@@ -340,18 +389,15 @@ def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
             det = EventDetector(fps=FPS, **detect_settings(extra))
             lev = StreamingLevel(SR, FPS, cfg) if det.reads_level else None
             decided, times = [], []
-            t_compute = 0.0
             for i in range(0, len(sig), hop):
                 t0 = time.perf_counter()
                 block = sig[i:i + hop]
                 frames = m.push(block)
-                levels = frames[:, 0] if lev is None else lev.push(block)
-                for v in levels:
-                    if det.push(float(v)) == "onset":
+                levels = None if lev is None else lev.push(block)
+                for k, a in enumerate(frames):
+                    if det.push(float(a[0]), False, None if levels is None else float(levels[k])) == "onset":
                         decided.append(((det.t) / FPS, time.perf_counter() - t0))
-                dt = time.perf_counter() - t0
-                times.append(dt)
-                t_compute += dt
+                times.append(time.perf_counter() - t0)
             lat = []
             for a, b in sounds:
                 hit = [t_end + c for t_end, c in decided if a - 0.1 <= t_end <= b]
@@ -361,12 +407,15 @@ def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
     summ: dict[str, Any] = {}
     for name in variants():
         v = np.array([x for x in out["latency_ms"][name] if x is not None])
-        summ[name] = {"found": int(v.size), "p50_ms": float(np.percentile(v, 50)), "p95_ms": float(np.percentile(v, 95)),
+        summ[name] = {"found": int(v.size), "p50_ms": float(np.percentile(v, 50)) if v.size else None,
+                      "p95_ms": float(np.percentile(v, 95)) if v.size else None,
                       "us_per_frame": float(np.median(out["frame_us"][name]))}
-    both = [(a, b) for a, b in zip(out["latency_ms"]["P"], out["latency_ms"]["N"]) if a is not None and b is not None]
-    summ["N_minus_P_ms"] = {"p50": summ["N"]["p50_ms"] - summ["P"]["p50_ms"], "p95": summ["N"]["p95_ms"] - summ["P"]["p95_ms"],
-                            "per_sound_median": float(np.median([b - a for a, b in both])) if both else None,
-                            "per_sound_max": float(np.max([b - a for a, b in both])) if both else None}
+    both = [(a, b) for a, b in zip(out["latency_ms"]["P"], out["latency_ms"]["N2"]) if a is not None and b is not None]
+    if summ["P"]["p50_ms"] is not None and summ["N2"]["p50_ms"] is not None:
+        summ["N2_minus_P_ms"] = {"p50": summ["N2"]["p50_ms"] - summ["P"]["p50_ms"],
+                                 "p95": summ["N2"]["p95_ms"] - summ["P"]["p95_ms"],
+                                 "per_sound_median": float(np.median([b - a for a, b in both])) if both else None,
+                                 "per_sound_max": float(np.max([b - a for a, b in both])) if both else None}
     out["summary"] = summ
     return out
 
@@ -384,17 +433,17 @@ def main(argv: list[str] | None = None) -> None:
         out["design_noise"] = rows
         out["design_noise_summary"] = noise_summary(rows)
         print(json.dumps(out["design_noise_summary"]), flush=True)
-        takes = generated_rows((17, 18, 19, 20))
+        takes = generated_rows(range(17, 25))
         out["design_takes"] = takes
         out["design_takes_summary"] = take_summary(takes)
         print(json.dumps(out["design_takes_summary"]), flush=True)
     if "noise" in args.only:
-        rows = noise_rows((20, 21, 22), RATES)
+        rows = noise_rows((23, 24, 25), RATES)
         out["noise"] = rows
         out["noise_summary"] = noise_summary(rows)
         print(json.dumps(out["noise_summary"], indent=1), flush=True)
     if "replay" in args.only:
-        out["replay"] = replay_rows((20, 21, 22))
+        out["replay"] = replay_rows((23, 24, 25))
         out["replay_summary"] = {v: {"clips": len(out["replay"]), "animated": sum(r[f"animated_{v}"] for r in out["replay"]),
                                      "events": sum(r[f"events_{v}"] for r in out["replay"])} for v in variants()}
         print(json.dumps(out["replay_summary"]), flush=True)
@@ -404,7 +453,7 @@ def main(argv: list[str] | None = None) -> None:
         out["corpus_summary"] = take_summary(rows)
         print(json.dumps(out["corpus_summary"], indent=1), flush=True)
     if "room" in args.only:
-        rows = room_rows((21, 22, 23, 24))
+        rows = room_rows((25, 26, 27, 28))
         out["room"] = rows
         out["room_summary"] = room_summary(rows)
         print(json.dumps(out["room_summary"], indent=1), flush=True)

@@ -43,11 +43,12 @@ sys.path.insert(0, str(ROOT / "tools"))
 def replay_events(bank: Any, samples: np.ndarray, classifier: Any, detect: dict) -> list[dict[str, Any]]:
     """Replay's events of a clip: span (frames) and the action it animates ("none": not animated)."""
     from nsa.live.choose import choose_model
-    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.events import EventDetector, clip_events
 
     A = bank.audio_features(samples)
     out = []
-    for ev in detect_events(A[:, 0], EventDetector(fps=float(bank.fps), **detect)):
+    fps = float(bank.fps)
+    for ev in clip_events(samples, bank.sr, fps, A, bank.features, EventDetector(fps=fps, **detect)):
         choice = choose_model(bank, A[ev.onset:ev.offset], classifier, 0.0)
         animated = choice.model is not None and choice.action not in ("other", "unknown")
         out.append({"onset": int(ev.onset), "offset": int(ev.offset), "action": choice.action if animated else "none",

@@ -53,11 +53,12 @@ def choose_events(bank: Any, samples: np.ndarray, classifier: Any, detect: dict)
     fraction of its events (replay's ``ood_fraction``)."""
     from nsa.hmm.synth import far_fraction
     from nsa.live.choose import choose_model
-    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.events import EventDetector, clip_events
 
     A = bank.audio_features(samples)
     action, frames, far = "none", 0, 0.0
-    for ev in detect_events(A[:, 0], EventDetector(fps=float(bank.fps), **detect)):
+    fps = float(bank.fps)
+    for ev in clip_events(samples, bank.sr, fps, A, bank.features, EventDetector(fps=fps, **detect)):
         Ae = A[ev.onset:ev.offset]
         choice = choose_model(bank, Ae, classifier, 0.0)
         animated = choice.model is not None and choice.action not in ("other", "unknown")

@@ -29,7 +29,7 @@ import numpy as np
 
 from nsa.classify import AUDIO_EXTS
 from nsa.errors import InputError
-from nsa.live.events import EventDetector, detect_events
+from nsa.live.events import EventDetector, clip_events
 from nsa.live.sources import ArraySource, Source
 from nsa.markers import ACTIONS
 from nsa.profile import Profile, Take, bank_fingerprint, train_profile
@@ -259,10 +259,11 @@ def analyse_take(prompt: Prompt, samples: np.ndarray, source: str, bank: Any,
     if len(x) >= 3 * sr / fps:
         A = bank.audio_features(x)
         det = EventDetector(fps=fps, **detect)
-        events = [(e.onset / fps, e.offset / fps) for e in detect_events(A[:, 0], det)]
+        # (as replay finds them: with the mutes' marks and the level's confirmation when [detect] asks)
+        events = [(e.onset / fps, e.offset / fps) for e in clip_events(x, sr, fps, A, bank.features, det)]
         # the take ended inside the event, on sound (not in the event's hangover): cut off
         tail = A[-max(3, int(0.1 * fps)):, 0] * (10 / np.log(10))
-        still_sounding = det.active and det.floor_db is not None and \
+        still_sounding = det.in_event and det.floor_db is not None and \
             float(np.median(tail)) > det.floor_db + det.off_db
     problems = []
     if prompt.kind in ROOM_KINDS:

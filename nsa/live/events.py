@@ -17,21 +17,28 @@ not stop), and is one event from its first frame, decided when the mute is confi
 digital silence every decision is the plain detector's. Opt-in (``mute_s = 0``, off, by default):
 it starts some gated voices late (docs/results/real_voices.md, "Session 27: L").
 
-A room's noise (issue 9, "a noise-only clip animates nothing"; real_voices.md "Session 28: L"): the
-features' column 0 is the level over the front end's floor, the minimum of the last 4 s, which one
-deep dip of babble drops by 10-20 dB for 4 s: the column steps up and the plain detector starts an
-event that lasts until ``max_event_s``. And 50 Hz hum seen through one-hop frames at 60 fps swings
-5-15 dB in a 6-frame cycle. So the detector can read (``level_s`` > 0) the frame's band level
-itself (re full scale, never below the front end's ``min_floor_dbfs``: what the column reads where
-that floor is at its pin), as a power mean over the last ``level_s`` (0.1 s: whole periods of
-50 Hz, 60 Hz and their harmonics, so hum reads flat). A power mean has no look-ahead: a loud onset
-crosses on its first frame, and the onset's frame is then taken from the unsmoothed level (the
-first frame, within the window, from which it stayed up). The first frames of a stream, before one
-whole window, only learn the floor (a prefix of a hum cycle is no level), and a stream whose first
-window lies ``on_db`` over the floor its first ``floor_window_s`` show began inside a sound (an event
-from frame 0). Opt-in (``level_s = 0``, off, by default): it starts many clips that begin inside a
-sound later than the plain detector, whose early onset there comes from the front end's floor
-dropping at the sound's first gap (docs/results/real_voices.md, "Session 28: L").
+A room's noise (issue 9, "a noise-only clip animates nothing"; real_voices.md "Session 28: L" and
+"Session 29: L"): the features' column 0 is the level over the front end's floor, the minimum of the
+last 4 s, which one deep dip of babble drops by 10-20 dB for 4 s: the column steps up and the plain
+detector starts an event that lasts until ``max_event_s``. And 50 Hz hum seen through one-hop frames
+at 60 fps swings 5-15 dB in a 6-frame cycle. The band level itself (re full scale, never below the
+front end's ``min_floor_dbfs``: what the column reads where that floor is at its pin) has no floor
+to step, and as a power mean over 0.1 s (whole periods of 50 Hz, 60 Hz and their harmonics) hum reads
+flat: ``LevelReader`` detects on it (session 28's opt-in detector; the first frames of a stream,
+before one whole window, only learn the floor, and a stream whose first window lies ``on_db`` over
+the floor its first ``floor_window_s`` show began inside a sound).
+
+With ``level_s`` > 0 the detector's decisions and frames are the plain detector's, and the band
+level only confirms them: an event is announced once the band level says sound on one of its
+frames (a ``LevelReader`` on it is inside an event, or its 0.1 s level lies ``on_db`` over the
+reader's floor), and one the level never confirms (a floor-drop step, a hum peak) is never
+announced. Why not the reader's own onsets: on takes in babble, the plain detector's
+event often starts on a floor drop 0.1-0.4 s before the voice and the voice comes inside it (a
+yawn's quiet opening 1-3 s later), where the level reader starts late or loses it; confirming
+keeps every onset the plain detector had, and costs a later decision only where the level rises
+later than the column (a loud onset is confirmed on the plain detector's own frame). A gate cue's
+event (digital silence on both sides) needs no confirmation. The preroll (``lookback``) then holds
+an event's frames from its onset to a confirmation up to ``max_event_s`` later.
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nsa.errors import InputError
-from nsa.features import MfccConfig, StreamingMfcc, mfcc
+from nsa.features import MfccConfig, StreamingMfcc, digital_silence, mfcc
 
 _DB = 10.0 / np.log(10.0)        # natural-log energy -> dB
 # A mute: this long of frames in a row holding digital silence (4 frames at 60 fps). A zero run marks
@@ -82,8 +89,9 @@ class EventDetector:
 
     ``push(e, silent)``: ``silent`` says the frame holds digital silence (``nsa.features.
     digital_silence`` / ``StreamingMfcc.silent``); mutes and the gate cue are in the module
-    docstring. ``mute_s = 0`` turns both off (the plain detector). ``lookback`` is how many frames
-    before its decision an onset can lie (the live preroll must hold them).
+    docstring. ``mute_s = 0`` turns both off (the plain detector). ``level_s`` > 0: the band level
+    confirms the events (module docstring; ``push`` then needs ``level``). ``lookback`` is how many
+    frames before its decision an onset can lie (the live preroll must hold them).
     """
 
     def __init__(self, fps: float = 60.0, on_db: float = 8.0, off_db: float = 4.0,
@@ -99,10 +107,9 @@ class EventDetector:
                              f"{gate_hold_s}, {mute_settle_s}", field="detect")
         if not (np.isfinite(level_s) and 0 <= level_s <= 1.0):
             raise InputError(f"expected 0 <= level_s <= 1 s, got {level_s!r}", field="detect.level_s")
-        # what push() is fed: the band level (``band_level``/``StreamingLevel``), or column 0
+        # push() is fed the band level too (``band_level``/``StreamingLevel``): it confirms the events
         self.reads_level = level_s > 0
-        # frames in the power mean (1: the frame alone, the plain detector)
-        self.smooth = max(1, int(round(level_s * fps))) if self.reads_level else 1
+        self.smooth = 1  # frames in the level's power mean (the frame alone: the plain detector)
         self.fps = float(fps)
         self.on_db, self.off_db = float(on_db), float(off_db)
         self.attack = max(1, int(round(attack_s * fps)))
@@ -114,15 +121,21 @@ class EventDetector:
         self.mute = 0 if mute_s <= 0 else max(1, int(round(mute_s * fps)))
         self.gate_hold = int(round(gate_hold_s * fps)) if self.mute else 0
         self.settle = int(round(mute_settle_s * fps)) if self.mute else 0
-        # (a smoothed onset lies up to smooth - 1 frames before its run: the raw level's first frame)
-        # a stream that starts inside a sound: learnt within the floor's first window (below)
-        self.start_window = len(self._hist) if self.smooth > 1 else 0
-        self.lookback = max(self.attack + self.smooth - 1, self.gate_hold + max(self.mute, self.attack),
-                            self.start_window)
+        self.start_window = 0
+        self.lookback = max(self.attack, self.gate_hold + max(self.mute, self.attack))
+        self.reader: LevelReader | None = None
+        if self.reads_level:
+            self.reader = LevelReader(level_s, fps=fps, on_db=on_db, off_db=off_db, attack_s=attack_s,
+                                      hangover_s=hangover_s, min_event_s=min_event_s, max_event_s=max_event_s,
+                                      floor_window_s=floor_window_s, floor_percentile=floor_percentile,
+                                      mute_s=mute_s, gate_hold_s=gate_hold_s, mute_settle_s=mute_settle_s)
+            # an event is confirmed up to its whole length after its onset: the preroll holds it
+            self.lookback = max(self.lookback, self.max_event)
         self.reset()
 
     def reset(self) -> None:
         self.t = 0
+        self.last_db = -np.inf             # the newest frame's level as read (smoothed), dB
         self._n_hist = 0
         self.floor_db: float | None = None
         self.active = False
@@ -139,6 +152,17 @@ class EventDetector:
         self._raw = np.zeros(self.smooth + self.attack)  # the last frames' unsmoothed dB, newest last
         # the stream's first floor window of (smoothed) levels, until it ends or an event starts
         self._start: list[tuple[float, float]] | None = [] if self.start_window else None
+        self._cued = False                 # this frame's onset is the gate cue's
+        self._heard = -1                   # the last frame the band level said sound (``reader``)
+        self._confirmed = False            # the current event was announced
+        reader = getattr(self, "reader", None)   # (set after the first reset, in __init__)
+        if reader is not None:
+            reader.reset()
+
+    @property
+    def in_event(self) -> bool:
+        """Inside an announced event (with ``level_s``: the plain detector's event, confirmed)."""
+        return self.active and (self.reader is None or self._confirmed)
 
     def _smoothed(self, e: float) -> float:
         """The power mean of the last ``smooth`` frames, this one included, in dB."""
@@ -225,10 +249,36 @@ class EventDetector:
         k = min(self._n_hist, len(h))
         self.floor_db = float(np.percentile(h[:k], self.floor_percentile))
 
-    def push(self, log_energy: float, silent: bool = False) -> str | None:
+    def push(self, log_energy: float, silent: bool = False, level: float | None = None) -> str | None:
+        """One frame: ``log_energy`` (column 0), ``silent`` (digital silence), ``level`` (the band
+        level, ``band_level``/``StreamingLevel``: needed with ``level_s``). Returns "onset"/"offset"
+        on the frame an event is announced/ends."""
+        if self.reader is None:
+            return self._step(log_energy, silent)
+        if level is None:
+            raise InputError("this detector (level_s > 0) also reads the band level: pass level= "
+                             "(nsa.live.events.band_level / StreamingLevel)", field="level")
+        if self.reader.hears(level, silent):
+            self._heard = self.t
+        change = self._step(log_energy, silent)
+        if change == "onset":
+            self._confirmed = self._cued or self._heard >= self.onset_frame
+            return "onset" if self._confirmed else None
+        if change == "offset":
+            announced, self._confirmed = self._confirmed, False
+            return "offset" if announced else None   # (an event never confirmed is no event)
+        if self.active and not self._confirmed and self._heard >= self.onset_frame:
+            self._confirmed = True  # the level rose inside the event: announced now, from its onset
+            return "onset"
+        return None
+
+    def _step(self, log_energy: float, silent: bool) -> str | None:
+        """The detector's own decision on one frame (the plain detector's, or the level reader's)."""
         t = self.t
         self.t += 1
+        self._cued = False
         e = self._smoothed(float(log_energy) * _DB)
+        self.last_db = e
         if t < self.smooth - 1:   # no whole window yet: a prefix of a hum cycle is no level
             self._n_hist, self.floor_db = 0, None
         if self.mute and not self.active:
@@ -304,13 +354,45 @@ class EventDetector:
         # its own mutes, but reads at the zeros' level)
         if not (self.attack <= length <= self.gate_hold and self._loud >= self.attack):
             return False
-        self.active, self._run = True, 0
+        self.active, self._run, self._cued = True, 0, True
         self._quiet, self._quiet_from = self.mute, t + 1 - self.mute
         self.onset_frame, self._stretch = t - self.mute + 1 - length, None
         assert self.floor_db is not None
         self.floor_db = min(self.floor_db, self._run_min)
         return True
 
+
+
+class LevelReader(EventDetector):
+    """Detection on the band level (session 28's level reader; module docstring): the level as a
+    power mean over ``level_s``; onsets, offsets and the attack read on the unsmoothed level;
+    the first whole window only learns; a stream that starts inside a sound is an event from
+    frame 0. What a detector with ``level_s`` confirms its events with (``EventDetector.reader``);
+    on its own it starts many clips that begin inside a sound later than the plain detector."""
+
+    def __init__(self, level_s: float = LEVEL_S, **settings: float):
+        super().__init__(**settings)
+        if not (np.isfinite(level_s) and 0 < level_s <= 1.0):
+            raise InputError(f"expected 0 < level_s <= 1 s, got {level_s!r}", field="detect.level_s")
+        self.smooth = max(1, int(round(level_s * self.fps)))
+        # a stream that starts inside a sound: learnt within the floor's first window
+        self.start_window = len(self._hist) if self.smooth > 1 else 0
+        # (a smoothed onset lies up to smooth - 1 frames before its run: the raw level's first frame)
+        self.lookback = max(self.attack + self.smooth - 1, self.gate_hold + max(self.mute, self.attack),
+                            self.start_window)
+        self.reset()
+
+    def push(self, log_energy: float, silent: bool = False, level: float | None = None) -> str | None:
+        """One frame of band level ``log_energy`` (natural log; ``level`` is not read)."""
+        return self._step(log_energy, silent)
+
+    def hears(self, log_energy: float, silent: bool = False) -> bool:
+        """Push one frame; True if it is sound: inside an event, or its (smoothed) level already
+        lies ``on_db`` over the floor (what starts an event a frame or two later: the attack is
+        the plain detector's to check, on the frames it confirms)."""
+        self._step(log_energy, silent)
+        return self.active or (self.t >= self.smooth and self.floor_db is not None
+                               and self.last_db > self.floor_db + self.on_db)
 
 def _level_config(config: MfccConfig) -> MfccConfig:
     # the same front end with an absolute energy column: the band level, no floor taken off (its
@@ -342,9 +424,10 @@ class StreamingLevel:
 
 
 def detect_events(log_energy: np.ndarray, detector: EventDetector | None = None,
-                  silent: np.ndarray | None = None) -> list[Event]:
+                  silent: np.ndarray | None = None, level: np.ndarray | None = None) -> list[Event]:
     """Batch form: every event in a clip (events shorter than ``min_event_s`` are dropped).
-    ``silent``: per frame, digital silence (``nsa.features.digital_silence``); None: none known."""
+    ``silent``: per frame, digital silence (``nsa.features.digital_silence``); None: none known.
+    ``level``: per frame, the band level (``band_level``), which a detector with ``level_s`` needs."""
     det = detector or EventDetector()
     det.reset()
     energy = np.asarray(log_energy, dtype=float)
@@ -352,10 +435,25 @@ def detect_events(log_energy: np.ndarray, detector: EventDetector | None = None,
     if marks.shape != energy.shape:
         raise InputError(f"expected one digital-silence mark per frame ({len(energy)}), got {marks.shape}",
                          field="silent")
+    levels: list[float | None] = [None] * len(energy) if level is None else [float(v) for v in level]
+    if len(levels) != len(energy):
+        raise InputError(f"expected one band level per frame ({len(energy)}), got {len(levels)}", field="level")
     events = []
-    for e, z in zip(energy, marks):
-        if det.push(e, bool(z)) == "offset" and det.offset_frame - det.onset_frame >= det.min_event:
+    for e, z, lv in zip(energy, marks, levels):
+        if det.push(e, bool(z), lv) == "offset" and det.offset_frame - det.onset_frame >= det.min_event:
             events.append(Event(det.onset_frame, det.offset_frame))
-    if det.active and det.t - det.onset_frame >= det.min_event:
+    if det.in_event and det.t - det.onset_frame >= det.min_event:
         events.append(Event(det.onset_frame, det.t))
     return events
+
+
+def clip_events(samples: np.ndarray, sr: int, fps: float, features: np.ndarray, config: MfccConfig,
+                detector: EventDetector | None = None) -> list[Event]:
+    """Every event in a clip as ``nsa replay`` finds it: ``features`` (the clip's frames from the
+    front end ``config``: column 0), plus what the detector's settings read besides, computed from
+    ``samples`` at ``sr``: the digital-silence marks (``mute_s``) and the band level (``level_s``)."""
+    det = detector or EventDetector(fps=fps)
+    n = len(features)
+    silent = digital_silence(samples, sr, fps, n, config) if det.mute else None
+    level = band_level(samples, sr, fps, n, config) if det.reads_level else None
+    return detect_events(np.asarray(features)[:, 0], det, silent, level)

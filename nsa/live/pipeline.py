@@ -141,7 +141,7 @@ class LivePipeline:
             self.follower.reset(self.neutral)
         self.detector = EventDetector(fps=self.fps, **self.cfg.detect)
         self.mfcc = StreamingMfcc(bank.sr, bank.fps, bank.features)
-        # the detector's input when it reads the band level ([detect] level_s > 0), frame for frame
+        # the band level that confirms the detector's events ([detect] level_s > 0), frame for frame
         self.level = StreamingLevel(bank.sr, bank.fps, bank.features) if self.detector.reads_level else None
         self.times = StageTimes(STAGES)
         self._synths: dict[tuple[str, bool], FixedLagSynthesizer] = {}
@@ -308,7 +308,8 @@ class LivePipeline:
         """Advance the state by one frame of MFCCs ``a`` and send one command; returns what the
         gate wrote (rad, ``names`` order). ``arrival``: when the frame's last audio came (NaN:
         unknown); ``silent``: the frame holds digital silence (``StreamingMfcc.silent``);
-        ``level``: what the detector reads (``StreamingLevel``), None: ``a[0]``."""
+        ``level``: the frame's band level (``StreamingLevel``), which confirms the detector's events
+        with ``[detect] level_s``; None without it."""
         t0 = self.clock()
         change = self._detect(a, silent, level)
         t = self._lap("detect", t0)
@@ -339,7 +340,7 @@ class LivePipeline:
     def _detect(self, a: np.ndarray, silent: bool = False, level: float | None = None) -> str | None:
         """Push the frame to the detector; an onset opens an event with the frames that led to it."""
         det = self.detector
-        change = det.push(a[0] if level is None else level, silent)
+        change = det.push(a[0], silent, level)
         pre = self._preroll
         pre[:-1] = pre[1:]
         pre[-1] = a

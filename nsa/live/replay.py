@@ -169,8 +169,7 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     (opt-in, ``synthesize_event``): each animated event's room and noise compensation, recorded
     as the event's ``compensation`` (the condition chosen and the candidates compared).
     """
-    from nsa.features import digital_silence
-    from nsa.live.events import EventDetector, band_level, detect_events
+    from nsa.live.events import EventDetector, clip_events
 
     A = bank.audio_features(samples)
     fps = float(bank.fps)
@@ -180,10 +179,8 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
     capped = 0
     first: dict[str, Any] | None = None
     detector = EventDetector(fps=fps, **dict(detect or {}))
-    # the mutes' digital-silence marks (``[detect] mute_s``, off by default: nsa.live.events)
-    silent = digital_silence(samples, bank.sr, fps, len(A), bank.features) if detector.mute else None
-    energy = band_level(samples, bank.sr, fps, len(A), bank.features) if detector.reads_level else A[:, 0]
-    for ev in detect_events(energy, detector, silent):
+    # (with the mutes' digital-silence marks and the band level that confirms, as [detect] asks)
+    for ev in clip_events(samples, bank.sr, fps, A, bank.features, detector):
         Ae = A[ev.onset:ev.offset]
         choice = choose_model(bank, Ae, classifier, bank_weight)
         animated = (choice.model is not None and choice.action not in ("other", "unknown")
