@@ -178,8 +178,9 @@ def deadline_loop(rig: RigConfig, phases: int, rate_hz: float = 100.0) -> dict[s
                 state["n0"] = n
             goals = [chain.servo(s.id).get(Reg.GOAL_POSITION) for s in rig.servos]
             if state["fired"] is None and now >= t_stop:
-                chain.fire_watchdogs()
-                state["fired"], state["frozen"] = now, goals
+                chain.fire_watchdogs()   # (a servo that was moving sets its goal where it stops)
+                state["fired"] = now
+                state["frozen"] = [chain.servo(s.id).get(Reg.GOAL_POSITION) for s in rig.servos]
             elif state["fired"] is not None and state["moved"] is None and goals != state["frozen"]:
                 state["moved"] = now
             while state["k"] <= now * rig.frame_rate:

@@ -35,8 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from robot.backend import SafeExit, ServoState, TorqueReport
-from robot.config import WATCHDOG_CHECK_HZ, RigConfig
-from robot.dynamixel.budget import POSTPONE_MAX, READ_MARGIN_S, bus_budget, read_transfer
+from robot.config import WATCHDOG_CHECK_HZ, RigConfig, ServoConfig
+from robot.dynamixel.budget import POSTPONE_MAX, READ_MARGIN_S, bus_budget, read_transfer, recovery_transfers
 from robot.dynamixel.bus import ALERT_BIT, Bus, DynamixelBus, SyncResult
 from robot.dynamixel.calibration import Calibration, calibration_path, load_calibration
 from robot.dynamixel.checks import Advice, latency_advice, usb_latency_timer_ms
@@ -60,6 +60,12 @@ BUS_DOWN_READS = 2                    # consecutive group reads with no servo an
 # with a 1 ms USB latency timer: the show stopped on servos that had answered.
 BUS_DOWN_S = 0.15
 PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with time for its PING
+# At connect, a servo that missed its PINGs while others answered gets one more, whose reply is
+# waited for this long: a loaded host's tty layer hands replies over late (its kworker at normal
+# priority: PING round trips up to 137 ms beside two CPU hogs, session 28, and "neck_pitch (id 1)
+# did not answer PING" refused a start whose servos were all there). A servo that is not there
+# costs this much more at connect; when none answers (a wrong baud, no power) it is not waited for.
+CONNECT_PING_WAIT_S = 0.5
 # No goal written for this many rig frames: the last goals go out again (keep_alive).
 KEEP_ALIVE_FRAMES = 0.9
 # A group read given a deadline (``set_read_deadline``: the next goal write) starts only if its
@@ -145,6 +151,11 @@ class DynamixelBackend(SafeExit):
         # from where the servo was going (the gate had not taken the stop when it computed it)
         self._hold: set[str] = set()
         self._gap_max = 0.0   # the host's longest silence since the last read of address 98 (s)
+        # a stop the periodic check found while reads had a deadline: (ids, gap, when found), and
+        # whether a position read asked for after that has come (it says where each stopped)
+        self._found: tuple[list[int], float, float] | None = None
+        self._found_read = False
+        self._asked_fast = -math.inf   # when the last position read was asked for
         self.torque_report: TorqueReport | None = None
         self._t_fed: float | None = None
         self._suspects: dict[int, list[str]] = {}  # id -> causes of its failed probes so far
@@ -279,17 +290,37 @@ class DynamixelBackend(SafeExit):
             except CommError:
                 missing.append(s)
                 continue
-            spec = self.specs[s.name]
-            if number != spec.model_number:
-                raise RigConfigError(f"{self.rig.path or 'rig config'}: servo {s.name!r}.model: the rig says "
-                                     f"{spec.name} (model number {spec.model_number}) but id {s.id} answers "
-                                     f"model number {number} ({model_name(number)})")
+            self._check_model(s, number)
+        port = getattr(bus, "port", None)
+        if missing and len(missing) < len(self.rig.servos) and hasattr(port, "min_timeout_ms"):
+            late = missing
+            missing = []
+            port.min_timeout_ms = CONNECT_PING_WAIT_S * 1000.0   # type: ignore[union-attr]
+            try:
+                for s in late:
+                    try:
+                        number = bus.ping(s.id, retries=0)
+                    except CommError:
+                        missing.append(s)
+                        continue
+                    log.info("%s answered PING only when waited for up to %g ms (a loaded host's tty layer, "
+                             "or a slow adapter)", self.who(s.name), 1000.0 * CONNECT_PING_WAIT_S)
+                    self._check_model(s, number)
+            finally:
+                port.min_timeout_ms = 0.0   # type: ignore[union-attr]
         if missing:
             names = ", ".join(f"{s.name} (id {s.id})" for s in missing)
             hint = self._baud_hint() if len(missing) == len(self.rig.servos) else \
                 "check their power and cables, and their ids (nsa servo scan)"
             raise CommError(f"{names} did not answer PING at {self.baudrate} baud on {self.port_name}; {hint}",
                             servo=missing[0].name, servo_id=missing[0].id)
+
+    def _check_model(self, s: ServoConfig, number: int) -> None:
+        spec = self.specs[s.name]
+        if number != spec.model_number:
+            raise RigConfigError(f"{self.rig.path or 'rig config'}: servo {s.name!r}.model: the rig says "
+                                 f"{spec.name} (model number {spec.model_number}) but id {s.id} answers "
+                                 f"model number {number} ({model_name(number)})")
 
     def _baud_hint(self) -> str:
         """No servo answers: look for them at the other baud rates (one broadcast PING each)."""
@@ -427,6 +458,7 @@ class DynamixelBackend(SafeExit):
     def _poll(self) -> None:
         if self._open is not None and not self._collect(*self._open):
             return
+        self._recover_found()
         for key, reader in (("position", self._fast), ("temperature", self._slow), ("watchdog", self._wd)):
             now = self.clock()
             if now < self._due[key]:
@@ -438,9 +470,12 @@ class DynamixelBackend(SafeExit):
                 continue
             self._schedule(key, now)
             self.marks[MARKS.index(key) - 2] = self.clock()
+            if key == "position":
+                self._asked_fast = self.marks[MARKS.index(key) - 2]
             reader.request()
             if not self._collect(key, reader, budget):
                 return
+        self._recover_found()
 
     def _collect(self, key: str, reader: object, budget_ms: float | None | bool = False) -> bool:
         """Take the replies of ``reader``'s read that have come, within the budget (False: up to
@@ -496,6 +531,7 @@ class DynamixelBackend(SafeExit):
 
     def _read_fast(self, now: float) -> None:
         self._schedule("position", now)
+        self._asked_fast = self.clock()
         self._take_fast(self._fast.read())
 
     def _take_fast(self, res: SyncResult) -> None:
@@ -509,6 +545,8 @@ class DynamixelBackend(SafeExit):
             temp = self._temp.get(n, (math.nan, math.nan))[1]
             self._state[n] = ServoState(pos, vel, cur, temp, self._hw[n])
         self._missing(res, self._fast.ids, Reg.PRESENT_POSITION)
+        if self._found is not None and self._asked_fast >= self._found[2]:
+            self._found_read = True   # asked for after the stop was found: where each stopped
 
     def _read_slow(self, now: float) -> None:
         self._schedule("temperature", now)
@@ -693,6 +731,7 @@ class DynamixelBackend(SafeExit):
         self._schedule("watchdog", self.clock())
         fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
         self._gap_max = 0.0
+        self._found = None   # (this read saw every servo still stopped)
         return self._recover(fired, silent) if fired else set()
 
     def _take_watchdog(self, res: SyncResult) -> None:
@@ -702,21 +741,53 @@ class DynamixelBackend(SafeExit):
         self._missing(res, self._wd.ids, Reg.BUS_WATCHDOG)
         fired = [sid for sid, v in res.data.items() if v == BUS_WATCHDOG_FIRED]
         gap, self._gap_max = self._gap_max, 0.0
-        if fired:
-            self._recover(fired, None, gap)
+        if not fired:
+            return
+        if self.read_deadline is None:
+            self._recover(fired, None, gap)   # (nsa replay: no deadline, so at once, with its own read)
+            return
+        # Reads have a deadline (nsa live): the recovery's position read and four writes (7.8 ms
+        # of wire for 18 servos at 1 Mbps) made the next goal write 2.3 ms late at 100 Hz. The
+        # frames' own next position read says where each stopped, and the writes go in the first
+        # frame with time for them (:meth:`_recover_found`).
+        old = [] if self._found is None else self._found[0]
+        self._found = (sorted(set(old) | set(fired)), max(gap, 0.0 if self._found is None else self._found[1]),
+                       self.clock())
+        self._found_read = False
 
-    def _recover(self, fired: list[int], silent: float | None, gap: float = 0.0) -> set[str]:
+    def _recover_found(self) -> None:
+        """The stop the check found, recovered once a position read asked for after it has come
+        and this frame has time for the writes before its read deadline; after ``POSTPONE_MAX``
+        position periods without (the read postponed, or cut), at once with a read of its own."""
+        if self._found is None or self._open is not None:
+            return
+        fired, gap, t_found = self._found
+        now = self.clock()
+        late = now - t_found >= POSTPONE_MAX / self._rate("position")
+        if not (self._found_read or late):
+            return
+        if not late and self.read_deadline is not None:
+            need = sum(t.wire_s(self.baudrate, self.rig.bus.return_delay_us, self._budget_latency_ms)
+                       for t in recovery_transfers(len(fired))) + READ_MARGIN_S
+            if self.read_deadline - now < need:
+                return
+        self._found = None
+        self._recover(fired, None, gap, read=late)
+
+    def _recover(self, fired: list[int], silent: float | None, gap: float = 0.0, read: bool = True) -> set[str]:
         """Clear the watchdog of the servos that ``fired`` whose position is read, set their goal
         to where they stopped and re-arm it; goals would be refused until then; and write every
         Profile Velocity again. A few transfers for the whole bus (one position read, three group
         writes, one broadcast), so that the first servo cleared is not starved again while the
         last is seen to. ``silent``: the host's own silence that found them (s), None when the
-        periodic read did (``gap``: the host's longest silence before it). Returns the servos
-        recovered."""
+        periodic read did (``gap``: the host's longest silence before it); ``read`` False: the
+        positions already read since the stop was found are where they stopped. Returns the
+        servos recovered."""
         bus = self.bus
         assert bus is not None
         spec = next(iter(self.specs.values()))
-        self._read_fast(self.clock())   # (a fired servo answers reads)
+        if read:
+            self._read_fast(self.clock())   # (a fired servo answers reads)
         ticks = {}
         for sid in fired:
             n = self.names_by_id[sid]

@@ -145,14 +145,28 @@ class BusBudget:
         return worst * period
 
     def found_within_s(self) -> float | None:
-        """The bound on finding a servo stopped by its Bus Watchdog while the host kept sending:
-        the check's period, its longest wait (``wait_s``), the frame its due time falls in, and
-        the frame after the recovery (its goal write moves the head again). None without a check.
-        (1 Mbps, the shipped 18 servos at 100 Hz: 250 + 20 + 20 ms.)"""
+        """The bound on finding a servo stopped by its Bus Watchdog while the host kept sending,
+        until a goal write moves it again: the check's period and its longest wait (``wait_s``),
+        the frame its due time falls in, and the frame after the recovery. With reads postponed
+        (a read deadline) the recovery also waits for the frames' next position read (it says
+        where each servo stopped) and for a frame with time for its writes: the next one when a
+        frame has room for them beside the goal write, else up to ``POSTPONE_MAX`` position
+        periods (robot.dynamixel.backend._recover_found). None without a check. (1 Mbps, the
+        shipped 18 servos at 100 Hz: 250 + 40 + 10 + 20 + 10 + 10 = 340 ms.)"""
         check = [t for t in self.transfers if t.name == "watchdog read"]
         if not check:
             return None
-        return 1.0 / check[0].rate_hz + self.wait_s("watchdog read") + 2.0 / self.frame_rate
+        bound = 1.0 / check[0].rate_hz + self.wait_s("watchdog read") + 2.0 / self.frame_rate
+        if not self.postpone:
+            return bound
+        position = [t for t in self.transfers if t.name == "position read"]
+        pos_hz = position[0].rate_hz if position else self.frame_rate
+        period = 1.0 / self.frame_rate
+        writes = sum(self._ms(t) for t in recovery_transfers(self.n_servos)) / 1e3
+        goal = sum(self._ms(t) for t in self.transfers if not t.replies) / 1e3
+        room = goal + writes + READ_MARGIN_S + READ_GUARD_S <= period
+        return bound + math.ceil(self.frame_rate / pos_hz - 1e-9) * period + \
+            (period if room else POSTPONE_MAX / pos_hz)
 
     @property
     def mean_cycle_ms(self) -> float:
@@ -210,6 +224,17 @@ def read_transfer(name: str, rate_hz: float, n_servos: int, block_bytes: int,
     """One SYNC_READ of a ``block_bytes`` register block from ``n_servos`` servos."""
     return Transfer(name, rate_hz, SYNC_WRITE_OVERHEAD + n_servos * SYNC_ID,
                     n_servos * (STATUS_OVERHEAD + block_bytes), n_servos, postponable)
+
+
+def recovery_transfers(n_servos: int) -> tuple[Transfer, ...]:
+    """The writes of a Bus Watchdog recovery of ``n_servos`` (robot.dynamixel.backend._recover):
+    address 98 cleared, the goals set where they stopped, Profile Velocity again (SYNC_WRITEs),
+    the watchdog re-armed (a broadcast WRITE: header 4, id, length 2, instruction, address 2,
+    value, CRC 2). No replies."""
+    return (Transfer("recovery: clear 98", 0.0, SYNC_WRITE_OVERHEAD + n_servos * (SYNC_ID + 1), 0, 0),
+            Transfer("recovery: goals", 0.0, SYNC_WRITE_OVERHEAD + n_servos * (SYNC_ID + 4), 0, 0),
+            Transfer("recovery: profile velocity", 0.0, SYNC_WRITE_OVERHEAD + n_servos * (SYNC_ID + 4), 0, 0),
+            Transfer("recovery: re-arm", 0.0, 13, 0, 0))
 
 
 def bus_budget(rig: RigConfig, baudrate: int | None = None, *, latency_ms: float = 1.0,

@@ -56,6 +56,8 @@ class NsaPortHandler(PortHandler):
         self.io_max_s = 0.0
         self.wait_s = 0.0   # time spent waiting for bytes (select) since the same reset
         self._looked_late = False   # a look for the reply was made since its deadline passed
+        # a reply is waited for at least this long (ms): the backend's patient PING at connect
+        self.min_timeout_ms = 0.0
 
     def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 - SDK name
         """The SDK's, then an exclusive lock on the port: a second program on the bus (nsa servo
@@ -75,7 +77,8 @@ class NsaPortHandler(PortHandler):
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
+        self.packet_timeout = max(self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0,
+                                  self.min_timeout_ms)
         self._looked_late = False
 
     def setPacketTimeoutMillis(self, msec: float) -> None:  # noqa: N802 - SDK name

@@ -52,7 +52,10 @@ def test_the_shipped_rig_runs_its_output_at_100_hz_at_1_mbps(rig) -> None:
     assert b.max_frame_rate == pytest.approx(100.2, abs=0.05)
     # what waiting costs: the check is held back up to 4 frames (the temperature read ahead of it)
     assert b.wait_s("watchdog read") == pytest.approx(0.04) and b.wait_s("position read") == 0.0
-    assert b.found_within_s() == pytest.approx(0.25 + 0.04 + 0.02)
+    # + the frame its due time falls in, the next position read (2 frames: it says where each servo
+    # stopped), the frame of the recovery's writes, and the goal write after it
+    assert b.found_within_s() == pytest.approx(0.25 + 0.04 + 0.01 + 0.02 + 0.01 + 0.01)
+    assert bus_budget(rig, frame_rate=100.0, postpone=False).found_within_s() == pytest.approx(0.25 + 0.02)
     assert READ_GUARD_S == BUDGET_GUARD_S   # the budget plays the output loop's deadline
 
 
@@ -148,7 +151,8 @@ def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(
     """Every goal write on its 10 ms tick, the reads that can wait postponed (never cut), and a
     head whose Bus Watchdog fired while the host kept sending moves again within the budget's
     ``found_within_s`` (``phase``: where in the check's period it stops), at most one speed cap
-    per write from where each servo stopped."""
+    per write from where each servo stopped; the recovery's writes wait for the frames' next
+    position read and a tick with time for them, so no goal write is late for it either."""
     lo, hi = np.array([s.min for s in rig.servos]), np.array([s.max for s in rig.servos])
     vmax = np.array([s.max_speed for s in rig.servos])
 
@@ -161,7 +165,9 @@ def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(
 
     def fire() -> None:   # the head stops while the host keeps sending
         loop.chain.fire_watchdogs()
-        fired.append((loop.chain.now, len(loop.chain.writes), loop.chain.writes[-1][1]))
+        # (a servo that was moving sets its goal where it stops: the goals after the stop)
+        stopped = np.array([sv.get(Reg.GOAL_POSITION) for sv in loop.chain.servos.values()])
+        fired.append((loop.chain.now, len(loop.chain.writes), stopped))
 
     t_stop = 1.0 + phase * 0.25
     with loop.gate:
@@ -179,11 +185,11 @@ def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(
     goals = np.array([w[1] for w in loop.chain.writes])
     units = [loop.backend.units[s.name] for s in rig.servos]
     q = np.array([[u.to_rad(int(v)) for u, v in zip(units, row)] for row in goals])
-    # the goal writes: one per 10 ms tick, none later for a read (from 0.1 s into the run: its
-    # first ticks wait for the playout's first frame). One tick's write is late: the one
-    # after the recovery, whose position read and four writes (7.8 ms of wire at 1 Mbps: one of
-    # them the goal write of where each servo stopped, off the grid) overran the tick's deadline
-    # by 2.3 ms (docs/robot.md says so); the next tick's is on time again.
+    # the goal writes: one per 10 ms tick, none later for a read or the recovery (from 0.1 s into
+    # the run: its first ticks wait for the playout's first frame). Until session 29 the recovery
+    # read the positions itself and wrote at once (7.8 ms of wire at 1 Mbps): the next tick's goal
+    # write came 2.33 ms late. Off the grid now only the recovery's own write of where each servo
+    # stopped, in a tick's spare time.
     t_rec = rec["time"]
     tt = t[t > loop.t0 + 0.1]
     ticks = (tt * RATE_HZ) % 1.0
@@ -192,9 +198,8 @@ def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(
     off = np.flatnonzero(np.abs(phase_of) > 1e-6)
     print(f"{len(tt)} writes, off the tick {[(round(tt[i], 5), round(1e3 * phase_of[i], 3)) for i in off]}, "
           f"recovery ended {t_rec:.5f}")
-    # the recovery's own goal write, and the tick's write after it (late by < 3 ms)
-    assert len(off) == 2 and tt[off[0]] < t_rec <= tt[off[1]] and off[1] == off[0] + 1, "a read delayed a goal write"
-    assert 0 < phase_of[off[1]] < 0.003 and tt[off[1] + 1] - tt[off[1]] < 1.0 / RATE_HZ
+    assert len(off) == 1 and tt[off[0]] < t_rec, "a read or the recovery delayed a goal write"
+    assert np.all(np.diff(tt[np.abs(phase_of) <= 1e-6]) <= 1.0 / RATE_HZ + 1e-6), "a tick without its goal write"
     after = np.arange(len(t)) >= n_before
     moved = np.flatnonzero(after & np.any(goals != frozen, axis=1))
     assert len(moved), "the head stood still: the check never found the stop"

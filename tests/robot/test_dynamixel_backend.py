@@ -104,6 +104,35 @@ def test_a_missing_servo_at_connect_is_named(sim_rig) -> None:
         sim_rig.backend().connect()
 
 
+def test_a_servo_whose_ping_replies_come_late_at_connect_is_waited_for(sim_rig, caplog) -> None:
+    """A loaded host's tty layer hands a servo's replies over late (PING round trips up to 137 ms
+    beside two CPU hogs, session 28): neck_pitch's next three PING replies come 150 ms late. Its
+    two tries time out; connect used to refuse the start ("neck_pitch (id 1) did not answer PING")
+    with every servo there. Now a servo that missed while others answered gets one more PING,
+    waited for up to CONNECT_PING_WAIT_S; one that is not there still fails, 0.5 s later."""
+    import logging
+
+    from robot.dynamixel.backend import CONNECT_PING_WAIT_S
+
+    caplog.set_level(logging.INFO)
+    sim_rig.chain.delay_replies(1, 0.150, count=3)
+    t0 = sim_rig.chain.now
+    backend = sim_rig.backend()
+    backend.connect()
+    try:
+        assert backend.connected and "neck_pitch" not in backend.absent
+        assert "servo neck_pitch (id 1) answered PING only when waited for up to 500 ms" in caplog.text
+        assert sim_rig.chain.now - t0 < 1.0
+    finally:
+        backend.close()
+    # not there: the same error as before, after the one long wait
+    sim_rig.chain.vanish(5)
+    t0 = sim_rig.chain.now
+    with pytest.raises(CommError, match=r"upper_lip \(id 5\) did not answer PING at 1000000 baud"):
+        sim_rig.backend().connect()
+    assert CONNECT_PING_WAIT_S <= sim_rig.chain.now - t0 < CONNECT_PING_WAIT_S + 0.5
+
+
 def test_wrong_baud_gets_advice_with_the_right_one(make_sim_rig) -> None:
     sim = make_sim_rig(baudrate=57_600)  # the servos are at 57600, the rig says 1 M
     with pytest.raises(CommError, match=r"servos answer at 57600 baud: set \[bus\].baudrate = 57600") as e:

@@ -46,7 +46,19 @@ def test_sigkill_mid_replay_every_servo_stops_within_the_watchdog_time(replay_fi
     limit_s = rig.safety.bus_watchdog_ms / 1000.0
     with PtyChain(chain) as pty:
         proc = _start_replay(replay_files, pty, chain, jaw, tmp_path)
-        assert all(chain.servo(sv.id).get(Reg.BUS_WATCHDOG) == rig.safety.bus_watchdog_ms // 20 for sv in rig.servos)
+        # Every servo armed, none stopped, when the kill comes. On a loaded host the servos can
+        # have fired a moment before (the VM's CPUs taken ~100 ms at a time: the replay's own
+        # recovery then clears and re-arms them, 0 in between); the kill waits for all armed.
+        armed = rig.safety.bus_watchdog_ms // 20
+        t_wait = time.monotonic()
+        while not all(chain.servo(sv.id).get(Reg.BUS_WATCHDOG) == armed for sv in rig.servos) and \
+                time.monotonic() - t_wait < 2.0:
+            time.sleep(0.001)
+        assert all(chain.servo(sv.id).get(Reg.BUS_WATCHDOG) == armed for sv in rig.servos), \
+            {sv.name: chain.servo(sv.id).get(Reg.BUS_WATCHDOG) for sv in rig.servos}
+        with chain.lock:   # a stop before the kill does not count as the one after it
+            for sv in rig.servos:
+                chain.servo(sv.id).watchdog_fired_at = None
         proc.kill()
         t_kill = pty.clock()
         proc.communicate(timeout=30)

@@ -8,6 +8,7 @@ connects 18 servos)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import signal
 import subprocess
@@ -25,7 +26,7 @@ from hypothesis import strategies as st
 from nsa.cli import _live_gate
 from nsa.live.config import LiveConfig
 from nsa.live.output import OutputStopped
-from nsa.live.output_process import ProcessGate
+from nsa.live.output_process import ProcessGate, _steal_s
 from robot.dynamixel.tables import Reg, model_spec
 from robot.dynamixel.units import ServoUnits
 from robot.simulated.chain import SimChain
@@ -124,6 +125,7 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
     hi = np.array([s.max for s in rig.servos])
     vmax = np.array([s.max_speed for s in rig.servos])
     t0 = chain.now
+    steal0 = _steal_s()
     k0 = getattr(out, "_test_k", 0) + jump   # frame numbers may skip, as a late loop's would
     for i, q in enumerate(frames):
         out.check()
@@ -132,7 +134,12 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
     out._test_k = k0 + len(frames)
     time.sleep(0.05)
     t, q = chain.since(t0)
-    assert len(t) >= len(frames)     # it kept sending at its own rate
+    steal = _steal_s() - steal0
+    # It kept sending at its own rate, on the host's clock: a hypervisor that takes this VM's
+    # CPUs stops every process, the output process too (its trace, session 29: wake-ups ~100 ms
+    # late with no run delay, 1.99 s of CPU stolen in a 20 s run; "assert 4 >= 5" twice in the
+    # area suite). A frame is excused per frame's worth of stolen CPU time (/proc/stat).
+    assert len(t) >= len(frames) - math.ceil(steal * FPS), (len(t), len(frames), f"steal {steal:.3f} s")
     assert gate.fault is None
     eps = 1.5 * TICK_RAD
     assert np.all(q >= lo - eps) and np.all(q <= hi + eps), "a goal outside the joint limits reached the bus"
