@@ -27,10 +27,11 @@ recovered the same way.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -60,12 +61,15 @@ BUS_DOWN_READS = 2                    # consecutive group reads with no servo an
 # with a 1 ms USB latency timer: the show stopped on servos that had answered.
 BUS_DOWN_S = 0.15
 PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with time for its PING
-# At connect, a servo that missed its PINGs while others answered gets one more, whose reply is
-# waited for this long: a loaded host's tty layer hands replies over late (its kworker at normal
-# priority: PING round trips up to 137 ms beside two CPU hogs, session 28, and "neck_pitch (id 1)
-# did not answer PING" refused a start whose servos were all there). A servo that is not there
-# costs this much more at connect; when none answers (a wrong baud, no power) it is not waited for.
-CONNECT_PING_WAIT_S = 0.5
+# At connect every reply is waited for at least this long once the servos have answered PING
+# (a servo that missed its PINGs while others answered gets one more, waited for so): a loaded
+# host's tty layer hands replies over late (its kworker at normal priority, a hypervisor that
+# takes the CPUs ~100 ms at a time: PING round trips up to 137 ms beside two CPU hogs, session 28;
+# "did not answer PING" and "read min_position_limit failed: no status packet after 3 tries"
+# refused starts whose servos were all there). Connect is not on the frame's clock: only a reply
+# that does not come costs the wait; the first PINGs are not patient, so a wrong baud or a servo
+# that is not there is found as fast as before (a missing one 0.5 s later).
+CONNECT_REPLY_WAIT_S = 0.5
 # No goal written for this many rig frames: the last goals go out again (keep_alive).
 KEEP_ALIVE_FRAMES = 0.9
 # A group read given a deadline (``set_read_deadline``: the next goal write) starts only if its
@@ -206,7 +210,8 @@ class DynamixelBackend(SafeExit):
         try:
             self._check_servos()
             self._check_budget()
-            self._prepare()
+            with self._patient():
+                self._prepare()
         except BaseException:
             self.bus.close()
             self.bus = None
@@ -277,8 +282,22 @@ class DynamixelBackend(SafeExit):
 
     def _check_servos(self) -> None:
         self._ping_servos()
-        for s in self.rig.servos:
-            self._check_servo(s.name)
+        with self._patient():
+            for s in self.rig.servos:
+                self._check_servo(s.name)
+
+    @contextlib.contextmanager
+    def _patient(self) -> Iterator[None]:
+        """Every reply waited for at least ``CONNECT_REPLY_WAIT_S`` (a port that allows it)."""
+        port = getattr(self.bus, "port", None)
+        if not hasattr(port, "min_timeout_ms"):
+            yield
+            return
+        port.min_timeout_ms = CONNECT_REPLY_WAIT_S * 1000.0   # type: ignore[union-attr]
+        try:
+            yield
+        finally:
+            port.min_timeout_ms = 0.0   # type: ignore[union-attr]
 
     def _ping_servos(self) -> None:
         bus = self.bus
@@ -291,12 +310,9 @@ class DynamixelBackend(SafeExit):
                 missing.append(s)
                 continue
             self._check_model(s, number)
-        port = getattr(bus, "port", None)
-        if missing and len(missing) < len(self.rig.servos) and hasattr(port, "min_timeout_ms"):
-            late = missing
-            missing = []
-            port.min_timeout_ms = CONNECT_PING_WAIT_S * 1000.0   # type: ignore[union-attr]
-            try:
+        if missing and len(missing) < len(self.rig.servos):
+            late, missing = missing, []
+            with self._patient():
                 for s in late:
                     try:
                         number = bus.ping(s.id, retries=0)
@@ -304,10 +320,8 @@ class DynamixelBackend(SafeExit):
                         missing.append(s)
                         continue
                     log.info("%s answered PING only when waited for up to %g ms (a loaded host's tty layer, "
-                             "or a slow adapter)", self.who(s.name), 1000.0 * CONNECT_PING_WAIT_S)
+                             "or a slow adapter)", self.who(s.name), 1000.0 * CONNECT_REPLY_WAIT_S)
                     self._check_model(s, number)
-            finally:
-                port.min_timeout_ms = 0.0   # type: ignore[union-attr]
         if missing:
             names = ", ".join(f"{s.name} (id {s.id})" for s in missing)
             hint = self._baud_hint() if len(missing) == len(self.rig.servos) else \

@@ -109,10 +109,10 @@ def test_a_servo_whose_ping_replies_come_late_at_connect_is_waited_for(sim_rig, 
     beside two CPU hogs, session 28): neck_pitch's next three PING replies come 150 ms late. Its
     two tries time out; connect used to refuse the start ("neck_pitch (id 1) did not answer PING")
     with every servo there. Now a servo that missed while others answered gets one more PING,
-    waited for up to CONNECT_PING_WAIT_S; one that is not there still fails, 0.5 s later."""
+    waited for up to CONNECT_REPLY_WAIT_S; one that is not there still fails, 0.5 s later."""
     import logging
 
-    from robot.dynamixel.backend import CONNECT_PING_WAIT_S
+    from robot.dynamixel.backend import CONNECT_REPLY_WAIT_S
 
     caplog.set_level(logging.INFO)
     sim_rig.chain.delay_replies(1, 0.150, count=3)
@@ -130,7 +130,35 @@ def test_a_servo_whose_ping_replies_come_late_at_connect_is_waited_for(sim_rig, 
     t0 = sim_rig.chain.now
     with pytest.raises(CommError, match=r"upper_lip \(id 5\) did not answer PING at 1000000 baud"):
         sim_rig.backend().connect()
-    assert CONNECT_PING_WAIT_S <= sim_rig.chain.now - t0 < CONNECT_PING_WAIT_S + 0.5
+    assert CONNECT_REPLY_WAIT_S <= sim_rig.chain.now - t0 < CONNECT_REPLY_WAIT_S + 0.5
+
+
+def test_late_replies_to_the_connect_checks_are_waited_for(sim_rig) -> None:
+    """The same late tty layer after the PINGs: corner_l_pull's replies to its start-up reads come
+    150 ms late (3 of them). Its 3 tries of 'read min_position_limit' timed out and the start was
+    refused ("no status packet after 3 tries") with every servo there; connect now waits for each
+    reply up to CONNECT_REPLY_WAIT_S, and the run after it keeps the frame's own timeouts."""
+    from robot.dynamixel.backend import CONNECT_REPLY_WAIT_S
+    from robot.simulated.protocol import READ
+
+    chain, sid = sim_rig.chain, 7
+    handle, armed = chain._handle, [True]
+
+    def late_after_the_pings(pkt):
+        if armed and pkt.instruction == READ and pkt.id == sid:
+            armed.clear()
+            chain.faults.late[sid] += 3          # (in the chain's lock: not delay_replies)
+            chain.faults.late_s[sid] = 0.150
+        return handle(pkt)
+
+    chain._handle = late_after_the_pings
+    backend = sim_rig.backend()
+    backend.connect()
+    try:
+        assert backend.connected and not armed and chain.faults.late[sid] == 0
+        assert backend.bus.port.min_timeout_ms == 0.0 < CONNECT_REPLY_WAIT_S   # (the run's own timeouts)
+    finally:
+        backend.close()
 
 
 def test_wrong_baud_gets_advice_with_the_right_one(make_sim_rig) -> None:
