@@ -64,7 +64,7 @@ def test_a_rig_whose_reads_that_cannot_wait_do_not_fit_still_lowers_the_rate(rig
     big = _more_servos(rig, 30)
     b = bus_budget(big, frame_rate=cfg.output_hz)
     fixed = sum(b._ms(t) for t in b.transfers if not t.postponable)
-    # 30 servos: goal write 1.64 + position 7.74 ms; + the temperature read, 5.62 ms, does not fit 10 ms
+    # 30 servos: goal write 1.64 + position 7.74 ms; + the temperature read, 5.64 ms, does not fit 10 ms
     assert fixed < 10.0 < b.worst_cycle_ms
     out = _bus_output_rate(cfg, big)
     assert out.output_hz == math.floor(b.max_frame_rate) < 100.0
