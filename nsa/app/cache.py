@@ -107,8 +107,10 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
     rig's fit (``sim.rig.default_retarget_path``); ``prefix_gate``: config/live.toml's
     ``[select] speech_prefix_gate``, which makes the prefix gate a default."""
     from nsa.corpus.default import default_corpus_path
+    from nsa.errors import NewerFileError
     from nsa.hmm.bank import Bank
     from nsa.hmm.bank_classifier import classifier_path, prefix_gate_path
+    from nsa.paths import own_copy
     from nsa.hmm.train import BANK_FILE, DEFAULT_MODELS, default_bank_folder, is_default_model
     from nsa.hmm.world_bank import world_bank_path
 
@@ -127,7 +129,15 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
         if not (folder / BANK_FILE).is_file():
             uses.derived_unknown = f"the {model!r} bank is not built"
             continue
-        bank = Bank.load(folder)
+        try:
+            bank = Bank.load(folder)
+        except NewerFileError:  # a newer nsa's bank: this nsa's defaults derive from its own copy beside it
+            mine = own_copy(folder / BANK_FILE)
+            if not mine.is_file():
+                uses.derived_unknown = f"the {model!r} bank in the cache is a newer nsa's; this nsa's is not built"
+                continue
+            uses.names[folder.name] = f"the {model!r} bank (a newer nsa's, and this nsa's own copy {mine.name})"
+            bank = Bank.load(mine)
         derived += [classifier_path(bank), world_bank_path(bank)] + ([prefix_gate_path(bank)] if prefix_gate else [])
         uses.names.setdefault(classifier_path(bank).name, f"the {model!r} bank's default classifier")
         uses.names[world_bank_path(bank).name] = f"the {model!r} bank adapted to the voice world"

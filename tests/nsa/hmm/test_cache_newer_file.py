@@ -149,3 +149,29 @@ def test_nsa_cache_list_and_prune_know_the_own_copies(tmp_path) -> None:
     prune(tmp_path, entries.values())
     assert (tmp_path / used).is_file() and (tmp_path / names[1]).is_file()
     assert not (tmp_path / names[2]).exists() and not (tmp_path / names[3]).exists()
+
+
+def test_nsa_cache_list_reads_this_nsas_own_copy_of_a_newer_default_bank(small_bank, tmp_path, monkeypatch) -> None:
+    """`nsa cache list` opens the default bank to name what derives from it: a newer nsa's bank
+    there was an error ("made by a newer nsa") that stopped list and prune; now this nsa's own
+    copy beside it is read, and without one what derives from a bank cannot be judged (kept)."""
+    from nsa.app.cache import default_uses
+    from nsa.corpus.default import default_corpus_path
+    from nsa.hmm.bank_classifier import classifier_path
+    from nsa.hmm.train import BANK_FILE, default_bank_folder
+
+    monkeypatch.setenv("NSA_CACHE", str(tmp_path))
+    corpus = default_corpus_path()
+    corpus.mkdir(parents=True)
+    (corpus / "manifest.csv").write_text("take\n")
+    (corpus / "corpus.json").write_text("{}")
+    folder = default_bank_folder(corpus)
+    folder.mkdir(parents=True)
+    mine = small_bank.save(tmp_path / "mine.npz")
+    _newer(mine, folder / BANK_FILE, format_version=99)
+    uses = default_uses()
+    assert uses.derived_unknown and "newer nsa" in uses.derived_unknown
+    mine.replace(own_copy(folder / BANK_FILE))
+    uses = default_uses()
+    assert uses.derived_unknown is None and classifier_path(small_bank).name in uses.names
+    assert "own copy" in uses.names[folder.name]
