@@ -135,6 +135,7 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
     time.sleep(0.05)
     t, q = chain.since(t0)
     steal = _steal_s() - steal0
+    steal = steal if math.isfinite(steal) else 0.0   # (no /proc/stat: nothing excused)
     # It kept sending at its own rate, on the host's clock: a hypervisor that takes this VM's
     # CPUs stops every process, the output process too (its trace, session 29: wake-ups ~100 ms
     # late with no run delay, 1.99 s of CPU stolen in a 20 s run; "assert 4 >= 5" twice in the
