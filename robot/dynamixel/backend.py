@@ -786,6 +786,9 @@ class DynamixelBackend(SafeExit):
             if self.read_deadline - now < need:
                 return
         self._found = None
+        # (after this frame's goal write: the gate takes the stops, watchdog_stops(), before it
+        # computes the next one, so the hold _recover sets is let go before any write; it matters
+        # on the host-silent path, which recovers between the gate's command and its write)
         self._recover(fired, None, gap, read=late)
 
     def _recover(self, fired: list[int], silent: float | None, gap: float = 0.0, read: bool = True) -> set[str]:

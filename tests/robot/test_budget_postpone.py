@@ -89,7 +89,6 @@ def test_replay_gives_no_read_deadline_so_its_check_counts_every_read(rig) -> No
 
 
 # -- the output's deadline loop at 100 Hz on the real SDK ----------------------------------------
-RATE_HZ = 100.0
 
 
 class GoalsChain(SimChain):
@@ -107,10 +106,11 @@ class GoalsChain(SimChain):
 
 
 class Loop:
-    """The rig on the chain, and DeadlineSender (nsa live's output loop) at RATE_HZ over it."""
+    """The rig on the chain, and DeadlineSender (nsa live's output loop) at ``rate_hz`` over it."""
 
-    def __init__(self, rig):
+    def __init__(self, rig, rate_hz: float):
         self.rig = rig
+        self.rate_hz = rate_hz
         self.chain = GoalsChain.from_rig(rig)
         self.backend = DynamixelBackend(rig, port_handler=FakePortHandler(self.chain, latency_ms=1.0),
                                         clock=self.clock)
@@ -129,7 +129,7 @@ class Loop:
         ``at`` = (s into the run, fn): ``fn()`` once, on the first pass after it."""
         fps = self.rig.frame_rate
         schedule = PlayoutSchedule(1.0 / fps)
-        sender = DeadlineSender(self.gate, RATE_HZ, schedule, clock=self.clock, sleep=self.sleep)
+        sender = DeadlineSender(self.gate, self.rate_hz, schedule, clock=self.clock, sleep=self.sleep)
         t0 = self.chain.now
         hook = None if at is None else [t0 + at[0], at[1]]
 
@@ -146,11 +146,13 @@ class Loop:
         self.t0 = t0
 
 
+@pytest.mark.parametrize("rate_hz", [100.0, 60.0])
 @pytest.mark.parametrize("phase", [0.0, 0.3, 0.55, 0.8])
-def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(rig, phase) -> None:
+def test_in_the_live_loop_the_check_still_finds_a_stopped_head_within_the_stated_bound(rig, phase, rate_hz) -> None:
     """Every goal write on its 10 ms tick, the reads that can wait postponed (never cut), and a
     head whose Bus Watchdog fired while the host kept sending moves again within the budget's
-    ``found_within_s`` (``phase``: where in the check's period it stops), at most one speed cap
+    ``found_within_s`` (``phase``: where in the check's period it stops; at 60 Hz too, where
+    session 28's bound of one check period and two frames now holds for replay only), at most one speed cap
     per write from where each servo stopped; the recovery's writes wait for the frames' next
     position read and a tick with time for them, so no goal write is late for it either."""
     lo, hi = np.array([s.min for s in rig.servos]), np.array([s.max for s in rig.servos])
@@ -159,8 +161,9 @@ def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(
     def sweep(k: int) -> np.ndarray:   # limit to limit at full speed
         return hi if (k // 40) % 2 == 0 else lo
 
+    RATE_HZ = rate_hz
     bound = bus_budget(rig, frame_rate=RATE_HZ).found_within_s()
-    loop = Loop(rig)
+    loop = Loop(rig, RATE_HZ)
     fired: list[tuple[float, int, np.ndarray]] = []
 
     def fire() -> None:   # the head stops while the host keeps sending
@@ -210,4 +213,5 @@ def test_at_100_hz_the_check_still_finds_a_stopped_head_within_the_stated_bound(
     dt = np.diff(t[n_before - 1:])[:, None]
     assert np.all(step <= vmax * np.maximum(dt, 1.0 / RATE_HZ) + 1.5 * TICK_RAD), \
         f"a goal jumped {np.max(step / (vmax / RATE_HZ)):.1f} speed caps"
-    assert postponed >= 1 and cut == 0   # the reads that can wait waited, and were never cut
+    # the reads that can wait waited at 100 Hz (at 60 Hz every one fits its frame), and were never cut
+    assert (postponed >= 1 or RATE_HZ == 60.0) and cut == 0

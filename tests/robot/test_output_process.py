@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from nsa.cli import _live_gate
 from nsa.live.config import LiveConfig
 from nsa.live.output import OutputStopped
-from nsa.live.output_process import ProcessGate, _steal_s
+from nsa.live.output_process import ProcessGate
 from robot.dynamixel.tables import Reg, model_spec
 from robot.dynamixel.units import ServoUnits
 from robot.simulated.chain import SimChain
@@ -125,7 +125,7 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
     hi = np.array([s.max for s in rig.servos])
     vmax = np.array([s.max_speed for s in rig.servos])
     t0 = chain.now
-    steal0 = _steal_s()
+    steal0 = _cpu_steal_s()
     k0 = getattr(out, "_test_k", 0) + jump   # frame numbers may skip, as a late loop's would
     for i, q in enumerate(frames):
         out.check()
@@ -134,12 +134,12 @@ def test_goals_at_the_bus_stay_inside_the_limits_and_velocity_caps_for_any_frame
     out._test_k = k0 + len(frames)
     time.sleep(0.05)
     t, q = chain.since(t0)
-    steal = _steal_s() - steal0
-    steal = steal if math.isfinite(steal) else 0.0   # (no /proc/stat: nothing excused)
+    steal = max((b - a for a, b in zip(steal0, _cpu_steal_s())), default=0.0)   # the worst vCPU's
     # It kept sending at its own rate, on the host's clock: a hypervisor that takes this VM's
     # CPUs stops every process, the output process too (its trace, session 29: wake-ups ~100 ms
     # late with no run delay, 1.99 s of CPU stolen in a 20 s run; "assert 4 >= 5" twice in the
-    # area suite). A frame is excused per frame's worth of stolen CPU time (/proc/stat).
+    # area suite). A frame is excused per frame's worth of CPU time stolen from the vCPU that lost
+    # the most (/proc/stat: the output process runs on one at a time).
     assert len(t) >= len(frames) - math.ceil(steal * FPS), (len(t), len(frames), f"steal {steal:.3f} s")
     assert gate.fault is None
     eps = 1.5 * TICK_RAD
@@ -225,6 +225,17 @@ def _alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def _cpu_steal_s() -> list[float]:
+    """CPU time the hypervisor has stolen from each vCPU (s, /proc/stat's cpuN lines; [] where
+    there is none)."""
+    try:
+        with open("/proc/stat") as f:
+            rows = [line.split() for line in f if line.startswith("cpu") and line[3].isdigit()]
+        return [int(r[8]) / os.sysconf("SC_CLK_TCK") for r in rows]
+    except (OSError, IndexError, ValueError):
+        return []
 
 
 def _exited(pid: int) -> bool:
@@ -353,6 +364,7 @@ def test_a_lost_output_process_stops_the_parent_within_bounded_time(rig, how):
                       f"{teardown.seconds:.4f} s (woke {teardown.woke}, dead {teardown.dead})")
                 assert teardown.dead is not None and teardown.woke is not None and teardown.woke >= t_check
                 assert took - teardown.seconds < 0.1, (took, teardown.seconds, noticed)
+                assert noticed < 1.0, noticed   # and the whole, as for [kill]
                 # how long it was silent, as measured (session 26: op 125-127)
                 silent = float(str(err.value).split("stopped ticking for ")[1].split(" s")[0])
                 assert 0.3 <= silent <= noticed + 0.1, str(err.value)
