@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import tempfile
 import time
@@ -198,7 +199,8 @@ def replay_rows(seeds: Iterable[int], levels: Iterable[int] = (-50, -30)) -> lis
     with tempfile.TemporaryDirectory() as tmp:
         configs = {}
         for name, extra in variants().items():
-            text = LIVE_CONFIG.read_text()
+            # (the shipped file's own lines for these keys out first: a key twice is a TOML error)
+            text = re.sub(r"(?m)^(%s) = .*\n" % "|".join(extra), "", LIVE_CONFIG.read_text())
             keys = "".join(f"{k} = {v!r}\n" for k, v in extra.items())
             configs[name] = Path(tmp) / f"live_{name}.toml"
             configs[name].write_text(text.replace("[detect]\n", "[detect]\n" + keys, 1))
