@@ -20,7 +20,8 @@ import mujoco
 import numpy as np
 
 from nsa.markers import MARKER_NAMES
-from nsa.paths import cache_dir
+from nsa.errors import NewerFileError
+from nsa.paths import cache_dir, own_copy
 from nsa.retarget import Retarget
 from robot.config import RigConfig, load_rig
 from sim.errors import RigModelError, TargetError
@@ -228,9 +229,15 @@ def default_retarget(rig_path: str | Path | None = None, *, source_neutral: np.n
     """
     rig = FaceRig.from_xml_path(model_path, rig_path)
     path = default_retarget_path(rig.config, rig.model_path, markers)
+    ret = None
     if path.exists():
-        ret = Retarget.load(path)
-    else:
+        try:
+            ret = Retarget.load(path)
+        except NewerFileError as e:  # a newer nsa's fit: kept, this nsa's own beside it (nsa.paths.own_copy)
+            path = own_copy(path)
+            log.info("cached retarget was made by a newer nsa (%s): kept; this nsa uses its own copy %s", e, path.name)
+            ret = Retarget.load(path) if path.exists() else None
+    if ret is None:
         log.info("fitting the default retarget%s (cached at %s)",
                  "" if tuple(markers) == MARKER_NAMES else f" on {len(markers)} markers", path)
         ret = fit_retarget(rig, markers=tuple(markers))
