@@ -99,7 +99,8 @@ def test_live_json_keys_are_unchanged(world, tiny_bank, tiny_retarget, rig) -> N
     _, prefix, _, _ = world
     audio, _ = world_take(FIRST + 1, "sneeze", 1, WORLD_SEED, SR)
     res = _session(tiny_bank, tiny_retarget, rig, prefix).run(ArraySource(audio, SR)).to_json()
-    assert set(res) == {"stop_reason", "frames", "seconds", "events", "stats", "recording"}
+    # session 29 added nsa_version (which nsa wrote the document; docs/JSON.md); none renamed
+    assert set(res) == {"stop_reason", "frames", "seconds", "events", "stats", "recording", "nsa_version"}
     # session 21 added ood_fraction and synthesis (events) and ood_fraction (choices); session 22
     # speech_prefix_s and start_s / end_s, replay's names for the span (events); none renamed
     ev = res["events"][0]
