@@ -32,7 +32,8 @@ With ``level_s`` > 0 the detector's decisions and frames are the plain detector'
 level only confirms them: an event is announced once the band level says sound on one of its
 frames (a ``LevelReader`` on it is inside an event, or its 0.1 s level lies ``on_db`` over the
 reader's floor), and one the level never confirms (a floor-drop step, a hum peak) is never
-announced. Why not the reader's own onsets: on takes in babble, the plain detector's
+announced. Its frames are those up to its end's decision, the hangover included: a sound the
+level shows there, before the end is decided, confirms the event too. Why not the reader's own onsets: on takes in babble, the plain detector's
 event often starts on a floor drop 0.1-0.4 s before the voice and the voice comes inside it (a
 yawn's quiet opening 1-3 s later), where the level reader starts late or loses it; confirming
 keeps every onset the plain detector had, and costs a later decision only where the level rises

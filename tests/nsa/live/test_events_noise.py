@@ -230,7 +230,9 @@ def test_the_live_pipeline_feeds_the_level_as_replay_does(tiny_bank, tiny_retarg
     """With level_s the live pipeline's detector is fed StreamingLevel: on 12-talker babble whose dip
     steps the column up, live and replay find the same events: none confirmed, where the plain
     detector alone finds one. With a laugh in it, the plain detector's event holds the laugh and is
-    confirmed (the same in both)."""
+    confirmed (the same in both). (Until session 29 this was 8-talker babble seed 101 with a laugh at
+    5 s: that clip is the level reader's known miss, babble silent at the stream's start, where the
+    level confirms the plain detector's babble event, so it has no babble-only event to remove.)"""
     from nsa.cli import build_gate
     from nsa.live.config import LiveConfig
     from nsa.live.pipeline import LivePipeline
