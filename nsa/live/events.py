@@ -33,9 +33,10 @@ level only confirms them: an event is announced once the band level says sound o
 frames (a ``LevelReader`` on it is inside an event, or its 0.1 s level lies ``on_db`` over the
 reader's floor), and one the level never confirms (a floor-drop step, a hum peak) is never
 announced. Its frames are those up to its end's decision, the hangover included: a sound the
-level shows there, before the end is decided, confirms the event too. Why not the reader's own onsets: on takes in babble, the plain detector's
-event often starts on a floor drop 0.1-0.4 s before the voice and the voice comes inside it (a
-yawn's quiet opening 1-3 s later), where the level reader starts late or loses it; confirming
+level shows there, before the end is decided, confirms the event too. Why not the reader's own
+onsets: on takes in babble, the plain detector's event often starts on a floor drop 0.1-0.4 s
+before the voice and the voice comes inside it (a yawn's quiet opening 1-3 s later), where the
+level reader starts late or loses it; confirming
 keeps every onset the plain detector had, and costs a later decision only where the level rises
 later than the column (a loud onset is confirmed on the plain detector's own frame). A gate cue's
 event (digital silence on both sides) needs no confirmation. The preroll (``lookback``) then holds
