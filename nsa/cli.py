@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -230,8 +231,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
     with cluster(args.cluster):
         res = run_eval(args.data, args.protocol, args.json_file, args.md_file,
                        jobs_for(args.jobs, args.cluster), command)
-    import math
-
     columns = (("T1_mean_rms_mm", 6), ("T2_mean_rms_mm", 6), ("T3_best_mean_rms_mm", 8),
                ("T3_worst_mean_rms_mm", 9))
     tracks = res["kind"] == "tracks"
@@ -895,7 +894,6 @@ def _bus_output_rate(cfg: Any, rig: Any) -> Any:
     output loop gives the backend a read deadline, so the reads that can wait take turns in the
     ticks' spare time: ``robot.dynamixel.budget``), never below the rig's frame rate."""
     import dataclasses
-    import math
 
     from robot.dynamixel.budget import bus_budget
 
@@ -1108,9 +1106,10 @@ def cmd_live(args: argparse.Namespace) -> int:
             record.commit_new()
     stages.next(None)
     lat = result.stats["latency"]["arrival_to_command"]
+    timed = (f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms"
+             if math.isfinite(lat["p50_ms"]) else "no frame timed (the input ended within its first frames)")
     lines = [f"{result.stop_reason}: {result.frames} frames, {len(result.events)} events; "
-             f"block-to-command latency p50 {lat['p50_ms']:.2f} ms p95 {lat['p95_ms']:.2f} ms "
-             f"(+ lag {result.stats['lag_ms']:.0f} ms)",
+             f"{timed} (+ lag {result.stats['lag_ms']:.0f} ms)",
              *(f"  {ev['onset_s']:7.2f} s  {ev['action'] or '-':7s} {ev['model'] or '(not animated)'}"
                for ev in result.events)]
     if args.events == "-":   # stdout holds the event lines alone: the summary for a person on stderr

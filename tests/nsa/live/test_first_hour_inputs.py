@@ -69,3 +69,13 @@ def test_an_unreadable_file_is_told_a_conversion_that_does_not_overwrite_it(tmp_
     src, dst = (p.strip("'") for p in target.split("' '"))
     assert src == name and dst != name and Path(dst).suffix == ".wav", msg
     assert "Error opening" not in msg and msg.count(str(path)) == 1, msg  # the path once, at the start
+
+
+def test_live_on_a_clip_shorter_than_one_frame_says_so_not_nan(tiny_bank_dir, tmp_path, capsys) -> None:
+    clip = tmp_path / "click.wav"
+    sf.write(clip, np.full(80, 0.1), 16000)
+    capsys.readouterr()
+    assert main(["-q", "live", "--input-file", str(clip), "--backend", "mock", "--model", str(tiny_bank_dir),
+                 "--no-profile"]) == 0
+    out = capsys.readouterr().out
+    assert "0 frames" in out and "nan" not in out and "no frame timed" in out, out
