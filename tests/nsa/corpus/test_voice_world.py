@@ -152,8 +152,9 @@ def test_a_world_yawn_or_cry_is_one_event_for_the_live_detector() -> None:
     """A yawn (a long inspiration, an acme, an expiration: seconds) and a cry (sobs, wails and
     gasps) are one vocal episode: the live detector (config/live.toml [detect]) makes one event
     of each, holding its loudest moment, rather than fragments whose first could be mistaken."""
+    from nsa.classify import default_features
     from nsa.live.config import LiveConfig
-    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.events import EventDetector, band_level, detect_events
 
     detect = dict(LiveConfig.load().detect)
     for action in ("yawn", "cry"):
@@ -161,7 +162,9 @@ def test_a_world_yawn_or_cry_is_one_event_for_the_live_detector() -> None:
         for i in range(12):
             audio, _ = world_take(i, action)
             e = _energy_db(audio, WORLD_SR)
-            ev = detect_events(e * np.log(10) / 10, EventDetector(fps=FPS, **detect))
+            det = EventDetector(fps=FPS, **detect)   # (the band level confirms, when [detect] level_s asks)
+            level = band_level(audio, WORLD_SR, FPS, len(e), default_features()) if det.reads_level else None
+            ev = detect_events(e * np.log(10) / 10, det, level=level)
             one.append(len(ev) == 1 and ev[0].onset <= int(np.argmax(e)) < ev[0].offset)
         assert np.mean(one) >= 0.9, (action, one)
 

@@ -67,7 +67,7 @@ def test_the_demo_clip_is_four_events_with_the_right_actions_under_the_shipped_d
     from nsa.hmm.train import default_bank
     from nsa.live.choose import choose_model
     from nsa.live.config import LiveConfig
-    from nsa.live.events import EventDetector, detect_events
+    from nsa.live.events import EventDetector, clip_events
     from nsa.markers import ACTIONS
 
     with threadpool_limits(1):
@@ -76,7 +76,8 @@ def test_the_demo_clip_is_four_events_with_the_right_actions_under_the_shipped_d
         wb = world_adapted(bank)
         sig, placed = demo_stream(demo_clips(bank.sr, int(bank.fps)), bank.sr)
         A = wb.audio_features(sig)
-        events = detect_events(A[:, 0], EventDetector(fps=float(wb.fps), **dict(LiveConfig.load().detect)))
+        events = clip_events(sig, wb.sr, float(wb.fps), A, wb.features,
+                             EventDetector(fps=float(wb.fps), **dict(LiveConfig.load().detect)))
         chosen = [(choose_model(wb, A[e.onset:e.offset], clf, 0.0), A[e.onset:e.offset]) for e in events]
     print("demo events:", [(c.action, c.model, round(far_fraction(wb.model(c.model), Ae), 3)) for c, Ae in chosen])
     assert [c.action for c, _ in chosen] == list(ACTIONS) == [p.label for p in placed]

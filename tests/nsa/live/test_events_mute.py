@@ -96,17 +96,25 @@ def test_no_floor_after_digital_silence_starts_an_event(kind: str, dbfs: int, ze
     assert [det.push(a, bool(b)) for a, b in zip(es, ss)].count("onset") == 0
 
 
-@pytest.mark.xfail(strict=True, reason="the plain detector starts events on 50 Hz hum and 12-talker babble "
-                   "with no digital silence at all (a 15 dB frame-to-frame cycle; babble rising over a stream's "
-                   "first frames), so no mute rule can keep item 6 for them: real_voices.md, Session 27: L")
-def test_babble_and_hum_start_no_event_even_without_digital_silence() -> None:
-    starts = 0
-    for kind in ("babble", "hum"):
-        for seed in range(3):
-            for dbfs in (-50, -40, -30):
-                x = _floor(kind, 6.0, float(dbfs), np.random.default_rng([seed, -dbfs]))
-                starts += len(_events(x, **V2))
-    assert starts == 0, starts
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(kind=st.sampled_from(["babble", "hum"]), dbfs=st.integers(-70, -30), seed=st.integers(0, 2 ** 16),
+       mutes=st.booleans())
+def test_babble_and_hum_start_no_event_even_without_digital_silence(kind: str, dbfs: int, seed: int,
+                                                                    mutes: bool) -> None:
+    """12-talker babble and 50 Hz hum with no digital silence at all: the plain detector starts events
+    on them (babble's dips drop the front end's floor; hum swings 15 dB frame to frame), which no mute
+    rule can change; with the band level confirming (the shipped ``[detect] level_s``) none is
+    announced, with or without the mutes (real_voices.md, Session 29: L)."""
+    from nsa.live.config import LiveConfig
+    from nsa.live.events import band_level
+
+    print(f"seed {seed}")
+    x = _floor(kind, 6.0, float(dbfs), np.random.default_rng(seed))
+    detect = dict(LiveConfig.load().detect)
+    assert detect.get("level_s", 0.0) > 0, "the shipped detector confirms its events on the band level"
+    e, s = _batch(x)
+    level = band_level(x, SR, FPS, len(e), features_config())
+    assert detect_events(e, EventDetector(fps=FPS, **{**detect, **(D if mutes else V2)}), s, level) == []
 
 
 def test_a_noise_gated_voice_is_still_one_event_on_time(rng, make_bursts) -> None:
@@ -213,8 +221,10 @@ def test_a_gate_event_holds_the_frames_that_led_to_it(tiny_bank, tiny_retarget, 
 
     gate, clock = build_gate("mock", rig)
     cfg = LiveConfig.load()
-    pipe = LivePipeline(tiny_bank, tiny_retarget, gate, config=LiveConfig.load(detect={**cfg.detect, **D}),
-                        frame_clock=clock)
+    # (the plain detector's mutes, named: with [detect] level_s the preroll holds a whole event instead,
+    # test_events_confirm.py)
+    pipe = LivePipeline(tiny_bank, tiny_retarget, gate,
+                        config=LiveConfig.load(detect={**cfg.detect, **D, "level_s": 0.0}), frame_clock=clock)
     assert pipe.detector.lookback == pipe.detector.gate_hold + max(pipe.detector.mute, pipe.detector.attack)
     hold = pipe.detector.gate_hold
     rows = np.random.default_rng(3).normal(size=(40 + hold + 20, pipe.mfcc.dim))
