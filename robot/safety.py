@@ -24,7 +24,7 @@ import numpy as np
 
 from robot.backend import Backend, BoundedReads, KeepsAlive, ServoState, WatchdogStops, fault_kinds
 from robot.config import RigConfig
-from robot.errors import RobotError, SafetyError, UnknownServoError
+from robot.errors import CommError, RobotError, SafetyError, UnknownServoError
 
 log = logging.getLogger(__name__)
 
@@ -338,6 +338,10 @@ class SafetyGate:
             self.mode = "running"
             try:
                 self.enable_torque()
+            except CommError:
+                # a servo that does not answer its torque-on: the start failed (a backend that can
+                # switches every servo off first and says so; stop() applies the safe state too)
+                raise
             except RobotError as e:  # a servo that refuses torque (a hardware error) is a fault
                 self._fault_from(e)
         self._t_target = self.clock()

@@ -70,6 +70,10 @@ PROBE_WAIT_MAX = 4                    # frames a suspect waits for a frame with 
 # that does not come costs the wait; the first PINGs are not patient, so a wrong baud or a servo
 # that is not there is found as fast as before (a missing one 0.5 s later).
 CONNECT_REPLY_WAIT_S = 0.5
+# So every start-up transfer (the checks' reads, the EEPROM, Profile Velocity and watchdog writes,
+# enable_torque's read and two writes per servo) fails no sooner than its tries x this wait: with
+# the bus's 3 tries, a servo that does not answer fails 1.5 s into the transfer; a reply that
+# comes later than that three times running is a failed start (every servo's torque off first).
 # No goal written for this many rig frames: the last goals go out again (keep_alive).
 KEEP_ALIVE_FRAMES = 0.9
 # A group read given a deadline (``set_read_deadline``: the next goal write) starts only if its
@@ -212,9 +216,12 @@ class DynamixelBackend(SafeExit):
             self._check_budget()
             with self._patient():
                 self._prepare()
+        except CommError as e:
+            note = self._failed_start()
+            raise CommError(f"{e}; the start failed: {note}", servo=e.servo, servo_id=e.servo_id,
+                            register=e.register, kind=e.kind or "comm", cause=e.cause) from e
         except BaseException:
-            self.bus.close()
-            self.bus = None
+            self._failed_start()
             raise
         self.connected = True
         self._t_connected = self.clock()
@@ -285,6 +292,25 @@ class DynamixelBackend(SafeExit):
         with self._patient():
             for s in self.rig.servos:
                 self._check_servo(s.name)
+
+    def _failed_start(self) -> str:
+        """A start that failed after the port opened: every servo's torque off (one broadcast:
+        it reaches a servo that no longer answers too; a servo a killed run left with torque on,
+        its watchdog cleared by the set-up, would hold torque with nobody in control), then the
+        port closed. Returns what was done, for the error's one line."""
+        bus, note = self.bus, "torque off sent to every servo"
+        if bus is not None:
+            try:
+                bus.free_port()
+                bus.broadcast_write(Reg.TORQUE_ENABLE, 0, next(iter(self.specs.values())))
+            except RobotError as off:
+                note = f"torque off could not be sent ({off})"
+            try:
+                bus.close()
+            except Exception as closing:  # noqa: BLE001 - closing a vanished port
+                log.debug("closing %s: %s", self.port_name, closing)
+        self.bus, self.connected = None, False
+        return note
 
     @contextlib.contextmanager
     def _patient(self) -> Iterator[None]:
@@ -884,22 +910,42 @@ class DynamixelBackend(SafeExit):
         bus = self._require()
         self._settle()
         self._check_watchdog()
-        for n in self._names(names):
-            if n in self.absent:
-                raise CommError(f"{self.who(n)}: has gone from the bus; cannot enable its torque", servo=n,
-                                servo_id=self.ids[n])
-            if self._t_fed is not None and \
-                    self.clock() - self._t_fed >= self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 4000.0:
-                self._writer.write({})   # the last goals again: feeds every Bus Watchdog, moves nothing
-                self._fed()
-            sid = self.ids[n]
-            present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
-            # the group write's stored goal too: a feed of it (below, keep_alive) re-sent a servo
-            # moved by hand past the rig's range out of it again
-            goal = min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1])
-            bus.write(sid, Reg.GOAL_POSITION, goal)
-            self._writer.set(sid, goal)
-            bus.write(sid, Reg.TORQUE_ENABLE, 1)
+        whole = names is None
+        # every servo at once is a start (or a hold's clear_fault): each reply waited for as at
+        # connect; one servo rejoining mid-show keeps the frame's own timeouts
+        with self._patient() if whole else contextlib.nullcontext():
+            try:
+                for n in self._names(names):
+                    self._enable_one(bus, n)
+            except CommError as e:
+                if not whole:
+                    raise
+                # the servos before it have torque on, it may have too (its reply lost, not its
+                # write): nothing may be left holding torque with the start refused
+                try:
+                    self.disable_torque()
+                    done = f"torque off on every servo ({len(self.servo_names)} confirmed)"
+                except CommError as off:
+                    done = str(off)
+                raise CommError(f"{e}; the start failed: {done}", servo=e.servo, servo_id=e.servo_id,
+                                register=e.register, kind=e.kind or "comm", cause=e.cause) from e
+
+    def _enable_one(self, bus: Bus, n: str) -> None:
+        if n in self.absent:
+            raise CommError(f"{self.who(n)}: has gone from the bus; cannot enable its torque", servo=n,
+                            servo_id=self.ids[n])
+        if self._t_fed is not None and \
+                self.clock() - self._t_fed >= self.watchdog_units * BUS_WATCHDOG_UNIT_MS / 4000.0:
+            self._writer.write({})   # the last goals again: feeds every Bus Watchdog, moves nothing
+            self._fed()
+        sid = self.ids[n]
+        present = signed(bus.read(sid, Reg.PRESENT_POSITION), 4)
+        # the group write's stored goal too: a feed of it (below, keep_alive) re-sent a servo
+        # moved by hand past the rig's range out of it again
+        goal = min(max(present, self.tick_limits[n][0]), self.tick_limits[n][1])
+        bus.write(sid, Reg.GOAL_POSITION, goal)
+        self._writer.set(sid, goal)
+        bus.write(sid, Reg.TORQUE_ENABLE, 1)
 
     def disable_torque(self, names: Iterable[str] | None = None) -> None:
         """Torque off. For all servos: one broadcast write (it reaches even a servo that no

@@ -445,7 +445,12 @@ def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising
                            "at 57600 baud need "), last
     assert "raise [bus].baudrate to 1000000, or play the clip with nsa live --input-file CLIP --realtime" in last
     assert "synthesising" not in r.stderr and not (tmp_path / "o" / "servos.csv").exists()  # refused first
-    assert dict(chain.stats.packets) == {"PING": 18}  # the servos were looked for, nothing written
+    # the servos were looked for, nothing written: 18 PINGs, and under load a PING whose reply came
+    # late once is tried again and followed by the bus's resync read (one READ of the ID register);
+    # session 30: {'PING': 20, 'READ': 2} beside the lead's suite (load 8), where 18 was required
+    packets = dict(chain.stats.packets)
+    assert set(packets) <= {"PING", "READ"}, packets
+    assert packets["PING"] >= 18 and packets.get("READ", 0) == packets["PING"] - 18, packets
 
 
 def test_live_from_a_file_on_the_bus_without_realtime_is_refused_before_the_models_load(replay_files,

@@ -1,0 +1,127 @@
+"""A start that cannot switch every servo's torque on fails, with every servo's torque off
+(session 30, S). The real SDK on the simulated chain in virtual time (conftest's ``sim_rig``).
+
+Before: ``enable_torque`` was the one start-up step that did not wait for late replies, and a
+servo whose torque-on write got no status packet was a gate fault like any other: for a servo in
+``safety.continue_without`` the show went on "degraded", the servos after it in the rig never
+switched on (they stood limp through the show), those before it on; for any other servo the gate
+latched a comm fault, eased towards neutral and reported it as a fault of the run. And a connect
+that failed in its set-up left alone any servo a killed run had left with torque on (its Bus
+Watchdog cleared by the set-up: nothing would ever stop it)."""
+
+from __future__ import annotations
+
+import pytest
+
+from robot.dynamixel.backend import CONNECT_REPLY_WAIT_S
+from robot.dynamixel.tables import Reg
+from robot.errors import CommError
+from robot.simulated.protocol import WRITE
+
+
+def _no_status_for(chain, sid: int, reg: Reg, value: int | None = None) -> list[int]:
+    """Servo ``sid`` does what it is told but sends no status packet for a WRITE to ``reg`` (of
+    ``value``): a lost reply, the worst case (it may have switched on). Returns the count of such
+    writes, as they come."""
+    handle, seen = chain._handle, []
+
+    def hook(pkt):
+        out = handle(pkt)
+        p = pkt.params
+        if pkt.instruction == WRITE and pkt.id == sid and len(p) >= 3 and \
+                int.from_bytes(p[0:2], "little") == chain.servos[sid].spec.addr(reg)[0] and \
+                (value is None or p[2] == value):
+            seen.append(1)
+            return []
+        return out
+
+    chain._handle = hook
+    return seen
+
+
+def _torque(chain) -> dict[int, int]:
+    return {i: s.get(Reg.TORQUE_ENABLE) for i, s in chain.servos.items()}
+
+
+@pytest.mark.parametrize("name", ["jaw", "corner_l_pull", "lid_r"])
+def test_a_servo_that_does_not_answer_its_torque_on_fails_the_start_with_every_torque_off(sim_rig, name) -> None:
+    """jaw (fault policy comm: neutral), corner_l_pull (continue_without: the show went on without
+    it, servos 8-18 never switched on) and lid_r (the last: 17 servos already on)."""
+    rig, chain = sim_rig.rig, sim_rig.chain
+    sid = rig.servo(name).id
+    seen = _no_status_for(chain, sid, Reg.TORQUE_ENABLE, 1)
+    gate = sim_rig.gate()
+    t0 = chain.now
+    with pytest.raises(CommError) as e:
+        with gate:
+            pytest.fail("the start went on with a servo that did not answer its torque-on")
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert f"servo {name} (id {sid}): write torque_enable=1 failed: no status packet after 3 tries" in msg
+    assert msg.endswith(f"the start failed: torque off on every servo ({len(rig.servos)} confirmed)")
+    assert e.value.servo == name
+    assert len(seen) == 3                                 # its three tries, each waited for
+    assert chain.now - t0 >= 3 * CONNECT_REPLY_WAIT_S
+    assert all(on == 0 for on in _torque(chain).values()), _torque(chain)
+    assert gate.mode == "closed" and gate.fault is None   # a failed start, not a fault of a run
+
+
+def test_torque_on_replies_that_come_late_are_waited_for(sim_rig) -> None:
+    """A loaded host's tty layer hands replies over late (up to 137 ms beside two CPU hogs): jaw's
+    three replies after connect (its position read of enable_torque, three tries) come 150 ms
+    late. enable_torque kept the frame's own timeouts (a few ms on this port) and the start was
+    refused with every servo there; now it waits as connect does, and the run after it keeps the
+    frame's timeouts."""
+    chain, sid = sim_rig.chain, sim_rig.rig.servo("jaw").id
+    backend = sim_rig.backend()
+    backend.connect()
+    try:
+        chain.delay_replies(sid, 0.150, count=3)
+        backend.enable_torque()
+        assert all(on == 1 for on in _torque(chain).values())
+        assert chain.faults.late[sid] == 0                         # the late replies did come
+        assert backend.bus.port.min_timeout_ms == 0.0 < CONNECT_REPLY_WAIT_S
+        # one servo rejoining mid-show is not waited for: the frame's clock
+        backend.disable_torque(["jaw"])
+        chain.delay_replies(sid, 0.150, count=3)
+        with pytest.raises(CommError, match=r"servo jaw \(id 4\): read present_position failed"):
+            backend.enable_torque(["jaw"])
+    finally:
+        backend.close()
+
+
+def test_a_connect_that_fails_in_its_set_up_leaves_no_servo_with_torque_on(sim_rig) -> None:
+    """A killed run left every servo with torque on. The next start's set-up clears each servo's
+    Bus Watchdog (so goals are taken again) and then fails on neck_yaw's watchdog write (no status
+    packet after 3 tries, session 29's one failure of 84 beside two hogs): before, the servos stayed
+    on with their watchdogs cleared, nobody in control; now every one is switched off, and the
+    error says so."""
+    chain = sim_rig.chain
+    for s in chain.servos.values():
+        s.set(Reg.TORQUE_ENABLE, 1)
+    sid = sim_rig.rig.servo("neck_yaw").id
+    seen = _no_status_for(chain, sid, Reg.BUS_WATCHDOG, 0)
+    backend = sim_rig.backend()
+    with pytest.raises(CommError) as e:
+        backend.connect()
+    assert all(on == 0 for on in _torque(chain).values()), _torque(chain)
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert "servo neck_yaw (id 2): write bus_watchdog=0 failed: no status packet after 3 tries" in msg
+    assert msg.endswith("the start failed: torque off sent to every servo")
+    assert len(seen) == 3 and not backend.connected and backend.bus is None
+
+
+def test_the_hook_leaves_reads_alone(sim_rig) -> None:
+    """(The harness) only the named write loses its status packet: a read of the same register
+    and a write of another value answer."""
+    chain = sim_rig.chain
+    seen = _no_status_for(chain, 4, Reg.TORQUE_ENABLE, 1)
+    backend = sim_rig.backend()
+    backend.connect()
+    try:
+        bus = backend.bus
+        bus.write(4, Reg.TORQUE_ENABLE, 0)
+        assert bus.read(4, Reg.TORQUE_ENABLE) == 0 and not seen
+    finally:
+        backend.close()
