@@ -597,21 +597,53 @@ def _noise_floor(fps: float, cfg: MfccConfig) -> NoiseFloor | SilenceGatedFloor:
     return NoiseFloor(fps, -math.inf if cfg.floors == "relative" else cfg.min_floor_dbfs, cfg.floor_window_s)
 
 
-def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: MfccConfig) -> np.ndarray:
-    x = np.asarray(samples, dtype=np.float64)
+# Batch frames are computed this many at a time, so that a clip's memory is its features, not its
+# spectra: one call over the whole clip held every frame's window and power spectrum (2.8 MB per
+# second of 48 kHz audio, 2 GB for a ten-minute `nsa replay`). A multiple of 64, so that the FFT's
+# and BLAS's grouping of rows (by 2 to 16) falls on the same frames as in one call: every value is
+# bit for bit the one-call value (an odd size such as 777 is not, by one ulp;
+# tests/nsa/test_features_windowed.py). A few frames' state (floors, levels) crosses windows as
+# it crosses a stream's blocks.
+WINDOW_FRAMES = 1024
+
+
+def _windows(n: int, window: int) -> range:
+    if window <= 0 or window % 64:
+        raise InputError(f"window must be a positive multiple of 64 frames, got {window}", field="window")
+    return range(0, n, window)
+
+
+def _frames(x: np.ndarray, starts: np.ndarray, win: int, pad: int, preemph: float) -> np.ndarray:
+    """The pre-emphasised analysis windows ``(len(starts), win)`` at ``starts`` (in the clip padded
+    by ``pad`` zeros in front and zeros after its end), from the samples they cover alone: each
+    sample's pre-emphasis reads the sample before it, as over the whole clip."""
+    lo, hi = int(starts[0]), int(starts[-1]) + win
+    seg = np.zeros(hi - lo)
+    a, b = max(lo - pad, 0), min(hi - pad, x.size)
+    if a < b:
+        prev = float(x[a - 1]) if a > 0 else 0.0
+        seg[a + pad - lo: b + pad - lo] = _preemphasis(np.asarray(x[a:b], dtype=np.float64), preemph, prev)
+    return seg[(starts - lo)[:, None] + np.arange(win)[None, :]]
+
+
+def _raw(samples: np.ndarray, sr: int, fps: float, n_frames: int | None, cfg: MfccConfig,
+         window: int = WINDOW_FRAMES) -> np.ndarray:
+    x = np.asarray(samples)  # converted window by window (_frames): no float64 copy of the clip
     if x.ndim != 1:
         raise InputError(f"expected mono samples (n,), got shape {x.shape}", field="samples")
     k = _Kernel(sr, fps, cfg)
     n = frame_count(x.size, sr, fps) if n_frames is None else int(n_frames)
     if n < 0:
         raise InputError(f"n_frames must be >= 0, got {n}", field="n_frames")
-    starts = frame_start(np.arange(n), sr, fps)
-    need = int(starts[-1]) + k.win if n else 0
-    y = np.zeros(max(need, k.pad + x.size))
-    y[k.pad: k.pad + x.size] = _preemphasis(x, cfg.preemph, 0.0)
-    log_e, feat, silent = k(y[starts[:, None] + np.arange(k.win)[None, :]], k.state())
-    feat[:, 0] = _energy_column(log_e, silent, _noise_floor(fps, cfg), cfg)
-    return feat
+    state, floor = k.state(), _noise_floor(fps, cfg)
+    out = np.zeros((n, cfg.numcep))
+    for t0 in _windows(n, window):
+        t1 = min(n, t0 + window)
+        starts = frame_start(np.arange(t0, t1), sr, fps)
+        log_e, feat, silent = k(_frames(x, starts, k.win, k.pad, cfg.preemph), state)
+        feat[:, 0] = _energy_column(log_e, silent, floor, cfg)
+        out[t0:t1] = feat
+    return out
 
 
 # --- cepstral mean and variance normalisation ---------------------------------------------------
@@ -739,19 +771,20 @@ def digital_silence(samples: np.ndarray, sr: int, fps: float = 60, n_frames: int
     zeros? What the event detector reads as a mute (``nsa.live.events``); under ``floors =
     "absolute"`` no feature depends on it. ``StreamingMfcc.silent`` is the streaming twin."""
     conf = MfccConfig.resolve(config, **cfg)
-    x = np.asarray(samples, dtype=np.float64)
+    x = np.asarray(samples)  # converted window by window (_frames)
     if x.ndim != 1:
         raise InputError(f"expected mono samples (n,), got shape {x.shape}", field="samples")
     win, pad, _ = _layout(sr, fps, conf)
     n = frame_count(x.size, sr, fps) if n_frames is None else int(n_frames)
     if n < 0:
         raise InputError(f"n_frames must be >= 0, got {n}", field="n_frames")
-    starts = frame_start(np.arange(n), sr, fps)
-    y = np.zeros(max(int(starts[-1]) + win if n else 0, pad + x.size))
-    y[pad: pad + x.size] = _preemphasis(x, conf.preemph, 0.0)
-    if n == 0:
-        return np.zeros(0, dtype=bool)
-    return _holds_digital_silence(y[starts[:, None] + np.arange(win)[None, :]], int(round(ZERO_RUN_S * sr)))
+    out = np.zeros(n, dtype=bool)
+    for t0 in _windows(n, WINDOW_FRAMES):  # as mfcc's frames: bounded by the window, not the clip
+        t1 = min(n, t0 + WINDOW_FRAMES)
+        starts = frame_start(np.arange(t0, t1), sr, fps)
+        out[t0:t1] = _holds_digital_silence(_frames(x, starts, win, pad, conf.preemph),
+                                            int(round(ZERO_RUN_S * sr)))
+    return out
 
 
 class StreamingMfcc:
