@@ -57,15 +57,40 @@ def to_mono(x: np.ndarray) -> np.ndarray:
     return x if x.ndim == 1 else x.mean(axis=1)
 
 
-def resample(x: np.ndarray, sr_from: int, sr_to: int) -> np.ndarray:
-    """Polyphase resampling (scipy.signal.resample_poly) between integer rates, as float32."""
+# Resampled about this many output samples at a time (5.5 s at 48 kHz): one resample_poly call
+# over a whole clip held it in float64 at both rates (0.7 MB per second of 16 kHz audio made
+# 48 kHz: 430 MB for ten minutes) where the result is 0.19 MB per second.
+RESAMPLE_BLOCK = 1 << 18
+
+
+def resample(x: np.ndarray, sr_from: int, sr_to: int, *, block: int = RESAMPLE_BLOCK) -> np.ndarray:
+    """Polyphase resampling (scipy.signal.resample_poly) between integer rates, as float32.
+
+    A long clip goes through resample_poly in overlapping pieces (``block`` output samples each)
+    whose inputs start on a multiple of the down factor, so each output sample is summed from the
+    same input samples and filter taps in the same order as in one call, bit for bit; the overlap
+    (the filter's half length) is cut off each piece."""
     if sr_from == sr_to:
         return np.asarray(x, dtype=np.float32)
     # scipy.signal costs ~0.5 s to import: only a clip at another rate pays for it.
     from scipy.signal import resample_poly
 
     g = gcd(int(sr_from), int(sr_to))
-    return resample_poly(np.asarray(x, dtype=np.float64), sr_to // g, sr_from // g).astype(np.float32)
+    up, down = sr_to // g, sr_from // g
+    x = np.asarray(x)
+    step = down * max(1, block // up)  # input samples per piece: a whole number of down factors
+    # resample_poly's filter reaches 10 * max(up, down) samples each way at the up rate
+    reach = down * ((10 * max(up, down) // up + 2) // down + 1)
+    if x.size <= step + reach:
+        return resample_poly(np.asarray(x, dtype=np.float64), up, down).astype(np.float32)
+    n_out = -(-x.size * up // down)
+    out = np.empty(n_out, dtype=np.float32)
+    for s in range(0, x.size, step):
+        a, e = max(0, s - reach), min(x.size, s + step)
+        y = resample_poly(np.asarray(x[a:min(x.size, e + reach)], dtype=np.float64), up, down)
+        m0, m1, at = s * up // down, (n_out if e == x.size else e * up // down), a * up // down
+        out[m0:m1] = y[m0 - at:m1 - at]
+    return out
 
 
 def clipped_fraction(x: np.ndarray, level: float = CLIP_LEVEL) -> float:
@@ -267,8 +292,9 @@ def load_audio(path: str | Path, sr: int | None = 48000, *, warn_clipping: bool 
         raise InputError(f"{1000 * data.shape[0] / file_sr:.1f} ms of audio: shorter than one motion frame "
                          f"({1000 * min_duration_s:.1f} ms); nothing to animate", path=path)
     channels = data.shape[1]
-    mono = to_mono(data).astype(np.float32)
     clip = max(clipped_fraction(data[:, c]) for c in range(channels))
+    mono = to_mono(data).astype(np.float32, copy=False)
+    del data  # a long clip's file-rate channels are not kept while it is resampled
     _log_clipping(str(path), clip, warn_clipping)
     out_sr = int(file_sr) if sr is None else int(sr)
     samples = resample(mono, int(file_sr), out_sr)
