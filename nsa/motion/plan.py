@@ -29,6 +29,11 @@ from nsa.errors import InputError
 #: takes and real clips alike (docs/results/motion_plan.md).
 DEFAULT_MARGIN = 0.4
 ADMM_SLACK = 0.95
+#: ``plan_offline`` solves as many servos together as keep each of the ADMM's dozen working arrays
+#: within this many numbers (256 kB), one at a time past it: a ten-minute clip's plan then holds
+#: arrays of one servo column, not of all 18 (100 MB), while a short clip's servos still share each
+#: call (one at a time, a 300-frame plan of 5 servos took 1.2 s instead of 0.4 s, load 9).
+ADMM_BLOCK = 1 << 15
 
 
 @dataclass(frozen=True)
@@ -90,10 +95,15 @@ def _check(target: np.ndarray, caps: Caps) -> np.ndarray:
 
 
 def _project(q: np.ndarray, caps: Caps, dt: float, x_prev: np.ndarray | None,
-             v_prev: np.ndarray | None, iterations: int) -> np.ndarray:
+             v_prev: np.ndarray | None, iterations: int, columns: int | None = None) -> np.ndarray:
     """ADMM for min ½‖x − q‖² s.t. the caps, optionally continuing from (x_prev, v_prev).
 
-    The boundary state enters as a frame prepended to the variables and pinned by the box."""
+    The boundary state enters as a frame prepended to the variables and pinned by the box.
+    ``columns``: servos solved together (None: all). The problem is separable by servo and every
+    operation is per element or per column (the banded solve runs one column at a time), so the
+    plan is the same bit for bit; one at a time, a long clip's ADMM holds a dozen arrays of one
+    column each instead of a dozen of all servos (``plan_offline``); the live planner's few-frame
+    windows solve all at once (one call per iteration instead of one per servo)."""
     T, n = q.shape
     pinned = x_prev is not None
     if pinned:
@@ -104,22 +114,34 @@ def _project(q: np.ndarray, caps: Caps, dt: float, x_prev: np.ndarray | None,
     # ADMM stops a few per cent outside its bounds: solve inside them so that the exact pass
     # at the end (enforce) has nothing to clip, since a clip at full speed is never made up.
     vb, ab = ADMM_SLACK * caps.max_speed * dt, ADMM_SLACK * caps.max_accel * dt * dt
-    lo, hi = np.broadcast_to(caps.lo, (N, n)).copy(), np.broadcast_to(caps.hi, (N, n)).copy()
-    if pinned:
-        lo[:2] = hi[:2] = q[:2]
     # The penalty: at 1 the ADMM was still 0.04 rad from the converged plan of a shaved 6-frame
     # bump after 400 iterations (its peak 2 frames late); at 10 it is within 1e-4 rad.
     rho = 10.0
     # Columns in units of each servo's step bound: every speed bound is 1, so one Gram matrix
-    # (one factorisation) serves all servos; the problem is separable by column anyway.
+    # (one factorisation) serves all servos.
     scale = vb
-    y = q / scale
-    lo_s, hi_s = lo / scale, hi / scale
-    b1 = np.ones(n)
-    b2 = ab / vb
     gram = _difference_gram(N, rho, rho)
     gram[-1] += rho  # the box block: I
     chol = cholesky_banded(gram, lower=False)
+    z3 = np.empty((N, n))
+    step = n if columns is None else columns
+    for j in range(0, n, step):
+        c = slice(j, j + step)
+        lo, hi = np.broadcast_to(caps.lo[c], (N, len(caps.lo[c]))).copy(), \
+            np.broadcast_to(caps.hi[c], (N, len(caps.hi[c]))).copy()
+        if pinned:
+            lo[:2] = hi[:2] = q[:2, c]
+        z3[:, c] = _admm(q[:, c] / scale[c], lo / scale[c], hi / scale[c], ab[c] / vb[c], chol, rho, iterations)
+    out = enforce(z3 * scale, caps, dt)  # exact feasibility after the (approximate) ADMM
+    return out[2:] if pinned else out
+
+
+def _admm(y: np.ndarray, lo_s: np.ndarray, hi_s: np.ndarray, b2: np.ndarray, chol: np.ndarray, rho: float,
+          iterations: int) -> np.ndarray:
+    """The ADMM iterations on servo columns ``y`` (N, k) in units of their step bound (so every
+    speed bound is 1): the last box-feasible iterate."""
+    N, k = y.shape
+    b1 = np.ones(k)
     x = np.clip(y, lo_s, hi_s)
     z1, z2, z3 = np.diff(x, axis=0), np.diff(x, n=2, axis=0), x.copy()
     u1, u2, u3 = np.zeros_like(z1), np.zeros_like(z2), np.zeros_like(z3)
@@ -133,8 +155,7 @@ def _project(q: np.ndarray, caps: Caps, dt: float, x_prev: np.ndarray | None,
         u1 += d1 - z1
         u2 += d2 - z2
         u3 += x - z3
-    out = enforce(z3 * scale, caps, dt)  # exact feasibility after the (approximate) ADMM
-    return out[2:] if pinned else out
+    return z3
 
 
 def _d1t(r: np.ndarray, N: int) -> np.ndarray:
@@ -185,16 +206,18 @@ def enforce(x: np.ndarray, caps: Caps, dt: float) -> np.ndarray:
 
 
 def plan_offline(targets: np.ndarray, caps: Caps, dt: float, *, start: np.ndarray | None = None,
-                 margin: float = DEFAULT_MARGIN, iterations: int = 400) -> np.ndarray:
+                 margin: float = DEFAULT_MARGIN, iterations: int = 400, block: int = ADMM_BLOCK) -> np.ndarray:
     """The trajectory (T, n) closest to ``targets`` (least squares) within ``margin`` × the caps.
 
     ``start`` (n,): the pose the servos rest at before frame 0 (at zero velocity), e.g. the
-    rig's neutral; the plan then leaves it within the caps instead of jumping to frame 0."""
+    rig's neutral; the plan then leaves it within the caps instead of jumping to frame 0.
+    ``block``: numbers per ADMM working array (``ADMM_BLOCK``); the plan does not depend on it."""
     q = _check(targets, caps)
     if start is None and len(q) < 2:
         return np.clip(q, caps.lo, caps.hi)
     x0 = None if start is None else np.clip(np.asarray(start, dtype=np.float64), caps.lo, caps.hi)
-    return _project(q, caps.scaled(margin), dt, x0, None if x0 is None else np.zeros_like(x0), iterations)
+    return _project(q, caps.scaled(margin), dt, x0, None if x0 is None else np.zeros_like(x0), iterations,
+                    columns=max(1, block // (len(q) + 2)))
 
 
 class CausalPlanner:

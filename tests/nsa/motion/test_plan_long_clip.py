@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nsa.motion.plan import Caps, _difference_gram, plan_offline
+from nsa.motion.plan import Caps, _difference_gram, _project, plan_offline
 
 
 def _dense(T: int, w1: float, w2: float) -> np.ndarray:
@@ -54,3 +54,51 @@ def test_a_long_plan_needs_memory_in_proportion_to_its_length() -> None:
         tracemalloc.stop()
     assert plan.shape == (T, n) and np.isfinite(plan).all()
     assert peak < 16e6, f"peak {peak / 1e6:.0f} MB for {T} frames"
+
+
+def _caps(rng: np.random.Generator, n: int) -> Caps:
+    lo = rng.uniform(-1.5, -0.2, n)
+    return Caps.of(rng.uniform(0.5, 5.0, n), rng.uniform(5.0, 60.0, n), lo, lo + rng.uniform(0.4, 3.0, n))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), T=st.integers(1, 200), n=st.integers(1, 6), k=st.integers(1, 6),
+       pinned=st.booleans(), moving=st.booleans())
+def test_servos_planned_a_few_at_a_time_get_the_same_plan_bit_for_bit(seed, T, n, k, pinned, moving) -> None:
+    """The problem is separable by servo: solved ``k`` at a time (plan_offline on a long clip:
+    one), all together (the live planner's windows) or each servo as a rig of its own, every
+    number is the same."""
+    print(f"seed {seed}")
+    rng = np.random.default_rng(seed)
+    q = np.cumsum(rng.normal(0, 0.05, size=(T, n)), axis=0) + rng.normal(0, 0.3, size=n)
+    caps = _caps(rng, n)
+    x0 = np.clip(rng.normal(0, 0.2, n), caps.lo, caps.hi) if pinned else None
+    v0 = rng.normal(0, 0.5, n) if pinned and moving else None
+    whole = _project(q, caps, 1 / 60, x0, v0, 30)
+    np.testing.assert_array_equal(_project(q, caps, 1 / 60, x0, v0, 30, columns=k), whole)
+    start = x0 if pinned else None
+    plan = plan_offline(q, caps, 1 / 60, start=start, iterations=30)
+    np.testing.assert_array_equal(plan_offline(q, caps, 1 / 60, start=start, iterations=30, block=1), plan)
+    for j in range(n):  # each servo planned as a rig of its own
+        one = Caps(caps.max_speed[[j]], caps.max_accel[[j]], caps.lo[[j]], caps.hi[[j]])
+        alone = plan_offline(q[:, [j]], one, 1 / 60, start=None if start is None else start[[j]], iterations=30)
+        np.testing.assert_array_equal(alone, plan[:, [j]])
+
+
+def test_a_long_plans_working_arrays_are_one_servo_wide() -> None:
+    """3000 frames of 18 servos past ``block``: the ADMM's dozen working arrays are one servo
+    column each, so the plan's traced peak is a few times its output (all servos at once, the
+    code before: 20 times)."""
+    rng = np.random.default_rng(5)
+    print("seed 5")
+    T, n = 3000, 18
+    q = np.cumsum(rng.normal(0, 0.02, size=(T, n)), axis=0)
+    caps = Caps.of(np.full(n, 2.0), np.full(n, 20.0), -np.ones(n), np.ones(n))
+    tracemalloc.start()
+    try:
+        plan = plan_offline(q, caps, 1 / 60, start=np.zeros(n), iterations=2, block=T)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert plan.shape == (T, n)
+    assert peak < 8 * q.nbytes, f"peak {peak / q.nbytes:.1f} x the output"
