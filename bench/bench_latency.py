@@ -462,16 +462,19 @@ def _match(t_bus: np.ndarray, t_host: np.ndarray, n_host: np.ndarray) -> np.ndar
     return out
 
 
-def content_latency(wav: Path, placed: list[Any], rig: Any, tmp: Path) -> dict[str, Any]:
+def content_latency(wav: Path, placed: list[Any], rig: Any, tmp: Path,
+                    extra_args: Sequence[str] = ()) -> dict[str, Any]:
     """Onset -> 0.02 rad in stream time, with no machine in the way: the same stream through
     `nsa live` faster than real time on the mock backend (--record), so the detector, the onset
     gesture, the blends and the motion planner are all there is. The bus figure minus this is
-    the system's part (scheduling, the ring, the output process, the bus)."""
+    the system's part (scheduling, the ring, the output process, the bus). ``extra_args``: the
+    live runs' own (--live-args: a --config changes what is decided; until session 30 this run
+    ignored them)."""
     from nsa.io.servocsv import read_servo_csv
 
     rec = tmp / "content"
     p = subprocess.run([PY, "-m", "nsa.cli", "-q", "live", "--input-file", str(wav), "--backend", "mock",
-                        "--record", str(rec)], capture_output=True, text=True, cwd=ROOT)
+                        "--record", str(rec), *extra_args], capture_output=True, text=True, cwd=ROOT)
     if p.returncode != 0:
         return {"error": p.stderr[-600:]}
     q, fps = read_servo_csv(rec / "servos.csv", rig.servo_names, [s.neutral for s in rig.servos])
@@ -486,9 +489,32 @@ def content_latency(wav: Path, placed: list[Any], rig: Any, tmp: Path) -> dict[s
             continue
         hit = np.flatnonzero(np.abs(q[f0:, face] - ref[face]).max(axis=1) >= VISIBLE_RAD[0])
         if len(hit):   # frame f is complete when its last audio has come: (f + 1) / fps
-            rows.append({"label": label, "ms": 1e3 * ((f0 + hit[0] + 1) / fps - audible_s)})
+            rows.append({"label": label, "ms": 1e3 * ((f0 + hit[0] + 1) / fps - audible_s),
+                         "audible_onset_s": audible_s, "frame": int(f0 + hit[0])})
     ms = [r["ms"] for r in rows]
     return {"p50": _pct(ms, 50), "p95": _pct(ms, 95), "max": max(ms, default=float("nan")), "n": len(ms), "rows": rows}
+
+
+def split_stages(onsets: list[dict[str, Any]], content: dict[str, Any]) -> dict[str, Any]:
+    """Each onset's bus latency in two stages: decided (content: the audible onset to the end of
+    the audio of the first frame that moves 0.02 rad, stream time, from the mock run) and
+    delivered (the rest: that audio fed -> its goal write at the bus: the frame loop's work, the
+    ring, the playout delay, the tick, the wire; within one audio block of phase). Rows joined
+    by the sound's audible onset; a sound the two runs moved on different frames still splits."""
+    decided = {round(float(r["audible_onset_s"]), 6): r["ms"] for r in content.get("rows", [])
+               if "audible_onset_s" in r}
+    rows = []
+    for o in onsets:
+        c = decided.get(round(float(o["audible_onset_s"]), 6))
+        if c is None or o.get("ms_0.02") is None:
+            continue
+        rows.append({"audible_onset_s": o["audible_onset_s"], "label": o["label"], "bus_ms": o["ms_0.02"],
+                     "decided_ms": c, "delivered_ms": o["ms_0.02"] - c})
+    d = [r["decided_ms"] for r in rows]
+    s = [r["delivered_ms"] for r in rows]
+    return {"n": len(rows), "decided_p50": _pct(d, 50), "decided_mean": float(np.mean(d)) if d else float("nan"),
+            "delivered_p50": _pct(s, 50), "delivered_mean": float(np.mean(s)) if s else float("nan"),
+            "delivered_p95": _pct(s, 95), "rows": rows}
 
 
 # -- offline ---------------------------------------------------------------------------------
@@ -680,6 +706,13 @@ def to_markdown(obj: dict[str, Any], command: str) -> str:
             out += ["", f"Content latency (the same stream faster than real time on the mock backend: detector, "
                     f"gesture, blends, planner only): onset->0.02 rad p50 {c['p50']:.0f} ms, p95 {c['p95']:.0f} ms, "
                     f"max {c['max']:.0f} ms (n = {c['n']})."]
+        for name, r in live["runs"].items():
+            st = r.get("stages_ms")
+            if st and st["n"]:
+                out += ["", f"Stages ({name}, {st['n']} onsets): decided (audible onset -> the moving frame's "
+                        f"audio complete, content) p50 {st['decided_p50']:.0f} / mean {st['decided_mean']:.1f} ms; "
+                        f"delivered (that audio fed -> its goal at the bus) p50 {st['delivered_p50']:.0f} / "
+                        f"mean {st['delivered_mean']:.1f} / p95 {st['delivered_p95']:.0f} ms."]
         if len(live["runs"]) == 2:
             a, b = live["runs"].values()
             out += ["", f"Loaded / idle ratio: onset p95 {b['onset_to_motion_ms']['p95'] / a['onset_to_motion_ms']['p95']:.2f}, "
@@ -735,7 +768,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                              "interval_p99_ms": iv["p99"], "interval_max_ms": iv["max"],
                              "first_goal_ms": r["startup"]["first_goal_after_first_audio_ms"],
                              "stop": r["stats_json"]["stop_reason"]})
-            extra["content_latency"] = content_latency(wav, onsets, rig, tmp)
+            extra["content_latency"] = content_latency(wav, onsets, rig, tmp, args.live_args.split())
+            for r in runs.values():
+                r["stages_ms"] = split_stages(r["onsets"], extra["content_latency"])
             extra["live"] = {"stream_s": seconds, "sounds": len(onsets),
                              "placed": [p.__dict__ for p in placed], "runs": runs,
                              "live_args": args.live_args}
