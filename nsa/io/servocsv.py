@@ -15,18 +15,25 @@ from pathlib import Path
 import numpy as np
 
 from nsa.errors import InputError
-from nsa.io.atomic import write_text
+from nsa.io.atomic import atomic_path
 from nsa.io.mocap import read_tracks
+
+
+# Rows formatted and written this many at a time: a ten-minute replay's text (7 MB) was built
+# whole, as Python strings, before the write (22 MB traced per file).
+ROWS_PER_WRITE = 4096
 
 
 def write_servo_csv(path: str | Path, names: Sequence[str], q: np.ndarray, fps: float) -> Path:
     """``q`` (T, n) rad in ``names`` order, one row per frame at ``fps``; written atomically.
     A NaN (a frame a latched fault did not send) is written as ``nan``."""
     q = np.asarray(q, dtype=float).reshape(-1, len(names))
-    t = np.arange(len(q)) / float(fps)
-    lines = [",".join(("time_s", *names))]
-    lines += [",".join(f"{v:.6f}" for v in row) for row in np.column_stack([t, q])]
-    write_text(path, "\n".join(lines) + "\n")
+    with atomic_path(path) as tmp, tmp.open("w") as f:
+        f.write(",".join(("time_s", *names)) + "\n")
+        for a in range(0, len(q), ROWS_PER_WRITE):
+            t = np.arange(a, min(len(q), a + ROWS_PER_WRITE)) / float(fps)
+            rows = np.column_stack([t, q[a:a + ROWS_PER_WRITE]])
+            f.write("".join(",".join(f"{v:.6f}" for v in row) + "\n" for row in rows))
     return Path(path)
 
 
