@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from collections.abc import Callable, Sequence
 from typing import Any
+from nsa import __version__
 from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
 
@@ -30,7 +31,7 @@ def report(name: str, rows: list[dict[str, Any]], extra: dict[str, Any] | None =
     print("  ".join(c.ljust(widths[c]) for c in cols))
     for r in rows:
         print("  ".join(fmt(r.get(c, "")).ljust(widths[c]) for c in cols))
-    obj = {"name": name, "machine": machine(), "rows": rows, **(extra or {})}
+    obj = {"name": name, "nsa_version": __version__, "machine": machine(), "rows": rows, **(extra or {})}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / f"{name}.json", json.dumps(obj, indent=2, default=json_default))

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from nsa import __version__
 from nsa.io.atomic import write_text
 from nsa.io.jsonable import json_default
 
@@ -55,7 +56,7 @@ def run(quick: bool = False, only: Sequence[str] | None = None) -> dict[str, Any
             failed[name] = f"{type(e).__name__}: {e}"
             traceback.print_exc()
         print(f"### {name}: {time.perf_counter() - t0:.1f} s", flush=True)
-    return {"results": results, "failed": failed}
+    return {"nsa_version": __version__, "results": results, "failed": failed}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
