@@ -48,16 +48,20 @@ LEVELS = tuple(range(-70, -29, 10))
 RATES = (48000, 16000)
 
 
+# N3 (session 30): N2 plus the held low-margin confirmation, at the margin chosen on design sets
+N3_CONFIRM_DB = 4.5
+
+
 def variants() -> dict[str, dict[str, float]]:
     from nsa.live.events import LEVEL_S
 
-    return {"P": {"level_s": 0.0}, "N2": {"level_s": LEVEL_S}}
+    return {"P": {"level_s": 0.0}, "N2": {"level_s": LEVEL_S}, "N3": {"level_s": LEVEL_S, "confirm_db": N3_CONFIRM_DB}}
 
 
 def detect_settings(extra: dict[str, float]) -> dict[str, float]:
     from nsa.live.config import LiveConfig
 
-    return {**{k: v for k, v in LiveConfig.load().detect.items() if k != "level_s"}, **extra}
+    return {**{k: v for k, v in LiveConfig.load().detect.items() if k not in ("level_s", "confirm_db")}, **extra}
 
 
 # --- noise -----------------------------------------------------------------------------------
@@ -287,6 +291,29 @@ def dist(v: np.ndarray) -> dict[str, float] | None:
             "p95": float(np.percentile(v, 95)), "max": float(v.max()), "n_nonzero": int(np.sum(np.abs(v) > 1e-9))}
 
 
+LATE_S, EARLY_S = 0.3, 0.1   # the rule's "late" (after the clean level's t30) and "early" (before the script)
+
+
+def decision_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per variant, the live decision (the frame the first event is announced on) against the
+    truth: late (> LATE_S after t30), early (> EARLY_S before the script's start), and against N2:
+    events lost, decisions more than one frame later."""
+    out: dict[str, Any] = {}
+    for v in variants():
+        rs = [r for r in rows if r[f"decided_{v}"] is not None]
+        t30 = np.array([r[f"decided_{v}"] - r["truth"]["level_s"] for r in rs])
+        s0 = np.array([r[f"decided_{v}"] - r["truth"]["script_s"] for r in rs])
+        out[v] = {"with_event": len(rs), "late": int(np.sum(t30 > LATE_S + 1e-9)),
+                  "late_takes": [r["take"] for r, d in zip(rs, t30) if d > LATE_S + 1e-9],
+                  "early": int(np.sum(s0 < -EARLY_S - 1e-9)),
+                  "early_takes": [r["take"] for r, d in zip(rs, s0) if d < -EARLY_S - 1e-9],
+                  "decided_minus_t30_s": dist(t30), "decided_minus_script_s": dist(s0),
+                  "lost_vs_N2": [r["take"] for r in rows if r["decided_N2"] is not None and r[f"decided_{v}"] is None],
+                  "later_than_N2_by_over_1_frame": [r["take"] for r in rs if r["decided_N2"] is not None
+                                                    and r[f"decided_{v}"] > r["decided_N2"] + 1.5 / FPS]}
+    return out
+
+
 def take_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     lost = [r["take"] for r in rows if r["events_P"] and not r["events_N2"]]
     both = [r for r in rows if r["start_P"] is not None and r["start_N2"] is not None]
@@ -306,6 +333,7 @@ def take_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             err = [r[f"start_{v}"] - r["truth"][what] for r in rows if "truth" in r and r[f"start_{v}"] is not None]
             out[f"start_{v}_minus_truth_{what}"] = dist(np.array(err))
             out[f"start_{v}_before_truth_{what}_by_0_1s"] = int(np.sum(np.array(err) < -0.1))
+    out["decisions"] = decision_summary(rows)
     return out
 
 
@@ -319,7 +347,8 @@ def mix(x: np.ndarray, kind: str, snr_db: float, seed: int | list[int]) -> np.nd
     return np.clip(np.round(y * 32767.0), -32768, 32767) / 32767.0
 
 
-def room_rows(takes: Iterable[int], seeds: tuple[int, ...] = (23, 24, 25)) -> list[dict[str, Any]]:
+def room_rows(takes: Iterable[int], seeds: tuple[int, ...] = (23, 24, 25),
+              replayed: tuple[str, ...] = ("P", "N2")) -> list[dict[str, Any]]:
     from threadpoolctl import threadpool_limits
 
     from nsa.app.synthesize import bank_and_classifier
@@ -339,8 +368,13 @@ def room_rows(takes: Iterable[int], seeds: tuple[int, ...] = (23, 24, 25)) -> li
                 for cond in ("clean", "hum50", "babble12"):
                     x = audio if cond == "clean" else mix(audio, cond, 15.0, [seed, p, ai, take])
                     row: dict[str, Any] = {"take": spec.take_id, "cond": cond, "true_action": action,
-                                           "noise_seed": None if cond == "clean" else seed}
+                                           "noise_seed": None if cond == "clean" else seed, "truth": truth(spec)}
                     for v, extra in variants().items():
+                        evs = events_of(detector_input(x, extra), extra)   # the live decision frames
+                        row[f"decided_{v}"] = evs[0]["decided"] / FPS if evs else None
+                        row[f"start_{v}"] = evs[0]["onset"] / FPS if evs else None
+                        if v not in replayed:
+                            continue
                         with threadpool_limits(limits=1, user_api="blas"):
                             _, info = synthesize_clip(bank, x, clf, detect=detect_settings(extra))
                         row[f"action_{v}"] = info["action"]
@@ -352,12 +386,21 @@ def room_rows(takes: Iterable[int], seeds: tuple[int, ...] = (23, 24, 25)) -> li
 
 
 def room_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    out = {}
+    out: dict[str, Any] = {"all": {"decisions": decision_summary(rows)}}
     for cond in ("clean", "hum50", "babble12"):
         rs = [r for r in rows if r["cond"] == cond]
+        out[cond] = {"decisions": decision_summary(rs)}
+        for v in [v for v in variants() if v not in ("P", "N2") and f"action_{v}" in rs[0]]:
+            out[cond][v] = {"same_action_as_N2": sum(r[f"action_{v}"] == r["action_N2"] for r in rs),
+                            "correct": sum(r[f"action_{v}"] == r["true_action"] for r in rs),
+                            "lost_event_vs_N2": [r["take"] for r in rs if r["events_N2"] and not r[f"events_{v}"]],
+                            "differ": [(r["take"], r["action_N2"], r[f"action_{v}"]) for r in rs
+                                       if r[f"action_{v}"] != r["action_N2"]]}
+        if "action_P" not in rs[0]:
+            continue
         both = [r for r in rs if r["starts_P"] and r["starts_N2"]]
         d = [r["starts_N2"][0] - r["starts_P"][0] for r in both]
-        out[cond] = {"clips": len(rs), "same_action": sum(r["action_P"] == r["action_N2"] for r in rs),
+        out[cond] |= {"clips": len(rs), "same_action": sum(r["action_P"] == r["action_N2"] for r in rs),
                      "correct_P": sum(r["action_P"] == r["true_action"] for r in rs),
                      "correct_N2": sum(r["action_N2"] == r["true_action"] for r in rs),
                      "lost_event": [r["take"] for r in rs if r["events_P"] and not r["events_N2"]],
@@ -418,6 +461,11 @@ def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
                                  "p95": summ["N2"]["p95_ms"] - summ["P"]["p95_ms"],
                                  "per_sound_median": float(np.median([b - a for a, b in both])) if both else None,
                                  "per_sound_max": float(np.max([b - a for a, b in both])) if both else None}
+    if summ["N2"]["p50_ms"] is not None and summ["N3"]["p50_ms"] is not None:
+        pairs = [(a, b) for a, b in zip(out["latency_ms"]["N2"], out["latency_ms"]["N3"]) if a is not None and b is not None]
+        summ["N3_minus_N2_ms"] = {"p50": summ["N3"]["p50_ms"] - summ["N2"]["p50_ms"],
+                                  "p95": summ["N3"]["p95_ms"] - summ["N2"]["p95_ms"],
+                                  "per_sound_max": float(np.max([b - a for a, b in pairs])) if pairs else None}
     out["summary"] = summ
     return out
 
@@ -427,6 +475,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--only", nargs="+", default=["noise", "corpus"],
                     choices=["design", "noise", "replay", "corpus", "room", "latency"])
     ap.add_argument("--json", default=None, help="write every row here")
+    ap.add_argument("--noise-seeds", type=int, nargs="+", default=[23, 24, 25])
+    ap.add_argument("--room-takes", type=int, nargs="+", default=[25, 26, 27, 28])
+    ap.add_argument("--replayed", nargs="+", default=["P", "N2"], help="variants (c) replays for their action")
     args = ap.parse_args(argv)
     out: dict[str, Any] = {"variants": variants(), "detect": detect_settings({}), "loadavg_start": os.getloadavg()}
     t0 = time.time()
@@ -440,12 +491,12 @@ def main(argv: list[str] | None = None) -> None:
         out["design_takes_summary"] = take_summary(takes)
         print(json.dumps(out["design_takes_summary"]), flush=True)
     if "noise" in args.only:
-        rows = noise_rows((23, 24, 25), RATES)
+        rows = noise_rows(tuple(args.noise_seeds), RATES)
         out["noise"] = rows
         out["noise_summary"] = noise_summary(rows)
         print(json.dumps(out["noise_summary"], indent=1), flush=True)
     if "replay" in args.only:
-        out["replay"] = replay_rows((23, 24, 25))
+        out["replay"] = replay_rows(tuple(args.noise_seeds))
         out["replay_summary"] = {v: {"clips": len(out["replay"]), "animated": sum(r[f"animated_{v}"] for r in out["replay"]),
                                      "events": sum(r[f"events_{v}"] for r in out["replay"])} for v in variants()}
         print(json.dumps(out["replay_summary"]), flush=True)
@@ -455,7 +506,7 @@ def main(argv: list[str] | None = None) -> None:
         out["corpus_summary"] = take_summary(rows)
         print(json.dumps(out["corpus_summary"], indent=1), flush=True)
     if "room" in args.only:
-        rows = room_rows((25, 26, 27, 28))
+        rows = room_rows(tuple(args.room_takes), tuple(args.noise_seeds), tuple(args.replayed))
         out["room"] = rows
         out["room_summary"] = room_summary(rows)
         print(json.dumps(out["room_summary"], indent=1), flush=True)
