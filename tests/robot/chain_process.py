@@ -12,7 +12,8 @@ reach the child's servos (attribute reads, writes and method calls are forwarded
 the servo brought up to the chain's clock, as ``SimChain.servo`` gives it), ``get(name)`` reads
 an attribute of the chain itself, and a ``pty`` with ``path`` and, after the block, ``error``.
 ``ChainProcess(make)`` serves the chain ``make()`` builds (a module-level function, so that it
-pickles): ``torque_chain`` for a chain that keeps every torque-on.
+pickles): ``torque_chain`` for a chain that keeps every torque-on, ``silent_torque_on_chain`` for
+one whose jaw sends no status packet for its torque-on.
 """
 
 from __future__ import annotations
@@ -49,8 +50,29 @@ class TorqueChain(SimChain):
         return err
 
 
+class SilentTorqueOnChain(SimChain):
+    """The chain, with jaw (id 4) sending no status packet for a write of Torque Enable = 1 (it
+    does switch on: a lost reply, the worst case for the host)."""
+
+    SILENT_ID = 4
+
+    def _handle(self, pkt: Any) -> list[tuple[Any, bytes]]:
+        from robot.simulated.protocol import WRITE
+
+        out = super()._handle(pkt)
+        p = pkt.params
+        if pkt.instruction == WRITE and pkt.id == self.SILENT_ID and len(p) >= 3 and p[2] == 1 and \
+                int.from_bytes(p[0:2], "little") == self.servos[pkt.id].spec.addr(Reg.TORQUE_ENABLE)[0]:
+            return []
+        return out
+
+
 def default_chain() -> SimChain:
     return SimChain.from_rig(load_rig())
+
+
+def silent_torque_on_chain() -> SilentTorqueOnChain:
+    return SilentTorqueOnChain.from_rig(load_rig())
 
 
 def torque_chain() -> TorqueChain:

@@ -125,3 +125,32 @@ def test_the_hook_leaves_reads_alone(sim_rig) -> None:
         assert bus.read(4, Reg.TORQUE_ENABLE) == 0 and not seen
     finally:
         backend.close()
+
+
+def test_nsa_replay_on_a_head_whose_jaw_does_not_answer_its_torque_on(replay_files, tmp_path) -> None:
+    """What the user sees: `nsa replay --backend dynamixel` on a chain in its own process whose jaw
+    switches on but sends no status packet for it. Before: the run started with a comm fault
+    latched (neutral) and reported it as a fault of the show. Now: exit 1, one line naming the
+    servo and saying every servo's torque is off (after the command's torque line, "torque off: 18/18
+    servos confirmed"); no servo holds torque afterwards; nothing played. On 2dabbb1: exit 0, the
+    show played with the fault latched ("comm fault: ... -> neutral")."""
+    import subprocess
+    import sys
+
+    from tests.robot.chain_process import ChainProcess, silent_torque_on_chain
+
+    with ChainProcess(silent_torque_on_chain) as (chain, pty):
+        r = subprocess.run([sys.executable, "-m", "nsa.cli", "replay", str(replay_files["clip"]), "--backend",
+                            "dynamixel", "--port", pty.path, "--model", str(replay_files["bank"]), "--retarget",
+                            str(replay_files["retarget"]), "--out", str(tmp_path / "o")],
+                           capture_output=True, text=True, timeout=180)
+        on = [i for i, s in chain.servos.items() if s.get(Reg.TORQUE_ENABLE)]
+    assert pty.error is None
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert on == [], on
+    errors = [line for line in r.stderr.splitlines() if line.startswith("nsa: error:")]
+    assert len(errors) == 1, r.stderr[-2000:]
+    assert errors[0].startswith("nsa: error: servo jaw (id 4): write torque_enable=1 failed: no status packet "
+                                "after 3 tries"), errors[0]
+    assert errors[0].endswith("the start failed: torque off on every servo (18 confirmed)"), errors[0]
+    assert not (tmp_path / "o" / "servos_sent.csv").exists()   # nothing was played
