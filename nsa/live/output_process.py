@@ -399,6 +399,7 @@ class OutputProcess:
                     self.ready = body
                     return
                 if kind == "error":
+                    self._await_report(here)
                     self._reap()
                     raise body
                 self._handle(kind, body)
@@ -406,6 +407,21 @@ class OutputProcess:
                 what = "did not get ready" if self.proc.is_alive() else f"exited ({self.proc.exitcode})"
                 self._kill()
                 raise OutputStopped(f"the output process {what} before connecting the servos")
+
+    def _await_report(self, here: Connection) -> None:
+        """After the child's start failed: its last report (sent once its gate has left the safe
+        state), which says what is true of the torque. A start that switched some servos on and
+        then failed was told as "torque off: it was never switched on" without it."""
+        assert self.proc is not None
+        t_end = time.monotonic() + STOP_TIMEOUT_S
+        while self.report is None and time.monotonic() < t_end:
+            if here.poll(0.05):
+                try:
+                    self._handle(*here.recv())
+                except EOFError:
+                    return
+            elif not self.proc.is_alive():
+                return
 
     def _handle(self, kind: str, body: Any) -> None:
         if kind == "fault":

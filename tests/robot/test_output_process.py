@@ -433,6 +433,41 @@ def _failing_gate():
     return SafetyGate(Failing(rig), rig), None
 
 
+def _torque_on_refused_gate():
+    """A gate whose start switches 3 servos on, then a 4th does not answer its torque-on (built
+    in the child)."""
+    from robot.config import load_rig
+    from robot.errors import CommError
+    from robot.safety import SafetyGate
+    from robot.simulated import MockBackend
+
+    class Refusing(MockBackend):
+        def enable_torque(self, names=None):
+            super().enable_torque(list(self.servo_names[:3]))
+            raise CommError("servo jaw (id 4): write torque_enable=1 failed: no status packet after 3 tries",
+                            servo="jaw", servo_id=4)
+
+    rig = load_rig()
+    return SafetyGate(Refusing(rig), rig), None
+
+
+def test_a_start_that_fails_in_the_output_process_says_what_is_true_of_the_torque(rig):
+    """nsa live's last line after a start that switched servos on and then failed (session 30):
+    the parent reaped the child on its error without its last report, and the line said "torque
+    off: it was never switched on" while three servos had been on. It now waits for that report:
+    the torque-off the child's safe stop confirmed."""
+    from nsa.live.output_process import OutputSettings
+    from robot.backend import torque_line
+    from robot.errors import CommError
+
+    gate = ProcessGate(_torque_on_refused_gate, rig.servo_names, OutputSettings(rate_hz=100.0, frame_period_s=1 / FPS))
+    with pytest.raises(CommError, match=r"servo jaw \(id 4\): write torque_enable=1 failed"):
+        gate.__enter__()
+    assert gate.output.proc is None and gate.output.ring is None
+    assert torque_line(gate.backend, rig.safety.safe_state, gate.torque_on) == \
+        f"torque off: {len(rig.servos)}/{len(rig.servos)} servos confirmed"
+
+
 def test_an_error_in_the_output_process_reaches_the_parent_by_name(rig):
     from nsa.live.output_process import OutputSettings
 
