@@ -235,6 +235,12 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
         say(f"synthesising {audio.duration:.2f} s of {Path(audio_path).name}")
         markers, info = synthesize_clip(bank, audio.samples, classifier, bank_weight, detect=detect, how=how,
                                         compensation=compensation)
+        duration = audio.duration
+        # past the synthesis the samples are needed only to be played: unplayed, a long clip's
+        # (0.19 MB a second at 48 kHz, 115 MB for ten minutes) are not held through the writes
+        start_audio = None if play_audio is None else \
+            (lambda f=play_audio, x=audio.samples, sr=audio.sr: f(x, sr))
+        del audio
         q = retarget.markers_to_servos(markers)
         fps = float(bank.fps)
         prep = bank.preprocessor
@@ -274,7 +280,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
         after = None if stream is None or shown is None else \
             (lambda k, s=shown: stream.put(k, s[k]))
         played = play_frames(gate, q, timer=timer, frame_clock=frame_clock,
-                             on_start=None if play_audio is None else lambda: play_audio(audio.samples, audio.sr),
+                             on_start=start_audio,
                              after_frame=after)
         wall = time.perf_counter() - t0
     done = played.sent
@@ -282,7 +288,7 @@ def replay(audio_path: str | Path, bank: ModelBank, retarget: Retargeter, gate: 
     lo, hi = retarget.limits_[:, 0], retarget.limits_[:, 1]
     ok = np.isfinite(done).all(axis=1)
     violations = int(np.sum((done[ok] < lo - 1e-9) | (done[ok] > hi + 1e-9)))
-    summary = {"audio": str(audio_path), "duration_s": audio.duration, **info,
+    summary = {"audio": str(audio_path), "duration_s": duration, **info,
                "frames_played": played.frames, "stop_reason": played.stop_reason or "end of clip",
                "wall_s": wall, "limit_violations": violations, "planned": caps is not None,
                "max_abs_sent_minus_target_rad":
