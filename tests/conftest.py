@@ -13,9 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nsa.parallel import bound_thread_pools
 from nsa.paths import shared_data_dir
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One BLAS thread in the test process, as every nsa command runs (nsa.parallel): OpenBLAS's default
+# pool only costs on these small products, and more so with a test on the other core. Tests that
+# check the pool itself run a fresh interpreter without these variables (test_thread_pools.py).
+bound_thread_pools()
 # The user config folder (active speaker profile, calibration of the shipped rig) of the person
 # running the tests must not change what `nsa live`/`nsa replay` do in them.
 if "NSA_CONFIG" not in os.environ:
