@@ -3,6 +3,7 @@ library at module level; robot never imports sim or mujoco."""
 
 from __future__ import annotations
 
+import json
 import pkgutil
 import subprocess
 import sys
@@ -20,22 +21,75 @@ def _modules(pkg) -> list[str]:
     return [m.name for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")]
 
 
-def _loaded_after_import(module: str) -> set[str]:
-    code = f"import sys, importlib; importlib.import_module({module!r}); print('\\n'.join(sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    return {m.split(".")[0] for m in out.stdout.split()}
+# What a module imports at module level, each in a process of its own: a child forked from one
+# server interpreter (136 modules; a fresh interpreter each spent ~0.4 s of CPU starting Python and
+# re-importing numpy and scipy, most of this file's time). The server has imported the standard
+# library and the allowed third-party libraries below and nothing of nsa, robot or sim, and it checks
+# that no forbidden name is among what it has loaded; so a forbidden module in a child's sys.modules
+# was imported by the module under test, as in a fresh interpreter.
+PRELOADED = ("numpy", "scipy.signal", "scipy.stats", "scipy.linalg", "scipy.interpolate", "scipy.optimize",
+             "scipy.spatial", "sklearn.linear_model", "sklearn.covariance", "hmmlearn.hmm", "soundfile", "joblib")
+_SERVER = """
+import importlib, json, os, sys, traceback
+for name in sys.argv[2].split(","):
+    importlib.import_module(name)
+ours = sorted({m.split(".")[0] for m in sys.modules} & set(sys.argv[1].split(",") + ["nsa", "robot", "sim"]))
+print(json.dumps({"server": ours}), flush=True)
+for line in sys.stdin:
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        try:
+            importlib.import_module(line.strip())
+            doc = {"modules": sorted(sys.modules)}
+        except BaseException:
+            doc = {"error": traceback.format_exc()}
+        with os.fdopen(w, "w") as f:
+            f.write(json.dumps(doc))
+        os._exit(0)
+    os.close(w)
+    with os.fdopen(r) as f:
+        doc = f.read()
+    os.waitpid(pid, 0)
+    print(doc or json.dumps({"error": "the child died"}), flush=True)
+"""
+
+
+@pytest.fixture(scope="module")
+def loaded_after_import():
+    """``f(module)``: the top-level names in sys.modules after importing ``module`` in a child
+    forked from the server (an import error fails the test with the child's traceback)."""
+    forbidden = sorted(set(FORBIDDEN_IN_CORE) | set(FORBIDDEN_IN_ROBOT))
+    server = subprocess.Popen([sys.executable, "-c", _SERVER, ",".join(forbidden), ",".join(PRELOADED)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert server.stdin is not None and server.stdout is not None
+    first = json.loads(server.stdout.readline())
+    assert first["server"] == [], f"the import server itself loaded {first['server']}: the check would see them"
+
+    def loaded(module: str) -> set[str]:
+        assert server.stdin is not None and server.stdout is not None
+        server.stdin.write(module + "\n")
+        server.stdin.flush()
+        doc = json.loads(server.stdout.readline())
+        assert "error" not in doc, f"importing {module}: {doc['error']}"
+        return {m.split(".")[0] for m in doc["modules"]}
+
+    yield loaded
+    server.stdin.close()
+    server.wait(timeout=30)
 
 
 @pytest.mark.parametrize("module", [m for m in _modules(nsa) if m != "nsa.cli"])
-def test_core_imports_no_hardware(module: str) -> None:
-    loaded = _loaded_after_import(module)
+def test_core_imports_no_hardware(module: str, loaded_after_import) -> None:
+    loaded = loaded_after_import(module)
     bad = sorted(loaded & set(FORBIDDEN_IN_CORE))
     assert not bad, f"{module} imports {bad} at module level"
 
 
 @pytest.mark.parametrize("module", _modules(robot))
-def test_robot_never_imports_sim(module: str) -> None:
-    loaded = _loaded_after_import(module)
+def test_robot_never_imports_sim(module: str, loaded_after_import) -> None:
+    loaded = loaded_after_import(module)
     bad = sorted(loaded & set(FORBIDDEN_IN_ROBOT))
     assert not bad, f"{module} imports {bad}"
 
