@@ -48,20 +48,17 @@ LEVELS = tuple(range(-70, -29, 10))
 RATES = (48000, 16000)
 
 
-# N3 (session 30): N2 plus the held low-margin confirmation, at the margin chosen on design sets
-N3_CONFIRM_DB = 4.5
-
-
 def variants() -> dict[str, dict[str, float]]:
     from nsa.live.events import LEVEL_S
 
-    return {"P": {"level_s": 0.0}, "N2": {"level_s": LEVEL_S}, "N3": {"level_s": LEVEL_S, "confirm_db": N3_CONFIRM_DB}}
+    # (session 30's N3, a held lower margin, was measured against its rule and removed: real_voices.md "Session 30: L")
+    return {"P": {"level_s": 0.0}, "N2": {"level_s": LEVEL_S}}
 
 
 def detect_settings(extra: dict[str, float]) -> dict[str, float]:
     from nsa.live.config import LiveConfig
 
-    return {**{k: v for k, v in LiveConfig.load().detect.items() if k not in ("level_s", "confirm_db")}, **extra}
+    return {**{k: v for k, v in LiveConfig.load().detect.items() if k != "level_s"}, **extra}
 
 
 # --- noise -----------------------------------------------------------------------------------
@@ -461,11 +458,6 @@ def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
                                  "p95": summ["N2"]["p95_ms"] - summ["P"]["p95_ms"],
                                  "per_sound_median": float(np.median([b - a for a, b in both])) if both else None,
                                  "per_sound_max": float(np.max([b - a for a, b in both])) if both else None}
-    if summ["N2"]["p50_ms"] is not None and summ["N3"]["p50_ms"] is not None:
-        pairs = [(a, b) for a, b in zip(out["latency_ms"]["N2"], out["latency_ms"]["N3"]) if a is not None and b is not None]
-        summ["N3_minus_N2_ms"] = {"p50": summ["N3"]["p50_ms"] - summ["N2"]["p50_ms"],
-                                  "p95": summ["N3"]["p95_ms"] - summ["N2"]["p95_ms"],
-                                  "per_sound_max": float(np.max([b - a for a, b in pairs])) if pairs else None}
     out["summary"] = summ
     return out
 

@@ -41,15 +41,6 @@ keeps every onset the plain detector had, and costs a later decision only where 
 later than the column (a loud onset is confirmed on the plain detector's own frame). A gate cue's
 event (digital silence on both sides) needs no confirmation. The preroll (``lookback``) then holds
 an event's frames from its onset to a confirmation up to ``max_event_s`` later.
-
-A voice's opening in a room's babble (``confirm_db`` > 0, with ``level_s``; real_voices.md "Session
-30: L"): the confirmation above asks the 0.1 s level to lie ``on_db`` over the reader's floor (a low
-percentile of the babble's own level), and a cry's first sobs or a yawn's opening lie only 1-7 dB
-over the babble's median, so live announced them 0.5-3 s after they were audible. An event is also
-confirmed once, from the plain detector's decision on, its 0.1 s level has lain ``confirm_db`` over
-the reader's floor on ``CONFIRM_HOLD_S`` of frames in a row: babble's level rises over its own 20th
-percentile by a few dB only for moments (a syllable), a voice stays up. It only adds confirmations,
-so it never announces an event later than without it.
 """
 
 from __future__ import annotations
@@ -79,12 +70,6 @@ MUTE_SETTLE_S = 0.2
 # their harmonics, and a whole number of 60 fps frames, so a steady hum reads one value (first
 # principles, not tuned on any set: at 30 fps it is 3 frames, the 50 Hz cycle's length there too).
 LEVEL_S = 0.1
-# ``confirm_db``'s hold: the 0.1 s level must lie confirm_db over the reader's floor this long in a row.
-# Chosen on design sets only (noise seeds 20-25 and 100-102, 630 clips; the 256 corpus takes; takes
-# 17-28 in 12-talker babble): inside the plain detector's events on noise alone, the level held this long
-# lay at most 3.9 dB over the floor (0.1 s: 5.8 dB, 0.2 s: 3.4 dB), and a hold of 0.2 s or more comes
-# too late to matter (real_voices.md "Session 30: L").
-CONFIRM_HOLD_S = 0.15
 
 
 @dataclass(frozen=True)
@@ -115,7 +100,7 @@ class EventDetector:
                  attack_s: float = 0.03, hangover_s: float = 1.0, min_event_s: float = 0.12,
                  max_event_s: float = 12.0, floor_window_s: float = 2.0, floor_percentile: float = 20.0,
                  mute_s: float = 0.0, gate_hold_s: float = GATE_HOLD_S, mute_settle_s: float = MUTE_SETTLE_S,
-                 level_s: float = 0.0, confirm_db: float = 0.0):
+                 level_s: float = 0.0):
         if not on_db > off_db >= 0:
             raise InputError(f"expected on_db > off_db >= 0, got on_db={on_db}, off_db={off_db}",
                              field="detect")
@@ -124,9 +109,6 @@ class EventDetector:
                              f"{gate_hold_s}, {mute_settle_s}", field="detect")
         if not (np.isfinite(level_s) and 0 <= level_s <= 1.0):
             raise InputError(f"expected 0 <= level_s <= 1 s, got {level_s!r}", field="detect.level_s")
-        if not (np.isfinite(confirm_db) and 0 <= confirm_db < on_db):
-            raise InputError(f"expected 0 <= confirm_db < on_db ({on_db}), got {confirm_db!r}",
-                             field="detect.confirm_db")
         # push() is fed the band level too (``band_level``/``StreamingLevel``): it confirms the events
         self.reads_level = level_s > 0
         self.smooth = 1  # frames in the level's power mean (the frame alone: the plain detector)
@@ -151,9 +133,6 @@ class EventDetector:
                                       mute_s=mute_s, gate_hold_s=gate_hold_s, mute_settle_s=mute_settle_s)
             # an event is confirmed up to its whole length after its onset: the preroll holds it
             self.lookback = max(self.lookback, self.max_event)
-        # the held low-margin confirmation (module docstring; 0: off, and always off without level_s)
-        self.confirm_db = float(confirm_db) if self.reads_level else 0.0
-        self.confirm_hold = max(1, int(round(CONFIRM_HOLD_S * fps)))
         self.reset()
 
     def reset(self) -> None:
@@ -178,7 +157,6 @@ class EventDetector:
         self._cued = False                 # this frame's onset is the gate cue's
         self._heard = -1                   # the last frame the band level said sound (``reader``)
         self._confirmed = False            # the current event was announced
-        self._held = 0                     # frames in a row of the event the level lay confirm_db up
         reader = getattr(self, "reader", None)   # (set after the first reset, in __init__)
         if reader is not None:
             reader.reset()
@@ -285,29 +263,16 @@ class EventDetector:
         if self.reader.hears(level, silent):
             self._heard = self.t
         change = self._step(log_energy, silent)
-        held = self._held_up()
         if change == "onset":
-            self._confirmed = self._cued or self._heard >= self.onset_frame or held
+            self._confirmed = self._cued or self._heard >= self.onset_frame
             return "onset" if self._confirmed else None
         if change == "offset":
             announced, self._confirmed = self._confirmed, False
             return "offset" if announced else None   # (an event never confirmed is no event)
-        if self.active and not self._confirmed and (self._heard >= self.onset_frame or held):
+        if self.active and not self._confirmed and self._heard >= self.onset_frame:
             self._confirmed = True  # the level rose inside the event: announced now, from its onset
             return "onset"
         return None
-
-    def _held_up(self) -> bool:
-        """``confirm_db``: the current event's band level has lain ``confirm_db`` over the reader's
-        floor on the last ``confirm_hold`` frames in a row, counted from the plain detector's
-        decision (the frames before it are the plain detector's attack)."""
-        r = self.reader
-        if not self.confirm_db or not self.active or r is None:
-            self._held = 0
-            return False
-        up = r.floor_db is not None and r.t >= r.smooth and r.last_db > r.floor_db + self.confirm_db
-        self._held = self._held + 1 if up else 0
-        return self._held >= self.confirm_hold
 
     def _step(self, log_energy: float, silent: bool) -> str | None:
         """The detector's own decision on one frame (the plain detector's, or the level reader's)."""
