@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+.PHONY: demo test test-parallel bench install clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,6 +20,16 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The same suite in two passes (docs/TESTING.md): the tests that do not run against the wall clock
+# on two workers, a module's tests on one worker (its module fixtures built once); then the ones
+# marked serial alone. Both run; the target fails when either does. Not yet `make test`: it becomes
+# that after three green runs in a row on the 2-core machine.
+test-parallel: $(STAMP)
+	@status=0; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not serial" || status=$$?; \
+	$(BIN)/python -m pytest -q -m serial || status=$$?; \
+	exit $$status
 
 bench: $(STAMP)
 	$(BIN)/nsa bench --json out/bench.json

@@ -1,8 +1,10 @@
-"""Shared test fixtures: seeded generators (seed printed) and the real-data folder (skips if absent)."""
+"""Shared test fixtures: seeded generators (seed printed) and the real-data folder (skips if absent);
+the ``serial`` marker on the tests that run against the wall clock (tests/realtime.py)."""
 
 from __future__ import annotations
 
 import atexit
+import inspect
 import os
 import re
 import shutil
@@ -15,6 +17,7 @@ import pytest
 
 from nsa.parallel import bound_thread_pools
 from nsa.paths import shared_data_dir
+from tests.realtime import is_serial
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # One BLAS thread in the test process, as every nsa command runs (nsa.parallel): OpenBLAS's default
@@ -42,13 +45,33 @@ def _cache_entries() -> set[str]:
         return set()
 
 
+_STARTED: dict[str, tuple[set[str], float]] = {}
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
-    before, t0 = _cache_entries(), time.perf_counter()
+    _STARTED[item.nodeid] = (_cache_entries(), time.perf_counter())
     yield
-    made = sorted(_cache_entries() - before)
-    if made:
-        _BUILDS.append((time.perf_counter() - t0, item.nodeid, made))
+    _STARTED.pop(item.nodeid, None)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    # On the teardown report, which an xdist worker sends to the controller (user_properties
+    # travel with it): the controller prints the summary.
+    outcome = yield
+    if call.when == "teardown" and item.nodeid in _STARTED:
+        before, t0 = _STARTED[item.nodeid]
+        made = sorted(_cache_entries() - before)
+        if made:
+            outcome.get_result().user_properties.append(("nsa_build", (time.perf_counter() - t0, made)))
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    for key, value in report.user_properties:
+        if key == "nsa_build":
+            seconds, made = value
+            _BUILDS.append((seconds, report.nodeid, list(made)))
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
@@ -56,6 +79,8 @@ def pytest_terminal_summary(terminalreporter) -> None:
         return
     tr = terminalreporter
     tr.write_sep("=", f"[build] {len(_BUILDS)} tests filled {_CACHE_ROOT} (setup + call + teardown, s)")
+    if hasattr(tr.config, "workerinput") or getattr(tr.config.option, "numprocesses", None):
+        tr.write_line("[build] on xdist workers an entry another worker made during a test is listed for it too")
     for seconds, nodeid, made in sorted(_BUILDS, reverse=True):
         kinds: dict[str, int] = {}
         for name in made:  # bank-classifier-<hash>.npz -> bank-classifier
@@ -64,6 +89,23 @@ def pytest_terminal_summary(terminalreporter) -> None:
         tr.write_line(f"[build] {seconds:7.1f} {nodeid}: "
                       + ", ".join(k if n == 1 else f"{k} x{n}" for k, n in kinds.items()))
     tr.write_line(f"[build] {sum(b[0] for b in _BUILDS):.1f} s in these tests in all")
+
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark the real-time tests ``serial`` (tests/realtime.py), before ``-m`` selects on it."""
+    for item in items:
+        function = getattr(item, "function", None)
+        try:
+            source = inspect.getsource(function) if function is not None else ""
+        except (OSError, TypeError):
+            source = ""
+        module = item.path.resolve().relative_to(_ROOT).as_posix()
+        if is_serial(module, source):
+            item.add_marker(pytest.mark.serial)
 
 
 @pytest.fixture
