@@ -23,8 +23,9 @@ test: $(STAMP)
 
 # The same suite in two passes (docs/TESTING.md): the tests that do not run against the wall clock
 # on two workers, a module's tests on one worker (its module fixtures built once); then the ones
-# marked serial alone. Both run; the target fails when either does. Not yet `make test`: it becomes
-# that after three green runs in a row on the 2-core machine.
+# marked serial alone. Both run; the target fails when either does. Not yet `make test`: a worker
+# crashes today on a report holding a non-UTF-8 file name (docs/TESTING.md, Session 30: T); after
+# that fix, three green runs in a row on the 2-core machine.
 test-parallel: $(STAMP)
 	@status=0; \
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not serial" || status=$$?; \
