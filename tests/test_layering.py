@@ -56,6 +56,15 @@ for line in sys.stdin:
 """
 
 
+def _loaded_after_import(module: str) -> set[str]:
+    """The top-level names in sys.modules after importing ``module`` in a fresh interpreter: for a
+    one-off check from another test file (tests/nsa/live/test_vmc_stream.py), where starting the
+    server below would cost more than it saves."""
+    code = f"import sys, importlib; importlib.import_module({module!r}); print('\\n'.join(sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return {m.split(".")[0] for m in out.stdout.split()}
+
+
 @pytest.fixture(scope="module")
 def loaded_after_import():
     """``f(module)``: the top-level names in sys.modules after importing ``module`` in a child
