@@ -100,6 +100,12 @@ def bus_watchdog_units(ms: float) -> int:
     return min(BUS_WATCHDOG_MAX, max(1, math.ceil(ms / BUS_WATCHDOG_UNIT_MS - 1e-9)))
 
 
+def _start_failed(e: CommError, done: str) -> CommError:
+    """The one line of a failed start: what failed, then what was done about the torque."""
+    return CommError(f"{e}; the start failed: {done}", servo=e.servo, servo_id=e.servo_id,
+                     register=e.register, kind=e.kind or "comm", cause=e.cause)
+
+
 class DynamixelBackend(SafeExit):
     """The rig's servos on one Dynamixel bus.
 
@@ -218,8 +224,7 @@ class DynamixelBackend(SafeExit):
                 self._prepare()
         except CommError as e:
             note = self._failed_start()
-            raise CommError(f"{e}; the start failed: {note}", servo=e.servo, servo_id=e.servo_id,
-                            register=e.register, kind=e.kind or "comm", cause=e.cause) from e
+            raise _start_failed(e, note) from e
         except BaseException:
             self._failed_start()
             raise
@@ -927,8 +932,7 @@ class DynamixelBackend(SafeExit):
                     done = f"torque off on every servo ({len(self.servo_names)} confirmed)"
                 except CommError as off:
                     done = str(off)
-                raise CommError(f"{e}; the start failed: {done}", servo=e.servo, servo_id=e.servo_id,
-                                register=e.register, kind=e.kind or "comm", cause=e.cause) from e
+                raise _start_failed(e, done) from e
 
     def _enable_one(self, bus: Bus, n: str) -> None:
         if n in self.absent:
