@@ -19,6 +19,9 @@ from nsa.parallel import bound_thread_pools
 from nsa.paths import shared_data_dir
 from tests.realtime import is_serial
 
+# Reports and warnings an xdist worker sends are UTF-8 whatever a test logged (tests/utf8_reports.py).
+pytest_plugins = ["tests.utf8_reports"]
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 # One BLAS thread in the test process, as every nsa command runs (nsa.parallel): OpenBLAS's default
 # pool only costs on these small products, and more so with a test on the other core. Tests that
