@@ -29,6 +29,7 @@ class ChainStats:
     crc_errors: int = 0
     dropped: int = 0
     corrupted: int = 0
+    reads: Counter = field(default_factory=Counter)   # (register address, length) -> READ packets
     baud_mismatch_bytes: int = 0
     # goal writes that reached each servo: when the last came, and the longest gap between two
     last_goal: dict[int, float] = field(default_factory=dict)
@@ -53,6 +54,10 @@ class _Faults:
     vanish_at: dict[int, float] = field(default_factory=dict)
     late: Counter = field(default_factory=Counter)      # id -> replies to send late
     late_s: dict[int, float] = field(default_factory=dict)
+    # (id, register address) -> the value (first data byte) whose WRITE gets no status packet, or
+    # None for any value; and id -> status packets so withheld (``lose_write_status``)
+    silent_writes: dict[tuple[int, int], int | None] = field(default_factory=dict)
+    lost_status: Counter = field(default_factory=Counter)
 
 
 class SimChain:
@@ -105,6 +110,25 @@ class SimChain:
         with self.lock:
             self.faults.late[dxl_id] += count
             self.faults.late_s[dxl_id] = float(seconds)
+
+    def lose_write_status(self, dxl_id: int, reg: Reg, value: int | None = None) -> None:
+        """From now on ``dxl_id`` does every WRITE to ``reg`` (of ``value``, its first data byte,
+        when given) but sends no status packet for it: a reply lost after the write took effect,
+        the worst case for the host (a torque-on that did switch the servo on). Reads of the
+        register, writes of other values and other servos answer as before. Each withheld reply is
+        counted in ``faults.lost_status[dxl_id]``."""
+        with self.lock:
+            self.faults.silent_writes[(dxl_id, self.servos[dxl_id].spec.addr(reg)[0])] = value
+
+    def _write_status_lost(self, dxl_id: int, addr: int, data: bytes) -> bool:
+        key = (dxl_id, addr)
+        if key not in self.faults.silent_writes:
+            return False
+        value = self.faults.silent_writes[key]
+        if value is not None and data[0] != value:
+            return False
+        self.faults.lost_status[dxl_id] += 1
+        return True
 
     def corrupt_replies(self, dxl_id: int, count: int = 1) -> None:
         with self.lock:
@@ -247,7 +271,9 @@ class SimChain:
             if broadcast or len(p) != 4:
                 return [] if broadcast else self._reply(targets[0], ERR_DATA_LENGTH)
             s = targets[0]
-            err, data = s.read(int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little"))
+            addr, size = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
+            self.stats.reads[(addr, size)] += 1
+            err, data = s.read(addr, size)
             return self._reply(s, err, data)
         if pkt.instruction == WRITE:
             if len(p) < 3:
@@ -256,8 +282,9 @@ class SimChain:
             out = []
             for s in targets:
                 err = self._write(s, addr, p[2:])
-                if not broadcast and s.status_return_level >= 2:
-                    out += self._reply(s, err)
+                if broadcast or s.status_return_level < 2 or self._write_status_lost(s.id, addr, p[2:]):
+                    continue
+                out += self._reply(s, err)
             return out
         if pkt.instruction == REBOOT:
             out = [] if broadcast else self._reply(targets[0])

@@ -50,29 +50,16 @@ class TorqueChain(SimChain):
         return err
 
 
-class SilentTorqueOnChain(SimChain):
-    """The chain, with jaw (id 4) sending no status packet for a write of Torque Enable = 1 (it
-    does switch on: a lost reply, the worst case for the host)."""
-
-    SILENT_ID = 4
-
-    def _handle(self, pkt: Any) -> list[tuple[Any, bytes]]:
-        from robot.simulated.protocol import WRITE
-
-        out = super()._handle(pkt)
-        p = pkt.params
-        if pkt.instruction == WRITE and pkt.id == self.SILENT_ID and len(p) >= 3 and p[2] == 1 and \
-                int.from_bytes(p[0:2], "little") == self.servos[pkt.id].spec.addr(Reg.TORQUE_ENABLE)[0]:
-            return []
-        return out
-
-
 def default_chain() -> SimChain:
     return SimChain.from_rig(load_rig())
 
 
-def silent_torque_on_chain() -> SilentTorqueOnChain:
-    return SilentTorqueOnChain.from_rig(load_rig())
+def silent_torque_on_chain() -> SimChain:
+    """The chain, with jaw (id 4) sending no status packet for a write of Torque Enable = 1 (it
+    does switch on: a lost reply, the worst case for the host)."""
+    chain = SimChain.from_rig(load_rig())
+    chain.lose_write_status(4, Reg.TORQUE_ENABLE, 1)
+    return chain
 
 
 def torque_chain() -> TorqueChain:

@@ -162,6 +162,40 @@ def test_faults_dropped_corrupt_hardware_vanish_and_reboot(chain_port) -> None:
     assert PH.ping(port, 3)[1] == COMM_RX_TIMEOUT
 
 
+def test_a_lost_write_status_does_the_write_and_withholds_only_its_reply(chain_port) -> None:
+    """``lose_write_status``: the named servo carries out every WRITE of the value to the register
+    (torque goes on) and sends no status packet for it; a read of the register, a write of another
+    value, another register and another servo all answer."""
+    chain, port = chain_port
+    torque = MODELS["XL330-M288"].addr(Reg.TORQUE_ENABLE)[0]
+    chain.lose_write_status(2, Reg.TORQUE_ENABLE, 1)
+    for _ in range(2):
+        assert PH.write1ByteTxRx(port, 2, torque, 1)[0] == COMM_RX_TIMEOUT
+        assert chain.servo(2).get(Reg.TORQUE_ENABLE) == 1              # it did switch on
+    assert chain.faults.lost_status[2] == 2
+    assert PH.read1ByteTxRx(port, 2, torque) == (1, COMM_SUCCESS, 0)
+    assert PH.write1ByteTxRx(port, 2, torque, 0) == (COMM_SUCCESS, 0)
+    assert PH.write1ByteTxRx(port, 2, MODELS["XL330-M288"].addr(Reg.LED)[0], 1) == (COMM_SUCCESS, 0)
+    assert PH.write1ByteTxRx(port, 1, MODELS["XM430-W350"].addr(Reg.TORQUE_ENABLE)[0], 1) == (COMM_SUCCESS, 0)
+    assert chain.faults.lost_status == {2: 2} and chain.stats.dropped == 0
+    chain.lose_write_status(3, Reg.TORQUE_ENABLE)                        # any value
+    assert PH.write1ByteTxRx(port, 3, MODELS["XL430-W250"].addr(Reg.TORQUE_ENABLE)[0], 0)[0] == COMM_RX_TIMEOUT
+    assert chain.faults.lost_status[3] == 1
+
+
+def test_reads_are_counted_by_register(chain_port) -> None:
+    """``stats.reads``: each READ packet by (address, length), so a test can say which register a
+    read was (the bus's resynchronising read is 3 bytes from the ID register)."""
+    chain, port = chain_port
+    PH.read1ByteTxRx(port, 1, 7)
+    PH.readTxRx(port, 2, 7, 3)
+    PH.readTxRx(port, 2, 7, 3)
+    PH.read4ByteTxRx(port, 3, 132)
+    PH.ping(port, 1)
+    assert chain.stats.reads == {(7, 1): 1, (7, 3): 2, (132, 4): 1}
+    assert chain.stats.packets["READ"] == 4
+
+
 def test_a_missing_reply_costs_virtual_time_not_cpu(chain_port) -> None:
     chain, port = chain_port
     port.latency_ms = 16.0  # the SDK's own assumption

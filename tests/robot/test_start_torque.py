@@ -16,27 +16,9 @@ import pytest
 from robot.dynamixel.backend import CONNECT_REPLY_WAIT_S
 from robot.dynamixel.tables import Reg
 from robot.errors import CommError
-from robot.simulated.protocol import WRITE
 
-
-def _no_status_for(chain, sid: int, reg: Reg, value: int | None = None) -> list[int]:
-    """Servo ``sid`` does what it is told but sends no status packet for a WRITE to ``reg`` (of
-    ``value``): a lost reply, the worst case (it may have switched on). Returns the count of such
-    writes, as they come."""
-    handle, seen = chain._handle, []
-
-    def hook(pkt):
-        out = handle(pkt)
-        p = pkt.params
-        if pkt.instruction == WRITE and pkt.id == sid and len(p) >= 3 and \
-                int.from_bytes(p[0:2], "little") == chain.servos[sid].spec.addr(reg)[0] and \
-                (value is None or p[2] == value):
-            seen.append(1)
-            return []
-        return out
-
-    chain._handle = hook
-    return seen
+# A lost status packet is the simulated chain's own, tested fault knob (``SimChain.lose_write_status``,
+# tests/robot/test_chain.py): the servo carries out the write and its reply never comes.
 
 
 def _torque(chain) -> dict[int, int]:
@@ -49,7 +31,7 @@ def test_a_servo_that_does_not_answer_its_torque_on_fails_the_start_with_every_t
     it, servos 8-18 never switched on) and lid_r (the last: 17 servos already on)."""
     rig, chain = sim_rig.rig, sim_rig.chain
     sid = rig.servo(name).id
-    seen = _no_status_for(chain, sid, Reg.TORQUE_ENABLE, 1)
+    chain.lose_write_status(sid, Reg.TORQUE_ENABLE, 1)
     gate = sim_rig.gate()
     t0 = chain.now
     with pytest.raises(CommError) as e:
@@ -60,7 +42,7 @@ def test_a_servo_that_does_not_answer_its_torque_on_fails_the_start_with_every_t
     assert f"servo {name} (id {sid}): write torque_enable=1 failed: no status packet after 3 tries" in msg
     assert msg.endswith(f"the start failed: torque off on every servo ({len(rig.servos)} confirmed)")
     assert e.value.servo == name
-    assert len(seen) == 3                                 # its three tries, each waited for
+    assert chain.faults.lost_status[sid] == 3             # its three tries, each waited for
     assert chain.now - t0 >= 3 * CONNECT_REPLY_WAIT_S
     assert all(on == 0 for on in _torque(chain).values()), _torque(chain)
     assert gate.mode == "closed" and gate.fault is None   # a failed start, not a fault of a run
@@ -100,7 +82,7 @@ def test_a_connect_that_fails_in_its_set_up_leaves_no_servo_with_torque_on(sim_r
     for s in chain.servos.values():
         s.set(Reg.TORQUE_ENABLE, 1)
     sid = sim_rig.rig.servo("neck_yaw").id
-    seen = _no_status_for(chain, sid, Reg.BUS_WATCHDOG, 0)
+    chain.lose_write_status(sid, Reg.BUS_WATCHDOG, 0)
     backend = sim_rig.backend()
     with pytest.raises(CommError) as e:
         backend.connect()
@@ -109,20 +91,20 @@ def test_a_connect_that_fails_in_its_set_up_leaves_no_servo_with_torque_on(sim_r
     assert "\n" not in msg
     assert "servo neck_yaw (id 2): write bus_watchdog=0 failed: no status packet after 3 tries" in msg
     assert msg.endswith("the start failed: torque off sent to every servo")
-    assert len(seen) == 3 and not backend.connected and backend.bus is None
+    assert chain.faults.lost_status[sid] == 3 and not backend.connected and backend.bus is None
 
 
-def test_the_hook_leaves_reads_alone(sim_rig) -> None:
-    """(The harness) only the named write loses its status packet: a read of the same register
-    and a write of another value answer."""
+def test_the_lost_status_leaves_the_backends_other_transfers_alone(sim_rig) -> None:
+    """(The harness, through the backend's bus) only the named write loses its status packet: a
+    read of the same register and a write of another value answer."""
     chain = sim_rig.chain
-    seen = _no_status_for(chain, 4, Reg.TORQUE_ENABLE, 1)
+    chain.lose_write_status(4, Reg.TORQUE_ENABLE, 1)
     backend = sim_rig.backend()
     backend.connect()
     try:
         bus = backend.bus
         bus.write(4, Reg.TORQUE_ENABLE, 0)
-        assert bus.read(4, Reg.TORQUE_ENABLE) == 0 and not seen
+        assert bus.read(4, Reg.TORQUE_ENABLE) == 0 and chain.faults.lost_status[4] == 0
     finally:
         backend.close()
 
