@@ -434,6 +434,7 @@ def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising
                         .replace("frame_rate = 60 ", "frame_rate = 7 ", 1))
     assert load_rig(rig_file).frame_rate == 7.0
     chain = SimChain.from_rig(load_rig(rig_file))  # the servos are at 57600 too: they answer the PINGs
+    chain.drop_replies(load_rig(rig_file).servo("jaw").id, 1)  # a PING tried again: the resync read, always
     with PtyChain(chain) as pty:
         r = nsa("replay", str(replay_files["clip"]), "--backend", "dynamixel", "--port", pty.path, "--rig",
                 str(rig_file), "--model", str(replay_files["bank"]), "--retarget", str(replay_files["retarget"]),
@@ -445,12 +446,15 @@ def test_replay_refuses_a_bus_too_slow_for_the_motion_frames_before_synthesising
                            "at 57600 baud need "), last
     assert "raise [bus].baudrate to 1000000, or play the clip with nsa live --input-file CLIP --realtime" in last
     assert "synthesising" not in r.stderr and not (tmp_path / "o" / "servos.csv").exists()  # refused first
-    # the servos were looked for, nothing written: 18 PINGs, and under load a PING whose reply came
-    # late once is tried again and followed by the bus's resync read (one READ of the ID register);
-    # session 30: {'PING': 20, 'READ': 2} beside the lead's suite (load 8), where 18 was required
+    # the servos were looked for, nothing written: 18 PINGs, and a PING whose reply did not come
+    # (jaw's first, dropped; under load one that came late) is tried again and followed by the bus's
+    # resync read, one READ of 3 bytes from the ID register (session 30: {'PING': 20, 'READ': 2}
+    # beside the lead's suite, load 8); any other read, or any write, fails this
     packets = dict(chain.stats.packets)
     assert set(packets) <= {"PING", "READ"}, packets
-    assert packets["PING"] >= 18 and packets.get("READ", 0) == packets["PING"] - 18, packets
+    assert packets["PING"] >= 19 and packets["READ"] == packets["PING"] - 18, packets
+    resync = (chain.servos[4].spec.addr(Reg.ID)[0], 3)
+    assert dict(chain.stats.reads) == {resync: packets["READ"]}, chain.stats.reads
 
 
 def test_live_from_a_file_on_the_bus_without_realtime_is_refused_before_the_models_load(replay_files,
