@@ -4,7 +4,6 @@ the ``serial`` marker on the tests that run against the wall clock (tests/realti
 from __future__ import annotations
 
 import atexit
-import inspect
 import os
 import re
 import shutil
@@ -17,10 +16,10 @@ import pytest
 
 from nsa.parallel import bound_thread_pools
 from nsa.paths import shared_data_dir
-from tests.realtime import is_serial
 
-# Reports and warnings an xdist worker sends are UTF-8 whatever a test logged (tests/utf8_reports.py).
-pytest_plugins = ["tests.utf8_reports"]
+# The serial marker on the real-time tests and the guard on the rest (tests/realtime.py); reports and
+# warnings an xdist worker sends are UTF-8 whatever a test logged (tests/utf8_reports.py).
+pytest_plugins = ["tests.realtime", "tests.utf8_reports"]
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # One BLAS thread in the test process, as every nsa command runs (nsa.parallel): OpenBLAS's default
@@ -92,23 +91,6 @@ def pytest_terminal_summary(terminalreporter) -> None:
         tr.write_line(f"[build] {seconds:7.1f} {nodeid}: "
                       + ", ".join(k if n == 1 else f"{k} x{n}" for k, n in kinds.items()))
     tr.write_line(f"[build] {sum(b[0] for b in _BUILDS):.1f} s in these tests in all")
-
-
-_ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the real-time tests ``serial`` (tests/realtime.py), before ``-m`` selects on it."""
-    for item in items:
-        function = getattr(item, "function", None)
-        try:
-            source = inspect.getsource(function) if function is not None else ""
-        except (OSError, TypeError):
-            source = ""
-        module = item.path.resolve().relative_to(_ROOT).as_posix()
-        if is_serial(module, source):
-            item.add_marker(pytest.mark.serial)
 
 
 @pytest.fixture
