@@ -248,19 +248,22 @@ def load_marker_file(path: str | Path, rig: RigConfig, *, units: str | None = No
     mm, fps, the M canonical names)``; a reduced set needs three skull markers not on one line,
     unless its mapping says ``align = "none"`` (already in head space: returned as it is)."""
     motion = load_markers(path, fps=rig.frame_rate, units=units, mapping=mapping)
-    return to_head_frame(motion.points, motion.names, motion.align), motion.fps, motion.names
+    return to_head_frame(motion.points, motion.names, motion.align, path=path, mapping=mapping), motion.fps, \
+        motion.names
 
 
-def to_head_frame(points: np.ndarray, names: tuple[str, ...], align: str = "skull") -> np.ndarray:
+def to_head_frame(points: np.ndarray, names: tuple[str, ...], align: str = "skull", *,
+                  path: str | Path | None = None, mapping: str | Path | None = None) -> np.ndarray:
     """A capture's markers (T, M, 3) of canonical ``names`` in the canonical head frame: each frame
     fitted rigidly on the skull markers it has (the performer keeps their size), or, for takes
-    already in head space (``align = "none"``), as they are."""
+    already in head space (``align = "none"``), as they are. Too few skull markers is an
+    InputError naming ``path`` (the file) and ``mapping`` (what it was read with) when given."""
     if align == "none":
         return points
     from nsa.prep.align import align_to_reference
     from nsa.prep.headframe import CANONICAL_FACE
     from nsa.prep.pipeline import skull_markers
 
-    skull = skull_markers(names)
+    skull = skull_markers(names, path=path, mapping=mapping)
     rigid = [names.index(n) for n in skull]
     return align_to_reference(points, CANONICAL_FACE[indices(skull)], rigid, scale="none")[0]

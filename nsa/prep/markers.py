@@ -7,6 +7,7 @@ reading the file itself is ``nsa.io.mocap``.
 
 from __future__ import annotations
 
+import difflib
 import logging
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
@@ -75,6 +76,37 @@ def known_mappings() -> list[MarkerMapping]:
     return [load_mapping(p) for p in sorted(MAPPINGS_DIR.glob("*.toml"))]
 
 
+def _lacking(mapping: MarkerMapping, have: set[str]) -> str:
+    """The source names ``mapping`` needs that are not in ``have``, each with the file's closest
+    name (a marker renamed or misspelt by the export: 'NoseTop' vs 'Nose_Top')."""
+    absent = sorted(v for v in mapping.markers.values() if v not in have)
+    extra = sorted(have - set(mapping.markers.values()))
+    said = []
+    for name in absent:
+        close = difflib.get_close_matches(name, extra, n=1, cutoff=0.6) or \
+            [x for x in extra if x.lower() == name.lower()]
+        said.append(f"{name!r} (the file has {close[0]!r})" if close else repr(name))
+    return ", ".join(said)
+
+
+def _near_miss(have: set[str]) -> str:
+    """A shipped complete mapping whose source names are nearly all in the file (all but at most
+    a quarter): what it lacks, so a file with one marker renamed or left out of the export is told
+    which layout it almost is, not which canonical markers it lacks."""
+    best = None
+    for m in known_mappings():
+        if m.partial:
+            continue
+        n_absent = sum(v not in have for v in m.markers.values())
+        if 0 < n_absent <= len(m.markers) // 4 and (best is None or n_absent < best[0]):
+            best = (n_absent, m)
+    if best is None:
+        return ""
+    m = best[1]
+    return (f"; mapping {m.name!r} fits but for {_lacking(m, have)}: rename the column(s), or pass a copy of "
+            f"{m.path} edited to your names (partial = true for fewer markers)")
+
+
 def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> MarkerMapping:
     """``mapping``, or for none: identity if the file has the canonical names, else the first
     complete mapping in config/mappings whose source names are all present, else, when the file
@@ -99,6 +131,9 @@ def resolve_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Mar
                 if have & set(MARKER_NAMES):  # canonical names but < 3 skull markers: a head-space capture?
                     tracks += ("; canonical names with fewer than 3 skull markers need a mapping with "
                                "partial = true, and align = \"none\" if the takes are already in head space")
+                near = _near_miss(have)
+                if near:  # a known layout with a marker renamed or absent: say that, first
+                    raise InputError(f"no mapping in {MAPPINGS_DIR} fits the file's markers{near}", path=motion.path)
                 raise InputError(f"markers {missing[:6]}{'...' if len(missing) > 6 else ''} are missing "
                                  f"and no mapping in {MAPPINGS_DIR} fits the file's {sorted(have)[:6]}"
                                  f"{'...' if len(have) > 6 else ''}; pass a mapping file (the manifest's "
@@ -112,9 +147,8 @@ def apply_mapping(motion: Motion, mapping: MarkerMapping | None = None) -> Motio
     """Rename and reorder ``motion``'s markers into canonical order (see :func:`resolve_mapping`)."""
     have = set(motion.names)
     mapping = resolve_mapping(motion, mapping)
-    absent = sorted(v for v in mapping.markers.values() if v not in have)
-    if absent:
-        raise InputError(f"mapping {mapping.name!r} needs markers {absent} that the file lacks",
+    if any(v not in have for v in mapping.markers.values()):
+        raise InputError(f"mapping {mapping.name!r} needs markers that the file lacks: {_lacking(mapping, have)}",
                          path=motion.path)
     order = [n for n in MARKER_NAMES if n in mapping.markers]
     idx = [motion.names.index(mapping.markers[n]) for n in order]

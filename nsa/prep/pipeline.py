@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -73,17 +74,23 @@ def check_markers_match(have: Sequence[str], model: Sequence[str], what: str) ->
 
 
 def skull_markers(names: Sequence[str], rigid: Sequence[str] = RIGID_MARKERS,
-                  skull: np.ndarray | None = None) -> tuple[str, ...]:
+                  skull: np.ndarray | None = None, *, path: str | Path | None = None,
+                  mapping: str | Path | None = None) -> tuple[str, ...]:
     """The ``rigid`` markers among ``names`` that alignment fits on; fewer than three, or three or
     more on one line (in ``skull``, their (N, 3) positions; default the canonical face's), is an
-    InputError saying which are present and what is needed."""
+    InputError saying which are present and what is needed (naming ``path``, the capture whose
+    markers these are, and ``mapping``, the mapping file or name it was read with, when given)."""
     present = tuple(n for n in rigid if n in names)
     need = f"alignment needs at least 3 skull markers not on one line, of {', '.join(rigid)}"
     if len(present) < 3:
+        # A shipped mapping (a bare name) is edited in a copy: say where the line goes
+        where = "the capture mapping" if mapping is None else \
+            f"a copy of mapping {str(mapping)!r}, used instead of it" if not Path(mapping).suffix else \
+            f"the capture mapping {str(mapping)!r}"
         raise InputError(f"{need}; the takes have {', '.join(present) or 'none'} "
                          f"({len(names)} markers). If they are already in head space (a head-mounted "
-                         f"camera, a solver's stabilised export), say so with align = \"none\" in the "
-                         f"capture mapping", field="markers")
+                         f"camera, a solver's stabilised export), say so with align = \"none\" in "
+                         f"{where}", path=path, field="markers")
     pts = CANONICAL_FACE[indices(present)] if skull is None else np.asarray(skull, dtype=np.float64)
     sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
     if sv[1] < COLLINEAR_RATIO * sv[0]:
@@ -158,7 +165,9 @@ class Preprocessor:
             self.ref_shape_ = ref_frames.mean(axis=0) @ R.T + t
         else:
             present = [names.index(n) for n in self.rigid if n in names]
-            self.rigid_ = skull_markers(names, self.rigid, ref_frames[0, present] if present else None)
+            record = getattr(takes[0], "record", None)  # a data set's take: name its file and mapping
+            self.rigid_ = skull_markers(names, self.rigid, ref_frames[0, present] if present else None,
+                                        path=getattr(record, "motion", None), mapping=getattr(record, "mapping", None))
             rig = [names.index(n) for n in self.rigid_]
             self.rigid_idx_ = np.asarray(rig)
             # The reference's mean skull, placed rigidly on the canonical face so that aligned
