@@ -291,7 +291,14 @@ class Dataset:
                 raise InputError(f"column(s) {twice} appear more than once (names are matched without case "
                                  "or surrounding spaces)", path=manifest)
             reader.fieldnames = header
-            rows = list(reader)
+            rows = []
+            for row in reader:
+                extra = row.pop(None, None) or []
+                if any(str(c).strip() for c in extra):  # cells past the header's columns would be dropped unread
+                    raise InputError(f"line {reader.line_num} has {len(header) + len(extra)} fields, the header "
+                                     f"{len(header)}; an unquoted comma in a cell? (channels are separated by "
+                                     "spaces: 'TR_x TB_x'; quote a path that holds a comma)", path=manifest)
+                rows.append(row)
         except csv.Error as e:
             raise InputError(f"not a readable CSV ({e})", path=manifest) from e
         if not rows:

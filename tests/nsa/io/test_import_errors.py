@@ -108,3 +108,37 @@ def test_a_data_set_without_skull_markers_names_its_first_take_and_mapping(tmp_p
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith(f"{tmp_path / 'F01.csv'}: markers: alignment needs"), msg
     assert "in a copy of mapping 'ema_haskins'" in msg
+
+
+def _ema_manifest(folder: Path, channels_cell: str) -> Path:
+    rows = ["take_id,performer,sex,action,take,audio,motion,kind,channels"]
+    for p in ("F01", "M01"):
+        names = ("TR", "TB")
+        cols = ",".join(f"{n}_{a}" for n in names for a in "xyz")
+        vals = np.random.default_rng(SEED).normal(0, 10, (30, 6))
+        (folder / f"{p}.csv").write_text(f"time_s,{cols}\n" + "".join(
+            f"{i / 100:.2f}," + ",".join(f"{v:.3f}" for v in row) + "\n" for i, row in enumerate(vals)))
+        save_audio(folder / f"{p}.wav", np.zeros(int(0.3 * 48000), np.float32), 48000)
+        rows.append(f"{p}_S01,{p},F,speech,1,{p}.wav,{p}.csv,tracks,{channels_cell}")
+    (folder / "manifest.csv").write_text("\n".join(rows) + "\n")
+    return folder
+
+
+def test_a_manifest_row_with_more_cells_than_the_header_is_refused_not_cut(tmp_path) -> None:
+    """channels written 'TR_x,TB_x' (a comma, unquoted) made the row one cell longer than the
+    header; csv.DictReader kept the extra cell under None and the take trained on TR_x alone,
+    without a word."""
+    from nsa.dataset import Dataset
+
+    folder = _ema_manifest(tmp_path, "TR_x,TB_x")
+    with pytest.raises(InputError) as e:
+        Dataset.load(folder)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{folder / 'manifest.csv'}: line 2 has 10 fields, the header 9"), msg
+    assert "'TR_x TB_x'" in msg
+    # spaces, as documented, load both channels; empty cells past the header (a spreadsheet's
+    # trailing commas) carry nothing and are let be
+    assert Dataset.load(_ema_manifest(tmp_path, "TR_x TB_x")).takes[0].channels == "TR_x TB_x"
+    text = (folder / "manifest.csv").read_text().replace("TR_x,TB_x", "TR_x TB_x").replace("\n", ",,\n")
+    (folder / "manifest.csv").write_text(text.replace("channels,,\n", "channels\n", 1))
+    assert [t.channels for t in Dataset.load(folder).takes] == ["TR_x TB_x"] * 2
