@@ -374,7 +374,8 @@ def _sweep_one(K: int, train, test, prep, params, fps) -> dict[str, Any]:
     methods = _Methods(prep, {"avhmm": options_for("avhmm")}, fps)
     errs = [methods.row(methods.synth(models[(t.performer, t.action)], "avhmm")
                         .synthesize_params(t.A), t)["rms_mm"] for t in test]
-    return {"K": K, "mean_rms_mm": float(np.mean(errs)), "seconds": time.perf_counter() - t0}
+    # no T1 take to score (one take per performer x action): null, not numpy's empty-mean warning
+    return {"K": K, "mean_rms_mm": float(np.mean(errs)) if errs else None, "seconds": time.perf_counter() - t0}
 
 
 # -- aggregation ---------------------------------------------------------------------------------

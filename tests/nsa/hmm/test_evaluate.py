@@ -116,3 +116,26 @@ def test_one_take_per_cell_prints_dashes_and_why(small_corpus, tmp_path, capsys)
     assert res["t3_cells"] and all(c["best_rms_mm"] == c["worst_rms_mm"] for c in res["t3_cells"])
     assert res["t3_best_beats_worst_fraction"] is None
     assert all(v is None for v in res["t3_best_beats_worst_fraction_by_method"].values())
+
+
+def test_one_take_per_cell_sweeps_k_without_numpys_empty_mean(small_corpus, tmp_path):
+    """The K sweep scores T1's held-out takes; with one take per cell there are none, and each K
+    printed numpy's "Mean of empty slice" and "invalid value" RuntimeWarnings (8 lines for the
+    EMA pair of docs/CORPUS.md under `nsa eval`, C's first hour). Its mean is null, quietly."""
+    import csv
+    import warnings
+
+    from nsa.dataset import Dataset
+    from nsa.research.evaluate import evaluate
+
+    rows = list(csv.DictReader((small_corpus / "manifest.csv").open()))
+    keep = [r for r in rows if r["take"] == "1" and r["performer"] in ("P01", "P02")]
+    with (tmp_path / "manifest.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in keep:
+            w.writerow({**r, "audio": str(small_corpus / r["audio"]), "motion": str(small_corpus / r["motion"])})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        res = evaluate(Dataset.load(tmp_path), "quick", n_jobs=1)
+    assert [k["K"] for k in res["k_sweep"]] == [3, 5] and all(k["mean_rms_mm"] is None for k in res["k_sweep"])
