@@ -71,8 +71,29 @@ def csv_layout(path: Path) -> str:
         return "motive"
     if first.startswith("#") or any(c.lower() in ("time_s", "time", "t", "timecode") for c in cells):
         return "nsa"
-    raise InputError(f"no marker layout nsa knows starts with {line.strip()[:60]!r}; tried "
-                     + "; ".join(CSV_LAYOUTS), path=path)
+    raise InputError(f"no marker layout nsa knows starts with {line.strip()[:60]!r}{_layout_hint(line, cells)}; "
+                     "tried " + "; ".join(CSV_LAYOUTS), path=path)
+
+
+def separator_hint(line: str) -> str:
+    """`` (cells separated by semicolons: ...)`` for a CSV line with no comma and another separator
+    (a spreadsheet saved in a comma-decimal locale writes ';'; tab-separated text), else ``""``."""
+    for sep, what in ((";", "semicolons"), ("\t", "tabs")):
+        if "," not in line and sep in line:
+            return (f" (cells separated by {what}: nsa reads commas between cells and '.' in numbers; save it as "
+                    "comma-separated CSV)")
+    return ""
+
+
+def _layout_hint(line: str, cells: list[str]) -> str:
+    """What a near miss of nsa's own layout most likely is: another separator, or a time column in
+    other units than seconds."""
+    if separator_hint(line):
+        return separator_hint(line)
+    head = cells[0].lower()
+    if head.startswith("time") and head not in ("time_s", "time"):
+        return f" (a time column {cells[0]!r}: nsa reads 'time_s', in seconds)"
+    return ""
 
 
 # --- shared -----------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ import numpy as np
 from nsa.arkit import ARKIT_NAMES, LIVE_LINK_POSE_NAMES, arkit_name, live_link_pose_name
 from nsa.errors import InputError
 from nsa.io.c3dcheck import check_c3d
-from nsa.io.exports import Export, csv_layout, read_motive_csv, read_trc, read_vicon_csv
+from nsa.io.exports import Export, csv_layout, read_motive_csv, read_trc, read_vicon_csv, separator_hint
 from nsa.io.atomic import atomic_path, write_text
 
 log = logging.getLogger(__name__)
@@ -129,6 +129,9 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, dict[str, str]]:
                     continue
                 if header is None:
                     header = [h.strip() for h in row]
+                    if len(header) == 1 and separator_hint(row[0]):  # one cell: not comma-separated
+                        raise InputError(f"the header {row[0].strip()[:60]!r} (line {lineno}) is one cell"
+                                         f"{separator_hint(row[0])}", path=path)
                     continue
                 if len(row) != len(header):
                     raise InputError(f"line {lineno} has {len(row)} fields, the header has "

@@ -142,3 +142,32 @@ def test_a_manifest_row_with_more_cells_than_the_header_is_refused_not_cut(tmp_p
     text = (folder / "manifest.csv").read_text().replace("TR_x,TB_x", "TR_x TB_x").replace("\n", ",,\n")
     (folder / "manifest.csv").write_text(text.replace("channels,,\n", "channels\n", 1))
     assert [t.channels for t in Dataset.load(folder).takes] == ["TR_x TB_x"] * 2
+
+
+@pytest.mark.parametrize("sep, said", [(";", "semicolons"), ("\t", "tabs")])
+def test_a_csv_with_another_separator_is_told_so(tmp_path, sep, said) -> None:
+    """AnimFace's CSV as a spreadsheet saves it in a comma-decimal locale (';' between cells, ','
+    in numbers) or as tab-separated text: the layout error said only which layouts exist."""
+    text = _animface_csv(tmp_path / "jaw.csv").read_text()
+    text = text.replace(",", sep).replace(".", ",") if sep == ";" else text.replace(",", sep)
+    bare = tmp_path / "bare.csv"  # as AnimFace's files are: the header first
+    bare.write_text("".join(line for line in text.splitlines(keepends=True) if not line.startswith("#")))
+    with pytest.raises(InputError) as e:
+        load_markers(bare)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{bare}: no marker layout nsa knows starts with")
+    assert f"(cells separated by {said}: nsa reads commas between cells and '.' in numbers" in msg, msg
+    (tmp_path / "noted.csv").write_text(text)  # nsa's own '# units' lines first: read as nsa's layout
+    with pytest.raises(InputError) as e:
+        load_markers(tmp_path / "noted.csv")
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{tmp_path / 'noted.csv'}: the header 'time_s{repr(sep)[1:-1]}"), msg
+    assert f"(line 4) is one cell (cells separated by {said}:" in msg, msg
+
+
+def test_a_time_column_in_other_units_is_named(tmp_path) -> None:
+    path = _animface_csv(tmp_path / "jaw.csv")
+    lines = path.read_text().replace("time_s,", "time_ms,", 1).splitlines(keepends=True)
+    path.write_text("".join(line for line in lines if not line.startswith("#")))
+    with pytest.raises(InputError, match=r"\(a time column 'time_ms': nsa reads 'time_s', in seconds\)"):
+        load_markers(path)
