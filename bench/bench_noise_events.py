@@ -49,16 +49,22 @@ RATES = (48000, 16000)
 
 
 def variants() -> dict[str, dict[str, float]]:
-    from nsa.live.events import LEVEL_S
+    from nsa.live.events import FLOOR_DIP_S, LEVEL_S
 
     # (session 30's N3, a held lower margin, was measured against its rule and removed: real_voices.md "Session 30: L")
-    return {"P": {"level_s": 0.0}, "N2": {"level_s": LEVEL_S}}
+    # N4: N2 whose level reader's floor has FLOOR_DIP_S of its history at or under it ("Session 31: L")
+    return {"P": {"level_s": 0.0, "floor_dip_s": 0.0}, "N2": {"level_s": LEVEL_S, "floor_dip_s": 0.0},
+            "N4": {"level_s": LEVEL_S, "floor_dip_s": FLOOR_DIP_S}}
+
+
+# the keys a variant sets: the shipped config's own values of them are not read
+VARIANT_KEYS = ("level_s", "floor_dip_s")
 
 
 def detect_settings(extra: dict[str, float]) -> dict[str, float]:
     from nsa.live.config import LiveConfig
 
-    return {**{k: v for k, v in LiveConfig.load().detect.items() if k != "level_s"}, **extra}
+    return {**{k: v for k, v in LiveConfig.load().detect.items() if k not in VARIANT_KEYS}, **extra}
 
 
 # --- noise -----------------------------------------------------------------------------------
@@ -294,7 +300,7 @@ LATE_S, EARLY_S = 0.3, 0.1   # the rule's "late" (after the clean level's t30) a
 def decision_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per variant, the live decision (the frame the first event is announced on) against the
     truth: late (> LATE_S after t30), early (> EARLY_S before the script's start), and against N2:
-    events lost, decisions more than one frame later."""
+    events lost, decisions more than one frame (and more than six frames, 0.1 s) later."""
     out: dict[str, Any] = {}
     for v in variants():
         rs = [r for r in rows if r[f"decided_{v}"] is not None]
@@ -307,7 +313,9 @@ def decision_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
                   "decided_minus_t30_s": dist(t30), "decided_minus_script_s": dist(s0),
                   "lost_vs_N2": [r["take"] for r in rows if r["decided_N2"] is not None and r[f"decided_{v}"] is None],
                   "later_than_N2_by_over_1_frame": [r["take"] for r in rs if r["decided_N2"] is not None
-                                                    and r[f"decided_{v}"] > r["decided_N2"] + 1.5 / FPS]}
+                                                    and r[f"decided_{v}"] > r["decided_N2"] + 1.5 / FPS],
+                  "later_than_N2_by_over_6_frames": [r["take"] for r in rs if r["decided_N2"] is not None
+                                                     and r[f"decided_{v}"] > r["decided_N2"] + 6.5 / FPS]}
     return out
 
 
@@ -424,7 +432,8 @@ def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
     cfg = features_config()
     sounds = [(pl.start_s, pl.end_s) for pl in placed if pl.label != "speech"]
     out: dict[str, Any] = {"seconds": seconds, "rounds": rounds, "sounds": len(sounds),
-                           "frame_us": {v: [] for v in variants()}, "latency_ms": {}}
+                           "frame_us": {v: [] for v in variants()}, "latency_ms": {},
+                           "latency_ms_rounds": {v: [] for v in variants()}}   # (latency_ms: the last round's)
     for _ in range(rounds):
         for name, extra in variants().items():
             m = StreamingMfcc(SR, FPS, cfg, normalise=False)
@@ -446,18 +455,29 @@ def latency_rows(seconds: float, rounds: int) -> dict[str, Any]:
                 lat.append(None if not hit else (hit[0] - a) * 1e3)
             out["frame_us"][name].append(float(np.mean(times) * 1e6))
             out["latency_ms"][name] = lat
+            out["latency_ms_rounds"][name].append(lat)
     summ: dict[str, Any] = {}
     for name in variants():
         v = np.array([x for x in out["latency_ms"][name] if x is not None])
         summ[name] = {"found": int(v.size), "p50_ms": float(np.percentile(v, 50)) if v.size else None,
                       "p95_ms": float(np.percentile(v, 95)) if v.size else None,
                       "us_per_frame": float(np.median(out["frame_us"][name]))}
+        pooled = np.array([x for lat in out["latency_ms_rounds"][name] for x in lat if x is not None])
+        summ[name] |= {"found_pooled": int(pooled.size),   # every round's sounds, not only the last round's
+                       "p50_ms_pooled": float(np.percentile(pooled, 50)) if pooled.size else None,
+                       "p95_ms_pooled": float(np.percentile(pooled, 95)) if pooled.size else None}
     both = [(a, b) for a, b in zip(out["latency_ms"]["P"], out["latency_ms"]["N2"]) if a is not None and b is not None]
     if summ["P"]["p50_ms"] is not None and summ["N2"]["p50_ms"] is not None:
         summ["N2_minus_P_ms"] = {"p50": summ["N2"]["p50_ms"] - summ["P"]["p50_ms"],
                                  "p95": summ["N2"]["p95_ms"] - summ["P"]["p95_ms"],
                                  "per_sound_median": float(np.median([b - a for a, b in both])) if both else None,
                                  "per_sound_max": float(np.max([b - a for a, b in both])) if both else None}
+    for name in [v for v in variants() if v not in ("P", "N2")]:   # (e): a variant against N2, ms
+        diff = {}
+        for key in ("p50_ms", "p95_ms", "p50_ms_pooled", "p95_ms_pooled"):
+            if summ[name][key] is not None and summ["N2"][key] is not None:
+                diff[key.replace("_ms", "")] = summ[name][key] - summ["N2"][key]
+        summ[f"{name}_minus_N2_ms"] = diff
     out["summary"] = summ
     return out
 

@@ -31,7 +31,7 @@ LIVE_SCHEMA = Table({
                      "max_event_s": Field(float, gt=0.0), "floor_window_s": Field(float, gt=0.0),
                      "floor_percentile": Field(float, min=0.0, max=100.0),
                      "mute_s": _SECONDS, "gate_hold_s": _SECONDS, "mute_settle_s": _SECONDS,
-                     "level_s": Field(float, min=0.0, max=1.0)}),
+                     "level_s": Field(float, min=0.0, max=1.0), "floor_dip_s": _SECONDS}),
     "select": Table({"provisional_s": _SECONDS, "first_s": _SECONDS, "revise_s": _SECONDS, "settle_s": _SECONDS,
                      "bank_weight": Field(float, min=0.0),
                      "min_confidence": Field(float, min=0.0, max=1.0), "speech_prefix_gate": Field(bool)}),

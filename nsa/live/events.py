@@ -70,6 +70,14 @@ MUTE_SETTLE_S = 0.2
 # their harmonics, and a whole number of 60 fps frames, so a steady hum reads one value (first
 # principles, not tuned on any set: at 30 fps it is 3 frames, the 50 Hz cycle's length there too).
 LEVEL_S = 0.1
+# ``floor_dip_s``: how long of its history the level reader's floor has at or under it. A full floor
+# window has its floor_percentile (20 % of 2 s: 0.4 s) there; a young one (the stream's first seconds,
+# or after a restart) only 20 % of the few frames it holds, so a dip of babble 0.05-0.1 s long (all
+# talkers quiet at once) became the floor and the babble's return read on_db over it. 0.15 s: the
+# least that starts no event on 910 design noise clips, where 8-talker babble then comes no nearer
+# confirming on a young floor (1.5 dB under) than on a full one; more starts more voices later
+# (docs/results/real_voices.md, "Session 31: L"; opt-in, 0: off).
+FLOOR_DIP_S = 0.15
 
 
 @dataclass(frozen=True)
@@ -100,7 +108,7 @@ class EventDetector:
                  attack_s: float = 0.03, hangover_s: float = 1.0, min_event_s: float = 0.12,
                  max_event_s: float = 12.0, floor_window_s: float = 2.0, floor_percentile: float = 20.0,
                  mute_s: float = 0.0, gate_hold_s: float = GATE_HOLD_S, mute_settle_s: float = MUTE_SETTLE_S,
-                 level_s: float = 0.0):
+                 level_s: float = 0.0, floor_dip_s: float = 0.0):
         if not on_db > off_db >= 0:
             raise InputError(f"expected on_db > off_db >= 0, got on_db={on_db}, off_db={off_db}",
                              field="detect")
@@ -109,6 +117,9 @@ class EventDetector:
                              f"{gate_hold_s}, {mute_settle_s}", field="detect")
         if not (np.isfinite(level_s) and 0 <= level_s <= 1.0):
             raise InputError(f"expected 0 <= level_s <= 1 s, got {level_s!r}", field="detect.level_s")
+        if not (np.isfinite(floor_dip_s) and 0 <= floor_dip_s <= floor_window_s):
+            raise InputError(f"expected 0 <= floor_dip_s <= floor_window_s ({floor_window_s} s), got {floor_dip_s!r}",
+                             field="detect.floor_dip_s")
         # push() is fed the band level too (``band_level``/``StreamingLevel``): it confirms the events
         self.reads_level = level_s > 0
         self.smooth = 1  # frames in the level's power mean (the frame alone: the plain detector)
@@ -120,6 +131,7 @@ class EventDetector:
         self.max_event = int(round(max_event_s * fps))
         self.floor_percentile = float(floor_percentile)
         self._hist = np.zeros(max(8, int(round(floor_window_s * fps))))
+        self.dip = 0  # frames of history the floor must have at or under it (the level reader's floor_dip_s)
         self.mute = 0 if mute_s <= 0 else max(1, int(round(mute_s * fps)))
         self.gate_hold = int(round(gate_hold_s * fps)) if self.mute else 0
         self.settle = int(round(mute_settle_s * fps)) if self.mute else 0
@@ -130,7 +142,8 @@ class EventDetector:
             self.reader = LevelReader(level_s, fps=fps, on_db=on_db, off_db=off_db, attack_s=attack_s,
                                       hangover_s=hangover_s, min_event_s=min_event_s, max_event_s=max_event_s,
                                       floor_window_s=floor_window_s, floor_percentile=floor_percentile,
-                                      mute_s=mute_s, gate_hold_s=gate_hold_s, mute_settle_s=mute_settle_s)
+                                      mute_s=mute_s, gate_hold_s=gate_hold_s, mute_settle_s=mute_settle_s,
+                                      floor_dip_s=floor_dip_s)
             # an event is confirmed up to its whole length after its onset: the preroll holds it
             self.lookback = max(self.lookback, self.max_event)
         self.reset()
@@ -249,7 +262,10 @@ class EventDetector:
         h[self._n_hist % len(h)] = e
         self._n_hist += 1
         k = min(self._n_hist, len(h))
-        self.floor_db = float(np.percentile(h[:k], self.floor_percentile))
+        q = self.floor_percentile
+        if self.dip > 1:  # at least ``dip`` frames at or under the floor (all k of them while k <= dip)
+            q = max(q, 100.0 * min(1.0, (self.dip - 1) / max(k - 1, 1)))
+        self.floor_db = float(np.percentile(h[:k], q))
 
     def push(self, log_energy: float, silent: bool = False, level: float | None = None) -> str | None:
         """One frame: ``log_energy`` (column 0), ``silent`` (digital silence), ``level`` (the band
@@ -372,11 +388,15 @@ class LevelReader(EventDetector):
     frame 0. What a detector with ``level_s`` confirms its events with (``EventDetector.reader``);
     on its own it starts many clips that begin inside a sound later than the plain detector."""
 
-    def __init__(self, level_s: float = LEVEL_S, **settings: float):
+    def __init__(self, level_s: float = LEVEL_S, floor_dip_s: float = 0.0, **settings: float):
         super().__init__(**settings)
         if not (np.isfinite(level_s) and 0 < level_s <= 1.0):
             raise InputError(f"expected 0 < level_s <= 1 s, got {level_s!r}", field="detect.level_s")
+        if not (np.isfinite(floor_dip_s) and 0 <= floor_dip_s <= len(self._hist) / self.fps):
+            raise InputError(f"expected 0 <= floor_dip_s <= floor_window_s, got {floor_dip_s!r}",
+                             field="detect.floor_dip_s")
         self.smooth = max(1, int(round(level_s * self.fps)))
+        self.dip = int(round(floor_dip_s * self.fps))
         # a stream that starts inside a sound: learnt within the floor's first window
         self.start_window = len(self._hist) if self.smooth > 1 else 0
         # (a smoothed onset lies up to smooth - 1 frames before its run: the raw level's first frame)

@@ -169,10 +169,17 @@ def test_hum_and_babble_start_no_event_on_the_level(kind: str, dbfs: float, seed
 
 @pytest.mark.xfail(strict=True, reason="8-talker babble whose talkers are all silent in the stream's first "
                    "0.1 s: the level reader's first floor is that dip, and the babble after it lies 10 dB over "
-                   "it (real_voices.md, Session 28: L)")
+                   "it (real_voices.md, Session 28: L); the shipped config's floor_dip_s is 0 (N4 opt-in: "
+                   "test_events_young_floor.py, Session 31: L)")
 def test_babble_silent_at_the_streams_start_starts_no_event() -> None:
+    """The reader with the shipped ``[detect] floor_dip_s`` (a young floor that a dip shorter than it
+    cannot set: N4, test_events_young_floor.py) starts no event on it."""
+    from nsa.live.config import LiveConfig
+
     x = _noise("babble8", 10.0, -30.0, np.random.default_rng([101, 30]))
-    assert _reader_events(x) == []
+    cfg = features_config()
+    level = band_level(x, SR, FPS, len(mfcc(x, SR, FPS, config=cfg, raw=True)), cfg)
+    assert detect_events(level, _reader(floor_dip_s=LiveConfig.load().detect.get("floor_dip_s", 0.0))) == []
 
 
 @settings(derandomize=True, max_examples=25, deadline=None)
