@@ -15,7 +15,10 @@ at run time (session 31, C's review of session 30: a pty in a fixture of an unli
 the parallel pass unseen): a test not marked serial that opens a pty (os.openpty) or starts
 PulseAudio in the test process fails at its teardown, naming what it opened. SCHED_FIFO is not
 guarded: every live output raises its frame loop to SCHED_FIFO where allowed, paced or not, and an
-unpaced run does not wait on the wall clock; the paced ones are caught by their words.
+unpaced run does not wait on the wall clock; the paced ones are caught by their words. Neither sees
+a pty opened in a child process (a spawned server, an ``nsa servo simulate`` subprocess): the word
+``ChainProcess`` covers the one helper that does that today; a new one under another name needs
+its word here or its module listed.
 This module is a pytest plugin (tests/conftest.py registers it); tests/test_serial.py checks the
 list against the tree and runs both on new modules.
 """
@@ -200,6 +203,8 @@ def _audit(event: str, args: tuple[Any, ...]) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    # A spy, not a fake (STYLE's counter-example is a module global replaced to fake hardware): it
+    # calls the real os.openpty and only notes the call; put back at unconfigure.
     global _ROOT
     _ROOT = config.rootpath.resolve()
     _file_scanned.cache_clear()
