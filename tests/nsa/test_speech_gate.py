@@ -9,6 +9,8 @@ an event shorter than a prefix is never asked about it; its file round-trips."""
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -82,6 +84,10 @@ def test_varied_laughs_among_the_non_speech_keep_them_ungated(seed: int) -> None
     randomised = SpeechGate(FPS, alpha=0.05).fit(X + Xv, y + [False] * len(Xv), g + [f"S{i % 30}" for i in range(60)])
     fresh = [_varied_laugh(rng) for _ in range(60)]
     talking = [_event(rng, True) for _ in range(60)]
+    assert steady.feature_key() == randomised.feature_key()
+    shared: dict[tuple[tuple[int, ...], bytes], np.ndarray] = {}
+    for gate in (steady, randomised):
+        _features_once(gate, shared)
     rate = {name: (np.mean([gate.is_speech(A) for A in fresh]), np.mean([gate.is_speech(A) for A in talking]))
             for name, gate in (("steady", steady), ("randomised", randomised))}
     print(f"[gate] varied laughs / speech gated: {rate}")
@@ -212,11 +218,33 @@ def test_held_out_speaker_talking_is_gated_and_laughing_is_not(world_gate, tmp_p
 PREFIXES = (0.4, 0.6, 0.8)
 
 
+def _features_once(gate: SpeechGate, seen: dict[tuple[tuple[int, ...], bytes], np.ndarray] | None = None) -> None:
+    """Each distinct event's features computed once (by content: the same numbers, bit for bit),
+    shared through ``seen`` by gates of one ``feature_key``. The prefix gate's sticking check asks
+    gated_at of every growing copy of an event, and each asks for the same few prefixes again
+    (~2400 feature computations of ~240 distinct prefixes); two gates scored on one set compute
+    each event's features twice."""
+    seen = {} if seen is None else seen
+    compute = gate.features
+
+    def features(A: np.ndarray) -> np.ndarray:
+        a = np.ascontiguousarray(A, dtype=float)
+        key = (a.shape, hashlib.sha256(a.data).digest())
+        if key not in seen:
+            seen[key] = compute(A)
+        return seen[key]
+
+    gate.features = features  # type: ignore[method-assign]
+
+
 @pytest.fixture(scope="module")
 def toy_gate():
     rng = np.random.default_rng(5)
     print("[seed] toy prefix gate: numpy default_rng(5)")
-    return PrefixGate(FPS, alpha=0.05, prefixes_s=PREFIXES, min_nuclei=1).fit(*_toy_set(rng, 50)), rng
+    gate = PrefixGate(FPS, alpha=0.05, prefixes_s=PREFIXES, min_nuclei=1).fit(*_toy_set(rng, 50))
+    for one in gate.gates_:
+        _features_once(one)
+    return gate, rng
 
 
 def test_talkers_gated_early_targets_within_budget_and_a_gated_prefix_sticks(toy_gate) -> None:
