@@ -385,7 +385,11 @@ def select_channels(available: Sequence[str], wanted: Sequence[str], path: Path 
         hits = [c for c in available if fnmatch.fnmatchcase(c, w)] if any(ch in w for ch in "*?[") \
             else ([w] if w in available else [])
         if not hits:
-            raise InputError(f"missing column {w!r}; the file has {list(available)}", path=path, field=w)
+            # the same name or pattern in another case matches: say so first (patterns match with case)
+            other_case = [c for c in available if fnmatch.fnmatch(c.lower(), w.lower())]
+            hint = (f" (names and patterns match with case; in another case it matches {other_case[:3]}"
+                    f"{'...' if len(other_case) > 3 else ''})") if other_case else ""
+            raise InputError(f"missing column {w!r}{hint}; the file has {list(available)}", path=path, field=w)
         out += [h for h in hits if h not in out]
     return out
 

@@ -171,3 +171,21 @@ def test_a_time_column_in_other_units_is_named(tmp_path) -> None:
     path.write_text("".join(line for line in lines if not line.startswith("#")))
     with pytest.raises(InputError, match=r"\(a time column 'time_ms': nsa reads 'time_s', in seconds\)"):
         load_markers(path)
+
+
+def test_a_channel_pattern_in_the_wrong_case_is_told_so(tmp_path) -> None:
+    """The EMA manifest's channels `*_X *_Y *_Z` for a file of TR_x ... columns: 'missing column
+    '*_X'' and all 48 columns listed; the case was the problem."""
+    from nsa.io.mocap import read_tracks
+
+    path = tmp_path / "ema.csv"
+    path.write_text("time_s,TR_x,TR_y,TB_x,TB_y\n" + "".join(f"{i / 100:.2f},1,2,3,4\n" for i in range(10)))
+    assert read_tracks(path, columns=["*_x"]).names == ("TR_x", "TB_x")
+    with pytest.raises(InputError) as e:
+        read_tracks(path, columns=["*_X"])
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: *_X: missing column '*_X' (names and patterns match with "
+                                              "case; in another case it matches ['TR_x', 'TB_x'])"), msg
+    with pytest.raises(InputError) as e:  # nothing in any case: no such claim
+        read_tracks(path, columns=["JAW_*"])
+    assert "another case" not in str(e.value)
