@@ -81,11 +81,12 @@ def _dipped(talkers: int, dbfs: float, seed: int, dip_s: float, dip_len_s: float
 
 @settings(derandomize=True, max_examples=30, deadline=None)
 @given(talkers=st.sampled_from([8, 12]), dbfs=st.integers(-60, -30), seed=st.integers(0, 2 ** 16),
-       dip_s=st.floats(0.0, 1.8), dip_len_s=st.floats(0.03, 0.1))
+       dip_s=st.floats(LEVEL_S, 1.8), dip_len_s=st.floats(0.03, 0.1))
 def test_babble_with_a_dip_in_its_first_seconds_starts_no_event(talkers: int, dbfs: int, seed: int,
                                                                  dip_s: float, dip_len_s: float) -> None:
     """Any babble, level and seed, every talker quiet for 0.03-0.1 s anywhere in the floor's first
-    window: no event under N4, batch or streamed (the streamed level is the batch one)."""
+    window after one level window of babble: no event under N4, batch or streamed (the streamed level
+    is the batch one). (A stream that starts in the quiet is the xfail below: the babble's start.)"""
     print(f"talkers {talkers} dbfs {dbfs} seed {seed} dip at {dip_s:.3f} s for {dip_len_s:.3f} s")
     x = _dipped(talkers, float(dbfs), seed, dip_s, dip_len_s)
     column, level = _inputs(x)
@@ -94,6 +95,14 @@ def test_babble_with_a_dip_in_its_first_seconds_starts_no_event(talkers: int, db
     streamed = np.concatenate([m.push(x[i:i + 256]) for i in range(0, len(x), 256)] + [m.flush()])
     det = EventDetector(fps=FPS, **N4)
     assert [det.push(c, False, v) for c, v in zip(column, streamed)].count("onset") == 0
+
+
+@pytest.mark.xfail(strict=True, reason="a stream that starts quiet (every talker silent for its first 0.1 s, "
+                   "the level at the -70 dBFS pin) and then babble: the babble's start is a 40 dB rise, an event "
+                   "under N2 and N4 alike (found by session 31's (f); real_voices.md, Session 31: L)")
+def test_babble_after_a_quiet_start_starts_no_event() -> None:
+    column, level = _inputs(_dipped(8, -30.0, 0, 0.0, 0.094))
+    assert detect_events(column, EventDetector(fps=FPS, **N4), level=level) == []
 
 
 def test_n2_starts_events_on_the_dipped_babble_the_property_test_draws() -> None:
