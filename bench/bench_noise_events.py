@@ -1,7 +1,8 @@
 """A room's noise and the event detector (issue 9: "a noise-only clip animates nothing"): the plain
 detector (P: the features' column 0, frame by frame) against the confirmed detector (N2: ``[detect]
-level_s``: P's events, announced only once the band level, a power mean over 0.1 s, confirms them),
-in one run.
+level_s``: P's events, announced only once the band level, a power mean over 0.1 s, confirms them)
+and N4 (N2 whose level reader's floor has ``floor_dip_s`` of its history at or under it: "Session 31:
+L"), in one run.
 
 Parts (the lead's pre-registered rules: docs/results/real_voices.md "Session 28: L" (N, session 28's
 level reader as the detector) and "Session 29: L" (N2)):
