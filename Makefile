@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-parallel bench install clean
+.PHONY: demo test test-one-pass bench install clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -18,19 +18,18 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/nsa demo --out out/demo
 
+# The suite in two passes (docs/TESTING.md): every test that does not run against the wall clock on
+# two pytest-xdist workers, a module's tests on one worker (its module fixtures built once); then
+# the ones marked serial (tests/realtime.py) alone. Both run; the target fails when either does.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
-
-# The same suite in two passes (docs/TESTING.md): the tests that do not run against the wall clock
-# on two workers, a module's tests on one worker (its module fixtures built once); then the ones
-# marked serial alone. Both run; the target fails when either does. Not yet `make test`: a worker
-# crashes today on a report holding a non-UTF-8 file name (docs/TESTING.md, Session 30: T); after
-# that fix, three green runs in a row on the 2-core machine.
-test-parallel: $(STAMP)
 	@status=0; \
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not serial" || status=$$?; \
 	$(BIN)/python -m pytest -q -m serial || status=$$?; \
 	exit $$status
+
+# The same suite in one pass, one test at a time (what `make test` was before session 31).
+test-one-pass: $(STAMP)
+	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/nsa bench --json out/bench.json

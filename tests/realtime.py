@@ -1,6 +1,6 @@
 """Which tests run against the wall clock, and so run in the suite's serial pass.
 
-`make test-parallel` runs the suite in two passes: every test not marked ``serial`` on two xdist workers
+`make test` runs the suite in two passes: every test not marked ``serial`` on two xdist workers
 (``pytest -n 2 -m "not serial"``), then the ``serial`` ones alone (``pytest -m serial``). A test is
 serial when its outcome depends on getting a CPU when the wall clock says so: a servo chain behind
 a real pty (the tty layer hands packets over in real time), the frame loop at SCHED_FIFO, a paced

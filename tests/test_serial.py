@@ -1,4 +1,4 @@
-"""The serial pass gets the real-time tests (tests/realtime.py, docs/TESTING.md): `make test-parallel` runs
+"""The serial pass gets the real-time tests (tests/realtime.py, docs/TESTING.md): `make test` runs
 ``-m "not serial"`` on two workers and ``-m serial`` alone, so a real-time test that lost its mark
 would run beside another test, and a listed module that was renamed would lose its tests' mark."""
 
