@@ -89,20 +89,26 @@ def test_real_nonverbal_audio_gives_finite_in_range_motion(shared_data, small_ba
     assert res["clips"] == 12 and res["all_finite"] and res["all_in_range"]
 
 
-def test_one_take_per_cell_prints_dashes_and_why(small_corpus, tmp_path, capsys):
-    """A researcher's set with one take per performer x action: T1/T2 have nothing to hold out.
-    The console says so and prints "–" as the Markdown does, not "nan" and "action accuracy nan%"."""
+def _one_take_per_cell(corpus, out) -> None:
+    """A manifest in ``out`` of take 1 of P01 and P02 in ``corpus``: one take per performer x
+    action, so T1/T2 have nothing to hold out."""
     import csv
 
-    from nsa.cli import main
-
-    rows = list(csv.DictReader((small_corpus / "manifest.csv").open()))
+    rows = list(csv.DictReader((corpus / "manifest.csv").open()))
     keep = [r for r in rows if r["take"] == "1" and r["performer"] in ("P01", "P02")]
-    with (tmp_path / "manifest.csv").open("w", newline="") as f:
+    with (out / "manifest.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         for r in keep:
-            w.writerow({**r, "audio": str(small_corpus / r["audio"]), "motion": str(small_corpus / r["motion"])})
+            w.writerow({**r, "audio": str(corpus / r["audio"]), "motion": str(corpus / r["motion"])})
+
+
+def test_one_take_per_cell_prints_dashes_and_why(small_corpus, tmp_path, capsys):
+    """A researcher's set with one take per performer x action: T1/T2 have nothing to hold out.
+    The console says so and prints "–" as the Markdown does, not "nan" and "action accuracy nan%"."""
+    from nsa.cli import main
+
+    _one_take_per_cell(small_corpus, tmp_path)
     capsys.readouterr()
     assert main(["eval", str(tmp_path), "--protocol", "quick", "--jobs", "1",
                  "--json", str(tmp_path / "e.json")]) == 0
@@ -122,19 +128,12 @@ def test_one_take_per_cell_sweeps_k_without_numpys_empty_mean(small_corpus, tmp_
     """The K sweep scores T1's held-out takes; with one take per cell there are none, and each K
     printed numpy's "Mean of empty slice" and "invalid value" RuntimeWarnings (8 lines for the
     EMA pair of docs/CORPUS.md under `nsa eval`, C's first hour). Its mean is null, quietly."""
-    import csv
     import warnings
 
     from nsa.dataset import Dataset
     from nsa.research.evaluate import evaluate
 
-    rows = list(csv.DictReader((small_corpus / "manifest.csv").open()))
-    keep = [r for r in rows if r["take"] == "1" and r["performer"] in ("P01", "P02")]
-    with (tmp_path / "manifest.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in keep:
-            w.writerow({**r, "audio": str(small_corpus / r["audio"]), "motion": str(small_corpus / r["motion"])})
+    _one_take_per_cell(small_corpus, tmp_path)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         res = evaluate(Dataset.load(tmp_path), "quick", n_jobs=1)
