@@ -389,12 +389,9 @@ class LevelReader(EventDetector):
     on its own it starts many clips that begin inside a sound later than the plain detector."""
 
     def __init__(self, level_s: float = LEVEL_S, floor_dip_s: float = 0.0, **settings: float):
-        super().__init__(**settings)
+        super().__init__(floor_dip_s=floor_dip_s, **settings)  # (checks floor_dip_s)
         if not (np.isfinite(level_s) and 0 < level_s <= 1.0):
             raise InputError(f"expected 0 < level_s <= 1 s, got {level_s!r}", field="detect.level_s")
-        if not (np.isfinite(floor_dip_s) and 0 <= floor_dip_s <= len(self._hist) / self.fps):
-            raise InputError(f"expected 0 <= floor_dip_s <= floor_window_s, got {floor_dip_s!r}",
-                             field="detect.floor_dip_s")
         self.smooth = max(1, int(round(level_s * self.fps)))
         self.dip = int(round(floor_dip_s * self.fps))
         # a stream that starts inside a sound: learnt within the floor's first window
