@@ -175,41 +175,109 @@ def adapt_bank_features(bank: Any, clips: Sequence[tuple[np.ndarray, str | None]
 
 
 def adaptation_clips(folder: str | Path) -> list[tuple[Path, str | None]]:
-    """Audio files to adapt to: ``folder/<label>/*`` (labels outside ACTIONS are skipped: the bank
-    has no model of them), or files directly in ``folder`` (unlabelled)."""
-    from nsa.classify import AUDIO_EXTS
+    """Audio files to adapt to: ``folder/<label>/*`` (labels outside ACTIONS are skipped, said in a
+    warning: the bank has no model of them), or files directly in ``folder`` (unlabelled). A
+    sub-folder named like a label but not one (``Laugh/``, ``yawns/``, ``sneze/``) is an
+    InputError naming it: skipped, the user's clips of that action would be missing from the
+    adapted bank with only a warning to say so. Files nsa does not read are named in a warning
+    (``nsa.io.audio_folders.audio_files``)."""
+    from nsa.io.audio_folders import audio_files, label_near_miss, near_miss_message
 
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("not a folder of audio clips", path=folder)
     out: list[tuple[Path, str | None]] = []
-    for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
-        clips = [p for p in sorted(sub.iterdir()) if p.suffix.lower() in AUDIO_EXTS]
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        meant = label_near_miss(sub.name)
+        if meant is not None:
+            raise InputError(near_miss_message(sub.name, meant), path=sub)
+        clips = audio_files(sub)
         if sub.name in ACTIONS:
+            if not clips:
+                log.warning("%s: no clips in it: the bank's %s models are not adapted", sub, sub.name)
             out += [(p, sub.name) for p in clips]
         elif clips:  # said, not silently dropped: a user's cough/ or other/ is for the classifier
             log.warning("%s: skipping %s/ (%d clips): nsa adapt adapts the bank's %s models only; other "
                         "sounds belong in nsa enroll --from or nsa detect train --other", folder, sub.name,
                         len(clips), "/".join(ACTIONS))
-    out += [(p, None) for p in sorted(folder.iterdir()) if p.suffix.lower() in AUDIO_EXTS]
+    out += [(p, None) for p in audio_files(folder)]
     if not out:
         raise InputError(f"no audio clips in {'/'.join(ACTIONS)} sub-folders or in the folder "
                          "itself", path=folder)
     return out
 
 
+def unusable(samples: np.ndarray, sr: int, A: np.ndarray, fps: float, floor_dbfs: float) -> str | None:
+    """Why a clip (its ``samples`` at ``sr``, its front-end frames ``A``) teaches the bank nothing, or
+    None: fewer than 3 frames (no HMM path; 50 ms at 60 fps), or silence, every sample below the
+    front end's minimum floor ``floor_dbfs`` (``MfccConfig.min_floor_dbfs``, -70 dBFS: what the
+    front end reads as no sound), which adapted in would teach the action's models silence and,
+    stored in the bank, the classifier that silence is that action. Only the samples decide
+    silence: a clip trimmed to start on its loudest frame, or a steady sound, holds no frame above
+    its own tracked floor and is still a sound."""
+    if len(A) < 3:
+        return f"{1000 * len(samples) / sr:.0f} ms long, shorter than 3 motion frames ({1000 * 3 / fps:.0f} ms)"
+    peak = float(np.max(np.abs(samples))) if len(samples) else 0.0
+    if peak < 10 ** (floor_dbfs / 20):
+        said = f"peaks at {20 * np.log10(peak):.0f} dBFS" if peak > 0 else "every sample is zero"
+        return f"silence ({said}, below the front end's {floor_dbfs:g} dBFS floor)"
+    return None
+
+
+def classifier_note(adapted: Any) -> tuple[list[str], str | None]:
+    """The actions the adapted bank's default classifier learns from the user's clips (what
+    replay and live use without a profile), and a warning when that is not every action of the
+    bank: it learns an action from ``MIN_CLIPS`` labelled clips and needs two such actions, else
+    it stays the default classifier of synthetic voices (the clips change only the likelihoods);
+    when it does learn some, it knows only those, so the others' sounds are called one of them."""
+    from nsa.hmm.bank_classifier import MIN_CLIPS, adaptation_clips as classifier_clips, bank_actions
+
+    learnt = sorted(set(classifier_clips(adapted)[1]))
+    if adapted.adaptation is None:  # no labelled clips: nothing for the classifier to learn
+        return learnt, None
+    missing = [a for a in bank_actions(adapted) if a not in learnt]
+    if not missing:
+        return learnt, None
+    labels = list(adapted.adaptation.labels)
+    have = ", ".join(f"{a} {labels.count(a)}" for a in missing)
+    if not learnt:
+        return learnt, (f"the classifier that chooses the action (replay and live without a profile) learns your "
+                        f"clips only when two actions or more have {MIN_CLIPS} clips each (here: {have}): this "
+                        "bank keeps the default classifier of synthetic voices")
+    return learnt, (f"the classifier that chooses the action (replay and live without a profile) learns "
+                    f"{', '.join(learnt)} from your clips and only those: a {' or '.join(missing)} will be called "
+                    f"one of them (clips: {have}; it needs {MIN_CLIPS} of an action to learn it)")
+
+
 def adapt_bank(bank: Any, folder: str | Path, relevance: float = RELEVANCE,
                n_iter: int = N_ITER) -> tuple[Any, dict[str, Any]]:
-    """``nsa adapt``: the bank adapted to the clips of ``folder`` and a summary."""
+    """``nsa adapt``: the bank adapted to the clips of ``folder`` and a summary. A clip that
+    cannot be read is an InputError naming it; one that teaches nothing (``unusable``) is skipped,
+    named in a warning and in the summary's ``skipped``."""
     from nsa.io.audio import load_audio
 
     t0 = time.perf_counter()
     files = adaptation_clips(folder)
-    clips = [(bank.audio_features(load_audio(p, bank.sr).samples), lab) for p, lab in files]
-    clips = [(A, lab) for A, lab in clips if len(A) >= 3]
+    clips, skipped = [], []
+    for p, lab in files:
+        audio = load_audio(p, bank.sr)
+        A = bank.audio_features(audio.samples)
+        why = unusable(audio.samples, audio.sr, A, bank.fps, bank.features.min_floor_dbfs)
+        if why is None:
+            clips.append((A, lab))
+        else:
+            log.warning("%s: skipped: %s", p, why)
+            skipped.append({"clip": str(p), "why": why})
+    if not clips:
+        raise InputError(f"none of the {len(files)} clips can be adapted to (each skipped, said above)",
+                         path=folder)
     adapted = adapt_bank_features(bank, clips, relevance, n_iter)
+    learnt, note = classifier_note(adapted)
+    if note is not None:
+        log.warning("%s: %s", folder, note)
     summary = {"clips": len(clips), "labelled": sum(lab is not None for _, lab in clips),
                "models_adapted": sum("adapted" in e.meta for e in adapted.entries.values()),
-               "relevance": relevance, "n_iter": n_iter,
+               "relevance": relevance, "n_iter": n_iter, "skipped": skipped,
+               "classifier_actions": learnt,
                "seconds": round(time.perf_counter() - t0, 3)}
     return adapted, summary

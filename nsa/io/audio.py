@@ -31,8 +31,10 @@ BLOCK_FRAMES = 1 << 16
 # without a word, where libsndfile's refusal is what a user needs.
 FFMPEG_SUFFIXES = (".m4a", ".mp4", ".aac", ".3gp", ".amr", ".webm")
 # Every file suffix load_audio reads (libsndfile >= 1.1 decodes MP3 and Opus in OGG); the commands
-# that take a folder of clips pick these up.
-READ_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3") + FFMPEG_SUFFIXES
+# that take a folder of clips pick these up. AIFF (a Mac's recorder, GarageBand, Logic) and .opus
+# (Ogg Opus under its own suffix: a messenger's voice note) are libsndfile's too: without them here
+# a folder's .aiff and .opus clips were left out without a word.
+READ_SUFFIXES = (".wav", ".flac", ".ogg", ".opus", ".mp3", ".aiff", ".aif") + FFMPEG_SUFFIXES
 
 
 @dataclass(frozen=True)
@@ -185,7 +187,7 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
         # (libsndfile's "Error opening b'/the/path': " repeats the path the line starts with)
         why = str(e).split("': ", 1)[-1] if str(e).startswith("Error opening") else str(e)
         target = f"{path.stem}-converted.wav" if path.suffix.lower() == ".wav" else f"{path.stem}.wav"
-        raise InputError(f"cannot read audio ({why}); expected WAV, FLAC, OGG (Vorbis or Opus), MP3 or "
+        raise InputError(f"cannot read audio ({why}); expected WAV, FLAC, OGG (Vorbis or Opus), MP3, AIFF or "
                          f"{'/'.join(x[1:].upper() for x in FFMPEG_SUFFIXES)}: convert it first, e.g. "
                          f"ffmpeg -i '{path.name}' '{target}'", path=path) from e
     data = np.concatenate(blocks) if blocks else np.zeros((0, channels), np.float32)

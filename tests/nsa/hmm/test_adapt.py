@@ -4,6 +4,8 @@ relevance changes nothing, and the adapted bank is an ordinary bank file."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
@@ -114,7 +116,163 @@ def test_a_folder_that_is_not_an_action_is_said_to_be_skipped(small_bank, tmp_pa
         _, summary = adapt_bank(small_bank, tmp_path)
     assert summary["clips"] == summary["labelled"] == 1
     said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
-    assert len(said) == 1 and "skipping cough/ (1 clips)" in said[0] and "--other" in said[0], said
+    skips = [m for m in said if "skipping" in m]
+    assert len(skips) == 1 and "skipping cough/ (1 clips)" in skips[0] and "--other" in skips[0], said
+    # and the one laugh clip teaches the classifier nothing: said too (test_the_classifier_...)
+    assert len(said) == 2 and "keeps the default classifier" in said[1], said
+
+
+def _noise_burst(rng, sr: int = 48000, seconds: float = 1.0, level: float = 0.05) -> np.ndarray:
+    """A sound with an onset: quiet, then a burst of noise, then quiet (a clip as a user trims it)."""
+    x = rng.normal(0, level / 100, int(sr * seconds))
+    a, b = int(0.3 * sr * seconds), int(0.7 * sr * seconds)
+    x[a:b] += rng.normal(0, level, b - a)
+    return x.astype(np.float32)
+
+
+@pytest.mark.parametrize("name,meant", [("Laugh", "laugh"), ("yawns", "yawn"), ("crying", "cry"),
+                                        ("sneze", "sneeze"), ("SNEEZE", "sneeze")])
+def test_a_label_folder_named_nearly_right_is_an_error_naming_it(small_bank, tmp_path, name, meant) -> None:
+    """`yawns/` was skipped as a sound that is none of the actions (a warning sending the user to
+    `nsa enroll`): the adapted bank lacked the user's yawns. Now one line naming the folder, nothing written."""
+    import soundfile as sf
+
+    from nsa.errors import InputError
+
+    rng = np.random.default_rng(1)
+    print("[seed] 1")
+    for label in ("laugh", name):
+        (tmp_path / label).mkdir()
+        sf.write(tmp_path / label / "a.wav", _noise_burst(rng), 48000)
+    with pytest.raises(InputError) as e:
+        adapt_bank(small_bank, tmp_path)
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and str(tmp_path / name) in msg and f"rename it {meant}/" in msg, msg
+
+
+def test_what_is_not_a_label_is_no_near_miss() -> None:
+    from nsa.io.audio_folders import label_near_miss
+
+    for name in ("laugh", "cry", "sneeze", "yawn", "other", "cough", "snore", "sigh", "breath", "dawn", "yarn",
+                 "crickets", "crash", "speech", "music", "knock"):
+        assert label_near_miss(name) is None, name
+
+
+def test_files_that_are_not_clips_are_named_and_hidden_ones_ignored(small_bank, tmp_path, caplog) -> None:
+    """A notes.txt was left out without a word; macOS's `._a.wav` twin (4 KB of metadata under a .wav
+    name, beside every file it copies to a stick) stopped the run as an unreadable WAV."""
+    import logging
+
+    import soundfile as sf
+
+    rng = np.random.default_rng(2)
+    print("[seed] 2")
+    (tmp_path / "laugh").mkdir()
+    sf.write(tmp_path / "laugh" / "a.wav", _noise_burst(rng), 48000)
+    (tmp_path / "laugh" / "._a.wav").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))
+    (tmp_path / "laugh" / ".DS_Store").write_bytes(bytes(16))
+    (tmp_path / "laugh" / "notes.txt").write_text("my laughs")
+    (tmp_path / "laugh" / "take.caf").write_bytes(bytes(64))
+    with caplog.at_level(logging.WARNING, logger="nsa"):
+        _, summary = adapt_bank(small_bank, tmp_path)
+    assert summary["clips"] == summary["labelled"] == 1 and summary["skipped"] == []
+    said = [r.getMessage() for r in caplog.records if "not audio nsa reads" in r.getMessage()]
+    assert len(said) == 1 and "2 file(s)" in said[0] and "notes.txt" in said[0] and "take.caf" in said[0], said
+    assert "._a.wav" not in said[0] and ".DS_Store" not in said[0]
+
+
+def test_a_silent_or_too_short_clip_is_skipped_and_named(small_bank, tmp_path, caplog) -> None:
+    """Three seconds of digital silence in laugh/ were adapted in as a laugh (and stored for the
+    classifier); a 20 ms click was dropped without a word (the summary counted one clip fewer)."""
+    import logging
+
+    import soundfile as sf
+
+    from nsa.errors import InputError
+
+    rng = np.random.default_rng(3)
+    print("[seed] 3")
+    (tmp_path / "laugh").mkdir()
+    sf.write(tmp_path / "laugh" / "a.wav", _noise_burst(rng), 48000)
+    sf.write(tmp_path / "laugh" / "silence.wav", np.zeros(3 * 48000, np.float32), 48000)
+    sf.write(tmp_path / "laugh" / "hiss.wav", rng.normal(0, 10 ** (-75 / 20) / 3, 48000).astype(np.float32), 48000)
+    sf.write(tmp_path / "laugh" / "click.wav", (0.3 * rng.standard_normal(320)).astype(np.float32), 16000)
+    with caplog.at_level(logging.WARNING, logger="nsa.hmm.adapt"):
+        adapted, summary = adapt_bank(small_bank, tmp_path)
+    assert summary["clips"] == summary["labelled"] == 1
+    why = {Path(s["clip"]).name: s["why"] for s in summary["skipped"]}
+    assert set(why) == {"silence.wav", "hiss.wav", "click.wav"}, why
+    assert "every sample is zero" in why["silence.wav"] and "below the front end's -70 dBFS" in why["hiss.wav"]
+    assert "20 ms long" in why["click.wav"]
+    said = " ".join(r.getMessage() for r in caplog.records)
+    assert all(str(tmp_path / "laugh" / n) in said for n in why), said
+    assert adapted.adaptation is not None and len(adapted.adaptation.labels) == 1  # the silence is not stored
+    for n in ("a.wav",):
+        (tmp_path / "laugh" / n).unlink()
+    with pytest.raises(InputError, match="none of the 3 clips can be adapted to"):
+        adapt_bank(small_bank, tmp_path)
+
+
+def test_a_steady_or_tightly_trimmed_sound_is_not_called_silence(small_bank, tmp_path) -> None:
+    """Only the samples decide silence: a clip that starts on its loudest frame, or a steady noise,
+    has no frame above its own tracked floor and is still adapted to."""
+    import soundfile as sf
+
+    rng = np.random.default_rng(4)
+    print("[seed] 4")
+    (tmp_path / "laugh").mkdir()
+    decay = (rng.normal(0, 0.2, 48000) * np.exp(-np.arange(48000) / 8000)).astype(np.float32)
+    sf.write(tmp_path / "laugh" / "trimmed.wav", decay, 48000)
+    sf.write(tmp_path / "laugh" / "steady.wav", rng.normal(0, 0.05, 48000).astype(np.float32), 48000)
+    _, summary = adapt_bank(small_bank, tmp_path)
+    assert summary["clips"] == 2 and summary["skipped"] == []
+
+
+@pytest.mark.parametrize("counts,learnt", [({"laugh": 3, "sneeze": 3}, ["laugh", "sneeze"]),
+                                           ({"laugh": 3, "sneeze": 1}, []),
+                                           ({"laugh": 4}, [])])
+def test_the_user_is_told_when_the_classifier_does_not_learn_their_clips(small_bank, tmp_path, caplog,
+                                                                         counts, learnt) -> None:
+    """The classifier replay and live use learns a user's clips only with 3 of each of two actions;
+    with a laugh folder of 8 and one cry the adapted bank kept the synthetic-voice classifier, and
+    a user's own laugh replayed as a cry with nothing said."""
+    import logging
+
+    import soundfile as sf
+
+    from nsa.hmm.bank_classifier import adaptation_clips as classifier_clips
+
+    rng = np.random.default_rng(5)
+    print("[seed] 5")
+    for label, n in counts.items():
+        (tmp_path / label).mkdir()
+        for i in range(n):
+            sf.write(tmp_path / label / f"{i}.wav", _noise_burst(rng), 48000)
+    with caplog.at_level(logging.WARNING, logger="nsa.hmm.adapt"):
+        adapted, summary = adapt_bank(small_bank, tmp_path)
+    assert summary["classifier_actions"] == learnt == sorted(set(classifier_clips(adapted)[1]))
+    said = [r.getMessage() for r in caplog.records if "classifier" in r.getMessage()]
+    if learnt:
+        assert said == []
+    else:
+        have = ", ".join(f"{a} {counts.get(a, 0)}" for a in ("laugh", "sneeze"))
+        assert len(said) == 1 and "keeps the default classifier" in said[0] and f"(here: {have})" in said[0], said
+
+
+def test_an_empty_label_folder_is_said(small_bank, tmp_path, caplog) -> None:
+    import logging
+
+    import soundfile as sf
+
+    rng = np.random.default_rng(6)
+    print("[seed] 6")
+    (tmp_path / "laugh").mkdir()
+    (tmp_path / "sneeze").mkdir()
+    sf.write(tmp_path / "laugh" / "a.wav", _noise_burst(rng), 48000)
+    with caplog.at_level(logging.WARNING, logger="nsa.hmm.adapt"):
+        adapt_bank(small_bank, tmp_path)
+    said = [r.getMessage() for r in caplog.records if "no clips in it" in r.getMessage()]
+    assert len(said) == 1 and str(tmp_path / "sneeze") in said[0] and "sneeze models are not adapted" in said[0]
 
 
 def test_speaker_normalisation_removes_a_fixed_filter_and_keeps_the_energy(small_bank, rng) -> None:
@@ -185,3 +343,34 @@ def test_speaker_normalisation_lets_map_learn_the_action_not_the_microphone(smal
     m = next(iter(small_bank.entries.values())).model
     A = test[0][0]
     np.testing.assert_allclose(ml_bias(m, A + mic["laugh"]) - ml_bias(m, A), mic["laugh"], atol=1e-6)
+
+
+def test_nsa_adapt_json_has_the_documented_keys_and_a_bad_folder_writes_nothing(small_bank, tmp_path, capsys) -> None:
+    import json
+
+    import soundfile as sf
+
+    from nsa.cli import main
+    from tests.nsa.live.test_json_docs import _check, _section
+
+    rng = np.random.default_rng(7)
+    print("[seed] 7")
+    bank = small_bank.save(tmp_path / "bank.npz")
+    clips = tmp_path / "my clips ü"
+    for label, n in (("laugh", 3), ("sneeze", 3)):
+        (clips / label).mkdir(parents=True)
+        for i in range(n):
+            sf.write(clips / label / f"{i}.wav", _noise_burst(rng), 48000)
+    sf.write(clips / "laugh" / "silence.wav", np.zeros(48000, np.float32), 48000)
+    capsys.readouterr()
+    assert main(["-q", "adapt", str(bank), str(clips), "-o", str(tmp_path / "out.npz"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    _check(doc, _section("`nsa adapt"), "nsa adapt")
+    assert doc["clips"] == 6 and doc["classifier_actions"] == ["laugh", "sneeze"]
+    assert [Path(s["clip"]).name for s in doc["skipped"]] == ["silence.wav"]
+    (clips / "laugh").rename(clips / "Laughs")
+    assert main(["-q", "adapt", str(bank), str(clips), "-o", str(tmp_path / "out2.npz")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Laughs" in err and "rename it laugh/" in err, err
+    assert not (tmp_path / "out2.npz").exists() and sorted(p.name for p in tmp_path.iterdir()) == [
+        "bank.npz", "my clips ü", "out.npz"]

@@ -131,7 +131,7 @@ def test_a_format_nsa_cannot_read_says_how_to_convert_it(tmp_path) -> None:
         load_audio(clip)
     msg = str(e.value)
     assert len(msg.splitlines()) == 1 and str(clip) in msg
-    assert "WAV, FLAC, OGG (Vorbis or Opus), MP3 or M4A/MP4/AAC/3GP/AMR/WEBM" in msg
+    assert "WAV, FLAC, OGG (Vorbis or Opus), MP3, AIFF or M4A/MP4/AAC/3GP/AMR/WEBM" in msg
     assert "ffmpeg -i 'Voice Memo 3.caf' 'Voice Memo 3.wav'" in msg
     _ffmpeg("-i", clip.name, "Voice Memo 3.wav", cwd=tmp_path)  # the command as said, in the clip's folder
     assert load_audio(tmp_path / "Voice Memo 3.wav").duration == pytest.approx(1.0, abs=0.05)
@@ -145,6 +145,26 @@ def test_folders_of_clips_take_phone_recordings(tmp_path) -> None:
     _ffmpeg("-f", "lavfi", "-i", "sine=frequency=440:duration=1", "-c:a", "aac", str(tmp_path / "laugh" / "a.m4a"))
     sf.write(tmp_path / "laugh" / "b.wav", _tone(16000, 0.5), 16000)
     assert [p.name for p, _ in adaptation_clips(tmp_path)] == ["a.m4a", "b.wav"]
+
+
+def test_folders_of_clips_take_aiff_and_opus_voice_notes(tmp_path, caplog) -> None:
+    """A Mac's AIFF and a messenger's .opus voice note are libsndfile's formats, but no folder command
+    picked them up: they were left out of `nsa adapt`'s count without a word."""
+    from nsa.hmm.adapt import adaptation_clips
+
+    (tmp_path / "laugh").mkdir()
+    x = _tone(48000, 0.5)
+    sf.write(tmp_path / "laugh" / "a.aiff", x, 48000, subtype="PCM_24")
+    sf.write(tmp_path / "laugh" / "b.AIF", x, 48000, format="AIFF", subtype="PCM_16")
+    sf.write(tmp_path / "laugh" / "c.opus", x, 48000, format="OGG", subtype="OPUS")
+    with caplog.at_level(logging.WARNING):
+        found = [p.name for p, _ in adaptation_clips(tmp_path)]
+    assert found == ["a.aiff", "b.AIF", "c.opus"] and not caplog.records, caplog.records
+    for name in found:
+        a = load_audio(tmp_path / "laugh" / name, 16000)
+        assert a.source_sr == 48000 and a.duration == pytest.approx(0.5, abs=0.01), name
+        spec = np.abs(np.fft.rfft(a.samples[1600:-1600]))
+        assert np.argmax(spec) * 16000 / (a.samples.size - 3200) == pytest.approx(440, abs=5), name
 
 
 def test_not_audio_and_missing(tmp_path) -> None:
