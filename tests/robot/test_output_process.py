@@ -61,8 +61,8 @@ class GoalChain(SimChain):
         return np.array([t for t, _ in rows]), np.array([q for _, q in rows]).reshape(len(rows), len(self.units))
 
 
-def goal_chain(rig) -> GoalChain:
-    chain = GoalChain.from_rig(rig)
+def goal_chain(rig, kind: type[GoalChain] = GoalChain) -> GoalChain:
+    chain = kind.from_rig(rig)
     chain.units = [(s.id, ServoUnits.for_servo(s, model_spec(s.model))) for s in rig.servos]
     return chain
 
@@ -286,19 +286,55 @@ class Teardown(threading.Thread):
         return 0.0 if self.woke is None or self.dead is None else self.dead - self.woke
 
 
+class TorqueOffChain(GoalChain):
+    """The chain, keeping when (CLOCK_MONOTONIC, as the bus would see it) the packet arrived that
+    left every servo torque-off after torque had been on."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.torque_off_at: float | None = None
+        self.torque_off = threading.Event()
+        self._was_on = False
+
+    def _handle(self, pkt):
+        out = super()._handle(pkt)
+        on = any(s.torque for s in self.servos.values())
+        self._was_on = self._was_on or on
+        if self._was_on and not on and self.torque_off_at is None:
+            self.torque_off_at = time.monotonic()
+            self.torque_off.set()
+        return out
+
+
+# The child's timeout runs from the parent's last heartbeat; once it has expired the child sees it
+# on its next tick (1 / output_hz = 10 ms) and writes torque off to the 18 servos. The margin is
+# what the SCHED_FIFO output process may take beyond the timeout on a loaded host: the slowest
+# seen was 0.12 s (0.42 s after the last beat, 60 runs beside two CPU hogs, session 32); the
+# bound stays where the test had it (1.0 s after a clock started one frame after the last beat).
+SILENT_MARGIN_S = 0.68
+
+
 def test_a_silent_parent_gets_the_servos_torque_off_after_the_heartbeat_timeout(rig):
-    chain = goal_chain(rig)
+    timeout_s = 0.3
+    chain = goal_chain(rig, TorqueOffChain)
+    assert isinstance(chain, TorqueOffChain)
     with PtyChain(chain, realtime=True) as pty:
-        gate = process_gate(rig, pty.path, heartbeat_timeout_s=0.3)
+        gate = process_gate(rig, pty.path, heartbeat_timeout_s=timeout_s)
         with gate:
             gate.output.start()
             neutral = np.array([s.neutral for s in rig.servos])
             for k in range(20):
                 gate.output.put(k, neutral)
                 time.sleep(1 / FPS)
-            t_silent = time.monotonic()
-            took = wait_for(lambda: torque_all_off(chain, rig), 3.0)   # nothing put, nothing checked
-            assert took is not None and 0.25 < time.monotonic() - t_silent < 1.0, took
+            # the last put's beat: the moment the child's timeout runs from (a clock started
+            # after the sleep above started late by however long this thread waited for a CPU)
+            last_beat = float(gate.output.ring.clk[0])
+            assert chain.torque_off.wait(3.0)   # nothing put, nothing checked
+            seen = time.monotonic()
+            off_after = chain.torque_off_at - last_beat
+            print(f"silent parent: torque off at the bus {off_after:.4f} s after the last beat "
+                  f"(seen here {seen - chain.torque_off_at:.4f} s later)")
+            assert timeout_s <= off_after < timeout_s + SILENT_MARGIN_S
             assert wait_for(lambda: not gate.output.proc.is_alive(), 3.0) is not None
             gate.output.poll_messages()
         assert gate.output.report["reason"].startswith("no heartbeat from the parent")
