@@ -27,7 +27,6 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from nsa.classify import AUDIO_EXTS
 from nsa.errors import InputError
 from nsa.live.events import EventDetector, clip_events
 from nsa.live.sources import ArraySource, Source
@@ -155,9 +154,14 @@ def folder_prompts(folder: str | Path) -> tuple[dict[str, list[Path]], list[Prom
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("not a folder of labelled clips (expected DIR/<label>/*.wav)", path=folder)
+    from nsa.io.audio_folders import audio_files, label_near_miss, near_miss_message
+
     clips: dict[str, list[Path]] = {}
-    for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
-        files = sorted(p for p in sub.iterdir() if p.suffix.lower() in AUDIO_EXTS)
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        meant = label_near_miss(sub.name)
+        if meant is not None:  # else yawns/ was enrolled as `other`: the profile learnt to reject the user's yawns
+            raise InputError(near_miss_message(sub.name, meant), path=sub)
+        files = audio_files(sub)
         if files:
             clips[sub.name] = files
     if not any(k in ACTIONS for k in clips):
