@@ -186,6 +186,12 @@ def adaptation_clips(folder: str | Path) -> list[tuple[Path, str | None]]:
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("not a folder of audio clips", path=folder)
+    named = folder.name if folder.name in ACTIONS else label_near_miss(folder.name)
+    if named is not None and not any(p.is_dir() for p in folder.iterdir()):
+        # `nsa adapt BANK my_clips/cry` reads as "these are cries"; its clips are unlabelled
+        log.warning("%s: clips directly in a folder are unlabelled (the bank picks each one's action), even in "
+                    "one named %s/; to adapt them as %s give the folder above it ('%s')", folder, folder.name,
+                    named, folder.parent)
     out: list[tuple[Path, str | None]] = []
     for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
         meant = label_near_miss(sub.name)
@@ -197,9 +203,11 @@ def adaptation_clips(folder: str | Path) -> list[tuple[Path, str | None]]:
                 log.warning("%s: no clips in it: the bank's %s models are not adapted", sub, sub.name)
             out += [(p, sub.name) for p in clips]
         elif clips:  # said, not silently dropped: a user's cough/ or other/ is for the classifier
-            log.warning("%s: skipping %s/ (%d clips): nsa adapt adapts the bank's %s models only; other "
-                        "sounds belong in nsa enroll --from or nsa detect train --other", folder, sub.name,
-                        len(clips), "/".join(ACTIONS))
+            # where such sounds do count: both read a sub-folder that is no action as `other` (so
+            # `detect train DIR --other DIR/other` would train these clips twice)
+            log.warning("%s: skipping %s/ (%d clips): nsa adapt adapts the bank's %s models only; "
+                        "nsa enroll --from '%s' and nsa detect train '%s' train such a folder as 'other' "
+                        "(sounds not animated)", folder, sub.name, len(clips), "/".join(ACTIONS), folder, folder)
     out += [(p, None) for p in audio_files(folder)]
     if not out:
         raise InputError(f"no audio clips in {'/'.join(ACTIONS)} sub-folders or in the folder "
@@ -276,7 +284,9 @@ def adapt_bank(bank: Any, folder: str | Path, relevance: float = RELEVANCE,
     if note is not None:
         log.warning("%s: %s", folder, note)
     summary = {"clips": len(clips), "labelled": sum(lab is not None for _, lab in clips),
-               "models_adapted": sum("adapted" in e.meta for e in adapted.entries.values()),
+               # this run's: an adapted bank's models keep their earlier meta["adapted"] (counting it
+               # said "adapted 32 of 32 models" for one clip that one action's 8 took)
+               "models_adapted": sum(adapted.entries[n].model is not e.model for n, e in bank.entries.items()),
                "relevance": relevance, "n_iter": n_iter, "skipped": skipped,
                "classifier_actions": learnt,
                "seconds": round(time.perf_counter() - t0, 3)}

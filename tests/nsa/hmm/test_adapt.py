@@ -117,7 +117,9 @@ def test_a_folder_that_is_not_an_action_is_said_to_be_skipped(small_bank, tmp_pa
     assert summary["clips"] == summary["labelled"] == 1
     said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     skips = [m for m in said if "skipping" in m]
-    assert len(skips) == 1 and "skipping cough/ (1 clips)" in skips[0] and "--other" in skips[0], said
+    assert len(skips) == 1 and "skipping cough/ (1 clips)" in skips[0], said
+    # the commands it sends the user to, with this folder: both train a non-action sub-folder as other
+    assert f"nsa enroll --from '{tmp_path}'" in skips[0] and f"nsa detect train '{tmp_path}'" in skips[0], said
     # and the one laugh clip teaches the classifier nothing: said too (test_the_classifier_...)
     assert len(said) == 2 and "keeps the default classifier" in said[1], said
 
@@ -374,3 +376,45 @@ def test_nsa_adapt_json_has_the_documented_keys_and_a_bad_folder_writes_nothing(
     assert len(err.splitlines()) == 1 and "Laughs" in err and "rename it laugh/" in err, err
     assert not (tmp_path / "out2.npz").exists() and sorted(p.name for p in tmp_path.iterdir()) == [
         "bank.npz", "my clips ü", "out.npz"]
+
+
+def test_adapting_an_adapted_bank_counts_only_the_models_this_run_adapted(small_bank, tmp_path) -> None:
+    """The count read every model an earlier run had adapted: one unlabelled clip on an adapted bank
+    said "adapted 32 of 32 models" where only its action's models took it."""
+    import soundfile as sf
+
+    rng = np.random.default_rng(8)
+    print("[seed] 8")
+    for label in ("laugh", "sneeze"):
+        (tmp_path / "first" / label).mkdir(parents=True)
+        sf.write(tmp_path / "first" / label / "a.wav", _noise_burst(rng), 48000)
+    once, summary = adapt_bank(small_bank, tmp_path / "first")
+    assert summary["models_adapted"] == len(small_bank)
+    (tmp_path / "second").mkdir()
+    sf.write(tmp_path / "second" / "b.wav", _noise_burst(rng), 48000)
+    twice, summary = adapt_bank(once, tmp_path / "second")
+    changed = [n for n in once.entries if not np.array_equal(once.model(n).audio_means_, twice.model(n).audio_means_)]
+    picked = {twice.entries[n].action for n in changed}
+    assert summary["models_adapted"] == len(changed) < len(small_bank) and len(picked) == 1, (changed, summary)
+
+
+def test_a_label_folder_given_itself_is_said_to_be_unlabelled(small_bank, tmp_path, caplog) -> None:
+    """`nsa adapt BANK my_clips/cry` reads as "these are cries", but clips directly in the folder are
+    unlabelled: the bank picks each one's action. Said, with the folder to give instead."""
+    import logging
+
+    import soundfile as sf
+
+    rng = np.random.default_rng(9)
+    print("[seed] 9")
+    (tmp_path / "sneeze").mkdir()
+    sf.write(tmp_path / "sneeze" / "a.wav", _noise_burst(rng), 48000)
+    with caplog.at_level(logging.WARNING, logger="nsa.hmm.adapt"):
+        _, summary = adapt_bank(small_bank, tmp_path / "sneeze")
+    assert summary["labelled"] == 0
+    said = [r.getMessage() for r in caplog.records if "unlabelled" in r.getMessage()]
+    assert len(said) == 1 and f"give the folder above it ('{tmp_path}')" in said[0], said
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="nsa.hmm.adapt"):
+        _, summary = adapt_bank(small_bank, tmp_path)   # the folder above: labelled, nothing said
+    assert summary["labelled"] == 1 and not [r for r in caplog.records if "unlabelled" in r.getMessage()]
