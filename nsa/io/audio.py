@@ -174,12 +174,20 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
             if not 1 <= channels <= MAX_CHANNELS:
                 raise InputError(f"{channels} channels; expected 1..{MAX_CHANNELS}", path=path,
                                  field="channels")
-            blocks = []
+            blocks, done = [], 0
             while True:
                 block = f.read(BLOCK_FRAMES, dtype="float32", always_2d=True)
                 if not len(block):
                     break
+                finite = np.isfinite(block)
+                if not finite.all():
+                    # a float file written from broken data: the front end's features come out NaN
+                    # ("audio features contain NaN", no file named), and replay rested without a word
+                    at = done + int(np.argmin(finite.all(axis=1)))
+                    raise InputError(f"NaN or infinite values (the first at {at / file_sr:.3f} s); "
+                                     "expected finite audio", path=path, field="samples")
                 blocks.append(block)
+                done += len(block)
     except (sf.LibsndfileError, RuntimeError, TypeError, ValueError, OverflowError) as e:
         if isinstance(e, InputError):
             raise

@@ -179,3 +179,24 @@ def test_not_audio_and_missing(tmp_path) -> None:
     sf.write(tmp_path / "empty.wav", np.zeros(0, np.float32), 48000)
     with pytest.raises(InputError, match="no samples"):
         load_audio(tmp_path / "empty.wav")
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_float_file_with_non_finite_samples_is_refused_naming_it(tmp_path, bad) -> None:
+    """A float WAV written from broken data read as is: `nsa adapt` then failed on "A: audio features
+    contain NaN or infinite values" (no file named) and `nsa replay` rested the face without a word."""
+    from types import SimpleNamespace
+
+    from nsa.hmm.adapt import adapt_bank
+
+    x = _tone(48000, 2.0, amp=0.3)
+    x[70_000] = bad   # in the second block read (BLOCK_FRAMES = 65536), at 1.458 s
+    (tmp_path / "laugh").mkdir()
+    clip = tmp_path / "laugh" / "take 1.wav"
+    sf.write(clip, np.stack([x, _tone(48000, 2.0, 300, 0.3)], 1), 48000, subtype="FLOAT")
+    with pytest.raises(InputError) as e:
+        load_audio(clip)
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and str(clip) in msg and "NaN or infinite" in msg and "1.458 s" in msg, msg
+    with pytest.raises(InputError, match="take 1.wav: samples: NaN or infinite"):
+        adapt_bank(SimpleNamespace(sr=16000), tmp_path)   # refused on reading, before the bank scores it
