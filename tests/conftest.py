@@ -18,8 +18,9 @@ from nsa.parallel import bound_thread_pools
 from nsa.paths import shared_data_dir
 
 # The serial marker on the real-time tests and the guard on the rest (tests/realtime.py); reports and
-# warnings an xdist worker sends are UTF-8 whatever a test logged (tests/utf8_reports.py).
-pytest_plugins = ["tests.realtime", "tests.utf8_reports"]
+# warnings an xdist worker sends are UTF-8 whatever a test logged (tests/utf8_reports.py); a property
+# test draws what it drew in CI whatever the process imported first (tests/hypothesis_policy.py).
+pytest_plugins = ["tests.realtime", "tests.utf8_reports", "tests.hypothesis_policy"]
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # One BLAS thread in the test process, as every nsa command runs (nsa.parallel): OpenBLAS's default
