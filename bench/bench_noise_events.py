@@ -45,6 +45,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 SR, FPS = 48000, 60
 KINDS = ("white", "pink", "brown", "babble12", "babble8", "hum50", "hum60")
+# voiced multi-talker babble (nsa.corpus.backgrounds.voiced_babble: 6 talkers of speech-like syllables, many
+# pitches at once), session 32's new kind: appended, so every earlier kind's index, and so its samples, stay
+VOICED_KINDS = ("vbabble6",)
+ALL_KINDS = KINDS + VOICED_KINDS
 LEVELS = tuple(range(-70, -29, 10))
 RATES = (48000, 16000)
 
@@ -83,6 +87,10 @@ def noise(kind: str, n: int, rng: np.random.Generator, sr: int) -> np.ndarray:
         return np.fft.irfft(X, n)
     if kind.startswith("babble"):
         return babble(n, sr, rng, talkers=int(kind[6:]))
+    if kind.startswith("vbabble"):
+        from nsa.corpus.backgrounds import voiced_babble
+
+        return voiced_babble(n, sr, rng, talkers=int(kind[7:]))
     if kind.startswith("hum"):      # mains and three harmonics (1/k), random phases, a little hiss
         f0 = float(kind[3:])
         t = np.arange(n) / sr
@@ -102,8 +110,26 @@ def noise_clip(kind: str, level: float, seed: int, sr: int, seconds: float = 10.
     """A noise-only clip made at ``sr``, int16, then at the bank's 48 kHz (as replay reads it)."""
     from nsa.io.audio import resample
 
-    rng = np.random.default_rng([seed, int(-level), KINDS.index(kind), sr, 0x5E28])
+    rng = np.random.default_rng([seed, int(-level), ALL_KINDS.index(kind), sr, 0x5E28])
     x = at_level(noise(kind, int(seconds * sr), rng, sr), level)
+    return x if sr == SR else np.asarray(resample(x, sr, SR), dtype=np.float64)
+
+
+QUIET_START_S = (0.05, 0.2)
+QUIET_DBFS = -70.0
+
+
+def quiet_start_clip(kind: str, level: float, seed: int, sr: int = SR, seconds: float = 10.0) -> np.ndarray:
+    """``noise_clip``'s clip whose first 0.05-0.2 s (drawn per clip) are the same noise at -70 dBFS:
+    a near-silent start, then the babble (the room before it fills; real_voices.md "Session 31: L")."""
+    from nsa.io.audio import resample
+
+    rng = np.random.default_rng([seed, int(-level), ALL_KINDS.index(kind), sr, 0x9A1E])
+    v = noise(kind, int(seconds * sr), rng, sr)
+    v = v / np.sqrt(np.mean(v ** 2)) * 10 ** (level / 20)
+    q = int(rng.uniform(*QUIET_START_S) * sr)
+    v[:q] *= 10 ** ((QUIET_DBFS - level) / 20)
+    x = np.clip(np.round(v * 32767.0), -32768, 32767) / 32767.0
     return x if sr == SR else np.asarray(resample(x, sr, SR), dtype=np.float64)
 
 

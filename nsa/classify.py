@@ -52,6 +52,7 @@ import numpy as np
 
 from nsa.classify_features import CLIP_FEATURES_VERSION, clip_feature_count, clip_features
 from nsa.classify_structure import STRUCTURE_NAMES, STRUCTURE_VERSION, structure_features
+from nsa.background_gate import BackgroundGate
 from nsa.conformal import conformal_limit
 from nsa.errors import InputError, ModelFileError
 from nsa.features import MfccConfig, check_front_end, front_end_record, mfcc
@@ -234,6 +235,7 @@ class ActionClassifier:
 
     speech_gate_: SpeechGate | None = None  # ``with_speech_gate``
     nontarget_gate_: NontargetGate | None = None  # ``with_nontarget_gate``
+    background_gate_: BackgroundGate | None = None  # ``with_background_gate`` (not in the file: opt-in, attached)
 
     def __init__(self, fps: float = 60.0, sr: int = 48000, active_db: float = 30.0,
                  shrinkage: float | str = "auto", features: MfccConfig | None = None,
@@ -519,15 +521,36 @@ class ActionClassifier:
         self.nontarget_gate_ = gate
         return self
 
+    def with_background_gate(self, gate: BackgroundGate | None) -> ActionClassifier:
+        """This classifier with ``gate`` (``nsa.background_gate``: the room's background; None:
+        none) before its actions; opt-in (config/live.toml ``[select] background_gate``), so it is
+        attached where the classifier is used and not written into the classifier's file."""
+        self.background_gate_ = gate
+        return self
+
+    def gated_by(self, A: np.ndarray, label: str) -> str | None:
+        """Which gate takes event ``A``, which ``decide`` called ``label``, for none of the actions:
+        ``"speech"``, ``"background"`` or ``"cough"``/``"sigh"``; None when ``label`` is no action or
+        no gate does."""
+        if label not in ACTIONS:
+            return None
+        if self.speech_gate_ is not None and self.speech_gate_.is_speech(A):
+            return "speech"
+        if self.background_gate_ is not None and self.background_gate_.is_background(A, label):
+            return "background"
+        return self.nontarget_gate_.gated(A, label) if self.nontarget_gate_ is not None else None
+
     def gate(self, A: np.ndarray, label: str, confidence: float) -> tuple[str, float]:
         """``(label, confidence)`` of event ``A`` as ``decide`` gave it, or ``other`` (at 1 -
-        that confidence, as ``decide`` rejects) when it is an action and the classifier's speech
-        gate takes ``A`` for a person talking, or its cough-and-sigh gate for a cough or a sigh
-        (asked about the action ``decide`` named)."""
-        if label in ACTIONS and ((self.speech_gate_ is not None and self.speech_gate_.is_speech(A))
-                                 or (self.nontarget_gate_ is not None and self.nontarget_gate_.gated(A, label))):
-            return "other", float(1.0 - confidence)
-        return label, confidence
+        that confidence, as ``decide`` rejects) when it is an action and a gate takes it
+        (``gated_by``): the speech gate for a person talking, the background gate for the room,
+        the cough-and-sigh gate for a cough or a sigh (asked about the action ``decide`` named)."""
+        return self.gate_and_why(A, label, confidence)[:2]
+
+    def gate_and_why(self, A: np.ndarray, label: str, confidence: float) -> tuple[str, float, str | None]:
+        """``gate``'s ``(label, confidence)`` and the gate that called ``A`` ``other`` (``gated_by``)."""
+        why = self.gated_by(A, label)
+        return ("other", float(1.0 - confidence), why) if why is not None else (label, confidence, None)
 
     # -- files ------------------------------------------------------------------------------------
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

@@ -533,6 +533,17 @@ def _speech_prefix_gate(args: argparse.Namespace, profile: Any, cfg: Any) -> Any
     return default_prefix_gate(_live_bank(args.model))
 
 
+def _with_background_gate(args: argparse.Namespace, profile: Any, cfg: Any, bank: Any, classifier: Any) -> Any:
+    """``classifier`` with the default background gate (``nsa.background_gate``) when config/live.toml
+    ``[select] background_gate`` asks and the default classifier is the one in use (no profile,
+    no ``--detector``); else ``classifier`` as it is."""
+    if not cfg.background_gate or classifier is None or profile is not None or getattr(args, "detector", None):
+        return classifier
+    from nsa.hmm.bank_classifier import default_background_gate
+
+    return classifier.with_background_gate(default_background_gate(bank))
+
+
 def _profile(args: argparse.Namespace) -> Any:
     """The speaker profile a command uses: ``--profile FILE``, else the active one (``nsa enroll
     --activate``), none with ``--no-profile``; one stderr line says which."""
@@ -746,6 +757,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     checks = [c for c in (bus_check, streamable) if c is not None]
     bank, classifier = _bank_and_classifier(args, profile,
                                             (lambda b: [c(b) for c in checks]) if checks else None)
+    classifier = _with_background_gate(args, profile, live_cfg, bank, classifier)
     detect = dict(live_cfg.detect)
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         detect = profile.detector_settings(detect)
@@ -1055,6 +1067,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     profile = _profile(args)
     bank, classifier = _bank_and_classifier(
         args, profile, None if stream_to is None else (lambda b: _check_streamable(b, stream_to[0])))
+    classifier = _with_background_gate(args, profile, cfg, bank, classifier)
     if profile is not None:  # the detector's thresholds for the room it was enrolled in
         cfg = dataclasses.replace(cfg, detect=profile.detector_settings(cfg.detect))
     paced = args.input_file is None or args.realtime

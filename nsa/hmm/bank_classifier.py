@@ -73,6 +73,7 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from nsa.background_gate import BACKGROUND_GATE_VERSION, BackgroundGate
 from nsa.classify import CLIP_FEATURES_VERSION, ActionClassifier
 from nsa.corpus.capture import NO_CAPTURE, Capture
 from nsa.corpus.crops import NO_CROPS, Crops, take_cuts
@@ -802,3 +803,145 @@ def default_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 
                    "default classifier", f"training the default action classifier on the voice world ({speakers} "
                    "speakers): once per bank, then cached; a few minutes on 2 cores for the shipped world "
                    "(2-6 min seen on fresh machines, the longer ones under load)")
+
+
+# The background gate (``train_background_gate``; nsa.background_gate; config/live.toml [select]
+# background_gate, opt-in): its budget of targets gated per action, the generated backgrounds it
+# learns from (nsa.corpus.backgrounds: BACKGROUND_CLIPS per kind), the world targets mixed with one
+# (BACKGROUND_MIX_SPEAKERS speakers x every action, at 5-35 dB SNR, the corpus channel's range) and
+# the onset prefixes of the targets it is calibrated on too (the live path asks growing events:
+# first_s, then every revise_s).
+BACKGROUND_GATE_ALPHA = 0.005
+BACKGROUND_CLIPS = 60
+BACKGROUND_SEED = 0
+BACKGROUND_MIX_SPEAKERS = 60
+BACKGROUND_MIX_SNR_DB = (5.0, 35.0)
+BACKGROUND_PREFIX_S = (0.65, 0.9, 1.4, 2.4, 3.9)
+BACKGROUND_CROP_S = (0.5, 6.0)
+
+
+def _background_clip(kind: str, index: int, sr: int, fps: float, features: MfccConfig) -> list[np.ndarray]:
+    """Event frames of generated background ``index`` of ``kind`` as a detector could cut them:
+    ``event_span`` of the clip, the clip from 0.1 s to its end (a sound starting: the quiet
+    start's rise), and one random crop of ``BACKGROUND_CROP_S``."""
+    from nsa.corpus.backgrounds import background
+    from nsa.hmm.takes import audio_features
+
+    A = audio_features(background(kind, BACKGROUND_SEED, index, sr), sr, fps, features)
+    rng = np.random.default_rng([BACKGROUND_SEED, index, len(kind), 0xC20])
+    n = int(rng.uniform(*BACKGROUND_CROP_S) * fps)
+    at = int(rng.integers(0, max(1, len(A) - n)))
+    return [X.astype(np.float32) for X in (event_span(A), A[int(0.1 * fps):], A[at:at + n]) if len(X) >= 3]
+
+
+def _mixed_target_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                        version: int) -> list[tuple[np.ndarray, str]]:
+    """(event frames, action) of world speaker ``index``'s take of each action with a generated
+    background (``nsa.corpus.backgrounds``, seed ``BACKGROUND_SEED + 1``: none the gate's negatives)
+    mixed in at ``BACKGROUND_MIX_SNR_DB`` under the take's active level."""
+    from nsa.corpus.backgrounds import KINDS, background
+    from nsa.corpus.channel import active_level
+    from nsa.corpus.voice_world import world_take
+    from nsa.hmm.takes import audio_features
+
+    out = []
+    for ai, action in enumerate(actions):
+        rng = np.random.default_rng([index, ai, version, 0x313])
+        x = np.asarray(world_take(index, action, 1, WORLD_SEED, sr, version=version)[0], dtype=np.float64)
+        v = np.resize(background(str(rng.choice(KINDS)), BACKGROUND_SEED + 1, index * 8 + ai, sr), len(x))
+        v = v / (np.sqrt(np.mean(v ** 2)) or 1.0) * active_level(x, sr) * 10 ** (-rng.uniform(*BACKGROUND_MIX_SNR_DB) / 20)
+        y = np.clip(np.round((x + v) * 32767.0), -32768, 32767) / 32767.0
+        A = event_span(audio_features(y, sr, fps, features))
+        if len(A) >= 3:
+            out.append((A.astype(np.float32), action))
+    return out
+
+
+def cached_background_clips(sr: int, fps: float, features: MfccConfig, per_kind: int = BACKGROUND_CLIPS,
+                            n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, kind, group) of ``per_kind`` generated backgrounds of each kind
+    (``_background_clip``), ten pseudo-groups ``B0``-``B9``, cached as ``cached_world_clips`` is."""
+    from nsa.corpus.backgrounds import BACKGROUND_KEY, KINDS
+
+    def build() -> tuple[list[np.ndarray], list[str], list[str]]:
+        from nsa.parallel import run_tasks
+
+        keys = [(kind, i) for kind in KINDS for i in range(per_kind)]
+        per = run_tasks([(_background_clip, (kind, i, int(sr), float(fps), features)) for kind, i in keys], n_jobs,
+                        f"generated backgrounds: {len(KINDS)} kinds x {per_kind}")
+        rows = [(np.asarray(A, dtype=float), kind, f"B{i % 10}") for (kind, i), Xs in zip(keys, per) for A in Xs]
+        return [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+
+    tag = f"backgrounds k{BACKGROUND_KEY} {','.join(KINDS)} x{per_kind} s{BACKGROUND_SEED} {sr} {fps} {BACKGROUND_CROP_S}"
+    return _cached_clips("backgrounds", tag, features, build)
+
+
+def cached_mixed_targets(actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
+                         speakers: int = BACKGROUND_MIX_SPEAKERS, n_jobs: int = 2,
+                         versions: tuple[int, ...] = (4, 7, 8)) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """(event frames, action, speaker) of ``_mixed_target_clips`` for world speakers 0 ..
+    ``speakers`` - 1, each in one world version of ``versions`` (in turn), cached."""
+    from nsa.corpus.backgrounds import BACKGROUND_KEY
+
+    def build() -> tuple[list[np.ndarray], list[str], list[str]]:
+        from nsa.parallel import run_tasks
+
+        calls = [(_mixed_target_clips, (i, tuple(actions), int(sr), float(fps), features, versions[i % len(versions)]))
+                 for i in range(speakers)]
+        per = run_tasks(calls, n_jobs, f"world targets in a background: {speakers} speakers")
+        rows = [(np.asarray(A, dtype=float), a, f"W{i + 1:03d}") for i, clips in enumerate(per) for A, a in clips]
+        return [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+
+    tag = (f"mixed k{BACKGROUND_KEY} n{speakers} s{WORLD_SEED} v{versions} {sr} {fps} {','.join(actions)} "
+           f"{BACKGROUND_MIX_SNR_DB} b{BACKGROUND_SEED + 1}")
+    return _cached_clips("background-mixed-targets", tag, features, build)
+
+
+def background_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+                          worlds: tuple[int | None, ...] = SPEECH_GATE_WORLDS
+                          ) -> tuple[list[np.ndarray], list[bool], list[str], list[str]]:
+    """(event frames, is background, group, action or kind) the background gate learns from
+    (``train_background_gate``): the world targets of ``worlds``, the bank's takes and the mixed
+    targets, each with its onset prefixes (``BACKGROUND_PREFIX_S``), against the generated backgrounds."""
+    acts = bank_actions(bank)
+    X: list[np.ndarray] = []
+    y: list[str] = []
+    g: list[str] = []
+    parts = [cached_world_clips(acts, bank.sr, bank.fps, bank.features, speakers, n_jobs, version=v)
+             for v in dict.fromkeys(worlds)]
+    parts += [bank_takes(bank), cached_mixed_targets(acts, bank.sr, bank.fps, bank.features, n_jobs=n_jobs)]
+    for Xp, yp, gp in parts:
+        Xo, yo, go = onset_prefixes(Xp, yp, gp, bank.fps, BACKGROUND_PREFIX_S)
+        X, y, g = X + Xo, y + yo, g + go
+    Xb, kb, gb = cached_background_clips(bank.sr, bank.fps, bank.features, n_jobs=n_jobs)
+    return X + Xb, [False] * len(X) + [True] * len(Xb), g + gb, y + kb
+
+
+def train_background_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
+                          alpha: float = BACKGROUND_GATE_ALPHA) -> BackgroundGate:
+    """A ``BackgroundGate`` on ``background_gate_clips(bank)``, its limit conformal at ``alpha``
+    per action on speaker-disjoint out-of-fold target scores (``nsa.background_gate``)."""
+    X, is_bg, groups, labels = background_gate_clips(bank, speakers, n_jobs)
+    return BackgroundGate(bank.fps, alpha).fit(X, is_bg, groups, strata=labels)
+
+
+def background_gate_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:
+    """Where ``default_background_gate`` caches the background gate of ``bank``: its key is the
+    default classifier's and the gate's own version, budget and training sets."""
+    from nsa.corpus.backgrounds import BACKGROUND_KEY
+    from nsa.paths import cache_dir
+
+    tag = (f"{_key(bank, speakers)} b{BACKGROUND_GATE_VERSION} a{BACKGROUND_GATE_ALPHA} k{BACKGROUND_KEY} "
+           f"x{BACKGROUND_CLIPS} s{BACKGROUND_SEED} m{BACKGROUND_MIX_SPEAKERS} {BACKGROUND_MIX_SNR_DB} "
+           f"{BACKGROUND_PREFIX_S} {BACKGROUND_CROP_S}")
+    return cache_dir() / f"background-gate-{hashlib.sha256(tag.encode()).hexdigest()[:16]}.npz"
+
+
+def default_background_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> BackgroundGate | None:
+    """``train_background_gate(bank)``, cached beside ``default_classifier``'s file; None where
+    the default classifier has no speech gate (an adapted bank, a bank of fewer than two actions)."""
+    if adaptation_clips(bank)[0] or len(bank_actions(bank)) < 2:
+        return None
+    return _cached(background_gate_path(bank, speakers), BackgroundGate.load,
+                   lambda: train_background_gate(bank, speakers, n_jobs), "background gate",
+                   f"training the background gate on generated backgrounds and the voice world ({speakers} speakers)")

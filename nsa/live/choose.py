@@ -130,6 +130,7 @@ class Choice:
     confidence: float
     probs: dict[str, float]
     ranked: tuple[tuple[str, float], ...] = ()
+    gated_by: str | None = None  # the classifier's gate that made the event ``other`` (``ActionClassifier.gated_by``)
 
     def to_dict(self) -> dict[str, Any]:
         return {"action": self.action, "model": self.model, "confidence": self.confidence,
@@ -195,8 +196,9 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
     probs = {c: float(np.exp(v)) for c, v in zip(classes, lp)}
     action = max(probs, key=probs.__getitem__)
     confidence = probs[action]
+    gated_by = None
     if classifier is not None:
-        action, confidence = classifier.gate(A, *classifier.decide(lp, distance))
+        action, confidence, gated_by = classifier.gate_and_why(A, *classifier.decide(lp, distance))
     models = [n for n in scores if bank.entries[n].action == action] if best_of else list(scores)
     active = rank == "active" or (rank in CHANNEL_RANKS and CHANNEL_RANKS[rank][1] == "active")
     mask = active_frames(A, bank) if active else None
@@ -210,4 +212,4 @@ def choose_model(bank: ModelBank, A: np.ndarray, classifier: ActionClassifier | 
         per_frame = {n: v - norm.correction(n, action, phi) for n, v in per_frame.items()}
     ranked = sorted(models, key=per_frame.__getitem__, reverse=True)
     return Choice(action, ranked[0] if ranked else None, confidence, probs,
-                  tuple((n, per_frame[n]) for n in ranked))
+                  tuple((n, per_frame[n]) for n in ranked), gated_by)

@@ -34,7 +34,8 @@ LIVE_SCHEMA = Table({
                      "level_s": Field(float, min=0.0, max=1.0), "floor_dip_s": _SECONDS}),
     "select": Table({"provisional_s": _SECONDS, "first_s": _SECONDS, "revise_s": _SECONDS, "settle_s": _SECONDS,
                      "bank_weight": Field(float, min=0.0),
-                     "min_confidence": Field(float, min=0.0, max=1.0), "speech_prefix_gate": Field(bool)}),
+                     "min_confidence": Field(float, min=0.0, max=1.0), "speech_prefix_gate": Field(bool),
+                     "background_gate": Field(bool)}),
     "blend": Table({"in_s": _SECONDS, "out_s": _SECONDS, "switch_s": _SECONDS, "gesture_s": _SECONDS}),
     "output": Table({"rate_hz": Field(float, min=0.0, max=1000.0), "delay_s": Field(float, min=0.0, max=0.1),
                      "realtime_priority": Field(bool)}),
@@ -67,6 +68,7 @@ class LiveConfig:
     bank_weight: float = 0.0
     min_confidence: float = 0.35
     speech_prefix_gate: bool = False
+    background_gate: bool = False
     blend_in_s: float = 0.12
     blend_out_s: float = 0.35
     blend_switch_s: float = 0.2

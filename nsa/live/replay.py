@@ -197,7 +197,8 @@ def synthesize_clip(bank: ModelBank, samples: np.ndarray, classifier: ActionClas
         row = {"start_s": ev.onset / fps, "end_s": ev.offset / fps, "action": choice.action,
                "confidence": float(choice.confidence), "animated": bool(animated),
                "model": used["model"], "ood_fraction": float(used["ood_fraction"]),
-               "synthesis": used["synthesis"], "probs": choice.probs, "models": used["models"]}
+               "synthesis": used["synthesis"], "probs": choice.probs, "models": used["models"],
+               "gated_by": choice.gated_by}
         if compensation is not None:
             row["compensation"] = used.get("compensation")
         events.append(row)

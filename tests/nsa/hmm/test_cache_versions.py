@@ -39,12 +39,15 @@ CODE = {
                    ("classify.py", "classify_features.py", "classify_structure.py", "hmm/bank_classifier.py")),
     "speech gates": (("nsa.speech_gate.SPEECH_GATE_VERSION", "nsa.speech_gate.PREFIX_GATE_VERSION"),
                      ("speech_gate.py",)),
+    "background gate": (("nsa.background_gate.BACKGROUND_GATE_VERSION",),
+                        ("background_gate.py", "corpus/backgrounds.py")),
 }
 RECORDED = {
     "bank": ((1,), "7ecaf456b595"),  # L (session 31): nsa.live.events' floor_dip_s, opt-in (0: the old percentile call, the same floors; no bank trains with it). C (session 29): default_bank keeps a newer nsa's cached bank and trains its own beside it (nsa.paths.load_cached); what it trains is unchanged. M (session 25): a C3D analog take's clipping warning follows warn_clipping (a C3D voice is now relative to the board's full scale; cached banks train on WAVs: unchanged)
     "front end": ((2,), "fc163992dd57"),  # C (session 30): mfcc/digital_silence computed 1024 frames at a time (WINDOW_FRAMES), every value bit for bit the one-call value (tests/nsa/test_features_windowed.py; the paper protocol equal in every error number): no record that computes reads differently. C (session 29): check_layout, the kernel's own refusals run when a record is read (with the file's rate), and NewerFileError for a newer nsa's record: no record that computes reads differently. C (session 28): check_front_end's refusals only (a newer nsa's value, a damaged kind; window checked on reading a record too): every record it reads gives the same config. V (session 27): floors = "relative-gated" added, off ("absolute" and "relative" bit for bit: 32 corpus takes x 5 configs, batch + streaming; on, it is in the record, so its caches get new keys); L (session 27): digital_silence() and StreamingMfcc.silent (marks for the event detector's opt-in mutes; no feature value changes, test_events_mute)
-    "classifier": ((2, 5, 1), "ee248c7ef30e"),  # C (session 29): a newer nsa's cached classifier or clips kept (built beside, nsa.paths.load_cached); the classifier file's front end checked at its own rate on load. C (session 28): AUDIO_EXTS is nsa.io.audio's READ_SUFFIXES (a user's folders take .m4a; no cached classifier reads a folder). L (session 26): clips_path factored out of _cached_clips (same keys); C: check_front_end's rebuild message
+    "classifier": ((2, 5, 1), "f957868c75c0"),  # L (session 32): the opt-in background gate's training sets and cache (bank_classifier: new functions only) and ActionClassifier.gated_by/gate_and_why (gate() decides as before without a background gate; the classifier's file, training and _key unchanged). C (session 29): a newer nsa's cached classifier or clips kept (built beside, nsa.paths.load_cached); the classifier file's front end checked at its own rate on load. C (session 28): AUDIO_EXTS is nsa.io.audio's READ_SUFFIXES (a user's folders take .m4a; no cached classifier reads a folder). L (session 26): clips_path factored out of _cached_clips (same keys); C: check_front_end's rebuild message
     "speech gates": ((3, 1), "891d2fbcf5fe"),
+    "background gate": ((1,), "4c170ff5612a"),  # L (session 32): nsa.background_gate, opt-in ([select] background_gate)
 }
 
 

@@ -105,6 +105,35 @@ def test_babble_after_a_quiet_start_starts_no_event() -> None:
     assert detect_events(column, EventDetector(fps=FPS, **N4), level=level) == []
 
 
+@pytest.mark.slow
+def test_babble_after_a_quiet_start_animates_nothing_under_the_background_gate() -> None:
+    """The xfail's clip above: its event starts (a sound starting is an event), and the shipped default
+    animates it; with the background gate (nsa.background_gate, ``[select] background_gate``) the
+    event's content is the room's babble: `other`, nothing animated (real_voices.md "Session 32: L")."""
+    from nsa.app.synthesize import bank_and_classifier
+    from nsa.hmm.bank_classifier import default_background_gate
+    from nsa.hmm.train import default_bank
+    from nsa.live.config import LiveConfig
+    from nsa.live.replay import synthesize_clip
+
+    cfg = LiveConfig.load()
+    bank, clf = bank_and_classifier(default_bank(), default="default")
+    x = _dipped(8, -30.0, 0, 0.0, 0.094)
+
+    def replayed() -> list[dict]:
+        return synthesize_clip(bank, x, clf, cfg.bank_weight, cfg.min_confidence, dict(cfg.detect))[1]["events"]
+
+    before = replayed()
+    assert before and any(ev["animated"] for ev in before), "the shipped default no longer animates it"
+    clf.with_background_gate(default_background_gate(bank))
+    try:
+        after = replayed()
+    finally:
+        clf.with_background_gate(None)  # the cached classifier object is shared by later tests
+    assert [(ev["start_s"], ev["end_s"]) for ev in after] == [(ev["start_s"], ev["end_s"]) for ev in before]
+    assert all(not ev["animated"] and ev["gated_by"] == "background" for ev in after)
+
+
 def test_n2_starts_events_on_the_dipped_babble_the_property_test_draws() -> None:
     """The property test above can fail: on the same kind of clip N2 confirms events (0.1 s dips
     0.1-0.2 s in; seeds printed), so it is the young floor that removes them."""

@@ -1,0 +1,224 @@
+"""The background gate (nsa.background_gate): the room's background is `other`, a person's sound is not.
+
+Trained once on generated backgrounds (nsa.corpus.backgrounds, seeds 0 and 1) and the voice world
+(cached as the default classifier's clips are); the fresh backgrounds here use seed 7 and the fresh
+world speakers indices 400 and up, which no training or calibration set holds.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nsa.background_gate import MIN_SPAN_S, BackgroundGate, background_features
+from nsa.corpus.backgrounds import KINDS, background
+from nsa.errors import InputError, ModelFileError
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+
+FRESH_SEED = 7  # training: BACKGROUND_SEED 0 (negatives) and 1 (mixed into targets)
+ACTIONS = ("laugh", "cry", "sneeze", "yawn")
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    """The default bank, the default classifier and the default background gate (trained once, cached)."""
+    from nsa.app.synthesize import bank_and_classifier
+    from nsa.hmm.bank_classifier import default_background_gate
+    from nsa.hmm.train import default_bank
+
+    bank, clf = bank_and_classifier(default_bank(), default="default")
+    return bank, clf, default_background_gate(bank)
+
+
+def _with(clf, gate):
+    """A copy of ``clf`` with ``gate`` attached (the module fixture's classifier stays as it is)."""
+    import copy
+
+    return copy.copy(clf).with_background_gate(gate)
+
+
+def _replay(bank, clf, x: np.ndarray) -> dict:
+    """``synthesize_clip`` as ``nsa replay`` runs it (config/live.toml's detector and min_confidence)."""
+    from nsa.live.config import LiveConfig
+    from nsa.live.replay import synthesize_clip
+
+    cfg = LiveConfig.load()
+    return synthesize_clip(bank, x, clf, cfg.bank_weight, cfg.min_confidence, dict(cfg.detect))[1]
+
+
+def test_bad_frames_are_a_one_line_error_naming_the_field() -> None:
+    for A in (np.zeros((2, 13)), np.zeros((10, 5)), np.full((10, 13), np.nan)):
+        with pytest.raises(InputError) as e:
+            background_features(A, 60.0)
+        assert "\n" not in str(e.value) and e.value.field == "frames"
+
+
+@pytest.mark.slow
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(n=st.integers(3, int(MIN_SPAN_S * 60) - 1), seed=st.integers(0, 2 ** 16))
+def test_an_event_shorter_than_min_span_is_never_gated(shipped, n: int, seed: int) -> None:
+    """Whatever its frames (a stationary hiss at any level, the gate's most background-like input):
+    shorter than MIN_SPAN_S, the gate cannot call it background, as the speech gate's eligible."""
+    print(f"frames {n} seed {seed}")
+    gate = shipped[2]
+    rng = np.random.default_rng(seed)
+    A = np.column_stack([np.full(n, rng.uniform(0.5, 5.0)), rng.normal(0, 0.05, (n, 12))])
+    assert gate.score(A) == float("-inf") and not gate.is_background(A, "cry")
+    assert not gate.is_background(A[:2])  # fewer than three frames: no features at all, never gated
+
+
+@pytest.mark.slow
+def test_fresh_generated_backgrounds_are_gated(shipped) -> None:
+    """Backgrounds of a seed no training set used, cut as a detector cuts a sound starting (the clip
+    from 0.1 s to its end): the default classifier with the gate calls >= 90 % of them `other`, and
+    the gate is what does it (without it, most are animated as an action)."""
+    from nsa.hmm.bank_classifier import event_span
+
+    bank, clf, gate = shipped
+    gated = clf_other = 0
+    n = 0
+    for kind in KINDS:
+        for i in range(8):
+            print(f"[seed] background {kind} seed {FRESH_SEED} index {i}")
+            A = bank.audio_features(background(kind, FRESH_SEED, i, bank.sr))[6:]
+            if len(event_span(A)) < MIN_SPAN_S * bank.fps:
+                continue
+            n += 1
+            gated += _with(clf, gate).predict(A)[0] == "other"
+            clf_other += clf.predict(A)[0] == "other"
+    print(f"gated {gated} of {n}; the classifier alone calls {clf_other} other")
+    assert n >= 30 and gated >= 0.9 * n and clf_other < 0.5 * n
+
+
+def _mixed_take(index: int, action: str, snr_db: float, seed: int, kind: str = "babble12") -> np.ndarray:
+    """World speaker ``index``'s take of ``action`` with bench_noise_events' ``kind`` at ``snr_db``
+    under the take's RMS (as the bench's room clips), int16."""
+    import bench_noise_events as b
+
+    from nsa.corpus.voice_world import world_take
+
+    x = np.asarray(world_take(index, action, 1, 0, b.SR)[0], dtype=np.float64)
+    return b.mix(x, kind, snr_db, [seed, index])
+
+
+@pytest.mark.slow
+def test_a_target_in_babble_at_15_db_snr_is_not_gated(shipped) -> None:
+    """A laugh (and a cry, a sneeze, a yawn) of a fresh speaker in a café, 12-talker babble 15 dB
+    under it: replayed with the gate, no event is gated as background and the take animates."""
+    bank, clf, gate = shipped
+    for action in ACTIONS:
+        info = _replay(bank, _with(clf, gate), _mixed_take(401, action, 15.0, 3))
+        print(action, [(ev["action"], ev["animated"], ev["gated_by"]) for ev in info["events"]])
+        assert info["events"] and not any(ev["gated_by"] == "background" for ev in info["events"])
+        assert any(ev["animated"] for ev in info["events"])
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(first=st.integers(500, 5000), snr_db=st.floats(5.0, 35.0), kind=st.sampled_from(["babble12", "babble8",
+                                                                                          "pink", "hum50"]))
+def test_fresh_world_targets_pass_at_the_conformal_rate(shipped, first: int, snr_db: float, kind: str) -> None:
+    """Two fresh speakers' takes of every action, a background at 5-35 dB SNR: the gate's budget is
+    0.5 % of an action's targets, so of 8 takes at most one may be gated (P(>= 2 | 0.5 %) < 0.1 %)."""
+    from nsa.hmm.bank_classifier import event_span
+
+    print(f"speakers {first}, {first + 1}; {kind} at {snr_db:.1f} dB SNR")
+    bank, clf, gate = shipped
+    gated = []
+    for index in (first, first + 1):
+        for action in ACTIONS:
+            A = event_span(bank.audio_features(_mixed_take(index, action, snr_db, 9, kind)))
+            label = clf.predict(A)[0]
+            if label in ACTIONS and gate.is_background(A, label):
+                gated.append((index, action))
+    assert len(gated) <= 1, gated
+
+
+@pytest.mark.slow
+def test_the_seed_28_clip_replays_with_nothing_animated_under_the_gate(shipped) -> None:
+    """Session 30's clip (8-talker babble, -30 dBFS, seed 28): the shipped detector's event, which the
+    shipped default animates as a cry, is the background's under the gate: nothing animated."""
+    import bench_noise_events as b
+
+    bank, clf, gate = shipped
+    x = b.noise_clip("babble8", -30, 28, b.SR)
+    before = _replay(bank, clf, x)
+    assert any(ev["animated"] for ev in before["events"]), "the shipped default no longer animates it: pick another"
+    after = _replay(bank, _with(clf, gate), x)
+    assert after["events"] and after["action"] == "none"
+    assert all(not ev["animated"] and ev["action"] == "other" and ev["gated_by"] == "background"
+               for ev in after["events"])
+
+
+def test_the_file_round_trip_keeps_the_decision(tmp_path) -> None:
+    rng = np.random.default_rng(11)
+    print("[seed] toy background gate: numpy default_rng(11)")
+    X, is_bg, groups, labels = [], [], [], []
+    for i in range(240):
+        T = int(rng.integers(40, 200))
+        bg = i % 2 == 0
+        e = np.full(T, 2.0) + rng.normal(0, 0.05, T) if bg else np.abs(np.sin(np.linspace(0, 3, T))) * 4.0
+        X.append(np.column_stack([e, rng.normal(0, 0.3 if bg else 1.0, (T, 12))]))
+        is_bg.append(bg)
+        groups.append(f"G{i % 6}")
+        labels.append("background" if bg else ACTIONS[i % 4])
+    gate = BackgroundGate(60.0, 0.1).fit(X, is_bg, groups, strata=labels)
+    path = gate.save(tmp_path / "gate")
+    back = BackgroundGate.load(path)
+    assert back.limits_ == gate.limits_ and back.limit_ == gate.limit_
+    assert [back.is_background(A, "cry") for A in X] == [gate.is_background(A, "cry") for A in X]
+    assert sum(gate.is_background(A, "cry") for A, b in zip(X, is_bg) if b) >= 60  # the toy gate does gate
+    with pytest.raises(ModelFileError):
+        BackgroundGate.load(tmp_path / "missing")
+    path.write_bytes(b"not a gate")
+    with pytest.raises(ModelFileError):
+        BackgroundGate.load(path)
+
+
+def test_the_switch_is_read_from_the_config_and_checked(tmp_path) -> None:
+    from nsa.live.config import LIVE_CONFIG, LiveConfig
+
+    text = LIVE_CONFIG.read_text()
+    assert "background_gate = false" in text  # opt-in (real_voices.md "Session 32: L")
+    on = tmp_path / "on.toml"
+    on.write_text(text.replace("background_gate = false", "background_gate = true"))
+    assert LiveConfig.load(on).background_gate is True and LiveConfig.load().background_gate is False
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("background_gate = false", "background_gate = 1"))
+    with pytest.raises(InputError) as e:
+        LiveConfig.load(bad)
+    assert "\n" not in str(e.value) and "background_gate" in str(e.value)
+
+
+def test_replay_and_live_attach_the_gate_only_when_asked_and_with_the_default_classifier(monkeypatch) -> None:
+    import argparse
+    import dataclasses
+
+    from nsa import cli
+    from nsa.hmm import bank_classifier as bc
+    from nsa.live.config import LiveConfig
+
+    class Clf:
+        background_gate_ = None
+
+        def with_background_gate(self, gate):
+            self.background_gate_ = gate
+            return self
+
+    built = []
+    monkeypatch.setattr(bc, "default_background_gate", lambda bank: built.append(bank) or "gate")
+    off = LiveConfig.load()
+    on = dataclasses.replace(off, background_gate=True)
+    args = argparse.Namespace(model=None, detector=None)
+    assert cli._with_background_gate(args, None, off, "bank", Clf()).background_gate_ is None and not built
+    assert cli._with_background_gate(args, "a profile", on, "bank", Clf()).background_gate_ is None
+    assert cli._with_background_gate(argparse.Namespace(model=None, detector="c.npz"), None, on, "bank",
+                                     Clf()).background_gate_ is None
+    assert cli._with_background_gate(args, None, on, "bank", None) is None  # no classifier: nothing to gate
+    assert cli._with_background_gate(args, None, on, "bank", Clf()).background_gate_ == "gate" and built == ["bank"]
