@@ -22,6 +22,11 @@ no per-clip rows: they would name the recordings):
 attached after its speech gate, as replay would use it were it the default (for measuring before
 shipping); its settings are recorded under ``nontarget_gate``.
 
+``--background-gate``: the default classifier with the background gate (``nsa.background_gate``,
+``default_background_gate`` of the world-adapted bank, as ``nsa replay`` attaches it) attached, as
+replay uses it when config/live.toml ``[select] background_gate`` is on (it is attached then
+without the flag too); its settings are recorded under ``background_gate`` (None: none).
+
 ``--speech-gate ALPHA``: the default classifier with a speech gate at ALPHA
 (``nsa.hmm.bank_classifier.train_speech_gate``) attached, as replay would use it were it the
 default (for measuring before shipping; with the shipped gate, pass nothing); ``--gate-worlds``:
@@ -57,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speech-gate", type=float, default=None, metavar="ALPHA")
     ap.add_argument("--gate-worlds", type=int, nargs="+", default=None, metavar="VERSION")
     ap.add_argument("--nontarget-gate", default=None, metavar="VARIANT")
+    ap.add_argument("--background-gate", action="store_true",
+                    help="attach the background gate (attached anyway when config/live.toml turns it on)")
     args = ap.parse_args(argv)
     from real_voices import _clips, choose_events
 
@@ -96,6 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     ntg = clf.nontarget_gate_ if clf is not None else None
     wbank = world_adapted(bank)
     detect = dict(LiveConfig.load().detect)
+    bgg = None
+    if clf is not None and (args.background_gate or LiveConfig.load().background_gate):
+        from nsa.hmm.bank_classifier import default_background_gate
+
+        bgg = default_background_gate(wbank)  # the bank nsa replay attaches it with (bank_and_classifier's)
+        clf.with_background_gate(bgg)
     got: dict[str, list[str]] = {}
     for r in _clips(folder):
         action, _ = choose_events(wbank, load_audio(folder / r["file"], bank.sr).samples, clf, detect)
@@ -114,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
                "variant": args.nontarget_gate, "by_source": by_source, "alpha": ntg.alpha,
                "feature_set": ntg.feature_set, "c": ntg.c,
                "limits": {k: g.limits_ for k, g in ntg.gates_.items()}},
+           "background_gate": None if bgg is None else {"alpha": bgg.alpha, "limit": bgg.limit_,
+                                                        "limits": dict(getattr(bgg, "limits_", {}))},
            "speech_files": speech_files,
            "per_label": {lab: {a: v.count(a) for a in sorted(set(v))} for lab, v in sorted(got.items())},
            "rejected": {lab: float(np.mean([a == "none" for a in v])) for lab, v in sorted(got.items())
