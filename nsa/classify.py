@@ -43,6 +43,7 @@ Training data is a folder of clips, one sub-folder per label (``scan_folder``).
 from __future__ import annotations
 
 import csv
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,8 +64,10 @@ from nsa.markers import ACTIONS
 from nsa.nontarget_gate import NontargetGate
 from nsa.speech_gate import SpeechGate
 
+log = logging.getLogger(__name__)
+
 __all__ = ["CLASSES", "CLIP_FEATURES_VERSION", "ActionClassifier", "Clip", "clip_features",
-           "clip_mfcc", "generated_other", "scan_folder", "scan_other_folder", "train_from_folder"]
+           "clip_mfcc", "generated_other", "scan_folder", "scan_other_folder", "train_from_folder", "user_other_clips"]
 
 CLASSES: tuple[str, ...] = (*ACTIONS, "other")
 FORMAT = "nsa-action-classifier"
@@ -741,13 +744,17 @@ def scan_folder(folder: str | Path) -> list[Clip]:
             for row in csv.DictReader(f):
                 if "file" in row and row.get("speaker"):
                     speakers[row["file"]] = row["speaker"]
+    from nsa.io.audio_folders import audio_files, label_near_miss, near_miss_message
+
     clips = []
-    for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
-        for p in sorted(sub.iterdir()):
-            if p.suffix.lower() in AUDIO_EXTS:
-                rel = f"{sub.name}/{p.name}"
-                label = sub.name if sub.name in ACTIONS else "other"
-                clips.append(Clip(p, label, sub.name, speakers.get(rel, p.stem.split("_")[0])))
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        meant = label_near_miss(sub.name)
+        if meant is not None:  # else yawns/ was trained as `other`: the classifier learnt to reject the user's yawns
+            raise InputError(near_miss_message(sub.name, meant), path=sub)
+        for p in audio_files(sub):
+            rel = f"{sub.name}/{p.name}"
+            label = sub.name if sub.name in ACTIONS else "other"
+            clips.append(Clip(p, label, sub.name, speakers.get(rel, p.stem.split("_")[0])))
     if not clips:
         raise InputError("no audio clips found in <label>/ sub-folders", path=folder)
     if len({c.label for c in clips}) < 2:
@@ -761,7 +768,8 @@ def clip_mfcc(path: str | Path, sr: int = 48000, fps: float = 60.0,
     audio = load_audio(path, sr=sr)
     A = mfcc(audio.samples, audio.sr, fps, config=features or default_features())
     if A.shape[0] < 3:
-        raise InputError(f"clip too short: {audio.duration:.3f} s", path=path)
+        raise InputError(f"clip too short: {audio.duration:.3f} s; expected at least 3 motion frames "
+                         f"({3 / fps:.3f} s)", path=path)
     return A
 
 
@@ -771,7 +779,8 @@ def scan_other_folder(folder: str | Path) -> list[Path]:
     if not folder.is_dir():
         raise InputError("not a folder of 'other' clips (expected DIR/*.wav of sounds that are none of "
                          f"{', '.join(ACTIONS)})", path=folder)
-    paths = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_EXTS and p.is_file())
+    paths = sorted(p for p in folder.rglob("*") if p.suffix.lower() in AUDIO_EXTS and p.is_file()
+                   and not any(part.startswith(".") for part in p.relative_to(folder).parts))  # ._take.wav
     if not paths:
         raise InputError(f"no audio clips ({', '.join(AUDIO_EXTS)}) in this 'other' folder", path=folder)
     return paths
@@ -788,6 +797,24 @@ def generated_other(n_per_family: int, seed: int = 0, sr: int = 48000, fps: floa
             for fam, x in other_sounds(n_per_family, seed, families or FAMILIES, sr, channel)]
 
 
+def user_other_clips(other_dirs: Sequence[str | Path], taken: Sequence[Clip] = ()) -> list[Clip]:
+    """The clips of each of ``other_dirs`` (a user's ``--other`` folders) as ``other``, one speaker
+    per clip. A clip already among ``taken`` is not added again, said in a warning: ``--other
+    DIR/other`` beside ``DIR`` (whose sub-folders that are no action are read as ``other``
+    already) trained each of those clips twice."""
+    seen = {c.path.resolve() for c in taken}
+    out = []
+    for d in other_dirs:
+        paths = scan_other_folder(d)
+        fresh = [p for p in paths if p.resolve() not in seen]
+        if len(fresh) < len(paths):
+            log.warning("%s: %d of its %d clips are already in the labelled folder (read as other there); "
+                        "each is trained once", d, len(paths) - len(fresh), len(paths))
+        seen |= {p.resolve() for p in fresh}
+        out += [Clip(p, "other", f"user:{Path(d).name}", f"other:{Path(d).name}:{p.stem}") for p in fresh]
+    return out
+
+
 def train_from_folder(folder: str | Path, sr: int = 48000, fps: float = 60.0,
                       other_dirs: Sequence[str | Path] = (), n_generated: int = 0,
                       seed: int = 0) -> tuple[ActionClassifier, list[Clip]]:
@@ -795,8 +822,7 @@ def train_from_folder(folder: str | Path, sr: int = 48000, fps: float = 60.0,
     ``other_dirs`` and ``n_generated`` generated sounds per family as ``other``; and the clips
     (the labelled folder's, then the other folders')."""
     clips = scan_folder(folder)
-    for d in other_dirs:
-        clips += [Clip(p, "other", f"user:{Path(d).name}", f"other:{Path(d).name}:{p.stem}") for p in scan_other_folder(d)]
+    clips += user_other_clips(other_dirs, clips)
     clf = ActionClassifier(fps=fps, sr=sr)
     X = [clip_mfcc(c.path, sr, fps, clf.features) for c in clips]
     y = [c.label for c in clips]

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from nsa.classify import (CLASSES, ActionClassifier, Clip, clip_mfcc, default_features, expected_calibration_error,
-                          generated_other, log_softmax, scan_folder, scan_other_folder)
+from nsa.classify import (CLASSES, ActionClassifier, clip_mfcc, default_features, expected_calibration_error,
+                          generated_other, log_softmax, scan_folder, user_other_clips)
 from nsa.live.choose import bank_action_loglik, fit_fusion, fuse
 from nsa.live.ports import ModelBank
 from nsa.markers import ACTIONS
@@ -43,9 +43,7 @@ class LabelledSet:
         """The clips of a folder-per-label set, then those of each of ``other_dirs`` (a user's
         ``--other`` folders: label ``other``, one speaker per clip)."""
         clips = scan_folder(folder)
-        for d in other_dirs:
-            clips += [Clip(p, "other", f"user:{Path(d).name}", f"other:{Path(d).name}:{p.stem}")
-                      for p in scan_other_folder(d)]
+        clips += user_other_clips(other_dirs, clips)
         feats = default_features()
         return cls([clip_mfcc(c.path, sr, fps, feats) for c in clips], np.array([c.label for c in clips]),
                    np.array([c.source_label for c in clips]), np.array([c.speaker for c in clips]))

@@ -44,3 +44,59 @@ def test_enroll_from_a_folder_refuses_a_label_folder_named_nearly_right(tmp_path
     assert {k: [p.name for p in v] for k, v in clips.items()} == {"laugh": ["a.wav"], "other": ["a.wav"],
                                                                   "yawn": ["a.wav"]}
     assert sorted((p.label, p.kind) for p in prompts) == [("laugh", "laugh"), ("other", "other"), ("yawn", "yawn")]
+
+
+def test_detect_train_refuses_a_label_folder_named_nearly_right(tmp_path) -> None:
+    """`nsa detect train DIR` read `yawns/` as a non-target sound (components `other:yawns`): the
+    classifier learnt to reject the user's yawns."""
+    from nsa.classify import scan_folder
+
+    rng = np.random.default_rng(12)
+    print("[seed] 12")
+    for label in ("laugh", "cough", "Yawns"):
+        (tmp_path / label).mkdir()
+        _clip(tmp_path / label / "a.wav", rng)
+    with pytest.raises(InputError) as e:
+        scan_folder(tmp_path)
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and str(tmp_path / "Yawns") in msg and "rename it yawn/" in msg, msg
+    (tmp_path / "Yawns").rename(tmp_path / "yawn")
+    (tmp_path / "yawn" / "._a.wav").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))
+    clips = scan_folder(tmp_path)
+    assert sorted((c.path.parent.name, c.path.name, c.label) for c in clips) == [
+        ("cough", "a.wav", "other"), ("laugh", "a.wav", "laugh"), ("yawn", "a.wav", "yawn")]
+
+
+def test_an_other_folder_inside_the_labelled_one_is_trained_once(tmp_path, caplog) -> None:
+    """`--other DIR/other` (what `nsa adapt`'s warning used to suggest) trained DIR/other's clips twice:
+    once as DIR's non-action sub-folder, once as the --other folder."""
+    import logging
+
+    from nsa.classify import scan_folder, scan_other_folder, user_other_clips
+
+    rng = np.random.default_rng(13)
+    print("[seed] 13")
+    for label in ("laugh", "cry", "other"):
+        (tmp_path / "mine" / label).mkdir(parents=True)
+        for i in range(2):
+            _clip(tmp_path / "mine" / label / f"{i}.wav", rng)
+    (tmp_path / "tv").mkdir()
+    _clip(tmp_path / "tv" / "news.wav", rng)
+    (tmp_path / "tv" / "._news.wav").write_bytes(bytes(4096))   # hidden: no clip
+    assert [p.name for p in scan_other_folder(tmp_path / "tv")] == ["news.wav"]
+    taken = scan_folder(tmp_path / "mine")
+    with caplog.at_level(logging.WARNING, logger="nsa.classify"):
+        extra = user_other_clips([tmp_path / "mine" / "other", tmp_path / "tv"], taken)
+    assert [(c.path.name, c.label) for c in extra] == [("news.wav", "other")]
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 1 and "2 of its 2 clips are already in the labelled folder" in said[0], said
+    all_paths = [c.path.resolve() for c in taken + extra]
+    assert len(all_paths) == len(set(all_paths)) == 7
+
+
+def test_a_clip_too_short_for_the_classifier_says_what_it_needs(tmp_path) -> None:
+    from nsa.classify import clip_mfcc
+
+    sf.write(tmp_path / "click.wav", np.full(320, 0.3, np.float32), 16000)
+    with pytest.raises(InputError, match=r"click.wav: clip too short: 0.020 s; expected at least 3 motion frames \(0.050 s\)"):
+        clip_mfcc(tmp_path / "click.wav")
