@@ -258,6 +258,12 @@ def test_live_realtime_picks_up_the_active_profile(cli_profile, stream_wav) -> N
     assert out["stop_reason"] == "end of input" and out["events"]
     # the profile's classifier chose: the bank alone gives no "other" class
     assert any("other" in c["probs"] for ev in out["events"] for c in ev["choices"])
+
+
+@pytest.mark.slow
+def test_live_with_no_profile_leaves_the_active_profile_out(cli_profile, stream_wav) -> None:
+    # (not paced, so not serial: the paced run above is the one against the wall clock)
+    env, _ = cli_profile
     r = nsa("live", "--input-file", str(stream_wav), "--backend", "mock", "--lag", "3", "--no-profile",
             "--json", env=env)
     assert r.returncode == 0, r.stderr[-2000:]
