@@ -216,7 +216,12 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
     compensation = Compensation.parse(compensate) if compensate is not None else None
     bank, classifier = bank_and_classifier(bank, detector, None if profile is None else profile.classifier,
                                            default=default)
-    detect = dict(LiveConfig.load().detect)
+    live_cfg = LiveConfig.load()
+    if live_cfg.background_gate and classifier is not None and profile is None and not detector:
+        from nsa.hmm.bank_classifier import default_background_gate  # as replay and live attach it (nsa.cli)
+
+        classifier = classifier.with_background_gate(default_background_gate(bank))
+    detect = dict(live_cfg.detect)
     if profile is not None:
         detect = profile.detector_settings(detect)
     with threadpool_limits(limits=1, user_api="blas"):  # small matrices: see nsa.live.pipeline

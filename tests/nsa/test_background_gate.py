@@ -222,3 +222,42 @@ def test_replay_and_live_attach_the_gate_only_when_asked_and_with_the_default_cl
                                      Clf()).background_gate_ is None
     assert cli._with_background_gate(args, None, on, "bank", None) is None  # no classifier: nothing to gate
     assert cli._with_background_gate(args, None, on, "bank", Clf()).background_gate_ == "gate" and built == ["bank"]
+
+
+@pytest.mark.parametrize("on, profile, detector, attached", [(False, None, None, False), (True, None, None, True),
+                                                             (True, "a profile", None, False),
+                                                             (True, None, "c.npz", False)])
+def test_nsa_synth_attaches_the_gate_as_replay_does(monkeypatch, tmp_path, on, profile, detector, attached) -> None:
+    """``nsa synth``'s events path (``_per_event``) chooses as replay does: with the key on and the
+    default classifier (no profile, no --detector) the background gate is attached, else not."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from nsa.app import synthesize as syn
+    from nsa.hmm import bank_classifier as bc
+    from nsa.live import replay
+    from nsa.live.config import LiveConfig
+
+    class Clf:
+        background_gate_ = None
+
+        def with_background_gate(self, gate):
+            self.background_gate_ = gate
+            return self
+
+    cfg = dataclasses.replace(LiveConfig.load(), background_gate=on)
+    monkeypatch.setattr(LiveConfig, "load", classmethod(lambda cls, *a, **k: cfg))
+    monkeypatch.setattr(bc, "default_background_gate", lambda bank: "gate")
+    monkeypatch.setattr(syn, "bank_and_classifier", lambda bank, *a, **k: (bank, Clf()))
+    monkeypatch.setattr(syn, "_write", lambda *a, **k: None)
+    used = []
+
+    def fake_clip(bank, samples, classifier, **kw):
+        used.append(classifier.background_gate_)
+        return np.zeros((6, 30, 3)), {"model": None, "action": "none", "confidence": 0.0, "capped_frames": 0,
+                                      "events": [], "models": [], "blend": {}, "ood_fallback_fraction": 0.5}
+
+    monkeypatch.setattr(replay, "synthesize_clip", fake_clip)
+    prof = None if profile is None else SimpleNamespace(classifier=Clf(), detector_settings=lambda d: d)
+    syn._per_event(SimpleNamespace(fps=60.0), np.zeros(480), tmp_path / "o.c3d", "markers", detector, prof)
+    assert used == ["gate" if attached else None]
