@@ -109,12 +109,26 @@ def main(argv: list[str] | None = None) -> int:
 
         bgg = default_background_gate(wbank)  # the bank nsa replay attaches it with (bank_and_classifier's)
         clf.with_background_gate(bgg)
+    label_now = [""]
+    bg_gated: dict[str, int] = {}  # events the background gate took, by the clip's folder label (it applies: a count)
+    if bgg is not None:
+        ask = bgg.is_background
+
+        def counted(A: np.ndarray, label: str | None = None) -> bool:
+            hit = ask(A, label)
+            if hit:
+                bg_gated[label_now[0]] = bg_gated.get(label_now[0], 0) + 1
+            return hit
+
+        bgg.is_background = counted  # type: ignore[method-assign]
     got: dict[str, list[str]] = {}
     for r in _clips(folder):
+        label_now[0] = r["label"]
         action, _ = choose_events(wbank, load_audio(folder / r["file"], bank.sr).samples, clf, detect)
         got.setdefault(r["label"], []).append(action)
     speech_files = {}
     for f in sorted(Path(args.speech).glob("*_audio.wav")):
+        label_now[0] = "speech"
         speech_files[f.name] = choose_events(wbank, load_audio(f, bank.sr).samples, clf, detect)[0]
     targets = [(lab, a) for lab, v in got.items() if lab in ACTIONS for a in v]
     res = {"data": f"{folder.name}: {sum(map(len, got.values()))} clips",
@@ -128,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                "feature_set": ntg.feature_set, "c": ntg.c,
                "limits": {k: g.limits_ for k, g in ntg.gates_.items()}},
            "background_gate": None if bgg is None else {"alpha": bgg.alpha, "limit": bgg.limit_,
-                                                        "limits": dict(getattr(bgg, "limits_", {}))},
+                                                        "limits": dict(getattr(bgg, "limits_", {})),
+                                                        "events_gated_by_label": bg_gated},
            "speech_files": speech_files,
            "per_label": {lab: {a: v.count(a) for a in sorted(set(v))} for lab, v in sorted(got.items())},
            "rejected": {lab: float(np.mean([a == "none" for a in v])) for lab, v in sorted(got.items())

@@ -174,6 +174,11 @@ def test_the_file_round_trip_keeps_the_decision(tmp_path) -> None:
     assert back.limits_ == gate.limits_ and back.limit_ == gate.limit_
     assert [back.is_background(A, "cry") for A in X] == [gate.is_background(A, "cry") for A in X]
     assert sum(gate.is_background(A, "cry") for A, b in zip(X, is_bg) if b) >= 60  # the toy gate does gate
+    # the limit is the one of the action the classifier named (label-conditional), the largest for no label
+    s = back.score(X[0])
+    back.limits_, back.limit_ = {"cry": s - 1.0, "yawn": s + 1.0}, s + 1.0
+    assert back.is_background(X[0], "cry") and not back.is_background(X[0], "yawn")
+    assert not back.is_background(X[0]) and not back.is_background(X[0], "laugh")  # no limit of its own: the largest
     with pytest.raises(ModelFileError):
         BackgroundGate.load(tmp_path / "missing")
     path.write_bytes(b"not a gate")
