@@ -52,7 +52,6 @@ SERIAL_MODULES: dict[str, str] = {
     "tests/nsa/live/test_output_process_live.py": "nsa live's output process on a pty chain",
     "tests/nsa/live/test_start_watchdog.py": "the start watchdog of a paced run on a pty chain",
     "tests/nsa/live/test_integrator_pipes.py": "nsa live on a pty chain served by a child process",
-    "tests/nsa/live/test_replay.py": "nsa replay through the real SDK on a pty; a killed replay's torque",
     "tests/nsa/live/test_mic_device.py": "a PulseAudio virtual microphone read in real time",
     "tests/nsa/live/test_event_lines.py": "event lines while a paced session runs; a 50 ms wall-clock bound",
     "tests/nsa/live/test_mock_paced.py": "a paced live run on the mock backend",
