@@ -797,6 +797,11 @@ def generated_other(n_per_family: int, seed: int = 0, sr: int = 48000, fps: floa
             for fam, x in other_sounds(n_per_family, seed, families or FAMILIES, sr, channel)]
 
 
+# Clips of a label below which `nsa detect train` says so: the default classifier learns a user's action
+# from as many (nsa.hmm.bank_classifier.MIN_CLIPS); one clip gives a component no covariance at all.
+FEW_CLIPS = 3
+
+
 def user_other_clips(other_dirs: Sequence[str | Path], taken: Sequence[Clip] = ()) -> list[Clip]:
     """The clips of each of ``other_dirs`` (a user's ``--other`` folders) as ``other``, one speaker
     per clip. A clip already among ``taken`` is not added again, said in a warning: ``--other
@@ -823,6 +828,14 @@ def train_from_folder(folder: str | Path, sr: int = 48000, fps: float = 60.0,
     (the labelled folder's, then the other folders')."""
     clips = scan_folder(folder)
     clips += user_other_clips(other_dirs, clips)
+    counts: dict[str, int] = {}
+    for c in clips:
+        counts[c.label] = counts.get(c.label, 0) + 1
+    if few := {lab: n for lab, n in sorted(counts.items()) if n < FEW_CLIPS}:
+        # else all a user saw was sklearn's "Only one sample available" from the covariance fits
+        log.warning("%s: %s: a label is learnt from %d clips or more; record more of %s", folder,
+                    ", ".join(f"{lab} {n} clip{'s' * (n != 1)}" for lab, n in few.items()), FEW_CLIPS,
+                    " and ".join(few))
     clf = ActionClassifier(fps=fps, sr=sr)
     X = [clip_mfcc(c.path, sr, fps, clf.features) for c in clips]
     y = [c.label for c in clips]

@@ -100,3 +100,22 @@ def test_a_clip_too_short_for_the_classifier_says_what_it_needs(tmp_path) -> Non
     sf.write(tmp_path / "click.wav", np.full(320, 0.3, np.float32), 16000)
     with pytest.raises(InputError, match=r"click.wav: clip too short: 0.020 s; expected at least 3 motion frames \(0.050 s\)"):
         clip_mfcc(tmp_path / "click.wav")
+
+
+def test_detect_train_says_which_labels_have_too_few_clips(tmp_path, caplog) -> None:
+    """A cry folder of one clip: all a user saw was sklearn's "Only one sample available"."""
+    import logging
+
+    from nsa.classify import train_from_folder
+
+    rng = np.random.default_rng(14)
+    print("[seed] 14")
+    for label, n in (("laugh", 3), ("cry", 1), ("sneeze", 2), ("cough", 3)):
+        (tmp_path / label).mkdir()
+        for i in range(n):
+            _clip(tmp_path / label / f"s{i}_{label}.wav", rng)
+    with caplog.at_level(logging.WARNING, logger="nsa.classify"):
+        clf, clips = train_from_folder(tmp_path, sr=48000)
+    said = [r.getMessage() for r in caplog.records if r.name == "nsa.classify"]
+    assert len(said) == 1 and "cry 1 clip, sneeze 2 clips: a label is learnt from 3 clips or more" in said[0], said
+    assert len(clips) == 9 and set(clf.classes_) == {"laugh", "cry", "sneeze", "other"}
