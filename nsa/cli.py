@@ -147,15 +147,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_adapt(args: argparse.Namespace) -> int:
     from nsa.hmm.adapt import adapt_bank
     from nsa.hmm.bank import Bank
-    from nsa.hmm.train import default_bank
+    from nsa.hmm.train import is_default_model, resolve_bank
     from nsa.io.outputs import output_file
 
     target = args.output if str(args.output).endswith(".npz") else f"{args.output}/"
     if not 0 < args.relevance < float("inf"):  # 0 divides by zero in an unvisited state; < 0 is no prior
         raise UsageError(f"--relevance needs a positive number of frames per state, got {args.relevance:g}")
     output = output_file(target, default_name="bank.npz", suffixes=(".npz",), force=args.force)
-    if args.bank == "default":
-        bank = default_bank()
+    if is_default_model(args.bank):  # 'default-tracks' too: an avatar's blendshape bank adapted to its voice
+        bank = resolve_bank(args.bank)
     else:
         from nsa.app.front_end_note import say_front_end
 
@@ -1535,7 +1535,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p = _add(sub, "adapt", cmd_adapt, "adapt a bank's audio models to your recordings (MAP)",
              "nsa adapt out/bank my_clips/ -o out/my_bank   # my_clips/laugh/*.wav ... or unlabelled")
-    p.add_argument("bank", help="bank file or folder, or 'default'")
+    p.add_argument("bank", help="bank file or folder, or 'default' (or 'default-tracks': the default blendshape bank)")
     p.add_argument("audio_dir", help="folder of clips: <action>/ sub-folders, or clips directly (unlabelled)")
     p.add_argument("-o", "--output", required=True, help="adapted bank file (.npz) or folder")
     p.add_argument("--relevance", type=float, default=16.0,

@@ -418,3 +418,22 @@ def test_a_label_folder_given_itself_is_said_to_be_unlabelled(small_bank, tmp_pa
     with caplog.at_level(logging.WARNING, logger="nsa.hmm.adapt"):
         _, summary = adapt_bank(small_bank, tmp_path)   # the folder above: labelled, nothing said
     assert summary["labelled"] == 1 and not [r for r in caplog.records if "unlabelled" in r.getMessage()]
+
+
+@pytest.mark.parametrize("name,motion", [("default", "markers"), ("default-tracks", "tracks")])
+def test_nsa_adapt_takes_either_default_bank_by_name(small_bank, tmp_path, monkeypatch, name, motion) -> None:
+    """`nsa synth`, replay and live take `default-tracks` (the blendshape bank an avatar runs on); `nsa
+    adapt default-tracks` was "no such bank file"."""
+    import soundfile as sf
+
+    import nsa.hmm.train
+    from nsa.cli import main
+
+    asked = []
+    monkeypatch.setattr(nsa.hmm.train, "default_bank", lambda **k: asked.append(k["motion"]) or small_bank)
+    rng = np.random.default_rng(10)
+    print("[seed] 10")
+    (tmp_path / "laugh").mkdir()
+    sf.write(tmp_path / "laugh" / "a.wav", _noise_burst(rng), 48000)
+    assert main(["-q", "adapt", name, str(tmp_path), "-o", str(tmp_path / "out.npz")]) == 0
+    assert asked == [motion] and Bank.load(tmp_path / "out.npz").names == small_bank.names
