@@ -283,6 +283,13 @@ def adapt_bank(bank: Any, folder: str | Path, relevance: float = RELEVANCE,
     learnt, note = classifier_note(adapted)
     if note is not None:
         log.warning("%s: %s", folder, note)
+    if learnt:
+        # the default classifier's speech and background gates are trained on synthetic voices and
+        # are not attached to one learnt from a user's clips (bank_classifier): said, as a babble-only
+        # clip that the default bank leaves at rest then animates (a 9.75 s yawn, checked)
+        log.warning("%s: the classifier learnt from your clips knows only %s and no 'other': speech, coughs "
+                    "and room noise will be animated as one of them (nsa enroll makes a profile that learns "
+                    "your 'other' too)", folder, ", ".join(learnt))
     summary = {"clips": len(clips), "labelled": sum(lab is not None for _, lab in clips),
                # this run's: an adapted bank's models keep their earlier meta["adapted"] (counting it
                # said "adapted 32 of 32 models" for one clip that one action's 8 took)

@@ -255,7 +255,8 @@ def test_the_user_is_told_when_the_classifier_does_not_learn_their_clips(small_b
     assert summary["classifier_actions"] == learnt == sorted(set(classifier_clips(adapted)[1]))
     said = [r.getMessage() for r in caplog.records if "classifier" in r.getMessage()]
     if learnt:
-        assert said == []
+        # it has no `other`: the default classifier's speech and background gates are not attached to it
+        assert len(said) == 1 and "knows only laugh, sneeze and no 'other'" in said[0] and "nsa enroll" in said[0], said
     else:
         have = ", ".join(f"{a} {counts.get(a, 0)}" for a in ("laugh", "sneeze"))
         assert len(said) == 1 and "keeps the default classifier" in said[0] and f"(here: {have})" in said[0], said
