@@ -28,8 +28,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.fft import next_fast_len
 
-from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, babble, draw_channel
-from nsa.corpus.other_sounds import _babble
+# (the channel model and the talkers are imported where used: they load scipy.signal, and every replay, live and
+# synth reads BACKGROUND_KEY for the gate's cache path; nsa synth imports no scipy.signal, test_offline_speed)
 
 KINDS: tuple[str, ...] = ("babble", "voiced_babble", "noise", "hum", "mixture")
 BACKGROUND_KEY = 0xBA66  # keeps these streams apart from every other generator's
@@ -43,6 +43,8 @@ QUIET_DBFS = -70.0
 def voiced_babble(n: int, sr: int, rng: np.random.Generator, talkers: int | None = None) -> np.ndarray:
     """``talkers`` (default 3-10) speech-like talkers (``other_sounds``' babble) summed at gains of
     0 to -12 dB, each from its own start in the first second (so their syllables never line up)."""
+    from nsa.corpus.other_sounds import _babble
+
     k = int(talkers or rng.integers(3, 11))
     out = np.zeros(n)
     for _ in range(k):
@@ -74,6 +76,8 @@ def _hum(n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _one(kind: str, n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
+    from nsa.corpus.channel import babble
+
     if kind == "babble":
         return babble(n, sr, rng, talkers=int(rng.integers(3, 17)))
     if kind == "voiced_babble":
@@ -93,6 +97,8 @@ def _one(kind: str, n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
 def background(kind: str, seed: int, index: int, sr: int = 48000) -> np.ndarray:
     """One background clip (float64 at ``sr``, int16-quantised, ``SECONDS`` long) of ``kind``
     (module docstring); the same (kind, seed, index) gives the same clip."""
+    from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
+
     if kind not in KINDS:
         raise ValueError(f"unknown background kind {kind!r}; expected one of {KINDS}")
     rng = np.random.default_rng([int(seed), KINDS.index(kind), int(index), BACKGROUND_KEY])

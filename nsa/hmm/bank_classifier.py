@@ -920,9 +920,65 @@ def background_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
 def train_background_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
                           alpha: float = BACKGROUND_GATE_ALPHA) -> BackgroundGate:
     """A ``BackgroundGate`` on ``background_gate_clips(bank)``, its limit conformal at ``alpha``
-    per action on speaker-disjoint out-of-fold target scores (``nsa.background_gate``)."""
+    per action on speaker-disjoint out-of-fold target scores (``nsa.background_gate``), the
+    events' features read from and added to ``gate_features_path`` (``fit_with_feature_cache``)."""
     X, is_bg, groups, labels = background_gate_clips(bank, speakers, n_jobs)
-    return BackgroundGate(bank.fps, alpha).fit(X, is_bg, groups, strata=labels)
+    return fit_with_feature_cache(BackgroundGate(bank.fps, alpha), X, is_bg, groups, labels, bank.features)
+
+
+GATE_FEATURES_FILE = "nsa-background-gate-features"
+
+
+def gate_features_path(gate: BackgroundGate, features: MfccConfig) -> Path:
+    """Where ``fit_with_feature_cache`` keeps the gate's event features: keyed by what they depend
+    on besides the frames (``feature_key``: the gate's version and rate) and the front end's record."""
+    from nsa.paths import cache_dir
+
+    h = hashlib.sha256(repr(gate.feature_key()).encode())
+    h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
+    return cache_dir() / f"background-gate-features-{h.hexdigest()[:16]}.npz"
+
+
+def fit_with_feature_cache(gate: BackgroundGate, X: list[np.ndarray], is_bg: list[bool], groups: list[str],
+                           labels: list[str], features: MfccConfig) -> BackgroundGate:
+    """``gate.fit(X, is_bg, groups, strata=labels)`` with each event's features taken from
+    ``gate_features_path`` when an event of the same frames (content hash) is there, and every
+    event's added to it after: features are a function of the frames alone, so the numbers, and so
+    the gate, are the same bit for bit; a new bank's gate computes only its own takes' (the world's
+    and the generated backgrounds' are every bank's), seconds instead of minutes."""
+    from nsa.paths import build_lock
+    from nsa.speech_gate import _FEATURE_MEMO
+
+    path = gate_features_path(gate, features)
+    fk = gate.feature_key()
+    with build_lock(path):
+        known: dict[tuple[tuple[int, ...], bytes], np.ndarray] = {}
+        if path.is_file():
+            try:
+                _, arr = load_arrays(path, GATE_FEATURES_FILE, 1, required=("digests", "shapes", "features"),
+                                     what="background gate features")
+                known = {(tuple(int(v) for v in sh), d.tobytes()): f
+                         for d, sh, f in zip(arr["digests"], arr["shapes"], arr["features"])}
+            except (ModelFileError, KeyError, ValueError) as e:  # damaged or another layout: recomputed
+                log.info("background gate features at %s not read (%s): computing them", path, e)
+        keys = []
+        for A in X:
+            a = np.ascontiguousarray(A, dtype=float)
+            k = (a.shape, hashlib.sha256(a.data).digest())
+            keys.append(k)
+            if k in known and (fk, *k) not in _FEATURE_MEMO:
+                f = np.array(known[k], dtype=float)
+                f.flags.writeable = False
+                _FEATURE_MEMO[(fk, *k)] = f
+        gate.fit(X, is_bg, groups, strata=labels)
+        F = gate.fit_features(X)  # the memo's, computed or read above
+        rows = dict(zip(keys, F))
+        rows.update({k: f for k, f in known.items() if k not in rows and len(f) == F.shape[1]})
+        save_arrays(path, GATE_FEATURES_FILE, 1,
+                    {"digests": np.array([np.frombuffer(k[1], dtype=np.uint8) for k in rows]),
+                     "shapes": np.array([k[0] for k in rows], dtype=np.int64),
+                     "features": np.stack(list(rows.values()))}, {"n": len(rows)})
+    return gate
 
 
 def background_gate_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:

@@ -266,3 +266,48 @@ def test_nsa_synth_attaches_the_gate_as_replay_does(monkeypatch, tmp_path, on, p
     prof = None if profile is None else SimpleNamespace(classifier=Clf(), detector_settings=lambda d: d)
     syn._per_event(SimpleNamespace(fps=60.0), np.zeros(480), tmp_path / "o.c3d", "markers", detector, prof)
     assert used == ["gate" if attached else None]
+
+
+def _toy(seed: int, n: int = 240):
+    rng = np.random.default_rng(seed)
+    print(f"[seed] toy background gate events: numpy default_rng({seed})")
+    X, is_bg, groups, labels = [], [], [], []
+    for i in range(n):
+        T = int(rng.integers(40, 200))
+        bg = i % 2 == 0
+        e = np.full(T, 2.0) + rng.normal(0, 0.05, T) if bg else np.abs(np.sin(np.linspace(0, 3, T))) * 4.0
+        X.append(np.column_stack([e, rng.normal(0, 0.3 if bg else 1.0, (T, 12))]))
+        is_bg.append(bg)
+        groups.append(f"G{i % 6}")
+        labels.append("background" if bg else ACTIONS[i % 4])
+    return X, is_bg, groups, labels
+
+
+def test_the_feature_cache_gives_the_same_gate_and_is_read(monkeypatch, tmp_path) -> None:
+    """A gate fitted with the features file (events seen before: read, not computed) is the gate
+    fitted without it, bit for bit; a new event set adds only its own events' features."""
+    import nsa.background_gate as bgm
+    import nsa.speech_gate as sg
+    from nsa.hmm.bank_classifier import fit_with_feature_cache, gate_features_path
+    from nsa.hmm.takes import features_config
+
+    monkeypatch.setenv("NSA_CACHE", str(tmp_path))
+    monkeypatch.setattr(sg, "_FEATURE_MEMO", {})
+    X, is_bg, groups, labels = _toy(11)
+    plain = BackgroundGate(60.0, 0.1).fit(X, is_bg, groups, strata=labels)
+    monkeypatch.setattr(sg, "_FEATURE_MEMO", {})
+    first = fit_with_feature_cache(BackgroundGate(60.0, 0.1), X, is_bg, groups, labels, features_config())
+    assert gate_features_path(first, features_config()).is_file()
+    monkeypatch.setattr(sg, "_FEATURE_MEMO", {})  # a new process: only the file knows them
+    computed = []
+    real = bgm.background_features
+    monkeypatch.setattr(bgm, "background_features", lambda A, fps: computed.append(len(A)) or real(A, fps))
+    X2, y2, g2, l2 = _toy(12, 24)  # a new bank's own takes beside the known events
+    again = fit_with_feature_cache(BackgroundGate(60.0, 0.1), X + X2, is_bg + y2, groups + g2, labels + l2,
+                                   features_config())
+    assert len(computed) == len(X2)  # only the new events' features were computed
+    monkeypatch.setattr(sg, "_FEATURE_MEMO", {})
+    fresh = BackgroundGate(60.0, 0.1).fit(X + X2, is_bg + y2, groups + g2, strata=labels + l2)
+    for a, b in ((first, plain), (again, fresh)):
+        assert a.limits_ == b.limits_ and a.limit_ == b.limit_ and np.array_equal(a.coef_, b.coef_)
+        assert a.intercept_ == b.intercept_ and np.array_equal(a.mean_, b.mean_)
