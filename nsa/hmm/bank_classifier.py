@@ -931,10 +931,12 @@ GATE_FEATURES_FILE = "nsa-background-gate-features"
 
 def gate_features_path(gate: BackgroundGate, features: MfccConfig) -> Path:
     """Where ``fit_with_feature_cache`` keeps the gate's event features: keyed by what they depend
-    on besides the frames (``feature_key``: the gate's version and rate) and the front end's record."""
+    on besides the frames: ``feature_key`` (the gate's version and rate), the versions of the
+    speech gate's and the classifier's event features it includes (``speech_features``,
+    ``clip_features``), and the front end's record."""
     from nsa.paths import cache_dir
 
-    h = hashlib.sha256(repr(gate.feature_key()).encode())
+    h = hashlib.sha256(f"{gate.feature_key()!r} speech v{SPEECH_GATE_VERSION} cf{CLIP_FEATURES_VERSION}".encode())
     h.update(json.dumps(front_end_record(features), sort_keys=True).encode())
     return cache_dir() / f"background-gate-features-{h.hexdigest()[:16]}.npz"
 

@@ -311,3 +311,22 @@ def test_the_feature_cache_gives_the_same_gate_and_is_read(monkeypatch, tmp_path
     for a, b in ((first, plain), (again, fresh)):
         assert a.limits_ == b.limits_ and a.limit_ == b.limit_ and np.array_equal(a.coef_, b.coef_)
         assert a.intercept_ == b.intercept_ and np.array_equal(a.mean_, b.mean_)
+
+
+def test_the_feature_file_is_keyed_by_every_version_its_features_read(monkeypatch, tmp_path) -> None:
+    """The gate's features include the speech gate's and the classifier's event features: a change of
+    either version (or the gate's) is another file, never stale features read for a rebuilt gate."""
+    import nsa.hmm.bank_classifier as bc
+    from nsa.hmm.takes import features_config
+
+    monkeypatch.setenv("NSA_CACHE", str(tmp_path))
+    gate = BackgroundGate(60.0)
+    base = bc.gate_features_path(gate, features_config())
+    for name in ("SPEECH_GATE_VERSION", "CLIP_FEATURES_VERSION"):
+        with monkeypatch.context() as m:
+            m.setattr(bc, name, getattr(bc, name) + 1)
+            assert bc.gate_features_path(gate, features_config()) != base, name
+    with monkeypatch.context() as m:
+        m.setattr(BackgroundGate, "VERSION", BackgroundGate.VERSION + 1)
+        assert bc.gate_features_path(gate, features_config()) != base
+    assert bc.gate_features_path(BackgroundGate(60.0), features_config()) == base
