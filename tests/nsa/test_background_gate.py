@@ -149,7 +149,7 @@ def test_the_seed_28_clip_replays_with_nothing_animated_under_the_gate(shipped) 
     bank, clf, gate = shipped
     x = b.noise_clip("babble8", -30, 28, b.SR)
     before = _replay(bank, clf, x)
-    assert any(ev["animated"] for ev in before["events"]), "the classifier without the gate no longer animates it"
+    assert any(ev["animated"] for ev in before["events"]), "the shipped default no longer animates it: pick another"
     after = _replay(bank, _with(clf, gate), x)
     assert after["events"] and after["action"] == "none"
     assert all(not ev["animated"] and ev["action"] == "other" and ev["gated_by"] == "background"
@@ -190,12 +190,12 @@ def test_the_switch_is_read_from_the_config_and_checked(tmp_path) -> None:
     from nsa.live.config import LIVE_CONFIG, LiveConfig
 
     text = LIVE_CONFIG.read_text()
-    assert "background_gate = true" in text  # the default since session 32 (real_voices.md "Session 32: L")
-    off = tmp_path / "off.toml"
-    off.write_text(text.replace("background_gate = true", "background_gate = false"))
-    assert LiveConfig.load(off).background_gate is False and LiveConfig.load().background_gate is True
+    assert "background_gate = false" in text  # opt-in (real_voices.md "Session 32: L")
+    on = tmp_path / "on.toml"
+    on.write_text(text.replace("background_gate = false", "background_gate = true"))
+    assert LiveConfig.load(on).background_gate is True and LiveConfig.load().background_gate is False
     bad = tmp_path / "bad.toml"
-    bad.write_text(text.replace("background_gate = true", "background_gate = 1"))
+    bad.write_text(text.replace("background_gate = false", "background_gate = 1"))
     with pytest.raises(InputError) as e:
         LiveConfig.load(bad)
     assert "\n" not in str(e.value) and "background_gate" in str(e.value)
@@ -218,7 +218,7 @@ def test_replay_and_live_attach_the_gate_only_when_asked_and_with_the_default_cl
 
     built = []
     monkeypatch.setattr(bc, "default_background_gate", lambda bank: built.append(bank) or "gate")
-    off = dataclasses.replace(LiveConfig.load(), background_gate=False)
+    off = LiveConfig.load()
     on = dataclasses.replace(off, background_gate=True)
     args = argparse.Namespace(model=None, detector=None)
     assert cli._with_background_gate(args, None, off, "bank", Clf()).background_gate_ is None and not built

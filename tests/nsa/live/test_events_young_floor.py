@@ -124,7 +124,7 @@ def test_babble_after_a_quiet_start_animates_nothing_under_the_background_gate()
         return synthesize_clip(bank, x, clf, cfg.bank_weight, cfg.min_confidence, dict(cfg.detect))[1]["events"]
 
     before = replayed()
-    assert before and any(ev["animated"] for ev in before), "the classifier without the gate no longer animates it"
+    assert before and any(ev["animated"] for ev in before), "the shipped default no longer animates it"
     clf.with_background_gate(default_background_gate(bank))
     try:
         after = replayed()
