@@ -157,17 +157,7 @@ def test_the_seed_28_clip_replays_with_nothing_animated_under_the_gate(shipped) 
 
 
 def test_the_file_round_trip_keeps_the_decision(tmp_path) -> None:
-    rng = np.random.default_rng(11)
-    print("[seed] toy background gate: numpy default_rng(11)")
-    X, is_bg, groups, labels = [], [], [], []
-    for i in range(240):
-        T = int(rng.integers(40, 200))
-        bg = i % 2 == 0
-        e = np.full(T, 2.0) + rng.normal(0, 0.05, T) if bg else np.abs(np.sin(np.linspace(0, 3, T))) * 4.0
-        X.append(np.column_stack([e, rng.normal(0, 0.3 if bg else 1.0, (T, 12))]))
-        is_bg.append(bg)
-        groups.append(f"G{i % 6}")
-        labels.append("background" if bg else ACTIONS[i % 4])
+    X, is_bg, groups, labels = _toy(11)
     gate = BackgroundGate(60.0, 0.1).fit(X, is_bg, groups, strata=labels)
     path = gate.save(tmp_path / "gate")
     back = BackgroundGate.load(path)
