@@ -6,6 +6,6 @@ The core package. It never imports ``robot``, ``sim``, ``mujoco``, ``dynamixel_s
 
 # The one place nsa's version lives: pyproject.toml reads it (``[tool.setuptools.dynamic]``), `nsa
 # --version` prints it and every ``--json`` document and stats file carries it as ``nsa_version``.
-# The minor number is the session that made the release (0.32.0: session 32), so docs/JSON.md's
+# The minor number is the session that made the release (0.33.0: session 33), so docs/JSON.md's
 # "since session N" reads as "nsa_version >= 0.N" (tests/nsa/test_version.py holds the two together).
-__version__ = "0.32.0"
+__version__ = "0.33.0"

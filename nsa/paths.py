@@ -104,7 +104,7 @@ T = TypeVar("T")
 
 def own_copy(path: Path) -> Path:
     """Where this nsa keeps its own build of a cache entry whose file at ``path`` a newer nsa made:
-    beside it, named by this nsa's version (``bank.npz`` -> ``bank.nsa-0.32.0.npz``)."""
+    beside it, named by this nsa's version (``bank.npz`` -> ``bank.nsa-0.33.0.npz``)."""
     from nsa import __version__
 
     return path.with_name(f"{path.stem}.nsa-{__version__}{path.suffix}")
