@@ -1361,7 +1361,8 @@ def cmd_cache(args: argparse.Namespace) -> int:
         retarget = default_retarget_path()
     except ImportError:  # no MuJoCo: the retarget fits cannot be named, so none is judged
         retarget = None
-    uses = default_uses(args.model or (), retarget, LiveConfig.load(None).speech_prefix_gate)
+    live_cfg = LiveConfig.load(None)
+    uses = default_uses(args.model or (), retarget, live_cfg.speech_prefix_gate, live_cfg.background_gate)
     entries = scan(root, uses)
     if retarget is None:
         entries = [e if e.kind != "retarget" else replace(e, status=UNKNOWN, why="MuJoCo absent: cannot tell")
@@ -1372,8 +1373,8 @@ def cmd_cache(args: argparse.Namespace) -> int:
                "total_bytes": sum(e.bytes for e in entries),
                "default_bytes": sum(e.bytes for e in entries if e.status == DEFAULT),
                "prunable_bytes": sum(e.bytes for e in entries if e.status not in (DEFAULT, UNKNOWN))}
-        _report(args, doc, *(f"{e.status:8s} {e.kind:11s} {e.bytes / mb:8.1f} MB  "
-                             f"{time.strftime('%Y-%m-%d %H:%M', time.gmtime(e.last_used))}  {e.name}: {e.why}"
+        _report(args, doc, *(f"{e.status:8s} {e.kind:15s} {e.bytes / mb:8.1f} MB  "
+                             f"{time.strftime('%Y-%m-%d %H:%M', time.gmtime(e.last_used))}  {e.name}: {e.what}; {e.why}"
                              for e in entries),
                 f"{root}: {len(entries)} entries, {doc['total_bytes'] / mb:.0f} MB; "
                 f"`nsa cache prune` would free {doc['prunable_bytes'] / mb:.0f} MB")

@@ -10,13 +10,15 @@ default replay, live, synth or demo opens), never by building anything:
 
 - the default corpora (``default_corpus_path``) and banks (``default_bank_folder``: keyed by the
   corpus's manifest and record, config/model.toml and the training record);
-- what is derived from a default bank (its classifier, the live speech prefix gate when
-  config/live.toml turns it on, its world-adapted bank): keyed by the bank's training audio, which
+- what is derived from a default bank (its classifier, the live speech prefix gate and the
+  background gate when config/live.toml turns them on, its world-adapted bank): keyed by the bank's training audio, which
   only the bank file holds, so the bank is read (0.3 s for the default bank here; nothing is
   trained, no classifier or clip file is opened);
 - the retarget fit of the default rig (its path comes from ``sim.rig``, passed in by the CLI);
 - the featurised clip caches (voice world, generated non-target sounds): read only while a
-  derived default is being built, so they count as used while one of those is missing.
+  derived default is being built, so they count as used while one of those is missing; the
+  background gate's own (room backgrounds, mixed targets, its shared features file) only while a
+  default background gate is missing.
 
 What cannot be judged is kept: while a default bank is not built (a first run, or an upgrade
 whose new bank is not trained yet), nothing derived from a bank is removed. ``--model BANK`` adds
@@ -46,16 +48,38 @@ try:
 except ImportError:  # Windows: no advisory locks; prune cannot see builds under way there
     fcntl = None  # type: ignore[assignment]
 
-# The names nsa gives cache entries, by kind (the path functions in the module docstring); any
-# other name is not nsa's and is left alone.
-_KINDS: tuple[tuple[re.Pattern[str], str], ...] = tuple((re.compile(p), k) for p, k in (
-    (r"corpus-v\d+-p\d+-t\d+-s\d+(-[a-z]+)*", "corpus"),
-    (r"bank-classifier-[0-9a-f]{16}\.npz", "classifier"),
-    (r"bank-world-[0-9a-f]{16}\.npz", "world-bank"),
-    (r"speech-prefix-gate-[0-9a-f]{16}\.npz", "prefix-gate"),
-    (r"bank-[a-z-]+-K\d+-[0-9a-f]{12}", "bank"),
-    (r"(voice-world|voice-world-crops|generated-other)-[0-9a-f]{16}\.npz", "clips"),
-    (r"retarget_[0-9a-f]{16}\.npz", "retarget")))
+# The names nsa gives cache entries (the path functions in the module docstring): (pattern, kind,
+# what the entry is for). Every name nsa writes into the cache is one of these
+# (tests/nsa/test_cache_cmd.py reads the source for them); any other name is not nsa's: it is
+# listed as "unknown" and left alone.
+_CLIPS = r"-[0-9a-f]{16}\.npz"  # ``nsa.hmm.bank_classifier.clips_path``: NAME-<hash>.npz
+_KINDS: tuple[tuple[re.Pattern[str], str, str], ...] = tuple((re.compile(p), k, w) for p, k, w in (
+    (r"corpus-v\d+-p\d+-t\d+-s\d+(-[a-z]+)*", "corpus",
+     "a synthetic performer corpus (audio + facial motion) a bank is trained on"),
+    (r"bank-classifier-[0-9a-f]{16}\.npz", "classifier",
+     "a bank's action classifier (laugh/cry/sneeze/yawn/other), trained on the synthetic voice world"),
+    (r"bank-world-[0-9a-f]{16}\.npz", "world-bank", "a bank's audio side adapted to the voice world's speakers"),
+    (r"speech-prefix-gate-[0-9a-f]{16}\.npz", "prefix-gate",
+     "a bank's live speech prefix gate (config/live.toml [select] speech_prefix_gate)"),
+    (r"background-gate-[0-9a-f]{16}\.npz", "background-gate",
+     "a bank's background gate: room noise, hum or babble comes out 'other', not animated "
+     "(config/live.toml [select] background_gate)"),
+    (r"background-gate-features-[0-9a-f]{16}\.npz", "gate-features",
+     "the background gate's event features, shared by every bank's gate (a further bank's gate builds in seconds)"),
+    (r"bank-[a-z-]+-K\d+-[0-9a-f]{12}", "bank", "a model bank: the audio-visual HMMs replay, live, synth and demo use"),
+    (r"voice-world" + _CLIPS, "clips", "featurised voice-world takes: what the classifiers and gates learn actions from"),
+    (r"voice-world-crops" + _CLIPS, "clips", "featurised cuts of voice-world takes (classifier training)"),
+    (r"generated-other" + _CLIPS, "clips", "featurised generated non-target sounds: the classifier's 'other'"),
+    (r"nontarget" + _CLIPS, "clips", "featurised voice-world coughs and sighs: the cough-and-sigh gate's negatives"),
+    (r"backgrounds" + _CLIPS, "clips", "featurised generated room backgrounds: the background gate's negatives"),
+    (r"background-mixed-targets" + _CLIPS, "clips",
+     "featurised voice-world actions in a room background: the background gate's positives"),
+    (r"retarget_[0-9a-f]{16}\.npz", "retarget", "a rig's fitted retarget map (face markers to servo angles)")))
+# The clip caches only a background gate's build reads (the classifier's build reads the others).
+_GATE_CLIPS = re.compile(r"(backgrounds|background-mixed-targets)" + _CLIPS)
+_WHAT = {"lock": "a build lock (.NAME.lock) whose entry is gone",
+         "debris": "what a build or a prune left behind (a hidden temporary name)",
+         "unknown": "not a name nsa makes"}
 # Hidden names a build or a prune leaves while it runs: corpus builds (nsa.corpus.make), atomic
 # writes (nsa.io.atomic: ``.NAME.<random><suffix>``), this module's own renames.
 _BUILDING = re.compile(r"^\.(?P<name>.+)\.building-(?P<pid>\d+)-\d+$")
@@ -84,10 +108,15 @@ class Entry:
     status: str
     why: str
 
+    @property
+    def what(self) -> str:
+        """What an entry of its name is for (``what_of``)."""
+        return what_of(self.name, self.kind)
+
     def record(self) -> dict[str, object]:
         return {"name": self.name, "kind": self.kind, "bytes": self.bytes,
                 "last_used_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.last_used)),
-                "status": self.status, "why": self.why}
+                "status": self.status, "why": self.why, "what": self.what}
 
 
 @dataclass
@@ -98,14 +127,16 @@ class DefaultUses:
     names: dict[str, str] = field(default_factory=dict)
     derived_unknown: str | None = None  # a default bank is not built: its derived files' names are unknown
     clips_needed: str | None = None  # a derived default is missing: building it reads the clip caches
+    gate_clips_needed: str | None = None  # a default background gate is missing: its build reads its clips
 
 
 def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None,
-                 prefix_gate: bool = False) -> DefaultUses:
+                 prefix_gate: bool = False, background_gate: bool = False) -> DefaultUses:
     """What the default banks (markers always; the blendshape bank once its corpus exists) and
     ``models`` open in ``nsa.paths.cache_dir()`` (module docstring). ``retarget``: the default
-    rig's fit (``sim.rig.default_retarget_path``); ``prefix_gate``: config/live.toml's
-    ``[select] speech_prefix_gate``, which makes the prefix gate a default."""
+    rig's fit (``sim.rig.default_retarget_path``); ``prefix_gate`` / ``background_gate``:
+    config/live.toml's ``[select] speech_prefix_gate`` / ``background_gate``, which make that gate
+    of a bank a default."""
     from nsa.corpus.default import default_corpus_path
     from nsa.errors import NewerFileError
     from nsa.hmm.bank import Bank
@@ -116,6 +147,15 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
 
     uses = DefaultUses()
     derived: list[Path] = []
+    gates: list[Path] = []
+
+    def add_gate(bank: Bank, what: str) -> None:  # as default_background_gate: none for a bank it skips
+        from nsa.hmm.bank_classifier import adaptation_clips, background_gate_path, bank_actions
+
+        if background_gate and not adaptation_clips(bank)[0] and len(bank_actions(bank)) >= 2:
+            uses.names.setdefault(background_gate_path(bank).name, f"{what}'s background gate")
+            gates.append(background_gate_path(bank))
+
     for model, motion in DEFAULT_MODELS.items():
         corpus = default_corpus_path(motion=motion)
         if motion != "markers" and not corpus.is_dir():
@@ -143,6 +183,7 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
         uses.names[world_bank_path(bank).name] = f"the {model!r} bank adapted to the voice world"
         if prefix_gate:
             uses.names[prefix_gate_path(bank).name] = f"the {model!r} bank's live speech prefix gate"
+        add_gate(bank, f"the {model!r} bank")
     for model in models:
         if is_default_model(model):
             continue  # named above
@@ -152,19 +193,37 @@ def default_uses(models: Iterable[str | Path] = (), retarget: Path | None = None
         if prefix_gate:
             uses.names[prefix_gate_path(bank).name] = f"{model}'s live speech prefix gate"
             derived.append(prefix_gate_path(bank))
+        add_gate(bank, str(model))
     if retarget is not None:
         uses.names[retarget.name] = "the default rig's retarget fit"
-    missing = [p.name for p in derived if not p.exists()]
+    missing = [p.name for p in derived + gates if not p.exists()]
+    missing_gates = [p.name for p in gates if not p.exists()]
     if uses.derived_unknown:
         uses.clips_needed = uses.derived_unknown
+        uses.gate_clips_needed = uses.derived_unknown if background_gate else None
     elif missing:
         uses.clips_needed = f"building {missing[0]} reads them"
+        uses.gate_clips_needed = f"building {missing_gates[0]} reads them" if missing_gates else None
     return uses
 
 
 def kind_of(name: str) -> str:
     """The kind of a cache entry's name (``_KINDS``; "unknown" for a name nsa does not make)."""
-    return next((kind for pattern, kind in _KINDS if pattern.fullmatch(name)), "unknown")
+    return next((kind for pattern, kind, _ in _KINDS if pattern.fullmatch(name)), "unknown")
+
+
+def what_of(name: str, kind: str | None = None) -> str:
+    """What an entry of this name is for (``_KINDS``; for a lock, debris or a stranger, ``_WHAT``).
+    An own copy (``nsa.paths.own_copy``) is what the entry it stands beside is."""
+    base = _base_name(name)
+    found = next((what for pattern, _, what in _KINDS if pattern.fullmatch(base)), None)
+    return found or _WHAT.get(kind or "unknown", _WHAT["unknown"])
+
+
+def _base_name(name: str) -> str:
+    """The entry name an own copy (``NAME.nsa-X.Y.Z.npz``) stands beside; any other name itself."""
+    own = _OWN_COPY.match(name)
+    return f"{own['stem']}{own['suffix'] or ''}" if own else name
 
 
 def _size(path: Path) -> int:
@@ -204,7 +263,7 @@ def _debris_status(name: str, path: Path, now: float) -> tuple[str, str] | None:
     if _LOCK.match(name):
         return None
     temp = _TEMP.match(name)
-    if temp and kind_of(temp["name"]) != "unknown":  # an atomic write's temp file
+    if temp and kind_of(_base_name(temp["name"])) != "unknown":  # an atomic write's temp file
         if now - _mtime(path) < STALE_TEMP_S:
             return UNKNOWN, "a write under way (or less than an hour old)"
         return DEBRIS, "a write that never finished (untouched for an hour)"
@@ -214,7 +273,8 @@ def _debris_status(name: str, path: Path, now: float) -> tuple[str, str] | None:
 def scan(root: Path, uses: DefaultUses, now: float | None = None) -> list[Entry]:
     """Every entry of the cache folder ``root``, judged against ``uses``; sorted by name. Lock
     files are not entries: their time is their entry's last use, and one whose entry is gone is
-    an entry of kind "lock"."""
+    an entry of kind "lock". A name nsa does not make, hidden or not, is an entry of kind
+    "unknown" (kept): nothing in the folder goes unlisted but the locks of listed entries."""
     now = time.time() if now is None else now
     names = sorted(os.listdir(root)) if root.is_dir() else []
     present = set(names)
@@ -232,6 +292,9 @@ def scan(root: Path, uses: DefaultUses, now: float | None = None) -> list[Entry]
             judged = _debris_status(name, path, now)
             if judged:
                 out.append(Entry(name, "debris", _size(path), _mtime(path), *judged))
+            elif not lock:  # not nsa's: shown, never removed
+                out.append(Entry(name, "unknown", _size(path), _mtime(path), UNKNOWN,
+                                 "not a name nsa makes: left alone"))
             continue
         own = _OWN_COPY.match(name)
         base = f"{own['stem']}{own['suffix'] or ''}" if own else name
@@ -241,9 +304,11 @@ def scan(root: Path, uses: DefaultUses, now: float | None = None) -> list[Entry]
             status, why = DEFAULT, uses.names[base]
         elif kind == "unknown":
             status, why = UNKNOWN, "not a name nsa makes: left alone"
-        elif kind == "clips" and uses.clips_needed:
+        elif (kind == "gate-features" or _GATE_CLIPS.fullmatch(base)) and uses.gate_clips_needed:
+            status, why = DEFAULT, f"what a default background gate's build reads ({uses.gate_clips_needed})"
+        elif kind == "clips" and not _GATE_CLIPS.fullmatch(base) and uses.clips_needed:
             status, why = DEFAULT, f"featurised clips a default's build may read ({uses.clips_needed})"
-        elif kind in ("classifier", "world-bank", "prefix-gate") and uses.derived_unknown:
+        elif kind in ("classifier", "world-bank", "prefix-gate", "background-gate") and uses.derived_unknown:
             status, why = UNKNOWN, f"cannot tell yet: {uses.derived_unknown} (run `nsa replay` once)"
         else:
             status, why = UNUSED, _unused_why(kind, base)
@@ -269,7 +334,10 @@ def _unused_why(kind: str, name: str) -> str:
             "classifier": "no default bank of this nsa (nor a --model bank) uses it",
             "world-bank": "no default bank of this nsa adapts to it",
             "prefix-gate": "no default bank of this nsa uses it (or the prefix gate is off)",
-            "clips": "every default built from them is built",
+            "background-gate": "no default bank of this nsa uses it (or the background gate is off)",
+            "gate-features": "no default background gate is left to build from them (or the gate is off)",
+            "clips": ("no default background gate is left to build from them (or the gate is off)"
+                      if _GATE_CLIPS.fullmatch(name) else "every default built from them is built"),
             "retarget": "not the default rig's fit (another rig file, model or nsa version)"}.get(kind, "unused")
 
 
