@@ -1361,7 +1361,7 @@ def cmd_cache(args: argparse.Namespace) -> int:
         retarget = default_retarget_path()
     except ImportError:  # no MuJoCo: the retarget fits cannot be named, so none is judged
         retarget = None
-    live_cfg = LiveConfig.load(None)
+    live_cfg = LiveConfig.load(args.config)  # a user's --config may turn a gate on that the shipped one leaves off
     uses = default_uses(args.model or (), retarget, live_cfg.speech_prefix_gate, live_cfg.background_gate)
     entries = scan(root, uses)
     if retarget is None:
@@ -1772,6 +1772,8 @@ def build_parser() -> argparse.ArgumentParser:
         p = _add(csub, name, cmd_cache, help, example)
         p.add_argument("--model", action="append", metavar="BANK",
                        help="also keep what replay/live --model BANK would use (repeatable)")
+        p.add_argument("--config", help="the live settings file your replay/live take (its [select] gates are "
+                                        "judged as defaults); without it config/live.toml")
         if name == "prune":
             p.add_argument("--dry-run", action="store_true", help="only say what would be removed")
         p.add_argument("--json", action="store_true")

@@ -451,3 +451,37 @@ def test_the_background_gate_entries_are_a_default_only_where_the_gate_is_on(tmp
     assert {off[n]["status"] for n in kinds if kinds[n] == "clips" and n not in gate_inputs} == {DEFAULT}
     _fake_entry(tmp_path, gate)
     assert listed(False)[gate]["status"] == UNUSED and listed(True)[gate]["status"] == DEFAULT
+
+
+def test_the_live_settings_a_user_replays_with_decide_which_gates_are_defaults(tmp_path, monkeypatch, capsys,
+                                                                                 tiny_bank, small_corpus) -> None:
+    """A user who turns the background gate on in their own live settings (`nsa replay --config
+    my.toml`) gives `nsa cache` the same file: their gate is then a default, not prunable; with a copy
+    that turns it off it is unused, whatever config/live.toml ships."""
+    import re
+
+    import nsa.hmm.train as train
+    from nsa.hmm.bank_classifier import background_gate_path
+    from nsa.paths import CONFIG_DIR
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setenv("NSA_CACHE", str(cache))
+    monkeypatch.setattr(train, "DEFAULT_MODELS", {})  # only --model BANK is judged
+    bank, folder = tiny_bank
+    gate = background_gate_path(bank).name
+    _fake_entry(cache, gate)
+    shipped = (CONFIG_DIR / "live.toml").read_text()
+    status = {}
+    for on in (True, False):
+        mine = tmp_path / f"my_{on}.toml"
+        text, n = re.subn(r"(?m)^background_gate = (true|false)", f"background_gate = {str(on).lower()}", shipped)
+        assert n == 1
+        mine.write_text(text)
+        rc, doc = _cli_json(["cache", "list", "--model", str(folder), "--config", str(mine), "--json"], capsys)
+        assert rc == 0
+        status[on] = {e["name"]: e["status"] for e in doc["entries"]}[gate]
+    assert status == {True: DEFAULT, False: UNUSED}
+    rc, doc = _cli_json(["cache", "prune", "--dry-run", "--model", str(folder), "--config", str(tmp_path / "my_True.toml"),
+                         "--json"], capsys)
+    assert rc == 0 and gate not in {r["name"] for r in doc["removed"]}
