@@ -34,7 +34,6 @@ from nsa.live.stream import LiveLinkPacket, LiveLinkUdp, PacketReceiver, closed_
 from nsa.retarget_tracks import load_tracks_map
 from robot.config import load_rig
 from tests.nsa.live.test_json_docs import _check, _section
-from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank (and cached classifier)
 
 RIG = load_rig()
 LIMITS = np.array([[s.min, s.max] for s in RIG.servos])

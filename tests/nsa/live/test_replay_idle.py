@@ -31,7 +31,6 @@ from nsa.live.replay import event_weights, replay
 from nsa.live.sources import ArraySource
 from nsa.live.streams import mixed_stream
 from nsa.motion.plan import Caps
-from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank
 
 SR = 48000
 FPS = 60

@@ -34,7 +34,6 @@ from nsa.live.stream_vmc import VmcEncoder
 from tests.nsa.live.test_json_docs import _check, _section
 from tests.nsa.live.test_live_link_stream import RIG
 from tests.nsa.live.test_vmc_stream import decode
-from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank (and cached classifier)
 
 FPS = 60
 

@@ -29,7 +29,6 @@ from nsa.live.stream import PacketReceiver, closed_udp_port
 from nsa.live.stream_vmc import VMC_PORT, VRM_INPUTS, VRM_NAMES, VmcEncoder, VmcUdp, decode_bundle, vrm_presets
 from tests.nsa.live.test_json_docs import _check, _section
 from tests.nsa.live.test_live_link_stream import Tee, _run, take  # noqa: F401 - its laugh take
-from tests.nsa.tracks.test_tracks_drive import tracks_bank  # noqa: F401 - its small tracks bank (and cached classifier)
 
 VRM0 = ["A", "I", "U", "E", "O", "Blink", "Blink_L", "Blink_R", "Joy", "Sorrow"]
 VRM1 = ["aa", "ih", "ou", "ee", "oh", "blink", "blinkLeft", "blinkRight", "happy", "sad"]

@@ -23,16 +23,6 @@ LIMITS = np.array([[s.min, s.max] for s in RIG.servos])
 NEUTRAL = np.array([s.neutral for s in RIG.servos])
 
 
-@pytest.fixture(scope="module")
-def tracks_bank(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tracks_drive")
-    corpus, bank = root / "c", root / "bank"
-    assert main(["-q", "corpus", "make", str(corpus), "--performers", "2", "--takes", "2", "--seed", "3",
-                 "--motion", "tracks"]) == 0
-    assert main(["-q", "train", str(corpus), "-o", str(bank), "--states", "3"]) == 0
-    return corpus, bank
-
-
 def test_replay_drives_the_servos_and_writes_the_channels(tracks_bank, tmp_path, capsys) -> None:
     corpus, bank = tracks_bank
     out = tmp_path / "rep"
