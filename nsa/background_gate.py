@@ -14,15 +14,18 @@ log energy, then the cepstra):
 * **A long-term spectrum that does not move.** Summed talkers or a fan average to one spectrum:
   the cepstra averaged over 0.25 s windows barely change from window to window (relative to the
   frame-to-frame spread), while a voice's windows differ (a call, a breath, the yawn's arc).
-* **Flat syllabic modulation.** N talkers fill in each other's syllable gaps: the envelope's and
-  cepstra's modulation shares and periodicity (the speech gate's, ``nsa.speech_gate``) and the
-  action classifier's dynamic statistics (``dynamic_clip_stats``), all level-independent.
+* **Flat syllabic modulation.** N talkers fill in each other's syllable gaps: the action
+  classifier's dynamic statistics (``nsa.speech_gate.dynamic_clip_stats``: the envelope, its
+  modulation spectrum, the cepstra's and deltas' spread, the spectral flux), level-independent.
+  Not the speech gate's nuclei and periodicity (``speech_features``' own part, session 32's gate):
+  they cost four fifths of an event's features (a pure-Python peak finder) and, on the design
+  data, gated what this gate gates without them (docs/results/real_voices.md "Session 33: L").
 
 A logistic regression on these (``BackgroundGate``: ``nsa.speech_gate.SpeechGate``'s fit), trained
 on generated backgrounds only (``nsa.corpus.backgrounds``: channel babble of 3-16 talkers, voiced
 multi-talker babble, coloured noise, hum, mixtures, through the channel model, -70..-20 dBFS)
 against the voice world's targets, with and without a background mixed in at 5-35 dB SNR (a laugh
-in a café must still animate) and their onset prefixes (the live path asks growing events). The
+in a café must still animate) and one onset prefix of each (the live path asks growing events). The
 threshold is split-conformal (``nsa.conformal.conformal_limit``) on the targets' speaker-grouped
 out-of-fold scores, label-conditional per action (Mondrian; each action's limit at ``alpha``,
 ``limits_``; ``limit_`` the largest): an event the classifier calls action ``a`` is gated when its
@@ -49,13 +52,13 @@ from typing import Any, Self
 import numpy as np
 
 from nsa.errors import InputError, ModelFileError
-from nsa.speech_gate import SpeechGate, speech_features
+from nsa.speech_gate import SpeechGate, dynamic_clip_stats
 
-BACKGROUND_GATE_VERSION = 1  # bump whenever the features or the decision change
+BACKGROUND_GATE_VERSION = 2  # bump whenever the features or the decision change
 FEATURE_NAMES = ("log_span_s", "depth_db", "p10_under_peak_db", "p50_under_peak_db", "share_20db_under_peak",
                  "share_10db_under_peak", "edge_rise_db", "floor_p10_db", "window_cepstral_change",
                  "window_energy_change_db", "window_cepstral_spread", "within_window_cepstral_spread",
-                 "energy_jitter_db", "onset_rise_db")  # then the cepstra's means (c1..), then speech_features
+                 "energy_jitter_db", "onset_rise_db")  # then the cepstra's means (c1..), then dynamic_clip_stats
 MIN_SPAN_S = 0.5      # shorter events are never background to this gate (a sneeze's burst, a first revision)
 WINDOW_S = 0.25       # the long-term spectrum's windows
 EDGE_S = 0.1          # the event's first and last frames
@@ -64,8 +67,8 @@ _DB = 10.0 / np.log(10.0)
 
 
 def background_features(A: np.ndarray, fps: float) -> np.ndarray:
-    """``FEATURE_NAMES`` of one event's front-end frames ``A`` (T >= 3, D >= 7), then its
-    ``nsa.speech_gate.speech_features`` (module docstring)."""
+    """``FEATURE_NAMES`` of one event's front-end frames ``A`` (T >= 3, D >= 7), then its cepstral
+    means and ``nsa.speech_gate.dynamic_clip_stats`` (module docstring)."""
     A = np.asarray(A, dtype=float)
     if A.ndim != 2 or A.shape[0] < 3 or A.shape[1] < 7 or not np.isfinite(A).all():
         raise InputError(f"expected finite front-end frames (T >= 3, D >= 7), got shape {A.shape}", field="frames")
@@ -95,7 +98,7 @@ def background_features(A: np.ndarray, fps: float) -> np.ndarray:
            float(np.median(np.abs(np.diff(e)))), peak - float(e[:k].mean())]
     # the long-term spectrum itself (a voice's formants against the room's average spectrum): the
     # channel model's microphones and rooms in training keep it from being a microphone's cue
-    return np.concatenate([own, C.mean(0), speech_features(A, fps)])
+    return np.concatenate([own, C.mean(0), dynamic_clip_stats(A, fps)])
 
 
 class BackgroundGate(SpeechGate):

@@ -16,11 +16,14 @@ clips are that content, generated (no recording), each from its own random strea
 * ``hum``: mains at 50 or 60 Hz with 2-6 harmonics of random amplitude and phase, and hiss.
 * ``mixture``: two or three of the above at random gains.
 
-Each then passes a random draw of the corpus channel model (``nsa.corpus.channel``: room,
-microphone, converter, codec; its own added noise at 5-35 dB under the background), is set to an
-RMS of -70..-20 dBFS (the channel normalises its peak, a background's level is the room's) and
-quantised to int16; a ``QUIET_START_P`` share starts with 0.05-0.3 s near silence (-70 dBFS hiss,
-the room before the babble: the young-floor case of docs/results/real_voices.md "Session 31: L").
+Each is generated at ``GEN_SR`` (16 kHz) and passes a random draw of the corpus channel model
+(``nsa.corpus.channel``: room, microphone, converter, codec; its own added noise at 5-35 dB under the
+background) there, is resampled to the caller's rate, set to an RMS of -70..-20 dBFS (the channel
+normalises its peak, a background's level is the room's) and quantised to int16; a ``QUIET_START_P``
+share starts with 0.05-0.3 s near silence (-70 dBFS hiss at the caller's rate, the room before the
+babble: the young-floor case of docs/results/real_voices.md "Session 31: L"). Why 16 kHz: the front
+end reads 100-3800 Hz (config/model.toml), under 16 kHz's Nyquist rate, so a background made there
+gives the front end what a 48 kHz one does, and generation and channel cost a third (session 33).
 """
 
 from __future__ import annotations
@@ -32,9 +35,10 @@ from scipy.fft import next_fast_len
 # synth reads BACKGROUND_KEY for the gate's cache path; nsa synth imports no scipy.signal, test_offline_speed)
 
 KINDS: tuple[str, ...] = ("babble", "voiced_babble", "noise", "hum", "mixture")
-BACKGROUND_KEY = 0xBA66  # keeps these streams apart from every other generator's
+BACKGROUND_KEY = 0xBA67  # keeps these streams apart from every other generator's (0xBA66: session 32's gate)
 LEVEL_DBFS = (-70.0, -20.0)
-SECONDS = (3.0, 10.0)
+SECONDS = (3.0, 8.0)
+GEN_SR = 16000  # generated (and through the channel) at this rate, then resampled (module docstring)
 QUIET_START_P = 0.3
 QUIET_START_S = (0.05, 0.3)
 QUIET_DBFS = -70.0
@@ -94,18 +98,28 @@ def _one(kind: str, n: int, sr: int, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def background(kind: str, seed: int, index: int, sr: int = 48000) -> np.ndarray:
-    """One background clip (float64 at ``sr``, int16-quantised, ``SECONDS`` long) of ``kind``
-    (module docstring); the same (kind, seed, index) gives the same clip."""
+def background(kind: str, seed: int, index: int, sr: int = 48000,
+               seconds: tuple[float, float] = SECONDS) -> np.ndarray:
+    """One background clip (float64 at ``sr``, int16-quantised, ``seconds`` long) of ``kind``
+    (module docstring); the same (kind, seed, index, seconds) gives the same clip."""
+    from dataclasses import replace
+
     from nsa.corpus.channel import CHANNEL_RANGES, apply_channel, draw_channel
+    from nsa.io.audio import resample
 
     if kind not in KINDS:
         raise ValueError(f"unknown background kind {kind!r}; expected one of {KINDS}")
     rng = np.random.default_rng([int(seed), KINDS.index(kind), int(index), BACKGROUND_KEY])
-    n = next_fast_len(int(rng.uniform(*SECONDS) * sr), real=True)  # the channel's FFTs are slow at other lengths
-    x = _one(kind, n, sr, rng)
-    x = np.asarray(apply_channel(x / (np.abs(x).max() or 1.0) * 0.5, sr, draw_channel(rng, CHANNEL_RANGES), rng),
-                   dtype=np.float64)
+    gen = min(GEN_SR, int(sr))
+    n = next_fast_len(int(rng.uniform(*seconds) * gen), real=True)  # the channel's FFTs are slow at other lengths
+    x = _one(kind, n, gen, rng)
+    ch = draw_channel(rng, CHANNEL_RANGES)
+    if ch.sample_rate is not None and ch.sample_rate >= gen:  # a converter at or above the generation rate cuts nothing
+        ch = replace(ch, sample_rate=None)
+    if ch.codec_lowpass_hz is not None and ch.codec_lowpass_hz >= 0.45 * gen:
+        ch = replace(ch, codec_lowpass_hz=None)
+    x = np.asarray(apply_channel(x / (np.abs(x).max() or 1.0) * 0.5, gen, ch, rng), dtype=np.float64)
+    x = np.asarray(resample(x, gen, int(sr)), dtype=np.float64)
     x = x / (np.sqrt(np.mean(x ** 2)) or 1.0) * 10 ** (rng.uniform(*LEVEL_DBFS) / 20)
     if rng.random() < QUIET_START_P:
         q = int(rng.uniform(*QUIET_START_S) * sr)

@@ -807,14 +807,18 @@ def default_classifier(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 
 
 # The background gate (``train_background_gate``; nsa.background_gate; config/live.toml [select]
 # background_gate, opt-in): its budget of targets gated per action, the generated backgrounds it
-# learns from (nsa.corpus.backgrounds: BACKGROUND_CLIPS per kind), the world targets mixed with one
-# (BACKGROUND_MIX_SPEAKERS speakers x every action, at 5-35 dB SNR, the corpus channel's range) and
-# the onset prefixes of the targets it is calibrated on too (the live path asks growing events:
-# first_s, then every revise_s).
+# learns from (nsa.corpus.backgrounds: BACKGROUND_CLIPS per kind, each cut BACKGROUND_CROPS + 2
+# ways), the world targets mixed with one (BACKGROUND_MIX_SPEAKERS speakers x every action, at 5-35
+# dB SNR, the corpus channel's range) and one onset prefix per target, its length drawn from
+# BACKGROUND_PREFIX_S (the live path asks growing events: first_s, then every
+# revise_s). Sizes (session 33): the first build in ~20 s, not minutes (docs/results/real_voices.md
+# "Session 33: L": session 32's 300 backgrounds, 240 mixed targets and five prefixes of every one of
+# ~1900 targets cost 252 s cold, most of it clip generation and ~9000 prefixes' features).
 BACKGROUND_GATE_ALPHA = 0.005
-BACKGROUND_CLIPS = 60
+BACKGROUND_CLIPS = 24
+BACKGROUND_CROPS = 1
 BACKGROUND_SEED = 0
-BACKGROUND_MIX_SPEAKERS = 60
+BACKGROUND_MIX_SPEAKERS = 8
 BACKGROUND_MIX_SNR_DB = (5.0, 35.0)
 BACKGROUND_PREFIX_S = (0.65, 0.9, 1.4, 2.4, 3.9)
 BACKGROUND_CROP_S = (0.5, 6.0)
@@ -823,22 +827,26 @@ BACKGROUND_CROP_S = (0.5, 6.0)
 def _background_clip(kind: str, index: int, sr: int, fps: float, features: MfccConfig) -> list[np.ndarray]:
     """Event frames of generated background ``index`` of ``kind`` as a detector could cut them:
     ``event_span`` of the clip, the clip from 0.1 s to its end (a sound starting: the quiet
-    start's rise), and one random crop of ``BACKGROUND_CROP_S``."""
+    start's rise), and ``BACKGROUND_CROPS`` random crops of ``BACKGROUND_CROP_S`` (features are
+    cheap beside a clip's generation)."""
     from nsa.corpus.backgrounds import background
     from nsa.hmm.takes import audio_features
 
     A = audio_features(background(kind, BACKGROUND_SEED, index, sr), sr, fps, features)
     rng = np.random.default_rng([BACKGROUND_SEED, index, len(kind), 0xC20])
-    n = int(rng.uniform(*BACKGROUND_CROP_S) * fps)
-    at = int(rng.integers(0, max(1, len(A) - n)))
-    return [X.astype(np.float32) for X in (event_span(A), A[int(0.1 * fps):], A[at:at + n]) if len(X) >= 3]
+    crops = []
+    for _ in range(BACKGROUND_CROPS):
+        n = int(rng.uniform(*BACKGROUND_CROP_S) * fps)
+        at = int(rng.integers(0, max(1, len(A) - n)))
+        crops.append(A[at:at + n])
+    return [X.astype(np.float32) for X in (event_span(A), A[int(0.1 * fps):], *crops) if len(X) >= 3]
 
 
 def _mixed_target_clips(index: int, actions: tuple[str, ...], sr: int, fps: float, features: MfccConfig,
                         version: int) -> list[tuple[np.ndarray, str]]:
     """(event frames, action) of world speaker ``index``'s take of each action with a generated
-    background (``nsa.corpus.backgrounds``, seed ``BACKGROUND_SEED + 1``: none the gate's negatives)
-    mixed in at ``BACKGROUND_MIX_SNR_DB`` under the take's active level."""
+    background of the take's length (``nsa.corpus.backgrounds``, seed ``BACKGROUND_SEED + 1``: none
+    the gate's negatives) mixed in at ``BACKGROUND_MIX_SNR_DB`` under the take's active level."""
     from nsa.corpus.backgrounds import KINDS, background
     from nsa.corpus.channel import active_level
     from nsa.corpus.voice_world import world_take
@@ -848,7 +856,8 @@ def _mixed_target_clips(index: int, actions: tuple[str, ...], sr: int, fps: floa
     for ai, action in enumerate(actions):
         rng = np.random.default_rng([index, ai, version, 0x313])
         x = np.asarray(world_take(index, action, 1, WORLD_SEED, sr, version=version)[0], dtype=np.float64)
-        v = np.resize(background(str(rng.choice(KINDS)), BACKGROUND_SEED + 1, index * 8 + ai, sr), len(x))
+        s = len(x) / sr
+        v = np.resize(background(str(rng.choice(KINDS)), BACKGROUND_SEED + 1, index * 8 + ai, sr, (s, s)), len(x))
         v = v / (np.sqrt(np.mean(v ** 2)) or 1.0) * active_level(x, sr) * 10 ** (-rng.uniform(*BACKGROUND_MIX_SNR_DB) / 20)
         y = np.clip(np.round((x + v) * 32767.0), -32768, 32767) / 32767.0
         A = event_span(audio_features(y, sr, fps, features))
@@ -861,7 +870,7 @@ def cached_background_clips(sr: int, fps: float, features: MfccConfig, per_kind:
                             n_jobs: int = 2) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(event frames, kind, group) of ``per_kind`` generated backgrounds of each kind
     (``_background_clip``), ten pseudo-groups ``B0``-``B9``, cached as ``cached_world_clips`` is."""
-    from nsa.corpus.backgrounds import BACKGROUND_KEY, KINDS
+    from nsa.corpus.backgrounds import BACKGROUND_KEY, GEN_SR, KINDS, SECONDS
 
     def build() -> tuple[list[np.ndarray], list[str], list[str]]:
         from nsa.parallel import run_tasks
@@ -872,7 +881,8 @@ def cached_background_clips(sr: int, fps: float, features: MfccConfig, per_kind:
         rows = [(np.asarray(A, dtype=float), kind, f"B{i % 10}") for (kind, i), Xs in zip(keys, per) for A in Xs]
         return [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
 
-    tag = f"backgrounds k{BACKGROUND_KEY} {','.join(KINDS)} x{per_kind} s{BACKGROUND_SEED} {sr} {fps} {BACKGROUND_CROP_S}"
+    tag = (f"backgrounds k{BACKGROUND_KEY} {','.join(KINDS)} x{per_kind} s{BACKGROUND_SEED} {sr} {fps} "
+           f"{BACKGROUND_CROP_S} c{BACKGROUND_CROPS} g{GEN_SR} {SECONDS}")
     return _cached_clips("backgrounds", tag, features, build)
 
 
@@ -881,7 +891,7 @@ def cached_mixed_targets(actions: tuple[str, ...], sr: int, fps: float, features
                          versions: tuple[int, ...] = (4, 7, 8)) -> tuple[list[np.ndarray], list[str], list[str]]:
     """(event frames, action, speaker) of ``_mixed_target_clips`` for world speakers 0 ..
     ``speakers`` - 1, each in one world version of ``versions`` (in turn), cached."""
-    from nsa.corpus.backgrounds import BACKGROUND_KEY
+    from nsa.corpus.backgrounds import BACKGROUND_KEY, GEN_SR
 
     def build() -> tuple[list[np.ndarray], list[str], list[str]]:
         from nsa.parallel import run_tasks
@@ -893,8 +903,28 @@ def cached_mixed_targets(actions: tuple[str, ...], sr: int, fps: float, features
         return [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
 
     tag = (f"mixed k{BACKGROUND_KEY} n{speakers} s{WORLD_SEED} v{versions} {sr} {fps} {','.join(actions)} "
-           f"{BACKGROUND_MIX_SNR_DB} b{BACKGROUND_SEED + 1}")
+           f"{BACKGROUND_MIX_SNR_DB} b{BACKGROUND_SEED + 1} g{GEN_SR} take-length")
     return _cached_clips("background-mixed-targets", tag, features, build)
+
+
+def one_onset_prefix(X: list[np.ndarray], y: list[str], groups: list[str], fps: float,
+                     seconds: tuple[float, ...] = BACKGROUND_PREFIX_S, seed: int = BACKGROUND_SEED
+                     ) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """Each event of ``X`` and one onset prefix of it (its first ``s`` seconds, ``s`` drawn from
+    those of ``seconds`` shorter than the event, from a stream of ``seed`` and the event's index):
+    every prefix length the live path asks is among the targets the limits are calibrated on, at
+    a fifth of ``onset_prefixes``' events (``onset_prefixes``: all of them, for every event)."""
+    rng = np.random.default_rng([int(seed), 0x9FE])
+    Xo, yo, go = list(X), list(y), list(groups)
+    for A, lab, g in zip(X, y, groups):
+        ns = [max(3, int(round(s * fps))) for s in seconds]
+        ns = [n for n in ns if n < len(A)]
+        pick = int(rng.integers(0, 1 << 30))  # drawn for every event, so one event's length moves no other's draw
+        if ns:
+            Xo.append(A[:ns[pick % len(ns)]])
+            yo.append(lab)
+            go.append(g)
+    return Xo, yo, go
 
 
 def background_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2,
@@ -902,7 +932,7 @@ def background_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
                           ) -> tuple[list[np.ndarray], list[bool], list[str], list[str]]:
     """(event frames, is background, group, action or kind) the background gate learns from
     (``train_background_gate``): the world targets of ``worlds``, the bank's takes and the mixed
-    targets, each with its onset prefixes (``BACKGROUND_PREFIX_S``), against the generated backgrounds."""
+    targets, each with one onset prefix (``one_onset_prefix``), against the generated backgrounds."""
     acts = bank_actions(bank)
     X: list[np.ndarray] = []
     y: list[str] = []
@@ -911,8 +941,8 @@ def background_gate_clips(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
              for v in dict.fromkeys(worlds)]
     parts += [bank_takes(bank), cached_mixed_targets(acts, bank.sr, bank.fps, bank.features, n_jobs=n_jobs)]
     for Xp, yp, gp in parts:
-        Xo, yo, go = onset_prefixes(Xp, yp, gp, bank.fps, BACKGROUND_PREFIX_S)
-        X, y, g = X + Xo, y + yo, g + go
+        X, y, g = X + list(Xp), y + list(yp), g + list(gp)
+    X, y, g = one_onset_prefix(X, y, g, bank.fps)
     Xb, kb, gb = cached_background_clips(bank.sr, bank.fps, bank.features, n_jobs=n_jobs)
     return X + Xb, [False] * len(X) + [True] * len(Xb), g + gb, y + kb
 
@@ -923,7 +953,7 @@ def train_background_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int
     per action on speaker-disjoint out-of-fold target scores (``nsa.background_gate``), the
     events' features read from and added to ``gate_features_path`` (``fit_with_feature_cache``)."""
     X, is_bg, groups, labels = background_gate_clips(bank, speakers, n_jobs)
-    return fit_with_feature_cache(BackgroundGate(bank.fps, alpha), X, is_bg, groups, labels, bank.features)
+    return fit_with_feature_cache(BackgroundGate(bank.fps, alpha), X, is_bg, groups, labels, bank.features, n_jobs)
 
 
 GATE_FEATURES_FILE = "nsa-background-gate-features"
@@ -941,13 +971,33 @@ def gate_features_path(gate: BackgroundGate, features: MfccConfig) -> Path:
     return cache_dir() / f"background-gate-features-{h.hexdigest()[:16]}.npz"
 
 
+FEATURE_CHUNK = 500  # events per task of ``_features_on_cores`` (a pool task costs ~10 ms; an event ~2.5 ms)
+
+
+def _gate_features(gate: BackgroundGate, X: list[np.ndarray]) -> list[np.ndarray]:
+    return [gate.features(A) for A in X]
+
+
+def _features_on_cores(gate: BackgroundGate, X: list[np.ndarray], n_jobs: int) -> list[np.ndarray]:
+    """``gate.features`` of each event of ``X``, in chunks over ``n_jobs`` processes (the same
+    function of the same frames in each: the numbers a single process computes, bit for bit)."""
+    from nsa.parallel import run_tasks
+
+    if len(X) <= FEATURE_CHUNK or n_jobs == 1:
+        return _gate_features(gate, X)
+    chunks = [X[i:i + FEATURE_CHUNK] for i in range(0, len(X), FEATURE_CHUNK)]
+    per = run_tasks([(_gate_features, (gate, c)) for c in chunks], n_jobs, f"background gate features: {len(X)} events")
+    return [np.asarray(f, dtype=float) for fs in per for f in fs]
+
+
 def fit_with_feature_cache(gate: BackgroundGate, X: list[np.ndarray], is_bg: list[bool], groups: list[str],
-                           labels: list[str], features: MfccConfig) -> BackgroundGate:
+                           labels: list[str], features: MfccConfig, n_jobs: int = 2) -> BackgroundGate:
     """``gate.fit(X, is_bg, groups, strata=labels)`` with each event's features taken from
     ``gate_features_path`` when an event of the same frames (content hash) is there, and every
     event's added to it after: features are a function of the frames alone, so the numbers, and so
     the gate, are the same bit for bit; a new bank's gate computes only its own takes' (the world's
-    and the generated backgrounds' are every bank's), seconds instead of minutes."""
+    and the generated backgrounds' are every bank's), and the missing ones over ``n_jobs`` cores
+    (``_features_on_cores``)."""
     from nsa.paths import build_lock
     from nsa.speech_gate import _FEATURE_MEMO
 
@@ -964,14 +1014,22 @@ def fit_with_feature_cache(gate: BackgroundGate, X: list[np.ndarray], is_bg: lis
             except (ModelFileError, KeyError, ValueError) as e:  # damaged or another layout: recomputed
                 log.info("background gate features at %s not read (%s): computing them", path, e)
         keys = []
+        todo: dict[tuple[tuple[int, ...], bytes], np.ndarray] = {}
         for A in X:
             a = np.ascontiguousarray(A, dtype=float)
             k = (a.shape, hashlib.sha256(a.data).digest())
             keys.append(k)
-            if k in known and (fk, *k) not in _FEATURE_MEMO:
+            if (fk, *k) in _FEATURE_MEMO:
+                continue
+            if k in known:
                 f = np.array(known[k], dtype=float)
                 f.flags.writeable = False
                 _FEATURE_MEMO[(fk, *k)] = f
+            else:
+                todo[k] = a
+        for k, f in zip(todo, _features_on_cores(gate, list(todo.values()), n_jobs)):
+            f.flags.writeable = False
+            _FEATURE_MEMO[(fk, *k)] = f
         gate.fit(X, is_bg, groups, strata=labels)
         F = gate.fit_features(X)  # the memo's, computed or read above
         rows = dict(zip(keys, F))
@@ -990,8 +1048,8 @@ def background_gate_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:
     from nsa.paths import cache_dir
 
     tag = (f"{_key(bank, speakers)} b{BACKGROUND_GATE_VERSION} a{BACKGROUND_GATE_ALPHA} k{BACKGROUND_KEY} "
-           f"x{BACKGROUND_CLIPS} s{BACKGROUND_SEED} m{BACKGROUND_MIX_SPEAKERS} {BACKGROUND_MIX_SNR_DB} "
-           f"{BACKGROUND_PREFIX_S} {BACKGROUND_CROP_S}")
+           f"x{BACKGROUND_CLIPS} c{BACKGROUND_CROPS} s{BACKGROUND_SEED} m{BACKGROUND_MIX_SPEAKERS} "
+           f"{BACKGROUND_MIX_SNR_DB} {BACKGROUND_PREFIX_S} one-prefix {BACKGROUND_CROP_S}")
     return cache_dir() / f"background-gate-{hashlib.sha256(tag.encode()).hexdigest()[:16]}.npz"
 
 

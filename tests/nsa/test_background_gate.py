@@ -320,3 +320,61 @@ def test_the_feature_file_is_keyed_by_every_version_its_features_read(monkeypatc
         m.setattr(BackgroundGate, "VERSION", BackgroundGate.VERSION + 1)
         assert bc.gate_features_path(gate, features_config()) != base
     assert bc.gate_features_path(BackgroundGate(60.0), features_config()) == base
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(lengths=st.lists(st.integers(3, 400), min_size=1, max_size=30))
+def test_each_target_keeps_its_place_and_gains_at_most_one_onset_prefix(lengths: list[int]) -> None:
+    """The gate's targets (one_onset_prefix): every event as it was, in order, then one prefix per
+    event that is longer than some prefix length, of one of those lengths, with its label and group:
+    never two prefixes of one event, never a prefix of an event too short for any."""
+    from nsa.hmm.bank_classifier import BACKGROUND_PREFIX_S, one_onset_prefix
+
+    print(f"event lengths {lengths}")
+    X = [np.column_stack([np.arange(n, dtype=float) + 1000 * i, np.zeros((n, 2))]) for i, n in enumerate(lengths)]
+    Xo, yo, go = one_onset_prefix(X, [f"a{i}" for i in range(len(X))], [f"g{i}" for i in range(len(X))], 60.0)
+    assert all(a is b for a, b in zip(Xo, X)) and yo[:len(X)] == [f"a{i}" for i in range(len(X))]
+    allowed = {max(3, int(round(s * 60.0))) for s in BACKGROUND_PREFIX_S}
+    owners = [int(P[0, 0] // 1000) for P in Xo[len(X):]]
+    assert len(set(owners)) == len(owners)  # one prefix per event at most
+    for P, lab, grp, i in zip(Xo[len(X):], yo[len(X):], go[len(X):], owners):
+        assert len(P) in allowed and len(P) < lengths[i] and np.array_equal(P, X[i][:len(P)])
+        assert lab == f"a{i}" and grp == f"g{i}"
+    assert sorted(owners) == [i for i, n in enumerate(lengths) if n > min(allowed)]
+
+
+def test_features_on_two_cores_are_the_one_core_features(monkeypatch) -> None:
+    """The cold build computes the missing event features in chunks over the cores: the same numbers,
+    in the events' order, as one process computes."""
+    import nsa.hmm.bank_classifier as bc
+
+    monkeypatch.setattr(bc, "FEATURE_CHUNK", 7)
+    X = _toy(13, 30)[0]
+    gate = BackgroundGate(60.0)
+    two = bc._features_on_cores(gate, X, 2)
+    one = [background_features(np.asarray(A, dtype=float), 60.0) for A in X]
+    assert len(two) == len(one) and all(np.array_equal(a, b) for a, b in zip(two, one))
+
+
+def test_a_generated_background_is_made_at_16_khz_and_resampled(monkeypatch) -> None:
+    """Backgrounds are generated (and through the channel) at GEN_SR, under the front end's band
+    (100-3800 Hz), then resampled: a 48 kHz clip holds next to nothing above 8 kHz, and the same
+    (kind, seed, index) gives the same clip."""
+    from nsa.corpus.backgrounds import GEN_SR
+
+    assert GEN_SR == 16000
+    checked = 0
+    for kind in KINDS:
+        for i in range(3):
+            x = background(kind, 5, i, 48000)
+            assert np.array_equal(x, background(kind, 5, i, 48000))
+            y = x[int(0.35 * 48000):]
+            if np.sqrt(np.mean(y ** 2)) < 10 ** (-50 / 20):  # int16 steps are white: too quiet to tell
+                continue
+            P = np.abs(np.fft.rfft(y)) ** 2
+            f = np.fft.rfftfreq(len(y), 1 / 48000)
+            ratio = P[f > 8500].sum() / P[(f > 100) & (f < 3800)].sum()
+            print(kind, i, f"above 8.5 kHz / in band {ratio:.2e}")
+            assert ratio < 1e-3
+            checked += 1
+    assert checked >= 5
