@@ -339,9 +339,12 @@ def test_synth_uses_the_active_profile_of_its_bank_and_passes_over_another_banks
     out = json.loads(r.stdout)
     assert out["profile"] is None and "profile" not in r.stderr
     assert not any("other" in ev["probs"] for ev in out["events"])
-    # the active profile belongs to another bank than this one: said in one line, not used
+    # the active profile belongs to another bank than this one: said in one line, not used (the choice of
+    # profile comes before segmentation; --whole-clip spares a default classifier for this bank that no
+    # other CI test needs, a first-use build of ~20-40 s)
     other = small_action_bank.save(tmp_path / "other.npz")
-    r = nsa("-q", "synth", str(other), str(stream_wav), "-o", str(tmp_path / "o.c3d"), "--json", env=env)
+    r = nsa("-q", "synth", str(other), str(stream_wav), "-o", str(tmp_path / "o.c3d"), "--json", "--whole-clip",
+            env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
     assert out["profile"] is None and "'sam'" in out["profile_skipped"]
