@@ -537,11 +537,9 @@ def _with_background_gate(args: argparse.Namespace, profile: Any, cfg: Any, bank
     """``classifier`` with the default background gate (``nsa.background_gate``) when config/live.toml
     ``[select] background_gate`` asks and the default classifier is the one in use (no profile,
     no ``--detector``); else ``classifier`` as it is."""
-    if not cfg.background_gate or classifier is None or profile is not None or getattr(args, "detector", None):
-        return classifier
-    from nsa.hmm.bank_classifier import default_background_gate
+    from nsa.hmm.bank_classifier import with_default_background_gate
 
-    return classifier.with_background_gate(default_background_gate(bank))
+    return with_default_background_gate(classifier, bank, cfg.background_gate, profile, getattr(args, "detector", None))
 
 
 def _profile(args: argparse.Namespace) -> Any:

@@ -217,10 +217,9 @@ def _per_event(bank: Bank, samples: np.ndarray, out_path: str | Path, kind: str,
     bank, classifier = bank_and_classifier(bank, detector, None if profile is None else profile.classifier,
                                            default=default)
     live_cfg = LiveConfig.load()
-    if live_cfg.background_gate and classifier is not None and profile is None and not detector:
-        from nsa.hmm.bank_classifier import default_background_gate  # as replay and live attach it (nsa.cli)
+    from nsa.hmm.bank_classifier import with_default_background_gate  # as replay and live attach it (nsa.cli)
 
-        classifier = classifier.with_background_gate(default_background_gate(bank))
+    classifier = with_default_background_gate(classifier, bank, live_cfg.background_gate, profile, detector)
     detect = dict(live_cfg.detect)
     if profile is not None:
         detect = profile.detector_settings(detect)

@@ -1053,6 +1053,17 @@ def background_gate_path(bank: Any, speakers: int = WORLD_SPEAKERS) -> Path:
     return cache_dir() / f"background-gate-{hashlib.sha256(tag.encode()).hexdigest()[:16]}.npz"
 
 
+def with_default_background_gate(classifier: Any, bank: Any, on: bool, profile: Any = None,
+                                 detector: Any = None) -> Any:
+    """``classifier`` with ``default_background_gate(bank)`` attached when ``on`` (config/live.toml
+    ``[select] background_gate``) and the default classifier is the one in use (a classifier, no
+    speaker profile, no ``--detector`` file); else ``classifier`` as it is. The one condition replay
+    and live (``nsa.cli``) and nsa synth's events path (``nsa.app.synthesize``) attach it on."""
+    if not on or classifier is None or profile is not None or detector:
+        return classifier
+    return classifier.with_background_gate(default_background_gate(bank))
+
+
 def default_background_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: int = 2) -> BackgroundGate | None:
     """``train_background_gate(bank)``, cached beside ``default_classifier``'s file; None where
     the default classifier has no speech gate (an adapted bank, a bank of fewer than two actions)."""
@@ -1060,4 +1071,5 @@ def default_background_gate(bank: Any, speakers: int = WORLD_SPEAKERS, n_jobs: i
         return None
     return _cached(background_gate_path(bank, speakers), BackgroundGate.load,
                    lambda: train_background_gate(bank, speakers, n_jobs), "background gate",
-                   f"training the background gate on generated backgrounds and the voice world ({speakers} speakers)")
+                   f"training the background gate on generated backgrounds and the voice world ({speakers} speakers): "
+                   "once per bank, then cached; under a minute on 2 cores")

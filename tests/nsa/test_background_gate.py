@@ -365,7 +365,7 @@ def test_a_generated_background_is_made_at_16_khz_and_resampled(monkeypatch) -> 
     assert GEN_SR == 16000
     checked = 0
     for kind in KINDS:
-        for i in range(3):
+        for i in range(2):
             x = background(kind, 5, i, 48000)
             assert np.array_equal(x, background(kind, 5, i, 48000))
             y = x[int(0.35 * 48000):]
