@@ -463,6 +463,14 @@ def clips_path(name: str, tag: str, features: MfccConfig) -> Path:
     return cache_dir() / f"{name}-{h.hexdigest()[:16]}.npz"
 
 
+# What each clip cache ``_cached_clips`` builds is for: its one "building ..." line names it (a first
+# replay with the background gate on builds the gate's clips after the classifier's; both said
+# "for the default classifier").
+CLIPS_FOR = {"voice-world": "the default classifier and its gates", "voice-world-crops": "the default classifier",
+             "generated-other": "the default classifier's 'other'", "nontarget": "the cough-and-sigh gate",
+             "backgrounds": "the background gate", "background-mixed-targets": "the background gate"}
+
+
 def _cached_clips(name: str, tag: str, features: MfccConfig,
                   build: Callable[[], tuple[list[np.ndarray], list[str], list[str]]]) -> tuple[list[np.ndarray], list[str], list[str]]:
     """``build()``'s (frames, labels, groups), cached under ``nsa.paths.cache_dir()`` as
@@ -485,7 +493,7 @@ def _cached_clips(name: str, tag: str, features: MfccConfig,
         cached, path = load_cached(path, load, name)  # a newer nsa's file: kept, this nsa's own beside it
         if cached is not None:
             return cached
-        log.info("building %s (%s) for the default classifier", name, tag.strip())
+        log.info("building %s (%s) for %s, once", name, tag.strip(), CLIPS_FOR.get(name, "nsa's defaults"))
         X, y, groups = build()
         save_arrays(path, WORLD_FILE, 1, {"frames": np.concatenate(X).astype(np.float32),
                                           "lengths": np.array([len(a) for a in X])},
