@@ -28,18 +28,33 @@ def _clip(path, rng) -> None:
     sf.write(path, x.astype(np.float32), 48000)
 
 
-def test_enroll_from_a_folder_refuses_a_label_folder_named_nearly_right(tmp_path) -> None:
-    rng = np.random.default_rng(11)
-    print("[seed] 11")
-    for label in ("laugh", "other", "yawns"):
-        (tmp_path / label).mkdir()
-        _clip(tmp_path / label / "a.wav", rng)
+def _folders(root, labels, seed: int) -> None:
+    """One clip in a folder per label (a user's labelled folder), seeded and printed."""
+    rng = np.random.default_rng(seed)
+    print(f"[seed] {seed}")
+    for label in labels:
+        (root / label).mkdir()
+        _clip(root / label / "a.wav", rng)
+
+
+def _rename_with_mac_twin(root, wrong: str, right: str) -> None:
+    """The user renames the folder the error named; macOS leaves a metadata twin of its clip."""
+    (root / wrong).rename(root / right)
+    (root / right / "._a.wav").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))
+
+
+def _refuses_the_near_miss(read, folder) -> None:
+    """``read(folder.parent)`` refuses in one line that names the folder and the right name."""
     with pytest.raises(InputError) as e:
-        folder_prompts(tmp_path)
+        read(folder.parent)
     msg = str(e.value)
-    assert len(msg.splitlines()) == 1 and str(tmp_path / "yawns") in msg and "rename it yawn/" in msg, msg
-    (tmp_path / "yawns").rename(tmp_path / "yawn")
-    (tmp_path / "yawn" / "._a.wav").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))  # macOS's metadata twin
+    assert len(msg.splitlines()) == 1 and str(folder) in msg and "rename it yawn/" in msg, msg
+
+
+def test_enroll_from_a_folder_refuses_a_label_folder_named_nearly_right(tmp_path) -> None:
+    _folders(tmp_path, ("laugh", "other", "yawns"), 11)
+    _refuses_the_near_miss(folder_prompts, tmp_path / "yawns")
+    _rename_with_mac_twin(tmp_path, "yawns", "yawn")
     clips, prompts = folder_prompts(tmp_path)
     assert {k: [p.name for p in v] for k, v in clips.items()} == {"laugh": ["a.wav"], "other": ["a.wav"],
                                                                   "yawn": ["a.wav"]}
@@ -51,17 +66,9 @@ def test_detect_train_refuses_a_label_folder_named_nearly_right(tmp_path) -> Non
     classifier learnt to reject the user's yawns."""
     from nsa.classify import scan_folder
 
-    rng = np.random.default_rng(12)
-    print("[seed] 12")
-    for label in ("laugh", "cough", "Yawns"):
-        (tmp_path / label).mkdir()
-        _clip(tmp_path / label / "a.wav", rng)
-    with pytest.raises(InputError) as e:
-        scan_folder(tmp_path)
-    msg = str(e.value)
-    assert len(msg.splitlines()) == 1 and str(tmp_path / "Yawns") in msg and "rename it yawn/" in msg, msg
-    (tmp_path / "Yawns").rename(tmp_path / "yawn")
-    (tmp_path / "yawn" / "._a.wav").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))
+    _folders(tmp_path, ("laugh", "cough", "Yawns"), 12)
+    _refuses_the_near_miss(scan_folder, tmp_path / "Yawns")
+    _rename_with_mac_twin(tmp_path, "Yawns", "yawn")
     clips = scan_folder(tmp_path)
     assert sorted((c.path.parent.name, c.path.name, c.label) for c in clips) == [
         ("cough", "a.wav", "other"), ("laugh", "a.wav", "laugh"), ("yawn", "a.wav", "yawn")]
